@@ -1,0 +1,182 @@
+"""Typed parameters of the controller and the plant, and the rules they must obey.
+
+Every value is in SI units (SPEC §2). ``validate_controller`` applies the rules of
+SPEC §6 and of the discrete step (§7) in the arithmetic of a numeric mode, so the
+float32 golden model and the C core refuse exactly the same parameter sets.
+A refused set raises :class:`ConfigError` naming each parameter, its value and the
+rule it breaks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """A parameter set, or a scenario file, that cannot be used."""
+
+
+@dataclass(frozen=True)
+class ChannelGains:
+    """Inner-loop gains of one velocity channel (Table 1 of the paper)."""
+
+    R: float          # TD bandwidth, 1/s (poles -R +- iR)
+    alpha1: float     # ESO linear gain, 1/s
+    alpha2: float     # ESO nonlinear gain
+    eps: float        # time-varying gain rate, 1/s: g(t) = (2/pi) atan(eps t)
+    b0: float         # nominal input gain: v channel 1/(kg m), omega channel 1/(kg m^2)
+    k1: float         # ISMC integral gain, 1/s
+    k2: float         # ISMC proportional gain on s, 1/s
+    k3: float         # ISMC switching gain
+    rho: float        # fal exponent, 0 < rho < 1
+    sigma: float      # fal linear-zone half width (channel units)
+
+
+@dataclass(frozen=True)
+class Safety:
+    """Divergence bounds of SPEC §9: beyond any of them the controller faults."""
+
+    max_position_error: float = 5.0   # m, |(xe, ye)|
+    max_v_error: float = 10.0         # m/s, |vK - v|
+    max_omega_error: float = 20.0     # rad/s, |omegaK - omega|
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the controller (golden model or C core) needs."""
+
+    Ts: float                 # control period, s
+    kx: float                 # outer-loop gains (eq. 13), 1/s, 1/m, 1
+    ky: float
+    ktheta: float
+    v: ChannelGains
+    omega: ChannelGains
+    tau_max: float = math.inf  # wheel torque at |duty| = 1, N m; inf = no saturation
+    safety: Safety = field(default_factory=Safety)
+    eso_gain: str = "time-varying"  # "time-varying": g(t) of eq. 20; "constant": g = 1
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Physical parameters of the robot (SPEC §3)."""
+
+    m: float = 4.5       # kg
+    d: float = 0.2       # m, mass centre ahead of the wheel axle
+    r: float = 0.0635    # m, wheel radius
+    b: float = 0.166     # m, half the wheel track
+    J: float = 0.25      # kg m^2
+
+    @property
+    def b0_v(self) -> float:
+        """Plant input gain of the v channel: 1/(m r)."""
+        return 1.0 / (self.m * self.r)
+
+    @property
+    def b0_omega(self) -> float:
+        """Plant input gain of the omega channel: b/((J - m d^2) r)."""
+        return self.b / ((self.J - self.m * self.d ** 2) * self.r)
+
+
+def _rules(cfg: ControllerConfig, dt):
+    """(parameter, value, holds, rule) for every rule, evaluated in dtype ``dt``."""
+    c = dt
+    yield "Ts", cfg.Ts, c(cfg.Ts) > c(0), "Ts > 0"
+    yield "Ts", cfg.Ts, np.isfinite(c(cfg.Ts)), "Ts finite"
+    for name in ("kx", "ky", "ktheta"):
+        val = getattr(cfg, name)
+        yield name, val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
+    yield "tau_max", cfg.tau_max, c(cfg.tau_max) > c(0), "tau_max > 0 (inf = no saturation)"
+    for name in ("max_position_error", "max_v_error", "max_omega_error"):
+        val = getattr(cfg.safety, name)
+        yield f"safety.{name}", val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
+    yield "eso_gain", cfg.eso_gain, cfg.eso_gain in ("time-varying", "constant"), \
+        "eso_gain is 'time-varying' or 'constant'"
+    Ts = c(cfg.Ts)
+    for ch in ("v", "omega"):
+        g: ChannelGains = getattr(cfg, ch)
+        for name in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "sigma"):
+            val = getattr(g, name)
+            yield f"{ch}.{name}", val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
+        yield f"{ch}.rho", g.rho, bool(c(0) < c(g.rho) < c(1)), "0 < rho < 1"
+        a1, a2 = c(g.alpha1), c(g.alpha2)
+        bound = c(0.75) * a1 * a1
+        yield f"{ch}.alpha2", g.alpha2, a2 > bound, \
+            f"Theorem 3: alpha2 > (3/4)*alpha1^2 = {float(bound):g}"
+        rt = c(g.R) * Ts
+        yield f"{ch}.R", g.R, rt < c(1), \
+            f"forward-Euler stability of the TD: R*Ts < 1 (R*Ts = {float(rt):g})"
+        at = a1 * Ts
+        yield f"{ch}.alpha1", g.alpha1, at < c(2), \
+            f"forward-Euler stability of the ESO: alpha1*Ts < 2 (alpha1*Ts = {float(at):g})"
+
+
+def validate_controller(cfg: ControllerConfig, dtype=np.float64) -> None:
+    """Raise ConfigError listing every rule ``cfg`` breaks, evaluated in ``dtype``."""
+    with np.errstate(all="ignore"):
+        broken = [f"{p} = {v!r} violates {rule}" for p, v, ok, rule in _rules(cfg, dtype) if not ok]
+    if broken:
+        raise ConfigError("invalid controller parameters:\n  " + "\n  ".join(broken))
+
+
+def validate_plant(p: PlantParams) -> None:
+    """Raise ConfigError listing every physically impossible plant parameter."""
+    broken = []
+    for f in fields(p):
+        val = getattr(p, f.name)
+        least, rule = (0.0, ">= 0") if f.name == "d" else (None, "> 0")
+        ok = math.isfinite(val) and (val >= 0.0 if least is not None else val > 0.0)
+        if not ok:
+            broken.append(f"plant.{f.name} = {val!r} violates {f.name} {rule} and finite")
+    if not broken and p.J - p.m * p.d ** 2 <= 0:
+        broken.append(f"plant.J = {p.J!r} violates J - m d^2 > 0 (= {p.J - p.m * p.d ** 2:g})")
+    if broken:
+        raise ConfigError("invalid plant parameters:\n  " + "\n  ".join(broken))
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """The virtual unicycle of SPEC §4. Which speeds apply depends on ``kind``:
+
+    circle: v, omega (constant)       line: v
+    figure8: v, omega0, period        (omega_r = omega0 sin(2 pi t / period))
+    square: v, side, turn_rate        (straight sides at v, turns in place at turn_rate)
+    """
+
+    kind: str = "circle"
+    x0: float = 0.0        # m
+    y0: float = 0.0        # m
+    theta0: float = 0.0    # rad
+    v: float = 0.0         # m/s
+    omega: float = 0.0     # rad/s
+    omega0: float = 0.0    # rad/s
+    period: float = 1.0    # s
+    side: float = 1.0      # m
+    turn_rate: float = 1.0  # rad/s
+
+
+REFERENCE_KEYS = {
+    "circle": ("v", "omega"),
+    "line": ("v",),
+    "figure8": ("v", "omega0", "period"),
+    "square": ("v", "side", "turn_rate"),
+}
+
+
+def validate_reference(ref: ReferenceConfig) -> None:
+    broken = []
+    if ref.kind not in REFERENCE_KEYS:
+        broken.append(f"reference.kind = {ref.kind!r} is not one of {sorted(REFERENCE_KEYS)}")
+    for name in ("x0", "y0", "theta0", "v", "omega", "omega0"):
+        if not math.isfinite(getattr(ref, name)):
+            broken.append(f"reference.{name} = {getattr(ref, name)!r} violates finite")
+    for name in ("period", "side", "turn_rate"):
+        val = getattr(ref, name)
+        if not (val > 0 and math.isfinite(val)):
+            broken.append(f"reference.{name} = {val!r} violates {name} > 0 and finite")
+    if ref.kind == "square" and not ref.v > 0:
+        broken.append(f"reference.v = {ref.v!r} violates v > 0 for a square")
+    if broken:
+        raise ConfigError("invalid reference:\n  " + "\n  ".join(broken))

@@ -1,0 +1,225 @@
+"""The golden model of the double closed-loop controller: the step of SPEC §7, modes, faults.
+
+One :class:`Controller` holds N robots (arrays of shape (N,)); a scalar run is N = 1
+and a batch is the very same arithmetic on longer arrays, so batch results are
+bit-identical to N scalar runs.
+
+``step(k, meas)`` does, in this order (SPEC §7):
+
+1. measured x, y, theta, v, omega (theta wrapped); a non-finite value, or
+   |theta| > THETA_DOMAIN, is ``bad_input``;
+2. reference at t = (k - k_run) Ts, k_run being the step that entered RUN;
+3. outer loop -> vK, omegaK;
+4. on the first step in RUN: z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0;
+5. channel laws with the states of step k;
+6. H: tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max
+   saturated to [-1, 1]; applied torque duty * tau_max (the command itself when
+   tau_max = inf); applied channel inputs recomputed from the applied torques;
+7. forward-Euler updates with step-k values; the ISMC integral is held when a wheel
+   is saturated and fal(e) would push it further;
+8. faults: ``bad_input`` > ``nonfinite`` (any computed value or new state) >
+   ``divergence`` (|(xe, ye)|, |e_v| or |e_omega| beyond the Safety bounds). A fault
+   latches FAULT and zeroes duty and torque in the detecting step; the states are
+   not updated. Computed fields of a ``bad_input`` or ``nonfinite`` step are recorded
+   as 0 (their NaN bit patterns would be platform-specific); a ``divergence`` step
+   records the finite values that tripped it.
+
+In IDLE and FAULT every output and computed field is 0 and the states are held.
+Recorded states (``v_z1`` ...) are those step k used, i.e. before its update.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+from ..config import ControllerConfig, ReferenceConfig, validate_controller, validate_reference
+from .inner import ChannelState, channel_consts, channel_law, channel_update, eso_gain, initial_state
+from .numerics import THETA_DOMAIN, Numerics, numerics
+from .outer import outer_gains, outer_loop
+from .reference import Reference
+
+
+class Mode(IntEnum):
+    IDLE = 0
+    RUN = 1
+    FAULT = 2
+
+
+class Fault(IntEnum):
+    NONE = 0
+    BAD_INPUT = 1    # a measured value non-finite or outside its domain
+    NONFINITE = 2    # a computed value or state non-finite
+    DIVERGENCE = 3   # tracking error beyond a Safety bound
+
+    @property
+    def label(self) -> str:
+        return "" if self is Fault.NONE else self.name.lower()
+
+
+CHANNEL_FIELDS = ("z1", "z2", "yhat", "dhat", "I", "s", "e", "e1", "u")
+CHANNEL_PREFIX = {"v": "v_", "omega": "w_"}
+#: every field a step outputs, in the order of the CSV columns after k, t and the plant state
+OUTPUT_FIELDS = (
+    ("xr", "yr", "thetar", "xe", "ye", "thetae", "ex", "ey", "vK", "omegaK",
+     "tauL", "tauR", "dutyL", "dutyR", "mode", "fault")
+    + tuple("v_" + f for f in CHANNEL_FIELDS)
+    + tuple("w_" + f for f in CHANNEL_FIELDS)
+)
+#: the float-valued outputs (all but mode and fault)
+FLOAT_FIELDS = tuple(f for f in OUTPUT_FIELDS if f not in ("mode", "fault"))
+MEASURED_FIELDS = ("x", "y", "theta", "v", "omega")
+
+
+class Controller:
+    """N robots' controllers in one numeric mode."""
+
+    def __init__(self, cfg: ControllerConfig, ref: ReferenceConfig, mode: str | Numerics = "f32", n: int = 1):
+        self.num = num = numerics(mode) if isinstance(mode, str) else mode
+        validate_controller(cfg, num.dtype)
+        validate_reference(ref)
+        self.cfg, self.n = cfg, n
+        c = num.c
+        self.Ts = c(cfg.Ts)
+        self.outer = outer_gains(num, cfg.kx, cfg.ky, cfg.ktheta)
+        self.ch = {"v": channel_consts(num, cfg.v), "omega": channel_consts(num, cfg.omega)}
+        self.tau_max = c(cfg.tau_max)
+        self.unlimited = bool(np.isinf(self.tau_max))
+        self.max_pos_sq = c(cfg.safety.max_position_error) * c(cfg.safety.max_position_error)
+        self.max_e = {"v": c(cfg.safety.max_v_error), "omega": c(cfg.safety.max_omega_error)}
+        self.constant_eso_gain = cfg.eso_gain == "constant"
+        self.ref = Reference(ref, cfg.Ts, num, n)
+        self.reset()
+
+    # --- modes --------------------------------------------------------------------
+    def reset(self) -> None:
+        """All robots to IDLE, fault cleared, states zeroed, reference at its start."""
+        zero = np.zeros(self.n, self.num.dtype)
+        self.mode = np.full(self.n, Mode.IDLE, np.int8)
+        self.fault = np.full(self.n, Fault.NONE, np.int8)
+        self.fresh = np.zeros(self.n, bool)
+        self.k_run = np.zeros(self.n, np.int64)
+        self.state = {ch: ChannelState(zero, zero, zero, zero, zero) for ch in self.ch}
+        self.ref.reset()
+
+    def start(self, mask=None) -> None:
+        """IDLE -> RUN (a FAULT stays latched until reset); the next step initialises."""
+        mask = self._mask(mask) & (self.mode == Mode.IDLE)
+        self.mode[mask] = Mode.RUN
+        self.fresh[mask] = True
+        self.ref.reset(mask)
+
+    def stop(self, mask=None) -> None:
+        """RUN -> IDLE."""
+        mask = self._mask(mask) & (self.mode == Mode.RUN)
+        self.mode[mask] = Mode.IDLE
+
+    def _mask(self, mask) -> np.ndarray:
+        return np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
+
+    # --- the step -----------------------------------------------------------------
+    def step(self, k: int, meas: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One control period for all robots; ``meas`` maps MEASURED_FIELDS to arrays."""
+        with np.errstate(all="ignore"):
+            return self._step(int(k), meas)
+
+    def _step(self, k: int, meas: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        num, c = self.num, self.num.c
+        zero = c(0.0)
+        x, y, theta, v, omega = (num.arr(meas[f]) for f in MEASURED_FIELDS)
+        active = self.mode == Mode.RUN
+        fresh = active & self.fresh
+        self.k_run = np.where(fresh, np.int64(k), self.k_run)
+
+        # 1. measured state
+        finite_in = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta) & np.isfinite(v) & np.isfinite(omega)
+        bad_input = ~finite_in | ~(np.abs(theta) <= c(THETA_DOMAIN))
+        theta_m = num.wrap(theta)
+
+        # 2. reference at t_k
+        t = (k - self.k_run).astype(num.dtype) * self.Ts
+        vr, omegar = self.ref.velocities(t)
+        xr, yr, thetar = self.ref.xr, self.ref.yr, self.ref.thetar
+
+        # 3. outer loop
+        o = outer_loop(num, self.outer, x, y, theta_m, xr, yr, thetar, vr, omegar)
+        yK = {"v": o.vK, "omega": o.omegaK}
+        meas_y = {"v": v, "omega": omega}
+
+        # 4. first step in RUN
+        st = {}
+        for ch in self.ch:
+            init = initial_state(num, yK[ch], meas_y[ch])
+            st[ch] = ChannelState(*(np.where(fresh, a, b) for a, b in zip(init, self.state[ch])))
+
+        # 5. channel laws
+        law = {ch: channel_law(num, self.ch[ch], st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
+
+        # 6. H, duty saturation, applied inputs
+        half = c(0.5)
+        tau_cmd = {"L": (law["v"].u_cmd - law["omega"].u_cmd) * half,
+                   "R": (law["v"].u_cmd + law["omega"].u_cmd) * half}
+        duty, tau, sat = {}, {}, {}
+        for w in ("L", "R"):
+            raw = tau_cmd[w] / self.tau_max
+            sat[w] = num.sign(np.where(np.abs(raw) > c(1.0), raw, zero))
+            duty[w] = np.where(raw > c(1.0), c(1.0), np.where(raw < c(-1.0), c(-1.0), raw))
+            tau[w] = tau_cmd[w] if self.unlimited else duty[w] * self.tau_max
+        u_applied = {"v": tau["L"] + tau["R"], "omega": tau["R"] - tau["L"]}
+
+        # 7. state updates (conditional integration: hold I while it deepens saturation)
+        push_v = num.sign(law["v"].fal_e)
+        push_w = num.sign(law["omega"].fal_e)
+        hold = {"v": (push_v * sat["L"] > zero) | (push_v * sat["R"] > zero),
+                "omega": (-push_w * sat["L"] > zero) | (push_w * sat["R"] > zero)}
+        new = {}
+        for ch, k_ch in self.ch.items():
+            g = np.ones_like(t) if self.constant_eso_gain else eso_gain(num, t, k_ch.eps)
+            new[ch] = channel_update(num, k_ch, self.Ts, st[ch], law[ch], yK[ch], g,
+                                     u_applied[ch], hold[ch])
+
+        out = {"xr": xr, "yr": yr, "thetar": thetar, "xe": o.xe, "ye": o.ye, "thetae": o.thetae,
+               "ex": o.ex, "ey": o.ey, "vK": o.vK, "omegaK": o.omegaK,
+               "tauL": tau["L"], "tauR": tau["R"], "dutyL": duty["L"], "dutyR": duty["R"]}
+        for ch, p in CHANNEL_PREFIX.items():
+            s_, l_ = st[ch], law[ch]
+            out.update({p + "z1": s_.z1, p + "z2": s_.z2, p + "yhat": s_.yhat, p + "dhat": s_.dhat,
+                        p + "I": s_.I, p + "s": l_.s, p + "e": l_.e, p + "e1": l_.e1,
+                        p + "u": u_applied[ch]})
+
+        # 8. faults
+        finite = np.ones(self.n, bool)
+        for a in list(out.values()) + [a for ch in new for a in new[ch]]:
+            finite &= np.isfinite(a)
+        diverged = ((o.xe * o.xe + o.ye * o.ye > self.max_pos_sq)
+                    | (np.abs(law["v"].e) > self.max_e["v"])
+                    | (np.abs(law["omega"].e) > self.max_e["omega"]))
+        fault_now = np.where(bad_input, Fault.BAD_INPUT,
+                             np.where(~finite, Fault.NONFINITE,
+                                      np.where(diverged, Fault.DIVERGENCE, Fault.NONE))).astype(np.int8)
+        fault_now = np.where(active, fault_now, np.int8(Fault.NONE))
+        faulted = fault_now != Fault.NONE
+        commit = active & ~faulted
+
+        # commit: new states where the step succeeded, else the states held before it
+        held_before = dict(self.state)
+        for ch in self.ch:
+            self.state[ch] = ChannelState(*(np.where(commit, a, b) for a, b in zip(new[ch], held_before[ch])))
+        self.ref.advance(vr, omegar, commit)
+        self.fresh &= ~active
+        self.mode = np.where(faulted, np.int8(Mode.FAULT), self.mode).astype(np.int8)
+        self.fault = np.where(faulted, fault_now, self.fault).astype(np.int8)
+
+        # outputs: duty and torque only from a successful RUN step; computed fields and the
+        # states used also from a divergence step; otherwise 0 and the held states
+        shown = commit | (fault_now == Fault.DIVERGENCE)
+        for name in out:
+            out[name] = np.where(commit if name in ("tauL", "tauR", "dutyL", "dutyR") else shown,
+                                 out[name], zero)
+        for ch, p in CHANNEL_PREFIX.items():
+            for f, used, kept in zip(("z1", "z2", "yhat", "dhat", "I"), st[ch], held_before[ch]):
+                out[p + f] = np.where(shown, used, kept)
+        out["mode"] = self.mode.copy()
+        out["fault"] = self.fault.copy()
+        return out

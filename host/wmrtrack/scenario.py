@@ -1,0 +1,270 @@
+"""Scenario files (TOML): one run's plant, disturbances, actuator, reference and controller.
+
+A scenario is named by a file in ``wmrtrack/scenarios/`` (``paper`` is
+``scenarios/paper.toml``) or given as a path. ``[scenario] extends = "paper"`` starts
+from another scenario and overrides what the file sets (tables merge key by key; an
+array of tables such as ``[[disturbance]]`` is replaced whole). Every key is checked:
+an unknown key, a wrong type or a value that breaks a rule is refused with the file,
+the table and the key. The README documents every table and key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import typing
+from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
+from importlib import resources
+from pathlib import Path
+
+from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, PlantParams,
+                     ReferenceConfig, Safety, validate_controller, validate_plant, validate_reference)
+from .sim.actuators import ACTUATORS
+from .sim.disturbances import DISTURBANCES
+
+
+class ScenarioError(ConfigError):
+    """A scenario file that cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """The robot's state at t = 0 (m, m, rad, m/s, rad/s)."""
+
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+    v: float = 0.0
+    omega: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration: float          # s
+    seed: int
+    plant: PlantParams
+    initial: InitialState
+    substeps: int
+    actuator: object
+    disturbances: tuple
+    reference: ReferenceConfig
+    controller: ControllerConfig
+    source: str = ""         # the file it was read from
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.controller.Ts))
+
+
+def scenario_dir() -> Path:
+    return Path(str(resources.files("wmrtrack") / "scenarios"))
+
+
+def list_scenarios() -> list[Scenario]:
+    return [load_scenario(p) for p in sorted(scenario_dir().glob("*.toml"))]
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"scenario file {p} does not exist")
+        return p
+    candidate = scenario_dir() / f"{name_or_path}.toml"
+    if not candidate.is_file():
+        known = ", ".join(sorted(q.stem for q in scenario_dir().glob("*.toml")))
+        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; known: {known}")
+    return candidate
+
+
+def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """The merged TOML tables of ``path`` and the scenarios it extends."""
+    if path.resolve() in chain:
+        raise ScenarioError(f"{path}: 'extends' forms a cycle")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    base_name = data.get("scenario", {}).get("extends")
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str):
+        raise ScenarioError(f"{path}: [scenario] key 'extends' must be a string")
+    base = _read(resolve(base_name), chain + (path.resolve(),))
+    return _merge(base, data)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, val in over.items():
+        if isinstance(val, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], val)
+        else:
+            out[key] = val
+    return out
+
+
+class _Reader:
+    """Takes typed values out of one TOML table, refusing unknown keys and wrong types."""
+
+    def __init__(self, path: Path, table: str, data):
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{path}: [{table}] must be a table")
+        self.path, self.table, self.data = path, table, dict(data)
+
+    def error(self, key: str, msg: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: [{self.table}] key '{key}' {msg}")
+
+    def take(self, key: str, kind, default=MISSING):
+        if key not in self.data:
+            if default is MISSING:
+                raise self.error(key, "is required")
+            return default
+        val = self.data.pop(key)
+        if kind is float:
+            if isinstance(val, bool) or not isinstance(val, (int, float)):
+                raise self.error(key, f"must be a number, got {type(val).__name__} {val!r}")
+            return float(val)
+        if kind is int:
+            if isinstance(val, bool) or not isinstance(val, int):
+                raise self.error(key, f"must be an integer, got {type(val).__name__} {val!r}")
+            return val
+        if kind is str:
+            if not isinstance(val, str):
+                raise self.error(key, f"must be a string, got {type(val).__name__} {val!r}")
+            return val
+        if kind is list:
+            if not isinstance(val, list):
+                raise self.error(key, f"must be an array of tables, got {type(val).__name__}")
+            return val
+        if kind is dict:
+            if not isinstance(val, dict):
+                raise self.error(key, f"must be a table, got {type(val).__name__}")
+            return val
+        raise AssertionError(kind)
+
+    def dataclass(self, cls, skip=(), **overrides):
+        """Fill dataclass ``cls`` from this table's scalar keys (types from its annotations)."""
+        hints = typing.get_type_hints(cls)
+        kw = dict(overrides)
+        for f in fields(cls):
+            if f.name in kw or f.name in skip:
+                continue
+            kind = hints[f.name]
+            if is_dataclass(kind):
+                continue
+            if f.name in self.data:
+                kw[f.name] = self.take(f.name, kind)
+            elif f.default is MISSING and f.default_factory is MISSING:
+                raise self.error(f.name, "is required")
+        return cls(**kw)
+
+    def done(self) -> None:
+        if self.data:
+            key = sorted(self.data)[0]
+            raise self.error(key, "is unknown")
+
+
+def _model(path: Path, table: str, spec, registry: dict):
+    r = _Reader(path, table, spec)
+    kind = r.take("kind", str)
+    if kind not in registry:
+        raise r.error("kind", f"= {kind!r} is not one of {sorted(registry)}")
+    model = r.dataclass(registry[kind])
+    r.done()
+    return model
+
+
+def _channel(path: Path, data: dict, ch: str, plant: PlantParams) -> ChannelGains:
+    r = _Reader(path, f"controller.{ch}", data)
+    b0 = r.data.get("b0")
+    if isinstance(b0, str):
+        if b0 != "plant":
+            raise r.error("b0", f"must be a number or \"plant\", got {b0!r}")
+        r.data.pop("b0")
+        gains = r.dataclass(ChannelGains, b0=plant.b0_v if ch == "v" else plant.b0_omega)
+    else:
+        gains = r.dataclass(ChannelGains)
+    r.done()
+    return gains
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Read, check and resolve a scenario; raises ScenarioError or ConfigError."""
+    path = resolve(name_or_path)
+    data = _read(path)
+    top = _Reader(path, "", data)
+
+    meta = _Reader(path, "scenario", top.take("scenario", dict, {}))
+    meta.take("extends", str, None)
+    name = meta.take("name", str, path.stem)
+    description = meta.take("description", str, "")
+    duration = meta.take("duration", float)
+    seed = meta.take("seed", int, 0)
+    meta.done()
+    if not (duration > 0 and math.isfinite(duration)):
+        raise meta.error("duration", f"= {duration!r} violates duration > 0 and finite")
+
+    pr = _Reader(path, "plant", top.take("plant", dict, {}))
+    initial_tbl = pr.take("initial", dict, {})
+    substeps = pr.take("substeps", int, 10)
+    plant = pr.dataclass(PlantParams)
+    pr.done()
+    if substeps < 1:
+        raise pr.error("substeps", f"= {substeps} violates substeps >= 1")
+    ir = _Reader(path, "plant.initial", initial_tbl)
+    initial = ir.dataclass(InitialState)
+    ir.done()
+    try:
+        validate_plant(plant)
+    except ConfigError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+
+    actuator = _model(path, "actuator", top.take("actuator", dict, {"kind": "ideal"}), ACTUATORS)
+    disturbances = tuple(_model(path, f"disturbance #{i + 1}", spec, DISTURBANCES)
+                         for i, spec in enumerate(top.take("disturbance", list, [])))
+
+    rr = _Reader(path, "reference", top.take("reference", dict))
+    kind = rr.take("kind", str)
+    if kind not in REFERENCE_KEYS:
+        raise rr.error("kind", f"= {kind!r} is not one of {sorted(REFERENCE_KEYS)}")
+    allowed = {"x0", "y0", "theta0", *REFERENCE_KEYS[kind]}
+    extra = sorted(set(rr.data) - allowed)
+    if extra:
+        raise rr.error(extra[0], f"is unknown for kind {kind!r} (allowed: {', '.join(sorted(allowed))})")
+    for key in REFERENCE_KEYS[kind]:
+        if key not in rr.data:
+            raise rr.error(key, f"is required for kind {kind!r}")
+    reference = rr.dataclass(ReferenceConfig, kind=kind)
+    rr.done()
+
+    cr = _Reader(path, "controller", top.take("controller", dict))
+    v_tbl = cr.take("v", dict)
+    w_tbl = cr.take("omega", dict)
+    safety_tbl = cr.take("safety", dict, {})
+    sr = _Reader(path, "controller.safety", safety_tbl)
+    safety = sr.dataclass(Safety)
+    sr.done()
+    controller = cr.dataclass(ControllerConfig, v=_channel(path, v_tbl, "v", plant),
+                              omega=_channel(path, w_tbl, "omega", plant), safety=safety)
+    cr.done()
+    top.done()
+
+    try:
+        validate_reference(reference)
+        validate_controller(controller)
+    except ConfigError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    return Scenario(name=name, description=description, duration=duration, seed=seed, plant=plant,
+                    initial=initial, substeps=substeps, actuator=actuator, disturbances=disturbances,
+                    reference=reference, controller=controller, source=str(path))
+
+
+def with_duration(sc: Scenario, duration: float | None) -> Scenario:
+    if duration is None:
+        return sc
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ScenarioError(f"--duration {duration!r} violates duration > 0 and finite")
+    return replace(sc, duration=duration)

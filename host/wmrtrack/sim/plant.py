@@ -1,0 +1,86 @@
+"""The robot on the ground (SPEC §3), always in float64.
+
+State rows ``(x, y, theta, v, omega)`` for N robots, shape (5, N)::
+
+    x' = v cos(theta)    y' = v sin(theta)    theta' = omega
+    v'     = (tauL + tauR) / (m r)             + d_v(t, q)
+    omega' = b (tauR - tauL) / ((J - m d^2) r) + d_omega(t, q)
+
+integrated by classical RK4 with ``substeps`` steps per control period; the
+controller's command is held over the period (zero-order hold) and the actuator and
+disturbance models are evaluated at every stage. ``theta`` is continuous (not
+wrapped). Physical parameters may differ per robot (arrays of shape (N,)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..config import PlantParams, validate_plant
+
+STATE_FIELDS = ("x", "y", "theta", "v", "omega")
+
+
+@dataclass(frozen=True)
+class PlantArrays:
+    """Physical parameters as float64 arrays of shape (N,)."""
+
+    m: np.ndarray
+    d: np.ndarray
+    r: np.ndarray
+    b: np.ndarray
+    J: np.ndarray
+
+    @classmethod
+    def of(cls, params: Sequence[PlantParams]) -> "PlantArrays":
+        for p in params:
+            validate_plant(p)
+        return cls(*(np.array([getattr(p, f) for p in params], float) for f in ("m", "d", "r", "b", "J")))
+
+
+class Plant:
+    def __init__(self, params: Sequence[PlantParams], initial: np.ndarray, actuator, disturbances,
+                 substeps: int = 10):
+        if substeps < 1:
+            raise ValueError(f"substeps = {substeps} violates substeps >= 1")
+        self.p = PlantArrays.of(params)
+        self.state = np.array(initial, float).reshape(5, len(params))
+        self.actuator = actuator
+        self.disturbances = tuple(disturbances)
+        self.substeps = substeps
+        p = self.p
+        self.gain_v = 1.0 / (p.m * p.r)
+        self.gain_omega = p.b / ((p.J - p.m * p.d ** 2) * p.r)
+
+    def derivative(self, t: float, s: np.ndarray, command) -> np.ndarray:
+        tauL, tauR = self.actuator(t, s, command, self.p)
+        dv = (tauL + tauR) * self.gain_v
+        dw = (tauR - tauL) * self.gain_omega
+        for dist in self.disturbances:
+            a, b = dist(t, s, self.p)
+            dv = dv + a
+            dw = dw + b
+        theta, v = s[2], s[3]
+        out = np.empty_like(s)
+        out[0] = v * np.cos(theta)
+        out[1] = v * np.sin(theta)
+        out[2] = s[4]
+        out[3] = dv
+        out[4] = dw
+        return out
+
+    def advance(self, k: int, Ts: float, command) -> None:
+        """Integrate from t_k = k Ts to t_{k+1} with the command held."""
+        h = Ts / self.substeps
+        s = self.state
+        for j in range(self.substeps):
+            t = (k + j / self.substeps) * Ts
+            k1 = self.derivative(t, s, command)
+            k2 = self.derivative(t + h / 2, s + (h / 2) * k1, command)
+            k3 = self.derivative(t + h / 2, s + (h / 2) * k2, command)
+            k4 = self.derivative(t + h, s + h * k3, command)
+            s = s + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.state = s
