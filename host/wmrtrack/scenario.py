@@ -115,7 +115,8 @@ class _Reader:
         self.path, self.table, self.data = path, table, dict(data)
 
     def error(self, key: str, msg: str) -> ScenarioError:
-        return ScenarioError(f"{self.path}: [{self.table}] key '{key}' {msg}")
+        where = f"[{self.table}]" if self.table else "top level"
+        return ScenarioError(f"{self.path}: {where} key '{key}' {msg}")
 
     def take(self, key: str, kind, default=MISSING):
         if key not in self.data:

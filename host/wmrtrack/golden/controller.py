@@ -138,8 +138,9 @@ class Controller:
         theta_m = num.wrap(theta)
 
         # 2. reference at t_k
-        t = (k - self.k_run).astype(num.dtype) * self.Ts
-        vr, omegar = self.ref.velocities(t)
+        n_run = k - self.k_run
+        t = n_run.astype(num.dtype) * self.Ts
+        vr, omegar = self.ref.velocities(n_run)
         xr, yr, thetar = self.ref.xr, self.ref.yr, self.ref.thetar
 
         # 3. outer loop

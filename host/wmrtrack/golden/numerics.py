@@ -29,8 +29,9 @@ pow(x, p)   x >= 0, 0 < p <= 1: sqrt(x) when p == 0.5 (the paper's value, exact)
             otherwise exp2(p * log2(x)) with log2 from the exponent bits plus an
             atanh series on [sqrt(1/2), sqrt(2)), exp2 from round-to-integer plus a
             Taylor polynomial of e**(f ln 2), |f| <= 1/2.
-wrap        angle to (-pi_f, pi_f]: Cody-Waite reduction by 2 pi, then one
-            correction of +-2 pi_f at the interval ends.
+wrap        angle to (-pi_f, pi_f]: Cody-Waite reduction by 2 pi with the nearest
+            number of turns, re-reduced with one turn more or less when the
+            result fell outside.
 ==========  =====================================================================
 
 The measured maximum errors are in ``tests/test_numerics.py`` (which asserts them on a
@@ -208,13 +209,19 @@ def pow_f32(x: np.ndarray, p: np.float32) -> np.ndarray:
     return np.where(pos, _exp2_f32(p * _log2_f32(safe)), ZERO)
 
 
-def wrap_f32(a: np.ndarray) -> np.ndarray:
-    """Angle to (-pi_f, pi_f]."""
-    n = round_half_away_f32(a * INV_TWO_PI_F)
+def _reduce_two_pi(a: np.ndarray, n: np.ndarray) -> np.ndarray:
     nf = n.astype(F32)
-    r = a - nf * TP1_F - nf * TP2_F - nf * TP3_F
-    r = np.where(r > PI_F, r - TWO_PI_F, r)
-    return np.where(r <= -PI_F, r + TWO_PI_F, r)
+    return a - nf * TP1_F - nf * TP2_F - nf * TP3_F
+
+
+def wrap_f32(a: np.ndarray) -> np.ndarray:
+    """Angle to (-pi_f, pi_f]: a - n 2pi with the nearest n, corrected by one turn when
+    rounding left the result just outside (the correction re-reduces with the
+    three-part constant instead of adding float32(2 pi), which is 1.7e-7 off)."""
+    n = round_half_away_f32(a * INV_TWO_PI_F)
+    r = _reduce_two_pi(a, n)
+    n = n + np.where(r > PI_F, I32(1), I32(0)) - np.where(r <= -PI_F, I32(1), I32(0))
+    return _reduce_two_pi(a, n)
 
 
 def wrap_f64(a: np.ndarray) -> np.ndarray:

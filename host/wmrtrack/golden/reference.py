@@ -10,8 +10,12 @@ chord form so that it stays well conditioned for small turns::
     xr += chord cos(phi);  yr += chord sin(phi);  thetar = wrap(thetar + delta)
 
 ``thetar`` stays in (-pi, pi] so no angle grows without bound in float32.
-Times are ``t = n Ts`` with the integer ``n`` of steps since RUN; periodic kinds use
-the phase ``frac(t / period)`` (integer part by truncation, t >= 0).
+Velocities are functions of the integer ``n`` of steps since RUN (t = n Ts):
+``figure8`` uses the phase frac(t / period) (integer part by truncation, t >= 0);
+``square`` is scheduled in whole steps, a side lasting round(side / (v Ts)) steps and a
+turn round((pi/2) / (turn_rate Ts)) steps, with v and turn_rate adjusted so that each
+side is exactly ``side`` long and each turn exactly pi/2 (no boundary ever falls
+between two roundings, and the square closes).
 """
 
 from __future__ import annotations
@@ -39,10 +43,15 @@ class Reference:
         if cfg.kind == "figure8":
             self.period = c(cfg.period)
         elif cfg.kind == "square":
-            self.turn_rate = c(cfg.turn_rate)
-            self.side_time = c(cfg.side) / self.v
-            self.period = self.side_time + c(np.pi / 2.0) / self.turn_rate
+            self.side_steps = self._whole_steps(c(cfg.side) / (self.v * self.Ts))
+            self.turn_steps = self._whole_steps(c(np.pi / 2.0) / (c(cfg.turn_rate) * self.Ts))
+            self.v = c(cfg.side) / (c(self.side_steps) * self.Ts)
+            self.turn_rate = c(np.pi / 2.0) / (c(self.turn_steps) * self.Ts)
         self.reset()
+
+    def _whole_steps(self, x) -> int:
+        """Nearest whole number of steps (>= 1) to x > 0, ties up, in the mode's arithmetic."""
+        return max(1, int(self.num.trunc_nonneg(self.num.arr(x) + self.num.c(0.5))[0]))
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Back to the initial pose (for all robots, or where ``mask`` is True)."""
@@ -57,25 +66,22 @@ class Reference:
             self.yr = np.where(mask, y0, self.yr)
             self.thetar = np.where(mask, th0, self.thetar)
 
-    def _phase(self, t: np.ndarray) -> np.ndarray:
-        """Time within the current period, in [0, period)."""
-        u = t / self.period
-        return (u - self.num.trunc_nonneg(u)) * self.period
-
-    def velocities(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(vr, omegar) at time t >= 0 (s since RUN)."""
+    def velocities(self, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(vr, omegar) at step n >= 0 since RUN (int64 array), i.e. at t = n Ts."""
         num = self.num
         zero = num.c(0.0)
+        t = n.astype(num.dtype) * self.Ts
         ones = np.ones_like(t)
         if self.kind == "circle":
             return self.v * ones, self.omega * ones
         if self.kind == "line":
             return self.v * ones, zero * ones
         if self.kind == "figure8":
-            frac = self._phase(t) / self.period
+            u = t / self.period
+            frac = u - num.trunc_nonneg(u)
             return self.v * ones, self.omega0 * num.sin(self.two_pi * frac)
         if self.kind == "square":
-            on_side = self._phase(t) < self.side_time
+            on_side = n % (self.side_steps + self.turn_steps) < self.side_steps
             return np.where(on_side, self.v, zero), np.where(on_side, zero, self.turn_rate)
         raise AssertionError(f"unvalidated reference kind {self.kind!r}")
 
