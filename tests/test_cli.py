@@ -1,0 +1,121 @@
+"""The installed `wmrtrack` command and the run files it writes."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wmrtrack.analysis.compare import first_mismatch
+from wmrtrack.analysis.runio import COLUMNS, RunFileError, read_run, with_mode_names, write_run
+from wmrtrack.golden.controller import FLOAT_FIELDS
+from wmrtrack.sim.closed_loop import run
+
+WMRTRACK = Path(sys.executable).parent / "wmrtrack"
+HEADER = ("k,t,x,y,theta,v,omega,xr,yr,thetar,xe,ye,thetae,ex,ey,vK,omegaK,tauL,tauR,dutyL,dutyR,mode,fault,"
+          "v_z1,v_z2,v_yhat,v_dhat,v_I,v_s,v_e,v_e1,v_u,w_z1,w_z2,w_yhat,w_dhat,w_I,w_s,w_e,w_e1,w_u")
+
+
+def wmr(*args, check=True):
+    assert WMRTRACK.exists(), f"{WMRTRACK} missing: run `make setup` (pip install -e .)"
+    p = subprocess.run([str(WMRTRACK), *args], capture_output=True, text=True, timeout=600)
+    if check:
+        assert p.returncode == 0, p.stderr
+    return p
+
+
+def test_sim_json_and_csv(tmp_path):
+    out = tmp_path / "run.csv"
+    p = wmr("sim", "--scenario", "paper", "--duration", "3", "--model", "f32", "--out", str(out), "--json")
+    data = json.loads(p.stdout)
+    assert data["scenario"] == "paper" and data["model"] == "f32" and data["controller"] == "dcl"
+    assert data["metrics"]["final_mode"] == "RUN" and data["metrics"]["steps"] == 300
+    assert data["metrics"]["xe_std_late"] is None   # no t > 20 s in a 3 s run
+    assert out.read_text().splitlines()[0] == HEADER
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_run_files_read_back_bit_for_bit(tmp_path, paper, suffix):
+    rec = run(paper, "f32", steps=120)
+    cols = with_mode_names(rec.robot(0))
+    path = tmp_path / f"r{suffix}"
+    write_run(path, cols, "paper", "f32")
+    back = read_run(path)
+    assert tuple(back) == COLUMNS
+    as32 = {f: back[f].astype(np.float32) for f in FLOAT_FIELDS}
+    assert first_mismatch({f: cols[f] for f in FLOAT_FIELDS}, as32, FLOAT_FIELDS) is None
+    assert np.array_equal(back["x"], cols["x"]) and np.array_equal(back["k"], cols["k"])
+    assert back["mode"].tolist() == ["RUN"] * 120 and back["fault"].tolist() == [""] * 120
+
+
+def test_table1_reports_the_fault(tmp_path):
+    out = tmp_path / "t1.csv"
+    p = wmr("sim", "--scenario", "paper-table1", "--duration", "1", "--out", str(out), "--json")
+    m = json.loads(p.stdout)["metrics"]
+    assert m["final_mode"] == "FAULT" and m["fault"] == "divergence" and m["fault_time"] < 1.0
+    rows = out.read_text().splitlines()
+    assert rows[-1].split(",")[21:23] == ["FAULT", "divergence"]
+
+
+def test_text_table_and_metrics_side_by_side(tmp_path):
+    a, b = tmp_path / "a-f64.csv", tmp_path / "b-f32.csv"
+    p = wmr("sim", "--scenario", "paper", "--duration", "2", "--model", "f64", "--out", str(a))
+    assert "xe std [m]" in p.stdout and "paper/f64" in p.stdout
+    wmr("sim", "--scenario", "paper", "--duration", "2", "--model", "f32", "--out", str(b), "--quiet")
+    p = wmr("metrics", str(a), str(b))
+    first = p.stdout.splitlines()[0]
+    assert "a-f64" in first and "b-f32" in first
+    assert any(line.startswith("final mode") and line.count("RUN") == 2 for line in p.stdout.splitlines())
+
+
+def test_scenarios_lists_one_line_each():
+    p = wmr("scenarios")
+    names = [line.split()[0] for line in p.stdout.splitlines()]
+    assert "paper" in names and "paper-table1" in names
+    assert len(names) == len(set(names))
+
+
+def test_plot_writes_pngs(tmp_path):
+    run_file = tmp_path / "p.npz"
+    wmr("sim", "--scenario", "paper", "--duration", "2", "--out", str(run_file), "--quiet")
+    p = wmr("plot", str(run_file), "--out", str(tmp_path / "plots"))
+    names = sorted(q.name for q in (tmp_path / "plots").glob("*.png"))
+    assert names == ["errors.png", "eso.png", "torques.png", "trajectory.png", "velocities.png"]
+    for q in (tmp_path / "plots").glob("*.png"):
+        data = q.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert p.stdout.count("wrote") == 5
+
+
+def test_bad_scenario_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[scenario]\nextends = "paper"\n[controller.v]\nalpha3 = 1\n')
+    p = wmr("sim", "--scenario", str(bad), check=False)
+    assert p.returncode == 2
+    assert f"{bad}: [controller.v] key 'alpha3' is unknown" in p.stderr
+    p = wmr("sim", "--scenario", "nope", check=False)
+    assert p.returncode == 2 and "unknown scenario 'nope'" in p.stderr
+
+
+def test_corrupt_run_files_name_line_and_column(tmp_path):
+    good = tmp_path / "g.csv"
+    write_run(good, with_mode_names(run(_paper(), "f32", steps=5).robot(0)), "paper", "f32")
+    lines = good.read_text().splitlines()
+    fields = lines[3].split(",")
+    fields[COLUMNS.index("ye")] = "1.2.3"
+    bad = tmp_path / "b.csv"
+    bad.write_text("\n".join(lines[:3] + [",".join(fields)] + lines[4:]) + "\n")
+    with pytest.raises(RunFileError, match="line 4 column ye: '1.2.3' is not a number"):
+        read_run(bad)
+    bad.write_text("a,b,c\n1,2,3\n")
+    with pytest.raises(RunFileError, match="header"):
+        read_run(bad)
+    p = wmr("plot", str(bad), "--out", str(tmp_path), check=False)
+    assert p.returncode == 2 and "header" in p.stderr
+
+
+def _paper():
+    from wmrtrack.scenario import load_scenario
+    return load_scenario("paper")
