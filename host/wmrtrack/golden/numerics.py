@@ -89,6 +89,10 @@ L3, L5, L7, L9 = (_c(1 / 3), _c(1 / 5), _c(1 / 7), _c(1 / 9))
 E2, E3, E4, E5, E6, E7, E8 = (_c(1 / 2), _c(1 / 6), _c(1 / 24), _c(1 / 120),
                               _c(1 / 720), _c(1 / 5040), _c(1 / 40320))
 ZERO, HALF, ONE, TWO, FOUR = _c(0.0), _c(0.5), _c(1.0), _c(2.0), _c(4.0)
+#: |omegar Ts| below which the reference advances along a straight segment
+STRAIGHT_LIMIT = 1e-6
+STRAIGHT_LIMIT_F = _c(STRAIGHT_LIMIT)
+THETA_DOMAIN_F = _c(THETA_DOMAIN)
 TWO_POW_24 = _c(16777216.0)
 FLT_MIN = _c(np.finfo(np.float32).tiny)
 ROUND_LIMIT = _c(8388608.0)  # 2**23: beyond it a float32 is already an integer

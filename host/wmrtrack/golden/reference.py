@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import ReferenceConfig
-from .numerics import Numerics
+from .numerics import STRAIGHT_LIMIT, Numerics
 
 
 class Reference:
@@ -38,7 +38,7 @@ class Reference:
         self.omega = c(cfg.omega)
         self.omega0 = c(cfg.omega0)
         self.two_pi = c(2.0 * np.pi)
-        self.straight_limit = c(1e-6)
+        self.straight_limit = c(STRAIGHT_LIMIT)
         # Derived constants, computed once in the mode's arithmetic.
         if cfg.kind == "figure8":
             self.period = c(cfg.period)

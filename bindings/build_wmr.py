@@ -1,0 +1,71 @@
+"""cffi build of the C core (API mode, out of line) as the extension ``wmrtrack._wmr``.
+
+Sources are found relative to this file, never the working directory. The extension
+embeds a hash of every file it is built from; ``wmrtrack.core`` compares it with the
+sources at import and refuses a stale build. ``make_builder`` also builds variants of
+the core from another source folder or with other flags (the lockstep self-test).
+
+    python bindings/build_wmr.py        # builds into host/wmrtrack/ (pip install -e . does too)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+from cffi import FFI
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+CORE = ROOT / "firmware" / "core"
+CDEF = HERE / "wmr_cdef.h"
+CORE_SOURCES = ("wmr.c", "wmr_math.c")
+CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h")
+
+# The arithmetic flags of the core on every target: IEEE single precision as written
+# (no contraction into fused multiply-adds, no fast-math), sqrt as one instruction.
+ARITHMETIC_FLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-fast-math"]
+
+
+def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = ()) -> str:
+    """Hash of what the extension is built from: the core sources, the cdef, this script."""
+    h = hashlib.sha256()
+    for p in [core_dir / n for n in CORE_SOURCES + CORE_HEADERS] + [CDEF, Path(__file__).resolve()]:
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    h.update(" ".join(ARITHMETIC_FLAGS + list(extra_flags)).encode())
+    return h.hexdigest()
+
+
+def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
+                 extra_flags: tuple[str, ...] = (), relative_to: Path | None = None) -> FFI:
+    """The FFI builder of the core in ``core_dir``; source paths relative to
+    ``relative_to`` when given (setuptools refuses absolute ones)."""
+    def path(p: Path) -> str:
+        return os.path.relpath(p, relative_to) if relative_to is not None else str(p)
+
+    ffi = FFI()
+    ffi.cdef(CDEF.read_text())
+    ffi.cdef("const char *wmr_bindings_build_hash(void);")
+    ffi.set_source(
+        module,
+        '#include "wmr.h"\n'
+        f'static const char build_hash[] = "{source_hash(core_dir, extra_flags)}";\n'
+        "const char *wmr_bindings_build_hash(void) { return build_hash; }\n",
+        sources=[path(core_dir / n) for n in CORE_SOURCES],
+        include_dirs=[path(core_dir)],
+        extra_compile_args=ARITHMETIC_FLAGS + list(extra_flags),
+    )
+    return ffi
+
+
+# setuptools (setup.py's cffi_modules) builds from the repository root
+ffibuilder = make_builder(relative_to=ROOT)
+
+if __name__ == "__main__":
+    os.chdir(ROOT)
+    out = ffibuilder.compile(tmpdir=str(ROOT / "build" / "cffi"))
+    target = ROOT / "host" / "wmrtrack" / Path(out).name
+    os.replace(out, target)
+    print(f"built {target.relative_to(ROOT)}")

@@ -1,0 +1,569 @@
+/* wmr: the controller step. Each block mirrors host/wmrtrack/golden/ (controller.py,
+ * outer.py, inner.py, reference.py) expression for expression, in the same order, so
+ * that the float32 golden model and this code agree bit for bit. See wmr.h. */
+#include "wmr.h"
+
+#include <float.h>
+
+#include "wmr_constants.h"
+#include "wmr_math.h"
+
+/* ---- configuration ---------------------------------------------------------------- */
+
+void wmr_config_default(wmr_config_t *cfg)
+{
+    static const wmr_gains_t v = {10.0f, 12.0f, 150.0f, 0.1f, 3.5f, 4.0f, 50.0f, 12.0f, 0.5f, 0.01f};
+    /* b0_omega = b / ((J - m d^2) r) = 0.166 / ((0.25 - 4.5 * 0.2^2) * 0.0635) */
+    static const wmr_gains_t w = {10.0f, 8.0f, 50.0f, 0.3f, 37.3453318f, 6.0f, 75.0f, 13.0f, 0.5f, 0.01f};
+    wmr_config_t c;
+    c.Ts = 0.01f;
+    c.kx = 2.0f;
+    c.ky = 5.0f;
+    c.ktheta = 2.0f;
+    c.tau_max = FLT_MAX * 2.0f; /* +inf without math.h */
+    c.eso_gain_constant = 0u;
+    c.max_position_error = 5.0f;
+    c.max_v_error = 10.0f;
+    c.max_omega_error = 20.0f;
+    c.v = v;
+    c.omega = w;
+    c.ref.kind = (uint32_t)WMR_REF_CIRCLE;
+    c.ref.x0 = 3.6f;
+    c.ref.y0 = 2.0f;
+    c.ref.theta0 = 0.0f;
+    c.ref.v = 0.4f;
+    c.ref.omega = 0.2f;
+    c.ref.omega0 = 0.0f;
+    c.ref.period = 1.0f;
+    c.ref.side = 1.0f;
+    c.ref.turn_rate = 1.0f;
+    *cfg = c;
+}
+
+static int positive_finite(float x)
+{
+    return x > 0.0f && wmr_isfinitef(x);
+}
+
+static wmr_param_t check_gains(const wmr_gains_t *g, float Ts, wmr_param_t first)
+{
+    /* offsets from first follow the order of wmr_param_t: R alpha1 alpha2 eps b0 k1 k2
+     * k3 sigma rho; the rules in the order of config.py */
+    const float pos[9] = {g->R, g->alpha1, g->alpha2, g->eps, g->b0, g->k1, g->k2, g->k3, g->sigma};
+    int i;
+    for (i = 0; i < 9; ++i) {
+        if (!positive_finite(pos[i])) {
+            return (wmr_param_t)((int)first + i);
+        }
+    }
+    if (!(0.0f < g->rho && g->rho < 1.0f)) {
+        return (wmr_param_t)((int)first + 9);
+    }
+    if (!(g->alpha2 > 0.75f * g->alpha1 * g->alpha1)) {
+        return (wmr_param_t)((int)first + 2);
+    }
+    if (!(g->R * Ts < 1.0f)) {
+        return first;
+    }
+    if (!(g->alpha1 * Ts < 2.0f)) {
+        return (wmr_param_t)((int)first + 1);
+    }
+    return WMR_P_NONE;
+}
+
+static wmr_param_t check_reference(const wmr_reference_t *r)
+{
+    if (r->kind > (uint32_t)WMR_REF_SQUARE) {
+        return WMR_P_REF_KIND;
+    }
+    if (!wmr_isfinitef(r->x0)) { return WMR_P_REF_X0; }
+    if (!wmr_isfinitef(r->y0)) { return WMR_P_REF_Y0; }
+    if (!wmr_isfinitef(r->theta0)) { return WMR_P_REF_THETA0; }
+    if (!wmr_isfinitef(r->v)) { return WMR_P_REF_V; }
+    if (!wmr_isfinitef(r->omega)) { return WMR_P_REF_OMEGA; }
+    if (!wmr_isfinitef(r->omega0)) { return WMR_P_REF_OMEGA0; }
+    if (!positive_finite(r->period)) { return WMR_P_REF_PERIOD; }
+    if (!positive_finite(r->side)) { return WMR_P_REF_SIDE; }
+    if (!positive_finite(r->turn_rate)) { return WMR_P_REF_TURN_RATE; }
+    if (r->kind == (uint32_t)WMR_REF_SQUARE && !(r->v > 0.0f)) { return WMR_P_REF_V; }
+    return WMR_P_NONE;
+}
+
+static wmr_param_t first_broken(const wmr_config_t *c)
+{
+    wmr_param_t p;
+    if (!(c->Ts > 0.0f) || !wmr_isfinitef(c->Ts)) { return WMR_P_TS; }
+    if (!positive_finite(c->kx)) { return WMR_P_KX; }
+    if (!positive_finite(c->ky)) { return WMR_P_KY; }
+    if (!positive_finite(c->ktheta)) { return WMR_P_KTHETA; }
+    if (!(c->tau_max > 0.0f)) { return WMR_P_TAU_MAX; }
+    if (!positive_finite(c->max_position_error)) { return WMR_P_MAX_POSITION_ERROR; }
+    if (!positive_finite(c->max_v_error)) { return WMR_P_MAX_V_ERROR; }
+    if (!positive_finite(c->max_omega_error)) { return WMR_P_MAX_OMEGA_ERROR; }
+    if (c->eso_gain_constant > 1u) { return WMR_P_ESO_GAIN; }
+    p = check_gains(&c->v, c->Ts, WMR_P_V_R);
+    if (p != WMR_P_NONE) { return p; }
+    p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R);
+    if (p != WMR_P_NONE) { return p; }
+    return check_reference(&c->ref);
+}
+
+wmr_status_t wmr_validate(const wmr_config_t *cfg, wmr_param_t *bad)
+{
+    wmr_param_t p;
+    if (cfg == NULL) {
+        return WMR_E_NULL;
+    }
+    p = first_broken(cfg);
+    if (bad != NULL) {
+        *bad = p;
+    }
+    return (p == WMR_P_NONE) ? WMR_OK : WMR_E_PARAM;
+}
+
+static const char *const param_names[WMR_P_COUNT] = {
+    "", "Ts", "kx", "ky", "ktheta", "tau_max",
+    "safety.max_position_error", "safety.max_v_error", "safety.max_omega_error", "eso_gain",
+    "v.R", "v.alpha1", "v.alpha2", "v.eps", "v.b0", "v.k1", "v.k2", "v.k3", "v.sigma", "v.rho",
+    "omega.R", "omega.alpha1", "omega.alpha2", "omega.eps", "omega.b0", "omega.k1", "omega.k2",
+    "omega.k3", "omega.sigma", "omega.rho",
+    "reference.kind", "reference.x0", "reference.y0", "reference.theta0", "reference.v",
+    "reference.omega", "reference.omega0", "reference.period", "reference.side",
+    "reference.turn_rate",
+};
+
+const char *wmr_param_name(wmr_param_t p)
+{
+    unsigned i = (unsigned)p;
+    return (i < (unsigned)WMR_P_COUNT) ? param_names[i] : "?";
+}
+
+/* ---- initialisation and modes -------------------------------------------------------- */
+
+static wmr_channel_derived_t derive(const wmr_gains_t *g)
+{
+    wmr_channel_derived_t d;
+    float two_R = 2.0f * g->R;
+    d.td_a = two_R * g->R;
+    d.td_b = two_R;
+    d.fal_den = wmr_powf(g->sigma, 1.0f - g->rho);
+    return d;
+}
+
+/* Nearest whole number of steps >= 1 to x > 0, ties up (reference.py _whole_steps). */
+static uint32_t whole_steps(float x)
+{
+    float y = x + 0.5f;
+    int32_t n;
+    if (!(y < 1073741824.0f)) {
+        return 1073741824u;
+    }
+    n = (int32_t)wmr_trunc_nonnegf(y);
+    return (n < 1) ? 1u : (uint32_t)n;
+}
+
+static void reset_reference(wmr_ctx_t *ctx)
+{
+    ctx->xr = ctx->cfg.ref.x0;
+    ctx->yr = ctx->cfg.ref.y0;
+    ctx->thetar = wmr_wrapf(ctx->cfg.ref.theta0);
+}
+
+static const wmr_channel_state_t zero_state = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+
+wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad)
+{
+    wmr_status_t st;
+    const wmr_reference_t *r;
+    if (ctx == NULL || cfg == NULL) {
+        return WMR_E_NULL;
+    }
+    st = wmr_validate(cfg, bad);
+    if (st != WMR_OK) {
+        return st;
+    }
+    ctx->cfg = *cfg;
+    ctx->dv = derive(&cfg->v);
+    ctx->dw = derive(&cfg->omega);
+    ctx->ky_ktheta = cfg->ky * cfg->ktheta;
+    ctx->max_pos_sq = cfg->max_position_error * cfg->max_position_error;
+    ctx->unlimited = cfg->tau_max > FLT_MAX;
+    r = &cfg->ref;
+    ctx->ref_v = r->v;
+    ctx->ref_turn_rate = r->turn_rate;
+    ctx->side_steps = 1u;
+    ctx->turn_steps = 1u;
+    if (r->kind == (uint32_t)WMR_REF_SQUARE) {
+        ctx->side_steps = whole_steps(r->side / (r->v * cfg->Ts));
+        ctx->turn_steps = whole_steps(WMR_HALF_PI_F / (r->turn_rate * cfg->Ts));
+        ctx->ref_v = r->side / ((float)ctx->side_steps * cfg->Ts);
+        ctx->ref_turn_rate = WMR_HALF_PI_F / ((float)ctx->turn_steps * cfg->Ts);
+    }
+    wmr_reset(ctx);
+    return WMR_OK;
+}
+
+void wmr_reset(wmr_ctx_t *ctx)
+{
+    ctx->mode = WMR_MODE_IDLE;
+    ctx->fault = WMR_FAULT_NONE;
+    ctx->fresh = 0;
+    ctx->k_run = 0u;
+    ctx->sv = zero_state;
+    ctx->sw = zero_state;
+    reset_reference(ctx);
+}
+
+void wmr_start(wmr_ctx_t *ctx)
+{
+    if (ctx->mode == WMR_MODE_IDLE) {
+        ctx->mode = WMR_MODE_RUN;
+        ctx->fresh = 1;
+        reset_reference(ctx);
+    }
+}
+
+void wmr_stop(wmr_ctx_t *ctx)
+{
+    if (ctx->mode == WMR_MODE_RUN) {
+        ctx->mode = WMR_MODE_IDLE;
+    }
+}
+
+/* ---- reference (golden/reference.py) --------------------------------------------------- */
+
+static void ref_velocities(const wmr_ctx_t *ctx, uint32_t n, float *vr, float *wr)
+{
+    const wmr_reference_t *r = &ctx->cfg.ref;
+    float t = (float)n * ctx->cfg.Ts;
+    float s;
+    float c;
+    switch (r->kind) {
+    case WMR_REF_CIRCLE:
+        *vr = r->v;
+        *wr = r->omega;
+        break;
+    case WMR_REF_LINE:
+        *vr = r->v;
+        *wr = 0.0f;
+        break;
+    case WMR_REF_FIGURE8: {
+        float u = t / r->period;
+        float frac = u - wmr_trunc_nonnegf(u);
+        wmr_sincosf(WMR_TWO_PI_F * frac, &s, &c);
+        *vr = r->v;
+        *wr = r->omega0 * s;
+        break;
+    }
+    default: { /* square */
+        int on_side = n % (ctx->side_steps + ctx->turn_steps) < ctx->side_steps;
+        *vr = on_side ? ctx->ref_v : 0.0f;
+        *wr = on_side ? 0.0f : ctx->ref_turn_rate;
+        break;
+    }
+    }
+}
+
+static void ref_advance(wmr_ctx_t *ctx, float vr, float wr)
+{
+    float Ts = ctx->cfg.Ts;
+    float delta = wr * Ts;
+    float h = delta * 0.5f;
+    int straight = wmr_absf(delta) < WMR_STRAIGHT_LIMIT_F;
+    float sh;
+    float ch;
+    float sinc;
+    float chord;
+    float sphi;
+    float cphi;
+    if (straight) {
+        sinc = 1.0f;
+    } else {
+        wmr_sincosf(h, &sh, &ch);
+        sinc = sh / h;
+    }
+    chord = vr * Ts * sinc;
+    wmr_sincosf(straight ? ctx->thetar : ctx->thetar + h, &sphi, &cphi);
+    ctx->xr = ctx->xr + chord * cphi;
+    ctx->yr = ctx->yr + chord * sphi;
+    ctx->thetar = wmr_wrapf(ctx->thetar + delta);
+}
+
+/* ---- inner loop (golden/inner.py) ---------------------------------------------------- */
+
+typedef struct {
+    float e, s, e1, fal_e, u_cmd;
+} law_t;
+
+static float fal(float kappa, const wmr_gains_t *g, const wmr_channel_derived_t *d)
+{
+    float a = wmr_absf(kappa);
+    float linear = kappa / d->fal_den;
+    float power = wmr_powf(a, g->rho) * wmr_signf(kappa);
+    return (a <= g->sigma) ? linear : power;
+}
+
+static law_t channel_law(const wmr_gains_t *g, const wmr_channel_derived_t *d,
+                         const wmr_channel_state_t *st, float yK, float y)
+{
+    law_t l;
+    l.e = yK - y;
+    l.s = l.e + g->k1 * st->I;
+    l.e1 = st->yhat - y;
+    l.fal_e = fal(l.e, g, d);
+    l.u_cmd = (st->z2 - st->dhat + g->k1 * l.fal_e + g->k2 * l.s + g->k3 * wmr_signf(l.s)) / g->b0;
+    return l;
+}
+
+static wmr_channel_state_t channel_update(const wmr_gains_t *g, const wmr_channel_derived_t *d, float Ts,
+                                          const wmr_channel_state_t *st, const law_t *l, float yK,
+                                          float gt, float u_applied, int hold_integral)
+{
+    wmr_channel_state_t n;
+    n.z1 = st->z1 + Ts * st->z2;
+    n.z2 = st->z2 + Ts * (-d->td_a * (st->z1 - yK) - d->td_b * st->z2);
+    n.yhat = st->yhat + Ts * (st->dhat - g->alpha1 * l->e1 + g->b0 * u_applied);
+    n.dhat = st->dhat + Ts * (-g->alpha2 * gt * wmr_sqrtf(wmr_absf(l->e1)) * wmr_signf(l->e1));
+    n.I = hold_integral ? st->I : st->I + Ts * l->fal_e;
+    return n;
+}
+
+static float eso_gain(const wmr_ctx_t *ctx, float t, float eps)
+{
+    return ctx->cfg.eso_gain_constant ? 1.0f : WMR_TWO_OVER_PI_F * wmr_atanf(eps * t);
+}
+
+static int state_finite(const wmr_channel_state_t *s)
+{
+    return wmr_isfinitef(s->z1) && wmr_isfinitef(s->z2) && wmr_isfinitef(s->yhat)
+           && wmr_isfinitef(s->dhat) && wmr_isfinitef(s->I);
+}
+
+static int output_finite(const wmr_output_t *o)
+{
+    const float f[14] = {o->xr, o->yr, o->thetar, o->xe, o->ye, o->thetae, o->ex, o->ey,
+                         o->vK, o->omegaK, o->tauL, o->tauR, o->dutyL, o->dutyR};
+    const wmr_channel_out_t *ch[2];
+    int i;
+    ch[0] = &o->v;
+    ch[1] = &o->w;
+    for (i = 0; i < 14; ++i) {
+        if (!wmr_isfinitef(f[i])) {
+            return 0;
+        }
+    }
+    for (i = 0; i < 2; ++i) {
+        const wmr_channel_out_t *c = ch[i];
+        if (!(wmr_isfinitef(c->z1) && wmr_isfinitef(c->z2) && wmr_isfinitef(c->yhat)
+              && wmr_isfinitef(c->dhat) && wmr_isfinitef(c->I) && wmr_isfinitef(c->s)
+              && wmr_isfinitef(c->e) && wmr_isfinitef(c->e1) && wmr_isfinitef(c->u))) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+static void channel_out(wmr_channel_out_t *o, const wmr_channel_state_t *st, const law_t *l, float u)
+{
+    o->z1 = st->z1;
+    o->z2 = st->z2;
+    o->yhat = st->yhat;
+    o->dhat = st->dhat;
+    o->I = st->I;
+    o->s = l->s;
+    o->e = l->e;
+    o->e1 = l->e1;
+    o->u = u;
+}
+
+static void channel_shown(wmr_channel_out_t *o, const wmr_channel_state_t *held, int shown)
+{
+    if (!shown) {
+        o->z1 = held->z1;
+        o->z2 = held->z2;
+        o->yhat = held->yhat;
+        o->dhat = held->dhat;
+        o->I = held->I;
+        o->s = 0.0f;
+        o->e = 0.0f;
+        o->e1 = 0.0f;
+        o->u = 0.0f;
+    }
+}
+
+/* Saturate one wheel: duty, applied torque and the direction of saturation. */
+static void saturate(const wmr_ctx_t *ctx, float tau_cmd, float *duty, float *tau, float *sat)
+{
+    float raw = tau_cmd / ctx->cfg.tau_max;
+    *sat = wmr_signf((wmr_absf(raw) > 1.0f) ? raw : 0.0f);
+    *duty = (raw > 1.0f) ? 1.0f : ((raw < -1.0f) ? -1.0f : raw);
+    *tau = ctx->unlimited ? tau_cmd : *duty * ctx->cfg.tau_max;
+}
+
+/* ---- the step (golden/controller.py) ----------------------------------------------------- */
+
+wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
+{
+    const wmr_config_t *cfg = &ctx->cfg;
+    wmr_status_t status = WMR_OK;
+    int active = ctx->mode == WMR_MODE_RUN;
+    int fresh = active && ctx->fresh;
+    uint32_t k = in->k;
+    float x, y, theta, v, omega;
+    int bad_input;
+    float theta_m, t, vr, wr, xr, yr, thetar;
+    float xe, ye, thetae, s_th, c_th, ex, ey, s_e, c_e, vK, omegaK;
+    wmr_channel_state_t held_v = ctx->sv, held_w = ctx->sw, st_v, st_w, new_v, new_w;
+    law_t lv, lw;
+    float tauL_cmd, tauR_cmd, dutyL, dutyR, tauL, tauR, satL, satR, u_v, u_w;
+    float push_v, push_w;
+    int hold_v, hold_w, finite, diverged, faulted, commit, shown;
+    int32_t fault_now;
+    uint32_t n_run;
+
+    if (fresh) {
+        ctx->k_run = k;
+    }
+
+    /* 1. measured state */
+    if (in->kind == (uint32_t)WMR_FRAME_MEASURED) {
+        x = in->measured.x;
+        y = in->measured.y;
+        theta = in->measured.theta;
+        v = in->measured.v;
+        omega = in->measured.omega;
+        bad_input = !(wmr_isfinitef(x) && wmr_isfinitef(y) && wmr_isfinitef(theta) && wmr_isfinitef(v)
+                      && wmr_isfinitef(omega))
+                    || !(wmr_absf(theta) <= WMR_THETA_DOMAIN_F);
+    } else {
+        status = WMR_E_FRAME;
+        x = y = theta = v = omega = 0.0f;
+        bad_input = 1;
+    }
+    theta_m = wmr_wrapf(theta);
+
+    /* 2. reference at t_k */
+    n_run = k - ctx->k_run;
+    t = (float)n_run * cfg->Ts;
+    ref_velocities(ctx, n_run, &vr, &wr);
+    xr = ctx->xr;
+    yr = ctx->yr;
+    thetar = ctx->thetar;
+
+    /* 3. outer loop (golden/outer.py) */
+    xe = xr - x;
+    ye = yr - y;
+    thetae = wmr_wrapf(thetar - theta_m);
+    wmr_sincosf(theta_m, &s_th, &c_th);
+    ex = c_th * xe + s_th * ye;
+    ey = -s_th * xe + c_th * ye;
+    wmr_sincosf(thetae, &s_e, &c_e);
+    vK = vr * c_e + cfg->kx * ex;
+    omegaK = wr + cfg->ky * vr * ey / wmr_sqrtf(1.0f + ex * ex + ey * ey) + ctx->ky_ktheta * s_e;
+
+    /* 4. first step in RUN */
+    if (fresh) {
+        st_v.z1 = vK; st_v.z2 = 0.0f; st_v.yhat = v; st_v.dhat = 0.0f; st_v.I = 0.0f;
+        st_w.z1 = omegaK; st_w.z2 = 0.0f; st_w.yhat = omega; st_w.dhat = 0.0f; st_w.I = 0.0f;
+    } else {
+        st_v = held_v;
+        st_w = held_w;
+    }
+
+    /* 5. channel laws */
+    lv = channel_law(&cfg->v, &ctx->dv, &st_v, vK, v);
+    lw = channel_law(&cfg->omega, &ctx->dw, &st_w, omegaK, omega);
+
+    /* 6. H, duty saturation, applied inputs */
+    tauL_cmd = (lv.u_cmd - lw.u_cmd) * 0.5f;
+    tauR_cmd = (lv.u_cmd + lw.u_cmd) * 0.5f;
+    saturate(ctx, tauL_cmd, &dutyL, &tauL, &satL);
+    saturate(ctx, tauR_cmd, &dutyR, &tauR, &satR);
+    u_v = tauL + tauR;
+    u_w = tauR - tauL;
+
+    /* 7. state updates; hold I while it deepens a wheel's saturation */
+    push_v = wmr_signf(lv.fal_e);
+    push_w = wmr_signf(lw.fal_e);
+    hold_v = (push_v * satL > 0.0f) || (push_v * satR > 0.0f);
+    hold_w = (-push_w * satL > 0.0f) || (push_w * satR > 0.0f);
+    new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, &st_v, &lv, vK, eso_gain(ctx, t, cfg->v.eps), u_v, hold_v);
+    new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, &st_w, &lw, omegaK, eso_gain(ctx, t, cfg->omega.eps),
+                           u_w, hold_w);
+
+    out->xr = xr; out->yr = yr; out->thetar = thetar;
+    out->xe = xe; out->ye = ye; out->thetae = thetae;
+    out->ex = ex; out->ey = ey; out->vK = vK; out->omegaK = omegaK;
+    out->tauL = tauL; out->tauR = tauR; out->dutyL = dutyL; out->dutyR = dutyR;
+    channel_out(&out->v, &st_v, &lv, u_v);
+    channel_out(&out->w, &st_w, &lw, u_w);
+
+    /* 8. faults */
+    finite = output_finite(out) && state_finite(&new_v) && state_finite(&new_w);
+    diverged = (xe * xe + ye * ye > ctx->max_pos_sq) || (wmr_absf(lv.e) > cfg->max_v_error)
+               || (wmr_absf(lw.e) > cfg->max_omega_error);
+    fault_now = bad_input ? WMR_FAULT_BAD_INPUT
+                          : (!finite ? WMR_FAULT_NONFINITE : (diverged ? WMR_FAULT_DIVERGENCE : WMR_FAULT_NONE));
+    if (!active) {
+        fault_now = WMR_FAULT_NONE;
+    }
+    faulted = fault_now != WMR_FAULT_NONE;
+    commit = active && !faulted;
+
+    /* commit: new states where the step succeeded, else the states held before it */
+    if (commit) {
+        ctx->sv = new_v;
+        ctx->sw = new_w;
+        ref_advance(ctx, vr, wr);
+    }
+    if (active) {
+        ctx->fresh = 0;
+    }
+    if (faulted) {
+        ctx->mode = WMR_MODE_FAULT;
+        ctx->fault = fault_now;
+    }
+
+    /* outputs: duty and torque only from a successful RUN step; computed fields and the
+     * states used also from a divergence step; otherwise 0 and the held states */
+    shown = commit || fault_now == WMR_FAULT_DIVERGENCE;
+    if (!commit) {
+        out->tauL = 0.0f; out->tauR = 0.0f; out->dutyL = 0.0f; out->dutyR = 0.0f;
+    }
+    if (!shown) {
+        out->xr = 0.0f; out->yr = 0.0f; out->thetar = 0.0f;
+        out->xe = 0.0f; out->ye = 0.0f; out->thetae = 0.0f;
+        out->ex = 0.0f; out->ey = 0.0f; out->vK = 0.0f; out->omegaK = 0.0f;
+    }
+    channel_shown(&out->v, &held_v, shown);
+    channel_shown(&out->w, &held_w, shown);
+    out->mode = ctx->mode;
+    out->fault = ctx->fault;
+    return status;
+}
+
+wmr_status_t wmr_step_many(wmr_ctx_t *ctx, size_t n, const wmr_input_t *in, wmr_output_t *out)
+{
+    wmr_status_t worst = WMR_OK;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        wmr_status_t s = wmr_step(&ctx[i], &in[i], &out[i]);
+        if (s != WMR_OK) {
+            worst = s;
+        }
+    }
+    return worst;
+}
+
+wmr_status_t wmr_run(wmr_ctx_t *ctx, size_t n, const wmr_input_t *in, wmr_output_t *out)
+{
+    wmr_status_t worst = WMR_OK;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        wmr_status_t s = wmr_step(ctx, &in[i], &out[i]);
+        if (s != WMR_OK) {
+            worst = s;
+        }
+    }
+    return worst;
+}

@@ -1,0 +1,214 @@
+"""The C core (firmware/core) through its cffi extension: software-in-the-loop.
+
+:class:`CoreController` has the interface of the golden model's ``Controller`` (the
+same ``step`` inputs and output names) for N robots, each with its own ``wmr_ctx_t``.
+``run_frames`` runs one robot over many steps inside C (one call, no per-step Python).
+
+A missing extension, or one built from other sources than those in the repository,
+is an error that says how to build it (:class:`CoreBuildError`), never a silent skip.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, ControllerConfig, ReferenceConfig
+from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, MEASURED_FIELDS
+
+BUILD_HINT = "run `make setup` (or `pip install -e .` at the repository root) to build it"
+REPO = Path(__file__).resolve().parents[2]
+REF_KINDS = {"circle": 0, "line": 1, "figure8": 2, "square": 3}
+#: ctx fields that hold state, compared by lockstep after every step
+STATE_FIELDS = tuple(f"{p}{f}" for p in ("v_", "w_") for f in ("z1", "z2", "yhat", "dhat", "I")) \
+    + ("xr_state", "yr_state", "thetar_state")
+
+
+class CoreBuildError(RuntimeError):
+    """The C core extension is missing or stale."""
+
+
+@dataclass(frozen=True)
+class CoreLib:
+    """A loaded build of the core: its cffi ``ffi`` and ``lib``."""
+
+    ffi: object
+    lib: object
+    name: str
+
+
+def _check_fresh(mod) -> None:
+    build = REPO / "bindings" / "build_wmr.py"
+    if not build.exists():      # an installed copy without the sources: nothing to compare
+        return
+    sys.path.insert(0, str(build.parent))
+    try:
+        import build_wmr
+    finally:
+        sys.path.pop(0)
+    built = mod.ffi.string(mod.lib.wmr_bindings_build_hash()).decode()
+    if built != build_wmr.source_hash():
+        raise CoreBuildError(f"the C core extension {mod.__file__} is stale: the sources in "
+                             f"{REPO} changed since it was built; {BUILD_HINT}")
+
+
+_default: CoreLib | None = None
+
+
+def load(module: str = "wmrtrack._wmr", check_fresh: bool = True) -> CoreLib:
+    """The C core extension (the repository's build by default)."""
+    global _default
+    if module == "wmrtrack._wmr" and _default is not None:
+        return _default
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:
+        raise CoreBuildError(f"the C core extension {module} is not built ({exc}); {BUILD_HINT}") from None
+    if check_fresh:
+        _check_fresh(mod)
+    core = CoreLib(mod.ffi, mod.lib, module)
+    if module == "wmrtrack._wmr":
+        _default = core
+    return core
+
+
+def _np_dtype(ffi, ctype) -> np.dtype:
+    """numpy structured dtype with the exact layout of a C struct (from cffi's offsets)."""
+    t = ffi.typeof(ctype) if isinstance(ctype, str) else ctype
+    prim = {"float": np.float32, "int32_t": np.int32, "uint32_t": np.uint32, "int": np.intc}
+    names, formats, offsets = [], [], []
+    for name, field in t.fields:
+        ft = field.type
+        if ft.kind == "struct":
+            formats.append(_np_dtype(ffi, ft))
+        elif ft.kind == "primitive" and ft.cname in prim:
+            formats.append(prim[ft.cname])
+        else:
+            raise TypeError(f"{t.cname}.{name}: no numpy equivalent for {ft.cname}")
+        names.append(name)
+        offsets.append(field.offset)
+    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": ffi.sizeof(t)})
+    assert dt.itemsize == ffi.sizeof(t)
+    return dt
+
+
+def make_config(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig):
+    """A wmr_config_t from the typed configuration."""
+    c = core.ffi.new("wmr_config_t *")
+    c.Ts, c.kx, c.ky, c.ktheta = cfg.Ts, cfg.kx, cfg.ky, cfg.ktheta
+    c.tau_max = cfg.tau_max
+    c.eso_gain_constant = {"time-varying": 0, "constant": 1}.get(cfg.eso_gain, 2)
+    c.max_position_error = cfg.safety.max_position_error
+    c.max_v_error = cfg.safety.max_v_error
+    c.max_omega_error = cfg.safety.max_omega_error
+    for name in ("v", "omega"):
+        g, cg = getattr(cfg, name), getattr(c, name)
+        for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma"):
+            setattr(cg, f, getattr(g, f))
+    c.ref.kind = REF_KINDS.get(ref.kind, 99)
+    for f in ("x0", "y0", "theta0", "v", "omega", "omega0", "period", "side", "turn_rate"):
+        setattr(c.ref, f, getattr(ref, f))
+    return c
+
+
+def first_broken(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig) -> str:
+    """The parameter the C core's validation names ("" when the set is valid)."""
+    bad = core.ffi.new("wmr_param_t *")
+    core.lib.wmr_validate(make_config(core, cfg, ref), bad)
+    return core.ffi.string(core.lib.wmr_param_name(bad[0])).decode()
+
+
+class CoreController:
+    """N robots' controllers in the C core, with the golden model's interface."""
+
+    def __init__(self, cfg: ControllerConfig, ref: ReferenceConfig, n: int = 1, core: CoreLib | None = None):
+        self.core = core = core or load()
+        ffi, lib = core.ffi, core.lib
+        self.n = n
+        self.cfg_c = make_config(core, cfg, ref)
+        self.ctx = ffi.new("wmr_ctx_t[]", n)
+        bad = ffi.new("wmr_param_t *")
+        for i in range(n):
+            if lib.wmr_init(self.ctx + i, self.cfg_c, bad) != lib.WMR_OK:
+                name = ffi.string(lib.wmr_param_name(bad[0])).decode()
+                raise ConfigError(f"the C core refuses the parameters: {name} breaks its rule")
+        self.in_dtype = _np_dtype(ffi, "wmr_input_t")
+        self.out_dtype = _np_dtype(ffi, "wmr_output_t")
+        self.ctx_dtype = _np_dtype(ffi, "wmr_ctx_t")
+        self._in = ffi.new("wmr_input_t[]", n)
+        self._out = ffi.new("wmr_output_t[]", n)
+        self._in_np = np.frombuffer(ffi.buffer(self._in), self.in_dtype)
+        self._out_np = np.frombuffer(ffi.buffer(self._out), self.out_dtype)
+        self._ctx_np = np.frombuffer(ffi.buffer(self.ctx), self.ctx_dtype)
+
+    def _each(self, fn, mask) -> None:
+        mask = np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
+        for i in np.flatnonzero(mask):
+            fn(self.ctx + int(i))
+
+    def reset(self, mask=None) -> None:
+        self._each(self.core.lib.wmr_reset, mask)
+
+    def start(self, mask=None) -> None:
+        self._each(self.core.lib.wmr_start, mask)
+
+    def stop(self, mask=None) -> None:
+        self._each(self.core.lib.wmr_stop, mask)
+
+    def step(self, k: int, meas: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One step of every robot (one C call for all of them)."""
+        self._in_np["k"] = k
+        self._in_np["kind"] = self.core.lib.WMR_FRAME_MEASURED
+        for f in MEASURED_FIELDS:
+            self._in_np["measured"][f] = meas[f]
+        self.core.lib.wmr_step_many(self.ctx, self.n, self._in, self._out)
+        return outputs_as_columns(self._out_np)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The controller state after the last step, named as lockstep compares it."""
+        c = self._ctx_np
+        out = {}
+        for p, ch in (("v_", "sv"), ("w_", "sw")):
+            for f in ("z1", "z2", "yhat", "dhat", "I"):
+                out[p + f] = c[ch][f].copy()
+        out.update(xr_state=c["xr"].copy(), yr_state=c["yr"].copy(), thetar_state=c["thetar"].copy(),
+                   mode=c["mode"].astype(np.int8), fault=c["fault"].astype(np.int8))
+        return out
+
+    def run_frames(self, frames: np.ndarray, robot: int = 0) -> np.ndarray:
+        """Run robot ``robot`` over a structured array of wmr_input_t frames (``frame_array``)
+        inside C; returns the structured wmr_output_t array."""
+        ffi = self.core.ffi
+        n = len(frames)
+        frames = np.ascontiguousarray(frames, self.in_dtype)
+        out = np.zeros(n, self.out_dtype)
+        self.core.lib.wmr_run(self.ctx + robot, n, ffi.cast("wmr_input_t *", ffi.from_buffer(frames)),
+                              ffi.cast("wmr_output_t *", ffi.from_buffer(out, require_writable=True)))
+        return out
+
+    def frame_array(self, k: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarray:
+        """wmr_input_t frames (measured-state kind) from step indices and measurements."""
+        frames = np.zeros(len(k), self.in_dtype)
+        frames["k"] = k
+        frames["kind"] = self.core.lib.WMR_FRAME_MEASURED
+        for f in MEASURED_FIELDS:
+            frames["measured"][f] = meas[f]
+        return frames
+
+
+def outputs_as_columns(out: np.ndarray) -> dict[str, np.ndarray]:
+    """wmr_output_t records as the golden model's output names (v_z1, w_dhat, ...)."""
+    cols = {}
+    for f in FLOAT_FIELDS:
+        if f[:2] in ("v_", "w_") and f[2:] in CHANNEL_FIELDS:
+            cols[f] = out[f[0]][f[2:]].copy()
+        else:
+            cols[f] = out[f].copy()
+    cols["mode"] = out["mode"].astype(np.int8)
+    cols["fault"] = out["fault"].astype(np.int8)
+    return cols
+
