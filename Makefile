@@ -1,6 +1,7 @@
 # wmrtrack: the two commands of the README are `make demo` and `make test`.
 # Both do their own set-up: a virtual environment in .venv with wmrtrack installed
-# editable (and, in later stages, the Debian packages the firmware needs).
+# editable (which builds the C core's cffi extension), and the Debian packages the
+# firmware needs (gcc-arm-none-eabi), installed with apt-get when run as root.
 
 PYTHON ?= python3
 VENV   := .venv
@@ -8,14 +9,25 @@ PY     := $(VENV)/bin/python
 WMR    := $(VENV)/bin/wmrtrack
 STAMP  := $(VENV)/.installed
 OUT    := out
+BUILD  := build
 
-.PHONY: all demo test bench setup clean
+include firmware/core/core.mk
+
+CORE_DIR     := firmware/core
+CORE_SOURCES := $(CORE_DIR)/wmr.c $(CORE_DIR)/wmr_math.c
+CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
+HOST_CC      ?= gcc
+ARM_CC       := arm-none-eabi-gcc
+
+.PHONY: all demo test bench setup gen check-gen core-check core-host core-arm arm-toolchain clean
 
 all: test
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml tools/bootstrap.sh
+# Reinstalled (and the extension rebuilt) whenever the package or the C core changes.
+$(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/wmr_cdef.h \
+          $(CORE_SOURCES) $(CORE_HEADERS) $(CORE_DIR)/core.mk
 	bash tools/bootstrap.sh $(PYTHON) $(VENV)
 	touch $@
 
@@ -24,15 +36,43 @@ demo: $(STAMP)
 	mkdir -p $(OUT)/demo
 	$(WMR) sim --scenario paper --model f64 --out $(OUT)/demo/paper-f64.csv --quiet
 	$(WMR) sim --scenario paper --model f32 --out $(OUT)/demo/paper-f32.csv --quiet
-	$(WMR) metrics $(OUT)/demo/paper-f64.csv $(OUT)/demo/paper-f32.csv
+	$(WMR) sim --scenario paper --model c --out $(OUT)/demo/paper-c.csv --quiet
+	$(WMR) metrics $(OUT)/demo/paper-f64.csv $(OUT)/demo/paper-f32.csv $(OUT)/demo/paper-c.csv
+	$(WMR) lockstep --scenario paper
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots
 
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
-test: $(STAMP)
+test: $(STAMP) check-gen arm-toolchain
 	$(PY) -m pytest
 
 bench: $(STAMP)
 	$(WMR) bench
 
+# Generated files (C constants and the cffi cdef) against their sources.
+gen: $(STAMP)
+	$(PY) tools/gen.py
+
+check-gen: $(STAMP)
+	$(PY) tools/gen.py --check
+
+# The C core built warning-free with the strict flags, freestanding, for the host and
+# (compile only) for the Cortex-M4F; the objects are what the disassembly test reads.
+core-check: core-host core-arm
+
+core-host:
+	mkdir -p $(BUILD)/core/host
+	for src in $(CORE_SOURCES); do \
+	    $(HOST_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) -ffreestanding -c $$src \
+	        -o $(BUILD)/core/host/$$(basename $$src .c).o || exit 1; done
+
+core-arm: arm-toolchain
+	mkdir -p $(BUILD)/core/arm
+	for src in $(CORE_SOURCES); do \
+	    $(ARM_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffreestanding -c $$src \
+	        -o $(BUILD)/core/arm/$$(basename $$src .c).o || exit 1; done
+
+arm-toolchain:
+	@command -v $(ARM_CC) >/dev/null 2>&1 || bash tools/need-debian-packages.sh gcc-arm-none-eabi binutils-arm-none-eabi
+
 clean:
-	rm -rf $(OUT) build .pytest_cache .hypothesis
+	rm -rf $(OUT) $(BUILD) .pytest_cache .hypothesis host/wmrtrack/_wmr*.so

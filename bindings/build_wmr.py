@@ -23,15 +23,25 @@ CDEF = HERE / "wmr_cdef.h"
 CORE_SOURCES = ("wmr.c", "wmr_math.c")
 CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h")
 
-# The arithmetic flags of the core on every target: IEEE single precision as written
-# (no contraction into fused multiply-adds, no fast-math), sqrt as one instruction.
-ARITHMETIC_FLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-fast-math"]
+
+
+def _make_variable(name: str, makefile: Path = CORE / "core.mk") -> list[str]:
+    """The words of ``name := ...`` in firmware/core/core.mk (continuation lines joined)."""
+    text = makefile.read_text().replace("\\\n", " ")
+    for line in text.splitlines():
+        if line.startswith(name) and ":=" in line:
+            return line.split(":=", 1)[1].split()
+    raise KeyError(f"{makefile}: no {name}")
+
+
+# The arithmetic flags of the core on every target (single definition in core.mk).
+ARITHMETIC_FLAGS = _make_variable("CORE_ARITH_FLAGS")
 
 
 def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = ()) -> str:
     """Hash of what the extension is built from: the core sources, the cdef, this script."""
     h = hashlib.sha256()
-    for p in [core_dir / n for n in CORE_SOURCES + CORE_HEADERS] + [CDEF, Path(__file__).resolve()]:
+    for p in [core_dir / n for n in CORE_SOURCES + CORE_HEADERS] + [CDEF, CORE / "core.mk", Path(__file__).resolve()]:
         h.update(p.name.encode())
         h.update(p.read_bytes())
     h.update(" ".join(ARITHMETIC_FLAGS + list(extra_flags)).encode())

@@ -41,6 +41,25 @@ def _cmd_sim(args) -> int:
     return 0
 
 
+def _cmd_lockstep(args) -> int:
+    from .analysis.agreement import closed_loop_agreement
+    from .lockstep import lockstep_scenario
+    from .scenario import load_scenario, with_duration
+    from .sim.closed_loop import run
+
+    sc = with_duration(load_scenario(args.scenario), args.duration)
+    result = lockstep_scenario(sc)
+    print(f"MIL-f32 vs SIL, scenario {sc.name}: {result}")
+    checks = closed_loop_agreement(run(sc, "f64").robot(0), run(sc, "c").robot(0))
+    print("MIL-f64 vs SIL closed loop (max |difference| <= derived bound):")
+    for c in checks:
+        print("  " + str(c))
+    failed = [c.quantity for c in checks if not c.ok]
+    if failed:
+        print(f"MIL-f64 vs SIL outside tolerance: {', '.join(failed)}")
+    return 0 if result.ok and not failed else 1
+
+
 def _cmd_scenarios(args) -> int:
     from .scenario import list_scenarios
     for sc in list_scenarios():
@@ -86,13 +105,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="run a scenario in closed loop and print its metrics")
     p.add_argument("--scenario", required=True, help="scenario name (see `wmrtrack scenarios`) or TOML path")
     p.add_argument("--controller", default="dcl", choices=sorted(CONTROLLERS))
-    p.add_argument("--model", default="f32", choices=("f64", "f32"),
-                   help="controller arithmetic: f64 reference or f32 as the firmware (default f32)")
+    p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
+                   help="controller: golden model in f64 or f32 (MIL), or the C core (SIL); default f32")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--out", help="write the run to FILE.csv or FILE.npz")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="print no metrics table")
     p.set_defaults(fn=_cmd_sim)
+
+    p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit, MIL-f64 vs SIL within tolerances")
+    p.add_argument("--scenario", required=True, help="scenario name or TOML path")
+    p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.set_defaults(fn=_cmd_lockstep)
 
     p = sub.add_parser("scenarios", help="list the scenarios, one line each")
     p.set_defaults(fn=_cmd_scenarios)
@@ -118,9 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from .analysis.runio import RunFileError
+    from .core import CoreBuildError
     try:
         return args.fn(args)
-    except (ConfigError, RunFileError, FileNotFoundError) as exc:
+    except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

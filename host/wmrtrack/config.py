@@ -115,8 +115,7 @@ def _rules(cfg: ControllerConfig, dt):
 
 def validate_controller(cfg: ControllerConfig, dtype=np.float64) -> None:
     """Raise ConfigError listing every rule ``cfg`` breaks, evaluated in ``dtype``."""
-    with np.errstate(all="ignore"):
-        broken = [f"{p} = {v!r} violates {rule}" for p, v, ok, rule in _rules(cfg, dtype) if not ok]
+    broken = [msg for _, msg in broken_rules(cfg, None, dtype)]
     if broken:
         raise ConfigError("invalid controller parameters:\n  " + "\n  ".join(broken))
 
@@ -165,18 +164,28 @@ REFERENCE_KEYS = {
 }
 
 
-def validate_reference(ref: ReferenceConfig) -> None:
-    broken = []
-    if ref.kind not in REFERENCE_KEYS:
-        broken.append(f"reference.kind = {ref.kind!r} is not one of {sorted(REFERENCE_KEYS)}")
+def _reference_rules(ref: ReferenceConfig, dt):
+    c = dt
+    yield "reference.kind", ref.kind, ref.kind in REFERENCE_KEYS, f"kind is one of {sorted(REFERENCE_KEYS)}"
     for name in ("x0", "y0", "theta0", "v", "omega", "omega0"):
-        if not math.isfinite(getattr(ref, name)):
-            broken.append(f"reference.{name} = {getattr(ref, name)!r} violates finite")
+        val = getattr(ref, name)
+        yield f"reference.{name}", val, bool(np.isfinite(c(val))), "finite"
     for name in ("period", "side", "turn_rate"):
         val = getattr(ref, name)
-        if not (val > 0 and math.isfinite(val)):
-            broken.append(f"reference.{name} = {val!r} violates {name} > 0 and finite")
-    if ref.kind == "square" and not ref.v > 0:
-        broken.append(f"reference.v = {ref.v!r} violates v > 0 for a square")
+        yield f"reference.{name}", val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
+    yield "reference.v", ref.v, ref.kind != "square" or c(ref.v) > c(0), "v > 0 for a square"
+
+
+def broken_rules(cfg: ControllerConfig, ref: ReferenceConfig | None = None, dtype=np.float64) -> list[tuple[str, str]]:
+    """(parameter, message) of every broken rule, in the order the C core checks them."""
+    rules = list(_rules(cfg, dtype)) + (list(_reference_rules(ref, dtype)) if ref is not None else [])
+    with np.errstate(all="ignore"):
+        return [(p, f"{p} = {v!r} violates {rule}") for p, v, ok, rule in rules if not ok]
+
+
+def validate_reference(ref: ReferenceConfig, dtype=np.float64) -> None:
+    """Raise ConfigError listing every rule ``ref`` breaks, evaluated in ``dtype``."""
+    with np.errstate(all="ignore"):
+        broken = [f"{p} = {v!r} violates {rule}" for p, v, ok, rule in _reference_rules(ref, dtype) if not ok]
     if broken:
         raise ConfigError("invalid reference:\n  " + "\n  ".join(broken))

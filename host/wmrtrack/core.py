@@ -41,7 +41,8 @@ class CoreLib:
     name: str
 
 
-def _check_fresh(mod) -> None:
+def check_fresh(mod) -> None:
+    """Raise CoreBuildError when ``mod`` was built from other sources than the repository's."""
     build = REPO / "bindings" / "build_wmr.py"
     if not build.exists():      # an installed copy without the sources: nothing to compare
         return
@@ -59,7 +60,7 @@ def _check_fresh(mod) -> None:
 _default: CoreLib | None = None
 
 
-def load(module: str = "wmrtrack._wmr", check_fresh: bool = True) -> CoreLib:
+def load(module: str = "wmrtrack._wmr", fresh: bool = True) -> CoreLib:
     """The C core extension (the repository's build by default)."""
     global _default
     if module == "wmrtrack._wmr" and _default is not None:
@@ -68,12 +69,24 @@ def load(module: str = "wmrtrack._wmr", check_fresh: bool = True) -> CoreLib:
         mod = importlib.import_module(module)
     except ImportError as exc:
         raise CoreBuildError(f"the C core extension {module} is not built ({exc}); {BUILD_HINT}") from None
-    if check_fresh:
-        _check_fresh(mod)
+    if fresh:
+        check_fresh(mod)
     core = CoreLib(mod.ffi, mod.lib, module)
     if module == "wmrtrack._wmr":
         _default = core
     return core
+
+
+def load_file(path: Path) -> CoreLib:
+    """A build of the core from an extension file (variants built elsewhere, e.g. tests)."""
+    import importlib.util
+    name = Path(path).name.split(".")[0]
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise CoreBuildError(f"{path} is not a loadable extension")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return CoreLib(mod.ffi, mod.lib, name)
 
 
 def _np_dtype(ffi, ctype) -> np.dtype:

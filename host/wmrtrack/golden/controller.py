@@ -78,7 +78,7 @@ class Controller:
     def __init__(self, cfg: ControllerConfig, ref: ReferenceConfig, mode: str | Numerics = "f32", n: int = 1):
         self.num = num = numerics(mode) if isinstance(mode, str) else mode
         validate_controller(cfg, num.dtype)
-        validate_reference(ref)
+        validate_reference(ref, num.dtype)
         self.cfg, self.n = cfg, n
         c = num.c
         self.Ts = c(cfg.Ts)

@@ -26,8 +26,8 @@ from ..golden.numerics import wrap_f64
 from ..scenario import InitialState, Scenario
 from .plant import STATE_FIELDS, Plant
 
-#: controller models a run can use; the C core joins them in its own issue
-MODELS = ("f64", "f32")
+#: controller models: the golden model in float64 or float32 (MIL), the C core (SIL)
+MODELS = ("f64", "f32", "c")
 
 
 @dataclass
@@ -58,9 +58,13 @@ def measure_exact(state: np.ndarray) -> dict[str, np.ndarray]:
     return {f: np.asarray(a, np.float32) for f, a in zip(MEASURED_FIELDS, values)}
 
 
-def make_controller(sc: Scenario, model: str, n: int) -> Controller:
+def make_controller(sc: Scenario, model: str, n: int):
+    """A controller for n robots: golden model (f64, f32) or C core (c)."""
     if model not in MODELS:
         raise ValueError(f"unknown controller model {model!r}; expected one of {', '.join(MODELS)}")
+    if model == "c":
+        from ..core import CoreController
+        return CoreController(sc.controller, sc.reference, n)
     return Controller(sc.controller, sc.reference, model, n)
 
 
@@ -77,7 +81,7 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     init = np.array([[getattr(s, f) for s in initials] for f in STATE_FIELDS], float)
     plant = Plant(plants, init, sc.actuator, sc.disturbances, sc.substeps)
     ctrl = make_controller(sc, model, n)
-    dtype = ctrl.num.dtype
+    dtype = np.float64 if model == "f64" else np.float32
 
     cols: dict[str, np.ndarray] = {"k": np.arange(steps, dtype=np.int64),
                                    "t": np.arange(steps, dtype=np.int64) * Ts}

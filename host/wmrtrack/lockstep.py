@@ -1,0 +1,115 @@
+"""Lockstep: the float32 golden model (MIL) and the C core (SIL) side by side.
+
+Both controllers receive identical inputs at every step; every output and every state
+after the step is compared as a bit pattern. ``lockstep_scenario`` closes the loop
+through one float64 plant driven by the C core's outputs; ``lockstep_frames`` replays
+a given sequence of measured-state frames (property tests).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .analysis.compare import Mismatch, first_mismatch
+from .core import STATE_FIELDS, CoreController, CoreLib
+from .golden.controller import OUTPUT_FIELDS, Controller
+from .scenario import Scenario
+from .sim.closed_loop import measure_exact
+from .sim.plant import STATE_FIELDS as PLANT_FIELDS
+from .sim.plant import Plant
+
+#: every compared field: the step's outputs, then the state it leaves
+COMPARED = OUTPUT_FIELDS + tuple(f"{f}_after" for f in STATE_FIELDS + ("mode", "fault"))
+
+
+@dataclass(frozen=True)
+class LockstepResult:
+    steps: int
+    fields: int
+    mismatch: Mismatch | None
+
+    @property
+    def ok(self) -> bool:
+        return self.mismatch is None
+
+    def __str__(self) -> str:
+        if self.ok:
+            return f"bit-exact: {self.steps} steps x {self.fields} fields"
+        return str(self.mismatch).replace("robot 0: ", "") + " (MIL-f32 != SIL)"
+
+
+def golden_state(ctrl: Controller) -> dict[str, np.ndarray]:
+    """The golden controller's state, named as ``CoreController.state``."""
+    out = {}
+    for p, ch in (("v_", "v"), ("w_", "omega")):
+        st = ctrl.state[ch]
+        out.update({p + "z1": st.z1, p + "z2": st.z2, p + "yhat": st.yhat, p + "dhat": st.dhat, p + "I": st.I})
+    out.update(xr_state=ctrl.ref.xr, yr_state=ctrl.ref.yr, thetar_state=ctrl.ref.thetar,
+               mode=ctrl.mode, fault=ctrl.fault)
+    return out
+
+
+class _Pair:
+    """MIL-f32 and SIL for one robot, stepping on the same inputs and recording both."""
+
+    def __init__(self, cfg, ref, core: CoreLib | None):
+        self.mil = Controller(cfg, ref, "f32", 1)
+        self.sil = CoreController(cfg, ref, 1, core)
+        self.rows = {"mil": [], "sil": []}
+
+    def start(self):
+        self.mil.start()
+        self.sil.start()
+
+    def reset(self):
+        self.mil.reset()
+        self.sil.reset()
+
+    def step(self, k, meas):
+        a = self.mil.step(k, meas)
+        b = self.sil.step(k, meas)
+        for name, out, st in (("mil", a, golden_state(self.mil)), ("sil", b, self.sil.state())):
+            row = {f: np.array(out[f], copy=True) for f in OUTPUT_FIELDS}
+            row.update({f"{f}_after": np.array(v, copy=True) for f, v in st.items()})
+            self.rows[name].append(row)
+        return b
+
+    def result(self) -> LockstepResult:
+        n = len(self.rows["mil"])
+        cols = {name: {f: np.stack([r[f] for r in rows]) for f in COMPARED} for name, rows in self.rows.items()}
+        return LockstepResult(n, len(COMPARED), first_mismatch(cols["mil"], cols["sil"], COMPARED))
+
+
+def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | None = None) -> LockstepResult:
+    """Closed loop through one plant, driven by the C core's outputs."""
+    steps = sc.steps if steps is None else steps
+    init = np.array([[getattr(sc.initial, f)] for f in PLANT_FIELDS], float)
+    plant = Plant([sc.plant], init, sc.actuator, sc.disturbances, sc.substeps)
+    pair = _Pair(sc.controller, sc.reference, core)
+    pair.start()
+    for k in range(steps):
+        out = pair.step(k, measure_exact(plant.state))
+        plant.advance(k, sc.controller.Ts, {f: out[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")})
+    return pair.result()
+
+
+def lockstep_frames(cfg, ref, ks, meas: dict[str, np.ndarray], core: CoreLib | None = None,
+                    events: dict[int, str] | None = None) -> LockstepResult:
+    """Replay frames (k[i], meas[f][i]) through both; ``events`` maps a frame index to
+    "start", "stop" or "reset", applied to both controllers before that frame."""
+    pair = _Pair(cfg, ref, core)
+    pair.start()
+    events = events or {}
+    for i, k in enumerate(ks):
+        action = events.get(i)
+        if action == "reset":
+            pair.reset()
+        elif action == "start":
+            pair.start()
+        elif action == "stop":
+            pair.mil.stop()
+            pair.sil.stop()
+        pair.step(int(k), {f: np.asarray(meas[f][i:i + 1], np.float32) for f in meas})
+    return pair.result()

@@ -1,0 +1,164 @@
+"""The C core as built: strict flags on host and ARM, no double precision and no libm
+in the object code, a fresh extension, and a lockstep check that can fail."""
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import require_tool
+from wmrtrack import core
+from wmrtrack.lockstep import lockstep_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bindings"))
+import build_wmr  # noqa: E402
+
+OWN = r"(wmr_\w+|atan_unit|sin_poly|cos_poly|log2_pos|exp2_range|two_pow_int|reduce_two_pi|check_gains|" \
+      r"check_reference|first_broken|positive_finite|derive|whole_steps|reset_reference|ref_velocities|" \
+      r"ref_advance|fal|channel_\w+|eso_gain|state_finite|output_finite|saturate)(\.\w+)*"
+ALLOWED_CALLS = re.compile(rf"^({OWN}|memcpy|memset)$")
+# double-precision VFP instructions carry .f64 (vadd.f64, vcvt.f64.f32, ...); d-register
+# pushes that save s16-s31 across calls are not arithmetic and are allowed
+ARM_DOUBLE = re.compile(r"\.f64\b")
+X86_DOUBLE = re.compile(r"\b(v?(add|sub|mul|div|sqrt|min|max)sd|v?cvt(ss2sd|sd2ss|si2sd|sd2si|tsd2si)|v?u?comisd|"
+                        r"v?movsd)\b")
+
+
+# calls in relocatable objects, read from their relocations (objdump -r)
+ARM_CALL = r"R_ARM_THM_(?:CALL|JUMP24)\s+(\w+)"
+X86_CALL = r"R_X86_64_PLT32\s+(\w+)"
+
+
+def make(target):
+    p = subprocess.run(["make", "-s", "-C", str(ROOT), target], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return p
+
+
+def disassembly(objdump, objects):
+    p = subprocess.run([objdump, "-d", "-r", "--no-show-raw-insn", *map(str, objects)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    return p.stdout
+
+
+def calls(text, pattern):
+    return {m.group(1) for m in re.finditer(pattern, text)}
+
+
+def double_or_foreign(text, double_re, call_re):
+    bad = [line.strip() for line in text.splitlines() if double_re.search(line.split("\t")[-1] if "\t" in line else "")]
+    foreign = sorted(c for c in calls(text, call_re) if not ALLOWED_CALLS.match(c))
+    return bad, foreign
+
+
+def test_core_builds_warning_free_with_strict_flags_on_host_and_arm():
+    require_tool("arm-none-eabi-gcc")
+    make("core-check")
+    for target in ("host", "arm"):
+        for obj in ("wmr.o", "wmr_math.o"):
+            assert (ROOT / "build" / "core" / target / obj).stat().st_size > 1000
+
+
+def test_arm_object_code_has_no_double_precision_and_no_libm():
+    require_tool("arm-none-eabi-objdump")
+    make("core-arm")
+    text = disassembly("arm-none-eabi-objdump", sorted((ROOT / "build/core/arm").glob("*.o")))
+    bad, foreign = double_or_foreign(text, ARM_DOUBLE, ARM_CALL)
+    assert not bad, bad[:5]
+    assert not foreign, foreign
+    assert "wmr_sincosf" in calls(text, ARM_CALL)   # the call check sees calls at all
+    assert "vsqrt.f32" in text          # sqrtf is the single instruction
+    assert re.search(r"vmul\.f32", text)
+
+
+def test_host_object_code_has_no_double_precision_and_no_libm():
+    make("core-host")
+    text = disassembly("objdump", sorted((ROOT / "build/core/host").glob("*.o")))
+    bad, foreign = double_or_foreign(text, X86_DOUBLE, X86_CALL)
+    assert not bad, bad[:5]
+    assert not foreign, foreign
+    assert "wmr_sincosf" in calls(text, X86_CALL)
+    assert "sqrtss" in text
+
+
+BAD_C = "float sinf(float);\nfloat f(float x) { double d = x; return (float)(d * 0.1 / 3.0) + sinf(x); }\n"
+
+
+def test_the_disassembly_checks_catch_double_and_libm(tmp_path):
+    """The checks above can fail: a function using double and sinf is flagged. On the
+    M4F (single-precision FPU) double becomes soft-float helper calls (__aeabi_d*)."""
+    require_tool("arm-none-eabi-gcc")
+    src = tmp_path / "bad.c"
+    src.write_text(BAD_C)
+    flags = build_wmr.ARITHMETIC_FLAGS + build_wmr._make_variable("CORE_ARM_FLAGS")
+    subprocess.run(["arm-none-eabi-gcc", *flags, "-c", str(src), "-o", str(tmp_path / "arm.o")], check=True)
+    _, foreign = double_or_foreign(disassembly("arm-none-eabi-objdump", [tmp_path / "arm.o"]), ARM_DOUBLE,
+                                   ARM_CALL)
+    assert "sinf" in foreign and any(c.startswith("__aeabi_d") or c.startswith("__aeabi_f2d") for c in foreign)
+    subprocess.run(["gcc", *build_wmr.ARITHMETIC_FLAGS, "-c", str(src), "-o", str(tmp_path / "host.o")], check=True)
+    bad, foreign = double_or_foreign(disassembly("objdump", [tmp_path / "host.o"]), X86_DOUBLE,
+                                     X86_CALL)
+    assert bad and "sinf" in foreign
+
+
+def test_generated_files_are_fresh():
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "gen.py"), "--check"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+
+
+def test_missing_extension_says_how_to_build_it():
+    with pytest.raises(core.CoreBuildError, match="make setup"):
+        core.load("wmrtrack._wmr_not_built")
+
+
+def build_variant(tmp_path, name, extra_flags=(), patch=None):
+    """A variant of the core, built like the real one into tmp_path."""
+    src = tmp_path / "core"
+    shutil.copytree(ROOT / "firmware" / "core", src)
+    if patch is not None:
+        path, old, new = patch
+        text = (src / path).read_text()
+        assert text.count(old) == 1, f"patch target not unique in {path}: {old}"
+        (src / path).write_text(text.replace(old, new))
+    ffi = build_wmr.make_builder(name, src, tuple(extra_flags))
+    return core.load_file(Path(ffi.compile(tmpdir=str(tmp_path / "build"))))
+
+
+def test_stale_extension_is_refused(tmp_path):
+    variant = build_variant(tmp_path, "_wmr_stale", patch=("wmr.c", "#include <float.h>", "#include <float.h>\n/* edited */"))
+    mod = type("M", (), {"ffi": variant.ffi, "lib": variant.lib, "__file__": "variant"})
+    with pytest.raises(core.CoreBuildError, match="stale"):
+        core.check_fresh(mod)
+    core.check_fresh(type("M", (), {"ffi": core.load().ffi, "lib": core.load().lib, "__file__": "built"}))
+
+
+def cpu_has_fma():
+    try:
+        return " fma " in (" " + Path("/proc/cpuinfo").read_text().replace("\n", " ") + " ")
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("name, flags, patch", [
+    ("_wmr_fma", ("-mfma", "-ffp-contract=fast"), None),
+    ("_wmr_reordered", (), ("wmr.c", "cfg->ky * vr * ey /", "cfg->ky * (vr * ey) /")),
+])
+def test_lockstep_reports_a_realistic_mistake(tmp_path, paper, name, flags, patch):
+    """Fused multiply-adds (what -ffp-contract=fast does on an FMA machine) or one
+    product regrouped: lockstep must name the first step and field that differ."""
+    if flags and not cpu_has_fma():
+        # -mfma code would not run here; the regrouped-product variant still shows the check failing
+        pytest.skip("this CPU has no FMA instructions")
+    variant = build_variant(tmp_path, name, flags, patch)
+    result = lockstep_scenario(paper, steps=600, core=variant)
+    assert not result.ok
+    print(f"{name}: {result}")
+    m = result.mismatch
+    assert 0 <= m.step < 600 and m.field
+    assert f"step {m.step}, field {m.field}" in str(result) and "0x" in str(result)
+    # and the real build passes the same check
+    assert lockstep_scenario(paper, steps=600).ok
