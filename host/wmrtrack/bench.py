@@ -1,8 +1,10 @@
-"""`wmrtrack bench`: golden-model throughput, a benchmark (never a timed test).
+"""`wmrtrack bench`: throughput of the golden model and the C core, a benchmark (never
+a timed test). All on the paper scenario's recorded measurements:
 
-Closed-loop steps per second (controller + float64 RK4 plant, 10 substeps) on the
-paper scenario, and controller-only steps per second with the plant's recorded
-measurements replayed, for scalar runs (N = 1) and a batch of N robots.
+- MIL: the golden model's step (controller only) and the closed loop with the
+  float64 RK4 plant (10 substeps), scalar (N = 1) and a batch of N robots;
+- SIL: the C core through ``wmr_run`` (many steps in one cffi call), through one cffi
+  call of ``wmr_step`` per step, and through ``wmr_step_many`` over N robots.
 """
 
 from __future__ import annotations
@@ -11,42 +13,83 @@ import time
 
 import numpy as np
 
+from .core import CoreController
 from .golden.controller import Controller
 from .scenario import load_scenario
 from .sim.closed_loop import measure_exact, run
 
 
-def _closed_loop(sc, model: str, n: int, steps: int) -> float:
-    plants = [sc.plant] * n
+def _timed(fn) -> float:
     t0 = time.perf_counter()
-    run(sc, model, plants=plants, steps=steps)
-    return steps * n / (time.perf_counter() - t0)
+    fn()
+    return time.perf_counter() - t0
 
 
-def _controller_only(sc, model: str, n: int, steps: int) -> float:
+def _frames(sc, steps: int, n: int) -> list[dict[str, np.ndarray]]:
     rec = run(sc, "f64", steps=steps)
-    frames = [measure_exact(np.stack([np.repeat(rec.columns[f][k], n) for f in ("x", "y", "theta", "v", "omega")]))
-              for k in range(steps)]
-    ctrl = Controller(sc.controller, sc.reference, model, n)
+    return [measure_exact(np.stack([np.repeat(rec.columns[f][k], n) for f in ("x", "y", "theta", "v", "omega")]))
+            for k in range(steps)]
+
+
+def _mil(sc, model: str, frames) -> float:
+    ctrl = Controller(sc.controller, sc.reference, model, len(frames[0]["x"]))
     ctrl.start()
-    t0 = time.perf_counter()
-    for k, frame in enumerate(frames):
-        ctrl.step(k, frame)
-    return steps * n / (time.perf_counter() - t0)
+    return _timed(lambda: [ctrl.step(k, f) for k, f in enumerate(frames)])
+
+
+def _closed_loop(sc, model: str, n: int, steps: int) -> float:
+    return _timed(lambda: run(sc, model, plants=[sc.plant] * n, steps=steps))
+
+
+def _sil_run(sc, frames) -> float:
+    c = CoreController(sc.controller, sc.reference)
+    c.start()
+    arr = c.frame_array(np.arange(len(frames)), {f: np.concatenate([fr[f] for fr in frames]) for f in frames[0]})
+    return _timed(lambda: c.run_frames(arr))
+
+
+def _sil_per_call(sc, frames) -> float:
+    """One cffi call of wmr_step per step, inputs prepared beforehand."""
+    c = CoreController(sc.controller, sc.reference)
+    c.start()
+    ffi, lib = c.core.ffi, c.core.lib
+    inputs = ffi.new("wmr_input_t[]", len(frames))
+    for k, fr in enumerate(frames):
+        inputs[k].k = k
+        inputs[k].kind = lib.WMR_FRAME_MEASURED
+        for f in fr:
+            setattr(inputs[k].measured, f, float(fr[f][0]))
+    out = ffi.new("wmr_output_t *")
+    step, ctx = lib.wmr_step, c.ctx
+    return _timed(lambda: [step(ctx, inputs + k, out) for k in range(len(frames))])
+
+
+def _sil_many(sc, frames) -> float:
+    c = CoreController(sc.controller, sc.reference, n=len(frames[0]["x"]))
+    c.start()
+    return _timed(lambda: [c.step(k, f) for k, f in enumerate(frames)])
 
 
 def main(steps: int = 2000, batch: int = 1000) -> int:
     sc = load_scenario("paper")
     batch_steps = max(50, steps // 10)
-    rows = []
-    for model in ("f64", "f32"):
-        rows.append((f"closed loop, scalar, {model}", 1, _closed_loop(sc, model, 1, steps)))
-        rows.append((f"controller only, scalar, {model}", 1, _controller_only(sc, model, 1, steps)))
-    for model in ("f64", "f32"):
-        rows.append((f"closed loop, batch, {model}", batch, _closed_loop(sc, model, batch, batch_steps)))
-        rows.append((f"controller only, batch, {model}", batch, _controller_only(sc, model, batch, batch_steps)))
-    print(f"MIL golden model on `paper` ({steps} scalar steps, {batch_steps} batch steps)")
-    print(f"{'measurement':36s} {'N':>6s} {'robot-steps/s':>14s} {'us/robot-step':>14s}")
-    for name, n, rate in rows:
-        print(f"{name:36s} {n:6d} {rate:14.0f} {1e6 / rate:14.2f}")
+    scalar, many = _frames(sc, steps, 1), _frames(sc, batch_steps, batch)
+    rows = [
+        ("MIL f64, controller only", 1, steps, _mil(sc, "f64", scalar)),
+        ("MIL f32, controller only", 1, steps, _mil(sc, "f32", scalar)),
+        ("MIL f64, closed loop (with plant)", 1, steps, _closed_loop(sc, "f64", 1, steps)),
+        ("MIL f32, closed loop (with plant)", 1, steps, _closed_loop(sc, "f32", 1, steps)),
+        ("MIL f64, controller only, batch", batch, batch_steps, _mil(sc, "f64", many)),
+        ("MIL f32, controller only, batch", batch, batch_steps, _mil(sc, "f32", many)),
+        ("MIL f32, closed loop, batch", batch, batch_steps, _closed_loop(sc, "f32", batch, batch_steps)),
+        ("SIL C core, wmr_run (one call)", 1, steps, _sil_run(sc, scalar)),
+        ("SIL C core, one cffi call per step", 1, steps, _sil_per_call(sc, scalar)),
+        ("SIL C core, wmr_step_many, batch", batch, batch_steps, _sil_many(sc, many)),
+        ("SIL C core, closed loop (with plant)", 1, steps, _closed_loop(sc, "c", 1, steps)),
+    ]
+    print(f"wmrtrack bench: paper scenario, {steps} scalar steps, {batch_steps} steps of {batch} robots")
+    print(f"{'measurement':40s} {'N':>6s} {'robot-steps/s':>14s} {'ns/robot-step':>14s}")
+    for name, n, k, seconds in rows:
+        rate = n * k / seconds
+        print(f"{name:40s} {n:6d} {rate:14.0f} {1e9 / rate:14.0f}")
     return 0

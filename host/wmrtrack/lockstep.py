@@ -14,7 +14,7 @@ import numpy as np
 
 from .analysis.compare import Mismatch, first_mismatch
 from .core import STATE_FIELDS, CoreController, CoreLib
-from .golden.controller import OUTPUT_FIELDS, Controller
+from .golden.controller import OUTPUT_FIELDS, Controller, Fault, Mode
 from .scenario import Scenario
 from .sim.closed_loop import measure_exact
 from .sim.plant import STATE_FIELDS as PLANT_FIELDS
@@ -29,6 +29,8 @@ class LockstepResult:
     steps: int
     fields: int
     mismatch: Mismatch | None
+    run_steps: int = 0      # steps that ended in RUN (MIL)
+    last_fault: str = ""    # the fault latched at the end (MIL), "" when none
 
     @property
     def ok(self) -> bool:
@@ -79,7 +81,10 @@ class _Pair:
     def result(self) -> LockstepResult:
         n = len(self.rows["mil"])
         cols = {name: {f: np.stack([r[f] for r in rows]) for f in COMPARED} for name, rows in self.rows.items()}
-        return LockstepResult(n, len(COMPARED), first_mismatch(cols["mil"], cols["sil"], COMPARED))
+        mil = cols["mil"]
+        return LockstepResult(n, len(COMPARED), first_mismatch(mil, cols["sil"], COMPARED),
+                              run_steps=int(np.count_nonzero(mil["mode"] == Mode.RUN)),
+                              last_fault=Fault(int(mil["fault"][-1, 0])).label if n else "")
 
 
 def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | None = None) -> LockstepResult:

@@ -86,7 +86,8 @@ class Controller:
         self.ch = {"v": channel_consts(num, cfg.v), "omega": channel_consts(num, cfg.omega)}
         self.tau_max = c(cfg.tau_max)
         self.unlimited = bool(np.isinf(self.tau_max))
-        self.max_pos_sq = c(cfg.safety.max_position_error) * c(cfg.safety.max_position_error)
+        with np.errstate(over="ignore"):   # a bound beyond sqrt(FLT_MAX) squares to inf, as in C
+            self.max_pos_sq = c(cfg.safety.max_position_error) * c(cfg.safety.max_position_error)
         self.max_e = {"v": c(cfg.safety.max_v_error), "omega": c(cfg.safety.max_omega_error)}
         self.constant_eso_gain = cfg.eso_gain == "constant"
         self.ref = Reference(ref, cfg.Ts, num, n)

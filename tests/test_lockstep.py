@@ -1,0 +1,253 @@
+"""MIL-f32 (golden model) and SIL (C core) agree bit for bit: on whole scenarios, on
+random valid parameter sets with adversarial measurement sequences, and in how they
+refuse parameters and fault."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import event, given, note
+from hypothesis import strategies as st
+
+from wmrtrack.analysis.agreement import closed_loop_agreement
+from wmrtrack.analysis.compare import first_mismatch
+from wmrtrack.analysis.runio import read_run
+from wmrtrack.config import ChannelGains, ConfigError, ControllerConfig, ReferenceConfig, Safety, broken_rules
+from wmrtrack.core import CoreController, first_broken, load, outputs_as_columns
+from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
+from wmrtrack.lockstep import lockstep_frames, lockstep_scenario
+from wmrtrack.scenario import load_scenario
+from wmrtrack.sim.closed_loop import measure_exact, run
+
+F = np.float32
+WMRTRACK = Path(sys.executable).parent / "wmrtrack"
+
+
+def test_paper_scenario_is_bit_exact(paper):
+    r = lockstep_scenario(paper)
+    assert r.ok, str(r)
+    assert str(r) == f"bit-exact: {paper.steps} steps x 49 fields"
+
+
+def test_paper_table1_faults_identically():
+    sc = load_scenario("paper-table1")
+    assert lockstep_scenario(sc, steps=200).ok
+
+
+@pytest.mark.parametrize("ref", [
+    ReferenceConfig("line", 0.0, 0.5, 0.3, v=0.5),
+    ReferenceConfig("figure8", 1.0, 1.0, 0.0, v=0.3, omega0=2 * np.pi * 2.404825557695773 / 20, period=20.0),
+    ReferenceConfig("square", 0.0, 0.0, 0.0, v=0.5, side=1.0, turn_rate=1.0),
+], ids=lambda r: r.kind)
+def test_other_references_with_saturation_are_bit_exact(paper, ref):
+    sc = replace(paper, reference=ref, controller=replace(paper.controller, tau_max=3.0))
+    r = lockstep_scenario(sc, steps=1500)
+    assert r.ok, str(r)
+
+
+def test_agreement_of_float64_and_the_c_core(paper_runs, paper):
+    """MIL-f64 vs SIL within the derived bounds of analysis/agreement.py; SIL's closed
+    loop is the float32 golden model's bit for bit, so this is also f64 vs f32."""
+    sil = run(paper, "c").robot(0)
+    assert first_mismatch(paper_runs["f32"].robot(0), sil, [c for c in sil if c not in ("k", "t")]) is None
+    checks = closed_loop_agreement(paper_runs["f64"].robot(0), sil)
+    assert all(c.ok for c in checks), "\n".join(map(str, checks))
+
+
+def test_c_default_config_is_the_paper_preset(paper):
+    core = load()
+    c = core.ffi.new("wmr_config_t *")
+    core.lib.wmr_config_default(c)
+    cfg, ref = paper.controller, paper.reference
+    assert c.Ts == F(cfg.Ts) and c.kx == F(cfg.kx) and c.ky == F(cfg.ky) and c.ktheta == F(cfg.ktheta)
+    assert np.isinf(c.tau_max) and c.eso_gain_constant == 0
+    for ch in ("v", "omega"):
+        for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma"):
+            assert getattr(getattr(c, ch), f) == F(getattr(getattr(cfg, ch), f)), (ch, f)
+    assert (c.ref.x0, c.ref.y0, c.ref.v, c.ref.omega) == (F(ref.x0), F(ref.y0), F(ref.v), F(ref.omega))
+    assert (c.max_position_error, c.max_v_error, c.max_omega_error) == (5.0, 10.0, 20.0)
+
+
+def test_c_enums_are_the_golden_models():
+    lib = load().lib
+    assert [lib.WMR_MODE_IDLE, lib.WMR_MODE_RUN, lib.WMR_MODE_FAULT] == [Mode.IDLE, Mode.RUN, Mode.FAULT]
+    assert [lib.WMR_FAULT_NONE, lib.WMR_FAULT_BAD_INPUT, lib.WMR_FAULT_NONFINITE, lib.WMR_FAULT_DIVERGENCE] == \
+        [Fault.NONE, Fault.BAD_INPUT, Fault.NONFINITE, Fault.DIVERGENCE]
+
+
+def test_sim_model_c_writes_the_same_csv_as_f32(tmp_path):
+    a, b = tmp_path / "f32.csv", tmp_path / "c.csv"
+    for model, path in (("f32", a), ("c", b)):
+        p = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "3", "--model", model,
+                            "--out", str(path), "--json"], capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr
+        assert json.loads(p.stdout)["model"] == model
+    assert a.read_text() == b.read_text()
+    assert len(read_run(b)["k"]) == 300
+
+
+def test_lockstep_command(tmp_path):
+    p = subprocess.run([str(WMRTRACK), "lockstep", "--scenario", "paper", "--duration", "5"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "bit-exact: 500 steps x 49 fields" in p.stdout.splitlines()[0]
+    assert "MIL-f64 vs SIL" in p.stdout and "FAIL" not in p.stdout
+
+
+def test_run_frames_is_one_call_for_many_steps(paper, paper_runs):
+    """wmr_run over recorded frames gives the closed loop's outputs again."""
+    rec = paper_runs["f32"].columns
+    c = CoreController(paper.controller, paper.reference)
+    c.start()
+    meas = measure_exact(np.stack([rec[f][:, 0] for f in ("x", "y", "theta", "v", "omega")]))
+    out = outputs_as_columns(c.run_frames(c.frame_array(rec["k"], meas)))
+    assert first_mismatch({f: rec[f][:, 0] for f in OUTPUT_FIELDS}, out, OUTPUT_FIELDS) is None
+
+
+# ---- property tests -----------------------------------------------------------------
+
+TS = st.sampled_from([0.002, 0.005, 0.01, 0.02])
+
+
+@st.composite
+def channel_gains(draw, Ts):
+    a1 = draw(st.floats(0.1, 1.9 / Ts))
+    return ChannelGains(
+        R=draw(st.floats(0.5, 0.95 / Ts)), alpha1=a1, alpha2=0.75 * a1 * a1 * draw(st.floats(1.01, 4.0)),
+        eps=draw(st.floats(0.01, 3.0)), b0=draw(st.floats(0.2, 80.0)), k1=draw(st.floats(0.1, 20.0)),
+        k2=draw(st.floats(0.1, 100.0)), k3=draw(st.floats(0.01, 20.0)),
+        rho=draw(st.one_of(st.just(0.5), st.floats(0.05, 0.95))), sigma=draw(st.floats(1e-4, 0.5)))
+
+
+@st.composite
+def references(draw):
+    kind = draw(st.sampled_from(["circle", "line", "figure8", "square"]))
+    pose = dict(x0=draw(st.floats(-5, 5)), y0=draw(st.floats(-5, 5)),
+                theta0=draw(st.one_of(st.floats(-4, 4), st.sampled_from([np.pi, -np.pi, float(F(np.pi))]))))
+    v = draw(st.floats(0.05, 1.5))
+    if kind == "circle":
+        return ReferenceConfig(kind, **pose, v=v, omega=draw(st.floats(-2, 2)))
+    if kind == "line":
+        return ReferenceConfig(kind, **pose, v=draw(st.floats(-1.5, 1.5)))
+    if kind == "figure8":
+        return ReferenceConfig(kind, **pose, v=v, omega0=draw(st.floats(-2, 2)), period=draw(st.floats(0.5, 30)))
+    return ReferenceConfig(kind, **pose, v=v, side=draw(st.floats(0.05, 3)), turn_rate=draw(st.floats(0.2, 5)))
+
+
+@st.composite
+def configs(draw):
+    Ts = draw(TS)
+    cfg = ControllerConfig(
+        Ts=Ts, kx=draw(st.floats(0.1, 10)), ky=draw(st.floats(0.1, 10)), ktheta=draw(st.floats(0.1, 10)),
+        v=draw(channel_gains(Ts)), omega=draw(channel_gains(Ts)),
+        tau_max=draw(st.one_of(st.just(float("inf")), st.floats(0.2, 50))),
+        safety=Safety(draw(st.floats(0.5, 50)), draw(st.floats(0.5, 100)), draw(st.floats(0.5, 200))),
+        eso_gain=draw(st.sampled_from(["time-varying", "constant"])))
+    return cfg, draw(references())
+
+
+def error_values(sigma):
+    """Tracking errors that probe the branches: fal's |e| = sigma boundary (and one ulp
+    either side), sign(0), tiny, moderate and saturating values."""
+    s = float(F(sigma))
+    edge = [s, -s, float(np.nextafter(F(s), F(1))), float(np.nextafter(F(s), F(0))), -float(np.nextafter(F(s), F(1)))]
+    return st.one_of(st.sampled_from(edge + [0.0, -0.0, 1e-30, -1e-30]), st.floats(-0.5, 0.5),
+                     st.floats(-0.05, 0.05), st.floats(-5, 5), st.floats(-60, 60))
+
+
+SPECIAL = st.sampled_from([float("nan"), float("inf"), float("-inf"), 3e38, -3e38, 1e6])
+
+
+@st.composite
+def frame_sequences(draw, cfg, ref):
+    n = draw(st.integers(5, 40))
+    k0 = draw(st.integers(0, 2**31))
+    ks = np.arange(k0, k0 + n, dtype=np.int64)
+    # pass 1: the reference trajectory, which no measurement changes
+    relaxed = replace(cfg, safety=Safety(1e30, 1e30, 1e30))
+    probe = Controller(relaxed, ref, "f32")
+    probe.start()
+    refs = []
+    for k in ks:
+        out = probe.step(int(k), {f: np.zeros(1, F) for f in MEASURED_FIELDS})
+        refs.append((float(out["xr"][0]), float(out["yr"][0]), float(out["thetar"][0])))
+    # poses around the reference: small and large offsets, headings near +-pi
+    offset = st.one_of(st.floats(-0.05, 0.05), st.floats(-1, 1), st.floats(-0.01, 0.01), st.floats(-8, 8))
+    dx = draw(st.lists(offset, min_size=n, max_size=n))
+    dy = draw(st.lists(offset, min_size=n, max_size=n))
+    th = draw(st.lists(st.one_of(st.floats(-0.2, 0.2).map(lambda d: d),
+                                 st.sampled_from([np.pi, -np.pi, float(F(np.pi)), -float(F(np.pi)), 3 * np.pi]),
+                                 st.floats(-100, 100)), min_size=n, max_size=n))
+    use_ref_heading = draw(st.lists(st.booleans(), min_size=n, max_size=n))
+    meas = {f: np.zeros(n, F) for f in MEASURED_FIELDS}
+    for i, (xr, yr, thr) in enumerate(refs):
+        meas["x"][i] = xr + dx[i]
+        meas["y"][i] = yr + dy[i]
+        meas["theta"][i] = thr + th[i] if use_ref_heading[i] else th[i]
+    # pass 2: the desired velocities for those poses (they do not depend on v, omega)
+    probe = Controller(relaxed, ref, "f32")
+    probe.start()
+    vK, wK = [], []
+    for i, k in enumerate(ks):
+        out = probe.step(int(k), {f: meas[f][i:i + 1] if f in ("x", "y", "theta") else np.zeros(1, F)
+                                  for f in MEASURED_FIELDS})
+        vK.append(out["vK"][0])
+        wK.append(out["omegaK"][0])
+    ev = draw(st.lists(error_values(cfg.v.sigma), min_size=n, max_size=n))
+    ew = draw(st.lists(error_values(cfg.omega.sigma), min_size=n, max_size=n))
+    meas["v"] = (np.array(vK, F) - np.array(ev, F)).astype(F)
+    meas["omega"] = (np.array(wK, F) - np.array(ew, F)).astype(F)
+    # occasional bad values and mode changes
+    for i in draw(st.lists(st.integers(0, n - 1), max_size=2)):
+        meas[draw(st.sampled_from(MEASURED_FIELDS))][i] = draw(SPECIAL)
+    events = {draw(st.integers(1, n - 1)): draw(st.sampled_from(["reset", "start", "stop"]))
+              for _ in range(draw(st.integers(0, 3)))}
+    return ks, meas, events
+
+
+@given(data=st.data())
+def test_random_parameters_and_measurements_are_bit_exact(data):
+    cfg, ref = data.draw(configs())
+    if broken_rules(cfg, ref, np.float32):
+        return    # rounding to float32 broke a rule; refusal is compared in its own test
+    ks, meas, events = data.draw(frame_sequences(cfg, ref))
+    note(f"cfg={cfg}\nref={ref}\nevents={events}")
+    r = lockstep_frames(cfg, ref, ks, meas, events=events)
+    assert r.ok, str(r)
+    event(f"steps that ended in RUN: {'none' if r.run_steps == 0 else 'all' if r.run_steps == r.steps else 'some'}")
+    event(f"last fault: {r.last_fault or 'none'}")
+
+
+PARAM_VALUE = st.one_of(st.floats(-2, 200), st.sampled_from([0.0, -0.0, float("nan"), float("inf"), 1e-45, 1.0]))
+
+
+@given(data=st.data())
+def test_parameter_refusals_name_the_same_parameter(data):
+    """Any parameter set, valid or not: the C core names the first broken rule's
+    parameter exactly as the golden model's float32 validation lists it first."""
+    cfg, ref = data.draw(configs())
+    mutations = data.draw(st.lists(st.tuples(
+        st.sampled_from(["Ts", "kx", "ky", "ktheta", "tau_max", "v", "omega", "safety", "ref"]),
+        st.sampled_from(["R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma"]),
+        PARAM_VALUE), max_size=3))
+    for top, sub, value in mutations:
+        if top in ("v", "omega"):
+            cfg = replace(cfg, **{top: replace(getattr(cfg, top), **{sub: value})})
+        elif top == "safety":
+            cfg = replace(cfg, safety=replace(cfg.safety, max_v_error=value))
+        elif top == "ref":
+            ref = replace(ref, **{data.draw(st.sampled_from(["x0", "theta0", "v", "period", "side", "turn_rate"])): value})
+        else:
+            cfg = replace(cfg, **{top: value})
+    broken = broken_rules(cfg, ref, np.float32)
+    expected = broken[0][0] if broken else ""
+    assert first_broken(load(), cfg, ref) == expected
+    if broken:
+        with pytest.raises(ConfigError):
+            Controller(cfg, ref, "f32")
+        with pytest.raises(ConfigError, match=expected.replace(".", r"\.")):
+            CoreController(cfg, ref)
