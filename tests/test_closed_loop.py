@@ -5,6 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from wmrtrack.analysis.agreement import closed_loop_agreement
 from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.metrics import run_metrics
 from wmrtrack.analysis.runio import COLUMNS, with_mode_names
@@ -55,35 +56,24 @@ def test_first_step_initialises_the_inner_states(paper_runs):
         assert r[f][0] == 0.0
 
 
-def test_float32_agrees_with_float64_within_derived_tolerances(paper_runs, paper):
-    """Both modes see identical float32 measurements, so every difference is controller
-    rounding: relative 2^-24 per operation, about 100 operations per step. The loops
-    contract (TD |lambda| = 0.905, sliding 1 - k2 Ts = 0.5, V1 decreasing), so a
-    per-step perturbation persists for about 1/(1 - 0.905) = 10.5 steps:
-      tracking errors  <= 10.5 * 100 * 2^-24 * 1.19 m (largest |xe|) = 7.5e-5 m  -> 1e-4
-      applied torques  <= 10.5 * 100 * 2^-24 * 23.3 N m (peak)     = 1.5e-3 N m
-    Absolute positions also inherit the float32 reference's drift: each step rounds
-    xr, yr (|.| < 8 m) by at most one ulp, 2^-21 m, so after n steps <= n 2^-21 m.
-    (Measured: xe 4.4e-6 m, ye 7.7e-6, thetae 1.1e-6 rad, torque 4.9e-4 N m,
-    x 3.2e-4 m after 4000 steps.)"""
-    a, b = paper_runs["f64"].robot(0), paper_runs["f32"].robot(0)
+def test_float32_agrees_with_float64_within_derived_tolerances(paper_runs):
+    """The bounds are derived in wmrtrack/analysis/agreement.py (per-operation rounding
+    2^-24, ~100 operations per step, ~10.5 steps of memory in the contracting loops;
+    absolute positions one ulp of drift per step). Measured on `paper`: xe 4.4e-6 m,
+    ye 7.7e-6 m, thetae 1.1e-6 rad (bound 7.5e-5), torque 4.9e-4 N m (bound 1.5e-3),
+    x 3.2e-4 m after 4000 steps (bound 1.9e-3)."""
+    checks = closed_loop_agreement(paper_runs["f64"].robot(0), paper_runs["f32"].robot(0))
+    assert all(c.ok for c in checks), "\n".join(map(str, checks))
+    # the comparison is not vacuous: the modes do differ, by more than one float32 rounding
+    by_name = {c.quantity: c for c in checks}
+    assert by_name["xe"].measured > 1e-7 and by_name["tauL"].measured > 1e-6
 
-    def dmax(f):
-        return float(np.max(np.abs(a[f].astype(float) - b[f].astype(float))))
 
-    per_op = 10.5 * 100 * 2.0 ** -24
-    for f in ("xe", "ye", "ex", "ey"):
-        assert dmax(f) < 1e-4, f
-    assert dmax("thetae") < 1e-4
-    assert dmax("tauL") < per_op * 23.3 and dmax("tauR") < per_op * 23.3
-    drift = paper.steps * 2.0 ** -21
-    for f in ("x", "y", "xr", "yr"):
-        assert dmax(f) < drift, f
-    ma, mb = run_metrics(with_mode_names(a)), run_metrics(with_mode_names(b))
-    for key in ("xe_std", "ye_std", "xe_rms", "ye_rms", "thetae_std", "xe_std_late", "ye_std_late"):
-        assert abs(ma[key] - mb[key]) < 1e-4, key
-    for key in ("peak_tau", "effort", "eso_peak_v", "eso_peak_w"):
-        assert ma[key] == pytest.approx(mb[key], rel=per_op * 10), key
+def test_agreement_check_fails_on_a_perturbed_run(paper_runs):
+    other = {k: np.array(v, copy=True) for k, v in paper_runs["f32"].robot(0).items()}
+    other["ye"][1000] += np.float32(1e-3)
+    failed = [c.quantity for c in closed_loop_agreement(paper_runs["f64"].robot(0), other) if not c.ok]
+    assert "ye" in failed
 
 
 @pytest.mark.parametrize("model", ["f64", "f32"])

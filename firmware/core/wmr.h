@@ -214,8 +214,27 @@ void wmr_start(wmr_ctx_t *ctx);
 /* RUN -> IDLE. */
 void wmr_stop(wmr_ctx_t *ctx);
 
-/* One control period (SPEC §7). Returns WMR_E_FRAME for an unknown frame kind (the
- * controller then faults with bad_input and out is zeroed). */
+/* One control period (SPEC §7), in this order, every state update using step-k values:
+ *  1. measured x, y, theta (wrapped to (-pi, pi]), v, omega;
+ *  2. reference at t = (k - k_run) Ts: (vr, omegar), pose (xr, yr, thetar);
+ *  3. outer loop: xe = xr - x, ye = yr - y, thetae = wrap(thetar - theta),
+ *     ex = cos(theta) xe + sin(theta) ye, ey = -sin(theta) xe + cos(theta) ye,
+ *     vK = vr cos(thetae) + kx ex,
+ *     omegaK = omegar + ky vr ey / sqrt(1 + ex^2 + ey^2) + ky ktheta sin(thetae);
+ *  4. first step in RUN: z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0;
+ *  5. per channel: e = yK - y, s = e + k1 I, e1 = yhat - y,
+ *     u = (z2 - dhat + k1 fal(e) + k2 s + k3 sign(s)) / b0, where
+ *     fal(e) = e / sigma^(1-rho) for |e| <= sigma, |e|^rho sign(e) otherwise;
+ *  6. tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max clipped
+ *     to [-1, 1]; applied tau = duty tau_max (the command when tau_max = +inf, duty
+ *     then 0); u_v = tauL + tauR, u_omega = tauR - tauL recomputed from the applied;
+ *  7. z1 += Ts z2; z2 += Ts(-2R^2 (z1 - yK) - 2R z2);
+ *     yhat += Ts(dhat - alpha1 e1 + b0 u); dhat += Ts(-alpha2 g(t) sqrt|e1| sign(e1)),
+ *     g(t) = (2/pi) atan(eps t); I += Ts fal(e) unless a wheel is saturated and fal(e)
+ *     pushes it further (conditional integration);
+ *  8. faults (bad_input > nonfinite > divergence): FAULT latched, duty and torque 0 in
+ *     this step, states not updated.
+ * Returns WMR_E_FRAME for an unknown frame kind (the controller faults with bad_input). */
 wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out);
 
 /* n robots one step each: wmr_step(&ctx[i], &in[i], &out[i]). */
