@@ -14,7 +14,7 @@ BUILD  := build
 include firmware/core/core.mk
 
 CORE_DIR     := firmware/core
-CORE_SOURCES := $(CORE_DIR)/wmr.c $(CORE_DIR)/wmr_math.c
+CORE_SOURCES := $(CORE_DIR)/wmr.c $(CORE_DIR)/wmr_math.c $(CORE_DIR)/wmr_frontend.c
 CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
 HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc

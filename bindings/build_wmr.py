@@ -20,8 +20,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CORE = ROOT / "firmware" / "core"
 CDEF = HERE / "wmr_cdef.h"
-CORE_SOURCES = ("wmr.c", "wmr_math.c")
-CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h")
+CORE_SOURCES = ("wmr.c", "wmr_math.c", "wmr_frontend.c")
+CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h", "wmr_frontend.h")
 
 
 

@@ -4,7 +4,8 @@ typedef enum {
     WMR_OK = 0,
     WMR_E_NULL = 1,
     WMR_E_PARAM = 2,
-    WMR_E_FRAME = 3
+    WMR_E_FRAME = 3,
+    WMR_E_NOT_READY = 4
 } wmr_status_t;
 typedef enum {
     WMR_MODE_IDLE = 0,
@@ -15,7 +16,11 @@ typedef enum {
     WMR_FAULT_NONE = 0,
     WMR_FAULT_BAD_INPUT = 1,
     WMR_FAULT_NONFINITE = 2,
-    WMR_FAULT_DIVERGENCE = 3
+    WMR_FAULT_DIVERGENCE = 3,
+    WMR_FAULT_STALE_ENCODER = 4,
+    WMR_FAULT_STALE_IMU = 5,
+    WMR_FAULT_STALE_UWB = 6,
+    WMR_FAULT_STALE_MAG = 7
 } wmr_fault_t;
 typedef enum {
     WMR_P_NONE = 0,
@@ -27,6 +32,11 @@ typedef enum {
     WMR_P_OMEGA_K1, WMR_P_OMEGA_K2, WMR_P_OMEGA_K3, WMR_P_OMEGA_SIGMA, WMR_P_OMEGA_RHO,
     WMR_P_REF_KIND, WMR_P_REF_X0, WMR_P_REF_Y0, WMR_P_REF_THETA0, WMR_P_REF_V,
     WMR_P_REF_OMEGA, WMR_P_REF_OMEGA0, WMR_P_REF_PERIOD, WMR_P_REF_SIDE, WMR_P_REF_TURN_RATE,
+    WMR_P_FE_WHEEL_RADIUS, WMR_P_FE_HALF_TRACK, WMR_P_FE_CPR, WMR_P_FE_ENC_SIGN_L, WMR_P_FE_ENC_SIGN_R,
+    WMR_P_FE_ENC_TIMEOUT, WMR_P_FE_IMU_TIMEOUT, WMR_P_FE_MAG_TIMEOUT, WMR_P_FE_UWB_TIMEOUT,
+    WMR_P_FE_UWB_MAX_AGE, WMR_P_FE_GYRO_FULL_SCALE, WMR_P_FE_GYRO_CALIB_SAMPLES, WMR_P_FE_MAG_GAIN,
+    WMR_P_FE_MAG_NORTH, WMR_P_FE_ANCHORS, WMR_P_FE_UWB_MARGIN, WMR_P_FE_UWB_CONSISTENCY, WMR_P_FE_UWB_GAIN,
+    WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
     WMR_P_COUNT
 } wmr_param_t;
 typedef struct {
@@ -58,6 +68,32 @@ typedef struct {
     float turn_rate;
 } wmr_reference_t;
 typedef struct {
+    float wheel_radius;
+    float half_track;
+    uint32_t cpr;
+    int32_t enc_sign_L;
+    int32_t enc_sign_R;
+    float enc_timeout;
+    uint32_t gyro_full_scale;
+    uint32_t gyro_calib_samples;
+    float imu_timeout;
+    float mag_gain;
+    float mag_north;
+    float mag_timeout;
+    float anchors[3][2];
+    float uwb_margin;
+    float uwb_consistency;
+    float uwb_max_age;
+    float uwb_timeout;
+    float uwb_gain;
+    uint32_t odometry;
+    float x0, y0, theta0;
+} wmr_frontend_config_t;
+typedef struct {
+    uint32_t arr;
+    float deadband;
+} wmr_pwm_config_t;
+typedef struct {
     float Ts;
     float kx, ky, ktheta;
     float tau_max;
@@ -68,18 +104,49 @@ typedef struct {
     wmr_gains_t v;
     wmr_gains_t omega;
     wmr_reference_t ref;
+    wmr_frontend_config_t frontend;
+    wmr_pwm_config_t pwm;
 } wmr_config_t;
 typedef enum {
-    WMR_FRAME_MEASURED = 0
+    WMR_FRAME_MEASURED = 0,
+    WMR_FRAME_RAW = 1
 } wmr_frame_kind_t;
 typedef struct {
     float x, y, theta, v, omega;
 } wmr_measured_t;
 typedef struct {
+    uint16_t enc_L, enc_R;
+    uint8_t enc_fresh;
+    uint8_t imu_fresh;
+    uint8_t mag_fresh;
+    uint8_t uwb_fresh;
+    uint8_t gyro_zout_h;
+    uint8_t gyro_zout_l;
+    uint8_t mag_xl, mag_xh;
+    uint8_t mag_yl, mag_yh;
+    uint16_t uwb_age_ms;
+    int32_t uwb_range_mm0;
+    int32_t uwb_range_mm1;
+    int32_t uwb_range_mm2;
+} wmr_raw_t;
+typedef struct {
     uint32_t k;
     uint32_t kind;
     wmr_measured_t measured;
+    wmr_raw_t raw;
 } wmr_input_t;
+typedef enum {
+    WMR_SF_ENC_FRESH = 0x001,
+    WMR_SF_IMU_FRESH = 0x002,
+    WMR_SF_GYRO_SATURATED = 0x004,
+    WMR_SF_GYRO_CALIBRATING = 0x008,
+    WMR_SF_UWB_FRESH = 0x010,
+    WMR_SF_UWB_USED = 0x020,
+    WMR_SF_UWB_BAD_RANGE = 0x040,
+    WMR_SF_UWB_INCONSISTENT = 0x080,
+    WMR_SF_UWB_TOO_OLD = 0x100,
+    WMR_SF_MAG_USED = 0x200
+} wmr_sensor_flag_t;
 typedef struct {
     float z1, z2;
     float yhat, dhat;
@@ -100,6 +167,12 @@ typedef struct {
     int32_t fault;
     wmr_channel_out_t v;
     wmr_channel_out_t w;
+    float meas_x, meas_y, meas_theta, meas_v, meas_omega;
+    float gyro_rate;
+    float uwb_x, uwb_y;
+    uint32_t sensor_flags;
+    uint32_t pwmL, pwmR;
+    int32_t dirL, dirR;
 } wmr_output_t;
 typedef struct {
     float z1, z2, yhat, dhat, I;
@@ -109,6 +182,17 @@ typedef struct {
     float td_b;
     float fal_den;
 } wmr_channel_derived_t;
+typedef struct {
+    float enc_scale, half_r, r_over_2b, gyro_scale;
+    uint32_t timeout_enc, timeout_imu, timeout_mag, timeout_uwb;
+    float a[3][2], pair_max[3], range_max, inv[4], kb[2];
+    int used, enc_init, calibrated;
+    uint32_t prev_L, prev_R;
+    uint32_t age_enc, age_imu, age_mag, age_uwb;
+    int32_t calib_sum;
+    uint32_t calib_count;
+    float v, omega, rate, bias, uwb_x, uwb_y, x, y, theta;
+} wmr_frontend_t;
 typedef struct {
     wmr_config_t cfg;
     wmr_channel_derived_t dv, dw;
@@ -122,12 +206,13 @@ typedef struct {
     uint32_t k_run;
     float xr, yr, thetar;
     wmr_channel_state_t sv, sw;
+    wmr_frontend_t fe;
 } wmr_ctx_t;
 void wmr_config_default(wmr_config_t *cfg);
 wmr_status_t wmr_validate(const wmr_config_t *cfg, wmr_param_t *bad);
 wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad);
 void wmr_reset(wmr_ctx_t *ctx);
-void wmr_start(wmr_ctx_t *ctx);
+wmr_status_t wmr_start(wmr_ctx_t *ctx);
 void wmr_stop(wmr_ctx_t *ctx);
 wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out);
 wmr_status_t wmr_step_many(wmr_ctx_t *ctx, size_t n, const wmr_input_t *in, wmr_output_t *out);

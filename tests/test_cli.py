@@ -15,7 +15,9 @@ from wmrtrack.sim.closed_loop import run
 
 WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 HEADER = ("k,t,x,y,theta,v,omega,xr,yr,thetar,xe,ye,thetae,ex,ey,vK,omegaK,tauL,tauR,dutyL,dutyR,mode,fault,"
-          "v_z1,v_z2,v_yhat,v_dhat,v_I,v_s,v_e,v_e1,v_u,w_z1,w_z2,w_yhat,w_dhat,w_I,w_s,w_e,w_e1,w_u")
+          "v_z1,v_z2,v_yhat,v_dhat,v_I,v_s,v_e,v_e1,v_u,w_z1,w_z2,w_yhat,w_dhat,w_I,w_s,w_e,w_e1,w_u,"
+          # appended by the sensor front-end issue: what the loops saw, sensor state, PWM
+          "meas_x,meas_y,meas_theta,meas_v,meas_omega,gyro_rate,uwb_x,uwb_y,sensor_flags,pwmL,pwmR,dirL,dirR")
 
 
 def wmr(*args, check=True):
@@ -45,6 +47,8 @@ def test_run_files_read_back_bit_for_bit(tmp_path, paper, suffix):
     back = read_run(path)
     assert tuple(back) == COLUMNS
     as32 = {f: back[f].astype(np.float32) for f in FLOAT_FIELDS}
+    for f in ("sensor_flags", "pwmL", "pwmR", "dirL", "dirR"):
+        assert np.array_equal(back[f], cols[f].astype(np.int64)), f
     assert first_mismatch({f: cols[f] for f in FLOAT_FIELDS}, as32, FLOAT_FIELDS) is None
     assert np.array_equal(back["x"], cols["x"]) and np.array_equal(back["k"], cols["k"])
     assert back["mode"].tolist() == ["RUN"] * 120 and back["fault"].tolist() == [""] * 120

@@ -19,7 +19,8 @@ import build_wmr  # noqa: E402
 
 OWN = r"(wmr_\w+|atan_unit|sin_poly|cos_poly|log2_pos|exp2_range|two_pow_int|reduce_two_pi|check_gains|" \
       r"check_reference|first_broken|positive_finite|derive|whole_steps|reset_reference|ref_velocities|" \
-      r"ref_advance|fal|channel_\w+|eso_gain|state_finite|output_finite|saturate)(\.\w+)*"
+      r"ref_advance|fal|channel_\w+|eso_gain|state_finite|output_finite|saturate|check_frontend|wrap16|age_next|" \
+      r"gyro_lsb|compare_exact)(\.\w+)*"
 ALLOWED_CALLS = re.compile(rf"^({OWN}|memcpy|memset)$")
 # double-precision VFP instructions carry .f64 (vadd.f64, vcvt.f64.f32, ...); d-register
 # pushes that save s16-s31 across calls are not arithmetic and are allowed

@@ -30,7 +30,7 @@ WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 def test_paper_scenario_is_bit_exact(paper):
     r = lockstep_scenario(paper)
     assert r.ok, str(r)
-    assert str(r) == f"bit-exact: {paper.steps} steps x 49 fields"
+    assert str(r) == f"bit-exact: {paper.steps} steps x 73 fields"   # 47 outputs + 26 states
 
 
 def test_paper_table1_faults_identically():
@@ -94,7 +94,7 @@ def test_lockstep_command(tmp_path):
     p = subprocess.run([str(WMRTRACK), "lockstep", "--scenario", "paper", "--duration", "5"],
                        capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "bit-exact: 500 steps x 49 fields" in p.stdout.splitlines()[0]
+    assert "bit-exact: 500 steps x 73 fields" in p.stdout.splitlines()[0]
     assert "MIL-f64 vs SIL" in p.stdout and "FAIL" not in p.stdout
 
 

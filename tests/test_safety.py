@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmrtrack.golden.controller import MEASURED_FIELDS, Controller, Fault, Mode
+from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
 from wmrtrack.sim.closed_loop import measure_exact, run
 
 MODELS = ["f64", "f32"]
@@ -30,9 +30,11 @@ def test_idle_outputs_zero_and_holds(paper, model):
     c = Controller(paper.controller, paper.reference, model)
     out = c.step(0, frame())
     assert out["mode"][0] == Mode.IDLE and out["fault"][0] == Fault.NONE
-    for f, a in out.items():
+    for f in OUTPUT_FIELDS:
         if f not in ("mode", "fault"):
-            assert a[0] == 0.0, f
+            assert out[f][0] == 0.0, f
+    # the measured state is recorded as seen, the PWM stage is at rest
+    assert out["meas_x"][0] == np.float32(GOOD["x"]) and out["pwmL"][0] == 0 and out["dirR"][0] == 0
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -43,9 +45,12 @@ def test_bad_input_faults_in_the_same_step_and_latches(paper, model, field, valu
     held = {ch: tuple(a.copy() for a in c.state[ch]) for ch in c.state}
     out = c.step(5, frame(**{field: value}))
     assert out["mode"][0] == Mode.FAULT and out["fault"][0] == Fault.BAD_INPUT
-    for f, a in out.items():
+    for f in OUTPUT_FIELDS:
         if f not in ("mode", "fault"):
-            assert np.isfinite(a[0]), f
+            assert np.isfinite(out[f][0]), f
+    # the bad value itself is recorded, as it came (nothing recorded is lost)
+    got = out["meas_" + field][0]
+    assert (np.isnan(got) and np.isnan(value)) or got == np.float32(value)
     for f in ("tauL", "tauR", "dutyL", "dutyR", "vK", "omegaK"):
         assert out[f][0] == 0.0, f
     # states held, not overwritten with garbage

@@ -6,6 +6,7 @@
 #include <float.h>
 
 #include "wmr_constants.h"
+#include "wmr_frontend.h"
 #include "wmr_math.h"
 
 /* ---- configuration ---------------------------------------------------------------- */
@@ -37,6 +38,35 @@ void wmr_config_default(wmr_config_t *cfg)
     c.ref.period = 1.0f;
     c.ref.side = 1.0f;
     c.ref.turn_rate = 1.0f;
+    c.frontend.wheel_radius = 0.0635f;
+    c.frontend.half_track = 0.166f;
+    c.frontend.cpr = 1320u;
+    c.frontend.enc_sign_L = 1;
+    c.frontend.enc_sign_R = 1;
+    c.frontend.enc_timeout = 0.05f;
+    c.frontend.gyro_full_scale = 500u;
+    c.frontend.gyro_calib_samples = 100u;
+    c.frontend.imu_timeout = 0.05f;
+    c.frontend.mag_gain = 0.0f;
+    c.frontend.mag_north = 0.0f;
+    c.frontend.mag_timeout = 0.5f;
+    c.frontend.anchors[0][0] = 0.0f;
+    c.frontend.anchors[0][1] = 0.0f;
+    c.frontend.anchors[1][0] = 8.0f;
+    c.frontend.anchors[1][1] = 0.0f;
+    c.frontend.anchors[2][0] = 0.0f;
+    c.frontend.anchors[2][1] = 8.0f;
+    c.frontend.uwb_margin = 0.5f;
+    c.frontend.uwb_consistency = 0.3f;
+    c.frontend.uwb_max_age = 0.2f;
+    c.frontend.uwb_timeout = 0.5f;
+    c.frontend.uwb_gain = 1.0f;
+    c.frontend.odometry = 0u;
+    c.frontend.x0 = 0.0f;
+    c.frontend.y0 = 0.0f;
+    c.frontend.theta0 = 0.0f;
+    c.pwm.arr = 8399u;
+    c.pwm.deadband = 0.0f;
     *cfg = c;
 }
 
@@ -89,6 +119,46 @@ static wmr_param_t check_reference(const wmr_reference_t *r)
     return WMR_P_NONE;
 }
 
+static wmr_param_t check_frontend(const wmr_frontend_config_t *f, const wmr_pwm_config_t *pwm)
+{
+    const float timeouts[5] = {f->enc_timeout, f->imu_timeout, f->mag_timeout, f->uwb_timeout, f->uwb_max_age};
+    int i;
+    int finite = 1;
+    float det;
+    if (!positive_finite(f->wheel_radius)) { return WMR_P_FE_WHEEL_RADIUS; }
+    if (!positive_finite(f->half_track)) { return WMR_P_FE_HALF_TRACK; }
+    if (f->cpr < 1u || f->cpr > 65535u) { return WMR_P_FE_CPR; }
+    if (f->enc_sign_L != 1 && f->enc_sign_L != -1) { return WMR_P_FE_ENC_SIGN_L; }
+    if (f->enc_sign_R != 1 && f->enc_sign_R != -1) { return WMR_P_FE_ENC_SIGN_R; }
+    for (i = 0; i < 5; ++i) {
+        if (!positive_finite(timeouts[i])) {
+            return (wmr_param_t)((int)WMR_P_FE_ENC_TIMEOUT + i);
+        }
+    }
+    if (f->gyro_full_scale != 250u && f->gyro_full_scale != 500u && f->gyro_full_scale != 1000u
+        && f->gyro_full_scale != 2000u) {
+        return WMR_P_FE_GYRO_FULL_SCALE;
+    }
+    if (f->gyro_calib_samples < 1u || f->gyro_calib_samples > 4096u) { return WMR_P_FE_GYRO_CALIB_SAMPLES; }
+    if (!(0.0f <= f->mag_gain && f->mag_gain <= 1.0f)) { return WMR_P_FE_MAG_GAIN; }
+    if (!wmr_isfinitef(f->mag_north)) { return WMR_P_FE_MAG_NORTH; }
+    for (i = 0; i < 3; ++i) {
+        finite = finite && wmr_isfinitef(f->anchors[i][0]) && wmr_isfinitef(f->anchors[i][1]);
+    }
+    det = (f->anchors[1][0] - f->anchors[0][0]) * (f->anchors[2][1] - f->anchors[0][1])
+          - (f->anchors[1][1] - f->anchors[0][1]) * (f->anchors[2][0] - f->anchors[0][0]);
+    if (!finite || !(wmr_absf(det) >= 0.01f)) { return WMR_P_FE_ANCHORS; }
+    if (!positive_finite(f->uwb_margin)) { return WMR_P_FE_UWB_MARGIN; }
+    if (!positive_finite(f->uwb_consistency)) { return WMR_P_FE_UWB_CONSISTENCY; }
+    if (!(0.0f < f->uwb_gain && f->uwb_gain <= 1.0f)) { return WMR_P_FE_UWB_GAIN; }
+    if (!wmr_isfinitef(f->x0)) { return WMR_P_FE_X0; }
+    if (!wmr_isfinitef(f->y0)) { return WMR_P_FE_Y0; }
+    if (!wmr_isfinitef(f->theta0)) { return WMR_P_FE_THETA0; }
+    if (pwm->arr < 1u || pwm->arr > 65535u) { return WMR_P_PWM_ARR; }
+    if (!(0.0f <= pwm->deadband && pwm->deadband < 1.0f)) { return WMR_P_PWM_DEADBAND; }
+    return WMR_P_NONE;
+}
+
 static wmr_param_t first_broken(const wmr_config_t *c)
 {
     wmr_param_t p;
@@ -104,6 +174,8 @@ static wmr_param_t first_broken(const wmr_config_t *c)
     p = check_gains(&c->v, c->Ts, WMR_P_V_R);
     if (p != WMR_P_NONE) { return p; }
     p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R);
+    if (p != WMR_P_NONE) { return p; }
+    p = check_frontend(&c->frontend, &c->pwm);
     if (p != WMR_P_NONE) { return p; }
     return check_reference(&c->ref);
 }
@@ -130,6 +202,12 @@ static const char *const param_names[WMR_P_COUNT] = {
     "reference.kind", "reference.x0", "reference.y0", "reference.theta0", "reference.v",
     "reference.omega", "reference.omega0", "reference.period", "reference.side",
     "reference.turn_rate",
+    "frontend.wheel_radius", "frontend.half_track", "frontend.cpr", "frontend.enc_sign_L",
+    "frontend.enc_sign_R", "frontend.enc_timeout", "frontend.imu_timeout", "frontend.mag_timeout",
+    "frontend.uwb_timeout", "frontend.uwb_max_age", "frontend.gyro_full_scale",
+    "frontend.gyro_calib_samples", "frontend.mag_gain", "frontend.mag_north", "frontend.anchors",
+    "frontend.uwb_margin", "frontend.uwb_consistency", "frontend.uwb_gain", "frontend.x0",
+    "frontend.y0", "frontend.theta0", "pwm.arr", "pwm.deadband",
 };
 
 const char *wmr_param_name(wmr_param_t p)
@@ -148,18 +226,6 @@ static wmr_channel_derived_t derive(const wmr_gains_t *g)
     d.td_b = two_R;
     d.fal_den = wmr_powf(g->sigma, 1.0f - g->rho);
     return d;
-}
-
-/* Nearest whole number of steps >= 1 to x > 0, ties up (reference.py _whole_steps). */
-static uint32_t whole_steps(float x)
-{
-    float y = x + 0.5f;
-    int32_t n;
-    if (!(y < 1073741824.0f)) {
-        return 1073741824u;
-    }
-    n = (int32_t)wmr_trunc_nonnegf(y);
-    return (n < 1) ? 1u : (uint32_t)n;
 }
 
 static void reset_reference(wmr_ctx_t *ctx)
@@ -194,11 +260,12 @@ wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad)
     ctx->side_steps = 1u;
     ctx->turn_steps = 1u;
     if (r->kind == (uint32_t)WMR_REF_SQUARE) {
-        ctx->side_steps = whole_steps(r->side / (r->v * cfg->Ts));
-        ctx->turn_steps = whole_steps(WMR_HALF_PI_F / (r->turn_rate * cfg->Ts));
+        ctx->side_steps = wmr_whole_steps(r->side / (r->v * cfg->Ts));
+        ctx->turn_steps = wmr_whole_steps(WMR_HALF_PI_F / (r->turn_rate * cfg->Ts));
         ctx->ref_v = r->side / ((float)ctx->side_steps * cfg->Ts);
         ctx->ref_turn_rate = WMR_HALF_PI_F / ((float)ctx->turn_steps * cfg->Ts);
     }
+    wmr_frontend_init(&ctx->fe, cfg);
     wmr_reset(ctx);
     return WMR_OK;
 }
@@ -212,15 +279,20 @@ void wmr_reset(wmr_ctx_t *ctx)
     ctx->sv = zero_state;
     ctx->sw = zero_state;
     reset_reference(ctx);
+    wmr_frontend_reset(&ctx->fe, &ctx->cfg);
 }
 
-void wmr_start(wmr_ctx_t *ctx)
+wmr_status_t wmr_start(wmr_ctx_t *ctx)
 {
+    if (ctx->fe.used && !ctx->fe.calibrated) {
+        return WMR_E_NOT_READY;
+    }
     if (ctx->mode == WMR_MODE_IDLE) {
         ctx->mode = WMR_MODE_RUN;
         ctx->fresh = 1;
         reset_reference(ctx);
     }
+    return WMR_OK;
 }
 
 void wmr_stop(wmr_ctx_t *ctx)
@@ -420,26 +492,35 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     int hold_v, hold_w, finite, diverged, faulted, commit, shown;
     int32_t fault_now;
     uint32_t n_run;
+    wmr_measured_t m;
+    wmr_stale_t stale = {0, 0, 0, 0};
 
     if (fresh) {
         ctx->k_run = k;
     }
 
-    /* 1. measured state */
+    /* 1. measured state: from the frame, or the front-end's estimate of a raw frame */
+    out->gyro_rate = 0.0f;
+    out->uwb_x = 0.0f;
+    out->uwb_y = 0.0f;
+    out->sensor_flags = 0u;
     if (in->kind == (uint32_t)WMR_FRAME_MEASURED) {
-        x = in->measured.x;
-        y = in->measured.y;
-        theta = in->measured.theta;
-        v = in->measured.v;
-        omega = in->measured.omega;
-        bad_input = !(wmr_isfinitef(x) && wmr_isfinitef(y) && wmr_isfinitef(theta) && wmr_isfinitef(v)
-                      && wmr_isfinitef(omega))
-                    || !(wmr_absf(theta) <= WMR_THETA_DOMAIN_F);
+        m = in->measured;
+    } else if (in->kind == (uint32_t)WMR_FRAME_RAW) {
+        wmr_frontend_process(&ctx->fe, cfg, &in->raw, &m, out, &stale);
     } else {
         status = WMR_E_FRAME;
-        x = y = theta = v = omega = 0.0f;
-        bad_input = 1;
+        m.x = m.y = m.theta = m.v = m.omega = 0.0f;
     }
+    x = m.x;
+    y = m.y;
+    theta = m.theta;
+    v = m.v;
+    omega = m.omega;
+    bad_input = status != WMR_OK
+                || !(wmr_isfinitef(x) && wmr_isfinitef(y) && wmr_isfinitef(theta) && wmr_isfinitef(v)
+                     && wmr_isfinitef(omega))
+                || !(wmr_absf(theta) <= WMR_THETA_DOMAIN_F);
     theta_m = wmr_wrapf(theta);
 
     /* 2. reference at t_k */
@@ -502,8 +583,12 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     finite = output_finite(out) && state_finite(&new_v) && state_finite(&new_w);
     diverged = (xe * xe + ye * ye > ctx->max_pos_sq) || (wmr_absf(lv.e) > cfg->max_v_error)
                || (wmr_absf(lw.e) > cfg->max_omega_error);
-    fault_now = bad_input ? WMR_FAULT_BAD_INPUT
-                          : (!finite ? WMR_FAULT_NONFINITE : (diverged ? WMR_FAULT_DIVERGENCE : WMR_FAULT_NONE));
+    fault_now = !finite ? WMR_FAULT_NONFINITE : (diverged ? WMR_FAULT_DIVERGENCE : WMR_FAULT_NONE);
+    if (stale.mag) { fault_now = WMR_FAULT_STALE_MAG; }
+    if (stale.uwb) { fault_now = WMR_FAULT_STALE_UWB; }
+    if (stale.imu) { fault_now = WMR_FAULT_STALE_IMU; }
+    if (stale.enc) { fault_now = WMR_FAULT_STALE_ENCODER; }
+    if (bad_input) { fault_now = WMR_FAULT_BAD_INPUT; }
     if (!active) {
         fault_now = WMR_FAULT_NONE;
     }
@@ -539,6 +624,13 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     channel_shown(&out->w, &held_w, shown);
     out->mode = ctx->mode;
     out->fault = ctx->fault;
+    out->meas_x = x;
+    out->meas_y = y;
+    out->meas_theta = theta;
+    out->meas_v = v;
+    out->meas_omega = omega;
+    wmr_pwm_outputs(out->dutyL, &cfg->pwm, &out->pwmL, &out->dirL);
+    wmr_pwm_outputs(out->dutyR, &cfg->pwm, &out->pwmR, &out->dirR);
     return status;
 }
 

@@ -36,7 +36,8 @@ typedef enum {
     WMR_OK = 0,
     WMR_E_NULL = 1,          /* a required pointer is NULL */
     WMR_E_PARAM = 2,         /* a parameter breaks its rule; see wmr_param_t */
-    WMR_E_FRAME = 3          /* an input frame of an unknown kind */
+    WMR_E_FRAME = 3,         /* an input frame of an unknown kind */
+    WMR_E_NOT_READY = 4      /* RUN refused: the gyro bias is not calibrated yet */
 } wmr_status_t;
 
 typedef enum {
@@ -49,7 +50,11 @@ typedef enum {
     WMR_FAULT_NONE = 0,
     WMR_FAULT_BAD_INPUT = 1,   /* a measured value non-finite, or |theta| > 65536 rad */
     WMR_FAULT_NONFINITE = 2,   /* a computed value or new state non-finite */
-    WMR_FAULT_DIVERGENCE = 3   /* |(xe, ye)|, |vK - v| or |omegaK - omega| beyond its bound */
+    WMR_FAULT_DIVERGENCE = 3,  /* |(xe, ye)|, |vK - v| or |omegaK - omega| beyond its bound */
+    WMR_FAULT_STALE_ENCODER = 4, /* no fresh encoder sample within enc_timeout */
+    WMR_FAULT_STALE_IMU = 5,     /* no fresh gyro sample within imu_timeout */
+    WMR_FAULT_STALE_UWB = 6,     /* no accepted UWB fix within uwb_timeout */
+    WMR_FAULT_STALE_MAG = 7      /* no fresh magnetometer sample within mag_timeout */
 } wmr_fault_t;
 
 /* The parameter a refused configuration names (first broken rule, in the order of
@@ -64,6 +69,11 @@ typedef enum {
     WMR_P_OMEGA_K1, WMR_P_OMEGA_K2, WMR_P_OMEGA_K3, WMR_P_OMEGA_SIGMA, WMR_P_OMEGA_RHO,
     WMR_P_REF_KIND, WMR_P_REF_X0, WMR_P_REF_Y0, WMR_P_REF_THETA0, WMR_P_REF_V,
     WMR_P_REF_OMEGA, WMR_P_REF_OMEGA0, WMR_P_REF_PERIOD, WMR_P_REF_SIDE, WMR_P_REF_TURN_RATE,
+    WMR_P_FE_WHEEL_RADIUS, WMR_P_FE_HALF_TRACK, WMR_P_FE_CPR, WMR_P_FE_ENC_SIGN_L, WMR_P_FE_ENC_SIGN_R,
+    WMR_P_FE_ENC_TIMEOUT, WMR_P_FE_IMU_TIMEOUT, WMR_P_FE_MAG_TIMEOUT, WMR_P_FE_UWB_TIMEOUT,
+    WMR_P_FE_UWB_MAX_AGE, WMR_P_FE_GYRO_FULL_SCALE, WMR_P_FE_GYRO_CALIB_SAMPLES, WMR_P_FE_MAG_GAIN,
+    WMR_P_FE_MAG_NORTH, WMR_P_FE_ANCHORS, WMR_P_FE_UWB_MARGIN, WMR_P_FE_UWB_CONSISTENCY, WMR_P_FE_UWB_GAIN,
+    WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
     WMR_P_COUNT
 } wmr_param_t;
 
@@ -104,6 +114,39 @@ typedef struct {
     float turn_rate;       /* rad/s (square), > 0 */
 } wmr_reference_t;
 
+/* The sensor front-end and pose estimate (SPEC §8), for raw frames. Rules: radius,
+ * half track, timeouts, margin and consistency > 0; cpr in 1..65535; signs +-1;
+ * gyro_full_scale 250/500/1000/2000; calib samples 1..4096; 0 <= mag_gain <= 1;
+ * 0 < uwb_gain <= 1; anchors finite and not collinear (|det| >= 0.01 m^2). */
+typedef struct {
+    float wheel_radius;        /* m */
+    float half_track;          /* m, b */
+    uint32_t cpr;              /* encoder counts per wheel revolution */
+    int32_t enc_sign_L;        /* +1 or -1: counter direction for forward rotation */
+    int32_t enc_sign_R;
+    float enc_timeout;         /* s without a fresh encoder sample -> FAULT stale_encoder */
+    uint32_t gyro_full_scale;  /* deg/s: 250 (131 LSB per deg/s), 500 (65.5), 1000 (32.8), 2000 (16.4) */
+    uint32_t gyro_calib_samples; /* standstill samples averaged into the gyro bias */
+    float imu_timeout;         /* s */
+    float mag_gain;            /* complementary gain of the magnetometer heading, 0 = off */
+    float mag_north;           /* rad, magnetic north in the global frame */
+    float mag_timeout;         /* s (when mag_gain > 0) */
+    float anchors[3][2];       /* m, UWB anchor positions */
+    float uwb_margin;          /* m, slack of the physical range checks */
+    float uwb_consistency;     /* m, largest residual of an accepted fix */
+    float uwb_max_age;         /* s, oldest fix accepted */
+    float uwb_timeout;         /* s without an accepted fix -> FAULT stale_uwb */
+    float uwb_gain;            /* complementary gain of UWB fixes; 1 = raw UWB (the paper) */
+    uint32_t odometry;         /* 1: dead-reckon x, y between fixes */
+    float x0, y0, theta0;      /* initial pose estimate */
+} wmr_frontend_config_t;
+
+/* Duty -> timer compare value and direction bit. Rules: arr 1..65535, 0 <= deadband < 1. */
+typedef struct {
+    uint32_t arr;              /* auto-reload: the period is arr + 1 timer counts */
+    float deadband;            /* fraction of full scale the motor needs to move */
+} wmr_pwm_config_t;
+
 typedef struct {
     float Ts;                   /* control period, s */
     float kx, ky, ktheta;       /* outer-loop gains (paper eq. 13) */
@@ -115,13 +158,16 @@ typedef struct {
     wmr_gains_t v;              /* linear velocity channel */
     wmr_gains_t omega;          /* angular velocity channel */
     wmr_reference_t ref;
+    wmr_frontend_config_t frontend;
+    wmr_pwm_config_t pwm;
 } wmr_config_t;
 
 /* ---- inputs and outputs ------------------------------------------------------------ */
 
-/* Frame kinds. The raw sensor frame (encoders, IMU, UWB) is a later kind and member. */
+/* Frame kinds: an already-measured state, or the raw sensor values of one period. */
 typedef enum {
-    WMR_FRAME_MEASURED = 0
+    WMR_FRAME_MEASURED = 0,
+    WMR_FRAME_RAW = 1
 } wmr_frame_kind_t;
 
 /* An already-measured state (bypasses the sensor front-end): m, m, rad, m/s, rad/s. */
@@ -129,11 +175,43 @@ typedef struct {
     float x, y, theta, v, omega;
 } wmr_measured_t;
 
+/* What the firmware reads from its hardware in one period (SPEC §8). */
+typedef struct {
+    uint16_t enc_L, enc_R;       /* encoder timer counters (16-bit, wrapping) */
+    uint8_t enc_fresh;           /* 1: the counters were read this period */
+    uint8_t imu_fresh;           /* 1: a new gyro sample */
+    uint8_t mag_fresh;           /* 1: a new magnetometer sample */
+    uint8_t uwb_fresh;           /* 1: new UWB ranges */
+    uint8_t gyro_zout_h;         /* MPU-9150 register 0x47 (GYRO_ZOUT_H) */
+    uint8_t gyro_zout_l;         /* register 0x48 (GYRO_ZOUT_L): big-endian int16 */
+    uint8_t mag_xl, mag_xh;      /* magnetometer HXL, HXH: little-endian int16 */
+    uint8_t mag_yl, mag_yh;      /* HYL, HYH */
+    uint16_t uwb_age_ms;         /* age of the ranges when the frame was sent, ms */
+    int32_t uwb_range_mm0;       /* ranges to anchors 0, 1, 2, mm (negative: module error) */
+    int32_t uwb_range_mm1;
+    int32_t uwb_range_mm2;
+} wmr_raw_t;
+
 typedef struct {
     uint32_t k;              /* step index; t_k = k Ts */
     uint32_t kind;           /* wmr_frame_kind_t: which member below is valid */
     wmr_measured_t measured;
+    wmr_raw_t raw;
 } wmr_input_t;
+
+/* sensor_flags bits of wmr_output_t */
+typedef enum {
+    WMR_SF_ENC_FRESH = 0x001,
+    WMR_SF_IMU_FRESH = 0x002,
+    WMR_SF_GYRO_SATURATED = 0x004,   /* raw gyro at +32767 or -32768 */
+    WMR_SF_GYRO_CALIBRATING = 0x008, /* bias not yet estimated */
+    WMR_SF_UWB_FRESH = 0x010,
+    WMR_SF_UWB_USED = 0x020,         /* the fix was accepted */
+    WMR_SF_UWB_BAD_RANGE = 0x040,    /* a range negative, too long, or pairwise impossible */
+    WMR_SF_UWB_INCONSISTENT = 0x080, /* the ranges do not meet at one point */
+    WMR_SF_UWB_TOO_OLD = 0x100,      /* older than uwb_max_age */
+    WMR_SF_MAG_USED = 0x200
+} wmr_sensor_flag_t;
 
 /* One channel's internals, named as the run-file columns (v_*, w_*). */
 typedef struct {
@@ -160,6 +238,13 @@ typedef struct {
     int32_t fault;             /* wmr_fault_t, latched */
     wmr_channel_out_t v;       /* linear velocity channel */
     wmr_channel_out_t w;       /* angular velocity channel */
+    /* always recorded: what the loops saw, the front-end's state, the PWM stage */
+    float meas_x, meas_y, meas_theta, meas_v, meas_omega;
+    float gyro_rate;           /* rad/s, bias removed */
+    float uwb_x, uwb_y;        /* last accepted UWB fix, m */
+    uint32_t sensor_flags;     /* WMR_SF_* of this period */
+    uint32_t pwmL, pwmR;       /* timer compare values, 0..arr+1 */
+    int32_t dirL, dirR;        /* 1: negative duty (reverse) */
 } wmr_output_t;
 
 /* ---- state -------------------------------------------------------------------------- */
@@ -175,6 +260,19 @@ typedef struct {
     float fal_den;   /* sigma^(1 - rho) */
 } wmr_channel_derived_t;
 
+/* Sensor front-end state and its constants (wmr_frontend.c). */
+typedef struct {
+    float enc_scale, half_r, r_over_2b, gyro_scale;
+    uint32_t timeout_enc, timeout_imu, timeout_mag, timeout_uwb;  /* periods */
+    float a[3][2], pair_max[3], range_max, inv[4], kb[2];
+    int used, enc_init, calibrated;
+    uint32_t prev_L, prev_R;
+    uint32_t age_enc, age_imu, age_mag, age_uwb;
+    int32_t calib_sum;
+    uint32_t calib_count;
+    float v, omega, rate, bias, uwb_x, uwb_y, x, y, theta;
+} wmr_frontend_t;
+
 /* All state of one robot's controller; owned by the caller, filled by wmr_init. */
 typedef struct {
     wmr_config_t cfg;
@@ -189,6 +287,7 @@ typedef struct {
     uint32_t k_run;            /* the step that entered RUN */
     float xr, yr, thetar;      /* reference generator state */
     wmr_channel_state_t sv, sw;
+    wmr_frontend_t fe;
 } wmr_ctx_t;
 
 /* ---- functions ---------------------------------------------------------------------- */
@@ -208,8 +307,10 @@ wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad)
 void wmr_reset(wmr_ctx_t *ctx);
 
 /* IDLE -> RUN (a FAULT stays latched until wmr_reset); the next step initialises
- * z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0 and starts the controller's clock. */
-void wmr_start(wmr_ctx_t *ctx);
+ * z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0 and starts the controller's clock.
+ * WMR_E_NOT_READY (and still IDLE) once raw frames are in use and the gyro bias is
+ * not yet calibrated. */
+wmr_status_t wmr_start(wmr_ctx_t *ctx);
 
 /* RUN -> IDLE. */
 void wmr_stop(wmr_ctx_t *ctx);
@@ -232,8 +333,12 @@ void wmr_stop(wmr_ctx_t *ctx);
  *     yhat += Ts(dhat - alpha1 e1 + b0 u); dhat += Ts(-alpha2 g(t) sqrt|e1| sign(e1)),
  *     g(t) = (2/pi) atan(eps t); I += Ts fal(e) unless a wheel is saturated and fal(e)
  *     pushes it further (conditional integration);
- *  8. faults (bad_input > nonfinite > divergence): FAULT latched, duty and torque 0 in
- *     this step, states not updated.
+ *  8. faults (bad_input > stale_encoder > stale_imu > stale_uwb > stale_mag > nonfinite
+ *     > divergence): FAULT latched, duty and torque 0 in this step, states not updated.
+ * A raw frame first goes through the sensor front-end (golden/frontend.py documents its
+ * order: encoders, gyro, prediction, magnetometer, UWB fix, staleness) whose pose
+ * estimate and encoder velocities are the measured state; the final duties map to
+ * compare values round(|d'| (arr + 1)), d' = deadband + (1 - deadband)|d| for d != 0.
  * Returns WMR_E_FRAME for an unknown frame kind (the controller faults with bad_input). */
 wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out);
 

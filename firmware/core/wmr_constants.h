@@ -13,6 +13,7 @@
 #define WMR_C4                 0x1.555556p-5f       /* 0.0416666679084301 */
 #define WMR_C6                 (-0x1.6c16c2p-10f)   /* -0.0013888889225199819 */
 #define WMR_C8                 0x1.a01a02p-16f      /* 2.4801587642286904e-05 */
+#define WMR_DEG_TO_RAD_F       0x1.1df46ap-6f       /* 0.01745329238474369 */
 #define WMR_E2                 0x1.0p-1f            /* 0.5 */
 #define WMR_E3                 0x1.555556p-3f       /* 0.1666666716337204 */
 #define WMR_E4                 0x1.555556p-5f       /* 0.0416666679084301 */
@@ -22,6 +23,10 @@
 #define WMR_E8                 0x1.a01a02p-16f      /* 2.4801587642286904e-05 */
 #define WMR_FLT_MIN            0x1.0p-126f          /* 1.1754943508222875e-38 */
 #define WMR_FOUR               0x1.0p+2f            /* 4.0 */
+#define WMR_GYRO_LSB_1000_F    0x1.066666p+5f       /* 32.79999923706055 */
+#define WMR_GYRO_LSB_2000_F    0x1.066666p+4f       /* 16.399999618530273 */
+#define WMR_GYRO_LSB_250_F     0x1.06p+7f           /* 131.0 */
+#define WMR_GYRO_LSB_500_F     0x1.06p+6f           /* 65.5 */
 #define WMR_HALF               0x1.0p-1f            /* 0.5 */
 #define WMR_HALF_PI_F          0x1.921fb6p+0f       /* 1.5707963705062866 */
 #define WMR_HP1_F              0x1.92p+0f           /* 1.5703125 */
@@ -34,6 +39,7 @@
 #define WMR_L9                 0x1.c71c72p-4f       /* 0.1111111119389534 */
 #define WMR_LN2_F              0x1.62e43p-1f        /* 0.6931471824645996 */
 #define WMR_LOG2E_F            0x1.715476p+0f       /* 1.4426950216293335 */
+#define WMR_MILLI_F            0x1.0624dep-10f      /* 0.0010000000474974513 */
 #define WMR_ONE                0x1.0p+0f            /* 1.0 */
 #define WMR_PI_F               0x1.921fb6p+1f       /* 3.1415927410125732 */
 #define WMR_ROUND_LIMIT        0x1.0p+23f           /* 8388608.0 */

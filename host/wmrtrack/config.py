@@ -44,6 +44,46 @@ class Safety:
     max_omega_error: float = 20.0     # rad/s, |omegaK - omega|
 
 
+#: MPU-9150 gyro sensitivity, LSB per deg/s, by full-scale range (deg/s), datasheet values
+GYRO_LSB_PER_DPS = {250: 131.0, 500: 65.5, 1000: 32.8, 2000: 16.4}
+
+
+@dataclass(frozen=True)
+class FrontEnd:
+    """The firmware's sensor front-end and pose estimate (SPEC §8); used for raw frames."""
+
+    wheel_radius: float = 0.0635      # m
+    half_track: float = 0.166         # m, b
+    cpr: int = 1320                   # encoder counts per wheel revolution (11 lines x 4 x 30:1)
+    enc_sign_L: int = 1               # +1 or -1: counter direction for forward rotation
+    enc_sign_R: int = 1
+    enc_timeout: float = 0.05         # s without a fresh encoder sample -> FAULT stale_encoder
+    gyro_full_scale: int = 500        # deg/s: 250, 500, 1000 or 2000
+    gyro_calib_samples: int = 100     # standstill samples averaged for the gyro bias
+    imu_timeout: float = 0.05         # s
+    mag_gain: float = 0.0             # complementary gain of the magnetometer heading; 0 = off
+    mag_north: float = 0.0            # rad, direction of magnetic north in the global frame
+    mag_timeout: float = 0.5          # s (only when mag_gain > 0)
+    anchors: tuple = ((0.0, 0.0), (8.0, 0.0), (0.0, 8.0))   # m, the three UWB anchors
+    uwb_margin: float = 0.5           # m, slack of the physical range checks
+    uwb_consistency: float = 0.3      # m, largest residual of an accepted fix
+    uwb_max_age: float = 0.2          # s, oldest fix accepted
+    uwb_timeout: float = 0.5          # s without an accepted fix -> FAULT stale_uwb
+    uwb_gain: float = 1.0             # complementary gain of UWB fixes; 1 = raw UWB (the paper)
+    odometry: bool = False            # dead-reckon x, y between fixes from encoders + gyro
+    x0: float = 0.0                   # m, initial pose estimate
+    y0: float = 0.0
+    theta0: float = 0.0               # rad
+
+
+@dataclass(frozen=True)
+class Pwm:
+    """Duty -> timer compare value (TIMx_CCR) and direction bit per wheel."""
+
+    arr: int = 8399                   # auto-reload: 168 MHz / (8399 + 1) = 20 kHz
+    deadband: float = 0.0             # fraction of full scale the motor needs to move, in [0, 1)
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Everything the controller (golden model or C core) needs."""
@@ -57,6 +97,8 @@ class ControllerConfig:
     tau_max: float = math.inf  # wheel torque at |duty| = 1, N m; inf = no saturation
     safety: Safety = field(default_factory=Safety)
     eso_gain: str = "time-varying"  # "time-varying": g(t) of eq. 20; "constant": g = 1
+    frontend: FrontEnd = field(default_factory=FrontEnd)
+    pwm: Pwm = field(default_factory=Pwm)
 
 
 @dataclass(frozen=True)
@@ -111,6 +153,40 @@ def _rules(cfg: ControllerConfig, dt):
         at = a1 * Ts
         yield f"{ch}.alpha1", g.alpha1, at < c(2), \
             f"forward-Euler stability of the ESO: alpha1*Ts < 2 (alpha1*Ts = {float(at):g})"
+    yield from _frontend_rules(cfg.frontend, cfg.pwm, dt)
+
+
+def _pos(c, val) -> bool:
+    return bool(c(val) > c(0)) and bool(np.isfinite(c(val)))
+
+
+def _frontend_rules(f: FrontEnd, pwm: Pwm, c):
+    p = "frontend."
+    yield p + "wheel_radius", f.wheel_radius, _pos(c, f.wheel_radius), "wheel_radius > 0 and finite"
+    yield p + "half_track", f.half_track, _pos(c, f.half_track), "half_track > 0 and finite"
+    yield p + "cpr", f.cpr, isinstance(f.cpr, int) and 1 <= f.cpr <= 65535, "cpr is an integer in 1..65535"
+    for name in ("enc_sign_L", "enc_sign_R"):
+        yield p + name, getattr(f, name), getattr(f, name) in (-1, 1), f"{name} is +1 or -1"
+    for name in ("enc_timeout", "imu_timeout", "mag_timeout", "uwb_timeout", "uwb_max_age"):
+        yield p + name, getattr(f, name), _pos(c, getattr(f, name)), f"{name} > 0 and finite"
+    yield p + "gyro_full_scale", f.gyro_full_scale, f.gyro_full_scale in GYRO_LSB_PER_DPS, \
+        "gyro_full_scale is 250, 500, 1000 or 2000 deg/s"
+    yield p + "gyro_calib_samples", f.gyro_calib_samples, \
+        isinstance(f.gyro_calib_samples, int) and 1 <= f.gyro_calib_samples <= 4096, "gyro_calib_samples in 1..4096"
+    yield p + "mag_gain", f.mag_gain, bool(c(0) <= c(f.mag_gain) <= c(1)), "0 <= mag_gain <= 1"
+    yield p + "mag_north", f.mag_north, bool(np.isfinite(c(f.mag_north))), "mag_north finite"
+    a = [(c(x), c(y)) for x, y in f.anchors] if len(f.anchors) == 3 else []
+    finite = len(a) == 3 and all(np.isfinite(x) and np.isfinite(y) for x, y in a)
+    det = (a[1][0] - a[0][0]) * (a[2][1] - a[0][1]) - (a[1][1] - a[0][1]) * (a[2][0] - a[0][0]) if finite else c(0)
+    yield p + "anchors", f.anchors, finite and bool(np.abs(det) >= c(0.01)), \
+        "three finite anchors, not collinear (|det| >= 0.01 m^2)"
+    yield p + "uwb_margin", f.uwb_margin, _pos(c, f.uwb_margin), "uwb_margin > 0 and finite"
+    yield p + "uwb_consistency", f.uwb_consistency, _pos(c, f.uwb_consistency), "uwb_consistency > 0 and finite"
+    yield p + "uwb_gain", f.uwb_gain, bool(c(0) < c(f.uwb_gain) <= c(1)), "0 < uwb_gain <= 1"
+    for name in ("x0", "y0", "theta0"):
+        yield p + name, getattr(f, name), bool(np.isfinite(c(getattr(f, name)))), f"{name} finite"
+    yield "pwm.arr", pwm.arr, isinstance(pwm.arr, int) and 1 <= pwm.arr <= 65535, "arr is an integer in 1..65535"
+    yield "pwm.deadband", pwm.deadband, bool(c(0) <= c(pwm.deadband) < c(1)), "0 <= deadband < 1"
 
 
 def validate_controller(cfg: ControllerConfig, dtype=np.float64) -> None:

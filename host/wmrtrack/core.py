@@ -18,14 +18,17 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, ControllerConfig, ReferenceConfig
-from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, MEASURED_FIELDS
+from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS
+from .golden.frontend import RAW_FIELDS
 
 BUILD_HINT = "run `make setup` (or `pip install -e .` at the repository root) to build it"
 REPO = Path(__file__).resolve().parents[2]
 REF_KINDS = {"circle": 0, "line": 1, "figure8": 2, "square": 3}
 #: ctx fields that hold state, compared by lockstep after every step
 STATE_FIELDS = tuple(f"{p}{f}" for p in ("v_", "w_") for f in ("z1", "z2", "yhat", "dhat", "I")) \
-    + ("xr_state", "yr_state", "thetar_state")
+    + ("xr_state", "yr_state", "thetar_state",
+       "fe_bias", "fe_calib_sum", "fe_calib_count", "fe_calibrated", "fe_enc_init", "fe_prev_L", "fe_prev_R",
+       "fe_age_enc", "fe_age_imu", "fe_age_mag", "fe_age_uwb")
 
 
 class CoreBuildError(RuntimeError):
@@ -94,14 +97,17 @@ def _np_dtype(ffi, ctype) -> np.dtype:
     t = ffi.typeof(ctype) if isinstance(ctype, str) else ctype
     prim = {"float": np.float32, "int32_t": np.int32, "uint32_t": np.uint32, "int": np.intc}
     names, formats, offsets = [], [], []
-    for name, field in t.fields:
-        ft = field.type
+    def fmt(ft):
         if ft.kind == "struct":
-            formats.append(_np_dtype(ffi, ft))
-        elif ft.kind == "primitive" and ft.cname in prim:
-            formats.append(prim[ft.cname])
-        else:
-            raise TypeError(f"{t.cname}.{name}: no numpy equivalent for {ft.cname}")
+            return _np_dtype(ffi, ft)
+        if ft.kind == "array":
+            return (fmt(ft.item), (ft.length,))
+        if ft.kind == "primitive" and ft.cname in prim:
+            return prim[ft.cname]
+        raise TypeError(f"{t.cname}: no numpy equivalent for {ft.cname}")
+    prim.update({"uint8_t": np.uint8, "uint16_t": np.uint16})
+    for name, field in t.fields:
+        formats.append(fmt(field.type))
         names.append(name)
         offsets.append(field.offset)
     dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": ffi.sizeof(t)})
@@ -122,6 +128,15 @@ def make_config(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig):
         g, cg = getattr(cfg, name), getattr(c, name)
         for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma"):
             setattr(cg, f, getattr(g, f))
+    f = cfg.frontend
+    for name in ("wheel_radius", "half_track", "cpr", "enc_sign_L", "enc_sign_R", "enc_timeout", "gyro_full_scale",
+                 "gyro_calib_samples", "imu_timeout", "mag_gain", "mag_north", "mag_timeout", "uwb_margin",
+                 "uwb_consistency", "uwb_max_age", "uwb_timeout", "uwb_gain", "x0", "y0", "theta0"):
+        setattr(c.frontend, name, getattr(f, name))
+    c.frontend.odometry = int(bool(f.odometry))
+    for i, (ax, ay) in enumerate(f.anchors):
+        c.frontend.anchors[i][0], c.frontend.anchors[i][1] = ax, ay
+    c.pwm.arr, c.pwm.deadband = cfg.pwm.arr, cfg.pwm.deadband
     c.ref.kind = REF_KINDS.get(ref.kind, 99)
     for f in ("x0", "y0", "theta0", "v", "omega", "omega0", "period", "side", "turn_rate"):
         setattr(c.ref, f, getattr(ref, f))
@@ -166,18 +181,30 @@ class CoreController:
     def reset(self, mask=None) -> None:
         self._each(self.core.lib.wmr_reset, mask)
 
-    def start(self, mask=None) -> None:
-        self._each(self.core.lib.wmr_start, mask)
+    def start(self, mask=None) -> np.ndarray:
+        """IDLE -> RUN where ready (as the golden model); returns the robots that started."""
+        mask = np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
+        before = self._ctx_np["mode"] == self.core.lib.WMR_MODE_RUN
+        for i in np.flatnonzero(mask):
+            self.core.lib.wmr_start(self.ctx + int(i))
+        return mask & ~before & (self._ctx_np["mode"] == self.core.lib.WMR_MODE_RUN)
 
     def stop(self, mask=None) -> None:
         self._each(self.core.lib.wmr_stop, mask)
 
-    def step(self, k: int, meas: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """One step of every robot (one C call for all of them)."""
+    def step(self, k: int, frame: dict[str, np.ndarray], kind: str = "measured") -> dict[str, np.ndarray]:
+        """One step of every robot (one C call for all of them); frames as the golden model's."""
         self._in_np["k"] = k
-        self._in_np["kind"] = self.core.lib.WMR_FRAME_MEASURED
-        for f in MEASURED_FIELDS:
-            self._in_np["measured"][f] = meas[f]
+        if kind == "raw":
+            self._in_np["kind"] = self.core.lib.WMR_FRAME_RAW
+            for f in RAW_FIELDS:
+                self._in_np["raw"][f] = frame[f]
+        elif kind == "measured":
+            self._in_np["kind"] = self.core.lib.WMR_FRAME_MEASURED
+            for f in MEASURED_FIELDS:
+                self._in_np["measured"][f] = frame[f]
+        else:
+            raise ValueError(f"unknown frame kind {kind!r}")
         self.core.lib.wmr_step_many(self.ctx, self.n, self._in, self._out)
         return outputs_as_columns(self._out_np)
 
@@ -190,6 +217,13 @@ class CoreController:
                 out[p + f] = c[ch][f].copy()
         out.update(xr_state=c["xr"].copy(), yr_state=c["yr"].copy(), thetar_state=c["thetar"].copy(),
                    mode=c["mode"].astype(np.int8), fault=c["fault"].astype(np.int8))
+        fe = c["fe"]
+        out.update(fe_bias=fe["bias"].copy(), fe_calib_sum=fe["calib_sum"].astype(np.int64),
+                   fe_calib_count=fe["calib_count"].astype(np.int64), fe_calibrated=fe["calibrated"].astype(bool),
+                   fe_enc_init=fe["enc_init"].astype(bool), fe_prev_L=fe["prev_L"].astype(np.int64),
+                   fe_prev_R=fe["prev_R"].astype(np.int64))
+        for a in ("enc", "imu", "mag", "uwb"):
+            out[f"fe_age_{a}"] = fe[f"age_{a}"].astype(np.int64)
         return out
 
     def run_frames(self, frames: np.ndarray, robot: int = 0) -> np.ndarray:
@@ -221,7 +255,7 @@ def outputs_as_columns(out: np.ndarray) -> dict[str, np.ndarray]:
             cols[f] = out[f[0]][f[2:]].copy()
         else:
             cols[f] = out[f].copy()
-    cols["mode"] = out["mode"].astype(np.int8)
-    cols["fault"] = out["fault"].astype(np.int8)
+    for f, t in INT_FIELDS.items():
+        cols[f] = out[f].astype(t)
     return cols
 

@@ -14,14 +14,14 @@ import numpy as np
 
 from .analysis.compare import Mismatch, first_mismatch
 from .core import STATE_FIELDS, CoreController, CoreLib
-from .golden.controller import OUTPUT_FIELDS, Controller, Fault, Mode
+from .golden.controller import ALL_FIELDS, Controller, Fault, Mode
 from .scenario import Scenario
 from .sim.closed_loop import measure_exact
 from .sim.plant import STATE_FIELDS as PLANT_FIELDS
 from .sim.plant import Plant
 
 #: every compared field: the step's outputs, then the state it leaves
-COMPARED = OUTPUT_FIELDS + tuple(f"{f}_after" for f in STATE_FIELDS + ("mode", "fault"))
+COMPARED = ALL_FIELDS + tuple(f"{f}_after" for f in STATE_FIELDS + ("mode", "fault"))
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,11 @@ def golden_state(ctrl: Controller) -> dict[str, np.ndarray]:
         out.update({p + "z1": st.z1, p + "z2": st.z2, p + "yhat": st.yhat, p + "dhat": st.dhat, p + "I": st.I})
     out.update(xr_state=ctrl.ref.xr, yr_state=ctrl.ref.yr, thetar_state=ctrl.ref.thetar,
                mode=ctrl.mode, fault=ctrl.fault)
+    fe = ctrl.frontend
+    out.update(fe_bias=fe.bias, fe_calib_sum=fe.calib_sum, fe_calib_count=fe.calib_count,
+               fe_calibrated=fe.calibrated, fe_enc_init=fe.enc_init, fe_prev_L=fe.prev["L"], fe_prev_R=fe.prev["R"])
+    for a in ("enc", "imu", "mag", "uwb"):
+        out[f"fe_age_{a}"] = fe.age[a]
     return out
 
 
@@ -73,7 +78,7 @@ class _Pair:
         a = self.mil.step(k, meas)
         b = self.sil.step(k, meas)
         for name, out, st in (("mil", a, golden_state(self.mil)), ("sil", b, self.sil.state())):
-            row = {f: np.array(out[f], copy=True) for f in OUTPUT_FIELDS}
+            row = {f: np.array(out[f], copy=True) for f in ALL_FIELDS}
             row.update({f"{f}_after": np.array(v, copy=True) for f, v in st.items()})
             self.rows[name].append(row)
         return b

@@ -4,7 +4,9 @@ CSV columns (header exactly)::
 
     k,t,x,y,theta,v,omega,xr,yr,thetar,xe,ye,thetae,ex,ey,vK,omegaK,tauL,tauR,
     dutyL,dutyR,mode,fault,v_z1,v_z2,v_yhat,v_dhat,v_I,v_s,v_e,v_e1,v_u,
-    w_z1,w_z2,w_yhat,w_dhat,w_I,w_s,w_e,w_e1,w_u
+    w_z1,w_z2,w_yhat,w_dhat,w_I,w_s,w_e,w_e1,w_u,
+    meas_x,meas_y,meas_theta,meas_v,meas_omega,gyro_rate,uwb_x,uwb_y,sensor_flags,
+    pwmL,pwmR,dirL,dirR
 
 Row k holds the plant state at t_k (what step k measured) and everything step k
 computed. Floats are written with ``repr`` of their float64 value, so a float32 value
@@ -20,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..golden.controller import OUTPUT_FIELDS, Fault, Mode
+from ..golden.controller import ALL_FIELDS, INT_FIELDS, Fault, Mode
 from ..sim.plant import STATE_FIELDS
 
-COLUMNS = ("k", "t") + STATE_FIELDS + OUTPUT_FIELDS
+COLUMNS = ("k", "t") + STATE_FIELDS + ALL_FIELDS
+INTEGER_COLUMNS = ("k",) + tuple(f for f in INT_FIELDS if f not in ("mode", "fault"))
 MODE_NAMES = {int(m): m.name for m in Mode}
 FAULT_NAMES = {int(f): f.label for f in Fault}
 
@@ -43,7 +46,7 @@ def with_mode_names(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def _cells(name: str, a: np.ndarray) -> list[str]:
     if name in ("mode", "fault"):
         return a.tolist()
-    if name == "k":
+    if name in INTEGER_COLUMNS:
         return [str(int(v)) for v in a]
     return [repr(float(v)) for v in a]
 
@@ -71,7 +74,8 @@ def read_run(path: Path) -> dict[str, np.ndarray]:
             missing = [c for c in COLUMNS if c not in z.files]
             if missing:
                 raise RunFileError(f"{path}: missing columns {', '.join(missing)}")
-            return {c: (z[c].astype(str) if c in ("mode", "fault") else z[c].astype(float)) for c in COLUMNS}
+            return {c: (z[c].astype(str) if c in ("mode", "fault") else
+                        z[c].astype(np.int64) if c in INTEGER_COLUMNS else z[c].astype(float)) for c in COLUMNS}
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
     if not rows or tuple(rows[0]) != COLUMNS:
@@ -89,7 +93,8 @@ def read_run(path: Path) -> dict[str, np.ndarray]:
                     cols[c].append(float(v))
                 except ValueError:
                     raise RunFileError(f"{path}: line {i} column {c}: {v!r} is not a number") from None
-    out = {c: (np.array(v, dtype=str) if c in ("mode", "fault") else np.array(v, float))
+    out = {c: (np.array(v, dtype=str) if c in ("mode", "fault") else
+               np.array(v, float).astype(np.int64) if c in INTEGER_COLUMNS else np.array(v, float))
            for c, v in cols.items()}
     bad = sorted(set(out["mode"]) - set(MODE_NAMES.values()))
     if bad:

@@ -17,15 +17,20 @@ bit-identical to N scalar runs.
    tau_max = inf); applied channel inputs recomputed from the applied torques;
 7. forward-Euler updates with step-k values; the ISMC integral is held when a wheel
    is saturated and fal(e) would push it further;
-8. faults: ``bad_input`` > ``nonfinite`` (any computed value or new state) >
-   ``divergence`` (|(xe, ye)|, |e_v| or |e_omega| beyond the Safety bounds). A fault
+8. faults: ``bad_input`` > ``stale_encoder`` > ``stale_imu`` > ``stale_uwb`` >
+   ``stale_mag`` (raw frames, golden/frontend.py) > ``nonfinite`` (any computed value
+   or new state) > ``divergence`` (|(xe, ye)|, |e_v| or |e_omega| beyond the Safety
+   bounds). A fault
    latches FAULT and zeroes duty and torque in the detecting step; the states are
    not updated. Computed fields of a ``bad_input`` or ``nonfinite`` step are recorded
    as 0 (their NaN bit patterns would be platform-specific); a ``divergence`` step
    records the finite values that tripped it.
 
 In IDLE and FAULT every output and computed field is 0 and the states are held.
-Recorded states (``v_z1`` ...) are those step k used, i.e. before its update.
+Recorded states (``v_z1`` ...) are those step k used, i.e. before its update. The
+SENSOR_FIELDS are always recorded: the measured state the loops saw (from the frame, or
+the front-end's estimate), the gyro rate, the last UWB fix, the sensor flags, and the
+PWM compare value and direction bit of each wheel's final duty.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from enum import IntEnum
 import numpy as np
 
 from ..config import ControllerConfig, ReferenceConfig, validate_controller, validate_reference
+from .frontend import FrontEnd, pwm_outputs
 from .inner import ChannelState, channel_consts, channel_law, channel_update, eso_gain, initial_state
 from .numerics import THETA_DOMAIN, Numerics, numerics
 from .outer import outer_gains, outer_loop
@@ -49,9 +55,13 @@ class Mode(IntEnum):
 
 class Fault(IntEnum):
     NONE = 0
-    BAD_INPUT = 1    # a measured value non-finite or outside its domain
-    NONFINITE = 2    # a computed value or state non-finite
-    DIVERGENCE = 3   # tracking error beyond a Safety bound
+    BAD_INPUT = 1      # a measured value non-finite or outside its domain
+    NONFINITE = 2      # a computed value or state non-finite
+    DIVERGENCE = 3     # tracking error beyond a Safety bound
+    STALE_ENCODER = 4  # no fresh encoder sample within frontend.enc_timeout
+    STALE_IMU = 5      # no fresh gyro sample within frontend.imu_timeout
+    STALE_UWB = 6      # no accepted UWB fix within frontend.uwb_timeout
+    STALE_MAG = 7      # no fresh magnetometer sample within frontend.mag_timeout (mag_gain > 0)
 
     @property
     def label(self) -> str:
@@ -67,9 +77,18 @@ OUTPUT_FIELDS = (
     + tuple("v_" + f for f in CHANNEL_FIELDS)
     + tuple("w_" + f for f in CHANNEL_FIELDS)
 )
-#: the float-valued outputs (all but mode and fault)
-FLOAT_FIELDS = tuple(f for f in OUTPUT_FIELDS if f not in ("mode", "fault"))
+#: the sensor front-end's and PWM stage's outputs, after OUTPUT_FIELDS in run files
+SENSOR_FIELDS = ("meas_x", "meas_y", "meas_theta", "meas_v", "meas_omega", "gyro_rate", "uwb_x", "uwb_y",
+                 "sensor_flags", "pwmL", "pwmR", "dirL", "dirR")
+#: integer outputs and their types; every other output is a float of the numeric mode
+INT_FIELDS = {"mode": np.int8, "fault": np.int8, "sensor_flags": np.uint32, "pwmL": np.uint32,
+              "pwmR": np.uint32, "dirL": np.int8, "dirR": np.int8}
+ALL_FIELDS = OUTPUT_FIELDS + SENSOR_FIELDS
+#: the float-valued outputs
+FLOAT_FIELDS = tuple(f for f in ALL_FIELDS if f not in INT_FIELDS)
 MEASURED_FIELDS = ("x", "y", "theta", "v", "omega")
+STALE_FAULTS = (("enc", Fault.STALE_ENCODER), ("imu", Fault.STALE_IMU), ("uwb", Fault.STALE_UWB),
+                ("mag", Fault.STALE_MAG))
 
 
 class Controller:
@@ -91,6 +110,9 @@ class Controller:
         self.max_e = {"v": c(cfg.safety.max_v_error), "omega": c(cfg.safety.max_omega_error)}
         self.constant_eso_gain = cfg.eso_gain == "constant"
         self.ref = Reference(ref, cfg.Ts, num, n)
+        self.frontend = FrontEnd(cfg, num, n)
+        self.pwm_arr = cfg.pwm.arr
+        self.pwm_deadband = c(cfg.pwm.deadband)
         self.reset()
 
     # --- modes --------------------------------------------------------------------
@@ -103,13 +125,17 @@ class Controller:
         self.k_run = np.zeros(self.n, np.int64)
         self.state = {ch: ChannelState(zero, zero, zero, zero, zero) for ch in self.ch}
         self.ref.reset()
+        self.frontend.reset()
 
-    def start(self, mask=None) -> None:
-        """IDLE -> RUN (a FAULT stays latched until reset); the next step initialises."""
-        mask = self._mask(mask) & (self.mode == Mode.IDLE)
+    def start(self, mask=None) -> np.ndarray:
+        """IDLE -> RUN (a FAULT stays latched until reset); the next step initialises.
+        A robot fed raw frames starts only once its gyro bias is calibrated. Returns the
+        robots that entered RUN."""
+        mask = self._mask(mask) & (self.mode == Mode.IDLE) & self.frontend.ready()
         self.mode[mask] = Mode.RUN
         self.fresh[mask] = True
         self.ref.reset(mask)
+        return mask
 
     def stop(self, mask=None) -> None:
         """RUN -> IDLE."""
@@ -120,14 +146,25 @@ class Controller:
         return np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
 
     # --- the step -----------------------------------------------------------------
-    def step(self, k: int, meas: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """One control period for all robots; ``meas`` maps MEASURED_FIELDS to arrays."""
+    def step(self, k: int, frame: dict[str, np.ndarray], kind: str = "measured") -> dict[str, np.ndarray]:
+        """One control period for all robots. ``kind`` "measured": ``frame`` maps
+        MEASURED_FIELDS to arrays; "raw": the raw sensor fields of golden.frontend."""
         with np.errstate(all="ignore"):
-            return self._step(int(k), meas)
+            return self._step(int(k), frame, kind)
 
-    def _step(self, k: int, meas: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _step(self, k: int, frame: dict[str, np.ndarray], kind: str) -> dict[str, np.ndarray]:
         num, c = self.num, self.num.c
         zero = c(0.0)
+        if kind == "raw":
+            meas, sensors = self.frontend.process(frame)
+        elif kind == "measured":
+            meas = frame
+            z = np.zeros(self.n, num.dtype)
+            no = np.zeros(self.n, bool)
+            sensors = {"gyro_rate": z, "uwb_x": z, "uwb_y": z, "sensor_flags": np.zeros(self.n, np.uint32),
+                       "stale": {"enc": no, "imu": no, "uwb": no, "mag": no}}
+        else:
+            raise ValueError(f"unknown frame kind {kind!r}")
         x, y, theta, v, omega = (num.arr(meas[f]) for f in MEASURED_FIELDS)
         active = self.mode == Mode.RUN
         fresh = active & self.fresh
@@ -197,9 +234,10 @@ class Controller:
         diverged = ((o.xe * o.xe + o.ye * o.ye > self.max_pos_sq)
                     | (np.abs(law["v"].e) > self.max_e["v"])
                     | (np.abs(law["omega"].e) > self.max_e["omega"]))
-        fault_now = np.where(bad_input, Fault.BAD_INPUT,
-                             np.where(~finite, Fault.NONFINITE,
-                                      np.where(diverged, Fault.DIVERGENCE, Fault.NONE))).astype(np.int8)
+        fault_now = np.where(~finite, Fault.NONFINITE, np.where(diverged, Fault.DIVERGENCE, Fault.NONE))
+        for name, code in reversed(STALE_FAULTS):
+            fault_now = np.where(sensors["stale"][name], code, fault_now)
+        fault_now = np.where(bad_input, Fault.BAD_INPUT, fault_now).astype(np.int8)
         fault_now = np.where(active, fault_now, np.int8(Fault.NONE))
         faulted = fault_now != Fault.NONE
         commit = active & ~faulted
@@ -224,4 +262,9 @@ class Controller:
                 out[p + f] = np.where(shown, used, kept)
         out["mode"] = self.mode.copy()
         out["fault"] = self.fault.copy()
+        out.update({"meas_x": x, "meas_y": y, "meas_theta": theta, "meas_v": v, "meas_omega": omega,
+                    "gyro_rate": sensors["gyro_rate"], "uwb_x": sensors["uwb_x"], "uwb_y": sensors["uwb_y"],
+                    "sensor_flags": sensors["sensor_flags"]})
+        for w in ("L", "R"):
+            out["pwm" + w], out["dir" + w] = pwm_outputs(out["duty" + w], self.pwm_arr, self.pwm_deadband, num)
         return out

@@ -89,6 +89,10 @@ L3, L5, L7, L9 = (_c(1 / 3), _c(1 / 5), _c(1 / 7), _c(1 / 9))
 E2, E3, E4, E5, E6, E7, E8 = (_c(1 / 2), _c(1 / 6), _c(1 / 24), _c(1 / 120),
                               _c(1 / 720), _c(1 / 5040), _c(1 / 40320))
 ZERO, HALF, ONE, TWO, FOUR = _c(0.0), _c(0.5), _c(1.0), _c(2.0), _c(4.0)
+DEG_TO_RAD_F = _c(np.pi / 180.0)
+MILLI_F = _c(0.001)
+# MPU-9150 gyro sensitivities, LSB per deg/s, by full-scale range
+GYRO_LSB_250_F, GYRO_LSB_500_F, GYRO_LSB_1000_F, GYRO_LSB_2000_F = _c(131.0), _c(65.5), _c(32.8), _c(16.4)
 #: |omegar Ts| below which the reference advances along a straight segment
 STRAIGHT_LIMIT = 1e-6
 STRAIGHT_LIMIT_F = _c(STRAIGHT_LIMIT)
@@ -232,6 +236,15 @@ def wrap_f64(a: np.ndarray) -> np.ndarray:
     """Angle to (-pi, pi] in float64."""
     r = np.remainder(a + np.pi, 2.0 * np.pi) - np.pi
     return np.where(r <= -np.pi, r + 2.0 * np.pi, r)
+
+
+def whole_steps(num: "Numerics", x) -> int:
+    """Nearest whole number (>= 1) of control periods to x > 0, ties up, in the mode's
+    arithmetic: (int32_t)(x + 0.5), capped at 2^30 so that no conversion overflows."""
+    y = num.arr(x) + num.c(0.5)
+    if not bool(y[0] < num.c(1073741824.0)):
+        return 1 << 30
+    return max(1, int(num.trunc_nonneg(y)[0]))
 
 
 def _sincos_f64(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

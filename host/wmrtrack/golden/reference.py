@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import ReferenceConfig
-from .numerics import STRAIGHT_LIMIT, Numerics
+from .numerics import STRAIGHT_LIMIT, Numerics, whole_steps
 
 
 class Reference:
@@ -43,15 +43,11 @@ class Reference:
         if cfg.kind == "figure8":
             self.period = c(cfg.period)
         elif cfg.kind == "square":
-            self.side_steps = self._whole_steps(c(cfg.side) / (self.v * self.Ts))
-            self.turn_steps = self._whole_steps(c(np.pi / 2.0) / (c(cfg.turn_rate) * self.Ts))
+            self.side_steps = whole_steps(num, c(cfg.side) / (self.v * self.Ts))
+            self.turn_steps = whole_steps(num, c(np.pi / 2.0) / (c(cfg.turn_rate) * self.Ts))
             self.v = c(cfg.side) / (c(self.side_steps) * self.Ts)
             self.turn_rate = c(np.pi / 2.0) / (c(self.turn_steps) * self.Ts)
         self.reset()
-
-    def _whole_steps(self, x) -> int:
-        """Nearest whole number of steps (>= 1) to x > 0, ties up, in the mode's arithmetic."""
-        return max(1, int(self.num.trunc_nonneg(self.num.arr(x) + self.num.c(0.5))[0]))
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Back to the initial pose (for all robots, or where ``mask`` is True)."""

@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from ..config import PlantParams
-from ..golden.controller import FLOAT_FIELDS, MEASURED_FIELDS, Controller
+from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS, Controller
 from ..golden.numerics import wrap_f64
 from ..scenario import InitialState, Scenario
 from .plant import STATE_FIELDS, Plant
@@ -89,8 +89,8 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
         cols[f] = np.empty((steps, n), float)
     for f in FLOAT_FIELDS:
         cols[f] = np.empty((steps, n), dtype)
-    cols["mode"] = np.empty((steps, n), np.int8)
-    cols["fault"] = np.empty((steps, n), np.int8)
+    for f, t in INT_FIELDS.items():
+        cols[f] = np.empty((steps, n), t)
 
     ctrl.start()
     for k in range(steps):

@@ -1,0 +1,278 @@
+/* wmr_frontend: see wmr_frontend.h; golden/frontend.py documents the order of work. */
+#include "wmr_frontend.h"
+
+#include "wmr_constants.h"
+#include "wmr_math.h"
+
+#define AGE_LIMIT 1073741824u
+
+uint32_t wmr_whole_steps(float x)
+{
+    float y = x + 0.5f;
+    int32_t n;
+    if (!(y < 1073741824.0f)) {
+        return 1073741824u;
+    }
+    n = (int32_t)wmr_trunc_nonnegf(y);
+    return (n < 1) ? 1u : (uint32_t)n;
+}
+
+/* A difference of 16-bit counters as the signed value in [-32768, 32767]. */
+static int32_t wrap16(uint32_t d)
+{
+    int32_t v = (int32_t)(d & 0xFFFFu);
+    return (v >= 32768) ? v - 65536 : v;
+}
+
+static uint32_t age_next(uint32_t age)
+{
+    return (age + 1u < AGE_LIMIT) ? age + 1u : AGE_LIMIT;
+}
+
+static float gyro_lsb(uint32_t full_scale)
+{
+    switch (full_scale) {
+    case 250u: return WMR_GYRO_LSB_250_F;
+    case 1000u: return WMR_GYRO_LSB_1000_F;
+    case 2000u: return WMR_GYRO_LSB_2000_F;
+    default: return WMR_GYRO_LSB_500_F;
+    }
+}
+
+void wmr_frontend_init(wmr_frontend_t *fe, const wmr_config_t *cfg)
+{
+    const wmr_frontend_config_t *f = &cfg->frontend;
+    static const int pair[3][2] = {{0, 1}, {0, 2}, {1, 2}};
+    float dist_max = 0.0f;
+    float a11, a12, a21, a22, det, n0;
+    int i;
+    fe->enc_scale = WMR_TWO_PI_F / (float)f->cpr;
+    fe->half_r = 0.5f * f->wheel_radius;
+    fe->r_over_2b = f->wheel_radius / (2.0f * f->half_track);
+    fe->gyro_scale = WMR_DEG_TO_RAD_F / gyro_lsb(f->gyro_full_scale);
+    fe->timeout_enc = wmr_whole_steps(f->enc_timeout / cfg->Ts);
+    fe->timeout_imu = wmr_whole_steps(f->imu_timeout / cfg->Ts);
+    fe->timeout_mag = wmr_whole_steps(f->mag_timeout / cfg->Ts);
+    fe->timeout_uwb = wmr_whole_steps(f->uwb_timeout / cfg->Ts);
+    for (i = 0; i < 3; ++i) {
+        fe->a[i][0] = f->anchors[i][0];
+        fe->a[i][1] = f->anchors[i][1];
+    }
+    for (i = 0; i < 3; ++i) {
+        float dx = fe->a[pair[i][0]][0] - fe->a[pair[i][1]][0];
+        float dy = fe->a[pair[i][0]][1] - fe->a[pair[i][1]][1];
+        float d = wmr_sqrtf(dx * dx + dy * dy);
+        fe->pair_max[i] = d + f->uwb_margin;
+        dist_max = (d > dist_max) ? d : dist_max;
+    }
+    fe->range_max = dist_max + f->uwb_margin;
+    a11 = 2.0f * (fe->a[1][0] - fe->a[0][0]);
+    a12 = 2.0f * (fe->a[1][1] - fe->a[0][1]);
+    a21 = 2.0f * (fe->a[2][0] - fe->a[0][0]);
+    a22 = 2.0f * (fe->a[2][1] - fe->a[0][1]);
+    det = a11 * a22 - a12 * a21;
+    fe->inv[0] = a22 / det;
+    fe->inv[1] = -a12 / det;
+    fe->inv[2] = -a21 / det;
+    fe->inv[3] = a11 / det;
+    n0 = fe->a[0][0] * fe->a[0][0] + fe->a[0][1] * fe->a[0][1];
+    fe->kb[0] = fe->a[1][0] * fe->a[1][0] + fe->a[1][1] * fe->a[1][1] - n0;
+    fe->kb[1] = fe->a[2][0] * fe->a[2][0] + fe->a[2][1] * fe->a[2][1] - n0;
+}
+
+void wmr_frontend_reset(wmr_frontend_t *fe, const wmr_config_t *cfg)
+{
+    fe->used = 0;
+    fe->enc_init = 0;
+    fe->calibrated = 0;
+    fe->prev_L = 0u;
+    fe->prev_R = 0u;
+    fe->age_enc = 0u;
+    fe->age_imu = 0u;
+    fe->age_mag = 0u;
+    fe->age_uwb = 0u;
+    fe->calib_sum = 0;
+    fe->calib_count = 0u;
+    fe->v = 0.0f;
+    fe->omega = 0.0f;
+    fe->rate = 0.0f;
+    fe->bias = 0.0f;
+    fe->uwb_x = 0.0f;
+    fe->uwb_y = 0.0f;
+    fe->x = cfg->frontend.x0;
+    fe->y = cfg->frontend.y0;
+    fe->theta = wmr_wrapf(cfg->frontend.theta0);
+}
+
+void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr_raw_t *raw,
+                          wmr_measured_t *meas, wmr_output_t *out, wmr_stale_t *stale)
+{
+    const wmr_frontend_config_t *f = &cfg->frontend;
+    const float Ts = cfg->Ts;
+    uint32_t flags = 0u;
+    fe->used = 1;
+
+    /* 1. encoders */
+    if (raw->enc_fresh) {
+        if (!fe->enc_init) {
+            fe->v = 0.0f;
+            fe->omega = 0.0f;
+        } else {
+            float n_per = (float)(fe->age_enc + 1u);
+            int32_t dL = wrap16((uint32_t)raw->enc_L - fe->prev_L) * f->enc_sign_L;
+            int32_t dR = wrap16((uint32_t)raw->enc_R - fe->prev_R) * f->enc_sign_R;
+            float wL = (float)dL * fe->enc_scale / (n_per * Ts);
+            float wR = (float)dR * fe->enc_scale / (n_per * Ts);
+            fe->v = (wR + wL) * fe->half_r;
+            fe->omega = (wR - wL) * fe->r_over_2b;
+        }
+        fe->prev_L = raw->enc_L;
+        fe->prev_R = raw->enc_R;
+        fe->enc_init = 1;
+        fe->age_enc = 0u;
+        flags |= WMR_SF_ENC_FRESH;
+    } else {
+        fe->age_enc = age_next(fe->age_enc);
+    }
+
+    /* 2. gyro */
+    if (raw->imu_fresh) {
+        int32_t raw_z = wrap16(((uint32_t)raw->gyro_zout_h << 8) | (uint32_t)raw->gyro_zout_l);
+        flags |= WMR_SF_IMU_FRESH;
+        if (raw_z == 32767 || raw_z == -32768) {
+            flags |= WMR_SF_GYRO_SATURATED;
+        }
+        if (!fe->calibrated) {
+            fe->calib_sum += raw_z;
+            fe->calib_count += 1u;
+            if (fe->calib_count >= f->gyro_calib_samples) {
+                fe->bias = (float)fe->calib_sum / (float)fe->calib_count;
+                fe->calibrated = 1;
+            }
+        } else {
+            fe->rate = ((float)raw_z - fe->bias) * fe->gyro_scale;
+        }
+        fe->age_imu = 0u;
+    } else {
+        fe->age_imu = age_next(fe->age_imu);
+    }
+    if (!fe->calibrated) {
+        flags |= WMR_SF_GYRO_CALIBRATING;
+    }
+
+    /* 3. prediction */
+    if (fe->calibrated) {
+        if (f->odometry) {
+            float s, c;
+            wmr_sincosf(fe->theta, &s, &c);
+            fe->x = fe->x + Ts * (fe->v * c);
+            fe->y = fe->y + Ts * (fe->v * s);
+        }
+        fe->theta = wmr_wrapf(fe->theta + Ts * fe->rate);
+    }
+
+    /* 4. magnetometer */
+    if (raw->mag_fresh) {
+        if (f->mag_gain > 0.0f) {
+            float mx = (float)wrap16(((uint32_t)raw->mag_xh << 8) | (uint32_t)raw->mag_xl);
+            float my = (float)wrap16(((uint32_t)raw->mag_yh << 8) | (uint32_t)raw->mag_yl);
+            if (mx != 0.0f || my != 0.0f) {
+                float heading = wmr_wrapf(f->mag_north - wmr_atan2f(my, mx));
+                fe->theta = wmr_wrapf(fe->theta + f->mag_gain * wmr_wrapf(heading - fe->theta));
+                flags |= WMR_SF_MAG_USED;
+            }
+        }
+        fe->age_mag = 0u;
+    } else {
+        fe->age_mag = age_next(fe->age_mag);
+    }
+
+    /* 5. UWB */
+    {
+        int accept = 0;
+        if (raw->uwb_fresh) {
+            float r[3];
+            int range_ok = 1;
+            int age_ok;
+            int consistent;
+            float r0sq, b1, b2, ux, uy, dx, dy, residual;
+            r[0] = (float)raw->uwb_range_mm0 * WMR_MILLI_F;
+            r[1] = (float)raw->uwb_range_mm1 * WMR_MILLI_F;
+            r[2] = (float)raw->uwb_range_mm2 * WMR_MILLI_F;
+            range_ok = r[0] >= 0.0f && r[0] <= fe->range_max && r[1] >= 0.0f && r[1] <= fe->range_max
+                       && r[2] >= 0.0f && r[2] <= fe->range_max
+                       && wmr_absf(r[0] - r[1]) <= fe->pair_max[0] && wmr_absf(r[0] - r[2]) <= fe->pair_max[1]
+                       && wmr_absf(r[1] - r[2]) <= fe->pair_max[2];
+            age_ok = (float)raw->uwb_age_ms * WMR_MILLI_F <= f->uwb_max_age;
+            r0sq = r[0] * r[0];
+            b1 = fe->kb[0] - r[1] * r[1] + r0sq;
+            b2 = fe->kb[1] - r[2] * r[2] + r0sq;
+            ux = fe->inv[0] * b1 + fe->inv[1] * b2;
+            uy = fe->inv[2] * b1 + fe->inv[3] * b2;
+            dx = ux - fe->a[0][0];
+            dy = uy - fe->a[0][1];
+            residual = wmr_absf(wmr_sqrtf(dx * dx + dy * dy) - r[0]);
+            consistent = residual <= f->uwb_consistency;
+            flags |= WMR_SF_UWB_FRESH;
+            if (!range_ok) {
+                flags |= WMR_SF_UWB_BAD_RANGE;
+            } else if (!age_ok) {
+                flags |= WMR_SF_UWB_TOO_OLD;
+            } else if (!consistent) {
+                flags |= WMR_SF_UWB_INCONSISTENT;
+            } else {
+                accept = 1;
+                flags |= WMR_SF_UWB_USED;
+                fe->uwb_x = ux;
+                fe->uwb_y = uy;
+                if (f->uwb_gain == 1.0f) {
+                    fe->x = ux;
+                    fe->y = uy;
+                } else {
+                    fe->x = fe->x + f->uwb_gain * (ux - fe->x);
+                    fe->y = fe->y + f->uwb_gain * (uy - fe->y);
+                }
+            }
+        }
+        fe->age_uwb = accept ? 0u : age_next(fe->age_uwb);
+    }
+
+    /* 6. staleness */
+    stale->enc = fe->age_enc > fe->timeout_enc;
+    stale->imu = fe->age_imu > fe->timeout_imu;
+    stale->uwb = fe->age_uwb > fe->timeout_uwb;
+    stale->mag = fe->age_mag > fe->timeout_mag && f->mag_gain > 0.0f;
+
+    meas->x = fe->x;
+    meas->y = fe->y;
+    meas->theta = fe->theta;
+    meas->v = fe->v;
+    meas->omega = fe->omega;
+    out->gyro_rate = fe->rate;
+    out->uwb_x = fe->uwb_x;
+    out->uwb_y = fe->uwb_y;
+    out->sensor_flags = flags;
+}
+
+/* round(|d| n), ties up, exact from the float32 bits of 0 <= |d| <= 1. */
+static uint32_t compare_exact(float a, uint32_t n)
+{
+    uint32_t bits = wmr_to_bits(a);
+    uint32_t e = (bits >> 23) & 0xFFu;
+    uint64_t man = (e == 0u) ? (uint64_t)(bits & 0x7FFFFFu) : (uint64_t)((bits & 0x7FFFFFu) | 0x800000u);
+    uint32_t shift = 150u - ((e > 1u) ? e : 1u);
+    uint64_t prod = man * (uint64_t)n;
+    if (shift > 62u) {
+        return 0u;
+    }
+    return (uint32_t)((prod + ((uint64_t)1 << (shift - 1u))) >> shift);
+}
+
+void wmr_pwm_outputs(float duty, const wmr_pwm_config_t *pwm, uint32_t *compare, int32_t *dir)
+{
+    float a = wmr_absf(duty);
+    a = (a > 1.0f) ? 1.0f : a;
+    a = (a > 0.0f) ? pwm->deadband + (1.0f - pwm->deadband) * a : 0.0f;
+    *compare = compare_exact(a, pwm->arr + 1u);
+    *dir = (duty < 0.0f) ? 1 : 0;
+}
