@@ -1,7 +1,7 @@
 """Lockstep: the float32 golden model (MIL) and the C core (SIL) side by side.
 
-Both controllers receive identical inputs at every step; every output and every state
-after the step is compared as a bit pattern. ``lockstep_scenario`` closes the loop
+Both controllers receive identical inputs at every step (measured-state or raw sensor
+frames); every output and every state after the step is compared as a bit pattern. ``lockstep_scenario`` closes the loop
 through one float64 plant driven by the C core's outputs; ``lockstep_frames`` replays
 a given sequence of measured-state frames (property tests).
 """
@@ -16,9 +16,7 @@ from .analysis.compare import Mismatch, first_mismatch
 from .core import STATE_FIELDS, CoreController, CoreLib
 from .golden.controller import ALL_FIELDS, Controller, Fault, Mode
 from .scenario import Scenario
-from .sim.closed_loop import measure_exact
-from .sim.plant import STATE_FIELDS as PLANT_FIELDS
-from .sim.plant import Plant
+from .sim.closed_loop import run
 
 #: every compared field: the step's outputs, then the state it leaves
 COMPARED = ALL_FIELDS + tuple(f"{f}_after" for f in STATE_FIELDS + ("mode", "fault"))
@@ -67,16 +65,18 @@ class _Pair:
         self.rows = {"mil": [], "sil": []}
 
     def start(self):
-        self.mil.start()
-        self.sil.start()
+        a = self.mil.start()
+        b = self.sil.start()
+        assert np.array_equal(a, b), f"MIL started {a}, SIL started {b}"
+        return a
 
     def reset(self):
         self.mil.reset()
         self.sil.reset()
 
-    def step(self, k, meas):
-        a = self.mil.step(k, meas)
-        b = self.sil.step(k, meas)
+    def step(self, k, frame, kind="measured"):
+        a = self.mil.step(k, frame, kind)
+        b = self.sil.step(k, frame, kind)
         for name, out, st in (("mil", a, golden_state(self.mil)), ("sil", b, self.sil.state())):
             row = {f: np.array(out[f], copy=True) for f in ALL_FIELDS}
             row.update({f"{f}_after": np.array(v, copy=True) for f, v in st.items()})
@@ -93,22 +93,18 @@ class _Pair:
 
 
 def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | None = None) -> LockstepResult:
-    """Closed loop through one plant, driven by the C core's outputs."""
-    steps = sc.steps if steps is None else steps
-    init = np.array([[getattr(sc.initial, f)] for f in PLANT_FIELDS], float)
-    plant = Plant([sc.plant], init, sc.actuator, sc.disturbances, sc.substeps)
+    """Closed loop through one plant (sim.closed_loop.run, raw sensor frames included),
+    driven by the C core's outputs. The standstill calibration phase of a raw-sensor
+    scenario is compared too."""
     pair = _Pair(sc.controller, sc.reference, core)
-    pair.start()
-    for k in range(steps):
-        out = pair.step(k, measure_exact(plant.state))
-        plant.advance(k, sc.controller.Ts, {f: out[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")})
+    run(sc, "c", steps=steps, controller=pair)
     return pair.result()
 
 
 def lockstep_frames(cfg, ref, ks, meas: dict[str, np.ndarray], core: CoreLib | None = None,
-                    events: dict[int, str] | None = None) -> LockstepResult:
-    """Replay frames (k[i], meas[f][i]) through both; ``events`` maps a frame index to
-    "start", "stop" or "reset", applied to both controllers before that frame."""
+                    events: dict[int, str] | None = None, kind: str = "measured") -> LockstepResult:
+    """Replay frames (k[i], meas[f][i]) of ``kind`` through both; ``events`` maps a frame
+    index to "start", "stop" or "reset", applied to both controllers before that frame."""
     pair = _Pair(cfg, ref, core)
     pair.start()
     events = events or {}
@@ -121,5 +117,5 @@ def lockstep_frames(cfg, ref, ks, meas: dict[str, np.ndarray], core: CoreLib | N
         elif action == "stop":
             pair.mil.stop()
             pair.sil.stop()
-        pair.step(int(k), {f: np.asarray(meas[f][i:i + 1], np.float32) for f in meas})
+        pair.step(int(k), {f: np.asarray(meas[f][i:i + 1]) for f in meas}, kind)
     return pair.result()

@@ -17,8 +17,9 @@ from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
 from importlib import resources
 from pathlib import Path
 
-from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, PlantParams,
+from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, FrontEnd, PlantParams, Pwm,
                      ReferenceConfig, Safety, validate_controller, validate_plant, validate_reference)
+from .sim.sensors import SensorSim, validate_sensor_sim
 from .sim.actuators import ACTUATORS
 from .sim.disturbances import DISTURBANCES
 
@@ -51,6 +52,7 @@ class Scenario:
     disturbances: tuple
     reference: ReferenceConfig
     controller: ControllerConfig
+    sensors: SensorSim = SensorSim()
     source: str = ""         # the file it was read from
 
     @property
@@ -124,6 +126,10 @@ class _Reader:
                 raise self.error(key, "is required")
             return default
         val = self.data.pop(key)
+        if kind is bool:
+            if not isinstance(val, bool):
+                raise self.error(key, f"must be true or false, got {type(val).__name__} {val!r}")
+            return val
         if kind is float:
             if isinstance(val, bool) or not isinstance(val, (int, float)):
                 raise self.error(key, f"must be a number, got {type(val).__name__} {val!r}")
@@ -244,13 +250,33 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     cr = _Reader(path, "controller", top.take("controller", dict))
     v_tbl = cr.take("v", dict)
     w_tbl = cr.take("omega", dict)
-    safety_tbl = cr.take("safety", dict, {})
-    sr = _Reader(path, "controller.safety", safety_tbl)
+    sr = _Reader(path, "controller.safety", cr.take("safety", dict, {}))
     safety = sr.dataclass(Safety)
     sr.done()
+    fr = _Reader(path, "controller.frontend", cr.take("frontend", dict, {}))
+    anchors = fr.data.pop("anchors", None)
+    frontend = fr.dataclass(FrontEnd, skip=("anchors",))
+    fr.done()
+    if anchors is not None:
+        ok = (isinstance(anchors, list) and len(anchors) == 3
+              and all(isinstance(a, list) and len(a) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                                  for v in a) for a in anchors))
+        if not ok:
+            raise fr.error("anchors", f"must be three [x, y] pairs of numbers, got {anchors!r}")
+        frontend = replace(frontend, anchors=tuple((float(a[0]), float(a[1])) for a in anchors))
+    pw = _Reader(path, "controller.pwm", cr.take("pwm", dict, {}))
+    pwm = pw.dataclass(Pwm)
+    pw.done()
     controller = cr.dataclass(ControllerConfig, v=_channel(path, v_tbl, "v", plant),
-                              omega=_channel(path, w_tbl, "omega", plant), safety=safety)
+                              omega=_channel(path, w_tbl, "omega", plant), safety=safety,
+                              frontend=frontend, pwm=pwm)
     cr.done()
+    snr = _Reader(path, "sensors", top.take("sensors", dict, {}))
+    sensors = snr.dataclass(SensorSim)
+    snr.done()
+    broken = validate_sensor_sim(sensors)
+    if broken:
+        raise ScenarioError(f"{path}: invalid sensors:\n  " + "\n  ".join(broken))
     top.done()
 
     try:
@@ -260,7 +286,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: {exc}") from None
     return Scenario(name=name, description=description, duration=duration, seed=seed, plant=plant,
                     initial=initial, substeps=substeps, actuator=actuator, disturbances=disturbances,
-                    reference=reference, controller=controller, source=str(path))
+                    reference=reference, controller=controller, sensors=sensors, source=str(path))
 
 
 def with_duration(sc: Scenario, duration: float | None) -> Scenario:

@@ -3,7 +3,9 @@
 Tracking statistics use the rows in RUN. ``*_rms`` is the root mean square and
 ``*_std`` the standard deviation (Table 2 of the paper reports standard deviations),
 over the whole run and after the transient (t > ``transient``, 20 s by default) of the
-global errors xe, ye and the wrapped heading error thetae. Effort is
+global errors xe, ye and the wrapped heading error thetae, as the controller saw them
+(against its measurements), and the same standard deviations against the true plant
+state (``true_*``: they differ when the state comes through sensors). Effort is
 sum(tauL^2 + tauR^2) Ts; total variation sums |delta| of both wheels over consecutive
 steps (chattering); ESO peaking is max |dhat| of each channel in the first second.
 """
@@ -11,6 +13,8 @@ steps (chattering); ESO peaking is max |dhat| of each channel in the first secon
 from __future__ import annotations
 
 import numpy as np
+
+from ..golden.numerics import wrap_f64
 
 ERRORS = ("xe", "ye", "thetae")
 
@@ -34,6 +38,13 @@ def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> dict[st
         a = np.asarray(cols[e], float)
         m[f"{e}_rms"], m[f"{e}_std"] = _stats(a[running])
         m[f"{e}_rms_late"], m[f"{e}_std_late"] = _stats(a[late])
+    # against the true plant state (the controller's errors use its measurements)
+    true = {"xe": np.asarray(cols["xr"], float) - np.asarray(cols["x"], float),
+            "ye": np.asarray(cols["yr"], float) - np.asarray(cols["y"], float),
+            "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
+    for e in ERRORS:
+        m[f"true_{e}_std"] = _stats(true[e][running])[1]
+        m[f"true_{e}_std_late"] = _stats(true[e][late])[1]
     tau = np.stack([np.asarray(cols["tauL"], float), np.asarray(cols["tauR"], float)])
     duty = np.stack([np.asarray(cols["dutyL"], float), np.asarray(cols["dutyR"], float)])
     m["peak_tau"] = float(np.max(np.abs(tau))) if tau.size else 0.0
@@ -61,6 +72,9 @@ TABLE = (
     ("xe_rms_late", "xe RMS t>20s", "m"), ("xe_std_late", "xe std t>20s", "m"),
     ("ye_rms_late", "ye RMS t>20s", "m"), ("ye_std_late", "ye std t>20s", "m"),
     ("thetae_rms_late", "thetae RMS t>20s", "rad"), ("thetae_std_late", "thetae std t>20s", "rad"),
+    ("true_xe_std", "true xe std", "m"), ("true_ye_std", "true ye std", "m"),
+    ("true_thetae_std", "true thetae std", "rad"), ("true_xe_std_late", "true xe std t>20s", "m"),
+    ("true_ye_std_late", "true ye std t>20s", "m"), ("true_thetae_std_late", "true thetae std t>20s", "rad"),
     ("peak_tau", "peak |tau|", "N m"), ("effort", "effort sum tau^2 Ts", "N^2 m^2 s"),
     ("tau_tv", "torque total variation", "N m"), ("duty_tv", "duty total variation", "1"),
     ("eso_peak_v", "ESO peak |dhat_v| t<=1s", "m/s^2"), ("eso_peak_w", "ESO peak |dhat_w| t<=1s", "rad/s^2"),

@@ -103,6 +103,17 @@ def pwm_outputs(duty: np.ndarray, arr: int, deadband, num: Numerics) -> tuple[np
     return pwm_compare(a, arr + 1).astype(np.uint32), (duty < zero).astype(np.int8)
 
 
+def wheel_speed(num: Numerics, delta: np.ndarray, periods: np.ndarray, enc_scale, Ts) -> np.ndarray:
+    """Wheel speed, rad/s, from a signed count delta over ``periods`` control periods:
+    delta * (2 pi / CPR) / (periods * Ts), in this order."""
+    return delta.astype(num.dtype) * enc_scale / (periods.astype(num.dtype) * Ts)
+
+
+def gyro_rate(num: Numerics, raw: np.ndarray, bias, gyro_scale) -> np.ndarray:
+    """Gyro rate, rad/s: (raw - bias) * (pi/180) / LSB."""
+    return (raw.astype(num.dtype) - bias) * gyro_scale
+
+
 class FrontEnd:
     """Sensor processing and pose estimate for N robots (state arrays of shape (N,))."""
 
@@ -160,6 +171,24 @@ class FrontEnd:
         self.y = num.arr(np.full(n, self.f.y0))
         self.theta = num.wrap(num.arr(np.full(n, self.f.theta0)))
 
+    def uwb_fix(self, ranges_mm) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, ranges physical, fix consistent) from the three ranges in mm."""
+        num, zero = self.num, self.num.c(0.0)
+        r = [np.asarray(mm).astype(num.dtype) * self.milli for mm in ranges_mm]
+        range_ok = np.ones(np.shape(r[0]), bool)
+        for ri in r:
+            range_ok &= (ri >= zero) & (ri <= self.range_max)
+        for (i, j), limit in zip(self.pair, self.pair_max):
+            range_ok &= np.abs(r[i] - r[j]) <= limit
+        r0sq = r[0] * r[0]
+        b1 = self.kb[0] - r[1] * r[1] + r0sq
+        b2 = self.kb[1] - r[2] * r[2] + r0sq
+        ux = self.inv[0] * b1 + self.inv[1] * b2
+        uy = self.inv[2] * b1 + self.inv[3] * b2
+        dx, dy = ux - self.a[0][0], uy - self.a[0][1]
+        residual = np.abs(num.sqrt(dx * dx + dy * dy) - r[0])
+        return ux, uy, range_ok, residual <= self.consistency
+
     def ready(self) -> np.ndarray:
         """RUN may start: no raw frame seen (measured-state use), or the gyro is calibrated."""
         return ~self.used | self.calibrated
@@ -176,12 +205,11 @@ class FrontEnd:
         fresh = g["enc_fresh"] != 0
         first = fresh & ~self.enc_init
         steady = fresh & self.enc_init
-        n_per = (self.age["enc"] + 1).astype(num.dtype)
         w = {}
         for side in ("L", "R"):
             cnt = g["enc_" + side] & 0xFFFF
             d = wrap16(cnt - self.prev[side]) * self.sign[side]
-            w[side] = d.astype(num.dtype) * self.enc_scale / (n_per * self.Ts)
+            w[side] = wheel_speed(num, d, self.age["enc"] + 1, self.enc_scale, self.Ts)
             self.prev[side] = np.where(fresh, cnt, self.prev[side])
         v = (w["R"] + w["L"]) * self.half_r
         om = (w["R"] - w["L"]) * self.r_over_2b
@@ -201,7 +229,7 @@ class FrontEnd:
         self.calib_count = np.where(calibrating, self.calib_count + 1, self.calib_count)
         done = calibrating & (self.calib_count >= self.calib_n)
         self.bias = np.where(done, self.calib_sum.astype(num.dtype) / self.calib_count.astype(num.dtype), self.bias)
-        rate = (raw_z.astype(num.dtype) - self.bias) * self.gyro_scale
+        rate = gyro_rate(num, raw_z, self.bias, self.gyro_scale)
         self.rate = np.where(imu & self.calibrated, rate, self.rate)
         self.calibrated |= done
         flags |= np.where(~self.calibrated, SF_GYRO_CALIBRATING, 0)
@@ -230,21 +258,8 @@ class FrontEnd:
         # 5. UWB
         uwb = g["uwb_fresh"] != 0
         flags |= np.where(uwb, SF_UWB_FRESH, 0)
-        r = [g[f"uwb_range_mm{i}"].astype(num.dtype) * self.milli for i in range(3)]
-        range_ok = np.ones(self.n, bool)
-        for ri in r:
-            range_ok &= (ri >= zero) & (ri <= self.range_max)
-        for (i, j), limit in zip(self.pair, self.pair_max):
-            range_ok &= np.abs(r[i] - r[j]) <= limit
+        ux, uy, range_ok, consistent = self.uwb_fix([g[f"uwb_range_mm{i}"] for i in range(3)])
         age_ok = g["uwb_age_ms"].astype(num.dtype) * self.milli <= self.uwb_max_age
-        r0sq = r[0] * r[0]
-        b1 = self.kb[0] - r[1] * r[1] + r0sq
-        b2 = self.kb[1] - r[2] * r[2] + r0sq
-        ux = self.inv[0] * b1 + self.inv[1] * b2
-        uy = self.inv[2] * b1 + self.inv[3] * b2
-        dx, dy = ux - self.a[0][0], uy - self.a[0][1]
-        residual = np.abs(num.sqrt(dx * dx + dy * dy) - r[0])
-        consistent = residual <= self.consistency
         accept = uwb & range_ok & age_ok & consistent
         flags |= np.where(uwb & ~range_ok, SF_UWB_BAD_RANGE, 0)
         flags |= np.where(uwb & range_ok & ~age_ok, SF_UWB_TOO_OLD, 0)

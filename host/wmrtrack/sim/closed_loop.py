@@ -5,9 +5,12 @@ Per control period k (SPEC §7, §11)::
     plant state at t_k --(measurement: rounded to float32 once)--> controller.step(k)
         --(applied torques, held over the period)--> plant.advance(k)
 
-The measured-state frame carries theta wrapped to (-pi, pi] in float64 before the
-rounding, as a heading sensor would report it. The rounding is the same for every
-controller model, so float64 and float32 controllers see identical inputs.
+With the scenario's ``[sensors] kind = "exact"`` the frame is the measured state
+(theta wrapped in float64, then rounded to float32); with ``"raw"`` it is the raw
+sensor frame of SPEC §8 (sim/sensors.py), preceded by a standstill phase in IDLE while
+the firmware calibrates its gyro bias (the plant held still, frames k = 0 ... C - 1,
+C = gyro_calib_samples; the run's steps are then controller frames C + k). Either way
+every controller model sees identical inputs.
 
 ``run`` returns a :class:`Record`: one row per step, the plant state at t_k (what step
 k measured) and everything step k computed.
@@ -21,10 +24,10 @@ from typing import Sequence
 import numpy as np
 
 from ..config import PlantParams
-from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS, Controller
-from ..golden.numerics import wrap_f64
+from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller
 from ..scenario import InitialState, Scenario
 from .plant import STATE_FIELDS, Plant
+from .sensors import RawSensors, measure_exact
 
 #: controller models: the golden model in float64 or float32 (MIL), the C core (SIL)
 MODELS = ("f64", "f32", "c")
@@ -51,13 +54,6 @@ class Record:
         return {name: (a if a.ndim == 1 else a[:, i]) for name, a in self.columns.items()}
 
 
-def measure_exact(state: np.ndarray) -> dict[str, np.ndarray]:
-    """The measured-state frame of the exact-state sensor: float32 values."""
-    x, y, theta, v, omega = state
-    values = (x, y, wrap_f64(theta), v, omega)
-    return {f: np.asarray(a, np.float32) for f, a in zip(MEASURED_FIELDS, values)}
-
-
 def make_controller(sc: Scenario, model: str, n: int):
     """A controller for n robots: golden model (f64, f32) or C core (c)."""
     if model not in MODELS:
@@ -68,20 +64,32 @@ def make_controller(sc: Scenario, model: str, n: int):
     return Controller(sc.controller, sc.reference, model, n)
 
 
+def calibration_steps(sc: Scenario) -> int:
+    """Frames of the standstill phase before RUN (0 for measured-state scenarios)."""
+    return sc.controller.frontend.gyro_calib_samples if sc.sensors.kind == "raw" else 0
+
+
 def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None = None,
-        initials: Sequence[InitialState] | None = None, steps: int | None = None) -> Record:
-    """Run scenario ``sc`` for N robots (N = len(plants), default 1 robot of the scenario)."""
+        initials: Sequence[InitialState] | None = None, steps: int | None = None,
+        seeds: Sequence[int] | None = None, controller=None) -> Record:
+    """Run scenario ``sc`` for N robots (N = len(plants), default 1 robot of the scenario).
+
+    ``seeds`` seeds each robot's sensor noise (default: the scenario's seed + robot index).
+    ``controller`` replaces the model's controller (anything with ``start`` and ``step``)."""
     plants = list(plants) if plants is not None else [sc.plant]
     initials = list(initials) if initials is not None else [sc.initial] * len(plants)
     if len(initials) != len(plants):
         raise ValueError(f"{len(initials)} initial states for {len(plants)} plants")
     n = len(plants)
+    seeds = list(seeds) if seeds is not None else [sc.seed + i for i in range(n)]
     steps = sc.steps if steps is None else steps
     Ts = sc.controller.Ts
     init = np.array([[getattr(s, f) for s in initials] for f in STATE_FIELDS], float)
     plant = Plant(plants, init, sc.actuator, sc.disturbances, sc.substeps)
-    ctrl = make_controller(sc, model, n)
-    dtype = np.float64 if model == "f64" else np.float32
+    ctrl = controller if controller is not None else make_controller(sc, model, n)
+    dtype = np.float64 if model == "f64" and controller is None else np.float32
+    raw = RawSensors(sc.sensors, sc.controller, seeds, Ts) if sc.sensors.kind == "raw" else None
+    kind = "raw" if raw is not None else "measured"
 
     cols: dict[str, np.ndarray] = {"k": np.arange(steps, dtype=np.int64),
                                    "t": np.arange(steps, dtype=np.int64) * Ts}
@@ -92,13 +100,18 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     for f, t in INT_FIELDS.items():
         cols[f] = np.empty((steps, n), t)
 
-    ctrl.start()
+    k0 = calibration_steps(sc)
+    for j in range(k0):                       # standstill: the plant is held, IDLE
+        ctrl.step(j, raw.frame(j, plant.state), kind)
+    started = ctrl.start()
+    if not np.all(started):
+        raise RuntimeError(f"robots {np.flatnonzero(~np.asarray(started)).tolist()} did not enter RUN")
     for k in range(steps):
         for i, f in enumerate(STATE_FIELDS):
             cols[f][k] = plant.state[i]
-        out = ctrl.step(k, measure_exact(plant.state))
+        frame = raw.frame(k0 + k, plant.state) if raw is not None else measure_exact(plant.state)
+        out = ctrl.step(k0 + k, frame, kind)
         for f, a in out.items():
             cols[f][k] = a
         plant.advance(k, Ts, {f: out[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")})
     return Record(cols, sc.name, model)
-

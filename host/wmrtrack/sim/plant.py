@@ -1,10 +1,13 @@
 """The robot on the ground (SPEC §3), always in float64.
 
-State rows ``(x, y, theta, v, omega)`` for N robots, shape (5, N)::
+State rows ``(x, y, theta, v, omega, phiL, phiR)`` for N robots, shape (7, N)::
 
     x' = v cos(theta)    y' = v sin(theta)    theta' = omega
     v'     = (tauL + tauR) / (m r)             + d_v(t, q)
     omega' = b (tauR - tauL) / ((J - m d^2) r) + d_omega(t, q)
+    phiL'  = (v - b omega) / r                 phiR' = (v + b omega) / r
+
+(the wheel angles, rad, are what the simulated encoders count)
 
 integrated by classical RK4 with ``substeps`` steps per control period; the
 controller's command is held over the period (zero-order hold) and the actuator and
@@ -22,6 +25,7 @@ import numpy as np
 from ..config import PlantParams, validate_plant
 
 STATE_FIELDS = ("x", "y", "theta", "v", "omega")
+WHEEL_ROWS = 2   # phiL, phiR after the STATE_FIELDS
 
 
 @dataclass(frozen=True)
@@ -47,7 +51,8 @@ class Plant:
         if substeps < 1:
             raise ValueError(f"substeps = {substeps} violates substeps >= 1")
         self.p = PlantArrays.of(params)
-        self.state = np.array(initial, float).reshape(5, len(params))
+        init = np.array(initial, float).reshape(5, len(params))
+        self.state = np.vstack([init, np.zeros((WHEEL_ROWS, len(params)))])
         self.actuator = actuator
         self.disturbances = tuple(disturbances)
         self.substeps = substeps
@@ -63,13 +68,15 @@ class Plant:
             a, b = dist(t, s, self.p)
             dv = dv + a
             dw = dw + b
-        theta, v = s[2], s[3]
+        theta, v, omega = s[2], s[3], s[4]
         out = np.empty_like(s)
         out[0] = v * np.cos(theta)
         out[1] = v * np.sin(theta)
-        out[2] = s[4]
+        out[2] = omega
         out[3] = dv
         out[4] = dw
+        out[5] = (v - self.p.b * omega) / self.p.r
+        out[6] = (v + self.p.b * omega) / self.p.r
         return out
 
     def advance(self, k: int, Ts: float, command) -> None:

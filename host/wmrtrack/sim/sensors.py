@@ -1,0 +1,139 @@
+"""Simulated sensors: the raw values of SPEC §8 produced from the true plant state.
+
+``kind = "exact"`` gives the measured-state frame (the true state rounded to float32,
+theta wrapped), as the paper's simulation. ``kind = "raw"`` gives the frames the
+firmware reads (golden/frontend.py documents their fields):
+
+- encoders: floor(sign * phi * CPR / 2 pi) mod 2^16 of each wheel angle (quantisation
+  and wrap-around), read every period unless dropped;
+- gyro: round(LSB * (omega in deg/s + bias + noise)), clipped to the int16 range as the
+  MPU-9150 saturates, as the big-endian register pair 0x47, 0x48;
+- magnetometer: the horizontal field B (cos(north - theta), sin(north - theta)) in LSB
+  with noise, little-endian int16 pairs (used by the firmware when its mag_gain > 0);
+- UWB: ranges to the three anchors, noisy and rounded to mm, sampled at ``uwb_rate``
+  and delivered ``uwb_latency`` later with that age, or dropped.
+
+Physical facts the firmware is configured with (CPR, gyro full scale, anchor positions,
+wheel geometry for the encoders) are taken from the controller's frontend section,
+so the simulated hardware is the one the firmware expects. Randomness is seeded per
+robot: robot i of a run uses the seed given for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import GYRO_LSB_PER_DPS, ControllerConfig
+from ..golden.frontend import RAW_FIELDS
+from ..golden.numerics import wrap_f64
+
+
+@dataclass(frozen=True)
+class SensorSim:
+    """The sensor models of a scenario's [sensors] table."""
+
+    kind: str = "exact"           # "exact" or "raw"
+    gyro_bias_dps: float = 0.0    # deg/s, constant (the firmware calibrates it away)
+    gyro_noise_dps: float = 0.0   # deg/s, white, per sample
+    imu_dropout: float = 0.0      # probability a gyro sample is missing
+    enc_dropout: float = 0.0      # probability an encoder read is missing
+    mag_field_lsb: float = 200.0  # horizontal field strength in magnetometer LSB (0.3 uT each)
+    mag_noise_lsb: float = 0.0
+    uwb_rate: float = 10.0        # Hz
+    uwb_latency: float = 0.0      # s, delivered this much later, with this age
+    uwb_noise_mm: float = 0.0     # range noise std, mm
+    uwb_dropout: float = 0.0      # probability a UWB report is lost
+
+
+def validate_sensor_sim(s: SensorSim) -> list[str]:
+    broken = []
+    if s.kind not in ("exact", "raw"):
+        broken.append(f"sensors.kind = {s.kind!r} is not 'exact' or 'raw'")
+    for name in ("gyro_noise_dps", "mag_noise_lsb", "uwb_noise_mm", "uwb_latency", "mag_field_lsb"):
+        if not (getattr(s, name) >= 0 and np.isfinite(getattr(s, name))):
+            broken.append(f"sensors.{name} = {getattr(s, name)!r} violates >= 0 and finite")
+    for name in ("imu_dropout", "enc_dropout", "uwb_dropout"):
+        if not (0 <= getattr(s, name) < 1):
+            broken.append(f"sensors.{name} = {getattr(s, name)!r} violates 0 <= p < 1")
+    if not (s.uwb_rate > 0 and np.isfinite(s.uwb_rate)):
+        broken.append(f"sensors.uwb_rate = {s.uwb_rate!r} violates uwb_rate > 0")
+    if not np.isfinite(s.gyro_bias_dps):
+        broken.append(f"sensors.gyro_bias_dps = {s.gyro_bias_dps!r} violates finite")
+    return broken
+
+
+def _i16_bytes_be(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    u = v.astype(np.int64) & 0xFFFF
+    return (u >> 8).astype(np.uint8), (u & 0xFF).astype(np.uint8)
+
+
+class RawSensors:
+    """Raw frames for N robots from the plant state (rows x, y, theta, v, omega, phiL, phiR)."""
+
+    def __init__(self, sim: SensorSim, cfg: ControllerConfig, seeds, Ts: float):
+        f = cfg.frontend
+        self.sim, self.f, self.Ts = sim, f, Ts
+        self.n = len(seeds)
+        self.rng = [np.random.default_rng(s) for s in seeds]
+        self.lsb = GYRO_LSB_PER_DPS[f.gyro_full_scale]
+        self.anchors = np.array(f.anchors, float)
+        self.uwb_period = max(1, int(round(1.0 / (sim.uwb_rate * Ts))))
+        self.uwb_delay = int(round(sim.uwb_latency / Ts))
+        self.uwb_age_ms = int(round(sim.uwb_latency * 1000.0))
+        self.pending: list[tuple[int, np.ndarray, np.ndarray]] = []   # (due step, ranges (3, N), delivered)
+
+    def _normal(self, scale: float, rows: int = 1) -> np.ndarray:
+        if scale == 0:
+            return np.zeros((rows, self.n))
+        return np.stack([g.normal(0.0, scale, rows) for g in self.rng], axis=1)
+
+    def _drop(self, p: float) -> np.ndarray:
+        if p == 0:
+            return np.zeros(self.n, bool)
+        return np.array([g.random() < p for g in self.rng])
+
+    def frame(self, k: int, state: np.ndarray) -> dict[str, np.ndarray]:
+        s, f = self.sim, self.f
+        x, y, theta, _, omega, phiL, phiR = state
+        frame: dict[str, np.ndarray] = {}
+        counts_per_rad = f.cpr / (2.0 * np.pi)
+        frame["enc_L"] = (np.floor(f.enc_sign_L * phiL * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
+        frame["enc_R"] = (np.floor(f.enc_sign_R * phiR * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
+        frame["enc_fresh"] = (~self._drop(s.enc_dropout)).astype(np.uint8)
+        dps = np.degrees(omega) + s.gyro_bias_dps + self._normal(s.gyro_noise_dps)[0]
+        raw = np.clip(np.round(dps * self.lsb), -32768, 32767)
+        frame["gyro_zout_h"], frame["gyro_zout_l"] = _i16_bytes_be(raw)
+        frame["imu_fresh"] = (~self._drop(s.imu_dropout)).astype(np.uint8)
+        field_angle = f.mag_north - theta
+        noise = self._normal(s.mag_noise_lsb, 2)
+        mx = np.clip(np.round(s.mag_field_lsb * np.cos(field_angle) + noise[0]), -32768, 32767)
+        my = np.clip(np.round(s.mag_field_lsb * np.sin(field_angle) + noise[1]), -32768, 32767)
+        frame["mag_xh"], frame["mag_xl"] = _i16_bytes_be(mx)
+        frame["mag_yh"], frame["mag_yl"] = _i16_bytes_be(my)
+        frame["mag_fresh"] = np.ones(self.n, np.uint8)
+        # UWB: sample now, deliver later
+        if k % self.uwb_period == 0:
+            d = np.hypot(x[None, :] - self.anchors[:, 0:1], y[None, :] - self.anchors[:, 1:2])
+            mm = np.round(d * 1000.0 + self._normal(s.uwb_noise_mm, 3))
+            self.pending.append((k + self.uwb_delay, mm.astype(np.int64), ~self._drop(s.uwb_dropout)))
+        frame["uwb_fresh"] = np.zeros(self.n, np.uint8)
+        for i in range(3):
+            frame[f"uwb_range_mm{i}"] = np.zeros(self.n, np.int32)
+        frame["uwb_age_ms"] = np.full(self.n, self.uwb_age_ms, np.uint16)
+        while self.pending and self.pending[0][0] <= k:
+            _, mm, ok = self.pending.pop(0)
+            for i in range(3):
+                frame[f"uwb_range_mm{i}"] = np.where(ok, mm[i], frame[f"uwb_range_mm{i}"]).astype(np.int32)
+            frame["uwb_fresh"] = np.where(ok, 1, frame["uwb_fresh"]).astype(np.uint8)
+        assert set(frame) == set(RAW_FIELDS)
+        return frame
+
+
+def measure_exact(state: np.ndarray) -> dict[str, np.ndarray]:
+    """The measured-state frame of the exact-state sensor: float32 values, theta wrapped in
+    float64 before the rounding, as a heading sensor would report it."""
+    x, y, theta, v, omega = state[:5]
+    return {f: np.asarray(a, np.float32) for f, a in zip(("x", "y", "theta", "v", "omega"),
+                                                         (x, y, wrap_f64(theta), v, omega))}
