@@ -271,3 +271,18 @@ def test_raw_sensors_refuse_a_bad_sensor_model():
     assert validate_sensor_sim(SensorSim(kind="raw", uwb_dropout=1.0))
     assert validate_sensor_sim(SensorSim(kind="raw", uwb_rate=0.0))
     assert not validate_sensor_sim(SensorSim(kind="raw"))
+
+
+@pytest.mark.parametrize("model", ["f32", "c"])
+def test_magnetometer_corrects_a_wrong_initial_heading(sensors_sc, model):
+    """Placed with a heading estimate 0.5 rad off, the complementary filter (gain 0.05 per
+    sample) pulls the estimate to the magnetometer heading: 0.5 * 0.95^n."""
+    f = replace(sensors_sc.controller.frontend, mag_gain=0.05, theta0=0.5, gyro_calib_samples=10)
+    cfg = replace(sensors_sc.controller, frontend=f)
+    sim = replace(sensors_sc.sensors, mag_noise_lsb=0.0, gyro_noise_dps=0.0)
+    sc = replace(sensors_sc, controller=cfg, sensors=sim)
+    r = run(sc, model, steps=150).robot(0)
+    err = np.abs(np.angle(np.exp(1j * (r["meas_theta"].astype(float) - r["theta"]))))
+    assert err[0] < 0.5 * 0.95 ** 10 + 0.01          # the calibration frames already corrected it
+    assert err[100] < 0.01
+    assert np.all(r["sensor_flags"] & 0x200)
