@@ -26,8 +26,11 @@ all: test
 setup: $(STAMP)
 
 # Reinstalled (and the extension rebuilt) whenever the package or the C core changes.
+PROTO_DIR    := firmware/proto
+PROTO_SOURCES := $(PROTO_DIR)/wmr_link.c $(PROTO_DIR)/wmr_msgs.c
+
 $(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/wmr_cdef.h \
-          $(CORE_SOURCES) $(CORE_HEADERS) $(CORE_DIR)/core.mk
+          $(CORE_SOURCES) $(CORE_HEADERS) $(CORE_DIR)/core.mk $(PROTO_SOURCES) $(wildcard $(PROTO_DIR)/*.h)
 	bash tools/bootstrap.sh $(PYTHON) $(VENV)
 	touch $@
 
@@ -61,14 +64,14 @@ core-check: core-host core-arm
 
 core-host:
 	mkdir -p $(BUILD)/core/host
-	for src in $(CORE_SOURCES); do \
-	    $(HOST_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) -ffreestanding -c $$src \
+	for src in $(CORE_SOURCES) $(PROTO_SOURCES); do \
+	    $(HOST_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) -ffreestanding -I$(CORE_DIR) -I$(PROTO_DIR) -c $$src \
 	        -o $(BUILD)/core/host/$$(basename $$src .c).o || exit 1; done
 
 core-arm: arm-toolchain
 	mkdir -p $(BUILD)/core/arm
-	for src in $(CORE_SOURCES); do \
-	    $(ARM_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffreestanding -c $$src \
+	for src in $(CORE_SOURCES) $(PROTO_SOURCES); do \
+	    $(ARM_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffreestanding -I$(CORE_DIR) -I$(PROTO_DIR) -c $$src \
 	        -o $(BUILD)/core/arm/$$(basename $$src .c).o || exit 1; done
 
 arm-toolchain:

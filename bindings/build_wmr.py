@@ -22,6 +22,8 @@ CORE = ROOT / "firmware" / "core"
 CDEF = HERE / "wmr_cdef.h"
 CORE_SOURCES = ("wmr.c", "wmr_math.c", "wmr_frontend.c")
 CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h", "wmr_frontend.h")
+PROTO = ROOT / "firmware" / "proto"
+PROTO_FILES = ("wmr_link.c", "wmr_msgs.c", "wmr_link.h", "wmr_msgs.h")
 
 
 
@@ -41,7 +43,8 @@ ARITHMETIC_FLAGS = _make_variable("CORE_ARITH_FLAGS")
 def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = ()) -> str:
     """Hash of what the extension is built from: the core sources, the cdef, this script."""
     h = hashlib.sha256()
-    for p in [core_dir / n for n in CORE_SOURCES + CORE_HEADERS] + [CDEF, CORE / "core.mk", Path(__file__).resolve()]:
+    for p in ([core_dir / n for n in CORE_SOURCES + CORE_HEADERS] + [PROTO / n for n in PROTO_FILES]
+              + [CDEF, CORE / "core.mk", Path(__file__).resolve()]):
         h.update(p.name.encode())
         h.update(p.read_bytes())
     h.update(" ".join(ARITHMETIC_FLAGS + list(extra_flags)).encode())
@@ -57,14 +60,15 @@ def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
 
     ffi = FFI()
     ffi.cdef(CDEF.read_text())
-    ffi.cdef("const char *wmr_bindings_build_hash(void);")
+    ffi.cdef("const char *wmr_bindings_build_hash(void);\n"
+             "#define WMR_LINK_MAX_ENCODED ...\n#define WMR_PROTO_MAX_PAYLOAD ...\n#define WMR_PROTO_VERSION ...\n")
     ffi.set_source(
         module,
-        '#include "wmr.h"\n'
+        '#include "wmr.h"\n#include "wmr_link.h"\n'
         f'static const char build_hash[] = "{source_hash(core_dir, extra_flags)}";\n'
         "const char *wmr_bindings_build_hash(void) { return build_hash; }\n",
-        sources=[path(core_dir / n) for n in CORE_SOURCES],
-        include_dirs=[path(core_dir)],
+        sources=[path(core_dir / n) for n in CORE_SOURCES] + [path(PROTO / n) for n in PROTO_FILES if n.endswith(".c")],
+        include_dirs=[path(core_dir), path(PROTO)],
         extra_compile_args=ARITHMETIC_FLAGS + list(extra_flags),
     )
     return ffi

@@ -1,0 +1,225 @@
+/* wmr_link: see wmr_link.h. */
+#include "wmr_link.h"
+
+uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n)
+{
+    size_t i;
+    int b;
+    crc = ~crc;
+    for (i = 0; i < n; ++i) {
+        crc ^= data[i];
+        for (b = 0; b < 8; ++b) {
+            crc = (crc >> 1) ^ (0x82F63B78u & (0u - (crc & 1u)));
+        }
+    }
+    return ~crc;
+}
+
+size_t wmr_cobs_encode(const uint8_t *in, size_t n, uint8_t *out)
+{
+    size_t code_at = 0;
+    size_t o = 1;
+    uint8_t code = 1;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        if (in[i] == 0u) {
+            out[code_at] = code;
+            code_at = o++;
+            code = 1;
+        } else {
+            out[o++] = in[i];
+            ++code;
+            if (code == 0xFFu) {
+                out[code_at] = code;
+                code_at = o++;
+                code = 1;
+            }
+        }
+    }
+    out[code_at] = code;
+    return o;
+}
+
+size_t wmr_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap)
+{
+    size_t i = 0;
+    size_t o = 0;
+    while (i < n) {
+        uint8_t code = in[i++];
+        uint8_t k;
+        if (code == 0u) {
+            return (size_t)-1;
+        }
+        for (k = 1; k < code; ++k) {
+            if (i >= n || in[i] == 0u || o >= cap) {
+                return (size_t)-1;
+            }
+            out[o++] = in[i++];
+        }
+        if (code != 0xFFu && i < n) {
+            if (o >= cap) {
+                return (size_t)-1;
+            }
+            out[o++] = 0u;
+        }
+    }
+    return o;
+}
+
+static void put16(uint8_t *p, uint16_t v)
+{
+    p[0] = (uint8_t)(v & 0xFFu);
+    p[1] = (uint8_t)(v >> 8);
+}
+
+size_t wmr_link_encode(uint8_t msg_id, uint16_t seq, const uint8_t *payload, size_t len,
+                       uint8_t *out, size_t cap)
+{
+    uint8_t raw[WMR_LINK_MAX_RAW];
+    uint32_t crc;
+    size_t i;
+    size_t n;
+    if (len > WMR_PROTO_MAX_PAYLOAD || cap < len + WMR_LINK_HEADER + WMR_LINK_CRC
+                                                 + (len + WMR_LINK_HEADER + WMR_LINK_CRC) / 254u + 2u) {
+        return 0u;
+    }
+    raw[0] = (uint8_t)WMR_PROTO_VERSION;
+    raw[1] = msg_id;
+    put16(raw + 2, seq);
+    put16(raw + 4, (uint16_t)len);
+    for (i = 0; i < len; ++i) {
+        raw[WMR_LINK_HEADER + i] = payload[i];
+    }
+    crc = wmr_crc32c(wmr_msg_seed(msg_id), raw, WMR_LINK_HEADER + len);
+    for (i = 0; i < 4u; ++i) {
+        raw[WMR_LINK_HEADER + len + i] = (uint8_t)(crc >> (8u * i));
+    }
+    n = wmr_cobs_encode(raw, WMR_LINK_HEADER + len + WMR_LINK_CRC, out);
+    out[n] = 0u;
+    return n + 1u;
+}
+
+void wmr_link_decoder_init(wmr_link_decoder_t *d)
+{
+    d->n = 0u;
+    d->overflow = 0;
+    d->frame.msg_id = 0u;
+    d->frame.seq = 0u;
+    d->frame.len = 0u;
+}
+
+static wmr_link_status_t parse(wmr_link_decoder_t *d)
+{
+    uint8_t raw[WMR_LINK_MAX_RAW];
+    size_t n = wmr_cobs_decode(d->buf, d->n, raw, sizeof raw);
+    uint16_t len;
+    uint32_t crc;
+    uint32_t got;
+    size_t i;
+    if (n == (size_t)-1) {
+        return WMR_LINK_E_COBS;
+    }
+    if (n < WMR_LINK_HEADER + WMR_LINK_CRC) {
+        return WMR_LINK_E_SHORT;
+    }
+    len = (uint16_t)(raw[4] | (uint16_t)(raw[5] << 8));
+    if ((size_t)len + WMR_LINK_HEADER + WMR_LINK_CRC != n) {
+        return WMR_LINK_E_LENGTH;
+    }
+    if (!wmr_msg_known(raw[1])) {
+        return WMR_LINK_E_UNKNOWN;
+    }
+    crc = wmr_crc32c(wmr_msg_seed(raw[1]), raw, WMR_LINK_HEADER + len);
+    got = (uint32_t)raw[n - 4u] | ((uint32_t)raw[n - 3u] << 8) | ((uint32_t)raw[n - 2u] << 16)
+          | ((uint32_t)raw[n - 1u] << 24);
+    if (crc != got) {
+        return WMR_LINK_E_CRC;
+    }
+    if (raw[0] != (uint8_t)WMR_PROTO_VERSION) {
+        return WMR_LINK_E_VERSION;
+    }
+    if (!wmr_msg_length_ok(raw[1], len)) {
+        return WMR_LINK_E_LENGTH;
+    }
+    d->frame.msg_id = raw[1];
+    d->frame.seq = (uint16_t)(raw[2] | (uint16_t)(raw[3] << 8));
+    d->frame.len = len;
+    for (i = 0; i < len; ++i) {
+        d->frame.payload[i] = raw[WMR_LINK_HEADER + i];
+    }
+    return WMR_LINK_FRAME;
+}
+
+wmr_link_status_t wmr_link_feed(wmr_link_decoder_t *d, uint8_t byte)
+{
+    if (byte == 0u) {
+        wmr_link_status_t s;
+        if (d->overflow) {
+            s = WMR_LINK_E_OVERFLOW;
+        } else if (d->n == 0u) {
+            s = WMR_LINK_NONE;      /* back-to-back delimiters: nothing to report */
+        } else {
+            s = parse(d);
+        }
+        d->n = 0u;
+        d->overflow = 0;
+        return s;
+    }
+    if (d->overflow) {
+        return WMR_LINK_NONE;
+    }
+    if (d->n >= sizeof d->buf) {
+        d->overflow = 1;
+        return WMR_LINK_NONE;
+    }
+    d->buf[d->n++] = byte;
+    return WMR_LINK_NONE;
+}
+
+wmr_link_status_t wmr_link_decode(wmr_link_decoder_t *d, const uint8_t *data, size_t n, size_t *used)
+{
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        wmr_link_status_t s = wmr_link_feed(d, data[i]);
+        if (s != WMR_LINK_NONE) {
+            *used = i + 1u;
+            return s;
+        }
+    }
+    *used = n;
+    return WMR_LINK_NONE;
+}
+
+typedef union {
+    float f;
+    uint32_t u;
+} f32_bits_t;
+
+uint32_t wmr_f32_bits(float x)
+{
+    f32_bits_t b;
+    b.f = x;
+    return b.u;
+}
+
+float wmr_f32_from_bits(uint32_t u)
+{
+    f32_bits_t b;
+    b.u = u;
+    return b.f;
+}
+
+int16_t wmr_q16(float x, float inv_scale)
+{
+    float y = x * inv_scale;
+    if (!(y == y)) {
+        return 0;
+    }
+    if (y >= 32767.0f) {
+        return 32767;
+    }
+    if (y <= -32768.0f) {
+        return -32768;
+    }
+    return (int16_t)(y + ((y >= 0.0f) ? 0.5f : -0.5f));
+}

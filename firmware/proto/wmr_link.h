@@ -1,0 +1,82 @@
+/* wmr_link: framing of the wire protocol (firmware/proto/messages.toml documents it).
+ *
+ *   frame on the wire = COBS(header | payload | crc32c) 0x00
+ *   header = version u8, msg_id u8, seq u16, payload length u16 (little-endian)
+ *   crc32c = CRC-32C of header | payload, started from the message's seed
+ *
+ * Encoder and streaming decoder: no malloc, every buffer bounded and owned by the
+ * caller, every failure a distinct status. The decoder resynchronises at the next 0x00
+ * after any error. Freestanding C99, the core's warning flags. */
+#ifndef WMR_LINK_H
+#define WMR_LINK_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "wmr_msgs.h"
+
+/* Sizes: header 6 + payload + crc 4, COBS adds one byte per 254 and the delimiter. */
+#define WMR_LINK_HEADER 6u
+#define WMR_LINK_CRC 4u
+#define WMR_LINK_MAX_RAW (WMR_LINK_HEADER + WMR_PROTO_MAX_PAYLOAD + WMR_LINK_CRC)
+#define WMR_LINK_MAX_ENCODED (WMR_LINK_MAX_RAW + WMR_LINK_MAX_RAW / 254u + 2u)
+
+typedef enum {
+    WMR_LINK_NONE = 0,        /* no complete frame yet (need more bytes) */
+    WMR_LINK_FRAME = 1,       /* a valid frame is in the decoder's frame */
+    WMR_LINK_E_COBS = -1,     /* the bytes between two delimiters are not COBS */
+    WMR_LINK_E_SHORT = -2,    /* shorter than a header and a CRC */
+    WMR_LINK_E_LENGTH = -3,   /* length field disagrees with the frame, or wrong size for the id */
+    WMR_LINK_E_UNKNOWN = -4,  /* unknown message id */
+    WMR_LINK_E_CRC = -5,      /* CRC mismatch (corruption, or another schema) */
+    WMR_LINK_E_VERSION = -6,  /* another protocol version */
+    WMR_LINK_E_OVERFLOW = -7  /* longer than the largest frame: dropped up to the next 0x00 */
+} wmr_link_status_t;
+
+typedef struct {
+    uint8_t msg_id;
+    uint16_t seq;
+    uint16_t len;
+    uint8_t payload[WMR_PROTO_MAX_PAYLOAD];
+} wmr_link_frame_t;
+
+typedef struct {
+    uint8_t buf[WMR_LINK_MAX_ENCODED];  /* COBS bytes of the frame being received */
+    size_t n;                           /* bytes in buf, <= sizeof buf */
+    int overflow;                       /* dropping bytes until the next delimiter */
+    wmr_link_frame_t frame;             /* the last valid frame */
+} wmr_link_decoder_t;
+
+/* CRC-32C (Castagnoli, reflected 0x82F63B78) of data continuing from crc (0 to start):
+ * the same convention as the crc32c Python package's crc32c(data, value=crc). */
+uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n);
+
+/* COBS: encode n bytes into out (no delimiter); returns the encoded length. out must
+ * hold n + n / 254 + 1 bytes. */
+size_t wmr_cobs_encode(const uint8_t *in, size_t n, uint8_t *out);
+
+/* COBS decode; returns the decoded length, or (size_t)-1 when malformed or when the
+ * result would exceed cap. */
+size_t wmr_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap);
+
+/* A whole frame (COBS bytes and the 0x00 delimiter) into out (cap bytes); returns its
+ * length, or 0 when the payload is too long or out too small. */
+size_t wmr_link_encode(uint8_t msg_id, uint16_t seq, const uint8_t *payload, size_t len,
+                       uint8_t *out, size_t cap);
+
+void wmr_link_decoder_init(wmr_link_decoder_t *d);
+
+/* One byte: WMR_LINK_NONE, WMR_LINK_FRAME (d->frame holds it) or an error status. */
+wmr_link_status_t wmr_link_feed(wmr_link_decoder_t *d, uint8_t byte);
+
+/* Up to n bytes, stopping after the first frame or error: the status of that event
+ * (WMR_LINK_NONE when all n bytes were taken without one); *used = bytes consumed. */
+wmr_link_status_t wmr_link_decode(wmr_link_decoder_t *d, const uint8_t *data, size_t n, size_t *used);
+
+/* float <-> its IEEE-754 bits, and the saturating fixed-point conversion of scaled
+ * fields: round(x * inv_scale) half away from zero, clamped to int16, 0 for NaN. */
+uint32_t wmr_f32_bits(float x);
+float wmr_f32_from_bits(uint32_t u);
+int16_t wmr_q16(float x, float inv_scale);
+
+#endif /* WMR_LINK_H */

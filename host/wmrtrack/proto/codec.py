@@ -1,0 +1,166 @@
+"""The host side of the wire format (firmware/proto/messages.toml documents it).
+
+Framing through the ``cobs`` and ``crc32c`` packages, message layouts from the tables
+generated from the schema: an implementation independent of the firmware's C codec,
+so that each checks the other. Floats decode to numpy float32 with their exact bits.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+import crc32c
+import numpy as np
+from cobs import cobs
+
+from .messages import MAX_PAYLOAD, MESSAGES, PROTO_VERSION
+from .schema import MessageDef
+
+HEADER = struct.Struct("<BBHH")       # version, msg_id, seq, payload length
+BY_ID = {m.id: m for m in MESSAGES.values()}
+MAX_RAW = HEADER.size + MAX_PAYLOAD + 4
+MAX_ENCODED = MAX_RAW + MAX_RAW // 254 + 2
+
+#: decode failures, named as the C decoder's statuses (wmr_link_status_t)
+ERRORS = ("cobs", "short", "length", "unknown", "crc", "version", "overflow")
+
+
+class FrameError(ValueError):
+    """A frame that does not decode; ``kind`` is one of ERRORS."""
+
+    def __init__(self, kind: str, msg: str):
+        super().__init__(msg)
+        self.kind = kind
+
+
+@dataclass
+class Message:
+    name: str
+    seq: int
+    values: dict = field(default_factory=dict)
+
+    @property
+    def id(self) -> int:
+        return MESSAGES[self.name].id
+
+
+def _f32_bits(v) -> int:
+    return int(np.asarray(v, np.float32).view(np.uint32))
+
+
+def _q16(v: float, scale: float) -> int:
+    """As the firmware's wmr_q16: round(x / scale) half away from zero, saturated, in float32."""
+    y = np.float32(v) * np.float32(1.0 / scale)
+    if np.isnan(y):
+        return 0
+    if y >= 32767:
+        return 32767
+    if y <= -32768:
+        return -32768
+    return int(np.trunc(y + np.float32(0.5 if y >= 0 else -0.5)))
+
+
+def pack(name: str, values: dict) -> bytes:
+    """The payload of message ``name``; every field must be given (text fields as str/bytes)."""
+    m = MESSAGES[name]
+    missing = [f.name for f in m.fields if f.name not in values]
+    if missing:
+        raise KeyError(f"{name}: missing fields {', '.join(missing)}")
+    fixed, text = [], b""
+    for f in m.fields:
+        v = values[f.name]
+        if f.text_max is not None:
+            text = (v.encode() if isinstance(v, str) else bytes(v))[: f.text_max]
+        elif f.type == "f32":
+            fixed.append(_f32_bits(v))
+        elif f.scale is not None:
+            fixed.append(_q16(v, f.scale))
+        else:
+            fixed.append(int(v))
+    return struct.pack(m.fixed_format, *fixed) + text
+
+
+def unpack(m: MessageDef, payload: bytes) -> dict:
+    n = m.fixed_size
+    if len(payload) < n or len(payload) > m.size or (len(payload) != n and m.size == n):
+        raise FrameError("length", f"{m.name}: payload of {len(payload)} bytes, expected "
+                         f"{n if m.size == n else f'{n}..{m.size}'}")
+    raw = struct.unpack(m.fixed_format, payload[:n])
+    out, i = {}, 0
+    for f in m.fields:
+        if f.text_max is not None:
+            out[f.name] = payload[n:].decode("utf-8", errors="replace")
+            continue
+        v = raw[i]
+        i += 1
+        if f.type == "f32":
+            out[f.name] = np.array(v, np.uint32).view(np.float32)[()]
+        elif f.scale is not None:
+            out[f.name] = v * f.scale
+        else:
+            out[f.name] = v
+    return out
+
+
+def encode(name: str, values: dict, seq: int) -> bytes:
+    """A whole frame: COBS(header | payload | crc) followed by the 0x00 delimiter."""
+    m = MESSAGES[name]
+    payload = pack(name, values)
+    raw = HEADER.pack(PROTO_VERSION, m.id, seq & 0xFFFF, len(payload)) + payload
+    crc = crc32c.crc32c(raw, value=m.seed)
+    return cobs.encode(raw + struct.pack("<I", crc)) + b"\x00"
+
+
+def decode(frame: bytes) -> Message:
+    """One frame's bytes between delimiters -> Message, or FrameError naming the failure
+    (checked in the C decoder's order)."""
+    if len(frame) > MAX_ENCODED:
+        raise FrameError("overflow", f"{len(frame)} bytes between delimiters, more than {MAX_ENCODED}")
+    try:
+        raw = cobs.decode(frame)
+    except cobs.DecodeError as exc:
+        raise FrameError("cobs", f"not COBS: {exc}") from None
+    if len(raw) < HEADER.size + 4:
+        raise FrameError("short", f"{len(raw)} bytes, less than a header and a CRC")
+    version, msg_id, seq, length = HEADER.unpack_from(raw)
+    if length + HEADER.size + 4 != len(raw):
+        raise FrameError("length", f"length field {length} for {len(raw) - HEADER.size - 4} payload bytes")
+    m = BY_ID.get(msg_id)
+    if m is None:
+        raise FrameError("unknown", f"unknown message id {msg_id}")
+    crc = struct.unpack_from("<I", raw, len(raw) - 4)[0]
+    want = crc32c.crc32c(raw[:-4], value=m.seed)
+    if crc != want:
+        raise FrameError("crc", f"{m.name}: CRC 0x{crc:08x}, expected 0x{want:08x}")
+    if version != PROTO_VERSION:
+        raise FrameError("version", f"protocol version {version}, this host speaks {PROTO_VERSION}")
+    return Message(m.name, seq, unpack(m, raw[HEADER.size:-4]))
+
+
+class Splitter:
+    """Cuts a byte stream into frames at 0x00 delimiters. Bytes beyond MAX_ENCODED
+    without a delimiter are kept (the capture is lossless) and reported as one
+    oversized frame when the delimiter comes; ``max_frames`` caps the frames per call."""
+
+    def __init__(self):
+        self.pending = bytearray()
+
+    def feed(self, data: bytes, max_frames: int | None = None) -> tuple[list[bytes], bytes]:
+        """-> (frames, bytes not yet consumed because max_frames was reached)"""
+        frames = []
+        view = memoryview(data)
+        start = 0
+        while True:
+            if max_frames is not None and len(frames) >= max_frames:
+                return frames, bytes(view[start:])
+            i = data.find(b"\x00", start)
+            if i < 0:
+                self.pending += view[start:]
+                return frames, b""
+            chunk = bytes(self.pending) + bytes(view[start:i])
+            self.pending.clear()
+            start = i + 1
+            if chunk:
+                frames.append(chunk)
+
