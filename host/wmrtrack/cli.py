@@ -60,6 +60,53 @@ def _cmd_lockstep(args) -> int:
     return 0 if result.ok and not failed else 1
 
 
+def _cmd_capture(args) -> int:
+    import serial
+
+    from .proto.capture import capture
+    from .proto.messages import PROTO_VERSION
+
+    port = serial.serial_for_url(args.port, baudrate=args.baud, timeout=0.05)
+
+    def progress(st):
+        rate = st.frames / st.seconds if st.seconds else 0.0
+        print(f"\r{st.seconds:7.1f} s  {st.frames} frames ({rate:.0f}/s)  {st.bytes} bytes  "
+              f"{st.errors} undecodable", end="", file=sys.stderr, flush=True)
+
+    meta = {"port": args.port, "baud": args.baud, "protocol": PROTO_VERSION, "start_ns": __import__("time").time_ns()}
+    try:
+        st = capture(port, Path(args.out), args.duration, meta, progress)
+    finally:
+        port.close()
+    print(file=sys.stderr)
+    print(f"wrote {args.out}: {st.frames} frames, {st.bytes} bytes in {st.seconds:.1f} s, {st.errors} undecodable")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from .analysis.runio import write_run
+    from .proto.capture import export_columns, read_capture
+    cap = read_capture(Path(args.capture))
+    cols = export_columns(cap)
+    out = Path(args.csv or args.npz)
+    write_run(out, cols, cap.meta.get("port", ""), "capture")
+    print(f"wrote {out}: {len(cols['k'])} steps")
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from .proto.capture import read_capture
+    from .proto.replay import replay
+    cap = read_capture(Path(args.capture))
+    if cap.truncated:
+        print("note: the capture's last record is truncated; the records before it are replayed")
+    result = replay(cap)
+    print(str(result))
+    if result.unmatched_results:
+        print(f"note: {result.unmatched_results} STEP_RESULTs had no SENSOR_FRAME to replay")
+    return 0 if result.ok else 1
+
+
 def _cmd_scenarios(args) -> int:
     from .scenario import list_scenarios
     for sc in list_scenarios():
@@ -118,6 +165,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.set_defaults(fn=_cmd_lockstep)
 
+    p = sub.add_parser("capture", help="record every frame from a serial port or URL, losslessly")
+    p.add_argument("--port", required=True, help="pyserial URL: /dev/ttyUSB0, COM3, socket://host:port, a pty")
+    p.add_argument("--out", required=True, help="capture file to write")
+    p.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
+    p.add_argument("--baud", type=int, default=115200)
+    p.set_defaults(fn=_cmd_capture)
+
+    p = sub.add_parser("export", help="a capture's STEP_RESULTs as a run file (CSV or NPZ)")
+    p.add_argument("capture")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--csv", help="CSV file to write (PlotJuggler reads it)")
+    g.add_argument("--npz", help="NPZ file to write")
+    p.set_defaults(fn=_cmd_export)
+
+    p = sub.add_parser("replay", help="captured SENSOR_FRAMEs through the C core, bit for bit against STEP_RESULTs")
+    p.add_argument("capture")
+    p.set_defaults(fn=_cmd_replay)
+
     p = sub.add_parser("scenarios", help="list the scenarios, one line each")
     p.set_defaults(fn=_cmd_scenarios)
 
@@ -143,9 +208,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from .analysis.runio import RunFileError
     from .core import CoreBuildError
+    from .proto.capture import CaptureError
     try:
         return args.fn(args)
-    except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError) as exc:
+    except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError, CaptureError, OSError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

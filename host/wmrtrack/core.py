@@ -153,11 +153,13 @@ def first_broken(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig) -> 
 class CoreController:
     """N robots' controllers in the C core, with the golden model's interface."""
 
-    def __init__(self, cfg: ControllerConfig, ref: ReferenceConfig, n: int = 1, core: CoreLib | None = None):
+    def __init__(self, cfg: ControllerConfig | None, ref: ReferenceConfig | None, n: int = 1,
+                 core: CoreLib | None = None, cfg_c=None):
+        """From the typed configuration, or (``cfg_c``) from a wmr_config_t as received."""
         self.core = core = core or load()
         ffi, lib = core.ffi, core.lib
         self.n = n
-        self.cfg_c = make_config(core, cfg, ref)
+        self.cfg_c = cfg_c if cfg_c is not None else make_config(core, cfg, ref)
         self.ctx = ffi.new("wmr_ctx_t[]", n)
         bad = ffi.new("wmr_param_t *")
         for i in range(n):

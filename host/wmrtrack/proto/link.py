@@ -1,0 +1,129 @@
+"""A protocol link over any pyserial URL: a port (/dev/ttyUSB0, COM3), socket://host:port
+(QEMU), loop:// (tests), a pty.
+
+Commands (schema class "command") wait for the ACK or NACK that echoes their sequence
+number and are retried on silence, with exponential backoff; streams are sent once and
+never retried. Received frames are decoded as they arrive; statistics count frames
+decoded, each kind of failure, and frames lost by the peer's sequence numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import serial
+
+from . import codec
+from .messages import MESSAGES
+
+
+class LinkError(RuntimeError):
+    """A command that was refused (NACK) or never answered."""
+
+
+NACK_REASONS = {1: "invalid parameter", 2: "wrong mode", 3: "not ready", 4: "malformed", 5: "unsupported"}
+
+
+@dataclass
+class LinkStats:
+    frames_ok: int = 0
+    errors: dict = field(default_factory=lambda: {k: 0 for k in codec.ERRORS})
+    lost: int = 0          # sequence numbers skipped by the peer
+    resyncs: int = 0       # frames that failed to decode (the decoder resynchronised after each)
+    retries: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+
+    def line(self) -> str:
+        bad = ", ".join(f"{k} {v}" for k, v in self.errors.items() if v)
+        return (f"frames ok {self.frames_ok}, lost {self.lost}, resyncs {self.resyncs}"
+                f"{', ' + bad if bad else ''}, retries {self.retries}")
+
+
+class Link:
+    def __init__(self, url: str, baudrate: int = 115200, timeout: float = 0.02, retries: int = 3,
+                 ack_timeout: float = 0.2, backoff: float = 2.0, port=None):
+        self.port = port if port is not None else serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
+        self.retries, self.ack_timeout, self.backoff = retries, ack_timeout, backoff
+        self.splitter = codec.Splitter()
+        self.inbox: deque[codec.Message] = deque()
+        self.stats = LinkStats()
+        self.seq = 0
+        self.peer_seq: int | None = None
+
+    def close(self) -> None:
+        self.port.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- sending -------------------------------------------------------------------
+    def send(self, name: str, **values) -> int:
+        """Send one frame; returns its sequence number."""
+        seq = self.seq
+        self.seq = (self.seq + 1) & 0xFFFF
+        data = codec.encode(name, values, seq)
+        self.port.write(data)
+        self.stats.bytes_out += len(data)
+        return seq
+
+    def command(self, name: str, **values) -> codec.Message:
+        """Send a command and wait for its ACK; raises LinkError on NACK or silence."""
+        if MESSAGES[name].klass != "command":
+            raise ValueError(f"{name} is a {MESSAGES[name].klass}, not a command")
+        wait = self.ack_timeout
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.stats.retries += 1
+            seq = self.send(name, **values)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline:
+                m = self.recv(deadline - time.monotonic(), match=lambda m: m.name in ("ACK", "NACK")
+                              and m.values["seq"] == seq)
+                if m is None:
+                    break
+                if m.name == "NACK":
+                    reason = NACK_REASONS.get(m.values["reason"], f"reason {m.values['reason']}")
+                    raise LinkError(f"{name} refused: {reason} (detail {m.values['detail']})")
+                return m
+            wait *= self.backoff
+        raise LinkError(f"{name}: no ACK after {self.retries + 1} attempts")
+
+    # --- receiving -----------------------------------------------------------------
+    def _pump(self) -> None:
+        """Read what is waiting (at most 4096 bytes: each call does bounded work) and decode it."""
+        data = self.port.read(min(4096, max(1, self.port.in_waiting)))
+        if not data:
+            return
+        self.stats.bytes_in += len(data)
+        frames, _ = self.splitter.feed(data)
+        for f in frames:
+            try:
+                m = codec.decode(f)
+            except codec.FrameError as exc:
+                self.stats.errors[exc.kind] += 1
+                self.stats.resyncs += 1
+                continue
+            self.stats.frames_ok += 1
+            if self.peer_seq is not None:
+                self.stats.lost += (m.seq - self.peer_seq - 1) & 0xFFFF
+            self.peer_seq = m.seq
+            self.inbox.append(m)
+
+    def recv(self, timeout: float = 0.1, match=None) -> codec.Message | None:
+        """The next message (matching ``match``), or None after ``timeout`` seconds.
+        Messages that do not match stay queued for later calls."""
+        deadline = time.monotonic() + max(0.0, timeout)
+        while True:
+            for i, m in enumerate(self.inbox):
+                if match is None or match(m):
+                    del self.inbox[i]
+                    return m
+            if time.monotonic() >= deadline:
+                return None
+            self._pump()

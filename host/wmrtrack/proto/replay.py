@@ -1,0 +1,100 @@
+"""Replay: captured SENSOR_FRAMEs through the host C core, compared with the captured
+STEP_RESULTs bit for bit (ArduPilot's check_replay, on our protocol).
+
+The configuration is the capture's PARAMS frame (the board sends it after HELLO). Mode
+changes are not on the board's link, so they are inferred from the results: a step
+whose captured mode is not IDLE while the replayed controller is IDLE was preceded by
+a start; a captured IDLE after FAULT by a reset; after RUN by a stop. Every field of
+STEP_RESULT but ``cycles`` (a timing of the board's) must match exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import CoreController, load
+from . import codec
+from .capture import Capture, CaptureError, decoded
+from .messages import MESSAGES
+
+
+@dataclass
+class ReplayResult:
+    steps: int
+    fields: int
+    first_mismatch: str | None
+    unmatched_results: int
+
+    @property
+    def ok(self) -> bool:
+        return self.first_mismatch is None
+
+    def __str__(self) -> str:
+        if self.ok:
+            return f"replay bit-exact: {self.steps} steps x {self.fields} fields"
+        return self.first_mismatch
+
+
+def _bits(v) -> int:
+    return int(np.asarray(v, np.float32).view(np.uint32)) if isinstance(v, np.floating) else v
+
+
+def replay(cap: Capture) -> ReplayResult:
+    core = load()
+    ffi, lib = core.ffi, core.lib
+    msgs = [m for _, m in decoded(cap) if isinstance(m, codec.Message)]
+    params = [m for m in msgs if m.name == "PARAMS"]
+    if not params:
+        raise CaptureError("the capture holds no PARAMS frame: the configuration is unknown")
+    cfg_c = ffi.new("wmr_config_t *")
+    pm = ffi.new("wmr_msg_params_t *")
+    payload = codec.pack("PARAMS", params[0].values)
+    assert lib.wmr_msg_params_unpack(pm, payload, len(payload)) == 0
+    lib.wmr_msg_params_to_c(pm, cfg_c)
+    ctrl = CoreController(None, None, core=core, cfg_c=cfg_c)
+    results = {m.values["k"]: m for m in msgs if m.name == "STEP_RESULT"}
+    compared = [f.name for f in MESSAGES["STEP_RESULT"].fields if f.name != "cycles"]
+    sf = ffi.new("wmr_msg_sensor_frame_t *")
+    rm = ffi.new("wmr_msg_step_result_t *")
+    inp = ffi.new("wmr_input_t *")
+    out = ffi.new("wmr_output_t *")
+    buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
+    steps = 0
+    for m in msgs:
+        if m.name != "SENSOR_FRAME":
+            continue
+        want = results.pop(m.values["k"], None)
+        if want is None:
+            continue
+        p = codec.pack("SENSOR_FRAME", m.values)
+        lib.wmr_msg_sensor_frame_unpack(sf, p, len(p))
+        lib.wmr_msg_sensor_frame_to_c(sf, inp)
+        mode, captured_mode = ctrl.ctx[0].mode, want.values["mode"]
+        if mode == lib.WMR_MODE_FAULT and captured_mode != lib.WMR_MODE_FAULT:
+            lib.wmr_reset(ctrl.ctx)
+            mode = lib.WMR_MODE_IDLE
+        if mode == lib.WMR_MODE_RUN and captured_mode == lib.WMR_MODE_IDLE:
+            lib.wmr_stop(ctrl.ctx)
+        if mode == lib.WMR_MODE_IDLE and captured_mode != lib.WMR_MODE_IDLE:
+            lib.wmr_start(ctrl.ctx)
+        lib.wmr_step(ctrl.ctx, inp, out)
+        lib.wmr_msg_step_result_from_c(rm, out)
+        rm.k = m.values["k"]
+        rm.cycles = want.values["cycles"]
+        n = lib.wmr_msg_step_result_pack(rm, buf)
+        got = codec.unpack(MESSAGES["STEP_RESULT"], bytes(ffi.buffer(buf, n)))
+        steps += 1
+        for f in compared:
+            if _bits(got[f]) != _bits(want.values[f]):
+                return ReplayResult(steps, len(compared),
+                                    f"first mismatch at step k={m.values['k']}, field {f}: captured "
+                                    f"{_show(want.values[f])} != replayed {_show(got[f])}", len(results))
+    return ReplayResult(steps, len(compared), None, len(results))
+
+
+def _show(v) -> str:
+    if isinstance(v, np.floating):
+        return f"{float(v)!r} (0x{int(np.asarray(v, np.float32).view(np.uint32)):08x})"
+    return repr(v)
