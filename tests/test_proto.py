@@ -1,0 +1,280 @@
+"""The wire protocol: the C codec and the Python codec against each other, every error
+status, channel impairments, random bytes, and the frame budget of the radio link."""
+
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from wmrtrack.proto import codec
+from wmrtrack.proto.cframes import CCodec
+from wmrtrack.proto.messages import MAX_PAYLOAD, MESSAGES, PROTO_VERSION
+
+C = CCodec()
+ffi, lib = C.ffi, C.lib
+STATUS = {lib.WMR_LINK_E_COBS: "cobs", lib.WMR_LINK_E_SHORT: "short", lib.WMR_LINK_E_LENGTH: "length",
+          lib.WMR_LINK_E_UNKNOWN: "unknown", lib.WMR_LINK_E_CRC: "crc", lib.WMR_LINK_E_VERSION: "version",
+          lib.WMR_LINK_E_OVERFLOW: "overflow"}
+RANGES = {"u8": (0, 255), "u16": (0, 65535), "u32": (0, 2**32 - 1), "i8": (-128, 127),
+          "i16": (-32768, 32767), "i32": (-2**31, 2**31 - 1)}
+
+
+def field_values(m):
+    """Any value of every field: integers over their whole range, floats as any bit
+    pattern (NaNs with payloads, infinities, subnormals, -0), text of any length."""
+    parts = {}
+    for f in m.fields:
+        if f.text_max is not None:
+            parts[f.name] = st.binary(max_size=f.text_max)
+        elif f.type == "f32":
+            parts[f.name] = st.integers(0, 2**32 - 1).map(lambda b: np.array(b, np.uint32).view(np.float32)[()])
+        elif f.scale is not None:
+            parts[f.name] = st.integers(*RANGES[f.type]).map(lambda r, s=f.scale: r * s)
+        else:
+            parts[f.name] = st.integers(*RANGES[f.type])
+    return st.fixed_dictionaries(parts)
+
+
+def c_unpack_pack(name, payload):
+    """The C side: unpack the payload into the generated struct, pack it again."""
+    low = name.lower()
+    m = ffi.new(f"wmr_msg_{low}_t *")
+    assert getattr(lib, f"wmr_msg_{low}_unpack")(m, payload, len(payload)) == 0
+    buf = ffi.new("uint8_t[]", MAX_PAYLOAD)
+    n = getattr(lib, f"wmr_msg_{low}_pack")(m, buf)
+    return m, bytes(ffi.buffer(buf, n))
+
+
+def bits_equal(a, b) -> bool:
+    if isinstance(a, np.floating) or isinstance(b, np.floating):
+        return np.asarray(a, np.float32).view(np.uint32) == np.asarray(b, np.float32).view(np.uint32)
+    if isinstance(a, float) or isinstance(b, float):
+        return abs(a - b) < 1e-9
+    return a == b
+
+
+@pytest.mark.parametrize("name", sorted(MESSAGES))
+@settings(max_examples=600)
+@given(data=st.data(), seq=st.integers(0, 65535))
+def test_every_message_round_trips_through_both_codecs(name, data, seq):
+    m = MESSAGES[name]
+    values = data.draw(field_values(m))
+    payload = codec.pack(name, values)
+    # Python -> C -> Python: the C unpack/pack reproduces the payload byte for byte
+    _, again = c_unpack_pack(name, payload)
+    assert again == payload
+    # the framed bytes of the two encoders are identical
+    py_frame = codec.encode(name, values, seq)
+    c_frame = C.frame(name, seq, None, **{}) if not m.fields else None
+    if m.fields:
+        cm, _ = c_unpack_pack(name, payload)
+        buf = ffi.new("uint8_t[]", MAX_PAYLOAD)
+        n = getattr(lib, f"wmr_msg_{name.lower()}_pack")(cm, buf)
+        out = ffi.new("uint8_t[]", int(lib.WMR_LINK_MAX_ENCODED))
+        size = lib.wmr_link_encode(m.id, seq, buf, n, out, lib.WMR_LINK_MAX_ENCODED)
+        c_frame = bytes(ffi.buffer(out, size))
+    assert c_frame == py_frame
+    # both decoders recover the values, bit for bit
+    got = codec.decode(py_frame[:-1])
+    assert (got.name, got.seq) == (name, seq)
+    for f in m.fields:
+        want = values[f.name]
+        if f.text_max is not None:
+            assert got.values[f.name].encode("utf-8", errors="replace") == want.decode("utf-8", errors="replace").encode(
+                "utf-8", errors="replace")
+        else:
+            assert bits_equal(got.values[f.name], want), f.name
+    events = C.decode_all(py_frame)
+    assert len(events) == 1 and events[0][0] == lib.WMR_LINK_FRAME
+    assert events[0][1] == (m.id, seq, payload)
+
+
+def raw_frame(msg_id, payload, seq=1, version=PROTO_VERSION, seed=None, length=None):
+    import crc32c
+    from cobs import cobs
+    head = struct.pack("<BBHH", version, msg_id, seq, len(payload) if length is None else length)
+    raw = head + payload
+    s = seed if seed is not None else codec.BY_ID[msg_id].seed if msg_id in codec.BY_ID else 0
+    return cobs.encode(raw + struct.pack("<I", crc32c.crc32c(raw, value=s))) + b"\x00"
+
+
+@pytest.mark.parametrize("kind, frame", [
+    ("cobs", b"\x05\x01\x02\x00"),                                       # code says 4 more bytes, 2 follow
+    ("short", b"\x04\x01\x02\x03\x00"),
+    ("length", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", length=9)),     # length field lies
+    ("length", raw_frame(2, b"\x01\x00\x00\x00\x01")),                   # HEARTBEAT is 6 bytes, not 5
+    ("unknown", raw_frame(200, b"")),
+    ("crc", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", seed=0x12345678)),  # another schema's seed
+    ("version", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", version=PROTO_VERSION + 1)),
+    ("overflow", b"\x01" * (codec.MAX_ENCODED + 10) + b"\x00"),
+])
+def test_each_failure_has_its_own_status_in_both_decoders(kind, frame):
+    events = C.decode_all(frame)
+    assert [STATUS[s] for s, _ in events] == [kind]
+    with pytest.raises(codec.FrameError) as exc:
+        codec.decode(frame[:-1])
+    assert exc.value.kind == kind
+
+
+def test_schema_drift_is_a_crc_error():
+    """A firmware built from a schema where HEARTBEAT's fields differ (here: renamed) has
+    another seed: its frames are refused as CRC errors."""
+    import crc32c
+    m = MESSAGES["HEARTBEAT"]
+    other = crc32c.crc32c(b"HEARTBEAT:uptime:u32;mode:u8;fault:u8")
+    assert other != m.seed
+    frame = raw_frame(m.id, struct.pack("<IBB", 1, 1, 0), seed=other)
+    assert [STATUS[s] for s, _ in C.decode_all(frame)] == ["crc"]
+
+
+def test_decoder_resynchronises_after_garbage():
+    """Garbage without a delimiter spoils the frame it runs into (one error), and the
+    decoder is back in step at the next delimiter; empty frames (0x00 0x00) are ignored."""
+    good = codec.encode("HEARTBEAT", {"uptime_ms": 5, "mode": 1, "fault": 0}, 9)
+    events = C.decode_all(b"\x13\x37garbage" + good + b"\x00\x00" + good + good)
+    assert len(events) == 3 and events[0][0] < 0
+    assert [s for s, _ in events[1:]] == [lib.WMR_LINK_FRAME, lib.WMR_LINK_FRAME]
+
+
+def test_decode_call_handles_at_most_one_frame_and_the_bytes_given():
+    good = codec.encode("SET_MODE", {"mode": 1}, 3)
+    data = good * 3
+    d = C.decoder()
+    used = ffi.new("size_t *")
+    assert lib.wmr_link_decode(d, data, len(data), used) == lib.WMR_LINK_FRAME and used[0] == len(good)
+    assert lib.wmr_link_decode(d, data, 4, used) == lib.WMR_LINK_NONE and used[0] == 4
+
+
+# ---- impairments ------------------------------------------------------------------------
+
+def stream(n=3000):
+    from wmrtrack.scenario import load_scenario
+    from wmrtrack.proto.cframes import board_stream
+    data = board_stream(load_scenario("paper"), steps=n // 2)
+    frames, _ = codec.Splitter().feed(data)
+    return data, [f + b"\x00" for f in frames]
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return stream()
+
+
+def impair(data: bytes, rng, ber=0.0, drop=0.0, insert=0.0, bursts=0, burst_len=20):
+    b = np.frombuffer(data, np.uint8).copy()
+    if ber:
+        flips = rng.random(b.size * 8) < ber
+        idx = np.flatnonzero(flips)
+        np.bitwise_xor.at(b, idx // 8, (1 << (idx % 8)).astype(np.uint8))
+    events = int(np.count_nonzero(b != np.frombuffer(data, np.uint8)))
+    for _ in range(bursts):
+        at = int(rng.integers(0, b.size - burst_len))
+        b[at:at + burst_len] = rng.integers(0, 256, burst_len)
+        events += 1
+    out = []
+    keep = rng.random(b.size) >= drop
+    ins = rng.random(b.size) < insert
+    for i in range(b.size):
+        if keep[i]:
+            out.append(int(b[i]))
+        if ins[i]:
+            out.append(int(rng.integers(0, 256)))
+    events += int((~keep).sum() + ins.sum())
+    return bytes(out), events
+
+
+@pytest.mark.parametrize("case", [
+    dict(ber=1e-5), dict(ber=1e-4), dict(ber=1e-3), dict(ber=1e-2),
+    dict(drop=1e-3), dict(insert=1e-3), dict(bursts=30), dict(ber=1e-3, drop=1e-3, insert=1e-3, bursts=10),
+], ids=lambda c: ",".join(f"{k}={v}" for k, v in c.items()))
+def test_impaired_channel_never_delivers_a_corrupted_frame(clean, case, capsys):
+    data, frames = clean
+    originals = {}
+    for f in frames:
+        m = codec.decode(f[:-1])
+        originals[(m.id, m.seq)] = codec.pack(m.name, m.values)
+    rng = np.random.default_rng(12345)
+    bad, events = impair(data, rng, **case)
+    delivered = [p for s, p in C.decode_all(bad) if s == lib.WMR_LINK_FRAME]
+    corrupted = [p for p in delivered if originals.get((p[0], p[1])) != p[2]]
+    py_ok = 0
+    for f in codec.Splitter().feed(bad)[0]:
+        try:
+            m = codec.decode(f)
+        except codec.FrameError:
+            continue
+        assert originals.get((m.id, m.seq)) == codec.pack(m.name, m.values)
+        py_ok += 1
+    assert not corrupted, f"{len(corrupted)} corrupted frames accepted"
+    assert py_ok == len(delivered)
+    lost = len(frames) - len(delivered)
+    with capsys.disabled():
+        print(f"\n  impairment {case}: {len(frames)} frames, {events} error events, delivered {len(delivered)}, "
+              f"lost {lost} ({lost / max(events, 1):.2f} per event), corrupted accepted 0")
+    if list(case) == ["ber"]:
+        # a frame survives when none of its bits, nor the delimiter before it, flips:
+        # expected deliveries sum((1 - ber)^(8 (len + 1))); the decoder loses no more than that,
+        # within three standard deviations of the count (seeded: the same figure every run)
+        p = [(1 - case["ber"]) ** (8 * (len(f) + 1)) for f in frames]
+        expected, sd = sum(p), np.sqrt(sum(q * (1 - q) for q in p))
+        assert len(delivered) >= expected - 3 * sd
+
+
+def test_truncated_frames_are_refused(clean):
+    _, frames = clean
+    rng = np.random.default_rng(7)
+    for f in frames[:300]:
+        cut = f[: int(rng.integers(1, len(f) - 1))] + b"\x00"
+        assert all(s != lib.WMR_LINK_FRAME for s, _ in C.decode_all(cut))
+
+
+def test_ten_megabytes_of_random_bytes(capsys):
+    rng = np.random.default_rng(99)
+    data = rng.integers(0, 256, 10_000_000, dtype=np.uint8).tobytes()
+    d = C.decoder()
+    events = C.decode_all(data, d)
+    kinds = {s for s, _ in events}
+    assert kinds <= set(STATUS) | {lib.WMR_LINK_FRAME}
+    assert d.n <= ffi.sizeof(d.buf)
+    frames = sum(1 for s, _ in events if s == lib.WMR_LINK_FRAME)
+    assert frames == 0          # a random frame passing COBS, length, id and CRC-32C: ~1e-10
+    with capsys.disabled():
+        counts = {STATUS.get(s, "frame"): sum(1 for e, _ in events if e == s) for s in kinds}
+        print(f"\n  10 MB random: {len(events)} events {counts}")
+
+
+# ---- budgets ------------------------------------------------------------------------------
+
+def frame_bytes(name):
+    m = MESSAGES[name]
+    values = {f.name: (b"x" * (f.text_max // 2) if f.text_max else 0) for f in m.fields}
+    return len(codec.encode(name, values, 1))
+
+
+def test_telemetry_fits_half_of_a_115200_baud_radio_at_50_hz(capsys):
+    n = frame_bytes("TELEMETRY")
+    bits_per_s = n * 10 * 50                 # 8N1: 10 bits per byte
+    assert bits_per_s <= 0.5 * 115200
+    with capsys.disabled():
+        print(f"\n  bytes per frame: " + ", ".join(f"{k} {frame_bytes(k)}" for k in sorted(MESSAGES)))
+        for hz in (50, 100):
+            print(f"  TELEMETRY at {hz} Hz: {n * 10 * hz / 1152:.1f} % of 115200 8N1; "
+                  f"STEP_RESULT at {hz} Hz: {frame_bytes('STEP_RESULT') * 10 * hz / 1152:.1f} %")
+
+
+def test_telemetry_fixed_point_scales_and_saturation():
+    m = MESSAGES["TELEMETRY"]
+    values = {f.name: 0 for f in m.fields}
+    values.update(x=1.2345, theta=-3.14159, v=0.4004, dutyL=-1.0, tauR=40.0)
+    got = codec.decode(codec.encode("TELEMETRY", values, 0)[:-1]).values
+    half = 0.5 * (1 + 1e-6)      # within half a count of the scale (1.2345 is a tie: rounds away)
+    assert got["x"] == pytest.approx(1.2345, abs=half * 0.001)
+    assert got["theta"] == pytest.approx(-3.14159, abs=half * 0.0001)
+    assert got["v"] == pytest.approx(0.4004, abs=half * 0.001)
+    assert got["dutyL"] == pytest.approx(-1.0, abs=4e-5)
+    assert got["tauR"] == pytest.approx(32.767)          # +-32.767 N m range: saturated
+    # the C encoder rounds and saturates the same way (wmr_q16)
+    assert lib.wmr_q16(1.2345, 1000.0) == 1235 and lib.wmr_q16(40.0, 1000.0) == 32767
+    assert lib.wmr_q16(float("nan"), 1000.0) == 0 and lib.wmr_q16(-1e30, 1.0) == -32768
