@@ -45,7 +45,7 @@ demo: $(STAMP)
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots
 
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
-test: $(STAMP) check-gen arm-toolchain
+test: $(STAMP) check-gen arm-toolchain fuzz-toolchain
 	$(PY) -m pytest
 
 bench: $(STAMP)
@@ -79,3 +79,24 @@ arm-toolchain:
 
 clean:
 	rm -rf $(OUT) $(BUILD) .pytest_cache .hypothesis host/wmrtrack/_wmr*.so
+
+# Coverage-guided fuzzing of the protocol decoder: libFuzzer, ASan, UBSan; the corpus is
+# seeded with real frames of the C encoder. `make fuzz FUZZ_SECONDS=60` bounds the run.
+FUZZ_SECONDS ?= 600
+FUZZ_DIR     := $(BUILD)/fuzz
+FUZZ_CC      ?= clang
+
+.PHONY: fuzz fuzz-build fuzz-toolchain
+
+fuzz-toolchain:
+	@command -v $(FUZZ_CC) >/dev/null 2>&1 || bash tools/need-debian-packages.sh clang libclang-rt-14-dev libfuzzer-14-dev
+
+fuzz-build: fuzz-toolchain $(PROTO_SOURCES) firmware/proto/fuzz/fuzz_decoder.c
+	mkdir -p $(FUZZ_DIR)
+	$(FUZZ_CC) -std=c99 -g -O1 -ffp-contract=off -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
+	    -I$(CORE_DIR) -I$(PROTO_DIR) firmware/proto/fuzz/fuzz_decoder.c $(PROTO_SOURCES) -o $(FUZZ_DIR)/fuzz_decoder
+
+fuzz: fuzz-build $(STAMP)
+	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus
+	$(FUZZ_DIR)/fuzz_decoder -max_total_time=$(FUZZ_SECONDS) -max_len=4096 -timeout=5 -print_final_stats=1 \
+	    $(FUZZ_DIR)/corpus

@@ -555,6 +555,7 @@ uint32_t wmr_msg_seed(uint8_t id);
 int wmr_msg_known(uint8_t id);
 int wmr_msg_length_ok(uint8_t id, size_t len);
 const char *wmr_msg_name(uint8_t id);
+int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len);
 typedef enum {
     WMR_LINK_NONE = 0,
     WMR_LINK_FRAME = 1,

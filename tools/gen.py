@@ -194,7 +194,9 @@ def _msgs_declarations(msgs) -> list[str]:
             L.append(f"void wmr_msg_{_lower(m)}_to_c(const wmr_msg_{_lower(m)}_t *m, {m['c_struct']} *s);")
         L.append("")
     L += ["uint32_t wmr_msg_seed(uint8_t id);", "int wmr_msg_known(uint8_t id);",
-          "int wmr_msg_length_ok(uint8_t id, size_t len);", "const char *wmr_msg_name(uint8_t id);"]
+          "int wmr_msg_length_ok(uint8_t id, size_t len);", "const char *wmr_msg_name(uint8_t id);",
+          "/* 1 when the payload unpacks into message id's struct and packs back to the same bytes */",
+          "int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len);"]
     return L
 
 
@@ -314,6 +316,23 @@ def render_msgs_c() -> str:
             L.append(f"    case {m['id']}u: return len == {size}u;")
     L.append("    default: return 0;")
     L.append("    }")
+    L.append("}")
+    L.append("")
+    L.append("int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len)")
+    L.append("{")
+    L.append("    uint8_t out[WMR_PROTO_MAX_PAYLOAD];")
+    L.append("    size_t i;")
+    L.append("    size_t n;")
+    L.append("    switch (id) {")
+    for m in msgs:
+        low = _lower(m)
+        L.append(f"    case {m['id']}u: {{ wmr_msg_{low}_t m; if (wmr_msg_{low}_unpack(&m, payload, len) != 0) {{ return 0; }}")
+        L.append(f"        n = wmr_msg_{low}_pack(&m, out); break; }}")
+    L.append("    default: return 0;")
+    L.append("    }")
+    L.append("    if (n != len) { return 0; }")
+    L.append("    for (i = 0; i < n; ++i) { if (out[i] != payload[i]) { return 0; } }")
+    L.append("    return 1;")
     L.append("}")
     L.append("")
     L.append("const char *wmr_msg_name(uint8_t id)")

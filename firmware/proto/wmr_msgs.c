@@ -1230,6 +1230,47 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     }
 }
 
+int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len)
+{
+    uint8_t out[WMR_PROTO_MAX_PAYLOAD];
+    size_t i;
+    size_t n;
+    switch (id) {
+    case 1u: { wmr_msg_hello_t m; if (wmr_msg_hello_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_hello_pack(&m, out); break; }
+    case 2u: { wmr_msg_heartbeat_t m; if (wmr_msg_heartbeat_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_heartbeat_pack(&m, out); break; }
+    case 3u: { wmr_msg_set_mode_t m; if (wmr_msg_set_mode_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_set_mode_pack(&m, out); break; }
+    case 4u: { wmr_msg_set_trajectory_t m; if (wmr_msg_set_trajectory_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_set_trajectory_pack(&m, out); break; }
+    case 5u: { wmr_msg_set_params_t m; if (wmr_msg_set_params_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_set_params_pack(&m, out); break; }
+    case 6u: { wmr_msg_get_params_t m; if (wmr_msg_get_params_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_get_params_pack(&m, out); break; }
+    case 7u: { wmr_msg_params_t m; if (wmr_msg_params_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_params_pack(&m, out); break; }
+    case 8u: { wmr_msg_ack_t m; if (wmr_msg_ack_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_ack_pack(&m, out); break; }
+    case 9u: { wmr_msg_nack_t m; if (wmr_msg_nack_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_nack_pack(&m, out); break; }
+    case 10u: { wmr_msg_sensor_frame_t m; if (wmr_msg_sensor_frame_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_sensor_frame_pack(&m, out); break; }
+    case 11u: { wmr_msg_step_result_t m; if (wmr_msg_step_result_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_step_result_pack(&m, out); break; }
+    case 12u: { wmr_msg_telemetry_t m; if (wmr_msg_telemetry_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_telemetry_pack(&m, out); break; }
+    case 13u: { wmr_msg_fault_t m; if (wmr_msg_fault_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_fault_pack(&m, out); break; }
+    case 14u: { wmr_msg_log_t m; if (wmr_msg_log_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_log_pack(&m, out); break; }
+    default: return 0;
+    }
+    if (n != len) { return 0; }
+    for (i = 0; i < n; ++i) { if (out[i] != payload[i]) { return 0; } }
+    return 1;
+}
+
 const char *wmr_msg_name(uint8_t id)
 {
     switch (id) {

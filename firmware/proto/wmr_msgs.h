@@ -376,5 +376,7 @@ uint32_t wmr_msg_seed(uint8_t id);
 int wmr_msg_known(uint8_t id);
 int wmr_msg_length_ok(uint8_t id, size_t len);
 const char *wmr_msg_name(uint8_t id);
+/* 1 when the payload unpacks into message id's struct and packs back to the same bytes */
+int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len);
 
 #endif /* WMR_MSGS_H */

@@ -26,7 +26,7 @@ class CCodec:
         self._payload = self.ffi.new("uint8_t[]", int(self.lib.WMR_PROTO_MAX_PAYLOAD))
         self._out = self.ffi.new("uint8_t[]", int(self.lib.WMR_LINK_MAX_ENCODED))
 
-    def frame(self, name: str, seq: int, source=None, **fields) -> bytes:
+    def frame(self, name: str, seq: int, source=None, /, **fields) -> bytes:
         """Encode message ``name``: from a C struct (``source``, through the generated
         ``_from_c`` mapping) and/or field values, packed and framed in C."""
         low = name.lower()

@@ -115,6 +115,14 @@ class Link:
             self.peer_seq = m.seq
             self.inbox.append(m)
 
+    def latest(self, name: str, timeout: float = 0.0) -> codec.Message | None:
+        """The newest queued ``name`` stream message, dropping older ones (latest wins)."""
+        self.recv(timeout, match=lambda m: False)
+        found = [m for m in self.inbox if m.name == name]
+        for m in found:
+            self.inbox.remove(m)
+        return found[-1] if found else None
+
     def recv(self, timeout: float = 0.1, match=None) -> codec.Message | None:
         """The next message (matching ``match``), or None after ``timeout`` seconds.
         Messages that do not match stay queued for later calls."""
