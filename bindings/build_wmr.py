@@ -24,6 +24,11 @@ CORE_SOURCES = ("wmr.c", "wmr_math.c", "wmr_frontend.c")
 CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h", "wmr_frontend.h")
 PROTO = ROOT / "firmware" / "proto"
 PROTO_FILES = ("wmr_link.c", "wmr_msgs.c", "wmr_link.h", "wmr_msgs.h")
+# the portable application on the host board: the firmware's logic, testable on the PC
+APP_FILES = (ROOT / "firmware" / "app" / "wmr_app.c", ROOT / "firmware" / "app" / "uwb_dwm.c",
+             ROOT / "firmware" / "boards" / "host" / "board_host.c", ROOT / "firmware" / "app" / "wmr_app.h",
+             ROOT / "firmware" / "app" / "uwb_dwm.h", ROOT / "firmware" / "boards" / "board.h",
+             ROOT / "firmware" / "boards" / "host" / "board_host.h")
 
 
 
@@ -44,7 +49,7 @@ def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = ()) -> str
     """Hash of what the extension is built from: the core sources, the cdef, this script."""
     h = hashlib.sha256()
     for p in ([core_dir / n for n in CORE_SOURCES + CORE_HEADERS] + [PROTO / n for n in PROTO_FILES]
-              + [CDEF, CORE / "core.mk", Path(__file__).resolve()]):
+              + list(APP_FILES) + [CDEF, CORE / "core.mk", Path(__file__).resolve()]):
         h.update(p.name.encode())
         h.update(p.read_bytes())
     h.update(" ".join(ARITHMETIC_FLAGS + list(extra_flags)).encode())
@@ -64,11 +69,12 @@ def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
              "#define WMR_LINK_MAX_ENCODED ...\n#define WMR_PROTO_MAX_PAYLOAD ...\n#define WMR_PROTO_VERSION ...\n")
     ffi.set_source(
         module,
-        '#include "wmr.h"\n#include "wmr_link.h"\n'
+        '#include "wmr.h"\n#include "wmr_link.h"\n#include "wmr_app.h"\n#include "board.h"\n#include "board_host.h"\n'
         f'static const char build_hash[] = "{source_hash(core_dir, extra_flags)}";\n'
         "const char *wmr_bindings_build_hash(void) { return build_hash; }\n",
-        sources=[path(core_dir / n) for n in CORE_SOURCES] + [path(PROTO / n) for n in PROTO_FILES if n.endswith(".c")],
-        include_dirs=[path(core_dir), path(PROTO)],
+        sources=([path(core_dir / n) for n in CORE_SOURCES] + [path(PROTO / n) for n in PROTO_FILES if n.endswith(".c")]
+                 + [path(p) for p in APP_FILES if p.suffix == ".c"]),
+        include_dirs=[path(core_dir), path(PROTO)] + [path(ROOT / "firmware" / d) for d in ("app", "boards", "boards/host")],
         extra_compile_args=ARITHMETIC_FLAGS + list(extra_flags),
     )
     return ffi

@@ -295,6 +295,14 @@ wmr_status_t wmr_start(wmr_ctx_t *ctx)
     return WMR_OK;
 }
 
+void wmr_force_fault(wmr_ctx_t *ctx, wmr_fault_t code)
+{
+    if (ctx->mode == WMR_MODE_RUN && code != WMR_FAULT_NONE) {
+        ctx->mode = WMR_MODE_FAULT;
+        ctx->fault = (int32_t)code;
+    }
+}
+
 void wmr_stop(wmr_ctx_t *ctx)
 {
     if (ctx->mode == WMR_MODE_RUN) {

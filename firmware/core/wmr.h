@@ -54,7 +54,8 @@ typedef enum {
     WMR_FAULT_STALE_ENCODER = 4, /* no fresh encoder sample within enc_timeout */
     WMR_FAULT_STALE_IMU = 5,     /* no fresh gyro sample within imu_timeout */
     WMR_FAULT_STALE_UWB = 6,     /* no accepted UWB fix within uwb_timeout */
-    WMR_FAULT_STALE_MAG = 7      /* no fresh magnetometer sample within mag_timeout */
+    WMR_FAULT_STALE_MAG = 7,     /* no fresh magnetometer sample within mag_timeout */
+    WMR_FAULT_LINK_LOST = 8      /* the host link was silent beyond its timeout while RUN (app) */
 } wmr_fault_t;
 
 /* The parameter a refused configuration names (first broken rule, in the order of
@@ -315,6 +316,10 @@ wmr_status_t wmr_start(wmr_ctx_t *ctx);
 /* RUN -> IDLE. */
 void wmr_stop(wmr_ctx_t *ctx);
 
+/* Latch FAULT with a code detected outside the step (the application's failsafes, e.g.
+ * WMR_FAULT_LINK_LOST); the next wmr_step outputs 0. Ignored unless RUN. */
+void wmr_force_fault(wmr_ctx_t *ctx, wmr_fault_t code);
+
 /* One control period (SPEC §7), in this order, every state update using step-k values:
  *  1. measured x, y, theta (wrapped to (-pi, pi]), v, omega;
  *  2. reference at t = (k - k_run) Ts: (vr, omegar), pose (xr, yr, thetar);
@@ -347,6 +352,10 @@ wmr_status_t wmr_step_many(wmr_ctx_t *ctx, size_t n, const wmr_input_t *in, wmr_
 
 /* One robot over n steps: wmr_step(ctx, &in[i], &out[i]) for i = 0..n-1. */
 wmr_status_t wmr_run(wmr_ctx_t *ctx, size_t n, const wmr_input_t *in, wmr_output_t *out);
+
+/* Nearest whole number (>= 1) of periods to x > 0, ties up, capped at 2^30 (how every
+ * duration of the configuration becomes a count of periods). */
+uint32_t wmr_whole_steps(float x);
 
 /* "v.alpha2" ... (the golden model's names), "" for WMR_P_NONE, "?" when unknown. */
 const char *wmr_param_name(wmr_param_t p);

@@ -5,9 +5,6 @@
 
 #include "wmr.h"
 
-/* Nearest whole number (>= 1) of periods to x > 0, ties up; capped at 2^30. */
-uint32_t wmr_whole_steps(float x);
-
 /* Constants from the configuration (called by wmr_init after validation). */
 void wmr_frontend_init(wmr_frontend_t *fe, const wmr_config_t *cfg);
 

@@ -1,0 +1,336 @@
+/* wmr_app: see wmr_app.h. */
+#include "wmr_app.h"
+
+#include "board.h"
+#include "wmr_frontend.h"
+#include "wmr_msgs.h"
+
+#define POLL_BYTES 256u    /* link bytes handled per poll: bounded work between periods */
+
+enum { NACK_PARAM = 1, NACK_MODE = 2, NACK_NOT_READY = 3, NACK_MALFORMED = 4 };
+
+void wmr_app_config_default(wmr_app_config_t *acfg)
+{
+    acfg->link_timeout = 0.5f;
+    acfg->telemetry_every = 2u;
+    acfg->heartbeat_every = 20u;
+    acfg->step_results = 0u;
+    acfg->frames_drive = 0u;
+}
+
+static void send_frame(wmr_app_t *app, uint8_t id, const uint8_t *payload, size_t len)
+{
+    uint8_t out[WMR_LINK_MAX_ENCODED];
+    size_t n = wmr_link_encode(id, app->tx_seq, payload, len, out, sizeof out);
+    app->tx_seq = (uint16_t)(app->tx_seq + 1u);
+    if (n == 0u || board_link_write(out, n) != n) {
+        app->tx_dropped += 1u;
+    }
+}
+
+static void send_ack(wmr_app_t *app, uint16_t seq, uint8_t id)
+{
+    wmr_msg_ack_t m;
+    uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    m.seq = seq;
+    m.msg_id = id;
+    send_frame(app, WMR_MSG_ACK, p, wmr_msg_ack_pack(&m, p));
+}
+
+static void send_nack(wmr_app_t *app, uint16_t seq, uint8_t id, uint8_t reason, uint16_t detail)
+{
+    wmr_msg_nack_t m;
+    uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    m.seq = seq;
+    m.msg_id = id;
+    m.reason = reason;
+    m.detail = detail;
+    send_frame(app, WMR_MSG_NACK, p, wmr_msg_nack_pack(&m, p));
+}
+
+static void send_hello(wmr_app_t *app)
+{
+    wmr_msg_hello_t m;
+    uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    m.proto_version = (uint8_t)WMR_PROTO_VERSION;
+    m.fw_version = (uint16_t)WMR_VERSION;
+    m.capabilities = 0x0Fu;
+    m.reset_cause = app->reset_cause;
+    send_frame(app, WMR_MSG_HELLO, p, wmr_msg_hello_pack(&m, p));
+}
+
+static void send_log(wmr_app_t *app, uint8_t level, const char *text)
+{
+    wmr_msg_log_t m;
+    uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    uint16_t n = 0u;
+    while (text[n] != '\0' && n < sizeof m.text) {
+        m.text[n] = text[n];
+        ++n;
+    }
+    m.level = level;
+    m.text_len = n;
+    send_frame(app, WMR_MSG_LOG, p, wmr_msg_log_pack(&m, p));
+}
+
+static void put_hex(char *dst, uint32_t v)
+{
+    static const char digits[] = "0123456789abcdef";
+    int i;
+    for (i = 0; i < 8; ++i) {
+        dst[i] = digits[(v >> (28 - 4 * i)) & 0xFu];
+    }
+}
+
+static void report_fault_record(wmr_app_t *app)
+{
+    board_fault_record_t r;
+    /* "hardfault pc=........ lr=........ xpsr=........ cfsr=........ hfsr=........ bfar=........" */
+    char text[96] = "hardfault pc=........ lr=........ xpsr=........ cfsr=........ hfsr=........ bfar=........";
+    if (!board_fault_record_take(&r)) {
+        return;
+    }
+    put_hex(text + 13, r.pc);
+    put_hex(text + 25, r.lr);
+    put_hex(text + 39, r.xpsr);
+    put_hex(text + 53, r.cfsr);
+    put_hex(text + 67, r.hfsr);
+    put_hex(text + 81, r.bfar);
+    send_log(app, 3u, text);
+}
+
+void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
+{
+    app->acfg = *acfg;
+    wmr_config_default(&app->cfg);
+    (void)wmr_init(&app->ctx, &app->cfg, (wmr_param_t *)0);
+    wmr_link_decoder_init(&app->dec);
+    uwb_dwm_init(&app->uwb);
+    app->tx_seq = 0u;
+    app->k = 0u;
+    app->link_age = 0u;
+    app->link_timeout_steps = (acfg->link_timeout > 0.0f) ? wmr_whole_steps(acfg->link_timeout / app->cfg.Ts) : 0u;
+    app->overruns = 0u;
+    app->cycles = 0u;
+    app->tx_dropped = 0u;
+    app->fault_reported = WMR_FAULT_NONE;
+    app->reset_cause = board_reset_cause();
+    app->in.kind = WMR_FRAME_RAW;
+    board_pwm_set(0u, 0, 0u, 0);
+    send_hello(app);
+    report_fault_record(app);
+}
+
+/* Apply a candidate configuration: IDLE only, validated by the core. */
+static void apply_config(wmr_app_t *app, const wmr_config_t *cand, uint16_t seq, uint8_t id)
+{
+    wmr_param_t bad = WMR_P_NONE;
+    if (app->ctx.mode != WMR_MODE_IDLE) {
+        send_nack(app, seq, id, NACK_MODE, 0u);
+        return;
+    }
+    if (wmr_validate(cand, &bad) != WMR_OK) {
+        send_nack(app, seq, id, NACK_PARAM, (uint16_t)bad);
+        return;
+    }
+    app->cfg = *cand;
+    (void)wmr_init(&app->ctx, &app->cfg, (wmr_param_t *)0);
+    app->link_timeout_steps = (app->acfg.link_timeout > 0.0f)
+                                  ? wmr_whole_steps(app->acfg.link_timeout / app->cfg.Ts) : 0u;
+    send_ack(app, seq, id);
+}
+
+static void step(wmr_app_t *app);
+
+static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
+{
+    uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    app->link_age = 0u;
+    switch (f->msg_id) {
+    case WMR_MSG_SET_MODE: {
+        wmr_msg_set_mode_t m;
+        (void)wmr_msg_set_mode_unpack(&m, f->payload, f->len);
+        if (m.mode == 0u) {
+            wmr_stop(&app->ctx);
+        } else if (m.mode == 1u) {
+            if (wmr_start(&app->ctx) != WMR_OK) {
+                send_nack(app, f->seq, f->msg_id, NACK_NOT_READY, 0u);
+                return;
+            }
+            app->link_age = 0u;
+        } else if (m.mode == 2u) {
+            wmr_reset(&app->ctx);
+            app->fault_reported = WMR_FAULT_NONE;
+        } else {
+            send_nack(app, f->seq, f->msg_id, NACK_MALFORMED, 0u);
+            return;
+        }
+        send_ack(app, f->seq, f->msg_id);
+        break;
+    }
+    case WMR_MSG_SET_PARAMS: {
+        wmr_msg_set_params_t m;
+        wmr_config_t cand = app->cfg;
+        (void)wmr_msg_set_params_unpack(&m, f->payload, f->len);
+        wmr_msg_set_params_to_c(&m, &cand);
+        apply_config(app, &cand, f->seq, f->msg_id);
+        break;
+    }
+    case WMR_MSG_SET_TRAJECTORY: {
+        wmr_msg_set_trajectory_t m;
+        wmr_config_t cand = app->cfg;
+        (void)wmr_msg_set_trajectory_unpack(&m, f->payload, f->len);
+        wmr_msg_set_trajectory_to_c(&m, &cand);
+        apply_config(app, &cand, f->seq, f->msg_id);
+        break;
+    }
+    case WMR_MSG_GET_PARAMS: {
+        wmr_msg_params_t m;
+        wmr_msg_params_from_c(&m, &app->cfg);
+        send_frame(app, WMR_MSG_PARAMS, p, wmr_msg_params_pack(&m, p));
+        send_ack(app, f->seq, f->msg_id);
+        break;
+    }
+    case WMR_MSG_HELLO:
+        send_hello(app);
+        break;
+    case WMR_MSG_SENSOR_FRAME:
+        if (app->acfg.frames_drive) {
+            wmr_msg_sensor_frame_t m;
+            (void)wmr_msg_sensor_frame_unpack(&m, f->payload, f->len);
+            wmr_msg_sensor_frame_to_c(&m, &app->in);
+            step(app);
+        }
+        break;
+    default:            /* HEARTBEAT and replies: liveness only */
+        break;
+    }
+}
+
+void wmr_app_poll(wmr_app_t *app)
+{
+    uint8_t buf[POLL_BYTES];
+    size_t n = board_link_read(buf, sizeof buf);
+    size_t pos = 0u;
+    while (pos < n) {
+        size_t used = 0u;
+        wmr_link_status_t s = wmr_link_decode(&app->dec, buf + pos, n - pos, &used);
+        pos += used;
+        if (s == WMR_LINK_FRAME) {
+            handle(app, &app->dec.frame);
+        }
+    }
+}
+
+static void send_outputs(wmr_app_t *app)
+{
+    uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    if (app->acfg.step_results) {
+        wmr_msg_step_result_t m;
+        wmr_msg_step_result_from_c(&m, &app->out);
+        m.k = app->in.k;
+        m.cycles = app->cycles;
+        send_frame(app, WMR_MSG_STEP_RESULT, p, wmr_msg_step_result_pack(&m, p));
+    }
+    if (app->acfg.telemetry_every != 0u && app->k % app->acfg.telemetry_every == 0u) {
+        wmr_msg_telemetry_t m;
+        wmr_msg_telemetry_from_c(&m, &app->out);
+        m.k = app->in.k;
+        send_frame(app, WMR_MSG_TELEMETRY, p, wmr_msg_telemetry_pack(&m, p));
+    }
+    if (app->acfg.heartbeat_every != 0u && app->k % app->acfg.heartbeat_every == 0u) {
+        wmr_msg_heartbeat_t m;
+        m.uptime_ms = board_micros() / 1000u;
+        m.mode = (uint8_t)app->ctx.mode;
+        m.fault = (uint8_t)app->ctx.fault;
+        send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
+    }
+    if (app->ctx.fault != WMR_FAULT_NONE && app->ctx.fault != app->fault_reported) {
+        static const char reason[] = "controller fault";
+        wmr_msg_fault_t m;
+        uint16_t i;
+        m.code = (uint8_t)app->ctx.fault;
+        m.step = app->in.k;
+        for (i = 0u; i < sizeof reason - 1u; ++i) {
+            m.reason[i] = reason[i];
+        }
+        m.reason_len = (uint16_t)(sizeof reason - 1u);
+        send_frame(app, WMR_MSG_FAULT, p, wmr_msg_fault_pack(&m, p));
+        app->fault_reported = app->ctx.fault;
+    }
+}
+
+/* One period with app->in prepared. */
+static void step(wmr_app_t *app)
+{
+    board_cycles_start();
+    if (app->link_timeout_steps != 0u && app->ctx.mode == WMR_MODE_RUN
+        && app->link_age > app->link_timeout_steps) {
+        wmr_force_fault(&app->ctx, WMR_FAULT_LINK_LOST);
+    }
+    (void)wmr_step(&app->ctx, &app->in, &app->out);
+    board_pwm_set(app->out.pwmL, (int)app->out.dirL, app->out.pwmR, (int)app->out.dirR);
+    app->cycles = board_cycles_elapsed();
+    send_outputs(app);
+    app->k += 1u;
+}
+
+/* One tick of the link-loss timer: RUN with a silent host beyond the timeout faults
+ * the controller; in frames mode (no step without a frame) the outputs go to zero here. */
+static void link_tick(wmr_app_t *app)
+{
+    if (app->link_age < 0x40000000u) {
+        app->link_age += 1u;
+    }
+    if (app->acfg.frames_drive && app->link_timeout_steps != 0u && app->ctx.mode == WMR_MODE_RUN
+        && app->link_age > app->link_timeout_steps) {
+        wmr_force_fault(&app->ctx, WMR_FAULT_LINK_LOST);
+        board_pwm_set(0u, 0, 0u, 0);
+        send_outputs(app);
+    }
+}
+
+void wmr_app_period(wmr_app_t *app)
+{
+    wmr_raw_t *r = &app->in.raw;
+    int32_t mm[3];
+    uint8_t uwb[64];
+    size_t n;
+    app->in.k = app->k;
+    app->in.kind = WMR_FRAME_RAW;
+    board_encoders_read(&r->enc_L, &r->enc_R);
+    r->enc_fresh = 1u;
+    r->imu_fresh = (uint8_t)(board_imu_read(&r->gyro_zout_h, &r->gyro_zout_l) ? 1u : 0u);
+    r->mag_fresh = 0u;
+    r->uwb_fresh = 0u;
+    r->uwb_age_ms = 0u;
+    n = board_uwb_read(uwb, sizeof uwb);
+    if (uwb_dwm_feed(&app->uwb, uwb, n, mm)) {
+        r->uwb_fresh = 1u;
+        r->uwb_range_mm0 = mm[0];
+        r->uwb_range_mm1 = mm[1];
+        r->uwb_range_mm2 = mm[2];
+    }
+    link_tick(app);
+    step(app);
+}
+
+void wmr_app_run_once(wmr_app_t *app)
+{
+    wmr_app_poll(app);
+    if (!board_tick_pending()) {
+        return;
+    }
+    if (app->acfg.frames_drive) {
+        link_tick(app);
+        board_watchdog_kick();
+        return;
+    }
+    wmr_app_period(app);
+    if (board_tick_pending()) {
+        app->overruns += 1u;           /* the next tick came during this step: no feeding */
+        wmr_app_period(app);
+    } else {
+        board_watchdog_kick();
+    }
+}

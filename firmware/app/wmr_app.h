@@ -1,0 +1,69 @@
+/* wmr_app: the portable firmware application (no registers: everything goes through
+ * boards/board.h).
+ *
+ *   boot -> IDLE; HELLO (with the reset cause) and the last HardFault record, if any
+ *   every control period (board tick, or each SENSOR_FRAME in frames mode):
+ *     1. input: raw sensor frame read from the board (encoders, gyro, UWB reports), or
+ *        the SENSOR_FRAME received from the host (PIL, virtual board)
+ *     2. failsafe: RUN with the host link silent beyond link_timeout -> FAULT link_lost
+ *     3. wmr_step; PWM compare values and direction bits to the board (0 unless RUN)
+ *     4. STEP_RESULT (when enabled), TELEMETRY and HEARTBEAT at their rates, FAULT once
+ *        when the controller faults
+ *     5. watchdog fed only when the step completed without overrunning its period
+ *   between periods: link bytes decoded (bounded per call), commands answered with
+ *   ACK/NACK: SET_MODE, SET_PARAMS and SET_TRAJECTORY (IDLE only, validated by the
+ *   core's rules, NACK naming the parameter), GET_PARAMS (-> PARAMS), HELLO. */
+#ifndef WMR_APP_H
+#define WMR_APP_H
+
+#include <stdint.h>
+
+#include "uwb_dwm.h"
+#include "wmr.h"
+#include "wmr_link.h"
+
+typedef struct {
+    float link_timeout;         /* s without a valid frame from the host while RUN -> FAULT; 0 = off */
+    uint32_t telemetry_every;   /* periods between TELEMETRY frames, 0 = off */
+    uint32_t heartbeat_every;   /* periods between HEARTBEAT frames, 0 = off */
+    uint32_t step_results;      /* 1: a STEP_RESULT after every step */
+    uint32_t frames_drive;      /* 1: steps are driven by SENSOR_FRAMEs from the link */
+} wmr_app_config_t;
+
+typedef struct {
+    wmr_app_config_t acfg;
+    wmr_config_t cfg;
+    wmr_ctx_t ctx;
+    wmr_link_decoder_t dec;
+    uwb_dwm_t uwb;
+    wmr_input_t in;
+    wmr_output_t out;
+    uint16_t tx_seq;
+    uint32_t k;                 /* periods since boot */
+    uint32_t link_age;          /* periods since the last valid frame from the host */
+    uint32_t link_timeout_steps;
+    uint32_t overruns;          /* periods whose step did not finish before the next tick */
+    uint32_t cycles;            /* cost of the last step (board_cycles_elapsed) */
+    uint32_t tx_dropped;        /* frames the transmit buffer had no room for */
+    int32_t fault_reported;     /* the fault code already sent in a FAULT frame */
+    uint8_t reset_cause;
+} wmr_app_t;
+
+/* The defaults: link timeout 0.5 s, TELEMETRY every 2 periods (50 Hz at 100 Hz),
+ * HEARTBEAT every 20, no STEP_RESULT, sensors read from the board. */
+void wmr_app_config_default(wmr_app_config_t *acfg);
+
+/* Boot: the core in IDLE with the paper preset; HELLO and any HardFault record sent. */
+void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg);
+
+/* Handle what arrived on the link (at most a bounded number of bytes per call). In
+ * frames mode each SENSOR_FRAME runs one period. */
+void wmr_app_poll(wmr_app_t *app);
+
+/* One control period with the board's sensors (sensors mode; main calls it per tick). */
+void wmr_app_period(wmr_app_t *app);
+
+/* The main loop body: poll the link, run a period when the tick came. */
+void wmr_app_run_once(wmr_app_t *app);
+
+#endif /* WMR_APP_H */

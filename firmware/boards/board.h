@@ -1,0 +1,60 @@
+/* board.h: the contract between the portable application (firmware/app) and one board.
+ *
+ * A board is a folder firmware/boards/<name>/ implementing every function below; the
+ * application calls nothing else of the hardware. Implementations: stm32f407 (the
+ * paper's controller, register level), host (tests and the virtual board). Every call
+ * returns promptly: no function waits on hardware without a bound.
+ */
+#ifndef BOARD_H
+#define BOARD_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+/* Bring up clocks, pins and peripherals. Outputs are at rest (PWM 0) when it returns. */
+void board_init(void);
+
+/* Monotonic time in microseconds since boot (wraps after 71 minutes). */
+uint32_t board_micros(void);
+
+/* 1 once per control period (the tick interrupt set it since the last call), else 0. */
+int board_tick_pending(void);
+
+/* Cycles (or instructions, on an emulator) since board_cycles_start: the step's cost. */
+void board_cycles_start(void);
+uint32_t board_cycles_elapsed(void);
+
+/* Wheel outputs: timer compare value 0..arr+1 and direction (1 = reverse) per wheel. */
+void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R);
+
+/* Encoder counters (16-bit timers in encoder mode). */
+void board_encoders_read(uint16_t *left, uint16_t *right);
+
+/* Gyro z registers 0x47, 0x48 of the MPU-9150; 0 when the read failed (stale sample). */
+int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l);
+
+/* Bytes received from the UWB module, at most cap; returns the count (never blocks). */
+size_t board_uwb_read(uint8_t *buf, size_t cap);
+
+/* Host link: bytes received (at most cap); and a frame queued for sending, whole or not
+ * at all (returns n, or 0 when the transmit buffer has no room: the frame is dropped,
+ * never cut). Neither blocks. */
+size_t board_link_read(uint8_t *buf, size_t cap);
+size_t board_link_write(const uint8_t *buf, size_t n);
+
+/* Independent watchdog: feed it (only a healthy loop does). */
+void board_watchdog_kick(void);
+
+/* Why the last reset happened: 0 power-on, 1 watchdog, 2 software, 3 pin, 255 unknown. */
+uint8_t board_reset_cause(void);
+
+/* The record a HardFault left in no-init RAM before the reset (0 when none), cleared
+ * once read. */
+typedef struct {
+    uint32_t magic;            /* BOARD_FAULT_MAGIC when valid */
+    uint32_t pc, lr, xpsr, cfsr, hfsr, bfar;
+} board_fault_record_t;
+#define BOARD_FAULT_MAGIC 0x57A7FA17u
+int board_fault_record_take(board_fault_record_t *rec);
+
+#endif /* BOARD_H */

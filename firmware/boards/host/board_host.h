@@ -1,0 +1,24 @@
+/* The host board: board.h implemented in memory, for the tests and the virtual board.
+ * The host_* functions are the test bench's side of it: what the sensors read, what
+ * arrives on and leaves the link, the tick, the PWM outputs, the watchdog. */
+#ifndef BOARD_HOST_H
+#define BOARD_HOST_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+void host_reset(void);                      /* every input and output back to rest */
+void host_tick(uint32_t micros);            /* a period passed: tick pending, time advanced */
+void host_set_encoders(uint16_t left, uint16_t right);
+void host_set_gyro(uint8_t zout_h, uint8_t zout_l, int ok);
+size_t host_uwb_push(const uint8_t *data, size_t n);
+size_t host_link_push(const uint8_t *data, size_t n);   /* bytes the host sends to the board */
+size_t host_link_pop(uint8_t *out, size_t cap);         /* bytes the board sent */
+void host_pwm_get(uint32_t *compare_L, int *dir_L, uint32_t *compare_R, int *dir_R);
+uint32_t host_watchdog_kicks(void);
+void host_set_reset_cause(uint8_t cause);
+void host_set_fault_record(uint32_t pc, uint32_t lr);
+void host_set_cycles(uint32_t cycles_per_step);
+void host_set_slow_step(int slow);          /* 1: every step overruns its period */
+
+#endif /* BOARD_HOST_H */

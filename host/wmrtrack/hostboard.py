@@ -1,0 +1,56 @@
+"""The firmware application on the host board (firmware/app + firmware/boards/host),
+through the cffi extension: the real firmware logic, with the hardware replaced by
+memory that the caller drives (ticks, sensor values, link bytes) and reads (PWM,
+link output, watchdog)."""
+
+from __future__ import annotations
+
+from .core import load
+from .proto import codec
+
+
+class HostBoard:
+    def __init__(self, **app_config):
+        self.core = load()
+        self.ffi, self.lib = self.core.ffi, self.core.lib
+        self.lib.host_reset()
+        self.acfg = self.ffi.new("wmr_app_config_t *")
+        self.lib.wmr_app_config_default(self.acfg)
+        for k, v in app_config.items():
+            setattr(self.acfg, k, v)
+        self.app = self.ffi.new("wmr_app_t *")
+        self.splitter = codec.Splitter()
+        self.received: list[codec.Message] = []
+
+    def boot(self) -> "HostBoard":
+        self.lib.board_init()
+        self.lib.wmr_app_init(self.app, self.acfg)
+        return self
+
+    def send(self, name: str, seq: int = 0, **values) -> None:
+        data = codec.encode(name, values, seq)
+        assert self.lib.host_link_push(data, len(data)) == len(data)
+
+    def tick(self, n: int = 1, micros: int = 10_000) -> None:
+        """n control periods: the tick, then the main loop body."""
+        for _ in range(n):
+            self.lib.host_tick(micros)
+            self.lib.wmr_app_run_once(self.app)
+
+    def poll(self) -> None:
+        self.lib.wmr_app_poll(self.app)
+
+    def output(self) -> list[codec.Message]:
+        """Messages the board sent since the last call."""
+        buf = self.ffi.new("uint8_t[]", 65536)
+        n = self.lib.host_link_pop(buf, 65536)
+        frames, _ = self.splitter.feed(bytes(self.ffi.buffer(buf, n)))
+        msgs = [codec.decode(f) for f in frames]
+        self.received += msgs
+        return msgs
+
+    def pwm(self) -> tuple[int, int, int, int]:
+        cl, dl, cr, dr = (self.ffi.new("uint32_t *"), self.ffi.new("int *"), self.ffi.new("uint32_t *"),
+                          self.ffi.new("int *"))
+        self.lib.host_pwm_get(cl, dl, cr, dr)
+        return cl[0], dl[0], cr[0], dr[0]

@@ -1,0 +1,220 @@
+"""The portable firmware application on the host board: boot, commands, and every
+failsafe, each asserting the period in which the outputs reach zero."""
+
+import struct
+
+import numpy as np
+import pytest
+
+from wmrtrack.core import load
+from wmrtrack.golden.controller import Fault, Mode
+from wmrtrack.hostboard import HostBoard
+from wmrtrack.proto import codec
+from wmrtrack.proto.messages import MESSAGES
+
+lib = load().lib
+
+
+def params(board_cfg=None, **changes):
+    """SET_PARAMS values of the C default configuration, with changes."""
+    core = load()
+    cfg = core.ffi.new("wmr_config_t *")
+    core.lib.wmr_config_default(cfg)
+    m = core.ffi.new("wmr_msg_set_params_t *")
+    core.lib.wmr_msg_set_params_from_c(m, cfg)
+    buf = core.ffi.new("uint8_t[]", 400)
+    n = core.lib.wmr_msg_set_params_pack(m, buf)
+    v = codec.unpack(MESSAGES["SET_PARAMS"], bytes(core.ffi.buffer(buf, n)))
+    v.update(changes)
+    return v
+
+
+def names(msgs):
+    return [m.name for m in msgs]
+
+
+def dwm_ranges(mm):
+    """A DWM1001-style range report: type 0x49, count, 20-byte anchor entries."""
+    body = bytes([len(mm)]) + b"".join(struct.pack("<HIB", 0x1000 + i, d, 100) + bytes(13) for i, d in enumerate(mm))
+    return bytes([0x49, len(body)]) + body
+
+
+ROBOT_RANGES = [3606, 5385, 6708]      # the robot at (3, 2) with the default anchors
+
+
+def test_boot_is_idle_with_outputs_at_rest_and_says_hello():
+    lib.host_reset()
+    lib.host_set_reset_cause(1)
+    lib.host_set_fault_record(0x08001234, 0x08004321)
+    b = HostBoard()
+    b.lib.host_set_reset_cause(1)
+    b.lib.host_set_fault_record(0x08001234, 0x08004321)
+    b.boot()
+    out = b.output()
+    assert names(out) == ["HELLO", "LOG"]
+    assert out[0].values["reset_cause"] == 1 and out[0].values["proto_version"] == 1
+    assert "hardfault pc=08001234 lr=08004321" in out[1].values["text"]
+    assert b.pwm() == (0, 0, 0, 0) and b.app.ctx.mode == Mode.IDLE
+    b.tick(5)
+    assert b.pwm() == (0, 0, 0, 0)
+    assert b.lib.host_watchdog_kicks() == 5
+
+
+def test_commands_are_acknowledged_or_refused_naming_the_parameter():
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b.output()
+    b.send("SET_PARAMS", 1, **params(v_alpha2=1.0))
+    b.poll()
+    (nack,) = b.output()
+    assert nack.name == "NACK" and nack.values["reason"] == 1 and nack.values["detail"] == lib.WMR_P_V_ALPHA2
+    b.send("SET_PARAMS", 2, **params(kx=3.0))
+    b.send("GET_PARAMS", 3)
+    b.poll()
+    out = b.output()
+    assert names(out) == ["ACK", "PARAMS", "ACK"] and out[1].values["kx"] == np.float32(3.0)
+    assert [m.values["seq"] for m in out if m.name == "ACK"] == [2, 3]
+    b.send("SET_MODE", 4, mode=1)
+    b.poll()
+    assert names(b.output()) == ["ACK"] and b.app.ctx.mode == Mode.RUN
+    b.send("SET_PARAMS", 5, **params())              # not while running
+    b.poll()
+    (nack,) = b.output()
+    assert nack.name == "NACK" and nack.values["reason"] == 2
+
+
+def running_on_sensors(**app):
+    """A board reading its own sensors (gyro calibrated in 5 samples), in RUN, with the
+    host sending heartbeats."""
+    b = HostBoard(telemetry_every=0, heartbeat_every=0, **app).boot()
+    b.send("SET_PARAMS", 1, **params(frontend_gyro_calib_samples=5, frontend_x0=3.0, frontend_y0=2.0,
+                                     tau_max=5.0))
+    b.poll()
+    for k in range(10):                  # standstill: calibration, UWB fixes
+        if k % 5 == 0:
+            b.lib.host_uwb_push(dwm_ranges(ROBOT_RANGES), len(dwm_ranges(ROBOT_RANGES)))
+        b.tick()
+    b.send("SET_MODE", 2, mode=1)
+    b.poll()
+    assert names(b.output())[-1] == "ACK" and b.app.ctx.mode == Mode.RUN
+    return b
+
+
+def drive(b, periods, heartbeat=True, uwb=True, imu=True, start=0):
+    """Periods of normal operation; returns the PWM of each."""
+    pwm = []
+    for i in range(start, start + periods):
+        if heartbeat and i % 10 == 0:
+            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0)
+        if uwb and i % 10 == 0:
+            b.lib.host_uwb_push(dwm_ranges(ROBOT_RANGES), len(dwm_ranges(ROBOT_RANGES)))
+        b.lib.host_set_gyro(0, 0, int(imu))
+        b.tick()
+        pwm.append(b.pwm())
+    return pwm
+
+
+def test_raw_sensors_drive_the_controller():
+    b = running_on_sensors()
+    pwm = drive(b, 30)
+    assert b.app.ctx.mode == Mode.RUN and any(p[0] or p[2] for p in pwm)
+    # the DWM reports were parsed and their fix is the robot's position (3, 2)
+    assert b.app.uwb.reports >= 5 and b.app.uwb.malformed == 0
+    assert abs(b.app.out.uwb_x - 3.0) < 2e-3 and abs(b.app.out.uwb_y - 2.0) < 2e-3
+
+
+def test_link_loss_while_running_faults_after_the_timeout():
+    b = running_on_sensors()
+    drive(b, 30)                                        # heartbeats at periods 0, 10, 20
+    b.output()
+    # silence from the host: the last frame was polled in period 20 (link age 0, then 1 in
+    # that period's tick); the age exceeds 50 periods (0.5 s) in period 70, whose step
+    # outputs zero
+    pwm = drive(b, 80, heartbeat=False, start=30)
+    zero = next(i for i, p in enumerate(pwm) if p[0] == 0 and p[2] == 0)
+    assert 30 + zero == 20 + 50
+    assert b.app.ctx.mode == Mode.FAULT and b.app.ctx.fault == Fault.LINK_LOST
+    assert all(p == (0, 0, 0, 0) for p in pwm[zero:])
+    fault = [m for m in b.output() if m.name == "FAULT"]
+    assert len(fault) == 1 and fault[0].values["code"] == Fault.LINK_LOST
+
+
+def test_a_dead_imu_faults_after_its_timeout_with_outputs_zero():
+    b = running_on_sensors()
+    drive(b, 20)
+    pwm = drive(b, 20, imu=False, start=20)
+    zero = next(i for i, p in enumerate(pwm) if p == (0, 0, 0, 0))
+    assert zero == 5                                    # 0.05 s = 5 periods: the 6th silent one
+    assert b.app.ctx.fault == Fault.STALE_IMU
+
+
+def test_lost_uwb_faults_after_its_timeout():
+    b = running_on_sensors()
+    drive(b, 20)
+    pwm = drive(b, 80, uwb=False, start=20)
+    zero = next(i for i, p in enumerate(pwm) if p == (0, 0, 0, 0))
+    assert b.app.ctx.fault == Fault.STALE_UWB
+    assert 20 + zero == 10 + 51                         # last fix at period 10, timeout 50 periods
+
+
+def frames_board():
+    b = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=0).boot()
+    b.send("SET_PARAMS", 0, **params(tau_max=5.0))     # finite torque: the duty is non-zero
+    b.send("SET_MODE", 1, mode=1)
+    b.poll()
+    b.output()
+    return b
+
+
+def measured_frame(k, **kw):
+    v = {"k": k, "kind": 0, **{f"measured_{f}": kw.get(f, d) for f, d in
+                               (("x", 2.41), ("y", 1.76), ("theta", 0.0), ("v", 0.0), ("omega", 0.0))}}
+    for name, t in (("enc_L", 0), ("enc_R", 0), ("enc_fresh", 0), ("imu_fresh", 0), ("mag_fresh", 0),
+                    ("uwb_fresh", 0), ("gyro_zout_h", 0), ("gyro_zout_l", 0), ("mag_xl", 0), ("mag_xh", 0),
+                    ("mag_yl", 0), ("mag_yh", 0), ("uwb_age_ms", 0), ("uwb_range_mm0", 0), ("uwb_range_mm1", 0),
+                    ("uwb_range_mm2", 0)):
+        v["raw_" + name] = t
+    return v
+
+
+@pytest.mark.parametrize("bad, fault", [({"x": float("nan")}, Fault.BAD_INPUT), ({"x": -4.0}, Fault.DIVERGENCE)])
+def test_bad_frames_fault_in_the_step_that_sees_them(bad, fault):
+    b = frames_board()
+    for k in range(5):
+        b.send("SENSOR_FRAME", 10 + k, **measured_frame(k))
+        b.poll()
+    assert b.pwm()[0] != 0
+    b.send("SENSOR_FRAME", 20, **measured_frame(5, **bad))
+    b.poll()
+    assert b.pwm() == (0, 0, 0, 0)
+    results = [m for m in b.output() if m.name == "STEP_RESULT"]
+    assert results[-1].values["k"] == 5 and results[-1].values["fault"] == fault
+    assert results[-1].values["tauL"] == 0.0
+
+
+def test_frames_mode_link_loss_zeroes_outputs_without_a_step():
+    b = frames_board()
+    b.send("SENSOR_FRAME", 10, **measured_frame(0))
+    b.poll()
+    assert b.pwm()[0] != 0
+    for i in range(60):
+        b.tick()
+        if b.pwm() == (0, 0, 0, 0):
+            break
+    assert i == 50 and b.app.ctx.fault == Fault.LINK_LOST
+
+
+def test_overrun_is_counted_and_starves_the_watchdog():
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b.tick(3)
+    kicks = b.lib.host_watchdog_kicks()
+    b.lib.host_set_slow_step(1)
+    b.tick(4)
+    assert b.app.overruns == 4 and b.lib.host_watchdog_kicks() == kicks
+
+
+def test_telemetry_and_heartbeat_rates():
+    b = HostBoard(telemetry_every=2, heartbeat_every=20).boot()
+    b.output()
+    b.tick(40)
+    out = b.output()
+    assert names(out).count("TELEMETRY") == 20 and names(out).count("HEARTBEAT") == 2
