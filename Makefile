@@ -46,7 +46,7 @@ demo: $(STAMP)
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots
 
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
-test: $(STAMP) check-gen arm-toolchain fuzz-toolchain
+test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain
 	$(PY) -m pytest
 
 bench: $(STAMP)
@@ -101,3 +101,43 @@ fuzz: fuzz-build $(STAMP)
 	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus
 	$(FUZZ_DIR)/fuzz_decoder -max_total_time=$(FUZZ_SECONDS) -max_len=4096 -timeout=5 -print_final_stats=1 \
 	    $(FUZZ_DIR)/corpus
+
+# ---- the STM32F407 firmware image ----------------------------------------------------------
+FW_DIR     := $(BUILD)/firmware
+FW_BOARD   := firmware/boards/stm32f407
+FW_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
+              $(FW_BOARD)/startup.c $(FW_BOARD)/board_stm32f407.c $(FW_BOARD)/main.c
+FW_OBJECTS := $(patsubst %.c,$(FW_DIR)/obj/%.o,$(FW_SOURCES))
+FW_CFLAGS  := $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffunction-sections -fdata-sections \
+              -fstack-usage -g -I$(CORE_DIR) -I$(PROTO_DIR) -Ifirmware/app -Ifirmware/boards -I$(FW_BOARD)
+FW_LDFLAGS := $(CORE_ARM_FLAGS) -T $(FW_BOARD)/stm32f407.ld -nostartfiles --specs=nano.specs \
+              -Wl,--gc-sections -Wl,-Map=$(FW_DIR)/wmrtrack.map
+FW_ELF     := $(FW_DIR)/wmrtrack.elf
+
+.PHONY: firmware size flash arm-libc
+
+arm-libc: arm-toolchain
+	@test -f "$$($(ARM_CC) -print-file-name=libc_nano.a)" || bash tools/need-debian-packages.sh libnewlib-arm-none-eabi
+
+$(FW_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) | arm-toolchain
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(FW_CFLAGS) -c $< -o $@
+
+$(FW_ELF): $(FW_OBJECTS) $(FW_BOARD)/stm32f407.ld | arm-libc
+	$(ARM_CC) $(FW_LDFLAGS) $(FW_OBJECTS) -o $@
+	arm-none-eabi-objcopy -O binary $@ $(FW_DIR)/wmrtrack.bin
+	arm-none-eabi-objcopy -O ihex $@ $(FW_DIR)/wmrtrack.hex
+
+# ELF, BIN and HEX (and the map) of the firmware.
+firmware: $(FW_ELF)
+	@echo "built $(FW_ELF) $(FW_DIR)/wmrtrack.bin $(FW_DIR)/wmrtrack.hex"
+
+# Flash and RAM use, and the worst-case stack from -fstack-usage over the call graph.
+size: firmware
+	arm-none-eabi-size $(FW_ELF)
+	$(PYTHON) tools/stack_usage.py $(FW_ELF) $(FW_DIR)/obj
+
+# Write the image to a board through an ST-LINK (openocd, Debian package openocd).
+flash: firmware
+	@command -v openocd >/dev/null 2>&1 || bash tools/need-debian-packages.sh openocd
+	openocd -f interface/stlink.cfg -f target/stm32f4x.cfg -c "program $(FW_ELF) verify reset exit"

@@ -1,0 +1,459 @@
+/* The STM32F407 board: board.h at register level (stm32f407_regs.h).
+ *
+ * Pins: TIM1_CH1 PE9 (left PWM), TIM1_CH2 PE11 (right PWM), PE10 / PE12 direction;
+ * TIM3 PA6/PA7 left encoder, TIM4 PB6/PB7 right encoder; I2C1 PB8 (SCL) / PB9 (SDA)
+ * to the MPU-9150; USART1 PA9 (TX) / PA10 (RX) to the host radio, 115200 8N1;
+ * USART2 PA2 / PA3 to the UWB module, 115200 8N1. Clock 168 MHz from an 8 MHz HSE
+ * (HSI 16 MHz when the crystal does not start: reported as reset cause bit 7). Every
+ * wait on the hardware is bounded. */
+#include "board.h"
+
+#include "stm32f407_regs.h"
+
+#define TIMEOUT 100000u             /* polling iterations before a wait gives up */
+#define RING 1024u                  /* bytes per UART ring */
+#define MPU_ADDR 0x68u
+#define PWM_ARR 8399u               /* 168 MHz / 8400 = 20 kHz */
+#define TICK_HZ 100u
+
+typedef struct {
+    volatile uint8_t data[RING];
+    volatile uint32_t head, tail;   /* head: next write, tail: next read */
+} ring_t;
+
+static ring_t link_rx, link_tx, uwb_rx;
+static volatile uint32_t ticks_pending, micros_base;
+static uint32_t core_hz = 168000000u, cycles_at_start;
+static uint8_t reset_cause, hse_failed, imu_ok;
+
+__attribute__((section(".noinit"))) static board_fault_record_t fault_record;
+
+/* ---- helpers --------------------------------------------------------------------------- */
+
+static int wait_set(volatile uint32_t *reg, uint32_t mask)
+{
+    uint32_t n;
+    for (n = 0; n < TIMEOUT; ++n) {
+        if ((*reg & mask) != 0u) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+static void gpio_mode(uint32_t port, uint32_t pin, uint32_t mode, uint32_t af)
+{
+    GPIO_MODER(port) = (GPIO_MODER(port) & ~(0x3u << (2u * pin))) | (mode << (2u * pin));
+    GPIO_OSPEEDR(port) |= 0x2u << (2u * pin);
+    if (mode == GPIO_MODE_AF) {
+        if (pin < 8u) {
+            GPIO_AFRL(port) = (GPIO_AFRL(port) & ~(0xFu << (4u * pin))) | (af << (4u * pin));
+        } else {
+            GPIO_AFRH(port) = (GPIO_AFRH(port) & ~(0xFu << (4u * (pin - 8u)))) | (af << (4u * (pin - 8u)));
+        }
+    }
+}
+
+static void gpio_write(uint32_t port, uint32_t pin, int high)
+{
+    GPIO_BSRR(port) = high ? (1u << pin) : (1u << (pin + 16u));
+}
+
+static int ring_put(ring_t *r, uint8_t b)
+{
+    uint32_t next = (r->head + 1u) % RING;
+    if (next == r->tail) {
+        return 0;
+    }
+    r->data[r->head] = b;
+    r->head = next;
+    return 1;
+}
+
+static uint32_t ring_free(const ring_t *r)
+{
+    return (r->tail + RING - r->head - 1u) % RING;
+}
+
+static size_t ring_take(ring_t *r, uint8_t *out, size_t cap)
+{
+    size_t n = 0;
+    while (n < cap && r->tail != r->head) {
+        out[n++] = r->data[r->tail];
+        r->tail = (r->tail + 1u) % RING;
+    }
+    return n;
+}
+
+/* ---- clock ----------------------------------------------------------------------------- */
+
+static void clock_init(void)
+{
+    uint32_t m = 8u;
+    RCC_CR |= RCC_CR_HSEON;
+    if (!wait_set(&RCC_CR, RCC_CR_HSERDY)) {
+        hse_failed = 1u;             /* no crystal: run from the 16 MHz HSI */
+        RCC_CR &= ~RCC_CR_HSEON;
+        RCC_CR |= RCC_CR_HSION;
+        (void)wait_set(&RCC_CR, RCC_CR_HSIRDY);
+        m = 16u;
+    }
+    FLASH_ACR = FLASH_ACR_LATENCY_5WS | FLASH_ACR_PRFTEN | FLASH_ACR_ICEN | FLASH_ACR_DCEN;
+    RCC_CFGR |= RCC_CFGR_PPRE1_DIV4 | RCC_CFGR_PPRE2_DIV2;       /* APB1 42 MHz, APB2 84 MHz */
+    /* VCO = 1 MHz x 336, SYSCLK = VCO / 2 = 168 MHz, USB = VCO / 7 = 48 MHz */
+    RCC_PLLCFGR = m | (336u << 6) | (0u << 16) | (7u << 24) | (hse_failed ? 0u : RCC_PLLCFGR_PLLSRC_HSE);
+    RCC_CR |= RCC_CR_PLLON;
+    if (!wait_set(&RCC_CR, RCC_CR_PLLRDY)) {
+        core_hz = hse_failed ? 16000000u : 8000000u;   /* PLL dead: stay on the oscillator */
+        return;
+    }
+    RCC_CFGR = (RCC_CFGR & ~0x3u) | RCC_CFGR_SW_PLL;
+    {
+        uint32_t n;
+        for (n = 0; n < TIMEOUT && (RCC_CFGR & RCC_CFGR_SWS_MASK) != RCC_CFGR_SWS_PLL; ++n) {
+        }
+    }
+}
+
+/* ---- peripherals ------------------------------------------------------------------------- */
+
+static void pwm_init(void)
+{
+    gpio_mode(GPIOE_BASE, 9u, GPIO_MODE_AF, 1u);
+    gpio_mode(GPIOE_BASE, 11u, GPIO_MODE_AF, 1u);
+    gpio_mode(GPIOE_BASE, 10u, GPIO_MODE_OUTPUT, 0u);
+    gpio_mode(GPIOE_BASE, 12u, GPIO_MODE_OUTPUT, 0u);
+    TIM_PSC(TIM1_BASE) = 0u;
+    TIM_ARR(TIM1_BASE) = PWM_ARR;
+    TIM_CCR1(TIM1_BASE) = 0u;
+    TIM_CCR2(TIM1_BASE) = 0u;
+    TIM_CCMR1(TIM1_BASE) = TIM_CCMR1_OC1M_PWM1 | TIM_CCMR1_OC1PE | TIM_CCMR1_OC2M_PWM1 | TIM_CCMR1_OC2PE;
+    TIM_CCER(TIM1_BASE) = TIM_CCER_CC1E | TIM_CCER_CC2E;
+    TIM_BDTR(TIM1_BASE) = TIM_BDTR_MOE;
+    TIM_CR1(TIM1_BASE) = TIM_CR1_ARPE;
+    TIM_EGR(TIM1_BASE) = TIM_EGR_UG;
+    TIM_CR1(TIM1_BASE) |= TIM_CR1_CEN;
+}
+
+static void encoder_init(uint32_t tim)
+{
+    TIM_ARR(tim) = 0xFFFFu;
+    TIM_CCMR1(tim) = TIM_CCMR1_CC1S_TI1 | TIM_CCMR1_CC2S_TI2 | TIM_CCMR1_IC1F_N8 | TIM_CCMR1_IC2F_N8;
+    TIM_SMCR(tim) = TIM_SMCR_SMS_ENCODER3;
+    TIM_CR1(tim) = TIM_CR1_CEN;
+}
+
+static void usart_init(uint32_t usart, uint32_t brr)
+{
+    USART_BRR(usart) = brr;
+    USART_CR1(usart) = USART_CR1_UE | USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE;
+}
+
+/* I2C1 at 400 kHz from the 42 MHz APB1 clock; a stuck bus (SDA held low) is released by
+ * clocking SCL nine times as GPIO before the peripheral takes the pins. */
+static void i2c_recover_and_init(void)
+{
+    int i;
+    gpio_mode(GPIOB_BASE, 8u, GPIO_MODE_OUTPUT, 0u);
+    GPIO_OTYPER(GPIOB_BASE) |= (1u << 8) | (1u << 9);
+    for (i = 0; i < 9 && (GPIO_IDR(GPIOB_BASE) & (1u << 9)) == 0u; ++i) {
+        uint32_t n;
+        gpio_write(GPIOB_BASE, 8u, 0);
+        for (n = 0; n < 200u; ++n) {
+            __asm__ volatile("nop");
+        }
+        gpio_write(GPIOB_BASE, 8u, 1);
+        for (n = 0; n < 200u; ++n) {
+            __asm__ volatile("nop");
+        }
+    }
+    gpio_mode(GPIOB_BASE, 8u, GPIO_MODE_AF, 4u);
+    gpio_mode(GPIOB_BASE, 9u, GPIO_MODE_AF, 4u);
+    I2C_CR1(I2C1_BASE) = I2C_CR1_SWRST;
+    I2C_CR1(I2C1_BASE) = 0u;
+    I2C_CR2(I2C1_BASE) = 42u;
+    I2C_CCR(I2C1_BASE) = I2C_CCR_FS | 35u;     /* 42 MHz / (3 x 35) = 400 kHz */
+    I2C_TRISE(I2C1_BASE) = 13u;                /* 300 ns x 42 MHz + 1 */
+    I2C_CR1(I2C1_BASE) = I2C_CR1_PE;
+}
+
+static int i2c_start(uint8_t addr_rw)
+{
+    (void)I2C_SR1(I2C1_BASE);
+    I2C_CR1(I2C1_BASE) |= I2C_CR1_START;
+    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_SB)) {
+        return 0;
+    }
+    I2C_DR(I2C1_BASE) = addr_rw;
+    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_ADDR | I2C_SR1_AF) || (I2C_SR1(I2C1_BASE) & I2C_SR1_AF)) {
+        I2C_CR1(I2C1_BASE) |= I2C_CR1_STOP;
+        return 0;
+    }
+    (void)I2C_SR2(I2C1_BASE);
+    return 1;
+}
+
+static int i2c_write_reg(uint8_t reg, uint8_t value)
+{
+    if (!i2c_start((uint8_t)(MPU_ADDR << 1))) {
+        return 0;
+    }
+    I2C_DR(I2C1_BASE) = reg;
+    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_TXE)) {
+        return 0;
+    }
+    I2C_DR(I2C1_BASE) = value;
+    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_BTF)) {
+        return 0;
+    }
+    I2C_CR1(I2C1_BASE) |= I2C_CR1_STOP;
+    return 1;
+}
+
+static int i2c_read_regs(uint8_t reg, uint8_t *out, uint32_t n)
+{
+    uint32_t i;
+    if (!i2c_start((uint8_t)(MPU_ADDR << 1))) {
+        return 0;
+    }
+    I2C_DR(I2C1_BASE) = reg;
+    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_BTF)) {
+        return 0;
+    }
+    I2C_CR1(I2C1_BASE) |= I2C_CR1_ACK;
+    if (!i2c_start((uint8_t)((MPU_ADDR << 1) | 1u))) {
+        return 0;
+    }
+    for (i = 0; i < n; ++i) {
+        if (i + 1u == n) {
+            I2C_CR1(I2C1_BASE) = (I2C_CR1(I2C1_BASE) & ~I2C_CR1_ACK) | I2C_CR1_STOP;
+        }
+        if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_RXNE)) {
+            return 0;
+        }
+        out[i] = (uint8_t)I2C_DR(I2C1_BASE);
+    }
+    return 1;
+}
+
+/* MPU-9150: WHO_AM_I (0x75) must read 0x68; wake on the X gyro PLL (PWR_MGMT_1 0x6B =
+ * 0x01), 100 Hz (SMPLRT_DIV 0x19 = 9 at 1 kHz), 42 Hz DLPF (CONFIG 0x1A = 3), +-500 deg/s
+ * (GYRO_CONFIG 0x1B = FS_SEL 1). */
+static int mpu9150_init(void)
+{
+    uint8_t who = 0u;
+    return i2c_read_regs(0x75u, &who, 1u) && who == 0x68u && i2c_write_reg(0x6Bu, 0x01u)
+           && i2c_write_reg(0x19u, 9u) && i2c_write_reg(0x1Au, 3u) && i2c_write_reg(0x1Bu, 0x08u);
+}
+
+/* ---- interrupts ---------------------------------------------------------------------------- */
+
+void systick_handler(void);
+void usart1_irq_handler(void);
+void usart2_irq_handler(void);
+void hard_fault_handler(void);
+void hard_fault_record(const uint32_t *frame);
+
+void systick_handler(void)
+{
+    ticks_pending += 1u;
+    micros_base += 1000000u / TICK_HZ;
+}
+
+void usart1_irq_handler(void)
+{
+    uint32_t sr = USART_SR(USART1_BASE);
+    if (sr & (USART_SR_RXNE | USART_SR_ORE)) {
+        (void)ring_put(&link_rx, (uint8_t)USART_DR(USART1_BASE));
+    }
+    if ((sr & USART_SR_TXE) && (USART_CR1(USART1_BASE) & USART_CR1_TXEIE)) {
+        if (link_tx.tail != link_tx.head) {
+            USART_DR(USART1_BASE) = link_tx.data[link_tx.tail];
+            link_tx.tail = (link_tx.tail + 1u) % RING;
+        } else {
+            USART_CR1(USART1_BASE) &= ~USART_CR1_TXEIE;
+        }
+    }
+}
+
+void usart2_irq_handler(void)
+{
+    if (USART_SR(USART2_BASE) & (USART_SR_RXNE | USART_SR_ORE)) {
+        (void)ring_put(&uwb_rx, (uint8_t)USART_DR(USART2_BASE));
+    }
+}
+
+/* HardFault: outputs off first, then the stacked registers into the no-init record,
+ * then a reset; the application reports the record after reboot. */
+__attribute__((naked)) void hard_fault_handler(void)
+{
+    __asm__ volatile(
+        "tst lr, #4\n\t"
+        "ite eq\n\t"
+        "mrseq r0, msp\n\t"
+        "mrsne r0, psp\n\t"
+        "b hard_fault_record\n\t");
+}
+
+void hard_fault_record(const uint32_t *frame)
+{
+    TIM_CCR1(TIM1_BASE) = 0u;
+    TIM_CCR2(TIM1_BASE) = 0u;
+    TIM_BDTR(TIM1_BASE) &= ~TIM_BDTR_MOE;
+    fault_record.pc = frame[6];
+    fault_record.lr = frame[5];
+    fault_record.xpsr = frame[7];
+    fault_record.cfsr = SCB_CFSR;
+    fault_record.hfsr = SCB_HFSR;
+    fault_record.bfar = SCB_BFAR;
+    fault_record.magic = BOARD_FAULT_MAGIC;
+    SCB_AIRCR = SCB_AIRCR_RESET;
+    for (;;) {
+    }
+}
+
+/* ---- board.h ------------------------------------------------------------------------------- */
+
+void board_init(void)
+{
+    uint32_t csr = RCC_CSR;
+    reset_cause = (csr & RCC_CSR_IWDGRSTF) ? 1u : (csr & RCC_CSR_SFTRSTF) ? 2u
+                : (csr & RCC_CSR_PORRSTF) ? 0u : (csr & RCC_CSR_PINRSTF) ? 3u : 255u;
+    RCC_CSR |= RCC_CSR_RMVF;
+    clock_init();
+    RCC_AHB1ENR |= RCC_AHB1ENR_GPIOAEN | RCC_AHB1ENR_GPIOBEN | RCC_AHB1ENR_GPIOEEN;
+    RCC_APB1ENR |= RCC_APB1ENR_TIM3EN | RCC_APB1ENR_TIM4EN | RCC_APB1ENR_USART2EN | RCC_APB1ENR_I2C1EN;
+    RCC_APB2ENR |= RCC_APB2ENR_TIM1EN | RCC_APB2ENR_USART1EN;
+    pwm_init();                                   /* outputs at 0 before anything else */
+    gpio_mode(GPIOA_BASE, 6u, GPIO_MODE_AF, 2u);
+    gpio_mode(GPIOA_BASE, 7u, GPIO_MODE_AF, 2u);
+    gpio_mode(GPIOB_BASE, 6u, GPIO_MODE_AF, 2u);
+    gpio_mode(GPIOB_BASE, 7u, GPIO_MODE_AF, 2u);
+    encoder_init(TIM3_BASE);
+    encoder_init(TIM4_BASE);
+    gpio_mode(GPIOA_BASE, 9u, GPIO_MODE_AF, 7u);
+    gpio_mode(GPIOA_BASE, 10u, GPIO_MODE_AF, 7u);
+    gpio_mode(GPIOA_BASE, 2u, GPIO_MODE_AF, 7u);
+    gpio_mode(GPIOA_BASE, 3u, GPIO_MODE_AF, 7u);
+    usart_init(USART1_BASE, 0x2D9u);              /* 84 MHz / (16 x 45.5625) = 115200 */
+    usart_init(USART2_BASE, 0x16Du);              /* 42 MHz / (16 x 22.8125) = 115068 */
+    NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);
+    NVIC_ISER(IRQ_USART2 / 32u) = 1u << (IRQ_USART2 % 32u);
+    i2c_recover_and_init();
+    imu_ok = (uint8_t)mpu9150_init();
+    DEMCR |= DEMCR_TRCENA;
+    DWT_CYCCNT = 0u;
+    DWT_CTRL |= DWT_CTRL_CYCCNTENA;
+    SYST_RVR = core_hz / TICK_HZ - 1u;
+    SYST_CVR = 0u;
+    SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;
+    IWDG_KR = IWDG_KEY_ACCESS;
+    IWDG_PR = 4u;                                 /* 32 kHz / 64 = 500 Hz */
+    IWDG_RLR = 50u;                               /* 100 ms */
+    IWDG_KR = IWDG_KEY_RELOAD;
+    IWDG_KR = IWDG_KEY_START;
+    if (hse_failed) {
+        reset_cause |= 0x80u;
+    }
+}
+
+uint32_t board_micros(void)
+{
+    return micros_base + (SYST_RVR - SYST_CVR) / (core_hz / 1000000u);
+}
+
+int board_tick_pending(void)
+{
+    int pending;
+    __asm__ volatile("cpsid i" ::: "memory");
+    pending = ticks_pending != 0u;
+    if (pending) {
+        ticks_pending -= 1u;
+    }
+    __asm__ volatile("cpsie i" ::: "memory");
+    return pending;
+}
+
+void board_cycles_start(void)
+{
+    cycles_at_start = DWT_CYCCNT;
+}
+
+uint32_t board_cycles_elapsed(void)
+{
+    return DWT_CYCCNT - cycles_at_start;
+}
+
+void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R)
+{
+    TIM_CCR1(TIM1_BASE) = compare_L;
+    TIM_CCR2(TIM1_BASE) = compare_R;
+    gpio_write(GPIOE_BASE, 10u, dir_L);
+    gpio_write(GPIOE_BASE, 12u, dir_R);
+}
+
+void board_encoders_read(uint16_t *left, uint16_t *right)
+{
+    *left = (uint16_t)TIM_CNT(TIM3_BASE);
+    *right = (uint16_t)TIM_CNT(TIM4_BASE);
+}
+
+int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l)
+{
+    uint8_t b[2];
+    if (!imu_ok) {
+        imu_ok = (uint8_t)mpu9150_init();         /* try again: a transient failure heals */
+        return 0;
+    }
+    if (!i2c_read_regs(0x47u, b, 2u)) {
+        imu_ok = 0u;
+        i2c_recover_and_init();
+        return 0;
+    }
+    *gyro_zout_h = b[0];
+    *gyro_zout_l = b[1];
+    return 1;
+}
+
+size_t board_uwb_read(uint8_t *buf, size_t cap)
+{
+    return ring_take(&uwb_rx, buf, cap);
+}
+
+size_t board_link_read(uint8_t *buf, size_t cap)
+{
+    return ring_take(&link_rx, buf, cap);
+}
+
+size_t board_link_write(const uint8_t *buf, size_t n)
+{
+    size_t i;
+    if (n > ring_free(&link_tx)) {
+        return 0u;
+    }
+    for (i = 0; i < n; ++i) {
+        (void)ring_put(&link_tx, buf[i]);
+    }
+    USART_CR1(USART1_BASE) |= USART_CR1_TXEIE;
+    return n;
+}
+
+void board_watchdog_kick(void)
+{
+    IWDG_KR = IWDG_KEY_RELOAD;
+}
+
+uint8_t board_reset_cause(void)
+{
+    return reset_cause;
+}
+
+int board_fault_record_take(board_fault_record_t *rec)
+{
+    if (fault_record.magic != BOARD_FAULT_MAGIC) {
+        return 0;
+    }
+    *rec = fault_record;
+    fault_record.magic = 0u;
+    return 1;
+}
