@@ -251,6 +251,8 @@ typedef struct {
     uint32_t uptime_ms;
     uint8_t mode;
     uint8_t fault;
+    uint16_t overruns;
+    uint16_t tx_dropped;
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);
@@ -535,6 +537,7 @@ typedef struct {
     uint8_t mode;
     uint8_t fault;
     uint16_t sensor_flags;
+    uint32_t cycles;
 } wmr_msg_telemetry_t;
 size_t wmr_msg_telemetry_pack(const wmr_msg_telemetry_t *m, uint8_t *buf);
 int wmr_msg_telemetry_unpack(wmr_msg_telemetry_t *m, const uint8_t *buf, size_t len);

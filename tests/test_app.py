@@ -104,7 +104,7 @@ def drive(b, periods, heartbeat=True, uwb=True, imu=True, start=0):
     pwm = []
     for i in range(start, start + periods):
         if heartbeat and i % 10 == 0:
-            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0)
+            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0, overruns=0, tx_dropped=0)
         if uwb and i % 10 == 0:
             b.lib.host_uwb_push(dwm_ranges(ROBOT_RANGES), len(dwm_ranges(ROBOT_RANGES)))
         b.lib.host_set_gyro(0, 0, int(imu))
@@ -203,18 +203,22 @@ def test_frames_mode_link_loss_zeroes_outputs_without_a_step():
     assert i == 50 and b.app.ctx.fault == Fault.LINK_LOST
 
 
-def test_overrun_is_counted_and_starves_the_watchdog():
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+def test_overrun_is_counted_reported_and_starves_the_watchdog():
+    b = HostBoard(telemetry_every=0, heartbeat_every=1).boot()
     b.tick(3)
     kicks = b.lib.host_watchdog_kicks()
     b.lib.host_set_slow_step(1)
     b.tick(4)
     assert b.app.overruns == 4 and b.lib.host_watchdog_kicks() == kicks
+    beats = [m for m in b.output() if m.name == "HEARTBEAT"]
+    assert beats[-1].values["overruns"] == 4
 
 
-def test_telemetry_and_heartbeat_rates():
+def test_telemetry_and_heartbeat_rates_and_the_step_cost():
     b = HostBoard(telemetry_every=2, heartbeat_every=20).boot()
     b.output()
+    b.lib.host_set_cycles(12345)
     b.tick(40)
     out = b.output()
     assert names(out).count("TELEMETRY") == 20 and names(out).count("HEARTBEAT") == 2
+    assert {m.values["cycles"] for m in out if m.name == "TELEMETRY"} == {12345}

@@ -104,7 +104,7 @@ def raw_frame(msg_id, payload, seq=1, version=PROTO_VERSION, seed=None, length=N
     ("cobs", b"\x05\x01\x02\x00"),                                       # code says 4 more bytes, 2 follow
     ("short", b"\x04\x01\x02\x03\x00"),
     ("length", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", length=9)),     # length field lies
-    ("length", raw_frame(2, b"\x01\x00\x00\x00\x01")),                   # HEARTBEAT is 6 bytes, not 5
+    ("length", raw_frame(2, b"\x01\x00\x00\x00\x01")),                   # HEARTBEAT is 10 bytes, not 5
     ("unknown", raw_frame(200, b"")),
     ("crc", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", seed=0x12345678)),  # another schema's seed
     ("version", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", version=PROTO_VERSION + 1)),
@@ -132,7 +132,7 @@ def test_schema_drift_is_a_crc_error():
 def test_decoder_resynchronises_after_garbage():
     """Garbage without a delimiter spoils the frame it runs into (one error), and the
     decoder is back in step at the next delimiter; empty frames (0x00 0x00) are ignored."""
-    good = codec.encode("HEARTBEAT", {"uptime_ms": 5, "mode": 1, "fault": 0}, 9)
+    good = codec.encode("HEARTBEAT", {"uptime_ms": 5, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0}, 9)
     events = C.decode_all(b"\x13\x37garbage" + good + b"\x00\x00" + good + good)
     assert len(events) == 3 and events[0][0] < 0
     assert [s for s, _ in events[1:]] == [lib.WMR_LINK_FRAME, lib.WMR_LINK_FRAME]

@@ -236,6 +236,7 @@ static void send_outputs(wmr_app_t *app)
         wmr_msg_telemetry_t m;
         wmr_msg_telemetry_from_c(&m, &app->out);
         m.k = app->in.k;
+        m.cycles = app->cycles;
         send_frame(app, WMR_MSG_TELEMETRY, p, wmr_msg_telemetry_pack(&m, p));
     }
     if (app->acfg.heartbeat_every != 0u && app->k % app->acfg.heartbeat_every == 0u) {
@@ -243,6 +244,8 @@ static void send_outputs(wmr_app_t *app)
         m.uptime_ms = board_micros() / 1000u;
         m.mode = (uint8_t)app->ctx.mode;
         m.fault = (uint8_t)app->ctx.fault;
+        m.overruns = (uint16_t)((app->overruns < 0xFFFFu) ? app->overruns : 0xFFFFu);
+        m.tx_dropped = (uint16_t)((app->tx_dropped < 0xFFFFu) ? app->tx_dropped : 0xFFFFu);
         send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
     }
     if (app->ctx.fault != WMR_FAULT_NONE && app->ctx.fault != app->fault_reported) {

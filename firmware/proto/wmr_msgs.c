@@ -37,16 +37,20 @@ size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf)
     put_u32(&p, m->uptime_ms);
     put_u8(&p, m->mode);
     put_u8(&p, m->fault);
+    put_u16(&p, m->overruns);
+    put_u16(&p, m->tx_dropped);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 6u) { return -1; }
+    if (len != 10u) { return -1; }
     m->uptime_ms = get_u32(&p);
     m->mode = get_u8(&p);
     m->fault = get_u8(&p);
+    m->overruns = get_u16(&p);
+    m->tx_dropped = get_u16(&p);
     return 0;
 }
 
@@ -1073,13 +1077,14 @@ size_t wmr_msg_telemetry_pack(const wmr_msg_telemetry_t *m, uint8_t *buf)
     put_u8(&p, m->mode);
     put_u8(&p, m->fault);
     put_u16(&p, m->sensor_flags);
+    put_u32(&p, m->cycles);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_telemetry_unpack(wmr_msg_telemetry_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 36u) { return -1; }
+    if (len != 40u) { return -1; }
     m->k = get_u32(&p);
     m->x = (int16_t)get_u16(&p);
     m->y = (int16_t)get_u16(&p);
@@ -1098,6 +1103,7 @@ int wmr_msg_telemetry_unpack(wmr_msg_telemetry_t *m, const uint8_t *buf, size_t 
     m->mode = get_u8(&p);
     m->fault = get_u8(&p);
     m->sensor_flags = get_u16(&p);
+    m->cycles = get_u32(&p);
     return 0;
 }
 
@@ -1187,7 +1193,7 @@ uint32_t wmr_msg_seed(uint8_t id)
 {
     switch (id) {
     case 1u: return 0x7C465991u; /* HELLO */
-    case 2u: return 0x6A216B49u; /* HEARTBEAT */
+    case 2u: return 0x479D6C54u; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
     case 5u: return 0x4C416ED7u; /* SET_PARAMS */
@@ -1197,7 +1203,7 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
     case 11u: return 0x49B04A78u; /* STEP_RESULT */
-    case 12u: return 0x82494C6Du; /* TELEMETRY */
+    case 12u: return 0x010B99BBu; /* TELEMETRY */
     case 13u: return 0xDBD5C64Bu; /* FAULT */
     case 14u: return 0x07576499u; /* LOG */
     default: return 0u;
@@ -1213,7 +1219,7 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
 {
     switch (id) {
     case 1u: return len == 8u;
-    case 2u: return len == 6u;
+    case 2u: return len == 10u;
     case 3u: return len == 1u;
     case 4u: return len == 37u;
     case 5u: return len == 212u;
@@ -1223,7 +1229,7 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 9u: return len == 6u;
     case 10u: return len == 53u;
     case 11u: return len == 182u;
-    case 12u: return len == 36u;
+    case 12u: return len == 40u;
     case 13u: return len >= 5u && len <= 53u;
     case 14u: return len >= 1u && len <= 201u;
     default: return 0;

@@ -43,6 +43,8 @@ typedef struct {
     uint32_t uptime_ms;
     uint8_t mode;
     uint8_t fault;
+    uint16_t overruns; /* control periods whose step overran (firmware), 0 from the host */
+    uint16_t tx_dropped; /* frames dropped for want of transmit buffer */
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);
@@ -347,6 +349,7 @@ typedef struct {
     uint8_t mode;
     uint8_t fault;
     uint16_t sensor_flags;
+    uint32_t cycles; /* cycles the step took (DWT CYCCNT), 0 when not measured */
 } wmr_msg_telemetry_t;
 size_t wmr_msg_telemetry_pack(const wmr_msg_telemetry_t *m, uint8_t *buf);
 int wmr_msg_telemetry_unpack(wmr_msg_telemetry_t *m, const uint8_t *buf, size_t len);

@@ -398,20 +398,22 @@ void board_encoders_read(uint16_t *left, uint16_t *right)
     *right = (uint16_t)TIM_CNT(TIM4_BASE);
 }
 
+/* One burst read of ACCEL_XOUT_H (0x3B) .. GYRO_ZOUT_L (0x48): accelerometer,
+ * temperature and gyro sampled together; gyro z is bytes 12, 13 (registers 0x47, 0x48). */
 int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l)
 {
-    uint8_t b[2];
+    uint8_t b[14];
     if (!imu_ok) {
         imu_ok = (uint8_t)mpu9150_init();         /* try again: a transient failure heals */
         return 0;
     }
-    if (!i2c_read_regs(0x47u, b, 2u)) {
+    if (!i2c_read_regs(0x3Bu, b, 14u)) {
         imu_ok = 0u;
         i2c_recover_and_init();
         return 0;
     }
-    *gyro_zout_h = b[0];
-    *gyro_zout_l = b[1];
+    *gyro_zout_h = b[12];
+    *gyro_zout_l = b[13];
     return 1;
 }
 

@@ -20,12 +20,14 @@ MESSAGES = {
         ),
     ),
     "HEARTBEAT": MessageDef(
-        name="HEARTBEAT", id=2, klass="stream", seed=0x6A216B49,
+        name="HEARTBEAT", id=2, klass="stream", seed=0x479D6C54,
         doc='both ways, at least every 0.2 s: liveness of the link',
         fields=(
             FieldDef('uptime_ms', 'u32', map=None, scale=None, unit=''),
             FieldDef('mode', 'u8', map=None, scale=None, unit=''),
             FieldDef('fault', 'u8', map=None, scale=None, unit=''),
+            FieldDef('overruns', 'u16', map=None, scale=None, unit=''),
+            FieldDef('tx_dropped', 'u16', map=None, scale=None, unit=''),
         ),
     ),
     "SET_MODE": MessageDef(
@@ -298,7 +300,7 @@ MESSAGES = {
         ),
     ),
     "TELEMETRY": MessageDef(
-        name="TELEMETRY", id=12, klass="stream", seed=0x82494C6D,
+        name="TELEMETRY", id=12, klass="stream", seed=0x010B99BB,
         doc='compact, for the 115200-baud radio: fixed-point fields',
         fields=(
             FieldDef('k', 'u32', map=None, scale=None, unit=''),
@@ -319,6 +321,7 @@ MESSAGES = {
             FieldDef('mode', 'u8', map='mode', scale=None, unit=''),
             FieldDef('fault', 'u8', map='fault', scale=None, unit=''),
             FieldDef('sensor_flags', 'u16', map='sensor_flags', scale=None, unit=''),
+            FieldDef('cycles', 'u32', map=None, scale=None, unit=''),
         ),
     ),
     "FAULT": MessageDef(
