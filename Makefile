@@ -46,7 +46,7 @@ demo: $(STAMP)
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots
 
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
-test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain
+test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
 	$(PY) -m pytest
 
 bench: $(STAMP)
@@ -141,3 +141,27 @@ size: firmware
 flash: firmware
 	@command -v openocd >/dev/null 2>&1 || bash tools/need-debian-packages.sh openocd
 	openocd -f interface/stlink.cfg -f target/stm32f4x.cfg -c "program $(FW_ELF) verify reset exit"
+
+# ---- the processor-in-the-loop image for QEMU's netduinoplus2 (STM32F405) ------------------
+QEMU_DIR     := $(BUILD)/qemu
+QEMU_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
+                $(FW_BOARD)/startup.c firmware/boards/qemu/board_qemu.c firmware/boards/qemu/main.c
+QEMU_OBJECTS := $(patsubst %.c,$(QEMU_DIR)/obj/%.o,$(QEMU_SOURCES))
+QEMU_ELF     := $(QEMU_DIR)/wmrtrack-qemu.elf
+
+.PHONY: firmware-qemu qemu-toolchain
+
+qemu-toolchain:
+	@command -v qemu-system-arm >/dev/null 2>&1 || bash tools/need-debian-packages.sh qemu-system-arm
+
+$(QEMU_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) | arm-toolchain
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(FW_CFLAGS) -c $< -o $@
+
+$(QEMU_ELF): $(QEMU_OBJECTS) firmware/boards/qemu/qemu.ld | arm-libc
+	$(ARM_CC) $(CORE_ARM_FLAGS) -T firmware/boards/qemu/qemu.ld -nostartfiles --specs=nano.specs -Wl,--gc-sections \
+	    -Wl,-Map=$(QEMU_DIR)/wmrtrack-qemu.map $(QEMU_OBJECTS) -o $@
+
+# The same application, core and protocol, on the QEMU board.
+firmware-qemu: $(QEMU_ELF) qemu-toolchain
+	@echo "built $(QEMU_ELF)"

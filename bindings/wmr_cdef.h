@@ -466,6 +466,7 @@ void wmr_msg_sensor_frame_to_c(const wmr_msg_sensor_frame_t *m, wmr_input_t *s);
 typedef struct {
     uint32_t k;
     uint32_t cycles;
+    uint32_t cycles_total;
     float xr;
     float yr;
     float thetar;
@@ -600,14 +601,14 @@ int16_t wmr_q16(float x, float inv_scale);
 void board_init(void);
 uint32_t board_micros(void);
 int board_tick_pending(void);
-void board_cycles_start(void);
-uint32_t board_cycles_elapsed(void);
+uint32_t board_cycles(void);
 void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R);
 void board_encoders_read(uint16_t *left, uint16_t *right);
 int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l);
 size_t board_uwb_read(uint8_t *buf, size_t cap);
 size_t board_link_read(uint8_t *buf, size_t cap);
 size_t board_link_write(const uint8_t *buf, size_t n);
+void board_idle(void);
 void board_watchdog_kick(void);
 uint8_t board_reset_cause(void);
 typedef struct {
@@ -644,6 +645,8 @@ typedef struct {
     uint32_t link_timeout_steps;
     uint32_t overruns;
     uint32_t cycles;
+    uint32_t cycles_total;
+    uint32_t period_start;
     uint32_t tx_dropped;
     int32_t fault_reported;
     uint8_t reset_cause;

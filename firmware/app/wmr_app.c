@@ -112,6 +112,8 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->link_timeout_steps = (acfg->link_timeout > 0.0f) ? wmr_whole_steps(acfg->link_timeout / app->cfg.Ts) : 0u;
     app->overruns = 0u;
     app->cycles = 0u;
+    app->cycles_total = 0u;
+    app->period_start = 0u;
     app->tx_dropped = 0u;
     app->fault_reported = WMR_FAULT_NONE;
     app->reset_cause = board_reset_cause();
@@ -197,6 +199,7 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
     case WMR_MSG_SENSOR_FRAME:
         if (app->acfg.frames_drive) {
             wmr_msg_sensor_frame_t m;
+            app->period_start = board_cycles();
             (void)wmr_msg_sensor_frame_unpack(&m, f->payload, f->len);
             wmr_msg_sensor_frame_to_c(&m, &app->in);
             step(app);
@@ -207,7 +210,8 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
     }
 }
 
-void wmr_app_poll(wmr_app_t *app)
+/* Returns the bytes it handled. */
+static size_t poll_link(wmr_app_t *app)
 {
     uint8_t buf[POLL_BYTES];
     size_t n = board_link_read(buf, sizeof buf);
@@ -220,6 +224,12 @@ void wmr_app_poll(wmr_app_t *app)
             handle(app, &app->dec.frame);
         }
     }
+    return n;
+}
+
+void wmr_app_poll(wmr_app_t *app)
+{
+    (void)poll_link(app);
 }
 
 static void send_outputs(wmr_app_t *app)
@@ -230,6 +240,7 @@ static void send_outputs(wmr_app_t *app)
         wmr_msg_step_result_from_c(&m, &app->out);
         m.k = app->in.k;
         m.cycles = app->cycles;
+        m.cycles_total = app->cycles_total;
         send_frame(app, WMR_MSG_STEP_RESULT, p, wmr_msg_step_result_pack(&m, p));
     }
     if (app->acfg.telemetry_every != 0u && app->k % app->acfg.telemetry_every == 0u) {
@@ -266,15 +277,16 @@ static void send_outputs(wmr_app_t *app)
 /* One period with app->in prepared. */
 static void step(wmr_app_t *app)
 {
-    board_cycles_start();
+    uint32_t t0 = board_cycles();
     if (app->link_timeout_steps != 0u && app->ctx.mode == WMR_MODE_RUN
         && app->link_age > app->link_timeout_steps) {
         wmr_force_fault(&app->ctx, WMR_FAULT_LINK_LOST);
     }
     (void)wmr_step(&app->ctx, &app->in, &app->out);
     board_pwm_set(app->out.pwmL, (int)app->out.dirL, app->out.pwmR, (int)app->out.dirR);
-    app->cycles = board_cycles_elapsed();
+    app->cycles = board_cycles() - t0;
     send_outputs(app);
+    app->cycles_total = board_cycles() - app->period_start;
     app->k += 1u;
 }
 
@@ -288,8 +300,8 @@ static void link_tick(wmr_app_t *app)
     if (app->acfg.frames_drive && app->link_timeout_steps != 0u && app->ctx.mode == WMR_MODE_RUN
         && app->link_age > app->link_timeout_steps) {
         wmr_force_fault(&app->ctx, WMR_FAULT_LINK_LOST);
-        board_pwm_set(0u, 0, 0u, 0);
-        send_outputs(app);
+        app->period_start = board_cycles();
+        step(app);                     /* in FAULT: outputs 0, reported with the last input's k */
     }
 }
 
@@ -299,6 +311,7 @@ void wmr_app_period(wmr_app_t *app)
     int32_t mm[3];
     uint8_t uwb[64];
     size_t n;
+    app->period_start = board_cycles();
     app->in.k = app->k;
     app->in.kind = WMR_FRAME_RAW;
     board_encoders_read(&r->enc_L, &r->enc_R);
@@ -320,8 +333,11 @@ void wmr_app_period(wmr_app_t *app)
 
 void wmr_app_run_once(wmr_app_t *app)
 {
-    wmr_app_poll(app);
+    size_t got = poll_link(app);
     if (!board_tick_pending()) {
+        if (got == 0u) {
+            board_idle();
+        }
         return;
     }
     if (app->acfg.frames_drive) {

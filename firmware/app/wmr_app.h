@@ -43,7 +43,9 @@ typedef struct {
     uint32_t link_age;          /* periods since the last valid frame from the host */
     uint32_t link_timeout_steps;
     uint32_t overruns;          /* periods whose step did not finish before the next tick */
-    uint32_t cycles;            /* cost of the last step (board_cycles_elapsed) */
+    uint32_t cycles;            /* cost of the last core step (board_cycles) */
+    uint32_t cycles_total;      /* cost of the last whole period: input, step, outputs sent */
+    uint32_t period_start;      /* board_cycles() when the current period began */
     uint32_t tx_dropped;        /* frames the transmit buffer had no room for */
     int32_t fault_reported;     /* the fault code already sent in a FAULT frame */
     uint8_t reset_cause;

@@ -20,9 +20,9 @@ uint32_t board_micros(void);
 /* 1 once per control period (the tick interrupt set it since the last call), else 0. */
 int board_tick_pending(void);
 
-/* Cycles (or instructions, on an emulator) since board_cycles_start: the step's cost. */
-void board_cycles_start(void);
-uint32_t board_cycles_elapsed(void);
+/* A free-running count of CPU cycles (instructions, on an emulator), wrapping at 2^32:
+ * differences measure what a step costs. */
+uint32_t board_cycles(void);
 
 /* Wheel outputs: timer compare value 0..arr+1 and direction (1 = reverse) per wheel. */
 void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R);
@@ -41,6 +41,10 @@ size_t board_uwb_read(uint8_t *buf, size_t cap);
  * never cut). Neither blocks. */
 size_t board_link_read(uint8_t *buf, size_t cap);
 size_t board_link_write(const uint8_t *buf, size_t n);
+
+/* Nothing to do until the next interrupt (a received byte, the tick): sleep (WFI) or
+ * return at once. */
+void board_idle(void);
 
 /* Independent watchdog: feed it (only a healthy loop does). */
 void board_watchdog_kick(void);

@@ -848,6 +848,7 @@ size_t wmr_msg_step_result_pack(const wmr_msg_step_result_t *m, uint8_t *buf)
     uint8_t *p = buf;
     put_u32(&p, m->k);
     put_u32(&p, m->cycles);
+    put_u32(&p, m->cycles_total);
     put_u32(&p, wmr_f32_bits(m->xr));
     put_u32(&p, wmr_f32_bits(m->yr));
     put_u32(&p, wmr_f32_bits(m->thetar));
@@ -901,9 +902,10 @@ size_t wmr_msg_step_result_pack(const wmr_msg_step_result_t *m, uint8_t *buf)
 int wmr_msg_step_result_unpack(wmr_msg_step_result_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 182u) { return -1; }
+    if (len != 186u) { return -1; }
     m->k = get_u32(&p);
     m->cycles = get_u32(&p);
+    m->cycles_total = get_u32(&p);
     m->xr = wmr_f32_from_bits(get_u32(&p));
     m->yr = wmr_f32_from_bits(get_u32(&p));
     m->thetar = wmr_f32_from_bits(get_u32(&p));
@@ -1202,7 +1204,7 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 8u: return 0x1F4937B4u; /* ACK */
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
-    case 11u: return 0x49B04A78u; /* STEP_RESULT */
+    case 11u: return 0xC7B752E9u; /* STEP_RESULT */
     case 12u: return 0x010B99BBu; /* TELEMETRY */
     case 13u: return 0xDBD5C64Bu; /* FAULT */
     case 14u: return 0x07576499u; /* LOG */
@@ -1228,7 +1230,7 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 8u: return len == 3u;
     case 9u: return len == 6u;
     case 10u: return len == 53u;
-    case 11u: return len == 182u;
+    case 11u: return len == 186u;
     case 12u: return len == 40u;
     case 13u: return len >= 5u && len <= 53u;
     case 14u: return len >= 1u && len <= 201u;

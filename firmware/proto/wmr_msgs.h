@@ -275,7 +275,8 @@ void wmr_msg_sensor_frame_to_c(const wmr_msg_sensor_frame_t *m, wmr_input_t *s);
 /* STEP_RESULT (stream): everything one step computed, floats as their float32 bits (lockstep, replay) */
 typedef struct {
     uint32_t k;
-    uint32_t cycles; /* instructions or cycles the step took, 0 when not measured */
+    uint32_t cycles; /* cycles (instructions on QEMU) of the core step, 0 when not measured */
+    uint32_t cycles_total; /* cycles of the previous whole period: input, step, outputs sent */
     float xr;
     float yr;
     float thetar;

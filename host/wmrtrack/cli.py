@@ -107,6 +107,21 @@ def _cmd_replay(args) -> int:
     return 0 if result.ok else 1
 
 
+def _cmd_pil(args) -> int:
+    from .pil import pil
+    from .scenario import load_scenario, with_duration
+    sc = with_duration(load_scenario(args.scenario), args.duration)
+    result = pil(sc, url=args.port)
+    for line in result.lines():
+        print(line)
+    return 0 if result.ok else 1
+
+
+def _cmd_board(args) -> int:
+    from .virtual_board import serve
+    return serve(args.listen, once=args.once)
+
+
 def _cmd_scenarios(args) -> int:
     from .scenario import list_scenarios
     for sc in list_scenarios():
@@ -183,6 +198,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("capture")
     p.set_defaults(fn=_cmd_replay)
 
+    p = sub.add_parser("pil", help="the firmware image on QEMU (or a board) in the loop, bit for bit vs SIL and MIL")
+    p.add_argument("--scenario", required=True, help="scenario name or TOML path")
+    p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.add_argument("--port", help="a board's pyserial URL instead of QEMU (socket://127.0.0.1:PORT, /dev/ttyUSB0)")
+    p.set_defaults(fn=_cmd_pil)
+
+    p = sub.add_parser("board", help="the firmware application on the host board, speaking the protocol")
+    p.add_argument("--listen", required=True, help="tcp://127.0.0.1:PORT")
+    p.add_argument("--once", action="store_true", help="serve one connection, then exit")
+    p.set_defaults(fn=_cmd_board)
+
     p = sub.add_parser("scenarios", help="list the scenarios, one line each")
     p.set_defaults(fn=_cmd_scenarios)
 
@@ -211,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     from .proto.capture import CaptureError
     try:
         return args.fn(args)
-    except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError, CaptureError, OSError) as exc:
+    except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError, CaptureError, OSError, RuntimeError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -20,7 +20,7 @@ static struct {
     uint32_t pwm_L, pwm_R;
     int dir_L, dir_R;
     int tick;
-    uint32_t micros, kicks, cycles;
+    uint32_t micros, kicks, cycles, cycle_count;
     int slow;
     uint8_t reset_cause;
     board_fault_record_t rec;
@@ -64,6 +64,7 @@ void host_reset(void)
     host.micros = 0u;
     host.kicks = 0u;
     host.cycles = 0u;
+    host.cycle_count = 0u;
     host.slow = 0;
     host.reset_cause = 0u;
     host.rec.magic = 0u;
@@ -166,16 +167,13 @@ int board_tick_pending(void)
     return t;
 }
 
-void board_cycles_start(void)
-{
-}
-
-uint32_t board_cycles_elapsed(void)
+uint32_t board_cycles(void)
 {
     if (host.slow) {
         host.tick = 1;      /* the next period began before this step ended */
     }
-    return host.cycles;
+    host.cycle_count += host.cycles;   /* every reading a step's worth later */
+    return host.cycle_count;
 }
 
 void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R)
@@ -224,6 +222,10 @@ size_t board_link_read(uint8_t *buf, size_t cap)
 size_t board_link_write(const uint8_t *buf, size_t n)
 {
     return ring_put(&host.tx, buf, n, 1);
+}
+
+void board_idle(void)
+{
 }
 
 void board_watchdog_kick(void)

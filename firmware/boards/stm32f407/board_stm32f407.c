@@ -23,7 +23,7 @@ typedef struct {
 
 static ring_t link_rx, link_tx, uwb_rx;
 static volatile uint32_t ticks_pending, micros_base;
-static uint32_t core_hz = 168000000u, cycles_at_start;
+static uint32_t core_hz = 168000000u;
 static uint8_t reset_cause, hse_failed, imu_ok;
 
 __attribute__((section(".noinit"))) static board_fault_record_t fault_record;
@@ -374,14 +374,9 @@ int board_tick_pending(void)
     return pending;
 }
 
-void board_cycles_start(void)
+uint32_t board_cycles(void)
 {
-    cycles_at_start = DWT_CYCCNT;
-}
-
-uint32_t board_cycles_elapsed(void)
-{
-    return DWT_CYCCNT - cycles_at_start;
+    return DWT_CYCCNT;
 }
 
 void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R)
@@ -438,6 +433,11 @@ size_t board_link_write(const uint8_t *buf, size_t n)
     }
     USART_CR1(USART1_BASE) |= USART_CR1_TXEIE;
     return n;
+}
+
+void board_idle(void)
+{
+    __asm__ volatile("wfi");        /* SysTick or a USART interrupt wakes the core */
 }
 
 void board_watchdog_kick(void)

@@ -245,11 +245,12 @@ MESSAGES = {
         ),
     ),
     "STEP_RESULT": MessageDef(
-        name="STEP_RESULT", id=11, klass="stream", seed=0x49B04A78,
+        name="STEP_RESULT", id=11, klass="stream", seed=0xC7B752E9,
         doc='everything one step computed, floats as their float32 bits (lockstep, replay)',
         fields=(
             FieldDef('k', 'u32', map=None, scale=None, unit=''),
             FieldDef('cycles', 'u32', map=None, scale=None, unit=''),
+            FieldDef('cycles_total', 'u32', map=None, scale=None, unit=''),
             FieldDef('xr', 'f32', map='xr', scale=None, unit=''),
             FieldDef('yr', 'f32', map='yr', scale=None, unit=''),
             FieldDef('thetar', 'f32', map='thetar', scale=None, unit=''),

@@ -5,7 +5,7 @@ The configuration is the capture's PARAMS frame (the board sends it after HELLO)
 changes are not on the board's link, so they are inferred from the results: a step
 whose captured mode is not IDLE while the replayed controller is IDLE was preceded by
 a start; a captured IDLE after FAULT by a reset; after RUN by a stop. Every field of
-STEP_RESULT but ``cycles`` (a timing of the board's) must match exactly.
+STEP_RESULT but ``cycles`` and ``cycles_total`` (timings of the board's) must match exactly.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def replay(cap: Capture) -> ReplayResult:
     lib.wmr_msg_params_to_c(pm, cfg_c)
     ctrl = CoreController(None, None, core=core, cfg_c=cfg_c)
     results = {m.values["k"]: m for m in msgs if m.name == "STEP_RESULT"}
-    compared = [f.name for f in MESSAGES["STEP_RESULT"].fields if f.name != "cycles"]
+    compared = [f.name for f in MESSAGES["STEP_RESULT"].fields if f.name not in ("cycles", "cycles_total")]
     sf = ffi.new("wmr_msg_sensor_frame_t *")
     rm = ffi.new("wmr_msg_step_result_t *")
     inp = ffi.new("wmr_input_t *")
@@ -83,6 +83,7 @@ def replay(cap: Capture) -> ReplayResult:
         lib.wmr_msg_step_result_from_c(rm, out)
         rm.k = m.values["k"]
         rm.cycles = want.values["cycles"]
+        rm.cycles_total = want.values["cycles_total"]
         n = lib.wmr_msg_step_result_pack(rm, buf)
         got = codec.unpack(MESSAGES["STEP_RESULT"], bytes(ffi.buffer(buf, n)))
         steps += 1

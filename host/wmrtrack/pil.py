@@ -1,0 +1,228 @@
+"""Processor-in-the-loop: the firmware image on an emulated Cortex-M4 (QEMU netduinoplus2)
+or any board speaking the protocol, in closed loop with the host's plant.
+
+Every period the host sends the plant's SENSOR_FRAME and waits for the board's
+STEP_RESULT; the same frame goes through the C core on the host (SIL) and the float32
+golden model (MIL), and all three are compared bit for bit. QEMU runs with
+``-icount shift=0`` (one instruction = 1 ns of virtual time), its USART1 on a loopback
+TCP port, and is always stopped at the end.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .analysis.compare import first_mismatch
+from .core import load
+from .golden.controller import ALL_FIELDS, INT_FIELDS
+from .lockstep import _Pair
+from .proto import codec
+from .proto.link import Link, LinkError
+from .proto.messages import MESSAGES
+from .scenario import Scenario
+from .sim.closed_loop import run
+
+REPO = Path(__file__).resolve().parents[2]
+QEMU_ELF = REPO / "build" / "qemu" / "wmrtrack-qemu.elf"
+
+
+class PilError(RuntimeError):
+    """The board did not answer as the protocol requires."""
+
+
+def build_image() -> Path:
+    p = subprocess.run(["make", "-s", "-C", str(REPO), "firmware-qemu"], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise PilError(f"building the QEMU image failed:\n{p.stdout}{p.stderr}")
+    return QEMU_ELF
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Qemu:
+    """qemu-system-arm running the image, its USART1 on a TCP port (waits for us)."""
+
+    def __init__(self, elf: Path):
+        self.port = free_port()
+        self.proc = subprocess.Popen(
+            ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
+             "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self.url = f"socket://127.0.0.1:{self.port}"
+
+    def connect(self, timeout: float = 10.0) -> Link:
+        """The Link to USART1: QEMU starts the guest when this first connection arrives."""
+        import serial
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                return Link(self.url, timeout=0.01, ack_timeout=2.0)
+            except serial.SerialException:
+                if self.proc.poll() is not None:
+                    raise PilError(f"QEMU exited: {self.proc.stderr.read().decode(errors='replace')}") from None
+                if time.monotonic() > deadline:
+                    raise PilError(f"QEMU did not listen on {self.url}") from None
+                time.sleep(0.05)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def _c_values(name: str, source) -> dict:
+    """Message values from a C struct through the generated C mapping."""
+    core = load()
+    ffi, lib = core.ffi, core.lib
+    m = ffi.new(f"wmr_msg_{name.lower()}_t *")
+    getattr(lib, f"wmr_msg_{name.lower()}_from_c")(m, source)
+    buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
+    n = getattr(lib, f"wmr_msg_{name.lower()}_pack")(m, buf)
+    return codec.unpack(MESSAGES[name], bytes(ffi.buffer(buf, n)))
+
+
+class BoardController:
+    """A board over the protocol, with the controller interface closed_loop.run uses."""
+
+    def __init__(self, link: Link, timeout: float = 10.0):
+        self.link, self.timeout = link, timeout
+        self.cycles: list[int] = []
+        self.cycles_total: list[int] = []
+
+    def hello(self) -> codec.Message:
+        m = self.link.recv(self.timeout, match=lambda m: m.name == "HELLO")
+        if m is None:
+            raise PilError("no HELLO from the board")
+        return m
+
+    def configure(self, sc: Scenario) -> None:
+        from .core import make_config
+        cfg = make_config(load(), sc.controller, sc.reference)
+        self.link.command("SET_PARAMS", **_c_values("SET_PARAMS", cfg))
+        self.link.command("SET_TRAJECTORY", **_c_values("SET_TRAJECTORY", cfg))
+
+    def start(self, mask=None) -> np.ndarray:
+        try:
+            self.link.command("SET_MODE", mode=1)
+            return np.array([True])
+        except LinkError as exc:
+            if "not ready" in str(exc):
+                return np.array([False])
+            raise
+
+    def step(self, k: int, frame: dict, kind: str = "measured") -> dict[str, np.ndarray]:
+        values = {f.name: 0 for f in MESSAGES["SENSOR_FRAME"].fields}
+        values["k"], values["kind"] = k, (1 if kind == "raw" else 0)
+        for f, a in frame.items():
+            values[("raw_" if kind == "raw" else "measured_") + f] = np.asarray(a).reshape(-1)[0]
+        self.link.send("SENSOR_FRAME", **values)
+        m = self.link.recv(self.timeout, match=lambda m: m.name == "STEP_RESULT" and m.values["k"] == k)
+        if m is None:
+            raise PilError(f"no STEP_RESULT for step {k} within {self.timeout} s")
+        self.cycles.append(m.values["cycles"])
+        self.cycles_total.append(m.values["cycles_total"])
+        out = {}
+        for f in ALL_FIELDS:
+            v = m.values[f]
+            out[f] = np.array([v], INT_FIELDS[f]) if f in INT_FIELDS else np.array([v], np.float32)
+        return out
+
+
+class _Trio:
+    """MIL-f32 and SIL (the lockstep pair) and the board, stepping on the same frames."""
+
+    def __init__(self, sc: Scenario, board: BoardController):
+        self.pair = _Pair(sc.controller, sc.reference, None)
+        self.board = board
+        self.rows = {"sil": [], "pil": []}
+
+    def start(self, mask=None):
+        a = self.pair.start()
+        b = self.board.start()
+        if not np.array_equal(a, b):
+            raise PilError(f"the board started {b}, the host models {a}")
+        return a
+
+    def step(self, k, frame, kind="measured"):
+        sil = self.pair.step(k, frame, kind)
+        pil = self.board.step(k, frame, kind)
+        self.rows["sil"].append({f: np.array(sil[f], copy=True) for f in ALL_FIELDS})
+        self.rows["pil"].append(pil)
+        return pil
+
+
+@dataclass
+class PilResult:
+    steps: int
+    fields: int
+    mismatch: object
+    lockstep: object
+    cycles: list[int] = field(default_factory=list)
+    cycles_total: list[int] = field(default_factory=list)
+    seconds: float = 0.0
+    simulated: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.mismatch is None and self.lockstep.ok
+
+    def lines(self) -> list[str]:
+        if self.mismatch is not None:
+            head = str(self.mismatch).replace("robot 0: ", "") + " (SIL != PIL)"
+        elif not self.lockstep.ok:
+            head = str(self.lockstep)
+        else:
+            head = f"bit-exact: {self.steps} steps x {self.fields} fields (PIL == SIL == MIL-f32)"
+        out = [head]
+        run_cycles = [c for c in self.cycles if c]
+        if run_cycles:
+            c, t = np.array(run_cycles), np.array([x for x in self.cycles_total if x])
+            out.append(f"instructions per core step: min {c.min()} median {int(np.median(c))} max {c.max()}")
+            if t.size:
+                out.append(f"instructions per firmware period (frame in, step, result out): min {t.min()} "
+                           f"median {int(np.median(t))} max {t.max()}")
+        if self.seconds:
+            out.append(f"real-time factor {self.simulated / self.seconds:.2f} ({self.simulated:.1f} s simulated in "
+                       f"{self.seconds:.1f} s)")
+        return out
+
+
+def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Path | None = None) -> PilResult:
+    """Run ``sc`` with the board in the loop: QEMU with the image (default), or the board at
+    ``url`` (a pyserial URL: a real board, the virtual board)."""
+    qemu = None
+    t0 = time.monotonic()
+    try:
+        if url is None:
+            qemu = Qemu(elf or build_image())
+            link = qemu.connect()
+        else:
+            link = Link(url, timeout=0.01, ack_timeout=2.0)
+        with link:
+            board = BoardController(link)
+            board.hello()
+            board.configure(sc)
+            trio = _Trio(sc, board)
+            rec = run(sc, "c", steps=steps, controller=trio)
+        n = len(trio.rows["pil"])
+        cols = {name: {f: np.stack([r[f] for r in rows]) for f in ALL_FIELDS} for name, rows in trio.rows.items()}
+        mismatch = first_mismatch(cols["sil"], cols["pil"], ALL_FIELDS) if n else None
+        return PilResult(n, len(ALL_FIELDS), mismatch, trio.pair.result(), board.cycles, board.cycles_total,
+                         time.monotonic() - t0, rec.steps * sc.controller.Ts)
+    finally:
+        if qemu is not None:
+            qemu.stop()

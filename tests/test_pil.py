@@ -1,0 +1,111 @@
+"""Processor-in-the-loop: the firmware image on QEMU's emulated STM32F405, bit for bit
+against SIL and MIL-f32 over whole scenarios; its faults; its instruction counts; and
+the host virtual board over TCP."""
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import require_tool
+from wmrtrack.golden.controller import Fault, Mode
+from wmrtrack.pil import BoardController, Qemu, build_image, free_port, pil
+from wmrtrack.proto import codec
+from wmrtrack.scenario import load_scenario
+
+WMRTRACK = Path(sys.executable).parent / "wmrtrack"
+# Regression bounds, generous (measured on `paper`: core step median 33 166 instructions,
+# whole period 316 979; the budget of the 10 ms period at 168 MHz is 1.68 M cycles).
+CORE_STEP_BOUND = 60_000
+PERIOD_BOUND = 600_000
+
+
+@pytest.fixture(scope="module")
+def image():
+    require_tool("qemu-system-arm")
+    require_tool("arm-none-eabi-gcc")
+    return build_image()
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-sensors"])
+def test_whole_scenario_is_bit_exact_on_the_emulated_board(image, name, capsys):
+    sc = load_scenario(name)
+    r = pil(sc, elf=image)
+    assert r.ok, "\n".join(r.lines())
+    assert r.steps == sc.steps + (100 if name == "paper-sensors" else 0)
+    running = [c for c in r.cycles if c]
+    assert np.median(running) < CORE_STEP_BOUND and np.median([c for c in r.cycles_total if c]) < PERIOD_BOUND
+    with capsys.disabled():
+        print(f"\n  PIL {name}: " + "; ".join(r.lines()))
+
+
+@pytest.fixture
+def board(image):
+    q = Qemu(image)
+    link = q.connect()
+    b = BoardController(link, timeout=5.0)
+    b.hello()
+    b.configure(load_scenario("paper"))
+    yield b, link
+    link.close()
+    q.stop()
+
+
+def frame(x=2.41):
+    return {"x": np.float32(x), "y": np.float32(1.76), "theta": np.float32(0.0), "v": np.float32(0.0),
+            "omega": np.float32(0.0)}
+
+
+def test_corrupted_frame_is_dropped_and_the_next_one_served(board):
+    """A SENSOR_FRAME with a flipped bit, immediately followed by a good one: the board
+    answers only the good one (the CRC refused the other), and keeps running."""
+    b, link = board
+    assert b.start()[0]
+    b.step(0, frame())
+    fields = {f.name: 0 for f in codec.MESSAGES["SENSOR_FRAME"].fields}
+    bad = bytearray(codec.encode("SENSOR_FRAME", {**fields, "k": 1, "measured_x": np.float32(2.41)}, 50))
+    bad[10] ^= 0x40
+    link.port.write(bytes(bad))
+    out = b.step(2, frame())
+    assert out["mode"][0] == Mode.RUN
+    assert not [m for m in link.inbox if m.name == "STEP_RESULT" and m.values["k"] == 1]
+
+
+def test_nonfinite_input_faults_with_the_same_code_as_sil(board):
+    b, _ = board
+    assert b.start()[0]
+    b.step(0, frame())
+    out = b.step(1, frame(x=float("nan")))
+    assert out["mode"][0] == Mode.FAULT and out["fault"][0] == Fault.BAD_INPUT and out["tauL"][0] == 0.0
+
+
+def test_a_frame_that_never_comes_trips_the_link_loss_failsafe(board):
+    b, link = board
+    assert b.start()[0]
+    out = b.step(0, frame())
+    assert out["mode"][0] == Mode.RUN
+    t0 = time.monotonic()
+    m = link.recv(10.0, match=lambda m: m.name == "FAULT")
+    waited = time.monotonic() - t0
+    assert m is not None and m.values["code"] == Fault.LINK_LOST
+    # 0.5 s of emulated time: 5e8 instructions of the polling guest at -icount shift=0,
+    # which QEMU executes in a few tenths of a second here (0.27 s measured)
+    assert 0.05 < waited < 10.0
+    result = link.latest("STEP_RESULT")
+    assert result is not None and result.values["fault"] == Fault.LINK_LOST and result.values["pwmL"] == 0
+
+
+def test_the_virtual_board_runs_the_same_loop(tmp_path):
+    port = free_port()
+    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--once"],
+                           stdout=subprocess.PIPE, text=True)
+    try:
+        assert "listening" in srv.stdout.readline()
+        r = pil(load_scenario("paper-sensors"), steps=300, url=f"socket://127.0.0.1:{port}")
+        assert r.ok, "\n".join(r.lines())
+    finally:
+        srv.terminate()
+        srv.wait(10)
