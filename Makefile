@@ -44,6 +44,8 @@ demo: $(STAMP)
 	$(WMR) metrics $(OUT)/demo/paper-f64.csv $(OUT)/demo/paper-f32.csv $(OUT)/demo/paper-c.csv
 	$(WMR) lockstep --scenario paper
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots
+	$(MAKE) -s qemu-toolchain
+	$(WMR) pil --scenario paper --duration 5
 
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
 test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain

@@ -3,7 +3,6 @@ fits its budgets, and its register map is checked against the reference manual."
 
 import json
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path

@@ -258,7 +258,7 @@ def test_telemetry_fits_half_of_a_115200_baud_radio_at_50_hz(capsys):
     bits_per_s = n * 10 * 50                 # 8N1: 10 bits per byte
     assert bits_per_s <= 0.5 * 115200
     with capsys.disabled():
-        print(f"\n  bytes per frame: " + ", ".join(f"{k} {frame_bytes(k)}" for k in sorted(MESSAGES)))
+        print("\n  bytes per frame: " + ", ".join(f"{k} {frame_bytes(k)}" for k in sorted(MESSAGES)))
         for hz in (50, 100):
             print(f"  TELEMETRY at {hz} Hz: {n * 10 * hz / 1152:.1f} % of 115200 8N1; "
                   f"STEP_RESULT at {hz} Hz: {frame_bytes('STEP_RESULT') * 10 * hz / 1152:.1f} %")

@@ -83,7 +83,7 @@ class Link:
             seq = self.send(name, **values)
             deadline = time.monotonic() + wait
             while time.monotonic() < deadline:
-                m = self.recv(deadline - time.monotonic(), match=lambda m: m.name in ("ACK", "NACK")
+                m = self.recv(deadline - time.monotonic(), match=lambda m, seq=seq: m.name in ("ACK", "NACK")
                               and m.values["seq"] == seq)
                 if m is None:
                     break
