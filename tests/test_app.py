@@ -9,22 +9,14 @@ import pytest
 from wmrtrack.core import load
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.hostboard import HostBoard
-from wmrtrack.proto import codec
-from wmrtrack.proto.messages import MESSAGES
+from wmrtrack.proto.cframes import default_config, values_from_c
 
 lib = load().lib
 
 
-def params(board_cfg=None, **changes):
+def params(**changes):
     """SET_PARAMS values of the C default configuration, with changes."""
-    core = load()
-    cfg = core.ffi.new("wmr_config_t *")
-    core.lib.wmr_config_default(cfg)
-    m = core.ffi.new("wmr_msg_set_params_t *")
-    core.lib.wmr_msg_set_params_from_c(m, cfg)
-    buf = core.ffi.new("uint8_t[]", 400)
-    n = core.lib.wmr_msg_set_params_pack(m, buf)
-    v = codec.unpack(MESSAGES["SET_PARAMS"], bytes(core.ffi.buffer(buf, n)))
+    v = values_from_c("SET_PARAMS", default_config())
     v.update(changes)
     return v
 

@@ -15,7 +15,7 @@ import pytest
 from wmrtrack.analysis.runio import read_run
 from wmrtrack.proto import codec
 from wmrtrack.proto.capture import CaptureWriter, read_capture
-from wmrtrack.proto.cframes import CCodec, board_stream
+from wmrtrack.proto.cframes import CCodec, board_stream, default_config, values_from_c
 from wmrtrack.proto.link import Link, LinkError
 from wmrtrack.proto.replay import replay
 from wmrtrack.scenario import load_scenario
@@ -81,14 +81,7 @@ def pty_pair():
 
 
 def params_values(**changes):
-    core = CCodec()
-    cfg = core.ffi.new("wmr_config_t *")
-    core.lib.wmr_config_default(cfg)
-    m = core.ffi.new("wmr_msg_set_params_t *")
-    core.lib.wmr_msg_set_params_from_c(m, cfg)
-    buf = core.ffi.new("uint8_t[]", 400)
-    n = core.lib.wmr_msg_set_params_pack(m, buf)
-    values = codec.unpack(codec.MESSAGES["SET_PARAMS"], bytes(core.ffi.buffer(buf, n)))
+    values = values_from_c("SET_PARAMS", default_config())
     values.update(changes)
     return values
 

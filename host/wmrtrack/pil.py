@@ -23,6 +23,7 @@ from .core import load
 from .golden.controller import ALL_FIELDS, INT_FIELDS
 from .lockstep import _Pair
 from .proto import codec
+from .proto.cframes import values_from_c
 from .proto.link import Link, LinkError
 from .proto.messages import MESSAGES
 from .scenario import Scenario
@@ -84,17 +85,6 @@ class Qemu:
                 self.proc.wait()
 
 
-def _c_values(name: str, source) -> dict:
-    """Message values from a C struct through the generated C mapping."""
-    core = load()
-    ffi, lib = core.ffi, core.lib
-    m = ffi.new(f"wmr_msg_{name.lower()}_t *")
-    getattr(lib, f"wmr_msg_{name.lower()}_from_c")(m, source)
-    buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
-    n = getattr(lib, f"wmr_msg_{name.lower()}_pack")(m, buf)
-    return codec.unpack(MESSAGES[name], bytes(ffi.buffer(buf, n)))
-
-
 class BoardController:
     """A board over the protocol, with the controller interface closed_loop.run uses."""
 
@@ -112,8 +102,8 @@ class BoardController:
     def configure(self, sc: Scenario) -> None:
         from .core import make_config
         cfg = make_config(load(), sc.controller, sc.reference)
-        self.link.command("SET_PARAMS", **_c_values("SET_PARAMS", cfg))
-        self.link.command("SET_TRAJECTORY", **_c_values("SET_TRAJECTORY", cfg))
+        self.link.command("SET_PARAMS", **values_from_c("SET_PARAMS", cfg))
+        self.link.command("SET_TRAJECTORY", **values_from_c("SET_TRAJECTORY", cfg))
 
     def start(self, mask=None) -> np.ndarray:
         try:

@@ -68,6 +68,28 @@ class CCodec:
         return events
 
 
+def values_from_c(name: str, source, core: CoreLib | None = None) -> dict:
+    """The field values of message ``name`` mirroring a C struct (through the generated
+    ``wmr_msg_<name>_from_c`` mapping and the C packer), as the Python codec decodes them."""
+    from . import codec
+    from .messages import MESSAGES
+    core = core or load()
+    ffi, lib = core.ffi, core.lib
+    m = ffi.new(f"wmr_msg_{name.lower()}_t *")
+    getattr(lib, f"wmr_msg_{name.lower()}_from_c")(m, source)
+    buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
+    n = getattr(lib, f"wmr_msg_{name.lower()}_pack")(m, buf)
+    return codec.unpack(MESSAGES[name], bytes(ffi.buffer(buf, n)))
+
+
+def default_config(core: CoreLib | None = None):
+    """The C core's default configuration (the paper preset) as a wmr_config_t."""
+    core = core or load()
+    cfg = core.ffi.new("wmr_config_t *")
+    core.lib.wmr_config_default(cfg)
+    return cfg
+
+
 class EmittingController(CoreController):
     """The C core, sending a SENSOR_FRAME and a STEP_RESULT frame for every step."""
 
