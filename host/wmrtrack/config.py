@@ -110,6 +110,7 @@ class PlantParams:
     r: float = 0.0635    # m, wheel radius
     b: float = 0.166     # m, half the wheel track
     J: float = 0.25      # kg m^2
+    caster_offset: float = 0.25  # m, the omni caster ahead of the axle (its rolling distance drives the rollers)
 
     @property
     def b0_v(self) -> float:
@@ -201,7 +202,7 @@ def validate_plant(p: PlantParams) -> None:
     broken = []
     for f in fields(p):
         val = getattr(p, f.name)
-        least, rule = (0.0, ">= 0") if f.name == "d" else (None, "> 0")
+        least, rule = (0.0, ">= 0") if f.name in ("d", "caster_offset") else (None, "> 0")
         ok = math.isfinite(val) and (val >= 0.0 if least is not None else val > 0.0)
         if not ok:
             broken.append(f"plant.{f.name} = {val!r} violates {f.name} {rule} and finite")

@@ -3,7 +3,8 @@
 A scenario is named by a file in ``wmrtrack/scenarios/`` (``paper`` is
 ``scenarios/paper.toml``) or given as a path. ``[scenario] extends = "paper"`` starts
 from another scenario and overrides what the file sets (tables merge key by key; an
-array of tables such as ``[[disturbance]]`` is replaced whole). Every key is checked:
+array of tables such as ``[[disturbance]]``, or a table whose ``kind`` changes, is
+replaced whole). Every key is checked:
 an unknown key, a wrong type or a value that breaks a rule is refused with the file,
 the table and the key. The README documents every table and key.
 """
@@ -99,9 +100,12 @@ def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
 
 
 def _merge(base: dict, over: dict) -> dict:
+    """Tables merge key by key; an array of tables, or a table whose ``kind`` changes
+    (another reference or actuator model), is replaced whole."""
     out = dict(base)
     for key, val in over.items():
-        if isinstance(val, dict) and isinstance(out.get(key), dict):
+        kind_changes = isinstance(val, dict) and "kind" in val and out.get(key, {}).get("kind") != val["kind"]
+        if isinstance(val, dict) and isinstance(out.get(key), dict) and not kind_changes:
             out[key] = _merge(out[key], val)
         else:
             out[key] = val

@@ -35,4 +35,82 @@ class PaperTauD:
         return d_v, d_omega
 
 
-DISTURBANCES = {"paper": PaperTauD}
+@dataclass(frozen=True)
+class OmniRollers:
+    """The caster's rollers (SPEC §3): its effective radius varies with the roller angle,
+    felt as a periodic disturbance whose phase is the caster's rolling distance s times
+    ``rollers`` / r_caster (one period per roller)::
+
+        d_v     = amp_v     sin(rollers s / r_caster)
+        d_omega = amp_omega sin(rollers s / r_caster + phase)
+
+    The frequency is rollers x caster revolutions per second. The caster sits at
+    ``plant.caster_offset`` along X; s integrates its ground speed (a plant state)."""
+
+    rollers: int = 20
+    r_caster: float = 0.025     # m
+    amp_v: float = 0.2          # m/s^2
+    amp_omega: float = 0.5      # rad/s^2
+    phase: float = 1.0          # rad
+
+    def __call__(self, t: float, state, plant) -> tuple[np.ndarray, np.ndarray]:
+        angle = self.rollers * state[7] / self.r_caster
+        return self.amp_v * np.sin(angle), self.amp_omega * np.sin(angle + self.phase)
+
+
+@dataclass(frozen=True)
+class UnevenGround:
+    """A seeded field of Gaussian bumps and dips over the area, crossed by both wheels:
+    height z(p) = sum h_i exp(-|p - c_i|^2 / (2 w_i^2)), heights uniform in +-[h_min, h_max].
+    The wheels feel gravity along the local slope and, when crossing, the vertical
+    acceleration of the curvature (the impulse of a bump)::
+
+        slope_w = dz/ds at wheel w along the heading,  curv_w = d2z/ds2 there
+        d_v     = -g (slope_L + slope_R) / 2 - impulse v^2 (curv_L + curv_R) / 2
+        d_omega = -k_omega (slope_R - slope_L)        (the yaw couple of a tilted axle)
+    """
+
+    seed: int = 1
+    bumps: int = 60
+    area: float = 8.0           # m, square side
+    h_min: float = 0.01         # m
+    h_max: float = 0.03         # m
+    width: float = 0.15         # m, Gaussian sigma
+    impulse: float = 1.0        # weight of the crossing term
+    k_omega: float = 2.0        # rad/s^2 per unit slope difference, the yaw couple
+
+    def __post_init__(self):
+        rng = np.random.default_rng(self.seed)
+        c = rng.uniform(0.0, self.area, (self.bumps, 2))
+        h = rng.uniform(self.h_min, self.h_max, self.bumps) * rng.choice([-1.0, 1.0], self.bumps)
+        object.__setattr__(self, "_c", c)
+        object.__setattr__(self, "_h", h)
+
+    def height(self, px, py):
+        dx = np.asarray(px)[..., None] - self._c[:, 0]
+        dy = np.asarray(py)[..., None] - self._c[:, 1]
+        return np.sum(self._h * np.exp(-(dx * dx + dy * dy) / (2 * self.width ** 2)), axis=-1)
+
+    def slope_curvature(self, px, py, cth, sth):
+        c, h = self._c, self._h
+        w2 = self.width ** 2
+        dx = px[..., None] - c[:, 0]
+        dy = py[..., None] - c[:, 1]
+        g = h * np.exp(-(dx * dx + dy * dy) / (2 * w2))
+        u = dx * cth[..., None] + dy * sth[..., None]          # distance along the heading
+        slope = np.sum(-g * u / w2, axis=-1)
+        curv = np.sum(g * (u * u / w2 - 1.0) / w2, axis=-1)
+        return slope, curv
+
+    def __call__(self, t: float, state, plant) -> tuple[np.ndarray, np.ndarray]:
+        x, y, theta, v = state[0], state[1], state[2], state[3]
+        cth, sth = np.cos(theta), np.sin(theta)
+        b = plant.b
+        sl, cl = self.slope_curvature(x - b * sth, y + b * cth, cth, sth)    # left wheel
+        sr, cr = self.slope_curvature(x + b * sth, y - b * cth, cth, sth)    # right wheel
+        d_v = -9.81 * 0.5 * (sl + sr) - self.impulse * v * v * 0.5 * (cl + cr)
+        d_omega = -self.k_omega * (sr - sl)
+        return d_v, d_omega
+
+
+DISTURBANCES = {"paper": PaperTauD, "omni-rollers": OmniRollers, "uneven-ground": UnevenGround}

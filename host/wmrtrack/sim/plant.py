@@ -1,13 +1,15 @@
 """The robot on the ground (SPEC §3), always in float64.
 
-State rows ``(x, y, theta, v, omega, phiL, phiR)`` for N robots, shape (7, N)::
+State rows ``(x, y, theta, v, omega, phiL, phiR, s_caster)`` for N robots, shape (8, N)::
 
     x' = v cos(theta)    y' = v sin(theta)    theta' = omega
     v'     = (tauL + tauR) / (m r)             + d_v(t, q)
     omega' = b (tauR - tauL) / ((J - m d^2) r) + d_omega(t, q)
     phiL'  = (v - b omega) / r                 phiR' = (v + b omega) / r
+    s_caster' = |(v, omega caster_offset)|     (the caster's rolling distance)
 
-(the wheel angles, rad, are what the simulated encoders count)
+(the wheel angles, rad, are what the simulated encoders count; the caster's distance
+drives the omni-wheel roller disturbance)
 
 integrated by classical RK4 with ``substeps`` steps per control period; the
 controller's command is held over the period (zero-order hold) and the actuator and
@@ -25,7 +27,7 @@ import numpy as np
 from ..config import PlantParams, validate_plant
 
 STATE_FIELDS = ("x", "y", "theta", "v", "omega")
-WHEEL_ROWS = 2   # phiL, phiR after the STATE_FIELDS
+WHEEL_ROWS = 3   # phiL, phiR, s_caster after the STATE_FIELDS
 
 
 @dataclass(frozen=True)
@@ -37,12 +39,14 @@ class PlantArrays:
     r: np.ndarray
     b: np.ndarray
     J: np.ndarray
+    caster_offset: np.ndarray
 
     @classmethod
     def of(cls, params: Sequence[PlantParams]) -> "PlantArrays":
         for p in params:
             validate_plant(p)
-        return cls(*(np.array([getattr(p, f) for p in params], float) for f in ("m", "d", "r", "b", "J")))
+        return cls(*(np.array([getattr(p, f) for p in params], float)
+                     for f in ("m", "d", "r", "b", "J", "caster_offset")))
 
 
 class Plant:
@@ -77,6 +81,7 @@ class Plant:
         out[4] = dw
         out[5] = (v - self.p.b * omega) / self.p.r
         out[6] = (v + self.p.b * omega) / self.p.r
+        out[7] = np.hypot(v, omega * self.p.caster_offset)
         return out
 
     def advance(self, k: int, Ts: float, command) -> None:

@@ -96,7 +96,7 @@ class RawSensors:
 
     def frame(self, k: int, state: np.ndarray) -> dict[str, np.ndarray]:
         s, f = self.sim, self.f
-        x, y, theta, _, omega, phiL, phiR = state
+        x, y, theta, _, omega, phiL, phiR = state[:7]
         frame: dict[str, np.ndarray] = {}
         counts_per_rad = f.cpr / (2.0 * np.pi)
         frame["enc_L"] = (np.floor(f.enc_sign_L * phiL * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
