@@ -56,7 +56,7 @@ def golden_state(ctrl: Controller) -> dict[str, np.ndarray]:
     return out
 
 
-class _Pair:
+class ControllerPair:
     """MIL-f32 and SIL for one robot, stepping on the same inputs and recording both."""
 
     def __init__(self, cfg, ref, core: CoreLib | None):
@@ -96,7 +96,7 @@ def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | No
     """Closed loop through one plant (sim.closed_loop.run, raw sensor frames included),
     driven by the C core's outputs. The standstill calibration phase of a raw-sensor
     scenario is compared too."""
-    pair = _Pair(sc.controller, sc.reference, core)
+    pair = ControllerPair(sc.controller, sc.reference, core)
     run(sc, "c", steps=steps, controller=pair)
     return pair.result()
 
@@ -105,7 +105,7 @@ def lockstep_frames(cfg, ref, ks, meas: dict[str, np.ndarray], core: CoreLib | N
                     events: dict[int, str] | None = None, kind: str = "measured") -> LockstepResult:
     """Replay frames (k[i], meas[f][i]) of ``kind`` through both; ``events`` maps a frame
     index to "start", "stop" or "reset", applied to both controllers before that frame."""
-    pair = _Pair(cfg, ref, core)
+    pair = ControllerPair(cfg, ref, core)
     pair.start()
     events = events or {}
     for i, k in enumerate(ks):

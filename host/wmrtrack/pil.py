@@ -21,7 +21,7 @@ import numpy as np
 from .analysis.compare import first_mismatch
 from .core import load
 from .golden.controller import ALL_FIELDS, INT_FIELDS
-from .lockstep import _Pair
+from .lockstep import ControllerPair
 from .proto import codec
 from .proto.cframes import values_from_c
 from .proto.link import Link, LinkError
@@ -136,7 +136,7 @@ class _Trio:
     """MIL-f32 and SIL (the lockstep pair) and the board, stepping on the same frames."""
 
     def __init__(self, sc: Scenario, board: BoardController):
-        self.pair = _Pair(sc.controller, sc.reference, None)
+        self.pair = ControllerPair(sc.controller, sc.reference, None)
         self.board = board
         self.rows = {"sil": [], "pil": []}
 
