@@ -88,12 +88,12 @@ def test_a_frame_that_never_comes_trips_the_link_loss_failsafe(board):
     out = b.step(0, frame())
     assert out["mode"][0] == Mode.RUN
     t0 = time.monotonic()
-    m = link.recv(10.0, match=lambda m: m.name == "FAULT")
+    m = link.recv(30.0, match=lambda m: m.name == "FAULT")
     waited = time.monotonic() - t0
     assert m is not None and m.values["code"] == Fault.LINK_LOST
-    # 0.5 s of emulated time: 5e8 instructions of the polling guest at -icount shift=0,
-    # which QEMU executes in a few tenths of a second here (0.27 s measured)
-    assert 0.05 < waited < 10.0
+    # the PIL image's 2 s of emulated time: 2e9 instructions of the polling guest at
+    # -icount shift=0, about a second of real time here
+    assert 0.2 < waited < 20.0
     result = link.latest("STEP_RESULT")
     assert result is not None and result.values["fault"] == Fault.LINK_LOST and result.values["pwmL"] == 0
 

@@ -1,5 +1,8 @@
 /* The processor-in-the-loop image: the application driven by SENSOR_FRAMEs over USART1,
- * a STEP_RESULT after each step, no telemetry or heartbeat (the host runs the plant). */
+ * a STEP_RESULT after each step, no telemetry or heartbeat (the host runs the plant).
+ * The link timeout is 2 s of emulated time: a polling guest runs emulated time about
+ * twice as fast as real time, and the host's own pauses (its plant, its models, a busy
+ * machine) must not pass for a lost link. */
 #include "board.h"
 #include "wmr_app.h"
 
@@ -14,6 +17,7 @@ int main(void)
     acfg.step_results = 1u;
     acfg.telemetry_every = 0u;
     acfg.heartbeat_every = 0u;
+    acfg.link_timeout = 2.0f;
     wmr_app_init(&app, &acfg);
     for (;;) {
         wmr_app_run_once(&app);
