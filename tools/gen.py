@@ -152,6 +152,12 @@ def payload_size(m: dict) -> tuple[int, bool]:
     return size, variable
 
 
+def payload_bounds(m: dict) -> tuple[int, int]:
+    """(smallest, largest) payload: equal unless the message ends in text."""
+    size, variable = payload_size(m)
+    return (size - _char_len(m["fields"][-1]["type"]) if variable else size), size
+
+
 def _lower(m):
     return m["name"].lower()
 
@@ -179,7 +185,6 @@ def _msgs_declarations(msgs) -> list[str]:
     L[-1] = L[-1].rstrip(",")
     L += ["} wmr_msg_id_t;", ""]
     for m in msgs:
-        size, variable = payload_size(m)
         L.append(f"/* {m['name']} ({m['class']}): {m['doc']} */")
         L.append("typedef struct {")
         if not m["fields"]:
@@ -231,7 +236,6 @@ def render_msgs_c() -> str:
            "i32": "m->{n} = (int32_t)get_u32(&p);", "f32": "m->{n} = wmr_f32_from_bits(get_u32(&p));"}
     for m in msgs:
         low = _lower(m)
-        size, variable = payload_size(m)
         L.append(f"size_t wmr_msg_{low}_pack(const wmr_msg_{low}_t *m, uint8_t *buf)")
         L.append("{")
         L.append("    uint8_t *p = buf;")
@@ -250,11 +254,11 @@ def render_msgs_c() -> str:
         L.append(f"int wmr_msg_{low}_unpack(wmr_msg_{low}_t *m, const uint8_t *buf, size_t len)")
         L.append("{")
         L.append("    const uint8_t *p = buf;")
-        if variable:
-            fixed = size - _char_len(m["fields"][-1]["type"])
-            L.append(f"    if (len < {fixed}u || len > {size}u) {{ return -1; }}")
+        least, most = payload_bounds(m)
+        if least != most:
+            L.append(f"    if (len < {least}u || len > {most}u) {{ return -1; }}")
         else:
-            L.append(f"    if (len != {size}u) {{ return -1; }}")
+            L.append(f"    if (len != {most}u) {{ return -1; }}")
         if not m["fields"]:
             L.append("    (void)p;")
             L.append("    m->unused = 0u;")
@@ -277,7 +281,6 @@ def render_msgs_c() -> str:
                     continue
                 ctype = CTYPES[f["type"]][0]
                 if "scale" in f:
-                    lo, hi = (-32768, 32767) if f["type"] == "i16" else (None, None)
                     assert f["type"] == "i16", "scaled fields are i16"
                     L.append(f"    m->{f['name']} = wmr_q16(s->{path}, {_f32_literal(1.0 / f['scale'])});")
                 else:
@@ -314,12 +317,11 @@ def render_msgs_c() -> str:
     L.append("{")
     L.append("    switch (id) {")
     for m in msgs:
-        size, variable = payload_size(m)
-        if variable:
-            fixed = size - _char_len(m["fields"][-1]["type"])
-            L.append(f"    case {m['id']}u: return len >= {fixed}u && len <= {size}u;")
+        least, most = payload_bounds(m)
+        if least != most:
+            L.append(f"    case {m['id']}u: return len >= {least}u && len <= {most}u;")
         else:
-            L.append(f"    case {m['id']}u: return len == {size}u;")
+            L.append(f"    case {m['id']}u: return len == {most}u;")
     L.append("    default: return 0;")
     L.append("    }")
     L.append("}")
