@@ -40,6 +40,7 @@ typedef enum {
     WMR_P_FE_UWB_MAX_AGE, WMR_P_FE_GYRO_FULL_SCALE, WMR_P_FE_GYRO_CALIB_SAMPLES, WMR_P_FE_MAG_GAIN,
     WMR_P_FE_MAG_NORTH, WMR_P_FE_ANCHORS, WMR_P_FE_UWB_MARGIN, WMR_P_FE_UWB_CONSISTENCY, WMR_P_FE_UWB_GAIN,
     WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
+    WMR_P_VELOCITY_LOOP, WMR_P_V_KP, WMR_P_V_KI, WMR_P_OMEGA_KP, WMR_P_OMEGA_KI,
     WMR_P_COUNT
 } wmr_param_t;
 typedef struct {
@@ -53,7 +54,14 @@ typedef struct {
     float k3;
     float rho;
     float sigma;
+    float kp;
+    float ki;
 } wmr_gains_t;
+typedef enum {
+    WMR_LOOP_DCL = 0,
+    WMR_LOOP_PI = 1,
+    WMR_LOOP_IDEAL = 2
+} wmr_velocity_loop_t;
 typedef enum {
     WMR_REF_CIRCLE = 0,
     WMR_REF_LINE = 1,
@@ -101,6 +109,7 @@ typedef struct {
     float kx, ky, ktheta;
     float tau_max;
     uint32_t eso_gain_constant;
+    uint32_t velocity_loop;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -284,6 +293,7 @@ typedef struct {
     float ktheta;
     float tau_max;
     uint8_t eso_gain_constant;
+    uint8_t velocity_loop;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -297,6 +307,8 @@ typedef struct {
     float v_k3;
     float v_rho;
     float v_sigma;
+    float v_kp;
+    float v_ki;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -307,6 +319,8 @@ typedef struct {
     float omega_k3;
     float omega_rho;
     float omega_sigma;
+    float omega_kp;
+    float omega_ki;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;
@@ -353,6 +367,7 @@ typedef struct {
     float ktheta;
     float tau_max;
     uint8_t eso_gain_constant;
+    uint8_t velocity_loop;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -366,6 +381,8 @@ typedef struct {
     float v_k3;
     float v_rho;
     float v_sigma;
+    float v_kp;
+    float v_ki;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -376,6 +393,8 @@ typedef struct {
     float omega_k3;
     float omega_rho;
     float omega_sigma;
+    float omega_kp;
+    float omega_ki;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;

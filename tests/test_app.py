@@ -10,6 +10,7 @@ from wmrtrack.core import load
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.hostboard import HostBoard
 from wmrtrack.proto.cframes import default_config, values_from_c
+from wmrtrack.proto.messages import PROTO_VERSION
 
 lib = load().lib
 
@@ -44,7 +45,7 @@ def test_boot_is_idle_with_outputs_at_rest_and_says_hello():
     b.boot()
     out = b.output()
     assert names(out) == ["HELLO", "LOG"]
-    assert out[0].values["reset_cause"] == 1 and out[0].values["proto_version"] == 1
+    assert out[0].values["reset_cause"] == 1 and out[0].values["proto_version"] == PROTO_VERSION
     assert "hardfault pc=08001234 lr=08004321" in out[1].values["text"]
     assert b.pwm() == (0, 0, 0, 0) and b.app.ctx.mode == Mode.IDLE
     b.tick(5)

@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from wmrtrack.analysis.agreement import closed_loop_agreement
 from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.runio import read_run
-from wmrtrack.config import ChannelGains, ConfigError, ControllerConfig, ReferenceConfig, Safety, broken_rules
+from wmrtrack.config import (CONTROLLERS, VELOCITY_LOOPS, ChannelGains, ConfigError, ControllerConfig,
+                             ReferenceConfig, Safety, broken_rules, with_controller)
 from wmrtrack.core import CoreController, first_broken, load, outputs_as_columns
 from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
 from wmrtrack.lockstep import lockstep_frames, lockstep_scenario
@@ -31,6 +32,18 @@ def test_paper_scenario_is_bit_exact(paper):
     r = lockstep_scenario(paper)
     assert r.ok, str(r)
     assert str(r) == f"bit-exact: {paper.steps} steps x 73 fields"   # 47 outputs + 26 states
+
+
+@pytest.mark.parametrize("name", [c for c in CONTROLLERS if c != "dcl"])
+@pytest.mark.parametrize("scenario", ["paper", "field", "square"])
+def test_every_controller_is_bit_exact(name, scenario):
+    """The baselines run in the C core too (kin-pi is the robot's classic fallback);
+    field and square drive them through saturation, raw sensors and corners."""
+    sc = load_scenario(scenario)
+    sc = replace(sc, controller=with_controller(sc.controller, name))
+    r = lockstep_scenario(sc, steps=1500)
+    assert r.ok, str(r)
+    assert r.run_steps > 0 and not r.last_fault, str(r)
 
 
 def test_paper_table1_faults_identically():
@@ -120,7 +133,8 @@ def channel_gains(draw, Ts):
         R=draw(st.floats(0.5, 0.95 / Ts)), alpha1=a1, alpha2=0.75 * a1 * a1 * draw(st.floats(1.01, 4.0)),
         eps=draw(st.floats(0.01, 3.0)), b0=draw(st.floats(0.2, 80.0)), k1=draw(st.floats(0.1, 20.0)),
         k2=draw(st.floats(0.1, 100.0)), k3=draw(st.floats(0.01, 20.0)),
-        rho=draw(st.one_of(st.just(0.5), st.floats(0.05, 0.95))), sigma=draw(st.floats(1e-4, 0.5)))
+        rho=draw(st.one_of(st.just(0.5), st.floats(0.05, 0.95))), sigma=draw(st.floats(1e-4, 0.5)),
+        kp=draw(st.floats(0.1, 1.9 / Ts)), ki=draw(st.one_of(st.just(0.0), st.floats(0.0, 2000.0))))
 
 
 @st.composite
@@ -146,7 +160,8 @@ def configs(draw):
         v=draw(channel_gains(Ts)), omega=draw(channel_gains(Ts)),
         tau_max=draw(st.one_of(st.just(float("inf")), st.floats(0.2, 50))),
         safety=Safety(draw(st.floats(0.5, 50)), draw(st.floats(0.5, 100)), draw(st.floats(0.5, 200))),
-        eso_gain=draw(st.sampled_from(["time-varying", "constant"])))
+        eso_gain=draw(st.sampled_from(["time-varying", "constant"])),
+        velocity_loop=draw(st.sampled_from(VELOCITY_LOOPS)))
     return cfg, draw(references())
 
 
@@ -220,6 +235,7 @@ def test_random_parameters_and_measurements_are_bit_exact(data):
     assert r.ok, str(r)
     event(f"steps that ended in RUN: {'none' if r.run_steps == 0 else 'all' if r.run_steps == r.steps else 'some'}")
     event(f"last fault: {r.last_fault or 'none'}")
+    event(f"velocity loop: {cfg.velocity_loop}")
 
 
 PARAM_VALUE = st.one_of(st.floats(-2, 200), st.sampled_from([0.0, -0.0, float("nan"), float("inf"), 1e-45, 1.0]))
@@ -231,8 +247,8 @@ def test_parameter_refusals_name_the_same_parameter(data):
     parameter exactly as the golden model's float32 validation lists it first."""
     cfg, ref = data.draw(configs())
     mutations = data.draw(st.lists(st.tuples(
-        st.sampled_from(["Ts", "kx", "ky", "ktheta", "tau_max", "v", "omega", "safety", "ref"]),
-        st.sampled_from(["R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma"]),
+        st.sampled_from(["Ts", "kx", "ky", "ktheta", "tau_max", "v", "omega", "safety", "ref", "velocity_loop"]),
+        st.sampled_from(["R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki"]),
         PARAM_VALUE), max_size=3))
     for top, sub, value in mutations:
         if top in ("v", "omega"):
@@ -241,6 +257,8 @@ def test_parameter_refusals_name_the_same_parameter(data):
             cfg = replace(cfg, safety=replace(cfg.safety, max_v_error=value))
         elif top == "ref":
             ref = replace(ref, **{data.draw(st.sampled_from(["x0", "theta0", "v", "period", "side", "turn_rate"])): value})
+        elif top == "velocity_loop":
+            cfg = replace(cfg, velocity_loop=data.draw(st.sampled_from(["fuzzy", "PI", ""])))
         else:
             cfg = replace(cfg, **{top: value})
     broken = broken_rules(cfg, ref, np.float32)

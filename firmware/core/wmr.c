@@ -13,9 +13,12 @@
 
 void wmr_config_default(wmr_config_t *cfg)
 {
-    static const wmr_gains_t v = {10.0f, 12.0f, 150.0f, 0.1f, 3.5f, 4.0f, 50.0f, 12.0f, 0.5f, 0.01f};
+    /* Table 1, then the PI baseline's kp, ki (config.py: both poles at -10 rad/s) */
+    static const wmr_gains_t v = {10.0f, 12.0f, 150.0f, 0.1f, 3.5f, 4.0f, 50.0f, 12.0f, 0.5f, 0.01f,
+                                  20.0f, 100.0f};
     /* b0_omega = b / ((J - m d^2) r) = 0.166 / ((0.25 - 4.5 * 0.2^2) * 0.0635) */
-    static const wmr_gains_t w = {10.0f, 8.0f, 50.0f, 0.3f, 37.3453318f, 6.0f, 75.0f, 13.0f, 0.5f, 0.01f};
+    static const wmr_gains_t w = {10.0f, 8.0f, 50.0f, 0.3f, 37.3453318f, 6.0f, 75.0f, 13.0f, 0.5f, 0.01f,
+                                  20.0f, 100.0f};
     wmr_config_t c;
     c.Ts = 0.01f;
     c.kx = 2.0f;
@@ -23,6 +26,7 @@ void wmr_config_default(wmr_config_t *cfg)
     c.ktheta = 2.0f;
     c.tau_max = FLT_MAX * 2.0f; /* +inf without math.h */
     c.eso_gain_constant = 0u;
+    c.velocity_loop = (uint32_t)WMR_LOOP_DCL;
     c.max_position_error = 5.0f;
     c.max_v_error = 10.0f;
     c.max_omega_error = 20.0f;
@@ -75,7 +79,7 @@ static int positive_finite(float x)
     return x > 0.0f && wmr_isfinitef(x);
 }
 
-static wmr_param_t check_gains(const wmr_gains_t *g, float Ts, wmr_param_t first)
+static wmr_param_t check_gains(const wmr_gains_t *g, float Ts, wmr_param_t first, wmr_param_t kp)
 {
     /* offsets from first follow the order of wmr_param_t: R alpha1 alpha2 eps b0 k1 k2
      * k3 sigma rho; the rules in the order of config.py */
@@ -97,6 +101,12 @@ static wmr_param_t check_gains(const wmr_gains_t *g, float Ts, wmr_param_t first
     }
     if (!(g->alpha1 * Ts < 2.0f)) {
         return (wmr_param_t)((int)first + 1);
+    }
+    if (!positive_finite(g->kp)) {
+        return kp;
+    }
+    if (!(g->ki >= 0.0f && wmr_isfinitef(g->ki))) {
+        return (wmr_param_t)((int)kp + 1);
     }
     return WMR_P_NONE;
 }
@@ -171,9 +181,10 @@ static wmr_param_t first_broken(const wmr_config_t *c)
     if (!positive_finite(c->max_v_error)) { return WMR_P_MAX_V_ERROR; }
     if (!positive_finite(c->max_omega_error)) { return WMR_P_MAX_OMEGA_ERROR; }
     if (c->eso_gain_constant > 1u) { return WMR_P_ESO_GAIN; }
-    p = check_gains(&c->v, c->Ts, WMR_P_V_R);
+    if (c->velocity_loop > (uint32_t)WMR_LOOP_IDEAL) { return WMR_P_VELOCITY_LOOP; }
+    p = check_gains(&c->v, c->Ts, WMR_P_V_R, WMR_P_V_KP);
     if (p != WMR_P_NONE) { return p; }
-    p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R);
+    p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R, WMR_P_OMEGA_KP);
     if (p != WMR_P_NONE) { return p; }
     p = check_frontend(&c->frontend, &c->pwm);
     if (p != WMR_P_NONE) { return p; }
@@ -208,6 +219,7 @@ static const char *const param_names[WMR_P_COUNT] = {
     "frontend.gyro_calib_samples", "frontend.mag_gain", "frontend.mag_north", "frontend.anchors",
     "frontend.uwb_margin", "frontend.uwb_consistency", "frontend.uwb_gain", "frontend.x0",
     "frontend.y0", "frontend.theta0", "pwm.arr", "pwm.deadband",
+    "velocity_loop", "v.kp", "v.ki", "omega.kp", "omega.ki",
 };
 
 const char *wmr_param_name(wmr_param_t p)
@@ -408,6 +420,44 @@ static wmr_channel_state_t channel_update(const wmr_gains_t *g, const wmr_channe
     return n;
 }
 
+/* The PI baseline: u = (kp e + ki I) / b0; s reports e, e1 is 0, fal_e carries e (it
+ * drives the integral and its anti-windup exactly as fal(e) does for the ISMC). */
+static law_t pi_law(const wmr_gains_t *g, const wmr_channel_state_t *st, float yK, float y)
+{
+    law_t l;
+    l.e = yK - y;
+    l.s = l.e;
+    l.e1 = 0.0f;
+    l.fal_e = l.e;
+    l.u_cmd = (g->kp * l.e + g->ki * st->I) / g->b0;
+    return l;
+}
+
+/* No velocity loop (the robot's drives track vK, omegaK): the error, and no command. */
+static law_t ideal_law(float yK, float y)
+{
+    law_t l;
+    l.e = yK - y;
+    l.s = 0.0f;
+    l.e1 = 0.0f;
+    l.fal_e = 0.0f;
+    l.u_cmd = 0.0f;
+    return l;
+}
+
+static law_t velocity_law(const wmr_ctx_t *ctx, const wmr_gains_t *g, const wmr_channel_derived_t *d,
+                          const wmr_channel_state_t *st, float yK, float y)
+{
+    switch (ctx->cfg.velocity_loop) {
+    case WMR_LOOP_PI:
+        return pi_law(g, st, yK, y);
+    case WMR_LOOP_IDEAL:
+        return ideal_law(yK, y);
+    default:
+        return channel_law(g, d, st, yK, y);
+    }
+}
+
 static float eso_gain(const wmr_ctx_t *ctx, float t, float eps)
 {
     return ctx->cfg.eso_gain_constant ? 1.0f : WMR_TWO_OVER_PI_F * wmr_atanf(eps * t);
@@ -550,8 +600,11 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     vK = vr * c_e + cfg->kx * ex;
     omegaK = wr + cfg->ky * vr * ey / wmr_sqrtf(1.0f + ex * ex + ey * ey) + ctx->ky_ktheta * s_e;
 
-    /* 4. first step in RUN */
-    if (fresh) {
+    /* 4. first step in RUN (the baselines use no TD or ESO: every state starts at 0) */
+    if (fresh && cfg->velocity_loop != (uint32_t)WMR_LOOP_DCL) {
+        st_v = zero_state;
+        st_w = zero_state;
+    } else if (fresh) {
         st_v.z1 = vK; st_v.z2 = 0.0f; st_v.yhat = v; st_v.dhat = 0.0f; st_v.I = 0.0f;
         st_w.z1 = omegaK; st_w.z2 = 0.0f; st_w.yhat = omega; st_w.dhat = 0.0f; st_w.I = 0.0f;
     } else {
@@ -560,8 +613,8 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     }
 
     /* 5. channel laws */
-    lv = channel_law(&cfg->v, &ctx->dv, &st_v, vK, v);
-    lw = channel_law(&cfg->omega, &ctx->dw, &st_w, omegaK, omega);
+    lv = velocity_law(ctx, &cfg->v, &ctx->dv, &st_v, vK, v);
+    lw = velocity_law(ctx, &cfg->omega, &ctx->dw, &st_w, omegaK, omega);
 
     /* 6. H, duty saturation, applied inputs */
     tauL_cmd = (lv.u_cmd - lw.u_cmd) * 0.5f;
@@ -576,9 +629,18 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     push_w = wmr_signf(lw.fal_e);
     hold_v = (push_v * satL > 0.0f) || (push_v * satR > 0.0f);
     hold_w = (-push_w * satL > 0.0f) || (push_w * satR > 0.0f);
-    new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, &st_v, &lv, vK, eso_gain(ctx, t, cfg->v.eps), u_v, hold_v);
-    new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, &st_w, &lw, omegaK, eso_gain(ctx, t, cfg->omega.eps),
-                           u_w, hold_w);
+    if (cfg->velocity_loop == (uint32_t)WMR_LOOP_DCL) {
+        new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, &st_v, &lv, vK, eso_gain(ctx, t, cfg->v.eps), u_v,
+                               hold_v);
+        new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, &st_w, &lw, omegaK,
+                               eso_gain(ctx, t, cfg->omega.eps), u_w, hold_w);
+    } else {
+        /* PI: only the integral of e moves; ideal: nothing does (fal_e is 0) */
+        new_v = st_v;
+        new_w = st_w;
+        new_v.I = hold_v ? st_v.I : st_v.I + cfg->Ts * lv.fal_e;
+        new_w.I = hold_w ? st_w.I : st_w.I + cfg->Ts * lw.fal_e;
+    }
 
     out->xr = xr; out->yr = yr; out->thetar = thetar;
     out->xe = xe; out->ye = ye; out->thetae = thetae;

@@ -75,14 +75,16 @@ typedef enum {
     WMR_P_FE_UWB_MAX_AGE, WMR_P_FE_GYRO_FULL_SCALE, WMR_P_FE_GYRO_CALIB_SAMPLES, WMR_P_FE_MAG_GAIN,
     WMR_P_FE_MAG_NORTH, WMR_P_FE_ANCHORS, WMR_P_FE_UWB_MARGIN, WMR_P_FE_UWB_CONSISTENCY, WMR_P_FE_UWB_GAIN,
     WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
+    WMR_P_VELOCITY_LOOP, WMR_P_V_KP, WMR_P_V_KI, WMR_P_OMEGA_KP, WMR_P_OMEGA_KI,
     WMR_P_COUNT
 } wmr_param_t;
 
 /* ---- configuration ---------------------------------------------------------------- */
 
-/* Inner-loop gains of one channel (Table 1 of the paper). Rules: every value > 0 and
- * finite, 0 < rho < 1, alpha2 > (3/4) alpha1^2 (Theorem 3), R Ts < 1 (forward-Euler
- * stability of the TD), alpha1 Ts < 2 (of the ESO's linear term). */
+/* Inner-loop gains of one channel (Table 1 of the paper, then the PI baseline's). Rules:
+ * every Table 1 value > 0 and finite, 0 < rho < 1, alpha2 > (3/4) alpha1^2 (Theorem 3),
+ * R Ts < 1 (forward-Euler stability of the TD), alpha1 Ts < 2 (of the ESO's linear
+ * term); kp > 0, ki >= 0, both finite. All are checked whichever loop runs. */
 typedef struct {
     float R;        /* TD bandwidth, 1/s: poles -R +- iR */
     float alpha1;   /* ESO linear gain, 1/s */
@@ -94,7 +96,16 @@ typedef struct {
     float k3;       /* ISMC switching gain */
     float rho;      /* fal exponent */
     float sigma;    /* fal linear-zone half width */
+    float kp;       /* PI baseline: u = (kp e + ki integral(e)) / b0, 1/s */
+    float ki;       /* 1/s^2 */
 } wmr_gains_t;
+
+/* Which velocity loops run inside the outer loop (SPEC §10's controllers). */
+typedef enum {
+    WMR_LOOP_DCL = 0,      /* TD + ESO + ISMC per channel: the paper */
+    WMR_LOOP_PI = 1,       /* PI per channel with conditional integration: the classic fallback */
+    WMR_LOOP_IDEAL = 2     /* none: torques 0, vK and omegaK are the output (velocity-driven drives) */
+} wmr_velocity_loop_t;
 
 typedef enum {
     WMR_REF_CIRCLE = 0,    /* v, omega constant */
@@ -153,6 +164,7 @@ typedef struct {
     float kx, ky, ktheta;       /* outer-loop gains (paper eq. 13) */
     float tau_max;              /* wheel torque at |duty| = 1, N m; +inf: no saturation */
     uint32_t eso_gain_constant; /* 0: g(t) of eq. 20; 1: g = 1 (Remark 3's comparison) */
+    uint32_t velocity_loop;     /* wmr_velocity_loop_t */
     float max_position_error;   /* m */
     float max_v_error;          /* m/s */
     float max_omega_error;      /* rad/s */
@@ -331,13 +343,15 @@ void wmr_force_fault(wmr_ctx_t *ctx, wmr_fault_t code);
  *  5. per channel: e = yK - y, s = e + k1 I, e1 = yhat - y,
  *     u = (z2 - dhat + k1 fal(e) + k2 s + k3 sign(s)) / b0, where
  *     fal(e) = e / sigma^(1-rho) for |e| <= sigma, |e|^rho sign(e) otherwise;
+ *     (PI: u = (kp e + ki I) / b0, s = e, e1 = 0; ideal: u = 0, s = e1 = 0);
  *  6. tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max clipped
  *     to [-1, 1]; applied tau = duty tau_max (the command when tau_max = +inf, duty
  *     then 0); u_v = tauL + tauR, u_omega = tauR - tauL recomputed from the applied;
  *  7. z1 += Ts z2; z2 += Ts(-2R^2 (z1 - yK) - 2R z2);
  *     yhat += Ts(dhat - alpha1 e1 + b0 u); dhat += Ts(-alpha2 g(t) sqrt|e1| sign(e1)),
  *     g(t) = (2/pi) atan(eps t); I += Ts fal(e) unless a wheel is saturated and fal(e)
- *     pushes it further (conditional integration);
+ *     pushes it further (conditional integration); (PI: I += Ts e, held alike, and the
+ *     TD and ESO states stay 0; ideal: every state stays 0);
  *  8. faults (bad_input > stale_encoder > stale_imu > stale_uwb > stale_mag > nonfinite
  *     > divergence): FAULT latched, duty and torque 0 in this step, states not updated.
  * A raw frame first goes through the sensor front-end (golden/frontend.py documents its

@@ -139,6 +139,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->ktheta));
     put_u32(&p, wmr_f32_bits(m->tau_max));
     put_u8(&p, m->eso_gain_constant);
+    put_u8(&p, m->velocity_loop);
     put_u32(&p, wmr_f32_bits(m->max_position_error));
     put_u32(&p, wmr_f32_bits(m->max_v_error));
     put_u32(&p, wmr_f32_bits(m->max_omega_error));
@@ -152,6 +153,8 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->v_k3));
     put_u32(&p, wmr_f32_bits(m->v_rho));
     put_u32(&p, wmr_f32_bits(m->v_sigma));
+    put_u32(&p, wmr_f32_bits(m->v_kp));
+    put_u32(&p, wmr_f32_bits(m->v_ki));
     put_u32(&p, wmr_f32_bits(m->omega_R));
     put_u32(&p, wmr_f32_bits(m->omega_alpha1));
     put_u32(&p, wmr_f32_bits(m->omega_alpha2));
@@ -162,6 +165,8 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->omega_k3));
     put_u32(&p, wmr_f32_bits(m->omega_rho));
     put_u32(&p, wmr_f32_bits(m->omega_sigma));
+    put_u32(&p, wmr_f32_bits(m->omega_kp));
+    put_u32(&p, wmr_f32_bits(m->omega_ki));
     put_u32(&p, wmr_f32_bits(m->frontend_wheel_radius));
     put_u32(&p, wmr_f32_bits(m->frontend_half_track));
     put_u16(&p, m->frontend_cpr);
@@ -197,13 +202,14 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
 int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 212u) { return -1; }
+    if (len != 229u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
     m->ktheta = wmr_f32_from_bits(get_u32(&p));
     m->tau_max = wmr_f32_from_bits(get_u32(&p));
     m->eso_gain_constant = get_u8(&p);
+    m->velocity_loop = get_u8(&p);
     m->max_position_error = wmr_f32_from_bits(get_u32(&p));
     m->max_v_error = wmr_f32_from_bits(get_u32(&p));
     m->max_omega_error = wmr_f32_from_bits(get_u32(&p));
@@ -217,6 +223,8 @@ int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_
     m->v_k3 = wmr_f32_from_bits(get_u32(&p));
     m->v_rho = wmr_f32_from_bits(get_u32(&p));
     m->v_sigma = wmr_f32_from_bits(get_u32(&p));
+    m->v_kp = wmr_f32_from_bits(get_u32(&p));
+    m->v_ki = wmr_f32_from_bits(get_u32(&p));
     m->omega_R = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha1 = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha2 = wmr_f32_from_bits(get_u32(&p));
@@ -227,6 +235,8 @@ int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_
     m->omega_k3 = wmr_f32_from_bits(get_u32(&p));
     m->omega_rho = wmr_f32_from_bits(get_u32(&p));
     m->omega_sigma = wmr_f32_from_bits(get_u32(&p));
+    m->omega_kp = wmr_f32_from_bits(get_u32(&p));
+    m->omega_ki = wmr_f32_from_bits(get_u32(&p));
     m->frontend_wheel_radius = wmr_f32_from_bits(get_u32(&p));
     m->frontend_half_track = wmr_f32_from_bits(get_u32(&p));
     m->frontend_cpr = get_u16(&p);
@@ -267,6 +277,7 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->ktheta = (float)s->ktheta;
     m->tau_max = (float)s->tau_max;
     m->eso_gain_constant = (uint8_t)s->eso_gain_constant;
+    m->velocity_loop = (uint8_t)s->velocity_loop;
     m->max_position_error = (float)s->max_position_error;
     m->max_v_error = (float)s->max_v_error;
     m->max_omega_error = (float)s->max_omega_error;
@@ -280,6 +291,8 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->v_k3 = (float)s->v.k3;
     m->v_rho = (float)s->v.rho;
     m->v_sigma = (float)s->v.sigma;
+    m->v_kp = (float)s->v.kp;
+    m->v_ki = (float)s->v.ki;
     m->omega_R = (float)s->omega.R;
     m->omega_alpha1 = (float)s->omega.alpha1;
     m->omega_alpha2 = (float)s->omega.alpha2;
@@ -290,6 +303,8 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->omega_k3 = (float)s->omega.k3;
     m->omega_rho = (float)s->omega.rho;
     m->omega_sigma = (float)s->omega.sigma;
+    m->omega_kp = (float)s->omega.kp;
+    m->omega_ki = (float)s->omega.ki;
     m->frontend_wheel_radius = (float)s->frontend.wheel_radius;
     m->frontend_half_track = (float)s->frontend.half_track;
     m->frontend_cpr = (uint16_t)s->frontend.cpr;
@@ -329,6 +344,7 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->ktheta = m->ktheta;
     s->tau_max = m->tau_max;
     s->eso_gain_constant = m->eso_gain_constant;
+    s->velocity_loop = m->velocity_loop;
     s->max_position_error = m->max_position_error;
     s->max_v_error = m->max_v_error;
     s->max_omega_error = m->max_omega_error;
@@ -342,6 +358,8 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->v.k3 = m->v_k3;
     s->v.rho = m->v_rho;
     s->v.sigma = m->v_sigma;
+    s->v.kp = m->v_kp;
+    s->v.ki = m->v_ki;
     s->omega.R = m->omega_R;
     s->omega.alpha1 = m->omega_alpha1;
     s->omega.alpha2 = m->omega_alpha2;
@@ -352,6 +370,8 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->omega.k3 = m->omega_k3;
     s->omega.rho = m->omega_rho;
     s->omega.sigma = m->omega_sigma;
+    s->omega.kp = m->omega_kp;
+    s->omega.ki = m->omega_ki;
     s->frontend.wheel_radius = m->frontend_wheel_radius;
     s->frontend.half_track = m->frontend_half_track;
     s->frontend.cpr = m->frontend_cpr;
@@ -408,6 +428,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->ktheta));
     put_u32(&p, wmr_f32_bits(m->tau_max));
     put_u8(&p, m->eso_gain_constant);
+    put_u8(&p, m->velocity_loop);
     put_u32(&p, wmr_f32_bits(m->max_position_error));
     put_u32(&p, wmr_f32_bits(m->max_v_error));
     put_u32(&p, wmr_f32_bits(m->max_omega_error));
@@ -421,6 +442,8 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->v_k3));
     put_u32(&p, wmr_f32_bits(m->v_rho));
     put_u32(&p, wmr_f32_bits(m->v_sigma));
+    put_u32(&p, wmr_f32_bits(m->v_kp));
+    put_u32(&p, wmr_f32_bits(m->v_ki));
     put_u32(&p, wmr_f32_bits(m->omega_R));
     put_u32(&p, wmr_f32_bits(m->omega_alpha1));
     put_u32(&p, wmr_f32_bits(m->omega_alpha2));
@@ -431,6 +454,8 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->omega_k3));
     put_u32(&p, wmr_f32_bits(m->omega_rho));
     put_u32(&p, wmr_f32_bits(m->omega_sigma));
+    put_u32(&p, wmr_f32_bits(m->omega_kp));
+    put_u32(&p, wmr_f32_bits(m->omega_ki));
     put_u32(&p, wmr_f32_bits(m->frontend_wheel_radius));
     put_u32(&p, wmr_f32_bits(m->frontend_half_track));
     put_u16(&p, m->frontend_cpr);
@@ -476,13 +501,14 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
 int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 249u) { return -1; }
+    if (len != 266u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
     m->ktheta = wmr_f32_from_bits(get_u32(&p));
     m->tau_max = wmr_f32_from_bits(get_u32(&p));
     m->eso_gain_constant = get_u8(&p);
+    m->velocity_loop = get_u8(&p);
     m->max_position_error = wmr_f32_from_bits(get_u32(&p));
     m->max_v_error = wmr_f32_from_bits(get_u32(&p));
     m->max_omega_error = wmr_f32_from_bits(get_u32(&p));
@@ -496,6 +522,8 @@ int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
     m->v_k3 = wmr_f32_from_bits(get_u32(&p));
     m->v_rho = wmr_f32_from_bits(get_u32(&p));
     m->v_sigma = wmr_f32_from_bits(get_u32(&p));
+    m->v_kp = wmr_f32_from_bits(get_u32(&p));
+    m->v_ki = wmr_f32_from_bits(get_u32(&p));
     m->omega_R = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha1 = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha2 = wmr_f32_from_bits(get_u32(&p));
@@ -506,6 +534,8 @@ int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
     m->omega_k3 = wmr_f32_from_bits(get_u32(&p));
     m->omega_rho = wmr_f32_from_bits(get_u32(&p));
     m->omega_sigma = wmr_f32_from_bits(get_u32(&p));
+    m->omega_kp = wmr_f32_from_bits(get_u32(&p));
+    m->omega_ki = wmr_f32_from_bits(get_u32(&p));
     m->frontend_wheel_radius = wmr_f32_from_bits(get_u32(&p));
     m->frontend_half_track = wmr_f32_from_bits(get_u32(&p));
     m->frontend_cpr = get_u16(&p);
@@ -556,6 +586,7 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->ktheta = (float)s->ktheta;
     m->tau_max = (float)s->tau_max;
     m->eso_gain_constant = (uint8_t)s->eso_gain_constant;
+    m->velocity_loop = (uint8_t)s->velocity_loop;
     m->max_position_error = (float)s->max_position_error;
     m->max_v_error = (float)s->max_v_error;
     m->max_omega_error = (float)s->max_omega_error;
@@ -569,6 +600,8 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->v_k3 = (float)s->v.k3;
     m->v_rho = (float)s->v.rho;
     m->v_sigma = (float)s->v.sigma;
+    m->v_kp = (float)s->v.kp;
+    m->v_ki = (float)s->v.ki;
     m->omega_R = (float)s->omega.R;
     m->omega_alpha1 = (float)s->omega.alpha1;
     m->omega_alpha2 = (float)s->omega.alpha2;
@@ -579,6 +612,8 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->omega_k3 = (float)s->omega.k3;
     m->omega_rho = (float)s->omega.rho;
     m->omega_sigma = (float)s->omega.sigma;
+    m->omega_kp = (float)s->omega.kp;
+    m->omega_ki = (float)s->omega.ki;
     m->frontend_wheel_radius = (float)s->frontend.wheel_radius;
     m->frontend_half_track = (float)s->frontend.half_track;
     m->frontend_cpr = (uint16_t)s->frontend.cpr;
@@ -628,6 +663,7 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->ktheta = m->ktheta;
     s->tau_max = m->tau_max;
     s->eso_gain_constant = m->eso_gain_constant;
+    s->velocity_loop = m->velocity_loop;
     s->max_position_error = m->max_position_error;
     s->max_v_error = m->max_v_error;
     s->max_omega_error = m->max_omega_error;
@@ -641,6 +677,8 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->v.k3 = m->v_k3;
     s->v.rho = m->v_rho;
     s->v.sigma = m->v_sigma;
+    s->v.kp = m->v_kp;
+    s->v.ki = m->v_ki;
     s->omega.R = m->omega_R;
     s->omega.alpha1 = m->omega_alpha1;
     s->omega.alpha2 = m->omega_alpha2;
@@ -651,6 +689,8 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->omega.k3 = m->omega_k3;
     s->omega.rho = m->omega_rho;
     s->omega.sigma = m->omega_sigma;
+    s->omega.kp = m->omega_kp;
+    s->omega.ki = m->omega_ki;
     s->frontend.wheel_radius = m->frontend_wheel_radius;
     s->frontend.half_track = m->frontend_half_track;
     s->frontend.cpr = m->frontend_cpr;
@@ -1198,9 +1238,9 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 2u: return 0x479D6C54u; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
-    case 5u: return 0x4C416ED7u; /* SET_PARAMS */
+    case 5u: return 0xC7C062A6u; /* SET_PARAMS */
     case 6u: return 0x68CDE3C9u; /* GET_PARAMS */
-    case 7u: return 0x83030E75u; /* PARAMS */
+    case 7u: return 0x132DFC66u; /* PARAMS */
     case 8u: return 0x1F4937B4u; /* ACK */
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
@@ -1224,9 +1264,9 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 2u: return len == 10u;
     case 3u: return len == 1u;
     case 4u: return len == 37u;
-    case 5u: return len == 212u;
+    case 5u: return len == 229u;
     case 6u: return len == 0u;
-    case 7u: return len == 249u;
+    case 7u: return len == 266u;
     case 8u: return len == 3u;
     case 9u: return len == 6u;
     case 10u: return len == 53u;

@@ -8,7 +8,7 @@
 
 #include "wmr.h"
 
-#define WMR_PROTO_VERSION 1
+#define WMR_PROTO_VERSION 2
 #define WMR_PROTO_MAX_PAYLOAD 400
 
 typedef enum {
@@ -82,6 +82,7 @@ typedef struct {
     float ktheta;
     float tau_max;
     uint8_t eso_gain_constant;
+    uint8_t velocity_loop;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -95,6 +96,8 @@ typedef struct {
     float v_k3;
     float v_rho;
     float v_sigma;
+    float v_kp;
+    float v_ki;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -105,6 +108,8 @@ typedef struct {
     float omega_k3;
     float omega_rho;
     float omega_sigma;
+    float omega_kp;
+    float omega_ki;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;
@@ -155,6 +160,7 @@ typedef struct {
     float ktheta;
     float tau_max;
     uint8_t eso_gain_constant;
+    uint8_t velocity_loop;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -168,6 +174,8 @@ typedef struct {
     float v_k3;
     float v_rho;
     float v_sigma;
+    float v_kp;
+    float v_ki;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -178,6 +186,8 @@ typedef struct {
     float omega_k3;
     float omega_rho;
     float omega_sigma;
+    float omega_kp;
+    float omega_ki;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;

@@ -8,12 +8,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from .config import ConfigError
-
-CONTROLLERS = {
-    "dcl": "time-varying",            # the paper: ESO gain g(t) = (2/pi) atan(eps t)
-    "dcl-const-eso": "constant",      # Remark 3's comparison: g = 1
-}
+from .config import CONTROLLERS, ConfigError, with_controller
 
 
 def _cmd_sim(args) -> int:
@@ -23,7 +18,7 @@ def _cmd_sim(args) -> int:
     from .sim.closed_loop import run
 
     sc = with_duration(load_scenario(args.scenario), args.duration)
-    sc = replace(sc, controller=replace(sc.controller, eso_gain=CONTROLLERS[args.controller]))
+    sc = replace(sc, controller=with_controller(sc.controller, args.controller))
     rec = run(sc, args.model)
     cols = with_mode_names(rec.robot(0))
     if args.out:
@@ -154,6 +149,31 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from .scenario import load_scenario, with_duration
+    from .sweep import make_executor, parse_vary, progress_bar, sweep
+
+    sc = with_duration(load_scenario(args.scenario), args.duration)
+    vary = parse_vary(args.vary)
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    executor = make_executor(args.executor, args.workers, args.dask)
+    where = f"Dask at {args.dask}" if args.dask else args.executor
+    print(f"sweep {sc.name}: {args.runs} runs x {len(controllers)} controllers, vary {', '.join(map(str, vary))}, "
+          f"model {args.model}, seed {args.seed}, chunks of {args.chunk}, on {where}", file=sys.stderr)
+    try:
+        res = sweep(sc, args.runs, vary, controllers, args.model, args.seed, args.chunk, executor,
+                    None if args.quiet else progress_bar(sys.stderr))
+    finally:
+        close = getattr(executor, "close", None) or getattr(executor, "shutdown", None)
+        close()
+    print(res.table())
+    print(f"{res.robot_steps} robot-steps in {res.seconds:.1f} s ({res.robot_steps / res.seconds:.0f} robot-steps/s)")
+    if args.out:
+        res.write(Path(args.out))
+        print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from .bench import main as bench_main
     return bench_main(args.steps, args.batch)
@@ -166,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="run a scenario in closed loop and print its metrics")
     p.add_argument("--scenario", required=True, help="scenario name (see `wmrtrack scenarios`) or TOML path")
-    p.add_argument("--controller", default="dcl", choices=sorted(CONTROLLERS))
+    p.add_argument("--controller", default="dcl", choices=list(CONTROLLERS))
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="controller: golden model in f64 or f32 (MIL), or the C core (SIL); default f32")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
@@ -222,6 +242,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", help="run file (.csv or .npz)")
     p.add_argument("--out", required=True, help="directory for the PNGs")
     p.set_defaults(fn=_cmd_plot)
+
+    p = sub.add_parser("sweep", help="Monte Carlo: randomised runs of a scenario with every controller")
+    p.add_argument("--scenario", required=True, help="scenario name or TOML path")
+    p.add_argument("--runs", type=int, required=True, help="randomised runs per controller")
+    p.add_argument("--vary", default="seed", help="what each run draws, e.g. 'm=±20%%,J=±20%%,seed' "
+                   "(plant m d r b J caster_offset; seed: disturbance field and sensor noise); default seed")
+    p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated; default all")
+    p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
+                   help="batch golden model (f64, f32) or the C core's batch call (c); default f32")
+    p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.add_argument("--seed", type=int, default=0, help="the sweep's seed: same seed, same numbers")
+    p.add_argument("--chunk", type=int, default=50, help="robots per batch call (default 50)")
+    p.add_argument("--executor", default="processes", choices=("processes", "serial"),
+                   help="processes: one worker per core (default); serial: this process")
+    p.add_argument("--workers", type=int, help="worker processes (default: the machine's cores)")
+    p.add_argument("--dask", metavar="tcp://HOST:8786", help="hand the chunks to this Dask scheduler instead")
+    p.add_argument("--out", help="write every run to FILE.csv, or runs and summary to FILE.json")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(fn=_cmd_sweep)
 
     p = sub.add_parser("bench", help="golden-model throughput (a benchmark, not a test)")
     p.add_argument("--steps", type=int, default=2000, help="steps per scalar measurement")

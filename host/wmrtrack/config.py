@@ -10,7 +10,7 @@ rule it breaks.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -33,6 +33,12 @@ class ChannelGains:
     k3: float         # ISMC switching gain
     rho: float        # fal exponent, 0 < rho < 1
     sigma: float      # fal linear-zone half width (channel units)
+    # The PI baseline (velocity_loop = "pi"): u = (kp e + ki ∫ e) / b0, so that with
+    # b0 equal to the plant's gain the loop is s^2 + kp s + ki. The defaults place both
+    # poles at -10 rad/s (critically damped, 1.6 Hz): a textbook tuning an engineer would
+    # start from, slower than the ISMC's k2 but free of its switching.
+    kp: float = 20.0  # PI proportional gain, 1/s
+    ki: float = 100.0  # PI integral gain, 1/s^2 (0: a pure P loop)
 
 
 @dataclass(frozen=True)
@@ -97,6 +103,8 @@ class ControllerConfig:
     tau_max: float = math.inf  # wheel torque at |duty| = 1, N m; inf = no saturation
     safety: Safety = field(default_factory=Safety)
     eso_gain: str = "time-varying"  # "time-varying": g(t) of eq. 20; "constant": g = 1
+    velocity_loop: str = "dcl"      # "dcl": TD + ESO + ISMC (the paper); "pi": PI loops;
+    #                                 "ideal": none, the outer loop's vK, omegaK are the output
     frontend: FrontEnd = field(default_factory=FrontEnd)
     pwm: Pwm = field(default_factory=Pwm)
 
@@ -123,6 +131,26 @@ class PlantParams:
         return self.b / ((self.J - self.m * self.d ** 2) * self.r)
 
 
+#: the velocity loops the controller offers (C: wmr_velocity_loop_t, in this order)
+VELOCITY_LOOPS = ("dcl", "pi", "ideal")
+
+#: the controllers compared (SPEC §10): name -> (velocity_loop, eso_gain)
+CONTROLLERS = {
+    "dcl": ("dcl", "time-varying"),            # the paper: ESO gain g(t) = (2/pi) atan(eps t)
+    "dcl-const-eso": ("dcl", "constant"),      # Remark 3's comparison: g = 1
+    "kin-pi": ("pi", "time-varying"),          # same outer loop, PI velocity loops, no TD/ESO
+    "kin-only": ("ideal", "time-varying"),     # the outer loop alone; the plant follows vK, omegaK
+}
+
+
+def with_controller(cfg: ControllerConfig, name: str) -> ControllerConfig:
+    """``cfg`` switched to one of the CONTROLLERS (gains unchanged)."""
+    if name not in CONTROLLERS:
+        raise ConfigError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
+    loop, gain = CONTROLLERS[name]
+    return replace(cfg, velocity_loop=loop, eso_gain=gain)
+
+
 def _rules(cfg: ControllerConfig, dt):
     """(parameter, value, holds, rule) for every rule, evaluated in dtype ``dt``."""
     c = dt
@@ -137,6 +165,8 @@ def _rules(cfg: ControllerConfig, dt):
         yield f"safety.{name}", val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
     yield "eso_gain", cfg.eso_gain, cfg.eso_gain in ("time-varying", "constant"), \
         "eso_gain is 'time-varying' or 'constant'"
+    yield "velocity_loop", cfg.velocity_loop, cfg.velocity_loop in VELOCITY_LOOPS, \
+        f"velocity_loop is one of {', '.join(VELOCITY_LOOPS)}"
     Ts = c(cfg.Ts)
     for ch in ("v", "omega"):
         g: ChannelGains = getattr(cfg, ch)
@@ -154,6 +184,8 @@ def _rules(cfg: ControllerConfig, dt):
         at = a1 * Ts
         yield f"{ch}.alpha1", g.alpha1, at < c(2), \
             f"forward-Euler stability of the ESO: alpha1*Ts < 2 (alpha1*Ts = {float(at):g})"
+        yield f"{ch}.kp", g.kp, _pos(c, g.kp), "kp > 0 and finite"
+        yield f"{ch}.ki", g.ki, bool(c(g.ki) >= c(0)) and bool(np.isfinite(c(g.ki))), "ki >= 0 and finite"
     yield from _frontend_rules(cfg.frontend, cfg.pwm, dt)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, ControllerConfig, ReferenceConfig
+from .config import VELOCITY_LOOPS, ConfigError, ControllerConfig, ReferenceConfig
 from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS
 from .golden.frontend import RAW_FIELDS
 
@@ -121,12 +121,13 @@ def make_config(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig):
     c.Ts, c.kx, c.ky, c.ktheta = cfg.Ts, cfg.kx, cfg.ky, cfg.ktheta
     c.tau_max = cfg.tau_max
     c.eso_gain_constant = {"time-varying": 0, "constant": 1}.get(cfg.eso_gain, 2)
+    c.velocity_loop = VELOCITY_LOOPS.index(cfg.velocity_loop) if cfg.velocity_loop in VELOCITY_LOOPS else 99
     c.max_position_error = cfg.safety.max_position_error
     c.max_v_error = cfg.safety.max_v_error
     c.max_omega_error = cfg.safety.max_omega_error
     for name in ("v", "omega"):
         g, cg = getattr(cfg, name), getattr(c, name)
-        for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma"):
+        for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki"):
             setattr(cg, f, getattr(g, f))
     f = cfg.frontend
     for name in ("wheel_radius", "half_track", "cpr", "enc_sign_L", "enc_sign_R", "enc_timeout", "gyro_full_scale",

@@ -11,7 +11,7 @@ bit-identical to N scalar runs.
 2. reference at t = (k - k_run) Ts, k_run being the step that entered RUN;
 3. outer loop -> vK, omegaK;
 4. on the first step in RUN: z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0;
-5. channel laws with the states of step k;
+5. channel laws with the states of step k (velocity_loop dcl, pi or ideal; inner.py);
 6. H: tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max
    saturated to [-1, 1]; applied torque duty * tau_max (the command itself when
    tau_max = inf); applied channel inputs recomputed from the applied torques;
@@ -41,7 +41,8 @@ import numpy as np
 
 from ..config import ControllerConfig, ReferenceConfig, validate_controller, validate_reference
 from .frontend import FrontEnd, pwm_outputs
-from .inner import ChannelState, channel_consts, channel_law, channel_update, eso_gain, initial_state
+from .inner import (ChannelState, channel_consts, channel_law, channel_update, eso_gain, ideal_law,
+                    initial_state, integral_update, pi_law)
 from .numerics import THETA_DOMAIN, Numerics, numerics
 from .outer import outer_gains, outer_loop
 from .reference import Reference
@@ -110,6 +111,7 @@ class Controller:
             self.max_pos_sq = c(cfg.safety.max_position_error) * c(cfg.safety.max_position_error)
         self.max_e = {"v": c(cfg.safety.max_v_error), "omega": c(cfg.safety.max_omega_error)}
         self.constant_eso_gain = cfg.eso_gain == "constant"
+        self.loop = cfg.velocity_loop
         self.ref = Reference(ref, cfg.Ts, num, n)
         self.frontend = FrontEnd(cfg, num, n)
         self.pwm_arr = cfg.pwm.arr
@@ -187,14 +189,20 @@ class Controller:
         yK = {"v": o.vK, "omega": o.omegaK}
         meas_y = {"v": v, "omega": omega}
 
-        # 4. first step in RUN
+        # 4. first step in RUN (the baselines use no TD or ESO: every state starts at 0)
         st = {}
         for ch in self.ch:
-            init = initial_state(num, yK[ch], meas_y[ch])
+            init = initial_state(num, yK[ch], meas_y[ch]) if self.loop == "dcl" else \
+                ChannelState(*([np.zeros(self.n, num.dtype)] * 5))
             st[ch] = ChannelState(*(np.where(fresh, a, b) for a, b in zip(init, self.state[ch])))
 
         # 5. channel laws
-        law = {ch: channel_law(num, self.ch[ch], st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
+        if self.loop == "dcl":
+            law = {ch: channel_law(num, self.ch[ch], st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
+        elif self.loop == "pi":
+            law = {ch: pi_law(num, self.ch[ch], st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
+        else:
+            law = {ch: ideal_law(num, st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
 
         # 6. H, duty saturation, applied inputs
         half = c(0.5)
@@ -215,9 +223,14 @@ class Controller:
                 "omega": (-push_w * sat["L"] > zero) | (push_w * sat["R"] > zero)}
         new = {}
         for ch, k_ch in self.ch.items():
-            g = np.ones_like(t) if self.constant_eso_gain else eso_gain(num, t, k_ch.eps)
-            new[ch] = channel_update(num, k_ch, self.Ts, st[ch], law[ch], yK[ch], g,
-                                     u_applied[ch], hold[ch])
+            if self.loop == "dcl":
+                g = np.ones_like(t) if self.constant_eso_gain else eso_gain(num, t, k_ch.eps)
+                new[ch] = channel_update(num, k_ch, self.Ts, st[ch], law[ch], yK[ch], g,
+                                         u_applied[ch], hold[ch])
+            elif self.loop == "pi":
+                new[ch] = integral_update(k_ch, self.Ts, st[ch], law[ch], hold[ch])
+            else:
+                new[ch] = st[ch]
 
         out = {"xr": xr, "yr": yr, "thetar": thetar, "xe": o.xe, "ye": o.ye, "thetae": o.thetae,
                "ex": o.ex, "ey": o.ey, "vK": o.vK, "omegaK": o.omegaK,

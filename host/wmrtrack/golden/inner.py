@@ -16,6 +16,14 @@ and the forward-Euler updates, every right-hand side with the states of step k::
     fal(k) = k / sigma^(1-rho)    if |k| <= sigma
            = |k|^rho sign(k)      otherwise
 
+The PI baseline (``velocity_loop = "pi"``, SPEC §10's kin-pi) replaces all of that by::
+
+    e = yK - y      u = (kp e + ki I) / b0      I += Ts e   (held as above)
+
+with z1, z2, yhat, dhat unused and 0; it reports s = e and e1 = 0. The ideal loop
+(``"ideal"``, kin-only) computes only e and commands nothing: the simulator makes the
+plant's velocities follow vK, omegaK.
+
 Units: channel v in m/s and N m (u = tauL + tauR), channel omega in rad/s and N m
 (u = tauR - tauL).
 """
@@ -45,6 +53,8 @@ class ChannelConsts(NamedTuple):
     rho: np.floating
     sigma: np.floating
     fal_den: np.floating  # sigma^(1 - rho)
+    kp: np.floating
+    ki: np.floating
 
 
 class ChannelState(NamedTuple):
@@ -69,7 +79,7 @@ def channel_consts(num: Numerics, g: ChannelGains) -> ChannelConsts:
     rho, sigma = c(g.rho), c(g.sigma)
     fal_den = num.pow(num.arr(sigma), c(1.0) - rho)[0]
     return ChannelConsts(two_R * c(g.R), two_R, c(g.alpha1), c(g.alpha2), c(g.eps), c(g.b0),
-                         c(g.k1), c(g.k2), c(g.k3), rho, sigma, fal_den)
+                         c(g.k1), c(g.k2), c(g.k3), rho, sigma, fal_den, c(g.kp), c(g.ki))
 
 
 def fal(num: Numerics, kappa: np.ndarray, k: ChannelConsts) -> np.ndarray:
@@ -108,3 +118,22 @@ def channel_update(num: Numerics, k: ChannelConsts, Ts, st: ChannelState, law: C
     dhat = st.dhat + Ts * (-k.alpha2 * g * num.sqrt(np.abs(law.e1)) * num.sign(law.e1))
     integral = np.where(hold_integral, st.I, st.I + Ts * law.fal_e)
     return ChannelState(z1, z2, yhat, dhat, integral)
+
+
+def pi_law(num: Numerics, k: ChannelConsts, st: ChannelState, yK, y) -> ChannelLaw:
+    """The PI baseline: u = (kp e + ki I) / b0; s reports e, e1 is 0, fal_e carries e."""
+    e = yK - y
+    u = (k.kp * e + k.ki * st.I) / k.b0
+    return ChannelLaw(e, e, np.zeros_like(e), e, u)
+
+
+def ideal_law(num: Numerics, st: ChannelState, yK, y) -> ChannelLaw:
+    """No velocity loop: the error is reported, nothing is commanded."""
+    zero = np.zeros_like(y)
+    return ChannelLaw(yK - y, zero, zero, zero, zero)
+
+
+def integral_update(k: ChannelConsts, Ts, st: ChannelState, law: ChannelLaw, hold_integral) -> ChannelState:
+    """PI: only the integral of e moves (conditional integration as for the ISMC)."""
+    integral = np.where(hold_integral, st.I, st.I + Ts * law.fal_e)
+    return ChannelState(st.z1, st.z2, st.yhat, st.dhat, integral)

@@ -5,7 +5,7 @@ Do not edit: change the schema and run `make gen` (`make check-gen` checks).
 
 from .schema import FieldDef, MessageDef
 
-PROTO_VERSION = 1
+PROTO_VERSION = 2
 MAX_PAYLOAD = 400
 
 MESSAGES = {
@@ -54,7 +54,7 @@ MESSAGES = {
         ),
     ),
     "SET_PARAMS": MessageDef(
-        name="SET_PARAMS", id=5, klass="command", seed=0x4C416ED7,
+        name="SET_PARAMS", id=5, klass="command", seed=0xC7C062A6,
         doc='the whole configuration but the reference; refused by NACK naming the parameter',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -63,6 +63,7 @@ MESSAGES = {
             FieldDef('ktheta', 'f32', map='ktheta', scale=None, unit=''),
             FieldDef('tau_max', 'f32', map='tau_max', scale=None, unit=''),
             FieldDef('eso_gain_constant', 'u8', map='eso_gain_constant', scale=None, unit=''),
+            FieldDef('velocity_loop', 'u8', map='velocity_loop', scale=None, unit=''),
             FieldDef('max_position_error', 'f32', map='max_position_error', scale=None, unit=''),
             FieldDef('max_v_error', 'f32', map='max_v_error', scale=None, unit=''),
             FieldDef('max_omega_error', 'f32', map='max_omega_error', scale=None, unit=''),
@@ -76,6 +77,8 @@ MESSAGES = {
             FieldDef('v_k3', 'f32', map='v.k3', scale=None, unit=''),
             FieldDef('v_rho', 'f32', map='v.rho', scale=None, unit=''),
             FieldDef('v_sigma', 'f32', map='v.sigma', scale=None, unit=''),
+            FieldDef('v_kp', 'f32', map='v.kp', scale=None, unit=''),
+            FieldDef('v_ki', 'f32', map='v.ki', scale=None, unit=''),
             FieldDef('omega_R', 'f32', map='omega.R', scale=None, unit=''),
             FieldDef('omega_alpha1', 'f32', map='omega.alpha1', scale=None, unit=''),
             FieldDef('omega_alpha2', 'f32', map='omega.alpha2', scale=None, unit=''),
@@ -86,6 +89,8 @@ MESSAGES = {
             FieldDef('omega_k3', 'f32', map='omega.k3', scale=None, unit=''),
             FieldDef('omega_rho', 'f32', map='omega.rho', scale=None, unit=''),
             FieldDef('omega_sigma', 'f32', map='omega.sigma', scale=None, unit=''),
+            FieldDef('omega_kp', 'f32', map='omega.kp', scale=None, unit=''),
+            FieldDef('omega_ki', 'f32', map='omega.ki', scale=None, unit=''),
             FieldDef('frontend_wheel_radius', 'f32', map='frontend.wheel_radius', scale=None, unit=''),
             FieldDef('frontend_half_track', 'f32', map='frontend.half_track', scale=None, unit=''),
             FieldDef('frontend_cpr', 'u16', map='frontend.cpr', scale=None, unit=''),
@@ -124,7 +129,7 @@ MESSAGES = {
         ),
     ),
     "PARAMS": MessageDef(
-        name="PARAMS", id=7, klass="reply", seed=0x83030E75,
+        name="PARAMS", id=7, klass="reply", seed=0x132DFC66,
         doc='the configuration in use, reference included',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -133,6 +138,7 @@ MESSAGES = {
             FieldDef('ktheta', 'f32', map='ktheta', scale=None, unit=''),
             FieldDef('tau_max', 'f32', map='tau_max', scale=None, unit=''),
             FieldDef('eso_gain_constant', 'u8', map='eso_gain_constant', scale=None, unit=''),
+            FieldDef('velocity_loop', 'u8', map='velocity_loop', scale=None, unit=''),
             FieldDef('max_position_error', 'f32', map='max_position_error', scale=None, unit=''),
             FieldDef('max_v_error', 'f32', map='max_v_error', scale=None, unit=''),
             FieldDef('max_omega_error', 'f32', map='max_omega_error', scale=None, unit=''),
@@ -146,6 +152,8 @@ MESSAGES = {
             FieldDef('v_k3', 'f32', map='v.k3', scale=None, unit=''),
             FieldDef('v_rho', 'f32', map='v.rho', scale=None, unit=''),
             FieldDef('v_sigma', 'f32', map='v.sigma', scale=None, unit=''),
+            FieldDef('v_kp', 'f32', map='v.kp', scale=None, unit=''),
+            FieldDef('v_ki', 'f32', map='v.ki', scale=None, unit=''),
             FieldDef('omega_R', 'f32', map='omega.R', scale=None, unit=''),
             FieldDef('omega_alpha1', 'f32', map='omega.alpha1', scale=None, unit=''),
             FieldDef('omega_alpha2', 'f32', map='omega.alpha2', scale=None, unit=''),
@@ -156,6 +164,8 @@ MESSAGES = {
             FieldDef('omega_k3', 'f32', map='omega.k3', scale=None, unit=''),
             FieldDef('omega_rho', 'f32', map='omega.rho', scale=None, unit=''),
             FieldDef('omega_sigma', 'f32', map='omega.sigma', scale=None, unit=''),
+            FieldDef('omega_kp', 'f32', map='omega.kp', scale=None, unit=''),
+            FieldDef('omega_ki', 'f32', map='omega.ki', scale=None, unit=''),
             FieldDef('frontend_wheel_radius', 'f32', map='frontend.wheel_radius', scale=None, unit=''),
             FieldDef('frontend_half_track', 'f32', map='frontend.half_track', scale=None, unit=''),
             FieldDef('frontend_cpr', 'u16', map='frontend.cpr', scale=None, unit=''),

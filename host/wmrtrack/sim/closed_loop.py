@@ -10,7 +10,8 @@ With the scenario's ``[sensors] kind = "exact"`` the frame is the measured state
 sensor frame of SPEC §8 (sim/sensors.py), preceded by a standstill phase in IDLE while
 the firmware calibrates its gyro bias (the plant held still, frames k = 0 ... C - 1,
 C = gyro_calib_samples; the run's steps are then controller frames C + k). Either way
-every controller model sees identical inputs.
+every controller model sees identical inputs. The kin-only baseline (``velocity_loop =
+"ideal"``) commands no torque; the plant's velocities are set to vK, omegaK instead.
 
 ``run`` returns a :class:`Record`: one row per step, the plant state at t_k (what step
 k measured) and everything step k computed.
@@ -90,6 +91,7 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     dtype = np.float64 if model == "f64" and controller is None else np.float32
     raw = RawSensors(sc.sensors, sc.controller, seeds, Ts) if sc.sensors.kind == "raw" else None
     kind = "raw" if raw is not None else "measured"
+    ideal = sc.controller.velocity_loop == "ideal"
 
     cols: dict[str, np.ndarray] = {"k": np.arange(steps, dtype=np.int64),
                                    "t": np.arange(steps, dtype=np.int64) * Ts}
@@ -113,5 +115,11 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
         out = ctrl.step(k0 + k, frame, kind)
         for f, a in out.items():
             cols[f][k] = a
-        plant.advance(k, Ts, {f: out[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")})
+        command = {f: out[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")}
+        velocity = None
+        if ideal:   # kin-only: a robot in RUN moves at vK, omegaK; stopped otherwise
+            running = out["mode"] == 1
+            velocity = (np.where(running, out["vK"].astype(float), 0.0),
+                        np.where(running, out["omegaK"].astype(float), 0.0))
+        plant.advance(k, Ts, command, velocity)
     return Record(cols, sc.name, model)

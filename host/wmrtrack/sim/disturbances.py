@@ -68,6 +68,8 @@ class UnevenGround:
         slope_w = dz/ds at wheel w along the heading,  curv_w = d2z/ds2 there
         d_v     = -g (slope_L + slope_R) / 2 - impulse v^2 (curv_L + curv_R) / 2
         d_omega = -k_omega (slope_R - slope_L)        (the yaw couple of a tilted axle)
+
+    ``per_robot(seeds)`` gives each robot of a batch its own field (Monte Carlo).
     """
 
     seed: int = 1
@@ -80,22 +82,35 @@ class UnevenGround:
     k_omega: float = 2.0        # rad/s^2 per unit slope difference, the yaw couple
 
     def __post_init__(self):
-        rng = np.random.default_rng(self.seed)
+        c, h = self._field(self.seed)
+        object.__setattr__(self, "_c", c)     # bump centres (bumps, 2), or (N, bumps, 2) per robot
+        object.__setattr__(self, "_h", h)     # signed heights (bumps,), or (N, bumps)
+
+    def _field(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(seed)
         c = rng.uniform(0.0, self.area, (self.bumps, 2))
         h = rng.uniform(self.h_min, self.h_max, self.bumps) * rng.choice([-1.0, 1.0], self.bumps)
-        object.__setattr__(self, "_c", c)
-        object.__setattr__(self, "_h", h)
+        return c, h
+
+    def per_robot(self, seeds) -> "UnevenGround":
+        """The same model with robot i on the field of ``seeds[i]`` (each robot's field
+        is the one a single-robot run with that seed sees)."""
+        fields = [self._field(int(s)) for s in seeds]
+        out = UnevenGround(**{f: getattr(self, f) for f in self.__dataclass_fields__})
+        object.__setattr__(out, "_c", np.stack([c for c, _ in fields]))
+        object.__setattr__(out, "_h", np.stack([h for _, h in fields]))
+        return out
 
     def height(self, px, py):
-        dx = np.asarray(px)[..., None] - self._c[:, 0]
-        dy = np.asarray(py)[..., None] - self._c[:, 1]
+        dx = np.asarray(px)[..., None] - self._c[..., 0]
+        dy = np.asarray(py)[..., None] - self._c[..., 1]
         return np.sum(self._h * np.exp(-(dx * dx + dy * dy) / (2 * self.width ** 2)), axis=-1)
 
     def slope_curvature(self, px, py, cth, sth):
         c, h = self._c, self._h
         w2 = self.width ** 2
-        dx = px[..., None] - c[:, 0]
-        dy = py[..., None] - c[:, 1]
+        dx = px[..., None] - c[..., 0]
+        dy = py[..., None] - c[..., 1]
         g = h * np.exp(-(dx * dx + dy * dy) / (2 * w2))
         u = dx * cth[..., None] + dy * sth[..., None]          # distance along the heading
         slope = np.sum(-g * u / w2, axis=-1)

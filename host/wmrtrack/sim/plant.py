@@ -13,7 +13,9 @@ drives the omni-wheel roller disturbance)
 
 integrated by classical RK4 with ``substeps`` steps per control period; the
 controller's command is held over the period (zero-order hold) and the actuator and
-disturbance models are evaluated at every stage. ``theta`` is continuous (not
+disturbance models are evaluated at every stage. With ideal velocity tracking (the
+kin-only baseline) the commanded v, omega replace the plant's at t_k and are held:
+the dynamics, actuator and disturbances drop out and only the kinematics remain. ``theta`` is continuous (not
 wrapped). Physical parameters may differ per robot (arrays of shape (N,)).
 """
 
@@ -65,13 +67,17 @@ class Plant:
         self.gain_omega = p.b / ((p.J - p.m * p.d ** 2) * p.r)
 
     def derivative(self, t: float, s: np.ndarray, command) -> np.ndarray:
-        tauL, tauR = self.actuator(t, s, command, self.p)
-        dv = (tauL + tauR) * self.gain_v
-        dw = (tauR - tauL) * self.gain_omega
-        for dist in self.disturbances:
-            a, b = dist(t, s, self.p)
-            dv = dv + a
-            dw = dw + b
+        """State derivative; ``command`` None holds v and omega (ideal velocity tracking)."""
+        if command is None:
+            dv = dw = np.zeros_like(s[3])
+        else:
+            tauL, tauR = self.actuator(t, s, command, self.p)
+            dv = (tauL + tauR) * self.gain_v
+            dw = (tauR - tauL) * self.gain_omega
+            for dist in self.disturbances:
+                a, b = dist(t, s, self.p)
+                dv = dv + a
+                dw = dw + b
         theta, v, omega = s[2], s[3], s[4]
         out = np.empty_like(s)
         out[0] = v * np.cos(theta)
@@ -84,10 +90,15 @@ class Plant:
         out[7] = np.hypot(v, omega * self.p.caster_offset)
         return out
 
-    def advance(self, k: int, Ts: float, command) -> None:
-        """Integrate from t_k = k Ts to t_{k+1} with the command held."""
+    def advance(self, k: int, Ts: float, command, velocity=None) -> None:
+        """Integrate from t_k = k Ts to t_{k+1} with the command held. ``velocity``
+        (v, omega arrays) instead sets the plant's velocities and holds them."""
         h = Ts / self.substeps
         s = self.state
+        if velocity is not None:
+            s = s.copy()
+            s[3], s[4] = velocity
+            command = None
         for j in range(self.substeps):
             t = (k + j / self.substeps) * Ts
             k1 = self.derivative(t, s, command)

@@ -1,0 +1,290 @@
+"""Monte Carlo robustness sweeps: many randomised runs of one scenario per controller.
+
+``--vary "m=±20%,J=±20%,seed"`` names what each run draws:
+
+* a plant parameter (m, d, r, b, J, caster_offset) with a relative spread (``±20%``:
+  uniform in [0.8, 1.2] times the scenario's value) or an absolute one (``d=±0.02``:
+  the value plus uniform in [-0.02, 0.02], in the parameter's SI unit);
+* ``seed``: the run's own disturbance field (every seeded disturbance model, e.g. the
+  uneven ground) and its own sensor noise.
+
+Run i's draws come from ``numpy.random.default_rng([seed, i])`` in the order of the
+variations, so a run's parameters depend only on the sweep's seed and its index, and
+every controller meets the same robots, ground and noise (common random numbers).
+Runs are cut into chunks of ``chunk`` robots, each chunk one batch call of the golden
+model (f32, f64) or of the C core (c, ``wmr_step_many``), and the chunks go to an
+executor: anything with ``submit(fn, *args) -> future`` whose futures have ``done()``
+and ``result()``. That is concurrent.futures' executors (``serial`` and ``processes``
+below) and a ``dask.distributed.Client`` alike, and the results are collected by run
+index, so a sweep gives the same numbers whatever executes it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import time
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .analysis.metrics import run_metrics
+from .analysis.runio import with_mode_names
+from .config import CONTROLLERS, ConfigError, PlantParams, validate_plant, with_controller
+from .scenario import Scenario
+
+PLANT_PARAMS = ("m", "d", "r", "b", "J", "caster_offset")
+#: the metrics a sweep summarises (median and p95 over runs), in table order
+SUMMARY_METRICS = ("true_xe_std", "true_ye_std", "true_thetae_std", "true_xe_std_late", "true_ye_std_late",
+                   "true_thetae_std_late", "xe_std", "ye_std", "thetae_std", "peak_tau", "effort", "duty_tv",
+                   "eso_peak_v", "eso_peak_w")
+
+
+@dataclass(frozen=True)
+class Variation:
+    """One randomised quantity: a plant parameter's spread, or the run's seeds."""
+
+    name: str                  # a PLANT_PARAMS name, or "seed"
+    spread: float = 0.0        # half width of the uniform draw
+    relative: bool = True      # spread is a fraction of the nominal value
+
+    def __str__(self) -> str:
+        if self.name == "seed":
+            return "seed"
+        return f"{self.name}=±{self.spread * 100:g}%" if self.relative else f"{self.name}=±{self.spread:g}"
+
+
+_SPREAD = re.compile(r"^(?:±|\+-|\+/-)?\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(%?)$")
+
+
+def parse_vary(text: str) -> tuple[Variation, ...]:
+    """``"m=±20%,J=±20%,seed"`` -> Variations; a clear ConfigError for anything else."""
+    out: list[Variation] = []
+    for item in (p.strip() for p in text.split(",")):
+        if not item:
+            continue
+        if item == "seed":
+            out.append(Variation("seed"))
+            continue
+        name, eq, spread = item.partition("=")
+        name = name.strip()
+        if not eq or name not in PLANT_PARAMS:
+            raise ConfigError(f"--vary: {item!r} is not 'seed' or PARAM=±SPREAD[%] with PARAM one of "
+                              f"{', '.join(PLANT_PARAMS)}")
+        m = _SPREAD.match(spread.strip())
+        if not m:
+            raise ConfigError(f"--vary: {item!r}: the spread must look like ±20% or ±0.02")
+        value, pct = float(m.group(1)), m.group(2) == "%"
+        if pct and value >= 100.0:
+            raise ConfigError(f"--vary: {item!r}: a relative spread must stay below 100%")
+        out.append(Variation(name, value / 100.0 if pct else value, pct))
+    names = [v.name for v in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"--vary: {', '.join(dup)} given twice")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class RunDraw:
+    """What run ``index`` draws: its plant, its sensor seed and its disturbance seed."""
+
+    index: int
+    plant: PlantParams
+    sensor_seed: int
+    disturbance_seed: int | None    # None: the seeded disturbances keep the scenario's seeds
+
+
+def draw_runs(sc: Scenario, vary: Sequence[Variation], runs: int, seed: int) -> list[RunDraw]:
+    """The runs' parameters, each from its own generator default_rng([seed, index])."""
+    out = []
+    for i in range(runs):
+        rng = np.random.default_rng([seed, i])
+        plant = sc.plant
+        sensor_seed, dist_seed = sc.seed, None
+        for v in vary:
+            if v.name == "seed":
+                sensor_seed, dist_seed = (int(s) for s in rng.integers(0, 2**31, 2))
+                continue
+            u = float(rng.uniform(-v.spread, v.spread))
+            nominal = getattr(plant, v.name)
+            plant = replace(plant, **{v.name: nominal * (1.0 + u) if v.relative else nominal + u})
+        try:
+            validate_plant(plant)
+        except ConfigError as exc:
+            raise ConfigError(f"--vary draws an impossible plant for run {i} ({exc}); narrow the spread") from None
+        out.append(RunDraw(i, plant, sensor_seed, dist_seed))
+    return out
+
+
+def _reseeded(models, seeds):
+    """Each seeded disturbance model with one field per robot (per_robot), others as they are."""
+    return tuple(m.per_robot(seeds) if hasattr(m, "per_robot") else m for m in models)
+
+
+def run_chunk(sc: Scenario, controller: str, model: str, draws: Sequence[RunDraw]) -> list[dict]:
+    """One batch: every run of ``draws`` with ``controller`` -> one metrics dict per run.
+    A module-level function of picklable arguments, so any executor can ship it."""
+    from .sim.closed_loop import run
+
+    sc = replace(sc, controller=with_controller(sc.controller, controller))
+    if draws[0].disturbance_seed is not None:
+        sc = replace(sc, disturbances=_reseeded(sc.disturbances, [d.disturbance_seed for d in draws]))
+    rec = run(sc, model, plants=[d.plant for d in draws], seeds=[d.sensor_seed for d in draws])
+    return [run_metrics(with_mode_names(rec.robot(j))) for j in range(len(draws))]
+
+
+# ---- executors ---------------------------------------------------------------------------
+
+class SerialExecutor(Executor):
+    """Runs each chunk when it is submitted, in this process."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args, **kwargs))
+        except BaseException as exc:   # delivered by result(), as by the other executors
+            f.set_exception(exc)
+        return f
+
+
+def make_executor(kind: str, workers: int | None = None, dask: str | None = None):
+    """``serial``, ``processes`` (one worker per core by default), or a Dask client
+    connected to the scheduler at ``dask`` (tcp://host:8786)."""
+    if dask:
+        try:
+            from distributed import Client
+        except ImportError as exc:
+            raise ConfigError("--dask needs the distributed package (pip install 'wmrtrack[dask]')") from exc
+        return Client(dask)
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "processes":
+        return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
+    raise ConfigError(f"unknown executor {kind!r}; expected serial or processes (or --dask ADDRESS)")
+
+
+# ---- the sweep ---------------------------------------------------------------------------
+
+@dataclass
+class SweepResult:
+    scenario: str
+    model: str
+    seed: int
+    vary: tuple[Variation, ...]
+    draws: list[RunDraw]
+    metrics: dict[str, list[dict]]    # controller -> one metrics dict per run, by index
+    seconds: float
+    robot_steps: int
+
+    def summary(self) -> dict[str, dict[str, dict[str, float | None]]]:
+        """controller -> metric -> {median, p95}, over the runs that have the metric; plus
+        the number of runs that ended in FAULT."""
+        out = {}
+        for ctrl, runs in self.metrics.items():
+            s: dict[str, dict] = {}
+            for name in SUMMARY_METRICS:
+                vals = np.array([r[name] for r in runs if r.get(name) is not None], float)
+                s[name] = ({"median": float(np.median(vals)), "p95": float(np.percentile(vals, 95))}
+                           if vals.size else {"median": None, "p95": None})
+            s["faults"] = {"count": sum(1 for r in runs if r["final_mode"] == "FAULT")}
+            out[ctrl] = s
+        return out
+
+    def table(self, metrics: Sequence[str] = SUMMARY_METRICS[:6] + ("peak_tau", "duty_tv")) -> str:
+        """A fixed-width table: one row per metric, median / p95 per controller."""
+        summ = self.summary()
+        ctrls = list(self.metrics)
+        head = f"{'metric (median / p95)':26s}" + "".join(f"{c:>24s}" for c in ctrls)
+        lines = [head, "-" * len(head)]
+        for name in metrics:
+            cells = []
+            for c in ctrls:
+                v = summ[c][name]
+                cells.append("-" if v["median"] is None else f"{v['median']:.4g} / {v['p95']:.4g}")
+            lines.append(f"{name:26s}" + "".join(f"{x:>24s}" for x in cells))
+        lines.append(f"{'runs ending in FAULT':26s}" + "".join(f"{summ[c]['faults']['count']:>24d}" for c in ctrls))
+        return "\n".join(lines)
+
+    def write(self, path: Path) -> None:
+        """All runs as CSV (``.csv``: one row per run and controller, its drawn plant and
+        seeds, then every metric) or everything as JSON (``.json``, summary included)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix == ".json":
+            doc = {"scenario": self.scenario, "model": self.model, "seed": self.seed,
+                   "vary": [str(v) for v in self.vary], "runs": len(self.draws),
+                   "summary": self.summary(),
+                   "draws": [{"index": d.index, **{p: getattr(d.plant, p) for p in PLANT_PARAMS},
+                              "sensor_seed": d.sensor_seed, "disturbance_seed": d.disturbance_seed}
+                             for d in self.draws],
+                   "metrics": self.metrics}
+            path.write_text(json.dumps(doc, indent=1) + "\n")
+            return
+        names = sorted({k for runs in self.metrics.values() for r in runs for k in r})
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["controller", "run", *PLANT_PARAMS, "sensor_seed", "disturbance_seed", *names])
+            for ctrl, runs in self.metrics.items():
+                for d, r in zip(self.draws, runs):
+                    w.writerow([ctrl, d.index, *(repr(getattr(d.plant, p)) for p in PLANT_PARAMS),
+                                d.sensor_seed, "" if d.disturbance_seed is None else d.disturbance_seed,
+                                *("" if r.get(n) is None else (repr(r[n]) if isinstance(r[n], float) else r[n])
+                                  for n in names)])
+
+
+def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Sequence[str] = tuple(CONTROLLERS),
+          model: str = "f32", seed: int = 0, chunk: int = 100, executor=None,
+          progress: Callable[[int, int], None] | None = None) -> SweepResult:
+    """``runs`` randomised runs of ``sc`` with every controller. ``executor`` defaults
+    to the serial one; ``progress(done, total)`` is called as chunks complete."""
+    if runs < 1:
+        raise ConfigError(f"runs = {runs} violates runs >= 1")
+    if chunk < 1:
+        raise ConfigError(f"chunk = {chunk} violates chunk >= 1")
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ConfigError(f"unknown controller {c!r}; expected some of {', '.join(CONTROLLERS)}")
+    executor = executor if executor is not None else SerialExecutor()
+    draws = draw_runs(sc, vary, runs, seed)
+    pieces = [draws[i:i + chunk] for i in range(0, runs, chunk)]
+    t0 = time.perf_counter()
+    pending = {}
+    for c in controllers:
+        for j, piece in enumerate(pieces):
+            pending[(c, j)] = executor.submit(run_chunk, sc, c, model, piece)
+    total, results = len(pending), {}
+    if progress:
+        progress(0, total)
+    while pending:
+        done = [key for key, f in pending.items() if f.done()]
+        for key in done:
+            results[key] = pending.pop(key).result()
+        if progress and done:
+            progress(len(results), total)
+        if pending and not done:
+            time.sleep(0.02)
+    seconds = time.perf_counter() - t0
+    metrics = {c: [m for j in range(len(pieces)) for m in results[(c, j)]] for c in controllers}
+    steps = sc.steps + (sc.controller.frontend.gyro_calib_samples if sc.sensors.kind == "raw" else 0)
+    return SweepResult(sc.name, model, seed, tuple(vary), draws, metrics, seconds,
+                       robot_steps=steps * runs * len(controllers))
+
+
+def progress_bar(stream) -> Callable[[int, int], None]:
+    """A one-line progress bar with an estimate of the time left, for a terminal."""
+    t0 = time.perf_counter()
+
+    def show(done: int, total: int) -> None:
+        frac = done / total if total else 1.0
+        el = time.perf_counter() - t0
+        eta = "" if done == 0 else f"  {el * (1 - frac) / frac:5.0f} s left" if frac < 1 else f"  {el:.1f} s"
+        bar = "#" * math.floor(30 * frac)
+        print(f"\r[{bar:30s}] {done}/{total} chunks{eta}", end="\n" if done == total else "",
+              file=stream, flush=True)
+    return show
