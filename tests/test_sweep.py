@@ -14,7 +14,8 @@ import pytest
 from wmrtrack.config import ConfigError
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.disturbances import UnevenGround
-from wmrtrack.sweep import SerialExecutor, Variation, draw_runs, make_executor, parse_vary, run_chunk, sweep
+from wmrtrack.sweep import (SerialExecutor, Variation, draw_runs, make_executor, parse_vary, rejected_fraction,
+                            run_chunk, sweep)
 
 WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 VARY = "m=±20%,J=±20%,d=±0.01,seed"
@@ -60,10 +61,19 @@ def test_draws_stay_in_their_ranges_and_depend_only_on_seed_and_index(field_shor
     assert {d.disturbance_seed for d in plain} == {None} and {d.sensor_seed for d in plain} == {field_short.seed}
 
 
-def test_an_impossible_draw_is_refused_naming_the_run():
-    sc = load_scenario("paper")        # J - m d^2 = 0.07: m +90 % with d +0.1 m breaks it
-    with pytest.raises(ConfigError, match=r"impossible plant for run \d+ .*J - m d\^2"):
-        draw_runs(sc, parse_vary("m=±90%,d=±0.1"), 50, seed=0)
+def test_impossible_robots_are_redrawn_and_counted():
+    """The issue's own example m=±20%,J=±20% reaches J - m d^2 <= 0 (J_c = 0.07 kg m^2 is
+    small against m d^2 = 0.18): those draws are rejected, every accepted plant is
+    physical, and the share is measured."""
+    sc = load_scenario("paper")
+    vary = parse_vary("m=±20%,J=±20%")
+    draws = draw_runs(sc, vary, 300, seed=0)
+    assert all(d.plant.J - d.plant.m * d.plant.d ** 2 > 0 for d in draws)
+    share = rejected_fraction(sc, vary)
+    assert 0.005 < share < 0.05, share            # measured: 0.017 of 2000 draws
+    # a spread that almost never gives a physical robot (d must lie in [0, 0.236) m)
+    with pytest.raises(ConfigError, match=r"run 0 drew no possible plant in 100 tries \(last: plant\.[dJ] = "):
+        draw_runs(sc, parse_vary("d=±1000"), 1, seed=0)
 
 
 def test_per_robot_ground_is_each_robots_own_field():

@@ -166,11 +166,24 @@ def _cmd_sweep(args) -> int:
     finally:
         close = getattr(executor, "close", None) or getattr(executor, "shutdown", None)
         close()
+    from .sweep import rejected_fraction
+    share = rejected_fraction(sc, vary)
+    if share > 0:
+        print(f"note: {100 * share:.1f} % of independent draws are impossible robots (J - m d^2 <= 0); "
+              "they are redrawn", file=sys.stderr)
     print(res.table())
     print(f"{res.robot_steps} robot-steps in {res.seconds:.1f} s ({res.robot_steps / res.seconds:.0f} robot-steps/s)")
     if args.out:
         res.write(Path(args.out))
         print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from .report import write_report
+
+    path = write_report(Path(args.out), args.duration, args.model)
+    print(f"wrote {path}")
     return 0
 
 
@@ -261,6 +274,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write every run to FILE.csv, or runs and summary to FILE.json")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=_cmd_sweep)
+
+    p = sub.add_parser("report", help="Markdown report with the paper's figures and Table 2, every controller")
+    p.add_argument("--out", default="out/report", help="directory to write (default out/report)")
+    p.add_argument("--duration", type=float, help="shorten every run to this many seconds")
+    p.add_argument("--model", default="f32", choices=("f64", "f32", "c"), help="controller model; default f32")
+    p.set_defaults(fn=_cmd_report)
 
     p = sub.add_parser("bench", help="golden-model throughput (a benchmark, not a test)")
     p.add_argument("--steps", type=int, default=2000, help="steps per scalar measurement")

@@ -101,26 +101,58 @@ class RunDraw:
     disturbance_seed: int | None    # None: the seeded disturbances keep the scenario's seeds
 
 
+#: draws of one run before its spreads are declared impossible
+MAX_ATTEMPTS = 100
+
+
+def _draw_plant(sc: Scenario, vary: Sequence[Variation], rng) -> tuple[PlantParams, int, int | None]:
+    plant = sc.plant
+    sensor_seed, dist_seed = sc.seed, None
+    for v in vary:
+        if v.name == "seed":
+            sensor_seed, dist_seed = (int(s) for s in rng.integers(0, 2**31, 2))
+            continue
+        u = float(rng.uniform(-v.spread, v.spread))
+        nominal = getattr(sc.plant, v.name)
+        plant = replace(plant, **{v.name: nominal * (1.0 + u) if v.relative else nominal + u})
+    return plant, sensor_seed, dist_seed
+
+
 def draw_runs(sc: Scenario, vary: Sequence[Variation], runs: int, seed: int) -> list[RunDraw]:
-    """The runs' parameters, each from its own generator default_rng([seed, index])."""
+    """The runs' parameters, each from its own generator default_rng([seed, index]).
+
+    Independent spreads can make an impossible robot: J is the inertia about the axle,
+    J = J_c + m d^2 (parallel axes), and the paper's J_c = J - m d^2 = 0.07 kg m^2 is
+    small, so m and J at +-20 % reach J - m d^2 <= 0. Such a draw is rejected and run i
+    draws again from its own generator (still a function of seed and i alone); the
+    accepted plants are the joint distribution conditioned on being physical."""
     out = []
     for i in range(runs):
         rng = np.random.default_rng([seed, i])
-        plant = sc.plant
-        sensor_seed, dist_seed = sc.seed, None
-        for v in vary:
-            if v.name == "seed":
-                sensor_seed, dist_seed = (int(s) for s in rng.integers(0, 2**31, 2))
-                continue
-            u = float(rng.uniform(-v.spread, v.spread))
-            nominal = getattr(plant, v.name)
-            plant = replace(plant, **{v.name: nominal * (1.0 + u) if v.relative else nominal + u})
-        try:
-            validate_plant(plant)
-        except ConfigError as exc:
-            raise ConfigError(f"--vary draws an impossible plant for run {i} ({exc}); narrow the spread") from None
+        for _ in range(MAX_ATTEMPTS):
+            plant, sensor_seed, dist_seed = _draw_plant(sc, vary, rng)
+            try:
+                validate_plant(plant)
+                break
+            except ConfigError as exc:
+                why = str(exc).splitlines()[-1].strip()
+        else:
+            raise ConfigError(f"--vary: run {i} drew no possible plant in {MAX_ATTEMPTS} tries "
+                              f"(last: {why}); narrow the spread")
         out.append(RunDraw(i, plant, sensor_seed, dist_seed))
     return out
+
+
+def rejected_fraction(sc: Scenario, vary: Sequence[Variation], samples: int = 2000, seed: int = 0) -> float:
+    """The share of independent draws that are physically impossible (reported by sweep)."""
+    rng = np.random.default_rng([seed, 0x5eed])
+    bad = 0
+    for _ in range(samples):
+        try:
+            validate_plant(_draw_plant(sc, vary, rng)[0])
+        except ConfigError:
+            bad += 1
+    return bad / samples
 
 
 def _reseeded(models, seeds):

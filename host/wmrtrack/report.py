@@ -1,0 +1,326 @@
+"""`wmrtrack report`: the paper's figures and Table 2, measured on this implementation.
+
+Runs the ``paper`` scenario (the paper's simulation) and the ``field`` scenario (its
+experiment as far as it is described) with every controller of SPEC §10, and writes
+``report.md`` with PNG figures that mirror the paper's:
+
+=========  =====================================================================
+Fig. 6     TD estimates z2 of the desired velocities' derivatives (paper, dcl)
+Fig. 7     ESO disturbance estimates against the disturbance the plant felt
+Fig. 8     ESO velocity estimates against the measured and desired velocities
+Fig. 9     wheel torques
+Fig. 10    trajectories of every controller on ``field``
+Figs 11-13 x, y, theta tracking errors, dcl against the baselines, on ``field``
+Fig. 14    the simulated trajectory (paper, dcl)
+Table 2    standard deviations of the x, y, theta errors per controller, next to
+           the paper's published values
+=========  =====================================================================
+
+plus the Remark 3 check (ESO peaking with the time-varying gain against g = 1). Every
+number in the report is computed from the runs it writes (``runs/*.npz``), so
+``wmrtrack metrics`` and ``wmrtrack plot`` can look at them again.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .analysis.metrics import run_metrics
+from .analysis.runio import with_mode_names, write_run
+from .config import CONTROLLERS, with_controller
+from .scenario import Scenario, load_scenario, with_duration
+
+SCENARIOS = ("paper", "field")
+#: the sensitivity check: field with a 100 Hz UWB, for these controllers
+SENSITIVITY = ("field-uwb100", ("dcl", "kin-pi", "kin-only"))
+#: Table 2 of the paper: standard deviations of the x, y, theta errors on the real robot
+PAPER_TABLE2 = {"this paper (dcl)": (0.25, 0.06, 0.35), "compared method": (0.37, 0.07, 1.14)}
+STYLE = {"dcl": ("C0", "-"), "dcl-const-eso": ("C2", "--"), "kin-pi": ("C3", "-"), "kin-only": ("C7", ":")}
+
+
+@dataclass
+class ReportRun:
+    scenario: Scenario
+    controller: str
+    cols: dict[str, np.ndarray]      # one robot's columns, mode and fault as names
+    metrics: dict[str, object]
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _one_run(sc: Scenario, controller: str, model: str) -> ReportRun:
+    from .sim.closed_loop import run
+
+    sc = replace(sc, controller=with_controller(sc.controller, controller))
+    cols = with_mode_names(run(sc, model).robot(0))
+    return ReportRun(sc, controller, cols, run_metrics(cols, transient=min(20.0, sc.duration / 2)))
+
+
+def run_all(duration: float | None = None, model: str = "f32", jobs: tuple = (),
+            workers: int | None = None) -> dict[tuple[str, str], ReportRun]:
+    """Every (scenario, controller) of ``jobs``, in parallel over the machine's cores."""
+    scs = {name: with_duration(load_scenario(name), duration) for name, _ in jobs}
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
+        futures = {(name, c): ex.submit(_one_run, scs[name], c, model) for name, c in jobs}
+        return {key: f.result() for key, f in futures.items()}
+
+
+def felt_disturbance(cols: dict[str, np.ndarray], sc: Scenario) -> dict[str, np.ndarray]:
+    """The lumped disturbance each channel felt over period k, as the ESO defines it:
+    (y_{k+1} - y_k)/Ts - b0 u_k, from the true plant velocities (NaN on the last row)."""
+    Ts = sc.controller.Ts
+    out = {}
+    for ch, y, b0 in (("v", "v", sc.controller.v.b0), ("w", "omega", sc.controller.omega.b0)):
+        yy = np.asarray(cols[y], float)
+        d = np.full(len(yy), np.nan)
+        d[:-1] = np.diff(yy) / Ts - b0 * np.asarray(cols[f"{ch}_u"], float)[:-1]
+        out[ch] = d
+    return out
+
+
+def _true_errors(cols):
+    from .golden.numerics import wrap_f64
+    return {"xe": np.asarray(cols["xr"], float) - np.asarray(cols["x"], float),
+            "ye": np.asarray(cols["yr"], float) - np.asarray(cols["y"], float),
+            "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
+
+
+def _figures(runs, out: Path) -> dict[str, str]:
+    plt = _pyplot()
+    files = {}
+
+    def save(fig, key, name, caption):
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        files[key] = (name, caption)
+
+    p = runs[("paper", "dcl")]
+    t = p.cols["t"]
+    Ts = p.scenario.controller.Ts
+
+    fig, axs = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for ax, ch, yK, unit in ((axs[0], "v", "vK", "m/s²"), (axs[1], "w", "omegaK", "rad/s²")):
+        ax.plot(t[1:], np.diff(np.asarray(p.cols[yK], float)) / Ts, "C7", lw=0.5, label=f"Δ{yK}/Ts (raw)")
+        ax.plot(t, p.cols[f"{ch}_z2"], "C0", lw=1.2, label="TD estimate z2")
+        ax.set_ylabel(f"d{yK}/dt [{unit}]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right")
+        lim = np.nanpercentile(np.abs(np.asarray(p.cols[f"{ch}_z2"], float)), 99.5) * 3 + 1e-3
+        ax.set_ylim(-lim, lim)
+    axs[0].set_title("Fig. 6: TD estimates of the desired velocities' derivatives (paper, dcl)")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, "fig6", "fig06_td.png", "TD estimates z2 against the raw difference quotient of vK and omegaK.")
+
+    fig, axs = plt.subplots(2, 2, figsize=(11, 6))
+    felt = felt_disturbance(p.cols, p.scenario)
+    pc = runs.get(("paper", "dcl-const-eso"))
+    for row, (ch, unit) in enumerate((("v", "m/s²"), ("w", "rad/s²"))):
+        ax = axs[row, 0]
+        ax.plot(t, felt[ch], "C7", lw=0.6, label="felt: Δy/Ts - b0 u")
+        ax.plot(t, p.cols[f"{ch}_dhat"], "C0", lw=1.2, label="ESO estimate d̂")
+        ax.set_ylabel(f"d_{ch} [{unit}]")
+        ax.legend(loc="upper right")
+        ax.grid(True, alpha=0.3)
+        ax = axs[row, 1]
+        first = t <= 2.0
+        ax.plot(t[first], p.cols[f"{ch}_dhat"][first], "C0", lw=1.2, label="dcl: g(t) = (2/π) atan(εt)")
+        if pc is not None:
+            ax.plot(t[first], pc.cols[f"{ch}_dhat"][first], "C2--", lw=1.2, label="dcl-const-eso: g = 1")
+        ax.set_ylabel(f"d̂_{ch} [{unit}]")
+        ax.legend(loc="upper right")
+        ax.grid(True, alpha=0.3)
+    axs[0, 0].set_title("Fig. 7: ESO disturbance estimates (paper)")
+    axs[0, 1].set_title("first 2 s: peaking (Remark 3)")
+    axs[1, 0].set_xlabel("t [s]")
+    axs[1, 1].set_xlabel("t [s]")
+    save(fig, "fig7", "fig07_eso.png", "ESO estimates d̂ against the disturbance the plant felt; right: "
+         "the first 2 s with the time-varying gain and with g = 1.")
+
+    fig, axs = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for ax, ch, y, yK, unit in ((axs[0], "v", "v", "vK", "m/s"), (axs[1], "w", "omega", "omegaK", "rad/s")):
+        ax.plot(t, p.cols[yK], "k--", lw=1, label=f"desired {yK}")
+        ax.plot(t, p.cols[y], "C7", lw=0.6, label=f"plant {y}")
+        ax.plot(t, p.cols[f"{ch}_yhat"], "C0", lw=1, label="ESO estimate ŷ")
+        ax.set_ylabel(f"{y} [{unit}]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right")
+    axs[0].set_title("Fig. 8: velocity estimates (paper, dcl)")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, "fig8", "fig08_velocity.png", "ESO velocity estimates against the plant's and the desired velocities.")
+
+    fig, axs = plt.subplots(2, 1, figsize=(8, 5.5), sharex=False)
+    for ax, scn in zip(axs, ("paper", "field")):
+        r = runs.get((scn, "dcl"))
+        if r is None:
+            continue
+        ax.plot(r.cols["t"], r.cols["tauL"], "C0", lw=0.7, label="τL")
+        ax.plot(r.cols["t"], r.cols["tauR"], "C1", lw=0.7, label="τR")
+        ax.set_ylabel(f"{scn}: torque [N m]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right")
+    axs[0].set_title("Fig. 9: wheel torques (dcl)")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, "fig9", "fig09_torques.png", "Wheel torques of dcl: paper (ideal torque) and field "
+         "(duty-saturated DC motors).")
+
+    ctrls = [c for c in CONTROLLERS if ("field", c) in runs]
+    f0 = runs[("field", ctrls[0])]
+    fig, ax = plt.subplots(figsize=(7, 6.5))
+    run_mask = f0.cols["mode"] == "RUN"
+    ax.plot(f0.cols["xr"][run_mask], f0.cols["yr"][run_mask], "k--", lw=1.2, label="reference")
+    for c in ctrls:
+        col, ls = STYLE[c]
+        ax.plot(runs[("field", c)].cols["x"], runs[("field", c)].cols["y"], color=col, ls=ls, lw=1.1, label=c)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title("Fig. 10: trajectories on field (true pose)")
+    save(fig, "fig10", "fig10_trajectories.png", "Every controller's true trajectory on field against the reference.")
+
+    for key, err, label, unit in (("fig11", "xe", "x", "m"), ("fig12", "ye", "y", "m"),
+                                  ("fig13", "thetae", "θ", "rad")):
+        fig, ax = plt.subplots(figsize=(8, 3.4))
+        for c in ctrls:
+            r = runs[("field", c)]
+            col, ls = STYLE[c]
+            ax.plot(r.cols["t"], _true_errors(r.cols)[err], color=col, ls=ls, lw=0.9, label=c)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"{label} error [{unit}]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", ncol=2)
+        ax.set_title(f"Fig. {key[3:]}: {label} tracking error on field (true pose)")
+        save(fig, key, f"{key[:3]}{key[3:]}_{err}.png", f"{label} tracking error of each controller on field.")
+
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    ax.plot(p.cols["xr"], p.cols["yr"], "k--", lw=1.2, label="reference")
+    ax.plot(p.cols["x"], p.cols["y"], "C0", lw=1.3, label="robot (dcl)")
+    ax.plot(p.cols["x"][:1], p.cols["y"][:1], "C0o")
+    ax.plot(p.cols["xr"][:1], p.cols["yr"][:1], "ks")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title("Fig. 14: simulated trajectory (paper, dcl)")
+    save(fig, "fig14", "fig14_trajectory.png", "The paper's simulation: the robot joins the 2 m circle.")
+    return files
+
+
+def _fmt(v, digits=4) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}g}"
+
+
+def peaking_ratios(runs) -> dict[tuple[str, str], float]:
+    """(scenario, channel) -> ESO peaking of dcl-const-eso / dcl (> 1: Remark 3 holds)."""
+    out = {}
+    for scn in SCENARIOS:
+        a, b = runs.get((scn, "dcl")), runs.get((scn, "dcl-const-eso"))
+        if a is None or b is None:
+            continue
+        for ch in ("v", "w"):
+            pa, pb = a.metrics[f"eso_peak_{ch}"], b.metrics[f"eso_peak_{ch}"]
+            out[(scn, ch)] = float(pb / pa) if pa else float("inf")
+    return out
+
+
+def write_report(out: Path, duration: float | None = None, model: str = "f32") -> Path:
+    """Run everything and write ``out/report.md`` with its figures and runs."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    jobs = [(s, c) for s in SCENARIOS for c in CONTROLLERS] + [(SENSITIVITY[0], c) for c in SENSITIVITY[1]]
+    runs = run_all(duration, model, jobs)
+    for (scn, c), r in runs.items():
+        write_run(out / "runs" / f"{scn}-{c}.npz", r.cols, r.scenario.name, model)
+    files = _figures(runs, out)
+    late = min(20.0, runs[("paper", "dcl")].scenario.duration / 2)
+
+    lines = ["# wmrtrack report: the double closed-loop tracker against its baselines", "",
+             f"Generated by `wmrtrack report` with the {model} model"
+             + (f", runs shortened to {duration:g} s" if duration else "") + ". Scenarios: "
+             + "; ".join(f"`{s}` ({runs[(s, 'dcl')].scenario.description})" for s in SCENARIOS) + ".",
+             "", "Controllers (SPEC §10): `dcl` the paper's double loop; `dcl-const-eso` the same with "
+             "g ≡ 1 (Remark 3); `kin-pi` the same outer loop with PI velocity loops "
+             "(kp = 20 /s, ki = 100 /s², both poles at −10 rad/s, conditional integration); `kin-only` "
+             "the outer loop alone with ideal velocity tracking (the plant's v, ω are set to vK, ωK).", ""]
+
+    lines += ["## Table 2 analogue: standard deviations of the tracking errors", "",
+              "Against the true pose, over the whole run in RUN, and after the transient "
+              f"(t > {late:g} s). The paper's Table 2 is from its real robot, so `field` is the "
+              "scenario to hold next to it.", "",
+              "| scenario | controller | σx [m] | σy [m] | σθ [rad] | σx late | σy late | σθ late | peak τ [N m] | faults |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for (scn, c), r in runs.items():
+        m = r.metrics
+        lines.append(f"| {scn} | {c} | {_fmt(m['true_xe_std'])} | {_fmt(m['true_ye_std'])} | "
+                     f"{_fmt(m['true_thetae_std'])} | {_fmt(m['true_xe_std_late'])} | {_fmt(m['true_ye_std_late'])} | "
+                     f"{_fmt(m['true_thetae_std_late'])} | {_fmt(m['peak_tau'])} | {m['fault'] or '–'} |")
+    for name, (sx, sy, st) in PAPER_TABLE2.items():
+        lines.append(f"| paper's Table 2 | {name} | {sx} | {sy} | {st} | | | | | |")
+    lines.append("")
+
+    f_dcl, f_pi = runs[("field", "dcl")].metrics, runs[("field", "kin-pi")].metrics
+    ratios = {e: (f_pi[f"true_{e}_std_late"] / f_dcl[f"true_{e}_std_late"])
+              if f_dcl[f"true_{e}_std_late"] else float("nan") for e in ("xe", "ye", "thetae")}
+    lines += ["## dcl against kin-pi on field", "",
+              "Late standard deviation of kin-pi divided by that of dcl (> 1: dcl tracks better): "
+              + ", ".join(f"{e} {_fmt(v, 3)}" for e, v in ratios.items()) + ".", ""]
+    late_pos = {k: math.hypot(r.metrics["true_xe_std_late"] or 0.0, r.metrics["true_ye_std_late"] or 0.0)
+                for k, r in runs.items()}
+    sens = SENSITIVITY[0]
+    lines += ["Where the difference comes from: late position error √(σx² + σy²) [m] with the paper's "
+              f"sensors (`field`: UWB at 10 Hz, held between fixes) and with `{sens}` (UWB at 100 Hz, "
+              "no latency):", "",
+              "| controller | field | " + sens + " |", "|---|---|---|"]
+    for c in SENSITIVITY[1]:
+        lines.append(f"| {c} | {_fmt(late_pos[('field', c)], 3)} | {_fmt(late_pos[(sens, c)], 3)} |")
+    f, u = (lambda c: late_pos[("field", c)]), (lambda c: late_pos[(sens, c)])
+    pi_near_ideal = abs(f("kin-pi") / f("kin-only") - 1.0) < 0.3 if f("kin-only") else False
+    flips = f("dcl") < f("kin-pi") and u("dcl") > u("kin-pi")
+    if pi_near_ideal and flips:
+        verdict = ("Measured: kin-pi is within 30 % of kin-only on `field`, so its PI loops are not what "
+                   "limits it; dcl is ahead with the 10 Hz UWB and behind with the 100 Hz one. dcl's "
+                   "advantage on `field` is therefore tied to the stair-stepped 10 Hz position more than "
+                   "to rejecting the rollers and bumps (which kin-only does not even feel). This report "
+                   "does not isolate the mechanism.")
+    else:
+        verdict = (f"Measured: kin-pi within 30 % of kin-only on field: {pi_near_ideal}; the ranking of "
+                   f"dcl and kin-pi reverses with the 100 Hz UWB: {flips}.")
+    lines += ["", verdict, ""]
+
+    pr = peaking_ratios(runs)
+    holds = all(v > 1.0 for v in pr.values())
+    lines += ["## Remark 3: does the time-varying gain lower ESO peaking?", "",
+              "ESO peaking is max |d̂| in the first second. Ratio g = 1 over g(t):", "",
+              "| scenario | channel | dcl | dcl-const-eso | ratio |", "|---|---|---|---|---|"]
+    for (scn, ch), v in pr.items():
+        lines.append(f"| {scn} | {ch} | {_fmt(runs[(scn, 'dcl')].metrics[f'eso_peak_{ch}'])} | "
+                     f"{_fmt(runs[(scn, 'dcl-const-eso')].metrics[f'eso_peak_{ch}'])} | {_fmt(v, 3)} |")
+    lines += ["", ("Measured: the time-varying gain lowers the peaking in every case, as Remark 3 says."
+                   if holds else "Measured: in at least one case the time-varying gain does **not** lower the "
+                   "peaking, contrary to Remark 3 (ratios ≤ 1 above)."), ""]
+
+    lines += ["## Figures", ""]
+    for key in ("fig6", "fig7", "fig8", "fig9", "fig10", "fig11", "fig12", "fig13", "fig14"):
+        name, caption = files[key]
+        lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
+    lines += ["## Runs", "", "Every run is in `runs/` (NPZ: `wmrtrack metrics runs/*.npz`, `wmrtrack plot`).",
+              f"The report took {time.perf_counter() - t0:.0f} s.", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path

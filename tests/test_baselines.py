@@ -1,0 +1,129 @@
+"""The baseline controllers of SPEC §10 (kin-pi, kin-only, dcl-const-eso) and the
+comparisons the evaluation reports: dcl against kin-pi on field, Remark 3's ESO
+peaking, and how the ranking depends on the UWB rate. The C core's agreement with
+these baselines is in test_lockstep.py."""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+import pytest
+
+from wmrtrack.analysis.agreement import closed_loop_agreement
+from wmrtrack.config import CONTROLLERS, ConfigError, with_controller
+from wmrtrack.golden.controller import Controller, Mode
+from wmrtrack.report import peaking_ratios, run_all
+from wmrtrack.scenario import load_scenario, with_duration
+from wmrtrack.sim.closed_loop import run
+
+
+def controller_scenario(name, controller, duration=None):
+    sc = with_duration(load_scenario(name), duration)
+    return replace(sc, controller=with_controller(sc.controller, controller))
+
+
+def test_controller_names_and_an_unknown_one():
+    assert list(CONTROLLERS) == ["dcl", "dcl-const-eso", "kin-pi", "kin-only"]
+    with pytest.raises(ConfigError, match="unknown controller 'pid'"):
+        with_controller(load_scenario("paper").controller, "pid")
+
+
+def test_pi_law_is_kp_e_plus_ki_integral_over_b0():
+    """Two steps of kin-pi from a known state, against the law computed by hand."""
+    sc = controller_scenario("paper", "kin-pi")
+    cfg = sc.controller
+    ctrl = Controller(cfg, sc.reference, "f64")
+    ctrl.start()
+    meas = {"x": np.array([3.5]), "y": np.array([2.1]), "theta": np.array([0.1]),
+            "v": np.array([0.05]), "omega": np.array([-0.02])}
+    o0 = ctrl.step(0, meas)
+    e0 = {"v": o0["vK"][0] - 0.05, "omega": o0["omegaK"][0] + 0.02}
+    # step 0: the integral starts at 0
+    assert o0["v_u"][0] == pytest.approx(cfg.v.kp * e0["v"] / cfg.v.b0, rel=1e-12)
+    assert o0["w_u"][0] == pytest.approx(cfg.omega.kp * e0["omega"] / cfg.omega.b0, rel=1e-12)
+    o1 = ctrl.step(1, meas)
+    e1 = o1["vK"][0] - 0.05
+    assert o1["v_I"][0] == pytest.approx(cfg.Ts * e0["v"], rel=1e-12)
+    assert o1["v_u"][0] == pytest.approx((cfg.v.kp * e1 + cfg.v.ki * cfg.Ts * e0["v"]) / cfg.v.b0, rel=1e-12)
+    # no TD or ESO: their states stay 0, s reports e
+    for f in ("v_z1", "v_z2", "v_yhat", "v_dhat", "v_e1", "w_z1", "w_yhat", "w_dhat"):
+        assert o1[f][0] == 0.0, f
+    assert o1["v_s"][0] == o1["v_e"][0]
+
+
+def test_pi_integral_is_held_while_a_wheel_saturates():
+    """Conditional integration: with a tiny tau_max the wheels saturate and I stops."""
+    sc = controller_scenario("paper", "kin-pi")
+    sc = replace(sc, controller=replace(sc.controller, tau_max=0.01))
+    ctrl = Controller(sc.controller, sc.reference, "f64")
+    ctrl.start()
+    meas = {"x": np.array([2.0]), "y": np.array([1.0]), "theta": np.array([0.0]),
+            "v": np.array([0.0]), "omega": np.array([0.0])}
+    outs = [ctrl.step(k, meas) for k in range(5)]
+    assert all(abs(o["dutyL"][0]) == 1.0 or abs(o["dutyR"][0]) == 1.0 for o in outs)
+    assert [o["v_I"][0] for o in outs] == [0.0] * 5
+    # the same errors without saturation integrate
+    free = Controller(replace(sc.controller, tau_max=math.inf), sc.reference, "f64")
+    free.start()
+    assert [free.step(k, meas)["v_I"][0] for k in range(3)][-1] != 0.0
+
+
+def test_kin_only_commands_no_torque_and_the_plant_follows_the_command():
+    rec = run(controller_scenario("paper", "kin-only", 3.0), "f64").robot(0)
+    assert np.all(rec["tauL"] == 0) and np.all(rec["tauR"] == 0)
+    assert np.array_equal(rec["v"][1:], rec["vK"][:-1].astype(float))
+    assert np.array_equal(rec["omega"][1:], rec["omegaK"][:-1].astype(float))
+    assert np.all(rec["mode"] == Mode.RUN)
+
+
+@pytest.mark.parametrize("name", ["kin-pi", "kin-only"])
+def test_baselines_in_float64_and_float32_agree(name):
+    """The baselines live in both numeric modes of the golden model, within the bounds
+    derived for the paper's law (analysis/agreement.py)."""
+    sc = controller_scenario("paper", name)
+    checks = closed_loop_agreement(run(sc, "f64").robot(0), run(sc, "f32").robot(0))
+    assert all(c.ok for c in checks), "\n".join(map(str, checks))
+
+
+# ---- the comparisons of the report ------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def comparison():
+    """field and field-uwb100 (full length) with dcl, kin-pi, kin-only, over the cores."""
+    jobs = [(s, c) for s in ("field", "field-uwb100") for c in ("dcl", "kin-pi", "kin-only")]
+    return run_all(None, "f32", jobs)
+
+
+def late_position(r):
+    return math.hypot(r.metrics["true_xe_std_late"], r.metrics["true_ye_std_late"])
+
+
+def test_dcl_beats_kin_pi_on_field(comparison):
+    """Late true position error: measured dcl 0.0164 m, kin-pi 0.0724 m (ratio 4.4),
+    x 5.4 and y 3.0 separately; heading is the other way (kin-pi 0.57 x dcl's)."""
+    dcl, pi = comparison[("field", "dcl")], comparison[("field", "kin-pi")]
+    ratio = late_position(pi) / late_position(dcl)
+    assert 3.0 < ratio < 6.5, ratio
+    assert pi.metrics["true_xe_std_late"] / dcl.metrics["true_xe_std_late"] > 3.5
+    assert pi.metrics["true_ye_std_late"] / dcl.metrics["true_ye_std_late"] > 2.0
+    assert pi.metrics["true_thetae_std_late"] < dcl.metrics["true_thetae_std_late"]
+    assert dcl.metrics["final_mode"] == pi.metrics["final_mode"] == "RUN"
+
+
+def test_the_ranking_reverses_with_a_100_hz_uwb(comparison):
+    """A finding the paper does not discuss: with UWB fixes every period the double
+    loop tracks worse than the PI loops (measured 0.059 m against 0.0147 m), and kin-pi is
+    close to ideal velocity tracking with either sensor."""
+    f = {c: late_position(comparison[("field", c)]) for c in ("dcl", "kin-pi", "kin-only")}
+    u = {c: late_position(comparison[("field-uwb100", c)]) for c in ("dcl", "kin-pi", "kin-only")}
+    assert u["dcl"] / u["kin-pi"] > 2.5, u
+    assert abs(f["kin-pi"] / f["kin-only"] - 1) < 0.3 and abs(u["kin-pi"] / u["kin-only"] - 1) < 0.4
+
+
+def test_time_varying_gain_lowers_eso_peaking():
+    """Remark 3 holds here: max |dhat| in the first second with g = 1 over that with
+    g(t). Measured: paper v 2.75, omega 3.36; field v 4.78, omega 1.84."""
+    jobs = [(s, c) for s in ("paper", "field") for c in ("dcl", "dcl-const-eso")]
+    ratios = peaking_ratios(run_all(1.5, "f32", jobs))
+    assert ratios[("paper", "v")] > 2.0 and ratios[("paper", "w")] > 2.5, ratios
+    assert ratios[("field", "v")] > 3.0 and ratios[("field", "w")] > 1.4, ratios

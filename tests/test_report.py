@@ -1,0 +1,40 @@
+"""`wmrtrack report` on a short duration: the Markdown, its figures, its runs."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from wmrtrack.config import CONTROLLERS
+
+WMRTRACK = Path(sys.executable).parent / "wmrtrack"
+FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques.png", "fig10_trajectories.png",
+           "fig11_xe.png", "fig12_ye.png", "fig13_thetae.png", "fig14_trajectory.png")
+
+
+def test_report_on_a_short_duration(tmp_path):
+    out = tmp_path / "report"
+    p = subprocess.run([str(WMRTRACK), "report", "--out", str(out), "--duration", "2"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    md = (out / "report.md").read_text()
+    # every figure is referenced once and is a real PNG
+    linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert sorted(linked) == sorted(FIGURES)
+    for name in FIGURES:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert (out / name).stat().st_size > 10_000, name
+    # Table 2 analogue: a row per scenario and controller, next to the paper's values
+    for scn in ("paper", "field"):
+        for c in CONTROLLERS:
+            assert re.search(rf"^\| {scn} \| {c} \| [0-9.e-]+ \|", md, re.M), (scn, c)
+    assert "| paper's Table 2 | this paper (dcl) | 0.25 | 0.06 | 0.35 |" in md
+    assert "| paper's Table 2 | compared method | 0.37 | 0.07 | 1.14 |" in md
+    assert "## Remark 3" in md and "Measured:" in md
+    assert "runs shortened to 2 s" in md
+    # the runs behind the numbers are there and readable
+    runs = sorted((out / "runs").glob("*.npz"))
+    assert len(runs) == 2 * len(CONTROLLERS) + 3
+    m = subprocess.run([str(WMRTRACK), "metrics", str(out / "runs" / "field-dcl.npz")],
+                       capture_output=True, text=True, timeout=120)
+    assert m.returncode == 0 and "xe std [m]" in m.stdout, m.stderr
