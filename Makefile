@@ -46,6 +46,7 @@ demo: $(STAMP)
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots
 	$(MAKE) -s qemu-toolchain
 	$(WMR) pil --scenario paper --duration 5
+	$(WMR) report --out $(OUT)/report
 
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
 test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain

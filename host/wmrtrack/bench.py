@@ -4,11 +4,16 @@ a timed test). All on the paper scenario's recorded measurements:
 - MIL: the golden model's step (controller only) and the closed loop with the
   float64 RK4 plant (10 substeps), scalar (N = 1) and a batch of N robots;
 - SIL: the C core through ``wmr_run`` (many steps in one cffi call), through one cffi
-  call of ``wmr_step`` per step, and through ``wmr_step_many`` over N robots.
+  call of ``wmr_step`` per step, and through ``wmr_step_many`` over N robots;
+- Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics) over the
+  machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
+  paper scenario shortened to ``mc_duration``, chunks of at most 1000 robots.
 """
 
 from __future__ import annotations
 
+import math
+import os
 import time
 
 import numpy as np
@@ -70,6 +75,24 @@ def _sil_many(sc, frames) -> float:
     return _timed(lambda: [c.step(k, f) for k, f in enumerate(frames)])
 
 
+def monte_carlo(sizes=(1, 100, 10_000), models=("f32", "c"), duration: float = 1.0) -> list[tuple]:
+    """(model, N, robot-steps, seconds) of whole sweeps on a process pool of all cores."""
+    from .scenario import with_duration
+    from .sweep import make_executor, parse_vary, sweep
+
+    sc = with_duration(load_scenario("paper"), duration)
+    cores = os.cpu_count() or 1
+    rows = []
+    with make_executor("processes", cores) as ex:
+        sweep(sc, 2, parse_vary("seed"), ("dcl",), "f32", 0, 1, ex)   # warm the workers up
+        for model in models:
+            for n in sizes:
+                chunk = min(1000, max(1, math.ceil(n / cores)))
+                res = sweep(sc, n, parse_vary("m=±20%,J=±20%,seed"), ("dcl",), model, 0, chunk, ex)
+                rows.append((model, n, res.robot_steps, res.seconds))
+    return rows
+
+
 def main(steps: int = 2000, batch: int = 1000) -> int:
     sc = load_scenario("paper")
     batch_steps = max(50, steps // 10)
@@ -92,4 +115,10 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     for name, n, k, seconds in rows:
         rate = n * k / seconds
         print(f"{name:40s} {n:6d} {rate:14.0f} {1e9 / rate:14.0f}")
+    cores = os.cpu_count() or 1
+    print(f"\nMonte Carlo (wmrtrack sweep, dcl, paper shortened to 1 s, {cores} worker processes):")
+    print(f"{'model':40s} {'N':>6s} {'robot-steps/s':>14s} {'seconds':>14s}")
+    for model, n, rs, seconds in monte_carlo():
+        label = "MIL f32, batch golden model" if model == "f32" else "SIL C core, wmr_step_many"
+        print(f"{label:40s} {n:6d} {rs / seconds:14.0f} {seconds:14.2f}")
     return 0
