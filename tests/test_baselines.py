@@ -12,7 +12,7 @@ import pytest
 from wmrtrack.analysis.agreement import closed_loop_agreement
 from wmrtrack.config import CONTROLLERS, ConfigError, with_controller
 from wmrtrack.golden.controller import Controller, Mode
-from wmrtrack.report import peaking_ratios, run_all
+from wmrtrack.report import peaking_ratios, robot_frame_offsets, run_all
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.closed_loop import run
 
@@ -120,6 +120,22 @@ def test_the_ranking_reverses_with_a_100_hz_uwb(comparison):
     assert abs(f["kin-pi"] / f["kin-only"] - 1) < 0.3 and abs(u["kin-pi"] / u["kin-only"] - 1) < 0.4
 
 
+def test_dcl_lead_on_field_is_two_offsets_cancelling(comparison):
+    """In the robot frame (true pose, t > 20 s) the errors are mostly constant offsets.
+    Measured, lateral: the held 10 Hz position puts kin-only +0.064 m off (field minus
+    field-uwb100); dcl's own offset with the good sensor is -0.058 m; dcl on field +0.013 m,
+    and the sum of the first two predicts +0.006 m (along the track: +0.013 against +0.0085)."""
+    off = {k: robot_frame_offsets(r.cols, 20.0) for k, r in comparison.items()}
+    hold = off[("field", "kin-only")]["lateral"] - off[("field-uwb100", "kin-only")]["lateral"]
+    own = off[("field-uwb100", "dcl")]
+    assert hold > 0.05 and own["lateral"] < -0.04 and own["along"] > 0.02, (hold, own)
+    for q in ("along", "lateral"):
+        predicted = own[q] + off[("field", "kin-only")][q] - off[("field-uwb100", "kin-only")][q]
+        assert abs(predicted - off[("field", "dcl")][q]) < 0.01, q
+    # constant offsets: kin-only's lateral std is a fraction of its mean
+    assert off[("field", "kin-only")]["lateral_std"] < 0.1 * off[("field", "kin-only")]["lateral"]
+
+
 def test_time_varying_gain_lowers_eso_peaking():
     """Remark 3 holds here: max |dhat| in the first second with g = 1 over that with
     g(t). Measured: paper v 2.75, omega 3.36; field v 4.78, omega 1.84."""
@@ -127,3 +143,12 @@ def test_time_varying_gain_lowers_eso_peaking():
     ratios = peaking_ratios(run_all(1.5, "f32", jobs))
     assert ratios[("paper", "v")] > 2.0 and ratios[("paper", "w")] > 2.5, ratios
     assert ratios[("field", "v")] > 3.0 and ratios[("field", "w")] > 1.4, ratios
+
+
+@pytest.mark.parametrize("name", ["field", "figure8", "square", "line-bumps", "field-uwb100"])
+def test_every_evaluation_scenario_runs_with_every_controller(name):
+    """A short run of each controller stays in RUN with finite outputs."""
+    for c in CONTROLLERS:
+        rec = run(controller_scenario(name, c, 1.5), "f32").robot(0)
+        assert np.all(rec["mode"][-100:] == Mode.RUN), (name, c, rec["fault"][-1])
+        assert np.all(np.isfinite(rec["x"])) and np.all(np.isfinite(rec["tauL"])), (name, c)

@@ -97,7 +97,17 @@ def _true_errors(cols):
             "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
 
 
-def _figures(runs, out: Path) -> dict[str, str]:
+def _plane(ax, title: str) -> None:
+    """Axes of a trajectory in the plane: equal scales, labels, grid, legend."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(title)
+
+
+def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     plt = _pyplot()
     files = {}
 
@@ -120,7 +130,8 @@ def _figures(runs, out: Path) -> dict[str, str]:
         ax.legend(loc="upper right")
         lim = np.nanpercentile(np.abs(np.asarray(p.cols[f"{ch}_z2"], float)), 99.5) * 3 + 1e-3
         ax.set_ylim(-lim, lim)
-    axs[0].set_title("Fig. 6: TD estimates of the desired velocities' derivatives (paper, dcl)")
+        ax.set_xlim(0, min(10.0, float(t[-1])))
+    axs[0].set_title("Fig. 6: TD estimates of the desired velocities' derivatives (paper, dcl, first 10 s)")
     axs[-1].set_xlabel("t [s]")
     save(fig, "fig6", "fig06_td.png", "TD estimates z2 against the raw difference quotient of vK and omegaK.")
 
@@ -184,12 +195,7 @@ def _figures(runs, out: Path) -> dict[str, str]:
     for c in ctrls:
         col, ls = STYLE[c]
         ax.plot(runs[("field", c)].cols["x"], runs[("field", c)].cols["y"], color=col, ls=ls, lw=1.1, label=c)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    ax.set_title("Fig. 10: trajectories on field (true pose)")
+    _plane(ax, "Fig. 10: trajectories on field (true pose)")
     save(fig, "fig10", "fig10_trajectories.png", "Every controller's true trajectory on field against the reference.")
 
     for key, err, label, unit in (("fig11", "xe", "x", "m"), ("fig12", "ye", "y", "m"),
@@ -211,14 +217,23 @@ def _figures(runs, out: Path) -> dict[str, str]:
     ax.plot(p.cols["x"], p.cols["y"], "C0", lw=1.3, label="robot (dcl)")
     ax.plot(p.cols["x"][:1], p.cols["y"][:1], "C0o")
     ax.plot(p.cols["xr"][:1], p.cols["yr"][:1], "ks")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    ax.set_title("Fig. 14: simulated trajectory (paper, dcl)")
+    _plane(ax, "Fig. 14: simulated trajectory (paper, dcl)")
     save(fig, "fig14", "fig14_trajectory.png", "The paper's simulation: the robot joins the 2 m circle.")
     return files
+
+
+def robot_frame_offsets(cols, after: float) -> dict[str, float]:
+    """Mean and std of the true pose error in the robot frame after ``after`` s in RUN:
+    along the track (ex, > 0: behind the reference) and lateral (ey, > 0: to the left)."""
+    t = np.asarray(cols["t"], float)
+    late = (cols["mode"] == "RUN") & (t > after)
+    err = _true_errors(cols)
+    th = np.asarray(cols["theta"], float)[late]
+    xe, ye = err["xe"][late], err["ye"][late]
+    ex = np.cos(th) * xe + np.sin(th) * ye
+    ey = -np.sin(th) * xe + np.cos(th) * ye
+    return {"along": float(ex.mean()), "along_std": float(ex.std()),
+            "lateral": float(ey.mean()), "lateral_std": float(ey.std())}
 
 
 def _fmt(v, digits=4) -> str:
@@ -263,45 +278,72 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
               "Against the true pose, over the whole run in RUN, and after the transient "
               f"(t > {late:g} s). The paper's Table 2 is from its real robot, so `field` is the "
               "scenario to hold next to it.", "",
-              "| scenario | controller | σx [m] | σy [m] | σθ [rad] | σx late | σy late | σθ late | peak τ [N m] | faults |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| scenario | controller | σx [m] | σy [m] | σθ [rad] | σx late | σy late | σθ late | peak τ [N m] "
+              "| duty TV [1/s] | faults |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for (scn, c), r in runs.items():
         m = r.metrics
         lines.append(f"| {scn} | {c} | {_fmt(m['true_xe_std'])} | {_fmt(m['true_ye_std'])} | "
                      f"{_fmt(m['true_thetae_std'])} | {_fmt(m['true_xe_std_late'])} | {_fmt(m['true_ye_std_late'])} | "
-                     f"{_fmt(m['true_thetae_std_late'])} | {_fmt(m['peak_tau'])} | {m['fault'] or '–'} |")
+                     f"{_fmt(m['true_thetae_std_late'])} | {_fmt(m['peak_tau'])} | "
+                     f"{_fmt(m['duty_tv'] / r.scenario.duration, 3)} | {m['fault'] or '–'} |")
     for name, (sx, sy, st) in PAPER_TABLE2.items():
-        lines.append(f"| paper's Table 2 | {name} | {sx} | {sy} | {st} | | | | | |")
+        lines.append(f"| paper's Table 2 | {name} | {sx} | {sy} | {st} | | | | | | |")
+    lines += ["", "Duty TV is the total variation of both wheels' duty per second of run, a measure of "
+              "chattering (0 where the duty is not used: `paper` has no saturation limit, kin-only "
+              "commands no torque)."]
     lines.append("")
 
     f_dcl, f_pi = runs[("field", "dcl")].metrics, runs[("field", "kin-pi")].metrics
     ratios = {e: (f_pi[f"true_{e}_std_late"] / f_dcl[f"true_{e}_std_late"])
               if f_dcl[f"true_{e}_std_late"] else float("nan") for e in ("xe", "ye", "thetae")}
+    tv = (f_dcl["duty_tv"] / f_pi["duty_tv"]) if f_pi["duty_tv"] else float("nan")
     lines += ["## dcl against kin-pi on field", "",
               "Late standard deviation of kin-pi divided by that of dcl (> 1: dcl tracks better): "
-              + ", ".join(f"{e} {_fmt(v, 3)}" for e, v in ratios.items()) + ".", ""]
+              + ", ".join(f"{e} {_fmt(v, 3)}" for e, v in ratios.items()) + f". The price: dcl's duty "
+              f"varies {_fmt(tv, 3)} × as much as kin-pi's (its switching term k3 sign(s) against the "
+              "duty limit, Fig. 9), which a real motor and driver feel as heat and noise.", ""]
+    sens = SENSITIVITY[0]
     late_pos = {k: math.hypot(r.metrics["true_xe_std_late"] or 0.0, r.metrics["true_ye_std_late"] or 0.0)
                 for k, r in runs.items()}
-    sens = SENSITIVITY[0]
-    lines += ["Where the difference comes from: late position error √(σx² + σy²) [m] with the paper's "
-              f"sensors (`field`: UWB at 10 Hz, held between fixes) and with `{sens}` (UWB at 100 Hz, "
-              "no latency):", "",
-              "| controller | field | " + sens + " |", "|---|---|---|"]
-    for c in SENSITIVITY[1]:
-        lines.append(f"| {c} | {_fmt(late_pos[('field', c)], 3)} | {_fmt(late_pos[(sens, c)], 3)} |")
-    f, u = (lambda c: late_pos[("field", c)]), (lambda c: late_pos[(sens, c)])
-    pi_near_ideal = abs(f("kin-pi") / f("kin-only") - 1.0) < 0.3 if f("kin-only") else False
-    flips = f("dcl") < f("kin-pi") and u("dcl") > u("kin-pi")
-    if pi_near_ideal and flips:
-        verdict = ("Measured: kin-pi is within 30 % of kin-only on `field`, so its PI loops are not what "
-                   "limits it; dcl is ahead with the 10 Hz UWB and behind with the 100 Hz one. dcl's "
-                   "advantage on `field` is therefore tied to the stair-stepped 10 Hz position more than "
-                   "to rejecting the rollers and bumps (which kin-only does not even feel). This report "
-                   "does not isolate the mechanism.")
+    off = {k: robot_frame_offsets(r.cols, late) for k, r in runs.items() if k[0] in ("field", sens)}
+    lines += ["### Where the difference comes from", "",
+              f"The paper's sensors (`field`: UWB at 10 Hz, held between fixes) against `{sens}` (UWB at "
+              "100 Hz, no latency). Late position error √(σx² + σy²) in the global frame, and the "
+              "true error in the robot frame, along the track and lateral (mean ± std) [m]:", "",
+              "| scenario | controller | √(σx² + σy²) | along-track | lateral |", "|---|---|---|---|---|"]
+    for scn in ("field", sens):
+        for c in SENSITIVITY[1]:
+            o = off[(scn, c)]
+            lines.append(f"| {scn} | {c} | {_fmt(late_pos[(scn, c)], 3)} | {o['along']:+.4f} ± {o['along_std']:.4f} "
+                         f"| {o['lateral']:+.4f} ± {o['lateral_std']:.4f} |")
+    # superposition: dcl's own offset (good sensors) + what the held 10 Hz position costs
+    # the ideal velocity loop (kin-only, field minus field-uwb100)
+    pred = {q: off[(sens, "dcl")][q] + off[("field", "kin-only")][q] - off[(sens, "kin-only")][q]
+            for q in ("along", "lateral")}
+    lines += ["", "The late errors are mostly constant offsets in the robot frame, which the global σ shows as "
+              "a rotation around the circle. kin-pi stays within "
+              f"{_fmt(100 * abs(late_pos[('field', 'kin-pi')] / late_pos[('field', 'kin-only')] - 1), 2)} % of "
+              "kin-only (ideal velocity tracking), so its PI loops are not what limits it. The held 10 Hz "
+              "position costs the kinematic loop a lateral offset of "
+              f"{off[('field', 'kin-only')]['lateral'] - off[(sens, 'kin-only')]['lateral']:+.4f} m (kin-only, "
+              f"field minus {sens}); dcl on the field plant has its own offset even with the good sensor "
+              f"({off[(sens, 'dcl')]['along']:+.4f} m along, {off[(sens, 'dcl')]['lateral']:+.4f} m lateral). "
+              f"Added, they predict dcl's offset on `field` as {pred['along']:+.4f} m along and "
+              f"{pred['lateral']:+.4f} m lateral; measured {off[('field', 'dcl')]['along']:+.4f} and "
+              f"{off[('field', 'dcl')]['lateral']:+.4f}.", ""]
+    adds_up = all(abs(pred[q] - off[("field", "dcl")][q]) < 0.01 for q in pred)
+    hold = off[("field", "kin-only")]["lateral"] - off[(sens, "kin-only")]["lateral"]
+    opposite = hold * off[(sens, "dcl")]["lateral"] < 0
+    if adds_up and opposite:
+        lines += ["Measured: the offsets add up to within 1 cm, and dcl's own lateral offset has the "
+                  "opposite sign of the one the held position causes. dcl's lead over kin-pi on `field` is "
+                  "therefore largely two offsets cancelling, not better rejection of the rollers and bumps; "
+                  f"with the better sensor kin-pi is ahead ({_fmt(late_pos[(sens, 'kin-pi')], 3)} m against "
+                  f"{_fmt(late_pos[(sens, 'dcl')], 3)} m).", ""]
     else:
-        verdict = (f"Measured: kin-pi within 30 % of kin-only on field: {pi_near_ideal}; the ranking of "
-                   f"dcl and kin-pi reverses with the 100 Hz UWB: {flips}.")
-    lines += ["", verdict, ""]
+        lines += [f"Measured: the offsets add up to within 1 cm: {adds_up}; dcl's own lateral offset opposes "
+                  f"the held position's: {opposite}. No conclusion is drawn from this run.", ""]
 
     pr = peaking_ratios(runs)
     holds = all(v > 1.0 for v in pr.values())
