@@ -12,7 +12,7 @@ import pytest
 from wmrtrack.analysis.agreement import closed_loop_agreement
 from wmrtrack.config import CONTROLLERS, ConfigError, with_controller
 from wmrtrack.golden.controller import Controller, Mode
-from wmrtrack.report import peaking_ratios, robot_frame_offsets, run_all
+from wmrtrack.report import actuator_variants, peaking_ratios, robot_frame_offsets, run_all
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.closed_loop import run
 
@@ -89,9 +89,12 @@ def test_baselines_in_float64_and_float32_agree(name):
 
 @pytest.fixture(scope="module")
 def comparison():
-    """field and field-uwb100 (full length) with dcl, kin-pi, kin-only, over the cores."""
+    """field and field-uwb100 (full length) with dcl, kin-pi, kin-only, and the report's
+    motor variants of field-uwb100 with dcl and kin-pi, over the cores."""
+    variants = actuator_variants()
     jobs = [(s, c) for s in ("field", "field-uwb100") for c in ("dcl", "kin-pi", "kin-only")]
-    return run_all(None, "f32", jobs)
+    jobs += [(v, c) for v in variants for c in ("dcl", "kin-pi")]
+    return run_all(None, "f32", jobs, variants=variants)
 
 
 def late_position(r):
@@ -134,6 +137,15 @@ def test_dcl_lead_on_field_is_two_offsets_cancelling(comparison):
         assert abs(predicted - off[("field", "dcl")][q]) < 0.01, q
     # constant offsets: kin-only's lateral std is a fraction of its mean
     assert off[("field", "kin-only")]["lateral_std"] < 0.1 * off[("field", "kin-only")]["lateral"]
+
+
+def test_dcl_own_offset_needs_the_duty_limit_and_back_emf(comparison):
+    """dcl's own lateral offset on field-uwb100 (-0.058 m) is gone with a 48 V supply
+    (+0.016 m) or without back-EMF (+0.015 m), where kin-pi is at +0.017 / +0.016 m."""
+    off = {k: robot_frame_offsets(r.cols, 20.0)["lateral"] for k, r in comparison.items()}
+    assert off[("field-uwb100", "dcl")] - off[("field-uwb100", "kin-pi")] < -0.05
+    for v in ("uwb100-48V", "uwb100-no-emf"):
+        assert abs(off[(v, "dcl")] - off[(v, "kin-pi")]) < 0.01, v
 
 
 def test_time_varying_gain_lowers_eso_peaking():

@@ -34,7 +34,7 @@ def test_report_on_a_short_duration(tmp_path):
     assert "runs shortened to 2 s" in md
     # the runs behind the numbers are there and readable
     runs = sorted((out / "runs").glob("*.npz"))
-    assert len(runs) == 2 * len(CONTROLLERS) + 3
+    assert len(runs) == 2 * len(CONTROLLERS) + 3 + 2 * 2   # paper, field; field-uwb100; two motor variants
     m = subprocess.run([str(WMRTRACK), "metrics", str(out / "runs" / "field-dcl.npz")],
                        capture_output=True, text=True, timeout=120)
     assert m.returncode == 0 and "xe std [m]" in m.stdout, m.stderr
