@@ -407,6 +407,12 @@ static law_t channel_law(const wmr_gains_t *g, const wmr_channel_derived_t *d,
     return l;
 }
 
+/* I += Ts fal_e, held while it would deepen a wheel's saturation (every law) */
+static float integrate(float I, float Ts, float fal_e, int hold)
+{
+    return hold ? I : I + Ts * fal_e;
+}
+
 static wmr_channel_state_t channel_update(const wmr_gains_t *g, const wmr_channel_derived_t *d, float Ts,
                                           const wmr_channel_state_t *st, const law_t *l, float yK,
                                           float gt, float u_applied, int hold_integral)
@@ -416,7 +422,7 @@ static wmr_channel_state_t channel_update(const wmr_gains_t *g, const wmr_channe
     n.z2 = st->z2 + Ts * (-d->td_a * (st->z1 - yK) - d->td_b * st->z2);
     n.yhat = st->yhat + Ts * (st->dhat - g->alpha1 * l->e1 + g->b0 * u_applied);
     n.dhat = st->dhat + Ts * (-g->alpha2 * gt * wmr_sqrtf(wmr_absf(l->e1)) * wmr_signf(l->e1));
-    n.I = hold_integral ? st->I : st->I + Ts * l->fal_e;
+    n.I = integrate(st->I, Ts, l->fal_e, hold_integral);
     return n;
 }
 
@@ -638,8 +644,8 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
         /* PI: only the integral of e moves; ideal: nothing does (fal_e is 0) */
         new_v = st_v;
         new_w = st_w;
-        new_v.I = hold_v ? st_v.I : st_v.I + cfg->Ts * lv.fal_e;
-        new_w.I = hold_w ? st_w.I : st_w.I + cfg->Ts * lw.fal_e;
+        new_v.I = integrate(st_v.I, cfg->Ts, lv.fal_e, hold_v);
+        new_w.I = integrate(st_w.I, cfg->Ts, lw.fal_e, hold_w);
     }
 
     out->xr = xr; out->yr = yr; out->thetar = thetar;

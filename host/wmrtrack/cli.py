@@ -151,7 +151,7 @@ def _cmd_plot(args) -> int:
 
 def _cmd_sweep(args) -> int:
     from .scenario import load_scenario, with_duration
-    from .sweep import make_executor, parse_vary, progress_bar, sweep
+    from .sweep import make_executor, parse_vary, progress_bar, rejected_fraction, sweep
 
     sc = with_duration(load_scenario(args.scenario), args.duration)
     vary = parse_vary(args.vary)
@@ -166,7 +166,6 @@ def _cmd_sweep(args) -> int:
     finally:
         close = getattr(executor, "close", None) or getattr(executor, "shutdown", None)
         close()
-    from .sweep import rejected_fraction
     share = rejected_fraction(sc, vary)
     if share > 0:
         print(f"note: {100 * share:.1f} % of independent draws are impossible robots (J - m d^2 <= 0); "

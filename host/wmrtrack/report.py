@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .analysis.metrics import run_metrics
+from .analysis.metrics import run_metrics, true_errors
 from .analysis.runio import with_mode_names, write_run
 from .config import CONTROLLERS, with_controller
 from .scenario import Scenario, load_scenario, with_duration
@@ -102,13 +102,6 @@ def felt_disturbance(cols: dict[str, np.ndarray], sc: Scenario) -> dict[str, np.
         d[:-1] = np.diff(yy) / Ts - b0 * np.asarray(cols[f"{ch}_u"], float)[:-1]
         out[ch] = d
     return out
-
-
-def _true_errors(cols):
-    from .golden.numerics import wrap_f64
-    return {"xe": np.asarray(cols["xr"], float) - np.asarray(cols["x"], float),
-            "ye": np.asarray(cols["yr"], float) - np.asarray(cols["y"], float),
-            "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
 
 
 def _plane(ax, title: str) -> None:
@@ -218,7 +211,7 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
         for c in ctrls:
             r = runs[("field", c)]
             col, ls = STYLE[c]
-            ax.plot(r.cols["t"], _true_errors(r.cols)[err], color=col, ls=ls, lw=0.9, label=c)
+            ax.plot(r.cols["t"], true_errors(r.cols)[err], color=col, ls=ls, lw=0.9, label=c)
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"{label} error [{unit}]")
         ax.grid(True, alpha=0.3)
@@ -241,7 +234,7 @@ def robot_frame_offsets(cols, after: float) -> dict[str, float]:
     along the track (ex, > 0: behind the reference) and lateral (ey, > 0: to the left)."""
     t = np.asarray(cols["t"], float)
     late = (cols["mode"] == "RUN") & (t > after)
-    err = _true_errors(cols)
+    err = true_errors(cols)
     th = np.asarray(cols["theta"], float)[late]
     xe, ye = err["xe"][late], err["ye"][late]
     ex = np.cos(th) * xe + np.sin(th) * ye

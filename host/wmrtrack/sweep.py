@@ -303,7 +303,8 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
             time.sleep(0.02)
     seconds = time.perf_counter() - t0
     metrics = {c: [m for j in range(len(pieces)) for m in results[(c, j)]] for c in controllers}
-    steps = sc.steps + (sc.controller.frontend.gyro_calib_samples if sc.sensors.kind == "raw" else 0)
+    from .sim.closed_loop import calibration_steps
+    steps = sc.steps + calibration_steps(sc)
     return SweepResult(sc.name, model, seed, tuple(vary), draws, metrics, seconds,
                        robot_steps=steps * runs * len(controllers))
 

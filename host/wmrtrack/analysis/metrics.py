@@ -26,6 +26,13 @@ def _stats(a: np.ndarray) -> tuple[float | None, float | None]:
     return float(np.sqrt(np.mean(a * a))), float(np.std(a))
 
 
+def true_errors(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """xe, ye and the wrapped thetae against the true plant state, in float64."""
+    return {"xe": np.asarray(cols["xr"], float) - np.asarray(cols["x"], float),
+            "ye": np.asarray(cols["yr"], float) - np.asarray(cols["y"], float),
+            "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
+
+
 def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> dict[str, object]:
     """Metrics of one robot's columns, with mode and fault as names (``with_mode_names``)."""
     mode = np.asarray(cols["mode"])
@@ -39,9 +46,7 @@ def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> dict[st
         m[f"{e}_rms"], m[f"{e}_std"] = _stats(a[running])
         m[f"{e}_rms_late"], m[f"{e}_std_late"] = _stats(a[late])
     # against the true plant state (the controller's errors use its measurements)
-    true = {"xe": np.asarray(cols["xr"], float) - np.asarray(cols["x"], float),
-            "ye": np.asarray(cols["yr"], float) - np.asarray(cols["y"], float),
-            "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
+    true = true_errors(cols)
     for e in ERRORS:
         m[f"true_{e}_std"] = _stats(true[e][running])[1]
         m[f"true_{e}_std_late"] = _stats(true[e][late])[1]

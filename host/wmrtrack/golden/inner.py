@@ -116,8 +116,12 @@ def channel_update(num: Numerics, k: ChannelConsts, Ts, st: ChannelState, law: C
     z2 = st.z2 + Ts * (-k.td_a * (st.z1 - yK) - k.td_b * st.z2)
     yhat = st.yhat + Ts * (st.dhat - k.alpha1 * law.e1 + k.b0 * u_applied)
     dhat = st.dhat + Ts * (-k.alpha2 * g * num.sqrt(np.abs(law.e1)) * num.sign(law.e1))
-    integral = np.where(hold_integral, st.I, st.I + Ts * law.fal_e)
-    return ChannelState(z1, z2, yhat, dhat, integral)
+    return ChannelState(z1, z2, yhat, dhat, integrate(Ts, st, law, hold_integral))
+
+
+def integrate(Ts, st: ChannelState, law: ChannelLaw, hold_integral) -> np.ndarray:
+    """I += Ts fal_e, held where it would deepen a wheel's saturation (both laws)."""
+    return np.where(hold_integral, st.I, st.I + Ts * law.fal_e)
 
 
 def pi_law(num: Numerics, k: ChannelConsts, st: ChannelState, yK, y) -> ChannelLaw:
@@ -135,5 +139,4 @@ def ideal_law(num: Numerics, st: ChannelState, yK, y) -> ChannelLaw:
 
 def integral_update(k: ChannelConsts, Ts, st: ChannelState, law: ChannelLaw, hold_integral) -> ChannelState:
     """PI: only the integral of e moves (conditional integration as for the ISMC)."""
-    integral = np.where(hold_integral, st.I, st.I + Ts * law.fal_e)
-    return ChannelState(st.z1, st.z2, st.yhat, st.dhat, integral)
+    return ChannelState(st.z1, st.z2, st.yhat, st.dhat, integrate(Ts, st, law, hold_integral))

@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from ..config import PlantParams
-from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller
+from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
 from ..scenario import InitialState, Scenario
 from .plant import STATE_FIELDS, Plant
 from .sensors import RawSensors, measure_exact
@@ -118,7 +118,7 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
         command = {f: out[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")}
         velocity = None
         if ideal:   # kin-only: a robot in RUN moves at vK, omegaK; stopped otherwise
-            running = out["mode"] == 1
+            running = out["mode"] == Mode.RUN
             velocity = (np.where(running, out["vK"].astype(float), 0.0),
                         np.where(running, out["omegaK"].astype(float), 0.0))
         plant.advance(k, Ts, command, velocity)

@@ -13,10 +13,11 @@ drives the omni-wheel roller disturbance)
 
 integrated by classical RK4 with ``substeps`` steps per control period; the
 controller's command is held over the period (zero-order hold) and the actuator and
-disturbance models are evaluated at every stage. With ideal velocity tracking (the
-kin-only baseline) the commanded v, omega replace the plant's at t_k and are held:
-the dynamics, actuator and disturbances drop out and only the kinematics remain. ``theta`` is continuous (not
-wrapped). Physical parameters may differ per robot (arrays of shape (N,)).
+disturbance models are evaluated at every stage. ``theta`` is continuous (not
+wrapped). Physical parameters may differ per robot (arrays of shape (N,)). With ideal
+velocity tracking (the kin-only baseline) the commanded v, omega replace the plant's
+at t_k and are held: the dynamics, actuator and disturbances drop out and only the
+kinematics remain.
 """
 
 from __future__ import annotations
