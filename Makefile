@@ -19,7 +19,17 @@ CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
 HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
-.PHONY: all demo test bench setup gen check-gen core-check core-host core-arm arm-toolchain clean
+.PHONY: all demo test bench setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
+
+# An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
+# command line of a build and is rewritten only when that changes (an edit of core.mk
+# or of this file, or `make VAR=...`), so a flag change rebuilds everything it touched.
+# $(call flags_stamp,NAME,FLAGS) is that file's rule.
+define flags_stamp
+$(BUILD)/$(1).flags: FORCE
+	@mkdir -p $(BUILD)
+	@echo '$(2)' | cmp -s - $$@ || echo '$(2)' > $$@
+endef
 
 all: test
 
@@ -95,10 +105,15 @@ FUZZ_CC      ?= clang
 fuzz-toolchain:
 	@command -v $(FUZZ_CC) >/dev/null 2>&1 || bash tools/need-debian-packages.sh clang libclang-rt-14-dev libfuzzer-14-dev
 
-fuzz-build: fuzz-toolchain $(PROTO_SOURCES) firmware/proto/fuzz/fuzz_decoder.c
+FUZZ_CFLAGS  := -std=c99 -g -O1 -ffp-contract=off -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
+
+$(eval $(call flags_stamp,fuzz,$(FUZZ_CC) $(FUZZ_CFLAGS)))
+
+fuzz-build: fuzz-toolchain $(FUZZ_DIR)/fuzz_decoder
+
+$(FUZZ_DIR)/fuzz_decoder: $(PROTO_SOURCES) $(wildcard $(PROTO_DIR)/*.h) firmware/proto/fuzz/fuzz_decoder.c $(BUILD)/fuzz.flags
 	mkdir -p $(FUZZ_DIR)
-	$(FUZZ_CC) -std=c99 -g -O1 -ffp-contract=off -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
-	    -I$(CORE_DIR) -I$(PROTO_DIR) firmware/proto/fuzz/fuzz_decoder.c $(PROTO_SOURCES) -o $(FUZZ_DIR)/fuzz_decoder
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -I$(CORE_DIR) -I$(PROTO_DIR) firmware/proto/fuzz/fuzz_decoder.c $(PROTO_SOURCES) -o $@
 
 fuzz: fuzz-build $(STAMP)
 	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus
@@ -122,11 +137,14 @@ FW_ELF     := $(FW_DIR)/wmrtrack.elf
 arm-libc: arm-toolchain
 	@test -f "$$($(ARM_CC) -print-file-name=libc_nano.a)" || bash tools/need-debian-packages.sh libnewlib-arm-none-eabi
 
-$(FW_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) | arm-toolchain
+$(eval $(call flags_stamp,firmware,$(ARM_CC) $(FW_CFLAGS) $(FW_LDFLAGS)))
+
+$(FW_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) \
+                   $(BUILD)/firmware.flags | arm-toolchain
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(FW_CFLAGS) -c $< -o $@
 
-$(FW_ELF): $(FW_OBJECTS) $(FW_BOARD)/stm32f407.ld | arm-libc
+$(FW_ELF): $(FW_OBJECTS) $(FW_BOARD)/stm32f407.ld $(BUILD)/firmware.flags | arm-libc
 	$(ARM_CC) $(FW_LDFLAGS) $(FW_OBJECTS) -o $@
 	arm-none-eabi-objcopy -O binary $@ $(FW_DIR)/wmrtrack.bin
 	arm-none-eabi-objcopy -O ihex $@ $(FW_DIR)/wmrtrack.hex
@@ -157,11 +175,14 @@ QEMU_ELF     := $(QEMU_DIR)/wmrtrack-qemu.elf
 qemu-toolchain:
 	@command -v qemu-system-arm >/dev/null 2>&1 || bash tools/need-debian-packages.sh qemu-system-arm
 
-$(QEMU_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) | arm-toolchain
+$(eval $(call flags_stamp,qemu,$(ARM_CC) $(FW_CFLAGS) $(CORE_ARM_FLAGS)))
+
+$(QEMU_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) \
+                     $(BUILD)/qemu.flags | arm-toolchain
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(FW_CFLAGS) -c $< -o $@
 
-$(QEMU_ELF): $(QEMU_OBJECTS) firmware/boards/qemu/qemu.ld | arm-libc
+$(QEMU_ELF): $(QEMU_OBJECTS) firmware/boards/qemu/qemu.ld $(BUILD)/qemu.flags | arm-libc
 	$(ARM_CC) $(CORE_ARM_FLAGS) -T firmware/boards/qemu/qemu.ld -nostartfiles --specs=nano.specs -Wl,--gc-sections \
 	    -Wl,-Map=$(QEMU_DIR)/wmrtrack-qemu.map $(QEMU_OBJECTS) -o $@
 

@@ -163,3 +163,67 @@ def test_lockstep_reports_a_realistic_mistake(tmp_path, paper, name, flags, patc
     assert f"step {m.step}, field {m.field}" in str(result) and "0x" in str(result)
     # and the real build passes the same check
     assert lockstep_scenario(paper, steps=600).ok
+
+
+# One-operation changes of the C core that a port could make unnoticed. Each must fail
+# `wmrtrack lockstep`, and the verdict names the check that caught it.
+ONE_OPERATION_CHANGES = {
+    "ESO sum reordered": ("wmr.c", "Ts * (st->dhat - g->alpha1 * l->e1 + g->b0 * u_applied)",
+                          "Ts * (st->dhat + g->b0 * u_applied - g->alpha1 * l->e1)"),
+    "2/pi of g(t) one ulp up": ("wmr.c", "WMR_TWO_OVER_PI_F * wmr_atanf(eps * t)", "0x1.45f308p-1f * wmr_atanf(eps * t)"),
+    "fused multiply-add in the TD": ("wmr.c", "n.z2 = st->z2 + Ts * (-d->td_a * (st->z1 - yK) - d->td_b * st->z2);",
+                                     "n.z2 = __builtin_fmaf(Ts, -d->td_a * (st->z1 - yK) - d->td_b * st->z2, st->z2);"),
+}
+
+
+@pytest.mark.parametrize("change", list(ONE_OPERATION_CHANGES))
+def test_lockstep_catches_one_operation_changes_and_names_the_check(tmp_path, paper, change, capsys):
+    from wmrtrack.lockstep import check_scenario
+    from wmrtrack.scenario import with_duration
+    variant = build_variant(tmp_path, "_wmr_" + re.sub(r"\W+", "_", change), patch=ONE_OPERATION_CHANGES[change])
+    verdict = check_scenario(with_duration(paper, 3.0), core=variant)
+    assert not verdict.ok
+    assert verdict.failed_check == "MIL-f32 vs SIL bit for bit"
+    m = verdict.lockstep.mismatch
+    assert verdict.lines()[-1] == "lockstep: FAIL (MIL-f32 vs SIL bit for bit)"
+    with capsys.disabled():
+        print(f"\n  {change}: caught by {verdict.failed_check}, step {m.step}, field {m.field}")
+
+
+ARM_FMA = re.compile(r"\bv(fma|fms|fnma|fnms)\.f32\b")
+
+
+def arm_core_objects(out_dir, extra_flags=()):
+    """The core's ARM objects compiled with the firmware's flags (plus ``extra_flags``)."""
+    require_tool("arm-none-eabi-gcc")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    flags = build_wmr.ARITHMETIC_FLAGS + build_wmr._make_variable("CORE_ARM_FLAGS") + list(extra_flags)
+    objects = []
+    for src in build_wmr.CORE_SOURCES:
+        obj = out_dir / (Path(src).stem + ".o")
+        subprocess.run(["arm-none-eabi-gcc", *flags, "-ffreestanding", f"-I{build_wmr.CORE}", "-c",
+                        str(build_wmr.CORE / src), "-o", str(obj)], check=True)
+        objects.append(obj)
+    return objects
+
+
+def test_arm_objects_of_the_core_have_no_fused_multiply_add():
+    """The M4F has vfma: an FMA contraction on the target changes roundings that no host
+    run shows. The objects the firmware links (make core-arm) hold none."""
+    require_tool("arm-none-eabi-objdump")
+    make("core-arm")
+    text = disassembly("arm-none-eabi-objdump", sorted((ROOT / "build/core/arm").glob("*.o")))
+    assert re.search(r"vmul\.f32", text) and re.search(r"vadd\.f32", text)
+    fused = [line.strip() for line in text.splitlines() if ARM_FMA.search(line)]
+    assert not fused, fused[:5]
+
+
+def test_the_fma_check_catches_ffp_contract_fast_on_arm(tmp_path, capsys):
+    """The check above can fail: the same sources with -ffp-contract=fast (after the
+    project's -ffp-contract=off, so it wins) give vfma/vfms in the ARM objects."""
+    require_tool("arm-none-eabi-objdump")
+    text = disassembly("arm-none-eabi-objdump", arm_core_objects(tmp_path, ["-ffp-contract=fast"]))
+    fused = [line for line in text.splitlines() if ARM_FMA.search(line)]
+    assert fused
+    with capsys.disabled():
+        print(f"\n  -ffp-contract=fast on ARM: caught by the object check, {len(fused)} fused instructions")

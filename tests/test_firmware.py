@@ -99,3 +99,29 @@ def test_both_boards_implement_the_whole_contract(image):
     for fn in contract:
         assert re.search(rf" T {fn}$", nm, re.M), f"stm32f407 lacks {fn}"
         assert re.search(rf"^\w[\w\s\*]*\b{fn}\(", host, re.M), f"host lacks {fn}"
+
+
+def test_a_compiler_flag_change_rebuilds_the_image_it_touched():
+    """The objects depend on their flags (build/*.flags): building the QEMU image with
+    -ffp-contract=fast must really recompile (its core now holds vfma), and building it
+    again with the project's flags must give the contraction-free image back; otherwise
+    `wmrtrack pil` could report bit-exact on an image built from other flags."""
+    require_tool("arm-none-eabi-objdump")
+    sys.path.insert(0, str(ROOT / "bindings"))
+    import build_wmr
+    fma = re.compile(r"\bv(fma|fms|fnma|fnms)\.f32\b")
+    obj = ROOT / "build" / "qemu" / "obj" / "firmware" / "core" / "wmr.o"
+
+    def build(*args):
+        p = subprocess.run(["make", "-s", "-C", str(ROOT), "firmware-qemu", *args], capture_output=True, text=True)
+        assert p.returncode == 0, p.stdout + p.stderr
+        text = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True,
+                              check=True).stdout
+        return bool(fma.search(text))
+
+    assert not build()
+    contracted = " ".join(f for f in build_wmr.ARITHMETIC_FLAGS if f != "-ffp-contract=off") + " -ffp-contract=fast"
+    try:
+        assert build(f"CORE_ARITH_FLAGS={contracted}")
+    finally:
+        assert not build()

@@ -20,8 +20,8 @@ from wmrtrack.config import (CONTROLLERS, VELOCITY_LOOPS, ChannelGains, ConfigEr
                              ReferenceConfig, Safety, broken_rules, with_controller)
 from wmrtrack.core import CoreController, first_broken, load, outputs_as_columns
 from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
-from wmrtrack.lockstep import lockstep_frames, lockstep_scenario
-from wmrtrack.scenario import load_scenario
+from wmrtrack.lockstep import check_scenario, lockstep_frames, lockstep_scenario
+from wmrtrack.scenario import load_scenario, scenario_dir, with_duration
 from wmrtrack.sim.closed_loop import measure_exact, run
 
 F = np.float32
@@ -47,8 +47,61 @@ def test_every_controller_is_bit_exact(name, scenario):
 
 
 def test_paper_table1_faults_identically():
+    """Table 1's b0_omega = 1.0 diverges (SPEC §6): both models must trip the divergence
+    bound at the same step, and the run must really end there."""
     sc = load_scenario("paper-table1")
-    assert lockstep_scenario(sc, steps=200).ok
+    r = lockstep_scenario(sc, steps=400)
+    assert r.ok, str(r)
+    assert r.last_fault == "divergence", r.last_fault
+    assert 0 < r.run_steps < 400
+
+
+SHIPPED = sorted(p.stem for p in scenario_dir().glob("*.toml"))
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_lockstep_passes_on_every_shipped_scenario(name):
+    """The whole verdict of `wmrtrack lockstep` (bit-exact, per-step float64, closed loop
+    where it applies) on every scenario that ships, 5 s each."""
+    v = check_scenario(with_duration(load_scenario(name), 5.0))
+    assert v.ok, "\n".join(v.lines())
+    assert v.lockstep.per_step.steps == v.lockstep.steps
+    exact_state = load_scenario(name).sensors.kind == "exact"
+    if name in ("paper", "figure8", "line-bumps", "paper-table1"):
+        assert v.closed_loop is not None, v.closed_loop_reason
+    if not exact_state:
+        assert v.closed_loop is None and "raw sensors" in v.closed_loop_reason
+
+
+USER_SCENARIO = """
+[scenario]
+extends = "paper-sensors"
+description = "a user's robot: raw sensors, DC motors with a dead band, a figure eight"
+seed = 3
+
+[actuator]
+kind = "dc-motor"
+deadband = 0.08
+
+[reference]
+kind = "figure8"
+x0 = 3.0
+y0 = 2.0
+v = 0.3
+omega0 = 0.6
+period = 12.0
+
+[controller]
+tau_max = 2.5
+"""
+
+
+def test_lockstep_passes_on_a_user_scenario_with_raw_sensors_and_a_dc_motor(tmp_path):
+    path = tmp_path / "user.toml"
+    path.write_text(USER_SCENARIO)
+    v = check_scenario(with_duration(load_scenario(path), 8.0))
+    assert v.ok, "\n".join(v.lines())
+    assert v.lockstep.run_steps > 0 and v.closed_loop is None
 
 
 @pytest.mark.parametrize("ref", [
@@ -108,7 +161,15 @@ def test_lockstep_command(tmp_path):
                        capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "bit-exact: 500 steps x 73 fields" in p.stdout.splitlines()[0]
-    assert "MIL-f64 vs SIL" in p.stdout and "FAIL" not in p.stdout
+    assert "MIL-f64 vs SIL per step" in p.stdout and "closed loop: applied" in p.stdout
+    assert "FAIL" not in p.stdout and p.stdout.splitlines()[-1] == "lockstep: ok"
+
+
+def test_lockstep_command_says_why_the_closed_loop_bound_is_not_applied():
+    p = subprocess.run([str(WMRTRACK), "lockstep", "--scenario", "field", "--duration", "3"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "closed loop: not applied: raw sensors" in p.stdout and "duty saturation" in p.stdout
 
 
 def test_run_frames_is_one_call_for_many_steps(paper, paper_runs):

@@ -17,10 +17,11 @@ from wmrtrack.proto import codec
 from wmrtrack.scenario import load_scenario
 
 WMRTRACK = Path(sys.executable).parent / "wmrtrack"
-# Regression bounds, generous (measured on `paper`: core step median 33 166 instructions,
-# whole period 316 979; the budget of the 10 ms period at 168 MHz is 1.68 M cycles).
-CORE_STEP_BOUND = 60_000
-PERIOD_BOUND = 600_000
+# Regression bounds, generous (measured on `paper` with the calibrated counter: core step
+# median about 1 600 instructions, whole period about 15 000; the budget of the 10 ms
+# period at 168 MHz is 1.68 M cycles).
+CORE_STEP_BOUND = 3_000
+PERIOD_BOUND = 30_000
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +41,25 @@ def test_whole_scenario_is_bit_exact_on_the_emulated_board(image, name, capsys):
     assert np.median(running) < CORE_STEP_BOUND and np.median([c for c in r.cycles_total if c]) < PERIOD_BOUND
     with capsys.disabled():
         print(f"\n  PIL {name}: " + "; ".join(r.lines()))
+
+
+def test_the_instruction_counter_is_calibrated_against_a_loop_of_known_length(image):
+    """The image times a loop of exactly 200,000 instructions at boot (subs + bne): TIM2
+    at 1 GHz of virtual time under -icount shift=0 must read one count per instruction,
+    plus the few instructions that read the counter. (The image once scaled the counts
+    by 125/6, reporting every figure 20.8x too high; this test fails on that.)"""
+    q = Qemu(image)
+    link = q.connect()
+    try:
+        b = BoardController(link, timeout=5.0)
+        b.hello()
+        assert b.calibration is not None, "no calibration LOG from the image"
+        n, counts = b.calibration
+        assert n == 200_000
+        assert n <= counts <= n + 16, f"{n} instructions read {counts} counts"
+    finally:
+        link.close()
+        q.stop()
 
 
 @pytest.fixture
@@ -91,9 +111,10 @@ def test_a_frame_that_never_comes_trips_the_link_loss_failsafe(board):
     m = link.recv(30.0, match=lambda m: m.name == "FAULT")
     waited = time.monotonic() - t0
     assert m is not None and m.values["code"] == Fault.LINK_LOST
-    # the PIL image's 2 s of emulated time: 2e9 instructions of the polling guest at
-    # -icount shift=0, about a second of real time here
-    assert 0.2 < waited < 20.0
+    # the PIL image's 2 s link timeout: the guest sleeps in WFI, where QEMU's emulated
+    # time follows real time (-icount sleep=on), so the silence it measures is the wall
+    # clock's (plus at most one 10 ms tick): the tick's scale checked against real time
+    assert 1.9 < waited < 3.0, f"link loss after {waited:.2f} s of silence, expected 2 s"
     result = link.latest("STEP_RESULT")
     assert result is not None and result.values["fault"] == Fault.LINK_LOST and result.values["pwmL"] == 0
 

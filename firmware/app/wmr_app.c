@@ -59,7 +59,7 @@ static void send_hello(wmr_app_t *app)
     send_frame(app, WMR_MSG_HELLO, p, wmr_msg_hello_pack(&m, p));
 }
 
-static void send_log(wmr_app_t *app, uint8_t level, const char *text)
+void wmr_app_log(wmr_app_t *app, uint8_t level, const char *text)
 {
     wmr_msg_log_t m;
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
@@ -96,7 +96,7 @@ static void report_fault_record(wmr_app_t *app)
     put_hex(text + 53, r.cfsr);
     put_hex(text + 67, r.hfsr);
     put_hex(text + 81, r.bfar);
-    send_log(app, 3u, text);
+    wmr_app_log(app, 3u, text);
 }
 
 void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)

@@ -68,4 +68,7 @@ void wmr_app_period(wmr_app_t *app);
 /* The main loop body: poll the link, run a period when the tick came. */
 void wmr_app_run_once(wmr_app_t *app);
 
+/* Send a LOG frame (level 0 debug ... 3 error); text beyond the message's capacity is cut. */
+void wmr_app_log(wmr_app_t *app, uint8_t level, const char *text);
+
 #endif /* WMR_APP_H */

@@ -37,22 +37,13 @@ def _cmd_sim(args) -> int:
 
 
 def _cmd_lockstep(args) -> int:
-    from .analysis.agreement import closed_loop_agreement
-    from .lockstep import lockstep_scenario
+    from .lockstep import check_scenario
     from .scenario import load_scenario, with_duration
-    from .sim.closed_loop import run
 
-    sc = with_duration(load_scenario(args.scenario), args.duration)
-    result = lockstep_scenario(sc)
-    print(f"MIL-f32 vs SIL, scenario {sc.name}: {result}")
-    checks = closed_loop_agreement(run(sc, "f64").robot(0), run(sc, "c").robot(0))
-    print("MIL-f64 vs SIL closed loop (max |difference| <= derived bound):")
-    for c in checks:
-        print("  " + str(c))
-    failed = [c.quantity for c in checks if not c.ok]
-    if failed:
-        print(f"MIL-f64 vs SIL outside tolerance: {', '.join(failed)}")
-    return 0 if result.ok and not failed else 1
+    verdict = check_scenario(with_duration(load_scenario(args.scenario), args.duration))
+    for line in verdict.lines():
+        print(line)
+    return 0 if verdict.ok else 1
 
 
 def _cmd_capture(args) -> int:
@@ -207,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print no metrics table")
     p.set_defaults(fn=_cmd_sim)
 
-    p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit, MIL-f64 vs SIL within tolerances")
+    p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit; MIL-f64 vs SIL per step, and in closed loop where it contracts")
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.set_defaults(fn=_cmd_lockstep)

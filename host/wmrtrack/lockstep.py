@@ -1,9 +1,14 @@
 """Lockstep: the float32 golden model (MIL) and the C core (SIL) side by side.
 
 Both controllers receive identical inputs at every step (measured-state or raw sensor
-frames); every output and every state after the step is compared as a bit pattern. ``lockstep_scenario`` closes the loop
-through one float64 plant driven by the C core's outputs; ``lockstep_frames`` replays
-a given sequence of measured-state frames (property tests).
+frames); every output and every state after the step is compared as a bit pattern.
+``lockstep_scenario`` closes the loop through one float64 plant driven by the C core's
+outputs; ``lockstep_frames`` replays a given sequence of frames (property tests).
+
+With ``per_step=True`` a third controller, MIL-f64, is stepped each step from MIL-f32's
+state (bit-identical to SIL's) and the same frame, and checked against float32
+rounding bounds (analysis/agreement.py): the float64 reading of the paper, valid on
+every scenario, whatever the closed loops do afterwards.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .analysis.agreement import Check, StepAgreement, closed_loop_agreement, closed_loop_applies
 from .analysis.compare import Mismatch, first_mismatch
 from .core import STATE_FIELDS, CoreController, CoreLib
 from .golden.controller import ALL_FIELDS, Controller, Fault, Mode
@@ -29,6 +35,7 @@ class LockstepResult:
     mismatch: Mismatch | None
     run_steps: int = 0      # steps that ended in RUN (MIL)
     last_fault: str = ""    # the fault latched at the end (MIL), "" when none
+    per_step: StepAgreement | None = None   # MIL-f64 vs SIL per step, when asked for
 
     @property
     def ok(self) -> bool:
@@ -59,10 +66,12 @@ def golden_state(ctrl: Controller) -> dict[str, np.ndarray]:
 class ControllerPair:
     """MIL-f32 and SIL for one robot, stepping on the same inputs and recording both."""
 
-    def __init__(self, cfg, ref, core: CoreLib | None):
+    def __init__(self, cfg, ref, core: CoreLib | None, per_step: bool = False):
         self.mil = Controller(cfg, ref, "f32", 1)
         self.sil = CoreController(cfg, ref, 1, core)
         self.rows = {"mil": [], "sil": []}
+        self.f64 = Controller(cfg, ref, "f64", 1) if per_step else None
+        self.per_step = StepAgreement(self.f64) if per_step else None
 
     def start(self):
         a = self.mil.start()
@@ -75,12 +84,21 @@ class ControllerPair:
         self.sil.reset()
 
     def step(self, k, frame, kind="measured"):
+        if self.f64 is not None:
+            self.f64.copy_state_from(self.mil)
+            fresh = (self.f64.fresh & (self.f64.mode == Mode.RUN)).copy()
         a = self.mil.step(k, frame, kind)
         b = self.sil.step(k, frame, kind)
         for name, out, st in (("mil", a, golden_state(self.mil)), ("sil", b, self.sil.state())):
-            row = {f: np.array(out[f], copy=True) for f in ALL_FIELDS}
-            row.update({f"{f}_after": np.array(v, copy=True) for f, v in st.items()})
-            self.rows[name].append(row)
+            self.rows[name].append(_row(out, st))
+        if self.f64 is not None:
+            row64 = _row(self.f64.step(k, frame, kind), golden_state(self.f64))
+            out64 = {f: row64[f] for f in ALL_FIELDS}
+            row32 = self.rows["sil"][-1]
+            self.per_step.add(k, frame if kind == "raw" else None, out64,
+                              {f: v for f, v in row64.items() if f.endswith("_after")},
+                              {f: row32[f] for f in ALL_FIELDS},
+                              {f: v for f, v in row32.items() if f.endswith("_after")}, fresh)
         return b
 
     def result(self) -> LockstepResult:
@@ -89,14 +107,22 @@ class ControllerPair:
         mil = cols["mil"]
         return LockstepResult(n, len(COMPARED), first_mismatch(mil, cols["sil"], COMPARED),
                               run_steps=int(np.count_nonzero(mil["mode"] == Mode.RUN)),
-                              last_fault=Fault(int(mil["fault"][-1, 0])).label if n else "")
+                              last_fault=Fault(int(mil["fault"][-1, 0])).label if n else "",
+                              per_step=self.per_step)
 
 
-def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | None = None) -> LockstepResult:
+def _row(out: dict, state: dict) -> dict[str, np.ndarray]:
+    row = {f: np.array(out[f], copy=True) for f in ALL_FIELDS}
+    row.update({f"{f}_after": np.array(v, copy=True) for f, v in state.items()})
+    return row
+
+
+def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | None = None,
+                      per_step: bool = False) -> LockstepResult:
     """Closed loop through one plant (sim.closed_loop.run, raw sensor frames included),
     driven by the C core's outputs. The standstill calibration phase of a raw-sensor
-    scenario is compared too."""
-    pair = ControllerPair(sc.controller, sc.reference, core)
+    scenario is compared too. ``per_step``: MIL-f64 checked each step as well."""
+    pair = ControllerPair(sc.controller, sc.reference, core, per_step)
     run(sc, "c", steps=steps, controller=pair)
     return pair.result()
 
@@ -119,3 +145,54 @@ def lockstep_frames(cfg, ref, ks, meas: dict[str, np.ndarray], core: CoreLib | N
             pair.sil.stop()
         pair.step(int(k), {f: np.asarray(meas[f][i:i + 1]) for f in meas}, kind)
     return pair.result()
+
+
+@dataclass(frozen=True)
+class ScenarioCheck:
+    """The whole lockstep verdict on a scenario (``wmrtrack lockstep``): MIL-f32 vs SIL bit
+    for bit, MIL-f64 vs SIL per step, and the closed-loop bounds where they apply."""
+
+    scenario: str
+    lockstep: LockstepResult
+    closed_loop_reason: str
+    closed_loop: tuple[Check, ...] | None    # None: not applied (the reason says why)
+
+    @property
+    def failed_check(self) -> str:
+        """The name of the first check that failed, "" when all passed."""
+        if not self.lockstep.ok:
+            return "MIL-f32 vs SIL bit for bit"
+        if not self.lockstep.per_step.ok:
+            return "MIL-f64 vs SIL per step"
+        if self.closed_loop is not None and not all(c.ok for c in self.closed_loop):
+            return "MIL-f64 vs SIL closed loop"
+        return ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed_check
+
+    def lines(self) -> list[str]:
+        out = [f"MIL-f32 vs SIL, scenario {self.scenario}: {self.lockstep}"]
+        out += self.lockstep.per_step.lines()
+        out.append(f"MIL-f64 vs SIL closed loop: {self.closed_loop_reason}")
+        if self.closed_loop is not None:
+            out.append("  (max |difference| <= derived bound)")
+            out += ["    " + str(c) for c in self.closed_loop]
+            failed = [c.quantity for c in self.closed_loop if not c.ok]
+            if failed:
+                out.append(f"MIL-f64 vs SIL closed loop outside tolerance: {', '.join(failed)}")
+        out.append("lockstep: ok" if self.ok else f"lockstep: FAIL ({self.failed_check})")
+        return out
+
+
+def check_scenario(sc: Scenario, core: CoreLib | None = None) -> ScenarioCheck:
+    """Every lockstep check of SPEC §11 on scenario ``sc``."""
+    result = lockstep_scenario(sc, core=core, per_step=True)
+    applies, why = closed_loop_applies(sc, result.per_step)
+    checks = None
+    if applies:
+        f64 = run(sc, "f64").robot(0)
+        sil = run(sc, "c", controller=CoreController(sc.controller, sc.reference, 1, core)).robot(0)
+        checks = tuple(closed_loop_agreement(f64, sil))
+    return ScenarioCheck(sc.name, result, why, checks)

@@ -10,6 +10,7 @@ TCP port, and is always stopped at the end.
 
 from __future__ import annotations
 
+import re
 import socket
 import subprocess
 import time
@@ -92,12 +93,23 @@ class BoardController:
         self.link, self.timeout = link, timeout
         self.cycles: list[int] = []
         self.cycles_total: list[int] = []
+        self.calibration: tuple[int, int] | None = None
 
     def hello(self) -> codec.Message:
         m = self.link.recv(self.timeout, match=lambda m: m.name == "HELLO")
         if m is None:
             raise PilError("no HELLO from the board")
+        self.calibration = self._calibration()
         return m
+
+    def _calibration(self) -> tuple[int, int] | None:
+        """(instructions, counts) of the QEMU image's boot-time loop of known length, from
+        its LOG "calibration: N instructions = M counts"; None from a board without one."""
+        m = self.link.recv(0.5, match=lambda m: m.name == "LOG" and m.values["text"].startswith("calibration"))
+        if m is None:
+            return None
+        found = re.match(r"calibration: (\d+) instructions = (\d+) counts", m.values["text"])
+        return (int(found.group(1)), int(found.group(2))) if found else None
 
     def configure(self, sc: Scenario) -> None:
         from .core import make_config
@@ -165,6 +177,7 @@ class PilResult:
     cycles_total: list[int] = field(default_factory=list)
     seconds: float = 0.0
     simulated: float = 0.0
+    calibration: tuple[int, int] | None = None
 
     @property
     def ok(self) -> bool:
@@ -178,6 +191,10 @@ class PilResult:
         else:
             head = f"bit-exact: {self.steps} steps x {self.fields} fields (PIL == SIL == MIL-f32)"
         out = [head]
+        if self.calibration:
+            n, counts = self.calibration
+            out.append(f"instrument: a {n}-instruction loop in the image reads {counts} counts "
+                       f"({counts / n:.5f} per instruction)")
         run_cycles = [c for c in self.cycles if c]
         if run_cycles:
             c, t = np.array(run_cycles), np.array([x for x in self.cycles_total if x])
@@ -212,7 +229,7 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
         cols = {name: {f: np.stack([r[f] for r in rows]) for f in ALL_FIELDS} for name, rows in trio.rows.items()}
         mismatch = first_mismatch(cols["sil"], cols["pil"], ALL_FIELDS) if n else None
         return PilResult(n, len(ALL_FIELDS), mismatch, trio.pair.result(), board.cycles, board.cycles_total,
-                         time.monotonic() - t0, rec.steps * sc.controller.Ts)
+                         time.monotonic() - t0, rec.steps * sc.controller.Ts, board.calibration)
     finally:
         if qemu is not None:
             qemu.stop()

@@ -7,19 +7,23 @@
  * mode: each frame runs one step), the watchdog is a no-op. USART1 receives into a ring
  * by interrupt (QEMU's RX holds one byte and back-pressures the host, so nothing is
  * lost) and transmits immediately.
- * Time and step costs come from TIM2 (32-bit, prescaler 0), which QEMU clocks at 48 MHz
- * of virtual time; with -icount shift=0 one instruction is 1 ns of virtual time, so one
- * TIM2 count is 1000/48 = 20.83 instructions. */
+ * Time is kept as on the STM32F407 board: SysTick at the 168 MHz core clock, one
+ * interrupt per 10 ms period, micros from the tick count and SysTick's current value.
+ * Step costs come from TIM2 (32-bit, prescaler 0), which QEMU 7.2 clocks at 1 GHz of
+ * virtual time; with -icount shift=0 one instruction is 1 ns of virtual time, so one
+ * TIM2 count is one instruction (main.c measures a loop of known length at boot and
+ * logs it: a 200,000-instruction loop reads 200,000 counts plus the reads themselves). */
 #include "board.h"
 
 #include "stm32f407_regs.h"
 
-#define TIM2_HZ 48000000u
-#define TICK_COUNTS (TIM2_HZ / 100u)        /* 10 ms */
+#define CORE_HZ 168000000u                  /* QEMU's stm32f405-soc SYSCLK, SysTick's clock */
+#define TICK_HZ 100u                        /* the control period, 10 ms */
 
 #define RING 1024u
 
-static uint32_t last_tick, pwm_L, pwm_R;
+static volatile uint32_t ticks_pending, micros_base;
+static uint32_t pwm_L, pwm_R;
 static volatile uint8_t rx[RING];
 static volatile uint32_t rx_head, rx_tail;
 static int dir_L, dir_R;
@@ -42,43 +46,48 @@ void usart1_irq_handler(void)
 
 void systick_handler(void)
 {
+    ticks_pending += 1u;
+    micros_base += 1000000u / TICK_HZ;
 }
 
 void board_init(void)
 {
     USART_CR1(USART1_BASE) = USART_CR1_UE | USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE;
     NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);
-    SYST_RVR = 168000000u / 100u - 1u;
+    SYST_RVR = CORE_HZ / TICK_HZ - 1u;
     SYST_CVR = 0u;
     SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;
     TIM_PSC(TIM2_BASE) = 0u;
     TIM_ARR(TIM2_BASE) = 0xFFFFFFFFu;
     TIM_EGR(TIM2_BASE) = TIM_EGR_UG;
     TIM_CR1(TIM2_BASE) = TIM_CR1_CEN;
-    last_tick = TIM_CNT(TIM2_BASE);
+    ticks_pending = 0u;
+    micros_base = 0u;
     pwm_L = pwm_R = 0u;
     dir_L = dir_R = 0;
 }
 
 uint32_t board_micros(void)
 {
-    return TIM_CNT(TIM2_BASE) / (TIM2_HZ / 1000000u);
+    return micros_base + (SYST_RVR - SYST_CVR) / (CORE_HZ / 1000000u);
 }
 
 int board_tick_pending(void)
 {
-    uint32_t now = TIM_CNT(TIM2_BASE);
-    if (now - last_tick >= TICK_COUNTS) {
-        last_tick += TICK_COUNTS;
-        return 1;
+    int pending;
+    __asm__ volatile("cpsid i" ::: "memory");
+    pending = ticks_pending != 0u;
+    if (pending) {
+        ticks_pending -= 1u;
     }
-    return 0;
+    __asm__ volatile("cpsie i" ::: "memory");
+    return pending;
 }
 
 uint32_t board_cycles(void)
 {
-    /* instructions: 1 ns each at -icount shift=0, TIM2 counts 48 per microsecond */
-    return (uint32_t)(((uint64_t)TIM_CNT(TIM2_BASE) * 125u) / 6u);
+    /* instructions: TIM2 at 1 GHz of virtual time, 1 ns per instruction at -icount shift=0 */
+    return TIM_CNT(TIM2_BASE);
 }
 
 void board_pwm_set(uint32_t compare_L, int dl, uint32_t compare_R, int dr)
@@ -119,12 +128,19 @@ size_t board_link_read(uint8_t *buf, size_t cap)
     return n;
 }
 
-/* No WFI here: with -icount an idle guest makes QEMU jump virtual time to the next
- * timer, so emulated time would race ahead of a host that is merely slow and trip the
- * link-loss failsafe; polling keeps emulated time at the pace of executed instructions
- * (0.5 s of emulated time is 5e8 instructions, seconds of real time). */
+/* SysTick or a USART1 interrupt wakes the core. With -icount's default sleep=on, QEMU
+ * advances virtual time at real-time speed while the guest sleeps (sleep=off would jump
+ * it to the next timer), so the link timeout measures the host's real silence; while it
+ * runs, virtual time is 1 ns per instruction, slower than real time. */
 void board_idle(void)
 {
+    /* with interrupts masked, a byte or tick that arrived since the caller looked still
+     * wakes WFI (it is pending), and is handled once they are unmasked */
+    __asm__ volatile("cpsid i" ::: "memory");
+    if (rx_head == rx_tail && ticks_pending == 0u) {
+        __asm__ volatile("wfi" ::: "memory");
+    }
+    __asm__ volatile("cpsie i" ::: "memory");
 }
 
 size_t board_link_write(const uint8_t *buf, size_t n)

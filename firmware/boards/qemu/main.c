@@ -1,17 +1,66 @@
 /* The processor-in-the-loop image: the application driven by SENSOR_FRAMEs over USART1,
  * a STEP_RESULT after each step, no telemetry or heartbeat (the host runs the plant).
- * The link timeout is 2 s of emulated time: a polling guest runs emulated time about
- * twice as fast as real time, and the host's own pauses (its plant, its models, a busy
- * machine) must not pass for a lost link. */
+ * The link timeout is 2 s of emulated time: the guest sleeps in WFI between frames,
+ * where emulated time follows real time, and the host's own pauses (its plant, its
+ * models, a busy machine) must not pass for a lost link.
+ *
+ * At boot it calibrates its instrument: a loop of exactly CALIB_INSTRUCTIONS
+ * instructions (subs + bne, CALIB_INSTRUCTIONS / 2 times) timed with board_cycles, sent
+ * as a LOG frame "calibration: N instructions = M counts"; tests/test_pil.py holds M to N. */
 #include "board.h"
 #include "wmr_app.h"
 
+#define CALIB_INSTRUCTIONS 200000u
+
 static wmr_app_t app;
+
+static uint32_t time_known_loop(void)
+{
+    uint32_t n = CALIB_INSTRUCTIONS / 2u;
+    uint32_t t0 = board_cycles();
+    __asm__ volatile("1: subs %0, %0, #1\n\tbne 1b" : "+r"(n) : : "cc");
+    return board_cycles() - t0;
+}
+
+static size_t append(char *dst, size_t len, const char *text)
+{
+    while (*text != '\0') {
+        dst[len++] = *text++;
+    }
+    dst[len] = '\0';
+    return len;
+}
+
+static size_t append_u32(char *dst, size_t len, uint32_t v)
+{
+    char digits[11];
+    size_t d = sizeof digits - 1u;
+    digits[d] = '\0';
+    do {
+        digits[--d] = (char)('0' + v % 10u);
+        v /= 10u;
+    } while (v != 0u);
+    return append(dst, len, digits + d);
+}
+
+/* "calibration: <n> instructions = <m> counts" */
+static void log_calibration(uint32_t counts)
+{
+    char text[64];
+    size_t len = append(text, 0u, "calibration: ");
+    len = append_u32(text, len, CALIB_INSTRUCTIONS);
+    len = append(text, len, " instructions = ");
+    len = append_u32(text, len, counts);
+    (void)append(text, len, " counts");
+    wmr_app_log(&app, 1u, text);
+}
 
 int main(void)
 {
     wmr_app_config_t acfg;
+    uint32_t calibration;
     board_init();
+    calibration = time_known_loop();
     wmr_app_config_default(&acfg);
     acfg.frames_drive = 1u;
     acfg.step_results = 1u;
@@ -19,6 +68,7 @@ int main(void)
     acfg.heartbeat_every = 0u;
     acfg.link_timeout = 2.0f;
     wmr_app_init(&app, &acfg);
+    log_calibration(calibration);
     for (;;) {
         wmr_app_run_once(&app);
     }

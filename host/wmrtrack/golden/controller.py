@@ -93,8 +93,21 @@ STALE_FAULTS = (("enc", Fault.STALE_ENCODER), ("imu", Fault.STALE_IMU), ("uwb", 
                 ("mag", Fault.STALE_MAG))
 
 
+def converted(value, dtype):
+    """A state value with its floats in ``dtype`` (float32 -> float64 is exact)."""
+    if isinstance(value, ChannelState):
+        return ChannelState(*(converted(a, dtype) for a in value))
+    if isinstance(value, dict):
+        return {k: converted(a, dtype) for k, a in value.items()}
+    a = np.array(value, copy=True)
+    return a.astype(dtype) if np.issubdtype(a.dtype, np.floating) else a
+
+
 class Controller:
     """N robots' controllers in one numeric mode."""
+
+    #: what a step or a mode change writes; everything else derives from the configuration
+    STATE_ATTRS = ("mode", "fault", "fresh", "k_run", "state")
 
     def __init__(self, cfg: ControllerConfig, ref: ReferenceConfig, mode: str | Numerics = "f32", n: int = 1):
         self.num = num = numerics(mode) if isinstance(mode, str) else mode
@@ -144,6 +157,15 @@ class Controller:
         """RUN -> IDLE."""
         mask = self._mask(mask) & (self.mode == Mode.RUN)
         self.mode[mask] = Mode.IDLE
+
+    def copy_state_from(self, other: "Controller") -> None:
+        """Take over the state of ``other`` (same configuration, any numeric mode), so that
+        this controller's next step starts exactly where ``other``'s does: MIL-f64 stepped
+        from MIL-f32's state (lockstep's per-step check)."""
+        dtype = self.num.dtype
+        for obj, src in ((self, other), (self.ref, other.ref), (self.frontend, other.frontend)):
+            for name in type(obj).STATE_ATTRS:
+                setattr(obj, name, converted(getattr(src, name), dtype))
 
     def _mask(self, mask) -> np.ndarray:
         return np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)

@@ -117,6 +117,10 @@ def gyro_rate(num: Numerics, raw: np.ndarray, bias, gyro_scale) -> np.ndarray:
 class FrontEnd:
     """Sensor processing and pose estimate for N robots (state arrays of shape (N,))."""
 
+    #: what ``process`` and ``reset`` write (Controller.copy_state_from copies them)
+    STATE_ATTRS = ("used", "enc_init", "prev", "age", "v", "omega", "rate", "calib_sum", "calib_count", "bias",
+                   "calibrated", "uwb_x", "uwb_y", "x", "y", "theta")
+
     def __init__(self, cfg: ControllerConfig, num: Numerics, n: int):
         f, c = cfg.frontend, num.c
         self.num, self.n, self.f = num, n, f

@@ -29,6 +29,9 @@ from .numerics import STRAIGHT_LIMIT, Numerics, whole_steps
 class Reference:
     """The generator's constants and state for N robots (arrays of shape (N,))."""
 
+    #: what ``advance`` and ``reset`` write
+    STATE_ATTRS = ("xr", "yr", "thetar")
+
     def __init__(self, cfg: ReferenceConfig, Ts: float, num: Numerics, n: int):
         self.cfg, self.num, self.n = cfg, num, n
         c = num.c
