@@ -13,7 +13,7 @@ import pytest
 from hypothesis import event, given, note
 from hypothesis import strategies as st
 
-from wmrtrack.analysis.agreement import closed_loop_agreement
+from wmrtrack.analysis.agreement import StepAgreement, closed_loop_agreement
 from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.runio import read_run
 from wmrtrack.config import (CONTROLLERS, VELOCITY_LOOPS, ChannelGains, ConfigError, ControllerConfig,
@@ -330,3 +330,89 @@ def test_parameter_refusals_name_the_same_parameter(data):
             Controller(cfg, ref, "f32")
         with pytest.raises(ConfigError, match=expected.replace(".", r"\.")):
             CoreController(cfg, ref)
+
+
+# ---- the per-step float64 check ----------------------------------------------------------
+
+class _Cloning:
+    """A MIL-f32 controller for closed_loop.run that, from step ``at`` on, also steps a
+    fresh controller which took its state (copy_state_from) and compares the two."""
+
+    def __init__(self, sc, at):
+        self.a = Controller(sc.controller, sc.reference, "f32")
+        self.b = None
+        self.at, self.compared = at, 0
+
+    def start(self, mask=None):
+        return self.a.start(mask)
+
+    def step(self, k, frame, kind="measured"):
+        if k == self.at:
+            self.b = Controller(self.a.cfg, self.a.ref.cfg, "f32")
+            self.b.copy_state_from(self.a)
+        out = self.a.step(k, frame, kind)
+        if self.b is not None:
+            other = self.b.step(k, frame, kind)
+            assert first_mismatch(out, other, list(out)) is None, f"step {k}"
+            self.compared += 1
+        return out
+
+
+@pytest.mark.parametrize("name", ["paper-sensors-fused", "field"])
+def test_copy_state_from_continues_bit_for_bit(name):
+    """The state the per-step check transfers is the whole state: a controller that took
+    another's state mid-run (raw sensors, estimator, calibration done) continues
+    identically to it."""
+    sc = load_scenario(name)
+    c = _Cloning(sc, at=sc.controller.frontend.gyro_calib_samples + 150)
+    run(sc, "f32", steps=400, controller=c)
+    assert c.compared == 250
+
+
+_UNPATCHED_ADD = StepAgreement.add
+
+
+def _perturbed_agreement(monkeypatch, field, factor):
+    """check_scenario on `paper` 2 s with MIL-f64's ``field`` moved by ``factor`` times its
+    own per-step bound at every step."""
+    from wmrtrack.analysis import agreement
+
+    original = _UNPATCHED_ADD
+
+    def add(self, k, raw, out64, after64, out32, after32, fresh=False):
+        bounds, _ = agreement.step_bounds(self.ctrl64, raw, out64, after64, fresh)
+        target = out64 if field in out64 else after64
+        target = dict(target)
+        target[field] = np.asarray(target[field], float) + factor * bounds[field]
+        if field in out64:
+            out64 = target
+        else:
+            after64 = target
+        return original(self, k, raw, out64, after64, out32, after32, fresh)
+
+    monkeypatch.setattr(agreement.StepAgreement, "add", add)
+    return check_scenario(with_duration(load_scenario("paper"), 2.0))
+
+
+@pytest.mark.parametrize("field", ["ex", "omegaK", "w_u", "v_yhat_after", "w_dhat_after", "tauR"])
+def test_per_step_check_fails_at_one_and_a_half_bounds_and_passes_at_half(monkeypatch, field):
+    bad = _perturbed_agreement(monkeypatch, field, 1.5)
+    assert bad.failed_check == "MIL-f64 vs SIL per step"
+    assert f"field {field}:" in bad.lockstep.per_step.failure
+    good = _perturbed_agreement(monkeypatch, field, 0.5)
+    assert good.lockstep.per_step.ok, good.lockstep.per_step.failure
+
+
+def test_per_step_check_catches_an_inaccurate_float32_function(monkeypatch):
+    """A float32 atan with a relative error of 1e-4 (in g(t) of the ESO): were the C
+    core to share it, bit-exact lockstep could not see it; the float64 per-step check,
+    which compares against MIL-f32, does (measured: ratio 1.56 on w_dhat_after; an error
+    of 1e-5 stays at 0.18 of the bound, hidden by one rounding of dhat itself)."""
+    from dataclasses import replace as dc_replace
+
+    from wmrtrack.golden import numerics as nm
+    f32 = nm.MODES["f32"]
+    monkeypatch.setitem(nm.MODES, "f32", dc_replace(f32, atan=lambda x: (f32.atan(x) * F(1 + 1e-4)).astype(F)))
+    r = lockstep_scenario(with_duration(load_scenario("paper"), 2.0), per_step=True)
+    assert not r.per_step.ok
+    assert "dhat_after" in r.per_step.failure, r.per_step.failure

@@ -94,7 +94,7 @@ class ControllerPair:
         if self.f64 is not None:
             row64 = _row(self.f64.step(k, frame, kind), golden_state(self.f64))
             out64 = {f: row64[f] for f in ALL_FIELDS}
-            row32 = self.rows["sil"][-1]
+            row32 = self.rows["mil"][-1]    # = SIL's bit for bit where the first check passes
             self.per_step.add(k, frame if kind == "raw" else None, out64,
                               {f: v for f, v in row64.items() if f.endswith("_after")},
                               {f: row32[f] for f in ALL_FIELDS},

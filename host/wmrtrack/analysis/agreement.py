@@ -253,8 +253,13 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
         k = g[ch]
         bounds[p + "u"] = bounds[p + "u"] + 2.0 * tau_j
         bounds[p + "yhat_after"] = bounds[p + "yhat_after"] + Ts * k["b0"] * 2.0 * tau_j
-        # sqrt|e1| sign(e1) is continuous but not Lipschitz at 0: |sqrt(|e1| + d) - sqrt|e1|| <= sqrt(d)
-        bounds[p + "dhat_after"] = bounds[p + "dhat_after"] + Ts * k["alpha2"] * np.sqrt(N_ROUND * U * S[p + "e1"])
+        # sqrt|e1| sign(e1) is continuous but not Lipschitz at 0: an error d of e1 moves it
+        # by at most min(sqrt(d), d / (2 sqrt|e1|))
+        d_e1 = N_ROUND * U * S[p + "e1"]
+        root = 2.0 * np.sqrt(a[p + "e1"])
+        moved = np.minimum(np.sqrt(d_e1), d_e1 / np.where(root > 0.0, root, 1.0))
+        moved = np.where(root > 0.0, moved, np.sqrt(d_e1))
+        bounds[p + "dhat_after"] = bounds[p + "dhat_after"] + Ts * k["alpha2"] * moved
         if finite_tau:
             # the integral's hold decides on sign(fal(e)) and on each wheel's saturation
             slope = k["L"] if cfg.velocity_loop == "dcl" else 1.0
