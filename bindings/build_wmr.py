@@ -84,8 +84,8 @@ def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
 ffibuilder = make_builder(relative_to=ROOT)
 
 if __name__ == "__main__":
-    os.chdir(ROOT)
-    out = ffibuilder.compile(tmpdir=str(ROOT / "build" / "cffi"))
+    # absolute source paths: cffi compiles inside its tmpdir, where relative ones break
+    out = make_builder().compile(tmpdir=str(ROOT / "build" / "cffi"))
     target = ROOT / "host" / "wmrtrack" / Path(out).name
     os.replace(out, target)
     print(f"built {target.relative_to(ROOT)}")

@@ -278,3 +278,68 @@ def test_telemetry_fixed_point_scales_and_saturation():
     # the C encoder rounds and saturates the same way (wmr_q16)
     assert lib.wmr_q16(1.2345, 1000.0) == 1235 and lib.wmr_q16(40.0, 1000.0) == 32767
     assert lib.wmr_q16(float("nan"), 1000.0) == 0 and lib.wmr_q16(-1e30, 1.0) == -32768
+
+
+# The published COBS examples (Cheshire and Baker, "Consistent Overhead Byte Stuffing",
+# IEEE/ACM Trans. Networking 7(2), 1999; the table of examples on the COBS Wikipedia
+# page), the long ones built from ranges: each input with its canonical encoding.
+_R = lambda a, b: bytes(range(a, b + 1))  # noqa: E731
+COBS_EXAMPLES = [
+    (b"\x00", b"\x01\x01"),
+    (b"\x00\x00", b"\x01\x01\x01"),
+    (b"\x00\x11\x00", b"\x01\x02\x11\x01"),
+    (b"\x11\x22\x00\x33", b"\x03\x11\x22\x02\x33"),
+    (b"\x11\x22\x33\x44", b"\x05\x11\x22\x33\x44"),
+    (b"\x11\x00\x00\x00", b"\x02\x11\x01\x01\x01"),
+    (_R(0x01, 0xFE), b"\xff" + _R(0x01, 0xFE)),                           # 254 bytes -> 255
+    (_R(0x00, 0xFE), b"\x01\xff" + _R(0x01, 0xFE)),                       # 255 bytes
+    (_R(0x01, 0xFF), b"\xff" + _R(0x01, 0xFE) + b"\x02\xff"),             # 255 bytes
+    (_R(0x02, 0xFF) + b"\x00", b"\xff" + _R(0x02, 0xFF) + b"\x01\x01"),   # 255 bytes
+    (_R(0x03, 0xFF) + b"\x00\x01", b"\xfe" + _R(0x03, 0xFF) + b"\x02\x01"),
+]
+
+
+def c_cobs_encode(data: bytes) -> bytes:
+    out = ffi.new("uint8_t[]", len(data) + len(data) // 254 + 2)
+    n = lib.wmr_cobs_encode(data, len(data), out)
+    return bytes(ffi.buffer(out, n))
+
+
+def c_cobs_decode(data: bytes) -> bytes:
+    out = ffi.new("uint8_t[]", len(data) + 1)
+    n = lib.wmr_cobs_decode(data, len(data), out, len(data) + 1)
+    assert n != ffi.cast("size_t", -1)
+    return bytes(ffi.buffer(out, n))
+
+
+@pytest.mark.parametrize("data, encoded", COBS_EXAMPLES, ids=lambda v: f"{len(v)}B" if isinstance(v, bytes) else v)
+def test_both_cobs_encoders_give_the_published_encodings_byte_for_byte(data, encoded):
+    from cobs import cobs
+    assert c_cobs_encode(data) == encoded
+    assert cobs.encode(data) == encoded
+    assert c_cobs_decode(encoded) == data and cobs.decode(encoded) == data
+
+
+@given(st.binary(max_size=1200))
+def test_c_and_python_cobs_agree_on_any_bytes(data):
+    from cobs import cobs
+    assert c_cobs_encode(data) == cobs.encode(data)
+    assert c_cobs_decode(cobs.encode(data)) == data
+
+
+def test_the_readme_table_gives_the_frame_sizes_on_the_wire():
+    """Every fixed-size message's 'bytes on the wire' in README.md is what the codec
+    writes (COBS, CRC and delimiter included)."""
+    import re
+    from pathlib import Path
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    rows = re.findall(r"^\| ([A-Z_ /]+) \| [\d /]+ \| [a-z /]+ \| ([\d /]+) \|", readme, re.M)
+    checked = 0
+    for names, sizes in rows:
+        for name, size in zip(names.split(" / "), sizes.split(" / ")):
+            if any(f.text_max for f in MESSAGES[name].fields):
+                continue
+            values = {f.name: 0 for f in MESSAGES[name].fields}
+            assert len(codec.encode(name, values, 1)) == int(size), name
+            checked += 1
+    assert checked >= 12

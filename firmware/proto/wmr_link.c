@@ -15,6 +15,9 @@ uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n)
     return ~crc;
 }
 
+/* Canonical COBS (Cheshire and Baker, 1999): a block of 254 non-zero bytes (code 0xFF)
+ * that ends the input is not followed by an empty block, so 254 bytes 01..FE encode to
+ * FF 01..FE (255 bytes), as the published examples and the Python `cobs` package do. */
 size_t wmr_cobs_encode(const uint8_t *in, size_t n, uint8_t *out)
 {
     size_t code_at = 0;
@@ -31,6 +34,9 @@ size_t wmr_cobs_encode(const uint8_t *in, size_t n, uint8_t *out)
             ++code;
             if (code == 0xFFu) {
                 out[code_at] = code;
+                if (i + 1u == n) {
+                    return o;          /* the full block ends the input: no empty block */
+                }
                 code_at = o++;
                 code = 1;
             }

@@ -1,9 +1,9 @@
 """Frames encoded by the firmware's C codec (firmware/proto, through the cffi extension).
 
-Until the firmware image exists, this is what a board sends: the host C core runs a
-scenario and every frame is packed and framed by the C encoder (``wmr_msg_*_pack``,
-``wmr_link_encode``): HELLO, PARAMS, then for every step the SENSOR_FRAME it consumed
-and the STEP_RESULT it produced. The C decoder is exposed here too, for the tests that
+``board_stream`` is the stream a board in frames mode sends, made without one: the host C
+core runs a scenario and every frame is packed and framed by the C encoder
+(``wmr_msg_*_pack``, ``wmr_link_encode``): HELLO, PARAMS, then for every step the
+SENSOR_FRAME it consumed and the STEP_RESULT it produced. The C decoder is exposed here too, for the tests that
 check the two codecs against each other.
 """
 
