@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -13,10 +15,12 @@ from .config import CONTROLLERS, ConfigError, with_controller
 
 def _cmd_sim(args) -> int:
     from .analysis.metrics import format_table, run_metrics
-    from .analysis.runio import with_mode_names, write_run
+    from .analysis.runio import check_output_path, with_mode_names, write_run
     from .scenario import load_scenario, with_duration
     from .sim.closed_loop import run
 
+    if args.out:
+        check_output_path(Path(args.out))
     sc = with_duration(load_scenario(args.scenario), args.duration)
     sc = replace(sc, controller=with_controller(sc.controller, args.controller))
     rec = run(sc, args.model)
@@ -124,10 +128,12 @@ def _cmd_metrics(args) -> int:
         while key in named:
             key += "'"
         named[key] = run_metrics(read_run(Path(p)), transient=args.transient)
+    if not (math.isfinite(args.transient) and args.transient >= 0):
+        raise ConfigError(f"--transient {args.transient!r} violates transient >= 0 and finite")
     if args.json:
         print(json.dumps(named, indent=2))
     else:
-        print(format_table(named))
+        print(format_table(named, args.transient))
     return 0
 
 
@@ -142,11 +148,14 @@ def _cmd_plot(args) -> int:
 
 def _cmd_sweep(args) -> int:
     from .scenario import load_scenario, with_duration
-    from .sweep import make_executor, parse_vary, progress_bar, rejected_fraction, sweep
+    from .sweep import (check_sweep_output, make_executor, parse_controllers, parse_vary, progress_bar,
+                        rejected_fraction, sweep)
 
+    if args.out:
+        check_sweep_output(Path(args.out))
     sc = with_duration(load_scenario(args.scenario), args.duration)
     vary = parse_vary(args.vary)
-    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    controllers = parse_controllers(args.controllers)
     executor = make_executor(args.executor, args.workers, args.dask)
     where = f"Dask at {args.dask}" if args.dask else args.executor
     print(f"sweep {sc.name}: {args.runs} runs x {len(controllers)} controllers, vary {', '.join(map(str, vary))}, "
@@ -285,6 +294,11 @@ def main(argv: list[str] | None = None) -> int:
     from .proto.capture import CaptureError
     try:
         return args.fn(args)
+    except BrokenPipeError:
+        # the reader went away (`wmrtrack sim --json | head`): nothing more to say, and
+        # Python's own flush at exit must not complain either
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError, CaptureError, OSError, RuntimeError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)
         return 2

@@ -298,3 +298,21 @@ def validate_reference(ref: ReferenceConfig, dtype=np.float64) -> None:
         broken = [f"{p} = {v!r} violates {rule}" for p, v, ok, rule in _reference_rules(ref, dtype) if not ok]
     if broken:
         raise ConfigError("invalid reference:\n  " + "\n  ".join(broken))
+
+
+_RULE_OPS = {">": lambda a, b: a > b, ">=": lambda a, b: a >= b, "<": lambda a, b: a < b}
+
+
+def check_rules(obj, rules=()) -> None:
+    """Every number of dataclass ``obj`` finite, then its ``rules``: (field, op, bound,
+    reason), the bound a number or another field's name. Raises ConfigError naming the
+    field, its value and the rule (the models of sim/ call this from __post_init__)."""
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isfinite(v):
+            raise ConfigError(f"{f.name} = {v!r} violates {f.name} finite")
+    for name, op, bound, reason in rules:
+        v = getattr(obj, name)
+        limit = getattr(obj, bound) if isinstance(bound, str) else bound
+        if not _RULE_OPS[op](v, limit):
+            raise ConfigError(f"{name} = {v!r} violates {name} {op} {bound} ({reason})")

@@ -264,6 +264,9 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
     """Run everything and write ``out/report.md`` with its figures and runs."""
     t0 = time.perf_counter()
     out = Path(out)
+    if duration is not None:     # refused before anything is written
+        for name in SCENARIOS:
+            with_duration(load_scenario(name), duration)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     jobs = [(s, c) for s in SCENARIOS for c in CONTROLLERS] + [(SENSITIVITY[0], c) for c in SENSITIVITY[1]]
     variants = actuator_variants()

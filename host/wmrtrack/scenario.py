@@ -18,7 +18,7 @@ from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
 from importlib import resources
 from pathlib import Path
 
-from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, FrontEnd, PlantParams, Pwm,
+from .config import (REFERENCE_KEYS, check_rules, ChannelGains, ConfigError, ControllerConfig, FrontEnd, PlantParams, Pwm,
                      ReferenceConfig, Safety, validate_controller, validate_plant, validate_reference)
 from .sim.sensors import SensorSim, validate_sensor_sim
 from .sim.actuators import ACTUATORS
@@ -87,7 +87,9 @@ def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
     if path.resolve() in chain:
         raise ScenarioError(f"{path}: 'extends' forms a cycle")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     base_name = data.get("scenario", {}).get("extends")
@@ -183,7 +185,10 @@ def _model(path: Path, table: str, spec, registry: dict):
     kind = r.take("kind", str)
     if kind not in registry:
         raise r.error("kind", f"= {kind!r} is not one of {sorted(registry)}")
-    model = r.dataclass(registry[kind])
+    try:
+        model = r.dataclass(registry[kind])
+    except ConfigError as exc:
+        raise ScenarioError(f"{path}: [{table}] key {exc}") from None
     r.done()
     return model
 
@@ -228,6 +233,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     ir = _Reader(path, "plant.initial", initial_tbl)
     initial = ir.dataclass(InitialState)
     ir.done()
+    try:
+        check_rules(initial)
+    except ConfigError as exc:
+        raise ScenarioError(f"{path}: [plant.initial] key {exc}") from None
     try:
         validate_plant(plant)
     except ConfigError as exc:
@@ -288,14 +297,34 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         validate_controller(controller)
     except ConfigError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
+    try:
+        check_duration(duration, controller.Ts, "[scenario] duration =")
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
     return Scenario(name=name, description=description, duration=duration, seed=seed, plant=plant,
                     initial=initial, substeps=substeps, actuator=actuator, disturbances=disturbances,
                     reference=reference, controller=controller, sensors=sensors, source=str(path))
 
 
+#: a run is recorded in memory, about 90 columns of 8 bytes per step and robot: at most
+#: this many steps per robot (2 GiB of record; 8.3 hours at Ts = 10 ms)
+MAX_STEPS = (2 << 30) // (90 * 8)
+
+
+def check_duration(duration: float, Ts: float, what: str) -> None:
+    """A duration that gives at least one step and a record that fits in memory."""
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ScenarioError(f"{what} {duration!r} violates duration > 0 and finite")
+    steps = int(round(duration / Ts))
+    if steps < 1:
+        raise ScenarioError(f"{what} {duration!r} s is shorter than one control period (Ts = {Ts:g} s)")
+    if steps > MAX_STEPS:
+        raise ScenarioError(f"{what} {duration!r} s is {steps:.3g} steps; a run is recorded in memory and at most "
+                            f"{MAX_STEPS} steps ({MAX_STEPS * Ts / 3600:.1f} h at Ts = {Ts:g} s) fit its 2 GiB")
+
+
 def with_duration(sc: Scenario, duration: float | None) -> Scenario:
     if duration is None:
         return sc
-    if not (duration > 0 and math.isfinite(duration)):
-        raise ScenarioError(f"--duration {duration!r} violates duration > 0 and finite")
+    check_duration(duration, sc.controller.Ts, "--duration")
     return replace(sc, duration=duration)

@@ -35,7 +35,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .analysis.metrics import run_metrics
-from .analysis.runio import with_mode_names
+from .analysis.runio import atomic_write, with_mode_names
 from .config import CONTROLLERS, ConfigError, PlantParams, validate_plant, with_controller
 from .scenario import Scenario
 
@@ -197,6 +197,8 @@ def make_executor(kind: str, workers: int | None = None, dask: str | None = None
         return Client(dask)
     if kind == "serial":
         return SerialExecutor()
+    if workers is not None and not 1 <= workers <= 256:
+        raise ConfigError(f"--workers {workers} violates 1 <= workers <= 256")
     if kind == "processes":
         return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
     raise ConfigError(f"unknown executor {kind!r}; expected serial or processes (or --dask ADDRESS)")
@@ -247,8 +249,12 @@ class SweepResult:
     def write(self, path: Path) -> None:
         """All runs as CSV (``.csv``: one row per run and controller, its drawn plant and
         seeds, then every metric) or everything as JSON (``.json``, summary included)."""
+        check_sweep_output(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix == ".json":
+        atomic_write(path, lambda tmp: self._write(tmp, path.suffix))
+
+    def _write(self, path: Path, suffix: str) -> None:
+        if suffix == ".json":
             doc = {"scenario": self.scenario, "model": self.model, "seed": self.seed,
                    "vary": [str(v) for v in self.vary], "runs": len(self.draws),
                    "summary": self.summary(),
@@ -268,6 +274,27 @@ class SweepResult:
                                 d.sensor_seed, "" if d.disturbance_seed is None else d.disturbance_seed,
                                 *("" if r.get(n) is None else (repr(r[n]) if isinstance(r[n], float) else r[n])
                                   for n in names)])
+
+
+def check_sweep_output(path: Path) -> Path:
+    """A sweep's output path, checked before the sweep runs."""
+    path = Path(path)
+    if path.suffix not in (".csv", ".json"):
+        raise ConfigError(f"--out {path}: a sweep writes FILE.csv (every run) or FILE.json (runs and summary)")
+    return path
+
+
+def parse_controllers(text: str) -> list[str]:
+    """``--controllers a,b``: known names, at least one, none twice."""
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    if not names:
+        raise ConfigError(f"--controllers {text!r} names no controller; expected some of {', '.join(CONTROLLERS)}")
+    for c in names:
+        if c not in CONTROLLERS:
+            raise ConfigError(f"--controllers: unknown controller {c!r}; expected some of {', '.join(CONTROLLERS)}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--controllers {text!r} names a controller twice")
+    return names
 
 
 def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Sequence[str] = tuple(CONTROLLERS),

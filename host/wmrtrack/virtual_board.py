@@ -17,10 +17,15 @@ from .hostboard import HostBoard
 
 def serve(listen: str, once: bool = False) -> int:
     url = urlparse(listen)
-    if url.scheme != "tcp" or not url.port:
-        print(f"wmrtrack board: --listen must be tcp://HOST:PORT, got {listen}", file=sys.stderr)
+    try:
+        port = url.port
+    except ValueError:          # urlparse refuses a port beyond 65535 only when asked
+        port = None
+    if url.scheme != "tcp" or not port:
+        print(f"wmrtrack: error: --listen {listen}: expected tcp://HOST:PORT with 1 <= PORT <= 65535",
+              file=sys.stderr)
         return 2
-    srv = socket.create_server((url.hostname or "127.0.0.1", url.port))
+    srv = socket.create_server((url.hostname or "127.0.0.1", port))
     print(f"virtual board listening on {listen}", flush=True)
     try:
         while True:

@@ -88,8 +88,9 @@ TABLE = (
 )
 
 
-def format_table(named: dict[str, dict[str, object]]) -> str:
-    """A text table, one column per run."""
+def format_table(named: dict[str, dict[str, object]], transient: float = 20.0) -> str:
+    """A text table, one column per run; ``transient`` is the late window's start the
+    metrics were computed with (it labels the late rows)."""
     def cell(v) -> str:
         if v is None or v == "":
             return "-"
@@ -101,6 +102,7 @@ def format_table(named: dict[str, dict[str, object]]) -> str:
     col_w = max([12] + [len(n) for n in names])
     lines = [" " * label_w + "  " + "  ".join(n.rjust(col_w) for n in names)]
     for key, lab, unit in TABLE:
+        lab = lab.replace("t>20s", f"t>{transient:g}s")
         label = f"{lab} [{unit}]" if unit else lab
         lines.append(label.ljust(label_w) + "  " + "  ".join(cell(named[n][key]).rjust(col_w) for n in names))
     return "\n".join(lines)

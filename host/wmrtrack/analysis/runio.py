@@ -18,6 +18,8 @@ strings) plus ``scenario`` and ``model``.
 from __future__ import annotations
 
 import csv
+import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -53,31 +55,85 @@ def _cells(name: str, a: np.ndarray) -> list[str]:
 
 def write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
     """Write one robot's columns (1-d arrays, mode and fault as names)."""
-    text = cols
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
-        w.writerows(zip(*(_cells(c, text[c]) for c in COLUMNS)))
+        w.writerows(zip(*(_cells(c, cols[c]) for c in COLUMNS)))
 
 
 def write_npz(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str) -> None:
-    text = cols
-    np.savez_compressed(path, scenario=np.array(scenario), model=np.array(model),
-                        **{c: text[c] for c in COLUMNS})
+    with open(path, "wb") as fh:
+        np.savez_compressed(fh, scenario=np.array(scenario), model=np.array(model), **{c: cols[c] for c in COLUMNS})
+
+
+def atomic_write(path: Path, write) -> None:
+    """``write(tmp)`` to a temporary file beside ``path``, then rename it into place: a
+    failed or interrupted write leaves no file that looks valid."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def check_output_path(path: Path) -> Path:
+    """A run file's path, checked before any run: its suffix names the format."""
+    path = Path(path)
+    if path.suffix not in (".csv", ".npz"):
+        raise RunFileError(f"{path}: output must end in .csv or .npz")
+    return path
 
 
 def read_run(path: Path) -> dict[str, np.ndarray]:
     """Columns of a CSV or NPZ run file; mode and fault as strings, floats as float64."""
     path = Path(path)
-    if path.suffix == ".npz":
+    out = _read_npz(path) if path.suffix == ".npz" else _read_csv(path)
+    if len(out["k"]) == 0:
+        raise RunFileError(f"{path}: holds no steps (a header only)")
+    bad_k = np.flatnonzero(~np.isfinite(out["k_float"]) | (out["k_float"] != np.round(out["k_float"])))
+    if bad_k.size:
+        raise RunFileError(f"{path}: column k, row {bad_k[0] + 1}: {out['k_float'][bad_k[0]]!r} is not a step number")
+    del out["k_float"]
+    for c, names in (("mode", MODE_NAMES.values()), ("fault", FAULT_NAMES.values())):
+        bad = sorted(set(out[c]) - set(names))
+        if bad:
+            raise RunFileError(f"{path}: column {c} has unknown value {bad[0]!r}")
+    return out
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    try:
         with np.load(path, allow_pickle=False) as z:
             missing = [c for c in COLUMNS if c not in z.files]
             if missing:
                 raise RunFileError(f"{path}: missing columns {', '.join(missing)}")
-            return {c: (z[c].astype(str) if c in ("mode", "fault") else
-                        z[c].astype(np.int64) if c in INTEGER_COLUMNS else z[c].astype(float)) for c in COLUMNS}
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
+            out = {c: (z[c].astype(str) if c in ("mode", "fault") else z[c].astype(float)) for c in COLUMNS}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, RunFileError):
+            raise
+        raise RunFileError(f"{path}: not an NPZ run file ({exc})") from None
+    return _typed(path, out)
+
+
+def _typed(path: Path, out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Integer columns from their float values (the float k kept aside for the checks)."""
+    out["k_float"] = out["k"]
+    for c in INTEGER_COLUMNS:
+        v = np.nan_to_num(out[c], nan=-1.0, posinf=-1.0, neginf=-1.0)
+        out[c] = v.astype(np.int64)
+    return out
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except UnicodeDecodeError as exc:
+        raise RunFileError(f"{path}: not a CSV run file: not UTF-8 text (byte {exc.start})") from None
+    except csv.Error as exc:
+        raise RunFileError(f"{path}: not a CSV run file ({exc})") from None
     if not rows or tuple(rows[0]) != COLUMNS:
         got = ",".join(rows[0]) if rows else "(empty file)"
         raise RunFileError(f"{path}: header is not the run-file header; got {got[:120]}")
@@ -93,21 +149,15 @@ def read_run(path: Path) -> dict[str, np.ndarray]:
                     cols[c].append(float(v))
                 except ValueError:
                     raise RunFileError(f"{path}: line {i} column {c}: {v!r} is not a number") from None
-    out = {c: (np.array(v, dtype=str) if c in ("mode", "fault") else
-               np.array(v, float).astype(np.int64) if c in INTEGER_COLUMNS else np.array(v, float))
-           for c, v in cols.items()}
-    bad = sorted(set(out["mode"]) - set(MODE_NAMES.values()))
-    if bad:
-        raise RunFileError(f"{path}: column mode has unknown value {bad[0]!r}")
-    return out
+    out = {c: (np.array(v, dtype=str) if c in ("mode", "fault") else np.array(v, float)) for c, v in cols.items()}
+    return _typed(path, out)
 
 
 def write_run(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str) -> None:
-    path = Path(path)
+    """Write a run file, atomically (CSV or NPZ by the suffix)."""
+    path = check_output_path(path)
     if path.suffix == ".csv":
-        write_csv(path, cols)
-    elif path.suffix == ".npz":
-        write_npz(path, cols, scenario, model)
+        atomic_write(path, lambda tmp: write_csv(tmp, cols))
     else:
-        raise RunFileError(f"{path}: output must end in .csv or .npz")
+        atomic_write(path, lambda tmp: write_npz(tmp, cols, scenario, model))
 

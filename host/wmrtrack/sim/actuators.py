@@ -13,10 +13,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import check_rules
+
 
 @dataclass(frozen=True)
 class IdealTorque:
     """The paper's simulation: the wheels get exactly the applied torque of the controller."""
+
+    RULES = ()
+
+    def __post_init__(self):
+        check_rules(self, self.RULES)
 
     def __call__(self, t: float, state, command, plant) -> tuple[np.ndarray, np.ndarray]:
         return command["tauL"], command["tauR"]
@@ -42,6 +49,16 @@ class DcMotor:
     deadband: float = 0.05      # |duty| below which the motor does not move
     slip_max: float = 0.0       # largest fraction of torque lost to slip
     slip_speed: float = 0.5     # m/s at which half of slip_max is lost
+
+    RULES = (("kt", ">", 0, "the torque constant"), ("ke", ">=", 0, "the back-EMF constant"),
+             ("Ra", ">", 0, "the current divides by the armature resistance"),
+             ("V_batt", ">", 0, "the supply"), ("N", ">", 0, "the gear ratio"),
+             ("deadband", ">=", 0, "a fraction of full duty"), ("deadband", "<", 1, "a fraction of full duty"),
+             ("slip_max", ">=", 0, "a fraction of torque"), ("slip_max", "<", 1, "a fraction of torque"),
+             ("slip_speed", ">", 0, "the slip law divides by it"))
+
+    def __post_init__(self):
+        check_rules(self, self.RULES)
 
     @property
     def stall_torque(self) -> float:

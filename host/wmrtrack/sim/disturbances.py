@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ..config import check_rules
+
 
 @dataclass(frozen=True)
 class PaperTauD:
@@ -26,6 +28,11 @@ class PaperTauD:
     """
 
     scale: float = 1.0
+
+    RULES = ()      # any finite scale (0 switches it off, negative reverses it)
+
+    def __post_init__(self):
+        check_rules(self, self.RULES)
 
     def __call__(self, t: float, state, plant) -> tuple[np.ndarray, np.ndarray]:
         w = self.scale * (math.sin(t) + math.cos(t))
@@ -52,6 +59,12 @@ class OmniRollers:
     amp_v: float = 0.2          # m/s^2
     amp_omega: float = 0.5      # rad/s^2
     phase: float = 1.0          # rad
+
+    RULES = (("rollers", ">", 0, "a caster has rollers"),
+             ("r_caster", ">", 0, "the roller phase divides by the caster's radius"))
+
+    def __post_init__(self):
+        check_rules(self, self.RULES)
 
     def __call__(self, t: float, state, plant) -> tuple[np.ndarray, np.ndarray]:
         angle = self.rollers * state[7] / self.r_caster
@@ -81,7 +94,14 @@ class UnevenGround:
     impulse: float = 1.0        # weight of the crossing term
     k_omega: float = 2.0        # rad/s^2 per unit slope difference, the yaw couple
 
+    RULES = (("bumps", ">=", 0, "a count of bumps"), ("area", ">", 0, "the field's side"),
+             ("h_min", ">=", 0, "heights are magnitudes; the sign is drawn"),
+             ("h_max", ">=", "h_min", "the height range"),
+             ("width", ">", 0, "each bump's Gaussian divides by its width"),
+             ("impulse", ">=", 0, "a weight"))
+
     def __post_init__(self):
+        check_rules(self, self.RULES)
         c, h = self._field(self.seed)
         object.__setattr__(self, "_c", c)     # bump centres (bumps, 2), or (N, bumps, 2) per robot
         object.__setattr__(self, "_h", h)     # signed heights (bumps,), or (N, bumps)
