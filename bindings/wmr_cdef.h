@@ -675,6 +675,7 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg);
 void wmr_app_poll(wmr_app_t *app);
 void wmr_app_period(wmr_app_t *app);
 void wmr_app_run_once(wmr_app_t *app);
+void wmr_app_log(wmr_app_t *app, uint8_t level, const char *text);
 void host_reset(void);
 void host_tick(uint32_t micros);
 void host_set_encoders(uint16_t left, uint16_t right);

@@ -343,3 +343,45 @@ def test_the_readme_table_gives_the_frame_sizes_on_the_wire():
             assert len(codec.encode(name, values, 1)) == int(size), name
             checked += 1
     assert checked >= 12
+
+
+@pytest.mark.parametrize("extra", [0, 1, 2])
+def test_a_payload_too_long_for_any_message_is_a_length_error_in_both_decoders(extra):
+    """MAX_PAYLOAD + 1 bytes (COBS-valid, correct CRC) is `length` in Python and C alike
+    (the C decoder once called it `cobs`: its buffer was one message long)."""
+    frame = raw_frame(2, b"\x01" * (MAX_PAYLOAD + extra))
+    if len(frame) - 1 > codec.MAX_ENCODED:
+        kind = "overflow"
+    else:
+        kind = "length"
+    assert [STATUS[s] for s, _ in C.decode_all(frame)] == [kind]
+    with pytest.raises(codec.FrameError) as exc:
+        codec.decode(frame[:-1])
+    assert exc.value.kind == kind
+
+
+@given(st.binary(min_size=1, max_size=430).map(lambda b: b.replace(b"\x00", b"\x01")))
+def test_both_decoders_name_the_same_error_for_the_same_bytes(body):
+    expected = [STATUS[s] if s != lib.WMR_LINK_FRAME else "frame" for s, _ in C.decode_all(body + b"\x00")]
+    try:
+        codec.decode(body)
+        got = "frame"
+    except codec.FrameError as exc:
+        got = exc.kind
+    assert expected == [got]
+
+
+@given(st.lists(st.binary(min_size=1, max_size=300).map(lambda b: b.replace(b"\x00", b"\x07")), min_size=1,
+                max_size=4))
+def test_both_decoders_name_the_same_error_for_cobs_framed_junk(bodies):
+    """Valid COBS around random content: the later checks (short, length, unknown, crc)."""
+    from cobs import cobs
+    for body in bodies:
+        frame = cobs.encode(body)
+        expected = [STATUS.get(s, "frame") for s, _ in C.decode_all(frame + b"\x00")]
+        try:
+            codec.decode(frame)
+            got = "frame"
+        except codec.FrameError as exc:
+            got = exc.kind
+        assert expected == [got]

@@ -116,7 +116,9 @@ void wmr_link_decoder_init(wmr_link_decoder_t *d)
 
 static wmr_link_status_t parse(wmr_link_decoder_t *d)
 {
-    uint8_t raw[WMR_LINK_MAX_RAW];
+    /* room for whatever the buffered COBS bytes decode to, so that a frame whose payload
+     * is too long is a length error (as in the Python codec), not a COBS one */
+    uint8_t raw[WMR_LINK_MAX_ENCODED];
     size_t n = wmr_cobs_decode(d->buf, d->n, raw, sizeof raw);
     uint16_t len;
     uint32_t crc;
@@ -129,7 +131,7 @@ static wmr_link_status_t parse(wmr_link_decoder_t *d)
         return WMR_LINK_E_SHORT;
     }
     len = (uint16_t)(raw[4] | (uint16_t)(raw[5] << 8));
-    if ((size_t)len + WMR_LINK_HEADER + WMR_LINK_CRC != n) {
+    if ((size_t)len + WMR_LINK_HEADER + WMR_LINK_CRC != n || n > WMR_LINK_MAX_RAW) {
         return WMR_LINK_E_LENGTH;
     }
     if (!wmr_msg_known(raw[1])) {

@@ -126,6 +126,8 @@ def decode(frame: bytes) -> Message:
     version, msg_id, seq, length = HEADER.unpack_from(raw)
     if length + HEADER.size + 4 != len(raw):
         raise FrameError("length", f"length field {length} for {len(raw) - HEADER.size - 4} payload bytes")
+    if len(raw) > MAX_RAW:
+        raise FrameError("length", f"payload of {length} bytes, more than any message ({MAX_RAW - HEADER.size - 4})")
     m = BY_ID.get(msg_id)
     if m is None:
         raise FrameError("unknown", f"unknown message id {msg_id}")
