@@ -117,3 +117,42 @@ def test_the_metrics_table_labels_the_late_window_it_used(tmp_path):
     p = subprocess.run([str(WMRTRACK), "metrics", str(out), "--transient", "1.5"], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     assert "xe std t>1.5s" in p.stdout and "t>20s" not in p.stdout
+
+
+def _capture_bytes(meta: bytes) -> bytes:
+    import struct
+    return b"WMRCAP01" + struct.pack("<I", len(meta)) + meta
+
+
+@pytest.mark.parametrize("data, words", [
+    (b"not a capture at all", "not a wmrtrack capture"),
+    (_capture_bytes(b"{not json"), "metadata is not JSON"),
+    (_capture_bytes(b"[1, 2]"), "not an object"),
+    (_capture_bytes(b'{"port": "x"}')[:-5], "truncated header"),
+    (_capture_bytes(b'{"port": "x"}'), "no STEP_RESULT"),
+], ids=["magic", "json", "array", "truncated header", "empty"])
+def test_export_of_a_bad_capture_is_one_line(tmp_path, data, words):
+    cap = tmp_path / "c.cap"
+    cap.write_bytes(data)
+    p = subprocess.run([str(WMRTRACK), "export", str(cap), "--csv", str(tmp_path / "o.csv")], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in p.stderr, p.stderr
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_export_of_a_truncated_capture_says_so(tmp_path):
+    from wmrtrack.proto.cframes import board_stream
+    from wmrtrack.proto.capture import CaptureWriter
+    from wmrtrack.proto import codec
+    from wmrtrack.scenario import load_scenario
+    cap = tmp_path / "c.cap"
+    with CaptureWriter(cap, {"port": "test"}) as w:
+        for f in codec.Splitter().feed(board_stream(load_scenario("paper"), steps=20))[0]:
+            w.write(0, f)
+    cap.write_bytes(cap.read_bytes()[:-7])
+    p = subprocess.run([str(WMRTRACK), "export", str(cap), "--csv", str(tmp_path / "o.csv")], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "truncated" in p.stderr and (tmp_path / "o.csv").exists()

@@ -385,3 +385,32 @@ def test_both_decoders_name_the_same_error_for_cobs_framed_junk(bodies):
         except codec.FrameError as exc:
             got = exc.kind
         assert expected == [got]
+
+
+def test_the_host_splitter_holds_no_more_than_one_frame_and_loses_nothing():
+    """8 MB without a delimiter, then a good frame: the splitter never holds more than
+    MAX_ENCODED bytes, reports the over-long span as one overflow (as the C decoder
+    does), hands every byte on (the pieces concatenate to the input) and then decodes
+    the good frame."""
+    good = codec.encode("HEARTBEAT", {"uptime_ms": 5, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0}, 9)
+    junk = bytes(range(1, 256)) * (8 * 1024 * 1024 // 255)
+    s = codec.Splitter()
+    pieces, held = [], 0
+    for i in range(0, len(junk), 65536):
+        frames, _ = s.feed(junk[i:i + 65536])
+        pieces += frames
+        held = max(held, len(s.pending))
+    frames, _ = s.feed(b"\x00" + good)
+    pieces += frames
+    assert held <= codec.MAX_ENCODED
+    assert b"".join(pieces[:-1]) == junk
+    kinds = []
+    for f in pieces:
+        if codec.is_continuation(f):
+            continue
+        try:
+            kinds.append(codec.decode(f).name)
+        except codec.FrameError as exc:
+            kinds.append(exc.kind)
+    assert kinds == ["overflow", "HEARTBEAT"]
+    assert [STATUS.get(st, "frame") for st, _ in C.decode_all(junk + b"\x00" + good)] == ["overflow", "frame"]

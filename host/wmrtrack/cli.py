@@ -74,12 +74,15 @@ def _cmd_capture(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from .analysis.runio import write_run
+    from .analysis.runio import check_output_path, write_run
     from .proto.capture import export_columns, read_capture
+    out = check_output_path(Path(args.csv or args.npz))
     cap = read_capture(Path(args.capture))
+    if cap.truncated:
+        print(f"note: {args.capture}: the last record is truncated (the capture was cut mid-write); "
+              "the records before it are exported", file=sys.stderr)
     cols = export_columns(cap)
-    out = Path(args.csv or args.npz)
-    write_run(out, cols, cap.meta.get("port", ""), "capture")
+    write_run(out, cols, str(cap.meta.get("port", "")), "capture")
     print(f"wrote {out}: {len(cols['k'])} steps")
     return 0
 

@@ -45,7 +45,7 @@ class HostBoard:
         buf = self.ffi.new("uint8_t[]", 65536)
         n = self.lib.host_link_pop(buf, 65536)
         frames, _ = self.splitter.feed(bytes(self.ffi.buffer(buf, n)))
-        msgs = [codec.decode(f) for f in frames]
+        msgs = [codec.decode(f) for f in frames if not codec.is_continuation(f)]
         self.received += msgs
         return msgs
 

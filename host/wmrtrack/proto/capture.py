@@ -6,7 +6,9 @@ Layout (little-endian)::
     records: u64 host time (ns since the epoch), u32 length, u8 kind, length bytes
 
 ``kind`` 0 is a frame (the bytes between two 0x00 delimiters, undecoded), 1 the bytes
-left without a delimiter when the capture ended. Nothing is decoded on the way to the
+left without a delimiter when the capture ended, 2 a later piece of a span longer than
+any frame (its first piece is a kind-0 record that decodes as ``overflow``; the
+splitter holds no more than one frame, so the pieces are written as they come). Nothing is decoded on the way to the
 disk, so nothing is lost when decoding fails; a truncated last record (the process
 killed mid-write) is reported and the records before it are kept.
 """
@@ -25,7 +27,7 @@ from . import codec
 
 MAGIC = b"WMRCAP01"
 RECORD = struct.Struct("<QIB")
-FRAME, TAIL = 0, 1
+FRAME, TAIL, OVERRUN = 0, 1, 2
 
 
 class CaptureError(ValueError):
@@ -74,10 +76,14 @@ def read_capture(path: Path) -> Capture:
     if len(data) < 12:
         raise CaptureError(f"{path}: truncated header")
     n = struct.unpack_from("<I", data, 8)[0]
+    if 12 + n > len(data):
+        raise CaptureError(f"{path}: truncated header: {n} bytes of metadata announced, {len(data) - 12} present")
     try:
         meta = json.loads(data[12:12 + n])
     except ValueError as exc:
         raise CaptureError(f"{path}: metadata is not JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise CaptureError(f"{path}: metadata is a JSON {type(meta).__name__}, not an object")
     pos, records, truncated = 12 + n, [], False
     while pos < len(data):
         if pos + RECORD.size > len(data):
@@ -118,6 +124,9 @@ def capture(port, out: Path, duration: float | None, meta: dict, progress=None,
                     stats.bytes += len(data)
                     frames, _ = splitter.feed(data)
                     for f in frames:
+                        if codec.is_continuation(f):
+                            w.write(now, f, OVERRUN)
+                            continue
                         w.write(now, f)
                         stats.frames += 1
                         try:

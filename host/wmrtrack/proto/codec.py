@@ -140,17 +140,49 @@ def decode(frame: bytes) -> Message:
     return Message(m.name, seq, unpack(m, raw[HEADER.size:-4]))
 
 
+class Overrun(bytes):
+    """A piece of a span without a delimiter longer than any frame (MAX_ENCODED bytes).
+    The first piece (``first``) is longer than MAX_ENCODED, so decoding it is one
+    ``overflow`` error, as in the C decoder; the pieces after it, up to the next
+    delimiter, are handed on as they arrive (a capture keeps them) and are not decoded."""
+
+    first: bool
+
+    def __new__(cls, data: bytes, first: bool):
+        obj = super().__new__(cls, data)
+        obj.first = first
+        return obj
+
+
+def is_continuation(frame: bytes) -> bool:
+    """True for an over-long span's later pieces: nothing to decode, already counted."""
+    return isinstance(frame, Overrun) and not frame.first
+
+
 class Splitter:
-    """Cuts a byte stream into frames at 0x00 delimiters. Bytes beyond MAX_ENCODED
-    without a delimiter are kept (the capture is lossless) and reported as one
-    oversized frame when the delimiter comes; ``max_frames`` caps the frames per call."""
+    """Cuts a byte stream into frames at 0x00 delimiters, holding at most MAX_ENCODED
+    bytes like the firmware's decoder: a longer span is handed on in Overrun pieces as
+    it arrives (nothing is dropped, so a capture stays lossless). ``max_frames`` caps the
+    frames per call."""
 
     def __init__(self):
         self.pending = bytearray()
+        self.overrun = False          # inside a span already longer than MAX_ENCODED
+
+    def _hold(self, piece, frames: list) -> None:
+        if self.overrun:
+            if piece:
+                frames.append(Overrun(bytes(piece), False))
+            return
+        self.pending += piece
+        if len(self.pending) > MAX_ENCODED:
+            frames.append(Overrun(bytes(self.pending), True))
+            self.pending.clear()
+            self.overrun = True
 
     def feed(self, data: bytes, max_frames: int | None = None) -> tuple[list[bytes], bytes]:
         """-> (frames, bytes not yet consumed because max_frames was reached)"""
-        frames = []
+        frames: list[bytes] = []
         view = memoryview(data)
         start = 0
         while True:
@@ -158,11 +190,18 @@ class Splitter:
                 return frames, bytes(view[start:])
             i = data.find(b"\x00", start)
             if i < 0:
-                self.pending += view[start:]
+                self._hold(view[start:], frames)
                 return frames, b""
-            chunk = bytes(self.pending) + bytes(view[start:i])
-            self.pending.clear()
+            piece = view[start:i]
             start = i + 1
-            if chunk:
+            if self.overrun:                  # the delimiter ends the over-long span
+                self._hold(piece, frames)
+                self.overrun = False
+                continue
+            chunk = bytes(self.pending) + bytes(piece)
+            self.pending.clear()
+            if len(chunk) > MAX_ENCODED:
+                frames.append(Overrun(chunk, True))
+            elif chunk:
                 frames.append(chunk)
 

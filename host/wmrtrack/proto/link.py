@@ -103,6 +103,8 @@ class Link:
         self.stats.bytes_in += len(data)
         frames, _ = self.splitter.feed(data)
         for f in frames:
+            if codec.is_continuation(f):
+                continue
             try:
                 m = codec.decode(f)
             except codec.FrameError as exc:
