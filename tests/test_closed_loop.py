@@ -69,11 +69,20 @@ def test_float32_agrees_with_float64_within_derived_tolerances(paper_runs):
     assert by_name["xe"].measured > 1e-7 and by_name["tauL"].measured > 1e-6
 
 
-def test_agreement_check_fails_on_a_perturbed_run(paper_runs):
-    other = {k: np.array(v, copy=True) for k, v in paper_runs["f32"].robot(0).items()}
-    other["ye"][1000] += np.float32(1e-3)
-    failed = [c.quantity for c in closed_loop_agreement(paper_runs["f64"].robot(0), other) if not c.ok]
-    assert "ye" in failed
+@pytest.mark.parametrize("field", ["xe", "ye", "thetae", "tauL", "x", "yr"])
+def test_agreement_check_fails_at_one_and_a_half_bounds_and_passes_at_half(paper_runs, field):
+    """A deviation of 1.5 times a quantity's bound (on top of f64 itself) fails exactly that
+    check; 0.5 times passes all: the bound is what decides, not a slack far beyond it
+    (K multiplied by 13 would let the 1.5x run pass)."""
+    ref = paper_runs["f64"].robot(0)
+    bound = {c.quantity: c.bound for c in closed_loop_agreement(ref, ref)}[field]
+    for factor, should_fail in ((1.5, True), (0.5, False)):
+        other = {k: np.array(v, copy=True) for k, v in ref.items()}
+        other[field] = other[field].astype(float)
+        other[field][1000] += factor * bound
+        failed = [c.quantity for c in closed_loop_agreement(ref, other) if not c.ok]
+        assert (field in failed) == should_fail, (factor, failed)
+        assert set(failed) <= {field, f"{field}_rms", f"{field}_std", "peak_tau (rel)", "effort (rel)"}
 
 
 @pytest.mark.parametrize("model", ["f64", "f32"])

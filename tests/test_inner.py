@@ -1,12 +1,15 @@
 """The inner-loop blocks against values derived by hand (SPEC §6, §7)."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from wmrtrack.config import ChannelGains
-from wmrtrack.golden.inner import (ChannelLaw, ChannelState, channel_consts, channel_update, eso_gain, fal)
+from wmrtrack.golden.inner import (ChannelLaw, ChannelState, channel_consts, channel_law, channel_update, eso_gain,
+                                   fal)
 from wmrtrack.golden.numerics import F32_MODE, F64_MODE
 
 MODES = [F64_MODE, F32_MODE]
@@ -98,3 +101,70 @@ def test_eso_gain_rises_from_zero_monotonically(num):
     else:
         assert np.all(g <= 1.0)
         assert eso_gain(num, num.arr([1e9]), eps)[0] == 1.0
+
+
+# ---- one step of the law and the updates from a chosen state, by hand (SPEC §6, §7) ----
+#
+# Channel v of Table 1 (R 10, alpha1 12, alpha2 150, eps 0.1, b0 3.5, k1 4, k2 50, k3 12,
+# rho 0.5, sigma 0.01), Ts = 0.01, t = 2 s, the state z1 0.3, z2 0.1, yhat 0.25, dhat -0.4,
+# I 0.02, desired yK 0.35, measured y 0.2. By hand:
+#   e  = yK - y = 0.15          s = e + k1 I = 0.15 + 0.08 = 0.23          e1 = yhat - y = 0.05
+#   fal(e) = |e|^rho sign(e) = sqrt(0.15)                    (|e| = 0.15 > sigma)
+#   u  = (z2 - dhat + k1 fal(e) + k2 s + k3 sign(s)) / b0
+#      = (0.1 + 0.4 + 4 sqrt(0.15) + 11.5 + 12) / 3.5
+#   z1'   = z1 + Ts z2 = 0.301
+#   z2'   = z2 + Ts (-2 R^2 (z1 - yK) - 2 R z2) = 0.1 + 0.01 (10 - 2) = 0.18
+#   yhat' = yhat + Ts (dhat - alpha1 e1 + b0 u) = 0.25 + 0.01 (-0.4 - 0.6 + 3.5 u)
+#   dhat' = dhat - Ts alpha2 g(t) sqrt|e1| sign(e1),  g(2) = (2/pi) atan(0.2)
+#   I'    = I + Ts fal(e)
+HAND_STATE = dict(z1=0.3, z2=0.1, yhat=0.25, dhat=-0.4, I=0.02)
+HAND_U = (0.1 + 0.4 + 4 * math.sqrt(0.15) + 50 * 0.23 + 12) / 3.5
+
+
+def hand_step(num, y=0.2, yK=0.35, t=2.0, hold=False):
+    k = channel_consts(num, GAINS)
+    st_ = ChannelState(*(num.arr([HAND_STATE[f]]) for f in ("z1", "z2", "yhat", "dhat", "I")))
+    law = channel_law(num, k, st_, num.arr([yK]), num.arr([y]))
+    g = eso_gain(num, num.arr([t]), k.eps)
+    new = channel_update(num, k, num.c(0.01), st_, law, num.arr([yK]), g, law.u_cmd, np.array([hold]))
+    return law, new
+
+
+def test_the_ismc_law_from_a_chosen_state_is_the_hand_value():
+    law, _ = hand_step(F64_MODE)
+    assert law.e[0] == pytest.approx(0.15, rel=1e-14)
+    assert law.s[0] == pytest.approx(0.23, rel=1e-14)
+    assert law.e1[0] == pytest.approx(0.05, rel=1e-14)
+    assert law.fal_e[0] == pytest.approx(math.sqrt(0.15), rel=1e-14)
+    assert law.u_cmd[0] == pytest.approx(HAND_U, rel=1e-14)
+    # inside the linear zone fal(e) = e / sigma^(1 - rho): e = 0.004 gives 0.004 / 0.1 = 0.04
+    law, _ = hand_step(F64_MODE, y=0.346)
+    assert law.fal_e[0] == pytest.approx(0.04, rel=1e-12)
+    assert law.u_cmd[0] == pytest.approx((0.1 + 0.4 + 4 * 0.04 + 50 * (0.004 + 0.08) + 12) / 3.5, rel=1e-12)
+
+
+def test_the_td_and_eso_updates_from_a_chosen_state_are_the_hand_values():
+    _, new = hand_step(F64_MODE)
+    g = 2 / math.pi * math.atan(0.1 * 2.0)
+    assert new.z1[0] == pytest.approx(0.301, rel=1e-14)
+    assert new.z2[0] == pytest.approx(0.18, rel=1e-13)
+    assert new.yhat[0] == pytest.approx(0.25 + 0.01 * (-0.4 - 12 * 0.05 + 3.5 * HAND_U), rel=1e-14)
+    assert new.dhat[0] == pytest.approx(-0.4 - 0.01 * 150 * g * math.sqrt(0.05), rel=1e-14)
+    # e1 < 0 moves dhat the other way, by sqrt|e1|
+    _, other = hand_step(F64_MODE, y=0.3)
+    assert other.dhat[0] == pytest.approx(-0.4 + 0.01 * 150 * g * math.sqrt(0.05), rel=1e-14)
+
+
+def test_the_integral_moves_by_ts_fal_e_and_is_held_when_told():
+    _, new = hand_step(F64_MODE)
+    assert new.I[0] == pytest.approx(0.02 + 0.01 * math.sqrt(0.15), rel=1e-14)
+    _, held = hand_step(F64_MODE, hold=True)
+    assert held.I[0] == 0.02
+
+
+@pytest.mark.parametrize("num", MODES, ids=lambda m: m.name)
+def test_float32_one_step_agrees_with_the_hand_values(num):
+    law, new = hand_step(num)
+    tol = 1e-6 if num is F32_MODE else 1e-14
+    assert float(law.u_cmd[0]) == pytest.approx(HAND_U, rel=tol)
+    assert float(new.dhat[0]) == pytest.approx(-0.4 - 1.5 * (2 / math.pi * math.atan(0.2)) * math.sqrt(0.05), rel=tol)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import event, given, note
+from hypothesis import assume, event, given, note
 from hypothesis import strategies as st
 
 from wmrtrack.analysis.agreement import StepAgreement, closed_loop_agreement
@@ -288,8 +288,7 @@ def frame_sequences(draw, cfg, ref):
 @given(data=st.data())
 def test_random_parameters_and_measurements_are_bit_exact(data):
     cfg, ref = data.draw(configs())
-    if broken_rules(cfg, ref, np.float32):
-        return    # rounding to float32 broke a rule; refusal is compared in its own test
+    assume(not broken_rules(cfg, ref, np.float32))   # refusals are compared in their own test
     ks, meas, events = data.draw(frame_sequences(cfg, ref))
     note(f"cfg={cfg}\nref={ref}\nevents={events}")
     r = lockstep_frames(cfg, ref, ks, meas, events=events)

@@ -99,13 +99,37 @@ def test_wrap_f64_range():
     assert nm.wrap_f64(np.array([np.pi, -np.pi]))[1] == np.pi
 
 
-@given(st.floats(-2.0**22, 2.0**22, width=32))
+#: the one float32 where y + 0.5 rounds up across an integer: 0.5 - 2^-25 + 0.5 is a tie
+#: between 1 - 2^-24 and 1, and ties go to even (1.0); every other |y| < 2^23 rounds exactly
+ROUNDING_EXCEPTION = float(np.nextafter(F(0.5), F(0)))
+
+
+def exact_round_half_away(y: float) -> int:
+    return int(np.sign(y) * np.floor(abs(y) + 0.5))
+
+
+@given(st.one_of(st.floats(-(2.0**23), 2.0**23, width=32, exclude_min=True, exclude_max=True),
+                 st.sampled_from([8388607.5, -8388607.5, 8388607.0, 4194303.5, 0.5, -0.5, 1.5, 2.5,
+                                  ROUNDING_EXCEPTION, -ROUNDING_EXCEPTION])))
 def test_round_half_away_matches_exact_rounding(y):
     got = int(nm.round_half_away_f32(np.array([y], F))[0])
-    exact = int(np.sign(y) * np.floor(abs(y) + 0.5))
-    # y + 0.5 is rounded in float32 before truncation: equal to exact rounding except
-    # at the float32 tie just below 0.5 (see numerics.round_half_away_f32)
-    assert got == exact or (abs(got - exact) == 1 and abs(abs(y) - np.floor(abs(y)) - 0.5) < 2.0 ** -23 * max(1, abs(y)))
+    if abs(y) == ROUNDING_EXCEPTION:
+        assert got == int(np.sign(y))          # exact rounding would give 0
+    else:
+        assert got == exact_round_half_away(y), y
+
+
+def test_round_half_away_stops_exactly_at_its_documented_limit():
+    """Below 2^23 float32 has halves and the sum y + 0.5 is exact; from 2^23 on the
+    spacing is 1 and y + 0.5 rounds to even, so 8388609 would come out 8388610: the limit
+    is where the function gives 0 instead (ROUND_LIMIT = 2^23, not 2^24)."""
+    assert nm.ROUND_LIMIT == F(2.0**23)
+    below = np.array([8388607.5, -8388607.5, 8388607.0], F)
+    assert nm.round_half_away_f32(below).tolist() == [8388608, -8388608, 8388607]
+    at_and_above = np.array([2.0**23, 8388609.0, -8388609.0, 2.0**24 - 1], F)
+    assert nm.round_half_away_f32(at_and_above).tolist() == [0, 0, 0, 0]
+    # and the reason: one of those, rounded the same way, would be off by one
+    assert int((F(8388609.0) + F(0.5)).astype(np.int64)) == 8388610
 
 
 def test_round_half_away_out_of_range_is_zero():

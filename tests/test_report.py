@@ -38,3 +38,31 @@ def test_report_on_a_short_duration(tmp_path):
     m = subprocess.run([str(WMRTRACK), "metrics", str(out / "runs" / "field-dcl.npz")],
                        capture_output=True, text=True, timeout=120)
     assert m.returncode == 0 and "xe std [m]" in m.stdout, m.stderr
+    check_table2_against_runs(md, out)
+
+
+def check_table2_against_runs(md: str, out: Path):
+    """Every Table 2 row holds the metrics of the run file it names: σx, σy, σθ (whole
+    run and late), against the true pose, recomputed here from runs/SCENARIO-CONTROLLER.npz.
+    (Swapped columns, or a statistic other than the standard deviation, fail this.)"""
+    from wmrtrack.analysis.metrics import run_metrics
+    from wmrtrack.analysis.runio import read_run
+    late = float(re.search(r"after the transient \(t > ([0-9.]+) s\)", md).group(1))
+    rows = re.findall(r"^\| ([a-z0-9-]+) \| ([a-z-]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \|",
+                      md, re.M)
+    checked = 0
+    for scn, ctrl, *cells in rows:
+        path = out / "runs" / f"{scn}-{ctrl}.npz"
+        if not path.exists():
+            continue
+        m = run_metrics(read_run(path), transient=late)
+        keys = ("true_xe_std", "true_ye_std", "true_thetae_std", "true_xe_std_late", "true_ye_std_late",
+                "true_thetae_std_late")
+        for key, cell in zip(keys, cells):
+            cell = cell.strip()
+            if m[key] is None:
+                assert cell in ("–", "-", ""), (scn, ctrl, key, cell)
+                continue
+            assert cell == f"{m[key]:.4g}", (scn, ctrl, key, cell, m[key])   # the table's 4 digits
+        checked += 1
+    assert checked >= 2 * len(CONTROLLERS)

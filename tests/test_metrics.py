@@ -1,0 +1,53 @@
+"""Run metrics (SPEC §10) on arrays whose answers are known by hand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from wmrtrack.analysis.metrics import run_metrics
+
+
+def columns(xe, ye=None, thetae=None, mode=None, Ts=0.01, tau=None, duty=None, dhat=None):
+    n = len(xe)
+    z = np.zeros(n)
+    cols = {"t": np.arange(n) * Ts, "xe": np.asarray(xe, float),
+            "ye": np.asarray(ye if ye is not None else z, float),
+            "thetae": np.asarray(thetae if thetae is not None else z, float),
+            "mode": np.array(mode if mode is not None else ["RUN"] * n), "fault": np.array([""] * n),
+            "x": z, "y": z, "theta": z, "xr": np.asarray(xe, float), "yr": z, "thetar": z,
+            "tauL": np.asarray(tau if tau is not None else z, float), "tauR": z,
+            "dutyL": np.asarray(duty if duty is not None else z, float), "dutyR": z,
+            "v_dhat": np.asarray(dhat if dhat is not None else z, float), "w_dhat": z}
+    return cols
+
+
+def test_rms_and_std_of_known_arrays():
+    """xe = 1, -1, 3, -3: RMS sqrt(5) (the mean of |e| would be 2), std sqrt(5) (mean 0);
+    ye = 2, 2, 2, 2: RMS 2, std 0; thetae = 0, 1, 2, 3: RMS sqrt(3.5), std sqrt(1.25)."""
+    m = run_metrics(columns([1, -1, 3, -3], ye=[2, 2, 2, 2], thetae=[0, 1, 2, 3]))
+    assert m["xe_rms"] == pytest.approx(math.sqrt(5), rel=1e-15)
+    assert m["xe_std"] == pytest.approx(math.sqrt(5), rel=1e-15)
+    assert m["ye_rms"] == pytest.approx(2.0, rel=1e-15)
+    assert m["ye_std"] == 0.0
+    assert m["thetae_rms"] == pytest.approx(math.sqrt(3.5), rel=1e-15)
+    assert m["thetae_std"] == pytest.approx(math.sqrt(1.25), rel=1e-15)
+    assert m["true_xe_std"] == pytest.approx(math.sqrt(5), rel=1e-15)   # xr - x = xe here
+
+
+def test_only_rows_in_run_count_and_the_late_window_starts_after_the_transient():
+    xe = [100.0, 1.0, -1.0, 5.0, -5.0]
+    m = run_metrics(columns(xe, mode=["IDLE", "RUN", "RUN", "RUN", "RUN"], Ts=1.0), transient=2.5)
+    assert m["xe_rms"] == pytest.approx(math.sqrt((1 + 1 + 25 + 25) / 4), rel=1e-15)
+    assert m["xe_rms_late"] == pytest.approx(5.0, rel=1e-15)            # t = 3, 4 only
+    assert m["xe_std_late"] == pytest.approx(5.0, rel=1e-15)
+
+
+def test_effort_total_variation_and_eso_peak_of_known_arrays():
+    tau = [1.0, -2.0, 2.0, 0.0]
+    m = run_metrics(columns([0, 0, 0, 0], tau=tau, duty=[0.1, 0.3, -0.1, -0.1], dhat=[0.5, -3.0, 9.0, 11.0], Ts=0.5))
+    assert m["peak_tau"] == 2.0
+    assert m["effort"] == pytest.approx((1 + 4 + 4 + 0) * 0.5, rel=1e-15)
+    assert m["tau_tv"] == pytest.approx(3 + 4 + 2, rel=1e-15)
+    assert m["duty_tv"] == pytest.approx(0.2 + 0.4 + 0.0, rel=1e-12)
+    assert m["eso_peak_v"] == 9.0               # t = 0, 0.5, 1.0 are the first second; 1.5 is not
