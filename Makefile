@@ -19,7 +19,7 @@ CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
 HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
-.PHONY: all demo test bench setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
+.PHONY: all demo test test-deep bench setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -61,6 +61,12 @@ demo: $(STAMP)
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
 test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
 	$(PY) -m pytest
+
+# The property tests (hypothesis) with a random seed and 20 times the examples; `make
+# test` replays the same derandomized ones every run. A failure prints the seed and a
+# reproduction blob.
+test-deep: $(STAMP)
+	HYPOTHESIS_PROFILE=deep $(PY) -m pytest -m hypothesis -q --hypothesis-show-statistics
 
 bench: $(STAMP)
 	$(WMR) bench

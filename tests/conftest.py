@@ -6,12 +6,17 @@ least 300 examples per property unless a test asks for more.
 
 ``require_tool``: a test that needs an external tool skips locally when it is
 missing, but fails under CI=true, where every tool must be installed.
+
+``HYPOTHESIS_PROFILE=deep`` (``make test-deep``) runs the properties with a random seed
+and 20 times the examples; it wins over CI=true's derandomized profile.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
@@ -22,7 +27,12 @@ settings.register_profile("ci", max_examples=300, derandomize=True, deadline=Non
                           suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("dev", max_examples=300, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile("ci" if IN_CI else os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+settings.register_profile("deep", max_examples=6000, derandomize=False, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow], print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if IN_CI else "dev"))
+
+#: the installed command of this environment (the tests run it as a user would)
+WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 
 
 def require_tool(name: str) -> str:

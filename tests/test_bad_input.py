@@ -2,14 +2,13 @@
 status 2, no traceback and no output file (issue: truthful checks, part 4)."""
 
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from conftest import WMRTRACK
 from wmrtrack.analysis.runio import COLUMNS
 
-WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 
 
 def raw_bytes(name, data):

@@ -3,15 +3,14 @@
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 import tty
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import WMRTRACK
 from wmrtrack.analysis.runio import read_run
 from wmrtrack.proto import codec
 from wmrtrack.proto.capture import CaptureWriter, read_capture
@@ -20,7 +19,6 @@ from wmrtrack.proto.link import Link, LinkError
 from wmrtrack.proto.replay import replay
 from wmrtrack.scenario import load_scenario
 
-WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 
 
 class Peer(threading.Thread):

@@ -4,15 +4,14 @@ refuse parameters and fault."""
 
 import json
 import subprocess
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import assume, event, given, note
 from hypothesis import strategies as st
 
+from conftest import WMRTRACK
 from wmrtrack.analysis.agreement import StepAgreement, closed_loop_agreement
 from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.runio import read_run
@@ -25,7 +24,6 @@ from wmrtrack.scenario import load_scenario, scenario_dir, with_duration
 from wmrtrack.sim.closed_loop import measure_exact, run
 
 F = np.float32
-WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 
 
 def test_paper_scenario_is_bit_exact(paper):

@@ -3,20 +3,17 @@ against SIL and MIL-f32 over whole scenarios; its faults; its instruction counts
 the host virtual board over TCP."""
 
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import require_tool
+from conftest import WMRTRACK, require_tool
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.pil import BoardController, Qemu, build_image, free_port, pil
 from wmrtrack.proto import codec
 from wmrtrack.scenario import load_scenario
 
-WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 # Regression bounds, generous (measured on `paper` with the calibrated counter: core step
 # median about 1 600 instructions, whole period about 15 000; the budget of the 10 ms
 # period at 168 MHz is 1.68 M cycles).

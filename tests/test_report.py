@@ -2,12 +2,11 @@
 
 import re
 import subprocess
-import sys
 from pathlib import Path
 
+from conftest import WMRTRACK
 from wmrtrack.config import CONTROLLERS
 
-WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques.png", "fig10_trajectories.png",
            "fig11_xe.png", "fig12_ye.png", "fig13_thetae.png", "fig14_trajectory.png")
 

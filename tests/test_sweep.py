@@ -3,20 +3,18 @@
 
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import distributed
 import numpy as np
 import pytest
 
+from conftest import WMRTRACK
 from wmrtrack.config import ConfigError
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.disturbances import UnevenGround
 from wmrtrack.sweep import (SerialExecutor, Variation, draw_runs, make_executor, parse_vary, rejected_fraction,
                             run_chunk, sweep)
 
-WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 VARY = "m=±20%,J=±20%,d=±0.01,seed"
 
 
