@@ -56,3 +56,33 @@ def paper_runs(paper):
     """The full paper scenario in both modes, run once per session."""
     from wmrtrack.sim.closed_loop import run
     return {m: run(paper, m) for m in ("f64", "f32")}
+
+
+#: the repository root
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def make(target: str, *args: str) -> str:
+    """``make -s TARGET ARGS`` at the repository root; its output, after asserting success."""
+    import subprocess
+    p = subprocess.run(["make", "-s", "-C", str(ROOT), target, *args], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return p.stdout + p.stderr
+
+
+@pytest.fixture(scope="session")
+def firmware_image() -> Path:
+    """The STM32F407 image users flash, built warning-free (``make firmware``)."""
+    require_tool("arm-none-eabi-gcc")
+    out = make("firmware")
+    assert "warning" not in out.lower(), out
+    return ROOT / "build" / "firmware" / "wmrtrack.elf"
+
+
+@pytest.fixture(scope="session")
+def qemu_image() -> Path:
+    """The processor-in-the-loop image for QEMU's netduinoplus2 (``make firmware-qemu``)."""
+    require_tool("qemu-system-arm")
+    require_tool("arm-none-eabi-gcc")
+    make("firmware-qemu")
+    return ROOT / "build" / "qemu" / "wmrtrack-qemu.elf"

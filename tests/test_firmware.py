@@ -22,11 +22,8 @@ STACK_BUDGET = 4 * 1024
 
 
 @pytest.fixture(scope="module")
-def image():
-    require_tool("arm-none-eabi-gcc")
-    p = subprocess.run(["make", "-s", "-C", str(ROOT), "firmware"], capture_output=True, text=True)
-    assert p.returncode == 0, p.stdout + p.stderr
-    assert "warning" not in (p.stdout + p.stderr).lower()
+def image(firmware_image):
+    assert firmware_image == ELF
     return ELF
 
 

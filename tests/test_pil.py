@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import WMRTRACK, require_tool
+from conftest import WMRTRACK
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.pil import BoardController, Qemu, build_image, free_port, pil
 from wmrtrack.proto import codec
@@ -22,10 +22,9 @@ PERIOD_BOUND = 30_000
 
 
 @pytest.fixture(scope="module")
-def image():
-    require_tool("qemu-system-arm")
-    require_tool("arm-none-eabi-gcc")
-    return build_image()
+def image(qemu_image):
+    assert build_image() == qemu_image      # what `wmrtrack pil` builds is what the tests run
+    return qemu_image
 
 
 @pytest.mark.parametrize("name", ["paper", "paper-sensors"])

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .analysis.metrics import run_metrics, true_errors
-from .analysis.runio import with_mode_names, write_run
+from .analysis.runio import atomic_write, with_mode_names, write_run
 from .config import CONTROLLERS, with_controller
 from .scenario import Scenario, load_scenario, with_duration
 
@@ -395,5 +395,5 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
     lines += ["## Runs", "", "Every run is in `runs/` (NPZ: `wmrtrack metrics runs/*.npz`, `wmrtrack plot`).",
               f"The report took {time.perf_counter() - t0:.0f} s.", ""]
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    atomic_write(path, lambda tmp: tmp.write_text("\n".join(lines)))
     return path
