@@ -151,7 +151,7 @@ def _cmd_plot(args) -> int:
 
 def _cmd_sweep(args) -> int:
     from .scenario import load_scenario, with_duration
-    from .sweep import (check_sweep_output, make_executor, parse_controllers, parse_vary, progress_bar,
+    from .sweep import (check_batch, check_sweep_output, make_executor, parse_controllers, parse_vary, progress_bar,
                         rejected_fraction, sweep)
 
     if args.out:
@@ -159,6 +159,7 @@ def _cmd_sweep(args) -> int:
     sc = with_duration(load_scenario(args.scenario), args.duration)
     vary = parse_vary(args.vary)
     controllers = parse_controllers(args.controllers)
+    check_batch(sc, args.runs, args.chunk)
     executor = make_executor(args.executor, args.workers, args.dask)
     where = f"Dask at {args.dask}" if args.dask else args.executor
     print(f"sweep {sc.name}: {args.runs} runs x {len(controllers)} controllers, vary {', '.join(map(str, vary))}, "

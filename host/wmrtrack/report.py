@@ -35,7 +35,7 @@ import numpy as np
 from .analysis.metrics import run_metrics, true_errors
 from .analysis.runio import atomic_write, with_mode_names, write_run
 from .config import CONTROLLERS, with_controller
-from .scenario import Scenario, load_scenario, with_duration
+from .scenario import MAX_STEPS, Scenario, ScenarioError, load_scenario, with_duration
 
 SCENARIOS = ("paper", "field")
 #: the sensitivity check: field with a 100 Hz UWB, for these controllers
@@ -264,11 +264,14 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
     """Run everything and write ``out/report.md`` with its figures and runs."""
     t0 = time.perf_counter()
     out = Path(out)
+    jobs = [(s, c) for s in SCENARIOS for c in CONTROLLERS] + [(SENSITIVITY[0], c) for c in SENSITIVITY[1]]
     if duration is not None:     # refused before anything is written
         for name in SCENARIOS:
-            with_duration(load_scenario(name), duration)
+            sc = with_duration(load_scenario(name), duration)
+            if sc.steps * (len(jobs) + 4) > MAX_STEPS:
+                raise ScenarioError(f"--duration {duration:g} s: the report holds {len(jobs) + 4} runs of {sc.steps} "
+                                    f"steps in memory, more than {MAX_STEPS} robot-steps (2 GiB)")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    jobs = [(s, c) for s in SCENARIOS for c in CONTROLLERS] + [(SENSITIVITY[0], c) for c in SENSITIVITY[1]]
     variants = actuator_variants()
     jobs += [(v, c) for v in variants for c in ("dcl", "kin-pi")]
     runs = run_all(duration, model, jobs, variants=variants)

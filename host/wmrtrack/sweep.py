@@ -37,7 +37,7 @@ import numpy as np
 from .analysis.metrics import run_metrics
 from .analysis.runio import atomic_write, with_mode_names
 from .config import CONTROLLERS, ConfigError, PlantParams, validate_plant, with_controller
-from .scenario import Scenario
+from .scenario import MAX_STEPS, Scenario
 
 PLANT_PARAMS = ("m", "d", "r", "b", "J", "caster_offset")
 #: the metrics a sweep summarises (median and p95 over runs), in table order
@@ -297,6 +297,14 @@ def parse_controllers(text: str) -> list[str]:
     return names
 
 
+def check_batch(sc: Scenario, runs: int, chunk: int) -> None:
+    """A chunk of robots whose record fits in memory (each robot-step about 720 bytes)."""
+    robots = min(chunk, runs)
+    if sc.steps * robots > MAX_STEPS:
+        raise ConfigError(f"{sc.steps} steps x {robots} robots per chunk is more than a batch's in-memory record "
+                          f"holds ({MAX_STEPS} robot-steps, 2 GiB): use a smaller --chunk or --duration")
+
+
 def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Sequence[str] = tuple(CONTROLLERS),
           model: str = "f32", seed: int = 0, chunk: int = 100, executor=None,
           progress: Callable[[int, int], None] | None = None) -> SweepResult:
@@ -309,6 +317,7 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
     for c in controllers:
         if c not in CONTROLLERS:
             raise ConfigError(f"unknown controller {c!r}; expected some of {', '.join(CONTROLLERS)}")
+    check_batch(sc, runs, chunk)
     executor = executor if executor is not None else SerialExecutor()
     draws = draw_runs(sc, vary, runs, seed)
     pieces = [draws[i:i + chunk] for i in range(0, runs, chunk)]
