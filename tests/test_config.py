@@ -6,7 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmrtrack.config import ConfigError, PlantParams, validate_controller, validate_plant
+from wmrtrack.config import (SAFETY_LIMITS, TIMEOUT_LIMITS, ConfigError, PlantParams, validate_controller,
+                             validate_plant)
 from wmrtrack.golden.controller import Controller
 from wmrtrack.scenario import ScenarioError, list_scenarios, load_scenario
 
@@ -40,7 +41,9 @@ def test_paper_gains_satisfy_every_rule_in_both_precisions(paper):
 
 
 @pytest.mark.parametrize("change, expect", [
-    ({"Ts": 0.0}, "Ts = 0.0 violates Ts > 0"),
+    ({"Ts": 0.0}, "Ts = 0.0 violates 0.0001 <= Ts <= 0.1 s"),
+    ({"Ts": 1e-38}, "Ts = 1e-38 violates 0.0001 <= Ts <= 0.1 s"),
+    ({"Ts": 0.5}, "Ts = 0.5 violates 0.0001 <= Ts <= 0.1 s"),
     ({"kx": -2.0}, "kx = -2.0 violates kx > 0"),
     ({"tau_max": 0.0}, "tau_max = 0.0 violates tau_max > 0"),
     ({"eso_gain": "adaptive"}, "eso_gain = 'adaptive' violates eso_gain is 'time-varying' or 'constant'"),
@@ -147,3 +150,25 @@ def test_unknown_scenario_lists_the_known_ones():
 def test_every_shipped_scenario_loads():
     names = {sc.name for sc in list_scenarios()}
     assert {"paper", "paper-table1"} <= names
+
+
+
+@pytest.mark.parametrize("where, name, value", [
+    ("frontend", "imu_timeout", 1e30), ("frontend", "enc_timeout", 1.5), ("frontend", "uwb_timeout", 6.0),
+    ("frontend", "mag_timeout", 3e38), ("frontend", "uwb_max_age", 5.5),
+    ("safety", "max_position_error", 3e38), ("safety", "max_v_error", 21.0), ("safety", "max_omega_error", 1e6),
+])
+def test_no_failsafe_can_be_switched_off_by_a_huge_bound(paper, where, name, value):
+    """Every timeout and divergence bound has an upper bound with its reason (SPEC §9);
+    the C core refuses the same value naming the same parameter."""
+    from wmrtrack.core import first_broken, load
+    cfg = paper.controller
+    cfg = replace(cfg, **{where: replace(getattr(cfg, where), **{name: value})})
+    with pytest.raises(ConfigError, match=rf"{where}\.{name} = .* violates 0 < {name} <= "):
+        validate_controller(cfg)
+    assert first_broken(load(), cfg, paper.reference) == f"{where}.{name}"
+    # and the largest value allowed is accepted
+    limits = {**TIMEOUT_LIMITS, **SAFETY_LIMITS}
+    ok = replace(paper.controller, **{where: replace(getattr(paper.controller, where), **{name: limits[name][0]})})
+    validate_controller(ok, np.float32)
+    assert first_broken(load(), ok, paper.reference) == ""

@@ -218,7 +218,7 @@ def configs(draw):
         Ts=Ts, kx=draw(st.floats(0.1, 10)), ky=draw(st.floats(0.1, 10)), ktheta=draw(st.floats(0.1, 10)),
         v=draw(channel_gains(Ts)), omega=draw(channel_gains(Ts)),
         tau_max=draw(st.one_of(st.just(float("inf")), st.floats(0.2, 50))),
-        safety=Safety(draw(st.floats(0.5, 50)), draw(st.floats(0.5, 100)), draw(st.floats(0.5, 200))),
+        safety=Safety(draw(st.floats(0.5, 100)), draw(st.floats(0.5, 20)), draw(st.floats(0.5, 50))),
         eso_gain=draw(st.sampled_from(["time-varying", "constant"])),
         velocity_loop=draw(st.sampled_from(VELOCITY_LOOPS)))
     return cfg, draw(references())
@@ -236,15 +236,23 @@ def error_values(sigma):
 SPECIAL = st.sampled_from([float("nan"), float("inf"), float("-inf"), 3e38, -3e38, 1e6])
 
 
+def relaxed_probe(cfg, ref) -> Controller:
+    """A started MIL-f32 controller that never trips its divergence bounds (set on the
+    instance: no accepted configuration switches them off), for computing references."""
+    probe = Controller(cfg, ref, "f32")
+    probe.max_pos_sq = F(np.inf)
+    probe.max_e = {"v": F(np.inf), "omega": F(np.inf)}
+    probe.start()
+    return probe
+
+
 @st.composite
 def frame_sequences(draw, cfg, ref):
     n = draw(st.integers(5, 40))
     k0 = draw(st.integers(0, 2**31))
     ks = np.arange(k0, k0 + n, dtype=np.int64)
     # pass 1: the reference trajectory, which no measurement changes
-    relaxed = replace(cfg, safety=Safety(1e30, 1e30, 1e30))
-    probe = Controller(relaxed, ref, "f32")
-    probe.start()
+    probe = relaxed_probe(cfg, ref)
     refs = []
     for k in ks:
         out = probe.step(int(k), {f: np.zeros(1, F) for f in MEASURED_FIELDS})
@@ -263,8 +271,7 @@ def frame_sequences(draw, cfg, ref):
         meas["y"][i] = yr + dy[i]
         meas["theta"][i] = thr + th[i] if use_ref_heading[i] else th[i]
     # pass 2: the desired velocities for those poses (they do not depend on v, omega)
-    probe = Controller(relaxed, ref, "f32")
-    probe.start()
+    probe = relaxed_probe(cfg, ref)
     vK, wK = [], []
     for i, k in enumerate(ks):
         out = probe.step(int(k), {f: meas[f][i:i + 1] if f in ("x", "y", "theta") else np.zeros(1, F)

@@ -132,6 +132,8 @@ static wmr_param_t check_reference(const wmr_reference_t *r)
 static wmr_param_t check_frontend(const wmr_frontend_config_t *f, const wmr_pwm_config_t *pwm)
 {
     const float timeouts[5] = {f->enc_timeout, f->imu_timeout, f->mag_timeout, f->uwb_timeout, f->uwb_max_age};
+    /* upper bounds of the failsafes, s (config.py TIMEOUT_LIMITS, with their reasons) */
+    static const float timeout_max[5] = {1.0f, 1.0f, 5.0f, 5.0f, 5.0f};
     int i;
     int finite = 1;
     float det;
@@ -141,7 +143,7 @@ static wmr_param_t check_frontend(const wmr_frontend_config_t *f, const wmr_pwm_
     if (f->enc_sign_L != 1 && f->enc_sign_L != -1) { return WMR_P_FE_ENC_SIGN_L; }
     if (f->enc_sign_R != 1 && f->enc_sign_R != -1) { return WMR_P_FE_ENC_SIGN_R; }
     for (i = 0; i < 5; ++i) {
-        if (!positive_finite(timeouts[i])) {
+        if (!(0.0f < timeouts[i] && timeouts[i] <= timeout_max[i])) {
             return (wmr_param_t)((int)WMR_P_FE_ENC_TIMEOUT + i);
         }
     }
@@ -172,14 +174,15 @@ static wmr_param_t check_frontend(const wmr_frontend_config_t *f, const wmr_pwm_
 static wmr_param_t first_broken(const wmr_config_t *c)
 {
     wmr_param_t p;
-    if (!(c->Ts > 0.0f) || !wmr_isfinitef(c->Ts)) { return WMR_P_TS; }
+    if (!(1e-4f <= c->Ts && c->Ts <= 0.1f)) { return WMR_P_TS; }
     if (!positive_finite(c->kx)) { return WMR_P_KX; }
     if (!positive_finite(c->ky)) { return WMR_P_KY; }
     if (!positive_finite(c->ktheta)) { return WMR_P_KTHETA; }
     if (!(c->tau_max > 0.0f)) { return WMR_P_TAU_MAX; }
-    if (!positive_finite(c->max_position_error)) { return WMR_P_MAX_POSITION_ERROR; }
-    if (!positive_finite(c->max_v_error)) { return WMR_P_MAX_V_ERROR; }
-    if (!positive_finite(c->max_omega_error)) { return WMR_P_MAX_OMEGA_ERROR; }
+    /* divergence bounds: each failsafe has an upper bound (config.py SAFETY_LIMITS) */
+    if (!(0.0f < c->max_position_error && c->max_position_error <= 100.0f)) { return WMR_P_MAX_POSITION_ERROR; }
+    if (!(0.0f < c->max_v_error && c->max_v_error <= 20.0f)) { return WMR_P_MAX_V_ERROR; }
+    if (!(0.0f < c->max_omega_error && c->max_omega_error <= 50.0f)) { return WMR_P_MAX_OMEGA_ERROR; }
     if (c->eso_gain_constant > 1u) { return WMR_P_ESO_GAIN; }
     if (c->velocity_loop > (uint32_t)WMR_LOOP_IDEAL) { return WMR_P_VELOCITY_LOOP; }
     p = check_gains(&c->v, c->Ts, WMR_P_V_R, WMR_P_V_KP);

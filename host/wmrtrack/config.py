@@ -151,18 +151,36 @@ def with_controller(cfg: ControllerConfig, name: str) -> ControllerConfig:
     return replace(cfg, velocity_loop=loop, eso_gain=gain)
 
 
+#: Upper bounds of the failsafes (SPEC §9: no accepted configuration can switch one off):
+#: (largest value, why). The C core's wmr.c holds the same numbers in the same order.
+SAFETY_LIMITS = {
+    "max_position_error": (100.0, "beyond any area UWB anchors cover"),
+    "max_v_error": (20.0, "twice the fastest wheeled robot this controller is for"),
+    "max_omega_error": (50.0, "about 8 turns per second"),
+}
+TIMEOUT_LIMITS = {
+    "enc_timeout": (1.0, "a robot at 1 m/s may drive at most 1 m on stale wheel speeds"),
+    "imu_timeout": (1.0, "the heading integrates the gyro: a second of dead reckoning at most"),
+    "mag_timeout": (5.0, "the heading correction is slow; five seconds without it"),
+    "uwb_timeout": (5.0, "five seconds of position without a fix"),
+    "uwb_max_age": (5.0, "a fix older than five seconds is no position"),
+}
+#: the control period: long enough for a step, short enough that a 50 ms timeout still counts
+TS_LIMITS = (1e-4, 0.1)
+
+
 def _rules(cfg: ControllerConfig, dt):
     """(parameter, value, holds, rule) for every rule, evaluated in dtype ``dt``."""
     c = dt
-    yield "Ts", cfg.Ts, c(cfg.Ts) > c(0), "Ts > 0"
-    yield "Ts", cfg.Ts, np.isfinite(c(cfg.Ts)), "Ts finite"
+    yield "Ts", cfg.Ts, bool(c(TS_LIMITS[0]) <= c(cfg.Ts) <= c(TS_LIMITS[1])), \
+        f"{TS_LIMITS[0]:g} <= Ts <= {TS_LIMITS[1]:g} s (the board's period must also match: SET_PARAMS)"
     for name in ("kx", "ky", "ktheta"):
         val = getattr(cfg, name)
         yield name, val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
     yield "tau_max", cfg.tau_max, c(cfg.tau_max) > c(0), "tau_max > 0 (inf = no saturation)"
     for name in ("max_position_error", "max_v_error", "max_omega_error"):
-        val = getattr(cfg.safety, name)
-        yield f"safety.{name}", val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
+        val, top = getattr(cfg.safety, name), SAFETY_LIMITS[name]
+        yield f"safety.{name}", val, bool(c(0) < c(val) <= c(top[0])), f"0 < {name} <= {top[0]:g} ({top[1]})"
     yield "eso_gain", cfg.eso_gain, cfg.eso_gain in ("time-varying", "constant"), \
         "eso_gain is 'time-varying' or 'constant'"
     yield "velocity_loop", cfg.velocity_loop, cfg.velocity_loop in VELOCITY_LOOPS, \
@@ -201,7 +219,8 @@ def _frontend_rules(f: FrontEnd, pwm: Pwm, c):
     for name in ("enc_sign_L", "enc_sign_R"):
         yield p + name, getattr(f, name), getattr(f, name) in (-1, 1), f"{name} is +1 or -1"
     for name in ("enc_timeout", "imu_timeout", "mag_timeout", "uwb_timeout", "uwb_max_age"):
-        yield p + name, getattr(f, name), _pos(c, getattr(f, name)), f"{name} > 0 and finite"
+        val, top = getattr(f, name), TIMEOUT_LIMITS[name]
+        yield p + name, val, bool(c(0) < c(val) <= c(top[0])), f"0 < {name} <= {top[0]:g} s ({top[1]})"
     yield p + "gyro_full_scale", f.gyro_full_scale, f.gyro_full_scale in GYRO_LSB_PER_DPS, \
         "gyro_full_scale is 250, 500, 1000 or 2000 deg/s"
     yield p + "gyro_calib_samples", f.gyro_calib_samples, \
