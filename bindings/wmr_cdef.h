@@ -23,7 +23,8 @@ typedef enum {
     WMR_FAULT_STALE_IMU = 5,
     WMR_FAULT_STALE_UWB = 6,
     WMR_FAULT_STALE_MAG = 7,
-    WMR_FAULT_LINK_LOST = 8
+    WMR_FAULT_LINK_LOST = 8,
+    WMR_FAULT_STALE_INPUT = 9
 } wmr_fault_t;
 typedef enum {
     WMR_P_NONE = 0,
@@ -253,6 +254,8 @@ typedef struct {
     uint16_t fw_version;
     uint32_t capabilities;
     uint8_t reset_cause;
+    uint32_t period_us;
+    uint16_t pwm_arr;
 } wmr_msg_hello_t;
 size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf);
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len);
@@ -262,6 +265,9 @@ typedef struct {
     uint8_t fault;
     uint16_t overruns;
     uint16_t tx_dropped;
+    uint32_t pwm_L;
+    uint32_t pwm_R;
+    uint8_t dir;
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);
@@ -619,6 +625,8 @@ float wmr_f32_from_bits(uint32_t u);
 int16_t wmr_q16(float x, float inv_scale);
 void board_init(void);
 uint32_t board_micros(void);
+uint32_t board_period_us(void);
+uint32_t board_pwm_arr(void);
 int board_tick_pending(void);
 uint32_t board_cycles(void);
 void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R);
@@ -661,6 +669,10 @@ typedef struct {
     uint16_t tx_seq;
     uint32_t k;
     uint32_t link_age;
+    uint32_t frame_age;
+    uint32_t ticks;
+    uint32_t pwm_L, pwm_R;
+    int32_t dir_L, dir_R;
     uint32_t link_timeout_steps;
     uint32_t overruns;
     uint32_t cycles;

@@ -75,6 +75,28 @@ def test_commands_are_acknowledged_or_refused_naming_the_parameter():
     assert nack.name == "NACK" and nack.values["reason"] == 2
 
 
+@pytest.mark.parametrize("change, param", [
+    ({"Ts": 1e-6}, "WMR_P_TS"), ({"Ts": 1e-38}, "WMR_P_TS"), ({"Ts": 0.099}, "WMR_P_TS"),
+    ({"Ts": 0.0101}, "WMR_P_TS"), ({"pwm_arr": 65535}, "WMR_P_PWM_ARR"), ({"pwm_arr": 4199}, "WMR_P_PWM_ARR"),
+])
+def test_the_board_owns_its_period_and_pwm_scale(change, param):
+    """The board runs a fixed 10 ms tick and TIM1 ARR 8399: a configuration that disagrees
+    is refused by name, so Ts = 1e-38 cannot make the link timeout 2^30 periods long and
+    ARR 65535 cannot turn a duty of 0.128 into full drive past tau_max. HELLO says what
+    the board runs; its own values are accepted."""
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    (hello,) = b.output()
+    assert hello.values["period_us"] == 10_000 and hello.values["pwm_arr"] == 8399
+    b.send("SET_PARAMS", 1, **params(**change))
+    b.poll()
+    (nack,) = b.output()
+    assert nack.name == "NACK" and nack.values["reason"] == 1 and nack.values["detail"] == getattr(lib, param)
+    assert b.app.cfg.Ts == np.float32(0.01) and b.app.cfg.pwm.arr == 8399 and b.app.link_timeout_steps == 50
+    b.send("SET_PARAMS", 2, **params(Ts=0.01, pwm_arr=8399))
+    b.poll()
+    assert names(b.output()) == ["ACK"]
+
+
 def running_on_sensors(**app):
     """A board reading its own sensors (gyro calibrated in 5 samples), in RUN, with the
     host sending heartbeats."""
@@ -97,7 +119,7 @@ def drive(b, periods, heartbeat=True, uwb=True, imu=True, start=0):
     pwm = []
     for i in range(start, start + periods):
         if heartbeat and i % 10 == 0:
-            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0, overruns=0, tx_dropped=0)
+            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0, overruns=0, tx_dropped=0, pwm_L=0, pwm_R=0, dir=0)
         if uwb and i % 10 == 0:
             b.lib.host_uwb_push(dwm_ranges(ROBOT_RANGES), len(dwm_ranges(ROBOT_RANGES)))
         b.lib.host_set_gyro(0, 0, int(imu))
@@ -215,3 +237,78 @@ def test_telemetry_and_heartbeat_rates_and_the_step_cost():
     out = b.output()
     assert names(out).count("TELEMETRY") == 20 and names(out).count("HEARTBEAT") == 2
     assert {m.values["cycles"] for m in out if m.name == "TELEMETRY"} == {12345}
+
+
+@pytest.mark.parametrize("mode", [0, 2], ids=["stop", "reset"])
+def test_frames_mode_stop_and_reset_zero_the_outputs_at_once(mode):
+    """No step follows a SET_MODE in frames mode: the PWM must go to zero in the command
+    itself, not at the next SENSOR_FRAME that may never come."""
+    b = frames_board()
+    for k in range(3):
+        b.send("SENSOR_FRAME", 10 + k, **measured_frame(k))
+        b.poll()
+    assert b.pwm()[0] != 0
+    b.send("SET_MODE", 20, mode=mode)
+    b.poll()
+    assert names(b.output())[-1] == "ACK"
+    assert b.pwm() == (0, 0, 0, 0)
+
+
+def test_heartbeats_without_sensor_frames_fault_as_stale_input():
+    """A host that keeps the link alive with HEARTBEATs but sends no SENSOR_FRAME: RUN
+    must not keep the last step's PWM; it faults stale_input one period past the link
+    timeout (50 periods) and the outputs are zero in that period."""
+    b = frames_board()
+    b.send("SENSOR_FRAME", 10, **measured_frame(0))
+    b.poll()
+    assert b.pwm()[0] != 0
+    hb = {"uptime_ms": 0, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0}
+    periods = None
+    for i in range(1, 80):
+        b.send("HEARTBEAT", 100 + i, **hb)
+        b.tick()
+        if b.pwm() == (0, 0, 0, 0):
+            periods = i
+            break
+    assert periods == 51, periods
+    assert b.app.ctx.fault == Fault.STALE_INPUT and b.app.ctx.mode == Mode.FAULT
+
+
+def test_heartbeat_reports_the_mode_and_the_pwm_the_motors_get():
+    b = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=5).boot()
+    b.send("SET_PARAMS", 0, **params(tau_max=5.0))
+    b.send("SET_MODE", 1, mode=1)
+    b.poll()
+    b.send("SENSOR_FRAME", 10, **measured_frame(0))
+    b.poll()
+    b.output()
+    b.tick(5)
+    (hb,) = [m for m in b.output() if m.name == "HEARTBEAT"]
+    cl, dl, cr, dr = b.pwm()
+    assert cl != 0 and hb.values["mode"] == Mode.RUN
+    assert (hb.values["pwm_L"], hb.values["pwm_R"], hb.values["dir"]) == (cl, cr, dl | (dr << 1))
+    b.send("SET_MODE", 2, mode=0)
+    b.poll()
+    b.tick(5)
+    (hb,) = [m for m in b.output() if m.name == "HEARTBEAT"]
+    assert hb.values["mode"] == Mode.IDLE and (hb.values["pwm_L"], hb.values["pwm_R"]) == (0, 0)
+
+
+def test_start_while_a_fault_is_latched_is_refused_by_name():
+    """SET_MODE start in FAULT used to be acknowledged while the board stayed in FAULT."""
+    b = frames_board()
+    b.send("SENSOR_FRAME", 10, **measured_frame(0, x=float("nan")))
+    b.poll()
+    assert b.app.ctx.mode == Mode.FAULT
+    b.output()
+    b.send("SET_MODE", 11, mode=1)
+    b.poll()
+    (nack,) = [m for m in b.output() if m.name in ("ACK", "NACK")]
+    assert nack.name == "NACK" and nack.values["reason"] == 6 and nack.values["detail"] == Fault.BAD_INPUT
+    from wmrtrack.proto.link import NACK_REASONS
+    assert NACK_REASONS[6] == "fault latched: reset first"
+    b.send("SET_MODE", 12, mode=2)
+    b.send("SET_MODE", 13, mode=1)
+    b.poll()
+    assert [m.name for m in b.output() if m.name in ("ACK", "NACK")] == ["ACK", "ACK"]
+    assert b.app.ctx.mode == Mode.RUN

@@ -134,3 +134,86 @@ def test_measurement_rounds_once_to_float32_and_wraps_theta():
     assert all(a.dtype == np.float32 for a in m.values())
     assert m["x"][0] == np.float32(1.1)
     assert m["theta"][0] == np.float32(-np.pi + 0.1)
+
+
+# ---- every accepted configuration keeps every failsafe (SPEC §9) ----------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from wmrtrack.config import SAFETY_LIMITS, TIMEOUT_LIMITS, Safety, broken_rules  # noqa: E402
+from wmrtrack.core import CoreController  # noqa: E402
+from wmrtrack.golden.frontend import RAW_FIELDS  # noqa: E402
+from wmrtrack.golden.numerics import numerics, whole_steps  # noqa: E402
+
+#: the robot standing at (3, 2) with the default anchors (0,0), (8,0), (0,8): ranges, mm
+STANDING_RANGES = (3606, 5385, 6708)
+
+
+def raw_frame(dead=""):
+    """One period of raw sensors of a robot standing still at (3, 2), with one sensor dead."""
+    v = {f: 0 for f in RAW_FIELDS}
+    v["enc_fresh"] = 0 if dead == "encoder" else 1
+    v["imu_fresh"] = 0 if dead == "imu" else 1
+    v["uwb_fresh"] = 0 if dead == "uwb" else 1
+    for i, mm in enumerate(STANDING_RANGES):
+        v[f"uwb_range_mm{i}"] = mm
+    return {f: np.array([x]) for f, x in v.items()}
+
+
+@st.composite
+def accepted_failsafes(draw, paper_cfg):
+    """A configuration the rules accept, its timeouts and bounds drawn up to their limits."""
+    Ts = draw(st.sampled_from([0.002, 0.005, 0.01, 0.02]))
+    fe = replace(paper_cfg.frontend, gyro_calib_samples=draw(st.integers(1, 20)),
+                 **{n: draw(st.floats(Ts, TIMEOUT_LIMITS[n][0])) for n in TIMEOUT_LIMITS})
+    safety = Safety(draw(st.floats(1.0, SAFETY_LIMITS["max_position_error"][0])),
+                    draw(st.floats(5.0, SAFETY_LIMITS["max_v_error"][0])),
+                    draw(st.floats(10.0, SAFETY_LIMITS["max_omega_error"][0])))
+    g = {ch: replace(getattr(paper_cfg, ch), R=min(getattr(paper_cfg, ch).R, 0.9 / Ts),
+                     alpha1=min(getattr(paper_cfg, ch).alpha1, 1.9 / Ts)) for ch in ("v", "omega")}
+    g = {ch: replace(x, alpha2=max(x.alpha2, 0.8 * x.alpha1 ** 2)) for ch, x in g.items()}
+    return replace(paper_cfg, Ts=Ts, frontend=fe, safety=safety, tau_max=5.0, **g)
+
+
+@settings(max_examples=60)
+@given(data=st.data(), dead=st.sampled_from(["imu", "uwb", "encoder"]))
+def test_a_dead_sensor_zeroes_the_outputs_within_its_timeout_for_every_accepted_config(paper, data, dead):
+    """Whatever timeouts the rules accept, a sensor that dies while RUN faults with its
+    stale_* code, and the outputs are zero, no later than its timeout in whole periods
+    plus the detecting period (C core: what the firmware runs)."""
+    cfg = data.draw(accepted_failsafes(paper.controller))
+    # the divergence bounds at their largest, so that the standing robot's growing
+    # tracking error cannot trip them first (they have their own test below)
+    cfg = replace(cfg, safety=Safety(*(SAFETY_LIMITS[n][0] for n in
+                                       ("max_position_error", "max_v_error", "max_omega_error"))))
+    assert not broken_rules(cfg, paper.reference, np.float32)
+    c = CoreController(cfg, paper.reference)
+    for k in range(cfg.frontend.gyro_calib_samples):
+        c.step(k, raw_frame(), "raw")
+    assert c.start()[0]
+    k0 = cfg.frontend.gyro_calib_samples
+    for k in range(k0, k0 + 3):
+        assert c.step(k, raw_frame(), "raw")["mode"][0] == Mode.RUN
+    name = {"imu": "imu_timeout", "uwb": "uwb_timeout", "encoder": "enc_timeout"}[dead]
+    limit = whole_steps(numerics("f32"), np.float32(getattr(cfg.frontend, name)) / np.float32(cfg.Ts)) + 1
+    code = {"imu": Fault.STALE_IMU, "uwb": Fault.STALE_UWB, "encoder": Fault.STALE_ENCODER}[dead]
+    for i in range(1, limit + 1):
+        out = c.step(k0 + 2 + i, raw_frame(dead), "raw")
+        if out["mode"][0] == Mode.FAULT:
+            break
+    assert out["mode"][0] == Mode.FAULT and out["fault"][0] == code, (i, limit, out["fault"][0])
+    assert out["dutyL"][0] == 0 and out["dutyR"][0] == 0 and out["pwmL"][0] == 0 and out["pwmR"][0] == 0
+
+
+@settings(max_examples=60)
+@given(data=st.data())
+def test_a_diverging_robot_zeroes_the_outputs_in_the_step_that_sees_it_for_every_accepted_config(paper, data):
+    cfg = data.draw(accepted_failsafes(paper.controller))
+    c = CoreController(cfg, paper.reference)
+    assert c.start()[0]
+    c.step(0, frame())
+    far = cfg.safety.max_position_error * 1.01 + 4.0
+    out = c.step(1, frame(x=2.41 - far))
+    assert out["mode"][0] == Mode.FAULT and out["fault"][0] == Fault.DIVERGENCE
+    assert out["dutyL"][0] == 0 and out["pwmL"][0] == 0 and out["pwmR"][0] == 0

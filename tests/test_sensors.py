@@ -257,7 +257,7 @@ def test_random_raw_frames_are_bit_exact(data, paper):
     f, frames, events = data.draw(raw_sequences())
     cfg = replace(paper.controller, frontend=f, tau_max=data.draw(st.sampled_from([float("inf"), 4.0])),
                   pwm=replace(paper.controller.pwm, deadband=data.draw(st.sampled_from([0.0, 0.1]))),
-                  safety=replace(paper.controller.safety, max_v_error=50.0, max_omega_error=200.0))
+                  safety=replace(paper.controller.safety, max_v_error=20.0, max_omega_error=50.0))   # the largest allowed
     note(f"frontend={f}\nevents={events}")
     n = len(frames["enc_L"])
     r = lockstep_frames(cfg, paper.reference, np.arange(n), frames, events=events, kind="raw")

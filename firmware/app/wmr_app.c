@@ -7,7 +7,27 @@
 
 #define POLL_BYTES 256u    /* link bytes handled per poll: bounded work between periods */
 
-enum { NACK_PARAM = 1, NACK_MODE = 2, NACK_NOT_READY = 3, NACK_MALFORMED = 4 };
+/* NACK reasons (messages.toml, NACK.reason; host: proto/link.py NACK_REASONS) */
+enum { NACK_PARAM = 1, NACK_MODE = 2, NACK_NOT_READY = 3, NACK_MALFORMED = 4, NACK_UNSUPPORTED = 5,
+       NACK_FAULT_LATCHED = 6 };
+
+/* The period the board runs, s, as float32. */
+static float board_Ts(void)
+{
+    return (float)board_period_us() * 1e-6f;
+}
+
+/* The link-loss timer in whole periods. The timeout is the image's own (never the host's)
+ * and bounded: outside [one period, 5 s] the default 0.5 s applies, so no build
+ * setting can switch the failsafe off. */
+static uint32_t link_timeout_steps(const wmr_app_config_t *acfg)
+{
+    float t = acfg->link_timeout;
+    if (!(t >= board_Ts() && t <= 5.0f)) {
+        t = 0.5f;
+    }
+    return wmr_whole_steps(t / board_Ts());
+}
 
 void wmr_app_config_default(wmr_app_config_t *acfg)
 {
@@ -56,6 +76,8 @@ static void send_hello(wmr_app_t *app)
     m.fw_version = (uint16_t)WMR_VERSION;
     m.capabilities = 0x0Fu;
     m.reset_cause = app->reset_cause;
+    m.period_us = board_period_us();
+    m.pwm_arr = (uint16_t)board_pwm_arr();
     send_frame(app, WMR_MSG_HELLO, p, wmr_msg_hello_pack(&m, p));
 }
 
@@ -99,17 +121,30 @@ static void report_fault_record(wmr_app_t *app)
     wmr_app_log(app, 3u, text);
 }
 
+/* The only way the application drives the wheels: what it applies, it also remembers
+ * (HEARTBEAT reports it). */
+static void apply_pwm(wmr_app_t *app, uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R)
+{
+    board_pwm_set(compare_L, dir_L, compare_R, dir_R);
+    app->pwm_L = compare_L;
+    app->pwm_R = compare_R;
+    app->dir_L = dir_L;
+    app->dir_R = dir_R;
+}
+
 void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
 {
     app->acfg = *acfg;
     wmr_config_default(&app->cfg);
+    app->cfg.Ts = board_Ts();                  /* the board's timing and PWM scale */
+    app->cfg.pwm.arr = board_pwm_arr();
     (void)wmr_init(&app->ctx, &app->cfg, (wmr_param_t *)0);
     wmr_link_decoder_init(&app->dec);
     uwb_dwm_init(&app->uwb);
     app->tx_seq = 0u;
     app->k = 0u;
     app->link_age = 0u;
-    app->link_timeout_steps = (acfg->link_timeout > 0.0f) ? wmr_whole_steps(acfg->link_timeout / app->cfg.Ts) : 0u;
+    app->link_timeout_steps = link_timeout_steps(acfg);
     app->overruns = 0u;
     app->cycles = 0u;
     app->cycles_total = 0u;
@@ -118,17 +153,39 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->fault_reported = WMR_FAULT_NONE;
     app->reset_cause = board_reset_cause();
     app->in.kind = WMR_FRAME_RAW;
-    board_pwm_set(0u, 0, 0u, 0);
+    app->frame_age = 0u;
+    app->ticks = 0u;
+    apply_pwm(app, 0u, 0, 0u, 0);
     send_hello(app);
     report_fault_record(app);
 }
 
-/* Apply a candidate configuration: IDLE only, validated by the core. */
+/* The board owns its timing and PWM scale: a configuration may only repeat them (Ts to
+ * within 1 ppm of the board's period), never change them. */
+static wmr_param_t board_mismatch(const wmr_config_t *cand)
+{
+    float Ts = board_Ts();
+    float d = cand->Ts - Ts;
+    if (!(d <= 1e-6f * Ts && -d <= 1e-6f * Ts)) {
+        return WMR_P_TS;
+    }
+    if (cand->pwm.arr != board_pwm_arr()) {
+        return WMR_P_PWM_ARR;
+    }
+    return WMR_P_NONE;
+}
+
+/* Apply a candidate configuration: IDLE only, on the board's timing, validated by the core. */
 static void apply_config(wmr_app_t *app, const wmr_config_t *cand, uint16_t seq, uint8_t id)
 {
     wmr_param_t bad = WMR_P_NONE;
     if (app->ctx.mode != WMR_MODE_IDLE) {
         send_nack(app, seq, id, NACK_MODE, 0u);
+        return;
+    }
+    bad = board_mismatch(cand);
+    if (bad != WMR_P_NONE) {
+        send_nack(app, seq, id, NACK_PARAM, (uint16_t)bad);
         return;
     }
     if (wmr_validate(cand, &bad) != WMR_OK) {
@@ -137,8 +194,7 @@ static void apply_config(wmr_app_t *app, const wmr_config_t *cand, uint16_t seq,
     }
     app->cfg = *cand;
     (void)wmr_init(&app->ctx, &app->cfg, (wmr_param_t *)0);
-    app->link_timeout_steps = (app->acfg.link_timeout > 0.0f)
-                                  ? wmr_whole_steps(app->acfg.link_timeout / app->cfg.Ts) : 0u;
+    app->link_timeout_steps = link_timeout_steps(&app->acfg);
     send_ack(app, seq, id);
 }
 
@@ -154,14 +210,22 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         (void)wmr_msg_set_mode_unpack(&m, f->payload, f->len);
         if (m.mode == 0u) {
             wmr_stop(&app->ctx);
+            apply_pwm(app, 0u, 0, 0u, 0);      /* at once, whether or not another step follows */
         } else if (m.mode == 1u) {
+            if (app->ctx.mode == WMR_MODE_FAULT) {
+                /* a latched fault is cleared only by reset: starting would silently do nothing */
+                send_nack(app, f->seq, f->msg_id, NACK_FAULT_LATCHED, (uint16_t)app->ctx.fault);
+                return;
+            }
             if (wmr_start(&app->ctx) != WMR_OK) {
                 send_nack(app, f->seq, f->msg_id, NACK_NOT_READY, 0u);
                 return;
             }
             app->link_age = 0u;
+            app->frame_age = 0u;
         } else if (m.mode == 2u) {
             wmr_reset(&app->ctx);
+            apply_pwm(app, 0u, 0, 0u, 0);
             app->fault_reported = WMR_FAULT_NONE;
         } else {
             send_nack(app, f->seq, f->msg_id, NACK_MALFORMED, 0u);
@@ -198,6 +262,7 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         break;
     case WMR_MSG_SENSOR_FRAME:
         if (app->acfg.frames_drive) {
+            app->frame_age = 0u;
             wmr_msg_sensor_frame_t m;
             app->period_start = board_cycles();
             (void)wmr_msg_sensor_frame_unpack(&m, f->payload, f->len);
@@ -232,6 +297,21 @@ void wmr_app_poll(wmr_app_t *app)
     (void)poll_link(app);
 }
 
+static void send_heartbeat(wmr_app_t *app)
+{
+    uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    wmr_msg_heartbeat_t m;
+    m.uptime_ms = board_micros() / 1000u;
+    m.mode = (uint8_t)app->ctx.mode;
+    m.fault = (uint8_t)app->ctx.fault;
+    m.overruns = (uint16_t)((app->overruns < 0xFFFFu) ? app->overruns : 0xFFFFu);
+    m.tx_dropped = (uint16_t)((app->tx_dropped < 0xFFFFu) ? app->tx_dropped : 0xFFFFu);
+    m.pwm_L = app->pwm_L;
+    m.pwm_R = app->pwm_R;
+    m.dir = (uint8_t)((app->dir_L != 0 ? 1u : 0u) | (app->dir_R != 0 ? 2u : 0u));
+    send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
+}
+
 static void send_outputs(wmr_app_t *app)
 {
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
@@ -250,14 +330,9 @@ static void send_outputs(wmr_app_t *app)
         m.cycles = app->cycles;
         send_frame(app, WMR_MSG_TELEMETRY, p, wmr_msg_telemetry_pack(&m, p));
     }
-    if (app->acfg.heartbeat_every != 0u && app->k % app->acfg.heartbeat_every == 0u) {
-        wmr_msg_heartbeat_t m;
-        m.uptime_ms = board_micros() / 1000u;
-        m.mode = (uint8_t)app->ctx.mode;
-        m.fault = (uint8_t)app->ctx.fault;
-        m.overruns = (uint16_t)((app->overruns < 0xFFFFu) ? app->overruns : 0xFFFFu);
-        m.tx_dropped = (uint16_t)((app->tx_dropped < 0xFFFFu) ? app->tx_dropped : 0xFFFFu);
-        send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
+    /* (in frames mode the heartbeat keeps the tick's cadence: link_tick sends it) */
+    if (!app->acfg.frames_drive && app->acfg.heartbeat_every != 0u && app->k % app->acfg.heartbeat_every == 0u) {
+        send_heartbeat(app);
     }
     if (app->ctx.fault != WMR_FAULT_NONE && app->ctx.fault != app->fault_reported) {
         static const char reason[] = "controller fault";
@@ -283,7 +358,7 @@ static void step(wmr_app_t *app)
         wmr_force_fault(&app->ctx, WMR_FAULT_LINK_LOST);
     }
     (void)wmr_step(&app->ctx, &app->in, &app->out);
-    board_pwm_set(app->out.pwmL, (int)app->out.dirL, app->out.pwmR, (int)app->out.dirR);
+    apply_pwm(app, app->out.pwmL, (int)app->out.dirL, app->out.pwmR, (int)app->out.dirR);
     app->cycles = board_cycles() - t0;
     send_outputs(app);
     app->cycles_total = board_cycles() - app->period_start;
@@ -297,11 +372,24 @@ static void link_tick(wmr_app_t *app)
     if (app->link_age < 0x40000000u) {
         app->link_age += 1u;
     }
-    if (app->acfg.frames_drive && app->link_timeout_steps != 0u && app->ctx.mode == WMR_MODE_RUN
-        && app->link_age > app->link_timeout_steps) {
-        wmr_force_fault(&app->ctx, WMR_FAULT_LINK_LOST);
+    if (!app->acfg.frames_drive) {
+        return;
+    }
+    if (app->frame_age < 0x40000000u) {
+        app->frame_age += 1u;
+    }
+    app->ticks += 1u;
+    if (app->ctx.mode == WMR_MODE_RUN && (app->link_age > app->link_timeout_steps
+                                          || app->frame_age > app->link_timeout_steps)) {
+        /* a silent host, or one that keeps the link alive but sends no input: the PWM
+         * of the last step must not stay on */
+        wmr_force_fault(&app->ctx, app->link_age > app->link_timeout_steps ? WMR_FAULT_LINK_LOST
+                                                                           : WMR_FAULT_STALE_INPUT);
         app->period_start = board_cycles();
         step(app);                     /* in FAULT: outputs 0, reported with the last input's k */
+    }
+    if (app->acfg.heartbeat_every != 0u && app->ticks % app->acfg.heartbeat_every == 0u) {
+        send_heartbeat(app);
     }
 }
 

@@ -41,6 +41,10 @@ typedef struct {
     uint16_t tx_seq;
     uint32_t k;                 /* periods since boot */
     uint32_t link_age;          /* periods since the last valid frame from the host */
+    uint32_t frame_age;         /* frames mode: periods since the last SENSOR_FRAME */
+    uint32_t ticks;             /* frames mode: periods since boot (heartbeat cadence) */
+    uint32_t pwm_L, pwm_R;      /* the compare values applied now (what the motors get) */
+    int32_t dir_L, dir_R;       /* and the direction bits */
     uint32_t link_timeout_steps;
     uint32_t overruns;          /* periods whose step did not finish before the next tick */
     uint32_t cycles;            /* cost of the last core step (board_cycles) */

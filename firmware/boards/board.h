@@ -17,6 +17,12 @@ void board_init(void);
 /* Monotonic time in microseconds since boot (wraps after 71 minutes). */
 uint32_t board_micros(void);
 
+/* The board's own timing and PWM scale, fixed when it was built: the control period its
+ * tick runs at, in microseconds, and the PWM timer's auto-reload value (compare values
+ * 0..arr+1). The application refuses a configuration that disagrees with them. */
+uint32_t board_period_us(void);
+uint32_t board_pwm_arr(void);
+
 /* 1 once per control period (the tick interrupt set it since the last call), else 0. */
 int board_tick_pending(void);
 

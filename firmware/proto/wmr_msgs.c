@@ -17,17 +17,21 @@ size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf)
     put_u16(&p, m->fw_version);
     put_u32(&p, m->capabilities);
     put_u8(&p, m->reset_cause);
+    put_u32(&p, m->period_us);
+    put_u16(&p, m->pwm_arr);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 8u) { return -1; }
+    if (len != 14u) { return -1; }
     m->proto_version = get_u8(&p);
     m->fw_version = get_u16(&p);
     m->capabilities = get_u32(&p);
     m->reset_cause = get_u8(&p);
+    m->period_us = get_u32(&p);
+    m->pwm_arr = get_u16(&p);
     return 0;
 }
 
@@ -39,18 +43,24 @@ size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf)
     put_u8(&p, m->fault);
     put_u16(&p, m->overruns);
     put_u16(&p, m->tx_dropped);
+    put_u32(&p, m->pwm_L);
+    put_u32(&p, m->pwm_R);
+    put_u8(&p, m->dir);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 10u) { return -1; }
+    if (len != 19u) { return -1; }
     m->uptime_ms = get_u32(&p);
     m->mode = get_u8(&p);
     m->fault = get_u8(&p);
     m->overruns = get_u16(&p);
     m->tx_dropped = get_u16(&p);
+    m->pwm_L = get_u32(&p);
+    m->pwm_R = get_u32(&p);
+    m->dir = get_u8(&p);
     return 0;
 }
 
@@ -1234,8 +1244,8 @@ int wmr_msg_log_unpack(wmr_msg_log_t *m, const uint8_t *buf, size_t len)
 uint32_t wmr_msg_seed(uint8_t id)
 {
     switch (id) {
-    case 1u: return 0x7C465991u; /* HELLO */
-    case 2u: return 0x479D6C54u; /* HEARTBEAT */
+    case 1u: return 0xDDF47E86u; /* HELLO */
+    case 2u: return 0x7DC29A49u; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
     case 5u: return 0xC7C062A6u; /* SET_PARAMS */
@@ -1260,8 +1270,8 @@ int wmr_msg_known(uint8_t id)
 int wmr_msg_length_ok(uint8_t id, size_t len)
 {
     switch (id) {
-    case 1u: return len == 8u;
-    case 2u: return len == 10u;
+    case 1u: return len == 14u;
+    case 2u: return len == 19u;
     case 3u: return len == 1u;
     case 4u: return len == 37u;
     case 5u: return len == 229u;

@@ -8,7 +8,7 @@
 
 #include "wmr.h"
 
-#define WMR_PROTO_VERSION 2
+#define WMR_PROTO_VERSION 3
 #define WMR_PROTO_MAX_PAYLOAD 400
 
 typedef enum {
@@ -34,6 +34,8 @@ typedef struct {
     uint16_t fw_version;
     uint32_t capabilities; /* bit 0 measured frames, 1 raw frames, 2 step results, 3 telemetry */
     uint8_t reset_cause; /* 0 power-on, 1 watchdog, 2 software, 3 pin, 255 unknown */
+    uint32_t period_us; /* the control period the board runs, us (SET_PARAMS Ts must match it) */
+    uint16_t pwm_arr; /* the PWM timer's auto-reload (SET_PARAMS pwm_arr must equal it) */
 } wmr_msg_hello_t;
 size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf);
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len);
@@ -45,6 +47,9 @@ typedef struct {
     uint8_t fault;
     uint16_t overruns; /* control periods whose step overran (firmware), 0 from the host */
     uint16_t tx_dropped; /* frames dropped for want of transmit buffer */
+    uint32_t pwm_L; /* compare value applied to the left wheel now (firmware), 0 from the host */
+    uint32_t pwm_R; /* compare value applied to the right wheel now */
+    uint8_t dir; /* direction bits applied now: bit 0 left reverse, bit 1 right reverse */
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);
@@ -245,7 +250,7 @@ int wmr_msg_ack_unpack(wmr_msg_ack_t *m, const uint8_t *buf, size_t len);
 typedef struct {
     uint16_t seq;
     uint8_t msg_id;
-    uint8_t reason; /* 1 invalid parameter, 2 wrong mode, 3 not ready, 4 malformed, 5 unsupported */
+    uint8_t reason; /* 1 invalid parameter, 2 wrong mode, 3 not ready, 4 malformed, 5 unsupported, 6 fault latched (reset first; detail: the fault) */
     uint16_t detail; /* the wmr_param_t of an invalid parameter */
 } wmr_msg_nack_t;
 size_t wmr_msg_nack_pack(const wmr_msg_nack_t *m, uint8_t *buf);

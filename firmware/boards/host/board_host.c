@@ -155,6 +155,17 @@ void board_init(void)
     host.dir_L = host.dir_R = 0;
 }
 
+/* the host board stands for the STM32F407 one: the same period and PWM scale */
+uint32_t board_period_us(void)
+{
+    return 10000u;
+}
+
+uint32_t board_pwm_arr(void)
+{
+    return 8399u;
+}
+
 uint32_t board_micros(void)
 {
     return host.micros;

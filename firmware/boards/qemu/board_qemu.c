@@ -19,6 +19,7 @@
 
 #define CORE_HZ 168000000u                  /* QEMU's stm32f405-soc SYSCLK, SysTick's clock */
 #define TICK_HZ 100u                        /* the control period, 10 ms */
+#define PWM_ARR 8399u                       /* as the STM32F407 board (compare values kept in memory) */
 
 #define RING 1024u
 
@@ -65,6 +66,16 @@ void board_init(void)
     micros_base = 0u;
     pwm_L = pwm_R = 0u;
     dir_L = dir_R = 0;
+}
+
+uint32_t board_period_us(void)
+{
+    return 1000000u / TICK_HZ;
+}
+
+uint32_t board_pwm_arr(void)
+{
+    return PWM_ARR;
 }
 
 uint32_t board_micros(void)

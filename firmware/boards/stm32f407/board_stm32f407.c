@@ -357,6 +357,16 @@ void board_init(void)
     }
 }
 
+uint32_t board_period_us(void)
+{
+    return 1000000u / TICK_HZ;
+}
+
+uint32_t board_pwm_arr(void)
+{
+    return PWM_ARR;
+}
+
 uint32_t board_micros(void)
 {
     return micros_base + (SYST_RVR - SYST_CVR) / (core_hz / 1000000u);

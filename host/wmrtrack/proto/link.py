@@ -23,7 +23,8 @@ class LinkError(RuntimeError):
     """A command that was refused (NACK) or never answered."""
 
 
-NACK_REASONS = {1: "invalid parameter", 2: "wrong mode", 3: "not ready", 4: "malformed", 5: "unsupported"}
+NACK_REASONS = {1: "invalid parameter", 2: "wrong mode", 3: "not ready", 4: "malformed", 5: "unsupported",
+                6: "fault latched: reset first"}
 
 
 @dataclass

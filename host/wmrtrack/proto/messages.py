@@ -5,22 +5,24 @@ Do not edit: change the schema and run `make gen` (`make check-gen` checks).
 
 from .schema import FieldDef, MessageDef
 
-PROTO_VERSION = 2
+PROTO_VERSION = 3
 MAX_PAYLOAD = 400
 
 MESSAGES = {
     "HELLO": MessageDef(
-        name="HELLO", id=1, klass="reply", seed=0x7C465991,
+        name="HELLO", id=1, klass="reply", seed=0xDDF47E86,
         doc='who is talking: sent at boot and on request (HELLO with empty capabilities)',
         fields=(
             FieldDef('proto_version', 'u8', map=None, scale=None, unit=''),
             FieldDef('fw_version', 'u16', map=None, scale=None, unit=''),
             FieldDef('capabilities', 'u32', map=None, scale=None, unit=''),
             FieldDef('reset_cause', 'u8', map=None, scale=None, unit=''),
+            FieldDef('period_us', 'u32', map=None, scale=None, unit=''),
+            FieldDef('pwm_arr', 'u16', map=None, scale=None, unit=''),
         ),
     ),
     "HEARTBEAT": MessageDef(
-        name="HEARTBEAT", id=2, klass="stream", seed=0x479D6C54,
+        name="HEARTBEAT", id=2, klass="stream", seed=0x7DC29A49,
         doc='both ways, at least every 0.2 s: liveness of the link',
         fields=(
             FieldDef('uptime_ms', 'u32', map=None, scale=None, unit=''),
@@ -28,6 +30,9 @@ MESSAGES = {
             FieldDef('fault', 'u8', map=None, scale=None, unit=''),
             FieldDef('overruns', 'u16', map=None, scale=None, unit=''),
             FieldDef('tx_dropped', 'u16', map=None, scale=None, unit=''),
+            FieldDef('pwm_L', 'u32', map=None, scale=None, unit=''),
+            FieldDef('pwm_R', 'u32', map=None, scale=None, unit=''),
+            FieldDef('dir', 'u8', map=None, scale=None, unit=''),
         ),
     ),
     "SET_MODE": MessageDef(
