@@ -268,6 +268,7 @@ typedef struct {
     uint32_t pwm_L;
     uint32_t pwm_R;
     uint8_t dir;
+    uint16_t frames_skipped;
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);
@@ -673,6 +674,9 @@ typedef struct {
     uint32_t ticks;
     uint32_t pwm_L, pwm_R;
     int32_t dir_L, dir_R;
+    wmr_link_frame_t pending;
+    uint32_t frame_pending;
+    uint32_t frames_skipped;
     uint32_t link_timeout_steps;
     uint32_t overruns;
     uint32_t cycles;
@@ -695,6 +699,7 @@ void host_set_gyro(uint8_t zout_h, uint8_t zout_l, int ok);
 size_t host_uwb_push(const uint8_t *data, size_t n);
 size_t host_link_push(const uint8_t *data, size_t n);
 size_t host_link_pop(uint8_t *out, size_t cap);
+size_t host_link_rx_pending(void);
 void host_pwm_get(uint32_t *compare_L, int *dir_L, uint32_t *compare_R, int *dir_R);
 uint32_t host_watchdog_kicks(void);
 void host_set_reset_cause(uint8_t cause);

@@ -119,7 +119,7 @@ def drive(b, periods, heartbeat=True, uwb=True, imu=True, start=0):
     pwm = []
     for i in range(start, start + periods):
         if heartbeat and i % 10 == 0:
-            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0, overruns=0, tx_dropped=0, pwm_L=0, pwm_R=0, dir=0)
+            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0, overruns=0, tx_dropped=0, pwm_L=0, pwm_R=0, dir=0, frames_skipped=0)
         if uwb and i % 10 == 0:
             b.lib.host_uwb_push(dwm_ranges(ROBOT_RANGES), len(dwm_ranges(ROBOT_RANGES)))
         b.lib.host_set_gyro(0, 0, int(imu))
@@ -262,7 +262,7 @@ def test_heartbeats_without_sensor_frames_fault_as_stale_input():
     b.send("SENSOR_FRAME", 10, **measured_frame(0))
     b.poll()
     assert b.pwm()[0] != 0
-    hb = {"uptime_ms": 0, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0}
+    hb = {"uptime_ms": 0, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0, "frames_skipped": 0}
     periods = None
     for i in range(1, 80):
         b.send("HEARTBEAT", 100 + i, **hb)

@@ -155,6 +155,8 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->in.kind = WMR_FRAME_RAW;
     app->frame_age = 0u;
     app->ticks = 0u;
+    app->frame_pending = 0u;
+    app->frames_skipped = 0u;
     apply_pwm(app, 0u, 0, 0u, 0);
     send_hello(app);
     report_fault_record(app);
@@ -262,12 +264,14 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         break;
     case WMR_MSG_SENSOR_FRAME:
         if (app->acfg.frames_drive) {
+            /* the stream: a poll steps only its newest frame (latest wins, counted), after
+             * every command it carried, so no flood keeps a command waiting behind it */
+            if (app->frame_pending) {
+                app->frames_skipped += 1u;
+            }
+            app->pending = *f;
+            app->frame_pending = 1u;
             app->frame_age = 0u;
-            wmr_msg_sensor_frame_t m;
-            app->period_start = board_cycles();
-            (void)wmr_msg_sensor_frame_unpack(&m, f->payload, f->len);
-            wmr_msg_sensor_frame_to_c(&m, &app->in);
-            step(app);
         }
         break;
     default:            /* HEARTBEAT and replies: liveness only */
@@ -289,6 +293,14 @@ static size_t poll_link(wmr_app_t *app)
             handle(app, &app->dec.frame);
         }
     }
+    if (app->frame_pending) {
+        wmr_msg_sensor_frame_t m;
+        app->frame_pending = 0u;
+        app->period_start = board_cycles();
+        (void)wmr_msg_sensor_frame_unpack(&m, app->pending.payload, app->pending.len);
+        wmr_msg_sensor_frame_to_c(&m, &app->in);
+        step(app);
+    }
     return n;
 }
 
@@ -309,6 +321,7 @@ static void send_heartbeat(wmr_app_t *app)
     m.pwm_L = app->pwm_L;
     m.pwm_R = app->pwm_R;
     m.dir = (uint8_t)((app->dir_L != 0 ? 1u : 0u) | (app->dir_R != 0 ? 2u : 0u));
+    m.frames_skipped = (uint16_t)((app->frames_skipped < 0xFFFFu) ? app->frames_skipped : 0xFFFFu);
     send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
 }
 

@@ -45,6 +45,9 @@ typedef struct {
     uint32_t ticks;             /* frames mode: periods since boot (heartbeat cadence) */
     uint32_t pwm_L, pwm_R;      /* the compare values applied now (what the motors get) */
     int32_t dir_L, dir_R;       /* and the direction bits */
+    wmr_link_frame_t pending;   /* frames mode: the newest SENSOR_FRAME of this poll */
+    uint32_t frame_pending;     /* 1: pending holds a frame to step */
+    uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
     uint32_t link_timeout_steps;
     uint32_t overruns;          /* periods whose step did not finish before the next tick */
     uint32_t cycles;            /* cost of the last core step (board_cycles) */

@@ -46,13 +46,14 @@ size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf)
     put_u32(&p, m->pwm_L);
     put_u32(&p, m->pwm_R);
     put_u8(&p, m->dir);
+    put_u16(&p, m->frames_skipped);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 19u) { return -1; }
+    if (len != 21u) { return -1; }
     m->uptime_ms = get_u32(&p);
     m->mode = get_u8(&p);
     m->fault = get_u8(&p);
@@ -61,6 +62,7 @@ int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t 
     m->pwm_L = get_u32(&p);
     m->pwm_R = get_u32(&p);
     m->dir = get_u8(&p);
+    m->frames_skipped = get_u16(&p);
     return 0;
 }
 
@@ -1245,7 +1247,7 @@ uint32_t wmr_msg_seed(uint8_t id)
 {
     switch (id) {
     case 1u: return 0xDDF47E86u; /* HELLO */
-    case 2u: return 0x7DC29A49u; /* HEARTBEAT */
+    case 2u: return 0xCBCCCFCAu; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
     case 5u: return 0xC7C062A6u; /* SET_PARAMS */
@@ -1271,7 +1273,7 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
 {
     switch (id) {
     case 1u: return len == 14u;
-    case 2u: return len == 19u;
+    case 2u: return len == 21u;
     case 3u: return len == 1u;
     case 4u: return len == 37u;
     case 5u: return len == 229u;

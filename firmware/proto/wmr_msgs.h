@@ -50,6 +50,7 @@ typedef struct {
     uint32_t pwm_L; /* compare value applied to the left wheel now (firmware), 0 from the host */
     uint32_t pwm_R; /* compare value applied to the right wheel now */
     uint8_t dir; /* direction bits applied now: bit 0 left reverse, bit 1 right reverse */
+    uint16_t frames_skipped; /* SENSOR_FRAMEs superseded by a newer one before they were stepped (a flood) */
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);

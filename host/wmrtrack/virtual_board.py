@@ -12,7 +12,19 @@ import sys
 import time
 from urllib.parse import urlparse
 
+from .golden.controller import Mode
 from .hostboard import HostBoard
+from .proto import codec
+
+
+#: the application's link timeout (wmr_app_config_default): a client silent this long
+#: while the board is not IDLE is dropped (the board faults link_lost after it in RUN)
+LINK_TIMEOUT_S = 0.5
+#: silence allowed while IDLE (a host reading HELLO, or thinking), so that no stranger
+#: can hold the one connection of the board forever
+IDLE_SILENCE_S = 3.0
+#: the application reads at most this many bytes per poll (wmr_app.c POLL_BYTES)
+POLL_BYTES = 256
 
 
 def serve(listen: str, once: bool = False) -> int:
@@ -31,7 +43,9 @@ def serve(listen: str, once: bool = False) -> int:
         while True:
             conn, peer = srv.accept()
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            _session(conn)
+            print(f"client {peer[0]}:{peer[1]} connected", flush=True)
+            why = _session(conn, srv)
+            print(f"client {peer[0]}:{peer[1]} {why}", flush=True)
             if once:
                 return 0
     except KeyboardInterrupt:
@@ -40,31 +54,70 @@ def serve(listen: str, once: bool = False) -> int:
         srv.close()
 
 
-def _session(conn: socket.socket) -> None:
-    board = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=0).boot()
+def _refuse(srv: socket.socket) -> None:
+    """A second client while one is served: told so in a LOG frame, then closed (the board
+    has one host; a takeover would let any peer on the port grab a running robot)."""
+    conn, peer = srv.accept()
+    try:
+        conn.sendall(codec.encode("LOG", {"level": 3, "text": "busy: another client is connected; refused"}, 0))
+    except OSError:
+        pass
+    conn.close()
+    print(f"client {peer[0]}:{peer[1]} refused: another client is connected", flush=True)
+
+
+def _session(conn: socket.socket, srv: socket.socket) -> str:
+    """Serve one client until it leaves or stays silent past the link timeout; returns why
+    the session ended. Bytes the board cannot take yet stay here (TCP back-pressure), so
+    nothing a client sends is dropped, a command behind a flood included."""
+    board = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=10).boot()
     ffi, lib = board.ffi, board.lib
     buf = ffi.new("uint8_t[]", 65536)
     sel = selectors.DefaultSelector()
-    sel.register(conn, selectors.EVENT_READ)
+    sel.register(conn, selectors.EVENT_READ, "client")
+    sel.register(srv, selectors.EVENT_READ, "server")
     next_tick = time.monotonic()
+    last_heard = time.monotonic()
+    pending = b""
     try:
         while True:
+            # the board works through what it was given: at most POLL_BYTES per poll
+            for _ in range(64):             # 64 polls send at most 64 frames: the ring holds them
+                if pending:
+                    taken = lib.host_link_push(pending, len(pending))
+                    pending = pending[taken:]
+                lib.wmr_app_poll(board.app)
+                if not pending and not lib.host_link_rx_pending():
+                    break
             out = lib.host_link_pop(buf, 65536)
             if out:
                 conn.sendall(bytes(ffi.buffer(buf, out)))
-            timeout = max(0.0, next_tick - time.monotonic())
-            if sel.select(timeout):
-                data = conn.recv(4096)
+            timeout = 0.0 if pending else max(0.0, next_tick - time.monotonic())
+            for key, _ in sel.select(timeout):
+                if key.data == "server":
+                    _refuse(srv)
+                    continue
+                data = conn.recv(65536)
                 if not data:
-                    return
-                lib.host_link_push(data, len(data))
-                lib.wmr_app_poll(board.app)
-            if time.monotonic() >= next_tick:
+                    return "left"
+                pending += data
+                last_heard = time.monotonic()
+            now = time.monotonic()
+            if now >= next_tick:
                 next_tick += 0.01
                 lib.host_tick(10_000)
                 lib.wmr_app_run_once(board.app)
-    except (ConnectionError, OSError):
-        return
+            idle = board.app.ctx.mode == Mode.IDLE
+            if now - last_heard > (IDLE_SILENCE_S if idle else LINK_TIMEOUT_S):
+                lib.host_tick(10_000)
+                lib.wmr_app_run_once(board.app)          # its link_lost, if it was running, goes out
+                out = lib.host_link_pop(buf, 65536)
+                if out:
+                    conn.sendall(bytes(ffi.buffer(buf, out)))
+                return (f"dropped: silent for more than {IDLE_SILENCE_S:g} s while IDLE" if idle else
+                        f"dropped: silent for more than the link timeout ({LINK_TIMEOUT_S:g} s) while RUN or FAULT")
+    except (ConnectionError, OSError) as exc:
+        return f"lost: {exc}"
     finally:
         sel.close()
         conn.close()

@@ -103,6 +103,11 @@ size_t host_link_push(const uint8_t *data, size_t n)
     return ring_put(&host.rx, data, n, 0);
 }
 
+size_t host_link_rx_pending(void)
+{
+    return host.rx.n;
+}
+
 size_t host_link_pop(uint8_t *out, size_t cap)
 {
     return ring_get(&host.tx, out, cap);

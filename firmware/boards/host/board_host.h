@@ -14,6 +14,7 @@ void host_set_gyro(uint8_t zout_h, uint8_t zout_l, int ok);
 size_t host_uwb_push(const uint8_t *data, size_t n);
 size_t host_link_push(const uint8_t *data, size_t n);   /* bytes the host sends to the board */
 size_t host_link_pop(uint8_t *out, size_t cap);         /* bytes the board sent */
+size_t host_link_rx_pending(void);                      /* bytes sent to the board it has not read */
 void host_pwm_get(uint32_t *compare_L, int *dir_L, uint32_t *compare_R, int *dir_R);
 uint32_t host_watchdog_kicks(void);
 void host_set_reset_cause(uint8_t cause);

@@ -98,7 +98,16 @@ class Link:
     # --- receiving -----------------------------------------------------------------
     def _pump(self) -> None:
         """Read what is waiting (at most 4096 bytes: each call does bounded work) and decode it."""
-        data = self.port.read(min(4096, max(1, self.port.in_waiting)))
+        data = self.port.read(min(4096, max(1, self.port.in_waiting)))    # waits up to the timeout
+        # a socket:// port reports in_waiting as 0 or 1, so a burst would otherwise come a
+        # byte per call (and the inbox be scanned per byte): take the rest that is there now
+        if data and len(data) < 4096 and self.port.in_waiting:
+            wait = self.port.timeout
+            self.port.timeout = 0                   # non-blocking: what is there, no more
+            try:
+                data += self.port.read(4096 - len(data))
+            finally:
+                self.port.timeout = wait
         if not data:
             return
         self.stats.bytes_in += len(data)

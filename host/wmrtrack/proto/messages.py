@@ -22,7 +22,7 @@ MESSAGES = {
         ),
     ),
     "HEARTBEAT": MessageDef(
-        name="HEARTBEAT", id=2, klass="stream", seed=0x7DC29A49,
+        name="HEARTBEAT", id=2, klass="stream", seed=0xCBCCCFCA,
         doc='both ways, at least every 0.2 s: liveness of the link',
         fields=(
             FieldDef('uptime_ms', 'u32', map=None, scale=None, unit=''),
@@ -33,6 +33,7 @@ MESSAGES = {
             FieldDef('pwm_L', 'u32', map=None, scale=None, unit=''),
             FieldDef('pwm_R', 'u32', map=None, scale=None, unit=''),
             FieldDef('dir', 'u8', map=None, scale=None, unit=''),
+            FieldDef('frames_skipped', 'u16', map=None, scale=None, unit=''),
         ),
     ),
     "SET_MODE": MessageDef(

@@ -1,0 +1,130 @@
+"""The virtual board (`wmrtrack board`) as a stranger or a flooding host meets it: one
+client at a time, silence dropped, no command lost behind a flood."""
+
+import socket
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from conftest import WMRTRACK
+from wmrtrack.golden.controller import Fault, Mode
+from wmrtrack.pil import BoardController, free_port
+from wmrtrack.proto import codec
+from wmrtrack.proto.link import Link
+from wmrtrack.proto.messages import MESSAGES
+from wmrtrack.scenario import load_scenario
+
+
+@pytest.fixture
+def board_server():
+    port = free_port()
+    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}"],
+                           stdout=subprocess.PIPE, text=True)
+    assert "listening" in srv.stdout.readline()
+    yield port, srv
+    srv.terminate()
+    srv.wait(10)
+
+
+def sensor_frame(k):
+    v = {f.name: 0 for f in MESSAGES["SENSOR_FRAME"].fields}
+    v.update(k=k, kind=0, measured_x=np.float32(2.41), measured_y=np.float32(1.76))
+    return v
+
+
+def running_board(port):
+    link = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0)
+    b = BoardController(link, timeout=5.0)
+    b.hello()
+    b.configure(load_scenario("paper"))
+    assert b.start()[0]
+    b.step(0, {"x": np.float32(2.41), "y": np.float32(1.76), "theta": np.float32(0), "v": np.float32(0),
+               "omega": np.float32(0)})
+    return link
+
+
+def first_of(link: Link, ids: set[int], deadline: float):
+    """The first frame with one of the message ids in ``ids`` from the link's socket, read
+    raw: stream frames ahead of it are only COBS-decoded to see their id (so the time
+    measured is the board's and the wire's, not this decoder's)."""
+    from cobs import cobs
+    splitter = codec.Splitter()
+    while time.monotonic() < deadline:
+        data = link.port.read(65536)
+        for f in splitter.feed(data)[0]:
+            if codec.is_continuation(f):
+                continue
+            raw = cobs.decode(f)
+            if len(raw) > 1 and raw[1] in ids:
+                return codec.decode(f), time.monotonic()
+    return None, time.monotonic()
+
+
+def test_a_stop_behind_a_flood_of_5000_frames_is_acknowledged_and_the_pwm_is_zero(board_server):
+    """5000 SENSOR_FRAMEs (325 kB) and then SET_MODE stop: the board handles each poll's
+    commands before its newest frame and skips the older ones, so the stop is
+    acknowledged within 100 ms of being sent, the PWM is zero, and the skipped frames
+    are counted in HEARTBEAT."""
+    port, _ = board_server
+    link = running_board(port)
+    link.inbox.clear()
+    flood = b"".join(codec.encode("SENSOR_FRAME", sensor_frame(k), 1000 + k) for k in range(1, 5001))
+    link.port.write(flood + codec.encode("SET_MODE", {"mode": 0}, 7))
+    t0 = time.monotonic()
+    ack, t1 = first_of(link, {MESSAGES["ACK"].id}, t0 + 5.0)
+    assert ack is not None and ack.values["seq"] == 7
+    print(f"\n  stop behind 5000 frames: ACK after {1000 * (t1 - t0):.1f} ms")
+    assert t1 - t0 < 0.1, f"ACK {1000 * (t1 - t0):.0f} ms after the stop was sent"
+    hb, _ = first_of(link, {MESSAGES["HEARTBEAT"].id}, time.monotonic() + 1.0)
+    assert hb is not None and hb.values["mode"] == Mode.IDLE and (hb.values["pwm_L"], hb.values["pwm_R"]) == (0, 0)
+    assert hb.values["frames_skipped"] > 3000          # the flood was coalesced, and said so
+    link.close()
+
+
+def test_a_second_client_is_refused_with_a_message(board_server):
+    port, srv = board_server
+    first = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0)
+    assert first.recv(5.0, match=lambda m: m.name == "HELLO") is not None
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as second:
+        data = b""
+        while not data.endswith(b"\x00"):
+            chunk = second.recv(4096)
+            if not chunk:
+                break
+            data += chunk
+    (msg,) = [codec.decode(f) for f in data.split(b"\x00") if f]
+    assert msg.name == "LOG" and "busy" in msg.values["text"]
+    first.command("SET_MODE", mode=0)          # the first client is still served
+    first.close()
+
+
+def test_a_silent_client_is_dropped_after_a_few_seconds_while_idle(board_server):
+    port, srv = board_server
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        t0 = time.monotonic()
+        while s.recv(4096):
+            pass
+        waited = time.monotonic() - t0
+    assert 2.9 < waited < 5.0, waited
+    line = ""
+    while "dropped" not in line:
+        line = srv.stdout.readline()
+    assert "silent for more than 3 s while IDLE" in line
+
+
+def test_a_client_silent_while_running_is_dropped_after_the_link_timeout(board_server):
+    """RUN, then silence: the board faults link_lost (its FAULT frame still goes out) and
+    the session ends one link timeout later."""
+    port, srv = board_server
+    link = running_board(port)
+    t0 = time.monotonic()
+    fault = link.recv(5.0, match=lambda m: m.name == "FAULT")
+    waited = time.monotonic() - t0
+    assert fault is not None and fault.values["code"] == Fault.LINK_LOST
+    assert 0.4 < waited < 1.5, waited
+    line = ""
+    while "dropped" not in line:
+        line = srv.stdout.readline()
+    assert "link timeout (0.5 s) while RUN or FAULT" in line
