@@ -414,3 +414,24 @@ def test_the_host_splitter_holds_no_more_than_one_frame_and_loses_nothing():
             kinds.append(exc.kind)
     assert kinds == ["overflow", "HEARTBEAT"]
     assert [STATUS.get(st, "frame") for st, _ in C.decode_all(junk + b"\x00" + good)] == ["overflow", "frame"]
+
+
+def test_the_schema_enums_are_the_core_and_golden_models():
+    """Modes and fault codes named in messages.toml are the C core's (wmr.h, also checked
+    at compile time in wmr_msgs.h) and the golden model's; NACK reasons and capabilities
+    exist once, in the schema, for C and Python."""
+    from wmrtrack.golden.controller import Fault, Mode
+    from wmrtrack.proto.messages import ENUM_MEMBERS, ENUMS
+    assert ENUM_MEMBERS["mode"] == {m.name.lower(): int(m) for m in Mode}
+    assert ENUM_MEMBERS["fault"] == {f.name.lower(): int(f) for f in Fault}
+    for member, value in ENUM_MEMBERS["fault"].items():
+        assert getattr(lib, f"WMR_FAULT_{member.upper()}") == value
+    assert ENUMS["nack_reason"][6] == "fault latched: reset first" and 5 in ENUMS["nack_reason"]
+    assert sum(ENUMS["capability"]) == 0x0F
+
+
+def test_a_nack_is_printed_by_name():
+    from wmrtrack.proto.link import nack_text
+    assert nack_text(6, 1) == "fault latched: reset first (bad input)"
+    assert nack_text(1, 7) == "invalid parameter (detail 7)"
+    assert nack_text(99, 0) == "reason 99 (detail 0)"

@@ -122,7 +122,35 @@ def _schema() -> tuple[dict, list[dict]]:
         msgs.append({**m, "fields": fields})
     ids = [m["id"] for m in msgs]
     assert len(ids) == len(set(ids)), "duplicate message ids"
-    return data["protocol"], msgs
+    return {**data["protocol"], "enums": _enums(data.get("enum", {}))}, msgs
+
+
+def _enums(tables: dict) -> dict[str, dict]:
+    """name -> {"core": bool, "values": [(member, value, label)]}, checked: distinct
+    members and values."""
+    out = {}
+    for name, t in tables.items():
+        values = [(str(m), int(v), str(label)) for m, v, label in t["values"]]
+        assert len({m for m, _, _ in values}) == len(values), f"enum {name}: a member twice"
+        assert len({v for _, v, _ in values}) == len(values), f"enum {name}: a value twice"
+        out[name] = {"core": bool(t.get("core", False)), "values": values}
+    return out
+
+
+def _c_enums(enums) -> list[str]:
+    """The schema's own enums; for the core's (wmr.h), a compile-time check of each value
+    (C99 has no static_assert: an array of negative size fails the build)."""
+    L = []
+    for name, e in enums.items():
+        L.append(f"/* {name} (messages.toml [enum.{name}]) */")
+        if e["core"]:
+            L += [f"typedef char wmr_schema_{name}_{m}[(WMR_{name.upper()}_{m.upper()} == {v}) ? 1 : -1];"
+                  for m, v, _ in e["values"]]
+            continue
+        L.append("enum {")
+        L += [f"    WMR_{name.upper()}_{m.upper()} = {v},   /* {label} */" for m, v, label in e["values"]]
+        L.append("};")
+    return L
 
 
 def _char_len(ftype: str) -> int | None:
@@ -174,6 +202,7 @@ def render_msgs_h() -> str:
          '#include "wmr.h"', "",
          f"#define WMR_PROTO_VERSION {proto['version']}",
          f"#define WMR_PROTO_MAX_PAYLOAD {proto['max_payload']}", ""]
+    L += _c_enums(proto["enums"]) + [""]
     L += _msgs_declarations(msgs)
     L += ["", "#endif /* WMR_MSGS_H */", ""]
     return "\n".join(L)
@@ -361,7 +390,14 @@ def render_msgs_py() -> str:
          "", "Do not edit: change the schema and run `make gen` (`make check-gen` checks).", '"""', "",
          "from .schema import FieldDef, MessageDef", "",
          f"PROTO_VERSION = {proto['version']}", f"MAX_PAYLOAD = {proto['max_payload']}", "",
-         "MESSAGES = {"]
+         "#: the schema's enumerations: name -> {value: label}",
+         "ENUMS = {"]
+    for name, e in proto["enums"].items():
+        L.append(f"    {name!r}: {{" + ", ".join(f"{v}: {label!r}" for _, v, label in e["values"]) + "},")
+    L += ["}", "#: and their members: name -> {member: value}", "ENUM_MEMBERS = {"]
+    for name, e in proto["enums"].items():
+        L.append(f"    {name!r}: {{" + ", ".join(f"{m!r}: {v}" for m, v, _ in e["values"]) + "},")
+    L += ["}", "", "MESSAGES = {"]
     for m in msgs:
         L.append(f'    "{m["name"]}": MessageDef(')
         L.append(f'        name="{m["name"]}", id={m["id"]}, klass="{m["class"]}", seed=0x{seed(m):08X},')

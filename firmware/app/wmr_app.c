@@ -7,9 +7,9 @@
 
 #define POLL_BYTES 256u    /* link bytes handled per poll: bounded work between periods */
 
-/* NACK reasons (messages.toml, NACK.reason; host: proto/link.py NACK_REASONS) */
-enum { NACK_PARAM = 1, NACK_MODE = 2, NACK_NOT_READY = 3, NACK_MALFORMED = 4, NACK_UNSUPPORTED = 5,
-       NACK_FAULT_LATCHED = 6 };
+/* NACK reasons and capabilities: the schema's enums (messages.toml, generated into wmr_msgs.h) */
+enum { NACK_PARAM = WMR_NACK_REASON_PARAM, NACK_MODE = WMR_NACK_REASON_MODE, NACK_NOT_READY = WMR_NACK_REASON_NOT_READY,
+       NACK_MALFORMED = WMR_NACK_REASON_MALFORMED, NACK_FAULT_LATCHED = WMR_NACK_REASON_FAULT_LATCHED };
 
 /* The period the board runs, s, as float32. */
 static float board_Ts(void)
@@ -74,7 +74,8 @@ static void send_hello(wmr_app_t *app)
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
     m.proto_version = (uint8_t)WMR_PROTO_VERSION;
     m.fw_version = (uint16_t)WMR_VERSION;
-    m.capabilities = 0x0Fu;
+    m.capabilities = (uint32_t)(WMR_CAPABILITY_MEASURED_FRAMES | WMR_CAPABILITY_RAW_FRAMES
+                                | WMR_CAPABILITY_STEP_RESULTS | WMR_CAPABILITY_TELEMETRY);
     m.reset_cause = app->reset_cause;
     m.period_us = board_period_us();
     m.pwm_arr = (uint16_t)board_pwm_arr();

@@ -11,6 +11,38 @@
 #define WMR_PROTO_VERSION 3
 #define WMR_PROTO_MAX_PAYLOAD 400
 
+/* mode (messages.toml [enum.mode]) */
+typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
+typedef char wmr_schema_mode_run[(WMR_MODE_RUN == 1) ? 1 : -1];
+typedef char wmr_schema_mode_fault[(WMR_MODE_FAULT == 2) ? 1 : -1];
+/* fault (messages.toml [enum.fault]) */
+typedef char wmr_schema_fault_none[(WMR_FAULT_NONE == 0) ? 1 : -1];
+typedef char wmr_schema_fault_bad_input[(WMR_FAULT_BAD_INPUT == 1) ? 1 : -1];
+typedef char wmr_schema_fault_nonfinite[(WMR_FAULT_NONFINITE == 2) ? 1 : -1];
+typedef char wmr_schema_fault_divergence[(WMR_FAULT_DIVERGENCE == 3) ? 1 : -1];
+typedef char wmr_schema_fault_stale_encoder[(WMR_FAULT_STALE_ENCODER == 4) ? 1 : -1];
+typedef char wmr_schema_fault_stale_imu[(WMR_FAULT_STALE_IMU == 5) ? 1 : -1];
+typedef char wmr_schema_fault_stale_uwb[(WMR_FAULT_STALE_UWB == 6) ? 1 : -1];
+typedef char wmr_schema_fault_stale_mag[(WMR_FAULT_STALE_MAG == 7) ? 1 : -1];
+typedef char wmr_schema_fault_link_lost[(WMR_FAULT_LINK_LOST == 8) ? 1 : -1];
+typedef char wmr_schema_fault_stale_input[(WMR_FAULT_STALE_INPUT == 9) ? 1 : -1];
+/* nack_reason (messages.toml [enum.nack_reason]) */
+enum {
+    WMR_NACK_REASON_PARAM = 1,   /* invalid parameter */
+    WMR_NACK_REASON_MODE = 2,   /* wrong mode */
+    WMR_NACK_REASON_NOT_READY = 3,   /* not ready */
+    WMR_NACK_REASON_MALFORMED = 4,   /* malformed */
+    WMR_NACK_REASON_UNSUPPORTED = 5,   /* unsupported */
+    WMR_NACK_REASON_FAULT_LATCHED = 6,   /* fault latched: reset first */
+};
+/* capability (messages.toml [enum.capability]) */
+enum {
+    WMR_CAPABILITY_MEASURED_FRAMES = 1,   /* measured frames */
+    WMR_CAPABILITY_RAW_FRAMES = 2,   /* raw frames */
+    WMR_CAPABILITY_STEP_RESULTS = 4,   /* step results */
+    WMR_CAPABILITY_TELEMETRY = 8,   /* telemetry */
+};
+
 typedef enum {
     WMR_MSG_HELLO = 1,
     WMR_MSG_HEARTBEAT = 2,

@@ -16,15 +16,23 @@ from dataclasses import dataclass, field
 import serial
 
 from . import codec
-from .messages import MESSAGES
+from .messages import ENUM_MEMBERS, ENUMS, MESSAGES
 
 
 class LinkError(RuntimeError):
     """A command that was refused (NACK) or never answered."""
 
 
-NACK_REASONS = {1: "invalid parameter", 2: "wrong mode", 3: "not ready", 4: "malformed", 5: "unsupported",
-                6: "fault latched: reset first"}
+NACK_REASONS = ENUMS["nack_reason"]
+
+
+def nack_text(reason: int, detail: int) -> str:
+    """A NACK by name: its reason, and its detail where the schema names it (the fault
+    of a latched fault; a parameter is the C core's wmr_param_t number)."""
+    text = NACK_REASONS.get(reason, f"reason {reason}")
+    if reason == ENUM_MEMBERS["nack_reason"]["fault_latched"]:
+        return f"{text} ({ENUMS['fault'].get(detail, detail)})"
+    return f"{text} (detail {detail})"
 
 
 @dataclass
@@ -89,8 +97,7 @@ class Link:
                 if m is None:
                     break
                 if m.name == "NACK":
-                    reason = NACK_REASONS.get(m.values["reason"], f"reason {m.values['reason']}")
-                    raise LinkError(f"{name} refused: {reason} (detail {m.values['detail']})")
+                    raise LinkError(f"{name} refused: {nack_text(m.values['reason'], m.values['detail'])}")
                 return m
             wait *= self.backoff
         raise LinkError(f"{name}: no ACK after {self.retries + 1} attempts")
