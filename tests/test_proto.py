@@ -360,15 +360,21 @@ def test_a_payload_too_long_for_any_message_is_a_length_error_in_both_decoders(e
     assert exc.value.kind == kind
 
 
+def verdicts(frame: bytes) -> tuple[list[str], str]:
+    """What the C decoder and the Python codec make of one frame's bytes: "frame" or the
+    error's name."""
+    c = ["frame" if s == lib.WMR_LINK_FRAME else STATUS[s] for s, _ in C.decode_all(frame + b"\x00")]
+    try:
+        codec.decode(frame)
+        return c, "frame"
+    except codec.FrameError as exc:
+        return c, exc.kind
+
+
 @given(st.binary(min_size=1, max_size=430).map(lambda b: b.replace(b"\x00", b"\x01")))
 def test_both_decoders_name_the_same_error_for_the_same_bytes(body):
-    expected = [STATUS[s] if s != lib.WMR_LINK_FRAME else "frame" for s, _ in C.decode_all(body + b"\x00")]
-    try:
-        codec.decode(body)
-        got = "frame"
-    except codec.FrameError as exc:
-        got = exc.kind
-    assert expected == [got]
+    c, py = verdicts(body)
+    assert c == [py]
 
 
 @given(st.lists(st.binary(min_size=1, max_size=300).map(lambda b: b.replace(b"\x00", b"\x07")), min_size=1,
@@ -377,14 +383,8 @@ def test_both_decoders_name_the_same_error_for_cobs_framed_junk(bodies):
     """Valid COBS around random content: the later checks (short, length, unknown, crc)."""
     from cobs import cobs
     for body in bodies:
-        frame = cobs.encode(body)
-        expected = [STATUS.get(s, "frame") for s, _ in C.decode_all(frame + b"\x00")]
-        try:
-            codec.decode(frame)
-            got = "frame"
-        except codec.FrameError as exc:
-            got = exc.kind
-        assert expected == [got]
+        c, py = verdicts(cobs.encode(body))
+        assert c == [py]
 
 
 def test_the_host_splitter_holds_no_more_than_one_frame_and_loses_nothing():

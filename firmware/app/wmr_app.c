@@ -7,9 +7,7 @@
 
 #define POLL_BYTES 256u    /* link bytes handled per poll: bounded work between periods */
 
-/* NACK reasons and capabilities: the schema's enums (messages.toml, generated into wmr_msgs.h) */
-enum { NACK_PARAM = WMR_NACK_REASON_PARAM, NACK_MODE = WMR_NACK_REASON_MODE, NACK_NOT_READY = WMR_NACK_REASON_NOT_READY,
-       NACK_MALFORMED = WMR_NACK_REASON_MALFORMED, NACK_FAULT_LATCHED = WMR_NACK_REASON_FAULT_LATCHED };
+#define LINK_TIMEOUT_DEFAULT 0.5f   /* s; also what an out-of-range link_timeout falls back to */
 
 /* The period the board runs, s, as float32. */
 static float board_Ts(void)
@@ -18,20 +16,20 @@ static float board_Ts(void)
 }
 
 /* The link-loss timer in whole periods. The timeout is the image's own (never the host's)
- * and bounded: outside [one period, 5 s] the default 0.5 s applies, so no build
+ * and bounded: outside [one period, 5 s] the default applies, so no build
  * setting can switch the failsafe off. */
 static uint32_t link_timeout_steps(const wmr_app_config_t *acfg)
 {
     float t = acfg->link_timeout;
     if (!(t >= board_Ts() && t <= 5.0f)) {
-        t = 0.5f;
+        t = LINK_TIMEOUT_DEFAULT;
     }
     return wmr_whole_steps(t / board_Ts());
 }
 
 void wmr_app_config_default(wmr_app_config_t *acfg)
 {
-    acfg->link_timeout = 0.5f;
+    acfg->link_timeout = LINK_TIMEOUT_DEFAULT;
     acfg->telemetry_every = 2u;
     acfg->heartbeat_every = 20u;
     acfg->step_results = 0u;
@@ -183,16 +181,16 @@ static void apply_config(wmr_app_t *app, const wmr_config_t *cand, uint16_t seq,
 {
     wmr_param_t bad = WMR_P_NONE;
     if (app->ctx.mode != WMR_MODE_IDLE) {
-        send_nack(app, seq, id, NACK_MODE, 0u);
+        send_nack(app, seq, id, WMR_NACK_REASON_MODE, 0u);
         return;
     }
     bad = board_mismatch(cand);
     if (bad != WMR_P_NONE) {
-        send_nack(app, seq, id, NACK_PARAM, (uint16_t)bad);
+        send_nack(app, seq, id, WMR_NACK_REASON_PARAM, (uint16_t)bad);
         return;
     }
     if (wmr_validate(cand, &bad) != WMR_OK) {
-        send_nack(app, seq, id, NACK_PARAM, (uint16_t)bad);
+        send_nack(app, seq, id, WMR_NACK_REASON_PARAM, (uint16_t)bad);
         return;
     }
     app->cfg = *cand;
@@ -217,11 +215,11 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         } else if (m.mode == 1u) {
             if (app->ctx.mode == WMR_MODE_FAULT) {
                 /* a latched fault is cleared only by reset: starting would silently do nothing */
-                send_nack(app, f->seq, f->msg_id, NACK_FAULT_LATCHED, (uint16_t)app->ctx.fault);
+                send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_FAULT_LATCHED, (uint16_t)app->ctx.fault);
                 return;
             }
             if (wmr_start(&app->ctx) != WMR_OK) {
-                send_nack(app, f->seq, f->msg_id, NACK_NOT_READY, 0u);
+                send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_NOT_READY, 0u);
                 return;
             }
             app->link_age = 0u;
@@ -231,7 +229,7 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
             apply_pwm(app, 0u, 0, 0u, 0);
             app->fault_reported = WMR_FAULT_NONE;
         } else {
-            send_nack(app, f->seq, f->msg_id, NACK_MALFORMED, 0u);
+            send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_MALFORMED, 0u);
             return;
         }
         send_ack(app, f->seq, f->msg_id);

@@ -125,14 +125,14 @@ def _cmd_scenarios(args) -> int:
 def _cmd_metrics(args) -> int:
     from .analysis.metrics import format_table, run_metrics
     from .analysis.runio import read_run
+    if not (math.isfinite(args.transient) and args.transient >= 0):
+        raise ConfigError(f"--transient {args.transient!r} violates transient >= 0 and finite")
     named = {}
     for p in args.runs:
         key = Path(p).stem
         while key in named:
             key += "'"
         named[key] = run_metrics(read_run(Path(p)), transient=args.transient)
-    if not (math.isfinite(args.transient) and args.transient >= 0):
-        raise ConfigError(f"--transient {args.transient!r} violates transient >= 0 and finite")
     if args.json:
         print(json.dumps(named, indent=2))
     else:

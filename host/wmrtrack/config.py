@@ -10,6 +10,7 @@ rule it breaks.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -319,7 +320,7 @@ def validate_reference(ref: ReferenceConfig, dtype=np.float64) -> None:
         raise ConfigError("invalid reference:\n  " + "\n  ".join(broken))
 
 
-_RULE_OPS = {">": lambda a, b: a > b, ">=": lambda a, b: a >= b, "<": lambda a, b: a < b}
+_RULE_OPS = {">": operator.gt, ">=": operator.ge, "<": operator.lt}
 
 
 def check_rules(obj, rules=()) -> None:

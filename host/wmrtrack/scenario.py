@@ -18,8 +18,8 @@ from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
 from importlib import resources
 from pathlib import Path
 
-from .config import (REFERENCE_KEYS, check_rules, ChannelGains, ConfigError, ControllerConfig, FrontEnd, PlantParams, Pwm,
-                     ReferenceConfig, Safety, validate_controller, validate_plant, validate_reference)
+from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, FrontEnd, PlantParams, Pwm,
+                     ReferenceConfig, Safety, check_rules, validate_controller, validate_plant, validate_reference)
 from .sim.sensors import SensorSim, validate_sensor_sim
 from .sim.actuators import ACTUATORS
 from .sim.disturbances import DISTURBANCES

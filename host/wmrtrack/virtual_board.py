@@ -23,8 +23,6 @@ LINK_TIMEOUT_S = 0.5
 #: silence allowed while IDLE (a host reading HELLO, or thinking), so that no stranger
 #: can hold the one connection of the board forever
 IDLE_SILENCE_S = 3.0
-#: the application reads at most this many bytes per poll (wmr_app.c POLL_BYTES)
-POLL_BYTES = 256
 
 
 def serve(listen: str, once: bool = False) -> int:
@@ -79,19 +77,23 @@ def _session(conn: socket.socket, srv: socket.socket) -> str:
     next_tick = time.monotonic()
     last_heard = time.monotonic()
     pending = b""
+
+    def flush() -> None:
+        out = lib.host_link_pop(buf, 65536)
+        if out:
+            conn.sendall(bytes(ffi.buffer(buf, out)))
+
     try:
         while True:
             # the board works through what it was given: at most POLL_BYTES per poll
-            for _ in range(64):             # 64 polls send at most 64 frames: the ring holds them
+            for _ in range(64):             # 64 polls of <= 256 bytes send at most 64 frames: the ring holds them
                 if pending:
                     taken = lib.host_link_push(pending, len(pending))
                     pending = pending[taken:]
                 lib.wmr_app_poll(board.app)
                 if not pending and not lib.host_link_rx_pending():
                     break
-            out = lib.host_link_pop(buf, 65536)
-            if out:
-                conn.sendall(bytes(ffi.buffer(buf, out)))
+            flush()
             timeout = 0.0 if pending else max(0.0, next_tick - time.monotonic())
             for key, _ in sel.select(timeout):
                 if key.data == "server":
@@ -111,9 +113,7 @@ def _session(conn: socket.socket, srv: socket.socket) -> str:
             if now - last_heard > (IDLE_SILENCE_S if idle else LINK_TIMEOUT_S):
                 lib.host_tick(10_000)
                 lib.wmr_app_run_once(board.app)          # its link_lost, if it was running, goes out
-                out = lib.host_link_pop(buf, 65536)
-                if out:
-                    conn.sendall(bytes(ffi.buffer(buf, out)))
+                flush()
                 return (f"dropped: silent for more than {IDLE_SILENCE_S:g} s while IDLE" if idle else
                         f"dropped: silent for more than the link timeout ({LINK_TIMEOUT_S:g} s) while RUN or FAULT")
     except (ConnectionError, OSError) as exc:

@@ -126,6 +126,14 @@ def _gains(cfg):
     return out
 
 
+def _law_magnitude(loop: str, k: dict, e: np.ndarray) -> tuple[np.ndarray, float]:
+    """(|fal(e)|, steepest slope) of what the integral adds up: fal(e) in the ISMC, e in
+    the PI loop. |fal(e)| = min(|e| / sigma^(1-rho), |e|^rho) covers both of fal's zones."""
+    if loop == "dcl":
+        return np.minimum(e * k["L"], e ** k["rho"]), k["L"]
+    return e, 1.0
+
+
 def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """(bounds, thresholds) of one step from MIL-f64's values ``out`` (outputs, states used)
     and ``after`` (states left), ``fresh`` where the step entered RUN (its states used
@@ -199,7 +207,7 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
         S[p + "e"] = S[yK[ch]] + a[yK[ch]] + y + E[ch]
         S[p + "s"] = S[p + "e"] + k["k1"] * a[p + "I"] + a[p + "s"]
         S[p + "e1"] = a[p + "yhat"] + y + E[ch]
-        fal_e = np.minimum(a[p + "e"] * k["L"], a[p + "e"] ** k["rho"])            # |fal(e)|
+        fal_e, _ = _law_magnitude("dcl", k, a[p + "e"])
         fal_err = k["L"] * S[p + "e"] + 4.0 * fal_e
         for f in ("z2", "dhat", "I"):
             S[p + f] = np.zeros_like(a[p + f])
@@ -239,8 +247,7 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
         S[p + "yhat_after"] = a[p + "yhat"] + S[p + "yhat"] + Ts * (a[p + "dhat"] + k["alpha1"] * S[p + "e1"]
                                                                      + k["b0"] * S[p + "u"])
         S[p + "dhat_after"] = a[p + "dhat"] + Ts * k["alpha2"] * 4.0 * a[p + "e1"] ** 0.5
-        fal_e = np.minimum(a[p + "e"] * k["L"], a[p + "e"] ** k["rho"]) if cfg.velocity_loop == "dcl" else a[p + "e"]
-        slope = k["L"] if cfg.velocity_loop == "dcl" else 1.0
+        fal_e, slope = _law_magnitude(cfg.velocity_loop, k, a[p + "e"])
         S[p + "I_after"] = a[p + "I"] + Ts * (slope * S[p + "e"] + 2.0 * fal_e)
 
     bounds = {f: N_ROUND * U * s for f, s in S.items()}
@@ -262,10 +269,9 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
         bounds[p + "dhat_after"] = bounds[p + "dhat_after"] + Ts * k["alpha2"] * moved
         if finite_tau:
             # the integral's hold decides on sign(fal(e)) and on each wheel's saturation
-            slope = k["L"] if cfg.velocity_loop == "dcl" else 1.0
+            fal_e, slope = _law_magnitude(cfg.velocity_loop, k, a[p + "e"])
             sign_near = saturated & (a[p + "e"] <= bounds[p + "e"])
             sat_near = th["saturation L"] | th["saturation R"]
-            fal_e = np.minimum(a[p + "e"] * k["L"], a[p + "e"] ** k["rho"]) if cfg.velocity_loop == "dcl" else a[p + "e"]
             bounds[p + "I_after"] = bounds[p + "I_after"] + np.where(sat_near | sign_near,
                                                                      Ts * (fal_e + slope * bounds[p + "e"]), 0.0)
     # PWM compare values: the duty's bound in counts, plus one for the rounding to an integer

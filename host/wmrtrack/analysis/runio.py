@@ -110,14 +110,14 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
             if missing:
                 raise RunFileError(f"{path}: missing columns {', '.join(missing)}")
             out = {c: (z[c].astype(str) if c in ("mode", "fault") else z[c].astype(float)) for c in COLUMNS}
+    except RunFileError:
+        raise
     except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
-        if isinstance(exc, RunFileError):
-            raise
         raise RunFileError(f"{path}: not an NPZ run file ({exc})") from None
-    return _typed(path, out)
+    return _typed(out)
 
 
-def _typed(path: Path, out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _typed(out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Integer columns from their float values (the float k kept aside for the checks)."""
     out["k_float"] = out["k"]
     for c in INTEGER_COLUMNS:
@@ -150,7 +150,7 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
                 except ValueError:
                     raise RunFileError(f"{path}: line {i} column {c}: {v!r} is not a number") from None
     out = {c: (np.array(v, dtype=str) if c in ("mode", "fault") else np.array(v, float)) for c, v in cols.items()}
-    return _typed(path, out)
+    return _typed(out)
 
 
 def write_run(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str) -> None:
