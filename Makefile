@@ -130,7 +130,7 @@ fuzz: fuzz-build $(STAMP)
 FW_DIR     := $(BUILD)/firmware
 FW_BOARD   := firmware/boards/stm32f407
 FW_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
-              $(FW_BOARD)/startup.c $(FW_BOARD)/board_stm32f407.c $(FW_BOARD)/main.c
+              $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c $(FW_BOARD)/board_stm32f407.c $(FW_BOARD)/main.c
 FW_OBJECTS := $(patsubst %.c,$(FW_DIR)/obj/%.o,$(FW_SOURCES))
 FW_CFLAGS  := $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffunction-sections -fdata-sections \
               -fstack-usage -g -I$(CORE_DIR) -I$(PROTO_DIR) -Ifirmware/app -Ifirmware/boards -I$(FW_BOARD)
@@ -172,7 +172,7 @@ flash: firmware
 # ---- the processor-in-the-loop image for QEMU's netduinoplus2 (STM32F405) ------------------
 QEMU_DIR     := $(BUILD)/qemu
 QEMU_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
-                $(FW_BOARD)/startup.c firmware/boards/qemu/board_qemu.c firmware/boards/qemu/main.c
+                $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c firmware/boards/qemu/board_qemu.c firmware/boards/qemu/main.c
 QEMU_OBJECTS := $(patsubst %.c,$(QEMU_DIR)/obj/%.o,$(QEMU_SOURCES))
 QEMU_ELF     := $(QEMU_DIR)/wmrtrack-qemu.elf
 

@@ -36,12 +36,9 @@ ROBOT_RANGES = [3606, 5385, 6708]      # the robot at (3, 2) with the default an
 
 
 def test_boot_is_idle_with_outputs_at_rest_and_says_hello():
-    lib.host_reset()
-    lib.host_set_reset_cause(1)
-    lib.host_set_fault_record(0x08001234, 0x08004321)
     b = HostBoard()
     b.lib.host_set_reset_cause(1)
-    b.lib.host_set_fault_record(0x08001234, 0x08004321)
+    b.lib.host_set_fault_record(3, 0x08001234, 0x08004321)
     b.boot()
     out = b.output()
     assert names(out) == ["HELLO", "LOG"]
@@ -51,6 +48,19 @@ def test_boot_is_idle_with_outputs_at_rest_and_says_hello():
     b.tick(5)
     assert b.pwm() == (0, 0, 0, 0)
     assert b.lib.host_watchdog_kicks() == 5
+
+
+@pytest.mark.parametrize("exception, what", [(3, "hardfault"), (2, "nmi"), (16 + 6, "irq 6"), (11, "exception 11")])
+def test_a_fault_record_is_reported_once_naming_its_exception(exception, what):
+    b = HostBoard()
+    b.lib.host_set_fault_record(exception, 0x0800ABCD, 0x08004321)
+    b.boot()
+    (log,) = [m for m in b.output() if m.name == "LOG"]
+    assert log.values["level"] == 3
+    assert log.values["text"] == (f"{what} pc=0800abcd lr=08004321 xpsr=01000000 cfsr=00000400 hfsr=40000000 "
+                                  "bfar=00000000")
+    b.boot()
+    assert not [m for m in b.output() if m.name == "LOG"]
 
 
 def test_commands_are_acknowledged_or_refused_naming_the_parameter():
@@ -114,10 +124,21 @@ def running_on_sensors(**app):
     return b
 
 
-def drive(b, periods, heartbeat=True, uwb=True, imu=True, start=0):
+def turn_wheels(b):
+    """The wheels turn as driven: counts advance by compare / 200 per period (84 counts a
+    period at 100 % duty), backwards when the direction bit is set."""
+    pL, dL, pR, dR = b.pwm()
+    enc = getattr(b.app, "in").raw                  # the counts read last period
+    step = lambda p, d: (-(p // 200) if d else p // 200)
+    b.lib.host_set_encoders((enc.enc_L + step(pL, dL)) % 65536, (enc.enc_R + step(pR, dR)) % 65536)
+
+
+def drive(b, periods, heartbeat=True, uwb=True, imu=True, encoders=True, start=0):
     """Periods of normal operation; returns the PWM of each."""
     pwm = []
     for i in range(start, start + periods):
+        if encoders:
+            turn_wheels(b)
         if heartbeat and i % 10 == 0:
             b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0, overruns=0, tx_dropped=0, pwm_L=0, pwm_R=0, dir=0, frames_skipped=0)
         if uwb and i % 10 == 0:
@@ -160,6 +181,28 @@ def test_a_dead_imu_faults_after_its_timeout_with_outputs_zero():
     zero = next(i for i, p in enumerate(pwm) if p == (0, 0, 0, 0))
     assert zero == 5                                    # 0.05 s = 5 periods: the 6th silent one
     assert b.app.ctx.fault == Fault.STALE_IMU
+
+
+def test_a_driven_wheel_whose_encoder_stops_counting_faults_stale_encoder():
+    """The encoder cannot say it died: a wheel driven above a quarter of full duty whose
+    count does not change in a period makes that sample stale, and enc_timeout (0.05 s:
+    5 periods) of them fault stale_encoder with the outputs at zero."""
+    b = running_on_sensors()
+    pwm = drive(b, 20)
+    assert pwm[-1][0] > 8399 // 4 and b.app.ctx.mode == Mode.RUN        # driven, counting
+    pwm = drive(b, 20, encoders=False, start=20)
+    zero = next(i for i, p in enumerate(pwm) if p == (0, 0, 0, 0))
+    assert zero == 5 and b.app.ctx.fault == Fault.STALE_ENCODER
+
+
+def test_a_wheel_at_rest_may_keep_its_count():
+    """Below a quarter of full duty an unchanged count is a wheel at rest, not a dead
+    encoder: in IDLE (outputs 0) the counts never change and the samples stay fresh."""
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    for _ in range(50):
+        b.tick()
+        assert getattr(b.app, "in").raw.enc_fresh == 1
+    assert b.app.ctx.fault == Fault.NONE
 
 
 def test_lost_uwb_faults_after_its_timeout():

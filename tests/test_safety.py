@@ -156,6 +156,7 @@ def raw_frame(dead=""):
     v["enc_fresh"] = 0 if dead == "encoder" else 1
     v["imu_fresh"] = 0 if dead == "imu" else 1
     v["uwb_fresh"] = 0 if dead == "uwb" else 1
+    v["mag_fresh"] = 0 if dead == "magnetometer" else 1
     for i, mm in enumerate(STANDING_RANGES):
         v[f"uwb_range_mm{i}"] = mm
     return {f: np.array([x]) for f, x in v.items()}
@@ -177,7 +178,7 @@ def accepted_failsafes(draw, paper_cfg):
 
 
 @settings(max_examples=60)
-@given(data=st.data(), dead=st.sampled_from(["imu", "uwb", "encoder"]))
+@given(data=st.data(), dead=st.sampled_from(["imu", "uwb", "encoder", "magnetometer"]))
 def test_a_dead_sensor_zeroes_the_outputs_within_its_timeout_for_every_accepted_config(paper, data, dead):
     """Whatever timeouts the rules accept, a sensor that dies while RUN faults with its
     stale_* code, and the outputs are zero, no later than its timeout in whole periods
@@ -187,6 +188,8 @@ def test_a_dead_sensor_zeroes_the_outputs_within_its_timeout_for_every_accepted_
     # tracking error cannot trip them first (they have their own test below)
     cfg = replace(cfg, safety=Safety(*(SAFETY_LIMITS[n][0] for n in
                                        ("max_position_error", "max_v_error", "max_omega_error"))))
+    if dead == "magnetometer":         # its failsafe exists only when its heading is used
+        cfg = replace(cfg, frontend=replace(cfg.frontend, mag_gain=data.draw(st.floats(0.01, 1.0))))
     assert not broken_rules(cfg, paper.reference, np.float32)
     c = CoreController(cfg, paper.reference)
     for k in range(cfg.frontend.gyro_calib_samples):
@@ -195,9 +198,10 @@ def test_a_dead_sensor_zeroes_the_outputs_within_its_timeout_for_every_accepted_
     k0 = cfg.frontend.gyro_calib_samples
     for k in range(k0, k0 + 3):
         assert c.step(k, raw_frame(), "raw")["mode"][0] == Mode.RUN
-    name = {"imu": "imu_timeout", "uwb": "uwb_timeout", "encoder": "enc_timeout"}[dead]
+    name = {"imu": "imu_timeout", "uwb": "uwb_timeout", "encoder": "enc_timeout", "magnetometer": "mag_timeout"}[dead]
     limit = whole_steps(numerics("f32"), np.float32(getattr(cfg.frontend, name)) / np.float32(cfg.Ts)) + 1
-    code = {"imu": Fault.STALE_IMU, "uwb": Fault.STALE_UWB, "encoder": Fault.STALE_ENCODER}[dead]
+    code = {"imu": Fault.STALE_IMU, "uwb": Fault.STALE_UWB, "encoder": Fault.STALE_ENCODER,
+            "magnetometer": Fault.STALE_MAG}[dead]
     for i in range(1, limit + 1):
         out = c.step(k0 + 2 + i, raw_frame(dead), "raw")
         if out["mode"][0] == Mode.FAULT:

@@ -96,13 +96,13 @@ def test_measured_state_use_needs_no_calibration(paper):
     assert CoreController(paper.controller, paper.reference).start()[0]
 
 
-def quiet_frame(k, enc=True, imu=True, uwb=False, gyro=0, ranges=(3606, 5385, 6708)):   # robot at (3, 2)
+def quiet_frame(k, enc=True, imu=True, uwb=False, mag=True, gyro=0, ranges=(3606, 5385, 6708)):   # at (3, 2)
     return {"enc_L": np.array([k % 65536], np.uint16), "enc_R": np.array([k % 65536], np.uint16),
             "enc_fresh": np.array([int(enc)], np.uint8),
             "gyro_zout_h": np.array([(gyro >> 8) & 0xFF], np.uint8), "gyro_zout_l": np.array([gyro & 0xFF], np.uint8),
             "imu_fresh": np.array([int(imu)], np.uint8),
             "mag_xl": np.array([100], np.uint8), "mag_xh": np.array([0], np.uint8),
-            "mag_yl": np.array([0], np.uint8), "mag_yh": np.array([0], np.uint8), "mag_fresh": np.array([1], np.uint8),
+            "mag_yl": np.array([0], np.uint8), "mag_yh": np.array([0], np.uint8), "mag_fresh": np.array([int(mag)], np.uint8),
             "uwb_range_mm0": np.array([ranges[0]], np.int32), "uwb_range_mm1": np.array([ranges[1]], np.int32),
             "uwb_range_mm2": np.array([ranges[2]], np.int32), "uwb_age_ms": np.array([0], np.uint16),
             "uwb_fresh": np.array([int(uwb)], np.uint8)}
@@ -110,11 +110,13 @@ def quiet_frame(k, enc=True, imu=True, uwb=False, gyro=0, ranges=(3606, 5385, 67
 
 @pytest.mark.parametrize("model", ["f32", "c"])
 @pytest.mark.parametrize("sensor, timeout, fault", [
-    ("enc", 0.05, Fault.STALE_ENCODER), ("imu", 0.05, Fault.STALE_IMU), ("uwb", 0.5, Fault.STALE_UWB)])
+    ("enc", 0.05, Fault.STALE_ENCODER), ("imu", 0.05, Fault.STALE_IMU), ("uwb", 0.5, Fault.STALE_UWB),
+    ("mag", 0.5, Fault.STALE_MAG)])
 def test_a_stale_sensor_faults_after_its_timeout_with_outputs_zero(paper, model, sensor, timeout, fault):
     """Timeouts round to whole periods (0.05 s = 5 periods, 0.5 s = 50): the fault comes in
-    the period whose age first exceeds them, and its outputs are zero."""
-    f = replace(FrontEnd(), gyro_calib_samples=1, x0=3.0, y0=2.0)
+    the period whose age first exceeds them, and its outputs are zero. (The magnetometer
+    with its heading in use: mag_gain 0.02.)"""
+    f = replace(FrontEnd(), gyro_calib_samples=1, x0=3.0, y0=2.0, mag_gain=0.02 if sensor == "mag" else 0.0)
     cfg = replace(paper.controller, frontend=f, tau_max=5.0)
     ctrl = Controller(cfg, paper.reference, "f32") if model == "f32" else CoreController(cfg, paper.reference)
     ctrl.step(0, quiet_frame(0, uwb=True), "raw")
@@ -122,7 +124,7 @@ def test_a_stale_sensor_faults_after_its_timeout_with_outputs_zero(paper, model,
     periods = int(round(timeout / cfg.Ts))
     last = 0
     for k in range(1, 200):
-        kw = {"enc": True, "imu": True, "uwb": k % 10 == 0}
+        kw = {"enc": True, "imu": True, "uwb": k % 10 == 0, "mag": True}
         if k >= 20:
             kw[sensor] = False
         out = ctrl.step(k, quiet_frame(k, **kw), "raw")
@@ -135,6 +137,18 @@ def test_a_stale_sensor_faults_after_its_timeout_with_outputs_zero(paper, model,
     assert out["fault"][0] == fault
     assert out["tauL"][0] == 0.0 and out["dutyR"][0] == 0.0 and out["pwmL"][0] == 0
     assert last == k - 1
+
+
+@pytest.mark.parametrize("model", ["f32", "c"])
+def test_a_dead_magnetometer_is_no_fault_while_its_heading_is_unused(paper, model):
+    f = replace(FrontEnd(), gyro_calib_samples=1, x0=3.0, y0=2.0, mag_gain=0.0)
+    cfg = replace(paper.controller, frontend=f, tau_max=5.0)
+    ctrl = Controller(cfg, paper.reference, "f32") if model == "f32" else CoreController(cfg, paper.reference)
+    ctrl.step(0, quiet_frame(0, uwb=True), "raw")
+    assert ctrl.start()[0]
+    for k in range(1, 200):
+        out = ctrl.step(k, quiet_frame(k, uwb=k % 10 == 0, mag=False), "raw")
+        assert out["mode"][0] == Mode.RUN, (k, out["fault"][0])
 
 
 def test_gyro_saturation_and_bad_ranges_are_flagged(paper):

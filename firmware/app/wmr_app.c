@@ -7,6 +7,9 @@
 
 #define POLL_BYTES 256u    /* link bytes handled per poll: bounded work between periods */
 
+/* A wheel is "driven" above this share of full duty: its encoder must count then. */
+#define ENC_DRIVEN_DIVISOR 4u       /* compare value > arr / 4: more than 25 % duty */
+
 #define LINK_TIMEOUT_DEFAULT 0.5f   /* s; also what an out-of-range link_timeout falls back to */
 
 /* The period the board runs, s, as float32. */
@@ -94,29 +97,68 @@ void wmr_app_log(wmr_app_t *app, uint8_t level, const char *text)
     send_frame(app, WMR_MSG_LOG, p, wmr_msg_log_pack(&m, p));
 }
 
-static void put_hex(char *dst, uint32_t v)
+size_t wmr_text_append(char *dst, size_t len, size_t cap, const char *text)
 {
-    static const char digits[] = "0123456789abcdef";
-    int i;
-    for (i = 0; i < 8; ++i) {
-        dst[i] = digits[(v >> (28 - 4 * i)) & 0xFu];
+    while (*text != '\0' && len + 1u < cap) {
+        dst[len++] = *text++;
     }
+    dst[len] = '\0';
+    return len;
 }
 
+size_t wmr_text_append_u32(char *dst, size_t len, size_t cap, uint32_t v)
+{
+    char digits[11];
+    size_t d = sizeof digits - 1u;
+    digits[d] = '\0';
+    do {
+        digits[--d] = (char)('0' + v % 10u);
+        v /= 10u;
+    } while (v != 0u);
+    return wmr_text_append(dst, len, cap, digits + d);
+}
+
+static size_t append_hex(char *dst, size_t len, size_t cap, const char *label, uint32_t v)
+{
+    static const char digits[] = "0123456789abcdef";
+    char hex[9];
+    int i;
+    for (i = 0; i < 8; ++i) {
+        hex[i] = digits[(v >> (28 - 4 * i)) & 0xFu];
+    }
+    hex[8] = '\0';
+    len = wmr_text_append(dst, len, cap, label);
+    return wmr_text_append(dst, len, cap, hex);
+}
+
+/* The record the fault handler left before its reset, as one error LOG:
+ * "hardfault pc=... lr=... xpsr=... cfsr=... hfsr=... bfar=..." (or "nmi", "irq <n>",
+ * "exception <n>" for the other vectors that end in the handler). */
 static void report_fault_record(wmr_app_t *app)
 {
     board_fault_record_t r;
-    /* "hardfault pc=........ lr=........ xpsr=........ cfsr=........ hfsr=........ bfar=........" */
-    char text[96] = "hardfault pc=........ lr=........ xpsr=........ cfsr=........ hfsr=........ bfar=........";
+    char text[128];
+    size_t len = 0u;
     if (!board_fault_record_take(&r)) {
         return;
     }
-    put_hex(text + 13, r.pc);
-    put_hex(text + 25, r.lr);
-    put_hex(text + 39, r.xpsr);
-    put_hex(text + 53, r.cfsr);
-    put_hex(text + 67, r.hfsr);
-    put_hex(text + 81, r.bfar);
+    if (r.exception == 3u) {
+        len = wmr_text_append(text, len, sizeof text, "hardfault");
+    } else if (r.exception == 2u) {
+        len = wmr_text_append(text, len, sizeof text, "nmi");
+    } else if (r.exception >= 16u) {
+        len = wmr_text_append(text, len, sizeof text, "irq ");
+        len = wmr_text_append_u32(text, len, sizeof text, r.exception - 16u);
+    } else {
+        len = wmr_text_append(text, len, sizeof text, "exception ");
+        len = wmr_text_append_u32(text, len, sizeof text, r.exception);
+    }
+    len = append_hex(text, len, sizeof text, " pc=", r.pc);
+    len = append_hex(text, len, sizeof text, " lr=", r.lr);
+    len = append_hex(text, len, sizeof text, " xpsr=", r.xpsr);
+    len = append_hex(text, len, sizeof text, " cfsr=", r.cfsr);
+    len = append_hex(text, len, sizeof text, " hfsr=", r.hfsr);
+    (void)append_hex(text, len, sizeof text, " bfar=", r.bfar);
     wmr_app_log(app, 3u, text);
 }
 
@@ -156,6 +198,7 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->ticks = 0u;
     app->frame_pending = 0u;
     app->frames_skipped = 0u;
+    app->enc_last_L = app->enc_last_R = 0u;
     apply_pwm(app, 0u, 0, 0u, 0);
     send_hello(app);
     report_fault_record(app);
@@ -405,6 +448,21 @@ static void link_tick(wmr_app_t *app)
     }
 }
 
+/* An encoder cannot report its own death (a cut wire, a loose magnet, a stalled wheel
+ * all read as a count that stops): a wheel that was driven above a quarter of full duty
+ * through the whole period just ended and whose count did not change makes this
+ * period's encoder sample stale, and the front-end's enc_timeout turns a run of stale
+ * samples into the stale_encoder fault. Below that duty a wheel may rightly rest. */
+static uint8_t encoders_counting(wmr_app_t *app, uint16_t left, uint16_t right)
+{
+    uint32_t driven = board_pwm_arr() / ENC_DRIVEN_DIVISOR;
+    int frozen = (app->pwm_L > driven && left == app->enc_last_L)
+                 || (app->pwm_R > driven && right == app->enc_last_R);
+    app->enc_last_L = left;
+    app->enc_last_R = right;
+    return (uint8_t)(frozen ? 0u : 1u);
+}
+
 void wmr_app_period(wmr_app_t *app)
 {
     wmr_raw_t *r = &app->in.raw;
@@ -415,7 +473,7 @@ void wmr_app_period(wmr_app_t *app)
     app->in.k = app->k;
     app->in.kind = WMR_FRAME_RAW;
     board_encoders_read(&r->enc_L, &r->enc_R);
-    r->enc_fresh = 1u;
+    r->enc_fresh = encoders_counting(app, r->enc_L, r->enc_R);
     r->imu_fresh = (uint8_t)(board_imu_read(&r->gyro_zout_h, &r->gyro_zout_l) ? 1u : 0u);
     r->mag_fresh = 0u;
     r->uwb_fresh = 0u;

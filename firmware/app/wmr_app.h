@@ -16,6 +16,7 @@
 #ifndef WMR_APP_H
 #define WMR_APP_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #include "uwb_dwm.h"
@@ -45,6 +46,7 @@ typedef struct {
     uint32_t ticks;             /* frames mode: periods since boot (heartbeat cadence) */
     uint32_t pwm_L, pwm_R;      /* the compare values applied now (what the motors get) */
     int32_t dir_L, dir_R;       /* and the direction bits */
+    uint16_t enc_last_L, enc_last_R;   /* sensors mode: the counts read last period */
     wmr_link_frame_t pending;   /* frames mode: the newest SENSOR_FRAME of this poll */
     uint32_t frame_pending;     /* 1: pending holds a frame to step */
     uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
@@ -77,5 +79,10 @@ void wmr_app_run_once(wmr_app_t *app);
 
 /* Send a LOG frame (level 0 debug ... 3 error); text beyond the message's capacity is cut. */
 void wmr_app_log(wmr_app_t *app, uint8_t level, const char *text);
+
+/* LOG text without a libc: append text (or v in decimal) to the NUL-terminated dst of
+ * len characters and capacity cap, cut to fit; returns the new length. */
+size_t wmr_text_append(char *dst, size_t len, size_t cap, const char *text);
+size_t wmr_text_append_u32(char *dst, size_t len, size_t cap, uint32_t v);
 
 #endif /* WMR_APP_H */

@@ -14,6 +14,10 @@
 /* Bring up clocks, pins and peripherals. Outputs are at rest (PWM 0) when it returns. */
 void board_init(void);
 
+/* Both wheels to zero drive at once, from any context (a fault handler included): plain
+ * register writes, no state in RAM trusted, no wait. */
+void board_outputs_off(void);
+
 /* Monotonic time in microseconds since boot (wraps after 71 minutes). */
 uint32_t board_micros(void);
 
@@ -55,13 +59,16 @@ void board_idle(void);
 /* Independent watchdog: feed it (only a healthy loop does). */
 void board_watchdog_kick(void);
 
-/* Why the last reset happened: 0 power-on, 1 watchdog, 2 software, 3 pin, 255 unknown. */
+/* Why the last reset happened: a WMR_RESET_CAUSE_* of messages.toml (HELLO carries it),
+ * with bit 7 set when the board runs on a fallback clock. */
 uint8_t board_reset_cause(void);
 
-/* The record a HardFault left in no-init RAM before the reset (0 when none), cleared
- * once read. */
+/* The record an unhandled exception (HardFault, or an interrupt without a handler) left
+ * in no-init RAM before the reset it requested (0 when none), cleared once read. */
 typedef struct {
     uint32_t magic;            /* BOARD_FAULT_MAGIC when valid */
+    uint32_t exception;        /* IPSR: 2 NMI, 3 HardFault, 16 + n interrupt n */
+    uint32_t exc_return;       /* LR on entry: which stack held the frame */
     uint32_t pc, lr, xpsr, cfsr, hfsr, bfar;
 } board_fault_record_t;
 #define BOARD_FAULT_MAGIC 0x57A7FA17u

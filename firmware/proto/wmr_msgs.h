@@ -35,6 +35,17 @@ enum {
     WMR_NACK_REASON_UNSUPPORTED = 5,   /* unsupported */
     WMR_NACK_REASON_FAULT_LATCHED = 6,   /* fault latched: reset first */
 };
+/* reset_cause (messages.toml [enum.reset_cause]) */
+enum {
+    WMR_RESET_CAUSE_POWER_ON = 0,   /* power-on */
+    WMR_RESET_CAUSE_WATCHDOG = 1,   /* watchdog */
+    WMR_RESET_CAUSE_SOFTWARE = 2,   /* software */
+    WMR_RESET_CAUSE_PIN = 3,   /* reset pin */
+    WMR_RESET_CAUSE_BROWN_OUT = 4,   /* brown-out */
+    WMR_RESET_CAUSE_WINDOW_WATCHDOG = 5,   /* window watchdog */
+    WMR_RESET_CAUSE_LOW_POWER = 6,   /* low-power */
+    WMR_RESET_CAUSE_UNKNOWN = 255,   /* unknown */
+};
 /* capability (messages.toml [enum.capability]) */
 enum {
     WMR_CAPABILITY_MEASURED_FRAMES = 1,   /* measured frames */
@@ -65,7 +76,7 @@ typedef struct {
     uint8_t proto_version;
     uint16_t fw_version;
     uint32_t capabilities; /* bit 0 measured frames, 1 raw frames, 2 step results, 3 telemetry */
-    uint8_t reset_cause; /* 0 power-on, 1 watchdog, 2 software, 3 pin, 255 unknown */
+    uint8_t reset_cause; /* enum reset_cause (bits 0-6), bit 7: running on a fallback clock */
     uint32_t period_us; /* the control period the board runs, us (SET_PARAMS Ts must match it) */
     uint16_t pwm_arr; /* the PWM timer's auto-reload (SET_PARAMS pwm_arr must equal it) */
 } wmr_msg_hello_t;

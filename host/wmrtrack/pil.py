@@ -52,13 +52,17 @@ def free_port() -> int:
 
 
 class Qemu:
-    """qemu-system-arm running the image, its USART1 on a TCP port (waits for us)."""
+    """qemu-system-arm running the image, its USART1 on a TCP port (waits for us); with
+    gdb=True also its gdbstub on `gdb_port` (gdb_remote.GdbRemote, or
+    `gdb-multiarch -ex "target remote :PORT" ELF`)."""
 
-    def __init__(self, elf: Path):
+    def __init__(self, elf: Path, gdb: bool = False):
         self.port = free_port()
+        self.gdb_port = free_port() if gdb else None
+        debug = ["-gdb", f"tcp:127.0.0.1:{self.gdb_port}"] if gdb else []
         self.proc = subprocess.Popen(
             ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
-             "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on"],
+             "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on", *debug],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self.url = f"socket://127.0.0.1:{self.port}"
 

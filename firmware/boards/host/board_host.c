@@ -131,9 +131,11 @@ void host_set_reset_cause(uint8_t cause)
     host.reset_cause = cause;
 }
 
-void host_set_fault_record(uint32_t pc, uint32_t lr)
+void host_set_fault_record(uint32_t exception, uint32_t pc, uint32_t lr)
 {
     host.rec.magic = BOARD_FAULT_MAGIC;
+    host.rec.exception = exception;
+    host.rec.exc_return = 0xFFFFFFF9u;
     host.rec.pc = pc;
     host.rec.lr = lr;
     host.rec.xpsr = 0x01000000u;
@@ -247,6 +249,12 @@ void board_idle(void)
 void board_watchdog_kick(void)
 {
     host.kicks += 1u;
+}
+
+void board_outputs_off(void)
+{
+    host.pwm_L = host.pwm_R = 0u;
+    host.dir_L = host.dir_R = 0;
 }
 
 uint8_t board_reset_cause(void)

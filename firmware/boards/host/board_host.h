@@ -18,7 +18,7 @@ size_t host_link_rx_pending(void);                      /* bytes sent to the boa
 void host_pwm_get(uint32_t *compare_L, int *dir_L, uint32_t *compare_R, int *dir_R);
 uint32_t host_watchdog_kicks(void);
 void host_set_reset_cause(uint8_t cause);
-void host_set_fault_record(uint32_t pc, uint32_t lr);
+void host_set_fault_record(uint32_t exception, uint32_t pc, uint32_t lr);   /* as a handler leaves it */
 void host_set_cycles(uint32_t cycles_per_step);   /* board_cycles() advances this much per call */
 void host_set_slow_step(int slow);          /* 1: every step overruns its period */
 

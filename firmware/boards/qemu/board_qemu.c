@@ -9,13 +9,18 @@
  * lost) and transmits immediately.
  * Time is kept as on the STM32F407 board: SysTick at the 168 MHz core clock, one
  * interrupt per 10 ms period, micros from the tick count and SysTick's current value.
+ * Without RCC there is no reset flag to read: the reset cause is "software" after the
+ * fault handler's own reset (its record is present), else "power-on" (QEMU's only other
+ * start; a monitor `system_reset` reads as power-on too).
  * Step costs come from TIM2 (32-bit, prescaler 0), which QEMU 7.2 clocks at 1 GHz of
  * virtual time; with -icount shift=0 one instruction is 1 ns of virtual time, so one
  * TIM2 count is one instruction (main.c measures a loop of known length at boot and
  * logs it: a 200,000-instruction loop reads 200,000 counts plus the reads themselves). */
 #include "board.h"
 
+#include "fault.h"
 #include "stm32f407_regs.h"
+#include "wmr_msgs.h"
 
 #define CORE_HZ 168000000u                  /* QEMU's stm32f405-soc SYSCLK, SysTick's clock */
 #define TICK_HZ 100u                        /* the control period, 10 ms */
@@ -24,11 +29,11 @@
 #define RING 1024u
 
 static volatile uint32_t ticks_pending, micros_base;
-static uint32_t pwm_L, pwm_R;
+static volatile uint32_t pwm_L, pwm_R;     /* volatile: the fault handler writes them */
 static volatile uint8_t rx[RING];
 static volatile uint32_t rx_head, rx_tail;
-static int dir_L, dir_R;
-__attribute__((section(".noinit"))) static board_fault_record_t fault_record;
+static volatile int dir_L, dir_R;
+static uint8_t reset_cause;
 
 void usart1_irq_handler(void);
 void systick_handler(void);
@@ -53,6 +58,7 @@ void systick_handler(void)
 
 void board_init(void)
 {
+    reset_cause = (uint8_t)(fault_record_present() ? WMR_RESET_CAUSE_SOFTWARE : WMR_RESET_CAUSE_POWER_ON);
     USART_CR1(USART1_BASE) = USART_CR1_UE | USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE;
     NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);
     SYST_RVR = CORE_HZ / TICK_HZ - 1u;
@@ -64,6 +70,12 @@ void board_init(void)
     TIM_CR1(TIM2_BASE) = TIM_CR1_CEN;
     ticks_pending = 0u;
     micros_base = 0u;
+    pwm_L = pwm_R = 0u;
+    dir_L = dir_R = 0;
+}
+
+void board_outputs_off(void)
+{
     pwm_L = pwm_R = 0u;
     dir_L = dir_R = 0;
 }
@@ -172,15 +184,5 @@ void board_watchdog_kick(void)
 
 uint8_t board_reset_cause(void)
 {
-    return 0u;
-}
-
-int board_fault_record_take(board_fault_record_t *rec)
-{
-    if (fault_record.magic != BOARD_FAULT_MAGIC) {
-        return 0;
-    }
-    *rec = fault_record;
-    fault_record.magic = 0u;
-    return 1;
+    return reset_cause;
 }

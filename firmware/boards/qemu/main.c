@@ -22,36 +22,15 @@ static uint32_t time_known_loop(void)
     return board_cycles() - t0;
 }
 
-static size_t append(char *dst, size_t len, const char *text)
-{
-    while (*text != '\0') {
-        dst[len++] = *text++;
-    }
-    dst[len] = '\0';
-    return len;
-}
-
-static size_t append_u32(char *dst, size_t len, uint32_t v)
-{
-    char digits[11];
-    size_t d = sizeof digits - 1u;
-    digits[d] = '\0';
-    do {
-        digits[--d] = (char)('0' + v % 10u);
-        v /= 10u;
-    } while (v != 0u);
-    return append(dst, len, digits + d);
-}
-
 /* "calibration: <n> instructions = <m> counts" */
 static void log_calibration(uint32_t counts)
 {
     char text[64];
-    size_t len = append(text, 0u, "calibration: ");
-    len = append_u32(text, len, CALIB_INSTRUCTIONS);
-    len = append(text, len, " instructions = ");
-    len = append_u32(text, len, counts);
-    (void)append(text, len, " counts");
+    size_t len = wmr_text_append(text, 0u, sizeof text, "calibration: ");
+    len = wmr_text_append_u32(text, len, sizeof text, CALIB_INSTRUCTIONS);
+    len = wmr_text_append(text, len, sizeof text, " instructions = ");
+    len = wmr_text_append_u32(text, len, sizeof text, counts);
+    (void)wmr_text_append(text, len, sizeof text, " counts");
     wmr_app_log(&app, 1u, text);
 }
 

@@ -5,11 +5,17 @@ ENTRY(reset_handler)
 MEMORY
 {
     FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 1024K
-    RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 128K
+    RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 128K - 64
+    NOINIT (rw) : ORIGIN = 0x20000000 + 128K - 64, LENGTH = 64
 }
 
 _estack = ORIGIN(RAM) + LENGTH(RAM);
 _stack_size = 16K;
+
+/* The fault record (fault.c): the last 64 bytes of SRAM, in no section, so that no
+ * loader or startup code writes it and it survives the reset that follows a fault. */
+fault_record = ORIGIN(NOINIT);
+ASSERT(LENGTH(NOINIT) >= 48, "the fault record does not fit");
 
 SECTIONS
 {
@@ -19,7 +25,6 @@ SECTIONS
     _sidata = LOADADDR(.data);
     .data : { _sdata = .; *(.data*) . = ALIGN(4); _edata = .; } > RAM AT > FLASH
     .bss (NOLOAD) : { _sbss = .; *(.bss*) *(COMMON) . = ALIGN(4); _ebss = .; } > RAM
-    .noinit (NOLOAD) : { *(.noinit*) } > RAM
     .stack (NOLOAD) : { . = ALIGN(8); . = . + _stack_size; } > RAM
     ASSERT(. <= _estack, "RAM overflow")
 }

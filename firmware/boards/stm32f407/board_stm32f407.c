@@ -8,6 +8,7 @@
  * wait on the hardware is bounded. */
 #include "board.h"
 
+#include "reset_cause.h"
 #include "stm32f407_regs.h"
 
 #define TIMEOUT 100000u             /* polling iterations before a wait gives up */
@@ -25,8 +26,6 @@ static ring_t link_rx, link_tx, uwb_rx;
 static volatile uint32_t ticks_pending, micros_base;
 static uint32_t core_hz = 168000000u;
 static uint8_t reset_cause, hse_failed, imu_ok;
-
-__attribute__((section(".noinit"))) static board_fault_record_t fault_record;
 
 /* ---- helpers --------------------------------------------------------------------------- */
 
@@ -251,8 +250,6 @@ static int mpu9150_init(void)
 void systick_handler(void);
 void usart1_irq_handler(void);
 void usart2_irq_handler(void);
-void hard_fault_handler(void);
-void hard_fault_record(const uint32_t *frame);
 
 void systick_handler(void)
 {
@@ -283,42 +280,11 @@ void usart2_irq_handler(void)
     }
 }
 
-/* HardFault: outputs off first, then the stacked registers into the no-init record,
- * then a reset; the application reports the record after reboot. */
-__attribute__((naked)) void hard_fault_handler(void)
-{
-    __asm__ volatile(
-        "tst lr, #4\n\t"
-        "ite eq\n\t"
-        "mrseq r0, msp\n\t"
-        "mrsne r0, psp\n\t"
-        "b hard_fault_record\n\t");
-}
-
-void hard_fault_record(const uint32_t *frame)
-{
-    TIM_CCR1(TIM1_BASE) = 0u;
-    TIM_CCR2(TIM1_BASE) = 0u;
-    TIM_BDTR(TIM1_BASE) &= ~TIM_BDTR_MOE;
-    fault_record.pc = frame[6];
-    fault_record.lr = frame[5];
-    fault_record.xpsr = frame[7];
-    fault_record.cfsr = SCB_CFSR;
-    fault_record.hfsr = SCB_HFSR;
-    fault_record.bfar = SCB_BFAR;
-    fault_record.magic = BOARD_FAULT_MAGIC;
-    SCB_AIRCR = SCB_AIRCR_RESET;
-    for (;;) {
-    }
-}
-
 /* ---- board.h ------------------------------------------------------------------------------- */
 
 void board_init(void)
 {
-    uint32_t csr = RCC_CSR;
-    reset_cause = (csr & RCC_CSR_IWDGRSTF) ? 1u : (csr & RCC_CSR_SFTRSTF) ? 2u
-                : (csr & RCC_CSR_PORRSTF) ? 0u : (csr & RCC_CSR_PINRSTF) ? 3u : 255u;
+    reset_cause = reset_cause_from_csr(RCC_CSR);
     RCC_CSR |= RCC_CSR_RMVF;
     clock_init();
     RCC_AHB1ENR |= RCC_AHB1ENR_GPIOAEN | RCC_AHB1ENR_GPIOBEN | RCC_AHB1ENR_GPIOEEN;
@@ -355,6 +321,16 @@ void board_init(void)
     if (hse_failed) {
         reset_cause |= 0x80u;
     }
+}
+
+/* TIM1's main output off (immediate, whatever the preloaded compares: the pins go to
+ * their idle level), compares 0, direction pins low; board_pwm_set turns it back on. */
+void board_outputs_off(void)
+{
+    TIM_CCR1(TIM1_BASE) = 0u;
+    TIM_CCR2(TIM1_BASE) = 0u;
+    TIM_BDTR(TIM1_BASE) &= ~TIM_BDTR_MOE;
+    GPIO_BSRR(GPIOE_BASE) = (1u << (10u + 16u)) | (1u << (12u + 16u));
 }
 
 uint32_t board_period_us(void)
@@ -395,6 +371,7 @@ void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R)
     TIM_CCR2(TIM1_BASE) = compare_R;
     gpio_write(GPIOE_BASE, 10u, dir_L);
     gpio_write(GPIOE_BASE, 12u, dir_R);
+    TIM_BDTR(TIM1_BASE) |= TIM_BDTR_MOE;
 }
 
 void board_encoders_read(uint16_t *left, uint16_t *right)
@@ -458,14 +435,4 @@ void board_watchdog_kick(void)
 uint8_t board_reset_cause(void)
 {
     return reset_cause;
-}
-
-int board_fault_record_take(board_fault_record_t *rec)
-{
-    if (fault_record.magic != BOARD_FAULT_MAGIC) {
-        return 0;
-    }
-    *rec = fault_record;
-    fault_record.magic = 0u;
-    return 1;
 }

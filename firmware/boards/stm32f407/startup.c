@@ -1,7 +1,9 @@
-/* Startup of the STM32F407: a typed vector table with weak default handlers, and the
- * reset handler that copies .data, zeroes .bss, enables the FPU and calls main. */
+/* Startup of the STM32F407: a typed vector table with weak default handlers (fault.c:
+ * outputs off, a record, a reset), and the reset handler that copies .data, zeroes .bss,
+ * enables the FPU and calls main. */
 #include <stdint.h>
 
+#include "fault.h"
 #include "stm32f407_regs.h"
 
 extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack;
@@ -72,11 +74,17 @@ const vector_table_t vector_table = {
     },
 };
 
-void default_handler(void)
+/* Naked: no prologue may touch a stack that could be the fault's cause. The frame is on
+ * the stack the interrupted code used (EXC_RETURN bit 2: 0 MSP, 1 PSP). */
+__attribute__((naked)) void default_handler(void)
 {
-    for (;;) {
-        /* an unexpected interrupt: the watchdog resets the board */
-    }
+    __asm__ volatile(
+        "tst lr, #4\n\t"
+        "ite eq\n\t"
+        "mrseq r0, msp\n\t"
+        "mrsne r0, psp\n\t"
+        "mov r1, lr\n\t"
+        "b fault_record_and_reset\n\t");
 }
 
 void reset_handler(void)

@@ -85,10 +85,13 @@ STATIC_ASSERT(RCC_CSR_OFFSET == 0x74u, "RM0090 7.3.21");
 #define RCC_APB2ENR_TIM1EN (1u << 0)
 #define RCC_APB2ENR_USART1EN (1u << 4)
 #define RCC_CSR_RMVF     (1u << 24)
+#define RCC_CSR_BORRSTF  (1u << 25)
 #define RCC_CSR_PINRSTF  (1u << 26)
 #define RCC_CSR_PORRSTF  (1u << 27)
 #define RCC_CSR_SFTRSTF  (1u << 28)
 #define RCC_CSR_IWDGRSTF (1u << 29)
+#define RCC_CSR_WWDGRSTF (1u << 30)
+#define RCC_CSR_LPWRRSTF (1u << 31)
 
 /* ---- flash interface (RM0090 3.9) ------------------------------------------------------ */
 #define FLASH_ACR        MMIO32(FLASH_R_BASE + 0x00u)

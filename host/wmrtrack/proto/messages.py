@@ -13,6 +13,7 @@ ENUMS = {
     'mode': {0: 'IDLE', 1: 'RUN', 2: 'FAULT'},
     'fault': {0: 'none', 1: 'bad input', 2: 'non-finite value', 3: 'divergence', 4: 'stale encoder', 5: 'stale IMU', 6: 'stale UWB', 7: 'stale magnetometer', 8: 'link lost', 9: 'no SENSOR_FRAME'},
     'nack_reason': {1: 'invalid parameter', 2: 'wrong mode', 3: 'not ready', 4: 'malformed', 5: 'unsupported', 6: 'fault latched: reset first'},
+    'reset_cause': {0: 'power-on', 1: 'watchdog', 2: 'software', 3: 'reset pin', 4: 'brown-out', 5: 'window watchdog', 6: 'low-power', 255: 'unknown'},
     'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry'},
 }
 #: and their members: name -> {member: value}
@@ -20,6 +21,7 @@ ENUM_MEMBERS = {
     'mode': {'idle': 0, 'run': 1, 'fault': 2},
     'fault': {'none': 0, 'bad_input': 1, 'nonfinite': 2, 'divergence': 3, 'stale_encoder': 4, 'stale_imu': 5, 'stale_uwb': 6, 'stale_mag': 7, 'link_lost': 8, 'stale_input': 9},
     'nack_reason': {'param': 1, 'mode': 2, 'not_ready': 3, 'malformed': 4, 'unsupported': 5, 'fault_latched': 6},
+    'reset_cause': {'power_on': 0, 'watchdog': 1, 'software': 2, 'pin': 3, 'brown_out': 4, 'window_watchdog': 5, 'low_power': 6, 'unknown': 255},
     'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8},
 }
 
