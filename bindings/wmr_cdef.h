@@ -269,6 +269,8 @@ typedef struct {
     uint32_t pwm_R;
     uint8_t dir;
     uint16_t frames_skipped;
+    uint16_t rx_dropped;
+    uint16_t rx_refused;
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);
@@ -637,6 +639,7 @@ int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l);
 size_t board_uwb_read(uint8_t *buf, size_t cap);
 size_t board_link_read(uint8_t *buf, size_t cap);
 size_t board_link_write(const uint8_t *buf, size_t n);
+uint32_t board_link_rx_dropped(void);
 void board_idle(void);
 void board_watchdog_kick(void);
 uint8_t board_reset_cause(void);
@@ -681,6 +684,7 @@ typedef struct {
     wmr_link_frame_t pending;
     uint32_t frame_pending;
     uint32_t frames_skipped;
+    uint32_t rx_refused;
     uint32_t link_timeout_steps;
     uint32_t overruns;
     uint32_t cycles;

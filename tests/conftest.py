@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -86,3 +87,35 @@ def qemu_image() -> Path:
     require_tool("arm-none-eabi-gcc")
     make("firmware-qemu")
     return ROOT / "build" / "qemu" / "wmrtrack-qemu.elf"
+
+
+class RawFrames:
+    """The frames of a link's socket read raw, for timing what the board and the wire do:
+    frames ahead of the one waited for are only COBS-decoded to see their id and counted
+    (``seen``), so the time measured is not this decoder's. Frames read past the one
+    returned are kept for the next call."""
+
+    def __init__(self, link):
+        from collections import Counter, deque
+
+        from wmrtrack.proto import codec
+        self.link, self.splitter, self.queue, self.seen = link, codec.Splitter(), deque(), Counter()
+
+    def first_of(self, ids: set[int], deadline: float):
+        """The first frame with one of the message ids in ``ids`` and the time it was
+        read, or (None, now) at the deadline."""
+        from cobs import cobs
+
+        from wmrtrack.proto import codec
+        while True:
+            while self.queue:
+                f = self.queue.popleft()
+                raw = cobs.decode(f)
+                if len(raw) > 1 and raw[1] in ids:
+                    return codec.decode(f), time.monotonic()
+                if len(raw) > 1:
+                    self.seen[raw[1]] += 1
+            if time.monotonic() >= deadline:
+                return None, time.monotonic()
+            frames = self.splitter.feed(self.link.port.read(65536))[0]
+            self.queue.extend(f for f in frames if not codec.is_continuation(f))

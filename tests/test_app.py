@@ -9,6 +9,7 @@ import pytest
 from wmrtrack.core import load
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.hostboard import HostBoard
+from wmrtrack.proto import codec
 from wmrtrack.proto.cframes import default_config, values_from_c
 from wmrtrack.proto.messages import PROTO_VERSION
 
@@ -140,7 +141,7 @@ def drive(b, periods, heartbeat=True, uwb=True, imu=True, encoders=True, start=0
         if encoders:
             turn_wheels(b)
         if heartbeat and i % 10 == 0:
-            b.send("HEARTBEAT", 100 + i, uptime_ms=i, mode=1, fault=0, overruns=0, tx_dropped=0, pwm_L=0, pwm_R=0, dir=0, frames_skipped=0)
+            b.send("HEARTBEAT", 100 + i, **codec.values("HEARTBEAT", uptime_ms=i, mode=1))
         if uwb and i % 10 == 0:
             b.lib.host_uwb_push(dwm_ranges(ROBOT_RANGES), len(dwm_ranges(ROBOT_RANGES)))
         b.lib.host_set_gyro(0, 0, int(imu))
@@ -305,7 +306,7 @@ def test_heartbeats_without_sensor_frames_fault_as_stale_input():
     b.send("SENSOR_FRAME", 10, **measured_frame(0))
     b.poll()
     assert b.pwm()[0] != 0
-    hb = {"uptime_ms": 0, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0, "frames_skipped": 0}
+    hb = codec.values("HEARTBEAT", mode=1)
     periods = None
     for i in range(1, 80):
         b.send("HEARTBEAT", 100 + i, **hb)
@@ -335,6 +336,21 @@ def test_heartbeat_reports_the_mode_and_the_pwm_the_motors_get():
     b.tick(5)
     (hb,) = [m for m in b.output() if m.name == "HEARTBEAT"]
     assert hb.values["mode"] == Mode.IDLE and (hb.values["pwm_L"], hb.values["pwm_R"]) == (0, 0)
+
+
+def test_heartbeat_counts_the_frames_the_decoder_refused():
+    """Corrupted frames are refused, counted (HEARTBEAT rx_refused) and are no liveness."""
+    b = HostBoard(telemetry_every=0, heartbeat_every=5).boot()
+    good = codec.encode("HELLO", codec.values("HELLO"), 3)
+    bad = bytearray(good)
+    bad[3] ^= 0x01                                   # a flipped bit: CRC
+    garbage = bytes([0x05, 0x00])                    # COBS: a code byte promising more than came
+    for data in (bytes(bad), garbage, bytes(bad)):
+        b.lib.host_link_push(data, len(data))
+    b.tick(5)
+    (hb,) = [m for m in b.output() if m.name == "HEARTBEAT"]
+    assert hb.values["rx_refused"] == 3 and hb.values["rx_dropped"] == 0
+    assert b.app.link_age == 5                       # refused frames did not reset the link timer
 
 
 def test_start_while_a_fault_is_latched_is_refused_by_name():

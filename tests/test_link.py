@@ -132,14 +132,14 @@ def test_no_answer_is_an_error_not_a_hang(pty_pair):
 def test_streams_are_sent_once_and_gaps_counted():
     with Link("loop://") as link:
         for seq in (0, 1, 2, 5, 6):            # a peer whose frames 3 and 4 were lost
-            link.port.write(codec.encode("HEARTBEAT", {"uptime_ms": seq, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0, "frames_skipped": 0}, seq))
+            link.port.write(codec.encode("HEARTBEAT", codec.values("HEARTBEAT", uptime_ms=seq, mode=1), seq))
         link.port.write(b"\x11\x22\x33\x00")    # and one undecodable frame
         got = [link.recv(0.5) for _ in range(5)]
         assert [m.values["uptime_ms"] for m in got] == [0, 1, 2, 5, 6]
         link.recv(0.1)
         assert link.stats.lost == 2 and link.stats.resyncs == 1 and link.stats.errors["cobs"] == 1
         for seq in (7, 8, 9):
-            link.port.write(codec.encode("HEARTBEAT", {"uptime_ms": seq, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0, "frames_skipped": 0}, seq))
+            link.port.write(codec.encode("HEARTBEAT", codec.values("HEARTBEAT", uptime_ms=seq, mode=1), seq))
         assert link.latest("HEARTBEAT", 0.3).values["uptime_ms"] == 9        # latest wins
         assert link.latest("HEARTBEAT") is None
         with pytest.raises(ValueError, match="HEARTBEAT is a stream"):

@@ -3,15 +3,18 @@ against SIL and MIL-f32 over whole scenarios; its faults; its instruction counts
 the host virtual board over TCP."""
 
 import subprocess
+import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from conftest import WMRTRACK
+from conftest import WMRTRACK, RawFrames
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.pil import BoardController, Qemu, build_image, free_port, pil
 from wmrtrack.proto import codec
+from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 
 # Regression bounds, generous (measured on `paper` with the calibrated counter: core step
@@ -113,6 +116,109 @@ def test_a_frame_that_never_comes_trips_the_link_loss_failsafe(board):
     assert 1.9 < waited < 3.0, f"link loss after {waited:.2f} s of silence, expected 2 s"
     result = link.latest("STEP_RESULT")
     assert result is not None and result.values["fault"] == Fault.LINK_LOST and result.values["pwmL"] == 0
+
+
+def finite_torque(b):
+    """RUN with both wheels at full duty: the standing robot far behind, tau_max 5 N m."""
+    sc = load_scenario("paper")
+    b.configure(replace(sc, controller=replace(sc.controller, tau_max=5.0)))
+    assert b.start()[0]
+    out = b.step(0, frame())
+    assert (out["pwmL"][0], out["pwmR"][0]) == (8400, 8400)
+
+
+LINE_RATE = 11_520              # bytes/s of the 115200-baud 8N1 radio
+
+
+def flood(link, frames, rate=None):
+    """Write SENSOR_FRAMEs k = 1.. and then SET_MODE stop (seq 7) from a thread, ``rate``
+    bytes/s (None: as fast as the board takes them); returns the thread and a dict that
+    gets the time the stop's last byte was written."""
+    data = [codec.encode("SENSOR_FRAME", codec.values("SENSOR_FRAME", k=k, measured_x=np.float32(2.41),
+                                                      measured_y=np.float32(1.76)), 1000 + k)
+            for k in range(1, frames + 1)]
+    when = {}
+
+    def write():
+        t0 = time.monotonic()
+        sent = 0
+        for d in data:
+            link.port.write(d)
+            sent += len(d)
+            if rate is not None:
+                time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))
+        link.port.write(codec.encode("SET_MODE", {"mode": 0}, 7))
+        link.port.flush()
+        when["stop"] = time.monotonic()
+        when["bytes"] = sent
+
+    t = threading.Thread(target=write, daemon=True)
+    t.start()
+    return t, when
+
+
+def stop_behind(link, frames, rate=None):
+    """A flood, then the stop: the ACK's time after the flood began and after the stop's
+    last byte was written, the bytes ahead of the stop, and the RawFrames reader, which
+    counted the message ids read before the ACK (the frame its poll stepped, after its commands, comes later)."""
+    link.inbox.clear()
+    raw = RawFrames(link)
+    t0 = time.monotonic()
+    t, when = flood(link, frames, rate)
+    ack, t_ack = raw.first_of({MESSAGES["ACK"].id}, t0 + 60.0)
+    t.join(5.0)
+    assert ack is not None and ack.values["seq"] == 7, "the stop was never acknowledged"
+    return t_ack - t0, t_ack - when["stop"], when["bytes"], raw
+
+
+def stopped_and_nothing_lost(raw, frames, skipped_before=0):
+    """The next HEARTBEAT: IDLE, the PWM at zero, no byte lost or frame refused, and
+    every frame of the flood either stepped or skipped as superseded (the count since
+    boot went up by the rest); returns that count."""
+    hb, _ = raw.first_of({MESSAGES["HEARTBEAT"].id}, time.monotonic() + 2.0)
+    assert hb is not None and hb.values["mode"] == Mode.IDLE and (hb.values["pwm_L"], hb.values["pwm_R"]) == (0, 0)
+    assert hb.values["rx_dropped"] == 0 and hb.values["rx_refused"] == 0
+    stepped = raw.seen[MESSAGES["STEP_RESULT"].id]
+    skipped = hb.values["frames_skipped"] - skipped_before
+    assert stepped + skipped == frames, (stepped, skipped, frames)
+    return hb.values["frames_skipped"]
+
+
+def test_a_stop_behind_an_unpaced_burst_is_acknowledged_and_nothing_lost(board):
+    """1000 SENSOR_FRAMEs written at once, then a stop. QEMU emulates no baud rate: its
+    USART takes a byte when the guest has read the last one, so the host is
+    back-pressured and the board cannot be drowned; the stop waits behind the bytes
+    ahead of it in the emulated UART (the board cannot see what it has not received),
+    so the time to its ACK is the emulated line's throughput, reported (the virtual
+    board's test takes 5000: there the board, not the line, is what is flooded). The
+    stop is acknowledged, the PWM is zero, every frame was stepped or skipped as
+    superseded, and no byte was lost or frame refused."""
+    b, link = board
+    finite_torque(b)
+    total, _, n, raw = stop_behind(link, 1000)
+    print(f"\n  QEMU, stop behind 1000 frames ({n} B): ACK after {total:.2f} s; the emulated UART carried "
+          f"{n / total / 1e3:.1f} kB/s of frames ({n / total / LINE_RATE:.2f}x the 115200-baud line) and "
+          f"{raw.seen[MESSAGES['STEP_RESULT'].id]} STEP_RESULTs of 198 B back")
+    stopped_and_nothing_lost(raw, 1000)
+
+
+def test_a_stop_in_a_sustained_flood_is_acknowledged_within_100_ms(board):
+    """SENSOR_FRAMEs for 2 s at half of what the emulated UART carries (measured here by a
+    burst first: QEMU's byte-at-a-time USART is slower than the real 115200-baud radio on
+    this machine), then a stop: the board keeps up, so the stop is acknowledged within
+    100 ms of being sent and the PWM is zero."""
+    b, link = board
+    finite_torque(b)
+    total, _, n, raw = stop_behind(link, 300)
+    capacity = n / total
+    skipped = stopped_and_nothing_lost(raw, 300)
+    assert b.start()[0]
+    frames = int(2.0 * capacity / 2 / 65)
+    _, latency, n, raw = stop_behind(link, frames, rate=capacity / 2)
+    print(f"\n  QEMU, stop after 2 s of frames at {capacity / 2e3:.1f} kB/s ({n} B): "
+          f"ACK {1000 * latency:.1f} ms after it was sent")
+    assert latency < 0.1
+    stopped_and_nothing_lost(raw, frames, skipped)
 
 
 def test_the_virtual_board_runs_the_same_loop(tmp_path):

@@ -132,7 +132,7 @@ def test_schema_drift_is_a_crc_error():
 def test_decoder_resynchronises_after_garbage():
     """Garbage without a delimiter spoils the frame it runs into (one error), and the
     decoder is back in step at the next delimiter; empty frames (0x00 0x00) are ignored."""
-    good = codec.encode("HEARTBEAT", {"uptime_ms": 5, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0, "frames_skipped": 0}, 9)
+    good = codec.encode("HEARTBEAT", codec.values("HEARTBEAT", uptime_ms=5, mode=1), 9)
     events = C.decode_all(b"\x13\x37garbage" + good + b"\x00\x00" + good + good)
     assert len(events) == 3 and events[0][0] < 0
     assert [s for s, _ in events[1:]] == [lib.WMR_LINK_FRAME, lib.WMR_LINK_FRAME]
@@ -339,8 +339,7 @@ def test_the_readme_table_gives_the_frame_sizes_on_the_wire():
         for name, size in zip(names.split(" / "), sizes.split(" / ")):
             if any(f.text_max for f in MESSAGES[name].fields):
                 continue
-            values = {f.name: 0 for f in MESSAGES[name].fields}
-            assert len(codec.encode(name, values, 1)) == int(size), name
+            assert len(codec.encode(name, codec.values(name), 1)) == int(size), name
             checked += 1
     assert checked >= 12
 
@@ -392,7 +391,7 @@ def test_the_host_splitter_holds_no_more_than_one_frame_and_loses_nothing():
     MAX_ENCODED bytes, reports the over-long span as one overflow (as the C decoder
     does), hands every byte on (the pieces concatenate to the input) and then decodes
     the good frame."""
-    good = codec.encode("HEARTBEAT", {"uptime_ms": 5, "mode": 1, "fault": 0, "overruns": 0, "tx_dropped": 0, "pwm_L": 0, "pwm_R": 0, "dir": 0, "frames_skipped": 0}, 9)
+    good = codec.encode("HEARTBEAT", codec.values("HEARTBEAT", uptime_ms=5, mode=1), 9)
     junk = bytes(range(1, 256)) * (8 * 1024 * 1024 // 255)
     s = codec.Splitter()
     pieces, held = [], 0

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import WMRTRACK
+from conftest import WMRTRACK, RawFrames
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.pil import BoardController, free_port
 from wmrtrack.proto import codec
@@ -29,9 +29,7 @@ def board_server():
 
 
 def sensor_frame(k):
-    v = {f.name: 0 for f in MESSAGES["SENSOR_FRAME"].fields}
-    v.update(k=k, kind=0, measured_x=np.float32(2.41), measured_y=np.float32(1.76))
-    return v
+    return codec.values("SENSOR_FRAME", k=k, kind=0, measured_x=np.float32(2.41), measured_y=np.float32(1.76))
 
 
 def running_board(port):
@@ -45,41 +43,27 @@ def running_board(port):
     return link
 
 
-def first_of(link: Link, ids: set[int], deadline: float):
-    """The first frame with one of the message ids in ``ids`` from the link's socket, read
-    raw: stream frames ahead of it are only COBS-decoded to see their id (so the time
-    measured is the board's and the wire's, not this decoder's)."""
-    from cobs import cobs
-    splitter = codec.Splitter()
-    while time.monotonic() < deadline:
-        data = link.port.read(65536)
-        for f in splitter.feed(data)[0]:
-            if codec.is_continuation(f):
-                continue
-            raw = cobs.decode(f)
-            if len(raw) > 1 and raw[1] in ids:
-                return codec.decode(f), time.monotonic()
-    return None, time.monotonic()
-
-
 def test_a_stop_behind_a_flood_of_5000_frames_is_acknowledged_and_the_pwm_is_zero(board_server):
     """5000 SENSOR_FRAMEs (325 kB) and then SET_MODE stop: the board handles each poll's
     commands before its newest frame and skips the older ones, so the stop is
     acknowledged within 100 ms of being sent, the PWM is zero, and the skipped frames
     are counted in HEARTBEAT."""
     port, _ = board_server
+    # built first: composing it takes longer than the 0.5 s of silence a RUN board allows
+    flood = b"".join(codec.encode("SENSOR_FRAME", sensor_frame(k), 1000 + k) for k in range(1, 5001))
     link = running_board(port)
     link.inbox.clear()
-    flood = b"".join(codec.encode("SENSOR_FRAME", sensor_frame(k), 1000 + k) for k in range(1, 5001))
+    raw = RawFrames(link)
     link.port.write(flood + codec.encode("SET_MODE", {"mode": 0}, 7))
     t0 = time.monotonic()
-    ack, t1 = first_of(link, {MESSAGES["ACK"].id}, t0 + 5.0)
+    ack, t1 = raw.first_of({MESSAGES["ACK"].id}, t0 + 5.0)
     assert ack is not None and ack.values["seq"] == 7
     print(f"\n  stop behind 5000 frames: ACK after {1000 * (t1 - t0):.1f} ms")
     assert t1 - t0 < 0.1, f"ACK {1000 * (t1 - t0):.0f} ms after the stop was sent"
-    hb, _ = first_of(link, {MESSAGES["HEARTBEAT"].id}, time.monotonic() + 1.0)
+    hb, _ = raw.first_of({MESSAGES["HEARTBEAT"].id}, time.monotonic() + 1.0)
     assert hb is not None and hb.values["mode"] == Mode.IDLE and (hb.values["pwm_L"], hb.values["pwm_R"]) == (0, 0)
     assert hb.values["frames_skipped"] > 3000          # the flood was coalesced, and said so
+    assert hb.values["rx_dropped"] == 0 and hb.values["rx_refused"] == 0
     link.close()
 
 

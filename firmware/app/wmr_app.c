@@ -198,6 +198,7 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->ticks = 0u;
     app->frame_pending = 0u;
     app->frames_skipped = 0u;
+    app->rx_refused = 0u;
     app->enc_last_L = app->enc_last_R = 0u;
     apply_pwm(app, 0u, 0, 0u, 0);
     send_hello(app);
@@ -333,6 +334,8 @@ static size_t poll_link(wmr_app_t *app)
         pos += used;
         if (s == WMR_LINK_FRAME) {
             handle(app, &app->dec.frame);
+        } else if (s != WMR_LINK_NONE) {
+            app->rx_refused += 1u;     /* a refused frame is not liveness: link_age runs on */
         }
     }
     if (app->frame_pending) {
@@ -351,6 +354,11 @@ void wmr_app_poll(wmr_app_t *app)
     (void)poll_link(app);
 }
 
+static uint16_t saturate_u16(uint32_t n)
+{
+    return (uint16_t)((n < 0xFFFFu) ? n : 0xFFFFu);
+}
+
 static void send_heartbeat(wmr_app_t *app)
 {
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
@@ -358,12 +366,14 @@ static void send_heartbeat(wmr_app_t *app)
     m.uptime_ms = board_micros() / 1000u;
     m.mode = (uint8_t)app->ctx.mode;
     m.fault = (uint8_t)app->ctx.fault;
-    m.overruns = (uint16_t)((app->overruns < 0xFFFFu) ? app->overruns : 0xFFFFu);
-    m.tx_dropped = (uint16_t)((app->tx_dropped < 0xFFFFu) ? app->tx_dropped : 0xFFFFu);
+    m.overruns = saturate_u16(app->overruns);
+    m.tx_dropped = saturate_u16(app->tx_dropped);
     m.pwm_L = app->pwm_L;
     m.pwm_R = app->pwm_R;
     m.dir = (uint8_t)((app->dir_L != 0 ? 1u : 0u) | (app->dir_R != 0 ? 2u : 0u));
-    m.frames_skipped = (uint16_t)((app->frames_skipped < 0xFFFFu) ? app->frames_skipped : 0xFFFFu);
+    m.frames_skipped = saturate_u16(app->frames_skipped);
+    m.rx_dropped = saturate_u16(board_link_rx_dropped());
+    m.rx_refused = saturate_u16(app->rx_refused);
     send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
 }
 

@@ -50,6 +50,7 @@ typedef struct {
     wmr_link_frame_t pending;   /* frames mode: the newest SENSOR_FRAME of this poll */
     uint32_t frame_pending;     /* 1: pending holds a frame to step */
     uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
+    uint32_t rx_refused;        /* frames the decoder refused (COBS, length, CRC, ...) */
     uint32_t link_timeout_steps;
     uint32_t overruns;          /* periods whose step did not finish before the next tick */
     uint32_t cycles;            /* cost of the last core step (board_cycles) */

@@ -52,6 +52,10 @@ size_t board_uwb_read(uint8_t *buf, size_t cap);
 size_t board_link_read(uint8_t *buf, size_t cap);
 size_t board_link_write(const uint8_t *buf, size_t n);
 
+/* Bytes the link's receiver lost since boot (a UART overrun, its buffer full): what a
+ * flood at line rate costs, reported in HEARTBEAT. */
+uint32_t board_link_rx_dropped(void);
+
 /* Nothing to do until the next interrupt (a received byte, the tick): sleep (WFI) or
  * return at once. */
 void board_idle(void);

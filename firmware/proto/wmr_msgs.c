@@ -47,13 +47,15 @@ size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf)
     put_u32(&p, m->pwm_R);
     put_u8(&p, m->dir);
     put_u16(&p, m->frames_skipped);
+    put_u16(&p, m->rx_dropped);
+    put_u16(&p, m->rx_refused);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 21u) { return -1; }
+    if (len != 25u) { return -1; }
     m->uptime_ms = get_u32(&p);
     m->mode = get_u8(&p);
     m->fault = get_u8(&p);
@@ -63,6 +65,8 @@ int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t 
     m->pwm_R = get_u32(&p);
     m->dir = get_u8(&p);
     m->frames_skipped = get_u16(&p);
+    m->rx_dropped = get_u16(&p);
+    m->rx_refused = get_u16(&p);
     return 0;
 }
 
@@ -1247,7 +1251,7 @@ uint32_t wmr_msg_seed(uint8_t id)
 {
     switch (id) {
     case 1u: return 0xDDF47E86u; /* HELLO */
-    case 2u: return 0xCBCCCFCAu; /* HEARTBEAT */
+    case 2u: return 0x2344EE91u; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
     case 5u: return 0xC7C062A6u; /* SET_PARAMS */
@@ -1273,7 +1277,7 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
 {
     switch (id) {
     case 1u: return len == 14u;
-    case 2u: return len == 21u;
+    case 2u: return len == 25u;
     case 3u: return len == 1u;
     case 4u: return len == 37u;
     case 5u: return len == 229u;

@@ -8,7 +8,7 @@
 
 #include "wmr.h"
 
-#define WMR_PROTO_VERSION 3
+#define WMR_PROTO_VERSION 4
 #define WMR_PROTO_MAX_PAYLOAD 400
 
 /* mode (messages.toml [enum.mode]) */
@@ -94,6 +94,8 @@ typedef struct {
     uint32_t pwm_R; /* compare value applied to the right wheel now */
     uint8_t dir; /* direction bits applied now: bit 0 left reverse, bit 1 right reverse */
     uint16_t frames_skipped; /* SENSOR_FRAMEs superseded by a newer one before they were stepped (a flood) */
+    uint16_t rx_dropped; /* bytes the board's receiver lost: UART overrun or its buffer full (a flood at line rate) */
+    uint16_t rx_refused; /* frames the board's decoder refused: COBS, length, CRC, version, unknown id, overflow */
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);

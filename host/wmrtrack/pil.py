@@ -26,7 +26,6 @@ from .lockstep import ControllerPair
 from .proto import codec
 from .proto.cframes import values_from_c
 from .proto.link import Link, LinkError
-from .proto.messages import MESSAGES
 from .scenario import Scenario
 from .sim.closed_loop import run
 
@@ -131,7 +130,7 @@ class BoardController:
             raise
 
     def step(self, k: int, frame: dict, kind: str = "measured") -> dict[str, np.ndarray]:
-        values = {f.name: 0 for f in MESSAGES["SENSOR_FRAME"].fields}
+        values = codec.values("SENSOR_FRAME")
         values["k"], values["kind"] = k, (1 if kind == "raw" else 0)
         for f, a in frame.items():
             values[("raw_" if kind == "raw" else "measured_") + f] = np.asarray(a).reshape(-1)[0]

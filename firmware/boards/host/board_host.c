@@ -242,6 +242,11 @@ size_t board_link_write(const uint8_t *buf, size_t n)
     return ring_put(&host.tx, buf, n, 1);
 }
 
+uint32_t board_link_rx_dropped(void)
+{
+    return 0u;                  /* host_link_push takes what fits and says how much */
+}
+
 void board_idle(void)
 {
 }

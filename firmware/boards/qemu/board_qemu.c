@@ -5,8 +5,12 @@
  * writes ignored), so: no clock set-up (the machine runs at its fixed clock), the PWM
  * compare values are kept in memory, sensors come as SENSOR_FRAMEs over USART1 (frames
  * mode: each frame runs one step), the watchdog is a no-op. USART1 receives into a ring
- * by interrupt (QEMU's RX holds one byte and back-pressures the host, so nothing is
- * lost) and transmits immediately.
+ * by interrupt and transmits immediately. QEMU's USART holds a received byte in DR until
+ * it is read and takes no more from the host meanwhile, so with a full ring the
+ * interrupt is masked in the NVIC until the ring has room and the host is
+ * back-pressured: nothing is lost (a real UART cannot wait, and the STM32F407 board
+ * counts what it loses). (Not by clearing RXNEIE: QEMU 7.2's USART keeps its interrupt
+ * line raised until DR is read, so the handler would be re-entered forever.)
  * Time is kept as on the STM32F407 board: SysTick at the 168 MHz core clock, one
  * interrupt per 10 ms period, micros from the tick count and SysTick's current value.
  * Without RCC there is no reset flag to read: the reset cause is "software" after the
@@ -41,12 +45,13 @@ void systick_handler(void);
 void usart1_irq_handler(void)
 {
     while (USART_SR(USART1_BASE) & USART_SR_RXNE) {
-        uint8_t b = (uint8_t)USART_DR(USART1_BASE);
         uint32_t next = (rx_head + 1u) % RING;
-        if (next != rx_tail) {
-            rx[rx_head] = b;
-            rx_head = next;
+        if (next == rx_tail) {
+            NVIC_ICER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);   /* full: leave the byte in DR */
+            return;
         }
+        rx[rx_head] = (uint8_t)USART_DR(USART1_BASE);
+        rx_head = next;
     }
 }
 
@@ -148,7 +153,13 @@ size_t board_link_read(uint8_t *buf, size_t cap)
         buf[n++] = rx[rx_tail];
         rx_tail = (rx_tail + 1u) % RING;
     }
+    NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);        /* room again */
     return n;
+}
+
+uint32_t board_link_rx_dropped(void)
+{
+    return 0u;                  /* back-pressure: the receiver never loses a byte */
 }
 
 /* SysTick or a USART1 interrupt wakes the core. With -icount's default sleep=on, QEMU

@@ -1,5 +1,6 @@
 /* The processor-in-the-loop image: the application driven by SENSOR_FRAMEs over USART1,
- * a STEP_RESULT after each step, no telemetry or heartbeat (the host runs the plant).
+ * a STEP_RESULT after each step, no telemetry (the host runs the plant), a HEARTBEAT
+ * every 10 ticks (0.1 s of emulated time: the mode, the PWM applied, the link counters).
  * The link timeout is 2 s of emulated time: the guest sleeps in WFI between frames,
  * where emulated time follows real time, and the host's own pauses (its plant, its
  * models, a busy machine) must not pass for a lost link.
@@ -44,7 +45,7 @@ int main(void)
     acfg.frames_drive = 1u;
     acfg.step_results = 1u;
     acfg.telemetry_every = 0u;
-    acfg.heartbeat_every = 0u;
+    acfg.heartbeat_every = 10u;
     acfg.link_timeout = 2.0f;
     wmr_app_init(&app, &acfg);
     log_calibration(calibration);

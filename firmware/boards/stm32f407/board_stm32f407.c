@@ -23,6 +23,7 @@ typedef struct {
 } ring_t;
 
 static ring_t link_rx, link_tx, uwb_rx;
+static volatile uint32_t link_rx_dropped;   /* bytes lost: overrun (ORE) or link_rx full */
 static volatile uint32_t ticks_pending, micros_base;
 static uint32_t core_hz = 168000000u;
 static uint8_t reset_cause, hse_failed, imu_ok;
@@ -261,7 +262,14 @@ void usart1_irq_handler(void)
 {
     uint32_t sr = USART_SR(USART1_BASE);
     if (sr & (USART_SR_RXNE | USART_SR_ORE)) {
-        (void)ring_put(&link_rx, (uint8_t)USART_DR(USART1_BASE));
+        /* ORE: a byte came while DR still held one, and was lost (reading SR then DR
+         * clears it); the byte in DR is kept when the ring has room */
+        if (sr & USART_SR_ORE) {
+            link_rx_dropped += 1u;
+        }
+        if (!ring_put(&link_rx, (uint8_t)USART_DR(USART1_BASE))) {
+            link_rx_dropped += 1u;
+        }
     }
     if ((sr & USART_SR_TXE) && (USART_CR1(USART1_BASE) & USART_CR1_TXEIE)) {
         if (link_tx.tail != link_tx.head) {
@@ -420,6 +428,11 @@ size_t board_link_write(const uint8_t *buf, size_t n)
     }
     USART_CR1(USART1_BASE) |= USART_CR1_TXEIE;
     return n;
+}
+
+uint32_t board_link_rx_dropped(void)
+{
+    return link_rx_dropped;
 }
 
 void board_idle(void)

@@ -217,6 +217,7 @@ STATIC_ASSERT(USART_DR_OFFSET == 0x04u && USART_BRR_OFFSET == 0x08u && USART_CR1
 #define SYST_RVR         MMIO32(0xE000E014u)
 #define SYST_CVR         MMIO32(0xE000E018u)
 #define NVIC_ISER(n)     MMIO32(0xE000E100u + 4u * (n))
+#define NVIC_ICER(n)     MMIO32(0xE000E180u + 4u * (n))
 #define SCB_AIRCR        MMIO32(0xE000ED0Cu)
 #define SCB_CFSR         MMIO32(0xE000ED28u)
 #define SCB_HFSR         MMIO32(0xE000ED2Cu)

@@ -61,6 +61,15 @@ def _q16(v: float, scale: float) -> int:
     return int(np.trunc(y + np.float32(0.5 if y >= 0 else -0.5)))
 
 
+def values(name: str, **given) -> dict:
+    """Every field of message ``name``: the given ones, the rest 0 (text empty)."""
+    m = MESSAGES[name]
+    unknown = set(given) - {f.name for f in m.fields}
+    if unknown:
+        raise KeyError(f"{name} has no field {', '.join(sorted(unknown))}")
+    return {f.name: given.get(f.name, "" if f.text_max is not None else 0) for f in m.fields}
+
+
 def pack(name: str, values: dict) -> bytes:
     """The payload of message ``name``; every field must be given (text fields as str/bytes)."""
     m = MESSAGES[name]

@@ -5,7 +5,7 @@ Do not edit: change the schema and run `make gen` (`make check-gen` checks).
 
 from .schema import FieldDef, MessageDef
 
-PROTO_VERSION = 3
+PROTO_VERSION = 4
 MAX_PAYLOAD = 400
 
 #: the schema's enumerations: name -> {value: label}
@@ -39,7 +39,7 @@ MESSAGES = {
         ),
     ),
     "HEARTBEAT": MessageDef(
-        name="HEARTBEAT", id=2, klass="stream", seed=0xCBCCCFCA,
+        name="HEARTBEAT", id=2, klass="stream", seed=0x2344EE91,
         doc='both ways, at least every 0.2 s: liveness of the link',
         fields=(
             FieldDef('uptime_ms', 'u32', map=None, scale=None, unit=''),
@@ -51,6 +51,8 @@ MESSAGES = {
             FieldDef('pwm_R', 'u32', map=None, scale=None, unit=''),
             FieldDef('dir', 'u8', map=None, scale=None, unit=''),
             FieldDef('frames_skipped', 'u16', map=None, scale=None, unit=''),
+            FieldDef('rx_dropped', 'u16', map=None, scale=None, unit=''),
+            FieldDef('rx_refused', 'u16', map=None, scale=None, unit=''),
         ),
     ),
     "SET_MODE": MessageDef(
