@@ -435,9 +435,16 @@ uint32_t board_link_rx_dropped(void)
     return link_rx_dropped;
 }
 
+/* SysTick or a USART interrupt wakes the core. With interrupts masked, one that came
+ * since the caller looked (a byte, the tick) is seen here, or still wakes WFI as it is
+ * pending, and is handled once they are unmasked: no sleep with work waiting. */
 void board_idle(void)
 {
-    __asm__ volatile("wfi");        /* SysTick or a USART interrupt wakes the core */
+    __asm__ volatile("cpsid i" ::: "memory");
+    if (link_rx.head == link_rx.tail && ticks_pending == 0u) {    /* (UWB bytes wait for the tick) */
+        __asm__ volatile("wfi" ::: "memory");
+    }
+    __asm__ volatile("cpsie i" ::: "memory");
 }
 
 void board_watchdog_kick(void)
