@@ -100,11 +100,17 @@ arm-toolchain:
 clean:
 	rm -rf $(OUT) $(BUILD) .pytest_cache .hypothesis host/wmrtrack/_wmr*.so
 
-# Coverage-guided fuzzing of the protocol decoder: libFuzzer, ASan, UBSan; the corpus is
-# seeded with real frames of the C encoder. `make fuzz FUZZ_SECONDS=60` bounds the run.
+# Coverage-guided fuzzing with libFuzzer, ASan and UBSan, every target for FUZZ_SECONDS
+# (`make fuzz FUZZ_SECONDS=60`): the protocol decoder (fuzz_decoder, its corpus seeded
+# with real frames of the C encoder) and the whole application on the host board
+# (fuzz_app: programs of valid-CRC frames of every type, ticks, sensors and garbage,
+# checked against the failsafe invariants after every operation).
 FUZZ_SECONDS ?= 600
 FUZZ_DIR     := $(BUILD)/fuzz
 FUZZ_CC      ?= clang
+FUZZ_APP_C   ?= firmware/app/wmr_app.c      # (tests/test_fuzz.py builds a broken variant)
+FUZZ_APP_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) $(FUZZ_APP_C) firmware/app/uwb_dwm.c \
+                    firmware/boards/host/board_host.c
 
 .PHONY: fuzz fuzz-build fuzz-toolchain
 
@@ -115,16 +121,25 @@ FUZZ_CFLAGS  := -std=c99 -g -O1 -ffp-contract=off -fsanitize=fuzzer,address,unde
 
 $(eval $(call flags_stamp,fuzz,$(FUZZ_CC) $(FUZZ_CFLAGS)))
 
-fuzz-build: fuzz-toolchain $(FUZZ_DIR)/fuzz_decoder
+fuzz-build: fuzz-toolchain $(FUZZ_DIR)/fuzz_decoder $(FUZZ_DIR)/fuzz_app
 
 $(FUZZ_DIR)/fuzz_decoder: $(PROTO_SOURCES) $(wildcard $(PROTO_DIR)/*.h) firmware/proto/fuzz/fuzz_decoder.c $(BUILD)/fuzz.flags
 	mkdir -p $(FUZZ_DIR)
 	$(FUZZ_CC) $(FUZZ_CFLAGS) -I$(CORE_DIR) -I$(PROTO_DIR) firmware/proto/fuzz/fuzz_decoder.c $(PROTO_SOURCES) -o $@
 
+$(FUZZ_DIR)/fuzz_app: $(FUZZ_APP_SOURCES) $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h \
+                      firmware/boards/host/*.h) firmware/app/fuzz/fuzz_app.c $(BUILD)/fuzz.flags
+	mkdir -p $(FUZZ_DIR)
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -I$(CORE_DIR) -I$(PROTO_DIR) -Ifirmware/app -Ifirmware/boards -Ifirmware/boards/host \
+	    firmware/app/fuzz/fuzz_app.c $(FUZZ_APP_SOURCES) -o $@
+
 fuzz: fuzz-build $(STAMP)
 	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus
 	$(FUZZ_DIR)/fuzz_decoder -max_total_time=$(FUZZ_SECONDS) -max_len=4096 -timeout=5 -print_final_stats=1 \
 	    $(FUZZ_DIR)/corpus
+	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus-app app
+	$(FUZZ_DIR)/fuzz_app -max_total_time=$(FUZZ_SECONDS) -max_len=8192 -timeout=10 -print_final_stats=1 \
+	    $(FUZZ_DIR)/corpus-app
 
 # ---- the STM32F407 firmware image ----------------------------------------------------------
 FW_DIR     := $(BUILD)/firmware

@@ -1,18 +1,63 @@
 #!/usr/bin/env python3
-"""Seed corpus for the decoder fuzzer: real frames of the C encoder (one per file, and
-a few streams of many), from the board stream of a short `paper-sensors` run."""
+"""Seed corpora of the fuzz targets (`tools/fuzz_corpus.py DIR [app]`).
 
+decoder: real frames of the C encoder (one per file, and a few streams of many), from
+the board stream of a short `paper-sensors` run.
+app: programs for firmware/app/fuzz/fuzz_app.c (its header documents the encoding):
+configure a finite torque, start, drive with SENSOR_FRAMEs or the board's own sensors
+and ticks, stop, reset; so that the fuzzer starts from a robot with its motors on."""
+
+import struct
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from wmrtrack.proto import codec
 from wmrtrack.proto.cframes import board_stream
+from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 
+IDS = sorted(m.id for m in MESSAGES.values())
+TICK, POLL = bytes([4]), bytes([5])
 
-def main(out: str) -> int:
+
+def frame_op(name: str, edits=(), mode=None) -> bytes:
+    """A frame operation: the message's template with (offset, byte) edits."""
+    op = bytes([(IDS.index(MESSAGES[name].id) << 3) & 0xFF])
+    if name == "SET_MODE":
+        op += bytes([mode])
+    op += bytes([len(edits)]) + b"".join(bytes([o, b]) for o, b in edits)
+    return op + b"\x01\x00"           # seq
+
+
+def field_edits(name: str, field: str, value: float) -> list[tuple[int, int]]:
+    """Edits that set one f32 field of the message's payload."""
+    m = MESSAGES[name]
+    names = [f.name for f in m.fields]
+    at = struct.calcsize("<" + m.fixed_format.lstrip("<")[:names.index(field)])
+    return [(at + i, b) for i, b in enumerate(struct.pack("<f", np.float32(value)))]
+
+
+def app_programs() -> dict[str, bytes]:
+    finite = frame_op("SET_PARAMS", field_edits("SET_PARAMS", "tau_max", 5.0))
+    frames_run = bytes([0x01 | 0x02 | 0x10]) + finite + POLL + frame_op("SET_MODE", mode=1) + POLL
+    frames_run += (frame_op("SENSOR_FRAME") + POLL + TICK) * 20 + frame_op("SET_MODE", mode=0) + POLL
+    frames_run += frame_op("SET_MODE", mode=2) + TICK * 60
+    sensors = bytes([0x04 | 0x20]) + finite + POLL + TICK * 10 + frame_op("SET_MODE", mode=1) + POLL
+    sensors += (bytes([7, 1, 0, 1, 0, 0, 0, 1, 0]) + TICK) * 30 + frame_op("GET_PARAMS") + frame_op("HELLO") + TICK
+    return {"frames-run": frames_run, "sensors-run": sensors}
+
+
+def main(out: str, target: str = "decoder") -> int:
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
+    if target == "app":
+        programs = app_programs()
+        for name, data in programs.items():
+            (d / name).write_bytes(data)
+        print(f"corpus: {len(programs)} programs in {d}")
+        return 0
     data = board_stream(load_scenario("paper-sensors"), steps=20)
     frames, _ = codec.Splitter().feed(data)
     seen = set()
@@ -28,4 +73,4 @@ def main(out: str) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1]))
+    sys.exit(main(*sys.argv[1:3]))

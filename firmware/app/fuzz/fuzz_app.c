@@ -1,0 +1,201 @@
+/* libFuzzer harness of the whole firmware application on the host board (make fuzz;
+ * built with ASan and UBSan): what a stranger on the link can do to a robot.
+ *
+ * The input is a program: byte 0 picks the run mode (sensors or frames, step results,
+ * telemetry), then each operation is one of
+ *   a frame of any message type, encoded with a valid CRC: its payload the template of
+ *     its type (the board's own configuration for SET_PARAMS and SET_TRAJECTORY, so
+ *     that accepted configurations are reachable, zeros otherwise) with up to 7 bytes
+ *     overwritten by the input; SET_MODE takes its mode from the input;
+ *   a control period (the tick), a poll without one, raw bytes (garbage, cut frames),
+ *   or new sensor readings (encoders, gyro, UWB bytes).
+ * After every operation the invariants of the safety issue must hold:
+ *   - the outputs are zero unless the controller is in RUN, and never beyond arr + 1;
+ *   - the configuration in force passes every rule (wmr_validate) and keeps the board's
+ *     period (to the 1 ppm the application allows) and PWM scale: no parameter a rule
+ *     refuses was ever accepted;
+ *   - the link-loss timer is armed and at most 5 s;
+ *   - every byte the board sent decodes as a valid frame.
+ * Any assertion, sanitizer report, leak or hang is a finding. */
+#include <stddef.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "board.h"
+#include "board_host.h"
+#include "wmr_app.h"
+#include "wmr_frontend.h"
+#include "wmr_msgs.h"
+
+#define CHECK(c) do { if (!(c)) { abort(); } } while (0)
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
+
+typedef struct {
+    const uint8_t *p;
+    size_t n;
+} input_t;
+
+static uint8_t take(input_t *in)
+{
+    uint8_t b = 0u;
+    if (in->n > 0u) {
+        b = *in->p++;
+        in->n -= 1u;
+    }
+    return b;
+}
+
+static wmr_app_t app;
+static wmr_link_decoder_t out_dec;
+
+/* The payload length message id's frames have (the shortest valid one), 0 if none. */
+static size_t valid_length(uint8_t id)
+{
+    size_t len;
+    for (len = 0u; len <= WMR_PROTO_MAX_PAYLOAD; ++len) {
+        if (wmr_msg_length_ok(id, len)) {
+            return len;
+        }
+    }
+    return 0u;
+}
+
+static void template_payload(uint8_t id, uint8_t *p, size_t len)
+{
+    memset(p, 0, len);
+    if (id == WMR_MSG_SET_PARAMS) {
+        wmr_msg_set_params_t m;
+        wmr_msg_set_params_from_c(&m, &app.cfg);
+        (void)wmr_msg_set_params_pack(&m, p);
+    } else if (id == WMR_MSG_SET_TRAJECTORY) {
+        wmr_msg_set_trajectory_t m;
+        wmr_msg_set_trajectory_from_c(&m, &app.cfg);
+        (void)wmr_msg_set_trajectory_pack(&m, p);
+    }
+}
+
+static void send_frame(input_t *in, uint8_t selector)
+{
+    static uint8_t ids[256];
+    static size_t n_ids = 0u;
+    uint8_t payload[WMR_PROTO_MAX_PAYLOAD];
+    uint8_t frame[WMR_LINK_MAX_ENCODED];
+    uint8_t id;
+    size_t len;
+    size_t n;
+    int i;
+    int edits;
+    if (n_ids == 0u) {
+        int k;
+        for (k = 0; k < 256; ++k) {
+            if (wmr_msg_known((uint8_t)k)) {
+                ids[n_ids++] = (uint8_t)k;
+            }
+        }
+    }
+    id = ids[selector % n_ids];
+    len = valid_length(id);
+    template_payload(id, payload, len);
+    if (id == WMR_MSG_SET_MODE) {
+        payload[0] = (uint8_t)(take(in) % 4u);
+    }
+    edits = take(in) % 8;
+    for (i = 0; i < edits && len > 0u; ++i) {
+        size_t at = (size_t)take(in) % len;
+        payload[at] = take(in);
+    }
+    n = wmr_link_encode(id, (uint16_t)(take(in) | (take(in) << 8)), payload, len, frame, sizeof frame);
+    CHECK(n > 0u);
+    (void)host_link_push(frame, n);
+}
+
+static void check_invariants(void)
+{
+    uint32_t cl;
+    uint32_t cr;
+    int dl;
+    int dr;
+    wmr_param_t bad = WMR_P_NONE;
+    uint8_t out[4096];
+    size_t n;
+    size_t i;
+    float Ts = (float)board_period_us() * 1e-6f;
+    host_pwm_get(&cl, &dl, &cr, &dr);
+    if (app.ctx.mode != WMR_MODE_RUN) {
+        CHECK(cl == 0u && cr == 0u);
+    }
+    CHECK(cl <= board_pwm_arr() + 1u && cr <= board_pwm_arr() + 1u);
+    CHECK(wmr_validate(&app.cfg, &bad) == WMR_OK && bad == WMR_P_NONE);
+    CHECK(app.cfg.Ts - Ts <= 1e-6f * Ts && Ts - app.cfg.Ts <= 1e-6f * Ts);   /* the app's 1 ppm */
+    CHECK(app.cfg.pwm.arr == board_pwm_arr());
+    CHECK(app.link_timeout_steps >= 1u && (float)app.link_timeout_steps <= 5.0f / Ts + 1.0f);
+    while ((n = host_link_pop(out, sizeof out)) > 0u) {
+        for (i = 0u; i < n; ++i) {
+            wmr_link_status_t s = wmr_link_feed(&out_dec, out[i]);
+            CHECK(s == WMR_LINK_NONE || s == WMR_LINK_FRAME);
+        }
+    }
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    input_t in;
+    wmr_app_config_t acfg;
+    uint8_t mode;
+    int ops = 0;
+    in.p = data;
+    in.n = size;
+    host_reset();
+    wmr_link_decoder_init(&out_dec);
+    mode = take(&in);
+    wmr_app_config_default(&acfg);
+    acfg.frames_drive = mode & 1u;
+    acfg.step_results = (mode >> 1) & 1u;
+    acfg.telemetry_every = (mode >> 2) & 3u;
+    acfg.heartbeat_every = (uint32_t)(mode >> 4);
+    wmr_app_init(&app, &acfg);
+    check_invariants();
+    while (in.n > 0u && ops < 4096) {
+        uint8_t op = take(&in);
+        switch (op % 8u) {
+        case 0: case 1: case 2: case 3:
+            send_frame(&in, (uint8_t)(op >> 3));
+            break;
+        case 4:
+            host_tick(board_period_us());
+            wmr_app_run_once(&app);
+            break;
+        case 5:
+            wmr_app_run_once(&app);
+            break;
+        case 6: {
+            uint8_t raw[64];
+            size_t n = take(&in) % sizeof raw;
+            size_t i;
+            for (i = 0u; i < n; ++i) {
+                raw[i] = take(&in);
+            }
+            (void)host_link_push(raw, n);
+            break;
+        }
+        default: {
+            uint8_t uwb[32];
+            size_t n;
+            size_t i;
+            host_set_encoders((uint16_t)(take(&in) | (take(&in) << 8)), (uint16_t)(take(&in) | (take(&in) << 8)));
+            host_set_gyro(take(&in), take(&in), take(&in) & 1);
+            n = take(&in) % sizeof uwb;
+            for (i = 0u; i < n; ++i) {
+                uwb[i] = take(&in);
+            }
+            (void)host_uwb_push(uwb, n);
+            break;
+        }
+        }
+        check_invariants();
+        ++ops;
+    }
+    return 0;
+}
