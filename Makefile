@@ -37,7 +37,7 @@ setup: $(STAMP)
 
 # Reinstalled (and the extension rebuilt) whenever the package or the C core changes.
 PROTO_DIR    := firmware/proto
-PROTO_SOURCES := $(PROTO_DIR)/wmr_link.c $(PROTO_DIR)/wmr_msgs.c
+PROTO_SOURCES := $(PROTO_DIR)/wmr_link.c $(PROTO_DIR)/wmr_msgs.c $(PROTO_DIR)/wmr_blake2s.c $(PROTO_DIR)/wmr_auth.c
 
 $(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/wmr_cdef.h \
           $(CORE_SOURCES) $(CORE_HEADERS) $(CORE_DIR)/core.mk $(PROTO_SOURCES) $(wildcard $(PROTO_DIR)/*.h) \
@@ -145,7 +145,8 @@ fuzz: fuzz-build $(STAMP)
 FW_DIR     := $(BUILD)/firmware
 FW_BOARD   := firmware/boards/stm32f407
 FW_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
-              $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c $(FW_BOARD)/board_stm32f407.c $(FW_BOARD)/main.c
+              $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c $(FW_BOARD)/keystore.c $(FW_BOARD)/board_stm32f407.c \
+              $(FW_BOARD)/main.c
 FW_OBJECTS := $(patsubst %.c,$(FW_DIR)/obj/%.o,$(FW_SOURCES))
 FW_CFLAGS  := $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffunction-sections -fdata-sections \
               -fstack-usage -g -I$(CORE_DIR) -I$(PROTO_DIR) -Ifirmware/app -Ifirmware/boards -I$(FW_BOARD)
@@ -153,7 +154,7 @@ FW_LDFLAGS := $(CORE_ARM_FLAGS) -T $(FW_BOARD)/stm32f407.ld -nostartfiles --spec
               -Wl,--gc-sections -Wl,-Map=$(FW_DIR)/wmrtrack.map
 FW_ELF     := $(FW_DIR)/wmrtrack.elf
 
-.PHONY: firmware size flash arm-libc
+.PHONY: firmware size flash provision arm-libc
 
 arm-libc: arm-toolchain
 	@test -f "$$($(ARM_CC) -print-file-name=libc_nano.a)" || bash tools/need-debian-packages.sh libnewlib-arm-none-eabi
@@ -184,10 +185,20 @@ flash: firmware
 	@command -v openocd >/dev/null 2>&1 || bash tools/need-debian-packages.sh openocd
 	openocd -f interface/stlink.cfg -f target/stm32f4x.cfg -c "program $(FW_ELF) verify reset exit"
 
+# Write a signing key into the board's key sector (sector 11, 0x080E0000) through an
+# ST-LINK, at flash time only: KEY_IMAGE from `wmrtrack keygen --out K --image K.bin`.
+# The firmware only reads that sector; flashing a new image leaves the key in place.
+provision:
+	@test -n "$(KEY_IMAGE)" || { echo "usage: make provision KEY_IMAGE=key.bin (wmrtrack keygen --image)"; exit 2; }
+	@command -v openocd >/dev/null 2>&1 || bash tools/need-debian-packages.sh openocd
+	openocd -f interface/stlink.cfg -f target/stm32f4x.cfg \
+	    -c "init; reset halt; flash erase_address 0x080E0000 0x20000; flash write_image $(KEY_IMAGE) 0x080E0000 bin; verify_image $(KEY_IMAGE) 0x080E0000 bin; reset run; exit"
+
 # ---- the processor-in-the-loop image for QEMU's netduinoplus2 (STM32F405) ------------------
 QEMU_DIR     := $(BUILD)/qemu
 QEMU_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
-                $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c firmware/boards/qemu/board_qemu.c firmware/boards/qemu/main.c
+                $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c $(FW_BOARD)/keystore.c firmware/boards/qemu/board_qemu.c \
+                firmware/boards/qemu/main.c
 QEMU_OBJECTS := $(patsubst %.c,$(QEMU_DIR)/obj/%.o,$(QEMU_SOURCES))
 QEMU_ELF     := $(QEMU_DIR)/wmrtrack-qemu.elf
 

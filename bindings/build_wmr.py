@@ -23,7 +23,8 @@ CDEF = HERE / "wmr_cdef.h"
 CORE_SOURCES = ("wmr.c", "wmr_math.c", "wmr_frontend.c")
 CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h", "wmr_frontend.h")
 PROTO = ROOT / "firmware" / "proto"
-PROTO_FILES = ("wmr_link.c", "wmr_msgs.c", "wmr_link.h", "wmr_msgs.h")
+PROTO_FILES = ("wmr_link.c", "wmr_msgs.c", "wmr_blake2s.c", "wmr_auth.c", "wmr_link.h", "wmr_msgs.h", "wmr_blake2s.h",
+               "wmr_auth.h")
 # the portable application on the host board: the firmware's logic, testable on the PC
 APP_FILES = (ROOT / "firmware" / "app" / "wmr_app.c", ROOT / "firmware" / "app" / "uwb_dwm.c",
              ROOT / "firmware" / "boards" / "host" / "board_host.c", ROOT / "firmware" / "app" / "wmr_app.h",
@@ -66,10 +67,10 @@ def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
     ffi = FFI()
     ffi.cdef(CDEF.read_text())
     ffi.cdef("const char *wmr_bindings_build_hash(void);\n"
-             "#define WMR_LINK_MAX_ENCODED ...\n#define WMR_PROTO_MAX_PAYLOAD ...\n#define WMR_PROTO_VERSION ...\n")
+             "#define WMR_LINK_MAX_ENCODED ...\n#define WMR_LINK_TAG ...\n#define WMR_AUTH_KEY ...\n#define WMR_PROTO_MAX_PAYLOAD ...\n#define WMR_PROTO_VERSION ...\n")
     ffi.set_source(
         module,
-        '#include "wmr.h"\n#include "wmr_link.h"\n#include "wmr_app.h"\n#include "board.h"\n#include "board_host.h"\n'
+        '#include "wmr.h"\n#include "wmr_link.h"\n#include "wmr_blake2s.h"\n#include "wmr_auth.h"\n#include "wmr_app.h"\n#include "board.h"\n#include "board_host.h"\n'
         f'static const char build_hash[] = "{source_hash(core_dir, extra_flags)}";\n'
         "const char *wmr_bindings_build_hash(void) { return build_hash; }\n",
         sources=([path(core_dir / n) for n in CORE_SOURCES] + [path(PROTO / n) for n in PROTO_FILES if n.endswith(".c")]

@@ -105,7 +105,7 @@ def raw_frame(msg_id, payload, seq=1, version=PROTO_VERSION, seed=None, length=N
     ("short", b"\x04\x01\x02\x03\x00"),
     ("length", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", length=9)),     # length field lies
     ("length", raw_frame(2, b"\x01\x00\x00\x00\x01")),                   # HEARTBEAT is 10 bytes, not 5
-    ("unknown", raw_frame(200, b"")),
+    ("unknown", raw_frame(100, b"")),                                    # (bit 7 of the id: the signed flag)
     ("crc", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", seed=0x12345678)),  # another schema's seed
     ("version", raw_frame(2, b"\x01\x00\x00\x00\x01\x00", version=PROTO_VERSION + 1)),
     ("overflow", b"\x01" * (codec.MAX_ENCODED + 10) + b"\x00"),
@@ -426,7 +426,7 @@ def test_the_schema_enums_are_the_core_and_golden_models():
     for member, value in ENUM_MEMBERS["fault"].items():
         assert getattr(lib, f"WMR_FAULT_{member.upper()}") == value
     assert ENUMS["nack_reason"][6] == "fault latched: reset first" and 5 in ENUMS["nack_reason"]
-    assert sum(ENUMS["capability"]) == 0x0F
+    assert sum(ENUMS["capability"]) == 0x1F          # frames (2), step results, telemetry, signing
 
 
 def test_a_nack_is_printed_by_name():

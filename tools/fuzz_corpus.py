@@ -22,13 +22,15 @@ IDS = sorted(m.id for m in MESSAGES.values())
 TICK, POLL = bytes([4]), bytes([5])
 
 
-def frame_op(name: str, edits=(), mode=None) -> bytes:
-    """A frame operation: the message's template with (offset, byte) edits."""
+def frame_op(name: str, edits=(), mode=None, signed=0) -> bytes:
+    """A frame operation: the message's template with (offset, byte) edits; signed 0 no,
+    1 with the board's key, 2 with a stranger's (counter one up, link 0)."""
     op = bytes([(IDS.index(MESSAGES[name].id) << 3) & 0xFF])
     if name == "SET_MODE":
         op += bytes([mode])
     op += bytes([len(edits)]) + b"".join(bytes([o, b]) for o, b in edits)
-    return op + b"\x01\x00"           # seq
+    op += b"\x01\x00" + bytes([signed])          # seq, how
+    return op + (b"\x01\x00" if signed else b"")  # counter step, link id
 
 
 def field_edits(name: str, field: str, value: float) -> list[tuple[int, int]]:
@@ -46,7 +48,13 @@ def app_programs() -> dict[str, bytes]:
     frames_run += frame_op("SET_MODE", mode=2) + TICK * 60
     sensors = bytes([0x04 | 0x20]) + finite + POLL + TICK * 10 + frame_op("SET_MODE", mode=1) + POLL
     sensors += (bytes([7, 1, 0, 1, 0, 0, 0, 1, 0]) + TICK) * 30 + frame_op("GET_PARAMS") + frame_op("HELLO") + TICK
-    return {"frames-run": frames_run, "sensors-run": sensors}
+    signed = bytes([0x01 | 0x02 | 0x08 | 0x10]) + frame_op("SET_PARAMS", field_edits("SET_PARAMS", "tau_max", 5.0), signed=1)
+    signed += POLL + frame_op("SET_MODE", mode=1, signed=1) + POLL
+    signed += (frame_op("SENSOR_FRAME", signed=1) + POLL + TICK) * 10 + frame_op("SET_MODE", mode=1) + POLL
+    signed += frame_op("SET_MODE", mode=0, signed=2) + POLL + TICK * 60
+    stranger = bytes([0x01 | 0x08 | 0x10]) + frame_op("SET_MODE", mode=1) + frame_op("SET_MODE", mode=1, signed=2)
+    stranger += POLL + (frame_op("HEARTBEAT") + TICK) * 10
+    return {"frames-run": frames_run, "sensors-run": sensors, "signed-run": signed, "stranger": stranger}
 
 
 def main(out: str, target: str = "decoder") -> int:

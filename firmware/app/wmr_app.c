@@ -76,7 +76,9 @@ static void send_hello(wmr_app_t *app)
     m.proto_version = (uint8_t)WMR_PROTO_VERSION;
     m.fw_version = (uint16_t)WMR_VERSION;
     m.capabilities = (uint32_t)(WMR_CAPABILITY_MEASURED_FRAMES | WMR_CAPABILITY_RAW_FRAMES
-                                | WMR_CAPABILITY_STEP_RESULTS | WMR_CAPABILITY_TELEMETRY);
+                                | WMR_CAPABILITY_STEP_RESULTS | WMR_CAPABILITY_TELEMETRY
+                                | (app->auth.enabled ? WMR_CAPABILITY_SIGNING : 0));
+    m.session = app->auth.session;
     m.reset_cause = app->reset_cause;
     m.period_us = board_period_us();
     m.pwm_arr = (uint16_t)board_pwm_arr();
@@ -199,6 +201,12 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->frame_pending = 0u;
     app->frames_skipped = 0u;
     app->rx_refused = 0u;
+    app->auth_refused = 0u;
+    {
+        uint8_t key[WMR_AUTH_KEY];
+        uint32_t session = board_random32();
+        wmr_auth_init(&app->auth, board_key_read(key) ? key : (const uint8_t *)0, session);
+    }
     app->enc_last_L = app->enc_last_R = 0u;
     apply_pwm(app, 0u, 0, 0u, 0);
     send_hello(app);
@@ -245,10 +253,35 @@ static void apply_config(wmr_app_t *app, const wmr_config_t *cand, uint16_t seq,
 
 static void step(wmr_app_t *app);
 
+/* Whether a frame may act, and whether it keeps the link alive. Without a key every
+ * valid frame does both. With one, the frames that move the robot (commands that change
+ * state, and the sensor stream) need a valid tag and a fresh counter; the read-only ones
+ * are answered to anyone, but only an authenticated frame is liveness. */
+static int admit(wmr_app_t *app, const wmr_link_frame_t *f)
+{
+    wmr_auth_status_t s = wmr_auth_check(&app->auth, f);
+    int moves = f->msg_id == WMR_MSG_SET_MODE || f->msg_id == WMR_MSG_SET_PARAMS
+                || f->msg_id == WMR_MSG_SET_TRAJECTORY || f->msg_id == WMR_MSG_SENSOR_FRAME;
+    if (s == WMR_AUTH_OK) {
+        app->link_age = 0u;
+        return 1;
+    }
+    if (s == WMR_AUTH_UNSIGNED && !moves) {
+        return 1;
+    }
+    app->auth_refused += 1u;
+    if (moves && f->msg_id != WMR_MSG_SENSOR_FRAME) {
+        send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_UNAUTHENTICATED, (uint16_t)s);
+    }
+    return 0;
+}
+
 static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
 {
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
-    app->link_age = 0u;
+    if (!admit(app, f)) {
+        return;
+    }
     switch (f->msg_id) {
     case WMR_MSG_SET_MODE: {
         wmr_msg_set_mode_t m;
@@ -326,6 +359,7 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
 static size_t poll_link(wmr_app_t *app)
 {
     uint8_t buf[POLL_BYTES];
+    uint32_t t0 = board_cycles();
     size_t n = board_link_read(buf, sizeof buf);
     size_t pos = 0u;
     while (pos < n) {
@@ -341,7 +375,7 @@ static size_t poll_link(wmr_app_t *app)
     if (app->frame_pending) {
         wmr_msg_sensor_frame_t m;
         app->frame_pending = 0u;
-        app->period_start = board_cycles();
+        app->period_start = t0;        /* frames mode: the period is this poll, receiving included */
         (void)wmr_msg_sensor_frame_unpack(&m, app->pending.payload, app->pending.len);
         wmr_msg_sensor_frame_to_c(&m, &app->in);
         step(app);
@@ -374,6 +408,7 @@ static void send_heartbeat(wmr_app_t *app)
     m.frames_skipped = saturate_u16(app->frames_skipped);
     m.rx_dropped = saturate_u16(board_link_rx_dropped());
     m.rx_refused = saturate_u16(app->rx_refused);
+    m.auth_refused = saturate_u16(app->auth_refused);
     send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
 }
 

@@ -12,7 +12,12 @@
  *     5. watchdog fed only when the step completed without overrunning its period
  *   between periods: link bytes decoded (bounded per call), commands answered with
  *   ACK/NACK: SET_MODE, SET_PARAMS and SET_TRAJECTORY (IDLE only, validated by the
- *   core's rules, NACK naming the parameter), GET_PARAMS (-> PARAMS), HELLO. */
+ *   core's rules, NACK naming the parameter), GET_PARAMS (-> PARAMS), HELLO.
+ *   With a signing key provisioned (board_key_read), SET_MODE, SET_PARAMS,
+ *   SET_TRAJECTORY and SENSOR_FRAME count only with a valid tag and a fresh counter
+ *   (wmr_auth.h; else NACK "not authenticated" or, for frames, dropped; counted), and
+ *   only authenticated frames keep the link alive: a stranger's HEARTBEATs cannot hold
+ *   off the link-loss failsafe. HELLO and GET_PARAMS are answered to anyone. */
 #ifndef WMR_APP_H
 #define WMR_APP_H
 
@@ -21,6 +26,7 @@
 
 #include "uwb_dwm.h"
 #include "wmr.h"
+#include "wmr_auth.h"
 #include "wmr_link.h"
 
 typedef struct {
@@ -51,11 +57,14 @@ typedef struct {
     uint32_t frame_pending;     /* 1: pending holds a frame to step */
     uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
     uint32_t rx_refused;        /* frames the decoder refused (COBS, length, CRC, ...) */
+    wmr_auth_t auth;            /* signing: on when the board has a key */
+    uint32_t auth_refused;      /* frames refused for their signature */
     uint32_t link_timeout_steps;
     uint32_t overruns;          /* periods whose step did not finish before the next tick */
     uint32_t cycles;            /* cost of the last core step (board_cycles) */
     uint32_t cycles_total;      /* cost of the last whole period: input, step, outputs sent */
-    uint32_t period_start;      /* board_cycles() when the current period began */
+    uint32_t period_start;      /* board_cycles() when the current period began (frames mode:
+                                   the poll that received its SENSOR_FRAME) */
     uint32_t tx_dropped;        /* frames the transmit buffer had no room for */
     int32_t fault_reported;     /* the fault code already sent in a FAULT frame */
     uint8_t reset_cause;

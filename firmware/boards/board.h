@@ -60,6 +60,14 @@ uint32_t board_link_rx_dropped(void);
  * return at once. */
 void board_idle(void);
 
+/* The link's signing key (32 bytes) as provisioned at flash time, outside the image
+ * (stm32f407: its own flash sector; wmr_auth.h): 1 and the key, or 0 when none is. The
+ * firmware never writes it: no message can set, change or clear a key. */
+int board_key_read(uint8_t *key);
+
+/* A fresh unpredictable 32-bit value (the session nonce at boot): the STM32F407's RNG. */
+uint32_t board_random32(void);
+
 /* Independent watchdog: feed it (only a healthy loop does). */
 void board_watchdog_kick(void);
 

@@ -78,31 +78,72 @@ static void put16(uint8_t *p, uint16_t v)
     p[1] = (uint8_t)(v >> 8);
 }
 
+void wmr_link_header(const wmr_link_frame_t *f, uint8_t *header)
+{
+    header[0] = (uint8_t)WMR_PROTO_VERSION;
+    header[1] = (uint8_t)(f->msg_id | (f->is_signed ? WMR_LINK_SIGNED : 0u));
+    put16(header + 2, f->seq);
+    put16(header + 4, f->len);
+}
+
+/* header | payload | signature (sig_len bytes, 0 when unsigned) | crc, COBS, delimiter */
+static size_t encode(const uint8_t *header, const uint8_t *payload, size_t len, const uint8_t *sig, size_t sig_len,
+                     uint8_t *out, size_t cap)
+{
+    uint8_t raw[WMR_LINK_MAX_RAW];
+    size_t body = len + sig_len;
+    size_t n = 0u;
+    uint32_t crc;
+    size_t i;
+    if (len > WMR_PROTO_MAX_PAYLOAD || cap < body + WMR_LINK_HEADER + WMR_LINK_CRC
+                                             + (body + WMR_LINK_HEADER + WMR_LINK_CRC) / 254u + 2u) {
+        return 0u;
+    }
+    for (i = 0; i < WMR_LINK_HEADER; ++i) {
+        raw[n++] = header[i];
+    }
+    for (i = 0; i < len; ++i) {
+        raw[n++] = payload[i];
+    }
+    for (i = 0; i < sig_len; ++i) {
+        raw[n++] = sig[i];
+    }
+    crc = wmr_crc32c(wmr_msg_seed((uint8_t)(header[1] & ~WMR_LINK_SIGNED)), raw, n);
+    for (i = 0; i < 4u; ++i) {
+        raw[n++] = (uint8_t)(crc >> (8u * i));
+    }
+    n = wmr_cobs_encode(raw, n, out);
+    out[n] = 0u;
+    return n + 1u;
+}
+
+size_t wmr_link_encode_frame(const wmr_link_frame_t *f, uint8_t *out, size_t cap)
+{
+    uint8_t header[WMR_LINK_HEADER];
+    uint8_t sig[WMR_LINK_SIGNATURE];
+    size_t i;
+    wmr_link_header(f, header);
+    if (f->is_signed) {
+        sig[0] = f->link_id;
+        for (i = 0; i < 6u; ++i) {
+            sig[1u + i] = (uint8_t)(f->counter >> (8u * i));
+        }
+        for (i = 0; i < WMR_LINK_TAG; ++i) {
+            sig[7u + i] = f->tag[i];
+        }
+    }
+    return encode(header, f->payload, f->len, sig, f->is_signed ? WMR_LINK_SIGNATURE : 0u, out, cap);
+}
+
 size_t wmr_link_encode(uint8_t msg_id, uint16_t seq, const uint8_t *payload, size_t len,
                        uint8_t *out, size_t cap)
 {
-    uint8_t raw[WMR_LINK_MAX_RAW];
-    uint32_t crc;
-    size_t i;
-    size_t n;
-    if (len > WMR_PROTO_MAX_PAYLOAD || cap < len + WMR_LINK_HEADER + WMR_LINK_CRC
-                                                 + (len + WMR_LINK_HEADER + WMR_LINK_CRC) / 254u + 2u) {
-        return 0u;
-    }
-    raw[0] = (uint8_t)WMR_PROTO_VERSION;
-    raw[1] = msg_id;
-    put16(raw + 2, seq);
-    put16(raw + 4, (uint16_t)len);
-    for (i = 0; i < len; ++i) {
-        raw[WMR_LINK_HEADER + i] = payload[i];
-    }
-    crc = wmr_crc32c(wmr_msg_seed(msg_id), raw, WMR_LINK_HEADER + len);
-    for (i = 0; i < 4u; ++i) {
-        raw[WMR_LINK_HEADER + len + i] = (uint8_t)(crc >> (8u * i));
-    }
-    n = wmr_cobs_encode(raw, WMR_LINK_HEADER + len + WMR_LINK_CRC, out);
-    out[n] = 0u;
-    return n + 1u;
+    uint8_t header[WMR_LINK_HEADER];
+    header[0] = (uint8_t)WMR_PROTO_VERSION;
+    header[1] = msg_id;
+    put16(header + 2, seq);
+    put16(header + 4, (uint16_t)len);
+    return encode(header, payload, len, (const uint8_t *)0, 0u, out, cap);
 }
 
 void wmr_link_decoder_init(wmr_link_decoder_t *d)
@@ -112,6 +153,7 @@ void wmr_link_decoder_init(wmr_link_decoder_t *d)
     d->frame.msg_id = 0u;
     d->frame.seq = 0u;
     d->frame.len = 0u;
+    d->frame.is_signed = 0u;
 }
 
 static wmr_link_status_t parse(wmr_link_decoder_t *d)
@@ -124,20 +166,24 @@ static wmr_link_status_t parse(wmr_link_decoder_t *d)
     uint32_t crc;
     uint32_t got;
     size_t i;
+    uint8_t id;
+    size_t sig;
     if (n == (size_t)-1) {
         return WMR_LINK_E_COBS;
     }
     if (n < WMR_LINK_HEADER + WMR_LINK_CRC) {
         return WMR_LINK_E_SHORT;
     }
+    id = (uint8_t)(raw[1] & ~WMR_LINK_SIGNED);
+    sig = (raw[1] & WMR_LINK_SIGNED) ? WMR_LINK_SIGNATURE : 0u;
     len = (uint16_t)(raw[4] | (uint16_t)(raw[5] << 8));
-    if ((size_t)len + WMR_LINK_HEADER + WMR_LINK_CRC != n || n > WMR_LINK_MAX_RAW) {
+    if ((size_t)len + sig + WMR_LINK_HEADER + WMR_LINK_CRC != n || n > WMR_LINK_MAX_RAW) {
         return WMR_LINK_E_LENGTH;
     }
-    if (!wmr_msg_known(raw[1])) {
+    if (!wmr_msg_known(id)) {
         return WMR_LINK_E_UNKNOWN;
     }
-    crc = wmr_crc32c(wmr_msg_seed(raw[1]), raw, WMR_LINK_HEADER + len);
+    crc = wmr_crc32c(wmr_msg_seed(id), raw, n - WMR_LINK_CRC);
     got = (uint32_t)raw[n - 4u] | ((uint32_t)raw[n - 3u] << 8) | ((uint32_t)raw[n - 2u] << 16)
           | ((uint32_t)raw[n - 1u] << 24);
     if (crc != got) {
@@ -146,14 +192,26 @@ static wmr_link_status_t parse(wmr_link_decoder_t *d)
     if (raw[0] != (uint8_t)WMR_PROTO_VERSION) {
         return WMR_LINK_E_VERSION;
     }
-    if (!wmr_msg_length_ok(raw[1], len)) {
+    if (!wmr_msg_length_ok(id, len)) {
         return WMR_LINK_E_LENGTH;
     }
-    d->frame.msg_id = raw[1];
+    d->frame.msg_id = id;
     d->frame.seq = (uint16_t)(raw[2] | (uint16_t)(raw[3] << 8));
     d->frame.len = len;
     for (i = 0; i < len; ++i) {
         d->frame.payload[i] = raw[WMR_LINK_HEADER + i];
+    }
+    d->frame.is_signed = (uint8_t)(sig != 0u);
+    if (sig != 0u) {
+        const uint8_t *p = raw + WMR_LINK_HEADER + len;
+        d->frame.link_id = p[0];
+        d->frame.counter = 0u;
+        for (i = 0; i < 6u; ++i) {
+            d->frame.counter |= (uint64_t)p[1u + i] << (8u * i);
+        }
+        for (i = 0; i < WMR_LINK_TAG; ++i) {
+            d->frame.tag[i] = p[7u + i];
+        }
     }
     return WMR_LINK_FRAME;
 }

@@ -1,8 +1,10 @@
 /* wmr_link: framing of the wire protocol (firmware/proto/messages.toml documents it).
  *
- *   frame on the wire = COBS(header | payload | crc32c) 0x00
- *   header = version u8, msg_id u8, seq u16, payload length u16 (little-endian)
- *   crc32c = CRC-32C of header | payload, started from the message's seed
+ *   frame on the wire = COBS(header | payload [| signature] | crc32c) 0x00
+ *   header = version u8, msg_id u8, seq u16, payload length u16 (little-endian);
+ *            msg_id bit 7 (WMR_LINK_SIGNED) set when the signature follows the payload
+ *   signature = link id u8, counter u48, tag[8] (wmr_auth.h computes and checks it)
+ *   crc32c = CRC-32C of everything before it, started from the message's seed
  *
  * Encoder and streaming decoder: no malloc, every buffer bounded and owned by the
  * caller, every failure a distinct status. The decoder resynchronises at the next 0x00
@@ -15,10 +17,14 @@
 
 #include "wmr_msgs.h"
 
-/* Sizes: header 6 + payload + crc 4, COBS adds one byte per 254 and the delimiter. */
+/* Sizes: header 6 + payload + signature 15 (when signed) + crc 4, COBS adds one byte per
+ * 254 and the delimiter. */
 #define WMR_LINK_HEADER 6u
 #define WMR_LINK_CRC 4u
-#define WMR_LINK_MAX_RAW (WMR_LINK_HEADER + WMR_PROTO_MAX_PAYLOAD + WMR_LINK_CRC)
+#define WMR_LINK_SIGNED 0x80u
+#define WMR_LINK_TAG 8u
+#define WMR_LINK_SIGNATURE (1u + 6u + WMR_LINK_TAG)
+#define WMR_LINK_MAX_RAW (WMR_LINK_HEADER + WMR_PROTO_MAX_PAYLOAD + WMR_LINK_SIGNATURE + WMR_LINK_CRC)
 #define WMR_LINK_MAX_ENCODED (WMR_LINK_MAX_RAW + WMR_LINK_MAX_RAW / 254u + 2u)
 
 typedef enum {
@@ -34,10 +40,14 @@ typedef enum {
 } wmr_link_status_t;
 
 typedef struct {
-    uint8_t msg_id;
+    uint8_t msg_id;             /* without WMR_LINK_SIGNED */
     uint16_t seq;
     uint16_t len;
     uint8_t payload[WMR_PROTO_MAX_PAYLOAD];
+    uint8_t is_signed;          /* 1: the signature below came with it */
+    uint8_t link_id;
+    uint64_t counter;           /* 48 bits */
+    uint8_t tag[WMR_LINK_TAG];
 } wmr_link_frame_t;
 
 typedef struct {
@@ -63,6 +73,12 @@ size_t wmr_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap);
  * length, or 0 when the payload is too long or out too small. */
 size_t wmr_link_encode(uint8_t msg_id, uint16_t seq, const uint8_t *payload, size_t len,
                        uint8_t *out, size_t cap);
+
+/* The same for a frame as the decoder gives it, signature included when is_signed. */
+size_t wmr_link_encode_frame(const wmr_link_frame_t *f, uint8_t *out, size_t cap);
+
+/* The header bytes of f as they are on the wire (the signed flag included). */
+void wmr_link_header(const wmr_link_frame_t *f, uint8_t *header);   /* WMR_LINK_HEADER bytes */
 
 void wmr_link_decoder_init(wmr_link_decoder_t *d);
 

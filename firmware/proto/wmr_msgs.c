@@ -19,19 +19,21 @@ size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf)
     put_u8(&p, m->reset_cause);
     put_u32(&p, m->period_us);
     put_u16(&p, m->pwm_arr);
+    put_u32(&p, m->session);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 14u) { return -1; }
+    if (len != 18u) { return -1; }
     m->proto_version = get_u8(&p);
     m->fw_version = get_u16(&p);
     m->capabilities = get_u32(&p);
     m->reset_cause = get_u8(&p);
     m->period_us = get_u32(&p);
     m->pwm_arr = get_u16(&p);
+    m->session = get_u32(&p);
     return 0;
 }
 
@@ -49,13 +51,14 @@ size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf)
     put_u16(&p, m->frames_skipped);
     put_u16(&p, m->rx_dropped);
     put_u16(&p, m->rx_refused);
+    put_u16(&p, m->auth_refused);
     return (size_t)(p - buf);
 }
 
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 25u) { return -1; }
+    if (len != 27u) { return -1; }
     m->uptime_ms = get_u32(&p);
     m->mode = get_u8(&p);
     m->fault = get_u8(&p);
@@ -67,6 +70,7 @@ int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t 
     m->frames_skipped = get_u16(&p);
     m->rx_dropped = get_u16(&p);
     m->rx_refused = get_u16(&p);
+    m->auth_refused = get_u16(&p);
     return 0;
 }
 
@@ -1250,8 +1254,8 @@ int wmr_msg_log_unpack(wmr_msg_log_t *m, const uint8_t *buf, size_t len)
 uint32_t wmr_msg_seed(uint8_t id)
 {
     switch (id) {
-    case 1u: return 0xDDF47E86u; /* HELLO */
-    case 2u: return 0x2344EE91u; /* HEARTBEAT */
+    case 1u: return 0xA7C7DF47u; /* HELLO */
+    case 2u: return 0xE880A39Cu; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
     case 5u: return 0xC7C062A6u; /* SET_PARAMS */
@@ -1276,8 +1280,8 @@ int wmr_msg_known(uint8_t id)
 int wmr_msg_length_ok(uint8_t id, size_t len)
 {
     switch (id) {
-    case 1u: return len == 14u;
-    case 2u: return len == 25u;
+    case 1u: return len == 18u;
+    case 2u: return len == 27u;
     case 3u: return len == 1u;
     case 4u: return len == 37u;
     case 5u: return len == 229u;

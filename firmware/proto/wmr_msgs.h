@@ -34,6 +34,14 @@ enum {
     WMR_NACK_REASON_MALFORMED = 4,   /* malformed */
     WMR_NACK_REASON_UNSUPPORTED = 5,   /* unsupported */
     WMR_NACK_REASON_FAULT_LATCHED = 6,   /* fault latched: reset first */
+    WMR_NACK_REASON_UNAUTHENTICATED = 7,   /* not authenticated (signing is on) */
+};
+/* auth (messages.toml [enum.auth]) */
+enum {
+    WMR_AUTH_OK = 0,   /* ok */
+    WMR_AUTH_UNSIGNED = 1,   /* unsigned */
+    WMR_AUTH_BAD_TAG = 2,   /* wrong tag (key or bytes) */
+    WMR_AUTH_REPLAY = 3,   /* counter not fresh (replay) */
 };
 /* reset_cause (messages.toml [enum.reset_cause]) */
 enum {
@@ -52,6 +60,7 @@ enum {
     WMR_CAPABILITY_RAW_FRAMES = 2,   /* raw frames */
     WMR_CAPABILITY_STEP_RESULTS = 4,   /* step results */
     WMR_CAPABILITY_TELEMETRY = 8,   /* telemetry */
+    WMR_CAPABILITY_SIGNING = 16,   /* signing: commands need a valid tag */
 };
 
 typedef enum {
@@ -75,10 +84,11 @@ typedef enum {
 typedef struct {
     uint8_t proto_version;
     uint16_t fw_version;
-    uint32_t capabilities; /* bit 0 measured frames, 1 raw frames, 2 step results, 3 telemetry */
+    uint32_t capabilities; /* enum capability bits: frames, step results, telemetry, signing */
     uint8_t reset_cause; /* enum reset_cause (bits 0-6), bit 7: running on a fallback clock */
     uint32_t period_us; /* the control period the board runs, us (SET_PARAMS Ts must match it) */
     uint16_t pwm_arr; /* the PWM timer's auto-reload (SET_PARAMS pwm_arr must equal it) */
+    uint32_t session; /* this boot's nonce, in every signed frame's tag (a replay from another session fails) */
 } wmr_msg_hello_t;
 size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf);
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len);
@@ -96,6 +106,7 @@ typedef struct {
     uint16_t frames_skipped; /* SENSOR_FRAMEs superseded by a newer one before they were stepped (a flood) */
     uint16_t rx_dropped; /* bytes the board's receiver lost: UART overrun or its buffer full (a flood at line rate) */
     uint16_t rx_refused; /* frames the board's decoder refused: COBS, length, CRC, version, unknown id, overflow */
+    uint16_t auth_refused; /* frames refused for their signature: unsigned, wrong tag, replayed counter */
 } wmr_msg_heartbeat_t;
 size_t wmr_msg_heartbeat_pack(const wmr_msg_heartbeat_t *m, uint8_t *buf);
 int wmr_msg_heartbeat_unpack(wmr_msg_heartbeat_t *m, const uint8_t *buf, size_t len);
@@ -296,7 +307,7 @@ int wmr_msg_ack_unpack(wmr_msg_ack_t *m, const uint8_t *buf, size_t len);
 typedef struct {
     uint16_t seq;
     uint8_t msg_id;
-    uint8_t reason; /* 1 invalid parameter, 2 wrong mode, 3 not ready, 4 malformed, 5 unsupported, 6 fault latched (reset first; detail: the fault) */
+    uint8_t reason; /* enum nack_reason; detail: the parameter (1), the fault (6), enum auth (7) */
     uint16_t detail; /* the wmr_param_t of an invalid parameter */
 } wmr_msg_nack_t;
 size_t wmr_msg_nack_pack(const wmr_msg_nack_t *m, uint8_t *buf);

@@ -100,11 +100,28 @@ def _cmd_replay(args) -> int:
     return 0 if result.ok else 1
 
 
+def _key(args) -> bytes | None:
+    from .proto.keys import load_key
+    return load_key(args.key) if getattr(args, "key", None) else None
+
+
+def _cmd_keygen(args) -> int:
+    from .proto.keys import generate, key_image, write_key
+    key = generate()
+    write_key(Path(args.out), key)
+    print(f"wrote {args.out} (mode 0600): a 32-byte signing key; give it to `--key` of every command "
+          "that talks to the board")
+    if args.image:
+        Path(args.image).write_bytes(key_image(key))
+        print(f"wrote {args.image}: the board's key sector; flash it with `make provision KEY_IMAGE={args.image}`")
+    return 0
+
+
 def _cmd_pil(args) -> int:
     from .pil import pil
     from .scenario import load_scenario, with_duration
     sc = with_duration(load_scenario(args.scenario), args.duration)
-    result = pil(sc, url=args.port)
+    result = pil(sc, url=args.port, key=_key(args))
     for line in result.lines():
         print(line)
     return 0 if result.ok else 1
@@ -112,7 +129,7 @@ def _cmd_pil(args) -> int:
 
 def _cmd_board(args) -> int:
     from .virtual_board import serve
-    return serve(args.listen, once=args.once)
+    return serve(args.listen, once=args.once, key=_key(args))
 
 
 def _cmd_scenarios(args) -> int:
@@ -238,12 +255,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--port", help="a board's pyserial URL instead of QEMU (socket://127.0.0.1:PORT, /dev/ttyUSB0)")
+    p.add_argument("--key", help="signing key file (wmrtrack keygen): sign every frame; QEMU gets it as provisioned")
     p.set_defaults(fn=_cmd_pil)
 
     p = sub.add_parser("board", help="the firmware application on the host board, speaking the protocol")
     p.add_argument("--listen", required=True, help="tcp://127.0.0.1:PORT")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
+    p.add_argument("--key", help="signing key file (wmrtrack keygen): the board has it provisioned, and "
+                   "commands need a valid tag")
     p.set_defaults(fn=_cmd_board)
+
+    p = sub.add_parser("keygen", help="a new signing key for a board (file mode 0600), and its key-sector image")
+    p.add_argument("--out", required=True, help="key file to write (never overwritten)")
+    p.add_argument("--image", help="also write the board's key sector image (make provision KEY_IMAGE=...)")
+    p.set_defaults(fn=_cmd_keygen)
 
     p = sub.add_parser("scenarios", help="list the scenarios, one line each")
     p.set_defaults(fn=_cmd_scenarios)
@@ -296,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     from .analysis.runio import RunFileError
     from .core import CoreBuildError
     from .proto.capture import CaptureError
+    from .proto.keys import KeyError_
     try:
         return args.fn(args)
     except BrokenPipeError:
@@ -303,7 +329,8 @@ def main(argv: list[str] | None = None) -> int:
         # Python's own flush at exit must not complain either
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError, CaptureError, OSError, RuntimeError) as exc:
+    except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError, CaptureError, KeyError_, OSError,
+            RuntimeError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

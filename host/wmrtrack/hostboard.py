@@ -10,10 +10,12 @@ from .proto import codec
 
 
 class HostBoard:
-    def __init__(self, **app_config):
+    def __init__(self, key: bytes | None = None, **app_config):
         self.core = load()
         self.ffi, self.lib = self.core.ffi, self.core.lib
         self.lib.host_reset()
+        if key is not None:
+            self.lib.host_set_key(key)            # as provisioned at flash time
         self.acfg = self.ffi.new("wmr_app_config_t *")
         self.lib.wmr_app_config_default(self.acfg)
         for k, v in app_config.items():
@@ -27,9 +29,12 @@ class HostBoard:
         self.lib.wmr_app_init(self.app, self.acfg)
         return self
 
-    def send(self, name: str, seq: int = 0, **values) -> None:
-        data = codec.encode(name, values, seq)
+    def send(self, name: str, seq: int = 0, signer: codec.Signer | None = None, counter: int | None = None,
+             **values) -> bytes:
+        """Push one frame to the board (signed with ``signer``); returns its bytes."""
+        data = codec.encode(name, values, seq, signer, counter)
         assert self.lib.host_link_push(data, len(data)) == len(data)
+        return data
 
     def tick(self, n: int = 1, micros: int = 10_000) -> None:
         """n control periods: the tick, then the main loop body."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import re
 import socket
 import subprocess
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ from .golden.controller import ALL_FIELDS, INT_FIELDS
 from .lockstep import ControllerPair
 from .proto import codec
 from .proto.cframes import values_from_c
+from .proto.keys import KEYSTORE_ADDRESS, key_image
 from .proto.link import Link, LinkError
 from .scenario import Scenario
 from .sim.closed_loop import run
@@ -55,23 +57,31 @@ class Qemu:
     gdb=True also its gdbstub on `gdb_port` (gdb_remote.GdbRemote, or
     `gdb-multiarch -ex "target remote :PORT" ELF`)."""
 
-    def __init__(self, elf: Path, gdb: bool = False):
+    def __init__(self, elf: Path, gdb: bool = False, key: bytes | None = None):
         self.port = free_port()
         self.gdb_port = free_port() if gdb else None
         debug = ["-gdb", f"tcp:127.0.0.1:{self.gdb_port}"] if gdb else []
+        # with a key, its key sector where `make provision` writes it on the board (the
+        # file lives as long as QEMU: it is read when the machine is built, and again on
+        # each reset)
+        self._tmp = tempfile.TemporaryDirectory() if key is not None else None
+        if key is not None:
+            image = Path(self._tmp.name) / "key.bin"
+            image.write_bytes(key_image(key))
+            debug += ["-device", f"loader,file={image},addr={KEYSTORE_ADDRESS:#x}"]
         self.proc = subprocess.Popen(
             ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
              "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on", *debug],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self.url = f"socket://127.0.0.1:{self.port}"
 
-    def connect(self, timeout: float = 10.0) -> Link:
+    def connect(self, timeout: float = 10.0, key: bytes | None = None) -> Link:
         """The Link to USART1: QEMU starts the guest when this first connection arrives."""
         import serial
         deadline = time.monotonic() + timeout
         while True:
             try:
-                return Link(self.url, timeout=0.01, ack_timeout=2.0)
+                return Link(self.url, timeout=0.01, ack_timeout=2.0, key=key)
             except serial.SerialException:
                 if self.proc.poll() is not None:
                     raise PilError(f"QEMU exited: {self.proc.stderr.read().decode(errors='replace')}") from None
@@ -87,6 +97,8 @@ class Qemu:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self._tmp is not None:
+            self._tmp.cleanup()
 
 
 class BoardController:
@@ -211,17 +223,19 @@ class PilResult:
         return out
 
 
-def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Path | None = None) -> PilResult:
+def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Path | None = None,
+        key: bytes | None = None) -> PilResult:
     """Run ``sc`` with the board in the loop: QEMU with the image (default), or the board at
-    ``url`` (a pyserial URL: a real board, the virtual board)."""
+    ``url`` (a pyserial URL: a real board, the virtual board); with ``key``, every frame
+    signed (QEMU gets the key sector loaded, as provisioned)."""
     qemu = None
     t0 = time.monotonic()
     try:
         if url is None:
-            qemu = Qemu(elf or build_image())
-            link = qemu.connect()
+            qemu = Qemu(elf or build_image(), key=key)
+            link = qemu.connect(key=key)
         else:
-            link = Link(url, timeout=0.01, ack_timeout=2.0)
+            link = Link(url, timeout=0.01, ack_timeout=2.0, key=key)
         with link:
             board = BoardController(link)
             board.hello()

@@ -6,6 +6,7 @@ the link-loss failsafe fires after 0.5 s of silence while RUN, as on the board."
 
 from __future__ import annotations
 
+import secrets
 import selectors
 import socket
 import sys
@@ -25,7 +26,9 @@ LINK_TIMEOUT_S = 0.5
 IDLE_SILENCE_S = 3.0
 
 
-def serve(listen: str, once: bool = False) -> int:
+def serve(listen: str, once: bool = False, key: bytes | None = None) -> int:
+    """Serve clients one at a time, each session a fresh boot of the board; with ``key``
+    provisioned (signing on: commands need a valid tag)."""
     url = urlparse(listen)
     try:
         port = url.port
@@ -42,7 +45,7 @@ def serve(listen: str, once: bool = False) -> int:
             conn, peer = srv.accept()
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             print(f"client {peer[0]}:{peer[1]} connected", flush=True)
-            why = _session(conn, srv)
+            why = _session(conn, srv, key)
             print(f"client {peer[0]}:{peer[1]} {why}", flush=True)
             if once:
                 return 0
@@ -64,11 +67,13 @@ def _refuse(srv: socket.socket) -> None:
     print(f"client {peer[0]}:{peer[1]} refused: another client is connected", flush=True)
 
 
-def _session(conn: socket.socket, srv: socket.socket) -> str:
+def _session(conn: socket.socket, srv: socket.socket, key: bytes | None = None) -> str:
     """Serve one client until it leaves or stays silent past the link timeout; returns why
     the session ended. Bytes the board cannot take yet stay here (TCP back-pressure), so
     nothing a client sends is dropped, a command behind a flood included."""
-    board = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=10).boot()
+    board = HostBoard(key, frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=10)
+    board.lib.host_set_random(secrets.randbits(32))      # this boot's session, from the OS's generator
+    board.boot()
     ffi, lib = board.ffi, board.lib
     buf = ffi.new("uint8_t[]", 65536)
     sel = selectors.DefaultSelector()

@@ -2,11 +2,13 @@
  * built with ASan and UBSan): what a stranger on the link can do to a robot.
  *
  * The input is a program: byte 0 picks the run mode (sensors or frames, step results,
- * telemetry), then each operation is one of
+ * telemetry; bit 3: a signing key provisioned), then each operation is one of
  *   a frame of any message type, encoded with a valid CRC: its payload the template of
  *     its type (the board's own configuration for SET_PARAMS and SET_TRAJECTORY, so
  *     that accepted configurations are reachable, zeros otherwise) with up to 7 bytes
- *     overwritten by the input; SET_MODE takes its mode from the input;
+ *     overwritten by the input; SET_MODE takes its mode from the input; unsigned, or
+ *     signed with the board's key (the host's), or with another key (a stranger's),
+ *     with a counter the input moves forward or back;
  *   a control period (the tick), a poll without one, raw bytes (garbage, cut frames),
  *   or new sensor readings (encoders, gyro, UWB bytes).
  * After every operation the invariants of the safety issue must hold:
@@ -15,7 +17,9 @@
  *     period (to the 1 ppm the application allows) and PWM scale: no parameter a rule
  *     refuses was ever accepted;
  *   - the link-loss timer is armed and at most 5 s;
- *   - every byte the board sent decodes as a valid frame.
+ *   - every byte the board sent decodes as a valid frame;
+ *   - with a key, until a frame signed with it has been sent, the board stays in IDLE
+ *     with its boot configuration: no stranger's frame, signed or not, moved it.
  * Any assertion, sanitizer report, leak or hang is a finding. */
 #include <stddef.h>
 #include <stdint.h>
@@ -25,6 +29,7 @@
 #include "board.h"
 #include "board_host.h"
 #include "wmr_app.h"
+#include "wmr_auth.h"
 #include "wmr_frontend.h"
 #include "wmr_msgs.h"
 
@@ -49,6 +54,15 @@ static uint8_t take(input_t *in)
 
 static wmr_app_t app;
 static wmr_link_decoder_t out_dec;
+static int keyed;                       /* this program's board has a key */
+static int host_signed;                 /* a frame signed with that key was sent */
+static uint64_t counter;                /* the signer's counter */
+static wmr_config_t boot_cfg;
+
+static const uint8_t HOST_KEY[WMR_AUTH_KEY] = {1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16,
+                                               17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32};
+static const uint8_t STRANGER_KEY[WMR_AUTH_KEY] = {32, 31, 30, 29, 28, 27, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17,
+                                                   16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1};
 
 /* The payload length message id's frames have (the shortest valid one), 0 if none. */
 static size_t valid_length(uint8_t id)
@@ -80,9 +94,10 @@ static void send_frame(input_t *in, uint8_t selector)
 {
     static uint8_t ids[256];
     static size_t n_ids = 0u;
-    uint8_t payload[WMR_PROTO_MAX_PAYLOAD];
+    static wmr_link_frame_t f;
     uint8_t frame[WMR_LINK_MAX_ENCODED];
     uint8_t id;
+    uint8_t how;
     size_t len;
     size_t n;
     int i;
@@ -97,16 +112,35 @@ static void send_frame(input_t *in, uint8_t selector)
     }
     id = ids[selector % n_ids];
     len = valid_length(id);
-    template_payload(id, payload, len);
+    template_payload(id, f.payload, len);
     if (id == WMR_MSG_SET_MODE) {
-        payload[0] = (uint8_t)(take(in) % 4u);
+        f.payload[0] = (uint8_t)(take(in) % 4u);
     }
     edits = take(in) % 8;
     for (i = 0; i < edits && len > 0u; ++i) {
         size_t at = (size_t)take(in) % len;
-        payload[at] = take(in);
+        f.payload[at] = take(in);
     }
-    n = wmr_link_encode(id, (uint16_t)(take(in) | (take(in) << 8)), payload, len, frame, sizeof frame);
+    f.msg_id = id;
+    f.len = (uint16_t)len;
+    f.seq = (uint16_t)(take(in) | (take(in) << 8));
+    f.is_signed = 0u;
+    how = take(in);
+    if (how % 3u != 0u) {
+        /* signed: the host's key (1) or a stranger's (2); the counter moves by the input,
+         * back as well as forward (a replay) */
+        wmr_auth_t signer;
+        int step = (int)(int8_t)take(in);
+        counter = (step < 0 && counter < (uint64_t)(-step)) ? 0u : (uint64_t)((int64_t)counter + step);
+        f.link_id = take(in);
+        f.counter = counter & WMR_AUTH_COUNTER_MAX;
+        wmr_auth_init(&signer, how % 3u == 1u ? HOST_KEY : STRANGER_KEY, app.auth.session);
+        wmr_auth_sign(&signer, &f);
+        if (how % 3u == 1u) {
+            host_signed = 1;
+        }
+    }
+    n = wmr_link_encode_frame(&f, frame, sizeof frame);
     CHECK(n > 0u);
     (void)host_link_push(frame, n);
 }
@@ -131,6 +165,11 @@ static void check_invariants(void)
     CHECK(app.cfg.Ts - Ts <= 1e-6f * Ts && Ts - app.cfg.Ts <= 1e-6f * Ts);   /* the app's 1 ppm */
     CHECK(app.cfg.pwm.arr == board_pwm_arr());
     CHECK(app.link_timeout_steps >= 1u && (float)app.link_timeout_steps <= 5.0f / Ts + 1.0f);
+    if (keyed && !host_signed) {
+        CHECK(app.ctx.mode == WMR_MODE_IDLE && cl == 0u && cr == 0u);
+        CHECK(memcmp(&app.cfg, &boot_cfg, sizeof boot_cfg) == 0);
+    }
+    CHECK(app.auth.enabled == keyed && app.auth.last_counter <= WMR_AUTH_COUNTER_MAX);
     while ((n = host_link_pop(out, sizeof out)) > 0u) {
         for (i = 0u; i < n; ++i) {
             wmr_link_status_t s = wmr_link_feed(&out_dec, out[i]);
@@ -150,12 +189,17 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     host_reset();
     wmr_link_decoder_init(&out_dec);
     mode = take(&in);
+    keyed = (mode >> 3) & 1u;
+    host_signed = 0;
+    counter = 0u;
+    host_set_key(keyed ? HOST_KEY : (const uint8_t *)0);
     wmr_app_config_default(&acfg);
     acfg.frames_drive = mode & 1u;
     acfg.step_results = (mode >> 1) & 1u;
     acfg.telemetry_every = (mode >> 2) & 3u;
     acfg.heartbeat_every = (uint32_t)(mode >> 4);
     wmr_app_init(&app, &acfg);
+    boot_cfg = app.cfg;
     check_invariants();
     while (in.n > 0u && ops < 4096) {
         uint8_t op = take(&in);

@@ -24,6 +24,9 @@ static struct {
     int slow;
     uint8_t reset_cause;
     board_fault_record_t rec;
+    int has_key;
+    uint8_t key[32];
+    uint32_t random;
 } host;
 
 static size_t ring_put(ring_t *r, const uint8_t *d, size_t n, int whole)
@@ -68,6 +71,8 @@ void host_reset(void)
     host.slow = 0;
     host.reset_cause = 0u;
     host.rec.magic = 0u;
+    host.has_key = 0;
+    host.random = 0x5EED0001u;
 }
 
 void host_tick(uint32_t micros)
@@ -254,6 +259,34 @@ void board_idle(void)
 void board_watchdog_kick(void)
 {
     host.kicks += 1u;
+}
+
+void host_set_key(const uint8_t *key)
+{
+    size_t i;
+    host.has_key = key != (const uint8_t *)0;
+    for (i = 0; i < sizeof host.key; ++i) {
+        host.key[i] = host.has_key ? key[i] : 0u;
+    }
+}
+
+void host_set_random(uint32_t value)
+{
+    host.random = value;
+}
+
+int board_key_read(uint8_t *key)
+{
+    size_t i;
+    for (i = 0; host.has_key && i < sizeof host.key; ++i) {
+        key[i] = host.key[i];
+    }
+    return host.has_key;
+}
+
+uint32_t board_random32(void)
+{
+    return host.random;
 }
 
 void board_outputs_off(void)

@@ -36,6 +36,7 @@ static volatile uint32_t ticks_pending, micros_base;
 static volatile uint32_t pwm_L, pwm_R;     /* volatile: the fault handler writes them */
 static volatile uint8_t rx[RING];
 static volatile uint32_t rx_head, rx_tail;
+static volatile int rx_masked;              /* the ring was full: USART1's interrupt is off */
 static volatile int dir_L, dir_R;
 static uint8_t reset_cause;
 
@@ -48,6 +49,7 @@ void usart1_irq_handler(void)
         uint32_t next = (rx_head + 1u) % RING;
         if (next == rx_tail) {
             NVIC_ICER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);   /* full: leave the byte in DR */
+            rx_masked = 1;
             return;
         }
         rx[rx_head] = (uint8_t)USART_DR(USART1_BASE);
@@ -153,7 +155,10 @@ size_t board_link_read(uint8_t *buf, size_t cap)
         buf[n++] = rx[rx_tail];
         rx_tail = (rx_tail + 1u) % RING;
     }
-    NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);        /* room again */
+    if (rx_masked && n > 0u) {
+        rx_masked = 0;
+        NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);    /* room again */
+    }
     return n;
 }
 
@@ -187,6 +192,17 @@ size_t board_link_write(const uint8_t *buf, size_t n)
         USART_DR(USART1_BASE) = buf[i];
     }
     return n;
+}
+
+/* QEMU 7.2 models no RNG for this SoC: the session is the count of boots kept in no-init
+ * RAM (the linker script's boot_count, next to the fault record), different after every
+ * reset of one emulator run, and predictable: an emulator is not a robot. */
+extern uint32_t boot_count;
+
+uint32_t board_random32(void)
+{
+    boot_count += 1u;
+    return boot_count * 2654435761u;        /* Knuth's multiplicative spread */
 }
 
 void board_watchdog_kick(void)

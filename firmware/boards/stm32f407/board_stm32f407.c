@@ -447,6 +447,26 @@ void board_idle(void)
     __asm__ volatile("cpsie i" ::: "memory");
 }
 
+/* The RNG (RM0090 24): one 32-bit word, after its first conversion; a seed or clock
+ * error, or no word within the bound (no 48 MHz clock), falls back to the cycle counter:
+ * not secret, but still a new value per boot. */
+uint32_t board_random32(void)
+{
+    uint32_t n;
+    RCC_AHB2ENR |= RCC_AHB2ENR_RNGEN;
+    RNG_CR = RNG_CR_RNGEN;
+    for (n = 0; n < TIMEOUT; ++n) {
+        uint32_t sr = RNG_SR;
+        if ((sr & (RNG_SR_CECS | RNG_SR_SECS)) != 0u) {
+            break;
+        }
+        if (sr & RNG_SR_DRDY) {
+            return RNG_DR;
+        }
+    }
+    return DWT_CYCCNT ^ (SYST_CVR << 8);
+}
+
 void board_watchdog_kick(void)
 {
     IWDG_KR = IWDG_KEY_RELOAD;

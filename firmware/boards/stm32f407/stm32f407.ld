@@ -4,7 +4,8 @@ ENTRY(reset_handler)
 
 MEMORY
 {
-    FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 1024K
+    FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 1024K - 128K
+    KEYS (r)    : ORIGIN = 0x080E0000, LENGTH = 128K
     RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 128K - 64
     NOINIT (rw) : ORIGIN = 0x20000000 + 128K - 64, LENGTH = 64
     CCM   (rw)  : ORIGIN = 0x10000000, LENGTH = 64K
@@ -16,7 +17,11 @@ _stack_size = 16K;
 /* The fault record (fault.c): the last 64 bytes of SRAM, in no section, so that no
  * loader or startup code writes it and it survives the reset that follows a fault. */
 fault_record = ORIGIN(NOINIT);
-ASSERT(LENGTH(NOINIT) >= 48, "the fault record does not fit");
+boot_count = ORIGIN(NOINIT) + 48;
+
+/* The signing key's sector (keystore.h): outside the image, written only at flash time. */
+key_record = ORIGIN(KEYS);
+ASSERT(LENGTH(NOINIT) >= 52, "the fault record and the boot count do not fit");
 
 SECTIONS
 {

@@ -59,6 +59,8 @@ STATIC_ASSERT(RCC_CSR_OFFSET == 0x74u, "RM0090 7.3.21");
 #define RCC_PLLCFGR      MMIO32(RCC_BASE + RCC_PLLCFGR_OFFSET)
 #define RCC_CFGR         MMIO32(RCC_BASE + RCC_CFGR_OFFSET)
 #define RCC_AHB1ENR      MMIO32(RCC_BASE + RCC_AHB1ENR_OFFSET)
+#define RCC_AHB2ENR      MMIO32(RCC_BASE + 0x34u)          /* RM0090 7.3.11 */
+#define RCC_AHB2ENR_RNGEN (1u << 6)
 #define RCC_APB1ENR      MMIO32(RCC_BASE + RCC_APB1ENR_OFFSET)
 #define RCC_APB2ENR      MMIO32(RCC_BASE + RCC_APB2ENR_OFFSET)
 #define RCC_CSR          MMIO32(RCC_BASE + RCC_CSR_OFFSET)
@@ -203,6 +205,16 @@ STATIC_ASSERT(USART_DR_OFFSET == 0x04u && USART_BRR_OFFSET == 0x08u && USART_CR1
 #define I2C_SR1_TXE      (1u << 7)
 #define I2C_SR1_AF       (1u << 10)
 #define I2C_CCR_FS       (1u << 15)
+
+/* ---- RNG (RM0090 24.4), clocked by the PLL's 48 MHz output ------------------------------ */
+#define RNG_BASE         0x50060800u
+#define RNG_CR           MMIO32(RNG_BASE + 0x00u)
+#define RNG_SR           MMIO32(RNG_BASE + 0x04u)
+#define RNG_DR           MMIO32(RNG_BASE + 0x08u)
+#define RNG_CR_RNGEN     (1u << 2)
+#define RNG_SR_DRDY      (1u << 0)
+#define RNG_SR_CECS      (1u << 1)
+#define RNG_SR_SECS      (1u << 2)
 
 /* ---- IWDG (RM0090 21.4) -------------------------------------------------------------- */
 #define IWDG_KR          MMIO32(IWDG_BASE + 0x00u)

@@ -7,7 +7,10 @@ so that each checks the other. Floats decode to numpy float32 with their exact b
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
+import time
 from dataclasses import dataclass, field
 
 import crc32c
@@ -19,7 +22,12 @@ from .schema import MessageDef
 
 HEADER = struct.Struct("<BBHH")       # version, msg_id, seq, payload length
 BY_ID = {m.id: m for m in MESSAGES.values()}
-MAX_RAW = HEADER.size + MAX_PAYLOAD + 4
+SIGNED = 0x80                         # msg_id bit 7: a signature follows the payload
+TAG = 8
+SIGNATURE = 1 + 6 + TAG               # link id, counter u48, tag
+KEY = 32
+COUNTER_MAX = (1 << 48) - 1
+MAX_RAW = HEADER.size + MAX_PAYLOAD + SIGNATURE + 4
 MAX_ENCODED = MAX_RAW + MAX_RAW // 254 + 2
 
 #: decode failures, named as the C decoder's statuses (wmr_link_status_t)
@@ -34,11 +42,49 @@ class FrameError(ValueError):
         self.kind = kind
 
 
+@dataclass(frozen=True)
+class Signature:
+    link_id: int
+    counter: int
+    tag: bytes
+
+
+def tag(key: bytes, session: int, header: bytes, payload: bytes, link_id: int, counter: int) -> bytes:
+    """BLAKE2s-64(key; session u32 | header | payload | link id | counter u48), as
+    firmware/proto/wmr_auth.h defines it (header with the signed flag set)."""
+    data = struct.pack("<I", session) + header + payload + bytes([link_id]) + counter.to_bytes(6, "little")
+    return hashlib.blake2s(data, key=key, digest_size=TAG).digest()
+
+
+@dataclass
+class Signer:
+    """Signs what a host sends to a board with a provisioned key: the board's session
+    (its HELLO's) and a counter that only increases, started from the clock in 10 us
+    units (MAVLink's timestamp) so that a restarted host continues above itself."""
+    key: bytes
+    link_id: int = 0
+    session: int | None = None
+    counter: int = 0
+
+    def __post_init__(self):
+        if len(self.key) != KEY:
+            raise ValueError(f"a signing key is {KEY} bytes, not {len(self.key)}")
+        if not 0 <= self.link_id <= 255:
+            raise ValueError(f"link id {self.link_id} is not 0..255")
+
+    def next_counter(self) -> int:
+        self.counter = max(self.counter + 1, time.time_ns() // 10_000)
+        if self.counter > COUNTER_MAX:
+            raise ValueError("signing counter exhausted (2^48 - 1): the board's next session starts it again")
+        return self.counter
+
+
 @dataclass
 class Message:
     name: str
     seq: int
     values: dict = field(default_factory=dict)
+    signature: Signature | None = None
 
     @property
     def id(self) -> int:
@@ -112,13 +158,35 @@ def unpack(m: MessageDef, payload: bytes) -> dict:
     return out
 
 
-def encode(name: str, values: dict, seq: int) -> bytes:
-    """A whole frame: COBS(header | payload | crc) followed by the 0x00 delimiter."""
+def encode(name: str, values: dict, seq: int, signer: Signer | None = None, counter: int | None = None) -> bytes:
+    """A whole frame: COBS(header | payload [| signature] | crc) followed by the 0x00
+    delimiter; signed when a signer (with the board's session) is given, with its next
+    counter or ``counter``."""
     m = MESSAGES[name]
     payload = pack(name, values)
-    raw = HEADER.pack(PROTO_VERSION, m.id, seq & 0xFFFF, len(payload)) + payload
+    if signer is None:
+        raw = HEADER.pack(PROTO_VERSION, m.id, seq & 0xFFFF, len(payload)) + payload
+    else:
+        if signer.session is None:
+            raise ValueError("signing needs the board's session (its HELLO)")
+        n = signer.next_counter() if counter is None else counter
+        header = HEADER.pack(PROTO_VERSION, m.id | SIGNED, seq & 0xFFFF, len(payload))
+        t = tag(signer.key, signer.session, header, payload, signer.link_id, n)
+        raw = header + payload + bytes([signer.link_id]) + n.to_bytes(6, "little") + t
     crc = crc32c.crc32c(raw, value=m.seed)
     return cobs.encode(raw + struct.pack("<I", crc)) + b"\x00"
+
+
+def verify(msg: Message, frame: bytes, key: bytes, session: int) -> bool:
+    """Whether a decoded signed frame's tag is right for key and session (the board's
+    check, for tests and captures)."""
+    if msg.signature is None:
+        return False
+    raw = cobs.decode(frame)
+    length = HEADER.unpack_from(raw)[3]
+    want = tag(key, session, raw[:HEADER.size], raw[HEADER.size:HEADER.size + length], msg.signature.link_id,
+               msg.signature.counter)
+    return hmac.compare_digest(want, msg.signature.tag)
 
 
 def decode(frame: bytes) -> Message:
@@ -133,10 +201,12 @@ def decode(frame: bytes) -> Message:
     if len(raw) < HEADER.size + 4:
         raise FrameError("short", f"{len(raw)} bytes, less than a header and a CRC")
     version, msg_id, seq, length = HEADER.unpack_from(raw)
-    if length + HEADER.size + 4 != len(raw):
-        raise FrameError("length", f"length field {length} for {len(raw) - HEADER.size - 4} payload bytes")
+    sig = SIGNATURE if msg_id & SIGNED else 0
+    msg_id &= ~SIGNED
+    if length + sig + HEADER.size + 4 != len(raw):
+        raise FrameError("length", f"length field {length} for {len(raw) - HEADER.size - sig - 4} payload bytes")
     if len(raw) > MAX_RAW:
-        raise FrameError("length", f"payload of {length} bytes, more than any message ({MAX_RAW - HEADER.size - 4})")
+        raise FrameError("length", f"payload of {length} bytes, more than any message ({MAX_PAYLOAD})")
     m = BY_ID.get(msg_id)
     if m is None:
         raise FrameError("unknown", f"unknown message id {msg_id}")
@@ -146,7 +216,11 @@ def decode(frame: bytes) -> Message:
         raise FrameError("crc", f"{m.name}: CRC 0x{crc:08x}, expected 0x{want:08x}")
     if version != PROTO_VERSION:
         raise FrameError("version", f"protocol version {version}, this host speaks {PROTO_VERSION}")
-    return Message(m.name, seq, unpack(m, raw[HEADER.size:-4]))
+    end = HEADER.size + length
+    signature = None
+    if sig:
+        signature = Signature(raw[end], int.from_bytes(raw[end + 1:end + 7], "little"), bytes(raw[end + 7:end + 7 + TAG]))
+    return Message(m.name, seq, unpack(m, raw[HEADER.size:end]), signature)
 
 
 class Overrun(bytes):

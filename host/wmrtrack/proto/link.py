@@ -5,6 +5,11 @@ Commands (schema class "command") wait for the ACK or NACK that echoes their seq
 number and are retried on silence, with exponential backoff; streams are sent once and
 never retried. Received frames are decoded as they arrive; statistics count frames
 decoded, each kind of failure, and frames lost by the peer's sequence numbers.
+
+With a key (``key=`` the 32 bytes of `wmrtrack keygen`), every frame sent is signed
+(firmware/proto/wmr_auth.h): the board's session comes from its HELLO, which the link
+asks for before its first signed frame when it has not seen one (a retried command is
+signed afresh, so its counter is new and it is no replay).
 """
 
 from __future__ import annotations
@@ -53,7 +58,9 @@ class LinkStats:
 
 class Link:
     def __init__(self, url: str, baudrate: int = 115200, timeout: float = 0.02, retries: int = 3,
-                 ack_timeout: float = 0.2, backoff: float = 2.0, port=None):
+                 ack_timeout: float = 0.2, backoff: float = 2.0, port=None, key: bytes | None = None,
+                 link_id: int = 0):
+        self.signer = codec.Signer(key, link_id) if key is not None else None
         self.port = port if port is not None else serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
         self.retries, self.ack_timeout, self.backoff = retries, ack_timeout, backoff
         self.splitter = codec.Splitter()
@@ -74,12 +81,24 @@ class Link:
     # --- sending -------------------------------------------------------------------
     def send(self, name: str, **values) -> int:
         """Send one frame; returns its sequence number."""
+        if self.signer is not None and self.signer.session is None and name != "HELLO":
+            self._learn_session()
         seq = self.seq
         self.seq = (self.seq + 1) & 0xFFFF
-        data = codec.encode(name, values, seq)
+        signer = self.signer if self.signer is not None and self.signer.session is not None else None
+        data = codec.encode(name, values, seq, signer)
         self.port.write(data)
         self.stats.bytes_out += len(data)
         return seq
+
+    def _learn_session(self) -> None:
+        """The board's session for signing, from a HELLO: one already queued, else asked for."""
+        for attempt in range(self.retries + 1):
+            self.send("HELLO", **codec.values("HELLO"))
+            self.recv(self.ack_timeout * self.backoff ** attempt, match=lambda m: False)
+            if self.signer.session is not None:
+                return
+        raise LinkError("signing: the board sent no HELLO, so its session (for the tags) is unknown")
 
     def command(self, name: str, **values) -> codec.Message:
         """Send a command and wait for its ACK; raises LinkError on NACK or silence."""
@@ -132,6 +151,8 @@ class Link:
             if self.peer_seq is not None:
                 self.stats.lost += (m.seq - self.peer_seq - 1) & 0xFFFF
             self.peer_seq = m.seq
+            if m.name == "HELLO" and self.signer is not None:
+                self.signer.session = m.values["session"]      # a new boot: a new session
             self.inbox.append(m)
 
     def latest(self, name: str, timeout: float = 0.0) -> codec.Message | None:

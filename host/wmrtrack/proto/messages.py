@@ -12,22 +12,24 @@ MAX_PAYLOAD = 400
 ENUMS = {
     'mode': {0: 'IDLE', 1: 'RUN', 2: 'FAULT'},
     'fault': {0: 'none', 1: 'bad input', 2: 'non-finite value', 3: 'divergence', 4: 'stale encoder', 5: 'stale IMU', 6: 'stale UWB', 7: 'stale magnetometer', 8: 'link lost', 9: 'no SENSOR_FRAME'},
-    'nack_reason': {1: 'invalid parameter', 2: 'wrong mode', 3: 'not ready', 4: 'malformed', 5: 'unsupported', 6: 'fault latched: reset first'},
+    'nack_reason': {1: 'invalid parameter', 2: 'wrong mode', 3: 'not ready', 4: 'malformed', 5: 'unsupported', 6: 'fault latched: reset first', 7: 'not authenticated (signing is on)'},
+    'auth': {0: 'ok', 1: 'unsigned', 2: 'wrong tag (key or bytes)', 3: 'counter not fresh (replay)'},
     'reset_cause': {0: 'power-on', 1: 'watchdog', 2: 'software', 3: 'reset pin', 4: 'brown-out', 5: 'window watchdog', 6: 'low-power', 255: 'unknown'},
-    'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry'},
+    'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry', 16: 'signing: commands need a valid tag'},
 }
 #: and their members: name -> {member: value}
 ENUM_MEMBERS = {
     'mode': {'idle': 0, 'run': 1, 'fault': 2},
     'fault': {'none': 0, 'bad_input': 1, 'nonfinite': 2, 'divergence': 3, 'stale_encoder': 4, 'stale_imu': 5, 'stale_uwb': 6, 'stale_mag': 7, 'link_lost': 8, 'stale_input': 9},
-    'nack_reason': {'param': 1, 'mode': 2, 'not_ready': 3, 'malformed': 4, 'unsupported': 5, 'fault_latched': 6},
+    'nack_reason': {'param': 1, 'mode': 2, 'not_ready': 3, 'malformed': 4, 'unsupported': 5, 'fault_latched': 6, 'unauthenticated': 7},
+    'auth': {'ok': 0, 'unsigned': 1, 'bad_tag': 2, 'replay': 3},
     'reset_cause': {'power_on': 0, 'watchdog': 1, 'software': 2, 'pin': 3, 'brown_out': 4, 'window_watchdog': 5, 'low_power': 6, 'unknown': 255},
-    'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8},
+    'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8, 'signing': 16},
 }
 
 MESSAGES = {
     "HELLO": MessageDef(
-        name="HELLO", id=1, klass="reply", seed=0xDDF47E86,
+        name="HELLO", id=1, klass="reply", seed=0xA7C7DF47,
         doc='who is talking: sent at boot and on request (HELLO with empty capabilities)',
         fields=(
             FieldDef('proto_version', 'u8', map=None, scale=None, unit=''),
@@ -36,10 +38,11 @@ MESSAGES = {
             FieldDef('reset_cause', 'u8', map=None, scale=None, unit=''),
             FieldDef('period_us', 'u32', map=None, scale=None, unit=''),
             FieldDef('pwm_arr', 'u16', map=None, scale=None, unit=''),
+            FieldDef('session', 'u32', map=None, scale=None, unit=''),
         ),
     ),
     "HEARTBEAT": MessageDef(
-        name="HEARTBEAT", id=2, klass="stream", seed=0x2344EE91,
+        name="HEARTBEAT", id=2, klass="stream", seed=0xE880A39C,
         doc='both ways, at least every 0.2 s: liveness of the link',
         fields=(
             FieldDef('uptime_ms', 'u32', map=None, scale=None, unit=''),
@@ -53,6 +56,7 @@ MESSAGES = {
             FieldDef('frames_skipped', 'u16', map=None, scale=None, unit=''),
             FieldDef('rx_dropped', 'u16', map=None, scale=None, unit=''),
             FieldDef('rx_refused', 'u16', map=None, scale=None, unit=''),
+            FieldDef('auth_refused', 'u16', map=None, scale=None, unit=''),
         ),
     ),
     "SET_MODE": MessageDef(

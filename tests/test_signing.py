@@ -1,0 +1,293 @@
+"""Authenticated commands (firmware/proto/wmr_auth.h): the C BLAKE2s against RFC 7693
+and hashlib, the C and Python signers against each other, and what a board with a key
+answers to a stranger: unsigned, wrong key, tampered, replayed, another session's,
+past the counter's end; a stranger's heartbeats cannot hold off link loss; and the
+whole loop signed, on the virtual board and on QEMU with its key sector."""
+
+import os
+import stat
+import subprocess
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import WMRTRACK
+from wmrtrack.core import load
+from wmrtrack.golden.controller import Fault, Mode
+from wmrtrack.hostboard import HostBoard
+from wmrtrack.pil import free_port, pil
+from wmrtrack.proto import codec
+from wmrtrack.proto.cframes import default_config, values_from_c
+from wmrtrack.proto.keys import KeyError_, key_image, load_key, write_key
+from wmrtrack.proto.messages import ENUM_MEMBERS
+from wmrtrack.scenario import load_scenario
+
+lib, ffi = load().lib, load().ffi
+KEY = bytes(range(32))
+OTHER = bytes(range(1, 33))
+SESSION = 0x5EED0001                   # the host board's board_random32 after host_reset
+NACK = ENUM_MEMBERS["nack_reason"]
+AUTH = ENUM_MEMBERS["auth"]
+
+
+def c_blake2s(data: bytes, key: bytes = b"", outlen: int = 32) -> bytes:
+    out = ffi.new("uint8_t[]", outlen)
+    assert lib.wmr_blake2s(out, outlen, key if key else ffi.NULL, len(key), data, len(data)) == 0
+    return bytes(out)
+
+
+def test_blake2s_matches_the_rfc_7693_vector():
+    """RFC 7693 Appendix B: BLAKE2s-256("abc")."""
+    assert c_blake2s(b"abc").hex() == "508c5e8c327c14e2e1a72ba34eeb452f37458b209ed63a294d999b4c86675982"
+
+
+def test_blake2s_keyed_matches_the_blake2_reference_vector():
+    """The BLAKE2 team's keyed known answer (blake2s-kat.txt): key 00..1f, message 00..fe,
+    the first and the last entry (empty message; 255 bytes, several blocks)."""
+    assert c_blake2s(b"", KEY).hex() == "48a8997da407876b3d79c0d92325ad3b89cbb754d86ab71aee047ad345fd2c49"
+    assert c_blake2s(bytes(range(255)), KEY).hex() == \
+        "3fb735061abc519dfe979e54c1ee5bfad0a9d858b3315bad34bde999efd724dd"
+
+
+@settings(max_examples=200)
+@given(data=st.binary(max_size=300), key=st.binary(max_size=32), outlen=st.integers(1, 32))
+def test_blake2s_equals_hashlib_on_any_message_key_and_length(data, key, outlen):
+    import hashlib
+    assert c_blake2s(data, key, outlen) == hashlib.blake2s(data, key=key, digest_size=outlen).digest()
+
+
+def test_bad_sizes_are_refused():
+    out = ffi.new("uint8_t[]", 64)
+    assert lib.wmr_blake2s(out, 0, ffi.NULL, 0, b"", 0) == -1
+    assert lib.wmr_blake2s(out, 33, ffi.NULL, 0, b"", 0) == -1
+    assert lib.wmr_blake2s(out, 8, bytes(33), 33, b"", 0) == -1
+
+
+@settings(max_examples=100)
+@given(name=st.sampled_from(["SET_MODE", "SET_PARAMS", "SENSOR_FRAME", "HEARTBEAT"]), seq=st.integers(0, 0xFFFF),
+       link_id=st.integers(0, 255), counter=st.integers(0, codec.COUNTER_MAX), session=st.integers(0, 2**32 - 1))
+def test_the_c_and_python_signers_write_the_same_frame(name, seq, link_id, counter, session):
+    values = codec.values(name, mode=1) if name == "SET_MODE" else codec.values(name)
+    want = codec.encode(name, values, seq, codec.Signer(KEY, link_id, session), counter)
+    raw = codec.decode(want[:-1])
+    auth = ffi.new("wmr_auth_t *")
+    lib.wmr_auth_init(auth, KEY, session)
+    f = ffi.new("wmr_link_frame_t *")
+    f.msg_id, f.seq, f.link_id, f.counter = raw.id, seq, link_id, counter
+    payload = codec.pack(name, values)
+    f.len = len(payload)
+    ffi.memmove(f.payload, payload, len(payload))
+    lib.wmr_auth_sign(auth, f)
+    out = ffi.new("uint8_t[]", int(lib.WMR_LINK_MAX_ENCODED))
+    n = lib.wmr_link_encode_frame(f, out, lib.WMR_LINK_MAX_ENCODED)
+    assert bytes(ffi.buffer(out, n)) == want
+    assert codec.verify(raw, want[:-1], KEY, session) and not codec.verify(raw, want[:-1], OTHER, session)
+
+
+# ---- a board with a key --------------------------------------------------------------------
+
+def keyed_board(**app):
+    b = HostBoard(KEY, **{"telemetry_every": 0, "heartbeat_every": 0, **app}).boot()
+    hello = [m for m in b.output() if m.name == "HELLO"][0]
+    assert hello.values["capabilities"] & ENUM_MEMBERS["capability"]["signing"]
+    assert hello.values["session"] == SESSION
+    return b, codec.Signer(KEY, session=SESSION)
+
+
+def answer(b):
+    (m,) = [m for m in b.output() if m.name in ("ACK", "NACK")]
+    return m
+
+
+def refused(b, detail):
+    m = answer(b)
+    assert m.name == "NACK" and m.values["reason"] == NACK["unauthenticated"] and m.values["detail"] == AUTH[detail]
+
+
+def test_a_valid_tag_is_obeyed():
+    b, signer = keyed_board()
+    b.send("SET_MODE", 1, signer, mode=1)
+    b.poll()
+    assert answer(b).name == "ACK" and b.app.ctx.mode == Mode.RUN
+
+
+def test_an_unsigned_command_is_refused_by_name_once_a_key_is_set():
+    b, _ = keyed_board()
+    b.send("SET_MODE", 1, mode=1)
+    b.poll()
+    refused(b, "unsigned")
+    assert b.app.ctx.mode == Mode.IDLE and b.app.auth_refused == 1
+
+
+def test_a_wrong_key_is_refused():
+    b, _ = keyed_board()
+    b.send("SET_MODE", 1, codec.Signer(OTHER, session=SESSION), mode=1)
+    b.poll()
+    refused(b, "bad_tag")
+    assert b.app.ctx.mode == Mode.IDLE
+
+
+def test_a_tampered_payload_is_refused_even_with_its_crc_recomputed():
+    """An attacker can recompute the CRC (its seeds are public), not the tag."""
+    from cobs import cobs
+    b, signer = keyed_board()
+    cfg = default_config()
+    good = codec.encode("SET_PARAMS", values_from_c("SET_PARAMS", cfg), 3, signer)
+    raw = bytearray(cobs.decode(good[:-1]))
+    raw[6 + 16] ^= 0x40                           # a byte of tau_max
+    body = bytes(raw[:-4])
+    forged = cobs.encode(body + codec.crc32c.crc32c(body, value=codec.MESSAGES["SET_PARAMS"].seed).to_bytes(4, "little"))
+    codec.decode(forged)                          # a frame the decoder takes: only the tag can tell
+    lib.host_link_push(forged + b"\x00", len(forged) + 1)
+    b.poll()
+    refused(b, "bad_tag")
+
+
+def test_a_replayed_frame_is_refused():
+    b, signer = keyed_board()
+    frame = b.send("SET_MODE", 1, signer, mode=1)
+    b.poll()
+    assert answer(b).name == "ACK"
+    b.send("SET_MODE", 2, signer, mode=0)
+    b.poll()
+    assert answer(b).name == "ACK" and b.app.ctx.mode == Mode.IDLE
+    lib.host_link_push(frame, len(frame))          # the recorded start, again
+    b.poll()
+    refused(b, "replay")
+    assert b.app.ctx.mode == Mode.IDLE
+
+
+def test_a_frame_of_another_session_is_refused():
+    """Recorded before a reset (another session) and replayed after it: its counter would
+    be fresh, its tag is not (the session is in it)."""
+    b, _ = keyed_board()
+    b.send("SET_MODE", 1, codec.Signer(KEY, session=SESSION + 1), mode=1)
+    b.poll()
+    refused(b, "bad_tag")
+
+
+def test_the_counter_ends_at_2_48_minus_1():
+    b, signer = keyed_board()
+    b.send("SET_MODE", 1, signer, counter=codec.COUNTER_MAX, mode=2)
+    b.poll()
+    assert answer(b).name == "ACK"
+    b.send("SET_MODE", 2, signer, counter=0, mode=2)          # what a wrapped counter would send
+    b.poll()
+    refused(b, "replay")
+    with pytest.raises(ValueError, match="exhausted"):
+        codec.Signer(KEY, session=SESSION, counter=codec.COUNTER_MAX).next_counter()
+
+
+def test_read_only_requests_are_answered_to_anyone():
+    b, _ = keyed_board()
+    b.send("GET_PARAMS", 4)
+    b.send("HELLO", 5, **codec.values("HELLO"))
+    b.poll()
+    names = [m.name for m in b.output()]
+    assert "PARAMS" in names and "ACK" in names and "HELLO" in names
+
+
+def test_a_strangers_heartbeats_do_not_hold_off_link_loss():
+    """Unsigned HEARTBEATs are answered by nothing and are no liveness: a RUN board whose
+    host went silent faults link_lost after the timeout, whoever else is talking."""
+    b, signer = keyed_board(frames_drive=1, step_results=1)
+    b.send("SET_PARAMS", 1, signer, **values_from_c("SET_PARAMS", default_config()))
+    b.send("SET_MODE", 2, signer, mode=1)
+    b.poll()
+    v = codec.values("SENSOR_FRAME", measured_x=np.float32(2.41), measured_y=np.float32(1.76))
+    b.send("SENSOR_FRAME", 3, signer, **v)
+    b.poll()
+    assert b.app.ctx.mode == Mode.RUN
+    for i in range(60):
+        b.send("HEARTBEAT", 100 + i, **codec.values("HEARTBEAT", mode=1))
+        b.send("SENSOR_FRAME", 200 + i, **{**v, "k": i})          # unsigned frames: not stepped
+        b.tick()
+    assert b.app.ctx.mode == Mode.FAULT and b.app.ctx.fault == Fault.LINK_LOST
+    assert b.pwm() == (0, 0, 0, 0)
+    assert b.app.auth_refused == 60                                # the frames; heartbeats pass unsigned
+
+
+def test_heartbeat_reports_the_refused_frames():
+    b, _ = keyed_board(heartbeat_every=5)
+    for i in range(3):
+        b.send("SET_MODE", i, codec.Signer(OTHER, session=SESSION), mode=1)
+    b.tick(5)
+    (hb,) = [m for m in b.output() if m.name == "HEARTBEAT"]
+    assert hb.values["auth_refused"] == 3
+
+
+def test_without_a_key_signing_is_off():
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    hello = [m for m in b.output() if m.name == "HELLO"][0]
+    assert not hello.values["capabilities"] & ENUM_MEMBERS["capability"]["signing"]
+    b.send("SET_MODE", 1, mode=1)
+    b.poll()
+    assert answer(b).name == "ACK"
+
+
+# ---- keys ------------------------------------------------------------------------------------
+
+def test_keygen_writes_a_private_key_and_its_sector_image(tmp_path):
+    out = tmp_path / "robot.key"
+    image = tmp_path / "robot.bin"
+    p = subprocess.run([str(WMRTRACK), "keygen", "--out", str(out), "--image", str(image)], capture_output=True,
+                       text=True)
+    assert p.returncode == 0, p.stderr
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600
+    key = load_key(out)
+    assert image.read_bytes() == key_image(key) and len(image.read_bytes()) == 40
+    again = subprocess.run([str(WMRTRACK), "keygen", "--out", str(out)], capture_output=True, text=True)
+    assert again.returncode == 2 and "never overwritten" in again.stderr
+    assert load_key(out) == key
+
+
+@pytest.mark.parametrize("text, mode, why", [
+    ("00" * 32, 0o644, "readable by others"), ("zz" * 32, 0o600, "not hex"), ("00" * 16, 0o600, "16 bytes")])
+def test_a_bad_key_file_is_refused_naming_why(tmp_path, text, mode, why):
+    p = tmp_path / "k"
+    p.write_text(text)
+    os.chmod(p, mode)
+    with pytest.raises(KeyError_, match=why):
+        load_key(p)
+
+
+def test_pil_with_a_key_needs_the_same_key(tmp_path):
+    """The whole loop signed, against the virtual board with the key provisioned; and with
+    another key every command is refused, naming why."""
+    key_file, other_file = tmp_path / "k", tmp_path / "other"
+    write_key(key_file, KEY)
+    write_key(other_file, OTHER)
+    port = free_port()
+    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--key", str(key_file)],
+                           stdout=subprocess.PIPE, text=True)
+    try:
+        assert "listening" in srv.stdout.readline()
+        r = pil(load_scenario("paper"), steps=200, url=f"socket://127.0.0.1:{port}", key=KEY)
+        assert r.ok, "\n".join(r.lines())
+        bad = subprocess.run([str(WMRTRACK), "pil", "--scenario", "paper", "--duration", "1", "--port",
+                              f"socket://127.0.0.1:{port}", "--key", str(other_file)], capture_output=True, text=True,
+                             timeout=60)
+        assert bad.returncode != 0 and "not authenticated" in bad.stdout + bad.stderr
+    finally:
+        srv.terminate()
+        srv.wait(10)
+
+
+def test_qemu_reads_its_key_sector_and_checks_every_frame(qemu_image, capsys):
+    """The image on QEMU with a key sector loaded where `make provision` writes it: the
+    paper scenario signed is bit-exact; what a signed frame costs the firmware is its
+    own instruction count (a period, from the poll that receives its SENSOR_FRAME to the
+    STEP_RESULT sent, signed on a board with a key against unsigned on one without):
+    the tag check and the CRC and COBS of the signature's 15 bytes."""
+    sc = load_scenario("paper")
+    signed = pil(sc, steps=300, elf=qemu_image, key=KEY)
+    assert signed.ok, "\n".join(signed.lines())
+    plain = pil(sc, steps=300, elf=qemu_image)
+    assert plain.ok
+    cost = np.median([c for c in signed.cycles_total if c]) - np.median([c for c in plain.cycles_total if c])
+    with capsys.disabled():
+        print(f"\n  QEMU: a signed SENSOR_FRAME costs {cost:.0f} instructions more than an unsigned one "
+              f"(median of 300 periods each; BLAKE2s-64 of the key block and 82 bytes: three compressions)")
+    assert 0 < cost < 20_000
