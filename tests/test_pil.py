@@ -18,7 +18,7 @@ from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 
 # Regression bounds, generous (measured on `paper` with the calibrated counter: core step
-# median about 1 600 instructions, whole period about 15 000; the budget of the 10 ms
+# median about 1 600 instructions, whole period (receiving included) about 20 000; the budget of the 10 ms
 # period at 168 MHz is 1.68 M cycles).
 CORE_STEP_BOUND = 3_000
 PERIOD_BOUND = 30_000

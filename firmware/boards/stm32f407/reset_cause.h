@@ -8,6 +8,7 @@
 #ifndef RESET_CAUSE_H
 #define RESET_CAUSE_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #include "stm32f407_regs.h"
@@ -15,26 +16,21 @@
 
 static inline uint8_t reset_cause_from_csr(uint32_t csr)
 {
-    if (csr & RCC_CSR_LPWRRSTF) {
-        return (uint8_t)WMR_RESET_CAUSE_LOW_POWER;
-    }
-    if (csr & RCC_CSR_WWDGRSTF) {
-        return (uint8_t)WMR_RESET_CAUSE_WINDOW_WATCHDOG;
-    }
-    if (csr & RCC_CSR_IWDGRSTF) {
-        return (uint8_t)WMR_RESET_CAUSE_WATCHDOG;
-    }
-    if (csr & RCC_CSR_SFTRSTF) {
-        return (uint8_t)WMR_RESET_CAUSE_SOFTWARE;
-    }
-    if (csr & RCC_CSR_PORRSTF) {
-        return (uint8_t)WMR_RESET_CAUSE_POWER_ON;
-    }
-    if (csr & RCC_CSR_BORRSTF) {
-        return (uint8_t)WMR_RESET_CAUSE_BROWN_OUT;
-    }
-    if (csr & RCC_CSR_PINRSTF) {
-        return (uint8_t)WMR_RESET_CAUSE_PIN;
+    /* most specific first; brown-out only without PORRSTF, which is tried before it */
+    static const struct {
+        uint32_t flag;
+        uint8_t cause;
+    } order[] = {
+        {RCC_CSR_LPWRRSTF, WMR_RESET_CAUSE_LOW_POWER}, {RCC_CSR_WWDGRSTF, WMR_RESET_CAUSE_WINDOW_WATCHDOG},
+        {RCC_CSR_IWDGRSTF, WMR_RESET_CAUSE_WATCHDOG},  {RCC_CSR_SFTRSTF, WMR_RESET_CAUSE_SOFTWARE},
+        {RCC_CSR_PORRSTF, WMR_RESET_CAUSE_POWER_ON},   {RCC_CSR_BORRSTF, WMR_RESET_CAUSE_BROWN_OUT},
+        {RCC_CSR_PINRSTF, WMR_RESET_CAUSE_PIN},
+    };
+    size_t i;
+    for (i = 0; i < sizeof order / sizeof order[0]; ++i) {
+        if (csr & order[i].flag) {
+            return order[i].cause;
+        }
     }
     return (uint8_t)WMR_RESET_CAUSE_UNKNOWN;
 }
