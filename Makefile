@@ -154,7 +154,7 @@ FW_LDFLAGS := $(CORE_ARM_FLAGS) -T $(FW_BOARD)/stm32f407.ld -nostartfiles --spec
               -Wl,--gc-sections -Wl,-Map=$(FW_DIR)/wmrtrack.map
 FW_ELF     := $(FW_DIR)/wmrtrack.elf
 
-.PHONY: firmware size flash provision arm-libc
+.PHONY: firmware size flash provision arm-libc qemu-toolchain
 
 arm-libc: arm-toolchain
 	@test -f "$$($(ARM_CC) -print-file-name=libc_nano.a)" || bash tools/need-debian-packages.sh libnewlib-arm-none-eabi
@@ -171,7 +171,11 @@ $(FW_ELF): $(FW_OBJECTS) $(FW_BOARD)/stm32f407.ld $(BUILD)/firmware.flags | arm-
 	arm-none-eabi-objcopy -O binary $@ $(FW_DIR)/wmrtrack.bin
 	arm-none-eabi-objcopy -O ihex $@ $(FW_DIR)/wmrtrack.hex
 
-# ELF, BIN and HEX (and the map) of the firmware.
+qemu-toolchain:
+	@command -v qemu-system-arm >/dev/null 2>&1 || bash tools/need-debian-packages.sh qemu-system-arm
+
+# ELF, BIN and HEX (and the map) of the firmware: the image users flash, and the one
+# `wmrtrack pil` and the tests run on QEMU's netduinoplus2.
 firmware: $(FW_ELF)
 	@echo "built $(FW_ELF) $(FW_DIR)/wmrtrack.bin $(FW_DIR)/wmrtrack.hex"
 
@@ -193,31 +197,3 @@ provision:
 	@command -v openocd >/dev/null 2>&1 || bash tools/need-debian-packages.sh openocd
 	openocd -f interface/stlink.cfg -f target/stm32f4x.cfg \
 	    -c "init; reset halt; flash erase_address 0x080E0000 0x20000; flash write_image $(KEY_IMAGE) 0x080E0000 bin; verify_image $(KEY_IMAGE) 0x080E0000 bin; reset run; exit"
-
-# ---- the processor-in-the-loop image for QEMU's netduinoplus2 (STM32F405) ------------------
-QEMU_DIR     := $(BUILD)/qemu
-QEMU_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
-                $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c $(FW_BOARD)/keystore.c firmware/boards/qemu/board_qemu.c \
-                firmware/boards/qemu/main.c
-QEMU_OBJECTS := $(patsubst %.c,$(QEMU_DIR)/obj/%.o,$(QEMU_SOURCES))
-QEMU_ELF     := $(QEMU_DIR)/wmrtrack-qemu.elf
-
-.PHONY: firmware-qemu qemu-toolchain
-
-qemu-toolchain:
-	@command -v qemu-system-arm >/dev/null 2>&1 || bash tools/need-debian-packages.sh qemu-system-arm
-
-$(eval $(call flags_stamp,qemu,$(ARM_CC) $(FW_CFLAGS) $(CORE_ARM_FLAGS)))
-
-$(QEMU_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) \
-                     $(BUILD)/qemu.flags | arm-toolchain
-	@mkdir -p $(dir $@)
-	$(ARM_CC) $(FW_CFLAGS) -c $< -o $@
-
-$(QEMU_ELF): $(QEMU_OBJECTS) firmware/boards/qemu/qemu.ld $(BUILD)/qemu.flags | arm-libc
-	$(ARM_CC) $(CORE_ARM_FLAGS) -T firmware/boards/qemu/qemu.ld -nostartfiles --specs=nano.specs -Wl,--gc-sections \
-	    -Wl,-Map=$(QEMU_DIR)/wmrtrack-qemu.map $(QEMU_OBJECTS) -o $@
-
-# The same application, core and protocol, on the QEMU board.
-firmware-qemu: $(QEMU_ELF) qemu-toolchain
-	@echo "built $(QEMU_ELF)"

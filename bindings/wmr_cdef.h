@@ -237,6 +237,7 @@ typedef enum {
     WMR_MSG_HELLO = 1,
     WMR_MSG_HEARTBEAT = 2,
     WMR_MSG_SET_MODE = 3,
+    WMR_MSG_SET_STREAMS = 15,
     WMR_MSG_SET_TRAJECTORY = 4,
     WMR_MSG_SET_PARAMS = 5,
     WMR_MSG_GET_PARAMS = 6,
@@ -252,11 +253,23 @@ typedef enum {
 typedef struct {
     uint8_t proto_version;
     uint16_t fw_version;
+    uint32_t schema_hash;
     uint32_t capabilities;
     uint8_t reset_cause;
     uint32_t period_us;
     uint16_t pwm_arr;
+    uint32_t baud;
     uint32_t session;
+    uint8_t input;
+    uint8_t step_results;
+    uint8_t telemetry_every;
+    uint8_t heartbeat_every;
+    uint16_t link_timeout_ms;
+    uint16_t missing;
+    uint16_t fault_exception;
+    uint32_t fault_pc;
+    uint16_t board_len;
+    char board[24];
 } wmr_msg_hello_t;
 size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf);
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len);
@@ -281,6 +294,15 @@ typedef struct {
 } wmr_msg_set_mode_t;
 size_t wmr_msg_set_mode_pack(const wmr_msg_set_mode_t *m, uint8_t *buf);
 int wmr_msg_set_mode_unpack(wmr_msg_set_mode_t *m, const uint8_t *buf, size_t len);
+typedef struct {
+    uint8_t input;
+    uint8_t step_results;
+    uint8_t telemetry_every;
+    uint8_t heartbeat_every;
+    uint16_t link_timeout_ms;
+} wmr_msg_set_streams_t;
+size_t wmr_msg_set_streams_pack(const wmr_msg_set_streams_t *m, uint8_t *buf);
+int wmr_msg_set_streams_unpack(wmr_msg_set_streams_t *m, const uint8_t *buf, size_t len);
 typedef struct {
     uint8_t ref_kind;
     float ref_x0;
@@ -659,6 +681,9 @@ void wmr_auth_sign(const wmr_auth_t *a, wmr_link_frame_t *f);
 wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f);
 void board_init(void);
 void board_outputs_off(void);
+const char *board_name(void);
+uint32_t board_link_baud(void);
+uint32_t board_missing(void);
 uint32_t board_micros(void);
 uint32_t board_period_us(void);
 uint32_t board_pwm_arr(void);
@@ -727,6 +752,8 @@ typedef struct {
     uint32_t period_start;
     uint32_t tx_dropped;
     int32_t fault_reported;
+    uint16_t fault_exception;
+    uint32_t fault_pc;
     uint8_t reset_cause;
 } wmr_app_t;
 void wmr_app_config_default(wmr_app_config_t *acfg);
@@ -753,3 +780,4 @@ void host_set_cycles(uint32_t cycles_per_step);
 void host_set_slow_step(int slow);
 void host_set_key(const uint8_t *key);
 void host_set_random(uint32_t value);
+void host_set_missing(uint32_t peripherals);

@@ -81,12 +81,10 @@ def firmware_image() -> Path:
 
 
 @pytest.fixture(scope="session")
-def qemu_image() -> Path:
-    """The processor-in-the-loop image for QEMU's netduinoplus2 (``make firmware-qemu``)."""
+def qemu_image(firmware_image) -> Path:
+    """The same STM32F407 image, for QEMU's netduinoplus2 (there is no other image)."""
     require_tool("qemu-system-arm")
-    require_tool("arm-none-eabi-gcc")
-    make("firmware-qemu")
-    return ROOT / "build" / "qemu" / "wmrtrack-qemu.elf"
+    return firmware_image
 
 
 class RawFrames:

@@ -1,12 +1,16 @@
-"""Faults that really execute on the target: the QEMU image running with its motors on
-takes a HardFault or an interrupt it has no handler for, made to happen through QEMU's
-gdbstub; the handler must put the outputs to zero, leave its record, reset the board,
-and the next boot must report both. And what QEMU cannot model (the watchdog, RCC's
-reset flags), tested where it can be: the reset flags' decoding against RM0090."""
+"""Faults that really execute on the target: the STM32F407 image on QEMU, running with
+its motors on, takes a HardFault or an interrupt it has no handler for, made to happen
+through QEMU's gdbstub; the handler must put the outputs to zero, leave its record,
+reset the board, and the next boot must report both. QEMU models no TIM1: what the
+image writes to it (and to the direction pins) is read from QEMU's log of accesses to
+unmodelled peripherals (`-d unimp`), so the test sees the register writes themselves.
+And what QEMU cannot model (the watchdog, RCC's reset flags), tested where it can be:
+the reset flags' decoding against RM0090."""
 
 import re
 import struct
 import subprocess
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -32,20 +36,48 @@ def symbols(elf):
     return {m.group(2): int(m.group(1), 16) for m in re.finditer(r"^([0-9a-f]+) \w (\w+)$", nm, re.M)}
 
 
+TIM1, GPIOE = "timer[1]", "GPIOE"
+CCR1, CCR2, BDTR, BSRR = 0x34, 0x38, 0x44, 0x18
+MOE = 1 << 15
+
+
+class Writes:
+    """The image's writes to unmodelled peripherals, from QEMU's -d unimp log."""
+
+    def __init__(self, path):
+        self.path, self.seen = path, 0
+
+    def new(self) -> list[tuple[str, int, int]]:
+        """(device, offset, value) of the writes logged since the last call."""
+        lines = self.path.read_text().splitlines()
+        fresh, self.seen = lines[self.seen:], len(lines)
+        return [(m.group(1), int(m.group(2), 16), int(m.group(3), 16)) for m in
+                (re.match(r"(\S+): unimplemented device write \(size 4, offset (0x[0-9a-f]+), value (0x[0-9a-f]+)\)",
+                          line) for line in fresh) if m]
+
+
+def last(writes, device, offset):
+    values = [v for d, o, v in writes if d == device and o == offset]
+    return values[-1] if values else None
+
+
 @pytest.fixture
-def driving(qemu_image):
+def driving(qemu_image, tmp_path):
     """The image on QEMU with its gdbstub, RUN with both wheels at full duty (the
-    standing robot far behind its reference, finite torque)."""
-    q = Qemu(qemu_image, gdb=True)
+    standing robot far behind its reference, finite torque) in frames mode."""
+    q = Qemu(qemu_image, gdb=True, trace=tmp_path / "unimp.log")
+    q.writes = Writes(tmp_path / "unimp.log")
     link = q.connect()
     b = BoardController(link, timeout=5.0)
     assert b.hello().values["reset_cause"] == RESET["power_on"]
+    b.streams()
     sc = load_scenario("paper")
     b.configure(replace(sc, controller=replace(sc.controller, tau_max=5.0)))
     assert b.start()[0]
     for k in range(3):
         out = b.step(k, FRAME)
     assert (out["pwmL"][0], out["pwmR"][0]) == (FULL, FULL) and out["mode"][0] == Mode.RUN
+    b.link.recv(0.3, match=lambda m: False)      # (the writes of the last step reach the log)
     yield q, b, symbols(qemu_image)
     link.close()
     q.stop()
@@ -53,13 +85,20 @@ def driving(qemu_image):
 
 def fault_and_stop_before_the_reset(q, sym, inject):
     """Stop the guest, let ``inject`` make the fault happen, run to the handler's reset
-    request; the PWM compare values and the record there; then let it reset."""
+    request; the PWM as written to TIM1 (compare values, main output enable) and the
+    record there; then let it reset."""
     g = GdbRemote("127.0.0.1", q.gdb_port)
-    assert (g.read_u32(sym["pwm_L"]), g.read_u32(sym["pwm_R"])) == (FULL, FULL)
+    before = q.writes.new()
+    assert (last(before, TIM1, CCR1), last(before, TIM1, CCR2)) == (FULL, FULL)
+    assert last(before, TIM1, BDTR) & MOE
     g.break_at(sym["system_reset"])
     inject(g)
     assert g.cont(timeout=20.0).startswith("T05")          # stopped at the breakpoint
-    pwm = (g.read_u32(sym["pwm_L"]), g.read_u32(sym["pwm_R"]))
+    time.sleep(0.2)
+    handler = q.writes.new()
+    assert not last(handler, TIM1, BDTR) & MOE, "the handler left TIM1's main output on"
+    assert last(handler, GPIOE, BSRR) == (1 << 26) | (1 << 28), "direction pins not reset"
+    pwm = (last(handler, TIM1, CCR1), last(handler, TIM1, CCR2))
     record = dict(zip(RECORD_FIELDS, struct.unpack("<9I", g.read(sym["fault_record"], 36))))
     g.clear_break(sym["system_reset"])
     g.detach()
@@ -72,6 +111,8 @@ def after_reset(b):
     hello = b.link.recv(5.0, match=lambda m: m.name == "HELLO")
     log = b.link.recv(2.0, match=lambda m: m.name == "LOG" and m.values["level"] == 3)
     assert hello is not None and log is not None, "no HELLO and error LOG after the reset"
+    assert hello.values["input"] == ENUM_MEMBERS["input"]["sensors"]      # a boot: the defaults again
+    b.streams()
     out = b.step(100, FRAME)
     assert out["mode"][0] == Mode.IDLE and (out["pwmL"][0], out["pwmR"][0]) == (0, 0)
     assert b.link.recv(0.3, match=lambda m: m.name == "LOG" and m.values["level"] == 3) is None
@@ -90,6 +131,7 @@ def test_a_hardfault_zeroes_the_outputs_and_is_reported_after_the_reset(driving)
     assert rec["cfsr"] & 0x1 and rec["hfsr"] & (1 << 30)     # IACCVIOL; HardFault FORCED
     hello, text = after_reset(b)
     assert hello["reset_cause"] == RESET["software"]
+    assert (hello["fault_exception"], hello["fault_pc"]) == (3, bad)
     assert text.startswith(f"hardfault pc={bad:08x} ") and "cfsr=00000001 hfsr=40000000" in text
 
 

@@ -44,7 +44,7 @@ def test_vector_table_starts_the_image(image):
     assert sec[".isr_vector"][1] == 0x08000000
     words = (FW / "wmrtrack.bin").read_bytes()[:8]
     sp, reset = int.from_bytes(words[:4], "little"), int.from_bytes(words[4:], "little")
-    assert sp == 0x10010000                                  # top of the 64 KB CCM
+    assert sp == 0x20000000 + 128 * 1024 - 64               # top of SRAM, below the fault record (QEMU maps no CCM)
     nm = subprocess.run(["arm-none-eabi-nm", str(image)], capture_output=True, text=True, check=True).stdout
     addr = int(re.search(r"^([0-9a-f]+) T reset_handler$", nm, re.M).group(1), 16)
     assert reset == addr | 1                                  # a Thumb address
@@ -99,7 +99,7 @@ def test_both_boards_implement_the_whole_contract(image):
 
 
 def test_a_compiler_flag_change_rebuilds_the_image_it_touched():
-    """The objects depend on their flags (build/*.flags): building the QEMU image with
+    """The objects depend on their flags (build/*.flags): building the image with
     -ffp-contract=fast must really recompile (its core now holds vfma), and building it
     again with the project's flags must give the contraction-free image back; otherwise
     `wmrtrack pil` could report bit-exact on an image built from other flags."""
@@ -107,10 +107,10 @@ def test_a_compiler_flag_change_rebuilds_the_image_it_touched():
     sys.path.insert(0, str(ROOT / "bindings"))
     import build_wmr
     fma = re.compile(r"\bv(fma|fms|fnma|fnms)\.f32\b")
-    obj = ROOT / "build" / "qemu" / "obj" / "firmware" / "core" / "wmr.o"
+    obj = ROOT / "build" / "firmware" / "obj" / "firmware" / "core" / "wmr.o"
 
     def build(*args):
-        p = subprocess.run(["make", "-s", "-C", str(ROOT), "firmware-qemu", *args], capture_output=True, text=True)
+        p = subprocess.run(["make", "-s", "-C", str(ROOT), "firmware", *args], capture_output=True, text=True)
         assert p.returncode == 0, p.stdout + p.stderr
         text = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True,
                               check=True).stdout

@@ -43,8 +43,9 @@ def test_whole_scenario_is_bit_exact_on_the_emulated_board(image, name, capsys):
 
 
 def test_the_instruction_counter_is_calibrated_against_a_loop_of_known_length(image):
-    """The image times a loop of exactly 200,000 instructions at boot (subs + bne): TIM2
-    at 1 GHz of virtual time under -icount shift=0 must read one count per instruction,
+    """The image times a loop of exactly 200,000 instructions at boot (subs + bne): with
+    no DWT on QEMU the board counts with TIM2, at 1 GHz of virtual time under
+    -icount shift=0, which must read one count per instruction,
     plus the few instructions that read the counter. (The image once scaled the counts
     by 125/6, reporting every figure 20.8x too high; this test fails on that.)"""
     q = Qemu(image)
@@ -67,6 +68,7 @@ def board(image):
     link = q.connect()
     b = BoardController(link, timeout=5.0)
     b.hello()
+    b.streams()
     b.configure(load_scenario("paper"))
     yield b, link
     link.close()

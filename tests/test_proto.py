@@ -247,21 +247,27 @@ def test_ten_megabytes_of_random_bytes(capsys):
 
 # ---- budgets ------------------------------------------------------------------------------
 
-def frame_bytes(name):
-    m = MESSAGES[name]
-    values = {f.name: (b"x" * (f.text_max // 2) if f.text_max else 0) for f in m.fields}
-    return len(codec.encode(name, values, 1))
+def test_the_link_budget_fits_hil_at_100_hz_on_the_boards_baud_rate(capsys):
+    """The budget from the schema: TELEMETRY at 50 Hz fits half of a 115200-baud radio;
+    HIL at 100 Hz (a STEP_RESULT every period) does not fit 115200 (175 %: the reason the
+    link is faster) and fits under half of the STM32F407's link rate, the one HELLO
+    reports; README.md's table is the one budget.table() writes."""
+    import re
+    from pathlib import Path
 
-
-def test_telemetry_fits_half_of_a_115200_baud_radio_at_50_hz(capsys):
-    n = frame_bytes("TELEMETRY")
-    bits_per_s = n * 10 * 50                 # 8N1: 10 bits per byte
-    assert bits_per_s <= 0.5 * 115200
+    from wmrtrack.proto import budget
+    root = Path(__file__).resolve().parent.parent
+    radio, hil = list(budget.USES)
+    assert budget.load(radio, 115200) <= 0.5
+    assert budget.load(hil, 115200) > 1.0
+    board = (root / "firmware/boards/stm32f407/board_stm32f407.c").read_text()
+    baud = int(re.search(r"#define LINK_BAUD (\d+)u", board).group(1))
+    assert budget.load(hil, baud) <= 0.5, (baud, budget.load(hil, baud))
+    assert budget.frame_bytes("STEP_RESULT") == 198
+    assert budget.table() in (root / "README.md").read_text(), "README's link budget is stale: paste budget.table()"
     with capsys.disabled():
-        print("\n  bytes per frame: " + ", ".join(f"{k} {frame_bytes(k)}" for k in sorted(MESSAGES)))
-        for hz in (50, 100):
-            print(f"  TELEMETRY at {hz} Hz: {n * 10 * hz / 1152:.1f} % of 115200 8N1; "
-                  f"STEP_RESULT at {hz} Hz: {frame_bytes('STEP_RESULT') * 10 * hz / 1152:.1f} %")
+        print("\n  bytes per frame: " + ", ".join(f"{k} {budget.frame_bytes(k)}" for k in sorted(MESSAGES)))
+        print("  " + budget.table().replace("\n", "\n  "))
 
 
 def test_telemetry_fixed_point_scales_and_saturation():

@@ -69,12 +69,20 @@ static void send_nack(wmr_app_t *app, uint16_t seq, uint8_t id, uint8_t reason, 
     send_frame(app, WMR_MSG_NACK, p, wmr_msg_nack_pack(&m, p));
 }
 
+static uint8_t saturate_u8(uint32_t n)
+{
+    return (uint8_t)((n < 0xFFu) ? n : 0xFFu);
+}
+
 static void send_hello(wmr_app_t *app)
 {
     wmr_msg_hello_t m;
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    const char *name = board_name();
+    uint16_t n = 0u;
     m.proto_version = (uint8_t)WMR_PROTO_VERSION;
     m.fw_version = (uint16_t)WMR_VERSION;
+    m.schema_hash = WMR_SCHEMA_HASH;
     m.capabilities = (uint32_t)(WMR_CAPABILITY_MEASURED_FRAMES | WMR_CAPABILITY_RAW_FRAMES
                                 | WMR_CAPABILITY_STEP_RESULTS | WMR_CAPABILITY_TELEMETRY
                                 | (app->auth.enabled ? WMR_CAPABILITY_SIGNING : 0));
@@ -82,6 +90,20 @@ static void send_hello(wmr_app_t *app)
     m.reset_cause = app->reset_cause;
     m.period_us = board_period_us();
     m.pwm_arr = (uint16_t)board_pwm_arr();
+    m.baud = board_link_baud();
+    m.input = (uint8_t)(app->acfg.frames_drive ? WMR_INPUT_FRAMES : WMR_INPUT_SENSORS);
+    m.step_results = (uint8_t)(app->acfg.step_results ? 1u : 0u);
+    m.telemetry_every = saturate_u8(app->acfg.telemetry_every);
+    m.heartbeat_every = saturate_u8(app->acfg.heartbeat_every);
+    m.link_timeout_ms = (uint16_t)(app->link_timeout_steps * (board_period_us() / 1000u));
+    m.missing = (uint16_t)board_missing();
+    m.fault_exception = app->fault_exception;
+    m.fault_pc = app->fault_pc;
+    while (name[n] != '\0' && n < sizeof m.board) {
+        m.board[n] = name[n];
+        ++n;
+    }
+    m.board_len = n;
     send_frame(app, WMR_MSG_HELLO, p, wmr_msg_hello_pack(&m, p));
 }
 
@@ -136,14 +158,11 @@ static size_t append_hex(char *dst, size_t len, size_t cap, const char *label, u
 /* The record the fault handler left before its reset, as one error LOG:
  * "hardfault pc=... lr=... xpsr=... cfsr=... hfsr=... bfar=..." (or "nmi", "irq <n>",
  * "exception <n>" for the other vectors that end in the handler). */
-static void report_fault_record(wmr_app_t *app)
+static void report_fault_record(wmr_app_t *app, const board_fault_record_t *rec)
 {
-    board_fault_record_t r;
+    board_fault_record_t r = *rec;
     char text[128];
     size_t len = 0u;
-    if (!board_fault_record_take(&r)) {
-        return;
-    }
     if (r.exception == 3u) {
         len = wmr_text_append(text, len, sizeof text, "hardfault");
     } else if (r.exception == 2u) {
@@ -209,8 +228,18 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     }
     app->enc_last_L = app->enc_last_R = 0u;
     apply_pwm(app, 0u, 0, 0u, 0);
-    send_hello(app);
-    report_fault_record(app);
+    {
+        /* the record is taken (cleared) once; HELLO keeps its exception and PC for a host
+         * that asks later, the LOG tells the whole record once */
+        board_fault_record_t r;
+        int have = board_fault_record_take(&r);
+        app->fault_exception = (uint16_t)(have ? r.exception : 0u);
+        app->fault_pc = have ? r.pc : 0u;
+        send_hello(app);
+        if (have) {
+            report_fault_record(app, &r);
+        }
+    }
 }
 
 /* The board owns its timing and PWM scale: a configuration may only repeat them (Ts to
@@ -253,6 +282,45 @@ static void apply_config(wmr_app_t *app, const wmr_config_t *cand, uint16_t seq,
 
 static void step(wmr_app_t *app);
 
+/* The peripherals a start with the board's sensors needs: without them it would drive
+ * blind (no IMU, no encoders) or not at all (no PWM timer). */
+#define SENSORS_NEED (WMR_PERIPHERAL_IMU | WMR_PERIPHERAL_ENCODERS | WMR_PERIPHERAL_PWM)
+
+/* SET_STREAMS, IDLE only: every field within its bounds (else NACK "invalid field" with
+ * the field's index in the message), so no stream setting switches the link-loss
+ * failsafe off: its timeout stays within one period .. 2 s. */
+static void apply_streams(wmr_app_t *app, const wmr_msg_set_streams_t *m, uint16_t seq)
+{
+    uint32_t period_ms = board_period_us() / 1000u;
+    int bad = -1;
+    if (app->ctx.mode != WMR_MODE_IDLE) {
+        send_nack(app, seq, WMR_MSG_SET_STREAMS, WMR_NACK_REASON_MODE, 0u);
+        return;
+    }
+    if (m->input > WMR_INPUT_FRAMES) {
+        bad = 0;
+    } else if (m->step_results > 1u) {
+        bad = 1;
+    } else if (m->heartbeat_every < 1u || m->heartbeat_every > 100u) {
+        bad = 3;
+    } else if (m->link_timeout_ms < period_ms || m->link_timeout_ms > 2000u) {
+        bad = 4;
+    }
+    if (bad >= 0) {
+        send_nack(app, seq, WMR_MSG_SET_STREAMS, WMR_NACK_REASON_FIELD, (uint16_t)bad);
+        return;
+    }
+    app->acfg.frames_drive = m->input == WMR_INPUT_FRAMES ? 1u : 0u;
+    app->acfg.step_results = m->step_results;
+    app->acfg.telemetry_every = m->telemetry_every;
+    app->acfg.heartbeat_every = m->heartbeat_every;
+    app->acfg.link_timeout = (float)m->link_timeout_ms * 1e-3f;
+    app->link_timeout_steps = link_timeout_steps(&app->acfg);
+    app->frame_pending = 0u;
+    app->frame_age = 0u;
+    send_ack(app, seq, WMR_MSG_SET_STREAMS);
+}
+
 /* Whether a frame may act, and whether it keeps the link alive. Without a key every
  * valid frame does both. With one, the frames that move the robot (commands that change
  * state, and the sensor stream) need a valid tag and a fresh counter; the read-only ones
@@ -261,7 +329,8 @@ static int admit(wmr_app_t *app, const wmr_link_frame_t *f)
 {
     wmr_auth_status_t s = wmr_auth_check(&app->auth, f);
     int moves = f->msg_id == WMR_MSG_SET_MODE || f->msg_id == WMR_MSG_SET_PARAMS
-                || f->msg_id == WMR_MSG_SET_TRAJECTORY || f->msg_id == WMR_MSG_SENSOR_FRAME;
+                || f->msg_id == WMR_MSG_SET_TRAJECTORY || f->msg_id == WMR_MSG_SET_STREAMS
+                || f->msg_id == WMR_MSG_SENSOR_FRAME;
     if (s == WMR_AUTH_OK) {
         app->link_age = 0u;
         return 1;
@@ -295,6 +364,11 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
                 send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_FAULT_LATCHED, (uint16_t)app->ctx.fault);
                 return;
             }
+            if (!app->acfg.frames_drive && (board_missing() & SENSORS_NEED) != 0u) {
+                send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_NOT_READY,
+                          (uint16_t)(board_missing() & SENSORS_NEED));
+                return;
+            }
             if (wmr_start(&app->ctx) != WMR_OK) {
                 send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_NOT_READY, 0u);
                 return;
@@ -326,6 +400,12 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         (void)wmr_msg_set_trajectory_unpack(&m, f->payload, f->len);
         wmr_msg_set_trajectory_to_c(&m, &cand);
         apply_config(app, &cand, f->seq, f->msg_id);
+        break;
+    }
+    case WMR_MSG_SET_STREAMS: {
+        wmr_msg_set_streams_t m;
+        (void)wmr_msg_set_streams_unpack(&m, f->payload, f->len);
+        apply_streams(app, &m, f->seq);
         break;
     }
     case WMR_MSG_GET_PARAMS: {

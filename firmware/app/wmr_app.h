@@ -12,7 +12,10 @@
  *     5. watchdog fed only when the step completed without overrunning its period
  *   between periods: link bytes decoded (bounded per call), commands answered with
  *   ACK/NACK: SET_MODE, SET_PARAMS and SET_TRAJECTORY (IDLE only, validated by the
- *   core's rules, NACK naming the parameter), GET_PARAMS (-> PARAMS), HELLO.
+ *   core's rules, NACK naming the parameter), SET_STREAMS (IDLE only: sensors or
+ *   frames mode, STEP_RESULT on or off, TELEMETRY and HEARTBEAT rates, the link timeout
+ *   within one period .. 2 s), GET_PARAMS (-> PARAMS), HELLO. A start in sensors mode
+ *   is refused (NACK not_ready) while the board misses the IMU, encoders or PWM timer.
  *   With a signing key provisioned (board_key_read), SET_MODE, SET_PARAMS,
  *   SET_TRAJECTORY and SENSOR_FRAME count only with a valid tag and a fresh counter
  *   (wmr_auth.h; else NACK "not authenticated" or, for frames, dropped; counted), and
@@ -67,11 +70,14 @@ typedef struct {
                                    the poll that received its SENSOR_FRAME) */
     uint32_t tx_dropped;        /* frames the transmit buffer had no room for */
     int32_t fault_reported;     /* the fault code already sent in a FAULT frame */
+    uint16_t fault_exception;   /* the fault record found at boot (HELLO): exception, 0 none */
+    uint32_t fault_pc;          /* and its PC */
     uint8_t reset_cause;
 } wmr_app_t;
 
-/* The defaults: link timeout 0.5 s, TELEMETRY every 2 periods (50 Hz at 100 Hz),
- * HEARTBEAT every 20, no STEP_RESULT, sensors read from the board. */
+/* The defaults at boot: link timeout 0.5 s, TELEMETRY every 2 periods (50 Hz at 100 Hz),
+ * HEARTBEAT every 20, no STEP_RESULT, sensors read from the board. SET_STREAMS changes
+ * them in IDLE. */
 void wmr_app_config_default(wmr_app_config_t *acfg);
 
 /* Boot: the core in IDLE with the paper preset; HELLO and any HardFault record sent. */

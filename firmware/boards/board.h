@@ -18,6 +18,16 @@ void board_init(void);
  * register writes, no state in RAM trusted, no wait. */
 void board_outputs_off(void);
 
+/* The board's name (HELLO), NUL-terminated, at most 24 characters. */
+const char *board_name(void);
+
+/* The host link's baud rate (0 where it is no UART). */
+uint32_t board_link_baud(void);
+
+/* The peripherals found missing or not answering at boot: WMR_PERIPHERAL_* bits of
+ * messages.toml (on an emulator, what it does not model). */
+uint32_t board_missing(void);
+
 /* Monotonic time in microseconds since boot (wraps after 71 minutes). */
 uint32_t board_micros(void);
 

@@ -15,25 +15,49 @@ size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf)
     uint8_t *p = buf;
     put_u8(&p, m->proto_version);
     put_u16(&p, m->fw_version);
+    put_u32(&p, m->schema_hash);
     put_u32(&p, m->capabilities);
     put_u8(&p, m->reset_cause);
     put_u32(&p, m->period_us);
     put_u16(&p, m->pwm_arr);
+    put_u32(&p, m->baud);
     put_u32(&p, m->session);
+    put_u8(&p, m->input);
+    put_u8(&p, m->step_results);
+    put_u8(&p, m->telemetry_every);
+    put_u8(&p, m->heartbeat_every);
+    put_u16(&p, m->link_timeout_ms);
+    put_u16(&p, m->missing);
+    put_u16(&p, m->fault_exception);
+    put_u32(&p, m->fault_pc);
+    { uint16_t i; uint16_t len = (m->board_len < 24u) ? m->board_len : 24u;
+      for (i = 0; i < len; ++i) { put_u8(&p, (uint8_t)m->board[i]); } }
     return (size_t)(p - buf);
 }
 
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 18u) { return -1; }
+    if (len < 40u || len > 64u) { return -1; }
     m->proto_version = get_u8(&p);
     m->fw_version = get_u16(&p);
+    m->schema_hash = get_u32(&p);
     m->capabilities = get_u32(&p);
     m->reset_cause = get_u8(&p);
     m->period_us = get_u32(&p);
     m->pwm_arr = get_u16(&p);
+    m->baud = get_u32(&p);
     m->session = get_u32(&p);
+    m->input = get_u8(&p);
+    m->step_results = get_u8(&p);
+    m->telemetry_every = get_u8(&p);
+    m->heartbeat_every = get_u8(&p);
+    m->link_timeout_ms = get_u16(&p);
+    m->missing = get_u16(&p);
+    m->fault_exception = get_u16(&p);
+    m->fault_pc = get_u32(&p);
+    { uint16_t i; m->board_len = (uint16_t)(len - (size_t)(p - buf));
+      for (i = 0; i < m->board_len; ++i) { m->board[i] = (char)get_u8(&p); } }
     return 0;
 }
 
@@ -86,6 +110,29 @@ int wmr_msg_set_mode_unpack(wmr_msg_set_mode_t *m, const uint8_t *buf, size_t le
     const uint8_t *p = buf;
     if (len != 1u) { return -1; }
     m->mode = get_u8(&p);
+    return 0;
+}
+
+size_t wmr_msg_set_streams_pack(const wmr_msg_set_streams_t *m, uint8_t *buf)
+{
+    uint8_t *p = buf;
+    put_u8(&p, m->input);
+    put_u8(&p, m->step_results);
+    put_u8(&p, m->telemetry_every);
+    put_u8(&p, m->heartbeat_every);
+    put_u16(&p, m->link_timeout_ms);
+    return (size_t)(p - buf);
+}
+
+int wmr_msg_set_streams_unpack(wmr_msg_set_streams_t *m, const uint8_t *buf, size_t len)
+{
+    const uint8_t *p = buf;
+    if (len != 6u) { return -1; }
+    m->input = get_u8(&p);
+    m->step_results = get_u8(&p);
+    m->telemetry_every = get_u8(&p);
+    m->heartbeat_every = get_u8(&p);
+    m->link_timeout_ms = get_u16(&p);
     return 0;
 }
 
@@ -1254,9 +1301,10 @@ int wmr_msg_log_unpack(wmr_msg_log_t *m, const uint8_t *buf, size_t len)
 uint32_t wmr_msg_seed(uint8_t id)
 {
     switch (id) {
-    case 1u: return 0xA7C7DF47u; /* HELLO */
+    case 1u: return 0xA9A78CE5u; /* HELLO */
     case 2u: return 0xE880A39Cu; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
+    case 15u: return 0x2BDD60E6u; /* SET_STREAMS */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
     case 5u: return 0xC7C062A6u; /* SET_PARAMS */
     case 6u: return 0x68CDE3C9u; /* GET_PARAMS */
@@ -1274,15 +1322,16 @@ uint32_t wmr_msg_seed(uint8_t id)
 
 int wmr_msg_known(uint8_t id)
 {
-    return id == 1u || id == 2u || id == 3u || id == 4u || id == 5u || id == 6u || id == 7u || id == 8u || id == 9u || id == 10u || id == 11u || id == 12u || id == 13u || id == 14u;
+    return id == 1u || id == 2u || id == 3u || id == 15u || id == 4u || id == 5u || id == 6u || id == 7u || id == 8u || id == 9u || id == 10u || id == 11u || id == 12u || id == 13u || id == 14u;
 }
 
 int wmr_msg_length_ok(uint8_t id, size_t len)
 {
     switch (id) {
-    case 1u: return len == 18u;
+    case 1u: return len >= 40u && len <= 64u;
     case 2u: return len == 27u;
     case 3u: return len == 1u;
+    case 15u: return len == 6u;
     case 4u: return len == 37u;
     case 5u: return len == 229u;
     case 6u: return len == 0u;
@@ -1310,6 +1359,8 @@ int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len)
         n = wmr_msg_heartbeat_pack(&m, out); break; }
     case 3u: { wmr_msg_set_mode_t m; if (wmr_msg_set_mode_unpack(&m, payload, len) != 0) { return 0; }
         n = wmr_msg_set_mode_pack(&m, out); break; }
+    case 15u: { wmr_msg_set_streams_t m; if (wmr_msg_set_streams_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_set_streams_pack(&m, out); break; }
     case 4u: { wmr_msg_set_trajectory_t m; if (wmr_msg_set_trajectory_unpack(&m, payload, len) != 0) { return 0; }
         n = wmr_msg_set_trajectory_pack(&m, out); break; }
     case 5u: { wmr_msg_set_params_t m; if (wmr_msg_set_params_unpack(&m, payload, len) != 0) { return 0; }
@@ -1345,6 +1396,7 @@ const char *wmr_msg_name(uint8_t id)
     case 1u: return "HELLO";
     case 2u: return "HEARTBEAT";
     case 3u: return "SET_MODE";
+    case 15u: return "SET_STREAMS";
     case 4u: return "SET_TRAJECTORY";
     case 5u: return "SET_PARAMS";
     case 6u: return "GET_PARAMS";

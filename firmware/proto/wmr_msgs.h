@@ -8,8 +8,9 @@
 
 #include "wmr.h"
 
-#define WMR_PROTO_VERSION 4
+#define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
+#define WMR_SCHEMA_HASH 0x8A6BE3D9u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -35,6 +36,7 @@ enum {
     WMR_NACK_REASON_UNSUPPORTED = 5,   /* unsupported */
     WMR_NACK_REASON_FAULT_LATCHED = 6,   /* fault latched: reset first */
     WMR_NACK_REASON_UNAUTHENTICATED = 7,   /* not authenticated (signing is on) */
+    WMR_NACK_REASON_FIELD = 8,   /* invalid field */
 };
 /* auth (messages.toml [enum.auth]) */
 enum {
@@ -54,6 +56,20 @@ enum {
     WMR_RESET_CAUSE_LOW_POWER = 6,   /* low-power */
     WMR_RESET_CAUSE_UNKNOWN = 255,   /* unknown */
 };
+/* input (messages.toml [enum.input]) */
+enum {
+    WMR_INPUT_SENSORS = 0,   /* board sensors at the board's tick */
+    WMR_INPUT_FRAMES = 1,   /* SENSOR_FRAMEs from the host */
+};
+/* peripheral (messages.toml [enum.peripheral]) */
+enum {
+    WMR_PERIPHERAL_CLOCK = 1,   /* clock control (RCC) not answering: nominal clock assumed */
+    WMR_PERIPHERAL_CYCLE_COUNTER = 2,   /* DWT cycle counter not counting: TIM2 counts instead */
+    WMR_PERIPHERAL_IMU = 4,   /* MPU-9150 not answering on I2C */
+    WMR_PERIPHERAL_ENCODERS = 8,   /* encoder timers count without input (not in encoder mode) */
+    WMR_PERIPHERAL_PWM = 16,   /* PWM timer (TIM1) not answering */
+    WMR_PERIPHERAL_RNG = 32,   /* RNG not answering: session from a boot counter */
+};
 /* capability (messages.toml [enum.capability]) */
 enum {
     WMR_CAPABILITY_MEASURED_FRAMES = 1,   /* measured frames */
@@ -67,6 +83,7 @@ typedef enum {
     WMR_MSG_HELLO = 1,
     WMR_MSG_HEARTBEAT = 2,
     WMR_MSG_SET_MODE = 3,
+    WMR_MSG_SET_STREAMS = 15,
     WMR_MSG_SET_TRAJECTORY = 4,
     WMR_MSG_SET_PARAMS = 5,
     WMR_MSG_GET_PARAMS = 6,
@@ -80,15 +97,27 @@ typedef enum {
     WMR_MSG_LOG = 14
 } wmr_msg_id_t;
 
-/* HELLO (reply): who is talking: sent at boot and on request (HELLO with empty capabilities) */
+/* HELLO (reply): who is talking and how it runs: sent at boot and on request (a HELLO of zeroes) */
 typedef struct {
     uint8_t proto_version;
     uint16_t fw_version;
+    uint32_t schema_hash; /* CRC-32C of the schema it was built from (messages.SCHEMA_HASH) */
     uint32_t capabilities; /* enum capability bits: frames, step results, telemetry, signing */
     uint8_t reset_cause; /* enum reset_cause (bits 0-6), bit 7: running on a fallback clock */
     uint32_t period_us; /* the control period the board runs, us (SET_PARAMS Ts must match it) */
     uint16_t pwm_arr; /* the PWM timer's auto-reload (SET_PARAMS pwm_arr must equal it) */
+    uint32_t baud; /* the host link's baud rate, 0 where there is no UART (a socket) */
     uint32_t session; /* this boot's nonce, in every signed frame's tag (a replay from another session fails) */
+    uint8_t input; /* enum input: what drives the steps now (SET_STREAMS) */
+    uint8_t step_results; /* 1: a STEP_RESULT after every step */
+    uint8_t telemetry_every; /* periods between TELEMETRY frames, 0 off */
+    uint8_t heartbeat_every; /* periods between HEARTBEAT frames */
+    uint16_t link_timeout_ms; /* RUN with the host silent this long -> FAULT link_lost */
+    uint16_t missing; /* enum peripheral bits: found missing or not answering at boot */
+    uint16_t fault_exception; /* the last fault record's exception (3 HardFault, 16+n IRQ n), 0 none since boot */
+    uint32_t fault_pc; /* and its stacked PC */
+    uint16_t board_len;
+    char board[24]; /* the board's name */
 } wmr_msg_hello_t;
 size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf);
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len);
@@ -117,6 +146,17 @@ typedef struct {
 } wmr_msg_set_mode_t;
 size_t wmr_msg_set_mode_pack(const wmr_msg_set_mode_t *m, uint8_t *buf);
 int wmr_msg_set_mode_unpack(wmr_msg_set_mode_t *m, const uint8_t *buf, size_t len);
+
+/* SET_STREAMS (command): IDLE only: what drives the steps and what the board sends; NACK 'invalid field' (detail: the field's index) outside the bounds */
+typedef struct {
+    uint8_t input; /* enum input: 0 the board's sensors at its tick, 1 SENSOR_FRAMEs from the host */
+    uint8_t step_results; /* 0 or 1: a STEP_RESULT after every step */
+    uint8_t telemetry_every; /* periods between TELEMETRY frames, 0 off */
+    uint8_t heartbeat_every; /* periods between HEARTBEAT frames, 1..100 */
+    uint16_t link_timeout_ms; /* one period .. 2000 ms: never off */
+} wmr_msg_set_streams_t;
+size_t wmr_msg_set_streams_pack(const wmr_msg_set_streams_t *m, uint8_t *buf);
+int wmr_msg_set_streams_unpack(wmr_msg_set_streams_t *m, const uint8_t *buf, size_t len);
 
 /* SET_TRAJECTORY (command): the reference of SPEC §4, validated with the rest of the configuration */
 typedef struct {

@@ -28,11 +28,13 @@ from .proto import codec
 from .proto.cframes import values_from_c
 from .proto.keys import KEYSTORE_ADDRESS, key_image
 from .proto.link import Link, LinkError
+from .proto.messages import ENUM_MEMBERS
 from .scenario import Scenario
 from .sim.closed_loop import run
 
 REPO = Path(__file__).resolve().parents[2]
-QEMU_ELF = REPO / "build" / "qemu" / "wmrtrack-qemu.elf"
+#: the STM32F407 image `make firmware` builds: the one users flash, run on QEMU as it is
+FIRMWARE_ELF = REPO / "build" / "firmware" / "wmrtrack.elf"
 
 
 class PilError(RuntimeError):
@@ -40,10 +42,10 @@ class PilError(RuntimeError):
 
 
 def build_image() -> Path:
-    p = subprocess.run(["make", "-s", "-C", str(REPO), "firmware-qemu"], capture_output=True, text=True)
+    p = subprocess.run(["make", "-s", "-C", str(REPO), "firmware"], capture_output=True, text=True)
     if p.returncode != 0:
-        raise PilError(f"building the QEMU image failed:\n{p.stdout}{p.stderr}")
-    return QEMU_ELF
+        raise PilError(f"building the firmware image failed:\n{p.stdout}{p.stderr}")
+    return FIRMWARE_ELF
 
 
 def free_port() -> int:
@@ -55,12 +57,17 @@ def free_port() -> int:
 class Qemu:
     """qemu-system-arm running the image, its USART1 on a TCP port (waits for us); with
     gdb=True also its gdbstub on `gdb_port` (gdb_remote.GdbRemote, or
-    `gdb-multiarch -ex "target remote :PORT" ELF`)."""
+    `gdb-multiarch -ex "target remote :PORT" ELF`); with trace=FILE, QEMU's log of every
+    access to the peripherals it does not model."""
 
-    def __init__(self, elf: Path, gdb: bool = False, key: bytes | None = None):
+    def __init__(self, elf: Path, gdb: bool = False, key: bytes | None = None, trace: Path | None = None):
         self.port = free_port()
         self.gdb_port = free_port() if gdb else None
         debug = ["-gdb", f"tcp:127.0.0.1:{self.gdb_port}"] if gdb else []
+        if trace is not None:
+            # every access to a peripheral QEMU does not model (TIM1, GPIO, RCC, I2C, ...),
+            # one line each: what the image writes to the motor outputs, seen from outside
+            debug += ["-d", "unimp", "-D", str(trace)]
         # with a key, its key sector where `make provision` writes it on the board (the
         # file lives as long as QEMU: it is read when the machine is built, and again on
         # each reset)
@@ -118,13 +125,22 @@ class BoardController:
         return m
 
     def _calibration(self) -> tuple[int, int] | None:
-        """(instructions, counts) of the QEMU image's boot-time loop of known length, from
+        """(instructions, counts) of the image's boot-time loop of known length, from
         its LOG "calibration: N instructions = M counts"; None from a board without one."""
         m = self.link.recv(0.5, match=lambda m: m.name == "LOG" and m.values["text"].startswith("calibration"))
         if m is None:
             return None
         found = re.match(r"calibration: (\d+) instructions = (\d+) counts", m.values["text"])
         return (int(found.group(1)), int(found.group(2))) if found else None
+
+    def streams(self, link_timeout_ms: int = 2000) -> None:
+        """Frames mode: each SENSOR_FRAME runs a step answered by a STEP_RESULT; no
+        TELEMETRY (the host runs the plant), a HEARTBEAT every 10 periods. The link
+        timeout is the longest the board allows (2 s): on QEMU the guest sleeps in WFI
+        between frames, where emulated time follows real time, and the host's own
+        pauses (its plant, its models, a busy machine) must not pass for a lost link."""
+        self.link.command("SET_STREAMS", input=ENUM_MEMBERS["input"]["frames"], step_results=1, telemetry_every=0,
+                          heartbeat_every=10, link_timeout_ms=link_timeout_ms)
 
     def configure(self, sc: Scenario) -> None:
         from .core import make_config
@@ -239,6 +255,7 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
         with link:
             board = BoardController(link)
             board.hello()
+            board.streams()
             board.configure(sc)
             trio = _Trio(sc, board)
             rec = run(sc, "c", steps=steps, controller=trio)

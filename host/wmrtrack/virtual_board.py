@@ -16,6 +16,9 @@ from urllib.parse import urlparse
 from .golden.controller import Mode
 from .hostboard import HostBoard
 from .proto import codec
+from .proto.messages import ENUM_MEMBERS
+
+PERIPHERAL = ENUM_MEMBERS["peripheral"]
 
 
 #: the application's link timeout (wmr_app_config_default): a client silent this long
@@ -73,6 +76,8 @@ def _session(conn: socket.socket, srv: socket.socket, key: bytes | None = None) 
     nothing a client sends is dropped, a command behind a flood included."""
     board = HostBoard(key, frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=10)
     board.lib.host_set_random(secrets.randbits(32))      # this boot's session, from the OS's generator
+    # nothing feeds its IMU and encoders: a start with the board's sensors is refused
+    board.lib.host_set_missing(PERIPHERAL["imu"] | PERIPHERAL["encoders"])
     board.boot()
     ffi, lib = board.ffi, board.lib
     buf = ffi.new("uint8_t[]", 65536)

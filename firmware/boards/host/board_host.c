@@ -27,6 +27,7 @@ static struct {
     int has_key;
     uint8_t key[32];
     uint32_t random;
+    uint32_t missing;
 } host;
 
 static size_t ring_put(ring_t *r, const uint8_t *d, size_t n, int whole)
@@ -73,6 +74,27 @@ void host_reset(void)
     host.rec.magic = 0u;
     host.has_key = 0;
     host.random = 0x5EED0001u;
+    host.missing = 0u;
+}
+
+void host_set_missing(uint32_t peripherals)
+{
+    host.missing = peripherals;
+}
+
+const char *board_name(void)
+{
+    return "host";
+}
+
+uint32_t board_link_baud(void)
+{
+    return 0u;              /* a socket or memory, no UART */
+}
+
+uint32_t board_missing(void)
+{
+    return host.missing;
 }
 
 void host_tick(uint32_t micros)

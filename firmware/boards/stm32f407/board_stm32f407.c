@@ -2,16 +2,33 @@
  *
  * Pins: TIM1_CH1 PE9 (left PWM), TIM1_CH2 PE11 (right PWM), PE10 / PE12 direction;
  * TIM3 PA6/PA7 left encoder, TIM4 PB6/PB7 right encoder; I2C1 PB8 (SCL) / PB9 (SDA)
- * to the MPU-9150; USART1 PA9 (TX) / PA10 (RX) to the host radio, 115200 8N1;
- * USART2 PA2 / PA3 to the UWB module, 115200 8N1. Clock 168 MHz from an 8 MHz HSE
- * (HSI 16 MHz when the crystal does not start: reported as reset cause bit 7). Every
- * wait on the hardware is bounded. */
+ * to the MPU-9150; USART1 PA9 (TX) / PA10 (RX) to the host (a USB-UART adapter or a
+ * radio), 460800 8N1; USART2 PA2 / PA3 to the UWB module, 115200 8N1. Clock 168 MHz
+ * from an 8 MHz HSE (HSI 16 MHz when the crystal does not start: reported as reset
+ * cause bit 7). Every wait on the hardware is bounded.
+ *
+ * The same image runs on QEMU's netduinoplus2 (an STM32F405: the same core, SRAM,
+ * USARTs and TIM2-5), which models no RCC, GPIO, I2C, TIM1, DWT, RNG or watchdog: their
+ * registers read 0 and ignore writes. The board tests at boot what it relies on and
+ * reports what does not answer (board_missing, HELLO): RCC (HSIRDY, set on any real
+ * chip out of reset, reads 0: the nominal 168 MHz is assumed, which is QEMU's clock),
+ * the DWT cycle counter (not counting: TIM2 free-running counts instead, one count per
+ * instruction on QEMU with -icount shift=0), TIM1 (its auto-reload does not read back),
+ * the encoder timers (they count with no input: QEMU's TIM3/TIM4 count the clock), the
+ * MPU-9150 (no WHO_AM_I), the RNG (no word). A start with the board's sensors is refused
+ * while the IMU, encoders or PWM are missing; frames mode (PIL) needs none of them. */
 #include "board.h"
 
 #include "reset_cause.h"
 #include "stm32f407_regs.h"
 
+#include "fault.h"
+#include "wmr_msgs.h"
+
 #define TIMEOUT 100000u             /* polling iterations before a wait gives up */
+#define LINK_BAUD 460800u           /* a STEP_RESULT every 10 ms takes 43 % of it (README: link budget) */
+#define UWB_BAUD 115200u
+#define NOMINAL_HZ 168000000u
 #define RING 1024u                  /* bytes per UART ring */
 #define MPU_ADDR 0x68u
 #define PWM_ARR 8399u               /* 168 MHz / 8400 = 20 kHz */
@@ -23,9 +40,11 @@ typedef struct {
 } ring_t;
 
 static ring_t link_rx, link_tx, uwb_rx;
-static volatile uint32_t link_rx_dropped;   /* bytes lost: overrun (ORE) or link_rx full */
+static volatile uint32_t link_rx_dropped;   /* overruns (ORE): bytes lost while the ring was full */
+static volatile int link_rx_masked;         /* the ring was full: USART1's interrupt is off */
 static volatile uint32_t ticks_pending, micros_base;
-static uint32_t core_hz = 168000000u;
+static uint32_t core_hz = NOMINAL_HZ;
+static uint32_t missing;                    /* WMR_PERIPHERAL_* found not answering */
 static uint8_t reset_cause, hse_failed, imu_ok;
 
 /* ---- helpers --------------------------------------------------------------------------- */
@@ -90,6 +109,11 @@ static size_t ring_take(ring_t *r, uint8_t *out, size_t cap)
 static void clock_init(void)
 {
     uint32_t m = 8u;
+    if ((RCC_CR & RCC_CR_HSIRDY) == 0u) {
+        /* the HSI runs out of every reset: an RCC that does not say so is not there */
+        missing |= WMR_PERIPHERAL_CLOCK;
+        return;
+    }
     RCC_CR |= RCC_CR_HSEON;
     if (!wait_set(&RCC_CR, RCC_CR_HSERDY)) {
         hse_failed = 1u;             /* no crystal: run from the 16 MHz HSI */
@@ -143,9 +167,11 @@ static void encoder_init(uint32_t tim)
     TIM_CR1(tim) = TIM_CR1_CEN;
 }
 
-static void usart_init(uint32_t usart, uint32_t brr)
+/* 8N1 at baud from the bus clock pclk: BRR = pclk / baud rounded (oversampling by 16,
+ * mantissa and 4-bit fraction together); 84 MHz / 460800 -> 182 (461538 baud, +0.16 %). */
+static void usart_init(uint32_t usart, uint32_t pclk, uint32_t baud)
 {
-    USART_BRR(usart) = brr;
+    USART_BRR(usart) = (pclk + baud / 2u) / baud;
     USART_CR1(usart) = USART_CR1_UE | USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE;
 }
 
@@ -258,25 +284,56 @@ void systick_handler(void)
     micros_base += 1000000u / TICK_HZ;
 }
 
+/* Receive: into link_rx. With the ring full the byte stays in DR and the interrupt is
+ * masked in the NVIC until board_link_read makes room: a real UART then overruns on the
+ * next byte (ORE, counted when the handler runs again: one or more bytes lost), QEMU's
+ * waits (it takes no byte while DR holds one), so the emulator loses nothing. Not by
+ * clearing RXNEIE: QEMU 7.2 keeps the line raised until DR is read. */
+static void link_rx_take(void)
+{
+    for (;;) {
+        uint32_t sr = USART_SR(USART1_BASE);
+        if ((sr & (USART_SR_RXNE | USART_SR_ORE)) == 0u) {
+            return;
+        }
+        if (ring_free(&link_rx) == 0u) {
+            NVIC_ICER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);
+            link_rx_masked = 1;
+            return;
+        }
+        if (sr & USART_SR_ORE) {
+            link_rx_dropped += 1u;         /* reading SR then DR clears it */
+        }
+        (void)ring_put(&link_rx, (uint8_t)USART_DR(USART1_BASE));
+    }
+}
+
+/* Transmit: one byte from link_tx if the data register takes it now (TXE), 0 when it
+ * does not or nothing waits; TXEIE on exactly while bytes wait. On a real UART TXE
+ * clears after a byte or two and the TXE interrupt sends the rest; on QEMU, whose DR
+ * write sends at once and keeps TXE set, the caller's loop sends all of it (QEMU 7.2
+ * raises no TXE interrupt). Called from the handler, or with interrupts masked. */
+static int link_tx_one(void)
+{
+    int sent = 0;
+    if (link_tx.tail != link_tx.head && (USART_SR(USART1_BASE) & USART_SR_TXE) != 0u) {
+        USART_DR(USART1_BASE) = link_tx.data[link_tx.tail];
+        link_tx.tail = (link_tx.tail + 1u) % RING;
+        sent = 1;
+    }
+    if (link_tx.tail != link_tx.head) {
+        USART_CR1(USART1_BASE) |= USART_CR1_TXEIE;
+    } else {
+        USART_CR1(USART1_BASE) &= ~USART_CR1_TXEIE;
+    }
+    return sent;
+}
+
 void usart1_irq_handler(void)
 {
-    uint32_t sr = USART_SR(USART1_BASE);
-    if (sr & (USART_SR_RXNE | USART_SR_ORE)) {
-        /* ORE: a byte came while DR still held one, and was lost (reading SR then DR
-         * clears it); the byte in DR is kept when the ring has room */
-        if (sr & USART_SR_ORE) {
-            link_rx_dropped += 1u;
-        }
-        if (!ring_put(&link_rx, (uint8_t)USART_DR(USART1_BASE))) {
-            link_rx_dropped += 1u;
-        }
-    }
-    if ((sr & USART_SR_TXE) && (USART_CR1(USART1_BASE) & USART_CR1_TXEIE)) {
-        if (link_tx.tail != link_tx.head) {
-            USART_DR(USART1_BASE) = link_tx.data[link_tx.tail];
-            link_tx.tail = (link_tx.tail + 1u) % RING;
-        } else {
-            USART_CR1(USART1_BASE) &= ~USART_CR1_TXEIE;
+    link_rx_take();
+    if (USART_CR1(USART1_BASE) & USART_CR1_TXEIE) {
+        while (link_tx_one()) {
         }
     }
 }
@@ -290,34 +347,91 @@ void usart2_irq_handler(void)
 
 /* ---- board.h ------------------------------------------------------------------------------- */
 
+/* Reset flags: RCC_CSR always holds one after a reset of a real chip. None at all means
+ * no RCC answers (QEMU): then the fault record tells the handler's own reset apart
+ * from a start. */
+static uint8_t read_reset_cause(void)
+{
+    uint32_t csr = RCC_CSR;
+    RCC_CSR |= RCC_CSR_RMVF;
+    if ((csr & RCC_CSR_FLAGS) == 0u) {
+        return (uint8_t)(fault_record_present() ? WMR_RESET_CAUSE_SOFTWARE : WMR_RESET_CAUSE_POWER_ON);
+    }
+    return reset_cause_from_csr(csr);
+}
+
+/* The cycle counter: DWT CYCCNT, checked to count across a short loop; where it does
+ * not (no DWT: QEMU), TIM2 free-running at prescaler 0 instead. */
+static int cycles_from_tim2;
+
+static void cycle_counter_init(void)
+{
+    uint32_t t0, n;
+    DEMCR |= DEMCR_TRCENA;
+    DWT_CYCCNT = 0u;
+    DWT_CTRL |= DWT_CTRL_CYCCNTENA;
+    t0 = DWT_CYCCNT;
+    for (n = 0; n < 64u; ++n) {
+        __asm__ volatile("nop");
+    }
+    if (DWT_CYCCNT == t0) {
+        missing |= WMR_PERIPHERAL_CYCLE_COUNTER;
+        cycles_from_tim2 = 1;
+        RCC_APB1ENR |= RCC_APB1ENR_TIM2EN;
+        TIM_PSC(TIM2_BASE) = 0u;
+        TIM_ARR(TIM2_BASE) = 0xFFFFFFFFu;
+        TIM_EGR(TIM2_BASE) = TIM_EGR_UG;
+        TIM_CR1(TIM2_BASE) = TIM_CR1_CEN;
+    }
+}
+
+/* Encoder timers count edges only: at rest (PWM 0 since pwm_init) a count that moves by
+ * more than a wheel could turn by hand in a few microseconds is a timer counting its
+ * clock, not in encoder mode. */
+#define ENCODER_REST_COUNTS 8u
+
+static int encoder_counts_at_rest(uint32_t tim)
+{
+    uint16_t a = (uint16_t)TIM_CNT(tim), b;
+    uint32_t n;
+    for (n = 0; n < 256u; ++n) {
+        __asm__ volatile("nop");
+    }
+    b = (uint16_t)TIM_CNT(tim);
+    return (uint16_t)(b - a) <= ENCODER_REST_COUNTS || (uint16_t)(a - b) <= ENCODER_REST_COUNTS;
+}
+
 void board_init(void)
 {
-    reset_cause = reset_cause_from_csr(RCC_CSR);
-    RCC_CSR |= RCC_CSR_RMVF;
+    reset_cause = read_reset_cause();
     clock_init();
     RCC_AHB1ENR |= RCC_AHB1ENR_GPIOAEN | RCC_AHB1ENR_GPIOBEN | RCC_AHB1ENR_GPIOEEN;
     RCC_APB1ENR |= RCC_APB1ENR_TIM3EN | RCC_APB1ENR_TIM4EN | RCC_APB1ENR_USART2EN | RCC_APB1ENR_I2C1EN;
     RCC_APB2ENR |= RCC_APB2ENR_TIM1EN | RCC_APB2ENR_USART1EN;
     pwm_init();                                   /* outputs at 0 before anything else */
+    if (TIM_ARR(TIM1_BASE) != PWM_ARR) {
+        missing |= WMR_PERIPHERAL_PWM;
+    }
     gpio_mode(GPIOA_BASE, 6u, GPIO_MODE_AF, 2u);
     gpio_mode(GPIOA_BASE, 7u, GPIO_MODE_AF, 2u);
     gpio_mode(GPIOB_BASE, 6u, GPIO_MODE_AF, 2u);
     gpio_mode(GPIOB_BASE, 7u, GPIO_MODE_AF, 2u);
     encoder_init(TIM3_BASE);
     encoder_init(TIM4_BASE);
+    if (!encoder_counts_at_rest(TIM3_BASE) || !encoder_counts_at_rest(TIM4_BASE)) {
+        missing |= WMR_PERIPHERAL_ENCODERS;
+    }
     gpio_mode(GPIOA_BASE, 9u, GPIO_MODE_AF, 7u);
     gpio_mode(GPIOA_BASE, 10u, GPIO_MODE_AF, 7u);
     gpio_mode(GPIOA_BASE, 2u, GPIO_MODE_AF, 7u);
     gpio_mode(GPIOA_BASE, 3u, GPIO_MODE_AF, 7u);
-    usart_init(USART1_BASE, 0x2D9u);              /* 84 MHz / (16 x 45.5625) = 115200 */
-    usart_init(USART2_BASE, 0x16Du);              /* 42 MHz / (16 x 22.8125) = 115068 */
+    usart_init(USART1_BASE, core_hz / 2u, LINK_BAUD);    /* APB2 = SYSCLK / 2 */
+    usart_init(USART2_BASE, core_hz / 4u, UWB_BAUD);     /* APB1 = SYSCLK / 4 */
     NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);
     NVIC_ISER(IRQ_USART2 / 32u) = 1u << (IRQ_USART2 % 32u);
     i2c_recover_and_init();
     imu_ok = (uint8_t)mpu9150_init();
-    DEMCR |= DEMCR_TRCENA;
-    DWT_CYCCNT = 0u;
-    DWT_CTRL |= DWT_CTRL_CYCCNTENA;
+    cycle_counter_init();
     SYST_RVR = core_hz / TICK_HZ - 1u;
     SYST_CVR = 0u;
     SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;
@@ -329,6 +443,21 @@ void board_init(void)
     if (hse_failed) {
         reset_cause |= 0x80u;
     }
+}
+
+const char *board_name(void)
+{
+    return "stm32f407";
+}
+
+uint32_t board_link_baud(void)
+{
+    return LINK_BAUD;
+}
+
+uint32_t board_missing(void)
+{
+    return missing | (imu_ok ? 0u : (uint32_t)WMR_PERIPHERAL_IMU);
 }
 
 /* TIM1's main output off (immediate, whatever the preloaded compares: the pins go to
@@ -370,7 +499,7 @@ int board_tick_pending(void)
 
 uint32_t board_cycles(void)
 {
-    return DWT_CYCCNT;
+    return cycles_from_tim2 ? TIM_CNT(TIM2_BASE) : DWT_CYCCNT;
 }
 
 void board_pwm_set(uint32_t compare_L, int dir_L, uint32_t compare_R, int dir_R)
@@ -414,7 +543,12 @@ size_t board_uwb_read(uint8_t *buf, size_t cap)
 
 size_t board_link_read(uint8_t *buf, size_t cap)
 {
-    return ring_take(&link_rx, buf, cap);
+    size_t n = ring_take(&link_rx, buf, cap);
+    if (link_rx_masked && n > 0u) {
+        link_rx_masked = 0;
+        NVIC_ISER(IRQ_USART1 / 32u) = 1u << (IRQ_USART1 % 32u);    /* room again */
+    }
+    return n;
 }
 
 size_t board_link_write(const uint8_t *buf, size_t n)
@@ -426,7 +560,17 @@ size_t board_link_write(const uint8_t *buf, size_t n)
     for (i = 0; i < n; ++i) {
         (void)ring_put(&link_tx, buf[i]);
     }
-    USART_CR1(USART1_BASE) |= USART_CR1_TXEIE;
+    /* a byte at a time with interrupts masked, so that receiving goes on between bytes
+     * (QEMU delivers the next received byte only once DR was read) */
+    for (;;) {
+        int sent;
+        __asm__ volatile("cpsid i" ::: "memory");
+        sent = link_tx_one();
+        __asm__ volatile("cpsie i" ::: "memory");
+        if (!sent) {
+            break;
+        }
+    }
     return n;
 }
 
@@ -448,8 +592,10 @@ void board_idle(void)
 }
 
 /* The RNG (RM0090 24): one 32-bit word, after its first conversion; a seed or clock
- * error, or no word within the bound (no 48 MHz clock), falls back to the cycle counter:
- * not secret, but still a new value per boot. */
+ * error, or no word within the bound (no 48 MHz clock; QEMU), falls back to the cycle
+ * counter and a count of boots: not secret, but a new value per boot. */
+extern uint32_t boot_count;
+
 uint32_t board_random32(void)
 {
     uint32_t n;
@@ -464,7 +610,9 @@ uint32_t board_random32(void)
             return RNG_DR;
         }
     }
-    return DWT_CYCCNT ^ (SYST_CVR << 8);
+    missing |= WMR_PERIPHERAL_RNG;
+    boot_count += 1u;                       /* no-init RAM (linker script): differs per reset */
+    return (board_cycles() ^ (SYST_CVR << 8)) + boot_count * 2654435761u;   /* Knuth's spread */
 }
 
 void board_watchdog_kick(void)

@@ -1,5 +1,7 @@
 /* STM32F407VG: 1 MB flash, 128 KB SRAM (112 + 16), 64 KB CCM (core-coupled, no DMA).
- * The stack lives in CCM; the fault record in the last 64 bytes of SRAM survives a reset. */
+ * The stack lives at the top of SRAM, below the fault record (its last 64 bytes, which
+ * survive a reset), not in CCM: QEMU's STM32F405 (netduinoplus2) maps no CCM, and the
+ * image users flash is the image the emulator tests. CCM stays unused. */
 ENTRY(reset_handler)
 
 MEMORY
@@ -8,10 +10,9 @@ MEMORY
     KEYS (r)    : ORIGIN = 0x080E0000, LENGTH = 128K
     RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 128K - 64
     NOINIT (rw) : ORIGIN = 0x20000000 + 128K - 64, LENGTH = 64
-    CCM   (rw)  : ORIGIN = 0x10000000, LENGTH = 64K
 }
 
-_estack = ORIGIN(CCM) + LENGTH(CCM);
+_estack = ORIGIN(RAM) + LENGTH(RAM);
 _stack_size = 16K;
 
 /* The fault record (fault.c): the last 64 bytes of SRAM, in no section, so that no
@@ -31,5 +32,6 @@ SECTIONS
     _sidata = LOADADDR(.data);
     .data : { _sdata = .; *(.data*) . = ALIGN(4); _edata = .; } > RAM AT > FLASH
     .bss (NOLOAD) : { _sbss = .; *(.bss*) *(COMMON) . = ALIGN(4); _ebss = .; } > RAM
-    .stack (NOLOAD) : { . = ALIGN(8); . = . + _stack_size; } > CCM
+    .stack (NOLOAD) : { . = ALIGN(8); . = . + _stack_size; } > RAM
+    ASSERT(. <= _estack, "RAM overflow")
 }

@@ -94,6 +94,7 @@ STATIC_ASSERT(RCC_CSR_OFFSET == 0x74u, "RM0090 7.3.21");
 #define RCC_CSR_IWDGRSTF (1u << 29)
 #define RCC_CSR_WWDGRSTF (1u << 30)
 #define RCC_CSR_LPWRRSTF (1u << 31)
+#define RCC_CSR_FLAGS    (0x7Fu << 25)      /* BORRSTF .. LPWRRSTF */
 
 /* ---- flash interface (RM0090 3.9) ------------------------------------------------------ */
 #define FLASH_ACR        MMIO32(FLASH_R_BASE + 0x00u)

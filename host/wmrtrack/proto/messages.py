@@ -5,40 +5,56 @@ Do not edit: change the schema and run `make gen` (`make check-gen` checks).
 
 from .schema import FieldDef, MessageDef
 
-PROTO_VERSION = 4
+PROTO_VERSION = 5
 MAX_PAYLOAD = 400
+SCHEMA_HASH = 0x8A6BE3D9
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
     'mode': {0: 'IDLE', 1: 'RUN', 2: 'FAULT'},
     'fault': {0: 'none', 1: 'bad input', 2: 'non-finite value', 3: 'divergence', 4: 'stale encoder', 5: 'stale IMU', 6: 'stale UWB', 7: 'stale magnetometer', 8: 'link lost', 9: 'no SENSOR_FRAME'},
-    'nack_reason': {1: 'invalid parameter', 2: 'wrong mode', 3: 'not ready', 4: 'malformed', 5: 'unsupported', 6: 'fault latched: reset first', 7: 'not authenticated (signing is on)'},
+    'nack_reason': {1: 'invalid parameter', 2: 'wrong mode', 3: 'not ready', 4: 'malformed', 5: 'unsupported', 6: 'fault latched: reset first', 7: 'not authenticated (signing is on)', 8: 'invalid field'},
     'auth': {0: 'ok', 1: 'unsigned', 2: 'wrong tag (key or bytes)', 3: 'counter not fresh (replay)'},
     'reset_cause': {0: 'power-on', 1: 'watchdog', 2: 'software', 3: 'reset pin', 4: 'brown-out', 5: 'window watchdog', 6: 'low-power', 255: 'unknown'},
+    'input': {0: "board sensors at the board's tick", 1: 'SENSOR_FRAMEs from the host'},
+    'peripheral': {1: 'clock control (RCC) not answering: nominal clock assumed', 2: 'DWT cycle counter not counting: TIM2 counts instead', 4: 'MPU-9150 not answering on I2C', 8: 'encoder timers count without input (not in encoder mode)', 16: 'PWM timer (TIM1) not answering', 32: 'RNG not answering: session from a boot counter'},
     'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry', 16: 'signing: commands need a valid tag'},
 }
 #: and their members: name -> {member: value}
 ENUM_MEMBERS = {
     'mode': {'idle': 0, 'run': 1, 'fault': 2},
     'fault': {'none': 0, 'bad_input': 1, 'nonfinite': 2, 'divergence': 3, 'stale_encoder': 4, 'stale_imu': 5, 'stale_uwb': 6, 'stale_mag': 7, 'link_lost': 8, 'stale_input': 9},
-    'nack_reason': {'param': 1, 'mode': 2, 'not_ready': 3, 'malformed': 4, 'unsupported': 5, 'fault_latched': 6, 'unauthenticated': 7},
+    'nack_reason': {'param': 1, 'mode': 2, 'not_ready': 3, 'malformed': 4, 'unsupported': 5, 'fault_latched': 6, 'unauthenticated': 7, 'field': 8},
     'auth': {'ok': 0, 'unsigned': 1, 'bad_tag': 2, 'replay': 3},
     'reset_cause': {'power_on': 0, 'watchdog': 1, 'software': 2, 'pin': 3, 'brown_out': 4, 'window_watchdog': 5, 'low_power': 6, 'unknown': 255},
+    'input': {'sensors': 0, 'frames': 1},
+    'peripheral': {'clock': 1, 'cycle_counter': 2, 'imu': 4, 'encoders': 8, 'pwm': 16, 'rng': 32},
     'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8, 'signing': 16},
 }
 
 MESSAGES = {
     "HELLO": MessageDef(
-        name="HELLO", id=1, klass="reply", seed=0xA7C7DF47,
-        doc='who is talking: sent at boot and on request (HELLO with empty capabilities)',
+        name="HELLO", id=1, klass="reply", seed=0xA9A78CE5,
+        doc='who is talking and how it runs: sent at boot and on request (a HELLO of zeroes)',
         fields=(
             FieldDef('proto_version', 'u8', map=None, scale=None, unit=''),
             FieldDef('fw_version', 'u16', map=None, scale=None, unit=''),
+            FieldDef('schema_hash', 'u32', map=None, scale=None, unit=''),
             FieldDef('capabilities', 'u32', map=None, scale=None, unit=''),
             FieldDef('reset_cause', 'u8', map=None, scale=None, unit=''),
             FieldDef('period_us', 'u32', map=None, scale=None, unit=''),
             FieldDef('pwm_arr', 'u16', map=None, scale=None, unit=''),
+            FieldDef('baud', 'u32', map=None, scale=None, unit=''),
             FieldDef('session', 'u32', map=None, scale=None, unit=''),
+            FieldDef('input', 'u8', map=None, scale=None, unit=''),
+            FieldDef('step_results', 'u8', map=None, scale=None, unit=''),
+            FieldDef('telemetry_every', 'u8', map=None, scale=None, unit=''),
+            FieldDef('heartbeat_every', 'u8', map=None, scale=None, unit=''),
+            FieldDef('link_timeout_ms', 'u16', map=None, scale=None, unit=''),
+            FieldDef('missing', 'u16', map=None, scale=None, unit=''),
+            FieldDef('fault_exception', 'u16', map=None, scale=None, unit=''),
+            FieldDef('fault_pc', 'u32', map=None, scale=None, unit=''),
+            FieldDef('board', 'char[24]', map=None, scale=None, unit=''),
         ),
     ),
     "HEARTBEAT": MessageDef(
@@ -64,6 +80,17 @@ MESSAGES = {
         doc='0 stop (RUN -> IDLE), 1 start (IDLE -> RUN), 2 reset (back to IDLE, fault cleared)',
         fields=(
             FieldDef('mode', 'u8', map=None, scale=None, unit=''),
+        ),
+    ),
+    "SET_STREAMS": MessageDef(
+        name="SET_STREAMS", id=15, klass="command", seed=0x2BDD60E6,
+        doc="IDLE only: what drives the steps and what the board sends; NACK 'invalid field' (detail: the field's index) outside the bounds",
+        fields=(
+            FieldDef('input', 'u8', map=None, scale=None, unit=''),
+            FieldDef('step_results', 'u8', map=None, scale=None, unit=''),
+            FieldDef('telemetry_every', 'u8', map=None, scale=None, unit=''),
+            FieldDef('heartbeat_every', 'u8', map=None, scale=None, unit=''),
+            FieldDef('link_timeout_ms', 'u16', map=None, scale=None, unit=''),
         ),
     ),
     "SET_TRAJECTORY": MessageDef(
