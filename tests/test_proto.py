@@ -438,5 +438,8 @@ def test_the_schema_enums_are_the_core_and_golden_models():
 def test_a_nack_is_printed_by_name():
     from wmrtrack.proto.link import nack_text
     assert nack_text(6, 1) == "fault latched: reset first (bad input)"
-    assert nack_text(1, 7) == "invalid parameter (detail 7)"
+    assert nack_text(1, lib.WMR_P_V_ALPHA2) == f"invalid parameter (v.alpha2, detail {lib.WMR_P_V_ALPHA2})"
+    assert nack_text(8, 4, 15) == "invalid field (SET_STREAMS.link_timeout_ms)"
+    assert nack_text(3, 4 | 8).startswith("not ready (missing: MPU-9150 not answering on I2C; encoder timers")
+    assert nack_text(7, 3) == "not authenticated (signing is on) (counter not fresh (replay))"
     assert nack_text(99, 0) == "reason 99 (detail 0)"

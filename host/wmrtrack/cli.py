@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .config import CONTROLLERS, ConfigError, with_controller
+from .proto.messages import MESSAGES
 
 
 def _cmd_sim(args) -> int:
@@ -51,39 +52,131 @@ def _cmd_lockstep(args) -> int:
 
 
 def _cmd_capture(args) -> int:
-    import serial
-
+    from .operate import open_link
     from .proto.capture import capture
-    from .proto.messages import PROTO_VERSION
-
-    port = serial.serial_for_url(args.port, baudrate=args.baud, timeout=0.05)
 
     def progress(st):
         rate = st.frames / st.seconds if st.seconds else 0.0
         print(f"\r{st.seconds:7.1f} s  {st.frames} frames ({rate:.0f}/s)  {st.bytes} bytes  "
               f"{st.errors} undecodable", end="", file=sys.stderr, flush=True)
 
-    meta = {"port": args.port, "baud": args.baud, "protocol": PROTO_VERSION, "start_ns": __import__("time").time_ns()}
-    try:
-        st = capture(port, Path(args.out), args.duration, meta, progress)
-    finally:
-        port.close()
+    with open_link(args.port, args.baud, _key(args), Path(args.out)) as link:
+        st = capture(link, args.duration, progress)
     print(file=sys.stderr)
     print(f"wrote {args.out}: {st.frames} frames, {st.bytes} bytes in {st.seconds:.1f} s, {st.errors} undecodable")
     return 0
 
 
+def _board_errors():
+    from .operate import BoardError
+    from .proto.link import LinkError
+    return (BoardError, LinkError)
+
+
+def _cmd_hello(args) -> int:
+    from .operate import hello, hello_lines, open_link
+    with open_link(args.port, args.baud, _key(args)) as link:
+        h = hello(link)
+    if args.json:
+        print(json.dumps({k: (v if not hasattr(v, "item") else v.item()) for k, v in h.values.items()}, indent=2))
+    else:
+        print("\n".join(hello_lines(h)))
+    return 0
+
+
+def _cmd_params(args) -> int:
+    from .operate import check_protocol, hello, open_link, params_toml, read_params
+    with open_link(args.port, args.baud, _key(args)) as link:
+        h = hello(link)
+        check_protocol(h)
+        text = params_toml(read_params(link).values, h, args.port)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
+def _cmd_configure(args) -> int:
+    from .operate import check_protocol, configure, hello, open_link
+    from .scenario import load_scenario
+    sc = load_scenario(args.scenario)
+    with open_link(args.port, args.baud, _key(args)) as link:
+        check_protocol(hello(link))
+        configure(link, sc)
+    print(f"configured: SET_PARAMS and SET_TRAJECTORY of {sc.name} acknowledged")
+    return 0
+
+
+def _cmd_mode(args) -> int:
+    from .operate import MODE_RESET, MODE_START, check_protocol, hello, open_link, outputs_at_zero, stop
+    with open_link(args.port, args.baud, _key(args)) as link:
+        check_protocol(hello(link))
+        if args.command == "stop":
+            beat = stop(link)
+            print(f"stopped: ACK, and HEARTBEAT reports PWM {beat.values['pwm_L']} / {beat.values['pwm_R']}")
+        elif args.command == "reset":
+            link.command("SET_MODE", mode=MODE_RESET)
+            outputs_at_zero(link)
+            print("reset: ACK, fault cleared, IDLE, outputs at zero (HEARTBEAT)")
+        else:
+            link.command("SET_MODE", mode=MODE_START)
+            print("started: ACK (the board now needs the host: HEARTBEATs or SENSOR_FRAMEs within its link "
+                  "timeout, or it faults link_lost; `wmrtrack run` keeps it alive)")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from .operate import BoardFaulted, open_link, run
+    from .scenario import load_scenario, with_duration
+    sc = with_duration(load_scenario(args.scenario), args.duration)
+
+    def show(st):
+        print("\r" + st.line(link), end="", file=sys.stderr, flush=True)
+
+    with open_link(args.port, args.baud, _key(args), Path(args.capture) if args.capture else None) as link:
+        try:
+            st = run(link, sc, sc.duration, args.input, show, args.link_timeout)
+        except BoardFaulted as exc:
+            print(file=sys.stderr)
+            print(f"wmrtrack: {exc}; stopped, outputs at zero (HEARTBEAT)", file=sys.stderr)
+            if args.capture:
+                print(f"wrote {args.capture}")
+            return 1
+    print(file=sys.stderr)
+    print(f"ran {sc.name} for {st.k + 1} steps; stopped, outputs at zero (HEARTBEAT)")
+    if args.capture:
+        print(f"wrote {args.capture}")
+    return 0
+
+
 def _cmd_export(args) -> int:
     from .analysis.runio import check_output_path, write_run
-    from .proto.capture import export_columns, read_capture
-    out = check_output_path(Path(args.csv or args.npz))
+    from .proto.capture import export_columns, message_columns, read_capture, write_columns
+    target = args.out or args.csv or args.npz
+    if target is None:
+        raise ConfigError("export: give --out FILE.csv|FILE.npz")
+    out = check_output_path(Path(target))
     cap = read_capture(Path(args.capture))
     if cap.truncated:
         print(f"note: {args.capture}: the last record is truncated (the capture was cut mid-write); "
               "the records before it are exported", file=sys.stderr)
-    cols = export_columns(cap)
-    write_run(out, cols, str(cap.meta.get("port", "")), "capture")
-    print(f"wrote {out}: {len(cols['k'])} steps")
+    if args.type == "STEP_RESULT" and not args.frames:
+        # as a run file: the columns `metrics`, `plot` and the simulator's runs share
+        cols = export_columns(cap)
+        write_run(out, cols, str(cap.meta.get("port", "")), "capture")
+        print(f"wrote {out}: {len(cols['k'])} steps")
+        return 0
+    cols = message_columns(cap, args.type)
+    write_columns(out, cols)
+    print(f"wrote {out}: {len(cols['t'])} {args.type} frames, {len(cols) - 3} fields")
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from .proto.capture import info_lines, read_capture
+    print("\n".join(info_lines(read_capture(Path(args.capture)), args.capture)))
     return 0
 
 
@@ -128,7 +221,9 @@ def _cmd_pil(args) -> int:
 
 
 def _cmd_board(args) -> int:
-    from .virtual_board import serve
+    from .virtual_board import serve, serve_pty
+    if args.pty:
+        return serve_pty(key=_key(args))
     return serve(args.listen, once=args.once, key=_key(args))
 
 
@@ -233,19 +328,73 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.set_defaults(fn=_cmd_lockstep)
 
-    p = sub.add_parser("capture", help="record every frame from a serial port or URL, losslessly")
-    p.add_argument("--port", required=True, help="pyserial URL: /dev/ttyUSB0, COM3, socket://host:port, a pty")
+    def board_args(p):
+        p.add_argument("--port", required=True, help="pyserial URL of the board: /dev/ttyUSB0, COM3, "
+                       "socket://host:port (QEMU), rfc2217://host:port, the path `board --pty` printed")
+        p.add_argument("--baud", type=int, default=460800, help="baud rate of a serial port (default 460800, "
+                       "the STM32F407's; a 115200-baud radio: 115200)")
+        p.add_argument("--key", help="signing key file (wmrtrack keygen), when the board has one provisioned")
+
+    p = sub.add_parser("hello", help="the board's HELLO: firmware, protocol, timing, link, streams, missing "
+                       "peripherals, last fault")
+    board_args(p)
+    p.add_argument("--json", action="store_true", help="print the fields as JSON")
+    p.set_defaults(fn=_cmd_hello)
+
+    p = sub.add_parser("params", help="the board's configuration (GET_PARAMS) as a scenario file")
+    board_args(p)
+    p.add_argument("--out", help="scenario file to write (default: print it)")
+    p.set_defaults(fn=_cmd_params)
+
+    p = sub.add_parser("configure", help="send a scenario's configuration and reference (SET_PARAMS, SET_TRAJECTORY)")
+    board_args(p)
+    p.add_argument("--scenario", required=True, help="scenario name or TOML path")
+    p.set_defaults(fn=_cmd_configure)
+
+    for name, text in (("start", "start the controller (IDLE -> RUN)"),
+                       ("stop", "stop (RUN -> IDLE), the outputs confirmed at zero"),
+                       ("reset", "clear a latched fault (back to IDLE), the outputs confirmed at zero")):
+        p = sub.add_parser(name, help=text)
+        board_args(p)
+        p.set_defaults(fn=_cmd_mode)
+
+    p = sub.add_parser("run", help="configure, start, keep the link alive with a live status line, stop "
+                       "(at the end, on Ctrl-C or at a fault) with the outputs confirmed at zero")
+    board_args(p)
+    p.add_argument("--scenario", required=True, help="scenario name or TOML path: configuration and reference, "
+                   "and the simulated plant with --input frames")
+    p.add_argument("--duration", type=float, help="seconds to run (default: the scenario's duration)")
+    p.add_argument("--input", choices=("sensors", "frames"), default="sensors",
+                   help="sensors: the board's own (a robot; default); frames: the host simulates the scenario's "
+                   "plant and sends each SENSOR_FRAME (hardware- or processor-in-the-loop)")
+    p.add_argument("--link-timeout", type=int, default=500, metavar="MS",
+                   help="the board faults link_lost after this much silence (one period .. 2000 ms; default 500)")
+    p.add_argument("--capture", help="record both directions to this capture file (kept on a fault or Ctrl-C)")
+    p.set_defaults(fn=_cmd_run)
+
+    p = sub.add_parser("capture", help="record every frame both ways, after asking for HELLO and PARAMS, losslessly")
+    board_args(p)
     p.add_argument("--out", required=True, help="capture file to write")
     p.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
-    p.add_argument("--baud", type=int, default=115200)
     p.set_defaults(fn=_cmd_capture)
 
-    p = sub.add_parser("export", help="a capture's STEP_RESULTs as a run file (CSV or NPZ)")
+    p = sub.add_parser("export", help="a capture's frames of one type as CSV or NPZ, in physical units")
     p.add_argument("capture")
-    g = p.add_mutually_exclusive_group(required=True)
+    p.add_argument("--type", default="STEP_RESULT", type=str.upper, metavar="NAME",
+                   help="message type: " + ", ".join(sorted(MESSAGES)) + " (default STEP_RESULT, written as a run "
+                   "file that `metrics` and `plot` read)")
+    p.add_argument("--frames", action="store_true", help="STEP_RESULT as its frames (t, origin, seq, fields) "
+                   "instead of a run file")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--out", help="FILE.csv or FILE.npz to write")
     g.add_argument("--csv", help="CSV file to write (PlotJuggler reads it)")
     g.add_argument("--npz", help="NPZ file to write")
     p.set_defaults(fn=_cmd_export)
+
+    p = sub.add_parser("info", help="what a capture holds: span, frames per type and side, errors and losses, "
+                       "the board's HELLO and PARAMS")
+    p.add_argument("capture")
+    p.set_defaults(fn=_cmd_info)
 
     p = sub.add_parser("replay", help="captured SENSOR_FRAMEs through the C core, bit for bit against STEP_RESULTs")
     p.add_argument("capture")
@@ -259,7 +408,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(fn=_cmd_pil)
 
     p = sub.add_parser("board", help="the firmware application on the host board, speaking the protocol")
-    p.add_argument("--listen", required=True, help="tcp://127.0.0.1:PORT")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--listen", help="tcp://127.0.0.1:PORT: serve clients one at a time, each a fresh boot")
+    g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal, a serial line for every "
+                   "command (its path is printed alone on the first line)")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): the board has it provisioned, and "
                    "commands need a valid tag")
@@ -329,6 +481,9 @@ def main(argv: list[str] | None = None) -> int:
         # Python's own flush at exit must not complain either
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except _board_errors() as exc:
+        print(f"wmrtrack: error: {exc}", file=sys.stderr)
+        return 1
     except (ConfigError, RunFileError, FileNotFoundError, CoreBuildError, CaptureError, KeyError_, OSError,
             RuntimeError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)

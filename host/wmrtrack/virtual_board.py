@@ -1,11 +1,19 @@
-"""`wmrtrack board --listen tcp://127.0.0.1:PORT`: the firmware application on the host
-board (frames mode: each SENSOR_FRAME runs a step and is answered by a STEP_RESULT),
-behind a TCP socket, so that `wmrtrack pil --port socket://...`, `wmrtrack capture` and a
-user's own tools work with no hardware and no QEMU. Ticks run in real time (100 Hz), so
-the link-loss failsafe fires after 0.5 s of silence while RUN, as on the board."""
+"""`wmrtrack board --listen tcp://127.0.0.1:PORT` or `wmrtrack board --pty`: the
+firmware application on the host board (booting in frames mode: each SENSOR_FRAME runs
+a step and is answered by a STEP_RESULT), behind a TCP socket or a pseudo-terminal, so
+that `wmrtrack pil`, `hello`, `run`, `capture`, a serial terminal or PlotJuggler's
+serial plugin talk to it as to a real board, with no hardware and no QEMU. Ticks run in
+real time (100 Hz), so the link-loss failsafe fires after the link timeout of silence
+while RUN, as on the board.
+
+On a socket each client gets a fresh boot and is dropped when silent; a pty is one
+serial line: the board boots once and keeps its state while clients come and go, as a
+flashed board does, and what it sends while nobody reads is lost once the line's
+buffer is full (as on a UART nobody listens to)."""
 
 from __future__ import annotations
 
+import os
 import secrets
 import selectors
 import socket
@@ -27,6 +35,52 @@ LINK_TIMEOUT_S = 0.5
 #: silence allowed while IDLE (a host reading HELLO, or thinking), so that no stranger
 #: can hold the one connection of the board forever
 IDLE_SILENCE_S = 3.0
+
+
+def serve_pty(key: bytes | None = None, out=sys.stdout) -> int:
+    """Serve the board on a new pseudo-terminal until interrupted; its path goes alone on
+    the first line of ``out``."""
+    import fcntl
+    import tty
+    master, slave = os.openpty()
+    tty.setraw(slave)           # a serial line: no echo, no line editing, 8-bit clean
+    fcntl.fcntl(master, fcntl.F_SETFL, fcntl.fcntl(master, fcntl.F_GETFL) | os.O_NONBLOCK)
+    print(os.ttyname(slave), file=out, flush=True)
+    # (this process keeps the slave open, so the line stays up between clients)
+    try:
+        why = _session(_PtyLine(master), None, key, drop_silent=False)
+        print(f"board stopped: {why}", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        os.close(master)
+        os.close(slave)
+    return 0
+
+
+class _PtyLine:
+    """The master side of the pty as the board's UART."""
+
+    def __init__(self, fd: int):
+        self.fd = fd
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def recv(self, n: int) -> bytes:
+        try:
+            return os.read(self.fd, n)
+        except OSError:                 # nothing after all (EAGAIN)
+            return None
+
+    def sendall(self, data: bytes) -> None:
+        try:
+            os.write(self.fd, data)
+        except (BlockingIOError, OSError):
+            pass                        # the line's buffer is full: a UART does not wait
+
+    def close(self) -> None:
+        pass
 
 
 def serve(listen: str, once: bool = False, key: bytes | None = None) -> int:
@@ -70,10 +124,11 @@ def _refuse(srv: socket.socket) -> None:
     print(f"client {peer[0]}:{peer[1]} refused: another client is connected", flush=True)
 
 
-def _session(conn: socket.socket, srv: socket.socket, key: bytes | None = None) -> str:
-    """Serve one client until it leaves or stays silent past the link timeout; returns why
-    the session ended. Bytes the board cannot take yet stay here (TCP back-pressure), so
-    nothing a client sends is dropped, a command behind a flood included."""
+def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_silent: bool = True) -> str:
+    """Serve one client (a socket, or the pty line) until it leaves or, with
+    ``drop_silent``, stays silent past the link timeout; returns why the session ended.
+    Bytes the board cannot take yet stay here (back-pressure), so nothing a client
+    sends is dropped, a command behind a flood included."""
     board = HostBoard(key, frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=10)
     board.lib.host_set_random(secrets.randbits(32))      # this boot's session, from the OS's generator
     # nothing feeds its IMU and encoders: a start with the board's sensors is refused
@@ -83,7 +138,8 @@ def _session(conn: socket.socket, srv: socket.socket, key: bytes | None = None) 
     buf = ffi.new("uint8_t[]", 65536)
     sel = selectors.DefaultSelector()
     sel.register(conn, selectors.EVENT_READ, "client")
-    sel.register(srv, selectors.EVENT_READ, "server")
+    if srv is not None:
+        sel.register(srv, selectors.EVENT_READ, "server")
     next_tick = time.monotonic()
     last_heard = time.monotonic()
     pending = b""
@@ -110,6 +166,8 @@ def _session(conn: socket.socket, srv: socket.socket, key: bytes | None = None) 
                     _refuse(srv)
                     continue
                 data = conn.recv(65536)
+                if data is None:
+                    continue
                 if not data:
                     return "left"
                 pending += data
@@ -120,7 +178,7 @@ def _session(conn: socket.socket, srv: socket.socket, key: bytes | None = None) 
                 lib.host_tick(10_000)
                 lib.wmr_app_run_once(board.app)
             idle = board.app.ctx.mode == Mode.IDLE
-            if now - last_heard > (IDLE_SILENCE_S if idle else LINK_TIMEOUT_S):
+            if drop_silent and now - last_heard > (IDLE_SILENCE_S if idle else LINK_TIMEOUT_S):
                 lib.host_tick(10_000)
                 lib.wmr_app_run_once(board.app)          # its link_lost, if it was running, goes out
                 flush()

@@ -1,16 +1,22 @@
-"""Capture files: every frame received, as received, with its host timestamp.
+"""Capture files: every frame received and sent, as it was on the wire, with its host
+timestamp.
 
 Layout (little-endian)::
 
     b"WMRCAP01", u32 n, n bytes of JSON metadata (port, baud, start time, protocol)
     records: u64 host time (ns since the epoch), u32 length, u8 kind, length bytes
 
-``kind`` 0 is a frame (the bytes between two 0x00 delimiters, undecoded), 1 the bytes
-left without a delimiter when the capture ended, 2 a later piece of a span longer than
-any frame (its first piece is a kind-0 record that decodes as ``overflow``; the
-splitter holds no more than one frame, so the pieces are written as they come). Nothing is decoded on the way to the
-disk, so nothing is lost when decoding fails; a truncated last record (the process
-killed mid-write) is reported and the records before it are kept.
+``kind`` 0 is a frame received from the board (the bytes between two 0x00 delimiters,
+undecoded), 1 the bytes left without a delimiter when the capture ended, 2 a later
+piece of a span longer than any frame (its first piece is a kind-0 record that decodes
+as ``overflow``; the splitter holds no more than one frame, so the pieces are written
+as they come), 3 a frame this host sent (its commands, requests, SENSOR_FRAMEs and
+HEARTBEATs). Nothing is decoded on the way to the disk, so nothing is lost when
+decoding fails; a truncated last record (the process killed mid-write) is reported and
+the records before it are kept. A Link given a CaptureWriter records both directions
+(``wmrtrack capture``, ``run --capture``, ``pil --capture``), and asks the board for its
+HELLO and PARAMS first, so that a capture describes the board and configuration that
+made it (``wmrtrack info``) and replays.
 """
 
 from __future__ import annotations
@@ -24,10 +30,13 @@ from pathlib import Path
 import numpy as np
 
 from . import codec
+from .messages import MESSAGES
 
 MAGIC = b"WMRCAP01"
 RECORD = struct.Struct("<QIB")
-FRAME, TAIL, OVERRUN = 0, 1, 2
+FRAME, TAIL, OVERRUN, SENT = 0, 1, 2, 3
+#: who sent the frames of a record kind
+ORIGIN = {FRAME: "board", OVERRUN: "board", TAIL: "board", SENT: "host"}
 
 
 class CaptureError(ValueError):
@@ -107,58 +116,55 @@ class CaptureStats:
     seconds: float = 0.0
 
 
-def capture(port, out: Path, duration: float | None, meta: dict, progress=None,
-            clock=time.time_ns) -> CaptureStats:
-    """Record from an open pyserial port until ``duration`` s have passed (or Ctrl-C).
-    ``progress(stats)`` is called about twice a second."""
-    stats = CaptureStats()
-    splitter = codec.Splitter()
+def capture(link, duration: float | None, progress=None) -> CaptureStats:
+    """Record what a Link (made with a CaptureWriter) carries until ``duration`` s have
+    passed (or Ctrl-C): first it asks for the board's HELLO and PARAMS (as requests, not
+    waited for: a board that does not answer is still recorded). ``progress(stats)`` is
+    called about twice a second."""
     start = time.monotonic()
     last_report = start
-    with CaptureWriter(out, meta) as w:
-        try:
-            while duration is None or time.monotonic() - start < duration:
-                data = port.read(4096)
-                now = clock()
-                if data:
-                    stats.bytes += len(data)
-                    frames, _ = splitter.feed(data)
-                    for f in frames:
-                        if codec.is_continuation(f):
-                            w.write(now, f, OVERRUN)
-                            continue
-                        w.write(now, f)
-                        stats.frames += 1
-                        try:
-                            codec.decode(f)
-                        except codec.FrameError:
-                            stats.errors += 1
-                t = time.monotonic()
-                if progress is not None and t - last_report >= 0.5:
-                    stats.seconds = t - start
+    stats = CaptureStats()
+    link.send("HELLO", **codec.values("HELLO"))
+    link.send("GET_PARAMS")
+    try:
+        while duration is None or time.monotonic() - start < duration:
+            link.recv(0.05)             # each message is on the disk before it is decoded
+            t = time.monotonic()
+            if t - last_report >= 0.5:
+                _fill(stats, link, t - start)
+                if progress is not None:
                     progress(stats)
-                    w.flush()
-                    last_report = t
-        except KeyboardInterrupt:
-            pass
-        finally:
-            if splitter.pending:
-                w.write(clock(), bytes(splitter.pending), TAIL)
-            stats.seconds = time.monotonic() - start
+                link.recorder.flush()
+                last_report = t
+    except KeyboardInterrupt:
+        pass
+    _fill(stats, link, time.monotonic() - start)
     return stats
 
 
-def decoded(cap: Capture) -> list[tuple[int, codec.Message | codec.FrameError]]:
-    """(t_ns, Message or the FrameError) of every frame record."""
+def _fill(stats: CaptureStats, link, seconds: float) -> None:
+    errors = sum(link.stats.errors.values())
+    stats.frames, stats.errors = link.stats.frames_ok + errors, errors
+    stats.bytes, stats.seconds = link.stats.bytes_in, seconds
+
+
+def decoded(cap: Capture) -> list[tuple[int, str, codec.Message | codec.FrameError]]:
+    """(t_ns, origin "board" or "host", Message or the FrameError) of every frame record."""
     out = []
     for t, kind, data in cap.records:
-        if kind != FRAME:
+        if kind not in (FRAME, SENT):
             continue
         try:
-            out.append((t, codec.decode(data)))
+            out.append((t, ORIGIN[kind], codec.decode(data)))
         except codec.FrameError as exc:
-            out.append((t, exc))
+            out.append((t, ORIGIN[kind], exc))
     return out
+
+
+def messages(cap: Capture, name: str | None = None, origin: str | None = None) -> list[tuple[int, codec.Message]]:
+    """(t_ns, Message) of the frames that decode, of one type and origin if given."""
+    return [(t, m) for t, o, m in decoded(cap) if isinstance(m, codec.Message)
+            and (name is None or m.name == name) and (origin is None or o == origin)]
 
 
 def export_columns(cap: Capture) -> dict[str, np.ndarray]:
@@ -166,9 +172,8 @@ def export_columns(cap: Capture) -> dict[str, np.ndarray]:
     x, y, theta, v, omega hold the measured state the firmware used (meas_*); t is k Ts
     when a PARAMS frame gave Ts, else host time since the first result."""
     from ..analysis.runio import COLUMNS, FAULT_NAMES, MODE_NAMES
-    msgs = [m for _, m in decoded(cap) if isinstance(m, codec.Message)]
-    params = [m for m in msgs if m.name == "PARAMS"]
-    results = [(t, m) for t, m in decoded(cap) if isinstance(m, codec.Message) and m.name == "STEP_RESULT"]
+    params = [m for _, m in messages(cap, "PARAMS", "board")]
+    results = messages(cap, "STEP_RESULT", "board")
     if not results:
         raise CaptureError("the capture holds no STEP_RESULT frames")
     cols: dict[str, list] = {c: [] for c in COLUMNS}
@@ -189,3 +194,134 @@ def export_columns(cap: Capture) -> dict[str, np.ndarray]:
             else:
                 cols[c].append(v[c])
     return {c: (np.array(a, dtype=str) if c in ("mode", "fault") else np.array(a)) for c, a in cols.items()}
+
+
+# ---- what a capture holds ---------------------------------------------------------------
+
+#: the fields whose value names an enumeration member (exported as its label)
+ENUM_FIELDS = {"mode": "mode", "fault": "fault", "code": "fault", "reason": "nack_reason", "input": "input"}
+
+
+def info_lines(cap: Capture, path: str = "") -> list[str]:
+    """A capture's summary, as mavlogdump and ulog_info give one: its span, the frames
+    of each type from each side, what failed to decode and what the sequence numbers
+    say was lost, and the board's HELLO and PARAMS."""
+    from collections import Counter
+
+    from .messages import ENUMS
+    items = decoded(cap)
+    counts: dict[str, Counter] = {"board": Counter(), "host": Counter()}
+    errors: Counter = Counter()
+    lost = {"board": 0, "host": 0}
+    last_seq: dict[str, int | None] = {"board": None, "host": None}
+    for _, origin, m in items:
+        if isinstance(m, codec.FrameError):
+            errors[(origin, m.kind)] += 1
+            continue
+        counts[origin][m.name] += 1
+        if last_seq[origin] is not None:
+            lost[origin] += (m.seq - last_seq[origin] - 1) & 0xFFFF
+        last_seq[origin] = m.seq
+    times = [t for t, _, _ in cap.records]
+    span = (max(times) - min(times)) * 1e-9 if times else 0.0
+    meta = ", ".join(f"{k} {v}" for k, v in cap.meta.items() if k != "records")
+    L = [f"capture {path}: {len(cap.records)} records over {span:.2f} s" + (" (last record truncated)"
+                                                                            if cap.truncated else ""),
+         f"  recorded with: {meta or 'no metadata'}"]
+    for origin, title in (("board", "from the board"), ("host", "sent by the host")):
+        if counts[origin]:
+            L.append(f"  {title}: " + ", ".join(f"{name} {n}" for name, n in sorted(counts[origin].items()))
+                     + f"; lost by sequence numbers {lost[origin]}")
+    tails = sum(1 for _, kind, _ in cap.records if kind == TAIL)
+    overruns = sum(1 for _, kind, _ in cap.records if kind == OVERRUN)
+    bad = ", ".join(f"{kind} {n} ({origin})" for (origin, kind), n in sorted(errors.items())) or "none"
+    L.append(f"  undecodable frames: {bad}; over-long pieces {overruns}; unterminated tail {tails}")
+    hellos = messages(cap, "HELLO", "board")
+    if hellos:
+        from ..operate import hello_lines
+        L.append("  HELLO (the board's last):")
+        L += ["    " + line for line in hello_lines(hellos[-1][1])]
+    else:
+        L.append("  HELLO: none (the board did not answer, or the capture began later)")
+    params = messages(cap, "PARAMS", "board")
+    if params:
+        p = params[-1][1].values
+        L.append(f"  PARAMS (the last of {len(params)}):")
+        names = list(p)
+        for i in range(0, len(names), 4):
+            L.append("    " + "  ".join(f"{n} {_show(p[n])}" for n in names[i:i + 4]))
+    else:
+        L.append("  PARAMS: none (replay needs one)")
+    faults = messages(cap, "FAULT", "board")
+    for _, m in faults:
+        L.append(f"  FAULT at step {m.values['step']}: {ENUMS['fault'].get(m.values['code'], m.values['code'])} "
+                 f"({m.values['reason']})")
+    return L
+
+
+def _show(v) -> str:
+    if isinstance(v, (np.floating, float)):
+        return f"{float(v):.7g}"
+    return str(v)
+
+
+def message_columns(cap: Capture, name: str) -> dict[str, np.ndarray]:
+    """Every ``name`` frame of the capture as columns, in physical units (fixed-point
+    fields scaled by the schema, floats as their float32 values, enumerations by label):
+    t (s since the capture's first record), origin (board or host), seq, then the fields."""
+    from .messages import ENUMS
+    if name not in MESSAGES:
+        raise CaptureError(f"no message type {name!r}; the types are {', '.join(sorted(MESSAGES))}")
+    found = [(t, o, m) for t, o, m in decoded(cap) if isinstance(m, codec.Message) and m.name == name]
+    if not found:
+        raise CaptureError(f"the capture holds no {name} frames")
+    t0 = min(t for t, _, _ in cap.records)
+    cols: dict[str, list] = {"t": [], "origin": [], "seq": []}
+    fields = MESSAGES[name].fields
+    for f in fields:
+        cols[f.name] = []
+    for t, o, m in found:
+        cols["t"].append((t - t0) * 1e-9)
+        cols["origin"].append(o)
+        cols["seq"].append(m.seq)
+        for f in fields:
+            v = m.values[f.name]
+            if f.name in ENUM_FIELDS and name not in ("ACK",):
+                v = ENUMS[ENUM_FIELDS[f.name]].get(int(v), str(int(v)))
+            cols[f.name].append(v)
+    out = {}
+    for k, a in cols.items():
+        if a and isinstance(a[0], str):
+            out[k] = np.array(a, dtype=str)
+        elif a and isinstance(a[0], (np.floating, float)):
+            out[k] = np.array(a, dtype=np.float64 if k == "t" else np.float32)
+        else:
+            out[k] = np.array(a, dtype=np.int64)
+    return out
+
+
+def write_columns(path: Path, cols: dict[str, np.ndarray]) -> None:
+    """CSV (a header, then one row per frame; floats as the shortest decimal that reads
+    back to the same float32) or NPZ (one array per column), by the suffix."""
+    import csv
+    path = Path(path)
+    if path.suffix == ".npz":
+        np.savez(path, **cols)
+        return
+    if path.suffix != ".csv":
+        raise CaptureError(f"{path}: write .csv or .npz")
+    names = list(cols)
+
+    def cell(a, i):
+        v = a[i]
+        if a.dtype == np.float32:
+            return np.format_float_positional(v, unique=True, trim="-")
+        if a.dtype == np.float64:
+            return repr(float(v))
+        return str(v)
+
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for i in range(len(cols["t"])):
+            w.writerow([cell(cols[n], i) for n in names])

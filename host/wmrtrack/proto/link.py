@@ -6,6 +6,9 @@ number and are retried on silence, with exponential backoff; streams are sent on
 never retried. Received frames are decoded as they arrive; statistics count frames
 decoded, each kind of failure, and frames lost by the peer's sequence numbers.
 
+With a recorder (``recorder=`` a capture.CaptureWriter), every frame is written to the
+capture as it was on the wire, both directions, received ones before they are decoded.
+
 With a key (``key=`` the 32 bytes of `wmrtrack keygen`), every frame sent is signed
 (firmware/proto/wmr_auth.h): the board's session comes from its HELLO, which the link
 asks for before its first signed frame when it has not seen one (a retried command is
@@ -21,7 +24,10 @@ from dataclasses import dataclass, field
 import serial
 
 from . import codec
+from .capture import FRAME, OVERRUN, SENT, TAIL
 from .messages import ENUM_MEMBERS, ENUMS, MESSAGES
+
+BY_ID = {m.id: m for m in MESSAGES.values()}
 
 
 class LinkError(RuntimeError):
@@ -31,12 +37,31 @@ class LinkError(RuntimeError):
 NACK_REASONS = ENUMS["nack_reason"]
 
 
-def nack_text(reason: int, detail: int) -> str:
-    """A NACK by name: its reason, and its detail where the schema names it (the fault
-    of a latched fault; a parameter is the C core's wmr_param_t number)."""
+def _bits_named(enum: str, bits: int) -> str:
+    names = [label for value, label in ENUMS[enum].items() if bits & value]
+    return "; ".join(names) if names else f"detail {bits}"
+
+
+def nack_text(reason: int, detail: int, msg_id: int | None = None) -> str:
+    """A NACK by name: its reason, and its detail as the schema and the core name it:
+    the parameter (the C core's wmr_param_name) of an invalid one, the field of the
+    command (``msg_id``) that is out of bounds, the fault that is latched, the
+    peripherals a start needs and the board lacks, why a signature was refused."""
+    r = ENUM_MEMBERS["nack_reason"]
     text = NACK_REASONS.get(reason, f"reason {reason}")
-    if reason == ENUM_MEMBERS["nack_reason"]["fault_latched"]:
+    if reason == r["fault_latched"]:
         return f"{text} ({ENUMS['fault'].get(detail, detail)})"
+    if reason == r["param"]:
+        from ..core import load
+        core = load()
+        name = core.ffi.string(core.lib.wmr_param_name(detail)).decode()
+        return f"{text} ({name}, detail {detail})"
+    if reason == r["field"] and msg_id in BY_ID and detail < len(BY_ID[msg_id].fields):
+        return f"{text} ({BY_ID[msg_id].name}.{BY_ID[msg_id].fields[detail].name})"
+    if reason == r["not_ready"] and detail:
+        return f"{text} (missing: {_bits_named('peripheral', detail)})"
+    if reason == r["unauthenticated"]:
+        return f"{text} ({ENUMS['auth'].get(detail, detail)})"
     return f"{text} (detail {detail})"
 
 
@@ -59,8 +84,9 @@ class LinkStats:
 class Link:
     def __init__(self, url: str, baudrate: int = 115200, timeout: float = 0.02, retries: int = 3,
                  ack_timeout: float = 0.2, backoff: float = 2.0, port=None, key: bytes | None = None,
-                 link_id: int = 0):
+                 link_id: int = 0, recorder=None):
         self.signer = codec.Signer(key, link_id) if key is not None else None
+        self.recorder = recorder
         self.port = port if port is not None else serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
         self.retries, self.ack_timeout, self.backoff = retries, ack_timeout, backoff
         self.splitter = codec.Splitter()
@@ -70,6 +96,9 @@ class Link:
         self.peer_seq: int | None = None
 
     def close(self) -> None:
+        if self.recorder is not None and self.splitter.pending:
+            self.recorder.write(time.time_ns(), bytes(self.splitter.pending), TAIL)
+            self.splitter.pending.clear()
         self.port.close()
 
     def __enter__(self):
@@ -87,6 +116,8 @@ class Link:
         self.seq = (self.seq + 1) & 0xFFFF
         signer = self.signer if self.signer is not None and self.signer.session is not None else None
         data = codec.encode(name, values, seq, signer)
+        if self.recorder is not None:
+            self.recorder.write(time.time_ns(), data[:-1], SENT)
         self.port.write(data)
         self.stats.bytes_out += len(data)
         return seq
@@ -116,7 +147,8 @@ class Link:
                 if m is None:
                     break
                 if m.name == "NACK":
-                    raise LinkError(f"{name} refused: {nack_text(m.values['reason'], m.values['detail'])}")
+                    raise LinkError(f"{name} refused: "
+                                    f"{nack_text(m.values['reason'], m.values['detail'], m.values['msg_id'])}")
                 return m
             wait *= self.backoff
         raise LinkError(f"{name}: no ACK after {self.retries + 1} attempts")
@@ -138,7 +170,10 @@ class Link:
             return
         self.stats.bytes_in += len(data)
         frames, _ = self.splitter.feed(data)
+        now = time.time_ns()
         for f in frames:
+            if self.recorder is not None:
+                self.recorder.write(now, f, OVERRUN if codec.is_continuation(f) else FRAME)
             if codec.is_continuation(f):
                 continue
             try:

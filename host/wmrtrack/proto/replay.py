@@ -1,7 +1,9 @@
 """Replay: captured SENSOR_FRAMEs through the host C core, compared with the captured
 STEP_RESULTs bit for bit (ArduPilot's check_replay, on our protocol).
 
-The configuration is the capture's PARAMS frame (the board sends it after HELLO). Mode
+The configuration is the capture's PARAMS frame in force at each SENSOR_FRAME (a
+capture asks for it at the start, `run` again after configuring; a PARAMS that differs
+from the one before is a new configuration, applied in IDLE, on a fresh controller). Mode
 changes are not on the board's link, so they are inferred from the results: a step
 whose captured mode is not IDLE while the replayed controller is IDLE was preceded by
 a start; a captured IDLE after FAULT by a reset; after RUN by a stop. Every field of
@@ -16,7 +18,7 @@ import numpy as np
 
 from ..core import CoreController, load
 from . import codec
-from .capture import Capture, CaptureError, decoded
+from .capture import Capture, CaptureError, messages
 from .messages import MESSAGES
 
 
@@ -44,17 +46,20 @@ def _bits(v) -> int:
 def replay(cap: Capture) -> ReplayResult:
     core = load()
     ffi, lib = core.ffi, core.lib
-    msgs = [m for _, m in decoded(cap) if isinstance(m, codec.Message)]
-    params = [m for m in msgs if m.name == "PARAMS"]
+    msgs = [m for _, m in messages(cap)]       # SENSOR_FRAMEs from the host, the rest from the board
+    params = [m for _, m in messages(cap, "PARAMS", "board")]
     if not params:
         raise CaptureError("the capture holds no PARAMS frame: the configuration is unknown")
-    cfg_c = ffi.new("wmr_config_t *")
     pm = ffi.new("wmr_msg_params_t *")
-    payload = codec.pack("PARAMS", params[0].values)
-    assert lib.wmr_msg_params_unpack(pm, payload, len(payload)) == 0
-    lib.wmr_msg_params_to_c(pm, cfg_c)
-    ctrl = CoreController(None, None, core=core, cfg_c=cfg_c)
-    results = {m.values["k"]: m for m in msgs if m.name == "STEP_RESULT"}
+
+    def controller(params: codec.Message) -> CoreController:
+        cfg_c = ffi.new("wmr_config_t *")
+        payload = codec.pack("PARAMS", params.values)
+        assert lib.wmr_msg_params_unpack(pm, payload, len(payload)) == 0
+        lib.wmr_msg_params_to_c(pm, cfg_c)
+        return CoreController(None, None, core=core, cfg_c=cfg_c)
+
+    results = {m.values["k"]: m for _, m in messages(cap, "STEP_RESULT", "board")}
     compared = [f.name for f in MESSAGES["STEP_RESULT"].fields if f.name not in ("cycles", "cycles_total")]
     sf = ffi.new("wmr_msg_sensor_frame_t *")
     rm = ffi.new("wmr_msg_step_result_t *")
@@ -62,8 +67,15 @@ def replay(cap: Capture) -> ReplayResult:
     out = ffi.new("wmr_output_t *")
     buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
     steps = 0
+    ctrl, in_force = None, None
     for m in msgs:
-        if m.name != "SENSOR_FRAME":
+        if m.name == "PARAMS":
+            # a configuration the board reports: a new one was applied (the board
+            # re-initialises the controller on it), the same one only read back
+            if in_force is None or codec.pack("PARAMS", m.values) != codec.pack("PARAMS", in_force.values):
+                ctrl, in_force = controller(m), m
+            continue
+        if m.name != "SENSOR_FRAME" or ctrl is None:
             continue
         want = results.pop(m.values["k"], None)
         if want is None:

@@ -1,0 +1,331 @@
+"""Operating a board over its link: the commands `wmrtrack hello`, `params`, `configure`,
+`start`, `stop`, `reset` and `run`, for a flashed STM32F407, the image on QEMU or the
+virtual board, over any pyserial URL.
+
+What the board is told is what it checks: a configuration goes as SET_PARAMS and
+SET_TRAJECTORY and is refused by NACK naming the parameter; a start is refused while
+the board misses what the chosen input needs. A stop is confirmed, not assumed: after
+the ACK a HEARTBEAT must report the PWM at zero.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import REFERENCE_KEYS, VELOCITY_LOOPS
+from .proto import codec
+from .proto.capture import CaptureWriter
+from .proto.link import Link, LinkError
+from .proto.messages import ENUM_MEMBERS, ENUMS, MESSAGES, PROTO_VERSION, SCHEMA_HASH
+
+MODE_STOP, MODE_START, MODE_RESET = 0, 1, 2
+INPUT = ENUM_MEMBERS["input"]
+
+
+class BoardError(RuntimeError):
+    """The board is not what the command needs (another protocol, faulted, outputs on)."""
+
+
+@contextmanager
+def open_link(url: str, baud: int = 460800, key: bytes | None = None, capture: Path | None = None):
+    """A Link to the board at ``url``; with ``capture``, recording both directions."""
+    recorder = None
+    if capture is not None:
+        Path(capture).parent.mkdir(parents=True, exist_ok=True)
+        recorder = CaptureWriter(Path(capture), {"port": url, "baud": baud, "protocol": PROTO_VERSION,
+                                                 "start_ns": time.time_ns(), "records": "kind 0 from the board, "
+                                                 "3 sent by this host"})
+    try:
+        link = Link(url, baudrate=baud, timeout=0.02, ack_timeout=0.5, key=key, recorder=recorder)
+    except Exception:
+        if recorder is not None:
+            recorder.close()
+        raise
+    try:
+        yield link
+    finally:
+        link.close()
+        if recorder is not None:
+            recorder.close()
+
+
+def hello(link: Link, attempts: int = 3, wait: float = 1.0) -> codec.Message:
+    """The board's HELLO, asked for (a HELLO of zeroes) until it answers."""
+    for _ in range(attempts):
+        link.send("HELLO", **codec.values("HELLO"))
+        m = link.recv(wait, match=lambda m: m.name == "HELLO")
+        if m is not None:
+            return m
+    raise BoardError(f"no HELLO after {attempts} requests: is the board on this port, at this baud rate?")
+
+
+def check_protocol(h: codec.Message) -> None:
+    v = h.values
+    if v["proto_version"] != PROTO_VERSION or v["schema_hash"] != SCHEMA_HASH:
+        raise BoardError(f"the board speaks protocol {v['proto_version']} (schema {v['schema_hash']:08x}), this "
+                         f"host {PROTO_VERSION} ({SCHEMA_HASH:08x}): flash the image built from this checkout")
+
+
+def _bits(enum: str, bits: int) -> str:
+    names = [label for value, label in ENUMS[enum].items() if bits & value]
+    return ", ".join(names) if names else "none"
+
+
+def hello_lines(h: codec.Message) -> list[str]:
+    v = h.values
+    cause = ENUMS["reset_cause"].get(v["reset_cause"] & 0x7F, str(v["reset_cause"] & 0x7F))
+    if v["reset_cause"] & 0x80:
+        cause += " (running on a fallback clock)"
+    same = v["proto_version"] == PROTO_VERSION and v["schema_hash"] == SCHEMA_HASH
+    fault = "none since boot"
+    if v["fault_exception"]:
+        e = v["fault_exception"]
+        what = {2: "NMI", 3: "HardFault"}.get(e, f"IRQ {e - 16}" if e >= 16 else f"exception {e}")
+        fault = f"{what} at pc={v['fault_pc']:08x} before the last reset"
+    return [
+        f"board            {v['board']}",
+        f"firmware         version {v['fw_version']}, protocol {v['proto_version']}, schema {v['schema_hash']:08x}"
+        f" ({'same as this host' if same else f'this host: protocol {PROTO_VERSION}, schema {SCHEMA_HASH:08x}'})",
+        f"period           {v['period_us']} us ({1e6 / v['period_us']:.0f} Hz)" if v["period_us"] else "period           ?",
+        f"PWM              auto-reload {v['pwm_arr']} (compare 0..{v['pwm_arr'] + 1})",
+        f"link             {v['baud']} baud" if v["baud"] else "link             no UART (a socket)",
+        f"reset cause      {cause}",
+        f"capabilities     {_bits('capability', v['capabilities'])}",
+        f"streams          input {ENUMS['input'].get(v['input'], v['input'])}, STEP_RESULT "
+        f"{'on' if v['step_results'] else 'off'}, TELEMETRY every {v['telemetry_every']} periods, HEARTBEAT every "
+        f"{v['heartbeat_every']}, link timeout {v['link_timeout_ms']} ms",
+        f"missing          {_bits('peripheral', v['missing'])}",
+        f"last fault       {fault}",
+        f"session          {v['session']:08x}",
+    ]
+
+
+def read_params(link: Link) -> codec.Message:
+    """The configuration in use (GET_PARAMS; the PARAMS reply comes before the ACK)."""
+    link.command("GET_PARAMS")
+    m = link.recv(1.0, match=lambda m: m.name == "PARAMS")
+    if m is None:
+        raise BoardError("GET_PARAMS was acknowledged but no PARAMS came")
+    return m
+
+
+def _num(x) -> str:
+    """A float32 as the shortest decimal that reads back to the same float32 bits."""
+    x = np.float32(x)
+    if np.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    if np.isnan(x):
+        return "nan"
+    text = np.format_float_positional(x, unique=True, trim="0") if 1e-4 <= abs(x) < 1e7 or x == 0 else \
+        np.format_float_scientific(x, unique=True, trim="0")
+    return text if any(c in text for c in ".e") else text + ".0"
+
+
+REF_NAMES = {0: "circle", 1: "line", 2: "figure8", 3: "square"}
+
+
+def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> str:
+    """PARAMS as a scenario file: the board's controller and reference, with the paper
+    scenario's plant, disturbances and sensors (``extends``) so that `wmrtrack sim`
+    runs it; every float written so that it reads back to the board's float32 bits."""
+    who = f"board {h.values['board']} (firmware {h.values['fw_version']}, protocol {h.values['proto_version']})" \
+        if h else "a board"
+    kind = REF_NAMES.get(int(p["ref_kind"]))
+    if kind is None:
+        raise BoardError(f"PARAMS reference kind {p['ref_kind']} is not one this host knows")
+    L = [f"# The configuration of {who}, read with GET_PARAMS from {source} on "
+         f"{time.strftime('%Y-%m-%d %H:%M:%S')}.",
+         "# The plant, disturbances and sensors are the paper scenario's (extends): set them to",
+         "# the robot's to simulate this configuration (`wmrtrack sim --scenario THIS_FILE`).",
+         "", "[scenario]", 'extends = "paper"', f'description = "configuration read from {who}"', "",
+         "[reference]", f'kind = "{kind}"']
+    for key in ("x0", "y0", "theta0", *REFERENCE_KEYS[kind]):
+        L.append(f"{key} = {_num(p['ref_' + key])}")
+    eso = {0: "time-varying", 1: "constant"}.get(int(p["eso_gain_constant"]), str(p["eso_gain_constant"]))
+    loop = VELOCITY_LOOPS[int(p["velocity_loop"])] if int(p["velocity_loop"]) < len(VELOCITY_LOOPS) else "?"
+    L += ["", "[controller]"] + [f"{k} = {_num(p[k])}" for k in ("Ts", "kx", "ky", "ktheta", "tau_max")]
+    L += [f'eso_gain = "{eso}"', f'velocity_loop = "{loop}"']
+    for ch, prefix in (("v", "v_"), ("omega", "omega_")):
+        L += ["", f"[controller.{ch}]"]
+        L += [f"{k} = {_num(p[prefix + k])}" for k in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho",
+                                                       "sigma", "kp", "ki")]
+    L += ["", "[controller.safety]"] + [f"{k} = {_num(p[k])}" for k in ("max_position_error", "max_v_error",
+                                                                        "max_omega_error")]
+    L += ["", "[controller.frontend]"]
+    for f in MESSAGES["PARAMS"].fields:
+        if not f.name.startswith("frontend_") or f.name.startswith("frontend_anchors"):
+            continue
+        key, value = f.name[len("frontend_"):], p[f.name]
+        if key == "odometry":
+            L.append(f"odometry = {'true' if value else 'false'}")
+        elif f.type == "f32":
+            L.append(f"{key} = {_num(value)}")
+        else:
+            L.append(f"{key} = {int(value)}")
+    anchors = ", ".join(f"[{_num(p[f'frontend_anchors{i}0'])}, {_num(p[f'frontend_anchors{i}1'])}]" for i in range(3))
+    L.append(f"anchors = [{anchors}]")
+    L += ["", "[controller.pwm]", f"arr = {int(p['pwm_arr'])}", f"deadband = {_num(p['pwm_deadband'])}", ""]
+    return "\n".join(L)
+
+
+def configure(link: Link, sc) -> None:
+    """SET_PARAMS and SET_TRAJECTORY from the scenario; LinkError naming the parameter."""
+    from .core import load, make_config
+    from .proto.cframes import values_from_c
+    cfg = make_config(load(), sc.controller, sc.reference)
+    link.command("SET_PARAMS", **values_from_c("SET_PARAMS", cfg))
+    link.command("SET_TRAJECTORY", **values_from_c("SET_TRAJECTORY", cfg))
+
+
+def set_streams(link: Link, input: str, step_results: bool, telemetry_every: int, heartbeat_every: int,
+                link_timeout_ms: int) -> None:
+    link.command("SET_STREAMS", input=INPUT[input], step_results=int(step_results), telemetry_every=telemetry_every,
+                 heartbeat_every=heartbeat_every, link_timeout_ms=link_timeout_ms)
+
+
+def outputs_at_zero(link: Link, wait: float = 1.5) -> codec.Message:
+    """The first HEARTBEAT that reports both PWM compare values at zero, sent after now;
+    BoardError if none comes within ``wait`` s (the board reports them every heartbeat)."""
+    link.latest("HEARTBEAT")                         # older ones say nothing about now
+    deadline = time.monotonic() + wait
+    last = None
+    while time.monotonic() < deadline:
+        m = link.recv(deadline - time.monotonic(), match=lambda m: m.name == "HEARTBEAT")
+        if m is None:
+            break
+        last = m
+        if m.values["pwm_L"] == 0 and m.values["pwm_R"] == 0:
+            return m
+    if last is None:
+        raise BoardError(f"no HEARTBEAT within {wait:g} s: the outputs are NOT confirmed at zero")
+    raise BoardError(f"the board reports PWM {last.values['pwm_L']} / {last.values['pwm_R']}: the outputs are NOT at zero")
+
+
+def stop(link: Link) -> codec.Message:
+    """SET_MODE stop, then the outputs confirmed at zero by a HEARTBEAT."""
+    link.command("SET_MODE", mode=MODE_STOP)
+    return outputs_at_zero(link)
+
+
+# ---- run ----------------------------------------------------------------------------------
+
+@dataclass
+class Status:
+    """What the live status line shows, from the board's own reports."""
+    started: float
+    mode: int = 0
+    fault: int = 0
+    k: int = 0
+    position_error: float = math.nan
+
+    def line(self, link: Link) -> str:
+        s = link.stats
+        errors = sum(s.errors.values())
+        return (f"{time.monotonic() - self.started:7.1f} s  k {self.k:7d}  {ENUMS['mode'].get(self.mode, self.mode):5s}"
+                f"  position error {1000 * self.position_error:7.1f} mm  fault {ENUMS['fault'].get(self.fault, self.fault)}"
+                f"  | link: frames {s.frames_ok}, lost {s.lost}, errors {errors}, retries {s.retries}")
+
+
+class BoardFaulted(RuntimeError):
+    def __init__(self, code: int, k: int):
+        super().__init__(f"the board faulted at step {k}: {ENUMS['fault'].get(code, code)}")
+        self.code, self.k = code, k
+
+
+class _LiveBoard:
+    """The BoardController of PIL in closed loop with the host's plant, reporting status
+    and stopping the run at the board's fault."""
+
+    def __init__(self, board, status: Status, show):
+        self.board, self.status, self.show, self.last_show = board, status, show, 0.0
+
+    def start(self, mask=None):
+        self.board.link.command("SET_MODE", mode=MODE_START)     # a NACK names what is missing
+        return np.array([True])
+
+    def step(self, k, frame, kind="measured"):
+        out = self.board.step(k, frame, kind)
+        st = self.status
+        st.k, st.mode, st.fault = k, int(out["mode"][0]), int(out["fault"][0])
+        st.position_error = float(np.hypot(out["xe"][0], out["ye"][0]))
+        if time.monotonic() - self.last_show >= 0.5:
+            self.show(st)
+            self.last_show = time.monotonic()
+        if st.fault:
+            raise BoardFaulted(st.fault, k)
+        return out
+
+
+def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link_timeout_ms: int = 500) -> Status:
+    """Configure, start, keep the link alive, stop at the end, on Ctrl-C or at a fault,
+    with the outputs confirmed at zero. Input "sensors": the board's own sensors at its
+    tick (a robot), TELEMETRY for the status and HEARTBEATs from here as liveness;
+    "frames": the host's simulated plant sends each SENSOR_FRAME and the board answers
+    with a STEP_RESULT (hardware- or processor-in-the-loop). Raises BoardFaulted after
+    the stop when the board faulted."""
+    from .pil import BoardController
+    from .scenario import with_duration
+    from .sim.closed_loop import run as closed_loop
+    show = show or (lambda st: None)
+    status = Status(time.monotonic())
+    h = hello(link)
+    check_protocol(h)
+    if input == "frames":
+        set_streams(link, "frames", True, 0, 10, link_timeout_ms)
+    else:
+        set_streams(link, "sensors", False, 2, 20, link_timeout_ms)
+    configure(link, sc)
+    read_params(link)                            # the configuration in force, into the capture
+    faulted = None
+    try:
+        if input == "frames":
+            board = BoardController(link, timeout=2.0)
+            closed_loop(with_duration(sc, duration), "c", controller=_LiveBoard(board, status, show))
+        else:
+            _run_sensors(link, duration, status, show)
+    except BoardFaulted as exc:
+        faulted = exc
+    except KeyboardInterrupt:
+        pass
+    finally:
+        try:
+            stop(link)
+        except (LinkError, BoardError) as exc:
+            print(f"\nwmrtrack: error: stopping: {exc}", file=sys.stderr)
+            raise
+    show(status)
+    if faulted is not None:
+        raise faulted
+    return status
+
+
+def _run_sensors(link: Link, duration: float, status: Status, show) -> None:
+    link.command("SET_MODE", mode=MODE_START)
+    end = time.monotonic() + duration
+    next_beat = next_show = 0.0
+    while time.monotonic() < end:
+        now = time.monotonic()
+        if now >= next_beat:
+            link.send("HEARTBEAT", **codec.values("HEARTBEAT", uptime_ms=int(1000 * (now - status.started))))
+            next_beat = now + 0.1
+        m = link.recv(0.02, match=lambda m: m.name in ("TELEMETRY", "FAULT", "HEARTBEAT"))
+        if m is not None and m.name == "TELEMETRY":
+            v = m.values
+            status.k, status.mode, status.fault = v["k"], v["mode"], v["fault"]
+            status.position_error = float(np.hypot(v["x"] - v["xr"], v["y"] - v["yr"]))
+        elif m is not None and m.name == "HEARTBEAT":
+            status.mode, status.fault = m.values["mode"], m.values["fault"]
+        elif m is not None and m.name == "FAULT":
+            raise BoardFaulted(m.values["code"], m.values["step"])
+        if status.fault:
+            raise BoardFaulted(status.fault, status.k)
+        if now >= next_show:
+            show(status)
+            next_show = now + 0.5
