@@ -224,7 +224,29 @@ def _cmd_board(args) -> int:
     from .virtual_board import serve, serve_pty
     if args.pty:
         return serve_pty(key=_key(args))
+    if args.qemu:
+        return _serve_qemu(_key(args))
     return serve(args.listen, once=args.once, key=_key(args))
+
+
+def _serve_qemu(key: bytes | None) -> int:
+    """The STM32F407 image on QEMU until interrupted, its USART1 at the URL printed alone
+    on the first line (QEMU starts the guest when the first client connects, and takes
+    the next client when one leaves: the board keeps its state between commands)."""
+    import time
+
+    from .pil import Qemu, build_image
+    q = Qemu(build_image(), key=key)
+    print(q.url, flush=True)
+    try:
+        while q.proc.poll() is None:
+            time.sleep(0.2)
+        print(f"QEMU exited: {q.proc.stderr.read().decode(errors='replace')}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        q.stop()
 
 
 def _cmd_scenarios(args) -> int:
@@ -383,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--type", default="STEP_RESULT", type=str.upper, metavar="NAME",
                    help="message type: " + ", ".join(sorted(MESSAGES)) + " (default STEP_RESULT, written as a run "
                    "file that `metrics` and `plot` read)")
-    p.add_argument("--frames", action="store_true", help="STEP_RESULT as its frames (t, origin, seq, fields) "
+    p.add_argument("--frames", action="store_true", help="STEP_RESULT as its frames (t, origin, frame_seq, fields) "
                    "instead of a run file")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--out", help="FILE.csv or FILE.npz to write")
@@ -407,11 +429,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key", help="signing key file (wmrtrack keygen): sign every frame; QEMU gets it as provisioned")
     p.set_defaults(fn=_cmd_pil)
 
-    p = sub.add_parser("board", help="the firmware application on the host board, speaking the protocol")
+    p = sub.add_parser("board", help="a board to talk to without hardware: the firmware application on the host "
+                       "board (virtual), or the firmware image on QEMU")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--listen", help="tcp://127.0.0.1:PORT: serve clients one at a time, each a fresh boot")
     g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal, a serial line for every "
                    "command (its path is printed alone on the first line)")
+    g.add_argument("--qemu", action="store_true", help="not the host board: the STM32F407 image on QEMU, its "
+                   "USART1 at the socket:// URL printed alone on the first line")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): the board has it provisioned, and "
                    "commands need a valid tag")

@@ -277,13 +277,19 @@ def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link
     status = Status(time.monotonic())
     h = hello(link)
     check_protocol(h)
+    beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")
+    if beat is not None and beat.values["mode"] != ENUM_MEMBERS["mode"]["idle"]:
+        what = ENUMS["mode"][beat.values["mode"]]
+        if beat.values["fault"]:
+            what += f" ({ENUMS['fault'].get(beat.values['fault'], beat.values['fault'])})"
+        raise BoardError(f"the board is in {what}: `wmrtrack stop` or `wmrtrack reset` it first")
     if input == "frames":
         set_streams(link, "frames", True, 0, 10, link_timeout_ms)
     else:
         set_streams(link, "sensors", False, 2, 20, link_timeout_ms)
     configure(link, sc)
     read_params(link)                            # the configuration in force, into the capture
-    faulted = None
+    faulted = failed = None
     try:
         if input == "frames":
             board = BoardController(link, timeout=2.0)
@@ -294,12 +300,16 @@ def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link
         faulted = exc
     except KeyboardInterrupt:
         pass
-    finally:
-        try:
-            stop(link)
-        except (LinkError, BoardError) as exc:
-            print(f"\nwmrtrack: error: stopping: {exc}", file=sys.stderr)
+    except Exception as exc:       # a refused start, a lost link: stopped all the same, then reported
+        failed = exc
+    try:
+        stop(link)
+    except (LinkError, BoardError) as exc:
+        if failed is None:
             raise
+        print(f"\nwmrtrack: error: stopping after the failure below: {exc}", file=sys.stderr)
+    if failed is not None:
+        raise failed
     show(status)
     if faulted is not None:
         raise faulted

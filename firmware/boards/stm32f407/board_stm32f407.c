@@ -25,7 +25,11 @@
 #include "fault.h"
 #include "wmr_msgs.h"
 
-#define TIMEOUT 100000u             /* polling iterations before a wait gives up */
+#define TIMEOUT 100000u             /* polling iterations before a clock or RNG wait gives up */
+/* An I2C wait: a byte takes 22.5 us at 400 kHz; 4000 polls (about 200 us at 168 MHz)
+ * cover a few, so a dead bus costs a fiftieth of a period, not most of it. */
+#define I2C_TIMEOUT 4000u
+#define IMU_RETRY_PERIODS 10u       /* a missing MPU-9150 is looked for again every 0.1 s */
 #define LINK_BAUD 460800u           /* a STEP_RESULT every 10 ms takes 43 % of it (README: link budget) */
 #define UWB_BAUD 115200u
 #define NOMINAL_HZ 168000000u
@@ -46,18 +50,29 @@ static volatile uint32_t ticks_pending, micros_base;
 static uint32_t core_hz = NOMINAL_HZ;
 static uint32_t missing;                    /* WMR_PERIPHERAL_* found not answering */
 static uint8_t reset_cause, hse_failed, imu_ok;
+static uint32_t imu_retry_in;               /* periods until a missing IMU is looked for again */
 
 /* ---- helpers --------------------------------------------------------------------------- */
 
-static int wait_set(volatile uint32_t *reg, uint32_t mask)
+static int wait_bounded(volatile uint32_t *reg, uint32_t mask, uint32_t bound)
 {
     uint32_t n;
-    for (n = 0; n < TIMEOUT; ++n) {
+    for (n = 0; n < bound; ++n) {
         if ((*reg & mask) != 0u) {
             return 1;
         }
     }
     return 0;
+}
+
+static int wait_set(volatile uint32_t *reg, uint32_t mask)
+{
+    return wait_bounded(reg, mask, TIMEOUT);
+}
+
+static int i2c_wait(uint32_t mask)
+{
+    return wait_bounded(&I2C_SR1(I2C1_BASE), mask, I2C_TIMEOUT);
 }
 
 static void gpio_mode(uint32_t port, uint32_t pin, uint32_t mode, uint32_t af)
@@ -207,11 +222,11 @@ static int i2c_start(uint8_t addr_rw)
 {
     (void)I2C_SR1(I2C1_BASE);
     I2C_CR1(I2C1_BASE) |= I2C_CR1_START;
-    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_SB)) {
+    if (!i2c_wait(I2C_SR1_SB)) {
         return 0;
     }
     I2C_DR(I2C1_BASE) = addr_rw;
-    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_ADDR | I2C_SR1_AF) || (I2C_SR1(I2C1_BASE) & I2C_SR1_AF)) {
+    if (!i2c_wait(I2C_SR1_ADDR | I2C_SR1_AF) || (I2C_SR1(I2C1_BASE) & I2C_SR1_AF)) {
         I2C_CR1(I2C1_BASE) |= I2C_CR1_STOP;
         return 0;
     }
@@ -225,11 +240,11 @@ static int i2c_write_reg(uint8_t reg, uint8_t value)
         return 0;
     }
     I2C_DR(I2C1_BASE) = reg;
-    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_TXE)) {
+    if (!i2c_wait(I2C_SR1_TXE)) {
         return 0;
     }
     I2C_DR(I2C1_BASE) = value;
-    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_BTF)) {
+    if (!i2c_wait(I2C_SR1_BTF)) {
         return 0;
     }
     I2C_CR1(I2C1_BASE) |= I2C_CR1_STOP;
@@ -243,7 +258,7 @@ static int i2c_read_regs(uint8_t reg, uint8_t *out, uint32_t n)
         return 0;
     }
     I2C_DR(I2C1_BASE) = reg;
-    if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_BTF)) {
+    if (!i2c_wait(I2C_SR1_BTF)) {
         return 0;
     }
     I2C_CR1(I2C1_BASE) |= I2C_CR1_ACK;
@@ -254,7 +269,7 @@ static int i2c_read_regs(uint8_t reg, uint8_t *out, uint32_t n)
         if (i + 1u == n) {
             I2C_CR1(I2C1_BASE) = (I2C_CR1(I2C1_BASE) & ~I2C_CR1_ACK) | I2C_CR1_STOP;
         }
-        if (!wait_set(&I2C_SR1(I2C1_BASE), I2C_SR1_RXNE)) {
+        if (!i2c_wait(I2C_SR1_RXNE)) {
             return 0;
         }
         out[i] = (uint8_t)I2C_DR(I2C1_BASE);
@@ -523,7 +538,14 @@ int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l)
 {
     uint8_t b[14];
     if (!imu_ok) {
-        imu_ok = (uint8_t)mpu9150_init();         /* try again: a transient failure heals */
+        /* try again now and then: a transient failure heals (a stale_imu fault, latched,
+         * has stopped the robot meanwhile) */
+        if (imu_retry_in > 0u) {
+            imu_retry_in -= 1u;
+            return 0;
+        }
+        imu_retry_in = IMU_RETRY_PERIODS;
+        imu_ok = (uint8_t)mpu9150_init();
         return 0;
     }
     if (!i2c_read_regs(0x3Bu, b, 14u)) {

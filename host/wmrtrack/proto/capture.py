@@ -268,7 +268,8 @@ def _show(v) -> str:
 def message_columns(cap: Capture, name: str) -> dict[str, np.ndarray]:
     """Every ``name`` frame of the capture as columns, in physical units (fixed-point
     fields scaled by the schema, floats as their float32 values, enumerations by label):
-    t (s since the capture's first record), origin (board or host), seq, then the fields."""
+    t (s since the capture's first record), origin (board or host), frame_seq (the frame's
+    sequence number), then the fields."""
     from .messages import ENUMS
     if name not in MESSAGES:
         raise CaptureError(f"no message type {name!r}; the types are {', '.join(sorted(MESSAGES))}")
@@ -276,14 +277,14 @@ def message_columns(cap: Capture, name: str) -> dict[str, np.ndarray]:
     if not found:
         raise CaptureError(f"the capture holds no {name} frames")
     t0 = min(t for t, _, _ in cap.records)
-    cols: dict[str, list] = {"t": [], "origin": [], "seq": []}
+    cols: dict[str, list] = {"t": [], "origin": [], "frame_seq": []}
     fields = MESSAGES[name].fields
     for f in fields:
         cols[f.name] = []
     for t, o, m in found:
         cols["t"].append((t - t0) * 1e-9)
         cols["origin"].append(o)
-        cols["seq"].append(m.seq)
+        cols["frame_seq"].append(m.seq)
         for f in fields:
             v = m.values[f.name]
             if f.name in ENUM_FIELDS and name not in ("ACK",):

@@ -1,0 +1,179 @@
+"""Operating a board as a user does, command by command: hello, params, configure,
+start, stop, reset, run with a capture, info, export of every type, replay. Against
+the virtual board on a pseudo-terminal (`wmrtrack board --pty`) and against the
+STM32F407 image on QEMU (`wmrtrack board --qemu`): each command is its own process
+opening the port anew, and the board keeps its state between them, as a flashed
+board does."""
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import WMRTRACK, require_tool
+from wmrtrack.analysis.runio import read_run
+from wmrtrack.core import load, make_config
+from wmrtrack.proto.capture import read_capture
+from wmrtrack.proto.cframes import values_from_c
+from wmrtrack.proto.messages import MESSAGES
+from wmrtrack.scenario import load_scenario
+
+
+def wmr(*args, timeout=300, check=None):
+    p = subprocess.run([str(WMRTRACK), *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    if check is not None:
+        assert p.returncode == check, f"{args}: rc {p.returncode}\n{p.stdout}\n{p.stderr}"
+    return p
+
+
+@pytest.fixture(scope="module", params=["pty", "qemu"])
+def board(request):
+    """(kind, port) of a running board: `wmrtrack board --pty` or `--qemu`."""
+    if request.param == "qemu":
+        require_tool("qemu-system-arm")
+        require_tool("arm-none-eabi-gcc")
+    proc = subprocess.Popen([str(WMRTRACK), "board", f"--{request.param}"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    port = proc.stdout.readline().strip()
+    assert port, proc.stderr.read()
+    if request.param == "pty":
+        assert Path(port).exists() and port.startswith("/dev/pts/")
+    else:
+        assert port.startswith("socket://127.0.0.1:")
+    yield request.param, port
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def test_hello_describes_the_board(board):
+    kind, port = board
+    out = wmr("hello", "--port", port, check=0).stdout
+    assert "protocol 5" in out and "same as this host" in out and "period           10000 us (100 Hz)" in out
+    missing = next(line for line in out.splitlines() if line.startswith("missing"))
+    assert "MPU-9150 not answering on I2C" in missing
+    if kind == "qemu":
+        # the image users flash, on an emulator that models none of these
+        assert "board            stm32f407" in out and "460800 baud" in out
+        for what in ("clock control (RCC)", "DWT cycle counter", "encoder timers", "PWM timer (TIM1)", "RNG"):
+            assert what in missing, what
+        assert "input board sensors at the board's tick" in out       # the image boots as on the robot
+    else:
+        assert "board            host" in out and "no UART" in out
+
+
+def test_params_is_a_scenario_file_that_reads_back_to_the_same_bits(board, tmp_path):
+    _, port = board
+    wmr("configure", "--port", port, "--scenario", "figure8", check=0)
+    out = tmp_path / "board.toml"
+    assert "wrote" in wmr("params", "--port", port, "--out", out, check=0).stdout
+    sc = load_scenario(out)
+    want = values_from_c("PARAMS", make_config(load(), load_scenario("figure8").controller,
+                                               load_scenario("figure8").reference))
+    got = values_from_c("PARAMS", make_config(load(), sc.controller, sc.reference))
+    for f in MESSAGES["PARAMS"].fields:
+        a, b = np.asarray(want[f.name]), np.asarray(got[f.name])
+        assert a.tobytes() == b.tobytes(), f.name
+    assert wmr("sim", "--scenario", out, "--duration", "1", "--quiet", check=0).returncode == 0
+
+
+def test_configure_names_the_parameter_the_board_refuses(board, tmp_path):
+    """A scenario the host accepts but the board does not: a control period other than
+    the board's 10 ms."""
+    _, port = board
+    s = tmp_path / "fast.toml"
+    s.write_text('[scenario]\nextends = "paper"\n[controller]\nTs = 0.005\n')
+    p = wmr("configure", "--port", port, "--scenario", s, check=1)
+    assert "SET_PARAMS refused: invalid parameter (Ts" in p.stderr
+
+
+def test_start_stop_reset_and_a_refused_start(board):
+    kind, port = board
+    wmr("configure", "--port", port, "--scenario", "paper", check=0)
+    if kind == "qemu":
+        # the image boots with the board's sensors: without IMU, encoders and PWM it refuses
+        p = wmr("start", "--port", port, check=1)
+        assert "not ready (missing: MPU-9150" in p.stderr and "PWM timer (TIM1)" in p.stderr
+    p = wmr("stop", "--port", port, check=0)
+    assert "stopped: ACK, and HEARTBEAT reports PWM 0 / 0" in p.stdout
+    assert "fault cleared" in wmr("reset", "--port", port, check=0).stdout
+
+
+def test_run_with_a_capture_then_info_export_and_replay(board, tmp_path):
+    kind, port = board
+    cap = tmp_path / "run.cap"
+    p = wmr("run", "--port", port, "--scenario", "paper", "--duration", "3", "--input", "sensors", check=1)
+    assert "not ready (missing: MPU-9150" in p.stderr            # nothing feeds its sensors
+    p = wmr("run", "--port", port, "--scenario", "paper-sensors", "--duration", "3", "--input", "frames",
+            "--link-timeout", "2000", "--capture", cap, check=0)
+    assert "stopped, outputs at zero (HEARTBEAT)" in p.stdout and "position error" in p.stderr
+    info = wmr("info", cap, check=0).stdout
+    assert "SENSOR_FRAME 400" in info and "STEP_RESULT 400" in info       # 100 calibration + 300 steps
+    assert "HELLO (the board's last)" in info and "PARAMS (the last of" in info
+    assert "undecodable frames: none" in info
+    assert "lost by sequence numbers 0" in info
+    p = wmr("replay", cap, check=0)
+    assert "replay bit-exact: 400 steps x 48 fields" in p.stdout
+    cols = read_run(Path(wmr("export", cap, "--out", tmp_path / "r.csv", check=0).stdout.split()[1].rstrip(":")))
+    assert len(cols["k"]) == 400
+    capture = read_capture(cap)
+    for name in ("HELLO", "HEARTBEAT", "PARAMS", "SENSOR_FRAME", "STEP_RESULT", "ACK", "SET_PARAMS"):
+        for suffix in ("csv", "npz"):
+            out = tmp_path / f"{name}.{suffix}"
+            p = wmr("export", cap, "--type", name, "--frames", "--out", out, check=0)
+            assert f"{name} frames" in p.stdout
+        a = np.load(tmp_path / f"{name}.npz")
+        assert list(a) == ["t", "origin", "frame_seq", *(f.name for f in MESSAGES[name].fields)]
+        assert len(a["t"]) > 0 and np.all(np.diff(a["t"]) >= 0)
+    hb = np.load(tmp_path / "HEARTBEAT.npz")
+    assert set(hb["mode"]) <= {"IDLE", "RUN", "FAULT"} and hb["origin"][0] == "board"
+    sf = np.load(tmp_path / "SENSOR_FRAME.npz")
+    assert set(sf["origin"]) == {"host"} and len(sf["t"]) == 400
+    assert capture.meta["port"] == port
+    p = wmr("export", cap, "--type", "FAULT", "--out", tmp_path / "f.csv", check=2)
+    assert "no FAULT frames" in p.stderr
+
+
+def test_a_fault_ends_the_run_by_name_and_the_capture_is_kept(board, tmp_path):
+    """A divergence bound the standing robot already breaks (1.2 m from its reference):
+    the board faults at the first step; `run` stops, says which fault, exits 1, and the
+    capture holds the FAULT; a start is then refused until `reset`."""
+    kind, port = board
+    s = tmp_path / "tight.toml"
+    s.write_text('[scenario]\nextends = "paper"\n[controller.safety]\nmax_position_error = 0.5\n')
+    cap = tmp_path / "fault.cap"
+    p = wmr("run", "--port", port, "--scenario", s, "--duration", "2", "--input", "frames", "--link-timeout", "2000",
+            "--capture", cap, check=1)
+    assert "the board faulted at step 0: divergence; stopped, outputs at zero" in p.stderr
+    info = wmr("info", cap, check=0).stdout
+    assert "FAULT at step 0: divergence" in info
+    p = wmr("run", "--port", port, "--scenario", "paper", "--duration", "1", "--input", "frames", check=1)
+    assert "the board is in FAULT (divergence): `wmrtrack stop` or `wmrtrack reset` it first" in p.stderr
+    p = wmr("start", "--port", port, check=1)
+    assert "fault latched: reset first (divergence)" in p.stderr
+    wmr("reset", "--port", port, check=0)
+
+
+def test_ctrl_c_stops_the_board_and_keeps_the_capture(board, tmp_path):
+    _, port = board
+    cap = tmp_path / "int.cap"
+    proc = subprocess.Popen([str(WMRTRACK), "run", "--port", port, "--scenario", "paper", "--duration", "60",
+                             "--input", "frames", "--link-timeout", "2000", "--capture", str(cap)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not cap.exists() or cap.stat().st_size < 20_000):
+        time.sleep(0.2)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "stopped, outputs at zero (HEARTBEAT)" in out
+    assert "replay bit-exact" in wmr("replay", cap, check=0).stdout
+    os.remove(cap)
