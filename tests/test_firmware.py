@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 FW = ROOT / "build" / "firmware"
 ELF = FW / "wmrtrack.elf"
 # The budgets (our figures; README): flash for code + constants, RAM for data + bss
-# (the 16 KiB stack is reserved in CCM apart from them), and the worst-case stack.
+# (the 16 KiB stack is reserved at the top of SRAM apart from them), and the worst-case stack.
 FLASH_BUDGET = 48 * 1024
 RAM_BUDGET = 16 * 1024
 STACK_BUDGET = 4 * 1024
@@ -69,9 +69,10 @@ def test_flash_ram_and_stack_within_budget(image, capsys):
     stack = json.loads(p.stdout)
     assert flash <= FLASH_BUDGET and ram <= RAM_BUDGET and stack["worst_case_bytes"] <= STACK_BUDGET
     assert stack["worst_case_bytes"] <= sec[".stack"][0]
+    assert ram + sec[".stack"][0] <= 128 * 1024                       # all of it in the 128 KB of SRAM
     with capsys.disabled():
         print(f"\n  firmware: flash {flash} B (budget {FLASH_BUDGET}), RAM {ram} B (budget {RAM_BUDGET}) "
-              f"+ {sec['.stack'][0]} B stack in CCM, worst-case stack {stack['worst_case_bytes']} B "
+              f"+ {sec['.stack'][0]} B stack in SRAM, worst-case stack {stack['worst_case_bytes']} B "
               f"(budget {STACK_BUDGET}): {' > '.join(stack['main_path'])}")
 
 

@@ -177,3 +177,61 @@ def test_ctrl_c_stops_the_board_and_keeps_the_capture(board, tmp_path):
     assert "stopped, outputs at zero (HEARTBEAT)" in out
     assert "replay bit-exact" in wmr("replay", cap, check=0).stdout
     os.remove(cap)
+
+
+def test_export_gives_every_type_in_physical_units(tmp_path):
+    """A capture of the host board's own output (sensors mode, a fault record from the
+    boot before): TELEMETRY's fixed-point fields come out in metres and radians equal to
+    the board's float32 values to their scale, LOG's text and FAULT's reason as text,
+    enumerations by name; STEP_RESULT floats with their float32 bits."""
+    from wmrtrack.hostboard import HostBoard
+    from wmrtrack.proto import codec
+    from wmrtrack.proto.capture import CaptureWriter, message_columns
+    b = HostBoard(step_results=1)
+    b.lib.host_set_fault_record(3, 0x0800_1234, 0x0800_0101)
+    b.boot()
+    b.tick(30)
+    b.send("SET_MODE", mode=1)          # a start without a calibrated gyro: refused, or a fault
+    b.tick(10)
+    path = tmp_path / "host.cap"
+    buf = b.ffi.new("uint8_t[]", 1 << 20)
+    n = b.lib.host_link_pop(buf, 1 << 20)
+    data = bytes(b.ffi.buffer(buf, n))
+    frames, _ = codec.Splitter().feed(data)
+    with CaptureWriter(path, {"port": "host board"}) as w:
+        for i, f in enumerate(frames):
+            w.write(1_000_000 * i, f)
+    cap = read_capture(path)
+    log = message_columns(cap, "LOG")
+    assert str(log["text"][0]).startswith("hardfault pc=08001234") and log["origin"][0] == "board"
+    tel = message_columns(cap, "TELEMETRY")
+    res = {int(k): i for i, k in enumerate(message_columns(cap, "STEP_RESULT")["k"])}
+    sr = message_columns(cap, "STEP_RESULT")
+    assert len(tel["k"]) >= 10 and set(tel["mode"]) <= {"IDLE", "RUN", "FAULT"}
+    for i, k in enumerate(tel["k"]):
+        j = res[int(k)]
+        assert abs(tel["v"][i] - sr["meas_v"][j]) <= 0.0005 + 1e-7           # scale 1 mm/s
+        assert abs(tel["theta"][i] - sr["meas_theta"][j]) <= 0.00005 + 1e-7  # scale 1e-4 rad
+    assert sr["xr"].dtype == np.float32
+    for name in ("TELEMETRY", "LOG", "HELLO", "HEARTBEAT", "STEP_RESULT"):
+        out = tmp_path / f"{name}.csv"
+        wmr("export", path, "--type", name, "--frames", "--out", out, check=0)
+        header = out.read_text().splitlines()[0].split(",")
+        assert header == ["t", "origin", "frame_seq", *(f.name for f in MESSAGES[name].fields)]
+    rows = (tmp_path / "STEP_RESULT.csv").read_text().splitlines()
+    xr = [np.float32(r.split(",")[3 + [f.name for f in MESSAGES["STEP_RESULT"].fields].index("xr")]) for r in rows[1:]]
+    assert np.array_equal(np.array(xr, np.float32).view(np.uint32), sr["xr"].view(np.uint32))   # bit for bit
+
+
+def test_a_pil_capture_replays_bit_for_bit(tmp_path):
+    """`wmrtrack pil --capture` on QEMU records both directions; `replay` re-runs the
+    host's SENSOR_FRAMEs through the C core against the image's STEP_RESULTs."""
+    require_tool("qemu-system-arm")
+    require_tool("arm-none-eabi-gcc")
+    cap = tmp_path / "pil.cap"
+    p = wmr("pil", "--scenario", "paper-sensors", "--duration", "2", "--capture", cap, check=0)
+    assert "bit-exact: 300 steps" in p.stdout
+    assert "replay bit-exact: 300 steps x 48 fields" in wmr("replay", cap, check=0).stdout
+    info = wmr("info", cap, check=0).stdout
+    assert "board            stm32f407" in info and "LOG 1" in info          # the calibration LOG at boot
+    assert "sent by the host:" in info and "SENSOR_FRAME 300" in info

@@ -17,11 +17,12 @@ from wmrtrack.proto import codec
 from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 
-# Regression bounds, generous (measured on `paper` with the calibrated counter: core step
-# median about 1 600 instructions, whole period (receiving included) about 20 000; the budget of the 10 ms
-# period at 168 MHz is 1.68 M cycles).
-CORE_STEP_BOUND = 3_000
-PERIOD_BOUND = 30_000
+# Regression bounds, generous (1.5x; measured on `paper` with the calibrated counter:
+# core step median about 1 650 instructions, whole period (receiving included) about
+# 24 100 with the STM32F407 board's interrupt-driven transmit ring; the budget of the
+# 10 ms period at 168 MHz is 1.68 M cycles).
+CORE_STEP_BOUND = 2_500
+PERIOD_BOUND = 36_000
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +130,7 @@ def finite_torque(b):
     assert (out["pwmL"][0], out["pwmR"][0]) == (8400, 8400)
 
 
-LINE_RATE = 11_520              # bytes/s of the 115200-baud 8N1 radio
+LINE_RATE = 46_080              # bytes/s of the STM32F407's 460800-baud 8N1 host link
 
 
 def flood(link, frames, rate=None):
@@ -199,14 +200,14 @@ def test_a_stop_behind_an_unpaced_burst_is_acknowledged_and_nothing_lost(board):
     finite_torque(b)
     total, _, n, raw = stop_behind(link, 1000)
     print(f"\n  QEMU, stop behind 1000 frames ({n} B): ACK after {total:.2f} s; the emulated UART carried "
-          f"{n / total / 1e3:.1f} kB/s of frames ({n / total / LINE_RATE:.2f}x the 115200-baud line) and "
+          f"{n / total / 1e3:.1f} kB/s of frames ({n / total / LINE_RATE:.2f}x the 460800-baud line) and "
           f"{raw.seen[MESSAGES['STEP_RESULT'].id]} STEP_RESULTs of 198 B back")
     stopped_and_nothing_lost(raw, 1000)
 
 
 def test_a_stop_in_a_sustained_flood_is_acknowledged_within_100_ms(board):
     """SENSOR_FRAMEs for 2 s at half of what the emulated UART carries (measured here by a
-    burst first: QEMU's byte-at-a-time USART is slower than the real 115200-baud radio on
+    burst first: QEMU's byte-at-a-time USART is slower than the real 460800-baud link on
     this machine), then a stop: the board keeps up, so the stop is acknowledged within
     100 ms of being sent and the PWM is zero."""
     b, link = board

@@ -75,12 +75,25 @@ def _board_errors():
 
 def _cmd_hello(args) -> int:
     from .operate import hello, hello_lines, open_link
+    from .proto.messages import ENUMS
     with open_link(args.port, args.baud, _key(args)) as link:
         h = hello(link)
+        beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")     # the state now
     if args.json:
-        print(json.dumps({k: (v if not hasattr(v, "item") else v.item()) for k, v in h.values.items()}, indent=2))
+        doc = {k: (v if not hasattr(v, "item") else v.item()) for k, v in h.values.items()}
+        if beat is not None:
+            doc["heartbeat"] = {k: (v if not hasattr(v, "item") else v.item()) for k, v in beat.values.items()}
+        print(json.dumps(doc, indent=2))
+        return 0
+    print("\n".join(hello_lines(h)))
+    if beat is None:
+        print("state            unknown (no HEARTBEAT within 1 s)")
     else:
-        print("\n".join(hello_lines(h)))
+        v = beat.values
+        fault = f" ({ENUMS['fault'].get(v['fault'], v['fault'])})" if v["fault"] else ""
+        print(f"state            {ENUMS['mode'].get(v['mode'], v['mode'])}{fault}, PWM {v['pwm_L']} / {v['pwm_R']}, "
+              f"up {v['uptime_ms'] / 1000:.1f} s, overruns {v['overruns']}, rx lost {v['rx_dropped']}, "
+              f"refused {v['rx_refused']}, signature refused {v['auth_refused']}")
     return 0
 
 
@@ -214,7 +227,7 @@ def _cmd_pil(args) -> int:
     from .pil import pil
     from .scenario import load_scenario, with_duration
     sc = with_duration(load_scenario(args.scenario), args.duration)
-    result = pil(sc, url=args.port, key=_key(args))
+    result = pil(sc, url=args.port, key=_key(args), capture=Path(args.capture) if args.capture else None)
     for line in result.lines():
         print(line)
     return 0 if result.ok else 1
@@ -427,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--port", help="a board's pyserial URL instead of QEMU (socket://127.0.0.1:PORT, /dev/ttyUSB0)")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): sign every frame; QEMU gets it as provisioned")
+    p.add_argument("--capture", help="record both directions to this capture file (`wmrtrack replay` re-runs it)")
     p.set_defaults(fn=_cmd_pil)
 
     p = sub.add_parser("board", help="a board to talk to without hardware: the firmware application on the host "

@@ -82,13 +82,13 @@ class Qemu:
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self.url = f"socket://127.0.0.1:{self.port}"
 
-    def connect(self, timeout: float = 10.0, key: bytes | None = None) -> Link:
+    def connect(self, timeout: float = 10.0, key: bytes | None = None, recorder=None) -> Link:
         """The Link to USART1: QEMU starts the guest when this first connection arrives."""
         import serial
         deadline = time.monotonic() + timeout
         while True:
             try:
-                return Link(self.url, timeout=0.01, ack_timeout=2.0, key=key)
+                return Link(self.url, timeout=0.01, ack_timeout=2.0, key=key, recorder=recorder)
             except serial.SerialException:
                 if self.proc.poll() is not None:
                     raise PilError(f"QEMU exited: {self.proc.stderr.read().decode(errors='replace')}") from None
@@ -118,9 +118,15 @@ class BoardController:
         self.calibration: tuple[int, int] | None = None
 
     def hello(self) -> codec.Message:
-        m = self.link.recv(self.timeout, match=lambda m: m.name == "HELLO")
+        """The board's HELLO: the one it sends at boot (QEMU, a TCP virtual board), else
+        asked for (a running board: a robot, the pty board)."""
+        m = self.link.recv(min(self.timeout, 1.0), match=lambda m: m.name == "HELLO")
+        deadline = time.monotonic() + self.timeout
+        while m is None and time.monotonic() < deadline:
+            self.link.send("HELLO", **codec.values("HELLO"))
+            m = self.link.recv(1.0, match=lambda m: m.name == "HELLO")
         if m is None:
-            raise PilError("no HELLO from the board")
+            raise PilError(f"no HELLO from the board within {self.timeout:g} s")
         self.calibration = self._calibration()
         return m
 
@@ -240,23 +246,32 @@ class PilResult:
 
 
 def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Path | None = None,
-        key: bytes | None = None) -> PilResult:
+        key: bytes | None = None, capture: Path | None = None) -> PilResult:
     """Run ``sc`` with the board in the loop: QEMU with the image (default), or the board at
     ``url`` (a pyserial URL: a real board, the virtual board); with ``key``, every frame
-    signed (QEMU gets the key sector loaded, as provisioned)."""
+    signed (QEMU gets the key sector loaded, as provisioned); with ``capture``, both
+    directions recorded there (`wmrtrack replay` re-runs it)."""
+    from .proto.capture import CaptureWriter
+    from .proto.messages import PROTO_VERSION
     qemu = None
     t0 = time.monotonic()
+    recorder = None
+    if capture is not None:
+        recorder = CaptureWriter(Path(capture), {"port": url or "qemu", "protocol": PROTO_VERSION,
+                                                 "start_ns": time.time_ns(), "scenario": sc.name,
+                                                 "records": "kind 0 from the board, 3 sent by this host"})
     try:
         if url is None:
             qemu = Qemu(elf or build_image(), key=key)
-            link = qemu.connect(key=key)
+            link = qemu.connect(key=key, recorder=recorder)
         else:
-            link = Link(url, timeout=0.01, ack_timeout=2.0, key=key)
+            link = Link(url, timeout=0.01, ack_timeout=2.0, key=key, recorder=recorder)
         with link:
             board = BoardController(link)
             board.hello()
             board.streams()
             board.configure(sc)
+            link.command("GET_PARAMS")          # the configuration in force, for a capture's replay
             trio = _Trio(sc, board)
             rec = run(sc, "c", steps=steps, controller=trio)
         n = len(trio.rows["pil"])
@@ -267,3 +282,5 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
     finally:
         if qemu is not None:
             qemu.stop()
+        if recorder is not None:
+            recorder.close()

@@ -4,19 +4,23 @@
  * The input is a program: byte 0 picks the run mode (sensors or frames, step results,
  * telemetry; bit 3: a signing key provisioned), then each operation is one of
  *   a frame of any message type, encoded with a valid CRC: its payload the template of
- *     its type (the board's own configuration for SET_PARAMS and SET_TRAJECTORY, so
- *     that accepted configurations are reachable, zeros otherwise) with up to 7 bytes
+ *     its type (the board's own configuration for SET_PARAMS and SET_TRAJECTORY, and
+ *     its own streams for SET_STREAMS, so that accepted ones are reachable, zeros
+ *     otherwise) with up to 7 bytes
  *     overwritten by the input; SET_MODE takes its mode from the input; unsigned, or
  *     signed with the board's key (the host's), or with another key (a stranger's),
  *     with a counter the input moves forward or back;
  *   a control period (the tick), a poll without one, raw bytes (garbage, cut frames),
- *   or new sensor readings (encoders, gyro, UWB bytes).
+ *   or new sensor readings (encoders, gyro, UWB bytes; the gyro's byte also says which
+ *   peripherals the board misses from now on).
  * After every operation the invariants of the safety issue must hold:
  *   - the outputs are zero unless the controller is in RUN, and never beyond arr + 1;
  *   - the configuration in force passes every rule (wmr_validate) and keeps the board's
  *     period (to the 1 ppm the application allows) and PWM scale: no parameter a rule
  *     refuses was ever accepted;
- *   - the link-loss timer is armed and at most 5 s;
+ *   - the link-loss timer is armed and at most 5 s; the streams are within their bounds;
+ *   - a start with the board's sensors happened only with the IMU, encoders and PWM
+ *     timer present;
  *   - every byte the board sent decodes as a valid frame;
  *   - with a key, until a frame signed with it has been sent, the board stays in IDLE
  *     with its boot configuration: no stranger's frame, signed or not, moved it.
@@ -87,6 +91,14 @@ static void template_payload(uint8_t id, uint8_t *p, size_t len)
         wmr_msg_set_trajectory_t m;
         wmr_msg_set_trajectory_from_c(&m, &app.cfg);
         (void)wmr_msg_set_trajectory_pack(&m, p);
+    } else if (id == WMR_MSG_SET_STREAMS) {
+        wmr_msg_set_streams_t m;
+        m.input = (uint8_t)app.acfg.frames_drive;
+        m.step_results = (uint8_t)app.acfg.step_results;
+        m.telemetry_every = (uint8_t)app.acfg.telemetry_every;
+        m.heartbeat_every = (uint8_t)(app.acfg.heartbeat_every ? app.acfg.heartbeat_every : 1u);
+        m.link_timeout_ms = 500u;
+        (void)wmr_msg_set_streams_pack(&m, p);
     }
 }
 
@@ -165,6 +177,7 @@ static void check_invariants(void)
     CHECK(app.cfg.Ts - Ts <= 1e-6f * Ts && Ts - app.cfg.Ts <= 1e-6f * Ts);   /* the app's 1 ppm */
     CHECK(app.cfg.pwm.arr == board_pwm_arr());
     CHECK(app.link_timeout_steps >= 1u && (float)app.link_timeout_steps <= 5.0f / Ts + 1.0f);
+    CHECK(app.acfg.frames_drive <= 1u && app.acfg.step_results <= 1u && app.acfg.heartbeat_every <= 100u);
     if (keyed && !host_signed) {
         CHECK(app.ctx.mode == WMR_MODE_IDLE && cl == 0u && cr == 0u);
         CHECK(memcmp(&app.cfg, &boot_cfg, sizeof boot_cfg) == 0);
@@ -203,6 +216,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     check_invariants();
     while (in.n > 0u && ops < 4096) {
         uint8_t op = take(&in);
+        int32_t mode_before = app.ctx.mode;
         switch (op % 8u) {
         case 0: case 1: case 2: case 3:
             send_frame(&in, (uint8_t)(op >> 3));
@@ -229,7 +243,11 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             size_t n;
             size_t i;
             host_set_encoders((uint16_t)(take(&in) | (take(&in) << 8)), (uint16_t)(take(&in) | (take(&in) << 8)));
-            host_set_gyro(take(&in), take(&in), take(&in) & 1);
+            {
+                uint8_t h = take(&in), l = take(&in), g = take(&in);
+                host_set_gyro(h, l, g & 1);
+                host_set_missing((uint32_t)(g >> 1) & 0x3Fu);
+            }
             n = take(&in) % sizeof uwb;
             for (i = 0u; i < n; ++i) {
                 uwb[i] = take(&in);
@@ -237,6 +255,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             (void)host_uwb_push(uwb, n);
             break;
         }
+        }
+        if (mode_before != WMR_MODE_RUN && app.ctx.mode == WMR_MODE_RUN && !app.acfg.frames_drive) {
+            CHECK((board_missing() & (WMR_PERIPHERAL_IMU | WMR_PERIPHERAL_ENCODERS | WMR_PERIPHERAL_PWM)) == 0u);
         }
         check_invariants();
         ++ops;

@@ -323,25 +323,29 @@ static void link_rx_take(void)
     }
 }
 
-/* Transmit: one byte from link_tx if the data register takes it now (TXE), 0 when it
- * does not or nothing waits; TXEIE on exactly while bytes wait. On a real UART TXE
- * clears after a byte or two and the TXE interrupt sends the rest; on QEMU, whose DR
- * write sends at once and keeps TXE set, the caller's loop sends all of it (QEMU 7.2
- * raises no TXE interrupt). Called from the handler, or with interrupts masked. */
+/* Transmit: one byte from link_tx if the data register takes it now (TXE); 0 when it
+ * does not or nothing waits. On a real UART TXE clears after a byte or two and the TXE
+ * interrupt sends the rest; on QEMU, whose DR write sends at once and keeps TXE set,
+ * the caller's loop sends all of it (QEMU 7.2 raises no TXE interrupt). Called from
+ * the handler, or with interrupts masked. */
 static int link_tx_one(void)
 {
-    int sent = 0;
-    if (link_tx.tail != link_tx.head && (USART_SR(USART1_BASE) & USART_SR_TXE) != 0u) {
-        USART_DR(USART1_BASE) = link_tx.data[link_tx.tail];
-        link_tx.tail = (link_tx.tail + 1u) % RING;
-        sent = 1;
+    if (link_tx.tail == link_tx.head || (USART_SR(USART1_BASE) & USART_SR_TXE) == 0u) {
+        return 0;
     }
+    USART_DR(USART1_BASE) = link_tx.data[link_tx.tail];
+    link_tx.tail = (link_tx.tail + 1u) % RING;
+    return 1;
+}
+
+/* The TXE interrupt on exactly while bytes wait (same calling rule). */
+static void link_tx_arm(void)
+{
     if (link_tx.tail != link_tx.head) {
         USART_CR1(USART1_BASE) |= USART_CR1_TXEIE;
     } else {
         USART_CR1(USART1_BASE) &= ~USART_CR1_TXEIE;
     }
-    return sent;
 }
 
 void usart1_irq_handler(void)
@@ -350,6 +354,7 @@ void usart1_irq_handler(void)
     if (USART_CR1(USART1_BASE) & USART_CR1_TXEIE) {
         while (link_tx_one()) {
         }
+        link_tx_arm();
     }
 }
 
@@ -588,6 +593,9 @@ size_t board_link_write(const uint8_t *buf, size_t n)
         int sent;
         __asm__ volatile("cpsid i" ::: "memory");
         sent = link_tx_one();
+        if (!sent) {
+            link_tx_arm();
+        }
         __asm__ volatile("cpsie i" ::: "memory");
         if (!sent) {
             break;
