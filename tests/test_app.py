@@ -371,3 +371,82 @@ def test_start_while_a_fault_is_latched_is_refused_by_name():
     b.poll()
     assert [m.name for m in b.output() if m.name in ("ACK", "NACK")] == ["ACK", "ACK"]
     assert b.app.ctx.mode == Mode.RUN
+
+
+STREAMS = {"input": 0, "step_results": 0, "telemetry_every": 2, "heartbeat_every": 20, "link_timeout_ms": 500}
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"input": 2}, 0), ({"step_results": 2}, 1), ({"heartbeat_every": 0}, 3), ({"heartbeat_every": 101}, 3),
+    ({"link_timeout_ms": 0}, 4), ({"link_timeout_ms": 9}, 4), ({"link_timeout_ms": 2001}, 4),
+    ({"link_timeout_ms": 65535}, 4),
+])
+def test_set_streams_out_of_bounds_is_refused_by_field_and_changes_nothing(change, field):
+    """No stream setting switches the link-loss failsafe off or stretches it past 2 s:
+    0 ms, one under the 10 ms period, 2001 ms and 65535 ms are refused, each naming the
+    field (its index in SET_STREAMS), and the board keeps what it had."""
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b.output()
+    before = (b.app.acfg.frames_drive, b.app.acfg.heartbeat_every, b.app.link_timeout_steps)
+    b.send("SET_STREAMS", 1, **{**STREAMS, **change})
+    b.poll()
+    (nack,) = b.output()
+    assert nack.name == "NACK" and nack.values["reason"] == 8 and nack.values["detail"] == field
+    assert (b.app.acfg.frames_drive, b.app.acfg.heartbeat_every, b.app.link_timeout_steps) == before
+
+
+def test_set_streams_in_idle_only_and_the_longest_timeout_still_faults():
+    """Frames mode with the longest link timeout the image allows (2 s = 200 periods):
+    acknowledged in IDLE and reported by HELLO; refused while running; and a silent host
+    still faults link_lost, with the outputs at zero, 200 periods later."""
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b.output()
+    b.send("SET_STREAMS", 1, **{**STREAMS, "input": 1, "step_results": 1, "link_timeout_ms": 2000})
+    b.send("HELLO", 2, **codec.values("HELLO"))
+    b.poll()
+    ack, hello = b.output()
+    assert ack.name == "ACK" and hello.values["input"] == 1 and hello.values["link_timeout_ms"] == 2000
+    assert b.app.link_timeout_steps == 200
+    b.send("SET_MODE", 3, mode=1)
+    b.send("SENSOR_FRAME", 4, **codec.values("SENSOR_FRAME", k=0, measured_x=np.float32(2.41),
+                                             measured_y=np.float32(1.76)))
+    b.poll()
+    assert b.app.ctx.mode == Mode.RUN
+    b.send("SET_STREAMS", 5, **STREAMS)
+    b.poll()
+    nack = [m for m in b.output() if m.name == "NACK"]
+    assert nack and nack[0].values["reason"] == 2 and b.app.acfg.frames_drive == 1      # wrong mode
+    b.tick(199)
+    assert b.app.ctx.mode == Mode.RUN
+    b.tick(3)
+    assert b.app.ctx.mode == Mode.FAULT and b.app.ctx.fault == Fault.LINK_LOST and b.pwm()[::2] == (0, 0)
+
+
+def test_set_streams_needs_a_signature_when_the_board_has_a_key():
+    b = HostBoard(bytes(range(32)), telemetry_every=0, heartbeat_every=0).boot()
+    b.output()
+    b.send("SET_STREAMS", 1, **{**STREAMS, "input": 1})
+    b.poll()
+    (nack,) = b.output()
+    assert nack.name == "NACK" and nack.values["reason"] == 7 and b.app.acfg.frames_drive == 0
+
+
+@pytest.mark.parametrize("missing, frames, started", [
+    (0, 0, True), (4, 0, False), (8, 0, False), (16, 0, False), (1 | 2 | 32, 0, True), (4 | 8 | 16, 1, True),
+])
+def test_a_start_on_the_boards_sensors_needs_imu_encoders_and_pwm(missing, frames, started):
+    """Without the IMU (4), the encoders (8) or the PWM timer (16) a start with the
+    board's sensors is refused, naming them in the NACK's detail; a missing clock control,
+    cycle counter or RNG does not stop it, and frames mode needs none of them."""
+    b = HostBoard(frames_drive=frames, telemetry_every=0, heartbeat_every=0)
+    b.lib.host_set_missing(missing)
+    b.boot()
+    b.output()
+    b.send("SET_MODE", 1, mode=1)
+    b.poll()
+    (reply,) = [m for m in b.output() if m.name in ("ACK", "NACK")]
+    if started:
+        assert reply.name == "ACK" and b.app.ctx.mode == Mode.RUN
+    else:
+        assert reply.name == "NACK" and reply.values["reason"] == 3 and reply.values["detail"] == missing
+        assert b.app.ctx.mode == Mode.IDLE and b.pwm()[::2] == (0, 0)

@@ -74,8 +74,7 @@ def _board_errors():
 
 
 def _cmd_hello(args) -> int:
-    from .operate import hello, hello_lines, open_link
-    from .proto.messages import ENUMS
+    from .operate import hello, hello_lines, open_link, state_line
     with open_link(args.port, args.baud, _key(args)) as link:
         h = hello(link)
         beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")     # the state now
@@ -86,14 +85,7 @@ def _cmd_hello(args) -> int:
         print(json.dumps(doc, indent=2))
         return 0
     print("\n".join(hello_lines(h)))
-    if beat is None:
-        print("state            unknown (no HEARTBEAT within 1 s)")
-    else:
-        v = beat.values
-        fault = f" ({ENUMS['fault'].get(v['fault'], v['fault'])})" if v["fault"] else ""
-        print(f"state            {ENUMS['mode'].get(v['mode'], v['mode'])}{fault}, PWM {v['pwm_L']} / {v['pwm_R']}, "
-              f"up {v['uptime_ms'] / 1000:.1f} s, overruns {v['overruns']}, rx lost {v['rx_dropped']}, "
-              f"refused {v['rx_refused']}, signature refused {v['auth_refused']}")
+    print(state_line(beat))
     return 0
 
 

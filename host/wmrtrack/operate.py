@@ -22,7 +22,7 @@ import numpy as np
 from .config import REFERENCE_KEYS, VELOCITY_LOOPS
 from .proto import codec
 from .proto.capture import CaptureWriter
-from .proto.link import Link, LinkError
+from .proto.link import Link, LinkError, bits_named
 from .proto.messages import ENUM_MEMBERS, ENUMS, MESSAGES, PROTO_VERSION, SCHEMA_HASH
 
 MODE_STOP, MODE_START, MODE_RESET = 0, 1, 2
@@ -36,12 +36,7 @@ class BoardError(RuntimeError):
 @contextmanager
 def open_link(url: str, baud: int = 460800, key: bytes | None = None, capture: Path | None = None):
     """A Link to the board at ``url``; with ``capture``, recording both directions."""
-    recorder = None
-    if capture is not None:
-        Path(capture).parent.mkdir(parents=True, exist_ok=True)
-        recorder = CaptureWriter(Path(capture), {"port": url, "baud": baud, "protocol": PROTO_VERSION,
-                                                 "start_ns": time.time_ns(), "records": "kind 0 from the board, "
-                                                 "3 sent by this host"})
+    recorder = CaptureWriter.for_link(capture, url, baud=baud) if capture is not None else None
     try:
         link = Link(url, baudrate=baud, timeout=0.02, ack_timeout=0.5, key=key, recorder=recorder)
     except Exception:
@@ -57,13 +52,11 @@ def open_link(url: str, baud: int = 460800, key: bytes | None = None, capture: P
 
 
 def hello(link: Link, attempts: int = 3, wait: float = 1.0) -> codec.Message:
-    """The board's HELLO, asked for (a HELLO of zeroes) until it answers."""
-    for _ in range(attempts):
-        link.send("HELLO", **codec.values("HELLO"))
-        m = link.recv(wait, match=lambda m: m.name == "HELLO")
-        if m is not None:
-            return m
-    raise BoardError(f"no HELLO after {attempts} requests: is the board on this port, at this baud rate?")
+    """The board's HELLO, asked for until it answers."""
+    m = link.hello(attempts, wait)
+    if m is None:
+        raise BoardError(f"no HELLO after {attempts} requests: is the board on this port, at this baud rate?")
+    return m
 
 
 def check_protocol(h: codec.Message) -> None:
@@ -71,11 +64,6 @@ def check_protocol(h: codec.Message) -> None:
     if v["proto_version"] != PROTO_VERSION or v["schema_hash"] != SCHEMA_HASH:
         raise BoardError(f"the board speaks protocol {v['proto_version']} (schema {v['schema_hash']:08x}), this "
                          f"host {PROTO_VERSION} ({SCHEMA_HASH:08x}): flash the image built from this checkout")
-
-
-def _bits(enum: str, bits: int) -> str:
-    names = [label for value, label in ENUMS[enum].items() if bits & value]
-    return ", ".join(names) if names else "none"
 
 
 def hello_lines(h: codec.Message) -> list[str]:
@@ -97,14 +85,25 @@ def hello_lines(h: codec.Message) -> list[str]:
         f"PWM              auto-reload {v['pwm_arr']} (compare 0..{v['pwm_arr'] + 1})",
         f"link             {v['baud']} baud" if v["baud"] else "link             no UART (a socket)",
         f"reset cause      {cause}",
-        f"capabilities     {_bits('capability', v['capabilities'])}",
+        f"capabilities     {bits_named('capability', v['capabilities'], ', ')}",
         f"streams          input {ENUMS['input'].get(v['input'], v['input'])}, STEP_RESULT "
         f"{'on' if v['step_results'] else 'off'}, TELEMETRY every {v['telemetry_every']} periods, HEARTBEAT every "
         f"{v['heartbeat_every']}, link timeout {v['link_timeout_ms']} ms",
-        f"missing          {_bits('peripheral', v['missing'])}",
+        f"missing          {bits_named('peripheral', v['missing'], ', ')}",
         f"last fault       {fault}",
         f"session          {v['session']:08x}",
     ]
+
+
+def state_line(beat: codec.Message | None) -> str:
+    """The state a HEARTBEAT reports: mode, fault, PWM, uptime, the link counters."""
+    if beat is None:
+        return "state            unknown (no HEARTBEAT within 1 s)"
+    v = beat.values
+    fault = f" ({ENUMS['fault'].get(v['fault'], v['fault'])})" if v["fault"] else ""
+    return (f"state            {ENUMS['mode'].get(v['mode'], v['mode'])}{fault}, PWM {v['pwm_L']} / {v['pwm_R']}, "
+            f"up {v['uptime_ms'] / 1000:.1f} s, overruns {v['overruns']}, rx lost {v['rx_dropped']}, "
+            f"refused {v['rx_refused']}, signature refused {v['auth_refused']}")
 
 
 def read_params(link: Link) -> codec.Message:

@@ -120,11 +120,7 @@ class BoardController:
     def hello(self) -> codec.Message:
         """The board's HELLO: the one it sends at boot (QEMU, a TCP virtual board), else
         asked for (a running board: a robot, the pty board)."""
-        m = self.link.recv(min(self.timeout, 1.0), match=lambda m: m.name == "HELLO")
-        deadline = time.monotonic() + self.timeout
-        while m is None and time.monotonic() < deadline:
-            self.link.send("HELLO", **codec.values("HELLO"))
-            m = self.link.recv(1.0, match=lambda m: m.name == "HELLO")
+        m = self.link.hello(attempts=max(1, int(self.timeout)), wait=1.0, boot_wait=min(self.timeout, 1.0))
         if m is None:
             raise PilError(f"no HELLO from the board within {self.timeout:g} s")
         self.calibration = self._calibration()
@@ -252,14 +248,9 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
     signed (QEMU gets the key sector loaded, as provisioned); with ``capture``, both
     directions recorded there (`wmrtrack replay` re-runs it)."""
     from .proto.capture import CaptureWriter
-    from .proto.messages import PROTO_VERSION
     qemu = None
     t0 = time.monotonic()
-    recorder = None
-    if capture is not None:
-        recorder = CaptureWriter(Path(capture), {"port": url or "qemu", "protocol": PROTO_VERSION,
-                                                 "start_ns": time.time_ns(), "scenario": sc.name,
-                                                 "records": "kind 0 from the board, 3 sent by this host"})
+    recorder = CaptureWriter.for_link(capture, url or "qemu", scenario=sc.name) if capture is not None else None
     try:
         if url is None:
             qemu = Qemu(elf or build_image(), key=key)

@@ -44,6 +44,14 @@ class CaptureError(ValueError):
 
 
 class CaptureWriter:
+    @classmethod
+    def for_link(cls, path: Path, port: str, **meta) -> "CaptureWriter":
+        """A writer for a Link's two directions, its metadata saying where and when."""
+        from .messages import PROTO_VERSION
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        return cls(Path(path), {"port": port, **meta, "protocol": PROTO_VERSION, "start_ns": time.time_ns(),
+                                "records": "kind 0 from the board, 3 sent by this host"})
+
     def __init__(self, path: Path, meta: dict):
         self.path = Path(path)
         self.fh = open(self.path, "wb")

@@ -37,9 +37,10 @@ class LinkError(RuntimeError):
 NACK_REASONS = ENUMS["nack_reason"]
 
 
-def _bits_named(enum: str, bits: int) -> str:
+def bits_named(enum: str, bits: int, sep: str = "; ") -> str:
+    """The labels of the bits set in ``bits`` of a bit-set enumeration, "none" if none."""
     names = [label for value, label in ENUMS[enum].items() if bits & value]
-    return "; ".join(names) if names else f"detail {bits}"
+    return sep.join(names) if names else "none"
 
 
 def nack_text(reason: int, detail: int, msg_id: int | None = None) -> str:
@@ -59,7 +60,7 @@ def nack_text(reason: int, detail: int, msg_id: int | None = None) -> str:
     if reason == r["field"] and msg_id in BY_ID and detail < len(BY_ID[msg_id].fields):
         return f"{text} ({BY_ID[msg_id].name}.{BY_ID[msg_id].fields[detail].name})"
     if reason == r["not_ready"] and detail:
-        return f"{text} (missing: {_bits_named('peripheral', detail)})"
+        return f"{text} (missing: {bits_named('peripheral', detail)})"
     if reason == r["unauthenticated"]:
         return f"{text} ({ENUMS['auth'].get(detail, detail)})"
     return f"{text} (detail {detail})"
@@ -122,14 +123,27 @@ class Link:
         self.stats.bytes_out += len(data)
         return seq
 
-    def _learn_session(self) -> None:
-        """The board's session for signing, from a HELLO: one already queued, else asked for."""
-        for attempt in range(self.retries + 1):
+    def hello(self, attempts: int = 3, wait: float = 1.0, boot_wait: float = 0.0) -> codec.Message | None:
+        """The board's HELLO: one queued or arriving within ``boot_wait`` s (a board that
+        just booted sends one), else asked for (a HELLO of zeroes) up to ``attempts``
+        times, ``wait`` s each; None when it never answers."""
+        def is_hello(m):
+            return m.name == "HELLO"
+        m = self.recv(boot_wait, match=is_hello)
+        for _ in range(attempts):
+            if m is not None:
+                break
             self.send("HELLO", **codec.values("HELLO"))
-            self.recv(self.ack_timeout * self.backoff ** attempt, match=lambda m: False)
-            if self.signer.session is not None:
-                return
-        raise LinkError("signing: the board sent no HELLO, so its session (for the tags) is unknown")
+            m = self.recv(wait, match=is_hello)
+        return m
+
+    def _learn_session(self) -> None:
+        """The board's session for signing, from a HELLO (_pump takes it from any HELLO
+        it decodes); the HELLO stays queued for whoever waits for it."""
+        m = self.hello(self.retries + 1, self.ack_timeout)
+        if m is None or self.signer.session is None:
+            raise LinkError("signing: the board sent no HELLO, so its session (for the tags) is unknown")
+        self.inbox.appendleft(m)
 
     def command(self, name: str, **values) -> codec.Message:
         """Send a command and wait for its ACK; raises LinkError on NACK or silence."""
