@@ -235,3 +235,26 @@ def test_the_virtual_board_runs_the_same_loop(tmp_path):
     finally:
         srv.terminate()
         srv.wait(10)
+
+
+def test_the_profile_counts_the_known_loop_and_agrees_with_the_firmware_count(image, tmp_path):
+    """`pil --profile`: QEMU's execution trace attributed to the ELF's functions counts
+    the image's boot-time loop at its known length, and each wmr_step call a little
+    below the firmware's own count of the step (which also holds the PWM write and the
+    counter reads around it)."""
+    sc = load_scenario("paper")
+    from wmrtrack.scenario import with_duration
+    r = pil(with_duration(sc, 0.3), elf=image, profile=tmp_path / "profile.csv")
+    assert r.ok, "\n".join(r.lines())
+    p = r.profile
+    assert 200_000 <= p.calibration <= 200_016, p.calibration
+    trace, own = np.median(p.step_calls), np.median([c for c in r.cycles if c])
+    assert 0 < own - trace < 120, (own, trace)
+    assert p.periods == r.steps - 1
+    per_period = sum(p.window.values()) / p.periods
+    assert per_period > np.median([c for c in r.cycles_total if c])     # the trace sees the receive interrupts too
+    rows = (tmp_path / "profile.csv").read_text().splitlines()
+    assert rows[0] == "function,self_per_period,inclusive_per_period,self_total"
+    by_name = {r.split(",")[0]: r.split(",") for r in rows[1:]}
+    assert abs(sum(float(v[1]) for v in by_name.values()) - per_period) < 1
+    assert float(by_name["wmr_step"][2]) == pytest.approx(np.mean(p.step_calls[1:]), rel=0.02)

@@ -333,6 +333,49 @@ def test_c_and_python_cobs_agree_on_any_bytes(data):
     assert c_cobs_decode(cobs.encode(data)) == data
 
 
+@given(st.binary(max_size=600))
+def test_c_cobs_decoder_refuses_exactly_what_the_python_one_refuses(data):
+    """Any bytes, valid COBS or not: the C decoder (a block's bounds checked once, its
+    bytes copied) fails where the reference `cobs` package raises, else agrees."""
+    from cobs import cobs
+    out = ffi.new("uint8_t[]", len(data) + 1)
+    n = lib.wmr_cobs_decode(data, len(data), out, len(data) + 1)
+    try:
+        want = cobs.decode(data)
+    except cobs.DecodeError:
+        want = None
+    assert (None if n == ffi.cast("size_t", -1) else bytes(ffi.buffer(out, n))) == want
+
+
+def crc32c_bitwise(data: bytes, crc: int = 0) -> int:
+    """CRC-32C from its definition, a bit at a time (reflected polynomial 0x82F63B78):
+    the reference the C core's table-driven one (generated tables, slice-by-4) answers to."""
+    crc ^= 0xFFFFFFFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0x82F63B78 if crc & 1 else 0)
+    return crc ^ 0xFFFFFFFF
+
+
+def test_crc32c_check_value():
+    """The catalogue's check value of CRC-32C (CRC-32/ISCSI): "123456789" -> 0xE3069283."""
+    assert crc32c_bitwise(b"123456789") == 0xE3069283
+    assert lib.wmr_crc32c(0, b"123456789", 9) == 0xE3069283
+
+
+@given(st.binary(max_size=300), st.integers(0, 3), st.integers(0, 2**32 - 1))
+def test_c_crc32c_equals_the_bitwise_definition(data, offset, seed):
+    """Every length (the slice-by-4 body and the byte-wise tail), every alignment of the
+    data (the words are assembled from bytes), any starting value; and the crc32c
+    package the host codec uses."""
+    import crc32c
+    buf = ffi.new("uint8_t[]", offset + len(data) + 1)
+    ffi.memmove(buf + offset, data, len(data))
+    got = lib.wmr_crc32c(seed, buf + offset, len(data))
+    assert got == crc32c_bitwise(data, seed) == crc32c.crc32c(data, value=seed)
+
+
 def test_the_readme_table_gives_the_frame_sizes_on_the_wire():
     """Every fixed-size message's 'bytes on the wire' in README.md is what the codec
     writes (COBS, CRC and delimiter included)."""

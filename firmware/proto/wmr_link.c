@@ -1,16 +1,25 @@
 /* wmr_link: see wmr_link.h. */
 #include "wmr_link.h"
+#include "wmr_crc32c_table.h"
 
+/* Slice-by-4 (Intel, 2006): four bytes folded per step through four generated tables
+ * (about 4.5 instructions a byte on the Cortex-M4 against 45 bit by bit; the tables are
+ * 4 KiB of flash), bytes one at a time before and after. The words are assembled from
+ * bytes, so any alignment of data is fine. tests/test_proto.py holds it to a bitwise
+ * CRC-32C and to the crc32c package. */
 uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n)
 {
-    size_t i;
-    int b;
+    const uint32_t (*t)[256] = wmr_crc32c_table;
     crc = ~crc;
-    for (i = 0; i < n; ++i) {
-        crc ^= data[i];
-        for (b = 0; b < 8; ++b) {
-            crc = (crc >> 1) ^ (0x82F63B78u & (0u - (crc & 1u)));
-        }
+    while (n >= 4u) {
+        crc ^= (uint32_t)data[0] | ((uint32_t)data[1] << 8) | ((uint32_t)data[2] << 16) | ((uint32_t)data[3] << 24);
+        crc = t[3][crc & 0xFFu] ^ t[2][(crc >> 8) & 0xFFu] ^ t[1][(crc >> 16) & 0xFFu] ^ t[0][crc >> 24];
+        data += 4;
+        n -= 4u;
+    }
+    while (n > 0u) {
+        crc = (crc >> 8) ^ t[0][(crc ^ *data++) & 0xFFu];
+        n -= 1u;
     }
     return ~crc;
 }
@@ -20,30 +29,22 @@ uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n)
  * FF 01..FE (255 bytes), as the published examples and the Python `cobs` package do. */
 size_t wmr_cobs_encode(const uint8_t *in, size_t n, uint8_t *out)
 {
-    size_t code_at = 0;
-    size_t o = 1;
-    uint8_t code = 1;
-    size_t i;
-    for (i = 0; i < n; ++i) {
-        if (in[i] == 0u) {
-            out[code_at] = code;
-            code_at = o++;
-            code = 1;
-        } else {
-            out[o++] = in[i];
-            ++code;
-            if (code == 0xFFu) {
-                out[code_at] = code;
-                if (i + 1u == n) {
-                    return o;          /* the full block ends the input: no empty block */
-                }
-                code_at = o++;
-                code = 1;
-            }
+    const uint8_t *end = in + n;
+    uint8_t *o = out;
+    for (;;) {
+        uint8_t *code_at = o++;
+        const uint8_t *limit = (size_t)(end - in) > 254u ? in + 254 : end;
+        while (in < limit && *in != 0u) {
+            *o++ = *in++;
+        }
+        *code_at = (uint8_t)(o - code_at);
+        if (in == end) {
+            return (size_t)(o - out);  /* a full block that ends the input: no empty block */
+        }
+        if (*code_at != 0xFFu) {
+            ++in;                      /* the zero this block stands for */
         }
     }
-    out[code_at] = code;
-    return o;
 }
 
 size_t wmr_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap)
@@ -51,16 +52,18 @@ size_t wmr_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap)
     size_t i = 0;
     size_t o = 0;
     while (i < n) {
-        uint8_t code = in[i++];
-        uint8_t k;
-        if (code == 0u) {
+        size_t code = in[i++];
+        size_t k;
+        /* the whole block must be in the input and fit the output */
+        if (code == 0u || code - 1u > n - i || code - 1u > cap - o) {
             return (size_t)-1;
         }
         for (k = 1; k < code; ++k) {
-            if (i >= n || in[i] == 0u || o >= cap) {
+            uint8_t b = in[i++];
+            if (b == 0u) {
                 return (size_t)-1;
             }
-            out[o++] = in[i++];
+            out[o++] = b;
         }
         if (code != 0xFFu && i < n) {
             if (o >= cap) {

@@ -219,7 +219,11 @@ def _cmd_pil(args) -> int:
     from .pil import pil
     from .scenario import load_scenario, with_duration
     sc = with_duration(load_scenario(args.scenario), args.duration)
-    result = pil(sc, url=args.port, key=_key(args), capture=Path(args.capture) if args.capture else None)
+    if args.profile and args.port:
+        print("error: --profile needs QEMU's execution trace: leave out --port", file=sys.stderr)
+        return 2
+    result = pil(sc, url=args.port, key=_key(args), capture=Path(args.capture) if args.capture else None,
+                 profile=Path(args.profile) if args.profile else None)
     for line in result.lines():
         print(line)
     return 0 if result.ok else 1
@@ -433,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", help="a board's pyserial URL instead of QEMU (socket://127.0.0.1:PORT, /dev/ttyUSB0)")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): sign every frame; QEMU gets it as provisioned")
     p.add_argument("--capture", help="record both directions to this capture file (`wmrtrack replay` re-runs it)")
+    p.add_argument("--profile", metavar="CSV", help="instructions per function of the step and the period from "
+                   "QEMU's execution trace, printed and written to CSV (QEMU only; a trace costs about 10x the time: "
+                   "keep --duration short)")
     p.set_defaults(fn=_cmd_pil)
 
     p = sub.add_parser("board", help="a board to talk to without hardware: the firmware application on the host "

@@ -28,6 +28,7 @@ from .proto import codec
 from .proto.cframes import values_from_c
 from .proto.keys import KEYSTORE_ADDRESS, key_image
 from .proto.link import Link, LinkError
+from .profiling import QEMU_LOG_ITEMS, Profile, Symbols, profile_trace
 from .proto.messages import ENUM_MEMBERS
 from .scenario import Scenario
 from .sim.closed_loop import run
@@ -58,9 +59,11 @@ class Qemu:
     """qemu-system-arm running the image, its USART1 on a TCP port (waits for us); with
     gdb=True also its gdbstub on `gdb_port` (gdb_remote.GdbRemote, or
     `gdb-multiarch -ex "target remote :PORT" ELF`); with trace=FILE, QEMU's log of every
-    access to the peripherals it does not model."""
+    access to the peripherals it does not model; with profile=FILE, its execution trace
+    (profiling.profile_trace reads it)."""
 
-    def __init__(self, elf: Path, gdb: bool = False, key: bytes | None = None, trace: Path | None = None):
+    def __init__(self, elf: Path, gdb: bool = False, key: bytes | None = None, trace: Path | None = None,
+                 profile: Path | None = None):
         self.port = free_port()
         self.gdb_port = free_port() if gdb else None
         debug = ["-gdb", f"tcp:127.0.0.1:{self.gdb_port}"] if gdb else []
@@ -68,6 +71,9 @@ class Qemu:
             # every access to a peripheral QEMU does not model (TIM1, GPIO, RCC, I2C, ...),
             # one line each: what the image writes to the motor outputs, seen from outside
             debug += ["-d", "unimp", "-D", str(trace)]
+        elif profile is not None:
+            # every translation block and every execution of one: profiling.profile_trace
+            debug += ["-d", QEMU_LOG_ITEMS, "-D", str(profile)]
         # with a key, its key sector where `make provision` writes it on the board (the
         # file lives as long as QEMU: it is read when the machine is built, and again on
         # each reset)
@@ -211,6 +217,7 @@ class PilResult:
     seconds: float = 0.0
     simulated: float = 0.0
     calibration: tuple[int, int] | None = None
+    profile: Profile | None = None
 
     @property
     def ok(self) -> bool:
@@ -238,22 +245,30 @@ class PilResult:
         if self.seconds:
             out.append(f"real-time factor {self.simulated / self.seconds:.2f} ({self.simulated:.1f} s simulated in "
                        f"{self.seconds:.1f} s)")
+        if self.profile is not None:
+            out.extend(self.profile.lines())
         return out
 
 
 def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Path | None = None,
-        key: bytes | None = None, capture: Path | None = None) -> PilResult:
+        key: bytes | None = None, capture: Path | None = None, profile: Path | None = None) -> PilResult:
     """Run ``sc`` with the board in the loop: QEMU with the image (default), or the board at
     ``url`` (a pyserial URL: a real board, the virtual board); with ``key``, every frame
     signed (QEMU gets the key sector loaded, as provisioned); with ``capture``, both
-    directions recorded there (`wmrtrack replay` re-runs it)."""
+    directions recorded there (`wmrtrack replay` re-runs it); with ``profile`` (QEMU
+    only), the instructions per function from QEMU's execution trace written there as
+    CSV and kept in the result (profiling.py)."""
     from .proto.capture import CaptureWriter
     qemu = None
     t0 = time.monotonic()
     recorder = CaptureWriter.for_link(capture, url or "qemu", scenario=sc.name) if capture is not None else None
     try:
         if url is None:
-            qemu = Qemu(elf or build_image(), key=key)
+            trace = None
+            if profile is not None:
+                tracedir = tempfile.TemporaryDirectory(prefix="wmrtrack-trace-")
+                trace = Path(tracedir.name) / "qemu.log"
+            qemu = Qemu(elf or build_image(), key=key, profile=trace)
             link = qemu.connect(key=key, recorder=recorder)
         else:
             link = Link(url, timeout=0.01, ack_timeout=2.0, key=key, recorder=recorder)
@@ -268,8 +283,15 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
         n = len(trio.rows["pil"])
         cols = {name: {f: np.stack([r[f] for r in rows]) for f in ALL_FIELDS} for name, rows in trio.rows.items()}
         mismatch = first_mismatch(cols["sil"], cols["pil"], ALL_FIELDS) if n else None
-        return PilResult(n, len(ALL_FIELDS), mismatch, trio.pair.result(), board.cycles, board.cycles_total,
-                         time.monotonic() - t0, rec.steps * sc.controller.Ts, board.calibration)
+        result = PilResult(n, len(ALL_FIELDS), mismatch, trio.pair.result(), board.cycles, board.cycles_total,
+                           time.monotonic() - t0, rec.steps * sc.controller.Ts, board.calibration)
+        if profile is not None and qemu is not None:
+            qemu.stop()                        # the log complete
+            result.profile = profile_trace(trace, Symbols.from_elf(elf or FIRMWARE_ELF))
+            result.profile.firmware_step_counts = list(board.cycles)
+            result.profile.write_csv(profile)
+            tracedir.cleanup()
+        return result
     finally:
         if qemu is not None:
             qemu.stop()

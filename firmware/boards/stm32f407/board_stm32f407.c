@@ -580,11 +580,23 @@ size_t board_link_read(uint8_t *buf, size_t cap)
 
 size_t board_link_write(const uint8_t *buf, size_t n)
 {
-    size_t i;
+    size_t i = 0u;
     if (n > ring_free(&link_tx)) {
         return 0u;
     }
-    for (i = 0; i < n; ++i) {
+    /* Nothing queued and the TXE interrupt off: the handler sends nothing, the data
+     * register is this loop's alone and takes the frame directly while TXE is set, with
+     * no interrupt masked (on QEMU all of it; on the robot the first byte or two, the
+     * TXE interrupt sends the rest from the queue). */
+    if (link_tx.tail == link_tx.head && (USART_CR1(USART1_BASE) & USART_CR1_TXEIE) == 0u) {
+        while (i < n && (USART_SR(USART1_BASE) & USART_SR_TXE) != 0u) {
+            USART_DR(USART1_BASE) = buf[i++];
+        }
+        if (i == n) {
+            return n;
+        }
+    }
+    for (; i < n; ++i) {
         (void)ring_put(&link_tx, buf[i]);
     }
     /* a byte at a time with interrupts masked, so that receiving goes on between bytes

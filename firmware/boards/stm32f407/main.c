@@ -13,7 +13,8 @@
 
 static wmr_app_t app;
 
-static uint32_t time_known_loop(void)
+/* Not inlined: `wmrtrack pil --profile` checks its trace against this function's count. */
+__attribute__((noinline)) static uint32_t time_known_loop(void)
 {
     uint32_t n = CALIB_INSTRUCTIONS / 2u;
     uint32_t t0 = board_cycles();
