@@ -219,44 +219,55 @@ static wmr_link_status_t parse(wmr_link_decoder_t *d)
     return WMR_LINK_FRAME;
 }
 
-wmr_link_status_t wmr_link_feed(wmr_link_decoder_t *d, uint8_t byte)
+/* A frame ends at its delimiter: what came before it is parsed, everything else is
+ * collected (a byte at a time in the loop, no call per byte). */
+static wmr_link_status_t end_of_frame(wmr_link_decoder_t *d)
 {
-    if (byte == 0u) {
-        wmr_link_status_t s;
-        if (d->overflow) {
-            s = WMR_LINK_E_OVERFLOW;
-        } else if (d->n == 0u) {
-            s = WMR_LINK_NONE;      /* back-to-back delimiters: nothing to report */
-        } else {
-            s = parse(d);
-        }
-        d->n = 0u;
-        d->overflow = 0;
-        return s;
-    }
+    wmr_link_status_t s;
     if (d->overflow) {
-        return WMR_LINK_NONE;
+        s = WMR_LINK_E_OVERFLOW;
+    } else if (d->n == 0u) {
+        s = WMR_LINK_NONE;          /* back-to-back delimiters: nothing to report */
+    } else {
+        s = parse(d);
     }
-    if (d->n >= sizeof d->buf) {
-        d->overflow = 1;
-        return WMR_LINK_NONE;
-    }
-    d->buf[d->n++] = byte;
-    return WMR_LINK_NONE;
+    d->n = 0u;
+    d->overflow = 0;
+    return s;
 }
 
 wmr_link_status_t wmr_link_decode(wmr_link_decoder_t *d, const uint8_t *data, size_t n, size_t *used)
 {
     size_t i;
+    size_t k = d->n;                /* (a local: the stores to buf cannot alias it) */
     for (i = 0; i < n; ++i) {
-        wmr_link_status_t s = wmr_link_feed(d, data[i]);
-        if (s != WMR_LINK_NONE) {
-            *used = i + 1u;
-            return s;
+        uint8_t byte = data[i];
+        if (byte != 0u) {
+            if (k < sizeof d->buf) {
+                d->buf[k++] = byte;
+            } else {
+                d->overflow = 1;    /* the rest up to the delimiter is dropped */
+            }
+        } else {
+            wmr_link_status_t s;
+            d->n = k;
+            s = end_of_frame(d);
+            k = 0u;
+            if (s != WMR_LINK_NONE) {
+                *used = i + 1u;
+                return s;
+            }
         }
     }
+    d->n = k;
     *used = n;
     return WMR_LINK_NONE;
+}
+
+wmr_link_status_t wmr_link_feed(wmr_link_decoder_t *d, uint8_t byte)
+{
+    size_t used;
+    return wmr_link_decode(d, &byte, 1u, &used);
 }
 
 typedef union {
