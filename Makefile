@@ -39,7 +39,8 @@ setup: $(STAMP)
 PROTO_DIR    := firmware/proto
 PROTO_SOURCES := $(PROTO_DIR)/wmr_link.c $(PROTO_DIR)/wmr_msgs.c $(PROTO_DIR)/wmr_blake2s.c $(PROTO_DIR)/wmr_auth.c
 
-$(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/wmr_cdef.h \
+$(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/build_plant.py bindings/wmr_cdef.h \
+          $(wildcard host/csrc/*.[ch]) \
           $(CORE_SOURCES) $(CORE_HEADERS) $(CORE_DIR)/core.mk $(PROTO_SOURCES) $(wildcard $(PROTO_DIR)/*.h) \
           $(wildcard firmware/app/*.[ch]) $(wildcard firmware/boards/*.h) $(wildcard firmware/boards/host/*.[ch])
 	bash tools/bootstrap.sh $(PYTHON) $(VENV)

@@ -5,9 +5,11 @@ a timed test). All on the paper scenario's recorded measurements:
   float64 RK4 plant (10 substeps), scalar (N = 1) and a batch of N robots;
 - SIL: the C core through ``wmr_run`` (many steps in one cffi call), through one cffi
   call of ``wmr_step`` per step, and through ``wmr_step_many`` over N robots;
+- the plant alone: one period of N robots, numpy against the C plant (sim/cplant.py);
 - Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics) over the
   machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
-  paper scenario shortened to ``mc_duration``, chunks of at most 1000 robots.
+  paper scenario shortened to 1 s, chunks of at most 1000 robots; the C core's rows on
+  the numpy plant and on the C plant, in the same run.
 """
 
 from __future__ import annotations
@@ -75,8 +77,18 @@ def _sil_many(sc, frames) -> float:
     return _timed(lambda: [c.step(k, f) for k, f in enumerate(frames)])
 
 
-def monte_carlo(sizes=(1, 100, 10_000), models=("f32", "c"), duration: float = 1.0) -> list[tuple]:
-    """(model, N, robot-steps, seconds) of whole sweeps on a process pool of all cores."""
+def _plant(sc, backend: str, n: int, steps: int) -> float:
+    from .sim.cplant import make_plant
+    from .sim.plant import STATE_FIELDS
+    init = np.array([[getattr(sc.initial, f)] * n for f in STATE_FIELDS], float)
+    plant = make_plant(backend, [sc.plant] * n, init, sc.actuator, sc.disturbances, sc.substeps)
+    command = {f: np.full(n, 0.5) for f in ("tauL", "tauR", "dutyL", "dutyR")}
+    return _timed(lambda: [plant.advance(k, sc.controller.Ts, command) for k in range(steps)])
+
+
+def monte_carlo(sizes=(1, 100, 10_000), models=(("f32", "numpy"), ("c", "numpy"), ("c", "c")),
+                duration: float = 1.0) -> list[tuple]:
+    """(model, plant, N, robot-steps, seconds) of whole sweeps on a process pool of all cores."""
     from .scenario import with_duration
     from .sweep import make_executor, parse_vary, sweep
 
@@ -85,11 +97,11 @@ def monte_carlo(sizes=(1, 100, 10_000), models=("f32", "c"), duration: float = 1
     rows = []
     with make_executor("processes", cores) as ex:
         sweep(sc, 2, parse_vary("seed"), ("dcl",), "f32", 0, 1, ex)   # warm the workers up
-        for model in models:
+        for model, plant in models:
             for n in sizes:
                 chunk = min(1000, max(1, math.ceil(n / cores)))
-                res = sweep(sc, n, parse_vary("m=±20%,J=±20%,seed"), ("dcl",), model, 0, chunk, ex)
-                rows.append((model, n, res.robot_steps, res.seconds))
+                res = sweep(sc, n, parse_vary("m=±20%,J=±20%,seed"), ("dcl",), model, 0, chunk, ex, plant=plant)
+                rows.append((model, plant, n, res.robot_steps, res.seconds))
     return rows
 
 
@@ -110,6 +122,11 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
         ("SIL C core, wmr_step_many, batch", batch, batch_steps, _sil_many(sc, many)),
         ("SIL C core, closed loop (with plant)", 1, steps, _closed_loop(sc, "c", 1, steps)),
     ]
+    for name in ("paper", "field"):
+        plant_sc = load_scenario(name)
+        for backend in ("numpy", "c"):
+            rows.append((f"plant only, {name}, {backend}", batch, batch_steps, _plant(plant_sc, backend, batch,
+                                                                                     batch_steps)))
     print(f"wmrtrack bench: paper scenario, {steps} scalar steps, {batch_steps} steps of {batch} robots")
     print(f"{'measurement':40s} {'N':>6s} {'robot-steps/s':>14s} {'ns/robot-step':>14s}")
     for name, n, k, seconds in rows:
@@ -118,7 +135,7 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     cores = os.cpu_count() or 1
     print(f"\nMonte Carlo (wmrtrack sweep, dcl, paper shortened to 1 s, {cores} worker processes):")
     print(f"{'model':40s} {'N':>6s} {'robot-steps/s':>14s} {'seconds':>14s}")
-    for model, n, rs, seconds in monte_carlo():
-        label = "MIL f32, batch golden model" if model == "f32" else "SIL C core, wmr_step_many"
+    for model, plant, n, rs, seconds in monte_carlo():
+        label = ("MIL f32, batch golden model" if model == "f32" else "SIL C core, wmr_step_many") + f", {plant} plant"
         print(f"{label:40s} {n:6d} {rs / seconds:14.0f} {seconds:14.2f}")
     return 0

@@ -306,10 +306,11 @@ def _cmd_sweep(args) -> int:
     executor = make_executor(args.executor, args.workers, args.dask)
     where = f"Dask at {args.dask}" if args.dask else args.executor
     print(f"sweep {sc.name}: {args.runs} runs x {len(controllers)} controllers, vary {', '.join(map(str, vary))}, "
-          f"model {args.model}, seed {args.seed}, chunks of {args.chunk}, on {where}", file=sys.stderr)
+          f"model {args.model}, plant {args.plant}, seed {args.seed}, chunks of {args.chunk}, on {where}",
+          file=sys.stderr)
     try:
         res = sweep(sc, args.runs, vary, controllers, args.model, args.seed, args.chunk, executor,
-                    None if args.quiet else progress_bar(sys.stderr))
+                    None if args.quiet else progress_bar(sys.stderr), plant=args.plant)
     finally:
         close = getattr(executor, "close", None) or getattr(executor, "shutdown", None)
         close()
@@ -482,6 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated; default all")
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="batch golden model (f64, f32) or the C core's batch call (c); default f32")
+    p.add_argument("--plant", default="c", choices=("c", "numpy"),
+                   help="the float64 plant in C (default; one period agrees with numpy's to 1e-12) or the numpy "
+                   "reference")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--seed", type=int, default=0, help="the sweep's seed: same seed, same numbers")
     p.add_argument("--chunk", type=int, default=50, help="robots per batch call (default 50)")

@@ -34,10 +34,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .analysis.metrics import run_metrics
-from .analysis.runio import atomic_write, with_mode_names
+from .analysis.metrics import batch_metrics
+from .analysis.runio import atomic_write
 from .config import CONTROLLERS, ConfigError, PlantParams, validate_plant, with_controller
 from .scenario import MAX_STEPS, Scenario
+from .sim.cplant import PLANT_BACKENDS
 
 PLANT_PARAMS = ("m", "d", "r", "b", "J", "caster_offset")
 #: the metrics a sweep summarises (median and p95 over runs), in table order
@@ -160,16 +161,19 @@ def _reseeded(models, seeds):
     return tuple(m.per_robot(seeds) if hasattr(m, "per_robot") else m for m in models)
 
 
-def run_chunk(sc: Scenario, controller: str, model: str, draws: Sequence[RunDraw]) -> list[dict]:
-    """One batch: every run of ``draws`` with ``controller`` -> one metrics dict per run.
-    A module-level function of picklable arguments, so any executor can ship it."""
+def run_chunk(sc: Scenario, controller: str, model: str, draws: Sequence[RunDraw],
+              plant: str = "numpy") -> list[dict]:
+    """One batch: every run of ``draws`` with ``controller`` -> one metrics dict per run
+    (the plant in numpy or in C, ``plant``). A module-level function of picklable
+    arguments, so any executor can ship it."""
     from .sim.closed_loop import run
 
     sc = replace(sc, controller=with_controller(sc.controller, controller))
     if draws[0].disturbance_seed is not None:
         sc = replace(sc, disturbances=_reseeded(sc.disturbances, [d.disturbance_seed for d in draws]))
-    rec = run(sc, model, plants=[d.plant for d in draws], seeds=[d.sensor_seed for d in draws])
-    return [run_metrics(with_mode_names(rec.robot(j))) for j in range(len(draws))]
+    rec = run(sc, model, plants=[d.plant for d in draws], seeds=[d.sensor_seed for d in draws],
+              plant_backend=plant)
+    return batch_metrics(rec.columns)
 
 
 # ---- executors ---------------------------------------------------------------------------
@@ -216,6 +220,7 @@ class SweepResult:
     metrics: dict[str, list[dict]]    # controller -> one metrics dict per run, by index
     seconds: float
     robot_steps: int
+    plant: str = "c"
 
     def summary(self) -> dict[str, dict[str, dict[str, float | None]]]:
         """controller -> metric -> {median, p95}, over the runs that have the metric; plus
@@ -255,7 +260,7 @@ class SweepResult:
 
     def _write(self, path: Path, suffix: str) -> None:
         if suffix == ".json":
-            doc = {"scenario": self.scenario, "model": self.model, "seed": self.seed,
+            doc = {"scenario": self.scenario, "model": self.model, "plant": self.plant, "seed": self.seed,
                    "vary": [str(v) for v in self.vary], "runs": len(self.draws),
                    "summary": self.summary(),
                    "draws": [{"index": d.index, **{p: getattr(d.plant, p) for p in PLANT_PARAMS},
@@ -307,13 +312,17 @@ def check_batch(sc: Scenario, runs: int, chunk: int) -> None:
 
 def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Sequence[str] = tuple(CONTROLLERS),
           model: str = "f32", seed: int = 0, chunk: int = 100, executor=None,
-          progress: Callable[[int, int], None] | None = None) -> SweepResult:
+          progress: Callable[[int, int], None] | None = None, plant: str = "c") -> SweepResult:
     """``runs`` randomised runs of ``sc`` with every controller. ``executor`` defaults
-    to the serial one; ``progress(done, total)`` is called as chunks complete."""
+    to the serial one; ``progress(done, total)`` is called as chunks complete. ``plant``:
+    the float64 plant in C (default: the same to rounding as numpy's, pinned by
+    tests/test_plant_c.py, and ten to twenty times faster) or the numpy reference."""
     if runs < 1:
         raise ConfigError(f"runs = {runs} violates runs >= 1")
     if chunk < 1:
         raise ConfigError(f"chunk = {chunk} violates chunk >= 1")
+    if plant not in PLANT_BACKENDS:
+        raise ConfigError(f"unknown plant {plant!r}; expected one of {', '.join(PLANT_BACKENDS)}")
     for c in controllers:
         if c not in CONTROLLERS:
             raise ConfigError(f"unknown controller {c!r}; expected some of {', '.join(CONTROLLERS)}")
@@ -325,7 +334,7 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
     pending = {}
     for c in controllers:
         for j, piece in enumerate(pieces):
-            pending[(c, j)] = executor.submit(run_chunk, sc, c, model, piece)
+            pending[(c, j)] = executor.submit(run_chunk, sc, c, model, piece, plant)
     total, results = len(pending), {}
     if progress:
         progress(0, total)
@@ -342,7 +351,7 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
     from .sim.closed_loop import calibration_steps
     steps = sc.steps + calibration_steps(sc)
     return SweepResult(sc.name, model, seed, tuple(vary), draws, metrics, seconds,
-                       robot_steps=steps * runs * len(controllers))
+                       robot_steps=steps * runs * len(controllers), plant=plant)
 
 
 def progress_bar(stream) -> Callable[[int, int], None]:

@@ -14,16 +14,29 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..golden.controller import Mode
 from ..golden.numerics import wrap_f64
+from .runio import FAULT_NAMES, MODE_NAMES
 
 ERRORS = ("xe", "ye", "thetae")
 
 
-def _stats(a: np.ndarray) -> tuple[float | None, float | None]:
-    """(RMS, standard deviation), or (None, None) for an empty window."""
-    if a.size == 0:
-        return None, None
-    return float(np.sqrt(np.mean(a * a))), float(np.std(a))
+def _stats(a: np.ndarray, mask: np.ndarray) -> tuple[list, list]:
+    """Per robot (columns of a and mask, shape (steps, N)): the RMS and the standard
+    deviation over the rows in ``mask``, None for an empty window. Reduced along each
+    robot's own contiguous row (after a transpose), so a robot's figures do not depend
+    on the batch it is in."""
+    a, w = np.ascontiguousarray(a.T), np.ascontiguousarray(mask.T)
+    count = w.sum(axis=1)
+    safe = np.maximum(count, 1)
+    kept = np.where(w, a, 0.0)
+    rms = np.sqrt(np.sum(kept * kept, axis=1) / safe)
+    mean = np.sum(kept, axis=1) / safe
+    dev = np.where(w, a - mean[:, None], 0.0)
+    std = np.sqrt(np.sum(dev * dev, axis=1) / safe)
+    empty = count == 0
+    return ([None if e else float(v) for e, v in zip(empty, rms)],
+            [None if e else float(v) for e, v in zip(empty, std)])
 
 
 def true_errors(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -33,40 +46,68 @@ def true_errors(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
 
 
-def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> dict[str, object]:
-    """Metrics of one robot's columns, with mode and fault as names (``with_mode_names``)."""
+def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[dict[str, object]]:
+    """Metrics of every robot of a batch, vectorised over (steps, robots): ``cols`` as
+    a closed-loop Record holds them (arrays (steps, N), ``t`` (steps,), mode and fault
+    as their integer codes)."""
     mode = np.asarray(cols["mode"])
-    running = mode == "RUN"
+    n = mode.shape[1]
+    running = mode == int(Mode.RUN)
     t = np.asarray(cols["t"], float)
     Ts = float(t[1] - t[0]) if len(t) > 1 else float("nan")
-    m: dict[str, object] = {}
-    late = running & (t > transient)
+    m: list[dict[str, object]] = [{} for _ in range(n)]
+
+    def put(key, values):
+        for d, v in zip(m, values):
+            d[key] = v
+
+    late = running & (t > transient)[:, None]
     for e in ERRORS:
         a = np.asarray(cols[e], float)
-        m[f"{e}_rms"], m[f"{e}_std"] = _stats(a[running])
-        m[f"{e}_rms_late"], m[f"{e}_std_late"] = _stats(a[late])
+        rms, std = _stats(a, running)
+        put(f"{e}_rms", rms)
+        put(f"{e}_std", std)
+        rms, std = _stats(a, late)
+        put(f"{e}_rms_late", rms)
+        put(f"{e}_std_late", std)
     # against the true plant state (the controller's errors use its measurements)
     true = true_errors(cols)
     for e in ERRORS:
-        m[f"true_{e}_std"] = _stats(true[e][running])[1]
-        m[f"true_{e}_std_late"] = _stats(true[e][late])[1]
-    tau = np.stack([np.asarray(cols["tauL"], float), np.asarray(cols["tauR"], float)])
-    duty = np.stack([np.asarray(cols["dutyL"], float), np.asarray(cols["dutyR"], float)])
-    m["peak_tau"] = float(np.max(np.abs(tau))) if tau.size else 0.0
-    m["effort"] = float(np.sum(tau * tau) * Ts)
-    m["tau_tv"] = float(np.sum(np.abs(np.diff(tau, axis=1))))
-    m["duty_tv"] = float(np.sum(np.abs(np.diff(duty, axis=1))))
-    first = running & (t <= 1.0)
+        put(f"true_{e}_std", _stats(true[e], running)[1])
+        put(f"true_{e}_std_late", _stats(true[e], late)[1])
+    tau = np.stack([np.asarray(cols["tauL"], float).T, np.asarray(cols["tauR"], float).T], axis=1)  # (N, 2, steps)
+    duty = np.stack([np.asarray(cols["dutyL"], float).T, np.asarray(cols["dutyR"], float).T], axis=1)
+    steps = tau.shape[2]
+    put("peak_tau", [float(v) for v in np.max(np.abs(tau), axis=(1, 2))] if steps else [0.0] * n)
+    put("effort", [float(v) * Ts for v in np.sum((tau * tau).reshape(n, -1), axis=1)])
+    put("tau_tv", [float(v) for v in np.sum(np.abs(np.diff(tau, axis=2)).reshape(n, -1), axis=1)])
+    put("duty_tv", [float(v) for v in np.sum(np.abs(np.diff(duty, axis=2)).reshape(n, -1), axis=1)])
+    first = running & (t <= 1.0)[:, None]
     for ch in ("v", "w"):
-        d = np.asarray(cols[f"{ch}_dhat"], float)[first]
-        m[f"eso_peak_{ch}"] = float(np.max(np.abs(d))) if d.size else None
-    last_mode, last_fault = cols["mode"][-1], cols["fault"][-1]
-    m["final_mode"] = str(last_mode)
-    m["fault"] = str(last_fault)
-    faulted = np.flatnonzero(mode == "FAULT")
-    m["fault_time"] = float(t[faulted[0]]) if faulted.size else None
-    m["steps"] = int(len(t))
+        d = np.abs(np.asarray(cols[f"{ch}_dhat"], float))
+        peak = np.max(np.where(first, d, -1.0), axis=0) if steps else np.full(n, -1.0)
+        put(f"eso_peak_{ch}", [float(v) if f.any() else None for v, f in zip(peak, first.T)])
+    faulted = mode == int(Mode.FAULT)
+    any_fault = faulted.any(axis=0)
+    first_fault = np.argmax(faulted, axis=0)
+    for i, d in enumerate(m):
+        d["final_mode"] = MODE_NAMES[int(mode[-1, i])]
+        d["fault"] = FAULT_NAMES[int(cols["fault"][-1, i])]
+        d["fault_time"] = float(t[first_fault[i]]) if any_fault[i] else None
+        d["steps"] = int(len(t))
     return m
+
+
+def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> dict[str, object]:
+    """Metrics of one robot's columns, with mode and fault as names (``with_mode_names``):
+    batch_metrics of a batch of one."""
+    codes = {name: code for code, name in MODE_NAMES.items()}
+    faults = {name: code for code, name in FAULT_NAMES.items()}
+    batch = {k: (np.asarray(v)[:, None] if k != "t" else np.asarray(v)) for k, v in cols.items()
+             if k not in ("mode", "fault")}
+    batch["mode"] = np.array([codes[str(x)] for x in cols["mode"]])[:, None]
+    batch["fault"] = np.array([faults[str(x)] for x in cols["fault"]])[:, None]
+    return batch_metrics(batch, transient)[0]
 
 
 #: (key, label, unit) in the order tables print them

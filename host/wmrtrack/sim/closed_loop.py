@@ -27,7 +27,8 @@ import numpy as np
 from ..config import PlantParams
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
 from ..scenario import InitialState, Scenario
-from .plant import STATE_FIELDS, Plant
+from .cplant import make_plant
+from .plant import STATE_FIELDS
 from .sensors import RawSensors, measure_exact
 
 #: controller models: the golden model in float64 or float32 (MIL), the C core (SIL)
@@ -72,11 +73,13 @@ def calibration_steps(sc: Scenario) -> int:
 
 def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None = None,
         initials: Sequence[InitialState] | None = None, steps: int | None = None,
-        seeds: Sequence[int] | None = None, controller=None) -> Record:
+        seeds: Sequence[int] | None = None, controller=None, plant_backend: str = "numpy") -> Record:
     """Run scenario ``sc`` for N robots (N = len(plants), default 1 robot of the scenario).
 
     ``seeds`` seeds each robot's sensor noise (default: the scenario's seed + robot index).
-    ``controller`` replaces the model's controller (anything with ``start`` and ``step``)."""
+    ``controller`` replaces the model's controller (anything with ``start`` and ``step``).
+    ``plant_backend`` "c" runs the float64 plant in C (sim/cplant.py: the same to rounding,
+    for sweeps); "numpy" is the reference."""
     plants = list(plants) if plants is not None else [sc.plant]
     initials = list(initials) if initials is not None else [sc.initial] * len(plants)
     if len(initials) != len(plants):
@@ -86,7 +89,7 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     steps = sc.steps if steps is None else steps
     Ts = sc.controller.Ts
     init = np.array([[getattr(s, f) for s in initials] for f in STATE_FIELDS], float)
-    plant = Plant(plants, init, sc.actuator, sc.disturbances, sc.substeps)
+    plant = make_plant(plant_backend, plants, init, sc.actuator, sc.disturbances, sc.substeps)
     ctrl = controller if controller is not None else make_controller(sc, model, n)
     dtype = np.float64 if model == "f64" and controller is None else np.float32
     raw = RawSensors(sc.sensors, sc.controller, seeds, Ts) if sc.sensors.kind == "raw" else None

@@ -1,0 +1,201 @@
+/* wmr_plant: see wmr_plant.h. Every expression follows sim/plant.py, sim/actuators.py
+ * and sim/disturbances.py in the order numpy evaluates it. */
+#include "wmr_plant.h"
+
+#include <math.h>
+
+#define ROWS 8
+
+typedef struct {
+    double m, d, r, b, J, caster_offset;
+    double gain_v, gain_omega;
+} robot_t;
+
+static double clip1(double x)
+{
+    return x < -1.0 ? -1.0 : (x > 1.0 ? 1.0 : x);
+}
+
+static void actuator(const wmr_sim_actuator_t *a, const double *s, const double *cmd, const robot_t *p,
+                     double *tauL, double *tauR)
+{
+    double speed[2], duty[2], tau[2];
+    double traction = 1.0;
+    int w;
+    if (a->kind == WMR_SIM_ACT_IDEAL) {
+        *tauL = cmd[0];
+        *tauR = cmd[1];
+        return;
+    }
+    speed[0] = (s[3] - p->b * s[4]) / p->r;
+    speed[1] = (s[3] + p->b * s[4]) / p->r;
+    if (a->slip_max != 0.0) {
+        traction = 1.0 - a->slip_max * fabs(s[3]) / (fabs(s[3]) + a->slip_speed);
+    }
+    for (w = 0; w < 2; ++w) {
+        duty[w] = clip1(cmd[2 + w]);
+        if (fabs(duty[w]) < a->deadband) {
+            duty[w] = 0.0;
+        }
+        tau[w] = a->kt / a->Ra * (a->V_batt * duty[w] - a->ke * a->N * speed[w]) * a->N;
+        tau[w] = tau[w] * traction;
+    }
+    *tauL = tau[0];
+    *tauR = tau[1];
+}
+
+/* UnevenGround.slope_curvature for one wheel at (px, py), heading (cth, sth). */
+static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double px, double py, double cth,
+                            double sth, double *slope, double *curv)
+{
+    size_t off = g->per_robot ? robot * g->bumps : 0u;
+    double w2 = g->width * g->width;
+    double two_w2 = 2.0 * w2;
+    double sl = 0.0, cu = 0.0;
+    size_t i;
+    for (i = 0; i < g->bumps; ++i) {
+        double dx = px - g->cx[off + i];
+        double dy = py - g->cy[off + i];
+        double e, u;
+        if (fabs(dx) > g->cutoff || fabs(dy) > g->cutoff) {
+            continue;      /* exp(-(cutoff / width)^2 / 2): nothing a float64 sum keeps */
+        }
+        e = g->h[off + i] * exp(-(dx * dx + dy * dy) / two_w2);
+        u = dx * cth + dy * sth;
+        sl += -e * u / w2;
+        cu += e * (u * u / w2 - 1.0) / w2;
+    }
+    *slope = sl;
+    *curv = cu;
+}
+
+/* A stage's values shared by every term: cos and sin of the heading, and sin t + cos t
+ * (the same for every robot: computed once per call, see wmr_sim_advance). */
+typedef struct {
+    double cth, sth, sin_cos_t;
+} stage_t;
+
+static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const stage_t *g, const double *s,
+                        const robot_t *p, double *a, double *b)
+{
+    if (dd->kind == WMR_SIM_DIST_PAPER) {
+        double w = dd->scale * g->sin_cos_t;
+        *a = -(g->cth + g->sth) * w / p->m;
+        *b = -w / (p->J - p->m * (p->d * p->d));
+    } else if (dd->kind == WMR_SIM_DIST_OMNI) {
+        double angle = dd->rollers * s[7] / dd->r_caster;
+        *a = dd->amp_v * sin(angle);
+        *b = dd->amp_omega * sin(angle + dd->phase);
+    } else {
+        double cth = g->cth, sth = g->sth;
+        double sl, cl, sr, cr;
+        slope_curvature(dd, robot, s[0] - p->b * sth, s[1] + p->b * cth, cth, sth, &sl, &cl);
+        slope_curvature(dd, robot, s[0] + p->b * sth, s[1] - p->b * cth, cth, sth, &sr, &cr);
+        *a = -9.81 * 0.5 * (sl + sr) - dd->impulse * s[3] * s[3] * 0.5 * (cl + cr);
+        *b = -dd->k_omega * (sr - sl);
+    }
+}
+
+/* Plant.derivative; cmd NULL holds v and omega. */
+static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
+                       size_t robot, double sin_cos_t, const double *s, const double *cmd, const robot_t *p,
+                       double *out)
+{
+    double dv = 0.0, dw = 0.0;
+    stage_t g;
+    size_t j;
+    g.cth = cos(s[2]);
+    g.sth = sin(s[2]);
+    g.sin_cos_t = sin_cos_t;
+    if (cmd != NULL) {
+        double tauL, tauR;
+        actuator(act, s, cmd, p, &tauL, &tauR);
+        dv = (tauL + tauR) * p->gain_v;
+        dw = (tauR - tauL) * p->gain_omega;
+        for (j = 0; j < ndist; ++j) {
+            double a, b;
+            disturbance(&dist[j], robot, &g, s, p, &a, &b);
+            dv = dv + a;
+            dw = dw + b;
+        }
+    }
+    out[0] = s[3] * g.cth;
+    out[1] = s[3] * g.sth;
+    out[2] = s[4];
+    out[3] = dv;
+    out[4] = dw;
+    out[5] = (s[3] - p->b * s[4]) / p->r;
+    out[6] = (s[3] + p->b * s[4]) / p->r;
+    out[7] = hypot(s[3], s[4] * p->caster_offset);
+}
+
+void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
+                     const double *velocity, long k, double Ts, int substeps,
+                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+{
+    double h = Ts / (double)substeps;
+    double sc[WMR_SIM_MAX_SUBSTEPS][3];     /* sin t + cos t at each stage's time */
+    size_t i;
+    int jj;
+    if (substeps < 1 || substeps > WMR_SIM_MAX_SUBSTEPS) {
+        return;                             /* refused by the caller (cplant.py) */
+    }
+    for (jj = 0; jj < substeps; ++jj) {
+        double t = ((double)k + (double)jj / (double)substeps) * Ts;
+        double ts[3];
+        int q;
+        ts[0] = t;
+        ts[1] = t + h / 2.0;
+        ts[2] = t + h;
+        for (q = 0; q < 3; ++q) {
+            sc[jj][q] = sin(ts[q]) + cos(ts[q]);
+        }
+    }
+    for (i = 0; i < n; ++i) {
+        robot_t p;
+        double s[ROWS], cmd[4], k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
+        const double *c = cmd;
+        int j, q;
+        p.m = params[0 * n + i];
+        p.d = params[1 * n + i];
+        p.r = params[2 * n + i];
+        p.b = params[3 * n + i];
+        p.J = params[4 * n + i];
+        p.caster_offset = params[5 * n + i];
+        p.gain_v = 1.0 / (p.m * p.r);
+        p.gain_omega = p.b / ((p.J - p.m * (p.d * p.d)) * p.r);
+        for (q = 0; q < ROWS; ++q) {
+            s[q] = state[(size_t)q * n + i];
+        }
+        if (velocity != NULL) {
+            s[3] = velocity[i];
+            s[4] = velocity[n + i];
+            c = NULL;
+        } else {
+            for (q = 0; q < 4; ++q) {
+                cmd[q] = command[(size_t)q * n + i];
+            }
+        }
+        for (j = 0; j < substeps; ++j) {
+            derivative(act, dist, ndist, i, sc[j][0], s, c, &p, k1);
+            for (q = 0; q < ROWS; ++q) {
+                tmp[q] = s[q] + (h / 2.0) * k1[q];
+            }
+            derivative(act, dist, ndist, i, sc[j][1], tmp, c, &p, k2);
+            for (q = 0; q < ROWS; ++q) {
+                tmp[q] = s[q] + (h / 2.0) * k2[q];
+            }
+            derivative(act, dist, ndist, i, sc[j][1], tmp, c, &p, k3);
+            for (q = 0; q < ROWS; ++q) {
+                tmp[q] = s[q] + h * k3[q];
+            }
+            derivative(act, dist, ndist, i, sc[j][2], tmp, c, &p, k4);
+            for (q = 0; q < ROWS; ++q) {
+                s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
+            }
+        }
+        for (q = 0; q < ROWS; ++q) {
+            state[(size_t)q * n + i] = s[q];
+        }
+    }
+}

@@ -1,0 +1,47 @@
+/* wmr_plant: the simulator's float64 robot (host/wmrtrack/sim/plant.py) in C, for a
+ * batch of N robots: the same equations, the same RK4 with substeps and zero-order
+ * hold, the same actuator and disturbance models, operation for operation, so that
+ * one period agrees with the numpy plant to rounding (tests/test_plant_c.py pins it at
+ * 1e-12 relative). Host only: double and libm are allowed here, never in the core.
+ *
+ * Arrays are numpy's row-major layout: state (8, n) = x, y, theta, v, omega, phiL,
+ * phiR, s_caster; params (6, n) = m, d, r, b, J, caster_offset; command (4, n) = tauL,
+ * tauR, dutyL, dutyR; velocity (2, n) = v, omega set and held (the kin-only baseline:
+ * no dynamics, no actuator, no disturbance). */
+#ifndef WMR_PLANT_H
+#define WMR_PLANT_H
+
+#include <stddef.h>
+
+/* RK4 steps per period at most (a scenario's substeps rule says the same) */
+#define WMR_SIM_MAX_SUBSTEPS 1000
+
+enum { WMR_SIM_ACT_IDEAL = 0, WMR_SIM_ACT_DC_MOTOR = 1 };
+enum { WMR_SIM_DIST_PAPER = 0, WMR_SIM_DIST_OMNI = 1, WMR_SIM_DIST_GROUND = 2 };
+
+typedef struct {
+    int kind;                   /* WMR_SIM_ACT_* */
+    double kt, ke, Ra, V_batt, N, deadband, slip_max, slip_speed;     /* DcMotor */
+} wmr_sim_actuator_t;
+
+typedef struct {
+    int kind;                   /* WMR_SIM_DIST_* */
+    double scale;               /* PaperTauD */
+    double rollers, r_caster, amp_v, amp_omega, phase;                 /* OmniRollers */
+    /* UnevenGround: bump centres cx, cy and signed heights h, `bumps` per field; one
+     * field for all robots (per_robot 0) or robot i's at offset i * bumps */
+    size_t bumps;
+    int per_robot;
+    const double *cx, *cy, *h;
+    double width, impulse, k_omega;
+    double cutoff;              /* bumps farther than this along x or y are skipped, m */
+} wmr_sim_disturbance_t;
+
+/* Integrate every robot from t_k = k Ts to t_(k+1) in `substeps` RK4 steps (1 ..
+ * WMR_SIM_MAX_SUBSTEPS; otherwise nothing is done), the command (or the velocity,
+ * when not NULL) held. */
+void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
+                     const double *velocity, long k, double Ts, int substeps,
+                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
+
+#endif

@@ -1,0 +1,150 @@
+"""The float64 plant in C (host/csrc/wmr_plant.c) behind the interface of
+:class:`~wmrtrack.sim.plant.Plant`: the same equations, RK4, substeps and models for a
+batch of robots in one call per period, for Monte Carlo sweeps (``--plant c``).
+
+Each actuator and disturbance model of the scenario is described to C by
+:func:`c_models`; a model without a C implementation is refused by name (run it with
+the numpy plant). One period agrees with the numpy plant to rounding: libm's and
+numpy's sin, cos and exp may differ in the last bit, numpy sums the bumps of the
+uneven ground pairwise and C in order, and C skips bumps more than 12 widths away
+along x or y (their terms are below exp(-72) of a bump's height). tests/test_plant_c.py
+pins one period at 1e-12 relative.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..config import PlantParams
+from .actuators import DcMotor, IdealTorque
+from .disturbances import OmniRollers, PaperTauD, UnevenGround
+from .plant import WHEEL_ROWS, PlantArrays
+
+PLANT_BACKENDS = ("numpy", "c")
+#: bumps farther than this many widths along x or y are skipped by the C plant
+GROUND_CUTOFF_WIDTHS = 12.0
+REPO = Path(__file__).resolve().parents[3]
+
+
+class PlantBackendError(ValueError):
+    """The C plant cannot run this scenario (a model it does not implement), or is not built."""
+
+
+_lib = None
+
+
+def load():
+    """The C plant extension, checked against its sources in the repository."""
+    global _lib
+    if _lib is not None:
+        return _lib
+    hint = "run `make setup` (or `pip install -e .` at the repository root) to build it"
+    try:
+        mod = importlib.import_module("wmrtrack._plant")
+    except ImportError as exc:
+        raise PlantBackendError(f"the C plant extension wmrtrack._plant is not built ({exc}); {hint}") from None
+    build = REPO / "bindings" / "build_plant.py"
+    if build.exists():
+        sys.path.insert(0, str(build.parent))
+        try:
+            import build_plant
+        finally:
+            sys.path.pop(0)
+        if mod.ffi.string(mod.lib.wmr_plant_build_hash()).decode() != build_plant.source_hash():
+            raise PlantBackendError(f"the C plant extension {mod.__file__} is stale; {hint}")
+    _lib = mod
+    return mod
+
+
+def c_models(ffi, lib, actuator, disturbances, n: int):
+    """(actuator struct, disturbance array, keep-alive list) for the scenario's models."""
+    act = ffi.new("wmr_sim_actuator_t *")
+    if isinstance(actuator, IdealTorque):
+        act.kind = lib.WMR_SIM_ACT_IDEAL
+    elif isinstance(actuator, DcMotor):
+        act.kind = lib.WMR_SIM_ACT_DC_MOTOR
+        for f in ("kt", "ke", "Ra", "V_batt", "N", "deadband", "slip_max", "slip_speed"):
+            setattr(act, f, float(getattr(actuator, f)))
+    else:
+        raise PlantBackendError(f"the C plant has no actuator model {type(actuator).__name__}: use --plant numpy")
+    dist = ffi.new("wmr_sim_disturbance_t[]", max(1, len(disturbances)))
+    keep = []
+    for d, model in zip(dist, disturbances):
+        if isinstance(model, PaperTauD):
+            d.kind, d.scale = lib.WMR_SIM_DIST_PAPER, float(model.scale)
+        elif isinstance(model, OmniRollers):
+            d.kind = lib.WMR_SIM_DIST_OMNI
+            for f in ("rollers", "r_caster", "amp_v", "amp_omega", "phase"):
+                setattr(d, f, float(getattr(model, f)))
+        elif isinstance(model, UnevenGround):
+            d.kind = lib.WMR_SIM_DIST_GROUND
+            c, h = model._c, model._h
+            per_robot = h.ndim == 2
+            if per_robot and h.shape[0] != n:
+                raise PlantBackendError(f"an uneven ground of {h.shape[0]} fields for {n} robots")
+            cx, cy, hh = (np.ascontiguousarray(a, float).reshape(-1) for a in (c[..., 0], c[..., 1], h))
+            keep += [cx, cy, hh]
+            d.cx, d.cy, d.h = (ffi.from_buffer("double[]", a) for a in (cx, cy, hh))
+            d.bumps, d.per_robot = h.shape[-1], int(per_robot)
+            d.width, d.impulse, d.k_omega = float(model.width), float(model.impulse), float(model.k_omega)
+            d.cutoff = GROUND_CUTOFF_WIDTHS * float(model.width)
+        else:
+            raise PlantBackendError(f"the C plant has no disturbance model {type(model).__name__}: "
+                                    f"use --plant numpy")
+    return act, dist, keep
+
+
+class CPlant:
+    """:class:`~wmrtrack.sim.plant.Plant`'s interface (``state`` (8, N), ``advance``) on
+    the C plant."""
+
+    def __init__(self, params: Sequence[PlantParams], initial: np.ndarray, actuator, disturbances,
+                 substeps: int = 10):
+        if substeps < 1:
+            raise ValueError(f"substeps = {substeps} violates substeps >= 1")
+        mod = load()
+        self._ffi, self._lib = mod.ffi, mod.lib
+        if substeps > self._lib.WMR_SIM_MAX_SUBSTEPS:
+            raise PlantBackendError(f"substeps = {substeps}: the C plant integrates at most "
+                                    f"{self._lib.WMR_SIM_MAX_SUBSTEPS} per period; use --plant numpy")
+        self.p = PlantArrays.of(params)
+        n = len(params)
+        init = np.array(initial, float).reshape(5, n)
+        self.state = np.ascontiguousarray(np.vstack([init, np.zeros((WHEEL_ROWS, n))]))
+        self._params = np.ascontiguousarray(np.stack([self.p.m, self.p.d, self.p.r, self.p.b, self.p.J,
+                                                      self.p.caster_offset]))
+        self._act, self._dist, self._keep = c_models(self._ffi, self._lib, actuator, tuple(disturbances), n)
+        self._ndist = len(tuple(disturbances))
+        self.substeps = substeps
+
+    def advance(self, k: int, Ts: float, command, velocity=None) -> None:
+        """As Plant.advance: from t_k to t_(k+1), the command (or the velocity) held."""
+        ffi = self._ffi
+        s = np.ascontiguousarray(self.state, float).copy()
+        n = s.shape[1]
+        if velocity is not None:
+            vel = np.ascontiguousarray(np.stack([np.broadcast_to(np.asarray(v, float), (n,)) for v in velocity]))
+            cmd_ptr, vel_ptr = ffi.NULL, ffi.from_buffer("double[]", vel)
+        else:
+            cmd = np.ascontiguousarray(np.stack([np.broadcast_to(np.asarray(command[f], float), (n,))
+                                                 for f in ("tauL", "tauR", "dutyL", "dutyR")]))
+            cmd_ptr, vel_ptr = ffi.from_buffer("double[]", cmd), ffi.NULL
+        self._lib.wmr_sim_advance(n, ffi.from_buffer("double[]", s), ffi.from_buffer("double[]", self._params),
+                                  cmd_ptr, vel_ptr, int(k), float(Ts), self.substeps, self._act, self._dist,
+                                  self._ndist)
+        self.state = s
+
+
+def make_plant(backend: str, params, initial, actuator, disturbances, substeps: int = 10):
+    """The plant of ``backend`` (numpy: the reference; c: the same in C)."""
+    from .plant import Plant
+    if backend == "numpy":
+        return Plant(params, initial, actuator, disturbances, substeps)
+    if backend == "c":
+        return CPlant(params, initial, actuator, disturbances, substeps)
+    raise PlantBackendError(f"unknown plant {backend!r}; expected one of {', '.join(PLANT_BACKENDS)}")

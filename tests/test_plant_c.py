@@ -1,0 +1,122 @@
+"""The float64 plant in C (sim/cplant.py, host/csrc/wmr_plant.c) against the numpy plant
+it mirrors: one period for every actuator and disturbance model, robots that differ,
+states drawn at random; whole closed-loop runs; the sweep on both; refusals by name."""
+
+import subprocess
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from wmrtrack.config import PlantParams
+from wmrtrack.scenario import load_scenario, with_duration
+from wmrtrack.sim.actuators import DcMotor, IdealTorque
+from wmrtrack.sim.closed_loop import run
+from wmrtrack.sim.cplant import CPlant, PlantBackendError, make_plant
+from wmrtrack.sim.disturbances import OmniRollers, PaperTauD, UnevenGround
+from wmrtrack.sim.plant import Plant
+
+#: one period's agreement, relative to max(1, |value|) per state component
+TOLERANCE = 1e-12
+
+MODELS = {
+    "ideal, paper": (IdealTorque(), (PaperTauD(),)),
+    "ideal, none": (IdealTorque(), ()),
+    "dc motor with slip, rollers": (DcMotor(slip_max=0.3), (OmniRollers(),)),
+    "dc motor, rollers, ground": (DcMotor(), (OmniRollers(), UnevenGround(seed=3))),
+    "ideal, ground per robot": (IdealTorque(), (UnevenGround(bumps=200, area=3.0).per_robot(range(16)),)),
+}
+
+
+def random_case(n, rng):
+    params = [replace(PlantParams(), m=float(rng.uniform(8, 12)), J=float(rng.uniform(0.5, 0.7)),
+                      r=float(rng.uniform(0.05, 0.07))) for _ in range(n)]
+    init = np.stack([rng.uniform(0, 3, n), rng.uniform(0, 3, n), rng.uniform(-20, 20, n), rng.uniform(-1, 1, n),
+                     rng.uniform(-2, 2, n)])
+    wheels = rng.uniform(-50, 50, (3, n))
+    command = {"tauL": rng.uniform(-3, 3, n), "tauR": rng.uniform(-3, 3, n), "dutyL": rng.uniform(-1.2, 1.2, n),
+               "dutyR": rng.uniform(-1.2, 1.2, n)}
+    command["dutyL"][:3] = [0.01, -0.02, 0.0]        # inside the dc motor's deadband
+    return params, init, wheels, command
+
+
+def agreement(a, b):
+    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(a))))
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_one_period_agrees_with_the_numpy_plant(name):
+    actuator, dist = MODELS[name]
+    rng = np.random.default_rng(len(name))
+    params, init, wheels, command = random_case(16, rng)
+    worst = 0.0
+    for k in (0, 7, 1234):
+        plants = []
+        for make in (Plant, CPlant):
+            p = make(params, init, actuator, dist, substeps=10)
+            p.state[5:] = wheels
+            p.advance(k, 0.01, command)
+            plants.append(p.state)
+        worst = max(worst, agreement(*plants))
+    assert worst <= TOLERANCE, f"{name}: {worst:.3g}"
+
+
+def test_held_velocity_agrees_and_keeps_the_velocity():
+    """The kin-only baseline's path: v and omega set and held, no dynamics."""
+    rng = np.random.default_rng(5)
+    params, init, wheels, _ = random_case(8, rng)
+    velocity = (rng.uniform(-1, 1, 8), rng.uniform(-1, 1, 8))
+    states = []
+    for make in (Plant, CPlant):
+        p = make(params, init, IdealTorque(), (PaperTauD(),), substeps=4)
+        p.advance(3, 0.02, None, velocity)
+        states.append(p.state)
+    assert agreement(*states) <= TOLERANCE
+    assert np.array_equal(states[1][3], velocity[0]) and np.array_equal(states[1][4], velocity[1])
+
+
+@pytest.mark.parametrize("name", ["paper", "field"])
+def test_whole_closed_loop_runs_follow_the_numpy_plant(name):
+    """40 s with the C core: measured here, paper bit for bit, field within 5e-19 m
+    (the bumps summed in another order); held to 1e-9 m and 1e-9 rad."""
+    sc = load_scenario(name)
+    a, b = run(sc, "c", plant_backend="numpy"), run(sc, "c", plant_backend="c")
+    for f in ("x", "y", "theta"):
+        assert np.max(np.abs(a.columns[f] - b.columns[f])) <= 1e-9, f
+
+
+def test_a_sweep_on_the_c_plant_gives_the_numpy_plants_statistics():
+    from wmrtrack.sweep import parse_vary, sweep
+    sc = with_duration(load_scenario("field"), 3.0)
+    kw = dict(vary=parse_vary("m=±10%,seed"), controllers=("dcl",), model="c", seed=4, chunk=3)
+    a, b = sweep(sc, 3, plant="numpy", **kw), sweep(sc, 3, plant="c", **kw)
+    for ra, rb in zip(a.metrics["dcl"], b.metrics["dcl"]):
+        for key in ("true_xe_std", "true_ye_std", "duty_tv", "peak_tau"):
+            assert ra[key] == pytest.approx(rb[key], rel=1e-9), key
+    assert b.plant == "c"
+
+
+def test_models_without_a_c_implementation_are_refused_by_name():
+    class Gusts:
+        def __call__(self, t, state, plant):
+            return 0.0, 0.0
+    with pytest.raises(PlantBackendError, match="no disturbance model Gusts"):
+        make_plant("c", [PlantParams()], np.zeros(5), IdealTorque(), (Gusts(),))
+    with pytest.raises(PlantBackendError, match="unknown plant 'fortran'"):
+        make_plant("fortran", [PlantParams()], np.zeros(5), IdealTorque(), ())
+    with pytest.raises(PlantBackendError, match="at most 1000"):
+        make_plant("c", [PlantParams()], np.zeros(5), IdealTorque(), (), substeps=1001)
+
+
+def test_the_c_plant_compiles_warning_free_with_strict_flags(tmp_path):
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "bindings"))
+    try:
+        import build_plant
+    finally:
+        sys.path.pop(0)
+    p = subprocess.run(["gcc", *build_plant.STRICT_FLAGS, *build_plant.FLAGS, "-c", str(build_plant.SOURCES[0]),
+                        "-o", str(tmp_path / "plant.o")], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
