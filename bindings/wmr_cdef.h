@@ -218,6 +218,9 @@ typedef struct {
     int fresh;
     uint32_t k_run;
     float xr, yr, thetar;
+    uint32_t half_turn_bits;
+    float half_turn_sin, half_turn_cos;
+    int half_turn_known;
     wmr_channel_state_t sv, sw;
     wmr_frontend_t fe;
 } wmr_ctx_t;

@@ -162,3 +162,39 @@ def test_wrap_any_angle_in_domain_lands_in_range(a):
     turns = (a - float(w)) / (2 * np.pi)
     # congruent to the input: the reduction is exact to a few float32 ulps of |a|
     assert abs(turns - round(turns)) * 2 * np.pi <= 4 * float(np.spacing(F(max(abs(a), 4.0))))
+
+
+def test_wrap_near_gives_wraps_bits_but_at_the_ends_of_the_range():
+    """wrap_near (the turn picked by comparison, for |a| <= 2 pi_f) returns wrap_f32's
+    bits on a dense grid, and beyond 2 pi_f it is wrap_f32. They differ at the ends of
+    (-pi_f, pi_f] only, where wrap_f32's rounded division takes an angle already in
+    range a turn away (pi_f to -pi_f + 2.4e-7, -3.1415925 to pi_f: congruent, a turn
+    apart): wrap_near leaves every angle in range as it is."""
+    two = float(nm.TWO_PI_F)
+    a = np.concatenate([grid(-two, two, 4_000_001),
+                        np.array([nm.PI_F, -nm.PI_F, nm.TWO_PI_F, -nm.TWO_PI_F, F(0.0), F(-0.0),
+                                  np.nextafter(nm.PI_F, F(0)), np.nextafter(-nm.PI_F, F(0)),
+                                  np.nextafter(nm.PI_F, F(4)), np.nextafter(-nm.PI_F, F(-4))], F),
+                        grid(-1000.0, 1000.0, 100_001)])
+    near, full = nm.wrap_near_f32(a), nm.wrap_f32(a)
+    differ = near.view(np.uint32) != full.view(np.uint32)
+    assert set(a[differ].tolist()) == {float(nm.PI_F), float(np.nextafter(-nm.PI_F, F(0)))}
+    assert np.all(near > -nm.PI_F) and np.all(near <= nm.PI_F)
+    inside = (a > -nm.PI_F) & (a <= nm.PI_F)
+    assert np.array_equal(near[inside].view(np.uint32), a[inside].view(np.uint32))
+
+
+# The maximum errors in ulps (analysis/accuracy.py, printed by `make bench`) as measured
+# when the table was made, rounded up: a worse approximation fails here.
+ULP_BOUNDS = {"sin": 1.5, "cos": 1.5, "atan": 4.0, "atan2": 4.5, "pow(x, 0.3)": 6.5, "pow(x, 0.7)": 13.0,
+              "pow(x, 0.9)": 20.0, "pow(x, 0.5)": 0.5, "wrap": 17.0, "wrap_near": 0.5}
+
+
+def test_the_ulp_table_of_the_float32_functions(capsys):
+    from wmrtrack.analysis.accuracy import format_ulp_table, ulp_table
+    rows = ulp_table()
+    with capsys.disabled():
+        print("\n" + format_ulp_table(rows))
+    assert {name for name, _, _ in rows} == set(ULP_BOUNDS)
+    for name, _, e in rows:
+        assert e <= ULP_BOUNDS[name], f"{name}: {e:.2f} ulp"

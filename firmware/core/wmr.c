@@ -248,6 +248,7 @@ static void reset_reference(wmr_ctx_t *ctx)
     ctx->xr = ctx->cfg.ref.x0;
     ctx->yr = ctx->cfg.ref.y0;
     ctx->thetar = wmr_wrapf(ctx->cfg.ref.theta0);
+    ctx->half_turn_known = 0;
 }
 
 static const wmr_channel_state_t zero_state = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
@@ -366,7 +367,6 @@ static void ref_advance(wmr_ctx_t *ctx, float vr, float wr)
     float h = delta * 0.5f;
     int straight = wmr_absf(delta) < WMR_STRAIGHT_LIMIT_F;
     float sh;
-    float ch;
     float sinc;
     float chord;
     float sphi;
@@ -374,14 +374,19 @@ static void ref_advance(wmr_ctx_t *ctx, float vr, float wr)
     if (straight) {
         sinc = 1.0f;
     } else {
-        wmr_sincosf(h, &sh, &ch);
+        if (!ctx->half_turn_known || ctx->half_turn_bits != wmr_to_bits(h)) {
+            wmr_sincosf(h, &ctx->half_turn_sin, &ctx->half_turn_cos);
+            ctx->half_turn_bits = wmr_to_bits(h);
+            ctx->half_turn_known = 1;
+        }
+        sh = ctx->half_turn_sin;
         sinc = sh / h;
     }
     chord = vr * Ts * sinc;
     wmr_sincosf(straight ? ctx->thetar : ctx->thetar + h, &sphi, &cphi);
     ctx->xr = ctx->xr + chord * cphi;
     ctx->yr = ctx->yr + chord * sphi;
-    ctx->thetar = wmr_wrapf(ctx->thetar + delta);
+    ctx->thetar = wmr_wrap_nearf(ctx->thetar + delta);
 }
 
 /* ---- inner loop (golden/inner.py) ---------------------------------------------------- */
@@ -472,34 +477,26 @@ static float eso_gain(const wmr_ctx_t *ctx, float t, float eps)
     return ctx->cfg.eso_gain_constant ? 1.0f : WMR_TWO_OVER_PI_F * wmr_atanf(eps * t);
 }
 
-static int state_finite(const wmr_channel_state_t *s)
+/* The finite checks folded into sums of probes: x * 0 is +-0 for a finite x and NaN for
+ * an infinite or NaN one, and a sum of zeros stays zero, so a sum of probes compares
+ * equal to 0 exactly when every value is finite (a multiply and an add a value, no
+ * branch; the same answer as testing each with wmr_isfinitef). */
+static float state_probe(const wmr_channel_state_t *s)
 {
-    return wmr_isfinitef(s->z1) && wmr_isfinitef(s->z2) && wmr_isfinitef(s->yhat)
-           && wmr_isfinitef(s->dhat) && wmr_isfinitef(s->I);
+    return s->z1 * 0.0f + s->z2 * 0.0f + s->yhat * 0.0f + s->dhat * 0.0f + s->I * 0.0f;
 }
 
-static int output_finite(const wmr_output_t *o)
+static float output_probe(const wmr_output_t *o)
 {
-    const float f[14] = {o->xr, o->yr, o->thetar, o->xe, o->ye, o->thetae, o->ex, o->ey,
-                         o->vK, o->omegaK, o->tauL, o->tauR, o->dutyL, o->dutyR};
-    const wmr_channel_out_t *ch[2];
-    int i;
-    ch[0] = &o->v;
-    ch[1] = &o->w;
-    for (i = 0; i < 14; ++i) {
-        if (!wmr_isfinitef(f[i])) {
-            return 0;
-        }
-    }
-    for (i = 0; i < 2; ++i) {
-        const wmr_channel_out_t *c = ch[i];
-        if (!(wmr_isfinitef(c->z1) && wmr_isfinitef(c->z2) && wmr_isfinitef(c->yhat)
-              && wmr_isfinitef(c->dhat) && wmr_isfinitef(c->I) && wmr_isfinitef(c->s)
-              && wmr_isfinitef(c->e) && wmr_isfinitef(c->e1) && wmr_isfinitef(c->u))) {
-            return 0;
-        }
-    }
-    return 1;
+    const wmr_channel_out_t *v = &o->v;
+    const wmr_channel_out_t *w = &o->w;
+    float p = o->xr * 0.0f + o->yr * 0.0f + o->thetar * 0.0f + o->xe * 0.0f + o->ye * 0.0f
+              + o->thetae * 0.0f + o->ex * 0.0f + o->ey * 0.0f + o->vK * 0.0f + o->omegaK * 0.0f
+              + o->tauL * 0.0f + o->tauR * 0.0f + o->dutyL * 0.0f + o->dutyR * 0.0f;
+    p = p + v->z1 * 0.0f + v->z2 * 0.0f + v->yhat * 0.0f + v->dhat * 0.0f + v->I * 0.0f + v->s * 0.0f
+        + v->e * 0.0f + v->e1 * 0.0f + v->u * 0.0f;
+    return p + w->z1 * 0.0f + w->z2 * 0.0f + w->yhat * 0.0f + w->dhat * 0.0f + w->I * 0.0f + w->s * 0.0f
+           + w->e * 0.0f + w->e1 * 0.0f + w->u * 0.0f;
 }
 
 static void channel_out(wmr_channel_out_t *o, const wmr_channel_state_t *st, const law_t *l, float u)
@@ -588,7 +585,7 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
                 || !(wmr_isfinitef(x) && wmr_isfinitef(y) && wmr_isfinitef(theta) && wmr_isfinitef(v)
                      && wmr_isfinitef(omega))
                 || !(wmr_absf(theta) <= WMR_THETA_DOMAIN_F);
-    theta_m = wmr_wrapf(theta);
+    theta_m = wmr_wrap_nearf(theta);    /* a measured heading is most often wrapped already */
 
     /* 2. reference at t_k */
     n_run = k - ctx->k_run;
@@ -601,7 +598,7 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     /* 3. outer loop (golden/outer.py) */
     xe = xr - x;
     ye = yr - y;
-    thetae = wmr_wrapf(thetar - theta_m);
+    thetae = wmr_wrap_nearf(thetar - theta_m);
     wmr_sincosf(theta_m, &s_th, &c_th);
     ex = c_th * xe + s_th * ye;
     ey = -s_th * xe + c_th * ye;
@@ -639,10 +636,11 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     hold_v = (push_v * satL > 0.0f) || (push_v * satR > 0.0f);
     hold_w = (-push_w * satL > 0.0f) || (push_w * satR > 0.0f);
     if (cfg->velocity_loop == (uint32_t)WMR_LOOP_DCL) {
-        new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, &st_v, &lv, vK, eso_gain(ctx, t, cfg->v.eps), u_v,
-                               hold_v);
-        new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, &st_w, &lw, omegaK,
-                               eso_gain(ctx, t, cfg->omega.eps), u_w, hold_w);
+        /* one atan when both channels have the same eps (the paper's): the same bits */
+        float g_v = eso_gain(ctx, t, cfg->v.eps);
+        float g_w = wmr_to_bits(cfg->omega.eps) == wmr_to_bits(cfg->v.eps) ? g_v : eso_gain(ctx, t, cfg->omega.eps);
+        new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, &st_v, &lv, vK, g_v, u_v, hold_v);
+        new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, &st_w, &lw, omegaK, g_w, u_w, hold_w);
     } else {
         /* PI: only the integral of e moves; ideal: nothing does (fal_e is 0) */
         new_v = st_v;
@@ -659,7 +657,7 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     channel_out(&out->w, &st_w, &lw, u_w);
 
     /* 8. faults */
-    finite = output_finite(out) && state_finite(&new_v) && state_finite(&new_w);
+    finite = output_probe(out) + state_probe(&new_v) + state_probe(&new_w) == 0.0f;
     diverged = (xe * xe + ye * ye > ctx->max_pos_sq) || (wmr_absf(lv.e) > cfg->max_v_error)
                || (wmr_absf(lw.e) > cfg->max_omega_error);
     fault_now = !finite ? WMR_FAULT_NONFINITE : (diverged ? WMR_FAULT_DIVERGENCE : WMR_FAULT_NONE);

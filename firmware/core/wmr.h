@@ -300,6 +300,12 @@ typedef struct {
     int fresh;                 /* the next step is the first in RUN */
     uint32_t k_run;            /* the step that entered RUN */
     float xr, yr, thetar;      /* reference generator state */
+    /* the last half turn of the reference's step and its sine and cosine: a circle's,
+     * a line's and a square's repeat, so the sincos is computed once (a cache of a pure
+     * function: the same bits either way) */
+    uint32_t half_turn_bits;
+    float half_turn_sin, half_turn_cos;
+    int half_turn_known;
     wmr_channel_state_t sv, sw;
     wmr_frontend_t fe;
 } wmr_ctx_t;

@@ -168,7 +168,7 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
             fe->x = fe->x + Ts * (fe->v * c);
             fe->y = fe->y + Ts * (fe->v * s);
         }
-        fe->theta = wmr_wrapf(fe->theta + Ts * fe->rate);
+        fe->theta = wmr_wrap_nearf(fe->theta + Ts * fe->rate);
     }
 
     /* 4. magnetometer */
@@ -178,7 +178,7 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
             float my = (float)wrap16(((uint32_t)raw->mag_yh << 8) | (uint32_t)raw->mag_yl);
             if (mx != 0.0f || my != 0.0f) {
                 float heading = wmr_wrapf(f->mag_north - wmr_atan2f(my, mx));
-                fe->theta = wmr_wrapf(fe->theta + f->mag_gain * wmr_wrapf(heading - fe->theta));
+                fe->theta = wmr_wrap_nearf(fe->theta + f->mag_gain * wmr_wrap_nearf(heading - fe->theta));
                 flags |= WMR_SF_MAG_USED;
             }
         }

@@ -141,6 +141,17 @@ float wmr_wrapf(float a)
     return reduce_two_pi(a, n);
 }
 
+float wmr_wrap_nearf(float a)
+{
+    int32_t n;
+    if (!(wmr_absf(a) <= WMR_TWO_PI_F)) {
+        return wmr_wrapf(a);
+    }
+    n = ((a > WMR_PI_F) ? 1 : 0) - ((a <= -WMR_PI_F) ? 1 : 0);
+    /* no turn: a itself, the bits reduce_two_pi(a, 0) gives (a - 0 - 0 - 0) */
+    return (n == 0) ? a : reduce_two_pi(a, n);
+}
+
 float wmr_trunc_nonnegf(float x)
 {
     return (float)(int32_t)x;

@@ -77,6 +77,10 @@ float wmr_powf(float x, float p);
 /* Angle to (-pi_f, pi_f], pi_f = float32(pi). */
 float wmr_wrapf(float a);
 
+/* wmr_wrapf for |a| <= 2 pi_f (a difference of wrapped angles, a wrapped angle plus a
+ * step's turn): the turn chosen by comparison; beyond, wmr_wrapf. In (-pi_f, pi_f]. */
+float wmr_wrap_nearf(float a);
+
 /* Integer part of x >= 0 (x < 2^31): (float)(int32_t)x. */
 float wmr_trunc_nonnegf(float x);
 

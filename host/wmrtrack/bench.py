@@ -132,6 +132,9 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     for name, n, k, seconds in rows:
         rate = n * k / seconds
         print(f"{name:40s} {n:6d} {rate:14.0f} {1e9 / rate:14.0f}")
+    from .analysis.accuracy import format_ulp_table, ulp_table
+    print("\nfloat32 functions of the golden model and the C core, maximum error:")
+    print(format_ulp_table(ulp_table()))
     cores = os.cpu_count() or 1
     print(f"\nMonte Carlo (wmrtrack sweep, dcl, paper shortened to 1 s, {cores} worker processes):")
     print(f"{'model':40s} {'N':>6s} {'robot-steps/s':>14s} {'seconds':>14s}")

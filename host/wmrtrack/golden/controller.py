@@ -199,7 +199,7 @@ class Controller:
         # 1. measured state
         finite_in = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta) & np.isfinite(v) & np.isfinite(omega)
         bad_input = ~finite_in | ~(np.abs(theta) <= c(THETA_DOMAIN))
-        theta_m = num.wrap(theta)
+        theta_m = num.wrap_near(theta)       # a measured heading is most often wrapped already
 
         # 2. reference at t_k
         n_run = k - self.k_run

@@ -245,7 +245,7 @@ class FrontEnd:
             s, co = num.sincos(self.theta)
             self.x = np.where(live, self.x + self.Ts * (self.v * co), self.x)
             self.y = np.where(live, self.y + self.Ts * (self.v * s), self.y)
-        self.theta = np.where(live, num.wrap(self.theta + self.Ts * self.rate), self.theta)
+        self.theta = np.where(live, num.wrap_near(self.theta + self.Ts * self.rate), self.theta)
 
         # 4. magnetometer
         mag = g["mag_fresh"] != 0
@@ -254,7 +254,7 @@ class FrontEnd:
             my = wrap16((g["mag_yh"] << 8) | g["mag_yl"]).astype(num.dtype)
             use = mag & ((mx != zero) | (my != zero))
             heading = num.wrap(self.mag_north - num.atan2(my, mx))
-            theta = num.wrap(self.theta + self.mag_gain * num.wrap(heading - self.theta))
+            theta = num.wrap_near(self.theta + self.mag_gain * num.wrap_near(heading - self.theta))
             self.theta = np.where(use, theta, self.theta)
             flags |= np.where(use, SF_MAG_USED, 0)
         self.age["mag"] = np.where(mag, 0, np.minimum(self.age["mag"] + 1, AGE_LIMIT))

@@ -31,7 +31,8 @@ pow(x, p)   x >= 0, 0 < p <= 1: sqrt(x) when p == 0.5 (the paper's value, exact)
             Taylor polynomial of e**(f ln 2), |f| <= 1/2.
 wrap        angle to (-pi_f, pi_f]: Cody-Waite reduction by 2 pi with the nearest
             number of turns, re-reduced with one turn more or less when the
-            result fell outside.
+            result fell outside; ``wrap_near`` for |a| <= 2 pi_f (differences
+            and small steps of wrapped angles) picks the turn by comparison.
 ==========  =====================================================================
 
 The measured maximum errors are in ``tests/test_numerics.py`` (which asserts them on a
@@ -232,6 +233,17 @@ def wrap_f32(a: np.ndarray) -> np.ndarray:
     return _reduce_two_pi(a, n)
 
 
+def wrap_near_f32(a: np.ndarray) -> np.ndarray:
+    """wrap_f32 for an angle at most a turn outside the range (|a| <= 2 pi_f: the
+    difference of two wrapped angles, a wrapped angle plus one step's turn), with the
+    turn chosen by comparison instead of a rounded division; beyond that, wrap_f32.
+    The result is in (-pi_f, pi_f] either way; it may differ from wrap_f32's at the
+    ends of the range (wrap_f32 takes pi_f to -pi_f + 2.4e-7, this keeps pi_f)."""
+    n = np.where(a > PI_F, I32(1), I32(0)) - np.where(a <= -PI_F, I32(1), I32(0))
+    near = _reduce_two_pi(a, n)
+    return np.where(np.abs(a) <= TWO_PI_F, near, wrap_f32(a))
+
+
 def wrap_f64(a: np.ndarray) -> np.ndarray:
     """Angle to (-pi, pi] in float64."""
     r = np.remainder(a + np.pi, 2.0 * np.pi) - np.pi
@@ -266,6 +278,7 @@ class Numerics:
     atan2: Callable[[np.ndarray, np.ndarray], np.ndarray]
     pow: Callable[[np.ndarray, object], np.ndarray]
     wrap: Callable[[np.ndarray], np.ndarray]
+    wrap_near: Callable[[np.ndarray], np.ndarray]      # wrap for |a| <= 2 pi (faster in float32)
 
     def c(self, x: float):
         """A constant of this mode (float32: rounded once from float64)."""
@@ -294,8 +307,8 @@ class Numerics:
         return x.astype(np.int64 if self.dtype is np.float64 else np.int32).astype(self.dtype)
 
 
-F64_MODE = Numerics("f64", np.float64, _sincos_f64, np.arctan, np.arctan2, _pow_f64, wrap_f64)
-F32_MODE = Numerics("f32", np.float32, sincos_f32, atan_f32, atan2_f32, pow_f32, wrap_f32)
+F64_MODE = Numerics("f64", np.float64, _sincos_f64, np.arctan, np.arctan2, _pow_f64, wrap_f64, wrap_f64)
+F32_MODE = Numerics("f32", np.float32, sincos_f32, atan_f32, atan2_f32, pow_f32, wrap_f32, wrap_near_f32)
 
 MODES = {"f64": F64_MODE, "f32": F32_MODE}
 

@@ -43,7 +43,7 @@ def outer_gains(num: Numerics, kx: float, ky: float, ktheta: float) -> OuterGain
 def outer_loop(num: Numerics, g: OuterGains, x, y, theta, xr, yr, thetar, vr, omegar) -> OuterResult:
     xe = xr - x
     ye = yr - y
-    thetae = num.wrap(thetar - theta)
+    thetae = num.wrap_near(thetar - theta)
     s, c = num.sincos(theta)
     ex = c * xe + s * ye
     ey = -s * xe + c * ye

@@ -95,7 +95,7 @@ class Reference:
         sphi, cphi = num.sincos(np.where(straight, self.thetar, self.thetar + h))
         xr = self.xr + chord * cphi
         yr = self.yr + chord * sphi
-        thr = num.wrap(self.thetar + delta)
+        thr = num.wrap_near(self.thetar + delta)
         self.xr = np.where(mask, xr, self.xr)
         self.yr = np.where(mask, yr, self.yr)
         self.thetar = np.where(mask, thr, self.thetar)
