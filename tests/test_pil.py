@@ -17,12 +17,13 @@ from wmrtrack.proto import codec
 from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 
-# Regression bounds, generous (1.5x; measured on `paper` with the calibrated counter:
-# core step median about 1 650 instructions, whole period (receiving included) about
-# 24 100 with the STM32F407 board's interrupt-driven transmit ring; the budget of the
-# 10 ms period at 168 MHz is 1.68 M cycles).
-CORE_STEP_BOUND = 2_500
-PERIOD_BOUND = 36_000
+# Regression bounds, generous (about 1.5x; measured on `paper` with the calibrated
+# counter on 2026-12-16: core step median 1 347 instructions (1 527 on paper-sensors),
+# whole period from the poll that receives the frame 8 650 (it was 1 651 and 24 129
+# before the folded checks, the table CRC, block COBS and the direct transmit); the
+# budget of the 10 ms period at 168 MHz is 1.68 M cycles).
+CORE_STEP_BOUND = 2_000
+PERIOD_BOUND = 13_000
 
 
 @pytest.fixture(scope="module")

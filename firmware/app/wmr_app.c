@@ -425,7 +425,9 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
             if (app->frame_pending) {
                 app->frames_skipped += 1u;
             }
-            app->pending = *f;
+            /* unpacked here (65 bytes), not the whole frame copied (its payload buffer is
+             * the largest message's): the decoder checked the length */
+            (void)wmr_msg_sensor_frame_unpack(&app->pending, f->payload, f->len);
             app->frame_pending = 1u;
             app->frame_age = 0u;
         }
@@ -453,11 +455,9 @@ static size_t poll_link(wmr_app_t *app)
         }
     }
     if (app->frame_pending) {
-        wmr_msg_sensor_frame_t m;
         app->frame_pending = 0u;
         app->period_start = t0;        /* frames mode: the period is this poll, receiving included */
-        (void)wmr_msg_sensor_frame_unpack(&m, app->pending.payload, app->pending.len);
-        wmr_msg_sensor_frame_to_c(&m, &app->in);
+        wmr_msg_sensor_frame_to_c(&app->pending, &app->in);
         step(app);
     }
     return n;

@@ -56,7 +56,7 @@ typedef struct {
     uint32_t pwm_L, pwm_R;      /* the compare values applied now (what the motors get) */
     int32_t dir_L, dir_R;       /* and the direction bits */
     uint16_t enc_last_L, enc_last_R;   /* sensors mode: the counts read last period */
-    wmr_link_frame_t pending;   /* frames mode: the newest SENSOR_FRAME of this poll */
+    wmr_msg_sensor_frame_t pending;   /* frames mode: the newest SENSOR_FRAME of this poll */
     uint32_t frame_pending;     /* 1: pending holds a frame to step */
     uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
     uint32_t rx_refused;        /* frames the decoder refused (COBS, length, CRC, ...) */
