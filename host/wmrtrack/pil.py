@@ -166,11 +166,19 @@ class BoardController:
             raise
 
     def step(self, k: int, frame: dict, kind: str = "measured") -> dict[str, np.ndarray]:
+        self.send_frame(k, frame, kind)
+        return self.result(k)
+
+    def send_frame(self, k: int, frame: dict, kind: str = "measured") -> None:
+        """Step k's SENSOR_FRAME to the board (its STEP_RESULT: ``result(k)``)."""
         values = codec.values("SENSOR_FRAME")
         values["k"], values["kind"] = k, (1 if kind == "raw" else 0)
         for f, a in frame.items():
             values[("raw_" if kind == "raw" else "measured_") + f] = np.asarray(a).reshape(-1)[0]
         self.link.send("SENSOR_FRAME", **values)
+
+    def result(self, k: int) -> dict[str, np.ndarray]:
+        """The board's STEP_RESULT of step k, as the controller models' outputs."""
         m = self.link.recv(self.timeout, match=lambda m: m.name == "STEP_RESULT" and m.values["k"] == k)
         if m is None:
             raise PilError(f"no STEP_RESULT for step {k} within {self.timeout} s")
@@ -199,8 +207,11 @@ class _Trio:
         return a
 
     def step(self, k, frame, kind="measured"):
+        # the host's two models step while the board does (its round trip is mostly the
+        # emulated UART's latency): the frame goes out first
+        self.board.send_frame(k, frame, kind)
         sil = self.pair.step(k, frame, kind)
-        pil = self.board.step(k, frame, kind)
+        pil = self.board.result(k)
         self.rows["sil"].append({f: np.array(sil[f], copy=True) for f in ALL_FIELDS})
         self.rows["pil"].append(pil)
         return pil
