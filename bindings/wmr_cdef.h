@@ -249,6 +249,8 @@ typedef enum {
     WMR_MSG_NACK = 9,
     WMR_MSG_SENSOR_FRAME = 10,
     WMR_MSG_STEP_RESULT = 11,
+    WMR_MSG_STEP_DIGEST = 16,
+    WMR_MSG_GET_STEP_RESULT = 17,
     WMR_MSG_TELEMETRY = 12,
     WMR_MSG_FAULT = 13,
     WMR_MSG_LOG = 14
@@ -576,6 +578,22 @@ void wmr_msg_step_result_from_c(wmr_msg_step_result_t *m, const wmr_output_t *s)
 void wmr_msg_step_result_to_c(const wmr_msg_step_result_t *m, wmr_output_t *s);
 typedef struct {
     uint32_t k;
+    uint32_t cycles;
+    uint32_t cycles_total;
+    uint8_t mode;
+    uint8_t fault;
+    uint32_t digest_lo;
+    uint32_t digest_hi;
+} wmr_msg_step_digest_t;
+size_t wmr_msg_step_digest_pack(const wmr_msg_step_digest_t *m, uint8_t *buf);
+int wmr_msg_step_digest_unpack(wmr_msg_step_digest_t *m, const uint8_t *buf, size_t len);
+typedef struct {
+    uint8_t unused;
+} wmr_msg_get_step_result_t;
+size_t wmr_msg_get_step_result_pack(const wmr_msg_get_step_result_t *m, uint8_t *buf);
+int wmr_msg_get_step_result_unpack(wmr_msg_get_step_result_t *m, const uint8_t *buf, size_t len);
+typedef struct {
+    uint32_t k;
     int16_t x;
     int16_t y;
     int16_t theta;
@@ -647,6 +665,7 @@ typedef struct {
     wmr_link_frame_t frame;
 } wmr_link_decoder_t;
 uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n);
+void wmr_digest64(const uint8_t *data, size_t n, uint32_t out[2]);
 size_t wmr_cobs_encode(const uint8_t *in, size_t n, uint8_t *out);
 size_t wmr_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap);
 size_t wmr_link_encode(uint8_t msg_id, uint16_t seq, const uint8_t *payload, size_t len,

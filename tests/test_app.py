@@ -250,6 +250,46 @@ def test_bad_frames_fault_in_the_step_that_sees_them(bad, fault):
     assert results[-1].values["tauL"] == 0.0
 
 
+def test_a_step_digest_is_the_digest_of_the_step_result_a_full_board_sends():
+    """A board sending STEP_RESULTs, then one sending STEP_DIGESTs, on the same frames
+    (one host board at a time: it is one set of registers): each digest is
+    codec.step_result_digest of the other's STEP_RESULT, its k, mode and fault the same;
+    GET_STEP_RESULT on the digest board sends that very STEP_RESULT (then ACK); before
+    any step it is all zeros. The HELLO reports the mode."""
+    frames = [measured_frame(k, x=2.41 + 0.01 * k, theta=0.02 * k) for k in range(30)]
+    full = frames_board()
+    results = []
+    for k, frame in enumerate(frames):
+        full.send("SENSOR_FRAME", 10 + k, **frame)
+        full.poll()
+        results += [m for m in full.output() if m.name == "STEP_RESULT"]
+    dig = HostBoard(frames_drive=1, step_results=2, telemetry_every=0, heartbeat_every=0).boot()
+    (hello,) = [m for m in dig.output() if m.name == "HELLO"]
+    assert hello.values["step_results"] == 2 and hello.values["capabilities"] & 32
+    dig.send("GET_STEP_RESULT", 1)
+    dig.poll()
+    before, ack = dig.output()
+    assert before.name == "STEP_RESULT" and ack.name == "ACK" and ack.values["seq"] == 1
+    assert all(v == 0 for v in before.values.values())
+    dig.send("SET_PARAMS", 0, **params(tau_max=5.0))
+    dig.send("SET_MODE", 1, mode=1)
+    dig.poll()
+    dig.output()
+    for k, (frame, sr) in enumerate(zip(frames, results, strict=True)):
+        dig.send("SENSOR_FRAME", 10 + k, **frame)
+        dig.poll()
+        (sd,) = [m for m in dig.output() if m.name == "STEP_DIGEST"]
+        assert sd.values["digest_hi"] << 32 | sd.values["digest_lo"] == codec.step_result_digest(sr.values)
+        assert [sd.values[f] for f in ("k", "mode", "fault")] == [sr.values[f] for f in ("k", "mode", "fault")]
+        assert sd.values["k"] == k and sr.values["tauL"] != 0.0
+    dig.send("GET_STEP_RESULT", 99)
+    dig.poll()
+    whole, ack = dig.output()
+    assert whole.name == "STEP_RESULT" and ack.values["seq"] == 99
+    assert {f: v for f, v in whole.values.items() if not f.startswith("cycles")} == \
+           {f: v for f, v in sr.values.items() if not f.startswith("cycles")}
+
+
 def test_frames_mode_link_loss_zeroes_outputs_without_a_step():
     b = frames_board()
     b.send("SENSOR_FRAME", 10, **measured_frame(0))
@@ -377,7 +417,7 @@ STREAMS = {"input": 0, "step_results": 0, "telemetry_every": 2, "heartbeat_every
 
 
 @pytest.mark.parametrize("change, field", [
-    ({"input": 2}, 0), ({"step_results": 2}, 1), ({"heartbeat_every": 0}, 3), ({"heartbeat_every": 101}, 3),
+    ({"input": 2}, 0), ({"step_results": 3}, 1), ({"heartbeat_every": 0}, 3), ({"heartbeat_every": 101}, 3),
     ({"link_timeout_ms": 0}, 4), ({"link_timeout_ms": 9}, 4), ({"link_timeout_ms": 2001}, 4),
     ({"link_timeout_ms": 65535}, 4),
 ])

@@ -208,6 +208,33 @@ def test_replay_names_the_first_mismatch(tmp_path):
     assert not r.ok and "step k=37, field w_dhat" in str(r) and "0x" in str(r)
 
 
+@pytest.mark.parametrize("case", ["digests", "one digest off", "no results"])
+def test_replay_compares_step_digests_and_refuses_a_capture_with_nothing_to_compare(tmp_path, case):
+    """Each STEP_RESULT of a board's stream turned into the STEP_DIGEST a digesting board
+    sends: replay passes by digest; one digest's low bit flipped (step 37) is named;
+    with every result left out the replay compared nothing and does not pass."""
+    data = board_stream(load_scenario("paper"), steps=60)
+    frames, _ = codec.Splitter().feed(data)
+    path = tmp_path / "d.cap"
+    with CaptureWriter(path, {}) as w:
+        for f in frames:
+            m = codec.decode(f)
+            if m.name == "STEP_RESULT":
+                if case == "no results":
+                    continue
+                d = codec.step_result_digest(m.values) ^ (1 if case == "one digest off" and m.values["k"] == 37 else 0)
+                f = codec.encode("STEP_DIGEST", codec.values("STEP_DIGEST", k=m.values["k"], mode=m.values["mode"],
+                                                            digest_lo=d & 0xFFFFFFFF, digest_hi=d >> 32), m.seq)[:-1]
+            w.write(time.time_ns(), f)
+    r = replay(read_capture(path))
+    if case == "digests":
+        assert r.ok and r.steps == r.by_digest == 60 and "(60 by their STEP_DIGEST)" in str(r), str(r)
+    elif case == "one digest off":
+        assert not r.ok and "step k=37: captured STEP_DIGEST" in str(r) and r.steps == 38, str(r)
+    else:
+        assert not r.ok and r.steps == 0 and "compared nothing" in str(r)
+
+
 def test_truncated_capture_keeps_what_came_before(tmp_path):
     data = board_stream(load_scenario("paper"), steps=10)
     frames, _ = codec.Splitter().feed(data)

@@ -225,13 +225,13 @@ def test_export_gives_every_type_in_physical_units(tmp_path):
 
 def test_a_pil_capture_replays_bit_for_bit(tmp_path):
     """`wmrtrack pil --capture` on QEMU records both directions; `replay` re-runs the
-    host's SENSOR_FRAMEs through the C core against the image's STEP_RESULTs."""
+    host's SENSOR_FRAMEs through the C core against the image's STEP_DIGESTs."""
     require_tool("qemu-system-arm")
     require_tool("arm-none-eabi-gcc")
     cap = tmp_path / "pil.cap"
     p = wmr("pil", "--scenario", "paper-sensors", "--duration", "2", "--capture", cap, check=0)
     assert "bit-exact: 300 steps" in p.stdout
-    assert "replay bit-exact: 300 steps x 48 fields" in wmr("replay", cap, check=0).stdout
+    assert "replay bit-exact: 300 steps x 48 fields (300 by their STEP_DIGEST)" in wmr("replay", cap, check=0).stdout
     info = wmr("info", cap, check=0).stdout
     assert "board            stm32f407" in info and "LOG 1" in info          # the calibration LOG at boot
     assert "sent by the host:" in info and "SENSOR_FRAME 300" in info

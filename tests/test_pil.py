@@ -11,19 +11,22 @@ import numpy as np
 import pytest
 
 from conftest import WMRTRACK, RawFrames
-from wmrtrack.golden.controller import Fault, Mode
-from wmrtrack.pil import BoardController, Qemu, build_image, free_port, pil
+from wmrtrack.analysis.compare import bits
+from wmrtrack.golden.controller import ALL_FIELDS, Fault, Mode
+from wmrtrack.pil import BoardController, Qemu, _Trio, build_image, free_port, pil
 from wmrtrack.proto import codec
 from wmrtrack.proto.messages import MESSAGES
-from wmrtrack.scenario import load_scenario
+from wmrtrack.scenario import load_scenario, with_duration
+from wmrtrack.sim.closed_loop import run
 
 # Regression bounds, generous (about 1.5x; measured on `paper` with the calibrated
-# counter on 2026-12-16: core step median 1 347 instructions (1 527 on paper-sensors),
-# whole period from the poll that receives the frame 8 650 (it was 1 651 and 24 129
-# before the folded checks, the table CRC, block COBS and the direct transmit); the
-# budget of the 10 ms period at 168 MHz is 1.68 M cycles).
+# counter on 2026-12-16: core step median 1 354 instructions (1 541 on paper-sensors),
+# whole period from the poll that receives the frame to the STEP_DIGEST sent 5 205
+# (8 639 with a whole STEP_RESULT; it was 1 651 and 24 129 before the folded checks,
+# the table CRC, block COBS, the direct transmit and the digest); the budget of the
+# 10 ms period at 168 MHz is 1.68 M cycles).
 CORE_STEP_BOUND = 2_000
-PERIOD_BOUND = 13_000
+PERIOD_BOUND = 8_000
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +45,49 @@ def test_whole_scenario_is_bit_exact_on_the_emulated_board(image, name, capsys):
     assert np.median(running) < CORE_STEP_BOUND and np.median([c for c in r.cycles_total if c]) < PERIOD_BOUND
     with capsys.disabled():
         print(f"\n  PIL {name}: " + "; ".join(r.lines()))
+
+
+def test_full_step_results_are_bit_exact_too(image):
+    """The board sending every step's whole STEP_RESULT (`pil --full-results`): the
+    comparison field by field with no digest in between."""
+    sc = with_duration(load_scenario("paper"), 2.0)
+    r = pil(sc, elf=image, results="full")
+    assert r.ok and r.results == "full" and r.digested == r.fetched == 0, "\n".join(r.lines())
+    assert r.steps == sc.steps
+
+
+def _run_against_a_board_configured_off(image, results):
+    """The host's models on `paper`, the board on `paper` with ktheta one float32 ulp
+    higher (a board left with a stale parameter): the trio's first mismatch."""
+    sc = with_duration(load_scenario("paper"), 0.5)
+    off = replace(sc, controller=replace(sc.controller, ktheta=float(np.nextafter(
+        np.float32(sc.controller.ktheta), np.float32(np.inf)))))
+    q = Qemu(image)
+    link = q.connect()
+    try:
+        b = BoardController(link, timeout=5.0, results=results)
+        b.hello()
+        b.streams()
+        b.configure(off)
+        trio = _Trio(sc, b)
+        run(sc, "c", controller=trio)
+        return trio
+    finally:
+        link.close()
+        q.stop()
+
+
+def test_a_digest_that_differs_is_fetched_whole_and_reported_by_step_and_field_as_full_results_are(image):
+    """A one-ulp difference in one gain: the digesting board's first differing
+    STEP_DIGEST is fetched whole, and from there every step, so the mismatch named
+    (step, field, both values) is exactly the one the full STEP_RESULTs give."""
+    dig = _run_against_a_board_configured_off(image, "digest")
+    full = _run_against_a_board_configured_off(image, "full")
+    a, b = dig.mismatch(), full.mismatch()
+    assert a is not None and str(a) == str(b), (a, b)
+    assert dig.digested == a.step and dig.fetched == len(dig.rows["pil"]) - a.step > 0
+    for f in ALL_FIELDS:                                   # the fetched steps are the board's own
+        assert np.array_equal(bits(dig.rows["pil"][-1][f]), bits(full.rows["pil"][-1][f])), f
 
 
 def test_the_instruction_counter_is_calibrated_against_a_loop_of_known_length(image):

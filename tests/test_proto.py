@@ -257,9 +257,10 @@ def test_the_link_budget_fits_hil_at_100_hz_on_the_boards_baud_rate(capsys):
 
     from wmrtrack.proto import budget
     root = Path(__file__).resolve().parent.parent
-    radio, hil = list(budget.USES)
+    radio, hil, hil_digests = list(budget.USES)
     assert budget.load(radio, 115200) <= 0.5
     assert budget.load(hil, 115200) > 1.0
+    assert budget.load(hil_digests, 115200) < 1.0          # with STEP_DIGESTs HIL fits 115200
     board = (root / "firmware/boards/stm32f407/board_stm32f407.c").read_text()
     baud = int(re.search(r"#define LINK_BAUD (\d+)u", board).group(1))
     assert budget.load(hil, baud) <= 0.5, (baud, budget.load(hil, baud))
@@ -376,6 +377,71 @@ def test_c_crc32c_equals_the_bitwise_definition(data, offset, seed):
     assert got == crc32c_bitwise(data, seed) == crc32c.crc32c(data, value=seed)
 
 
+def test_digest64_of_the_empty_input_is_fnv64s_offset_basis_and_one_word_is_worked_by_hand():
+    """The definition checked by hand, not by the code under test: no words leave the
+    basis; one word is (basis ^ w) * prime mod 2**64, then folded."""
+    out = ffi.new("uint32_t[2]")
+    lib.wmr_digest64(b"", 0, out)
+    assert (out[1] << 32 | out[0]) == codec.digest64(b"") == 0xCBF29CE484222325
+    h = ((0xCBF29CE484222325 ^ 0x04030201) * 0x100000001B3) % 2**64
+    h ^= h >> 32
+    lib.wmr_digest64(b"\x01\x02\x03\x04", 4, out)
+    assert (out[1] << 32 | out[0]) == codec.digest64(b"\x01\x02\x03\x04") == h
+    assert codec.digest64(b"\x01\x02\x03") == codec.digest64(b"\x01\x02\x03\x00")    # zero-padded tail
+
+
+@given(st.binary(max_size=300), st.integers(0, 3))
+def test_c_digest64_equals_the_python_one(data, offset):
+    """Every length (whole words and the padded tail) and alignment."""
+    buf = ffi.new("uint8_t[]", offset + len(data) + 1)
+    ffi.memmove(buf + offset, data, len(data))
+    out = ffi.new("uint32_t[2]")
+    lib.wmr_digest64(buf + offset, len(data), out)
+    assert (out[1] << 32 | out[0]) == codec.digest64(data)
+
+
+def test_every_single_bit_flip_of_a_step_result_changes_its_digest():
+    """Each stage is a bijection of the state, so one differing word always shows: all
+    186 x 8 single-bit flips of a STEP_RESULT's digested bytes (a seeded random one),
+    and every pair of flipped float sign bits, which a multiplication alone would keep
+    out of the low word."""
+    rng = np.random.default_rng(20261216)
+    values = codec.values("STEP_RESULT")
+    for f in MESSAGES["STEP_RESULT"].fields:
+        if f.type == "f32":
+            values[f.name] = np.float32(rng.normal())
+    payload = codec.pack("STEP_RESULT", values)[codec.DIGEST_START:]
+    base = codec.digest64(payload)
+    assert base == codec.step_result_digest(values)
+    seen = {base}
+    for i in range(len(payload) * 8):
+        flipped = bytearray(payload)
+        flipped[i // 8] ^= 1 << (i % 8)
+        seen.add(codec.digest64(bytes(flipped)))
+    assert len(seen) == 1 + len(payload) * 8
+    signs = [i for i in range(0, len(payload) - 3, 4)]
+    lows = set()
+    for a in range(len(signs)):
+        for b in range(a + 1, len(signs)):
+            flipped = bytearray(payload)
+            flipped[signs[a] + 3] ^= 0x80
+            flipped[signs[b] + 3] ^= 0x80
+            lows.add(codec.digest64(bytes(flipped)) & 0xFFFFFFFF)
+    assert len(lows) == len(signs) * (len(signs) - 1) // 2
+
+
+def test_the_digest_leaves_out_exactly_step_results_k_and_cycle_counts():
+    """The firmware's STEP_DIGEST_START (12) and codec.DIGEST_START are the bytes of
+    STEP_RESULT's first three fields, each u32; the rest is digested."""
+    import re
+    from pathlib import Path
+    first = [(f.name, f.type) for f in MESSAGES["STEP_RESULT"].fields[:4]]
+    assert first == [("k", "u32"), ("cycles", "u32"), ("cycles_total", "u32"), ("xr", "f32")]
+    assert codec.DIGEST_START == 12
+    app = (Path(__file__).resolve().parent.parent / "firmware/app/wmr_app.c").read_text()
+    assert int(re.search(r"#define STEP_DIGEST_START (\d+)u", app).group(1)) == codec.DIGEST_START
+
+
 def test_the_readme_table_gives_the_frame_sizes_on_the_wire():
     """Every fixed-size message's 'bytes on the wire' in README.md is what the codec
     writes (COBS, CRC and delimiter included)."""
@@ -475,7 +541,7 @@ def test_the_schema_enums_are_the_core_and_golden_models():
     for member, value in ENUM_MEMBERS["fault"].items():
         assert getattr(lib, f"WMR_FAULT_{member.upper()}") == value
     assert ENUMS["nack_reason"][6] == "fault latched: reset first" and 5 in ENUMS["nack_reason"]
-    assert sum(ENUMS["capability"]) == 0x1F          # frames (2), step results, telemetry, signing
+    assert sum(ENUMS["capability"]) == 0x3F          # frames (2), step results, telemetry, signing, digests
 
 
 def test_a_nack_is_printed_by_name():

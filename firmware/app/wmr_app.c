@@ -49,6 +49,17 @@ static void send_frame(wmr_app_t *app, uint8_t id, const uint8_t *payload, size_
     }
 }
 
+/* The last step's STEP_RESULT payload into p; returns its length. */
+static size_t pack_step_result(const wmr_app_t *app, uint8_t *p)
+{
+    wmr_msg_step_result_t m;
+    wmr_msg_step_result_from_c(&m, &app->out);
+    m.k = app->in.k;
+    m.cycles = app->cycles;
+    m.cycles_total = app->cycles_total;
+    return wmr_msg_step_result_pack(&m, p);
+}
+
 static void send_ack(wmr_app_t *app, uint16_t seq, uint8_t id)
 {
     wmr_msg_ack_t m;
@@ -85,6 +96,7 @@ static void send_hello(wmr_app_t *app)
     m.schema_hash = WMR_SCHEMA_HASH;
     m.capabilities = (uint32_t)(WMR_CAPABILITY_MEASURED_FRAMES | WMR_CAPABILITY_RAW_FRAMES
                                 | WMR_CAPABILITY_STEP_RESULTS | WMR_CAPABILITY_TELEMETRY
+                                | WMR_CAPABILITY_STEP_DIGESTS
                                 | (app->auth.enabled ? WMR_CAPABILITY_SIGNING : 0));
     m.session = app->auth.session;
     m.reset_cause = app->reset_cause;
@@ -92,7 +104,7 @@ static void send_hello(wmr_app_t *app)
     m.pwm_arr = (uint16_t)board_pwm_arr();
     m.baud = board_link_baud();
     m.input = (uint8_t)(app->acfg.frames_drive ? WMR_INPUT_FRAMES : WMR_INPUT_SENSORS);
-    m.step_results = (uint8_t)(app->acfg.step_results ? 1u : 0u);
+    m.step_results = (uint8_t)app->acfg.step_results;   /* bounded by SET_STREAMS */
     m.telemetry_every = saturate_u8(app->acfg.telemetry_every);
     m.heartbeat_every = saturate_u8(app->acfg.heartbeat_every);
     m.link_timeout_ms = (uint16_t)(app->link_timeout_steps * (board_period_us() / 1000u));
@@ -214,6 +226,11 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->tx_dropped = 0u;
     app->fault_reported = WMR_FAULT_NONE;
     app->reset_cause = board_reset_cause();
+    {
+        static const wmr_output_t none;        /* GET_STEP_RESULT before any step: zeros */
+        app->out = none;
+    }
+    app->in.k = 0u;
     app->in.kind = WMR_FRAME_RAW;
     app->frame_age = 0u;
     app->ticks = 0u;
@@ -299,7 +316,7 @@ static void apply_streams(wmr_app_t *app, const wmr_msg_set_streams_t *m, uint16
     }
     if (m->input > WMR_INPUT_FRAMES) {
         bad = 0;
-    } else if (m->step_results > 1u) {
+    } else if (m->step_results > WMR_STEP_RESULTS_DIGEST) {
         bad = 1;
     } else if (m->heartbeat_every < 1u || m->heartbeat_every > 100u) {
         bad = 3;
@@ -415,6 +432,11 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         send_ack(app, f->seq, f->msg_id);
         break;
     }
+    case WMR_MSG_GET_STEP_RESULT:
+        /* read-only: the whole state behind the last STEP_DIGEST (all zero before a step) */
+        send_frame(app, WMR_MSG_STEP_RESULT, p, pack_step_result(app, p));
+        send_ack(app, f->seq, f->msg_id);
+        break;
     case WMR_MSG_HELLO:
         send_hello(app);
         break;
@@ -492,16 +514,34 @@ static void send_heartbeat(wmr_app_t *app)
     send_frame(app, WMR_MSG_HEARTBEAT, p, wmr_msg_heartbeat_pack(&m, p));
 }
 
+/* STEP_RESULT's payload from this byte on is what a STEP_DIGEST digests: all but k,
+ * cycles and cycles_total, its first three fields (u32 each), which a host's models do
+ * not compute (test_proto.py holds the schema to it). */
+#define STEP_DIGEST_START 12u
+
+static void send_step_digest(wmr_app_t *app, uint8_t *p)
+{
+    wmr_msg_step_digest_t m;
+    uint32_t d[2];
+    size_t n = pack_step_result(app, p);
+    wmr_digest64(p + STEP_DIGEST_START, n - STEP_DIGEST_START, d);
+    m.k = app->in.k;
+    m.cycles = app->cycles;
+    m.cycles_total = app->cycles_total;
+    m.mode = (uint8_t)app->ctx.mode;
+    m.fault = (uint8_t)app->ctx.fault;
+    m.digest_lo = d[0];
+    m.digest_hi = d[1];
+    send_frame(app, WMR_MSG_STEP_DIGEST, p, wmr_msg_step_digest_pack(&m, p));
+}
+
 static void send_outputs(wmr_app_t *app)
 {
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
-    if (app->acfg.step_results) {
-        wmr_msg_step_result_t m;
-        wmr_msg_step_result_from_c(&m, &app->out);
-        m.k = app->in.k;
-        m.cycles = app->cycles;
-        m.cycles_total = app->cycles_total;
-        send_frame(app, WMR_MSG_STEP_RESULT, p, wmr_msg_step_result_pack(&m, p));
+    if (app->acfg.step_results == WMR_STEP_RESULTS_FULL) {
+        send_frame(app, WMR_MSG_STEP_RESULT, p, pack_step_result(app, p));
+    } else if (app->acfg.step_results == WMR_STEP_RESULTS_DIGEST) {
+        send_step_digest(app, p);
     }
     if (app->acfg.telemetry_every != 0u && app->k % app->acfg.telemetry_every == 0u) {
         wmr_msg_telemetry_t m;

@@ -36,7 +36,7 @@ typedef struct {
     float link_timeout;         /* s without a valid frame from the host while RUN -> FAULT; 0 = off */
     uint32_t telemetry_every;   /* periods between TELEMETRY frames, 0 = off */
     uint32_t heartbeat_every;   /* periods between HEARTBEAT frames, 0 = off */
-    uint32_t step_results;      /* 1: a STEP_RESULT after every step */
+    uint32_t step_results;      /* enum step_results: 0 off, 1 a STEP_RESULT, 2 a STEP_DIGEST per step */
     uint32_t frames_drive;      /* 1: steps are driven by SENSOR_FRAMEs from the link */
 } wmr_app_config_t;
 

@@ -24,6 +24,30 @@ uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n)
     return ~crc;
 }
 
+void wmr_digest64(const uint8_t *data, size_t n, uint32_t out[2])
+{
+    uint64_t h = UINT64_C(0xCBF29CE484222325);     /* FNV-64 offset basis */
+    while (n > 0u) {
+        uint32_t w;
+        if (n >= 4u) {
+            w = (uint32_t)data[0] | ((uint32_t)data[1] << 8) | ((uint32_t)data[2] << 16)
+                | ((uint32_t)data[3] << 24);
+            data += 4;
+            n -= 4u;
+        } else {
+            w = 0u;                                /* the tail, zero-padded */
+            while (n > 0u) {
+                n -= 1u;
+                w |= (uint32_t)data[n] << (8u * n);
+            }
+        }
+        h = (h ^ w) * UINT64_C(0x100000001B3);     /* FNV-64 prime */
+        h ^= h >> 32;
+    }
+    out[0] = (uint32_t)h;
+    out[1] = (uint32_t)(h >> 32);
+}
+
 /* Canonical COBS (Cheshire and Baker, 1999): a block of 254 non-zero bytes (code 0xFF)
  * that ends the input is not followed by an empty block, so 254 bytes 01..FE encode to
  * FF 01..FE (255 bytes), as the published examples and the Python `cobs` package do. */

@@ -61,6 +61,15 @@ typedef struct {
  * the same convention as the crc32c Python package's crc32c(data, value=crc). */
 uint32_t wmr_crc32c(uint32_t crc, const uint8_t *data, size_t n);
 
+/* A 64-bit digest of n bytes for lockstep (STEP_DIGEST), as low and high words: the
+ * bytes taken as little-endian 32-bit words (the last zero-padded), each one
+ * h = (h ^ w) * FNV-64 prime, h ^= h >> 32, from FNV-64's offset basis. Every stage is
+ * a bijection of h, so two inputs of one length that differ in one word always differ
+ * in digest; the fold carries high-bit differences (float signs) into the low bits,
+ * where a multiplication alone never moves them. A check between deterministic
+ * computations, not against an adversary: signing is that. codec.digest64 is the same. */
+void wmr_digest64(const uint8_t *data, size_t n, uint32_t out[2]);
+
 /* COBS: encode n bytes into out (no delimiter); returns the encoded length. out must
  * hold n + n / 254 + 1 bytes. */
 size_t wmr_cobs_encode(const uint8_t *in, size_t n, uint8_t *out);

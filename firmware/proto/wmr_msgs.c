@@ -1165,6 +1165,49 @@ void wmr_msg_step_result_to_c(const wmr_msg_step_result_t *m, wmr_output_t *s)
     s->dirR = m->dirR;
 }
 
+size_t wmr_msg_step_digest_pack(const wmr_msg_step_digest_t *m, uint8_t *buf)
+{
+    uint8_t *p = buf;
+    put_u32(&p, m->k);
+    put_u32(&p, m->cycles);
+    put_u32(&p, m->cycles_total);
+    put_u8(&p, m->mode);
+    put_u8(&p, m->fault);
+    put_u32(&p, m->digest_lo);
+    put_u32(&p, m->digest_hi);
+    return (size_t)(p - buf);
+}
+
+int wmr_msg_step_digest_unpack(wmr_msg_step_digest_t *m, const uint8_t *buf, size_t len)
+{
+    const uint8_t *p = buf;
+    if (len != 22u) { return -1; }
+    m->k = get_u32(&p);
+    m->cycles = get_u32(&p);
+    m->cycles_total = get_u32(&p);
+    m->mode = get_u8(&p);
+    m->fault = get_u8(&p);
+    m->digest_lo = get_u32(&p);
+    m->digest_hi = get_u32(&p);
+    return 0;
+}
+
+size_t wmr_msg_get_step_result_pack(const wmr_msg_get_step_result_t *m, uint8_t *buf)
+{
+    uint8_t *p = buf;
+    (void)m;
+    return (size_t)(p - buf);
+}
+
+int wmr_msg_get_step_result_unpack(wmr_msg_get_step_result_t *m, const uint8_t *buf, size_t len)
+{
+    const uint8_t *p = buf;
+    if (len != 0u) { return -1; }
+    (void)p;
+    m->unused = 0u;
+    return 0;
+}
+
 size_t wmr_msg_telemetry_pack(const wmr_msg_telemetry_t *m, uint8_t *buf)
 {
     uint8_t *p = buf;
@@ -1313,6 +1356,8 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
     case 11u: return 0xC7B752E9u; /* STEP_RESULT */
+    case 16u: return 0x52771A3Fu; /* STEP_DIGEST */
+    case 17u: return 0x348D020Fu; /* GET_STEP_RESULT */
     case 12u: return 0x010B99BBu; /* TELEMETRY */
     case 13u: return 0xDBD5C64Bu; /* FAULT */
     case 14u: return 0x07576499u; /* LOG */
@@ -1322,7 +1367,7 @@ uint32_t wmr_msg_seed(uint8_t id)
 
 int wmr_msg_known(uint8_t id)
 {
-    return id == 1u || id == 2u || id == 3u || id == 15u || id == 4u || id == 5u || id == 6u || id == 7u || id == 8u || id == 9u || id == 10u || id == 11u || id == 12u || id == 13u || id == 14u;
+    return id == 1u || id == 2u || id == 3u || id == 15u || id == 4u || id == 5u || id == 6u || id == 7u || id == 8u || id == 9u || id == 10u || id == 11u || id == 16u || id == 17u || id == 12u || id == 13u || id == 14u;
 }
 
 int wmr_msg_length_ok(uint8_t id, size_t len)
@@ -1340,6 +1385,8 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 9u: return len == 6u;
     case 10u: return len == 53u;
     case 11u: return len == 186u;
+    case 16u: return len == 22u;
+    case 17u: return len == 0u;
     case 12u: return len == 40u;
     case 13u: return len >= 5u && len <= 53u;
     case 14u: return len >= 1u && len <= 201u;
@@ -1377,6 +1424,10 @@ int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len)
         n = wmr_msg_sensor_frame_pack(&m, out); break; }
     case 11u: { wmr_msg_step_result_t m; if (wmr_msg_step_result_unpack(&m, payload, len) != 0) { return 0; }
         n = wmr_msg_step_result_pack(&m, out); break; }
+    case 16u: { wmr_msg_step_digest_t m; if (wmr_msg_step_digest_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_step_digest_pack(&m, out); break; }
+    case 17u: { wmr_msg_get_step_result_t m; if (wmr_msg_get_step_result_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_get_step_result_pack(&m, out); break; }
     case 12u: { wmr_msg_telemetry_t m; if (wmr_msg_telemetry_unpack(&m, payload, len) != 0) { return 0; }
         n = wmr_msg_telemetry_pack(&m, out); break; }
     case 13u: { wmr_msg_fault_t m; if (wmr_msg_fault_unpack(&m, payload, len) != 0) { return 0; }
@@ -1405,6 +1456,8 @@ const char *wmr_msg_name(uint8_t id)
     case 9u: return "NACK";
     case 10u: return "SENSOR_FRAME";
     case 11u: return "STEP_RESULT";
+    case 16u: return "STEP_DIGEST";
+    case 17u: return "GET_STEP_RESULT";
     case 12u: return "TELEMETRY";
     case 13u: return "FAULT";
     case 14u: return "LOG";

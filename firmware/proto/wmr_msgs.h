@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0x8A6BE3D9u
+#define WMR_SCHEMA_HASH 0x4990C850u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -77,6 +77,13 @@ enum {
     WMR_CAPABILITY_STEP_RESULTS = 4,   /* step results */
     WMR_CAPABILITY_TELEMETRY = 8,   /* telemetry */
     WMR_CAPABILITY_SIGNING = 16,   /* signing: commands need a valid tag */
+    WMR_CAPABILITY_STEP_DIGESTS = 32,   /* step digests (GET_STEP_RESULT for the whole) */
+};
+/* step_results (messages.toml [enum.step_results]) */
+enum {
+    WMR_STEP_RESULTS_OFF = 0,   /* none */
+    WMR_STEP_RESULTS_FULL = 1,   /* a STEP_RESULT after every step */
+    WMR_STEP_RESULTS_DIGEST = 2,   /* a STEP_DIGEST after every step */
 };
 
 typedef enum {
@@ -92,6 +99,8 @@ typedef enum {
     WMR_MSG_NACK = 9,
     WMR_MSG_SENSOR_FRAME = 10,
     WMR_MSG_STEP_RESULT = 11,
+    WMR_MSG_STEP_DIGEST = 16,
+    WMR_MSG_GET_STEP_RESULT = 17,
     WMR_MSG_TELEMETRY = 12,
     WMR_MSG_FAULT = 13,
     WMR_MSG_LOG = 14
@@ -109,7 +118,7 @@ typedef struct {
     uint32_t baud; /* the host link's baud rate, 0 where there is no UART (a socket) */
     uint32_t session; /* this boot's nonce, in every signed frame's tag (a replay from another session fails) */
     uint8_t input; /* enum input: what drives the steps now (SET_STREAMS) */
-    uint8_t step_results; /* 1: a STEP_RESULT after every step */
+    uint8_t step_results; /* enum step_results: after every step nothing, a STEP_RESULT or a STEP_DIGEST */
     uint8_t telemetry_every; /* periods between TELEMETRY frames, 0 off */
     uint8_t heartbeat_every; /* periods between HEARTBEAT frames */
     uint16_t link_timeout_ms; /* RUN with the host silent this long -> FAULT link_lost */
@@ -150,7 +159,7 @@ int wmr_msg_set_mode_unpack(wmr_msg_set_mode_t *m, const uint8_t *buf, size_t le
 /* SET_STREAMS (command): IDLE only: what drives the steps and what the board sends; NACK 'invalid field' (detail: the field's index) outside the bounds */
 typedef struct {
     uint8_t input; /* enum input: 0 the board's sensors at its tick, 1 SENSOR_FRAMEs from the host */
-    uint8_t step_results; /* 0 or 1: a STEP_RESULT after every step */
+    uint8_t step_results; /* enum step_results: 0 nothing, 1 a STEP_RESULT, 2 a STEP_DIGEST after every step */
     uint8_t telemetry_every; /* periods between TELEMETRY frames, 0 off */
     uint8_t heartbeat_every; /* periods between HEARTBEAT frames, 1..100 */
     uint16_t link_timeout_ms; /* one period .. 2000 ms: never off */
@@ -441,6 +450,26 @@ size_t wmr_msg_step_result_pack(const wmr_msg_step_result_t *m, uint8_t *buf);
 int wmr_msg_step_result_unpack(wmr_msg_step_result_t *m, const uint8_t *buf, size_t len);
 void wmr_msg_step_result_from_c(wmr_msg_step_result_t *m, const wmr_output_t *s);
 void wmr_msg_step_result_to_c(const wmr_msg_step_result_t *m, wmr_output_t *s);
+
+/* STEP_DIGEST (stream): step k in a sixth of a STEP_RESULT's bytes (34 against 198): its timing, mode and fault, and a 64-bit digest of the STEP_RESULT the step computed */
+typedef struct {
+    uint32_t k;
+    uint32_t cycles; /* as STEP_RESULT's */
+    uint32_t cycles_total; /* as STEP_RESULT's */
+    uint8_t mode;
+    uint8_t fault;
+    uint32_t digest_lo; /* wmr_digest64 of the STEP_RESULT's payload from xr on (every field but k and the cycles), low word */
+    uint32_t digest_hi; /* and its high word */
+} wmr_msg_step_digest_t;
+size_t wmr_msg_step_digest_pack(const wmr_msg_step_digest_t *m, uint8_t *buf);
+int wmr_msg_step_digest_unpack(wmr_msg_step_digest_t *m, const uint8_t *buf, size_t len);
+
+/* GET_STEP_RESULT (command): ask for the whole STEP_RESULT of the last step (a STEP_DIGEST's full state), in any mode */
+typedef struct {
+    uint8_t unused;
+} wmr_msg_get_step_result_t;
+size_t wmr_msg_get_step_result_pack(const wmr_msg_get_step_result_t *m, uint8_t *buf);
+int wmr_msg_get_step_result_unpack(wmr_msg_get_step_result_t *m, const uint8_t *buf, size_t len);
 
 /* TELEMETRY (stream): compact, for the 115200-baud radio: fixed-point fields */
 typedef struct {

@@ -194,7 +194,7 @@ def _cmd_replay(args) -> int:
     result = replay(cap)
     print(str(result))
     if result.unmatched_results:
-        print(f"note: {result.unmatched_results} STEP_RESULTs had no SENSOR_FRAME to replay")
+        print(f"note: {result.unmatched_results} STEP_RESULTs or STEP_DIGESTs had no SENSOR_FRAME to replay")
     return 0 if result.ok else 1
 
 
@@ -223,7 +223,8 @@ def _cmd_pil(args) -> int:
         print("error: --profile needs QEMU's execution trace: leave out --port", file=sys.stderr)
         return 2
     result = pil(sc, url=args.port, key=_key(args), capture=Path(args.capture) if args.capture else None,
-                 profile=Path(args.profile) if args.profile else None)
+                 profile=Path(args.profile) if args.profile else None,
+                 results="full" if args.full_results else "digest")
     for line in result.lines():
         print(line)
     return 0 if result.ok else 1
@@ -441,6 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", metavar="CSV", help="instructions per function of the step and the period from "
                    "QEMU's execution trace, printed and written to CSV (QEMU only; a trace costs about 10x the time: "
                    "keep --duration short)")
+    p.add_argument("--full-results", action="store_true", help="the board sends every step's whole STEP_RESULT "
+                   "(198 B) instead of a STEP_DIGEST (34 B) of it; either way a mismatch is reported by step and field")
     p.set_defaults(fn=_cmd_pil)
 
     p = sub.add_parser("board", help="a board to talk to without hardware: the firmware application on the host "

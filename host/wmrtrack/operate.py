@@ -86,8 +86,8 @@ def hello_lines(h: codec.Message) -> list[str]:
         f"link             {v['baud']} baud" if v["baud"] else "link             no UART (a socket)",
         f"reset cause      {cause}",
         f"capabilities     {bits_named('capability', v['capabilities'], ', ')}",
-        f"streams          input {ENUMS['input'].get(v['input'], v['input'])}, STEP_RESULT "
-        f"{'on' if v['step_results'] else 'off'}, TELEMETRY every {v['telemetry_every']} periods, HEARTBEAT every "
+        f"streams          input {ENUMS['input'].get(v['input'], v['input'])}, after each step "
+        f"{ENUMS['step_results'].get(v['step_results'], v['step_results'])}, TELEMETRY every {v['telemetry_every']} periods, HEARTBEAT every "
         f"{v['heartbeat_every']}, link timeout {v['link_timeout_ms']} ms",
         f"missing          {bits_named('peripheral', v['missing'], ', ')}",
         f"last fault       {fault}",
@@ -183,9 +183,11 @@ def configure(link: Link, sc) -> None:
     link.command("SET_TRAJECTORY", **values_from_c("SET_TRAJECTORY", cfg))
 
 
-def set_streams(link: Link, input: str, step_results: bool, telemetry_every: int, heartbeat_every: int,
+def set_streams(link: Link, input: str, step_results: str, telemetry_every: int, heartbeat_every: int,
                 link_timeout_ms: int) -> None:
-    link.command("SET_STREAMS", input=INPUT[input], step_results=int(step_results), telemetry_every=telemetry_every,
+    """``step_results``: "off", "full" (a STEP_RESULT every step) or "digest" (a STEP_DIGEST)."""
+    link.command("SET_STREAMS", input=INPUT[input], step_results=ENUM_MEMBERS["step_results"][step_results],
+                 telemetry_every=telemetry_every,
                  heartbeat_every=heartbeat_every, link_timeout_ms=link_timeout_ms)
 
 
@@ -283,9 +285,9 @@ def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link
             what += f" ({ENUMS['fault'].get(beat.values['fault'], beat.values['fault'])})"
         raise BoardError(f"the board is in {what}: `wmrtrack stop` or `wmrtrack reset` it first")
     if input == "frames":
-        set_streams(link, "frames", True, 0, 10, link_timeout_ms)
+        set_streams(link, "frames", "full", 0, 10, link_timeout_ms)
     else:
-        set_streams(link, "sensors", False, 2, 20, link_timeout_ms)
+        set_streams(link, "sensors", "off", 2, 20, link_timeout_ms)
     configure(link, sc)
     read_params(link)                            # the configuration in force, into the capture
     faulted = failed = None

@@ -2,8 +2,13 @@
 or any board speaking the protocol, in closed loop with the host's plant.
 
 Every period the host sends the plant's SENSOR_FRAME and waits for the board's
-STEP_RESULT; the same frame goes through the C core on the host (SIL) and the float32
-golden model (MIL), and all three are compared bit for bit. QEMU runs with
+answer; the same frame goes through the C core on the host (SIL) and the float32
+golden model (MIL), and all three are compared bit for bit. The board answers with a
+STEP_DIGEST (by default: a sixth of the bytes) or the whole STEP_RESULT: a digest is
+compared with the digest of SIL's result, and where the two differ the host asks for
+the board's whole STEP_RESULT (GET_STEP_RESULT), so a mismatch is reported by its first
+step and field either way, and from there on every step is fetched whole (the plant
+driven by the board's own outputs). QEMU runs with
 ``-icount shift=0`` (one instruction = 1 ns of virtual time), its USART1 on a loopback
 TCP port, and is always stopped at the end.
 """
@@ -115,10 +120,14 @@ class Qemu:
 
 
 class BoardController:
-    """A board over the protocol, with the controller interface closed_loop.run uses."""
+    """A board over the protocol, with the controller interface closed_loop.run uses;
+    ``results`` "full" (a STEP_RESULT every step, what ``step`` returns) or "digest" (a
+    STEP_DIGEST every step: ``digest``, and ``fetch`` for the whole result)."""
 
-    def __init__(self, link: Link, timeout: float = 10.0):
-        self.link, self.timeout = link, timeout
+    def __init__(self, link: Link, timeout: float = 10.0, results: str = "full"):
+        if results not in ("full", "digest"):
+            raise ValueError(f"results must be 'full' or 'digest', not {results!r}")
+        self.link, self.timeout, self.results = link, timeout, results
         self.cycles: list[int] = []
         self.cycles_total: list[int] = []
         self.calibration: tuple[int, int] | None = None
@@ -147,7 +156,8 @@ class BoardController:
         timeout is the longest the board allows (2 s): on QEMU the guest sleeps in WFI
         between frames, where emulated time follows real time, and the host's own
         pauses (its plant, its models, a busy machine) must not pass for a lost link."""
-        self.link.command("SET_STREAMS", input=ENUM_MEMBERS["input"]["frames"], step_results=1, telemetry_every=0,
+        self.link.command("SET_STREAMS", input=ENUM_MEMBERS["input"]["frames"],
+                          step_results=ENUM_MEMBERS["step_results"][self.results], telemetry_every=0,
                           heartbeat_every=10, link_timeout_ms=link_timeout_ms)
 
     def configure(self, sc: Scenario) -> None:
@@ -179,11 +189,31 @@ class BoardController:
 
     def result(self, k: int) -> dict[str, np.ndarray]:
         """The board's STEP_RESULT of step k, as the controller models' outputs."""
-        m = self.link.recv(self.timeout, match=lambda m: m.name == "STEP_RESULT" and m.values["k"] == k)
-        if m is None:
-            raise PilError(f"no STEP_RESULT for step {k} within {self.timeout} s")
+        m = self._recv("STEP_RESULT", k)
         self.cycles.append(m.values["cycles"])
         self.cycles_total.append(m.values["cycles_total"])
+        return self._outputs(m)
+
+    def digest(self, k: int) -> int:
+        """The digest of step k's STEP_RESULT, from its STEP_DIGEST."""
+        m = self._recv("STEP_DIGEST", k)
+        self.cycles.append(m.values["cycles"])
+        self.cycles_total.append(m.values["cycles_total"])
+        return m.values["digest_hi"] << 32 | m.values["digest_lo"]
+
+    def fetch(self, k: int) -> dict[str, np.ndarray]:
+        """The whole STEP_RESULT of the last step, which must be k (GET_STEP_RESULT)."""
+        self.link.command("GET_STEP_RESULT")
+        return self._outputs(self._recv("STEP_RESULT", k))
+
+    def _recv(self, name: str, k: int) -> codec.Message:
+        m = self.link.recv(self.timeout, match=lambda m: m.name == name and m.values["k"] == k)
+        if m is None:
+            raise PilError(f"no {name} for step {k} within {self.timeout} s")
+        return m
+
+    @staticmethod
+    def _outputs(m: codec.Message) -> dict[str, np.ndarray]:
         out = {}
         for f in ALL_FIELDS:
             v = m.values[f]
@@ -191,13 +221,25 @@ class BoardController:
         return out
 
 
+def sil_digest(k: int, sil: dict[str, np.ndarray]) -> int:
+    """The digest a board's STEP_DIGEST carries for step k, had it computed ``sil``."""
+    values = codec.values("STEP_RESULT", k=k)
+    for f in ALL_FIELDS:
+        values[f] = sil[f].reshape(-1)[0]
+    return codec.step_result_digest(values)
+
+
 class _Trio:
-    """MIL-f32 and SIL (the lockstep pair) and the board, stepping on the same frames."""
+    """MIL-f32 and SIL (the lockstep pair) and the board, stepping on the same frames.
+    With a digesting board a step whose digest equals SIL's is recorded as SIL's bits
+    (which the digest says they are); the first that differs is fetched whole, and so
+    is every step after it."""
 
     def __init__(self, sc: Scenario, board: BoardController):
         self.pair = ControllerPair(sc.controller, sc.reference, None)
         self.board = board
         self.rows = {"sil": [], "pil": []}
+        self.digested = self.fetched = 0
 
     def start(self, mask=None):
         a = self.pair.start()
@@ -210,11 +252,28 @@ class _Trio:
         # the host's two models step while the board does (its round trip is mostly the
         # emulated UART's latency): the frame goes out first
         self.board.send_frame(k, frame, kind)
-        sil = self.pair.step(k, frame, kind)
-        pil = self.board.result(k)
-        self.rows["sil"].append({f: np.array(sil[f], copy=True) for f in ALL_FIELDS})
+        sil = {f: np.array(v, copy=True) for f, v in self.pair.step(k, frame, kind).items() if f in ALL_FIELDS}
+        if self.board.results == "full":
+            pil = self.board.result(k)
+        elif self.board.digest(k) == sil_digest(k, sil) and not self.fetched:
+            pil = sil
+            self.digested += 1
+        else:
+            pil = self.board.fetch(k)
+            self.fetched += 1
+            if self.fetched == 1 and first_mismatch(pil, sil, ALL_FIELDS) is None:
+                raise PilError(f"step {k}: the board's STEP_DIGEST differs from SIL's digest, but its whole "
+                               f"STEP_RESULT equals SIL's: the two digests are not computed alike")
+        self.rows["sil"].append(sil)
         self.rows["pil"].append(pil)
         return pil
+
+    def mismatch(self):
+        """The first (step, field) where the board's result differs from SIL's, or None."""
+        if not self.rows["pil"]:
+            return None
+        cols = {name: {f: np.stack([r[f] for r in rows]) for f in ALL_FIELDS} for name, rows in self.rows.items()}
+        return first_mismatch(cols["sil"], cols["pil"], ALL_FIELDS)
 
 
 @dataclass
@@ -229,6 +288,9 @@ class PilResult:
     simulated: float = 0.0
     calibration: tuple[int, int] | None = None
     profile: Profile | None = None
+    results: str = "full"
+    digested: int = 0               # steps PIL == SIL by their digests (results "digest")
+    fetched: int = 0                # steps whose whole STEP_RESULT was fetched
 
     @property
     def ok(self) -> bool:
@@ -242,6 +304,9 @@ class PilResult:
         else:
             head = f"bit-exact: {self.steps} steps x {self.fields} fields (PIL == SIL == MIL-f32)"
         out = [head]
+        if self.results == "digest":
+            out.append(f"PIL against SIL by 64-bit STEP_DIGESTs: {self.digested} steps equal by digest, "
+                       f"{self.fetched} fetched whole (GET_STEP_RESULT) from the first that differed")
         if self.calibration:
             n, counts = self.calibration
             out.append(f"instrument: a {n}-instruction loop in the image reads {counts} counts "
@@ -262,13 +327,16 @@ class PilResult:
 
 
 def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Path | None = None,
-        key: bytes | None = None, capture: Path | None = None, profile: Path | None = None) -> PilResult:
+        key: bytes | None = None, capture: Path | None = None, profile: Path | None = None,
+        results: str = "digest") -> PilResult:
     """Run ``sc`` with the board in the loop: QEMU with the image (default), or the board at
     ``url`` (a pyserial URL: a real board, the virtual board); with ``key``, every frame
     signed (QEMU gets the key sector loaded, as provisioned); with ``capture``, both
     directions recorded there (`wmrtrack replay` re-runs it); with ``profile`` (QEMU
     only), the instructions per function from QEMU's execution trace written there as
-    CSV and kept in the result (profiling.py)."""
+    CSV and kept in the result (profiling.py); ``results`` "digest" (a STEP_DIGEST per
+    step, the whole STEP_RESULT fetched where it differs from SIL's) or "full" (a
+    STEP_RESULT per step)."""
     from .proto.capture import CaptureWriter
     qemu = None
     t0 = time.monotonic()
@@ -284,18 +352,16 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
         else:
             link = Link(url, timeout=0.01, ack_timeout=2.0, key=key, recorder=recorder)
         with link:
-            board = BoardController(link)
+            board = BoardController(link, results=results)
             board.hello()
             board.streams()
             board.configure(sc)
             link.command("GET_PARAMS")          # the configuration in force, for a capture's replay
             trio = _Trio(sc, board)
             rec = run(sc, "c", steps=steps, controller=trio)
-        n = len(trio.rows["pil"])
-        cols = {name: {f: np.stack([r[f] for r in rows]) for f in ALL_FIELDS} for name, rows in trio.rows.items()}
-        mismatch = first_mismatch(cols["sil"], cols["pil"], ALL_FIELDS) if n else None
-        result = PilResult(n, len(ALL_FIELDS), mismatch, trio.pair.result(), board.cycles, board.cycles_total,
-                           time.monotonic() - t0, rec.steps * sc.controller.Ts, board.calibration)
+        result = PilResult(len(trio.rows["pil"]), len(ALL_FIELDS), trio.mismatch(), trio.pair.result(), board.cycles, board.cycles_total,
+                           time.monotonic() - t0, rec.steps * sc.controller.Ts, board.calibration,
+                           results=results, digested=trio.digested, fetched=trio.fetched)
         if profile is not None and qemu is not None:
             qemu.stop()                        # the log complete
             result.profile = profile_trace(trace, Symbols.from_elf(elf or FIRMWARE_ELF))

@@ -177,7 +177,7 @@ static void check_invariants(void)
     CHECK(app.cfg.Ts - Ts <= 1e-6f * Ts && Ts - app.cfg.Ts <= 1e-6f * Ts);   /* the app's 1 ppm */
     CHECK(app.cfg.pwm.arr == board_pwm_arr());
     CHECK(app.link_timeout_steps >= 1u && (float)app.link_timeout_steps <= 5.0f / Ts + 1.0f);
-    CHECK(app.acfg.frames_drive <= 1u && app.acfg.step_results <= 1u && app.acfg.heartbeat_every <= 100u);
+    CHECK(app.acfg.frames_drive <= 1u && app.acfg.step_results <= WMR_STEP_RESULTS_DIGEST && app.acfg.heartbeat_every <= 100u);
     if (keyed && !host_signed) {
         CHECK(app.ctx.mode == WMR_MODE_IDLE && cl == 0u && cr == 0u);
         CHECK(memcmp(&app.cfg, &boot_cfg, sizeof boot_cfg) == 0);
@@ -208,7 +208,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     host_set_key(keyed ? HOST_KEY : (const uint8_t *)0);
     wmr_app_config_default(&acfg);
     acfg.frames_drive = mode & 1u;
-    acfg.step_results = (mode >> 1) & 1u;
+    acfg.step_results = ((mode >> 1) & 1u) ? WMR_STEP_RESULTS_DIGEST : WMR_STEP_RESULTS_OFF;
     acfg.telemetry_every = (mode >> 2) & 3u;
     acfg.heartbeat_every = (uint32_t)(mode >> 4);
     wmr_app_init(&app, &acfg);

@@ -21,6 +21,10 @@ USES = {
         "board to host": [("STEP_RESULT", 100, False), ("HEARTBEAT", 10, False)],
         "host to board": [("SENSOR_FRAME", 100, True), ("HEARTBEAT", 5, True)],
     },
+    "HIL / PIL at 100 Hz with step digests (STEP_DIGEST out)": {
+        "board to host": [("STEP_DIGEST", 100, False), ("HEARTBEAT", 10, False)],
+        "host to board": [("SENSOR_FRAME", 100, True), ("HEARTBEAT", 5, True)],
+    },
 }
 
 

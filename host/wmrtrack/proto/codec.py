@@ -158,6 +158,30 @@ def unpack(m: MessageDef, payload: bytes) -> dict:
     return out
 
 
+def digest64(data: bytes) -> int:
+    """The lockstep digest (firmware/proto wmr_link.h wmr_digest64): ``data`` as
+    little-endian 32-bit words, the last zero-padded; h = (h ^ w) * FNV-64 prime,
+    h ^= h >> 32, from FNV-64's offset basis."""
+    h = 0xCBF29CE484222325
+    tail = len(data) % 4
+    if tail:
+        data = bytes(data) + bytes(4 - tail)
+    for (w,) in struct.iter_unpack("<I", data):
+        h = ((h ^ w) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+        h ^= h >> 32
+    return h
+
+
+# STEP_RESULT's fields the digest covers: all but k and the two cycle counts, which a
+# host's models do not compute
+DIGEST_START = 12
+
+
+def step_result_digest(values: dict) -> int:
+    """The digest a board's STEP_DIGEST carries for a STEP_RESULT of these ``values``."""
+    return digest64(pack("STEP_RESULT", values)[DIGEST_START:])
+
+
 def encode(name: str, values: dict, seq: int, signer: Signer | None = None, counter: int | None = None) -> bytes:
     """A whole frame: COBS(header | payload [| signature] | crc) followed by the 0x00
     delimiter; signed when a signer (with the board's session) is given, with its next

@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0x8A6BE3D9
+SCHEMA_HASH = 0x4990C850
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
@@ -18,7 +18,8 @@ ENUMS = {
     'reset_cause': {0: 'power-on', 1: 'watchdog', 2: 'software', 3: 'reset pin', 4: 'brown-out', 5: 'window watchdog', 6: 'low-power', 255: 'unknown'},
     'input': {0: "board sensors at the board's tick", 1: 'SENSOR_FRAMEs from the host'},
     'peripheral': {1: 'clock control (RCC) not answering: nominal clock assumed', 2: 'DWT cycle counter not counting: TIM2 counts instead', 4: 'MPU-9150 not answering on I2C', 8: 'encoder timers count without input (not in encoder mode)', 16: 'PWM timer (TIM1) not answering', 32: 'RNG not answering: session from a boot counter'},
-    'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry', 16: 'signing: commands need a valid tag'},
+    'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry', 16: 'signing: commands need a valid tag', 32: 'step digests (GET_STEP_RESULT for the whole)'},
+    'step_results': {0: 'none', 1: 'a STEP_RESULT after every step', 2: 'a STEP_DIGEST after every step'},
 }
 #: and their members: name -> {member: value}
 ENUM_MEMBERS = {
@@ -29,7 +30,8 @@ ENUM_MEMBERS = {
     'reset_cause': {'power_on': 0, 'watchdog': 1, 'software': 2, 'pin': 3, 'brown_out': 4, 'window_watchdog': 5, 'low_power': 6, 'unknown': 255},
     'input': {'sensors': 0, 'frames': 1},
     'peripheral': {'clock': 1, 'cycle_counter': 2, 'imu': 4, 'encoders': 8, 'pwm': 16, 'rng': 32},
-    'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8, 'signing': 16},
+    'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8, 'signing': 16, 'step_digests': 32},
+    'step_results': {'off': 0, 'full': 1, 'digest': 2},
 }
 
 MESSAGES = {
@@ -364,6 +366,25 @@ MESSAGES = {
             FieldDef('pwmR', 'u32', map='pwmR', scale=None, unit=''),
             FieldDef('dirL', 'u8', map='dirL', scale=None, unit=''),
             FieldDef('dirR', 'u8', map='dirR', scale=None, unit=''),
+        ),
+    ),
+    "STEP_DIGEST": MessageDef(
+        name="STEP_DIGEST", id=16, klass="stream", seed=0x52771A3F,
+        doc="step k in a sixth of a STEP_RESULT's bytes (34 against 198): its timing, mode and fault, and a 64-bit digest of the STEP_RESULT the step computed",
+        fields=(
+            FieldDef('k', 'u32', map=None, scale=None, unit=''),
+            FieldDef('cycles', 'u32', map=None, scale=None, unit=''),
+            FieldDef('cycles_total', 'u32', map=None, scale=None, unit=''),
+            FieldDef('mode', 'u8', map=None, scale=None, unit=''),
+            FieldDef('fault', 'u8', map=None, scale=None, unit=''),
+            FieldDef('digest_lo', 'u32', map=None, scale=None, unit=''),
+            FieldDef('digest_hi', 'u32', map=None, scale=None, unit=''),
+        ),
+    ),
+    "GET_STEP_RESULT": MessageDef(
+        name="GET_STEP_RESULT", id=17, klass="command", seed=0x348D020F,
+        doc="ask for the whole STEP_RESULT of the last step (a STEP_DIGEST's full state), in any mode",
+        fields=(
         ),
     ),
     "TELEMETRY": MessageDef(

@@ -1,5 +1,8 @@
 """Replay: captured SENSOR_FRAMEs through the host C core, compared with the captured
-STEP_RESULTs bit for bit (ArduPilot's check_replay, on our protocol).
+STEP_RESULTs bit for bit (ArduPilot's check_replay, on our protocol), or with the
+captured STEP_DIGESTs where the board sent those (`wmrtrack pil`'s default): the digest
+of the replayed STEP_RESULT against the board's, and a whole STEP_RESULT the host
+fetched for a step preferred to its digest.
 
 The configuration is the capture's PARAMS frame in force at each SENSOR_FRAME (a
 capture asks for it at the start, `run` again after configuring; a PARAMS that differs
@@ -8,6 +11,8 @@ changes are not on the board's link, so they are inferred from the results: a st
 whose captured mode is not IDLE while the replayed controller is IDLE was preceded by
 a start; a captured IDLE after FAULT by a reset; after RUN by a stop. Every field of
 STEP_RESULT but ``cycles`` and ``cycles_total`` (timings of the board's) must match exactly.
+A capture with nothing to compare (no STEP_RESULT or STEP_DIGEST answering a
+SENSOR_FRAME) is not a pass.
 """
 
 from __future__ import annotations
@@ -28,15 +33,19 @@ class ReplayResult:
     fields: int
     first_mismatch: str | None
     unmatched_results: int
+    by_digest: int = 0              # steps compared by their STEP_DIGEST
 
     @property
     def ok(self) -> bool:
-        return self.first_mismatch is None
+        return self.first_mismatch is None and self.steps > 0
 
     def __str__(self) -> str:
-        if self.ok:
-            return f"replay bit-exact: {self.steps} steps x {self.fields} fields"
-        return self.first_mismatch
+        if self.first_mismatch is not None:
+            return self.first_mismatch
+        if not self.steps:
+            return "replay compared nothing: no STEP_RESULT or STEP_DIGEST in the capture answers a SENSOR_FRAME"
+        digests = f" ({self.by_digest} by their STEP_DIGEST)" if self.by_digest else ""
+        return f"replay bit-exact: {self.steps} steps x {self.fields} fields{digests}"
 
 
 def _bits(v) -> int:
@@ -59,14 +68,16 @@ def replay(cap: Capture) -> ReplayResult:
         lib.wmr_msg_params_to_c(pm, cfg_c)
         return CoreController(None, None, core=core, cfg_c=cfg_c)
 
-    results = {m.values["k"]: m for _, m in messages(cap, "STEP_RESULT", "board")}
+    # a whole STEP_RESULT (sent, or fetched for a digest that differed) before a digest
+    results = {m.values["k"]: m for _, m in messages(cap, "STEP_DIGEST", "board")}
+    results.update({m.values["k"]: m for _, m in messages(cap, "STEP_RESULT", "board")})
     compared = [f.name for f in MESSAGES["STEP_RESULT"].fields if f.name not in ("cycles", "cycles_total")]
     sf = ffi.new("wmr_msg_sensor_frame_t *")
     rm = ffi.new("wmr_msg_step_result_t *")
     inp = ffi.new("wmr_input_t *")
     out = ffi.new("wmr_output_t *")
     buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
-    steps = 0
+    steps = by_digest = 0
     ctrl, in_force = None, None
     for m in msgs:
         if m.name == "PARAMS":
@@ -97,14 +108,26 @@ def replay(cap: Capture) -> ReplayResult:
         rm.cycles = want.values["cycles"]
         rm.cycles_total = want.values["cycles_total"]
         n = lib.wmr_msg_step_result_pack(rm, buf)
-        got = codec.unpack(MESSAGES["STEP_RESULT"], bytes(ffi.buffer(buf, n)))
+        payload = bytes(ffi.buffer(buf, n))
         steps += 1
+        if want.name == "STEP_DIGEST":
+            by_digest += 1
+            mine = codec.digest64(payload[codec.DIGEST_START:])
+            theirs = want.values["digest_hi"] << 32 | want.values["digest_lo"]
+            if mine != theirs:
+                return ReplayResult(steps, len(compared),
+                                    f"first mismatch at step k={m.values['k']}: captured STEP_DIGEST "
+                                    f"0x{theirs:016x} != replayed 0x{mine:016x} (the capture has no whole "
+                                    f"STEP_RESULT of this step to name the field)", len(results), by_digest)
+            continue
+        got = codec.unpack(MESSAGES["STEP_RESULT"], payload)
         for f in compared:
             if _bits(got[f]) != _bits(want.values[f]):
                 return ReplayResult(steps, len(compared),
                                     f"first mismatch at step k={m.values['k']}, field {f}: captured "
-                                    f"{_show(want.values[f])} != replayed {_show(got[f])}", len(results))
-    return ReplayResult(steps, len(compared), None, len(results))
+                                    f"{_show(want.values[f])} != replayed {_show(got[f])}", len(results),
+                                    by_digest)
+    return ReplayResult(steps, len(compared), None, len(results), by_digest)
 
 
 def _show(v) -> str:
