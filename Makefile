@@ -19,7 +19,7 @@ CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
 HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
-.PHONY: all demo test test-deep bench setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
+.PHONY: all demo test test-deep bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -71,6 +71,10 @@ test-deep: $(STAMP)
 
 bench: $(STAMP)
 	$(WMR) bench
+
+# dcl-bl's boundary layers from a sweep over a grid (tools/choose_phi.py; a few minutes)
+choose-phi: $(STAMP)
+	$(PY) tools/choose_phi.py
 
 # Generated files (C constants and the cffi cdef) against their sources.
 gen: $(STAMP)

@@ -42,6 +42,7 @@ typedef enum {
     WMR_P_FE_MAG_NORTH, WMR_P_FE_ANCHORS, WMR_P_FE_UWB_MARGIN, WMR_P_FE_UWB_CONSISTENCY, WMR_P_FE_UWB_GAIN,
     WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
     WMR_P_VELOCITY_LOOP, WMR_P_V_KP, WMR_P_V_KI, WMR_P_OMEGA_KP, WMR_P_OMEGA_KI,
+    WMR_P_V_PHI, WMR_P_OMEGA_PHI,
     WMR_P_COUNT
 } wmr_param_t;
 typedef struct {
@@ -57,6 +58,7 @@ typedef struct {
     float sigma;
     float kp;
     float ki;
+    float phi;
 } wmr_gains_t;
 typedef enum {
     WMR_LOOP_DCL = 0,
@@ -347,6 +349,7 @@ typedef struct {
     float v_sigma;
     float v_kp;
     float v_ki;
+    float v_phi;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -359,6 +362,7 @@ typedef struct {
     float omega_sigma;
     float omega_kp;
     float omega_ki;
+    float omega_phi;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;
@@ -421,6 +425,7 @@ typedef struct {
     float v_sigma;
     float v_kp;
     float v_ki;
+    float v_phi;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -433,6 +438,7 @@ typedef struct {
     float omega_sigma;
     float omega_kp;
     float omega_ki;
+    float omega_phi;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;

@@ -23,9 +23,69 @@ def controller_scenario(name, controller, duration=None):
 
 
 def test_controller_names_and_an_unknown_one():
-    assert list(CONTROLLERS) == ["dcl", "dcl-const-eso", "kin-pi", "kin-only"]
+    assert list(CONTROLLERS) == ["dcl", "dcl-const-eso", "dcl-bl", "kin-pi", "kin-only"]
     with pytest.raises(ConfigError, match="unknown controller 'pid'"):
         with_controller(load_scenario("paper").controller, "pid")
+
+
+def test_boundary_layer_law_is_k3_sat_s_over_phi():
+    """dcl-bl's switching term, one step from a known state against the law by hand:
+    k3 s / phi inside the layer (the first step, s = e small), and dcl's k3 sign(s) with
+    the same state; every other term equal."""
+    outs = {}
+    meas = {"x": np.array([3.598]), "y": np.array([2.001]), "theta": np.array([0.001]),
+            "v": np.array([0.35]), "omega": np.array([0.15])}           # near the circle's start
+    for name in ("dcl", "dcl-bl"):
+        sc = controller_scenario("paper", name)
+        ctrl = Controller(sc.controller, sc.reference, "f64")
+        ctrl.start()
+        outs[name] = ctrl.step(0, meas)
+    cfg = controller_scenario("paper", "dcl-bl").controller
+    for ch, p in (("v", "v_"), ("omega", "w_")):
+        g = getattr(cfg, ch)
+        s = outs["dcl-bl"][p + "s"][0]
+        assert 0 < abs(s) < g.phi
+        assert outs["dcl-bl"][p + "s"][0] == outs["dcl"][p + "s"][0]
+        # u b0 differs by exactly k3 (s / phi - sign(s)); u is the applied input (no saturation here)
+        du = (outs["dcl-bl"][p + "u"][0] - outs["dcl"][p + "u"][0])
+        assert du == pytest.approx(g.k3 * (s / g.phi - np.sign(s)) / g.b0, rel=1e-9)
+
+
+@pytest.mark.parametrize("ch, phi, ok", [("omega", 0.2, False), ("omega", 0.21, True), ("v", 0.109, False),
+                                         ("v", 0.11, True), ("v", -0.1, False), ("omega", float("nan"), False)])
+def test_a_boundary_layer_that_must_chatter_is_refused_by_name(ch, phi, ok):
+    """(k2 + k1/sigma^(1-rho) + k3/phi) Ts < 2: with the paper's gains and Ts = 10 ms,
+    phi_omega = 0.2 is exactly 2 (refused), phi_v must exceed 12/110 = 0.109; in float32
+    and float64, the C core naming the same parameter."""
+    from wmrtrack.config import broken_rules
+    from wmrtrack.core import load, make_config
+    sc = load_scenario("paper")
+    cfg = replace(sc.controller, **{ch: replace(getattr(sc.controller, ch), phi=phi)})
+    for dt in (np.float32, np.float64):
+        broken = [name for name, _ in broken_rules(cfg, None, dt)]
+        assert broken == ([] if ok else [f"{ch}.phi"]), (dt, broken)
+    core = load()
+    c = make_config(core, cfg, sc.reference)
+    bad = core.ffi.new("wmr_param_t *")
+    status = core.lib.wmr_validate(c, bad)
+    assert (status == core.lib.WMR_OK) == ok
+    assert core.ffi.string(core.lib.wmr_param_name(bad[0])).decode() == ("" if ok else f"{ch}.phi")
+
+
+def test_the_boundary_layer_cuts_the_duty_chattering():
+    """Measured on field-uwb100 (20 s, C core): dcl-bl's duty total variation is well
+    under dcl's (k3 sign(s) switching every period), its late true position error under
+    dcl's, and it never faults."""
+    from wmrtrack.analysis.metrics import run_metrics
+    from wmrtrack.analysis.runio import with_mode_names
+    m = {}
+    for name in ("dcl", "dcl-bl"):
+        sc = controller_scenario("field-uwb100", name, duration=20.0)
+        m[name] = run_metrics(with_mode_names(run(sc, "c", plant_backend="c").robot(0)), transient=10.0)
+        assert m[name]["final_mode"] == "RUN"
+    late = {k: math.hypot(v["true_xe_std_late"], v["true_ye_std_late"]) for k, v in m.items()}
+    assert m["dcl-bl"]["duty_tv"] < 0.7 * m["dcl"]["duty_tv"], (m["dcl-bl"]["duty_tv"], m["dcl"]["duty_tv"])
+    assert late["dcl-bl"] < late["dcl"], late
 
 
 def test_pi_law_is_kp_e_plus_ki_integral_over_b0():

@@ -313,7 +313,7 @@ def test_parameter_refusals_name_the_same_parameter(data):
     cfg, ref = data.draw(configs())
     mutations = data.draw(st.lists(st.tuples(
         st.sampled_from(["Ts", "kx", "ky", "ktheta", "tau_max", "v", "omega", "safety", "ref", "velocity_loop"]),
-        st.sampled_from(["R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki"]),
+        st.sampled_from(["R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki", "phi"]),
         PARAM_VALUE), max_size=3))
     for top, sub, value in mutations:
         if top in ("v", "omega"):

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from conftest import WMRTRACK
 from wmrtrack.config import CONTROLLERS
+from wmrtrack.report import SENSITIVITY
 
 FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques.png", "fig10_trajectories.png",
            "fig11_xe.png", "fig12_ye.png", "fig13_thetae.png", "fig14_trajectory.png")
@@ -33,7 +34,7 @@ def test_report_on_a_short_duration(tmp_path):
     assert "runs shortened to 2 s" in md
     # the runs behind the numbers are there and readable
     runs = sorted((out / "runs").glob("*.npz"))
-    assert len(runs) == 2 * len(CONTROLLERS) + 3 + 2 * 2   # paper, field; field-uwb100; two motor variants
+    assert len(runs) == 2 * len(CONTROLLERS) + len(SENSITIVITY[1]) + 2 * 2   # paper, field; field-uwb100; motors
     m = subprocess.run([str(WMRTRACK), "metrics", str(out / "runs" / "field-dcl.npz")],
                        capture_output=True, text=True, timeout=120)
     assert m.returncode == 0 and "xe std [m]" in m.stdout, m.stderr

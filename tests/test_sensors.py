@@ -192,6 +192,31 @@ def test_sensor_noise_is_seeded(sensors_sc):
     assert np.array_equal(a["meas_x"], b["meas_x"]) and not np.array_equal(a["meas_x"], c["meas_x"])
 
 
+def test_each_sensor_draws_from_its_own_stream(sensors_sc):
+    """Common random numbers: with the same seed, a UWB at 100 Hz instead of 10 Hz (more
+    range draws) and with dropouts leaves every gyro, magnetometer and encoder sample as
+    it was; another seed changes them. The plant state is replayed, not simulated, so
+    only the sensors differ."""
+    cfg = sensors_sc.controller
+    base = replace(sensors_sc.sensors, mag_noise_lsb=2.0, enc_dropout=0.05, imu_dropout=0.05)
+    rng = np.random.default_rng(5)
+    states = [np.array([[2.0 + 0.01 * k], [1.0], [0.2], [0.3], [rng.normal()], [0.1 * k], [0.1 * k]])
+              for k in range(300)]
+
+    def frames(sim, seed):
+        raw = RawSensors(sim, cfg, [seed], cfg.Ts)
+        return [raw.frame(k, st) for k, st in enumerate(states)]
+    a = frames(base, 7)
+    b = frames(replace(base, uwb_rate=100.0, uwb_dropout=0.3), 7)
+    c = frames(base, 8)
+    kept = ("gyro_zout_h", "gyro_zout_l", "imu_fresh", "mag_xl", "mag_xh", "mag_yl", "mag_yh", "enc_fresh")
+    for f in kept:
+        assert all(np.array_equal(x[f], y[f]) for x, y in zip(a, b)), f
+    assert sum(int(fr["uwb_fresh"][0]) for fr in b) > 2 * sum(int(fr["uwb_fresh"][0]) for fr in a)
+    for f in ("gyro_zout_l", "mag_xl", "enc_fresh"):
+        assert not all(np.array_equal(x[f], y[f]) for x, y in zip(a, c)), f
+
+
 def test_batch_raw_runs_equal_scalar_runs(sensors_sc):
     plants = [sensors_sc.plant, replace(sensors_sc.plant, m=5.0)]
     batch = run(sensors_sc, "f32", plants=plants, steps=300, seeds=[3, 4])

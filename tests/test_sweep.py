@@ -146,7 +146,16 @@ def test_cli_sweep(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "true_xe_std" in p.stdout and "robot-steps/s" in p.stdout
     assert "2/2 chunks" in p.stderr         # one chunk of 4 runs per controller
-    assert json.loads(out.read_text())["runs"] == 4
+    assert "paired: controller - kin-pi on the same runs" in p.stdout and "duty total variation [1]:" in p.stdout
+    doc = json.loads(out.read_text())
+    assert doc["runs"] == 4
+    tv = doc["statistics"]["dcl"]["duty_tv"]
+    diffs = [a["duty_tv"] - b["duty_tv"] for a, b in zip(doc["metrics"]["dcl"], doc["metrics"]["kin-pi"])]
+    assert tv["paired"]["baseline"] == "kin-pi" and tv["paired"]["median"] == pytest.approx(float(np.median(diffs)))
+    assert "paired" not in doc["statistics"]["kin-pi"]["duty_tv"]
+    other = subprocess.run([str(WMRTRACK), "sweep", "--scenario", "paper", "--runs", "2", "--controllers", "dcl",
+                            "--baseline", "kin-pi"], capture_output=True, text=True, timeout=120)
+    assert other.returncode == 2 and "--baseline kin-pi is not among the controllers run (dcl)" in other.stderr
     bad = subprocess.run([str(WMRTRACK), "sweep", "--scenario", "paper", "--runs", "2", "--vary", "mass=±1%"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "'mass=±1%' is not 'seed'" in bad.stderr

@@ -15,10 +15,10 @@ void wmr_config_default(wmr_config_t *cfg)
 {
     /* Table 1, then the PI baseline's kp, ki (config.py: both poles at -10 rad/s) */
     static const wmr_gains_t v = {10.0f, 12.0f, 150.0f, 0.1f, 3.5f, 4.0f, 50.0f, 12.0f, 0.5f, 0.01f,
-                                  20.0f, 100.0f};
+                                  20.0f, 100.0f, 0.0f};
     /* b0_omega = b / ((J - m d^2) r) = 0.166 / ((0.25 - 4.5 * 0.2^2) * 0.0635) */
     static const wmr_gains_t w = {10.0f, 8.0f, 50.0f, 0.3f, 37.3453318f, 6.0f, 75.0f, 13.0f, 0.5f, 0.01f,
-                                  20.0f, 100.0f};
+                                  20.0f, 100.0f, 0.0f};
     wmr_config_t c;
     c.Ts = 0.01f;
     c.kx = 2.0f;
@@ -79,7 +79,8 @@ static int positive_finite(float x)
     return x > 0.0f && wmr_isfinitef(x);
 }
 
-static wmr_param_t check_gains(const wmr_gains_t *g, float Ts, wmr_param_t first, wmr_param_t kp)
+static wmr_param_t check_gains(const wmr_gains_t *g, float Ts, wmr_param_t first, wmr_param_t kp,
+                               wmr_param_t phi)
 {
     /* offsets from first follow the order of wmr_param_t: R alpha1 alpha2 eps b0 k1 k2
      * k3 sigma rho; the rules in the order of config.py */
@@ -107,6 +108,15 @@ static wmr_param_t check_gains(const wmr_gains_t *g, float Ts, wmr_param_t first
     }
     if (!(g->ki >= 0.0f && wmr_isfinitef(g->ki))) {
         return (wmr_param_t)((int)kp + 1);
+    }
+    if (!(g->phi >= 0.0f && wmr_isfinitef(g->phi))) {
+        return phi;
+    }
+    /* in the boundary layer e feeds back through k2 s, k1 fal(e) (slope 1/sigma^(1-rho))
+     * and k3 s / phi: forward Euler of de/dt = -G e is stable only for G Ts < 2 */
+    if (g->phi > 0.0f
+        && !((g->k2 + g->k1 / wmr_powf(g->sigma, 1.0f - g->rho) + g->k3 / g->phi) * Ts < 2.0f)) {
+        return phi;
     }
     return WMR_P_NONE;
 }
@@ -185,9 +195,9 @@ static wmr_param_t first_broken(const wmr_config_t *c)
     if (!(0.0f < c->max_omega_error && c->max_omega_error <= 50.0f)) { return WMR_P_MAX_OMEGA_ERROR; }
     if (c->eso_gain_constant > 1u) { return WMR_P_ESO_GAIN; }
     if (c->velocity_loop > (uint32_t)WMR_LOOP_IDEAL) { return WMR_P_VELOCITY_LOOP; }
-    p = check_gains(&c->v, c->Ts, WMR_P_V_R, WMR_P_V_KP);
+    p = check_gains(&c->v, c->Ts, WMR_P_V_R, WMR_P_V_KP, WMR_P_V_PHI);
     if (p != WMR_P_NONE) { return p; }
-    p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R, WMR_P_OMEGA_KP);
+    p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R, WMR_P_OMEGA_KP, WMR_P_OMEGA_PHI);
     if (p != WMR_P_NONE) { return p; }
     p = check_frontend(&c->frontend, &c->pwm);
     if (p != WMR_P_NONE) { return p; }
@@ -222,7 +232,7 @@ static const char *const param_names[WMR_P_COUNT] = {
     "frontend.gyro_calib_samples", "frontend.mag_gain", "frontend.mag_north", "frontend.anchors",
     "frontend.uwb_margin", "frontend.uwb_consistency", "frontend.uwb_gain", "frontend.x0",
     "frontend.y0", "frontend.theta0", "pwm.arr", "pwm.deadband",
-    "velocity_loop", "v.kp", "v.ki", "omega.kp", "omega.ki",
+    "velocity_loop", "v.kp", "v.ki", "omega.kp", "omega.ki", "v.phi", "omega.phi",
 };
 
 const char *wmr_param_name(wmr_param_t p)
@@ -403,6 +413,17 @@ static float fal(float kappa, const wmr_gains_t *g, const wmr_channel_derived_t 
     return (a <= g->sigma) ? linear : power;
 }
 
+/* sign(s), or sat(s / phi) inside a boundary layer phi > 0 (NaN stays NaN) */
+static float switching(const wmr_gains_t *g, float s)
+{
+    float q;
+    if (g->phi == 0.0f) {
+        return wmr_signf(s);
+    }
+    q = s / g->phi;
+    return (q > 1.0f) ? 1.0f : ((q < -1.0f) ? -1.0f : q);
+}
+
 static law_t channel_law(const wmr_gains_t *g, const wmr_channel_derived_t *d,
                          const wmr_channel_state_t *st, float yK, float y)
 {
@@ -411,7 +432,7 @@ static law_t channel_law(const wmr_gains_t *g, const wmr_channel_derived_t *d,
     l.s = l.e + g->k1 * st->I;
     l.e1 = st->yhat - y;
     l.fal_e = fal(l.e, g, d);
-    l.u_cmd = (st->z2 - st->dhat + g->k1 * l.fal_e + g->k2 * l.s + g->k3 * wmr_signf(l.s)) / g->b0;
+    l.u_cmd = (st->z2 - st->dhat + g->k1 * l.fal_e + g->k2 * l.s + g->k3 * switching(g, l.s)) / g->b0;
     return l;
 }
 

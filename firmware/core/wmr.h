@@ -77,6 +77,7 @@ typedef enum {
     WMR_P_FE_MAG_NORTH, WMR_P_FE_ANCHORS, WMR_P_FE_UWB_MARGIN, WMR_P_FE_UWB_CONSISTENCY, WMR_P_FE_UWB_GAIN,
     WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
     WMR_P_VELOCITY_LOOP, WMR_P_V_KP, WMR_P_V_KI, WMR_P_OMEGA_KP, WMR_P_OMEGA_KI,
+    WMR_P_V_PHI, WMR_P_OMEGA_PHI,
     WMR_P_COUNT
 } wmr_param_t;
 
@@ -85,7 +86,9 @@ typedef enum {
 /* Inner-loop gains of one channel (Table 1 of the paper, then the PI baseline's). Rules:
  * every Table 1 value > 0 and finite, 0 < rho < 1, alpha2 > (3/4) alpha1^2 (Theorem 3),
  * R Ts < 1 (forward-Euler stability of the TD), alpha1 Ts < 2 (of the ESO's linear
- * term); kp > 0, ki >= 0, both finite. All are checked whichever loop runs. */
+ * term); kp > 0, ki >= 0, both finite; phi >= 0 and finite, and where phi > 0
+ * (k2 + k1 / sigma^(1 - rho) + k3 / phi) Ts < 2 (a boundary layer the discrete loop
+ * does not chatter in). All are checked whichever loop runs. */
 typedef struct {
     float R;        /* TD bandwidth, 1/s: poles -R +- iR */
     float alpha1;   /* ESO linear gain, 1/s */
@@ -99,6 +102,7 @@ typedef struct {
     float sigma;    /* fal linear-zone half width */
     float kp;       /* PI baseline: u = (kp e + ki integral(e)) / b0, 1/s */
     float ki;       /* 1/s^2 */
+    float phi;      /* ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi) */
 } wmr_gains_t;
 
 /* Which velocity loops run inside the outer loop (SPEC §10's controllers). */

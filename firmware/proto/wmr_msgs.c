@@ -222,6 +222,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->v_sigma));
     put_u32(&p, wmr_f32_bits(m->v_kp));
     put_u32(&p, wmr_f32_bits(m->v_ki));
+    put_u32(&p, wmr_f32_bits(m->v_phi));
     put_u32(&p, wmr_f32_bits(m->omega_R));
     put_u32(&p, wmr_f32_bits(m->omega_alpha1));
     put_u32(&p, wmr_f32_bits(m->omega_alpha2));
@@ -234,6 +235,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->omega_sigma));
     put_u32(&p, wmr_f32_bits(m->omega_kp));
     put_u32(&p, wmr_f32_bits(m->omega_ki));
+    put_u32(&p, wmr_f32_bits(m->omega_phi));
     put_u32(&p, wmr_f32_bits(m->frontend_wheel_radius));
     put_u32(&p, wmr_f32_bits(m->frontend_half_track));
     put_u16(&p, m->frontend_cpr);
@@ -269,7 +271,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
 int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 229u) { return -1; }
+    if (len != 237u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -292,6 +294,7 @@ int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_
     m->v_sigma = wmr_f32_from_bits(get_u32(&p));
     m->v_kp = wmr_f32_from_bits(get_u32(&p));
     m->v_ki = wmr_f32_from_bits(get_u32(&p));
+    m->v_phi = wmr_f32_from_bits(get_u32(&p));
     m->omega_R = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha1 = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha2 = wmr_f32_from_bits(get_u32(&p));
@@ -304,6 +307,7 @@ int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_
     m->omega_sigma = wmr_f32_from_bits(get_u32(&p));
     m->omega_kp = wmr_f32_from_bits(get_u32(&p));
     m->omega_ki = wmr_f32_from_bits(get_u32(&p));
+    m->omega_phi = wmr_f32_from_bits(get_u32(&p));
     m->frontend_wheel_radius = wmr_f32_from_bits(get_u32(&p));
     m->frontend_half_track = wmr_f32_from_bits(get_u32(&p));
     m->frontend_cpr = get_u16(&p);
@@ -360,6 +364,7 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->v_sigma = (float)s->v.sigma;
     m->v_kp = (float)s->v.kp;
     m->v_ki = (float)s->v.ki;
+    m->v_phi = (float)s->v.phi;
     m->omega_R = (float)s->omega.R;
     m->omega_alpha1 = (float)s->omega.alpha1;
     m->omega_alpha2 = (float)s->omega.alpha2;
@@ -372,6 +377,7 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->omega_sigma = (float)s->omega.sigma;
     m->omega_kp = (float)s->omega.kp;
     m->omega_ki = (float)s->omega.ki;
+    m->omega_phi = (float)s->omega.phi;
     m->frontend_wheel_radius = (float)s->frontend.wheel_radius;
     m->frontend_half_track = (float)s->frontend.half_track;
     m->frontend_cpr = (uint16_t)s->frontend.cpr;
@@ -427,6 +433,7 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->v.sigma = m->v_sigma;
     s->v.kp = m->v_kp;
     s->v.ki = m->v_ki;
+    s->v.phi = m->v_phi;
     s->omega.R = m->omega_R;
     s->omega.alpha1 = m->omega_alpha1;
     s->omega.alpha2 = m->omega_alpha2;
@@ -439,6 +446,7 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->omega.sigma = m->omega_sigma;
     s->omega.kp = m->omega_kp;
     s->omega.ki = m->omega_ki;
+    s->omega.phi = m->omega_phi;
     s->frontend.wheel_radius = m->frontend_wheel_radius;
     s->frontend.half_track = m->frontend_half_track;
     s->frontend.cpr = m->frontend_cpr;
@@ -511,6 +519,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->v_sigma));
     put_u32(&p, wmr_f32_bits(m->v_kp));
     put_u32(&p, wmr_f32_bits(m->v_ki));
+    put_u32(&p, wmr_f32_bits(m->v_phi));
     put_u32(&p, wmr_f32_bits(m->omega_R));
     put_u32(&p, wmr_f32_bits(m->omega_alpha1));
     put_u32(&p, wmr_f32_bits(m->omega_alpha2));
@@ -523,6 +532,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->omega_sigma));
     put_u32(&p, wmr_f32_bits(m->omega_kp));
     put_u32(&p, wmr_f32_bits(m->omega_ki));
+    put_u32(&p, wmr_f32_bits(m->omega_phi));
     put_u32(&p, wmr_f32_bits(m->frontend_wheel_radius));
     put_u32(&p, wmr_f32_bits(m->frontend_half_track));
     put_u16(&p, m->frontend_cpr);
@@ -568,7 +578,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
 int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 266u) { return -1; }
+    if (len != 274u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -591,6 +601,7 @@ int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
     m->v_sigma = wmr_f32_from_bits(get_u32(&p));
     m->v_kp = wmr_f32_from_bits(get_u32(&p));
     m->v_ki = wmr_f32_from_bits(get_u32(&p));
+    m->v_phi = wmr_f32_from_bits(get_u32(&p));
     m->omega_R = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha1 = wmr_f32_from_bits(get_u32(&p));
     m->omega_alpha2 = wmr_f32_from_bits(get_u32(&p));
@@ -603,6 +614,7 @@ int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
     m->omega_sigma = wmr_f32_from_bits(get_u32(&p));
     m->omega_kp = wmr_f32_from_bits(get_u32(&p));
     m->omega_ki = wmr_f32_from_bits(get_u32(&p));
+    m->omega_phi = wmr_f32_from_bits(get_u32(&p));
     m->frontend_wheel_radius = wmr_f32_from_bits(get_u32(&p));
     m->frontend_half_track = wmr_f32_from_bits(get_u32(&p));
     m->frontend_cpr = get_u16(&p);
@@ -669,6 +681,7 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->v_sigma = (float)s->v.sigma;
     m->v_kp = (float)s->v.kp;
     m->v_ki = (float)s->v.ki;
+    m->v_phi = (float)s->v.phi;
     m->omega_R = (float)s->omega.R;
     m->omega_alpha1 = (float)s->omega.alpha1;
     m->omega_alpha2 = (float)s->omega.alpha2;
@@ -681,6 +694,7 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->omega_sigma = (float)s->omega.sigma;
     m->omega_kp = (float)s->omega.kp;
     m->omega_ki = (float)s->omega.ki;
+    m->omega_phi = (float)s->omega.phi;
     m->frontend_wheel_radius = (float)s->frontend.wheel_radius;
     m->frontend_half_track = (float)s->frontend.half_track;
     m->frontend_cpr = (uint16_t)s->frontend.cpr;
@@ -746,6 +760,7 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->v.sigma = m->v_sigma;
     s->v.kp = m->v_kp;
     s->v.ki = m->v_ki;
+    s->v.phi = m->v_phi;
     s->omega.R = m->omega_R;
     s->omega.alpha1 = m->omega_alpha1;
     s->omega.alpha2 = m->omega_alpha2;
@@ -758,6 +773,7 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->omega.sigma = m->omega_sigma;
     s->omega.kp = m->omega_kp;
     s->omega.ki = m->omega_ki;
+    s->omega.phi = m->omega_phi;
     s->frontend.wheel_radius = m->frontend_wheel_radius;
     s->frontend.half_track = m->frontend_half_track;
     s->frontend.cpr = m->frontend_cpr;
@@ -1349,9 +1365,9 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 15u: return 0x2BDD60E6u; /* SET_STREAMS */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
-    case 5u: return 0xC7C062A6u; /* SET_PARAMS */
+    case 5u: return 0xE3A95D50u; /* SET_PARAMS */
     case 6u: return 0x68CDE3C9u; /* GET_PARAMS */
-    case 7u: return 0x132DFC66u; /* PARAMS */
+    case 7u: return 0x63097843u; /* PARAMS */
     case 8u: return 0x1F4937B4u; /* ACK */
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
@@ -1378,9 +1394,9 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 3u: return len == 1u;
     case 15u: return len == 6u;
     case 4u: return len == 37u;
-    case 5u: return len == 229u;
+    case 5u: return len == 237u;
     case 6u: return len == 0u;
-    case 7u: return len == 266u;
+    case 7u: return len == 274u;
     case 8u: return len == 3u;
     case 9u: return len == 6u;
     case 10u: return len == 53u;

@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0x4990C850u
+#define WMR_SCHEMA_HASH 0xC62BD983u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -209,6 +209,7 @@ typedef struct {
     float v_sigma;
     float v_kp;
     float v_ki;
+    float v_phi;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -221,6 +222,7 @@ typedef struct {
     float omega_sigma;
     float omega_kp;
     float omega_ki;
+    float omega_phi;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;
@@ -287,6 +289,7 @@ typedef struct {
     float v_sigma;
     float v_kp;
     float v_ki;
+    float v_phi;
     float omega_R;
     float omega_alpha1;
     float omega_alpha2;
@@ -299,6 +302,7 @@ typedef struct {
     float omega_sigma;
     float omega_kp;
     float omega_ki;
+    float omega_phi;
     float frontend_wheel_radius;
     float frontend_half_track;
     uint16_t frontend_cpr;

@@ -303,6 +303,10 @@ def _cmd_sweep(args) -> int:
     sc = with_duration(load_scenario(args.scenario), args.duration)
     vary = parse_vary(args.vary)
     controllers = parse_controllers(args.controllers)
+    if args.baseline not in controllers:
+        print(f"error: --baseline {args.baseline} is not among the controllers run ({', '.join(controllers)})",
+              file=sys.stderr)
+        return 2
     check_batch(sc, args.runs, args.chunk)
     executor = make_executor(args.executor, args.workers, args.dask)
     where = f"Dask at {args.dask}" if args.dask else args.executor
@@ -320,9 +324,10 @@ def _cmd_sweep(args) -> int:
         print(f"note: {100 * share:.1f} % of independent draws are impossible robots (J - m d^2 <= 0); "
               "they are redrawn", file=sys.stderr)
     print(res.table())
+    print(res.statistics_table(args.baseline))
     print(f"{res.robot_steps} robot-steps in {res.seconds:.1f} s ({res.robot_steps / res.seconds:.0f} robot-steps/s)")
     if args.out:
-        res.write(Path(args.out))
+        res.write(Path(args.out), args.baseline)
         print(f"wrote {args.out}")
     return 0
 
@@ -484,6 +489,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vary", default="seed", help="what each run draws, e.g. 'm=±20%%,J=±20%%,seed' "
                    "(plant m d r b J caster_offset; seed: disturbance field and sensor noise); default seed")
     p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated; default all")
+    p.add_argument("--baseline", default="kin-pi", help="the controller the others are compared with run by run "
+                   "(paired differences with bootstrap 95 %% intervals); default kin-pi")
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="batch golden model (f64, f32) or the C core's batch call (c); default f32")
     p.add_argument("--plant", default="c", choices=("c", "numpy"),

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from .golden.numerics import numerics
+
 
 class ConfigError(ValueError):
     """A parameter set, or a scenario file, that cannot be used."""
@@ -40,6 +42,10 @@ class ChannelGains:
     # start from, slower than the ISMC's k2 but free of its switching.
     kp: float = 20.0  # PI proportional gain, 1/s
     ki: float = 100.0  # PI integral gain, 1/s^2 (0: a pure P loop)
+    # The ISMC's switching term: k3 sign(s) with phi = 0 (the paper), k3 sat(s / phi)
+    # with a boundary layer of half width phi > 0 (channel units), which must be wide
+    # enough for the discrete loop: (k2 + k1 / sigma^(1 - rho) + k3 / phi) Ts < 2.
+    phi: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -135,21 +141,31 @@ class PlantParams:
 #: the velocity loops the controller offers (C: wmr_velocity_loop_t, in this order)
 VELOCITY_LOOPS = ("dcl", "pi", "ideal")
 
-#: the controllers compared (SPEC §10): name -> (velocity_loop, eso_gain)
+#: dcl-bl's boundary layers (v in m/s, omega in rad/s), chosen by tools/choose_phi.py
+#: (`make choose-phi`; README, "Controllers")
+DCL_BL_PHI = (0.5, 0.25)
+
+#: the controllers compared (SPEC §10): name -> (velocity_loop, eso_gain, the ISMC's
+#: boundary layers (phi_v, phi_omega), None where the loop has no ISMC)
 CONTROLLERS = {
-    "dcl": ("dcl", "time-varying"),            # the paper: ESO gain g(t) = (2/pi) atan(eps t)
-    "dcl-const-eso": ("dcl", "constant"),      # Remark 3's comparison: g = 1
-    "kin-pi": ("pi", "time-varying"),          # same outer loop, PI velocity loops, no TD/ESO
-    "kin-only": ("ideal", "time-varying"),     # the outer loop alone; the plant follows vK, omegaK
+    "dcl": ("dcl", "time-varying", (0.0, 0.0)),      # the paper: g(t) = (2/pi) atan(eps t), k3 sign(s)
+    "dcl-const-eso": ("dcl", "constant", (0.0, 0.0)),  # Remark 3's comparison: g = 1
+    "dcl-bl": ("dcl", "time-varying", DCL_BL_PHI),   # the paper's with k3 sat(s / phi): no chattering
+    "kin-pi": ("pi", "time-varying", None),          # same outer loop, PI velocity loops, no TD/ESO
+    "kin-only": ("ideal", "time-varying", None),     # the outer loop alone; the plant follows vK, omegaK
 }
 
 
 def with_controller(cfg: ControllerConfig, name: str) -> ControllerConfig:
-    """``cfg`` switched to one of the CONTROLLERS (gains unchanged)."""
+    """``cfg`` switched to one of the CONTROLLERS (gains unchanged but the boundary
+    layers, which are part of what names an ISMC variant)."""
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
-    loop, gain = CONTROLLERS[name]
-    return replace(cfg, velocity_loop=loop, eso_gain=gain)
+    loop, gain, phi = CONTROLLERS[name]
+    cfg = replace(cfg, velocity_loop=loop, eso_gain=gain)
+    if phi is not None:
+        cfg = replace(cfg, v=replace(cfg.v, phi=phi[0]), omega=replace(cfg.omega, phi=phi[1]))
+    return cfg
 
 
 #: Upper bounds of the failsafes (SPEC §9: no accepted configuration can switch one off):
@@ -205,6 +221,17 @@ def _rules(cfg: ControllerConfig, dt):
             f"forward-Euler stability of the ESO: alpha1*Ts < 2 (alpha1*Ts = {float(at):g})"
         yield f"{ch}.kp", g.kp, _pos(c, g.kp), "kp > 0 and finite"
         yield f"{ch}.ki", g.ki, bool(c(g.ki) >= c(0)) and bool(np.isfinite(c(g.ki))), "ki >= 0 and finite"
+        yield f"{ch}.phi", g.phi, bool(c(g.phi) >= c(0)) and bool(np.isfinite(c(g.phi))), \
+            "phi >= 0 and finite (0: the paper's k3 sign(s))"
+        if c(g.phi) > c(0) and bool(c(0) < c(g.rho) < c(1)) and _pos(c, g.sigma):
+            # In the boundary layer the step's error e feeds back through k2 s, k1 fal(e)
+            # (slope 1/sigma^(1-rho) inside |e| <= sigma) and k3 s/phi: forward Euler of
+            # de/dt = -G e is stable only for G Ts < 2. Beyond it the layer must chatter.
+            fal_den = numerics("f32" if c == np.float32 else "f64").pow(np.array([c(g.sigma)], c), c(1) - c(g.rho))[0]
+            with np.errstate(over="ignore", divide="ignore", invalid="ignore"):   # a tiny phi: inf, refused
+                gt = (c(g.k2) + c(g.k1) / fal_den + c(g.k3) / c(g.phi)) * Ts
+            yield f"{ch}.phi", g.phi, bool(gt < c(2)), \
+                f"a boundary layer that does not chatter: (k2 + k1/sigma^(1-rho) + k3/phi)*Ts < 2 (= {float(gt):g})"
     yield from _frontend_rules(cfg.frontend, cfg.pwm, dt)
 
 

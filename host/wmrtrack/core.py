@@ -127,7 +127,7 @@ def make_config(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig):
     c.max_omega_error = cfg.safety.max_omega_error
     for name in ("v", "omega"):
         g, cg = getattr(cfg, name), getattr(c, name)
-        for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki"):
+        for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki", "phi"):
             setattr(cg, f, getattr(g, f))
     f = cfg.frontend
     for name in ("wheel_radius", "half_track", "cpr", "enc_sign_L", "enc_sign_R", "enc_timeout", "gyro_full_scale",

@@ -154,7 +154,7 @@ def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> st
     for ch, prefix in (("v", "v_"), ("omega", "omega_")):
         L += ["", f"[controller.{ch}]"]
         L += [f"{k} = {_num(p[prefix + k])}" for k in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho",
-                                                       "sigma", "kp", "ki")]
+                                                       "sigma", "kp", "ki", "phi")]
     L += ["", "[controller.safety]"] + [f"{k} = {_num(p[k])}" for k in ("max_position_error", "max_v_error",
                                                                         "max_omega_error")]
     L += ["", "[controller.frontend]"]

@@ -39,7 +39,7 @@ from .scenario import MAX_STEPS, Scenario, ScenarioError, load_scenario, with_du
 
 SCENARIOS = ("paper", "field")
 #: the sensitivity check: field with a 100 Hz UWB, for these controllers
-SENSITIVITY = ("field-uwb100", ("dcl", "kin-pi", "kin-only"))
+SENSITIVITY = ("field-uwb100", ("dcl", "dcl-bl", "kin-pi", "kin-only"))
 
 
 def actuator_variants() -> dict[str, Scenario]:
@@ -53,7 +53,8 @@ def actuator_variants() -> dict[str, Scenario]:
             "uwb100-no-emf": replace(base, actuator=replace(a, ke=0.0), description="field-uwb100, no back-EMF")}
 #: Table 2 of the paper: standard deviations of the x, y, theta errors on the real robot
 PAPER_TABLE2 = {"this paper (dcl)": (0.25, 0.06, 0.35), "compared method": (0.37, 0.07, 1.14)}
-STYLE = {"dcl": ("C0", "-"), "dcl-const-eso": ("C2", "--"), "kin-pi": ("C3", "-"), "kin-only": ("C7", ":")}
+STYLE = {"dcl": ("C0", "-"), "dcl-const-eso": ("C2", "--"), "dcl-bl": ("C1", "-."), "kin-pi": ("C3", "-"),
+         "kin-only": ("C7", ":")}
 
 
 @dataclass

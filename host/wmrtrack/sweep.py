@@ -35,16 +35,20 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .analysis.metrics import batch_metrics
+from .analysis.statistics import median_ci, paired_difference
 from .analysis.runio import atomic_write
-from .config import CONTROLLERS, ConfigError, PlantParams, validate_plant, with_controller
+from .config import CONTROLLERS, ConfigError, ControllerConfig, PlantParams, validate_plant, with_controller
 from .scenario import MAX_STEPS, Scenario
 from .sim.cplant import PLANT_BACKENDS
 
 PLANT_PARAMS = ("m", "d", "r", "b", "J", "caster_offset")
 #: the metrics a sweep summarises (median and p95 over runs), in table order
 SUMMARY_METRICS = ("true_xe_std", "true_ye_std", "true_thetae_std", "true_xe_std_late", "true_ye_std_late",
-                   "true_thetae_std_late", "xe_std", "ye_std", "thetae_std", "peak_tau", "effort", "duty_tv",
-                   "eso_peak_v", "eso_peak_w")
+                   "true_thetae_std_late", "true_pos_std_late", "xe_std", "ye_std", "thetae_std", "peak_tau",
+                   "effort", "duty_tv", "eso_peak_v", "eso_peak_w")
+#: the metrics a sweep gives intervals and paired differences for (analysis/statistics.py)
+STAT_METRICS = (("true_pos_std_late", "late position error", "m"), ("true_thetae_std_late", "late heading error", "rad"),
+                ("duty_tv", "duty total variation", "1"))
 
 
 @dataclass(frozen=True)
@@ -161,14 +165,15 @@ def _reseeded(models, seeds):
     return tuple(m.per_robot(seeds) if hasattr(m, "per_robot") else m for m in models)
 
 
-def run_chunk(sc: Scenario, controller: str, model: str, draws: Sequence[RunDraw],
+def run_chunk(sc: Scenario, controller: str | ControllerConfig, model: str, draws: Sequence[RunDraw],
               plant: str = "numpy") -> list[dict]:
-    """One batch: every run of ``draws`` with ``controller`` -> one metrics dict per run
-    (the plant in numpy or in C, ``plant``). A module-level function of picklable
-    arguments, so any executor can ship it."""
+    """One batch: every run of ``draws`` with ``controller`` (one of CONTROLLERS, or a
+    whole configuration) -> one metrics dict per run (the plant in numpy or in C,
+    ``plant``). A module-level function of picklable arguments, so any executor can ship it."""
     from .sim.closed_loop import run
 
-    sc = replace(sc, controller=with_controller(sc.controller, controller))
+    cfg = with_controller(sc.controller, controller) if isinstance(controller, str) else controller
+    sc = replace(sc, controller=cfg)
     if draws[0].disturbance_seed is not None:
         sc = replace(sc, disturbances=_reseeded(sc.disturbances, [d.disturbance_seed for d in draws]))
     rec = run(sc, model, plants=[d.plant for d in draws], seeds=[d.sensor_seed for d in draws],
@@ -236,7 +241,49 @@ class SweepResult:
             out[ctrl] = s
         return out
 
-    def table(self, metrics: Sequence[str] = SUMMARY_METRICS[:6] + ("peak_tau", "duty_tv")) -> str:
+    def statistics(self, baseline: str | None = "kin-pi") -> dict[str, dict[str, dict | None]]:
+        """controller -> metric -> median, its bootstrap 95 % interval, p95 and n over the
+        runs (STAT_METRICS), and against ``baseline`` (when it ran) "paired": the same of
+        the per-run differences controller - baseline, on the same draws."""
+        out = {}
+        for ctrl, runs in self.metrics.items():
+            d: dict[str, dict | None] = {}
+            for name, _, _ in STAT_METRICS:
+                vals = [r.get(name) for r in runs]
+                have = [v for v in vals if v is not None]
+                d[name] = median_ci(have).as_dict() if have else None
+                if d[name] is not None and baseline in self.metrics and ctrl != baseline:
+                    base = [r.get(name) for r in self.metrics[baseline]]
+                    pairs = [(a, b) for a, b in zip(vals, base) if a is not None and b is not None]
+                    if pairs:
+                        a, b = zip(*pairs)
+                        d[name]["paired"] = {"baseline": baseline, **paired_difference(a, b).as_dict()}
+            out[ctrl] = d
+        return out
+
+    def statistics_table(self, baseline: str | None = "kin-pi") -> str:
+        """Per metric and controller: median [95 % CI], p95, and the paired difference
+        against ``baseline`` [95 % CI], marked * where the interval excludes zero."""
+        stats = self.statistics(baseline)
+        lines = [f"medians with bootstrap 95 % intervals over {len(self.draws)} runs"
+                 + (f"; paired: controller - {baseline} on the same runs (* the interval excludes 0)"
+                    if baseline in self.metrics else "")]
+        for name, label, unit in STAT_METRICS:
+            lines.append(f"{label} [{unit}]:")
+            for ctrl, d in stats.items():
+                e = d[name]
+                if e is None:
+                    lines.append(f"  {ctrl:16s} -")
+                    continue
+                row = f"  {ctrl:16s} {e['median']:.4g} [{e['ci_low']:.4g}, {e['ci_high']:.4g}]  p95 {e['p95']:.4g}"
+                p = e.get("paired")
+                if p is not None:
+                    star = "*" if p["ci_low"] > 0 or p["ci_high"] < 0 else " "
+                    row += f"   {p['median']:+.4g} [{p['ci_low']:+.4g}, {p['ci_high']:+.4g}]{star}"
+                lines.append(row)
+        return "\n".join(lines)
+
+    def table(self, metrics: Sequence[str] = SUMMARY_METRICS[:7] + ("peak_tau", "duty_tv")) -> str:
         """A fixed-width table: one row per metric, median / p95 per controller."""
         summ = self.summary()
         ctrls = list(self.metrics)
@@ -251,18 +298,19 @@ class SweepResult:
         lines.append(f"{'runs ending in FAULT':26s}" + "".join(f"{summ[c]['faults']['count']:>24d}" for c in ctrls))
         return "\n".join(lines)
 
-    def write(self, path: Path) -> None:
+    def write(self, path: Path, baseline: str | None = "kin-pi") -> None:
         """All runs as CSV (``.csv``: one row per run and controller, its drawn plant and
-        seeds, then every metric) or everything as JSON (``.json``, summary included)."""
+        seeds, then every metric) or everything as JSON (``.json``, summary and the
+        statistics against ``baseline`` included)."""
         check_sweep_output(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, lambda tmp: self._write(tmp, path.suffix))
+        atomic_write(path, lambda tmp: self._write(tmp, path.suffix, baseline))
 
-    def _write(self, path: Path, suffix: str) -> None:
+    def _write(self, path: Path, suffix: str, baseline: str | None = "kin-pi") -> None:
         if suffix == ".json":
             doc = {"scenario": self.scenario, "model": self.model, "plant": self.plant, "seed": self.seed,
                    "vary": [str(v) for v in self.vary], "runs": len(self.draws),
-                   "summary": self.summary(),
+                   "summary": self.summary(), "statistics": self.statistics(baseline),
                    "draws": [{"index": d.index, **{p: getattr(d.plant, p) for p in PLANT_PARAMS},
                               "sensor_seed": d.sensor_seed, "disturbance_seed": d.disturbance_seed}
                              for d in self.draws],

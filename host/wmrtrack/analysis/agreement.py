@@ -122,7 +122,7 @@ def _gains(cfg):
     out = {}
     for ch, g in (("v", cfg.v), ("omega", cfg.omega)):
         out[ch] = dict(R=g.R, alpha1=g.alpha1, alpha2=g.alpha2, b0=g.b0, k1=g.k1, k2=g.k2, k3=g.k3, kp=g.kp,
-                       ki=g.ki, sigma=g.sigma, rho=g.rho, L=1.0 / g.sigma ** (1.0 - g.rho))
+                       ki=g.ki, sigma=g.sigma, rho=g.rho, L=1.0 / g.sigma ** (1.0 - g.rho), phi=g.phi)
     return out
 
 
@@ -213,7 +213,12 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
             S[p + f] = np.zeros_like(a[p + f])
         S[p + "z1"] = np.where(fresh, S[yK[ch]], 0.0)
         S[p + "yhat"] = np.where(fresh, E[ch], 0.0)
-        if cfg.velocity_loop == "dcl":
+        if cfg.velocity_loop == "dcl" and k["phi"] > 0:
+            # sat(s / phi) is continuous, k3 / phi its steepest slope: no jump
+            S[p + "u_cmd"] = (a[p + "z2"] + a[p + "dhat"] + k["k1"] * fal_err + k["k2"] * S[p + "s"] + k["k3"]
+                              + k["k3"] / k["phi"] * S[p + "s"]) / k["b0"]
+            jump_u[ch] = np.zeros_like(y)
+        elif cfg.velocity_loop == "dcl":
             S[p + "u_cmd"] = (a[p + "z2"] + a[p + "dhat"] + k["k1"] * fal_err + k["k2"] * S[p + "s"] + k["k3"]) / k["b0"]
             th["sign(s_" + ch + ")"] = a[p + "s"] <= N_ROUND * U * S[p + "s"]
             jump_u[ch] = np.where(th["sign(s_" + ch + ")"], 2.0 * k["k3"] / k["b0"], 0.0)
@@ -289,8 +294,9 @@ def _u_command(cfg, ch: str, p: str, out: dict) -> np.ndarray:
     g = getattr(cfg, ch)
     val = {f: np.asarray(out[p + f], float) for f in ("z2", "dhat", "I", "e", "s")}
     if cfg.velocity_loop == "dcl":
+        switch = np.clip(val["s"] / g.phi, -1.0, 1.0) if g.phi > 0 else np.sign(val["s"])
         return (val["z2"] - val["dhat"] + g.k1 * _fal(val["e"], g.rho, g.sigma) + g.k2 * val["s"]
-                + g.k3 * np.sign(val["s"])) / g.b0
+                + g.k3 * switch) / g.b0
     if cfg.velocity_loop == "pi":
         return (g.kp * val["e"] + g.ki * val["I"]) / g.b0
     return np.zeros_like(val["e"])

@@ -12,6 +12,8 @@ steps (chattering); ESO peaking is max |dhat| of each channel in the first secon
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..golden.controller import Mode
@@ -75,6 +77,9 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[
     for e in ERRORS:
         put(f"true_{e}_std", _stats(true[e], running)[1])
         put(f"true_{e}_std_late", _stats(true[e], late)[1])
+    # the late position error as one number, sqrt(sx^2 + sy^2) of the true errors
+    put("true_pos_std_late", [None if d["true_xe_std_late"] is None else
+                              math.hypot(d["true_xe_std_late"], d["true_ye_std_late"]) for d in m])
     tau = np.stack([np.asarray(cols["tauL"], float).T, np.asarray(cols["tauR"], float).T], axis=1)  # (N, 2, steps)
     duty = np.stack([np.asarray(cols["dutyL"], float).T, np.asarray(cols["dutyR"], float).T], axis=1)
     steps = tau.shape[2]
@@ -121,6 +126,7 @@ TABLE = (
     ("true_xe_std", "true xe std", "m"), ("true_ye_std", "true ye std", "m"),
     ("true_thetae_std", "true thetae std", "rad"), ("true_xe_std_late", "true xe std t>20s", "m"),
     ("true_ye_std_late", "true ye std t>20s", "m"), ("true_thetae_std_late", "true thetae std t>20s", "rad"),
+    ("true_pos_std_late", "true position error t>20s", "m"),
     ("peak_tau", "peak |tau|", "N m"), ("effort", "effort sum tau^2 Ts", "N^2 m^2 s"),
     ("tau_tv", "torque total variation", "N m"), ("duty_tv", "duty total variation", "1"),
     ("eso_peak_v", "ESO peak |dhat_v| t<=1s", "m/s^2"), ("eso_peak_w", "ESO peak |dhat_w| t<=1s", "rad/s^2"),

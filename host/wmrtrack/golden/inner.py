@@ -5,6 +5,9 @@ For channel c in {v, omega}, desired ``yK``, measured ``y``, states of step k::
     e   = yK - y                 s  = e + k1 I               e1 = yhat - y
     u   = (z2 - dhat + k1 fal(e) + k2 s + k3 sign(s)) / b0                     (eq. 26)
 
+with sign(s) replaced by sat(s / phi) = clip(s / phi, -1, 1) where the channel's
+boundary layer phi > 0 (phi = 0, the default, is the paper's law);
+
 and the forward-Euler updates, every right-hand side with the states of step k::
 
     z1   += Ts z2
@@ -55,6 +58,7 @@ class ChannelConsts(NamedTuple):
     fal_den: np.floating  # sigma^(1 - rho)
     kp: np.floating
     ki: np.floating
+    phi: np.floating      # 0: k3 sign(s); > 0: k3 sat(s / phi)
 
 
 class ChannelState(NamedTuple):
@@ -79,7 +83,7 @@ def channel_consts(num: Numerics, g: ChannelGains) -> ChannelConsts:
     rho, sigma = c(g.rho), c(g.sigma)
     fal_den = num.pow(num.arr(sigma), c(1.0) - rho)[0]
     return ChannelConsts(two_R * c(g.R), two_R, c(g.alpha1), c(g.alpha2), c(g.eps), c(g.b0),
-                         c(g.k1), c(g.k2), c(g.k3), rho, sigma, fal_den, c(g.kp), c(g.ki))
+                         c(g.k1), c(g.k2), c(g.k3), rho, sigma, fal_den, c(g.kp), c(g.ki), c(g.phi))
 
 
 def fal(num: Numerics, kappa: np.ndarray, k: ChannelConsts) -> np.ndarray:
@@ -106,8 +110,17 @@ def channel_law(num: Numerics, k: ChannelConsts, st: ChannelState, yK, y) -> Cha
     s = e + k.k1 * st.I
     e1 = st.yhat - y
     fe = fal(num, e, k)
-    u = (st.z2 - st.dhat + k.k1 * fe + k.k2 * s + k.k3 * num.sign(s)) / k.b0
+    u = (st.z2 - st.dhat + k.k1 * fe + k.k2 * s + k.k3 * switching(num, k, s)) / k.b0
     return ChannelLaw(e, s, e1, fe, u)
+
+
+def switching(num: Numerics, k: ChannelConsts, s: np.ndarray) -> np.ndarray:
+    """sign(s), or sat(s / phi) inside a boundary layer phi > 0 (NaN stays NaN)."""
+    if k.phi == 0:
+        return num.sign(s)
+    q = s / k.phi
+    one = num.c(1.0)
+    return np.where(q > one, one, np.where(q < -one, -one, q))
 
 
 def channel_update(num: Numerics, k: ChannelConsts, Ts, st: ChannelState, law: ChannelLaw,

@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0x4990C850
+SCHEMA_HASH = 0xC62BD983
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
@@ -112,7 +112,7 @@ MESSAGES = {
         ),
     ),
     "SET_PARAMS": MessageDef(
-        name="SET_PARAMS", id=5, klass="command", seed=0xC7C062A6,
+        name="SET_PARAMS", id=5, klass="command", seed=0xE3A95D50,
         doc='the whole configuration but the reference; refused by NACK naming the parameter',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -137,6 +137,7 @@ MESSAGES = {
             FieldDef('v_sigma', 'f32', map='v.sigma', scale=None, unit=''),
             FieldDef('v_kp', 'f32', map='v.kp', scale=None, unit=''),
             FieldDef('v_ki', 'f32', map='v.ki', scale=None, unit=''),
+            FieldDef('v_phi', 'f32', map='v.phi', scale=None, unit=''),
             FieldDef('omega_R', 'f32', map='omega.R', scale=None, unit=''),
             FieldDef('omega_alpha1', 'f32', map='omega.alpha1', scale=None, unit=''),
             FieldDef('omega_alpha2', 'f32', map='omega.alpha2', scale=None, unit=''),
@@ -149,6 +150,7 @@ MESSAGES = {
             FieldDef('omega_sigma', 'f32', map='omega.sigma', scale=None, unit=''),
             FieldDef('omega_kp', 'f32', map='omega.kp', scale=None, unit=''),
             FieldDef('omega_ki', 'f32', map='omega.ki', scale=None, unit=''),
+            FieldDef('omega_phi', 'f32', map='omega.phi', scale=None, unit=''),
             FieldDef('frontend_wheel_radius', 'f32', map='frontend.wheel_radius', scale=None, unit=''),
             FieldDef('frontend_half_track', 'f32', map='frontend.half_track', scale=None, unit=''),
             FieldDef('frontend_cpr', 'u16', map='frontend.cpr', scale=None, unit=''),
@@ -187,7 +189,7 @@ MESSAGES = {
         ),
     ),
     "PARAMS": MessageDef(
-        name="PARAMS", id=7, klass="reply", seed=0x132DFC66,
+        name="PARAMS", id=7, klass="reply", seed=0x63097843,
         doc='the configuration in use, reference included',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -212,6 +214,7 @@ MESSAGES = {
             FieldDef('v_sigma', 'f32', map='v.sigma', scale=None, unit=''),
             FieldDef('v_kp', 'f32', map='v.kp', scale=None, unit=''),
             FieldDef('v_ki', 'f32', map='v.ki', scale=None, unit=''),
+            FieldDef('v_phi', 'f32', map='v.phi', scale=None, unit=''),
             FieldDef('omega_R', 'f32', map='omega.R', scale=None, unit=''),
             FieldDef('omega_alpha1', 'f32', map='omega.alpha1', scale=None, unit=''),
             FieldDef('omega_alpha2', 'f32', map='omega.alpha2', scale=None, unit=''),
@@ -224,6 +227,7 @@ MESSAGES = {
             FieldDef('omega_sigma', 'f32', map='omega.sigma', scale=None, unit=''),
             FieldDef('omega_kp', 'f32', map='omega.kp', scale=None, unit=''),
             FieldDef('omega_ki', 'f32', map='omega.ki', scale=None, unit=''),
+            FieldDef('omega_phi', 'f32', map='omega.phi', scale=None, unit=''),
             FieldDef('frontend_wheel_radius', 'f32', map='frontend.wheel_radius', scale=None, unit=''),
             FieldDef('frontend_half_track', 'f32', map='frontend.half_track', scale=None, unit=''),
             FieldDef('frontend_cpr', 'u16', map='frontend.cpr', scale=None, unit=''),

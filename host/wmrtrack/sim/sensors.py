@@ -16,7 +16,10 @@ firmware reads (golden/frontend.py documents their fields):
 Physical facts the firmware is configured with (CPR, gyro full scale, anchor positions,
 wheel geometry for the encoders) are taken from the controller's frontend section,
 so the simulated hardware is the one the firmware expects. Randomness is seeded per
-robot: robot i of a run uses the seed given for it.
+robot, robot i of a run using the seed given for it, and within a robot each sensor
+draws from its own stream (STREAMS, spawned from the seed), so two scenarios or two
+controllers with the same seed see the same noise on every sensor they share: a
+faster UWB leaves the gyro's samples as they were (common random numbers).
 """
 
 from __future__ import annotations
@@ -64,6 +67,11 @@ def validate_sensor_sim(s: SensorSim) -> list[str]:
     return broken
 
 
+#: a robot's random streams, one per sensor quantity, spawned in this order from its
+#: seed (a stream added later goes at the end, leaving the others' draws unchanged)
+STREAMS = ("enc_dropout", "gyro_noise", "imu_dropout", "mag_noise", "uwb_noise", "uwb_dropout")
+
+
 def _i16_bytes_be(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = v.astype(np.int64) & 0xFFFF
     return (u >> 8).astype(np.uint8), (u & 0xFF).astype(np.uint8)
@@ -76,7 +84,8 @@ class RawSensors:
         f = cfg.frontend
         self.sim, self.f, self.Ts = sim, f, Ts
         self.n = len(seeds)
-        self.rng = [np.random.default_rng(s) for s in seeds]
+        children = [np.random.SeedSequence(int(s)).spawn(len(STREAMS)) for s in seeds]
+        self.rng = {name: [np.random.default_rng(c[j]) for c in children] for j, name in enumerate(STREAMS)}
         self.lsb = GYRO_LSB_PER_DPS[f.gyro_full_scale]
         self.anchors = np.array(f.anchors, float)
         self.uwb_period = max(1, int(round(1.0 / (sim.uwb_rate * Ts))))
@@ -84,15 +93,15 @@ class RawSensors:
         self.uwb_age_ms = int(round(sim.uwb_latency * 1000.0))
         self.pending: list[tuple[int, np.ndarray, np.ndarray]] = []   # (due step, ranges (3, N), delivered)
 
-    def _normal(self, scale: float, rows: int = 1) -> np.ndarray:
+    def _normal(self, stream: str, scale: float, rows: int = 1) -> np.ndarray:
         if scale == 0:
             return np.zeros((rows, self.n))
-        return np.stack([g.normal(0.0, scale, rows) for g in self.rng], axis=1)
+        return np.stack([g.normal(0.0, scale, rows) for g in self.rng[stream]], axis=1)
 
-    def _drop(self, p: float) -> np.ndarray:
+    def _drop(self, stream: str, p: float) -> np.ndarray:
         if p == 0:
             return np.zeros(self.n, bool)
-        return np.array([g.random() < p for g in self.rng])
+        return np.array([g.random() < p for g in self.rng[stream]])
 
     def frame(self, k: int, state: np.ndarray) -> dict[str, np.ndarray]:
         s, f = self.sim, self.f
@@ -101,13 +110,13 @@ class RawSensors:
         counts_per_rad = f.cpr / (2.0 * np.pi)
         frame["enc_L"] = (np.floor(f.enc_sign_L * phiL * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
         frame["enc_R"] = (np.floor(f.enc_sign_R * phiR * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
-        frame["enc_fresh"] = (~self._drop(s.enc_dropout)).astype(np.uint8)
-        dps = np.degrees(omega) + s.gyro_bias_dps + self._normal(s.gyro_noise_dps)[0]
+        frame["enc_fresh"] = (~self._drop("enc_dropout", s.enc_dropout)).astype(np.uint8)
+        dps = np.degrees(omega) + s.gyro_bias_dps + self._normal("gyro_noise", s.gyro_noise_dps)[0]
         raw = np.clip(np.round(dps * self.lsb), -32768, 32767)
         frame["gyro_zout_h"], frame["gyro_zout_l"] = _i16_bytes_be(raw)
-        frame["imu_fresh"] = (~self._drop(s.imu_dropout)).astype(np.uint8)
+        frame["imu_fresh"] = (~self._drop("imu_dropout", s.imu_dropout)).astype(np.uint8)
         field_angle = f.mag_north - theta
-        noise = self._normal(s.mag_noise_lsb, 2)
+        noise = self._normal("mag_noise", s.mag_noise_lsb, 2)
         mx = np.clip(np.round(s.mag_field_lsb * np.cos(field_angle) + noise[0]), -32768, 32767)
         my = np.clip(np.round(s.mag_field_lsb * np.sin(field_angle) + noise[1]), -32768, 32767)
         frame["mag_xh"], frame["mag_xl"] = _i16_bytes_be(mx)
@@ -116,8 +125,8 @@ class RawSensors:
         # UWB: sample now, deliver later
         if k % self.uwb_period == 0:
             d = np.hypot(x[None, :] - self.anchors[:, 0:1], y[None, :] - self.anchors[:, 1:2])
-            mm = np.round(d * 1000.0 + self._normal(s.uwb_noise_mm, 3))
-            self.pending.append((k + self.uwb_delay, mm.astype(np.int64), ~self._drop(s.uwb_dropout)))
+            mm = np.round(d * 1000.0 + self._normal("uwb_noise", s.uwb_noise_mm, 3))
+            self.pending.append((k + self.uwb_delay, mm.astype(np.int64), ~self._drop("uwb_dropout", s.uwb_dropout)))
         frame["uwb_fresh"] = np.zeros(self.n, np.uint8)
         for i in range(3):
             frame[f"uwb_range_mm{i}"] = np.zeros(self.n, np.int32)
