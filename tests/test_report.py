@@ -6,10 +6,10 @@ from pathlib import Path
 
 from conftest import WMRTRACK
 from wmrtrack.config import CONTROLLERS
-from wmrtrack.report import SENSITIVITY
+from wmrtrack.report import MONTE_CARLO, SENSITIVITY
 
 FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques.png", "fig10_trajectories.png",
-           "fig11_xe.png", "fig12_ye.png", "fig13_thetae.png", "fig14_trajectory.png")
+           "fig11_xe.png", "fig12_ye.png", "fig13_thetae.png", "fig14_trajectory.png", "fig15_monte_carlo.png")
 
 
 def test_report_on_a_short_duration(tmp_path):
@@ -32,6 +32,16 @@ def test_report_on_a_short_duration(tmp_path):
     assert "| paper's Table 2 | compared method | 0.37 | 0.07 | 1.14 |" in md
     assert "## Remark 3" in md and "Measured:" in md
     assert "runs shortened to 2 s" in md
+    # the Monte Carlo section: a row per scenario and controller, from the sweeps it wrote
+    import json
+    scenarios, controllers, runs_each, _ = MONTE_CARLO
+    for scn in scenarios:
+        doc = json.loads((out / "monte_carlo" / f"{scn}.json").read_text())
+        assert doc["runs"] == runs_each and sorted(doc["metrics"]) == sorted(controllers)
+        for c in controllers:
+            med = doc["statistics"][c]["true_pos_std_late"]["median"]
+            assert re.search(rf"^\| {scn} × {runs_each} \| {c} \| {1e3 * med:.1f} \[", md, re.M), (scn, c)
+        assert f"- `{scn}`: dcl-bl is " in md
     # the runs behind the numbers are there and readable
     runs = sorted((out / "runs").glob("*.npz"))
     assert len(runs) == 2 * len(CONTROLLERS) + len(SENSITIVITY[1]) + 2 * 2   # paper, field; field-uwb100; motors

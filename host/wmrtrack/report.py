@@ -14,11 +14,15 @@ Figs 11-13 x, y, theta tracking errors, dcl against the baselines, on ``field``
 Fig. 14    the simulated trajectory (paper, dcl)
 Table 2    standard deviations of the x, y, theta errors per controller, next to
            the paper's published values
+Fig. 15    Monte Carlo: the late position error over 50 seeds per controller
 =========  =====================================================================
 
-plus the Remark 3 check (ESO peaking with the time-varying gain against g = 1). Every
-number in the report is computed from the runs it writes (``runs/*.npz``), so
-``wmrtrack metrics`` and ``wmrtrack plot`` can look at them again.
+plus the Remark 3 check (ESO peaking with the time-varying gain against g = 1) and a
+Monte Carlo comparison over seeds (sweep.py, analysis/statistics.py: medians with
+bootstrap intervals and paired differences against kin-pi). Every single-run number
+in the report is computed from the runs it writes (``runs/*.npz``), so ``wmrtrack
+metrics`` and ``wmrtrack plot`` can look at them again; the Monte Carlo runs are in
+``monte_carlo/*.json``.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ from .config import CONTROLLERS, with_controller
 from .scenario import MAX_STEPS, Scenario, ScenarioError, load_scenario, with_duration
 
 SCENARIOS = ("paper", "field")
+#: the Monte Carlo comparison: scenarios, controllers, runs each, what each run draws
+MONTE_CARLO = (("field", "field-uwb100"), ("dcl", "dcl-bl", "kin-pi"), 50, "m=±10%,J=±10%,seed")
 #: the sensitivity check: field with a 100 Hz UWB, for these controllers
 SENSITIVITY = ("field-uwb100", ("dcl", "dcl-bl", "kin-pi", "kin-only"))
 
@@ -230,6 +236,92 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     return files
 
 
+def monte_carlo(duration: float | None) -> dict:
+    """MONTE_CARLO's sweeps, scenario -> SweepResult (C core and C plant: the C core is
+    bit-exact with MIL-f32, test_lockstep.py), every controller on the same draws; late
+    is t > 20 s, or the second half of a shortened run."""
+    from .sweep import make_executor, parse_vary, sweep
+    scenarios, controllers, runs, vary = MONTE_CARLO
+    ex = make_executor("processes")
+    try:
+        out = {}
+        for name in scenarios:
+            sc = with_duration(load_scenario(name), duration)
+            out[name] = sweep(sc, runs, parse_vary(vary), controllers, model="c", seed=0, chunk=runs, executor=ex,
+                              plant="c", transient=min(20.0, sc.duration / 2))
+        return out
+    finally:
+        ex.shutdown()
+
+
+def _monte_carlo_figure(results, out: Path) -> tuple[str, str]:
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 4), sharey=True)
+    for ax, (name, res) in zip(np.atleast_1d(axes), results.items()):
+        ctrls = list(res.metrics)
+        data = [[1e3 * r["true_pos_std_late"] for r in res.metrics[c] if r["true_pos_std_late"] is not None]
+                for c in ctrls]
+        box = ax.boxplot(data, patch_artist=True, showfliers=True)
+        ax.set_xticks(range(1, len(ctrls) + 1), ctrls)
+        for patch, c in zip(box["boxes"], ctrls):
+            patch.set_facecolor(STYLE[c][0])
+            patch.set_alpha(0.5)
+        ax.set_title(f"{name}: {len(res.draws)} seeds")
+        ax.set_ylabel("late position error √(σx² + σy²) [mm]")
+        ax.grid(True, axis="y", alpha=0.3)
+    fig.suptitle("Fig. 15: Monte Carlo, late true position error per run")
+    fig.tight_layout()
+    name = "fig15_monte_carlo.png"
+    fig.savefig(out / name, dpi=100)
+    plt.close(fig)
+    return name, "The late true position error of every run, per controller and scenario (box: quartiles)."
+
+
+def _monte_carlo_lines(results, figure) -> list[str]:
+    _, controllers, runs, vary = MONTE_CARLO
+    lines = ["## Monte Carlo: every controller on the same 50 seeds", "",
+             f"{runs} runs per scenario, each drawing {vary.replace('seed', 'its own ground, roller phase and sensor noise')}"
+             " (`wmrtrack sweep`, C core, C plant); every controller meets the same draws, so each is compared "
+             "with kin-pi run by run. Medians with bootstrap 95 % intervals; the paired column is the median of "
+             "the per-run differences against kin-pi (negative: better than kin-pi), * where its interval "
+             "excludes zero. Late: the second half of the run, at most the last 20 s.", "",
+             "| scenario | controller | late position error [mm] | p95 [mm] | paired vs kin-pi [mm] "
+             "| late heading error [mrad] | duty TV [1/s] | faults |", "|---|---|---|---|---|---|---|---|"]
+    verdict = {}
+    for name, res in results.items():
+        st, summ = res.statistics("kin-pi"), res.summary()
+        seconds = res.robot_steps / (len(res.metrics) * len(res.draws)) * load_scenario(name).controller.Ts
+        for c in res.metrics:
+            pos, th, tv = st[c]["true_pos_std_late"], st[c]["true_thetae_std_late"], st[c]["duty_tv"]
+            if pos is None:
+                lines.append(f"| {name} × {runs} | {c} | - | - | - | - | - | {summ[c]['faults']['count']} |")
+                continue
+            p = pos.get("paired")
+            pair = "" if p is None else (f"{1e3 * p['median']:+.1f} [{1e3 * p['ci_low']:+.1f}, {1e3 * p['ci_high']:+.1f}]"
+                                         + ("*" if p["ci_low"] > 0 or p["ci_high"] < 0 else ""))
+            lines.append(f"| {name} × {runs} | {c} | {1e3 * pos['median']:.1f} [{1e3 * pos['ci_low']:.1f}, "
+                         f"{1e3 * pos['ci_high']:.1f}] | {1e3 * pos['p95']:.1f} | {pair} | {1e3 * th['median']:.2f} | "
+                         f"{tv['median'] / seconds:.1f} | {summ[c]['faults']['count']} |")
+        bl = st["dcl-bl"]["true_pos_std_late"]
+        if bl is not None:
+            verdict[name] = (bl["paired"], st["dcl-bl"]["duty_tv"]["median"] / st["dcl"]["duty_tv"]["median"])
+    lines.append("")
+    for name, (p, tv_ratio) in verdict.items():
+        if p["ci_high"] < 0:
+            word = f"better than kin-pi by {-1e3 * p['median']:.1f} mm (median paired difference, interval excludes 0)"
+        elif p["ci_low"] > 0:
+            word = (f"**worse** than kin-pi by {1e3 * p['median']:.1f} mm (median paired difference, interval "
+                    "excludes 0)")
+        else:
+            word = (f"not distinguishable from kin-pi (median paired difference {1e3 * p['median']:+.1f} mm, "
+                    "interval includes 0)")
+        lines.append(f"- `{name}`: dcl-bl is {word}; its duty varies {tv_ratio:.2f} × as much as dcl's.")
+    lines += ["", "What limits `field` is the pose estimate (held 10 Hz UWB and an uncompensated gyro "
+              "residual), not the velocity loops: a better inner loop cannot remove an error in what it is told "
+              "the pose is.", "", f"![{figure[1]}]({figure[0]})", "", f"*{figure[1]}*", ""]
+    return lines
+
+
 def robot_frame_offsets(cols, after: float) -> dict[str, float]:
     """Mean and std of the true pose error in the robot frame after ``after`` s in RUN:
     along the track (ex, > 0: behind the reference) and lateral (ey, > 0: to the left)."""
@@ -279,6 +371,10 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
     for (scn, c), r in runs.items():
         write_run(out / "runs" / f"{scn}-{c}.npz", r.cols, r.scenario.name, model)
     files = _figures(runs, out)
+    mc = monte_carlo(duration)
+    (out / "monte_carlo").mkdir(exist_ok=True)
+    for name, res in mc.items():
+        res.write(out / "monte_carlo" / f"{name}.json")
     late = min(20.0, runs[("paper", "dcl")].scenario.duration / 2)
 
     pi = runs[("paper", "kin-pi")].scenario.controller
@@ -289,7 +385,8 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
              "", "Controllers (SPEC §10): `dcl` the paper's double loop; `dcl-const-eso` the same with "
              "g ≡ 1 (Remark 3); `kin-pi` the same outer loop with PI velocity loops "
              f"(kp = {pi.v.kp:g} /s, ki = {pi.v.ki:g} /s² for v, {pi.omega.kp:g} and {pi.omega.ki:g} for ω; "
-             "conditional integration); `kin-only` "
+             "conditional integration); `dcl-bl` the paper's with k3·sat(s/φ) for k3·sign(s) "
+             f"(φ = {CONTROLLERS['dcl-bl'][2][0]:g} m/s, {CONTROLLERS['dcl-bl'][2][1]:g} rad/s); `kin-only` "
              "the outer loop alone with ideal velocity tracking (the plant's v, ω are set to vK, ωK).", ""]
 
     lines += ["## Table 2 analogue: standard deviations of the tracking errors", "",
@@ -391,6 +488,8 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
     lines += ["", ("Measured: the time-varying gain lowers the peaking in every case, as Remark 3 says."
                    if holds else "Measured: in at least one case the time-varying gain does **not** lower the "
                    "peaking, contrary to Remark 3 (ratios ≤ 1 above)."), ""]
+
+    lines += _monte_carlo_lines(mc, _monte_carlo_figure(mc, out))
 
     lines += ["## Figures", ""]
     for key in ("fig6", "fig7", "fig8", "fig9", "fig10", "fig11", "fig12", "fig13", "fig14"):

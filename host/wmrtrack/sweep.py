@@ -166,7 +166,7 @@ def _reseeded(models, seeds):
 
 
 def run_chunk(sc: Scenario, controller: str | ControllerConfig, model: str, draws: Sequence[RunDraw],
-              plant: str = "numpy") -> list[dict]:
+              plant: str = "numpy", transient: float = 20.0) -> list[dict]:
     """One batch: every run of ``draws`` with ``controller`` (one of CONTROLLERS, or a
     whole configuration) -> one metrics dict per run (the plant in numpy or in C,
     ``plant``). A module-level function of picklable arguments, so any executor can ship it."""
@@ -178,7 +178,7 @@ def run_chunk(sc: Scenario, controller: str | ControllerConfig, model: str, draw
         sc = replace(sc, disturbances=_reseeded(sc.disturbances, [d.disturbance_seed for d in draws]))
     rec = run(sc, model, plants=[d.plant for d in draws], seeds=[d.sensor_seed for d in draws],
               plant_backend=plant)
-    return batch_metrics(rec.columns)
+    return batch_metrics(rec.columns, transient)
 
 
 # ---- executors ---------------------------------------------------------------------------
@@ -360,7 +360,8 @@ def check_batch(sc: Scenario, runs: int, chunk: int) -> None:
 
 def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Sequence[str] = tuple(CONTROLLERS),
           model: str = "f32", seed: int = 0, chunk: int = 100, executor=None,
-          progress: Callable[[int, int], None] | None = None, plant: str = "c") -> SweepResult:
+          progress: Callable[[int, int], None] | None = None, plant: str = "c",
+          transient: float = 20.0) -> SweepResult:
     """``runs`` randomised runs of ``sc`` with every controller. ``executor`` defaults
     to the serial one; ``progress(done, total)`` is called as chunks complete. ``plant``:
     the float64 plant in C (default: the same to rounding as numpy's, pinned by
@@ -382,7 +383,7 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
     pending = {}
     for c in controllers:
         for j, piece in enumerate(pieces):
-            pending[(c, j)] = executor.submit(run_chunk, sc, c, model, piece, plant)
+            pending[(c, j)] = executor.submit(run_chunk, sc, c, model, piece, plant, transient)
     total, results = len(pending), {}
     if progress:
         progress(0, total)
