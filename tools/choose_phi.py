@@ -4,9 +4,10 @@ For each (phi_v, phi_omega) of a grid that the discrete rule admits
 ((k2 + k1/sigma^(1-rho) + k3/phi) Ts < 2, config.py), RUNS seeded runs of `field` and
 `field-uwb100` (m and J +-10 %, each run's own ground and sensor noise; the same draws
 for every grid point and for dcl, so the points are compared on common random
-numbers), C core and C plant. Per point: the median over the runs of both scenarios
-of the late (t > 20 s) true position error sqrt(sx^2 + sy^2) and of the duty total
-variation per second, and that variation against dcl's (phi = 0).
+numbers), C core and C plant. Per point: the late (t > 20 s) true position error
+sqrt(sx^2 + sy^2) and the duty total variation per second, each the mean over the two
+scenarios of its median over the runs (the scenarios' errors lie far apart, so a
+median over both would fall between them), and that variation against dcl's (phi = 0).
 
 The choice: of the points whose duty variation is at most a third of dcl's (where the
 switching no longer chatters: the bound of issue 16), those whose median error is
@@ -65,9 +66,9 @@ def main(argv=None) -> int:
             cfg = replace(cfg, v=replace(cfg.v, phi=phi[0]), omega=replace(cfg.omega, phi=phi[1]))
             validate_controller(cfg, np.float32)
             e, t = late_error_and_tv(sc, cfg, draws[sc.name])
-            errs.append(e)
-            tvs.append(t)
-        return float(np.median(np.concatenate(errs))), float(np.median(np.concatenate(tvs)))
+            errs.append(np.median(e))
+            tvs.append(np.median(t))
+        return float(np.mean(errs)), float(np.mean(tvs))
 
     dcl_err, dcl_tv = evaluate((0.0, 0.0))
     rows = []

@@ -267,7 +267,8 @@ def _monte_carlo_figure(results, out: Path) -> tuple[str, str]:
             patch.set_facecolor(STYLE[c][0])
             patch.set_alpha(0.5)
         ax.set_title(f"{name}: {len(res.draws)} seeds")
-        ax.set_ylabel("late position error √(σx² + σy²) [mm]")
+        if ax is np.atleast_1d(axes)[0]:
+            ax.set_ylabel("late position error √(σx² + σy²) [mm]")
         ax.grid(True, axis="y", alpha=0.3)
     fig.suptitle("Fig. 15: Monte Carlo, late true position error per run")
     fig.tight_layout()
