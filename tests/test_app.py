@@ -74,6 +74,7 @@ def test_commands_are_acknowledged_or_refused_naming_the_parameter():
     b.send("SET_PARAMS", 2, **params(kx=3.0))
     b.send("GET_PARAMS", 3)
     b.poll()
+    b.poll()                   # a poll takes at most 256 bytes, and SET_PARAMS is 249 of them
     out = b.output()
     assert names(out) == ["ACK", "PARAMS", "ACK"] and out[1].values["kx"] == np.float32(3.0)
     assert [m.values["seq"] for m in out if m.name == "ACK"] == [2, 3]

@@ -162,20 +162,22 @@ def late_position(r):
 
 
 def test_dcl_beats_kin_pi_on_field(comparison):
-    """Late true position error: measured dcl 0.0164 m, kin-pi 0.0724 m (ratio 4.4),
-    x 5.4 and y 3.0 separately; heading is the other way (kin-pi 0.57 x dcl's)."""
+    """Late true position error on seed 1: measured dcl 0.0179 m, kin-pi 0.0502 m (ratio
+    2.8), x 3.5 and y 1.9 separately; heading is the other way (kin-pi 0.70 x dcl's).
+    (Re-measured when each sensor got its own random stream: 4.4, 5.4 and 3.0 on the
+    draws before. Over 50 seeds the median ratio is 4.1: the report's Monte Carlo.)"""
     dcl, pi = comparison[("field", "dcl")], comparison[("field", "kin-pi")]
     ratio = late_position(pi) / late_position(dcl)
-    assert 3.0 < ratio < 6.5, ratio
-    assert pi.metrics["true_xe_std_late"] / dcl.metrics["true_xe_std_late"] > 3.5
-    assert pi.metrics["true_ye_std_late"] / dcl.metrics["true_ye_std_late"] > 2.0
+    assert 2.0 < ratio < 4.5, ratio
+    assert pi.metrics["true_xe_std_late"] / dcl.metrics["true_xe_std_late"] > 2.5
+    assert pi.metrics["true_ye_std_late"] / dcl.metrics["true_ye_std_late"] > 1.4
     assert pi.metrics["true_thetae_std_late"] < dcl.metrics["true_thetae_std_late"]
     assert dcl.metrics["final_mode"] == pi.metrics["final_mode"] == "RUN"
 
 
 def test_the_ranking_reverses_with_a_100_hz_uwb(comparison):
     """A finding the paper does not discuss: with UWB fixes every period the double
-    loop tracks worse than the PI loops (measured 0.059 m against 0.0147 m), and kin-pi is
+    loop tracks worse than the PI loops (measured 0.072 m against 0.0063 m), and kin-pi is
     close to ideal velocity tracking with either sensor."""
     f = {c: late_position(comparison[("field", c)]) for c in ("dcl", "kin-pi", "kin-only")}
     u = {c: late_position(comparison[("field-uwb100", c)]) for c in ("dcl", "kin-pi", "kin-only")}
@@ -185,9 +187,11 @@ def test_the_ranking_reverses_with_a_100_hz_uwb(comparison):
 
 def test_dcl_lead_on_field_is_two_offsets_cancelling(comparison):
     """In the robot frame (true pose, t > 20 s) the errors are mostly constant offsets.
-    Measured, lateral: the held 10 Hz position puts kin-only +0.064 m off (field minus
-    field-uwb100); dcl's own offset with the good sensor is -0.058 m; dcl on field +0.013 m,
-    and the sum of the first two predicts +0.006 m (along the track: +0.013 against +0.0085)."""
+    Measured on seed 1, lateral: the held 10 Hz position puts kin-only +0.054 m off
+    (field minus field-uwb100); dcl's own offset with the good sensor is -0.075 m; dcl
+    on field -0.017 m, and the sum of the first two predicts -0.021 m (along the track:
+    +0.0058 against +0.0086). kin-only's lateral offset on field is +0.047 m, its std
+    0.0053 m (0.11 of it; 0.1 or less on the draws before each sensor had its own stream)."""
     off = {k: robot_frame_offsets(r.cols, 20.0) for k, r in comparison.items()}
     hold = off[("field", "kin-only")]["lateral"] - off[("field-uwb100", "kin-only")]["lateral"]
     own = off[("field-uwb100", "dcl")]
@@ -196,12 +200,12 @@ def test_dcl_lead_on_field_is_two_offsets_cancelling(comparison):
         predicted = own[q] + off[("field", "kin-only")][q] - off[("field-uwb100", "kin-only")][q]
         assert abs(predicted - off[("field", "dcl")][q]) < 0.01, q
     # constant offsets: kin-only's lateral std is a fraction of its mean
-    assert off[("field", "kin-only")]["lateral_std"] < 0.1 * off[("field", "kin-only")]["lateral"]
+    assert off[("field", "kin-only")]["lateral_std"] < 0.2 * off[("field", "kin-only")]["lateral"]
 
 
 def test_dcl_own_offset_needs_the_duty_limit_and_back_emf(comparison):
-    """dcl's own lateral offset on field-uwb100 (-0.058 m) is gone with a 48 V supply
-    (+0.016 m) or without back-EMF (+0.015 m), where kin-pi is at +0.017 / +0.016 m."""
+    """dcl's own lateral offset on field-uwb100 (-0.075 m) is gone with a 48 V supply
+    (-0.0034 m) or without back-EMF (-0.0042 m), where kin-pi is at -0.0030 / -0.0037 m."""
     off = {k: robot_frame_offsets(r.cols, 20.0)["lateral"] for k, r in comparison.items()}
     assert off[("field-uwb100", "dcl")] - off[("field-uwb100", "kin-pi")] < -0.05
     for v in ("uwb100-48V", "uwb100-no-emf"):

@@ -48,8 +48,10 @@ class Writes:
         self.path, self.seen = path, 0
 
     def new(self) -> list[tuple[str, int, int]]:
-        """(device, offset, value) of the writes logged since the last call."""
-        lines = self.path.read_text().splitlines()
+        """(device, offset, value) of the writes logged since the last call; a line QEMU
+        is still writing is left for the next call."""
+        text = self.path.read_text()
+        lines = text[:text.rfind("\n") + 1].splitlines()
         fresh, self.seen = lines[self.seen:], len(lines)
         return [(m.group(1), int(m.group(2), 16), int(m.group(3), 16)) for m in
                 (re.match(r"(\S+): unimplemented device write \(size 4, offset (0x[0-9a-f]+), value (0x[0-9a-f]+)\)",
@@ -94,8 +96,11 @@ def fault_and_stop_before_the_reset(q, sym, inject):
     g.break_at(sym["system_reset"])
     inject(g)
     assert g.cont(timeout=20.0).startswith("T05")          # stopped at the breakpoint
-    time.sleep(0.2)
     handler = q.writes.new()
+    deadline = time.monotonic() + 5.0                      # the log may lag on a busy machine
+    while (last(handler, TIM1, BDTR) is None or last(handler, GPIOE, BSRR) is None) and time.monotonic() < deadline:
+        time.sleep(0.05)
+        handler += q.writes.new()
     assert not last(handler, TIM1, BDTR) & MOE, "the handler left TIM1's main output on"
     assert last(handler, GPIOE, BSRR) == (1 << 26) | (1 << 28), "direction pins not reset"
     pwm = (last(handler, TIM1, CCR1), last(handler, TIM1, CCR2))

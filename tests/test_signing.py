@@ -142,6 +142,7 @@ def test_a_tampered_payload_is_refused_even_with_its_crc_recomputed():
     codec.decode(forged)                          # a frame the decoder takes: only the tag can tell
     lib.host_link_push(forged + b"\x00", len(forged) + 1)
     b.poll()
+    b.poll()                   # a poll takes at most 256 bytes; a signed SET_PARAMS is more
     refused(b, "bad_tag")
 
 
