@@ -43,6 +43,9 @@ typedef enum {
     WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
     WMR_P_VELOCITY_LOOP, WMR_P_V_KP, WMR_P_V_KI, WMR_P_OMEGA_KP, WMR_P_OMEGA_KI,
     WMR_P_V_PHI, WMR_P_OMEGA_PHI,
+    WMR_P_FE_ESTIMATOR, WMR_P_FE_ODOMETRY, WMR_P_FE_EKF_UWB_SD, WMR_P_FE_EKF_SPEED_SD, WMR_P_FE_EKF_GYRO_SD,
+    WMR_P_FE_EKF_BIAS_WALK, WMR_P_FE_EKF_GATE, WMR_P_FE_EKF_POS0_SD, WMR_P_FE_EKF_THETA0_SD,
+    WMR_P_FE_EKF_BIAS0_SD,
     WMR_P_COUNT
 } wmr_param_t;
 typedef struct {
@@ -81,6 +84,10 @@ typedef struct {
     float side;
     float turn_rate;
 } wmr_reference_t;
+typedef enum {
+    WMR_EST_COMPLEMENTARY = 0,
+    WMR_EST_EKF = 1
+} wmr_estimator_t;
 typedef struct {
     float wheel_radius;
     float half_track;
@@ -102,6 +109,15 @@ typedef struct {
     float uwb_gain;
     uint32_t odometry;
     float x0, y0, theta0;
+    uint32_t estimator;
+    float ekf_uwb_sd;
+    float ekf_speed_sd;
+    float ekf_gyro_sd;
+    float ekf_bias_walk;
+    float ekf_gate;
+    float ekf_pos0_sd;
+    float ekf_theta0_sd;
+    float ekf_bias0_sd;
 } wmr_frontend_config_t;
 typedef struct {
     uint32_t arr;
@@ -160,7 +176,8 @@ typedef enum {
     WMR_SF_UWB_BAD_RANGE = 0x040,
     WMR_SF_UWB_INCONSISTENT = 0x080,
     WMR_SF_UWB_TOO_OLD = 0x100,
-    WMR_SF_MAG_USED = 0x200
+    WMR_SF_MAG_USED = 0x200,
+    WMR_SF_UWB_OUTLIER = 0x400
 } wmr_sensor_flag_t;
 typedef struct {
     float z1, z2;
@@ -207,6 +224,11 @@ typedef struct {
     int32_t calib_sum;
     uint32_t calib_count;
     float v, omega, rate, bias, uwb_x, uwb_y, x, y, theta;
+    float q_speed, q_gyro, q_bias, r_uwb;
+    float gbias;
+    float P[10];
+    float hist_dx[...], hist_dy[...];
+    uint32_t head;
 } wmr_frontend_t;
 typedef struct {
     wmr_config_t cfg;
@@ -390,6 +412,15 @@ typedef struct {
     float frontend_x0;
     float frontend_y0;
     float frontend_theta0;
+    uint8_t frontend_estimator;
+    float frontend_ekf_uwb_sd;
+    float frontend_ekf_speed_sd;
+    float frontend_ekf_gyro_sd;
+    float frontend_ekf_bias_walk;
+    float frontend_ekf_gate;
+    float frontend_ekf_pos0_sd;
+    float frontend_ekf_theta0_sd;
+    float frontend_ekf_bias0_sd;
     uint16_t pwm_arr;
     float pwm_deadband;
 } wmr_msg_set_params_t;
@@ -466,6 +497,15 @@ typedef struct {
     float frontend_x0;
     float frontend_y0;
     float frontend_theta0;
+    uint8_t frontend_estimator;
+    float frontend_ekf_uwb_sd;
+    float frontend_ekf_speed_sd;
+    float frontend_ekf_gyro_sd;
+    float frontend_ekf_bias_walk;
+    float frontend_ekf_gate;
+    float frontend_ekf_pos0_sd;
+    float frontend_ekf_theta0_sd;
+    float frontend_ekf_bias0_sd;
     uint16_t pwm_arr;
     float pwm_deadband;
     uint8_t ref_kind;

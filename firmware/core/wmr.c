@@ -69,6 +69,15 @@ void wmr_config_default(wmr_config_t *cfg)
     c.frontend.x0 = 0.0f;
     c.frontend.y0 = 0.0f;
     c.frontend.theta0 = 0.0f;
+    c.frontend.estimator = (uint32_t)WMR_EST_COMPLEMENTARY;
+    c.frontend.ekf_uwb_sd = 0.05f;
+    c.frontend.ekf_speed_sd = 0.01f;
+    c.frontend.ekf_gyro_sd = 0.002f;
+    c.frontend.ekf_bias_walk = 2e-5f;
+    c.frontend.ekf_gate = 16.0f;
+    c.frontend.ekf_pos0_sd = 0.1f;
+    c.frontend.ekf_theta0_sd = 0.02f;
+    c.frontend.ekf_bias0_sd = 0.002f;
     c.pwm.arr = 8399u;
     c.pwm.deadband = 0.0f;
     *cfg = c;
@@ -139,7 +148,7 @@ static wmr_param_t check_reference(const wmr_reference_t *r)
     return WMR_P_NONE;
 }
 
-static wmr_param_t check_frontend(const wmr_frontend_config_t *f, const wmr_pwm_config_t *pwm)
+static wmr_param_t check_frontend(const wmr_frontend_config_t *f, const wmr_pwm_config_t *pwm, float Ts)
 {
     const float timeouts[5] = {f->enc_timeout, f->imu_timeout, f->mag_timeout, f->uwb_timeout, f->uwb_max_age};
     /* upper bounds of the failsafes, s (config.py TIMEOUT_LIMITS, with their reasons) */
@@ -173,6 +182,20 @@ static wmr_param_t check_frontend(const wmr_frontend_config_t *f, const wmr_pwm_
     if (!positive_finite(f->uwb_margin)) { return WMR_P_FE_UWB_MARGIN; }
     if (!positive_finite(f->uwb_consistency)) { return WMR_P_FE_UWB_CONSISTENCY; }
     if (!(0.0f < f->uwb_gain && f->uwb_gain <= 1.0f)) { return WMR_P_FE_UWB_GAIN; }
+    if (f->estimator > (uint32_t)WMR_EST_EKF) { return WMR_P_FE_ESTIMATOR; }
+    if (f->estimator == (uint32_t)WMR_EST_EKF) {
+        /* config.py EKF_LIMITS, in its order */
+        const float ekf[8] = {f->ekf_uwb_sd, f->ekf_speed_sd, f->ekf_gyro_sd, f->ekf_bias_walk, f->ekf_gate,
+                              f->ekf_pos0_sd, f->ekf_theta0_sd, f->ekf_bias0_sd};
+        if (!f->odometry) { return WMR_P_FE_ODOMETRY; }
+        for (i = 0; i < 8; ++i) {
+            float top = (i == 4) ? 1e6f : 100.0f;
+            if (!(0.0f < ekf[i] && ekf[i] <= top)) {
+                return (wmr_param_t)((int)WMR_P_FE_EKF_UWB_SD + i);
+            }
+        }
+        if (wmr_whole_steps(f->uwb_max_age / Ts) > WMR_EKF_HISTORY - 1u) { return WMR_P_FE_UWB_MAX_AGE; }
+    }
     if (!wmr_isfinitef(f->x0)) { return WMR_P_FE_X0; }
     if (!wmr_isfinitef(f->y0)) { return WMR_P_FE_Y0; }
     if (!wmr_isfinitef(f->theta0)) { return WMR_P_FE_THETA0; }
@@ -199,7 +222,7 @@ static wmr_param_t first_broken(const wmr_config_t *c)
     if (p != WMR_P_NONE) { return p; }
     p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R, WMR_P_OMEGA_KP, WMR_P_OMEGA_PHI);
     if (p != WMR_P_NONE) { return p; }
-    p = check_frontend(&c->frontend, &c->pwm);
+    p = check_frontend(&c->frontend, &c->pwm, c->Ts);
     if (p != WMR_P_NONE) { return p; }
     return check_reference(&c->ref);
 }
@@ -233,6 +256,9 @@ static const char *const param_names[WMR_P_COUNT] = {
     "frontend.uwb_margin", "frontend.uwb_consistency", "frontend.uwb_gain", "frontend.x0",
     "frontend.y0", "frontend.theta0", "pwm.arr", "pwm.deadband",
     "velocity_loop", "v.kp", "v.ki", "omega.kp", "omega.ki", "v.phi", "omega.phi",
+    "frontend.estimator", "frontend.odometry", "frontend.ekf_uwb_sd", "frontend.ekf_speed_sd",
+    "frontend.ekf_gyro_sd", "frontend.ekf_bias_walk", "frontend.ekf_gate", "frontend.ekf_pos0_sd",
+    "frontend.ekf_theta0_sd", "frontend.ekf_bias0_sd",
 };
 
 const char *wmr_param_name(wmr_param_t p)

@@ -78,6 +78,9 @@ typedef enum {
     WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
     WMR_P_VELOCITY_LOOP, WMR_P_V_KP, WMR_P_V_KI, WMR_P_OMEGA_KP, WMR_P_OMEGA_KI,
     WMR_P_V_PHI, WMR_P_OMEGA_PHI,
+    WMR_P_FE_ESTIMATOR, WMR_P_FE_ODOMETRY, WMR_P_FE_EKF_UWB_SD, WMR_P_FE_EKF_SPEED_SD, WMR_P_FE_EKF_GYRO_SD,
+    WMR_P_FE_EKF_BIAS_WALK, WMR_P_FE_EKF_GATE, WMR_P_FE_EKF_POS0_SD, WMR_P_FE_EKF_THETA0_SD,
+    WMR_P_FE_EKF_BIAS0_SD,
     WMR_P_COUNT
 } wmr_param_t;
 
@@ -134,7 +137,16 @@ typedef struct {
 /* The sensor front-end and pose estimate (SPEC §8), for raw frames. Rules: radius,
  * half track, timeouts, margin and consistency > 0; cpr in 1..65535; signs +-1;
  * gyro_full_scale 250/500/1000/2000; calib samples 1..4096; 0 <= mag_gain <= 1;
- * 0 < uwb_gain <= 1; anchors finite and not collinear (|det| >= 0.01 m^2). */
+ * 0 < uwb_gain <= 1; anchors finite and not collinear (|det| >= 0.01 m^2); estimator
+ * complementary or ekf, and with ekf: odometry on, 0 < each ekf_* <= 100 (gate <= 1e6),
+ * uwb_max_age <= (WMR_EKF_HISTORY - 1) Ts. */
+typedef enum {
+    WMR_EST_COMPLEMENTARY = 0,  /* the gains above; uwb_gain 1 without odometry: the paper's raw UWB */
+    WMR_EST_EKF = 1             /* EKF over (x, y, theta, gyro bias), delayed UWB fixes, outlier gate */
+} wmr_estimator_t;
+
+#define WMR_EKF_HISTORY 32      /* periods of odometry displacement kept to place a delayed fix */
+
 typedef struct {
     float wheel_radius;        /* m */
     float half_track;          /* m, b */
@@ -156,6 +168,15 @@ typedef struct {
     float uwb_gain;            /* complementary gain of UWB fixes; 1 = raw UWB (the paper) */
     uint32_t odometry;         /* 1: dead-reckon x, y between fixes */
     float x0, y0, theta0;      /* initial pose estimate */
+    uint32_t estimator;        /* wmr_estimator_t */
+    float ekf_uwb_sd;          /* m, std of a UWB fix's x and y */
+    float ekf_speed_sd;        /* m/s, std of the odometry speed per period */
+    float ekf_gyro_sd;         /* rad/s, std of the gyro rate per period */
+    float ekf_bias_walk;       /* rad/s per sqrt(s), random walk of the gyro bias */
+    float ekf_gate;            /* largest squared Mahalanobis distance of an accepted fix */
+    float ekf_pos0_sd;         /* m, std of x0 and y0 */
+    float ekf_theta0_sd;       /* rad, std of theta0 */
+    float ekf_bias0_sd;        /* rad/s, std of the bias the calibration leaves */
 } wmr_frontend_config_t;
 
 /* Duty -> timer compare value and direction bit. Rules: arr 1..65535, 0 <= deadband < 1. */
@@ -228,7 +249,8 @@ typedef enum {
     WMR_SF_UWB_BAD_RANGE = 0x040,    /* a range negative, too long, or pairwise impossible */
     WMR_SF_UWB_INCONSISTENT = 0x080, /* the ranges do not meet at one point */
     WMR_SF_UWB_TOO_OLD = 0x100,      /* older than uwb_max_age */
-    WMR_SF_MAG_USED = 0x200
+    WMR_SF_MAG_USED = 0x200,
+    WMR_SF_UWB_OUTLIER = 0x400       /* estimator ekf: the fix failed the innovation gate */
 } wmr_sensor_flag_t;
 
 /* One channel's internals, named as the run-file columns (v_*, w_*). */
@@ -289,6 +311,14 @@ typedef struct {
     int32_t calib_sum;
     uint32_t calib_count;
     float v, omega, rate, bias, uwb_x, uwb_y, x, y, theta;
+    /* the EKF (estimator ekf): its noise terms, the gyro bias estimate, the covariance's
+     * upper triangle (P00 P01 P02 P03 P11 P12 P13 P22 P23 P33) and the ring of the last
+     * periods' odometry displacements */
+    float q_speed, q_gyro, q_bias, r_uwb;
+    float gbias;
+    float P[10];
+    float hist_dx[WMR_EKF_HISTORY], hist_dy[WMR_EKF_HISTORY];
+    uint32_t head;
 } wmr_frontend_t;
 
 /* All state of one robot's controller; owned by the caller, filled by wmr_init. */

@@ -6,6 +6,9 @@
 
 #define AGE_LIMIT 1073741824u
 
+/* the covariance's upper triangle in wmr_frontend_t.P */
+enum { P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 };
+
 uint32_t wmr_whole_steps(float x)
 {
     float y = x + 0.5f;
@@ -78,10 +81,16 @@ void wmr_frontend_init(wmr_frontend_t *fe, const wmr_config_t *cfg)
     n0 = fe->a[0][0] * fe->a[0][0] + fe->a[0][1] * fe->a[0][1];
     fe->kb[0] = fe->a[1][0] * fe->a[1][0] + fe->a[1][1] * fe->a[1][1] - n0;
     fe->kb[1] = fe->a[2][0] * fe->a[2][0] + fe->a[2][1] * fe->a[2][1] - n0;
+    fe->q_speed = (cfg->Ts * f->ekf_speed_sd) * (cfg->Ts * f->ekf_speed_sd);
+    fe->q_gyro = (cfg->Ts * f->ekf_gyro_sd) * (cfg->Ts * f->ekf_gyro_sd);
+    fe->q_bias = (f->ekf_bias_walk * f->ekf_bias_walk) * cfg->Ts;
+    fe->r_uwb = f->ekf_uwb_sd * f->ekf_uwb_sd;
 }
 
 void wmr_frontend_reset(wmr_frontend_t *fe, const wmr_config_t *cfg)
 {
+    const wmr_frontend_config_t *f = &cfg->frontend;
+    int i;
     fe->used = 0;
     fe->enc_init = 0;
     fe->calibrated = 0;
@@ -102,6 +111,110 @@ void wmr_frontend_reset(wmr_frontend_t *fe, const wmr_config_t *cfg)
     fe->x = cfg->frontend.x0;
     fe->y = cfg->frontend.y0;
     fe->theta = wmr_wrapf(cfg->frontend.theta0);
+    fe->gbias = 0.0f;
+    for (i = 0; i < 10; ++i) {
+        fe->P[i] = 0.0f;
+    }
+    fe->P[P00] = f->ekf_pos0_sd * f->ekf_pos0_sd;
+    fe->P[P11] = fe->P[P00];
+    fe->P[P22] = f->ekf_theta0_sd * f->ekf_theta0_sd;
+    fe->P[P33] = f->ekf_bias0_sd * f->ekf_bias0_sd;
+    for (i = 0; i < WMR_EKF_HISTORY; ++i) {
+        fe->hist_dx[i] = 0.0f;
+        fe->hist_dy[i] = 0.0f;
+    }
+    fe->head = 0u;
+}
+
+/* The EKF's prediction (golden/frontend.py FrontEnd.ekf_predict, the same products in the
+ * same order): pose by odometry and the bias-corrected gyro, P = F P F^T + Q; the ring
+ * of displacements advances every period (0 while calibrating). */
+static void ekf_predict(wmr_frontend_t *fe, float Ts, int live)
+{
+    float dx = 0.0f, dy = 0.0f;
+    if (live) {
+        float *P = fe->P;
+        float s, c, jx, jy;
+        float a00, a01, a02, a03, a11, a12, a13, a22, a23, a33;
+        wmr_sincosf(fe->theta, &s, &c);
+        dx = Ts * (fe->v * c);
+        dy = Ts * (fe->v * s);
+        fe->x = fe->x + dx;
+        fe->y = fe->y + dy;
+        fe->theta = wmr_wrap_nearf(fe->theta + Ts * (fe->rate - fe->gbias));
+        jx = -(Ts * (fe->v * s));
+        jy = Ts * (fe->v * c);
+        a00 = P[P00] + jx * P[P02];
+        a01 = P[P01] + jx * P[P12];
+        a02 = P[P02] + jx * P[P22];
+        a03 = P[P03] + jx * P[P23];
+        a11 = P[P11] + jy * P[P12];
+        a12 = P[P12] + jy * P[P22];
+        a13 = P[P13] + jy * P[P23];
+        a22 = P[P22] - Ts * P[P23];
+        a23 = P[P23] - Ts * P[P33];
+        a33 = P[P33];
+        P[P00] = (a00 + jx * a02) + fe->q_speed * (c * c);
+        P[P01] = (a01 + jy * a02) + fe->q_speed * (c * s);
+        P[P02] = a02 - Ts * a03;
+        P[P03] = a03;
+        P[P11] = (a11 + jy * a12) + fe->q_speed * (s * s);
+        P[P12] = a12 - Ts * a13;
+        P[P13] = a13;
+        P[P22] = (a22 - Ts * a23) + fe->q_gyro;
+        P[P23] = a23;
+        P[P33] = a33 + fe->q_bias;
+    }
+    fe->hist_dx[fe->head] = dx;
+    fe->hist_dy[fe->head] = dy;
+    fe->head = (fe->head + 1u) % (uint32_t)WMR_EKF_HISTORY;
+}
+
+/* The EKF's correction with a fix (ux, uy) that passed the checks, measured age_ms ago
+ * (golden/frontend.py FrontEnd.ekf_correct). Returns 1 when used, 0 for an outlier. */
+static int ekf_correct(wmr_frontend_t *fe, const wmr_config_t *cfg, float ux, float uy, uint16_t age_ms)
+{
+    float *P = fe->P;
+    const float row0[4] = {P[P00], P[P01], P[P02], P[P03]};
+    const float row1[4] = {P[P01], P[P11], P[P12], P[P13]};
+    static const int upper[10][2] = {{0, 0}, {0, 1}, {0, 2}, {0, 3}, {1, 1}, {1, 2}, {1, 3}, {2, 2}, {2, 3}, {3, 3}};
+    float k0[4], k1[4];
+    float sx = 0.0f, sy = 0.0f;
+    float nu0, nu1, s00, s11, s01, inv_det, i00, i01, i11, d2;
+    uint32_t delay = (uint32_t)(int32_t)((float)age_ms * WMR_MILLI_F / cfg->Ts + 0.5f);
+    uint32_t i;
+    delay = (delay > WMR_EKF_HISTORY - 1u) ? WMR_EKF_HISTORY - 1u : delay;
+    for (i = 1u; i <= delay; ++i) {
+        uint32_t slot = (fe->head + (uint32_t)WMR_EKF_HISTORY - i) % (uint32_t)WMR_EKF_HISTORY;
+        sx = sx + fe->hist_dx[slot];
+        sy = sy + fe->hist_dy[slot];
+    }
+    nu0 = ux - (fe->x - sx);
+    nu1 = uy - (fe->y - sy);
+    s00 = P[P00] + fe->r_uwb;
+    s11 = P[P11] + fe->r_uwb;
+    s01 = P[P01];
+    inv_det = 1.0f / (s00 * s11 - s01 * s01);
+    i00 = s11 * inv_det;
+    i01 = -(s01 * inv_det);
+    i11 = s00 * inv_det;
+    d2 = (nu0 * (i00 * nu0 + i01 * nu1)) + (nu1 * (i01 * nu0 + i11 * nu1));
+    if (!(d2 <= cfg->frontend.ekf_gate)) {
+        return 0;   /* an outlier, or a distance that is not a number */
+    }
+    for (i = 0u; i < 4u; ++i) {
+        k0[i] = row0[i] * i00 + row1[i] * i01;
+        k1[i] = row0[i] * i01 + row1[i] * i11;
+    }
+    fe->x = fe->x + (k0[0] * nu0 + k1[0] * nu1);
+    fe->y = fe->y + (k0[1] * nu0 + k1[1] * nu1);
+    fe->theta = wmr_wrap_nearf(fe->theta + (k0[2] * nu0 + k1[2] * nu1));
+    fe->gbias = fe->gbias + (k0[3] * nu0 + k1[3] * nu1);
+    for (i = 0u; i < 10u; ++i) {
+        int a = upper[i][0], b = upper[i][1];
+        P[i] = P[i] - (k0[a] * row0[b] + k1[a] * row1[b]);
+    }
+    return 1;
 }
 
 void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr_raw_t *raw,
@@ -161,7 +274,9 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
     }
 
     /* 3. prediction */
-    if (fe->calibrated) {
+    if (f->estimator == (uint32_t)WMR_EST_EKF) {
+        ekf_predict(fe, Ts, fe->calibrated);
+    } else if (fe->calibrated) {
         if (f->odometry) {
             float s, c;
             wmr_sincosf(fe->theta, &s, &c);
@@ -220,11 +335,12 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
                 flags |= WMR_SF_UWB_TOO_OLD;
             } else if (!consistent) {
                 flags |= WMR_SF_UWB_INCONSISTENT;
+            } else if (f->estimator == (uint32_t)WMR_EST_EKF) {
+                accept = ekf_correct(fe, cfg, ux, uy, raw->uwb_age_ms);
+                flags |= accept ? WMR_SF_UWB_USED : WMR_SF_UWB_OUTLIER;
             } else {
                 accept = 1;
                 flags |= WMR_SF_UWB_USED;
-                fe->uwb_x = ux;
-                fe->uwb_y = uy;
                 if (f->uwb_gain == 1.0f) {
                     fe->x = ux;
                     fe->y = uy;
@@ -232,6 +348,10 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
                     fe->x = fe->x + f->uwb_gain * (ux - fe->x);
                     fe->y = fe->y + f->uwb_gain * (uy - fe->y);
                 }
+            }
+            if (accept) {
+                fe->uwb_x = ux;
+                fe->uwb_y = uy;
             }
         }
         fe->age_uwb = accept ? 0u : age_next(fe->age_uwb);
@@ -248,7 +368,7 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
     meas->theta = fe->theta;
     meas->v = fe->v;
     meas->omega = fe->omega;
-    out->gyro_rate = fe->rate;
+    out->gyro_rate = (f->estimator == (uint32_t)WMR_EST_EKF) ? fe->rate - fe->gbias : fe->rate;
     out->uwb_x = fe->uwb_x;
     out->uwb_y = fe->uwb_y;
     out->sensor_flags = flags;

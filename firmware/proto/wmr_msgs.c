@@ -263,6 +263,15 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->frontend_x0));
     put_u32(&p, wmr_f32_bits(m->frontend_y0));
     put_u32(&p, wmr_f32_bits(m->frontend_theta0));
+    put_u8(&p, m->frontend_estimator);
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_uwb_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_speed_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_gyro_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_bias_walk));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_gate));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_pos0_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_theta0_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_bias0_sd));
     put_u16(&p, m->pwm_arr);
     put_u32(&p, wmr_f32_bits(m->pwm_deadband));
     return (size_t)(p - buf);
@@ -271,7 +280,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
 int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 237u) { return -1; }
+    if (len != 270u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -335,6 +344,15 @@ int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_
     m->frontend_x0 = wmr_f32_from_bits(get_u32(&p));
     m->frontend_y0 = wmr_f32_from_bits(get_u32(&p));
     m->frontend_theta0 = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_estimator = get_u8(&p);
+    m->frontend_ekf_uwb_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_speed_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_gyro_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_bias_walk = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_gate = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_pos0_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_theta0_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_bias0_sd = wmr_f32_from_bits(get_u32(&p));
     m->pwm_arr = get_u16(&p);
     m->pwm_deadband = wmr_f32_from_bits(get_u32(&p));
     return 0;
@@ -405,6 +423,15 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->frontend_x0 = (float)s->frontend.x0;
     m->frontend_y0 = (float)s->frontend.y0;
     m->frontend_theta0 = (float)s->frontend.theta0;
+    m->frontend_estimator = (uint8_t)s->frontend.estimator;
+    m->frontend_ekf_uwb_sd = (float)s->frontend.ekf_uwb_sd;
+    m->frontend_ekf_speed_sd = (float)s->frontend.ekf_speed_sd;
+    m->frontend_ekf_gyro_sd = (float)s->frontend.ekf_gyro_sd;
+    m->frontend_ekf_bias_walk = (float)s->frontend.ekf_bias_walk;
+    m->frontend_ekf_gate = (float)s->frontend.ekf_gate;
+    m->frontend_ekf_pos0_sd = (float)s->frontend.ekf_pos0_sd;
+    m->frontend_ekf_theta0_sd = (float)s->frontend.ekf_theta0_sd;
+    m->frontend_ekf_bias0_sd = (float)s->frontend.ekf_bias0_sd;
     m->pwm_arr = (uint16_t)s->pwm.arr;
     m->pwm_deadband = (float)s->pwm.deadband;
 }
@@ -474,6 +501,15 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->frontend.x0 = m->frontend_x0;
     s->frontend.y0 = m->frontend_y0;
     s->frontend.theta0 = m->frontend_theta0;
+    s->frontend.estimator = m->frontend_estimator;
+    s->frontend.ekf_uwb_sd = m->frontend_ekf_uwb_sd;
+    s->frontend.ekf_speed_sd = m->frontend_ekf_speed_sd;
+    s->frontend.ekf_gyro_sd = m->frontend_ekf_gyro_sd;
+    s->frontend.ekf_bias_walk = m->frontend_ekf_bias_walk;
+    s->frontend.ekf_gate = m->frontend_ekf_gate;
+    s->frontend.ekf_pos0_sd = m->frontend_ekf_pos0_sd;
+    s->frontend.ekf_theta0_sd = m->frontend_ekf_theta0_sd;
+    s->frontend.ekf_bias0_sd = m->frontend_ekf_bias0_sd;
     s->pwm.arr = m->pwm_arr;
     s->pwm.deadband = m->pwm_deadband;
 }
@@ -560,6 +596,15 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->frontend_x0));
     put_u32(&p, wmr_f32_bits(m->frontend_y0));
     put_u32(&p, wmr_f32_bits(m->frontend_theta0));
+    put_u8(&p, m->frontend_estimator);
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_uwb_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_speed_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_gyro_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_bias_walk));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_gate));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_pos0_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_theta0_sd));
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_bias0_sd));
     put_u16(&p, m->pwm_arr);
     put_u32(&p, wmr_f32_bits(m->pwm_deadband));
     put_u8(&p, m->ref_kind);
@@ -578,7 +623,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
 int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 274u) { return -1; }
+    if (len != 307u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -642,6 +687,15 @@ int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
     m->frontend_x0 = wmr_f32_from_bits(get_u32(&p));
     m->frontend_y0 = wmr_f32_from_bits(get_u32(&p));
     m->frontend_theta0 = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_estimator = get_u8(&p);
+    m->frontend_ekf_uwb_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_speed_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_gyro_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_bias_walk = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_gate = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_pos0_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_theta0_sd = wmr_f32_from_bits(get_u32(&p));
+    m->frontend_ekf_bias0_sd = wmr_f32_from_bits(get_u32(&p));
     m->pwm_arr = get_u16(&p);
     m->pwm_deadband = wmr_f32_from_bits(get_u32(&p));
     m->ref_kind = get_u8(&p);
@@ -722,6 +776,15 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->frontend_x0 = (float)s->frontend.x0;
     m->frontend_y0 = (float)s->frontend.y0;
     m->frontend_theta0 = (float)s->frontend.theta0;
+    m->frontend_estimator = (uint8_t)s->frontend.estimator;
+    m->frontend_ekf_uwb_sd = (float)s->frontend.ekf_uwb_sd;
+    m->frontend_ekf_speed_sd = (float)s->frontend.ekf_speed_sd;
+    m->frontend_ekf_gyro_sd = (float)s->frontend.ekf_gyro_sd;
+    m->frontend_ekf_bias_walk = (float)s->frontend.ekf_bias_walk;
+    m->frontend_ekf_gate = (float)s->frontend.ekf_gate;
+    m->frontend_ekf_pos0_sd = (float)s->frontend.ekf_pos0_sd;
+    m->frontend_ekf_theta0_sd = (float)s->frontend.ekf_theta0_sd;
+    m->frontend_ekf_bias0_sd = (float)s->frontend.ekf_bias0_sd;
     m->pwm_arr = (uint16_t)s->pwm.arr;
     m->pwm_deadband = (float)s->pwm.deadband;
     m->ref_kind = (uint8_t)s->ref.kind;
@@ -801,6 +864,15 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->frontend.x0 = m->frontend_x0;
     s->frontend.y0 = m->frontend_y0;
     s->frontend.theta0 = m->frontend_theta0;
+    s->frontend.estimator = m->frontend_estimator;
+    s->frontend.ekf_uwb_sd = m->frontend_ekf_uwb_sd;
+    s->frontend.ekf_speed_sd = m->frontend_ekf_speed_sd;
+    s->frontend.ekf_gyro_sd = m->frontend_ekf_gyro_sd;
+    s->frontend.ekf_bias_walk = m->frontend_ekf_bias_walk;
+    s->frontend.ekf_gate = m->frontend_ekf_gate;
+    s->frontend.ekf_pos0_sd = m->frontend_ekf_pos0_sd;
+    s->frontend.ekf_theta0_sd = m->frontend_ekf_theta0_sd;
+    s->frontend.ekf_bias0_sd = m->frontend_ekf_bias0_sd;
     s->pwm.arr = m->pwm_arr;
     s->pwm.deadband = m->pwm_deadband;
     s->ref.kind = m->ref_kind;
@@ -1365,9 +1437,9 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 15u: return 0x2BDD60E6u; /* SET_STREAMS */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
-    case 5u: return 0xE3A95D50u; /* SET_PARAMS */
+    case 5u: return 0x2F5DC4A4u; /* SET_PARAMS */
     case 6u: return 0x68CDE3C9u; /* GET_PARAMS */
-    case 7u: return 0x63097843u; /* PARAMS */
+    case 7u: return 0xA9972C73u; /* PARAMS */
     case 8u: return 0x1F4937B4u; /* ACK */
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
@@ -1394,9 +1466,9 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 3u: return len == 1u;
     case 15u: return len == 6u;
     case 4u: return len == 37u;
-    case 5u: return len == 237u;
+    case 5u: return len == 270u;
     case 6u: return len == 0u;
-    case 7u: return len == 274u;
+    case 7u: return len == 307u;
     case 8u: return len == 3u;
     case 9u: return len == 6u;
     case 10u: return len == 53u;

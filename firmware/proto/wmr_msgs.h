@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0xC62BD983u
+#define WMR_SCHEMA_HASH 0xD86B0BFAu
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -250,6 +250,15 @@ typedef struct {
     float frontend_x0;
     float frontend_y0;
     float frontend_theta0;
+    uint8_t frontend_estimator;
+    float frontend_ekf_uwb_sd;
+    float frontend_ekf_speed_sd;
+    float frontend_ekf_gyro_sd;
+    float frontend_ekf_bias_walk;
+    float frontend_ekf_gate;
+    float frontend_ekf_pos0_sd;
+    float frontend_ekf_theta0_sd;
+    float frontend_ekf_bias0_sd;
     uint16_t pwm_arr;
     float pwm_deadband;
 } wmr_msg_set_params_t;
@@ -330,6 +339,15 @@ typedef struct {
     float frontend_x0;
     float frontend_y0;
     float frontend_theta0;
+    uint8_t frontend_estimator;
+    float frontend_ekf_uwb_sd;
+    float frontend_ekf_speed_sd;
+    float frontend_ekf_gyro_sd;
+    float frontend_ekf_bias_walk;
+    float frontend_ekf_gate;
+    float frontend_ekf_pos0_sd;
+    float frontend_ekf_theta0_sd;
+    float frontend_ekf_bias0_sd;
     uint16_t pwm_arr;
     float pwm_deadband;
     uint8_t ref_kind;

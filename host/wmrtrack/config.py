@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from .golden.numerics import numerics
+from .golden.numerics import numerics, whole_steps
 
 
 class ConfigError(ValueError):
@@ -84,6 +84,19 @@ class FrontEnd:
     uwb_timeout: float = 0.5          # s without an accepted fix -> FAULT stale_uwb
     uwb_gain: float = 1.0             # complementary gain of UWB fixes; 1 = raw UWB (the paper)
     odometry: bool = False            # dead-reckon x, y between fixes from encoders + gyro
+    # The pose estimate: "complementary" (the gains above; uwb_gain = 1 without odometry is
+    # the paper's raw UWB) or "ekf", an extended Kalman filter over (x, y, theta, gyro bias)
+    # that predicts with odometry and the gyro and corrects with each UWB fix at the time
+    # it was measured (golden/frontend.py). The ekf_* values are its noise model.
+    estimator: str = "complementary"
+    ekf_uwb_sd: float = 0.05          # m, std of a UWB fix's x and y
+    ekf_speed_sd: float = 0.01        # m/s, std of the odometry speed per period
+    ekf_gyro_sd: float = 0.002        # rad/s, std of the gyro rate per period
+    ekf_bias_walk: float = 2e-5       # rad/s per sqrt(s), random walk of the gyro bias
+    ekf_gate: float = 16.0            # largest squared Mahalanobis distance of an accepted fix
+    ekf_pos0_sd: float = 0.1          # m, std of x0 and y0
+    ekf_theta0_sd: float = 0.02       # rad, std of theta0
+    ekf_bias0_sd: float = 0.002       # rad/s, std of the gyro bias left by the calibration
     x0: float = 0.0                   # m, initial pose estimate
     y0: float = 0.0
     theta0: float = 0.0               # rad
@@ -182,6 +195,14 @@ TIMEOUT_LIMITS = {
     "uwb_timeout": (5.0, "five seconds of position without a fix"),
     "uwb_max_age": (5.0, "a fix older than five seconds is no position"),
 }
+#: the pose estimators (C: wmr_estimator_t, in this order)
+ESTIMATORS = ("complementary", "ekf")
+#: periods of odometry displacement the EKF keeps to place a delayed fix (C: WMR_EKF_HISTORY)
+EKF_HISTORY = 32
+#: upper bounds of the EKF's noise model and gate: far beyond any sensor it is for, and squares
+#: that stay well inside float32
+EKF_LIMITS = {"ekf_uwb_sd": 100.0, "ekf_speed_sd": 100.0, "ekf_gyro_sd": 100.0, "ekf_bias_walk": 100.0,
+                 "ekf_gate": 1e6, "ekf_pos0_sd": 100.0, "ekf_theta0_sd": 100.0, "ekf_bias0_sd": 100.0}
 #: the control period: long enough for a step, short enough that a 50 ms timeout still counts
 TS_LIMITS = (1e-4, 0.1)
 
@@ -232,14 +253,14 @@ def _rules(cfg: ControllerConfig, dt):
                 gt = (c(g.k2) + c(g.k1) / fal_den + c(g.k3) / c(g.phi)) * Ts
             yield f"{ch}.phi", g.phi, bool(gt < c(2)), \
                 f"a boundary layer that does not chatter: (k2 + k1/sigma^(1-rho) + k3/phi)*Ts < 2 (= {float(gt):g})"
-    yield from _frontend_rules(cfg.frontend, cfg.pwm, dt)
+    yield from _frontend_rules(cfg.frontend, cfg.pwm, cfg.Ts, dt)
 
 
 def _pos(c, val) -> bool:
     return bool(c(val) > c(0)) and bool(np.isfinite(c(val)))
 
 
-def _frontend_rules(f: FrontEnd, pwm: Pwm, c):
+def _frontend_rules(f: FrontEnd, pwm: Pwm, Ts: float, c):
     p = "frontend."
     yield p + "wheel_radius", f.wheel_radius, _pos(c, f.wheel_radius), "wheel_radius > 0 and finite"
     yield p + "half_track", f.half_track, _pos(c, f.half_track), "half_track > 0 and finite"
@@ -263,6 +284,15 @@ def _frontend_rules(f: FrontEnd, pwm: Pwm, c):
     yield p + "uwb_margin", f.uwb_margin, _pos(c, f.uwb_margin), "uwb_margin > 0 and finite"
     yield p + "uwb_consistency", f.uwb_consistency, _pos(c, f.uwb_consistency), "uwb_consistency > 0 and finite"
     yield p + "uwb_gain", f.uwb_gain, bool(c(0) < c(f.uwb_gain) <= c(1)), "0 < uwb_gain <= 1"
+    yield p + "estimator", f.estimator, f.estimator in ESTIMATORS, f"estimator is one of {', '.join(ESTIMATORS)}"
+    if f.estimator == "ekf":
+        yield p + "odometry", f.odometry, bool(f.odometry), "odometry = true with estimator ekf (it predicts with it)"
+        for name, top in EKF_LIMITS.items():
+            val = getattr(f, name)
+            yield p + name, val, bool(c(0) < c(val) <= c(top)), f"0 < {name} <= {top:g}"
+        periods = whole_steps(numerics("f32" if c == np.float32 else "f64"), c(f.uwb_max_age) / c(Ts))
+        yield p + "uwb_max_age", f.uwb_max_age, periods <= EKF_HISTORY - 1, \
+            f"uwb_max_age <= {EKF_HISTORY - 1} Ts with estimator ekf (its history of displacements)"
     for name in ("x0", "y0", "theta0"):
         yield p + name, getattr(f, name), bool(np.isfinite(c(getattr(f, name)))), f"{name} finite"
     yield "pwm.arr", pwm.arr, isinstance(pwm.arr, int) and 1 <= pwm.arr <= 65535, "arr is an integer in 1..65535"

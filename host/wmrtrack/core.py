@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import VELOCITY_LOOPS, ConfigError, ControllerConfig, ReferenceConfig
+from .config import ESTIMATORS, VELOCITY_LOOPS, ConfigError, ControllerConfig, ReferenceConfig
 from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS
-from .golden.frontend import RAW_FIELDS
+from .golden.frontend import P_ENTRIES, RAW_FIELDS
 
 BUILD_HINT = "run `make setup` (or `pip install -e .` at the repository root) to build it"
 REPO = Path(__file__).resolve().parents[2]
@@ -28,7 +28,8 @@ REF_KINDS = {"circle": 0, "line": 1, "figure8": 2, "square": 3}
 STATE_FIELDS = tuple(f"{p}{f}" for p in ("v_", "w_") for f in ("z1", "z2", "yhat", "dhat", "I")) \
     + ("xr_state", "yr_state", "thetar_state",
        "fe_bias", "fe_calib_sum", "fe_calib_count", "fe_calibrated", "fe_enc_init", "fe_prev_L", "fe_prev_R",
-       "fe_age_enc", "fe_age_imu", "fe_age_mag", "fe_age_uwb")
+       "fe_age_enc", "fe_age_imu", "fe_age_mag", "fe_age_uwb",
+       "fe_gbias", *(f"fe_P{e}" for e in P_ENTRIES), "fe_head")
 
 
 class CoreBuildError(RuntimeError):
@@ -135,6 +136,10 @@ def make_config(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig):
                  "uwb_consistency", "uwb_max_age", "uwb_timeout", "uwb_gain", "x0", "y0", "theta0"):
         setattr(c.frontend, name, getattr(f, name))
     c.frontend.odometry = int(bool(f.odometry))
+    c.frontend.estimator = ESTIMATORS.index(f.estimator) if f.estimator in ESTIMATORS else 99
+    for name in ("ekf_uwb_sd", "ekf_speed_sd", "ekf_gyro_sd", "ekf_bias_walk", "ekf_gate", "ekf_pos0_sd",
+                 "ekf_theta0_sd", "ekf_bias0_sd"):
+        setattr(c.frontend, name, getattr(f, name))
     for i, (ax, ay) in enumerate(f.anchors):
         c.frontend.anchors[i][0], c.frontend.anchors[i][1] = ax, ay
     c.pwm.arr, c.pwm.deadband = cfg.pwm.arr, cfg.pwm.deadband
@@ -227,6 +232,10 @@ class CoreController:
                    fe_prev_R=fe["prev_R"].astype(np.int64))
         for a in ("enc", "imu", "mag", "uwb"):
             out[f"fe_age_{a}"] = fe[f"age_{a}"].astype(np.int64)
+        out["fe_gbias"] = fe["gbias"].copy()
+        for i, e in enumerate(P_ENTRIES):
+            out[f"fe_P{e}"] = fe["P"][:, i].copy()
+        out["fe_head"] = fe["head"].astype(np.int64)
         return out
 
     def run_frames(self, frames: np.ndarray, robot: int = 0) -> np.ndarray:

@@ -20,6 +20,7 @@ import numpy as np
 from .analysis.agreement import Check, StepAgreement, closed_loop_agreement, closed_loop_applies
 from .analysis.compare import Mismatch, first_mismatch
 from .core import STATE_FIELDS, CoreController, CoreLib
+from .golden.frontend import P_ENTRIES
 from .golden.controller import ALL_FIELDS, Controller, Fault, Mode
 from .scenario import Scenario
 from .sim.closed_loop import run
@@ -60,6 +61,9 @@ def golden_state(ctrl: Controller) -> dict[str, np.ndarray]:
                fe_calibrated=fe.calibrated, fe_enc_init=fe.enc_init, fe_prev_L=fe.prev["L"], fe_prev_R=fe.prev["R"])
     for a in ("enc", "imu", "mag", "uwb"):
         out[f"fe_age_{a}"] = fe.age[a]
+    out["fe_gbias"] = fe.gbias
+    out.update({f"fe_P{e}": fe.P[e] for e in P_ENTRIES})
+    out["fe_head"] = fe.head
     return out
 
 

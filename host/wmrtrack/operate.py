@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import REFERENCE_KEYS, VELOCITY_LOOPS
+from .config import ESTIMATORS, REFERENCE_KEYS, VELOCITY_LOOPS
 from .proto import codec
 from .proto.capture import CaptureWriter
 from .proto.link import Link, LinkError, bits_named
@@ -164,6 +164,8 @@ def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> st
         key, value = f.name[len("frontend_"):], p[f.name]
         if key == "odometry":
             L.append(f"odometry = {'true' if value else 'false'}")
+        elif key == "estimator":
+            L.append(f'estimator = "{ESTIMATORS[int(value)] if int(value) < len(ESTIMATORS) else "?"}"')
         elif f.type == "f32":
             L.append(f"{key} = {_num(value)}")
         else:

@@ -80,6 +80,12 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[
     # the late position error as one number, sqrt(sx^2 + sy^2) of the true errors
     put("true_pos_std_late", [None if d["true_xe_std_late"] is None else
                               math.hypot(d["true_xe_std_late"], d["true_ye_std_late"]) for d in m])
+    # the pose estimate's own error (what the controller believes against the truth)
+    est_pos = np.hypot(np.asarray(cols["meas_x"], float) - np.asarray(cols["x"], float),
+                       np.asarray(cols["meas_y"], float) - np.asarray(cols["y"], float))
+    est_theta = wrap_f64(np.asarray(cols["meas_theta"], float) - np.asarray(cols["theta"], float))
+    put("est_pos_rms_late", _stats(est_pos, late)[0])
+    put("est_theta_rms_late", _stats(est_theta, late)[0])
     tau = np.stack([np.asarray(cols["tauL"], float).T, np.asarray(cols["tauR"], float).T], axis=1)  # (N, 2, steps)
     duty = np.stack([np.asarray(cols["dutyL"], float).T, np.asarray(cols["dutyR"], float).T], axis=1)
     steps = tau.shape[2]
@@ -127,6 +133,8 @@ TABLE = (
     ("true_thetae_std", "true thetae std", "rad"), ("true_xe_std_late", "true xe std t>20s", "m"),
     ("true_ye_std_late", "true ye std t>20s", "m"), ("true_thetae_std_late", "true thetae std t>20s", "rad"),
     ("true_pos_std_late", "true position error t>20s", "m"),
+    ("est_pos_rms_late", "estimate position error RMS t>20s", "m"),
+    ("est_theta_rms_late", "estimate heading error RMS t>20s", "rad"),
     ("peak_tau", "peak |tau|", "N m"), ("effort", "effort sum tau^2 Ts", "N^2 m^2 s"),
     ("tau_tv", "torque total variation", "N m"), ("duty_tv", "duty total variation", "1"),
     ("eso_peak_v", "ESO peak |dhat_v| t<=1s", "m/s^2"), ("eso_peak_w", "ESO peak |dhat_w| t<=1s", "rad/s^2"),

@@ -34,6 +34,26 @@ Processing per frame, in this order (the C core's wmr_frontend.c does the same):
 6. staleness: periods since the last fresh encoder, IMU, magnetometer sample and the
    last *accepted* UWB fix, against each timeout (rounded to whole periods).
 
+With ``estimator = "ekf"`` steps 3 and 5 are an extended Kalman filter over
+s = (x, y, theta, b), b the gyro bias left after the calibration (rad/s), with the
+covariance P kept as its upper triangle (p00 p01 p02 p03 p11 p12 p13 p22 p23 p33):
+
+3. predict (once calibrated): c, s of the previous theta; dx = Ts v c, dy = Ts v s;
+   x += dx, y += dy, theta = wrap(theta + Ts (rate - b)); P = F P F^T + Q with
+   F = I + [0 0 -Ts v s 0; 0 0 Ts v c 0; 0 0 0 -Ts; 0 0 0 0] and Q from the speed's
+   noise along the heading, the gyro's and the bias's random walk (``ekf_predict`` has
+   the products in their order). (dx, dy) goes into a ring of the last 32 periods'
+   displacements (0 while calibrating), which places a delayed fix.
+5. correct with an accepted fix (ux, uy) of age a: d = round(a / Ts) periods; the
+   estimate's position then was p - (the sum of the newest d displacements), so the
+   innovation nu = (ux, uy) - that; S = P[0:2, 0:2] + R I; a fix with nu^T S^-1 nu >
+   ``ekf_gate`` is an outlier (flagged, not used); otherwise K = P[:, 0:2] S^-1,
+   s += K nu (theta wrapped), P -= K P[0:2, :]. The gain is the one of the present
+   covariance rather than the covariance at the time of the fix: over a delay of a few
+   periods the two hardly differ, and the displacement since then is exact.
+
+The output gyro_rate is then rate - b.
+
 The measured state handed to the loops is (x, y, theta) of the estimate, v and omega
 from the encoders, as in the paper.
 """
@@ -61,9 +81,13 @@ SF_UWB_BAD_RANGE = 1 << 6
 SF_UWB_INCONSISTENT = 1 << 7
 SF_UWB_TOO_OLD = 1 << 8
 SF_MAG_USED = 1 << 9
+SF_UWB_OUTLIER = 1 << 10
 SENSOR_FLAGS = {name[3:].lower(): value for name, value in list(globals().items()) if name.startswith("SF_")}
 
 AGE_LIMIT = 1 << 30   # ages saturate here (no overflow in long IDLE periods)
+EKF_HISTORY = 32      # periods of displacement kept (C: WMR_EKF_HISTORY; config.EKF_HISTORY)
+#: the covariance's upper triangle in the order it is stored (C: wmr_frontend_t.P)
+P_ENTRIES = ("00", "01", "02", "03", "11", "12", "13", "22", "23", "33")
 
 
 def wrap16(d: np.ndarray) -> np.ndarray:
@@ -119,7 +143,7 @@ class FrontEnd:
 
     #: what ``process`` and ``reset`` write (Controller.copy_state_from copies them)
     STATE_ATTRS = ("used", "enc_init", "prev", "age", "v", "omega", "rate", "calib_sum", "calib_count", "bias",
-                   "calibrated", "uwb_x", "uwb_y", "x", "y", "theta")
+                   "calibrated", "uwb_x", "uwb_y", "x", "y", "theta", "gbias", "P", "hist_dx", "hist_dy", "head")
 
     def __init__(self, cfg: ControllerConfig, num: Numerics, n: int):
         f, c = cfg.frontend, num.c
@@ -157,6 +181,15 @@ class FrontEnd:
         self.kb = (a[1][0] * a[1][0] + a[1][1] * a[1][1] - n0, a[2][0] * a[2][0] + a[2][1] * a[2][1] - n0)
         self.consistency = c(f.uwb_consistency)
         self.odometry = bool(f.odometry)
+        self.ekf = f.estimator == "ekf"
+        sq = lambda v: c(v) * c(v)  # noqa: E731
+        self.q_speed = sq(self.Ts * c(f.ekf_speed_sd))
+        self.q_gyro = sq(self.Ts * c(f.ekf_gyro_sd))
+        self.q_bias = sq(f.ekf_bias_walk) * self.Ts
+        self.r_uwb = sq(f.ekf_uwb_sd)
+        self.gate = c(f.ekf_gate)
+        self.P0 = {"00": sq(f.ekf_pos0_sd), "11": sq(f.ekf_pos0_sd), "22": sq(f.ekf_theta0_sd),
+                   "33": sq(f.ekf_bias0_sd)}
         self.reset()
 
     def reset(self) -> None:
@@ -174,6 +207,11 @@ class FrontEnd:
         self.x = num.arr(np.full(n, self.f.x0))
         self.y = num.arr(np.full(n, self.f.y0))
         self.theta = num.wrap(num.arr(np.full(n, self.f.theta0)))
+        self.gbias = z.copy()
+        self.P = {e: np.full(n, self.P0.get(e, num.c(0.0)), num.dtype) for e in P_ENTRIES}
+        self.hist_dx = np.zeros((EKF_HISTORY, n), num.dtype)
+        self.hist_dy = np.zeros((EKF_HISTORY, n), num.dtype)
+        self.head = i()
 
     def uwb_fix(self, ranges_mm) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, ranges physical, fix consistent) from the three ranges in mm."""
@@ -192,6 +230,84 @@ class FrontEnd:
         dx, dy = ux - self.a[0][0], uy - self.a[0][1]
         residual = np.abs(num.sqrt(dx * dx + dy * dy) - r[0])
         return ux, uy, range_ok, residual <= self.consistency
+
+    def ekf_predict(self, live: np.ndarray) -> None:
+        """Step 3 of the EKF (module docstring) where ``live``; the ring advances always."""
+        num, Ts, P = self.num, self.Ts, self.P
+        s, co = num.sincos(self.theta)
+        dx = np.where(live, Ts * (self.v * co), num.c(0.0))
+        dy = np.where(live, Ts * (self.v * s), num.c(0.0))
+        self.x = np.where(live, self.x + dx, self.x)
+        self.y = np.where(live, self.y + dy, self.y)
+        self.theta = np.where(live, num.wrap_near(self.theta + Ts * (self.rate - self.gbias)), self.theta)
+        jx = -(Ts * (self.v * s))          # d x / d theta
+        jy = Ts * (self.v * co)            # d y / d theta
+        # A = F P (the rows needed for the upper triangle of A F^T)
+        a00 = P["00"] + jx * P["02"]
+        a01 = P["01"] + jx * P["12"]
+        a02 = P["02"] + jx * P["22"]
+        a03 = P["03"] + jx * P["23"]
+        a11 = P["11"] + jy * P["12"]
+        a12 = P["12"] + jy * P["22"]
+        a13 = P["13"] + jy * P["23"]
+        a22 = P["22"] - Ts * P["23"]
+        a23 = P["23"] - Ts * P["33"]
+        a33 = P["33"]
+        new = {"00": (a00 + jx * a02) + self.q_speed * (co * co),
+               "01": (a01 + jy * a02) + self.q_speed * (co * s),
+               "02": a02 - Ts * a03,
+               "03": a03,
+               "11": (a11 + jy * a12) + self.q_speed * (s * s),
+               "12": a12 - Ts * a13,
+               "13": a13,
+               "22": (a22 - Ts * a23) + self.q_gyro,
+               "23": a23,
+               "33": a33 + self.q_bias}
+        for e in P_ENTRIES:
+            P[e] = np.where(live, new[e], P[e])
+        rows = np.arange(self.n)
+        self.hist_dx[self.head, rows] = dx
+        self.hist_dy[self.head, rows] = dy
+        self.head = (self.head + 1) % EKF_HISTORY
+
+    def ekf_correct(self, valid: np.ndarray, ux, uy, age_ms) -> np.ndarray:
+        """Step 5 of the EKF with the fixes that passed the checks; returns those used."""
+        num, c, P = self.num, self.num.c, self.P
+        delay = num.trunc_nonneg(age_ms.astype(num.dtype) * self.milli / self.Ts + c(0.5)).astype(np.int64)
+        delay = np.minimum(delay, EKF_HISTORY - 1)
+        sx = np.zeros(self.n, num.dtype)
+        sy = np.zeros(self.n, num.dtype)
+        rows = np.arange(self.n)
+        for i in range(1, EKF_HISTORY):
+            slot = (self.head - i) % EKF_HISTORY
+            back = i <= delay
+            sx = np.where(back, sx + self.hist_dx[slot, rows], sx)
+            sy = np.where(back, sy + self.hist_dy[slot, rows], sy)
+        nu0 = ux - (self.x - sx)
+        nu1 = uy - (self.y - sy)
+        s00 = P["00"] + self.r_uwb
+        s11 = P["11"] + self.r_uwb
+        s01 = P["01"]
+        inv_det = c(1.0) / (s00 * s11 - s01 * s01)
+        # S^-1 = [s11 -s01; -s01 s00] / det
+        i00, i01, i11 = s11 * inv_det, -(s01 * inv_det), s00 * inv_det
+        d2 = (nu0 * (i00 * nu0 + i01 * nu1)) + (nu1 * (i01 * nu0 + i11 * nu1))
+        accept = valid & (d2 <= self.gate)      # also refuses a NaN distance
+        # K = P[:, 0:2] S^-1, row by row: (P_i0, P_i1) of x, y, theta, b
+        cols = ((P["00"], P["01"]), (P["01"], P["11"]), (P["02"], P["12"]), (P["03"], P["13"]))
+        K = [(p0 * i00 + p1 * i01, p0 * i01 + p1 * i11) for p0, p1 in cols]
+        new_state = [st + (k0 * nu0 + k1 * nu1) for st, (k0, k1) in zip((self.x, self.y, self.theta, self.gbias), K)]
+        self.x = np.where(accept, new_state[0], self.x)
+        self.y = np.where(accept, new_state[1], self.y)
+        self.theta = np.where(accept, num.wrap_near(new_state[2]), self.theta)
+        self.gbias = np.where(accept, new_state[3], self.gbias)
+        # P -= K P[0:2, :], upper triangle: P_ij -= K_i0 P_0j + K_i1 P_1j
+        row0 = {"0": P["00"], "1": P["01"], "2": P["02"], "3": P["03"]}
+        row1 = {"0": P["01"], "1": P["11"], "2": P["12"], "3": P["13"]}
+        new = {e: P[e] - (K[int(e[0])][0] * row0[e[1]] + K[int(e[0])][1] * row1[e[1]]) for e in P_ENTRIES}
+        for e in P_ENTRIES:
+            P[e] = np.where(accept, new[e], P[e])
+        return accept
 
     def ready(self) -> np.ndarray:
         """RUN may start: no raw frame seen (measured-state use), or the gyro is calibrated."""
@@ -241,11 +357,14 @@ class FrontEnd:
 
         # 3. prediction
         live = self.calibrated
-        if self.odometry:
+        if self.ekf:
+            self.ekf_predict(live)
+        elif self.odometry:
             s, co = num.sincos(self.theta)
             self.x = np.where(live, self.x + self.Ts * (self.v * co), self.x)
             self.y = np.where(live, self.y + self.Ts * (self.v * s), self.y)
-        self.theta = np.where(live, num.wrap_near(self.theta + self.Ts * self.rate), self.theta)
+        if not self.ekf:
+            self.theta = np.where(live, num.wrap_near(self.theta + self.Ts * self.rate), self.theta)
 
         # 4. magnetometer
         mag = g["mag_fresh"] != 0
@@ -264,20 +383,25 @@ class FrontEnd:
         flags |= np.where(uwb, SF_UWB_FRESH, 0)
         ux, uy, range_ok, consistent = self.uwb_fix([g[f"uwb_range_mm{i}"] for i in range(3)])
         age_ok = g["uwb_age_ms"].astype(num.dtype) * self.milli <= self.uwb_max_age
-        accept = uwb & range_ok & age_ok & consistent
+        valid = uwb & range_ok & age_ok & consistent
         flags |= np.where(uwb & ~range_ok, SF_UWB_BAD_RANGE, 0)
         flags |= np.where(uwb & range_ok & ~age_ok, SF_UWB_TOO_OLD, 0)
         flags |= np.where(uwb & range_ok & age_ok & ~consistent, SF_UWB_INCONSISTENT, 0)
+        if self.ekf:
+            accept = self.ekf_correct(valid, ux, uy, g["uwb_age_ms"])
+            flags |= np.where(valid & ~accept, SF_UWB_OUTLIER, 0)
+        else:
+            accept = valid
+            if self.uwb_gain == c(1.0):
+                nx, ny = ux, uy
+            else:
+                nx = self.x + self.uwb_gain * (ux - self.x)
+                ny = self.y + self.uwb_gain * (uy - self.y)
+            self.x = np.where(accept, nx, self.x)
+            self.y = np.where(accept, ny, self.y)
         flags |= np.where(accept, SF_UWB_USED, 0)
         self.uwb_x = np.where(accept, ux, self.uwb_x)
         self.uwb_y = np.where(accept, uy, self.uwb_y)
-        if self.uwb_gain == c(1.0):
-            nx, ny = ux, uy
-        else:
-            nx = self.x + self.uwb_gain * (ux - self.x)
-            ny = self.y + self.uwb_gain * (uy - self.y)
-        self.x = np.where(accept, nx, self.x)
-        self.y = np.where(accept, ny, self.y)
         self.age["uwb"] = np.where(accept, 0, np.minimum(self.age["uwb"] + 1, AGE_LIMIT))
 
         # 6. staleness
@@ -285,6 +409,7 @@ class FrontEnd:
         stale["mag"] = (self.age["mag"] > self.timeout["mag"]) & (self.mag_gain > zero)
         meas = {"x": self.x.copy(), "y": self.y.copy(), "theta": self.theta.copy(),
                 "v": self.v.copy(), "omega": self.omega.copy()}
-        sensors = {"gyro_rate": self.rate.copy(), "uwb_x": self.uwb_x.copy(), "uwb_y": self.uwb_y.copy(),
+        rate_out = self.rate - self.gbias if self.ekf else self.rate
+        sensors = {"gyro_rate": rate_out.copy(), "uwb_x": self.uwb_x.copy(), "uwb_y": self.uwb_y.copy(),
                    "sensor_flags": flags.astype(np.uint32), "stale": stale}
         return meas, sensors

@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0xC62BD983
+SCHEMA_HASH = 0xD86B0BFA
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
@@ -112,7 +112,7 @@ MESSAGES = {
         ),
     ),
     "SET_PARAMS": MessageDef(
-        name="SET_PARAMS", id=5, klass="command", seed=0xE3A95D50,
+        name="SET_PARAMS", id=5, klass="command", seed=0x2F5DC4A4,
         doc='the whole configuration but the reference; refused by NACK naming the parameter',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -178,6 +178,15 @@ MESSAGES = {
             FieldDef('frontend_x0', 'f32', map='frontend.x0', scale=None, unit=''),
             FieldDef('frontend_y0', 'f32', map='frontend.y0', scale=None, unit=''),
             FieldDef('frontend_theta0', 'f32', map='frontend.theta0', scale=None, unit=''),
+            FieldDef('frontend_estimator', 'u8', map='frontend.estimator', scale=None, unit=''),
+            FieldDef('frontend_ekf_uwb_sd', 'f32', map='frontend.ekf_uwb_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_speed_sd', 'f32', map='frontend.ekf_speed_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_gyro_sd', 'f32', map='frontend.ekf_gyro_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_bias_walk', 'f32', map='frontend.ekf_bias_walk', scale=None, unit=''),
+            FieldDef('frontend_ekf_gate', 'f32', map='frontend.ekf_gate', scale=None, unit=''),
+            FieldDef('frontend_ekf_pos0_sd', 'f32', map='frontend.ekf_pos0_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_theta0_sd', 'f32', map='frontend.ekf_theta0_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_bias0_sd', 'f32', map='frontend.ekf_bias0_sd', scale=None, unit=''),
             FieldDef('pwm_arr', 'u16', map='pwm.arr', scale=None, unit=''),
             FieldDef('pwm_deadband', 'f32', map='pwm.deadband', scale=None, unit=''),
         ),
@@ -189,7 +198,7 @@ MESSAGES = {
         ),
     ),
     "PARAMS": MessageDef(
-        name="PARAMS", id=7, klass="reply", seed=0x63097843,
+        name="PARAMS", id=7, klass="reply", seed=0xA9972C73,
         doc='the configuration in use, reference included',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -255,6 +264,15 @@ MESSAGES = {
             FieldDef('frontend_x0', 'f32', map='frontend.x0', scale=None, unit=''),
             FieldDef('frontend_y0', 'f32', map='frontend.y0', scale=None, unit=''),
             FieldDef('frontend_theta0', 'f32', map='frontend.theta0', scale=None, unit=''),
+            FieldDef('frontend_estimator', 'u8', map='frontend.estimator', scale=None, unit=''),
+            FieldDef('frontend_ekf_uwb_sd', 'f32', map='frontend.ekf_uwb_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_speed_sd', 'f32', map='frontend.ekf_speed_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_gyro_sd', 'f32', map='frontend.ekf_gyro_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_bias_walk', 'f32', map='frontend.ekf_bias_walk', scale=None, unit=''),
+            FieldDef('frontend_ekf_gate', 'f32', map='frontend.ekf_gate', scale=None, unit=''),
+            FieldDef('frontend_ekf_pos0_sd', 'f32', map='frontend.ekf_pos0_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_theta0_sd', 'f32', map='frontend.ekf_theta0_sd', scale=None, unit=''),
+            FieldDef('frontend_ekf_bias0_sd', 'f32', map='frontend.ekf_bias0_sd', scale=None, unit=''),
             FieldDef('pwm_arr', 'u16', map='pwm.arr', scale=None, unit=''),
             FieldDef('pwm_deadband', 'f32', map='pwm.deadband', scale=None, unit=''),
             FieldDef('ref_kind', 'u8', map='ref.kind', scale=None, unit=''),
