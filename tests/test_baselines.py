@@ -149,10 +149,12 @@ def test_baselines_in_float64_and_float32_agree(name):
 
 @pytest.fixture(scope="module")
 def comparison():
-    """field and field-uwb100 (full length) with dcl, kin-pi, kin-only, and the report's
-    motor variants of field-uwb100 with dcl and kin-pi, over the cores."""
+    """field-raw and field-uwb100 (full length) with dcl, kin-pi, kin-only, field (the
+    EKF) with dcl, dcl-bl, kin-pi, and the report's motor variants of field-uwb100 with
+    dcl and kin-pi, over the cores."""
     variants = actuator_variants()
-    jobs = [(s, c) for s in ("field", "field-uwb100") for c in ("dcl", "kin-pi", "kin-only")]
+    jobs = [(s, c) for s in ("field-raw", "field-uwb100") for c in ("dcl", "kin-pi", "kin-only")]
+    jobs += [("field", c) for c in ("dcl", "dcl-bl", "kin-pi")]
     jobs += [(v, c) for v in variants for c in ("dcl", "kin-pi")]
     return run_all(None, "f32", jobs, variants=variants)
 
@@ -161,12 +163,12 @@ def late_position(r):
     return math.hypot(r.metrics["true_xe_std_late"], r.metrics["true_ye_std_late"])
 
 
-def test_dcl_beats_kin_pi_on_field(comparison):
+def test_dcl_beats_kin_pi_on_field_raw(comparison):
     """Late true position error on seed 1: measured dcl 0.0179 m, kin-pi 0.0502 m (ratio
     2.8), x 3.5 and y 1.9 separately; heading is the other way (kin-pi 0.70 x dcl's).
     (Re-measured when each sensor got its own random stream: 4.4, 5.4 and 3.0 on the
     draws before. Over 50 seeds the median ratio is 4.1: the report's Monte Carlo.)"""
-    dcl, pi = comparison[("field", "dcl")], comparison[("field", "kin-pi")]
+    dcl, pi = comparison[("field-raw", "dcl")], comparison[("field-raw", "kin-pi")]
     ratio = late_position(pi) / late_position(dcl)
     assert 2.0 < ratio < 4.5, ratio
     assert pi.metrics["true_xe_std_late"] / dcl.metrics["true_xe_std_late"] > 2.5
@@ -179,13 +181,13 @@ def test_the_ranking_reverses_with_a_100_hz_uwb(comparison):
     """A finding the paper does not discuss: with UWB fixes every period the double
     loop tracks worse than the PI loops (measured 0.072 m against 0.0063 m), and kin-pi is
     close to ideal velocity tracking with either sensor."""
-    f = {c: late_position(comparison[("field", c)]) for c in ("dcl", "kin-pi", "kin-only")}
+    f = {c: late_position(comparison[("field-raw", c)]) for c in ("dcl", "kin-pi", "kin-only")}
     u = {c: late_position(comparison[("field-uwb100", c)]) for c in ("dcl", "kin-pi", "kin-only")}
     assert u["dcl"] / u["kin-pi"] > 2.5, u
     assert abs(f["kin-pi"] / f["kin-only"] - 1) < 0.3 and abs(u["kin-pi"] / u["kin-only"] - 1) < 0.4
 
 
-def test_dcl_lead_on_field_is_two_offsets_cancelling(comparison):
+def test_dcl_lead_on_field_raw_is_two_offsets_cancelling(comparison):
     """In the robot frame (true pose, t > 20 s) the errors are mostly constant offsets.
     Measured on seed 1, lateral: the held 10 Hz position puts kin-only +0.054 m off
     (field minus field-uwb100); dcl's own offset with the good sensor is -0.075 m; dcl
@@ -193,14 +195,14 @@ def test_dcl_lead_on_field_is_two_offsets_cancelling(comparison):
     +0.0058 against +0.0086). kin-only's lateral offset on field is +0.047 m, its std
     0.0053 m (0.11 of it; 0.1 or less on the draws before each sensor had its own stream)."""
     off = {k: robot_frame_offsets(r.cols, 20.0) for k, r in comparison.items()}
-    hold = off[("field", "kin-only")]["lateral"] - off[("field-uwb100", "kin-only")]["lateral"]
+    hold = off[("field-raw", "kin-only")]["lateral"] - off[("field-uwb100", "kin-only")]["lateral"]
     own = off[("field-uwb100", "dcl")]
     assert hold > 0.05 and own["lateral"] < -0.04 and own["along"] > 0.02, (hold, own)
     for q in ("along", "lateral"):
-        predicted = own[q] + off[("field", "kin-only")][q] - off[("field-uwb100", "kin-only")][q]
-        assert abs(predicted - off[("field", "dcl")][q]) < 0.01, q
+        predicted = own[q] + off[("field-raw", "kin-only")][q] - off[("field-uwb100", "kin-only")][q]
+        assert abs(predicted - off[("field-raw", "dcl")][q]) < 0.01, q
     # constant offsets: kin-only's lateral std is a fraction of its mean
-    assert off[("field", "kin-only")]["lateral_std"] < 0.2 * off[("field", "kin-only")]["lateral"]
+    assert off[("field-raw", "kin-only")]["lateral_std"] < 0.2 * off[("field-raw", "kin-only")]["lateral"]
 
 
 def test_dcl_own_offset_needs_the_duty_limit_and_back_emf(comparison):
@@ -212,16 +214,36 @@ def test_dcl_own_offset_needs_the_duty_limit_and_back_emf(comparison):
         assert abs(off[(v, "dcl")] - off[(v, "kin-pi")]) < 0.01, v
 
 
+def test_the_ekf_takes_field_from_centimetres_to_millimetres(comparison):
+    """field is field-raw with the EKF: on seed 7 the estimate's late RMS position error
+    is 3.4-3.5 mm (field-raw's held fixes: 50-51 mm) and its heading error 1.15-1.29 mrad
+    (3.9 mrad; issue 16 asked for <= 1 mrad: not met). The true late position error
+    kin-pi 3.96 mm, dcl-bl 4.32 mm (field-raw: 50.3 and 59.6 mm); the paper's dcl keeps its
+    motor-limited offset, no longer cancelled by the held position's: 68.3 mm (17.9)."""
+    for c in ("dcl", "dcl-bl", "kin-pi"):
+        m = comparison[("field", c)].metrics
+        raw = comparison[("field-raw", c)].metrics if ("field-raw", c) in comparison else None
+        assert m["est_pos_rms_late"] < 0.006 and m["est_theta_rms_late"] < 0.0016, (c, m["est_pos_rms_late"])
+        assert m["fault"] == "" and m["final_mode"] == "RUN", c
+        if raw is not None:
+            assert raw["est_pos_rms_late"] > 8 * m["est_pos_rms_late"], c
+    assert comparison[("field", "kin-pi")].metrics["true_pos_std_late"] < 0.006
+    assert comparison[("field", "dcl-bl")].metrics["true_pos_std_late"] < 0.007
+    assert comparison[("field", "dcl")].metrics["true_pos_std_late"] > 0.04
+    tv = {c: comparison[("field", c)].metrics["duty_tv"] for c in ("dcl", "dcl-bl")}
+    assert tv["dcl-bl"] < tv["dcl"] / 3, tv
+
+
 def test_time_varying_gain_lowers_eso_peaking():
     """Remark 3 holds here: max |dhat| in the first second with g = 1 over that with
     g(t). Measured: paper v 2.75, omega 3.36; field v 4.78, omega 1.84."""
-    jobs = [(s, c) for s in ("paper", "field") for c in ("dcl", "dcl-const-eso")]
+    jobs = [(s, c) for s in ("paper", "field-raw") for c in ("dcl", "dcl-const-eso")]
     ratios = peaking_ratios(run_all(1.5, "f32", jobs))
     assert ratios[("paper", "v")] > 2.0 and ratios[("paper", "w")] > 2.5, ratios
-    assert ratios[("field", "v")] > 3.0 and ratios[("field", "w")] > 1.4, ratios
+    assert ratios[("field-raw", "v")] > 3.0 and ratios[("field-raw", "w")] > 1.4, ratios
 
 
-@pytest.mark.parametrize("name", ["field", "figure8", "square", "line-bumps", "field-uwb100"])
+@pytest.mark.parametrize("name", ["field", "field-raw", "figure8", "square", "line-bumps", "field-uwb100"])
 def test_every_evaluation_scenario_runs_with_every_controller(name):
     """A short run of each controller stays in RUN with finite outputs."""
     for c in CONTROLLERS:

@@ -33,7 +33,7 @@ def test_paper_scenario_is_bit_exact(paper):
 
 
 @pytest.mark.parametrize("name", [c for c in CONTROLLERS if c != "dcl"])
-@pytest.mark.parametrize("scenario", ["paper", "field", "square"])
+@pytest.mark.parametrize("scenario", ["paper", "field", "field-raw", "square"])
 def test_every_controller_is_bit_exact(name, scenario):
     """The baselines run in the C core too (kin-pi is the robot's classic fallback);
     field and square drive them through saturation, raw sensors and corners."""

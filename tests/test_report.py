@@ -6,7 +6,7 @@ from pathlib import Path
 
 from conftest import WMRTRACK
 from wmrtrack.config import CONTROLLERS
-from wmrtrack.report import MONTE_CARLO, SENSITIVITY
+from wmrtrack.report import MONTE_CARLO, SCENARIOS, SENSITIVITY
 
 FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques.png", "fig10_trajectories.png",
            "fig11_xe.png", "fig12_ye.png", "fig13_thetae.png", "fig14_trajectory.png", "fig15_monte_carlo.png")
@@ -25,12 +25,16 @@ def test_report_on_a_short_duration(tmp_path):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert (out / name).stat().st_size > 10_000, name
     # Table 2 analogue: a row per scenario and controller, next to the paper's values
-    for scn in ("paper", "field"):
+    for scn in SCENARIOS:
         for c in CONTROLLERS:
             assert re.search(rf"^\| {scn} \| {c} \| [0-9.e-]+ \|", md, re.M), (scn, c)
     assert "| paper's Table 2 | this paper (dcl) | 0.25 | 0.06 | 0.35 |" in md
     assert "| paper's Table 2 | compared method | 0.37 | 0.07 | 1.14 |" in md
     assert "## Remark 3" in md and "Measured:" in md
+    # the estimator section: field-raw -> field for every controller
+    assert "## The pose estimate: `field-raw` against `field`" in md
+    for c in CONTROLLERS:
+        assert re.search(rf"^\| {c} \| [0-9.]+ → [0-9.]+ \| [0-9.]+ → [0-9.]+ \| [0-9.]+ → [0-9.]+ \|$", md, re.M), c
     assert "runs shortened to 2 s" in md
     # the Monte Carlo section: a row per scenario and controller, from the sweeps it wrote
     import json
@@ -44,7 +48,7 @@ def test_report_on_a_short_duration(tmp_path):
         assert f"- `{scn}`: dcl-bl is " in md
     # the runs behind the numbers are there and readable
     runs = sorted((out / "runs").glob("*.npz"))
-    assert len(runs) == 2 * len(CONTROLLERS) + len(SENSITIVITY[1]) + 2 * 2   # paper, field; field-uwb100; motors
+    assert len(runs) == len(SCENARIOS) * len(CONTROLLERS) + len(SENSITIVITY[1]) + 2 * 2   # ...; field-uwb100; motors
     m = subprocess.run([str(WMRTRACK), "metrics", str(out / "runs" / "field-dcl.npz")],
                        capture_output=True, text=True, timeout=120)
     assert m.returncode == 0 and "xe std [m]" in m.stdout, m.stderr

@@ -256,7 +256,9 @@ RANGE = st.one_of(st.integers(0, 12_000), st.sampled_from([-1, 0, 11_813, 11_814
 def raw_sequences(draw):
     n = draw(st.integers(3, 40))
     calib = draw(st.integers(1, 4))
-    f = replace(FrontEnd(), gyro_calib_samples=calib, odometry=draw(st.booleans()),
+    estimator = draw(st.sampled_from(["complementary", "ekf"]))
+    f = replace(FrontEnd(), gyro_calib_samples=calib, estimator=estimator,
+                odometry=True if estimator == "ekf" else draw(st.booleans()),
                 uwb_gain=draw(st.sampled_from([1.0, 0.3])), mag_gain=draw(st.sampled_from([0.0, 0.1])),
                 enc_sign_L=draw(st.sampled_from([1, -1])), gyro_full_scale=draw(st.sampled_from([250, 500, 2000])),
                 x0=3.0, y0=2.0)

@@ -1,7 +1,8 @@
 """`wmrtrack report`: the paper's figures and Table 2, measured on this implementation.
 
-Runs the ``paper`` scenario (the paper's simulation) and the ``field`` scenario (its
-experiment as far as it is described) with every controller of SPEC §10, and writes
+Runs the ``paper`` scenario (the paper's simulation), the ``field-raw`` scenario (its
+experiment as far as it is described, with its raw sensor path) and ``field`` (the same
+with the EKF pose estimate) with every controller of SPEC §10, and writes
 ``report.md`` with PNG figures that mirror the paper's:
 
 =========  =====================================================================
@@ -41,7 +42,9 @@ from .analysis.runio import atomic_write, with_mode_names, write_run
 from .config import CONTROLLERS, with_controller
 from .scenario import MAX_STEPS, Scenario, ScenarioError, load_scenario, with_duration
 
-SCENARIOS = ("paper", "field")
+SCENARIOS = ("paper", "field-raw", "field")
+#: the paper's own pose path on the field (held raw UWB), where the sensitivity analysis looks
+RAW = "field-raw"
 #: the Monte Carlo comparison: scenarios, controllers, runs each, what each run draws
 MONTE_CARLO = (("field", "field-uwb100"), ("dcl", "dcl-bl", "kin-pi"), 50, "m=±10%,J=±10%,seed")
 #: the sensitivity check: field with a 100 Hz UWB, for these controllers
@@ -317,9 +320,33 @@ def _monte_carlo_lines(results, figure) -> list[str]:
             word = (f"not distinguishable from kin-pi (median paired difference {1e3 * p['median']:+.1f} mm, "
                     "interval includes 0)")
         lines.append(f"- `{name}`: dcl-bl is {word}; its duty varies {tv_ratio:.2f} × as much as dcl's.")
-    lines += ["", "What limits `field` is the pose estimate (held 10 Hz UWB and an uncompensated gyro "
-              "residual), not the velocity loops: a better inner loop cannot remove an error in what it is told "
-              "the pose is.", "", f"![{figure[1]}]({figure[0]})", "", f"*{figure[1]}*", ""]
+    lines += ["", "A velocity loop cannot remove an error in what it is told the pose is: where the pose "
+              "estimate is the raw held UWB (`field-uwb100` is raw too, at 100 Hz), the controllers' ranking is "
+              "as much the sensor path's as theirs (the estimator section above).", "",
+              f"![{figure[1]}]({figure[0]})", "", f"*{figure[1]}*", ""]
+    return lines
+
+
+def _estimator_lines(runs, late: float) -> list[str]:
+    """The pose estimate's section: field-raw (held raw UWB) against field (the EKF)."""
+    lines = [f"## The pose estimate: `{RAW}` against `field`", "",
+             f"`{RAW}` is the paper's pose path (raw UWB fixes held between them, the integrated gyro); "
+             "`field` is the same robot, ground and sensors with the front-end's EKF (odometry and the "
+             "bias-corrected gyro predict, each UWB fix corrects at the time it was measured, the gyro's "
+             f"bias estimated). Late (t > {late:g} s) RMS error of the estimate against the true pose, and the "
+             "late true position error √(σx² + σy²) it leaves each controller:", "",
+             "| controller | estimate position [mm] | estimate heading [mrad] | true position [mm] |",
+             "|---|---|---|---|"]
+    for c in CONTROLLERS:
+        cells = []
+        for what, scale in (("est_pos_rms_late", 1e3), ("est_theta_rms_late", 1e3), ("true_pos_std_late", 1e3)):
+            v = [runs[(scn, c)].metrics.get(what) if (scn, c) in runs else None for scn in (RAW, "field")]
+            cells.append(" → ".join("–" if x is None else f"{scale * x:.1f}" for x in v))
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    best = min((c for c in CONTROLLERS if ("field", c) in runs and c != "kin-only"),
+               key=lambda c: runs[("field", c)].metrics["true_pos_std_late"] or math.inf)
+    lines += ["", f"Each cell is `{RAW}` → `field`. With the EKF the best controller with a velocity loop "
+              f"on `field` is {best} ({1e3 * runs[('field', best)].metrics['true_pos_std_late']:.1f} mm).", ""]
     return lines
 
 
@@ -422,38 +449,38 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
     sens = SENSITIVITY[0]
     late_pos = {k: math.hypot(r.metrics["true_xe_std_late"] or 0.0, r.metrics["true_ye_std_late"] or 0.0)
                 for k, r in runs.items()}
-    off = {k: robot_frame_offsets(r.cols, late) for k, r in runs.items() if k[0] in ("field", sens)}
-    lines += ["### Where the difference comes from", "",
-              f"The paper's sensors (`field`: UWB at 10 Hz, held between fixes) against `{sens}` (UWB at "
+    off = {k: robot_frame_offsets(r.cols, late) for k, r in runs.items() if k[0] in (RAW, sens)}
+    lines += [f"### Where the difference comes from on `{RAW}`", "",
+              f"The paper's sensors (`{RAW}`: UWB at 10 Hz, held between fixes) against `{sens}` (UWB at "
               "100 Hz, no latency). Late position error √(σx² + σy²) in the global frame, and the "
               "true error in the robot frame, along the track and lateral (mean ± std) [m]:", "",
               "| scenario | controller | √(σx² + σy²) | along-track | lateral |", "|---|---|---|---|---|"]
-    for scn in ("field", sens):
+    for scn in (RAW, sens):
         for c in SENSITIVITY[1]:
             o = off[(scn, c)]
             lines.append(f"| {scn} | {c} | {_fmt(late_pos[(scn, c)], 3)} | {o['along']:+.4f} ± {o['along_std']:.4f} "
                          f"| {o['lateral']:+.4f} ± {o['lateral_std']:.4f} |")
     # superposition: dcl's own offset (good sensors) + what the held 10 Hz position costs
-    # the ideal velocity loop (kin-only, field minus field-uwb100)
-    pred = {q: off[(sens, "dcl")][q] + off[("field", "kin-only")][q] - off[(sens, "kin-only")][q]
+    # the ideal velocity loop (kin-only, field-raw minus field-uwb100)
+    pred = {q: off[(sens, "dcl")][q] + off[(RAW, "kin-only")][q] - off[(sens, "kin-only")][q]
             for q in ("along", "lateral")}
     lines += ["", "The late errors are mostly constant offsets in the robot frame, which the global σ shows as "
               "a rotation around the circle. kin-pi stays within "
-              f"{_fmt(100 * abs(late_pos[('field', 'kin-pi')] / late_pos[('field', 'kin-only')] - 1), 2)} % of "
+              f"{_fmt(100 * abs(late_pos[(RAW, 'kin-pi')] / late_pos[(RAW, 'kin-only')] - 1), 2)} % of "
               "kin-only (ideal velocity tracking), so its PI loops are not what limits it. The held 10 Hz "
               "position costs the kinematic loop a lateral offset of "
-              f"{off[('field', 'kin-only')]['lateral'] - off[(sens, 'kin-only')]['lateral']:+.4f} m (kin-only, "
-              f"field minus {sens}); dcl on the field plant has its own offset even with the good sensor "
+              f"{off[(RAW, 'kin-only')]['lateral'] - off[(sens, 'kin-only')]['lateral']:+.4f} m (kin-only, "
+              f"{RAW} minus {sens}); dcl on the field plant has its own offset even with the good sensor "
               f"({off[(sens, 'dcl')]['along']:+.4f} m along, {off[(sens, 'dcl')]['lateral']:+.4f} m lateral). "
-              f"Added, they predict dcl's offset on `field` as {pred['along']:+.4f} m along and "
-              f"{pred['lateral']:+.4f} m lateral; measured {off[('field', 'dcl')]['along']:+.4f} and "
-              f"{off[('field', 'dcl')]['lateral']:+.4f}.", ""]
-    adds_up = all(abs(pred[q] - off[("field", "dcl")][q]) < 0.01 for q in pred)
-    hold = off[("field", "kin-only")]["lateral"] - off[(sens, "kin-only")]["lateral"]
+              f"Added, they predict dcl's offset on `{RAW}` as {pred['along']:+.4f} m along and "
+              f"{pred['lateral']:+.4f} m lateral; measured {off[(RAW, 'dcl')]['along']:+.4f} and "
+              f"{off[(RAW, 'dcl')]['lateral']:+.4f}.", ""]
+    adds_up = all(abs(pred[q] - off[(RAW, "dcl")][q]) < 0.01 for q in pred)
+    hold = off[(RAW, "kin-only")]["lateral"] - off[(sens, "kin-only")]["lateral"]
     opposite = hold * off[(sens, "dcl")]["lateral"] < 0
     if adds_up and opposite:
         lines += ["Measured: the offsets add up to within 1 cm, and dcl's own lateral offset has the "
-                  "opposite sign of the one the held position causes. dcl's lead over kin-pi on `field` is "
+                  f"opposite sign of the one the held position causes. dcl's lead over kin-pi on `{RAW}` is "
                   "therefore largely two offsets cancelling, not better rejection of the rollers and bumps; "
                   f"with the better sensor kin-pi is ahead ({_fmt(late_pos[(sens, 'kin-pi')], 3)} m against "
                   f"{_fmt(late_pos[(sens, 'dcl')], 3)} m).", ""]
@@ -477,6 +504,8 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
                    "bounds (Fig. 9), where the clipped, chattering torque no longer averages to what the law "
                    "asked for. dcl needs torque headroom that the PI loops do not." if gone else
                    "Measured: changing the motor does not remove dcl's offset here; no conclusion is drawn."), ""]
+
+    lines += _estimator_lines(runs, late)
 
     pr = peaking_ratios(runs)
     holds = all(v > 1.0 for v in pr.values())
