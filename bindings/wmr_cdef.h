@@ -45,7 +45,7 @@ typedef enum {
     WMR_P_V_PHI, WMR_P_OMEGA_PHI,
     WMR_P_FE_ESTIMATOR, WMR_P_FE_ODOMETRY, WMR_P_FE_EKF_UWB_SD, WMR_P_FE_EKF_SPEED_SD, WMR_P_FE_EKF_GYRO_SD,
     WMR_P_FE_EKF_BIAS_WALK, WMR_P_FE_EKF_GATE, WMR_P_FE_EKF_POS0_SD, WMR_P_FE_EKF_THETA0_SD,
-    WMR_P_FE_EKF_BIAS0_SD,
+    WMR_P_FE_EKF_BIAS0_SD, WMR_P_SATURATION, WMR_P_EMF_DUTY,
     WMR_P_COUNT
 } wmr_param_t;
 typedef struct {
@@ -68,6 +68,10 @@ typedef enum {
     WMR_LOOP_PI = 1,
     WMR_LOOP_IDEAL = 2
 } wmr_velocity_loop_t;
+typedef enum {
+    WMR_SAT_WHEEL = 0,
+    WMR_SAT_DIRECTION = 1
+} wmr_saturation_t;
 typedef enum {
     WMR_REF_CIRCLE = 0,
     WMR_REF_LINE = 1,
@@ -129,6 +133,8 @@ typedef struct {
     float tau_max;
     uint32_t eso_gain_constant;
     uint32_t velocity_loop;
+    uint32_t saturation;
+    float emf_duty;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -236,6 +242,7 @@ typedef struct {
     float ky_ktheta;
     float max_pos_sq;
     int unlimited;
+    float emf_v, emf_w;
     float ref_v, ref_turn_rate;
     uint32_t side_steps, turn_steps;
     int32_t mode, fault;
@@ -356,6 +363,8 @@ typedef struct {
     float tau_max;
     uint8_t eso_gain_constant;
     uint8_t velocity_loop;
+    uint8_t saturation;
+    float emf_duty;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -441,6 +450,8 @@ typedef struct {
     float tau_max;
     uint8_t eso_gain_constant;
     uint8_t velocity_loop;
+    uint8_t saturation;
+    float emf_duty;
     float max_position_error;
     float max_v_error;
     float max_omega_error;

@@ -15,7 +15,7 @@ from conftest import WMRTRACK
 from wmrtrack.analysis.agreement import StepAgreement, closed_loop_agreement
 from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.runio import read_run
-from wmrtrack.config import (CONTROLLERS, VELOCITY_LOOPS, ChannelGains, ConfigError, ControllerConfig,
+from wmrtrack.config import (CONTROLLERS, EKF_LIMITS, SATURATIONS, VELOCITY_LOOPS, ChannelGains, ConfigError, ControllerConfig,
                              ReferenceConfig, Safety, broken_rules, with_controller)
 from wmrtrack.core import CoreController, first_broken, load, outputs_as_columns
 from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
@@ -220,7 +220,8 @@ def configs(draw):
         tau_max=draw(st.one_of(st.just(float("inf")), st.floats(0.2, 50))),
         safety=Safety(draw(st.floats(0.5, 100)), draw(st.floats(0.5, 20)), draw(st.floats(0.5, 50))),
         eso_gain=draw(st.sampled_from(["time-varying", "constant"])),
-        velocity_loop=draw(st.sampled_from(VELOCITY_LOOPS)))
+        velocity_loop=draw(st.sampled_from(VELOCITY_LOOPS)), saturation=draw(st.sampled_from(SATURATIONS)),
+        emf_duty=draw(st.sampled_from([0.0, 0.0, 0.0465, 1.0])))
     return cfg, draw(references())
 
 
@@ -303,6 +304,7 @@ def test_random_parameters_and_measurements_are_bit_exact(data):
     event(f"velocity loop: {cfg.velocity_loop}")
 
 
+EKF_PARAMS = ["estimator", "odometry", "uwb_max_age", *EKF_LIMITS]
 PARAM_VALUE = st.one_of(st.floats(-2, 200), st.sampled_from([0.0, -0.0, float("nan"), float("inf"), 1e-45, 1.0]))
 
 
@@ -312,7 +314,8 @@ def test_parameter_refusals_name_the_same_parameter(data):
     parameter exactly as the golden model's float32 validation lists it first."""
     cfg, ref = data.draw(configs())
     mutations = data.draw(st.lists(st.tuples(
-        st.sampled_from(["Ts", "kx", "ky", "ktheta", "tau_max", "v", "omega", "safety", "ref", "velocity_loop"]),
+        st.sampled_from(["Ts", "kx", "ky", "ktheta", "tau_max", "v", "omega", "safety", "ref", "velocity_loop",
+                         "frontend", "saturation", "emf_duty"]),
         st.sampled_from(["R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki", "phi"]),
         PARAM_VALUE), max_size=3))
     for top, sub, value in mutations:
@@ -324,6 +327,18 @@ def test_parameter_refusals_name_the_same_parameter(data):
             ref = replace(ref, **{data.draw(st.sampled_from(["x0", "theta0", "v", "period", "side", "turn_rate"])): value})
         elif top == "velocity_loop":
             cfg = replace(cfg, velocity_loop=data.draw(st.sampled_from(["fuzzy", "PI", ""])))
+        elif top == "saturation":
+            cfg = replace(cfg, saturation=data.draw(st.sampled_from(["both", "Direction", ""])))
+        elif top == "frontend":
+            # the estimator's choice and its rules (which apply with the EKF only)
+            name = data.draw(st.sampled_from(EKF_PARAMS))
+            new = {"estimator": st.sampled_from(["ekf", "ekf", "complementary", "kalman"]),
+                   "odometry": st.booleans(),
+                   "uwb_max_age": st.sampled_from([0.2, 0.31, 0.32, 0.305, 5.0])}.get(name, st.just(value))
+            f = cfg.frontend
+            if name != "estimator" and data.draw(st.booleans()):
+                f = replace(f, estimator="ekf", odometry=True)
+            cfg = replace(cfg, frontend=replace(f, **{name: data.draw(new)}))
         else:
             cfg = replace(cfg, **{top: value})
     broken = broken_rules(cfg, ref, np.float32)

@@ -218,6 +218,8 @@ static wmr_param_t first_broken(const wmr_config_t *c)
     if (!(0.0f < c->max_omega_error && c->max_omega_error <= 50.0f)) { return WMR_P_MAX_OMEGA_ERROR; }
     if (c->eso_gain_constant > 1u) { return WMR_P_ESO_GAIN; }
     if (c->velocity_loop > (uint32_t)WMR_LOOP_IDEAL) { return WMR_P_VELOCITY_LOOP; }
+    if (c->saturation > (uint32_t)WMR_SAT_DIRECTION) { return WMR_P_SATURATION; }
+    if (!(0.0f <= c->emf_duty && c->emf_duty <= 1.0f)) { return WMR_P_EMF_DUTY; }
     p = check_gains(&c->v, c->Ts, WMR_P_V_R, WMR_P_V_KP, WMR_P_V_PHI);
     if (p != WMR_P_NONE) { return p; }
     p = check_gains(&c->omega, c->Ts, WMR_P_OMEGA_R, WMR_P_OMEGA_KP, WMR_P_OMEGA_PHI);
@@ -258,7 +260,8 @@ static const char *const param_names[WMR_P_COUNT] = {
     "velocity_loop", "v.kp", "v.ki", "omega.kp", "omega.ki", "v.phi", "omega.phi",
     "frontend.estimator", "frontend.odometry", "frontend.ekf_uwb_sd", "frontend.ekf_speed_sd",
     "frontend.ekf_gyro_sd", "frontend.ekf_bias_walk", "frontend.ekf_gate", "frontend.ekf_pos0_sd",
-    "frontend.ekf_theta0_sd", "frontend.ekf_bias0_sd",
+    "frontend.ekf_theta0_sd", "frontend.ekf_bias0_sd", "saturation",
+    "emf_duty",
 };
 
 const char *wmr_param_name(wmr_param_t p)
@@ -306,6 +309,8 @@ wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad)
     ctx->ky_ktheta = cfg->ky * cfg->ktheta;
     ctx->max_pos_sq = cfg->max_position_error * cfg->max_position_error;
     ctx->unlimited = cfg->tau_max > FLT_MAX;
+    ctx->emf_v = cfg->emf_duty / cfg->frontend.wheel_radius;
+    ctx->emf_w = ctx->emf_v * cfg->frontend.half_track;
     r = &cfg->ref;
     ctx->ref_v = r->v;
     ctx->ref_turn_rate = r->turn_rate;
@@ -574,13 +579,20 @@ static void channel_shown(wmr_channel_out_t *o, const wmr_channel_state_t *held,
     }
 }
 
-/* Saturate one wheel: duty, applied torque and the direction of saturation. */
-static void saturate(const wmr_ctx_t *ctx, float tau_cmd, float *duty, float *tau, float *sat)
+/* One wheel's duty, applied torque and direction of saturation, from its command, its
+ * back-EMF feedforward ff and its duty before the clip (raw: tau_cmd / tau_max + ff, or
+ * that scaled with the other wheel's). The applied torque is what the duty leaves after
+ * the back-EMF: (duty - ff) tau_max. */
+static void saturate(const wmr_ctx_t *ctx, float tau_cmd, float ff, float unscaled, float raw, float *duty,
+                     float *tau, float *sat)
 {
-    float raw = tau_cmd / ctx->cfg.tau_max;
-    *sat = wmr_signf((wmr_absf(raw) > 1.0f) ? raw : 0.0f);
+    *sat = wmr_signf((wmr_absf(unscaled) > 1.0f) ? unscaled : 0.0f);
     *duty = (raw > 1.0f) ? 1.0f : ((raw < -1.0f) ? -1.0f : raw);
-    *tau = ctx->unlimited ? tau_cmd : *duty * ctx->cfg.tau_max;
+    if (ctx->unlimited) {
+        *tau = tau_cmd;
+    } else {
+        *tau = (ctx->cfg.emf_duty > 0.0f) ? (*duty - ff) * ctx->cfg.tau_max : *duty * ctx->cfg.tau_max;
+    }
 }
 
 /* ---- the step (golden/controller.py) ----------------------------------------------------- */
@@ -598,7 +610,8 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     float xe, ye, thetae, s_th, c_th, ex, ey, s_e, c_e, vK, omegaK;
     wmr_channel_state_t held_v = ctx->sv, held_w = ctx->sw, st_v, st_w, new_v, new_w;
     law_t lv, lw;
-    float tauL_cmd, tauR_cmd, dutyL, dutyR, tauL, tauR, satL, satR, u_v, u_w;
+    float tauL_cmd, tauR_cmd, rawL, rawR, unscaledL, unscaledR, dutyL, dutyR, tauL, tauR, satL, satR, u_v, u_w;
+    float ffL = 0.0f, ffR = 0.0f;
     float push_v, push_w;
     int hold_v, hold_w, finite, diverged, faulted, commit, shown;
     int32_t fault_now;
@@ -672,8 +685,27 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     /* 6. H, duty saturation, applied inputs */
     tauL_cmd = (lv.u_cmd - lw.u_cmd) * 0.5f;
     tauR_cmd = (lv.u_cmd + lw.u_cmd) * 0.5f;
-    saturate(ctx, tauL_cmd, &dutyL, &tauL, &satL);
-    saturate(ctx, tauR_cmd, &dutyR, &tauR, &satR);
+    rawL = tauL_cmd / cfg->tau_max;
+    rawR = tauR_cmd / cfg->tau_max;
+    if (cfg->emf_duty > 0.0f) {
+        /* the measured wheel speeds (v -+ b omega) / r times the back-EMF's duty */
+        ffL = ctx->emf_v * v - ctx->emf_w * omega;
+        ffR = ctx->emf_v * v + ctx->emf_w * omega;
+        rawL = rawL + ffL;
+        rawR = rawR + ffR;
+    }
+    unscaledL = rawL;
+    unscaledR = rawR;
+    if (cfg->saturation == (uint32_t)WMR_SAT_DIRECTION) {
+        /* the larger |duty|; beyond 1 both are divided by it (no NaN passes the test) */
+        float most = (wmr_absf(rawL) > wmr_absf(rawR)) ? wmr_absf(rawL) : wmr_absf(rawR);
+        if (most > 1.0f) {
+            rawL = rawL / most;
+            rawR = rawR / most;
+        }
+    }
+    saturate(ctx, tauL_cmd, ffL, unscaledL, rawL, &dutyL, &tauL, &satL);
+    saturate(ctx, tauR_cmd, ffR, unscaledR, rawR, &dutyR, &tauR, &satR);
     u_v = tauL + tauR;
     u_w = tauR - tauL;
 

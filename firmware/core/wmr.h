@@ -80,7 +80,7 @@ typedef enum {
     WMR_P_V_PHI, WMR_P_OMEGA_PHI,
     WMR_P_FE_ESTIMATOR, WMR_P_FE_ODOMETRY, WMR_P_FE_EKF_UWB_SD, WMR_P_FE_EKF_SPEED_SD, WMR_P_FE_EKF_GYRO_SD,
     WMR_P_FE_EKF_BIAS_WALK, WMR_P_FE_EKF_GATE, WMR_P_FE_EKF_POS0_SD, WMR_P_FE_EKF_THETA0_SD,
-    WMR_P_FE_EKF_BIAS0_SD,
+    WMR_P_FE_EKF_BIAS0_SD, WMR_P_SATURATION, WMR_P_EMF_DUTY,
     WMR_P_COUNT
 } wmr_param_t;
 
@@ -114,6 +114,12 @@ typedef enum {
     WMR_LOOP_PI = 1,       /* PI per channel with conditional integration: the classic fallback */
     WMR_LOOP_IDEAL = 2     /* none: torques 0, vK and omegaK are the output (velocity-driven drives) */
 } wmr_velocity_loop_t;
+
+/* How a torque command beyond tau_max is brought within it. */
+typedef enum {
+    WMR_SAT_WHEEL = 0,     /* each wheel's duty clipped to [-1, 1] on its own (the paper's reading) */
+    WMR_SAT_DIRECTION = 1  /* both wheels' duties divided by the larger |duty| beyond 1: v : omega kept */
+} wmr_saturation_t;
 
 typedef enum {
     WMR_REF_CIRCLE = 0,    /* v, omega constant */
@@ -191,6 +197,9 @@ typedef struct {
     float tau_max;              /* wheel torque at |duty| = 1, N m; +inf: no saturation */
     uint32_t eso_gain_constant; /* 0: g(t) of eq. 20; 1: g = 1 (Remark 3's comparison) */
     uint32_t velocity_loop;     /* wmr_velocity_loop_t */
+    uint32_t saturation;        /* wmr_saturation_t */
+    float emf_duty;             /* duty per rad/s of wheel speed the motor's back-EMF takes
+                                 * (ke N / V_batt), added to each wheel's duty; 0 = none */
     float max_position_error;   /* m */
     float max_v_error;          /* m/s */
     float max_omega_error;      /* rad/s */
@@ -328,6 +337,7 @@ typedef struct {
     float ky_ktheta;           /* ky * ktheta */
     float max_pos_sq;          /* max_position_error^2 */
     int unlimited;             /* tau_max is +inf */
+    float emf_v, emf_w;        /* emf_duty / r and that times b: feedforward per v and omega */
     float ref_v, ref_turn_rate;   /* square: adjusted speeds */
     uint32_t side_steps, turn_steps;
     int32_t mode, fault;

@@ -207,6 +207,8 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->tau_max));
     put_u8(&p, m->eso_gain_constant);
     put_u8(&p, m->velocity_loop);
+    put_u8(&p, m->saturation);
+    put_u32(&p, wmr_f32_bits(m->emf_duty));
     put_u32(&p, wmr_f32_bits(m->max_position_error));
     put_u32(&p, wmr_f32_bits(m->max_v_error));
     put_u32(&p, wmr_f32_bits(m->max_omega_error));
@@ -280,7 +282,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
 int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 270u) { return -1; }
+    if (len != 275u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -288,6 +290,8 @@ int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_
     m->tau_max = wmr_f32_from_bits(get_u32(&p));
     m->eso_gain_constant = get_u8(&p);
     m->velocity_loop = get_u8(&p);
+    m->saturation = get_u8(&p);
+    m->emf_duty = wmr_f32_from_bits(get_u32(&p));
     m->max_position_error = wmr_f32_from_bits(get_u32(&p));
     m->max_v_error = wmr_f32_from_bits(get_u32(&p));
     m->max_omega_error = wmr_f32_from_bits(get_u32(&p));
@@ -367,6 +371,8 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->tau_max = (float)s->tau_max;
     m->eso_gain_constant = (uint8_t)s->eso_gain_constant;
     m->velocity_loop = (uint8_t)s->velocity_loop;
+    m->saturation = (uint8_t)s->saturation;
+    m->emf_duty = (float)s->emf_duty;
     m->max_position_error = (float)s->max_position_error;
     m->max_v_error = (float)s->max_v_error;
     m->max_omega_error = (float)s->max_omega_error;
@@ -445,6 +451,8 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->tau_max = m->tau_max;
     s->eso_gain_constant = m->eso_gain_constant;
     s->velocity_loop = m->velocity_loop;
+    s->saturation = m->saturation;
+    s->emf_duty = m->emf_duty;
     s->max_position_error = m->max_position_error;
     s->max_v_error = m->max_v_error;
     s->max_omega_error = m->max_omega_error;
@@ -540,6 +548,8 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->tau_max));
     put_u8(&p, m->eso_gain_constant);
     put_u8(&p, m->velocity_loop);
+    put_u8(&p, m->saturation);
+    put_u32(&p, wmr_f32_bits(m->emf_duty));
     put_u32(&p, wmr_f32_bits(m->max_position_error));
     put_u32(&p, wmr_f32_bits(m->max_v_error));
     put_u32(&p, wmr_f32_bits(m->max_omega_error));
@@ -623,7 +633,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
 int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 307u) { return -1; }
+    if (len != 312u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -631,6 +641,8 @@ int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
     m->tau_max = wmr_f32_from_bits(get_u32(&p));
     m->eso_gain_constant = get_u8(&p);
     m->velocity_loop = get_u8(&p);
+    m->saturation = get_u8(&p);
+    m->emf_duty = wmr_f32_from_bits(get_u32(&p));
     m->max_position_error = wmr_f32_from_bits(get_u32(&p));
     m->max_v_error = wmr_f32_from_bits(get_u32(&p));
     m->max_omega_error = wmr_f32_from_bits(get_u32(&p));
@@ -720,6 +732,8 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->tau_max = (float)s->tau_max;
     m->eso_gain_constant = (uint8_t)s->eso_gain_constant;
     m->velocity_loop = (uint8_t)s->velocity_loop;
+    m->saturation = (uint8_t)s->saturation;
+    m->emf_duty = (float)s->emf_duty;
     m->max_position_error = (float)s->max_position_error;
     m->max_v_error = (float)s->max_v_error;
     m->max_omega_error = (float)s->max_omega_error;
@@ -808,6 +822,8 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->tau_max = m->tau_max;
     s->eso_gain_constant = m->eso_gain_constant;
     s->velocity_loop = m->velocity_loop;
+    s->saturation = m->saturation;
+    s->emf_duty = m->emf_duty;
     s->max_position_error = m->max_position_error;
     s->max_v_error = m->max_v_error;
     s->max_omega_error = m->max_omega_error;
@@ -1437,9 +1453,9 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 15u: return 0x2BDD60E6u; /* SET_STREAMS */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
-    case 5u: return 0x2F5DC4A4u; /* SET_PARAMS */
+    case 5u: return 0x1139B516u; /* SET_PARAMS */
     case 6u: return 0x68CDE3C9u; /* GET_PARAMS */
-    case 7u: return 0xA9972C73u; /* PARAMS */
+    case 7u: return 0xCEB0699Bu; /* PARAMS */
     case 8u: return 0x1F4937B4u; /* ACK */
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
@@ -1466,9 +1482,9 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 3u: return len == 1u;
     case 15u: return len == 6u;
     case 4u: return len == 37u;
-    case 5u: return len == 270u;
+    case 5u: return len == 275u;
     case 6u: return len == 0u;
-    case 7u: return len == 307u;
+    case 7u: return len == 312u;
     case 8u: return len == 3u;
     case 9u: return len == 6u;
     case 10u: return len == 53u;

@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0xD86B0BFAu
+#define WMR_SCHEMA_HASH 0xA4D76D21u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -194,6 +194,8 @@ typedef struct {
     float tau_max;
     uint8_t eso_gain_constant;
     uint8_t velocity_loop;
+    uint8_t saturation;
+    float emf_duty;
     float max_position_error;
     float max_v_error;
     float max_omega_error;
@@ -283,6 +285,8 @@ typedef struct {
     float tau_max;
     uint8_t eso_gain_constant;
     uint8_t velocity_loop;
+    uint8_t saturation;
+    float emf_duty;
     float max_position_error;
     float max_v_error;
     float max_omega_error;

@@ -125,6 +125,10 @@ class ControllerConfig:
     eso_gain: str = "time-varying"  # "time-varying": g(t) of eq. 20; "constant": g = 1
     velocity_loop: str = "dcl"      # "dcl": TD + ESO + ISMC (the paper); "pi": PI loops;
     #                                 "ideal": none, the outer loop's vK, omegaK are the output
+    saturation: str = "wheel"       # "wheel": each wheel's duty clipped on its own (the paper's
+    #                                 reading); "direction": both scaled by one factor, v : omega kept
+    emf_duty: float = 0.0           # duty per rad/s of wheel speed the back-EMF takes (ke N / V_batt),
+    #                                 fed forward from the measured wheel speeds; 0 = none
     frontend: FrontEnd = field(default_factory=FrontEnd)
     pwm: Pwm = field(default_factory=Pwm)
 
@@ -156,7 +160,7 @@ VELOCITY_LOOPS = ("dcl", "pi", "ideal")
 
 #: dcl-bl's boundary layers (v in m/s, omega in rad/s), chosen by tools/choose_phi.py
 #: (`make choose-phi`; README, "Controllers")
-DCL_BL_PHI = (0.5, 0.25)
+DCL_BL_PHI = (0.3, 0.25)
 
 #: the controllers compared (SPEC §10): name -> (velocity_loop, eso_gain, the ISMC's
 #: boundary layers (phi_v, phi_omega), None where the loop has no ISMC)
@@ -195,6 +199,8 @@ TIMEOUT_LIMITS = {
     "uwb_timeout": (5.0, "five seconds of position without a fix"),
     "uwb_max_age": (5.0, "a fix older than five seconds is no position"),
 }
+#: how a torque beyond tau_max is limited (C: wmr_saturation_t, in this order)
+SATURATIONS = ("wheel", "direction")
 #: the pose estimators (C: wmr_estimator_t, in this order)
 ESTIMATORS = ("complementary", "ekf")
 #: periods of odometry displacement the EKF keeps to place a delayed fix (C: WMR_EKF_HISTORY)
@@ -223,6 +229,9 @@ def _rules(cfg: ControllerConfig, dt):
         "eso_gain is 'time-varying' or 'constant'"
     yield "velocity_loop", cfg.velocity_loop, cfg.velocity_loop in VELOCITY_LOOPS, \
         f"velocity_loop is one of {', '.join(VELOCITY_LOOPS)}"
+    yield "saturation", cfg.saturation, cfg.saturation in SATURATIONS, f"saturation is one of {', '.join(SATURATIONS)}"
+    yield "emf_duty", cfg.emf_duty, bool(c(0) <= c(cfg.emf_duty) <= c(1)), \
+        "0 <= emf_duty <= 1 (duty per rad/s of wheel speed; 0 = no back-EMF feedforward)"
     Ts = c(cfg.Ts)
     for ch in ("v", "omega"):
         g: ChannelGains = getattr(cfg, ch)
@@ -364,8 +373,8 @@ def _reference_rules(ref: ReferenceConfig, dt):
 
 def broken_rules(cfg: ControllerConfig, ref: ReferenceConfig | None = None, dtype=np.float64) -> list[tuple[str, str]]:
     """(parameter, message) of every broken rule, in the order the C core checks them."""
-    rules = list(_rules(cfg, dtype)) + (list(_reference_rules(ref, dtype)) if ref is not None else [])
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"):     # the rules themselves meet nan, inf and overflow
+        rules = list(_rules(cfg, dtype)) + (list(_reference_rules(ref, dtype)) if ref is not None else [])
         return [(p, f"{p} = {v!r} violates {rule}") for p, v, ok, rule in rules if not ok]
 
 

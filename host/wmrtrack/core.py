@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ESTIMATORS, VELOCITY_LOOPS, ConfigError, ControllerConfig, ReferenceConfig
+from .config import ESTIMATORS, SATURATIONS, VELOCITY_LOOPS, ConfigError, ControllerConfig, ReferenceConfig
 from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS
 from .golden.frontend import P_ENTRIES, RAW_FIELDS
 
@@ -123,6 +123,8 @@ def make_config(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig):
     c.tau_max = cfg.tau_max
     c.eso_gain_constant = {"time-varying": 0, "constant": 1}.get(cfg.eso_gain, 2)
     c.velocity_loop = VELOCITY_LOOPS.index(cfg.velocity_loop) if cfg.velocity_loop in VELOCITY_LOOPS else 99
+    c.saturation = SATURATIONS.index(cfg.saturation) if cfg.saturation in SATURATIONS else 99
+    c.emf_duty = cfg.emf_duty
     c.max_position_error = cfg.safety.max_position_error
     c.max_v_error = cfg.safety.max_v_error
     c.max_omega_error = cfg.safety.max_omega_error

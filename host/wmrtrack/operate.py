@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ESTIMATORS, REFERENCE_KEYS, VELOCITY_LOOPS
+from .config import ESTIMATORS, REFERENCE_KEYS, SATURATIONS, VELOCITY_LOOPS
 from .proto import codec
 from .proto.capture import CaptureWriter
 from .proto.link import Link, LinkError, bits_named
@@ -149,8 +149,9 @@ def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> st
         L.append(f"{key} = {_num(p['ref_' + key])}")
     eso = {0: "time-varying", 1: "constant"}.get(int(p["eso_gain_constant"]), str(p["eso_gain_constant"]))
     loop = VELOCITY_LOOPS[int(p["velocity_loop"])] if int(p["velocity_loop"]) < len(VELOCITY_LOOPS) else "?"
-    L += ["", "[controller]"] + [f"{k} = {_num(p[k])}" for k in ("Ts", "kx", "ky", "ktheta", "tau_max")]
-    L += [f'eso_gain = "{eso}"', f'velocity_loop = "{loop}"']
+    L += ["", "[controller]"] + [f"{k} = {_num(p[k])}" for k in ("Ts", "kx", "ky", "ktheta", "tau_max", "emf_duty")]
+    sat = SATURATIONS[int(p["saturation"])] if int(p["saturation"]) < len(SATURATIONS) else "?"
+    L += [f'eso_gain = "{eso}"', f'velocity_loop = "{loop}"', f'saturation = "{sat}"']
     for ch, prefix in (("v", "v_"), ("omega", "omega_")):
         L += ["", f"[controller.{ch}]"]
         L += [f"{k} = {_num(p[prefix + k])}" for k in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho",

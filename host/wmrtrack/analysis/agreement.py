@@ -231,14 +231,22 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
     tau_s = 0.5 * (S["v_u_cmd"] + S["w_u_cmd"]) + a["tauL"] + a["tauR"]
     tau_j = 0.5 * (jump_u["v"] + jump_u["omega"])
     finite_tau = np.isfinite(cfg.tau_max)
+    # the back-EMF feedforward's duty and its error scale (emf_duty (|v| + b |omega|) / r)
+    emf = cfg.emf_duty / fe.wheel_radius
+    ff = {"L": emf * (np.asarray(out["meas_v"], float) - fe.half_track * np.asarray(out["meas_omega"], float)),
+          "R": emf * (np.asarray(out["meas_v"], float) + fe.half_track * np.asarray(out["meas_omega"], float))}
+    ff_s = 2.0 * emf * (a["meas_v"] + E["v"] + fe.half_track * (a["meas_omega"] + E["omega"]))
     for w in ("L", "R"):
-        S["tau" + w] = tau_s * (2.0 if finite_tau else 1.0)
-        S["duty" + w] = (tau_s / cfg.tau_max + 2.0 * a["duty" + w]) if finite_tau else np.zeros_like(tau_s)
+        S["tau" + w] = tau_s * (2.0 if finite_tau else 1.0) + (2.0 * ff_s * cfg.tau_max if finite_tau else 0.0)
+        # direction-keeping saturation divides by the larger duty, which carries its own error
+        scaled = 2.0 if cfg.saturation == "direction" else 1.0
+        S["duty" + w] = (scaled * (tau_s / cfg.tau_max + ff_s) + 2.0 * a["duty" + w]) if finite_tau \
+            else np.zeros_like(tau_s)
     if finite_tau:
         # the commanded duty before the clamp, recomputed in float64 from the step's values
         u_cmd = {ch: _u_command(cfg, ch, p, out) for ch, p in (("v", "v_"), ("omega", "w_"))}
-        raw_duty = {"L": 0.5 * (u_cmd["v"] - u_cmd["omega"]) / cfg.tau_max,
-                    "R": 0.5 * (u_cmd["v"] + u_cmd["omega"]) / cfg.tau_max}
+        raw_duty = {"L": 0.5 * (u_cmd["v"] - u_cmd["omega"]) / cfg.tau_max + ff["L"],
+                    "R": 0.5 * (u_cmd["v"] + u_cmd["omega"]) / cfg.tau_max + ff["R"]}
         for w in ("L", "R"):
             th["saturation " + w] = (np.abs(np.abs(raw_duty[w]) - 1.0)
                                      <= N_ROUND * U * S["duty" + w] + tau_j / cfg.tau_max)

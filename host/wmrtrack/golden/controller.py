@@ -13,7 +13,10 @@ bit-identical to N scalar runs.
 4. on the first step in RUN: z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0;
 5. channel laws with the states of step k (velocity_loop dcl, pi or ideal; inner.py);
 6. H: tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max
-   saturated to [-1, 1]; applied torque duty * tau_max (the command itself when
+   plus, with emf_duty > 0, the back-EMF's duty emf_duty (v -+ b omega) / r at the
+   measured speeds (with saturation "direction", both divided by the larger |duty|
+   where it exceeds 1, keeping v : omega) saturated to [-1, 1]; applied torque
+   (duty - feedforward) * tau_max (the command itself when
    tau_max = inf); applied channel inputs recomputed from the applied torques;
 7. forward-Euler updates with step-k values; the ISMC integral is held when a wheel
    is saturated and fal(e) would push it further;
@@ -126,6 +129,10 @@ class Controller:
         self.max_e = {"v": c(cfg.safety.max_v_error), "omega": c(cfg.safety.max_omega_error)}
         self.constant_eso_gain = cfg.eso_gain == "constant"
         self.loop = cfg.velocity_loop
+        self.saturation = cfg.saturation
+        self.emf_duty = c(cfg.emf_duty)
+        self.emf_v = self.emf_duty / c(cfg.frontend.wheel_radius)
+        self.emf_w = self.emf_v * c(cfg.frontend.half_track)
         self.ref = Reference(ref, cfg.Ts, num, n)
         self.frontend = FrontEnd(cfg, num, n)
         self.pwm_arr = cfg.pwm.arr
@@ -232,11 +239,25 @@ class Controller:
         tau_cmd = {"L": (law["v"].u_cmd - law["omega"].u_cmd) * half,
                    "R": (law["v"].u_cmd + law["omega"].u_cmd) * half}
         duty, tau, sat = {}, {}, {}
+        raw = {w: tau_cmd[w] / self.tau_max for w in ("L", "R")}
+        ff = {}
+        if self.emf_duty > zero:
+            # the back-EMF's duty at the measured wheel speeds (v -+ b omega) / r
+            ff = {"L": self.emf_v * v - self.emf_w * omega, "R": self.emf_v * v + self.emf_w * omega}
+            raw = {w: raw[w] + ff[w] for w in ("L", "R")}
+        unscaled = dict(raw)
+        if self.saturation == "direction":
+            aL, aR = np.abs(raw["L"]), np.abs(raw["R"])
+            most = np.where(aL > aR, aL, aR)            # as C: a NaN never passes most > 1
+            over = most > c(1.0)
+            raw = {w: np.where(over, raw[w] / most, raw[w]) for w in ("L", "R")}
         for w in ("L", "R"):
-            raw = tau_cmd[w] / self.tau_max
-            sat[w] = num.sign(np.where(np.abs(raw) > c(1.0), raw, zero))
-            duty[w] = np.where(raw > c(1.0), c(1.0), np.where(raw < c(-1.0), c(-1.0), raw))
-            tau[w] = tau_cmd[w] if self.unlimited else duty[w] * self.tau_max
+            sat[w] = num.sign(np.where(np.abs(unscaled[w]) > c(1.0), unscaled[w], zero))
+            duty[w] = np.where(raw[w] > c(1.0), c(1.0), np.where(raw[w] < c(-1.0), c(-1.0), raw[w]))
+            if self.unlimited:
+                tau[w] = tau_cmd[w]
+            else:
+                tau[w] = (duty[w] - ff[w]) * self.tau_max if ff else duty[w] * self.tau_max
         u_applied = {"v": tau["L"] + tau["R"], "omega": tau["R"] - tau["L"]}
 
         # 7. state updates (conditional integration: hold I while it deepens saturation)

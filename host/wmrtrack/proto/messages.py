@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0xD86B0BFA
+SCHEMA_HASH = 0xA4D76D21
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
@@ -112,7 +112,7 @@ MESSAGES = {
         ),
     ),
     "SET_PARAMS": MessageDef(
-        name="SET_PARAMS", id=5, klass="command", seed=0x2F5DC4A4,
+        name="SET_PARAMS", id=5, klass="command", seed=0x1139B516,
         doc='the whole configuration but the reference; refused by NACK naming the parameter',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -122,6 +122,8 @@ MESSAGES = {
             FieldDef('tau_max', 'f32', map='tau_max', scale=None, unit=''),
             FieldDef('eso_gain_constant', 'u8', map='eso_gain_constant', scale=None, unit=''),
             FieldDef('velocity_loop', 'u8', map='velocity_loop', scale=None, unit=''),
+            FieldDef('saturation', 'u8', map='saturation', scale=None, unit=''),
+            FieldDef('emf_duty', 'f32', map='emf_duty', scale=None, unit=''),
             FieldDef('max_position_error', 'f32', map='max_position_error', scale=None, unit=''),
             FieldDef('max_v_error', 'f32', map='max_v_error', scale=None, unit=''),
             FieldDef('max_omega_error', 'f32', map='max_omega_error', scale=None, unit=''),
@@ -198,7 +200,7 @@ MESSAGES = {
         ),
     ),
     "PARAMS": MessageDef(
-        name="PARAMS", id=7, klass="reply", seed=0xA9972C73,
+        name="PARAMS", id=7, klass="reply", seed=0xCEB0699B,
         doc='the configuration in use, reference included',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit=''),
@@ -208,6 +210,8 @@ MESSAGES = {
             FieldDef('tau_max', 'f32', map='tau_max', scale=None, unit=''),
             FieldDef('eso_gain_constant', 'u8', map='eso_gain_constant', scale=None, unit=''),
             FieldDef('velocity_loop', 'u8', map='velocity_loop', scale=None, unit=''),
+            FieldDef('saturation', 'u8', map='saturation', scale=None, unit=''),
+            FieldDef('emf_duty', 'f32', map='emf_duty', scale=None, unit=''),
             FieldDef('max_position_error', 'f32', map='max_position_error', scale=None, unit=''),
             FieldDef('max_v_error', 'f32', map='max_v_error', scale=None, unit=''),
             FieldDef('max_omega_error', 'f32', map='max_omega_error', scale=None, unit=''),
