@@ -1,5 +1,5 @@
 """The baseline controllers of SPEC §10 (kin-pi, kin-only, dcl-const-eso) and the
-comparisons the evaluation reports: dcl against kin-pi on field, Remark 3's ESO
+comparisons the evaluation reports: dcl against kin-pi on field-raw and field, Remark 3's ESO
 peaking, and how the ranking depends on the UWB rate. The C core's agreement with
 these baselines is in test_lockstep.py."""
 
@@ -191,8 +191,8 @@ def test_dcl_lead_on_field_raw_is_two_offsets_cancelling(comparison):
     """In the robot frame (true pose, t > 20 s) the errors are mostly constant offsets.
     Measured on seed 1, lateral: the held 10 Hz position puts kin-only +0.054 m off
     (field minus field-uwb100); dcl's own offset with the good sensor is -0.075 m; dcl
-    on field -0.017 m, and the sum of the first two predicts -0.021 m (along the track:
-    +0.0058 against +0.0086). kin-only's lateral offset on field is +0.047 m, its std
+    on field-raw -0.017 m, and the sum of the first two predicts -0.021 m (along the track:
+    +0.0058 against +0.0086). kin-only's lateral offset on field-raw is +0.047 m, its std
     0.0053 m (0.11 of it; 0.1 or less on the draws before each sensor had its own stream)."""
     off = {k: robot_frame_offsets(r.cols, 20.0) for k, r in comparison.items()}
     hold = off[("field-raw", "kin-only")]["lateral"] - off[("field-uwb100", "kin-only")]["lateral"]
@@ -216,10 +216,11 @@ def test_dcl_own_offset_needs_the_duty_limit_and_back_emf(comparison):
 
 def test_the_ekf_takes_field_from_centimetres_to_millimetres(comparison):
     """field is field-raw with the EKF: on seed 7 the estimate's late RMS position error
-    is 3.4-3.5 mm (field-raw's held fixes: 50-51 mm) and its heading error 1.15-1.29 mrad
-    (3.9 mrad; issue 16 asked for <= 1 mrad: not met). The true late position error
-    kin-pi 3.96 mm, dcl-bl 4.32 mm (field-raw: 50.3 and 59.6 mm); the paper's dcl keeps its
-    motor-limited offset, no longer cancelled by the held position's: 68.3 mm (17.9)."""
+    is 3.4-3.5 mm (field-raw's held fixes: 50.7-51.5 mm) and its heading error 1.2-1.3 mrad
+    (3.8-4.0 mrad; issue 16 asked for <= 1 mrad: not met). The true late position error:
+    kin-pi 4.0 mm, dcl-bl 4.7 mm (field-raw: 50.3 and 59.4 mm); the paper's dcl keeps its
+    motor-limited offset, no longer cancelled by the held position's: 68.3 mm (17.9).
+    dcl-bl's duty varies 0.13 x as much as dcl's (18.5 against 142 /s)."""
     for c in ("dcl", "dcl-bl", "kin-pi"):
         m = comparison[("field", c)].metrics
         raw = comparison[("field-raw", c)].metrics if ("field-raw", c) in comparison else None
@@ -236,7 +237,7 @@ def test_the_ekf_takes_field_from_centimetres_to_millimetres(comparison):
 
 def test_time_varying_gain_lowers_eso_peaking():
     """Remark 3 holds here: max |dhat| in the first second with g = 1 over that with
-    g(t). Measured: paper v 2.75, omega 3.36; field v 4.78, omega 1.84."""
+    g(t). Measured: paper v 2.75, omega 3.36; field-raw v 4.78, omega 1.84."""
     jobs = [(s, c) for s in ("paper", "field-raw") for c in ("dcl", "dcl-const-eso")]
     ratios = peaking_ratios(run_all(1.5, "f32", jobs))
     assert ratios[("paper", "v")] > 2.0 and ratios[("paper", "w")] > 2.5, ratios
