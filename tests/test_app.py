@@ -68,13 +68,12 @@ def test_commands_are_acknowledged_or_refused_naming_the_parameter():
     b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     b.send("SET_PARAMS", 1, **params(v_alpha2=1.0))
-    b.poll()
+    b.drain()
     (nack,) = b.output()
     assert nack.name == "NACK" and nack.values["reason"] == 1 and nack.values["detail"] == lib.WMR_P_V_ALPHA2
     b.send("SET_PARAMS", 2, **params(kx=3.0))
     b.send("GET_PARAMS", 3)
-    b.poll()
-    b.poll()                   # a poll takes at most 256 bytes, and SET_PARAMS is 249 of them
+    b.drain()
     out = b.output()
     assert names(out) == ["ACK", "PARAMS", "ACK"] and out[1].values["kx"] == np.float32(3.0)
     assert [m.values["seq"] for m in out if m.name == "ACK"] == [2, 3]
@@ -82,7 +81,7 @@ def test_commands_are_acknowledged_or_refused_naming_the_parameter():
     b.poll()
     assert names(b.output()) == ["ACK"] and b.app.ctx.mode == Mode.RUN
     b.send("SET_PARAMS", 5, **params())              # not while running
-    b.poll()
+    b.drain()
     (nack,) = b.output()
     assert nack.name == "NACK" and nack.values["reason"] == 2
 
@@ -100,12 +99,12 @@ def test_the_board_owns_its_period_and_pwm_scale(change, param):
     (hello,) = b.output()
     assert hello.values["period_us"] == 10_000 and hello.values["pwm_arr"] == 8399
     b.send("SET_PARAMS", 1, **params(**change))
-    b.poll()
+    b.drain()
     (nack,) = b.output()
     assert nack.name == "NACK" and nack.values["reason"] == 1 and nack.values["detail"] == getattr(lib, param)
     assert b.app.cfg.Ts == np.float32(0.01) and b.app.cfg.pwm.arr == 8399 and b.app.link_timeout_steps == 50
     b.send("SET_PARAMS", 2, **params(Ts=0.01, pwm_arr=8399))
-    b.poll()
+    b.drain()
     assert names(b.output()) == ["ACK"]
 
 
@@ -115,7 +114,7 @@ def running_on_sensors(**app):
     b = HostBoard(telemetry_every=0, heartbeat_every=0, **app).boot()
     b.send("SET_PARAMS", 1, **params(frontend_gyro_calib_samples=5, frontend_x0=3.0, frontend_y0=2.0,
                                      tau_max=5.0))
-    b.poll()
+    b.drain()
     for k in range(10):                  # standstill: calibration, UWB fixes
         if k % 5 == 0:
             b.lib.host_uwb_push(dwm_ranges(ROBOT_RANGES), len(dwm_ranges(ROBOT_RANGES)))
@@ -220,7 +219,7 @@ def frames_board():
     b = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=0).boot()
     b.send("SET_PARAMS", 0, **params(tau_max=5.0))     # finite torque: the duty is non-zero
     b.send("SET_MODE", 1, mode=1)
-    b.poll()
+    b.drain()
     b.output()
     return b
 
@@ -274,7 +273,7 @@ def test_a_step_digest_is_the_digest_of_the_step_result_a_full_board_sends():
     assert all(v == 0 for v in before.values.values())
     dig.send("SET_PARAMS", 0, **params(tau_max=5.0))
     dig.send("SET_MODE", 1, mode=1)
-    dig.poll()
+    dig.drain()
     dig.output()
     for k, (frame, sr) in enumerate(zip(frames, results, strict=True)):
         dig.send("SENSOR_FRAME", 10 + k, **frame)
@@ -363,7 +362,7 @@ def test_heartbeat_reports_the_mode_and_the_pwm_the_motors_get():
     b = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=5).boot()
     b.send("SET_PARAMS", 0, **params(tau_max=5.0))
     b.send("SET_MODE", 1, mode=1)
-    b.poll()
+    b.drain()
     b.send("SENSOR_FRAME", 10, **measured_frame(0))
     b.poll()
     b.output()

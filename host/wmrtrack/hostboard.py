@@ -43,7 +43,17 @@ class HostBoard:
             self.lib.wmr_app_run_once(self.app)
 
     def poll(self) -> None:
+        """One poll of the main loop: the link reads at most 256 bytes of what was sent."""
         self.lib.wmr_app_poll(self.app)
+
+    def drain(self, most: int = 64) -> None:
+        """Poll until the board has read everything sent to it (a SET_PARAMS alone is
+        more than one poll's 256 bytes), at most ``most`` polls."""
+        for _ in range(most):
+            self.poll()
+            if self.lib.host_link_rx_pending() == 0:
+                return
+        raise AssertionError(f"the board left {self.lib.host_link_rx_pending()} bytes unread after {most} polls")
 
     def output(self) -> list[codec.Message]:
         """Messages the board sent since the last call."""
