@@ -134,6 +134,19 @@ def test_c_default_config_is_the_paper_preset(paper):
             assert getattr(getattr(c, ch), f) == F(getattr(getattr(cfg, ch), f)), (ch, f)
     assert (c.ref.x0, c.ref.y0, c.ref.v, c.ref.omega) == (F(ref.x0), F(ref.y0), F(ref.v), F(ref.omega))
     assert (c.max_position_error, c.max_v_error, c.max_omega_error) == (5.0, 10.0, 20.0)
+    # every member, bit for bit, against the typed configuration (a member the C default
+    # forgets is stack garbage on the board: the fuzzer found emf_duty and saturation so)
+    from wmrtrack.core import _np_dtype, make_config
+    dt = _np_dtype(core.ffi, "wmr_config_t")
+    ours = np.frombuffer(core.ffi.buffer(c), dt)
+    typed = np.frombuffer(core.ffi.buffer(make_config(core, cfg, ref)), dt)
+
+    def differing(x, y, path=""):
+        if x.dtype.names:
+            return [d for n in x.dtype.names for d in differing(x[n], y[n], f"{path}.{n}")]
+        same = np.array_equal(np.ascontiguousarray(x).view(np.uint8), np.ascontiguousarray(y).view(np.uint8))
+        return [] if same else [path]
+    assert differing(ours, typed) == []
 
 
 def test_c_enums_are_the_golden_models():

@@ -27,6 +27,8 @@ void wmr_config_default(wmr_config_t *cfg)
     c.tau_max = FLT_MAX * 2.0f; /* +inf without math.h */
     c.eso_gain_constant = 0u;
     c.velocity_loop = (uint32_t)WMR_LOOP_DCL;
+    c.saturation = (uint32_t)WMR_SAT_WHEEL;
+    c.emf_duty = 0.0f;
     c.max_position_error = 5.0f;
     c.max_v_error = 10.0f;
     c.max_omega_error = 20.0f;
