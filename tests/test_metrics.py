@@ -35,6 +35,19 @@ def test_rms_and_std_of_known_arrays():
     assert m["true_xe_std"] == pytest.approx(math.sqrt(5), rel=1e-15)   # xr - x = xe here
 
 
+def test_the_estimate_error_is_the_measured_pose_against_the_true_one():
+    """meas - true: (3, 4) m off in position is 5 m, a heading of pi - 0.1 against
+    -pi + 0.1 is 0.2 rad off (wrapped), RMS over the late rows; no measured pose: None."""
+    cols = columns([0.0, 0.0, 0.0, 0.0], Ts=1.0)
+    assert run_metrics(cols, transient=1.5)["est_pos_rms_late"] is None
+    cols.update(meas_x=np.array([9.0, 9.0, 3.0, 3.0]), meas_y=np.array([9.0, 9.0, 4.0, -4.0]),
+                meas_theta=np.array([0.0, 0.0, math.pi - 0.1, math.pi - 0.1]))
+    cols["theta"] = np.array([0.0, 0.0, -math.pi + 0.1, -math.pi + 0.1])
+    m = run_metrics(cols, transient=1.5)                                # t = 2, 3 only
+    assert m["est_pos_rms_late"] == pytest.approx(5.0, rel=1e-15)
+    assert m["est_theta_rms_late"] == pytest.approx(0.2, rel=1e-12)
+
+
 def test_only_rows_in_run_count_and_the_late_window_starts_after_the_transient():
     xe = [100.0, 1.0, -1.0, 5.0, -5.0]
     m = run_metrics(columns(xe, mode=["IDLE", "RUN", "RUN", "RUN", "RUN"], Ts=1.0), transient=2.5)

@@ -80,12 +80,17 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[
     # the late position error as one number, sqrt(sx^2 + sy^2) of the true errors
     put("true_pos_std_late", [None if d["true_xe_std_late"] is None else
                               math.hypot(d["true_xe_std_late"], d["true_ye_std_late"]) for d in m])
-    # the pose estimate's own error (what the controller believes against the truth)
-    est_pos = np.hypot(np.asarray(cols["meas_x"], float) - np.asarray(cols["x"], float),
-                       np.asarray(cols["meas_y"], float) - np.asarray(cols["y"], float))
-    est_theta = wrap_f64(np.asarray(cols["meas_theta"], float) - np.asarray(cols["theta"], float))
-    put("est_pos_rms_late", _stats(est_pos, late)[0])
-    put("est_theta_rms_late", _stats(est_theta, late)[0])
+    # the pose estimate's own error (what the controller believes against the truth);
+    # None where the columns hold no measured pose
+    if all(k in cols for k in ("meas_x", "meas_y", "meas_theta")):
+        est_pos = np.hypot(np.asarray(cols["meas_x"], float) - np.asarray(cols["x"], float),
+                           np.asarray(cols["meas_y"], float) - np.asarray(cols["y"], float))
+        est_theta = wrap_f64(np.asarray(cols["meas_theta"], float) - np.asarray(cols["theta"], float))
+        put("est_pos_rms_late", _stats(est_pos, late)[0])
+        put("est_theta_rms_late", _stats(est_theta, late)[0])
+    else:
+        put("est_pos_rms_late", [None] * n)
+        put("est_theta_rms_late", [None] * n)
     tau = np.stack([np.asarray(cols["tauL"], float).T, np.asarray(cols["tauR"], float).T], axis=1)  # (N, 2, steps)
     duty = np.stack([np.asarray(cols["dutyL"], float).T, np.asarray(cols["dutyR"], float).T], axis=1)
     steps = tau.shape[2]
