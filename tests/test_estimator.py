@@ -171,7 +171,9 @@ def test_ekf_parameters_are_refused_by_name_in_python_and_c(paper, change, name)
 def test_the_history_bounds_the_age_a_fix_may_have(paper):
     """uwb_max_age up to 31 periods is accepted with the EKF (0.31 s at Ts = 0.01); the
     complementary estimator needs no history and takes the general bound (5 s)."""
-    assert EKF_HISTORY == 32
+    ffi = load().ffi
+    ring = dict(ffi.typeof("wmr_frontend_t").fields)["hist_dx"].type
+    assert EKF_HISTORY == ring.length == 32               # one history, the C ring its size
     validate_controller(replace(paper.controller, frontend=replace(ekf(), uwb_max_age=0.31)))
     validate_controller(replace(paper.controller, frontend=replace(ekf(), estimator="complementary",
                                                                     odometry=False, uwb_max_age=2.0)))

@@ -208,7 +208,7 @@ EKF_HISTORY = 32
 #: upper bounds of the EKF's noise model and gate: far beyond any sensor it is for, and squares
 #: that stay well inside float32
 EKF_LIMITS = {"ekf_uwb_sd": 100.0, "ekf_speed_sd": 100.0, "ekf_gyro_sd": 100.0, "ekf_bias_walk": 100.0,
-                 "ekf_gate": 1e6, "ekf_pos0_sd": 100.0, "ekf_theta0_sd": 100.0, "ekf_bias0_sd": 100.0}
+              "ekf_gate": 1e6, "ekf_pos0_sd": 100.0, "ekf_theta0_sd": 100.0, "ekf_bias0_sd": 100.0}
 #: the control period: long enough for a step, short enough that a 50 ms timeout still counts
 TS_LIMITS = (1e-4, 0.1)
 

@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import ControllerConfig
+from ..config import EKF_HISTORY, ControllerConfig
 from . import numerics as nm
 from .numerics import Numerics, whole_steps
 
@@ -85,7 +85,6 @@ SF_UWB_OUTLIER = 1 << 10
 SENSOR_FLAGS = {name[3:].lower(): value for name, value in list(globals().items()) if name.startswith("SF_")}
 
 AGE_LIMIT = 1 << 30   # ages saturate here (no overflow in long IDLE periods)
-EKF_HISTORY = 32      # periods of displacement kept (C: WMR_EKF_HISTORY; config.EKF_HISTORY)
 #: the covariance's upper triangle in the order it is stored (C: wmr_frontend_t.P)
 P_ENTRIES = ("00", "01", "02", "03", "11", "12", "13", "22", "23", "33")
 
