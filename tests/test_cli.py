@@ -121,3 +121,96 @@ def test_corrupt_run_files_name_line_and_column(tmp_path):
 def _paper():
     from wmrtrack.scenario import load_scenario
     return load_scenario("paper")
+
+
+# ---- command-line conventions ----------------------------------------------------------
+
+def test_version_is_the_package_and_the_firmware_version():
+    import wmrtrack
+    from wmrtrack.proto.messages import PROTO_VERSION
+    from wmrtrack.version import firmware_code, firmware_text
+    p = wmr("--version")
+    assert p.stdout.split()[:4] == ["wmrtrack", wmrtrack.__version__, "(firmware", f"{wmrtrack.__version__},"]
+    assert f"protocol {PROTO_VERSION}" in p.stdout
+    # the 16-bit HELLO field round-trips, and refuses what it cannot hold
+    assert firmware_text(firmware_code("0.1.0")) == "0.1.0" and firmware_text(firmware_code("63.31.31")) == "63.31.31"
+    assert firmware_code("1.2.3") == (1 << 10) | (2 << 5) | 3
+    for bad in ("1.2", "64.0.0", "0.32.0", "1.2.x"):
+        with pytest.raises(ValueError):
+            firmware_code(bad)
+
+
+def _all_actions():
+    import argparse
+
+    from wmrtrack.cli import build_parser
+
+    def walk(parser, name):
+        for a in parser._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for sub, sp in a.choices.items():
+                    yield from walk(sp, sub)
+            else:
+                yield name, a
+    yield from walk(build_parser(), "wmrtrack")
+
+
+def test_every_option_and_argument_has_help_text():
+    missing = [f"{cmd} {'/'.join(a.option_strings) or a.dest}" for cmd, a in _all_actions()
+               if not (a.help and a.help.strip())]
+    assert not missing, f"options without --help text: {missing}"
+    assert sum(1 for _ in _all_actions()) > 100        # the walk did reach every subcommand
+
+
+def test_exit_codes_are_the_documented_ones(tmp_path):
+    p = wmr("--help")
+    assert "exit status:" in p.stdout and "  2    bad input or usage" in p.stdout
+    assert wmr("scenarios").returncode == 0
+    assert wmr("sim", "--scenario", "paper", "--bogus", check=False).returncode == 2             # usage
+    assert wmr("sim", "--scenario", "paper", "--duration", "-1", check=False).returncode == 2    # bad input
+    corrupt = tmp_path / "c.wmrcap"
+    corrupt.write_bytes(b"not a capture")
+    assert wmr("replay", str(corrupt), check=False).returncode == 2
+
+
+def test_extends_resolves_relative_to_the_file_that_says_it(tmp_path, monkeypatch):
+    d = tmp_path / "dir"
+    (d / "sub").mkdir(parents=True)
+    (d / "base.toml").write_text('[scenario]\nextends = "paper"\nname = "base"\nduration = 1.5\n')
+    (d / "sub" / "child.toml").write_text('[scenario]\nextends = "../base.toml"\nname = "child"\n')
+    (d / "child.toml").write_text('[scenario]\nextends = "base.toml"\nname = "child"\n')
+    monkeypatch.chdir(tmp_path)            # not the folder of either file
+    for child in ("dir/child.toml", "dir/sub/child.toml"):
+        p = wmr("sim", "--scenario", child, "--json")
+        assert json.loads(p.stdout)["metrics"]["steps"] == 150, child      # base's duration, 1.5 s
+    (d / "orphan.toml").write_text('[scenario]\nextends = "gone.toml"\n')
+    p = wmr("sim", "--scenario", "dir/orphan.toml", check=False)
+    assert p.returncode == 2
+    assert "dir/orphan.toml: [scenario] extends = 'gone.toml': scenario file dir/gone.toml does not exist" in p.stderr
+
+
+def test_progress_bars_show_on_a_terminal_only(tmp_path):
+    import os
+    import pty
+    p = wmr("sim", "--scenario", "paper", "--duration", "1", "--quiet")
+    assert p.stderr == ""                                   # a pipe: no bar
+    import fcntl
+    import struct
+    import termios
+    primary, secondary = pty.openpty()
+    fcntl.ioctl(secondary, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))     # a 100-column terminal
+    proc = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "1"], stdout=subprocess.DEVNULL,
+                          stderr=secondary, timeout=120)
+    os.close(secondary)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(primary, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(primary)
+    assert proc.returncode == 0
+    assert b"sim paper" in seen and b"100/100" in seen, seen[-300:]

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import wmrtrack
+
 from conftest import WMRTRACK, require_tool
 from wmrtrack.analysis.runio import read_run
 from wmrtrack.core import load, make_config
@@ -57,6 +59,9 @@ def test_hello_describes_the_board(board):
     kind, port = board
     out = wmr("hello", "--port", port, check=0).stdout
     assert "protocol 5" in out and "same as this host" in out and "period           10000 us (100 Hz)" in out
+    # the firmware's version in HELLO is the package's (`wmrtrack --version`), not a number of its own
+    assert f"firmware         version {wmrtrack.__version__}, protocol 5" in out
+    assert "this host is wmrtrack" not in out
     missing = next(line for line in out.splitlines() if line.startswith("missing"))
     assert "MPU-9150 not answering on I2C" in missing
     if kind == "qemu":

@@ -4,6 +4,7 @@
 #include "board.h"
 #include "wmr_frontend.h"
 #include "wmr_msgs.h"
+#include "wmr_version.h"
 
 #define POLL_BYTES 256u    /* link bytes handled per poll: bounded work between periods */
 
@@ -92,7 +93,7 @@ static void send_hello(wmr_app_t *app)
     const char *name = board_name();
     uint16_t n = 0u;
     m.proto_version = (uint8_t)WMR_PROTO_VERSION;
-    m.fw_version = (uint16_t)WMR_VERSION;
+    m.fw_version = (uint16_t)WMR_FW_VERSION;
     m.schema_hash = WMR_SCHEMA_HASH;
     m.capabilities = (uint32_t)(WMR_CAPABILITY_MEASURED_FRAMES | WMR_CAPABILITY_RAW_FRAMES
                                 | WMR_CAPABILITY_STEP_RESULTS | WMR_CAPABILITY_TELEMETRY

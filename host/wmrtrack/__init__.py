@@ -6,4 +6,6 @@ modes), ``sim`` the float64 plant and closed-loop runner, ``analysis`` run files
 metrics and plots, ``scenarios`` the TOML scenario files.
 """
 
-__version__ = "0.1.0"
+from .version import __version__
+
+__all__ = ["__version__"]     # one version: see version.py

@@ -11,7 +11,18 @@ from dataclasses import replace
 from pathlib import Path
 
 from .config import CONTROLLERS, ConfigError, with_controller
-from .proto.messages import MESSAGES
+from .progress import Progress
+from .proto.messages import MESSAGES, PROTO_VERSION, SCHEMA_HASH
+from .version import __version__
+
+EXIT_CODES = """exit status:
+  0    done, every check passed
+  1    a check failed (lockstep, replay or pil found a mismatch), or the board
+       faulted, refused a command or did not answer
+  2    bad input or usage: an option, a scenario or run file, a capture, a key,
+       a parameter out of range, a port that cannot be opened
+  130  interrupted (Ctrl-C; `run` stops the board first)
+  141  the reader of the output went away (a closed pipe)"""
 
 
 def _cmd_sim(args) -> int:
@@ -24,7 +35,8 @@ def _cmd_sim(args) -> int:
         check_output_path(Path(args.out))
     sc = with_duration(load_scenario(args.scenario), args.duration)
     sc = replace(sc, controller=with_controller(sc.controller, args.controller))
-    rec = run(sc, args.model)
+    with Progress(args.quiet or args.json).stage(f"sim {sc.name}", sc.steps, "step") as bar:
+        rec = run(sc, args.model, progress=bar.update)
     cols = with_mode_names(rec.robot(0))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -45,7 +57,8 @@ def _cmd_lockstep(args) -> int:
     from .lockstep import check_scenario
     from .scenario import load_scenario, with_duration
 
-    verdict = check_scenario(with_duration(load_scenario(args.scenario), args.duration))
+    verdict = check_scenario(with_duration(load_scenario(args.scenario), args.duration),
+                             progress=Progress(args.quiet))
     for line in verdict.lines():
         print(line)
     return 0 if verdict.ok else 1
@@ -295,7 +308,7 @@ def _cmd_plot(args) -> int:
 
 def _cmd_sweep(args) -> int:
     from .scenario import load_scenario, with_duration
-    from .sweep import (check_batch, check_sweep_output, make_executor, parse_controllers, parse_vary, progress_bar,
+    from .sweep import (check_batch, check_sweep_output, make_executor, parse_controllers, parse_vary,
                         rejected_fraction, sweep)
 
     if args.out:
@@ -315,7 +328,7 @@ def _cmd_sweep(args) -> int:
           file=sys.stderr)
     try:
         res = sweep(sc, args.runs, vary, controllers, args.model, args.seed, args.chunk, executor,
-                    None if args.quiet else progress_bar(sys.stderr), plant=args.plant)
+                    Progress(args.quiet), plant=args.plant)
     finally:
         close = getattr(executor, "close", None) or getattr(executor, "shutdown", None)
         close()
@@ -335,7 +348,7 @@ def _cmd_sweep(args) -> int:
 def _cmd_report(args) -> int:
     from .report import write_report
 
-    path = write_report(Path(args.out), args.duration, args.model)
+    path = write_report(Path(args.out), args.duration, args.model, Progress(args.quiet))
     print(f"wrote {path}")
     return 0
 
@@ -347,23 +360,31 @@ def _cmd_bench(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="wmrtrack", description="Double closed-loop WMR tracker "
-                                 "(Yang et al. 2020): golden model, simulator and tools.")
+                                 "(Yang et al. 2020): golden model, simulator and tools.",
+                                 epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", help="print the version (the firmware built from this tree "
+                    "reports the same in HELLO) and the protocol, then exit",
+                    version=f"wmrtrack {__version__} (firmware {__version__}, protocol {PROTO_VERSION}, "
+                    f"schema {SCHEMA_HASH:08x})")
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("sim", help="run a scenario in closed loop and print its metrics")
     p.add_argument("--scenario", required=True, help="scenario name (see `wmrtrack scenarios`) or TOML path")
-    p.add_argument("--controller", default="dcl", choices=list(CONTROLLERS))
+    p.add_argument("--controller", default="dcl", choices=list(CONTROLLERS),
+                   help="dcl: the paper's double loop (default); dcl-bl: with a boundary layer; dcl-const-eso: "
+                   "g = 1; kin-pi: PI velocity loops; kin-only: ideal velocity tracking")
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="controller: golden model in f64 or f32 (MIL), or the C core (SIL); default f32")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--out", help="write the run to FILE.csv or FILE.npz")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    p.add_argument("--quiet", action="store_true", help="print no metrics table")
+    p.add_argument("--quiet", action="store_true", help="print no metrics table and no progress bar")
     p.set_defaults(fn=_cmd_sim)
 
     p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit; MIL-f64 vs SIL per step, and in closed loop where it contracts")
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=_cmd_lockstep)
 
     def board_args(p):
@@ -417,7 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(fn=_cmd_capture)
 
     p = sub.add_parser("export", help="a capture's frames of one type as CSV or NPZ, in physical units")
-    p.add_argument("capture")
+    p.add_argument("capture", help="capture file (`capture`, `run --capture`, `pil --capture`)")
     p.add_argument("--type", default="STEP_RESULT", type=str.upper, metavar="NAME",
                    help="message type: " + ", ".join(sorted(MESSAGES)) + " (default STEP_RESULT, written as a run "
                    "file that `metrics` and `plot` read)")
@@ -431,11 +452,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("info", help="what a capture holds: span, frames per type and side, errors and losses, "
                        "the board's HELLO and PARAMS")
-    p.add_argument("capture")
+    p.add_argument("capture", help="capture file")
     p.set_defaults(fn=_cmd_info)
 
     p = sub.add_parser("replay", help="captured SENSOR_FRAMEs through the C core, bit for bit against STEP_RESULTs")
-    p.add_argument("capture")
+    p.add_argument("capture", help="capture file holding the board's PARAMS, SENSOR_FRAMEs and STEP_RESULTs "
+                   "or STEP_DIGESTs")
     p.set_defaults(fn=_cmd_replay)
 
     p = sub.add_parser("pil", help="the firmware image on QEMU (or a board) in the loop, bit for bit vs SIL and MIL")
@@ -475,7 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("metrics", help="metrics of run files, side by side")
     p.add_argument("runs", nargs="+", help="run files (.csv or .npz)")
     p.add_argument("--transient", type=float, default=20.0, help="late-window start, s (default 20)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON, run name -> metric -> value")
     p.set_defaults(fn=_cmd_metrics)
 
     p = sub.add_parser("plot", help="PNG figures of a run file")
@@ -511,6 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/report", help="directory to write (default out/report)")
     p.add_argument("--duration", type=float, help="shorten every run to this many seconds")
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"), help="controller model; default f32")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(fn=_cmd_report)
 
     p = sub.add_parser("bench", help="golden-model throughput (a benchmark, not a test)")

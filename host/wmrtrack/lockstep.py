@@ -14,6 +14,7 @@ every scenario, whatever the closed loops do afterwards.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from .analysis.compare import Mismatch, first_mismatch
 from .core import STATE_FIELDS, CoreController, CoreLib
 from .golden.frontend import P_ENTRIES
 from .golden.controller import ALL_FIELDS, Controller, Fault, Mode
+from .progress import QUIET, Progress
 from .scenario import Scenario
 from .sim.closed_loop import run
 
@@ -122,12 +124,12 @@ def _row(out: dict, state: dict) -> dict[str, np.ndarray]:
 
 
 def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | None = None,
-                      per_step: bool = False) -> LockstepResult:
+                      per_step: bool = False, progress: Callable[[int], None] | None = None) -> LockstepResult:
     """Closed loop through one plant (sim.closed_loop.run, raw sensor frames included),
     driven by the C core's outputs. The standstill calibration phase of a raw-sensor
     scenario is compared too. ``per_step``: MIL-f64 checked each step as well."""
     pair = ControllerPair(sc.controller, sc.reference, core, per_step)
-    run(sc, "c", steps=steps, controller=pair)
+    run(sc, "c", steps=steps, controller=pair, progress=progress)
     return pair.result()
 
 
@@ -190,13 +192,18 @@ class ScenarioCheck:
         return out
 
 
-def check_scenario(sc: Scenario, core: CoreLib | None = None) -> ScenarioCheck:
-    """Every lockstep check of SPEC §11 on scenario ``sc``."""
-    result = lockstep_scenario(sc, core=core, per_step=True)
-    applies, why = closed_loop_applies(sc, result.per_step)
-    checks = None
-    if applies:
-        f64 = run(sc, "f64").robot(0)
-        sil = run(sc, "c", controller=CoreController(sc.controller, sc.reference, 1, core)).robot(0)
-        checks = tuple(closed_loop_agreement(f64, sil))
+def check_scenario(sc: Scenario, core: CoreLib | None = None, progress: Progress = QUIET) -> ScenarioCheck:
+    """Every lockstep check of SPEC §11 on scenario ``sc``: one bar of three runs' steps
+    (the lockstep, then MIL-f64 and SIL alone, skipped where the bounds do not apply)."""
+    with progress.stage(f"lockstep {sc.name}", 3 * sc.steps, "step") as bar:
+        result = lockstep_scenario(sc, core=core, per_step=True, progress=bar.update)
+        applies, why = closed_loop_applies(sc, result.per_step)
+        checks = None
+        if applies:
+            f64 = run(sc, "f64", progress=bar.update).robot(0)
+            sil = run(sc, "c", controller=CoreController(sc.controller, sc.reference, 1, core),
+                      progress=bar.update).robot(0)
+            checks = tuple(closed_loop_agreement(f64, sil))
+        else:
+            bar.update(2 * sc.steps)
     return ScenarioCheck(sc.name, result, why, checks)

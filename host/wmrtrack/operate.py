@@ -24,6 +24,7 @@ from .proto import codec
 from .proto.capture import CaptureWriter
 from .proto.link import Link, LinkError, bits_named
 from .proto.messages import ENUM_MEMBERS, ENUMS, MESSAGES, PROTO_VERSION, SCHEMA_HASH
+from .version import __version__, firmware_text
 
 MODE_STOP, MODE_START, MODE_RESET = 0, 1, 2
 INPUT = ENUM_MEMBERS["input"]
@@ -79,8 +80,9 @@ def hello_lines(h: codec.Message) -> list[str]:
         fault = f"{what} at pc={v['fault_pc']:08x} before the last reset"
     return [
         f"board            {v['board']}",
-        f"firmware         version {v['fw_version']}, protocol {v['proto_version']}, schema {v['schema_hash']:08x}"
-        f" ({'same as this host' if same else f'this host: protocol {PROTO_VERSION}, schema {SCHEMA_HASH:08x}'})",
+        f"firmware         version {firmware_text(v['fw_version'])}, protocol {v['proto_version']}, schema {v['schema_hash']:08x}"
+        f" ({'same as this host' if same else f'this host: protocol {PROTO_VERSION}, schema {SCHEMA_HASH:08x}'}"
+        f"{'' if firmware_text(v['fw_version']) == __version__ else f'; this host is wmrtrack {__version__}'})",
         f"period           {v['period_us']} us ({1e6 / v['period_us']:.0f} Hz)" if v["period_us"] else "period           ?",
         f"PWM              auto-reload {v['pwm_arr']} (compare 0..{v['pwm_arr'] + 1})",
         f"link             {v['baud']} baud" if v["baud"] else "link             no UART (a socket)",
@@ -134,7 +136,7 @@ def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> st
     """PARAMS as a scenario file: the board's controller and reference, with the paper
     scenario's plant, disturbances and sensors (``extends``) so that `wmrtrack sim`
     runs it; every float written so that it reads back to the board's float32 bits."""
-    who = f"board {h.values['board']} (firmware {h.values['fw_version']}, protocol {h.values['proto_version']})" \
+    who = f"board {h.values['board']} (firmware {firmware_text(h.values['fw_version'])}, protocol {h.values['proto_version']})" \
         if h else "a board"
     kind = REF_NAMES.get(int(p["ref_kind"]))
     if kind is None:

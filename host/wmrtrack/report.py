@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -40,6 +40,7 @@ import numpy as np
 from .analysis.metrics import run_metrics, true_errors
 from .analysis.runio import atomic_write, with_mode_names, write_run
 from .config import CONTROLLERS, with_controller
+from .progress import QUIET, Progress
 from .scenario import MAX_STEPS, Scenario, ScenarioError, load_scenario, with_duration
 
 SCENARIOS = ("paper", "field-raw", "field")
@@ -90,14 +91,18 @@ def _one_run(sc: Scenario, controller: str, model: str) -> ReportRun:
 
 
 def run_all(duration: float | None = None, model: str = "f32", jobs: tuple = (),
-            workers: int | None = None, variants: dict | None = None) -> dict[tuple[str, str], ReportRun]:
+            workers: int | None = None, variants: dict | None = None,
+            progress: Progress = QUIET) -> dict[tuple[str, str], ReportRun]:
     """Every (scenario, controller) of ``jobs``, in parallel over the machine's cores. A
     scenario is a name, or a label of ``variants`` (label -> Scenario)."""
     variants = variants or {}
     scs = {name: with_duration(variants[name] if name in variants else load_scenario(name), duration)
            for name, _ in jobs}
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex, \
+            progress.stage("report: runs", len(jobs), "run") as bar:
         futures = {(name, c): ex.submit(_one_run, scs[name], c, model) for name, c in jobs}
+        for f in as_completed(futures.values()):
+            bar.update(1)
         return {key: f.result() for key, f in futures.items()}
 
 
@@ -239,7 +244,7 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     return files
 
 
-def monte_carlo(duration: float | None) -> dict:
+def monte_carlo(duration: float | None, progress: Progress = QUIET) -> dict:
     """MONTE_CARLO's sweeps, scenario -> SweepResult (C core and C plant: the C core is
     bit-exact with MIL-f32, test_lockstep.py), every controller on the same draws; late
     is t > 20 s, or the second half of a shortened run."""
@@ -251,7 +256,7 @@ def monte_carlo(duration: float | None) -> dict:
         for name in scenarios:
             sc = with_duration(load_scenario(name), duration)
             out[name] = sweep(sc, runs, parse_vary(vary), controllers, model="c", seed=0, chunk=runs, executor=ex,
-                              plant="c", transient=min(20.0, sc.duration / 2))
+                              plant="c", transient=min(20.0, sc.duration / 2), progress=progress)
         return out
     finally:
         ex.shutdown()
@@ -381,7 +386,7 @@ def peaking_ratios(runs) -> dict[tuple[str, str], float]:
     return out
 
 
-def write_report(out: Path, duration: float | None = None, model: str = "f32") -> Path:
+def write_report(out: Path, duration: float | None = None, model: str = "f32", progress: Progress = QUIET) -> Path:
     """Run everything and write ``out/report.md`` with its figures and runs."""
     t0 = time.perf_counter()
     out = Path(out)
@@ -395,11 +400,11 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32") -
     (out / "runs").mkdir(parents=True, exist_ok=True)
     variants = actuator_variants()
     jobs += [(v, c) for v in variants for c in ("dcl", "kin-pi")]
-    runs = run_all(duration, model, jobs, variants=variants)
+    runs = run_all(duration, model, jobs, variants=variants, progress=progress)
     for (scn, c), r in runs.items():
         write_run(out / "runs" / f"{scn}-{c}.npz", r.cols, r.scenario.name, model)
     files = _figures(runs, out)
-    mc = monte_carlo(duration)
+    mc = monte_carlo(duration, progress)
     (out / "monte_carlo").mkdir(exist_ok=True)
     for name, res in mc.items():
         res.write(out / "monte_carlo" / f"{name}.json")

@@ -2,7 +2,8 @@
 
 A scenario is named by a file in ``wmrtrack/scenarios/`` (``paper`` is
 ``scenarios/paper.toml``) or given as a path. ``[scenario] extends = "paper"`` starts
-from another scenario and overrides what the file sets (tables merge key by key; an
+from another scenario (a built-in name, or a path relative to the file that says it)
+and overrides what the file sets (tables merge key by key; an
 array of tables such as ``[[disturbance]]``, or a table whose ``kind`` changes, is
 replaced whole). Every key is checked:
 an unknown key, a wrong type or a value that breaks a rule is refused with the file,
@@ -69,8 +70,12 @@ def list_scenarios() -> list[Scenario]:
     return [load_scenario(p) for p in sorted(scenario_dir().glob("*.toml"))]
 
 
-def resolve(name_or_path: str | Path) -> Path:
+def resolve(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
+    """A scenario's file: a path (relative to ``relative_to``, the folder of the file
+    that names it, when given) or the name of a built-in scenario."""
     p = Path(name_or_path)
+    if relative_to is not None and not p.is_absolute():
+        p = relative_to / p
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
             raise ScenarioError(f"scenario file {p} does not exist")
@@ -97,7 +102,11 @@ def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
         return data
     if not isinstance(base_name, str):
         raise ScenarioError(f"{path}: [scenario] key 'extends' must be a string")
-    base = _read(resolve(base_name), chain + (path.resolve(),))
+    try:        # relative to the file that says it, as includes are everywhere
+        base_path = resolve(base_name, relative_to=path.parent)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: [scenario] extends = {base_name!r}: {exc}") from None
+    base = _read(base_path, chain + (path.resolve(),))
     return _merge(base, data)
 
 

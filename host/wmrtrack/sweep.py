@@ -23,14 +23,13 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import re
 import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -38,6 +37,7 @@ from .analysis.metrics import batch_metrics
 from .analysis.statistics import median_ci, paired_difference
 from .analysis.runio import atomic_write
 from .config import CONTROLLERS, ConfigError, ControllerConfig, PlantParams, validate_plant, with_controller
+from .progress import QUIET, Progress
 from .scenario import MAX_STEPS, Scenario
 from .sim.cplant import PLANT_BACKENDS
 
@@ -360,10 +360,9 @@ def check_batch(sc: Scenario, runs: int, chunk: int) -> None:
 
 def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Sequence[str] = tuple(CONTROLLERS),
           model: str = "f32", seed: int = 0, chunk: int = 100, executor=None,
-          progress: Callable[[int, int], None] | None = None, plant: str = "c",
-          transient: float = 20.0) -> SweepResult:
+          progress: Progress = QUIET, plant: str = "c", transient: float = 20.0) -> SweepResult:
     """``runs`` randomised runs of ``sc`` with every controller. ``executor`` defaults
-    to the serial one; ``progress(done, total)`` is called as chunks complete. ``plant``:
+    to the serial one; ``progress`` shows the chunks as they complete. ``plant``:
     the float64 plant in C (default: the same to rounding as numpy's, pinned by
     tests/test_plant_c.py, and ten to twenty times faster) or the numpy reference."""
     if runs < 1:
@@ -384,34 +383,18 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
     for c in controllers:
         for j, piece in enumerate(pieces):
             pending[(c, j)] = executor.submit(run_chunk, sc, c, model, piece, plant, transient)
-    total, results = len(pending), {}
-    if progress:
-        progress(0, total)
-    while pending:
-        done = [key for key, f in pending.items() if f.done()]
-        for key in done:
-            results[key] = pending.pop(key).result()
-        if progress and done:
-            progress(len(results), total)
-        if pending and not done:
-            time.sleep(0.02)
+    results = {}
+    with progress.stage(f"sweep {sc.name}", len(pending), "chunk") as bar:
+        while pending:
+            done = [key for key, f in pending.items() if f.done()]
+            for key in done:
+                results[key] = pending.pop(key).result()
+            bar.update(len(done))
+            if pending and not done:
+                time.sleep(0.02)
     seconds = time.perf_counter() - t0
     metrics = {c: [m for j in range(len(pieces)) for m in results[(c, j)]] for c in controllers}
     from .sim.closed_loop import calibration_steps
     steps = sc.steps + calibration_steps(sc)
     return SweepResult(sc.name, model, seed, tuple(vary), draws, metrics, seconds,
                        robot_steps=steps * runs * len(controllers), plant=plant)
-
-
-def progress_bar(stream) -> Callable[[int, int], None]:
-    """A one-line progress bar with an estimate of the time left, for a terminal."""
-    t0 = time.perf_counter()
-
-    def show(done: int, total: int) -> None:
-        frac = done / total if total else 1.0
-        el = time.perf_counter() - t0
-        eta = "" if done == 0 else f"  {el * (1 - frac) / frac:5.0f} s left" if frac < 1 else f"  {el:.1f} s"
-        bar = "#" * math.floor(30 * frac)
-        print(f"\r[{bar:30s}] {done}/{total} chunks{eta}", end="\n" if done == total else "",
-              file=stream, flush=True)
-    return show

@@ -15,6 +15,7 @@ from typing import Callable
 
 from ..core import CoreController, CoreLib, load
 from ..scenario import Scenario
+from ..version import firmware_code
 
 
 class CCodec:
@@ -104,7 +105,7 @@ class EmittingController(CoreController):
         self.seq = (self.seq + 1) & 0xFFFF
 
     def hello(self) -> None:
-        self.send("HELLO", proto_version=int(self.core.lib.WMR_PROTO_VERSION), fw_version=1,
+        self.send("HELLO", proto_version=int(self.core.lib.WMR_PROTO_VERSION), fw_version=firmware_code(),
                   capabilities=0b1111, reset_cause=0)
         self.send("PARAMS", self.cfg_c)
 

@@ -20,7 +20,7 @@ k measured) and everything step k computed.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -73,13 +73,15 @@ def calibration_steps(sc: Scenario) -> int:
 
 def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None = None,
         initials: Sequence[InitialState] | None = None, steps: int | None = None,
-        seeds: Sequence[int] | None = None, controller=None, plant_backend: str = "numpy") -> Record:
+        seeds: Sequence[int] | None = None, controller=None, plant_backend: str = "numpy",
+        progress: Callable[[int], None] | None = None) -> Record:
     """Run scenario ``sc`` for N robots (N = len(plants), default 1 robot of the scenario).
 
     ``seeds`` seeds each robot's sensor noise (default: the scenario's seed + robot index).
     ``controller`` replaces the model's controller (anything with ``start`` and ``step``).
     ``plant_backend`` "c" runs the float64 plant in C (sim/cplant.py: the same to rounding,
-    for sweeps); "numpy" is the reference."""
+    for sweeps); "numpy" is the reference. ``progress(1)`` is called after each period
+    (a tqdm bar's ``update``)."""
     plants = list(plants) if plants is not None else [sc.plant]
     initials = list(initials) if initials is not None else [sc.initial] * len(plants)
     if len(initials) != len(plants):
@@ -125,4 +127,6 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
             velocity = (np.where(running, out["vK"].astype(float), 0.0),
                         np.where(running, out["omegaK"].astype(float), 0.0))
         plant.advance(k, Ts, command, velocity)
+        if progress is not None:
+            progress(1)
     return Record(cols, sc.name, model)
