@@ -119,8 +119,12 @@ FUZZ_APP_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) $(FUZZ_APP_C) firmware/app/
 
 .PHONY: fuzz fuzz-build fuzz-toolchain
 
+# clang, and the libFuzzer runtime of whichever clang that is (Debian's package for
+# clang N is libclang-rt-N-dev): not pinned to one version.
 fuzz-toolchain:
-	@command -v $(FUZZ_CC) >/dev/null 2>&1 || bash tools/need-debian-packages.sh clang libclang-rt-14-dev libfuzzer-14-dev
+	@command -v $(FUZZ_CC) >/dev/null 2>&1 || bash tools/need-debian-packages.sh clang
+	@ls "$$($(FUZZ_CC) -print-runtime-dir)"/libclang_rt.fuzzer*.a >/dev/null 2>&1 || \
+	    bash tools/need-debian-packages.sh libclang-rt-$$($(FUZZ_CC) -dumpversion | cut -d. -f1)-dev
 
 FUZZ_CFLAGS  := -std=c99 -g -O1 -ffp-contract=off -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
 

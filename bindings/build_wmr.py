@@ -28,7 +28,8 @@ PROTO_FILES = ("wmr_link.c", "wmr_msgs.c", "wmr_blake2s.c", "wmr_auth.c", "wmr_l
 # the portable application on the host board: the firmware's logic, testable on the PC
 APP_FILES = (ROOT / "firmware" / "app" / "wmr_app.c", ROOT / "firmware" / "app" / "uwb_dwm.c",
              ROOT / "firmware" / "boards" / "host" / "board_host.c", ROOT / "firmware" / "app" / "wmr_app.h",
-             ROOT / "firmware" / "app" / "uwb_dwm.h", ROOT / "firmware" / "boards" / "board.h",
+             ROOT / "firmware" / "app" / "uwb_dwm.h", ROOT / "firmware" / "app" / "wmr_version.h",
+             ROOT / "firmware" / "boards" / "board.h",
              ROOT / "firmware" / "boards" / "host" / "board_host.h")
 
 

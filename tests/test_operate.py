@@ -144,6 +144,39 @@ def test_run_with_a_capture_then_info_export_and_replay(board, tmp_path):
     assert capture.meta["port"] == port
     p = wmr("export", cap, "--type", "FAULT", "--out", tmp_path / "f.csv", check=2)
     assert "no FAULT frames" in p.stderr
+    _check_capture_as_mcap(cap, capture, tmp_path)
+
+
+def _check_capture_as_mcap(cap, capture, tmp_path):
+    """`export --format mcap`: every frame that decodes on its type's topic by side, read
+    back with the mcap reader and mcap_ros2's decoder, each field equal to the frame's."""
+    from wmrtrack.analysis.mcap_log import read_messages, ros_name
+    from wmrtrack.proto.capture import decoded, message_columns
+    p = wmr("export", cap, "--format", "mcap", "--out", tmp_path / "all", check=0)
+    assert p.stdout.startswith(f"wrote {tmp_path / 'all.mcap'}:")
+    got: dict[str, list] = {}
+    for topic, schema, t, m in read_messages(tmp_path / "all.mcap"):
+        got.setdefault(topic, []).append((schema, t, m))
+    want: dict[str, int] = {}
+    for _, origin, m in decoded(capture):
+        if not isinstance(m, Exception):
+            want[f"/{origin}/{m.name.lower()}"] = want.get(f"/{origin}/{m.name.lower()}", 0) + 1
+    assert {t: len(v) for t, v in got.items() if t.count("/") == 2} == want
+    sr = message_columns(capture, "STEP_RESULT")
+    board = sr["origin"] == "board"
+    msgs = [m for _, _, m in got["/board/step_result"]]
+    assert len(msgs) == int(board.sum()) == 400
+    for f in MESSAGES["STEP_RESULT"].fields:
+        mine = np.array([getattr(m, ros_name(f.name)) for m in msgs])
+        theirs = sr[f.name][board]
+        if theirs.dtype == np.float32:      # float32 in, float64 on the wire, the same bits back
+            assert np.array_equal(mine.astype(np.float32).view(np.uint32), theirs.view(np.uint32)), f.name
+        else:
+            assert np.array_equal(mine, theirs), f.name
+    assert [m.pose.pose.position.x for _, _, m in got["/estimate"]] == [float(v) for v in sr["meas_x"][board]]
+    assert len(got["/cmd_vel"]) == 400 and "/odom" not in got     # a board's link has no true pose
+    stamps = [t for _, t, _ in got["/board/step_result"]]
+    assert stamps == sorted(stamps) and stamps[0] >= min(t for t, _, _ in capture.records)
 
 
 def test_a_fault_ends_the_run_by_name_and_the_capture_is_kept(board, tmp_path):

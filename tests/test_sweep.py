@@ -145,7 +145,8 @@ def test_cli_sweep(tmp_path):
                         "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "true_xe_std" in p.stdout and "robot-steps/s" in p.stdout
-    assert "2/2 chunks" in p.stderr         # one chunk of 4 runs per controller
+    assert "sweep paper: 4 runs x 2 controllers" in p.stderr
+    assert "chunk/s" not in p.stderr        # the progress bar is for a terminal (test_cli.py), not a pipe
     assert "paired: controller - kin-pi on the same runs" in p.stdout and "duty total variation [1]:" in p.stdout
     doc = json.loads(out.read_text())
     assert doc["runs"] == 4

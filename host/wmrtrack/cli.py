@@ -170,16 +170,27 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from .analysis.runio import check_output_path, write_run
-    from .proto.capture import export_columns, message_columns, read_capture, write_columns
+    from .analysis.runio import atomic_write, check_output_path, write_run
+    from .proto.capture import export_columns, export_mcap, message_columns, read_capture, write_columns
     target = args.out or args.csv or args.npz
     if target is None:
-        raise ConfigError("export: give --out FILE.csv|FILE.npz")
-    out = check_output_path(Path(target))
+        raise ConfigError("export: give --out FILE.csv|FILE.npz|FILE.mcap")
+    target = Path(target)
+    if args.format is not None:
+        if target.suffix and target.suffix != f".{args.format}":
+            raise ConfigError(f"export: --format {args.format} but --out {target} ends in {target.suffix}")
+        target = target.with_suffix(f".{args.format}")
+    out = check_output_path(target)
     cap = read_capture(Path(args.capture))
     if cap.truncated:
         print(f"note: {args.capture}: the last record is truncated (the capture was cut mid-write); "
               "the records before it are exported", file=sys.stderr)
+    if out.suffix == ".mcap":
+        counts = {}
+        atomic_write(out, lambda tmp: counts.update(export_mcap(cap, tmp)))
+        print(f"wrote {out}: {sum(counts.values())} frames on {len(counts)} topics "
+              f"({', '.join(f'{t} {n}' for t, n in counts.items())})")
+        return 0
     if args.type == "STEP_RESULT" and not args.frames:
         # as a run file: the columns `metrics`, `plot` and the simulator's runs share
         cols = export_columns(cap)
@@ -235,7 +246,7 @@ def _cmd_pil(args) -> int:
     if args.profile and args.port:
         print("error: --profile needs QEMU's execution trace: leave out --port", file=sys.stderr)
         return 2
-    result = pil(sc, url=args.port, key=_key(args), capture=Path(args.capture) if args.capture else None,
+    result = pil(sc, url=args.port, elf=Path(args.image) if args.image else None, key=_key(args), capture=Path(args.capture) if args.capture else None,
                  profile=Path(args.profile) if args.profile else None,
                  results="full" if args.full_results else "digest")
     for line in result.lines():
@@ -248,18 +259,18 @@ def _cmd_board(args) -> int:
     if args.pty:
         return serve_pty(key=_key(args))
     if args.qemu:
-        return _serve_qemu(_key(args))
+        return _serve_qemu(_key(args), Path(args.image) if args.image else None)
     return serve(args.listen, once=args.once, key=_key(args))
 
 
-def _serve_qemu(key: bytes | None) -> int:
+def _serve_qemu(key: bytes | None, image: Path | None) -> int:
     """The STM32F407 image on QEMU until interrupted, its USART1 at the URL printed alone
     on the first line (QEMU starts the guest when the first client connects, and takes
     the next client when one leaves: the board keeps its state between commands)."""
     import time
 
     from .pil import Qemu, build_image
-    q = Qemu(build_image(), key=key)
+    q = Qemu(build_image(image), key=key)
     print(q.url, flush=True)
     try:
         while q.proc.poll() is None:
@@ -376,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="controller: golden model in f64 or f32 (MIL), or the C core (SIL); default f32")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
-    p.add_argument("--out", help="write the run to FILE.csv or FILE.npz")
+    p.add_argument("--out", help="write the run to FILE.csv, FILE.npz or FILE.mcap (Foxglove, ros2 bag: the pose "
+                   "as nav_msgs/Odometry, the command as geometry_msgs/Twist, every column on /wmrtrack/step)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="print no metrics table and no progress bar")
     p.set_defaults(fn=_cmd_sim)
@@ -437,7 +449,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
     p.set_defaults(fn=_cmd_capture)
 
-    p = sub.add_parser("export", help="a capture's frames of one type as CSV or NPZ, in physical units")
+    p = sub.add_parser("export", help="a capture's frames of one type as CSV or NPZ, or all of them as MCAP "
+                       "(Foxglove, ros2 bag), in physical units")
     p.add_argument("capture", help="capture file (`capture`, `run --capture`, `pil --capture`)")
     p.add_argument("--type", default="STEP_RESULT", type=str.upper, metavar="NAME",
                    help="message type: " + ", ".join(sorted(MESSAGES)) + " (default STEP_RESULT, written as a run "
@@ -445,9 +458,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", action="store_true", help="STEP_RESULT as its frames (t, origin, frame_seq, fields) "
                    "instead of a run file")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--out", help="FILE.csv or FILE.npz to write")
+    g.add_argument("--out", help="FILE.csv, FILE.npz or FILE.mcap to write (MCAP: every type, a topic per type "
+                   "and side)")
     g.add_argument("--csv", help="CSV file to write (PlotJuggler reads it)")
     g.add_argument("--npz", help="NPZ file to write")
+    p.add_argument("--format", choices=("csv", "npz", "mcap"), help="the file format (default: --out's suffix; "
+                   "without a suffix, this one is added)")
     p.set_defaults(fn=_cmd_export)
 
     p = sub.add_parser("info", help="what a capture holds: span, frames per type and side, errors and losses, "
@@ -464,6 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--port", help="a board's pyserial URL instead of QEMU (socket://127.0.0.1:PORT, /dev/ttyUSB0)")
+    p.add_argument("--image", help="the firmware ELF QEMU runs (default: `make firmware` in the source tree, "
+                   "or $WMRTRACK_FIRMWARE)")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): sign every frame; QEMU gets it as provisioned")
     p.add_argument("--capture", help="record both directions to this capture file (`wmrtrack replay` re-runs it)")
     p.add_argument("--profile", metavar="CSV", help="instructions per function of the step and the period from "
@@ -481,6 +499,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "command (its path is printed alone on the first line)")
     g.add_argument("--qemu", action="store_true", help="not the host board: the STM32F407 image on QEMU, its "
                    "USART1 at the socket:// URL printed alone on the first line")
+    p.add_argument("--image", help="with --qemu: the firmware ELF to run (default: `make firmware` in the source "
+                   "tree, or $WMRTRACK_FIRMWARE)")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): the board has it provisioned, and "
                    "commands need a valid tag")
@@ -525,7 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes: one worker per core (default); serial: this process")
     p.add_argument("--workers", type=int, help="worker processes (default: the machine's cores)")
     p.add_argument("--dask", metavar="tcp://HOST:8786", help="hand the chunks to this Dask scheduler instead")
-    p.add_argument("--out", help="write every run to FILE.csv, or runs and summary to FILE.json")
+    p.add_argument("--out", help="write every run to FILE.csv or FILE.mcap (a topic per controller), or runs "
+                   "and summary to FILE.json")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(fn=_cmd_sweep)
 

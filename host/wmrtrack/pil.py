@@ -16,6 +16,7 @@ TCP port, and is always stopped at the end.
 from __future__ import annotations
 
 import re
+import os
 import socket
 import subprocess
 import tempfile
@@ -47,7 +48,24 @@ class PilError(RuntimeError):
     """The board did not answer as the protocol requires."""
 
 
-def build_image() -> Path:
+#: a built image to run instead of building one (an installed package has no source tree)
+FIRMWARE_ENV = "WMRTRACK_FIRMWARE"
+
+
+def build_image(image: Path | None = None) -> Path:
+    """The image to run: ``image`` (or ``$WMRTRACK_FIRMWARE``) when given, else the one
+    `make firmware` builds in the source tree this package runs from (brought up to date
+    first). An installed package has no source tree: it says how to get an image."""
+    given = image or os.environ.get(FIRMWARE_ENV)
+    if given:
+        if not Path(given).is_file():
+            raise PilError(f"firmware image {given} does not exist")
+        return Path(given)
+    if not (REPO / "Makefile").is_file() or not (REPO / "firmware").is_dir():
+        raise PilError("this wmrtrack is installed without its source tree, so it cannot build the firmware image: "
+                       "run `make firmware` in a checkout or an unpacked sdist (Debian packages gcc-arm-none-eabi "
+                       f"libnewlib-arm-none-eabi), then pass --image PATH/build/firmware/wmrtrack.elf or set "
+                       f"{FIRMWARE_ENV}")
     p = subprocess.run(["make", "-s", "-C", str(REPO), "firmware"], capture_output=True, text=True)
     if p.returncode != 0:
         raise PilError(f"building the firmware image failed:\n{p.stdout}{p.stderr}")
@@ -347,7 +365,7 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
             if profile is not None:
                 tracedir = tempfile.TemporaryDirectory(prefix="wmrtrack-trace-")
                 trace = Path(tracedir.name) / "qemu.log"
-            qemu = Qemu(elf or build_image(), key=key, profile=trace)
+            qemu = Qemu(build_image(elf), key=key, profile=trace)
             link = qemu.connect(key=key, recorder=recorder)
         else:
             link = Link(url, timeout=0.01, ack_timeout=2.0, key=key, recorder=recorder)

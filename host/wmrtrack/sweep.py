@@ -318,6 +318,9 @@ class SweepResult:
             path.write_text(json.dumps(doc, indent=1) + "\n")
             return
         names = sorted({k for runs in self.metrics.values() for r in runs for k in r})
+        if suffix == ".mcap":
+            self._write_mcap(path, names)
+            return
         with path.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["controller", "run", *PLANT_PARAMS, "sensor_seed", "disturbance_seed", *names])
@@ -329,11 +332,44 @@ class SweepResult:
                                   for n in names)])
 
 
+    def _write_mcap(self, path: Path, names: list[str]) -> None:
+        """A topic per controller, /sweep/<controller>, of wmrtrack_msgs/msg/SweepRun: the
+        run's index, drawn plant and seeds, then its metrics (a missing one NaN, or ""
+        for a name), one message per run at t = run index seconds."""
+        from .analysis.mcap_log import McapLog
+
+        # one type per metric over every controller's runs: every topic has the same definition
+        every = {n: [r.get(n) for runs in self.metrics.values() for r in runs] for n in names}
+        kind = {n: "str" if any(isinstance(v, str) for v in vs) else "int" if all(isinstance(v, int) for v in vs)
+                else "float" for n, vs in every.items()}
+
+        def column(n, values):
+            if kind[n] == "str":
+                return np.array(["" if v is None else str(v) for v in values])
+            if kind[n] == "int":
+                return np.array(values, np.int64)
+            return np.array([np.nan if v is None else float(v) for v in values], np.float64)
+
+        meta = {"kind": "sweep", "scenario": self.scenario, "model": self.model, "plant": self.plant,
+                "seed": self.seed, "vary": ",".join(map(str, self.vary)), "runs": len(self.draws)}
+        ns = np.array([d.index for d in self.draws], np.int64) * 1_000_000_000
+        with McapLog(path, meta) as log:
+            for ctrl, runs in self.metrics.items():
+                cols = {"run": np.array([d.index for d in self.draws], np.int64)}
+                cols.update({p: np.array([getattr(d.plant, p) for d in self.draws], float) for p in PLANT_PARAMS})
+                cols["sensor_seed"] = np.array([d.sensor_seed for d in self.draws], np.int64)
+                cols["disturbance_seed"] = np.array([-1 if d.disturbance_seed is None else d.disturbance_seed
+                                                     for d in self.draws], np.int64)
+                cols.update({n: column(n, [r.get(n) for r in runs]) for n in names})
+                log.table(f"/sweep/{ctrl}", "wmrtrack_msgs/msg/SweepRun", cols, ns)
+
+
 def check_sweep_output(path: Path) -> Path:
     """A sweep's output path, checked before the sweep runs."""
     path = Path(path)
-    if path.suffix not in (".csv", ".json"):
-        raise ConfigError(f"--out {path}: a sweep writes FILE.csv (every run) or FILE.json (runs and summary)")
+    if path.suffix not in (".csv", ".json", ".mcap"):
+        raise ConfigError(f"--out {path}: a sweep writes FILE.csv (every run), FILE.json (runs and summary) or "
+                          "FILE.mcap (every run, a topic per controller)")
     return path
 
 

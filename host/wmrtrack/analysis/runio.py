@@ -1,4 +1,4 @@
-"""Run files: the CSV and NPZ forms of one robot's record.
+"""Run files: the CSV, NPZ and MCAP forms of one robot's record.
 
 CSV columns (header exactly)::
 
@@ -12,7 +12,9 @@ Row k holds the plant state at t_k (what step k measured) and everything step k
 computed. Floats are written with ``repr`` of their float64 value, so a float32 value
 reads back bit for bit. ``mode`` is IDLE, RUN or FAULT; ``fault`` names the reason
 (empty when none). The NPZ form holds the same columns as arrays (mode and fault as
-strings) plus ``scenario`` and ``model``.
+strings) plus ``scenario`` and ``model``. The MCAP form (analysis/mcap_log.py) holds the
+same columns on ``/wmrtrack/step``, beside the pose, reference and command as ROS 2
+messages, for Foxglove and ``ros2 bag``; every form reads back to the same columns.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from ..sim.plant import STATE_FIELDS
 
 COLUMNS = ("k", "t") + STATE_FIELDS + ALL_FIELDS
 INTEGER_COLUMNS = ("k",) + tuple(f for f in INT_FIELDS if f not in ("mode", "fault"))
+RUN_SUFFIXES = (".csv", ".npz", ".mcap")
 MODE_NAMES = {int(m): m.name for m in Mode}
 FAULT_NAMES = {int(f): f.label for f in Fault}
 
@@ -81,15 +84,15 @@ def atomic_write(path: Path, write) -> None:
 def check_output_path(path: Path) -> Path:
     """A run file's path, checked before any run: its suffix names the format."""
     path = Path(path)
-    if path.suffix not in (".csv", ".npz"):
-        raise RunFileError(f"{path}: output must end in .csv or .npz")
+    if path.suffix not in RUN_SUFFIXES:
+        raise RunFileError(f"{path}: output must end in {', '.join(RUN_SUFFIXES[:-1])} or {RUN_SUFFIXES[-1]}")
     return path
 
 
 def read_run(path: Path) -> dict[str, np.ndarray]:
-    """Columns of a CSV or NPZ run file; mode and fault as strings, floats as float64."""
+    """Columns of a CSV, NPZ or MCAP run file; mode and fault as strings, floats as float64."""
     path = Path(path)
-    out = _read_npz(path) if path.suffix == ".npz" else _read_csv(path)
+    out = {".npz": _read_npz, ".mcap": _read_mcap}.get(path.suffix, _read_csv)(path)
     if len(out["k"]) == 0:
         raise RunFileError(f"{path}: holds no steps (a header only)")
     bad_k = np.flatnonzero(~np.isfinite(out["k_float"]) | (out["k_float"] != np.round(out["k_float"])))
@@ -115,6 +118,15 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
     except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
         raise RunFileError(f"{path}: not an NPZ run file ({exc})") from None
     return _typed(out)
+
+
+def _read_mcap(path: Path) -> dict[str, np.ndarray]:
+    from .mcap_log import McapFileError, read_table
+    try:
+        out = read_table(path, "/wmrtrack/step", COLUMNS)
+    except (McapFileError, OSError) as exc:
+        raise RunFileError(f"{exc}" if isinstance(exc, McapFileError) else f"{path}: {exc}") from None
+    return _typed({c: (a if c in ("mode", "fault") else a.astype(float)) for c, a in out.items()})
 
 
 def _typed(out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -154,10 +166,13 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def write_run(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str) -> None:
-    """Write a run file, atomically (CSV or NPZ by the suffix)."""
+    """Write a run file, atomically (CSV, NPZ or MCAP by the suffix)."""
     path = check_output_path(path)
     if path.suffix == ".csv":
         atomic_write(path, lambda tmp: write_csv(tmp, cols))
+    elif path.suffix == ".mcap":
+        from .mcap_log import write_run_mcap
+        atomic_write(path, lambda tmp: write_run_mcap(tmp, cols, scenario, model, COLUMNS))
     else:
         atomic_write(path, lambda tmp: write_npz(tmp, cols, scenario, model))
 

@@ -309,6 +309,37 @@ def message_columns(cap: Capture, name: str) -> dict[str, np.ndarray]:
     return out
 
 
+def export_mcap(cap: Capture, path: Path) -> dict[str, int]:
+    """Every frame that decodes, by type and side, as an MCAP file (analysis/mcap_log.py):
+    topics /board/<type> and /host/<type> of messages wmrtrack_msgs/msg/<Type>, the fields
+    in physical units as ``message_columns`` gives them, each stamped with the time it was
+    recorded; the board's STEP_RESULTs also as /estimate (nav_msgs/Odometry: the pose the
+    firmware used), /reference and /cmd_vel. Returns the frames per topic."""
+    from ..analysis.mcap_log import McapLog, pose_topics, type_name
+    if not cap.records:
+        raise CaptureError("the capture holds no records")
+    t0 = min(t for t, _, _ in cap.records)
+    present = sorted({m.name for _, _, m in decoded(cap) if isinstance(m, codec.Message)})
+    if not present:
+        raise CaptureError("the capture holds no frames that decode")
+    counts = {}
+    with McapLog(path, {"kind": "capture", **{k: str(v) for k, v in cap.meta.items()}}) as log:
+        for name in present:
+            cols = message_columns(cap, name)
+            ns = t0 + np.round(cols["t"] * 1e9).astype(np.int64)
+            for origin in ("board", "host"):
+                sel = cols["origin"] == origin
+                if sel.any():
+                    topic = f"/{origin}/{name.lower()}"
+                    log.table(topic, type_name(name), {k: a[sel] for k, a in cols.items() if k not in ("t", "origin")},
+                              ns[sel])
+                    counts[topic] = int(sel.sum())
+            sel = cols["origin"] == "board"
+            if name == "STEP_RESULT" and sel.any():
+                pose_topics(log, {k: a[sel] for k, a in cols.items()}, ns[sel], truth=False)
+    return counts
+
+
 def write_columns(path: Path, cols: dict[str, np.ndarray]) -> None:
     """CSV (a header, then one row per frame; floats as the shortest decimal that reads
     back to the same float32) or NPZ (one array per column), by the suffix."""
