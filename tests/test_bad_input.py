@@ -69,7 +69,7 @@ CASES = [
      "unknown controller 'pid'"),
     ("sweep --workers 0", ["sweep", "--scenario", "paper", "--runs", "2", "--workers", "0"], None, "workers"),
     ("sweep --out x.txt", ["sweep", "--scenario", "paper", "--runs", "2", "--out", "{d}/x.txt"], None, "FILE.csv"),
-    ("sim --out x.txt", ["sim", "--scenario", "paper", "--out", "{d}/x.txt"], None, ".csv or .npz"),
+    ("sim --out x.txt", ["sim", "--scenario", "paper", "--out", "{d}/x.txt"], None, "output must end in .csv, .npz or .mcap"),
 ]
 
 

@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .config import CONTROLLERS, ConfigError, with_controller
+from .live import LiveStream
 from .progress import Progress
 from .proto.messages import MESSAGES, PROTO_VERSION, SCHEMA_HASH
 from .version import __version__
@@ -35,8 +36,12 @@ def _cmd_sim(args) -> int:
         check_output_path(Path(args.out))
     sc = with_duration(load_scenario(args.scenario), args.duration)
     sc = replace(sc, controller=with_controller(sc.controller, args.controller))
+    live = LiveStream(args.live, pace=True) if args.live else None
     with Progress(args.quiet or args.json).stage(f"sim {sc.name}", sc.steps, "step") as bar:
-        rec = run(sc, args.model, progress=bar.update)
+        rec = run(sc, args.model, progress=bar.update, on_step=_live_step(live) if live else None)
+    if live:
+        live.close()
+        print(f"streamed {live.sent} steps to {args.live}", file=sys.stderr)
     cols = with_mode_names(rec.robot(0))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -51,6 +56,17 @@ def _cmd_sim(args) -> int:
     if args.out and not args.json:
         print(f"wrote {args.out}")
     return 0
+
+
+def _live_step(live):
+    """``on_step`` of closed_loop.run: robot 0's row k to the live view."""
+    from .analysis.runio import FAULT_NAMES, MODE_NAMES
+
+    def send(k: int, cols) -> None:
+        row = {c: (a[k] if a.ndim == 1 else a[k, 0]) for c, a in cols.items()}
+        row["mode"], row["fault"] = MODE_NAMES[int(row["mode"])], FAULT_NAMES[int(row["fault"])]
+        live.step(float(row["t"]), row)
+    return send
 
 
 def _cmd_lockstep(args) -> int:
@@ -153,7 +169,9 @@ def _cmd_run(args) -> int:
     def show(st):
         print("\r" + st.line(link), end="", file=sys.stderr, flush=True)
 
-    with open_link(args.port, args.baud, _key(args), Path(args.capture) if args.capture else None) as link:
+    live = LiveStream(args.live) if args.live else None
+    with open_link(args.port, args.baud, _key(args), Path(args.capture) if args.capture else None,
+                   live.message if live else None) as link:
         try:
             st = run(link, sc, sc.duration, args.input, show, args.link_timeout)
         except BoardFaulted as exc:
@@ -256,11 +274,15 @@ def _cmd_pil(args) -> int:
 
 def _cmd_board(args) -> int:
     from .virtual_board import serve, serve_pty
-    if args.pty:
-        return serve_pty(key=_key(args))
+    live = LiveStream(args.live) if args.live else None
     if args.qemu:
+        if live:
+            raise ConfigError("board --qemu --live: QEMU's UART goes to the client alone; stream from the client "
+                              "(`wmrtrack run --live`)")
         return _serve_qemu(_key(args), Path(args.image) if args.image else None)
-    return serve(args.listen, once=args.once, key=_key(args))
+    if args.pty:
+        return serve_pty(key=_key(args), live=live)
+    return serve(args.listen, once=args.once, key=_key(args), live=live)
 
 
 def _serve_qemu(key: bytes | None, image: Path | None) -> int:
@@ -391,6 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "as nav_msgs/Odometry, the command as geometry_msgs/Twist, every column on /wmrtrack/step)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="print no metrics table and no progress bar")
+    p.add_argument("--live", metavar="udp://HOST:PORT", help="stream each step as JSON over UDP at the pace of "
+                   "real time, for PlotJuggler's UDP server (JSON, timestamp field t) or any listener")
     p.set_defaults(fn=_cmd_sim)
 
     p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit; MIL-f64 vs SIL per step, and in closed loop where it contracts")
@@ -441,6 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-timeout", type=int, default=500, metavar="MS",
                    help="the board faults link_lost after this much silence (one period .. 2000 ms; default 500)")
     p.add_argument("--capture", help="record both directions to this capture file (kept on a fault or Ctrl-C)")
+    p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame from the board as JSON over UDP "
+                   "(PlotJuggler's UDP server, or any listener)")
     p.set_defaults(fn=_cmd_run)
 
     p = sub.add_parser("capture", help="record every frame both ways, after asking for HELLO and PARAMS, losslessly")
@@ -502,6 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image", help="with --qemu: the firmware ELF to run (default: `make firmware` in the source "
                    "tree, or $WMRTRACK_FIRMWARE)")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
+    p.add_argument("--live", metavar="udp://HOST:PORT", help="(host board) also stream every frame it sends as "
+                   "JSON over UDP, for PlotJuggler's UDP server or any listener")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): the board has it provisioned, and "
                    "commands need a valid tag")
     p.set_defaults(fn=_cmd_board)

@@ -35,11 +35,12 @@ class BoardError(RuntimeError):
 
 
 @contextmanager
-def open_link(url: str, baud: int = 460800, key: bytes | None = None, capture: Path | None = None):
-    """A Link to the board at ``url``; with ``capture``, recording both directions."""
+def open_link(url: str, baud: int = 460800, key: bytes | None = None, capture: Path | None = None, observer=None):
+    """A Link to the board at ``url``; with ``capture``, recording both directions; with
+    ``observer``, each received message given to it (live.LiveStream.message)."""
     recorder = CaptureWriter.for_link(capture, url, baud=baud) if capture is not None else None
     try:
-        link = Link(url, baudrate=baud, timeout=0.02, ack_timeout=0.5, key=key, recorder=recorder)
+        link = Link(url, baudrate=baud, timeout=0.02, ack_timeout=0.5, key=key, recorder=recorder, observer=observer)
     except Exception:
         if recorder is not None:
             recorder.close()

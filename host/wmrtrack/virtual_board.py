@@ -37,9 +37,9 @@ LINK_TIMEOUT_S = 0.5
 IDLE_SILENCE_S = 3.0
 
 
-def serve_pty(key: bytes | None = None, out=sys.stdout) -> int:
+def serve_pty(key: bytes | None = None, out=sys.stdout, live=None) -> int:
     """Serve the board on a new pseudo-terminal until interrupted; its path goes alone on
-    the first line of ``out``."""
+    the first line of ``out``. ``live``: a live.LiveStream given every frame the board sends."""
     import fcntl
     import tty
     master, slave = os.openpty()
@@ -48,7 +48,7 @@ def serve_pty(key: bytes | None = None, out=sys.stdout) -> int:
     print(os.ttyname(slave), file=out, flush=True)
     # (this process keeps the slave open, so the line stays up between clients)
     try:
-        why = _session(_PtyLine(master), None, key, drop_silent=False)
+        why = _session(_PtyLine(master), None, key, drop_silent=False, live=live)
         print(f"board stopped: {why}", file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         pass
@@ -83,9 +83,9 @@ class _PtyLine:
         pass
 
 
-def serve(listen: str, once: bool = False, key: bytes | None = None) -> int:
+def serve(listen: str, once: bool = False, key: bytes | None = None, live=None) -> int:
     """Serve clients one at a time, each session a fresh boot of the board; with ``key``
-    provisioned (signing on: commands need a valid tag)."""
+    provisioned (signing on: commands need a valid tag); ``live`` as serve_pty's."""
     url = urlparse(listen)
     try:
         port = url.port
@@ -102,7 +102,7 @@ def serve(listen: str, once: bool = False, key: bytes | None = None) -> int:
             conn, peer = srv.accept()
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             print(f"client {peer[0]}:{peer[1]} connected", flush=True)
-            why = _session(conn, srv, key)
+            why = _session(conn, srv, key, live=live)
             print(f"client {peer[0]}:{peer[1]} {why}", flush=True)
             if once:
                 return 0
@@ -124,7 +124,8 @@ def _refuse(srv: socket.socket) -> None:
     print(f"client {peer[0]}:{peer[1]} refused: another client is connected", flush=True)
 
 
-def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_silent: bool = True) -> str:
+def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_silent: bool = True,
+             live=None) -> str:
     """Serve one client (a socket, or the pty line) until it leaves or, with
     ``drop_silent``, stays silent past the link timeout; returns why the session ended.
     Bytes the board cannot take yet stay here (back-pressure), so nothing a client
@@ -143,11 +144,19 @@ def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_sil
     next_tick = time.monotonic()
     last_heard = time.monotonic()
     pending = b""
+    splitter = codec.Splitter()
 
     def flush() -> None:
         out = lib.host_link_pop(buf, 65536)
         if out:
-            conn.sendall(bytes(ffi.buffer(buf, out)))
+            data = bytes(ffi.buffer(buf, out))
+            conn.sendall(data)
+            if live is not None:
+                for f in splitter.feed(data)[0]:
+                    try:
+                        live.message(codec.decode(f))
+                    except codec.FrameError:       # the board's own frames decode; a view never stops it
+                        pass
 
     try:
         while True:

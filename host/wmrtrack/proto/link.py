@@ -8,6 +8,8 @@ decoded, each kind of failure, and frames lost by the peer's sequence numbers.
 
 With a recorder (``recorder=`` a capture.CaptureWriter), every frame is written to the
 capture as it was on the wire, both directions, received ones before they are decoded.
+With an observer (``observer=`` a callable, e.g. live.LiveStream.message), each frame
+received is given to it once decoded (a live view).
 
 With a key (``key=`` the 32 bytes of `wmrtrack keygen`), every frame sent is signed
 (firmware/proto/wmr_auth.h): the board's session comes from its HELLO, which the link
@@ -85,9 +87,10 @@ class LinkStats:
 class Link:
     def __init__(self, url: str, baudrate: int = 115200, timeout: float = 0.02, retries: int = 3,
                  ack_timeout: float = 0.2, backoff: float = 2.0, port=None, key: bytes | None = None,
-                 link_id: int = 0, recorder=None):
+                 link_id: int = 0, recorder=None, observer=None):
         self.signer = codec.Signer(key, link_id) if key is not None else None
         self.recorder = recorder
+        self.observer = observer
         self.port = port if port is not None else serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
         self.retries, self.ack_timeout, self.backoff = retries, ack_timeout, backoff
         self.splitter = codec.Splitter()
@@ -202,6 +205,8 @@ class Link:
             self.peer_seq = m.seq
             if m.name == "HELLO" and self.signer is not None:
                 self.signer.session = m.values["session"]      # a new boot: a new session
+            if self.observer is not None:
+                self.observer(m)
             self.inbox.append(m)
 
     def latest(self, name: str, timeout: float = 0.0) -> codec.Message | None:

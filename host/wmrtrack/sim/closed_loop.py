@@ -74,14 +74,15 @@ def calibration_steps(sc: Scenario) -> int:
 def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None = None,
         initials: Sequence[InitialState] | None = None, steps: int | None = None,
         seeds: Sequence[int] | None = None, controller=None, plant_backend: str = "numpy",
-        progress: Callable[[int], None] | None = None) -> Record:
+        progress: Callable[[int], None] | None = None,
+        on_step: Callable[[int, dict[str, np.ndarray]], None] | None = None) -> Record:
     """Run scenario ``sc`` for N robots (N = len(plants), default 1 robot of the scenario).
 
     ``seeds`` seeds each robot's sensor noise (default: the scenario's seed + robot index).
     ``controller`` replaces the model's controller (anything with ``start`` and ``step``).
     ``plant_backend`` "c" runs the float64 plant in C (sim/cplant.py: the same to rounding,
     for sweeps); "numpy" is the reference. ``progress(1)`` is called after each period
-    (a tqdm bar's ``update``)."""
+    (a tqdm bar's ``update``), ``on_step(k, columns)`` once row k is filled (a live view)."""
     plants = list(plants) if plants is not None else [sc.plant]
     initials = list(initials) if initials is not None else [sc.initial] * len(plants)
     if len(initials) != len(plants):
@@ -129,4 +130,6 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
         plant.advance(k, Ts, command, velocity)
         if progress is not None:
             progress(1)
+        if on_step is not None:
+            on_step(k, cols)
     return Record(cols, sc.name, model)

@@ -1,0 +1,92 @@
+"""A live view: every step, or every frame from a board, as one JSON object in a UDP
+datagram, the protocol of PlotJuggler's "UDP Server" source (JSON message protocol) and
+easy for any other listener.
+
+    wmrtrack sim --scenario field --live udp://127.0.0.1:9870
+    wmrtrack run --port /dev/ttyUSB0 --scenario field --live udp://127.0.0.1:9870
+    wmrtrack board --pty --live udp://127.0.0.1:9870
+
+A simulated step is ``{"t": t, "sim": {column: value, ...}}`` (the run file's columns,
+mode and fault by name); a frame from a board is ``{"t": seconds since the stream
+started, "<MESSAGE>": {field: value, ...}}`` in physical units (``TELEMETRY``,
+``STEP_RESULT``, ``HEARTBEAT``, ...). In PlotJuggler: Streaming, "UDP Server", the port,
+"JSON", and "use field as timestamp" = ``t``. A simulation streams at the pace of real
+time (it is a view, not a file: ``--out`` writes the file); a board at its own.
+
+UDP, because a view must never hold up a controller or a run: a datagram nobody reads
+is dropped by the network stack, not queued here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import time
+from urllib.parse import urlparse
+
+import numpy as np
+
+from .config import ConfigError
+
+
+def parse_udp(url: str) -> tuple[str, int]:
+    """``udp://HOST:PORT`` as (host, port), or a ConfigError naming what is wrong."""
+    u = urlparse(url)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme != "udp" or not u.hostname or not port:
+        raise ConfigError(f"--live {url}: expected udp://HOST:PORT with 1 <= PORT <= 65535")
+    return u.hostname, port
+
+
+def _plain(v):
+    """A JSON value: numpy scalars as Python's, NaN and infinities as null (JSON has none)."""
+    if isinstance(v, (np.generic,)):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, bytes):
+        return v.hex()
+    return v
+
+
+class LiveStream:
+    """Datagrams to ``udp://HOST:PORT``; ``pace`` makes ``step`` wait for real time."""
+
+    def __init__(self, url: str, pace: bool = False):
+        self.address = parse_udp(url)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.pace = pace
+        self.started = time.monotonic()
+        self.sent = 0
+
+    def send(self, doc: dict) -> None:
+        try:
+            self.sock.sendto(json.dumps(doc, separators=(",", ":")).encode(), self.address)
+            self.sent += 1
+        except OSError:         # nobody listening (ICMP unreachable) or a full buffer: a view may drop
+            pass
+
+    def step(self, t: float, values: dict) -> None:
+        """One simulated step at run time ``t``."""
+        if self.pace:
+            wait = self.started + t - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+        self.send({"t": float(t), "sim": {k: _plain(v) for k, v in values.items()}})
+
+    def message(self, m) -> None:
+        """One decoded frame (a codec.Message) from a board."""
+        self.send({"t": time.monotonic() - self.started, m.name: {k: _plain(v) for k, v in m.values.items()}})
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> "LiveStream":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
