@@ -1,4 +1,4 @@
-"""The baseline controllers of SPEC §10 (kin-pi, kin-only, dcl-const-eso) and the
+"""The baseline controllers of design §10 (kin-pi, kin-only, dcl-const-eso) and the
 comparisons the evaluation reports: dcl against kin-pi on field-raw and field, Remark 3's ESO
 peaking, and how the ranking depends on the UWB rate. The C core's agreement with
 these baselines is in test_lockstep.py."""

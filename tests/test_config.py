@@ -159,7 +159,7 @@ def test_every_shipped_scenario_loads():
     ("safety", "max_position_error", 3e38), ("safety", "max_v_error", 21.0), ("safety", "max_omega_error", 1e6),
 ])
 def test_no_failsafe_can_be_switched_off_by_a_huge_bound(paper, where, name, value):
-    """Every timeout and divergence bound has an upper bound with its reason (SPEC §9);
+    """Every timeout and divergence bound has an upper bound with its reason (design §9);
     the C core refuses the same value naming the same parameter."""
     from wmrtrack.core import first_broken, load
     cfg = paper.controller

@@ -1,4 +1,4 @@
-"""The inner-loop blocks against values derived by hand (SPEC §6, §7)."""
+"""The inner-loop blocks against values derived by hand (design §6, §7)."""
 
 import math
 
@@ -103,7 +103,7 @@ def test_eso_gain_rises_from_zero_monotonically(num):
         assert eso_gain(num, num.arr([1e9]), eps)[0] == 1.0
 
 
-# ---- one step of the law and the updates from a chosen state, by hand (SPEC §6, §7) ----
+# ---- one step of the law and the updates from a chosen state, by hand (design §6, §7) ----
 #
 # Channel v of Table 1 (R 10, alpha1 12, alpha2 150, eps 0.1, b0 3.5, k1 4, k2 50, k3 12,
 # rho 0.5, sigma 0.01), Ts = 0.01, t = 2 s, the state z1 0.3, z2 0.1, yhat 0.25, dhat -0.4,

@@ -45,7 +45,7 @@ def test_every_controller_is_bit_exact(name, scenario):
 
 
 def test_paper_table1_faults_identically():
-    """Table 1's b0_omega = 1.0 diverges (SPEC §6): both models must trip the divergence
+    """Table 1's b0_omega = 1.0 diverges (design §6): both models must trip the divergence
     bound at the same step, and the run must really end there."""
     sc = load_scenario("paper-table1")
     r = lockstep_scenario(sc, steps=400)

@@ -1,4 +1,4 @@
-"""Run metrics (SPEC §10) on arrays whose answers are known by hand."""
+"""Run metrics (design §10) on arrays whose answers are known by hand."""
 
 import math
 
@@ -62,5 +62,25 @@ def test_effort_total_variation_and_eso_peak_of_known_arrays():
     assert m["peak_tau"] == 2.0
     assert m["effort"] == pytest.approx((1 + 4 + 4 + 0) * 0.5, rel=1e-15)
     assert m["tau_tv"] == pytest.approx(3 + 4 + 2, rel=1e-15)
-    assert m["duty_tv"] == pytest.approx(0.2 + 0.4 + 0.0, rel=1e-12)
+    assert m["duty_tv"] == pytest.approx((0.2 + 0.4 + 0.0) / (4 * 0.5), rel=1e-12)     # per second of run
     assert m["eso_peak_v"] == 9.0               # t = 0, 0.5, 1.0 are the first second; 1.5 is not
+
+
+def test_robot_frame_errors_of_known_poses():
+    """A robot at the origin facing +y (theta = pi/2), its reference 3 m ahead and 4 m to
+    its right: along-track +3 (behind), lateral -4 (the reference is to the right)."""
+    from wmrtrack.analysis.metrics import robot_frame_errors
+    cols = {"x": np.array([0.0]), "y": np.array([0.0]), "theta": np.array([math.pi / 2]),
+            "xr": np.array([4.0]), "yr": np.array([3.0]), "thetar": np.array([math.pi / 2])}
+    along, lateral = robot_frame_errors(cols)
+    assert along[0] == pytest.approx(3.0, abs=1e-15) and lateral[0] == pytest.approx(-4.0, abs=1e-15)
+
+
+def test_moving_mean_of_a_known_array():
+    from wmrtrack.analysis.metrics import moving_mean
+    a = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    # centred windows of 3, two samples at either end
+    assert moving_mean(a, 3).tolist() == [1.5, 2.0, 3.0, 4.0, 5.0, 5.5]
+    assert moving_mean(a, 1).tolist() == a.tolist()
+    with_nan = np.array([1.0, np.nan, 3.0])
+    assert moving_mean(with_nan, 3).tolist() == [1.0, 2.0, 3.0]

@@ -1,4 +1,4 @@
-"""The kinematic controller (SPEC §5) against its Lyapunov proof (paper, Theorem 1)."""
+"""The kinematic controller (design §5) against its Lyapunov proof (paper, Theorem 1)."""
 
 import numpy as np
 import pytest

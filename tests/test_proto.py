@@ -251,7 +251,7 @@ def test_the_link_budget_fits_hil_at_100_hz_on_the_boards_baud_rate(capsys):
     """The budget from the schema: TELEMETRY at 50 Hz fits half of a 115200-baud radio;
     HIL at 100 Hz (a STEP_RESULT every period) does not fit 115200 (175 %: the reason the
     link is faster) and fits under half of the STM32F407's link rate, the one HELLO
-    reports; README.md's table is the one budget.table() writes."""
+    reports; docs/protocol.md's table is the one budget.table() writes."""
     import re
     from pathlib import Path
 
@@ -265,7 +265,8 @@ def test_the_link_budget_fits_hil_at_100_hz_on_the_boards_baud_rate(capsys):
     baud = int(re.search(r"#define LINK_BAUD (\d+)u", board).group(1))
     assert budget.load(hil, baud) <= 0.5, (baud, budget.load(hil, baud))
     assert budget.frame_bytes("STEP_RESULT") == 198
-    assert budget.table() in (root / "README.md").read_text(), "README's link budget is stale: paste budget.table()"
+    assert budget.table() in (root / "docs" / "protocol.md").read_text(), \
+        "docs/protocol.md's link budget is stale: paste budget.table()"
     with capsys.disabled():
         print("\n  bytes per frame: " + ", ".join(f"{k} {budget.frame_bytes(k)}" for k in sorted(MESSAGES)))
         print("  " + budget.table().replace("\n", "\n  "))
@@ -442,12 +443,12 @@ def test_the_digest_leaves_out_exactly_step_results_k_and_cycle_counts():
     assert int(re.search(r"#define STEP_DIGEST_START (\d+)u", app).group(1)) == codec.DIGEST_START
 
 
-def test_the_readme_table_gives_the_frame_sizes_on_the_wire():
-    """Every fixed-size message's 'bytes on the wire' in README.md is what the codec
-    writes (COBS, CRC and delimiter included)."""
+def test_the_protocol_docs_table_gives_the_frame_sizes_on_the_wire():
+    """Every fixed-size message's 'bytes on the wire' in docs/protocol.md is what the
+    codec writes (COBS, CRC and delimiter included)."""
     import re
     from pathlib import Path
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    readme = (Path(__file__).resolve().parent.parent / "docs" / "protocol.md").read_text()
     rows = re.findall(r"^\| ([A-Z_ /]+) \| [\d /]+ \| [a-z /]+ \| ([\d /]+) \|", readme, re.M)
     checked = 0
     for names, sizes in rows:

@@ -1,4 +1,4 @@
-"""The reference generator (SPEC §4) against hand-derived trajectories."""
+"""The reference generator (design §4) against hand-derived trajectories."""
 
 import numpy as np
 import pytest

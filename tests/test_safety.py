@@ -1,4 +1,4 @@
-"""Modes and faults of SPEC §9, and duty saturation with conditional integration."""
+"""Modes and faults of design §9, and duty saturation with conditional integration."""
 
 from dataclasses import replace
 
@@ -136,7 +136,7 @@ def test_measurement_rounds_once_to_float32_and_wraps_theta():
     assert m["theta"][0] == np.float32(-np.pi + 0.1)
 
 
-# ---- every accepted configuration keeps every failsafe (SPEC §9) ----------------------
+# ---- every accepted configuration keeps every failsafe (design §9) ----------------------
 
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402

@@ -147,7 +147,7 @@ def test_cli_sweep(tmp_path):
     assert "true_xe_std" in p.stdout and "robot-steps/s" in p.stdout
     assert "sweep paper: 4 runs x 2 controllers" in p.stderr
     assert "chunk/s" not in p.stderr        # the progress bar is for a terminal (test_cli.py), not a pipe
-    assert "paired: controller - kin-pi on the same runs" in p.stdout and "duty total variation [1]:" in p.stdout
+    assert "paired: controller - kin-pi on the same runs" in p.stdout and "duty total variation per s [1/s]:" in p.stdout
     doc = json.loads(out.read_text())
     assert doc["runs"] == 4
     tv = doc["statistics"]["dcl"]["duty_tv"]

@@ -47,7 +47,7 @@ def late_error_and_tv(sc, cfg, draws) -> tuple[np.ndarray, np.ndarray]:
         if m["final_mode"] != "RUN":
             raise RuntimeError(f"{sc.name}: a run ended in {m['final_mode']}")
     err = np.array([math.hypot(m["true_xe_std_late"], m["true_ye_std_late"]) for m in metrics])
-    tv = np.array([m["duty_tv"] for m in metrics]) / (sc.steps * sc.controller.Ts)
+    tv = np.array([m["duty_tv"] for m in metrics])          # per second already
     return err, tv
 
 

@@ -1,5 +1,5 @@
 /* wmr: the double closed-loop trajectory tracker of Yang et al. (2020) as a fixed-step
- * C99 library (SPEC §5-§7, §9). Freestanding: no malloc, no stdio, no libm, no double.
+ * C99 library (design §5-§7, §9). Freestanding: no malloc, no stdio, no libm, no double.
  * Bit-identical to the float32 golden model (host/wmrtrack/golden/), which is the
  * executable specification of every expression and its operation order.
  *
@@ -108,7 +108,7 @@ typedef struct {
     float phi;      /* ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi) */
 } wmr_gains_t;
 
-/* Which velocity loops run inside the outer loop (SPEC §10's controllers). */
+/* Which velocity loops run inside the outer loop (design §10's controllers). */
 typedef enum {
     WMR_LOOP_DCL = 0,      /* TD + ESO + ISMC per channel: the paper */
     WMR_LOOP_PI = 1,       /* PI per channel with conditional integration: the classic fallback */
@@ -128,7 +128,7 @@ typedef enum {
     WMR_REF_SQUARE = 3     /* v, side, turn_rate: durations rounded to whole steps */
 } wmr_ref_kind_t;
 
-/* The reference unicycle of SPEC §4; which speeds apply depends on kind. */
+/* The reference unicycle of design §4; which speeds apply depends on kind. */
 typedef struct {
     uint32_t kind;         /* wmr_ref_kind_t */
     float x0, y0, theta0;  /* initial pose, m, m, rad */
@@ -140,7 +140,7 @@ typedef struct {
     float turn_rate;       /* rad/s (square), > 0 */
 } wmr_reference_t;
 
-/* The sensor front-end and pose estimate (SPEC §8), for raw frames. Rules: radius,
+/* The sensor front-end and pose estimate (design §8), for raw frames. Rules: radius,
  * half track, timeouts, margin and consistency > 0; cpr in 1..65535; signs +-1;
  * gyro_full_scale 250/500/1000/2000; calib samples 1..4096; 0 <= mag_gain <= 1;
  * 0 < uwb_gain <= 1; anchors finite and not collinear (|det| >= 0.01 m^2); estimator
@@ -223,7 +223,7 @@ typedef struct {
     float x, y, theta, v, omega;
 } wmr_measured_t;
 
-/* What the firmware reads from its hardware in one period (SPEC §8). */
+/* What the firmware reads from its hardware in one period (design §8). */
 typedef struct {
     uint16_t enc_L, enc_R;       /* encoder timer counters (16-bit, wrapping) */
     uint8_t enc_fresh;           /* 1: the counters were read this period */
@@ -273,7 +273,7 @@ typedef struct {
     float u;           /* applied channel input: v tauL + tauR, omega tauR - tauL (N m) */
 } wmr_channel_out_t;
 
-/* Everything a step computes (SPEC §7 step 8). In IDLE and FAULT every field is 0 and
+/* Everything a step computes (design §7 step 8). In IDLE and FAULT every field is 0 and
  * the channel states are the held ones; a step that detects bad_input or nonfinite
  * records 0 for its computed fields, a divergence step the values that tripped it. */
 typedef struct {
@@ -383,7 +383,7 @@ void wmr_stop(wmr_ctx_t *ctx);
  * WMR_FAULT_LINK_LOST); the next wmr_step outputs 0. Ignored unless RUN. */
 void wmr_force_fault(wmr_ctx_t *ctx, wmr_fault_t code);
 
-/* One control period (SPEC §7), in this order, every state update using step-k values:
+/* One control period (design §7), in this order, every state update using step-k values:
  *  1. measured x, y, theta (wrapped to (-pi, pi]), v, omega;
  *  2. reference at t = (k - k_run) Ts: (vr, omegar), pose (xr, yr, thetar);
  *  3. outer loop: xe = xr - x, ye = yr - y, thetae = wrap(thetar - theta),

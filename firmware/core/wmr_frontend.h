@@ -1,4 +1,4 @@
-/* wmr_frontend: the sensor front-end, pose estimate and PWM mapping (SPEC §8), private
+/* wmr_frontend: the sensor front-end, pose estimate and PWM mapping (design §8), private
  * to the core. Mirrors host/wmrtrack/golden/frontend.py operation for operation. */
 #ifndef WMR_FRONTEND_H
 #define WMR_FRONTEND_H

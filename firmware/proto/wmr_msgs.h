@@ -167,7 +167,7 @@ typedef struct {
 size_t wmr_msg_set_streams_pack(const wmr_msg_set_streams_t *m, uint8_t *buf);
 int wmr_msg_set_streams_unpack(wmr_msg_set_streams_t *m, const uint8_t *buf, size_t len);
 
-/* SET_TRAJECTORY (command): the reference of SPEC §4, validated with the rest of the configuration */
+/* SET_TRAJECTORY (command): the reference of design §4, validated with the rest of the configuration */
 typedef struct {
     uint8_t ref_kind;
     float ref_x0;

@@ -1,7 +1,7 @@
 """Typed parameters of the controller and the plant, and the rules they must obey.
 
-Every value is in SI units (SPEC §2). ``validate_controller`` applies the rules of
-SPEC §6 and of the discrete step (§7) in the arithmetic of a numeric mode, so the
+Every value is in SI units (design §2). ``validate_controller`` applies the rules of
+design §6 and of the discrete step (§7) in the arithmetic of a numeric mode, so the
 float32 golden model and the C core refuse exactly the same parameter sets.
 A refused set raises :class:`ConfigError` naming each parameter, its value and the
 rule it breaks.
@@ -50,7 +50,7 @@ class ChannelGains:
 
 @dataclass(frozen=True)
 class Safety:
-    """Divergence bounds of SPEC §9: beyond any of them the controller faults."""
+    """Divergence bounds of design §9: beyond any of them the controller faults."""
 
     max_position_error: float = 5.0   # m, |(xe, ye)|
     max_v_error: float = 10.0         # m/s, |vK - v|
@@ -63,7 +63,7 @@ GYRO_LSB_PER_DPS = {250: 131.0, 500: 65.5, 1000: 32.8, 2000: 16.4}
 
 @dataclass(frozen=True)
 class FrontEnd:
-    """The firmware's sensor front-end and pose estimate (SPEC §8); used for raw frames."""
+    """The firmware's sensor front-end and pose estimate (design §8); used for raw frames."""
 
     wheel_radius: float = 0.0635      # m
     half_track: float = 0.166         # m, b
@@ -135,7 +135,7 @@ class ControllerConfig:
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Physical parameters of the robot (SPEC §3)."""
+    """Physical parameters of the robot (design §3)."""
 
     m: float = 4.5       # kg
     d: float = 0.2       # m, mass centre ahead of the wheel axle
@@ -162,7 +162,7 @@ VELOCITY_LOOPS = ("dcl", "pi", "ideal")
 #: (`make choose-phi`; README, "Controllers")
 DCL_BL_PHI = (0.3, 0.25)
 
-#: the controllers compared (SPEC §10): name -> (velocity_loop, eso_gain, the ISMC's
+#: the controllers compared (design §10): name -> (velocity_loop, eso_gain, the ISMC's
 #: boundary layers (phi_v, phi_omega), None where the loop has no ISMC)
 CONTROLLERS = {
     "dcl": ("dcl", "time-varying", (0.0, 0.0)),      # the paper: g(t) = (2/pi) atan(eps t), k3 sign(s)
@@ -185,7 +185,7 @@ def with_controller(cfg: ControllerConfig, name: str) -> ControllerConfig:
     return cfg
 
 
-#: Upper bounds of the failsafes (SPEC §9: no accepted configuration can switch one off):
+#: Upper bounds of the failsafes (design §9: no accepted configuration can switch one off):
 #: (largest value, why). The C core's wmr.c holds the same numbers in the same order.
 SAFETY_LIMITS = {
     "max_position_error": (100.0, "beyond any area UWB anchors cover"),
@@ -332,7 +332,7 @@ def validate_plant(p: PlantParams) -> None:
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """The virtual unicycle of SPEC §4. Which speeds apply depends on ``kind``:
+    """The virtual unicycle of design §4. Which speeds apply depends on ``kind``:
 
     circle: v, omega (constant)       line: v
     figure8: v, omega0, period        (omega_r = omega0 sin(2 pi t / period))

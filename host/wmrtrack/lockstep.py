@@ -193,7 +193,7 @@ class ScenarioCheck:
 
 
 def check_scenario(sc: Scenario, core: CoreLib | None = None, progress: Progress = QUIET) -> ScenarioCheck:
-    """Every lockstep check of SPEC §11 on scenario ``sc``: one bar of three runs' steps
+    """Every lockstep check of design §11 on scenario ``sc``: one bar of three runs' steps
     (the lockstep, then MIL-f64 and SIL alone, skipped where the bounds do not apply)."""
     with progress.stage(f"lockstep {sc.name}", 3 * sc.steps, "step") as bar:
         result = lockstep_scenario(sc, core=core, per_step=True, progress=bar.update)

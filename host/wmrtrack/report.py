@@ -2,7 +2,7 @@
 
 Runs the ``paper`` scenario (the paper's simulation), the ``field-raw`` scenario (its
 experiment as far as it is described, with its raw sensor path) and ``field`` (the same
-with the EKF pose estimate) with every controller of SPEC §10, and writes
+with the EKF pose estimate) with every controller of design §10, and writes
 ``report.md`` with PNG figures that mirror the paper's:
 
 =========  =====================================================================
@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .analysis.metrics import run_metrics, true_errors
+from .analysis.metrics import moving_mean, robot_frame_errors, run_metrics, true_errors
 from .analysis.runio import atomic_write, with_mode_names, write_run
 from .config import CONTROLLERS, with_controller
 from .progress import QUIET, Progress
@@ -129,13 +129,21 @@ def _plane(ax, title: str) -> None:
     ax.set_title(title)
 
 
+def _symmetric_limits(values: np.ndarray, margin: float, floor: float = 1e-3) -> tuple[float, float]:
+    """(-lim, lim) around the 99th percentile of |values| times ``margin``: the outliers
+    of a noisy trace do not squash the rest; at least ``floor`` (and that, with no data)."""
+    finite = np.abs(values[np.isfinite(values)])
+    lim = max(float(np.percentile(finite, 99)) * margin if finite.size else 0.0, floor)
+    return -lim, lim
+
+
 def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     plt = _pyplot()
     files = {}
 
     def save(fig, key, name, caption):
         fig.tight_layout()
-        fig.savefig(out / name, dpi=100)
+        fig.savefig(out / name, dpi=100, bbox_inches="tight")      # legends outside the axes included
         plt.close(fig)
         files[key] = (name, caption)
 
@@ -162,10 +170,14 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     pc = runs.get(("paper", "dcl-const-eso"))
     for row, (ch, unit) in enumerate((("v", "m/s²"), ("w", "rad/s²"))):
         ax = axs[row, 0]
-        ax.plot(t, felt[ch], "C7", lw=0.6, label="felt: Δy/Ts - b0 u")
+        # the felt disturbance is a difference quotient: noisy sample to sample; its 0.2 s
+        # moving mean is what the estimate should follow, drawn over it and over d̂
+        ax.plot(t, felt[ch], "C7", lw=0.5, alpha=0.5, label="felt: Δy/Ts - b0 u")
         ax.plot(t, p.cols[f"{ch}_dhat"], "C0", lw=1.2, label="ESO estimate d̂")
+        ax.plot(t, moving_mean(felt[ch], round(0.2 / Ts)), "C3", lw=1.0, label="felt, 0.2 s moving mean")
+        ax.set_ylim(*_symmetric_limits(felt[ch][t > min(2.0, float(t[-1]) / 2)], 1.3))
         ax.set_ylabel(f"d_{ch} [{unit}]")
-        ax.legend(loc="upper right")
+        ax.legend(loc="upper right", fontsize=8)
         ax.grid(True, alpha=0.3)
         ax = axs[row, 1]
         first = t <= 2.0
@@ -194,20 +206,37 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     axs[-1].set_xlabel("t [s]")
     save(fig, "fig8", "fig08_velocity.png", "ESO velocity estimates against the plant's and the desired velocities.")
 
-    fig, axs = plt.subplots(2, 1, figsize=(8, 5.5), sharex=False)
-    for ax, scn in zip(axs, ("paper", "field")):
+    # the switching term chatters at the control rate: over a whole run the raw torque is a
+    # solid band, so the left column draws its 0.5 s moving mean over it and the right
+    # column one second of it sample by sample
+    fig, axs = plt.subplots(2, 2, figsize=(12, 5.8), gridspec_kw={"width_ratios": [2.2, 1]})
+    for row, scn in enumerate(("paper", "field")):
         r = runs.get((scn, "dcl"))
         if r is None:
             continue
-        ax.plot(r.cols["t"], r.cols["tauL"], "C0", lw=0.7, label="τL")
-        ax.plot(r.cols["t"], r.cols["tauR"], "C1", lw=0.7, label="τR")
+        tt = r.cols["t"]
+        w0 = min(30.0, float(tt[-1]) - 1.0)
+        zoom = (tt >= w0) & (tt <= w0 + 1.0)
+        ax = axs[row, 0]
+        for side, col in (("tauL", "C0"), ("tauR", "C1")):
+            tau = np.asarray(r.cols[side], float)
+            ax.plot(tt, tau, col, lw=0.4, alpha=0.25)
+            ax.plot(tt, moving_mean(tau, round(0.5 / Ts)), col, lw=1.4, label=f"{side[:3]}{side[3:]} (0.5 s mean)")
+        ax.axvspan(w0, w0 + 1.0, color="k", alpha=0.08, lw=0)
         ax.set_ylabel(f"{scn}: torque [N m]")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right")
-    axs[0].set_title("Fig. 9: wheel torques (dcl)")
-    axs[-1].set_xlabel("t [s]")
+        ax.legend(loc="upper right", fontsize=8)
+        ax = axs[row, 1]
+        for side, col in (("tauL", "C0"), ("tauR", "C1")):
+            ax.plot(tt[zoom], np.asarray(r.cols[side], float)[zoom], col, lw=0.8, marker=".", ms=3, label=side)
+        ax.set_title(f"{scn}: {w0:g}–{w0 + 1:g} s, every period", fontsize=9)
+        ax.grid(True, alpha=0.3)
+    axs[0, 0].set_title("Fig. 9: wheel torques of dcl (faint: every period; bold: 0.5 s moving mean)")
+    axs[-1, 0].set_xlabel("t [s]")
+    axs[-1, 1].set_xlabel("t [s]")
     save(fig, "fig9", "fig09_torques.png", "Wheel torques of dcl: paper (ideal torque) and field "
-         "(duty-saturated DC motors).")
+         "(duty-saturated DC motors); left the whole run with its moving mean, right one second (the shaded "
+         "window) period by period, where the switching term's chattering is visible.")
 
     ctrls = [c for c in CONTROLLERS if ("field", c) in runs]
     f0 = runs[("field", ctrls[0])]
@@ -218,7 +247,28 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
         col, ls = STYLE[c]
         ax.plot(runs[("field", c)].cols["x"], runs[("field", c)].cols["y"], color=col, ls=ls, lw=1.1, label=c)
     _plane(ax, "Fig. 10: trajectories on field (true pose)")
-    save(fig, "fig10", "fig10_trajectories.png", "Every controller's true trajectory on field against the reference.")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
+    # the offsets are millimetres on a 2 m circle: an inset 10 x zoomed on the late lap
+    # at the reference's last point shows them
+    late = run_mask & (f0.cols["t"] > float(f0.cols["t"][-1]) - 4.0)
+    cx, cy = float(f0.cols["xr"][-1]), float(f0.cols["yr"][-1])
+    half = 0.06
+    ins = ax.inset_axes([0.3, 0.3, 0.4, 0.4])
+    ins.plot(f0.cols["xr"][late], f0.cols["yr"][late], "k--", lw=1.2)
+    for c in ctrls:
+        col, ls = STYLE[c]
+        rr = runs[("field", c)].cols
+        sel = (rr["mode"] == "RUN") & (rr["t"] > float(rr["t"][-1]) - 4.0)
+        ins.plot(rr["x"][sel], rr["y"][sel], color=col, ls=ls, lw=1.1)
+    ins.set_xlim(cx - half, cx + half)
+    ins.set_ylim(cy - half, cy + half)
+    ins.set_aspect("equal")
+    ins.tick_params(labelsize=7)
+    ins.set_title(f"last 4 s, ±{1e3 * half:.0f} mm", fontsize=8)
+    ax.indicate_inset_zoom(ins, edgecolor="0.4")
+    fig.set_size_inches(9.5, 6.5)
+    save(fig, "fig10", "fig10_trajectories.png", "Every controller's true trajectory on field against the reference; "
+         "the inset zooms on the last 4 s around the reference's final point.")
 
     for key, err, label, unit in (("fig11", "xe", "x", "m"), ("fig12", "ye", "y", "m"),
                                   ("fig13", "thetae", "θ", "rad")):
@@ -233,6 +283,27 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
         ax.legend(loc="upper right", ncol=2)
         ax.set_title(f"Fig. {key[3:]}: {label} tracking error on field (true pose)")
         save(fig, key, f"{key[:3]}{key[3:]}_{err}.png", f"{label} tracking error of each controller on field.")
+
+    fig, axs = plt.subplots(2, 1, figsize=(9, 5.8), sharex=True)
+    for c in ctrls:
+        r = runs[("field", c)]
+        col, ls = STYLE[c]
+        along, lateral = robot_frame_errors(r.cols)
+        for ax, e in zip(axs, (along, lateral)):
+            ax.plot(r.cols["t"], 1e3 * moving_mean(e, round(0.5 / Ts)), color=col, ls=ls, lw=1.1, label=c)
+    for ax, what in zip(axs, ("along-track error ex [mm]\n(> 0: behind)", "lateral error ey [mm]\n(> 0: to the left)")):
+        ax.set_ylabel(what)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.grid(True, alpha=0.3)
+        after = min(5.0, float(f0.cols["t"][-1]) / 4)
+        ax.set_ylim(*_symmetric_limits(1e3 * np.concatenate([robot_frame_errors(runs[("field", c)].cols)[i][
+            runs[("field", c)].cols["t"] > after] for c in ctrls for i in (0, 1)]), 1.2, floor=1.0))
+    axs[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=8)
+    axs[0].set_title("Fig. 16: the true pose error in the robot frame on field (0.5 s moving mean)")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, "fig16", "fig16_robot_frame.png", "Along-track and lateral errors of every controller on field, "
+         "in the robot's own frame, where the offsets the analysis discusses are constant rather than rotating "
+         "with the circle (0.5 s moving mean; the y range leaves out the first 5 s).")
 
     fig, ax = plt.subplots(figsize=(6.5, 6))
     ax.plot(p.cols["xr"], p.cols["yr"], "k--", lw=1.2, label="reference")
@@ -299,7 +370,6 @@ def _monte_carlo_lines(results, figure) -> list[str]:
     verdict = {}
     for name, res in results.items():
         st, summ = res.statistics("kin-pi"), res.summary()
-        seconds = res.robot_steps / (len(res.metrics) * len(res.draws)) * load_scenario(name).controller.Ts
         for c in res.metrics:
             pos, th, tv = st[c]["true_pos_std_late"], st[c]["true_thetae_std_late"], st[c]["duty_tv"]
             if pos is None:
@@ -310,7 +380,7 @@ def _monte_carlo_lines(results, figure) -> list[str]:
                                          + ("*" if p["ci_low"] > 0 or p["ci_high"] < 0 else ""))
             lines.append(f"| {name} × {runs} | {c} | {1e3 * pos['median']:.1f} [{1e3 * pos['ci_low']:.1f}, "
                          f"{1e3 * pos['ci_high']:.1f}] | {1e3 * pos['p95']:.1f} | {pair} | {1e3 * th['median']:.2f} | "
-                         f"{tv['median'] / seconds:.1f} | {summ[c]['faults']['count']} |")
+                         f"{tv['median']:.1f} | {summ[c]['faults']['count']} |")
         bl = st["dcl-bl"]["true_pos_std_late"]
         if bl is not None:
             verdict[name] = (bl["paired"], st["dcl-bl"]["duty_tv"]["median"] / st["dcl"]["duty_tv"]["median"])
@@ -360,11 +430,7 @@ def robot_frame_offsets(cols, after: float) -> dict[str, float]:
     along the track (ex, > 0: behind the reference) and lateral (ey, > 0: to the left)."""
     t = np.asarray(cols["t"], float)
     late = (cols["mode"] == "RUN") & (t > after)
-    err = true_errors(cols)
-    th = np.asarray(cols["theta"], float)[late]
-    xe, ye = err["xe"][late], err["ye"][late]
-    ex = np.cos(th) * xe + np.sin(th) * ye
-    ey = -np.sin(th) * xe + np.cos(th) * ye
+    ex, ey = (e[late] for e in robot_frame_errors(cols))
     return {"along": float(ex.mean()), "along_std": float(ex.std()),
             "lateral": float(ey.mean()), "lateral_std": float(ey.std())}
 
@@ -411,11 +477,13 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32", p
     late = min(20.0, runs[("paper", "dcl")].scenario.duration / 2)
 
     pi = runs[("paper", "kin-pi")].scenario.controller
+    scenarios_run = {s: r.scenario for (s, _), r in runs.items()}       # in the order they were run
     lines = ["# wmrtrack report: the double closed-loop tracker against its baselines", "",
              f"Generated by `wmrtrack report` with the {model} model"
-             + (f", runs shortened to {duration:g} s" if duration else "") + ". Scenarios: "
-             + "; ".join(f"`{s}` ({runs[(s, 'dcl')].scenario.description})" for s in SCENARIOS) + ".",
-             "", "Controllers (SPEC §10): `dcl` the paper's double loop; `dcl-const-eso` the same with "
+             + (f", runs shortened to {duration:g} s" if duration else "") + ". Scenarios (every one in the "
+             "tables below): " + "; ".join(f"`{s}` ({sc.description})" for s, sc in scenarios_run.items())
+             + f"; and the Monte Carlo's {', '.join(f'`{s}`' for s in MONTE_CARLO[0])}.",
+             "", "Controllers (design §10): `dcl` the paper's double loop; `dcl-const-eso` the same with "
              "g ≡ 1 (Remark 3); `kin-pi` the same outer loop with PI velocity loops "
              f"(kp = {pi.v.kp:g} /s, ki = {pi.v.ki:g} /s² for v, {pi.omega.kp:g} and {pi.omega.ki:g} for ω; "
              "conditional integration); `dcl-bl` the paper's with k3·sat(s/φ) for k3·sign(s) "
@@ -434,7 +502,7 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32", p
         lines.append(f"| {scn} | {c} | {_fmt(m['true_xe_std'])} | {_fmt(m['true_ye_std'])} | "
                      f"{_fmt(m['true_thetae_std'])} | {_fmt(m['true_xe_std_late'])} | {_fmt(m['true_ye_std_late'])} | "
                      f"{_fmt(m['true_thetae_std_late'])} | {_fmt(m['peak_tau'])} | "
-                     f"{_fmt(m['duty_tv'] / r.scenario.duration, 3)} | {m['fault'] or '–'} |")
+                     f"{_fmt(m['duty_tv'], 3)} | {m['fault'] or '–'} |")
     for name, (sx, sy, st) in PAPER_TABLE2.items():
         lines.append(f"| paper's Table 2 | {name} | {sx} | {sy} | {st} | | | | | | |")
     lines += ["", "Duty TV is the total variation of both wheels' duty per second of run, a measure of "
@@ -527,7 +595,7 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32", p
     lines += _monte_carlo_lines(mc, _monte_carlo_figure(mc, out))
 
     lines += ["## Figures", ""]
-    for key in ("fig6", "fig7", "fig8", "fig9", "fig10", "fig11", "fig12", "fig13", "fig14"):
+    for key in ("fig6", "fig7", "fig8", "fig9", "fig10", "fig11", "fig12", "fig13", "fig16", "fig14"):
         name, caption = files[key]
         lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
     lines += ["## Runs", "", "Every run is in `runs/` (NPZ: `wmrtrack metrics runs/*.npz`, `wmrtrack plot`).",

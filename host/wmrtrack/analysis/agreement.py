@@ -1,5 +1,5 @@
 """Agreement of the float64 golden model with float32 (MIL-f32, SIL, PIL) within
-tolerances derived from float32 rounding, in two forms (SPEC §11):
+tolerances derived from float32 rounding, in two forms (design §11):
 
 - **per step** (valid on every scenario): MIL-f64 takes MIL-f32's state before each step
   (bit-identical to SIL's: lockstep checks that first) and the same input frame; every
@@ -157,7 +157,7 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
     Ts = cfg.Ts
     S: dict[str, np.ndarray] = {}
 
-    # 1. measured state: exact float32 inputs, or the front-end's computation (SPEC §8)
+    # 1. measured state: exact float32 inputs, or the front-end's computation (design §8)
     if raw_frame is None:
         E = {f: np.zeros_like(a["xe"]) for f in ("x", "y", "theta", "v", "omega")}
     else:
@@ -298,7 +298,7 @@ def _fal(e: np.ndarray, rho: float, sigma: float) -> np.ndarray:
 
 
 def _u_command(cfg, ch: str, p: str, out: dict) -> np.ndarray:
-    """A channel's commanded input u (SPEC §6) in float64 from the step's outputs."""
+    """A channel's commanded input u (design §6) in float64 from the step's outputs."""
     g = getattr(cfg, ch)
     val = {f: np.asarray(out[p + f], float) for f in ("z2", "dhat", "I", "e", "s")}
     if cfg.velocity_loop == "dcl":

@@ -1,4 +1,4 @@
-"""Run metrics (SPEC §10), from one robot's columns.
+"""Run metrics (design §10), from one robot's columns.
 
 Tracking statistics use the rows in RUN. ``*_rms`` is the root mean square and
 ``*_std`` the standard deviation (Table 2 of the paper reports standard deviations),
@@ -46,6 +46,29 @@ def true_errors(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {"xe": np.asarray(cols["xr"], float) - np.asarray(cols["x"], float),
             "ye": np.asarray(cols["yr"], float) - np.asarray(cols["y"], float),
             "thetae": wrap_f64(np.asarray(cols["thetar"], float) - np.asarray(cols["theta"], float))}
+
+
+def robot_frame_errors(cols: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The true position error in the robot's frame, float64: along the track (ex > 0:
+    the robot is behind its reference) and lateral (ey > 0: the reference is to its left)."""
+    err = true_errors(cols)
+    th = np.asarray(cols["theta"], float)
+    return (np.cos(th) * err["xe"] + np.sin(th) * err["ye"], -np.sin(th) * err["xe"] + np.cos(th) * err["ye"])
+
+
+def moving_mean(a: np.ndarray, n: int) -> np.ndarray:
+    """The centred mean over ``n`` samples (fewer at the ends), NaN-free input or not:
+    a NaN sample is left out of every window it falls in."""
+    a = np.asarray(a, float)
+    n = max(1, int(n))
+    ok = np.isfinite(a)
+    csum = np.concatenate([[0.0], np.cumsum(np.where(ok, a, 0.0))])
+    ccount = np.concatenate([[0], np.cumsum(ok)])
+    start = np.arange(len(a)) - n // 2
+    lo, hi = np.clip(start, 0, len(a)), np.clip(start + n, 0, len(a))
+    count = ccount[hi] - ccount[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, (csum[hi] - csum[lo]) / count, np.nan)
 
 
 def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[dict[str, object]]:
@@ -97,7 +120,9 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[
     put("peak_tau", [float(v) for v in np.max(np.abs(tau), axis=(1, 2))] if steps else [0.0] * n)
     put("effort", [float(v) * Ts for v in np.sum((tau * tau).reshape(n, -1), axis=1)])
     put("tau_tv", [float(v) for v in np.sum(np.abs(np.diff(tau, axis=2)).reshape(n, -1), axis=1)])
-    put("duty_tv", [float(v) for v in np.sum(np.abs(np.diff(duty, axis=2)).reshape(n, -1), axis=1)])
+    # per second of the run (steps x Ts), so runs of any length compare: one unit, 1/s, everywhere
+    put("duty_tv", [float(v) / (steps * Ts) if steps else 0.0
+                    for v in np.sum(np.abs(np.diff(duty, axis=2)).reshape(n, -1), axis=1)])
     first = running & (t <= 1.0)[:, None]
     for ch in ("v", "w"):
         d = np.abs(np.asarray(cols[f"{ch}_dhat"], float))
@@ -141,7 +166,7 @@ TABLE = (
     ("est_pos_rms_late", "estimate position error RMS t>20s", "m"),
     ("est_theta_rms_late", "estimate heading error RMS t>20s", "rad"),
     ("peak_tau", "peak |tau|", "N m"), ("effort", "effort sum tau^2 Ts", "N^2 m^2 s"),
-    ("tau_tv", "torque total variation", "N m"), ("duty_tv", "duty total variation", "1"),
+    ("tau_tv", "torque total variation", "N m"), ("duty_tv", "duty total variation per s", "1/s"),
     ("eso_peak_v", "ESO peak |dhat_v| t<=1s", "m/s^2"), ("eso_peak_w", "ESO peak |dhat_w| t<=1s", "rad/s^2"),
     ("steps", "steps", ""), ("final_mode", "final mode", ""), ("fault", "fault", ""),
     ("fault_time", "fault at", "s"),

@@ -1,10 +1,10 @@
-"""The golden model of the double closed-loop controller: the step of SPEC §7, modes, faults.
+"""The golden model of the double closed-loop controller: the step of design §7, modes, faults.
 
 One :class:`Controller` holds N robots (arrays of shape (N,)); a scalar run is N = 1
 and a batch is the very same arithmetic on longer arrays, so batch results are
 bit-identical to N scalar runs.
 
-``step(k, meas)`` does, in this order (SPEC §7):
+``step(k, meas)`` does, in this order (design §7):
 
 1. measured x, y, theta, v, omega (theta wrapped); a non-finite value, or
    |theta| > THETA_DOMAIN, is ``bad_input``;

@@ -1,4 +1,4 @@
-"""Sensor front-end, pose estimate and PWM mapping of the firmware (SPEC §8), golden model.
+"""Sensor front-end, pose estimate and PWM mapping of the firmware (design §8), golden model.
 
 A raw frame carries what the firmware reads from its hardware in one control period
 (field names as in the C struct ``wmr_raw_t``)::

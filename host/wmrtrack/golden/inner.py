@@ -1,4 +1,4 @@
-"""Inner loop of one velocity channel: TD, ESO with time-varying gain, ISMC (SPEC §6, §7).
+"""Inner loop of one velocity channel: TD, ESO with time-varying gain, ISMC (design §6, §7).
 
 For channel c in {v, omega}, desired ``yK``, measured ``y``, states of step k::
 
@@ -19,7 +19,7 @@ and the forward-Euler updates, every right-hand side with the states of step k::
     fal(k) = k / sigma^(1-rho)    if |k| <= sigma
            = |k|^rho sign(k)      otherwise
 
-The PI baseline (``velocity_loop = "pi"``, SPEC §10's kin-pi) replaces all of that by::
+The PI baseline (``velocity_loop = "pi"``, design §10's kin-pi) replaces all of that by::
 
     e = yK - y      u = (kp e + ki I) / b0      I += Ts e   (held as above)
 
@@ -100,7 +100,7 @@ def eso_gain(num: Numerics, t: np.ndarray, eps) -> np.ndarray:
 
 
 def initial_state(num: Numerics, yK: np.ndarray, y: np.ndarray) -> ChannelState:
-    """State on the first step after entering RUN (SPEC §7 step 4): no peaking from stale states."""
+    """State on the first step after entering RUN (design §7 step 4): no peaking from stale states."""
     zero = np.zeros_like(y)
     return ChannelState(yK, zero, y, zero, zero)
 

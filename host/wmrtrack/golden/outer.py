@@ -1,4 +1,4 @@
-"""Outer loop: pose error and the kinematic controller (SPEC §5, paper eqs. 10, 11, 13).
+"""Outer loop: pose error and the kinematic controller (design §5, paper eqs. 10, 11, 13).
 
 ::
 

@@ -1,4 +1,4 @@
-"""Reference trajectory generator (SPEC §4), in the controller's numeric mode.
+"""Reference trajectory generator (design §4), in the controller's numeric mode.
 
 A virtual unicycle ``(xr, yr, thetar)`` driven by ``(vr(t), omegar(t))``. Each step
 advances it by the exact arc for velocities held constant over ``Ts``, written in

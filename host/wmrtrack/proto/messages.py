@@ -97,7 +97,7 @@ MESSAGES = {
     ),
     "SET_TRAJECTORY": MessageDef(
         name="SET_TRAJECTORY", id=4, klass="command", seed=0x7EAB12A1,
-        doc='the reference of SPEC §4, validated with the rest of the configuration',
+        doc='the reference of design §4, validated with the rest of the configuration',
         fields=(
             FieldDef('ref_kind', 'u8', map='ref.kind', scale=None, unit=''),
             FieldDef('ref_x0', 'f32', map='ref.x0', scale=None, unit=''),

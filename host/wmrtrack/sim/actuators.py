@@ -31,7 +31,7 @@ class IdealTorque:
 
 @dataclass(frozen=True)
 class DcMotor:
-    """A DC motor per wheel through a gearbox of ratio N, driven by PWM duty (SPEC §3)::
+    """A DC motor per wheel through a gearbox of ratio N, driven by PWM duty (design §3)::
 
         duty' = 0 if |duty| < deadband else clip(duty, -1, 1)
         tau   = kt / Ra (V_batt duty' - ke N phi_dot) N,   phi_dot = wheel speed

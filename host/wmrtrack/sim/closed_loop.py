@@ -1,13 +1,13 @@
 """Closed-loop runs: the float64 plant, the measurement boundary, and a controller.
 
-Per control period k (SPEC §7, §11)::
+Per control period k (design §7, §11)::
 
     plant state at t_k --(measurement: rounded to float32 once)--> controller.step(k)
         --(applied torques, held over the period)--> plant.advance(k)
 
 With the scenario's ``[sensors] kind = "exact"`` the frame is the measured state
 (theta wrapped in float64, then rounded to float32); with ``"raw"`` it is the raw
-sensor frame of SPEC §8 (sim/sensors.py), preceded by a standstill phase in IDLE while
+sensor frame of design §8 (sim/sensors.py), preceded by a standstill phase in IDLE while
 the firmware calibrates its gyro bias (the plant held still, frames k = 0 ... C - 1,
 C = gyro_calib_samples; the run's steps are then controller frames C + k). Either way
 every controller model sees identical inputs. The kin-only baseline (``velocity_loop =

@@ -20,7 +20,7 @@ from ..config import check_rules
 
 @dataclass(frozen=True)
 class PaperTauD:
-    """The paper's simulation disturbance (SPEC §3): tau_d = (sin t + cos t)(1, 1, 1)^T,
+    """The paper's simulation disturbance (design §3): tau_d = (sin t + cos t)(1, 1, 1)^T,
     D = -S^T tau_d divided by diag(m, J - m d^2)::
 
         d_v     = -scale (cos theta + sin theta)(sin t + cos t) / m
@@ -44,7 +44,7 @@ class PaperTauD:
 
 @dataclass(frozen=True)
 class OmniRollers:
-    """The caster's rollers (SPEC §3): its effective radius varies with the roller angle,
+    """The caster's rollers (design §3): its effective radius varies with the roller angle,
     felt as a periodic disturbance whose phase is the caster's rolling distance s times
     ``rollers`` / r_caster (one period per roller)::
 

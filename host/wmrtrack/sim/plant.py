@@ -1,4 +1,4 @@
-"""The robot on the ground (SPEC §3), always in float64.
+"""The robot on the ground (design §3), always in float64.
 
 State rows ``(x, y, theta, v, omega, phiL, phiR, s_caster)`` for N robots, shape (8, N)::
 

@@ -1,4 +1,4 @@
-"""Simulated sensors: the raw values of SPEC §8 produced from the true plant state.
+"""Simulated sensors: the raw values of design §8 produced from the true plant state.
 
 ``kind = "exact"`` gives the measured-state frame (the true state rounded to float32,
 theta wrapped), as the paper's simulation. ``kind = "raw"`` gives the frames the
