@@ -46,12 +46,14 @@ $(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindi
 	bash tools/bootstrap.sh $(PYTHON) $(VENV)
 	touch $@
 
-# The paper scenario in both numeric modes, metrics side by side, plots written.
+# The paper scenario in both numeric modes and the C core, metrics side by side, an MCAP
+# file, plots written.
 demo: $(STAMP)
 	mkdir -p $(OUT)/demo
 	$(WMR) sim --scenario paper --model f64 --out $(OUT)/demo/paper-f64.csv --quiet
 	$(WMR) sim --scenario paper --model f32 --out $(OUT)/demo/paper-f32.csv --quiet
 	$(WMR) sim --scenario paper --model c --out $(OUT)/demo/paper-c.csv --quiet
+	$(WMR) sim --scenario paper --model c --out $(OUT)/demo/paper-c.mcap --quiet   # for Foxglove, ros2 bag
 	$(WMR) metrics $(OUT)/demo/paper-f64.csv $(OUT)/demo/paper-f32.csv $(OUT)/demo/paper-c.csv
 	$(WMR) lockstep --scenario paper
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots

@@ -170,11 +170,13 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     pc = runs.get(("paper", "dcl-const-eso"))
     for row, (ch, unit) in enumerate((("v", "m/s²"), ("w", "rad/s²"))):
         ax = axs[row, 0]
-        # the felt disturbance is a difference quotient: noisy sample to sample; its 0.2 s
-        # moving mean is what the estimate should follow, drawn over it and over d̂
+        # both traces chatter period to period (the felt one is a difference quotient, d̂
+        # follows the switching term): faint every period, bold their 0.2 s moving means
         ax.plot(t, felt[ch], "C7", lw=0.5, alpha=0.5, label="felt: Δy/Ts - b0 u")
-        ax.plot(t, p.cols[f"{ch}_dhat"], "C0", lw=1.2, label="ESO estimate d̂")
-        ax.plot(t, moving_mean(felt[ch], round(0.2 / Ts)), "C3", lw=1.0, label="felt, 0.2 s moving mean")
+        ax.plot(t, p.cols[f"{ch}_dhat"], "C0", lw=0.5, alpha=0.3, label="ESO estimate d̂")
+        ax.plot(t, moving_mean(np.asarray(p.cols[f"{ch}_dhat"], float), round(0.2 / Ts)), "C0", lw=1.4,
+                label="d̂, 0.2 s moving mean")
+        ax.plot(t, moving_mean(felt[ch], round(0.2 / Ts)), "C3--", lw=1.2, label="felt, 0.2 s moving mean")
         ax.set_ylim(*_symmetric_limits(felt[ch][t > min(2.0, float(t[-1]) / 2)], 1.3))
         ax.set_ylabel(f"d_{ch} [{unit}]")
         ax.legend(loc="upper right", fontsize=8)
@@ -252,7 +254,7 @@ def _figures(runs, out: Path) -> dict[str, tuple[str, str]]:
     # at the reference's last point shows them
     late = run_mask & (f0.cols["t"] > float(f0.cols["t"][-1]) - 4.0)
     cx, cy = float(f0.cols["xr"][-1]), float(f0.cols["yr"][-1])
-    half = 0.06
+    half = 0.12                  # dcl's lateral offset is about 75 mm
     ins = ax.inset_axes([0.3, 0.3, 0.4, 0.4])
     ins.plot(f0.cols["xr"][late], f0.cols["yr"][late], "k--", lw=1.2)
     for c in ctrls:

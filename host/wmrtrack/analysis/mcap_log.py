@@ -87,8 +87,8 @@ def _ros_type(a: np.ndarray) -> str:
 # ---- CDR ------------------------------------------------------------------------------
 # ROS 2 messages are little-endian CDR: a 4-byte encapsulation header, then each field
 # aligned to its own size counted from the end of that header. mcap_ros2's encoder does
-# this field by field in Python (about 1 ms a message: 25 s for one 40 s run); the
-# messages here are flat (scalars, fixed arrays, constant strings, and variable strings
+# this field by field in Python (measured 0.18-0.21 ms a message: about 4 s for the five
+# topics of one 40 s run, against 0.5 s in all with this one); the messages here are flat (scalars, fixed arrays, constant strings, and variable strings
 # only at the end), so their fixed part is a numpy structured array that encodes every
 # message of a table at once. Reading uses mcap_ros2's decoder, an independent
 # implementation: the tests' read-back checks this encoder too.
