@@ -146,6 +146,18 @@ def test_streams_are_sent_once_and_gaps_counted():
             link.command("HEARTBEAT", uptime_ms=0, mode=0, fault=0)
 
 
+def wait_for_the_host(master, timeout=30.0):
+    """Until the command on the other end has opened the line: it asks for HELLO as soon
+    as it has (a fixed sleep raced a slow start on a loaded machine)."""
+    import select
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([master], [], [], 0.1)
+        if ready and os.read(master, 4096):
+            return
+    raise AssertionError(f"the command did not open the line within {timeout} s")
+
+
 def feed_pty(master, data, chunk=1000):
     for i in range(0, len(data), chunk):
         os.write(master, data[i:i + chunk])
@@ -157,7 +169,7 @@ def test_capture_export_replay_over_a_pty(pty_pair, tmp_path):
     out = tmp_path / "run.cap"
     p = subprocess.Popen([str(WMRTRACK), "capture", "--port", name, "--out", str(out), "--duration", "3"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.8)
+    wait_for_the_host(master)
     data = board_stream(load_scenario("paper-sensors"), steps=300)
     feed_pty(master, data)
     stdout, stderr = p.communicate(timeout=30)
@@ -180,7 +192,7 @@ def test_ctrl_c_closes_the_capture_cleanly(pty_pair, tmp_path):
     out = tmp_path / "c.cap"
     p = subprocess.Popen([str(WMRTRACK), "capture", "--port", name, "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.8)
+    wait_for_the_host(master)
     data = board_stream(load_scenario("paper"), steps=50)
     feed_pty(master, data + b"\x01\x02partial")                         # ends mid-frame
     time.sleep(0.5)

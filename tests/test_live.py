@@ -7,6 +7,7 @@ import json
 import signal
 import socket
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -16,27 +17,50 @@ from conftest import WMRTRACK
 from wmrtrack.analysis.runio import read_run
 
 
+class Listener:
+    """A UDP socket read by a thread for as long as the test runs, as a live view reads:
+    nothing waits in the kernel's buffer (a burst of 1 kB datagrams could overflow it)."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.url = f"udp://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.received: list[dict] = []
+        self.running = True
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self):
+        while self.running:
+            try:
+                self.received.append(json.loads(self.sock.recv(65536)))
+            except socket.timeout:
+                continue
+
+    def docs(self, quiet: float = 0.5) -> list[dict]:
+        """Everything received, once nothing more has come for ``quiet`` s."""
+        n = -1
+        while n != len(self.received):
+            n = len(self.received)
+            time.sleep(quiet)
+        return list(self.received)
+
+    def close(self):
+        self.running = False
+        self.thread.join(5)
+        self.sock.close()
+
+
 @pytest.fixture
 def listener():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    yield s, f"udp://127.0.0.1:{s.getsockname()[1]}"
-    s.close()
-
-
-def _drain(sock, quiet: float = 0.5) -> list[dict]:
-    sock.settimeout(quiet)
-    out = []
-    try:
-        while True:
-            out.append(json.loads(sock.recv(65536)))
-    except socket.timeout:
-        return out
+    lst = Listener()
+    yield lst
+    lst.close()
 
 
 def test_sim_streams_every_step_at_the_pace_of_real_time(listener, tmp_path):
-    sock, url = listener
+    url = listener.url
     t0 = time.monotonic()
     p = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "1", "--model", "c",
                         "--live", url, "--out", str(tmp_path / "r.npz"), "--quiet"],
@@ -44,7 +68,7 @@ def test_sim_streams_every_step_at_the_pace_of_real_time(listener, tmp_path):
     wall = time.monotonic() - t0
     assert p.returncode == 0, p.stderr
     assert f"streamed 100 steps to {url}" in p.stderr
-    docs = _drain(sock)
+    docs = listener.docs()
     assert len(docs) == 100
     run = read_run(tmp_path / "r.npz")
     assert [d["t"] for d in docs] == run["t"].tolist()
@@ -56,27 +80,23 @@ def test_sim_streams_every_step_at_the_pace_of_real_time(listener, tmp_path):
     assert wall >= 0.9
 
 
-def test_a_run_and_the_board_it_drives_stream_the_same_results(listener, tmp_path):
-    board_sock, board_url = listener
-    run_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    run_sock.bind(("127.0.0.1", 0))
-    run_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    run_url = f"udp://127.0.0.1:{run_sock.getsockname()[1]}"
-    board = subprocess.Popen([str(WMRTRACK), "board", "--pty", "--live", board_url], stdout=subprocess.PIPE,
+def test_a_run_and_the_board_it_drives_stream_the_same_results(listener):
+    at_run = Listener()
+    board = subprocess.Popen([str(WMRTRACK), "board", "--pty", "--live", listener.url], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     try:
         port = board.stdout.readline().strip()
         assert port.startswith("/dev/pts/"), board.stderr.read()
         p = subprocess.run([str(WMRTRACK), "run", "--port", port, "--scenario", "paper-sensors", "--duration", "1",
-                            "--input", "frames", "--link-timeout", "2000", "--live", run_url],
+                            "--input", "frames", "--link-timeout", "2000", "--live", at_run.url],
                            capture_output=True, text=True, timeout=120)
         assert p.returncode == 0, p.stderr
-        seen_by_run = _drain(run_sock)
+        seen_by_run = at_run.docs()
     finally:
         board.send_signal(signal.SIGINT)     # it sends HEARTBEATs for as long as it runs
         board.wait(10)
-        run_sock.close()
-    seen_by_board = _drain(board_sock)
+        at_run.close()
+    seen_by_board = listener.docs()
 
     def results(docs):
         return [d["STEP_RESULT"]["k"] for d in docs if "STEP_RESULT" in d]

@@ -11,8 +11,6 @@ from dataclasses import replace
 from pathlib import Path
 
 from .config import CONTROLLERS, ConfigError, with_controller
-from .live import LiveStream
-from .progress import Progress
 from .proto.messages import MESSAGES, PROTO_VERSION, SCHEMA_HASH
 from .version import __version__
 
@@ -28,6 +26,8 @@ EXIT_CODES = """exit status:
 
 def _cmd_sim(args) -> int:
     from .analysis.metrics import format_table, run_metrics
+    from .live import LiveStream
+    from .progress import Progress
     from .analysis.runio import check_output_path, with_mode_names, write_run
     from .scenario import load_scenario, with_duration
     from .sim.closed_loop import run
@@ -71,6 +71,7 @@ def _live_step(live):
 
 def _cmd_lockstep(args) -> int:
     from .lockstep import check_scenario
+    from .progress import Progress
     from .scenario import load_scenario, with_duration
 
     verdict = check_scenario(with_duration(load_scenario(args.scenario), args.duration),
@@ -162,6 +163,7 @@ def _cmd_mode(args) -> int:
 
 
 def _cmd_run(args) -> int:
+    from .live import LiveStream
     from .operate import BoardFaulted, open_link, run
     from .scenario import load_scenario, with_duration
     sc = with_duration(load_scenario(args.scenario), args.duration)
@@ -273,6 +275,7 @@ def _cmd_pil(args) -> int:
 
 
 def _cmd_board(args) -> int:
+    from .live import LiveStream
     from .virtual_board import serve, serve_pty
     live = LiveStream(args.live) if args.live else None
     if args.qemu:
@@ -340,6 +343,7 @@ def _cmd_plot(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
+    from .progress import Progress
     from .scenario import load_scenario, with_duration
     from .sweep import (check_batch, check_sweep_output, make_executor, parse_controllers, parse_vary,
                         rejected_fraction, sweep)
@@ -379,6 +383,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_report(args) -> int:
+    from .progress import Progress
     from .report import write_report
 
     path = write_report(Path(args.out), args.duration, args.model, Progress(args.quiet))
