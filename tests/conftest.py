@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,13 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+# A suite started as a background job of a non-interactive shell (`.ci/run &`, a CI
+# runner's script) inherits SIGINT ignored, and so would every command it starts: their
+# Ctrl-C tests (the board stops, the capture is closed) would then test nothing but a
+# signal that never arrives. Ctrl-C is what they test, so they get it as a user does.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 settings.register_profile("ci", max_examples=300, derandomize=True, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
