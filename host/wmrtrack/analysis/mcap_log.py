@@ -232,11 +232,15 @@ class McapLog:
             self._fh.close()
 
 
-def _odometry(ns, x, y, theta, v, omega) -> list[bytes]:
+def _yaw(prefix: str, theta) -> dict[str, np.ndarray]:
+    """The quaternion fields of a rotation by ``theta`` about z, under ``prefix``."""
     theta = np.asarray(theta, float)
+    return {f"{prefix}.z": np.sin(theta / 2), f"{prefix}.w": np.cos(theta / 2)}
+
+
+def _odometry(ns, x, y, theta, v, omega) -> list[bytes]:
     return ODOMETRY.encode(len(ns), {**_stamps(ns), "pose.pose.position.x": x, "pose.pose.position.y": y,
-                                     "pose.pose.orientation.z": np.sin(theta / 2),
-                                     "pose.pose.orientation.w": np.cos(theta / 2),
+                                     **_yaw("pose.pose.orientation", theta),
                                      "twist.twist.linear.x": v, "twist.twist.angular.z": omega})
 
 
@@ -253,8 +257,7 @@ def pose_topics(log: McapLog, cols: dict[str, np.ndarray], ns: np.ndarray, truth
                  _odometry(ns, f["meas_x"], f["meas_y"], f["meas_theta"], f["meas_v"], f["meas_omega"]), ns)
     log.messages("/reference", "geometry_msgs/msg/PoseStamped", MSGDEFS["geometry_msgs/msg/PoseStamped"],
                  POSE_STAMPED.encode(len(ns), {**_stamps(ns), "pose.position.x": f["xr"], "pose.position.y": f["yr"],
-                                               "pose.orientation.z": np.sin(f["thetar"] / 2),
-                                               "pose.orientation.w": np.cos(f["thetar"] / 2)}), ns)
+                                               **_yaw("pose.orientation", f["thetar"])}), ns)
     log.messages("/cmd_vel", "geometry_msgs/msg/Twist", MSGDEFS["geometry_msgs/msg/Twist"],
                  TWIST.encode(len(ns), {"linear.x": f["vK"], "angular.z": f["omegaK"]}), ns)
 
