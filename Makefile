@@ -19,7 +19,7 @@ CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
 HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
-.PHONY: all demo test test-deep bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
+.PHONY: all demo test test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -70,6 +70,14 @@ test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
 # reproduction blob.
 test-deep: $(STAMP)
 	HYPOTHESIS_PROFILE=deep $(PY) -m pytest -m hypothesis -q --hypothesis-show-statistics
+
+# The README's picture of the live view: `wmrtrack view` drawing 20 s of `field` streamed
+# by `sim --live` (the view listens first; the count leaves room for a datagram lost
+# before it does).
+screenshot: $(STAMP)
+	mkdir -p docs/img
+	$(WMR) view udp://127.0.0.1:9871 --snapshot docs/img/live-view.png --count 1990 --timeout 120 & \
+	  sleep 3; $(WMR) sim --scenario field --duration 20 --model c --live udp://127.0.0.1:9871 --quiet; wait
 
 bench: $(STAMP)
 	$(WMR) bench

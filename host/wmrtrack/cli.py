@@ -69,6 +69,12 @@ def _live_step(live):
     return send
 
 
+def _cmd_view(args) -> int:
+    from .live_view import serve
+
+    return serve(args.url, snapshot=args.snapshot, count=args.count, timeout=args.timeout, window=args.window)
+
+
 def _cmd_lockstep(args) -> int:
     from .lockstep import check_scenario
     from .progress import Progress
@@ -421,6 +427,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream each step as JSON over UDP at the pace of "
                    "real time, for PlotJuggler's UDP server (JSON, timestamp field t) or any listener")
     p.set_defaults(fn=_cmd_sim)
+
+    p = sub.add_parser("view", help="draw a live stream (`--live` of sim, run or board): the path, errors, duties "
+                       "and estimates, in a window or into a PNG")
+    p.add_argument("url", metavar="udp://HOST:PORT", help="the address to listen on, as given to --live")
+    p.add_argument("--snapshot", metavar="FILE.png", help="no window: draw --count samples into this PNG and exit")
+    p.add_argument("--count", type=int, default=1000, help="samples before the snapshot (default 1000)")
+    p.add_argument("--timeout", type=float, default=60.0, help="the snapshot waits at most this long, s "
+                   "(default 60; exit 1 if nothing came)")
+    p.add_argument("--window", type=float, default=10.0, help="seconds of the time series shown (default 10)")
+    p.set_defaults(fn=_cmd_view)
 
     p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit; MIL-f64 vs SIL per step, and in closed loop where it contracts")
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
