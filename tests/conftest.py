@@ -9,6 +9,12 @@ missing, but fails under CI=true, where every tool must be installed.
 
 ``HYPOTHESIS_PROFILE=deep`` (``make test-deep``) runs the properties with a random seed
 and 20 times the examples; it wins over CI=true's derandomized profile.
+
+Tiers (markers, pyproject.toml): ``arm`` needs the ARM cross-compiler, ``qemu`` QEMU
+(and so the image), ``fuzz`` clang with libFuzzer, ``slow`` takes more than about 10 s
+on a 2-core machine; ``fast`` is given here to every test that is none of these (``make
+test-fast``: the inner loop, no tool beyond gcc). A test that asks ``require_tool`` for a
+tool its markers do not name fails, so the fast tier can never come to need one.
 """
 
 from __future__ import annotations
@@ -44,7 +50,35 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if IN_CI els
 WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 
 
+#: the marker a test must carry to use each tool (gcc is everyone's: it builds the extension)
+TOOL_MARKERS = {"arm-none-eabi-gcc": "arm", "arm-none-eabi-objdump": "arm", "qemu-system-arm": "qemu",
+                "clang": "fuzz", "gcc": None}
+TIER_MARKERS = ("arm", "qemu", "fuzz", "slow")
+#: the test running now (require_tool checks its markers)
+_current: list[pytest.Item] = []
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        names = set(item.fixturenames)
+        if "qemu_image" in names:
+            item.add_marker("qemu")
+        if "firmware_image" in names or "qemu_image" in names:
+            item.add_marker("arm")
+        if not any(item.get_closest_marker(m) for m in TIER_MARKERS):
+            item.add_marker("fast")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    _current[:] = [item]
+
+
 def require_tool(name: str) -> str:
+    marker = TOOL_MARKERS[name]
+    if _current and marker and not _current[0].get_closest_marker(marker):
+        pytest.fail(f"{_current[0].nodeid} uses {name} but is not marked @pytest.mark.{marker}: "
+                    "its tier would not say what it needs")
     path = shutil.which(name)
     if path is None:
         msg = f"{name} is not installed"

@@ -56,6 +56,7 @@ def double_or_foreign(text, double_re, call_re):
     return bad, foreign
 
 
+@pytest.mark.arm
 def test_core_builds_warning_free_with_strict_flags_on_host_and_arm():
     require_tool("arm-none-eabi-gcc")
     make("core-check")
@@ -64,6 +65,7 @@ def test_core_builds_warning_free_with_strict_flags_on_host_and_arm():
             assert (ROOT / "build" / "core" / target / obj).stat().st_size > 1000
 
 
+@pytest.mark.arm
 def test_arm_object_code_has_no_double_precision_and_no_libm():
     require_tool("arm-none-eabi-objdump")
     make("core-arm")
@@ -89,6 +91,7 @@ def test_host_object_code_has_no_double_precision_and_no_libm():
 BAD_C = "float sinf(float);\nfloat f(float x) { double d = x; return (float)(d * 0.1 / 3.0) + sinf(x); }\n"
 
 
+@pytest.mark.arm
 def test_the_disassembly_checks_catch_double_and_libm(tmp_path):
     """The checks above can fail: a function using double and sinf is flagged. On the
     M4F (single-precision FPU) double becomes soft-float helper calls (__aeabi_d*)."""
@@ -207,6 +210,7 @@ def arm_core_objects(out_dir, extra_flags=()):
     return objects
 
 
+@pytest.mark.arm
 def test_arm_objects_of_the_core_have_no_fused_multiply_add():
     """The M4F has vfma: an FMA contraction on the target changes roundings that no host
     run shows. The objects the firmware links (make core-arm) hold none."""
@@ -218,6 +222,7 @@ def test_arm_objects_of_the_core_have_no_fused_multiply_add():
     assert not fused, fused[:5]
 
 
+@pytest.mark.arm
 def test_the_fma_check_catches_ffp_contract_fast_on_arm(tmp_path, capsys):
     """The check above can fail: the same sources with -ffp-contract=fast (after the
     project's -ffp-contract=off, so it wins) give vfma/vfms in the ARM objects."""

@@ -76,6 +76,7 @@ def test_flash_ram_and_stack_within_budget(image, capsys):
               f"(budget {STACK_BUDGET}): {' > '.join(stack['main_path'])}")
 
 
+@pytest.mark.arm
 def test_register_map_checks_can_fail(tmp_path):
     """A wrong base address in the register header stops the build, naming the manual."""
     require_tool("arm-none-eabi-gcc")
@@ -99,6 +100,7 @@ def test_both_boards_implement_the_whole_contract(image):
         assert re.search(rf"^\w[\w\s\*]*\b{fn}\(", host, re.M), f"host lacks {fn}"
 
 
+@pytest.mark.arm
 def test_a_compiler_flag_change_rebuilds_the_image_it_touched():
     """The objects depend on their flags (build/*.flags): building the image with
     -ffp-contract=fast must really recompile (its core now holds vfma), and building it

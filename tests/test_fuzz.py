@@ -8,11 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from conftest import IN_CI, require_tool
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.fuzz
 def test_the_decoder_and_the_application_fuzz_clean(capsys):
     require_tool("clang")
     seconds = 30 if IN_CI else 10
@@ -32,6 +35,7 @@ def test_the_decoder_and_the_application_fuzz_clean(capsys):
               f"application {app_runs} executions ({rates[1]}/s), {app_cov} coverage points; no findings")
 
 
+@pytest.mark.fuzz
 def test_the_application_fuzzer_finds_a_stop_that_leaves_the_pwm_on(tmp_path):
     require_tool("clang")
     src = (ROOT / "firmware/app/wmr_app.c").read_text()

@@ -32,7 +32,7 @@ def wmr(*args, timeout=300, check=None):
     return p
 
 
-@pytest.fixture(scope="module", params=["pty", "qemu"])
+@pytest.fixture(scope="module", params=["pty", pytest.param("qemu", marks=[pytest.mark.qemu, pytest.mark.arm])])
 def board(request):
     """(kind, port) of a running board: `wmrtrack board --pty` or `--qemu`."""
     if request.param == "qemu":
@@ -261,6 +261,8 @@ def test_export_gives_every_type_in_physical_units(tmp_path):
     assert np.array_equal(np.array(xr, np.float32).view(np.uint32), sr["xr"].view(np.uint32))   # bit for bit
 
 
+@pytest.mark.arm
+@pytest.mark.qemu
 def test_a_pil_capture_replays_bit_for_bit(tmp_path):
     """`wmrtrack pil --capture` on QEMU records both directions; `replay` re-runs the
     host's SENSOR_FRAMEs through the C core against the image's STEP_DIGESTs."""

@@ -94,6 +94,8 @@ def test_the_installed_package_runs_a_scenario_as_the_checkout_does(installed):
     assert mine["final_mode"] == "RUN" and mine["steps"] == 300
 
 
+@pytest.mark.arm
+@pytest.mark.qemu
 def test_pil_from_the_installed_package_says_how_to_get_an_image_or_runs_the_given_one(installed):
     _, _, exe, tmp = installed
     env = {k: v for k, v in os.environ.items() if k != "WMRTRACK_FIRMWARE"}

@@ -192,7 +192,7 @@ static void report_fault_record(wmr_app_t *app, const board_fault_record_t *rec)
     len = append_hex(text, len, sizeof text, " xpsr=", r.xpsr);
     len = append_hex(text, len, sizeof text, " cfsr=", r.cfsr);
     len = append_hex(text, len, sizeof text, " hfsr=", r.hfsr);
-    (void)append_hex(text, len, sizeof text, " bfar=", r.bfar);
+    (void)append_hex(text, len, sizeof text, " bfar=", r.bfar);     /* the last field: its end unused */
     wmr_app_log(app, 3u, text);
 }
 
@@ -213,6 +213,7 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     wmr_config_default(&app->cfg);
     app->cfg.Ts = board_Ts();                  /* the board's timing and PWM scale */
     app->cfg.pwm.arr = board_pwm_arr();
+    /* the defaults on the board's timing validate (test_app holds it for every board) */
     (void)wmr_init(&app->ctx, &app->cfg, (wmr_param_t *)0);
     wmr_link_decoder_init(&app->dec);
     uwb_dwm_init(&app->uwb);
@@ -293,7 +294,7 @@ static void apply_config(wmr_app_t *app, const wmr_config_t *cand, uint16_t seq,
         return;
     }
     app->cfg = *cand;
-    (void)wmr_init(&app->ctx, &app->cfg, (wmr_param_t *)0);
+    (void)wmr_init(&app->ctx, &app->cfg, (wmr_param_t *)0);    /* cannot fail: validated above */
     app->link_timeout_steps = link_timeout_steps(&app->acfg);
     send_ack(app, seq, id);
 }
@@ -363,50 +364,76 @@ static int admit(wmr_app_t *app, const wmr_link_frame_t *f)
     return 0;
 }
 
+/* SET_MODE: 0 stop (outputs off at once), 1 start (refused while a fault is latched or a
+ * sensor the run needs is missing), 2 reset. */
+static void set_mode(wmr_app_t *app, const wmr_link_frame_t *f)
+{
+    wmr_msg_set_mode_t m;
+    (void)wmr_msg_set_mode_unpack(&m, f->payload, f->len);     /* cannot fail: see handle() */
+    if (m.mode == 0u) {
+        wmr_stop(&app->ctx);
+        apply_pwm(app, 0u, 0, 0u, 0);      /* at once, whether or not another step follows */
+    } else if (m.mode == 1u) {
+        if (app->ctx.mode == WMR_MODE_FAULT) {
+            /* a latched fault is cleared only by reset: starting would silently do nothing */
+            send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_FAULT_LATCHED, (uint16_t)app->ctx.fault);
+            return;
+        }
+        if (!app->acfg.frames_drive && (board_missing() & SENSORS_NEED) != 0u) {
+            send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_NOT_READY,
+                      (uint16_t)(board_missing() & SENSORS_NEED));
+            return;
+        }
+        if (wmr_start(&app->ctx) != WMR_OK) {
+            send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_NOT_READY, 0u);
+            return;
+        }
+        app->link_age = 0u;
+        app->frame_age = 0u;
+    } else if (m.mode == 2u) {
+        wmr_reset(&app->ctx);
+        apply_pwm(app, 0u, 0, 0u, 0);
+        app->fault_reported = WMR_FAULT_NONE;
+    } else {
+        send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_MALFORMED, 0u);
+        return;
+    }
+    send_ack(app, f->seq, f->msg_id);
+}
+
+/* SENSOR_FRAME (frames mode only): a poll steps only its newest frame (latest wins, the
+ * others counted), after every command it carried, so no flood keeps a command waiting
+ * behind it. Unpacked here (65 bytes) rather than the whole frame copied (its payload
+ * buffer is the largest message's). */
+static void take_sensor_frame(wmr_app_t *app, const wmr_link_frame_t *f)
+{
+    if (!app->acfg.frames_drive) {
+        return;
+    }
+    if (app->frame_pending) {
+        app->frames_skipped += 1u;
+    }
+    (void)wmr_msg_sensor_frame_unpack(&app->pending, f->payload, f->len);     /* see handle() */
+    app->frame_pending = 1u;
+    app->frame_age = 0u;
+}
+
+/* One admitted frame. Its unpack cannot fail: the link's decoder refused every frame
+ * whose length is not its message's (wmr_msg_length_ok), so a status is not looked
+ * at twice. */
 static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
 {
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
+    wmr_config_t cand = app->cfg;
     if (!admit(app, f)) {
         return;
     }
     switch (f->msg_id) {
-    case WMR_MSG_SET_MODE: {
-        wmr_msg_set_mode_t m;
-        (void)wmr_msg_set_mode_unpack(&m, f->payload, f->len);
-        if (m.mode == 0u) {
-            wmr_stop(&app->ctx);
-            apply_pwm(app, 0u, 0, 0u, 0);      /* at once, whether or not another step follows */
-        } else if (m.mode == 1u) {
-            if (app->ctx.mode == WMR_MODE_FAULT) {
-                /* a latched fault is cleared only by reset: starting would silently do nothing */
-                send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_FAULT_LATCHED, (uint16_t)app->ctx.fault);
-                return;
-            }
-            if (!app->acfg.frames_drive && (board_missing() & SENSORS_NEED) != 0u) {
-                send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_NOT_READY,
-                          (uint16_t)(board_missing() & SENSORS_NEED));
-                return;
-            }
-            if (wmr_start(&app->ctx) != WMR_OK) {
-                send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_NOT_READY, 0u);
-                return;
-            }
-            app->link_age = 0u;
-            app->frame_age = 0u;
-        } else if (m.mode == 2u) {
-            wmr_reset(&app->ctx);
-            apply_pwm(app, 0u, 0, 0u, 0);
-            app->fault_reported = WMR_FAULT_NONE;
-        } else {
-            send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_MALFORMED, 0u);
-            return;
-        }
-        send_ack(app, f->seq, f->msg_id);
+    case WMR_MSG_SET_MODE:
+        set_mode(app, f);
         break;
-    }
     case WMR_MSG_SET_PARAMS: {
         wmr_msg_set_params_t m;
-        wmr_config_t cand = app->cfg;
         (void)wmr_msg_set_params_unpack(&m, f->payload, f->len);
         wmr_msg_set_params_to_c(&m, &cand);
         apply_config(app, &cand, f->seq, f->msg_id);
@@ -414,7 +441,6 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
     }
     case WMR_MSG_SET_TRAJECTORY: {
         wmr_msg_set_trajectory_t m;
-        wmr_config_t cand = app->cfg;
         (void)wmr_msg_set_trajectory_unpack(&m, f->payload, f->len);
         wmr_msg_set_trajectory_to_c(&m, &cand);
         apply_config(app, &cand, f->seq, f->msg_id);
@@ -442,18 +468,7 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         send_hello(app);
         break;
     case WMR_MSG_SENSOR_FRAME:
-        if (app->acfg.frames_drive) {
-            /* the stream: a poll steps only its newest frame (latest wins, counted), after
-             * every command it carried, so no flood keeps a command waiting behind it */
-            if (app->frame_pending) {
-                app->frames_skipped += 1u;
-            }
-            /* unpacked here (65 bytes), not the whole frame copied (its payload buffer is
-             * the largest message's): the decoder checked the length */
-            (void)wmr_msg_sensor_frame_unpack(&app->pending, f->payload, f->len);
-            app->frame_pending = 1u;
-            app->frame_age = 0u;
-        }
+        take_sensor_frame(app, f);
         break;
     default:            /* HEARTBEAT and replies: liveness only */
         break;
@@ -488,7 +503,7 @@ static size_t poll_link(wmr_app_t *app)
 
 void wmr_app_poll(wmr_app_t *app)
 {
-    (void)poll_link(app);
+    (void)poll_link(app);       /* the bytes handled: what only the idle loop's timing uses */
 }
 
 static uint16_t saturate_u16(uint32_t n)
@@ -578,6 +593,7 @@ static void step(wmr_app_t *app)
         && app->link_age > app->link_timeout_steps) {
         wmr_force_fault(&app->ctx, WMR_FAULT_LINK_LOST);
     }
+    /* its one error (a frame kind it does not know) cannot arise: this file sets the kind */
     (void)wmr_step(&app->ctx, &app->in, &app->out);
     apply_pwm(app, app->out.pwmL, (int)app->out.dirL, app->out.pwmR, (int)app->out.dirR);
     app->cycles = board_cycles() - t0;

@@ -597,98 +597,94 @@ static void saturate(const wmr_ctx_t *ctx, float tau_cmd, float ff, float unscal
     }
 }
 
-/* ---- the step (golden/controller.py) ----------------------------------------------------- */
+/* ---- the step (golden/controller.py), block by block as the golden model's ----------- */
 
-wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
+/* 1. The measured state: the frame's, or the front-end's estimate from a raw frame. A
+ * frame of neither kind measures nothing: WMR_E_FRAME, and the step faults bad_input. */
+static wmr_status_t measured_state(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out,
+                                   wmr_measured_t *m, wmr_stale_t *stale)
 {
-    const wmr_config_t *cfg = &ctx->cfg;
-    wmr_status_t status = WMR_OK;
-    int active = ctx->mode == WMR_MODE_RUN;
-    int fresh = active && ctx->fresh;
-    uint32_t k = in->k;
-    float x, y, theta, v, omega;
-    int bad_input;
-    float theta_m, t, vr, wr, xr, yr, thetar;
-    float xe, ye, thetae, s_th, c_th, ex, ey, s_e, c_e, vK, omegaK;
-    wmr_channel_state_t held_v = ctx->sv, held_w = ctx->sw, st_v, st_w, new_v, new_w;
-    law_t lv, lw;
-    float tauL_cmd, tauR_cmd, rawL, rawR, unscaledL, unscaledR, dutyL, dutyR, tauL, tauR, satL, satR, u_v, u_w;
-    float ffL = 0.0f, ffR = 0.0f;
-    float push_v, push_w;
-    int hold_v, hold_w, finite, diverged, faulted, commit, shown;
-    int32_t fault_now;
-    uint32_t n_run;
-    wmr_measured_t m;
-    wmr_stale_t stale = {0, 0, 0, 0};
-
-    if (fresh) {
-        ctx->k_run = k;
-    }
-
-    /* 1. measured state: from the frame, or the front-end's estimate of a raw frame */
     out->gyro_rate = 0.0f;
     out->uwb_x = 0.0f;
     out->uwb_y = 0.0f;
     out->sensor_flags = 0u;
     if (in->kind == (uint32_t)WMR_FRAME_MEASURED) {
-        m = in->measured;
+        *m = in->measured;
     } else if (in->kind == (uint32_t)WMR_FRAME_RAW) {
-        wmr_frontend_process(&ctx->fe, cfg, &in->raw, &m, out, &stale);
+        wmr_frontend_process(&ctx->fe, &ctx->cfg, &in->raw, m, out, stale);
     } else {
-        status = WMR_E_FRAME;
-        m.x = m.y = m.theta = m.v = m.omega = 0.0f;
+        m->x = m->y = m->theta = m->v = m->omega = 0.0f;
+        return WMR_E_FRAME;
     }
-    x = m.x;
-    y = m.y;
-    theta = m.theta;
-    v = m.v;
-    omega = m.omega;
-    bad_input = status != WMR_OK
-                || !(wmr_isfinitef(x) && wmr_isfinitef(y) && wmr_isfinitef(theta) && wmr_isfinitef(v)
-                     && wmr_isfinitef(omega))
-                || !(wmr_absf(theta) <= WMR_THETA_DOMAIN_F);
-    theta_m = wmr_wrap_nearf(theta);    /* a measured heading is most often wrapped already */
+    return WMR_OK;
+}
 
-    /* 2. reference at t_k */
-    n_run = k - ctx->k_run;
-    t = (float)n_run * cfg->Ts;
-    ref_velocities(ctx, n_run, &vr, &wr);
-    xr = ctx->xr;
-    yr = ctx->yr;
-    thetar = ctx->thetar;
+/* A measurement the step cannot use: a value not finite, or a heading beyond the domain
+ * the wrap is exact on. */
+static int unusable(const wmr_measured_t *m)
+{
+    return !(wmr_isfinitef(m->x) && wmr_isfinitef(m->y) && wmr_isfinitef(m->theta) && wmr_isfinitef(m->v)
+             && wmr_isfinitef(m->omega))
+           || !(wmr_absf(m->theta) <= WMR_THETA_DOMAIN_F);
+}
 
-    /* 3. outer loop (golden/outer.py) */
-    xe = xr - x;
-    ye = yr - y;
-    thetae = wmr_wrap_nearf(thetar - theta_m);
+/* 3. The outer loop (golden/outer.py): pose error, in the robot frame, and the kinematic
+ * law's velocity commands. */
+typedef struct {
+    float xe, ye, thetae, ex, ey, vK, omegaK;
+} outer_t;
+
+static outer_t outer_loop(const wmr_ctx_t *ctx, const wmr_measured_t *m, float theta_m, float vr, float wr)
+{
+    outer_t o;
+    float s_th, c_th, s_e, c_e;
+    o.xe = ctx->xr - m->x;
+    o.ye = ctx->yr - m->y;
+    o.thetae = wmr_wrap_nearf(ctx->thetar - theta_m);
     wmr_sincosf(theta_m, &s_th, &c_th);
-    ex = c_th * xe + s_th * ye;
-    ey = -s_th * xe + c_th * ye;
-    wmr_sincosf(thetae, &s_e, &c_e);
-    vK = vr * c_e + cfg->kx * ex;
-    omegaK = wr + cfg->ky * vr * ey / wmr_sqrtf(1.0f + ex * ex + ey * ey) + ctx->ky_ktheta * s_e;
+    o.ex = c_th * o.xe + s_th * o.ye;
+    o.ey = -s_th * o.xe + c_th * o.ye;
+    wmr_sincosf(o.thetae, &s_e, &c_e);
+    o.vK = vr * c_e + ctx->cfg.kx * o.ex;
+    o.omegaK = wr + ctx->cfg.ky * vr * o.ey / wmr_sqrtf(1.0f + o.ex * o.ex + o.ey * o.ey) + ctx->ky_ktheta * s_e;
+    return o;
+}
 
-    /* 4. first step in RUN (the baselines use no TD or ESO: every state starts at 0) */
-    if (fresh && cfg->velocity_loop != (uint32_t)WMR_LOOP_DCL) {
-        st_v = zero_state;
-        st_w = zero_state;
+/* 4. The states a step starts from: those held, or on the first step in RUN the TD at
+ * the command and the ESO at the measurement (the baselines use neither: all 0). */
+static void states_used(const wmr_ctx_t *ctx, int fresh, const outer_t *o, const wmr_measured_t *m,
+                        wmr_channel_state_t *st_v, wmr_channel_state_t *st_w)
+{
+    if (fresh && ctx->cfg.velocity_loop != (uint32_t)WMR_LOOP_DCL) {
+        *st_v = zero_state;
+        *st_w = zero_state;
     } else if (fresh) {
-        st_v.z1 = vK; st_v.z2 = 0.0f; st_v.yhat = v; st_v.dhat = 0.0f; st_v.I = 0.0f;
-        st_w.z1 = omegaK; st_w.z2 = 0.0f; st_w.yhat = omega; st_w.dhat = 0.0f; st_w.I = 0.0f;
+        st_v->z1 = o->vK; st_v->z2 = 0.0f; st_v->yhat = m->v; st_v->dhat = 0.0f; st_v->I = 0.0f;
+        st_w->z1 = o->omegaK; st_w->z2 = 0.0f; st_w->yhat = m->omega; st_w->dhat = 0.0f; st_w->I = 0.0f;
     } else {
-        st_v = held_v;
-        st_w = held_w;
+        *st_v = ctx->sv;
+        *st_w = ctx->sw;
     }
+}
 
-    /* 5. channel laws */
-    lv = velocity_law(ctx, &cfg->v, &ctx->dv, &st_v, vK, v);
-    lw = velocity_law(ctx, &cfg->omega, &ctx->dw, &st_w, omegaK, omega);
+/* 6. What the wheels get: H^-1 of the channel commands, the back-EMF feedforward, the
+ * duty saturation (per wheel, or scaling both in the commanded direction), the torques
+ * that leaves and the channels' applied inputs. */
+typedef struct {
+    float dutyL, dutyR, tauL, tauR;
+    float satL, satR;       /* sign of a wheel's saturation before any scaling, or 0 */
+    float u_v, u_w;         /* the applied channel inputs, H of the applied torques */
+} wheels_t;
 
-    /* 6. H, duty saturation, applied inputs */
-    tauL_cmd = (lv.u_cmd - lw.u_cmd) * 0.5f;
-    tauR_cmd = (lv.u_cmd + lw.u_cmd) * 0.5f;
-    rawL = tauL_cmd / cfg->tau_max;
-    rawR = tauR_cmd / cfg->tau_max;
+static wheels_t wheel_inputs(const wmr_ctx_t *ctx, float u_v_cmd, float u_w_cmd, float v, float omega)
+{
+    const wmr_config_t *cfg = &ctx->cfg;
+    wheels_t w;
+    float tauL_cmd = (u_v_cmd - u_w_cmd) * 0.5f;
+    float tauR_cmd = (u_v_cmd + u_w_cmd) * 0.5f;
+    float rawL = tauL_cmd / cfg->tau_max;
+    float rawR = tauR_cmd / cfg->tau_max;
+    float ffL = 0.0f, ffR = 0.0f, unscaledL, unscaledR;
     if (cfg->emf_duty > 0.0f) {
         /* the measured wheel speeds (v -+ b omega) / r times the back-EMF's duty */
         ffL = ctx->emf_v * v - ctx->emf_w * omega;
@@ -706,53 +702,139 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
             rawR = rawR / most;
         }
     }
-    saturate(ctx, tauL_cmd, ffL, unscaledL, rawL, &dutyL, &tauL, &satL);
-    saturate(ctx, tauR_cmd, ffR, unscaledR, rawR, &dutyR, &tauR, &satR);
-    u_v = tauL + tauR;
-    u_w = tauR - tauL;
+    saturate(ctx, tauL_cmd, ffL, unscaledL, rawL, &w.dutyL, &w.tauL, &w.satL);
+    saturate(ctx, tauR_cmd, ffR, unscaledR, rawR, &w.dutyR, &w.tauR, &w.satR);
+    w.u_v = w.tauL + w.tauR;
+    w.u_w = w.tauR - w.tauL;
+    return w;
+}
 
-    /* 7. state updates; hold I while it deepens a wheel's saturation */
-    push_v = wmr_signf(lv.fal_e);
-    push_w = wmr_signf(lw.fal_e);
-    hold_v = (push_v * satL > 0.0f) || (push_v * satR > 0.0f);
-    hold_w = (-push_w * satL > 0.0f) || (push_w * satR > 0.0f);
+/* 7. The states after the step: TD, ESO and integral (the ISMC), the integral alone (PI)
+ * or none (ideal); the integral held while its push would deepen a wheel's saturation. */
+static void state_updates(const wmr_ctx_t *ctx, float t, const outer_t *o, const wheels_t *w,
+                          const law_t *lv, const law_t *lw, const wmr_channel_state_t *st_v,
+                          const wmr_channel_state_t *st_w, wmr_channel_state_t *new_v, wmr_channel_state_t *new_w)
+{
+    const wmr_config_t *cfg = &ctx->cfg;
+    float push_v = wmr_signf(lv->fal_e);
+    float push_w = wmr_signf(lw->fal_e);
+    int hold_v = (push_v * w->satL > 0.0f) || (push_v * w->satR > 0.0f);
+    int hold_w = (-push_w * w->satL > 0.0f) || (push_w * w->satR > 0.0f);
     if (cfg->velocity_loop == (uint32_t)WMR_LOOP_DCL) {
         /* one atan when both channels have the same eps (the paper's): the same bits */
         float g_v = eso_gain(ctx, t, cfg->v.eps);
         float g_w = wmr_to_bits(cfg->omega.eps) == wmr_to_bits(cfg->v.eps) ? g_v : eso_gain(ctx, t, cfg->omega.eps);
-        new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, &st_v, &lv, vK, g_v, u_v, hold_v);
-        new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, &st_w, &lw, omegaK, g_w, u_w, hold_w);
+        *new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, st_v, lv, o->vK, g_v, w->u_v, hold_v);
+        *new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, st_w, lw, o->omegaK, g_w, w->u_w, hold_w);
     } else {
         /* PI: only the integral of e moves; ideal: nothing does (fal_e is 0) */
-        new_v = st_v;
-        new_w = st_w;
-        new_v.I = integrate(st_v.I, cfg->Ts, lv.fal_e, hold_v);
-        new_w.I = integrate(st_w.I, cfg->Ts, lw.fal_e, hold_w);
+        *new_v = *st_v;
+        *new_w = *st_w;
+        new_v->I = integrate(st_v->I, cfg->Ts, lv->fal_e, hold_v);
+        new_w->I = integrate(st_w->I, cfg->Ts, lw->fal_e, hold_w);
     }
+}
 
-    out->xr = xr; out->yr = yr; out->thetar = thetar;
-    out->xe = xe; out->ye = ye; out->thetae = thetae;
-    out->ex = ex; out->ey = ey; out->vK = vK; out->omegaK = omegaK;
-    out->tauL = tauL; out->tauR = tauR; out->dutyL = dutyL; out->dutyR = dutyR;
-    channel_out(&out->v, &st_v, &lv, u_v);
-    channel_out(&out->w, &st_w, &lw, u_w);
+/* The fields the step computed, before the fault check reads them (the reference at
+ * t_k, the outer loop's, the wheels', and each channel's states used and law). */
+static void computed_outputs(const wmr_ctx_t *ctx, const outer_t *o, const wheels_t *w,
+                             const wmr_channel_state_t *st_v, const wmr_channel_state_t *st_w,
+                             const law_t *lv, const law_t *lw, wmr_output_t *out)
+{
+    out->xr = ctx->xr; out->yr = ctx->yr; out->thetar = ctx->thetar;
+    out->xe = o->xe; out->ye = o->ye; out->thetae = o->thetae;
+    out->ex = o->ex; out->ey = o->ey; out->vK = o->vK; out->omegaK = o->omegaK;
+    out->tauL = w->tauL; out->tauR = w->tauR; out->dutyL = w->dutyL; out->dutyR = w->dutyR;
+    channel_out(&out->v, st_v, lv, w->u_v);
+    channel_out(&out->w, st_w, lw, w->u_w);
+}
 
-    /* 8. faults */
-    finite = output_probe(out) + state_probe(&new_v) + state_probe(&new_w) == 0.0f;
-    diverged = (xe * xe + ye * ye > ctx->max_pos_sq) || (wmr_absf(lv.e) > cfg->max_v_error)
-               || (wmr_absf(lw.e) > cfg->max_omega_error);
-    fault_now = !finite ? WMR_FAULT_NONFINITE : (diverged ? WMR_FAULT_DIVERGENCE : WMR_FAULT_NONE);
-    if (stale.mag) { fault_now = WMR_FAULT_STALE_MAG; }
-    if (stale.uwb) { fault_now = WMR_FAULT_STALE_UWB; }
-    if (stale.imu) { fault_now = WMR_FAULT_STALE_IMU; }
-    if (stale.enc) { fault_now = WMR_FAULT_STALE_ENCODER; }
+/* 8. The step's fault, by priority: bad input, then a stale sensor (encoder, IMU, UWB,
+ * magnetometer), then a value not finite, then a divergence; none outside RUN. */
+static int32_t step_fault(const wmr_ctx_t *ctx, int active, int bad_input, const wmr_stale_t *stale,
+                          const wmr_output_t *out, const outer_t *o, const law_t *lv, const law_t *lw,
+                          const wmr_channel_state_t *new_v, const wmr_channel_state_t *new_w)
+{
+    const wmr_config_t *cfg = &ctx->cfg;
+    int finite = output_probe(out) + state_probe(new_v) + state_probe(new_w) == 0.0f;
+    int diverged = (o->xe * o->xe + o->ye * o->ye > ctx->max_pos_sq) || (wmr_absf(lv->e) > cfg->max_v_error)
+                   || (wmr_absf(lw->e) > cfg->max_omega_error);
+    int32_t fault_now = !finite ? WMR_FAULT_NONFINITE : (diverged ? WMR_FAULT_DIVERGENCE : WMR_FAULT_NONE);
+    if (stale->mag) { fault_now = WMR_FAULT_STALE_MAG; }
+    if (stale->uwb) { fault_now = WMR_FAULT_STALE_UWB; }
+    if (stale->imu) { fault_now = WMR_FAULT_STALE_IMU; }
+    if (stale->enc) { fault_now = WMR_FAULT_STALE_ENCODER; }
     if (bad_input) { fault_now = WMR_FAULT_BAD_INPUT; }
-    if (!active) {
-        fault_now = WMR_FAULT_NONE;
-    }
-    faulted = fault_now != WMR_FAULT_NONE;
-    commit = active && !faulted;
+    return active ? fault_now : WMR_FAULT_NONE;
+}
 
+/* The outputs as the step leaves them: duty and torque only from a successful RUN step;
+ * the computed fields and the states used also from a divergence step; otherwise 0 and
+ * the states held before it. Then mode, fault, the measurement and the PWM registers. */
+static void shown_outputs(const wmr_ctx_t *ctx, int commit, int shown, const wmr_channel_state_t *held_v,
+                          const wmr_channel_state_t *held_w, const wmr_measured_t *m, wmr_output_t *out)
+{
+    if (!commit) {
+        out->tauL = 0.0f; out->tauR = 0.0f; out->dutyL = 0.0f; out->dutyR = 0.0f;
+    }
+    if (!shown) {
+        out->xr = 0.0f; out->yr = 0.0f; out->thetar = 0.0f;
+        out->xe = 0.0f; out->ye = 0.0f; out->thetae = 0.0f;
+        out->ex = 0.0f; out->ey = 0.0f; out->vK = 0.0f; out->omegaK = 0.0f;
+    }
+    channel_shown(&out->v, held_v, shown);
+    channel_shown(&out->w, held_w, shown);
+    out->mode = ctx->mode;
+    out->fault = ctx->fault;
+    out->meas_x = m->x;
+    out->meas_y = m->y;
+    out->meas_theta = m->theta;
+    out->meas_v = m->v;
+    out->meas_omega = m->omega;
+    wmr_pwm_outputs(out->dutyL, &ctx->cfg.pwm, &out->pwmL, &out->dirL);
+    wmr_pwm_outputs(out->dutyR, &ctx->cfg.pwm, &out->pwmR, &out->dirR);
+}
+
+wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
+{
+    const wmr_config_t *cfg = &ctx->cfg;
+    int active = ctx->mode == WMR_MODE_RUN;
+    int fresh = active && ctx->fresh;
+    wmr_channel_state_t held_v = ctx->sv, held_w = ctx->sw, st_v, st_w, new_v, new_w;
+    wmr_stale_t stale = {0, 0, 0, 0};
+    wmr_measured_t m;
+    wmr_status_t status;
+    int bad_input, commit;
+    uint32_t n_run;
+    int32_t fault_now;
+    float theta_m, t, vr, wr;
+    outer_t o;
+    law_t lv, lw;
+    wheels_t w;
+
+    if (fresh) {
+        ctx->k_run = in->k;
+    }
+    /* 1. measured state */
+    status = measured_state(ctx, in, out, &m, &stale);
+    bad_input = status != WMR_OK || unusable(&m);
+    theta_m = wmr_wrap_nearf(m.theta);    /* a measured heading is most often wrapped already */
+    /* 2. reference at t_k */
+    n_run = in->k - ctx->k_run;
+    t = (float)n_run * cfg->Ts;
+    ref_velocities(ctx, n_run, &vr, &wr);
+    /* 3. outer loop; 4. the states used */
+    o = outer_loop(ctx, &m, theta_m, vr, wr);
+    states_used(ctx, fresh, &o, &m, &st_v, &st_w);
+    /* 5. channel laws; 6. the wheels' inputs; 7. state updates */
+    lv = velocity_law(ctx, &cfg->v, &ctx->dv, &st_v, o.vK, m.v);
+    lw = velocity_law(ctx, &cfg->omega, &ctx->dw, &st_w, o.omegaK, m.omega);
+    w = wheel_inputs(ctx, lv.u_cmd, lw.u_cmd, m.v, m.omega);
+    state_updates(ctx, t, &o, &w, &lv, &lw, &st_v, &st_w, &new_v, &new_w);
+    computed_outputs(ctx, &o, &w, &st_v, &st_w, &lv, &lw, out);
+    /* 8. faults */
+    fault_now = step_fault(ctx, active, bad_input, &stale, out, &o, &lv, &lw, &new_v, &new_w);
+    commit = active && fault_now == WMR_FAULT_NONE;
     /* commit: new states where the step succeeded, else the states held before it */
     if (commit) {
         ctx->sv = new_v;
@@ -762,33 +844,11 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     if (active) {
         ctx->fresh = 0;
     }
-    if (faulted) {
+    if (fault_now != WMR_FAULT_NONE) {
         ctx->mode = WMR_MODE_FAULT;
         ctx->fault = fault_now;
     }
-
-    /* outputs: duty and torque only from a successful RUN step; computed fields and the
-     * states used also from a divergence step; otherwise 0 and the held states */
-    shown = commit || fault_now == WMR_FAULT_DIVERGENCE;
-    if (!commit) {
-        out->tauL = 0.0f; out->tauR = 0.0f; out->dutyL = 0.0f; out->dutyR = 0.0f;
-    }
-    if (!shown) {
-        out->xr = 0.0f; out->yr = 0.0f; out->thetar = 0.0f;
-        out->xe = 0.0f; out->ye = 0.0f; out->thetae = 0.0f;
-        out->ex = 0.0f; out->ey = 0.0f; out->vK = 0.0f; out->omegaK = 0.0f;
-    }
-    channel_shown(&out->v, &held_v, shown);
-    channel_shown(&out->w, &held_w, shown);
-    out->mode = ctx->mode;
-    out->fault = ctx->fault;
-    out->meas_x = x;
-    out->meas_y = y;
-    out->meas_theta = theta;
-    out->meas_v = v;
-    out->meas_omega = omega;
-    wmr_pwm_outputs(out->dutyL, &cfg->pwm, &out->pwmL, &out->dirL);
-    wmr_pwm_outputs(out->dutyR, &cfg->pwm, &out->pwmR, &out->dirR);
+    shown_outputs(ctx, commit, commit || fault_now == WMR_FAULT_DIVERGENCE, &held_v, &held_w, &m, out);
     return status;
 }
 

@@ -9,17 +9,6 @@
 /* the covariance's upper triangle in wmr_frontend_t.P */
 enum { P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 };
 
-uint32_t wmr_whole_steps(float x)
-{
-    float y = x + 0.5f;
-    int32_t n;
-    if (!(y < 1073741824.0f)) {
-        return 1073741824u;
-    }
-    n = (int32_t)wmr_trunc_nonnegf(y);
-    return (n < 1) ? 1u : (uint32_t)n;
-}
-
 /* A difference of 16-bit counters as the signed value in [-32768, 32767]. */
 static int32_t wrap16(uint32_t d)
 {
@@ -217,38 +206,37 @@ static int ekf_correct(wmr_frontend_t *fe, const wmr_config_t *cfg, float ux, fl
     return 1;
 }
 
-void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr_raw_t *raw,
-                          wmr_measured_t *meas, wmr_output_t *out, wmr_stale_t *stale)
+/* 1. Encoders: the wheel speeds from the counters' change over the periods since the
+ * last fresh sample (0 on the first). Returns its sensor flags. */
+static uint32_t encoders(wmr_frontend_t *fe, const wmr_frontend_config_t *f, float Ts, const wmr_raw_t *raw)
 {
-    const wmr_frontend_config_t *f = &cfg->frontend;
-    const float Ts = cfg->Ts;
-    uint32_t flags = 0u;
-    fe->used = 1;
-
-    /* 1. encoders */
-    if (raw->enc_fresh) {
-        if (!fe->enc_init) {
-            fe->v = 0.0f;
-            fe->omega = 0.0f;
-        } else {
-            float n_per = (float)(fe->age_enc + 1u);
-            int32_t dL = wrap16((uint32_t)raw->enc_L - fe->prev_L) * f->enc_sign_L;
-            int32_t dR = wrap16((uint32_t)raw->enc_R - fe->prev_R) * f->enc_sign_R;
-            float wL = (float)dL * fe->enc_scale / (n_per * Ts);
-            float wR = (float)dR * fe->enc_scale / (n_per * Ts);
-            fe->v = (wR + wL) * fe->half_r;
-            fe->omega = (wR - wL) * fe->r_over_2b;
-        }
-        fe->prev_L = raw->enc_L;
-        fe->prev_R = raw->enc_R;
-        fe->enc_init = 1;
-        fe->age_enc = 0u;
-        flags |= WMR_SF_ENC_FRESH;
-    } else {
+    if (!raw->enc_fresh) {
         fe->age_enc = age_next(fe->age_enc);
+        return 0u;
     }
+    if (!fe->enc_init) {
+        fe->v = 0.0f;
+        fe->omega = 0.0f;
+    } else {
+        float n_per = (float)(fe->age_enc + 1u);
+        int32_t dL = wrap16((uint32_t)raw->enc_L - fe->prev_L) * f->enc_sign_L;
+        int32_t dR = wrap16((uint32_t)raw->enc_R - fe->prev_R) * f->enc_sign_R;
+        float wL = (float)dL * fe->enc_scale / (n_per * Ts);
+        float wR = (float)dR * fe->enc_scale / (n_per * Ts);
+        fe->v = (wR + wL) * fe->half_r;
+        fe->omega = (wR - wL) * fe->r_over_2b;
+    }
+    fe->prev_L = raw->enc_L;
+    fe->prev_R = raw->enc_R;
+    fe->enc_init = 1;
+    fe->age_enc = 0u;
+    return WMR_SF_ENC_FRESH;
+}
 
-    /* 2. gyro */
+/* 2. Gyro: the bias calibration's sum until it has its samples, then the rate. */
+static uint32_t gyro(wmr_frontend_t *fe, const wmr_frontend_config_t *f, const wmr_raw_t *raw)
+{
+    uint32_t flags = 0u;
     if (raw->imu_fresh) {
         int32_t raw_z = wrap16(((uint32_t)raw->gyro_zout_h << 8) | (uint32_t)raw->gyro_zout_l);
         flags |= WMR_SF_IMU_FRESH;
@@ -269,11 +257,12 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
     } else {
         fe->age_imu = age_next(fe->age_imu);
     }
-    if (!fe->calibrated) {
-        flags |= WMR_SF_GYRO_CALIBRATING;
-    }
+    return fe->calibrated ? flags : flags | WMR_SF_GYRO_CALIBRATING;
+}
 
-    /* 3. prediction */
+/* 3. Prediction: the EKF's, or odometry (if on) and the gyro's heading, once calibrated. */
+static void predict(wmr_frontend_t *fe, const wmr_frontend_config_t *f, float Ts)
+{
     if (f->estimator == (uint32_t)WMR_EST_EKF) {
         ekf_predict(fe, Ts, fe->calibrated);
     } else if (fe->calibrated) {
@@ -285,84 +274,115 @@ void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr
         }
         fe->theta = wmr_wrap_nearf(fe->theta + Ts * fe->rate);
     }
+}
 
-    /* 4. magnetometer */
-    if (raw->mag_fresh) {
-        if (f->mag_gain > 0.0f) {
-            float mx = (float)wrap16(((uint32_t)raw->mag_xh << 8) | (uint32_t)raw->mag_xl);
-            float my = (float)wrap16(((uint32_t)raw->mag_yh << 8) | (uint32_t)raw->mag_yl);
-            if (mx != 0.0f || my != 0.0f) {
-                float heading = wmr_wrapf(f->mag_north - wmr_atan2f(my, mx));
-                fe->theta = wmr_wrap_nearf(fe->theta + f->mag_gain * wmr_wrap_nearf(heading - fe->theta));
-                flags |= WMR_SF_MAG_USED;
-            }
-        }
-        fe->age_mag = 0u;
-    } else {
+/* 4. Magnetometer: the heading pulled toward the compass's by mag_gain (0: unused). */
+static uint32_t magnetometer(wmr_frontend_t *fe, const wmr_frontend_config_t *f, const wmr_raw_t *raw)
+{
+    uint32_t flags = 0u;
+    if (!raw->mag_fresh) {
         fe->age_mag = age_next(fe->age_mag);
+        return 0u;
     }
+    if (f->mag_gain > 0.0f) {
+        float mx = (float)wrap16(((uint32_t)raw->mag_xh << 8) | (uint32_t)raw->mag_xl);
+        float my = (float)wrap16(((uint32_t)raw->mag_yh << 8) | (uint32_t)raw->mag_yl);
+        if (mx != 0.0f || my != 0.0f) {
+            float heading = wmr_wrapf(f->mag_north - wmr_atan2f(my, mx));
+            fe->theta = wmr_wrap_nearf(fe->theta + f->mag_gain * wmr_wrap_nearf(heading - fe->theta));
+            flags = WMR_SF_MAG_USED;
+        }
+    }
+    fe->age_mag = 0u;
+    return flags;
+}
 
-    /* 5. UWB */
-    {
-        int accept = 0;
-        if (raw->uwb_fresh) {
-            float r[3];
-            int range_ok = 1;
-            int age_ok;
-            int consistent;
-            float r0sq, b1, b2, ux, uy, dx, dy, residual;
-            r[0] = (float)raw->uwb_range_mm0 * WMR_MILLI_F;
-            r[1] = (float)raw->uwb_range_mm1 * WMR_MILLI_F;
-            r[2] = (float)raw->uwb_range_mm2 * WMR_MILLI_F;
-            range_ok = r[0] >= 0.0f && r[0] <= fe->range_max && r[1] >= 0.0f && r[1] <= fe->range_max
-                       && r[2] >= 0.0f && r[2] <= fe->range_max
-                       && wmr_absf(r[0] - r[1]) <= fe->pair_max[0] && wmr_absf(r[0] - r[2]) <= fe->pair_max[1]
-                       && wmr_absf(r[1] - r[2]) <= fe->pair_max[2];
-            age_ok = (float)raw->uwb_age_ms * WMR_MILLI_F <= f->uwb_max_age;
-            r0sq = r[0] * r[0];
-            b1 = fe->kb[0] - r[1] * r[1] + r0sq;
-            b2 = fe->kb[1] - r[2] * r[2] + r0sq;
-            ux = fe->inv[0] * b1 + fe->inv[1] * b2;
-            uy = fe->inv[2] * b1 + fe->inv[3] * b2;
-            dx = ux - fe->a[0][0];
-            dy = uy - fe->a[0][1];
-            residual = wmr_absf(wmr_sqrtf(dx * dx + dy * dy) - r[0]);
-            consistent = residual <= f->uwb_consistency;
-            flags |= WMR_SF_UWB_FRESH;
-            if (!range_ok) {
-                flags |= WMR_SF_UWB_BAD_RANGE;
-            } else if (!age_ok) {
-                flags |= WMR_SF_UWB_TOO_OLD;
-            } else if (!consistent) {
-                flags |= WMR_SF_UWB_INCONSISTENT;
-            } else if (f->estimator == (uint32_t)WMR_EST_EKF) {
-                accept = ekf_correct(fe, cfg, ux, uy, raw->uwb_age_ms);
-                flags |= accept ? WMR_SF_UWB_USED : WMR_SF_UWB_OUTLIER;
+/* The fix from three ranges (golden FrontEnd.uwb_fix): the linearised trilateration,
+ * and whether every range is plausible and the fix consistent with the first range. */
+typedef struct {
+    float x, y;
+    int range_ok, consistent;
+} uwb_fix_t;
+
+static uwb_fix_t uwb_fix(const wmr_frontend_t *fe, const wmr_frontend_config_t *f, const wmr_raw_t *raw)
+{
+    uwb_fix_t u;
+    float r[3], r0sq, b1, b2, dx, dy;
+    r[0] = (float)raw->uwb_range_mm0 * WMR_MILLI_F;
+    r[1] = (float)raw->uwb_range_mm1 * WMR_MILLI_F;
+    r[2] = (float)raw->uwb_range_mm2 * WMR_MILLI_F;
+    u.range_ok = r[0] >= 0.0f && r[0] <= fe->range_max && r[1] >= 0.0f && r[1] <= fe->range_max
+                 && r[2] >= 0.0f && r[2] <= fe->range_max
+                 && wmr_absf(r[0] - r[1]) <= fe->pair_max[0] && wmr_absf(r[0] - r[2]) <= fe->pair_max[1]
+                 && wmr_absf(r[1] - r[2]) <= fe->pair_max[2];
+    r0sq = r[0] * r[0];
+    b1 = fe->kb[0] - r[1] * r[1] + r0sq;
+    b2 = fe->kb[1] - r[2] * r[2] + r0sq;
+    u.x = fe->inv[0] * b1 + fe->inv[1] * b2;
+    u.y = fe->inv[2] * b1 + fe->inv[3] * b2;
+    dx = u.x - fe->a[0][0];
+    dy = u.y - fe->a[0][1];
+    u.consistent = wmr_absf(wmr_sqrtf(dx * dx + dy * dy) - r[0]) <= f->uwb_consistency;
+    return u;
+}
+
+/* 5. UWB: a fix that passes the checks corrects the EKF (its gate may still refuse it)
+ * or is blended in with uwb_gain. Returns its sensor flags. */
+static uint32_t uwb(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr_raw_t *raw)
+{
+    const wmr_frontend_config_t *f = &cfg->frontend;
+    uint32_t flags = 0u;
+    int accept = 0;
+    if (raw->uwb_fresh) {
+        uwb_fix_t u = uwb_fix(fe, f, raw);
+        int age_ok = (float)raw->uwb_age_ms * WMR_MILLI_F <= f->uwb_max_age;
+        flags = WMR_SF_UWB_FRESH;
+        if (!u.range_ok) {
+            flags |= WMR_SF_UWB_BAD_RANGE;
+        } else if (!age_ok) {
+            flags |= WMR_SF_UWB_TOO_OLD;
+        } else if (!u.consistent) {
+            flags |= WMR_SF_UWB_INCONSISTENT;
+        } else if (f->estimator == (uint32_t)WMR_EST_EKF) {
+            accept = ekf_correct(fe, cfg, u.x, u.y, raw->uwb_age_ms);
+            flags |= accept ? WMR_SF_UWB_USED : WMR_SF_UWB_OUTLIER;
+        } else {
+            accept = 1;
+            flags |= WMR_SF_UWB_USED;
+            if (f->uwb_gain == 1.0f) {
+                fe->x = u.x;
+                fe->y = u.y;
             } else {
-                accept = 1;
-                flags |= WMR_SF_UWB_USED;
-                if (f->uwb_gain == 1.0f) {
-                    fe->x = ux;
-                    fe->y = uy;
-                } else {
-                    fe->x = fe->x + f->uwb_gain * (ux - fe->x);
-                    fe->y = fe->y + f->uwb_gain * (uy - fe->y);
-                }
-            }
-            if (accept) {
-                fe->uwb_x = ux;
-                fe->uwb_y = uy;
+                fe->x = fe->x + f->uwb_gain * (u.x - fe->x);
+                fe->y = fe->y + f->uwb_gain * (u.y - fe->y);
             }
         }
-        fe->age_uwb = accept ? 0u : age_next(fe->age_uwb);
+        if (accept) {
+            fe->uwb_x = u.x;
+            fe->uwb_y = u.y;
+        }
     }
+    fe->age_uwb = accept ? 0u : age_next(fe->age_uwb);
+    return flags;
+}
 
-    /* 6. staleness */
+void wmr_frontend_process(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr_raw_t *raw,
+                          wmr_measured_t *meas, wmr_output_t *out, wmr_stale_t *stale)
+{
+    const wmr_frontend_config_t *f = &cfg->frontend;
+    uint32_t flags;
+    fe->used = 1;
+    flags = encoders(fe, f, cfg->Ts, raw);
+    flags |= gyro(fe, f, raw);
+    predict(fe, f, cfg->Ts);
+    flags |= magnetometer(fe, f, raw);
+    flags |= uwb(fe, cfg, raw);
+
+    /* 6. staleness, and the estimate */
     stale->enc = fe->age_enc > fe->timeout_enc;
     stale->imu = fe->age_imu > fe->timeout_imu;
     stale->uwb = fe->age_uwb > fe->timeout_uwb;
     stale->mag = fe->age_mag > fe->timeout_mag && f->mag_gain > 0.0f;
-
     meas->x = fe->x;
     meas->y = fe->y;
     meas->theta = fe->theta;

@@ -2,6 +2,7 @@
  * host/wmrtrack/golden/numerics.py operation for operation. */
 #include "wmr_math.h"
 
+#include "wmr.h"    /* wmr_whole_steps is public: the application counts its periods with it */
 #include "wmr_constants.h"
 
 int32_t wmr_round_half_away(float y)
@@ -155,4 +156,15 @@ float wmr_wrap_nearf(float a)
 float wmr_trunc_nonnegf(float x)
 {
     return (float)(int32_t)x;
+}
+
+uint32_t wmr_whole_steps(float x)
+{
+    float y = x + 0.5f;
+    int32_t n;
+    if (!(y < 1073741824.0f)) {
+        return 1073741824u;
+    }
+    n = (int32_t)wmr_trunc_nonnegf(y);
+    return (n < 1) ? 1u : (uint32_t)n;
 }

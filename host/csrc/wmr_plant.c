@@ -129,6 +129,47 @@ static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_
     out[7] = hypot(s[3], s[4] * p->caster_offset);
 }
 
+/* Robot i's parameters from the parameter rows (m, d, r, b, J, caster offset) and the
+ * gains derived from them. */
+static robot_t robot_params(const double *params, size_t n, size_t i)
+{
+    robot_t p;
+    p.m = params[0 * n + i];
+    p.d = params[1 * n + i];
+    p.r = params[2 * n + i];
+    p.b = params[3 * n + i];
+    p.J = params[4 * n + i];
+    p.caster_offset = params[5 * n + i];
+    p.gain_v = 1.0 / (p.m * p.r);
+    p.gain_omega = p.b / ((p.J - p.m * (p.d * p.d)) * p.r);
+    return p;
+}
+
+/* One classical RK4 substep of length h on robot i's state s (in place); sc holds
+ * sin t + cos t at the substep's start, middle and end. */
+static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist, size_t i,
+                        const double sc[3], double h, double *s, const double *c, const robot_t *p)
+{
+    double k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
+    int q;
+    derivative(act, dist, ndist, i, sc[0], s, c, p, k1);
+    for (q = 0; q < ROWS; ++q) {
+        tmp[q] = s[q] + (h / 2.0) * k1[q];
+    }
+    derivative(act, dist, ndist, i, sc[1], tmp, c, p, k2);
+    for (q = 0; q < ROWS; ++q) {
+        tmp[q] = s[q] + (h / 2.0) * k2[q];
+    }
+    derivative(act, dist, ndist, i, sc[1], tmp, c, p, k3);
+    for (q = 0; q < ROWS; ++q) {
+        tmp[q] = s[q] + h * k3[q];
+    }
+    derivative(act, dist, ndist, i, sc[2], tmp, c, p, k4);
+    for (q = 0; q < ROWS; ++q) {
+        s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
+    }
+}
+
 void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
                      const double *velocity, long k, double Ts, int substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
@@ -152,18 +193,10 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
         }
     }
     for (i = 0; i < n; ++i) {
-        robot_t p;
-        double s[ROWS], cmd[4], k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
+        robot_t p = robot_params(params, n, i);
+        double s[ROWS], cmd[4];
         const double *c = cmd;
         int j, q;
-        p.m = params[0 * n + i];
-        p.d = params[1 * n + i];
-        p.r = params[2 * n + i];
-        p.b = params[3 * n + i];
-        p.J = params[4 * n + i];
-        p.caster_offset = params[5 * n + i];
-        p.gain_v = 1.0 / (p.m * p.r);
-        p.gain_omega = p.b / ((p.J - p.m * (p.d * p.d)) * p.r);
         for (q = 0; q < ROWS; ++q) {
             s[q] = state[(size_t)q * n + i];
         }
@@ -177,22 +210,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
             }
         }
         for (j = 0; j < substeps; ++j) {
-            derivative(act, dist, ndist, i, sc[j][0], s, c, &p, k1);
-            for (q = 0; q < ROWS; ++q) {
-                tmp[q] = s[q] + (h / 2.0) * k1[q];
-            }
-            derivative(act, dist, ndist, i, sc[j][1], tmp, c, &p, k2);
-            for (q = 0; q < ROWS; ++q) {
-                tmp[q] = s[q] + (h / 2.0) * k2[q];
-            }
-            derivative(act, dist, ndist, i, sc[j][1], tmp, c, &p, k3);
-            for (q = 0; q < ROWS; ++q) {
-                tmp[q] = s[q] + h * k3[q];
-            }
-            derivative(act, dist, ndist, i, sc[j][2], tmp, c, &p, k4);
-            for (q = 0; q < ROWS; ++q) {
-                s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
-            }
+            rk4_substep(act, dist, ndist, i, sc[j], h, s, c, &p);
         }
         for (q = 0; q < ROWS; ++q) {
             state[(size_t)q * n + i] = s[q];

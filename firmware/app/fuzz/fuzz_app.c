@@ -191,17 +191,13 @@ static void check_invariants(void)
     }
 }
 
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+/* The application booted in the configuration the input's first byte chooses: frames
+ * or sensors drive it, digests on or off, telemetry and heartbeat rates, a key or none. */
+static void boot(uint8_t mode)
 {
-    input_t in;
     wmr_app_config_t acfg;
-    uint8_t mode;
-    int ops = 0;
-    in.p = data;
-    in.n = size;
     host_reset();
     wmr_link_decoder_init(&out_dec);
-    mode = take(&in);
     keyed = (mode >> 3) & 1u;
     host_signed = 0;
     counter = 0u;
@@ -213,6 +209,49 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     acfg.heartbeat_every = (uint32_t)(mode >> 4);
     wmr_app_init(&app, &acfg);
     boot_cfg = app.cfg;
+}
+
+/* Raw bytes on the link, framed or not. A full receive buffer drops what does not fit,
+ * as the UART's does: what follows is fuzzed either way. */
+static void push_link_bytes(input_t *in)
+{
+    uint8_t raw[64];
+    size_t n = take(in) % sizeof raw;
+    size_t i;
+    for (i = 0u; i < n; ++i) {
+        raw[i] = take(in);
+    }
+    (void)host_link_push(raw, n);
+}
+
+/* The sensors' next values: encoder counters, a gyro sample, the peripherals missing,
+ * bytes from the UWB module (dropped past its buffer, as above). */
+static void set_sensors(input_t *in)
+{
+    uint8_t uwb[32];
+    uint8_t h, l, g;
+    size_t n;
+    size_t i;
+    host_set_encoders((uint16_t)(take(in) | (take(in) << 8)), (uint16_t)(take(in) | (take(in) << 8)));
+    h = take(in);
+    l = take(in);
+    g = take(in);
+    host_set_gyro(h, l, g & 1);
+    host_set_missing((uint32_t)(g >> 1) & 0x3Fu);
+    n = take(in) % sizeof uwb;
+    for (i = 0u; i < n; ++i) {
+        uwb[i] = take(in);
+    }
+    (void)host_uwb_push(uwb, n);
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    input_t in;
+    int ops = 0;
+    in.p = data;
+    in.n = size;
+    boot(take(&in));
     check_invariants();
     while (in.n > 0u && ops < 4096) {
         uint8_t op = take(&in);
@@ -228,33 +267,12 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         case 5:
             wmr_app_run_once(&app);
             break;
-        case 6: {
-            uint8_t raw[64];
-            size_t n = take(&in) % sizeof raw;
-            size_t i;
-            for (i = 0u; i < n; ++i) {
-                raw[i] = take(&in);
-            }
-            (void)host_link_push(raw, n);
+        case 6:
+            push_link_bytes(&in);
             break;
-        }
-        default: {
-            uint8_t uwb[32];
-            size_t n;
-            size_t i;
-            host_set_encoders((uint16_t)(take(&in) | (take(&in) << 8)), (uint16_t)(take(&in) | (take(&in) << 8)));
-            {
-                uint8_t h = take(&in), l = take(&in), g = take(&in);
-                host_set_gyro(h, l, g & 1);
-                host_set_missing((uint32_t)(g >> 1) & 0x3Fu);
-            }
-            n = take(&in) % sizeof uwb;
-            for (i = 0u; i < n; ++i) {
-                uwb[i] = take(&in);
-            }
-            (void)host_uwb_push(uwb, n);
+        default:
+            set_sensors(&in);
             break;
-        }
         }
         if (mode_before != WMR_MODE_RUN && app.ctx.mode == WMR_MODE_RUN && !app.acfg.frames_drive) {
             CHECK((board_missing() & (WMR_PERIPHERAL_IMU | WMR_PERIPHERAL_ENCODERS | WMR_PERIPHERAL_PWM)) == 0u);

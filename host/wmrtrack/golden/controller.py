@@ -39,6 +39,7 @@ PWM compare value and direction bit of each wheel's final duty.
 from __future__ import annotations
 
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -95,6 +96,19 @@ FLOAT_FIELDS = tuple(f for f in ALL_FIELDS if f not in INT_FIELDS)
 MEASURED_FIELDS = ("x", "y", "theta", "v", "omega")
 STALE_FAULTS = (("enc", Fault.STALE_ENCODER), ("imu", Fault.STALE_IMU), ("uwb", Fault.STALE_UWB),
                 ("mag", Fault.STALE_MAG))
+
+
+class Wheels(NamedTuple):
+    """What a step gives the wheels (block 6): duties, applied torques, the sign of each
+    wheel's saturation before any scaling (or 0), and the applied channel inputs."""
+    dutyL: np.ndarray
+    dutyR: np.ndarray
+    tauL: np.ndarray
+    tauR: np.ndarray
+    satL: np.ndarray
+    satR: np.ndarray
+    u_v: np.ndarray
+    u_w: np.ndarray
 
 
 def converted(value, dtype):
@@ -186,8 +200,47 @@ class Controller:
             return self._step(int(k), frame, kind)
 
     def _step(self, k: int, frame: dict[str, np.ndarray], kind: str) -> dict[str, np.ndarray]:
-        num, c = self.num, self.num.c
-        zero = c(0.0)
+        """The blocks of design §7 in order; firmware/core/wmr.c's wmr_step has the same."""
+        num = self.num
+        held = dict(self.state)
+        active = self.mode == Mode.RUN
+        fresh = active & self.fresh
+        self.k_run = np.where(fresh, np.int64(k), self.k_run)
+        # 1. measured state
+        meas, sensors = self._measured_state(frame, kind)
+        bad_input = unusable(num, meas)
+        theta_m = num.wrap_near(meas["theta"])     # a measured heading is most often wrapped already
+        # 2. reference at t_k
+        n_run = k - self.k_run
+        t = n_run.astype(num.dtype) * self.Ts
+        vr, omegar = self.ref.velocities(n_run)
+        # 3. outer loop; 4. the states used
+        o = outer_loop(num, self.outer, meas["x"], meas["y"], theta_m, self.ref.xr, self.ref.yr, self.ref.thetar,
+                       vr, omegar)
+        yK, y = {"v": o.vK, "omega": o.omegaK}, {"v": meas["v"], "omega": meas["omega"]}
+        st = self._states_used(fresh, yK, y)
+        # 5. channel laws; 6. the wheels' inputs; 7. state updates
+        law = self._laws(st, yK, y)
+        w = self._wheel_inputs(law["v"].u_cmd, law["omega"].u_cmd, meas["v"], meas["omega"])
+        new = self._state_updates(t, yK, w, law, st)
+        out = self._computed_outputs(o, w, st, law)
+        # 8. faults
+        fault_now = self._step_fault(active, bad_input, sensors["stale"], out, o, law, new)
+        commit = active & (fault_now == Fault.NONE)
+        # commit: new states where the step succeeded, else the states held before it
+        for ch in self.ch:
+            self.state[ch] = ChannelState(*(np.where(commit, a, b) for a, b in zip(new[ch], held[ch])))
+        self.ref.advance(vr, omegar, commit)
+        self.fresh &= ~active
+        faulted = fault_now != Fault.NONE
+        self.mode = np.where(faulted, np.int8(Mode.FAULT), self.mode).astype(np.int8)
+        self.fault = np.where(faulted, fault_now, self.fault).astype(np.int8)
+        return self._shown_outputs(out, commit, commit | (fault_now == Fault.DIVERGENCE), st, held, meas, sensors)
+
+    def _measured_state(self, frame: dict[str, np.ndarray], kind: str):
+        """1. The measured state, as arrays of the mode: the frame's, or the front-end's
+        estimate from a raw frame; and what the sensors say (nothing for a measured frame)."""
+        num = self.num
         if kind == "raw":
             meas, sensors = self.frontend.process(frame)
         elif kind == "measured":
@@ -198,46 +251,34 @@ class Controller:
                        "stale": {"enc": no, "imu": no, "uwb": no, "mag": no}}
         else:
             raise ValueError(f"unknown frame kind {kind!r}")
-        x, y, theta, v, omega = (num.arr(meas[f]) for f in MEASURED_FIELDS)
-        active = self.mode == Mode.RUN
-        fresh = active & self.fresh
-        self.k_run = np.where(fresh, np.int64(k), self.k_run)
+        return {f: num.arr(meas[f]) for f in MEASURED_FIELDS}, sensors
 
-        # 1. measured state
-        finite_in = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta) & np.isfinite(v) & np.isfinite(omega)
-        bad_input = ~finite_in | ~(np.abs(theta) <= c(THETA_DOMAIN))
-        theta_m = num.wrap_near(theta)       # a measured heading is most often wrapped already
-
-        # 2. reference at t_k
-        n_run = k - self.k_run
-        t = n_run.astype(num.dtype) * self.Ts
-        vr, omegar = self.ref.velocities(n_run)
-        xr, yr, thetar = self.ref.xr, self.ref.yr, self.ref.thetar
-
-        # 3. outer loop
-        o = outer_loop(num, self.outer, x, y, theta_m, xr, yr, thetar, vr, omegar)
-        yK = {"v": o.vK, "omega": o.omegaK}
-        meas_y = {"v": v, "omega": omega}
-
-        # 4. first step in RUN (the baselines use no TD or ESO: every state starts at 0)
+    def _states_used(self, fresh, yK, y) -> dict[str, ChannelState]:
+        """4. The states a step starts from: those held, or on the first step in RUN the TD
+        at the command and the ESO at the measurement (the baselines use neither: all 0)."""
         st = {}
         for ch in self.ch:
-            init = initial_state(num, yK[ch], meas_y[ch]) if self.loop == "dcl" else \
-                ChannelState(*([np.zeros(self.n, num.dtype)] * 5))
+            init = initial_state(self.num, yK[ch], y[ch]) if self.loop == "dcl" else \
+                ChannelState(*([np.zeros(self.n, self.num.dtype)] * 5))
             st[ch] = ChannelState(*(np.where(fresh, a, b) for a, b in zip(init, self.state[ch])))
+        return st
 
-        # 5. channel laws
+    def _laws(self, st, yK, y) -> dict:
+        """5. Each channel's law: the ISMC (dcl), the PI baseline, or none (ideal)."""
+        num = self.num
         if self.loop == "dcl":
-            law = {ch: channel_law(num, self.ch[ch], st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
-        elif self.loop == "pi":
-            law = {ch: pi_law(num, self.ch[ch], st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
-        else:
-            law = {ch: ideal_law(num, st[ch], yK[ch], meas_y[ch]) for ch in self.ch}
+            return {ch: channel_law(num, self.ch[ch], st[ch], yK[ch], y[ch]) for ch in self.ch}
+        if self.loop == "pi":
+            return {ch: pi_law(num, self.ch[ch], st[ch], yK[ch], y[ch]) for ch in self.ch}
+        return {ch: ideal_law(num, st[ch], yK[ch], y[ch]) for ch in self.ch}
 
-        # 6. H, duty saturation, applied inputs
-        half = c(0.5)
-        tau_cmd = {"L": (law["v"].u_cmd - law["omega"].u_cmd) * half,
-                   "R": (law["v"].u_cmd + law["omega"].u_cmd) * half}
+    def _wheel_inputs(self, u_v_cmd, u_w_cmd, v, omega) -> Wheels:
+        """6. What the wheels get: H^-1 of the channel commands, the back-EMF feedforward,
+        the duty saturation (per wheel, or scaling both in the commanded direction), the
+        torques that leaves and the channels' applied inputs."""
+        c = self.num.c
+        zero, half = c(0.0), c(0.5)
+        tau_cmd = {"L": (u_v_cmd - u_w_cmd) * half, "R": (u_v_cmd + u_w_cmd) * half}
         duty, tau, sat = {}, {}, {}
         raw = {w: tau_cmd[w] / self.tau_max for w in ("L", "R")}
         ff = {}
@@ -252,40 +293,52 @@ class Controller:
             over = most > c(1.0)
             raw = {w: np.where(over, raw[w] / most, raw[w]) for w in ("L", "R")}
         for w in ("L", "R"):
-            sat[w] = num.sign(np.where(np.abs(unscaled[w]) > c(1.0), unscaled[w], zero))
+            sat[w] = self.num.sign(np.where(np.abs(unscaled[w]) > c(1.0), unscaled[w], zero))
             duty[w] = np.where(raw[w] > c(1.0), c(1.0), np.where(raw[w] < c(-1.0), c(-1.0), raw[w]))
             if self.unlimited:
                 tau[w] = tau_cmd[w]
             else:
                 tau[w] = (duty[w] - ff[w]) * self.tau_max if ff else duty[w] * self.tau_max
-        u_applied = {"v": tau["L"] + tau["R"], "omega": tau["R"] - tau["L"]}
+        return Wheels(duty["L"], duty["R"], tau["L"], tau["R"], sat["L"], sat["R"],
+                      tau["L"] + tau["R"], tau["R"] - tau["L"])
 
-        # 7. state updates (conditional integration: hold I while it deepens saturation)
+    def _state_updates(self, t, yK, w: Wheels, law, st) -> dict[str, ChannelState]:
+        """7. The states after the step: TD, ESO and integral (dcl), the integral alone (PI)
+        or none (ideal); the integral held while its push would deepen a wheel's saturation."""
+        num, zero = self.num, self.num.c(0.0)
         push_v = num.sign(law["v"].fal_e)
         push_w = num.sign(law["omega"].fal_e)
-        hold = {"v": (push_v * sat["L"] > zero) | (push_v * sat["R"] > zero),
-                "omega": (-push_w * sat["L"] > zero) | (push_w * sat["R"] > zero)}
+        hold = {"v": (push_v * w.satL > zero) | (push_v * w.satR > zero),
+                "omega": (-push_w * w.satL > zero) | (push_w * w.satR > zero)}
+        u_applied = {"v": w.u_v, "omega": w.u_w}
         new = {}
         for ch, k_ch in self.ch.items():
             if self.loop == "dcl":
                 g = np.ones_like(t) if self.constant_eso_gain else eso_gain(num, t, k_ch.eps)
-                new[ch] = channel_update(num, k_ch, self.Ts, st[ch], law[ch], yK[ch], g,
-                                         u_applied[ch], hold[ch])
+                new[ch] = channel_update(num, k_ch, self.Ts, st[ch], law[ch], yK[ch], g, u_applied[ch], hold[ch])
             elif self.loop == "pi":
                 new[ch] = integral_update(k_ch, self.Ts, st[ch], law[ch], hold[ch])
             else:
                 new[ch] = st[ch]
+        return new
 
-        out = {"xr": xr, "yr": yr, "thetar": thetar, "xe": o.xe, "ye": o.ye, "thetae": o.thetae,
-               "ex": o.ex, "ey": o.ey, "vK": o.vK, "omegaK": o.omegaK,
-               "tauL": tau["L"], "tauR": tau["R"], "dutyL": duty["L"], "dutyR": duty["R"]}
+    def _computed_outputs(self, o, w: Wheels, st, law) -> dict[str, np.ndarray]:
+        """The fields the step computed, before the fault check reads them (the reference
+        at t_k, the outer loop's, the wheels', each channel's states used and law)."""
+        out = {"xr": self.ref.xr, "yr": self.ref.yr, "thetar": self.ref.thetar, "xe": o.xe, "ye": o.ye,
+               "thetae": o.thetae, "ex": o.ex, "ey": o.ey, "vK": o.vK, "omegaK": o.omegaK,
+               "tauL": w.tauL, "tauR": w.tauR, "dutyL": w.dutyL, "dutyR": w.dutyR}
+        u_applied = {"v": w.u_v, "omega": w.u_w}
         for ch, p in CHANNEL_PREFIX.items():
             s_, l_ = st[ch], law[ch]
             out.update({p + "z1": s_.z1, p + "z2": s_.z2, p + "yhat": s_.yhat, p + "dhat": s_.dhat,
                         p + "I": s_.I, p + "s": l_.s, p + "e": l_.e, p + "e1": l_.e1,
                         p + "u": u_applied[ch]})
+        return out
 
-        # 8. faults
+    def _step_fault(self, active, bad_input, stale, out, o, law, new) -> np.ndarray:
+        """8. The step's fault, by priority: bad input, then a stale sensor (encoder, IMU,
+        UWB, magnetometer), then a value not finite, then a divergence; none outside RUN."""
         finite = np.ones(self.n, bool)
         for a in list(out.values()) + [a for ch in new for a in new[ch]]:
             finite &= np.isfinite(a)
@@ -294,35 +347,35 @@ class Controller:
                     | (np.abs(law["omega"].e) > self.max_e["omega"]))
         fault_now = np.where(~finite, Fault.NONFINITE, np.where(diverged, Fault.DIVERGENCE, Fault.NONE))
         for name, code in reversed(STALE_FAULTS):
-            fault_now = np.where(sensors["stale"][name], code, fault_now)
+            fault_now = np.where(stale[name], code, fault_now)
         fault_now = np.where(bad_input, Fault.BAD_INPUT, fault_now).astype(np.int8)
-        fault_now = np.where(active, fault_now, np.int8(Fault.NONE))
-        faulted = fault_now != Fault.NONE
-        commit = active & ~faulted
+        return np.where(active, fault_now, np.int8(Fault.NONE))
 
-        # commit: new states where the step succeeded, else the states held before it
-        held_before = dict(self.state)
-        for ch in self.ch:
-            self.state[ch] = ChannelState(*(np.where(commit, a, b) for a, b in zip(new[ch], held_before[ch])))
-        self.ref.advance(vr, omegar, commit)
-        self.fresh &= ~active
-        self.mode = np.where(faulted, np.int8(Mode.FAULT), self.mode).astype(np.int8)
-        self.fault = np.where(faulted, fault_now, self.fault).astype(np.int8)
-
-        # outputs: duty and torque only from a successful RUN step; computed fields and the
-        # states used also from a divergence step; otherwise 0 and the held states
-        shown = commit | (fault_now == Fault.DIVERGENCE)
+    def _shown_outputs(self, out, commit, shown, st, held, meas, sensors) -> dict[str, np.ndarray]:
+        """The outputs as the step leaves them: duty and torque only from a successful RUN
+        step; the computed fields and the states used also from a divergence step;
+        otherwise 0 and the states held before it. Then mode, fault, the measurement, the
+        sensors' fields and the PWM registers."""
+        zero = self.num.c(0.0)
         for name in out:
             out[name] = np.where(commit if name in ("tauL", "tauR", "dutyL", "dutyR") else shown,
                                  out[name], zero)
         for ch, p in CHANNEL_PREFIX.items():
-            for f, used, kept in zip(("z1", "z2", "yhat", "dhat", "I"), st[ch], held_before[ch]):
+            for f, used, kept in zip(("z1", "z2", "yhat", "dhat", "I"), st[ch], held[ch]):
                 out[p + f] = np.where(shown, used, kept)
         out["mode"] = self.mode.copy()
         out["fault"] = self.fault.copy()
-        out.update({"meas_x": x, "meas_y": y, "meas_theta": theta, "meas_v": v, "meas_omega": omega,
-                    "gyro_rate": sensors["gyro_rate"], "uwb_x": sensors["uwb_x"], "uwb_y": sensors["uwb_y"],
-                    "sensor_flags": sensors["sensor_flags"]})
+        out.update({"meas_" + f: meas[f] for f in MEASURED_FIELDS})
+        out.update({f: sensors[f] for f in ("gyro_rate", "uwb_x", "uwb_y", "sensor_flags")})
         for w in ("L", "R"):
-            out["pwm" + w], out["dir" + w] = pwm_outputs(out["duty" + w], self.pwm_arr, self.pwm_deadband, num)
+            out["pwm" + w], out["dir" + w] = pwm_outputs(out["duty" + w], self.pwm_arr, self.pwm_deadband, self.num)
         return out
+
+
+def unusable(num: Numerics, meas: dict[str, np.ndarray]) -> np.ndarray:
+    """A measurement the step cannot use: a value not finite, or a heading beyond the
+    domain the wrap is exact on."""
+    finite = np.ones(len(meas["x"]), bool)
+    for f in MEASURED_FIELDS:
+        finite &= np.isfinite(meas[f])
+    return ~finite | ~(np.abs(meas["theta"]) <= num.c(THETA_DOMAIN))

@@ -313,14 +313,30 @@ class FrontEnd:
         return ~self.used | self.calibrated
 
     def process(self, raw: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """One raw frame for every robot -> (measured state, sensor outputs incl. stale flags)."""
-        num, c = self.num, self.num.c
-        zero = c(0.0)
+        """One raw frame for every robot -> (measured state, sensor outputs incl. stale flags).
+        The blocks in order; firmware/core/wmr_frontend.c's wmr_frontend_process has the same."""
         g = {k: np.asarray(raw[k]).astype(np.int64) for k in RAW_FIELDS}
-        flags = np.zeros(self.n, np.int64)
         self.used[:] = True
+        flags = self.encoders(g)
+        flags |= self.gyro(g)
+        self.predict()
+        flags |= self.magnetometer(g)
+        flags |= self.uwb(g)
 
-        # 1. encoders
+        # 6. staleness, and the estimate
+        stale = {name: self.age[name] > self.timeout[name] for name in ("enc", "imu", "uwb")}
+        stale["mag"] = (self.age["mag"] > self.timeout["mag"]) & (self.mag_gain > self.num.c(0.0))
+        meas = {"x": self.x.copy(), "y": self.y.copy(), "theta": self.theta.copy(),
+                "v": self.v.copy(), "omega": self.omega.copy()}
+        rate_out = self.rate - self.gbias if self.ekf else self.rate
+        sensors = {"gyro_rate": rate_out.copy(), "uwb_x": self.uwb_x.copy(), "uwb_y": self.uwb_y.copy(),
+                   "sensor_flags": flags.astype(np.uint32), "stale": stale}
+        return meas, sensors
+
+    def encoders(self, g: dict[str, np.ndarray]) -> np.ndarray:
+        """1. The wheel speeds from the counters' change over the periods since the last
+        fresh sample (0 on the first). Returns the sensor flags."""
+        num, zero = self.num, self.num.c(0.0)
         fresh = g["enc_fresh"] != 0
         first = fresh & ~self.enc_init
         steady = fresh & self.enc_init
@@ -336,12 +352,14 @@ class FrontEnd:
         self.omega = np.where(steady, om, np.where(first, zero, self.omega))
         self.enc_init |= fresh
         self.age["enc"] = np.where(fresh, 0, np.minimum(self.age["enc"] + 1, AGE_LIMIT))
-        flags |= np.where(fresh, SF_ENC_FRESH, 0)
+        return np.where(fresh, SF_ENC_FRESH, 0)
 
-        # 2. gyro
+    def gyro(self, g: dict[str, np.ndarray]) -> np.ndarray:
+        """2. The bias calibration's sum until it has its samples, then the rate."""
+        num = self.num
         imu = g["imu_fresh"] != 0
         raw_z = be16(g["gyro_zout_h"], g["gyro_zout_l"])
-        flags |= np.where(imu, SF_IMU_FRESH, 0)
+        flags = np.where(imu, SF_IMU_FRESH, 0)
         flags |= np.where(imu & ((raw_z == 32767) | (raw_z == -32768)), SF_GYRO_SATURATED, 0)
         calibrating = imu & ~self.calibrated
         self.calib_sum = np.where(calibrating, self.calib_sum + raw_z, self.calib_sum)
@@ -353,20 +371,25 @@ class FrontEnd:
         self.calibrated |= done
         flags |= np.where(~self.calibrated, SF_GYRO_CALIBRATING, 0)
         self.age["imu"] = np.where(imu, 0, np.minimum(self.age["imu"] + 1, AGE_LIMIT))
+        return flags
 
-        # 3. prediction
-        live = self.calibrated
+    def predict(self) -> None:
+        """3. The EKF's prediction, or odometry (if on) and the gyro's heading, once calibrated."""
+        num, live = self.num, self.calibrated
         if self.ekf:
             self.ekf_predict(live)
-        elif self.odometry:
+            return
+        if self.odometry:
             s, co = num.sincos(self.theta)
             self.x = np.where(live, self.x + self.Ts * (self.v * co), self.x)
             self.y = np.where(live, self.y + self.Ts * (self.v * s), self.y)
-        if not self.ekf:
-            self.theta = np.where(live, num.wrap_near(self.theta + self.Ts * self.rate), self.theta)
+        self.theta = np.where(live, num.wrap_near(self.theta + self.Ts * self.rate), self.theta)
 
-        # 4. magnetometer
+    def magnetometer(self, g: dict[str, np.ndarray]) -> np.ndarray:
+        """4. The heading pulled toward the compass's by mag_gain (0: unused)."""
+        num, zero = self.num, self.num.c(0.0)
         mag = g["mag_fresh"] != 0
+        flags = np.zeros(self.n, np.int64)
         if self.mag_gain > zero:
             mx = wrap16((g["mag_xh"] << 8) | g["mag_xl"]).astype(num.dtype)
             my = wrap16((g["mag_yh"] << 8) | g["mag_yl"]).astype(num.dtype)
@@ -374,12 +397,16 @@ class FrontEnd:
             heading = num.wrap(self.mag_north - num.atan2(my, mx))
             theta = num.wrap_near(self.theta + self.mag_gain * num.wrap_near(heading - self.theta))
             self.theta = np.where(use, theta, self.theta)
-            flags |= np.where(use, SF_MAG_USED, 0)
+            flags = np.where(use, SF_MAG_USED, 0)
         self.age["mag"] = np.where(mag, 0, np.minimum(self.age["mag"] + 1, AGE_LIMIT))
+        return flags
 
-        # 5. UWB
+    def uwb(self, g: dict[str, np.ndarray]) -> np.ndarray:
+        """5. A fix that passes the checks corrects the EKF (its gate may still refuse it) or
+        is blended in with uwb_gain. Returns the sensor flags."""
+        num = self.num
         uwb = g["uwb_fresh"] != 0
-        flags |= np.where(uwb, SF_UWB_FRESH, 0)
+        flags = np.where(uwb, SF_UWB_FRESH, 0)
         ux, uy, range_ok, consistent = self.uwb_fix([g[f"uwb_range_mm{i}"] for i in range(3)])
         age_ok = g["uwb_age_ms"].astype(num.dtype) * self.milli <= self.uwb_max_age
         valid = uwb & range_ok & age_ok & consistent
@@ -391,7 +418,7 @@ class FrontEnd:
             flags |= np.where(valid & ~accept, SF_UWB_OUTLIER, 0)
         else:
             accept = valid
-            if self.uwb_gain == c(1.0):
+            if self.uwb_gain == num.c(1.0):
                 nx, ny = ux, uy
             else:
                 nx = self.x + self.uwb_gain * (ux - self.x)
@@ -402,13 +429,4 @@ class FrontEnd:
         self.uwb_x = np.where(accept, ux, self.uwb_x)
         self.uwb_y = np.where(accept, uy, self.uwb_y)
         self.age["uwb"] = np.where(accept, 0, np.minimum(self.age["uwb"] + 1, AGE_LIMIT))
-
-        # 6. staleness
-        stale = {name: self.age[name] > self.timeout[name] for name in ("enc", "imu", "uwb")}
-        stale["mag"] = (self.age["mag"] > self.timeout["mag"]) & (self.mag_gain > zero)
-        meas = {"x": self.x.copy(), "y": self.y.copy(), "theta": self.theta.copy(),
-                "v": self.v.copy(), "omega": self.omega.copy()}
-        rate_out = self.rate - self.gbias if self.ekf else self.rate
-        sensors = {"gyro_rate": rate_out.copy(), "uwb_x": self.uwb_x.copy(), "uwb_y": self.uwb_y.copy(),
-                   "sensor_flags": flags.astype(np.uint32), "stale": stale}
-        return meas, sensors
+        return flags
