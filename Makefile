@@ -11,11 +11,25 @@ STAMP  := $(VENV)/.installed
 OUT    := out
 BUILD  := build
 
+# The portable firmware's sources and flags (core.mk), the host board's sources, and the
+# board the image is built for: BOARD names a folder of firmware/boards with its board.mk,
+# which includes its family's family.mk (`make firmware BOARD=yours`).
 include firmware/core/core.mk
+include firmware/boards/host/board.mk
+BOARD ?= stm32f407
+ifeq ($(BOARD),host)
+$(error BOARD=host: the host board is built into the Python extension (make setup), not an image)
+endif
+ifeq ($(wildcard firmware/boards/$(BOARD)/board.mk),)
+$(error BOARD=$(BOARD): firmware/boards/$(BOARD)/board.mk does not exist)
+endif
+include firmware/boards/$(BOARD)/board.mk
 
 CORE_DIR     := firmware/core
-CORE_SOURCES := $(CORE_DIR)/wmr.c $(CORE_DIR)/wmr_math.c $(CORE_DIR)/wmr_frontend.c
+PROTO_DIR    := firmware/proto
 CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
+# every header the portable firmware and the host board include
+PORTABLE_HEADERS := $(foreach d,$(CORE_INCLUDES) $(APP_INCLUDES) $(HOST_BOARD_INCLUDES),$(wildcard $(d)/*.h))
 HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
@@ -35,14 +49,10 @@ all: test
 
 setup: $(STAMP)
 
-# Reinstalled (and the extension rebuilt) whenever the package or the C core changes.
-PROTO_DIR    := firmware/proto
-PROTO_SOURCES := $(PROTO_DIR)/wmr_link.c $(PROTO_DIR)/wmr_msgs.c $(PROTO_DIR)/wmr_blake2s.c $(PROTO_DIR)/wmr_auth.c
-
+# Reinstalled (and the extension rebuilt) whenever the package or the C it is built from changes.
 $(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/build_plant.py bindings/wmr_cdef.h \
-          $(wildcard host/csrc/*.[ch]) \
-          $(CORE_SOURCES) $(CORE_HEADERS) $(CORE_DIR)/core.mk $(PROTO_SOURCES) $(wildcard $(PROTO_DIR)/*.h) \
-          $(wildcard firmware/app/*.[ch]) $(wildcard firmware/boards/*.h) $(wildcard firmware/boards/host/*.[ch])
+          $(wildcard host/csrc/*.[ch]) $(CORE_DIR)/core.mk firmware/boards/host/board.mk \
+          $(CORE_SOURCES) $(PROTO_SOURCES) $(APP_SOURCES) $(HOST_BOARD_SOURCES) $(PORTABLE_HEADERS)
 	bash tools/bootstrap.sh $(PYTHON) $(VENV)
 	touch $@
 
@@ -100,13 +110,13 @@ core-check: core-host core-arm
 core-host:
 	mkdir -p $(BUILD)/core/host
 	for src in $(CORE_SOURCES) $(PROTO_SOURCES); do \
-	    $(HOST_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) -ffreestanding -I$(CORE_DIR) -I$(PROTO_DIR) -c $$src \
+	    $(HOST_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) -ffreestanding $(addprefix -I,$(CORE_INCLUDES)) -c $$src \
 	        -o $(BUILD)/core/host/$$(basename $$src .c).o || exit 1; done
 
 core-arm: arm-toolchain
 	mkdir -p $(BUILD)/core/arm
 	for src in $(CORE_SOURCES) $(PROTO_SOURCES); do \
-	    $(ARM_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffreestanding -I$(CORE_DIR) -I$(PROTO_DIR) -c $$src \
+	    $(ARM_CC) $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffreestanding $(addprefix -I,$(CORE_INCLUDES)) -c $$src \
 	        -o $(BUILD)/core/arm/$$(basename $$src .c).o || exit 1; done
 
 arm-toolchain:
@@ -124,8 +134,8 @@ FUZZ_SECONDS ?= 600
 FUZZ_DIR     := $(BUILD)/fuzz
 FUZZ_CC      ?= clang
 FUZZ_APP_C   ?= firmware/app/wmr_app.c      # (tests/test_fuzz.py builds a broken variant)
-FUZZ_APP_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) $(FUZZ_APP_C) firmware/app/uwb_dwm.c \
-                    firmware/boards/host/board_host.c
+FUZZ_APP_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) $(FUZZ_APP_C) $(filter-out firmware/app/wmr_app.c,$(APP_SOURCES)) \
+                    $(HOST_BOARD_SOURCES)
 
 .PHONY: fuzz fuzz-build fuzz-toolchain
 
@@ -142,14 +152,13 @@ $(eval $(call flags_stamp,fuzz,$(FUZZ_CC) $(FUZZ_CFLAGS)))
 
 fuzz-build: fuzz-toolchain $(FUZZ_DIR)/fuzz_decoder $(FUZZ_DIR)/fuzz_app
 
-$(FUZZ_DIR)/fuzz_decoder: $(PROTO_SOURCES) $(wildcard $(PROTO_DIR)/*.h) firmware/proto/fuzz/fuzz_decoder.c $(BUILD)/fuzz.flags
+$(FUZZ_DIR)/fuzz_decoder: $(PROTO_SOURCES) $(PORTABLE_HEADERS) firmware/proto/fuzz/fuzz_decoder.c $(BUILD)/fuzz.flags
 	mkdir -p $(FUZZ_DIR)
-	$(FUZZ_CC) $(FUZZ_CFLAGS) -I$(CORE_DIR) -I$(PROTO_DIR) firmware/proto/fuzz/fuzz_decoder.c $(PROTO_SOURCES) -o $@
+	$(FUZZ_CC) $(FUZZ_CFLAGS) $(addprefix -I,$(CORE_INCLUDES)) firmware/proto/fuzz/fuzz_decoder.c $(PROTO_SOURCES) -o $@
 
-$(FUZZ_DIR)/fuzz_app: $(FUZZ_APP_SOURCES) $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h \
-                      firmware/boards/host/*.h) firmware/app/fuzz/fuzz_app.c $(BUILD)/fuzz.flags
+$(FUZZ_DIR)/fuzz_app: $(FUZZ_APP_SOURCES) $(PORTABLE_HEADERS) firmware/app/fuzz/fuzz_app.c $(BUILD)/fuzz.flags
 	mkdir -p $(FUZZ_DIR)
-	$(FUZZ_CC) $(FUZZ_CFLAGS) -I$(CORE_DIR) -I$(PROTO_DIR) -Ifirmware/app -Ifirmware/boards -Ifirmware/boards/host \
+	$(FUZZ_CC) $(FUZZ_CFLAGS) $(addprefix -I,$(CORE_INCLUDES) $(APP_INCLUDES) $(HOST_BOARD_INCLUDES)) \
 	    firmware/app/fuzz/fuzz_app.c $(FUZZ_APP_SOURCES) -o $@
 
 fuzz: fuzz-build $(STAMP)
@@ -160,16 +169,14 @@ fuzz: fuzz-build $(STAMP)
 	$(FUZZ_DIR)/fuzz_app -max_total_time=$(FUZZ_SECONDS) -max_len=8192 -timeout=10 -print_final_stats=1 \
 	    $(FUZZ_DIR)/corpus-app
 
-# ---- the STM32F407 firmware image ----------------------------------------------------------
+# ---- the firmware image of BOARD -------------------------------------------------------------
 FW_DIR     := $(BUILD)/firmware
-FW_BOARD   := firmware/boards/stm32f407
-FW_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) firmware/app/wmr_app.c firmware/app/uwb_dwm.c \
-              $(FW_BOARD)/startup.c $(FW_BOARD)/fault.c $(FW_BOARD)/keystore.c $(FW_BOARD)/board_stm32f407.c \
-              $(FW_BOARD)/main.c
+FW_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) $(APP_SOURCES) $(FAMILY_SOURCES) $(BOARD_SOURCES)
+FW_HEADERS := $(foreach d,$(CORE_INCLUDES) $(APP_INCLUDES) $(FAMILY_INCLUDES) $(BOARD_INCLUDES),$(wildcard $(d)/*.h))
 FW_OBJECTS := $(patsubst %.c,$(FW_DIR)/obj/%.o,$(FW_SOURCES))
-FW_CFLAGS  := $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(CORE_ARM_FLAGS) -ffunction-sections -fdata-sections \
-              -fstack-usage -g -I$(CORE_DIR) -I$(PROTO_DIR) -Ifirmware/app -Ifirmware/boards -I$(FW_BOARD)
-FW_LDFLAGS := $(CORE_ARM_FLAGS) -T $(FW_BOARD)/stm32f407.ld -nostartfiles --specs=nano.specs \
+FW_CFLAGS  := $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(FAMILY_CFLAGS) -ffunction-sections -fdata-sections \
+              -fstack-usage -g $(addprefix -I,$(CORE_INCLUDES) $(APP_INCLUDES) $(FAMILY_INCLUDES) $(BOARD_INCLUDES))
+FW_LDFLAGS := $(FAMILY_CFLAGS) -T $(FAMILY_LDSCRIPT) -nostartfiles --specs=nano.specs \
               -Wl,--gc-sections -Wl,-Map=$(FW_DIR)/wmrtrack.map
 FW_ELF     := $(FW_DIR)/wmrtrack.elf
 
@@ -180,12 +187,11 @@ arm-libc: arm-toolchain
 
 $(eval $(call flags_stamp,firmware,$(ARM_CC) $(FW_CFLAGS) $(FW_LDFLAGS)))
 
-$(FW_DIR)/obj/%.o: %.c $(CORE_HEADERS) $(wildcard $(PROTO_DIR)/*.h firmware/app/*.h firmware/boards/*.h $(FW_BOARD)/*.h) \
-                   $(BUILD)/firmware.flags | arm-toolchain
+$(FW_DIR)/obj/%.o: %.c $(FW_HEADERS) $(BUILD)/firmware.flags | arm-toolchain
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(FW_CFLAGS) -c $< -o $@
 
-$(FW_ELF): $(FW_OBJECTS) $(FW_BOARD)/stm32f407.ld $(BUILD)/firmware.flags | arm-libc
+$(FW_ELF): $(FW_OBJECTS) $(FAMILY_LDSCRIPT) $(BUILD)/firmware.flags | arm-libc
 	$(ARM_CC) $(FW_LDFLAGS) $(FW_OBJECTS) -o $@
 	arm-none-eabi-objcopy -O binary $@ $(FW_DIR)/wmrtrack.bin
 	arm-none-eabi-objcopy -O ihex $@ $(FW_DIR)/wmrtrack.hex
@@ -206,13 +212,13 @@ size: firmware
 # Write the image to a board through an ST-LINK (openocd, Debian package openocd).
 flash: firmware
 	@command -v openocd >/dev/null 2>&1 || bash tools/need-debian-packages.sh openocd
-	openocd -f interface/stlink.cfg -f target/stm32f4x.cfg -c "program $(FW_ELF) verify reset exit"
+	openocd -f $(BOARD_OPENOCD_INTERFACE) -f $(FAMILY_OPENOCD_TARGET) -c "program $(FW_ELF) verify reset exit"
 
-# Write a signing key into the board's key sector (sector 11, 0x080E0000) through an
+# Write a signing key into the board's key sector (FAMILY_KEY_SECTOR: sector 11 of an STM32F4) through an
 # ST-LINK, at flash time only: KEY_IMAGE from `wmrtrack keygen --out K --image K.bin`.
 # The firmware only reads that sector; flashing a new image leaves the key in place.
 provision:
 	@test -n "$(KEY_IMAGE)" || { echo "usage: make provision KEY_IMAGE=key.bin (wmrtrack keygen --image)"; exit 2; }
 	@command -v openocd >/dev/null 2>&1 || bash tools/need-debian-packages.sh openocd
-	openocd -f interface/stlink.cfg -f target/stm32f4x.cfg \
-	    -c "init; reset halt; flash erase_address 0x080E0000 0x20000; flash write_image $(KEY_IMAGE) 0x080E0000 bin; verify_image $(KEY_IMAGE) 0x080E0000 bin; reset run; exit"
+	openocd -f $(BOARD_OPENOCD_INTERFACE) -f $(FAMILY_OPENOCD_TARGET) \
+	    -c "init; reset halt; flash erase_address $(FAMILY_KEY_SECTOR) $(FAMILY_KEY_SECTOR_SIZE); flash write_image $(KEY_IMAGE) $(FAMILY_KEY_SECTOR) bin; verify_image $(KEY_IMAGE) $(FAMILY_KEY_SECTOR) bin; reset run; exit"

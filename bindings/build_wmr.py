@@ -19,39 +19,48 @@ from cffi import FFI
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CORE = ROOT / "firmware" / "core"
+CORE_MK = CORE / "core.mk"
+HOST_BOARD_MK = ROOT / "firmware" / "boards" / "host" / "board.mk"
 CDEF = HERE / "wmr_cdef.h"
-CORE_SOURCES = ("wmr.c", "wmr_math.c", "wmr_frontend.c")
-CORE_HEADERS = ("wmr.h", "wmr_math.h", "wmr_constants.h", "wmr_frontend.h")
-PROTO = ROOT / "firmware" / "proto"
-PROTO_FILES = ("wmr_link.c", "wmr_msgs.c", "wmr_blake2s.c", "wmr_auth.c", "wmr_link.h", "wmr_msgs.h", "wmr_blake2s.h",
-               "wmr_auth.h")
-# the portable application on the host board: the firmware's logic, testable on the PC
-APP_FILES = (ROOT / "firmware" / "app" / "wmr_app.c", ROOT / "firmware" / "app" / "uwb_dwm.c",
-             ROOT / "firmware" / "boards" / "host" / "board_host.c", ROOT / "firmware" / "app" / "wmr_app.h",
-             ROOT / "firmware" / "app" / "uwb_dwm.h", ROOT / "firmware" / "app" / "wmr_version.h",
-             ROOT / "firmware" / "boards" / "board.h",
-             ROOT / "firmware" / "boards" / "host" / "board_host.h")
 
 
-
-def _make_variable(name: str, makefile: Path = CORE / "core.mk") -> list[str]:
-    """The words of ``name := ...`` in firmware/core/core.mk (continuation lines joined)."""
+def _make_variable(name: str, makefile: Path = CORE_MK) -> list[str]:
+    """The words of ``name := ...`` in a make file (continuation lines joined): the lists
+    the Makefile reads too, so they are plain words (a make function here is refused)."""
     text = makefile.read_text().replace("\\\n", " ")
     for line in text.splitlines():
         if line.startswith(name) and ":=" in line:
-            return line.split(":=", 1)[1].split()
+            words = line.split(":=", 1)[1].split()
+            if any("$" in w for w in words):
+                raise ValueError(f"{makefile}: {name} must be plain words for bindings/build_wmr.py: {words}")
+            return words
     raise KeyError(f"{makefile}: no {name}")
 
 
-# The arithmetic flags of the core on every target (single definition in core.mk).
+# The arithmetic flags of the core on every target, and the sources of the core (names in
+# its folder, which a variant of the core replaces), of the protocol, the application and
+# the host board, all from core.mk and the host board's board.mk (their single definition).
 ARITHMETIC_FLAGS = _make_variable("CORE_ARITH_FLAGS")
+CORE_SOURCES = tuple(Path(p).name for p in _make_variable("CORE_SOURCES"))
+PORTABLE_SOURCES = tuple(ROOT / p for p in _make_variable("PROTO_SOURCES") + _make_variable("APP_SOURCES")
+                         + _make_variable("HOST_BOARD_SOURCES", HOST_BOARD_MK))
+INCLUDE_DIRS = tuple(ROOT / d for d in _make_variable("CORE_INCLUDES") + _make_variable("APP_INCLUDES")
+                     + _make_variable("HOST_BOARD_INCLUDES", HOST_BOARD_MK))
+MAKE_FILES = (CORE_MK, HOST_BOARD_MK)
+
+
+def _headers(core_dir: Path) -> list[Path]:
+    """Every header of the include folders, the core's from ``core_dir``."""
+    dirs = [core_dir if d == CORE else d for d in INCLUDE_DIRS]
+    return sorted((h for d in dirs for h in d.glob("*.h")), key=lambda h: (h.parent.name, h.name))
 
 
 def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = ()) -> str:
-    """Hash of what the extension is built from: the core sources, the cdef, this script."""
+    """Hash of what the extension is built from: its sources and headers, the cdef, the make
+    files that list them, this script."""
     h = hashlib.sha256()
-    for p in ([core_dir / n for n in CORE_SOURCES + CORE_HEADERS] + [PROTO / n for n in PROTO_FILES]
-              + list(APP_FILES) + [CDEF, CORE / "core.mk", Path(__file__).resolve()]):
+    for p in ([core_dir / n for n in CORE_SOURCES] + list(PORTABLE_SOURCES) + _headers(core_dir)
+              + [CDEF, *MAKE_FILES, Path(__file__).resolve()]):
         h.update(p.name.encode())
         h.update(p.read_bytes())
     h.update(" ".join(ARITHMETIC_FLAGS + list(extra_flags)).encode())
@@ -71,12 +80,12 @@ def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
              "#define WMR_LINK_MAX_ENCODED ...\n#define WMR_LINK_TAG ...\n#define WMR_AUTH_KEY ...\n#define WMR_PROTO_MAX_PAYLOAD ...\n#define WMR_PROTO_VERSION ...\n")
     ffi.set_source(
         module,
-        '#include "wmr.h"\n#include "wmr_link.h"\n#include "wmr_blake2s.h"\n#include "wmr_auth.h"\n#include "wmr_app.h"\n#include "board.h"\n#include "board_host.h"\n'
+        '#include "wmr.h"\n#include "wmr_link.h"\n#include "wmr_wire.h"\n#include "wmr_blake2s.h"\n#include "wmr_auth.h"\n'
+        '#include "wmr_app.h"\n#include "board.h"\n#include "board_host.h"\n'
         f'static const char build_hash[] = "{source_hash(core_dir, extra_flags)}";\n'
         "const char *wmr_bindings_build_hash(void) { return build_hash; }\n",
-        sources=([path(core_dir / n) for n in CORE_SOURCES] + [path(PROTO / n) for n in PROTO_FILES if n.endswith(".c")]
-                 + [path(p) for p in APP_FILES if p.suffix == ".c"]),
-        include_dirs=[path(core_dir), path(PROTO)] + [path(ROOT / "firmware" / d) for d in ("app", "boards", "boards/host")],
+        sources=[path(core_dir / n) for n in CORE_SOURCES] + [path(p) for p in PORTABLE_SOURCES],
+        include_dirs=[path(core_dir if d == CORE else d) for d in INCLUDE_DIRS],
         extra_compile_args=ARITHMETIC_FLAGS + list(extra_flags),
     )
     return ffi

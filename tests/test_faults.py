@@ -199,7 +199,7 @@ def test_the_reset_flags_decode_as_rm0090_sets_them(tmp_path):
     (tmp_path / "t.c").write_text(f'#include <stdio.h>\n#include "reset_cause.h"\nint main(void)\n{{\n{lines}\n'
                                   "    return 0;\n}\n")
     exe = tmp_path / "t"
-    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{ROOT}/firmware/boards/stm32f407",
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{ROOT}/firmware/boards/family/stm32f4",
                     f"-I{ROOT}/firmware/proto", f"-I{ROOT}/firmware/core", str(tmp_path / "t.c"), "-o", str(exe)],
                    check=True)
     got = [int(x) for x in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()]

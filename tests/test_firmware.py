@@ -80,11 +80,11 @@ def test_flash_ram_and_stack_within_budget(image, capsys):
 def test_register_map_checks_can_fail(tmp_path):
     """A wrong base address in the register header stops the build, naming the manual."""
     require_tool("arm-none-eabi-gcc")
-    regs = (ROOT / "firmware/boards/stm32f407/stm32f407_regs.h").read_text()
+    regs = (ROOT / "firmware/boards/family/stm32f4/stm32f4_regs.h").read_text()
     bad = regs.replace("#define RCC_BASE         (AHB1_BASE + 0x3800u)", "#define RCC_BASE         (AHB1_BASE + 0x3400u)")
     assert bad != regs
-    (tmp_path / "stm32f407_regs.h").write_text(bad)
-    (tmp_path / "t.c").write_text('#include "stm32f407_regs.h"\nint x;\n')
+    (tmp_path / "stm32f4_regs.h").write_text(bad)
+    (tmp_path / "t.c").write_text('#include "stm32f4_regs.h"\nint x;\n')
     p = subprocess.run(["arm-none-eabi-gcc", "-std=c99", "-Wpedantic", "-Werror", "-c", str(tmp_path / "t.c"),
                         "-o", str(tmp_path / "t.o")], capture_output=True, text=True)
     assert p.returncode != 0 and "RM0090 table 1: RCC" in p.stderr
@@ -125,3 +125,25 @@ def test_a_compiler_flag_change_rebuilds_the_image_it_touched():
         assert build(f"CORE_ARITH_FLAGS={contracted}")
     finally:
         assert not build()
+
+
+def test_provisioning_writes_the_sector_the_linker_keeps_for_the_key():
+    """`make provision` erases and writes family.mk's key sector; the image reads the key
+    from the linker script's KEYS region. One number in two files: they must agree."""
+    family = (ROOT / "firmware/boards/family/stm32f4/family.mk").read_text()
+    ld = (ROOT / "firmware/boards/family/stm32f4/stm32f407.ld").read_text()
+    sector = int(re.search(r"^FAMILY_KEY_SECTOR\s*:=\s*(\S+)", family, re.M).group(1), 16)
+    size = int(re.search(r"^FAMILY_KEY_SECTOR_SIZE\s*:=\s*(\S+)", family, re.M).group(1), 16)
+    origin, length = re.search(r"KEYS \(r\)\s*:\s*ORIGIN = (0x[0-9A-Fa-f]+), LENGTH = (\d+)K", ld).groups()
+    assert (sector, size) == (int(origin, 16), int(length) * 1024) == (0x080E0000, 128 * 1024)
+
+
+def test_every_board_names_its_sources_and_the_makefile_builds_the_one_chosen():
+    """A board folder is a board.mk and its sources; the Makefile refuses a board it does
+    not have, and the host board, which is not an image."""
+    for board in ("stm32f407", "host"):
+        assert (ROOT / "firmware/boards" / board / "board.mk").is_file()
+    for bad, why in (("host", "the host board is built into the Python extension"),
+                     ("nope", "firmware/boards/nope/board.mk does not exist")):
+        p = subprocess.run(["make", "-s", "-C", str(ROOT), "firmware", f"BOARD={bad}"], capture_output=True, text=True)
+        assert p.returncode != 0 and why in p.stderr, p.stderr

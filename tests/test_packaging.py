@@ -29,7 +29,9 @@ MUST_SHIP = ("LICENSE", "README.md", "Makefile", "setup.py", "pyproject.toml", "
              "bindings/build_plant.py", "bindings/wmr_cdef.h", "firmware/core/wmr.h", "firmware/core/wmr.c",
              "firmware/core/core.mk", "firmware/core/wmr_constants.h", "firmware/proto/wmr_msgs.h",
              "firmware/proto/messages.toml", "firmware/app/wmr_app.c", "firmware/app/wmr_version.h",
-             "firmware/boards/host/board_host.c", "firmware/boards/stm32f407/stm32f407.ld",
+             "firmware/boards/host/board_host.c", "firmware/boards/host/board.mk",
+             "firmware/boards/stm32f407/board.mk", "firmware/boards/family/stm32f4/family.mk",
+             "firmware/boards/family/stm32f4/stm32f407.ld", "firmware/proto/wmr_wire.c",
              "host/csrc/wmr_plant.c", "host/wmrtrack/scenarios/paper.toml")
 BUILD_OUTPUTS = (".o", ".so", ".elf", ".bin", ".hex", ".map", ".su", ".pyc")
 

@@ -2,7 +2,6 @@
 #include "wmr_app.h"
 
 #include "board.h"
-#include "wmr_frontend.h"
 #include "wmr_msgs.h"
 #include "wmr_version.h"
 

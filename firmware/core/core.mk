@@ -1,5 +1,5 @@
-# Compiler flags of the C core: the single definition, used by the Makefile and by
-# bindings/build_wmr.py (which reads CORE_ARITH_FLAGS from this file).
+# The C core's compiler flags and the portable firmware's source lists: the single
+# definition, read by the Makefile and by bindings/build_wmr.py.
 
 # Arithmetic: IEEE single precision exactly as written on every target (no fused
 # multiply-add contraction; fast-math stays off, the default), sqrtf as one instruction
@@ -13,3 +13,14 @@ CORE_WARN_FLAGS := -Wall -Wextra -Wpedantic -Wundef -Wdouble-promotion -Wconvers
 
 # Cortex-M4F of the STM32F407.
 CORE_ARM_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
+
+# The portable firmware, every path from the repository root: the core, the wire
+# protocol (wire encodings, framing, messages, signing) and the application. A board
+# adds its own files (firmware/boards/BOARD/board.mk). The Makefile and
+# bindings/build_wmr.py both read these lists, so they stay plain words.
+CORE_SOURCES  := firmware/core/wmr.c firmware/core/wmr_math.c firmware/core/wmr_frontend.c
+PROTO_SOURCES := firmware/proto/wmr_wire.c firmware/proto/wmr_link.c firmware/proto/wmr_msgs.c \
+                 firmware/proto/wmr_blake2s.c firmware/proto/wmr_auth.c
+APP_SOURCES   := firmware/app/wmr_app.c firmware/app/uwb_dwm.c
+CORE_INCLUDES := firmware/core firmware/proto
+APP_INCLUDES  := firmware/app firmware/boards

@@ -98,10 +98,5 @@ wmr_link_status_t wmr_link_feed(wmr_link_decoder_t *d, uint8_t byte);
  * (WMR_LINK_NONE when all n bytes were taken without one); *used = bytes consumed. */
 wmr_link_status_t wmr_link_decode(wmr_link_decoder_t *d, const uint8_t *data, size_t n, size_t *used);
 
-/* float <-> its IEEE-754 bits, and the saturating fixed-point conversion of scaled
- * fields: round(x * inv_scale) half away from zero, clamped to int16, 0 for NaN. */
-uint32_t wmr_f32_bits(float x);
-float wmr_f32_from_bits(uint32_t u);
-int16_t wmr_q16(float x, float inv_scale);
 
 #endif /* WMR_LINK_H */

@@ -1,4 +1,4 @@
-/* The STM32F407 board: board.h at register level (stm32f407_regs.h).
+/* The STM32F407 board: board.h at register level (stm32f4_regs.h).
  *
  * Pins: TIM1_CH1 PE9 (left PWM), TIM1_CH2 PE11 (right PWM), PE10 / PE12 direction;
  * TIM3 PA6/PA7 left encoder, TIM4 PB6/PB7 right encoder; I2C1 PB8 (SCL) / PB9 (SDA)
@@ -20,7 +20,7 @@
 #include "board.h"
 
 #include "reset_cause.h"
-#include "stm32f407_regs.h"
+#include "stm32f4_regs.h"
 
 #include "fault.h"
 #include "wmr_msgs.h"

@@ -3,7 +3,7 @@
 A key file is one line of 64 hex digits (32 random bytes from the OS's generator),
 written with mode 0600 and never overwritten; a key file others can read is refused,
 as ssh refuses such private keys. The board keeps its key in a flash sector of its own
-(firmware/boards/stm32f407/keystore.h), written at flash time from the image
+(firmware/boards/family/stm32f4/keystore.h), written at flash time from the image
 `key_image` makes (`wmrtrack keygen --image`, then `make provision KEY_IMAGE=...`):
 no message can set, change or clear it.
 """

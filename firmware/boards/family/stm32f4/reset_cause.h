@@ -11,7 +11,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#include "stm32f407_regs.h"
+#include "stm32f4_regs.h"
 #include "wmr_msgs.h"
 
 static inline uint8_t reset_cause_from_csr(uint32_t csr)

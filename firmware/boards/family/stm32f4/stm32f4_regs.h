@@ -1,9 +1,9 @@
-/* stm32f407_regs.h: the STM32F407 registers this board uses, named as in the reference
+/* stm32f4_regs.h: the STM32F4 registers the boards of this family use, named as in the reference
  * manual RM0090 (Rev 19) and the Cortex-M4 generic user guide (PM0214). Limited to the
  * peripherals used. Every base address and every offset is checked at compile time
  * against the manual's value (the numbers in the STATIC_ASSERTs are the manual's). */
-#ifndef STM32F407_REGS_H
-#define STM32F407_REGS_H
+#ifndef STM32F4_REGS_H
+#define STM32F4_REGS_H
 
 #include <stdint.h>
 
@@ -252,4 +252,4 @@ STATIC_ASSERT(USART_DR_OFFSET == 0x04u && USART_BRR_OFFSET == 0x08u && USART_CR1
 #define IRQ_USART2 38u
 STATIC_ASSERT(IRQ_USART1 == 37u && IRQ_USART2 == 38u, "RM0090 table 61: USART1 at 37, USART2 at 38");
 
-#endif /* STM32F407_REGS_H */
+#endif /* STM32F4_REGS_H */

@@ -4,7 +4,7 @@
 #include <stdint.h>
 
 #include "fault.h"
-#include "stm32f407_regs.h"
+#include "stm32f4_regs.h"
 
 extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack;
 int main(void);

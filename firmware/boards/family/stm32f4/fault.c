@@ -1,7 +1,7 @@
 /* fault: see fault.h. One implementation for both STM32F4 boards. */
 #include "fault.h"
 
-#include "stm32f407_regs.h"
+#include "stm32f4_regs.h"
 
 /* At the top of SRAM, outside every section (the linker script defines the symbol and
  * keeps everything else below it): neither the startup code nor a loader writes there
