@@ -97,7 +97,7 @@ def paper():
 @pytest.fixture(scope="session")
 def paper_runs(paper):
     """The full paper scenario in both modes, run once per session."""
-    from wmrtrack.sim.closed_loop import run
+    from wmrtrack.harness.closed_loop import run
     return {m: run(paper, m) for m in ("f64", "f32")}
 
 

@@ -8,9 +8,9 @@ import pytest
 
 from wmrtrack.core import load
 from wmrtrack.golden.controller import Fault, Mode
-from wmrtrack.hostboard import HostBoard
+from wmrtrack.boards.hostboard import HostBoard
 from wmrtrack.proto import codec
-from wmrtrack.proto.cframes import default_config, values_from_c
+from wmrtrack.boards.cframes import default_config, values_from_c
 from wmrtrack.proto.messages import PROTO_VERSION
 
 lib = load().lib

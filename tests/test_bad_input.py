@@ -145,8 +145,8 @@ def test_export_of_a_bad_capture_is_one_line(tmp_path, data, words):
 
 
 def test_export_of_a_truncated_capture_says_so(tmp_path):
-    from wmrtrack.proto.cframes import board_stream
-    from wmrtrack.proto.capture import CaptureWriter
+    from wmrtrack.boards.cframes import board_stream
+    from wmrtrack.boards.capture import CaptureWriter
     from wmrtrack.proto import codec
     from wmrtrack.scenario import load_scenario
     cap = tmp_path / "c.cap"

@@ -14,7 +14,7 @@ from wmrtrack.config import CONTROLLERS, ConfigError, with_controller
 from wmrtrack.golden.controller import Controller, Mode
 from wmrtrack.report import actuator_variants, peaking_ratios, robot_frame_offsets, run_all
 from wmrtrack.scenario import load_scenario, with_duration
-from wmrtrack.sim.closed_loop import run
+from wmrtrack.harness.closed_loop import run
 
 
 def controller_scenario(name, controller, duration=None):

@@ -10,7 +10,7 @@ from conftest import WMRTRACK
 from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.runio import COLUMNS, RunFileError, read_run, with_mode_names, write_run
 from wmrtrack.golden.controller import FLOAT_FIELDS
-from wmrtrack.sim.closed_loop import run
+from wmrtrack.harness.closed_loop import run
 
 HEADER = ("k,t,x,y,theta,v,omega,xr,yr,thetar,xe,ye,thetae,ex,ey,vK,omegaK,tauL,tauR,dutyL,dutyR,mode,fault,"
           "v_z1,v_z2,v_yhat,v_dhat,v_I,v_s,v_e,v_e1,v_u,w_z1,w_z2,w_yhat,w_dhat,w_I,w_s,w_e,w_e1,w_u,"

@@ -11,7 +11,7 @@ from wmrtrack.analysis.metrics import run_metrics
 from wmrtrack.analysis.runio import COLUMNS, with_mode_names
 from wmrtrack.golden.controller import FLOAT_FIELDS, Fault, Mode
 from wmrtrack.scenario import InitialState, load_scenario
-from wmrtrack.sim.closed_loop import run
+from wmrtrack.harness.closed_loop import run
 
 RECORD_FIELDS = [c for c in COLUMNS if c not in ("k", "t")]
 
@@ -144,3 +144,18 @@ def test_metrics_of_paper_run(paper_runs):
     assert m["duty_tv"] == 0.0 and m["tau_tv"] > 0
     assert m["peak_tau"] == pytest.approx(float(np.max(np.abs(np.stack(
         [paper_runs["f32"].columns["tauL"], paper_runs["f32"].columns["tauR"]])))))
+
+
+def test_every_controller_the_loop_drives_has_the_declared_interface():
+    """harness.controllers.StepController: the golden model, the C core and its emitting
+    variant, a board over its link, a live board, the lockstep pair and the PIL trio."""
+    from wmrtrack.boards.cframes import EmittingController
+    from wmrtrack.boards.operate import _LiveBoard
+    from wmrtrack.boards.pil import BoardController, _Trio
+    from wmrtrack.core import CoreController
+    from wmrtrack.golden.controller import Controller
+    from wmrtrack.harness.controllers import StepController
+    from wmrtrack.harness.lockstep import ControllerPair
+    for cls in (Controller, CoreController, EmittingController, BoardController, _LiveBoard, ControllerPair, _Trio):
+        assert issubclass(cls, StepController), cls.__name__
+    assert not issubclass(object, StepController)        # the check can fail

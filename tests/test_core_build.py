@@ -11,7 +11,7 @@ import pytest
 
 from conftest import require_tool
 from wmrtrack import core
-from wmrtrack.lockstep import lockstep_scenario
+from wmrtrack.harness.lockstep import lockstep_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bindings"))
@@ -181,7 +181,7 @@ ONE_OPERATION_CHANGES = {
 
 @pytest.mark.parametrize("change", list(ONE_OPERATION_CHANGES))
 def test_lockstep_catches_one_operation_changes_and_names_the_check(tmp_path, paper, change, capsys):
-    from wmrtrack.lockstep import check_scenario
+    from wmrtrack.harness.lockstep import check_scenario
     from wmrtrack.scenario import with_duration
     variant = build_variant(tmp_path, "_wmr_" + re.sub(r"\W+", "_", change), patch=ONE_OPERATION_CHANGES[change])
     verdict = check_scenario(with_duration(paper, 3.0), core=variant)

@@ -134,7 +134,7 @@ def test_a_position_that_jumps_is_refused_until_the_uwb_timeout(paper):
 
 def test_ekf_in_float32_and_c_agree_bit_for_bit_on_the_drive(paper):
     """The synthetic drive with bias, delay and an outlier through MIL-f32 and the C core."""
-    from wmrtrack.lockstep import lockstep_frames
+    from wmrtrack.harness.lockstep import lockstep_frames
     f = ekf()
     frames = [frame(k, f, gyro=0 if k == 0 else 3,
                     fix=(true_x(k - 2) + (1.0 if k == 300 else 0.0), START[1]) if k % 10 == 0 and k >= 2 else None,

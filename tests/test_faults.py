@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, require_tool
-from wmrtrack.gdb_remote import PC, GdbRemote
+from wmrtrack.boards.gdb_remote import PC, GdbRemote
 from wmrtrack.golden.controller import Mode
-from wmrtrack.pil import BoardController, Qemu
+from wmrtrack.boards.pil import BoardController, Qemu
 from wmrtrack.proto.messages import ENUM_MEMBERS
 from wmrtrack.scenario import load_scenario
 

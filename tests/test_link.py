@@ -13,10 +13,10 @@ import pytest
 from conftest import WMRTRACK
 from wmrtrack.analysis.runio import read_run
 from wmrtrack.proto import codec
-from wmrtrack.proto.capture import CaptureWriter, read_capture
-from wmrtrack.proto.cframes import CCodec, board_stream, default_config, values_from_c
+from wmrtrack.boards.capture import CaptureWriter, read_capture
+from wmrtrack.boards.cframes import CCodec, board_stream, default_config, values_from_c
 from wmrtrack.proto.link import Link, LinkError
-from wmrtrack.proto.replay import replay
+from wmrtrack.boards.replay import replay
 from wmrtrack.scenario import load_scenario
 
 

@@ -19,9 +19,9 @@ from wmrtrack.config import (CONTROLLERS, EKF_LIMITS, SATURATIONS, VELOCITY_LOOP
                              ReferenceConfig, Safety, broken_rules, with_controller)
 from wmrtrack.core import CoreController, first_broken, load, outputs_as_columns
 from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
-from wmrtrack.lockstep import check_scenario, lockstep_frames, lockstep_scenario
+from wmrtrack.harness.lockstep import check_scenario, lockstep_frames, lockstep_scenario
 from wmrtrack.scenario import load_scenario, scenario_dir, with_duration
-from wmrtrack.sim.closed_loop import measure_exact, run
+from wmrtrack.harness.closed_loop import measure_exact, run
 
 F = np.float32
 

@@ -90,7 +90,7 @@ def test_wheel_slip_takes_traction_with_speed():
 def test_evaluation_scenarios_load_and_hold_the_robot_on_track(name):
     from wmrtrack.analysis.metrics import run_metrics
     from wmrtrack.analysis.runio import with_mode_names
-    from wmrtrack.sim.closed_loop import run
+    from wmrtrack.harness.closed_loop import run
     sc = load_scenario(name)
     m = run_metrics(with_mode_names(run(sc, "f32", steps=min(sc.steps, 1500)).robot(0)))
     assert m["final_mode"] == "RUN", m["fault"]

@@ -19,8 +19,8 @@ import wmrtrack
 from conftest import WMRTRACK, require_tool
 from wmrtrack.analysis.runio import read_run
 from wmrtrack.core import load, make_config
-from wmrtrack.proto.capture import read_capture
-from wmrtrack.proto.cframes import values_from_c
+from wmrtrack.boards.capture import read_capture
+from wmrtrack.boards.cframes import values_from_c
 from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 
@@ -151,7 +151,7 @@ def _check_capture_as_mcap(cap, capture, tmp_path):
     """`export --format mcap`: every frame that decodes on its type's topic by side, read
     back with the mcap reader and mcap_ros2's decoder, each field equal to the frame's."""
     from wmrtrack.analysis.mcap_log import read_messages, ros_name
-    from wmrtrack.proto.capture import decoded, message_columns
+    from wmrtrack.boards.capture import decoded, message_columns
     p = wmr("export", cap, "--format", "mcap", "--out", tmp_path / "all", check=0)
     assert p.stdout.startswith(f"wrote {tmp_path / 'all.mcap'}:")
     got: dict[str, list] = {}
@@ -222,9 +222,9 @@ def test_export_gives_every_type_in_physical_units(tmp_path):
     boot before): TELEMETRY's fixed-point fields come out in metres and radians equal to
     the board's float32 values to their scale, LOG's text and FAULT's reason as text,
     enumerations by name; STEP_RESULT floats with their float32 bits."""
-    from wmrtrack.hostboard import HostBoard
+    from wmrtrack.boards.hostboard import HostBoard
     from wmrtrack.proto import codec
-    from wmrtrack.proto.capture import CaptureWriter, message_columns
+    from wmrtrack.boards.capture import CaptureWriter, message_columns
     b = HostBoard(step_results=1)
     b.lib.host_set_fault_record(3, 0x0800_1234, 0x0800_0101)
     b.boot()

@@ -13,11 +13,11 @@ import pytest
 from conftest import WMRTRACK, RawFrames
 from wmrtrack.analysis.compare import bits
 from wmrtrack.golden.controller import ALL_FIELDS, Fault, Mode
-from wmrtrack.pil import BoardController, Qemu, _Trio, build_image, free_port, pil
+from wmrtrack.boards.pil import BoardController, Qemu, _Trio, build_image, free_port, pil
 from wmrtrack.proto import codec
 from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario, with_duration
-from wmrtrack.sim.closed_loop import run
+from wmrtrack.harness.closed_loop import run
 
 # Regression bounds, generous (about 1.5x; measured on `paper` with the calibrated
 # counter on 2026-12-16: core step median 1 354 instructions (1 541 on paper-sensors),

@@ -11,7 +11,7 @@ import pytest
 from wmrtrack.config import PlantParams
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.actuators import DcMotor, IdealTorque
-from wmrtrack.sim.closed_loop import run
+from wmrtrack.harness.closed_loop import run
 from wmrtrack.sim.cplant import CPlant, PlantBackendError, make_plant
 from wmrtrack.sim.disturbances import OmniRollers, PaperTauD, UnevenGround
 from wmrtrack.sim.plant import Plant
@@ -86,7 +86,7 @@ def test_whole_closed_loop_runs_follow_the_numpy_plant(name):
 
 
 def test_a_sweep_on_the_c_plant_gives_the_numpy_plants_statistics():
-    from wmrtrack.sweep import parse_vary, sweep
+    from wmrtrack.harness.sweep import parse_vary, sweep
     sc = with_duration(load_scenario("field"), 3.0)
     kw = dict(vary=parse_vary("m=±10%,seed"), controllers=("dcl",), model="c", seed=4, chunk=3)
     a, b = sweep(sc, 3, plant="numpy", **kw), sweep(sc, 3, plant="c", **kw)

@@ -1,7 +1,7 @@
 """The trace parser of `pil --profile` on a hand-written QEMU log: whole TBs, a TB
 rewound at an I/O access, a TB stopped before it ran, calls, returns and an interrupt."""
 
-from wmrtrack.profiling import Symbols, profile_trace
+from wmrtrack.boards.profiling import Symbols, profile_trace
 
 # three functions: main 0x100..0x120, wmr_step 0x200..0x220, isr 0x300..0x310
 SYMBOLS = Symbols([0x100, 0x200, 0x300], [0x120, 0x220, 0x310], ["main", "wmr_step", "isr"])

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wmrtrack.proto import codec
-from wmrtrack.proto.cframes import CCodec
+from wmrtrack.boards.cframes import CCodec
 from wmrtrack.proto.messages import MAX_PAYLOAD, MESSAGES, PROTO_VERSION
 
 C = CCodec()
@@ -151,7 +151,7 @@ def test_decode_call_handles_at_most_one_frame_and_the_bytes_given():
 
 def stream(n=3000):
     from wmrtrack.scenario import load_scenario
-    from wmrtrack.proto.cframes import board_stream
+    from wmrtrack.boards.cframes import board_stream
     data = board_stream(load_scenario("paper"), steps=n // 2)
     frames, _ = codec.Splitter().feed(data)
     return data, [f + b"\x00" for f in frames]

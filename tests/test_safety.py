@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
-from wmrtrack.sim.closed_loop import measure_exact, run
+from wmrtrack.harness.closed_loop import measure_exact, run
 
 MODELS = ["f64", "f32"]
 GOOD = {"x": 2.41, "y": 1.76, "theta": 0.0, "v": 0.0, "omega": 0.0}

@@ -14,7 +14,7 @@ import pytest
 from wmrtrack.config import ConfigError, validate_controller, with_controller
 from wmrtrack.core import CoreController, first_broken, load
 from wmrtrack.golden.controller import Controller
-from wmrtrack.lockstep import lockstep_scenario
+from wmrtrack.harness.lockstep import lockstep_scenario
 from wmrtrack.scenario import load_scenario, with_duration
 
 MEAS = {"x": np.array([3.5]), "y": np.array([2.1]), "theta": np.array([0.3]),

@@ -15,9 +15,9 @@ from wmrtrack.core import CoreController
 from wmrtrack.golden.controller import Controller, Fault, Mode
 from wmrtrack.golden.frontend import (RAW_FIELDS, SF_GYRO_CALIBRATING, SF_GYRO_SATURATED, SF_UWB_BAD_RANGE,
                                       SF_UWB_TOO_OLD, SF_UWB_USED)
-from wmrtrack.lockstep import lockstep_frames, lockstep_scenario
+from wmrtrack.harness.lockstep import lockstep_frames, lockstep_scenario
 from wmrtrack.scenario import ScenarioError, load_scenario
-from wmrtrack.sim.closed_loop import calibration_steps, run
+from wmrtrack.harness.closed_loop import calibration_steps, run
 from wmrtrack.sim.sensors import RawSensors, SensorSim
 
 

@@ -16,10 +16,10 @@ from hypothesis import strategies as st
 from conftest import WMRTRACK
 from wmrtrack.core import load
 from wmrtrack.golden.controller import Fault, Mode
-from wmrtrack.hostboard import HostBoard
-from wmrtrack.pil import free_port, pil
+from wmrtrack.boards.hostboard import HostBoard
+from wmrtrack.boards.pil import free_port, pil
 from wmrtrack.proto import codec
-from wmrtrack.proto.cframes import default_config, values_from_c
+from wmrtrack.boards.cframes import default_config, values_from_c
 from wmrtrack.proto.keys import KeyError_, key_image, load_key, write_key
 from wmrtrack.proto.messages import ENUM_MEMBERS
 from wmrtrack.scenario import load_scenario

@@ -12,7 +12,7 @@ from conftest import WMRTRACK
 from wmrtrack.config import ConfigError
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.disturbances import UnevenGround
-from wmrtrack.sweep import (SerialExecutor, Variation, draw_runs, make_executor, parse_vary, rejected_fraction,
+from wmrtrack.harness.sweep import (SerialExecutor, Variation, draw_runs, make_executor, parse_vary, rejected_fraction,
                             run_chunk, sweep)
 
 VARY = "m=±20%,J=±20%,d=±0.01,seed"

@@ -10,7 +10,7 @@ import pytest
 
 from conftest import WMRTRACK, RawFrames
 from wmrtrack.golden.controller import Fault, Mode
-from wmrtrack.pil import BoardController, free_port
+from wmrtrack.boards.pil import BoardController, free_port
 from wmrtrack.proto import codec
 from wmrtrack.proto.link import Link
 from wmrtrack.proto.messages import MESSAGES

@@ -30,7 +30,7 @@ import numpy as np
 
 from wmrtrack.config import DCL_BL_PHI, ConfigError, validate_controller, with_controller
 from wmrtrack.scenario import load_scenario, with_duration
-from wmrtrack.sweep import draw_runs, parse_vary, run_chunk
+from wmrtrack.harness.sweep import draw_runs, parse_vary, run_chunk
 
 SCENARIOS = ("field", "field-uwb100")
 GRID_V = (0.15, 0.2, 0.3, 0.5, 1.0, 2.0)

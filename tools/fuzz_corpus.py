@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from wmrtrack.proto import codec
-from wmrtrack.proto.cframes import board_stream
+from wmrtrack.boards.cframes import board_stream
 from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 

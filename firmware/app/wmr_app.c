@@ -423,7 +423,6 @@ static void take_sensor_frame(wmr_app_t *app, const wmr_link_frame_t *f)
 static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
 {
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
-    wmr_config_t cand = app->cfg;
     if (!admit(app, f)) {
         return;
     }
@@ -432,7 +431,9 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         set_mode(app, f);
         break;
     case WMR_MSG_SET_PARAMS: {
+        /* the candidate in the case's own scope: it shares its stack with the other cases' */
         wmr_msg_set_params_t m;
+        wmr_config_t cand = app->cfg;
         (void)wmr_msg_set_params_unpack(&m, f->payload, f->len);
         wmr_msg_set_params_to_c(&m, &cand);
         apply_config(app, &cand, f->seq, f->msg_id);
@@ -440,6 +441,7 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
     }
     case WMR_MSG_SET_TRAJECTORY: {
         wmr_msg_set_trajectory_t m;
+        wmr_config_t cand = app->cfg;
         (void)wmr_msg_set_trajectory_unpack(&m, f->payload, f->len);
         wmr_msg_set_trajectory_to_c(&m, &cand);
         apply_config(app, &cand, f->seq, f->msg_id);

@@ -23,7 +23,7 @@ import numpy as np
 from .core import CoreController
 from .golden.controller import Controller
 from .scenario import load_scenario
-from .sim.closed_loop import measure_exact, run
+from .harness.closed_loop import measure_exact, run
 
 
 def _timed(fn) -> float:
@@ -90,7 +90,7 @@ def monte_carlo(sizes=(1, 100, 10_000), models=(("f32", "numpy"), ("c", "numpy")
                 duration: float = 1.0) -> list[tuple]:
     """(model, plant, N, robot-steps, seconds) of whole sweeps on a process pool of all cores."""
     from .scenario import with_duration
-    from .sweep import make_executor, parse_vary, sweep
+    from .harness.sweep import make_executor, parse_vary, sweep
 
     sc = with_duration(load_scenario("paper"), duration)
     cores = os.cpu_count() or 1

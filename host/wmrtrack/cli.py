@@ -30,7 +30,7 @@ def _cmd_sim(args) -> int:
     from .progress import Progress
     from .analysis.runio import check_output_path, with_mode_names, write_run
     from .scenario import load_scenario, with_duration
-    from .sim.closed_loop import run
+    from .harness.closed_loop import run
 
     if args.out:
         check_output_path(Path(args.out))
@@ -76,7 +76,7 @@ def _cmd_view(args) -> int:
 
 
 def _cmd_lockstep(args) -> int:
-    from .lockstep import check_scenario
+    from .harness.lockstep import check_scenario
     from .progress import Progress
     from .scenario import load_scenario, with_duration
 
@@ -88,8 +88,8 @@ def _cmd_lockstep(args) -> int:
 
 
 def _cmd_capture(args) -> int:
-    from .operate import open_link
-    from .proto.capture import capture
+    from .boards.operate import open_link
+    from .boards.capture import capture
 
     def progress(st):
         rate = st.frames / st.seconds if st.seconds else 0.0
@@ -104,13 +104,13 @@ def _cmd_capture(args) -> int:
 
 
 def _board_errors():
-    from .operate import BoardError
+    from .boards.operate import BoardError
     from .proto.link import LinkError
     return (BoardError, LinkError)
 
 
 def _cmd_hello(args) -> int:
-    from .operate import hello, hello_lines, open_link, state_line
+    from .boards.operate import hello, hello_lines, open_link, state_line
     with open_link(args.port, args.baud, _key(args)) as link:
         h = hello(link)
         beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")     # the state now
@@ -126,7 +126,7 @@ def _cmd_hello(args) -> int:
 
 
 def _cmd_params(args) -> int:
-    from .operate import check_protocol, hello, open_link, params_toml, read_params
+    from .boards.operate import check_protocol, hello, open_link, params_toml, read_params
     with open_link(args.port, args.baud, _key(args)) as link:
         h = hello(link)
         check_protocol(h)
@@ -140,7 +140,7 @@ def _cmd_params(args) -> int:
 
 
 def _cmd_configure(args) -> int:
-    from .operate import check_protocol, configure, hello, open_link
+    from .boards.operate import check_protocol, configure, hello, open_link
     from .scenario import load_scenario
     sc = load_scenario(args.scenario)
     with open_link(args.port, args.baud, _key(args)) as link:
@@ -151,7 +151,7 @@ def _cmd_configure(args) -> int:
 
 
 def _cmd_mode(args) -> int:
-    from .operate import MODE_RESET, MODE_START, check_protocol, hello, open_link, outputs_at_zero, stop
+    from .boards.operate import MODE_RESET, MODE_START, check_protocol, hello, open_link, outputs_at_zero, stop
     with open_link(args.port, args.baud, _key(args)) as link:
         check_protocol(hello(link))
         if args.command == "stop":
@@ -170,7 +170,7 @@ def _cmd_mode(args) -> int:
 
 def _cmd_run(args) -> int:
     from .live import LiveStream
-    from .operate import BoardFaulted, open_link, run
+    from .boards.operate import BoardFaulted, open_link, run
     from .scenario import load_scenario, with_duration
     sc = with_duration(load_scenario(args.scenario), args.duration)
 
@@ -197,7 +197,7 @@ def _cmd_run(args) -> int:
 
 def _cmd_export(args) -> int:
     from .analysis.runio import atomic_write, check_output_path, write_run
-    from .proto.capture import export_columns, export_mcap, message_columns, read_capture, write_columns
+    from .boards.capture import export_columns, export_mcap, message_columns, read_capture, write_columns
     target = args.out or args.csv or args.npz
     if target is None:
         raise ConfigError("export: give --out FILE.csv|FILE.npz|FILE.mcap")
@@ -230,14 +230,14 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from .proto.capture import info_lines, read_capture
+    from .boards.capture import info_lines, read_capture
     print("\n".join(info_lines(read_capture(Path(args.capture)), args.capture)))
     return 0
 
 
 def _cmd_replay(args) -> int:
-    from .proto.capture import read_capture
-    from .proto.replay import replay
+    from .boards.capture import read_capture
+    from .boards.replay import replay
     cap = read_capture(Path(args.capture))
     if cap.truncated:
         print("note: the capture's last record is truncated; the records before it are replayed")
@@ -266,7 +266,7 @@ def _cmd_keygen(args) -> int:
 
 
 def _cmd_pil(args) -> int:
-    from .pil import pil
+    from .boards.pil import pil
     from .scenario import load_scenario, with_duration
     sc = with_duration(load_scenario(args.scenario), args.duration)
     if args.profile and args.port:
@@ -282,7 +282,7 @@ def _cmd_pil(args) -> int:
 
 def _cmd_board(args) -> int:
     from .live import LiveStream
-    from .virtual_board import serve, serve_pty
+    from .boards.virtual_board import serve, serve_pty
     live = LiveStream(args.live) if args.live else None
     if args.qemu:
         if live:
@@ -300,7 +300,7 @@ def _serve_qemu(key: bytes | None, image: Path | None) -> int:
     the next client when one leaves: the board keeps its state between commands)."""
     import time
 
-    from .pil import Qemu, build_image
+    from .boards.pil import Qemu, build_image
     q = Qemu(build_image(image), key=key)
     print(q.url, flush=True)
     try:
@@ -351,7 +351,7 @@ def _cmd_plot(args) -> int:
 def _cmd_sweep(args) -> int:
     from .progress import Progress
     from .scenario import load_scenario, with_duration
-    from .sweep import (check_batch, check_sweep_output, make_executor, parse_controllers, parse_vary,
+    from .harness.sweep import (check_batch, check_sweep_output, make_executor, parse_controllers, parse_vary,
                         rejected_fraction, sweep)
 
     if args.out:
@@ -617,7 +617,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from .analysis.runio import RunFileError
     from .core import CoreBuildError
-    from .proto.capture import CaptureError
+    from .boards.capture import CaptureError
     from .proto.keys import KeyError_
     try:
         return args.fn(args)

@@ -83,7 +83,7 @@ def _pyplot():
 
 
 def _one_run(sc: Scenario, controller: str, model: str) -> ReportRun:
-    from .sim.closed_loop import run
+    from .harness.closed_loop import run
 
     sc = replace(sc, controller=with_controller(sc.controller, controller))
     cols = with_mode_names(run(sc, model).robot(0))
@@ -321,7 +321,7 @@ def monte_carlo(duration: float | None, progress: Progress = QUIET) -> dict:
     """MONTE_CARLO's sweeps, scenario -> SweepResult (C core and C plant: the C core is
     bit-exact with MIL-f32, test_lockstep.py), every controller on the same draws; late
     is t > 20 s, or the second half of a shortened run."""
-    from .sweep import make_executor, parse_vary, sweep
+    from .harness.sweep import make_executor, parse_vary, sweep
     scenarios, controllers, runs, vary = MONTE_CARLO
     ex = make_executor("processes")
     try:

@@ -6,7 +6,7 @@ number and are retried on silence, with exponential backoff; streams are sent on
 never retried. Received frames are decoded as they arrive; statistics count frames
 decoded, each kind of failure, and frames lost by the peer's sequence numbers.
 
-With a recorder (``recorder=`` a capture.CaptureWriter), every frame is written to the
+With a recorder (``recorder=`` a wmrtrack.boards.capture.CaptureWriter), every frame is written to the
 capture as it was on the wire, both directions, received ones before they are decoded.
 With an observer (``observer=`` a callable, e.g. live.LiveStream.message), each frame
 received is given to it once decoded (a live view).
@@ -26,8 +26,12 @@ from dataclasses import dataclass, field
 import serial
 
 from . import codec
-from .capture import FRAME, OVERRUN, SENT, TAIL
 from .messages import ENUM_MEMBERS, ENUMS, MESSAGES
+
+#: what a recorder is given with each chunk of the wire (the record kinds of a capture
+#: file, wmrtrack.boards.capture): a received frame, the bytes left unframed at the end, a
+#: frame received past its buffer (an overrun's continuation), a frame sent
+FRAME, TAIL, OVERRUN, SENT = 0, 1, 2, 3
 
 BY_ID = {m.id: m for m in MESSAGES.values()}
 

@@ -18,14 +18,14 @@ from typing import Callable
 
 import numpy as np
 
-from .analysis.agreement import Check, StepAgreement, closed_loop_agreement, closed_loop_applies
-from .analysis.compare import Mismatch, first_mismatch
-from .core import STATE_FIELDS, CoreController, CoreLib
-from .golden.frontend import P_ENTRIES
-from .golden.controller import ALL_FIELDS, Controller, Fault, Mode
-from .progress import QUIET, Progress
-from .scenario import Scenario
-from .sim.closed_loop import run
+from ..analysis.agreement import Check, StepAgreement, closed_loop_agreement, closed_loop_applies
+from ..analysis.compare import Mismatch, first_mismatch
+from ..core import STATE_FIELDS, CoreController, CoreLib
+from ..golden.frontend import P_ENTRIES
+from ..golden.controller import ALL_FIELDS, Controller, Fault, Mode
+from ..progress import QUIET, Progress
+from ..scenario import Scenario
+from .closed_loop import run
 
 #: every compared field: the step's outputs, then the state it leaves
 COMPARED = ALL_FIELDS + tuple(f"{f}_after" for f in STATE_FIELDS + ("mode", "fault"))

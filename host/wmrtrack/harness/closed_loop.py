@@ -27,9 +27,10 @@ import numpy as np
 from ..config import PlantParams
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
 from ..scenario import InitialState, Scenario
-from .cplant import make_plant
-from .plant import STATE_FIELDS
-from .sensors import RawSensors, measure_exact
+from ..sim.cplant import make_plant
+from ..sim.plant import STATE_FIELDS
+from ..sim.sensors import RawSensors, measure_exact
+from .controllers import StepController
 
 #: controller models: the golden model in float64 or float32 (MIL), the C core (SIL)
 MODELS = ("f64", "f32", "c")
@@ -56,7 +57,7 @@ class Record:
         return {name: (a if a.ndim == 1 else a[:, i]) for name, a in self.columns.items()}
 
 
-def make_controller(sc: Scenario, model: str, n: int):
+def make_controller(sc: Scenario, model: str, n: int) -> StepController:
     """A controller for n robots: golden model (f64, f32) or C core (c)."""
     if model not in MODELS:
         raise ValueError(f"unknown controller model {model!r}; expected one of {', '.join(MODELS)}")
@@ -73,13 +74,14 @@ def calibration_steps(sc: Scenario) -> int:
 
 def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None = None,
         initials: Sequence[InitialState] | None = None, steps: int | None = None,
-        seeds: Sequence[int] | None = None, controller=None, plant_backend: str = "numpy",
+        seeds: Sequence[int] | None = None, controller: StepController | None = None,
+        plant_backend: str = "numpy",
         progress: Callable[[int], None] | None = None,
         on_step: Callable[[int, dict[str, np.ndarray]], None] | None = None) -> Record:
     """Run scenario ``sc`` for N robots (N = len(plants), default 1 robot of the scenario).
 
     ``seeds`` seeds each robot's sensor noise (default: the scenario's seed + robot index).
-    ``controller`` replaces the model's controller (anything with ``start`` and ``step``).
+    ``controller`` replaces the model's controller (a harness.controllers.StepController).
     ``plant_backend`` "c" runs the float64 plant in C (sim/cplant.py: the same to rounding,
     for sweeps); "numpy" is the reference. ``progress(1)`` is called after each period
     (a tqdm bar's ``update``), ``on_step(k, columns)`` once row k is filled (a live view)."""

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ESTIMATORS, REFERENCE_KEYS, SATURATIONS, VELOCITY_LOOPS
-from .proto import codec
-from .proto.capture import CaptureWriter
-from .proto.link import Link, LinkError, bits_named
-from .proto.messages import ENUM_MEMBERS, ENUMS, MESSAGES, PROTO_VERSION, SCHEMA_HASH
-from .version import __version__, firmware_text
+from ..config import ESTIMATORS, REFERENCE_KEYS, SATURATIONS, VELOCITY_LOOPS
+from ..proto import codec
+from .capture import CaptureWriter
+from ..proto.link import Link, LinkError, bits_named
+from ..proto.messages import ENUM_MEMBERS, ENUMS, MESSAGES, PROTO_VERSION, SCHEMA_HASH
+from ..version import __version__, firmware_text
 
 MODE_STOP, MODE_START, MODE_RESET = 0, 1, 2
 INPUT = ENUM_MEMBERS["input"]
@@ -182,8 +182,8 @@ def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> st
 
 def configure(link: Link, sc) -> None:
     """SET_PARAMS and SET_TRAJECTORY from the scenario; LinkError naming the parameter."""
-    from .core import load, make_config
-    from .proto.cframes import values_from_c
+    from ..core import load, make_config
+    from .cframes import values_from_c
     cfg = make_config(load(), sc.controller, sc.reference)
     link.command("SET_PARAMS", **values_from_c("SET_PARAMS", cfg))
     link.command("SET_TRAJECTORY", **values_from_c("SET_TRAJECTORY", cfg))
@@ -278,8 +278,8 @@ def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link
     with a STEP_RESULT (hardware- or processor-in-the-loop). Raises BoardFaulted after
     the stop when the board faulted."""
     from .pil import BoardController
-    from .scenario import with_duration
-    from .sim.closed_loop import run as closed_loop
+    from ..scenario import with_duration
+    from ..harness.closed_loop import run as closed_loop
     show = show or (lambda st: None)
     status = Status(time.monotonic())
     h = hello(link)

@@ -21,10 +21,10 @@ import sys
 import time
 from urllib.parse import urlparse
 
-from .golden.controller import Mode
+from ..golden.controller import Mode
 from .hostboard import HostBoard
-from .proto import codec
-from .proto.messages import ENUM_MEMBERS
+from ..proto import codec
+from ..proto.messages import ENUM_MEMBERS
 
 PERIPHERAL = ENUM_MEMBERS["peripheral"]
 

@@ -33,13 +33,13 @@ from typing import Sequence
 
 import numpy as np
 
-from .analysis.metrics import batch_metrics
-from .analysis.statistics import median_ci, paired_difference
-from .analysis.runio import atomic_write
-from .config import CONTROLLERS, ConfigError, ControllerConfig, PlantParams, validate_plant, with_controller
-from .progress import QUIET, Progress
-from .scenario import MAX_STEPS, Scenario
-from .sim.cplant import PLANT_BACKENDS
+from ..analysis.metrics import batch_metrics
+from ..analysis.statistics import median_ci, paired_difference
+from ..analysis.runio import atomic_write
+from ..config import CONTROLLERS, ConfigError, ControllerConfig, PlantParams, validate_plant, with_controller
+from ..progress import QUIET, Progress
+from ..scenario import MAX_STEPS, Scenario
+from ..sim.cplant import PLANT_BACKENDS
 
 PLANT_PARAMS = ("m", "d", "r", "b", "J", "caster_offset")
 #: the metrics a sweep summarises (median and p95 over runs), in table order
@@ -170,7 +170,7 @@ def run_chunk(sc: Scenario, controller: str | ControllerConfig, model: str, draw
     """One batch: every run of ``draws`` with ``controller`` (one of CONTROLLERS, or a
     whole configuration) -> one metrics dict per run (the plant in numpy or in C,
     ``plant``). A module-level function of picklable arguments, so any executor can ship it."""
-    from .sim.closed_loop import run
+    from .closed_loop import run
 
     cfg = with_controller(sc.controller, controller) if isinstance(controller, str) else controller
     sc = replace(sc, controller=cfg)
@@ -336,7 +336,7 @@ class SweepResult:
         """A topic per controller, /sweep/<controller>, of wmrtrack_msgs/msg/SweepRun: the
         run's index, drawn plant and seeds, then its metrics (a missing one NaN, or ""
         for a name), one message per run at t = run index seconds."""
-        from .analysis.mcap_log import McapLog
+        from ..analysis.mcap_log import McapLog
 
         # one type per metric over every controller's runs: every topic has the same definition
         every = {n: [r.get(n) for runs in self.metrics.values() for r in runs] for n in names}
@@ -430,7 +430,7 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
                 time.sleep(0.02)
     seconds = time.perf_counter() - t0
     metrics = {c: [m for j in range(len(pieces)) for m in results[(c, j)]] for c in controllers}
-    from .sim.closed_loop import calibration_steps
+    from .closed_loop import calibration_steps
     steps = sc.steps + calibration_steps(sc)
     return SweepResult(sc.name, model, seed, tuple(vary), draws, metrics, seconds,
                        robot_steps=steps * runs * len(controllers), plant=plant)

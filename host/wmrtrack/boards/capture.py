@@ -29,12 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import codec
-from .messages import MESSAGES
+from ..proto import codec
+from ..proto.link import FRAME, OVERRUN, SENT, TAIL
+from ..proto.messages import MESSAGES
 
 MAGIC = b"WMRCAP01"
 RECORD = struct.Struct("<QIB")
-FRAME, TAIL, OVERRUN, SENT = 0, 1, 2, 3
 #: who sent the frames of a record kind
 ORIGIN = {FRAME: "board", OVERRUN: "board", TAIL: "board", SENT: "host"}
 
@@ -47,7 +47,7 @@ class CaptureWriter:
     @classmethod
     def for_link(cls, path: Path, port: str, **meta) -> "CaptureWriter":
         """A writer for a Link's two directions, its metadata saying where and when."""
-        from .messages import PROTO_VERSION
+        from ..proto.messages import PROTO_VERSION
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         return cls(Path(path), {"port": port, **meta, "protocol": PROTO_VERSION, "start_ns": time.time_ns(),
                                 "records": "kind 0 from the board, 3 sent by this host"})
@@ -216,7 +216,7 @@ def info_lines(cap: Capture, path: str = "") -> list[str]:
     say was lost, and the board's HELLO and PARAMS."""
     from collections import Counter
 
-    from .messages import ENUMS
+    from ..proto.messages import ENUMS
     items = decoded(cap)
     counts: dict[str, Counter] = {"board": Counter(), "host": Counter()}
     errors: Counter = Counter()
@@ -246,7 +246,7 @@ def info_lines(cap: Capture, path: str = "") -> list[str]:
     L.append(f"  undecodable frames: {bad}; over-long pieces {overruns}; unterminated tail {tails}")
     hellos = messages(cap, "HELLO", "board")
     if hellos:
-        from ..operate import hello_lines
+        from .operate import hello_lines
         L.append("  HELLO (the board's last):")
         L += ["    " + line for line in hello_lines(hellos[-1][1])]
     else:
@@ -278,7 +278,7 @@ def message_columns(cap: Capture, name: str) -> dict[str, np.ndarray]:
     fields scaled by the schema, floats as their float32 values, enumerations by label):
     t (s since the capture's first record), origin (board or host), frame_seq (the frame's
     sequence number), then the fields."""
-    from .messages import ENUMS
+    from ..proto.messages import ENUMS
     if name not in MESSAGES:
         raise CaptureError(f"no message type {name!r}; the types are {', '.join(sorted(MESSAGES))}")
     found = [(t, o, m) for t, o, m in decoded(cap) if isinstance(m, codec.Message) and m.name == name]

@@ -72,8 +72,8 @@ class CCodec:
 def values_from_c(name: str, source, core: CoreLib | None = None) -> dict:
     """The field values of message ``name`` mirroring a C struct (through the generated
     ``wmr_msg_<name>_from_c`` mapping and the C packer), as the Python codec decodes them."""
-    from . import codec
-    from .messages import MESSAGES
+    from ..proto import codec
+    from ..proto.messages import MESSAGES
     core = core or load()
     ffi, lib = core.ffi, core.lib
     m = ffi.new(f"wmr_msg_{name.lower()}_t *")
@@ -119,7 +119,7 @@ class EmittingController(CoreController):
 def board_stream(sc: Scenario, steps: int | None = None, emit: Callable[[bytes], None] | None = None) -> bytes:
     """The bytes a board running ``sc`` would send (see module docstring); with ``emit``,
     each frame is also handed to it as soon as it is encoded."""
-    from ..sim.closed_loop import run
+    from ..harness.closed_loop import run
     chunks: list[bytes] = []
 
     def sink(frame: bytes) -> None:

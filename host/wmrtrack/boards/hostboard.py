@@ -5,8 +5,8 @@ link output, watchdog)."""
 
 from __future__ import annotations
 
-from .core import load
-from .proto import codec
+from ..core import load
+from ..proto import codec
 
 
 class HostBoard:

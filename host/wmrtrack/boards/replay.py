@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import CoreController, load
-from . import codec
+from ..proto import codec
 from .capture import Capture, CaptureError, messages
-from .messages import MESSAGES
+from ..proto.messages import MESSAGES
 
 
 @dataclass

@@ -26,18 +26,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .analysis.compare import first_mismatch
-from .core import load
-from .golden.controller import ALL_FIELDS, INT_FIELDS
-from .lockstep import ControllerPair
-from .proto import codec
-from .proto.cframes import values_from_c
-from .proto.keys import KEYSTORE_ADDRESS, key_image
-from .proto.link import Link, LinkError
+from ..analysis.compare import first_mismatch
+from ..core import load
+from ..golden.controller import ALL_FIELDS, INT_FIELDS
+from ..harness.lockstep import ControllerPair
+from ..proto import codec
+from .cframes import values_from_c
+from ..proto.keys import KEYSTORE_ADDRESS, key_image
+from ..proto.link import Link, LinkError
 from .profiling import QEMU_LOG_ITEMS, Profile, Symbols, profile_trace
-from .proto.messages import ENUM_MEMBERS
-from .scenario import Scenario
-from .sim.closed_loop import run
+from ..proto.messages import ENUM_MEMBERS
+from ..scenario import Scenario
+from ..harness.closed_loop import run
 
 REPO = Path(__file__).resolve().parents[2]
 #: the STM32F407 image `make firmware` builds: the one users flash, run on QEMU as it is
@@ -179,7 +179,7 @@ class BoardController:
                           heartbeat_every=10, link_timeout_ms=link_timeout_ms)
 
     def configure(self, sc: Scenario) -> None:
-        from .core import make_config
+        from ..core import make_config
         cfg = make_config(load(), sc.controller, sc.reference)
         self.link.command("SET_PARAMS", **values_from_c("SET_PARAMS", cfg))
         self.link.command("SET_TRAJECTORY", **values_from_c("SET_TRAJECTORY", cfg))
@@ -355,7 +355,7 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
     CSV and kept in the result (profiling.py); ``results`` "digest" (a STEP_DIGEST per
     step, the whole STEP_RESULT fetched where it differs from SIL's) or "full" (a
     STEP_RESULT per step)."""
-    from .proto.capture import CaptureWriter
+    from .capture import CaptureWriter
     qemu = None
     t0 = time.monotonic()
     recorder = CaptureWriter.for_link(capture, url or "qemu", scenario=sc.name) if capture is not None else None
