@@ -149,7 +149,7 @@ def cpu_has_fma():
 
 @pytest.mark.parametrize("name, flags, patch", [
     ("_wmr_fma", ("-mfma", "-ffp-contract=fast"), None),
-    ("_wmr_reordered", (), ("wmr.c", "cfg->ky * vr * ey /", "cfg->ky * (vr * ey) /")),
+    ("_wmr_reordered", (), ("wmr.c", "ctx->cfg.ky * vr * o.ey /", "ctx->cfg.ky * (vr * o.ey) /")),
 ])
 def test_lockstep_reports_a_realistic_mistake(tmp_path, paper, name, flags, patch):
     """Fused multiply-adds (what -ffp-contract=fast does on an FMA machine) or one

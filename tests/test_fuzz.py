@@ -39,7 +39,7 @@ def test_the_decoder_and_the_application_fuzz_clean(capsys):
 def test_the_application_fuzzer_finds_a_stop_that_leaves_the_pwm_on(tmp_path):
     require_tool("clang")
     src = (ROOT / "firmware/app/wmr_app.c").read_text()
-    zeroing = "            apply_pwm(app, 0u, 0, 0u, 0);      /* at once, whether or not another step follows */\n"
+    zeroing = "        apply_pwm(app, 0u, 0, 0u, 0);      /* at once, whether or not another step follows */\n"
     assert zeroing in src
     (tmp_path / "wmr_app.c").write_text(src.replace(zeroing, ""))
     p = subprocess.run(["make", "-s", "-C", str(ROOT), f"FUZZ_DIR={tmp_path}", f"FUZZ_APP_C={tmp_path / 'wmr_app.c'}",
