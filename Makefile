@@ -33,7 +33,7 @@ PORTABLE_HEADERS := $(foreach d,$(CORE_INCLUDES) $(APP_INCLUDES) $(HOST_BOARD_IN
 HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
-.PHONY: all demo test test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
+.PHONY: all demo test test-fast test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -74,6 +74,11 @@ demo: $(STAMP)
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
 test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
 	$(PY) -m pytest
+
+# The inner loop: the `fast` tier (tests/conftest.py), every test neither `slow` nor
+# needing a tool beyond gcc (`arm`, `qemu`, `fuzz`). `make test` runs every tier.
+test-fast: $(STAMP) check-gen
+	$(PY) -m pytest -m fast -q
 
 # The property tests (hypothesis) with a random seed and 20 times the examples; `make
 # test` replays the same derandomized ones every run. A failure prints the seed and a

@@ -12,7 +12,7 @@ import pytest
 from wmrtrack.analysis.agreement import closed_loop_agreement
 from wmrtrack.config import CONTROLLERS, ConfigError, with_controller
 from wmrtrack.golden.controller import Controller, Mode
-from wmrtrack.report import actuator_variants, peaking_ratios, robot_frame_offsets, run_all
+from wmrtrack.report.calc import actuator_variants, peaking_ratios, robot_frame_offsets, run_all
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.harness.closed_loop import run
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from conftest import WMRTRACK
 from wmrtrack.config import CONTROLLERS
-from wmrtrack.report import MONTE_CARLO, SCENARIOS, SENSITIVITY
+from wmrtrack.report.calc import MONTE_CARLO, SCENARIOS, SENSITIVITY
 
 FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques.png", "fig10_trajectories.png",
            "fig11_xe.png", "fig12_ye.png", "fig13_thetae.png", "fig14_trajectory.png", "fig15_monte_carlo.png",
