@@ -136,6 +136,7 @@ def test_kin_only_commands_no_torque_and_the_plant_follows_the_command():
     assert np.all(rec["mode"] == Mode.RUN)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["kin-pi", "kin-only"])
 def test_baselines_in_float64_and_float32_agree(name):
     """The baselines live in both numeric modes of the golden model, within the bounds
@@ -163,6 +164,7 @@ def late_position(r):
     return math.hypot(r.metrics["true_xe_std_late"], r.metrics["true_ye_std_late"])
 
 
+@pytest.mark.slow
 def test_dcl_beats_kin_pi_on_field_raw(comparison):
     """Late true position error on seed 1: measured dcl 0.0179 m, kin-pi 0.0502 m (ratio
     2.8), x 3.5 and y 1.9 separately; heading is the other way (kin-pi 0.70 x dcl's).
@@ -244,6 +246,7 @@ def test_time_varying_gain_lowers_eso_peaking():
     assert ratios[("field-raw", "v")] > 3.0 and ratios[("field-raw", "w")] > 1.4, ratios
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["field", "field-raw", "figure8", "square", "line-bumps", "field-uwb100"])
 def test_every_evaluation_scenario_runs_with_every_controller(name):
     """A short run of each controller stays in RUN with finite outputs."""

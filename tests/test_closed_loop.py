@@ -16,6 +16,7 @@ from wmrtrack.harness.closed_loop import run
 RECORD_FIELDS = [c for c in COLUMNS if c not in ("k", "t")]
 
 
+@pytest.mark.slow
 def test_paper_scenario_converges(paper_runs):
     """The requirement: after the 20 s transient the robot stays within 2 cm of the
     reference and 0.01 rad of its heading, and within 5 mm over the last 5 s; the
@@ -85,6 +86,7 @@ def test_agreement_check_fails_at_one_and_a_half_bounds_and_passes_at_half(paper
         assert set(failed) <= {field, f"{field}_rms", f"{field}_std", "peak_tau (rel)", "effort (rel)"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["f64", "f32"])
 def test_batch_is_bit_identical_to_scalar_runs(paper, model):
     plants = [paper.plant, replace(paper.plant, m=5.2), replace(paper.plant, J=0.3, d=0.1),

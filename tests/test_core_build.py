@@ -132,6 +132,7 @@ def build_variant(tmp_path, name, extra_flags=(), patch=None):
     return core.load_file(Path(ffi.compile(tmpdir=str(tmp_path / "build"))))
 
 
+@pytest.mark.slow
 def test_stale_extension_is_refused(tmp_path):
     variant = build_variant(tmp_path, "_wmr_stale", patch=("wmr.c", "#include <float.h>", "#include <float.h>\n/* edited */"))
     mod = type("M", (), {"ffi": variant.ffi, "lib": variant.lib, "__file__": "variant"})
@@ -151,6 +152,7 @@ def cpu_has_fma():
     ("_wmr_fma", ("-mfma", "-ffp-contract=fast"), None),
     ("_wmr_reordered", (), ("wmr.c", "ctx->cfg.ky * vr * o.ey /", "ctx->cfg.ky * (vr * o.ey) /")),
 ])
+@pytest.mark.slow
 def test_lockstep_reports_a_realistic_mistake(tmp_path, paper, name, flags, patch):
     """Fused multiply-adds (what -ffp-contract=fast does on an FMA machine) or one
     product regrouped: lockstep must name the first step and field that differ."""
@@ -179,6 +181,7 @@ ONE_OPERATION_CHANGES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("change", list(ONE_OPERATION_CHANGES))
 def test_lockstep_catches_one_operation_changes_and_names_the_check(tmp_path, paper, change, capsys):
     from wmrtrack.harness.lockstep import check_scenario

@@ -87,6 +87,7 @@ def test_a_delayed_fix_is_placed_at_the_time_it_was_measured(paper):
     assert position_error(untold, after=500) > 2e-3, position_error(untold, after=500)
 
 
+@pytest.mark.slow
 def test_the_gyro_bias_left_by_the_calibration_is_estimated(paper):
     """3 LSB of bias after the calibration (0.80 mrad/s): over 40 s of driving the plain
     integration of the complementary estimator drifts 32 mrad; the EKF's bias estimate

@@ -100,6 +100,7 @@ def test_both_boards_implement_the_whole_contract(image):
         assert re.search(rf"^\w[\w\s\*]*\b{fn}\(", host, re.M), f"host lacks {fn}"
 
 
+@pytest.mark.slow
 @pytest.mark.arm
 def test_a_compiler_flag_change_rebuilds_the_image_it_touched():
     """The objects depend on their flags (build/*.flags): building the image with

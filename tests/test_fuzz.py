@@ -15,6 +15,7 @@ from conftest import IN_CI, require_tool
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 @pytest.mark.fuzz
 def test_the_decoder_and_the_application_fuzz_clean(capsys):
     require_tool("clang")
@@ -35,6 +36,7 @@ def test_the_decoder_and_the_application_fuzz_clean(capsys):
               f"application {app_runs} executions ({rates[1]}/s), {app_cov} coverage points; no findings")
 
 
+@pytest.mark.slow
 @pytest.mark.fuzz
 def test_the_application_fuzzer_finds_a_stop_that_leaves_the_pwm_on(tmp_path):
     require_tool("clang")

@@ -26,12 +26,14 @@ from wmrtrack.harness.closed_loop import measure_exact, run
 F = np.float32
 
 
+@pytest.mark.slow
 def test_paper_scenario_is_bit_exact(paper):
     r = lockstep_scenario(paper)
     assert r.ok, str(r)
     assert str(r) == f"bit-exact: {paper.steps} steps x 85 fields"   # 47 outputs + 38 states
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [c for c in CONTROLLERS if c != "dcl"])
 @pytest.mark.parametrize("scenario", ["paper", "field", "field-raw", "square"])
 def test_every_controller_is_bit_exact(name, scenario):
@@ -57,6 +59,7 @@ def test_paper_table1_faults_identically():
 SHIPPED = sorted(p.stem for p in scenario_dir().glob("*.toml"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_lockstep_passes_on_every_shipped_scenario(name):
     """The whole verdict of `wmrtrack lockstep` (bit-exact, per-step float64, closed loop
@@ -94,6 +97,7 @@ tau_max = 2.5
 """
 
 
+@pytest.mark.slow
 def test_lockstep_passes_on_a_user_scenario_with_raw_sensors_and_a_dc_motor(tmp_path):
     path = tmp_path / "user.toml"
     path.write_text(USER_SCENARIO)
@@ -107,6 +111,7 @@ def test_lockstep_passes_on_a_user_scenario_with_raw_sensors_and_a_dc_motor(tmp_
     ReferenceConfig("figure8", 1.0, 1.0, 0.0, v=0.3, omega0=2 * np.pi * 2.404825557695773 / 20, period=20.0),
     ReferenceConfig("square", 0.0, 0.0, 0.0, v=0.5, side=1.0, turn_rate=1.0),
 ], ids=lambda r: r.kind)
+@pytest.mark.slow
 def test_other_references_with_saturation_are_bit_exact(paper, ref):
     sc = replace(paper, reference=ref, controller=replace(paper.controller, tau_max=3.0))
     r = lockstep_scenario(sc, steps=1500)
@@ -176,6 +181,7 @@ def test_lockstep_command(tmp_path):
     assert "FAIL" not in p.stdout and p.stdout.splitlines()[-1] == "lockstep: ok"
 
 
+@pytest.mark.slow
 def test_lockstep_command_says_why_the_closed_loop_bound_is_not_applied():
     p = subprocess.run([str(WMRTRACK), "lockstep", "--scenario", "field", "--duration", "3"],
                        capture_output=True, text=True)
@@ -304,6 +310,7 @@ def frame_sequences(draw, cfg, ref):
     return ks, meas, events
 
 
+@pytest.mark.slow
 @given(data=st.data())
 def test_random_parameters_and_measurements_are_bit_exact(data):
     cfg, ref = data.draw(configs())
@@ -390,6 +397,7 @@ class _Cloning:
         return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-sensors-fused", "field"])
 def test_copy_state_from_continues_bit_for_bit(name):
     """The state the per-step check transfers is the whole state: a controller that took
@@ -426,6 +434,7 @@ def _perturbed_agreement(monkeypatch, field, factor):
     return check_scenario(with_duration(load_scenario("paper"), 2.0))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("field", ["ex", "omegaK", "w_u", "v_yhat_after", "w_dhat_after", "tauR"])
 def test_per_step_check_fails_at_one_and_a_half_bounds_and_passes_at_half(monkeypatch, field):
     bad = _perturbed_agreement(monkeypatch, field, 1.5)

@@ -36,6 +36,7 @@ def paper_run(tmp_path_factory):
     return read_run(d / "run.npz"), d / "run.mcap"
 
 
+@pytest.mark.slow
 def test_a_run_reads_back_column_for_column_bit_for_bit(paper_run):
     npz, mcap = paper_run
     back = read_run(mcap)

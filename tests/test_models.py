@@ -86,6 +86,7 @@ def test_wheel_slip_takes_traction_with_speed():
     assert m(0.0, state(v=v), cmd, P)[0][0] == pytest.approx(ideal * (1 - 0.4 * 0.5))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["field", "figure8", "square", "line-bumps"])
 def test_evaluation_scenarios_load_and_hold_the_robot_on_track(name):
     from wmrtrack.analysis.metrics import run_metrics

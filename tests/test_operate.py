@@ -111,6 +111,7 @@ def test_start_stop_reset_and_a_refused_start(board):
     assert "fault cleared" in wmr("reset", "--port", port, check=0).stdout
 
 
+@pytest.mark.slow
 def test_run_with_a_capture_then_info_export_and_replay(board, tmp_path):
     kind, port = board
     cap = tmp_path / "run.cap"

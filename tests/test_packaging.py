@@ -24,6 +24,9 @@ from conftest import WMRTRACK
 ROOT = Path(__file__).resolve().parents[1]
 FIRMWARE_ELF = ROOT / "build" / "firmware" / "wmrtrack.elf"
 
+#: every test here builds the sdist or the venv it installs into (about a minute)
+pytestmark = pytest.mark.slow
+
 #: what the extensions are built from, and the firmware's sources
 MUST_SHIP = ("LICENSE", "README.md", "Makefile", "setup.py", "pyproject.toml", "bindings/build_wmr.py",
              "bindings/build_plant.py", "bindings/wmr_cdef.h", "firmware/core/wmr.h", "firmware/core/wmr.c",

@@ -35,6 +35,7 @@ def image(qemu_image):
     return qemu_image
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "paper-sensors"])
 def test_whole_scenario_is_bit_exact_on_the_emulated_board(image, name, capsys):
     sc = load_scenario(name)
@@ -284,6 +285,7 @@ def test_the_virtual_board_runs_the_same_loop(tmp_path):
         srv.wait(10)
 
 
+@pytest.mark.slow
 def test_the_profile_counts_the_known_loop_and_agrees_with_the_firmware_count(image, tmp_path):
     """`pil --profile`: QEMU's execution trace attributed to the ELF's functions counts
     the image's boot-time loop at its known length, and each wmr_step call a little

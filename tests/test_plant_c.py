@@ -75,6 +75,7 @@ def test_held_velocity_agrees_and_keeps_the_velocity():
     assert np.array_equal(states[1][3], velocity[0]) and np.array_equal(states[1][4], velocity[1])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "field"])
 def test_whole_closed_loop_runs_follow_the_numpy_plant(name):
     """40 s with the C core: measured here, paper bit for bit, field within 5e-19 m

@@ -55,6 +55,7 @@ def bits_equal(a, b) -> bool:
     return a == b
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(MESSAGES))
 @settings(max_examples=600)
 @given(data=st.data(), seq=st.integers(0, 65535))

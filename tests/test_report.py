@@ -4,6 +4,8 @@ import re
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from conftest import WMRTRACK
 from wmrtrack.config import CONTROLLERS
 from wmrtrack.report.calc import MONTE_CARLO, SCENARIOS, SENSITIVITY
@@ -13,6 +15,7 @@ FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques
            "fig16_robot_frame.png")
 
 
+@pytest.mark.slow
 def test_report_on_a_short_duration(tmp_path):
     out = tmp_path / "report"
     p = subprocess.run([str(WMRTRACK), "report", "--out", str(out), "--duration", "2"],

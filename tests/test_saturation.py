@@ -62,6 +62,7 @@ def field_emf(sc) -> float:
     return a.ke * a.N / a.V_batt
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("saturation, emf", [("direction", False), ("wheel", True), ("direction", True)])
 def test_options_are_bit_exact_on_field_uwb100(saturation, emf):
     """dcl-bl on field-uwb100, whose duty saturates often, MIL-f32 against the C core."""

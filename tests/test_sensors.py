@@ -31,17 +31,20 @@ def sensor_runs(sensors_sc):
     return {name: run(load_scenario(name), "f32").robot(0) for name in ("paper-sensors", "paper-sensors-fused")}
 
 
+@pytest.mark.slow
 def test_paper_sensors_is_bit_exact_including_calibration(sensors_sc):
     r = lockstep_scenario(sensors_sc)
     assert r.ok, str(r)
     assert r.steps == sensors_sc.steps + calibration_steps(sensors_sc) == 4100
 
 
+@pytest.mark.slow
 def test_fused_estimator_is_bit_exact():
     r = lockstep_scenario(load_scenario("paper-sensors-fused"), steps=1500)
     assert r.ok, str(r)
 
 
+@pytest.mark.slow
 def test_what_sensors_cost_and_what_fusion_buys(sensor_runs, paper_runs):
     """Pinned measurements (README, closing note): after the transient the true position
     error std is 4 mm with exact state, about 5 cm through raw 10 Hz UWB held between
@@ -293,6 +296,7 @@ def raw_sequences(draw):
     return f, frames, events
 
 
+@pytest.mark.slow
 @given(data=st.data())
 def test_random_raw_frames_are_bit_exact(data, paper):
     f, frames, events = data.draw(raw_sequences())

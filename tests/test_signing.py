@@ -276,6 +276,7 @@ def test_pil_with_a_key_needs_the_same_key(tmp_path):
         srv.wait(10)
 
 
+@pytest.mark.slow
 def test_qemu_reads_its_key_sector_and_checks_every_frame(qemu_image, capsys):
     """The image on QEMU with a key sector loaded where `make provision` writes it: the
     paper scenario signed is bit-exact; what a signed frame costs the firmware is its

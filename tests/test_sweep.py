@@ -89,6 +89,7 @@ def test_a_batch_chunk_equals_single_runs(field_short):
     assert batch == single
 
 
+@pytest.mark.slow
 def test_sweep_is_deterministic_whatever_the_executor_and_chunking(field_short):
     vary = parse_vary(VARY)
     kw = dict(controllers=("dcl", "kin-pi"), model="f32", seed=11)
