@@ -21,10 +21,10 @@ import numpy as np
 
 from ..config import ESTIMATORS, REFERENCE_KEYS, SATURATIONS, VELOCITY_LOOPS
 from ..proto import codec
-from .capture import CaptureWriter
 from ..proto.link import Link, LinkError, bits_named
 from ..proto.messages import ENUM_MEMBERS, ENUMS, MESSAGES, PROTO_VERSION, SCHEMA_HASH
 from ..version import __version__, firmware_text
+from .capture import CaptureWriter
 
 MODE_STOP, MODE_START, MODE_RESET = 0, 1, 2
 INPUT = ENUM_MEMBERS["input"]

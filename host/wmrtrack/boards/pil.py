@@ -27,19 +27,18 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.compare import first_mismatch
-from ..core import load
+from ..core import REPO, load
 from ..golden.controller import ALL_FIELDS, INT_FIELDS
+from ..harness.closed_loop import run
 from ..harness.lockstep import ControllerPair
 from ..proto import codec
-from .cframes import values_from_c
 from ..proto.keys import KEYSTORE_ADDRESS, key_image
 from ..proto.link import Link, LinkError
-from .profiling import QEMU_LOG_ITEMS, Profile, Symbols, profile_trace
 from ..proto.messages import ENUM_MEMBERS
 from ..scenario import Scenario
-from ..harness.closed_loop import run
+from .cframes import values_from_c
+from .profiling import QEMU_LOG_ITEMS, Profile, Symbols, profile_trace
 
-REPO = Path(__file__).resolve().parents[2]
 #: the STM32F407 image `make firmware` builds: the one users flash, run on QEMU as it is
 FIRMWARE_ELF = REPO / "build" / "firmware" / "wmrtrack.elf"
 

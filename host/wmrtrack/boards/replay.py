@@ -23,8 +23,8 @@ import numpy as np
 
 from ..core import CoreController, load
 from ..proto import codec
-from .capture import Capture, CaptureError, messages
 from ..proto.messages import MESSAGES
+from .capture import Capture, CaptureError, messages
 
 
 @dataclass

@@ -22,9 +22,9 @@ import time
 from urllib.parse import urlparse
 
 from ..golden.controller import Mode
-from .hostboard import HostBoard
 from ..proto import codec
 from ..proto.messages import ENUM_MEMBERS
+from .hostboard import HostBoard
 
 PERIPHERAL = ENUM_MEMBERS["peripheral"]
 

@@ -21,8 +21,8 @@ import numpy as np
 from ..analysis.agreement import Check, StepAgreement, closed_loop_agreement, closed_loop_applies
 from ..analysis.compare import Mismatch, first_mismatch
 from ..core import STATE_FIELDS, CoreController, CoreLib
-from ..golden.frontend import P_ENTRIES
 from ..golden.controller import ALL_FIELDS, Controller, Fault, Mode
+from ..golden.frontend import P_ENTRIES
 from ..progress import QUIET, Progress
 from ..scenario import Scenario
 from .closed_loop import run

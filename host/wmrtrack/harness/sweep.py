@@ -34,8 +34,8 @@ from typing import Sequence
 import numpy as np
 
 from ..analysis.metrics import batch_metrics
-from ..analysis.statistics import median_ci, paired_difference
 from ..analysis.runio import atomic_write
+from ..analysis.statistics import median_ci, paired_difference
 from ..config import CONTROLLERS, ConfigError, ControllerConfig, PlantParams, validate_plant, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, Scenario
