@@ -54,6 +54,9 @@ WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 TOOL_MARKERS = {"arm-none-eabi-gcc": "arm", "arm-none-eabi-objdump": "arm", "qemu-system-arm": "qemu",
                 "clang": "fuzz", "gcc": None}
 TIER_MARKERS = ("arm", "qemu", "fuzz", "slow")
+#: fixtures that take 10 s or more to make (setup in a full run's --durations): a test that
+#: uses one is slow however quick its own body, whichever test happens to make it first
+SLOW_FIXTURES = {"comparison", "paper_runs", "sensor_runs", "paper_run"}
 #: the test running now (require_tool checks its markers)
 _current: list[pytest.Item] = []
 
@@ -65,6 +68,8 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker("qemu")
         if "firmware_image" in names or "qemu_image" in names:
             item.add_marker("arm")
+        if names & SLOW_FIXTURES:
+            item.add_marker("slow")
         if not any(item.get_closest_marker(m) for m in TIER_MARKERS):
             item.add_marker("fast")
 
