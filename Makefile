@@ -26,8 +26,6 @@ endif
 include firmware/boards/$(BOARD)/board.mk
 
 CORE_DIR     := firmware/core
-PROTO_DIR    := firmware/proto
-CORE_HEADERS := $(wildcard $(CORE_DIR)/*.h)
 # every header the portable firmware and the host board include
 PORTABLE_HEADERS := $(foreach d,$(CORE_INCLUDES) $(APP_INCLUDES) $(HOST_BOARD_INCLUDES),$(wildcard $(d)/*.h))
 HOST_CC      ?= gcc

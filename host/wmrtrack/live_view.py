@@ -31,8 +31,9 @@ PANELS = (
     ("duties", "t / s", "PWM duty", (("dutyL", "left", 1.0), ("dutyR", "right", 1.0))),
     ("estimates", "t / s", r"$\hat d$", (("v_dhat", r"$\hat d_v$", 1.0), ("w_dhat", r"$\hat d_\omega$", 1.0))),
 )
-# The path's y column of each x column, per source: a board's step measures its pose.
+# The path's y column of each of its x columns.
 PATH_Y = {"x": "y", "xr": "yr"}
+# Each source's names for the columns it calls otherwise: a board's step measures its pose.
 SOURCES = {
     "sim": {},
     "STEP_RESULT": {"x": "meas_x", "y": "meas_y"},
@@ -55,14 +56,16 @@ class LiveView:
         self.fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), layout="constrained")
         self.axes = dict(zip((p[0] for p in PANELS), axes.flat))
         self.lines: dict[tuple[str, str], object] = {}
+        self.scales: dict[tuple[str, str], float] = {}
         for name, xlabel, ylabel, cols in PANELS:
             ax = self.axes[name]
             ax.set_xlabel(xlabel)
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
-            for col, label, _scale in cols:
+            for col, label, scale in cols:
                 style = "--" if col == "xr" else "-"
                 (self.lines[name, col],) = ax.plot([], [], style, lw=1.0, label=label)
+                self.scales[name, col] = scale
             ax.legend(loc="upper right", fontsize=8)
         self.axes["path"].set_aspect("equal", adjustable="datalim")
         self.title = self.fig.suptitle("waiting for the stream")
@@ -87,7 +90,7 @@ class LiveView:
 
     def series(self, panel: str, col: str) -> tuple[list[float], list[float]]:
         """The (x, y) a line shows: the whole path, or the last ``window`` s of a time series."""
-        scale = next(s for c, _, s in next(p for p in PANELS if p[0] == panel)[3] if c == col)
+        scale = self.scales[panel, col]
         if panel == "path":
             return self.columns.get(col, []), self.columns.get(PATH_Y[col], [])
         first = bisect.bisect_left(self.t, self.t[-1] - self.window) if self.t else 0
