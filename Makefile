@@ -101,10 +101,10 @@ choose-phi: $(STAMP)
 
 # Generated files (C constants and the cffi cdef) against their sources.
 gen: $(STAMP)
-	$(PY) tools/gen.py
+	$(PY) tools/gen
 
 check-gen: $(STAMP)
-	$(PY) tools/gen.py --check
+	$(PY) tools/gen --check
 
 # The C core built warning-free with the strict flags, freestanding, for the host and
 # (compile only) for the Cortex-M4F; the objects are what the disassembly test reads.

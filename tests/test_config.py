@@ -17,15 +17,15 @@ def ch(cfg, channel, **kw):
 
 
 @pytest.mark.parametrize("channel, change, expect", [
-    ("v", {"alpha2": 100.0}, "v.alpha2 = 100.0 violates Theorem 3: alpha2 > (3/4)*alpha1^2 = 108"),
-    ("omega", {"alpha2": 48.0}, "omega.alpha2 = 48.0 violates Theorem 3: alpha2 > (3/4)*alpha1^2 = 48"),
-    ("v", {"R": 100.0}, "v.R = 100.0 violates forward-Euler stability of the TD: R*Ts < 1 (R*Ts = 1)"),
-    ("omega", {"alpha1": 200.0, "alpha2": 1e6}, "omega.alpha1 = 200.0 violates forward-Euler stability of the ESO: alpha1*Ts < 2"),
-    ("v", {"sigma": 0.0}, "v.sigma = 0.0 violates sigma > 0"),
-    ("v", {"rho": 1.0}, "v.rho = 1.0 violates 0 < rho < 1"),
-    ("omega", {"rho": 0.0}, "omega.rho = 0.0 violates 0 < rho < 1"),
-    ("omega", {"b0": -1.0}, "omega.b0 = -1.0 violates b0 > 0"),
-    ("v", {"k3": float("nan")}, "v.k3 = nan violates k3 > 0 and finite"),
+    ("v", {"alpha2": 100.0}, "v.alpha2 = 100.0 violates v.alpha2 > 0.75 * v.alpha1 * v.alpha1 (0.75 * v.alpha1 * v.alpha1 = 108; Theorem 3)"),
+    ("omega", {"alpha2": 48.0}, "omega.alpha2 = 48.0 violates omega.alpha2 > 0.75 * omega.alpha1 * omega.alpha1 (0.75 * omega.alpha1 * omega.alpha1 = 48; Theorem 3)"),
+    ("v", {"R": 100.0}, "v.R = 100.0 violates v.R * Ts < 1 (v.R * Ts = 1; forward-Euler stability of the TD)"),
+    ("omega", {"alpha1": 200.0, "alpha2": 1e6}, "omega.alpha1 = 200.0 violates omega.alpha1 * Ts < 2 (omega.alpha1 * Ts = 2; forward-Euler stability of the ESO"),
+    ("v", {"sigma": 0.0}, "v.sigma = 0.0 violates v.sigma > 0 and finite(v.sigma)"),
+    ("v", {"rho": 1.0}, "v.rho = 1.0 violates 0 < v.rho < 1"),
+    ("omega", {"rho": 0.0}, "omega.rho = 0.0 violates 0 < omega.rho < 1"),
+    ("omega", {"b0": -1.0}, "omega.b0 = -1.0 violates omega.b0 > 0"),
+    ("v", {"k3": float("nan")}, "v.k3 = nan violates v.k3 > 0 and finite(v.k3)"),
 ])
 def test_channel_rules_name_parameter_value_and_rule(paper, channel, change, expect):
     bad = ch(paper.controller, channel, **change)
@@ -41,12 +41,12 @@ def test_paper_gains_satisfy_every_rule_in_both_precisions(paper):
 
 
 @pytest.mark.parametrize("change, expect", [
-    ({"Ts": 0.0}, "Ts = 0.0 violates 0.0001 <= Ts <= 0.1 s"),
-    ({"Ts": 1e-38}, "Ts = 1e-38 violates 0.0001 <= Ts <= 0.1 s"),
-    ({"Ts": 0.5}, "Ts = 0.5 violates 0.0001 <= Ts <= 0.1 s"),
+    ({"Ts": 0.0}, "Ts = 0.0 violates 1e-4 <= Ts <= 0.1 (s: "),
+    ({"Ts": 1e-38}, "Ts = 1e-38 violates 1e-4 <= Ts <= 0.1 (s: "),
+    ({"Ts": 0.5}, "Ts = 0.5 violates 1e-4 <= Ts <= 0.1 (s: "),
     ({"kx": -2.0}, "kx = -2.0 violates kx > 0"),
     ({"tau_max": 0.0}, "tau_max = 0.0 violates tau_max > 0"),
-    ({"eso_gain": "adaptive"}, "eso_gain = 'adaptive' violates eso_gain is 'time-varying' or 'constant'"),
+    ({"eso_gain": "adaptive"}, "eso_gain = 'adaptive' violates eso_gain is one of time-varying, constant"),
 ])
 def test_controller_rules(paper, change, expect):
     with pytest.raises(ConfigError, match=expect.replace("(", r"\(").replace(")", r"\)")):
@@ -111,7 +111,7 @@ def write(tmp_path, text, name="s.toml"):
     ('[scenario]\nextends = "paper"\n[controller.omega]\nb0 = "table"\n', "[controller.omega] key 'b0' must be a number or \"plant\""),
     ('speed = 3\n[scenario]\nextends = "paper"\n', "top level key 'speed' is unknown"),
     ('[scenario]\nextends = "paper"\nduration = -3\n', "[scenario] key 'duration' = -3.0 violates duration > 0"),
-    ('[scenario]\nextends = "paper"\n[controller.v]\nalpha2 = 10\n', "v.alpha2 = 10.0 violates Theorem 3"),
+    ('[scenario]\nextends = "paper"\n[controller.v]\nalpha2 = 10\n', "v.alpha2 = 10.0 violates v.alpha2 > 0.75 * v.alpha1 * v.alpha1"),
     ('[scenario]\nextends = "paper"\n[plant]\nm = -1\n', "plant.m = -1.0 violates m > 0"),
     ('[scenario]\nextends = "nowhere"\n', "unknown scenario 'nowhere'"),
     ('[scenario\n', "not valid TOML"),
@@ -164,7 +164,7 @@ def test_no_failsafe_can_be_switched_off_by_a_huge_bound(paper, where, name, val
     from wmrtrack.core import first_broken, load
     cfg = paper.controller
     cfg = replace(cfg, **{where: replace(getattr(cfg, where), **{name: value})})
-    with pytest.raises(ConfigError, match=rf"{where}\.{name} = .* violates 0 < {name} <= "):
+    with pytest.raises(ConfigError, match=rf"{where}\.{name} = .* violates 0 < {where}\.{name} <= "):
         validate_controller(cfg)
     assert first_broken(load(), cfg, paper.reference) == f"{where}.{name}"
     # and the largest value allowed is accepted

@@ -110,7 +110,7 @@ def test_the_disassembly_checks_catch_double_and_libm(tmp_path):
 
 
 def test_generated_files_are_fresh():
-    p = subprocess.run([sys.executable, str(ROOT / "tools" / "gen.py"), "--check"], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "gen"), "--check"], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
 
 

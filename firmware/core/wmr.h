@@ -59,39 +59,16 @@ typedef enum {
     WMR_FAULT_STALE_INPUT = 9    /* frames mode: no SENSOR_FRAME within the link timeout while RUN (app) */
 } wmr_fault_t;
 
-/* The parameter a refused configuration names (first broken rule, in the order of
- * host/wmrtrack/config.py's rules). */
-typedef enum {
-    WMR_P_NONE = 0,
-    WMR_P_TS, WMR_P_KX, WMR_P_KY, WMR_P_KTHETA, WMR_P_TAU_MAX,
-    WMR_P_MAX_POSITION_ERROR, WMR_P_MAX_V_ERROR, WMR_P_MAX_OMEGA_ERROR, WMR_P_ESO_GAIN,
-    WMR_P_V_R, WMR_P_V_ALPHA1, WMR_P_V_ALPHA2, WMR_P_V_EPS, WMR_P_V_B0, WMR_P_V_K1,
-    WMR_P_V_K2, WMR_P_V_K3, WMR_P_V_SIGMA, WMR_P_V_RHO,
-    WMR_P_OMEGA_R, WMR_P_OMEGA_ALPHA1, WMR_P_OMEGA_ALPHA2, WMR_P_OMEGA_EPS, WMR_P_OMEGA_B0,
-    WMR_P_OMEGA_K1, WMR_P_OMEGA_K2, WMR_P_OMEGA_K3, WMR_P_OMEGA_SIGMA, WMR_P_OMEGA_RHO,
-    WMR_P_REF_KIND, WMR_P_REF_X0, WMR_P_REF_Y0, WMR_P_REF_THETA0, WMR_P_REF_V,
-    WMR_P_REF_OMEGA, WMR_P_REF_OMEGA0, WMR_P_REF_PERIOD, WMR_P_REF_SIDE, WMR_P_REF_TURN_RATE,
-    WMR_P_FE_WHEEL_RADIUS, WMR_P_FE_HALF_TRACK, WMR_P_FE_CPR, WMR_P_FE_ENC_SIGN_L, WMR_P_FE_ENC_SIGN_R,
-    WMR_P_FE_ENC_TIMEOUT, WMR_P_FE_IMU_TIMEOUT, WMR_P_FE_MAG_TIMEOUT, WMR_P_FE_UWB_TIMEOUT,
-    WMR_P_FE_UWB_MAX_AGE, WMR_P_FE_GYRO_FULL_SCALE, WMR_P_FE_GYRO_CALIB_SAMPLES, WMR_P_FE_MAG_GAIN,
-    WMR_P_FE_MAG_NORTH, WMR_P_FE_ANCHORS, WMR_P_FE_UWB_MARGIN, WMR_P_FE_UWB_CONSISTENCY, WMR_P_FE_UWB_GAIN,
-    WMR_P_FE_X0, WMR_P_FE_Y0, WMR_P_FE_THETA0, WMR_P_PWM_ARR, WMR_P_PWM_DEADBAND,
-    WMR_P_VELOCITY_LOOP, WMR_P_V_KP, WMR_P_V_KI, WMR_P_OMEGA_KP, WMR_P_OMEGA_KI,
-    WMR_P_V_PHI, WMR_P_OMEGA_PHI,
-    WMR_P_FE_ESTIMATOR, WMR_P_FE_ODOMETRY, WMR_P_FE_EKF_UWB_SD, WMR_P_FE_EKF_SPEED_SD, WMR_P_FE_EKF_GYRO_SD,
-    WMR_P_FE_EKF_BIAS_WALK, WMR_P_FE_EKF_GATE, WMR_P_FE_EKF_POS0_SD, WMR_P_FE_EKF_THETA0_SD,
-    WMR_P_FE_EKF_BIAS0_SD, WMR_P_SATURATION, WMR_P_EMF_DUTY,
-    WMR_P_COUNT
-} wmr_param_t;
+/* wmr_param_t, the parameter a refused configuration names, and its names: generated
+ * from firmware/core/params.toml with every parameter's unit, default and rule. */
+#include "wmr_params.h"
 
 /* ---- configuration ---------------------------------------------------------------- */
 
-/* Inner-loop gains of one channel (Table 1 of the paper, then the PI baseline's). Rules:
- * every Table 1 value > 0 and finite, 0 < rho < 1, alpha2 > (3/4) alpha1^2 (Theorem 3),
- * R Ts < 1 (forward-Euler stability of the TD), alpha1 Ts < 2 (of the ESO's linear
- * term); kp > 0, ki >= 0, both finite; phi >= 0 and finite, and where phi > 0
- * (k2 + k1 / sigma^(1 - rho) + k3 / phi) Ts < 2 (a boundary layer the discrete loop
- * does not chatter in). All are checked whichever loop runs. */
+/* Inner-loop gains of one channel (Table 1 of the paper, then the PI baseline's). Their
+ * units, defaults and rules with the reasons (Theorem 3, the forward-Euler stability of
+ * the TD and the ESO, a boundary layer that does not chatter) are params.toml's; all are
+ * checked whichever loop runs. */
 typedef struct {
     float R;        /* TD bandwidth, 1/s: poles -R +- iR */
     float alpha1;   /* ESO linear gain, 1/s */
@@ -140,12 +117,8 @@ typedef struct {
     float turn_rate;       /* rad/s (square), > 0 */
 } wmr_reference_t;
 
-/* The sensor front-end and pose estimate (design §8), for raw frames. Rules: radius,
- * half track, timeouts, margin and consistency > 0; cpr in 1..65535; signs +-1;
- * gyro_full_scale 250/500/1000/2000; calib samples 1..4096; 0 <= mag_gain <= 1;
- * 0 < uwb_gain <= 1; anchors finite and not collinear (|det| >= 0.01 m^2); estimator
- * complementary or ekf, and with ekf: odometry on, 0 < each ekf_* <= 100 (gate <= 1e6),
- * uwb_max_age <= (WMR_EKF_HISTORY - 1) Ts. */
+/* The sensor front-end and pose estimate (design §8), for raw frames. Units, defaults
+ * and rules: params.toml. */
 typedef enum {
     WMR_EST_COMPLEMENTARY = 0,  /* the gains above; uwb_gain 1 without odometry: the paper's raw UWB */
     WMR_EST_EKF = 1             /* EKF over (x, y, theta, gyro bias), delayed UWB fixes, outlier gate */
@@ -185,7 +158,7 @@ typedef struct {
     float ekf_bias0_sd;        /* rad/s, std of the bias the calibration leaves */
 } wmr_frontend_config_t;
 
-/* Duty -> timer compare value and direction bit. Rules: arr 1..65535, 0 <= deadband < 1. */
+/* Duty -> timer compare value and direction bit (rules: params.toml). */
 typedef struct {
     uint32_t arr;              /* auto-reload: the period is arr + 1 timer counts */
     float deadband;            /* fraction of full scale the motor needs to move */
@@ -356,7 +329,7 @@ typedef struct {
 
 /* ---- functions ---------------------------------------------------------------------- */
 
-/* The `paper` preset: Table 1 with b0_omega = b/((J - m d^2) r) of the paper's plant,
+/* The `paper` preset, params.toml's defaults (wmr_params.c): Table 1 with b0_omega = b/((J - m d^2) r) of the paper's plant,
  * tau_max = +inf, the paper's circle. */
 void wmr_config_default(wmr_config_t *cfg);
 

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from .golden.numerics import numerics, whole_steps
+from . import config_rules
+from .params import CHOICES, DEFAULT, UPPER, controller_rules, reference_rules
 
 
 class ConfigError(ValueError):
@@ -40,21 +41,22 @@ class ChannelGains:
     # b0 equal to the plant's gain the loop is s^2 + kp s + ki. The defaults place both
     # poles at -10 rad/s (critically damped, 1.6 Hz): a textbook tuning an engineer would
     # start from, slower than the ISMC's k2 but free of its switching.
-    kp: float = 20.0  # PI proportional gain, 1/s
-    ki: float = 100.0  # PI integral gain, 1/s^2 (0: a pure P loop)
+    kp: float = DEFAULT["v.kp"]     # PI proportional gain, 1/s (both channels' default)
+    ki: float = DEFAULT["v.ki"]     # PI integral gain, 1/s^2 (0: a pure P loop)
     # The ISMC's switching term: k3 sign(s) with phi = 0 (the paper), k3 sat(s / phi)
     # with a boundary layer of half width phi > 0 (channel units), which must be wide
     # enough for the discrete loop: (k2 + k1 / sigma^(1 - rho) + k3 / phi) Ts < 2.
-    phi: float = 0.0
+    phi: float = DEFAULT["v.phi"]
 
 
 @dataclass(frozen=True)
 class Safety:
-    """Divergence bounds of design §9: beyond any of them the controller faults."""
+    """Divergence bounds of design §9: beyond any of them the controller faults. Units,
+    defaults, rules and their reasons: firmware/core/params.toml (``params.PARAMS``)."""
 
-    max_position_error: float = 5.0   # m, |(xe, ye)|
-    max_v_error: float = 10.0         # m/s, |vK - v|
-    max_omega_error: float = 20.0     # rad/s, |omegaK - omega|
+    max_position_error: float = DEFAULT["safety.max_position_error"]
+    max_v_error: float = DEFAULT["safety.max_v_error"]
+    max_omega_error: float = DEFAULT["safety.max_omega_error"]
 
 
 #: MPU-9150 gyro sensitivity, LSB per deg/s, by full-scale range (deg/s), datasheet values
@@ -63,51 +65,53 @@ GYRO_LSB_PER_DPS = {250: 131.0, 500: 65.5, 1000: 32.8, 2000: 16.4}
 
 @dataclass(frozen=True)
 class FrontEnd:
-    """The firmware's sensor front-end and pose estimate (design §8); used for raw frames."""
+    """The firmware's sensor front-end and pose estimate (design §8); used for raw frames.
+    Units, defaults, rules and their reasons: firmware/core/params.toml."""
 
-    wheel_radius: float = 0.0635      # m
-    half_track: float = 0.166         # m, b
-    cpr: int = 1320                   # encoder counts per wheel revolution (11 lines x 4 x 30:1)
-    enc_sign_L: int = 1               # +1 or -1: counter direction for forward rotation
-    enc_sign_R: int = 1
-    enc_timeout: float = 0.05         # s without a fresh encoder sample -> FAULT stale_encoder
-    gyro_full_scale: int = 500        # deg/s: 250, 500, 1000 or 2000
-    gyro_calib_samples: int = 100     # standstill samples averaged for the gyro bias
-    imu_timeout: float = 0.05         # s
-    mag_gain: float = 0.0             # complementary gain of the magnetometer heading; 0 = off
-    mag_north: float = 0.0            # rad, direction of magnetic north in the global frame
-    mag_timeout: float = 0.5          # s (only when mag_gain > 0)
-    anchors: tuple = ((0.0, 0.0), (8.0, 0.0), (0.0, 8.0))   # m, the three UWB anchors
-    uwb_margin: float = 0.5           # m, slack of the physical range checks
-    uwb_consistency: float = 0.3      # m, largest residual of an accepted fix
-    uwb_max_age: float = 0.2          # s, oldest fix accepted
-    uwb_timeout: float = 0.5          # s without an accepted fix -> FAULT stale_uwb
-    uwb_gain: float = 1.0             # complementary gain of UWB fixes; 1 = raw UWB (the paper)
-    odometry: bool = False            # dead-reckon x, y between fixes from encoders + gyro
+    wheel_radius: float = DEFAULT["frontend.wheel_radius"]
+    half_track: float = DEFAULT["frontend.half_track"]
+    cpr: int = DEFAULT["frontend.cpr"]
+    enc_sign_L: int = DEFAULT["frontend.enc_sign_L"]
+    enc_sign_R: int = DEFAULT["frontend.enc_sign_R"]
+    enc_timeout: float = DEFAULT["frontend.enc_timeout"]
+    gyro_full_scale: int = DEFAULT["frontend.gyro_full_scale"]
+    gyro_calib_samples: int = DEFAULT["frontend.gyro_calib_samples"]
+    imu_timeout: float = DEFAULT["frontend.imu_timeout"]
+    mag_gain: float = DEFAULT["frontend.mag_gain"]
+    mag_north: float = DEFAULT["frontend.mag_north"]
+    mag_timeout: float = DEFAULT["frontend.mag_timeout"]
+    anchors: tuple = DEFAULT["frontend.anchors"]
+    uwb_margin: float = DEFAULT["frontend.uwb_margin"]
+    uwb_consistency: float = DEFAULT["frontend.uwb_consistency"]
+    uwb_max_age: float = DEFAULT["frontend.uwb_max_age"]
+    uwb_timeout: float = DEFAULT["frontend.uwb_timeout"]
+    uwb_gain: float = DEFAULT["frontend.uwb_gain"]
+    odometry: bool = DEFAULT["frontend.odometry"]
     # The pose estimate: "complementary" (the gains above; uwb_gain = 1 without odometry is
     # the paper's raw UWB) or "ekf", an extended Kalman filter over (x, y, theta, gyro bias)
     # that predicts with odometry and the gyro and corrects with each UWB fix at the time
     # it was measured (golden/frontend.py). The ekf_* values are its noise model.
-    estimator: str = "complementary"
-    ekf_uwb_sd: float = 0.05          # m, std of a UWB fix's x and y
-    ekf_speed_sd: float = 0.01        # m/s, std of the odometry speed per period
-    ekf_gyro_sd: float = 0.002        # rad/s, std of the gyro rate per period
-    ekf_bias_walk: float = 2e-5       # rad/s per sqrt(s), random walk of the gyro bias
-    ekf_gate: float = 16.0            # largest squared Mahalanobis distance of an accepted fix
-    ekf_pos0_sd: float = 0.1          # m, std of x0 and y0
-    ekf_theta0_sd: float = 0.02       # rad, std of theta0
-    ekf_bias0_sd: float = 0.002       # rad/s, std of the gyro bias left by the calibration
-    x0: float = 0.0                   # m, initial pose estimate
-    y0: float = 0.0
-    theta0: float = 0.0               # rad
+    estimator: str = DEFAULT["frontend.estimator"]
+    ekf_uwb_sd: float = DEFAULT["frontend.ekf_uwb_sd"]
+    ekf_speed_sd: float = DEFAULT["frontend.ekf_speed_sd"]
+    ekf_gyro_sd: float = DEFAULT["frontend.ekf_gyro_sd"]
+    ekf_bias_walk: float = DEFAULT["frontend.ekf_bias_walk"]
+    ekf_gate: float = DEFAULT["frontend.ekf_gate"]
+    ekf_pos0_sd: float = DEFAULT["frontend.ekf_pos0_sd"]
+    ekf_theta0_sd: float = DEFAULT["frontend.ekf_theta0_sd"]
+    ekf_bias0_sd: float = DEFAULT["frontend.ekf_bias0_sd"]
+    x0: float = DEFAULT["frontend.x0"]
+    y0: float = DEFAULT["frontend.y0"]
+    theta0: float = DEFAULT["frontend.theta0"]
 
 
 @dataclass(frozen=True)
 class Pwm:
-    """Duty -> timer compare value (TIMx_CCR) and direction bit per wheel."""
+    """Duty -> timer compare value (TIMx_CCR) and direction bit per wheel (params.toml:
+    arr 8399 is 168 MHz / (8399 + 1) = 20 kHz)."""
 
-    arr: int = 8399                   # auto-reload: 168 MHz / (8399 + 1) = 20 kHz
-    deadband: float = 0.0             # fraction of full scale the motor needs to move, in [0, 1)
+    arr: int = DEFAULT["pwm.arr"]
+    deadband: float = DEFAULT["pwm.deadband"]
 
 
 @dataclass(frozen=True)
@@ -120,14 +124,14 @@ class ControllerConfig:
     ktheta: float
     v: ChannelGains
     omega: ChannelGains
-    tau_max: float = math.inf  # wheel torque at |duty| = 1, N m; inf = no saturation
+    tau_max: float = DEFAULT["tau_max"]  # wheel torque at |duty| = 1, N m; inf = no saturation
     safety: Safety = field(default_factory=Safety)
-    eso_gain: str = "time-varying"  # "time-varying": g(t) of eq. 20; "constant": g = 1
-    velocity_loop: str = "dcl"      # "dcl": TD + ESO + ISMC (the paper); "pi": PI loops;
+    eso_gain: str = DEFAULT["eso_gain"]  # "time-varying": g(t) of eq. 20; "constant": g = 1
+    velocity_loop: str = DEFAULT["velocity_loop"]  # "dcl": TD + ESO + ISMC (the paper); "pi": PI loops;
     #                                 "ideal": none, the outer loop's vK, omegaK are the output
-    saturation: str = "wheel"       # "wheel": each wheel's duty clipped on its own (the paper's
+    saturation: str = DEFAULT["saturation"]  # "wheel": each wheel's duty clipped on its own (the paper's
     #                                 reading); "direction": both scaled by one factor, v : omega kept
-    emf_duty: float = 0.0           # duty per rad/s of wheel speed the back-EMF takes (ke N / V_batt),
+    emf_duty: float = DEFAULT["emf_duty"]  # duty per rad/s of wheel speed the back-EMF takes (ke N / V_batt),
     #                                 fed forward from the measured wheel speeds; 0 = none
     frontend: FrontEnd = field(default_factory=FrontEnd)
     pwm: Pwm = field(default_factory=Pwm)
@@ -156,7 +160,7 @@ class PlantParams:
 
 
 #: the velocity loops the controller offers (C: wmr_velocity_loop_t, in this order)
-VELOCITY_LOOPS = ("dcl", "pi", "ideal")
+VELOCITY_LOOPS = CHOICES["velocity_loop"]
 
 #: dcl-bl's boundary layers (v in m/s, omega in rad/s), chosen by tools/choose_phi.py
 #: (`make choose-phi`; README, "Controllers")
@@ -186,126 +190,20 @@ def with_controller(cfg: ControllerConfig, name: str) -> ControllerConfig:
 
 
 #: Upper bounds of the failsafes (design §9: no accepted configuration can switch one off):
-#: (largest value, why). The C core's wmr.c holds the same numbers in the same order.
-SAFETY_LIMITS = {
-    "max_position_error": (100.0, "beyond any area UWB anchors cover"),
-    "max_v_error": (20.0, "twice the fastest wheeled robot this controller is for"),
-    "max_omega_error": (50.0, "about 8 turns per second"),
-}
-TIMEOUT_LIMITS = {
-    "enc_timeout": (1.0, "a robot at 1 m/s may drive at most 1 m on stale wheel speeds"),
-    "imu_timeout": (1.0, "the heading integrates the gyro: a second of dead reckoning at most"),
-    "mag_timeout": (5.0, "the heading correction is slow; five seconds without it"),
-    "uwb_timeout": (5.0, "five seconds of position without a fix"),
-    "uwb_max_age": (5.0, "a fix older than five seconds is no position"),
-}
-#: how a torque beyond tau_max is limited (C: wmr_saturation_t, in this order)
-SATURATIONS = ("wheel", "direction")
-#: the pose estimators (C: wmr_estimator_t, in this order)
-ESTIMATORS = ("complementary", "ekf")
+#: (largest value, why), from params.toml's rules
+SAFETY_LIMITS = {n: UPPER[f"safety.{n}"] for n in ("max_position_error", "max_v_error", "max_omega_error")}
+TIMEOUT_LIMITS = {n: UPPER[f"frontend.{n}"]
+                  for n in ("enc_timeout", "imu_timeout", "mag_timeout", "uwb_timeout", "uwb_max_age")}
 #: periods of odometry displacement the EKF keeps to place a delayed fix (C: WMR_EKF_HISTORY)
-EKF_HISTORY = 32
-#: upper bounds of the EKF's noise model and gate: far beyond any sensor it is for, and squares
-#: that stay well inside float32
-EKF_LIMITS = {"ekf_uwb_sd": 100.0, "ekf_speed_sd": 100.0, "ekf_gyro_sd": 100.0, "ekf_bias_walk": 100.0,
-              "ekf_gate": 1e6, "ekf_pos0_sd": 100.0, "ekf_theta0_sd": 100.0, "ekf_bias0_sd": 100.0}
-#: the control period: long enough for a step, short enough that a 50 ms timeout still counts
-TS_LIMITS = (1e-4, 0.1)
-
-
-def _rules(cfg: ControllerConfig, dt):
-    """(parameter, value, holds, rule) for every rule, evaluated in dtype ``dt``."""
-    c = dt
-    yield "Ts", cfg.Ts, bool(c(TS_LIMITS[0]) <= c(cfg.Ts) <= c(TS_LIMITS[1])), \
-        f"{TS_LIMITS[0]:g} <= Ts <= {TS_LIMITS[1]:g} s (the board's period must also match: SET_PARAMS)"
-    for name in ("kx", "ky", "ktheta"):
-        val = getattr(cfg, name)
-        yield name, val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
-    yield "tau_max", cfg.tau_max, c(cfg.tau_max) > c(0), "tau_max > 0 (inf = no saturation)"
-    for name in ("max_position_error", "max_v_error", "max_omega_error"):
-        val, top = getattr(cfg.safety, name), SAFETY_LIMITS[name]
-        yield f"safety.{name}", val, bool(c(0) < c(val) <= c(top[0])), f"0 < {name} <= {top[0]:g} ({top[1]})"
-    yield "eso_gain", cfg.eso_gain, cfg.eso_gain in ("time-varying", "constant"), \
-        "eso_gain is 'time-varying' or 'constant'"
-    yield "velocity_loop", cfg.velocity_loop, cfg.velocity_loop in VELOCITY_LOOPS, \
-        f"velocity_loop is one of {', '.join(VELOCITY_LOOPS)}"
-    yield "saturation", cfg.saturation, cfg.saturation in SATURATIONS, f"saturation is one of {', '.join(SATURATIONS)}"
-    yield "emf_duty", cfg.emf_duty, bool(c(0) <= c(cfg.emf_duty) <= c(1)), \
-        "0 <= emf_duty <= 1 (duty per rad/s of wheel speed; 0 = no back-EMF feedforward)"
-    Ts = c(cfg.Ts)
-    for ch in ("v", "omega"):
-        g: ChannelGains = getattr(cfg, ch)
-        for name in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "sigma"):
-            val = getattr(g, name)
-            yield f"{ch}.{name}", val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
-        yield f"{ch}.rho", g.rho, bool(c(0) < c(g.rho) < c(1)), "0 < rho < 1"
-        a1, a2 = c(g.alpha1), c(g.alpha2)
-        bound = c(0.75) * a1 * a1
-        yield f"{ch}.alpha2", g.alpha2, a2 > bound, \
-            f"Theorem 3: alpha2 > (3/4)*alpha1^2 = {float(bound):g}"
-        rt = c(g.R) * Ts
-        yield f"{ch}.R", g.R, rt < c(1), \
-            f"forward-Euler stability of the TD: R*Ts < 1 (R*Ts = {float(rt):g})"
-        at = a1 * Ts
-        yield f"{ch}.alpha1", g.alpha1, at < c(2), \
-            f"forward-Euler stability of the ESO: alpha1*Ts < 2 (alpha1*Ts = {float(at):g})"
-        yield f"{ch}.kp", g.kp, _pos(c, g.kp), "kp > 0 and finite"
-        yield f"{ch}.ki", g.ki, bool(c(g.ki) >= c(0)) and bool(np.isfinite(c(g.ki))), "ki >= 0 and finite"
-        yield f"{ch}.phi", g.phi, bool(c(g.phi) >= c(0)) and bool(np.isfinite(c(g.phi))), \
-            "phi >= 0 and finite (0: the paper's k3 sign(s))"
-        if c(g.phi) > c(0) and bool(c(0) < c(g.rho) < c(1)) and _pos(c, g.sigma):
-            # In the boundary layer the step's error e feeds back through k2 s, k1 fal(e)
-            # (slope 1/sigma^(1-rho) inside |e| <= sigma) and k3 s/phi: forward Euler of
-            # de/dt = -G e is stable only for G Ts < 2. Beyond it the layer must chatter.
-            fal_den = numerics("f32" if c == np.float32 else "f64").pow(np.array([c(g.sigma)], c), c(1) - c(g.rho))[0]
-            with np.errstate(over="ignore", divide="ignore", invalid="ignore"):   # a tiny phi: inf, refused
-                gt = (c(g.k2) + c(g.k1) / fal_den + c(g.k3) / c(g.phi)) * Ts
-            yield f"{ch}.phi", g.phi, bool(gt < c(2)), \
-                f"a boundary layer that does not chatter: (k2 + k1/sigma^(1-rho) + k3/phi)*Ts < 2 (= {float(gt):g})"
-    yield from _frontend_rules(cfg.frontend, cfg.pwm, cfg.Ts, dt)
-
-
-def _pos(c, val) -> bool:
-    return bool(c(val) > c(0)) and bool(np.isfinite(c(val)))
-
-
-def _frontend_rules(f: FrontEnd, pwm: Pwm, Ts: float, c):
-    p = "frontend."
-    yield p + "wheel_radius", f.wheel_radius, _pos(c, f.wheel_radius), "wheel_radius > 0 and finite"
-    yield p + "half_track", f.half_track, _pos(c, f.half_track), "half_track > 0 and finite"
-    yield p + "cpr", f.cpr, isinstance(f.cpr, int) and 1 <= f.cpr <= 65535, "cpr is an integer in 1..65535"
-    for name in ("enc_sign_L", "enc_sign_R"):
-        yield p + name, getattr(f, name), getattr(f, name) in (-1, 1), f"{name} is +1 or -1"
-    for name in ("enc_timeout", "imu_timeout", "mag_timeout", "uwb_timeout", "uwb_max_age"):
-        val, top = getattr(f, name), TIMEOUT_LIMITS[name]
-        yield p + name, val, bool(c(0) < c(val) <= c(top[0])), f"0 < {name} <= {top[0]:g} s ({top[1]})"
-    yield p + "gyro_full_scale", f.gyro_full_scale, f.gyro_full_scale in GYRO_LSB_PER_DPS, \
-        "gyro_full_scale is 250, 500, 1000 or 2000 deg/s"
-    yield p + "gyro_calib_samples", f.gyro_calib_samples, \
-        isinstance(f.gyro_calib_samples, int) and 1 <= f.gyro_calib_samples <= 4096, "gyro_calib_samples in 1..4096"
-    yield p + "mag_gain", f.mag_gain, bool(c(0) <= c(f.mag_gain) <= c(1)), "0 <= mag_gain <= 1"
-    yield p + "mag_north", f.mag_north, bool(np.isfinite(c(f.mag_north))), "mag_north finite"
-    a = [(c(x), c(y)) for x, y in f.anchors] if len(f.anchors) == 3 else []
-    finite = len(a) == 3 and all(np.isfinite(x) and np.isfinite(y) for x, y in a)
-    det = (a[1][0] - a[0][0]) * (a[2][1] - a[0][1]) - (a[1][1] - a[0][1]) * (a[2][0] - a[0][0]) if finite else c(0)
-    yield p + "anchors", f.anchors, finite and bool(np.abs(det) >= c(0.01)), \
-        "three finite anchors, not collinear (|det| >= 0.01 m^2)"
-    yield p + "uwb_margin", f.uwb_margin, _pos(c, f.uwb_margin), "uwb_margin > 0 and finite"
-    yield p + "uwb_consistency", f.uwb_consistency, _pos(c, f.uwb_consistency), "uwb_consistency > 0 and finite"
-    yield p + "uwb_gain", f.uwb_gain, bool(c(0) < c(f.uwb_gain) <= c(1)), "0 < uwb_gain <= 1"
-    yield p + "estimator", f.estimator, f.estimator in ESTIMATORS, f"estimator is one of {', '.join(ESTIMATORS)}"
-    if f.estimator == "ekf":
-        yield p + "odometry", f.odometry, bool(f.odometry), "odometry = true with estimator ekf (it predicts with it)"
-        for name, top in EKF_LIMITS.items():
-            val = getattr(f, name)
-            yield p + name, val, bool(c(0) < c(val) <= c(top)), f"0 < {name} <= {top:g}"
-        periods = whole_steps(numerics("f32" if c == np.float32 else "f64"), c(f.uwb_max_age) / c(Ts))
-        yield p + "uwb_max_age", f.uwb_max_age, periods <= EKF_HISTORY - 1, \
-            f"uwb_max_age <= {EKF_HISTORY - 1} Ts with estimator ekf (its history of displacements)"
-    for name in ("x0", "y0", "theta0"):
-        yield p + name, getattr(f, name), bool(np.isfinite(c(getattr(f, name)))), f"{name} finite"
-    yield "pwm.arr", pwm.arr, isinstance(pwm.arr, int) and 1 <= pwm.arr <= 65535, "arr is an integer in 1..65535"
-    yield "pwm.deadband", pwm.deadband, bool(c(0) <= c(pwm.deadband) < c(1)), "0 <= deadband < 1"
+EKF_HISTORY = config_rules.EKF_HISTORY
+#: how a torque beyond tau_max is limited (C: wmr_saturation_t, in this order)
+SATURATIONS = CHOICES["saturation"]
+#: the pose estimators (C: wmr_estimator_t, in this order)
+ESTIMATORS = CHOICES["frontend.estimator"]
+#: upper bounds of the EKF's noise model and gate (params.toml: far beyond any sensor it is
+#: for, and squares that stay well inside float32)
+EKF_LIMITS = {n: UPPER[f"frontend.{n}"][0] for n in ("ekf_uwb_sd", "ekf_speed_sd", "ekf_gyro_sd", "ekf_bias_walk",
+                                                     "ekf_gate", "ekf_pos0_sd", "ekf_theta0_sd", "ekf_bias0_sd")}
 
 
 def validate_controller(cfg: ControllerConfig, dtype=np.float64) -> None:
@@ -359,29 +257,17 @@ REFERENCE_KEYS = {
 }
 
 
-def _reference_rules(ref: ReferenceConfig, dt):
-    c = dt
-    yield "reference.kind", ref.kind, ref.kind in REFERENCE_KEYS, f"kind is one of {sorted(REFERENCE_KEYS)}"
-    for name in ("x0", "y0", "theta0", "v", "omega", "omega0"):
-        val = getattr(ref, name)
-        yield f"reference.{name}", val, bool(np.isfinite(c(val))), "finite"
-    for name in ("period", "side", "turn_rate"):
-        val = getattr(ref, name)
-        yield f"reference.{name}", val, bool(c(val) > c(0)) and np.isfinite(c(val)), f"{name} > 0 and finite"
-    yield "reference.v", ref.v, ref.kind != "square" or c(ref.v) > c(0), "v > 0 for a square"
-
-
 def broken_rules(cfg: ControllerConfig, ref: ReferenceConfig | None = None, dtype=np.float64) -> list[tuple[str, str]]:
     """(parameter, message) of every broken rule, in the order the C core checks them."""
     with np.errstate(all="ignore"):     # the rules themselves meet nan, inf and overflow
-        rules = list(_rules(cfg, dtype)) + (list(_reference_rules(ref, dtype)) if ref is not None else [])
+        rules = list(controller_rules(cfg, dtype)) + (list(reference_rules(ref, dtype)) if ref is not None else [])
         return [(p, f"{p} = {v!r} violates {rule}") for p, v, ok, rule in rules if not ok]
 
 
 def validate_reference(ref: ReferenceConfig, dtype=np.float64) -> None:
     """Raise ConfigError listing every rule ``ref`` breaks, evaluated in ``dtype``."""
     with np.errstate(all="ignore"):
-        broken = [f"{p} = {v!r} violates {rule}" for p, v, ok, rule in _reference_rules(ref, dtype) if not ok]
+        broken = [f"{p} = {v!r} violates {rule}" for p, v, ok, rule in reference_rules(ref, dtype) if not ok]
     if broken:
         raise ConfigError("invalid reference:\n  " + "\n  ".join(broken))
 

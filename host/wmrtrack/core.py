@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ESTIMATORS, SATURATIONS, VELOCITY_LOOPS, ConfigError, ControllerConfig, ReferenceConfig
+from .config import ConfigError, ControllerConfig, ReferenceConfig
 from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS
 from .golden.frontend import P_ENTRIES, RAW_FIELDS
+from .params import fill_config
 
 BUILD_HINT = "run `make setup` (or `pip install -e .` at the repository root) to build it"
 REPO = Path(__file__).resolve().parents[2]
-REF_KINDS = {"circle": 0, "line": 1, "figure8": 2, "square": 3}
 #: ctx fields that hold state, compared by lockstep after every step
 STATE_FIELDS = tuple(f"{p}{f}" for p in ("v_", "w_") for f in ("z1", "z2", "yhat", "dhat", "I")) \
     + ("xr_state", "yr_state", "thetar_state",
@@ -117,37 +117,10 @@ def _np_dtype(ffi, ctype) -> np.dtype:
 
 
 def make_config(core: CoreLib, cfg: ControllerConfig, ref: ReferenceConfig):
-    """A wmr_config_t from the typed configuration."""
+    """A wmr_config_t from the typed configuration (params.fill_config: every member, a
+    name that is no choice as a value the C core refuses)."""
     c = core.ffi.new("wmr_config_t *")
-    c.Ts, c.kx, c.ky, c.ktheta = cfg.Ts, cfg.kx, cfg.ky, cfg.ktheta
-    c.tau_max = cfg.tau_max
-    c.eso_gain_constant = {"time-varying": 0, "constant": 1}.get(cfg.eso_gain, 2)
-    c.velocity_loop = VELOCITY_LOOPS.index(cfg.velocity_loop) if cfg.velocity_loop in VELOCITY_LOOPS else 99
-    c.saturation = SATURATIONS.index(cfg.saturation) if cfg.saturation in SATURATIONS else 99
-    c.emf_duty = cfg.emf_duty
-    c.max_position_error = cfg.safety.max_position_error
-    c.max_v_error = cfg.safety.max_v_error
-    c.max_omega_error = cfg.safety.max_omega_error
-    for name in ("v", "omega"):
-        g, cg = getattr(cfg, name), getattr(c, name)
-        for f in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho", "sigma", "kp", "ki", "phi"):
-            setattr(cg, f, getattr(g, f))
-    f = cfg.frontend
-    for name in ("wheel_radius", "half_track", "cpr", "enc_sign_L", "enc_sign_R", "enc_timeout", "gyro_full_scale",
-                 "gyro_calib_samples", "imu_timeout", "mag_gain", "mag_north", "mag_timeout", "uwb_margin",
-                 "uwb_consistency", "uwb_max_age", "uwb_timeout", "uwb_gain", "x0", "y0", "theta0"):
-        setattr(c.frontend, name, getattr(f, name))
-    c.frontend.odometry = int(bool(f.odometry))
-    c.frontend.estimator = ESTIMATORS.index(f.estimator) if f.estimator in ESTIMATORS else 99
-    for name in ("ekf_uwb_sd", "ekf_speed_sd", "ekf_gyro_sd", "ekf_bias_walk", "ekf_gate", "ekf_pos0_sd",
-                 "ekf_theta0_sd", "ekf_bias0_sd"):
-        setattr(c.frontend, name, getattr(f, name))
-    for i, (ax, ay) in enumerate(f.anchors):
-        c.frontend.anchors[i][0], c.frontend.anchors[i][1] = ax, ay
-    c.pwm.arr, c.pwm.deadband = cfg.pwm.arr, cfg.pwm.deadband
-    c.ref.kind = REF_KINDS.get(ref.kind, 99)
-    for f in ("x0", "y0", "theta0", "v", "omega", "omega0", "period", "side", "turn_rate"):
-        setattr(c.ref, f, getattr(ref, f))
+    fill_config(c, cfg, ref)
     return c
 
 

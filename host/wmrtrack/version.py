@@ -2,7 +2,7 @@
 
 The firmware is built from the same tree as the package, so it carries the same
 version. HELLO has 16 bits for it: major, minor and patch packed 6/5/5 bits
-(``tools/gen.py`` writes ``WMR_FW_VERSION`` into ``firmware/app/wmr_version.h`` from
+(``tools/gen`` writes ``WMR_FW_VERSION`` into ``firmware/app/wmr_version.h`` from
 here; ``make check-gen`` fails when they differ).
 """
 
