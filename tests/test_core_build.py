@@ -17,9 +17,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bindings"))
 import build_wmr  # noqa: E402
 
-OWN = r"(wmr_\w+|atan_unit|sin_poly|cos_poly|log2_pos|exp2_range|two_pow_int|reduce_two_pi|check_gains|" \
-      r"check_reference|first_broken|positive_finite|derive|whole_steps|reset_reference|ref_velocities|" \
-      r"ref_advance|fal|channel_\w+|eso_gain|state_finite|output_finite|saturate|check_frontend|wrap16|age_next|" \
+OWN = r"(wmr_\w+|atan_unit|sin_poly|cos_poly|log2_pos|exp2_range|two_pow_int|reduce_two_pi|" \
+      r"first_broken_\w+|derive|whole_steps|reset_reference|ref_velocities|" \
+      r"ref_advance|fal|channel_\w+|eso_gain|state_finite|output_finite|saturate|wrap16|age_next|" \
       r"gyro_lsb|compare_exact)(\.\w+)*"
 ALLOWED_CALLS = re.compile(rf"^({OWN}|memcpy|memset)$")
 # double-precision VFP instructions carry .f64 (vadd.f64, vcvt.f64.f32, ...); d-register

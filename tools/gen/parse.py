@@ -161,7 +161,7 @@ def _tokens(src: str) -> list[str]:
     while pos < len(src):
         m = _TOKEN.match(src, pos)
         if not m or m.end() == pos:
-            raise ValueError(f"params.toml: cannot read {src[pos:]!r} in {src!r}")
+            raise ValueError(f"params.toml: cannot read {src[pos:].lstrip()!r} in {src!r}")
         out.append(m.group(0).strip())
         pos = m.end()
     return out

@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ESTIMATORS, REFERENCE_KEYS, SATURATIONS, VELOCITY_LOOPS
+from ..config import REFERENCE_KEYS
+from ..params import CHOICES, PARAMS
 from ..proto import codec
 from ..proto.link import Link, LinkError, bits_named
-from ..proto.messages import ENUM_MEMBERS, ENUMS, MESSAGES, PROTO_VERSION, SCHEMA_HASH
+from ..proto.messages import ENUM_MEMBERS, ENUMS, PROTO_VERSION, SCHEMA_HASH
 from ..version import __version__, firmware_text
 from .capture import CaptureWriter
 
@@ -130,54 +131,47 @@ def _num(x) -> str:
     return text if any(c in text for c in ".e") else text + ".0"
 
 
-REF_NAMES = {0: "circle", 1: "line", 2: "figure8", 3: "square"}
+def _toml_value(param, p: dict) -> str:
+    """A parameter's value in PARAMS (``p``, by field) as a scenario file writes it."""
+    field = param.c.replace(".", "_")
+    if param.type == "f32[3][2]":
+        return "[" + ", ".join(f"[{_num(p[f'{field}{i}0'])}, {_num(p[f'{field}{i}1'])}]" for i in range(3)) + "]"
+    value = p[field]
+    if param.type == "enum":
+        if not 0 <= int(value) < len(CHOICES[param.name]):
+            raise BoardError(f"PARAMS {param.name} = {int(value)} is not one this host knows")
+        return f'"{CHOICES[param.name][int(value)]}"'
+    if param.type == "bool":
+        return "true" if value else "false"
+    return _num(value) if param.type == "f32" else str(int(value))
 
 
 def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> str:
     """PARAMS as a scenario file: the board's controller and reference, with the paper
     scenario's plant, disturbances and sensors (``extends``) so that `wmrtrack sim`
-    runs it; every float written so that it reads back to the board's float32 bits."""
+    runs it; every float written so that it reads back to the board's float32 bits.
+    The keys and their sections are the parameter table's names (params.toml): v.R is
+    [controller.v] R, reference.x0 is [reference] x0."""
     who = f"board {h.values['board']} (firmware {firmware_text(h.values['fw_version'])}, protocol {h.values['proto_version']})" \
         if h else "a board"
-    kind = REF_NAMES.get(int(p["ref_kind"]))
-    if kind is None:
-        raise BoardError(f"PARAMS reference kind {p['ref_kind']} is not one this host knows")
+    kind = _toml_value(PARAMS["reference.kind"], p).strip('"')
+    sections: dict[str, list[str]] = {"reference": [f'kind = "{kind}"']}
+    for param in PARAMS.values():
+        head, _, key = param.name.rpartition(".")
+        if head == "reference":
+            if key in ("x0", "y0", "theta0", *REFERENCE_KEYS[kind]):
+                sections["reference"].append(f"{key} = {_toml_value(param, p)}")
+            continue
+        sections.setdefault("controller" + (f".{head}" if head else ""), []).append(
+            f"{key} = {_toml_value(param, p)}")
     L = [f"# The configuration of {who}, read with GET_PARAMS from {source} on "
          f"{time.strftime('%Y-%m-%d %H:%M:%S')}.",
          "# The plant, disturbances and sensors are the paper scenario's (extends): set them to",
          "# the robot's to simulate this configuration (`wmrtrack sim --scenario THIS_FILE`).",
-         "", "[scenario]", 'extends = "paper"', f'description = "configuration read from {who}"', "",
-         "[reference]", f'kind = "{kind}"']
-    for key in ("x0", "y0", "theta0", *REFERENCE_KEYS[kind]):
-        L.append(f"{key} = {_num(p['ref_' + key])}")
-    eso = {0: "time-varying", 1: "constant"}.get(int(p["eso_gain_constant"]), str(p["eso_gain_constant"]))
-    loop = VELOCITY_LOOPS[int(p["velocity_loop"])] if int(p["velocity_loop"]) < len(VELOCITY_LOOPS) else "?"
-    L += ["", "[controller]"] + [f"{k} = {_num(p[k])}" for k in ("Ts", "kx", "ky", "ktheta", "tau_max", "emf_duty")]
-    sat = SATURATIONS[int(p["saturation"])] if int(p["saturation"]) < len(SATURATIONS) else "?"
-    L += [f'eso_gain = "{eso}"', f'velocity_loop = "{loop}"', f'saturation = "{sat}"']
-    for ch, prefix in (("v", "v_"), ("omega", "omega_")):
-        L += ["", f"[controller.{ch}]"]
-        L += [f"{k} = {_num(p[prefix + k])}" for k in ("R", "alpha1", "alpha2", "eps", "b0", "k1", "k2", "k3", "rho",
-                                                       "sigma", "kp", "ki", "phi")]
-    L += ["", "[controller.safety]"] + [f"{k} = {_num(p[k])}" for k in ("max_position_error", "max_v_error",
-                                                                        "max_omega_error")]
-    L += ["", "[controller.frontend]"]
-    for f in MESSAGES["PARAMS"].fields:
-        if not f.name.startswith("frontend_") or f.name.startswith("frontend_anchors"):
-            continue
-        key, value = f.name[len("frontend_"):], p[f.name]
-        if key == "odometry":
-            L.append(f"odometry = {'true' if value else 'false'}")
-        elif key == "estimator":
-            L.append(f'estimator = "{ESTIMATORS[int(value)] if int(value) < len(ESTIMATORS) else "?"}"')
-        elif f.type == "f32":
-            L.append(f"{key} = {_num(value)}")
-        else:
-            L.append(f"{key} = {int(value)}")
-    anchors = ", ".join(f"[{_num(p[f'frontend_anchors{i}0'])}, {_num(p[f'frontend_anchors{i}1'])}]" for i in range(3))
-    L.append(f"anchors = [{anchors}]")
-    L += ["", "[controller.pwm]", f"arr = {int(p['pwm_arr'])}", f"deadband = {_num(p['pwm_deadband'])}", ""]
-    return "\n".join(L)
+         "", "[scenario]", 'extends = "paper"', f'description = "configuration read from {who}"']
+    for name, lines in sections.items():
+        L += ["", f"[{name}]", *lines]
+    return "\n".join(L) + "\n"
 
 
 def configure(link: Link, sc) -> None:

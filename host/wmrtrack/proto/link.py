@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import serial
 
 from . import codec
+from ..params import NAMES as PARAM_NAMES
 from .messages import ENUM_MEMBERS, ENUMS, MESSAGES
 
 #: what a recorder is given with each chunk of the wire (the record kinds of a capture
@@ -51,7 +52,7 @@ def bits_named(enum: str, bits: int, sep: str = "; ") -> str:
 
 def nack_text(reason: int, detail: int, msg_id: int | None = None) -> str:
     """A NACK by name: its reason, and its detail as the schema and the core name it:
-    the parameter (the C core's wmr_param_name) of an invalid one, the field of the
+    the parameter (params.toml's, as the C core's wmr_param_name) of an invalid one, the field of the
     command (``msg_id``) that is out of bounds, the fault that is latched, the
     peripherals a start needs and the board lacks, why a signature was refused."""
     r = ENUM_MEMBERS["nack_reason"]
@@ -59,10 +60,7 @@ def nack_text(reason: int, detail: int, msg_id: int | None = None) -> str:
     if reason == r["fault_latched"]:
         return f"{text} ({ENUMS['fault'].get(detail, detail)})"
     if reason == r["param"]:
-        from ..core import load
-        core = load()
-        name = core.ffi.string(core.lib.wmr_param_name(detail)).decode()
-        return f"{text} ({name}, detail {detail})"
+        return f"{text} ({PARAM_NAMES.get(detail, '?')}, detail {detail})"
     if reason == r["field"] and msg_id in BY_ID and detail < len(BY_ID[msg_id].fields):
         return f"{text} ({BY_ID[msg_id].name}.{BY_ID[msg_id].fields[detail].name})"
     if reason == r["not_ready"] and detail:
