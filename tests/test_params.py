@@ -96,3 +96,17 @@ def test_the_rule_language_refuses_what_it_cannot_read_by_name(src, says):
     with pytest.raises((ValueError, AssertionError)) as exc:
         parse.parse_expr(src, {p.name: p for p in params})
     assert says in str(exc.value)
+
+
+def test_the_schema_hash_covers_the_parameter_numbering():
+    """A NACK names a parameter by its id: a board whose table numbers them otherwise
+    must not pass HELLO's schema check."""
+    from dataclasses import replace
+
+    from wmrtrack.proto.messages import SCHEMA_HASH
+    proto, msgs = parse.load_schema()
+    params, _ = parse.load_params()
+    assert parse.schema_hash(proto, msgs, params) == SCHEMA_HASH
+    a, b = params[0], params[1]
+    swapped = [replace(a, id=b.id), replace(b, id=a.id), *params[2:]]
+    assert parse.schema_hash(proto, msgs, swapped) != SCHEMA_HASH

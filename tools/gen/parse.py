@@ -344,12 +344,17 @@ def seed(m: dict) -> int:
     return crc32c.crc32c(signature(m).encode())
 
 
-def schema_hash(proto: dict, msgs: list[dict]) -> int:
-    """CRC-32C of the protocol version, every enumeration and every message's signature in
-    id order: HELLO carries it, so a host tells a board built from another schema by
-    name, enumerations included (a renumbered fault code changes no CRC seed)."""
+def schema_hash(proto: dict, msgs: list[dict], params: list[Param] | None = None) -> int:
+    """CRC-32C of the protocol version, every enumeration, the parameter numbering (a
+    NACK's detail names a parameter by its id) and every message's signature in id order:
+    HELLO carries it, so a host tells a board built from another schema by name,
+    enumerations and parameter ids included (a renumbered fault code or parameter changes
+    no CRC seed)."""
     enums = [f"{name}:" + ",".join(f"{m}={v}" for m, v, _ in e["values"]) for name, e in proto["enums"].items()]
-    text = "|".join([f"v{proto['version']}", *enums, *(signature(m) for m in sorted(msgs, key=lambda m: m["id"]))])
+    params = load_params()[0] if params is None else params
+    numbering = "params:" + ",".join(f"{p.id}={p.name}" for p in sorted(params, key=lambda p: p.id))
+    text = "|".join([f"v{proto['version']}", *enums, numbering,
+                     *(signature(m) for m in sorted(msgs, key=lambda m: m["id"]))])
     import crc32c
     return crc32c.crc32c(text.encode())
 

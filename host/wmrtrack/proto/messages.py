@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0xA4D76D21
+SCHEMA_HASH = 0xF0039DC8
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
