@@ -5,136 +5,38 @@ design §6 and of the discrete step (§7) in the arithmetic of a numeric mode, s
 float32 golden model and the C core refuse exactly the same parameter sets.
 A refused set raises :class:`ConfigError` naming each parameter, its value and the
 rule it breaks.
+
+The controller's dataclasses (ControllerConfig, ChannelGains, Safety, FrontEnd, Pwm,
+ReferenceConfig), their defaults and their rules are generated from the parameter table
+firmware/core/params.toml into params.py; this module is where they are used from.
 """
 
 from __future__ import annotations
 
 import math
 import operator
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from . import config_rules
-from .params import CHOICES, DEFAULT, UPPER, controller_rules, reference_rules
+from .params import (CHOICES, UPPER, ChannelGains, ControllerConfig, FrontEnd, Pwm, ReferenceConfig, Safety,
+                     controller_rules, reference_rules)
+
+
+__all__ = ["CONTROLLERS", "DCL_BL_PHI", "EKF_HISTORY", "EKF_LIMITS", "ESTIMATORS", "GYRO_LSB_PER_DPS",
+           "REFERENCE_KEYS", "SAFETY_LIMITS", "SATURATIONS", "TIMEOUT_LIMITS", "VELOCITY_LOOPS", "ChannelGains",
+           "ConfigError", "ControllerConfig", "FrontEnd", "PlantParams", "Pwm", "ReferenceConfig", "Safety",
+           "broken_rules", "check_rules", "validate_controller", "validate_plant", "validate_reference",
+           "with_controller"]
 
 
 class ConfigError(ValueError):
     """A parameter set, or a scenario file, that cannot be used."""
 
 
-@dataclass(frozen=True)
-class ChannelGains:
-    """Inner-loop gains of one velocity channel (Table 1 of the paper)."""
-
-    R: float          # TD bandwidth, 1/s (poles -R +- iR)
-    alpha1: float     # ESO linear gain, 1/s
-    alpha2: float     # ESO nonlinear gain
-    eps: float        # time-varying gain rate, 1/s: g(t) = (2/pi) atan(eps t)
-    b0: float         # nominal input gain: v channel 1/(kg m), omega channel 1/(kg m^2)
-    k1: float         # ISMC integral gain, 1/s
-    k2: float         # ISMC proportional gain on s, 1/s
-    k3: float         # ISMC switching gain
-    rho: float        # fal exponent, 0 < rho < 1
-    sigma: float      # fal linear-zone half width (channel units)
-    # The PI baseline (velocity_loop = "pi"): u = (kp e + ki ∫ e) / b0, so that with
-    # b0 equal to the plant's gain the loop is s^2 + kp s + ki. The defaults place both
-    # poles at -10 rad/s (critically damped, 1.6 Hz): a textbook tuning an engineer would
-    # start from, slower than the ISMC's k2 but free of its switching.
-    kp: float = DEFAULT["v.kp"]     # PI proportional gain, 1/s (both channels' default)
-    ki: float = DEFAULT["v.ki"]     # PI integral gain, 1/s^2 (0: a pure P loop)
-    # The ISMC's switching term: k3 sign(s) with phi = 0 (the paper), k3 sat(s / phi)
-    # with a boundary layer of half width phi > 0 (channel units), which must be wide
-    # enough for the discrete loop: (k2 + k1 / sigma^(1 - rho) + k3 / phi) Ts < 2.
-    phi: float = DEFAULT["v.phi"]
-
-
-@dataclass(frozen=True)
-class Safety:
-    """Divergence bounds of design §9: beyond any of them the controller faults. Units,
-    defaults, rules and their reasons: firmware/core/params.toml (``params.PARAMS``)."""
-
-    max_position_error: float = DEFAULT["safety.max_position_error"]
-    max_v_error: float = DEFAULT["safety.max_v_error"]
-    max_omega_error: float = DEFAULT["safety.max_omega_error"]
-
-
 #: MPU-9150 gyro sensitivity, LSB per deg/s, by full-scale range (deg/s), datasheet values
 GYRO_LSB_PER_DPS = {250: 131.0, 500: 65.5, 1000: 32.8, 2000: 16.4}
-
-
-@dataclass(frozen=True)
-class FrontEnd:
-    """The firmware's sensor front-end and pose estimate (design §8); used for raw frames.
-    Units, defaults, rules and their reasons: firmware/core/params.toml."""
-
-    wheel_radius: float = DEFAULT["frontend.wheel_radius"]
-    half_track: float = DEFAULT["frontend.half_track"]
-    cpr: int = DEFAULT["frontend.cpr"]
-    enc_sign_L: int = DEFAULT["frontend.enc_sign_L"]
-    enc_sign_R: int = DEFAULT["frontend.enc_sign_R"]
-    enc_timeout: float = DEFAULT["frontend.enc_timeout"]
-    gyro_full_scale: int = DEFAULT["frontend.gyro_full_scale"]
-    gyro_calib_samples: int = DEFAULT["frontend.gyro_calib_samples"]
-    imu_timeout: float = DEFAULT["frontend.imu_timeout"]
-    mag_gain: float = DEFAULT["frontend.mag_gain"]
-    mag_north: float = DEFAULT["frontend.mag_north"]
-    mag_timeout: float = DEFAULT["frontend.mag_timeout"]
-    anchors: tuple = DEFAULT["frontend.anchors"]
-    uwb_margin: float = DEFAULT["frontend.uwb_margin"]
-    uwb_consistency: float = DEFAULT["frontend.uwb_consistency"]
-    uwb_max_age: float = DEFAULT["frontend.uwb_max_age"]
-    uwb_timeout: float = DEFAULT["frontend.uwb_timeout"]
-    uwb_gain: float = DEFAULT["frontend.uwb_gain"]
-    odometry: bool = DEFAULT["frontend.odometry"]
-    # The pose estimate: "complementary" (the gains above; uwb_gain = 1 without odometry is
-    # the paper's raw UWB) or "ekf", an extended Kalman filter over (x, y, theta, gyro bias)
-    # that predicts with odometry and the gyro and corrects with each UWB fix at the time
-    # it was measured (golden/frontend.py). The ekf_* values are its noise model.
-    estimator: str = DEFAULT["frontend.estimator"]
-    ekf_uwb_sd: float = DEFAULT["frontend.ekf_uwb_sd"]
-    ekf_speed_sd: float = DEFAULT["frontend.ekf_speed_sd"]
-    ekf_gyro_sd: float = DEFAULT["frontend.ekf_gyro_sd"]
-    ekf_bias_walk: float = DEFAULT["frontend.ekf_bias_walk"]
-    ekf_gate: float = DEFAULT["frontend.ekf_gate"]
-    ekf_pos0_sd: float = DEFAULT["frontend.ekf_pos0_sd"]
-    ekf_theta0_sd: float = DEFAULT["frontend.ekf_theta0_sd"]
-    ekf_bias0_sd: float = DEFAULT["frontend.ekf_bias0_sd"]
-    x0: float = DEFAULT["frontend.x0"]
-    y0: float = DEFAULT["frontend.y0"]
-    theta0: float = DEFAULT["frontend.theta0"]
-
-
-@dataclass(frozen=True)
-class Pwm:
-    """Duty -> timer compare value (TIMx_CCR) and direction bit per wheel (params.toml:
-    arr 8399 is 168 MHz / (8399 + 1) = 20 kHz)."""
-
-    arr: int = DEFAULT["pwm.arr"]
-    deadband: float = DEFAULT["pwm.deadband"]
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Everything the controller (golden model or C core) needs."""
-
-    Ts: float                 # control period, s
-    kx: float                 # outer-loop gains (eq. 13), 1/s, 1/m, 1
-    ky: float
-    ktheta: float
-    v: ChannelGains
-    omega: ChannelGains
-    tau_max: float = DEFAULT["tau_max"]  # wheel torque at |duty| = 1, N m; inf = no saturation
-    safety: Safety = field(default_factory=Safety)
-    eso_gain: str = DEFAULT["eso_gain"]  # "time-varying": g(t) of eq. 20; "constant": g = 1
-    velocity_loop: str = DEFAULT["velocity_loop"]  # "dcl": TD + ESO + ISMC (the paper); "pi": PI loops;
-    #                                 "ideal": none, the outer loop's vK, omegaK are the output
-    saturation: str = DEFAULT["saturation"]  # "wheel": each wheel's duty clipped on its own (the paper's
-    #                                 reading); "direction": both scaled by one factor, v : omega kept
-    emf_duty: float = DEFAULT["emf_duty"]  # duty per rad/s of wheel speed the back-EMF takes (ke N / V_batt),
-    #                                 fed forward from the measured wheel speeds; 0 = none
-    frontend: FrontEnd = field(default_factory=FrontEnd)
-    pwm: Pwm = field(default_factory=Pwm)
 
 
 @dataclass(frozen=True)
@@ -226,27 +128,6 @@ def validate_plant(p: PlantParams) -> None:
         broken.append(f"plant.J = {p.J!r} violates J - m d^2 > 0 (= {p.J - p.m * p.d ** 2:g})")
     if broken:
         raise ConfigError("invalid plant parameters:\n  " + "\n  ".join(broken))
-
-
-@dataclass(frozen=True)
-class ReferenceConfig:
-    """The virtual unicycle of design §4. Which speeds apply depends on ``kind``:
-
-    circle: v, omega (constant)       line: v
-    figure8: v, omega0, period        (omega_r = omega0 sin(2 pi t / period))
-    square: v, side, turn_rate        (straight sides at v, turns in place at turn_rate)
-    """
-
-    kind: str = "circle"
-    x0: float = 0.0        # m
-    y0: float = 0.0        # m
-    theta0: float = 0.0    # rad
-    v: float = 0.0         # m/s
-    omega: float = 0.0     # rad/s
-    omega0: float = 0.0    # rad/s
-    period: float = 1.0    # s
-    side: float = 1.0      # m
-    turn_rate: float = 1.0  # rad/s
 
 
 REFERENCE_KEYS = {

@@ -7,6 +7,7 @@ too complex for the table's language are config_rules.py's.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -71,11 +72,11 @@ PARAMS = {
     'v.sigma': Param(18, 'v.sigma', 'v.sigma', 'f32', '', 0.01,
           "fal linear-zone half width, in the channel's units"),
     'v.kp': Param(64, 'v.kp', 'v.kp', 'f32', '1/s', 20.0,
-          'PI baseline: u = (kp e + ki integral(e)) / b0'),
+          "PI baseline (velocity_loop pi): u = (kp e + ki integral(e)) / b0, so that with b0 the plant's gain the loop is s^2 + kp s + ki; the defaults place both poles at -10 rad/s (critically damped, 1.6 Hz), a textbook tuning slower than the ISMC's k2 but free of its switching"),
     'v.ki': Param(65, 'v.ki', 'v.ki', 'f32', '1/s^2', 100.0,
           "PI baseline's integral gain; 0 a P loop"),
     'v.phi': Param(68, 'v.phi', 'v.phi', 'f32', '', 0.0,
-          "ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi), in the channel's units"),
+          "ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi) with a boundary layer of half width phi, in the channel's units, wide enough for the discrete loop (its rule)"),
     'omega.R': Param(20, 'omega.R', 'omega.R', 'f32', '1/s', 10.0,
           'TD bandwidth: poles -R +- iR'),
     'omega.alpha1': Param(21, 'omega.alpha1', 'omega.alpha1', 'f32', '1/s', 8.0,
@@ -97,11 +98,11 @@ PARAMS = {
     'omega.sigma': Param(28, 'omega.sigma', 'omega.sigma', 'f32', '', 0.01,
           "fal linear-zone half width, in the channel's units"),
     'omega.kp': Param(66, 'omega.kp', 'omega.kp', 'f32', '1/s', 20.0,
-          'PI baseline: u = (kp e + ki integral(e)) / b0'),
+          "PI baseline (velocity_loop pi): u = (kp e + ki integral(e)) / b0, so that with b0 the plant's gain the loop is s^2 + kp s + ki; the defaults place both poles at -10 rad/s (critically damped, 1.6 Hz), a textbook tuning slower than the ISMC's k2 but free of its switching"),
     'omega.ki': Param(67, 'omega.ki', 'omega.ki', 'f32', '1/s^2', 100.0,
           "PI baseline's integral gain; 0 a P loop"),
     'omega.phi': Param(69, 'omega.phi', 'omega.phi', 'f32', '', 0.0,
-          "ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi), in the channel's units"),
+          "ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi) with a boundary layer of half width phi, in the channel's units, wide enough for the discrete loop (its rule)"),
     'frontend.wheel_radius': Param(40, 'frontend.wheel_radius', 'frontend.wheel_radius', 'f32', 'm', 0.0635,
           'wheel radius'),
     'frontend.half_track': Param(41, 'frontend.half_track', 'frontend.half_track', 'f32', 'm', 0.166,
@@ -147,7 +148,7 @@ PARAMS = {
     'frontend.theta0': Param(60, 'frontend.theta0', 'frontend.theta0', 'f32', 'rad', 0.0,
           'initial pose estimate'),
     'frontend.estimator': Param(70, 'frontend.estimator', 'frontend.estimator', 'enum', '', 'complementary',
-          'the pose estimate'),
+          "the pose estimate: complementary (the gains above; uwb_gain 1 without odometry is the paper's raw UWB) or ekf, an extended Kalman filter over (x, y, theta, gyro bias) that predicts with odometry and the gyro and corrects with each UWB fix at the time it was measured (golden/frontend.py), with the ekf_* noise model"),
     'frontend.ekf_uwb_sd': Param(72, 'frontend.ekf_uwb_sd', 'frontend.ekf_uwb_sd', 'f32', 'm', 0.05,
           "EKF: std of a UWB fix's x and y"),
     'frontend.ekf_speed_sd': Param(73, 'frontend.ekf_speed_sd', 'frontend.ekf_speed_sd', 'f32', 'm/s', 0.01,
@@ -228,6 +229,202 @@ UPPER = {
 }
 #: what a Python value that is no choice becomes in the C core: refused there too
 NOT_A_CHOICE = 255
+
+
+@dataclass(frozen=True)
+class ChannelGains:
+    """Inner-loop gains of one velocity channel (Table 1 of the paper, then the PI baseline's)."""
+
+    #: 1/s: TD bandwidth: poles -R +- iR
+    R: float
+    #: 1/s: ESO linear gain
+    alpha1: float
+    #: ESO nonlinear gain
+    alpha2: float
+    #: 1/s: rate of the ESO's time-varying gain g(t) = (2/pi) atan(eps t)
+    eps: float
+    #: nominal input gain: v 1/(kg m), omega 1/(kg m^2)
+    b0: float
+    #: 1/s: ISMC integral gain
+    k1: float
+    #: 1/s: ISMC gain on s
+    k2: float
+    #: ISMC switching gain
+    k3: float
+    #: fal exponent
+    rho: float
+    #: fal linear-zone half width, in the channel's units
+    sigma: float
+    #: 1/s: PI baseline (velocity_loop pi): u = (kp e + ki integral(e)) / b0, so that with
+    #: b0 the plant's gain the loop is s^2 + kp s + ki; the defaults place both poles at
+    #: -10 rad/s (critically damped, 1.6 Hz), a textbook tuning slower than the ISMC's k2
+    #: but free of its switching
+    kp: float = 20.0
+    #: 1/s^2: PI baseline's integral gain; 0 a P loop
+    ki: float = 100.0
+    #: ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi) with a boundary
+    #: layer of half width phi, in the channel's units, wide enough for the discrete loop
+    #: (its rule)
+    phi: float = 0.0
+
+
+@dataclass(frozen=True)
+class Safety:
+    """Divergence bounds of design §9: beyond any of them the controller faults."""
+
+    #: m: divergence bound on |(xe, ye)|: beyond it FAULT
+    max_position_error: float = 5.0
+    #: m/s: divergence bound on |vK - v|
+    max_v_error: float = 10.0
+    #: rad/s: divergence bound on |omegaK - omega|
+    max_omega_error: float = 20.0
+
+
+@dataclass(frozen=True)
+class FrontEnd:
+    """The firmware's sensor front-end and pose estimate (design §8); used for raw frames."""
+
+    #: m: wheel radius
+    wheel_radius: float = 0.0635
+    #: m: half the wheel track, b
+    half_track: float = 0.166
+    #: encoder counts per wheel revolution (11 lines x 4 x 30:1)
+    cpr: int = 1320
+    #: +1 or -1: counter direction for forward rotation, left
+    enc_sign_L: int = 1
+    #: +1 or -1: counter direction for forward rotation, right
+    enc_sign_R: int = 1
+    #: s: without a fresh encoder sample: FAULT stale_encoder
+    enc_timeout: float = 0.05
+    #: deg/s: MPU-9150 gyro range: 250, 500, 1000 or 2000
+    gyro_full_scale: int = 500
+    #: standstill samples averaged into the gyro bias
+    gyro_calib_samples: int = 100
+    #: s: without a fresh gyro sample: FAULT stale_imu
+    imu_timeout: float = 0.05
+    #: complementary gain of the magnetometer heading; 0 off
+    mag_gain: float = 0.0
+    #: rad: magnetic north in the global frame
+    mag_north: float = 0.0
+    #: s: without a fresh magnetometer sample (when mag_gain > 0)
+    mag_timeout: float = 0.5
+    #: m: the three UWB anchors' positions
+    anchors: tuple = ((0.0, 0.0), (8.0, 0.0), (0.0, 8.0))
+    #: m: slack of the physical range checks
+    uwb_margin: float = 0.5
+    #: m: largest residual of an accepted fix
+    uwb_consistency: float = 0.3
+    #: s: oldest fix accepted
+    uwb_max_age: float = 0.2
+    #: s: without an accepted fix: FAULT stale_uwb
+    uwb_timeout: float = 0.5
+    #: complementary gain of UWB fixes; 1 raw UWB (the paper)
+    uwb_gain: float = 1.0
+    #: dead-reckon x, y between fixes from the encoders and the gyro
+    odometry: bool = False
+    #: m: initial pose estimate
+    x0: float = 0.0
+    #: m: initial pose estimate
+    y0: float = 0.0
+    #: rad: initial pose estimate
+    theta0: float = 0.0
+    #: the pose estimate: complementary (the gains above; uwb_gain 1 without odometry is
+    #: the paper's raw UWB) or ekf, an extended Kalman filter over (x, y, theta, gyro bias)
+    #: that predicts with odometry and the gyro and corrects with each UWB fix at the time
+    #: it was measured (golden/frontend.py), with the ekf_* noise model (one of
+    #: complementary, ekf)
+    estimator: str = 'complementary'
+    #: m: EKF: std of a UWB fix's x and y
+    ekf_uwb_sd: float = 0.05
+    #: m/s: EKF: std of the odometry speed per period
+    ekf_speed_sd: float = 0.01
+    #: rad/s: EKF: std of the gyro rate per period
+    ekf_gyro_sd: float = 0.002
+    #: rad/s/sqrt(s): EKF: random walk of the gyro bias
+    ekf_bias_walk: float = 2e-05
+    #: EKF: largest squared Mahalanobis distance of an accepted fix
+    ekf_gate: float = 16.0
+    #: m: EKF: std of x0 and y0
+    ekf_pos0_sd: float = 0.1
+    #: rad: EKF: std of theta0
+    ekf_theta0_sd: float = 0.02
+    #: rad/s: EKF: std of the gyro bias the calibration leaves
+    ekf_bias0_sd: float = 0.002
+
+
+@dataclass(frozen=True)
+class Pwm:
+    """Duty -> timer compare value (TIMx_CCR) and direction bit per wheel."""
+
+    #: PWM timer auto-reload: the period is arr + 1 counts (168 MHz / 8400 = 20 kHz)
+    arr: int = 8399
+    #: fraction of full scale the motor needs to move
+    deadband: float = 0.0
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """The virtual unicycle of design §4. Which speeds apply depends on ``kind``:
+
+    circle: v, omega (constant)       line: v
+    figure8: v, omega0, period        (omega_r = omega0 sin(2 pi t / period))
+    square: v, side, turn_rate        (straight sides at v, turns in place at turn_rate)
+    """
+
+    #: the reference's shape (design §4) (one of circle, line, figure8, square)
+    kind: str = 'circle'
+    #: m: the reference's initial pose
+    x0: float = 0.0
+    #: m: the reference's initial pose
+    y0: float = 0.0
+    #: rad: the reference's initial pose
+    theta0: float = 0.0
+    #: m/s: the reference's speed
+    v: float = 0.0
+    #: rad/s: circle: the reference's turn rate
+    omega: float = 0.0
+    #: rad/s: figure8: omega_r = omega0 sin(2 pi t / period)
+    omega0: float = 0.0
+    #: s: figure8: the period
+    period: float = 1.0
+    #: m: square: the side
+    side: float = 1.0
+    #: rad/s: square: the turn rate in the corners
+    turn_rate: float = 1.0
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the controller (golden model or C core) needs; every value in SI units (design §2)."""
+
+    #: s: control period
+    Ts: float
+    #: 1/s: outer-loop gain on xe (eq. 13)
+    kx: float
+    #: 1/m^2: outer-loop gain on ye (eq. 13)
+    ky: float
+    #: m^2/s: outer-loop gain on sin(theta_e) (eq. 13)
+    ktheta: float
+    #: the linear velocity channel
+    v: ChannelGains
+    #: the angular velocity channel
+    omega: ChannelGains
+    #: N m: wheel torque at |duty| = 1; inf: no saturation
+    tau_max: float = float("inf")
+    #: the ESO's gain g: g(t) = (2/pi) atan(eps t) of eq. 20, or 1 (Remark 3's comparison)
+    #: (one of time-varying, constant)
+    eso_gain: str = 'time-varying'
+    #: the velocity loops inside the outer loop (design §10's controllers) (one of dcl, pi,
+    #: ideal)
+    velocity_loop: str = 'dcl'
+    #: how a torque command beyond tau_max is brought within it (one of wheel, direction)
+    saturation: str = 'wheel'
+    #: 1/(rad/s): duty per rad/s of wheel speed the motor's back-EMF takes (ke N / V_batt),
+    #: fed forward; 0 none
+    emf_duty: float = 0.0
+    safety: Safety = field(default_factory=Safety)
+    frontend: FrontEnd = field(default_factory=FrontEnd)
+    pwm: Pwm = field(default_factory=Pwm)
 
 
 def controller_rules(cfg, c):

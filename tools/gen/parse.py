@@ -50,6 +50,8 @@ class Param:
     doc: str
     choices: tuple = ()
     c_values: tuple = ()
+    required: bool = False   # the Python dataclass has no default: a scenario names it
+    py_default: object = None  # the Python dataclass's default where it is not `default`
 
     @property
     def group(self) -> str:
@@ -122,8 +124,11 @@ def load_params() -> tuple[list[Param], list[Rule]]:
         assert not c_values or len(c_values) == len(choices), f"params.toml {name}: a C value per choice"
         default = _python_default(typ, pick(row["default"]))
         assert typ != "enum" or default in choices, f"params.toml {name}: default not a choice"
+        py_default = _python_default(typ, row["py_default"]) if "py_default" in row else default
+        assert not (row.get("required") and "py_default" in row), f"params.toml {name}: required or py_default"
         params.append(Param(pick(row["id"]), name, f"{ch[0]}.{row['c']}" if ch else row["c"], typ, wire,
-                            row["unit"], default, row["doc"], choices, c_values))
+                            row["unit"], default, row["doc"], choices, c_values, bool(row.get("required")),
+                            py_default))
     ids = sorted(p.id for p in params)
     assert ids == list(range(1, len(params) + 1)), "params.toml: ids must be 1..N, each once"
     assert len({p.name for p in params}) == len(params), "params.toml: a name twice"
@@ -133,6 +138,13 @@ def load_params() -> tuple[list[Param], list[Rule]]:
     groups = [r.param.group for r in rules]
     assert groups == sorted(groups), "params.toml: the reference's rules come after the controller's"
     return params, rules
+
+
+def load_classes() -> list[tuple[str, str, str]]:
+    """(class name, group, docstring) of the Python dataclasses, in the table's order;
+    group "" is the top level, "v" stands for both channels."""
+    data = tomllib.loads(PARAMS.read_text())
+    return [(name, c["group"], c["doc"]) for name, c in data["class"].items()]
 
 
 def _rule(row: dict, ch: str | None, by_name: dict[str, Param]) -> Rule:
