@@ -110,3 +110,24 @@ def test_the_schema_hash_covers_the_parameter_numbering():
     a, b = params[0], params[1]
     swapped = [replace(a, id=b.id), replace(b, id=a.id), *params[2:]]
     assert parse.schema_hash(proto, msgs, swapped) != SCHEMA_HASH
+
+
+@pytest.mark.parametrize("kind", ["circle", "line", "figure8", "square"])
+def test_a_kinds_speeds_are_those_its_reference_follows(kind):
+    """params.toml's `kinds` (REFERENCE_KEYS): changing a speed listed for a kind
+    changes its first 400 steps of (vr, omegar); changing any other changes nothing."""
+    from dataclasses import replace
+
+    from wmrtrack.config import REFERENCE_KEYS
+    from wmrtrack.golden.numerics import numerics
+    from wmrtrack.golden.reference import Reference
+    base = ReferenceConfig(kind, v=0.3, omega=0.2, omega0=0.4, period=3.0, side=0.5, turn_rate=1.0)
+    steps = np.arange(400)
+
+    def speeds(ref):
+        return np.concatenate(Reference(ref, 0.01, numerics("f32"), 1).velocities(steps))
+
+    want = speeds(base)
+    for key in ("v", "omega", "omega0", "period", "side", "turn_rate"):
+        changed = speeds(replace(base, **{key: getattr(base, key) * 1.5}))
+        assert (not np.array_equal(changed, want)) == (key in REFERENCE_KEYS[kind]), key

@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from . import config_rules
-from .params import (CHOICES, UPPER, ChannelGains, ControllerConfig, FrontEnd, Pwm, ReferenceConfig, Safety,
+from .params import (CHOICES, REFERENCE_KEYS, UPPER, ChannelGains, ControllerConfig, FrontEnd, Pwm, ReferenceConfig, Safety,
                      controller_rules, reference_rules)
 
 
@@ -128,14 +128,6 @@ def validate_plant(p: PlantParams) -> None:
         broken.append(f"plant.J = {p.J!r} violates J - m d^2 > 0 (= {p.J - p.m * p.d ** 2:g})")
     if broken:
         raise ConfigError("invalid plant parameters:\n  " + "\n  ".join(broken))
-
-
-REFERENCE_KEYS = {
-    "circle": ("v", "omega"),
-    "line": ("v",),
-    "figure8": ("v", "omega0", "period"),
-    "square": ("v", "side", "turn_rate"),
-}
 
 
 def broken_rules(cfg: ControllerConfig, ref: ReferenceConfig | None = None, dtype=np.float64) -> list[tuple[str, str]]:

@@ -201,6 +201,13 @@ CHOICES = {
     'frontend.estimator': ('complementary', 'ekf'),
     'reference.kind': ('circle', 'line', 'figure8', 'square'),
 }
+#: a reference kind -> the speeds that apply to it (the pose, x0 y0 theta0, applies to all)
+REFERENCE_KEYS = {
+    'circle': ('v', 'omega'),
+    'line': ('v',),
+    'figure8': ('v', 'omega0', 'period'),
+    'square': ('v', 'side', 'turn_rate'),
+}
 #: the top of each rule `lo < p <= top`, with its reason (the failsafes' limits among them)
 UPPER = {
     'Ts': (0.1, "s: long enough for a step, short enough that a 50 ms timeout still counts; a board's own period must also match (SET_PARAMS)"),

@@ -211,6 +211,12 @@ def render_params_py() -> str:
     for p in params:
         if p.choices:
             L.append(f"    {p.name!r}: {p.choices!r},")
+    kinds = next(p.choices for p in params if p.name == "reference.kind")
+    L += ["}", "#: a reference kind -> the speeds that apply to it (the pose, x0 y0 theta0, applies to all)",
+          "REFERENCE_KEYS = {"]
+    for kind in kinds:
+        keys = tuple(p.name.removeprefix("reference.") for p in params if kind in p.kinds)
+        L.append(f"    {kind!r}: {keys!r},")
     tops = upper_bounds(rules)
     why = {r.param.name: r.why for r in rules if r.param.name in tops}
     L += ["}", "#: the top of each rule `lo < p <= top`, with its reason (the failsafes' limits among them)",

@@ -52,6 +52,7 @@ class Param:
     c_values: tuple = ()
     required: bool = False   # the Python dataclass has no default: a scenario names it
     py_default: object = None  # the Python dataclass's default where it is not `default`
+    kinds: tuple = ()        # a reference speed: the kinds it applies to
 
     @property
     def group(self) -> str:
@@ -128,11 +129,13 @@ def load_params() -> tuple[list[Param], list[Rule]]:
         assert not (row.get("required") and "py_default" in row), f"params.toml {name}: required or py_default"
         params.append(Param(pick(row["id"]), name, f"{ch[0]}.{row['c']}" if ch else row["c"], typ, wire,
                             row["unit"], default, row["doc"], choices, c_values, bool(row.get("required")),
-                            py_default))
+                            py_default, tuple(row.get("kinds", ()))))
     ids = sorted(p.id for p in params)
     assert ids == list(range(1, len(params) + 1)), "params.toml: ids must be 1..N, each once"
     assert len({p.name for p in params}) == len(params), "params.toml: a name twice"
     by_name = {p.name: p for p in params}
+    for p in params:
+        assert set(p.kinds) <= set(by_name["reference.kind"].choices), f"params.toml {p.name}: kinds not kinds"
     marked = [{**r, "_channel": r["param"].startswith("{ch}.")} for r in data["rule"]]
     rules = [_rule(row, ch[0] if ch else None, by_name) for row, ch in _expand(marked, "_channel")]
     groups = [r.param.group for r in rules]
