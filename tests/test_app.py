@@ -11,6 +11,8 @@ from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.boards.hostboard import HostBoard
 from wmrtrack.proto import codec
 from wmrtrack.boards.cframes import default_config, values_from_c
+from wmrtrack.config import SAFETY_LIMITS, TIMEOUT_LIMITS
+from wmrtrack.params import PARAMS, UPPER
 from wmrtrack.proto.messages import PROTO_VERSION
 
 lib = load().lib
@@ -104,6 +106,32 @@ def test_the_board_owns_its_period_and_pwm_scale(change, param):
     assert nack.name == "NACK" and nack.values["reason"] == 1 and nack.values["detail"] == getattr(lib, param)
     assert b.app.cfg.Ts == np.float32(0.01) and b.app.cfg.pwm.arr == 8399 and b.app.link_timeout_steps == 50
     b.send("SET_PARAMS", 2, **params(Ts=0.01, pwm_arr=8399))
+    b.drain()
+    assert names(b.output()) == ["ACK"]
+
+
+FAILSAFE_BOUNDS = [f"safety.{n}" for n in SAFETY_LIMITS] + [f"frontend.{n}" for n in TIMEOUT_LIMITS]
+
+
+@pytest.mark.parametrize("name", FAILSAFE_BOUNDS)
+@pytest.mark.parametrize("how", ["twice the bound", "inf", "nan", "zero"])
+def test_no_set_params_switches_a_failsafe_off(name, how):
+    """Every divergence bound and sensor timeout has an upper bound in the parameter
+    table (params.UPPER, with its reason): SET_PARAMS beyond it, at inf, nan or 0 is
+    NACKed naming the parameter, and the board keeps the configuration it had."""
+    top = UPPER[name][0]
+    value = {"twice the bound": 2.0 * top, "inf": float("inf"), "nan": float("nan"), "zero": 0.0}[how]
+    field = PARAMS[name].c.replace(".", "_")
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b.output()
+    ffi = load().ffi
+    before = bytes(ffi.buffer(ffi.addressof(b.app.cfg)))
+    b.send("SET_PARAMS", 1, **params(**{field: value}))
+    b.drain()
+    (nack,) = b.output()
+    assert nack.name == "NACK" and nack.values["reason"] == 1 and nack.values["detail"] == PARAMS[name].id
+    assert bytes(ffi.buffer(ffi.addressof(b.app.cfg))) == before
+    b.send("SET_PARAMS", 2, **params(**{field: top}))          # the bound itself is accepted
     b.drain()
     assert names(b.output()) == ["ACK"]
 
