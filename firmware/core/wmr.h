@@ -59,8 +59,8 @@ typedef enum {
     WMR_FAULT_STALE_INPUT = 9    /* frames mode: no SENSOR_FRAME within the link timeout while RUN (app) */
 } wmr_fault_t;
 
-/* wmr_param_t, the parameter a refused configuration names, and its names: generated
- * from firmware/core/params.toml with every parameter's unit, default and rule. */
+/* wmr_param_t, the parameter a refused configuration names: generated from
+ * firmware/core/params.toml, as are the names, defaults and rules (wmr_params.c). */
 #include "wmr_params.h"
 
 /* ---- configuration ---------------------------------------------------------------- */
@@ -329,8 +329,8 @@ typedef struct {
 
 /* ---- functions ---------------------------------------------------------------------- */
 
-/* The `paper` preset, params.toml's defaults (wmr_params.c): Table 1 with b0_omega = b/((J - m d^2) r) of the paper's plant,
- * tau_max = +inf, the paper's circle. */
+/* The `paper` preset, params.toml's defaults (wmr_params.c): Table 1 with
+ * b0_omega = b/((J - m d^2) r) of the paper's plant, tau_max = +inf, the paper's circle. */
 void wmr_config_default(wmr_config_t *cfg);
 
 /* Check cfg against every rule; WMR_OK or WMR_E_PARAM with *bad (may be NULL) naming

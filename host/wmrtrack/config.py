@@ -20,8 +20,8 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from . import config_rules
-from .params import (CHOICES, REFERENCE_KEYS, UPPER, ChannelGains, ControllerConfig, FrontEnd, Pwm, ReferenceConfig, Safety,
-                     controller_rules, reference_rules)
+from .params import (CHOICES, REFERENCE_KEYS, UPPER, ChannelGains, ControllerConfig, FrontEnd, Pwm,
+                     ReferenceConfig, Safety, controller_rules, reference_rules)
 
 
 __all__ = ["CONTROLLERS", "DCL_BL_PHI", "EKF_HISTORY", "EKF_LIMITS", "ESTIMATORS", "GYRO_LSB_PER_DPS",

@@ -45,7 +45,7 @@ def _py_path(p) -> str:
 
 
 def _is_float(p) -> bool:
-    return p.type in ("f32", "f32[3][2]")
+    return number_kind(("param", p)) == "f"
 
 
 def py_expr(node, ch: str | None, t: str = "f") -> str:
@@ -109,9 +109,10 @@ def _message(r) -> str:
         text = f"{p.name} is one of {', '.join(p.choices)}" + r.text.removeprefix(f"one_of({p.name})")
     computed = [x for x in (t[1] if t[0] == "cmp" else ())[::2] if x[0] == "bin"]
     if len(computed) == 1:
-        src = _source(computed[0])
+        def literal(x: str) -> str:         # braces of the text, not of the f-string
+            return x.replace("{", "{{").replace("}", "}}")
         value = py_expr(computed[0], r.channel)
-        return "f" + repr(f"{text} ({src} = {{float({value}):g}}; {r.why})")
+        return "f" + repr(f"{literal(text)} ({literal(_source(computed[0]))} = {{float({value}):g}}; {literal(r.why)})")
     return repr(f"{text} ({r.why})")
 
 

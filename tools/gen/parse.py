@@ -86,7 +86,8 @@ class Rule:
 
 
 def _expand(rows: list[dict], key: str):
-    """Yield (row, channel) with each run of channel rows repeated for v, then omega."""
+    """Yield (row, channel): channel None for a row without ``key``, and each run of rows
+    with it repeated for "v", then for "omega"."""
     i = 0
     while i < len(rows):
         if not rows[i].get(key):
@@ -96,9 +97,9 @@ def _expand(rows: list[dict], key: str):
         j = i
         while j < len(rows) and rows[j].get(key):
             j += 1
-        for k, ch in enumerate(CHANNELS):
+        for ch in CHANNELS:
             for row in rows[i:j]:
-                yield row, (ch, k)
+                yield row, ch
         i = j
 
 
@@ -114,9 +115,12 @@ def load_params() -> tuple[list[Param], list[Rule]]:
     data = tomllib.loads(PARAMS.read_text())
     params: list[Param] = []
     for row, ch in _expand(data["param"], "channel"):
-        pick = (lambda v: v[ch[1]] if isinstance(v, list) and row["type"] != "f32[3][2]" else v) if ch else (lambda v: v)
-        name = f"{ch[0]}.{row['name']}" if ch else row["name"]
         typ = row["type"]
+
+        def pick(v):
+            """A channel's own of a [v, omega] pair; anything else as it is."""
+            return v[CHANNELS.index(ch)] if ch and isinstance(v, list) and typ != "f32[3][2]" else v
+        name = f"{ch}.{row['name']}" if ch else row["name"]
         wire = row.get("wire", {"f32": "f32", "f32[3][2]": "f32", "u32": "u32", "i32": "i32"}.get(typ, ""))
         assert wire in CTYPES, f"params.toml {name}: wire type {wire!r}"
         choices = tuple(row.get("choices", ()))
@@ -127,7 +131,7 @@ def load_params() -> tuple[list[Param], list[Rule]]:
         assert typ != "enum" or default in choices, f"params.toml {name}: default not a choice"
         py_default = _python_default(typ, row["py_default"]) if "py_default" in row else default
         assert not (row.get("required") and "py_default" in row), f"params.toml {name}: required or py_default"
-        params.append(Param(pick(row["id"]), name, f"{ch[0]}.{row['c']}" if ch else row["c"], typ, wire,
+        params.append(Param(pick(row["id"]), name, f"{ch}.{row['c']}" if ch else row["c"], typ, wire,
                             row["unit"], default, row["doc"], choices, c_values, bool(row.get("required")),
                             py_default, tuple(row.get("kinds", ()))))
     ids = sorted(p.id for p in params)
@@ -135,9 +139,9 @@ def load_params() -> tuple[list[Param], list[Rule]]:
     assert len({p.name for p in params}) == len(params), "params.toml: a name twice"
     by_name = {p.name: p for p in params}
     for p in params:
-        assert set(p.kinds) <= set(by_name["reference.kind"].choices), f"params.toml {p.name}: kinds not kinds"
+        assert set(p.kinds) <= set(by_name["reference.kind"].choices), f"params.toml {p.name}: kinds must be reference kinds"
     marked = [{**r, "_channel": r["param"].startswith("{ch}.")} for r in data["rule"]]
-    rules = [_rule(row, ch[0] if ch else None, by_name) for row, ch in _expand(marked, "_channel")]
+    rules = [_rule(row, ch, by_name) for row, ch in _expand(marked, "_channel")]
     groups = [r.param.group for r in rules]
     assert groups == sorted(groups), "params.toml: the reference's rules come after the controller's"
     return params, rules
