@@ -1,0 +1,194 @@
+/* hil_cpu: see hil_cpu.h. */
+#include "hil_cpu.h"
+
+#include <stddef.h>
+
+#define OPCODE_WFI 0xBF30u
+#define OPCODE_CPSIE_I 0xB662u
+#define EXC_RETURN_MIN 0xFFFFFF00u          /* PCs from here up are EXC_RETURN values */
+#define XPSR_ALIGNED_BIT (1u << 9)          /* stacked xPSR: the frame was realigned by 4 */
+#define XPSR_IT_MASK 0x0600FC00u            /* EPSR.IT[7:0] (bits 26:25, 15:10) */
+#define XPSR_T_BIT (1u << 24)
+#define CONTROL_SPSEL (1u << 1)
+#define CONTROL_FPCA (1u << 2)
+#define BASIC_FRAME 8u                       /* words: r0-r3, r12, lr, pc, xpsr */
+#define EXTENDED_FRAME 26u                   /* and s0-s15, FPSCR, a reserved word */
+
+static uint16_t halfword_at(const hil_cpu_t *c, uint64_t offset)
+{
+    return (uint16_t)(c->code[offset] | (c->code[offset + 1u] << 8));
+}
+
+void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
+{
+    hil_cpu_t *c = (hil_cpu_t *)user;
+    uint64_t offset = address - c->code_base;
+    (void)size;
+    /* a stop asked for here is taken before this instruction executes (unicorn checks
+     * for it after every code hook): it runs when the emulation resumes at it */
+    if (c->stop_next || c->cycles >= c->deadline) {
+        c->stop = c->stop_next ? HIL_STOP_REQUESTED : HIL_STOP_DEADLINE;
+        c->stop_next = 0u;
+        (void)c->api.emu_stop(uc);
+        return;
+    }
+    c->cycles += 1u;
+    c->instructions += 1u;
+    c->pc = (uint32_t)address;
+    if (address >= c->code_base && offset + 2u <= c->code_size) {
+        uint16_t op = halfword_at(c, offset);
+        c->executed[offset >> 1] = 1u;
+        if (op == OPCODE_WFI) {
+            c->stop = HIL_STOP_WFI;          /* unicorn returns right after a WFI */
+        } else if (op == OPCODE_CPSIE_I && c->irq_waiting) {
+            c->stop_next = 1u;               /* the waiting interrupt is taken after it */
+        }
+    }
+}
+
+void hil_intr_hook(void *uc, uint32_t intno, void *user)
+{
+    hil_cpu_t *c = (hil_cpu_t *)user;
+    uint32_t pc = 0u;
+    void *vals[1];
+    vals[0] = &pc;
+    (void)c->api.reg_read_batch(uc, &c->regs.pc, vals, 1);
+    if (pc >= EXC_RETURN_MIN) {
+        /* a branch to EXC_RETURN in handler mode (bit 0 of the value is the Thumb bit
+         * the branch consumed) */
+        c->stop = hil_exception_return(c, uc, pc | 1u) == 0 ? HIL_STOP_RETURN : HIL_STOP_UNSUPPORTED;
+    } else {
+        c->stop = HIL_STOP_EXCEPTION;
+        c->intno = intno;
+        c->pc = pc;
+    }
+    (void)c->api.emu_stop(uc);
+}
+
+/* The registers of a frame, in frame order: r0-r3, r12, lr, pc (return address), xpsr,
+ * then s0-s15 and fpscr. */
+static int frame_regs(const hil_cpu_t *c, int *ids)
+{
+    int i, n = 0;
+    for (i = 0; i < 4; ++i) {
+        ids[n++] = c->regs.r[i];
+    }
+    ids[n++] = c->regs.r[12];
+    ids[n++] = c->regs.lr;
+    ids[n++] = c->regs.pc;
+    ids[n++] = c->regs.xpsr;
+    for (i = 0; i < 16; ++i) {
+        ids[n++] = c->regs.s[i];
+    }
+    ids[n++] = c->regs.fpscr;
+    return n;
+}
+
+int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t return_address, uint32_t vtor)
+{
+    int ids[BASIC_FRAME + 17u], sys_ids[2];
+    uint32_t frame[EXTENDED_FRAME], sys[2], vector, sp, control, words, exc_return, frameptr, xpsr;
+    void *vals[BASIC_FRAME + 17u], *sys_vals[2];
+    int i, n = frame_regs(c, ids);
+    sys_ids[0] = c->regs.sp;
+    sys_ids[1] = c->regs.control;
+    for (i = 0; i < 2; ++i) {
+        sys_vals[i] = &sys[i];
+    }
+    if (c->api.reg_read_batch(uc, sys_ids, sys_vals, 2) != 0) {
+        return -1;
+    }
+    sp = sys[0];
+    control = sys[1];
+    /* the handler runs on the main stack; a thread on the process stack is not modelled */
+    if (control & CONTROL_SPSEL) {
+        c->stop = HIL_STOP_UNSUPPORTED;
+        return -1;
+    }
+    words = (control & CONTROL_FPCA) ? EXTENDED_FRAME : BASIC_FRAME;
+    for (i = 0; i < n; ++i) {
+        vals[i] = &frame[i];
+    }
+    frame[EXTENDED_FRAME - 1u] = 0u;
+    if (c->api.reg_read_batch(uc, ids, vals, words == EXTENDED_FRAME ? n : (int)BASIC_FRAME) != 0) {
+        return -1;
+    }
+    xpsr = frame[7];
+    /* B1.5.6: the frame is 8-byte aligned (CCR.STKALIGN, 1 on the Cortex-M4): a stack
+     * pointer at 4 mod 8 gets a padding word, recorded in the stacked xPSR's bit 9 */
+    frameptr = (sp - 4u * words) & ~7u;
+    frame[6] = return_address;
+    frame[7] = (xpsr & ~XPSR_ALIGNED_BIT) | ((sp & 4u) ? XPSR_ALIGNED_BIT : 0u);
+    if (c->api.mem_write(uc, frameptr, frame, 4u * words) != 0) {
+        return -1;
+    }
+    if (c->api.mem_read(uc, vtor + 4u * exception, &vector, 4u) != 0) {
+        return -1;
+    }
+    /* EXC_RETURN: bit 4 clear = an extended frame; 0x1 back to handler mode (nested),
+     * 0x9 back to thread mode on the main stack */
+    exc_return = 0xFFFFFFE0u | ((words == EXTENDED_FRAME) ? 0u : 0x10u) | (((xpsr & 0x1FFu) != 0u) ? 0x1u : 0x9u);
+    {
+        int ids2[5];
+        uint32_t v[5];
+        void *vp[5];
+        ids2[0] = c->regs.sp;
+        v[0] = frameptr;
+        ids2[1] = c->regs.lr;
+        v[1] = exc_return;
+        ids2[2] = c->regs.xpsr;      /* IPSR = the exception, EPSR: Thumb, no IT block */
+        v[2] = (xpsr & 0xF80F0000u & ~XPSR_IT_MASK) | XPSR_T_BIT | exception;
+        ids2[3] = c->regs.control;   /* a new FP context starts with the handler's first FP instruction */
+        v[3] = control & ~CONTROL_FPCA;
+        ids2[4] = c->regs.pc;
+        v[4] = vector & ~1u;
+        for (i = 0; i < 5; ++i) {
+            vp[i] = &v[i];
+        }
+        if (c->api.reg_write_batch(uc, ids2, vp, 5) != 0) {
+            return -1;
+        }
+    }
+    return 0;
+}
+
+int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
+{
+    int ids[BASIC_FRAME + 17u], sys_ids[2];
+    uint32_t frame[EXTENDED_FRAME], sys[2], sp, words;
+    void *vals[BASIC_FRAME + 17u], *sys_vals[2];
+    int i, n = frame_regs(c, ids);
+    c->exc_return = exc_return;
+    /* B1.5.8: 0xFFFFFFF1 / F9 (basic frame) and E1 / E9 (extended) on the main stack;
+     * a return to the process stack (xD) is not modelled */
+    if ((exc_return & 0xFFFFFFE0u) != 0xFFFFFFE0u || (exc_return & 0xFu) == 0xDu
+        || ((exc_return & 0xFu) != 0x1u && (exc_return & 0xFu) != 0x9u)) {
+        return -1;
+    }
+    sys_ids[0] = c->regs.sp;
+    sys_ids[1] = c->regs.control;
+    for (i = 0; i < 2; ++i) {
+        sys_vals[i] = &sys[i];
+    }
+    if (c->api.reg_read_batch(uc, sys_ids, sys_vals, 2) != 0) {
+        return -1;
+    }
+    sp = sys[0];
+    words = (exc_return & 0x10u) ? BASIC_FRAME : EXTENDED_FRAME;
+    if (c->api.mem_read(uc, sp, frame, 4u * words) != 0) {
+        return -1;
+    }
+    for (i = 0; i < n; ++i) {
+        vals[i] = &frame[i];
+    }
+    frame[6] &= ~1u;
+    sp += 4u * words + ((frame[7] & XPSR_ALIGNED_BIT) ? 4u : 0u);
+    frame[7] &= ~XPSR_ALIGNED_BIT;
+    frame[7] |= XPSR_T_BIT;
+    if (c->api.reg_write_batch(uc, ids, vals, words == EXTENDED_FRAME ? n : (int)BASIC_FRAME) != 0) {
+        return -1;
+    }
+    sys[0] = sp;
+    sys[1] = (words == EXTENDED_FRAME) ? (sys[1] | CONTROL_FPCA) : (sys[1] & ~CONTROL_FPCA);
+    return c->api.reg_write_batch(uc, sys_ids, sys_vals, 2) == 0 ? 0 : -1;
+}

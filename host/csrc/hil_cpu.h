@@ -1,0 +1,94 @@
+/* hil_cpu: the native part of the virtual HIL's Cortex-M4 (host/wmrtrack/hil/cpu.py).
+ *
+ * Unicorn (PyPI) executes the instructions; what has to happen once per instruction or
+ * once per exception would cost microseconds each as Python callbacks, so it is here:
+ *
+ * - The clock. A code hook counts every instruction executed: the time base is one
+ *   instruction = one cycle of the 168 MHz core clock, as QEMU's `-icount shift=0` and
+ *   the PIL tests count (a WFI sleep advances `cycles` by the time slept). The hook
+ *   stops the emulation before the instruction that would pass `deadline` (the next
+ *   event of a peripheral), and keeps the address of the instruction executing: inside
+ *   an MMIO callback unicorn's own PC is stale (seen: the PC of an earlier instruction
+ *   of the block), this one is exact.
+ * - Coverage: one byte per halfword of the code region, set when an instruction there
+ *   executes (`make hil-coverage` maps them to source lines).
+ * - Exception entry and return as the ARMv7-M Architecture Reference Manual gives them
+ *   (B1.5.6 PushStack and ExceptionTaken, B1.5.8 ExceptionReturn): the basic frame, or
+ *   the extended frame with s0-s15 and FPSCR when CONTROL.FPCA is set (stacked eagerly:
+ *   lazy stacking is not visible to the program), the 8-byte alignment of the frame and
+ *   xPSR bit 9, EXC_RETURN in LR. Unicorn 2.1.4 models none of it for an M-profile core
+ *   without its NVIC: a `bx lr` to EXC_RETURN reaches the interrupt hook as an
+ *   exception at a PC in 0xFFFFFFxx, which is where the return is done.
+ *
+ * Only the main stack is modelled: an exception taken with CONTROL.SPSEL set (a thread
+ * on the process stack) stops the machine (HIL_STOP_UNSUPPORTED), never silently. */
+#ifndef HIL_CPU_H
+#define HIL_CPU_H
+
+#include <stdint.h>
+
+/* The few functions of libunicorn used here, given by the host from the library it
+ * loaded (no build-time dependency on unicorn's headers; the signatures are unicorn
+ * 2's: uc_err is an int-sized enum). */
+typedef struct {
+    int (*reg_read_batch)(void *uc, const int *regs, void **vals, int count);
+    int (*reg_write_batch)(void *uc, const int *regs, void *const *vals, int count);
+    int (*mem_read)(void *uc, uint64_t address, void *bytes, uint64_t size);
+    int (*mem_write)(void *uc, uint64_t address, const void *bytes, uint64_t size);
+    int (*emu_stop)(void *uc);
+} hil_uc_api_t;
+
+/* Unicorn's register numbers (unicorn.arm_const), given by the host. */
+typedef struct {
+    int r[13];              /* r0 .. r12 */
+    int sp, lr, pc, xpsr, control, fpscr;
+    int s[16];              /* s0 .. s15 */
+} hil_regs_t;
+
+/* Why the last emu_start returned (besides an error unicorn raised). */
+enum {
+    HIL_STOP_NONE = 0,      /* nothing asked for a stop (unicorn's own return) */
+    HIL_STOP_DEADLINE = 1,  /* the next instruction would pass the deadline */
+    HIL_STOP_WFI = 2,       /* a WFI executed: the core sleeps until an interrupt */
+    HIL_STOP_REQUESTED = 3, /* stop_next was set: by the host (a model changed what the core
+                               must see now) or after a CPSIE while an interrupt waits */
+    HIL_STOP_RETURN = 4,    /* an exception returned (EXC_RETURN) */
+    HIL_STOP_EXCEPTION = 5, /* the core raised an exception of its own (intno, pc) */
+    HIL_STOP_UNSUPPORTED = 6 /* an exception return or entry this model does not do */
+};
+
+typedef struct {
+    hil_uc_api_t api;
+    hil_regs_t regs;
+    uint64_t cycles;        /* core clock cycles since power-on (the time base) */
+    uint64_t instructions;  /* instructions executed since power-on */
+    uint64_t deadline;      /* no instruction starts at cycles >= deadline */
+    uint32_t pc;            /* the instruction executing now (exact in MMIO callbacks) */
+    uint32_t irq_waiting;   /* host: an enabled interrupt is pending behind PRIMASK */
+    uint32_t stop;          /* HIL_STOP_* of the last stop */
+    uint32_t stop_next;     /* stop before the next instruction. An MMIO callback must ask
+                               for its stop here, never with uc_emu_stop: stopped inside an
+                               access, unicorn resumes at its stale PC and executes
+                               instructions of the block a second time (seen) */
+    uint32_t intno;         /* HIL_STOP_EXCEPTION: unicorn's exception number */
+    uint32_t exc_return;    /* the last EXC_RETURN taken */
+    const uint8_t *code;    /* the code region's bytes (flash), for the opcode checks */
+    uint64_t code_base, code_size;
+    uint8_t *executed;      /* code_size / 2 bytes: 1 where an instruction executed */
+} hil_cpu_t;
+
+/* The hooks, registered by the host with uc_hook_add and `cpu` as their user data. */
+void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *cpu);
+void hil_intr_hook(void *uc, uint32_t intno, void *cpu);
+
+/* Take exception `exception` (its number: 3 HardFault, 15 SysTick, 16 + n IRQ n) with
+ * `return_address` stacked as the frame's PC, the handler's address read from the
+ * vector table at `vtor`. 0, or -1 with cpu->stop = HIL_STOP_UNSUPPORTED (process
+ * stack) or a unicorn error (a frame outside memory: the caller escalates). */
+int hil_exception_enter(hil_cpu_t *cpu, void *uc, uint32_t exception, uint32_t return_address, uint32_t vtor);
+
+/* Return from the active exception with EXC_RETURN `exc_return` (unstack, restore
+ * xPSR, CONTROL.FPCA and SP): 0, or -1 (unsupported EXC_RETURN, or a unicorn error). */
+int hil_exception_return(hil_cpu_t *cpu, void *uc, uint32_t exc_return);
+
+#endif /* HIL_CPU_H */

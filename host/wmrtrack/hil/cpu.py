@@ -1,0 +1,501 @@
+"""The virtual HIL's Cortex-M4 core: unicorn's CPU, the STM32F407's memory map, the
+System Control Space (NVIC, SCB, SysTick, DWT, FPU), exceptions, time and events.
+
+Time: one instruction = one cycle of the 168 MHz core clock (as QEMU's ``-icount
+shift=0`` in the PIL tests), kept in native code (host/csrc/hil_cpu.c) by a hook on
+every instruction; a WFI sleep jumps the clock to the next event. Peripherals schedule
+their events (a byte shifted out, a timer's wrap) on :class:`Events`; the run loop stops
+the core exactly at the next one, fires it, takes a pending interrupt if the core's
+priority and PRIMASK allow it (never inside an IT block: it steps out first), and
+resumes.
+
+Memory (RM0090 2.3, table 1): flash 1 MB at 0x0800_0000 aliased at 0 (BOOT0 = 0, the
+vector table fetched from 0), SRAM 128 KB at 0x2000_0000 (kept across a reset, as the
+silicon keeps it: the fault record survives), CCM 64 KB at 0x1000_0000; the peripheral
+buses and the Private Peripheral Bus are MMIO with a model per register block
+(:class:`Bus`). An access to a block no model covers stops the machine naming the
+address, the instruction and its function (:class:`MachineStop`); an access where the
+memory map has nothing is a bus fault taken as a HardFault (HFSR.FORCED, CFSR.PRECISERR
+and BFAR), as the Cortex-M4 escalates a BusFault whose handler is not enabled.
+"""
+
+from __future__ import annotations
+
+import bisect
+import ctypes
+import heapq
+import importlib
+import itertools
+import struct
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ..core import REPO
+
+CORE_HZ = 168_000_000
+FLASH_BASE, FLASH_SIZE = 0x0800_0000, 1 << 20
+SRAM_BASE, SRAM_SIZE = 0x2000_0000, 128 << 10
+CCM_BASE, CCM_SIZE = 0x1000_0000, 64 << 10
+#: the MMIO windows (page-aligned, as unicorn maps them): APB1, APB2, AHB1, AHB2 (RNG), PPB
+MMIO_WINDOWS = ((0x4000_0000, 0x8000), (0x4001_0000, 0x8000), (0x4002_0000, 0x6_0000),
+                (0x5006_0000, 0x1000), (0xE000_0000, 0x10_0000))
+
+# exception numbers (ARMv7-M B1.5.2)
+RESET, NMI, HARDFAULT, MEMMANAGE, BUSFAULT, USAGEFAULT, SVCALL, PENDSV, SYSTICK = 1, 2, 3, 4, 5, 6, 11, 14, 15
+IRQ0 = 16
+# unicorn's (QEMU's) exception numbers as the interrupt hook gets them
+EXCP_UDEF, EXCP_SWI, EXCP_PREFETCH_ABORT, EXCP_DATA_ABORT, EXCP_BKPT = 1, 2, 3, 4, 7
+# HardFault status (ARMv7-M B3.2.16) and the configurable fault status (B3.2.15)
+HFSR_FORCED = 1 << 30
+CFSR_PRECISERR, CFSR_BFARVALID = 1 << 9, 1 << 15
+CFSR_UNDEFINSTR, CFSR_NOCP = 1 << 16, 1 << 19
+
+
+class MachineStop(RuntimeError):
+    """The machine met something it does not model (an unmodelled register, an
+    exception the core cannot take): it stops, never guesses."""
+
+
+class HilBuildError(RuntimeError):
+    """The native part (wmrtrack._hil) is missing or stale."""
+
+
+def load_native():
+    """wmrtrack._hil, checked against its sources in the repository."""
+    hint = "run `make setup` (or `pip install -e .` at the repository root) to build it"
+    try:
+        mod = importlib.import_module("wmrtrack._hil")
+    except ImportError as exc:
+        raise HilBuildError(f"the virtual HIL's native part wmrtrack._hil is not built ({exc}); {hint}") from None
+    build = REPO / "bindings" / "build_hil.py"
+    if build.exists():
+        sys.path.insert(0, str(build.parent))
+        try:
+            import build_hil
+        finally:
+            sys.path.pop(0)
+        if mod.ffi.string(mod.lib.hil_cpu_build_hash()).decode() != build_hil.source_hash():
+            raise HilBuildError(f"the virtual HIL's native part {mod.__file__} is stale; {hint}")
+    return mod
+
+
+# ---- the image --------------------------------------------------------------------------------
+
+@dataclass
+class Image:
+    """An ELF's loadable bytes and its function symbols."""
+
+    path: Path
+    segments: list[tuple[int, bytes]]
+    functions: list[tuple[int, int, str]]          # (address, size, name), sorted
+    symbols: dict[str, int]
+
+    @classmethod
+    def load(cls, path: Path) -> "Image":
+        from elftools.common.exceptions import ELFError
+        from elftools.elf.elffile import ELFFile
+        try:
+            with open(path, "rb") as fh:
+                elf = ELFFile(fh)
+                if elf["e_machine"] != "EM_ARM" or elf.elfclass != 32:
+                    raise MachineStop(f"{path}: not a 32-bit ARM ELF ({elf['e_machine']}, ELF{elf.elfclass})")
+                segments = [(seg["p_paddr"], seg.data()) for seg in elf.iter_segments()
+                            if seg["p_type"] == "PT_LOAD" and seg["p_filesz"]]
+                symtab = elf.get_section_by_name(".symtab")
+                syms = list(symtab.iter_symbols()) if symtab is not None else []
+        except (ELFError, struct.error) as exc:
+            raise MachineStop(f"{path}: not an ELF file ({exc})") from None
+        functions = sorted((s["st_value"] & ~1, s["st_size"], s.name) for s in syms
+                           if s["st_info"]["type"] == "STT_FUNC" and s.name)
+        symbols = {s.name: s["st_value"] for s in syms if s.name}
+        if not any(FLASH_BASE <= a < FLASH_BASE + FLASH_SIZE for a, _ in segments):
+            raise MachineStop(f"{path}: no segment in the STM32F407's flash (0x08000000): not an image for this board")
+        return cls(Path(path), segments, functions, symbols)
+
+    def function_at(self, pc: int) -> str:
+        """"name+0xoff" of the function holding pc, or "?"."""
+        i = bisect.bisect_right(self.functions, (pc, 1 << 40, "")) - 1
+        if i >= 0:
+            addr, size, name = self.functions[i]
+            if addr <= pc < addr + max(size, 2):
+                return f"{name}+{pc - addr:#x}"
+        return "?"
+
+
+# ---- events ---------------------------------------------------------------------------------
+
+class Events:
+    """Callbacks at given times (core cycles): a heap, cancellable by handle."""
+
+    def __init__(self):
+        self._heap: list[tuple[int, int, Callable[[int], None]]] = []
+        self._seq = itertools.count()
+        self._cancelled: set[int] = set()
+
+    def at(self, when: int, fn: Callable[[int], None]) -> int:
+        seq = next(self._seq)
+        heapq.heappush(self._heap, (int(when), seq, fn))
+        return seq
+
+    def cancel(self, handle: int | None) -> None:
+        if handle is not None:
+            self._cancelled.add(handle)
+
+    def next_time(self) -> int:
+        while self._heap and self._heap[0][1] in self._cancelled:
+            self._cancelled.discard(heapq.heappop(self._heap)[1])
+        return self._heap[0][0] if self._heap else 1 << 62
+
+    def fire_due(self, now: int) -> None:
+        while self.next_time() <= now:
+            _, _, fn = heapq.heappop(self._heap)
+            fn(now)
+
+    def clear(self) -> None:
+        self._heap.clear()
+        self._cancelled.clear()
+
+
+# ---- the MMIO bus ------------------------------------------------------------------------------
+
+class Peripheral:
+    """A register block: ``read(offset)`` of the 32-bit register at the aligned offset,
+    ``write(offset, value, mask)`` with the bytes the access wrote set in ``mask`` (a
+    byte or halfword store: the value is already shifted into place). A block whose
+    RCC enable bit is clear reads 0 and ignores writes (RM0090 7.3.10: its clock is
+    stopped); ``clock`` names that bit (None: always clocked)."""
+
+    name = "?"
+    base = 0
+    size = 0x400
+    clock: tuple[str, int] | None = None
+
+    def read(self, offset: int) -> int:
+        raise Unmodelled(offset)
+
+    def write(self, offset: int, value: int, mask: int) -> None:
+        raise Unmodelled(offset)
+
+    def reset(self) -> None:
+        """Back to the reset values (a system or watchdog reset)."""
+
+
+class Unmodelled(Exception):
+    """Raised by a model for a register it does not cover."""
+
+    def __init__(self, offset: int, why: str = "no model of this register"):
+        super().__init__(offset, why)
+        self.offset, self.why = offset, why
+
+
+class Bus:
+    """Dispatches the MMIO windows' accesses to the register blocks by address."""
+
+    def __init__(self):
+        self.blocks: dict[int, Peripheral] = {}          # 1 KB block base -> model
+        self.rcc = None                                  # set by the RCC model: clock gating
+
+    def add(self, p: Peripheral) -> Peripheral:
+        for b in range(p.base, p.base + p.size, 0x400):
+            if b in self.blocks:
+                raise ValueError(f"{p.name} overlaps {self.blocks[b].name} at {b:#x}")
+            self.blocks[b] = p
+        return p
+
+    def find(self, address: int) -> Peripheral | None:
+        return self.blocks.get(address & ~0x3FF)
+
+    def clocked(self, p: Peripheral) -> bool:
+        return p.clock is None or self.rcc is None or self.rcc.enabled(*p.clock)
+
+
+# ---- the core -----------------------------------------------------------------------------------
+
+class Cpu:
+    """The core running an :class:`Image` with the register blocks on ``bus``; the System
+    Control Space's blocks are its own (scs.py). ``run(until)`` runs to that cycle."""
+
+    def __init__(self, image: Image, bus: Bus):
+        from unicorn import UC_ARCH_ARM, UC_HOOK_CODE, UC_HOOK_INTR, UC_HOOK_MEM_UNMAPPED, UC_MODE_THUMB, Uc
+        from unicorn import UC_HOOK_MEM_WRITE_PROT, UC_PROT_ALL, UC_PROT_EXEC, UC_PROT_READ
+        from unicorn import arm_const as A
+        from unicorn.unicorn_py3.unicorn import uc_hook_h, uclib
+
+        self.A = A
+        self.image, self.bus = image, bus
+        self.native = load_native()
+        ffi, lib = self.native.ffi, self.native.lib
+        self.uc = uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB)
+        # UC_MODE_MCLASS would give a Cortex-M33 whatever is asked (SPEC 13)
+        uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
+        self.flash = bytearray(FLASH_SIZE)
+        for addr, data in image.segments:
+            if FLASH_BASE <= addr and addr + len(data) <= FLASH_BASE + FLASH_SIZE:
+                self.flash[addr - FLASH_BASE:addr - FLASH_BASE + len(data)] = data
+        # flash is read-only to the core (a store is a bus fault); its alias at 0 is the same bytes
+        self._flash_buf = (ctypes.c_char * FLASH_SIZE).from_buffer(self.flash)
+        for base in (0, FLASH_BASE):
+            uc.mem_map_ptr(base, FLASH_SIZE, UC_PROT_READ | UC_PROT_EXEC, ctypes.addressof(self._flash_buf))
+        uc.mem_map(SRAM_BASE, SRAM_SIZE, UC_PROT_ALL)
+        uc.mem_map(CCM_BASE, CCM_SIZE, UC_PROT_ALL)
+        for addr, data in image.segments:
+            if SRAM_BASE <= addr < SRAM_BASE + SRAM_SIZE:
+                uc.mem_write(addr, data)          # (the startup code copies .data itself: this is what a loader leaves)
+        for base, size in MMIO_WINDOWS:
+            uc.mmio_map(base, size, self._mmio_read, base, self._mmio_write, base)
+
+        # the native part: clock, coverage, exceptions
+        self.c = c = ffi.new("hil_cpu_t *")
+        self._keep = []
+
+        def fn(name, ctype):
+            p = ctypes.cast(getattr(uclib, name), ctypes.c_void_p).value
+            return ffi.cast(ctype, p)
+        api = c.api
+        api.reg_read_batch = fn("uc_reg_read_batch", "int (*)(void *, const int *, void **, int)")
+        api.reg_write_batch = fn("uc_reg_write_batch", "int (*)(void *, const int *, void *const *, int)")
+        api.mem_read = fn("uc_mem_read", "int (*)(void *, uint64_t, void *, uint64_t)")
+        api.mem_write = fn("uc_mem_write", "int (*)(void *, uint64_t, const void *, uint64_t)")
+        api.emu_stop = fn("uc_emu_stop", "int (*)(void *)")
+        regs = c.regs
+        for i in range(13):
+            regs.r[i] = getattr(A, f"UC_ARM_REG_R{i}")
+        for i in range(16):
+            regs.s[i] = getattr(A, f"UC_ARM_REG_S{i}")
+        regs.sp, regs.lr, regs.pc = A.UC_ARM_REG_SP, A.UC_ARM_REG_LR, A.UC_ARM_REG_PC
+        regs.xpsr, regs.control, regs.fpscr = A.UC_ARM_REG_XPSR, A.UC_ARM_REG_CONTROL, A.UC_ARM_REG_FPSCR
+        self._code = ffi.from_buffer(self.flash)
+        self.executed = bytearray(FLASH_SIZE // 2)
+        self._executed = ffi.from_buffer(self.executed)
+        c.code, c.code_base, c.code_size, c.executed = self._code, FLASH_BASE, FLASH_SIZE, self._executed
+        c.deadline = 1 << 62
+        self._hooks = []
+        user = ctypes.c_void_p(int(ffi.cast("uintptr_t", c)))
+        for kind, callback in ((UC_HOOK_CODE, lib.hil_code_hook), (UC_HOOK_INTR, lib.hil_intr_hook)):
+            hh = uc_hook_h()
+            err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), kind, ctypes.c_void_p(int(ffi.cast("uintptr_t", callback))),
+                                    user, ctypes.c_uint64(1), ctypes.c_uint64(0))
+            if err:
+                raise MachineStop(f"unicorn refused the native hook (error {err})")
+            self._hooks.append(hh)
+        uc.hook_add(UC_HOOK_MEM_UNMAPPED | UC_HOOK_MEM_WRITE_PROT, self._bus_error)
+
+        self._uch = ffi.cast("void *", uc._uch.value)
+        self.running = False
+        self.events = Events()
+        self.sleeping = False
+        self.stopped: str | None = None            # why the machine stopped for good (MachineStop text)
+        self._bus_fault: tuple[int, str] | None = None
+        self.reset_request: int | None = None      # RCC_CSR flags of a reset asked for (SYSRESETREQ, IWDG)
+        self.on_reset: list[Callable[[], None]] = []
+        from .scs import SystemControl
+        self.scs = SystemControl(self)
+        self.power_on()
+
+    # ---- time ---------------------------------------------------------------------------
+    @property
+    def now(self) -> int:
+        """Core cycles since power-on (in an MMIO callback: at the accessing instruction)."""
+        return self.c.cycles
+
+    @property
+    def pc(self) -> int:
+        """The instruction executing (in an MMIO callback), or the last one executed."""
+        return self.c.pc
+
+    def seconds(self) -> float:
+        return self.c.cycles / CORE_HZ
+
+    def where(self, pc: int | None = None) -> str:
+        pc = self.c.pc if pc is None else pc
+        return f"pc {pc:#010x} ({self.image.function_at(pc)})"
+
+    # ---- reset --------------------------------------------------------------------------
+    def power_on(self) -> None:
+        self._reset_core()
+
+    def _reset_core(self) -> None:
+        """The core out of reset (ARMv7-M B1.5.5 TakeReset): SP and PC from the vector
+        table at 0, thread mode, PRIMASK clear, the FPU disabled (CPACR 0)."""
+        A, uc = self.A, self.uc
+        sp, pc = struct.unpack("<II", bytes(self.flash[0:8]))
+        for i in range(13):
+            uc.reg_write(getattr(A, f"UC_ARM_REG_R{i}"), 0)
+        uc.reg_write(A.UC_ARM_REG_CONTROL, 0)
+        uc.reg_write(A.UC_ARM_REG_PRIMASK, 0)
+        uc.reg_write(A.UC_ARM_REG_BASEPRI, 0)
+        uc.reg_write(A.UC_ARM_REG_FAULTMASK, 0)
+        uc.reg_write(A.UC_ARM_REG_XPSR, 1 << 24)
+        uc.reg_write(A.UC_ARM_REG_SP, sp & ~3)
+        uc.reg_write(A.UC_ARM_REG_LR, 0xFFFFFFFF)
+        uc.reg_write(A.UC_ARM_REG_PC, pc & ~1)
+        self.sleeping = False
+        self.c.stop_next = 0
+        self.c.irq_waiting = 0
+
+    def system_reset(self, csr_flags: int) -> None:
+        """A system reset (SYSRESETREQ, the watchdog, a brown-out): every peripheral and the
+        core back to reset, SRAM kept, the reset flags left in RCC_CSR."""
+        self.events.clear()
+        for fn in self.on_reset:
+            fn()
+        for p in set(self.bus.blocks.values()):
+            p.reset()
+        self.scs.reset()
+        if self.bus.rcc is not None:
+            self.bus.rcc.csr |= csr_flags
+        self._reset_core()
+
+    # ---- MMIO ---------------------------------------------------------------------------
+    def _access(self, address: int):
+        p = self.bus.find(address)
+        if p is None:
+            self._stop_machine(f"{address:#010x}: no register block here is modelled ({self.where()})")
+        return p
+
+    def _mmio_read(self, uc, offset, size, base):
+        address = base + offset
+        p = self._access(address)
+        if p is None:
+            return 0
+        if not self.bus.clocked(p):
+            return 0
+        aligned = address & ~3
+        try:
+            value = p.read(aligned - p.base)
+        except Unmodelled as exc:
+            self._stop_machine(f"read of {p.name} at {address:#010x} (offset {exc.offset:#x}): {exc.why} ({self.where()})")
+            return 0
+        shift = 8 * (address & 3)
+        return (value >> shift) & ((1 << (8 * size)) - 1)
+
+    def _mmio_write(self, uc, offset, size, value, base):
+        address = base + offset
+        p = self._access(address)
+        if p is None or not self.bus.clocked(p):
+            return
+        shift = 8 * (address & 3)
+        mask = ((1 << (8 * size)) - 1) << shift
+        try:
+            p.write((address & ~3) - p.base, (value << shift) & mask, mask)
+        except Unmodelled as exc:
+            self._stop_machine(f"write of {value:#x} to {p.name} at {address:#010x} (offset {exc.offset:#x}): "
+                               f"{exc.why} ({self.where()})")
+
+    def _stop_machine(self, why: str) -> None:
+        if self.stopped is None:
+            self.stopped = why
+        self.c.stop_next = 1
+
+    def request_stop(self) -> None:
+        """Stop before the next instruction (a model changed what the core should see
+        now: an interrupt became pending, a reset was asked for). Never uc.emu_stop() from
+        an MMIO callback: see hil_cpu.h's stop_next."""
+        self.c.stop_next = 1
+
+    def _bus_error(self, uc, access, address, size, value, user):
+        from unicorn import UC_MEM_FETCH_UNMAPPED, UC_MEM_WRITE_PROT
+        kind = {UC_MEM_FETCH_UNMAPPED: "fetch", UC_MEM_WRITE_PROT: "write to read-only memory"}.get(access, "access")
+        self._bus_fault = (address, kind)
+        return False
+
+    # ---- running ------------------------------------------------------------------------
+    def run(self, until: int) -> None:
+        """Run to core cycle ``until`` (events fired, interrupts taken, sleep skipped).
+        Raises MachineStop when the machine met what it does not model."""
+        A, uc, c = self.A, self.uc, self.c
+        while True:
+            if self.stopped is not None:
+                raise MachineStop(self.stopped)
+            self.events.fire_due(c.cycles)
+            if self.reset_request is not None:
+                flags, self.reset_request = self.reset_request, None
+                self.system_reset(flags)
+                continue
+            if c.cycles >= until:
+                return
+            exc = self.scs.nvic.candidate()
+            if exc is not None and (exc in (NMI, HARDFAULT) or not uc.reg_read(A.UC_ARM_REG_PRIMASK)):
+                pc = uc.reg_read(A.UC_ARM_REG_PC)
+                if uc.reg_read(A.UC_ARM_REG_XPSR) & 0x0600FC00 and not self.sleeping:
+                    # inside an IT block: one more instruction, then look again
+                    self._execute(pc, c.cycles + 1)
+                    continue
+                self.sleeping = False
+                self._enter(exc, pc)
+                continue
+            c.irq_waiting = 1 if exc is not None else 0
+            nxt = min(self.events.next_time(), until)
+            if self.sleeping:
+                if exc is not None:          # pending and enabled: WFI wakes, PRIMASK or not
+                    self.sleeping = False
+                    continue
+                c.cycles = max(c.cycles, nxt)
+                continue
+            self._execute(uc.reg_read(A.UC_ARM_REG_PC), nxt)
+            stop = c.stop
+            if stop == self.native.lib.HIL_STOP_WFI:
+                self.sleeping = True
+            elif stop == self.native.lib.HIL_STOP_RETURN:
+                self.scs.nvic.returned()
+            elif stop == self.native.lib.HIL_STOP_EXCEPTION:
+                self._core_exception(c.intno, c.pc)
+            elif stop == self.native.lib.HIL_STOP_UNSUPPORTED:
+                self._stop_machine(f"an exception entry or return the model does not do (EXC_RETURN "
+                                   f"{c.exc_return:#010x}, process stack?) ({self.where()})")
+
+    def _execute(self, pc: int, deadline: int) -> None:
+        from unicorn import UcError
+        c = self.c
+        c.deadline = deadline
+        c.stop = 0
+        self.running = True
+        try:
+            self.uc.emu_start(pc | 1, 0)
+        except UcError as exc:
+            self.running = False
+            if self.stopped is not None:
+                return
+            if self._bus_fault is not None:
+                address, kind = self._bus_fault
+                self._bus_fault = None
+                self.scs.fault(CFSR_PRECISERR | CFSR_BFARVALID, bfar=address)
+                self._enter(HARDFAULT, c.pc)
+                return
+            self._stop_machine(f"unicorn stopped: {exc} ({self.where()})")
+        self.running = False
+        if self.scs.nocp_at is not None:          # a VFP instruction with the FPU off (CPACR)
+            pc, self.scs.nocp_at = self.scs.nocp_at, None
+            self.scs.fault(CFSR_NOCP)
+            self._enter(HARDFAULT, pc)
+
+    def _core_exception(self, intno: int, pc: int) -> None:
+        if intno == EXCP_UDEF:
+            self.scs.fault(CFSR_UNDEFINSTR)
+            self._enter(HARDFAULT, pc)
+        elif intno in (EXCP_PREFETCH_ABORT, EXCP_DATA_ABORT):
+            self.scs.fault(CFSR_PRECISERR)
+            self._enter(HARDFAULT, pc)
+        elif intno == EXCP_SWI:
+            self.scs.nvic.set_pending(SVCALL)
+        else:
+            self._stop_machine(f"the core raised exception {intno} (unicorn's numbering), not modelled ({self.where(pc)})")
+
+    def _enter(self, exc: int, return_address: int) -> None:
+        """Take exception ``exc`` (the NVIC marks it active), or escalate: a fault during
+        the entry (a stack outside memory) is a HardFault, during HardFault a lockup."""
+        nvic = self.scs.nvic
+        if self.native.lib.hil_exception_enter(self.c, self._uch, exc, return_address, self.scs.vtor) != 0:
+            if self.c.stop == self.native.lib.HIL_STOP_UNSUPPORTED:
+                self._stop_machine(f"exception {exc} taken on the process stack: not modelled ({self.where()})")
+                return
+            if exc == HARDFAULT:
+                self._stop_machine(f"lockup: the HardFault's own entry faulted (stack pointer outside memory?) "
+                                   f"({self.where(return_address)})")
+                return
+            self.scs.fault(CFSR_PRECISERR)
+            self._enter(HARDFAULT, return_address)
+            return
+        nvic.entered(exc)

@@ -1,0 +1,223 @@
+"""The robot's devices outside the microcontroller, after their datasheets: the
+InvenSense MPU-9150 (product specification PS-MPU-9150A-00 and register map
+RM-MPU-9150A-00) with its AK8975 magnetometer (AKM datasheet) on the auxiliary bus, a
+quadrature encoder per wheel, and a DWM1001-style UWB tag module reporting ranges over
+its UART as type-length-value records (Decawave DWM1001 firmware API, the `dwm_loc_get`
+response: 0x40 status, 0x41 position, 0x49 ranges with the anchors' positions).
+
+The physical quantities come from the simulator (the plant's state, with the
+scenario's sensor models and seeds); these models turn them into what the wires
+carry: register bytes, counter edges, UART bytes.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+GYRO_LSB_PER_DPS = (131.0, 65.5, 32.8, 16.4)          # FS_SEL 0..3 (RM-MPU-9150A 4.5)
+ACCEL_LSB_PER_G = (16384.0, 8192.0, 4096.0, 2048.0)   # AFS_SEL 0..3 (4.6)
+
+
+def _i16(v: float) -> int:
+    return max(-32768, min(32767, int(round(v))))
+
+
+class Mpu9150:
+    """The MPU-9150 at I2C address 0x68 (AD0 low): a register pointer set by the first
+    byte written, then writes or burst reads from it with auto-increment; WHO_AM_I
+    (0x75) = 0x68; PWR_MGMT_1 (0x6B) resets to 0x40 (SLEEP: the sensor registers are not
+    updated); GYRO_CONFIG FS_SEL and ACCEL_CONFIG AFS_SEL scale the samples; the sample
+    rate is the gyro output rate (8 kHz with DLPF_CFG 0 or 7, else 1 kHz) over
+    1 + SMPLRT_DIV; INT_PIN_CFG's I2C_BYPASS_EN (with USER_CTRL's I2C_MST_EN clear)
+    connects the AK8975 to the host's bus. ``present`` False: it acknowledges nothing."""
+
+    address = 0x68
+
+    def __init__(self):
+        self.is_present = True
+        self.power_reset()
+        self.gyro_dps = (0.0, 0.0, 0.0)
+        self.accel_g = (0.0, 0.0, 1.0)
+        self.temp_c = 25.0
+        self.samples = 0
+        self.burst_reads = 0
+
+    def power_reset(self) -> None:
+        self.regs = bytearray(128)
+        self.regs[0x6B] = 0x40
+        self.regs[0x75] = 0x68
+        self.pointer = 0
+        self.first = False
+
+    def present(self) -> bool:
+        return self.is_present
+
+    @property
+    def asleep(self) -> bool:
+        return bool(self.regs[0x6B] & 0x40)
+
+    @property
+    def bypass(self) -> bool:
+        return bool(self.regs[0x37] & 0x02) and not self.regs[0x6A] & 0x20
+
+    def sample_rate_hz(self) -> float:
+        dlpf = self.regs[0x1A] & 7
+        return (8000.0 if dlpf in (0, 7) else 1000.0) / (1 + self.regs[0x19])
+
+    def sample(self, gyro_dps=None, accel_g=None, temp_c=None) -> None:
+        """A new sample of the physical quantities into the data registers (0x3B..0x48),
+        unless asleep."""
+        if gyro_dps is not None:
+            self.gyro_dps = gyro_dps
+        if accel_g is not None:
+            self.accel_g = accel_g
+        if temp_c is not None:
+            self.temp_c = temp_c
+        if self.asleep:
+            return
+        g = GYRO_LSB_PER_DPS[self.regs[0x1B] >> 3 & 3]
+        a = ACCEL_LSB_PER_G[self.regs[0x1C] >> 3 & 3]
+        values = [_i16(v * a) for v in self.accel_g] + [_i16((self.temp_c - 35.0) * 340.0)] + \
+                 [_i16(v * g) for v in self.gyro_dps]
+        self.regs[0x3B:0x49] = struct.pack(">7h", *values)
+        self.samples += 1
+
+    # -- the I2C device interface (stm32f4.I2cBus)
+    def start(self, write: bool) -> None:
+        self.first = write
+        if not write and self.pointer == 0x3B:
+            self.burst_reads += 1
+
+    def write(self, byte: int) -> bool:
+        if not self.is_present:
+            return False
+        if self.first:
+            self.pointer, self.first = byte & 0x7F, False
+            return True
+        reg = self.pointer
+        if reg == 0x6B and byte & 0x80:                   # DEVICE_RESET
+            self.power_reset()
+            return True
+        if reg not in (0x75, *range(0x3B, 0x61)):         # WHO_AM_I and the sensor data are read-only
+            self.regs[reg] = byte
+        self.pointer = (reg + 1) & 0x7F
+        return True
+
+    def read(self) -> int:
+        b = self.regs[self.pointer]
+        self.pointer = (self.pointer + 1) & 0x7F
+        return b
+
+    def stop(self) -> None:
+        self.first = False
+
+
+class Ak8975:
+    """The AK8975 at 0x0C, reachable when the MPU-9150's bypass is on: WIA (0x00) = 0x48,
+    a single measurement started by CNTL (0x0A) = 1 that completes at once (the datasheet's
+    7.3 ms at most are not modelled) with DRDY in ST1 (0x02), the field in HXL..HZH
+    (0x03..0x08, little-endian, 0.3 uT per LSB), DRDY cleared by reading ST2 (0x09) or
+    the data, CNTL back to power-down after it; the fuse ROM's sensitivity adjustment
+    ASAX..ASAZ (0x10..0x12) = 128 (no adjustment)."""
+
+    address = 0x0C
+
+    def __init__(self, mpu: Mpu9150):
+        self.mpu = mpu
+        self.regs = bytearray(0x13)
+        self.regs[0x00], self.regs[0x01] = 0x48, 0x9A
+        self.regs[0x10:0x13] = bytes([128, 128, 128])
+        self.field_lsb = (0.0, 0.0, 0.0)
+        self.pointer, self.first = 0, False
+        self.measurements = 0
+
+    def present(self) -> bool:
+        return self.mpu.is_present and self.mpu.bypass
+
+    def start(self, write: bool) -> None:
+        self.first = write
+
+    def write(self, byte: int) -> bool:
+        if self.first:
+            self.pointer, self.first = byte, False
+            return True
+        if self.pointer == 0x0A:
+            self.regs[0x0A] = byte & 0x0F
+            if byte & 0x0F == 1:                           # single measurement: done at once
+                self.regs[0x03:0x09] = struct.pack("<3h", *(_i16(v) for v in self.field_lsb))
+                self.regs[0x02] |= 1
+                self.regs[0x0A] = 0
+                self.measurements += 1
+        self.pointer += 1
+        return True
+
+    def read(self) -> int:
+        p = self.pointer if self.pointer < len(self.regs) else 0
+        b = self.regs[p]
+        if 0x03 <= p <= 0x09:
+            self.regs[0x02] &= ~1                          # reading the data or ST2 clears DRDY
+        self.pointer += 1
+        return b
+
+    def stop(self) -> None:
+        self.first = False
+
+
+class Encoder:
+    """A quadrature encoder: its position in edges (both channels' rising and falling
+    edges: four per line), from the wheel angle; ``sign`` is how it is wired (-1: the
+    channels swapped, counting backwards); ``frozen`` makes it stop counting (a cut wire)."""
+
+    def __init__(self, edges_per_rev: float, sign: int = 1):
+        self.edges_per_rev, self.sign = edges_per_rev, sign
+        self.angle = 0.0
+        self.frozen_at: int | None = None
+
+    def edges(self) -> int:
+        if self.frozen_at is not None:
+            return self.frozen_at
+        return math.floor(self.sign * self.angle * self.edges_per_rev / (2.0 * math.pi))
+
+    def freeze(self, on: bool = True) -> None:
+        self.frozen_at = self.edges() if on else None
+
+
+class UwbModule:
+    """A DWM1001-style UWB tag: each fix it sends, as the `dwm_loc_get` response, a status
+    record (0x40, 1 byte: 0 = ok), the tag's position (0x41, 13 bytes: x, y, z in mm and
+    a quality) and the ranges (0x49: the count, then per anchor its address u16, the
+    distance u32 in mm, a quality u8 and its position, 13 bytes), all little-endian.
+    ``garbage`` replaces every report by that many pseudo-random bytes; ``silent`` sends
+    nothing."""
+
+    def __init__(self, anchors, send):
+        self.anchors = [tuple(a) for a in anchors]
+        self.send = send                    # fn(bytes): onto the UART line
+        self.silent = False
+        self.garbage = 0
+        self.reports = 0
+        self._lfsr = 0xACE1
+
+    def report(self, ranges_mm, position_mm=(0, 0, 0)) -> bytes:
+        entries = b""
+        for i, (anchor, d) in enumerate(zip(self.anchors, ranges_mm)):
+            ax, ay = (int(round(1000 * c)) for c in anchor[:2])
+            entries += struct.pack("<HIB", 0x1000 + i, int(d) & 0xFFFFFFFF, 100) + struct.pack("<iiiB", ax, ay, 0, 100)
+        body = (bytes([0x40, 1, 0]) + bytes([0x41, 13]) + struct.pack("<iiiB", *position_mm, 0)
+                + bytes([0x49, 1 + len(entries), len(self.anchors)]) + entries)
+        return body
+
+    def fix(self, ranges_mm) -> None:
+        if self.silent:
+            return
+        if self.garbage:
+            out = bytearray()
+            for _ in range(self.garbage):
+                bit = ((self._lfsr >> 0) ^ (self._lfsr >> 2) ^ (self._lfsr >> 3) ^ (self._lfsr >> 5)) & 1
+                self._lfsr = (self._lfsr >> 1) | (bit << 15)
+                out.append(self._lfsr & 0xFF)
+            self.send(bytes(out))
+            return
+        self.reports += 1
+        self.send(self.report(ranges_mm))

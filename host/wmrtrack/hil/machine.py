@@ -1,0 +1,147 @@
+"""The robot's electronics as one machine: the STM32F407 (cpu.py, scs.py, stm32f4.py)
+wired to its devices (devices.py) as the board is (firmware/boards/stm32f407):
+
+    TIM1_CH1 PE9 (AF1) -> left motor driver's PWM,  PE10 -> its direction
+    TIM1_CH2 PE11 (AF1) -> right motor driver's PWM, PE12 -> its direction
+    left encoder A/B -> PA6/PA7 (TIM3_CH1/CH2, AF2); right encoder -> PB6/PB7 (TIM4, AF2)
+    I2C1 SCL PB8 / SDA PB9 (AF4) -> MPU-9150 at 0x68 (its AK8975 at 0x0C behind the bypass)
+    USART1 PA9/PA10 (AF7) -> the host link, 460800 baud
+    USART2 PA2/PA3 (AF7) <- the UWB module, 115200 baud
+
+A peripheral reaches its device only through a pin routed to its alternate function:
+an image that leaves a pin as GPIO drives or hears nothing there. What the motors get
+is read from the pins (:meth:`Machine.wheel_duties`), not from the image's report.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+from pathlib import Path
+
+from .cpu import CORE_HZ, Bus, Cpu, Image
+from .devices import Ak8975, Encoder, Mpu9150, UwbModule
+from .stm32f4 import FlashInterface, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
+
+LINK_BAUD = 460_800
+UWB_BAUD = 115_200
+IRQ_USART1, IRQ_USART2 = 37, 38            # RM0090 table 61
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """Pins as (port, pin) and the alternate function each peripheral needs there."""
+
+    pwm_L: tuple[str, int] = ("E", 9)
+    dir_L: tuple[str, int] = ("E", 10)
+    pwm_R: tuple[str, int] = ("E", 11)
+    dir_R: tuple[str, int] = ("E", 12)
+    pwm_af: int = 1
+    enc_L: tuple[tuple[str, int], tuple[str, int]] = (("A", 6), ("A", 7))
+    enc_R: tuple[tuple[str, int], tuple[str, int]] = (("B", 6), ("B", 7))
+    enc_af: int = 2
+    i2c_scl: tuple[str, int] = ("B", 8)
+    i2c_sda: tuple[str, int] = ("B", 9)
+    i2c_af: int = 4
+    link: tuple[tuple[str, int], tuple[str, int]] = (("A", 9), ("A", 10))
+    uwb: tuple[tuple[str, int], tuple[str, int]] = (("A", 2), ("A", 3))
+    usart_af: int = 7
+
+
+class Machine:
+    """The STM32F407 board and its devices, running ``image``. ``link_out(bytes)``
+    receives what USART1 sends; :meth:`link_in` sends to it. ``seed`` draws the RNG's
+    words (a fresh seed per power-on: ``boot_seed``)."""
+
+    def __init__(self, image: Path | Image, cpr: float = 1320.0, anchors=((0.0, 0.0), (4.82, 0.0), (0.0, 3.52)),
+                 seed: int = 0, wiring: Wiring = Wiring(), hse_starts: bool = True):
+        self.image = image if isinstance(image, Image) else Image.load(Path(image))
+        self.wiring = wiring
+        self.bus = Bus()
+        self.cpu = cpu = Cpu(self.image, self.bus)
+        self.rcc = Rcc(cpu, hse_starts=hse_starts)
+        self.bus.add(self.rcc)
+        self.bus.rcc = self.rcc
+        self.bus.add(FlashInterface())
+        self.gpio = {p: self.bus.add(Gpio(p)) for p in "ABCDEFGHI"}
+        self.tim1 = self.bus.add(Timer(cpu, self.rcc, 1, 0x4001_0000, 2, (0x44, 0)))
+        self.tim2 = self.bus.add(Timer(cpu, self.rcc, 2, 0x4000_0000, 1, (0x40, 0), bits=32))
+        self.tim3 = self.bus.add(Timer(cpu, self.rcc, 3, 0x4000_0400, 1, (0x40, 1)))
+        self.tim4 = self.bus.add(Timer(cpu, self.rcc, 4, 0x4000_0800, 1, (0x40, 2)))
+        self.link = self.bus.add(Usart(cpu, self.rcc, 1, 0x4001_1000, 2, (0x44, 4), IRQ_USART1, LINK_BAUD))
+        self.uwb_uart = self.bus.add(Usart(cpu, self.rcc, 2, 0x4000_4400, 1, (0x40, 17), IRQ_USART2, UWB_BAUD))
+        self.i2c_bus = I2cBus()
+        self.i2c = self.bus.add(I2c(cpu, self.i2c_bus))
+        self.mpu = Mpu9150()
+        self.mag = Ak8975(self.mpu)
+        self.i2c_bus.devices += [self.mpu, self.mag]
+        self._rng = random.Random(seed)
+        self.boot_seed = seed
+        self.rng = self.bus.add(Rng(self.rcc, lambda: self._rng.getrandbits(32)))
+        self.iwdg = self.bus.add(Iwdg(cpu))
+        self.enc_L, self.enc_R = Encoder(cpr), Encoder(cpr)
+        self.uwb = UwbModule(anchors, self.uwb_uart.receive)
+        self._wire()
+        self.resets: list[tuple[float, int]] = []        # (time, RCC_CSR flags) of every reset
+        cpu.on_reset.append(self._on_reset)
+
+    def _pin(self, where: tuple[str, int]):
+        return self.gpio[where[0]], where[1]
+
+    def _routed(self, pins, af: int) -> bool:
+        return all(self.gpio[p].af(n) == af for p, n in pins)
+
+    def _wire(self) -> None:
+        w = self.wiring
+        self.tim3.encoder, self.tim4.encoder = self.enc_L.edges, self.enc_R.edges
+        self.tim3.inputs_routed = lambda: self._routed(w.enc_L, w.enc_af)
+        self.tim4.inputs_routed = lambda: self._routed(w.enc_R, w.enc_af)
+        self.i2c.routed = lambda: self._routed((w.i2c_scl, w.i2c_sda), w.i2c_af)
+        scl_port, scl_pin = self._pin(w.i2c_scl)
+        sda_port, sda_pin = self._pin(w.i2c_sda)
+        sda_port.inputs[sda_pin] = self.i2c_bus.sda
+        scl_port.inputs[scl_pin] = lambda: 1            # the pull-up (no device stretches SCL)
+
+        def scl_driven(pin, level):
+            if pin == scl_pin and scl_port.mode(scl_pin) == 1:
+                self.i2c_bus.scl_edge(level)
+        scl_port.listeners.append(scl_driven)
+        link_routed = lambda: self._routed(w.link, w.usart_af)      # noqa: E731
+        uwb_routed = lambda: self._routed(w.uwb, w.usart_af)        # noqa: E731
+        self.link.pins_routed = link_routed
+        self.uwb_uart.pins_routed = uwb_routed
+
+    def _on_reset(self) -> None:
+        self.resets.append((self.cpu.seconds(), self.cpu.reset_request or 0))
+
+    # ---- the host link
+    def link_in(self, data: bytes) -> None:
+        """Bytes from the host onto USART1's RX pin (at the line's rate)."""
+        self.link.receive(data)
+
+    def set_link_out(self, fn) -> None:
+        self.link.tx_sink = fn
+
+    # ---- what the motors get
+    def _pin_duty(self, where, now: int) -> float:
+        port, pin = self._pin(where)
+        if port.af(pin) == self.wiring.pwm_af:
+            ch = {self.wiring.pwm_L: 0, self.wiring.pwm_R: 1}[where]
+            return self.tim1.duty(ch, now)
+        if port.mode(pin) == 1:
+            return float(port.odr >> pin & 1)          # a GPIO output: full on or off
+        return 0.0
+
+    def wheel_duties(self, now: int | None = None) -> tuple[float, float]:
+        """The signed duty each motor driver gets now: the PWM pin's active fraction,
+        negative when its direction pin is high."""
+        now = self.cpu.now if now is None else now
+        out = []
+        for pwm, direction in ((self.wiring.pwm_L, self.wiring.dir_L), (self.wiring.pwm_R, self.wiring.dir_R)):
+            d = self._pin_duty(pwm, now)
+            port, pin = self._pin(direction)
+            out.append(-d if port.level(pin) else d)
+        return out[0], out[1]
+
+    def run_for(self, seconds: float) -> None:
+        self.cpu.run(self.cpu.now + int(round(seconds * CORE_HZ)))
