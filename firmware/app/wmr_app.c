@@ -646,12 +646,17 @@ static uint8_t encoders_counting(wmr_app_t *app, uint16_t left, uint16_t right)
     return (uint8_t)(frozen ? 0u : 1u);
 }
 
+/* A period's UART bytes from the UWB module at most: 115200 baud carry 144 bytes in
+ * 10 ms, so four chunks of 64 drain a period's worth with room for a late tick. */
+#define UWB_CHUNKS_PER_PERIOD 4u
+
 void wmr_app_period(wmr_app_t *app)
 {
     wmr_raw_t *r = &app->in.raw;
     int32_t mm[3];
     uint8_t uwb[64];
     size_t n;
+    uint32_t chunk;
     app->period_start = board_cycles();
     app->in.k = app->k;
     app->in.kind = WMR_FRAME_RAW;
@@ -661,12 +666,21 @@ void wmr_app_period(wmr_app_t *app)
     r->mag_fresh = 0u;
     r->uwb_fresh = 0u;
     r->uwb_age_ms = 0u;
-    n = board_uwb_read(uwb, sizeof uwb);
-    if (uwb_dwm_feed(&app->uwb, uwb, n, mm)) {
-        r->uwb_fresh = 1u;
-        r->uwb_range_mm0 = mm[0];
-        r->uwb_range_mm1 = mm[1];
-        r->uwb_range_mm2 = mm[2];
+    /* everything the module sent since the last period, in bounded chunks: its report
+     * with status and position records is 81 bytes for three anchors, and one chunk a
+     * period left the rest of it for the next (the virtual HIL showed the fix a period
+     * late) */
+    for (chunk = 0u; chunk < UWB_CHUNKS_PER_PERIOD; ++chunk) {
+        n = board_uwb_read(uwb, sizeof uwb);
+        if (n == 0u) {
+            break;
+        }
+        if (uwb_dwm_feed(&app->uwb, uwb, n, mm)) {
+            r->uwb_fresh = 1u;
+            r->uwb_range_mm0 = mm[0];
+            r->uwb_range_mm1 = mm[1];
+            r->uwb_range_mm2 = mm[2];
+        }
     }
     link_tick(app);
     step(app);

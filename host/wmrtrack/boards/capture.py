@@ -11,7 +11,8 @@ undecoded), 1 the bytes left without a delimiter when the capture ended, 2 a lat
 piece of a span longer than any frame (its first piece is a kind-0 record that decodes
 as ``overflow``; the splitter holds no more than one frame, so the pieces are written
 as they come), 3 a frame this host sent (its commands, requests, SENSOR_FRAMEs and
-HEARTBEATs). Nothing is decoded on the way to the disk, so nothing is lost when
+HEARTBEATs), 4 (the virtual HIL's captures) a SENSOR_FRAME of what its models gave the
+image's peripherals in one period, which `replay` steps the C core with. Nothing is decoded on the way to the disk, so nothing is lost when
 decoding fails; a truncated last record (the process killed mid-write) is reported and
 the records before it are kept. A Link given a CaptureWriter records both directions
 (``wmrtrack capture``, ``run --capture``, ``pil --capture``), and asks the board for its
@@ -30,13 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from ..proto import codec
-from ..proto.link import FRAME, OVERRUN, SENT, TAIL
+from ..proto.link import FRAME, MODELS, OVERRUN, SENT, TAIL
 from ..proto.messages import MESSAGES
 
 MAGIC = b"WMRCAP01"
 RECORD = struct.Struct("<QIB")
 #: who sent the frames of a record kind
-ORIGIN = {FRAME: "board", OVERRUN: "board", TAIL: "board", SENT: "host"}
+ORIGIN = {FRAME: "board", OVERRUN: "board", TAIL: "board", SENT: "host", MODELS: "models"}
 
 
 class CaptureError(ValueError):
@@ -157,10 +158,10 @@ def _fill(stats: CaptureStats, link, seconds: float) -> None:
 
 
 def decoded(cap: Capture) -> list[tuple[int, str, codec.Message | codec.FrameError]]:
-    """(t_ns, origin "board" or "host", Message or the FrameError) of every frame record."""
+    """(t_ns, origin "board", "host" or "models", Message or the FrameError) of every frame record."""
     out = []
     for t, kind, data in cap.records:
-        if kind not in (FRAME, SENT):
+        if kind not in (FRAME, SENT, MODELS):
             continue
         try:
             out.append((t, ORIGIN[kind], codec.decode(data)))

@@ -6,7 +6,10 @@ fetched for a step preferred to its digest.
 
 The configuration is the capture's PARAMS frame in force at each SENSOR_FRAME (a
 capture asks for it at the start, `run` again after configuring; a PARAMS that differs
-from the one before is a new configuration, applied in IDLE, on a fresh controller). Mode
+from the one before is a new configuration, applied in IDLE, on a fresh controller),
+from the ACK of the SET_PARAMS or SET_TRAJECTORY that set it (the board re-initialises
+its controller there: with its own sensors, periods run before the PARAMS is read back).
+SENSOR_FRAMEs are the host's, or in a virtual HIL capture its models'. Mode
 changes are not on the board's link, so they are inferred from the results: a step
 whose captured mode is not IDLE while the replayed controller is IDLE was preceded by
 a start; a captured IDLE after FAULT by a reset; after RUN by a stop. Every field of
@@ -17,7 +20,7 @@ SENSOR_FRAME) is not a pass.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -34,6 +37,7 @@ class ReplayResult:
     first_mismatch: str | None
     unmatched_results: int
     by_digest: int = 0              # steps compared by their STEP_DIGEST
+    rows: dict = field(default_factory=dict)   # keep=True: k -> the replayed STEP_RESULT's values
 
     @property
     def ok(self) -> bool:
@@ -52,7 +56,9 @@ def _bits(v) -> int:
     return int(np.asarray(v, np.float32).view(np.uint32)) if isinstance(v, np.floating) else v
 
 
-def replay(cap: Capture) -> ReplayResult:
+def replay(cap: Capture, keep: bool = False) -> ReplayResult:
+    """Replay ``cap`` (module docstring); with ``keep``, the result holds every replayed
+    STEP_RESULT by step (what the board's digests or results were compared with)."""
     core = load()
     ffi, lib = core.ffi, core.lib
     msgs = [m for _, m in messages(cap)]       # SENSOR_FRAMEs from the host, the rest from the board
@@ -78,16 +84,17 @@ def replay(cap: Capture) -> ReplayResult:
     out = ffi.new("wmr_output_t *")
     buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
     steps = by_digest = 0
+    rows: dict = {}
+    config_of = _configurations(msgs)
     ctrl, in_force = None, None
     for m in msgs:
-        if m.name == "PARAMS":
-            # a configuration the board reports: a new one was applied (the board
-            # re-initialises the controller on it), the same one only read back
-            if in_force is None or codec.pack("PARAMS", m.values) != codec.pack("PARAMS", in_force.values):
-                ctrl, in_force = controller(m), m
+        if m.name != "SENSOR_FRAME":
             continue
-        if m.name != "SENSOR_FRAME" or ctrl is None:
+        epoch = config_of.get(m.values["k"])
+        if epoch is None:
             continue
+        if epoch is not in_force:
+            ctrl, in_force = controller(epoch.params), epoch
         want = results.pop(m.values["k"], None)
         if want is None:
             continue
@@ -110,6 +117,8 @@ def replay(cap: Capture) -> ReplayResult:
         n = lib.wmr_msg_step_result_pack(rm, buf)
         payload = bytes(ffi.buffer(buf, n))
         steps += 1
+        if keep:
+            rows[m.values["k"]] = codec.unpack(MESSAGES["STEP_RESULT"], payload)
         if want.name == "STEP_DIGEST":
             by_digest += 1
             mine = codec.digest64(payload[codec.DIGEST_START:])
@@ -118,7 +127,7 @@ def replay(cap: Capture) -> ReplayResult:
                 return ReplayResult(steps, len(compared),
                                     f"first mismatch at step k={m.values['k']}: captured STEP_DIGEST "
                                     f"0x{theirs:016x} != replayed 0x{mine:016x} (the capture has no whole "
-                                    f"STEP_RESULT of this step to name the field)", len(results), by_digest)
+                                    f"STEP_RESULT of this step to name the field)", len(results), by_digest, rows)
             continue
         got = codec.unpack(MESSAGES["STEP_RESULT"], payload)
         for f in compared:
@@ -126,8 +135,37 @@ def replay(cap: Capture) -> ReplayResult:
                 return ReplayResult(steps, len(compared),
                                     f"first mismatch at step k={m.values['k']}, field {f}: captured "
                                     f"{_show(want.values[f])} != replayed {_show(got[f])}", len(results),
-                                    by_digest)
-    return ReplayResult(steps, len(compared), None, len(results), by_digest)
+                                    by_digest, rows)
+    return ReplayResult(steps, len(compared), None, len(results), by_digest, rows)
+
+
+def _configurations(msgs) -> dict:
+    """Step k -> the PARAMS in force when the board computed step k's result: a new
+    configuration takes effect at the ACK of the SET_PARAMS or SET_TRAJECTORY that set it
+    (the board re-initialises its controller there) and is the one the next PARAMS reads
+    back; a PARAMS that differs from the one in force is a new one from where it stands.
+    The results are on the wire in the board's order, so this holds with the board's own
+    sensors too, where periods go on between an ACK and the PARAMS after it."""
+    config_ids = {MESSAGES["SET_PARAMS"].id, MESSAGES["SET_TRAJECTORY"].id}
+    config_of, in_force = {}, None
+    for i, m in enumerate(msgs):
+        if m.name == "ACK" and m.values["msg_id"] in config_ids:
+            later = next((p for p in msgs[i + 1:] if p.name == "PARAMS"), None)
+            if later is not None:
+                in_force = _Epoch(later)            # a fresh controller, even with the same values
+        elif m.name == "PARAMS":
+            if in_force is None or codec.pack("PARAMS", m.values) != codec.pack("PARAMS", in_force.params.values):
+                in_force = _Epoch(m)
+        elif m.name in ("STEP_DIGEST", "STEP_RESULT") and in_force is not None:
+            config_of.setdefault(m.values["k"], in_force)
+    return config_of
+
+
+@dataclass(eq=False)
+class _Epoch:
+    """One initialisation of the board's controller, with the PARAMS it was given."""
+
+    params: codec.Message
 
 
 def _show(v) -> str:

@@ -41,9 +41,10 @@ class Mpu9150:
         self.accel_g = (0.0, 0.0, 1.0)
         self.temp_c = 25.0
         self.samples = 0
-        self.burst_reads = 0
+        self.bursts = 0                      # complete reads of the 14 sensor bytes from 0x3B
 
     def power_reset(self) -> None:
+        self._read_from, self._read_count = 0, 0
         self.regs = bytearray(128)
         self.regs[0x6B] = 0x40
         self.regs[0x75] = 0x68
@@ -86,8 +87,7 @@ class Mpu9150:
     # -- the I2C device interface (stm32f4.I2cBus)
     def start(self, write: bool) -> None:
         self.first = write
-        if not write and self.pointer == 0x3B:
-            self.burst_reads += 1
+        self._read_from, self._read_count = self.pointer, 0
 
     def write(self, byte: int) -> bool:
         if not self.is_present:
@@ -107,9 +107,13 @@ class Mpu9150:
     def read(self) -> int:
         b = self.regs[self.pointer]
         self.pointer = (self.pointer + 1) & 0x7F
+        self._read_count += 1
         return b
 
     def stop(self) -> None:
+        if not self.first and self._read_from == 0x3B and self._read_count >= 14:
+            self.bursts += 1
+        self._read_count = 0
         self.first = False
 
 

@@ -11,7 +11,7 @@ derived from the RCC model's clock tree (the prescalers the image programmed), s
 mis-set prescaler shows as a wrong baud rate or PWM frequency.
 
 Zero-time simplification, stated once: an I2C transfer completes when the core next
-looks at the peripheral's status (SR1, SR2 or DR), not after its 22.5 us per byte at
+looks at the peripheral's status (SR1 or SR2), not after its 22.5 us per byte at
 400 kHz. The order of events the firmware sees is the bus's (a byte's ACK or NACK is
 decided when it completes, with the ACK bit then in force; RxNE after a STOP request in
 a one-byte read); its duration (about 0.4 ms for the 14-byte burst of each period) is
@@ -682,8 +682,9 @@ class I2c(Peripheral):
     """I2C1 as master (RM0090 27.3.3, 27.6): START/SB, the address and ADDR or AF (NACK),
     ADDR cleared by reading SR1 then SR2, transmit with TxE/BTF, receive with RxNE/BTF and
     ACK/NACK per byte, STOP; SR2's MSL, BUSY (SDA or SCL held low: a START then waits) and
-    TRA. A transfer completes when the core next reads SR1, SR2 or DR (see the module's
-    note). The bus reaches the peripheral only through SCL and SDA pins routed to AF4
+    TRA. A byte on the bus completes when the core next reads SR1 or SR2 (see the module's
+    note): reading DR starts the next one, which then takes the ACK bit as it is when the
+    core looks again. The bus reaches the peripheral only through SCL and SDA pins routed to AF4
     (``routed``)."""
 
     SB, ADDR, BTF, STOPF, RXNE, TXE, BERR, ARLO, AF = 1, 2, 4, 16, 64, 128, 256, 512, 1024
@@ -782,7 +783,8 @@ class I2c(Peripheral):
                         self.rx_busy = True
                     elif self.cr1 & (1 << 9):
                         self._stop()
-            self._progress()
+            # (the next byte is still on the bus: it completes when the core next reads
+            # SR1 or SR2, so an ACK cleared or a STOP set before that applies to it)
             return v
         if off == 0x14:
             self._progress()

@@ -31,8 +31,10 @@ from .messages import ENUM_MEMBERS, ENUMS, MESSAGES
 
 #: what a recorder is given with each chunk of the wire (the record kinds of a capture
 #: file, wmrtrack.boards.capture): a received frame, the bytes left unframed at the end, a
-#: frame received past its buffer (an overrun's continuation), a frame sent
-FRAME, TAIL, OVERRUN, SENT = 0, 1, 2, 3
+#: frame received past its buffer (an overrun's continuation), a frame sent; and, from the
+#: virtual HIL only, a SENSOR_FRAME of what its models gave the image's sensors in a period
+#: (never on the wire)
+FRAME, TAIL, OVERRUN, SENT, MODELS = 0, 1, 2, 3, 4
 
 BY_ID = {m.id: m for m in MESSAGES.values()}
 

@@ -112,6 +112,7 @@ class RawSensors:
         frame["enc_R"] = (np.floor(f.enc_sign_R * phiR * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
         frame["enc_fresh"] = (~self._drop("enc_dropout", s.enc_dropout)).astype(np.uint8)
         dps = np.degrees(omega) + s.gyro_bias_dps + self._normal("gyro_noise", s.gyro_noise_dps)[0]
+        self.gyro_dps = dps          # the physical rate sampled (the HIL's MPU-9150 quantises it itself)
         raw = np.clip(np.round(dps * self.lsb), -32768, 32767)
         frame["gyro_zout_h"], frame["gyro_zout_l"] = _i16_bytes_be(raw)
         frame["imu_fresh"] = (~self._drop("imu_dropout", s.imu_dropout)).astype(np.uint8)
