@@ -29,6 +29,7 @@ void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
     if (c->stop_next || c->cycles >= c->deadline) {
         c->stop = c->stop_next ? HIL_STOP_REQUESTED : HIL_STOP_DEADLINE;
         c->stop_next = 0u;
+        c->next_pc = (uint32_t)address;
         (void)c->api.emu_stop(uc);
         return;
     }
@@ -40,6 +41,7 @@ void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
         c->executed[offset >> 1] = 1u;
         if (op == OPCODE_WFI) {
             c->stop = HIL_STOP_WFI;          /* unicorn returns right after a WFI */
+            c->next_pc = (uint32_t)address + 2u;
         } else if (op == OPCODE_CPSIE_I && c->irq_waiting) {
             c->stop_next = 1u;               /* the waiting interrupt is taken after it */
         }
@@ -55,12 +57,20 @@ void hil_intr_hook(void *uc, uint32_t intno, void *user)
     (void)c->api.reg_read_batch(uc, &c->regs.pc, vals, 1);
     if (pc >= EXC_RETURN_MIN) {
         /* a branch to EXC_RETURN in handler mode (bit 0 of the value is the Thumb bit
-         * the branch consumed) */
-        c->stop = hil_exception_return(c, uc, pc | 1u) == 0 ? HIL_STOP_RETURN : HIL_STOP_UNSUPPORTED;
+         * the branch consumed): done here, and the core goes on unless the host has an
+         * exception to take next (tail-chaining is its to decide) */
+        if (hil_exception_return(c, uc, pc | 1u) != 0) {
+            c->stop = HIL_STOP_UNSUPPORTED;
+        } else if (c->pending_any) {
+            c->stop = HIL_STOP_RETURN;
+        } else {
+            return;
+        }
     } else {
         c->stop = HIL_STOP_EXCEPTION;
         c->intno = intno;
         c->pc = pc;
+        c->next_pc = pc;
     }
     (void)c->api.emu_stop(uc);
 }
@@ -142,6 +152,7 @@ int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t ret
         v[3] = control & ~CONTROL_FPCA;
         ids2[4] = c->regs.pc;
         v[4] = vector & ~1u;
+        c->next_pc = v[4];
         for (i = 0; i < 5; ++i) {
             vp[i] = &v[i];
         }
@@ -182,6 +193,8 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
         vals[i] = &frame[i];
     }
     frame[6] &= ~1u;
+    c->next_pc = frame[6];
+    c->returns += 1u;
     sp += 4u * words + ((frame[7] & XPSR_ALIGNED_BIT) ? 4u : 0u);
     frame[7] &= ~XPSR_ALIGNED_BIT;
     frame[7] |= XPSR_T_BIT;

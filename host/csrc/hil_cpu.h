@@ -52,7 +52,7 @@ enum {
     HIL_STOP_WFI = 2,       /* a WFI executed: the core sleeps until an interrupt */
     HIL_STOP_REQUESTED = 3, /* stop_next was set: by the host (a model changed what the core
                                must see now) or after a CPSIE while an interrupt waits */
-    HIL_STOP_RETURN = 4,    /* an exception returned (EXC_RETURN) */
+    HIL_STOP_RETURN = 4,    /* an exception returned (EXC_RETURN) with another one pending */
     HIL_STOP_EXCEPTION = 5, /* the core raised an exception of its own (intno, pc) */
     HIL_STOP_UNSUPPORTED = 6 /* an exception return or entry this model does not do */
 };
@@ -64,7 +64,10 @@ typedef struct {
     uint64_t instructions;  /* instructions executed since power-on */
     uint64_t deadline;      /* no instruction starts at cycles >= deadline */
     uint32_t pc;            /* the instruction executing now (exact in MMIO callbacks) */
+    uint32_t next_pc;       /* where execution resumes after the last stop (no register read) */
     uint32_t irq_waiting;   /* host: an enabled interrupt is pending behind PRIMASK */
+    uint32_t pending_any;   /* host: an enabled exception is pending (stop after a return) */
+    uint32_t returns;       /* exception returns done since the host last looked */
     uint32_t stop;          /* HIL_STOP_* of the last stop */
     uint32_t stop_next;     /* stop before the next instruction. An MMIO callback must ask
                                for its stop here, never with uc_emu_stop: stopped inside an

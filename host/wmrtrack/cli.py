@@ -280,10 +280,55 @@ def _cmd_pil(args) -> int:
     return 0 if result.ok else 1
 
 
+def _cmd_hil(args) -> int:
+    from .analysis.metrics import format_table, run_metrics
+    from .analysis.runio import check_output_path, with_mode_names, write_run
+    from .boards.pil import build_image
+    from .hil.session import run_hil
+    from .progress import Progress
+    from .scenario import load_scenario, with_duration
+
+    if args.out:
+        check_output_path(Path(args.out))
+    sc = with_duration(load_scenario(args.scenario), args.duration)
+    sc = replace(sc, controller=with_controller(sc.controller, args.controller))
+    image = build_image(Path(args.image) if args.image else None)
+    with Progress(args.quiet or args.json).stage(f"hil {sc.name}", sc.steps, "step") as bar:
+        result = run_hil(sc, image, capture=Path(args.capture) if args.capture else None, key=_key(args),
+                         progress=bar.update, results="full" if args.full_results else "digest")
+    cols = with_mode_names(result.columns)
+    if args.out and result.steps:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        write_run(Path(args.out), cols, sc.name, "hil")
+    m = run_metrics(cols) if result.steps else {}
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "controller": args.controller, "model": "hil", "out": args.out,
+                          "ok": result.ok, "lines": result.lines(), "metrics": m}, indent=2))
+    else:
+        for line in result.lines():
+            print(line)
+        if not args.quiet and m:
+            print(f"scenario {sc.name} ({sc.source}), controller {args.controller}, the image on the HIL")
+            print(format_table({f"{sc.name}/hil": m}))
+    if args.capture and not args.json:
+        print(f"wrote {args.capture}")
+    if args.out and result.steps and not args.json:
+        print(f"wrote {args.out}")
+    return 0 if result.ok else 1
+
+
 def _cmd_board(args) -> int:
     from .live import LiveStream
     from .boards.virtual_board import serve, serve_pty
     live = LiveStream(args.live) if args.live else None
+    if args.hil:
+        from .boards.pil import build_image
+        from .hil.serve import serve_pty as serve_hil
+        from .scenario import load_scenario
+        if live:
+            raise ConfigError("board --hil --live: stream from the client (`wmrtrack run --live`)")
+        return serve_hil(load_scenario(args.scenario), build_image(Path(args.image) if args.image else None),
+                         key=_key(args))
     if args.qemu:
         if live:
             raise ConfigError("board --qemu --live: QEMU's UART goes to the client alone; stream from the client "
@@ -538,16 +583,39 @@ def build_parser() -> argparse.ArgumentParser:
                    "(198 B) instead of a STEP_DIGEST (34 B) of it; either way a mismatch is reported by step and field")
     p.set_defaults(fn=_cmd_pil)
 
+    p = sub.add_parser("hil", help="the flashed image in sensors mode on the virtual HIL (an emulated STM32F407, "
+                       "every peripheral at register level) in closed loop with the simulator, bit for bit vs SIL")
+    p.add_argument("--scenario", required=True, help="scenario name or TOML path, with raw sensors "
+                   "(paper-sensors-pwm, field-raw, field)")
+    p.add_argument("--controller", default="dcl", choices=list(CONTROLLERS), help="as for `sim` (default dcl)")
+    p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.add_argument("--image", help="the firmware ELF (default: `make firmware` in the source tree, or "
+                   "$WMRTRACK_FIRMWARE)")
+    p.add_argument("--capture", help="record both directions and each period's SENSOR_FRAME of what the models gave "
+                   "the image (`wmrtrack replay` re-runs it)")
+    p.add_argument("--key", help="signing key file: the machine has it provisioned, and every frame is signed")
+    p.add_argument("--out", help="write the run to FILE.csv, FILE.npz or FILE.mcap (as `sim --out`)")
+    p.add_argument("--full-results", action="store_true", help="the image sends every step's whole STEP_RESULT "
+                   "instead of a STEP_DIGEST: a mismatch then names its field (slower)")
+    p.add_argument("--json", action="store_true", help="print the verdict and metrics as JSON")
+    p.add_argument("--quiet", action="store_true", help="no metrics table and no progress bar")
+    p.set_defaults(fn=_cmd_hil)
+
     p = sub.add_parser("board", help="a board to talk to without hardware: the firmware application on the host "
-                       "board (virtual), or the firmware image on QEMU")
+                       "board (virtual), the firmware image on QEMU, or on the virtual HIL")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--listen", help="tcp://127.0.0.1:PORT: serve clients one at a time, each a fresh boot")
     g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal, a serial line for every "
                    "command (its path is printed alone on the first line)")
     g.add_argument("--qemu", action="store_true", help="not the host board: the STM32F407 image on QEMU, its "
                    "USART1 at the socket:// URL printed alone on the first line")
-    p.add_argument("--image", help="with --qemu: the firmware ELF to run (default: `make firmware` in the source "
-                   "tree, or $WMRTRACK_FIRMWARE)")
+    g.add_argument("--hil", action="store_true", help="the STM32F407 image on the virtual HIL (every peripheral "
+                   "modelled, --scenario's robot behind its pins), paced to real time, on a new pseudo-terminal "
+                   "whose path is printed alone on the first line: `run --input sensors` rehearses the robot")
+    p.add_argument("--scenario", default="field", help="with --hil: the robot behind the pins (plant, sensors; "
+                   "default field)")
+    p.add_argument("--image", help="with --qemu or --hil: the firmware ELF to run (default: `make firmware` in "
+                   "the source tree, or $WMRTRACK_FIRMWARE)")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="(host board) also stream every frame it sends as "
                    "JSON over UDP, for PlotJuggler's UDP server or any listener")
@@ -619,8 +687,16 @@ def main(argv: list[str] | None = None) -> int:
     from .core import CoreBuildError
     from .boards.capture import CaptureError
     from .proto.keys import KeyError_
+    from .hil.cpu import HilBuildError, ImageError, MachineStop
+    from .hil.session import HilError
     try:
         return args.fn(args)
+    except MachineStop as exc:
+        print(f"wmrtrack: the HIL machine stopped: {exc}", file=sys.stderr)
+        return 1
+    except (HilError, HilBuildError, ImageError) as exc:
+        print(f"wmrtrack: error: {exc}", file=sys.stderr)
+        return 2
     except BrokenPipeError:
         # the reader went away (`wmrtrack sim --json | head`): nothing more to say, and
         # Python's own flush at exit must not complain either

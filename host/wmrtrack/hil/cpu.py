@@ -58,6 +58,10 @@ class MachineStop(RuntimeError):
     exception the core cannot take): it stops, never guesses."""
 
 
+class ImageError(ValueError):
+    """A file that is not an STM32F407 image (not an ELF, not ARM, nothing in its flash)."""
+
+
 class HilBuildError(RuntimeError):
     """The native part (wmrtrack._hil) is missing or stale."""
 
@@ -100,18 +104,18 @@ class Image:
             with open(path, "rb") as fh:
                 elf = ELFFile(fh)
                 if elf["e_machine"] != "EM_ARM" or elf.elfclass != 32:
-                    raise MachineStop(f"{path}: not a 32-bit ARM ELF ({elf['e_machine']}, ELF{elf.elfclass})")
+                    raise ImageError(f"{path}: not a 32-bit ARM ELF ({elf['e_machine']}, ELF{elf.elfclass})")
                 segments = [(seg["p_paddr"], seg.data()) for seg in elf.iter_segments()
                             if seg["p_type"] == "PT_LOAD" and seg["p_filesz"]]
                 symtab = elf.get_section_by_name(".symtab")
                 syms = list(symtab.iter_symbols()) if symtab is not None else []
         except (ELFError, struct.error) as exc:
-            raise MachineStop(f"{path}: not an ELF file ({exc})") from None
+            raise ImageError(f"{path}: not an ELF file ({exc})") from None
         functions = sorted((s["st_value"] & ~1, s["st_size"], s.name) for s in syms
                            if s["st_info"]["type"] == "STT_FUNC" and s.name)
         symbols = {s.name: s["st_value"] for s in syms if s.name}
         if not any(FLASH_BASE <= a < FLASH_BASE + FLASH_SIZE for a, _ in segments):
-            raise MachineStop(f"{path}: no segment in the STM32F407's flash (0x08000000): not an image for this board")
+            raise ImageError(f"{path}: no segment in the STM32F407's flash (0x08000000): not an image for this board")
         return cls(Path(path), segments, functions, symbols)
 
     def function_at(self, pc: int) -> str:
@@ -331,6 +335,8 @@ class Cpu:
         uc.reg_write(A.UC_ARM_REG_SP, sp & ~3)
         uc.reg_write(A.UC_ARM_REG_LR, 0xFFFFFFFF)
         uc.reg_write(A.UC_ARM_REG_PC, pc & ~1)
+        self.c.next_pc = pc & ~1
+        self.c.returns = 0
         self.sleeping = False
         self.c.stop_next = 0
         self.c.irq_waiting = 0
@@ -405,44 +411,47 @@ class Cpu:
     def run(self, until: int) -> None:
         """Run to core cycle ``until`` (events fired, interrupts taken, sleep skipped).
         Raises MachineStop when the machine met what it does not model."""
-        A, uc, c = self.A, self.uc, self.c
+        A, uc, c, lib, nvic = self.A, self.uc, self.c, self.native.lib, self.scs.nvic
+        events = self.events
         while True:
+            if c.returns:
+                for _ in range(c.returns):
+                    nvic.returned()
+                c.returns = 0
             if self.stopped is not None:
                 raise MachineStop(self.stopped)
-            self.events.fire_due(c.cycles)
+            events.fire_due(c.cycles)
             if self.reset_request is not None:
                 flags, self.reset_request = self.reset_request, None
                 self.system_reset(flags)
                 continue
             if c.cycles >= until:
                 return
-            exc = self.scs.nvic.candidate()
+            exc = nvic.candidate() if nvic.pending else None
             if exc is not None and (exc in (NMI, HARDFAULT) or not uc.reg_read(A.UC_ARM_REG_PRIMASK)):
-                pc = uc.reg_read(A.UC_ARM_REG_PC)
-                if uc.reg_read(A.UC_ARM_REG_XPSR) & 0x0600FC00 and not self.sleeping:
+                if not self.sleeping and uc.reg_read(A.UC_ARM_REG_XPSR) & 0x0600FC00:
                     # inside an IT block: one more instruction, then look again
-                    self._execute(pc, c.cycles + 1)
+                    self._execute(c.next_pc, c.cycles + 1)
                     continue
                 self.sleeping = False
-                self._enter(exc, pc)
+                self._enter(exc, c.next_pc)
                 continue
             c.irq_waiting = 1 if exc is not None else 0
-            nxt = min(self.events.next_time(), until)
+            c.pending_any = 1 if nvic.pending else 0
+            nxt = min(events.next_time(), until)
             if self.sleeping:
                 if exc is not None:          # pending and enabled: WFI wakes, PRIMASK or not
                     self.sleeping = False
                     continue
                 c.cycles = max(c.cycles, nxt)
                 continue
-            self._execute(uc.reg_read(A.UC_ARM_REG_PC), nxt)
+            self._execute(c.next_pc, nxt)
             stop = c.stop
-            if stop == self.native.lib.HIL_STOP_WFI:
+            if stop == lib.HIL_STOP_WFI:
                 self.sleeping = True
-            elif stop == self.native.lib.HIL_STOP_RETURN:
-                self.scs.nvic.returned()
-            elif stop == self.native.lib.HIL_STOP_EXCEPTION:
+            elif stop == lib.HIL_STOP_EXCEPTION:
                 self._core_exception(c.intno, c.pc)
-            elif stop == self.native.lib.HIL_STOP_UNSUPPORTED:
+            elif stop == lib.HIL_STOP_UNSUPPORTED:
                 self._stop_machine(f"an exception entry or return the model does not do (EXC_RETURN "
                                    f"{c.exc_return:#010x}, process stack?) ({self.where()})")
 

@@ -19,7 +19,7 @@ import random
 from dataclasses import dataclass
 from pathlib import Path
 
-from .cpu import CORE_HZ, Bus, Cpu, Image
+from .cpu import CORE_HZ, FLASH_BASE, Bus, Cpu, Image
 from .devices import Ak8975, Encoder, Mpu9150, UwbModule
 from .stm32f4 import FlashInterface, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
 
@@ -54,11 +54,16 @@ class Machine:
     words (a fresh seed per power-on: ``boot_seed``)."""
 
     def __init__(self, image: Path | Image, cpr: float = 1320.0, anchors=((0.0, 0.0), (4.82, 0.0), (0.0, 3.52)),
-                 seed: int = 0, wiring: Wiring = Wiring(), hse_starts: bool = True):
+                 seed: int = 0, wiring: Wiring = Wiring(), hse_starts: bool = True, key: bytes | None = None):
         self.image = image if isinstance(image, Image) else Image.load(Path(image))
         self.wiring = wiring
         self.bus = Bus()
         self.cpu = cpu = Cpu(self.image, self.bus)
+        if key is not None:                              # the key sector, as `make provision` writes it
+            from ..proto.keys import KEYSTORE_ADDRESS, key_image
+            record = key_image(key)
+            at = KEYSTORE_ADDRESS - FLASH_BASE
+            cpu.flash[at:at + len(record)] = record
         self.rcc = Rcc(cpu, hse_starts=hse_starts)
         self.bus.add(self.rcc)
         self.bus.rcc = self.rcc

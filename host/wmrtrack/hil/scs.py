@@ -54,7 +54,9 @@ class Nvic:
     def set_pending(self, exc: int) -> None:
         if exc not in self.pending:
             self.pending.add(exc)
-            self.cpu.request_stop()
+            self.cpu.c.pending_any = 1
+            if exc < IRQ0 or exc - IRQ0 in self.enabled:
+                self.cpu.request_stop()
 
     # -- what the core does
     def group_priority(self, exc: int) -> int:

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ..boards.capture import CaptureWriter, read_capture
-from ..boards.operate import MODE_START, MODE_STOP, check_protocol, configure, outputs_at_zero, read_params, set_streams
+from ..boards.operate import MODE_START, MODE_STOP, BoardError, check_protocol, configure, outputs_at_zero, read_params, set_streams
 from ..boards.replay import replay
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS
 from ..golden.frontend import RAW_FIELDS
@@ -80,8 +80,9 @@ class Robot:
     """The plant and its sensors behind the machine's pins (see the module's docstring),
     and the record of what the image was given: one SENSOR_FRAME per period (``on_frame``)."""
 
-    def __init__(self, sc: Scenario, machine: Machine, seed: int):
+    def __init__(self, sc: Scenario, machine: Machine, seed: int, held: bool = True, record: bool = True):
         self.sc, self.machine = sc, machine
+        self.record = record
         self.Ts = sc.controller.Ts
         f = sc.controller.frontend
         init = np.array([[getattr(sc.initial, s)] for s in STATE_FIELDS], float)
@@ -93,7 +94,7 @@ class Robot:
         machine.enc_L.edges_per_rev = machine.enc_R.edges_per_rev = float(f.cpr)
         self.tau_max = float(sc.controller.tau_max)
         self.ticks = 0                       # SysTick wraps since boot = the image's period k
-        self.held = True                     # the plant is held until the controller starts
+        self.held = held                     # the plant is held until the controller starts
         self._release_next = False
         self.started_at: int | None = None   # the tick of the first period in RUN
         self.states: list[np.ndarray] = []   # the plant's state at each tick, from the start
@@ -123,12 +124,13 @@ class Robot:
                 self.on_frame(self.ticks - 1, self._open)
         if not self.held:
             duties = m.wheel_duties(now)
-            self.duties.append(duties)
             self.plant.advance(self.ticks, self.Ts, self._command(duties), None)
+            if self.record:
+                self.duties.append(duties)
         if self._release_next:
             self._release_next, self.held = False, False
             self.started_at = self.ticks
-        if not self.held:
+        if not self.held and self.record:
             self.states.append(self.plant.state[:, 0].copy())
         sim = self.sensors.frame(self.ticks, self.plant.state)
         m.enc_L.angle, m.enc_R.angle = float(self.plant.state[5, 0]), float(self.plant.state[6, 0])
@@ -205,6 +207,14 @@ class HilResult:
         return out
 
 
+def machine_for(sc: Scenario, image: Path, key: bytes | None = None) -> Machine:
+    """The board for ``sc``'s robot: its encoders' CPR and the UWB anchors from the
+    controller's front-end (the hardware the firmware is configured for), the RNG's
+    seed from the scenario, the signing key in its sector as `make provision` writes it."""
+    f = sc.controller.frontend
+    return Machine(image, cpr=float(f.cpr), anchors=tuple(tuple(a) for a in f.anchors), seed=sc.seed, key=key)
+
+
 def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes | None = None,
             progress=None, configure_machine=None, results: str = "digest") -> HilResult:
     """Run ``sc`` on the HIL (see the module's docstring); ``configure_machine(machine, robot)``
@@ -213,7 +223,7 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     check_scenario(sc)
     t0 = time.monotonic()
     f = sc.controller.frontend
-    machine = Machine(image, cpr=float(f.cpr), anchors=tuple(tuple(a) for a in f.anchors), seed=sc.seed)
+    machine = machine_for(sc, image, key)
     robot = Robot(sc, machine, sc.seed)
     tmp = None
     if capture is None:
@@ -236,11 +246,12 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     try:
         h = link.hello(attempts=3, wait=0.5, boot_wait=0.5)
         if h is None:
-            raise HilError("the image sent no HELLO on the HIL")
+            raise BoardError("the image sent no HELLO on the HIL")
         check_protocol(h)
         calibration = _calibration(link)
         if h.values["missing"]:
-            raise HilError(f"the image reports missing peripherals on the HIL: {bits_named('peripheral', h.values['missing'])}")
+            raise BoardError(f"the image reports missing peripherals on the HIL: "
+                             f"{bits_named('peripheral', h.values['missing'])}")
         set_streams(link, "sensors", results, 0, 20, 500)
         configure(link, sc)
         read_params(link)
@@ -270,7 +281,7 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     except MachineStop:
         raise
     except LinkError as exc:
-        raise HilError(f"the image on the HIL: {exc}") from None
+        raise BoardError(f"the image on the HIL: {exc}") from None
     finally:
         recorder.close()
     result = replay(read_capture(capture), keep=True)

@@ -632,7 +632,6 @@ class Usart(Peripheral):
                 raise Unmodelled(off, f"{self.name}: parity is not modelled")
             self.cr1 = cr1
             self._update_irq()
-            self.cpu.request_stop()
         elif off == 0x10:
             self.cr2 = _merge(self.cr2, value, mask)
             if self.cr2 & (1 << 11):

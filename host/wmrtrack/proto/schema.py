@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 
 #: struct codes of the wire types (f32 travels as its bits)
 WIRE = {"u8": "B", "u16": "H", "u32": "I", "i8": "b", "i16": "h", "i32": "i", "f32": "I"}
@@ -12,13 +13,15 @@ WIRE = {"u8": "B", "u16": "H", "u32": "I", "i8": "b", "i16": "h", "i32": "i", "f
 
 @dataclass(frozen=True)
 class FieldDef:
+    # (frozen, yet cached_property works: it writes the instance's __dict__ directly;
+    # the properties are read per field of every frame decoded)
     name: str
     type: str
     map: str | None = None      # the member of the C struct it mirrors
     scale: float | None = None  # fixed point: value = raw * scale
     unit: str = ""
 
-    @property
+    @cached_property
     def text_max(self) -> int | None:
         m = re.fullmatch(r"char\[(\d+)\]", self.type)
         return int(m.group(1)) if m else None
@@ -33,7 +36,7 @@ class MessageDef:
     doc: str
     fields: tuple[FieldDef, ...]
 
-    @property
+    @cached_property
     def fixed_format(self) -> str:
         return "<" + "".join(WIRE[f.type] for f in self.fields if f.text_max is None)
 
