@@ -11,7 +11,8 @@ missing, but fails under CI=true, where every tool must be installed.
 and 20 times the examples; it wins over CI=true's derandomized profile.
 
 Tiers (markers, pyproject.toml): ``arm`` needs the ARM cross-compiler, ``qemu`` QEMU
-(and so the image), ``fuzz`` clang with libFuzzer, ``slow`` takes more than about 10 s
+(and so the image), ``hil`` runs the image on the virtual HIL (tests/test_hil.py; the
+image, so ``arm`` too), ``fuzz`` clang with libFuzzer, ``slow`` takes more than about 10 s
 on a 2-core machine; ``fast`` is given here to every test that is none of these (``make
 test-fast``: the inner loop, no tool beyond gcc). A test that asks ``require_tool`` for a
 tool its markers do not name fails, so the fast tier can never come to need one.
@@ -53,7 +54,7 @@ WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 #: the marker a test must carry to use each tool (gcc is everyone's: it builds the extension)
 TOOL_MARKERS = {"arm-none-eabi-gcc": "arm", "arm-none-eabi-objdump": "arm", "qemu-system-arm": "qemu",
                 "clang": "fuzz", "gcc": None}
-TIER_MARKERS = ("arm", "qemu", "fuzz", "slow")
+TIER_MARKERS = ("arm", "qemu", "fuzz", "slow", "hil")
 #: fixtures that take 10 s or more to make (setup in a full run's --durations): a test that
 #: uses one is slow however quick its own body, whichever test happens to make it first
 SLOW_FIXTURES = {"comparison", "paper_runs", "sensor_runs", "paper_run"}

@@ -251,8 +251,13 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
          * that asks later, the LOG tells the whole record once */
         board_fault_record_t r;
         int have = board_fault_record_take(&r);
+        static const uint8_t delimiter = 0u;
         app->fault_exception = (uint16_t)(have ? r.exception : 0u);
         app->fault_pc = have ? r.pc : 0u;
+        /* a delimiter first: a reset that cut a frame short left its head on the line,
+         * and the host's decoder would join it to this HELLO and lose both (the virtual
+         * HIL's reset tests found it); an empty frame is nothing to any decoder */
+        (void)board_link_write(&delimiter, 1u);
         send_hello(app);
         if (have) {
             report_fault_record(app, &r);

@@ -19,6 +19,34 @@ static uint16_t halfword_at(const hil_cpu_t *c, uint64_t offset)
     return (uint16_t)(c->code[offset] | (c->code[offset + 1u] << 8));
 }
 
+/* Thumb: a halfword 0b11101, 0b11110 or 0b11111 in its top bits starts a 32-bit instruction. */
+static uint32_t size_at(const hil_cpu_t *c, uint64_t address)
+{
+    uint64_t offset = address - c->code_base;
+    if (address < c->code_base || offset + 2u > c->code_size) {
+        return 2u;
+    }
+    return (halfword_at(c, offset) >> 11) >= 0x1Du ? 4u : 2u;
+}
+
+/* The IT block's instructions up to `address` that ran no hook (condition failed) are
+ * counted as executed; `address` itself, if it is the next of the block, is passed. */
+static void account_it_block(hil_cpu_t *c, uint64_t address)
+{
+    while (c->it_left > 0u && c->it_next < address) {
+        c->cycles += 1u;
+        c->instructions += 1u;
+        c->it_next += size_at(c, c->it_next);
+        c->it_left -= 1u;
+    }
+    if (c->it_left > 0u && c->it_next == address) {
+        c->it_next += size_at(c, address);
+        c->it_left -= 1u;
+    } else if (c->it_left > 0u) {
+        c->it_left = 0u;                     /* left the block (an exception): nothing more to count */
+    }
+}
+
 void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
 {
     hil_cpu_t *c = (hil_cpu_t *)user;
@@ -33,13 +61,19 @@ void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
         (void)c->api.emu_stop(uc);
         return;
     }
+    account_it_block(c, address);
     c->cycles += 1u;
     c->instructions += 1u;
     c->pc = (uint32_t)address;
     if (address >= c->code_base && offset + 2u <= c->code_size) {
         uint16_t op = halfword_at(c, offset);
         c->executed[offset >> 1] = 1u;
-        if (op == OPCODE_WFI) {
+        if ((op & 0xFF00u) == 0xBF00u && (op & 0xFu) != 0u) {
+            /* IT: its mask's lowest set bit says how many instructions follow (4 .. 1) */
+            uint32_t mask = op & 0xFu;
+            c->it_left = (mask & 1u) ? 4u : (mask & 2u) ? 3u : (mask & 4u) ? 2u : 1u;
+            c->it_next = (uint32_t)address + 2u;
+        } else if (op == OPCODE_WFI) {
             c->stop = HIL_STOP_WFI;          /* unicorn returns right after a WFI */
             c->next_pc = (uint32_t)address + 2u;
         } else if (op == OPCODE_CPSIE_I && c->irq_waiting) {

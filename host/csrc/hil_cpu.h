@@ -3,7 +3,9 @@
  * Unicorn (PyPI) executes the instructions; what has to happen once per instruction or
  * once per exception would cost microseconds each as Python callbacks, so it is here:
  *
- * - The clock. A code hook counts every instruction executed: the time base is one
+ * - The clock. A code hook counts every instruction executed, and the instructions of
+ *   an IT block whose condition failed too (unicorn runs no hook for those; the core
+ *   and QEMU's icount spend one on each): the time base is one
  *   instruction = one cycle of the 168 MHz core clock, as QEMU's `-icount shift=0` and
  *   the PIL tests count (a WFI sleep advances `cycles` by the time slept). The hook
  *   stops the emulation before the instruction that would pass `deadline` (the next
@@ -75,6 +77,8 @@ typedef struct {
                                instructions of the block a second time (seen) */
     uint32_t intno;         /* HIL_STOP_EXCEPTION: unicorn's exception number */
     uint32_t exc_return;    /* the last EXC_RETURN taken */
+    uint32_t it_left;       /* instructions of the current IT block not yet accounted */
+    uint32_t it_next;       /* the address of the next of them */
     const uint8_t *code;    /* the code region's bytes (flash), for the opcode checks */
     uint64_t code_base, code_size;
     uint8_t *executed;      /* code_size / 2 bytes: 1 where an instruction executed */

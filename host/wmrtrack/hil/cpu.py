@@ -345,6 +345,7 @@ class Cpu:
         """A system reset (SYSRESETREQ, the watchdog, a brown-out): every peripheral and the
         core back to reset, SRAM kept, the reset flags left in RCC_CSR."""
         self.events.clear()
+        self.last_reset_flags = csr_flags
         for fn in self.on_reset:
             fn()
         for p in set(self.bus.blocks.values()):
@@ -456,7 +457,7 @@ class Cpu:
                                    f"{c.exc_return:#010x}, process stack?) ({self.where()})")
 
     def _execute(self, pc: int, deadline: int) -> None:
-        from unicorn import UcError
+        from unicorn import UC_ERR_INSN_INVALID, UcError
         c = self.c
         c.deadline = deadline
         c.stop = 0
@@ -471,6 +472,10 @@ class Cpu:
                 address, kind = self._bus_fault
                 self._bus_fault = None
                 self.scs.fault(CFSR_PRECISERR | CFSR_BFARVALID, bfar=address)
+                self._enter(HARDFAULT, c.pc)
+                return
+            if exc.errno == UC_ERR_INSN_INVALID:        # UDF or no such encoding: UsageFault UNDEFINSTR
+                self.scs.fault(CFSR_UNDEFINSTR)
                 self._enter(HARDFAULT, c.pc)
                 return
             self._stop_machine(f"unicorn stopped: {exc} ({self.where()})")

@@ -117,7 +117,7 @@ class Machine:
         self.uwb_uart.pins_routed = uwb_routed
 
     def _on_reset(self) -> None:
-        self.resets.append((self.cpu.seconds(), self.cpu.reset_request or 0))
+        self.resets.append((self.cpu.seconds(), self.cpu.last_reset_flags))
 
     # ---- the host link
     def link_in(self, data: bytes) -> None:
@@ -147,6 +147,16 @@ class Machine:
             port, pin = self._pin(direction)
             out.append(-d if port.level(pin) else d)
         return out[0], out[1]
+
+    def patch(self, address: int, data: bytes) -> bytes:
+        """Overwrite flash at ``address`` (fault injection, as a debugger writes memory);
+        returns the bytes it replaced. The translated code there is dropped."""
+        at = address - FLASH_BASE
+        old = bytes(self.cpu.flash[at:at + len(data)])
+        self.cpu.flash[at:at + len(data)] = data
+        self.cpu.uc.ctl_remove_cache(address, address + len(data))
+        self.cpu.uc.ctl_remove_cache(at, at + len(data))          # and at its alias at 0
+        return old
 
     def run_for(self, seconds: float) -> None:
         self.cpu.run(self.cpu.now + int(round(seconds * CORE_HZ)))

@@ -43,6 +43,7 @@ from ..golden.controller import FLOAT_FIELDS, INT_FIELDS
 from ..golden.frontend import RAW_FIELDS
 from ..proto import codec
 from ..proto.link import Link, LinkError, bits_named
+from ..proto.messages import ENUM_MEMBERS
 from ..scenario import Scenario
 from ..sim.actuators import IdealTorque
 from ..sim.cplant import make_plant
@@ -51,6 +52,9 @@ from ..sim.sensors import RawSensors
 from .cpu import CORE_HZ, MachineStop
 from .machine import Machine
 from .port import HilPort
+
+#: fault code -> its name in the schema (stale_imu, ...)
+ENUM_NAMES = {enum: {v: k for k, v in members.items()} for enum, members in ENUM_MEMBERS.items()}
 
 #: TIM1's compare beyond which a wheel counts as driven (the application's rule,
 #: firmware/app/wmr_app.c encoders_counting: a quarter of full duty)
@@ -178,7 +182,11 @@ class HilResult:
     cycles_total: list[int] = field(default_factory=list)
     seconds: float = 0.0
     simulated: float = 0.0
-    fault: str | None = None
+    fault: str | None = None          # the FAULT the image reported (its name), if any
+    fault_step: int | None = None
+    started_at: int | None = None     # the image's period k of the run's first step
+    duties: list = field(default_factory=list)    # what the motors got, per period from the start
+    machine: object = None
     machine_stats: dict = field(default_factory=dict)
 
     @property
@@ -189,7 +197,7 @@ class HilResult:
         out = [str(self.replay).replace("replay bit-exact", "HIL == SIL bit-exact")
                + " (the image's STEP_DIGESTs against the C core fed the models' SENSOR_FRAMEs)"]
         if self.fault:
-            out.append(f"the image faulted: {self.fault}")
+            out.append(f"the image faulted: {self.fault} at step {self.fault_step - (self.started_at or 0)}")
         if self.calibration:
             n, counts = self.calibration
             out.append(f"instrument: a {n}-instruction loop in the image reads {counts} counts "
@@ -242,7 +250,7 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     if configure_machine is not None:
         configure_machine(machine, robot)
     link = Link("hil", port=port, key=key, timeout=0.01, ack_timeout=0.5)
-    fault = None
+    fault = fault_step = None
     try:
         h = link.hello(attempts=3, wait=0.5, boot_wait=0.5)
         if h is None:
@@ -263,19 +271,18 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
             if machine.cpu.now >= next_beat:
                 link.send("HEARTBEAT", **codec.values("HEARTBEAT", uptime_ms=int(machine.cpu.seconds() * 1000)))
                 next_beat = machine.cpu.now + int(0.1 * CORE_HZ)
-            m = link.recv(0.0)
-            while m is not None:
+            machine.cpu.run(machine.cpu.now + int(0.01 * CORE_HZ))
+            for m in link.drain():
                 if m.name in ("STEP_DIGEST", "STEP_RESULT"):
                     digests[m.values["k"]] = m
                     if progress is not None and m.values["k"] >= robot.started_at:
                         progress(1)
                 elif m.name == "FAULT":
-                    fault = f"{m.values['reason']} (code {m.values['code']}) at step {m.values['step']}"
-                m = link.recv(0.0)
+                    fault = ENUM_NAMES["fault"].get(m.values["code"], str(m.values["code"]))
+                    fault_step = m.values["step"]
             if fault:
+                machine.cpu.run(machine.cpu.now + int(0.02 * CORE_HZ))     # the outputs after it, on record
                 break
-            port.read(0)
-            machine.cpu.run(machine.cpu.now + int(0.001 * CORE_HZ))
         link.command("SET_MODE", mode=MODE_STOP)
         outputs_at_zero(link)
     except MachineStop:
@@ -292,7 +299,8 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     cycles = [digests[k].values["cycles"] for k in sorted(digests) if k >= robot.started_at]
     totals = [digests[k].values["cycles_total"] for k in sorted(digests) if k >= robot.started_at]
     return HilResult(sc.name, steps, columns, result, calibration, dict(h.values), cycles, totals,
-                     time.monotonic() - t0, machine.cpu.seconds(), fault,
+                     time.monotonic() - t0, machine.cpu.seconds(), fault, fault_step, robot.started_at,
+                     robot.duties, machine,
                      {"instructions": int(machine.cpu.c.instructions), "cycles": int(machine.cpu.now),
                       "usart1_garbled": machine.link.garbled, "usart2_overruns": machine.uwb_uart.overruns,
                       "mpu_sample_rate_hz": machine.mpu.sample_rate_hz(), "i2c_scl_hz": machine.i2c.scl_hz()})
@@ -309,8 +317,8 @@ def _start(link: Link, robot: Robot, calib_samples: int) -> None:
     """The start once the gyro has calibrated (the image refuses it before: not ready)."""
     first = robot.ticks
     while robot.ticks < first + calib_samples + 1:
-        link.port.read(0)
-        robot.machine.cpu.run(robot.machine.cpu.now + int(0.001 * CORE_HZ))
+        robot.machine.cpu.run(robot.machine.cpu.now + int(0.01 * CORE_HZ))
+        link.drain()                        # (the capture has them; nothing here waits for one)
     link.command("SET_MODE", mode=MODE_START)
     robot.release()
     while robot.started_at is None:

@@ -213,6 +213,20 @@ class Link:
                 self.observer(m)
             self.inbox.append(m)
 
+    def drain(self) -> list[codec.Message]:
+        """Decode every byte the port holds now, without waiting; returns every queued
+        message, oldest first, and empties the queue."""
+        wait = self.port.timeout
+        self.port.timeout = 0
+        try:
+            while self.port.in_waiting:
+                self._pump()
+        finally:
+            self.port.timeout = wait
+        out = list(self.inbox)
+        self.inbox.clear()
+        return out
+
     def latest(self, name: str, timeout: float = 0.0) -> codec.Message | None:
         """The newest queued ``name`` stream message, dropping older ones (latest wins)."""
         self.recv(timeout, match=lambda m: False)

@@ -1,0 +1,399 @@
+"""The image users flash, on the virtual HIL (host/wmrtrack/hil): booted with every
+peripheral modelled, run in sensors mode in closed loop with the plant and held bit for
+bit to the C core fed what the models gave it, held to QEMU in frames mode, and made to
+fail at the register level, each fault ending as the firmware documents with the motors'
+PWM at zero as the TIM1 model and the GPIO pins show it (not as the image reports it).
+
+`make hil-long` runs the closed-loop checks at the scenarios' full duration."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import WMRTRACK
+
+pytestmark = pytest.mark.hil
+
+#: `make hil-long` sets it: the scenarios' own durations instead of these
+FULL = os.environ.get("WMRTRACK_HIL_FULL") == "1"
+
+
+def _scenario(name, duration):
+    from wmrtrack.scenario import load_scenario, with_duration
+    sc = load_scenario(name)
+    return sc if FULL else with_duration(sc, duration)
+
+
+def _after_start(n, fn):
+    """A configure_machine that calls fn(machine, robot) once, n periods after the start."""
+    def conf(machine, robot):
+        tick = robot.tick
+
+        def wrapped(now):
+            tick(now)
+            if robot.started_at is not None and robot.ticks == robot.started_at + n:
+                fn(machine, robot)
+        machine.cpu.scs.systick.listeners[machine.cpu.scs.systick.listeners.index(tick)] = wrapped
+    return conf
+
+
+def _boot(sc, image, conf=None, key=None):
+    """A machine with the scenario's robot, booted far enough to have sent HELLO; and its Link."""
+    from wmrtrack.hil.port import HilPort
+    from wmrtrack.hil.session import Robot, machine_for
+    from wmrtrack.proto.link import Link
+    machine = machine_for(sc, image, key)
+    robot = Robot(sc, machine, sc.seed)
+    if conf is not None:
+        conf(machine, robot)
+    link = Link("hil", port=HilPort(machine), timeout=0.01, ack_timeout=0.5, key=key)
+    return machine, robot, link
+
+
+def _hello(link):
+    m = link.hello(attempts=3, wait=0.5, boot_wait=0.5)
+    assert m is not None, "no HELLO"
+    return m.values
+
+
+def _outputs_zero_from(result, step):
+    """What the motor drivers got (read from TIM1 and the pins) from the period after
+    ``step`` (the image's k) on: every duty 0."""
+    first = step - result.started_at
+    assert first < len(result.duties), "the run ended before the fault's period did"
+    got = result.duties[first:]
+    assert all(d == (0.0, 0.0) for d in got), f"PWM not at zero after the fault: {got[:5]}"
+    assert result.machine.wheel_duties() == (0.0, 0.0)
+
+
+# ---- boot and closed loop ------------------------------------------------------------------------------
+
+def test_the_image_boots_with_every_peripheral_answering_and_its_instrument_calibrated(firmware_image):
+    from wmrtrack.boards.pil import BoardController
+    sc = _scenario("field", 1)
+    machine, robot, link = _boot(sc, firmware_image)
+    b = BoardController(link, timeout=2.0)
+    h = b.hello().values
+    assert h["missing"] == 0, "a peripheral the board looks for at boot is not answering on the HIL"
+    assert h["reset_cause"] == 0                  # power-on (RCC_CSR's POR flags)
+    assert h["fault_exception"] == 0
+    n, counts = b.calibration
+    # one instruction = one count, as on QEMU (test_pil.py holds QEMU to the same line): the
+    # loop's 200000 and the 9 instructions between the two reads of the counter
+    assert (n, counts) == (200_000, 200_009)
+    assert machine.mpu.sample_rate_hz() == 100.0   # SMPLRT_DIV 9 at 1 kHz (DLPF on)
+    assert machine.i2c.scl_hz() == pytest.approx(400e3)
+    assert machine.link.baud() == pytest.approx(460800, rel=0.005)
+    assert machine.uwb_uart.baud() == pytest.approx(115200, rel=0.005)
+
+
+@pytest.mark.parametrize("name, duration", [("paper-sensors-pwm", 4.0), ("field", 4.0)])
+def test_closed_loop_in_sensors_mode_is_bit_exact_with_the_c_core_fed_the_models_frames(firmware_image, name,
+                                                                                         duration):
+    from wmrtrack.hil.session import run_hil
+    sc = _scenario(name, duration)
+    r = run_hil(sc, firmware_image)
+    assert r.fault is None, r.lines()
+    assert r.replay.ok, r.replay
+    # every period from the configuration on: the standstill while the gyro calibrates, and the run
+    assert r.replay.by_digest == r.replay.steps >= sc.steps + sc.controller.frontend.gyro_calib_samples
+    assert r.steps == sc.steps
+    c = r.columns
+    # the robot followed the circle: the late position error is a few centimetres
+    late = c["t"] > min(3.0, sc.duration / 2)
+    err = np.hypot(c["x"] - c["xr"], c["y"] - c["yr"])[late]
+    assert np.all(np.isfinite(err)) and err.max() < 0.5, err.max()
+    assert np.any(np.abs(c["dutyL"]) > 0.05)
+
+
+def test_the_hil_command_prints_the_verdict_and_metrics_and_writes_a_capture_that_replays(firmware_image, tmp_path):
+    out, cap = tmp_path / "run.csv", tmp_path / "run.cap"
+    p = subprocess.run([WMRTRACK, "hil", "--scenario", "paper-sensors-pwm", "--duration", "2", "--out", out,
+                        "--capture", cap, "--image", firmware_image], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "HIL == SIL bit-exact" in p.stdout and "xe RMS" in p.stdout
+    assert out.exists() and cap.exists()
+    p = subprocess.run([WMRTRACK, "replay", cap], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "replay bit-exact" in p.stdout, p.stdout + p.stderr
+    p = subprocess.run([WMRTRACK, "metrics", out], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+
+
+@pytest.mark.parametrize("args, why", [
+    (["--scenario", "paper"], "raw sensors"),
+    (["--scenario", "paper-sensors"], "tau_max"),
+    (["--scenario", "field", "--image", "/etc/hostname"], "not an ELF"),
+    (["--scenario", "field", "--image", "/nonexistent.elf"], "does not exist"),
+])
+def test_the_hil_refuses_what_it_cannot_run_in_one_line(args, why):
+    p = subprocess.run([WMRTRACK, "hil", *args], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert why in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_an_access_no_model_covers_stops_the_machine_naming_address_instruction_and_function(firmware_image):
+    from wmrtrack.hil.cpu import MachineStop
+    sc = _scenario("field", 1)
+
+    def no_watchdog(machine, robot):
+        del machine.bus.blocks[0x4000_3000]            # IWDG
+    machine, _, link = _boot(sc, firmware_image, no_watchdog)
+    with pytest.raises(MachineStop) as exc:
+        machine.run_for(0.1)
+    text = str(exc.value)
+    assert "0x40003000" in text and "pc 0x08" in text and "board_init" in text, text
+
+
+# ---- the same image, frames mode: held to QEMU -----------------------------------------------------------
+
+@pytest.mark.qemu
+def test_frames_mode_on_the_hil_agrees_with_qemu_digest_for_digest_and_instruction_for_instruction(qemu_image):
+    """The same image in frames mode on both engines: every digest equal, and the core
+    step's instruction count equal wherever no interrupt landed inside the step on the
+    HIL (its UARTs keep a real UART's timing, QEMU's send at once, so a tick or a UART
+    interrupt lands in different steps); where one did, the HIL's count is QEMU's plus
+    that handler's instructions."""
+    from unicorn import UC_HOOK_CODE
+
+    from wmrtrack.boards.pil import BoardController, Qemu, _Trio
+    from wmrtrack.harness.closed_loop import run
+    from wmrtrack.scenario import load_scenario, with_duration
+    results = {}
+    for name in ("paper", "field"):
+        sc = with_duration(load_scenario(name), 3.0)
+
+        def pil_on(link):
+            board = BoardController(link, timeout=5.0, results="digest")
+            board.hello()
+            board.streams()
+            board.configure(sc)
+            trio = _Trio(sc, board)
+            run(sc, "c", controller=trio)
+            return trio, board
+
+        q = Qemu(qemu_image)
+        try:
+            with q.connect() as qlink:
+                q_trio, q_board = pil_on(qlink)
+        finally:
+            q.stop()
+        machine, _, hlink = _boot(sc, qemu_image)
+        steps_at, entries = [], []
+        step = machine.image.symbols["step"] & ~1
+        machine.cpu.uc.hook_add(UC_HOOK_CODE, lambda uc, a, size, u: steps_at.append(machine.cpu.now),
+                                begin=step, end=step)
+        enter = machine.cpu._enter
+
+        def logged(exc, ret):
+            entries.append(machine.cpu.now)
+            enter(exc, ret)
+        machine.cpu._enter = logged
+        with hlink:
+            h_trio, h_board = pil_on(hlink)
+        assert q_trio.mismatch() is None and h_trio.mismatch() is None
+        from wmrtrack.harness.closed_loop import calibration_steps
+        assert q_trio.digested == h_trio.digested == sc.steps + calibration_steps(sc)
+        assert h_board.calibration == q_board.calibration
+        q_cycles, h_cycles = q_board.cycles, h_board.cycles
+        assert len(q_cycles) == len(h_cycles) == len(steps_at[-len(h_cycles):])
+        starts = steps_at[-len(h_cycles):]
+        equal = 0
+        for j, (qc, hc, t0) in enumerate(zip(q_cycles, h_cycles, starts)):
+            # the step's first counter read is its 8th instruction (stmdb, mov, sub, bl into
+            # board_cycles: ldr, ldr, cbz, ldr, and the read), its window hc long from there
+            interrupted = any(t0 + 8 < t < t0 + 8 + hc for t in entries)
+            if not interrupted:
+                assert hc == qc, f"{name} step {j}: HIL {hc} instructions, QEMU {qc}, no interrupt in it"
+                equal += 1
+            else:
+                assert hc > qc, f"{name} step {j}: an interrupt landed, yet HIL {hc} <= QEMU {qc}"
+        results[name] = equal / len(h_cycles)
+    assert min(results.values()) > 0.9, results
+
+
+# ---- faults at the register level --------------------------------------------------------------------------
+
+def _faulted(firmware_image, name, conf, duration=4.0):
+    from wmrtrack.hil.session import run_hil
+    r = run_hil(_scenario(name, duration), firmware_image, configure_machine=conf)
+    assert r.replay.ok, r.replay                     # up to and through the fault, bit for bit
+    return r
+
+
+def test_the_imu_gone_nacks_and_the_robot_stops_with_stale_imu(firmware_image):
+    def gone(machine, robot):
+        machine.mpu.is_present = False
+    r = _faulted(firmware_image, "paper-sensors-pwm", _after_start(50, gone))
+    assert r.fault == "stale_imu", r.lines()
+    _outputs_zero_from(r, r.fault_step)
+
+
+def test_sda_held_low_at_boot_is_released_by_the_bus_recovery(firmware_image):
+    def stuck(machine, robot):
+        machine.i2c_bus.sda_held, machine.i2c_bus.sda_release_clocks = True, 5
+    machine, _, link = _boot(_scenario("field", 1), firmware_image, stuck)
+    assert _hello(link)["missing"] == 0
+    assert machine.i2c_bus.scl_pulses == 5 and not machine.i2c_bus.sda_held
+
+
+def test_sda_held_low_for_good_leaves_the_imu_missing_and_a_start_refused(firmware_image):
+    from wmrtrack.boards.operate import BoardError
+    from wmrtrack.hil.session import run_hil
+
+    def stuck(machine, robot):
+        machine.i2c_bus.sda_held, machine.i2c_bus.sda_release_clocks = True, 10 ** 9
+    with pytest.raises(BoardError, match="MPU-9150"):
+        run_hil(_scenario("field", 1), firmware_image, configure_machine=stuck)
+
+
+def test_an_encoder_frozen_while_its_wheel_is_driven_ends_in_stale_encoder(firmware_image):
+    def cut(machine, robot):
+        machine.enc_L.freeze()
+    r = _faulted(firmware_image, "paper-sensors-pwm", _after_start(30, cut))
+    assert r.fault == "stale_encoder", r.lines()
+    _outputs_zero_from(r, r.fault_step)
+
+
+@pytest.mark.parametrize("wiring", [1, -1])
+def test_an_encoder_wired_backwards_reads_backwards_as_the_first_run_checklist_says(firmware_image, wiring):
+    """docs/hardware.md, first run: turn the left wheel forward by hand; v must go
+    positive and omega negative; wired the wrong way round, both signs flip."""
+    from wmrtrack.boards.operate import configure, set_streams
+    sc = _scenario("field", 1)
+    hand = {"angle": 0.0}
+
+    def by_hand(machine, robot):
+        machine.enc_L.sign *= wiring
+        tick = robot.tick
+
+        def turned(now):
+            tick(now)
+            hand["angle"] += 0.02                      # 2 rad/s forward
+            machine.enc_L.angle = hand["angle"]
+        machine.cpu.scs.systick.listeners[0] = turned
+    machine, robot, link = _boot(sc, firmware_image, by_hand)
+    _hello(link)
+    set_streams(link, "sensors", "full", 0, 20, 500)
+    configure(link, sc)
+    results = []
+    while len(results) < 30:
+        m = link.recv(0.05, match=lambda m: m.name == "STEP_RESULT")
+        if m is not None:
+            results.append(m.values)
+    v = np.array([r["meas_v"] for r in results[5:]])
+    omega = np.array([r["meas_omega"] for r in results[5:]])
+    assert np.all(np.sign(v) == wiring) and np.all(np.sign(omega) == -wiring), (v, omega)
+
+
+@pytest.mark.parametrize("how", ["silent", "garbage"])
+def test_the_uwb_module_silent_or_sending_garbage_ends_in_stale_uwb(firmware_image, how):
+    def broken(machine, robot):
+        if how == "silent":
+            machine.uwb.silent = True
+        else:
+            machine.uwb.garbage = 81
+    r = _faulted(firmware_image, "field-raw", _after_start(20, broken))
+    assert r.fault == "stale_uwb", r.lines()
+    _outputs_zero_from(r, r.fault_step)
+
+
+def test_a_flood_on_the_host_link_costs_what_the_image_reports_and_a_hello_behind_it_is_answered(firmware_image):
+    machine, _, link = _boot(_scenario("field", 1), firmware_image)
+    _hello(link)
+    rng = np.random.default_rng(3)
+    flood = bytes(rng.integers(1, 256, 30_000, dtype=np.uint8))       # no frame delimiter: one long garbage span
+    link.port.write(flood + b"\x00")
+    h = link.hello(attempts=5, wait=1.0)
+    assert h is not None, "no HELLO after the flood"
+    beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")
+    assert beat is not None
+    # what the USART model lost to overruns is what the image counts (RX lost in HEARTBEAT)
+    assert beat.values["rx_dropped"] == machine.link.overruns
+
+
+def _patched_on_reset(machine, address, original):
+    """Restore the flash at the first reset (the fault injected once)."""
+    done = {"n": 0}
+
+    def restore():
+        if not done["n"]:
+            machine.patch(address, original)
+        done["n"] += 1
+    machine.cpu.on_reset.append(restore)
+
+
+def test_a_main_loop_that_hangs_is_reset_by_the_watchdog_and_says_so_in_the_next_hello(firmware_image):
+    sc = _scenario("paper-sensors-pwm", 1)
+    machine, robot, link = _boot(sc, firmware_image)
+    _hello(link)
+    address = machine.image.symbols["wmr_app_run_once"] & ~1
+    original = machine.patch(address, b"\xfe\xe7")          # b .
+    _patched_on_reset(machine, address, original)
+    hung_at = machine.cpu.seconds()
+    link.inbox.clear()
+    h = link.recv(2.0, match=lambda m: m.name == "HELLO")
+    assert h is not None, "no HELLO after the hang"
+    assert h.values["reset_cause"] & 0x7F == 1              # watchdog
+    (when, flags), = machine.resets
+    assert flags & 1 << 29                                  # RCC_CSR IWDGRSTF
+    assert 0.09 < when - hung_at < 0.12                     # (RLR + 1) x 64 / 32 kHz = 102 ms
+    assert machine.wheel_duties() == (0.0, 0.0)
+
+
+def test_a_hardfault_turns_the_outputs_off_and_its_record_is_in_the_next_hello(firmware_image):
+    sc = _scenario("paper-sensors-pwm", 1)
+    seen = {}
+
+    def watch(machine, robot):
+        def at_reset():
+            seen["duties"] = machine.wheel_duties()         # before the peripherals reset
+            seen["cfsr"] = machine.cpu.scs.cfsr
+        machine.cpu.on_reset.insert(0, at_reset)
+    machine, robot, link = _boot(sc, firmware_image, watch)
+    _hello(link)
+    address = machine.image.symbols["board_encoders_read"] & ~1
+    original = machine.patch(address, b"\x00\xde")          # udf #0
+    _patched_on_reset(machine, address, original)
+    link.inbox.clear()
+    h = link.recv(2.0, match=lambda m: m.name == "HELLO")
+    assert h is not None
+    assert h.values["fault_exception"] == 3 and h.values["fault_pc"] == address
+    assert h.values["reset_cause"] & 0x7F == 2              # software (the handler's SYSRESETREQ)
+    assert seen["duties"] == (0.0, 0.0)                     # board_outputs_off ran before the reset
+    assert seen["cfsr"] & 1 << 16                           # UNDEFINSTR, escalated (HFSR.FORCED)
+
+
+def test_a_brown_out_reset_is_reported_as_such(firmware_image):
+    machine, _, link = _boot(_scenario("field", 1), firmware_image)
+    _hello(link)
+    machine.cpu.reset_request = 1 << 25 | 1 << 26           # RCC_CSR BORRSTF, PINRSTF
+    link.inbox.clear()
+    h = link.recv(2.0, match=lambda m: m.name == "HELLO")
+    assert h is not None and h.values["reset_cause"] & 0x7F == 4
+
+
+def test_an_image_that_never_enables_the_fpu_faults_on_its_first_vfp_instruction(firmware_image):
+    """SCB CPACR (ARMv7-M B3.2.20): with CP10/CP11 off a floating-point instruction is a
+    NOCP UsageFault, escalated to HardFault: the startup's write is what makes it run."""
+    machine, _, link = _boot(_scenario("field", 1), firmware_image)
+    # the startup's `str` of SCB_CPACR: find it as the store right after the literal 0xE000ED88 is loaded
+    from elftools.elf.elffile import ELFFile
+    with open(firmware_image, "rb") as fh:
+        elf = ELFFile(fh)
+        sym = elf.get_section_by_name(".symtab").get_symbol_by_name("reset_handler")[0]
+        start, size = sym["st_value"] & ~1, sym["st_size"]
+    code = bytes(machine.cpu.flash[start - 0x0800_0000:start - 0x0800_0000 + size])
+    # ldr.w r3, [r2, #0xd88]; orr; str.w r3, [r2, #0xd88]: the store's encoding f8c2 3d88
+    at = code.find(bytes.fromhex("c2f8883d"))
+    assert at >= 0, "the CPACR store was not found in reset_handler"
+    machine.patch(start + at, b"\x00\xbf\x00\xbf")          # two NOPs: the FPU stays off
+    seen = []
+    machine.cpu.on_reset.insert(0, lambda: seen.append((machine.cpu.scs.cfsr, machine.cpu.scs.hfsr)))
+    machine.run_for(0.01)
+    assert seen, "no fault, no reset"
+    cfsr, hfsr = seen[0]
+    assert cfsr & 1 << 19 and hfsr & 1 << 30                # NOCP, escalated (FORCED)
