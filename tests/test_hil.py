@@ -311,8 +311,8 @@ def test_a_flood_on_the_host_link_costs_what_the_image_reports_and_a_hello_behin
     assert h is not None, "no HELLO after the flood"
     beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")
     assert beat is not None
-    # what the USART model lost to overruns is what the image counts (RX lost in HEARTBEAT)
-    assert beat.values["rx_dropped"] == machine.link.overruns
+    # the overruns the USART model flagged are what the image counts (RX lost in HEARTBEAT)
+    assert beat.values["rx_dropped"] == machine.link.overrun_events
 
 
 def _patched_on_reset(machine, address, original):
@@ -397,3 +397,70 @@ def test_an_image_that_never_enables_the_fpu_faults_on_its_first_vfp_instruction
     assert seen, "no fault, no reset"
     cfsr, hfsr = seen[0]
     assert cfsr & 1 << 19 and hfsr & 1 << 30                # NOCP, escalated (FORCED)
+
+
+def test_a_crystal_that_does_not_start_runs_the_pll_from_the_hsi_and_hello_says_so(firmware_image):
+    from wmrtrack.hil.session import run_hil
+    r = run_hil(_scenario("field", 1.5), firmware_image, machine_options={"hse_starts": False})
+    assert r.hello["reset_cause"] & 0x80                    # running on a fallback clock
+    assert r.machine.rcc.sysclk_hz() == 168e6               # PLL from the 16 MHz HSI
+    assert r.replay.ok and r.fault is None, r.lines()
+
+
+def test_a_pll_that_never_locks_is_a_core_clock_the_hil_does_not_run_and_it_says_so(firmware_image):
+    from wmrtrack.hil.cpu import MachineStop
+    sc = _scenario("field", 1)
+    from wmrtrack.hil.session import Robot, machine_for
+    machine = machine_for(sc, firmware_image, pll_locks=False)
+    Robot(sc, machine, sc.seed)
+    with pytest.raises(MachineStop, match="SysTick with the core at 16 MHz"):
+        machine.run_for(0.1)                                # still on the HSI, as the firmware now knows
+
+
+def test_an_rng_with_a_seed_error_is_reported_missing_and_the_session_comes_from_the_fallback(firmware_image):
+    def broken(machine, robot):
+        machine.rng.seed_error = True
+    machine, _, link = _boot(_scenario("field", 1), firmware_image, broken)
+    h = _hello(link)
+    assert h["missing"] == 32                               # rng: only that
+    assert h["session"] != 0
+
+
+def test_a_provisioned_key_signs_the_whole_run_bit_for_bit(firmware_image):
+    from wmrtrack.hil.session import run_hil
+    key = bytes(range(32))
+    r = run_hil(_scenario("field", 1.5), firmware_image, key=key)
+    assert r.replay.ok and r.fault is None, r.lines()
+
+
+def test_a_uwb_report_that_names_too_few_anchors_is_malformed_and_ends_in_stale_uwb(firmware_image):
+    def two(machine, robot):
+        machine.uwb.anchors_heard = 2
+    r = _faulted(firmware_image, "field-raw", _after_start(20, two))
+    assert r.fault == "stale_uwb", r.lines()
+    _outputs_zero_from(r, r.fault_step)
+
+
+def test_a_main_loop_stalled_behind_a_flood_overruns_the_uart_and_counts_exactly_what_was_lost(firmware_image):
+    """The link's ring (1024 bytes) fills while the main loop is stalled for 40 ms (a
+    fault injected into its loop), the receive interrupt is masked, the UART overruns;
+    the image's HEARTBEAT counts the overruns as the USART model flagged them (ORE, once
+    per overrun however many bytes it loses: the bytes themselves cannot be counted),
+    and it answers again once the loop runs."""
+    machine, _, link = _boot(_scenario("field", 1), firmware_image)
+    _hello(link)
+    address = machine.image.symbols["wmr_app_run_once"] & ~1
+    original = machine.patch(address, b"\xfe\xe7")          # b .: the loop stops taking bytes
+    link.port.write(bytes([0x55]) * 3000 + b"\x00")         # 65 ms of bytes at 460800 baud
+    machine.run_for(0.04)
+    machine.patch(address, original)
+    link.inbox.clear()
+    h = link.hello(attempts=5, wait=1.0)
+    assert h is not None, "no HELLO after the stall"
+    beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")
+    # 40 ms of bytes at 21.7 us each is about 1840; the ring takes 1023 and DR one
+    byte_s = machine.link.byte_cycles() / 168e6
+    arrived = 0.04 / byte_s
+    assert abs(machine.link.overruns - (arrived - 1024)) < 30, (machine.link.overruns, arrived)
+    assert beat.values["rx_dropped"] == machine.link.overrun_events >= 1     # ...and flagged per overrun
+    assert not machine.resets                               # 40 ms: within the watchdog's 100 ms

@@ -62,8 +62,10 @@ size_t board_uwb_read(uint8_t *buf, size_t cap);
 size_t board_link_read(uint8_t *buf, size_t cap);
 size_t board_link_write(const uint8_t *buf, size_t n);
 
-/* Bytes the link's receiver lost since boot (a UART overrun, its buffer full): what a
- * flood at line rate costs, reported in HEARTBEAT. */
+/* Overruns of the link's receiver since boot (its buffer full behind a flood), each one
+ * or more bytes lost: a UART sets ORE once however many bytes it loses while DR is
+ * unread, so bytes cannot be counted (the virtual HIL showed 1 overrun for 823 bytes),
+ * reported in HEARTBEAT. */
 uint32_t board_link_rx_dropped(void);
 
 /* Nothing to do until the next interrupt (a received byte, the tick): sleep (WFI) or

@@ -44,7 +44,7 @@ typedef struct {
 } ring_t;
 
 static ring_t link_rx, link_tx, uwb_rx;
-static volatile uint32_t link_rx_dropped;   /* overruns (ORE): bytes lost while the ring was full */
+static volatile uint32_t link_rx_dropped;   /* overruns (ORE) while the ring was full: one or more bytes each */
 static volatile int link_rx_masked;         /* the ring was full: USART1's interrupt is off */
 static volatile uint32_t ticks_pending, micros_base;
 static uint32_t core_hz = NOMINAL_HZ;
@@ -143,7 +143,10 @@ static void clock_init(void)
     RCC_PLLCFGR = m | (336u << 6) | (0u << 16) | (7u << 24) | (hse_failed ? 0u : RCC_PLLCFGR_PLLSRC_HSE);
     RCC_CR |= RCC_CR_PLLON;
     if (!wait_set(&RCC_CR, RCC_CR_PLLRDY)) {
-        core_hz = hse_failed ? 16000000u : 8000000u;   /* PLL dead: stay on the oscillator */
+        /* PLL dead: the system clock was never switched, it is still the 16 MHz HSI
+         * (it was 8 MHz here, the crystal's: every baud rate and the tick off by two,
+         * found on the virtual HIL) */
+        core_hz = 16000000u;
         return;
     }
     RCC_CFGR = (RCC_CFGR & ~0x3u) | RCC_CFGR_SW_PLL;

@@ -274,6 +274,8 @@ class Cpu:
         self.executed = bytearray(FLASH_SIZE // 2)
         self._executed = ffi.from_buffer(self.executed)
         c.code, c.code_base, c.code_size, c.executed = self._code, FLASH_BASE, FLASH_SIZE, self._executed
+        from .coverage import collect
+        collect(self.executed)
         c.deadline = 1 << 62
         self._hooks = []
         user = ctypes.c_void_p(int(ffi.cast("uintptr_t", c)))

@@ -200,16 +200,17 @@ class UwbModule:
         self.send = send                    # fn(bytes): onto the UART line
         self.silent = False
         self.garbage = 0
+        self.anchors_heard = len(self.anchors)   # fewer: a report too short to locate the tag
         self.reports = 0
         self._lfsr = 0xACE1
 
     def report(self, ranges_mm, position_mm=(0, 0, 0)) -> bytes:
         entries = b""
-        for i, (anchor, d) in enumerate(zip(self.anchors, ranges_mm)):
+        for i, (anchor, d) in enumerate(list(zip(self.anchors, ranges_mm))[:self.anchors_heard]):
             ax, ay = (int(round(1000 * c)) for c in anchor[:2])
             entries += struct.pack("<HIB", 0x1000 + i, int(d) & 0xFFFFFFFF, 100) + struct.pack("<iiiB", ax, ay, 0, 100)
         body = (bytes([0x40, 1, 0]) + bytes([0x41, 13]) + struct.pack("<iiiB", *position_mm, 0)
-                + bytes([0x49, 1 + len(entries), len(self.anchors)]) + entries)
+                + bytes([0x49, 1 + len(entries), min(self.anchors_heard, len(self.anchors))]) + entries)
         return body
 
     def fix(self, ranges_mm) -> None:

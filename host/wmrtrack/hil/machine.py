@@ -54,7 +54,8 @@ class Machine:
     words (a fresh seed per power-on: ``boot_seed``)."""
 
     def __init__(self, image: Path | Image, cpr: float = 1320.0, anchors=((0.0, 0.0), (4.82, 0.0), (0.0, 3.52)),
-                 seed: int = 0, wiring: Wiring = Wiring(), hse_starts: bool = True, key: bytes | None = None):
+                 seed: int = 0, wiring: Wiring = Wiring(), hse_starts: bool = True, pll_locks: bool = True,
+                 key: bytes | None = None):
         self.image = image if isinstance(image, Image) else Image.load(Path(image))
         self.wiring = wiring
         self.bus = Bus()
@@ -64,7 +65,7 @@ class Machine:
             record = key_image(key)
             at = KEYSTORE_ADDRESS - FLASH_BASE
             cpu.flash[at:at + len(record)] = record
-        self.rcc = Rcc(cpu, hse_starts=hse_starts)
+        self.rcc = Rcc(cpu, hse_starts=hse_starts, pll_locks=pll_locks)
         self.bus.add(self.rcc)
         self.bus.rcc = self.rcc
         self.bus.add(FlashInterface())

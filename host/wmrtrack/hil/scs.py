@@ -13,7 +13,7 @@ the machine when accessed, so an image relying on one is caught, not misled.
 
 from __future__ import annotations
 
-from .cpu import HARDFAULT, HFSR_FORCED, IRQ0, NMI, PENDSV, RESET, SVCALL, SYSTICK, Peripheral, Unmodelled
+from .cpu import CORE_HZ, HARDFAULT, HFSR_FORCED, IRQ0, NMI, PENDSV, RESET, SVCALL, SYSTICK, Peripheral, Unmodelled
 
 IRQ_LINES = 82                              # STM32F407 (RM0090 table 61)
 PRIORITY_BITS = 4                           # implemented priority bits (7:4)
@@ -180,6 +180,10 @@ class SysTick:
         if offset == 0x0:
             was = self.value(now)
             self.csr = _merge(self.csr, value, mask) & 0x7
+            rcc = self.cpu.bus.rcc
+            if self.csr & 1 and rcc is not None and rcc.hclk_hz() != CORE_HZ:
+                raise Unmodelled(0x10, f"SysTick with the core at {rcc.hclk_hz() / 1e6:g} MHz: the HIL runs "
+                                       f"the core at {CORE_HZ / 1e6:g} MHz (one instruction a cycle)")
             self._anchor(now, was)
         elif offset == 0x4:
             was = self.value(now)

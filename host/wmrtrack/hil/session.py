@@ -144,7 +144,8 @@ class Robot:
             ranges = tuple(int(sim[f"uwb_range_mm{i}"][0]) for i in range(3))
             m.uwb.fix(ranges)
             # a report whose bytes all arrive within the period (7 ms of 10) is the next one's fix
-            self._uwb_on_wire = ranges if not (m.uwb.silent or m.uwb.garbage) else None
+            whole = not (m.uwb.silent or m.uwb.garbage) and m.uwb.anchors_heard >= 3
+            self._uwb_on_wire = ranges if whole else None
         self.ticks += 1
 
     def _inputs(self, now: int) -> dict:
@@ -215,23 +216,26 @@ class HilResult:
         return out
 
 
-def machine_for(sc: Scenario, image: Path, key: bytes | None = None) -> Machine:
+def machine_for(sc: Scenario, image: Path, key: bytes | None = None, **options) -> Machine:
     """The board for ``sc``'s robot: its encoders' CPR and the UWB anchors from the
     controller's front-end (the hardware the firmware is configured for), the RNG's
-    seed from the scenario, the signing key in its sector as `make provision` writes it."""
+    seed from the scenario, the signing key in its sector as `make provision` writes it;
+    ``options`` are Machine's (hse_starts, pll_locks: a board whose clocks fail)."""
     f = sc.controller.frontend
-    return Machine(image, cpr=float(f.cpr), anchors=tuple(tuple(a) for a in f.anchors), seed=sc.seed, key=key)
+    return Machine(image, cpr=float(f.cpr), anchors=tuple(tuple(a) for a in f.anchors), seed=sc.seed, key=key,
+                   **options)
 
 
 def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes | None = None,
-            progress=None, configure_machine=None, results: str = "digest") -> HilResult:
+            progress=None, configure_machine=None, results: str = "digest",
+            machine_options: dict | None = None) -> HilResult:
     """Run ``sc`` on the HIL (see the module's docstring); ``configure_machine(machine, robot)``
     may arrange faults before the boot; ``results`` "digest" (a STEP_DIGEST per period)
     or "full" (the whole STEP_RESULT: a mismatch then names its field)."""
     check_scenario(sc)
     t0 = time.monotonic()
     f = sc.controller.frontend
-    machine = machine_for(sc, image, key)
+    machine = machine_for(sc, image, key, **(machine_options or {}))
     robot = Robot(sc, machine, sc.seed)
     tmp = None
     if capture is None:

@@ -48,9 +48,9 @@ class Rcc(Peripheral):
              0x58: 0x0000_0001, 0x60: 0x36FE_C9FF, 0x64: 0x0007_5F33, 0x70: 0, 0x80: 0, 0x84: 0x2000_3000}
     HSI_HZ, LSI_HZ = 16_000_000, 32_000
 
-    def __init__(self, cpu, hse_hz: int = 8_000_000, hse_starts: bool = True):
+    def __init__(self, cpu, hse_hz: int = 8_000_000, hse_starts: bool = True, pll_locks: bool = True):
         self.cpu = cpu
-        self.hse_hz, self.hse_starts = hse_hz, hse_starts
+        self.hse_hz, self.hse_starts, self.pll_locks = hse_hz, hse_starts, pll_locks
         self.csr = 0x0E00_0000            # power-on: PORRSTF, PINRSTF, BORRSTF (7.3.21)
         self.reset()
 
@@ -77,7 +77,7 @@ class Rcc(Peripheral):
         if cr & (1 << 16) and self.hse_starts:
             r |= 1 << 17                                   # HSERDY
         pllsrc_hse = self.regs[0x04] >> 22 & 1
-        if cr & (1 << 24) and (r & (1 << 17) if pllsrc_hse else r & (1 << 1)):
+        if cr & (1 << 24) and self.pll_locks and (r & (1 << 17) if pllsrc_hse else r & (1 << 1)):
             r |= 1 << 25                                   # PLLRDY
         return r
 
@@ -501,7 +501,8 @@ class Usart(Peripheral):
         self.rx_queue: deque[int] = deque()
         self.pins_routed: Callable[[], bool] = lambda: True
         self.garbled = 0
-        self.overruns = 0
+        self.overruns = 0                       # bytes lost to overruns
+        self.overrun_events = 0                 # times ORE was set (what software can count)
         self.reset()
 
     def reset(self) -> None:
@@ -571,6 +572,8 @@ class Usart(Peripheral):
         byte = self.rx_queue.popleft()
         if self.cr1 & (1 << 13) and self.cr1 & (1 << 2) and self.legible():
             if self.sr & self.SR_RXNE:
+                if not self.sr & self.SR_ORE:
+                    self.overrun_events += 1
                 self.sr |= self.SR_ORE                      # the shift register's byte is lost
                 self.overruns += 1
             else:
@@ -881,6 +884,7 @@ class Rng(Peripheral):
 
     def __init__(self, rcc: Rcc, source: Callable[[], int]):
         self.rcc, self.source = rcc, source
+        self.seed_error = False                 # a faulty noise source: SECS (24.3.2)
         self.reset()
 
     def reset(self) -> None:
@@ -895,9 +899,11 @@ class Rng(Peripheral):
         if off == 0x04:
             if not self.cr & 4:
                 return 0
+            if self.seed_error:
+                return (1 << 2) | (1 << 6)                          # SECS and SEIS: no word
             return 1 if self._clock_ok() else (1 << 1) | (1 << 5)   # DRDY, or CECS and CEIS
         if off == 0x08:
-            return self.source() & 0xFFFFFFFF if self.cr & 4 and self._clock_ok() else 0
+            return self.source() & 0xFFFFFFFF if self.cr & 4 and self._clock_ok() and not self.seed_error else 0
         raise Unmodelled(off, "this RNG register is not modelled")
 
     def write(self, off: int, value: int, mask: int) -> None:
