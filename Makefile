@@ -32,6 +32,7 @@ HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
 .PHONY: all demo test test-fast test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
+.PHONY: hil-coverage hil-long
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -67,11 +68,33 @@ demo: $(STAMP)
 	$(WMR) plot $(OUT)/demo/paper-f32.csv --out $(OUT)/demo/plots
 	$(MAKE) -s qemu-toolchain
 	$(WMR) pil --scenario paper --duration 5
+	$(WMR) hil --scenario field --duration 5 --quiet --out $(OUT)/demo/field-hil.csv
 	$(WMR) report --out $(OUT)/report
 
 # The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
+# The virtual HIL's tests leave the engine's marks of every instruction they ran in
+# HIL_COVERAGE; the line coverage of the board's sources they reach is checked after.
+HIL_COVERAGE := $(BUILD)/hil-coverage.bin
+HIL_COVERAGE_MIN := 95
 test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
-	$(PY) -m pytest
+	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE)
+	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest
+	$(PY) -m wmrtrack.hil.coverage $(FW_ELF) $(HIL_COVERAGE) --min $(HIL_COVERAGE_MIN) > $(BUILD)/hil-coverage.txt \
+	    || { cat $(BUILD)/hil-coverage.txt; exit 1; }
+	@grep "board and family" $(BUILD)/hil-coverage.txt
+
+# The lines of firmware/boards/ and firmware/app/ the HIL tests execute, and why each
+# other one is not (firmware/boards/hil-coverage.toml): at least HIL_COVERAGE_MIN % of
+# the board and family lines.
+hil-coverage: $(STAMP) arm-toolchain arm-libc
+	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE)
+	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest -m hil -q
+	$(PY) -m wmrtrack.hil.coverage $(FW_ELF) $(HIL_COVERAGE) --min $(HIL_COVERAGE_MIN)
+
+# The HIL's closed-loop checks and faults at the scenarios' full duration (40 s each:
+# paper-sensors-pwm and field bit for bit, every period).
+hil-long: $(STAMP) arm-toolchain arm-libc
+	WMRTRACK_HIL_FULL=1 $(PY) -m pytest -m hil -q -k "closed_loop or ends_in"
 
 # The inner loop: the `fast` tier (tests/conftest.py), every test neither `slow` nor
 # needing a tool beyond gcc (`arm`, `qemu`, `fuzz`). `make test` runs every tier.

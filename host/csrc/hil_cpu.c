@@ -239,3 +239,18 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
     sys[1] = (words == EXTENDED_FRAME) ? (sys[1] | CONTROL_FPCA) : (sys[1] & ~CONTROL_FPCA);
     return c->api.reg_write_batch(uc, sys_ids, sys_vals, 2) == 0 ? 0 : -1;
 }
+
+int hil_interrupt_state(hil_cpu_t *c, void *uc, int primask_reg)
+{
+    int ids[2];
+    uint32_t v[2] = {0u, 0u};
+    void *vals[2];
+    ids[0] = primask_reg;
+    ids[1] = c->regs.xpsr;
+    vals[0] = &v[0];
+    vals[1] = &v[1];
+    if (c->api.reg_read_batch(uc, ids, vals, 2) != 0) {
+        return -1;
+    }
+    return (int)((v[0] & 1u) | ((v[1] & XPSR_IT_MASK) ? 2u : 0u));
+}

@@ -94,6 +94,10 @@ void hil_intr_hook(void *uc, uint32_t intno, void *cpu);
  * stack) or a unicorn error (a frame outside memory: the caller escalates). */
 int hil_exception_enter(hil_cpu_t *cpu, void *uc, uint32_t exception, uint32_t return_address, uint32_t vtor);
 
+/* PRIMASK (bit 0) and whether the core is inside an IT block (bit 1): what the host
+ * asks before it takes an interrupt, in one call. -1 on a unicorn error. */
+int hil_interrupt_state(hil_cpu_t *cpu, void *uc, int primask_reg);
+
 /* Return from the active exception with EXC_RETURN `exc_return` (unstack, restore
  * xPSR, CONTROL.FPCA and SP): 0, or -1 (unsupported EXC_RETURN, or a unicorn error). */
 int hil_exception_return(hil_cpu_t *cpu, void *uc, uint32_t exc_return);

@@ -289,6 +289,9 @@ class Cpu:
         uc.hook_add(UC_HOOK_MEM_UNMAPPED | UC_HOOK_MEM_WRITE_PROT, self._bus_error)
 
         self._uch = ffi.cast("void *", uc._uch.value)
+        self._handle = uc._uch
+        self._emu_start = uclib.uc_emu_start
+        self._primask = A.UC_ARM_REG_PRIMASK
         self.running = False
         self.events = Events()
         self.sleeping = False
@@ -414,7 +417,7 @@ class Cpu:
     def run(self, until: int) -> None:
         """Run to core cycle ``until`` (events fired, interrupts taken, sleep skipped).
         Raises MachineStop when the machine met what it does not model."""
-        A, uc, c, lib, nvic = self.A, self.uc, self.c, self.native.lib, self.scs.nvic
+        c, lib, nvic = self.c, self.native.lib, self.scs.nvic
         events = self.events
         while True:
             if c.returns:
@@ -431,8 +434,9 @@ class Cpu:
             if c.cycles >= until:
                 return
             exc = nvic.candidate() if nvic.pending else None
-            if exc is not None and (exc in (NMI, HARDFAULT) or not uc.reg_read(A.UC_ARM_REG_PRIMASK)):
-                if not self.sleeping and uc.reg_read(A.UC_ARM_REG_XPSR) & 0x0600FC00:
+            state = lib.hil_interrupt_state(c, self._uch, self._primask) if exc is not None else 0
+            if exc is not None and (exc in (NMI, HARDFAULT) or not state & 1):
+                if not self.sleeping and state & 2:
                     # inside an IT block: one more instruction, then look again
                     self._execute(c.next_pc, c.cycles + 1)
                     continue
@@ -459,33 +463,41 @@ class Cpu:
                                    f"{c.exc_return:#010x}, process stack?) ({self.where()})")
 
     def _execute(self, pc: int, deadline: int) -> None:
-        from unicorn import UC_ERR_INSN_INVALID, UcError
         c = self.c
         c.deadline = deadline
         c.stop = 0
         self.running = True
-        try:
-            self.uc.emu_start(pc | 1, 0)
-        except UcError as exc:
-            self.running = False
-            if self.stopped is not None:
-                return
-            if self._bus_fault is not None:
-                address, kind = self._bus_fault
-                self._bus_fault = None
-                self.scs.fault(CFSR_PRECISERR | CFSR_BFARVALID, bfar=address)
-                self._enter(HARDFAULT, c.pc)
-                return
-            if exc.errno == UC_ERR_INSN_INVALID:        # UDF or no such encoding: UsageFault UNDEFINSTR
-                self.scs.fault(CFSR_UNDEFINSTR)
-                self._enter(HARDFAULT, c.pc)
-                return
-            self._stop_machine(f"unicorn stopped: {exc} ({self.where()})")
+        # unicorn's own uc_emu_start, without the binding's wrapper (a stop per event makes
+        # this the hottest call of a run); what the wrapper does after it, done here: a
+        # Python hook's exception (the binding keeps it) raised
+        self.uc._hook_exception = None
+        err = self._emu_start(self._handle, pc | 1, 0, 0, 0)
         self.running = False
+        if self.uc._hook_exception is not None:
+            raise self.uc._hook_exception
+        if err:
+            self._emu_error(err)
         if self.scs.nocp_at is not None:          # a VFP instruction with the FPU off (CPACR)
             pc, self.scs.nocp_at = self.scs.nocp_at, None
             self.scs.fault(CFSR_NOCP)
             self._enter(HARDFAULT, pc)
+
+    def _emu_error(self, err: int) -> None:
+        from unicorn import UC_ERR_INSN_INVALID, UcError
+        c = self.c
+        if self.stopped is not None:
+            return
+        if self._bus_fault is not None:
+            address, kind = self._bus_fault
+            self._bus_fault = None
+            self.scs.fault(CFSR_PRECISERR | CFSR_BFARVALID, bfar=address)
+            self._enter(HARDFAULT, c.pc)
+            return
+        if err == UC_ERR_INSN_INVALID:              # UDF or no such encoding: UsageFault UNDEFINSTR
+            self.scs.fault(CFSR_UNDEFINSTR)
+            self._enter(HARDFAULT, c.pc)
+            return
+        self._stop_machine(f"unicorn stopped: {UcError(err)} ({self.where()})")
 
     def _core_exception(self, intno: int, pc: int) -> None:
         if intno == EXCP_UDEF:

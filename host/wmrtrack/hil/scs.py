@@ -80,11 +80,18 @@ class Nvic:
 
     def candidate(self) -> int | None:
         """The pending exception that would preempt now (PRIMASK aside), or None."""
-        ready = [e for e in self.pending if self._takeable(e)]
-        if not ready:
-            return None
-        # the highest group priority, then the lowest exception number (B1.5.4)
-        best = min(ready, key=lambda e: (self.group_priority(e), e))
+        if len(self.pending) == 1:                      # (the common case, without sorting)
+            (best,) = self.pending
+            if not self._takeable(best):
+                return None
+        else:
+            ready = [e for e in self.pending if self._takeable(e)]
+            if not ready:
+                return None
+            # the highest group priority, then the lowest exception number (B1.5.4)
+            best = min(ready, key=lambda e: (self.group_priority(e), e))
+        if not self.active:
+            return best
         return best if self.group_priority(best) < self.execution_priority() else None
 
     def entered(self, exc: int) -> None:
