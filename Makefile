@@ -49,7 +49,7 @@ all: test
 setup: $(STAMP)
 
 # Reinstalled (and the extension rebuilt) whenever the package or the C it is built from changes.
-$(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/build_plant.py bindings/build_hil.py bindings/host_extension.py bindings/wmr_cdef.h \
+$(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindings/build_host.py bindings/wmr_cdef.h \
           $(wildcard host/csrc/*.[ch]) $(CORE_DIR)/core.mk firmware/boards/host/board.mk \
           $(CORE_SOURCES) $(PROTO_SOURCES) $(APP_SOURCES) $(HOST_BOARD_SOURCES) $(PORTABLE_HEADERS)
 	bash tools/bootstrap.sh $(PYTHON) $(VENV)

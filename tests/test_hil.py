@@ -464,3 +464,25 @@ def test_a_main_loop_stalled_behind_a_flood_overruns_the_uart_and_counts_exactly
     assert abs(machine.link.overruns - (arrived - 1024)) < 30, (machine.link.overruns, arrived)
     assert beat.values["rx_dropped"] == machine.link.overrun_events >= 1     # ...and flagged per overrun
     assert not machine.resets                               # 40 ms: within the watchdog's 100 ms
+
+
+def test_board_hil_serves_the_machine_on_a_pty_and_run_with_its_own_sensors_rehearses_the_robot(firmware_image):
+    """`board --hil` as a user starts it: hello sees every peripheral, and `run --input
+    sensors` configures, waits out the gyro's calibration, runs the robot on its own
+    sensors and stops it with the outputs confirmed at zero."""
+    import signal
+    board = subprocess.Popen([str(WMRTRACK), "board", "--hil", "--scenario", "paper-sensors-pwm", "--image",
+                              str(firmware_image)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = board.stdout.readline().strip()
+        assert port.startswith("/dev/pts/"), board.stderr.read()
+        p = subprocess.run([str(WMRTRACK), "hello", "--port", port], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert "missing          none" in p.stdout and "reset cause      power-on" in p.stdout, p.stdout
+        p = subprocess.run([str(WMRTRACK), "run", "--port", port, "--scenario", "paper-sensors-pwm", "--duration",
+                            "1.5", "--input", "sensors"], capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert "stopped, outputs at zero" in p.stdout, p.stdout
+    finally:
+        board.send_signal(signal.SIGINT)
+        board.wait(10)

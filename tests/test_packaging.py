@@ -29,13 +29,14 @@ pytestmark = pytest.mark.slow
 
 #: what the extensions are built from, and the firmware's sources
 MUST_SHIP = ("LICENSE", "README.md", "Makefile", "setup.py", "pyproject.toml", "bindings/build_wmr.py",
-             "bindings/build_plant.py", "bindings/wmr_cdef.h", "firmware/core/wmr.h", "firmware/core/wmr.c",
+             "bindings/build_host.py", "bindings/wmr_cdef.h", "firmware/core/wmr.h", "firmware/core/wmr.c",
              "firmware/core/core.mk", "firmware/core/wmr_constants.h", "firmware/proto/wmr_msgs.h",
              "firmware/proto/messages.toml", "firmware/app/wmr_app.c", "firmware/app/wmr_version.h",
              "firmware/boards/host/board_host.c", "firmware/boards/host/board.mk",
              "firmware/boards/stm32f407/board.mk", "firmware/boards/family/stm32f4/family.mk",
              "firmware/boards/family/stm32f4/stm32f407.ld", "firmware/proto/wmr_wire.c",
-             "host/csrc/wmr_plant.c", "host/wmrtrack/scenarios/paper.toml")
+             "host/csrc/wmr_plant.c", "host/csrc/hil_cpu.c",
+             "firmware/boards/hil-coverage.toml", "host/wmrtrack/scenarios/paper.toml")
 BUILD_OUTPUTS = (".o", ".so", ".elf", ".bin", ".hex", ".map", ".su", ".pyc")
 
 
@@ -79,7 +80,7 @@ def test_the_wheel_is_tagged_abi3_like_its_extensions(installed):
     assert (python_tag, abi_tag) == ("cp311", "abi3")
     names = zipfile.ZipFile(wheel).namelist()
     extensions = sorted(n for n in names if n.endswith(".so"))
-    assert extensions == ["wmrtrack/_plant.abi3.so", "wmrtrack/_wmr.abi3.so"]
+    assert extensions == ["wmrtrack/_hil.abi3.so", "wmrtrack/_plant.abi3.so", "wmrtrack/_wmr.abi3.so"]
     assert f"wmrtrack-{version}.dist-info/licenses/LICENSE" in names
     meta = zipfile.ZipFile(wheel).read(f"wmrtrack-{version}.dist-info/METADATA").decode()
     assert "License-Expression: MIT" in meta and "Project-URL: Paper, https://doi.org/" in meta

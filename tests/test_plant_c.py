@@ -115,9 +115,10 @@ def test_the_c_plant_compiles_warning_free_with_strict_flags(tmp_path):
     root = Path(__file__).resolve().parents[1]
     sys.path.insert(0, str(root / "bindings"))
     try:
-        import build_plant
+        import build_host
     finally:
         sys.path.pop(0)
-    p = subprocess.run(["gcc", *build_plant.STRICT_FLAGS, *build_plant.FLAGS, "-c", str(build_plant.SOURCES[0]),
-                        "-o", str(tmp_path / "plant.o")], capture_output=True, text=True)
-    assert p.returncode == 0, p.stderr
+    for name, ext in build_host.EXTENSIONS.items():        # the plant, and the HIL's native part
+        p = subprocess.run(["gcc", *build_host.STRICT_FLAGS, *build_host.FLAGS, "-c", str(ext.sources[0]),
+                            "-o", str(tmp_path / f"{name}.o")], capture_output=True, text=True)
+        assert p.returncode == 0, f"{name}: {p.stderr}"

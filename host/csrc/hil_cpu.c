@@ -128,22 +128,27 @@ static int frame_regs(const hil_cpu_t *c, int *ids)
     return n;
 }
 
+/* SP and CONTROL read (write = 0) or written (write = 1) together. */
+static int sp_control(const hil_cpu_t *c, void *uc, uint32_t *sp, uint32_t *control, int write)
+{
+    int ids[2];
+    void *vals[2];
+    ids[0] = c->regs.sp;
+    ids[1] = c->regs.control;
+    vals[0] = sp;
+    vals[1] = control;
+    return (write ? c->api.reg_write_batch(uc, ids, vals, 2) : c->api.reg_read_batch(uc, ids, vals, 2)) == 0 ? 0 : -1;
+}
+
 int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t return_address, uint32_t vtor)
 {
-    int ids[BASIC_FRAME + 17u], sys_ids[2];
-    uint32_t frame[EXTENDED_FRAME], sys[2], vector, sp, control, words, exc_return, frameptr, xpsr;
-    void *vals[BASIC_FRAME + 17u], *sys_vals[2];
+    int ids[BASIC_FRAME + 17u];
+    uint32_t frame[EXTENDED_FRAME], vector, sp, control, words, exc_return, frameptr, xpsr;
+    void *vals[BASIC_FRAME + 17u];
     int i, n = frame_regs(c, ids);
-    sys_ids[0] = c->regs.sp;
-    sys_ids[1] = c->regs.control;
-    for (i = 0; i < 2; ++i) {
-        sys_vals[i] = &sys[i];
-    }
-    if (c->api.reg_read_batch(uc, sys_ids, sys_vals, 2) != 0) {
+    if (sp_control(c, uc, &sp, &control, 0) != 0) {
         return -1;
     }
-    sp = sys[0];
-    control = sys[1];
     /* the handler runs on the main stack; a thread on the process stack is not modelled */
     if (control & CONTROL_SPSEL) {
         c->stop = HIL_STOP_UNSUPPORTED;
@@ -199,9 +204,9 @@ int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t ret
 
 int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
 {
-    int ids[BASIC_FRAME + 17u], sys_ids[2];
-    uint32_t frame[EXTENDED_FRAME], sys[2], sp, words;
-    void *vals[BASIC_FRAME + 17u], *sys_vals[2];
+    int ids[BASIC_FRAME + 17u];
+    uint32_t frame[EXTENDED_FRAME], sp, control, words;
+    void *vals[BASIC_FRAME + 17u];
     int i, n = frame_regs(c, ids);
     c->exc_return = exc_return;
     /* B1.5.8: 0xFFFFFFF1 / F9 (basic frame) and E1 / E9 (extended) on the main stack;
@@ -210,15 +215,9 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
         || ((exc_return & 0xFu) != 0x1u && (exc_return & 0xFu) != 0x9u)) {
         return -1;
     }
-    sys_ids[0] = c->regs.sp;
-    sys_ids[1] = c->regs.control;
-    for (i = 0; i < 2; ++i) {
-        sys_vals[i] = &sys[i];
-    }
-    if (c->api.reg_read_batch(uc, sys_ids, sys_vals, 2) != 0) {
+    if (sp_control(c, uc, &sp, &control, 0) != 0) {
         return -1;
     }
-    sp = sys[0];
     words = (exc_return & 0x10u) ? BASIC_FRAME : EXTENDED_FRAME;
     if (c->api.mem_read(uc, sp, frame, 4u * words) != 0) {
         return -1;
@@ -235,9 +234,8 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
     if (c->api.reg_write_batch(uc, ids, vals, words == EXTENDED_FRAME ? n : (int)BASIC_FRAME) != 0) {
         return -1;
     }
-    sys[0] = sp;
-    sys[1] = (words == EXTENDED_FRAME) ? (sys[1] | CONTROL_FPCA) : (sys[1] & ~CONTROL_FPCA);
-    return c->api.reg_write_batch(uc, sys_ids, sys_vals, 2) == 0 ? 0 : -1;
+    control = (words == EXTENDED_FRAME) ? (control | CONTROL_FPCA) : (control & ~CONTROL_FPCA);
+    return sp_control(c, uc, &sp, &control, 1);
 }
 
 int hil_interrupt_state(hil_cpu_t *c, void *uc, int primask_reg)

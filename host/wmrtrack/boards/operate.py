@@ -22,7 +22,7 @@ import numpy as np
 from ..config import REFERENCE_KEYS
 from ..params import CHOICES, PARAMS
 from ..proto import codec
-from ..proto.link import Link, LinkError, bits_named
+from ..proto.link import NACK_REASONS, Link, LinkError, bits_named
 from ..proto.messages import ENUM_MEMBERS, ENUMS, PROTO_VERSION, SCHEMA_HASH
 from ..version import __version__, firmware_text
 from .capture import CaptureWriter
@@ -296,7 +296,8 @@ def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link
             board = BoardController(link, timeout=2.0)
             closed_loop(with_duration(sc, duration), "c", controller=_LiveBoard(board, status, show))
         else:
-            _run_sensors(link, duration, status, show)
+            fe = sc.controller.frontend
+            _run_sensors(link, duration, status, show, fe.gyro_calib_samples * sc.controller.Ts)
     except BoardFaulted as exc:
         faulted = exc
     except KeyboardInterrupt:
@@ -317,8 +318,26 @@ def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link
     return status
 
 
-def _run_sensors(link: Link, duration: float, status: Status, show) -> None:
-    link.command("SET_MODE", mode=MODE_START)
+def _start_when_calibrated(link: Link, calibration_s: float) -> None:
+    """SET_MODE start, asked again while the board refuses it as not ready with no
+    peripheral missing: its gyro is still calibrating (gyro_calib_samples periods at
+    standstill after a configuration), for up to ``calibration_s`` and a second more. A
+    missing peripheral, or a calibration that never ends, is the refusal raised."""
+    deadline = time.monotonic() + calibration_s + 1.0
+    while True:
+        try:
+            link.command("SET_MODE", mode=MODE_START)
+            return
+        except LinkError as exc:
+            if not str(exc).endswith(f"{NACK_REASONS[ENUM_MEMBERS['nack_reason']['not_ready']]} (detail 0)") \
+                    or time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
+def _run_sensors(link: Link, duration: float, status: Status, show, calibration_s: float = 0.0) -> None:
+    # with the board's own sensors the gyro calibrates at standstill first (keep the robot still)
+    _start_when_calibrated(link, calibration_s)
     end = time.monotonic() + duration
     next_beat = next_show = 0.0
     while time.monotonic() < end:

@@ -324,23 +324,31 @@ class PilResult:
         if self.results == "digest":
             out.append(f"PIL against SIL by 64-bit STEP_DIGESTs: {self.digested} steps equal by digest, "
                        f"{self.fetched} fetched whole (GET_STEP_RESULT) from the first that differed")
-        if self.calibration:
-            n, counts = self.calibration
-            out.append(f"instrument: a {n}-instruction loop in the image reads {counts} counts "
-                       f"({counts / n:.5f} per instruction)")
-        run_cycles = [c for c in self.cycles if c]
-        if run_cycles:
-            c, t = np.array(run_cycles), np.array([x for x in self.cycles_total if x])
-            out.append(f"instructions per core step: min {c.min()} median {int(np.median(c))} max {c.max()}")
-            if t.size:
-                out.append(f"instructions per firmware period (frame in, step, result out): min {t.min()} "
-                           f"median {int(np.median(t))} max {t.max()}")
+        out += cost_lines(self.calibration, self.cycles, self.cycles_total, "frame in, step, result out")
         if self.seconds:
             out.append(f"real-time factor {self.simulated / self.seconds:.2f} ({self.simulated:.1f} s simulated in "
                        f"{self.seconds:.1f} s)")
         if self.profile is not None:
             out.extend(self.profile.lines())
         return out
+
+
+def cost_lines(calibration, cycles, cycles_total, period: str) -> list[str]:
+    """The image's instrument (its loop of known length) and what its steps and periods
+    cost in instructions, as the board's STEP_RESULTs or STEP_DIGESTs report them."""
+    out = []
+    if calibration:
+        n, counts = calibration
+        out.append(f"instrument: a {n}-instruction loop in the image reads {counts} counts "
+                   f"({counts / n:.5f} per instruction)")
+    run_cycles = [c for c in cycles if c]
+    if run_cycles:
+        c, t = np.array(run_cycles), np.array([x for x in cycles_total if x])
+        out.append(f"instructions per core step: min {c.min()} median {int(np.median(c))} max {c.max()}")
+        if t.size:
+            out.append(f"instructions per firmware period ({period}): min {t.min()} "
+                       f"median {int(np.median(t))} max {t.max()}")
+    return out
 
 
 def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Path | None = None,

@@ -37,16 +37,23 @@ LINK_TIMEOUT_S = 0.5
 IDLE_SILENCE_S = 3.0
 
 
-def serve_pty(key: bytes | None = None, out=sys.stdout, live=None) -> int:
-    """Serve the board on a new pseudo-terminal until interrupted; its path goes alone on
-    the first line of ``out``. ``live``: a live.LiveStream given every frame the board sends."""
+def open_pty(out) -> tuple[int, int]:
+    """A new pseudo-terminal as a serial line (raw: no echo, no line editing, 8-bit clean;
+    the master non-blocking), its path printed alone on a line of ``out``; (master,
+    slave). The caller keeps the slave open, so the line stays up between clients."""
     import fcntl
     import tty
     master, slave = os.openpty()
-    tty.setraw(slave)           # a serial line: no echo, no line editing, 8-bit clean
+    tty.setraw(slave)
     fcntl.fcntl(master, fcntl.F_SETFL, fcntl.fcntl(master, fcntl.F_GETFL) | os.O_NONBLOCK)
     print(os.ttyname(slave), file=out, flush=True)
-    # (this process keeps the slave open, so the line stays up between clients)
+    return master, slave
+
+
+def serve_pty(key: bytes | None = None, out=sys.stdout, live=None) -> int:
+    """Serve the board on a new pseudo-terminal until interrupted; its path goes alone on
+    the first line of ``out``. ``live``: a live.LiveStream given every frame the board sends."""
+    master, slave = open_pty(out)
     try:
         why = _session(_PtyLine(master), None, key, drop_silent=False, live=live)
         print(f"board stopped: {why}", file=sys.stderr, flush=True)

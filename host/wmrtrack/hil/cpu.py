@@ -24,7 +24,6 @@ from __future__ import annotations
 import bisect
 import ctypes
 import heapq
-import importlib
 import itertools
 import struct
 import sys
@@ -32,7 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from ..core import REPO
 
 CORE_HZ = 168_000_000
 FLASH_BASE, FLASH_SIZE = 0x0800_0000, 1 << 20
@@ -68,21 +66,8 @@ class HilBuildError(RuntimeError):
 
 def load_native():
     """wmrtrack._hil, checked against its sources in the repository."""
-    hint = "run `make setup` (or `pip install -e .` at the repository root) to build it"
-    try:
-        mod = importlib.import_module("wmrtrack._hil")
-    except ImportError as exc:
-        raise HilBuildError(f"the virtual HIL's native part wmrtrack._hil is not built ({exc}); {hint}") from None
-    build = REPO / "bindings" / "build_hil.py"
-    if build.exists():
-        sys.path.insert(0, str(build.parent))
-        try:
-            import build_hil
-        finally:
-            sys.path.pop(0)
-        if mod.ffi.string(mod.lib.hil_cpu_build_hash()).decode() != build_hil.source_hash():
-            raise HilBuildError(f"the virtual HIL's native part {mod.__file__} is stale; {hint}")
-    return mod
+    from ..native import load_extension
+    return load_extension("hil", "the virtual HIL's native part", HilBuildError)
 
 
 # ---- the image --------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """`wmrtrack board --hil`: the virtual HIL machine as a serial device on a new
 pseudo-terminal (its path alone on the first line), paced to real time, with the
-scenario's plant and sensors behind its pins from power-on. Every command that talks to
+scenario's plant and sensors behind its pins from power-on (the robot standing still
+until its motors are first driven). Every command that talks to
 a board works against it unchanged: `hello`, `params`, `configure`, `run --input
 sensors` (how a user rehearses the robot), `capture`, `pil` (frames mode)."""
 
@@ -20,22 +21,18 @@ def serve_pty(sc: Scenario, image: Path, key: bytes | None = None, out=sys.stdou
               stop_after: float | None = None) -> int:
     """Serve until interrupted (or ``stop_after`` seconds of wall time): exit 0, or 1 when
     the machine stopped on something it does not model (named on stderr)."""
-    import fcntl
-    import tty
+    from ..boards.virtual_board import open_pty
     check_scenario(sc)
     machine = machine_for(sc, image, key)
-    Robot(sc, machine, sc.seed, held=False, record=False)
-    master, slave = os.openpty()
-    tty.setraw(slave)                   # a serial line: no echo, no line editing, 8-bit clean
-    fcntl.fcntl(master, fcntl.F_SETFL, fcntl.fcntl(master, fcntl.F_GETFL) | os.O_NONBLOCK)
+    Robot(sc, machine, sc.seed, record=False, release_on_drive=True)
 
     def to_host(data: bytes) -> None:
         try:
             os.write(master, data)
         except (BlockingIOError, OSError):
             pass                        # nobody reads and the line's buffer is full: a UART does not wait
+    master, slave = open_pty(out)
     machine.set_link_out(to_host)
-    print(os.ttyname(slave), file=out, flush=True)
     start = time.monotonic()
     try:
         while stop_after is None or time.monotonic() - start < stop_after:

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ..boards.capture import CaptureWriter, read_capture
+from ..boards.pil import cost_lines
 from ..boards.operate import MODE_START, MODE_STOP, BoardError, check_protocol, configure, outputs_at_zero, read_params, set_streams
 from ..boards.replay import replay
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS
@@ -84,9 +85,13 @@ class Robot:
     """The plant and its sensors behind the machine's pins (see the module's docstring),
     and the record of what the image was given: one SENSOR_FRAME per period (``on_frame``)."""
 
-    def __init__(self, sc: Scenario, machine: Machine, seed: int, held: bool = True, record: bool = True):
+    def __init__(self, sc: Scenario, machine: Machine, seed: int, held: bool = True, record: bool = True,
+                 release_on_drive: bool = False):
         self.sc, self.machine = sc, machine
         self.record = record
+        # (a robot nobody releases: standing still until its motors are first driven, as
+        # the plant has no static friction to keep it still against the disturbances)
+        self.release_on_drive = release_on_drive
         self.Ts = sc.controller.Ts
         f = sc.controller.frontend
         init = np.array([[getattr(sc.initial, s)] for s in STATE_FIELDS], float)
@@ -131,6 +136,8 @@ class Robot:
             self.plant.advance(self.ticks, self.Ts, self._command(duties), None)
             if self.record:
                 self.duties.append(duties)
+        if self.held and self.release_on_drive and any(m.wheel_duties(now)):
+            self._release_next = True
         if self._release_next:
             self._release_next, self.held = False, False
             self.started_at = self.ticks
@@ -199,17 +206,7 @@ class HilResult:
                + " (the image's STEP_DIGESTs against the C core fed the models' SENSOR_FRAMEs)"]
         if self.fault:
             out.append(f"the image faulted: {self.fault} at step {self.fault_step - (self.started_at or 0)}")
-        if self.calibration:
-            n, counts = self.calibration
-            out.append(f"instrument: a {n}-instruction loop in the image reads {counts} counts "
-                       f"({counts / n:.5f} per instruction)")
-        run_cycles = [c for c in self.cycles if c]
-        if run_cycles:
-            c = np.array(run_cycles)
-            t = np.array([x for x in self.cycles_total if x])
-            out.append(f"instructions per core step: min {c.min()} median {int(np.median(c))} max {c.max()}")
-            out.append(f"instructions per period (sensors read, step, digest sent): min {t.min()} "
-                       f"median {int(np.median(t))} max {t.max()}")
+        out += cost_lines(self.calibration, self.cycles, self.cycles_total, "sensors read, step, digest sent")
         if self.seconds:
             out.append(f"real-time factor {self.simulated / self.seconds:.1f} ({self.simulated:.1f} s of the machine "
                        f"in {self.seconds:.1f} s)")

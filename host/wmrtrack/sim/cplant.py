@@ -13,14 +13,12 @@ pins one period at 1e-12 relative.
 
 from __future__ import annotations
 
-import importlib
-import sys
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from ..config import PlantParams
+from ..native import load_extension
 from .actuators import DcMotor, IdealTorque
 from .disturbances import OmniRollers, PaperTauD, UnevenGround
 from .plant import WHEEL_ROWS, PlantArrays
@@ -28,7 +26,6 @@ from .plant import WHEEL_ROWS, PlantArrays
 PLANT_BACKENDS = ("numpy", "c")
 #: bumps farther than this many widths along x or y are skipped by the C plant
 GROUND_CUTOFF_WIDTHS = 12.0
-REPO = Path(__file__).resolve().parents[3]
 
 
 class PlantBackendError(ValueError):
@@ -41,24 +38,9 @@ _lib = None
 def load():
     """The C plant extension, checked against its sources in the repository."""
     global _lib
-    if _lib is not None:
-        return _lib
-    hint = "run `make setup` (or `pip install -e .` at the repository root) to build it"
-    try:
-        mod = importlib.import_module("wmrtrack._plant")
-    except ImportError as exc:
-        raise PlantBackendError(f"the C plant extension wmrtrack._plant is not built ({exc}); {hint}") from None
-    build = REPO / "bindings" / "build_plant.py"
-    if build.exists():
-        sys.path.insert(0, str(build.parent))
-        try:
-            import build_plant
-        finally:
-            sys.path.pop(0)
-        if mod.ffi.string(mod.lib.wmr_plant_build_hash()).decode() != build_plant.source_hash():
-            raise PlantBackendError(f"the C plant extension {mod.__file__} is stale; {hint}")
-    _lib = mod
-    return mod
+    if _lib is None:
+        _lib = load_extension("plant", "the C plant extension", PlantBackendError)
+    return _lib
 
 
 def c_models(ffi, lib, actuator, disturbances, n: int):
