@@ -41,6 +41,21 @@ def _after_start(n, fn):
     return conf
 
 
+def _instructions_of(machine, function: str) -> int:
+    """How many instructions ``function`` runs straight through (it has no branch but
+    its return): its Thumb instructions, 2 or 4 bytes each."""
+    start = machine.image.symbols[function] & ~1
+    size = next(s for a, s, n in machine.image.functions if n == function)
+    code, at, n = machine.cpu.flash, start - 0x0800_0000, 0
+    while at < start - 0x0800_0000 + size:
+        hw = code[at] | code[at + 1] << 8
+        at += 4 if hw >> 11 >= 0x1D else 2
+        n += 1
+        if hw == 0x4770:                                    # bx lr: the literal pool follows
+            break
+    return n
+
+
 def _boot(sc, image, conf=None, key=None):
     """A machine with the scenario's robot, booted far enough to have sent HELLO; and its Link."""
     from wmrtrack.hil.port import HilPort
@@ -201,16 +216,18 @@ def test_frames_mode_on_the_hil_agrees_with_qemu_digest_for_digest_and_instructi
         q_cycles, h_cycles = q_board.cycles, h_board.cycles
         assert len(q_cycles) == len(h_cycles) == len(steps_at[-len(h_cycles):])
         starts = steps_at[-len(h_cycles):]
+        tick_handler = _instructions_of(machine, "systick_handler")
         equal = 0
         for j, (qc, hc, t0) in enumerate(zip(q_cycles, h_cycles, starts)):
             # the step's first counter read is its 8th instruction (stmdb, mov, sub, bl into
             # board_cycles: ldr, ldr, cbz, ldr, and the read), its window hc long from there
             interrupted = any(t0 + 8 < t < t0 + 8 + hc for t in entries)
             if not interrupted:
-                assert hc == qc, f"{name} step {j}: HIL {hc} instructions, QEMU {qc}, no interrupt in it"
-                equal += 1
-            else:
-                assert hc > qc, f"{name} step {j}: an interrupt landed, yet HIL {hc} <= QEMU {qc}"
+                # equal, or QEMU took its tick inside this step (in frames mode the only
+                # interrupt it takes then: its UART sends at once, and the host waits)
+                assert hc == qc or qc - hc == tick_handler, \
+                    f"{name} step {j}: HIL {hc} instructions, QEMU {qc}, no interrupt in it on the HIL"
+                equal += hc == qc
         results[name] = equal / len(h_cycles)
     assert min(results.values()) > 0.9, results
 
