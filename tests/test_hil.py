@@ -503,3 +503,28 @@ def test_board_hil_serves_the_machine_on_a_pty_and_run_with_its_own_sensors_rehe
     finally:
         board.send_signal(signal.SIGINT)
         board.wait(10)
+
+
+def test_hil_live_streams_the_images_frames_and_its_telemetry_follows_the_run(firmware_image, tmp_path):
+    from test_live import Listener
+    listener = Listener()
+    out = tmp_path / "run.csv"
+    try:
+        p = subprocess.run([WMRTRACK, "hil", "--scenario", "paper-sensors-pwm", "--duration", "2", "--quiet",
+                            "--image", firmware_image, "--out", out, "--live", listener.url],
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stdout + p.stderr
+        docs = listener.docs()
+    finally:
+        listener.close()
+    tele = [d["TELEMETRY"] for d in docs if "TELEMETRY" in d]
+    run = [d for d in tele if d["mode"] == 1]                  # RUN
+    assert len(run) >= 95                                   # every other period of 200 (UDP may drop a few)
+    assert any("STEP_DIGEST" in d for d in docs) and any("HEARTBEAT" in d for d in docs)
+    from wmrtrack.analysis.runio import read_run
+    cols = read_run(out)
+    # the image's own estimate in its TELEMETRY is the run file's meas_x at that step (the
+    # replayed core's, which the digests vouch for), to TELEMETRY's millimetre
+    last = run[-1]
+    j = int(last["k"]) - int(run[0]["k"])
+    assert min(abs(float(cols["meas_x"][i]) - last["x"]) for i in (j, j + 1)) <= 0.0006

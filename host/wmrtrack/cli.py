@@ -292,10 +292,15 @@ def _cmd_hil(args) -> int:
         check_output_path(Path(args.out))
     sc = with_duration(load_scenario(args.scenario), args.duration)
     sc = replace(sc, controller=with_controller(sc.controller, args.controller))
+    from .live import LiveStream
     image = build_image(Path(args.image) if args.image else None)
+    live = LiveStream(args.live) if args.live else None
     with Progress(args.quiet or args.json).stage(f"hil {sc.name}", sc.steps, "step") as bar:
         result = run_hil(sc, image, capture=Path(args.capture) if args.capture else None, key=_key(args),
-                         progress=bar.update, results="full" if args.full_results else "digest")
+                         progress=bar.update, results="full" if args.full_results else "digest", live=live)
+    if live:
+        live.close()
+        print(f"streamed {live.sent} frames to {args.live}", file=sys.stderr)
     cols = with_mode_names(result.columns)
     if args.out and result.steps:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -597,6 +602,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the run to FILE.csv, FILE.npz or FILE.mcap (as `sim --out`)")
     p.add_argument("--full-results", action="store_true", help="the image sends every step's whole STEP_RESULT "
                    "instead of a STEP_DIGEST: a mismatch then names its field (slower)")
+    p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame the image sends (its TELEMETRY "
+                   "every other period) as JSON over UDP, as fast as the machine runs (`wmrtrack view`, PlotJuggler)")
     p.add_argument("--json", action="store_true", help="print the verdict and metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="no metrics table and no progress bar")
     p.set_defaults(fn=_cmd_hil)

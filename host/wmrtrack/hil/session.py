@@ -225,10 +225,12 @@ def machine_for(sc: Scenario, image: Path, key: bytes | None = None, **options) 
 
 def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes | None = None,
             progress=None, configure_machine=None, results: str = "digest",
-            machine_options: dict | None = None) -> HilResult:
+            machine_options: dict | None = None, live=None) -> HilResult:
     """Run ``sc`` on the HIL (see the module's docstring); ``configure_machine(machine, robot)``
     may arrange faults before the boot; ``results`` "digest" (a STEP_DIGEST per period)
-    or "full" (the whole STEP_RESULT: a mismatch then names its field)."""
+    or "full" (the whole STEP_RESULT: a mismatch then names its field); ``live`` (a
+    live.LiveStream) is given every frame the image sends, with its TELEMETRY on every
+    other period, as fast as the machine runs."""
     check_scenario(sc)
     t0 = time.monotonic()
     f = sc.controller.frontend
@@ -250,7 +252,8 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     robot.on_frame = on_frame
     if configure_machine is not None:
         configure_machine(machine, robot)
-    link = Link("hil", port=port, key=key, timeout=0.01, ack_timeout=0.5)
+    link = Link("hil", port=port, key=key, timeout=0.01, ack_timeout=0.5,
+                observer=live.message if live is not None else None)
     fault = fault_step = None
     try:
         h = link.hello(attempts=3, wait=0.5, boot_wait=0.5)
@@ -261,7 +264,7 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
         if h.values["missing"]:
             raise BoardError(f"the image reports missing peripherals on the HIL: "
                              f"{bits_named('peripheral', h.values['missing'])}")
-        set_streams(link, "sensors", results, 0, 20, 500)
+        set_streams(link, "sensors", results, 2 if live is not None else 0, 20, 500)
         configure(link, sc)
         read_params(link)
         _start(link, robot, f.gyro_calib_samples)
