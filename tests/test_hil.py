@@ -18,6 +18,8 @@ from conftest import WMRTRACK
 
 pytestmark = pytest.mark.hil
 
+CORE_CYCLES_PER_PERIOD = 1_680_000
+
 #: `make hil-long` sets it: the scenarios' own durations instead of these
 FULL = os.environ.get("WMRTRACK_HIL_FULL") == "1"
 
@@ -117,6 +119,10 @@ def test_closed_loop_in_sensors_mode_is_bit_exact_with_the_c_core_fed_the_models
     # every period from the configuration on: the standstill while the gyro calibrates, and the run
     assert r.replay.by_digest == r.replay.steps >= sc.steps + sc.controller.frontend.gyro_calib_samples
     assert r.steps == sc.steps
+    # the estimate of the cycles a period costs: more than its instructions (loads, taken
+    # branches, VDIV and VSQRT cost more than one), and far from the 1.68 M of the period
+    n, est = r.period_cost
+    assert n < est < 3 * n < CORE_CYCLES_PER_PERIOD // 20, (n, est)
     c = r.columns
     # the robot followed the circle: the late position error is a few centimetres
     late = c["t"] > min(3.0, sc.duration / 2)

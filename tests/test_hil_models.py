@@ -474,3 +474,24 @@ def test_an_unmodelled_register_is_refused_by_name():
     with pytest.raises(Unmodelled) as exc:
         Iwdg(Bench()).read(0x40)
     assert "IWDG" in exc.value.why
+
+
+# ---- the cycle estimate (Cortex-M4 TRM r0p1 table 3-1; encodings ARMv7-M ARM A5, A7) ---------------
+
+@pytest.mark.parametrize("hw1, hw2, cycles, size", [
+    (0x6808, 0, 2, 2),            # LDR r0, [r1]
+    (0x4800, 0, 2, 2),            # LDR r0, [pc, #0]
+    (0xB5F0, 0, 6, 2),            # PUSH {r4-r7, lr}: 1 + N
+    (0x1840, 0, 1, 2),            # ADDS r0, r0, r1
+    (0xEE80, 0x0A81, 14, 4),      # VDIV.F32 s0, s1, s2
+    (0xEEB1, 0x0AC1, 14, 4),      # VSQRT.F32 s0, s2
+    (0xED91, 0x0A00, 2, 4),       # VLDR s0, [r1]
+    (0xFB91, 0xF0F2, 7, 4),       # SDIV r0, r1, r2: 2 to 12, the mid value
+    (0xFB01, 0x3002, 2, 4),       # MLA r0, r1, r2, r3
+    (0xFB01, 0xF002, 1, 4),       # MUL r0, r1, r2
+    (0xE9D1, 0x2300, 3, 4),       # LDRD r2, r3, [r1]
+    (0xEE30, 0x0A01, 1, 4),       # VADD.F32 s0, s0, s2
+])
+def test_the_cycle_estimate_costs_each_instruction_as_the_trm_does(hw1, hw2, cycles, size):
+    from wmrtrack.hil.timing import cost_of
+    assert cost_of(hw1, hw2) == (cycles, size)

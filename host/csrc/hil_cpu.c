@@ -36,6 +36,7 @@ static void account_it_block(hil_cpu_t *c, uint64_t address)
     while (c->it_left > 0u && c->it_next < address) {
         c->cycles += 1u;
         c->instructions += 1u;
+        c->est_cycles += 1u;
         c->it_next += size_at(c, c->it_next);
         c->it_left -= 1u;
     }
@@ -68,6 +69,11 @@ void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
     if (address >= c->code_base && offset + 2u <= c->code_size) {
         uint16_t op = halfword_at(c, offset);
         c->executed[offset >> 1] = 1u;
+        if (c->cost != NULL) {
+            uint8_t e = c->cost[offset >> 1];
+            c->est_cycles += (uint64_t)(e & 0x7Fu) + ((uint32_t)address != c->next_seq ? c->est_refill : 0u);
+            c->next_seq = (uint32_t)address + ((e & 0x80u) ? 4u : 2u);
+        }
         if ((op & 0xFF00u) == 0xBF00u && (op & 0xFu) != 0u) {
             /* IT: its mask's lowest set bit says how many instructions follow (4 .. 1) */
             uint32_t mask = op & 0xFu;
@@ -192,6 +198,8 @@ int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t ret
         ids2[4] = c->regs.pc;
         v[4] = vector & ~1u;
         c->next_pc = v[4];
+        c->est_cycles += c->est_exception;
+        c->next_seq = v[4];                  /* (the entry's latency includes the fetch) */
         for (i = 0; i < 5; ++i) {
             vp[i] = &v[i];
         }
@@ -228,6 +236,8 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
     frame[6] &= ~1u;
     c->next_pc = frame[6];
     c->returns += 1u;
+    c->est_cycles += c->est_exception;
+    c->next_seq = frame[6];
     sp += 4u * words + ((frame[7] & XPSR_ALIGNED_BIT) ? 4u : 0u);
     frame[7] &= ~XPSR_ALIGNED_BIT;
     frame[7] |= XPSR_T_BIT;

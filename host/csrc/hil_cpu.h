@@ -79,6 +79,14 @@ typedef struct {
     uint32_t exc_return;    /* the last EXC_RETURN taken */
     uint32_t it_left;       /* instructions of the current IT block not yet accounted */
     uint32_t it_next;       /* the address of the next of them */
+    /* the estimate of the Cortex-M4's cycles from the instruction mix (hil/timing.py):
+     * per halfword of code the cost of the instruction there (bits 0-6) and its size
+     * (bit 7: 32 bits); a change of flow costs est_refill, an exception entry or return
+     * est_exception. NULL: no estimate. */
+    const uint8_t *cost;
+    uint64_t est_cycles;
+    uint32_t next_seq;      /* the sequential next instruction's address */
+    uint32_t est_refill, est_exception;
     const uint8_t *code;    /* the code region's bytes (flash), for the opcode checks */
     uint64_t code_base, code_size;
     uint8_t *executed;      /* code_size / 2 bytes: 1 where an instruction executed */

@@ -259,6 +259,10 @@ class Cpu:
         self.executed = bytearray(FLASH_SIZE // 2)
         self._executed = ffi.from_buffer(self.executed)
         c.code, c.code_base, c.code_size, c.executed = self._code, FLASH_BASE, FLASH_SIZE, self._executed
+        from . import timing
+        self.cost = timing.cost_table(self.flash, FLASH_BASE, image.functions)
+        self._cost = ffi.from_buffer(self.cost)
+        c.cost, c.est_refill, c.est_exception = self._cost, timing.BRANCH_REFILL, timing.EXCEPTION_LATENCY
         from .coverage import collect
         collect(self.executed)
         c.deadline = 1 << 62

@@ -107,6 +107,7 @@ class Robot:
         self._release_next = False
         self.started_at: int | None = None   # the tick of the first period in RUN
         self.states: list[np.ndarray] = []   # the plant's state at each tick, from the start
+        self.marks: list[tuple[int, int]] = []   # (instructions, estimated cycles) at each tick, from the start
         self.duties: list[tuple[float, float]] = []
         self.on_frame = None                 # fn(k, frame): the capture's SENSOR_FRAME
         self._open: dict | None = None       # the frame of the period running now
@@ -143,6 +144,8 @@ class Robot:
             self.started_at = self.ticks
         if not self.held and self.record:
             self.states.append(self.plant.state[:, 0].copy())
+            c = m.cpu.c
+            self.marks.append((int(c.instructions), int(c.est_cycles)))
         sim = self.sensors.frame(self.ticks, self.plant.state)
         m.enc_L.angle, m.enc_R.angle = float(self.plant.state[5, 0]), float(self.plant.state[6, 0])
         m.mpu.sample(gyro_dps=(0.0, 0.0, float(self.sensors.gyro_dps[0])))
@@ -194,6 +197,7 @@ class HilResult:
     fault_step: int | None = None
     started_at: int | None = None     # the image's period k of the run's first step
     duties: list = field(default_factory=list)    # what the motors got, per period from the start
+    period_cost: tuple[int, int] | None = None    # median (instructions, estimated cycles) of a period
     machine: object = None
     machine_stats: dict = field(default_factory=dict)
 
@@ -207,6 +211,11 @@ class HilResult:
         if self.fault:
             out.append(f"the image faulted: {self.fault} at step {self.fault_step - (self.started_at or 0)}")
         out += cost_lines(self.calibration, self.cycles, self.cycles_total, "sensors read, step, digest sent")
+        if self.period_cost:
+            n, est = self.period_cost
+            out.append(f"a whole period ({self.scenario}: tick, sensors, step, link, idle loop): median {n} instructions, "
+                       f"an estimated {est} Cortex-M4 cycles ({100 * est / (CORE_HZ * 0.01):.2f} % of the 10 ms period; "
+                       f"estimate from the instruction mix with the TRM's timings, flash wait states left out)")
         if self.seconds:
             out.append(f"real-time factor {self.simulated / self.seconds:.1f} ({self.simulated:.1f} s of the machine "
                        f"in {self.seconds:.1f} s)")
@@ -299,12 +308,14 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     if tmp is not None:
         tmp.cleanup()
     columns = _columns(sc, robot, result)
+    marks = np.array(robot.marks, np.int64)
+    period_cost = tuple(int(v) for v in np.median(np.diff(marks, axis=0), axis=0)) if len(marks) > 2 else None
     steps = len(columns["k"])
     cycles = [digests[k].values["cycles"] for k in sorted(digests) if k >= robot.started_at]
     totals = [digests[k].values["cycles_total"] for k in sorted(digests) if k >= robot.started_at]
     return HilResult(sc.name, steps, columns, result, calibration, dict(h.values), cycles, totals,
                      time.monotonic() - t0, machine.cpu.seconds(), fault, fault_step, robot.started_at,
-                     robot.duties, machine,
+                     robot.duties, period_cost, machine,
                      {"instructions": int(machine.cpu.c.instructions), "cycles": int(machine.cpu.now),
                       "usart1_garbled": machine.link.garbled, "usart2_overruns": machine.uwb_uart.overruns,
                       "mpu_sample_rate_hz": machine.mpu.sample_rate_hz(), "i2c_scl_hz": machine.i2c.scl_hz()})
