@@ -534,3 +534,19 @@ def test_hil_live_streams_the_images_frames_and_its_telemetry_follows_the_run(fi
     last = run[-1]
     j = int(last["k"]) - int(run[0]["k"])
     assert min(abs(float(cols["meas_x"][i]) - last["x"]) for i in (j, j + 1)) <= 0.0006
+
+
+def test_the_magnetometer_behind_the_bypass_corrects_the_heading_on_the_robot_as_in_frames_mode(firmware_image):
+    """mag_gain > 0: the board reads the AK8975 through the MPU-9150's bypass every
+    period (a single measurement started each period, read the next), the run is bit
+    for bit the C core's on those bytes, and the front-end used them (MAG_USED)."""
+    from dataclasses import replace
+
+    from wmrtrack.hil.session import run_hil
+    sc = _scenario("field-raw", 3.0)
+    sc = replace(sc, controller=replace(sc.controller, frontend=replace(sc.controller.frontend, mag_gain=0.02)))
+    r = run_hil(sc, firmware_image)
+    assert r.fault is None and r.replay.ok, r.lines()
+    assert r.machine.mag.data_reads >= r.replay.steps - 1          # one measurement read a period
+    used = np.asarray(r.columns["sensor_flags"]) & 0x200            # WMR_SF_MAG_USED
+    assert used.any(), "the front-end never used a magnetometer sample"

@@ -668,7 +668,7 @@ void wmr_app_period(wmr_app_t *app)
     board_encoders_read(&r->enc_L, &r->enc_R);
     r->enc_fresh = encoders_counting(app, r->enc_L, r->enc_R);
     r->imu_fresh = (uint8_t)(board_imu_read(&r->gyro_zout_h, &r->gyro_zout_l) ? 1u : 0u);
-    r->mag_fresh = 0u;
+    r->mag_fresh = (uint8_t)(board_mag_read(&r->mag_xl, &r->mag_xh, &r->mag_yl, &r->mag_yh) ? 1u : 0u);
     r->uwb_fresh = 0u;
     r->uwb_age_ms = 0u;
     /* everything the module sent since the last period, in bounded chunks: its report

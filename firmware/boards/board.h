@@ -53,6 +53,12 @@ void board_encoders_read(uint16_t *left, uint16_t *right);
 /* Gyro z registers 0x47, 0x48 of the MPU-9150; 0 when the read failed (stale sample). */
 int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l);
 
+/* Magnetometer x and y of a measurement completed since the last call (the AK8975's
+ * HXL, HXH, HYL, HYH: little-endian int16, 0.3 uT per LSB): 1 and the bytes, else 0
+ * (none new, or no magnetometer: with mag_gain > 0 the front-end's mag_timeout applies).
+ * Called once a period, after board_imu_read. */
+int board_mag_read(uint8_t *xl, uint8_t *xh, uint8_t *yl, uint8_t *yh);
+
 /* Bytes received from the UWB module, at most cap; returns the count (never blocks). */
 size_t board_uwb_read(uint8_t *buf, size_t cap);
 

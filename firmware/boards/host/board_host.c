@@ -14,6 +14,8 @@ static struct {
     uint16_t enc_L, enc_R;
     uint8_t gyro_h, gyro_l;
     int imu_ok;
+    uint8_t mag[4];             /* HXL, HXH, HYL, HYH */
+    int mag_fresh;
     uint8_t uwb[UWB_BUF];
     size_t uwb_n;
     ring_t rx, tx;
@@ -59,6 +61,8 @@ void host_reset(void)
     host.enc_L = host.enc_R = 0u;
     host.gyro_h = host.gyro_l = 0u;
     host.imu_ok = 1;
+    host.mag[0] = host.mag[1] = host.mag[2] = host.mag[3] = 0u;
+    host.mag_fresh = 0;
     host.uwb_n = 0u;
     host.rx.head = host.rx.n = 0u;
     host.tx.head = host.tx.n = 0u;
@@ -114,6 +118,15 @@ void host_set_gyro(uint8_t zout_h, uint8_t zout_l, int ok)
     host.gyro_h = zout_h;
     host.gyro_l = zout_l;
     host.imu_ok = ok;
+}
+
+void host_set_mag(uint8_t xl, uint8_t xh, uint8_t yl, uint8_t yh)
+{
+    host.mag[0] = xl;
+    host.mag[1] = xh;
+    host.mag[2] = yl;
+    host.mag[3] = yh;
+    host.mag_fresh = 1;
 }
 
 size_t host_uwb_push(const uint8_t *data, size_t n)
@@ -242,6 +255,19 @@ int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l)
     }
     *gyro_zout_h = host.gyro_h;
     *gyro_zout_l = host.gyro_l;
+    return 1;
+}
+
+int board_mag_read(uint8_t *xl, uint8_t *xh, uint8_t *yl, uint8_t *yh)
+{
+    if (!host.mag_fresh) {
+        return 0;
+    }
+    *xl = host.mag[0];
+    *xh = host.mag[1];
+    *yl = host.mag[2];
+    *yh = host.mag[3];
+    host.mag_fresh = 0;          /* one measurement, read once */
     return 1;
 }
 

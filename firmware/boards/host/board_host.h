@@ -11,6 +11,7 @@ void host_reset(void);                      /* every input and output back to re
 void host_tick(uint32_t micros);            /* a period passed: tick pending, time advanced */
 void host_set_encoders(uint16_t left, uint16_t right);
 void host_set_gyro(uint8_t zout_h, uint8_t zout_l, int ok);
+void host_set_mag(uint8_t xl, uint8_t xh, uint8_t yl, uint8_t yh);   /* a measurement, read once */
 size_t host_uwb_push(const uint8_t *data, size_t n);
 size_t host_link_push(const uint8_t *data, size_t n);   /* bytes the host sends to the board */
 size_t host_link_pop(uint8_t *out, size_t cap);         /* bytes the board sent */

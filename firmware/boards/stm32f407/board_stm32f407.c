@@ -35,6 +35,7 @@
 #define NOMINAL_HZ 168000000u
 #define RING 1024u                  /* bytes per UART ring */
 #define MPU_ADDR 0x68u
+#define AK8975_ADDR 0x0Cu           /* behind the MPU-9150's bypass (INT_PIN_CFG I2C_BYPASS_EN) */
 #define PWM_ARR 8399u               /* 168 MHz / 8400 = 20 kHz */
 #define TICK_HZ 100u
 
@@ -49,7 +50,7 @@ static volatile int link_rx_masked;         /* the ring was full: USART1's inter
 static volatile uint32_t ticks_pending, micros_base;
 static uint32_t core_hz = NOMINAL_HZ;
 static uint32_t missing;                    /* WMR_PERIPHERAL_* found not answering */
-static uint8_t reset_cause, hse_failed, imu_ok;
+static uint8_t reset_cause, hse_failed, imu_ok, mag_ok;
 static uint32_t imu_retry_in;               /* periods until a missing IMU is looked for again */
 
 /* ---- helpers --------------------------------------------------------------------------- */
@@ -237,9 +238,9 @@ static int i2c_start(uint8_t addr_rw)
     return 1;
 }
 
-static int i2c_write_reg(uint8_t reg, uint8_t value)
+static int i2c_write_reg(uint8_t dev, uint8_t reg, uint8_t value)
 {
-    if (!i2c_start((uint8_t)(MPU_ADDR << 1))) {
+    if (!i2c_start((uint8_t)(dev << 1))) {
         return 0;
     }
     I2C_DR(I2C1_BASE) = reg;
@@ -254,10 +255,10 @@ static int i2c_write_reg(uint8_t reg, uint8_t value)
     return 1;
 }
 
-static int i2c_read_regs(uint8_t reg, uint8_t *out, uint32_t n)
+static int i2c_read_regs(uint8_t dev, uint8_t reg, uint8_t *out, uint32_t n)
 {
     uint32_t i;
-    if (!i2c_start((uint8_t)(MPU_ADDR << 1))) {
+    if (!i2c_start((uint8_t)(dev << 1))) {
         return 0;
     }
     I2C_DR(I2C1_BASE) = reg;
@@ -265,7 +266,7 @@ static int i2c_read_regs(uint8_t reg, uint8_t *out, uint32_t n)
         return 0;
     }
     I2C_CR1(I2C1_BASE) |= I2C_CR1_ACK;
-    if (!i2c_start((uint8_t)((MPU_ADDR << 1) | 1u))) {
+    if (!i2c_start((uint8_t)((dev << 1) | 1u))) {
         return 0;
     }
     for (i = 0; i < n; ++i) {
@@ -282,12 +283,23 @@ static int i2c_read_regs(uint8_t reg, uint8_t *out, uint32_t n)
 
 /* MPU-9150: WHO_AM_I (0x75) must read 0x68; wake on the X gyro PLL (PWR_MGMT_1 0x6B =
  * 0x01), 100 Hz (SMPLRT_DIV 0x19 = 9 at 1 kHz), 42 Hz DLPF (CONFIG 0x1A = 3), +-500 deg/s
- * (GYRO_CONFIG 0x1B = FS_SEL 1). */
+ * (GYRO_CONFIG 0x1B = FS_SEL 1), the auxiliary bus bypassed onto ours (INT_PIN_CFG 0x37 =
+ * I2C_BYPASS_EN) so that the AK8975 answers at 0x0C. */
 static int mpu9150_init(void)
 {
     uint8_t who = 0u;
-    return i2c_read_regs(0x75u, &who, 1u) && who == 0x68u && i2c_write_reg(0x6Bu, 0x01u)
-           && i2c_write_reg(0x19u, 9u) && i2c_write_reg(0x1Au, 3u) && i2c_write_reg(0x1Bu, 0x08u);
+    return i2c_read_regs(MPU_ADDR, 0x75u, &who, 1u) && who == 0x68u && i2c_write_reg(MPU_ADDR, 0x6Bu, 0x01u)
+           && i2c_write_reg(MPU_ADDR, 0x19u, 9u) && i2c_write_reg(MPU_ADDR, 0x1Au, 3u)
+           && i2c_write_reg(MPU_ADDR, 0x1Bu, 0x08u) && i2c_write_reg(MPU_ADDR, 0x37u, 0x02u);
+}
+
+/* AK8975 (its datasheet): WIA (0x00) must read 0x48; a single measurement is started by
+ * CNTL (0x0A) = 1 and takes 7.3 ms at most, so one started each period is ready the next
+ * (ST1 DRDY); reading its data through ST2 (0x03 .. 0x09) ends it (DRDY cleared). */
+static int ak8975_init(void)
+{
+    uint8_t wia = 0u;
+    return i2c_read_regs(AK8975_ADDR, 0x00u, &wia, 1u) && wia == 0x48u && i2c_write_reg(AK8975_ADDR, 0x0Au, 0x01u);
 }
 
 /* ---- interrupts ---------------------------------------------------------------------------- */
@@ -454,6 +466,7 @@ void board_init(void)
     NVIC_ISER(IRQ_USART2 / 32u) = 1u << (IRQ_USART2 % 32u);
     i2c_recover_and_init();
     imu_ok = (uint8_t)mpu9150_init();
+    mag_ok = (uint8_t)(imu_ok && ak8975_init());
     cycle_counter_init();
     SYST_RVR = core_hz / TICK_HZ - 1u;
     SYST_CVR = 0u;
@@ -554,15 +567,42 @@ int board_imu_read(uint8_t *gyro_zout_h, uint8_t *gyro_zout_l)
         }
         imu_retry_in = IMU_RETRY_PERIODS;
         imu_ok = (uint8_t)mpu9150_init();
+        mag_ok = (uint8_t)(imu_ok && ak8975_init());
         return 0;
     }
-    if (!i2c_read_regs(0x3Bu, b, 14u)) {
+    if (!i2c_read_regs(MPU_ADDR, 0x3Bu, b, 14u)) {
         imu_ok = 0u;
         i2c_recover_and_init();
         return 0;
     }
     *gyro_zout_h = b[12];
     *gyro_zout_l = b[13];
+    return 1;
+}
+
+/* The measurement started last period, if ready (ST1 DRDY) and valid (ST2: no data
+ * error, no overflow), then the next one started. A magnetometer that stops answering
+ * is left alone until the IMU's own retry finds it again. */
+int board_mag_read(uint8_t *xl, uint8_t *xh, uint8_t *yl, uint8_t *yh)
+{
+    uint8_t st1 = 0u, d[7];
+    if (!mag_ok || !imu_ok) {
+        return 0;
+    }
+    if (!i2c_read_regs(AK8975_ADDR, 0x02u, &st1, 1u) || !(st1 & 0x01u)) {
+        return 0;
+    }
+    if (!i2c_read_regs(AK8975_ADDR, 0x03u, d, 7u) || !i2c_write_reg(AK8975_ADDR, 0x0Au, 0x01u)) {
+        mag_ok = 0u;
+        return 0;
+    }
+    if (d[6] & 0x0Cu) {                          /* ST2: DERR or HOFL */
+        return 0;
+    }
+    *xl = d[0];
+    *xh = d[1];
+    *yl = d[2];
+    *yh = d[3];
     return 1;
 }
 

@@ -135,6 +135,7 @@ class Ak8975:
         self.field_lsb = (0.0, 0.0, 0.0)
         self.pointer, self.first = 0, False
         self.measurements = 0
+        self.data_reads = 0                  # reads that reached ST2 (0x09): a measurement taken
 
     def present(self) -> bool:
         return self.mpu.is_present and self.mpu.bypass
@@ -161,6 +162,8 @@ class Ak8975:
         b = self.regs[p]
         if 0x03 <= p <= 0x09:
             self.regs[0x02] &= ~1                          # reading the data or ST2 clears DRDY
+        if p == 0x09:
+            self.data_reads += 1
         self.pointer += 1
         return b
 

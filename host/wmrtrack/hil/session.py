@@ -128,8 +128,12 @@ class Robot:
     def tick(self, now: int) -> None:
         """A period ends and the next begins (before the SysTick interrupt is taken)."""
         m = self.machine
-        if self._open is not None:           # the period just ended: did its burst read go through?
+        if self._open is not None:           # the period just ended: did its reads go through?
             self._open["imu_fresh"] = int(m.mpu.bursts > self._bursts_at_open)
+            if m.mag.data_reads > self._mag_reads_at_open:
+                self._open["mag_fresh"] = 1
+                self._open["mag_xl"], self._open["mag_xh"], self._open["mag_yl"], self._open["mag_yh"] = \
+                    self._mag_at_open
             if self.on_frame is not None:
                 self.on_frame(self.ticks - 1, self._open)
         if not self.held:
@@ -149,6 +153,7 @@ class Robot:
         sim = self.sensors.frame(self.ticks, self.plant.state)
         m.enc_L.angle, m.enc_R.angle = float(self.plant.state[5, 0]), float(self.plant.state[6, 0])
         m.mpu.sample(gyro_dps=(0.0, 0.0, float(self.sensors.gyro_dps[0])))
+        m.mag.field_lsb = (float(self.sensors.mag_lsb[0][0]), float(self.sensors.mag_lsb[1][0]), 0.0)
         self._open = self._inputs(now)
         if sim["uwb_fresh"][0]:
             ranges = tuple(int(sim[f"uwb_range_mm{i}"][0]) for i in range(3))
@@ -178,6 +183,9 @@ class Robot:
                 frame[f"uwb_range_mm{i}"] = self._uwb_on_wire[i]
             self._uwb_on_wire = None
         self._bursts_at_open = m.mpu.bursts
+        # the measurement the image reads this period is the one it started in the last
+        self._mag_at_open = tuple(m.mag.regs[0x03:0x07])
+        self._mag_reads_at_open = m.mag.data_reads
         return frame
 
 

@@ -120,6 +120,7 @@ class RawSensors:
         noise = self._normal("mag_noise", s.mag_noise_lsb, 2)
         mx = np.clip(np.round(s.mag_field_lsb * np.cos(field_angle) + noise[0]), -32768, 32767)
         my = np.clip(np.round(s.mag_field_lsb * np.sin(field_angle) + noise[1]), -32768, 32767)
+        self.mag_lsb = (mx, my)      # the field sampled (the HIL's AK8975 measures it)
         frame["mag_xh"], frame["mag_xl"] = _i16_bytes_be(mx)
         frame["mag_yh"], frame["mag_yl"] = _i16_bytes_be(my)
         frame["mag_fresh"] = np.ones(self.n, np.uint8)
