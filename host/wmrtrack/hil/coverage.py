@@ -131,7 +131,9 @@ def coverage(elf_path: Path, executed: bytes, roots=("firmware/boards/", "firmwa
 
 def reasons(path: Path) -> dict[str, list[dict]]:
     """firmware/boards/hil-coverage.toml: per source file, the lines the HIL cannot reach
-    and why, each found by a piece of its text (line numbers move)."""
+    and why, each found by a piece of its text (line numbers move) and, where that is not
+    unique, a piece of one of the six lines before it (``after``); an entry without
+    ``text`` is the file's reason for its other lines."""
     if not path.exists():
         return {}
     data = tomllib.loads(path.read_text())
@@ -170,7 +172,11 @@ def report(elf_path: Path, executed: bytes, repo: Path, minimum: float | None = 
             if done:
                 continue
             text = src[line - 1].strip() if 0 < line <= len(src) else "?"
-            because = next((r["why"] for r in why.get(fc.path, []) if r["text"] in text), "no reason given")
+            before = "\n".join(src[max(0, line - 7):line - 1])
+            because = next((r["why"] for r in why.get(fc.path, []) if "text" in r and r["text"] in text
+                            and r.get("after", "") in before), None)
+            if because is None:              # the file's own reason for the rest, if it has one
+                because = next((r["why"] for r in why.get(fc.path, []) if "text" not in r), "no reason given")
             lines.append(f"  {fc.path}:{line}: {text}    -- {because}")
     return lines, ok
 
