@@ -225,7 +225,8 @@ static void push_link_bytes(input_t *in)
 }
 
 /* The sensors' next values: encoder counters, a gyro sample, the peripherals missing,
- * bytes from the UWB module (dropped past its buffer, as above). */
+ * a magnetometer measurement (when the flags' top bit says so), bytes from the UWB
+ * module (dropped past its buffer, as above). */
 static void set_sensors(input_t *in)
 {
     uint8_t uwb[32];
@@ -238,6 +239,13 @@ static void set_sensors(input_t *in)
     g = take(in);
     host_set_gyro(h, l, g & 1);
     host_set_missing((uint32_t)(g >> 1) & 0x3Fu);
+    if (g & 0x80u) {
+        uint8_t m[4];
+        for (i = 0u; i < sizeof m; ++i) {
+            m[i] = take(in);
+        }
+        host_set_mag(m[0], m[1], m[2], m[3]);
+    }
     n = take(in) % sizeof uwb;
     for (i = 0u; i < n; ++i) {
         uwb[i] = take(in);
