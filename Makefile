@@ -13,17 +13,19 @@ BUILD  := build
 
 # The portable firmware's sources and flags (core.mk), the host board's sources, and the
 # board the image is built for: BOARD names a folder of firmware/boards with its board.mk,
-# which includes its family's family.mk (`make firmware BOARD=yours`).
+# which includes its family's family.mk (`make firmware BOARD=yours`); BOARD_DIR, a board
+# folder anywhere else (`make firmware BOARD_DIR=../myboard BUILD=build-myboard`).
 include firmware/core/core.mk
 include firmware/boards/host/board.mk
 BOARD ?= stm32f407
+BOARD_DIR ?= firmware/boards/$(BOARD)
 ifeq ($(BOARD),host)
 $(error BOARD=host: the host board is built into the Python extension (make setup), not an image)
 endif
-ifeq ($(wildcard firmware/boards/$(BOARD)/board.mk),)
-$(error BOARD=$(BOARD): firmware/boards/$(BOARD)/board.mk does not exist)
+ifeq ($(wildcard $(BOARD_DIR)/board.mk),)
+$(error BOARD=$(BOARD): $(BOARD_DIR)/board.mk does not exist)
 endif
-include firmware/boards/$(BOARD)/board.mk
+include $(BOARD_DIR)/board.mk
 
 CORE_DIR     := firmware/core
 # every header the portable firmware and the host board include
@@ -77,7 +79,7 @@ demo: $(STAMP)
 HIL_COVERAGE := $(BUILD)/hil-coverage.bin
 HIL_COVERAGE_MIN := 95
 test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
-	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE)
+	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE).*
 	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest
 	$(PY) -m wmrtrack.hil.coverage $(FW_ELF) $(HIL_COVERAGE) --min $(HIL_COVERAGE_MIN) > $(BUILD)/hil-coverage.txt \
 	    || { cat $(BUILD)/hil-coverage.txt; exit 1; }
@@ -87,7 +89,7 @@ test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
 # other one is not (firmware/boards/hil-coverage.toml): at least HIL_COVERAGE_MIN % of
 # the board and family lines.
 hil-coverage: $(STAMP) arm-toolchain arm-libc
-	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE)
+	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE).*
 	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest -m hil -q
 	$(PY) -m wmrtrack.hil.coverage $(FW_ELF) $(HIL_COVERAGE) --min $(HIL_COVERAGE_MIN)
 

@@ -108,6 +108,71 @@ def test_the_image_boots_with_every_peripheral_answering_and_its_instrument_cali
     assert machine.uwb_uart.baud() == pytest.approx(115200, rel=0.005)
 
 
+def test_ctrl_c_landing_inside_a_register_callback_stops_the_run_at_once(firmware_image):
+    """SIGINT while a model answers an MMIO read (where most of a run's Python time is):
+    the run stops within a few instructions with KeyboardInterrupt, the default handler
+    is back, and the machine runs on when asked to."""
+    import signal
+    sc = _scenario("field", 1)
+    machine, robot, link = _boot(sc, firmware_image)
+    read, sent = machine.link.read, []
+
+    def read_and_interrupt(offset):
+        if not sent:
+            sent.append(machine.cpu.now)
+            os.kill(os.getpid(), signal.SIGINT)
+        return read(offset)
+    machine.link.read = read_and_interrupt
+    with pytest.raises(KeyboardInterrupt):
+        machine.run_for(1.0)
+    assert sent and machine.cpu.now - sent[0] < 100, (sent, machine.cpu.now)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    machine.link.read = read
+    machine.run_for(0.01)                                      # and the machine runs on afterwards
+
+
+def test_a_second_board_is_one_folder_and_the_hil_wires_the_pins_its_table_names(firmware_image, tmp_path):
+    """A board of the family with other pins: a copy of firmware/boards/stm32f407 whose
+    board_pins.h moves a direction pin, the host link (USART1 to PB6/PB7) and the right
+    encoder (TIM4 to PD12/PD13), built with `make firmware BOARD_DIR=...`. On the HIL
+    wired from that table it boots with nothing missing and runs bit for bit; the same
+    image in the robot's wiring does not even reach the host (its link is on other pins)."""
+    import re
+    import shutil
+    from pathlib import Path
+
+    from conftest import make
+    from wmrtrack.hil.machine import board_wiring
+    from wmrtrack.hil.session import run_hil
+    repo = Path(__file__).resolve().parent.parent
+    board = tmp_path / "boards" / "moved"
+    shutil.copytree(repo / "firmware/boards/stm32f407", board)
+    pins = (board / "board_pins.h").read_text()
+    moved = {"NAME": '"moved-pins"', "DIR_L": "PIN('E', 13)", "LINK_TX": "PIN('B', 6)", "LINK_RX": "PIN('B', 7)",
+             "ENC_R_A": "PIN('D', 12)", "ENC_R_B": "PIN('D', 13)"}
+    for name, value in moved.items():
+        pins, n = re.subn(rf"(#define BOARD_{name}\s+)\S+(?: \d+\))?", lambda m: m.group(1) + value, pins)
+        assert n == 1, name
+    (board / "board_pins.h").write_text(pins)
+    out = make("firmware", f"BOARD_DIR={board}", f"BUILD={tmp_path / 'build'}")
+    assert "warning" not in out.lower(), out
+    image = tmp_path / "build" / "firmware" / "wmrtrack.elf"
+    assert image.read_bytes() != firmware_image.read_bytes()
+    wiring = board_wiring("moved", boards=tmp_path / "boards")
+    assert (wiring.dir_L, wiring.link, wiring.enc_R) == (("E", 13), (("B", 6), ("B", 7)), (("D", 12), ("D", 13)))
+
+    sc = _scenario("field", 2.0)
+    r = run_hil(sc, image, machine_options={"wiring": wiring})
+    assert r.fault is None and r.replay.ok, r.lines()
+    assert r.hello["board"] == "moved-pins" and r.hello["missing"] == 0
+    c = r.columns
+    assert np.any(c["dutyL"] < -0.01) or np.any(c["dutyL"] > 0.01)
+
+    machine, robot, link = _boot(sc, image)                  # the robot's pins: PA9/PA10 for the link
+    assert link.hello(attempts=2, wait=0.5, boot_wait=0.5) is None
+    assert not machine.link.pins_routed()
+
+
 @pytest.mark.parametrize("name, duration", [("paper-sensors-pwm", 4.0), ("field", 4.0)])
 def test_closed_loop_in_sensors_mode_is_bit_exact_with_the_c_core_fed_the_models_frames(firmware_image, name,
                                                                                          duration):

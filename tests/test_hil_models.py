@@ -10,6 +10,7 @@ register's behaviour)."""
 
 from __future__ import annotations
 
+import re
 from types import SimpleNamespace
 
 import pytest
@@ -495,3 +496,50 @@ def test_an_unmodelled_register_is_refused_by_name():
 def test_the_cycle_estimate_costs_each_instruction_as_the_trm_does(hw1, hw2, cycles, size):
     from wmrtrack.hil.timing import cost_of
     assert cost_of(hw1, hw2) == (cycles, size)
+
+
+# ---- the board's pin table (firmware/boards/<board>/board_pins.h) ------------------------------
+
+def test_the_hil_wires_the_robot_board_from_its_pin_table_and_docs_hardware_md_lists_the_same_pins():
+    """The HIL takes its pins from the header the image is built with; the first-run
+    table of docs/hardware.md, written for people, names the same pins."""
+    import re
+    from pathlib import Path
+
+    from wmrtrack.hil.machine import board_wiring
+    w = board_wiring("stm32f407")
+    assert (w.name, w.hse_hz, w.link_baud, w.uwb_baud) == ("stm32f407", 8_000_000, 460_800, 115_200)
+    assert (w.pwm_L, w.pwm_R, w.dir_L, w.dir_R) == (("E", 9), ("E", 11), ("E", 10), ("E", 12))
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "hardware.md").read_text()
+
+    def row(label):
+        cells = next(r for r in doc.splitlines() if r.startswith("| " + label))
+        return re.findall(r"P([A-I])(\d+)", cells.split("|")[2])
+    named = lambda *pins: [(p, str(n)) for p, n in pins]          # noqa: E731
+    assert row("left / right motor PWM") == named(w.pwm_L, w.pwm_R)
+    assert row("left / right direction") == named(w.dir_L, w.dir_R)
+    assert row("left encoder") == named(*w.enc_L)
+    assert row("right encoder") == named(*w.enc_R)
+    assert row("MPU-9150 SCL / SDA") == named(w.i2c_scl, w.i2c_sda)
+    assert row("host link TX / RX") == named(*w.link)
+    assert row("UWB tag TX / RX") == named(*w.uwb)
+
+
+@pytest.mark.parametrize("edit, why", [
+    (("BOARD_DIR_L         PIN('E', 10)", "BOARD_DIR_L         PIN('E', 16)"), "BOARD_DIR_L: pin index 16 > 15"),
+    (("BOARD_DIR_L         PIN('E', 10)", "BOARD_DIR_L         GPIOE_10"), "BOARD_DIR_L: 'GPIOE_10' is not"),
+    (("BOARD_DIR_L         PIN('E', 10)", "BOARD_DIR_L         PIN('E', 9)"), "PE9 used twice"),
+    (("#define BOARD_UWB_BAUD", "#define NOT_UWB_BAUD"), "no BOARD_UWB_BAUD"),
+])
+def test_a_pin_table_the_hil_cannot_wire_is_refused_naming_the_line(tmp_path, edit, why):
+    from pathlib import Path
+
+    from wmrtrack.hil.machine import BoardPinsError, board_wiring
+    text = (Path(__file__).resolve().parent.parent / "firmware/boards/stm32f407/board_pins.h").read_text()
+    assert edit[0] in text
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "board_pins.h").write_text(text.replace(edit[0], edit[1]))
+    with pytest.raises(BoardPinsError, match=re.escape(why)):
+        board_wiring("mine", boards=tmp_path)
+    with pytest.raises(BoardPinsError, match="does not exist"):
+        board_wiring("nowhere", boards=tmp_path)

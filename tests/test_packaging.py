@@ -33,7 +33,8 @@ MUST_SHIP = ("LICENSE", "README.md", "Makefile", "setup.py", "pyproject.toml", "
              "firmware/core/core.mk", "firmware/core/wmr_constants.h", "firmware/proto/wmr_msgs.h",
              "firmware/proto/messages.toml", "firmware/app/wmr_app.c", "firmware/app/wmr_version.h",
              "firmware/boards/host/board_host.c", "firmware/boards/host/board.mk",
-             "firmware/boards/stm32f407/board.mk", "firmware/boards/family/stm32f4/family.mk",
+             "firmware/boards/stm32f407/board.mk", "firmware/boards/stm32f407/board_pins.h",
+             "firmware/boards/family/stm32f4/family.mk",
              "firmware/boards/family/stm32f4/stm32f407.ld", "firmware/proto/wmr_wire.c",
              "host/csrc/wmr_plant.c", "host/csrc/hil_cpu.c",
              "firmware/boards/hil-coverage.toml", "host/wmrtrack/scenarios/paper.toml")

@@ -262,8 +262,8 @@ def test_the_link_budget_fits_hil_at_100_hz_on_the_boards_baud_rate(capsys):
     assert budget.load(radio, 115200) <= 0.5
     assert budget.load(hil, 115200) > 1.0
     assert budget.load(hil_digests, 115200) < 1.0          # with STEP_DIGESTs HIL fits 115200
-    board = (root / "firmware/boards/stm32f407/board_stm32f407.c").read_text()
-    baud = int(re.search(r"#define LINK_BAUD (\d+)u", board).group(1))
+    board = (root / "firmware/boards/stm32f407/board_pins.h").read_text()
+    baud = int(re.search(r"#define BOARD_LINK_BAUD\s+(\d+)u", board).group(1))
     assert budget.load(hil, baud) <= 0.5, (baud, budget.load(hil, baud))
     assert budget.frame_bytes("STEP_RESULT") == 198
     assert budget.table() in (root / "docs" / "protocol.md").read_text(), \

@@ -695,13 +695,14 @@ def main(argv: list[str] | None = None) -> int:
     from .boards.capture import CaptureError
     from .proto.keys import KeyError_
     from .hil.cpu import HilBuildError, ImageError, MachineStop
+    from .hil.machine import BoardPinsError
     from .hil.session import HilError
     try:
         return args.fn(args)
     except MachineStop as exc:
         print(f"wmrtrack: the HIL machine stopped: {exc}", file=sys.stderr)
         return 1
-    except (HilError, HilBuildError, ImageError) as exc:
+    except (HilError, HilBuildError, ImageError, BoardPinsError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:

@@ -3,8 +3,10 @@ halfword of flash an instruction ran from (host/csrc/hil_cpu.c), the ELF's DWARF
 table maps addresses to lines (pyelftools), and a line counts as executed when one of
 its instructions ran. Executable lines are those the line table gives an address.
 
-Collection: with ``$WMRTRACK_HIL_COVERAGE`` set to a file, every machine made in the
-process ORs its marks into it at exit (under a lock: the CLI's subprocesses add theirs);
+Collection: with ``$WMRTRACK_HIL_COVERAGE`` set to a file name, every machine made in
+the process ORs its marks at exit into that name with its image's digest appended
+(`.<16 hex digits>`: a test's own image, another board's, keeps its marks apart) under
+a lock, as the CLI's subprocesses add theirs;
 tests/conftest.py sets it for the suite, and `make hil-coverage` (part of `make test`)
 reports on it: per file of firmware/boards/ and firmware/app/, and every line never
 executed with why (``firmware/boards/hil-coverage.toml`` says why for the lines the HIL
@@ -23,23 +25,33 @@ from pathlib import Path
 COVERAGE_ENV = "WMRTRACK_HIL_COVERAGE"
 FLASH_BASE = 0x0800_0000
 
-_runs: list[bytearray] = []
+_runs: dict[str, list[bytearray]] = {}          # image digest -> its machines' marks
 
 
-def collect(executed: bytearray) -> None:
+def marks_file(base: Path, digest: str) -> Path:
+    """Where the marks of the image with ``digest`` are kept."""
+    return base.with_name(f"{base.name}.{digest[:16]}")
+
+
+def collect(executed: bytearray, digest: str) -> None:
     """Keep a machine's marks for the exit-time write (only with $WMRTRACK_HIL_COVERAGE)."""
     if os.environ.get(COVERAGE_ENV):
         if not _runs:
             atexit.register(_write)
-        _runs.append(executed)
+        _runs.setdefault(digest, []).append(executed)
 
 
 def _write() -> None:
+    base = Path(os.environ[COVERAGE_ENV])
+    base.parent.mkdir(parents=True, exist_ok=True)
+    for digest, runs in _runs.items():
+        _merge(marks_file(base, digest), runs)
+
+
+def _merge(path: Path, runs: list[bytearray]) -> None:
     import fcntl
-    path = Path(os.environ[COVERAGE_ENV])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    union = bytearray(len(_runs[0]))
-    for marks in _runs:
+    union = bytearray(len(runs[0]))
+    for marks in runs:
         union = _or(union, marks)
     with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -185,13 +197,14 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
     ap = argparse.ArgumentParser(prog="python -m wmrtrack.hil.coverage", description=__doc__.split("\n\n")[0])
     ap.add_argument("elf")
-    ap.add_argument("marks", help="the file $WMRTRACK_HIL_COVERAGE named")
+    ap.add_argument("marks", help="the file name $WMRTRACK_HIL_COVERAGE gave (its image's digest is appended)")
     ap.add_argument("--min", type=float, help="fail (exit 1) below this share of the board and family lines, %%")
     ap.add_argument("--repo", default=str(Path(__file__).resolve().parents[3]))
     args = ap.parse_args(argv)
-    marks = Path(args.marks)
+    from .cpu import Image
+    marks = marks_file(Path(args.marks), Image.load(Path(args.elf)).digest)
     if not marks.exists():
-        print(f"error: {marks} does not exist: run the HIL tests with ${COVERAGE_ENV}={marks} "
+        print(f"error: {marks} does not exist: run the HIL tests on {args.elf} with ${COVERAGE_ENV}={args.marks} "
               "(`make hil-coverage` does)", file=sys.stderr)
         return 2
     lines, ok = report(Path(args.elf), marks.read_bytes(), Path(args.repo), args.min)

@@ -23,10 +23,13 @@ from __future__ import annotations
 
 import bisect
 import ctypes
+import hashlib
 import heapq
 import itertools
+import signal
 import struct
 import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -102,6 +105,14 @@ class Image:
         if not any(FLASH_BASE <= a < FLASH_BASE + FLASH_SIZE for a, _ in segments):
             raise ImageError(f"{path}: no segment in the STM32F407's flash (0x08000000): not an image for this board")
         return cls(Path(path), segments, functions, symbols)
+
+    @property
+    def digest(self) -> str:
+        """sha256 of the loadable bytes and their addresses: which image this is."""
+        h = hashlib.sha256()
+        for address, data in self.segments:
+            h.update(address.to_bytes(4, "little") + len(data).to_bytes(4, "little") + data)
+        return h.hexdigest()
 
     def function_at(self, pc: int) -> str:
         """"name+0xoff" of the function holding pc, or "?"."""
@@ -264,7 +275,7 @@ class Cpu:
         self._cost = ffi.from_buffer(self.cost)
         c.cost, c.est_refill, c.est_exception = self._cost, timing.BRANCH_REFILL, timing.EXCEPTION_LATENCY
         from .coverage import collect
-        collect(self.executed)
+        collect(self.executed, image.digest)
         c.deadline = 1 << 62
         self._hooks = []
         user = ctypes.c_void_p(int(ffi.cast("uintptr_t", c)))
@@ -405,10 +416,40 @@ class Cpu:
     # ---- running ------------------------------------------------------------------------
     def run(self, until: int) -> None:
         """Run to core cycle ``until`` (events fired, interrupts taken, sleep skipped).
-        Raises MachineStop when the machine met what it does not model."""
+        Raises MachineStop when the machine met what it does not model, and
+        KeyboardInterrupt on Ctrl-C.
+
+        Ctrl-C is deferred to this loop, between instructions: raised where the signal
+        lands, inside a model's MMIO callback (most of a run's Python time), the binding's
+        guard would stop the emulator from inside the callback, which re-executes
+        instructions (hil_cpu.h, stop_next), and leave the machine in no state to go on."""
+        if threading.current_thread() is not threading.main_thread() \
+                or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            self._run(until)
+            return
+        interrupted = []
+
+        def defer(signum, frame):
+            interrupted.append(signum)
+            self.c.stop_next = 1                     # out of the emulator at the next instruction
+        previous = signal.signal(signal.SIGINT, defer)
+        try:
+            self._interrupted = interrupted
+            self._run(until)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+            self._interrupted = None
+        if interrupted:
+            raise KeyboardInterrupt
+
+    _interrupted: list | None = None
+
+    def _run(self, until: int) -> None:
         c, lib, nvic = self.c, self.native.lib, self.scs.nvic
         events = self.events
         while True:
+            if self._interrupted:
+                return
             if c.returns:
                 for _ in range(c.returns):
                     nvic.returned()

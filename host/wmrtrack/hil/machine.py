@@ -1,12 +1,18 @@
 """The robot's electronics as one machine: the STM32F407 (cpu.py, scs.py, stm32f4.py)
-wired to its devices (devices.py) as the board is (firmware/boards/stm32f407):
+wired to its devices (devices.py) as the board's pin table says
+(firmware/boards/<board>/board_pins.h, the file the image's drivers take their pins
+from; :func:`board_wiring` reads it):
 
-    TIM1_CH1 PE9 (AF1) -> left motor driver's PWM,  PE10 -> its direction
-    TIM1_CH2 PE11 (AF1) -> right motor driver's PWM, PE12 -> its direction
-    left encoder A/B -> PA6/PA7 (TIM3_CH1/CH2, AF2); right encoder -> PB6/PB7 (TIM4, AF2)
-    I2C1 SCL PB8 / SDA PB9 (AF4) -> MPU-9150 at 0x68 (its AK8975 at 0x0C behind the bypass)
-    USART1 PA9/PA10 (AF7) -> the host link, 460800 baud
-    USART2 PA2/PA3 (AF7) <- the UWB module, 115200 baud
+    TIM1_CH1 (AF1) -> left motor driver's PWM, BOARD_DIR_L -> its direction
+    TIM1_CH2 (AF1) -> right motor driver's PWM, BOARD_DIR_R -> its direction
+    left encoder A/B -> TIM3_CH1/CH2 (AF2); right encoder -> TIM4_CH1/CH2 (AF2)
+    I2C1 SCL / SDA (AF4) -> MPU-9150 at 0x68 (its AK8975 at 0x0C behind the bypass)
+    USART1 TX/RX (AF7) -> the host link, at BOARD_LINK_BAUD
+    USART2 TX/RX (AF7) <- the UWB module, at BOARD_UWB_BAUD
+
+The peripherals and their alternate-function numbers are the chip's (datasheet DS8626,
+table 9: the models know them from there, not from the drivers); the pins, the crystal
+and the far ends' baud rates are the board's.
 
 A peripheral reaches its device only through a pin routed to its alternate function:
 an image that leaves a pin as GPIO drives or hears nothing there. What the motors get
@@ -16,36 +22,99 @@ is read from the pins (:meth:`Machine.wheel_duties`), not from the image's repor
 from __future__ import annotations
 
 import random
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..core import REPO
 from .cpu import CORE_HZ, FLASH_BASE, Bus, Cpu, Image
 from .devices import Ak8975, Encoder, Mpu9150, UwbModule
 from .stm32f4 import FlashInterface, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
 
-LINK_BAUD = 460_800
-UWB_BAUD = 115_200
 IRQ_USART1, IRQ_USART2 = 37, 38            # RM0090 table 61
+BOARDS = REPO / "firmware" / "boards"
+
+Pin = tuple[str, int]
+
+
+class BoardPinsError(ValueError):
+    """A board_pins.h the HIL cannot wire: its path, the line and what is wrong."""
 
 
 @dataclass(frozen=True)
 class Wiring:
-    """Pins as (port, pin) and the alternate function each peripheral needs there."""
+    """A board's pins as (port, index), its crystal and the baud rates of the link's
+    and the UWB module's far ends; the alternate function each peripheral needs is the
+    chip's (DS8626 table 9)."""
 
-    pwm_L: tuple[str, int] = ("E", 9)
-    dir_L: tuple[str, int] = ("E", 10)
-    pwm_R: tuple[str, int] = ("E", 11)
-    dir_R: tuple[str, int] = ("E", 12)
-    pwm_af: int = 1
-    enc_L: tuple[tuple[str, int], tuple[str, int]] = (("A", 6), ("A", 7))
-    enc_R: tuple[tuple[str, int], tuple[str, int]] = (("B", 6), ("B", 7))
-    enc_af: int = 2
-    i2c_scl: tuple[str, int] = ("B", 8)
-    i2c_sda: tuple[str, int] = ("B", 9)
-    i2c_af: int = 4
-    link: tuple[tuple[str, int], tuple[str, int]] = (("A", 9), ("A", 10))
-    uwb: tuple[tuple[str, int], tuple[str, int]] = (("A", 2), ("A", 3))
-    usart_af: int = 7
+    name: str
+    hse_hz: int
+    pwm_L: Pin
+    dir_L: Pin
+    pwm_R: Pin
+    dir_R: Pin
+    enc_L: tuple[Pin, Pin]
+    enc_R: tuple[Pin, Pin]
+    i2c_scl: Pin
+    i2c_sda: Pin
+    link: tuple[Pin, Pin]                  # (TX, RX)
+    link_baud: int
+    uwb: tuple[Pin, Pin]
+    uwb_baud: int
+    pwm_af: int = 1                        # TIM1
+    enc_af: int = 2                        # TIM3, TIM4
+    i2c_af: int = 4                        # I2C1
+    usart_af: int = 7                      # USART1, USART2
+
+
+_PIN = re.compile(r"PIN\('([A-I])',\s*(\d+)\)")
+_NUMBER = re.compile(r"(\d+)u?")
+_STRING = re.compile(r'"([^"]*)"')
+_DEFINE = re.compile(r"^\s*#define\s+BOARD_(\w+)\s+(.*?)\s*(?:/\*.*)?$")
+
+
+def read_board_pins(path: Path) -> dict[str, object]:
+    """The ``#define BOARD_<NAME> <value>`` lines of a board_pins.h: a pin as
+    ("E", 9), a number as int, a string as str. Anything else is refused, naming the line."""
+    values: dict[str, object] = {}
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        m = _DEFINE.match(line)
+        if not m:
+            continue
+        name, text = m.groups()
+        if (p := _PIN.fullmatch(text)) is not None:
+            value: object = (p.group(1), int(p.group(2)))
+            if value[1] > 15:
+                raise BoardPinsError(f"{path}:{number}: BOARD_{name}: pin index {value[1]} > 15")
+        elif (n := _NUMBER.fullmatch(text)) is not None:
+            value = int(n.group(1))
+        elif (q := _STRING.fullmatch(text)) is not None:
+            value = q.group(1)
+        else:
+            raise BoardPinsError(f"{path}:{number}: BOARD_{name}: {text!r} is not PIN('X', n), a number or a string")
+        values[name] = value
+    return values
+
+
+def board_wiring(board: str = "stm32f407", boards: Path = BOARDS) -> Wiring:
+    """The wiring firmware/boards/<board>/board_pins.h defines."""
+    path = boards / board / "board_pins.h"
+    if not path.is_file():
+        raise BoardPinsError(f"board {board!r}: {path} does not exist")
+    v = read_board_pins(path)
+    need = ("NAME", "HSE_HZ", "PWM_L", "DIR_L", "PWM_R", "DIR_R", "ENC_L_A", "ENC_L_B", "ENC_R_A", "ENC_R_B",
+            "I2C_SCL", "I2C_SDA", "LINK_TX", "LINK_RX", "LINK_BAUD", "UWB_TX", "UWB_RX", "UWB_BAUD")
+    missing = [f"BOARD_{n}" for n in need if n not in v]
+    if missing:
+        raise BoardPinsError(f"{path}: no {', '.join(missing)}")
+    pins = [v[n] for n in need if isinstance(v[n], tuple)]
+    if len(set(pins)) != len(pins):
+        twice = sorted({f"P{p}{i}" for p, i in pins if pins.count((p, i)) > 1})
+        raise BoardPinsError(f"{path}: {', '.join(twice)} used twice")
+    return Wiring(name=v["NAME"], hse_hz=v["HSE_HZ"], pwm_L=v["PWM_L"], dir_L=v["DIR_L"], pwm_R=v["PWM_R"],
+                  dir_R=v["DIR_R"], enc_L=(v["ENC_L_A"], v["ENC_L_B"]), enc_R=(v["ENC_R_A"], v["ENC_R_B"]),
+                  i2c_scl=v["I2C_SCL"], i2c_sda=v["I2C_SDA"], link=(v["LINK_TX"], v["LINK_RX"]),
+                  link_baud=v["LINK_BAUD"], uwb=(v["UWB_TX"], v["UWB_RX"]), uwb_baud=v["UWB_BAUD"])
 
 
 class Machine:
@@ -54,10 +123,10 @@ class Machine:
     words (a fresh seed per power-on: ``boot_seed``)."""
 
     def __init__(self, image: Path | Image, cpr: float = 1320.0, anchors=((0.0, 0.0), (4.82, 0.0), (0.0, 3.52)),
-                 seed: int = 0, wiring: Wiring = Wiring(), hse_starts: bool = True, pll_locks: bool = True,
+                 seed: int = 0, wiring: Wiring | None = None, hse_starts: bool = True, pll_locks: bool = True,
                  key: bytes | None = None):
         self.image = image if isinstance(image, Image) else Image.load(Path(image))
-        self.wiring = wiring
+        self.wiring = wiring = board_wiring() if wiring is None else wiring
         self.bus = Bus()
         self.cpu = cpu = Cpu(self.image, self.bus)
         if key is not None:                              # the key sector, as `make provision` writes it
@@ -65,7 +134,7 @@ class Machine:
             record = key_image(key)
             at = KEYSTORE_ADDRESS - FLASH_BASE
             cpu.flash[at:at + len(record)] = record
-        self.rcc = Rcc(cpu, hse_starts=hse_starts, pll_locks=pll_locks)
+        self.rcc = Rcc(cpu, hse_hz=wiring.hse_hz, hse_starts=hse_starts, pll_locks=pll_locks)
         self.bus.add(self.rcc)
         self.bus.rcc = self.rcc
         self.bus.add(FlashInterface())
@@ -74,8 +143,8 @@ class Machine:
         self.tim2 = self.bus.add(Timer(cpu, self.rcc, 2, 0x4000_0000, 1, (0x40, 0), bits=32))
         self.tim3 = self.bus.add(Timer(cpu, self.rcc, 3, 0x4000_0400, 1, (0x40, 1)))
         self.tim4 = self.bus.add(Timer(cpu, self.rcc, 4, 0x4000_0800, 1, (0x40, 2)))
-        self.link = self.bus.add(Usart(cpu, self.rcc, 1, 0x4001_1000, 2, (0x44, 4), IRQ_USART1, LINK_BAUD))
-        self.uwb_uart = self.bus.add(Usart(cpu, self.rcc, 2, 0x4000_4400, 1, (0x40, 17), IRQ_USART2, UWB_BAUD))
+        self.link = self.bus.add(Usart(cpu, self.rcc, 1, 0x4001_1000, 2, (0x44, 4), IRQ_USART1, wiring.link_baud))
+        self.uwb_uart = self.bus.add(Usart(cpu, self.rcc, 2, 0x4000_4400, 1, (0x40, 17), IRQ_USART2, wiring.uwb_baud))
         self.i2c_bus = I2cBus()
         self.i2c = self.bus.add(I2c(cpu, self.i2c_bus))
         self.mpu = Mpu9150()

@@ -1,10 +1,13 @@
 # The STM32F4 family (RM0090: STM32F405/407/415/417): a Cortex-M4F with its FPU, the
 # register map, start-up and vector table, the fault handler, the key sector, the
-# linker script of the 1 MB / 192 KB parts and the firmware's entry (its calibration
-# loop is Thumb-2). A board of the family names its own files in its board.mk, then
-# includes this one (TinyUSB's hw/bsp family/board split).
+# linker script of the 1 MB / 192 KB parts, the firmware's entry (its calibration loop
+# is Thumb-2), and the drivers: clock, GPIO, TIM1 PWM and the encoder timers, USART,
+# I2C1 and the MPU-9150 on it, and board.h itself (family.c), all taking the pins from
+# the board's board_pins.h. A board of the family is a folder with its board_pins.h and
+# a board.mk that includes this one (TinyUSB's hw/bsp family/board split).
 FAMILY_DIR      := firmware/boards/family/stm32f4
-FAMILY_SOURCES  := $(FAMILY_DIR)/startup.c $(FAMILY_DIR)/fault.c $(FAMILY_DIR)/keystore.c $(FAMILY_DIR)/main.c
+FAMILY_SOURCES  := $(addprefix $(FAMILY_DIR)/,startup.c fault.c keystore.c main.c family.c clock.c gpio.c \
+                     timers.c uart.c i2c.c mpu9150.c)
 FAMILY_INCLUDES := $(FAMILY_DIR)
 FAMILY_LDSCRIPT := $(FAMILY_DIR)/stm32f407.ld
 FAMILY_CFLAGS   := $(CORE_ARM_FLAGS)

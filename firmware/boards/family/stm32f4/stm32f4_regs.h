@@ -125,6 +125,12 @@ STATIC_ASSERT(GPIO_BSRR_OFFSET == 0x18u && GPIO_AFRL_OFFSET == 0x20u && GPIO_AFR
 #define GPIO_MODE_INPUT  0x0u
 #define GPIO_MODE_OUTPUT 0x1u
 #define GPIO_MODE_AF     0x2u
+/* alternate functions (datasheet DS8626, table 9: the same number on every pin a
+ * peripheral maps to) */
+#define GPIO_AF_TIM1     1u
+#define GPIO_AF_TIM3_TIM4 2u
+#define GPIO_AF_I2C1     4u
+#define GPIO_AF_USART1_USART2 7u
 
 /* ---- timers (RM0090 17.4 TIM1, 18.4 TIM2-5) --------------------------------------------- */
 #define TIM_CR1_OFFSET   0x00u

@@ -1,0 +1,40 @@
+/* uart: a USART of the STM32F4 (RM0090 30) at 8N1, interrupt driven, with a receive ring
+ * and, for a port that sends, a transmit ring. Nothing here waits on the hardware. */
+#ifndef UART_H
+#define UART_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define UART_RING 1024u             /* bytes per ring */
+
+typedef struct {
+    volatile uint8_t data[UART_RING];
+    volatile uint32_t head, tail;   /* head: next write, tail: next read */
+} uart_ring_t;
+
+typedef struct {
+    uint32_t base, irq;             /* USARTn_BASE and its NVIC line */
+    uart_ring_t rx;
+    uart_ring_t *tx;                /* NULL: a port that only receives */
+    volatile uint32_t overruns;     /* ORE seen: one or more bytes lost each */
+    volatile int rx_masked;         /* the receive ring was full: the port's interrupt is off */
+} uart_t;
+
+/* 8N1 at baud from the port's bus clock pclk_hz, receive interrupt on, its NVIC line
+ * enabled. tx: the port's transmit ring, or NULL. */
+void uart_init(uart_t *u, uint32_t base, uint32_t irq, uart_ring_t *tx, uint32_t pclk_hz, uint32_t baud);
+
+/* The port's interrupt handler's whole work: receive, and send from the ring. */
+void uart_irq(uart_t *u);
+
+/* Received bytes, at most cap (never blocks). */
+size_t uart_read(uart_t *u, uint8_t *buf, size_t cap);
+
+/* Queue n bytes for sending, all of them or none (0 when the ring has no room). */
+size_t uart_write(uart_t *u, const uint8_t *buf, size_t n);
+
+/* Nothing received waits in the ring. */
+int uart_rx_empty(const uart_t *u);
+
+#endif /* UART_H */
