@@ -2,8 +2,10 @@
 
 - ``wmrtrack._plant``, the simulator's float64 plant (host/csrc/wmr_plant.c, with libm);
 - ``wmrtrack._hil``, the virtual HIL's native CPU part (host/csrc/hil_cpu.c: the
-  instruction clock, coverage marks, exception entry and return), which calls libunicorn
-  through function pointers the host passes in, so it builds without unicorn installed.
+  instruction clock, coverage marks, exception entry and return, the MMIO callbacks),
+  which calls libunicorn through function pointers the host passes in, so it builds
+  without unicorn installed; the MMIO callbacks call the register models back through
+  two cffi ``extern "Python+C"`` functions (host/wmrtrack/hil/cpu.py defines them).
 
 Host-only code (double and libm allowed, unlike the firmware's core: bindings/build_wmr.py).
 Sources are found relative to this file; each extension embeds a hash of its inputs and
@@ -69,12 +71,21 @@ class Extension:
 
 PLANT = Extension("wmrtrack._plant", SRC / "wmr_plant.h", (SRC / "wmr_plant.c",), "wmr_plant_build_hash",
                   "#define WMR_SIM_MAX_SUBSTEPS ...", ("m",))
-HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c",), "hil_cpu_build_hash")
+HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c",), "hil_cpu_build_hash",
+                'extern "Python+C" {\n'
+                "    uint64_t hil_host_mmio_read(uint32_t machine, uint32_t address, uint32_t size);\n"
+                "    void hil_host_mmio_write(uint32_t machine, uint32_t address, uint32_t size, uint64_t value);\n"
+                "}")
 EXTENSIONS = {"plant": PLANT, "hil": HIL}
 
-# setup.py's cffi_modules: "bindings/build_host.py:plant_ffibuilder" and ":hil_ffibuilder"
-plant_ffibuilder = PLANT.builder(relative_to=ROOT)
-hil_ffibuilder = HIL.builder(relative_to=ROOT)
+# setup.py's cffi_modules: "bindings/build_host.py:plant_ffibuilder" and ":hil_ffibuilder",
+# functions cffi calls (as build_wmr.ffibuilder: importing this file stays cheap)
+def plant_ffibuilder() -> FFI:
+    return PLANT.builder(relative_to=ROOT)
+
+
+def hil_ffibuilder() -> FFI:
+    return HIL.builder(relative_to=ROOT)
 
 if __name__ == "__main__":
     for name, ext in EXTENSIONS.items():

@@ -91,8 +91,11 @@ def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
     return ffi
 
 
-# setuptools (setup.py's cffi_modules) builds from the repository root
-ffibuilder = make_builder(relative_to=ROOT)
+def ffibuilder() -> FFI:
+    """setup.py's cffi_modules (cffi calls it): the builder, sources relative to the
+    repository root. A function, not a module-level FFI: every start of wmrtrack imports
+    this file to check its extension is fresh, and parsing the cdef cost 0.3 s of it."""
+    return make_builder(relative_to=ROOT)
 
 if __name__ == "__main__":
     # absolute source paths: cffi compiles inside its tmpdir, where relative ones break

@@ -131,6 +131,21 @@ def test_ctrl_c_landing_inside_a_register_callback_stops_the_run_at_once(firmwar
     machine.run_for(0.01)                                      # and the machine runs on afterwards
 
 
+def test_an_error_inside_a_register_model_is_raised_out_of_the_run_not_lost_in_the_callback(firmware_image):
+    """The MMIO callbacks are native (host/csrc/hil_cpu.c) and call the models through cffi:
+    a model's own exception is kept, the core stopped before its next instruction, and the
+    exception raised from Cpu.run."""
+    sc = _scenario("field", 1)
+    machine, robot, link = _boot(sc, firmware_image)
+
+    def broken(offset):
+        raise ZeroDivisionError(f"a model's bug at offset {offset:#x}")
+    machine.link.read = broken
+    with pytest.raises(ZeroDivisionError, match="a model's bug at offset 0x"):
+        machine.run_for(1.0)
+    assert machine.cpu.now < CORE_CYCLES_PER_PERIOD * 100
+
+
 def test_a_second_board_is_one_folder_and_the_hil_wires_the_pins_its_table_names(firmware_image, tmp_path):
     """A board of the family with other pins: a copy of firmware/boards/stm32f407 whose
     board_pins.h moves a direction pin, the host link (USART1 to PB6/PB7) and the right

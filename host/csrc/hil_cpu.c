@@ -14,6 +14,24 @@
 #define BASIC_FRAME 8u                       /* words: r0-r3, r12, lr, pc, xpsr */
 #define EXTENDED_FRAME 26u                   /* and s0-s15, FPSCR, a reserved word */
 
+/* the host's register models (cffi extern "Python+C": bindings/build_host.py) */
+uint64_t hil_host_mmio_read(uint32_t machine, uint32_t address, uint32_t size);
+void hil_host_mmio_write(uint32_t machine, uint32_t address, uint32_t size, uint64_t value);
+
+uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
+{
+    const hil_window_t *w = (const hil_window_t *)window;
+    (void)uc;
+    return hil_host_mmio_read(w->machine, w->base + (uint32_t)offset, size);
+}
+
+void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, void *window)
+{
+    const hil_window_t *w = (const hil_window_t *)window;
+    (void)uc;
+    hil_host_mmio_write(w->machine, w->base + (uint32_t)offset, size, value);
+}
+
 static uint16_t halfword_at(const hil_cpu_t *c, uint64_t offset)
 {
     return (uint16_t)(c->code[offset] | (c->code[offset + 1u] << 8));

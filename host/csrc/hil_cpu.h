@@ -96,6 +96,19 @@ typedef struct {
 void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *cpu);
 void hil_intr_hook(void *uc, uint32_t intno, void *cpu);
 
+/* An MMIO window (uc_mmio_map): accesses reach the host's register models through
+ * hil_host_mmio_read / _write (cffi extern "Python+C" functions, declared by the build
+ * in bindings/build_host.py) with the absolute address. Unicorn's own Python binding
+ * takes a ctypes callback and two wrappers per access: about 7 us of an access's 10 on
+ * this machine, the largest cost of a HIL run before this path. */
+typedef struct {
+    uint32_t machine;       /* the host's number for the machine the window belongs to */
+    uint32_t base;          /* the window's first address */
+} hil_window_t;
+
+uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window);
+void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, void *window);
+
 /* Take exception `exception` (its number: 3 HardFault, 15 SysTick, 16 + n IRQ n) with
  * `return_address` stacked as the frame's PC, the handler's address read from the
  * vector table at `vtor`. 0, or -1 with cpu->stop = HIL_STOP_UNSUPPORTED (process

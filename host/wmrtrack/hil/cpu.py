@@ -30,6 +30,7 @@ import signal
 import struct
 import sys
 import threading
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -68,9 +69,42 @@ class HilBuildError(RuntimeError):
 
 
 def load_native():
-    """wmrtrack._hil, checked against its sources in the repository."""
+    """wmrtrack._hil, checked against its sources in the repository, with the register
+    models' entry points (its extern "Python+C" functions) defined."""
     from ..native import load_extension
-    return load_extension("hil", "the virtual HIL's native part", HilBuildError)
+    native = load_extension("hil", "the virtual HIL's native part", HilBuildError)
+    if not getattr(native, "_mmio_defined", False):
+        _define_mmio_entries(native.ffi)
+        native._mmio_defined = True
+    return native
+
+
+# The machines alive, by the number their MMIO windows carry (hil_window_t.machine).
+_machines: dict[int, "weakref.ref[Cpu]"] = {}
+_machine_numbers = itertools.count(1)
+
+
+def _define_mmio_entries(ffi) -> None:
+    """hil_mmio_read / _write (host/csrc/hil_cpu.c) land here, with the absolute address.
+    Whatever a model raises is kept and re-raised out of the run (Cpu._execute), never
+    from inside the emulator."""
+
+    @ffi.def_extern()
+    def hil_host_mmio_read(machine, address, size):
+        cpu = _machines[machine]()
+        try:
+            return cpu._mmio_read(address, size)
+        except BaseException as exc:              # noqa: B902 (kept and raised by _execute)
+            cpu._callback_failed(exc)
+            return 0
+
+    @ffi.def_extern()
+    def hil_host_mmio_write(machine, address, size, value):
+        cpu = _machines[machine]()
+        try:
+            cpu._mmio_write(address, size, value)
+        except BaseException as exc:              # noqa: B902
+            cpu._callback_failed(exc)
 
 
 # ---- the image --------------------------------------------------------------------------------
@@ -243,8 +277,22 @@ class Cpu:
         for addr, data in image.segments:
             if SRAM_BASE <= addr < SRAM_BASE + SRAM_SIZE:
                 uc.mem_write(addr, data)          # (the startup code copies .data itself: this is what a loader leaves)
-        for base, size in MMIO_WINDOWS:
-            uc.mmio_map(base, size, self._mmio_read, base, self._mmio_write, base)
+        # the MMIO windows, dispatched natively (hil_window_t) to _mmio_read / _mmio_write
+        self.number = next(_machine_numbers)
+        _machines[self.number] = weakref.ref(self)
+        weakref.finalize(self, _machines.pop, self.number, None)
+        self._windows = ffi.new("hil_window_t[]", len(MMIO_WINDOWS))
+        read_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_read)))
+        write_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_write)))
+        for i, (base, size) in enumerate(MMIO_WINDOWS):
+            w = self._windows[i]
+            w.machine, w.base = self.number, base
+            user = ctypes.c_void_p(int(ffi.cast("uintptr_t", ffi.addressof(self._windows, i))))
+            err = uclib.uc_mmio_map(uc._uch, base, size, read_cb, user,
+                                    write_cb, user)
+            if err:
+                raise MachineStop(f"unicorn refused the MMIO window at {base:#010x} (error {err})")
+        self._callback_error: BaseException | None = None
 
         # the native part: clock, coverage, exceptions
         self.c = c = ffi.new("hil_cpu_t *")
@@ -367,8 +415,12 @@ class Cpu:
             self._stop_machine(f"{address:#010x}: no register block here is modelled ({self.where()})")
         return p
 
-    def _mmio_read(self, uc, offset, size, base):
-        address = base + offset
+    def _callback_failed(self, exc: BaseException) -> None:
+        if self._callback_error is None:
+            self._callback_error = exc
+        self.c.stop_next = 1
+
+    def _mmio_read(self, address: int, size: int) -> int:
         p = self._access(address)
         if p is None:
             return 0
@@ -383,8 +435,7 @@ class Cpu:
         shift = 8 * (address & 3)
         return (value >> shift) & ((1 << (8 * size)) - 1)
 
-    def _mmio_write(self, uc, offset, size, value, base):
-        address = base + offset
+    def _mmio_write(self, address: int, size: int, value: int) -> None:
         p = self._access(address)
         if p is None or not self.bus.clocked(p):
             return
@@ -503,6 +554,9 @@ class Cpu:
         self.uc._hook_exception = None
         err = self._emu_start(self._handle, pc | 1, 0, 0, 0)
         self.running = False
+        if self._callback_error is not None:
+            exc, self._callback_error = self._callback_error, None
+            raise exc
         if self.uc._hook_exception is not None:
             raise self.uc._hook_exception
         if err:
