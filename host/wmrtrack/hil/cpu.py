@@ -293,6 +293,7 @@ class Cpu:
             if err:
                 raise MachineStop(f"unicorn refused the MMIO window at {base:#010x} (error {err})")
         self._callback_error: BaseException | None = None
+        self._blocks = bus.blocks                   # the Bus's own dict: models added later are seen
 
         # the native part: clock, coverage, exceptions
         self.c = c = ffi.new("hil_cpu_t *")
@@ -409,11 +410,10 @@ class Cpu:
         self._reset_core()
 
     # ---- MMIO ---------------------------------------------------------------------------
-    def _access(self, address: int):
-        p = self.bus.find(address)
-        if p is None:
-            self._stop_machine(f"{address:#010x}: no register block here is modelled ({self.where()})")
-        return p
+    # The hottest Python of a run (hundreds of accesses a period): one dict lookup for the
+    # block, its clock gate, the model. A byte or halfword access reads the aligned word.
+    def _unmapped(self, address: int) -> None:
+        self._stop_machine(f"{address:#010x}: no register block here is modelled ({self.where()})")
 
     def _callback_failed(self, exc: BaseException) -> None:
         if self._callback_error is None:
@@ -421,28 +421,37 @@ class Cpu:
         self.c.stop_next = 1
 
     def _mmio_read(self, address: int, size: int) -> int:
-        p = self._access(address)
+        p = self._blocks.get(address & ~0x3FF)
         if p is None:
+            self._unmapped(address)
             return 0
-        if not self.bus.clocked(p):
+        if p.clock is not None and not self.bus.clocked(p):
             return 0
-        aligned = address & ~3
         try:
-            value = p.read(aligned - p.base)
+            value = p.read((address & ~3) - p.base)
         except Unmodelled as exc:
             self._stop_machine(f"read of {p.name} at {address:#010x} (offset {exc.offset:#x}): {exc.why} ({self.where()})")
             return 0
-        shift = 8 * (address & 3)
-        return (value >> shift) & ((1 << (8 * size)) - 1)
+        if size == 4 and not address & 3:
+            return value & 0xFFFF_FFFF
+        return (value >> (8 * (address & 3))) & ((1 << (8 * size)) - 1)
 
     def _mmio_write(self, address: int, size: int, value: int) -> None:
-        p = self._access(address)
-        if p is None or not self.bus.clocked(p):
+        p = self._blocks.get(address & ~0x3FF)
+        if p is None:
+            self._unmapped(address)
             return
-        shift = 8 * (address & 3)
-        mask = ((1 << (8 * size)) - 1) << shift
+        if p.clock is not None and not self.bus.clocked(p):
+            return
+        if size == 4 and not address & 3:
+            mask = 0xFFFF_FFFF
+            value &= mask
+        else:
+            shift = 8 * (address & 3)
+            mask = ((1 << (8 * size)) - 1) << shift
+            value = (value << shift) & mask
         try:
-            p.write((address & ~3) - p.base, (value << shift) & mask, mask)
+            p.write((address & ~3) - p.base, value, mask)
         except Unmodelled as exc:
             self._stop_machine(f"write of {value:#x} to {p.name} at {address:#010x} (offset {exc.offset:#x}): "
                                f"{exc.why} ({self.where()})")

@@ -56,6 +56,7 @@ class Rcc(Peripheral):
 
     def reset(self) -> None:
         self.regs = dict(self.RESET)
+        self._pclk: dict[int, float] = {}                  # pclk_hz's, until the next write
         self.lsion = 0
         self.sws = 0                                       # the system clock in use: HSI out of reset
 
@@ -102,9 +103,13 @@ class Rcc(Peripheral):
             self.sysclk_hz() / (64 << (hpre - 12))
 
     def pclk_hz(self, bus: int) -> float:
-        """APB1 (bus 1) or APB2 (bus 2) clock."""
-        ppre = self.regs[0x08] >> (10 if bus == 1 else 13) & 7
-        return self.hclk_hz() / ((2 << (ppre - 4)) if ppre >= 4 else 1)
+        """APB1 (bus 1) or APB2 (bus 2) clock (kept until the next write: a USART asks for
+        it at every byte)."""
+        hz = self._pclk.get(bus)
+        if hz is None:
+            ppre = self.regs[0x08] >> (10 if bus == 1 else 13) & 7
+            hz = self._pclk[bus] = self.hclk_hz() / ((2 << (ppre - 4)) if ppre >= 4 else 1)
+        return hz
 
     def timer_hz(self, bus: int) -> float:
         """The timers' clock: PCLK, doubled when the APB prescaler is not 1 (7.2, figure 21)."""
@@ -129,6 +134,7 @@ class Rcc(Peripheral):
         raise Unmodelled(off, "this RCC register is not modelled")
 
     def write(self, off: int, value: int, mask: int) -> None:
+        self._pclk.clear()
         if off == 0x00:
             # HSICAL and the ready flags are the hardware's
             self.regs[0x00] = _merge(self.regs[0x00], value, mask, 0x0F0D_00F9)
