@@ -16,6 +16,7 @@ from wmrtrack.proto import codec
 from wmrtrack.boards.capture import CaptureWriter, read_capture
 from wmrtrack.boards.cframes import CCodec, board_stream, default_config, values_from_c
 from wmrtrack.proto.link import Link, LinkError
+from wmrtrack.proto.messages import ENUM_MEMBERS
 from wmrtrack.boards.replay import replay
 from wmrtrack.scenario import load_scenario
 
@@ -119,14 +120,18 @@ def test_refusal_names_the_reason_and_the_parameter(pty_pair):
             link.command("SET_PARAMS", **params_values(v_alpha2=1.0))   # breaks Theorem 3
         lib = CCodec().lib
         assert f"detail {lib.WMR_P_V_ALPHA2}" in str(exc.value)
+        # and as numbers, for a caller that acts on the reason (operate's wait for the gyro)
+        assert (exc.value.reason, exc.value.detail) == (ENUM_MEMBERS["nack_reason"]["param"],
+                                                        lib.WMR_P_V_ALPHA2)
     peer.stop = True
 
 
 def test_no_answer_is_an_error_not_a_hang(pty_pair):
     master, name = pty_pair
     with Link(name, ack_timeout=0.02, retries=2) as link:
-        with pytest.raises(LinkError, match="no ACK after 3 attempts"):
+        with pytest.raises(LinkError, match="no ACK after 3 attempts") as exc:
             link.command("SET_MODE", mode=1)
+        assert (exc.value.reason, exc.value.detail) == (None, None)
 
 
 def test_streams_are_sent_once_and_gaps_counted():

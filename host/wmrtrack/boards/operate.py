@@ -22,7 +22,7 @@ import numpy as np
 from ..config import REFERENCE_KEYS
 from ..params import CHOICES, PARAMS
 from ..proto import codec
-from ..proto.link import NACK_REASONS, Link, LinkError, bits_named
+from ..proto.link import Link, LinkError, bits_named
 from ..proto.messages import ENUM_MEMBERS, ENUMS, PROTO_VERSION, SCHEMA_HASH
 from ..version import __version__, firmware_text
 from .capture import CaptureWriter
@@ -329,8 +329,8 @@ def _start_when_calibrated(link: Link, calibration_s: float) -> None:
             link.command("SET_MODE", mode=MODE_START)
             return
         except LinkError as exc:
-            if not str(exc).endswith(f"{NACK_REASONS[ENUM_MEMBERS['nack_reason']['not_ready']]} (detail 0)") \
-                    or time.monotonic() > deadline:
+            calibrating = exc.reason == ENUM_MEMBERS["nack_reason"]["not_ready"] and exc.detail == 0
+            if not calibrating or time.monotonic() > deadline:
                 raise
             time.sleep(0.05)
 

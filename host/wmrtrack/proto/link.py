@@ -40,7 +40,12 @@ BY_ID = {m.id: m for m in MESSAGES.values()}
 
 
 class LinkError(RuntimeError):
-    """A command that was refused (NACK) or never answered."""
+    """A command that was refused (NACK: ``reason`` and ``detail`` as the board sent
+    them) or never answered (both None)."""
+
+    def __init__(self, text: str, reason: int | None = None, detail: int | None = None):
+        super().__init__(text)
+        self.reason, self.detail = reason, detail
 
 
 NACK_REASONS = ENUMS["nack_reason"]
@@ -168,8 +173,9 @@ class Link:
                 if m is None:
                     break
                 if m.name == "NACK":
-                    raise LinkError(f"{name} refused: "
-                                    f"{nack_text(m.values['reason'], m.values['detail'], m.values['msg_id'])}")
+                    v = m.values
+                    raise LinkError(f"{name} refused: {nack_text(v['reason'], v['detail'], v['msg_id'])}",
+                                    v["reason"], v["detail"])
                 return m
             wait *= self.backoff
         raise LinkError(f"{name}: no ACK after {self.retries + 1} attempts")
