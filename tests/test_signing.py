@@ -231,17 +231,26 @@ def test_without_a_key_signing_is_off():
 # ---- keys ------------------------------------------------------------------------------------
 
 def test_keygen_writes_a_private_key_and_its_sector_image(tmp_path):
+    """Under the usual umask 022 both files are 0600 (the sector image holds the same 32
+    bytes: issue 30 found it 0644), and neither is ever overwritten: a second keygen naming
+    either existing file writes nothing at all."""
     out = tmp_path / "robot.key"
     image = tmp_path / "robot.bin"
-    p = subprocess.run([str(WMRTRACK), "keygen", "--out", str(out), "--image", str(image)], capture_output=True,
-                       text=True)
+    keygen = lambda *args: subprocess.run([str(WMRTRACK), "keygen", *args], capture_output=True, text=True,  # noqa: E731
+                                          preexec_fn=lambda: os.umask(0o022))
+    p = keygen("--out", str(out), "--image", str(image))
     assert p.returncode == 0, p.stderr
     assert stat.S_IMODE(out.stat().st_mode) == 0o600
+    assert stat.S_IMODE(image.stat().st_mode) == 0o600
     key = load_key(out)
     assert image.read_bytes() == key_image(key) and len(image.read_bytes()) == 40
-    again = subprocess.run([str(WMRTRACK), "keygen", "--out", str(out)], capture_output=True, text=True)
+    again = keygen("--out", str(out))
     assert again.returncode == 2 and "never overwritten" in again.stderr
-    assert load_key(out) == key
+    other = tmp_path / "other.key"
+    again = keygen("--out", str(other), "--image", str(image))
+    assert again.returncode == 2 and f"{image} exists" in again.stderr
+    assert not other.exists(), "a key was written without the image that goes with it"
+    assert load_key(out) == key and image.read_bytes() == key_image(key)
 
 
 @pytest.mark.parametrize("text, mode, why", [

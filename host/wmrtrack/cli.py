@@ -254,14 +254,13 @@ def _key(args) -> bytes | None:
 
 
 def _cmd_keygen(args) -> int:
-    from .proto.keys import generate, key_image, write_key
-    key = generate()
-    write_key(Path(args.out), key)
+    from .proto.keys import generate, write_key
+    write_key(Path(args.out), generate(), Path(args.image) if args.image else None)
     print(f"wrote {args.out} (mode 0600): a 32-byte signing key; give it to `--key` of every command "
           "that talks to the board")
     if args.image:
-        Path(args.image).write_bytes(key_image(key))
-        print(f"wrote {args.image}: the board's key sector; flash it with `make provision KEY_IMAGE={args.image}`")
+        print(f"wrote {args.image} (mode 0600: it holds the key): the board's key sector; flash it with "
+              f"`make provision KEY_IMAGE={args.image}`")
     return 0
 
 

@@ -4,8 +4,8 @@ A key file is one line of 64 hex digits (32 random bytes from the OS's generator
 written with mode 0600 and never overwritten; a key file others can read is refused,
 as ssh refuses such private keys. The board keeps its key in a flash sector of its own
 (firmware/boards/family/stm32f4/keystore.h), written at flash time from the image
-`key_image` makes (`wmrtrack keygen --image`, then `make provision KEY_IMAGE=...`):
-no message can set, change or clear it.
+`key_image` makes (`wmrtrack keygen --image`, mode 0600 too: it holds the key; then
+`make provision KEY_IMAGE=...`): no message can set, change or clear it.
 """
 
 from __future__ import annotations
@@ -32,12 +32,25 @@ def generate() -> bytes:
     return secrets.token_bytes(KEY)
 
 
-def write_key(path: Path, key: bytes) -> None:
-    if path.exists():
-        raise KeyError_(f"{path} exists: a key is never overwritten (remove it first if you mean it)")
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(key.hex() + "\n")
+def write_key(path: Path, key: bytes, image: Path | None = None) -> None:
+    """The key file and, given ``image``, the key sector's image (``key_image``): both
+    hold the key, so both are written mode 0600 whatever the umask, neither over an
+    existing file (both checked before either is written)."""
+    for p in (path, image):
+        if p is not None and p.exists():
+            raise KeyError_(f"{p} exists: a key is never overwritten (remove it first if you mean it)")
+    _write_private(path, (key.hex() + "\n").encode())
+    if image is not None:
+        _write_private(image, key_image(key))
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise KeyError_(f"{path} exists: a key is never overwritten (remove it first if you mean it)") from None
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
 
 
 def load_key(path: str | Path) -> bytes:
