@@ -421,6 +421,9 @@ def _cmd_sweep(args) -> int:
     try:
         res = sweep(sc, args.runs, vary, controllers, args.model, args.seed, args.chunk, executor,
                     Progress(args.quiet), plant=args.plant)
+    except BaseException:
+        getattr(executor, "terminate", lambda: None)()      # a process pool's workers end now
+        raise
     finally:
         close = getattr(executor, "close", None) or getattr(executor, "shutdown", None)
         close()
@@ -688,7 +691,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .children import stop_on_termination
     args = build_parser().parse_args(argv)
+    stop_on_termination()
     from .analysis.runio import RunFileError
     from .core import CoreBuildError
     from .boards.capture import CaptureError
@@ -716,8 +721,8 @@ def main(argv: list[str] | None = None) -> int:
             RuntimeError) as exc:
         print(f"wmrtrack: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:            # Ctrl-C, or SIGTERM / SIGHUP (children.Terminated)
+        return 128 + getattr(exc, "signum", 2)
 
 
 if __name__ == "__main__":

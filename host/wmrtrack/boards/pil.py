@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.compare import first_mismatch
+from ..children import child_options
 from ..core import REPO, load
 from ..golden.controller import ALL_FIELDS, INT_FIELDS
 from ..harness.closed_loop import run
@@ -107,7 +108,7 @@ class Qemu:
         self.proc = subprocess.Popen(
             ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
              "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on", *debug],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **child_options())
         self.url = f"socket://127.0.0.1:{self.port}"
 
     def connect(self, timeout: float = 10.0, key: bytes | None = None, recorder=None) -> Link:

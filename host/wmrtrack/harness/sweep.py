@@ -26,7 +26,7 @@ import json
 import os
 import re
 import time
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
@@ -36,6 +36,7 @@ import numpy as np
 from ..analysis.metrics import batch_metrics
 from ..analysis.runio import atomic_write
 from ..analysis.statistics import median_ci, paired_difference
+from ..children import WorkerPool
 from ..config import CONTROLLERS, ConfigError, ControllerConfig, PlantParams, validate_plant, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, Scenario
@@ -209,7 +210,7 @@ def make_executor(kind: str, workers: int | None = None, dask: str | None = None
     if workers is not None and not 1 <= workers <= 256:
         raise ConfigError(f"--workers {workers} violates 1 <= workers <= 256")
     if kind == "processes":
-        return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
+        return WorkerPool(max_workers=workers or os.cpu_count() or 1)
     raise ConfigError(f"unknown executor {kind!r}; expected serial or processes (or --dask ADDRESS)")
 
 

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..analysis.metrics import robot_frame_errors, run_metrics
 from ..analysis.runio import with_mode_names
+from ..children import WorkerPool
 from ..config import CONTROLLERS, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import Scenario, load_scenario, with_duration
@@ -65,7 +66,7 @@ def run_all(duration: float | None = None, model: str = "f32", jobs: tuple = (),
     variants = variants or {}
     scs = {name: with_duration(variants[name] if name in variants else load_scenario(name), duration)
            for name, _ in jobs}
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex, \
+    with WorkerPool(max_workers=workers or os.cpu_count() or 1) as ex, \
             progress.stage("report: runs", len(jobs), "run") as bar:
         futures = {(name, c): ex.submit(_one_run, scs[name], c, model) for name, c in jobs}
         for f in as_completed(futures.values()):
@@ -100,6 +101,9 @@ def monte_carlo(duration: float | None, progress: Progress = QUIET) -> dict:
             out[name] = sweep(sc, runs, parse_vary(vary), controllers, model="c", seed=0, chunk=runs, executor=ex,
                               plant="c", transient=min(20.0, sc.duration / 2), progress=progress)
         return out
+    except BaseException:
+        ex.terminate()                       # Ctrl-C, SIGTERM: the workers end now
+        raise
     finally:
         ex.shutdown()
 

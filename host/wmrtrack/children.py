@@ -1,0 +1,91 @@
+"""Child processes that never outlive wmrtrack: QEMU (`board --qemu`, `pil`) and the
+worker pools (`sweep`, `report`).
+
+- SIGTERM (a service manager, a CI time-out, `kill`) and SIGHUP (the terminal gone) end
+  a command as Ctrl-C does: raised as :class:`Terminated`, a KeyboardInterrupt, in the
+  main thread, so every ``finally`` and ``with`` that stops a child runs.
+- A child started with :func:`die_with_parent` gets SIGTERM when wmrtrack dies however
+  it dies, SIGKILL included (Linux's PR_SET_PDEATHSIG, prctl(2)), and exits at once if
+  wmrtrack was already gone when it started.
+- :class:`WorkerPool` is a ProcessPoolExecutor whose workers are started so, and
+  terminated, not waited for, when the pool is left by an exception.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+PR_SET_PDEATHSIG = 1                     # <linux/prctl.h>
+
+
+class Terminated(KeyboardInterrupt):
+    """The command was asked to stop by SIGTERM or SIGHUP (``signum``)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def stop_on_termination() -> None:
+    """SIGTERM and SIGHUP raise :class:`Terminated` (the CLI's main installs this)."""
+    def stop(signum, frame):
+        raise Terminated(signum)
+    for s in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, stop)
+
+
+def die_with_parent(parent: int) -> None:
+    """In a new child (Popen's preexec_fn, a pool worker's initializer): SIGTERM when the
+    process ``parent`` dies; exit now if it already has (the child was re-parented
+    before it could ask). Without prctl (not Linux) nothing: the parent's clean-up alone
+    then stops its children."""
+    # a forked worker inherits the CLI's handlers: SIGTERM must end it, not raise
+    # Terminated into its task (whose result it would then try to hand to a dead parent)
+    try:
+        for s in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(s, signal.SIG_DFL)
+    except ValueError:                       # forked from a thread: not Python's main thread
+        pass
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        return
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def child_options() -> dict:
+    """subprocess.Popen's keyword arguments for a child that dies with this process."""
+    parent = os.getpid()
+    return {"preexec_fn": lambda: die_with_parent(parent)}
+
+
+class WorkerPool(ProcessPoolExecutor):
+    """A process pool whose workers die with this process and are terminated when the
+    pool is left by an exception (Ctrl-C, SIGTERM, an error): a worker busy with a
+    minute-long run is not waited for."""
+
+    def __init__(self, max_workers: int | None = None):
+        super().__init__(max_workers=max_workers, initializer=die_with_parent, initargs=(os.getpid(),))
+
+    def terminate(self) -> None:
+        """Cancel what has not started, and end the workers now."""
+        # the executor's own table of its worker processes (pid -> Process): stable in
+        # CPython since 3.2, and the only list of them there is
+        workers = list((getattr(self, "_processes", None) or {}).values())
+        self.shutdown(wait=False, cancel_futures=True)
+        for p in workers:
+            if p.is_alive():
+                p.terminate()
+        for p in workers:
+            p.join(5)
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            self.terminate()
+        return super().__exit__(exc_type, exc, tb)
