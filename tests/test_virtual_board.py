@@ -124,3 +124,58 @@ def test_a_client_silent_while_running_is_dropped_after_the_link_timeout(board_s
     while "dropped" not in line:
         line = srv.stdout.readline()
     assert "link timeout (0.5 s) while RUN or FAULT" in line
+
+
+def test_a_stranger_cannot_hold_the_connection_of_a_keyed_board_and_the_owner_gets_in(tmp_path):
+    """Issue 30: a client sending a 0x00 byte (and an unsigned HELLO request) every half
+    second held the only connection for good, as any byte counted as life. Only an
+    authenticated frame does now: the stranger is dropped after the idle silence and the
+    owner, with the key, is served."""
+    from wmrtrack.boards.virtual_board import IDLE_SILENCE_S
+    from wmrtrack.proto.keys import generate, write_key
+    key_file = tmp_path / "robot.key"
+    key = generate()
+    write_key(key_file, key)
+    port = free_port()
+    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--key", str(key_file)],
+                           stdout=subprocess.PIPE, text=True)
+    try:
+        assert "listening" in srv.stdout.readline()
+        hello_request = codec.encode("HELLO", codec.values("HELLO"), 1)     # a HELLO of zeroes asks for one
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as hog:
+            hog.settimeout(0.5)
+            t0 = time.monotonic()
+            dropped_after = None
+            while time.monotonic() - t0 < 3 * IDLE_SILENCE_S:
+                try:
+                    hog.sendall(b"\x00" + hello_request)
+                    if hog.recv(4096) == b"":
+                        dropped_after = time.monotonic() - t0
+                        break
+                except socket.timeout:
+                    pass
+                except (BrokenPipeError, ConnectionResetError):
+                    dropped_after = time.monotonic() - t0
+                    break
+        assert dropped_after is not None, "the stranger still holds the connection"
+        assert IDLE_SILENCE_S - 0.1 < dropped_after < IDLE_SILENCE_S + 2.0, dropped_after
+        owner = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0, key=key)
+        assert owner.recv(5.0, match=lambda m: m.name == "HELLO") is not None
+        assert owner.command("SET_MODE", mode=0).name == "ACK"
+        owner.close()
+    finally:
+        srv.terminate()
+        srv.wait(10)
+
+
+def test_a_refused_client_is_told_busy_not_a_socket_error(board_server):
+    """The second client's CLI prints what the board said before it closed (its "busy"
+    LOG), not pyserial's "read failed: socket disconnected"."""
+    port, srv = board_server
+    first = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0)
+    assert first.recv(5.0, match=lambda m: m.name == "HELLO") is not None
+    p = subprocess.run([str(WMRTRACK), "hello", "--port", f"socket://127.0.0.1:{port}"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "busy: another client is connected" in p.stderr and "read failed" not in p.stderr, p.stderr
+    first.close()

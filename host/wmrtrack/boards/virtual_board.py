@@ -33,8 +33,11 @@ PERIPHERAL = ENUM_MEMBERS["peripheral"]
 #: while the board is not IDLE is dropped (the board faults link_lost after it in RUN)
 LINK_TIMEOUT_S = 0.5
 #: silence allowed while IDLE (a host reading HELLO, or thinking), so that no stranger
-#: can hold the one connection of the board forever
+#: can hold the one connection of the board forever. Silence is the application's own
+#: measure (link_age): only a valid frame, with a key only an authenticated one, ends it;
+#: bytes that are no frame (a 0x00 every 2 s), and a stranger's unsigned HELLOs, do not.
 IDLE_SILENCE_S = 3.0
+PERIOD_S = 0.01
 
 
 def open_pty(out) -> tuple[int, int]:
@@ -119,16 +122,58 @@ def serve(listen: str, once: bool = False, key: bytes | None = None, live=None) 
         srv.close()
 
 
-def _refuse(srv: socket.socket) -> None:
-    """A second client while one is served: told so in a LOG frame, then closed (the board
-    has one host; a takeover would let any peer on the port grab a running robot)."""
+#: a refused client is told "busy" when it first sends (a host asks for HELLO) or after
+#: this long, whichever comes first: not at once, as pyserial's socket:// discards what
+#: arrived while it opened (reset_input_buffer), which was the LOG; then its socket is
+#: kept, half-closed, until the client closes or REFUSED_LINGER_S has passed, for what
+#: it sent to be read (closed with unread bytes, it would reset the connection, and the
+#: client's kernel drop the LOG before the client read it)
+REFUSED_ANSWER_S = 0.2
+REFUSED_LINGER_S = 2.0
+BUSY = "busy: another client is connected; refused"
+
+
+class _Refused:
+    """A second client while one is served (the board has one host: a takeover would let
+    any peer on the port grab a running robot)."""
+
+    def __init__(self, sock: socket.socket):
+        now = time.monotonic()
+        self.sock, self.answered = sock, False
+        self.answer_at, self.close_at = now + REFUSED_ANSWER_S, now + REFUSED_LINGER_S
+        sock.setblocking(False)
+
+    def answer(self) -> None:
+        if not self.answered:
+            self.answered = True
+            try:
+                self.sock.sendall(codec.encode("LOG", {"level": 3, "text": BUSY}, 0))
+                self.sock.shutdown(socket.SHUT_WR)
+            except OSError:
+                pass
+
+    def readable(self) -> bool:
+        """What the client sent read and dropped, answered; False once it has closed."""
+        try:
+            data = self.sock.recv(4096)
+        except BlockingIOError:
+            return True
+        except OSError:
+            return False
+        self.answer()
+        return bool(data)
+
+    def due(self, now: float) -> bool:
+        """Answered when its time came; False when it is to be closed."""
+        if now >= self.answer_at:
+            self.answer()
+        return now < self.close_at
+
+
+def _refuse(srv: socket.socket) -> _Refused:
     conn, peer = srv.accept()
-    try:
-        conn.sendall(codec.encode("LOG", {"level": 3, "text": "busy: another client is connected; refused"}, 0))
-    except OSError:
-        pass
-    conn.close()
     print(f"client {peer[0]}:{peer[1]} refused: another client is connected", flush=True)
+    return _Refused(conn)
 
 
 def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_silent: bool = True,
@@ -149,7 +194,6 @@ def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_sil
     if srv is not None:
         sel.register(srv, selectors.EVENT_READ, "server")
     next_tick = time.monotonic()
-    last_heard = time.monotonic()
     pending = b""
     splitter = codec.Splitter()
 
@@ -179,7 +223,13 @@ def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_sil
             timeout = 0.0 if pending else max(0.0, next_tick - time.monotonic())
             for key, _ in sel.select(timeout):
                 if key.data == "server":
-                    _refuse(srv)
+                    refused = _refuse(srv)
+                    sel.register(refused.sock, selectors.EVENT_READ, refused)
+                    continue
+                if isinstance(key.data, _Refused):
+                    if not key.data.readable():
+                        sel.unregister(key.fileobj)
+                        key.fileobj.close()
                     continue
                 data = conn.recv(65536)
                 if data is None:
@@ -187,14 +237,18 @@ def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_sil
                 if not data:
                     return "left"
                 pending += data
-                last_heard = time.monotonic()
             now = time.monotonic()
+            for key in list(sel.get_map().values()):
+                if isinstance(key.data, _Refused) and not key.data.due(now):
+                    sel.unregister(key.fileobj)
+                    key.fileobj.close()
             if now >= next_tick:
                 next_tick += 0.01
                 lib.host_tick(10_000)
                 lib.wmr_app_run_once(board.app)
             idle = board.app.ctx.mode == Mode.IDLE
-            if drop_silent and now - last_heard > (IDLE_SILENCE_S if idle else LINK_TIMEOUT_S):
+            silent = board.app.link_age * PERIOD_S            # since the last frame the board admitted
+            if drop_silent and silent > (IDLE_SILENCE_S if idle else LINK_TIMEOUT_S):
                 lib.host_tick(10_000)
                 lib.wmr_app_run_once(board.app)          # its link_lost, if it was running, goes out
                 flush()
@@ -203,5 +257,9 @@ def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_sil
     except (ConnectionError, OSError) as exc:
         return f"lost: {exc}"
     finally:
+        for key in list(sel.get_map().values()):
+            if isinstance(key.data, _Refused):
+                key.data.answer()
+                key.fileobj.close()
         sel.close()
         conn.close()

@@ -19,6 +19,10 @@ signed afresh, so its counter is new and it is no replay).
 
 from __future__ import annotations
 
+import fcntl
+import io
+import struct
+import termios
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -104,6 +108,7 @@ class Link:
         self.retries, self.ack_timeout, self.backoff = retries, ack_timeout, backoff
         self.splitter = codec.Splitter()
         self.inbox: deque[codec.Message] = deque()
+        self.last_log: str | None = None           # the text of the last LOG the board sent
         self.stats = LinkStats()
         self.seq = 0
         self.peer_seq: int | None = None
@@ -181,18 +186,29 @@ class Link:
         raise LinkError(f"{name}: no ACK after {self.retries + 1} attempts")
 
     # --- receiving -----------------------------------------------------------------
+    def _waiting(self) -> int:
+        """Bytes the port holds now. A socket:// port's in_waiting says only 0 or 1 (a
+        select), so a burst would come a byte per call; and pyserial's socket read that
+        meets the peer's close drops what it had read in that call (the "busy" LOG a
+        refusing board sends before closing was lost so): the kernel's count (FIONREAD)
+        where the port has a descriptor, read exactly, never reaches into the close."""
+        fileno = getattr(self.port, "fileno", None)
+        if fileno is not None:
+            try:
+                return struct.unpack("i", fcntl.ioctl(fileno(), termios.FIONREAD, b"\0\0\0\0"))[0]
+            except (OSError, ValueError, io.UnsupportedOperation):
+                pass
+        return self.port.in_waiting
+
     def _pump(self) -> None:
         """Read what is waiting (at most 4096 bytes: each call does bounded work) and decode it."""
-        data = self.port.read(min(4096, max(1, self.port.in_waiting)))    # waits up to the timeout
-        # a socket:// port reports in_waiting as 0 or 1, so a burst would otherwise come a
-        # byte per call (and the inbox be scanned per byte): take the rest that is there now
-        if data and len(data) < 4096 and self.port.in_waiting:
-            wait = self.port.timeout
-            self.port.timeout = 0                   # non-blocking: what is there, no more
-            try:
-                data += self.port.read(4096 - len(data))
-            finally:
-                self.port.timeout = wait
+        try:
+            data = self.port.read(min(4096, max(1, self._waiting())))    # waits up to the timeout for one
+            more = self._waiting() if data else 0
+            if more:
+                data += self.port.read(min(4096 - len(data), more))       # the rest of the burst, there now
+        except serial.SerialException as exc:
+            raise LinkError(self._closed_because(exc)) from None
         if not data:
             return
         self.stats.bytes_in += len(data)
@@ -215,9 +231,18 @@ class Link:
             self.peer_seq = m.seq
             if m.name == "HELLO" and self.signer is not None:
                 self.signer.session = m.values["session"]      # a new boot: a new session
+            if m.name == "LOG":
+                self.last_log = m.values["text"]
             if self.observer is not None:
                 self.observer(m)
             self.inbox.append(m)
+
+    def _closed_because(self, exc: Exception) -> str:
+        """Why the link went away: what the board said last (a virtual board refusing a
+        second client says "busy: ..." before it closes), else the port's own error."""
+        if self.last_log is not None:
+            return f"the board closed the link; it said: {self.last_log}"
+        return f"the link went away: {exc}"
 
     def drain(self) -> list[codec.Message]:
         """Decode every byte the port holds now, without waiting; returns every queued

@@ -162,8 +162,7 @@ uint32_t board_missing(void)
 void board_outputs_off(void)
 {
     pwm_off();
-    gpio_write(BOARD_DIR_L, 0);
-    gpio_write(BOARD_DIR_R, 0);
+    gpio_clear_pair(BOARD_DIR_L, BOARD_DIR_R);
 }
 
 uint32_t board_period_us(void)

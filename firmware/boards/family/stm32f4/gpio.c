@@ -25,6 +25,15 @@ void gpio_write(uint32_t pin, int high)
     GPIO_BSRR(PIN_GPIO(pin)) = high ? PIN_BIT(pin) : (PIN_BIT(pin) << 16);
 }
 
+void gpio_clear_pair(uint32_t a, uint32_t b)
+{
+    uint32_t same_port = PIN_PORT(a) == PIN_PORT(b);
+    if (!same_port) {
+        GPIO_BSRR(PIN_GPIO(a)) = PIN_BIT(a) << 16;
+    }
+    GPIO_BSRR(PIN_GPIO(b)) = (PIN_BIT(b) | (same_port ? PIN_BIT(a) : 0u)) << 16;
+}
+
 int gpio_read(uint32_t pin)
 {
     return (GPIO_IDR(PIN_GPIO(pin)) & PIN_BIT(pin)) != 0u;

@@ -26,6 +26,9 @@ void gpio_mode(uint32_t pin, uint32_t mode, uint32_t af);
 void gpio_open_drain(uint32_t pin);
 /* Output level through BSRR (atomic: no read-modify-write of ODR). */
 void gpio_write(uint32_t pin, int high);
+/* Both pins low at once: one BSRR write when they share a port (the same instant; a
+ * fault handler's writes are few), two otherwise. */
+void gpio_clear_pair(uint32_t a, uint32_t b);
 /* Input level (IDR): 1 high, 0 low. */
 int gpio_read(uint32_t pin);
 
