@@ -285,6 +285,32 @@ def test_pil_with_a_key_needs_the_same_key(tmp_path):
         srv.wait(10)
 
 
+def test_a_key_against_a_board_without_one_refuses_to_talk_in_clear(tmp_path):
+    """Issue 30: `--key` against a board that has no key provisioned used to send the
+    commands anyway, signed but checked by nobody. Now nothing but the HELLO request goes
+    out: `stop --key` is refused naming why, and `hello --key` says so beside the HELLO."""
+    key_file = tmp_path / "k"
+    write_key(key_file, KEY)
+    port = free_port()
+    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                           text=True)
+    try:
+        assert "listening" in srv.stdout.readline()
+        url = f"socket://127.0.0.1:{port}"
+        stop = subprocess.run([str(WMRTRACK), "stop", "--port", url, "--key", str(key_file)], capture_output=True,
+                              text=True, timeout=60)
+        assert stop.returncode == 1 and "the board has no signing key" in stop.stderr, stop.stdout + stop.stderr
+        hello = subprocess.run([str(WMRTRACK), "hello", "--port", url, "--key", str(key_file)], capture_output=True,
+                               text=True, timeout=60)
+        assert hello.returncode == 0, hello.stderr
+        assert "the board has no signing key" in hello.stderr
+        plain = subprocess.run([str(WMRTRACK), "stop", "--port", url], capture_output=True, text=True, timeout=60)
+        assert plain.returncode == 0, plain.stdout + plain.stderr      # in clear, without --key, as before
+    finally:
+        srv.terminate()
+        srv.wait(10)
+
+
 @pytest.mark.slow
 def test_qemu_reads_its_key_sector_and_checks_every_frame(qemu_image, capsys):
     """The image on QEMU with a key sector loaded where `make provision` writes it: the

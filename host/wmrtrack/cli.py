@@ -114,6 +114,9 @@ def _cmd_hello(args) -> int:
     with open_link(args.port, args.baud, _key(args)) as link:
         h = hello(link)
         beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")     # the state now
+        if link.board_signs is False:
+            print("warning: the board has no signing key (signing is off): --key protects nothing here, and "
+                  "every command with --key is refused; provision its key (`make provision`)", file=sys.stderr)
     if args.json:
         doc = {k: (v if not hasattr(v, "item") else v.item()) for k, v in h.values.items()}
         if beat is not None:

@@ -53,6 +53,7 @@ class LinkError(RuntimeError):
 
 
 NACK_REASONS = ENUMS["nack_reason"]
+SIGNING = ENUM_MEMBERS["capability"]["signing"]
 
 
 def bits_named(enum: str, bits: int, sep: str = "; ") -> str:
@@ -109,6 +110,10 @@ class Link:
         self.splitter = codec.Splitter()
         self.inbox: deque[codec.Message] = deque()
         self.last_log: str | None = None           # the text of the last LOG the board sent
+        # with a key: whether the board's HELLO says it checks tags (None: no HELLO yet).
+        # A board without a key accepts anyone's frames: with --key, nothing but a HELLO
+        # request is sent to it (in clear, the user's key would be a false assurance)
+        self.board_signs: bool | None = None
         self.stats = LinkStats()
         self.seq = 0
         self.peer_seq: int | None = None
@@ -130,6 +135,10 @@ class Link:
         """Send one frame; returns its sequence number."""
         if self.signer is not None and self.signer.session is None and name != "HELLO":
             self._learn_session()
+        if self.board_signs is False and name != "HELLO":
+            raise LinkError(f"{name} not sent: the board has no signing key (its HELLO says signing is off), so "
+                            "with --key nothing would be authenticated; provision its key (`make provision "
+                            "KEY_IMAGE=...`) or leave out --key to talk to it in clear")
         seq = self.seq
         self.seq = (self.seq + 1) & 0xFFFF
         signer = self.signer if self.signer is not None and self.signer.session is not None else None
@@ -231,6 +240,7 @@ class Link:
             self.peer_seq = m.seq
             if m.name == "HELLO" and self.signer is not None:
                 self.signer.session = m.values["session"]      # a new boot: a new session
+                self.board_signs = bool(m.values["capabilities"] & SIGNING)
             if m.name == "LOG":
                 self.last_log = m.values["text"]
             if self.observer is not None:
