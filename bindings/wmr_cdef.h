@@ -816,8 +816,10 @@ typedef struct {
     uint32_t session;
     uint64_t last_counter;
     int any;
+    int no_session;
 } wmr_auth_t;
 void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session);
+void wmr_auth_refuse(wmr_auth_t *a);
 void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag);
 void wmr_auth_sign(const wmr_auth_t *a, wmr_link_frame_t *f);
 wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f);
@@ -841,7 +843,7 @@ size_t board_link_write(const uint8_t *buf, size_t n);
 uint32_t board_link_rx_dropped(void);
 void board_idle(void);
 int board_key_read(uint8_t *key);
-uint32_t board_random32(void);
+int board_random32(uint32_t *value);
 void board_watchdog_kick(void);
 uint8_t board_reset_cause(void);
 typedef struct {
@@ -924,4 +926,5 @@ void host_set_cycles(uint32_t cycles_per_step);
 void host_set_slow_step(int slow);
 void host_set_key(const uint8_t *key);
 void host_set_random(uint32_t value);
+void host_set_random_stale(uint32_t value);
 void host_set_missing(uint32_t peripherals);

@@ -7,6 +7,7 @@ whole loop signed, on the virtual board and on QEMU with its key sector."""
 import os
 import stat
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -17,7 +18,8 @@ from conftest import WMRTRACK
 from wmrtrack.core import load
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.boards.hostboard import HostBoard
-from wmrtrack.boards.pil import free_port, pil
+from wmrtrack.boards.pil import BoardController, free_port, pil
+from wmrtrack.proto.link import Link, LinkError
 from wmrtrack.proto import codec
 from wmrtrack.boards.cframes import default_config, values_from_c
 from wmrtrack.proto.keys import KeyError_, key_image, load_key, write_key
@@ -111,6 +113,23 @@ def test_a_valid_tag_is_obeyed():
     b.send("SET_MODE", 1, signer, mode=1)
     b.poll()
     assert answer(b).name == "ACK" and b.app.ctx.mode == Mode.RUN
+
+
+def test_a_board_whose_session_may_repeat_refuses_signed_mode_and_still_says_hello():
+    """No RNG and no launcher nonce (board_random32 answers 0): with a key, every command
+    that moves the robot is refused "no fresh session", signed or not, and HELLO is
+    still answered so that the host can tell why."""
+    b = HostBoard(KEY, telemetry_every=0, heartbeat_every=0)
+    b.lib.host_set_random_stale(SESSION)
+    b.boot()
+    signer = codec.Signer(KEY, session=SESSION)
+    b.send("SET_MODE", 1, signer, mode=1)
+    b.poll()
+    refused(b, "no_session")
+    assert b.app.ctx.mode == Mode.IDLE
+    b.send("HELLO", 2, **codec.values("HELLO"))
+    b.poll()
+    assert [m.name for m in b.output()] == ["HELLO"]
 
 
 def test_an_unsigned_command_is_refused_by_name_once_a_key_is_set():
@@ -309,6 +328,137 @@ def test_a_key_against_a_board_without_one_refuses_to_talk_in_clear(tmp_path):
     finally:
         srv.terminate()
         srv.wait(10)
+
+
+def _owner_session(link) -> bytes:
+    """The owner's session as a stranger on the line records it: every byte sent (the
+    streams, the configuration, a start, ten frames, a stop), signed with KEY."""
+    sent = []
+    write = link.port.write
+    link.port.write = lambda data: (sent.append(bytes(data)), write(data))[1]
+    b = BoardController(link, timeout=5.0)
+    b.hello()
+    b.streams()
+    b.configure(load_scenario("paper"))
+    assert b.start()[0]
+    for k in range(10):
+        b.step(k, {"x": np.float32(2.41), "y": np.float32(1.76), "theta": np.float32(0), "v": np.float32(0),
+                   "omega": np.float32(0)})
+    link.command("SET_MODE", mode=0)
+    link.port.write = write
+    return b"".join(sent)
+
+
+def _replay_accepts(link, recorded: bytes) -> list[str]:
+    """The recording written to a freshly booted board by a client without the key:
+    what it accepted (ACKs, and a HEARTBEAT not IDLE or with PWM on)."""
+    link.inbox.clear()
+    link.port.write(recorded)
+    accepted, deadline = [], time.monotonic() + 1.5      # (a keyed virtual board drops a stranger 3 s after boot)
+    beat = None
+    while time.monotonic() < deadline:
+        m = link.recv(0.1)
+        if m is None:
+            continue
+        if m.name == "ACK":
+            accepted.append(f"ACK of message {m.values['msg_id']}")
+        if m.name in ("STEP_RESULT", "STEP_DIGEST"):
+            accepted.append(f"a step ({m.name})")
+        if m.name == "HEARTBEAT":
+            beat = m.values
+    assert beat is not None, "no HEARTBEAT after the replay"
+    if beat["mode"] != 0 or beat["pwm_L"] or beat["pwm_R"]:
+        accepted.append(f"mode {beat['mode']}, PWM {beat['pwm_L']}/{beat['pwm_R']}")
+    assert beat["auth_refused"] > 0, beat
+    return accepted
+
+
+@pytest.mark.slow
+def test_a_session_recorded_on_qemu_never_replays_after_a_reboot(qemu_image):
+    """Issue 30 section 1: three fresh boots of QEMU with a key all had session
+    0xb596d4f9 (no RNG: the fallback is deterministic under -icount), and the owner's
+    recorded session, replayed byte for byte after a reboot by a client without the key,
+    ran the motors. With the launcher's nonce every boot has its own session, and the
+    replay is refused whole on each of the next two boots; without one, the image
+    refuses signed mode (below)."""
+    from wmrtrack.boards.pil import Qemu
+    sessions, recorded = [], None
+    for boot in range(3):
+        q = Qemu(qemu_image, key=KEY)
+        try:
+            if recorded is None:
+                link = q.connect(key=KEY)
+                recorded = _owner_session(link)
+                sessions.append(link.signer.session)
+            else:
+                link = q.connect()
+                h = link.hello(attempts=3, wait=1.0, boot_wait=1.0)
+                sessions.append(h.values["session"])
+                assert _replay_accepts(link, recorded) == [], f"boot {boot + 1} accepted the replay"
+            link.close()
+        finally:
+            q.stop()
+    assert len(set(sessions)) == 3, [hex(s) for s in sessions]
+
+
+@pytest.mark.slow
+def test_qemu_without_a_launch_nonce_repeats_its_session_and_refuses_signed_mode(qemu_image):
+    """What the launcher's nonce prevents, pinned: without it two fresh boots have the
+    same session (measured: 0xb596d4f9 before this change), and the image, which knows
+    its session may repeat (no RNG word), refuses every signed command by name while
+    still answering HELLO."""
+    from wmrtrack.boards.pil import Qemu
+    sessions = []
+    for _ in range(2):
+        q = Qemu(qemu_image, key=KEY, launch_nonce=False)
+        try:
+            link = q.connect(key=KEY)
+            h = link.hello(attempts=3, wait=1.0, boot_wait=1.0)
+            sessions.append(h.values["session"])
+            assert h.values["missing"] & ENUM_MEMBERS["peripheral"]["rng"]
+            with pytest.raises(LinkError, match="no fresh session"):
+                link.command("SET_MODE", mode=0)
+            link.close()
+        finally:
+            q.stop()
+    assert sessions[0] == sessions[1], [hex(s) for s in sessions]
+
+
+def test_the_virtual_board_and_the_hil_never_boot_twice_into_one_session(tmp_path, firmware_image):
+    """The virtual board (a fresh boot per client, its session from the OS) and the HIL
+    machine (its RNG seeded from the OS at power-on): an owner's recorded session is
+    refused whole on the next boot of each."""
+    from wmrtrack.hil.port import HilPort
+    from wmrtrack.hil.session import Robot, machine_for
+    key_file = tmp_path / "k"
+    write_key(key_file, KEY)
+    port = free_port()
+    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--key", str(key_file)],
+                           stdout=subprocess.PIPE, text=True)
+    try:
+        assert "listening" in srv.stdout.readline()
+        owner = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0, key=KEY)
+        recorded = _owner_session(owner)
+        first = owner.signer.session
+        owner.close()
+        while "left" not in srv.stdout.readline():          # the owner's session over: the next boots
+            pass
+        stranger = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0)
+        assert stranger.hello(attempts=3, wait=0.5).values["session"] != first
+        assert _replay_accepts(stranger, recorded) == []
+        stranger.close()
+    finally:
+        srv.terminate()
+        srv.wait(10)
+    sc = load_scenario("field")
+    machines = [machine_for(sc, firmware_image, KEY) for _ in range(2)]
+    assert machines[0].boot_seed != machines[1].boot_seed
+    sessions = []
+    for m in machines:
+        Robot(sc, m, sc.seed)
+        link = Link("hil", port=HilPort(m), timeout=0.01, ack_timeout=0.5)
+        sessions.append(link.hello(attempts=3, wait=0.5, boot_wait=0.5).values["session"])
+    assert sessions[0] != sessions[1], [hex(s) for s in sessions]
 
 
 @pytest.mark.slow

@@ -241,8 +241,12 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->auth_refused = 0u;
     {
         uint8_t key[WMR_AUTH_KEY];
-        uint32_t session = board_random32();
+        uint32_t session = 0u;
+        int fresh = board_random32(&session);
         wmr_auth_init(&app->auth, board_key_read(key) ? key : (const uint8_t *)0, session);
+        if (!fresh) {
+            wmr_auth_refuse(&app->auth);       /* a session that may repeat: signed mode refused */
+        }
     }
     app->enc_last_L = app->enc_last_R = 0u;
     apply_pwm(app, 0u, 0, 0u, 0);
@@ -358,7 +362,7 @@ static int admit(wmr_app_t *app, const wmr_link_frame_t *f)
         app->link_age = 0u;
         return 1;
     }
-    if (s == WMR_AUTH_UNSIGNED && !moves) {
+    if ((s == WMR_AUTH_UNSIGNED || s == WMR_AUTH_NO_SESSION) && !moves) {
         return 1;
     }
     app->auth_refused += 1u;

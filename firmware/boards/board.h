@@ -83,8 +83,13 @@ void board_idle(void);
  * firmware never writes it: no message can set, change or clear a key. */
 int board_key_read(uint8_t *key);
 
-/* A fresh unpredictable 32-bit value (the session nonce at boot): the STM32F407's RNG. */
-uint32_t board_random32(void);
+/* This boot's session nonce in *value: 1 when it is unpredictable and never repeats
+ * across boots (the STM32F407's RNG; on an emulator without one, a nonce its launcher
+ * wrote into the machine), 0 when only a fallback was there (the cycle counter and a
+ * boot count: a fresh QEMU repeats it). With 0 and a key the application refuses signed
+ * mode (wmr_auth_refuse): a session that repeats after a reboot lets a recorded one
+ * replay. */
+int board_random32(uint32_t *value);
 
 /* Independent watchdog: feed it (only a healthy loop does). */
 void board_watchdog_kick(void);

@@ -13,6 +13,12 @@ void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session)
     a->session = session;
     a->last_counter = 0u;
     a->any = 0;
+    a->no_session = 0;
+}
+
+void wmr_auth_refuse(wmr_auth_t *a)
+{
+    a->no_session = 1;
 }
 
 void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag)
@@ -51,6 +57,9 @@ wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f)
     size_t i;
     if (!a->enabled) {
         return WMR_AUTH_OK;
+    }
+    if (a->no_session) {
+        return WMR_AUTH_NO_SESSION;
     }
     if (!f->is_signed) {
         return WMR_AUTH_UNSIGNED;

@@ -23,8 +23,8 @@
 
 /* WMR_AUTH_OK, or why a frame is refused: WMR_AUTH_UNSIGNED (no signature while a key
  * is provisioned), WMR_AUTH_BAD_TAG (wrong key, or a byte changed), WMR_AUTH_REPLAY
- * (counter not above the last accepted one): messages.toml's enum auth, which NACK
- * carries, so the host names them alike. */
+ * (counter not above the last accepted one), WMR_AUTH_NO_SESSION (wmr_auth_refuse):
+ * messages.toml's enum auth, which NACK carries, so the host names them alike. */
 typedef int wmr_auth_status_t;
 
 typedef struct {
@@ -33,10 +33,17 @@ typedef struct {
     uint32_t session;
     uint64_t last_counter;      /* the highest accepted this session */
     int any;                    /* a frame was accepted this session */
+    int no_session;             /* the session may repeat across boots: every frame refused */
 } wmr_auth_t;
 
 /* key NULL: no key, every frame passes unchecked. */
 void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session);
+
+/* The board could not draw a session that never repeats (no RNG, no nonce from its
+ * launcher): with a key, every frame is refused from now on (WMR_AUTH_NO_SESSION), as a
+ * session that repeats after a reboot lets a recorded one replay. Without a key,
+ * nothing changes (nothing is checked). */
+void wmr_auth_refuse(wmr_auth_t *a);
 
 /* f's tag under a's key and session (whatever f->tag holds). */
 void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag);   /* WMR_LINK_TAG bytes */

@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0xF0039DC8u
+#define WMR_SCHEMA_HASH 0xDD98FCB5u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -44,6 +44,7 @@ enum {
     WMR_AUTH_UNSIGNED = 1,   /* unsigned */
     WMR_AUTH_BAD_TAG = 2,   /* wrong tag (key or bytes) */
     WMR_AUTH_REPLAY = 3,   /* counter not fresh (replay) */
+    WMR_AUTH_NO_SESSION = 4,   /* no fresh session on this board (no RNG, no launcher nonce): signed mode refused */
 };
 /* reset_cause (messages.toml [enum.reset_cause]) */
 enum {

@@ -29,6 +29,7 @@ static struct {
     int has_key;
     uint8_t key[32];
     uint32_t random;
+    int random_fresh;           /* board_random32's answer: 1 unless host_set_random_stale */
     uint32_t missing;
 } host;
 
@@ -78,6 +79,7 @@ void host_reset(void)
     host.rec.magic = 0u;
     host.has_key = 0;
     host.random = 0x5EED0001u;
+    host.random_fresh = 1;
     host.missing = 0u;
 }
 
@@ -321,6 +323,13 @@ void host_set_key(const uint8_t *key)
 void host_set_random(uint32_t value)
 {
     host.random = value;
+    host.random_fresh = 1;
+}
+
+void host_set_random_stale(uint32_t value)
+{
+    host.random = value;
+    host.random_fresh = 0;
 }
 
 int board_key_read(uint8_t *key)
@@ -332,9 +341,10 @@ int board_key_read(uint8_t *key)
     return host.has_key;
 }
 
-uint32_t board_random32(void)
+int board_random32(uint32_t *value)
 {
-    return host.random;
+    *value = host.random;
+    return host.random_fresh;
 }
 
 void board_outputs_off(void)

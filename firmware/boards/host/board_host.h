@@ -23,7 +23,8 @@ void host_set_fault_record(uint32_t exception, uint32_t pc, uint32_t lr);   /* a
 void host_set_cycles(uint32_t cycles_per_step);   /* board_cycles() advances this much per call */
 void host_set_slow_step(int slow);          /* 1: every step overruns its period */
 void host_set_key(const uint8_t *key);      /* 32 bytes provisioned (NULL: none), read at the next boot */
-void host_set_random(uint32_t value);       /* what board_random32 returns (the session at boot) */
+void host_set_random(uint32_t value);       /* what board_random32 returns (the session at boot), fresh */
+void host_set_random_stale(uint32_t value); /* the same, as a board without an RNG has it: may repeat */
 void host_set_missing(uint32_t peripherals);  /* WMR_PERIPHERAL_* bits board_missing reports */
 
 #endif /* BOARD_HOST_H */

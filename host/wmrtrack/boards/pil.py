@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import re
 import os
+import secrets
 import socket
 import subprocess
 import tempfile
@@ -78,15 +79,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+#: where the image looks for a launcher's session nonce (stm32f407.ld's launch_nonce,
+#: checked there) and the magic that marks one (family.c)
+LAUNCH_NONCE_ADDRESS = 0x2001_FFF4
+LAUNCH_NONCE_MAGIC = 0x45434E4E
+
+
 class Qemu:
     """qemu-system-arm running the image, its USART1 on a TCP port (waits for us); with
     gdb=True also its gdbstub on `gdb_port` (gdb_remote.GdbRemote, or
     `gdb-multiarch -ex "target remote :PORT" ELF`); with trace=FILE, QEMU's log of every
     access to the peripherals it does not model; with profile=FILE, its execution trace
-    (profiling.profile_trace reads it)."""
+    (profiling.profile_trace reads it); a fresh session nonce for the image each start
+    unless launch_nonce=False."""
 
     def __init__(self, elf: Path, gdb: bool = False, key: bytes | None = None, trace: Path | None = None,
-                 profile: Path | None = None):
+                 profile: Path | None = None, launch_nonce: bool = True):
         self.port = free_port()
         self.gdb_port = free_port() if gdb else None
         debug = ["-gdb", f"tcp:127.0.0.1:{self.gdb_port}"] if gdb else []
@@ -105,6 +113,15 @@ class Qemu:
             image = Path(self._tmp.name) / "key.bin"
             image.write_bytes(key_image(key))
             debug += ["-device", f"loader,file={image},addr={KEYSTORE_ADDRESS:#x}"]
+        # the session nonce the image takes where the chip has no RNG (netduinoplus2 has
+        # none): a fresh one per start, which QEMU's loader writes again on every system
+        # reset (the image mixes in its boot count); without it every boot of QEMU had
+        # the same session, and a recorded session replayed (family.c, board_random32)
+        # (launch_nonce=False: none, as a launcher that does not know the image would)
+        if launch_nonce:
+            debug += ["-device", f"loader,addr={LAUNCH_NONCE_ADDRESS:#x},data={LAUNCH_NONCE_MAGIC:#x},data-len=4",
+                      "-device", f"loader,addr={LAUNCH_NONCE_ADDRESS + 4:#x},data={secrets.randbits(32):#x},"
+                      "data-len=4"]
         self.proc = subprocess.Popen(
             ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
              "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on", *debug],

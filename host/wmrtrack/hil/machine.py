@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import random
 import re
+import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,10 +121,13 @@ def board_wiring(board: str = "stm32f407", boards: Path = BOARDS) -> Wiring:
 class Machine:
     """The STM32F407 board and its devices, running ``image``. ``link_out(bytes)``
     receives what USART1 sends; :meth:`link_in` sends to it. ``seed`` draws the RNG's
-    words (a fresh seed per power-on: ``boot_seed``)."""
+    words (``boot_seed``); None, the default, a seed from the OS's generator, as a chip's
+    RNG is unpredictable: a machine powered on twice never has one session twice, so a
+    session recorded on one does not replay on the next (issue 30). A seed given makes
+    the words repeat, for a test that needs them to."""
 
     def __init__(self, image: Path | Image, cpr: float = 1320.0, anchors=((0.0, 0.0), (4.82, 0.0), (0.0, 3.52)),
-                 seed: int = 0, wiring: Wiring | None = None, hse_starts: bool = True, pll_locks: bool = True,
+                 seed: int | None = None, wiring: Wiring | None = None, hse_starts: bool = True, pll_locks: bool = True,
                  key: bytes | None = None):
         self.image = image if isinstance(image, Image) else Image.load(Path(image))
         self.wiring = wiring = board_wiring() if wiring is None else wiring
@@ -150,8 +154,8 @@ class Machine:
         self.mpu = Mpu9150()
         self.mag = Ak8975(self.mpu)
         self.i2c_bus.devices += [self.mpu, self.mag]
-        self._rng = random.Random(seed)
-        self.boot_seed = seed
+        self.boot_seed = secrets.randbits(64) if seed is None else seed
+        self._rng = random.Random(self.boot_seed)
         self.rng = self.bus.add(Rng(self.rcc, lambda: self._rng.getrandbits(32)))
         self.iwdg = self.bus.add(Iwdg(cpu))
         self.enc_L, self.enc_R = Encoder(cpr), Encoder(cpr)

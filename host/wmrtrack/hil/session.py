@@ -232,11 +232,12 @@ class HilResult:
 
 def machine_for(sc: Scenario, image: Path, key: bytes | None = None, **options) -> Machine:
     """The board for ``sc``'s robot: its encoders' CPR and the UWB anchors from the
-    controller's front-end (the hardware the firmware is configured for), the RNG's
-    seed from the scenario, the signing key in its sector as `make provision` writes it;
-    ``options`` are Machine's (hse_starts, pll_locks: a board whose clocks fail)."""
+    controller's front-end (the hardware the firmware is configured for), the signing
+    key in its sector as `make provision` writes it, the RNG unpredictable (a new session
+    every power-on, as on the chip); ``options`` are Machine's (hse_starts, pll_locks: a
+    board whose clocks fail; seed: RNG words that repeat)."""
     f = sc.controller.frontend
-    return Machine(image, cpr=float(f.cpr), anchors=tuple(tuple(a) for a in f.anchors), seed=sc.seed, key=key,
+    return Machine(image, cpr=float(f.cpr), anchors=tuple(tuple(a) for a in f.anchors), key=key,
                    **options)
 
 

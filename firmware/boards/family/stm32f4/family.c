@@ -289,12 +289,20 @@ void board_idle(void)
     __asm__ volatile("cpsie i" ::: "memory");
 }
 
-/* The RNG (RM0090 24): one 32-bit word, after its first conversion; a seed or clock
+/* The RNG (RM0090 24): one 32-bit word, after its first conversion. A seed or clock
  * error, or no word within the bound (no 48 MHz clock; QEMU), falls back to the cycle
- * counter and a count of boots: not secret, but a new value per boot. */
+ * counter and a count of boots, which a fresh emulator repeats exactly (issue 30 found
+ * three boots of QEMU with one session): fresh only with the nonce a launcher writes
+ * into no-init RAM before the core starts (`board --qemu` and `pil` do, on every start
+ * and system reset), mixed with the boot count, which differs after each reset. */
 extern uint32_t boot_count;
+extern struct {
+    uint32_t magic;                         /* LAUNCH_NONCE_MAGIC when a launcher wrote one */
+    uint32_t value;
+} launch_nonce;
+#define LAUNCH_NONCE_MAGIC 0x45434E4Eu      /* "NNCE" */
 
-uint32_t board_random32(void)
+int board_random32(uint32_t *value)
 {
     uint32_t n;
     RCC_AHB2ENR |= RCC_AHB2ENR_RNGEN;
@@ -305,12 +313,18 @@ uint32_t board_random32(void)
             break;
         }
         if (sr & RNG_SR_DRDY) {
-            return RNG_DR;
+            *value = RNG_DR;
+            return 1;
         }
     }
     missing |= WMR_PERIPHERAL_RNG;
     boot_count += 1u;                       /* no-init RAM (linker script): differs per reset */
-    return (board_cycles() ^ (SYST_CVR << 8)) + boot_count * 2654435761u;   /* Knuth's spread */
+    *value = (board_cycles() ^ (SYST_CVR << 8)) + boot_count * 2654435761u;   /* Knuth's spread */
+    if (launch_nonce.magic == LAUNCH_NONCE_MAGIC) {
+        *value ^= launch_nonce.value;
+        return 1;
+    }
+    return 0;
 }
 
 void board_watchdog_kick(void)

@@ -19,10 +19,14 @@ _stack_size = 16K;
  * loader or startup code writes it and it survives the reset that follows a fault. */
 fault_record = ORIGIN(NOINIT);
 boot_count = ORIGIN(NOINIT) + 48;
+/* A launcher's session nonce (board_random32: magic, value), written by an emulator's
+ * loader where the chip has no RNG (boards/pil.py's Qemu: 0x2001FFF4, 0x2001FFF8). */
+launch_nonce = ORIGIN(NOINIT) + 52;
 
 /* The signing key's sector (keystore.h): outside the image, written only at flash time. */
 key_record = ORIGIN(KEYS);
-ASSERT(LENGTH(NOINIT) >= 52, "the fault record and the boot count do not fit");
+ASSERT(LENGTH(NOINIT) >= 60, "the fault record, the boot count and the launch nonce do not fit");
+ASSERT(launch_nonce == 0x2001FFF4, "boards/pil.py writes the launch nonce at 0x2001FFF4");
 
 SECTIONS
 {
