@@ -520,13 +520,32 @@ def test_a_pll_that_never_locks_is_a_core_clock_the_hil_does_not_run_and_it_says
         machine.run_for(0.1)                                # still on the HSI, as the firmware now knows
 
 
-def test_an_rng_with_a_seed_error_is_reported_missing_and_the_session_comes_from_the_fallback(firmware_image):
+@pytest.mark.parametrize("launcher", [False, True], ids=["alone", "with-a-launch-nonce"])
+def test_an_rng_with_a_seed_error_is_reported_missing_and_signed_mode_needs_a_launch_nonce(firmware_image,
+                                                                                         launcher):
+    """RNG_SR SECS (RM0090 24.3.2): no word. The session then comes from the fallback,
+    which may repeat across boots: with a key the board refuses signed mode, naming why,
+    unless a launcher wrote a nonce into no-init RAM before the core started (as QEMU's
+    loader does for `board --qemu`); either way HELLO is answered and names the RNG."""
+    import struct
+
+    from wmrtrack.boards.pil import LAUNCH_NONCE_ADDRESS, LAUNCH_NONCE_MAGIC
+    from wmrtrack.proto.link import LinkError
+    key = bytes(range(32))
+
     def broken(machine, robot):
         machine.rng.seed_error = True
-    machine, _, link = _boot(_scenario("field", 1), firmware_image, broken)
+        if launcher:
+            machine.cpu.uc.mem_write(LAUNCH_NONCE_ADDRESS, struct.pack("<II", LAUNCH_NONCE_MAGIC, 0x1234_5678))
+    machine, _, link = _boot(_scenario("field", 1), firmware_image, broken, key=key)
     h = _hello(link)
     assert h["missing"] == 32                               # rng: only that
     assert h["session"] != 0
+    if launcher:
+        assert link.command("SET_MODE", mode=0).name == "ACK"
+    else:
+        with pytest.raises(LinkError, match="no fresh session"):
+            link.command("SET_MODE", mode=0)
 
 
 def test_a_provisioned_key_signs_the_whole_run_bit_for_bit(firmware_image):
