@@ -811,18 +811,23 @@ void wmr_blake2s_final(wmr_blake2s_t *s, uint8_t *out);
 int wmr_blake2s(uint8_t *out, size_t outlen, const uint8_t *key, size_t keylen, const uint8_t *data, size_t n);
 typedef int wmr_auth_status_t;
 typedef struct {
+    uint32_t used;
+    uint32_t link_id;
+    uint64_t last_counter;
+    uint64_t last_us;
+} wmr_auth_stream_t;
+typedef struct {
     int enabled;
     uint8_t key[...];
     uint32_t session;
-    uint64_t last_counter;
-    int any;
+    wmr_auth_stream_t streams[...];
     int no_session;
 } wmr_auth_t;
 void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session);
 void wmr_auth_refuse(wmr_auth_t *a);
 void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag);
 void wmr_auth_sign(const wmr_auth_t *a, wmr_link_frame_t *f);
-wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f);
+wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f, uint64_t now_us);
 void board_init(void);
 void board_outputs_off(void);
 const char *board_name(void);
@@ -900,6 +905,8 @@ typedef struct {
     uint16_t fault_exception;
     uint32_t fault_pc;
     uint8_t reset_cause;
+    uint64_t clock_us;
+    uint32_t clock_micros;
 } wmr_app_t;
 void wmr_app_config_default(wmr_app_config_t *acfg);
 void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg);

@@ -200,6 +200,79 @@ def test_the_counter_ends_at_2_48_minus_1():
         codec.Signer(KEY, session=SESSION, counter=codec.COUNTER_MAX).next_counter()
 
 
+def test_one_frame_far_ahead_cannot_lock_the_owner_out():
+    """Issue 30 section 4: one validly signed frame with the counter 10^12 ahead (a host
+    clock 116 days fast), or at 2^48 - 1, used to leave every later command "not fresh"
+    until a power cycle. The step a stream's counter may take is bounded by the board's
+    own time since its last frame (plus 60 s): the frame far ahead is refused by name and
+    the last accepted counter kept, so the owner goes on."""
+    b, signer = keyed_board()
+    now = signer.next_counter()
+    b.send("SET_MODE", 1, signer, counter=now, mode=0)
+    b.poll()
+    assert answer(b).name == "ACK"
+    for ahead in (now + 10**12, codec.COUNTER_MAX):
+        b.send("SET_MODE", 2, signer, counter=ahead, mode=0)
+        b.poll()
+        refused(b, "ahead")
+    b.send("SET_MODE", 3, signer, counter=now + 1000, mode=0)       # 10 ms later, by the host's clock
+    b.poll()
+    assert answer(b).name == "ACK"
+    # the board's own time lets a stream step as far as it has run: 2 hours later, 2 hours on
+    b.tick(720_000 // 10, micros=100_000)                             # 2 h of the board's clock
+    b.send("SET_MODE", 4, signer, counter=now + 1000 + 720_000_000, mode=0)
+    b.poll()
+    assert answer(b).name == "ACK"
+
+
+def test_the_cli_names_a_counter_lockout_and_another_link_id_recovers_from_it(tmp_path):
+    """On a keyed `board --pty` (one line, the board keeps its state between clients): a
+    host whose clock was 116 days fast started link 0 there; the owner's `stop` is then
+    refused naming the cause and the remedy, and `stop --link-id 1` goes through."""
+    key_file = tmp_path / "k"
+    write_key(key_file, KEY)
+    board = subprocess.Popen([str(WMRTRACK), "board", "--pty", "--key", str(key_file)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        port = board.stdout.readline().strip()
+        fast = Link(port, timeout=0.01, ack_timeout=1.0, key=KEY)
+        assert fast.hello(attempts=3, wait=0.5) is not None
+        fast.signer.counter = fast.signer.next_counter() + 10**12      # the fast clock's next counter
+        assert fast.command("SET_MODE", mode=0).name == "ACK"
+        fast.close()
+        stop = subprocess.run([str(WMRTRACK), "stop", "--port", port, "--key", str(key_file)], capture_output=True,
+                              text=True, timeout=60)
+        assert stop.returncode == 1, stop.stdout + stop.stderr
+        assert "counter not fresh" in stop.stderr and "use another --link-id" in stop.stderr, stop.stderr
+        again = subprocess.run([str(WMRTRACK), "stop", "--port", port, "--key", str(key_file), "--link-id", "1"],
+                               capture_output=True, text=True, timeout=60)
+        assert again.returncode == 0, again.stdout + again.stderr
+    finally:
+        board.terminate()
+        board.wait(10)
+
+
+def test_each_link_id_is_a_stream_of_its_own_and_there_are_four():
+    """A counter per link id (MAVLink keeps one per link): a stream that started far
+    ahead is left by using another link id; a fifth link id is refused by name."""
+    b, _ = keyed_board()
+    ahead = codec.Signer(KEY, link_id=0, session=SESSION).next_counter() + 10**12
+    b.send("SET_MODE", 1, codec.Signer(KEY, link_id=0, session=SESSION), counter=ahead, mode=0)   # link 0 starts 116 days ahead
+    b.poll()
+    assert answer(b).name == "ACK"
+    on_link_0 = codec.Signer(KEY, link_id=0, session=SESSION)
+    b.send("SET_MODE", 2, on_link_0, mode=0)
+    b.poll()
+    refused(b, "replay")                                          # below link 0's counter
+    for link_id in (1, 2, 3):
+        b.send("SET_MODE", 2 + link_id, codec.Signer(KEY, link_id=link_id, session=SESSION), mode=0)
+        b.poll()
+        assert answer(b).name == "ACK", link_id
+    b.send("SET_MODE", 9, codec.Signer(KEY, link_id=4, session=SESSION), mode=0)
+    b.poll()
+    refused(b, "streams_full")
+
+
 def test_read_only_requests_are_answered_to_anyone():
     b, _ = keyed_board()
     b.send("GET_PARAMS", 4)

@@ -219,6 +219,8 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
     app->tx_seq = 0u;
     app->k = 0u;
     app->link_age = 0u;
+    app->clock_micros = board_micros();
+    app->clock_us = app->clock_micros;
     app->link_timeout_steps = link_timeout_steps(acfg);
     app->overruns = 0u;
     app->cycles = 0u;
@@ -354,7 +356,7 @@ static void apply_streams(wmr_app_t *app, const wmr_msg_set_streams_t *m, uint16
  * are answered to anyone, but only an authenticated frame is liveness. */
 static int admit(wmr_app_t *app, const wmr_link_frame_t *f)
 {
-    wmr_auth_status_t s = wmr_auth_check(&app->auth, f);
+    wmr_auth_status_t s = wmr_auth_check(&app->auth, f, app->clock_us);
     int moves = f->msg_id == WMR_MSG_SET_MODE || f->msg_id == WMR_MSG_SET_PARAMS
                 || f->msg_id == WMR_MSG_SET_TRAJECTORY || f->msg_id == WMR_MSG_SET_STREAMS
                 || f->msg_id == WMR_MSG_SENSOR_FRAME;
@@ -485,6 +487,14 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
     }
 }
 
+/* board_micros wraps after 71 minutes; the main loop polls far more often than that */
+static void advance_clock(wmr_app_t *app)
+{
+    uint32_t now = board_micros();
+    app->clock_us += (uint32_t)(now - app->clock_micros);
+    app->clock_micros = now;
+}
+
 /* Returns the bytes it handled. */
 static size_t poll_link(wmr_app_t *app)
 {
@@ -492,6 +502,7 @@ static size_t poll_link(wmr_app_t *app)
     uint32_t t0 = board_cycles();
     size_t n = board_link_read(buf, sizeof buf);
     size_t pos = 0u;
+    advance_clock(app);                 /* the time the signing streams judge these frames by */
     while (pos < n) {
         size_t used = 0u;
         wmr_link_status_t s = wmr_link_decode(&app->dec, buf + pos, n - pos, &used);

@@ -73,6 +73,9 @@ typedef struct {
     uint16_t fault_exception;   /* the fault record found at boot (HELLO): exception, 0 none */
     uint32_t fault_pc;          /* and its PC */
     uint8_t reset_cause;
+    uint64_t clock_us;          /* board_micros extended past its 71-minute wrap (the signing
+                                   streams' time), advanced at every poll */
+    uint32_t clock_micros;      /* board_micros when it was */
 } wmr_app_t;
 
 /* The defaults at boot: link timeout 0.5 s, TELEMETRY every 2 periods (50 Hz at 100 Hz),

@@ -11,8 +11,12 @@ void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session)
         a->key[i] = a->enabled ? key[i] : 0u;
     }
     a->session = session;
-    a->last_counter = 0u;
-    a->any = 0;
+    for (i = 0; i < WMR_AUTH_STREAMS; ++i) {
+        a->streams[i].used = 0u;
+        a->streams[i].link_id = 0u;
+        a->streams[i].last_counter = 0u;
+        a->streams[i].last_us = 0u;
+    }
     a->no_session = 0;
 }
 
@@ -50,8 +54,26 @@ void wmr_auth_sign(const wmr_auth_t *a, wmr_link_frame_t *f)
     wmr_auth_tag(a, f, f->tag);
 }
 
-wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f)
+/* The stream of f's link id, or a free one for it; NULL when all are taken. */
+static wmr_auth_stream_t *stream_of(wmr_auth_t *a, uint32_t link_id)
 {
+    size_t i;
+    wmr_auth_stream_t *free_one = (wmr_auth_stream_t *)0;
+    for (i = 0; i < WMR_AUTH_STREAMS; ++i) {
+        wmr_auth_stream_t *s = &a->streams[i];
+        if (s->used && s->link_id == link_id) {
+            return s;
+        }
+        if (!s->used && free_one == (wmr_auth_stream_t *)0) {
+            free_one = s;
+        }
+    }
+    return free_one;
+}
+
+wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f, uint64_t now_us)
+{
+    wmr_auth_stream_t *s;
     uint8_t tag[WMR_LINK_TAG];
     uint8_t diff = 0u;
     size_t i;
@@ -71,10 +93,25 @@ wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f)
     if (diff != 0u) {
         return WMR_AUTH_BAD_TAG;
     }
-    if (f->counter > WMR_AUTH_COUNTER_MAX || (a->any && f->counter <= a->last_counter)) {
+    if (f->counter > WMR_AUTH_COUNTER_MAX) {
         return WMR_AUTH_REPLAY;
     }
-    a->last_counter = f->counter;
-    a->any = 1;
+    s = stream_of(a, f->link_id);
+    if (s == (wmr_auth_stream_t *)0) {
+        return WMR_AUTH_STREAMS_FULL;
+    }
+    if (s->used) {
+        uint64_t allowed = (now_us - s->last_us) / WMR_AUTH_COUNTER_US + WMR_AUTH_AHEAD_SLACK;
+        if (f->counter <= s->last_counter) {
+            return WMR_AUTH_REPLAY;
+        }
+        if (f->counter - s->last_counter > allowed) {
+            return WMR_AUTH_AHEAD;
+        }
+    }
+    s->used = 1u;
+    s->link_id = f->link_id;
+    s->last_counter = f->counter;
+    s->last_us = now_us;
     return WMR_AUTH_OK;
 }

@@ -6,9 +6,14 @@
  * with the board's 32-byte secret key, and `session` the board's boot nonce (HELLO
  * reports it): a frame recorded in one session is refused in every other, so a replay
  * across a reset fails too (MAVLink's timestamps do not cover that). Within a session
- * the counter must increase strictly from frame to frame; the host starts it from its
- * clock in 10 us units (MAVLink's timestamp), so a restarted host continues above
- * what it sent before. A counter at 2^48 - 1 is the last: nothing follows it until the
+ * each link id is a stream of its own (MAVLink keeps one per link), up to
+ * WMR_AUTH_STREAMS of them: its counter must increase strictly from frame to frame, and
+ * by no more than the board's own time since its last frame allows (the host starts
+ * the counter from its clock in 10 us units, MAVLink's timestamp) plus
+ * WMR_AUTH_AHEAD_SLACK: one frame from a host whose clock is days fast is refused
+ * ("ahead") and cannot lock the owner out. The first frame of a stream sets where it
+ * starts; a stream that did start far ahead is left by using another link id (or a
+ * reset). A counter at 2^48 - 1 is the last: nothing follows it on that link until the
  * board's next session. The tag is compared in constant time. */
 #ifndef WMR_AUTH_H
 #define WMR_AUTH_H
@@ -20,6 +25,9 @@
 
 #define WMR_AUTH_KEY 32u
 #define WMR_AUTH_COUNTER_MAX 0xFFFFFFFFFFFFull
+#define WMR_AUTH_STREAMS 4u                  /* link ids a session keeps a counter for */
+#define WMR_AUTH_COUNTER_US 10u              /* the host's counter ticks every 10 us */
+#define WMR_AUTH_AHEAD_SLACK 6000000ull      /* counts: 60 s of a host clock stepping forward */
 
 /* WMR_AUTH_OK, or why a frame is refused: WMR_AUTH_UNSIGNED (no signature while a key
  * is provisioned), WMR_AUTH_BAD_TAG (wrong key, or a byte changed), WMR_AUTH_REPLAY
@@ -28,11 +36,17 @@
 typedef int wmr_auth_status_t;
 
 typedef struct {
+    uint32_t used;              /* a frame was accepted on this link id this session */
+    uint32_t link_id;
+    uint64_t last_counter;      /* the highest accepted */
+    uint64_t last_us;           /* the board's clock when it was */
+} wmr_auth_stream_t;
+
+typedef struct {
     int enabled;                /* a key is provisioned */
     uint8_t key[WMR_AUTH_KEY];
     uint32_t session;
-    uint64_t last_counter;      /* the highest accepted this session */
-    int any;                    /* a frame was accepted this session */
+    wmr_auth_stream_t streams[WMR_AUTH_STREAMS];
     int no_session;             /* the session may repeat across boots: every frame refused */
 } wmr_auth_t;
 
@@ -51,8 +65,8 @@ void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag);
 /* Sign f (link id and counter as set): its tag computed, is_signed set. */
 void wmr_auth_sign(const wmr_auth_t *a, wmr_link_frame_t *f);
 
-/* Check f: WMR_AUTH_OK (and the counter taken) or why it is refused. Without a key,
- * WMR_AUTH_OK for every frame. */
-wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f);
+/* Check f, received at the board's monotonic clock now_us: WMR_AUTH_OK (and the counter
+ * taken) or why it is refused (nothing kept). Without a key, WMR_AUTH_OK for every frame. */
+wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f, uint64_t now_us);
 
 #endif /* WMR_AUTH_H */

@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0xDD98FCB5u
+#define WMR_SCHEMA_HASH 0x902A3194u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -45,6 +45,8 @@ enum {
     WMR_AUTH_BAD_TAG = 2,   /* wrong tag (key or bytes) */
     WMR_AUTH_REPLAY = 3,   /* counter not fresh (replay) */
     WMR_AUTH_NO_SESSION = 4,   /* no fresh session on this board (no RNG, no launcher nonce): signed mode refused */
+    WMR_AUTH_AHEAD = 5,   /* counter too far ahead of the last on this link (a host clock fast?): refused, the last kept */
+    WMR_AUTH_STREAMS_FULL = 6,   /* no room for another link id this session */
 };
 /* reset_cause (messages.toml [enum.reset_cause]) */
 enum {

@@ -96,7 +96,7 @@ def _cmd_capture(args) -> int:
         print(f"\r{st.seconds:7.1f} s  {st.frames} frames ({rate:.0f}/s)  {st.bytes} bytes  "
               f"{st.errors} undecodable", end="", file=sys.stderr, flush=True)
 
-    with open_link(args.port, args.baud, _key(args), Path(args.out)) as link:
+    with open_link(args.port, args.baud, _key(args), Path(args.out), link_id=args.link_id) as link:
         st = capture(link, args.duration, progress)
     print(file=sys.stderr)
     print(f"wrote {args.out}: {st.frames} frames, {st.bytes} bytes in {st.seconds:.1f} s, {st.errors} undecodable")
@@ -111,7 +111,7 @@ def _board_errors():
 
 def _cmd_hello(args) -> int:
     from .boards.operate import hello, hello_lines, open_link, state_line
-    with open_link(args.port, args.baud, _key(args)) as link:
+    with open_link(args.port, args.baud, _key(args), link_id=args.link_id) as link:
         h = hello(link)
         beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")     # the state now
         if link.board_signs is False:
@@ -130,7 +130,7 @@ def _cmd_hello(args) -> int:
 
 def _cmd_params(args) -> int:
     from .boards.operate import check_protocol, hello, open_link, params_toml, read_params
-    with open_link(args.port, args.baud, _key(args)) as link:
+    with open_link(args.port, args.baud, _key(args), link_id=args.link_id) as link:
         h = hello(link)
         check_protocol(h)
         text = params_toml(read_params(link).values, h, args.port)
@@ -146,7 +146,7 @@ def _cmd_configure(args) -> int:
     from .boards.operate import check_protocol, configure, hello, open_link
     from .scenario import load_scenario
     sc = load_scenario(args.scenario)
-    with open_link(args.port, args.baud, _key(args)) as link:
+    with open_link(args.port, args.baud, _key(args), link_id=args.link_id) as link:
         check_protocol(hello(link))
         configure(link, sc)
     print(f"configured: SET_PARAMS and SET_TRAJECTORY of {sc.name} acknowledged")
@@ -155,7 +155,7 @@ def _cmd_configure(args) -> int:
 
 def _cmd_mode(args) -> int:
     from .boards.operate import MODE_RESET, MODE_START, check_protocol, hello, open_link, outputs_at_zero, stop
-    with open_link(args.port, args.baud, _key(args)) as link:
+    with open_link(args.port, args.baud, _key(args), link_id=args.link_id) as link:
         check_protocol(hello(link))
         if args.command == "stop":
             beat = stop(link)
@@ -182,7 +182,7 @@ def _cmd_run(args) -> int:
 
     live = LiveStream(args.live) if args.live else None
     with open_link(args.port, args.baud, _key(args), Path(args.capture) if args.capture else None,
-                   live.message if live else None) as link:
+                   live.message if live else None, link_id=args.link_id) as link:
         try:
             st = run(link, sc, sc.duration, args.input, show, args.link_timeout)
         except BoardFaulted as exc:
@@ -505,6 +505,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--baud", type=int, default=460800, help="baud rate of a serial port (default 460800, "
                        "the STM32F407's; a 115200-baud radio: 115200)")
         p.add_argument("--key", help="signing key file (wmrtrack keygen), when the board has one provisioned")
+        p.add_argument("--link-id", type=int, default=0, choices=range(256), metavar="0..255",
+                       help="with --key: the link id to sign as (the board keeps a counter per link id; "
+                       "another one recovers from a counter that went ahead); default 0")
 
     p = sub.add_parser("hello", help="the board's HELLO: firmware, protocol, timing, link, streams, missing "
                        "peripherals, last fault")

@@ -182,7 +182,10 @@ static void check_invariants(void)
         CHECK(app.ctx.mode == WMR_MODE_IDLE && cl == 0u && cr == 0u);
         CHECK(memcmp(&app.cfg, &boot_cfg, sizeof boot_cfg) == 0);
     }
-    CHECK(app.auth.enabled == keyed && app.auth.last_counter <= WMR_AUTH_COUNTER_MAX);
+    CHECK(app.auth.enabled == keyed);
+    for (i = 0u; i < WMR_AUTH_STREAMS; ++i) {
+        CHECK(app.auth.streams[i].last_counter <= WMR_AUTH_COUNTER_MAX);
+    }
     while ((n = host_link_pop(out, sizeof out)) > 0u) {
         for (i = 0u; i < n; ++i) {
             wmr_link_status_t s = wmr_link_feed(&out_dec, out[i]);

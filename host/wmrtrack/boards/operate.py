@@ -36,12 +36,15 @@ class BoardError(RuntimeError):
 
 
 @contextmanager
-def open_link(url: str, baud: int = 460800, key: bytes | None = None, capture: Path | None = None, observer=None):
+def open_link(url: str, baud: int = 460800, key: bytes | None = None, capture: Path | None = None, observer=None,
+              link_id: int = 0):
     """A Link to the board at ``url``; with ``capture``, recording both directions; with
-    ``observer``, each received message given to it (live.LiveStream.message)."""
+    ``observer``, each received message given to it (live.LiveStream.message); with
+    ``key``, signing as ``link_id`` (the board keeps a counter per link id)."""
     recorder = CaptureWriter.for_link(capture, url, baud=baud) if capture is not None else None
     try:
-        link = Link(url, baudrate=baud, timeout=0.02, ack_timeout=0.5, key=key, recorder=recorder, observer=observer)
+        link = Link(url, baudrate=baud, timeout=0.02, ack_timeout=0.5, key=key, recorder=recorder, observer=observer,
+                    link_id=link_id)
     except Exception:
         if recorder is not None:
             recorder.close()

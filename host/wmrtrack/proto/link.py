@@ -54,6 +54,17 @@ class LinkError(RuntimeError):
 
 NACK_REASONS = ENUMS["nack_reason"]
 SIGNING = ENUM_MEMBERS["capability"]["signing"]
+_AUTH = ENUM_MEMBERS["auth"]
+#: what to do about a refused signature, after its reason
+AUTH_REMEDIES = {
+    _AUTH["replay"]: ": the board took a higher counter on this link id this session (another host on it, "
+                     "or a host clock that was ahead): use another --link-id, or reset the board",
+    _AUTH["ahead"]: ": this host's counter ran ahead of the board's own time since its last frame on this "
+                    "link id (is the host clock right?); the board kept its last counter",
+    _AUTH["streams_full"]: ": this session already has a counter for 4 link ids: use one of them, or reset "
+                           "the board",
+    _AUTH["no_session"]: ": the board has no RNG word and no launcher nonce, so its session could repeat",
+}
 
 
 def bits_named(enum: str, bits: int, sep: str = "; ") -> str:
@@ -78,7 +89,7 @@ def nack_text(reason: int, detail: int, msg_id: int | None = None) -> str:
     if reason == r["not_ready"] and detail:
         return f"{text} (missing: {bits_named('peripheral', detail)})"
     if reason == r["unauthenticated"]:
-        return f"{text} ({ENUMS['auth'].get(detail, detail)})"
+        return f"{text} ({ENUMS['auth'].get(detail, detail)}){AUTH_REMEDIES.get(detail, '')}"
     return f"{text} (detail {detail})"
 
 
