@@ -273,13 +273,23 @@ def test_each_link_id_is_a_stream_of_its_own_and_there_are_four():
     refused(b, "streams_full")
 
 
-def test_read_only_requests_are_answered_to_anyone():
-    b, _ = keyed_board()
-    b.send("GET_PARAMS", 4)
+def test_a_keyed_board_answers_hello_to_anyone_and_its_configuration_only_to_the_owner():
+    """Issue 30 section 6, decided: on a keyed board HELLO is open (its session is what a
+    host signs with) and so is HEARTBEAT (answered by nothing, and no liveness unless
+    signed); the configuration (GET_PARAMS) and the results (GET_STEP_RESULT) are the
+    owner's: unsigned, NACK "not authenticated (unsigned)"; signed, answered."""
+    b, signer = keyed_board()
     b.send("HELLO", 5, **codec.values("HELLO"))
     b.poll()
+    assert [m.name for m in b.output()] == ["HELLO"]
+    for seq, name in ((6, "GET_PARAMS"), (7, "GET_STEP_RESULT")):
+        b.send(name, seq, **codec.values(name))
+        b.poll()
+        refused(b, "unsigned")
+    b.send("GET_PARAMS", 8, signer)
+    b.poll()
     names = [m.name for m in b.output()]
-    assert "PARAMS" in names and "ACK" in names and "HELLO" in names
+    assert "PARAMS" in names and "ACK" in names, names
 
 
 def test_a_strangers_heartbeats_do_not_hold_off_link_loss():

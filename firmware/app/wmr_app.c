@@ -351,24 +351,24 @@ static void apply_streams(wmr_app_t *app, const wmr_msg_set_streams_t *m, uint16
 }
 
 /* Whether a frame may act, and whether it keeps the link alive. Without a key every
- * valid frame does both. With one, the frames that move the robot (commands that change
- * state, and the sensor stream) need a valid tag and a fresh counter; the read-only ones
- * are answered to anyone, but only an authenticated frame is liveness. */
+ * valid frame does both. With one, every frame needs a valid tag and a fresh counter
+ * (the commands, the sensor stream, and the reads of the configuration and the results,
+ * which are the owner's to read) except two open to anyone: HELLO, as its session is
+ * what a host signs with, and HEARTBEAT, which nothing answers; only an authenticated
+ * frame is liveness. (ArduPilot drops unsigned messages but RADIO_STATUS.) */
 static int admit(wmr_app_t *app, const wmr_link_frame_t *f)
 {
     wmr_auth_status_t s = wmr_auth_check(&app->auth, f, app->clock_us);
-    int moves = f->msg_id == WMR_MSG_SET_MODE || f->msg_id == WMR_MSG_SET_PARAMS
-                || f->msg_id == WMR_MSG_SET_TRAJECTORY || f->msg_id == WMR_MSG_SET_STREAMS
-                || f->msg_id == WMR_MSG_SENSOR_FRAME;
+    int open_to_anyone = f->msg_id == WMR_MSG_HELLO || f->msg_id == WMR_MSG_HEARTBEAT;
     if (s == WMR_AUTH_OK) {
         app->link_age = 0u;
         return 1;
     }
-    if ((s == WMR_AUTH_UNSIGNED || s == WMR_AUTH_NO_SESSION) && !moves) {
+    if ((s == WMR_AUTH_UNSIGNED || s == WMR_AUTH_NO_SESSION) && open_to_anyone) {
         return 1;
     }
     app->auth_refused += 1u;
-    if (moves && f->msg_id != WMR_MSG_SENSOR_FRAME) {
+    if (!open_to_anyone && f->msg_id != WMR_MSG_SENSOR_FRAME) {
         send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_UNAUTHENTICATED, (uint16_t)s);
     }
     return 0;

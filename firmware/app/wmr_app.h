@@ -16,11 +16,11 @@
  *   frames mode, STEP_RESULT on or off, TELEMETRY and HEARTBEAT rates, the link timeout
  *   within one period .. 2 s), GET_PARAMS (-> PARAMS), HELLO. A start in sensors mode
  *   is refused (NACK not_ready) while the board misses the IMU, encoders or PWM timer.
- *   With a signing key provisioned (board_key_read), SET_MODE, SET_PARAMS,
- *   SET_TRAJECTORY and SENSOR_FRAME count only with a valid tag and a fresh counter
- *   (wmr_auth.h; else NACK "not authenticated" or, for frames, dropped; counted), and
- *   only authenticated frames keep the link alive: a stranger's HEARTBEATs cannot hold
- *   off the link-loss failsafe. HELLO and GET_PARAMS are answered to anyone. */
+ *   With a signing key provisioned (board_key_read), every frame but HELLO and
+ *   HEARTBEAT counts only with a valid tag and a fresh counter (wmr_auth.h; else NACK
+ *   "not authenticated" or, for frames, dropped; counted), and only authenticated
+ *   frames keep the link alive: a stranger's HEARTBEATs cannot hold off the link-loss
+ *   failsafe. HELLO is answered to anyone (its session is what a host signs with). */
 #ifndef WMR_APP_H
 #define WMR_APP_H
 
