@@ -36,6 +36,25 @@ def test_the_decoder_and_the_application_fuzz_clean(capsys):
               f"application {app_runs} executions ({rates[1]}/s), {app_cov} coverage points; no findings")
 
 
+@pytest.mark.fuzz
+def test_what_the_application_fuzzer_found_stays_fixed():
+    """Every input in tests/fuzz-regressions once made the application fuzzer fail; each
+    runs clean now. app-figure8-period-1e-30-*: a figure-eight period of about 1e-30 was
+    accepted, and t / period overflowed the int32 the phase's integer part is taken in
+    (undefined behaviour, UBSan in CI on 2026-12-20); the rule now asks for a period of
+    a second at least."""
+    require_tool("clang")
+    p = subprocess.run(["make", "-s", "-C", str(ROOT), "build/fuzz/fuzz_app", f"PY={sys.executable}", "STAMP="],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    inputs = sorted((ROOT / "tests" / "fuzz-regressions").glob("app-*"))
+    assert inputs
+    run = subprocess.run([str(ROOT / "build" / "fuzz" / "fuzz_app"), *map(str, inputs)], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0 and "runtime error" not in run.stderr, run.stderr[-2000:]
+    assert run.stderr.count("Executed ") == len(inputs)
+
+
 @pytest.mark.slow
 @pytest.mark.fuzz
 def test_the_application_fuzzer_finds_a_stop_that_leaves_the_pwm_on(tmp_path):

@@ -552,5 +552,7 @@ def test_a_nack_is_printed_by_name():
     assert nack_text(1, lib.WMR_P_V_ALPHA2) == f"invalid parameter (v.alpha2, detail {lib.WMR_P_V_ALPHA2})"
     assert nack_text(8, 4, 15) == "invalid field (SET_STREAMS.link_timeout_ms)"
     assert nack_text(3, 4 | 8).startswith("not ready (missing: MPU-9150 not answering on I2C; encoder timers")
-    assert nack_text(7, 3) == "not authenticated (signing is on) (counter not fresh (replay))"
+    assert nack_text(7, 3) == ("not authenticated (signing is on) (counter not fresh (replay)): the board took a "
+                               "higher counter on this link id this session (another host on it, or a host clock "
+                               "that was ahead): use another --link-id, or reset the board")
     assert nack_text(99, 0) == "reason 99 (detail 0)"

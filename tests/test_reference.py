@@ -106,5 +106,8 @@ def test_square_in_float32_stays_on_its_square():
 
 def test_invalid_reference_is_refused(paper):
     from wmrtrack.golden.controller import Controller
-    with pytest.raises(ConfigError, match="reference.period = 0.0 violates reference.period > 0"):
+    with pytest.raises(ConfigError, match=r"reference.period = 0.0 violates 1 <= reference.period"):
         Controller(paper.controller, ReferenceConfig("figure8", v=0.3, omega0=1.0, period=0.0), "f32")
+    # what the application fuzzer found accepted (tests/fuzz-regressions): t / period past 2^31
+    with pytest.raises(ConfigError, match=r"reference.period = 1e-30 violates 1 <= reference.period"):
+        Controller(paper.controller, ReferenceConfig("figure8", v=0.3, omega0=1.0, period=1e-30), "f32")

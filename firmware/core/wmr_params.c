@@ -281,8 +281,8 @@ static wmr_param_t first_broken_reference(const wmr_config_t *c)
     if (!(wmr_isfinitef(c->ref.omega))) { return WMR_P_REF_OMEGA; }
     /* finite(reference.omega0) */
     if (!(wmr_isfinitef(c->ref.omega0))) { return WMR_P_REF_OMEGA0; }
-    /* reference.period > 0 and finite(reference.period) */
-    if (!(c->ref.period > 0.0f && wmr_isfinitef(c->ref.period))) { return WMR_P_REF_PERIOD; }
+    /* 1 <= reference.period and finite(reference.period) */
+    if (!(1.0f <= c->ref.period && wmr_isfinitef(c->ref.period))) { return WMR_P_REF_PERIOD; }
     /* reference.side > 0 and finite(reference.side) */
     if (!(c->ref.side > 0.0f && wmr_isfinitef(c->ref.side))) { return WMR_P_REF_SIDE; }
     /* reference.turn_rate > 0 and finite(reference.turn_rate) */

@@ -616,8 +616,8 @@ def reference_rules(ref, c):
         'finite(reference.omega) (a turn rate)'
     yield 'reference.omega0', ref.omega0, bool(np.isfinite(c(ref.omega0))), \
         'finite(reference.omega0) (a turn rate)'
-    yield 'reference.period', ref.period, (bool(c(ref.period) > c(0)) and bool(np.isfinite(c(ref.period)))), \
-        "reference.period > 0 and finite(reference.period) (the figure8's rate divides by it)"
+    yield 'reference.period', ref.period, (bool(c(1) <= c(ref.period)) and bool(np.isfinite(c(ref.period)))), \
+        '1 <= reference.period and finite(reference.period) (s: a figure-eight a robot can drive takes a second at least; with Ts <= 0.1 it keeps t / period below 2^31, whose integer part the phase takes (a period of 1e-30 overflowed it: undefined behaviour the application fuzzer found))'
     yield 'reference.side', ref.side, (bool(c(ref.side) > c(0)) and bool(np.isfinite(c(ref.side)))), \
         'reference.side > 0 and finite(reference.side) (a length)'
     yield 'reference.turn_rate', ref.turn_rate, (bool(c(ref.turn_rate) > c(0)) and bool(np.isfinite(c(ref.turn_rate)))), \
