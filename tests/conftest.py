@@ -165,3 +165,26 @@ class RawFrames:
                 return None, time.monotonic()
             frames = self.splitter.feed(self.link.port.read(65536))[0]
             self.queue.extend(f for f in frames if not codec.is_continuation(f))
+
+
+def virtual_board(key_file: Path | None = None):
+    """`wmrtrack board --listen` on a free port (with ``key_file`` provisioned), as a
+    context manager yielding (port, process); stopped when the block ends."""
+    import contextlib
+    import subprocess
+
+    from wmrtrack.boards.pil import free_port
+
+    @contextlib.contextmanager
+    def serving():
+        port = free_port()
+        srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}",
+                                *(["--key", str(key_file)] if key_file is not None else [])],
+                               stdout=subprocess.PIPE, text=True)
+        try:
+            assert "listening" in srv.stdout.readline()
+            yield port, srv
+        finally:
+            srv.terminate()
+            srv.wait(10)
+    return serving()

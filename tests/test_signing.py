@@ -14,11 +14,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import WMRTRACK
+from conftest import WMRTRACK, virtual_board
 from wmrtrack.core import load
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.boards.hostboard import HostBoard
-from wmrtrack.boards.pil import BoardController, free_port, pil
+from wmrtrack.boards.pil import BoardController, pil
 from wmrtrack.proto.link import Link, LinkError
 from wmrtrack.proto import codec
 from wmrtrack.boards.cframes import default_config, values_from_c
@@ -371,20 +371,13 @@ def test_pil_with_a_key_needs_the_same_key(tmp_path):
     key_file, other_file = tmp_path / "k", tmp_path / "other"
     write_key(key_file, KEY)
     write_key(other_file, OTHER)
-    port = free_port()
-    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--key", str(key_file)],
-                           stdout=subprocess.PIPE, text=True)
-    try:
-        assert "listening" in srv.stdout.readline()
+    with virtual_board(key_file) as (port, srv):
         r = pil(load_scenario("paper"), steps=200, url=f"socket://127.0.0.1:{port}", key=KEY)
         assert r.ok, "\n".join(r.lines())
         bad = subprocess.run([str(WMRTRACK), "pil", "--scenario", "paper", "--duration", "1", "--port",
                               f"socket://127.0.0.1:{port}", "--key", str(other_file)], capture_output=True, text=True,
                              timeout=60)
         assert bad.returncode != 0 and "not authenticated" in bad.stdout + bad.stderr
-    finally:
-        srv.terminate()
-        srv.wait(10)
 
 
 def test_a_key_against_a_board_without_one_refuses_to_talk_in_clear(tmp_path):
@@ -393,11 +386,7 @@ def test_a_key_against_a_board_without_one_refuses_to_talk_in_clear(tmp_path):
     out: `stop --key` is refused naming why, and `hello --key` says so beside the HELLO."""
     key_file = tmp_path / "k"
     write_key(key_file, KEY)
-    port = free_port()
-    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}"], stdout=subprocess.PIPE,
-                           text=True)
-    try:
-        assert "listening" in srv.stdout.readline()
+    with virtual_board() as (port, srv):
         url = f"socket://127.0.0.1:{port}"
         stop = subprocess.run([str(WMRTRACK), "stop", "--port", url, "--key", str(key_file)], capture_output=True,
                               text=True, timeout=60)
@@ -408,9 +397,6 @@ def test_a_key_against_a_board_without_one_refuses_to_talk_in_clear(tmp_path):
         assert "the board has no signing key" in hello.stderr
         plain = subprocess.run([str(WMRTRACK), "stop", "--port", url], capture_output=True, text=True, timeout=60)
         assert plain.returncode == 0, plain.stdout + plain.stderr      # in clear, without --key, as before
-    finally:
-        srv.terminate()
-        srv.wait(10)
 
 
 def _owner_session(link) -> bytes:
@@ -515,11 +501,7 @@ def test_the_virtual_board_and_the_hil_never_boot_twice_into_one_session(tmp_pat
     from wmrtrack.hil.session import Robot, machine_for
     key_file = tmp_path / "k"
     write_key(key_file, KEY)
-    port = free_port()
-    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--key", str(key_file)],
-                           stdout=subprocess.PIPE, text=True)
-    try:
-        assert "listening" in srv.stdout.readline()
+    with virtual_board(key_file) as (port, srv):
         owner = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0, key=KEY)
         recorded = _owner_session(owner)
         first = owner.signer.session
@@ -530,9 +512,6 @@ def test_the_virtual_board_and_the_hil_never_boot_twice_into_one_session(tmp_pat
         assert stranger.hello(attempts=3, wait=0.5).values["session"] != first
         assert _replay_accepts(stranger, recorded) == []
         stranger.close()
-    finally:
-        srv.terminate()
-        srv.wait(10)
     sc = load_scenario("field")
     machines = [machine_for(sc, firmware_image, KEY) for _ in range(2)]
     assert machines[0].boot_seed != machines[1].boot_seed

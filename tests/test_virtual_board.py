@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import WMRTRACK, RawFrames
+from conftest import WMRTRACK, RawFrames, virtual_board
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.boards.pil import BoardController, free_port
 from wmrtrack.proto import codec
@@ -136,11 +136,7 @@ def test_a_stranger_cannot_hold_the_connection_of_a_keyed_board_and_the_owner_ge
     key_file = tmp_path / "robot.key"
     key = generate()
     write_key(key_file, key)
-    port = free_port()
-    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--key", str(key_file)],
-                           stdout=subprocess.PIPE, text=True)
-    try:
-        assert "listening" in srv.stdout.readline()
+    with virtual_board(key_file) as (port, srv):
         hello_request = codec.encode("HELLO", codec.values("HELLO"), 1)     # a HELLO of zeroes asks for one
         with socket.create_connection(("127.0.0.1", port), timeout=10) as hog:
             hog.settimeout(0.5)
@@ -163,9 +159,6 @@ def test_a_stranger_cannot_hold_the_connection_of_a_keyed_board_and_the_owner_ge
         assert owner.recv(5.0, match=lambda m: m.name == "HELLO") is not None
         assert owner.command("SET_MODE", mode=0).name == "ACK"
         owner.close()
-    finally:
-        srv.terminate()
-        srv.wait(10)
 
 
 def test_a_refused_client_is_told_busy_not_a_socket_error(board_server):
