@@ -34,7 +34,7 @@ HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
 .PHONY: all demo test test-fast test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
-.PHONY: hil-coverage hil-long
+.PHONY: hil-coverage hil-long attacks
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -97,6 +97,12 @@ hil-coverage: $(STAMP) arm-toolchain arm-libc
 # paper-sensors-pwm and field bit for bit, every period).
 hil-long: $(STAMP) arm-toolchain arm-libc
 	WMRTRACK_HIL_FULL=1 $(PY) -m pytest -m hil -q -k "closed_loop or ends_in"
+
+# Issue 30's attacks as a stranger runs them (tests/test_attacks.py: its own codec and
+# hashlib signer) against the virtual board and the image on QEMU; the first line printed
+# is the table: tried, refused, accepted, lost.
+attacks: $(STAMP) arm-toolchain arm-libc qemu-toolchain firmware
+	$(PY) tests/test_attacks.py
 
 # The inner loop: the `fast` tier (tests/conftest.py), every test neither `slow` nor
 # needing a tool beyond gcc (`arm`, `qemu`, `fuzz`). `make test` runs every tier.

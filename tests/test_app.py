@@ -12,7 +12,9 @@ from wmrtrack.boards.hostboard import HostBoard
 from wmrtrack.proto import codec
 from wmrtrack.boards.cframes import default_config, values_from_c
 from wmrtrack.config import SAFETY_LIMITS, TIMEOUT_LIMITS
-from wmrtrack.params import PARAMS, UPPER
+from wmrtrack.params import PARAMS, RANGES
+from wmrtrack.proto.messages import MESSAGES
+from test_params import beyond
 from wmrtrack.proto.messages import PROTO_VERSION
 
 lib = load().lib
@@ -117,9 +119,9 @@ FAILSAFE_BOUNDS = [f"safety.{n}" for n in SAFETY_LIMITS] + [f"frontend.{n}" for 
 @pytest.mark.parametrize("how", ["twice the bound", "inf", "nan", "zero"])
 def test_no_set_params_switches_a_failsafe_off(name, how):
     """Every divergence bound and sensor timeout has an upper bound in the parameter
-    table (params.UPPER, with its reason): SET_PARAMS beyond it, at inf, nan or 0 is
+    table (params.RANGES, with its reason): SET_PARAMS beyond it, at inf, nan or 0 is
     NACKed naming the parameter, and the board keeps the configuration it had."""
-    top = UPPER[name][0]
+    top = {**SAFETY_LIMITS, **TIMEOUT_LIMITS}[name.partition(".")[2]][0]
     value = {"twice the bound": 2.0 * top, "inf": float("inf"), "nan": float("nan"), "zero": 0.0}[how]
     field = PARAMS[name].c.replace(".", "_")
     b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
@@ -134,6 +136,61 @@ def test_no_set_params_switches_a_failsafe_off(name, how):
     b.send("SET_PARAMS", 2, **params(**{field: top}))          # the bound itself is accepted
     b.drain()
     assert names(b.output()) == ["ACK"]
+
+
+WIRE_INTEGERS = {"u8": 0xFF, "u16": 0xFFFF, "u32": 0xFFFFFFFF}
+
+
+def field_of(name: str):
+    """(message, field) that carries a parameter: SET_TRAJECTORY the reference's, SET_PARAMS the rest."""
+    msg = "SET_TRAJECTORY" if name.startswith("reference.") else "SET_PARAMS"
+    (f,) = [f for f in MESSAGES[msg].fields if f.map == PARAMS[name].c]
+    return msg, f
+
+
+@pytest.mark.parametrize("name", sorted(RANGES))
+def test_the_board_refuses_every_value_beyond_its_range_and_keeps_its_configuration(name):
+    """Issue 30 §5: tau_max = 1e-40, v.b0 = 1e-40, v.k3 = 3e38 and v.phi = 3e38 were
+    accepted and the board ran at full duty with no fault. On the board (the firmware
+    application on the host board), every value just beyond a range, NaN and the
+    infinities are NACKed naming the parameter, with the last configuration kept; the
+    EKF's ranges are tried with the EKF on (they are its rules)."""
+    msg, f = field_of(name)
+    field = f.name
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b.output()
+    ekf = {"frontend_estimator": 1, "frontend_odometry": 1}
+    b.send("SET_PARAMS", 1, **params(**ekf))
+    b.drain()
+    assert names(b.output()) == ["ACK"]
+    ffi = load().ffi
+    before = bytes(ffi.buffer(ffi.addressof(b.app.cfg)))
+    values = [v for v in beyond(name, RANGES[name])      # what the wire's type can carry
+              if f.type not in WIRE_INTEGERS or 0 <= v <= WIRE_INTEGERS[f.type]]
+    assert values
+    for seq, value in enumerate(values, start=2):
+        if msg == "SET_PARAMS":
+            b.send(msg, seq, **params(**ekf, **{field: value}))
+        else:
+            b.send(msg, seq, **{**values_from_c(msg, default_config()), field: value})
+        b.drain()
+        (nack,) = b.output()
+        assert nack.name == "NACK" and nack.values["detail"] == PARAMS[name].id, (value, nack)
+        assert bytes(ffi.buffer(ffi.addressof(b.app.cfg))) == before, value
+
+
+def test_the_board_refuses_a_bool_that_is_neither_0_nor_1():
+    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b.output()
+    for seq, value in enumerate((2, 255), start=1):
+        b.send("SET_PARAMS", seq, **params(frontend_odometry=value))
+        b.drain()
+        (nack,) = b.output()
+        assert nack.name == "NACK" and nack.values["detail"] == PARAMS["frontend.odometry"].id
+    b.send("GET_PARAMS", 3)
+    b.drain()
+    out = b.output()
+    assert names(out) == ["PARAMS", "ACK"] and out[0].values["frontend_odometry"] == 0
 
 
 def running_on_sensors(**app):

@@ -21,11 +21,15 @@ def ch(cfg, channel, **kw):
     ("omega", {"alpha2": 48.0}, "omega.alpha2 = 48.0 violates omega.alpha2 > 0.75 * omega.alpha1 * omega.alpha1 (0.75 * omega.alpha1 * omega.alpha1 = 48; Theorem 3)"),
     ("v", {"R": 100.0}, "v.R = 100.0 violates v.R * Ts < 1 (v.R * Ts = 1; forward-Euler stability of the TD)"),
     ("omega", {"alpha1": 200.0, "alpha2": 1e6}, "omega.alpha1 = 200.0 violates omega.alpha1 * Ts < 2 (omega.alpha1 * Ts = 2; forward-Euler stability of the ESO"),
-    ("v", {"sigma": 0.0}, "v.sigma = 0.0 violates v.sigma > 0 and finite(v.sigma)"),
-    ("v", {"rho": 1.0}, "v.rho = 1.0 violates 0 < v.rho < 1"),
-    ("omega", {"rho": 0.0}, "omega.rho = 0.0 violates 0 < omega.rho < 1"),
-    ("omega", {"b0": -1.0}, "omega.b0 = -1.0 violates omega.b0 > 0"),
-    ("v", {"k3": float("nan")}, "v.k3 = nan violates v.k3 > 0 and finite(v.k3)"),
+    ("v", {"sigma": 0.0}, "v.sigma = 0.0 violates 1e-6 <= v.sigma <= 10 (fal's linear zone"),
+    ("v", {"rho": 1.0}, "v.rho = 1.0 violates 0.01 <= v.rho <= 0.99 (fal's exponent"),
+    ("omega", {"rho": 0.0}, "omega.rho = 0.0 violates 0.01 <= omega.rho <= 0.99"),
+    ("omega", {"b0": -1.0}, "omega.b0 = -1.0 violates 0.001 <= omega.b0 <= 1e5"),
+    # issue 30: accepted before the ranges, and the board ran at full duty with no fault
+    ("v", {"b0": 1e-40}, "v.b0 = 1e-40 violates 0.001 <= v.b0 <= 1e5 (the plant's input gain"),
+    ("v", {"k3": 3e38}, "v.k3 = 3e+38 violates 0.001 <= v.k3 <= 1e4 (the switching gain"),
+    ("v", {"phi": 3e38}, "v.phi = 3e+38 violates 0 <= v.phi <= 100 (the ISMC's boundary layer"),
+    ("v", {"k3": float("nan")}, "v.k3 = nan violates 0.001 <= v.k3 <= 1e4"),
 ])
 def test_channel_rules_name_parameter_value_and_rule(paper, channel, change, expect):
     bad = ch(paper.controller, channel, **change)
@@ -44,8 +48,10 @@ def test_paper_gains_satisfy_every_rule_in_both_precisions(paper):
     ({"Ts": 0.0}, "Ts = 0.0 violates 1e-4 <= Ts <= 0.1 (s: "),
     ({"Ts": 1e-38}, "Ts = 1e-38 violates 1e-4 <= Ts <= 0.1 (s: "),
     ({"Ts": 0.5}, "Ts = 0.5 violates 1e-4 <= Ts <= 0.1 (s: "),
-    ({"kx": -2.0}, "kx = -2.0 violates kx > 0"),
-    ({"tau_max": 0.0}, "tau_max = 0.0 violates tau_max > 0"),
+    ({"kx": -2.0}, "kx = -2.0 violates 0.001 <= kx <= 100 (1/s: "),
+    ({"tau_max": 0.0}, "tau_max = 0.0 violates 0.001 <= tau_max <= 1000 or (tau_max > 1000 and not finite(tau_max)) (N m "),
+    ({"tau_max": 1e-40}, "tau_max = 1e-40 violates 0.001 <= tau_max"),
+    ({"tau_max": float("-inf")}, "tau_max = -inf violates 0.001 <= tau_max"),
     ({"eso_gain": "adaptive"}, "eso_gain = 'adaptive' violates eso_gain is one of time-varying, constant"),
 ])
 def test_controller_rules(paper, change, expect):

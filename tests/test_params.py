@@ -10,7 +10,7 @@ import pytest
 
 from wmrtrack import core
 from wmrtrack.config import ChannelGains, ControllerConfig, FrontEnd, Pwm, ReferenceConfig, Safety, broken_rules
-from wmrtrack.params import CHOICES, DEFAULT, NAMES, PARAMS, controller_rules, reference_rules
+from wmrtrack.params import CHOICES, DEFAULT, NAMES, PARAMS, RANGES, Range, controller_rules, reference_rules
 from wmrtrack.proto.messages import MESSAGES
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,3 +131,89 @@ def test_a_kinds_speeds_are_those_its_reference_follows(kind):
     for key in ("v", "omega", "omega0", "period", "side", "turn_rate"):
         changed = speeds(replace(base, **{key: getattr(base, key) * 1.5}))
         assert (not np.array_equal(changed, want)) == (key in REFERENCE_KEYS[kind]), key
+
+
+# ---- ranges (issue 30 §5): every gain and physical constant has one, with its reason ----
+
+def with_value(cfg, ref, name: str, value):
+    """(cfg, ref) with the parameter ``name`` set to ``value``."""
+    from dataclasses import replace
+    head, _, key = name.rpartition(".")
+    if head == "reference":
+        return cfg, replace(ref, **{key: value})
+    if head:
+        return replace(cfg, **{head: replace(getattr(cfg, head), **{key: value})}), ref
+    return replace(cfg, **{key: value}), ref
+
+
+def ekf_default():
+    """The table's defaults with the EKF on, so that its ranges (rules with `when`) apply."""
+    cfg, ref = default_config()
+    cfg, ref = with_value(cfg, ref, "frontend.estimator", "ekf")
+    cfg, ref = with_value(cfg, ref, "frontend.odometry", True)
+    assert not broken_rules(cfg, ref, np.float32) and core.first_broken(core.load(), cfg, ref) == ""
+    return cfg, ref
+
+
+def beyond(name: str, r: Range) -> list[float]:
+    """The values just outside a range, in float32 (the C core's and the wire's type): the
+    next float below its bottom and above its top (or the end itself where open), NaN and
+    the infinities (tau_max's +inf, no saturation, is inside); an integer's neighbours."""
+    if PARAMS[name].type == "u32":
+        return [int(r.lo) - 1 + int(r.lo_open), int(r.hi) + 1 - int(r.hi_open)]
+    f32 = np.float32
+    below = f32(r.lo) if r.lo_open else np.nextafter(f32(r.lo), f32(-np.inf))
+    above = f32(r.hi) if r.hi_open else np.nextafter(f32(r.hi), f32(np.inf))
+    out = [float(below), float(above), float("nan"), float("-inf")]
+    return out + ([] if name == "tau_max" else [float("inf")])
+
+
+def test_every_gain_and_physical_constant_has_a_range_with_its_reason():
+    """Every float parameter but the choices, the anchors (anchors_span bounds them) and
+    the signs has a two-sided range: nothing a real robot cannot have is accepted."""
+    floats = {n for n, p in PARAMS.items() if p.type == "f32"}
+    assert floats - set(RANGES) == set(), sorted(floats - set(RANGES))
+    for name, r in RANGES.items():
+        assert r.lo < r.hi and np.isfinite(r.lo) and np.isfinite(r.hi), name
+        assert len(r.why) > 10, name
+
+
+@pytest.mark.parametrize("name", sorted(RANGES))
+def test_a_value_beyond_its_range_is_refused_by_both_naming_it(name):
+    """Just beyond either end (one float32 step), NaN and the infinities: the Python rules
+    (in both precisions) and the C core name the parameter first; its ends themselves
+    (where closed) pass its own rule in float32, as the C core evaluates it."""
+    cfg0, ref0 = ekf_default()
+    r = RANGES[name]
+    lib = core.load()
+    for value in beyond(name, r):
+        cfg, ref = with_value(cfg0, ref0, name, value)
+        for dtype in (np.float32, np.float64):
+            broken = broken_rules(cfg, ref, dtype)
+            assert broken and broken[0][0] == name, (value, dtype, broken[:1])
+        assert core.first_broken(lib, cfg, ref) == name, value
+    for end, is_open in ((r.lo, r.lo_open), (r.hi, r.hi_open)):
+        if is_open:
+            continue
+        value = float(np.float32(end)) if PARAMS[name].type == "f32" else int(end)
+        cfg, ref = with_value(cfg0, ref0, name, value)
+        rules = controller_rules(cfg, np.float32) if not name.startswith("reference.") else \
+            reference_rules(ref, np.float32)
+        own = [ok for n, _, ok, msg in rules if n == name and "<=" in msg]
+        assert own and own[0], (name, value)
+
+
+@pytest.mark.parametrize("value", [2, 255, 0xFFFFFFFF])
+def test_a_bool_is_zero_or_one_in_both(value):
+    """frontend.odometry (a C uint32_t) accepted 2 and 255 and a board echoed 255."""
+    cfg, ref = with_value(*default_config(), "frontend.odometry", value)
+    assert broken_rules(cfg, ref, np.float32)[0][0] == "frontend.odometry"
+    lib = core.load()
+    cc = core.make_config(lib, *default_config())
+    cc.frontend.odometry = value                      # what a SET_PARAMS frame can carry
+    bad = lib.ffi.new("wmr_param_t *")
+    assert lib.lib.wmr_validate(cc, bad) == lib.lib.WMR_E_PARAM
+    assert lib.ffi.string(lib.lib.wmr_param_name(bad[0])).decode() == "frontend.odometry"
+    for ok in (0, 1):
+        cc.frontend.odometry = ok
+        assert lib.lib.wmr_validate(cc, bad) == lib.lib.WMR_OK, ok

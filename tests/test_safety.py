@@ -138,10 +138,12 @@ def test_measurement_rounds_once_to_float32_and_wraps_theta():
 
 # ---- every accepted configuration keeps every failsafe (design §9) ----------------------
 
-from hypothesis import given, settings  # noqa: E402
+from hypothesis import event, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from wmrtrack.config import SAFETY_LIMITS, TIMEOUT_LIMITS, Safety, broken_rules  # noqa: E402
+from accepted import accepted_configs, within  # noqa: E402
+from wmrtrack.config import Safety, broken_rules  # noqa: E402
+from wmrtrack.params import RANGES  # noqa: E402
 from wmrtrack.core import CoreController  # noqa: E402
 from wmrtrack.golden.frontend import RAW_FIELDS  # noqa: E402
 from wmrtrack.golden.numerics import numerics, whole_steps  # noqa: E402
@@ -162,62 +164,59 @@ def raw_frame(dead=""):
     return {f: np.array([x]) for f, x in v.items()}
 
 
-@st.composite
-def accepted_failsafes(draw, paper_cfg):
-    """A configuration the rules accept, its timeouts and bounds drawn up to their limits."""
-    Ts = draw(st.sampled_from([0.002, 0.005, 0.01, 0.02]))
-    fe = replace(paper_cfg.frontend, gyro_calib_samples=draw(st.integers(1, 20)),
-                 **{n: draw(st.floats(Ts, TIMEOUT_LIMITS[n][0])) for n in TIMEOUT_LIMITS})
-    safety = Safety(draw(st.floats(1.0, SAFETY_LIMITS["max_position_error"][0])),
-                    draw(st.floats(5.0, SAFETY_LIMITS["max_v_error"][0])),
-                    draw(st.floats(10.0, SAFETY_LIMITS["max_omega_error"][0])))
-    g = {ch: replace(getattr(paper_cfg, ch), R=min(getattr(paper_cfg, ch).R, 0.9 / Ts),
-                     alpha1=min(getattr(paper_cfg, ch).alpha1, 1.9 / Ts)) for ch in ("v", "omega")}
-    g = {ch: replace(x, alpha2=max(x.alpha2, 0.8 * x.alpha1 ** 2)) for ch, x in g.items()}
-    return replace(paper_cfg, Ts=Ts, frontend=fe, safety=safety, tau_max=5.0, **g)
-
-
 @settings(max_examples=60)
 @given(data=st.data(), dead=st.sampled_from(["imu", "uwb", "encoder", "magnetometer"]))
 def test_a_dead_sensor_zeroes_the_outputs_within_its_timeout_for_every_accepted_config(paper, data, dead):
-    """Whatever timeouts the rules accept, a sensor that dies while RUN faults with its
-    stale_* code, and the outputs are zero, no later than its timeout in whole periods
-    plus the detecting period (C core: what the firmware runs)."""
-    cfg = data.draw(accepted_failsafes(paper.controller))
+    """Whatever configuration the rules accept (every ranged parameter drawn across its
+    whole range, tests/accepted.py), a sensor that dies while RUN zeroes the outputs no
+    later than its timeout in whole periods plus the detecting period: with its stale_*
+    code, or earlier with another failsafe's (a drawn gain can ask more of a standing
+    robot than the divergence bounds allow, a drawn timeout or fix age can be shorter
+    than a period); `--hypothesis-show-statistics` counts which. C core, what the
+    firmware runs."""
+    cfg, ref = data.draw(accepted_configs(paper.controller, paper.reference, keep_pose=True))
     # the divergence bounds at their largest, so that the standing robot's growing
-    # tracking error cannot trip them first (they have their own test below)
-    cfg = replace(cfg, safety=Safety(*(SAFETY_LIMITS[n][0] for n in
+    # tracking error trips them as late as it can (they have their own test below)
+    cfg = replace(cfg, safety=Safety(*(RANGES[f"safety.{n}"].hi for n in
                                        ("max_position_error", "max_v_error", "max_omega_error"))))
     if dead == "magnetometer":         # its failsafe exists only when its heading is used
-        cfg = replace(cfg, frontend=replace(cfg.frontend, mag_gain=data.draw(st.floats(0.01, 1.0))))
-    assert not broken_rules(cfg, paper.reference, np.float32)
-    c = CoreController(cfg, paper.reference)
+        cfg = replace(cfg, frontend=replace(cfg.frontend, mag_gain=data.draw(within("frontend.mag_gain", lo=1e-6))))
+    assert not broken_rules(cfg, ref, np.float32)
+    c = CoreController(cfg, ref)
     for k in range(cfg.frontend.gyro_calib_samples):
         c.step(k, raw_frame(), "raw")
     assert c.start()[0]
     k0 = cfg.frontend.gyro_calib_samples
-    for k in range(k0, k0 + 3):
-        assert c.step(k, raw_frame(), "raw")["mode"][0] == Mode.RUN
     name = {"imu": "imu_timeout", "uwb": "uwb_timeout", "encoder": "enc_timeout", "magnetometer": "mag_timeout"}[dead]
     limit = whole_steps(numerics("f32"), np.float32(getattr(cfg.frontend, name)) / np.float32(cfg.Ts)) + 1
     code = {"imu": Fault.STALE_IMU, "uwb": Fault.STALE_UWB, "encoder": Fault.STALE_ENCODER,
             "magnetometer": Fault.STALE_MAG}[dead]
+    out = c.step(k0, raw_frame(), "raw")
     for i in range(1, limit + 1):
-        out = c.step(k0 + 2 + i, raw_frame(dead), "raw")
         if out["mode"][0] == Mode.FAULT:
             break
-    assert out["mode"][0] == Mode.FAULT and out["fault"][0] == code, (i, limit, out["fault"][0])
+        out = c.step(k0 + i, raw_frame(dead), "raw")
+    assert out["mode"][0] == Mode.FAULT, (i, limit)
+    event("its own stale code" if out["fault"][0] == code else f"earlier: {Fault(out['fault'][0]).name}")
     assert out["dutyL"][0] == 0 and out["dutyR"][0] == 0 and out["pwmL"][0] == 0 and out["pwmR"][0] == 0
 
 
 @settings(max_examples=60)
 @given(data=st.data())
 def test_a_diverging_robot_zeroes_the_outputs_in_the_step_that_sees_it_for_every_accepted_config(paper, data):
-    cfg = data.draw(accepted_failsafes(paper.controller))
-    c = CoreController(cfg, paper.reference)
+    """A position beyond the divergence bound faults in the step that sees it, with zero
+    outputs, for a configuration drawn from the whole accepted space (a step that had
+    already faulted on another failsafe has its outputs at zero too)."""
+    cfg, ref = data.draw(accepted_configs(paper.controller, paper.reference, keep_pose=True))
+    assert not broken_rules(cfg, ref, np.float32)
+    c = CoreController(cfg, ref)
     assert c.start()[0]
-    c.step(0, frame())
+    # the robot on the reference's start, at its speeds: no tracking error to trip a bound
+    on_path = dict(x=ref.x0, y=ref.y0, theta=ref.theta0, v=ref.v, omega=ref.omega if ref.kind == "circle" else 0.0)
+    first = c.step(0, frame(**on_path))
     far = cfg.safety.max_position_error * 1.01 + 4.0
-    out = c.step(1, frame(x=2.41 - far))
-    assert out["mode"][0] == Mode.FAULT and out["fault"][0] == Fault.DIVERGENCE
+    out = c.step(1, frame(**{**on_path, "x": ref.x0 - far}))
+    assert out["mode"][0] == Mode.FAULT
+    assert out["fault"][0] == (Fault.DIVERGENCE if first["mode"][0] == Mode.RUN else first["fault"][0])
+    event("ran, then diverged" if first["mode"][0] == Mode.RUN else "faulted before")
     assert out["dutyL"][0] == 0 and out["pwmL"][0] == 0 and out["pwmR"][0] == 0

@@ -26,19 +26,23 @@ int wmr_rule_boundary_layer(const wmr_config_t *c, const wmr_gains_t *g)
     return (g->k2 + g->k1 / wmr_powf(g->sigma, 1.0f - g->rho) + g->k3 / g->phi) * c->Ts < 2.0f;
 }
 
-/* Trilateration needs a triangle: three finite anchors whose doubled area |det| is at
+/* Trilateration needs a triangle: three anchors within +-1000 m (the positions' range,
+ * which a NaN or an infinity is not) whose doubled area |det| is at
  * least 0.01 m^2. */
 int wmr_rule_anchors_span(const wmr_config_t *c)
 {
     const float (*a)[2] = c->frontend.anchors;
-    int finite = 1;
+    int inside = 1;
     int i;
+    int j;
     float det;
     for (i = 0; i < 3; ++i) {
-        finite = finite && wmr_isfinitef(a[i][0]) && wmr_isfinitef(a[i][1]);
+        for (j = 0; j < 2; ++j) {
+            inside = inside && a[i][j] >= -1000.0f && a[i][j] <= 1000.0f;
+        }
     }
     det = (a[1][0] - a[0][0]) * (a[2][1] - a[0][1]) - (a[1][1] - a[0][1]) * (a[2][0] - a[0][0]);
-    return finite && wmr_absf(det) >= 0.01f;
+    return inside && wmr_absf(det) >= 0.01f;
 }
 
 /* The EKF places a fix measured uwb_max_age ago among the odometry displacements of its

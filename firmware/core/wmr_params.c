@@ -104,14 +104,14 @@ static wmr_param_t first_broken_controller(const wmr_config_t *c)
 {
     /* 1e-4 <= Ts <= 0.1 */
     if (!(0x1.a36e2ep-14f <= c->Ts && c->Ts <= 0x1.99999ap-4f)) { return WMR_P_TS; }
-    /* kx > 0 and finite(kx) */
-    if (!(c->kx > 0.0f && wmr_isfinitef(c->kx))) { return WMR_P_KX; }
-    /* ky > 0 and finite(ky) */
-    if (!(c->ky > 0.0f && wmr_isfinitef(c->ky))) { return WMR_P_KY; }
-    /* ktheta > 0 and finite(ktheta) */
-    if (!(c->ktheta > 0.0f && wmr_isfinitef(c->ktheta))) { return WMR_P_KTHETA; }
-    /* tau_max > 0 */
-    if (!(c->tau_max > 0.0f)) { return WMR_P_TAU_MAX; }
+    /* 0.001 <= kx <= 100 */
+    if (!(0x1.0624dep-10f <= c->kx && c->kx <= 100.0f)) { return WMR_P_KX; }
+    /* 0.001 <= ky <= 1000 */
+    if (!(0x1.0624dep-10f <= c->ky && c->ky <= 1000.0f)) { return WMR_P_KY; }
+    /* 0.001 <= ktheta <= 1000 */
+    if (!(0x1.0624dep-10f <= c->ktheta && c->ktheta <= 1000.0f)) { return WMR_P_KTHETA; }
+    /* 0.001 <= tau_max <= 1000 or (tau_max > 1000 and not finite(tau_max)) */
+    if (!((0x1.0624dep-10f <= c->tau_max && c->tau_max <= 1000.0f) || (c->tau_max > 1000.0f && !(wmr_isfinitef(c->tau_max))))) { return WMR_P_TAU_MAX; }
     /* 0 < safety.max_position_error <= 100 */
     if (!(0.0f < c->max_position_error && c->max_position_error <= 100.0f)) { return WMR_P_MAX_POSITION_ERROR; }
     /* 0 < safety.max_v_error <= 20 */
@@ -126,78 +126,78 @@ static wmr_param_t first_broken_controller(const wmr_config_t *c)
     if (!(c->saturation <= (uint32_t)WMR_SAT_DIRECTION)) { return WMR_P_SATURATION; }
     /* 0 <= emf_duty <= 1 */
     if (!(0.0f <= c->emf_duty && c->emf_duty <= 1.0f)) { return WMR_P_EMF_DUTY; }
-    /* v.R > 0 and finite(v.R) */
-    if (!(c->v.R > 0.0f && wmr_isfinitef(c->v.R))) { return WMR_P_V_R; }
-    /* v.alpha1 > 0 and finite(v.alpha1) */
-    if (!(c->v.alpha1 > 0.0f && wmr_isfinitef(c->v.alpha1))) { return WMR_P_V_ALPHA1; }
-    /* v.alpha2 > 0 and finite(v.alpha2) */
-    if (!(c->v.alpha2 > 0.0f && wmr_isfinitef(c->v.alpha2))) { return WMR_P_V_ALPHA2; }
-    /* v.eps > 0 and finite(v.eps) */
-    if (!(c->v.eps > 0.0f && wmr_isfinitef(c->v.eps))) { return WMR_P_V_EPS; }
-    /* v.b0 > 0 and finite(v.b0) */
-    if (!(c->v.b0 > 0.0f && wmr_isfinitef(c->v.b0))) { return WMR_P_V_B0; }
-    /* v.k1 > 0 and finite(v.k1) */
-    if (!(c->v.k1 > 0.0f && wmr_isfinitef(c->v.k1))) { return WMR_P_V_K1; }
-    /* v.k2 > 0 and finite(v.k2) */
-    if (!(c->v.k2 > 0.0f && wmr_isfinitef(c->v.k2))) { return WMR_P_V_K2; }
-    /* v.k3 > 0 and finite(v.k3) */
-    if (!(c->v.k3 > 0.0f && wmr_isfinitef(c->v.k3))) { return WMR_P_V_K3; }
-    /* v.sigma > 0 and finite(v.sigma) */
-    if (!(c->v.sigma > 0.0f && wmr_isfinitef(c->v.sigma))) { return WMR_P_V_SIGMA; }
-    /* 0 < v.rho < 1 */
-    if (!(0.0f < c->v.rho && c->v.rho < 1.0f)) { return WMR_P_V_RHO; }
+    /* 0.001 <= v.R <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->v.R && c->v.R <= 10000.0f)) { return WMR_P_V_R; }
+    /* 0.001 <= v.alpha1 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->v.alpha1 && c->v.alpha1 <= 10000.0f)) { return WMR_P_V_ALPHA1; }
+    /* 1e-6 <= v.alpha2 <= 1e8 */
+    if (!(0x1.0c6f7ap-20f <= c->v.alpha2 && c->v.alpha2 <= 0x1.7d784p+26f)) { return WMR_P_V_ALPHA2; }
+    /* 0.001 <= v.eps <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->v.eps && c->v.eps <= 10000.0f)) { return WMR_P_V_EPS; }
+    /* 0.001 <= v.b0 <= 1e5 */
+    if (!(0x1.0624dep-10f <= c->v.b0 && c->v.b0 <= 100000.0f)) { return WMR_P_V_B0; }
+    /* 0.001 <= v.k1 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->v.k1 && c->v.k1 <= 10000.0f)) { return WMR_P_V_K1; }
+    /* 0.001 <= v.k2 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->v.k2 && c->v.k2 <= 10000.0f)) { return WMR_P_V_K2; }
+    /* 0.001 <= v.k3 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->v.k3 && c->v.k3 <= 10000.0f)) { return WMR_P_V_K3; }
+    /* 1e-6 <= v.sigma <= 10 */
+    if (!(0x1.0c6f7ap-20f <= c->v.sigma && c->v.sigma <= 10.0f)) { return WMR_P_V_SIGMA; }
+    /* 0.01 <= v.rho <= 0.99 */
+    if (!(0x1.47ae14p-7f <= c->v.rho && c->v.rho <= 0x1.fae148p-1f)) { return WMR_P_V_RHO; }
     /* v.alpha2 > 0.75 * v.alpha1 * v.alpha1 */
     if (!(c->v.alpha2 > 0x1.8p-1f * c->v.alpha1 * c->v.alpha1)) { return WMR_P_V_ALPHA2; }
     /* v.R * Ts < 1 */
     if (!(c->v.R * c->Ts < 1.0f)) { return WMR_P_V_R; }
     /* v.alpha1 * Ts < 2 */
     if (!(c->v.alpha1 * c->Ts < 2.0f)) { return WMR_P_V_ALPHA1; }
-    /* v.kp > 0 and finite(v.kp) */
-    if (!(c->v.kp > 0.0f && wmr_isfinitef(c->v.kp))) { return WMR_P_V_KP; }
-    /* v.ki >= 0 and finite(v.ki) */
-    if (!(c->v.ki >= 0.0f && wmr_isfinitef(c->v.ki))) { return WMR_P_V_KI; }
-    /* v.phi >= 0 and finite(v.phi) */
-    if (!(c->v.phi >= 0.0f && wmr_isfinitef(c->v.phi))) { return WMR_P_V_PHI; }
+    /* 0.001 <= v.kp <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->v.kp && c->v.kp <= 10000.0f)) { return WMR_P_V_KP; }
+    /* 0 <= v.ki <= 1e8 */
+    if (!(0.0f <= c->v.ki && c->v.ki <= 0x1.7d784p+26f)) { return WMR_P_V_KI; }
+    /* 0 <= v.phi <= 100 */
+    if (!(0.0f <= c->v.phi && c->v.phi <= 100.0f)) { return WMR_P_V_PHI; }
     /* boundary_layer() when v.phi > 0 */
     if (c->v.phi > 0.0f && !(wmr_rule_boundary_layer(c, &c->v))) { return WMR_P_V_PHI; }
-    /* omega.R > 0 and finite(omega.R) */
-    if (!(c->omega.R > 0.0f && wmr_isfinitef(c->omega.R))) { return WMR_P_OMEGA_R; }
-    /* omega.alpha1 > 0 and finite(omega.alpha1) */
-    if (!(c->omega.alpha1 > 0.0f && wmr_isfinitef(c->omega.alpha1))) { return WMR_P_OMEGA_ALPHA1; }
-    /* omega.alpha2 > 0 and finite(omega.alpha2) */
-    if (!(c->omega.alpha2 > 0.0f && wmr_isfinitef(c->omega.alpha2))) { return WMR_P_OMEGA_ALPHA2; }
-    /* omega.eps > 0 and finite(omega.eps) */
-    if (!(c->omega.eps > 0.0f && wmr_isfinitef(c->omega.eps))) { return WMR_P_OMEGA_EPS; }
-    /* omega.b0 > 0 and finite(omega.b0) */
-    if (!(c->omega.b0 > 0.0f && wmr_isfinitef(c->omega.b0))) { return WMR_P_OMEGA_B0; }
-    /* omega.k1 > 0 and finite(omega.k1) */
-    if (!(c->omega.k1 > 0.0f && wmr_isfinitef(c->omega.k1))) { return WMR_P_OMEGA_K1; }
-    /* omega.k2 > 0 and finite(omega.k2) */
-    if (!(c->omega.k2 > 0.0f && wmr_isfinitef(c->omega.k2))) { return WMR_P_OMEGA_K2; }
-    /* omega.k3 > 0 and finite(omega.k3) */
-    if (!(c->omega.k3 > 0.0f && wmr_isfinitef(c->omega.k3))) { return WMR_P_OMEGA_K3; }
-    /* omega.sigma > 0 and finite(omega.sigma) */
-    if (!(c->omega.sigma > 0.0f && wmr_isfinitef(c->omega.sigma))) { return WMR_P_OMEGA_SIGMA; }
-    /* 0 < omega.rho < 1 */
-    if (!(0.0f < c->omega.rho && c->omega.rho < 1.0f)) { return WMR_P_OMEGA_RHO; }
+    /* 0.001 <= omega.R <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->omega.R && c->omega.R <= 10000.0f)) { return WMR_P_OMEGA_R; }
+    /* 0.001 <= omega.alpha1 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->omega.alpha1 && c->omega.alpha1 <= 10000.0f)) { return WMR_P_OMEGA_ALPHA1; }
+    /* 1e-6 <= omega.alpha2 <= 1e8 */
+    if (!(0x1.0c6f7ap-20f <= c->omega.alpha2 && c->omega.alpha2 <= 0x1.7d784p+26f)) { return WMR_P_OMEGA_ALPHA2; }
+    /* 0.001 <= omega.eps <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->omega.eps && c->omega.eps <= 10000.0f)) { return WMR_P_OMEGA_EPS; }
+    /* 0.001 <= omega.b0 <= 1e5 */
+    if (!(0x1.0624dep-10f <= c->omega.b0 && c->omega.b0 <= 100000.0f)) { return WMR_P_OMEGA_B0; }
+    /* 0.001 <= omega.k1 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->omega.k1 && c->omega.k1 <= 10000.0f)) { return WMR_P_OMEGA_K1; }
+    /* 0.001 <= omega.k2 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->omega.k2 && c->omega.k2 <= 10000.0f)) { return WMR_P_OMEGA_K2; }
+    /* 0.001 <= omega.k3 <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->omega.k3 && c->omega.k3 <= 10000.0f)) { return WMR_P_OMEGA_K3; }
+    /* 1e-6 <= omega.sigma <= 10 */
+    if (!(0x1.0c6f7ap-20f <= c->omega.sigma && c->omega.sigma <= 10.0f)) { return WMR_P_OMEGA_SIGMA; }
+    /* 0.01 <= omega.rho <= 0.99 */
+    if (!(0x1.47ae14p-7f <= c->omega.rho && c->omega.rho <= 0x1.fae148p-1f)) { return WMR_P_OMEGA_RHO; }
     /* omega.alpha2 > 0.75 * omega.alpha1 * omega.alpha1 */
     if (!(c->omega.alpha2 > 0x1.8p-1f * c->omega.alpha1 * c->omega.alpha1)) { return WMR_P_OMEGA_ALPHA2; }
     /* omega.R * Ts < 1 */
     if (!(c->omega.R * c->Ts < 1.0f)) { return WMR_P_OMEGA_R; }
     /* omega.alpha1 * Ts < 2 */
     if (!(c->omega.alpha1 * c->Ts < 2.0f)) { return WMR_P_OMEGA_ALPHA1; }
-    /* omega.kp > 0 and finite(omega.kp) */
-    if (!(c->omega.kp > 0.0f && wmr_isfinitef(c->omega.kp))) { return WMR_P_OMEGA_KP; }
-    /* omega.ki >= 0 and finite(omega.ki) */
-    if (!(c->omega.ki >= 0.0f && wmr_isfinitef(c->omega.ki))) { return WMR_P_OMEGA_KI; }
-    /* omega.phi >= 0 and finite(omega.phi) */
-    if (!(c->omega.phi >= 0.0f && wmr_isfinitef(c->omega.phi))) { return WMR_P_OMEGA_PHI; }
+    /* 0.001 <= omega.kp <= 1e4 */
+    if (!(0x1.0624dep-10f <= c->omega.kp && c->omega.kp <= 10000.0f)) { return WMR_P_OMEGA_KP; }
+    /* 0 <= omega.ki <= 1e8 */
+    if (!(0.0f <= c->omega.ki && c->omega.ki <= 0x1.7d784p+26f)) { return WMR_P_OMEGA_KI; }
+    /* 0 <= omega.phi <= 100 */
+    if (!(0.0f <= c->omega.phi && c->omega.phi <= 100.0f)) { return WMR_P_OMEGA_PHI; }
     /* boundary_layer() when omega.phi > 0 */
     if (c->omega.phi > 0.0f && !(wmr_rule_boundary_layer(c, &c->omega))) { return WMR_P_OMEGA_PHI; }
-    /* frontend.wheel_radius > 0 and finite(frontend.wheel_radius) */
-    if (!(c->frontend.wheel_radius > 0.0f && wmr_isfinitef(c->frontend.wheel_radius))) { return WMR_P_FE_WHEEL_RADIUS; }
-    /* frontend.half_track > 0 and finite(frontend.half_track) */
-    if (!(c->frontend.half_track > 0.0f && wmr_isfinitef(c->frontend.half_track))) { return WMR_P_FE_HALF_TRACK; }
+    /* 0.005 <= frontend.wheel_radius <= 1 */
+    if (!(0x1.47ae14p-8f <= c->frontend.wheel_radius && c->frontend.wheel_radius <= 1.0f)) { return WMR_P_FE_WHEEL_RADIUS; }
+    /* 0.01 <= frontend.half_track <= 2 */
+    if (!(0x1.47ae14p-7f <= c->frontend.half_track && c->frontend.half_track <= 2.0f)) { return WMR_P_FE_HALF_TRACK; }
     /* integer(frontend.cpr) and 1 <= frontend.cpr <= 65535 */
     if (!(1u <= c->frontend.cpr && c->frontend.cpr <= 65535u)) { return WMR_P_FE_CPR; }
     /* frontend.enc_sign_L in {-1, 1} */
@@ -220,44 +220,46 @@ static wmr_param_t first_broken_controller(const wmr_config_t *c)
     if (!(1u <= c->frontend.gyro_calib_samples && c->frontend.gyro_calib_samples <= 4096u)) { return WMR_P_FE_GYRO_CALIB_SAMPLES; }
     /* 0 <= frontend.mag_gain <= 1 */
     if (!(0.0f <= c->frontend.mag_gain && c->frontend.mag_gain <= 1.0f)) { return WMR_P_FE_MAG_GAIN; }
-    /* finite(frontend.mag_north) */
-    if (!(wmr_isfinitef(c->frontend.mag_north))) { return WMR_P_FE_MAG_NORTH; }
+    /* -6.2832 <= frontend.mag_north <= 6.2832 */
+    if (!((-0x1.921ff2p+2f) <= c->frontend.mag_north && c->frontend.mag_north <= 0x1.921ff2p+2f)) { return WMR_P_FE_MAG_NORTH; }
     /* anchors_span() */
     if (!(wmr_rule_anchors_span(c))) { return WMR_P_FE_ANCHORS; }
-    /* frontend.uwb_margin > 0 and finite(frontend.uwb_margin) */
-    if (!(c->frontend.uwb_margin > 0.0f && wmr_isfinitef(c->frontend.uwb_margin))) { return WMR_P_FE_UWB_MARGIN; }
-    /* frontend.uwb_consistency > 0 and finite(frontend.uwb_consistency) */
-    if (!(c->frontend.uwb_consistency > 0.0f && wmr_isfinitef(c->frontend.uwb_consistency))) { return WMR_P_FE_UWB_CONSISTENCY; }
+    /* 0.001 <= frontend.uwb_margin <= 100 */
+    if (!(0x1.0624dep-10f <= c->frontend.uwb_margin && c->frontend.uwb_margin <= 100.0f)) { return WMR_P_FE_UWB_MARGIN; }
+    /* 0.001 <= frontend.uwb_consistency <= 100 */
+    if (!(0x1.0624dep-10f <= c->frontend.uwb_consistency && c->frontend.uwb_consistency <= 100.0f)) { return WMR_P_FE_UWB_CONSISTENCY; }
     /* 0 < frontend.uwb_gain <= 1 */
     if (!(0.0f < c->frontend.uwb_gain && c->frontend.uwb_gain <= 1.0f)) { return WMR_P_FE_UWB_GAIN; }
     /* one_of(frontend.estimator) */
     if (!(c->frontend.estimator <= (uint32_t)WMR_EST_EKF)) { return WMR_P_FE_ESTIMATOR; }
+    /* boolean(frontend.odometry) */
+    if (!(c->frontend.odometry <= 1u)) { return WMR_P_FE_ODOMETRY; }
     /* frontend.odometry when frontend.estimator == 'ekf' */
     if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(c->frontend.odometry != 0u)) { return WMR_P_FE_ODOMETRY; }
-    /* 0 < frontend.ekf_uwb_sd <= 100 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_uwb_sd && c->frontend.ekf_uwb_sd <= 100.0f)) { return WMR_P_FE_EKF_UWB_SD; }
-    /* 0 < frontend.ekf_speed_sd <= 100 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_speed_sd && c->frontend.ekf_speed_sd <= 100.0f)) { return WMR_P_FE_EKF_SPEED_SD; }
-    /* 0 < frontend.ekf_gyro_sd <= 100 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_gyro_sd && c->frontend.ekf_gyro_sd <= 100.0f)) { return WMR_P_FE_EKF_GYRO_SD; }
-    /* 0 < frontend.ekf_bias_walk <= 100 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_bias_walk && c->frontend.ekf_bias_walk <= 100.0f)) { return WMR_P_FE_EKF_BIAS_WALK; }
-    /* 0 < frontend.ekf_gate <= 1e6 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_gate && c->frontend.ekf_gate <= 1000000.0f)) { return WMR_P_FE_EKF_GATE; }
-    /* 0 < frontend.ekf_pos0_sd <= 100 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_pos0_sd && c->frontend.ekf_pos0_sd <= 100.0f)) { return WMR_P_FE_EKF_POS0_SD; }
-    /* 0 < frontend.ekf_theta0_sd <= 100 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_theta0_sd && c->frontend.ekf_theta0_sd <= 100.0f)) { return WMR_P_FE_EKF_THETA0_SD; }
-    /* 0 < frontend.ekf_bias0_sd <= 100 when frontend.estimator == 'ekf' */
-    if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(0.0f < c->frontend.ekf_bias0_sd && c->frontend.ekf_bias0_sd <= 100.0f)) { return WMR_P_FE_EKF_BIAS0_SD; }
+    /* 1e-6 <= frontend.ekf_uwb_sd <= 100 */
+    if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_uwb_sd && c->frontend.ekf_uwb_sd <= 100.0f)) { return WMR_P_FE_EKF_UWB_SD; }
+    /* 1e-6 <= frontend.ekf_speed_sd <= 100 */
+    if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_speed_sd && c->frontend.ekf_speed_sd <= 100.0f)) { return WMR_P_FE_EKF_SPEED_SD; }
+    /* 1e-6 <= frontend.ekf_gyro_sd <= 100 */
+    if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_gyro_sd && c->frontend.ekf_gyro_sd <= 100.0f)) { return WMR_P_FE_EKF_GYRO_SD; }
+    /* 1e-6 <= frontend.ekf_bias_walk <= 100 */
+    if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_bias_walk && c->frontend.ekf_bias_walk <= 100.0f)) { return WMR_P_FE_EKF_BIAS_WALK; }
+    /* 0.01 <= frontend.ekf_gate <= 1e6 */
+    if (!(0x1.47ae14p-7f <= c->frontend.ekf_gate && c->frontend.ekf_gate <= 1000000.0f)) { return WMR_P_FE_EKF_GATE; }
+    /* 1e-6 <= frontend.ekf_pos0_sd <= 100 */
+    if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_pos0_sd && c->frontend.ekf_pos0_sd <= 100.0f)) { return WMR_P_FE_EKF_POS0_SD; }
+    /* 1e-6 <= frontend.ekf_theta0_sd <= 100 */
+    if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_theta0_sd && c->frontend.ekf_theta0_sd <= 100.0f)) { return WMR_P_FE_EKF_THETA0_SD; }
+    /* 1e-6 <= frontend.ekf_bias0_sd <= 100 */
+    if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_bias0_sd && c->frontend.ekf_bias0_sd <= 100.0f)) { return WMR_P_FE_EKF_BIAS0_SD; }
     /* ekf_history() when frontend.estimator == 'ekf' */
     if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(wmr_rule_ekf_history(c))) { return WMR_P_FE_UWB_MAX_AGE; }
-    /* finite(frontend.x0) */
-    if (!(wmr_isfinitef(c->frontend.x0))) { return WMR_P_FE_X0; }
-    /* finite(frontend.y0) */
-    if (!(wmr_isfinitef(c->frontend.y0))) { return WMR_P_FE_Y0; }
-    /* finite(frontend.theta0) */
-    if (!(wmr_isfinitef(c->frontend.theta0))) { return WMR_P_FE_THETA0; }
+    /* -1000 <= frontend.x0 <= 1000 */
+    if (!((-1000.0f) <= c->frontend.x0 && c->frontend.x0 <= 1000.0f)) { return WMR_P_FE_X0; }
+    /* -1000 <= frontend.y0 <= 1000 */
+    if (!((-1000.0f) <= c->frontend.y0 && c->frontend.y0 <= 1000.0f)) { return WMR_P_FE_Y0; }
+    /* -6.2832 <= frontend.theta0 <= 6.2832 */
+    if (!((-0x1.921ff2p+2f) <= c->frontend.theta0 && c->frontend.theta0 <= 0x1.921ff2p+2f)) { return WMR_P_FE_THETA0; }
     /* integer(pwm.arr) and 1 <= pwm.arr <= 65535 */
     if (!(1u <= c->pwm.arr && c->pwm.arr <= 65535u)) { return WMR_P_PWM_ARR; }
     /* 0 <= pwm.deadband < 1 */
@@ -269,24 +271,24 @@ static wmr_param_t first_broken_reference(const wmr_config_t *c)
 {
     /* one_of(reference.kind) */
     if (!(c->ref.kind <= (uint32_t)WMR_REF_SQUARE)) { return WMR_P_REF_KIND; }
-    /* finite(reference.x0) */
-    if (!(wmr_isfinitef(c->ref.x0))) { return WMR_P_REF_X0; }
-    /* finite(reference.y0) */
-    if (!(wmr_isfinitef(c->ref.y0))) { return WMR_P_REF_Y0; }
-    /* finite(reference.theta0) */
-    if (!(wmr_isfinitef(c->ref.theta0))) { return WMR_P_REF_THETA0; }
-    /* finite(reference.v) */
-    if (!(wmr_isfinitef(c->ref.v))) { return WMR_P_REF_V; }
-    /* finite(reference.omega) */
-    if (!(wmr_isfinitef(c->ref.omega))) { return WMR_P_REF_OMEGA; }
-    /* finite(reference.omega0) */
-    if (!(wmr_isfinitef(c->ref.omega0))) { return WMR_P_REF_OMEGA0; }
-    /* 1 <= reference.period and finite(reference.period) */
-    if (!(1.0f <= c->ref.period && wmr_isfinitef(c->ref.period))) { return WMR_P_REF_PERIOD; }
-    /* reference.side > 0 and finite(reference.side) */
-    if (!(c->ref.side > 0.0f && wmr_isfinitef(c->ref.side))) { return WMR_P_REF_SIDE; }
-    /* reference.turn_rate > 0 and finite(reference.turn_rate) */
-    if (!(c->ref.turn_rate > 0.0f && wmr_isfinitef(c->ref.turn_rate))) { return WMR_P_REF_TURN_RATE; }
+    /* -1000 <= reference.x0 <= 1000 */
+    if (!((-1000.0f) <= c->ref.x0 && c->ref.x0 <= 1000.0f)) { return WMR_P_REF_X0; }
+    /* -1000 <= reference.y0 <= 1000 */
+    if (!((-1000.0f) <= c->ref.y0 && c->ref.y0 <= 1000.0f)) { return WMR_P_REF_Y0; }
+    /* -6.2832 <= reference.theta0 <= 6.2832 */
+    if (!((-0x1.921ff2p+2f) <= c->ref.theta0 && c->ref.theta0 <= 0x1.921ff2p+2f)) { return WMR_P_REF_THETA0; }
+    /* -10 <= reference.v <= 10 */
+    if (!((-10.0f) <= c->ref.v && c->ref.v <= 10.0f)) { return WMR_P_REF_V; }
+    /* -25 <= reference.omega <= 25 */
+    if (!((-25.0f) <= c->ref.omega && c->ref.omega <= 25.0f)) { return WMR_P_REF_OMEGA; }
+    /* -25 <= reference.omega0 <= 25 */
+    if (!((-25.0f) <= c->ref.omega0 && c->ref.omega0 <= 25.0f)) { return WMR_P_REF_OMEGA0; }
+    /* 1 <= reference.period <= 86400 */
+    if (!(1.0f <= c->ref.period && c->ref.period <= 86400.0f)) { return WMR_P_REF_PERIOD; }
+    /* 0.01 <= reference.side <= 1000 */
+    if (!(0x1.47ae14p-7f <= c->ref.side && c->ref.side <= 1000.0f)) { return WMR_P_REF_SIDE; }
+    /* 0.01 <= reference.turn_rate <= 25 */
+    if (!(0x1.47ae14p-7f <= c->ref.turn_rate && c->ref.turn_rate <= 25.0f)) { return WMR_P_REF_TURN_RATE; }
     /* reference.v > 0 when reference.kind == 'square' */
     if (c->ref.kind == (uint32_t)WMR_REF_SQUARE && !(c->ref.v > 0.0f)) { return WMR_P_REF_V; }
     return WMR_P_NONE;

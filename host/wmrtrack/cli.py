@@ -354,8 +354,9 @@ def _serve_qemu(key: bytes | None, image: Path | None) -> int:
 
     from .boards.pil import Qemu, build_image
     q = Qemu(build_image(image), key=key)
-    print(q.url, flush=True)
     try:
+        q.wait_listening()
+        print(q.url, flush=True)
         while q.proc.poll() is None:
             time.sleep(0.2)
         print(f"QEMU exited: {q.proc.stderr.read().decode(errors='replace')}", file=sys.stderr)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from . import config_rules
-from .params import (CHOICES, REFERENCE_KEYS, UPPER, ChannelGains, ControllerConfig, FrontEnd, Pwm,
+from .params import (CHOICES, RANGES, REFERENCE_KEYS, ChannelGains, ControllerConfig, FrontEnd, Pwm,
                      ReferenceConfig, Safety, controller_rules, reference_rules)
 
 
@@ -93,8 +93,9 @@ def with_controller(cfg: ControllerConfig, name: str) -> ControllerConfig:
 
 #: Upper bounds of the failsafes (design §9: no accepted configuration can switch one off):
 #: (largest value, why), from params.toml's rules
-SAFETY_LIMITS = {n: UPPER[f"safety.{n}"] for n in ("max_position_error", "max_v_error", "max_omega_error")}
-TIMEOUT_LIMITS = {n: UPPER[f"frontend.{n}"]
+SAFETY_LIMITS = {n: (RANGES[f"safety.{n}"].hi, RANGES[f"safety.{n}"].why)
+                 for n in ("max_position_error", "max_v_error", "max_omega_error")}
+TIMEOUT_LIMITS = {n: (RANGES[f"frontend.{n}"].hi, RANGES[f"frontend.{n}"].why)
                   for n in ("enc_timeout", "imu_timeout", "mag_timeout", "uwb_timeout", "uwb_max_age")}
 #: periods of odometry displacement the EKF keeps to place a delayed fix (C: WMR_EKF_HISTORY)
 EKF_HISTORY = config_rules.EKF_HISTORY
@@ -104,7 +105,7 @@ SATURATIONS = CHOICES["saturation"]
 ESTIMATORS = CHOICES["frontend.estimator"]
 #: upper bounds of the EKF's noise model and gate (params.toml: far beyond any sensor it is
 #: for, and squares that stay well inside float32)
-EKF_LIMITS = {n: UPPER[f"frontend.{n}"][0] for n in ("ekf_uwb_sd", "ekf_speed_sd", "ekf_gyro_sd", "ekf_bias_walk",
+EKF_LIMITS = {n: RANGES[f"frontend.{n}"].hi for n in ("ekf_uwb_sd", "ekf_speed_sd", "ekf_gyro_sd", "ekf_bias_walk",
                                                      "ekf_gate", "ekf_pos0_sd", "ekf_theta0_sd", "ekf_bias0_sd")}
 
 

@@ -35,12 +35,13 @@ def boundary_layer(cfg, c, ch: str) -> bool:
 
 
 def anchors_span(cfg, c) -> bool:
-    """Three finite anchors whose doubled triangle area |det| is at least 0.01 m^2."""
+    """Three anchors within +-1000 m (the positions' range) whose doubled triangle area
+    |det| is at least 0.01 m^2."""
     anchors = cfg.frontend.anchors
     if len(anchors) != 3:
         return False
     a = [(c(x), c(y)) for x, y in anchors]
-    if not all(np.isfinite(x) and np.isfinite(y) for x, y in a):
+    if not all(c(-1000) <= x <= c(1000) and c(-1000) <= y <= c(1000) for x, y in a):
         return False
     det = (a[1][0] - a[0][0]) * (a[2][1] - a[0][1]) - (a[1][1] - a[0][1]) * (a[2][0] - a[0][0])
     return bool(np.abs(det) >= c(0.01))

@@ -25,6 +25,14 @@ class Param(NamedTuple):
     doc: str
 
 
+class Range(NamedTuple):
+    lo: float
+    lo_open: bool     # lo itself refused
+    hi: float
+    hi_open: bool     # hi itself refused
+    why: str
+
+
 #: in the order of the wire (SET_PARAMS, then the reference)
 PARAMS = {
     'Ts': Param(1, 'Ts', 'Ts', 'f32', 's', 0.01,
@@ -208,31 +216,151 @@ REFERENCE_KEYS = {
     'figure8': ('v', 'omega0', 'period'),
     'square': ('v', 'side', 'turn_rate'),
 }
-#: the top of each rule `lo < p <= top`, with its reason (the failsafes' limits among them)
-UPPER = {
-    'Ts': (0.1, "s: long enough for a step, short enough that a 50 ms timeout still counts; a board's own period must also match (SET_PARAMS)"),
-    'safety.max_position_error': (100.0, 'beyond any area UWB anchors cover; no accepted configuration switches a failsafe off'),
-    'safety.max_v_error': (20.0, 'twice the fastest wheeled robot this controller is for'),
-    'safety.max_omega_error': (50.0, 'about 8 turns per second'),
-    'emf_duty': (1.0, 'duty per rad/s of wheel speed; 0: no back-EMF feedforward'),
-    'v.rho': (1.0, "fal's exponent"),
-    'omega.rho': (1.0, "fal's exponent"),
-    'frontend.enc_timeout': (1.0, 's: a robot at 1 m/s may drive at most 1 m on stale wheel speeds'),
-    'frontend.imu_timeout': (1.0, 's: the heading integrates the gyro, a second of dead reckoning at most'),
-    'frontend.mag_timeout': (5.0, 's: the heading correction is slow; five seconds without it'),
-    'frontend.uwb_timeout': (5.0, 's: five seconds of position without a fix'),
-    'frontend.uwb_max_age': (5.0, 'uwb_max_age <= (WMR_EKF_HISTORY - 1) Ts: the EKF places a delayed fix in its history of displacements'),
-    'frontend.mag_gain': (1.0, 'a complementary gain; 0: off'),
-    'frontend.uwb_gain': (1.0, 'a complementary gain; 1: raw UWB (the paper)'),
-    'frontend.ekf_uwb_sd': (100.0, 'far beyond any sensor it is for; its square stays well inside float32'),
-    'frontend.ekf_speed_sd': (100.0, 'far beyond any sensor it is for; its square stays well inside float32'),
-    'frontend.ekf_gyro_sd': (100.0, 'far beyond any sensor it is for; its square stays well inside float32'),
-    'frontend.ekf_bias_walk': (100.0, 'far beyond any sensor it is for; its square stays well inside float32'),
-    'frontend.ekf_gate': (1000000.0, 'a squared distance; 1e6 accepts every fix a sensor could give'),
-    'frontend.ekf_pos0_sd': (100.0, 'far beyond any sensor it is for; its square stays well inside float32'),
-    'frontend.ekf_theta0_sd': (100.0, 'far beyond any sensor it is for; its square stays well inside float32'),
-    'frontend.ekf_bias0_sd': (100.0, 'far beyond any sensor it is for; its square stays well inside float32'),
-    'pwm.deadband': (1.0, 'a fraction of full scale'),
+#: each parameter's range, from its rule `lo <= p <= hi` (`<` where open), with its reason:
+#: the failsafes' limits and every gain's and physical constant's
+RANGES = {
+    'Ts': Range(0.0001, False, 0.1, False,
+                "s: long enough for a step, short enough that a 50 ms timeout still counts; a board's own period must also match (SET_PARAMS)"),
+    'kx': Range(0.001, False, 100.0, False,
+                "1/s: positive for eq. 13's Lyapunov argument; at 100 a 0.2 m error already asks 20 m/s, the speed-error bound's limit; below 1e-3 it corrects nothing within a run"),
+    'ky': Range(0.001, False, 1000.0, False,
+                "1/m^2: positive for eq. 13's Lyapunov argument; at 1000 a 0.1 m lateral error at 0.4 m/s already asks 40 rad/s, near the turn-rate-error bound; below 1e-3 it corrects nothing within a run"),
+    'ktheta': Range(0.001, False, 1000.0, False,
+                "m^2/s: positive for eq. 13's Lyapunov argument; ky ktheta is the heading error's rate (1/s); the range of ky"),
+    'tau_max': Range(0.001, False, 1000.0, False,
+                "N m at full duty: from a pager motor's stall torque (1e-3) to a large hub motor's (the paper's robot: 3.348); inf: no saturation, the ideal torque of the paper's simulation. A duty is tau / tau_max: 1e-40 made every torque full duty"),
+    'safety.max_position_error': Range(0.0, True, 100.0, False,
+                'beyond any area UWB anchors cover; no accepted configuration switches a failsafe off'),
+    'safety.max_v_error': Range(0.0, True, 20.0, False,
+                'twice the fastest wheeled robot this controller is for'),
+    'safety.max_omega_error': Range(0.0, True, 50.0, False,
+                'about 8 turns per second'),
+    'emf_duty': Range(0.0, False, 1.0, False,
+                'duty per rad/s of wheel speed; 0: no back-EMF feedforward'),
+    'v.R': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'v.alpha1': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'v.alpha2': Range(1e-06, False, 100000000.0, False,
+                "1/s^2: the square of the rates' range (1e-3 to 1e4 1/s)"),
+    'v.eps': Range(0.001, False, 10000.0, False,
+                '1/s: g(t) = (2/pi) atan(eps t) rises over 1/eps seconds: from 17 minutes to the shortest period'),
+    'v.b0': Range(0.001, False, 100000.0, False,
+                "the plant's input gain, 1/(m r) for v and b/((J - m d^2) r) for omega: from a tonne on 1 m wheels (1e-3) to 100 g on 1 cm wheels (1e3 for v, about 5e4 for omega); the law divides by it, and 1e-40 made every command full duty"),
+    'v.k1': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'v.k2': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'v.k3': Range(0.001, False, 10000.0, False,
+                'the switching gain, m/s^2 (rad/s^2 for omega): the largest disturbance it rejects; positive (Table 1), up to a thousand g'),
+    'v.sigma': Range(1e-06, False, 10.0, False,
+                "fal's linear zone (m/s, rad/s for omega): fal divides by sigma^(1 - rho), at most 1e6; beyond 10 the zone holds every error a run should see"),
+    'v.rho': Range(0.01, False, 0.99, False,
+                "fal's exponent, strictly between a sign (0) and linear (1); ADRC's are 0.25 to 0.75"),
+    'v.kp': Range(0.001, False, 10000.0, False,
+                "the PI baseline's proportional gain; 1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run"),
+    'v.ki': Range(0.0, False, 100000000.0, False,
+                "1/s^2: the PI baseline's integral gain, the square of the rates' top; 0: a P loop"),
+    'v.phi': Range(0.0, False, 100.0, False,
+                "the ISMC's boundary layer (m/s, rad/s for omega); 0: the paper's k3 sign(s); at 100 it already holds every error the divergence bounds accept (20 m/s, 50 rad/s)"),
+    'omega.R': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'omega.alpha1': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'omega.alpha2': Range(1e-06, False, 100000000.0, False,
+                "1/s^2: the square of the rates' range (1e-3 to 1e4 1/s)"),
+    'omega.eps': Range(0.001, False, 10000.0, False,
+                '1/s: g(t) = (2/pi) atan(eps t) rises over 1/eps seconds: from 17 minutes to the shortest period'),
+    'omega.b0': Range(0.001, False, 100000.0, False,
+                "the plant's input gain, 1/(m r) for v and b/((J - m d^2) r) for omega: from a tonne on 1 m wheels (1e-3) to 100 g on 1 cm wheels (1e3 for v, about 5e4 for omega); the law divides by it, and 1e-40 made every command full duty"),
+    'omega.k1': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'omega.k2': Range(0.001, False, 10000.0, False,
+                '1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run'),
+    'omega.k3': Range(0.001, False, 10000.0, False,
+                'the switching gain, m/s^2 (rad/s^2 for omega): the largest disturbance it rejects; positive (Table 1), up to a thousand g'),
+    'omega.sigma': Range(1e-06, False, 10.0, False,
+                "fal's linear zone (m/s, rad/s for omega): fal divides by sigma^(1 - rho), at most 1e6; beyond 10 the zone holds every error a run should see"),
+    'omega.rho': Range(0.01, False, 0.99, False,
+                "fal's exponent, strictly between a sign (0) and linear (1); ADRC's are 0.25 to 0.75"),
+    'omega.kp': Range(0.001, False, 10000.0, False,
+                "the PI baseline's proportional gain; 1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run"),
+    'omega.ki': Range(0.0, False, 100000000.0, False,
+                "1/s^2: the PI baseline's integral gain, the square of the rates' top; 0: a P loop"),
+    'omega.phi': Range(0.0, False, 100.0, False,
+                "the ISMC's boundary layer (m/s, rad/s for omega); 0: the paper's k3 sign(s); at 100 it already holds every error the divergence bounds accept (20 m/s, 50 rad/s)"),
+    'frontend.wheel_radius': Range(0.005, False, 1.0, False,
+                'm: from a 1 cm wheel to a 2 m one; odometry scales by it'),
+    'frontend.half_track': Range(0.01, False, 2.0, False,
+                'm: from a 2 cm track to a 4 m one; odometry divides by it'),
+    'frontend.cpr': Range(1.0, False, 65535.0, False,
+                'a u16 on the wire'),
+    'frontend.enc_timeout': Range(0.0, True, 1.0, False,
+                's: a robot at 1 m/s may drive at most 1 m on stale wheel speeds'),
+    'frontend.imu_timeout': Range(0.0, True, 1.0, False,
+                's: the heading integrates the gyro, a second of dead reckoning at most'),
+    'frontend.mag_timeout': Range(0.0, True, 5.0, False,
+                's: the heading correction is slow; five seconds without it'),
+    'frontend.uwb_timeout': Range(0.0, True, 5.0, False,
+                's: five seconds of position without a fix'),
+    'frontend.uwb_max_age': Range(0.0, True, 5.0, False,
+                's: a fix older than five seconds is no position'),
+    'frontend.gyro_calib_samples': Range(1.0, False, 4096.0, False,
+                'a u16 on the wire; 4096 samples are seconds of standstill'),
+    'frontend.mag_gain': Range(0.0, False, 1.0, False,
+                'a complementary gain; 0: off'),
+    'frontend.mag_north': Range(-6.2832, False, 6.2832, False,
+                'rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off)'),
+    'frontend.uwb_margin': Range(0.001, False, 100.0, False,
+                "m: the range checks' slack, from a millimetre (below any UWB's resolution) to the largest area the position bound allows"),
+    'frontend.uwb_consistency': Range(0.001, False, 100.0, False,
+                'm: a residual bound, from a millimetre to the largest area the position bound allows'),
+    'frontend.uwb_gain': Range(0.0, True, 1.0, False,
+                'a complementary gain; 1: raw UWB (the paper)'),
+    'frontend.ekf_uwb_sd': Range(1e-06, False, 100.0, False,
+                'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.ekf_speed_sd': Range(1e-06, False, 100.0, False,
+                'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.ekf_gyro_sd': Range(1e-06, False, 100.0, False,
+                'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.ekf_bias_walk': Range(1e-06, False, 100.0, False,
+                'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.ekf_gate': Range(0.01, False, 1000000.0, False,
+                'a squared distance (two degrees of freedom): below 0.01 it refuses 99.5 % of good fixes; 1e6 accepts every fix a sensor could give'),
+    'frontend.ekf_pos0_sd': Range(1e-06, False, 100.0, False,
+                'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.ekf_theta0_sd': Range(1e-06, False, 100.0, False,
+                'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.ekf_bias0_sd': Range(1e-06, False, 100.0, False,
+                'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.x0': Range(-1000.0, False, 1000.0, False,
+                'm: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room'),
+    'frontend.y0': Range(-1000.0, False, 1000.0, False,
+                'm: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room'),
+    'frontend.theta0': Range(-6.2832, False, 6.2832, False,
+                'rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off)'),
+    'pwm.arr': Range(1.0, False, 65535.0, False,
+                "the timer's auto-reload register is 16 bits"),
+    'pwm.deadband': Range(0.0, False, 1.0, True,
+                'a fraction of full scale'),
+    'reference.x0': Range(-1000.0, False, 1000.0, False,
+                'm: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room'),
+    'reference.y0': Range(-1000.0, False, 1000.0, False,
+                'm: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room'),
+    'reference.theta0': Range(-6.2832, False, 6.2832, False,
+                'rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off)'),
+    'reference.v': Range(-10.0, False, 10.0, False,
+                'm/s: the fastest wheeled robot this controller is for, either way (the speed-error bound is twice it)'),
+    'reference.omega': Range(-25.0, False, 25.0, False,
+                'rad/s: four turns a second either way, half the turn-rate-error bound'),
+    'reference.omega0': Range(-25.0, False, 25.0, False,
+                'rad/s: four turns a second either way, half the turn-rate-error bound'),
+    'reference.period': Range(1.0, False, 86400.0, False,
+                's: a figure-eight a robot can drive takes a second at least, and one longer than a day is no figure a run shows; with Ts <= 0.1 it keeps t / period below 2^31, whose integer part the phase takes (a period of 1e-30 overflowed it: undefined behaviour the application fuzzer found)'),
+    'reference.side': Range(0.01, False, 1000.0, False,
+                "m: from a centimetre to the positions' range"),
+    'reference.turn_rate': Range(0.01, False, 25.0, False,
+                "rad/s: the corners' durations divide by it; up to the reference's turn rates"),
 }
 #: what a Python value that is no choice becomes in the C core: refused there too
 NOT_A_CHOICE = 255
@@ -439,14 +567,14 @@ def controller_rules(cfg, c):
     evaluated in dtype c."""
     yield 'Ts', cfg.Ts, bool(c(0.0001) <= c(cfg.Ts) <= c(0.1)), \
         "1e-4 <= Ts <= 0.1 (s: long enough for a step, short enough that a 50 ms timeout still counts; a board's own period must also match (SET_PARAMS))"
-    yield 'kx', cfg.kx, (bool(c(cfg.kx) > c(0)) and bool(np.isfinite(c(cfg.kx)))), \
-        "kx > 0 and finite(kx) (the outer loop's Lyapunov argument (eq. 13) needs every gain positive)"
-    yield 'ky', cfg.ky, (bool(c(cfg.ky) > c(0)) and bool(np.isfinite(c(cfg.ky)))), \
-        "ky > 0 and finite(ky) (the outer loop's Lyapunov argument (eq. 13) needs every gain positive)"
-    yield 'ktheta', cfg.ktheta, (bool(c(cfg.ktheta) > c(0)) and bool(np.isfinite(c(cfg.ktheta)))), \
-        "ktheta > 0 and finite(ktheta) (the outer loop's Lyapunov argument (eq. 13) needs every gain positive)"
-    yield 'tau_max', cfg.tau_max, bool(c(cfg.tau_max) > c(0)), \
-        'tau_max > 0 (inf: no saturation)'
+    yield 'kx', cfg.kx, bool(c(0.001) <= c(cfg.kx) <= c(100)), \
+        "0.001 <= kx <= 100 (1/s: positive for eq. 13's Lyapunov argument; at 100 a 0.2 m error already asks 20 m/s, the speed-error bound's limit; below 1e-3 it corrects nothing within a run)"
+    yield 'ky', cfg.ky, bool(c(0.001) <= c(cfg.ky) <= c(1000)), \
+        "0.001 <= ky <= 1000 (1/m^2: positive for eq. 13's Lyapunov argument; at 1000 a 0.1 m lateral error at 0.4 m/s already asks 40 rad/s, near the turn-rate-error bound; below 1e-3 it corrects nothing within a run)"
+    yield 'ktheta', cfg.ktheta, bool(c(0.001) <= c(cfg.ktheta) <= c(1000)), \
+        "0.001 <= ktheta <= 1000 (m^2/s: positive for eq. 13's Lyapunov argument; ky ktheta is the heading error's rate (1/s); the range of ky)"
+    yield 'tau_max', cfg.tau_max, (bool(c(0.001) <= c(cfg.tau_max) <= c(1000)) or (bool(c(cfg.tau_max) > c(1000)) and (not bool(np.isfinite(c(cfg.tau_max)))))), \
+        "0.001 <= tau_max <= 1000 or (tau_max > 1000 and not finite(tau_max)) (N m at full duty: from a pager motor's stall torque (1e-3) to a large hub motor's (the paper's robot: 3.348); inf: no saturation, the ideal torque of the paper's simulation. A duty is tau / tau_max: 1e-40 made every torque full duty)"
     yield 'safety.max_position_error', cfg.safety.max_position_error, bool(c(0) < c(cfg.safety.max_position_error) <= c(100)), \
         '0 < safety.max_position_error <= 100 (beyond any area UWB anchors cover; no accepted configuration switches a failsafe off)'
     yield 'safety.max_v_error', cfg.safety.max_v_error, bool(c(0) < c(cfg.safety.max_v_error) <= c(20)), \
@@ -461,78 +589,78 @@ def controller_rules(cfg, c):
         'saturation is one of wheel, direction (the limiters the core has)'
     yield 'emf_duty', cfg.emf_duty, bool(c(0) <= c(cfg.emf_duty) <= c(1)), \
         '0 <= emf_duty <= 1 (duty per rad/s of wheel speed; 0: no back-EMF feedforward)'
-    yield 'v.R', cfg.v.R, (bool(c(cfg.v.R) > c(0)) and bool(np.isfinite(c(cfg.v.R)))), \
-        "v.R > 0 and finite(v.R) (Table 1's gains are positive)"
-    yield 'v.alpha1', cfg.v.alpha1, (bool(c(cfg.v.alpha1) > c(0)) and bool(np.isfinite(c(cfg.v.alpha1)))), \
-        "v.alpha1 > 0 and finite(v.alpha1) (Table 1's gains are positive)"
-    yield 'v.alpha2', cfg.v.alpha2, (bool(c(cfg.v.alpha2) > c(0)) and bool(np.isfinite(c(cfg.v.alpha2)))), \
-        "v.alpha2 > 0 and finite(v.alpha2) (Table 1's gains are positive)"
-    yield 'v.eps', cfg.v.eps, (bool(c(cfg.v.eps) > c(0)) and bool(np.isfinite(c(cfg.v.eps)))), \
-        "v.eps > 0 and finite(v.eps) (Table 1's gains are positive)"
-    yield 'v.b0', cfg.v.b0, (bool(c(cfg.v.b0) > c(0)) and bool(np.isfinite(c(cfg.v.b0)))), \
-        'v.b0 > 0 and finite(v.b0) (the control law divides by it)'
-    yield 'v.k1', cfg.v.k1, (bool(c(cfg.v.k1) > c(0)) and bool(np.isfinite(c(cfg.v.k1)))), \
-        "v.k1 > 0 and finite(v.k1) (Table 1's gains are positive)"
-    yield 'v.k2', cfg.v.k2, (bool(c(cfg.v.k2) > c(0)) and bool(np.isfinite(c(cfg.v.k2)))), \
-        "v.k2 > 0 and finite(v.k2) (Table 1's gains are positive)"
-    yield 'v.k3', cfg.v.k3, (bool(c(cfg.v.k3) > c(0)) and bool(np.isfinite(c(cfg.v.k3)))), \
-        "v.k3 > 0 and finite(v.k3) (Table 1's gains are positive)"
-    yield 'v.sigma', cfg.v.sigma, (bool(c(cfg.v.sigma) > c(0)) and bool(np.isfinite(c(cfg.v.sigma)))), \
-        'v.sigma > 0 and finite(v.sigma) (fal divides by a power of it)'
-    yield 'v.rho', cfg.v.rho, bool(c(0) < c(cfg.v.rho) < c(1)), \
-        "0 < v.rho < 1 (fal's exponent)"
+    yield 'v.R', cfg.v.R, bool(c(0.001) <= c(cfg.v.R) <= c(10000.0)), \
+        '0.001 <= v.R <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'v.alpha1', cfg.v.alpha1, bool(c(0.001) <= c(cfg.v.alpha1) <= c(10000.0)), \
+        '0.001 <= v.alpha1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'v.alpha2', cfg.v.alpha2, bool(c(1e-06) <= c(cfg.v.alpha2) <= c(100000000.0)), \
+        "1e-6 <= v.alpha2 <= 1e8 (1/s^2: the square of the rates' range (1e-3 to 1e4 1/s))"
+    yield 'v.eps', cfg.v.eps, bool(c(0.001) <= c(cfg.v.eps) <= c(10000.0)), \
+        '0.001 <= v.eps <= 1e4 (1/s: g(t) = (2/pi) atan(eps t) rises over 1/eps seconds: from 17 minutes to the shortest period)'
+    yield 'v.b0', cfg.v.b0, bool(c(0.001) <= c(cfg.v.b0) <= c(100000.0)), \
+        "0.001 <= v.b0 <= 1e5 (the plant's input gain, 1/(m r) for v and b/((J - m d^2) r) for omega: from a tonne on 1 m wheels (1e-3) to 100 g on 1 cm wheels (1e3 for v, about 5e4 for omega); the law divides by it, and 1e-40 made every command full duty)"
+    yield 'v.k1', cfg.v.k1, bool(c(0.001) <= c(cfg.v.k1) <= c(10000.0)), \
+        '0.001 <= v.k1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'v.k2', cfg.v.k2, bool(c(0.001) <= c(cfg.v.k2) <= c(10000.0)), \
+        '0.001 <= v.k2 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'v.k3', cfg.v.k3, bool(c(0.001) <= c(cfg.v.k3) <= c(10000.0)), \
+        '0.001 <= v.k3 <= 1e4 (the switching gain, m/s^2 (rad/s^2 for omega): the largest disturbance it rejects; positive (Table 1), up to a thousand g)'
+    yield 'v.sigma', cfg.v.sigma, bool(c(1e-06) <= c(cfg.v.sigma) <= c(10)), \
+        "1e-6 <= v.sigma <= 10 (fal's linear zone (m/s, rad/s for omega): fal divides by sigma^(1 - rho), at most 1e6; beyond 10 the zone holds every error a run should see)"
+    yield 'v.rho', cfg.v.rho, bool(c(0.01) <= c(cfg.v.rho) <= c(0.99)), \
+        "0.01 <= v.rho <= 0.99 (fal's exponent, strictly between a sign (0) and linear (1); ADRC's are 0.25 to 0.75)"
     yield 'v.alpha2', cfg.v.alpha2, bool(c(cfg.v.alpha2) > c(0.75) * c(cfg.v.alpha1) * c(cfg.v.alpha1)), \
         f'v.alpha2 > 0.75 * v.alpha1 * v.alpha1 (0.75 * v.alpha1 * v.alpha1 = {float(c(0.75) * c(cfg.v.alpha1) * c(cfg.v.alpha1)):g}; Theorem 3)'
     yield 'v.R', cfg.v.R, bool(c(cfg.v.R) * c(cfg.Ts) < c(1)), \
         f'v.R * Ts < 1 (v.R * Ts = {float(c(cfg.v.R) * c(cfg.Ts)):g}; forward-Euler stability of the TD)'
     yield 'v.alpha1', cfg.v.alpha1, bool(c(cfg.v.alpha1) * c(cfg.Ts) < c(2)), \
         f"v.alpha1 * Ts < 2 (v.alpha1 * Ts = {float(c(cfg.v.alpha1) * c(cfg.Ts)):g}; forward-Euler stability of the ESO's linear term)"
-    yield 'v.kp', cfg.v.kp, (bool(c(cfg.v.kp) > c(0)) and bool(np.isfinite(c(cfg.v.kp)))), \
-        "v.kp > 0 and finite(v.kp) (the PI baseline's proportional gain)"
-    yield 'v.ki', cfg.v.ki, (bool(c(cfg.v.ki) >= c(0)) and bool(np.isfinite(c(cfg.v.ki)))), \
-        "v.ki >= 0 and finite(v.ki) (the PI baseline's integral gain; 0: a P loop)"
-    yield 'v.phi', cfg.v.phi, (bool(c(cfg.v.phi) >= c(0)) and bool(np.isfinite(c(cfg.v.phi)))), \
-        "v.phi >= 0 and finite(v.phi) (0: the paper's k3 sign(s))"
+    yield 'v.kp', cfg.v.kp, bool(c(0.001) <= c(cfg.v.kp) <= c(10000.0)), \
+        "0.001 <= v.kp <= 1e4 (the PI baseline's proportional gain; 1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)"
+    yield 'v.ki', cfg.v.ki, bool(c(0) <= c(cfg.v.ki) <= c(100000000.0)), \
+        "0 <= v.ki <= 1e8 (1/s^2: the PI baseline's integral gain, the square of the rates' top; 0: a P loop)"
+    yield 'v.phi', cfg.v.phi, bool(c(0) <= c(cfg.v.phi) <= c(100)), \
+        "0 <= v.phi <= 100 (the ISMC's boundary layer (m/s, rad/s for omega); 0: the paper's k3 sign(s); at 100 it already holds every error the divergence bounds accept (20 m/s, 50 rad/s))"
     yield 'v.phi', cfg.v.phi, (not bool(c(cfg.v.phi) > c(0))) or _custom.boundary_layer(cfg, c, 'v'), \
         'boundary_layer() when v.phi > 0 ((k2 + k1/sigma^(1-rho) + k3/phi)*Ts < 2: in the layer the error feeds back through k2 s, k1 fal(e) and k3 s/phi, and forward Euler of de/dt = -G e is stable only for G Ts < 2)'
-    yield 'omega.R', cfg.omega.R, (bool(c(cfg.omega.R) > c(0)) and bool(np.isfinite(c(cfg.omega.R)))), \
-        "omega.R > 0 and finite(omega.R) (Table 1's gains are positive)"
-    yield 'omega.alpha1', cfg.omega.alpha1, (bool(c(cfg.omega.alpha1) > c(0)) and bool(np.isfinite(c(cfg.omega.alpha1)))), \
-        "omega.alpha1 > 0 and finite(omega.alpha1) (Table 1's gains are positive)"
-    yield 'omega.alpha2', cfg.omega.alpha2, (bool(c(cfg.omega.alpha2) > c(0)) and bool(np.isfinite(c(cfg.omega.alpha2)))), \
-        "omega.alpha2 > 0 and finite(omega.alpha2) (Table 1's gains are positive)"
-    yield 'omega.eps', cfg.omega.eps, (bool(c(cfg.omega.eps) > c(0)) and bool(np.isfinite(c(cfg.omega.eps)))), \
-        "omega.eps > 0 and finite(omega.eps) (Table 1's gains are positive)"
-    yield 'omega.b0', cfg.omega.b0, (bool(c(cfg.omega.b0) > c(0)) and bool(np.isfinite(c(cfg.omega.b0)))), \
-        'omega.b0 > 0 and finite(omega.b0) (the control law divides by it)'
-    yield 'omega.k1', cfg.omega.k1, (bool(c(cfg.omega.k1) > c(0)) and bool(np.isfinite(c(cfg.omega.k1)))), \
-        "omega.k1 > 0 and finite(omega.k1) (Table 1's gains are positive)"
-    yield 'omega.k2', cfg.omega.k2, (bool(c(cfg.omega.k2) > c(0)) and bool(np.isfinite(c(cfg.omega.k2)))), \
-        "omega.k2 > 0 and finite(omega.k2) (Table 1's gains are positive)"
-    yield 'omega.k3', cfg.omega.k3, (bool(c(cfg.omega.k3) > c(0)) and bool(np.isfinite(c(cfg.omega.k3)))), \
-        "omega.k3 > 0 and finite(omega.k3) (Table 1's gains are positive)"
-    yield 'omega.sigma', cfg.omega.sigma, (bool(c(cfg.omega.sigma) > c(0)) and bool(np.isfinite(c(cfg.omega.sigma)))), \
-        'omega.sigma > 0 and finite(omega.sigma) (fal divides by a power of it)'
-    yield 'omega.rho', cfg.omega.rho, bool(c(0) < c(cfg.omega.rho) < c(1)), \
-        "0 < omega.rho < 1 (fal's exponent)"
+    yield 'omega.R', cfg.omega.R, bool(c(0.001) <= c(cfg.omega.R) <= c(10000.0)), \
+        '0.001 <= omega.R <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'omega.alpha1', cfg.omega.alpha1, bool(c(0.001) <= c(cfg.omega.alpha1) <= c(10000.0)), \
+        '0.001 <= omega.alpha1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'omega.alpha2', cfg.omega.alpha2, bool(c(1e-06) <= c(cfg.omega.alpha2) <= c(100000000.0)), \
+        "1e-6 <= omega.alpha2 <= 1e8 (1/s^2: the square of the rates' range (1e-3 to 1e4 1/s))"
+    yield 'omega.eps', cfg.omega.eps, bool(c(0.001) <= c(cfg.omega.eps) <= c(10000.0)), \
+        '0.001 <= omega.eps <= 1e4 (1/s: g(t) = (2/pi) atan(eps t) rises over 1/eps seconds: from 17 minutes to the shortest period)'
+    yield 'omega.b0', cfg.omega.b0, bool(c(0.001) <= c(cfg.omega.b0) <= c(100000.0)), \
+        "0.001 <= omega.b0 <= 1e5 (the plant's input gain, 1/(m r) for v and b/((J - m d^2) r) for omega: from a tonne on 1 m wheels (1e-3) to 100 g on 1 cm wheels (1e3 for v, about 5e4 for omega); the law divides by it, and 1e-40 made every command full duty)"
+    yield 'omega.k1', cfg.omega.k1, bool(c(0.001) <= c(cfg.omega.k1) <= c(10000.0)), \
+        '0.001 <= omega.k1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'omega.k2', cfg.omega.k2, bool(c(0.001) <= c(cfg.omega.k2) <= c(10000.0)), \
+        '0.001 <= omega.k2 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
+    yield 'omega.k3', cfg.omega.k3, bool(c(0.001) <= c(cfg.omega.k3) <= c(10000.0)), \
+        '0.001 <= omega.k3 <= 1e4 (the switching gain, m/s^2 (rad/s^2 for omega): the largest disturbance it rejects; positive (Table 1), up to a thousand g)'
+    yield 'omega.sigma', cfg.omega.sigma, bool(c(1e-06) <= c(cfg.omega.sigma) <= c(10)), \
+        "1e-6 <= omega.sigma <= 10 (fal's linear zone (m/s, rad/s for omega): fal divides by sigma^(1 - rho), at most 1e6; beyond 10 the zone holds every error a run should see)"
+    yield 'omega.rho', cfg.omega.rho, bool(c(0.01) <= c(cfg.omega.rho) <= c(0.99)), \
+        "0.01 <= omega.rho <= 0.99 (fal's exponent, strictly between a sign (0) and linear (1); ADRC's are 0.25 to 0.75)"
     yield 'omega.alpha2', cfg.omega.alpha2, bool(c(cfg.omega.alpha2) > c(0.75) * c(cfg.omega.alpha1) * c(cfg.omega.alpha1)), \
         f'omega.alpha2 > 0.75 * omega.alpha1 * omega.alpha1 (0.75 * omega.alpha1 * omega.alpha1 = {float(c(0.75) * c(cfg.omega.alpha1) * c(cfg.omega.alpha1)):g}; Theorem 3)'
     yield 'omega.R', cfg.omega.R, bool(c(cfg.omega.R) * c(cfg.Ts) < c(1)), \
         f'omega.R * Ts < 1 (omega.R * Ts = {float(c(cfg.omega.R) * c(cfg.Ts)):g}; forward-Euler stability of the TD)'
     yield 'omega.alpha1', cfg.omega.alpha1, bool(c(cfg.omega.alpha1) * c(cfg.Ts) < c(2)), \
         f"omega.alpha1 * Ts < 2 (omega.alpha1 * Ts = {float(c(cfg.omega.alpha1) * c(cfg.Ts)):g}; forward-Euler stability of the ESO's linear term)"
-    yield 'omega.kp', cfg.omega.kp, (bool(c(cfg.omega.kp) > c(0)) and bool(np.isfinite(c(cfg.omega.kp)))), \
-        "omega.kp > 0 and finite(omega.kp) (the PI baseline's proportional gain)"
-    yield 'omega.ki', cfg.omega.ki, (bool(c(cfg.omega.ki) >= c(0)) and bool(np.isfinite(c(cfg.omega.ki)))), \
-        "omega.ki >= 0 and finite(omega.ki) (the PI baseline's integral gain; 0: a P loop)"
-    yield 'omega.phi', cfg.omega.phi, (bool(c(cfg.omega.phi) >= c(0)) and bool(np.isfinite(c(cfg.omega.phi)))), \
-        "omega.phi >= 0 and finite(omega.phi) (0: the paper's k3 sign(s))"
+    yield 'omega.kp', cfg.omega.kp, bool(c(0.001) <= c(cfg.omega.kp) <= c(10000.0)), \
+        "0.001 <= omega.kp <= 1e4 (the PI baseline's proportional gain; 1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)"
+    yield 'omega.ki', cfg.omega.ki, bool(c(0) <= c(cfg.omega.ki) <= c(100000000.0)), \
+        "0 <= omega.ki <= 1e8 (1/s^2: the PI baseline's integral gain, the square of the rates' top; 0: a P loop)"
+    yield 'omega.phi', cfg.omega.phi, bool(c(0) <= c(cfg.omega.phi) <= c(100)), \
+        "0 <= omega.phi <= 100 (the ISMC's boundary layer (m/s, rad/s for omega); 0: the paper's k3 sign(s); at 100 it already holds every error the divergence bounds accept (20 m/s, 50 rad/s))"
     yield 'omega.phi', cfg.omega.phi, (not bool(c(cfg.omega.phi) > c(0))) or _custom.boundary_layer(cfg, c, 'omega'), \
         'boundary_layer() when omega.phi > 0 ((k2 + k1/sigma^(1-rho) + k3/phi)*Ts < 2: in the layer the error feeds back through k2 s, k1 fal(e) and k3 s/phi, and forward Euler of de/dt = -G e is stable only for G Ts < 2)'
-    yield 'frontend.wheel_radius', cfg.frontend.wheel_radius, (bool(c(cfg.frontend.wheel_radius) > c(0)) and bool(np.isfinite(c(cfg.frontend.wheel_radius)))), \
-        'frontend.wheel_radius > 0 and finite(frontend.wheel_radius) (odometry scales by it)'
-    yield 'frontend.half_track', cfg.frontend.half_track, (bool(c(cfg.frontend.half_track) > c(0)) and bool(np.isfinite(c(cfg.frontend.half_track)))), \
-        'frontend.half_track > 0 and finite(frontend.half_track) (odometry divides by it)'
+    yield 'frontend.wheel_radius', cfg.frontend.wheel_radius, bool(c(0.005) <= c(cfg.frontend.wheel_radius) <= c(1)), \
+        '0.005 <= frontend.wheel_radius <= 1 (m: from a 1 cm wheel to a 2 m one; odometry scales by it)'
+    yield 'frontend.half_track', cfg.frontend.half_track, bool(c(0.01) <= c(cfg.frontend.half_track) <= c(2)), \
+        '0.01 <= frontend.half_track <= 2 (m: from a 2 cm track to a 4 m one; odometry divides by it)'
     yield 'frontend.cpr', cfg.frontend.cpr, (isinstance(cfg.frontend.cpr, int) and bool(1 <= cfg.frontend.cpr <= 65535)), \
         'integer(frontend.cpr) and 1 <= frontend.cpr <= 65535 (a u16 on the wire)'
     yield 'frontend.enc_sign_L', cfg.frontend.enc_sign_L, cfg.frontend.enc_sign_L in (-1, 1), \
@@ -555,44 +683,46 @@ def controller_rules(cfg, c):
         'integer(frontend.gyro_calib_samples) and 1 <= frontend.gyro_calib_samples <= 4096 (a u16 on the wire; 4096 samples are seconds of standstill)'
     yield 'frontend.mag_gain', cfg.frontend.mag_gain, bool(c(0) <= c(cfg.frontend.mag_gain) <= c(1)), \
         '0 <= frontend.mag_gain <= 1 (a complementary gain; 0: off)'
-    yield 'frontend.mag_north', cfg.frontend.mag_north, bool(np.isfinite(c(cfg.frontend.mag_north))), \
-        'finite(frontend.mag_north) (an angle)'
+    yield 'frontend.mag_north', cfg.frontend.mag_north, bool(c(-6.2832) <= c(cfg.frontend.mag_north) <= c(6.2832)), \
+        '-6.2832 <= frontend.mag_north <= 6.2832 (rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off))'
     yield 'frontend.anchors', cfg.frontend.anchors, _custom.anchors_span(cfg, c), \
-        'anchors_span() (three finite anchors, not collinear (|det| >= 0.01 m^2): trilateration needs a triangle)'
-    yield 'frontend.uwb_margin', cfg.frontend.uwb_margin, (bool(c(cfg.frontend.uwb_margin) > c(0)) and bool(np.isfinite(c(cfg.frontend.uwb_margin)))), \
-        "frontend.uwb_margin > 0 and finite(frontend.uwb_margin) (the range checks' slack)"
-    yield 'frontend.uwb_consistency', cfg.frontend.uwb_consistency, (bool(c(cfg.frontend.uwb_consistency) > c(0)) and bool(np.isfinite(c(cfg.frontend.uwb_consistency)))), \
-        'frontend.uwb_consistency > 0 and finite(frontend.uwb_consistency) (a residual bound)'
+        "anchors_span() (three anchors within +-1000 m (the positions' range), not collinear (|det| >= 0.01 m^2): trilateration needs a triangle)"
+    yield 'frontend.uwb_margin', cfg.frontend.uwb_margin, bool(c(0.001) <= c(cfg.frontend.uwb_margin) <= c(100)), \
+        "0.001 <= frontend.uwb_margin <= 100 (m: the range checks' slack, from a millimetre (below any UWB's resolution) to the largest area the position bound allows)"
+    yield 'frontend.uwb_consistency', cfg.frontend.uwb_consistency, bool(c(0.001) <= c(cfg.frontend.uwb_consistency) <= c(100)), \
+        '0.001 <= frontend.uwb_consistency <= 100 (m: a residual bound, from a millimetre to the largest area the position bound allows)'
     yield 'frontend.uwb_gain', cfg.frontend.uwb_gain, bool(c(0) < c(cfg.frontend.uwb_gain) <= c(1)), \
         '0 < frontend.uwb_gain <= 1 (a complementary gain; 1: raw UWB (the paper))'
     yield 'frontend.estimator', cfg.frontend.estimator, cfg.frontend.estimator in CHOICES['frontend.estimator'], \
         'frontend.estimator is one of complementary, ekf (the estimators the core has)'
+    yield 'frontend.odometry', cfg.frontend.odometry, cfg.frontend.odometry in (False, True), \
+        'boolean(frontend.odometry) (a bool is 0 or 1: a board stores and echoes what it accepts, and 255 is neither)'
     yield 'frontend.odometry', cfg.frontend.odometry, (not bool(cfg.frontend.estimator == 'ekf')) or bool(cfg.frontend.odometry), \
         "frontend.odometry when frontend.estimator == 'ekf' (the EKF predicts with it)"
-    yield 'frontend.ekf_uwb_sd', cfg.frontend.ekf_uwb_sd, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_uwb_sd) <= c(100)), \
-        "0 < frontend.ekf_uwb_sd <= 100 when frontend.estimator == 'ekf' (far beyond any sensor it is for; its square stays well inside float32)"
-    yield 'frontend.ekf_speed_sd', cfg.frontend.ekf_speed_sd, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_speed_sd) <= c(100)), \
-        "0 < frontend.ekf_speed_sd <= 100 when frontend.estimator == 'ekf' (far beyond any sensor it is for; its square stays well inside float32)"
-    yield 'frontend.ekf_gyro_sd', cfg.frontend.ekf_gyro_sd, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_gyro_sd) <= c(100)), \
-        "0 < frontend.ekf_gyro_sd <= 100 when frontend.estimator == 'ekf' (far beyond any sensor it is for; its square stays well inside float32)"
-    yield 'frontend.ekf_bias_walk', cfg.frontend.ekf_bias_walk, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_bias_walk) <= c(100)), \
-        "0 < frontend.ekf_bias_walk <= 100 when frontend.estimator == 'ekf' (far beyond any sensor it is for; its square stays well inside float32)"
-    yield 'frontend.ekf_gate', cfg.frontend.ekf_gate, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_gate) <= c(1000000.0)), \
-        "0 < frontend.ekf_gate <= 1e6 when frontend.estimator == 'ekf' (a squared distance; 1e6 accepts every fix a sensor could give)"
-    yield 'frontend.ekf_pos0_sd', cfg.frontend.ekf_pos0_sd, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_pos0_sd) <= c(100)), \
-        "0 < frontend.ekf_pos0_sd <= 100 when frontend.estimator == 'ekf' (far beyond any sensor it is for; its square stays well inside float32)"
-    yield 'frontend.ekf_theta0_sd', cfg.frontend.ekf_theta0_sd, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_theta0_sd) <= c(100)), \
-        "0 < frontend.ekf_theta0_sd <= 100 when frontend.estimator == 'ekf' (far beyond any sensor it is for; its square stays well inside float32)"
-    yield 'frontend.ekf_bias0_sd', cfg.frontend.ekf_bias0_sd, (not bool(cfg.frontend.estimator == 'ekf')) or bool(c(0) < c(cfg.frontend.ekf_bias0_sd) <= c(100)), \
-        "0 < frontend.ekf_bias0_sd <= 100 when frontend.estimator == 'ekf' (far beyond any sensor it is for; its square stays well inside float32)"
+    yield 'frontend.ekf_uwb_sd', cfg.frontend.ekf_uwb_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_uwb_sd) <= c(100)), \
+        '1e-6 <= frontend.ekf_uwb_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
+    yield 'frontend.ekf_speed_sd', cfg.frontend.ekf_speed_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_speed_sd) <= c(100)), \
+        '1e-6 <= frontend.ekf_speed_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
+    yield 'frontend.ekf_gyro_sd', cfg.frontend.ekf_gyro_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_gyro_sd) <= c(100)), \
+        '1e-6 <= frontend.ekf_gyro_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
+    yield 'frontend.ekf_bias_walk', cfg.frontend.ekf_bias_walk, bool(c(1e-06) <= c(cfg.frontend.ekf_bias_walk) <= c(100)), \
+        '1e-6 <= frontend.ekf_bias_walk <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
+    yield 'frontend.ekf_gate', cfg.frontend.ekf_gate, bool(c(0.01) <= c(cfg.frontend.ekf_gate) <= c(1000000.0)), \
+        '0.01 <= frontend.ekf_gate <= 1e6 (a squared distance (two degrees of freedom): below 0.01 it refuses 99.5 % of good fixes; 1e6 accepts every fix a sensor could give)'
+    yield 'frontend.ekf_pos0_sd', cfg.frontend.ekf_pos0_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_pos0_sd) <= c(100)), \
+        '1e-6 <= frontend.ekf_pos0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
+    yield 'frontend.ekf_theta0_sd', cfg.frontend.ekf_theta0_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_theta0_sd) <= c(100)), \
+        '1e-6 <= frontend.ekf_theta0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
+    yield 'frontend.ekf_bias0_sd', cfg.frontend.ekf_bias0_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_bias0_sd) <= c(100)), \
+        '1e-6 <= frontend.ekf_bias0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
     yield 'frontend.uwb_max_age', cfg.frontend.uwb_max_age, (not bool(cfg.frontend.estimator == 'ekf')) or _custom.ekf_history(cfg, c), \
         "ekf_history() when frontend.estimator == 'ekf' (uwb_max_age <= (WMR_EKF_HISTORY - 1) Ts: the EKF places a delayed fix in its history of displacements)"
-    yield 'frontend.x0', cfg.frontend.x0, bool(np.isfinite(c(cfg.frontend.x0))), \
-        'finite(frontend.x0) (a position)'
-    yield 'frontend.y0', cfg.frontend.y0, bool(np.isfinite(c(cfg.frontend.y0))), \
-        'finite(frontend.y0) (a position)'
-    yield 'frontend.theta0', cfg.frontend.theta0, bool(np.isfinite(c(cfg.frontend.theta0))), \
-        'finite(frontend.theta0) (an angle)'
+    yield 'frontend.x0', cfg.frontend.x0, bool(c(-1000) <= c(cfg.frontend.x0) <= c(1000)), \
+        '-1000 <= frontend.x0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
+    yield 'frontend.y0', cfg.frontend.y0, bool(c(-1000) <= c(cfg.frontend.y0) <= c(1000)), \
+        '-1000 <= frontend.y0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
+    yield 'frontend.theta0', cfg.frontend.theta0, bool(c(-6.2832) <= c(cfg.frontend.theta0) <= c(6.2832)), \
+        '-6.2832 <= frontend.theta0 <= 6.2832 (rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off))'
     yield 'pwm.arr', cfg.pwm.arr, (isinstance(cfg.pwm.arr, int) and bool(1 <= cfg.pwm.arr <= 65535)), \
         "integer(pwm.arr) and 1 <= pwm.arr <= 65535 (the timer's auto-reload register is 16 bits)"
     yield 'pwm.deadband', cfg.pwm.deadband, bool(c(0) <= c(cfg.pwm.deadband) < c(1)), \
@@ -604,24 +734,24 @@ def reference_rules(ref, c):
     evaluated in dtype c."""
     yield 'reference.kind', ref.kind, ref.kind in CHOICES['reference.kind'], \
         'reference.kind is one of circle, line, figure8, square (the references the core has)'
-    yield 'reference.x0', ref.x0, bool(np.isfinite(c(ref.x0))), \
-        'finite(reference.x0) (a position)'
-    yield 'reference.y0', ref.y0, bool(np.isfinite(c(ref.y0))), \
-        'finite(reference.y0) (a position)'
-    yield 'reference.theta0', ref.theta0, bool(np.isfinite(c(ref.theta0))), \
-        'finite(reference.theta0) (an angle)'
-    yield 'reference.v', ref.v, bool(np.isfinite(c(ref.v))), \
-        'finite(reference.v) (a speed)'
-    yield 'reference.omega', ref.omega, bool(np.isfinite(c(ref.omega))), \
-        'finite(reference.omega) (a turn rate)'
-    yield 'reference.omega0', ref.omega0, bool(np.isfinite(c(ref.omega0))), \
-        'finite(reference.omega0) (a turn rate)'
-    yield 'reference.period', ref.period, (bool(c(1) <= c(ref.period)) and bool(np.isfinite(c(ref.period)))), \
-        '1 <= reference.period and finite(reference.period) (s: a figure-eight a robot can drive takes a second at least; with Ts <= 0.1 it keeps t / period below 2^31, whose integer part the phase takes (a period of 1e-30 overflowed it: undefined behaviour the application fuzzer found))'
-    yield 'reference.side', ref.side, (bool(c(ref.side) > c(0)) and bool(np.isfinite(c(ref.side)))), \
-        'reference.side > 0 and finite(reference.side) (a length)'
-    yield 'reference.turn_rate', ref.turn_rate, (bool(c(ref.turn_rate) > c(0)) and bool(np.isfinite(c(ref.turn_rate)))), \
-        "reference.turn_rate > 0 and finite(reference.turn_rate) (the corners' durations divide by it)"
+    yield 'reference.x0', ref.x0, bool(c(-1000) <= c(ref.x0) <= c(1000)), \
+        '-1000 <= reference.x0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
+    yield 'reference.y0', ref.y0, bool(c(-1000) <= c(ref.y0) <= c(1000)), \
+        '-1000 <= reference.y0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
+    yield 'reference.theta0', ref.theta0, bool(c(-6.2832) <= c(ref.theta0) <= c(6.2832)), \
+        '-6.2832 <= reference.theta0 <= 6.2832 (rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off))'
+    yield 'reference.v', ref.v, bool(c(-10) <= c(ref.v) <= c(10)), \
+        '-10 <= reference.v <= 10 (m/s: the fastest wheeled robot this controller is for, either way (the speed-error bound is twice it))'
+    yield 'reference.omega', ref.omega, bool(c(-25) <= c(ref.omega) <= c(25)), \
+        '-25 <= reference.omega <= 25 (rad/s: four turns a second either way, half the turn-rate-error bound)'
+    yield 'reference.omega0', ref.omega0, bool(c(-25) <= c(ref.omega0) <= c(25)), \
+        '-25 <= reference.omega0 <= 25 (rad/s: four turns a second either way, half the turn-rate-error bound)'
+    yield 'reference.period', ref.period, bool(c(1) <= c(ref.period) <= c(86400)), \
+        '1 <= reference.period <= 86400 (s: a figure-eight a robot can drive takes a second at least, and one longer than a day is no figure a run shows; with Ts <= 0.1 it keeps t / period below 2^31, whose integer part the phase takes (a period of 1e-30 overflowed it: undefined behaviour the application fuzzer found))'
+    yield 'reference.side', ref.side, bool(c(0.01) <= c(ref.side) <= c(1000)), \
+        "0.01 <= reference.side <= 1000 (m: from a centimetre to the positions' range)"
+    yield 'reference.turn_rate', ref.turn_rate, bool(c(0.01) <= c(ref.turn_rate) <= c(25)), \
+        "0.01 <= reference.turn_rate <= 25 (rad/s: the corners' durations divide by it; up to the reference's turn rates)"
     yield 'reference.v', ref.v, (not bool(ref.kind == 'square')) or bool(c(ref.v) > c(0)), \
         "reference.v > 0 when reference.kind == 'square' (the sides' durations divide by it)"
 

@@ -382,6 +382,8 @@ def c_expr(node, ch: str | None, t: str = "f") -> str | None:
             return f"wmr_isfinitef({c_expr(args[0], ch)})"
         if name == "integer":
             return None
+        if name == "boolean":
+            return f"c->{args[0][1].c} <= 1u"
         if name == "one_of":
             p = args[0][1]
             return f"c->{p.c} <= {_c_choice(p, p.choices[-1])}"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import textwrap
 
 from parse import (CHANNELS, chain_kind, load_classes, load_params, load_schema, number_kind, schema_hash, seed,
-                   upper_bounds)
+                   ranges)
 
 
 def render_msgs_py() -> str:
@@ -81,6 +81,8 @@ def py_expr(node, ch: str | None, t: str = "f") -> str:
             return f"bool(np.isfinite({py_expr(args[0], ch)}))"
         if name == "integer":
             return f"isinstance({_py_path(args[0][1])}, int)"
+        if name == "boolean":
+            return f"{_py_path(args[0][1])} in (False, True)"
         if name == "one_of":
             p = args[0][1]
             return f"{_py_path(p)} in CHOICES[{p.name!r}]"
@@ -200,6 +202,12 @@ def render_params_py() -> str:
          '    unit: str',
          '    default: object   # the C core\'s default, as a Python value',
          '    doc: str', "", "",
+         "class Range(NamedTuple):",
+         '    lo: float',
+         '    lo_open: bool     # lo itself refused',
+         '    hi: float',
+         '    hi_open: bool     # hi itself refused',
+         '    why: str', "", "",
          "#: in the order of the wire (SET_PARAMS, then the reference)",
          "PARAMS = {"]
     for p in params:
@@ -218,12 +226,11 @@ def render_params_py() -> str:
     for kind in kinds:
         keys = tuple(p.name.removeprefix("reference.") for p in params if kind in p.kinds)
         L.append(f"    {kind!r}: {keys!r},")
-    tops = upper_bounds(rules)
-    why = {r.param.name: r.why for r in rules if r.param.name in tops}
-    L += ["}", "#: the top of each rule `lo < p <= top`, with its reason (the failsafes' limits among them)",
-          "UPPER = {"]
-    for name, top in tops.items():
-        L.append(f"    {name!r}: ({float(top)!r}, {why[name]!r}),")
+    L += ["}", "#: each parameter's range, from its rule `lo <= p <= hi` (`<` where open), with its reason:",
+          "#: the failsafes' limits and every gain's and physical constant's", "RANGES = {"]
+    for name, r in ranges(rules).items():
+        L.append(f"    {name!r}: Range({r.lo!r}, {r.lo_open!r}, {r.hi!r}, {r.hi_open!r},")
+        L.append(f"                {r.why!r}),")
     L += ["}", "#: what a Python value that is no choice becomes in the C core: refused there too",
           "NOT_A_CHOICE = 255", "", ""]
     L += _dataclasses(params)

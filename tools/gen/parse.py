@@ -169,7 +169,7 @@ def _rule(row: dict, ch: str | None, by_name: dict[str, Param]) -> Rule:
 # ("call", name, args) ("bin", op, a, b) ("cmp", [a, op, b, op, c ...]) ("in", a, [numbers])
 # ("and"/"or", a, b) ("not", a).
 
-BUILTINS = {"finite", "one_of", "integer"}
+BUILTINS = {"finite", "one_of", "integer", "boolean"}
 CUSTOM = {"boundary_layer", "anchors_span", "ekf_history"}
 _TOKEN = re.compile(r"\s*(?:(\d+\.?\d*(?:e[-+]?\d+)?)|('[^']*')|([A-Za-z_][A-Za-z_0-9.]*)|(<=|>=|==|!=|[<>+\-*/(){},]))")
 
@@ -301,14 +301,32 @@ def chain_kind(operands) -> str:
     return next((k for k in map(number_kind, operands) if k), "f")
 
 
-def upper_bounds(rules: list[Rule]) -> dict[str, float]:
-    """Parameter -> the top of a rule ``lo < p <= top`` (or ``<``): the failsafes' limits
-    and the EKF's, for config.py and the tests that draw values up to them."""
+@dataclass(frozen=True)
+class Range:
+    """A parameter's range, from a rule ``lo <= p <= hi`` (``<`` where open) written
+    alone, in an ``and`` or as the first alternative of an ``or`` (tau_max's inf); where
+    the rule has a ``when``, the range applies under it (the EKF's only with the EKF)."""
+    lo: float
+    lo_open: bool
+    hi: float
+    hi_open: bool
+    why: str
+
+
+def ranges(rules: list[Rule]) -> dict[str, Range]:
+    """Parameter -> its range: the failsafes' limits and every gain's and constant's, for
+    config.py and the tests that draw values from the whole accepted space."""
     out = {}
     for r in rules:
         t = r.holds
-        if t[0] == "cmp" and len(t[1]) == 5 and t[1][2][0] == "param" and t[1][4][0] == "num":
-            out[r.param.name] = t[1][4][1]
+        candidates = [t] + (list(t[1:]) if t[0] in ("and", "or") else [])
+        for node in candidates:
+            if node[0] == "cmp" and len(node[1]) == 5:
+                lo, op1, p, op2, hi = node[1]
+                if (lo[0], p[0], hi[0]) == ("num", "param", "num") and p[1] is r.param \
+                        and op1 in ("<", "<=") and op2 in ("<", "<="):
+                    out[r.param.name] = Range(float(lo[1]), op1 == "<", float(hi[1]), op2 == "<", r.why)
+                    break
     return out
 
 

@@ -128,6 +128,28 @@ class Qemu:
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **child_options())
         self.url = f"socket://127.0.0.1:{self.port}"
 
+    def wait_listening(self, timeout: float = 10.0) -> None:
+        """Until QEMU listens on its port, without connecting (the first connection starts
+        the guest, and its boot HELLO goes to it): the kernel's table of listening TCP
+        sockets (/proc/net/tcp, state 0A). `board --qemu` prints its URL only then, so a
+        client that connects at once is not refused."""
+        want = f":{self.port:04X}"
+        deadline = time.monotonic() + timeout
+        while True:
+            for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+                try:
+                    rows = Path(table).read_text().splitlines()[1:]
+                except OSError:
+                    continue
+                # sl local_address rem_address st ...: 0100007F:8D9B 00000000:0000 0A
+                if any(r.split()[1].endswith(want) and r.split()[3] == "0A" for r in rows):
+                    return
+            if self.proc.poll() is not None:
+                raise PilError(f"QEMU exited: {self.proc.stderr.read().decode(errors='replace')}")
+            if time.monotonic() > deadline:
+                raise PilError(f"QEMU did not listen on {self.url} within {timeout:g} s")
+            time.sleep(0.02)
+
     def connect(self, timeout: float = 10.0, key: bytes | None = None, recorder=None) -> Link:
         """The Link to USART1: QEMU starts the guest when this first connection arrives."""
         import serial
