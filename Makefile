@@ -165,6 +165,9 @@ clean:
 # (fuzz_app: programs of valid-CRC frames of every type, ticks, sensors and garbage,
 # checked against the failsafe invariants after every operation).
 FUZZ_SECONDS ?= 600
+# libFuzzer's seed: a run is reproducible by its seed and its count of executions (both
+# printed); `make fuzz FUZZ_SEED=0` lets libFuzzer draw one
+FUZZ_SEED ?= 1
 FUZZ_DIR     := $(BUILD)/fuzz
 FUZZ_CC      ?= clang
 FUZZ_APP_C   ?= firmware/app/wmr_app.c      # (tests/test_fuzz.py builds a broken variant)
@@ -198,9 +201,11 @@ $(FUZZ_DIR)/fuzz_app: $(FUZZ_APP_SOURCES) $(PORTABLE_HEADERS) firmware/app/fuzz/
 fuzz: fuzz-build $(STAMP)
 	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus
 	$(FUZZ_DIR)/fuzz_decoder -max_total_time=$(FUZZ_SECONDS) -max_len=4096 -timeout=5 -print_final_stats=1 \
+	    -seed=$(FUZZ_SEED) -artifact_prefix=$(FUZZ_DIR)/ \
 	    $(FUZZ_DIR)/corpus
 	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus-app app
 	$(FUZZ_DIR)/fuzz_app -max_total_time=$(FUZZ_SECONDS) -max_len=8192 -timeout=10 -print_final_stats=1 \
+	    -seed=$(FUZZ_SEED) -artifact_prefix=$(FUZZ_DIR)/ \
 	    $(FUZZ_DIR)/corpus-app
 
 # ---- the firmware image of BOARD -------------------------------------------------------------
