@@ -367,6 +367,7 @@ typedef struct {
     uint16_t missing;
     uint16_t fault_exception;
     uint32_t fault_pc;
+    uint32_t challenge;
     uint16_t board_len;
     char board[24];
 } wmr_msg_hello_t;
@@ -822,11 +823,13 @@ typedef struct {
     uint32_t session;
     wmr_auth_stream_t streams[...];
     int no_session;
+    uint64_t tx_counter;
 } wmr_auth_t;
 void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session);
 void wmr_auth_refuse(wmr_auth_t *a);
 void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag);
 void wmr_auth_sign(const wmr_auth_t *a, wmr_link_frame_t *f);
+void wmr_auth_sign_own(wmr_auth_t *a, wmr_link_frame_t *f);
 wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f, uint64_t now_us);
 void board_init(void);
 void board_outputs_off(void);
@@ -894,6 +897,7 @@ typedef struct {
     uint32_t frames_skipped;
     uint32_t rx_refused;
     wmr_auth_t auth;
+    wmr_link_frame_t tx_frame;
     uint32_t auth_refused;
     uint32_t link_timeout_steps;
     uint32_t overruns;

@@ -69,7 +69,7 @@ def test_bad_sizes_are_refused():
 
 @settings(max_examples=100)
 @given(name=st.sampled_from(["SET_MODE", "SET_PARAMS", "SENSOR_FRAME", "HEARTBEAT"]), seq=st.integers(0, 0xFFFF),
-       link_id=st.integers(0, 255), counter=st.integers(0, codec.COUNTER_MAX), session=st.integers(0, 2**32 - 1))
+       link_id=st.integers(0, 254), counter=st.integers(0, codec.COUNTER_MAX), session=st.integers(0, 2**32 - 1))
 def test_the_c_and_python_signers_write_the_same_frame(name, seq, link_id, counter, session):
     values = codec.values(name, mode=1) if name == "SET_MODE" else codec.values(name)
     want = codec.encode(name, values, seq, codec.Signer(KEY, link_id, session), counter)
@@ -225,6 +225,150 @@ def test_one_frame_far_ahead_cannot_lock_the_owner_out():
     assert answer(b).name == "ACK"
 
 
+# ---- the board's own frames, signed (issue 30 §6) -------------------------------------------
+
+def board_frames(b) -> list[bytes]:
+    """The raw frames (COBS-decoded, CRC last) the host board sent since the last call."""
+    from cobs import cobs
+    buf = ffi.new("uint8_t[]", 65536)
+    n = lib.host_link_pop(buf, 65536)
+    return [cobs.decode(f) for f in bytes(ffi.buffer(buf, n)).split(b"\x00") if f]
+
+
+def test_a_keyed_board_signs_everything_it_sends_and_a_keyless_one_nothing():
+    """Every frame of a keyed board (HELLO, ACK, NACK, HEARTBEAT, TELEMETRY, STEP_RESULT)
+    carries link id 255, a counter rising by one from 1 in its session, and a tag that
+    hashlib's BLAKE2s gives for the bytes docs/firmware.md names; HELLO says so
+    (capability signed_frames). A board without a key sends no signature and says nothing."""
+    import hashlib
+    b = HostBoard(KEY, telemetry_every=1, heartbeat_every=1).boot()
+    signer = codec.Signer(KEY, session=SESSION)
+    b.send("SET_MODE", 1, signer, mode=0)                   # an ACK
+    b.send("SET_MODE", 2, mode=1)                           # a NACK: unsigned
+    b.poll()
+    b.tick(3)
+    raws = board_frames(b)
+    names = [BY_ID_NAME[r[1] & 0x7F] for r in raws]
+    assert {"HELLO", "ACK", "NACK", "HEARTBEAT", "TELEMETRY"} <= set(names), names
+    for i, raw in enumerate(raws, start=1):
+        assert raw[1] & 0x80, names[i - 1]
+        length = int.from_bytes(raw[4:6], "little")
+        header, payload, sig = raw[:6], raw[6:6 + length], raw[6 + length:6 + length + 15]
+        assert sig[0] == 255 and int.from_bytes(sig[1:7], "little") == i, (names[i - 1], sig[:7].hex())
+        want = hashlib.blake2s(SESSION.to_bytes(4, "little") + header + payload + sig[:7], key=KEY, digest_size=8)
+        assert sig[7:] == want.digest(), names[i - 1]
+    hello = codec.decode(codec.cobs.encode(raws[0]))
+    assert hello.values["capabilities"] & ENUM_MEMBERS["capability"]["signed_frames"]
+    plain = HostBoard(telemetry_every=1, heartbeat_every=1).boot()
+    plain.tick(2)
+    raws = board_frames(plain)
+    assert raws and not any(r[1] & 0x80 for r in raws)
+    assert not codec.decode(codec.cobs.encode(raws[0])).values["capabilities"] & \
+        ENUM_MEMBERS["capability"]["signed_frames"]
+
+
+BY_ID_NAME = {m.id: name for name, m in codec.MESSAGES.items()}
+
+
+def test_the_boards_own_frame_sent_back_to_it_is_refused():
+    """Link id 255 is the board's: its HEARTBEAT reflected back by a stranger (which
+    would otherwise keep the link alive, as a signed HEARTBEAT from the owner does) is
+    refused and counted, and a command signed with the key on link 255 is NACKed
+    board_link."""
+    b = HostBoard(KEY, telemetry_every=0, heartbeat_every=1).boot()
+    b.tick(2)
+    beat = [r for r in board_frames(b) if r[1] & 0x7F == codec.MESSAGES["HEARTBEAT"].id][-1]
+    before = b.app.auth_refused
+    wire = codec.cobs.encode(beat) + b"\x00"
+    lib.host_link_push(wire, len(wire))
+    b.poll()
+    assert b.app.auth_refused == before + 1
+    signer = codec.Signer(KEY, session=SESSION)
+    signer.link_id = codec.OWN_LINK_ID                      # past the host signer's own check
+    b.send("SET_MODE", 7, signer, mode=0)
+    b.poll()
+    (m,) = [m for m in b.output() if m.name in ("ACK", "NACK")]
+    assert m.name == "NACK" and m.values["detail"] == AUTH["board_link"]
+    with pytest.raises(ValueError, match="board's own"):
+        codec.Signer(KEY, codec.OWN_LINK_ID)
+
+
+class BoardPort:
+    """pyserial's interface on the host board, for a Link: every read that finds nothing
+    waiting runs one period; ``inject`` puts bytes in front of the host, as a stranger on
+    a shared radio would. What the host wrote and what the board sent are kept."""
+
+    def __init__(self, board):
+        self.board, self.rx, self.timeout = board, bytearray(), 0.01
+        self.sent: list[bytes] = []
+        self.from_board = b""
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.rx)
+
+    def inject(self, data: bytes):
+        self.rx += data
+
+    def read(self, size: int = 1) -> bytes:
+        if not self.rx:
+            self.board.tick(1)
+            buf = ffi.new("uint8_t[]", 65536)
+            n = lib.host_link_pop(buf, 65536)
+            self.from_board += bytes(ffi.buffer(buf, n))
+            self.rx += bytes(ffi.buffer(buf, n))
+        out, self.rx = bytes(self.rx[:size]), self.rx[size:]
+        return out
+
+    def write(self, data: bytes) -> int:
+        self.sent.append(data)
+        assert lib.host_link_push(data, len(data)) == len(data)
+        self.board.poll()
+        return len(data)
+
+    def close(self):
+        pass
+
+
+def test_the_link_takes_only_the_boards_own_frames():
+    """A forged "PWM 0" on a shared radio: a HEARTBEAT unsigned, one signed with another
+    key, one signed for another session, one of the board's own replayed, the host's own
+    signed frame sent back to it: each is dropped and counted (stats.forged). The HELLO
+    of an earlier boot, replayed (signed right, for a session this link never had): not
+    taken without this link's fresh challenge in it, counted unchecked, and the link
+    asks the board again. None reaches the inbox, the session stays, and the owner's
+    commands are still answered."""
+    old = HostBoard(KEY, telemetry_every=0, heartbeat_every=1)
+    lib.host_set_random(0x0BAD5E55)              # an earlier boot, in another session
+    old.boot()
+    old_hello = codec.cobs.encode(board_frames(old)[0]) + b"\x00"
+    b = HostBoard(KEY, telemetry_every=0, heartbeat_every=1).boot()
+    port = BoardPort(b)
+    link = Link("board", port=port, timeout=0.01, ack_timeout=0.5, key=KEY)
+    assert link.hello(boot_wait=0.1).values["session"] == SESSION
+    link.command("SET_MODE", mode=0)
+    assert link.latest("HEARTBEAT", 0.05) is not None and link.stats.forged == 0
+    board_beat = [f for f in port.from_board.split(b"\x00")
+                  if f and codec.decode(f).name == "HEARTBEAT"][-1] + b"\x00"
+    mark = dict(codec.values("HEARTBEAT"), uptime_ms=0xDEADBEEF)     # PWM 0, and a mark to find it by
+    forgeries = [codec.encode("HEARTBEAT", mark, 9),                               # unsigned
+                 codec.encode("HEARTBEAT", mark, 9, codec.Signer(OTHER, 254, SESSION), 1 << 40),  # another key
+                 codec.encode("HEARTBEAT", mark, 9, codec.Signer(KEY, 0, SESSION + 1), 1 << 40),  # another session
+                 board_beat,                                                         # the board's own, again
+                 port.sent[-1],                                                      # the host's own, reflected
+                 old_hello]                                                          # an earlier boot's HELLO
+    unchecked = link.stats.unchecked
+    for forged in forgeries:
+        port.inject(forged)
+    link.recv(0.05, match=lambda m: False)
+    assert link.stats.forged == len(forgeries) - 1 and link.stats.unchecked == unchecked + 1, link.stats.line()
+    assert not [m for m in link.drain() if m.values.get("uptime_ms") == 0xDEADBEEF
+                or (m.name == "HELLO" and m.values["session"] != SESSION)]
+    assert link.signer.session == SESSION
+    link.command("SET_MODE", mode=0)             # the owner goes on
+    assert link.latest("HEARTBEAT", 0.05) is not None
+
+
 def test_the_cli_names_a_counter_lockout_and_another_link_id_recovers_from_it(tmp_path):
     """On a keyed `board --pty` (one line, the board keeps its state between clients): a
     host whose clock was 116 days fast started link 0 there; the owner's `stop` is then
@@ -367,7 +511,9 @@ def test_a_bad_key_file_is_refused_naming_why(tmp_path, text, mode, why):
 
 def test_pil_with_a_key_needs_the_same_key(tmp_path):
     """The whole loop signed, against the virtual board with the key provisioned; and with
-    another key every command is refused, naming why."""
+    another key the host refuses the board, naming why: its HELLO is not signed with
+    that key (the board signs its frames), so nothing it says is believed and no command
+    goes out."""
     key_file, other_file = tmp_path / "k", tmp_path / "other"
     write_key(key_file, KEY)
     write_key(other_file, OTHER)
@@ -377,7 +523,7 @@ def test_pil_with_a_key_needs_the_same_key(tmp_path):
         bad = subprocess.run([str(WMRTRACK), "pil", "--scenario", "paper", "--duration", "1", "--port",
                               f"socket://127.0.0.1:{port}", "--key", str(other_file)], capture_output=True, text=True,
                              timeout=60)
-        assert bad.returncode != 0 and "not authenticated" in bad.stdout + bad.stderr
+        assert bad.returncode != 0 and "HELLO is not signed with this key" in bad.stdout + bad.stderr, bad.stderr
 
 
 def test_a_key_against_a_board_without_one_refuses_to_talk_in_clear(tmp_path):
@@ -528,15 +674,24 @@ def test_qemu_reads_its_key_sector_and_checks_every_frame(qemu_image, capsys):
     """The image on QEMU with a key sector loaded where `make provision` writes it: the
     paper scenario signed is bit-exact; what a signed frame costs the firmware is its
     own instruction count (a period, from the poll that receives its SENSOR_FRAME to the
-    STEP_RESULT sent, signed on a board with a key against unsigned on one without):
-    the tag check and the CRC and COBS of the signature's 15 bytes."""
+    STEP_DIGEST sent, signed on a board with a key against unsigned on one without): the
+    tag check of the SENSOR_FRAME, the signing of the board's STEP_DIGEST, and the CRC
+    and COBS of the two signatures' 30 bytes."""
     sc = load_scenario("paper")
     signed = pil(sc, steps=300, elf=qemu_image, key=KEY)
     assert signed.ok, "\n".join(signed.lines())
     plain = pil(sc, steps=300, elf=qemu_image)
     assert plain.ok
     cost = np.median([c for c in signed.cycles_total if c]) - np.median([c for c in plain.cycles_total if c])
+
+    def compressions(name: str) -> int:
+        """Keyed BLAKE2s-64 over session, header, payload, link id and counter: the key
+        block, then one compression per 64 bytes begun."""
+        return 1 + -(-(4 + 6 + len(codec.pack(name, codec.values(name))) + 7) // 64)
+    n = compressions("SENSOR_FRAME") + compressions("STEP_DIGEST")
     with capsys.disabled():
-        print(f"\n  QEMU: a signed SENSOR_FRAME costs {cost:.0f} instructions more than an unsigned one "
-              f"(median of 300 periods each; BLAKE2s-64 of the key block and 82 bytes: three compressions)")
-    assert 0 < cost < 20_000
+        print(f"\n  QEMU: a signed period costs {cost:.0f} instructions more than an unsigned one "
+              f"(median of 300 periods each): the SENSOR_FRAME's tag checked and the STEP_DIGEST's signed, "
+              f"{n} BLAKE2s compressions, {cost / n:.0f} instructions each with the CRC and COBS of 30 bytes")
+    # 6 500 instructions a compression: the bound the check alone had (20 000 for three)
+    assert n == 5 and 0 < cost < 6_500 * n

@@ -42,7 +42,24 @@ void wmr_app_config_default(wmr_app_config_t *acfg)
 static void send_frame(wmr_app_t *app, uint8_t id, const uint8_t *payload, size_t len)
 {
     uint8_t out[WMR_LINK_MAX_ENCODED];
-    size_t n = wmr_link_encode(id, app->tx_seq, payload, len, out, sizeof out);
+    size_t n;
+    if (app->auth.enabled) {
+        /* with a key the board signs everything it sends (its own link id, its own
+         * counter), so that a host on a shared radio cannot be fooled by a forged "PWM 0";
+         * the frame lives in app, not on this stack */
+        wmr_link_frame_t *f = &app->tx_frame;
+        size_t i;
+        f->msg_id = id;
+        f->seq = app->tx_seq;
+        f->len = (uint16_t)len;
+        for (i = 0; i < len; ++i) {
+            f->payload[i] = payload[i];
+        }
+        wmr_auth_sign_own(&app->auth, f);
+        n = wmr_link_encode_frame(f, out, sizeof out);
+    } else {
+        n = wmr_link_encode(id, app->tx_seq, payload, len, out, sizeof out);
+    }
     app->tx_seq = (uint16_t)(app->tx_seq + 1u);
     if (n == 0u || board_link_write(out, n) != n) {
         app->tx_dropped += 1u;
@@ -85,7 +102,9 @@ static uint8_t saturate_u8(uint32_t n)
     return (uint8_t)((n < 0xFFu) ? n : 0xFFu);
 }
 
-static void send_hello(wmr_app_t *app)
+/* HELLO, with the challenge of the request it answers (0 at boot): a keyed board signs
+ * it, so a host that sent a fresh challenge knows the reply is this boot's. */
+static void send_hello(wmr_app_t *app, uint32_t challenge)
 {
     wmr_msg_hello_t m;
     uint8_t p[WMR_PROTO_MAX_PAYLOAD];
@@ -97,7 +116,7 @@ static void send_hello(wmr_app_t *app)
     m.capabilities = (uint32_t)(WMR_CAPABILITY_MEASURED_FRAMES | WMR_CAPABILITY_RAW_FRAMES
                                 | WMR_CAPABILITY_STEP_RESULTS | WMR_CAPABILITY_TELEMETRY
                                 | WMR_CAPABILITY_STEP_DIGESTS
-                                | (app->auth.enabled ? WMR_CAPABILITY_SIGNING : 0));
+                                | (app->auth.enabled ? WMR_CAPABILITY_SIGNING | WMR_CAPABILITY_SIGNED_FRAMES : 0));
     m.session = app->auth.session;
     m.reset_cause = app->reset_cause;
     m.period_us = board_period_us();
@@ -111,6 +130,7 @@ static void send_hello(wmr_app_t *app)
     m.missing = (uint16_t)board_missing();
     m.fault_exception = app->fault_exception;
     m.fault_pc = app->fault_pc;
+    m.challenge = challenge;
     while (name[n] != '\0' && n < sizeof m.board) {
         m.board[n] = name[n];
         ++n;
@@ -264,7 +284,7 @@ void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg)
          * and the host's decoder would join it to this HELLO and lose both (the virtual
          * HIL's reset tests found it); an empty frame is nothing to any decoder */
         (void)board_link_write(&delimiter, 1u);
-        send_hello(app);
+        send_hello(app, 0u);
         if (have) {
             report_fault_record(app, &r);
         }
@@ -476,9 +496,12 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         send_frame(app, WMR_MSG_STEP_RESULT, p, pack_step_result(app, p));
         send_ack(app, f->seq, f->msg_id);
         break;
-    case WMR_MSG_HELLO:
-        send_hello(app);
+    case WMR_MSG_HELLO: {
+        wmr_msg_hello_t m;
+        (void)wmr_msg_hello_unpack(&m, f->payload, f->len);
+        send_hello(app, m.challenge);
         break;
+    }
     case WMR_MSG_SENSOR_FRAME:
         take_sensor_frame(app, f);
         break;

@@ -61,6 +61,7 @@ typedef struct {
     uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
     uint32_t rx_refused;        /* frames the decoder refused (COBS, length, CRC, ...) */
     wmr_auth_t auth;            /* signing: on when the board has a key */
+    wmr_link_frame_t tx_frame;  /* the frame being signed and sent (off the stack) */
     uint32_t auth_refused;      /* frames refused for their signature */
     uint32_t link_timeout_steps;
     uint32_t overruns;          /* periods whose step did not finish before the next tick */

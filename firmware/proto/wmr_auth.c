@@ -18,6 +18,7 @@ void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session)
         a->streams[i].last_us = 0u;
     }
     a->no_session = 0;
+    a->tx_counter = 0u;
 }
 
 void wmr_auth_refuse(wmr_auth_t *a)
@@ -30,13 +31,12 @@ void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag)
     wmr_blake2s_t s;
     uint8_t head[4 + WMR_LINK_HEADER];
     uint8_t tail[7];
-    wmr_link_frame_t signed_form = *f;
     size_t i;
-    signed_form.is_signed = 1u;             /* the header as sent: the signed flag set */
     for (i = 0; i < 4u; ++i) {
         head[i] = (uint8_t)(a->session >> (8u * i));
     }
-    wmr_link_header(&signed_form, head + 4);
+    wmr_link_header(f, head + 4);
+    head[4 + 1] |= (uint8_t)WMR_LINK_SIGNED;  /* the header as sent: the signed flag set */
     tail[0] = f->link_id;
     for (i = 0; i < 6u; ++i) {
         tail[1u + i] = (uint8_t)(f->counter >> (8u * i));
@@ -52,6 +52,18 @@ void wmr_auth_sign(const wmr_auth_t *a, wmr_link_frame_t *f)
 {
     f->is_signed = 1u;
     wmr_auth_tag(a, f, f->tag);
+}
+
+void wmr_auth_sign_own(wmr_auth_t *a, wmr_link_frame_t *f)
+{
+    if (!a->enabled) {
+        f->is_signed = 0u;
+        return;
+    }
+    a->tx_counter += 1u;
+    f->link_id = (uint8_t)WMR_AUTH_OWN_LINK_ID;
+    f->counter = a->tx_counter;
+    wmr_auth_sign(a, f);
 }
 
 /* The stream of f's link id, or a free one for it; NULL when all are taken. */
@@ -95,6 +107,9 @@ wmr_auth_status_t wmr_auth_check(wmr_auth_t *a, const wmr_link_frame_t *f, uint6
     }
     if (f->counter > WMR_AUTH_COUNTER_MAX) {
         return WMR_AUTH_REPLAY;
+    }
+    if (f->link_id == WMR_AUTH_OWN_LINK_ID) {
+        return WMR_AUTH_BOARD_LINK;
     }
     s = stream_of(a, f->link_id);
     if (s == (wmr_auth_stream_t *)0) {

@@ -30,6 +30,7 @@ size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf)
     put_u16(&p, m->missing);
     put_u16(&p, m->fault_exception);
     put_u32(&p, m->fault_pc);
+    put_u32(&p, m->challenge);
     { uint16_t i; uint16_t len = (m->board_len < 24u) ? m->board_len : 24u;
       for (i = 0; i < len; ++i) { put_u8(&p, (uint8_t)m->board[i]); } }
     return (size_t)(p - buf);
@@ -38,7 +39,7 @@ size_t wmr_msg_hello_pack(const wmr_msg_hello_t *m, uint8_t *buf)
 int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len < 40u || len > 64u) { return -1; }
+    if (len < 44u || len > 68u) { return -1; }
     m->proto_version = get_u8(&p);
     m->fw_version = get_u16(&p);
     m->schema_hash = get_u32(&p);
@@ -56,6 +57,7 @@ int wmr_msg_hello_unpack(wmr_msg_hello_t *m, const uint8_t *buf, size_t len)
     m->missing = get_u16(&p);
     m->fault_exception = get_u16(&p);
     m->fault_pc = get_u32(&p);
+    m->challenge = get_u32(&p);
     { uint16_t i; m->board_len = (uint16_t)(len - (size_t)(p - buf));
       for (i = 0; i < m->board_len; ++i) { m->board[i] = (char)get_u8(&p); } }
     return 0;
@@ -1448,7 +1450,7 @@ int wmr_msg_log_unpack(wmr_msg_log_t *m, const uint8_t *buf, size_t len)
 uint32_t wmr_msg_seed(uint8_t id)
 {
     switch (id) {
-    case 1u: return 0xA9A78CE5u; /* HELLO */
+    case 1u: return 0x326D2BA6u; /* HELLO */
     case 2u: return 0xE880A39Cu; /* HEARTBEAT */
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 15u: return 0x2BDD60E6u; /* SET_STREAMS */
@@ -1477,7 +1479,7 @@ int wmr_msg_known(uint8_t id)
 int wmr_msg_length_ok(uint8_t id, size_t len)
 {
     switch (id) {
-    case 1u: return len >= 40u && len <= 64u;
+    case 1u: return len >= 44u && len <= 68u;
     case 2u: return len == 27u;
     case 3u: return len == 1u;
     case 15u: return len == 6u;

@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0x902A3194u
+#define WMR_SCHEMA_HASH 0xD189B826u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -47,6 +47,7 @@ enum {
     WMR_AUTH_NO_SESSION = 4,   /* no fresh session on this board (no RNG, no launcher nonce): signed mode refused */
     WMR_AUTH_AHEAD = 5,   /* counter too far ahead of the last on this link (a host clock fast?): refused, the last kept */
     WMR_AUTH_STREAMS_FULL = 6,   /* no room for another link id this session */
+    WMR_AUTH_BOARD_LINK = 7,   /* link id 255 is the board's own (a frame of the board sent back to it) */
 };
 /* reset_cause (messages.toml [enum.reset_cause]) */
 enum {
@@ -81,6 +82,7 @@ enum {
     WMR_CAPABILITY_TELEMETRY = 8,   /* telemetry */
     WMR_CAPABILITY_SIGNING = 16,   /* signing: commands need a valid tag */
     WMR_CAPABILITY_STEP_DIGESTS = 32,   /* step digests (GET_STEP_RESULT for the whole) */
+    WMR_CAPABILITY_SIGNED_FRAMES = 64,   /* signed frames: the board signs everything it sends (link id 255) */
 };
 /* step_results (messages.toml [enum.step_results]) */
 enum {
@@ -109,7 +111,7 @@ typedef enum {
     WMR_MSG_LOG = 14
 } wmr_msg_id_t;
 
-/* HELLO (reply): who is talking and how it runs: sent at boot and on request (a HELLO of zeroes) */
+/* HELLO (reply): who is talking and how it runs: sent at boot and on request (a HELLO of zeroes but its challenge) */
 typedef struct {
     uint8_t proto_version;
     uint16_t fw_version;
@@ -128,6 +130,7 @@ typedef struct {
     uint16_t missing; /* enum peripheral bits: found missing or not answering at boot */
     uint16_t fault_exception; /* the last fault record's exception (3 HardFault, 16+n IRQ n), 0 none since boot */
     uint32_t fault_pc; /* and its stacked PC */
+    uint32_t challenge; /* the HELLO request's, echoed (0 at boot): a signed reply with a host's fresh challenge is no replay of an earlier boot's */
     uint16_t board_len;
     char board[24]; /* the board's name */
 } wmr_msg_hello_t;

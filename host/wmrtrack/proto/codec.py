@@ -27,6 +27,9 @@ TAG = 8
 SIGNATURE = 1 + 6 + TAG               # link id, counter u48, tag
 KEY = 32
 COUNTER_MAX = (1 << 48) - 1
+#: the link id of the board's own frames (firmware/proto/wmr_auth.h WMR_AUTH_OWN_LINK_ID):
+#: a board refuses it from a host, and a host takes only it from the board
+OWN_LINK_ID = 255
 MAX_RAW = HEADER.size + MAX_PAYLOAD + SIGNATURE + 4
 MAX_ENCODED = MAX_RAW + MAX_RAW // 254 + 2
 
@@ -69,8 +72,8 @@ class Signer:
     def __post_init__(self):
         if len(self.key) != KEY:
             raise ValueError(f"a signing key is {KEY} bytes, not {len(self.key)}")
-        if not 0 <= self.link_id <= 255:
-            raise ValueError(f"link id {self.link_id} is not 0..255")
+        if not 0 <= self.link_id < OWN_LINK_ID:
+            raise ValueError(f"link id {self.link_id} is not 0..254 ({OWN_LINK_ID} is the board's own)")
 
     def next_counter(self) -> int:
         self.counter = max(self.counter + 1, time.time_ns() // 10_000)

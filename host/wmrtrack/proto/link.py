@@ -14,13 +14,19 @@ received is given to it once decoded (a live view).
 With a key (``key=`` the 32 bytes of `wmrtrack keygen`), every frame sent is signed
 (firmware/proto/wmr_auth.h): the board's session comes from its HELLO, which the link
 asks for before its first signed frame when it has not seen one (a retried command is
-signed afresh, so its counter is new and it is no replay).
+signed afresh, so its counter is new and it is no replay). A board with a key signs
+everything it sends too (its link id 255, a counter from 1 each session; HELLO's
+capability signed_frames): the link then takes only frames whose tag is right for the
+board's session and whose counter rises, and drops the rest as forged (counted in
+``stats.forged``), so a stranger on a shared radio cannot feed it a "PWM 0" or replay
+the board's frames of an earlier boot.
 """
 
 from __future__ import annotations
 
 import fcntl
 import io
+import secrets
 import struct
 import termios
 import time
@@ -102,11 +108,15 @@ class LinkStats:
     retries: int = 0
     bytes_in: int = 0
     bytes_out: int = 0
+    forged: int = 0        # with a key: frames dropped as not the board's (tag, counter, session)
+    unchecked: int = 0     # with a key: frames dropped before the board's HELLO gave its session
 
     def line(self) -> str:
         bad = ", ".join(f"{k} {v}" for k, v in self.errors.items() if v)
         return (f"frames ok {self.frames_ok}, lost {self.lost}, resyncs {self.resyncs}"
-                f"{', ' + bad if bad else ''}, retries {self.retries}")
+                f"{', ' + bad if bad else ''}, retries {self.retries}"
+                f"{f', forged {self.forged} dropped' if self.forged else ''}"
+                f"{f', {self.unchecked} before the HELLO dropped' if self.unchecked else ''}")
 
 
 class Link:
@@ -125,6 +135,17 @@ class Link:
         # A board without a key accepts anyone's frames: with --key, nothing but a HELLO
         # request is sent to it (in clear, the user's key would be a false assurance)
         self.board_signs: bool | None = None
+        # with a key: the board's own frames' counter in its session (None: the session's
+        # first frame is still to come), and every session this link has taken, so that a
+        # HELLO of an earlier boot, replayed, cannot take the link back to it
+        self.rx_counter: int | None = None
+        self.sessions_seen: set[int] = set()
+        # the challenge of the last HELLO request: a signed HELLO of a session new to this
+        # link counts only when it echoes it (an earlier boot's HELLO, replayed, cannot)
+        self.challenges: deque[int] = deque(maxlen=8)
+        self._confirm_session = False
+        self._asked_at = 0.0
+        self.forged_hello = False          # a signed HELLO whose tag this key does not give
         self.stats = LinkStats()
         self.seq = 0
         self.peer_seq: int | None = None
@@ -152,7 +173,11 @@ class Link:
                             "KEY_IMAGE=...`) or leave out --key to talk to it in clear")
         seq = self.seq
         self.seq = (self.seq + 1) & 0xFFFF
-        signer = self.signer if self.signer is not None and self.signer.session is not None else None
+        # a HELLO request is never signed: it is open to anyone, and signed it would start
+        # this link id's counter on the board (an automatic one could start it below a
+        # counter the user meant to start from)
+        signer = self.signer if self.signer is not None and self.signer.session is not None and name != "HELLO" \
+            else None
         data = codec.encode(name, values, seq, signer)
         if self.recorder is not None:
             self.recorder.write(time.time_ns(), data[:-1], SENT)
@@ -170,17 +195,39 @@ class Link:
         for _ in range(attempts):
             if m is not None:
                 break
-            self.send("HELLO", **codec.values("HELLO"))
+            self._ask_hello()
             m = self.recv(wait, match=is_hello)
+            if m is None and self.forged_hello:
+                raise LinkError(self.WRONG_KEY)
         return m
 
+    WRONG_KEY = ("signing: the board's HELLO is not signed with this key (is --key the board's key file?), so "
+                 "nothing it sends can be trusted, and nothing was sent to it")
+
+    def _ask_hello(self) -> None:
+        """A HELLO request with a fresh challenge, which the board's reply echoes (the
+        last 8 are kept: replies to earlier requests still count)."""
+        challenge = secrets.randbits(32) | 1
+        self.challenges.append(challenge)
+        self._asked_at = time.monotonic()
+        self.send("HELLO", **dict(codec.values("HELLO"), challenge=challenge))
+
     def _learn_session(self) -> None:
-        """The board's session for signing, from a HELLO (_pump takes it from any HELLO
-        it decodes); the HELLO stays queued for whoever waits for it."""
+        """The board's session for signing, from its HELLO (_pump takes it from a HELLO
+        signed right that echoes a challenge); the HELLO stays queued for whoever waits
+        for it. A board without a key leaves it unknown (send() then refuses)."""
+        forged = self.stats.forged
         m = self.hello(self.retries + 1, self.ack_timeout)
+        if m is not None:
+            self.inbox.appendleft(m)
+        if self.board_signs is False:
+            return
         if m is None or self.signer.session is None:
-            raise LinkError("signing: the board sent no HELLO, so its session (for the tags) is unknown")
-        self.inbox.appendleft(m)
+            if self.forged_hello:
+                raise LinkError(self.WRONG_KEY)
+            raise LinkError("signing: the board sent no HELLO, so its session (for the tags) is unknown"
+                            + (f" ({self.stats.forged - forged} forged frames dropped)" if self.stats.forged > forged
+                               else ""))
 
     def command(self, name: str, **values) -> codec.Message:
         """Send a command and wait for its ACK; raises LinkError on NACK or silence."""
@@ -245,18 +292,74 @@ class Link:
                 self.stats.errors[exc.kind] += 1
                 self.stats.resyncs += 1
                 continue
+            if self.signer is not None:
+                verdict = self._from_the_board(m, f)
+                if verdict != "board":
+                    self.stats.forged += verdict == "forged"
+                    self.stats.unchecked += verdict == "unchecked"
+                    continue
             self.stats.frames_ok += 1
             if self.peer_seq is not None:
                 self.stats.lost += (m.seq - self.peer_seq - 1) & 0xFFFF
             self.peer_seq = m.seq
-            if m.name == "HELLO" and self.signer is not None:
-                self.signer.session = m.values["session"]      # a new boot: a new session
-                self.board_signs = bool(m.values["capabilities"] & SIGNING)
             if m.name == "LOG":
                 self.last_log = m.values["text"]
             if self.observer is not None:
                 self.observer(m)
             self.inbox.append(m)
+        if self._confirm_session and time.monotonic() - self._asked_at > 0.2:
+            self._confirm_session = False
+            self._ask_hello()
+
+    def _from_the_board(self, m: codec.Message, frame: bytes) -> str:
+        """With a key: "board" for a decoded frame that is the board's own, "forged" for
+        one that is not, "unchecked" for one that cannot be checked yet; learning its session
+        from its HELLO. A keyed board signs everything (capability signed_frames): its
+        frames count only with a right tag for its session, the board's link id, and a
+        counter above the last; a HELLO that is signed right starts its session's count
+        (a reboot) when it echoes this link's last challenge and its session was never
+        this link's before (the board's boot HELLO, or an earlier boot's replayed, is
+        taken as unchecked and makes the link ask again). An unsigned HELLO that says the board has no key is believed (the link
+        then sends nothing but HELLO requests: a stranger can only stop it talking); one
+        that claims signing is a forgery, as is anything else unsigned from a keyed board.
+        Before the first HELLO nothing can be checked, and nothing is taken."""
+        verdict = self._check(m, frame)
+        return "board" if verdict else ("unchecked" if verdict is None else "forged")
+
+    def _check(self, m: codec.Message, frame: bytes) -> bool | None:
+        sig = m.signature
+        if m.name == "HELLO":
+            if sig is None:
+                if m.values["capabilities"] & SIGNING:
+                    return False
+                self.board_signs = False
+                return True
+            session = m.values["session"]
+            fresh = session != self.signer.session
+            if not codec.verify(m, frame, self.signer.key, session):
+                self.forged_hello = True          # another key, or forged: the error says which
+                return False
+            if sig.link_id != codec.OWN_LINK_ID \
+                    or (fresh and session in self.sessions_seen) \
+                    or (not fresh and self.rx_counter is not None and sig.counter <= self.rx_counter):
+                return False
+            if fresh and m.values["challenge"] not in self.challenges:
+                self._confirm_session = True      # the board's boot HELLO, or an old one: ask
+                return None
+            self.signer.session, self.rx_counter = session, sig.counter
+            self.sessions_seen.add(session)
+            self.board_signs = bool(m.values["capabilities"] & SIGNING)
+            return True
+        if self.board_signs is False:
+            return True                      # a board without a key: nothing to check
+        if self.signer.session is None:
+            return None
+        if sig is None or sig.link_id != codec.OWN_LINK_ID \
+                or (self.rx_counter is not None and sig.counter <= self.rx_counter) \
+                or not codec.verify(m, frame, self.signer.key, self.signer.session):
+            return False
+        self.rx_counter = sig.counter
+        return True
 
     def _closed_because(self, exc: Exception) -> str:
         """Why the link went away: what the board said last (a virtual board refusing a

@@ -7,18 +7,18 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0x902A3194
+SCHEMA_HASH = 0xD189B826
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
     'mode': {0: 'IDLE', 1: 'RUN', 2: 'FAULT'},
     'fault': {0: 'none', 1: 'bad input', 2: 'non-finite value', 3: 'divergence', 4: 'stale encoder', 5: 'stale IMU', 6: 'stale UWB', 7: 'stale magnetometer', 8: 'link lost', 9: 'no SENSOR_FRAME'},
     'nack_reason': {1: 'invalid parameter', 2: 'wrong mode', 3: 'not ready', 4: 'malformed', 5: 'unsupported', 6: 'fault latched: reset first', 7: 'not authenticated (signing is on)', 8: 'invalid field'},
-    'auth': {0: 'ok', 1: 'unsigned', 2: 'wrong tag (key or bytes)', 3: 'counter not fresh (replay)', 4: 'no fresh session on this board (no RNG, no launcher nonce): signed mode refused', 5: 'counter too far ahead of the last on this link (a host clock fast?): refused, the last kept', 6: 'no room for another link id this session'},
+    'auth': {0: 'ok', 1: 'unsigned', 2: 'wrong tag (key or bytes)', 3: 'counter not fresh (replay)', 4: 'no fresh session on this board (no RNG, no launcher nonce): signed mode refused', 5: 'counter too far ahead of the last on this link (a host clock fast?): refused, the last kept', 6: 'no room for another link id this session', 7: "link id 255 is the board's own (a frame of the board sent back to it)"},
     'reset_cause': {0: 'power-on', 1: 'watchdog', 2: 'software', 3: 'reset pin', 4: 'brown-out', 5: 'window watchdog', 6: 'low-power', 255: 'unknown'},
     'input': {0: "board sensors at the board's tick", 1: 'SENSOR_FRAMEs from the host'},
     'peripheral': {1: 'clock control (RCC) not answering: nominal clock assumed', 2: 'DWT cycle counter not counting: TIM2 counts instead', 4: 'MPU-9150 not answering on I2C', 8: 'encoder timers count without input (not in encoder mode)', 16: 'PWM timer (TIM1) not answering', 32: 'RNG not answering: session from a boot counter'},
-    'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry', 16: 'signing: commands need a valid tag', 32: 'step digests (GET_STEP_RESULT for the whole)'},
+    'capability': {1: 'measured frames', 2: 'raw frames', 4: 'step results', 8: 'telemetry', 16: 'signing: commands need a valid tag', 32: 'step digests (GET_STEP_RESULT for the whole)', 64: 'signed frames: the board signs everything it sends (link id 255)'},
     'step_results': {0: 'none', 1: 'a STEP_RESULT after every step', 2: 'a STEP_DIGEST after every step'},
 }
 #: and their members: name -> {member: value}
@@ -26,18 +26,18 @@ ENUM_MEMBERS = {
     'mode': {'idle': 0, 'run': 1, 'fault': 2},
     'fault': {'none': 0, 'bad_input': 1, 'nonfinite': 2, 'divergence': 3, 'stale_encoder': 4, 'stale_imu': 5, 'stale_uwb': 6, 'stale_mag': 7, 'link_lost': 8, 'stale_input': 9},
     'nack_reason': {'param': 1, 'mode': 2, 'not_ready': 3, 'malformed': 4, 'unsupported': 5, 'fault_latched': 6, 'unauthenticated': 7, 'field': 8},
-    'auth': {'ok': 0, 'unsigned': 1, 'bad_tag': 2, 'replay': 3, 'no_session': 4, 'ahead': 5, 'streams_full': 6},
+    'auth': {'ok': 0, 'unsigned': 1, 'bad_tag': 2, 'replay': 3, 'no_session': 4, 'ahead': 5, 'streams_full': 6, 'board_link': 7},
     'reset_cause': {'power_on': 0, 'watchdog': 1, 'software': 2, 'pin': 3, 'brown_out': 4, 'window_watchdog': 5, 'low_power': 6, 'unknown': 255},
     'input': {'sensors': 0, 'frames': 1},
     'peripheral': {'clock': 1, 'cycle_counter': 2, 'imu': 4, 'encoders': 8, 'pwm': 16, 'rng': 32},
-    'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8, 'signing': 16, 'step_digests': 32},
+    'capability': {'measured_frames': 1, 'raw_frames': 2, 'step_results': 4, 'telemetry': 8, 'signing': 16, 'step_digests': 32, 'signed_frames': 64},
     'step_results': {'off': 0, 'full': 1, 'digest': 2},
 }
 
 MESSAGES = {
     "HELLO": MessageDef(
-        name="HELLO", id=1, klass="reply", seed=0xA9A78CE5,
-        doc='who is talking and how it runs: sent at boot and on request (a HELLO of zeroes)',
+        name="HELLO", id=1, klass="reply", seed=0x326D2BA6,
+        doc='who is talking and how it runs: sent at boot and on request (a HELLO of zeroes but its challenge)',
         fields=(
             FieldDef('proto_version', 'u8', map=None, scale=None, unit=''),
             FieldDef('fw_version', 'u16', map=None, scale=None, unit=''),
@@ -56,6 +56,7 @@ MESSAGES = {
             FieldDef('missing', 'u16', map=None, scale=None, unit=''),
             FieldDef('fault_exception', 'u16', map=None, scale=None, unit=''),
             FieldDef('fault_pc', 'u32', map=None, scale=None, unit=''),
+            FieldDef('challenge', 'u32', map=None, scale=None, unit=''),
             FieldDef('board', 'char[24]', map=None, scale=None, unit=''),
         ),
     ),
