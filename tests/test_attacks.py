@@ -151,6 +151,18 @@ class Frame:
     seq: int
     values: dict
     t: float
+    raw: bytes = b""           # header | payload | signature, without the CRC
+
+
+def board_tag_ok(f: Frame, key: bytes, session: int) -> bool:
+    """Whether a frame from the board is signed as docs/firmware.md says a keyed board
+    signs its own: link id 255 and the tag over session, header, payload, link id, counter."""
+    if not f.raw[1] & SIGNED:
+        return False
+    length = struct.unpack_from("<H", f.raw, 4)[0]
+    header, payload, sig = f.raw[:6], f.raw[6:6 + length], f.raw[6 + length:]
+    return len(sig) == 15 and sig[0] == 255 and tag(key, session, header, payload, 255,
+                                                      int.from_bytes(sig[1:7], "little")) == sig[7:]
 
 
 def parse(enc: bytes, t: float) -> Frame | None:
@@ -162,7 +174,7 @@ def parse(enc: bytes, t: float) -> Frame | None:
         body = raw[:-4]
         if crc32c(body, seed(name)) != struct.unpack("<I", raw[-4:])[0]:
             return None
-        return Frame(name, seq, unpack(name, raw[6:6 + length]), t)
+        return Frame(name, seq, unpack(name, raw[6:6 + length]), t, body)
     except (ValueError, KeyError, struct.error, IndexError):
         return None
 
@@ -266,6 +278,8 @@ def refused_count(hb: dict) -> int:
 class Table:
     target: str
     rows: list = field(default_factory=list)      # (attack, probe, outcome, detail)
+    notes: list = field(default_factory=list)     # what was checked beside the attacks
+    unsigned_own: int = 0                         # kinds of the board's frames not signed right
 
     def add(self, attack: str, probe: str, outcome: str, detail: str = ""):
         self.rows.append((attack, probe, outcome, detail))
@@ -288,7 +302,7 @@ class Table:
                 a, p, o, d = last
                 lines.append(f"  {a:<10} {p + (f' (x{n})' if n > 1 else ''):<58} {o:<8} {d}")
             last, n = row, 1
-        return "\n".join(lines)
+        return "\n".join(lines + [f"  ({n})" for n in self.notes])
 
 
 # ---- the attacks -----------------------------------------------------------------------
@@ -526,6 +540,16 @@ def write_key_file(path: Path, key: bytes) -> Path:
     return path
 
 
+def own_frames_checked(b: Board, t: Table):
+    """Every frame the board sent this owner, checked with hashlib: a keyed board signs
+    all of its own; one that does not is a frame a stranger could have forged."""
+    frames = [f for f in b.frames if f.values.get("session", b.session) == b.session]
+    bad = sorted({f.name for f in frames if not board_tag_ok(f, KEY, b.session)})
+    t.notes.append(f"the board's own {len(frames)} frames to the owner: "
+                   + ("every one signed by it (hashlib)" if not bad else f"NOT signed right: {bad}"))
+    t.unsigned_own += len(bad)
+
+
 def attack_virtual_board(key_file: Path) -> Table:
     t = Table("virtual board")
     settle = 0.15
@@ -535,6 +559,7 @@ def attack_virtual_board(key_file: Path) -> Table:
         signing_probes(b, t, settle)
         value_attacks(b, t)
         recorded = owner_session(b)
+        own_frames_checked(b, t)
         first = b.session
         b.close()
         for boot in (2, 3):                       # each connection is a fresh boot
@@ -586,6 +611,7 @@ def attack_qemu(key_file: Path) -> Table:
         signing_probes(b, t, settle)
         value_attacks(b, t)
         recorded = owner_session(b)
+        own_frames_checked(b, t)
         first = b.session
         b.close()
     sessions = {first}
@@ -622,6 +648,7 @@ def report(t: Table, capsys) -> None:
 def check(t: Table):
     bad = [r for r in t.rows if r[2] != "refused"]
     assert not bad, t.line() + "\n" + "\n".join(map(str, bad))
+    assert t.notes and t.unsigned_own == 0, t.notes
 
 
 def test_every_attack_on_the_virtual_board_is_refused(tmp_path, capsys):
@@ -647,7 +674,7 @@ def main() -> int:
     for t in tables:
         print(t.line())
         print(t.details())
-    return 0 if all(t.count("refused") == len(t.rows) for t in tables) else 1
+    return 0 if all(t.count("refused") == len(t.rows) and t.unsigned_own == 0 for t in tables) else 1
 
 
 if __name__ == "__main__":

@@ -250,7 +250,7 @@ def test_ten_megabytes_of_random_bytes(capsys):
 
 def test_the_link_budget_fits_hil_at_100_hz_on_the_boards_baud_rate(capsys):
     """The budget from the schema: TELEMETRY at 50 Hz fits half of a 115200-baud radio;
-    HIL at 100 Hz (a STEP_RESULT every period) does not fit 115200 (175 %: the reason the
+    HIL at 100 Hz (a STEP_RESULT every period) does not fit 115200 (190 % signed: the reason the
     link is faster) and fits under half of the STM32F407's link rate, the one HELLO
     reports; docs/protocol.md's table is the one budget.table() writes."""
     import re

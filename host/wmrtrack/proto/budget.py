@@ -11,18 +11,19 @@ from .messages import MESSAGES
 
 BAUDS = (115200, 230400, 460800, 921600)
 
-#: what each use of the link sends, per direction: (message, frames per second, signed)
+#: what each use of the link sends, per direction: (message, frames per second, signed).
+#: A robot in use has a key: every frame is signed both ways (a keyed board signs its own)
 USES = {
     "radio telemetry (board sensors, 100 Hz)": {
-        "board to host": [("TELEMETRY", 50, False), ("HEARTBEAT", 5, False)],
+        "board to host": [("TELEMETRY", 50, True), ("HEARTBEAT", 5, True)],
         "host to board": [("HEARTBEAT", 5, True)],
     },
     "HIL / PIL at 100 Hz (SENSOR_FRAME in, STEP_RESULT out)": {
-        "board to host": [("STEP_RESULT", 100, False), ("HEARTBEAT", 10, False)],
+        "board to host": [("STEP_RESULT", 100, True), ("HEARTBEAT", 10, True)],
         "host to board": [("SENSOR_FRAME", 100, True), ("HEARTBEAT", 5, True)],
     },
     "HIL / PIL at 100 Hz with step digests (STEP_DIGEST out)": {
-        "board to host": [("STEP_DIGEST", 100, False), ("HEARTBEAT", 10, False)],
+        "board to host": [("STEP_DIGEST", 100, True), ("HEARTBEAT", 10, True)],
         "host to board": [("SENSOR_FRAME", 100, True), ("HEARTBEAT", 5, True)],
     },
 }
@@ -47,7 +48,7 @@ def load(use: str, baud: int) -> float:
 
 def table() -> str:
     """The budget as a Markdown table: load of the busier direction per baud rate."""
-    head = "| use | board to host | host to board (signed) | " + " | ".join(f"{b} baud" for b in BAUDS) + " |"
+    head = "| use | board to host (signed) | host to board (signed) | " + " | ".join(f"{b} baud" for b in BAUDS) + " |"
     rule = "|---|---|---|" + "---|" * len(BAUDS)
     rows = []
     for use in USES:
