@@ -543,7 +543,7 @@ def test_the_schema_enums_are_the_core_and_golden_models():
     for member, value in ENUM_MEMBERS["fault"].items():
         assert getattr(lib, f"WMR_FAULT_{member.upper()}") == value
     assert ENUMS["nack_reason"][6] == "fault latched: reset first" and 5 in ENUMS["nack_reason"]
-    assert sum(ENUMS["capability"]) == 0x3F          # frames (2), step results, telemetry, signing, digests
+    assert sum(ENUMS["capability"]) == 0x7F          # frames (2), step results, telemetry, signing, digests, signed frames
 
 
 def test_a_nack_is_printed_by_name():

@@ -238,9 +238,6 @@ class Bus:
             self.blocks[b] = p
         return p
 
-    def find(self, address: int) -> Peripheral | None:
-        return self.blocks.get(address & ~0x3FF)
-
     def clocked(self, p: Peripheral) -> bool:
         return p.clock is None or self.rcc is None or self.rcc.enabled(*p.clock)
 
