@@ -809,6 +809,7 @@ typedef struct {
 int wmr_blake2s_init(wmr_blake2s_t *s, size_t outlen, const uint8_t *key, size_t keylen);
 void wmr_blake2s_update(wmr_blake2s_t *s, const uint8_t *data, size_t n);
 void wmr_blake2s_final(wmr_blake2s_t *s, uint8_t *out);
+void wmr_blake2s_flush(wmr_blake2s_t *s);
 int wmr_blake2s(uint8_t *out, size_t outlen, const uint8_t *key, size_t keylen, const uint8_t *data, size_t n);
 typedef int wmr_auth_status_t;
 typedef struct {
@@ -820,6 +821,7 @@ typedef struct {
 typedef struct {
     int enabled;
     uint8_t key[...];
+    wmr_blake2s_t keyed;
     uint32_t session;
     wmr_auth_stream_t streams[...];
     int no_session;

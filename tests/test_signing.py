@@ -60,6 +60,22 @@ def test_blake2s_equals_hashlib_on_any_message_key_and_length(data, key, outlen)
     assert c_blake2s(data, key, outlen) == hashlib.blake2s(data, key=key, digest_size=outlen).digest()
 
 
+@settings(max_examples=100)
+@given(data=st.binary(min_size=1, max_size=300), key=st.binary(min_size=1, max_size=32), outlen=st.integers(1, 32))
+def test_a_key_block_compressed_ahead_gives_the_same_digest(data, key, outlen):
+    """wmr_blake2s_flush right after a keyed init (what wmr_auth keeps, so that no tag
+    compresses the key block again), then the message: hashlib's digest, for any message
+    of a byte or more (a tag's is 17 at least)."""
+    import hashlib
+    s = ffi.new("wmr_blake2s_t *")
+    assert lib.wmr_blake2s_init(s, outlen, key, len(key)) == 0
+    lib.wmr_blake2s_flush(s)
+    lib.wmr_blake2s_update(s, data, len(data))
+    out = ffi.new("uint8_t[]", outlen)
+    lib.wmr_blake2s_final(s, out)
+    assert bytes(out) == hashlib.blake2s(data, key=key, digest_size=outlen).digest()
+
+
 def test_bad_sizes_are_refused():
     out = ffi.new("uint8_t[]", 64)
     assert lib.wmr_blake2s(out, 0, ffi.NULL, 0, b"", 0) == -1
@@ -685,13 +701,13 @@ def test_qemu_reads_its_key_sector_and_checks_every_frame(qemu_image, capsys):
     cost = np.median([c for c in signed.cycles_total if c]) - np.median([c for c in plain.cycles_total if c])
 
     def compressions(name: str) -> int:
-        """Keyed BLAKE2s-64 over session, header, payload, link id and counter: the key
-        block, then one compression per 64 bytes begun."""
-        return 1 + -(-(4 + 6 + len(codec.pack(name, codec.values(name))) + 7) // 64)
+        """Keyed BLAKE2s-64 over session, header, payload, link id and counter: one
+        compression per 64 bytes begun (the key block is compressed once, at boot)."""
+        return -(-(4 + 6 + len(codec.pack(name, codec.values(name))) + 7) // 64)
     n = compressions("SENSOR_FRAME") + compressions("STEP_DIGEST")
     with capsys.disabled():
         print(f"\n  QEMU: a signed period costs {cost:.0f} instructions more than an unsigned one "
               f"(median of 300 periods each): the SENSOR_FRAME's tag checked and the STEP_DIGEST's signed, "
               f"{n} BLAKE2s compressions, {cost / n:.0f} instructions each with the CRC and COBS of 30 bytes")
     # 6 500 instructions a compression: the bound the check alone had (20 000 for three)
-    assert n == 5 and 0 < cost < 6_500 * n
+    assert n == 3 and 0 < cost < 6_500 * n

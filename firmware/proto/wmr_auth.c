@@ -11,6 +11,10 @@ void wmr_auth_init(wmr_auth_t *a, const uint8_t *key, uint32_t session)
         a->key[i] = a->enabled ? key[i] : 0u;
     }
     a->session = session;
+    /* the key block compressed once, not in every tag: two of the five compressions of a
+     * signed period (a SENSOR_FRAME checked, a STEP_DIGEST signed); sizes are constants */
+    (void)wmr_blake2s_init(&a->keyed, WMR_LINK_TAG, a->key, WMR_AUTH_KEY);
+    wmr_blake2s_flush(&a->keyed);
     for (i = 0; i < WMR_AUTH_STREAMS; ++i) {
         a->streams[i].used = 0u;
         a->streams[i].link_id = 0u;
@@ -41,7 +45,7 @@ void wmr_auth_tag(const wmr_auth_t *a, const wmr_link_frame_t *f, uint8_t *tag)
     for (i = 0; i < 6u; ++i) {
         tail[1u + i] = (uint8_t)(f->counter >> (8u * i));
     }
-    (void)wmr_blake2s_init(&s, WMR_LINK_TAG, a->key, WMR_AUTH_KEY);   /* sizes are constants: cannot fail */
+    s = a->keyed;                        /* the key block done: session, header ... follow */
     wmr_blake2s_update(&s, head, sizeof head);
     wmr_blake2s_update(&s, f->payload, f->len);
     wmr_blake2s_update(&s, tail, sizeof tail);

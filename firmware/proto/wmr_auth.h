@@ -22,6 +22,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "wmr_blake2s.h"
 #include "wmr_link.h"
 
 #define WMR_AUTH_KEY 32u
@@ -54,6 +55,7 @@ typedef struct {
 typedef struct {
     int enabled;                /* a key is provisioned */
     uint8_t key[WMR_AUTH_KEY];
+    wmr_blake2s_t keyed;        /* BLAKE2s-64 with the key block compressed: every tag starts here */
     uint32_t session;
     wmr_auth_stream_t streams[WMR_AUTH_STREAMS];
     int no_session;             /* the session may repeat across boots: every frame refused */

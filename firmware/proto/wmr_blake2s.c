@@ -115,6 +115,15 @@ int wmr_blake2s_init(wmr_blake2s_t *s, size_t outlen, const uint8_t *key, size_t
     return 0;
 }
 
+void wmr_blake2s_flush(wmr_blake2s_t *s)
+{
+    if (s->n == WMR_BLAKE2S_BLOCK) {
+        count(s, WMR_BLAKE2S_BLOCK);
+        compress(s, 0);
+        s->n = 0u;
+    }
+}
+
 void wmr_blake2s_update(wmr_blake2s_t *s, const uint8_t *data, size_t n)
 {
     size_t i;

@@ -28,6 +28,12 @@ int wmr_blake2s_init(wmr_blake2s_t *s, size_t outlen, const uint8_t *key, size_t
 void wmr_blake2s_update(wmr_blake2s_t *s, const uint8_t *data, size_t n);
 void wmr_blake2s_final(wmr_blake2s_t *s, uint8_t *out);
 
+/* Compress a full buffered block now, as the next update would, so that a state taken
+ * right after a keyed init has its key block done once for every message that follows
+ * (wmr_auth keeps one per key). Only for a state more data will follow: a full last
+ * block must stay buffered for final. */
+void wmr_blake2s_flush(wmr_blake2s_t *s);
+
 /* One call: out = BLAKE2s-outlen(key; data). 0, or -1 for bad sizes. */
 int wmr_blake2s(uint8_t *out, size_t outlen, const uint8_t *key, size_t keylen, const uint8_t *data, size_t n);
 
