@@ -5,7 +5,10 @@ decoder: real frames of the C encoder (one per file, and a few streams of many),
 the board stream of a short `paper-sensors` run.
 app: programs for firmware/app/fuzz/fuzz_app.c (its header documents the encoding):
 configure a finite torque, start, drive with SENSOR_FRAMEs or the board's own sensors
-and ticks, stop, reset; so that the fuzzer starts from a robot with its motors on."""
+and ticks, stop, reset; so that the fuzzer starts from a robot with its motors on. And
+one such run per end of every float parameter's range (params.RANGES): the fuzzer's
+mutations of a float's bytes almost never land inside a range, so it starts from the
+edges of the accepted space rather than hoping to reach them."""
 
 import struct
 import sys
@@ -15,6 +18,7 @@ import numpy as np
 
 from wmrtrack.proto import codec
 from wmrtrack.boards.cframes import board_stream
+from wmrtrack.params import PARAMS, RANGES
 from wmrtrack.proto.messages import MESSAGES
 from wmrtrack.scenario import load_scenario
 
@@ -54,7 +58,31 @@ def app_programs() -> dict[str, bytes]:
     signed += frame_op("SET_MODE", mode=0, signed=2) + POLL + TICK * 60
     stranger = bytes([0x01 | 0x08 | 0x10]) + frame_op("SET_MODE", mode=1) + frame_op("SET_MODE", mode=1, signed=2)
     stranger += POLL + (frame_op("HEARTBEAT") + TICK) * 10
-    return {"frames-run": frames_run, "sensors-run": sensors, "signed-run": signed, "stranger": stranger}
+    programs = {"frames-run": frames_run, "sensors-run": sensors, "signed-run": signed, "stranger": stranger}
+    for field, value, end in range_ends():
+        edge = bytes([0x01 | 0x02 | 0x10]) + finite + POLL + frame_op("SET_PARAMS", field_edits("SET_PARAMS", field, value))
+        edge += POLL + frame_op("SET_MODE", mode=1) + POLL + (frame_op("SENSOR_FRAME") + POLL + TICK) * 10
+        programs[f"edge-{field}-{end}"] = edge + frame_op("SET_MODE", mode=0) + POLL + TICK * 5
+    return programs
+
+
+def range_ends() -> list[tuple[str, float, str]]:
+    """(SET_PARAMS field, value, "lo" or "hi"): each float parameter's range's ends as
+    float32, the next float inside where an end is open. Only the fields a program can
+    edit: an edit's offset is one byte (fuzz_app.c takes it modulo the payload's
+    length), so the last bytes of SET_PARAMS are beyond it."""
+    f32 = np.float32
+    out = []
+    for f in MESSAGES["SET_PARAMS"].fields:
+        p = next((p for p in PARAMS.values() if p.c == f.map), None)
+        if f.type != "f32" or p is None or p.name not in RANGES or max(o for o, _ in field_edits(
+                "SET_PARAMS", f.name, 0.0)) > 255:
+            continue
+        r = RANGES[p.name]
+        lo = np.nextafter(f32(r.lo), f32(np.inf)) if r.lo_open else f32(r.lo)
+        hi = np.nextafter(f32(r.hi), f32(-np.inf)) if r.hi_open else f32(r.hi)
+        out += [(f.name, float(lo), "lo"), (f.name, float(hi), "hi")]
+    return out
 
 
 def main(out: str, target: str = "decoder") -> int:
