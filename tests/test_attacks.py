@@ -36,10 +36,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "host"))
+from conftest import WMRTRACK, virtual_board  # noqa: E402  (starts `wmrtrack board --listen --key`)
 from wmrtrack.params import PARAMS  # noqa: E402  (the expected parameter ids only)
 from wmrtrack.proto.messages import MESSAGES, PROTO_VERSION  # noqa: E402  (the schema's field lists)
 
-WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 KEY = bytes(range(100, 132))
 OTHER = bytes(range(200, 232))
 
@@ -504,22 +504,6 @@ def setup_owner(b: Board):
 # ---- the boards, started as a user starts them -----------------------------------------
 
 @contextmanager
-def virtual_board(key_file: Path):
-    """`wmrtrack board --listen tcp://127.0.0.1:PORT --key K`; yields the port."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"tcp://127.0.0.1:{port}", "--key", str(key_file)],
-                           stdout=subprocess.PIPE, text=True)
-    try:
-        assert "listening" in srv.stdout.readline()
-        yield port, srv
-    finally:
-        srv.terminate()
-        srv.wait(10)
-
-
-@contextmanager
 def qemu_board(key_file: Path):
     """`wmrtrack board --qemu --key K`: the image on QEMU, its UART at the socket:// URL
     printed on the first line; yields the port."""
@@ -550,18 +534,24 @@ def own_frames_checked(b: Board, t: Table):
     t.unsigned_own += len(bad)
 
 
+def owners_boot(port: int, t: Table, settle: float) -> tuple[list, int]:
+    """The first boot, the owner's connection: the signing probes and the configuration
+    values, then the owner's session recorded and every frame the board sent checked;
+    (the recording, its session)."""
+    b = Board(port)
+    setup_owner(b)
+    signing_probes(b, t, settle)
+    value_attacks(b, t)
+    recorded = owner_session(b)
+    own_frames_checked(b, t)
+    b.close()
+    return recorded, b.session
+
+
 def attack_virtual_board(key_file: Path) -> Table:
     t = Table("virtual board")
-    settle = 0.15
     with virtual_board(key_file) as (port, srv):
-        b = Board(port)
-        setup_owner(b)
-        signing_probes(b, t, settle)
-        value_attacks(b, t)
-        recorded = owner_session(b)
-        own_frames_checked(b, t)
-        first = b.session
-        b.close()
+        recorded, first = owners_boot(port, t, settle=0.15)
         for boot in (2, 3):                       # each connection is a fresh boot
             time.sleep(0.3)
             s = Board(port)
@@ -604,16 +594,8 @@ def hog(port: int, t: Table, idle_s: float = 3.0):
 
 def attack_qemu(key_file: Path) -> Table:
     t = Table("QEMU")
-    settle = 0.5
     with qemu_board(key_file) as (port, srv):
-        b = Board(port)
-        setup_owner(b)
-        signing_probes(b, t, settle)
-        value_attacks(b, t)
-        recorded = owner_session(b)
-        own_frames_checked(b, t)
-        first = b.session
-        b.close()
+        recorded, first = owners_boot(port, t, settle=0.5)
     sessions = {first}
     for boot in (2, 3):                           # a fresh QEMU: a power cycle
         with qemu_board(key_file) as (port, srv):
