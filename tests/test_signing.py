@@ -349,7 +349,9 @@ class BoardPort:
 def test_the_link_takes_only_the_boards_own_frames():
     """A forged "PWM 0" on a shared radio: a HEARTBEAT unsigned, one signed with another
     key, one signed for another session, one of the board's own replayed, the host's own
-    signed frame sent back to it: each is dropped and counted (stats.forged). The HELLO
+    signed frame sent back to it, an unsigned HELLO saying the board has no key (which
+    would have the link believe anything unsigned): each is dropped and counted
+    (stats.forged). The HELLO
     of an earlier boot, replayed (signed right, for a session this link never had): not
     taken without this link's fresh challenge in it, counted unchecked, and the link
     asks the board again. None reaches the inbox, the session stays, and the owner's
@@ -372,6 +374,7 @@ def test_the_link_takes_only_the_boards_own_frames():
                  codec.encode("HEARTBEAT", mark, 9, codec.Signer(KEY, 0, SESSION + 1), 1 << 40),  # another session
                  board_beat,                                                         # the board's own, again
                  port.sent[-1],                                                      # the host's own, reflected
+                 codec.encode("HELLO", dict(codec.values("HELLO"), session=SESSION), 9),    # "no key here"
                  old_hello]                                                          # an earlier boot's HELLO
     unchecked = link.stats.unchecked
     for forged in forgeries:
@@ -380,7 +383,7 @@ def test_the_link_takes_only_the_boards_own_frames():
     assert link.stats.forged == len(forgeries) - 1 and link.stats.unchecked == unchecked + 1, link.stats.line()
     assert not [m for m in link.drain() if m.values.get("uptime_ms") == 0xDEADBEEF
                 or (m.name == "HELLO" and m.values["session"] != SESSION)]
-    assert link.signer.session == SESSION
+    assert link.signer.session == SESSION and link.board_signs
     link.command("SET_MODE", mode=0)             # the owner goes on
     assert link.latest("HEARTBEAT", 0.05) is not None
 

@@ -140,8 +140,8 @@ class Link:
         # HELLO of an earlier boot, replayed, cannot take the link back to it
         self.rx_counter: int | None = None
         self.sessions_seen: set[int] = set()
-        # the challenge of the last HELLO request: a signed HELLO of a session new to this
-        # link counts only when it echoes it (an earlier boot's HELLO, replayed, cannot)
+        # the challenges of the last 8 HELLO requests: a signed HELLO of a session new to
+        # this link counts only when it echoes one (an earlier boot's HELLO, replayed, cannot)
         self.challenges: deque[int] = deque(maxlen=8)
         self._confirm_session = False
         self._asked_at = 0.0
@@ -313,53 +313,51 @@ class Link:
 
     def _from_the_board(self, m: codec.Message, frame: bytes) -> str:
         """With a key: "board" for a decoded frame that is the board's own, "forged" for
-        one that is not, "unchecked" for one that cannot be checked yet; learning its session
-        from its HELLO. A keyed board signs everything (capability signed_frames): its
-        frames count only with a right tag for its session, the board's link id, and a
-        counter above the last; a HELLO that is signed right starts its session's count
-        (a reboot) when it echoes this link's last challenge and its session was never
-        this link's before (the board's boot HELLO, or an earlier boot's replayed, is
-        taken as unchecked and makes the link ask again). An unsigned HELLO that says the board has no key is believed (the link
-        then sends nothing but HELLO requests: a stranger can only stop it talking); one
-        that claims signing is a forgery, as is anything else unsigned from a keyed board.
-        Before the first HELLO nothing can be checked, and nothing is taken."""
-        verdict = self._check(m, frame)
-        return "board" if verdict else ("unchecked" if verdict is None else "forged")
+        one that is not, "unchecked" for one that cannot be checked yet; the board's
+        session is learnt from its HELLO.
 
-    def _check(self, m: codec.Message, frame: bytes) -> bool | None:
+        A keyed board signs everything (capability signed_frames): its frames count only
+        with the right tag for its session, the board's link id and a counter above the
+        last. A HELLO signed right starts a session's count (a reboot) when it echoes one
+        of this link's challenges and its session was never this link's before; the
+        board's boot HELLO, or an earlier boot's replayed, is unchecked and makes the
+        link ask again. An unsigned HELLO saying the board has no key is believed only
+        before any session was taken (the link then sends nothing: a stranger can only
+        stop it talking); after one, or claiming signing, it is a forgery, as is anything
+        else unsigned from a keyed board. Before the first HELLO nothing can be checked."""
         sig = m.signature
         if m.name == "HELLO":
             if sig is None:
-                if m.values["capabilities"] & SIGNING:
-                    return False
+                if m.values["capabilities"] & SIGNING or self.sessions_seen:
+                    return "forged"
                 self.board_signs = False
-                return True
+                return "board"
             session = m.values["session"]
             fresh = session != self.signer.session
             if not codec.verify(m, frame, self.signer.key, session):
                 self.forged_hello = True          # another key, or forged: the error says which
-                return False
+                return "forged"
             if sig.link_id != codec.OWN_LINK_ID \
                     or (fresh and session in self.sessions_seen) \
                     or (not fresh and self.rx_counter is not None and sig.counter <= self.rx_counter):
-                return False
+                return "forged"
             if fresh and m.values["challenge"] not in self.challenges:
                 self._confirm_session = True      # the board's boot HELLO, or an old one: ask
-                return None
+                return "unchecked"
             self.signer.session, self.rx_counter = session, sig.counter
             self.sessions_seen.add(session)
             self.board_signs = bool(m.values["capabilities"] & SIGNING)
-            return True
+            return "board"
         if self.board_signs is False:
-            return True                      # a board without a key: nothing to check
+            return "board"                    # a board without a key: nothing to check
         if self.signer.session is None:
-            return None
+            return "unchecked"
         if sig is None or sig.link_id != codec.OWN_LINK_ID \
                 or (self.rx_counter is not None and sig.counter <= self.rx_counter) \
                 or not codec.verify(m, frame, self.signer.key, self.signer.session):
-            return False
+            return "forged"
         self.rx_counter = sig.counter
-        return True
+        return "board"
 
     def _closed_because(self, exc: Exception) -> str:
         """Why the link went away: what the board said last (a virtual board refusing a
