@@ -304,8 +304,8 @@ def chain_kind(operands) -> str:
 @dataclass(frozen=True)
 class Range:
     """A parameter's range, from a rule ``lo <= p <= hi`` (``<`` where open) written
-    alone, in an ``and`` or as the first alternative of an ``or`` (tau_max's inf); where
-    the rule has a ``when``, the range applies under it (the EKF's only with the EKF)."""
+    alone or as a side of an ``and`` or an ``or`` (tau_max's: the range or inf); where a
+    rule has a ``when``, its range applies under it."""
     lo: float
     lo_open: bool
     hi: float
