@@ -85,7 +85,11 @@ typedef enum {
     WMR_P_FE_EKF_BIAS0_SD = 79,
     WMR_P_SATURATION = 80,
     WMR_P_EMF_DUTY = 81,
-    WMR_P_COUNT = 82
+    WMR_P_FE_EKF_START = 82,
+    WMR_P_FE_EKF_HEADING_BASELINE = 83,
+    WMR_P_FE_EKF_READY_THETA_SD = 84,
+    WMR_P_FE_EKF_REINIT_AFTER = 85,
+    WMR_P_COUNT = 86
 } wmr_param_t;
 typedef enum {
     WMR_OK = 0,
@@ -155,6 +159,10 @@ typedef enum {
     WMR_EST_COMPLEMENTARY = 0,
     WMR_EST_EKF = 1
 } wmr_estimator_t;
+typedef enum {
+    WMR_EKF_START_PRIOR = 0,
+    WMR_EKF_START_UWB = 1
+} wmr_ekf_start_t;
 typedef struct {
     float wheel_radius;
     float half_track;
@@ -185,6 +193,10 @@ typedef struct {
     float ekf_pos0_sd;
     float ekf_theta0_sd;
     float ekf_bias0_sd;
+    uint32_t ekf_start;
+    float ekf_heading_baseline;
+    float ekf_ready_theta_sd;
+    uint32_t ekf_reinit_after;
 } wmr_frontend_config_t;
 typedef struct {
     uint32_t arr;
@@ -246,7 +258,9 @@ typedef enum {
     WMR_SF_UWB_INCONSISTENT = 0x080,
     WMR_SF_UWB_TOO_OLD = 0x100,
     WMR_SF_MAG_USED = 0x200,
-    WMR_SF_UWB_OUTLIER = 0x400
+    WMR_SF_UWB_OUTLIER = 0x400,
+    WMR_SF_EST_STARTING = 0x800,
+    WMR_SF_EST_RESTART = 0x1000
 } wmr_sensor_flag_t;
 typedef struct {
     float z1, z2;
@@ -283,6 +297,12 @@ typedef struct {
     float td_b;
     float fal_den;
 } wmr_channel_derived_t;
+typedef enum {
+    WMR_EST_LOCATE = 0,
+    WMR_EST_HEADING = 1,
+    WMR_EST_CONVERGING = 2,
+    WMR_EST_TRACKING = 3
+} wmr_est_phase_t;
 typedef struct {
     float enc_scale, half_r, r_over_2b, gyro_scale;
     uint32_t timeout_enc, timeout_imu, timeout_mag, timeout_uwb;
@@ -298,6 +318,9 @@ typedef struct {
     float P[10];
     float hist_dx[...], hist_dy[...];
     uint32_t head;
+    uint32_t phase;
+    uint32_t refused;
+    float start_x, start_y;
 } wmr_frontend_t;
 typedef struct {
     wmr_config_t cfg;
@@ -494,6 +517,10 @@ typedef struct {
     float frontend_ekf_pos0_sd;
     float frontend_ekf_theta0_sd;
     float frontend_ekf_bias0_sd;
+    uint8_t frontend_ekf_start;
+    float frontend_ekf_heading_baseline;
+    float frontend_ekf_ready_theta_sd;
+    uint16_t frontend_ekf_reinit_after;
     uint16_t pwm_arr;
     float pwm_deadband;
 } wmr_msg_set_params_t;
@@ -581,6 +608,10 @@ typedef struct {
     float frontend_ekf_pos0_sd;
     float frontend_ekf_theta0_sd;
     float frontend_ekf_bias0_sd;
+    uint8_t frontend_ekf_start;
+    float frontend_ekf_heading_baseline;
+    float frontend_ekf_ready_theta_sd;
+    uint16_t frontend_ekf_reinit_after;
     uint16_t pwm_arr;
     float pwm_deadband;
     uint8_t ref_kind;

@@ -80,7 +80,7 @@ void wmr_reset(wmr_ctx_t *ctx)
 
 wmr_status_t wmr_start(wmr_ctx_t *ctx)
 {
-    if (ctx->fe.used && !ctx->fe.calibrated) {
+    if (ctx->fe.used && (!ctx->fe.calibrated || ctx->fe.phase == (uint32_t)WMR_EST_LOCATE)) {
         return WMR_E_NOT_READY;
     }
     if (ctx->mode == WMR_MODE_IDLE) {
@@ -387,6 +387,21 @@ static outer_t outer_loop(const wmr_ctx_t *ctx, const wmr_measured_t *m, float t
     return o;
 }
 
+/* 3, held (an estimate still starting: WMR_SF_EST_STARTING; golden/outer.py held_outer):
+ * every error 0 and the reference's own velocities as the commands. */
+static outer_t held_outer(float vr, float wr)
+{
+    outer_t o;
+    o.xe = 0.0f;
+    o.ye = 0.0f;
+    o.thetae = 0.0f;
+    o.ex = 0.0f;
+    o.ey = 0.0f;
+    o.vK = vr;
+    o.omegaK = wr;
+    return o;
+}
+
 /* 4. The states a step starts from: those held, or on the first step in RUN the TD at
  * the command and the ESO at the measurement (the baselines use neither: all 0). */
 static void states_used(const wmr_ctx_t *ctx, int fresh, const outer_t *o, const wmr_measured_t *m,
@@ -561,7 +576,7 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     t = (float)n_run * cfg->Ts;
     ref_velocities(ctx, n_run, &vr, &wr);
     /* 3. outer loop; 4. the states used */
-    o = outer_loop(ctx, &m, theta_m, vr, wr);
+    o = (out->sensor_flags & (uint32_t)WMR_SF_EST_STARTING) ? held_outer(vr, wr) : outer_loop(ctx, &m, theta_m, vr, wr);
     states_used(ctx, fresh, &o, &m, &st_v, &st_w);
     /* 5. channel laws; 6. the wheels' inputs; 7. state updates */
     lv = velocity_law(ctx, &cfg->v, &ctx->dv, &st_v, o.vK, m.v);

@@ -37,7 +37,7 @@ typedef enum {
     WMR_E_NULL = 1,          /* a required pointer is NULL */
     WMR_E_PARAM = 2,         /* a parameter breaks its rule; see wmr_param_t */
     WMR_E_FRAME = 3,         /* an input frame of an unknown kind */
-    WMR_E_NOT_READY = 4      /* RUN refused: the gyro bias is not calibrated yet */
+    WMR_E_NOT_READY = 4      /* RUN refused: the gyro bias is not calibrated yet (or no position) */
 } wmr_status_t;
 
 typedef enum {
@@ -124,6 +124,12 @@ typedef enum {
     WMR_EST_EKF = 1             /* EKF over (x, y, theta, gyro bias), delayed UWB fixes, outlier gate */
 } wmr_estimator_t;
 
+/* How the EKF starts (frontend.ekf_start). */
+typedef enum {
+    WMR_EKF_START_PRIOR = 0,    /* x0, y0, theta0 with the ekf_*0_sd, trusted from the first step */
+    WMR_EKF_START_UWB = 1       /* position from the first fix, heading from the first metres of motion */
+} wmr_ekf_start_t;
+
 #define WMR_EKF_HISTORY 32      /* periods of odometry displacement kept to place a delayed fix */
 
 typedef struct {
@@ -156,6 +162,10 @@ typedef struct {
     float ekf_pos0_sd;         /* m, std of x0 and y0 */
     float ekf_theta0_sd;       /* rad, std of theta0 */
     float ekf_bias0_sd;        /* rad/s, std of the bias the calibration leaves */
+    uint32_t ekf_start;        /* wmr_ekf_start_t */
+    float ekf_heading_baseline;  /* m, odometry displacement the start's heading is measured over */
+    float ekf_ready_theta_sd;  /* rad, heading std at which the start has converged */
+    uint32_t ekf_reinit_after; /* consecutive gated fixes before starting again from UWB; 0: never */
 } wmr_frontend_config_t;
 
 /* Duty -> timer compare value and direction bit (rules: params.toml). */
@@ -232,7 +242,11 @@ typedef enum {
     WMR_SF_UWB_INCONSISTENT = 0x080, /* the ranges do not meet at one point */
     WMR_SF_UWB_TOO_OLD = 0x100,      /* older than uwb_max_age */
     WMR_SF_MAG_USED = 0x200,
-    WMR_SF_UWB_OUTLIER = 0x400       /* estimator ekf: the fix failed the innovation gate */
+    WMR_SF_UWB_OUTLIER = 0x400,      /* estimator ekf: the fix failed the innovation gate */
+    WMR_SF_EST_STARTING = 0x800,     /* estimator ekf: the estimate has not converged since its
+                                        start; the outer loop holds the reference (pose error 0) */
+    WMR_SF_EST_RESTART = 0x1000      /* estimator ekf: ekf_reinit_after gated fixes in a row: the
+                                        filter started again from this period's fix */
 } wmr_sensor_flag_t;
 
 /* One channel's internals, named as the run-file columns (v_*, w_*). */
@@ -282,6 +296,14 @@ typedef struct {
     float fal_den;   /* sigma^(1 - rho) */
 } wmr_channel_derived_t;
 
+/* The EKF's phases from its start (estimator ekf; golden/frontend.py has the rules). */
+typedef enum {
+    WMR_EST_LOCATE = 0,         /* no position yet: the next fix that passes the checks gives it */
+    WMR_EST_HEADING = 1,        /* position known, heading not: odometry against UWB displacement */
+    WMR_EST_CONVERGING = 2,     /* heading measured: the filter corrects with every fix, no gate */
+    WMR_EST_TRACKING = 3        /* converged: the gate refuses outliers (ekf_start prior starts here) */
+} wmr_est_phase_t;
+
 /* Sensor front-end state and its constants (wmr_frontend.c). */
 typedef struct {
     float enc_scale, half_r, r_over_2b, gyro_scale;
@@ -301,6 +323,11 @@ typedef struct {
     float P[10];
     float hist_dx[WMR_EKF_HISTORY], hist_dy[WMR_EKF_HISTORY];
     uint32_t head;
+    /* the start (wmr_frontend.c): its phase (WMR_EST_LOCATE .. WMR_EST_TRACKING), the fixes
+     * refused in a row, and the first fix, from which the heading's displacement runs */
+    uint32_t phase;
+    uint32_t refused;
+    float start_x, start_y;
 } wmr_frontend_t;
 
 /* All state of one robot's controller; owned by the caller, filled by wmr_init. */
@@ -346,7 +373,7 @@ void wmr_reset(wmr_ctx_t *ctx);
 /* IDLE -> RUN (a FAULT stays latched until wmr_reset); the next step initialises
  * z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0 and starts the controller's clock.
  * WMR_E_NOT_READY (and still IDLE) once raw frames are in use and the gyro bias is
- * not yet calibrated. */
+ * not yet calibrated, or the EKF starting from UWB has had no fix yet. */
 wmr_status_t wmr_start(wmr_ctx_t *ctx);
 
 /* RUN -> IDLE. */

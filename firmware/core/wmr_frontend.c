@@ -113,6 +113,11 @@ void wmr_frontend_reset(wmr_frontend_t *fe, const wmr_config_t *cfg)
         fe->hist_dy[i] = 0.0f;
     }
     fe->head = 0u;
+    fe->phase = (f->estimator == (uint32_t)WMR_EST_EKF && f->ekf_start == (uint32_t)WMR_EKF_START_UWB)
+                    ? (uint32_t)WMR_EST_LOCATE : (uint32_t)WMR_EST_TRACKING;
+    fe->refused = 0u;
+    fe->start_x = 0.0f;
+    fe->start_y = 0.0f;
 }
 
 /* The EKF's prediction (golden/frontend.py FrontEnd.ekf_predict, the same products in the
@@ -159,25 +164,35 @@ static void ekf_predict(wmr_frontend_t *fe, float Ts, int live)
     fe->head = (fe->head + 1u) % (uint32_t)WMR_EKF_HISTORY;
 }
 
-/* The EKF's correction with a fix (ux, uy) that passed the checks, measured age_ms ago
- * (golden/frontend.py FrontEnd.ekf_correct). Returns 1 when used, 0 for an outlier. */
-static int ekf_correct(wmr_frontend_t *fe, const wmr_config_t *cfg, float ux, float uy, uint16_t age_ms)
+/* The displacement since a fix measured age_ms ago (golden FrontEnd.ekf_back): the sum
+ * of the newest round(age / Ts) periods' displacements. */
+static void ekf_back(const wmr_frontend_t *fe, float Ts, uint16_t age_ms, float *sx, float *sy)
+{
+    uint32_t delay = (uint32_t)(int32_t)((float)age_ms * WMR_MILLI_F / Ts + 0.5f);
+    uint32_t i;
+    *sx = 0.0f;
+    *sy = 0.0f;
+    delay = (delay > WMR_EKF_HISTORY - 1u) ? WMR_EKF_HISTORY - 1u : delay;
+    for (i = 1u; i <= delay; ++i) {
+        uint32_t slot = (fe->head + (uint32_t)WMR_EKF_HISTORY - i) % (uint32_t)WMR_EKF_HISTORY;
+        *sx = *sx + fe->hist_dx[slot];
+        *sy = *sy + fe->hist_dy[slot];
+    }
+}
+
+/* The EKF's correction with a fix (ux, uy) that passed the checks, (sx, sy) its ekf_back
+ * (golden/frontend.py FrontEnd.ekf_correct); `gated`: the innovation gate applies, else
+ * any finite distance is taken. Returns 1 when used, 0 for an outlier. */
+static int ekf_correct(wmr_frontend_t *fe, const wmr_config_t *cfg, float ux, float uy, float sx, float sy,
+                       int gated)
 {
     float *P = fe->P;
     const float row0[4] = {P[P00], P[P01], P[P02], P[P03]};
     const float row1[4] = {P[P01], P[P11], P[P12], P[P13]};
     static const int upper[10][2] = {{0, 0}, {0, 1}, {0, 2}, {0, 3}, {1, 1}, {1, 2}, {1, 3}, {2, 2}, {2, 3}, {3, 3}};
     float k0[4], k1[4];
-    float sx = 0.0f, sy = 0.0f;
     float nu0, nu1, s00, s11, s01, inv_det, i00, i01, i11, d2;
-    uint32_t delay = (uint32_t)(int32_t)((float)age_ms * WMR_MILLI_F / cfg->Ts + 0.5f);
     uint32_t i;
-    delay = (delay > WMR_EKF_HISTORY - 1u) ? WMR_EKF_HISTORY - 1u : delay;
-    for (i = 1u; i <= delay; ++i) {
-        uint32_t slot = (fe->head + (uint32_t)WMR_EKF_HISTORY - i) % (uint32_t)WMR_EKF_HISTORY;
-        sx = sx + fe->hist_dx[slot];
-        sy = sy + fe->hist_dy[slot];
-    }
     nu0 = ux - (fe->x - sx);
     nu1 = uy - (fe->y - sy);
     s00 = P[P00] + fe->r_uwb;
@@ -188,7 +203,7 @@ static int ekf_correct(wmr_frontend_t *fe, const wmr_config_t *cfg, float ux, fl
     i01 = -(s01 * inv_det);
     i11 = s00 * inv_det;
     d2 = (nu0 * (i00 * nu0 + i01 * nu1)) + (nu1 * (i01 * nu0 + i11 * nu1));
-    if (!(d2 <= cfg->frontend.ekf_gate)) {
+    if (gated ? !(d2 <= cfg->frontend.ekf_gate) : !wmr_isfinitef(d2)) {
         return 0;   /* an outlier, or a distance that is not a number */
     }
     for (i = 0u; i < 4u; ++i) {
@@ -204,6 +219,91 @@ static int ekf_correct(wmr_frontend_t *fe, const wmr_config_t *cfg, float ux, fl
         P[i] = P[i] - (k0[a] * row0[b] + k1[a] * row1[b]);
     }
     return 1;
+}
+
+/* The start's first step (golden FrontEnd.ekf_locate): the position from the fix placed
+ * now, the covariance the fix's alone (the bias's variance kept), the fix kept as the
+ * heading's starting point. */
+static void ekf_locate(wmr_frontend_t *fe, float ux, float uy, float sx, float sy)
+{
+    int i;
+    fe->x = ux + sx;
+    fe->y = uy + sy;
+    fe->start_x = ux;
+    fe->start_y = uy;
+    for (i = 0; i < P33; ++i) {
+        fe->P[i] = 0.0f;
+    }
+    fe->P[P00] = fe->r_uwb;
+    fe->P[P11] = fe->r_uwb;
+    fe->phase = (uint32_t)WMR_EST_HEADING;
+    fe->refused = 0u;
+}
+
+/* The start's second step (golden FrontEnd.ekf_heading): once the estimate has moved
+ * ekf_heading_baseline from the first fix, the heading's error from the odometry's
+ * displacement against the UWB's; the estimate, its displacements and the ring turned
+ * by it about the first fix. */
+static void ekf_heading(wmr_frontend_t *fe, const wmr_frontend_config_t *f, float ux, float uy, float sx,
+                        float sy)
+{
+    float ox = (fe->x - sx) - fe->start_x;
+    float oy = (fe->y - sy) - fe->start_y;
+    float wx = ux - fe->start_x;
+    float wy = uy - fe->start_y;
+    float o2 = ox * ox + oy * oy;
+    float d, s, c;
+    int i;
+    if (!(o2 >= f->ekf_heading_baseline * f->ekf_heading_baseline)) {
+        return;
+    }
+    d = wmr_atan2f(ox * wy - oy * wx, ox * wx + oy * wy);
+    wmr_sincosf(d, &s, &c);
+    fe->theta = wmr_wrap_nearf(fe->theta + d);
+    for (i = 0; i < WMR_EKF_HISTORY; ++i) {
+        float hx = fe->hist_dx[i], hy = fe->hist_dy[i];
+        fe->hist_dx[i] = c * hx - s * hy;
+        fe->hist_dy[i] = s * hx + c * hy;
+    }
+    fe->x = ux + (c * sx - s * sy);
+    fe->y = uy + (s * sx + c * sy);
+    for (i = 0; i < P33; ++i) {
+        fe->P[i] = 0.0f;
+    }
+    fe->P[P00] = fe->r_uwb;
+    fe->P[P11] = fe->r_uwb;
+    fe->P[P22] = (2.0f * fe->r_uwb) / o2;
+    fe->phase = (uint32_t)WMR_EST_CONVERGING;
+}
+
+/* Step 5 of the EKF by its phase (golden FrontEnd.ekf_update) with a fix that passed the
+ * checks: returns its sensor flags (uwb_used, uwb_outlier, est_restart). */
+static uint32_t ekf_update(wmr_frontend_t *fe, const wmr_config_t *cfg, float ux, float uy, uint16_t age_ms)
+{
+    const wmr_frontend_config_t *f = &cfg->frontend;
+    float sx, sy;
+    ekf_back(fe, cfg->Ts, age_ms, &sx, &sy);
+    switch (fe->phase) {
+    case WMR_EST_LOCATE:
+        ekf_locate(fe, ux, uy, sx, sy);
+        return WMR_SF_UWB_USED;
+    case WMR_EST_HEADING:
+        ekf_heading(fe, f, ux, uy, sx, sy);
+        return WMR_SF_UWB_USED;
+    case WMR_EST_CONVERGING:
+        return ekf_correct(fe, cfg, ux, uy, sx, sy, 0) ? WMR_SF_UWB_USED : WMR_SF_UWB_OUTLIER;
+    default:
+        if (ekf_correct(fe, cfg, ux, uy, sx, sy, 1)) {
+            fe->refused = 0u;
+            return WMR_SF_UWB_USED;
+        }
+        fe->refused = age_next(fe->refused);
+        if (f->ekf_reinit_after > 0u && fe->refused >= f->ekf_reinit_after) {
+            ekf_locate(fe, ux, uy, sx, sy);
+            return WMR_SF_UWB_OUTLIER | WMR_SF_EST_RESTART | WMR_SF_UWB_USED;
+        }
+        return WMR_SF_UWB_OUTLIER;
+    }
 }
 
 /* 1. Encoders: the wheel speeds from the counters' change over the periods since the
@@ -344,8 +444,8 @@ static uint32_t uwb(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr_raw_t
         } else if (!u.consistent) {
             flags |= WMR_SF_UWB_INCONSISTENT;
         } else if (f->estimator == (uint32_t)WMR_EST_EKF) {
-            accept = ekf_correct(fe, cfg, u.x, u.y, raw->uwb_age_ms);
-            flags |= accept ? WMR_SF_UWB_USED : WMR_SF_UWB_OUTLIER;
+            flags |= ekf_update(fe, cfg, u.x, u.y, raw->uwb_age_ms);
+            accept = (flags & WMR_SF_UWB_USED) != 0u;
         } else {
             accept = 1;
             flags |= WMR_SF_UWB_USED;
@@ -363,6 +463,14 @@ static uint32_t uwb(wmr_frontend_t *fe, const wmr_config_t *cfg, const wmr_raw_t
         }
     }
     fe->age_uwb = accept ? 0u : age_next(fe->age_uwb);
+    if (f->estimator == (uint32_t)WMR_EST_EKF) {
+        if (fe->phase == (uint32_t)WMR_EST_CONVERGING && fe->P[P22] <= f->ekf_ready_theta_sd * f->ekf_ready_theta_sd) {
+            fe->phase = (uint32_t)WMR_EST_TRACKING;
+        }
+        if (fe->phase != (uint32_t)WMR_EST_TRACKING) {
+            flags |= WMR_SF_EST_STARTING;
+        }
+    }
     return flags;
 }
 

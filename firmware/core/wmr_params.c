@@ -85,6 +85,10 @@ void wmr_config_default(wmr_config_t *cfg)
     c.frontend.ekf_pos0_sd = 0x1.99999ap-4f; /* 0.1 */
     c.frontend.ekf_theta0_sd = 0x1.47ae14p-6f; /* 0.02 */
     c.frontend.ekf_bias0_sd = 0x1.0624dep-9f; /* 0.002 */
+    c.frontend.ekf_start = (uint32_t)WMR_EKF_START_UWB;
+    c.frontend.ekf_heading_baseline = 0x1.0p-1f; /* 0.5 */
+    c.frontend.ekf_ready_theta_sd = 0x1.99999ap-5f; /* 0.05 */
+    c.frontend.ekf_reinit_after = 3u;
     c.pwm.arr = 8399u;
     c.pwm.deadband = 0.0f; /* 0.0 */
     c.ref.kind = (uint32_t)WMR_REF_CIRCLE;
@@ -252,6 +256,14 @@ static wmr_param_t first_broken_controller(const wmr_config_t *c)
     if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_theta0_sd && c->frontend.ekf_theta0_sd <= 100.0f)) { return WMR_P_FE_EKF_THETA0_SD; }
     /* 1e-6 <= frontend.ekf_bias0_sd <= 100 */
     if (!(0x1.0c6f7ap-20f <= c->frontend.ekf_bias0_sd && c->frontend.ekf_bias0_sd <= 100.0f)) { return WMR_P_FE_EKF_BIAS0_SD; }
+    /* one_of(frontend.ekf_start) */
+    if (!(c->frontend.ekf_start <= (uint32_t)WMR_EKF_START_UWB)) { return WMR_P_FE_EKF_START; }
+    /* 0.01 <= frontend.ekf_heading_baseline <= 100 */
+    if (!(0x1.47ae14p-7f <= c->frontend.ekf_heading_baseline && c->frontend.ekf_heading_baseline <= 100.0f)) { return WMR_P_FE_EKF_HEADING_BASELINE; }
+    /* 1e-4 <= frontend.ekf_ready_theta_sd <= 3.1416 */
+    if (!(0x1.a36e2ep-14f <= c->frontend.ekf_ready_theta_sd && c->frontend.ekf_ready_theta_sd <= 0x1.921ff2p+1f)) { return WMR_P_FE_EKF_READY_THETA_SD; }
+    /* integer(frontend.ekf_reinit_after) and frontend.ekf_reinit_after <= 1000 */
+    if (!(c->frontend.ekf_reinit_after <= 1000u)) { return WMR_P_FE_EKF_REINIT_AFTER; }
     /* ekf_history() when frontend.estimator == 'ekf' */
     if (c->frontend.estimator == (uint32_t)WMR_EST_EKF && !(wmr_rule_ekf_history(c))) { return WMR_P_FE_UWB_MAX_AGE; }
     /* -1000 <= frontend.x0 <= 1000 */
@@ -383,6 +395,10 @@ static const char *const param_names[WMR_P_COUNT] = {
     "frontend.ekf_bias0_sd",
     "saturation",
     "emf_duty",
+    "frontend.ekf_start",
+    "frontend.ekf_heading_baseline",
+    "frontend.ekf_ready_theta_sd",
+    "frontend.ekf_reinit_after",
 };
 
 const char *wmr_param_name(wmr_param_t p)

@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0xD189B826u
+#define WMR_SCHEMA_HASH 0x7793671Cu
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -267,6 +267,10 @@ typedef struct {
     float frontend_ekf_pos0_sd; /* m */
     float frontend_ekf_theta0_sd; /* rad */
     float frontend_ekf_bias0_sd; /* rad/s */
+    uint8_t frontend_ekf_start;
+    float frontend_ekf_heading_baseline; /* m */
+    float frontend_ekf_ready_theta_sd; /* rad */
+    uint16_t frontend_ekf_reinit_after;
     uint16_t pwm_arr;
     float pwm_deadband;
 } wmr_msg_set_params_t;
@@ -358,6 +362,10 @@ typedef struct {
     float frontend_ekf_pos0_sd; /* m */
     float frontend_ekf_theta0_sd; /* rad */
     float frontend_ekf_bias0_sd; /* rad/s */
+    uint8_t frontend_ekf_start;
+    float frontend_ekf_heading_baseline; /* m */
+    float frontend_ekf_ready_theta_sd; /* rad */
+    uint16_t frontend_ekf_reinit_after;
     uint16_t pwm_arr;
     float pwm_deadband;
     uint8_t ref_kind;

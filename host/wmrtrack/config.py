@@ -146,7 +146,7 @@ def validate_reference(ref: ReferenceConfig, dtype=np.float64) -> None:
         raise ConfigError("invalid reference:\n  " + "\n  ".join(broken))
 
 
-_RULE_OPS = {">": operator.gt, ">=": operator.ge, "<": operator.lt}
+_RULE_OPS = {">": operator.gt, ">=": operator.ge, "<": operator.lt, "<=": operator.le}
 
 
 def check_rules(obj, rules=()) -> None:

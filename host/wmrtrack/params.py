@@ -173,6 +173,14 @@ PARAMS = {
           'EKF: std of theta0'),
     'frontend.ekf_bias0_sd': Param(79, 'frontend.ekf_bias0_sd', 'frontend.ekf_bias0_sd', 'f32', 'rad/s', 0.002,
           'EKF: std of the gyro bias the calibration leaves'),
+    'frontend.ekf_start': Param(82, 'frontend.ekf_start', 'frontend.ekf_start', 'enum', '', 'uwb',
+          "how the EKF starts: prior (x0, y0, theta0 with the ekf_*0_sd, trusted from the first step) or uwb (the position from the first UWB fix, the heading from the first ekf_heading_baseline metres of motion, odometry against the UWB displacement; the controller holds its reference until the heading's std is below ekf_ready_theta_sd)"),
+    'frontend.ekf_heading_baseline': Param(83, 'frontend.ekf_heading_baseline', 'frontend.ekf_heading_baseline', 'f32', 'm', 0.5,
+          'EKF start: the odometry displacement over which the heading is measured against the UWB displacement'),
+    'frontend.ekf_ready_theta_sd': Param(84, 'frontend.ekf_ready_theta_sd', 'frontend.ekf_ready_theta_sd', 'f32', 'rad', 0.05,
+          "EKF start: the heading's std below which the estimate has converged (until then the innovation gate is open and the controller holds its reference)"),
+    'frontend.ekf_reinit_after': Param(85, 'frontend.ekf_reinit_after', 'frontend.ekf_reinit_after', 'u32', '', 3,
+          "EKF: consecutive fixes refused by the gate after which the filter starts again from UWB (a kidnapped robot, a wrong start); 0: never. Keep it below uwb_timeout's fixes, or stale_uwb faults first"),
     'pwm.arr': Param(61, 'pwm.arr', 'pwm.arr', 'u32', '', 8399,
           'PWM timer auto-reload: the period is arr + 1 counts (168 MHz / 8400 = 20 kHz)'),
     'pwm.deadband': Param(62, 'pwm.deadband', 'pwm.deadband', 'f32', '', 0.0,
@@ -207,6 +215,7 @@ CHOICES = {
     'velocity_loop': ('dcl', 'pi', 'ideal'),
     'saturation': ('wheel', 'direction'),
     'frontend.estimator': ('complementary', 'ekf'),
+    'frontend.ekf_start': ('prior', 'uwb'),
     'reference.kind': ('circle', 'line', 'figure8', 'square'),
 }
 #: a reference kind -> the speeds that apply to it (the pose, x0 y0 theta0, applies to all)
@@ -333,6 +342,10 @@ RANGES = {
                 'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
     'frontend.ekf_bias0_sd': Range(1e-06, False, 100.0, False,
                 'far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top'),
+    'frontend.ekf_heading_baseline': Range(0.01, False, 100.0, False,
+                "m: below a centimetre the UWB's noise is the whole displacement; 100 m is beyond any field the anchors cover"),
+    'frontend.ekf_ready_theta_sd': Range(0.0001, False, 3.1416, False,
+                'rad: from a tenth of a milliradian (a filter that would never converge) to half a turn (converged at once)'),
     'frontend.x0': Range(-1000.0, False, 1000.0, False,
                 'm: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room'),
     'frontend.y0': Range(-1000.0, False, 1000.0, False,
@@ -485,6 +498,22 @@ class FrontEnd:
     ekf_theta0_sd: float = 0.02
     #: rad/s: EKF: std of the gyro bias the calibration leaves
     ekf_bias0_sd: float = 0.002
+    #: how the EKF starts: prior (x0, y0, theta0 with the ekf_*0_sd, trusted from the first
+    #: step) or uwb (the position from the first UWB fix, the heading from the first
+    #: ekf_heading_baseline metres of motion, odometry against the UWB displacement; the
+    #: controller holds its reference until the heading's std is below ekf_ready_theta_sd)
+    #: (one of prior, uwb)
+    ekf_start: str = 'uwb'
+    #: m: EKF start: the odometry displacement over which the heading is measured against
+    #: the UWB displacement
+    ekf_heading_baseline: float = 0.5
+    #: rad: EKF start: the heading's std below which the estimate has converged (until then
+    #: the innovation gate is open and the controller holds its reference)
+    ekf_ready_theta_sd: float = 0.05
+    #: EKF: consecutive fixes refused by the gate after which the filter starts again from
+    #: UWB (a kidnapped robot, a wrong start); 0: never. Keep it below uwb_timeout's fixes,
+    #: or stale_uwb faults first
+    ekf_reinit_after: int = 3
 
 
 @dataclass(frozen=True)
@@ -715,6 +744,14 @@ def controller_rules(cfg, c):
         '1e-6 <= frontend.ekf_theta0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
     yield 'frontend.ekf_bias0_sd', cfg.frontend.ekf_bias0_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_bias0_sd) <= c(100)), \
         '1e-6 <= frontend.ekf_bias0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
+    yield 'frontend.ekf_start', cfg.frontend.ekf_start, cfg.frontend.ekf_start in CHOICES['frontend.ekf_start'], \
+        'frontend.ekf_start is one of prior, uwb (the starts the EKF has)'
+    yield 'frontend.ekf_heading_baseline', cfg.frontend.ekf_heading_baseline, bool(c(0.01) <= c(cfg.frontend.ekf_heading_baseline) <= c(100)), \
+        "0.01 <= frontend.ekf_heading_baseline <= 100 (m: below a centimetre the UWB's noise is the whole displacement; 100 m is beyond any field the anchors cover)"
+    yield 'frontend.ekf_ready_theta_sd', cfg.frontend.ekf_ready_theta_sd, bool(c(0.0001) <= c(cfg.frontend.ekf_ready_theta_sd) <= c(3.1416)), \
+        '1e-4 <= frontend.ekf_ready_theta_sd <= 3.1416 (rad: from a tenth of a milliradian (a filter that would never converge) to half a turn (converged at once))'
+    yield 'frontend.ekf_reinit_after', cfg.frontend.ekf_reinit_after, (isinstance(cfg.frontend.ekf_reinit_after, int) and bool(cfg.frontend.ekf_reinit_after <= 1000)), \
+        'integer(frontend.ekf_reinit_after) and frontend.ekf_reinit_after <= 1000 (a u16 on the wire; 0 never starts again, 1000 fixes are minutes of refusals)'
     yield 'frontend.uwb_max_age', cfg.frontend.uwb_max_age, (not bool(cfg.frontend.estimator == 'ekf')) or _custom.ekf_history(cfg, c), \
         "ekf_history() when frontend.estimator == 'ekf' (uwb_max_age <= (WMR_EKF_HISTORY - 1) Ts: the EKF places a delayed fix in its history of displacements)"
     yield 'frontend.x0', cfg.frontend.x0, bool(c(-1000) <= c(cfg.frontend.x0) <= c(1000)), \
@@ -833,6 +870,10 @@ def fill_config(cc, cfg, ref) -> None:
     cc.frontend.ekf_pos0_sd = cfg.frontend.ekf_pos0_sd
     cc.frontend.ekf_theta0_sd = cfg.frontend.ekf_theta0_sd
     cc.frontend.ekf_bias0_sd = cfg.frontend.ekf_bias0_sd
+    cc.frontend.ekf_start = _index('frontend.ekf_start', cfg.frontend.ekf_start)
+    cc.frontend.ekf_heading_baseline = cfg.frontend.ekf_heading_baseline
+    cc.frontend.ekf_ready_theta_sd = cfg.frontend.ekf_ready_theta_sd
+    cc.frontend.ekf_reinit_after = cfg.frontend.ekf_reinit_after
     cc.pwm.arr = cfg.pwm.arr
     cc.pwm.deadband = cfg.pwm.deadband
     cc.ref.kind = _index('reference.kind', ref.kind)

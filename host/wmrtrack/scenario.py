@@ -24,6 +24,7 @@ from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig
 from .sim.sensors import SensorSim, validate_sensor_sim
 from .sim.actuators import ACTUATORS
 from .sim.disturbances import DISTURBANCES
+from .sim.events import EVENTS
 
 
 class ScenarioError(ConfigError):
@@ -56,6 +57,7 @@ class Scenario:
     controller: ControllerConfig
     sensors: SensorSim = SensorSim()
     source: str = ""         # the file it was read from
+    events: tuple = ()       # sim/events.py: what happens once, at a time of the run
 
     @property
     def steps(self) -> int:
@@ -254,6 +256,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     actuator = _model(path, "actuator", top.take("actuator", dict, {"kind": "ideal"}), ACTUATORS)
     disturbances = tuple(_model(path, f"disturbance #{i + 1}", spec, DISTURBANCES)
                          for i, spec in enumerate(top.take("disturbance", list, [])))
+    events = tuple(_model(path, f"event #{i + 1}", spec, EVENTS)
+                   for i, spec in enumerate(top.take("event", list, [])))
 
     rr = _Reader(path, "reference", top.take("reference", dict))
     kind = rr.take("kind", str)
@@ -312,7 +316,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: {exc}") from None
     return Scenario(name=name, description=description, duration=duration, seed=seed, plant=plant,
                     initial=initial, substeps=substeps, actuator=actuator, disturbances=disturbances,
-                    reference=reference, controller=controller, sensors=sensors, source=str(path))
+                    reference=reference, controller=controller, sensors=sensors, source=str(path),
+                    events=events)
 
 
 #: a run is recorded in memory, about 90 columns of 8 bytes per step and robot: at most

@@ -9,7 +9,8 @@ bit-identical to N scalar runs.
 1. measured x, y, theta, v, omega (theta wrapped); a non-finite value, or
    |theta| > THETA_DOMAIN, is ``bad_input``;
 2. reference at t = (k - k_run) Ts, k_run being the step that entered RUN;
-3. outer loop -> vK, omegaK;
+3. outer loop -> vK, omegaK; while the estimate is starting (sensor flag est_starting,
+   golden/frontend.py) it holds the reference: pose errors 0, vK = vr, omegaK = omegar;
 4. on the first step in RUN: z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0;
 5. channel laws with the states of step k (velocity_loop dcl, pi or ideal; inner.py);
 6. H: tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max
@@ -44,11 +45,11 @@ from typing import NamedTuple
 import numpy as np
 
 from ..config import ControllerConfig, ReferenceConfig, validate_controller, validate_reference
-from .frontend import FrontEnd, pwm_outputs
+from .frontend import SF_EST_STARTING, FrontEnd, pwm_outputs
 from .inner import (ChannelState, channel_consts, channel_law, channel_update, eso_gain, ideal_law,
                     initial_state, integral_update, pi_law)
 from .numerics import THETA_DOMAIN, Numerics, numerics
-from .outer import outer_gains, outer_loop
+from .outer import held_outer, outer_gains, outer_loop
 from .reference import Reference
 
 
@@ -217,6 +218,7 @@ class Controller:
         # 3. outer loop; 4. the states used
         o = outer_loop(num, self.outer, meas["x"], meas["y"], theta_m, self.ref.xr, self.ref.yr, self.ref.thetar,
                        vr, omegar)
+        o = held_outer(num, o, (sensors["sensor_flags"] & SF_EST_STARTING) != 0, vr, omegar)
         yK, y = {"v": o.vK, "omega": o.omegaK}, {"v": meas["v"], "omega": meas["omega"]}
         st = self._states_used(fresh, yK, y)
         # 5. channel laws; 6. the wheels' inputs; 7. state updates

@@ -52,6 +52,30 @@ covariance P kept as its upper triangle (p00 p01 p02 p03 p11 p12 p13 p22 p23 p33
    covariance rather than the covariance at the time of the fix: over a delay of a few
    periods the two hardly differ, and the displacement since then is exact.
 
+The EKF's start (``ekf_start``) and restart, in phases (``phase``, wmr.h wmr_est_phase_t).
+``prior`` starts in TRACKING from (x0, y0, theta0) and the ekf_*0_sd; ``uwb`` starts in
+LOCATE and needs no prior at all. A fix that passed the checks, with (sx, sy) the
+displacement since it was measured (the sum above), is used by the phase:
+
+- LOCATE: the position is the fix's, placed now (p = u + s); P is the fix's alone
+  (P00 = P11 = R, the bias's P33 kept, the rest 0); the fix is kept as the start point
+  a; HEADING. (RUN may start once the gyro is calibrated and this is done.)
+- HEADING: the estimate predicts with whatever heading it has. Once its displacement
+  since a, o = (p - s) - a, is at least ``ekf_heading_baseline`` long, the UWB's
+  displacement w = u - a gives the heading's error d = atan2(o x w, o . w): theta += d,
+  the ring's displacements and s turn by d, p = u + (s turned); P as in LOCATE but
+  P22 = 2 R / |o|^2 (the direction of w between two fixes of variance R); CONVERGING.
+  A fix before that is used only as a sign that UWB is alive.
+- CONVERGING: corrections as above with the gate open (any finite distance); TRACKING
+  once P22 <= ``ekf_ready_theta_sd``^2.
+- TRACKING: corrections with the gate. ``ekf_reinit_after`` (> 0) gated fixes in a row
+  restart the filter: LOCATE's step with the refused fix itself (uwb_outlier and
+  est_restart flagged).
+
+Until TRACKING every period is flagged est_starting, and the controller's outer loop
+holds the reference (golden/controller.py): the robot drives the reference's own
+velocities on its encoders, which gives the heading the motion it needs.
+
 The output gyro_rate is then rate - b.
 
 The measured state handed to the loops is (x, y, theta) of the estimate, v and omega
@@ -82,7 +106,12 @@ SF_UWB_INCONSISTENT = 1 << 7
 SF_UWB_TOO_OLD = 1 << 8
 SF_MAG_USED = 1 << 9
 SF_UWB_OUTLIER = 1 << 10
+SF_EST_STARTING = 1 << 11
+SF_EST_RESTART = 1 << 12
 SENSOR_FLAGS = {name[3:].lower(): value for name, value in list(globals().items()) if name.startswith("SF_")}
+
+# the EKF's phases from its start (wmr.h wmr_est_phase_t)
+LOCATE, HEADING, CONVERGING, TRACKING = 0, 1, 2, 3
 
 AGE_LIMIT = 1 << 30   # ages saturate here (no overflow in long IDLE periods)
 #: the covariance's upper triangle in the order it is stored (C: wmr_frontend_t.P)
@@ -142,7 +171,8 @@ class FrontEnd:
 
     #: what ``process`` and ``reset`` write (Controller.copy_state_from copies them)
     STATE_ATTRS = ("used", "enc_init", "prev", "age", "v", "omega", "rate", "calib_sum", "calib_count", "bias",
-                   "calibrated", "uwb_x", "uwb_y", "x", "y", "theta", "gbias", "P", "hist_dx", "hist_dy", "head")
+                   "calibrated", "uwb_x", "uwb_y", "x", "y", "theta", "gbias", "P", "hist_dx", "hist_dy", "head",
+                   "phase", "refused", "start_x", "start_y")
 
     def __init__(self, cfg: ControllerConfig, num: Numerics, n: int):
         f, c = cfg.frontend, num.c
@@ -189,6 +219,11 @@ class FrontEnd:
         self.gate = c(f.ekf_gate)
         self.P0 = {"00": sq(f.ekf_pos0_sd), "11": sq(f.ekf_pos0_sd), "22": sq(f.ekf_theta0_sd),
                    "33": sq(f.ekf_bias0_sd)}
+        self.start_phase = LOCATE if self.ekf and f.ekf_start == "uwb" else TRACKING
+        self.baseline_sq = sq(f.ekf_heading_baseline)
+        self.ready_p22 = sq(f.ekf_ready_theta_sd)
+        self.two_r_uwb = c(2.0) * self.r_uwb
+        self.reinit_after = int(f.ekf_reinit_after)
         self.reset()
 
     def reset(self) -> None:
@@ -211,6 +246,9 @@ class FrontEnd:
         self.hist_dx = np.zeros((EKF_HISTORY, n), num.dtype)
         self.hist_dy = np.zeros((EKF_HISTORY, n), num.dtype)
         self.head = i()
+        self.phase = i(self.start_phase)
+        self.refused = i()
+        self.start_x, self.start_y = z.copy(), z.copy()
 
     def uwb_fix(self, ranges_mm) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, ranges physical, fix consistent) from the three ranges in mm."""
@@ -269,9 +307,10 @@ class FrontEnd:
         self.hist_dy[self.head, rows] = dy
         self.head = (self.head + 1) % EKF_HISTORY
 
-    def ekf_correct(self, valid: np.ndarray, ux, uy, age_ms) -> np.ndarray:
-        """Step 5 of the EKF with the fixes that passed the checks; returns those used."""
-        num, c, P = self.num, self.num.c, self.P
+    def ekf_back(self, age_ms) -> tuple[np.ndarray, np.ndarray]:
+        """The displacement since a fix measured ``age_ms`` ago: the sum of the newest
+        round(age / Ts) periods' displacements (the estimate then was p minus it)."""
+        num, c = self.num, self.num.c
         delay = num.trunc_nonneg(age_ms.astype(num.dtype) * self.milli / self.Ts + c(0.5)).astype(np.int64)
         delay = np.minimum(delay, EKF_HISTORY - 1)
         sx = np.zeros(self.n, num.dtype)
@@ -282,6 +321,13 @@ class FrontEnd:
             back = i <= delay
             sx = np.where(back, sx + self.hist_dx[slot, rows], sx)
             sy = np.where(back, sy + self.hist_dy[slot, rows], sy)
+        return sx, sy
+
+    def ekf_correct(self, valid: np.ndarray, ux, uy, sx, sy, gated: np.ndarray) -> np.ndarray:
+        """Step 5 of the EKF with the fixes that passed the checks, (sx, sy) their
+        ekf_back; the gate applies where ``gated`` (elsewhere any finite distance is
+        taken). Returns the fixes used."""
+        num, c, P = self.num, self.num.c, self.P
         nu0 = ux - (self.x - sx)
         nu1 = uy - (self.y - sy)
         s00 = P["00"] + self.r_uwb
@@ -291,7 +337,8 @@ class FrontEnd:
         # S^-1 = [s11 -s01; -s01 s00] / det
         i00, i01, i11 = s11 * inv_det, -(s01 * inv_det), s00 * inv_det
         d2 = (nu0 * (i00 * nu0 + i01 * nu1)) + (nu1 * (i01 * nu0 + i11 * nu1))
-        accept = valid & (d2 <= self.gate)      # also refuses a NaN distance
+        # (both also refuse a NaN distance)
+        accept = valid & np.where(gated, d2 <= self.gate, np.isfinite(d2))
         # K = P[:, 0:2] S^-1, row by row: (P_i0, P_i1) of x, y, theta, b
         cols = ((P["00"], P["01"]), (P["01"], P["11"]), (P["02"], P["12"]), (P["03"], P["13"]))
         K = [(p0 * i00 + p1 * i01, p0 * i01 + p1 * i11) for p0, p1 in cols]
@@ -308,9 +355,70 @@ class FrontEnd:
             P[e] = np.where(accept, new[e], P[e])
         return accept
 
+    def ekf_locate(self, where: np.ndarray, ux, uy, sx, sy) -> None:
+        """The start's first step, where ``where``: the position from the fix (placed now by
+        the displacement since it), the covariance that of the fix alone (the bias's
+        variance kept), the fix kept as the heading's starting point."""
+        P, zero = self.P, self.num.c(0.0)
+        self.x = np.where(where, ux + sx, self.x)
+        self.y = np.where(where, uy + sy, self.y)
+        self.start_x = np.where(where, ux, self.start_x)
+        self.start_y = np.where(where, uy, self.start_y)
+        for e in P_ENTRIES:
+            if e != "33":
+                P[e] = np.where(where, self.r_uwb if e in ("00", "11") else zero, P[e])
+        self.phase = np.where(where, HEADING, self.phase)
+        self.refused = np.where(where, 0, self.refused)
+
+    def ekf_heading(self, where: np.ndarray, ux, uy, sx, sy) -> None:
+        """The start's second step, where ``where`` and once the estimate has moved
+        ekf_heading_baseline from the first fix: the odometry's displacement o (in the
+        estimate's frame, at the fixes' times) against the UWB's w gives the heading's
+        error, d = atan2(o x w, o . w); the estimate, its displacements since the fix
+        and the ring turn by d about the first fix, the position is the fix's, and the
+        heading's variance that of the direction of w: 2 r_uwb / |o|^2."""
+        num, P, zero = self.num, self.P, self.num.c(0.0)
+        ox = (self.x - sx) - self.start_x
+        oy = (self.y - sy) - self.start_y
+        wx = ux - self.start_x
+        wy = uy - self.start_y
+        o2 = ox * ox + oy * oy
+        turn = where & (o2 >= self.baseline_sq)
+        d = num.atan2(ox * wy - oy * wx, ox * wx + oy * wy)
+        s, co = num.sincos(d)
+        self.theta = np.where(turn, num.wrap_near(self.theta + d), self.theta)
+        hx, hy = self.hist_dx, self.hist_dy
+        self.hist_dx = np.where(turn, co * hx - s * hy, hx)
+        self.hist_dy = np.where(turn, s * hx + co * hy, hy)
+        self.x = np.where(turn, ux + (co * sx - s * sy), self.x)
+        self.y = np.where(turn, uy + (s * sx + co * sy), self.y)
+        for e in P_ENTRIES:
+            if e != "33":
+                value = self.r_uwb if e in ("00", "11") else (self.two_r_uwb / o2 if e == "22" else zero)
+                P[e] = np.where(turn, value, P[e])
+        self.phase = np.where(turn, CONVERGING, self.phase)
+
+    def ekf_update(self, valid: np.ndarray, ux, uy, age_ms) -> tuple[np.ndarray, np.ndarray]:
+        """Step 5 of the EKF by its phase (module docstring): (fixes used, restarts)."""
+        sx, sy = self.ekf_back(age_ms)
+        phase = self.phase
+        locate = valid & (phase == LOCATE)
+        heading = valid & (phase == HEADING)
+        self.ekf_heading(heading, ux, uy, sx, sy)
+        filtering = valid & (phase >= CONVERGING)
+        accept = self.ekf_correct(filtering, ux, uy, sx, sy, phase == TRACKING)
+        refused = filtering & (phase == TRACKING) & ~accept
+        self.refused = np.where(refused, np.minimum(self.refused + 1, AGE_LIMIT),
+                                np.where(accept & (phase == TRACKING), 0, self.refused))
+        restart = refused & (self.reinit_after > 0) & (self.refused >= self.reinit_after)
+        self.ekf_locate(locate | restart, ux, uy, sx, sy)
+        self.phase = np.where((self.phase == CONVERGING) & (self.P["22"] <= self.ready_p22), TRACKING, self.phase)
+        return accept | locate | heading | restart, restart
+
     def ready(self) -> np.ndarray:
-        """RUN may start: no raw frame seen (measured-state use), or the gyro is calibrated."""
-        return ~self.used | self.calibrated
+        """RUN may start: no raw frame seen (measured-state use), or the gyro is calibrated
+        and (estimator ekf) the start has a position."""
+        return ~self.used | (self.calibrated & (self.phase != LOCATE))
 
     def process(self, raw: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """One raw frame for every robot -> (measured state, sensor outputs incl. stale flags).
@@ -414,8 +522,10 @@ class FrontEnd:
         flags |= np.where(uwb & range_ok & ~age_ok, SF_UWB_TOO_OLD, 0)
         flags |= np.where(uwb & range_ok & age_ok & ~consistent, SF_UWB_INCONSISTENT, 0)
         if self.ekf:
-            accept = self.ekf_correct(valid, ux, uy, g["uwb_age_ms"])
-            flags |= np.where(valid & ~accept, SF_UWB_OUTLIER, 0)
+            accept, restart = self.ekf_update(valid, ux, uy, g["uwb_age_ms"])
+            flags |= np.where(valid & ~accept | restart, SF_UWB_OUTLIER, 0)
+            flags |= np.where(restart, SF_EST_RESTART, 0)
+            flags |= np.where(self.phase != TRACKING, SF_EST_STARTING, 0)
         else:
             accept = valid
             if self.uwb_gain == num.c(1.0):

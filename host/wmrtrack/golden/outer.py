@@ -9,6 +9,10 @@
     omegaK = omegar + ky vr ey / sqrt(1 + ex^2 + ey^2) + ky ktheta sin(thetae)
 
 ``theta`` is the already wrapped measured heading. Units: m, rad, m/s, rad/s.
+
+Held (an estimate still starting, golden/frontend.py): every error 0, vK = vr and
+omegaK = omegar: the reference's own velocities, which the inner loops track on the
+encoders while the pose is not known well enough to close the loop on it.
 """
 
 from __future__ import annotations
@@ -52,3 +56,11 @@ def outer_loop(num: Numerics, g: OuterGains, x, y, theta, xr, yr, thetar, vr, om
     omegaK = omegar + g.ky * vr * ey / num.sqrt(num.c(1.0) + ex * ex + ey * ey) + g.ky_ktheta * se
     return OuterResult(xe, ye, thetae, ex, ey, vK, omegaK)
 
+
+
+def held_outer(num: Numerics, o: OuterResult, held: np.ndarray, vr, omegar) -> OuterResult:
+    """``o`` where not ``held``; the held loop's result (module docstring) where it is."""
+    zero = num.c(0.0)
+    hold = lambda a: np.where(held, zero, a).astype(num.dtype)  # noqa: E731
+    return OuterResult(hold(o.xe), hold(o.ye), hold(o.thetae), hold(o.ex), hold(o.ey),
+                       np.where(held, vr, o.vK).astype(num.dtype), np.where(held, omegar, o.omegaK).astype(num.dtype))

@@ -10,7 +10,8 @@ With the scenario's ``[sensors] kind = "exact"`` the frame is the measured state
 sensor frame of design §8 (sim/sensors.py), preceded by a standstill phase in IDLE while
 the firmware calibrates its gyro bias (the plant held still, frames k = 0 ... C - 1,
 C = gyro_calib_samples; the run's steps are then controller frames C + k). Either way
-every controller model sees identical inputs. The kin-only baseline (``velocity_loop =
+every controller model sees identical inputs. The scenario's events (sim/events.py) act
+on the plant and the sensors before period k is measured. The kin-only baseline (``velocity_loop =
 "ideal"``) commands no torque; the plant's velocities are set to vK, omegaK instead.
 
 ``run`` returns a :class:`Record`: one row per step, the plant state at t_k (what step
@@ -28,6 +29,7 @@ from ..config import PlantParams
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
 from ..scenario import InitialState, Scenario
 from ..sim.cplant import make_plant
+from ..sim.events import EventClock
 from ..sim.plant import STATE_FIELDS
 from ..sim.sensors import RawSensors, measure_exact
 from .controllers import StepController
@@ -116,7 +118,9 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     started = ctrl.start()
     if not np.all(started):
         raise RuntimeError(f"robots {np.flatnonzero(~np.asarray(started)).tolist()} did not enter RUN")
+    events = EventClock(sc.events, Ts)
     for k in range(steps):
+        events.due(k, plant.state, raw)
         for i, f in enumerate(STATE_FIELDS):
             cols[f][k] = plant.state[i]
         frame = raw.frame(k0 + k, plant.state) if raw is not None else measure_exact(plant.state)

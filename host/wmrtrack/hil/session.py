@@ -48,6 +48,7 @@ from ..proto.messages import ENUM_MEMBERS
 from ..scenario import Scenario
 from ..sim.actuators import IdealTorque
 from ..sim.cplant import make_plant
+from ..sim.events import EventClock
 from ..sim.plant import STATE_FIELDS
 from ..sim.sensors import RawSensors
 from .cpu import CORE_HZ, MachineStop
@@ -99,6 +100,7 @@ class Robot:
         # a report goes out one period before `sim` delivers its fix (module docstring)
         sensors = replace(sc.sensors, uwb_latency=max(0.0, sc.sensors.uwb_latency - self.Ts))
         self.sensors = RawSensors(sensors, sc.controller, [seed], self.Ts)
+        self.events = EventClock(sc.events, self.Ts)
         machine.enc_L.sign, machine.enc_R.sign = int(f.enc_sign_L), int(f.enc_sign_R)
         machine.enc_L.edges_per_rev = machine.enc_R.edges_per_rev = float(f.cpr)
         self.tau_max = float(sc.controller.tau_max)
@@ -146,6 +148,8 @@ class Robot:
         if self._release_next:
             self._release_next, self.held = False, False
             self.started_at = self.ticks
+        if self.started_at is not None:      # the scenario's events, by the run's period (as `sim`)
+            self.events.due(self.ticks - self.started_at, self.plant.state, self.sensors)
         if not self.held and self.record:
             self.states.append(self.plant.state[:, 0].copy())
             c = m.cpu.c

@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0xD189B826
+SCHEMA_HASH = 0x7793671C
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
@@ -113,7 +113,7 @@ MESSAGES = {
         ),
     ),
     "SET_PARAMS": MessageDef(
-        name="SET_PARAMS", id=5, klass="command", seed=0x1139B516,
+        name="SET_PARAMS", id=5, klass="command", seed=0x940C37DD,
         doc='the whole configuration but the reference; refused by NACK naming the parameter',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit='s'),
@@ -190,6 +190,10 @@ MESSAGES = {
             FieldDef('frontend_ekf_pos0_sd', 'f32', map='frontend.ekf_pos0_sd', scale=None, unit='m'),
             FieldDef('frontend_ekf_theta0_sd', 'f32', map='frontend.ekf_theta0_sd', scale=None, unit='rad'),
             FieldDef('frontend_ekf_bias0_sd', 'f32', map='frontend.ekf_bias0_sd', scale=None, unit='rad/s'),
+            FieldDef('frontend_ekf_start', 'u8', map='frontend.ekf_start', scale=None, unit=''),
+            FieldDef('frontend_ekf_heading_baseline', 'f32', map='frontend.ekf_heading_baseline', scale=None, unit='m'),
+            FieldDef('frontend_ekf_ready_theta_sd', 'f32', map='frontend.ekf_ready_theta_sd', scale=None, unit='rad'),
+            FieldDef('frontend_ekf_reinit_after', 'u16', map='frontend.ekf_reinit_after', scale=None, unit=''),
             FieldDef('pwm_arr', 'u16', map='pwm.arr', scale=None, unit=''),
             FieldDef('pwm_deadband', 'f32', map='pwm.deadband', scale=None, unit=''),
         ),
@@ -201,7 +205,7 @@ MESSAGES = {
         ),
     ),
     "PARAMS": MessageDef(
-        name="PARAMS", id=7, klass="reply", seed=0xCEB0699B,
+        name="PARAMS", id=7, klass="reply", seed=0x6C950414,
         doc='the configuration in use, reference included',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit='s'),
@@ -278,6 +282,10 @@ MESSAGES = {
             FieldDef('frontend_ekf_pos0_sd', 'f32', map='frontend.ekf_pos0_sd', scale=None, unit='m'),
             FieldDef('frontend_ekf_theta0_sd', 'f32', map='frontend.ekf_theta0_sd', scale=None, unit='rad'),
             FieldDef('frontend_ekf_bias0_sd', 'f32', map='frontend.ekf_bias0_sd', scale=None, unit='rad/s'),
+            FieldDef('frontend_ekf_start', 'u8', map='frontend.ekf_start', scale=None, unit=''),
+            FieldDef('frontend_ekf_heading_baseline', 'f32', map='frontend.ekf_heading_baseline', scale=None, unit='m'),
+            FieldDef('frontend_ekf_ready_theta_sd', 'f32', map='frontend.ekf_ready_theta_sd', scale=None, unit='rad'),
+            FieldDef('frontend_ekf_reinit_after', 'u16', map='frontend.ekf_reinit_after', scale=None, unit=''),
             FieldDef('pwm_arr', 'u16', map='pwm.arr', scale=None, unit=''),
             FieldDef('pwm_deadband', 'f32', map='pwm.deadband', scale=None, unit=''),
             FieldDef('ref_kind', 'u8', map='ref.kind', scale=None, unit=''),

@@ -92,6 +92,7 @@ class RawSensors:
         self.uwb_delay = int(round(sim.uwb_latency / Ts))
         self.uwb_age_ms = int(round(sim.uwb_latency * 1000.0))
         self.pending: list[tuple[int, np.ndarray, np.ndarray]] = []   # (due step, ranges (3, N), delivered)
+        self.uwb_off = False         # an uwb-off event (sim/events.py): nothing more is measured
 
     def _normal(self, stream: str, scale: float, rows: int = 1) -> np.ndarray:
         if scale == 0:
@@ -125,7 +126,7 @@ class RawSensors:
         frame["mag_yh"], frame["mag_yl"] = _i16_bytes_be(my)
         frame["mag_fresh"] = np.ones(self.n, np.uint8)
         # UWB: sample now, deliver later
-        if k % self.uwb_period == 0:
+        if k % self.uwb_period == 0 and not self.uwb_off:
             d = np.hypot(x[None, :] - self.anchors[:, 0:1], y[None, :] - self.anchors[:, 1:2])
             mm = np.round(d * 1000.0 + self._normal("uwb_noise", s.uwb_noise_mm, 3))
             self.pending.append((k + self.uwb_delay, mm.astype(np.int64), ~self._drop("uwb_dropout", s.uwb_dropout)))
