@@ -25,8 +25,9 @@ LSB_RAD = np.pi / 180.0 / 65.5                # one gyro LSB at 500 deg/s full s
 
 
 def ekf(**kw) -> FrontEnd:
-    return replace(FrontEnd(), estimator="ekf", odometry=True, gyro_calib_samples=1,
-                   x0=START[0], y0=START[1], **kw)
+    """The EKF started from the true pose (its start from UWB: test_estimator_start)."""
+    kw = {"ekf_start": "prior", "x0": START[0], "y0": START[1], **kw}
+    return replace(FrontEnd(), estimator="ekf", odometry=True, gyro_calib_samples=1, **kw)
 
 
 def true_x(k: int) -> float:
@@ -121,11 +122,12 @@ def test_an_outlier_is_flagged_and_changes_nothing(paper):
     assert all(r["flags"] & SF_UWB_USED for r in later[201:] if r["k"] % 10 == 0)
 
 
-def test_a_position_that_jumps_is_refused_until_the_uwb_timeout(paper):
-    """A robot carried 1 m (or anchors moved): every later fix fails the gate, none is
-    used, and after uwb_timeout (0.5 s) the front-end reports UWB stale, which faults a
-    running controller with its outputs zero (test_sensors). The estimate never jumps."""
-    _, rows = drive(ekf(), 400, paper, bad_fix_at=tuple(range(200, 400)))
+def test_without_restarts_a_position_that_jumps_is_refused_until_the_uwb_timeout(paper):
+    """ekf_reinit_after = 0 (never restart): a robot carried 1 m (or anchors moved), every
+    later fix fails the gate, none is used, and after uwb_timeout (0.5 s) the front-end
+    reports UWB stale, which faults a running controller with its outputs zero
+    (test_sensors). The estimate never jumps. (With restarts: test_estimator_start.)"""
+    _, rows = drive(ekf(ekf_reinit_after=0), 400, paper, bad_fix_at=tuple(range(200, 400)))
     refused = [r for r in rows if r["k"] >= 200 and r["k"] % 10 == 0]
     assert all(r["flags"] & SF_UWB_OUTLIER for r in refused)
     stale = [r["k"] for r in rows if r["stale_uwb"]]
@@ -158,6 +160,12 @@ def test_ekf_in_float32_and_c_agree_bit_for_bit_on_the_drive(paper):
     ({"ekf_theta0_sd": 0.0}, "frontend.ekf_theta0_sd"),
     ({"ekf_bias0_sd": 0.0}, "frontend.ekf_bias0_sd"),
     ({"uwb_max_age": 0.32}, "frontend.uwb_max_age"),        # 32 periods: beyond the history
+    ({"ekf_start": "magnetometer"}, "frontend.ekf_start"),
+    ({"ekf_heading_baseline": 0.005}, "frontend.ekf_heading_baseline"),
+    ({"ekf_heading_baseline": float("nan")}, "frontend.ekf_heading_baseline"),
+    ({"ekf_ready_theta_sd": 0.0}, "frontend.ekf_ready_theta_sd"),
+    ({"ekf_ready_theta_sd": 4.0}, "frontend.ekf_ready_theta_sd"),
+    ({"ekf_reinit_after": 1001}, "frontend.ekf_reinit_after"),
 ])
 def test_ekf_parameters_are_refused_by_name_in_python_and_c(paper, change, name):
     f = replace(ekf(), **change)

@@ -649,3 +649,26 @@ def test_the_magnetometer_behind_the_bypass_corrects_the_heading_on_the_robot_as
     assert r.machine.mag.data_reads >= r.replay.steps - 1          # one measurement read a period
     used = np.asarray(r.columns["sensor_flags"]) & 0x200            # WMR_SF_MAG_USED
     assert used.any(), "the front-end never used a magnetometer sample"
+
+
+def test_the_robot_put_down_anywhere_and_lifted_is_found_by_the_image_itself(firmware_image):
+    """field-unplaced on the image in sensors mode: no prior pose, the EKF starts from the
+    UWB module's reports (the image refuses START until its first fix, which comes during
+    the gyro's standstill), the outer loop holds the reference until the heading is
+    measured and converged, and the lift at 4 s restarts the filter; bit for bit the C
+    core on the models' frames throughout, no fault."""
+    from dataclasses import replace
+
+    from wmrtrack.golden.frontend import SF_EST_RESTART, SF_EST_STARTING
+    from wmrtrack.hil.session import run_hil
+    from wmrtrack.sim.events import Lift
+    sc = replace(_scenario("field-unplaced", 9.0), events=(Lift(t=4.0, dx=1.0),))
+    r = run_hil(sc, firmware_image)
+    assert r.fault is None and r.replay.ok, r.lines()
+    c = r.columns
+    flags, t = np.asarray(c["sensor_flags"]), np.asarray(c["t"])
+    assert flags[0] & SF_EST_STARTING and not flags[t < 3.9][-1] & SF_EST_STARTING
+    restarts = t[(flags & SF_EST_RESTART) != 0]
+    assert len(restarts) == 1 and 4.0 < restarts[0] < 4.5, restarts
+    err = np.hypot(c["x"] - c["meas_x"], c["y"] - c["meas_y"])
+    assert err[-1] < 0.02, err[-1]

@@ -29,7 +29,7 @@ STATE_FIELDS = tuple(f"{p}{f}" for p in ("v_", "w_") for f in ("z1", "z2", "yhat
     + ("xr_state", "yr_state", "thetar_state",
        "fe_bias", "fe_calib_sum", "fe_calib_count", "fe_calibrated", "fe_enc_init", "fe_prev_L", "fe_prev_R",
        "fe_age_enc", "fe_age_imu", "fe_age_mag", "fe_age_uwb",
-       "fe_gbias", *(f"fe_P{e}" for e in P_ENTRIES), "fe_head")
+       "fe_gbias", *(f"fe_P{e}" for e in P_ENTRIES), "fe_head", "fe_phase", "fe_refused", "fe_start_x", "fe_start_y")
 
 
 class CoreBuildError(RuntimeError):
@@ -211,6 +211,8 @@ class CoreController:
         for i, e in enumerate(P_ENTRIES):
             out[f"fe_P{e}"] = fe["P"][:, i].copy()
         out["fe_head"] = fe["head"].astype(np.int64)
+        out.update(fe_phase=fe["phase"].astype(np.int64), fe_refused=fe["refused"].astype(np.int64),
+                   fe_start_x=fe["start_x"].copy(), fe_start_y=fe["start_y"].copy())
         return out
 
     def run_frames(self, frames: np.ndarray, robot: int = 0) -> np.ndarray:

@@ -66,6 +66,7 @@ def golden_state(ctrl: Controller) -> dict[str, np.ndarray]:
     out["fe_gbias"] = fe.gbias
     out.update({f"fe_P{e}": fe.P[e] for e in P_ENTRIES})
     out["fe_head"] = fe.head
+    out.update(fe_phase=fe.phase, fe_refused=fe.refused, fe_start_x=fe.start_x, fe_start_y=fe.start_y)
     return out
 
 

@@ -1,0 +1,197 @@
+"""The EKF's start and restart (golden/frontend.py, "The EKF's start"): a robot put down
+anywhere with no prior, or with a wrong one, a robot lifted and put down elsewhere, and a
+UWB that is really gone.
+
+Closed-loop runs are `field` (the paper's circle, raw sensors, the bump field, DC motors)
+on the C core and the C plant (bit-exact with the float32 golden model: the lockstep
+test below, and test_plant_c); the bounds are the measured times with margin, and each
+docstring gives the measured figure (one seed, the scenario's)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from wmrtrack.golden.controller import Controller, Fault
+from wmrtrack.golden.frontend import (CONVERGING, HEADING, LOCATE, SF_EST_RESTART, SF_EST_STARTING, SF_UWB_OUTLIER,
+                                      SF_UWB_USED, TRACKING)
+from wmrtrack.golden.frontend import FrontEnd as GoldenFrontEnd
+from wmrtrack.golden.numerics import numerics
+from wmrtrack.harness.closed_loop import calibration_steps, run
+from wmrtrack.scenario import load_scenario, with_duration
+from wmrtrack.sim.events import Lift, UwbOff
+
+from test_estimator import START, drive, ekf, frame, true_x
+
+
+def _field(duration: float, events=(), **frontend):
+    sc = with_duration(load_scenario("field"), duration)
+    f = replace(sc.controller.frontend, **frontend)
+    return replace(sc, controller=replace(sc.controller, frontend=f), events=tuple(events))
+
+
+def _run(sc):
+    return run(sc, "c", plant_backend="c").robot(0)
+
+
+def _starting_until(r) -> float | None:
+    st = (r["sensor_flags"] & SF_EST_STARTING) != 0
+    return float(r["t"][st].max()) if st.any() else None
+
+
+def _estimate_error(r) -> np.ndarray:
+    return np.hypot(r["x"] - r["meas_x"], r["y"] - r["meas_y"])
+
+
+def _heading_error(r) -> np.ndarray:
+    return np.abs((r["theta"] - r["meas_theta"] + np.pi) % (2 * np.pi) - np.pi)
+
+
+# ---- closed loop -------------------------------------------------------------------------------------
+
+WRONG_PRIORS = [
+    ({"x0": 0.0, "y0": 0.0, "theta0": 0.0}, "the issue's start: 3 m off"),
+    ({"x0": 2.41 + 3.0, "y0": 1.76 - 3.0}, "3 m off the other way"),
+    ({"theta0": 1.0}, "1 rad off"),
+    ({"theta0": np.pi}, "pi off"),
+    ({"theta0": -np.pi + 0.01}, "-pi off"),
+]
+
+
+@pytest.mark.parametrize("start", ["uwb", "prior"])
+@pytest.mark.parametrize("prior, why", WRONG_PRIORS, ids=[w for _, w in WRONG_PRIORS])
+def test_a_start_3_m_or_pi_off_converges_within_5_s_with_no_fault(start, prior, why):
+    """With ekf_start = "uwb" the prior is not used at all: the estimate starts from the
+    first fix and the heading from motion (measured: starting until 3.51 s in every
+    case). With "prior" a wrong prior is refused by the gate and the filter restarts
+    (3 m off: during the standstill; 1 rad and pi off: in RUN, starting until 3.9 and
+    4.1 s). Either way no fault, and at 8 s the estimate is within 2 cm and 20 mrad."""
+    r = _run(_field(8.0, ekf_start=start, **prior))
+    assert r["fault"].max() == Fault.NONE, Fault(int(r["fault"].max())).label
+    until = _starting_until(r)
+    assert until is not None and until < 5.0, until
+    assert _estimate_error(r)[-1] < 0.02 and _heading_error(r)[-1] < 0.02, (_estimate_error(r)[-1],
+                                                                           _heading_error(r)[-1])
+
+
+def test_a_robot_lifted_1_m_is_found_again_and_the_loop_closes_on_it():
+    """At 6 s the plant's pose jumps 1 m (encoders and gyro see nothing): the third fix
+    refused in a row restarts the filter (measured at 6.22 s), the estimate is within
+    5 cm at once and converged again (starting ends) within 5 s (measured 3.7 s); no
+    fault, and at 14 s the estimate is within 2 cm."""
+    r = _run(_field(14.0, events=(Lift(t=6.0, dx=1.0),), ekf_start="uwb"))
+    t, flags = r["t"], r["sensor_flags"]
+    assert r["fault"].max() == Fault.NONE, Fault(int(r["fault"].max())).label
+    restarts = t[(flags & SF_EST_RESTART) != 0]
+    assert len(restarts) == 1 and 6.0 < restarts[0] < 6.5, restarts
+    assert flags[t == restarts[0]][0] & SF_UWB_OUTLIER          # the restarting fix was refused by the gate
+    err = _estimate_error(r)
+    assert err[t == 5.99][0] < 0.02 and err[t == 6.0][0] > 0.9  # the jump, seen by nothing but UWB
+    assert err[np.searchsorted(t, restarts[0])] < 0.05
+    again = t[((flags & SF_EST_STARTING) != 0) & (t > 6.0)]
+    assert again.max() - restarts[0] < 5.0, again.max()
+    assert err[-1] < 0.02, err[-1]
+
+
+def test_a_uwb_switched_off_still_faults_stale_uwb_within_its_timeout():
+    """Restarts are no excuse for a UWB that is gone: switched off at 3 s, the last fix
+    is the one measured before it (2.9 s, delivered 20 ms later), and stale_uwb faults
+    the controller uwb_timeout (0.5 s) after it, with its outputs zero."""
+    sc = _field(5.0, events=(UwbOff(t=3.0),))
+    r = _run(sc)
+    faulted = np.flatnonzero(r["fault"] != Fault.NONE)
+    assert len(faulted) and Fault(int(r["fault"][faulted[0]])) == Fault.STALE_UWB
+    t_fault = r["t"][faulted[0]]
+    last_used = r["t"][(r["sensor_flags"] & SF_UWB_USED) != 0].max()
+    timeout = sc.controller.frontend.uwb_timeout
+    assert last_used < 3.0 and abs(t_fault - (last_used + timeout)) <= 0.011, (last_used, t_fault)
+    assert np.all(r["dutyL"][faulted] == 0) and np.all(r["dutyR"][faulted] == 0)
+
+
+def test_the_start_and_a_restart_are_bit_exact_between_float32_and_the_c_core():
+    """MIL-f32 against SIL through the start from UWB, a lift at 5 s and its restart:
+    every output and every state (the start's phase, its refusals and its first fix
+    included) bit for bit, 9 s of field-unplaced."""
+    from wmrtrack.harness.lockstep import lockstep_scenario
+    sc = with_duration(load_scenario("field-unplaced"), 9.0)
+    sc = replace(sc, events=(Lift(t=5.0, dx=1.0),))
+    result = lockstep_scenario(sc)
+    assert result.ok, str(result)
+
+
+# ---- the phases, on the synthetic straight drive (test_estimator) -------------------------------------
+
+def test_the_first_fix_gives_the_position_and_run_waits_for_it(paper):
+    """LOCATE: no prior is used; RUN is refused (golden and C alike) until the first fix
+    that passes the checks, which places the estimate exactly (the fix plus the
+    displacement since it was measured, along the heading it has: right here); then
+    HEADING."""
+    from wmrtrack.core import CoreController
+    f = ekf(ekf_start="uwb", x0=-50.0, y0=40.0, theta0=0.0)
+    cfg = replace(paper.controller, frontend=f)
+    golden, core = Controller(cfg, paper.reference, "f32"), CoreController(cfg, paper.reference, 1)
+    for c in (golden, core):
+        c.step(0, frame(0, f), "raw")                          # calibrates the gyro (1 sample), no fix
+        assert not c.start()[0]
+    fe = GoldenFrontEnd(cfg, numerics("f64"), 1)
+    fe.process(frame(0, f))
+    fe.process(frame(1, f))
+    assert fe.phase[0] == LOCATE
+    fe.process(frame(2, f, fix=(true_x(0), START[1]), age_ms=20))   # measured 2 periods ago
+    assert fe.phase[0] == HEADING
+    moved = true_x(2) - true_x(0)
+    # the estimate placed now: the fix (rounded to mm) plus what odometry drove since
+    assert abs(fe.x[0] - (true_x(0) + moved)) < 1.5e-3 and abs(fe.y[0] - START[1]) < 1.5e-3
+    for c in (golden, core):
+        for k in (1, 2):
+            c.step(k, frame(k, f, fix=(true_x(0), START[1]) if k == 2 else None, age_ms=20), "raw")
+        assert c.start()[0]
+
+
+def test_the_heading_comes_from_the_first_half_metre_of_motion(paper):
+    """Driving straight along +x with the estimate's heading 2 rad wrong (no prior): the
+    heading is measured once odometry has run ekf_heading_baseline (0.5 m: 3.3 s at
+    0.151 m/s), within 50 mrad of the truth (measured 4.4 mrad: the fixes are exact to a
+    mm here), the estimate's position within 1 cm; the gate opens only once P22 says
+    converged, and starting ends then."""
+    _, rows = drive(ekf(ekf_start="uwb", theta0=2.0), 800, paper)
+    fe_phase = [r["flags"] & SF_EST_STARTING for r in rows]
+    turned = next(k for k, r in enumerate(rows) if abs(r["theta"]) < 0.5)
+    assert 0.5 / (true_x(1) - true_x(0)) <= turned <= 0.5 / (true_x(1) - true_x(0)) + 12, turned
+    assert abs(rows[turned]["theta"]) < 0.05, rows[turned]["theta"]
+    assert abs(rows[turned]["x"] - true_x(turned)) < 0.01
+    assert all(fe_phase[:turned]) and not fe_phase[-1]
+    assert abs(rows[-1]["theta"]) < 0.01 and abs(rows[-1]["x"] - true_x(799)) < 0.005
+
+
+def test_three_gated_fixes_in_a_row_restart_the_filter_from_the_third(paper):
+    """From period 200 every fix is 1 m off (a robot carried off): the fixes at 200 and
+    210 are refused (outliers, the estimate untouched), the one at 220 restarts the
+    filter (outlier, restart, used): the estimate is then that fix's position, and
+    starting is flagged until the heading is measured again. A single outlier between
+    good fixes never restarts it (the count is of fixes in a row)."""
+    fe, rows = drive(ekf(), 600, paper, bad_fix_at=tuple(range(200, 600)))
+    for k in (200, 210):
+        assert rows[k]["flags"] & SF_UWB_OUTLIER and not rows[k]["flags"] & (SF_UWB_USED | SF_EST_RESTART)
+    assert rows[220]["flags"] & SF_EST_RESTART and rows[220]["flags"] & SF_UWB_USED
+    assert abs(rows[220]["x"] - (true_x(220) + 1.0)) < 1e-3
+    assert all(r["flags"] & SF_EST_STARTING for r in rows[220:260])
+    assert not any(r["stale_uwb"] for r in rows)
+    _, alternate = drive(ekf(), 600, paper, bad_fix_at=tuple(range(200, 600, 20)))
+    assert not any(r["flags"] & SF_EST_RESTART for r in alternate)
+
+
+def test_the_phases_run_in_order_and_prior_starts_tracking(paper):
+    """prior: TRACKING from the first frame, as before the start existed. uwb: LOCATE,
+    HEADING, CONVERGING, TRACKING, each entered once, in that order."""
+    fe_p, _ = drive(ekf(ekf_start="prior"), 1, paper)
+    assert fe_p.phase[0] == TRACKING
+    cfg = replace(paper.controller, frontend=ekf(ekf_start="uwb"))
+    fe = GoldenFrontEnd(cfg, numerics("f32"), 1)
+    seen = [int(fe.phase[0])]
+    for k in range(900):
+        fix = (true_x(k), START[1]) if k % 10 == 0 else None
+        fe.process(frame(k, cfg.frontend, fix=fix))
+        if seen[-1] != fe.phase[0]:
+            seen.append(int(fe.phase[0]))
+    assert seen == [LOCATE, HEADING, CONVERGING, TRACKING], seen
