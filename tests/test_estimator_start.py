@@ -60,16 +60,17 @@ WRONG_PRIORS = [
 
 @pytest.mark.parametrize("start", ["uwb", "prior"])
 @pytest.mark.parametrize("prior, why", WRONG_PRIORS, ids=[w for _, w in WRONG_PRIORS])
-def test_a_start_3_m_or_pi_off_converges_within_5_s_with_no_fault(start, prior, why):
+def test_a_start_3_m_or_pi_off_converges_within_2_5_s_with_no_fault(start, prior, why):
     """With ekf_start = "uwb" the prior is not used at all: the estimate starts from the
-    first fix and the heading from motion (measured: starting until 3.51 s in every
-    case). With "prior" a wrong prior is refused by the gate and the filter restarts
-    (3 m off: during the standstill; 1 rad and pi off: in RUN, starting until 3.9 and
-    4.1 s). Either way no fault, and at 8 s the estimate is within 2 cm and 20 mrad."""
+    first fix and the heading from the first 0.3 m of motion (measured: starting until
+    0.81 s in every case). With "prior" a wrong prior is refused by the gate and the
+    filter restarts (3 m off: during the standstill, until 0.81 s; 1 rad and pi off: in
+    RUN, until 1.21 and 1.41 s). Either way no fault, and at 8 s the estimate is within
+    2 cm and 20 mrad (measured at most 2.3 mm and 2.8 mrad)."""
     r = _run(_field(8.0, ekf_start=start, **prior))
     assert r["fault"].max() == Fault.NONE, Fault(int(r["fault"].max())).label
     until = _starting_until(r)
-    assert until is not None and until < 5.0, until
+    assert until is not None and until < 2.5, until
     assert _estimate_error(r)[-1] < 0.02 and _heading_error(r)[-1] < 0.02, (_estimate_error(r)[-1],
                                                                            _heading_error(r)[-1])
 
@@ -77,8 +78,8 @@ def test_a_start_3_m_or_pi_off_converges_within_5_s_with_no_fault(start, prior, 
 def test_a_robot_lifted_1_m_is_found_again_and_the_loop_closes_on_it():
     """At 6 s the plant's pose jumps 1 m (encoders and gyro see nothing): the third fix
     refused in a row restarts the filter (measured at 6.22 s), the estimate is within
-    5 cm at once and converged again (starting ends) within 5 s (measured 3.7 s); no
-    fault, and at 14 s the estimate is within 2 cm."""
+    5 cm at once and converged again (starting ends) within 2 s of the restart
+    (measured 0.99 s); no fault, and at 14 s the estimate is within 2 cm (5.1 mm)."""
     r = _run(_field(14.0, events=(Lift(t=6.0, dx=1.0),), ekf_start="uwb"))
     t, flags = r["t"], r["sensor_flags"]
     assert r["fault"].max() == Fault.NONE, Fault(int(r["fault"].max())).label
@@ -89,7 +90,7 @@ def test_a_robot_lifted_1_m_is_found_again_and_the_loop_closes_on_it():
     assert err[t == 5.99][0] < 0.02 and err[t == 6.0][0] > 0.9  # the jump, seen by nothing but UWB
     assert err[np.searchsorted(t, restarts[0])] < 0.05
     again = t[((flags & SF_EST_STARTING) != 0) & (t > 6.0)]
-    assert again.max() - restarts[0] < 5.0, again.max()
+    assert again.max() - restarts[0] < 2.0, again.max()
     assert err[-1] < 0.02, err[-1]
 
 
@@ -148,13 +149,14 @@ def test_the_first_fix_gives_the_position_and_run_waits_for_it(paper):
         assert c.start()[0]
 
 
-def test_the_heading_comes_from_the_first_half_metre_of_motion(paper):
-    """Driving straight along +x with the estimate's heading 2 rad wrong (no prior): the
-    heading is measured once odometry has run ekf_heading_baseline (0.5 m: 3.3 s at
-    0.151 m/s), within 50 mrad of the truth (measured 4.4 mrad: the fixes are exact to a
-    mm here), the estimate's position within 1 cm; the gate opens only once P22 says
-    converged, and starting ends then."""
-    _, rows = drive(ekf(ekf_start="uwb", theta0=2.0), 800, paper)
+def test_the_heading_comes_from_the_first_half_metre_of_motion_and_converges(paper):
+    """Driving straight along +x with the estimate's heading 2 rad wrong (no prior), a
+    0.5 m baseline: the heading is measured once odometry has run it (3.3 s at 0.151
+    m/s; the fix at period 340), within 50 mrad of the truth (measured 0.53 mrad: the
+    fixes are exact to a mm here), the position within 1 cm (0.2 mm); the gate opens and
+    starting ends once P22 is below 0.05^2 (period 689), the heading then within 10 mrad
+    (0.21 mrad at 8 s)."""
+    _, rows = drive(ekf(ekf_start="uwb", theta0=2.0, ekf_heading_baseline=0.5, ekf_ready_theta_sd=0.05), 800, paper)
     fe_phase = [r["flags"] & SF_EST_STARTING for r in rows]
     turned = next(k for k, r in enumerate(rows) if abs(r["theta"]) < 0.5)
     assert 0.5 / (true_x(1) - true_x(0)) <= turned <= 0.5 / (true_x(1) - true_x(0)) + 12, turned
@@ -182,11 +184,14 @@ def test_three_gated_fixes_in_a_row_restart_the_filter_from_the_third(paper):
 
 
 def test_the_phases_run_in_order_and_prior_starts_tracking(paper):
-    """prior: TRACKING from the first frame, as before the start existed. uwb: LOCATE,
-    HEADING, CONVERGING, TRACKING, each entered once, in that order."""
+    """prior: TRACKING from the first frame, as before the start existed. uwb with a
+    ready std below the one the baseline gives (0.05 rad against 0.17): LOCATE, HEADING,
+    CONVERGING, TRACKING, each entered once, in that order. (With the defaults the
+    heading's std after 0.3 m, 0.24 rad, is within ekf_ready_theta_sd already: CONVERGING
+    ends in the period it begins.)"""
     fe_p, _ = drive(ekf(ekf_start="prior"), 1, paper)
     assert fe_p.phase[0] == TRACKING
-    cfg = replace(paper.controller, frontend=ekf(ekf_start="uwb"))
+    cfg = replace(paper.controller, frontend=ekf(ekf_start="uwb", ekf_heading_baseline=0.4, ekf_ready_theta_sd=0.05))
     fe = GoldenFrontEnd(cfg, numerics("f32"), 1)
     seen = [int(fe.phase[0])]
     for k in range(900):

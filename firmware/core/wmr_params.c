@@ -86,8 +86,8 @@ void wmr_config_default(wmr_config_t *cfg)
     c.frontend.ekf_theta0_sd = 0x1.47ae14p-6f; /* 0.02 */
     c.frontend.ekf_bias0_sd = 0x1.0624dep-9f; /* 0.002 */
     c.frontend.ekf_start = (uint32_t)WMR_EKF_START_UWB;
-    c.frontend.ekf_heading_baseline = 0x1.0p-1f; /* 0.5 */
-    c.frontend.ekf_ready_theta_sd = 0x1.99999ap-5f; /* 0.05 */
+    c.frontend.ekf_heading_baseline = 0x1.333334p-2f; /* 0.3 */
+    c.frontend.ekf_ready_theta_sd = 0x1.0p-2f; /* 0.25 */
     c.frontend.ekf_reinit_after = 3u;
     c.pwm.arr = 8399u;
     c.pwm.deadband = 0.0f; /* 0.0 */

@@ -175,9 +175,9 @@ PARAMS = {
           'EKF: std of the gyro bias the calibration leaves'),
     'frontend.ekf_start': Param(82, 'frontend.ekf_start', 'frontend.ekf_start', 'enum', '', 'uwb',
           "how the EKF starts: prior (x0, y0, theta0 with the ekf_*0_sd, trusted from the first step) or uwb (the position from the first UWB fix, the heading from the first ekf_heading_baseline metres of motion, odometry against the UWB displacement; the controller holds its reference until the heading's std is below ekf_ready_theta_sd)"),
-    'frontend.ekf_heading_baseline': Param(83, 'frontend.ekf_heading_baseline', 'frontend.ekf_heading_baseline', 'f32', 'm', 0.5,
+    'frontend.ekf_heading_baseline': Param(83, 'frontend.ekf_heading_baseline', 'frontend.ekf_heading_baseline', 'f32', 'm', 0.3,
           'EKF start: the odometry displacement over which the heading is measured against the UWB displacement'),
-    'frontend.ekf_ready_theta_sd': Param(84, 'frontend.ekf_ready_theta_sd', 'frontend.ekf_ready_theta_sd', 'f32', 'rad', 0.05,
+    'frontend.ekf_ready_theta_sd': Param(84, 'frontend.ekf_ready_theta_sd', 'frontend.ekf_ready_theta_sd', 'f32', 'rad', 0.25,
           "EKF start: the heading's std below which the estimate has converged (until then the innovation gate is open and the controller holds its reference)"),
     'frontend.ekf_reinit_after': Param(85, 'frontend.ekf_reinit_after', 'frontend.ekf_reinit_after', 'u32', '', 3,
           "EKF: consecutive fixes refused by the gate after which the filter starts again from UWB (a kidnapped robot, a wrong start); 0: never. Keep it below uwb_timeout's fixes, or stale_uwb faults first"),
@@ -506,10 +506,10 @@ class FrontEnd:
     ekf_start: str = 'uwb'
     #: m: EKF start: the odometry displacement over which the heading is measured against
     #: the UWB displacement
-    ekf_heading_baseline: float = 0.5
+    ekf_heading_baseline: float = 0.3
     #: rad: EKF start: the heading's std below which the estimate has converged (until then
     #: the innovation gate is open and the controller holds its reference)
-    ekf_ready_theta_sd: float = 0.05
+    ekf_ready_theta_sd: float = 0.25
     #: EKF: consecutive fixes refused by the gate after which the filter starts again from
     #: UWB (a kidnapped robot, a wrong start); 0: never. Keep it below uwb_timeout's fixes,
     #: or stale_uwb faults first
