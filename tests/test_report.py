@@ -1,6 +1,7 @@
 """`wmrtrack report` on a short duration: the Markdown, its figures, its runs."""
 
 import re
+import statistics
 import subprocess
 from pathlib import Path
 
@@ -56,6 +57,23 @@ def test_report_on_a_short_duration(tmp_path):
             med = doc["statistics"][c]["true_pos_std_late"]["median"]
             assert re.search(rf"^\| {scn} × {runs_each} \| {c} \| {1e3 * med:.1f} \[", md, re.M), (scn, c)
         assert f"- `{scn}`: dcl-bl is " in md
+    # how typical each example run is: its value, the Monte Carlo's median and its
+    # percentile, recomputed here from the run file and the sweep's runs
+    from wmrtrack.analysis.metrics import run_metrics
+    from wmrtrack.analysis.runio import read_run
+    assert "## How typical the example runs are" in md
+    late = float(re.search(r"after the transient \(t > ([0-9.]+) s\)", md).group(1))
+    for scn in scenarios:
+        doc = json.loads((out / "monte_carlo" / f"{scn}.json").read_text())
+        for c in controllers:
+            row = re.search(rf"^\| {scn} \| {c} \| ([0-9.]+) / ([0-9.]+) \[[0-9., ]+\] / ([0-9]+) \|", md, re.M)
+            assert row, (scn, c)
+            example = run_metrics(read_run(out / "runs" / f"{scn}-{c}.npz"), transient=late)["true_pos_std_late"]
+            values = [r["true_pos_std_late"] for r in doc["metrics"][c] if r["true_pos_std_late"] is not None]
+            assert row.group(1) == f"{1e3 * example:.2f}", (scn, c, row.group(1), example)
+            assert row.group(2) == f"{1e3 * statistics.median(values):.2f}", (scn, c, row.group(2))
+            percent = 100.0 * sum(v <= example for v in values) / len(values)
+            assert row.group(3) == f"{percent:.0f}", (scn, c, row.group(3), percent)
     # the runs behind the numbers are there and readable
     runs = sorted((out / "runs").glob("*.npz"))
     assert len(runs) == len(SCENARIOS) * len(CONTROLLERS) + len(SENSITIVITY[1]) + 2 * 2   # ...; field-uwb100; motors

@@ -49,7 +49,9 @@ SUMMARY_METRICS = ("true_xe_std", "true_ye_std", "true_thetae_std", "true_xe_std
                    "effort", "duty_tv", "eso_peak_v", "eso_peak_w")
 #: the metrics a sweep gives intervals and paired differences for (analysis/statistics.py)
 STAT_METRICS = (("true_pos_std_late", "late position error", "m"), ("true_thetae_std_late", "late heading error", "rad"),
-                ("duty_tv", "duty total variation per s", "1/s"))
+                ("duty_tv", "duty total variation per s", "1/s"),
+                ("est_pos_rms_late", "late estimate position error RMS", "m"),
+                ("est_theta_rms_late", "late estimate heading error RMS", "rad"))
 
 
 @dataclass(frozen=True)

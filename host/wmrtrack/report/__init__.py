@@ -18,6 +18,10 @@ Table 2    standard deviations of the x, y, theta errors per controller, next to
 Fig. 15    Monte Carlo: the late position error over 50 seeds per controller
 =========  =====================================================================
 
+Every single run is an example (the scenario's own seed, the nominal plant); the Monte
+Carlo gives the medians with their intervals, and the report says per scenario and
+controller where each example run sits among the Monte Carlo's runs (its percentile).
+
 plus the Remark 3 check (ESO peaking with the time-varying gain against g = 1) and a
 Monte Carlo comparison over seeds (harness/sweep.py, analysis/statistics.py: medians with
 bootstrap intervals and paired differences against kin-pi). Every single-run number
@@ -39,7 +43,7 @@ from ..config import CONTROLLERS
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, ScenarioError, load_scenario, with_duration
 from . import render
-from .calc import (SCENARIOS, SENSITIVITY, actuator_variants, monte_carlo, offset_analysis, run_all)
+from .calc import (SCENARIOS, SENSITIVITY, actuator_variants, monte_carlo, offset_analysis, run_all, typical_runs)
 from .figures import monte_carlo_figure, write_figures
 
 
@@ -70,7 +74,7 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32", p
     lines = (render.header_lines(runs, model, duration) + render.table2_lines(runs, late) + render.field_lines(runs)
              + render.offset_lines(offset_analysis(runs, late, variants)) + render.estimator_lines(runs, late)
              + render.remark3_lines(runs) + render.monte_carlo_lines(mc, monte_carlo_figure(mc, out))
-             + render.figure_lines(files, time.perf_counter() - t0))
+             + render.typical_lines(typical_runs(runs, mc)) + render.figure_lines(files, time.perf_counter() - t0))
     path = out / "report.md"
     atomic_write(path, lambda tmp: tmp.write_text("\n".join(lines)))
     return path

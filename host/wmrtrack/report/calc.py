@@ -22,7 +22,11 @@ SCENARIOS = ("paper", "field-raw", "field")
 #: the paper's own pose path on the field (held raw UWB), where the sensitivity analysis looks
 RAW = "field-raw"
 #: the Monte Carlo comparison: scenarios, controllers, runs each, what each run draws
-MONTE_CARLO = (("field", "field-uwb100"), ("dcl", "dcl-bl", "kin-pi"), 50, "m=±10%,J=±10%,seed")
+MONTE_CARLO = (("field-raw", "field", "field-uwb100"), ("dcl", "dcl-bl", "kin-pi"), 50, "m=±10%,J=±10%,seed")
+#: what the example runs are held against the Monte Carlo on (typical_runs)
+TYPICAL_METRICS = (("true_pos_std_late", "late position error", 1e3, "mm"),
+                   ("est_pos_rms_late", "late estimate position error", 1e3, "mm"),
+                   ("est_theta_rms_late", "late estimate heading error", 1e3, "mrad"))
 #: the sensitivity check: field with a 100 Hz UWB, for these controllers
 SENSITIVITY = ("field-uwb100", ("dcl", "dcl-bl", "kin-pi", "kin-only"))
 
@@ -189,3 +193,38 @@ def monte_carlo_verdicts(results) -> dict[str, tuple[dict, float]]:
         if bl is not None:
             verdict[name] = (bl["paired"], st["dcl-bl"]["duty_tv"]["median"] / st["dcl"]["duty_tv"]["median"])
     return verdict
+
+
+@dataclass
+class Typical:
+    """One example run's metric against the Monte Carlo's runs of the same scenario and
+    controller: the example's value, the Monte Carlo's median and interval, and where the
+    example sits among the runs (the percent of them at or below it)."""
+    example: float
+    median: float
+    low: float
+    high: float
+    percentile: float
+    n: int
+
+
+def typical_runs(runs, results) -> dict[tuple[str, str, str], Typical]:
+    """(scenario, controller, metric) -> Typical, for every example run (``runs``: one
+    seed, the scenario's own, the nominal plant) whose scenario and controller the Monte
+    Carlo (``results``) also ran, and every TYPICAL_METRICS the run has."""
+    from ..analysis.statistics import median_ci
+    out = {}
+    for name, res in results.items():
+        for ctrl, per_run in res.metrics.items():
+            r = runs.get((name, ctrl))
+            if r is None:
+                continue
+            for metric, _, _, _ in TYPICAL_METRICS:
+                ex = r.metrics.get(metric)
+                vals = np.array([m[metric] for m in per_run if m.get(metric) is not None], float)
+                if ex is None or not vals.size:
+                    continue
+                est = median_ci(vals)
+                out[(name, ctrl, metric)] = Typical(float(ex), est.median, est.low, est.high,
+                                                    float(100.0 * np.mean(vals <= ex)), int(vals.size))
+    return out

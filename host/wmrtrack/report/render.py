@@ -6,8 +6,8 @@ from __future__ import annotations
 import math
 
 from ..config import CONTROLLERS
-from .calc import (MONTE_CARLO, PAPER_TABLE2, RAW, SENSITIVITY, OffsetAnalysis, best_on_field, field_ratios,
-                   monte_carlo_verdicts, peaking_ratios)
+from .calc import (MONTE_CARLO, PAPER_TABLE2, RAW, SENSITIVITY, TYPICAL_METRICS, OffsetAnalysis, best_on_field,
+                   field_ratios, monte_carlo_verdicts, peaking_ratios)
 
 
 def _fmt(v, digits=4) -> str:
@@ -37,7 +37,10 @@ def table2_lines(runs, late: float) -> list[str]:
     lines += ["## Table 2 analogue: standard deviations of the tracking errors", "",
               "Against the true pose, over the whole run in RUN, and after the transient "
               f"(t > {late:g} s). The paper's Table 2 is from its real robot, so `field` is the "
-              "scenario to hold next to it.", "",
+              "scenario to hold next to it. Every run of this table and of the sections up to the "
+              "Monte Carlo is **one example run**: the scenario's own seed and the nominal plant (the runs "
+              "the figures draw); the Monte Carlo below gives the medians over 50 runs, and where each "
+              "example sits among them.", "",
               "| scenario | controller | σx [m] | σy [m] | σθ [rad] | σx late | σy late | σθ late | peak τ [N m] "
               "| duty TV [1/s] | faults |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -169,20 +172,23 @@ def monte_carlo_lines(results, figure) -> list[str]:
              "the per-run differences against kin-pi (negative: better than kin-pi), * where its interval "
              "excludes zero. Late: the second half of the run, at most the last 20 s.", "",
              "| scenario | controller | late position error [mm] | p95 [mm] | paired vs kin-pi [mm] "
-             "| late heading error [mrad] | duty TV [1/s] | faults |", "|---|---|---|---|---|---|---|---|"]
+             "| late heading error [mrad] | estimate position [mm] | estimate heading [mrad] | duty TV [1/s] "
+             "| faults |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, res in results.items():
         st, summ = res.statistics("kin-pi"), res.summary()
         for c in res.metrics:
             pos, th, tv = st[c]["true_pos_std_late"], st[c]["true_thetae_std_late"], st[c]["duty_tv"]
             if pos is None:
-                lines.append(f"| {name} × {runs} | {c} | - | - | - | - | - | {summ[c]['faults']['count']} |")
+                lines.append(f"| {name} × {runs} | {c} | - | - | - | - | - | - | - | {summ[c]['faults']['count']} |")
                 continue
+            est = [("–" if e is None else f"{1e3 * e['median']:.1f} [{1e3 * e['ci_low']:.1f}, {1e3 * e['ci_high']:.1f}]")
+                   for e in (st[c]["est_pos_rms_late"], st[c]["est_theta_rms_late"])]
             p = pos.get("paired")
             pair = "" if p is None else (f"{1e3 * p['median']:+.1f} [{1e3 * p['ci_low']:+.1f}, {1e3 * p['ci_high']:+.1f}]"
                                          + ("*" if p["ci_low"] > 0 or p["ci_high"] < 0 else ""))
             lines.append(f"| {name} × {runs} | {c} | {1e3 * pos['median']:.1f} [{1e3 * pos['ci_low']:.1f}, "
                          f"{1e3 * pos['ci_high']:.1f}] | {1e3 * pos['p95']:.1f} | {pair} | {1e3 * th['median']:.2f} | "
-                         f"{tv['median']:.1f} | {summ[c]['faults']['count']} |")
+                         f"{est[0]} | {est[1]} | {tv['median']:.1f} | {summ[c]['faults']['count']} |")
     lines.append("")
     for name, (p, tv_ratio) in monte_carlo_verdicts(results).items():
         if p["ci_high"] < 0:
@@ -198,6 +204,30 @@ def monte_carlo_lines(results, figure) -> list[str]:
               "estimate is the raw held UWB (`field-uwb100` is raw too, at 100 Hz), the controllers' ranking is "
               "as much the sensor path's as theirs (the estimator section above).", "",
               f"![{figure[1]}]({figure[0]})", "", f"*{figure[1]}*", ""]
+    return lines
+
+
+def typical_lines(typical) -> list[str]:
+    """Each example run against the Monte Carlo's runs of its scenario and controller."""
+    _, _, runs, _ = MONTE_CARLO
+    lines = ["## How typical the example runs are", "",
+             f"Each example run (one seed, the scenario's own, nominal plant: the tables above and the "
+             f"figures) against the Monte Carlo's {runs} runs of the same scenario and controller (which also "
+             "draw m and J): the example's value, the runs' median [bootstrap 95 %], and the example's "
+             "percentile among them (the percent of runs at or below it; 50: the median run, a low number: "
+             "a lucky seed).", "",
+             "| scenario | controller | " + " | ".join(f"{label} [{unit}]: example / median [95 %] / percentile"
+                                                   for _, label, _, unit in TYPICAL_METRICS) + " |",
+             "|---|---|" + "---|" * len(TYPICAL_METRICS)]
+    keys = sorted({(s, c) for s, c, _ in typical}, key=lambda k: (MONTE_CARLO[0].index(k[0]), k[1]))
+    for scn, c in keys:
+        cells = []
+        for metric, _, scale, _ in TYPICAL_METRICS:
+            t = typical.get((scn, c, metric))
+            cells.append("–" if t is None else f"{scale * t.example:.2f} / {scale * t.median:.2f} "
+                         f"[{scale * t.low:.2f}, {scale * t.high:.2f}] / {t.percentile:.0f}")
+        lines.append(f"| {scn} | {c} | " + " | ".join(cells) + " |")
+    lines.append("")
     return lines
 
 
