@@ -66,7 +66,7 @@ def test_a_start_3_m_or_pi_off_converges_within_2_5_s_with_no_fault(start, prior
     0.81 s in every case). With "prior" a wrong prior is refused by the gate and the
     filter restarts (3 m off: during the standstill, until 0.81 s; 1 rad and pi off: in
     RUN, until 1.21 and 1.41 s). Either way no fault, and at 8 s the estimate is within
-    2 cm and 20 mrad (measured at most 2.3 mm and 2.8 mrad)."""
+    2 cm and 20 mrad (measured at most 2.2 mm and 3.1 mrad)."""
     r = _run(_field(8.0, ekf_start=start, **prior))
     assert r["fault"].max() == Fault.NONE, Fault(int(r["fault"].max())).label
     until = _starting_until(r)
@@ -79,7 +79,7 @@ def test_a_robot_lifted_1_m_is_found_again_and_the_loop_closes_on_it():
     """At 6 s the plant's pose jumps 1 m (encoders and gyro see nothing): the third fix
     refused in a row restarts the filter (measured at 6.22 s), the estimate is within
     5 cm at once and converged again (starting ends) within 2 s of the restart
-    (measured 0.99 s); no fault, and at 14 s the estimate is within 2 cm (5.1 mm)."""
+    (measured 0.99 s); no fault, and at 14 s the estimate is within 2 cm (5.3 mm)."""
     r = _run(_field(14.0, events=(Lift(t=6.0, dx=1.0),), ekf_start="uwb"))
     t, flags = r["t"], r["sensor_flags"]
     assert r["fault"].max() == Fault.NONE, Fault(int(r["fault"].max())).label

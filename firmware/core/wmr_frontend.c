@@ -121,7 +121,8 @@ void wmr_frontend_reset(wmr_frontend_t *fe, const wmr_config_t *cfg)
 }
 
 /* The EKF's prediction (golden/frontend.py FrontEnd.ekf_predict, the same products in the
- * same order): pose by odometry and the bias-corrected gyro, P = F P F^T + Q; the ring
+ * same order): pose by odometry along the period's mean heading and the bias-corrected
+ * gyro, P = F P F^T + Q; the ring
  * of displacements advances every period (0 while calibrating). */
 static void ekf_predict(wmr_frontend_t *fe, float Ts, int live)
 {
@@ -130,12 +131,13 @@ static void ekf_predict(wmr_frontend_t *fe, float Ts, int live)
         float *P = fe->P;
         float s, c, jx, jy;
         float a00, a01, a02, a03, a11, a12, a13, a22, a23, a33;
-        wmr_sincosf(fe->theta, &s, &c);
+        float turn = Ts * (fe->rate - fe->gbias);
+        wmr_sincosf(fe->theta + 0.5f * turn, &s, &c);        /* the period's mean heading */
         dx = Ts * (fe->v * c);
         dy = Ts * (fe->v * s);
         fe->x = fe->x + dx;
         fe->y = fe->y + dy;
-        fe->theta = wmr_wrap_nearf(fe->theta + Ts * (fe->rate - fe->gbias));
+        fe->theta = wmr_wrap_nearf(fe->theta + turn);
         jx = -(Ts * (fe->v * s));
         jy = Ts * (fe->v * c);
         a00 = P[P00] + jx * P[P02];

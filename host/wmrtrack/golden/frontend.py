@@ -38,9 +38,10 @@ With ``estimator = "ekf"`` steps 3 and 5 are an extended Kalman filter over
 s = (x, y, theta, b), b the gyro bias left after the calibration (rad/s), with the
 covariance P kept as its upper triangle (p00 p01 p02 p03 p11 p12 p13 p22 p23 p33):
 
-3. predict (once calibrated): c, s of the previous theta; dx = Ts v c, dy = Ts v s;
-   x += dx, y += dy, theta = wrap(theta + Ts (rate - b)); P = F P F^T + Q with
-   F = I + [0 0 -Ts v s 0; 0 0 Ts v c 0; 0 0 0 -Ts; 0 0 0 0] and Q from the speed's
+3. predict (once calibrated): turn = Ts (rate - b); c, s of the period's mean heading
+   theta + turn / 2; dx = Ts v c, dy = Ts v s; x += dx, y += dy, theta = wrap(theta +
+   turn); P = F P F^T + Q with F = I + [0 0 -Ts v s 0; 0 0 Ts v c 0; 0 0 0 -Ts; 0 0 0 0]
+   (the bias's Ts^2 v / 2 share in dx, dy left out) and Q from the speed's
    noise along the heading, the gyro's and the bias's random walk (``ekf_predict`` has
    the products in their order). (dx, dy) goes into a ring of the last 32 periods'
    displacements (0 while calibrating), which places a delayed fix.
@@ -271,12 +272,13 @@ class FrontEnd:
     def ekf_predict(self, live: np.ndarray) -> None:
         """Step 3 of the EKF (module docstring) where ``live``; the ring advances always."""
         num, Ts, P = self.num, self.Ts, self.P
-        s, co = num.sincos(self.theta)
+        turn = Ts * (self.rate - self.gbias)
+        s, co = num.sincos(self.theta + num.c(0.5) * turn)      # the period's mean heading
         dx = np.where(live, Ts * (self.v * co), num.c(0.0))
         dy = np.where(live, Ts * (self.v * s), num.c(0.0))
         self.x = np.where(live, self.x + dx, self.x)
         self.y = np.where(live, self.y + dy, self.y)
-        self.theta = np.where(live, num.wrap_near(self.theta + Ts * (self.rate - self.gbias)), self.theta)
+        self.theta = np.where(live, num.wrap_near(self.theta + turn), self.theta)
         jx = -(Ts * (self.v * s))          # d x / d theta
         jy = Ts * (self.v * co)            # d y / d theta
         # A = F P (the rows needed for the upper triangle of A F^T)
