@@ -30,7 +30,7 @@ F = np.float32
 def test_paper_scenario_is_bit_exact(paper):
     r = lockstep_scenario(paper)
     assert r.ok, str(r)
-    assert str(r) == f"bit-exact: {paper.steps} steps x 85 fields"   # 47 outputs + 38 states
+    assert str(r) == f"bit-exact: {paper.steps} steps x 89 fields"   # 47 outputs + 42 states
 
 
 @pytest.mark.slow
@@ -176,7 +176,7 @@ def test_lockstep_command(tmp_path):
     p = subprocess.run([str(WMRTRACK), "lockstep", "--scenario", "paper", "--duration", "5"],
                        capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "bit-exact: 500 steps x 85 fields" in p.stdout.splitlines()[0]
+    assert "bit-exact: 500 steps x 89 fields" in p.stdout.splitlines()[0]
     assert "MIL-f64 vs SIL per step" in p.stdout and "closed loop: applied" in p.stdout
     assert "FAIL" not in p.stdout and p.stdout.splitlines()[-1] == "lockstep: ok"
 
