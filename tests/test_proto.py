@@ -555,4 +555,6 @@ def test_a_nack_is_printed_by_name():
     assert nack_text(7, 3) == ("not authenticated (signing is on) (counter not fresh (replay)): the board took a "
                                "higher counter on this link id this session (another host on it, or a host clock "
                                "that was ahead): use another --link-id, or reset the board")
+    assert nack_text(3, 0) == ("not ready (the gyro is still calibrating at standstill, or the EKF has had no UWB "
+                               "fix yet)")
     assert nack_text(99, 0) == "reason 99 (detail 0)"

@@ -94,6 +94,8 @@ def nack_text(reason: int, detail: int, msg_id: int | None = None) -> str:
         return f"{text} ({BY_ID[msg_id].name}.{BY_ID[msg_id].fields[detail].name})"
     if reason == r["not_ready"] and detail:
         return f"{text} (missing: {bits_named('peripheral', detail)})"
+    if reason == r["not_ready"]:            # the core's own refusal (wmr_start)
+        return f"{text} (the gyro is still calibrating at standstill, or the EKF has had no UWB fix yet)"
     if reason == r["unauthenticated"]:
         return f"{text} ({ENUMS['auth'].get(detail, detail)}){AUTH_REMEDIES.get(detail, '')}"
     return f"{text} (detail {detail})"
