@@ -92,6 +92,13 @@ def test_a_robot_lifted_1_m_is_found_again_and_the_loop_closes_on_it():
     again = t[((flags & SF_EST_STARTING) != 0) & (t > 6.0)]
     assert again.max() - restarts[0] < 2.0, again.max()
     assert err[-1] < 0.02, err[-1]
+    # and `sim` says so: the seconds the reference was held (the start and the restart),
+    # the restarts
+    from wmrtrack.analysis.metrics import run_metrics
+    from wmrtrack.analysis.runio import with_mode_names
+    m = run_metrics(with_mode_names(r))
+    held = np.count_nonzero((flags & SF_EST_STARTING) != 0)
+    assert m["est_restarts"] == 1 and m["est_starting_s"] == pytest.approx(held * 0.01) and 1.5 < m["est_starting_s"] < 2.5
 
 
 def test_a_uwb_switched_off_still_faults_stale_uwb_within_its_timeout():

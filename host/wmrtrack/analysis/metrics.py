@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from ..golden.controller import Mode
+from ..golden.frontend import SF_EST_RESTART, SF_EST_STARTING
 from ..golden.numerics import wrap_f64
 from .runio import FAULT_NAMES, MODE_NAMES
 
@@ -114,6 +115,12 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[
     else:
         put("est_pos_rms_late", [None] * n)
         put("est_theta_rms_late", [None] * n)
+    # the EKF's start (golden/frontend.py): how long in RUN the outer loop held the
+    # reference while the estimate was starting, and how often the filter started again
+    flags = np.asarray(cols["sensor_flags"]).astype(np.int64) if "sensor_flags" in cols else np.zeros_like(mode, np.int64)
+    held = np.count_nonzero(running & ((flags & SF_EST_STARTING) != 0), axis=0)
+    put("est_starting_s", [float(v) * Ts if v else 0.0 for v in held])
+    put("est_restarts", [int(v) for v in np.count_nonzero(running & ((flags & SF_EST_RESTART) != 0), axis=0)])
     tau = np.stack([np.asarray(cols["tauL"], float).T, np.asarray(cols["tauR"], float).T], axis=1)  # (N, 2, steps)
     duty = np.stack([np.asarray(cols["dutyL"], float).T, np.asarray(cols["dutyR"], float).T], axis=1)
     steps = tau.shape[2]
@@ -165,6 +172,7 @@ TABLE = (
     ("true_pos_std_late", "true position error t>20s", "m"),
     ("est_pos_rms_late", "estimate position error RMS t>20s", "m"),
     ("est_theta_rms_late", "estimate heading error RMS t>20s", "rad"),
+    ("est_starting_s", "estimate starting (reference held)", "s"), ("est_restarts", "estimate restarts", ""),
     ("peak_tau", "peak |tau|", "N m"), ("effort", "effort sum tau^2 Ts", "N^2 m^2 s"),
     ("tau_tv", "torque total variation", "N m"), ("duty_tv", "duty total variation per s", "1/s"),
     ("eso_peak_v", "ESO peak |dhat_v| t<=1s", "m/s^2"), ("eso_peak_w", "ESO peak |dhat_w| t<=1s", "rad/s^2"),
