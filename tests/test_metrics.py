@@ -84,3 +84,29 @@ def test_moving_mean_of_a_known_array():
     assert moving_mean(a, 1).tolist() == a.tolist()
     with_nan = np.array([1.0, np.nan, 3.0])
     assert moving_mean(with_nan, 3).tolist() == [1.0, 2.0, 3.0]
+
+
+def test_the_recovery_is_the_time_the_smoothed_error_takes_to_come_back_within_twice_its_steady_value():
+    """A synthetic error: 2 mm steady, a disturbance at 10 s that lifts it to 30 mm and lets
+    it fall linearly to 2 mm by 13 s. The 1 s moving mean stays above 4 mm (twice the
+    steady 2 mm) until 0.5 s after the error itself passes 4 mm on the way down, counted
+    here directly from the definition; a robot that never leaves gets 0, one that never
+    comes back the time to the end."""
+    from wmrtrack.analysis.metrics import moving_mean, recovery_times
+    Ts = 0.01
+    t = np.arange(2000) * Ts
+    e = np.full(len(t), 0.002)
+    hit = (t >= 10.0) & (t < 13.0)
+    e[hit] = 0.030 - (0.028 / 3.0) * (t[hit] - 10.0)
+    never = np.full(len(t), 0.002)
+    stays = np.where(t >= 10.0, 0.05, 0.002)
+    err = np.stack([e, never, stays], axis=1)
+    running = np.ones_like(err, bool)
+    got = recovery_times(err, running, t, 10.0)
+    smooth = moving_mean(e, 100)
+    last_over = t[np.flatnonzero((t >= 10.0) & (smooth > 2 * 0.002))[-1]]
+    assert got[0] == pytest.approx(last_over + Ts - 10.0)
+    assert 2.5 < got[0] < 3.5
+    assert got[1] == 0.0
+    assert got[2] == pytest.approx(t[-1] + Ts - 10.0)
+    assert recovery_times(err, running, t, 0.0) == [None, None, None]      # nothing before it

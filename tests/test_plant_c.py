@@ -13,7 +13,7 @@ from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.actuators import DcMotor, IdealTorque
 from wmrtrack.harness.closed_loop import run
 from wmrtrack.sim.cplant import CPlant, PlantBackendError, make_plant
-from wmrtrack.sim.disturbances import OmniRollers, PaperTauD, UnevenGround
+from wmrtrack.sim.disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround
 from wmrtrack.sim.plant import Plant
 
 #: one period's agreement, relative to max(1, |value|) per state component
@@ -25,6 +25,9 @@ MODELS = {
     "dc motor with slip, rollers": (DcMotor(slip_max=0.3), (OmniRollers(),)),
     "dc motor, rollers, ground": (DcMotor(), (OmniRollers(), UnevenGround(seed=3))),
     "ideal, ground per robot": (IdealTorque(), (UnevenGround(bumps=200, area=3.0).per_robot(range(16)),)),
+    # the stick's window opens inside period 7 (t = 0.07 ... 0.08): stages on both sides of it
+    "dc motor, ramp, caster stick": (DcMotor(), (Ramp(grade_deg=5.0, direction=0.7),
+                                                 CasterStick(t=0.0753, duration=0.01))),
 }
 
 
@@ -59,6 +62,23 @@ def test_one_period_agrees_with_the_numpy_plant(name):
             plants.append(p.state)
         worst = max(worst, agreement(*plants))
     assert worst <= TOLERANCE, f"{name}: {worst:.3g}"
+
+
+def test_a_payload_scales_both_plants_alike():
+    """Plant.scale_mass (the payload event) on both: the next period agrees, and differs
+    from the unloaded one."""
+    rng = np.random.default_rng(11)
+    params, init, wheels, command = random_case(8, rng)
+    states = []
+    for make in (Plant, CPlant):
+        p = make(params, init, DcMotor(), (Ramp(),), substeps=10)
+        p.scale_mass(1.5)
+        p.advance(3, 0.01, command)
+        states.append(p.state)
+    unloaded = Plant(params, init, DcMotor(), (Ramp(),), substeps=10)
+    unloaded.advance(3, 0.01, command)
+    assert agreement(*states) <= TOLERANCE
+    assert agreement(states[0], unloaded.state) > 1e-6
 
 
 def test_held_velocity_agrees_and_keeps_the_velocity():

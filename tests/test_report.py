@@ -74,6 +74,24 @@ def test_report_on_a_short_duration(tmp_path):
             assert row.group(2) == f"{1e3 * statistics.median(values):.2f}", (scn, c, row.group(2))
             percent = 100.0 * sum(v <= example for v in values) / len(values)
             assert row.group(3) == f"{percent:.0f}", (scn, c, row.group(3), percent)
+    # the disturbance family: a row per scenario and controller, each paired against
+    # its like-for-like kin-pi, recomputed here from the sweeps it wrote
+    from wmrtrack.report.calc import DIRECTED_FF, DISTURBANCE_FAMILY
+    assert "## Where the paper's method should win: disturbances" in md
+    names, fam_controllers, fam_runs, _ = DISTURBANCE_FAMILY
+    for scn in names:
+        doc = json.loads((out / "disturbances" / f"{scn}.json").read_text())
+        assert sorted(doc["metrics"]) == sorted((*fam_controllers, *DIRECTED_FF))
+        for c in (*fam_controllers, *DIRECTED_FF):
+            assert len(doc["metrics"][c]) == fam_runs
+            med = statistics.median(r["true_pos_std_late"] for r in doc["metrics"][c])
+            assert re.search(rf"^\| {re.escape(scn)} \| {re.escape(c)} \| {1e3 * med:.2f} \[", md, re.M), (scn, c)
+        base = doc["metrics"]["kin-pi+dir+emf"]
+        diffs = [a["true_pos_std_late"] - b["true_pos_std_late"] for a, b in zip(doc["metrics"]["dcl-bl+dir+emf"], base)]
+        row = re.search(rf"^\| {re.escape(scn)} \| dcl-bl\+dir\+emf \| [^|]+ \| kin-pi\+dir\+emf \| ([+-][0-9.]+) \[",
+                        md, re.M)
+        assert row and row.group(1) == f"{1e3 * statistics.median(diffs):+.2f}", (scn, row)
+    assert "**The paper's claim found its regime**" in md or "**No regime found**" in md
     # the runs behind the numbers are there and readable
     runs = sorted((out / "runs").glob("*.npz"))
     assert len(runs) == len(SCENARIOS) * len(CONTROLLERS) + len(SENSITIVITY[1]) + 2 * 2   # ...; field-uwb100; motors
@@ -90,6 +108,8 @@ def check_table2_against_runs(md: str, out: Path):
     from wmrtrack.analysis.metrics import run_metrics
     from wmrtrack.analysis.runio import read_run
     late = float(re.search(r"after the transient \(t > ([0-9.]+) s\)", md).group(1))
+    md = md[md.index("## Table 2 analogue"):]
+    md = md[:md.index("\n## ", 3)]                  # the Table 2 section alone
     rows = re.findall(r"^\| ([a-z0-9-]+) \| ([a-z-]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \|",
                       md, re.M)
     checked = 0

@@ -5,6 +5,7 @@
 #include <math.h>
 
 #define ROWS 8
+#define PI_DOUBLE 3.14159265358979323846   /* Py_MATH_PI (M_PI is not C99) */
 
 typedef struct {
     double m, d, r, b, J, caster_offset;
@@ -72,7 +73,7 @@ static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double
 /* A stage's values shared by every term: cos and sin of the heading, and sin t + cos t
  * (the same for every robot: computed once per call, see wmr_sim_advance). */
 typedef struct {
-    double cth, sth, sin_cos_t;
+    double cth, sth, sin_cos_t, t;
 } stage_t;
 
 static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const stage_t *g, const double *s,
@@ -86,6 +87,15 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
         double angle = dd->rollers * s[7] / dd->r_caster;
         *a = dd->amp_v * sin(angle);
         *b = dd->amp_omega * sin(angle + dd->phase);
+    } else if (dd->kind == WMR_SIM_DIST_RAMP) {
+        double g_sin = 9.81 * sin(dd->grade_deg * (PI_DOUBLE / 180.0));   /* math.radians: x * (pi / 180) */
+        double rel = s[2] - dd->direction;
+        *a = g_sin * cos(rel);
+        *b = -(p->m * g_sin * p->d) * sin(rel) / (p->J - p->m * (p->d * p->d));
+    } else if (dd->kind == WMR_SIM_DIST_STICK) {
+        int on = dd->t_on <= g->t && g->t < dd->t_on + dd->duration;
+        *a = on ? dd->amp_v : 0.0;
+        *b = on ? dd->amp_omega : 0.0;
     } else {
         double cth = g->cth, sth = g->sth;
         double sl, cl, sr, cr;
@@ -98,8 +108,8 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
 
 /* Plant.derivative; cmd NULL holds v and omega. */
 static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
-                       size_t robot, double sin_cos_t, const double *s, const double *cmd, const robot_t *p,
-                       double *out)
+                       size_t robot, double sin_cos_t, double t, const double *s, const double *cmd,
+                       const robot_t *p, double *out)
 {
     double dv = 0.0, dw = 0.0;
     stage_t g;
@@ -107,6 +117,7 @@ static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_
     g.cth = cos(s[2]);
     g.sth = sin(s[2]);
     g.sin_cos_t = sin_cos_t;
+    g.t = t;
     if (cmd != NULL) {
         double tauL, tauR;
         actuator(act, s, cmd, p, &tauL, &tauR);
@@ -148,23 +159,24 @@ static robot_t robot_params(const double *params, size_t n, size_t i)
 /* One classical RK4 substep of length h on robot i's state s (in place); sc holds
  * sin t + cos t at the substep's start, middle and end. */
 static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist, size_t i,
-                        const double sc[3], double h, double *s, const double *c, const robot_t *p)
+                        const double sc[3], const double ts[3], double h, double *s, const double *c,
+                        const robot_t *p)
 {
     double k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
     int q;
-    derivative(act, dist, ndist, i, sc[0], s, c, p, k1);
+    derivative(act, dist, ndist, i, sc[0], ts[0], s, c, p, k1);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k1[q];
     }
-    derivative(act, dist, ndist, i, sc[1], tmp, c, p, k2);
+    derivative(act, dist, ndist, i, sc[1], ts[1], tmp, c, p, k2);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k2[q];
     }
-    derivative(act, dist, ndist, i, sc[1], tmp, c, p, k3);
+    derivative(act, dist, ndist, i, sc[1], ts[1], tmp, c, p, k3);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + h * k3[q];
     }
-    derivative(act, dist, ndist, i, sc[2], tmp, c, p, k4);
+    derivative(act, dist, ndist, i, sc[2], ts[2], tmp, c, p, k4);
     for (q = 0; q < ROWS; ++q) {
         s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
     }
@@ -176,6 +188,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
 {
     double h = Ts / (double)substeps;
     double sc[WMR_SIM_MAX_SUBSTEPS][3];     /* sin t + cos t at each stage's time */
+    double tt[WMR_SIM_MAX_SUBSTEPS][3];     /* each stage's time */
     size_t i;
     int jj;
     if (substeps < 1 || substeps > WMR_SIM_MAX_SUBSTEPS) {
@@ -190,6 +203,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
         ts[2] = t + h;
         for (q = 0; q < 3; ++q) {
             sc[jj][q] = sin(ts[q]) + cos(ts[q]);
+            tt[jj][q] = ts[q];
         }
     }
     for (i = 0; i < n; ++i) {
@@ -210,7 +224,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
             }
         }
         for (j = 0; j < substeps; ++j) {
-            rk4_substep(act, dist, ndist, i, sc[j], h, s, c, &p);
+            rk4_substep(act, dist, ndist, i, sc[j], tt[j], h, s, c, &p);
         }
         for (q = 0; q < ROWS; ++q) {
             state[(size_t)q * n + i] = s[q];

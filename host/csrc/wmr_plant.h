@@ -17,7 +17,8 @@
 #define WMR_SIM_MAX_SUBSTEPS 1000
 
 enum { WMR_SIM_ACT_IDEAL = 0, WMR_SIM_ACT_DC_MOTOR = 1 };
-enum { WMR_SIM_DIST_PAPER = 0, WMR_SIM_DIST_OMNI = 1, WMR_SIM_DIST_GROUND = 2 };
+enum { WMR_SIM_DIST_PAPER = 0, WMR_SIM_DIST_OMNI = 1, WMR_SIM_DIST_GROUND = 2, WMR_SIM_DIST_RAMP = 3,
+       WMR_SIM_DIST_STICK = 4 };
 
 typedef struct {
     int kind;                   /* WMR_SIM_ACT_* */
@@ -35,6 +36,8 @@ typedef struct {
     const double *cx, *cy, *h;
     double width, impulse, k_omega;
     double cutoff;              /* bumps farther than this along x or y are skipped, m */
+    double grade_deg, direction;                                       /* Ramp */
+    double t_on, duration;      /* CasterStick (with amp_v, amp_omega) */
 } wmr_sim_disturbance_t;
 
 /* Integrate every robot from t_k = k Ts to t_(k+1) in `substeps` RK4 steps (1 ..

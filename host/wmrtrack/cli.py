@@ -26,6 +26,7 @@ EXIT_CODES = """exit status:
 
 def _cmd_sim(args) -> int:
     from .analysis.metrics import format_table, run_metrics
+    from .sim.events import disturbed_at
     from .live import LiveStream
     from .progress import Progress
     from .analysis.runio import check_output_path, with_mode_names, write_run
@@ -46,7 +47,7 @@ def _cmd_sim(args) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_run(Path(args.out), cols, sc.name, args.model)
-    m = run_metrics(cols)
+    m = run_metrics(cols, disturbed_at=disturbed_at(sc))
     if args.json:
         print(json.dumps({"scenario": sc.name, "controller": args.controller, "model": args.model,
                           "out": args.out, "metrics": m}, indent=2))
@@ -284,6 +285,7 @@ def _cmd_pil(args) -> int:
 
 def _cmd_hil(args) -> int:
     from .analysis.metrics import format_table, run_metrics
+    from .sim.events import disturbed_at
     from .analysis.runio import check_output_path, with_mode_names, write_run
     from .boards.pil import build_image
     from .hil.session import run_hil
@@ -307,7 +309,7 @@ def _cmd_hil(args) -> int:
     if args.out and result.steps:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_run(Path(args.out), cols, sc.name, "hil")
-    m = run_metrics(cols) if result.steps else {}
+    m = run_metrics(cols, disturbed_at=disturbed_at(sc)) if result.steps else {}
     if args.json:
         print(json.dumps({"scenario": sc.name, "controller": args.controller, "model": "hil", "out": args.out,
                           "ok": result.ok, "lines": result.lines(), "metrics": m}, indent=2))

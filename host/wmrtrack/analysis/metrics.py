@@ -72,10 +72,40 @@ def moving_mean(a: np.ndarray, n: int) -> np.ndarray:
         return np.where(count > 0, (csum[hi] - csum[lo]) / count, np.nan)
 
 
-def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[dict[str, object]]:
+#: the recovery after a disturbance: the error smoothed over this long, the steady error
+#: measured over this long before it, and "recovered" within this many times that
+RECOVERY_SMOOTHING_S, RECOVERY_BEFORE_S, RECOVERY_FACTOR = 1.0, 5.0, 2.0
+
+
+def recovery_times(err: np.ndarray, running: np.ndarray, t: np.ndarray, at: float) -> list:
+    """Per robot (columns of ``err``, the true position error's magnitude): seconds from
+    ``at`` until the error, smoothed over RECOVERY_SMOOTHING_S, is back within
+    RECOVERY_FACTOR times its mean over the RECOVERY_BEFORE_S before ``at`` for good (0:
+    it never left; the time to the run's end: it never came back). None without a
+    steady window or without steps after ``at``."""
+    Ts = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    n_smooth = max(1, int(round(RECOVERY_SMOOTHING_S / Ts)))
+    out = []
+    for j in range(err.shape[1]):
+        e = np.where(running[:, j], err[:, j], np.nan)
+        before = running[:, j] & (t >= at - RECOVERY_BEFORE_S) & (t < at)
+        after = running[:, j] & (t >= at)
+        if not before.any() or not after.any():
+            out.append(None)
+            continue
+        steady = float(np.mean(e[before]))
+        smooth = moving_mean(e, n_smooth)
+        over = np.flatnonzero(after & (smooth > RECOVERY_FACTOR * steady))
+        out.append(0.0 if not len(over) else float(t[over[-1]] + Ts - at))
+    return out
+
+
+def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
+                  disturbed_at: float | None = None) -> list[dict[str, object]]:
     """Metrics of every robot of a batch, vectorised over (steps, robots): ``cols`` as
     a closed-loop Record holds them (arrays (steps, N), ``t`` (steps,), mode and fault
-    as their integer codes)."""
+    as their integer codes). ``disturbed_at`` (s, the scenario's first disturbance in
+    time: sim/events.py disturbed_at) adds the recovery after it."""
     mode = np.asarray(cols["mode"])
     n = mode.shape[1]
     running = mode == int(Mode.RUN)
@@ -104,6 +134,8 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[
     # the late position error as one number, sqrt(sx^2 + sy^2) of the true errors
     put("true_pos_std_late", [None if d["true_xe_std_late"] is None else
                               math.hypot(d["true_xe_std_late"], d["true_ye_std_late"]) for d in m])
+    put("recovery_s", recovery_times(np.hypot(true["xe"], true["ye"]), running, t, disturbed_at)
+        if disturbed_at is not None else [None] * n)
     # the pose estimate's own error (what the controller believes against the truth);
     # None where the columns hold no measured pose
     if all(k in cols for k in ("meas_x", "meas_y", "meas_theta")):
@@ -146,7 +178,8 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> list[
     return m
 
 
-def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> dict[str, object]:
+def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
+                disturbed_at: float | None = None) -> dict[str, object]:
     """Metrics of one robot's columns, with mode and fault as names (``with_mode_names``):
     batch_metrics of a batch of one."""
     codes = {name: code for code, name in MODE_NAMES.items()}
@@ -155,7 +188,7 @@ def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0) -> dict[st
              if k not in ("mode", "fault")}
     batch["mode"] = np.array([codes[str(x)] for x in cols["mode"]])[:, None]
     batch["fault"] = np.array([faults[str(x)] for x in cols["fault"]])[:, None]
-    return batch_metrics(batch, transient)[0]
+    return batch_metrics(batch, transient, disturbed_at)[0]
 
 
 #: (key, label, unit) in the order tables print them
@@ -170,6 +203,7 @@ TABLE = (
     ("true_thetae_std", "true thetae std", "rad"), ("true_xe_std_late", "true xe std t>20s", "m"),
     ("true_ye_std_late", "true ye std t>20s", "m"), ("true_thetae_std_late", "true thetae std t>20s", "rad"),
     ("true_pos_std_late", "true position error t>20s", "m"),
+    ("recovery_s", "recovery after the disturbance (2x steady error)", "s"),
     ("est_pos_rms_late", "estimate position error RMS t>20s", "m"),
     ("est_theta_rms_late", "estimate heading error RMS t>20s", "rad"),
     ("est_starting_s", "estimate starting (reference held)", "s"), ("est_restarts", "estimate restarts", ""),

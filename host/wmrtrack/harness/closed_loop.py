@@ -120,7 +120,7 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
         raise RuntimeError(f"robots {np.flatnonzero(~np.asarray(started)).tolist()} did not enter RUN")
     events = EventClock(sc.events, Ts)
     for k in range(steps):
-        events.due(k, plant.state, raw)
+        events.due(k, plant, raw)
         for i, f in enumerate(STATE_FIELDS):
             cols[f][k] = plant.state[i]
         frame = raw.frame(k0 + k, plant.state) if raw is not None else measure_exact(plant.state)

@@ -173,6 +173,7 @@ def run_chunk(sc: Scenario, controller: str | ControllerConfig, model: str, draw
     """One batch: every run of ``draws`` with ``controller`` (one of CONTROLLERS, or a
     whole configuration) -> one metrics dict per run (the plant in numpy or in C,
     ``plant``). A module-level function of picklable arguments, so any executor can ship it."""
+    from ..sim.events import disturbed_at
     from .closed_loop import run
 
     cfg = with_controller(sc.controller, controller) if isinstance(controller, str) else controller
@@ -181,7 +182,7 @@ def run_chunk(sc: Scenario, controller: str | ControllerConfig, model: str, draw
         sc = replace(sc, disturbances=_reseeded(sc.disturbances, [d.disturbance_seed for d in draws]))
     rec = run(sc, model, plants=[d.plant for d in draws], seeds=[d.sensor_seed for d in draws],
               plant_backend=plant)
-    return batch_metrics(rec.columns, transient)
+    return batch_metrics(rec.columns, transient, disturbed_at(sc))
 
 
 # ---- executors ---------------------------------------------------------------------------

@@ -149,7 +149,7 @@ class Robot:
             self._release_next, self.held = False, False
             self.started_at = self.ticks
         if self.started_at is not None:      # the scenario's events, by the run's period (as `sim`)
-            self.events.due(self.ticks - self.started_at, self.plant.state, self.sensors)
+            self.events.due(self.ticks - self.started_at, self.plant, self.sensors)
         if not self.held and self.record:
             self.states.append(self.plant.state[:, 0].copy())
             c = m.cpu.c

@@ -43,7 +43,8 @@ from ..config import CONTROLLERS
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, ScenarioError, load_scenario, with_duration
 from . import render
-from .calc import (SCENARIOS, SENSITIVITY, actuator_variants, monte_carlo, offset_analysis, run_all, typical_runs)
+from .calc import (DISTURBANCE_FAMILY, SCENARIOS, SENSITIVITY, actuator_variants, disturbance_family, monte_carlo,
+                   offset_analysis, run_all, typical_runs)
 from .figures import monte_carlo_figure, write_figures
 
 
@@ -69,12 +70,18 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32", p
     (out / "monte_carlo").mkdir(exist_ok=True)
     for name, res in mc.items():
         res.write(out / "monte_carlo" / f"{name}.json")
+    family = disturbance_family(duration, progress)
+    (out / "disturbances").mkdir(exist_ok=True)
+    for name, res in family.items():
+        res.write(out / "disturbances" / f"{name}.json")
+    descriptions = {n: load_scenario(n).description for n in DISTURBANCE_FAMILY[0]}
     late = min(20.0, runs[("paper", "dcl")].scenario.duration / 2)
 
     lines = (render.header_lines(runs, model, duration) + render.table2_lines(runs, late) + render.field_lines(runs)
              + render.offset_lines(offset_analysis(runs, late, variants)) + render.estimator_lines(runs, late)
              + render.remark3_lines(runs) + render.monte_carlo_lines(mc, monte_carlo_figure(mc, out))
-             + render.typical_lines(typical_runs(runs, mc)) + render.figure_lines(files, time.perf_counter() - t0))
+             + render.typical_lines(typical_runs(runs, mc)) + render.disturbance_lines(family, descriptions)
+             + render.figure_lines(files, time.perf_counter() - t0))
     path = out / "report.md"
     atomic_write(path, lambda tmp: tmp.write_text("\n".join(lines)))
     return path

@@ -23,6 +23,24 @@ SCENARIOS = ("paper", "field-raw", "field")
 RAW = "field-raw"
 #: the Monte Carlo comparison: scenarios, controllers, runs each, what each run draws
 MONTE_CARLO = (("field-raw", "field", "field-uwb100"), ("dcl", "dcl-bl", "kin-pi"), 50, "m=±10%,J=±10%,seed")
+#: the disturbance family (issue 31 section 4): where the paper's method should win. Each
+#: scenario is `field` with one disturbance; `field` itself is the undisturbed baseline.
+#: Controllers: the three of the Monte Carlo and DIRECTED_FF, on the same draws.
+DISTURBANCE_FAMILY = (("field", "field-ramp", "field-payload", "field-stick", "field-push"),
+                      ("dcl", "dcl-bl", "kin-pi"), 50, "m=±10%,J=±10%,seed")
+#: direction-keeping saturation and the motor's back-EMF feedforward (ke N / V) on a
+#: controller: name -> the controller it is built on. Each is compared with the kin-pi of
+#: the same actuator handling (like for like: both options help kin-pi too)
+DIRECTED_FF = {"dcl-bl+dir+emf": "dcl-bl", "kin-pi+dir+emf": "kin-pi"}
+
+
+def baseline_of(controller: str) -> str:
+    """The kin-pi a controller is compared with: the one with the same actuator handling."""
+    return "kin-pi+dir+emf" if controller in DIRECTED_FF else "kin-pi"
+
+#: an ESO-based controller "wins" where it beats kin-pi by at least this fraction of
+#: kin-pi's error, paired interval excluding 0, while no worse than FIELD_MARGIN on field
+WIN_FRACTION, FIELD_MARGIN = 0.20, 0.001
 #: what the example runs are held against the Monte Carlo on (typical_runs)
 TYPICAL_METRICS = (("true_pos_std_late", "late position error", 1e3, "mm"),
                    ("est_pos_rms_late", "late estimate position error", 1e3, "mm"),
@@ -228,3 +246,81 @@ def typical_runs(runs, results) -> dict[tuple[str, str, str], Typical]:
                 out[(name, ctrl, metric)] = Typical(float(ex), est.median, est.low, est.high,
                                                     float(100.0 * np.mean(vals <= ex)), int(vals.size))
     return out
+
+
+def directed_ff(sc: Scenario, controller: str) -> Scenario:
+    """``sc`` with ``controller``, direction-keeping saturation and its motor's back-EMF
+    feedforward (ke N / V_batt per rad/s of wheel speed)."""
+    motor = sc.actuator
+    cfg = replace(with_controller(sc.controller, controller), saturation="direction",
+                  emf_duty=motor.ke * motor.N / motor.V_batt)
+    return replace(sc, controller=cfg)
+
+
+def disturbance_family(duration: float | None, progress: Progress = QUIET) -> dict:
+    """DISTURBANCE_FAMILY's sweeps, scenario -> SweepResult with DIRECTED_FF's runs added
+    under their names (the same draws: sweeps of the same seed and variation)."""
+    from ..harness.sweep import make_executor, parse_vary, sweep
+    scenarios, controllers, runs, vary = DISTURBANCE_FAMILY
+    ex = make_executor("processes")
+    try:
+        out = {}
+        for name in scenarios:
+            sc = with_duration(load_scenario(name), duration)
+            kw = dict(model="c", seed=0, chunk=runs, executor=ex, plant="c",
+                      transient=min(20.0, sc.duration / 2), progress=progress)
+            res = sweep(sc, runs, parse_vary(vary), controllers, **kw)
+            for label, base in DIRECTED_FF.items():
+                ff = sweep(directed_ff(sc, base), runs, parse_vary(vary), (base,), **kw)
+                res.metrics[label] = ff.metrics[base]
+            out[name] = res
+        return out
+    except BaseException:
+        ex.terminate()
+        raise
+    finally:
+        ex.shutdown()
+
+
+@dataclass
+class Versus:
+    """One controller against its kin-pi (baseline_of) on one scenario's runs (the same draws)."""
+    baseline: str
+    late: object             # Estimate of the late position error, m
+    paired: object           # Estimate of the per-run difference against the baseline, m
+    relative: object         # Estimate of the per-run difference over the baseline's, 1
+    recovery: object | None  # Estimate of the recovery time, s (None: no timed disturbance)
+    faults: int
+
+
+def disturbance_verdicts(results) -> dict[tuple[str, str], Versus]:
+    """(scenario, controller) -> Versus, the baselines' own rows included (paired 0)."""
+    from ..analysis.statistics import median_ci, paired_difference
+    out = {}
+    for name, res in results.items():
+        for ctrl, per_run in res.metrics.items():
+            base = [r["true_pos_std_late"] for r in res.metrics[baseline_of(ctrl)]]
+            late = [r["true_pos_std_late"] for r in per_run]
+            pairs = [(a, b) for a, b in zip(late, base) if a is not None and b is not None]
+            a, b = zip(*pairs)
+            rec = [r["recovery_s"] for r in per_run if r.get("recovery_s") is not None]
+            out[(name, ctrl)] = Versus(baseline_of(ctrl), median_ci(a), paired_difference(a, b),
+                                       median_ci([(x - y) / y for x, y in pairs]),
+                                       median_ci(rec) if rec else None,
+                                       sum(1 for r in per_run if r["final_mode"] == "FAULT"))
+    return out
+
+
+def regimes_won(verdicts) -> list[tuple[str, str]]:
+    """The (scenario, controller) where an ESO-based controller beats its kin-pi by
+    WIN_FRACTION with the paired interval excluding 0 and is no worse than FIELD_MARGIN
+    on field (the paired median)."""
+    won = []
+    for (name, ctrl), v in verdicts.items():
+        if ctrl.startswith("kin-pi") or name == "field":
+            continue
+        field = verdicts.get(("field", ctrl))
+        if (v.relative.median <= -WIN_FRACTION and v.paired.high < 0
+                and field is not None and field.paired.median <= FIELD_MARGIN):
+            won.append((name, ctrl))
+    return won

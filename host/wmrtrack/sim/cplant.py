@@ -20,7 +20,7 @@ import numpy as np
 from ..config import PlantParams
 from ..native import load_extension
 from .actuators import DcMotor, IdealTorque
-from .disturbances import OmniRollers, PaperTauD, UnevenGround
+from .disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround
 from .plant import WHEEL_ROWS, PlantArrays
 
 PLANT_BACKENDS = ("numpy", "c")
@@ -63,6 +63,12 @@ def c_models(ffi, lib, actuator, disturbances, n: int):
             d.kind = lib.WMR_SIM_DIST_OMNI
             for f in ("rollers", "r_caster", "amp_v", "amp_omega", "phase"):
                 setattr(d, f, float(getattr(model, f)))
+        elif isinstance(model, Ramp):
+            d.kind, d.grade_deg, d.direction = lib.WMR_SIM_DIST_RAMP, float(model.grade_deg), float(model.direction)
+        elif isinstance(model, CasterStick):
+            d.kind = lib.WMR_SIM_DIST_STICK
+            d.t_on, d.duration, d.amp_v, d.amp_omega = (float(model.t), float(model.duration), float(model.amp_v),
+                                                        float(model.amp_omega))
         elif isinstance(model, UnevenGround):
             d.kind = lib.WMR_SIM_DIST_GROUND
             c, h = model._c, model._h
@@ -103,6 +109,12 @@ class CPlant:
         self._act, self._dist, self._keep = c_models(self._ffi, self._lib, actuator, tuple(disturbances), n)
         self._ndist = len(tuple(disturbances))
         self.substeps = substeps
+
+    def scale_mass(self, factor: float) -> None:
+        """As Plant.scale_mass: the m and J rows of the parameters."""
+        self.p = PlantArrays(self.p.m * factor, self.p.d, self.p.r, self.p.b, self.p.J * factor, self.p.caster_offset)
+        self._params[0] = self.p.m
+        self._params[4] = self.p.J
 
     def advance(self, k: int, Ts: float, command, velocity=None) -> None:
         """As Plant.advance: from t_k to t_(k+1), the command (or the velocity) held."""

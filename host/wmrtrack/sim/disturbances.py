@@ -148,4 +148,56 @@ class UnevenGround:
         return d_v, d_omega
 
 
-DISTURBANCES = {"paper": PaperTauD, "omni-rollers": OmniRollers, "uneven-ground": UnevenGround}
+@dataclass(frozen=True)
+class Ramp:
+    """A field tilted by ``grade_deg`` whose fall line points along ``direction`` (rad, in
+    the world frame): a robot on the paper's circle drives up it and down it every lap.
+    Gravity on the centre of mass, which sits ``plant.d`` ahead of the axle, as the
+    paper's disturbance enters the model (S^T of the force, divided as it divides)::
+
+        d_v     =  g sin(grade) cos(theta - direction)
+        d_omega = -m g d sin(grade) sin(theta - direction) / (J - m d^2)
+
+    (the along-track share accelerates the robot downhill; the lateral share, held by
+    the wheels at the axle, turns the offset centre of mass downhill)."""
+
+    grade_deg: float = 3.0
+    direction: float = 0.0      # rad
+
+    RULES = (("grade_deg", ">=", -30.0, "a drivable grade"), ("grade_deg", "<=", 30.0, "a drivable grade"))
+
+    def __post_init__(self):
+        check_rules(self, self.RULES)
+
+    def __call__(self, t: float, state, plant) -> tuple[np.ndarray, np.ndarray]:
+        g_sin = 9.81 * math.sin(math.radians(self.grade_deg))
+        rel = state[2] - self.direction
+        d_v = g_sin * np.cos(rel)
+        d_omega = -(plant.m * g_sin * plant.d) * np.sin(rel) / (plant.J - plant.m * plant.d ** 2)
+        return d_v, d_omega
+
+
+@dataclass(frozen=True)
+class CasterStick:
+    """The caster's roller sticks for ``duration`` s from ``t`` (a pebble, a hair round
+    its axle): a constant pulse of drag and turn while it does::
+
+        d_v = amp_v,  d_omega = amp_omega   for t <= time < t + duration, else 0."""
+
+    t: float = 15.0             # s of the run's clock (the plant's: RUN starts at 0)
+    duration: float = 0.5       # s
+    amp_v: float = -1.0         # m/s^2
+    amp_omega: float = 3.0      # rad/s^2
+
+    RULES = (("t", ">=", 0, "s from the start of RUN"), ("duration", ">", 0, "a pulse lasts"))
+
+    def __post_init__(self):
+        check_rules(self, self.RULES)
+
+    def __call__(self, t: float, state, plant) -> tuple[np.ndarray, np.ndarray]:
+        on = self.t <= t < self.t + self.duration
+        return (self.amp_v if on else 0.0), (self.amp_omega if on else 0.0)
+
+
+DISTURBANCES = {"paper": PaperTauD, "omni-rollers": OmniRollers, "uneven-ground": UnevenGround, "ramp": Ramp,
+                "caster-stick": CasterStick}

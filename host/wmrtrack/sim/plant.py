@@ -67,6 +67,13 @@ class Plant:
         self.gain_v = 1.0 / (p.m * p.r)
         self.gain_omega = p.b / ((p.J - p.m * p.d ** 2) * p.r)
 
+    def scale_mass(self, factor: float) -> None:
+        """A payload: m and J times ``factor`` from now on (a load spread as the body is)."""
+        p = self.p
+        self.p = PlantArrays(p.m * factor, p.d, p.r, p.b, p.J * factor, p.caster_offset)
+        self.gain_v = 1.0 / (self.p.m * self.p.r)
+        self.gain_omega = self.p.b / ((self.p.J - self.p.m * self.p.d ** 2) * self.p.r)
+
     def derivative(self, t: float, s: np.ndarray, command) -> np.ndarray:
         """State derivative; ``command`` None holds v and omega (ideal velocity tracking)."""
         if command is None:
