@@ -267,7 +267,9 @@ def disturbance_family(duration: float | None, progress: Progress = QUIET) -> di
         out = {}
         for name in scenarios:
             sc = with_duration(load_scenario(name), duration)
-            kw = dict(model="c", seed=0, chunk=runs, executor=ex, plant="c",
+            # a chunk per core: the +dir+emf sweeps run one controller each (the metrics do not
+            # depend on the chunking, harness/sweep.py)
+            kw = dict(model="c", seed=0, chunk=max(1, runs // (os.cpu_count() or 1)), executor=ex, plant="c",
                       transient=min(20.0, sc.duration / 2), progress=progress)
             res = sweep(sc, runs, parse_vary(vary), controllers, **kw)
             for label, base in DIRECTED_FF.items():
