@@ -207,3 +207,16 @@ def test_the_phases_run_in_order_and_prior_starts_tracking(paper):
         if seen[-1] != fe.phase[0]:
             seen.append(int(fe.phase[0]))
     assert seen == [LOCATE, HEADING, CONVERGING, TRACKING], seen
+
+
+def test_the_divergence_bound_still_applies_while_the_outer_loop_holds_the_reference():
+    """The hold replaces the commands, never the errors: `field` starts 1.2 m from its
+    reference, so with max_position_error 0.5 m the first step in RUN faults divergence,
+    the estimate still starting, its outputs zero."""
+    sc = _field(3.0, ekf_start="uwb")
+    sc = replace(sc, controller=replace(sc.controller, safety=replace(sc.controller.safety, max_position_error=0.5)))
+    r = _run(sc)
+    assert r["sensor_flags"][0] & SF_EST_STARTING
+    assert Fault(int(r["fault"][0])) == Fault.DIVERGENCE, Fault(int(r["fault"][0])).label
+    assert np.hypot(r["xe"][0], r["ye"][0]) > 0.5
+    assert np.all(r["dutyL"] == 0) and np.all(r["dutyR"] == 0)

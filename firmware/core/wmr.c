@@ -387,21 +387,6 @@ static outer_t outer_loop(const wmr_ctx_t *ctx, const wmr_measured_t *m, float t
     return o;
 }
 
-/* 3, held (an estimate still starting: WMR_SF_EST_STARTING; golden/outer.py held_outer):
- * every error 0 and the reference's own velocities as the commands. */
-static outer_t held_outer(float vr, float wr)
-{
-    outer_t o;
-    o.xe = 0.0f;
-    o.ye = 0.0f;
-    o.thetae = 0.0f;
-    o.ex = 0.0f;
-    o.ey = 0.0f;
-    o.vK = vr;
-    o.omegaK = wr;
-    return o;
-}
-
 /* 4. The states a step starts from: those held, or on the first step in RUN the TD at
  * the command and the ESO at the measurement (the baselines use neither: all 0). */
 static void states_used(const wmr_ctx_t *ctx, int fresh, const outer_t *o, const wmr_measured_t *m,
@@ -576,7 +561,13 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     t = (float)n_run * cfg->Ts;
     ref_velocities(ctx, n_run, &vr, &wr);
     /* 3. outer loop; 4. the states used */
-    o = (out->sensor_flags & (uint32_t)WMR_SF_EST_STARTING) ? held_outer(vr, wr) : outer_loop(ctx, &m, theta_m, vr, wr);
+    o = outer_loop(ctx, &m, theta_m, vr, wr);
+    if (out->sensor_flags & (uint32_t)WMR_SF_EST_STARTING) {
+        /* held (golden/outer.py held_outer): the reference's own velocities while the
+         * estimate starts; the errors as ever, so the divergence bound still applies */
+        o.vK = vr;
+        o.omegaK = wr;
+    }
     states_used(ctx, fresh, &o, &m, &st_v, &st_w);
     /* 5. channel laws; 6. the wheels' inputs; 7. state updates */
     lv = velocity_law(ctx, &cfg->v, &ctx->dv, &st_v, o.vK, m.v);

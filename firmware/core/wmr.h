@@ -244,7 +244,7 @@ typedef enum {
     WMR_SF_MAG_USED = 0x200,
     WMR_SF_UWB_OUTLIER = 0x400,      /* estimator ekf: the fix failed the innovation gate */
     WMR_SF_EST_STARTING = 0x800,     /* estimator ekf: the estimate has not converged since its
-                                        start; the outer loop holds the reference (pose error 0) */
+                                        start; the outer loop holds the reference (vK, omegaK = vr, omegar) */
     WMR_SF_EST_RESTART = 0x1000      /* estimator ekf: ekf_reinit_after gated fixes in a row: the
                                         filter started again from this period's fix */
 } wmr_sensor_flag_t;

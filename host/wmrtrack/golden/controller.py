@@ -10,7 +10,8 @@ bit-identical to N scalar runs.
    |theta| > THETA_DOMAIN, is ``bad_input``;
 2. reference at t = (k - k_run) Ts, k_run being the step that entered RUN;
 3. outer loop -> vK, omegaK; while the estimate is starting (sensor flag est_starting,
-   golden/frontend.py) it holds the reference: pose errors 0, vK = vr, omegaK = omegar;
+   golden/frontend.py) it holds the reference: vK = vr, omegaK = omegar (the errors as
+   ever: the divergence bound still applies);
 4. on the first step in RUN: z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0;
 5. channel laws with the states of step k (velocity_loop dcl, pi or ideal; inner.py);
 6. H: tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max

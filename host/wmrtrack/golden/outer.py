@@ -10,9 +10,11 @@
 
 ``theta`` is the already wrapped measured heading. Units: m, rad, m/s, rad/s.
 
-Held (an estimate still starting, golden/frontend.py): every error 0, vK = vr and
-omegaK = omegar: the reference's own velocities, which the inner loops track on the
-encoders while the pose is not known well enough to close the loop on it.
+Held (an estimate still starting, golden/frontend.py): vK = vr and omegaK = omegar, the
+reference's own velocities, which the inner loops track on the encoders while the pose
+is not known well enough to close the loop on it. The errors are computed as ever, so
+the divergence bound on |(xe, ye)| (the position is UWB's from the start's first fix)
+still stops a robot that drives away while it holds.
 """
 
 from __future__ import annotations
@@ -59,8 +61,7 @@ def outer_loop(num: Numerics, g: OuterGains, x, y, theta, xr, yr, thetar, vr, om
 
 
 def held_outer(num: Numerics, o: OuterResult, held: np.ndarray, vr, omegar) -> OuterResult:
-    """``o`` where not ``held``; the held loop's result (module docstring) where it is."""
-    zero = num.c(0.0)
-    hold = lambda a: np.where(held, zero, a).astype(num.dtype)  # noqa: E731
-    return OuterResult(hold(o.xe), hold(o.ye), hold(o.thetae), hold(o.ex), hold(o.ey),
-                       np.where(held, vr, o.vK).astype(num.dtype), np.where(held, omegar, o.omegaK).astype(num.dtype))
+    """``o`` where not ``held``; where it is, the commands are the reference's velocities
+    (module docstring), the errors ``o``'s."""
+    return o._replace(vK=np.where(held, vr, o.vK).astype(num.dtype),
+                      omegaK=np.where(held, omegar, o.omegaK).astype(num.dtype))
