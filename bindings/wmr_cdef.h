@@ -89,7 +89,8 @@ typedef enum {
     WMR_P_FE_EKF_HEADING_BASELINE = 83,
     WMR_P_FE_EKF_READY_THETA_SD = 84,
     WMR_P_FE_EKF_REINIT_AFTER = 85,
-    WMR_P_COUNT = 86
+    WMR_P_FE_EKF_MAG_SD = 86,
+    WMR_P_COUNT = 87
 } wmr_param_t;
 typedef enum {
     WMR_OK = 0,
@@ -197,6 +198,7 @@ typedef struct {
     float ekf_heading_baseline;
     float ekf_ready_theta_sd;
     uint32_t ekf_reinit_after;
+    float ekf_mag_sd;
 } wmr_frontend_config_t;
 typedef struct {
     uint32_t arr;
@@ -521,6 +523,7 @@ typedef struct {
     float frontend_ekf_heading_baseline;
     float frontend_ekf_ready_theta_sd;
     uint16_t frontend_ekf_reinit_after;
+    float frontend_ekf_mag_sd;
     uint16_t pwm_arr;
     float pwm_deadband;
 } wmr_msg_set_params_t;
@@ -612,6 +615,7 @@ typedef struct {
     float frontend_ekf_heading_baseline;
     float frontend_ekf_ready_theta_sd;
     uint16_t frontend_ekf_reinit_after;
+    float frontend_ekf_mag_sd;
     uint16_t pwm_arr;
     float pwm_deadband;
     uint8_t ref_kind;

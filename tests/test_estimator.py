@@ -166,6 +166,7 @@ def test_ekf_in_float32_and_c_agree_bit_for_bit_on_the_drive(paper):
     ({"ekf_ready_theta_sd": 0.0}, "frontend.ekf_ready_theta_sd"),
     ({"ekf_ready_theta_sd": 4.0}, "frontend.ekf_ready_theta_sd"),
     ({"ekf_reinit_after": 1001}, "frontend.ekf_reinit_after"),
+    ({"ekf_mag_sd": 0.0}, "frontend.ekf_mag_sd"),
 ])
 def test_ekf_parameters_are_refused_by_name_in_python_and_c(paper, change, name):
     f = replace(ekf(), **change)

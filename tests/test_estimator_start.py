@@ -220,3 +220,20 @@ def test_the_divergence_bound_still_applies_while_the_outer_loop_holds_the_refer
     assert Fault(int(r["fault"][0])) == Fault.DIVERGENCE, Fault(int(r["fault"][0])).label
     assert np.hypot(r["xe"][0], r["ye"][0]) > 0.5
     assert np.all(r["dutyL"] == 0) and np.all(r["dutyR"] == 0)
+
+
+def test_with_the_compass_on_the_start_takes_its_heading_and_holds_nothing():
+    """mag_gain > 0: the compass's first sample after the first fix gives the heading
+    (during the standstill, before RUN), so the loop closes from the first step: no
+    period of RUN is held, the heading is right at once whatever the prior said, and
+    MIL-f32 and the C core agree bit for bit through it and a restart."""
+    from wmrtrack.harness.lockstep import lockstep_scenario
+    sc = _field(6.0, events=(Lift(t=3.0, dx=1.0),), ekf_start="uwb", theta0=2.5, mag_gain=0.02)
+    r = _run(sc)
+    assert r["fault"].max() == Fault.NONE, Fault(int(r["fault"].max())).label
+    held = r["t"][(r["sensor_flags"] & SF_EST_STARTING) != 0]
+    restart = r["t"][(r["sensor_flags"] & SF_EST_RESTART) != 0]
+    # held only in the restart's period and the next (the fix, then the compass's sample)
+    assert len(restart) == 1 and len(held) <= 2 and np.all((held >= restart[0]) & (held <= restart[0] + 0.011)), held
+    assert _heading_error(r)[0] < 0.05, _heading_error(r)[0]
+    assert lockstep_scenario(sc).ok

@@ -166,6 +166,7 @@ typedef struct {
     float ekf_heading_baseline;  /* m, odometry displacement the start's heading is measured over */
     float ekf_ready_theta_sd;  /* rad, heading std at which the start has converged */
     uint32_t ekf_reinit_after; /* consecutive gated fixes before starting again from UWB; 0: never */
+    float ekf_mag_sd;          /* rad, the compass heading's std (the start's heading with mag_gain > 0) */
 } wmr_frontend_config_t;
 
 /* Duty -> timer compare value and direction bit (rules: params.toml). */

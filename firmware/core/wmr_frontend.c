@@ -378,6 +378,35 @@ static void predict(wmr_frontend_t *fe, const wmr_frontend_config_t *f, float Ts
     }
 }
 
+/* The start's heading from the compass (golden FrontEnd.ekf_compass), in HEADING with
+ * mag_gain > 0: the estimate, its ring and its displacement since the first fix turned
+ * about that fix to the compass heading; P22 = ekf_mag_sd^2, the cross terms 0. */
+static void ekf_compass(wmr_frontend_t *fe, const wmr_frontend_config_t *f, float heading)
+{
+    float d = wmr_wrap_nearf(heading - fe->theta);
+    float s, c, rx, ry;
+    int i;
+    wmr_sincosf(d, &s, &c);
+    fe->theta = wmr_wrap_nearf(fe->theta + d);
+    for (i = 0; i < WMR_EKF_HISTORY; ++i) {
+        float hx = fe->hist_dx[i], hy = fe->hist_dy[i];
+        fe->hist_dx[i] = c * hx - s * hy;
+        fe->hist_dy[i] = s * hx + c * hy;
+    }
+    rx = fe->x - fe->start_x;
+    ry = fe->y - fe->start_y;
+    fe->x = fe->start_x + (c * rx - s * ry);
+    fe->y = fe->start_y + (s * rx + c * ry);
+    fe->P[P01] = 0.0f;
+    fe->P[P02] = 0.0f;
+    fe->P[P03] = 0.0f;
+    fe->P[P12] = 0.0f;
+    fe->P[P13] = 0.0f;
+    fe->P[P23] = 0.0f;
+    fe->P[P22] = f->ekf_mag_sd * f->ekf_mag_sd;
+    fe->phase = (uint32_t)WMR_EST_CONVERGING;
+}
+
 /* 4. Magnetometer: the heading pulled toward the compass's by mag_gain (0: unused). */
 static uint32_t magnetometer(wmr_frontend_t *fe, const wmr_frontend_config_t *f, const wmr_raw_t *raw)
 {
@@ -391,6 +420,9 @@ static uint32_t magnetometer(wmr_frontend_t *fe, const wmr_frontend_config_t *f,
         float my = (float)wrap16(((uint32_t)raw->mag_yh << 8) | (uint32_t)raw->mag_yl);
         if (mx != 0.0f || my != 0.0f) {
             float heading = wmr_wrapf(f->mag_north - wmr_atan2f(my, mx));
+            if (f->estimator == (uint32_t)WMR_EST_EKF && fe->phase == (uint32_t)WMR_EST_HEADING) {
+                ekf_compass(fe, f, heading);
+            }
             fe->theta = wmr_wrap_nearf(fe->theta + f->mag_gain * wmr_wrap_nearf(heading - fe->theta));
             flags = WMR_SF_MAG_USED;
         }

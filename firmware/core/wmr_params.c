@@ -89,6 +89,7 @@ void wmr_config_default(wmr_config_t *cfg)
     c.frontend.ekf_heading_baseline = 0x1.333334p-2f; /* 0.3 */
     c.frontend.ekf_ready_theta_sd = 0x1.0p-2f; /* 0.25 */
     c.frontend.ekf_reinit_after = 3u;
+    c.frontend.ekf_mag_sd = 0x1.99999ap-5f; /* 0.05 */
     c.pwm.arr = 8399u;
     c.pwm.deadband = 0.0f; /* 0.0 */
     c.ref.kind = (uint32_t)WMR_REF_CIRCLE;
@@ -262,6 +263,8 @@ static wmr_param_t first_broken_controller(const wmr_config_t *c)
     if (!(0x1.47ae14p-7f <= c->frontend.ekf_heading_baseline && c->frontend.ekf_heading_baseline <= 100.0f)) { return WMR_P_FE_EKF_HEADING_BASELINE; }
     /* 1e-4 <= frontend.ekf_ready_theta_sd <= 3.1416 */
     if (!(0x1.a36e2ep-14f <= c->frontend.ekf_ready_theta_sd && c->frontend.ekf_ready_theta_sd <= 0x1.921ff2p+1f)) { return WMR_P_FE_EKF_READY_THETA_SD; }
+    /* 1e-4 <= frontend.ekf_mag_sd <= 3.1416 */
+    if (!(0x1.a36e2ep-14f <= c->frontend.ekf_mag_sd && c->frontend.ekf_mag_sd <= 0x1.921ff2p+1f)) { return WMR_P_FE_EKF_MAG_SD; }
     /* integer(frontend.ekf_reinit_after) and frontend.ekf_reinit_after <= 1000 */
     if (!(c->frontend.ekf_reinit_after <= 1000u)) { return WMR_P_FE_EKF_REINIT_AFTER; }
     /* ekf_history() when frontend.estimator == 'ekf' */
@@ -399,6 +402,7 @@ static const char *const param_names[WMR_P_COUNT] = {
     "frontend.ekf_heading_baseline",
     "frontend.ekf_ready_theta_sd",
     "frontend.ekf_reinit_after",
+    "frontend.ekf_mag_sd",
 };
 
 const char *wmr_param_name(wmr_param_t p)

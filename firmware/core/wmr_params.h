@@ -93,7 +93,8 @@ typedef enum {
     WMR_P_FE_EKF_HEADING_BASELINE = 83, /* frontend.ekf_heading_baseline, m */
     WMR_P_FE_EKF_READY_THETA_SD = 84,   /* frontend.ekf_ready_theta_sd, rad */
     WMR_P_FE_EKF_REINIT_AFTER = 85,     /* frontend.ekf_reinit_after */
-    WMR_P_COUNT = 86
+    WMR_P_FE_EKF_MAG_SD = 86,           /* frontend.ekf_mag_sd, rad */
+    WMR_P_COUNT = 87
 } wmr_param_t;
 
 #endif /* WMR_PARAMS_H */

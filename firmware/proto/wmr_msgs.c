@@ -280,6 +280,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->frontend_ekf_heading_baseline));
     put_u32(&p, wmr_f32_bits(m->frontend_ekf_ready_theta_sd));
     put_u16(&p, m->frontend_ekf_reinit_after);
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_mag_sd));
     put_u16(&p, m->pwm_arr);
     put_u32(&p, wmr_f32_bits(m->pwm_deadband));
     return (size_t)(p - buf);
@@ -288,7 +289,7 @@ size_t wmr_msg_set_params_pack(const wmr_msg_set_params_t *m, uint8_t *buf)
 int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 286u) { return -1; }
+    if (len != 290u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -367,6 +368,7 @@ int wmr_msg_set_params_unpack(wmr_msg_set_params_t *m, const uint8_t *buf, size_
     m->frontend_ekf_heading_baseline = wmr_f32_from_bits(get_u32(&p));
     m->frontend_ekf_ready_theta_sd = wmr_f32_from_bits(get_u32(&p));
     m->frontend_ekf_reinit_after = get_u16(&p);
+    m->frontend_ekf_mag_sd = wmr_f32_from_bits(get_u32(&p));
     m->pwm_arr = get_u16(&p);
     m->pwm_deadband = wmr_f32_from_bits(get_u32(&p));
     return 0;
@@ -452,6 +454,7 @@ void wmr_msg_set_params_from_c(wmr_msg_set_params_t *m, const wmr_config_t *s)
     m->frontend_ekf_heading_baseline = (float)s->frontend.ekf_heading_baseline;
     m->frontend_ekf_ready_theta_sd = (float)s->frontend.ekf_ready_theta_sd;
     m->frontend_ekf_reinit_after = (uint16_t)s->frontend.ekf_reinit_after;
+    m->frontend_ekf_mag_sd = (float)s->frontend.ekf_mag_sd;
     m->pwm_arr = (uint16_t)s->pwm.arr;
     m->pwm_deadband = (float)s->pwm.deadband;
 }
@@ -536,6 +539,7 @@ void wmr_msg_set_params_to_c(const wmr_msg_set_params_t *m, wmr_config_t *s)
     s->frontend.ekf_heading_baseline = m->frontend_ekf_heading_baseline;
     s->frontend.ekf_ready_theta_sd = m->frontend_ekf_ready_theta_sd;
     s->frontend.ekf_reinit_after = m->frontend_ekf_reinit_after;
+    s->frontend.ekf_mag_sd = m->frontend_ekf_mag_sd;
     s->pwm.arr = m->pwm_arr;
     s->pwm.deadband = m->pwm_deadband;
 }
@@ -637,6 +641,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
     put_u32(&p, wmr_f32_bits(m->frontend_ekf_heading_baseline));
     put_u32(&p, wmr_f32_bits(m->frontend_ekf_ready_theta_sd));
     put_u16(&p, m->frontend_ekf_reinit_after);
+    put_u32(&p, wmr_f32_bits(m->frontend_ekf_mag_sd));
     put_u16(&p, m->pwm_arr);
     put_u32(&p, wmr_f32_bits(m->pwm_deadband));
     put_u8(&p, m->ref_kind);
@@ -655,7 +660,7 @@ size_t wmr_msg_params_pack(const wmr_msg_params_t *m, uint8_t *buf)
 int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
 {
     const uint8_t *p = buf;
-    if (len != 323u) { return -1; }
+    if (len != 327u) { return -1; }
     m->Ts = wmr_f32_from_bits(get_u32(&p));
     m->kx = wmr_f32_from_bits(get_u32(&p));
     m->ky = wmr_f32_from_bits(get_u32(&p));
@@ -734,6 +739,7 @@ int wmr_msg_params_unpack(wmr_msg_params_t *m, const uint8_t *buf, size_t len)
     m->frontend_ekf_heading_baseline = wmr_f32_from_bits(get_u32(&p));
     m->frontend_ekf_ready_theta_sd = wmr_f32_from_bits(get_u32(&p));
     m->frontend_ekf_reinit_after = get_u16(&p);
+    m->frontend_ekf_mag_sd = wmr_f32_from_bits(get_u32(&p));
     m->pwm_arr = get_u16(&p);
     m->pwm_deadband = wmr_f32_from_bits(get_u32(&p));
     m->ref_kind = get_u8(&p);
@@ -829,6 +835,7 @@ void wmr_msg_params_from_c(wmr_msg_params_t *m, const wmr_config_t *s)
     m->frontend_ekf_heading_baseline = (float)s->frontend.ekf_heading_baseline;
     m->frontend_ekf_ready_theta_sd = (float)s->frontend.ekf_ready_theta_sd;
     m->frontend_ekf_reinit_after = (uint16_t)s->frontend.ekf_reinit_after;
+    m->frontend_ekf_mag_sd = (float)s->frontend.ekf_mag_sd;
     m->pwm_arr = (uint16_t)s->pwm.arr;
     m->pwm_deadband = (float)s->pwm.deadband;
     m->ref_kind = (uint8_t)s->ref.kind;
@@ -923,6 +930,7 @@ void wmr_msg_params_to_c(const wmr_msg_params_t *m, wmr_config_t *s)
     s->frontend.ekf_heading_baseline = m->frontend_ekf_heading_baseline;
     s->frontend.ekf_ready_theta_sd = m->frontend_ekf_ready_theta_sd;
     s->frontend.ekf_reinit_after = m->frontend_ekf_reinit_after;
+    s->frontend.ekf_mag_sd = m->frontend_ekf_mag_sd;
     s->pwm.arr = m->pwm_arr;
     s->pwm.deadband = m->pwm_deadband;
     s->ref.kind = m->ref_kind;
@@ -1487,9 +1495,9 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 3u: return 0xB6B6745Au; /* SET_MODE */
     case 15u: return 0x2BDD60E6u; /* SET_STREAMS */
     case 4u: return 0x7EAB12A1u; /* SET_TRAJECTORY */
-    case 5u: return 0x940C37DDu; /* SET_PARAMS */
+    case 5u: return 0xB58B0E3Eu; /* SET_PARAMS */
     case 6u: return 0x68CDE3C9u; /* GET_PARAMS */
-    case 7u: return 0x6C950414u; /* PARAMS */
+    case 7u: return 0xB0BE7DCEu; /* PARAMS */
     case 8u: return 0x1F4937B4u; /* ACK */
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
@@ -1516,9 +1524,9 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 3u: return len == 1u;
     case 15u: return len == 6u;
     case 4u: return len == 37u;
-    case 5u: return len == 286u;
+    case 5u: return len == 290u;
     case 6u: return len == 0u;
-    case 7u: return len == 323u;
+    case 7u: return len == 327u;
     case 8u: return len == 3u;
     case 9u: return len == 6u;
     case 10u: return len == 53u;

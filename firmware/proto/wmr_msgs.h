@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0x7793671Cu
+#define WMR_SCHEMA_HASH 0x75CF4E73u
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -271,6 +271,7 @@ typedef struct {
     float frontend_ekf_heading_baseline; /* m */
     float frontend_ekf_ready_theta_sd; /* rad */
     uint16_t frontend_ekf_reinit_after;
+    float frontend_ekf_mag_sd; /* rad */
     uint16_t pwm_arr;
     float pwm_deadband;
 } wmr_msg_set_params_t;
@@ -366,6 +367,7 @@ typedef struct {
     float frontend_ekf_heading_baseline; /* m */
     float frontend_ekf_ready_theta_sd; /* rad */
     uint16_t frontend_ekf_reinit_after;
+    float frontend_ekf_mag_sd; /* rad */
     uint16_t pwm_arr;
     float pwm_deadband;
     uint8_t ref_kind;

@@ -181,6 +181,8 @@ PARAMS = {
           "EKF start: the heading's std below which the estimate has converged (until then the innovation gate is open and the controller holds its reference)"),
     'frontend.ekf_reinit_after': Param(85, 'frontend.ekf_reinit_after', 'frontend.ekf_reinit_after', 'u32', '', 3,
           "EKF: consecutive fixes refused by the gate after which the filter starts again from UWB (a kidnapped robot, a wrong start); 0: never. Keep it below uwb_timeout's fixes, or stale_uwb faults first"),
+    'frontend.ekf_mag_sd': Param(86, 'frontend.ekf_mag_sd', 'frontend.ekf_mag_sd', 'f32', 'rad', 0.05,
+          'EKF start with the magnetometer on (mag_gain > 0): the std of the compass heading, which then gives the start its heading without waiting for motion'),
     'pwm.arr': Param(61, 'pwm.arr', 'pwm.arr', 'u32', '', 8399,
           'PWM timer auto-reload: the period is arr + 1 counts (168 MHz / 8400 = 20 kHz)'),
     'pwm.deadband': Param(62, 'pwm.deadband', 'pwm.deadband', 'f32', '', 0.0,
@@ -346,6 +348,8 @@ RANGES = {
                 "m: below a centimetre the UWB's noise is the whole displacement; 100 m is beyond any field the anchors cover"),
     'frontend.ekf_ready_theta_sd': Range(0.0001, False, 3.1416, False,
                 'rad: from a tenth of a milliradian (a filter that would never converge) to half a turn (converged at once)'),
+    'frontend.ekf_mag_sd': Range(0.0001, False, 3.1416, False,
+                'rad: from a tenth of a milliradian (no compass is better) to half a turn (no compass at all)'),
     'frontend.x0': Range(-1000.0, False, 1000.0, False,
                 'm: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room'),
     'frontend.y0': Range(-1000.0, False, 1000.0, False,
@@ -514,6 +518,9 @@ class FrontEnd:
     #: UWB (a kidnapped robot, a wrong start); 0: never. Keep it below uwb_timeout's fixes,
     #: or stale_uwb faults first
     ekf_reinit_after: int = 3
+    #: rad: EKF start with the magnetometer on (mag_gain > 0): the std of the compass
+    #: heading, which then gives the start its heading without waiting for motion
+    ekf_mag_sd: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -750,6 +757,8 @@ def controller_rules(cfg, c):
         "0.01 <= frontend.ekf_heading_baseline <= 100 (m: below a centimetre the UWB's noise is the whole displacement; 100 m is beyond any field the anchors cover)"
     yield 'frontend.ekf_ready_theta_sd', cfg.frontend.ekf_ready_theta_sd, bool(c(0.0001) <= c(cfg.frontend.ekf_ready_theta_sd) <= c(3.1416)), \
         '1e-4 <= frontend.ekf_ready_theta_sd <= 3.1416 (rad: from a tenth of a milliradian (a filter that would never converge) to half a turn (converged at once))'
+    yield 'frontend.ekf_mag_sd', cfg.frontend.ekf_mag_sd, bool(c(0.0001) <= c(cfg.frontend.ekf_mag_sd) <= c(3.1416)), \
+        '1e-4 <= frontend.ekf_mag_sd <= 3.1416 (rad: from a tenth of a milliradian (no compass is better) to half a turn (no compass at all))'
     yield 'frontend.ekf_reinit_after', cfg.frontend.ekf_reinit_after, (isinstance(cfg.frontend.ekf_reinit_after, int) and bool(cfg.frontend.ekf_reinit_after <= 1000)), \
         'integer(frontend.ekf_reinit_after) and frontend.ekf_reinit_after <= 1000 (a u16 on the wire; 0 never starts again, 1000 fixes are minutes of refusals)'
     yield 'frontend.uwb_max_age', cfg.frontend.uwb_max_age, (not bool(cfg.frontend.estimator == 'ekf')) or _custom.ekf_history(cfg, c), \
@@ -874,6 +883,7 @@ def fill_config(cc, cfg, ref) -> None:
     cc.frontend.ekf_heading_baseline = cfg.frontend.ekf_heading_baseline
     cc.frontend.ekf_ready_theta_sd = cfg.frontend.ekf_ready_theta_sd
     cc.frontend.ekf_reinit_after = cfg.frontend.ekf_reinit_after
+    cc.frontend.ekf_mag_sd = cfg.frontend.ekf_mag_sd
     cc.pwm.arr = cfg.pwm.arr
     cc.pwm.deadband = cfg.pwm.deadband
     cc.ref.kind = _index('reference.kind', ref.kind)

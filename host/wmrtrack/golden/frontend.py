@@ -66,7 +66,10 @@ displacement since it was measured (the sum above), is used by the phase:
   displacement w = u - a gives the heading's error d = atan2(o x w, o . w): theta += d,
   the ring's displacements and s turn by d, p = u + (s turned); P as in LOCATE but
   P22 = 2 R / |o|^2 (the direction of w between two fixes of variance R); CONVERGING.
-  A fix before that is used only as a sign that UWB is alive.
+  A fix before that is used only as a sign that UWB is alive. With the magnetometer on
+  (mag_gain > 0) its first sample in this phase gives the heading instead, without
+  waiting for motion: the estimate turns to it about a, P22 = ``ekf_mag_sd``^2, the
+  cross terms 0.
 - CONVERGING: corrections as above with the gate open (any finite distance); TRACKING
   once P22 <= ``ekf_ready_theta_sd``^2.
 - TRACKING: corrections with the gate. ``ekf_reinit_after`` (> 0) gated fixes in a row
@@ -225,6 +228,7 @@ class FrontEnd:
         self.ready_p22 = sq(f.ekf_ready_theta_sd)
         self.two_r_uwb = c(2.0) * self.r_uwb
         self.reinit_after = int(f.ekf_reinit_after)
+        self.mag_p22 = sq(f.ekf_mag_sd)
         self.reset()
 
     def reset(self) -> None:
@@ -400,6 +404,26 @@ class FrontEnd:
                 P[e] = np.where(turn, value, P[e])
         self.phase = np.where(turn, CONVERGING, self.phase)
 
+    def ekf_compass(self, where: np.ndarray, heading) -> None:
+        """The start's heading from the compass (mag_gain > 0), where ``where`` (HEADING):
+        the estimate, its ring and its displacement since the first fix turn by
+        d = wrap(heading - theta) about that fix; the heading's variance ekf_mag_sd^2, the
+        position's kept, the cross terms 0; CONVERGING."""
+        num, P, zero = self.num, self.P, self.num.c(0.0)
+        d = num.wrap_near(heading - self.theta)
+        s, co = num.sincos(d)
+        self.theta = np.where(where, num.wrap_near(self.theta + d), self.theta)
+        hx, hy = self.hist_dx, self.hist_dy
+        self.hist_dx = np.where(where, co * hx - s * hy, hx)
+        self.hist_dy = np.where(where, s * hx + co * hy, hy)
+        rx, ry = self.x - self.start_x, self.y - self.start_y
+        self.x = np.where(where, self.start_x + (co * rx - s * ry), self.x)
+        self.y = np.where(where, self.start_y + (s * rx + co * ry), self.y)
+        for e in ("01", "02", "03", "12", "13", "23"):
+            P[e] = np.where(where, zero, P[e])
+        P["22"] = np.where(where, self.mag_p22, P["22"])
+        self.phase = np.where(where, CONVERGING, self.phase)
+
     def ekf_update(self, valid: np.ndarray, ux, uy, age_ms) -> tuple[np.ndarray, np.ndarray]:
         """Step 5 of the EKF by its phase (module docstring): (fixes used, restarts)."""
         sx, sy = self.ekf_back(age_ms)
@@ -505,6 +529,8 @@ class FrontEnd:
             my = wrap16((g["mag_yh"] << 8) | g["mag_yl"]).astype(num.dtype)
             use = mag & ((mx != zero) | (my != zero))
             heading = num.wrap(self.mag_north - num.atan2(my, mx))
+            if self.ekf:
+                self.ekf_compass(use & (self.phase == HEADING), heading)
             theta = num.wrap_near(self.theta + self.mag_gain * num.wrap_near(heading - self.theta))
             self.theta = np.where(use, theta, self.theta)
             flags = np.where(use, SF_MAG_USED, 0)

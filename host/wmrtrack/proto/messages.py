@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0x7793671C
+SCHEMA_HASH = 0x75CF4E73
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
@@ -113,7 +113,7 @@ MESSAGES = {
         ),
     ),
     "SET_PARAMS": MessageDef(
-        name="SET_PARAMS", id=5, klass="command", seed=0x940C37DD,
+        name="SET_PARAMS", id=5, klass="command", seed=0xB58B0E3E,
         doc='the whole configuration but the reference; refused by NACK naming the parameter',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit='s'),
@@ -194,6 +194,7 @@ MESSAGES = {
             FieldDef('frontend_ekf_heading_baseline', 'f32', map='frontend.ekf_heading_baseline', scale=None, unit='m'),
             FieldDef('frontend_ekf_ready_theta_sd', 'f32', map='frontend.ekf_ready_theta_sd', scale=None, unit='rad'),
             FieldDef('frontend_ekf_reinit_after', 'u16', map='frontend.ekf_reinit_after', scale=None, unit=''),
+            FieldDef('frontend_ekf_mag_sd', 'f32', map='frontend.ekf_mag_sd', scale=None, unit='rad'),
             FieldDef('pwm_arr', 'u16', map='pwm.arr', scale=None, unit=''),
             FieldDef('pwm_deadband', 'f32', map='pwm.deadband', scale=None, unit=''),
         ),
@@ -205,7 +206,7 @@ MESSAGES = {
         ),
     ),
     "PARAMS": MessageDef(
-        name="PARAMS", id=7, klass="reply", seed=0x6C950414,
+        name="PARAMS", id=7, klass="reply", seed=0xB0BE7DCE,
         doc='the configuration in use, reference included',
         fields=(
             FieldDef('Ts', 'f32', map='Ts', scale=None, unit='s'),
@@ -286,6 +287,7 @@ MESSAGES = {
             FieldDef('frontend_ekf_heading_baseline', 'f32', map='frontend.ekf_heading_baseline', scale=None, unit='m'),
             FieldDef('frontend_ekf_ready_theta_sd', 'f32', map='frontend.ekf_ready_theta_sd', scale=None, unit='rad'),
             FieldDef('frontend_ekf_reinit_after', 'u16', map='frontend.ekf_reinit_after', scale=None, unit=''),
+            FieldDef('frontend_ekf_mag_sd', 'f32', map='frontend.ekf_mag_sd', scale=None, unit='rad'),
             FieldDef('pwm_arr', 'u16', map='pwm.arr', scale=None, unit=''),
             FieldDef('pwm_deadband', 'f32', map='pwm.deadband', scale=None, unit=''),
             FieldDef('ref_kind', 'u8', map='ref.kind', scale=None, unit=''),
