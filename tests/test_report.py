@@ -66,6 +66,9 @@ def test_report_on_a_short_duration(tmp_path):
     for scn in scenarios:
         doc = json.loads((out / "monte_carlo" / f"{scn}.json").read_text())
         for c in controllers:
+            if not (out / "runs" / f"{scn}-{c}.npz").exists():
+                assert not re.search(rf"^\| {scn} \| {c} \| [0-9.]+ / ", md, re.M), (scn, c)   # no example: no row
+                continue
             row = re.search(rf"^\| {scn} \| {c} \| ([0-9.]+) / ([0-9.]+) \[[0-9., ]+\] / ([0-9]+) \|", md, re.M)
             assert row, (scn, c)
             example = run_metrics(read_run(out / "runs" / f"{scn}-{c}.npz"), transient=late)["true_pos_std_late"]

@@ -134,6 +134,15 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
     # the late position error as one number, sqrt(sx^2 + sy^2) of the true errors
     put("true_pos_std_late", [None if d["true_xe_std_late"] is None else
                               math.hypot(d["true_xe_std_late"], d["true_ye_std_late"]) for d in m])
+    # the late true error in the robot's frame, mean: along the track (> 0 behind the
+    # reference) and lateral (> 0 the reference to the left): the offsets the report reads
+    th = np.asarray(cols["theta"], float)
+    along = np.cos(th) * true["xe"] + np.sin(th) * true["ye"]
+    lateral = -np.sin(th) * true["xe"] + np.cos(th) * true["ye"]
+    for name, a in (("along_late_mean", along), ("lateral_late_mean", lateral)):
+        count = late.sum(axis=0)
+        put(name, [None if c == 0 else float(v) for c, v in zip(count, np.where(late, a, 0.0).sum(axis=0)
+                                                               / np.maximum(count, 1))])
     put("recovery_s", recovery_times(np.hypot(true["xe"], true["ye"]), running, t, disturbed_at)
         if disturbed_at is not None else [None] * n)
     # the pose estimate's own error (what the controller believes against the truth);
@@ -203,6 +212,8 @@ TABLE = (
     ("true_thetae_std", "true thetae std", "rad"), ("true_xe_std_late", "true xe std t>20s", "m"),
     ("true_ye_std_late", "true ye std t>20s", "m"), ("true_thetae_std_late", "true thetae std t>20s", "rad"),
     ("true_pos_std_late", "true position error t>20s", "m"),
+    ("along_late_mean", "true along-track offset t>20s (mean)", "m"),
+    ("lateral_late_mean", "true lateral offset t>20s (mean)", "m"),
     ("recovery_s", "recovery after the disturbance (2x steady error)", "s"),
     ("est_pos_rms_late", "estimate position error RMS t>20s", "m"),
     ("est_theta_rms_late", "estimate heading error RMS t>20s", "rad"),

@@ -78,8 +78,9 @@ def write_report(out: Path, duration: float | None = None, model: str = "f32", p
     late = min(20.0, runs[("paper", "dcl")].scenario.duration / 2)
 
     lines = (render.header_lines(runs, model, duration) + render.table2_lines(runs, late) + render.field_lines(runs)
-             + render.offset_lines(offset_analysis(runs, late, variants)) + render.estimator_lines(runs, late)
-             + render.remark3_lines(runs) + render.monte_carlo_lines(mc, monte_carlo_figure(mc, out))
+             + render.offset_lines(offset_analysis(runs, late, variants)) + render.offset_median_lines(mc)
+             + render.estimator_lines(runs, late)
+             + render.remark3_lines(runs, mc) + render.monte_carlo_lines(mc, monte_carlo_figure(mc, out))
              + render.typical_lines(typical_runs(runs, mc)) + render.disturbance_lines(family, descriptions)
              + render.figure_lines(files, time.perf_counter() - t0))
     path = out / "report.md"

@@ -22,7 +22,8 @@ SCENARIOS = ("paper", "field-raw", "field")
 #: the paper's own pose path on the field (held raw UWB), where the sensitivity analysis looks
 RAW = "field-raw"
 #: the Monte Carlo comparison: scenarios, controllers, runs each, what each run draws
-MONTE_CARLO = (("field-raw", "field", "field-uwb100"), ("dcl", "dcl-bl", "kin-pi"), 50, "m=±10%,J=±10%,seed")
+MONTE_CARLO = (("field-raw", "field", "field-uwb100"), ("dcl", "dcl-const-eso", "dcl-bl", "kin-pi", "kin-only"), 50,
+               "m=±10%,J=±10%,seed")
 #: the disturbance family (issue 31 section 4): where the paper's method should win. Each
 #: scenario is `field` with one disturbance; `field` itself is the undisturbed baseline.
 #: Controllers: the three of the Monte Carlo and DIRECTED_FF, on the same draws.
@@ -326,3 +327,37 @@ def regimes_won(verdicts) -> list[tuple[str, str]]:
                 and field is not None and field.paired.median <= FIELD_MARGIN):
             won.append((name, ctrl))
     return won
+
+
+def peaking_medians(results) -> dict[tuple[str, str], object]:
+    """(scenario, channel) -> the Monte Carlo's median [95 %] of the per-run ESO peaking
+    ratio dcl-const-eso / dcl (Remark 3 over seeds, not one run)."""
+    from ..analysis.statistics import median_ci
+    out = {}
+    for name, res in results.items():
+        a, b = res.metrics.get("dcl"), res.metrics.get("dcl-const-eso")
+        if a is None or b is None:
+            continue
+        for ch in ("v", "w"):
+            ratios = [rb[f"eso_peak_{ch}"] / ra[f"eso_peak_{ch}"] for ra, rb in zip(a, b)
+                      if ra.get(f"eso_peak_{ch}") and rb.get(f"eso_peak_{ch}") is not None]
+            if ratios:
+                out[(name, ch)] = median_ci(ratios)
+    return out
+
+
+def offset_medians(results, scenarios, controllers) -> dict[tuple[str, str, str], object]:
+    """(scenario, controller, along|lateral) -> the Monte Carlo's median [95 %] of the
+    late mean offset in the robot frame."""
+    from ..analysis.statistics import median_ci
+    out = {}
+    for name in scenarios:
+        res = results.get(name)
+        for ctrl in controllers:
+            if res is None or ctrl not in res.metrics:
+                continue
+            for q in ("along", "lateral"):
+                vals = [r[f"{q}_late_mean"] for r in res.metrics[ctrl] if r.get(f"{q}_late_mean") is not None]
+                if vals:
+                    out[(name, ctrl, q)] = median_ci(vals)
+    return out

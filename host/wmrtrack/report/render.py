@@ -8,7 +8,7 @@ import math
 from ..config import CONTROLLERS
 from .calc import (DIRECTED_FF, DISTURBANCE_FAMILY, FIELD_MARGIN, MONTE_CARLO, PAPER_TABLE2, RAW, SENSITIVITY,
                    TYPICAL_METRICS, WIN_FRACTION, OffsetAnalysis, best_on_field, disturbance_verdicts, field_ratios,
-                   monte_carlo_verdicts, peaking_ratios, regimes_won)
+                   monte_carlo_verdicts, offset_medians, peaking_medians, peaking_ratios, regimes_won)
 
 
 def _fmt(v, digits=4) -> str:
@@ -147,20 +147,44 @@ def estimator_lines(runs, late: float) -> list[str]:
     return lines
 
 
-def remark3_lines(runs) -> list[str]:
-    """Remark 3: ESO peaking with the time-varying gain against g = 1."""
-    pr = peaking_ratios(runs)
-    holds = all(v > 1.0 for v in pr.values())
+def remark3_lines(runs, results) -> list[str]:
+    """Remark 3: ESO peaking with the time-varying gain against g = 1, on the example runs
+    and as the Monte Carlo's median of the per-run ratio."""
+    pr, med = peaking_ratios(runs), peaking_medians(results)
+    holds = all(v > 1.0 for v in pr.values()) and all(m.low > 1.0 for m in med.values())
     lines: list[str] = []
     lines += ["## Remark 3: does the time-varying gain lower ESO peaking?", "",
-              "ESO peaking is max |d̂| in the first second. Ratio g = 1 over g(t):", "",
-              "| scenario | channel | dcl | dcl-const-eso | ratio |", "|---|---|---|---|---|"]
+              "ESO peaking is max |d̂| in the first second. Ratio g = 1 over g(t), on the example run, and "
+              f"the median [95 %] of the per-run ratio over the Monte Carlo's {MONTE_CARLO[2]} runs where it "
+              "ran the scenario (`paper` has exact state and no noise: every seed alike):", "",
+              "| scenario | channel | dcl | dcl-const-eso | ratio (example) | ratio (Monte Carlo) |",
+              "|---|---|---|---|---|---|"]
     for (scn, ch), v in pr.items():
+        m = med.get((scn, ch))
+        mc = "–" if m is None else f"{m.median:.3g} [{m.low:.3g}, {m.high:.3g}]"
         lines.append(f"| {scn} | {ch} | {_fmt(runs[(scn, 'dcl')].metrics[f'eso_peak_{ch}'])} | "
-                     f"{_fmt(runs[(scn, 'dcl-const-eso')].metrics[f'eso_peak_{ch}'])} | {_fmt(v, 3)} |")
+                     f"{_fmt(runs[(scn, 'dcl-const-eso')].metrics[f'eso_peak_{ch}'])} | {_fmt(v, 3)} | {mc} |")
     lines += ["", ("Measured: the time-varying gain lowers the peaking in every case, as Remark 3 says."
                    if holds else "Measured: in at least one case the time-varying gain does **not** lower the "
-                   "peaking, contrary to Remark 3 (ratios ≤ 1 above)."), ""]
+                   "peaking, contrary to Remark 3 (a ratio, or an interval's low end, ≤ 1 above)."), ""]
+    return lines
+
+
+def offset_median_lines(results) -> list[str]:
+    """The robot-frame offsets of the section above as Monte Carlo medians."""
+    sens = SENSITIVITY[0]
+    med = offset_medians(results, (RAW, sens), ("dcl", "kin-pi", "kin-only"))
+    lines = [f"The same offsets over the Monte Carlo's {MONTE_CARLO[2]} runs (median [95 %] of each run's late "
+             "mean, m; the table above is the example run):", "",
+             "| scenario | controller | along-track | lateral |", "|---|---|---|---|"]
+    for scn in (RAW, sens):
+        for c in ("dcl", "kin-pi", "kin-only"):
+            a, lat = med.get((scn, c, "along")), med.get((scn, c, "lateral"))
+            if a is None or lat is None:
+                continue
+            lines.append(f"| {scn} | {c} | {a.median:+.4f} [{a.low:+.4f}, {a.high:+.4f}] | "
+                         f"{lat.median:+.4f} [{lat.low:+.4f}, {lat.high:+.4f}] |")
+    lines.append("")
     return lines
 
 
