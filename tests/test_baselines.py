@@ -218,15 +218,19 @@ def test_dcl_own_offset_needs_the_duty_limit_and_back_emf(comparison):
 
 def test_the_ekf_takes_field_from_centimetres_to_millimetres(comparison):
     """field is field-raw with the EKF: on seed 7 the estimate's late RMS position error
-    is 3.4-3.5 mm (field-raw's held fixes: 50.7-51.5 mm) and its heading error 1.2-1.3 mrad
-    (3.8-4.0 mrad; issue 16 asked for <= 1 mrad: not met). The true late position error:
-    kin-pi 4.0 mm, dcl-bl 4.7 mm (field-raw: 50.3 and 59.4 mm); the paper's dcl keeps its
-    motor-limited offset, no longer cancelled by the held position's: 68.3 mm (17.9).
-    dcl-bl's duty varies 0.13 x as much as dcl's (18.5 against 142 /s)."""
+    is 3.4-3.5 mm (field-raw's held fixes: 50.7-51.5 mm) and its heading error 1.65-1.76
+    mrad (4.0 mrad; issue 16 asked for <= 1 mrad: not met, the floor is the UWB's noise,
+    docs/sensors.md). Seed 7's heading error was 1.2-1.3 mrad before the EKF predicted
+    along the period's mean heading; over seeds 0-19 that change moved the heading by
+    -0.10 mrad [-0.72, +0.29] (not distinguishable) and the late true position error of
+    kin-pi by -2.9 mm: this seed's heading is one draw. The true late position error:
+    kin-pi 3.1 mm, dcl-bl 3.2 mm (field-raw: 50.3 and 59.4 mm); the paper's dcl keeps its
+    motor-limited offset, no longer cancelled by the held position's: 71.7 mm (17.9).
+    dcl-bl's duty varies 0.13 x as much as dcl's (18.7 against 141 /s)."""
     for c in ("dcl", "dcl-bl", "kin-pi"):
         m = comparison[("field", c)].metrics
         raw = comparison[("field-raw", c)].metrics if ("field-raw", c) in comparison else None
-        assert m["est_pos_rms_late"] < 0.006 and m["est_theta_rms_late"] < 0.0016, (c, m["est_pos_rms_late"])
+        assert m["est_pos_rms_late"] < 0.006 and m["est_theta_rms_late"] < 0.002, (c, m["est_theta_rms_late"])
         assert m["fault"] == "" and m["final_mode"] == "RUN", c
         if raw is not None:
             assert raw["est_pos_rms_late"] > 8 * m["est_pos_rms_late"], c
