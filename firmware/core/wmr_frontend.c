@@ -242,6 +242,20 @@ static void ekf_locate(wmr_frontend_t *fe, float ux, float uy, float sx, float s
     fe->refused = 0u;
 }
 
+/* The heading turned by d, and the ring of displacements with it (golden
+ * FrontEnd.ekf_turn); sin d and cos d out, for the caller's own turn of the position. */
+static void ekf_turn(wmr_frontend_t *fe, float d, float *s, float *c)
+{
+    int i;
+    wmr_sincosf(d, s, c);
+    fe->theta = wmr_wrap_nearf(fe->theta + d);
+    for (i = 0; i < WMR_EKF_HISTORY; ++i) {
+        float hx = fe->hist_dx[i], hy = fe->hist_dy[i];
+        fe->hist_dx[i] = *c * hx - *s * hy;
+        fe->hist_dy[i] = *s * hx + *c * hy;
+    }
+}
+
 /* The start's second step (golden FrontEnd.ekf_heading): once the estimate has moved
  * ekf_heading_baseline from the first fix, the heading's error from the odometry's
  * displacement against the UWB's; the estimate, its displacements and the ring turned
@@ -260,13 +274,7 @@ static void ekf_heading(wmr_frontend_t *fe, const wmr_frontend_config_t *f, floa
         return;
     }
     d = wmr_atan2f(ox * wy - oy * wx, ox * wx + oy * wy);
-    wmr_sincosf(d, &s, &c);
-    fe->theta = wmr_wrap_nearf(fe->theta + d);
-    for (i = 0; i < WMR_EKF_HISTORY; ++i) {
-        float hx = fe->hist_dx[i], hy = fe->hist_dy[i];
-        fe->hist_dx[i] = c * hx - s * hy;
-        fe->hist_dy[i] = s * hx + c * hy;
-    }
+    ekf_turn(fe, d, &s, &c);
     fe->x = ux + (c * sx - s * sy);
     fe->y = uy + (s * sx + c * sy);
     for (i = 0; i < P33; ++i) {
@@ -385,14 +393,7 @@ static void ekf_compass(wmr_frontend_t *fe, const wmr_frontend_config_t *f, floa
 {
     float d = wmr_wrap_nearf(heading - fe->theta);
     float s, c, rx, ry;
-    int i;
-    wmr_sincosf(d, &s, &c);
-    fe->theta = wmr_wrap_nearf(fe->theta + d);
-    for (i = 0; i < WMR_EKF_HISTORY; ++i) {
-        float hx = fe->hist_dx[i], hy = fe->hist_dy[i];
-        fe->hist_dx[i] = c * hx - s * hy;
-        fe->hist_dy[i] = s * hx + c * hy;
-    }
+    ekf_turn(fe, d, &s, &c);
     rx = fe->x - fe->start_x;
     ry = fe->y - fe->start_y;
     fe->x = fe->start_x + (c * rx - s * ry);

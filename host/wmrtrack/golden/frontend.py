@@ -376,6 +376,17 @@ class FrontEnd:
         self.phase = np.where(where, HEADING, self.phase)
         self.refused = np.where(where, 0, self.refused)
 
+    def ekf_turn(self, where: np.ndarray, d) -> tuple[np.ndarray, np.ndarray]:
+        """The heading turned by ``d`` where ``where``, and the ring of displacements with
+        it; returns sin d and cos d (the callers turn the position their own way)."""
+        num = self.num
+        s, co = num.sincos(d)
+        self.theta = np.where(where, num.wrap_near(self.theta + d), self.theta)
+        hx, hy = self.hist_dx, self.hist_dy
+        self.hist_dx = np.where(where, co * hx - s * hy, hx)
+        self.hist_dy = np.where(where, s * hx + co * hy, hy)
+        return s, co
+
     def ekf_heading(self, where: np.ndarray, ux, uy, sx, sy) -> None:
         """The start's second step, where ``where`` and once the estimate has moved
         ekf_heading_baseline from the first fix: the odometry's displacement o (in the
@@ -390,12 +401,7 @@ class FrontEnd:
         wy = uy - self.start_y
         o2 = ox * ox + oy * oy
         turn = where & (o2 >= self.baseline_sq)
-        d = num.atan2(ox * wy - oy * wx, ox * wx + oy * wy)
-        s, co = num.sincos(d)
-        self.theta = np.where(turn, num.wrap_near(self.theta + d), self.theta)
-        hx, hy = self.hist_dx, self.hist_dy
-        self.hist_dx = np.where(turn, co * hx - s * hy, hx)
-        self.hist_dy = np.where(turn, s * hx + co * hy, hy)
+        s, co = self.ekf_turn(turn, num.atan2(ox * wy - oy * wx, ox * wx + oy * wy))
         self.x = np.where(turn, ux + (co * sx - s * sy), self.x)
         self.y = np.where(turn, uy + (s * sx + co * sy), self.y)
         for e in P_ENTRIES:
@@ -410,12 +416,7 @@ class FrontEnd:
         d = wrap(heading - theta) about that fix; the heading's variance ekf_mag_sd^2, the
         position's kept, the cross terms 0; CONVERGING."""
         num, P, zero = self.num, self.P, self.num.c(0.0)
-        d = num.wrap_near(heading - self.theta)
-        s, co = num.sincos(d)
-        self.theta = np.where(where, num.wrap_near(self.theta + d), self.theta)
-        hx, hy = self.hist_dx, self.hist_dy
-        self.hist_dx = np.where(where, co * hx - s * hy, hx)
-        self.hist_dy = np.where(where, s * hx + co * hy, hy)
+        s, co = self.ekf_turn(where, num.wrap_near(heading - self.theta))
         rx, ry = self.x - self.start_x, self.y - self.start_y
         self.x = np.where(where, self.start_x + (co * rx - s * ry), self.x)
         self.y = np.where(where, self.start_y + (s * rx + co * ry), self.y)
