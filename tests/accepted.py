@@ -79,6 +79,8 @@ def accepted_configs(draw, cfg, ref, keep_pose: bool = False):
                 and not (keep_pose and n in ("frontend.x0", "frontend.y0", "frontend.theta0"))]
     fe = {k: draw(within("frontend." + k)) for k in fe_names}
     fe["estimator"] = draw(st.sampled_from(CHOICES["frontend.estimator"]))
+    fe["ekf_start"] = draw(st.sampled_from(CHOICES["frontend.ekf_start"]))
+    fe["ekf_reinit_after"] = draw(st.integers(0, 1000))
     fe["odometry"] = True if fe["estimator"] == "ekf" else draw(st.booleans())
     fe["gyro_full_scale"] = draw(st.sampled_from([250, 500, 1000, 2000]))
     fe["enc_sign_L"], fe["enc_sign_R"] = draw(st.sampled_from([-1, 1])), draw(st.sampled_from([-1, 1]))
