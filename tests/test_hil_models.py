@@ -5,8 +5,8 @@ as the manual's procedures say, never as the firmware's drivers do: a misread re
 would otherwise pass both.
 
 A peripheral model needs a clock, an event queue and an NVIC: :class:`Bench` gives it
-the HIL's own Events and Nvic on a clock the test advances (no CPU is involved in a
-register's behaviour)."""
+the HIL's own Events and Nvic (its state native, in a hil_cpu_t of its own) on a clock
+the test advances (no CPU is involved in a register's behaviour)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from wmrtrack.hil.cpu import CORE_HZ, Bus, Events, Unmodelled
+from wmrtrack.hil.cpu import CORE_HZ, Bus, Events, Unmodelled, load_native
 from wmrtrack.hil.devices import Ak8975, Encoder, Mpu9150
 from wmrtrack.hil.scs import Nvic, SysTick
 from wmrtrack.hil.stm32f4 import Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
@@ -29,7 +29,7 @@ class Bench:
     def __init__(self):
         self.now = 0
         self.events = Events()
-        self.c = SimpleNamespace(pending_any=0, stop_next=0)
+        self.c = load_native().ffi.new("hil_cpu_t *")
         self.reset_request = None
         self.scs = SimpleNamespace()
         self.scs.nvic = Nvic(self)
@@ -415,7 +415,7 @@ def test_systick_reloads_from_rvr_and_countflag_reads_once():
 def test_nvic_level_interrupts_pend_again_while_asserted_after_their_return():
     bench = Bench()
     nvic = bench.scs.nvic
-    nvic.enabled.add(37)
+    nvic.enable(37)
     nvic.set_level(37, True)
     assert nvic.candidate() == 16 + 37
     nvic.entered(16 + 37)
@@ -423,19 +423,21 @@ def test_nvic_level_interrupts_pend_again_while_asserted_after_their_return():
     nvic.returned()
     assert 16 + 37 in nvic.pending                 # still asserted
     nvic.set_level(37, False)
-    nvic.pending.clear()
+    nvic.clear_pending(16 + 37)
     nvic.returned()
     assert nvic.candidate() is None
 
 
 def test_nvic_priority_preemption_and_the_lower_number_first():
     nvic = Bench().scs.nvic
-    nvic.enabled.update({37, 38})
-    nvic.irq_priority[37], nvic.irq_priority[38] = 0x20, 0x10
+    nvic.enable(37)
+    nvic.enable(38)
+    nvic.set_priority(16 + 37, 0x20)
+    nvic.set_priority(16 + 38, 0x10)
     nvic.set_pending(16 + 37)
     nvic.set_pending(16 + 38)
     assert nvic.candidate() == 16 + 38             # the higher priority (lower value)
-    nvic.irq_priority[38] = 0x20
+    nvic.set_priority(16 + 38, 0x20)
     assert nvic.candidate() == 16 + 37             # equal: the lower exception number
     nvic.entered(16 + 37)
     assert nvic.candidate() is None                # the same priority does not preempt

@@ -21,8 +21,13 @@ void hil_host_mmio_write(uint32_t machine, uint32_t address, uint32_t size, uint
 uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
 {
     const hil_window_t *w = (const hil_window_t *)window;
+    uint32_t address = w->base + (uint32_t)offset, value;
     (void)uc;
-    return hil_host_mmio_read(w->machine, w->base + (uint32_t)offset, size);
+    /* the counters the main loop reads each time it wakes, without the host */
+    if (address >= 0xE0000000u && hil_scs_read(w->cpu, address & ~3u, &value)) {
+        return size >= 4u ? value : (value >> (8u * (address & 3u))) & ((1u << (8u * size)) - 1u);
+    }
+    return hil_host_mmio_read(w->machine, address, size);
 }
 
 void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, void *window)
@@ -66,6 +71,47 @@ static void account_it_block(hil_cpu_t *c, uint64_t address)
     }
 }
 
+/* The exception takeable before the instruction at `address`, taken: 1 when the core
+ * now runs its handler (the instruction at `address` is its return address), 0 when
+ * none is takeable here, -1 when one is but its entry failed here (the host takes it
+ * after the stop, and escalates). Masked by PRIMASK, the CPSIE that unmasks it looks
+ * again; inside an IT block, the next instruction does (the host's rule: never in the
+ * middle of an IT block). */
+static int take_takeable(hil_cpu_t *c, void *uc, uint32_t address)
+{
+    uint32_t exception = hil_nvic_candidate(c);
+    int state;
+    if (exception == 0u) {
+        c->attention = 0u;
+        return 0;
+    }
+    state = hil_interrupt_state(c, uc);
+    if (state < 0) {
+        return -1;
+    }
+    if ((state & 1) && exception != 2u && exception != 3u) {    /* PRIMASK: all but NMI and HardFault */
+        c->attention = 0u;
+        return 0;
+    }
+    if (state & 2) {
+        return 0;
+    }
+    c->attention = 0u;
+    if (hil_exception_enter(c, uc, exception, address) != 0) {
+        return -1;
+    }
+    c->entries += 1u;
+    return 1;
+}
+
+static void stop_before(hil_cpu_t *c, void *uc, uint64_t address, uint32_t why)
+{
+    c->stop = why;
+    c->stop_next = 0u;
+    c->next_pc = (uint32_t)address;
+    (void)c->api.emu_stop(uc);
+}
+
 void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
 {
     hil_cpu_t *c = (hil_cpu_t *)user;
@@ -74,11 +120,19 @@ void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
     /* a stop asked for here is taken before this instruction executes (unicorn checks
      * for it after every code hook): it runs when the emulation resumes at it */
     if (c->stop_next || c->cycles >= c->deadline) {
-        c->stop = c->stop_next ? HIL_STOP_REQUESTED : HIL_STOP_DEADLINE;
-        c->stop_next = 0u;
-        c->next_pc = (uint32_t)address;
-        (void)c->api.emu_stop(uc);
+        stop_before(c, uc, address, c->stop_next ? HIL_STOP_REQUESTED : HIL_STOP_DEADLINE);
         return;
+    }
+    if (c->attention) {
+        /* taken: unicorn goes on at the handler, this instruction not executed (a PC
+         * written from a code hook redirects the core: SPEC 13) */
+        int taken = take_takeable(c, uc, (uint32_t)address);
+        if (taken != 0) {
+            if (taken < 0) {
+                stop_before(c, uc, address, HIL_STOP_REQUESTED);
+            }
+            return;
+        }
     }
     account_it_block(c, address);
     c->cycles += 1u;
@@ -100,8 +154,8 @@ void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
         } else if (op == OPCODE_WFI) {
             c->stop = HIL_STOP_WFI;          /* unicorn returns right after a WFI */
             c->next_pc = (uint32_t)address + 2u;
-        } else if (op == OPCODE_CPSIE_I && c->irq_waiting) {
-            c->stop_next = 1u;               /* the waiting interrupt is taken after it */
+        } else if (op == OPCODE_CPSIE_I && hil_nvic_candidate(c) != 0u) {
+            c->attention = 1u;               /* the waiting interrupt is taken after it */
         }
     }
 }
@@ -115,15 +169,14 @@ void hil_intr_hook(void *uc, uint32_t intno, void *user)
     (void)c->api.reg_read_batch(uc, &c->regs.pc, vals, 1);
     if (pc >= EXC_RETURN_MIN) {
         /* a branch to EXC_RETURN in handler mode (bit 0 of the value is the Thumb bit
-         * the branch consumed): done here, and the core goes on unless the host has an
-         * exception to take next (tail-chaining is its to decide) */
-        if (hil_exception_return(c, uc, pc | 1u) != 0) {
-            c->stop = HIL_STOP_UNSUPPORTED;
-        } else if (c->pending_any) {
-            c->stop = HIL_STOP_RETURN;
-        } else {
+         * the branch consumed): done here, and the core goes on; an exception pending
+         * behind the handler is taken before the next instruction (hil_nvic_returned
+         * asks for the look), which is tail-chaining as the program sees it */
+        if (hil_exception_return(c, uc, pc | 1u) == 0) {
+            hil_nvic_returned(c);
             return;
         }
+        c->stop = HIL_STOP_UNSUPPORTED;
     } else {
         c->stop = HIL_STOP_EXCEPTION;
         c->intno = intno;
@@ -164,7 +217,7 @@ static int sp_control(const hil_cpu_t *c, void *uc, uint32_t *sp, uint32_t *cont
     return (write ? c->api.reg_write_batch(uc, ids, vals, 2) : c->api.reg_read_batch(uc, ids, vals, 2)) == 0 ? 0 : -1;
 }
 
-int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t return_address, uint32_t vtor)
+int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t return_address)
 {
     int ids[BASIC_FRAME + 17u];
     uint32_t frame[EXTENDED_FRAME], vector, sp, control, words, exc_return, frameptr, xpsr;
@@ -195,16 +248,16 @@ int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t ret
     if (c->api.mem_write(uc, frameptr, frame, 4u * words) != 0) {
         return -1;
     }
-    if (c->api.mem_read(uc, vtor + 4u * exception, &vector, 4u) != 0) {
+    if (c->api.mem_read(uc, c->vtor + 4u * exception, &vector, 4u) != 0) {
         return -1;
     }
     /* EXC_RETURN: bit 4 clear = an extended frame; 0x1 back to handler mode (nested),
      * 0x9 back to thread mode on the main stack */
     exc_return = 0xFFFFFFE0u | ((words == EXTENDED_FRAME) ? 0u : 0x10u) | (((xpsr & 0x1FFu) != 0u) ? 0x1u : 0x9u);
     {
-        int ids2[5];
+        int ids2[4];
         uint32_t v[5];
-        void *vp[5];
+        void *vp[4];
         ids2[0] = c->regs.sp;
         v[0] = frameptr;
         ids2[1] = c->regs.lr;
@@ -213,18 +266,19 @@ int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t ret
         v[2] = (xpsr & 0xF80F0000u & ~XPSR_IT_MASK) | XPSR_T_BIT | exception;
         ids2[3] = c->regs.control;   /* a new FP context starts with the handler's first FP instruction */
         v[3] = control & ~CONTROL_FPCA;
-        ids2[4] = c->regs.pc;
-        v[4] = vector & ~1u;
-        c->next_pc = v[4];
+        v[4] = vector | 1u;                  /* bit 0 set: unicorn takes a PC's bit 0 as the Thumb
+                                                state, which an M-profile core never leaves */
+        c->next_pc = vector & ~1u;
         c->est_cycles += c->est_exception;
-        c->next_seq = v[4];                  /* (the entry's latency includes the fetch) */
-        for (i = 0; i < 5; ++i) {
+        c->next_seq = vector & ~1u;          /* (the entry's latency includes the fetch) */
+        for (i = 0; i < 4; ++i) {
             vp[i] = &v[i];
         }
-        if (c->api.reg_write_batch(uc, ids2, vp, 5) != 0) {
+        if (c->api.reg_write_batch(uc, ids2, vp, 4) != 0 || c->api.reg_write(uc, c->regs.pc, &v[4]) != 0) {
             return -1;
         }
     }
+    hil_nvic_entered(c, exception);
     return 0;
 }
 
@@ -253,7 +307,6 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
     }
     frame[6] &= ~1u;
     c->next_pc = frame[6];
-    c->returns += 1u;
     c->est_cycles += c->est_exception;
     c->next_seq = frame[6];
     sp += 4u * words + ((frame[7] & XPSR_ALIGNED_BIT) ? 4u : 0u);
@@ -266,12 +319,12 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
     return sp_control(c, uc, &sp, &control, 1);
 }
 
-int hil_interrupt_state(hil_cpu_t *c, void *uc, int primask_reg)
+int hil_interrupt_state(hil_cpu_t *c, void *uc)
 {
     int ids[2];
     uint32_t v[2] = {0u, 0u};
     void *vals[2];
-    ids[0] = primask_reg;
+    ids[0] = (int)c->primask_reg;
     ids[1] = c->regs.xpsr;
     vals[0] = &v[0];
     vals[1] = &v[1];

@@ -22,6 +22,16 @@
  *   without its NVIC: a `bx lr` to EXC_RETURN reaches the interrupt hook as an
  *   exception at a PC in 0xFFFFFFxx, which is where the return is done.
  *
+ * - The System Control Space's state that a run touches all the time: the NVIC (enable,
+ *   pending, active, priority, the lines the peripherals assert, which exception to take:
+ *   B1.5.4, B3.4), SysTick's counter (B3.3) and DWT's cycle counter (C1.8.7). With it
+ *   here, an interrupt is taken inside the emulation, at the instruction where it
+ *   becomes takeable (after the CPSIE that unmasks it, at the access that pends it, at
+ *   the return of the handler before it: tail-chaining), without a stop; and the
+ *   counters' registers are read without leaving native code. The registers' other
+ *   behaviour (writes, the SCB) stays with the host's models (host/wmrtrack/hil/scs.py),
+ *   which keep their state here.
+ *
  * Only the main stack is modelled: an exception taken with CONTROL.SPSEL set (a thread
  * on the process stack) stops the machine (HIL_STOP_UNSUPPORTED), never silently. */
 #ifndef HIL_CPU_H
@@ -35,6 +45,10 @@
 typedef struct {
     int (*reg_read_batch)(void *uc, const int *regs, void **vals, int count);
     int (*reg_write_batch)(void *uc, const int *regs, void *const *vals, int count);
+    /* a PC written with this one from a code hook redirects the core before the hooked
+     * instruction executes; written with reg_write_batch it is lost (the block restarts
+     * at the hooked instruction: measured on 2.1.4) */
+    int (*reg_write)(void *uc, int regid, const void *value);
     int (*mem_read)(void *uc, uint64_t address, void *bytes, uint64_t size);
     int (*mem_write)(void *uc, uint64_t address, const void *bytes, uint64_t size);
     int (*emu_stop)(void *uc);
@@ -47,14 +61,46 @@ typedef struct {
     int s[16];              /* s0 .. s15 */
 } hil_regs_t;
 
+/* The NVIC of the STM32F407 (RM0090 10.1: 82 interrupt lines, 4 priority bits). Arrays
+ * are by exception number (1 Reset .. 15 SysTick, 16 + n IRQ n) or by IRQ; the sizes
+ * are HIL_EXCEPTIONS = 98 and HIL_IRQ_LINES = 82 (literal: cffi reads this header). */
+enum { HIL_IRQ_LINES = 82, HIL_EXCEPTIONS = 98, HIL_IRQ0 = 16 };
+
+typedef struct {
+    uint8_t enabled[82];    /* by IRQ: ISER / ICER */
+    uint8_t level[82];      /* by IRQ: the line asserted now by its peripheral */
+    uint8_t pending[98];    /* by exception */
+    uint8_t priority[98];   /* by exception: SHPR for 4 .. 15, IPR for the IRQs (bits 7:4) */
+    uint8_t active[98];     /* the active exceptions, innermost last */
+    uint32_t nactive;
+    uint32_t prigroup;      /* AIRCR.PRIGROUP */
+} hil_nvic_t;
+
+/* SysTick (B3.3): the counter read value0 at cycle t0 and counts down from there. */
+typedef struct {
+    uint32_t csr;           /* ENABLE, TICKINT, CLKSOURCE (COUNTFLAG is countflag) */
+    uint32_t rvr;
+    uint32_t value0;
+    uint32_t countflag;
+    uint64_t t0;
+} hil_systick_t;
+
+/* DWT's cycle counter (C1.8.7): cyccnt0 at cycle t0, counting while counting != 0
+ * (DWT_CTRL.CYCCNTENA and DEMCR.TRCENA, kept by the host). */
+typedef struct {
+    uint32_t ctrl;
+    uint32_t cyccnt0;
+    uint32_t counting;
+    uint64_t t0;
+} hil_dwt_t;
+
 /* Why the last emu_start returned (besides an error unicorn raised). */
 enum {
     HIL_STOP_NONE = 0,      /* nothing asked for a stop (unicorn's own return) */
     HIL_STOP_DEADLINE = 1,  /* the next instruction would pass the deadline */
     HIL_STOP_WFI = 2,       /* a WFI executed: the core sleeps until an interrupt */
-    HIL_STOP_REQUESTED = 3, /* stop_next was set: by the host (a model changed what the core
-                               must see now) or after a CPSIE while an interrupt waits */
-    HIL_STOP_RETURN = 4,    /* an exception returned (EXC_RETURN) with another one pending */
+    HIL_STOP_REQUESTED = 3, /* stop_next was set by the host (a model changed what the core
+                               must see now), or an interrupt could not be taken here */
     HIL_STOP_EXCEPTION = 5, /* the core raised an exception of its own (intno, pc) */
     HIL_STOP_UNSUPPORTED = 6 /* an exception return or entry this model does not do */
 };
@@ -67,9 +113,11 @@ typedef struct {
     uint64_t deadline;      /* no instruction starts at cycles >= deadline */
     uint32_t pc;            /* the instruction executing now (exact in MMIO callbacks) */
     uint32_t next_pc;       /* where execution resumes after the last stop (no register read) */
-    uint32_t irq_waiting;   /* host: an enabled interrupt is pending behind PRIMASK */
-    uint32_t pending_any;   /* host: an enabled exception is pending (stop after a return) */
-    uint32_t returns;       /* exception returns done since the host last looked */
+    uint32_t attention;     /* an exception may be takeable: look before the next instruction
+                               (set when one pends, after a CPSIE, after a return) */
+    uint32_t vtor;          /* SCB VTOR: where exception entry reads the vector */
+    uint32_t primask_reg;   /* unicorn's number for PRIMASK */
+    uint32_t entries;       /* exceptions taken inside the emulation (counted, for the tests) */
     uint32_t stop;          /* HIL_STOP_* of the last stop */
     uint32_t stop_next;     /* stop before the next instruction. An MMIO callback must ask
                                for its stop here, never with uc_emu_stop: stopped inside an
@@ -90,6 +138,9 @@ typedef struct {
     const uint8_t *code;    /* the code region's bytes (flash), for the opcode checks */
     uint64_t code_base, code_size;
     uint8_t *executed;      /* code_size / 2 bytes: 1 where an instruction executed */
+    hil_nvic_t nvic;
+    hil_systick_t systick;
+    hil_dwt_t dwt;
 } hil_cpu_t;
 
 /* The hooks, registered by the host with uc_hook_add and `cpu` as their user data. */
@@ -104,6 +155,7 @@ void hil_intr_hook(void *uc, uint32_t intno, void *cpu);
 typedef struct {
     uint32_t machine;       /* the host's number for the machine the window belongs to */
     uint32_t base;          /* the window's first address */
+    hil_cpu_t *cpu;         /* the registers read natively (hil_mmio_read) */
 } hil_window_t;
 
 uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window);
@@ -111,13 +163,38 @@ void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, vo
 
 /* Take exception `exception` (its number: 3 HardFault, 15 SysTick, 16 + n IRQ n) with
  * `return_address` stacked as the frame's PC, the handler's address read from the
- * vector table at `vtor`. 0, or -1 with cpu->stop = HIL_STOP_UNSUPPORTED (process
- * stack) or a unicorn error (a frame outside memory: the caller escalates). */
-int hil_exception_enter(hil_cpu_t *cpu, void *uc, uint32_t exception, uint32_t return_address, uint32_t vtor);
+ * vector table at cpu->vtor, and mark it active in the NVIC. 0, or -1 with cpu->stop =
+ * HIL_STOP_UNSUPPORTED (process stack) or a unicorn error (a frame outside memory: the
+ * caller escalates). */
+int hil_exception_enter(hil_cpu_t *cpu, void *uc, uint32_t exception, uint32_t return_address);
 
-/* PRIMASK (bit 0) and whether the core is inside an IT block (bit 1): what the host
- * asks before it takes an interrupt, in one call. -1 on a unicorn error. */
-int hil_interrupt_state(hil_cpu_t *cpu, void *uc, int primask_reg);
+/* PRIMASK (bit 0) and whether the core is inside an IT block (bit 1): what decides
+ * whether a pending interrupt is taken now, in one call. -1 on a unicorn error. */
+int hil_interrupt_state(hil_cpu_t *cpu, void *uc);
+
+/* ---- the NVIC (hil_scs.c) ----
+ * The pending exception that would preempt now, PRIMASK aside (B1.5.4: the highest
+ * group priority, then the lowest number; taken only above the execution priority);
+ * 0 for none. An IRQ is a candidate only while enabled. */
+uint32_t hil_nvic_candidate(const hil_cpu_t *cpu);
+int hil_nvic_group_priority(const hil_cpu_t *cpu, uint32_t exception);
+void hil_nvic_reset(hil_cpu_t *cpu);
+/* A line asserted or released by its peripheral: asserted, its interrupt pends. */
+void hil_nvic_set_level(hil_cpu_t *cpu, uint32_t irq, int high);
+void hil_nvic_set_pending(hil_cpu_t *cpu, uint32_t exception);
+/* ICPR: clear; a line still asserted pends again (level-sensitive, B3.4.1). */
+void hil_nvic_clear_pending(hil_cpu_t *cpu, uint32_t exception);
+void hil_nvic_entered(hil_cpu_t *cpu, uint32_t exception);
+/* The innermost active exception returned; an IRQ whose line is still asserted pends again. */
+void hil_nvic_returned(hil_cpu_t *cpu);
+
+/* ---- SysTick and DWT (hil_scs.c) ---- */
+uint32_t hil_systick_value(const hil_cpu_t *cpu, uint64_t now);
+/* The cycle of the first 1 -> 0 step after `now`, or UINT64_MAX while it never comes. */
+uint64_t hil_systick_next_wrap(const hil_cpu_t *cpu, uint64_t now);
+uint32_t hil_dwt_cyccnt(const hil_cpu_t *cpu, uint64_t now);
+/* The registers the core reads natively: 1 with *value set, or 0 (the host's model). */
+int hil_scs_read(hil_cpu_t *cpu, uint32_t address, uint32_t *value);
 
 /* Return from the active exception with EXC_RETURN `exc_return` (unstack, restore
  * xPSR, CONTROL.FPCA and SP): 0, or -1 (unsupported EXC_RETURN, or a unicorn error). */

@@ -5,9 +5,10 @@ Time: one instruction = one cycle of the 168 MHz core clock (as QEMU's ``-icount
 shift=0`` in the PIL tests), kept in native code (host/csrc/hil_cpu.c) by a hook on
 every instruction; a WFI sleep jumps the clock to the next event. Peripherals schedule
 their events (a byte shifted out, a timer's wrap) on :class:`Events`; the run loop stops
-the core exactly at the next one, fires it, takes a pending interrupt if the core's
-priority and PRIMASK allow it (never inside an IT block: it steps out first), and
-resumes.
+the core exactly at the next one and fires it. An interrupt is taken inside the
+emulation, by the native NVIC (host/csrc/hil_scs.c), before the first instruction at
+which the core's priority and PRIMASK allow it (never inside an IT block: after it);
+the run loop takes one that pends while the core is stopped.
 
 Memory (RM0090 2.3, table 1): flash 1 MB at 0x0800_0000 aliased at 0 (BOOT0 = 0, the
 vector table fetched from 0), SRAM 128 KB at 0x2000_0000 (kept across a reset, as the
@@ -279,11 +280,12 @@ class Cpu:
         _machines[self.number] = weakref.ref(self)
         weakref.finalize(self, _machines.pop, self.number, None)
         self._windows = ffi.new("hil_window_t[]", len(MMIO_WINDOWS))
+        self.c = c = ffi.new("hil_cpu_t *")
         read_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_read)))
         write_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_write)))
         for i, (base, size) in enumerate(MMIO_WINDOWS):
             w = self._windows[i]
-            w.machine, w.base = self.number, base
+            w.machine, w.base, w.cpu = self.number, base, c
             user = ctypes.c_void_p(int(ffi.cast("uintptr_t", ffi.addressof(self._windows, i))))
             err = uclib.uc_mmio_map(uc._uch, base, size, read_cb, user,
                                     write_cb, user)
@@ -292,9 +294,7 @@ class Cpu:
         self._callback_error: BaseException | None = None
         self._blocks = bus.blocks                   # the Bus's own dict: models added later are seen
 
-        # the native part: clock, coverage, exceptions
-        self.c = c = ffi.new("hil_cpu_t *")
-        self._keep = []
+        # the native part: clock, coverage, exceptions, the NVIC and the counters
 
         def fn(name, ctype):
             p = ctypes.cast(getattr(uclib, name), ctypes.c_void_p).value
@@ -302,6 +302,7 @@ class Cpu:
         api = c.api
         api.reg_read_batch = fn("uc_reg_read_batch", "int (*)(void *, const int *, void **, int)")
         api.reg_write_batch = fn("uc_reg_write_batch", "int (*)(void *, const int *, void *const *, int)")
+        api.reg_write = fn("uc_reg_write", "int (*)(void *, int, const void *)")
         api.mem_read = fn("uc_mem_read", "int (*)(void *, uint64_t, void *, uint64_t)")
         api.mem_write = fn("uc_mem_write", "int (*)(void *, uint64_t, const void *, uint64_t)")
         api.emu_stop = fn("uc_emu_stop", "int (*)(void *)")
@@ -337,7 +338,7 @@ class Cpu:
         self._uch = ffi.cast("void *", uc._uch.value)
         self._handle = uc._uch
         self._emu_start = uclib.uc_emu_start
-        self._primask = A.UC_ARM_REG_PRIMASK
+        c.primask_reg = A.UC_ARM_REG_PRIMASK
         self.running = False
         self.events = Events()
         self.sleeping = False
@@ -387,10 +388,9 @@ class Cpu:
         uc.reg_write(A.UC_ARM_REG_LR, 0xFFFFFFFF)
         uc.reg_write(A.UC_ARM_REG_PC, pc & ~1)
         self.c.next_pc = pc & ~1
-        self.c.returns = 0
         self.sleeping = False
         self.c.stop_next = 0
-        self.c.irq_waiting = 0
+        self.c.attention = 0
 
     def system_reset(self, csr_flags: int) -> None:
         """A system reset (SYSRESETREQ, the watchdog, a brown-out): every peripheral and the
@@ -461,8 +461,12 @@ class Cpu:
     def request_stop(self) -> None:
         """Stop before the next instruction (a model changed what the core should see
         now: an interrupt became pending, a reset was asked for). Never uc.emu_stop() from
-        an MMIO callback: see hil_cpu.h's stop_next."""
-        self.c.stop_next = 1
+        an MMIO callback: see hil_cpu.h's stop_next. Between runs (an event fired by the
+        run loop, bytes from the host) there is nothing to stop: the loop looks at the
+        interrupts and the reset request before it resumes the core, and a stop asked for
+        then would only cost an empty start of the emulator."""
+        if self.running:
+            self.c.stop_next = 1
 
     def _bus_error(self, uc, access, address, size, value, user):
         from unicorn import UC_MEM_FETCH_UNMAPPED, UC_MEM_WRITE_PROT
@@ -502,15 +506,11 @@ class Cpu:
     _interrupted: list | None = None
 
     def _run(self, until: int) -> None:
-        c, lib, nvic = self.c, self.native.lib, self.scs.nvic
+        c, lib = self.c, self.native.lib
         events = self.events
         while True:
             if self._interrupted:
                 return
-            if c.returns:
-                for _ in range(c.returns):
-                    nvic.returned()
-                c.returns = 0
             if self.stopped is not None:
                 raise MachineStop(self.stopped)
             events.fire_due(c.cycles)
@@ -520,9 +520,9 @@ class Cpu:
                 continue
             if c.cycles >= until:
                 return
-            exc = nvic.candidate() if nvic.pending else None
-            state = lib.hil_interrupt_state(c, self._uch, self._primask) if exc is not None else 0
-            if exc is not None and (exc in (NMI, HARDFAULT) or not state & 1):
+            exc = lib.hil_nvic_candidate(c)
+            state = lib.hil_interrupt_state(c, self._uch) if exc else 0
+            if exc and (exc in (NMI, HARDFAULT) or not state & 1):
                 if not self.sleeping and state & 2:
                     # inside an IT block: one more instruction, then look again
                     self._execute(c.next_pc, c.cycles + 1)
@@ -530,11 +530,9 @@ class Cpu:
                 self.sleeping = False
                 self._enter(exc, c.next_pc)
                 continue
-            c.irq_waiting = 1 if exc is not None else 0
-            c.pending_any = 1 if nvic.pending else 0
             nxt = min(events.next_time(), until)
             if self.sleeping:
-                if exc is not None:          # pending and enabled: WFI wakes, PRIMASK or not
+                if exc:                      # pending and enabled: WFI wakes, PRIMASK or not
                     self.sleeping = False
                     continue
                 c.cycles = max(c.cycles, nxt)
@@ -604,8 +602,7 @@ class Cpu:
     def _enter(self, exc: int, return_address: int) -> None:
         """Take exception ``exc`` (the NVIC marks it active), or escalate: a fault during
         the entry (a stack outside memory) is a HardFault, during HardFault a lockup."""
-        nvic = self.scs.nvic
-        if self.native.lib.hil_exception_enter(self.c, self._uch, exc, return_address, self.scs.vtor) != 0:
+        if self.native.lib.hil_exception_enter(self.c, self._uch, exc, return_address) != 0:
             if self.c.stop == self.native.lib.HIL_STOP_UNSUPPORTED:
                 self._stop_machine(f"exception {exc} taken on the process stack: not modelled ({self.where()})")
                 return
@@ -615,5 +612,3 @@ class Cpu:
                 return
             self.scs.fault(CFSR_PRECISERR)
             self._enter(HARDFAULT, return_address)
-            return
-        nvic.entered(exc)

@@ -6,14 +6,18 @@ RM0090 10.1; 82 interrupt lines, table 61).
 
 Interrupt lines are level-sensitive as a peripheral drives them: asserted, the
 interrupt becomes pending; still asserted when its handler returns, pending again
-(B3.4.1). PRIMASK is the core's (read by the run loop); priority grouping follows
-AIRCR.PRIGROUP. Every register of these blocks that the model does not implement stops
-the machine when accessed, so an image relying on one is caught, not misled.
+(B3.4.1). PRIMASK is the core's (read before an interrupt is taken); priority grouping
+follows AIRCR.PRIGROUP. Every register of these blocks that the model does not implement
+stops the machine when accessed, so an image relying on one is caught, not misled.
+
+The NVIC's state and rules, and SysTick's and DWT's counters, are native
+(host/csrc/hil_scs.c): the core takes interrupts and reads the counters without
+leaving the emulator. The registers' writes and the SCB are here.
 """
 
 from __future__ import annotations
 
-from .cpu import CORE_HZ, HARDFAULT, HFSR_FORCED, IRQ0, NMI, PENDSV, RESET, SVCALL, SYSTICK, Peripheral, Unmodelled
+from .cpu import CORE_HZ, HFSR_FORCED, IRQ0, NMI, PENDSV, SVCALL, SYSTICK, Peripheral, Unmodelled, load_native
 
 IRQ_LINES = 82                              # STM32F407 (RM0090 table 61)
 PRIORITY_BITS = 4                           # implemented priority bits (7:4)
@@ -28,120 +32,135 @@ def _merge(old: int, value: int, mask: int) -> int:
 
 
 class Nvic:
-    """Enable, pending, active and priority of every exception; which one to take."""
+    """Enable, pending, active and priority of every exception; which one to take. The
+    state and the rules are native (host/csrc/hil_scs.c), so that the core takes an
+    interrupt inside the emulation; this is the models' and the registers' view of them."""
 
     def __init__(self, cpu):
         self.cpu = cpu
+        self.c = cpu.c
+        self.lib = load_native().lib
         self.reset()
 
     def reset(self) -> None:
-        self.enabled: set[int] = set()          # IRQ numbers (0..81)
-        self.pending: set[int] = set()          # exception numbers
-        self.active: list[int] = []             # exception numbers, innermost last
-        self.levels: set[int] = set()           # IRQ lines asserted now
-        self.irq_priority = [0] * IRQ_LINES
-        self.system_priority = {n: 0 for n in range(4, 16)}
-        self.prigroup = 0
+        self.lib.hil_nvic_reset(self.c)
 
     # -- what the peripherals do
     def set_level(self, irq: int, high: bool) -> None:
-        if high and irq not in self.levels:
-            self.levels.add(irq)
-            self.set_pending(IRQ0 + irq)
-        elif not high:
-            self.levels.discard(irq)
+        self.lib.hil_nvic_set_level(self.c, irq, 1 if high else 0)
 
     def set_pending(self, exc: int) -> None:
-        if exc not in self.pending:
-            self.pending.add(exc)
-            self.cpu.c.pending_any = 1
-            if exc < IRQ0 or exc - IRQ0 in self.enabled:
-                self.cpu.request_stop()
+        self.lib.hil_nvic_set_pending(self.c, exc)
+
+    def clear_pending(self, exc: int) -> None:
+        """ICPR and ICSR's PENDxxCLR: an IRQ whose line is still asserted pends again."""
+        self.lib.hil_nvic_clear_pending(self.c, exc)
+
+    # -- the registers
+    def enable(self, irq: int) -> None:
+        self.c.nvic.enabled[irq] = 1
+        self.c.attention = 1                      # an interrupt pending now may be taken
+
+    def disable(self, irq: int) -> None:
+        self.c.nvic.enabled[irq] = 0
+
+    def set_priority(self, exc: int, value: int) -> None:
+        self.c.nvic.priority[exc] = value & PRIORITY_MASK
+        self.c.attention = 1                      # (a raised priority may preempt now)
+
+    def priority(self, exc: int) -> int:
+        return self.c.nvic.priority[exc]
+
+    @property
+    def prigroup(self) -> int:
+        return self.c.nvic.prigroup
+
+    @prigroup.setter
+    def prigroup(self, value: int) -> None:
+        self.c.nvic.prigroup = value
+        self.c.attention = 1
+
+    # -- snapshots, for the registers and the tests
+    @property
+    def enabled(self) -> frozenset[int]:
+        """The IRQ numbers enabled."""
+        e = self.c.nvic.enabled
+        return frozenset(i for i in range(IRQ_LINES) if e[i])
+
+    @property
+    def pending(self) -> frozenset[int]:
+        """The exception numbers pending."""
+        p = self.c.nvic.pending
+        return frozenset(e for e in range(1, IRQ0 + IRQ_LINES) if p[e])
+
+    @property
+    def levels(self) -> frozenset[int]:
+        """The IRQ lines asserted now."""
+        lv = self.c.nvic.level
+        return frozenset(i for i in range(IRQ_LINES) if lv[i])
+
+    @property
+    def active(self) -> list[int]:
+        """The active exceptions, innermost last."""
+        n = self.c.nvic
+        return [n.active[i] for i in range(n.nactive)]
 
     # -- what the core does
     def group_priority(self, exc: int) -> int:
-        if exc == RESET:
-            return -3
-        if exc == NMI:
-            return -2
-        if exc == HARDFAULT:
-            return -1
-        p = self.irq_priority[exc - IRQ0] if exc >= IRQ0 else self.system_priority.get(exc, 0)
-        subbits = self.prigroup + 1                 # PRIGROUP n: bits n..0 are the subpriority
-        return (p >> subbits) << subbits
-
-    def _takeable(self, exc: int) -> bool:
-        if exc >= IRQ0:
-            return exc - IRQ0 in self.enabled
-        return True
-
-    def execution_priority(self) -> int:
-        return min((self.group_priority(e) for e in self.active), default=256)
+        return self.lib.hil_nvic_group_priority(self.c, exc)
 
     def candidate(self) -> int | None:
         """The pending exception that would preempt now (PRIMASK aside), or None."""
-        if len(self.pending) == 1:                      # (the common case, without sorting)
-            (best,) = self.pending
-            if not self._takeable(best):
-                return None
-        else:
-            ready = [e for e in self.pending if self._takeable(e)]
-            if not ready:
-                return None
-            # the highest group priority, then the lowest exception number (B1.5.4)
-            best = min(ready, key=lambda e: (self.group_priority(e), e))
-        if not self.active:
-            return best
-        return best if self.group_priority(best) < self.execution_priority() else None
+        return self.lib.hil_nvic_candidate(self.c) or None
 
     def entered(self, exc: int) -> None:
-        self.pending.discard(exc)
-        self.active.append(exc)
+        self.lib.hil_nvic_entered(self.c, exc)
 
     def returned(self) -> None:
-        if self.active:
-            exc = self.active.pop()
-            if exc >= IRQ0 and exc - IRQ0 in self.levels:
-                self.pending.add(exc)
+        self.lib.hil_nvic_returned(self.c)
 
     @property
     def vectactive(self) -> int:
-        return self.active[-1] if self.active else 0
+        n = self.c.nvic
+        return n.active[n.nactive - 1] if n.nactive else 0
 
 
 class SysTick:
     """The 24-bit down-counter (B3.3): reload from RVR after reaching 0, COUNTFLAG and the
-    interrupt on each 1 -> 0 step, the core clock (CLKSOURCE 1) or the core clock / 8."""
+    interrupt on each 1 -> 0 step, the core clock (CLKSOURCE 1) or the core clock / 8.
+    The counter's state and arithmetic are native (hil_scs.c: the core reads CVR without
+    the host); the wrap is an event here, where the robot's period hangs on it."""
 
     def __init__(self, cpu, nvic: Nvic):
         self.cpu, self.nvic = cpu, nvic
+        self.s = cpu.c.systick
+        self.lib = nvic.lib
         self.listeners = []                  # fn(cycle) at each wrap (the robot's period)
+        self._event = None
         self.reset()
 
     def reset(self) -> None:
-        self.csr = 0
-        self.rvr = 0
-        self.value0, self.t0 = 0, 0          # the counter read value0 at cycle t0
-        self.countflag = 0
+        self.s.csr = self.s.rvr = self.s.value0 = self.s.countflag = 0
+        self.s.t0 = 0
         self._event = None
 
     @property
-    def enabled(self) -> bool:
-        return bool(self.csr & 1)
+    def csr(self) -> int:
+        return self.s.csr
 
-    def _divider(self) -> int:
-        return 1 if self.csr & 4 else 8
+    @property
+    def rvr(self) -> int:
+        return self.s.rvr
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.s.csr & 1)
 
     def value(self, now: int) -> int:
-        if not self.enabled:
-            return self.value0
-        n = (now - self.t0) // self._divider()
-        if n <= self.value0:
-            return self.value0 - n
-        return self.rvr - ((n - self.value0 - 1) % (self.rvr + 1)) if self.rvr else 0
+        return self.lib.hil_systick_value(self.cpu.c, now)
 
     def _anchor(self, now: int, value: int) -> None:
-        self.value0, self.t0 = value, now
+        self.s.value0, self.s.t0 = value, now
         self.cpu.events.cancel(self._event)
         self._event = None
         if self.enabled:
@@ -149,36 +168,26 @@ class SysTick:
 
     def _schedule(self, now: int) -> None:
         """The next 1 -> 0 step after ``now``."""
-        div = self._divider()
-        n = (now - self.t0) // div
-        if self.value0 >= 1 and n < self.value0:
-            tick = self.value0
-        elif self.rvr == 0:
-            return
-        else:
-            period = self.rvr + 1
-            j = max(1, -(-(n - self.value0) // period))
-            tick = self.value0 + j * period
-            if tick <= n:
-                tick += period
-        self._event = self.cpu.events.at(self.t0 + tick * div, self._wrap)
+        at = self.lib.hil_systick_next_wrap(self.cpu.c, now)
+        if at < 1 << 62:
+            self._event = self.cpu.events.at(at, self._wrap)
 
     def _wrap(self, now: int) -> None:
         self._event = None
-        self.countflag = 1
+        self.s.countflag = 1
         for fn in self.listeners:
             fn(now)
-        if self.csr & 2:
+        if self.s.csr & 2:
             self.nvic.set_pending(SYSTICK)
         self._schedule(now + 1)
 
     def read(self, offset: int, now: int) -> int:
         if offset == 0x0:
-            v = self.csr | (self.countflag << 16)
-            self.countflag = 0               # COUNTFLAG reads as 1 once per wrap
+            v = self.s.csr | (self.s.countflag << 16)
+            self.s.countflag = 0             # COUNTFLAG reads as 1 once per wrap
             return v
         if offset == 0x4:
-            return self.rvr
+            return self.s.rvr
         if offset == 0x8:
             return self.value(now)
         raise Unmodelled(0x10 + offset, "SysTick CALIB is not modelled")
@@ -186,18 +195,18 @@ class SysTick:
     def write(self, offset: int, value: int, mask: int, now: int) -> None:
         if offset == 0x0:
             was = self.value(now)
-            self.csr = _merge(self.csr, value, mask) & 0x7
+            self.s.csr = _merge(self.s.csr, value, mask) & 0x7
             rcc = self.cpu.bus.rcc
-            if self.csr & 1 and rcc is not None and rcc.hclk_hz() != CORE_HZ:
+            if self.s.csr & 1 and rcc is not None and rcc.hclk_hz() != CORE_HZ:
                 raise Unmodelled(0x10, f"SysTick with the core at {rcc.hclk_hz() / 1e6:g} MHz: the HIL runs "
                                        f"the core at {CORE_HZ / 1e6:g} MHz (one instruction a cycle)")
             self._anchor(now, was)
         elif offset == 0x4:
             was = self.value(now)
-            self.rvr = _merge(self.rvr, value, mask) & 0xFFFFFF
+            self.s.rvr = _merge(self.s.rvr, value, mask) & 0xFFFFFF
             self._anchor(now, was)
         elif offset == 0x8:
-            self.countflag = 0               # any write clears the counter and COUNTFLAG
+            self.s.countflag = 0             # any write clears the counter and COUNTFLAG
             self._anchor(now, 0)
         else:
             raise Unmodelled(0x10 + offset, "SysTick CALIB is read-only and not modelled")
@@ -222,7 +231,8 @@ class ScsBlock(Peripheral):
 
 class DwtBlock(Peripheral):
     """0xE000_1000: DWT_CTRL and DWT_CYCCNT (C1.8.6, C1.8.7); the comparators are not
-    modelled."""
+    modelled. The counter is native (hil_scs.c: the core reads it without the host); it
+    counts while CYCCNTENA and DEMCR.TRCENA are both set."""
 
     name = "DWT"
     base = 0xE000_1000
@@ -230,21 +240,31 @@ class DwtBlock(Peripheral):
 
     def __init__(self, scs: "SystemControl"):
         self.scs = scs
+        self.d = scs.cpu.c.dwt
         self.reset()
 
     def reset(self) -> None:
-        self.ctrl = 0x4000_0000                # NUMCOMP = 4, CYCCNTENA = 0
-        self.cyccnt0, self.t0 = 0, 0
+        self.d.ctrl = 0x4000_0000                # NUMCOMP = 4, CYCCNTENA = 0
+        self.d.cyccnt0, self.d.t0, self.d.counting = 0, 0, 0
+
+    @property
+    def ctrl(self) -> int:
+        return self.d.ctrl
 
     def counting(self) -> bool:
-        return bool(self.ctrl & 1) and bool(self.scs.demcr & (1 << 24))
+        return bool(self.d.ctrl & 1) and bool(self.scs.demcr & (1 << 24))
 
     def cyccnt(self, now: int) -> int:
-        return (self.cyccnt0 + (now - self.t0 if self.counting() else 0)) & 0xFFFFFFFF
+        return self.scs.lib.hil_dwt_cyccnt(self.scs.cpu.c, now)
+
+    def recount(self, now: int) -> None:
+        """CYCCNTENA or TRCENA changed: the count so far kept, counting from now as they say."""
+        self.d.cyccnt0, self.d.t0 = self.cyccnt(now), now
+        self.d.counting = 1 if self.counting() else 0
 
     def read(self, offset: int) -> int:
         if offset == 0x0:
-            return self.ctrl
+            return self.d.ctrl
         if offset == 0x4:
             return self.cyccnt(self.scs.cpu.now)
         raise Unmodelled(offset, "this DWT register is not modelled")
@@ -252,10 +272,10 @@ class DwtBlock(Peripheral):
     def write(self, offset: int, value: int, mask: int) -> None:
         now = self.scs.cpu.now
         if offset == 0x0:
-            self.cyccnt0, self.t0 = self.cyccnt(now), now
-            self.ctrl = _merge(self.ctrl, value, mask & 0x1) | 0x4000_0000
+            self.d.ctrl = _merge(self.d.ctrl, value, mask & 0x1) | 0x4000_0000
+            self.recount(now)
         elif offset == 0x4:
-            self.cyccnt0, self.t0 = _merge(self.cyccnt(now), value, mask), now
+            self.d.cyccnt0, self.d.t0 = _merge(self.cyccnt(now), value, mask), now
         else:
             raise Unmodelled(offset, "this DWT register is not modelled")
 
@@ -265,6 +285,7 @@ class SystemControl:
 
     def __init__(self, cpu):
         self.cpu = cpu
+        self.lib = load_native().lib
         self.nvic = Nvic(cpu)
         self.systick = SysTick(cpu, self.nvic)
         self.nocp_at: int | None = None       # a VFP instruction found with the FPU disabled
@@ -276,17 +297,25 @@ class SystemControl:
     def reset(self) -> None:
         self.nvic.reset()
         self.systick.reset()
+        self.demcr = 0
         self.dwt.reset()
         self.vtor = 0
         self.scr = 0
         self.ccr = 0x200                      # STKALIGN
         self.cfsr = self.hfsr = self.bfar = self.mmfar = 0
         self.cpacr = 0
-        self.demcr = 0
         self.actlr = 0
         self.fpccr = 0xC000_0000              # ASPEN, LSPEN
         self.fpcar = self.fpdscr = 0
         self._set_vfp_gate()
+
+    @property
+    def vtor(self) -> int:
+        return self.cpu.c.vtor
+
+    @vtor.setter
+    def vtor(self, value: int) -> None:
+        self.cpu.c.vtor = value
 
     # -- faults
     def fault(self, cfsr_bits: int, bfar: int | None = None) -> None:
@@ -338,20 +367,22 @@ class SystemControl:
         if 0x010 <= off < 0x020:
             return self.systick.read(off - 0x010, cpu.now)
         if 0x100 <= off < 0x120 or 0x180 <= off < 0x1A0:      # ISER, ICER: the enable bits
-            return self._bits(lambda i: i in nvic.enabled, (off & 0x1F) // 4)
+            return self._bits(nvic.enabled.__contains__, (off & 0x1F) // 4)
         if 0x200 <= off < 0x220 or 0x280 <= off < 0x2A0:      # ISPR, ICPR: the pending bits
-            return self._bits(lambda i: IRQ0 + i in nvic.pending, (off & 0x1F) // 4)
+            pending = nvic.pending
+            return self._bits(lambda i: IRQ0 + i in pending, (off & 0x1F) // 4)
         if 0x300 <= off < 0x320:                               # IABR
-            return self._bits(lambda i: IRQ0 + i in nvic.active, (off & 0x1F) // 4)
+            active = nvic.active
+            return self._bits(lambda i: IRQ0 + i in active, (off & 0x1F) // 4)
         if 0x400 <= off < 0x400 + IRQ_LINES:
             i = off - 0x400
-            return sum(nvic.irq_priority[i + b] << (8 * b) for b in range(4) if i + b < IRQ_LINES)
+            return sum(nvic.priority(IRQ0 + i + b) << (8 * b) for b in range(4) if i + b < IRQ_LINES)
         if off == 0xD00:
             return CPUID
         if off == 0xD04:                                       # ICSR
-            pend = nvic.candidate() or 0
-            return (nvic.vectactive | (min(pend, 0x1FF) << 12) | ((1 << 22) if any(e >= IRQ0 for e in nvic.pending) else 0)
-                    | ((1 << 26) if SYSTICK in nvic.pending else 0) | ((1 << 28) if PENDSV in nvic.pending else 0))
+            pend, pending = nvic.candidate() or 0, nvic.pending
+            return (nvic.vectactive | (min(pend, 0x1FF) << 12) | ((1 << 22) if any(e >= IRQ0 for e in pending) else 0)
+                    | ((1 << 26) if SYSTICK in pending else 0) | ((1 << 28) if PENDSV in pending else 0))
         if off == 0xD08:
             return self.vtor
         if off == 0xD0C:
@@ -362,9 +393,10 @@ class SystemControl:
             return self.ccr
         if 0xD18 <= off < 0xD24:
             base = 4 + (off - 0xD18)
-            return sum(nvic.system_priority.get(base + b, 0) << (8 * b) for b in range(4))
+            return sum(nvic.priority(base + b) << (8 * b) for b in range(4))
         if off == 0xD24:                                       # SHCSR: the active and pending bits
-            return ((1 << 11) if SYSTICK in nvic.active else 0) | ((1 << 7) if SVCALL in nvic.active else 0)
+            active = nvic.active
+            return ((1 << 11) if SYSTICK in active else 0) | ((1 << 7) if SVCALL in active else 0)
         if off == 0xD28:
             return self.cfsr
         if off == 0xD2C:
@@ -403,34 +435,27 @@ class SystemControl:
             for b in range(32):
                 i = 32 * word + b
                 if value >> b & 1 and i < IRQ_LINES:
-                    (nvic.enabled.add if setting else nvic.enabled.discard)(i)
-            if setting:
-                cpu.request_stop()                             # an interrupt pending now may be taken
+                    (nvic.enable if setting else nvic.disable)(i)
         elif 0x200 <= off < 0x220 or 0x280 <= off < 0x2A0:
             word, setting = (off & 0x1F) // 4, off < 0x280
             for b in range(32):
                 i = 32 * word + b
                 if value >> b & 1 and i < IRQ_LINES:
-                    if setting:
-                        nvic.set_pending(IRQ0 + i)
-                    else:
-                        nvic.pending.discard(IRQ0 + i)
-                        if i in nvic.levels:                   # still asserted: pending again
-                            nvic.pending.add(IRQ0 + i)
+                    (nvic.set_pending if setting else nvic.clear_pending)(IRQ0 + i)
         elif 0x400 <= off < 0x400 + IRQ_LINES:
             i = off - 0x400
             for b in range(4):
                 if mask >> (8 * b) & 0xFF and i + b < IRQ_LINES:
-                    nvic.irq_priority[i + b] = (value >> (8 * b)) & PRIORITY_MASK
+                    nvic.set_priority(IRQ0 + i + b, value >> (8 * b))
         elif off == 0xD04:                                     # ICSR
             if value & (1 << 26):
                 nvic.set_pending(SYSTICK)
             if value & (1 << 25):
-                nvic.pending.discard(SYSTICK)
+                nvic.clear_pending(SYSTICK)
             if value & (1 << 28):
                 nvic.set_pending(PENDSV)
             if value & (1 << 27):
-                nvic.pending.discard(PENDSV)
+                nvic.clear_pending(PENDSV)
             if value & (1 << 31):
                 nvic.set_pending(NMI)
         elif off == 0xD08:
@@ -454,7 +479,7 @@ class SystemControl:
             base = 4 + (off - 0xD18)
             for b in range(4):
                 if mask >> (8 * b) & 0xFF:
-                    nvic.system_priority[base + b] = (value >> (8 * b)) & PRIORITY_MASK
+                    nvic.set_priority(base + b, value >> (8 * b))
         elif off == 0xD24:
             if value & (7 << 16):
                 raise Unmodelled(off, "SHCSR: MemManage, BusFault and UsageFault handlers are not modelled "
@@ -472,6 +497,7 @@ class SystemControl:
             self._set_vfp_gate()
         elif off == 0xDFC:
             self.demcr = _merge(self.demcr, value, mask) & 0x010F_07F1
+            self.dwt.recount(cpu.now)                          # TRCENA gates DWT_CYCCNT
         elif off == 0xF00:                                     # STIR
             if (value & 0x1FF) < IRQ_LINES:
                 nvic.set_pending(IRQ0 + (value & 0x1FF))
