@@ -3,7 +3,7 @@
 - ``wmrtrack._plant``, the simulator's float64 plant (host/csrc/wmr_plant.c, with libm);
 - ``wmrtrack._hil``, the virtual HIL's native CPU part (host/csrc/hil_cpu.c: the
   instruction clock, coverage marks, exception entry and return, the MMIO callbacks;
-  hil_scs.c: the NVIC, SysTick's and DWT's counters),
+  hil_scs.c: the NVIC, SysTick's and DWT's counters; hil_usart.c: the USARTs),
   which calls libunicorn through function pointers the host passes in, so it builds
   without unicorn installed; the MMIO callbacks call the register models back through
   two cffi ``extern "Python+C"`` functions (host/wmrtrack/hil/cpu.py defines them).
@@ -72,11 +72,12 @@ class Extension:
 
 PLANT = Extension("wmrtrack._plant", SRC / "wmr_plant.h", (SRC / "wmr_plant.c",), "wmr_plant_build_hash",
                   "#define WMR_SIM_MAX_SUBSTEPS ...", ("m",))
-HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c", SRC / "hil_scs.c"), "hil_cpu_build_hash",
+HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c", SRC / "hil_scs.c", SRC / "hil_usart.c"),
+                "hil_cpu_build_hash",
                 'extern "Python+C" {\n'
                 "    uint64_t hil_host_mmio_read(uint32_t machine, uint32_t address, uint32_t size);\n"
                 "    void hil_host_mmio_write(uint32_t machine, uint32_t address, uint32_t size, uint64_t value);\n"
-                "}")
+                "}", ("m",))
 EXTENSIONS = {"plant": PLANT, "hil": HIL}
 
 # setup.py's cffi_modules: "bindings/build_host.py:plant_ffibuilder" and ":hil_ffibuilder",

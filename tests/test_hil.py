@@ -109,25 +109,26 @@ def test_the_image_boots_with_every_peripheral_answering_and_its_instrument_cali
 
 
 def test_ctrl_c_landing_inside_a_register_callback_stops_the_run_at_once(firmware_image):
-    """SIGINT while a model answers an MMIO read (where most of a run's Python time is):
-    the run stops within a few instructions with KeyboardInterrupt, the default handler
-    is back, and the machine runs on when asked to."""
+    """SIGINT while a model answers an MMIO read (I2C1's, polled for the gyro every
+    period: where most of a run's Python time is): the run stops within a few
+    instructions with KeyboardInterrupt, the default handler is back, and the machine
+    runs on when asked to."""
     import signal
     sc = _scenario("field", 1)
     machine, robot, link = _boot(sc, firmware_image)
-    read, sent = machine.link.read, []
+    read, sent = machine.i2c.read, []
 
     def read_and_interrupt(offset):
         if not sent:
             sent.append(machine.cpu.now)
             os.kill(os.getpid(), signal.SIGINT)
         return read(offset)
-    machine.link.read = read_and_interrupt
+    machine.i2c.read = read_and_interrupt
     with pytest.raises(KeyboardInterrupt):
         machine.run_for(1.0)
     assert sent and machine.cpu.now - sent[0] < 100, (sent, machine.cpu.now)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    machine.link.read = read
+    machine.i2c.read = read
     machine.run_for(0.01)                                      # and the machine runs on afterwards
 
 
@@ -140,7 +141,7 @@ def test_an_error_inside_a_register_model_is_raised_out_of_the_run_not_lost_in_t
 
     def broken(offset):
         raise ZeroDivisionError(f"a model's bug at offset {offset:#x}")
-    machine.link.read = broken
+    machine.i2c.read = broken
     with pytest.raises(ZeroDivisionError, match="a model's bug at offset 0x"):
         machine.run_for(1.0)
     assert machine.cpu.now < CORE_CYCLES_PER_PERIOD * 100
@@ -287,12 +288,13 @@ def test_frames_mode_on_the_hil_agrees_with_qemu_digest_for_digest_and_instructi
         step = machine.image.symbols["step"] & ~1
         machine.cpu.uc.hook_add(UC_HOOK_CODE, lambda uc, a, size, u: steps_at.append(machine.cpu.now),
                                 begin=step, end=step)
-        enter = machine.cpu._enter
-
-        def logged(exc, ret):
-            entries.append(machine.cpu.now)
-            enter(exc, ret)
-        machine.cpu._enter = logged
+        # every exception entry, wherever the core takes it (most inside the emulation):
+        # the first instruction of each handler the vector table names
+        import struct
+        vectors = struct.unpack("<98I", bytes(machine.cpu.flash[:4 * 98]))
+        for handler in {v & ~1 for v in vectors[2:] if v}:
+            machine.cpu.uc.hook_add(UC_HOOK_CODE, lambda uc, a, size, u: entries.append(machine.cpu.now),
+                                    begin=handler, end=handler)
         with hlink:
             h_trio, h_board = pil_on(hlink)
         assert q_trio.mismatch() is None and h_trio.mismatch() is None

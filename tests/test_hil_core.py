@@ -112,6 +112,32 @@ PREEMPTION = PENDING_TWO.replace(
     pop {pc}""")
 
 
+# An interrupt pended inside an IT block (B1.5.4 allows taking it there, with the IT state
+# stacked; the HIL never does: it takes it after the block, as QEMU's unicorn cannot be
+# trusted with the IT bits between its exceptions). The block's else-instruction must stay
+# skipped: r2 keeps 0xB0. Taken inside the block with the IT state lost, the return
+# would run the last `movne` unconditionally. (Unicorn runs no hook for a skipped
+# instruction: the first hook after the store is the block's third instruction, past a
+# skipped one, which is where an interrupt would be taken.)
+IT_BLOCK = PENDING_TWO.replace(
+    """    ldr r0, =0xE000E200         @ NVIC_ISPR0: both pend with one store
+    str r1, [r0]
+    movs r2, #0xA0              @ main goes on: after both handlers
+    bl log""",
+    """    ldr r0, =0xE000E200
+    movs r1, #1
+    movs r2, #0xB0
+    cmp r1, #1
+    itete eq
+    streq r1, [r0]              @ IRQ0 pends inside the block
+    movne r2, #0xBB             @ skipped (eq)
+    moveq r3, #0                @ runs: the first hook after the store (the interrupt waits)
+    movne r2, #0xBB             @ skipped
+    bl log
+    movs r2, #0xA0
+    bl log""")
+
+
 def _image(tmp_path: Path, source: str) -> Path:
     gcc = require_tool("arm-none-eabi-gcc")
     src, elf = tmp_path / "prog.S", tmp_path / "prog.elf"
@@ -148,6 +174,12 @@ def test_two_pending_at_once_lower_number_first_then_tail_chained_and_cpsie_lets
     assert cpu.scs.nvic.active == [] and not cpu.scs.nvic.pending
 
 
+def test_an_interrupt_pended_inside_an_it_block_is_taken_after_the_block_and_the_block_runs_as_written(tmp_path):
+    cpu, log, starts = _run(_image(tmp_path, IT_BLOCK))
+    assert log[:3] == [0x10, 0xB0, 0xA0]
+    assert len(starts) == 1
+
+
 def test_a_higher_priority_interrupt_pended_in_a_handler_preempts_it_at_once(tmp_path):
     cpu, log, starts = _run(_image(tmp_path, PREEMPTION))
     # IRQ1 runs inside IRQ0's handler, between its store and its next instruction; the
@@ -172,7 +204,8 @@ def test_the_counters_read_natively_are_the_registers_the_manual_describes():
     value = ffi.new("uint32_t *")
 
     def native(address, now):
-        bench.c.cycles = now
+        """The register as the core's load at cycle ``now`` gets it (the bench's clock is c.cycles)."""
+        bench.now = now
         assert lib.hil_scs_read(bench.c, address, value) == 1
         return value[0]
     assert native(0xE000E014, 0) == 99
@@ -181,7 +214,8 @@ def test_the_counters_read_natively_are_the_registers_the_manual_describes():
     bench.advance(100)                             # the wrap: COUNTFLAG
     assert native(0xE000E010, bench.now) >> 16 & 1 == 1
     assert native(0xE000E010, bench.now) >> 16 & 1 == 0
-    assert native(0xE000E018, bench.now + 7) == st.read(0x8, bench.now + 7)
+    # cycle 138: reloaded at 1 and at 101, 37 counts down since: 99 - 37
+    assert native(0xE000E018, bench.now + 7) == st.read(0x8, bench.now) == 62
     assert lib.hil_scs_read(bench.c, 0xE000E01C, value) == 0   # CALIB: the host's model (unmodelled)
     # DWT_CYCCNT counts only with TRCENA and CYCCNTENA (C1.8.7, C1.6.5)
     bench.c.dwt.counting = 0

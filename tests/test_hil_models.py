@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from wmrtrack.hil.cpu import CORE_HZ, Bus, Events, Unmodelled, load_native
+from wmrtrack.hil.cpu import CORE_HZ, NEVER, Bus, Events, Unmodelled, load_native
 from wmrtrack.hil.devices import Ak8975, Encoder, Mpu9150
 from wmrtrack.hil.scs import Nvic, SysTick
 from wmrtrack.hil.stm32f4 import Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
@@ -27,23 +27,37 @@ class Bench:
     """What a peripheral model asks of the core: the time, the events, the NVIC."""
 
     def __init__(self):
-        self.now = 0
+        self.lib = load_native().lib
         self.events = Events()
         self.c = load_native().ffi.new("hil_cpu_t *")
+        self.c.native_at = NEVER
+        self.natives = []
         self.reset_request = None
         self.scs = SimpleNamespace()
         self.scs.nvic = Nvic(self)
         self.bus = Bus()
 
+    @property
+    def now(self) -> int:
+        return self.c.cycles
+
+    @now.setter
+    def now(self, value: int) -> None:
+        self.c.cycles = value
+
     def request_stop(self):
         self.c.stop_next = 1
 
     def advance(self, cycles: int) -> None:
+        """The events up to ``cycles`` from now, the models' and the native ones, in time order."""
         end = self.now + cycles
-        while self.events.next_time() <= end:
-            self.now = self.events.next_time()
+        while min(self.events.next_time(), self.c.native_at) <= end:
+            self.now = min(self.events.next_time(), self.c.native_at)
+            self.lib.hil_native_fire(self.c)
             self.events.fire_due(self.now)
         self.now = end
+        for n in self.natives:
+            n.collect()
 
 
 def w(p, off, value, mask=FULL):

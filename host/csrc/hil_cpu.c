@@ -18,14 +18,41 @@
 uint64_t hil_host_mmio_read(uint32_t machine, uint32_t address, uint32_t size);
 void hil_host_mmio_write(uint32_t machine, uint32_t address, uint32_t size, uint64_t value);
 
+static hil_usart_t *usart_at(hil_cpu_t *c, uint32_t address)
+{
+    uint32_t i;
+    for (i = 0u; i < c->nusarts; ++i) {
+        if (address - c->usart[i].base < 0x400u) {
+            return &c->usart[i];
+        }
+    }
+    return NULL;
+}
+
+/* A byte or halfword access is to the aligned word (the host's rule too: hil/cpu.py). */
+static uint32_t part_of(uint32_t word, uint32_t address, unsigned size)
+{
+    return size >= 4u ? word : (word >> (8u * (address & 3u))) & ((1u << (8u * size)) - 1u);
+}
+
 uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
 {
     const hil_window_t *w = (const hil_window_t *)window;
     uint32_t address = w->base + (uint32_t)offset, value;
+    hil_usart_t *u;
     (void)uc;
-    /* the counters the main loop reads each time it wakes, without the host */
-    if (address >= 0xE0000000u && hil_scs_read(w->cpu, address & ~3u, &value)) {
-        return size >= 4u ? value : (value >> (8u * (address & 3u))) & ((1u << (8u * size)) - 1u);
+    /* the counters the main loop reads each time it wakes, and the USARTs, without the host */
+    if (address >= 0xE0000000u) {
+        if (hil_scs_read(w->cpu, address & ~3u, &value)) {
+            return part_of(value, address, size);
+        }
+    } else if ((u = usart_at(w->cpu, address)) != NULL) {
+        if (!u->clocked) {
+            return 0u;                        /* its clock stopped (RCC): reads 0 */
+        }
+        if (hil_usart_read(w->cpu, u, (address - u->base) & ~3u, &value)) {
+            return part_of(value, address, size);
+        }
     }
     return hil_host_mmio_read(w->machine, address, size);
 }
@@ -33,8 +60,20 @@ uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
 void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, void *window)
 {
     const hil_window_t *w = (const hil_window_t *)window;
+    uint32_t address = w->base + (uint32_t)offset;
+    hil_usart_t *u = address < 0xE0000000u ? usart_at(w->cpu, address) : NULL;
     (void)uc;
-    hil_host_mmio_write(w->machine, w->base + (uint32_t)offset, size, value);
+    if (u != NULL) {
+        uint32_t shift = size >= 4u ? 0u : 8u * (address & 3u);
+        uint32_t mask = size >= 4u ? 0xFFFFFFFFu : ((1u << (8u * size)) - 1u) << shift;
+        if (!u->clocked) {
+            return;                           /* its clock stopped: writes do nothing */
+        }
+        if (hil_usart_write(w->cpu, u, (address - u->base) & ~3u, ((uint32_t)value << shift) & mask, mask)) {
+            return;
+        }
+    }
+    hil_host_mmio_write(w->machine, address, size, value);
 }
 
 static uint16_t halfword_at(const hil_cpu_t *c, uint64_t offset)
@@ -85,7 +124,7 @@ static int take_takeable(hil_cpu_t *c, void *uc, uint32_t address)
         c->attention = 0u;
         return 0;
     }
-    state = hil_interrupt_state(c, uc);
+    state = hil_interrupt_state(c, uc, address);
     if (state < 0) {
         return -1;
     }
@@ -112,11 +151,26 @@ static void stop_before(hil_cpu_t *c, void *uc, uint64_t address, uint32_t why)
     (void)c->api.emu_stop(uc);
 }
 
+/* The instruction at `address` belongs to the IT block running now: after the block's
+ * instructions skipped on the way (a failed condition runs no hook), it is the next one. */
+static int in_it_block(const hil_cpu_t *c, uint32_t address)
+{
+    uint32_t left = c->it_left, next = c->it_next;
+    while (left > 0u && next < address) {
+        next += size_at(c, next);
+        left -= 1u;
+    }
+    return left > 0u && next == address;
+}
+
 void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
 {
     hil_cpu_t *c = (hil_cpu_t *)user;
     uint64_t offset = address - c->code_base;
     (void)size;
+    if (c->cycles >= c->native_at) {
+        hil_native_fire(c);                   /* a byte out or in: may pend an interrupt, taken below */
+    }
     /* a stop asked for here is taken before this instruction executes (unicorn checks
      * for it after every code hook): it runs when the emulation resumes at it */
     if (c->stop_next || c->cycles >= c->deadline) {
@@ -152,8 +206,15 @@ void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *user)
             c->it_left = (mask & 1u) ? 4u : (mask & 2u) ? 3u : (mask & 4u) ? 2u : 1u;
             c->it_next = (uint32_t)address + 2u;
         } else if (op == OPCODE_WFI) {
-            c->stop = HIL_STOP_WFI;          /* unicorn returns right after a WFI */
+            /* asleep until an interrupt, through the native events; woken before the
+             * host's next event, the core goes on after the WFI (not executed by unicorn,
+             * which would return) */
+            uint32_t after = ((uint32_t)address + 2u) | 1u;
             c->next_pc = (uint32_t)address + 2u;
+            if (hil_sleep(c, c->deadline) && c->api.reg_write(uc, c->regs.pc, &after) == 0) {
+                return;
+            }
+            c->stop = HIL_STOP_WFI;          /* unicorn returns right after a WFI */
         } else if (op == OPCODE_CPSIE_I && hil_nvic_candidate(c) != 0u) {
             c->attention = 1u;               /* the waiting interrupt is taken after it */
         }
@@ -241,10 +302,12 @@ int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t ret
     }
     xpsr = frame[7];
     /* B1.5.6: the frame is 8-byte aligned (CCR.STKALIGN, 1 on the Cortex-M4): a stack
-     * pointer at 4 mod 8 gets a padding word, recorded in the stacked xPSR's bit 9 */
+     * pointer at 4 mod 8 gets a padding word, recorded in the stacked xPSR's bit 9. No
+     * exception is taken inside an IT block here, so the stacked IT bits are 0 (the ones
+     * unicorn reads may be stale: hil_interrupt_state) */
     frameptr = (sp - 4u * words) & ~7u;
     frame[6] = return_address;
-    frame[7] = (xpsr & ~XPSR_ALIGNED_BIT) | ((sp & 4u) ? XPSR_ALIGNED_BIT : 0u);
+    frame[7] = (xpsr & ~(XPSR_ALIGNED_BIT | XPSR_IT_MASK)) | ((sp & 4u) ? XPSR_ALIGNED_BIT : 0u);
     if (c->api.mem_write(uc, frameptr, frame, 4u * words) != 0) {
         return -1;
     }
@@ -319,17 +382,18 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
     return sp_control(c, uc, &sp, &control, 1);
 }
 
-int hil_interrupt_state(hil_cpu_t *c, void *uc)
+int hil_interrupt_state(hil_cpu_t *c, void *uc, uint32_t address)
 {
-    int ids[2];
-    uint32_t v[2] = {0u, 0u};
-    void *vals[2];
+    int ids[1];
+    uint32_t primask = 0u;
+    void *vals[1];
     ids[0] = (int)c->primask_reg;
-    ids[1] = c->regs.xpsr;
-    vals[0] = &v[0];
-    vals[1] = &v[1];
-    if (c->api.reg_read_batch(uc, ids, vals, 2) != 0) {
+    vals[0] = &primask;
+    if (c->api.reg_read_batch(uc, ids, vals, 1) != 0) {
         return -1;
     }
-    return (int)((v[0] & 1u) | ((v[1] & XPSR_IT_MASK) ? 2u : 0u));
+    /* inside an IT block: the instruction at `address` is the block's next one. Not from
+     * xPSR: QEMU keeps the IT state at translation time, and the IT bits unicorn reads
+     * are stale between its own exceptions (an interrupt was taken inside a block) */
+    return (int)((primask & 1u) | (in_it_block(c, address) ? 2u : 0u));
 }

@@ -94,6 +94,36 @@ typedef struct {
     uint64_t t0;
 } hil_dwt_t;
 
+/* A USART (RM0090 30.6) in asynchronous mode, with its far end: the registers a run
+ * touches with every byte (SR, DR, CR1) and the byte times are native (hil_usart.c), so
+ * that a byte shifted out, a byte arriving and the interrupts they raise cost no stop;
+ * the host's model (host/wmrtrack/hil/stm32f4.py Usart) writes the configuration (BRR,
+ * CR2, CR3, GTPR, a CR1 the native part refuses) and keeps what this part takes from
+ * the clock tree and the pins up to date (pclk_hz, clocked, routed). */
+enum { HIL_USARTS = 2, HIL_USART_RX_RING = 65536, HIL_USART_TX_OUT = 4096 };
+
+typedef struct {
+    uint32_t base, irq;
+    uint32_t sr, dr_rx, brr, cr1, cr2, cr3, gtpr;
+    int32_t tdr;            /* the data register's byte waiting for the shift register, or -1 */
+    int32_t shifting;       /* the byte in the shift register, or -1 */
+    uint32_t sr_read_with;  /* SR as last read (SR then DR clears ORE; SR then a DR write, TC) */
+    uint64_t tx_at;         /* the shifting byte is out at this cycle (UINT64_MAX: none) */
+    uint64_t rx_at;         /* the next byte from the far end arrives at this cycle */
+    double pclk_hz;         /* the bus clock (RCC) */
+    double line_baud;       /* the far end's rate */
+    uint32_t clocked;       /* RCC's enable bit: 0 reads 0 and ignores writes */
+    uint32_t routed;        /* its pins on the USART's alternate function */
+    uint32_t garbled;       /* bytes sent at a rate the far end does not understand */
+    uint32_t overruns;      /* bytes lost to overruns */
+    uint32_t overrun_events;/* times ORE was set */
+    uint32_t tx_lost;       /* bytes tx_out had no room for: a fault of this model, refused by the host */
+    uint32_t rx_head, rx_tail;
+    uint32_t tx_len;
+    uint8_t rx_ring[65536]; /* from the far end, not arrived yet */
+    uint8_t tx_out[4096];   /* sent to the far end, not collected by the host yet */
+} hil_usart_t;
+
 /* Why the last emu_start returned (besides an error unicorn raised). */
 enum {
     HIL_STOP_NONE = 0,      /* nothing asked for a stop (unicorn's own return) */
@@ -141,6 +171,9 @@ typedef struct {
     hil_nvic_t nvic;
     hil_systick_t systick;
     hil_dwt_t dwt;
+    uint64_t native_at;     /* the next event of a native peripheral (UINT64_MAX: none) */
+    uint32_t nusarts;
+    hil_usart_t usart[2];
 } hil_cpu_t;
 
 /* The hooks, registered by the host with uc_hook_add and `cpu` as their user data. */
@@ -168,9 +201,10 @@ void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, vo
  * caller escalates). */
 int hil_exception_enter(hil_cpu_t *cpu, void *uc, uint32_t exception, uint32_t return_address);
 
-/* PRIMASK (bit 0) and whether the core is inside an IT block (bit 1): what decides
- * whether a pending interrupt is taken now, in one call. -1 on a unicorn error. */
-int hil_interrupt_state(hil_cpu_t *cpu, void *uc);
+/* PRIMASK (bit 0) and whether the instruction at `address` is inside an IT block (bit
+ * 1, from the instruction clock's own tracking): what decides whether a pending
+ * interrupt is taken before it. -1 on a unicorn error. */
+int hil_interrupt_state(hil_cpu_t *cpu, void *uc, uint32_t address);
 
 /* ---- the NVIC (hil_scs.c) ----
  * The pending exception that would preempt now, PRIMASK aside (B1.5.4: the highest
@@ -195,6 +229,29 @@ uint64_t hil_systick_next_wrap(const hil_cpu_t *cpu, uint64_t now);
 uint32_t hil_dwt_cyccnt(const hil_cpu_t *cpu, uint64_t now);
 /* The registers the core reads natively: 1 with *value set, or 0 (the host's model). */
 int hil_scs_read(hil_cpu_t *cpu, uint32_t address, uint32_t *value);
+
+/* ---- the USARTs and the native events (hil_usart.c) ---- */
+void hil_usart_reset(hil_cpu_t *cpu, hil_usart_t *u);
+double hil_usart_baud(const hil_usart_t *u);
+/* core cycles a frame takes: start bit, 8 or 9 data bits, 1 or 2 stop bits */
+uint64_t hil_usart_byte_cycles(const hil_usart_t *u);
+/* the far end understands it: its pins routed and its rate within 2.5 % of the line's */
+int hil_usart_legible(const hil_usart_t *u);
+/* A register at `offset`: 1 with *value (a read) or done (a write), 0 when it is the
+ * host model's (the configuration, an unmodelled register). */
+int hil_usart_read(hil_cpu_t *cpu, hil_usart_t *u, uint32_t offset, uint32_t *value);
+int hil_usart_write(hil_cpu_t *cpu, hil_usart_t *u, uint32_t offset, uint32_t value, uint32_t mask);
+/* Bytes from the far end, arriving a byte time apart from now: how many the ring took. */
+uint32_t hil_usart_receive(hil_cpu_t *cpu, hil_usart_t *u, const uint8_t *data, uint32_t n);
+uint32_t hil_usart_rx_waiting(const hil_usart_t *u);
+/* The next native event recomputed (after the host changed a USART's timing). */
+void hil_native_reschedule(hil_cpu_t *cpu);
+/* Every native event due at cpu->cycles, in time order. */
+void hil_native_fire(hil_cpu_t *cpu);
+/* A core asleep (WFI) until an exception is pending and enabled (1: woken, at the cycle
+ * of the event that pended it) or `until` (0: the host's next event comes first);
+ * native events on the way fire. */
+int hil_sleep(hil_cpu_t *cpu, uint64_t until);
 
 /* Return from the active exception with EXC_RETURN `exc_return` (unstack, restore
  * xPSR, CONTROL.FPCA and SP): 0, or -1 (unsupported EXC_RETURN, or a unicorn error). */

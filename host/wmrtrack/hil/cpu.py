@@ -38,6 +38,7 @@ from typing import Callable
 
 
 CORE_HZ = 168_000_000
+NEVER = (1 << 64) - 1                  # a native event that never comes (UINT64_MAX)
 FLASH_BASE, FLASH_SIZE = 0x0800_0000, 1 << 20
 SRAM_BASE, SRAM_SIZE = 0x2000_0000, 128 << 10
 CCM_BASE, CCM_SIZE = 0x1000_0000, 64 << 10
@@ -216,6 +217,11 @@ class Peripheral:
     def reset(self) -> None:
         """Back to the reset values (a system or watchdog reset)."""
 
+    def configures(self, offset: int) -> bool:
+        """A write here changes what a native peripheral takes from this block (the clock
+        tree, a pin's function): the machine refreshes them after it."""
+        return False
+
 
 class Unmodelled(Exception):
     """Raised by a model for a register it does not cover."""
@@ -281,6 +287,8 @@ class Cpu:
         weakref.finalize(self, _machines.pop, self.number, None)
         self._windows = ffi.new("hil_window_t[]", len(MMIO_WINDOWS))
         self.c = c = ffi.new("hil_cpu_t *")
+        c.native_at = NEVER
+        self.natives: list = []                     # the models with a native part (the USARTs)
         read_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_read)))
         write_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_write)))
         for i, (base, size) in enumerate(MMIO_WINDOWS):
@@ -404,6 +412,8 @@ class Cpu:
         self.scs.reset()
         if self.bus.rcc is not None:
             self.bus.rcc.csr |= csr_flags
+        for n in self.natives:
+            n.refresh()
         self._reset_core()
 
     # ---- MMIO ---------------------------------------------------------------------------
@@ -447,11 +457,15 @@ class Cpu:
             shift = 8 * (address & 3)
             mask = ((1 << (8 * size)) - 1) << shift
             value = (value << shift) & mask
+        offset = (address & ~3) - p.base
         try:
-            p.write((address & ~3) - p.base, value, mask)
+            p.write(offset, value, mask)
         except Unmodelled as exc:
             self._stop_machine(f"write of {value:#x} to {p.name} at {address:#010x} (offset {exc.offset:#x}): "
                                f"{exc.why} ({self.where()})")
+        if p.configures(offset):
+            for n in self.natives:
+                n.refresh()
 
     def _stop_machine(self, why: str) -> None:
         if self.stopped is None:
@@ -484,6 +498,13 @@ class Cpu:
         lands, inside a model's MMIO callback (most of a run's Python time), the binding's
         guard would stop the emulator from inside the callback, which re-executes
         instructions (hil_cpu.h, stop_next), and leave the machine in no state to go on."""
+        try:
+            self._run_interruptible(until)
+        finally:
+            for n in self.natives:                   # what the USARTs sent, to their far ends
+                n.collect()
+
+    def _run_interruptible(self, until: int) -> None:
         if threading.current_thread() is not threading.main_thread() \
                 or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
             self._run(until)
@@ -507,12 +528,13 @@ class Cpu:
 
     def _run(self, until: int) -> None:
         c, lib = self.c, self.native.lib
-        events = self.events
+        events, natives = self.events, self.natives
         while True:
             if self._interrupted:
                 return
             if self.stopped is not None:
                 raise MachineStop(self.stopped)
+            lib.hil_native_fire(c)
             events.fire_due(c.cycles)
             if self.reset_request is not None:
                 flags, self.reset_request = self.reset_request, None
@@ -521,7 +543,7 @@ class Cpu:
             if c.cycles >= until:
                 return
             exc = lib.hil_nvic_candidate(c)
-            state = lib.hil_interrupt_state(c, self._uch) if exc else 0
+            state = lib.hil_interrupt_state(c, self._uch, c.next_pc) if exc else 0
             if exc and (exc in (NMI, HARDFAULT) or not state & 1):
                 if not self.sleeping and state & 2:
                     # inside an IT block: one more instruction, then look again
@@ -532,12 +554,18 @@ class Cpu:
                 continue
             nxt = min(events.next_time(), until)
             if self.sleeping:
-                if exc:                      # pending and enabled: WFI wakes, PRIMASK or not
+                # through the native events (a byte may wake the core) to the next of the host's
+                woken = exc or lib.hil_sleep(c, nxt)   # pending and enabled: WFI wakes, PRIMASK or not
+                for n in natives:
+                    n.collect()
+                if woken:
                     self.sleeping = False
                     continue
                 c.cycles = max(c.cycles, nxt)
                 continue
             self._execute(c.next_pc, nxt)
+            for n in natives:
+                n.collect()
             stop = c.stop
             if stop == lib.HIL_STOP_WFI:
                 self.sleeping = True

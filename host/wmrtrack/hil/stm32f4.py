@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Callable
 
-from .cpu import CORE_HZ, Peripheral, Unmodelled
+from .cpu import CORE_HZ, Peripheral, Unmodelled, load_native
 
 
 def _merge(old: int, value: int, mask: int, writable: int = 0xFFFFFFFF) -> int:
@@ -120,6 +120,9 @@ class Rcc(Peripheral):
         """Core cycles (the HIL's time base) per cycle of a clock at ``hz``."""
         return CORE_HZ / hz if hz > 0 else float("inf")
 
+    def configures(self, offset: int) -> bool:
+        return True                                        # clocks and enables: the native USARTs'
+
     # -- registers
     def read(self, off: int) -> int:
         if off == 0x00:
@@ -209,6 +212,9 @@ class Gpio(Peripheral):
         self.odr = 0
         self.afr = 0                                        # AFRH:AFRL as one 64-bit value
         self.lckr = 0
+
+    def configures(self, offset: int) -> bool:
+        return offset in (0x00, 0x20, 0x24)                # MODER, AFRL, AFRH: a USART's pins
 
     def mode(self, pin: int) -> int:
         return self.moder >> (2 * pin) & 3                  # 0 input, 1 output, 2 alternate, 3 analog
@@ -495,162 +501,146 @@ class Usart(Peripheral):
     interrupts on ``irq``, bytes at the baud rate BRR and the bus clock give. The far end
     is ``tx_sink(bytes)`` and ``receive(bytes)``, at ``line_baud``: a USART set to
     another rate (off by more than 2.5 %) exchanges nothing legible, and what it sends
-    is counted in ``garbled``."""
+    is counted in ``garbled``.
+
+    The registers a byte touches (SR, DR, CR1) and the byte times are native
+    (host/csrc/hil_usart.c: a byte and its interrupt cost no stop of the core); this
+    model writes the configuration and refuses what is not modelled, and keeps the
+    native part's view of the clock tree and the pins current (:meth:`refresh`, on every
+    write to RCC or to a GPIO's mode or alternate function). What the USART sends is
+    collected by :meth:`collect` (the run loop does, after every stop)."""
 
     SR_PE, SR_FE, SR_NF, SR_ORE, SR_IDLE, SR_RXNE, SR_TC, SR_TXE = (1 << b for b in range(8))
 
     def __init__(self, cpu, rcc: Rcc, number: int, base: int, apb: int, clock_bit, irq: int, line_baud: int):
+        native = load_native()
+        self.lib, self.ffi = native.lib, native.ffi
         self.cpu, self.rcc = cpu, rcc
         self.name, self.base, self.apb, self.clock, self.irq = f"USART{number}", base, apb, clock_bit, irq
         self.line_baud = line_baud
+        c = cpu.c
+        if c.nusarts >= self.lib.HIL_USARTS:
+            raise ValueError(f"{self.name}: the native part has room for {self.lib.HIL_USARTS} USARTs")
+        self.u = self.ffi.addressof(c.usart, c.nusarts)
+        c.nusarts += 1
+        self.u.base, self.u.irq, self.u.line_baud = base, irq, float(line_baud)
         self.tx_sink: Callable[[bytes], None] = lambda data: None
-        self.rx_queue: deque[int] = deque()
-        self.pins_routed: Callable[[], bool] = lambda: True
-        self.garbled = 0
-        self.overruns = 0                       # bytes lost to overruns
-        self.overrun_events = 0                 # times ORE was set (what software can count)
+        self._backlog = bytearray()               # from the far end, beyond the native ring
+        self._pins_routed: Callable[[], bool] = lambda: True
+        cpu.natives.append(self)
         self.reset()
 
     def reset(self) -> None:
-        self.sr = self.SR_TXE | self.SR_TC
-        self.dr_rx = 0
-        self.brr = self.cr1 = self.cr2 = self.cr3 = self.gtpr = 0
-        self.tdr: int | None = None
-        self.shifting: int | None = None
-        self._tx_event = self._rx_event = None
-        self._sr_read_with = 0
-        self.rx_queue.clear()
+        self.lib.hil_usart_reset(self.cpu.c, self.u)
+        self._backlog.clear()
+        self.refresh()
+
+    # -- what the native part takes from the rest of the machine
+    @property
+    def pins_routed(self) -> Callable[[], bool]:
+        return self._pins_routed
+
+    @pins_routed.setter
+    def pins_routed(self, fn: Callable[[], bool]) -> None:
+        self._pins_routed = fn
+        self.refresh()
+
+    def refresh(self) -> None:
+        """The bus clock, the clock enable and the pins' routing, as the models have them now."""
+        u = self.u
+        u.pclk_hz = self.rcc.pclk_hz(self.apb)
+        u.clocked = 1 if self.rcc.enabled(*self.clock) else 0
+        u.routed = 1 if self._pins_routed() else 0
+        self.lib.hil_native_reschedule(self.cpu.c)
+
+    def collect(self) -> None:
+        """Hand what was sent to the far end, and give the receiver what waits beyond its ring."""
+        u = self.u
+        if u.tx_len:
+            data = bytes(self.ffi.buffer(u.tx_out, u.tx_len))
+            u.tx_len = 0
+            self.tx_sink(data)
+        if u.tx_lost:
+            raise RuntimeError(f"{self.name}: {u.tx_lost} bytes sent found no room in the native buffer "
+                               f"(the HIL's fault, not the image's)")
+        if self._backlog:
+            self._take(self._backlog)
+
+    # -- the state, for the machine and the tests
+    @property
+    def sr(self) -> int:
+        return self.u.sr
+
+    @property
+    def cr1(self) -> int:
+        return self.u.cr1
+
+    @property
+    def brr(self) -> int:
+        return self.u.brr
+
+    @property
+    def garbled(self) -> int:
+        return self.u.garbled
+
+    @property
+    def overruns(self) -> int:
+        return self.u.overruns
+
+    @property
+    def overrun_events(self) -> int:
+        return self.u.overrun_events
 
     # -- timing
     def baud(self) -> float:
-        if not self.brr:
-            return 0.0
-        over8 = self.cr1 >> 15 & 1
-        div = self.brr if not over8 else ((self.brr & ~0xF) | ((self.brr & 7) << 1))
-        return self.rcc.pclk_hz(self.apb) * (2 if over8 else 1) / div
+        return self.lib.hil_usart_baud(self.u)
 
     def byte_cycles(self) -> int:
-        bits = 1 + (9 if self.cr1 >> 12 & 1 else 8) + (2 if (self.cr2 >> 12 & 3) == 2 else 1)
-        b = self.baud()
-        return max(1, int(round(bits * CORE_HZ / b))) if b > 0 else 1 << 40
+        return self.lib.hil_usart_byte_cycles(self.u)
 
     def legible(self) -> bool:
         """The far end understands this USART: its pins routed and its baud within 2.5 %."""
-        b = self.baud()
-        return b > 0 and abs(b - self.line_baud) <= 0.025 * self.line_baud and self.pins_routed()
-
-    def _update_irq(self) -> None:
-        sr, cr1 = self.sr, self.cr1
-        line = ((sr & self.SR_TXE and cr1 & (1 << 7)) or (sr & self.SR_TC and cr1 & (1 << 6))
-                or (sr & (self.SR_RXNE | self.SR_ORE) and cr1 & (1 << 5)))
-        self.cpu.scs.nvic.set_level(self.irq, bool(line))
-
-    # -- transmitting
-    def _start_shift(self, byte: int, now: int) -> None:
-        self.shifting = byte
-        self._tx_event = self.cpu.events.at(now + self.byte_cycles(), self._shifted)
-
-    def _shifted(self, now: int) -> None:
-        byte, self.shifting = self.shifting, None
-        if self.legible():
-            self.tx_sink(bytes([byte]))
-        else:
-            self.garbled += 1
-        if self.tdr is not None:
-            nxt, self.tdr = self.tdr, None
-            self.sr |= self.SR_TXE
-            self._start_shift(nxt, now)
-        else:
-            self.sr |= self.SR_TC
-        self._update_irq()
+        return bool(self.lib.hil_usart_legible(self.u))
 
     # -- receiving
     def receive(self, data: bytes) -> None:
         """Bytes from the far end, arriving one byte time apart from now on."""
-        self.rx_queue.extend(data)
-        if self._rx_event is None and self.rx_queue:
-            self._rx_event = self.cpu.events.at(self.cpu.now + self.byte_cycles(), self._arrive)
+        if self._backlog:
+            self._backlog += data
+        else:
+            self._take(bytearray(data))
 
-    def _arrive(self, now: int) -> None:
-        self._rx_event = None
-        if not self.rx_queue:
-            return
-        byte = self.rx_queue.popleft()
-        if self.cr1 & (1 << 13) and self.cr1 & (1 << 2) and self.legible():
-            if self.sr & self.SR_RXNE:
-                if not self.sr & self.SR_ORE:
-                    self.overrun_events += 1
-                self.sr |= self.SR_ORE                      # the shift register's byte is lost
-                self.overruns += 1
-            else:
-                self.dr_rx = byte
-                self.sr |= self.SR_RXNE
-            self._update_irq()
-        if self.rx_queue:
-            self._rx_event = self.cpu.events.at(now + self.byte_cycles(), self._arrive)
+    def _take(self, data: bytearray) -> None:
+        n = self.lib.hil_usart_receive(self.cpu.c, self.u, bytes(data), len(data))
+        self._backlog = bytearray(data[n:])
 
     # -- registers
     def read(self, off: int) -> int:
-        if off == 0x00:
-            self._sr_read_with = self.sr
-            return self.sr
-        if off == 0x04:
-            v = self.dr_rx
-            self.sr &= ~self.SR_RXNE
-            if self._sr_read_with & self.SR_ORE:            # SR then DR clears ORE (and NF, FE, PE)
-                self.sr &= ~(self.SR_ORE | self.SR_NF | self.SR_FE | self.SR_PE)
-            self._sr_read_with = 0
-            self._update_irq()
-            return v
-        if off == 0x08:
-            return self.brr
-        if off == 0x0C:
-            return self.cr1
-        if off == 0x10:
-            return self.cr2
-        if off == 0x14:
-            return self.cr3
-        if off == 0x18:
-            return self.gtpr
+        value = self.ffi.new("uint32_t *")
+        if self.lib.hil_usart_read(self.cpu.c, self.u, off, value):
+            return value[0]
         raise Unmodelled(off, f"this {self.name} register is not modelled")
 
     def write(self, off: int, value: int, mask: int) -> None:
-        now = self.cpu.now
-        if off == 0x00:
-            self.sr &= value | ~(mask & (self.SR_TC | self.SR_RXNE | (1 << 8) | (1 << 9)))   # rc_w0 bits
-            self._update_irq()
-        elif off == 0x04:
-            byte = value & 0x1FF
-            if self._sr_read_with & self.SR_TC:
-                self.sr &= ~self.SR_TC                      # SR read then DR write clears TC
-            self._sr_read_with = 0
-            if self.cr1 & (1 << 13) and self.cr1 & (1 << 3):
-                if self.shifting is None:
-                    self.sr &= ~self.SR_TC
-                    self._start_shift(byte & 0xFF, now)     # straight into the shift register: TXE stays set
-                elif self.tdr is None:
-                    self.tdr = byte & 0xFF
-                    self.sr &= ~self.SR_TXE
-                # (a write while TXE is clear overwrites nothing on the chip: the byte is lost)
-            self._update_irq()
-        elif off == 0x08:
-            self.brr = _merge(self.brr, value, mask, 0xFFFF)
+        u = self.u
+        if self.lib.hil_usart_write(self.cpu.c, u, off, value & 0xFFFFFFFF, mask):
+            return
+        if off == 0x08:
+            u.brr = _merge(u.brr, value, mask, 0xFFFF)
         elif off == 0x0C:
-            cr1 = _merge(self.cr1, value, mask, 0xBFFF)
-            if cr1 & (1 << 10):
-                raise Unmodelled(off, f"{self.name}: parity is not modelled")
-            self.cr1 = cr1
-            self._update_irq()
+            raise Unmodelled(off, f"{self.name}: parity is not modelled")
         elif off == 0x10:
-            self.cr2 = _merge(self.cr2, value, mask)
-            if self.cr2 & (1 << 11):
+            cr2 = _merge(u.cr2, value, mask)
+            if cr2 & (1 << 11):
                 raise Unmodelled(off, f"{self.name}: synchronous mode is not modelled")
+            u.cr2 = cr2
         elif off == 0x14:
-            self.cr3 = _merge(self.cr3, value, mask)
-            if self.cr3 & 0xC0:
+            cr3 = _merge(u.cr3, value, mask)
+            if cr3 & 0xC0:
                 raise Unmodelled(off, f"{self.name}: DMA is not modelled")
+            u.cr3 = cr3
         elif off == 0x18:
-            self.gtpr = _merge(self.gtpr, value, mask)
+            u.gtpr = _merge(u.gtpr, value, mask)
         else:
             raise Unmodelled(off, f"this {self.name} register is not modelled")
 
