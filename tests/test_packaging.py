@@ -36,7 +36,7 @@ MUST_SHIP = ("LICENSE", "README.md", "Makefile", "setup.py", "pyproject.toml", "
              "firmware/boards/stm32f407/board.mk", "firmware/boards/stm32f407/board_pins.h",
              "firmware/boards/family/stm32f4/family.mk",
              "firmware/boards/family/stm32f4/stm32f407.ld", "firmware/proto/wmr_wire.c",
-             "host/csrc/wmr_plant.c", "host/csrc/hil_cpu.c",
+             "host/csrc/wmr_plant.c", "host/csrc/hil_cpu.c", "host/csrc/hil_scs.c", "host/csrc/hil_usart.c",
              "firmware/boards/hil-coverage.toml", "host/wmrtrack/scenarios/paper.toml")
 BUILD_OUTPUTS = (".o", ".so", ".elf", ".bin", ".hex", ".map", ".su", ".pyc")
 

@@ -139,6 +139,7 @@ def test_the_c_plant_compiles_warning_free_with_strict_flags(tmp_path):
     finally:
         sys.path.pop(0)
     for name, ext in build_host.EXTENSIONS.items():        # the plant, and the HIL's native part
-        p = subprocess.run(["gcc", *build_host.STRICT_FLAGS, *build_host.FLAGS, "-c", str(ext.sources[0]),
-                            "-o", str(tmp_path / f"{name}.o")], capture_output=True, text=True)
-        assert p.returncode == 0, f"{name}: {p.stderr}"
+        for source in ext.sources:                          # every source of each
+            p = subprocess.run(["gcc", *build_host.STRICT_FLAGS, *build_host.FLAGS, "-c", str(source),
+                                "-o", str(tmp_path / f"{name}-{source.stem}.o")], capture_output=True, text=True)
+            assert p.returncode == 0, f"{name} {source.name}: {p.stderr}"
