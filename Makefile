@@ -123,7 +123,7 @@ screenshot: $(STAMP)
 	$(WMR) view udp://127.0.0.1:9871 --snapshot docs/img/live-view.png --count 1990 --timeout 120 & \
 	  sleep 3; $(WMR) sim --scenario field --duration 20 --model c --live udp://127.0.0.1:9871 --quiet; wait
 
-bench: $(STAMP)
+bench: $(STAMP) arm-toolchain arm-libc
 	$(WMR) bench
 
 # dcl-bl's boundary layers from a sweep over a grid (tools/choose_phi.py; a few minutes)

@@ -54,6 +54,7 @@ uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
             return part_of(value, address, size);
         }
     }
+    w->cpu->host_accesses += 1u;
     return hil_host_mmio_read(w->machine, address, size);
 }
 
@@ -73,6 +74,7 @@ void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, vo
             return;
         }
     }
+    w->cpu->host_accesses += 1u;
     hil_host_mmio_write(w->machine, address, size, value);
 }
 

@@ -148,6 +148,7 @@ typedef struct {
     uint32_t vtor;          /* SCB VTOR: where exception entry reads the vector */
     uint32_t primask_reg;   /* unicorn's number for PRIMASK */
     uint32_t entries;       /* exceptions taken inside the emulation (counted, for the tests) */
+    uint64_t host_accesses; /* MMIO accesses that reached the host's models (`wmrtrack bench`) */
     uint32_t stop;          /* HIL_STOP_* of the last stop */
     uint32_t stop_next;     /* stop before the next instruction. An MMIO callback must ask
                                for its stop here, never with uc_emu_stop: stopped inside an

@@ -9,7 +9,12 @@ a timed test). All on the paper scenario's recorded measurements:
 - Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics) over the
   machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
   paper scenario shortened to 1 s, chunks of at most 1000 robots; the C core's rows on
-  the numpy plant and on the C plant, in the same run.
+  the numpy plant and on the C plant, in the same run;
+- the virtual HIL: the image `make firmware` builds in sensors mode on `field` (10 s of
+  the machine), its real-time factor against the wall clock, with the process's CPU
+  time beside it (a wall clock far above the CPU time says the machine was busy), and
+  the engine's own counts a period: instructions, starts of the emulator, register
+  accesses that reached the Python models.
 """
 
 from __future__ import annotations
@@ -105,6 +110,23 @@ def monte_carlo(sizes=(1, 100, 10_000), models=(("f32", "numpy"), ("c", "numpy")
     return rows
 
 
+def hil(duration: float = 10.0) -> dict:
+    """One `field` run on the virtual HIL: the figures `main` prints."""
+    from .boards.pil import build_image
+    from .hil.session import run_hil
+    from .scenario import with_duration
+    sc = with_duration(load_scenario("field"), duration)
+    image = build_image()
+    wall, cpu = time.monotonic(), time.process_time()
+    r = run_hil(sc, image)
+    wall, cpu = time.monotonic() - wall, time.process_time() - cpu
+    m = r.machine
+    periods = m.cpu.seconds() / sc.controller.Ts
+    return {"ok": r.ok, "machine_s": m.cpu.seconds(), "wall_s": wall, "cpu_s": cpu,
+            "instructions": m.cpu.c.instructions / periods, "starts": m.cpu.starts / periods,
+            "host_accesses": m.cpu.c.host_accesses / periods, "period_instructions": (r.period_cost or (0, 0))[0]}
+
+
 def main(steps: int = 2000, batch: int = 1000) -> int:
     sc = load_scenario("paper")
     batch_steps = max(50, steps // 10)
@@ -141,4 +163,12 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     for model, plant, n, rs, seconds in monte_carlo():
         label = ("MIL f32, batch golden model" if model == "f32" else "SIL C core, wmr_step_many") + f", {plant} plant"
         print(f"{label:40s} {n:6d} {rs / seconds:14.0f} {seconds:14.2f}")
+    h = hil()
+    print(f"\nvirtual HIL (the image in sensors mode, field, {h['machine_s']:.1f} s of the machine, "
+          f"{'bit-exact' if h['ok'] else 'NOT bit-exact'}):")
+    print(f"  real-time factor {h['machine_s'] / h['wall_s']:.1f} x: {h['wall_s']:.2f} s wall clock, "
+          f"{h['cpu_s']:.2f} s CPU time (the run, start-up excluded)")
+    print(f"  a period: {h['instructions']:.0f} instructions on average ({h['period_instructions']} the median "
+          f"in steady state), {h['starts']:.1f} starts of the emulator, {h['host_accesses']:.0f} register "
+          f"accesses reaching the Python models")
     return 0

@@ -348,6 +348,7 @@ class Cpu:
         self._emu_start = uclib.uc_emu_start
         c.primask_reg = A.UC_ARM_REG_PRIMASK
         self.running = False
+        self.starts = 0                              # starts of the emulator (`wmrtrack bench`)
         self.events = Events()
         self.sleeping = False
         self.stopped: str | None = None            # why the machine stopped for good (MachineStop text)
@@ -579,6 +580,7 @@ class Cpu:
         c = self.c
         c.deadline = deadline
         c.stop = 0
+        self.starts += 1
         self.running = True
         # unicorn's own uc_emu_start, without the binding's wrapper (a stop per event makes
         # this the hottest call of a run); what the wrapper does after it, done here: a
