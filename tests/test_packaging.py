@@ -57,7 +57,13 @@ def installed(tmp_path_factory):
         members = [m.name.split("/", 1)[1] for m in tar.getmembers() if "/" in m.name]
         tar.extractall(tmp / "src", filter="data")
     (unpacked,) = (tmp / "src").iterdir()
-    _run([sys.executable, "-m", "build", "--wheel", "-o", tmp / "dist", unpacked], timeout=900)
+    _run([sys.executable, "-m", "build", "--wheel", "-o", tmp / "built", unpacked], timeout=900)
+    (built,) = (tmp / "built").glob("wmrtrack-*.whl")
+    # the platform tag PyPI takes: auditwheel checks the extensions' libraries and symbol
+    # versions and retags (a linux_x86_64 wheel is refused by PyPI)
+    # (patchelf, from PyPI, is installed beside this Python, which may not be on PATH)
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    _run([sys.executable, "-m", "auditwheel", "repair", "-w", tmp / "dist", built], timeout=300, env=env)
     (wheel,) = (tmp / "dist").glob("wmrtrack-*.whl")
     _run([sys.executable, "-m", "venv", tmp / "venv"])
     _run([tmp / "venv" / "bin" / "python", "-m", "pip", "install", "--quiet", wheel], timeout=900)
@@ -73,18 +79,49 @@ def test_the_sdist_holds_the_sources_of_the_extensions_and_the_firmware(installe
     assert not any(m.startswith((".venv/", "build/", "out/")) for m in members)
 
 
-def test_the_wheel_is_tagged_abi3_like_its_extensions(installed):
+def test_the_wheel_is_tagged_abi3_like_its_extensions_and_manylinux_as_pypi_requires(installed):
+    import platform
+    import re
     import zipfile
     _, wheel, _, _ = installed
-    name, version, python_tag, abi_tag, _platform = wheel.stem.split("-")
+    name, version, python_tag, abi_tag, platform_tag = wheel.stem.split("-")
     assert (name, version) == ("wmrtrack", wmrtrack.__version__)
     assert (python_tag, abi_tag) == ("cp311", "abi3")
+    # PEP 600: manylinux_<glibc major>_<minor>_<arch>, the glibc the extensions' symbols need
+    assert re.fullmatch(rf"manylinux_2_\d+_{platform.machine()}", platform_tag), platform_tag
+    p = _run([sys.executable, "-m", "auditwheel", "show", wheel])
+    assert f'"{platform_tag}"' in p.stdout, p.stdout
     names = zipfile.ZipFile(wheel).namelist()
     extensions = sorted(n for n in names if n.endswith(".so"))
     assert extensions == ["wmrtrack/_hil.abi3.so", "wmrtrack/_plant.abi3.so", "wmrtrack/_wmr.abi3.so"]
     assert f"wmrtrack-{version}.dist-info/licenses/LICENSE" in names
     meta = zipfile.ZipFile(wheel).read(f"wmrtrack-{version}.dist-info/METADATA").decode()
     assert "License-Expression: MIT" in meta and "Project-URL: Paper, https://doi.org/" in meta
+    # one top-level package: the C sources are the sdist's, not an importable `csrc`
+    assert zipfile.ZipFile(wheel).read(f"wmrtrack-{version}.dist-info/top_level.txt").decode().split() == ["wmrtrack"]
+    assert not [n for n in names if not n.startswith(("wmrtrack/", f"wmrtrack-{version}.dist-info/"))]
+
+
+def test_the_metadata_says_what_pypi_shows_and_the_python_it_needs(installed):
+    import tomllib
+    import zipfile
+    _, wheel, exe, tmp = installed
+    meta = zipfile.ZipFile(wheel).read(f"wmrtrack-{wmrtrack.__version__}.dist-info/METADATA").decode()
+    fields = [line.split(": ", 1) for line in meta.split("\n\n", 1)[0].splitlines() if ": " in line]
+    classifiers = {v for k, v in fields if k == "Classifier"}
+    for c in ("Topic :: Scientific/Engineering :: Robotics", "Topic :: Software Development :: Embedded Systems",
+              "Programming Language :: Python :: 3.11", "Topic :: Scientific/Engineering"):
+        assert c in classifiers, c
+    assert dict(fields)["Author"] and "robotics" in dict(fields)["Keywords"]
+    # Requires-Python is the project's (3.11: the package's modules use its tomllib), and
+    # the Python the installed package runs under here satisfies it
+    from packaging.specifiers import SpecifierSet
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert dict(fields)["Requires-Python"] == project["requires-python"] == ">=3.11"
+    p = _run([tmp / "venv" / "bin" / "python", "-c", "import platform; print(platform.python_version())"])
+    assert p.stdout.strip() in SpecifierSet(project["requires-python"])
+    p = subprocess.run([tmp / "venv" / "bin" / "python", "-c", "import csrc"], capture_output=True, text=True)
+    assert p.returncode != 0 and "No module named 'csrc'" in p.stderr
 
 
 def test_the_installed_package_runs_a_scenario_as_the_checkout_does(installed):
