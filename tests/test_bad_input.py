@@ -136,7 +136,7 @@ def _capture_bytes(meta: bytes) -> bytes:
 def test_export_of_a_bad_capture_is_one_line(tmp_path, data, words):
     cap = tmp_path / "c.cap"
     cap.write_bytes(data)
-    p = subprocess.run([str(WMRTRACK), "export", str(cap), "--csv", str(tmp_path / "o.csv")], capture_output=True,
+    p = subprocess.run([str(WMRTRACK), "export", str(cap), "--out", str(tmp_path / "o.csv")], capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
@@ -154,7 +154,7 @@ def test_export_of_a_truncated_capture_says_so(tmp_path):
         for f in codec.Splitter().feed(board_stream(load_scenario("paper"), steps=20))[0]:
             w.write(0, f)
     cap.write_bytes(cap.read_bytes()[:-7])
-    p = subprocess.run([str(WMRTRACK), "export", str(cap), "--csv", str(tmp_path / "o.csv")], capture_output=True,
+    p = subprocess.run([str(WMRTRACK), "export", str(cap), "--out", str(tmp_path / "o.csv")], capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert "truncated" in p.stderr and (tmp_path / "o.csv").exists()

@@ -214,3 +214,65 @@ def test_progress_bars_show_on_a_terminal_only(tmp_path):
     os.close(primary)
     assert proc.returncode == 0
     assert b"sim paper" in seen and b"100/100" in seen, seen[-300:]
+
+
+# ---- one grammar across the subcommands (issue 32 §4) -------------------------------------------------------
+
+def test_a_typo_in_a_subcommands_option_is_told_by_that_subcommand_with_the_closest_option():
+    for args in (("sim", "--scenario", "paper", "--durration", "5"), ("sim", "--durration", "5")):
+        p = wmr(*args, check=False)
+        assert p.returncode == 2
+        assert p.stderr.startswith("usage: wmrtrack sim "), p.stderr          # the subcommand's usage
+        assert "unrecognized option --durration (did you mean --duration?)" in p.stderr, p.stderr
+    p = wmr("simm", check=False)
+    assert p.returncode == 2 and "did you mean sim?" in p.stderr
+    p = wmr("sim", "--scenario", "paper", "--controller", "dcll", check=False)
+    assert p.returncode == 2 and "unknown controller 'dcll' (did you mean dcl?)" in p.stderr
+
+
+def test_controller_is_one_or_a_list_everywhere_and_sweeps_old_spelling_is_an_alias():
+    from wmrtrack.cli import build_parser
+    ap = build_parser()
+    new = ap.parse_args(["sweep", "--scenario", "paper", "--runs", "2", "--controller", "dcl,kin-pi"])
+    old = ap.parse_args(["sweep", "--scenario", "paper", "--runs", "2", "--controllers", "dcl,kin-pi"])
+    assert new.controller == old.controller == "dcl,kin-pi"
+    p = wmr("sim", "--scenario", "paper", "--duration", "1", "--model", "c", "--controller", "dcl,kin-pi", "--json")
+    both = json.loads(p.stdout)
+    assert both["controllers"] == ["dcl", "kin-pi"] and set(both["metrics"]) == {"dcl", "kin-pi"}
+    one = json.loads(wmr("sim", "--scenario", "paper", "--duration", "1", "--model", "c", "--controller", "kin-pi",
+                         "--json").stdout)
+    assert both["metrics"]["kin-pi"] == one["metrics"]                  # the same run, either way
+    p = wmr("sim", "--scenario", "paper", "--controller", "dcl,kin-pi", "--out", "x.csv", check=False)
+    assert p.returncode == 2 and "--out write" in p.stderr and "give one --controller" in p.stderr
+
+
+def test_board_listen_takes_the_url_port_reaches_and_tcp_is_the_same_on_both_sides():
+    import socket
+    import time
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    srv = subprocess.Popen([str(WMRTRACK), "board", "--listen", f"socket://127.0.0.1:{port}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert srv.stdout.readline().startswith("virtual board listening on socket://127.0.0.1:")
+        for url in (f"socket://127.0.0.1:{port}", f"tcp://127.0.0.1:{port}"):
+            for _ in range(50):
+                p = wmr("hello", "--port", url, "--json", check=False)
+                if p.returncode == 0:
+                    break
+                time.sleep(0.1)                  # (the previous client's session is still closing)
+            assert p.returncode == 0, p.stderr
+            assert json.loads(p.stdout)["proto_version"] >= 1
+    finally:
+        srv.terminate()
+        srv.wait(timeout=10)
+
+
+def test_scenarios_lines_up_its_columns():
+    lines = wmr("scenarios").stdout.splitlines()
+    assert len(lines) > 10
+    names = [line.split()[0] for line in lines]
+    starts = {line.index(" s  ") for line in lines}
+    assert len(starts) == 1, lines                    # every duration column ends in the same place
+    assert all(line[:max(map(len, names))].rstrip() == n for line, n in zip(lines, names))

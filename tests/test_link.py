@@ -186,10 +186,17 @@ def test_capture_export_replay_over_a_pty(pty_pair, tmp_path):
     r = subprocess.run([str(WMRTRACK), "replay", str(out)], capture_output=True, text=True)
     assert r.returncode == 0 and "replay bit-exact: 400 steps x 48 fields" in r.stdout, r.stdout + r.stderr
     csv = tmp_path / "run.csv"
-    r = subprocess.run([str(WMRTRACK), "export", str(out), "--csv", str(csv)], capture_output=True, text=True)
+    r = subprocess.run([str(WMRTRACK), "export", str(out), "--out", str(csv)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     cols = read_run(csv)
     assert len(cols["k"]) == 400 and np.isclose(cols["t"][1] - cols["t"][0], 0.01)
+    # the spellings before --out alone decided, kept for this release: the same file, and a note
+    for old, name in (("--csv", "old.csv"), ("--npz", "old")):
+        r = subprocess.run([str(WMRTRACK), "export", str(out), old, str(tmp_path / name)], capture_output=True,
+                           text=True)
+        assert r.returncode == 0 and f"export {old} FILE is now --out" in r.stderr, r.stderr
+    assert (tmp_path / "old.csv").read_bytes() == csv.read_bytes()
+    assert read_run(tmp_path / "old.npz")["k"].tolist() == cols["k"].tolist()
 
 
 def test_ctrl_c_closes_the_capture_cleanly(pty_pair, tmp_path):

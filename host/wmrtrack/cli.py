@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
+import logging
 import math
 import os
+import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -13,6 +16,9 @@ from pathlib import Path
 from .config import CONTROLLERS, ConfigError, with_controller
 from .proto.messages import MESSAGES, PROTO_VERSION, SCHEMA_HASH
 from .version import __version__
+
+#: what the commands do (files written, ports opened, retries), shown with -v / --verbose
+_log = logging.getLogger("wmrtrack")
 
 EXIT_CODES = """exit status:
   0    done, every check passed
@@ -33,30 +39,52 @@ def _cmd_sim(args) -> int:
     from .scenario import load_scenario, with_duration
     from .harness.closed_loop import run
 
+    controllers = _controllers(args, "out", "live")
     if args.out:
         check_output_path(Path(args.out))
-    sc = with_duration(load_scenario(args.scenario), args.duration)
-    sc = replace(sc, controller=with_controller(sc.controller, args.controller))
+    base = with_duration(load_scenario(args.scenario), args.duration)
     live = LiveStream(args.live, pace=True) if args.live else None
-    with Progress(args.quiet or args.json).stage(f"sim {sc.name}", sc.steps, "step") as bar:
-        rec = run(sc, args.model, progress=bar.update, on_step=_live_step(live) if live else None)
+    metrics = {}
+    for name in controllers:
+        sc = replace(base, controller=with_controller(base.controller, name))
+        with Progress(args.quiet or args.json).stage(f"sim {sc.name} {name}", sc.steps, "step") as bar:
+            rec = run(sc, args.model, progress=bar.update, on_step=_live_step(live) if live else None)
+        cols = with_mode_names(rec.robot(0))
+        if args.out:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            write_run(Path(args.out), cols, sc.name, args.model)
+            _log.info("wrote %s (%d steps)", args.out, len(cols["k"]))
+        metrics[name] = run_metrics(cols, disturbed_at=disturbed_at(sc))
     if live:
         live.close()
         print(f"streamed {live.sent} steps to {args.live}", file=sys.stderr)
-    cols = with_mode_names(rec.robot(0))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        write_run(Path(args.out), cols, sc.name, args.model)
-    m = run_metrics(cols, disturbed_at=disturbed_at(sc))
     if args.json:
-        print(json.dumps({"scenario": sc.name, "controller": args.controller, "model": args.model,
-                          "out": args.out, "metrics": m}, indent=2))
+        if len(controllers) == 1:
+            print(json.dumps({"scenario": base.name, "controller": controllers[0], "model": args.model,
+                              "out": args.out, "metrics": metrics[controllers[0]]}, indent=2))
+        else:
+            print(json.dumps({"scenario": base.name, "controllers": controllers, "model": args.model,
+                              "metrics": metrics}, indent=2))
     elif not args.quiet:
-        print(f"scenario {sc.name} ({sc.source}), controller {args.controller}, model {args.model}")
-        print(format_table({f"{sc.name}/{args.model}": m}))
+        print(f"scenario {base.name} ({base.source}), controller {', '.join(controllers)}, model {args.model}")
+        if len(controllers) == 1:
+            print(format_table({f"{base.name}/{args.model}": metrics[controllers[0]]}))
+        else:
+            print(format_table({f"{name}/{args.model}": m for name, m in metrics.items()}))
     if args.out and not args.json:
         print(f"wrote {args.out}")
     return 0
+
+
+def _controllers(args, *single: str) -> list[str]:
+    """``--controller``: one name or a comma-separated list (every command spells it so);
+    the options in ``single`` write one run's output and take one controller."""
+    from .harness.sweep import parse_controllers
+    names = parse_controllers(args.controller, option="--controller")
+    given = [f"--{o}" for o in single if getattr(args, o, None)]
+    if len(names) > 1 and given:
+        raise ConfigError(f"{' and '.join(given)} write one run: give one --controller, not {args.controller}")
+    return names
 
 
 def _live_step(live):
@@ -202,11 +230,21 @@ def _cmd_run(args) -> int:
 def _cmd_export(args) -> int:
     from .analysis.runio import atomic_write, check_output_path, write_run
     from .boards.capture import export_columns, export_mcap, message_columns, read_capture, write_columns
-    target = args.out or args.csv or args.npz
+    target = args.out
+    # the old spellings (this release only): --csv F and --npz F, --format X adding its suffix
+    for old, suffix in (("csv", ".csv"), ("npz", ".npz")):
+        if getattr(args, old):
+            print(f"note: export --{old} FILE is now --out FILE{suffix} (--{old} goes in the next release)",
+                  file=sys.stderr)
+            target = getattr(args, old)
+            if not Path(target).suffix:
+                target += suffix
     if target is None:
         raise ConfigError("export: give --out FILE.csv|FILE.npz|FILE.mcap")
     target = Path(target)
     if args.format is not None:
+        print(f"note: export --format is now the suffix of --out (--format goes in the next release)",
+              file=sys.stderr)
         if target.suffix and target.suffix != f".{args.format}":
             raise ConfigError(f"export: --format {args.format} but --out {target} ends in {target.suffix}")
         target = target.with_suffix(f".{args.format}")
@@ -292,38 +330,52 @@ def _cmd_hil(args) -> int:
     from .progress import Progress
     from .scenario import load_scenario, with_duration
 
+    controllers = _controllers(args, "out", "capture", "live")
     if args.out:
         check_output_path(Path(args.out))
-    sc = with_duration(load_scenario(args.scenario), args.duration)
-    sc = replace(sc, controller=with_controller(sc.controller, args.controller))
+    base = with_duration(load_scenario(args.scenario), args.duration)
     from .live import LiveStream
     image = build_image(Path(args.image) if args.image else None)
+    _log.info("image %s", image)
     live = LiveStream(args.live) if args.live else None
-    with Progress(args.quiet or args.json).stage(f"hil {sc.name}", sc.steps, "step") as bar:
-        result = run_hil(sc, image, capture=Path(args.capture) if args.capture else None, key=_key(args),
-                         progress=bar.update, results="full" if args.full_results else "digest", live=live)
+    ok, reports = True, {}
+    for name in controllers:
+        sc = replace(base, controller=with_controller(base.controller, name))
+        with Progress(args.quiet or args.json).stage(f"hil {sc.name} {name}", sc.steps, "step") as bar:
+            result = run_hil(sc, image, capture=Path(args.capture) if args.capture else None, key=_key(args),
+                             progress=bar.update, results="full" if args.full_results else "digest", live=live)
+        cols = with_mode_names(result.columns)
+        if args.out and result.steps:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            write_run(Path(args.out), cols, sc.name, "hil")
+        m = run_metrics(cols, disturbed_at=disturbed_at(sc)) if result.steps else {}
+        reports[name] = (result, m)
+        ok = ok and result.ok
     if live:
         live.close()
         print(f"streamed {live.sent} frames to {args.live}", file=sys.stderr)
-    cols = with_mode_names(result.columns)
-    if args.out and result.steps:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        write_run(Path(args.out), cols, sc.name, "hil")
-    m = run_metrics(cols, disturbed_at=disturbed_at(sc)) if result.steps else {}
     if args.json:
-        print(json.dumps({"scenario": sc.name, "controller": args.controller, "model": "hil", "out": args.out,
-                          "ok": result.ok, "lines": result.lines(), "metrics": m}, indent=2))
+        runs = {name: {"ok": r.ok, "lines": r.lines(), "metrics": m} for name, (r, m) in reports.items()}
+        if len(controllers) == 1:
+            print(json.dumps({"scenario": base.name, "controller": controllers[0], "model": "hil", "out": args.out,
+                              **runs[controllers[0]]}, indent=2))
+        else:
+            print(json.dumps({"scenario": base.name, "controllers": controllers, "model": "hil", "ok": ok,
+                              "runs": runs}, indent=2))
     else:
-        for line in result.lines():
-            print(line)
-        if not args.quiet and m:
-            print(f"scenario {sc.name} ({sc.source}), controller {args.controller}, the image on the HIL")
-            print(format_table({f"{sc.name}/hil": m}))
+        for name, (result, _) in reports.items():
+            for line in result.lines():
+                print(line if len(controllers) == 1 else f"{name}: {line}")
+        shown = {(f"{base.name}/hil" if len(controllers) == 1 else f"{name}/hil"): m
+                 for name, (_, m) in reports.items() if m}
+        if not args.quiet and shown:
+            print(f"scenario {base.name} ({base.source}), controller {', '.join(controllers)}, the image on the HIL")
+            print(format_table(shown))
     if args.capture and not args.json:
         print(f"wrote {args.capture}")
-    if args.out and result.steps and not args.json:
+    if args.out and not args.json and any(r.steps for r, _ in reports.values()):
         print(f"wrote {args.out}")
-    return 0 if result.ok else 1
+    return 0 if ok else 1
 
 
 def _cmd_board(args) -> int:
@@ -371,8 +423,10 @@ def _serve_qemu(key: bytes | None, image: Path | None) -> int:
 
 def _cmd_scenarios(args) -> int:
     from .scenario import list_scenarios
-    for sc in list_scenarios():
-        print(f"{sc.name:16s} {sc.duration:6g} s  {sc.reference.kind:8s} {sc.description}")
+    scenarios = list_scenarios()
+    width = max(len(sc.name) for sc in scenarios)
+    for sc in scenarios:
+        print(f"{sc.name:{width}s} {sc.duration:6g} s  {sc.reference.kind:8s} {sc.description}")
     return 0
 
 
@@ -413,7 +467,7 @@ def _cmd_sweep(args) -> int:
         check_sweep_output(Path(args.out))
     sc = with_duration(load_scenario(args.scenario), args.duration)
     vary = parse_vary(args.vary)
-    controllers = parse_controllers(args.controllers)
+    controllers = parse_controllers(args.controller, option="--controller")
     if args.baseline not in controllers:
         print(f"error: --baseline {args.baseline} is not among the controllers run ({', '.join(controllers)})",
               file=sys.stderr)
@@ -460,10 +514,48 @@ def _cmd_bench(args) -> int:
     return bench_main(args.steps, args.batch)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a mistake told where it was made: an unknown option of a subcommand
+    is refused by that subcommand (its usage, not the top level's) with the closest of its
+    options, and an unknown subcommand or choice with the closest one."""
+
+    _given: list[str] = []
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._given = list(sys.argv[1:] if args is None else args)
+        namespace, extras = super().parse_known_args(args, namespace)
+        options = [a for a in extras if a.startswith("-") and a != "-"]
+        if options and self._subparsers is None:          # a subcommand's own parser (or one without any)
+            self._unknown(options[0])
+        return namespace, extras
+
+    def _unknown(self, option: str) -> None:
+        word = option.split("=", 1)[0]
+        close = difflib.get_close_matches(word, [o for o in self._option_string_actions if o.startswith("--")],
+                                          n=1, cutoff=0.6)
+        self.error(f"unrecognized option {word}" + (f" (did you mean {close[0]}?)" if close else ""))
+
+    def error(self, message):
+        if message.startswith("the following arguments are required") and self._subparsers is None:
+            # a misspelt option is the likelier mistake (`sim --scenarios paper`): say that first
+            known = list(self._option_string_actions)
+            for a in self._given:
+                word = a.split("=", 1)[0]
+                if word.startswith("--") and not any(k.startswith(word) for k in known):
+                    self._unknown(word)
+        m = re.match(r"argument (\S+): invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if m:
+            choices = [c.strip().strip("'") for c in m.group(3).split(",")]
+            close = difflib.get_close_matches(m.group(2), choices, n=1, cutoff=0.6)
+            if close:
+                message += f"; did you mean {close[0]}?"
+        super().error(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="wmrtrack", description="Double closed-loop WMR tracker "
-                                 "(Yang et al. 2020): golden model, simulator and tools.",
-                                 epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = _Parser(prog="wmrtrack", description="Double closed-loop WMR tracker "
+                 "(Yang et al. 2020): golden model, simulator and tools.",
+                 epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--version", action="version", help="print the version (the firmware built from this tree "
                     "reports the same in HELLO) and the protocol, then exit",
                     version=f"wmrtrack {__version__} (firmware {__version__}, protocol {PROTO_VERSION}, "
@@ -472,9 +564,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="run a scenario in closed loop and print its metrics")
     p.add_argument("--scenario", required=True, help="scenario name (see `wmrtrack scenarios`) or TOML path")
-    p.add_argument("--controller", default="dcl", choices=list(CONTROLLERS),
-                   help="dcl: the paper's double loop (default); dcl-bl: with a boundary layer; dcl-const-eso: "
-                   "g = 1; kin-pi: PI velocity loops; kin-only: ideal velocity tracking")
+    p.add_argument("--controller", default="dcl", metavar="C[,C...]",
+                   help="one, or a comma-separated list whose metrics are printed side by side: dcl: the paper's "
+                   "double loop (default); dcl-bl: with a boundary layer; dcl-const-eso: g = 1; kin-pi: PI "
+                   "velocity loops; kin-only: ideal velocity tracking")
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="controller: golden model in f64 or f32 (MIL), or the C core (SIL); default f32")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
@@ -504,7 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def board_args(p):
         p.add_argument("--port", required=True, help="pyserial URL of the board: /dev/ttyUSB0, COM3, "
-                       "socket://host:port (QEMU), rfc2217://host:port, the path `board --pty` printed")
+                       "socket://host:port (QEMU, `board --listen`; tcp://host:port is the same), "
+                       "rfc2217://host:port, the path `board --pty` printed")
         p.add_argument("--baud", type=int, default=460800, help="baud rate of a serial port (default 460800, "
                        "the STM32F407's; a 115200-baud radio: 115200)")
         p.add_argument("--key", help="signing key file (wmrtrack keygen), when the board has one provisioned")
@@ -566,12 +660,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", action="store_true", help="STEP_RESULT as its frames (t, origin, frame_seq, fields) "
                    "instead of a run file")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--out", help="FILE.csv, FILE.npz or FILE.mcap to write (MCAP: every type, a topic per type "
-                   "and side)")
-    g.add_argument("--csv", help="CSV file to write (PlotJuggler reads it)")
-    g.add_argument("--npz", help="NPZ file to write")
-    p.add_argument("--format", choices=("csv", "npz", "mcap"), help="the file format (default: --out's suffix; "
-                   "without a suffix, this one is added)")
+    g.add_argument("--out", help="FILE.csv (PlotJuggler reads it), FILE.npz or FILE.mcap (every type, a topic per "
+                   "type and side): the suffix decides")
+    # the spellings before --out decided alone, kept for this release (docs/protocol.md says so)
+    g.add_argument("--csv", help=argparse.SUPPRESS)
+    g.add_argument("--npz", help=argparse.SUPPRESS)
+    p.add_argument("--format", choices=("csv", "npz", "mcap"), help=argparse.SUPPRESS)
     p.set_defaults(fn=_cmd_export)
 
     p = sub.add_parser("info", help="what a capture holds: span, frames per type and side, errors and losses, "
@@ -603,7 +697,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "every peripheral at register level) in closed loop with the simulator, bit for bit vs SIL")
     p.add_argument("--scenario", required=True, help="scenario name or TOML path, with raw sensors "
                    "(paper-sensors-pwm, field-raw, field)")
-    p.add_argument("--controller", default="dcl", choices=list(CONTROLLERS), help="as for `sim` (default dcl)")
+    p.add_argument("--controller", default="dcl", metavar="C[,C...]", help="one or a comma-separated list, "
+                   "as for `sim` (default dcl)")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--image", help="the firmware ELF (default: `make firmware` in the source tree, or "
                    "$WMRTRACK_FIRMWARE)")
@@ -622,7 +717,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("board", help="a board to talk to without hardware: the firmware application on the host "
                        "board (virtual), the firmware image on QEMU, or on the virtual HIL")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--listen", help="tcp://127.0.0.1:PORT: serve clients one at a time, each a fresh boot")
+    g.add_argument("--listen", metavar="socket://HOST:PORT", help="serve clients one at a time, each a fresh "
+                   "boot, at the URL `--port` then reaches (tcp://HOST:PORT is the same)")
     g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal, a serial line for every "
                    "command (its path is printed alone on the first line)")
     g.add_argument("--qemu", action="store_true", help="not the host board: the STM32F407 image on QEMU, its "
@@ -665,7 +761,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, required=True, help="randomised runs per controller")
     p.add_argument("--vary", default="seed", help="what each run draws, e.g. 'm=±20%%,J=±20%%,seed' "
                    "(plant m d r b J caster_offset; seed: disturbance field and sensor noise); default seed")
-    p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated; default all")
+    p.add_argument("--controller", "--controllers", dest="controller", default=",".join(CONTROLLERS),
+                   metavar="C[,C...]", help="one or a comma-separated list, as everywhere; default all "
+                   "(--controllers: the old spelling, kept for this release)")
     p.add_argument("--baseline", default="kin-pi", help="the controller the others are compared with run by run "
                    "(paired differences with bootstrap 95 %% intervals); default kin-pi")
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),

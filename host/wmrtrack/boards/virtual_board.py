@@ -101,9 +101,12 @@ def serve(listen: str, once: bool = False, key: bytes | None = None, live=None) 
         port = url.port
     except ValueError:          # urlparse refuses a port beyond 65535 only when asked
         port = None
-    if url.scheme != "tcp" or not port:
-        print(f"wmrtrack: error: --listen {listen}: expected tcp://HOST:PORT with 1 <= PORT <= 65535",
-              file=sys.stderr)
+    # one spelling of an endpoint on both sides: what `--port socket://HOST:PORT` reaches
+    # (pyserial's name for a TCP socket) is served by `--listen socket://HOST:PORT`, and
+    # tcp:// means the same on both
+    if url.scheme not in ("tcp", "socket") or not port:
+        print(f"wmrtrack: error: --listen {listen}: expected tcp://HOST:PORT or socket://HOST:PORT with "
+              f"1 <= PORT <= 65535", file=sys.stderr)
         return 2
     srv = socket.create_server((url.hostname or "127.0.0.1", port))
     print(f"virtual board listening on {listen}", flush=True)

@@ -22,6 +22,7 @@ index, so a sweep gives the same numbers whatever executes it.
 from __future__ import annotations
 
 import csv
+import difflib
 import json
 import os
 import re
@@ -377,16 +378,18 @@ def check_sweep_output(path: Path) -> Path:
     return path
 
 
-def parse_controllers(text: str) -> list[str]:
-    """``--controllers a,b``: known names, at least one, none twice."""
+def parse_controllers(text: str, option: str = "--controller") -> list[str]:
+    """``--controller a,b``: known names, at least one, none twice."""
     names = [c.strip() for c in text.split(",") if c.strip()]
     if not names:
-        raise ConfigError(f"--controllers {text!r} names no controller; expected some of {', '.join(CONTROLLERS)}")
+        raise ConfigError(f"{option} {text!r} names no controller; expected some of {', '.join(CONTROLLERS)}")
     for c in names:
         if c not in CONTROLLERS:
-            raise ConfigError(f"--controllers: unknown controller {c!r}; expected some of {', '.join(CONTROLLERS)}")
+            close = difflib.get_close_matches(c, CONTROLLERS, n=1)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise ConfigError(f"{option}: unknown controller {c!r}{hint}; expected some of {', '.join(CONTROLLERS)}")
     if len(set(names)) != len(names):
-        raise ConfigError(f"--controllers {text!r} names a controller twice")
+        raise ConfigError(f"{option} {text!r} names a controller twice")
     return names
 
 

@@ -121,6 +121,12 @@ class LinkStats:
                 f"{f', {self.unchecked} before the HELLO dropped' if self.unchecked else ''}")
 
 
+def endpoint(url: str) -> str:
+    """A board's address as pyserial opens it: tcp://HOST:PORT (the spelling `board
+    --listen` takes) is pyserial's socket://HOST:PORT; everything else as given."""
+    return "socket://" + url[len("tcp://"):] if url.startswith("tcp://") else url
+
+
 class Link:
     def __init__(self, url: str, baudrate: int = 115200, timeout: float = 0.02, retries: int = 3,
                  ack_timeout: float = 0.2, backoff: float = 2.0, port=None, key: bytes | None = None,
@@ -128,7 +134,8 @@ class Link:
         self.signer = codec.Signer(key, link_id) if key is not None else None
         self.recorder = recorder
         self.observer = observer
-        self.port = port if port is not None else serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
+        self.port = port if port is not None else serial.serial_for_url(endpoint(url), baudrate=baudrate,
+                                                                        timeout=timeout)
         self.retries, self.ack_timeout, self.backoff = retries, ack_timeout, backoff
         self.splitter = codec.Splitter()
         self.inbox: deque[codec.Message] = deque()
