@@ -276,3 +276,37 @@ def test_scenarios_lines_up_its_columns():
     starts = {line.index(" s  ") for line in lines}
     assert len(starts) == 1, lines                    # every duration column ends in the same place
     assert all(line[:max(map(len, names))].rstrip() == n for line, n in zip(lines, names))
+
+
+def test_verbose_says_what_the_command_does_and_quiet_commands_stay_quiet(tmp_path):
+    out = tmp_path / "run.csv"
+    quiet = wmr("sim", "--scenario", "paper", "--duration", "0.2", "--model", "c", "--out", str(out), "--quiet")
+    assert quiet.stderr == ""
+    for args in (("-v", "sim"), ("sim", "-v")):               # before the command or after it
+        p = wmr(*args, "--scenario", "paper", "--duration", "0.2", "--model", "c", "--out", str(out), "--quiet")
+        assert f"wmrtrack: wrote {out} (" in p.stderr, p.stderr
+    # a port opened, through logging (the standard module: a caller can route it)
+    p = wmr("-v", "hello", "--port", "loop://", check=False)
+    assert "wmrtrack: opening loop:// at 460800 baud" in p.stderr, p.stderr
+
+
+def test_shell_completion_scripts_complete_the_commands_and_their_options(tmp_path):
+    """`wmrtrack completion bash` sourced into a real bash completes what a user types;
+    the zsh script is generated from the same parser and names the same options."""
+    import shutil
+    script = tmp_path / "wmrtrack.bash"
+    script.write_text(wmr("completion", "bash").stdout)
+
+    def complete(*words):
+        line = " ".join(words)
+        p = subprocess.run(["bash", "-c", f'source "{script}"; COMP_WORDS=({line}); COMP_CWORD={len(words) - 1}; '
+                            f'COMP_LINE="{line}"; COMP_POINT=${{#COMP_LINE}}; _shtab_wmrtrack; '
+                            'printf "%s\\n" "${COMPREPLY[@]}"'], capture_output=True, text=True, timeout=30)
+        assert p.returncode == 0, p.stderr
+        return p.stdout.split()
+    assert shutil.which("bash")
+    assert complete("wmrtrack", "si") == ["sim"]
+    assert complete("wmrtrack", "sim", "--sce") == ["--scenario"]
+    assert "--controller" in complete("wmrtrack", "hil", "--con")
+    zsh = wmr("completion", "zsh").stdout
+    assert zsh.startswith("#compdef wmrtrack") and "--scenario" in zsh and "--controller" in zsh

@@ -53,7 +53,6 @@ def _cmd_sim(args) -> int:
         if args.out:
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             write_run(Path(args.out), cols, sc.name, args.model)
-            _log.info("wrote %s (%d steps)", args.out, len(cols["k"]))
         metrics[name] = run_metrics(cols, disturbed_at=disturbed_at(sc))
     if live:
         live.close()
@@ -509,6 +508,12 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_completion(args) -> int:
+    import shtab
+    print(shtab.complete(build_parser(), shell=args.shell), end="")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from .bench import main as bench_main
     return bench_main(args.steps, args.batch)
@@ -556,11 +561,22 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="wmrtrack", description="Double closed-loop WMR tracker "
                  "(Yang et al. 2020): golden model, simulator and tools.",
                  epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("-v", "--verbose", action="count", default=0, help="say what the command does: files "
+                    "written, ports opened, retries, children started (-vv: more)")
     ap.add_argument("--version", action="version", help="print the version (the firmware built from this tree "
                     "reports the same in HELLO) and the protocol, then exit",
                     version=f"wmrtrack {__version__} (firmware {__version__}, protocol {PROTO_VERSION}, "
                     f"schema {SCHEMA_HASH:08x})")
     sub = ap.add_subparsers(dest="command", required=True)
+    add_parser = sub.add_parser
+
+    def with_verbose(*a, **k):
+        """Every subcommand takes -v too, beside its --quiet (`wmrtrack sim -v ...`)."""
+        p = add_parser(*a, **k)
+        p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                       help="say what the command does (files, ports, retries); -vv: more")
+        return p
+    sub.add_parser = with_verbose
 
     p = sub.add_parser("sim", help="run a scenario in closed loop and print its metrics")
     p.add_argument("--scenario", required=True, help="scenario name (see `wmrtrack scenarios`) or TOML path")
@@ -790,6 +806,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(fn=_cmd_report)
 
+    p = sub.add_parser("completion", help="the shell completion script for bash or zsh, printed (install: "
+                       "wmrtrack completion bash > ~/.local/share/bash-completion/completions/wmrtrack; zsh: "
+                       "wmrtrack completion zsh > ~/.zfunc/_wmrtrack with ~/.zfunc on fpath)")
+    p.add_argument("shell", choices=("bash", "zsh"))
+    p.set_defaults(fn=_cmd_completion)
+
     p = sub.add_parser("bench", help="golden-model throughput (a benchmark, not a test)")
     p.add_argument("--steps", type=int, default=2000, help="steps per scalar measurement")
     p.add_argument("--batch", type=int, default=1000, help="robots in the batch measurement")
@@ -800,6 +822,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from .children import stop_on_termination
     args = build_parser().parse_args(argv)
+    logging.basicConfig(format="wmrtrack: %(message)s", stream=sys.stderr,
+                        level=logging.WARNING - 10 * min(args.verbose, 2))
     stop_on_termination()
     from .analysis.runio import RunFileError
     from .core import CoreBuildError

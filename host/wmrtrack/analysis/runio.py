@@ -20,6 +20,7 @@ messages, for Foxglove and ``ros2 bag``; every form reads back to the same colum
 from __future__ import annotations
 
 import csv
+import logging
 import os
 import zipfile
 from pathlib import Path
@@ -28,6 +29,9 @@ import numpy as np
 
 from ..golden.controller import ALL_FIELDS, INT_FIELDS, Fault, Mode
 from ..sim.plant import STATE_FIELDS
+
+#: files written, shown by `wmrtrack -v`
+_log = logging.getLogger("wmrtrack.files")
 
 COLUMNS = ("k", "t") + STATE_FIELDS + ALL_FIELDS
 INTEGER_COLUMNS = ("k",) + tuple(f for f in INT_FIELDS if f not in ("mode", "fault"))
@@ -77,6 +81,7 @@ def atomic_write(path: Path, write) -> None:
     try:
         write(tmp)
         os.replace(tmp, path)
+        _log.info("wrote %s (%d bytes)", path, path.stat().st_size)
     finally:
         tmp.unlink(missing_ok=True)
 

@@ -23,6 +23,7 @@ made it (``wmrtrack info``) and replays.
 from __future__ import annotations
 
 import json
+import logging
 import struct
 import time
 from dataclasses import dataclass
@@ -56,6 +57,7 @@ class CaptureWriter:
     def __init__(self, path: Path, meta: dict):
         self.path = Path(path)
         self.fh = open(self.path, "wb")
+        logging.getLogger("wmrtrack.files").info("recording to %s", self.path)
         text = json.dumps(meta).encode()
         self.fh.write(MAGIC + struct.pack("<I", len(text)) + text)
         self.records = 0

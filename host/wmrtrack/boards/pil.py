@@ -15,8 +15,9 @@ TCP port, and is always stopped at the end.
 
 from __future__ import annotations
 
-import re
+import logging
 import os
+import re
 import secrets
 import socket
 import subprocess
@@ -122,10 +123,10 @@ class Qemu:
             debug += ["-device", f"loader,addr={LAUNCH_NONCE_ADDRESS:#x},data={LAUNCH_NONCE_MAGIC:#x},data-len=4",
                       "-device", f"loader,addr={LAUNCH_NONCE_ADDRESS + 4:#x},data={secrets.randbits(32):#x},"
                       "data-len=4"]
-        self.proc = subprocess.Popen(
-            ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
-             "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on", *debug],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **child_options())
+        argv = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
+                "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on", *debug]
+        logging.getLogger("wmrtrack.qemu").info("starting %s", " ".join(argv))
+        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **child_options())
         self.url = f"socket://127.0.0.1:{self.port}"
 
     def wait_listening(self, timeout: float = 10.0) -> None:

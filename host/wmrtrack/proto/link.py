@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import fcntl
 import io
+import logging
 import secrets
 import struct
 import termios
@@ -47,6 +48,9 @@ from .messages import ENUM_MEMBERS, ENUMS, MESSAGES
 FRAME, TAIL, OVERRUN, SENT, MODELS = 0, 1, 2, 3, 4
 
 BY_ID = {m.id: m for m in MESSAGES.values()}
+
+#: ports opened and commands retried, shown by `wmrtrack -v`
+_log = logging.getLogger("wmrtrack.link")
 
 
 class LinkError(RuntimeError):
@@ -134,6 +138,8 @@ class Link:
         self.signer = codec.Signer(key, link_id) if key is not None else None
         self.recorder = recorder
         self.observer = observer
+        if port is None:
+            _log.info("opening %s at %d baud", endpoint(url), baudrate)
         self.port = port if port is not None else serial.serial_for_url(endpoint(url), baudrate=baudrate,
                                                                         timeout=timeout)
         self.retries, self.ack_timeout, self.backoff = retries, ack_timeout, backoff
@@ -246,6 +252,8 @@ class Link:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
+                _log.info("%s: no ACK within %.2f s, retry %d of %d", name, wait / self.backoff, attempt,
+                          self.retries)
             seq = self.send(name, **values)
             deadline = time.monotonic() + wait
             while time.monotonic() < deadline:
