@@ -809,7 +809,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("completion", help="the shell completion script for bash or zsh, printed (install: "
                        "wmrtrack completion bash > ~/.local/share/bash-completion/completions/wmrtrack; zsh: "
                        "wmrtrack completion zsh > ~/.zfunc/_wmrtrack with ~/.zfunc on fpath)")
-    p.add_argument("shell", choices=("bash", "zsh"))
+    p.add_argument("shell", choices=("bash", "zsh"), help="the shell the script is for")
     p.set_defaults(fn=_cmd_completion)
 
     p = sub.add_parser("bench", help="golden-model throughput (a benchmark, not a test)")
