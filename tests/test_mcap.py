@@ -54,7 +54,7 @@ def test_a_run_holds_the_pose_the_reference_and_the_command_as_ros2_messages(pap
     by_topic: dict[str, list] = {}
     for topic, schema, t, m in read_messages(mcap):
         by_topic.setdefault(topic, []).append((schema, t, m))
-    assert sorted(by_topic) == ["/cmd_vel", "/estimate", "/odom", "/reference", "/wmrtrack/step"]
+    assert sorted(by_topic) == ["/cmd_vel", "/estimate", "/odom", "/reference", "/tf", "/wmrtrack/step"]
     n = len(npz["k"])
     assert all(len(v) == n for v in by_topic.values())
     assert {s for s, _, _ in by_topic["/odom"]} == {"nav_msgs/msg/Odometry"}
@@ -73,8 +73,35 @@ def test_a_run_holds_the_pose_the_reference_and_the_command_as_ros2_messages(pap
         assert m.linear.x == npz["vK"][i] and m.angular.z == npz["omegaK"][i]
     for i, (_, _, m) in enumerate(by_topic["/reference"]):
         assert m.pose.position.x == npz["xr"][i] and abs(_yaw(m.pose.orientation) - npz["thetar"][i]) < 1e-6
+    # /tf: the true pose, odom -> base_link, for a 3D panel without configuration
+    assert {s for s, _, _ in by_topic["/tf"]} == {"tf2_msgs/msg/TFMessage"}
+    for i, (_, t, m) in enumerate(by_topic["/tf"]):
+        (tr,) = m.transforms
+        assert t == ns[i] and tr.header.stamp.sec * 10**9 + tr.header.stamp.nanosec == ns[i]
+        assert (tr.header.frame_id, tr.child_frame_id) == ("odom", "base_link")
+        assert (tr.transform.translation.x, tr.transform.translation.y) == (npz["x"][i], npz["y"][i])
+        assert abs(_yaw(tr.transform.rotation) - npz["theta"][i]) < 1e-12
     meta = metadata(mcap)
-    assert meta == {"version": wmrtrack.__version__, "kind": "run", "scenario": "field", "model": "f32"}
+    assert meta == {"version": wmrtrack.__version__, "kind": "run", "scenario": "field", "model": "f32",
+                    "start_ns": "0"}
+
+
+def test_a_run_starts_at_the_documented_epoch_or_at_the_start_time_given(tmp_path):
+    from datetime import datetime, timezone
+    wmr("sim", "--scenario", "paper", "--duration", "0.5", "--model", "c", "--out", tmp_path / "a.mcap",
+        "--start-time", "2026-12-23T10:00:00+01:00", "--quiet")
+    start = int(datetime(2026, 12, 23, 9, 0, 0, tzinfo=timezone.utc).timestamp()) * 10**9
+    odom = [(t, m) for topic, _, t, m in read_messages(tmp_path / "a.mcap") if topic == "/odom"]
+    assert odom[0][0] == start and odom[1][0] == start + 10_000_000            # t = 0, then Ts later
+    assert odom[0][1].header.stamp.sec == start // 10**9
+    assert metadata(tmp_path / "a.mcap")["start_ns"] == str(start)
+    for bad, words in (("yesterday", "expected ISO 8601"), ("2026-12-23T10:00:00", "give the zone")):
+        p = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "0.5", "--out",
+                            str(tmp_path / "b.mcap"), "--start-time", bad], capture_output=True, text=True)
+        assert p.returncode == 2 and words in p.stderr, p.stderr
+    p = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "0.5", "--out",
+                        str(tmp_path / "b.csv"), "--start-time", "now"], capture_output=True, text=True)
+    assert p.returncode == 2 and "give --out FILE.mcap" in p.stderr
 
 
 def test_the_file_is_of_the_ros2_profile(paper_run):
@@ -87,7 +114,7 @@ def test_the_file_is_of_the_ros2_profile(paper_run):
     assert header.profile == "ros2"
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
-    assert summary.statistics.message_count == 5 * 300
+    assert summary.statistics.message_count == 6 * 300
 
 
 def test_metrics_of_the_mcap_run_are_those_of_the_npz(paper_run, tmp_path):

@@ -5,6 +5,7 @@ STM32F407 image on QEMU (`wmrtrack board --qemu`): each command is its own proce
 opening the port anew, and the board keeps its state between them, as a flashed
 board does."""
 
+import json
 import os
 import signal
 import subprocess
@@ -153,7 +154,7 @@ def _check_capture_as_mcap(cap, capture, tmp_path):
     back with the mcap reader and mcap_ros2's decoder, each field equal to the frame's."""
     from wmrtrack.analysis.mcap_log import read_messages, ros_name
     from wmrtrack.boards.capture import decoded, message_columns
-    p = wmr("export", cap, "--format", "mcap", "--out", tmp_path / "all", check=0)
+    p = wmr("export", cap, "--out", tmp_path / "all.mcap", check=0)
     assert p.stdout.startswith(f"wrote {tmp_path / 'all.mcap'}:")
     got: dict[str, list] = {}
     for topic, schema, t, m in read_messages(tmp_path / "all.mcap"):
@@ -162,7 +163,7 @@ def _check_capture_as_mcap(cap, capture, tmp_path):
     for _, origin, m in decoded(capture):
         if not isinstance(m, Exception):
             want[f"/{origin}/{m.name.lower()}"] = want.get(f"/{origin}/{m.name.lower()}", 0) + 1
-    assert {t: len(v) for t, v in got.items() if t.count("/") == 2} == want
+    assert {t: len(v) for t, v in got.items() if t.startswith(("/board/", "/host/"))} == want
     sr = message_columns(capture, "STEP_RESULT")
     board = sr["origin"] == "board"
     msgs = [m for _, _, m in got["/board/step_result"]]
@@ -176,8 +177,18 @@ def _check_capture_as_mcap(cap, capture, tmp_path):
             assert np.array_equal(mine, theirs), f.name
     assert [m.pose.pose.position.x for _, _, m in got["/estimate"]] == [float(v) for v in sr["meas_x"][board]]
     assert len(got["/cmd_vel"]) == 400 and "/odom" not in got     # a board's link has no true pose
+    # /tf: the estimate (no true pose on the link), odom -> base_link
+    tf = [m.transforms for _, _, m in got["/tf"]]
+    assert all(len(t) == 1 and t[0].header.frame_id == "odom" and t[0].child_frame_id == "base_link" for t in tf)
+    assert [t[0].transform.translation.x for t in tf] == [float(v) for v in sr["meas_x"][board]]
     stamps = [t for _, t, _ in got["/board/step_result"]]
     assert stamps == sorted(stamps) and stamps[0] >= min(t for t, _, _ in capture.records)
+    # the run's view too, so that metrics (and plot, compare) read the export as they read a run
+    assert [t for _, t, _ in got["/wmrtrack/step"]] == stamps
+    export = tmp_path / "run.npz"
+    wmr("export", cap, "--out", export, check=0)
+    both = json.loads(wmr("metrics", tmp_path / "all.mcap", export, "--json", check=0).stdout)
+    assert both["all"] == both["run"] and both["all"]["steps"] == 400
 
 
 def test_a_fault_ends_the_run_by_name_and_the_capture_is_kept(board, tmp_path):

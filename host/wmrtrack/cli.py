@@ -10,12 +10,16 @@ import math
 import os
 import re
 import sys
+from time import time_ns
 from dataclasses import replace
 from pathlib import Path
 
 from .config import CONTROLLERS, ConfigError, with_controller
 from .proto.messages import MESSAGES, PROTO_VERSION, SCHEMA_HASH
 from .version import __version__
+
+START_TIME_HELP = ("with --out FILE.mcap: the UTC time of the run's t = 0 (ISO 8601 with its zone, "
+                   "2026-12-23T10:00:00Z, or now); default the run's own clock, from 1970-01-01T00:00:00Z")
 
 #: what the commands do (files written, ports opened, retries), shown with -v / --verbose
 _log = logging.getLogger("wmrtrack")
@@ -40,6 +44,7 @@ def _cmd_sim(args) -> int:
     from .harness.closed_loop import run
 
     controllers = _controllers(args, "out", "live")
+    start_ns = _start_time(args)
     if args.out:
         check_output_path(Path(args.out))
     base = with_duration(load_scenario(args.scenario), args.duration)
@@ -52,7 +57,7 @@ def _cmd_sim(args) -> int:
         cols = with_mode_names(rec.robot(0))
         if args.out:
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            write_run(Path(args.out), cols, sc.name, args.model)
+            write_run(Path(args.out), cols, sc.name, args.model, start_ns)
         metrics[name] = run_metrics(cols, disturbed_at=disturbed_at(sc))
     if live:
         live.close()
@@ -73,6 +78,27 @@ def _cmd_sim(args) -> int:
     if args.out and not args.json:
         print(f"wrote {args.out}")
     return 0
+
+
+def _start_time(args) -> int:
+    """``--start-time``: when t = 0 of an MCAP run file is, in ns since the Unix epoch (ISO
+    8601 with a zone, or ``now``); without it 0, the run's own clock from 1970."""
+    from datetime import datetime, timezone
+    text = getattr(args, "start_time", None)
+    if text is None:
+        return 0
+    if not (args.out and Path(args.out).suffix == ".mcap"):
+        raise ConfigError("--start-time stamps an MCAP file's messages: give --out FILE.mcap")
+    if text == "now":
+        return time_ns()
+    try:
+        when = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError:
+        raise ConfigError(f"--start-time {text!r}: expected ISO 8601 (2026-12-23T10:00:00Z) or now") from None
+    if when.tzinfo is None:
+        raise ConfigError(f"--start-time {text!r}: give the zone (Z for UTC, or +01:00): a time without one is "
+                          f"ambiguous")
+    return int(round((when - datetime(1970, 1, 1, tzinfo=timezone.utc)).total_seconds() * 1e9))
 
 
 def _controllers(args, *single: str) -> list[str]:
@@ -330,6 +356,7 @@ def _cmd_hil(args) -> int:
     from .scenario import load_scenario, with_duration
 
     controllers = _controllers(args, "out", "capture", "live")
+    start_ns = _start_time(args)
     if args.out:
         check_output_path(Path(args.out))
     base = with_duration(load_scenario(args.scenario), args.duration)
@@ -346,7 +373,7 @@ def _cmd_hil(args) -> int:
         cols = with_mode_names(result.columns)
         if args.out and result.steps:
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            write_run(Path(args.out), cols, sc.name, "hil")
+            write_run(Path(args.out), cols, sc.name, "hil", start_ns)
         m = run_metrics(cols, disturbed_at=disturbed_at(sc)) if result.steps else {}
         reports[name] = (result, m)
         ok = ok and result.ok
@@ -589,6 +616,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--out", help="write the run to FILE.csv, FILE.npz or FILE.mcap (Foxglove, ros2 bag: the pose "
                    "as nav_msgs/Odometry, the command as geometry_msgs/Twist, every column on /wmrtrack/step)")
+    p.add_argument("--start-time", metavar="WHEN", help=START_TIME_HELP)
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="print no metrics table and no progress bar")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream each step as JSON over UDP at the pace of "
@@ -722,6 +750,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "the image (`wmrtrack replay` re-runs it)")
     p.add_argument("--key", help="signing key file: the machine has it provisioned, and every frame is signed")
     p.add_argument("--out", help="write the run to FILE.csv, FILE.npz or FILE.mcap (as `sim --out`)")
+    p.add_argument("--start-time", metavar="WHEN", help=START_TIME_HELP)
     p.add_argument("--full-results", action="store_true", help="the image sends every step's whole STEP_RESULT "
                    "instead of a STEP_DIGEST: a mismatch then names its field (slower)")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame the image sends (its TELEMETRY "

@@ -9,7 +9,15 @@ them from there; ROS 2 tools list them, and decode them given the definitions)::
     /estimate         nav_msgs/msg/Odometry        the pose and velocity the controller used (meas_*)
     /reference        geometry_msgs/msg/PoseStamped the reference pose
     /cmd_vel          geometry_msgs/msg/Twist      the outer loop's command (vK, omegaK)
+    /tf               tf2_msgs/msg/TFMessage       odom -> base_link: the true pose (a simulated
+                                                   run), else the estimate (a board's capture), so
+                                                   a 3D panel shows the robot without configuration
     /wmrtrack/step    wmrtrack_msgs/msg/Step       every column of the run file
+
+Time: a run's messages are stamped with its time t from ``start_ns`` (default 0, that is
+1970-01-01T00:00:00 UTC plus t: the run's own clock; `sim --start-time` and `hil
+--start-time` give another start); a capture's with the host's clock when they were
+recorded.
 
 A capture's frames go to ``/board/<type>`` and ``/host/<type>`` by who sent them
 (``wmrtrack_msgs/msg/<Type>``, the fields in physical units as `export` writes them),
@@ -59,6 +67,13 @@ MSGDEFS = {
         "std_msgs/Header header\ngeometry_msgs/Pose pose", _HEADER, _TIME, _POSE, _POINT, _QUAT]),
     "geometry_msgs/msg/Twist": _SEP.join([
         "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular", _VECTOR3]),
+    "tf2_msgs/msg/TFMessage": _SEP.join([
+        "geometry_msgs/TransformStamped[] transforms",
+        "MSG: geometry_msgs/TransformStamped\nstd_msgs/Header header\nstring child_frame_id\n"
+        "geometry_msgs/Transform transform",
+        _HEADER, _TIME,
+        "MSG: geometry_msgs/Transform\ngeometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation",
+        _VECTOR3, _QUAT]),
 }
 
 
@@ -168,6 +183,12 @@ ODOMETRY = FlatCdr(_stamp_fields() + [("child_frame_id", "string", CHILD)]
                    + [(f"pose.pose.{p}", t, c) for p, t, c in _POSE_FIELDS] + [("pose.covariance", "float64[36]", None)]
                    + [(f"twist.twist.{p}", t, c) for p, t, c in _XYZ] + [("twist.covariance", "float64[36]", None)])
 POSE_STAMPED = FlatCdr(_stamp_fields() + [(f"pose.{p}", t, c) for p, t, c in _POSE_FIELDS])
+# one transform a message: the sequence's length (always 1), then its element, flat
+TF_MESSAGE = FlatCdr([("transforms.length", "uint32", None)]
+                     + [(f"transforms.0.{p}", t, c) for p, t, c in _stamp_fields()]
+                     + [("transforms.0.child_frame_id", "string", CHILD)]
+                     + [(f"transforms.0.transform.translation.{a}", "float64", None) for a in "xyz"]
+                     + [(f"transforms.0.transform.rotation.{a}", "float64", None) for a in "xyzw"])
 TWIST = FlatCdr(list(_XYZ))
 
 
@@ -244,9 +265,20 @@ def _odometry(ns, x, y, theta, v, omega) -> list[bytes]:
                                      "twist.twist.linear.x": v, "twist.twist.angular.z": omega})
 
 
+def _tf(ns, x, y, theta) -> list[bytes]:
+    stamps = _stamps(ns)
+    return TF_MESSAGE.encode(len(ns), {"transforms.length": np.ones(len(ns), np.uint32),
+                                       "transforms.0.header.stamp.sec": stamps["header.stamp.sec"],
+                                       "transforms.0.header.stamp.nanosec": stamps["header.stamp.nanosec"],
+                                       "transforms.0.transform.translation.x": x,
+                                       "transforms.0.transform.translation.y": y,
+                                       **_yaw("transforms.0.transform.rotation", theta)})
+
+
 def pose_topics(log: McapLog, cols: dict[str, np.ndarray], ns: np.ndarray, truth: bool = True) -> None:
-    """/estimate, /reference and /cmd_vel of a run's (or STEP_RESULTs') columns; /odom too
-    when ``truth`` (a simulated run has the true state; a board's link does not)."""
+    """/estimate, /reference, /cmd_vel and /tf of a run's (or STEP_RESULTs') columns; /odom
+    too when ``truth`` (a simulated run has the true state; a board's link does not), and
+    /tf is then the true pose, else the estimate."""
     f = {c: np.asarray(cols[c], float) for c in ("meas_x", "meas_y", "meas_theta", "meas_v", "meas_omega",
                                                    "xr", "yr", "thetar", "vK", "omegaK")}
     odometry = MSGDEFS["nav_msgs/msg/Odometry"]
@@ -260,13 +292,17 @@ def pose_topics(log: McapLog, cols: dict[str, np.ndarray], ns: np.ndarray, truth
                                                **_yaw("pose.orientation", f["thetar"])}), ns)
     log.messages("/cmd_vel", "geometry_msgs/msg/Twist", MSGDEFS["geometry_msgs/msg/Twist"],
                  TWIST.encode(len(ns), {"linear.x": f["vK"], "angular.z": f["omegaK"]}), ns)
+    pose = [np.asarray(cols[c], float) for c in ("x", "y", "theta")] if truth else \
+        [f["meas_x"], f["meas_y"], f["meas_theta"]]
+    log.messages("/tf", "tf2_msgs/msg/TFMessage", MSGDEFS["tf2_msgs/msg/TFMessage"], _tf(ns, *pose), ns)
 
 
-def write_run_mcap(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str, columns: tuple) -> None:
+def write_run_mcap(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str, columns: tuple,
+                   start_ns: int = 0) -> None:
     """One robot's run (the run file's ``columns``, mode and fault as names), stamped
-    with the run's time t (from 0)."""
-    ns = np.round(np.asarray(cols["t"], float) * 1e9).astype(np.int64)
-    with McapLog(path, {"kind": "run", "scenario": scenario, "model": model}) as log:
+    with the run's time t from ``start_ns`` (ns since the Unix epoch; 0 by default)."""
+    ns = int(start_ns) + np.round(np.asarray(cols["t"], float) * 1e9).astype(np.int64)
+    with McapLog(path, {"kind": "run", "scenario": scenario, "model": model, "start_ns": str(int(start_ns))}) as log:
         pose_topics(log, cols, ns)
         log.table("/wmrtrack/step", "wmrtrack_msgs/msg/Step", {c: np.asarray(cols[c]) for c in columns}, ns)
 

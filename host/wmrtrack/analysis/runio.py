@@ -170,14 +170,15 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     return _typed(out)
 
 
-def write_run(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str) -> None:
-    """Write a run file, atomically (CSV, NPZ or MCAP by the suffix)."""
+def write_run(path: Path, cols: dict[str, np.ndarray], scenario: str, model: str, start_ns: int = 0) -> None:
+    """Write a run file, atomically (CSV, NPZ or MCAP by the suffix; an MCAP file's
+    stamps are t from ``start_ns``, ns since the Unix epoch)."""
     path = check_output_path(path)
     if path.suffix == ".csv":
         atomic_write(path, lambda tmp: write_csv(tmp, cols))
     elif path.suffix == ".mcap":
         from .mcap_log import write_run_mcap
-        atomic_write(path, lambda tmp: write_run_mcap(tmp, cols, scenario, model, COLUMNS))
+        atomic_write(path, lambda tmp: write_run_mcap(tmp, cols, scenario, model, COLUMNS, start_ns))
     else:
         atomic_write(path, lambda tmp: write_npz(tmp, cols, scenario, model))
 

@@ -317,7 +317,9 @@ def export_mcap(cap: Capture, path: Path) -> dict[str, int]:
     topics /board/<type> and /host/<type> of messages wmrtrack_msgs/msg/<Type>, the fields
     in physical units as ``message_columns`` gives them, each stamped with the time it was
     recorded; the board's STEP_RESULTs also as /estimate (nav_msgs/Odometry: the pose the
-    firmware used), /reference and /cmd_vel. Returns the frames per topic."""
+    firmware used), /reference, /cmd_vel, /tf, and as the run file's /wmrtrack/step
+    (``export_columns``: what `metrics`, `plot` and `compare` read), stamped as recorded.
+    Returns the frames per topic."""
     from ..analysis.mcap_log import McapLog, pose_topics, type_name
     if not cap.records:
         raise CaptureError("the capture holds no records")
@@ -340,6 +342,12 @@ def export_mcap(cap: Capture, path: Path) -> dict[str, int]:
             sel = cols["origin"] == "board"
             if name == "STEP_RESULT" and sel.any():
                 pose_topics(log, {k: a[sel] for k, a in cols.items()}, ns[sel], truth=False)
+                run = export_columns(cap)
+                from ..analysis.runio import COLUMNS
+                assert len(run["k"]) == int(sel.sum())            # the same frames, in the same order
+                log.table("/wmrtrack/step", "wmrtrack_msgs/msg/Step", {c: np.asarray(run[c]) for c in COLUMNS},
+                          ns[sel])
+                counts["/wmrtrack/step"] = len(run["k"])
     return counts
 
 
