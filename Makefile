@@ -34,7 +34,7 @@ HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
 .PHONY: all demo test test-fast test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
-.PHONY: hil-coverage hil-long attacks
+.PHONY: hil-coverage hil-long attacks mcap-check node-toolchain
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -78,7 +78,7 @@ demo: $(STAMP)
 # HIL_COVERAGE; the line coverage of the board's sources they reach is checked after.
 HIL_COVERAGE := $(BUILD)/hil-coverage.bin
 HIL_COVERAGE_MIN := 95
-test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain
+test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain mcap-check
 	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE).*
 	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest
 	$(PY) -m wmrtrack.hil.coverage $(FW_ELF) $(HIL_COVERAGE) --min $(HIL_COVERAGE_MIN) > $(BUILD)/hil-coverage.txt \
@@ -234,6 +234,22 @@ $(FW_ELF): $(FW_OBJECTS) $(FAMILY_LDSCRIPT) $(BUILD)/firmware.flags | arm-libc
 	$(ARM_CC) $(FW_LDFLAGS) $(FW_OBJECTS) -o $@
 	arm-none-eabi-objcopy -O binary $@ $(FW_DIR)/wmrtrack.bin
 	arm-none-eabi-objcopy -O ihex $@ $(FW_DIR)/wmrtrack.hex
+
+# An MCAP reader independent of the Python ones the project writes with: the MCAP
+# project's TypeScript library with Foxglove's zstd, message parser and CDR deserializer,
+# pinned by tools/mcap-check/package-lock.json, from the npm registry (tests/test_mcap.py).
+MCAP_CHECK := $(BUILD)/mcap-check
+mcap-check: $(MCAP_CHECK)/node_modules/.installed $(MCAP_CHECK)/check.mjs
+node-toolchain:
+	@command -v node >/dev/null 2>&1 && command -v npm >/dev/null 2>&1 || bash tools/need-debian-packages.sh nodejs npm
+$(MCAP_CHECK)/node_modules/.installed: tools/mcap-check/package.json tools/mcap-check/package-lock.json | node-toolchain
+	@mkdir -p $(MCAP_CHECK)
+	cp tools/mcap-check/package.json tools/mcap-check/package-lock.json $(MCAP_CHECK)/
+	cd $(MCAP_CHECK) && npm ci --no-audit --no-fund --loglevel=error > npm.log 2>&1 || { cat npm.log; exit 1; }
+	@touch $@
+$(MCAP_CHECK)/check.mjs: tools/mcap-check/check.mjs
+	@mkdir -p $(MCAP_CHECK)
+	cp $< $@
 
 qemu-toolchain:
 	@command -v qemu-system-arm >/dev/null 2>&1 || bash tools/need-debian-packages.sh qemu-system-arm

@@ -53,7 +53,7 @@ WMRTRACK = Path(sys.executable).parent / "wmrtrack"
 
 #: the marker a test must carry to use each tool (gcc is everyone's: it builds the extension)
 TOOL_MARKERS = {"arm-none-eabi-gcc": "arm", "arm-none-eabi-objdump": "arm", "qemu-system-arm": "qemu",
-                "clang": "fuzz", "gcc": None}
+                "clang": "fuzz", "gcc": None, "node": None}
 TIER_MARKERS = ("arm", "qemu", "fuzz", "slow", "hil")
 #: fixtures that take 10 s or more to make (setup in a full run's --durations): a test that
 #: uses one is slow however quick its own body, whichever test happens to make it first
@@ -126,6 +126,15 @@ def firmware_image() -> Path:
     out = make("firmware")
     assert "warning" not in out.lower(), out
     return ROOT / "build" / "firmware" / "wmrtrack.elf"
+
+
+@pytest.fixture(scope="session")
+def mcap_check() -> list[str]:
+    """The command that reads an MCAP file with the MCAP project's TypeScript reader and
+    Foxglove's decoders (tools/mcap-check/check.mjs, installed by `make mcap-check`)."""
+    node = require_tool("node")
+    make("mcap-check")
+    return [node, str(ROOT / "build" / "mcap-check" / "check.mjs")]
 
 
 @pytest.fixture(scope="session")

@@ -208,3 +208,49 @@ def test_a_damaged_mcap_is_refused_by_name(paper_run, tmp_path):
     junk.write_bytes(b"not an mcap file at all")
     with pytest.raises(McapFileError, match="junk.mcap: not a readable MCAP file"):
         list(read_messages(junk))
+
+
+def test_every_kind_of_file_reads_whole_in_the_mcap_projects_reader_and_foxgloves_decoder(tmp_path, mcap_check):
+    """Beyond the Python reader and decoder: the MCAP project's TypeScript library (the one
+    Foxglove is built on) reads each kind of file as a stream, every CRC checked, and by
+    its index; Foxglove's own ROS 2 parser and CDR deserializer decode every message.
+    A run, a sweep and a capture's export: no problem found, the counts the Python
+    reader's, and the first and last messages' values the file's own."""
+    from wmrtrack.boards.capture import CaptureWriter
+    from wmrtrack.boards.cframes import board_stream
+    from wmrtrack.proto import codec
+    from wmrtrack.scenario import load_scenario
+    run = tmp_path / "run.mcap"
+    wmr("sim", "--scenario", "field", "--duration", "1", "--model", "c", "--out", run, "--quiet")
+    sweep = tmp_path / "sweep.mcap"
+    wmr("sweep", "--scenario", "paper", "--runs", "2", "--duration", "0.5", "--controller", "dcl,kin-pi",
+        "--executor", "serial", "--quiet", "--out", sweep)
+    cap = tmp_path / "c.cap"
+    with CaptureWriter(cap, {"port": "test"}) as w:
+        for i, f in enumerate(codec.Splitter().feed(board_stream(load_scenario("paper"), steps=30))[0]):
+            w.write(1_000_000_000 + i * 10_000_000, f)
+    export = tmp_path / "capture.mcap"
+    wmr("export", cap, "--out", export)
+    reports = {}
+    for path in (run, sweep, export):
+        p = subprocess.run([*mcap_check, str(path)], capture_output=True, text=True, timeout=120)
+        report = json.loads(p.stdout)
+        assert p.returncode == 0 and report["problems"] == [], (path.name, report["problems"], p.stderr)
+        assert report["header"]["profile"] == "ros2"
+        counts: dict[str, int] = {}
+        for topic, _, _, _ in read_messages(path):
+            counts[topic] = counts.get(topic, 0) + 1
+        assert {t: v["count"] for t, v in report["topics"].items()} == counts, path.name
+        reports[path.name] = report["topics"]
+    cols = read_run(run)
+    odom = reports["run.mcap"]["/odom"]
+    assert odom["first"]["message"]["pose"]["pose"]["position"]["x"] == cols["x"][0]
+    assert odom["last"]["message"]["twist"]["twist"]["linear"]["x"] == cols["v"][-1]
+    assert int(odom["last"]["logTime"]) == round(cols["t"][-1] * 1e9)
+    tf = reports["run.mcap"]["/tf"]["last"]["message"]["transforms"][0]
+    assert (tf["child_frame_id"], tf["transform"]["translation"]["y"]) == ("base_link", cols["y"][-1])
+    step = reports["run.mcap"]["/wmrtrack/step"]["last"]["message"]
+    assert int(step["k"]) == cols["k"][-1] and step["duty_l"] == cols["dutyL"][-1] and step["mode"] == cols["mode"][-1]
+    assert set(reports["sweep.mcap"]) == {"/sweep/dcl", "/sweep/kin-pi"}
+    assert reports["sweep.mcap"]["/sweep/dcl"]["count"] == 2
+    assert reports["capture.mcap"]["/wmrtrack/step"]["count"] == reports["capture.mcap"]["/board/step_result"]["count"]
