@@ -37,18 +37,17 @@ EXIT_CODES = """exit status:
 def _cmd_sim(args) -> int:
     from .analysis.metrics import format_table, run_metrics
     from .sim.events import disturbed_at
-    from .live import LiveStream
     from .progress import Progress
     from .analysis.runio import check_output_path, with_mode_names, write_run
     from .scenario import load_scenario, with_duration
     from .harness.closed_loop import run
 
-    controllers = _controllers(args, "out", "live")
+    controllers = _controllers(args, "out", "live", "foxglove")
     start_ns = _start_time(args)
     if args.out:
         check_output_path(Path(args.out))
     base = with_duration(load_scenario(args.scenario), args.duration)
-    live = LiveStream(args.live, pace=True) if args.live else None
+    live = _streams(args, pace=True, wait_for_client=True)
     metrics = {}
     for name in controllers:
         sc = replace(base, controller=with_controller(base.controller, name))
@@ -61,7 +60,7 @@ def _cmd_sim(args) -> int:
         metrics[name] = run_metrics(cols, disturbed_at=disturbed_at(sc))
     if live:
         live.close()
-        print(f"streamed {live.sent} steps to {args.live}", file=sys.stderr)
+        print(live.report("steps"), file=sys.stderr)
     if args.json:
         if len(controllers) == 1:
             print(json.dumps({"scenario": base.name, "controller": controllers[0], "model": args.model,
@@ -110,6 +109,31 @@ def _controllers(args, *single: str) -> list[str]:
     if len(names) > 1 and given:
         raise ConfigError(f"{' and '.join(given)} write one run: give one --controller, not {args.controller}")
     return names
+
+
+def _streams(args, pace: bool = False, wait_for_client: bool = False):
+    """The live outputs asked for (``--live udp://``, ``--foxglove [HOST:]PORT``) as one
+    live.Streams, or None. ``wait_for_client``: a simulation waits for Foxglove to
+    subscribe before it runs (a view that starts late would miss the start)."""
+    from .live import LiveStream, Streams
+    streams = []
+    if getattr(args, "live", None):
+        streams.append(LiveStream(args.live, pace=pace))
+    if getattr(args, "foxglove", None):
+        from .live_foxglove import FoxgloveStream
+        fox = FoxgloveStream(args.foxglove, pace=pace)
+        streams.append(fox)
+        if wait_for_client:
+            fox.announce_run()
+            print(f"serving Foxglove at {fox.url}: open it there (Foxglove WebSocket); the run starts when it "
+                  f"subscribes", file=sys.stderr, flush=True)
+            fox.wait_for_client()
+            fox.start_run()
+            for s in streams:
+                s.started = fox.started
+        else:
+            print(f"serving Foxglove at {fox.url}", file=sys.stderr, flush=True)
+    return Streams(streams) if streams else None
 
 
 def _live_step(live):
@@ -226,7 +250,6 @@ def _cmd_mode(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .live import LiveStream
     from .boards.operate import BoardFaulted, open_link, run
     from .scenario import load_scenario, with_duration
     sc = with_duration(load_scenario(args.scenario), args.duration)
@@ -234,7 +257,7 @@ def _cmd_run(args) -> int:
     def show(st):
         print("\r" + st.line(link), end="", file=sys.stderr, flush=True)
 
-    live = LiveStream(args.live) if args.live else None
+    live = _streams(args)
     with open_link(args.port, args.baud, _key(args), Path(args.capture) if args.capture else None,
                    live.message if live else None, link_id=args.link_id) as link:
         try:
@@ -355,15 +378,14 @@ def _cmd_hil(args) -> int:
     from .progress import Progress
     from .scenario import load_scenario, with_duration
 
-    controllers = _controllers(args, "out", "capture", "live")
+    controllers = _controllers(args, "out", "capture", "live", "foxglove")
     start_ns = _start_time(args)
     if args.out:
         check_output_path(Path(args.out))
     base = with_duration(load_scenario(args.scenario), args.duration)
-    from .live import LiveStream
     image = build_image(Path(args.image) if args.image else None)
     _log.info("image %s", image)
-    live = LiveStream(args.live) if args.live else None
+    live = _streams(args)
     ok, reports = True, {}
     for name in controllers:
         sc = replace(base, controller=with_controller(base.controller, name))
@@ -379,7 +401,7 @@ def _cmd_hil(args) -> int:
         ok = ok and result.ok
     if live:
         live.close()
-        print(f"streamed {live.sent} frames to {args.live}", file=sys.stderr)
+        print(live.report("frames"), file=sys.stderr)
     if args.json:
         runs = {name: {"ok": r.ok, "lines": r.lines(), "metrics": m} for name, (r, m) in reports.items()}
         if len(controllers) == 1:
@@ -405,21 +427,19 @@ def _cmd_hil(args) -> int:
 
 
 def _cmd_board(args) -> int:
-    from .live import LiveStream
     from .boards.virtual_board import serve, serve_pty
-    live = LiveStream(args.live) if args.live else None
+    if (args.hil or args.qemu) and (args.live or args.foxglove):
+        raise ConfigError(f"board --{'hil' if args.hil else 'qemu'} --{'live' if args.live else 'foxglove'}: the "
+                          "board's UART goes to the client alone; stream from the client (`wmrtrack run --live` or "
+                          "`--foxglove`)")
+    live = _streams(args)
     if args.hil:
         from .boards.pil import build_image
         from .hil.serve import serve_pty as serve_hil
         from .scenario import load_scenario
-        if live:
-            raise ConfigError("board --hil --live: stream from the client (`wmrtrack run --live`)")
         return serve_hil(load_scenario(args.scenario), build_image(Path(args.image) if args.image else None),
                          key=_key(args))
     if args.qemu:
-        if live:
-            raise ConfigError("board --qemu --live: QEMU's UART goes to the client alone; stream from the client "
-                              "(`wmrtrack run --live`)")
         return _serve_qemu(_key(args), Path(args.image) if args.image else None)
     if args.pty:
         return serve_pty(key=_key(args), live=live)
@@ -619,6 +639,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-time", metavar="WHEN", help=START_TIME_HELP)
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="print no metrics table and no progress bar")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the run live to Foxglove (WebSocket, the MCAP "
+                   "file's channels and schemas: /odom, /estimate, /reference, /cmd_vel, /tf, /wmrtrack/step); it "
+                   "starts when Foxglove subscribes and keeps the pace of real time; HOST defaults to 127.0.0.1")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream each step as JSON over UDP at the pace of "
                    "real time, for PlotJuggler's UDP server (JSON, timestamp field t) or any listener")
     p.set_defaults(fn=_cmd_sim)
@@ -685,6 +708,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-timeout", type=int, default=500, metavar="MS",
                    help="the board faults link_lost after this much silence (one period .. 2000 ms; default 500)")
     p.add_argument("--capture", help="record both directions to this capture file (kept on a fault or Ctrl-C)")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve every frame from the board live to Foxglove "
+                   "(WebSocket: /board/<type>, and /estimate, /reference, /cmd_vel, /tf from its STEP_RESULTs)")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame from the board as JSON over UDP "
                    "(PlotJuggler's UDP server, or any listener)")
     p.set_defaults(fn=_cmd_run)
@@ -753,6 +778,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-time", metavar="WHEN", help=START_TIME_HELP)
     p.add_argument("--full-results", action="store_true", help="the image sends every step's whole STEP_RESULT "
                    "instead of a STEP_DIGEST: a mismatch then names its field (slower)")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve every frame the image sends live to Foxglove "
+                   "(WebSocket, as `run --foxglove`), as fast as the machine runs")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame the image sends (its TELEMETRY "
                    "every other period) as JSON over UDP, as fast as the machine runs (`wmrtrack view`, PlotJuggler)")
     p.add_argument("--json", action="store_true", help="print the verdict and metrics as JSON")
@@ -776,6 +803,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image", help="with --qemu or --hil: the firmware ELF to run (default: `make firmware` in "
                    "the source tree, or $WMRTRACK_FIRMWARE)")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="(host board) also serve every frame it sends live "
+                   "to Foxglove (WebSocket, as `run --foxglove`)")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="(host board) also stream every frame it sends as "
                    "JSON over UDP, for PlotJuggler's UDP server or any listener")
     p.add_argument("--key", help="signing key file (wmrtrack keygen): the board has it provisioned, and "

@@ -57,6 +57,7 @@ class LiveStream:
     """Datagrams to ``udp://HOST:PORT``; ``pace`` makes ``step`` wait for real time."""
 
     def __init__(self, url: str, pace: bool = False):
+        self.where = url
         self.address = parse_udp(url)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.pace = pace
@@ -90,3 +91,28 @@ class LiveStream:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class Streams:
+    """The live outputs a command was given (``--live`` UDP, ``--foxglove``), as one: each
+    step and frame to every one of them."""
+
+    def __init__(self, streams: list):
+        self.streams = streams
+
+    def step(self, t: float, values: dict) -> None:
+        for s in self.streams:
+            s.step(t, values)
+
+    def message(self, m) -> None:
+        for s in self.streams:
+            s.message(m)
+
+    def close(self) -> None:
+        for s in self.streams:
+            s.close()
+
+    def report(self, what: str) -> str:
+        """"streamed N steps to udp://..., M messages to Foxglove at ws://..."."""
+        parts = [f"{s.sent} {what} to {getattr(s, 'where', None) or s.url}" for s in self.streams]
+        return "streamed " + ", ".join(parts)

@@ -281,22 +281,25 @@ def message_columns(cap: Capture, name: str) -> dict[str, np.ndarray]:
     fields scaled by the schema, floats as their float32 values, enumerations by label):
     t (s since the capture's first record), origin (board or host), frame_seq (the frame's
     sequence number), then the fields."""
-    from ..proto.messages import ENUMS
     if name not in MESSAGES:
         raise CaptureError(f"no message type {name!r}; the types are {', '.join(sorted(MESSAGES))}")
     found = [(t, o, m) for t, o, m in decoded(cap) if isinstance(m, codec.Message) and m.name == name]
     if not found:
         raise CaptureError(f"the capture holds no {name} frames")
     t0 = min(t for t, _, _ in cap.records)
-    cols: dict[str, list] = {"t": [], "origin": [], "frame_seq": []}
-    fields = MESSAGES[name].fields
-    for f in fields:
+    return frame_columns([(t - t0) * 1e-9 for t, _, _ in found], [o for _, o, _ in found], [m for _, _, m in found])
+
+
+def frame_columns(times: list[float], origins: list[str], frames: list) -> dict[str, np.ndarray]:
+    """Frames of one type (codec.Message) as columns in physical units: t, origin,
+    frame_seq, then the fields (enumerations by label; floats as float32, integers as
+    int64). A capture's export and the live Foxglove channels share it."""
+    from ..proto.messages import ENUMS
+    name = frames[0].name
+    cols: dict[str, list] = {"t": list(times), "origin": list(origins), "frame_seq": [m.seq for m in frames]}
+    for f in MESSAGES[name].fields:
         cols[f.name] = []
-    for t, o, m in found:
-        cols["t"].append((t - t0) * 1e-9)
-        cols["origin"].append(o)
-        cols["frame_seq"].append(m.seq)
-        for f in fields:
+        for m in frames:
             v = m.values[f.name]
             if f.name in ENUM_FIELDS and name not in ("ACK",):
                 v = ENUMS[ENUM_FIELDS[f.name]].get(int(v), str(int(v)))
