@@ -42,7 +42,7 @@ def _cmd_sim(args) -> int:
     from .scenario import load_scenario, with_duration
     from .harness.closed_loop import run
 
-    controllers = _controllers(args, "out", "live", "foxglove")
+    controllers = _controllers(args, "out", "live", "foxglove", "ros2")
     start_ns = _start_time(args)
     if args.out:
         check_output_path(Path(args.out))
@@ -133,6 +133,18 @@ def _streams(args, pace: bool = False, wait_for_client: bool = False):
                 s.started = fox.started
         else:
             print(f"serving Foxglove at {fox.url}", file=sys.stderr, flush=True)
+    if getattr(args, "ros2", False):
+        from .live_ros2 import Ros2Stream
+        dds = Ros2Stream(pace=pace)
+        streams.append(dds)
+        if wait_for_client:
+            dds.announce_run()
+            print(f"publishing on {dds.where}: the run starts when a subscriber matches", file=sys.stderr,
+                  flush=True)
+            dds.wait_for_subscriber()
+            dds.start_run()
+            for s in streams:
+                s.started, s.epoch_ns = dds.started, getattr(s, "epoch_ns", dds.epoch_ns)
     return Streams(streams) if streams else None
 
 
@@ -378,7 +390,7 @@ def _cmd_hil(args) -> int:
     from .progress import Progress
     from .scenario import load_scenario, with_duration
 
-    controllers = _controllers(args, "out", "capture", "live", "foxglove")
+    controllers = _controllers(args, "out", "capture", "live", "foxglove", "ros2")
     start_ns = _start_time(args)
     if args.out:
         check_output_path(Path(args.out))
@@ -428,10 +440,10 @@ def _cmd_hil(args) -> int:
 
 def _cmd_board(args) -> int:
     from .boards.virtual_board import serve, serve_pty
-    if (args.hil or args.qemu) and (args.live or args.foxglove):
-        raise ConfigError(f"board --{'hil' if args.hil else 'qemu'} --{'live' if args.live else 'foxglove'}: the "
-                          "board's UART goes to the client alone; stream from the client (`wmrtrack run --live` or "
-                          "`--foxglove`)")
+    if (args.hil or args.qemu) and (args.live or args.foxglove or args.ros2):
+        given = "live" if args.live else "foxglove" if args.foxglove else "ros2"
+        raise ConfigError(f"board --{'hil' if args.hil else 'qemu'} --{given}: the board's UART goes to the client "
+                          "alone; stream from the client (`wmrtrack run --live`, `--foxglove` or `--ros2`)")
     live = _streams(args)
     if args.hil:
         from .boards.pil import build_image
@@ -639,6 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-time", metavar="WHEN", help=START_TIME_HELP)
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="print no metrics table and no progress bar")
+    p.add_argument("--ros2", action="store_true", help="publish the run on DDS under ROS 2's names (rt/odom, "
+                   "rt/tf, rt/cmd_vel, rt/wmrtrack/step; domain ROS_DOMAIN_ID): `ros2 topic echo /odom` sees it; "
+                   "the run starts when a subscriber matches")
     p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the run live to Foxglove (WebSocket, the MCAP "
                    "file's channels and schemas: /odom, /estimate, /reference, /cmd_vel, /tf, /wmrtrack/step); it "
                    "starts when Foxglove subscribes and keeps the pace of real time; HOST defaults to 127.0.0.1")
@@ -708,6 +723,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-timeout", type=int, default=500, metavar="MS",
                    help="the board faults link_lost after this much silence (one period .. 2000 ms; default 500)")
     p.add_argument("--capture", help="record both directions to this capture file (kept on a fault or Ctrl-C)")
+    p.add_argument("--ros2", action="store_true", help="publish the board's STEP_RESULTs on DDS under ROS 2's "
+                   "names (rt/odom: the estimate, rt/tf, rt/cmd_vel; domain ROS_DOMAIN_ID)")
     p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve every frame from the board live to Foxglove "
                    "(WebSocket: /board/<type>, and /estimate, /reference, /cmd_vel, /tf from its STEP_RESULTs)")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame from the board as JSON over UDP "
@@ -778,6 +795,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-time", metavar="WHEN", help=START_TIME_HELP)
     p.add_argument("--full-results", action="store_true", help="the image sends every step's whole STEP_RESULT "
                    "instead of a STEP_DIGEST: a mismatch then names its field (slower)")
+    p.add_argument("--ros2", action="store_true", help="publish the image's STEP_RESULTs (with --full-results: a "
+                   "STEP_DIGEST carries no pose) on DDS under ROS 2's names (rt/odom: the estimate, rt/tf, rt/cmd_vel)")
     p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve every frame the image sends live to Foxglove "
                    "(WebSocket, as `run --foxglove`), as fast as the machine runs")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame the image sends (its TELEMETRY "
@@ -803,6 +822,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image", help="with --qemu or --hil: the firmware ELF to run (default: `make firmware` in "
                    "the source tree, or $WMRTRACK_FIRMWARE)")
     p.add_argument("--once", action="store_true", help="serve one connection, then exit")
+    p.add_argument("--ros2", action="store_true", help="publish the board's STEP_RESULTs on DDS under ROS 2's "
+                   "names (rt/odom: the estimate, rt/tf, rt/cmd_vel; domain ROS_DOMAIN_ID)")
     p.add_argument("--foxglove", metavar="[HOST:]PORT", help="(host board) also serve every frame it sends live "
                    "to Foxglove (WebSocket, as `run --foxglove`)")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="(host board) also stream every frame it sends as "
