@@ -86,6 +86,29 @@ def test_a_run_holds_the_pose_the_reference_and_the_command_as_ros2_messages(pap
                     "start_ns": "0"}
 
 
+def test_the_estimate_carries_the_ekfs_covariance_of_the_pose_where_odometry_puts_it(paper_run):
+    """/estimate's pose.covariance (6 x 6 row-major: x, y, z, roll, pitch, yaw) holds the
+    EKF's P of x, y and theta, symmetric, at the entries REP 103's planar pose uses; the
+    values are the controller's own P after each step (the same run, in this process)."""
+    from wmrtrack.harness.closed_loop import run
+    from wmrtrack.scenario import load_scenario, with_duration
+    npz, mcap = paper_run
+    cov = np.array([m.pose.covariance for topic, _, _, m in read_messages(mcap) if topic == "/estimate"])
+    rec = run(with_duration(load_scenario("field"), 3.0), "f32").robot(0)
+    assert np.array_equal(cov[:, 0], rec["cov_xx"]) and np.array_equal(cov[:, 7], rec["cov_yy"])
+    assert np.array_equal(cov[:, 35], rec["cov_thetatheta"])
+    for a, b, c in ((1, 6, "cov_xy"), (5, 30, "cov_xtheta"), (11, 31, "cov_ytheta")):
+        assert np.array_equal(cov[:, a], rec[c]) and np.array_equal(cov[:, b], rec[c])
+    unused = [i for i in range(36) if i not in (0, 1, 5, 6, 7, 11, 30, 31, 35)]
+    assert not cov[:, unused].any()
+    late = cov[len(cov) // 2:]
+    # a filter that has fused UWB fixes: positive variances, below the one it gives each fix
+    # (frontend.ekf_uwb_sd, 0.05 m by default and in field)
+    assert np.all(late[:, [0, 7, 35]] > 0) and np.all(late[:, [0, 7]] < 0.05 ** 2)
+    odom = np.array([m.pose.covariance for topic, _, _, m in read_messages(mcap) if topic == "/odom"])
+    assert not odom.any()                            # the true pose: no uncertainty given
+
+
 def test_a_run_starts_at_the_documented_epoch_or_at_the_start_time_given(tmp_path):
     from datetime import datetime, timezone
     wmr("sim", "--scenario", "paper", "--duration", "0.5", "--model", "c", "--out", tmp_path / "a.mcap",

@@ -191,6 +191,12 @@ class CoreController:
         self.core.lib.wmr_step_many(self.ctx, self.n, self._in, self._out)
         return outputs_as_columns(self._out_np)
 
+    def pose_covariance(self) -> dict[str, np.ndarray]:
+        """The estimator's covariance of the pose after the last step (frontend.POSE_COVARIANCE)."""
+        from .golden.frontend import POSE_COVARIANCE
+        P = self._ctx_np["fe"]["P"]
+        return {c: P[:, P_ENTRIES.index(e)].astype(np.float64) for c, e in POSE_COVARIANCE.items()}
+
     def state(self) -> dict[str, np.ndarray]:
         """The controller state after the last step, named as lockstep compares it."""
         c = self._ctx_np

@@ -6,7 +6,9 @@ types, one field per column, whose definitions travel in the file (Foxglove deco
 them from there; ROS 2 tools list them, and decode them given the definitions)::
 
     /odom             nav_msgs/msg/Odometry        the robot's true pose and velocity (simulator)
-    /estimate         nav_msgs/msg/Odometry        the pose and velocity the controller used (meas_*)
+    /estimate         nav_msgs/msg/Odometry        the pose and velocity the controller used (meas_*),
+                                                   with the estimator's covariance of the pose where
+                                                   the run has it (x, y, yaw; a board's link has not)
     /reference        geometry_msgs/msg/PoseStamped the reference pose
     /cmd_vel          geometry_msgs/msg/Twist      the outer loop's command (vK, omegaK)
     /tf               tf2_msgs/msg/TFMessage       odom -> base_link: the true pose (a simulated
@@ -259,10 +261,29 @@ def _yaw(prefix: str, theta) -> dict[str, np.ndarray]:
     return {f"{prefix}.z": np.sin(theta / 2), f"{prefix}.w": np.cos(theta / 2)}
 
 
-def _odometry(ns, x, y, theta, v, omega) -> list[bytes]:
-    return ODOMETRY.encode(len(ns), {**_stamps(ns), "pose.pose.position.x": x, "pose.pose.position.y": y,
-                                     **_yaw("pose.pose.orientation", theta),
-                                     "twist.twist.linear.x": v, "twist.twist.angular.z": omega})
+#: where the pose covariance's entries go in Odometry's 6 x 6 row-major pose.covariance
+#: (x, y, z, roll, pitch, yaw): the planar pose's x, y and yaw; z, roll and pitch 0
+_COVARIANCE_AT = {"cov_xx": (0,), "cov_xy": (1, 6), "cov_xtheta": (5, 30), "cov_yy": (7,), "cov_ytheta": (11, 31),
+                  "cov_thetatheta": (35,)}
+
+
+def pose_covariance_matrix(cols: dict[str, np.ndarray], n: int) -> np.ndarray | None:
+    """The n x 36 pose.covariance from a record's cov_* columns, or None without them."""
+    if not all(c in cols for c in _COVARIANCE_AT):
+        return None
+    out = np.zeros((n, 36))
+    for c, places in _COVARIANCE_AT.items():
+        for i in places:
+            out[:, i] = np.asarray(cols[c], float)
+    return out
+
+
+def _odometry(ns, x, y, theta, v, omega, covariance=None) -> list[bytes]:
+    values = {**_stamps(ns), "pose.pose.position.x": x, "pose.pose.position.y": y,
+              **_yaw("pose.pose.orientation", theta), "twist.twist.linear.x": v, "twist.twist.angular.z": omega}
+    if covariance is not None:
+        values["pose.covariance"] = covariance
+    return ODOMETRY.encode(len(ns), values)
 
 
 def _tf(ns, x, y, theta) -> list[bytes]:
@@ -286,7 +307,8 @@ def pose_topics(log: McapLog, cols: dict[str, np.ndarray], ns: np.ndarray, truth
         log.messages("/odom", "nav_msgs/msg/Odometry", odometry,
                      _odometry(ns, *(np.asarray(cols[c], float) for c in ("x", "y", "theta", "v", "omega"))), ns)
     log.messages("/estimate", "nav_msgs/msg/Odometry", odometry,
-                 _odometry(ns, f["meas_x"], f["meas_y"], f["meas_theta"], f["meas_v"], f["meas_omega"]), ns)
+                 _odometry(ns, f["meas_x"], f["meas_y"], f["meas_theta"], f["meas_v"], f["meas_omega"],
+                           pose_covariance_matrix(cols, len(ns))), ns)
     log.messages("/reference", "geometry_msgs/msg/PoseStamped", MSGDEFS["geometry_msgs/msg/PoseStamped"],
                  POSE_STAMPED.encode(len(ns), {**_stamps(ns), "pose.position.x": f["xr"], "pose.position.y": f["yr"],
                                                **_yaw("pose.orientation", f["thetar"])}), ns)

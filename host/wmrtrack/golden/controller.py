@@ -195,6 +195,11 @@ class Controller:
         return np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
 
     # --- the step -----------------------------------------------------------------
+    def pose_covariance(self) -> dict[str, np.ndarray]:
+        """The estimator's covariance of the pose after the last step (frontend.POSE_COVARIANCE)."""
+        from .frontend import POSE_COVARIANCE
+        return {c: self.frontend.P[e].astype(np.float64) for c, e in POSE_COVARIANCE.items()}
+
     def step(self, k: int, frame: dict[str, np.ndarray], kind: str = "measured") -> dict[str, np.ndarray]:
         """One control period for all robots. ``kind`` "measured": ``frame`` maps
         MEASURED_FIELDS to arrays; "raw": the raw sensor fields of golden.frontend."""

@@ -120,6 +120,10 @@ LOCATE, HEADING, CONVERGING, TRACKING = 0, 1, 2, 3
 AGE_LIMIT = 1 << 30   # ages saturate here (no overflow in long IDLE periods)
 #: the covariance's upper triangle in the order it is stored (C: wmr_frontend_t.P)
 P_ENTRIES = ("00", "01", "02", "03", "11", "12", "13", "22", "23", "33")
+#: the pose's part of P (x, y, theta), as a run's record carries it (MCAP: /estimate's
+#: pose.covariance): the column and the entry of P it is
+POSE_COVARIANCE = {"cov_xx": "00", "cov_xy": "01", "cov_xtheta": "02", "cov_yy": "11", "cov_ytheta": "12",
+                   "cov_thetatheta": "22"}
 
 
 def wrap16(d: np.ndarray) -> np.ndarray:

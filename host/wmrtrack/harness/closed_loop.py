@@ -112,6 +112,12 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     for f, t in INT_FIELDS.items():
         cols[f] = np.empty((steps, n), t)
 
+    # the estimator's pose covariance, where the controller has one to give (not a run
+    # file's column: the MCAP form's /estimate carries it)
+    covariance = getattr(ctrl, "pose_covariance", None)
+    if covariance is not None:
+        for c in covariance():
+            cols[c] = np.empty((steps, n), float)
     k0 = calibration_steps(sc)
     for j in range(k0):                       # standstill: the plant is held, IDLE
         ctrl.step(j, raw.frame(j, plant.state), kind)
@@ -127,6 +133,9 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
         out = ctrl.step(k0 + k, frame, kind)
         for f, a in out.items():
             cols[f][k] = a
+        if covariance is not None:
+            for c, a in covariance().items():
+                cols[c][k] = a
         command = {f: out[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")}
         velocity = None
         if ideal:   # kin-only: a robot in RUN moves at vK, omegaK; stopped otherwise
