@@ -88,7 +88,7 @@ def test_a_run_holds_the_pose_the_reference_and_the_command_as_ros2_messages(pap
 
 def test_the_estimate_carries_the_ekfs_covariance_of_the_pose_where_odometry_puts_it(paper_run):
     """/estimate's pose.covariance (6 x 6 row-major: x, y, z, roll, pitch, yaw) holds the
-    EKF's P of x, y and theta, symmetric, at the entries REP 103's planar pose uses; the
+    EKF's P of x, y and theta, symmetric, at the entries geometry_msgs/PoseWithCovariance defines; the
     values are the controller's own P after each step (the same run, in this process)."""
     from wmrtrack.harness.closed_loop import run
     from wmrtrack.scenario import load_scenario, with_duration
