@@ -97,3 +97,43 @@ def test_a_domain_outside_ros2s_range_is_refused_by_name():
     p = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "0.1", "--ros2"], env=env,
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "ROS_DOMAIN_ID='500': expected 0 .. 232" in p.stderr, p.stderr
+
+
+def test_run_publishes_a_boards_step_results_as_the_estimate(dds, tmp_path):
+    """`run --ros2` against the host board: rt/odom is the pose its STEP_RESULTs carry (the
+    estimate: no true pose on a link), equal to the capture the same run recorded."""
+    from cyclonedds.internal import InvalidSample
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+
+    from conftest import virtual_board
+    from wmrtrack.boards.capture import message_columns, read_capture
+    from wmrtrack.live_ros2 import _idl, ros2_qos
+    T = _idl()
+    reader = DataReader(dds, Topic(dds, "rt/odom", T["Odometry_"], qos=ros2_qos()), qos=ros2_qos())
+    cap = tmp_path / "run.cap"
+    env = dict(os.environ, CYCLONEDDS_URI=LOOPBACK, ROS_DOMAIN_ID=str(DOMAIN))
+    got = []
+    with virtual_board() as (port, _):
+        run = subprocess.Popen([str(WMRTRACK), "run", "--port", f"socket://127.0.0.1:{port}", "--scenario", "paper",
+                                "--duration", "1", "--input", "frames", "--capture", str(cap), "--ros2"], env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while run.poll() is None and time.monotonic() < deadline:
+                got += reader.take(N=100)
+                time.sleep(0.01)
+            _, stderr = run.communicate(timeout=30)
+            got += reader.take(N=1000)
+        finally:
+            run.kill()
+    assert run.returncode == 0, stderr
+    odom = [o for o in got if not isinstance(o, InvalidSample)]
+    sr = message_columns(read_capture(cap), "STEP_RESULT")
+    board = sr["meas_x"][sr["origin"] == "board"]
+    # a run waits for nobody, and ROS 2's default QoS keeps the last 10: what a subscriber
+    # that matched a moment after the start takes is the capture's results, in their order
+    # (a subsequence: exactly their values), most of them
+    want = iter(float(v) for v in board)
+    assert all(any(o.pose.pose.position.x == v for v in want) for o in odom), "not the capture's, in order"
+    assert len(odom) > 0.8 * len(board), (len(odom), len(board))

@@ -179,10 +179,12 @@ class Ros2Stream:
         self.sent += 1
 
     def close(self) -> None:
+        from cyclonedds.core import DDSException
+        from cyclonedds.util import duration
         for w in self._writers.values():
             try:
-                w.wait_for_acks(0.5)             # (reliable: what was written reaches the readers)
-            except Exception:                    # noqa: BLE001 (a reader gone is not an error of ours)
+                w.wait_for_acks(duration(seconds=1))    # (reliable: what was written reaches the readers)
+            except DDSException:                 # (a reader gone before it acknowledged: not ours to fix)
                 pass
         self._writers.clear()
         self.participant = None
