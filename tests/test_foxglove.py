@@ -185,3 +185,29 @@ def test_the_foxglove_layout_shipped_plots_fields_the_channels_have(tmp_path):
         assert isinstance(value, (int, float)), path
     for topic in layout["configById"]["3D!wmrtrack"]["topics"]:
         assert topic in decoded
+
+
+@pytest.mark.hil
+def test_hil_serves_its_runs_channels_the_true_pose_beside_the_images_outputs(firmware_image, tmp_path):
+    """`hil --foxglove`: the run file's channels as `sim` serves them (the true pose on
+    /odom and /tf, the image's outputs on /wmrtrack/step), and the image's frames by type;
+    each step's message equal to the row of the run file the same command wrote."""
+    port = _free_port()
+    out = tmp_path / "hil.npz"
+    hil = subprocess.Popen([str(WMRTRACK), "hil", "--scenario", "field", "--duration", "1", "--image",
+                            str(firmware_image), "--out", str(out), "--foxglove", f"127.0.0.1:{port}", "--quiet"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _, channels, got = asyncio.run(_client(f"ws://127.0.0.1:{port}"))
+        _, stderr = hil.communicate(timeout=120)
+    finally:
+        hil.kill()
+    assert hil.returncode == 0, stderr
+    topics = {c["topic"] for c in channels.values()}
+    assert {"/odom", "/tf", "/estimate", "/cmd_vel", "/wmrtrack/step", "/board/step_result"} <= topics
+    cols = read_run(out)
+    steps = {m.k: m for m in (_decode(c, p) for c, _, p in got if c["topic"] == "/wmrtrack/step")}
+    odom = [_decode(c, p) for c, _, p in got if c["topic"] == "/odom"]
+    assert len(steps) == len(odom) == len(cols["k"])          # the run waited for the client: every step
+    for k, m in steps.items():
+        assert (m.x, m.duty_l, m.mode) == (cols["x"][k], cols["dutyL"][k], cols["mode"][k])

@@ -397,13 +397,20 @@ def _cmd_hil(args) -> int:
     base = with_duration(load_scenario(args.scenario), args.duration)
     image = build_image(Path(args.image) if args.image else None)
     _log.info("image %s", image)
-    live = _streams(args)
+    live = _streams(args, wait_for_client=True)
+    # Foxglove and ROS 2 get the run's own channels (the true pose, the step table): each
+    # step's STEP_RESULT, so the image sends them whole; UDP gets the image's frames
+    views = [s for s in (live.streams if live else []) if not hasattr(s, "address")]
+    for v in views:
+        v.board_poses = False                   # (the steps carry the pose: the true one)
+    full = args.full_results or bool(views)
     ok, reports = True, {}
     for name in controllers:
         sc = replace(base, controller=with_controller(base.controller, name))
         with Progress(args.quiet or args.json).stage(f"hil {sc.name} {name}", sc.steps, "step") as bar:
             result = run_hil(sc, image, capture=Path(args.capture) if args.capture else None, key=_key(args),
-                             progress=bar.update, results="full" if args.full_results else "digest", live=live)
+                             progress=bar.update, results="full" if full else "digest", live=live,
+                             on_step=(lambda t, row: [v.step(t, row) for v in views]) if views else None)
         cols = with_mode_names(result.columns)
         if args.out and result.steps:
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -795,10 +802,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-time", metavar="WHEN", help=START_TIME_HELP)
     p.add_argument("--full-results", action="store_true", help="the image sends every step's whole STEP_RESULT "
                    "instead of a STEP_DIGEST: a mismatch then names its field (slower)")
-    p.add_argument("--ros2", action="store_true", help="publish the image's STEP_RESULTs (with --full-results: a "
-                   "STEP_DIGEST carries no pose) on DDS under ROS 2's names (rt/odom: the estimate, rt/tf, rt/cmd_vel)")
-    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve every frame the image sends live to Foxglove "
-                   "(WebSocket, as `run --foxglove`), as fast as the machine runs")
+    p.add_argument("--ros2", action="store_true", help="publish the run on DDS under ROS 2's names, as `sim "
+                   "--ros2` (the true pose, the image's outputs; the image then sends each STEP_RESULT whole); it "
+                   "starts when a subscriber matches")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the run live to Foxglove on the MCAP file's "
+                   "channels (the true pose beside the image's STEP_RESULTs) and the image's frames by type, as "
+                   "fast as the machine runs; it starts when Foxglove subscribes")
     p.add_argument("--live", metavar="udp://HOST:PORT", help="stream every frame the image sends (its TELEMETRY "
                    "every other period) as JSON over UDP, as fast as the machine runs (`wmrtrack view`, PlotJuggler)")
     p.add_argument("--json", action="store_true", help="print the verdict and metrics as JSON")

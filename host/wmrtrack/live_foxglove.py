@@ -4,16 +4,18 @@ channels, schemas and encodings of the project's MCAP files (analysis/mcap_log.p
 same encoders: ros2msg schemas, CDR messages), so a Foxglove layout made on a file works
 live and the other way round:
 
-- a simulated step (`sim`, `hil`): /odom (the true pose), /estimate, /reference,
-  /cmd_vel, /tf and /wmrtrack/step (every column of the run file);
+- a simulated step (`sim`; `hil`: the true pose beside the image's STEP_RESULT): /odom
+  (the true pose), /estimate, /reference, /cmd_vel, /tf and /wmrtrack/step (every column
+  of the run file);
 - a frame from a board (`run`, `board`): /board/<type> (its fields in physical units, as
   `export` writes them) and, from each STEP_RESULT, /estimate, /reference, /cmd_vel and
   /tf (the estimate: the true pose is not on the link).
 
 Open it in Foxglove with "Open connection", Foxglove WebSocket, ``ws://HOST:PORT``
 (docs/foxglove-layout.json: a layout of the path, the errors, the duties and the
-estimates). `sim` waits for a client to subscribe before it runs, then keeps the pace
-of real time; `hil` runs as fast as the machine does; a board at its own pace. Stamps
+estimates). `sim` and `hil` wait for a client to subscribe before they run, then `sim`
+keeps the pace of real time and `hil` runs as fast as the machine does; a board at its
+own pace. Stamps
 are the host's clock: a simulated step at the run's start plus its t.
 """
 
@@ -97,6 +99,8 @@ class FoxgloveStream:
 
     #: the steps or frames served (each one message on every channel it concerns)
     sent = 0
+    #: a board's STEP_RESULTs also as the pose topics (off where the steps serve them: `hil`)
+    board_poses = True
 
     def wait_for_client(self, timeout: float | None = None) -> bool:
         """Until a client subscribes to a channel (the simulation then starts)."""
@@ -142,7 +146,7 @@ class FoxgloveStream:
         ns = np.array([now], np.int64)
         self._out.table(f"/board/{m.name.lower()}", type_name(m.name),
                         {k: a for k, a in cols.items() if k not in ("t", "origin")}, ns)
-        if m.name == "STEP_RESULT":
+        if m.name == "STEP_RESULT" and self.board_poses:
             from .analysis.mcap_log import pose_topics
             pose_topics(self._out, cols, ns, truth=False)
         self.sent += 1

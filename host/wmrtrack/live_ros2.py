@@ -88,6 +88,9 @@ def _yaw(types, theta: float):
 class Ros2Stream:
     """DDS writers under ROS 2's names; ``step`` and ``message`` as `live.LiveStream`'s."""
 
+    #: a board's STEP_RESULTs published as the pose (off where the steps publish it: `hil`)
+    board_poses = True
+
     def __init__(self, pace: bool = False):
         try:
             from cyclonedds.domain import DomainParticipant
@@ -171,7 +174,7 @@ class Ros2Stream:
 
     def message(self, m) -> None:
         """A board's frame: its STEP_RESULTs as the pose (the estimate) and the command."""
-        if m.name != "STEP_RESULT":
+        if m.name != "STEP_RESULT" or not self.board_poses:
             return
         v = m.values
         self._pose(time.time_ns(), v["meas_x"], v["meas_y"], v["meas_theta"], v["meas_v"], v["meas_omega"],

@@ -247,12 +247,14 @@ def machine_for(sc: Scenario, image: Path, key: bytes | None = None, **options) 
 
 def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes | None = None,
             progress=None, configure_machine=None, results: str = "digest",
-            machine_options: dict | None = None, live=None) -> HilResult:
+            machine_options: dict | None = None, live=None, on_step=None) -> HilResult:
     """Run ``sc`` on the HIL (see the module's docstring); ``configure_machine(machine, robot)``
     may arrange faults before the boot; ``results`` "digest" (a STEP_DIGEST per period)
     or "full" (the whole STEP_RESULT: a mismatch then names its field); ``live`` (a
     live.LiveStream) is given every frame the image sends, with its TELEMETRY on every
-    other period, as fast as the machine runs."""
+    other period, as fast as the machine runs; ``on_step(t, row)`` (with ``results``
+    "full") each step's row of the run file as it comes, the true state beside the
+    image's STEP_RESULT (a live view: the replay checks them after the run)."""
     check_scenario(sc)
     t0 = time.monotonic()
     f = sc.controller.frontend
@@ -303,6 +305,10 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
                     digests[m.values["k"]] = m
                     if progress is not None and m.values["k"] >= robot.started_at:
                         progress(1)
+                    if on_step is not None and m.name == "STEP_RESULT":
+                        row = _live_row(sc, robot, m)
+                        if row is not None:
+                            on_step(row["t"], row)
                 elif m.name == "FAULT":
                     fault = ENUM_NAMES["fault"].get(m.values["code"], str(m.values["code"]))
                     fault_step = m.values["step"]
@@ -351,6 +357,22 @@ def _start(link: Link, robot: Robot, calib_samples: int) -> None:
     robot.release()
     while robot.started_at is None:
         robot.machine.cpu.run(robot.machine.cpu.now + int(0.001 * CORE_HZ))
+
+
+def _live_row(sc: Scenario, robot: Robot, m) -> dict | None:
+    """The run file's row of the step a STEP_RESULT reports: the plant's state at its tick
+    and the image's outputs (mode and fault by name), as `_columns` makes it after the run."""
+    from ..analysis.runio import COLUMNS, FAULT_NAMES, MODE_NAMES
+    j = m.values["k"] - (robot.started_at if robot.started_at is not None else 1 << 40)
+    if not 0 <= j < len(robot.states):
+        return None
+    row = {"k": j, "t": j * sc.controller.Ts}
+    row.update({f: float(v) for f, v in zip(STATE_FIELDS, robot.states[j])})
+    for c in COLUMNS[2 + len(STATE_FIELDS):]:
+        v = m.values[c]
+        row[c] = MODE_NAMES.get(int(v), str(v)) if c == "mode" else FAULT_NAMES.get(int(v), str(v)) \
+            if c == "fault" else v
+    return row
 
 
 def _columns(sc: Scenario, robot: Robot, result) -> dict[str, np.ndarray]:
