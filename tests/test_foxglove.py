@@ -15,11 +15,10 @@ import subprocess
 
 import numpy as np
 import pytest
+import websockets                                   # (the test extra's: pyproject.toml)
 
 from conftest import WMRTRACK
 from wmrtrack.analysis.runio import read_run
-
-websockets = pytest.importorskip("websockets")      # (a declared test dependency: present in every set-up)
 
 
 def _free_port() -> int:
