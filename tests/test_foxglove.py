@@ -68,6 +68,20 @@ async def _client(url: str, until_closed: bool = True, timeout: float = 60.0):
     return info, channels, got
 
 
+def _served(argv: list[str], port: int, timeout: float = 60.0):
+    """`wmrtrack ARGV` serving Foxglove at ``port``, with this file's client attached until
+    it ends: (its stderr, serverInfo, the channels advertised, the messages received)."""
+    proc = subprocess.Popen([str(WMRTRACK), *argv, "--foxglove", f"127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        info, channels, got = asyncio.run(_client(f"ws://127.0.0.1:{port}"))
+        _, stderr = proc.communicate(timeout=timeout)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    return stderr, info, channels, got
+
+
 def _decode(channel: dict, payload: bytes):
     from mcap_ros2.decoder import DecoderFactory
 
@@ -80,15 +94,8 @@ def test_sim_serves_the_mcap_channels_to_a_foxglove_client_and_its_messages_are_
     port = _free_port()
     out = tmp_path / "run.npz"
     mcap = tmp_path / "run.mcap"
-    sim = subprocess.Popen([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "1", "--model", "c",
-                            "--out", str(out), "--foxglove", f"127.0.0.1:{port}", "--quiet"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        info, channels, got = asyncio.run(_client(f"ws://127.0.0.1:{port}"))
-        stdout, stderr = sim.communicate(timeout=60)
-    finally:
-        sim.kill()
-    assert sim.returncode == 0, stderr
+    stderr, info, channels, got = _served(["sim", "--scenario", "paper", "--duration", "1", "--model", "c",
+                                           "--out", str(out), "--quiet"], port)
     assert f"serving Foxglove at ws://127.0.0.1:{port}" in stderr and "streamed 100 steps to Foxglove" in stderr
     assert info["name"] == "wmrtrack"
     # the channels, schemas and encodings of the MCAP file the same run writes
@@ -128,16 +135,8 @@ def test_a_board_s_frames_are_served_by_type_with_the_pose_of_its_step_results(t
     port = _free_port()
     cap = tmp_path / "run.cap"
     with virtual_board() as (board_port, _):
-        url = f"socket://127.0.0.1:{board_port}"
-        run = subprocess.Popen([str(WMRTRACK), "run", "--port", url, "--scenario", "paper", "--duration", "1",
-                                "--input", "frames", "--capture", str(cap), "--foxglove", f"127.0.0.1:{port}"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            info, channels, got = asyncio.run(_client(f"ws://127.0.0.1:{port}"))
-            _, stderr = run.communicate(timeout=60)
-        finally:
-            run.kill()
-    assert run.returncode == 0, stderr
+        _, info, channels, got = _served(["run", "--port", f"socket://127.0.0.1:{board_port}", "--scenario", "paper",
+                                          "--duration", "1", "--input", "frames", "--capture", str(cap)], port)
     results = [(t, _decode(c, p)) for c, t, p in got if c["topic"] == "/board/step_result"]
     sr = message_columns(read_capture(cap), "STEP_RESULT")
     board = sr["origin"] == "board"
@@ -193,15 +192,8 @@ def test_hil_serves_its_runs_channels_the_true_pose_beside_the_images_outputs(fi
     each step's message equal to the row of the run file the same command wrote."""
     port = _free_port()
     out = tmp_path / "hil.npz"
-    hil = subprocess.Popen([str(WMRTRACK), "hil", "--scenario", "field", "--duration", "1", "--image",
-                            str(firmware_image), "--out", str(out), "--foxglove", f"127.0.0.1:{port}", "--quiet"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        _, channels, got = asyncio.run(_client(f"ws://127.0.0.1:{port}"))
-        _, stderr = hil.communicate(timeout=120)
-    finally:
-        hil.kill()
-    assert hil.returncode == 0, stderr
+    _, _, channels, got = _served(["hil", "--scenario", "field", "--duration", "1", "--image", str(firmware_image),
+                                   "--out", str(out), "--quiet"], port, timeout=120)
     topics = {c["topic"] for c in channels.values()}
     assert {"/odom", "/tf", "/estimate", "/cmd_vel", "/wmrtrack/step", "/board/step_result"} <= topics
     cols = read_run(out)

@@ -34,14 +34,10 @@ def test_sim_publishes_ros2_topics_whose_samples_are_the_run_file_in_the_mcap_fi
     from cyclonedds.topic import Topic
 
     from wmrtrack.analysis.mcap_log import _odometry
-    from wmrtrack.analysis.runio import COLUMNS
+    from wmrtrack.analysis.runio import blank_row
     from wmrtrack.live_ros2 import _idl, ros2_qos, step_type
     T = _idl()
-    template = {c: np.asarray([0.0]) for c in COLUMNS}
-    template.update({"k": np.asarray([0]), "mode": np.asarray(["RUN"]), "fault": np.asarray([""])})
-    from wmrtrack.analysis.runio import INTEGER_COLUMNS
-    for c in INTEGER_COLUMNS:
-        template[c] = np.asarray([0])
+    template = {c: np.asarray([v]) for c, v in blank_row().items()}
     readers = {name: DataReader(dds, Topic(dds, name, typ, qos=ros2_qos()), qos=ros2_qos())
                for name, typ in (("rt/odom", T["Odometry_"]), ("rt/tf", T["TFMessage_"]), ("rt/cmd_vel", T["Twist_"]),
                                  ("rt/wmrtrack/step", step_type(template)))}

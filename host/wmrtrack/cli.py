@@ -112,40 +112,32 @@ def _controllers(args, *single: str) -> list[str]:
 
 
 def _streams(args, pace: bool = False, wait_for_client: bool = False):
-    """The live outputs asked for (``--live udp://``, ``--foxglove [HOST:]PORT``) as one
-    live.Streams, or None. ``wait_for_client``: a simulation waits for Foxglove to
-    subscribe before it runs (a view that starts late would miss the start)."""
+    """The live outputs asked for (``--live udp://``, ``--foxglove [HOST:]PORT``,
+    ``--ros2``) as one live.Streams, or None. ``wait_for_client``: a run waits for each
+    view (Foxglove, ROS 2) to have a subscriber before it starts (a view that starts late
+    would miss the start); ``pace``: then at the pace of real time."""
     from .live import LiveStream, Streams
     streams = []
     if getattr(args, "live", None):
-        streams.append(LiveStream(args.live, pace=pace))
+        streams.append(LiveStream(args.live))
     if getattr(args, "foxglove", None):
         from .live_foxglove import FoxgloveStream
-        fox = FoxgloveStream(args.foxglove, pace=pace)
-        streams.append(fox)
-        if wait_for_client:
-            fox.announce_run()
-            print(f"serving Foxglove at {fox.url}: open it there (Foxglove WebSocket); the run starts when it "
-                  f"subscribes", file=sys.stderr, flush=True)
-            fox.wait_for_client()
-            fox.start_run()
-            for s in streams:
-                s.started = fox.started
-        else:
-            print(f"serving Foxglove at {fox.url}", file=sys.stderr, flush=True)
+        streams.append(FoxgloveStream(args.foxglove))
     if getattr(args, "ros2", False):
         from .live_ros2 import Ros2Stream
-        dds = Ros2Stream(pace=pace)
-        streams.append(dds)
+        streams.append(Ros2Stream())
+    if not streams:
+        return None
+    out = Streams(streams, pace=pace)
+    for view in out.views:
         if wait_for_client:
-            dds.announce_run()
-            print(f"publishing on {dds.where}: the run starts when a subscriber matches", file=sys.stderr,
-                  flush=True)
-            dds.wait_for_subscriber()
-            dds.start_run()
-            for s in streams:
-                s.started, s.epoch_ns = dds.started, getattr(s, "epoch_ns", dds.epoch_ns)
-    return Streams(streams) if streams else None
+            view.announce_run()
+            print(f"{view.announcement}; the run starts when it has a subscriber", file=sys.stderr, flush=True)
+            view.wait_for_subscriber()
+        else:
+            print(view.announcement, file=sys.stderr, flush=True)
+    out.start_run()
+    return out
 
 
 def _live_step(live):
@@ -400,7 +392,7 @@ def _cmd_hil(args) -> int:
     live = _streams(args, wait_for_client=True)
     # Foxglove and ROS 2 get the run's own channels (the true pose, the step table): each
     # step's STEP_RESULT, so the image sends them whole; UDP gets the image's frames
-    views = [s for s in (live.streams if live else []) if not hasattr(s, "address")]
+    views = live.views if live else []
     for v in views:
         v.board_poses = False                   # (the steps carry the pose: the true one)
     full = args.full_results or bool(views)

@@ -54,15 +54,18 @@ def _plain(v):
 
 
 class LiveStream:
-    """Datagrams to ``udp://HOST:PORT``; ``pace`` makes ``step`` wait for real time."""
+    """Datagrams to ``udp://HOST:PORT``."""
 
-    def __init__(self, url: str, pace: bool = False):
+    def __init__(self, url: str):
         self.where = url
         self.address = parse_udp(url)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.pace = pace
         self.started = time.monotonic()
         self.sent = 0
+
+    def start_run(self, started: float, epoch_ns: int) -> None:
+        """The run's clock (``Streams.start_run``): a frame's t counts from it."""
+        self.started = started
 
     def send(self, doc: dict) -> None:
         try:
@@ -73,10 +76,6 @@ class LiveStream:
 
     def step(self, t: float, values: dict) -> None:
         """One simulated step at run time ``t``."""
-        if self.pace:
-            wait = self.started + t - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
         self.send({"t": float(t), "sim": {k: _plain(v) for k, v in values.items()}})
 
     def message(self, m) -> None:
@@ -94,13 +93,30 @@ class LiveStream:
 
 
 class Streams:
-    """The live outputs a command was given (``--live`` UDP, ``--foxglove``), as one: each
-    step and frame to every one of them."""
+    """The live outputs a command was given (``--live`` UDP, ``--foxglove``, ``--ros2``), as
+    one: each step and frame to every one of them, on one clock; with ``pace`` a step
+    waits for real time (a simulation's view, not its file) before any of them has it."""
 
-    def __init__(self, streams: list):
-        self.streams = streams
+    def __init__(self, streams: list, pace: bool = False):
+        self.streams, self.pace = streams, pace
+        self.start_run()
+
+    @property
+    def views(self) -> list:
+        """The streams a subscriber attaches to (Foxglove, ROS 2), which a run can wait for."""
+        return [s for s in self.streams if hasattr(s, "wait_for_subscriber")]
+
+    def start_run(self) -> None:
+        """The run starts now: its t = 0, the same instant for every stream."""
+        self.started, epoch_ns = time.monotonic(), time.time_ns()
+        for s in self.streams:
+            s.start_run(self.started, epoch_ns)
 
     def step(self, t: float, values: dict) -> None:
+        if self.pace:
+            wait = self.started + t - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
         for s in self.streams:
             s.step(t, values)
 

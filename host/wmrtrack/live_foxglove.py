@@ -71,14 +71,13 @@ class _Channels:
 
 class FoxgloveStream:
     """A Foxglove WebSocket server at ``address`` ([HOST:]PORT); ``step`` (a simulated
-    step, paced to real time with ``pace``) and ``message`` (a board's frame) as
-    `live.LiveStream` has them, so a command takes either."""
+    step) and ``message`` (a board's frame) as `live.LiveStream` has them, so a command
+    takes either (live.Streams paces them)."""
 
-    def __init__(self, address: str, pace: bool = False):
+    def __init__(self, address: str):
         import foxglove
         host, port = parse_address(address)
         self.url = f"ws://{host}:{port}"
-        self.pace = pace
         self._subscribed = threading.Event()
         stream = self
 
@@ -94,7 +93,7 @@ class FoxgloveStream:
             raise ConfigError(f"--foxglove {address}: cannot serve there ({exc})") from None
         self._out = _Channels(self._context)
         self.where = f"Foxglove at {self.url}"
-        self.started = time.monotonic()
+        self.announcement = f"serving Foxglove at {self.url}: open it there (Foxglove WebSocket)"
         self.epoch_ns = time.time_ns()
 
     #: the steps or frames served (each one message on every channel it concerns)
@@ -102,16 +101,15 @@ class FoxgloveStream:
     #: a board's STEP_RESULTs also as the pose topics (off where the steps serve them: `hil`)
     board_poses = True
 
-    def wait_for_client(self, timeout: float | None = None) -> bool:
+    def wait_for_subscriber(self, timeout: float | None = None) -> bool:
         """Until a client subscribes to a channel (the simulation then starts)."""
         return self._subscribed.wait(timeout)
 
     def announce_run(self) -> None:
         """Advertise a run's channels before its first step (a client subscribes to what it
         sees advertised): the channels made from a row of the run file's types, nothing sent."""
-        from .analysis.runio import COLUMNS, INTEGER_COLUMNS
-        row = {c: ("" if c in ("mode", "fault") else np.int64(0) if c in INTEGER_COLUMNS else 0.0) for c in COLUMNS}
-        self._pose_channels(row, 0, announce=True)
+        from .analysis.runio import blank_row
+        self._pose_channels(blank_row(), 0, announce=True)
 
     def _pose_channels(self, cols: dict, t_ns: int, truth: bool = True, announce: bool = False) -> None:
         from .analysis.mcap_log import pose_topics
@@ -123,17 +121,12 @@ class FoxgloveStream:
         if truth:
             target.table("/wmrtrack/step", "wmrtrack_msgs/msg/Step", {c: one[c] for c in COLUMNS}, ns)
 
-    def start_run(self) -> None:
-        """The run's clock starts now (after the wait for a client)."""
-        self.started = time.monotonic()
-        self.epoch_ns = time.time_ns()
+    def start_run(self, started: float, epoch_ns: int) -> None:
+        """The run's clock (``Streams.start_run``): a step is stamped epoch_ns + t."""
+        self.epoch_ns = epoch_ns
 
     def step(self, t: float, values: dict) -> None:
         """One simulated step at run time ``t`` (the run file's columns, mode and fault by name)."""
-        if self.pace:
-            wait = self.started + t - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
         self._pose_channels(values, self.epoch_ns + int(round(t * 1e9)))
         self.sent += 1
 

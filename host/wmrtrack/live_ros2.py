@@ -91,7 +91,7 @@ class Ros2Stream:
     #: a board's STEP_RESULTs published as the pose (off where the steps publish it: `hil`)
     board_poses = True
 
-    def __init__(self, pace: bool = False):
+    def __init__(self):
         try:
             from cyclonedds.domain import DomainParticipant
         except ImportError as exc:              # (a declared dependency: a broken install)
@@ -102,10 +102,9 @@ class Ros2Stream:
         self.domain = int(domain)
         self.participant = DomainParticipant(self.domain)
         self.where = f"ROS 2 over DDS (domain {self.domain}: rt/odom, rt/tf, rt/cmd_vel, rt/wmrtrack/step)"
+        self.announcement = f"publishing on {self.where}"
         self.types = _idl()
         self._writers: dict[str, object] = {}
-        self.pace = pace
-        self.started = time.monotonic()
         self.epoch_ns = time.time_ns()
         self.sent = 0
 
@@ -120,8 +119,8 @@ class Ros2Stream:
 
     def announce_run(self) -> None:
         """The run's writers made before its first step, so subscribers can match them."""
-        from .analysis.runio import COLUMNS, INTEGER_COLUMNS
-        row = {c: ("" if c in ("mode", "fault") else np.int64(0) if c in INTEGER_COLUMNS else 0.0) for c in COLUMNS}
+        from .analysis.runio import COLUMNS, blank_row
+        row = blank_row()
         for topic, typ in (("rt/odom", self.types["Odometry_"]), ("rt/tf", self.types["TFMessage_"]),
                            ("rt/cmd_vel", self.types["Twist_"])):
             self._writer(topic, typ)
@@ -136,9 +135,9 @@ class Ros2Stream:
             time.sleep(0.02)
         return False
 
-    def start_run(self) -> None:
-        self.started = time.monotonic()
-        self.epoch_ns = time.time_ns()
+    def start_run(self, started: float, epoch_ns: int) -> None:
+        """The run's clock (``Streams.start_run``): a step is stamped epoch_ns + t."""
+        self.epoch_ns = epoch_ns
 
     def _pose(self, ns: int, x, y, theta, v, omega, vK, omegaK) -> None:
         T = self.types
@@ -159,10 +158,6 @@ class Ros2Stream:
         """One simulated step at run time ``t`` (the run file's columns, mode and fault by name)."""
         from .analysis.mcap_log import Table
         from .analysis.runio import COLUMNS
-        if self.pace:
-            wait = self.started + t - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
         ns = self.epoch_ns + int(round(t * 1e9))
         self._pose(ns, *(values[c] for c in ("x", "y", "theta", "v", "omega", "vK", "omegaK")))
         cols = {c: np.asarray([values[c]]) for c in COLUMNS}

@@ -40,6 +40,12 @@ MODE_NAMES = {int(m): m.name for m in Mode}
 FAULT_NAMES = {int(f): f.label for f in Fault}
 
 
+def blank_row() -> dict:
+    """A row of the run file's columns, each of its type and zero (mode and fault as
+    names): what the live channels are made from before a run's first step."""
+    return {c: ("" if c in ("mode", "fault") else np.int64(0) if c in INTEGER_COLUMNS else 0.0) for c in COLUMNS}
+
+
 class RunFileError(ValueError):
     """A run file that cannot be read; the message names the file, row and column."""
 

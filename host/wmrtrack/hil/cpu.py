@@ -535,6 +535,8 @@ class Cpu:
                 return
             if self.stopped is not None:
                 raise MachineStop(self.stopped)
+            for n in natives:                        # what the USARTs sent since the last look
+                n.collect()
             lib.hil_native_fire(c)
             events.fire_due(c.cycles)
             if self.reset_request is not None:
@@ -557,16 +559,12 @@ class Cpu:
             if self.sleeping:
                 # through the native events (a byte may wake the core) to the next of the host's
                 woken = exc or lib.hil_sleep(c, nxt)   # pending and enabled: WFI wakes, PRIMASK or not
-                for n in natives:
-                    n.collect()
                 if woken:
                     self.sleeping = False
                     continue
                 c.cycles = max(c.cycles, nxt)
                 continue
             self._execute(c.next_pc, nxt)
-            for n in natives:
-                n.collect()
             stop = c.stop
             if stop == lib.HIL_STOP_WFI:
                 self.sleeping = True
