@@ -109,27 +109,47 @@ def test_the_image_boots_with_every_peripheral_answering_and_its_instrument_cali
 
 
 def test_ctrl_c_landing_inside_a_register_callback_stops_the_run_at_once(firmware_image):
-    """SIGINT while a model answers an MMIO read (I2C1's, polled for the gyro every
-    period: where most of a run's Python time is): the run stops within a few
+    """SIGINT while a model answers an MMIO read (TIM3's, the left encoder's count the
+    image reads every period, a model in Python): the run stops within a few
     instructions with KeyboardInterrupt, the default handler is back, and the machine
     runs on when asked to."""
     import signal
     sc = _scenario("field", 1)
     machine, robot, link = _boot(sc, firmware_image)
-    read, sent = machine.i2c.read, []
+    read, sent = machine.tim3.read, []
 
     def read_and_interrupt(offset):
         if not sent:
             sent.append(machine.cpu.now)
             os.kill(os.getpid(), signal.SIGINT)
         return read(offset)
-    machine.i2c.read = read_and_interrupt
+    machine.tim3.read = read_and_interrupt
     with pytest.raises(KeyboardInterrupt):
         machine.run_for(1.0)
     assert sent and machine.cpu.now - sent[0] < 100, (sent, machine.cpu.now)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    machine.i2c.read = read
+    machine.tim3.read = read
     machine.run_for(0.01)                                      # and the machine runs on afterwards
+
+
+def test_the_gyro_burst_is_read_natively_without_a_register_access_reaching_python(firmware_image):
+    """I2C1 and the MPU-9150 are native (host/csrc/hil_i2c.c): once booted, a second of
+    periods reads the 14-byte burst every period with no I2C access reaching the host's
+    model, and the accesses that reach Python at all are a few a period (the timers, a
+    GPIO, the watchdog), not the burst's hundred and more."""
+    sc = _scenario("field", 1)
+    machine, robot, link = _boot(sc, firmware_image)
+    _hello(link)
+    calls = []
+    read, write = machine.i2c.read, machine.i2c.write
+    machine.i2c.read = lambda offset: calls.append(offset) or read(offset)
+    machine.i2c.write = lambda offset, value, mask: calls.append(offset) or write(offset, value, mask)
+    bursts, accesses, t0 = machine.mpu.bursts, machine.cpu.c.host_accesses, machine.cpu.now
+    machine.run_for(1.0)
+    periods = (machine.cpu.now - t0) / CORE_CYCLES_PER_PERIOD
+    assert machine.mpu.bursts - bursts >= periods - 2, (machine.mpu.bursts - bursts, periods)
+    assert calls == []
+    assert (machine.cpu.c.host_accesses - accesses) / periods < 20
 
 
 def test_an_error_inside_a_register_model_is_raised_out_of_the_run_not_lost_in_the_callback(firmware_image):
@@ -141,7 +161,7 @@ def test_an_error_inside_a_register_model_is_raised_out_of_the_run_not_lost_in_t
 
     def broken(offset):
         raise ZeroDivisionError(f"a model's bug at offset {offset:#x}")
-    machine.i2c.read = broken
+    machine.tim3.read = broken
     with pytest.raises(ZeroDivisionError, match="a model's bug at offset 0x"):
         machine.run_for(1.0)
     assert machine.cpu.now < CORE_CYCLES_PER_PERIOD * 100

@@ -321,7 +321,7 @@ def test_pwm_mode_1_duty_preload_and_the_main_output_enable():
 def _i2c_with_mpu(bench):
     bus = I2cBus()
     mpu = Mpu9150()
-    bus.devices += [mpu, Ak8975(mpu)]
+    bus.attach(mpu, Ak8975(mpu))
     i2c = I2c(bench, bus)
     w(i2c, 0x00, 1)                                # PE
     return i2c, mpu, bus

@@ -74,8 +74,8 @@ size_t board_link_write(const uint8_t *buf, size_t n);
  * reported in HEARTBEAT. */
 uint32_t board_link_rx_dropped(void);
 
-/* Nothing to do until the next interrupt (a received byte, the tick): sleep (WFI) or
- * return at once. */
+/* Nothing to do until a byte comes from the host or the tick: sleep until then (WFI,
+ * through the interrupts that bring neither, a byte sent) or return at once. */
 void board_idle(void);
 
 /* The link's signing key (32 bytes) as provisioned at flash time, outside the image

@@ -2,6 +2,7 @@
 #include "hil_cpu.h"
 
 #include <stddef.h>
+#include <string.h>
 
 #define OPCODE_WFI 0xBF30u
 #define OPCODE_CPSIE_I 0xB662u
@@ -29,6 +30,11 @@ static hil_usart_t *usart_at(hil_cpu_t *c, uint32_t address)
     return NULL;
 }
 
+static hil_i2c_t *i2c_at(hil_cpu_t *c, uint32_t address)
+{
+    return (c->i2c != NULL && address - c->i2c->base < 0x400u) ? c->i2c : NULL;
+}
+
 /* A byte or halfword access is to the aligned word (the host's rule too: hil/cpu.py). */
 static uint32_t part_of(uint32_t word, uint32_t address, unsigned size)
 {
@@ -40,6 +46,7 @@ uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
     const hil_window_t *w = (const hil_window_t *)window;
     uint32_t address = w->base + (uint32_t)offset, value;
     hil_usart_t *u;
+    hil_i2c_t *i2c;
     (void)uc;
     /* the counters the main loop reads each time it wakes, and the USARTs, without the host */
     if (address >= 0xE0000000u) {
@@ -53,6 +60,13 @@ uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
         if (hil_usart_read(w->cpu, u, (address - u->base) & ~3u, &value)) {
             return part_of(value, address, size);
         }
+    } else if ((i2c = i2c_at(w->cpu, address)) != NULL) {
+        if (!i2c->clocked) {
+            return 0u;
+        }
+        if (hil_i2c_read(i2c, (address - i2c->base) & ~3u, &value)) {
+            return part_of(value, address, size);
+        }
     }
     w->cpu->host_accesses += 1u;
     return hil_host_mmio_read(w->machine, address, size);
@@ -63,19 +77,68 @@ void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, vo
     const hil_window_t *w = (const hil_window_t *)window;
     uint32_t address = w->base + (uint32_t)offset;
     hil_usart_t *u = address < 0xE0000000u ? usart_at(w->cpu, address) : NULL;
+    hil_i2c_t *i2c = address < 0xE0000000u ? i2c_at(w->cpu, address) : NULL;
+    /* a byte or halfword store: its lanes of the aligned word */
+    uint32_t shift = size >= 4u ? 0u : 8u * (address & 3u);
+    uint32_t mask = size >= 4u ? 0xFFFFFFFFu : ((1u << (8u * size)) - 1u) << shift;
+    uint32_t lanes = ((uint32_t)value << shift) & mask;
     (void)uc;
-    if (u != NULL) {
-        uint32_t shift = size >= 4u ? 0u : 8u * (address & 3u);
-        uint32_t mask = size >= 4u ? 0xFFFFFFFFu : ((1u << (8u * size)) - 1u) << shift;
-        if (!u->clocked) {
-            return;                           /* its clock stopped: writes do nothing */
-        }
-        if (hil_usart_write(w->cpu, u, (address - u->base) & ~3u, ((uint32_t)value << shift) & mask, mask)) {
-            return;
-        }
+    /* a block whose clock is stopped ignores writes; one the native model refuses goes
+     * to the host's, which names what is not modelled */
+    if (u != NULL && (!u->clocked || hil_usart_write(w->cpu, u, (address - u->base) & ~3u, lanes, mask))) {
+        return;
+    }
+    if (i2c != NULL && (!i2c->clocked || hil_i2c_write(i2c, (address - i2c->base) & ~3u, lanes, mask))) {
+        return;
     }
     w->cpu->host_accesses += 1u;
     hil_host_mmio_write(w->machine, address, size, value);
+}
+
+/* The host's bytes of [address, address + size) when they are all in one RAM, or NULL.
+ * (Words are copied as they are: the host, like the core, is little-endian.) */
+static uint8_t *ram_at(const hil_cpu_t *c, uint32_t address, uint32_t size)
+{
+    uint32_t i;
+    for (i = 0u; i < 2u; ++i) {
+        if (c->ram[i] != NULL && address - c->ram_base[i] < c->ram_size[i]
+            && size <= c->ram_size[i] - (address - c->ram_base[i])) {
+            return c->ram[i] + (address - c->ram_base[i]);
+        }
+    }
+    return NULL;
+}
+
+static int ram_write(hil_cpu_t *c, void *uc, uint32_t address, const void *bytes, uint32_t size)
+{
+    uint8_t *p = ram_at(c, address, size);
+    if (p != NULL) {
+        memcpy(p, bytes, size);
+        return 0;
+    }
+    return c->api.mem_write(uc, address, bytes, size) == 0 ? 0 : -1;
+}
+
+static int ram_read(hil_cpu_t *c, void *uc, uint32_t address, void *bytes, uint32_t size)
+{
+    const uint8_t *p = ram_at(c, address, size);
+    if (p != NULL) {
+        memcpy(bytes, p, size);
+        return 0;
+    }
+    return c->api.mem_read(uc, address, bytes, size) == 0 ? 0 : -1;
+}
+
+/* A vector: from the flash's bytes when VTOR points into them, else through unicorn. */
+static int vector_read(hil_cpu_t *c, void *uc, uint32_t address, uint32_t *vector)
+{
+    uint64_t offset = (uint64_t)address - c->code_base;
+    if (address >= c->code_base && offset + 4u <= c->code_size) {
+        *vector = (uint32_t)c->code[offset] | ((uint32_t)c->code[offset + 1u] << 8)
+                  | ((uint32_t)c->code[offset + 2u] << 16) | ((uint32_t)c->code[offset + 3u] << 24);
+        return 0;
+    }
+    return ram_read(c, uc, address, vector, 4u);
 }
 
 static uint16_t halfword_at(const hil_cpu_t *c, uint64_t offset)
@@ -310,10 +373,10 @@ int hil_exception_enter(hil_cpu_t *c, void *uc, uint32_t exception, uint32_t ret
     frameptr = (sp - 4u * words) & ~7u;
     frame[6] = return_address;
     frame[7] = (xpsr & ~(XPSR_ALIGNED_BIT | XPSR_IT_MASK)) | ((sp & 4u) ? XPSR_ALIGNED_BIT : 0u);
-    if (c->api.mem_write(uc, frameptr, frame, 4u * words) != 0) {
+    if (ram_write(c, uc, frameptr, frame, 4u * words) != 0) {
         return -1;
     }
-    if (c->api.mem_read(uc, c->vtor + 4u * exception, &vector, 4u) != 0) {
+    if (vector_read(c, uc, c->vtor + 4u * exception, &vector) != 0) {
         return -1;
     }
     /* EXC_RETURN: bit 4 clear = an extended frame; 0x1 back to handler mode (nested),
@@ -364,7 +427,7 @@ int hil_exception_return(hil_cpu_t *c, void *uc, uint32_t exc_return)
         return -1;
     }
     words = (exc_return & 0x10u) ? BASIC_FRAME : EXTENDED_FRAME;
-    if (c->api.mem_read(uc, sp, frame, 4u * words) != 0) {
+    if (ram_read(c, uc, sp, frame, 4u * words) != 0) {
         return -1;
     }
     for (i = 0; i < n; ++i) {

@@ -125,6 +125,60 @@ typedef struct {
 } hil_usart_t;
 
 /* Why the last emu_start returned (besides an error unicorn raised). */
+/* I2C1 and the devices on its bus (hil_i2c.c), after RM0090 27.3.3 and 27.6 and the
+ * devices' datasheets: every access of a transfer is native, as the gyro burst is most of
+ * the register accesses of a period. The host's models (hil/stm32f4.py I2c, I2cBus and
+ * hil/devices.py Mpu9150, Ak8975) are its facades: they configure it, read its state,
+ * and raise what it refuses (`refused`, a HIL_I2C_REFUSED_* naming why). */
+typedef struct {
+    uint8_t regs[128];
+    uint32_t pointer;       /* the register the next byte reads or writes */
+    uint32_t first;         /* a write transfer's first byte is the pointer */
+    uint32_t read_from, read_count;
+    uint32_t present;       /* 0: acknowledges nothing (the IMU gone) */
+    uint32_t samples;       /* samples taken into the data registers */
+    uint32_t bursts;        /* complete reads of the 14 sensor bytes from 0x3B */
+} hil_mpu_t;
+
+typedef struct {
+    uint8_t regs[0x13];
+    uint32_t pointer, first;
+    int32_t field[3];       /* the field the next measurement gives, LSB */
+    uint32_t measurements;
+    uint32_t data_reads;    /* reads that reached ST2 (0x09): a measurement taken */
+    const hil_mpu_t *mpu;   /* reachable only behind its bypass */
+} hil_ak_t;
+
+typedef struct {
+    uint32_t sda_held;      /* a device holds SDA low (a transfer cut mid-byte) ... */
+    uint32_t sda_release_clocks;    /* ... until this many SCL pulses (the recovery's nine) */
+    uint32_t scl_pulses;
+    hil_mpu_t *mpu;         /* the devices on the bus (NULL: none) */
+    hil_ak_t *ak;
+} hil_i2c_bus_t;
+
+enum {
+    HIL_I2C_REFUSED_NONE = 0,
+    HIL_I2C_REFUSED_REGISTER = 1,   /* no such register modelled */
+    HIL_I2C_REFUSED_CR1 = 2,        /* SMBus, PEC, general call, clock-stretching options */
+    HIL_I2C_REFUSED_CR2 = 3         /* interrupts and DMA */
+};
+
+typedef struct {
+    uint32_t base;
+    uint32_t cr1, cr2, oar1, oar2, ccr, trise, fltr, sr1, dr;
+    uint32_t msl, tra;
+    int32_t rx_shift;       /* a received byte waiting behind DR (BTF), or -1 */
+    uint32_t rx_busy;       /* a byte being received */
+    uint32_t stop_pending;
+    uint32_t sr1_read;      /* SR1 as last read (SR1 then SR2 clears ADDR; SR1 then DR, SB) */
+    int32_t dev;            /* the device addressed: -1 none, 0 the MPU-9150, 1 the AK8975 */
+    uint32_t clocked;       /* RCC's enable bit: 0 reads 0 and ignores writes */
+    uint32_t routed;        /* SCL and SDA on the I2C's alternate function */
+    uint32_t refused;       /* HIL_I2C_REFUSED_* of the last access left undone */
+    hil_i2c_bus_t *bus;
+} hil_i2c_t;
+
 enum {
     HIL_STOP_NONE = 0,      /* nothing asked for a stop (unicorn's own return) */
     HIL_STOP_DEADLINE = 1,  /* the next instruction would pass the deadline */
@@ -169,12 +223,19 @@ typedef struct {
     const uint8_t *code;    /* the code region's bytes (flash), for the opcode checks */
     uint64_t code_base, code_size;
     uint8_t *executed;      /* code_size / 2 bytes: 1 where an instruction executed */
+    /* the RAMs' bytes (SRAM, CCM: the host's buffers unicorn maps), where exception entry
+     * and return move their frames directly; a frame outside them goes through unicorn,
+     * which faults where nothing is mapped. No code runs from them (mapped without
+     * execute), so no translated code can go stale behind a direct write. */
+    uint8_t *ram[2];
+    uint32_t ram_base[2], ram_size[2];
     hil_nvic_t nvic;
     hil_systick_t systick;
     hil_dwt_t dwt;
     uint64_t native_at;     /* the next event of a native peripheral (UINT64_MAX: none) */
     uint32_t nusarts;
     hil_usart_t usart[2];
+    hil_i2c_t *i2c;         /* I2C1, native (NULL: the host's model alone) */
 } hil_cpu_t;
 
 /* The hooks, registered by the host with uc_hook_add and `cpu` as their user data. */
@@ -230,6 +291,28 @@ uint64_t hil_systick_next_wrap(const hil_cpu_t *cpu, uint64_t now);
 uint32_t hil_dwt_cyccnt(const hil_cpu_t *cpu, uint64_t now);
 /* The registers the core reads natively: 1 with *value set, or 0 (the host's model). */
 int hil_scs_read(hil_cpu_t *cpu, uint32_t address, uint32_t *value);
+
+/* ---- I2C1 and its devices (hil_i2c.c) ---- */
+void hil_i2c_reset(hil_i2c_t *i2c);
+/* A register of I2C1 (offset from its base, word-aligned): 1 when done, 0 when refused
+ * (i2c->refused says why; nothing changed). */
+int hil_i2c_read(hil_i2c_t *i2c, uint32_t offset, uint32_t *value);
+int hil_i2c_write(hil_i2c_t *i2c, uint32_t offset, uint32_t value, uint32_t mask);
+void hil_i2c_scl_edge(hil_i2c_bus_t *bus, int level);
+void hil_mpu_power_reset(hil_mpu_t *mpu);
+/* A sample of the physical quantities into the data registers, unless asleep: 0, or -1
+ * for a value that is not a finite number (nothing changed). */
+int hil_mpu_sample(hil_mpu_t *mpu, const double gyro_dps[3], const double accel_g[3], double temp_c);
+void hil_mpu_start(hil_mpu_t *mpu, int write);
+int hil_mpu_write(hil_mpu_t *mpu, uint8_t byte);
+uint8_t hil_mpu_read(hil_mpu_t *mpu);
+void hil_mpu_stop(hil_mpu_t *mpu);
+void hil_ak_init(hil_ak_t *ak, const hil_mpu_t *mpu);
+int hil_ak_present(const hil_ak_t *ak);
+void hil_ak_start(hil_ak_t *ak, int write);
+int hil_ak_write(hil_ak_t *ak, uint8_t byte);
+uint8_t hil_ak_read(hil_ak_t *ak);
+void hil_ak_stop(hil_ak_t *ak);
 
 /* ---- the USARTs and the native events (hil_usart.c) ---- */
 void hil_usart_reset(hil_cpu_t *cpu, hil_usart_t *u);

@@ -249,6 +249,18 @@ class Bus:
         return p.clock is None or self.rcc is None or self.rcc.enabled(*p.clock)
 
 
+def _outside(regions) -> list[tuple[int, int]]:
+    """The inclusive address ranges of the 32-bit space outside ``regions`` (base, size)."""
+    ranges, at = [], 0
+    for base, size in sorted(regions):
+        if base > at:
+            ranges.append((at, base - 1))
+        at = base + size
+    if at <= 0xFFFF_FFFF:
+        ranges.append((at, 0xFFFF_FFFF))
+    return ranges
+
+
 # ---- the core -----------------------------------------------------------------------------------
 
 class Cpu:
@@ -257,7 +269,7 @@ class Cpu:
 
     def __init__(self, image: Image, bus: Bus):
         from unicorn import UC_ARCH_ARM, UC_HOOK_CODE, UC_HOOK_INTR, UC_HOOK_MEM_UNMAPPED, UC_MODE_THUMB, Uc
-        from unicorn import UC_HOOK_MEM_WRITE_PROT, UC_PROT_ALL, UC_PROT_EXEC, UC_PROT_READ
+        from unicorn import UC_HOOK_MEM_WRITE_PROT, UC_PROT_EXEC, UC_PROT_READ, UC_PROT_WRITE
         from unicorn import arm_const as A
         from unicorn.unicorn_py3.unicorn import uc_hook_h, uclib
 
@@ -276,8 +288,16 @@ class Cpu:
         self._flash_buf = (ctypes.c_char * FLASH_SIZE).from_buffer(self.flash)
         for base in (0, FLASH_BASE):
             uc.mem_map_ptr(base, FLASH_SIZE, UC_PROT_READ | UC_PROT_EXEC, ctypes.addressof(self._flash_buf))
-        uc.mem_map(SRAM_BASE, SRAM_SIZE, UC_PROT_ALL)
-        uc.mem_map(CCM_BASE, CCM_SIZE, UC_PROT_ALL)
+        # The RAMs, on the host's buffers (exception entry and return move their frames
+        # there directly: hil_cpu.c). Mapped without execute: the image runs from flash,
+        # and unicorn sends every store to an executable page through its check for
+        # translated code there (a fetch from SRAM is a bus fault naming its address).
+        # The CCM is on the D-bus alone, data and never code (RM0090 2.3.1).
+        self.ram = {SRAM_BASE: bytearray(SRAM_SIZE), CCM_BASE: bytearray(CCM_SIZE)}
+        self._ram_bufs = {}
+        for base, buf in self.ram.items():
+            self._ram_bufs[base] = cbuf = (ctypes.c_char * len(buf)).from_buffer(buf)
+            uc.mem_map_ptr(base, len(buf), UC_PROT_READ | UC_PROT_WRITE, ctypes.addressof(cbuf))
         for addr, data in image.segments:
             if SRAM_BASE <= addr < SRAM_BASE + SRAM_SIZE:
                 uc.mem_write(addr, data)          # (the startup code copies .data itself: this is what a loader leaves)
@@ -325,6 +345,9 @@ class Cpu:
         self.executed = bytearray(FLASH_SIZE // 2)
         self._executed = ffi.from_buffer(self.executed)
         c.code, c.code_base, c.code_size, c.executed = self._code, FLASH_BASE, FLASH_SIZE, self._executed
+        self._ram_c = [ffi.from_buffer(buf) for buf in self.ram.values()]
+        for i, (base, buf) in enumerate(self.ram.items()):
+            c.ram[i], c.ram_base[i], c.ram_size[i] = self._ram_c[i], base, len(buf)
         from . import timing
         self.cost = timing.cost_table(self.flash, FLASH_BASE, image.functions)
         self._cost = ffi.from_buffer(self.cost)
@@ -341,7 +364,13 @@ class Cpu:
             if err:
                 raise MachineStop(f"unicorn refused the native hook (error {err})")
             self._hooks.append(hh)
-        uc.hook_add(UC_HOOK_MEM_UNMAPPED | UC_HOOK_MEM_WRITE_PROT, self._bus_error)
+        # The bus errors, hooked everywhere but the RAMs: unicorn sends every store to a
+        # page a memory hook covers through its slow path, and to an executable page
+        # through its check for translated code as well (notdirty_write), which would
+        # cost each store to the stack and .bss that; no RAM address is unmapped or
+        # read-only, so nothing is lost.
+        for begin, end in _outside(((CCM_BASE, CCM_SIZE), (SRAM_BASE, SRAM_SIZE))):
+            uc.hook_add(UC_HOOK_MEM_UNMAPPED | UC_HOOK_MEM_WRITE_PROT, self._bus_error, begin=begin, end=end)
 
         self._uch = ffi.cast("void *", uc._uch.value)
         self._handle = uc._uch

@@ -15,9 +15,7 @@ from __future__ import annotations
 import math
 import struct
 
-GYRO_LSB_PER_DPS = (131.0, 65.5, 32.8, 16.4)          # FS_SEL 0..3 (RM-MPU-9150A 4.5)
-ACCEL_LSB_PER_G = (16384.0, 8192.0, 4096.0, 2048.0)   # AFS_SEL 0..3 (4.6)
-
+from .cpu import load_native
 
 def _i16(v: float) -> int:
     return max(-32768, min(32767, int(round(v))))
@@ -30,26 +28,32 @@ class Mpu9150:
     updated); GYRO_CONFIG FS_SEL and ACCEL_CONFIG AFS_SEL scale the samples; the sample
     rate is the gyro output rate (8 kHz with DLPF_CFG 0 or 7, else 1 kHz) over
     1 + SMPLRT_DIV; INT_PIN_CFG's I2C_BYPASS_EN (with USER_CTRL's I2C_MST_EN clear)
-    connects the AK8975 to the host's bus. ``present`` False: it acknowledges nothing."""
+    connects the AK8975 to the host's bus. ``is_present`` False: it acknowledges nothing.
+
+    Its state is native (host/csrc/hil_i2c.c, where I2C1's transfers reach it); ``regs``
+    is a view of its registers."""
 
     address = 0x68
 
     def __init__(self):
-        self.is_present = True
+        native = load_native()
+        self.lib = native.lib
+        self.native = native.ffi.new("hil_mpu_t *")
+        self.regs = memoryview(native.ffi.buffer(self.native.regs))
+        self.native.present = 1
         self.power_reset()
         self.gyro_dps = (0.0, 0.0, 0.0)
         self.accel_g = (0.0, 0.0, 1.0)
         self.temp_c = 25.0
-        self.samples = 0
-        self.bursts = 0                      # complete reads of the 14 sensor bytes from 0x3B
 
     def power_reset(self) -> None:
-        self._read_from, self._read_count = 0, 0
-        self.regs = bytearray(128)
-        self.regs[0x6B] = 0x40
-        self.regs[0x75] = 0x68
-        self.pointer = 0
-        self.first = False
+        self.lib.hil_mpu_power_reset(self.native)
+
+    is_present = property(lambda self: bool(self.native.present),
+                          lambda self, v: setattr(self.native, "present", 1 if v else 0))
+    pointer = property(lambda self: self.native.pointer)
+    samples = property(lambda self: self.native.samples)
+    bursts = property(lambda self: self.native.bursts)      # complete reads of the 14 sensor bytes from 0x3B
 
     def present(self) -> bool:
         return self.is_present
@@ -68,53 +72,30 @@ class Mpu9150:
 
     def sample(self, gyro_dps=None, accel_g=None, temp_c=None) -> None:
         """A new sample of the physical quantities into the data registers (0x3B..0x48),
-        unless asleep."""
+        unless asleep: each rounded to the nearest LSB (ties to even), saturated."""
         if gyro_dps is not None:
             self.gyro_dps = gyro_dps
         if accel_g is not None:
             self.accel_g = accel_g
         if temp_c is not None:
             self.temp_c = temp_c
-        if self.asleep:
-            return
-        g = GYRO_LSB_PER_DPS[self.regs[0x1B] >> 3 & 3]
-        a = ACCEL_LSB_PER_G[self.regs[0x1C] >> 3 & 3]
-        values = [_i16(v * a) for v in self.accel_g] + [_i16((self.temp_c - 35.0) * 340.0)] + \
-                 [_i16(v * g) for v in self.gyro_dps]
-        self.regs[0x3B:0x49] = struct.pack(">7h", *values)
-        self.samples += 1
+        if self.lib.hil_mpu_sample(self.native, [float(v) for v in self.gyro_dps],
+                                   [float(v) for v in self.accel_g], float(self.temp_c)) != 0:
+            raise ValueError(f"MPU-9150: a sample that is not a number (gyro {self.gyro_dps} deg/s, "
+                             f"accel {self.accel_g} g, {self.temp_c} C)")
 
     # -- the I2C device interface (stm32f4.I2cBus)
     def start(self, write: bool) -> None:
-        self.first = write
-        self._read_from, self._read_count = self.pointer, 0
+        self.lib.hil_mpu_start(self.native, 1 if write else 0)
 
     def write(self, byte: int) -> bool:
-        if not self.is_present:
-            return False
-        if self.first:
-            self.pointer, self.first = byte & 0x7F, False
-            return True
-        reg = self.pointer
-        if reg == 0x6B and byte & 0x80:                   # DEVICE_RESET
-            self.power_reset()
-            return True
-        if reg not in (0x75, *range(0x3B, 0x61)):         # WHO_AM_I and the sensor data are read-only
-            self.regs[reg] = byte
-        self.pointer = (reg + 1) & 0x7F
-        return True
+        return bool(self.lib.hil_mpu_write(self.native, byte))
 
     def read(self) -> int:
-        b = self.regs[self.pointer]
-        self.pointer = (self.pointer + 1) & 0x7F
-        self._read_count += 1
-        return b
+        return self.lib.hil_mpu_read(self.native)
 
     def stop(self) -> None:
-        if not self.first and self._read_from == 0x3B and self._read_count >= 14:
-            self.bursts += 1
-        self._read_count = 0
-        self.first = False
+        self.lib.hil_mpu_stop(self.native)
 
 
 class Ak8975:
@@ -123,52 +104,47 @@ class Ak8975:
     7.3 ms at most are not modelled) with DRDY in ST1 (0x02), the field in HXL..HZH
     (0x03..0x08, little-endian, 0.3 uT per LSB), DRDY cleared by reading ST2 (0x09) or
     the data, CNTL back to power-down after it; the fuse ROM's sensitivity adjustment
-    ASAX..ASAZ (0x10..0x12) = 128 (no adjustment)."""
+    ASAX..ASAZ (0x10..0x12) = 128 (no adjustment). Native, as the MPU-9150."""
 
     address = 0x0C
 
     def __init__(self, mpu: Mpu9150):
-        self.mpu = mpu
-        self.regs = bytearray(0x13)
-        self.regs[0x00], self.regs[0x01] = 0x48, 0x9A
-        self.regs[0x10:0x13] = bytes([128, 128, 128])
-        self.field_lsb = (0.0, 0.0, 0.0)
-        self.pointer, self.first = 0, False
-        self.measurements = 0
-        self.data_reads = 0                  # reads that reached ST2 (0x09): a measurement taken
+        native = load_native()
+        self.lib, self.mpu = native.lib, mpu
+        self.native = native.ffi.new("hil_ak_t *")
+        self.lib.hil_ak_init(self.native, mpu.native)
+        self.regs = memoryview(native.ffi.buffer(self.native.regs))
+        self._field = (0.0, 0.0, 0.0)
+
+    @property
+    def field_lsb(self) -> tuple:
+        """The field the next measurement gives, in LSB (rounded and saturated to 16 bits)."""
+        return self._field
+
+    @field_lsb.setter
+    def field_lsb(self, value) -> None:
+        self._field = tuple(value)
+        for i, v in enumerate(self._field):
+            self.native.field[i] = _i16(v)
+
+    pointer = property(lambda self: self.native.pointer)
+    measurements = property(lambda self: self.native.measurements)
+    data_reads = property(lambda self: self.native.data_reads)   # reads that reached ST2: a measurement taken
 
     def present(self) -> bool:
-        return self.mpu.is_present and self.mpu.bypass
+        return bool(self.lib.hil_ak_present(self.native))
 
     def start(self, write: bool) -> None:
-        self.first = write
+        self.lib.hil_ak_start(self.native, 1 if write else 0)
 
     def write(self, byte: int) -> bool:
-        if self.first:
-            self.pointer, self.first = byte, False
-            return True
-        if self.pointer == 0x0A:
-            self.regs[0x0A] = byte & 0x0F
-            if byte & 0x0F == 1:                           # single measurement: done at once
-                self.regs[0x03:0x09] = struct.pack("<3h", *(_i16(v) for v in self.field_lsb))
-                self.regs[0x02] |= 1
-                self.regs[0x0A] = 0
-                self.measurements += 1
-        self.pointer += 1
-        return True
+        return bool(self.lib.hil_ak_write(self.native, byte))
 
     def read(self) -> int:
-        p = self.pointer if self.pointer < len(self.regs) else 0
-        b = self.regs[p]
-        if 0x03 <= p <= 0x09:
-            self.regs[0x02] &= ~1                          # reading the data or ST2 clears DRDY
-        if p == 0x09:
-            self.data_reads += 1
-        self.pointer += 1
-        return b
+        return self.lib.hil_ak_read(self.native)
 
     def stop(self) -> None:
-        self.first = False
+        self.lib.hil_ak_stop(self.native)
 
 
 class Encoder:

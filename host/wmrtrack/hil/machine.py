@@ -153,7 +153,7 @@ class Machine:
         self.i2c = self.bus.add(I2c(cpu, self.i2c_bus))
         self.mpu = Mpu9150()
         self.mag = Ak8975(self.mpu)
-        self.i2c_bus.devices += [self.mpu, self.mag]
+        self.i2c_bus.attach(self.mpu, self.mag)
         self.boot_seed = secrets.randbits(64) if seed is None else seed
         self._rng = random.Random(self.boot_seed)
         self.rng = self.bus.add(Rng(self.rcc, lambda: self._rng.getrandbits(32)))

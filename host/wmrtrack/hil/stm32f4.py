@@ -648,221 +648,111 @@ class Usart(Peripheral):
 # ---- I2C -------------------------------------------------------------------------------------------------
 
 class I2cBus:
-    """The two wires and the devices on them. A device is an object with ``address``,
-    ``present()``, ``start(write: bool)``, ``write(byte) -> ack``, ``read() -> byte``,
-    ``stop()``; one may hold SDA low (``sda_held``, a transfer cut mid-byte) until it has
-    seen ``sda_release_clocks`` more SCL pulses (the bus recovery's nine)."""
+    """The two wires and the devices on them (:meth:`attach`: the MPU-9150 and the AK8975
+    behind it). A device may hold SDA low (``sda_held``, a transfer cut mid-byte) until
+    it has seen ``sda_release_clocks`` more SCL pulses (the bus recovery's nine). The
+    state is native (host/csrc/hil_i2c.c), where I2C1 reads it."""
 
     def __init__(self):
-        self.devices: list = []
-        self.sda_held = False
-        self.sda_release_clocks = 0
-        self.scl_pulses = 0
+        native = load_native()
+        self.lib = native.lib
+        self.b = native.ffi.new("hil_i2c_bus_t *")
+        self.devices: tuple = ()
 
-    def device(self, address: int):
-        for d in self.devices:
-            if d.address == address and d.present():
-                return d
-        return None
+    def attach(self, *devices) -> None:
+        """Devices on the bus: an Mpu9150, an Ak8975 (one of each at most)."""
+        for d in devices:
+            kind = {0x68: "mpu", 0x0C: "ak"}.get(getattr(d, "address", None))
+            if kind is None or getattr(self.b, kind) != load_native().ffi.NULL:
+                raise ValueError(f"I2C bus: {d!r} is not a device this bus has room for (an MPU-9150, an AK8975)")
+            setattr(self.b, kind, d.native)
+        self.devices += devices
+
+    sda_held = property(lambda self: bool(self.b.sda_held), lambda self, v: setattr(self.b, "sda_held", int(v)))
+    sda_release_clocks = property(lambda self: self.b.sda_release_clocks,
+                                  lambda self, v: setattr(self.b, "sda_release_clocks", int(v)))
+    scl_pulses = property(lambda self: self.b.scl_pulses, lambda self, v: setattr(self.b, "scl_pulses", int(v)))
 
     def sda(self) -> int:
-        return 0 if self.sda_held else 1
+        return 0 if self.b.sda_held else 1
 
     def scl_edge(self, level: int) -> None:
         """SCL driven by a GPIO (recovery): a rising edge clocks a holding device."""
-        if level and self.sda_held:
-            self.scl_pulses += 1
-            if self.scl_pulses >= self.sda_release_clocks:
-                self.sda_held = False
+        self.lib.hil_i2c_scl_edge(self.b, 1 if level else 0)
 
 
 class I2c(Peripheral):
     """I2C1 as master (RM0090 27.3.3, 27.6): START/SB, the address and ADDR or AF (NACK),
     ADDR cleared by reading SR1 then SR2, transmit with TxE/BTF, receive with RxNE/BTF and
     ACK/NACK per byte, STOP; SR2's MSL, BUSY (SDA or SCL held low: a START then waits) and
-    TRA. A byte on the bus completes when the core next reads SR1 or SR2 (see the module's
-    note): reading DR starts the next one, which then takes the ACK bit as it is when the
-    core looks again. The bus reaches the peripheral only through SCL and SDA pins routed to AF4
-    (``routed``)."""
+    TRA. A byte on the bus completes when the core next reads SR1 or SR2: reading DR
+    starts the next one, which then takes the ACK bit as it is when the core looks again.
+    The bus reaches the peripheral only through SCL and SDA pins routed to AF4
+    (``routed``).
+
+    The model is native (host/csrc/hil_i2c.c: the gyro's burst is most of a period's
+    register accesses, none of them reaching Python); this is its face: the registers
+    for the tests and for what the native part refuses, which it raises as Unmodelled,
+    and the native part's view of the clock and the pins kept current (:meth:`refresh`,
+    on every write to RCC or to a GPIO's mode or alternate function)."""
 
     SB, ADDR, BTF, STOPF, RXNE, TXE, BERR, ARLO, AF = 1, 2, 4, 16, 64, 128, 256, 512, 1024
 
     def __init__(self, cpu, bus: I2cBus, base: int = 0x4000_5400, clock_bit=(0x40, 21)):
+        native = load_native()
+        self.lib, self.ffi = native.lib, native.ffi
         self.cpu, self.bus = cpu, bus
         self.name, self.base, self.clock = "I2C1", base, clock_bit
-        self.routed: Callable[[], bool] = lambda: True
+        self.i = self.ffi.new("hil_i2c_t *")
+        self.i.base, self.i.bus = base, bus.b
+        self._routed: Callable[[], bool] = lambda: True
+        if getattr(cpu, "c", None) is not None:
+            cpu.c.i2c = self.i
+            cpu.natives.append(self)
         self.reset()
 
     def reset(self) -> None:
-        self.cr1 = self.cr2 = self.oar1 = self.oar2 = self.ccr = self.fltr = 0
-        self.trise = 0x0002
-        self.sr1 = 0
-        self.msl = self.tra = 0
-        self.dev = None
-        self.dr = 0
-        self.rx_shift: int | None = None        # a received byte waiting behind DR (BTF)
-        self.rx_busy = False                    # a byte being received
-        self.stop_pending = False
-        self._sr1_read = 0
+        self.lib.hil_i2c_reset(self.i)
+        self.refresh()
 
-    def _busy(self) -> bool:
-        return self.msl or self.bus.sda_held
+    @property
+    def routed(self) -> Callable[[], bool]:
+        return self._routed
 
-    # -- the transfer state machine
-    def _progress(self) -> None:
-        """Complete what is in flight on the bus (called when the core looks)."""
-        if not self.msl or self.tra or self.dev is None:
-            return
-        if self.rx_busy and self.rx_shift is None:
-            byte = self.dev.read()
-            ack = bool(self.cr1 & (1 << 10)) and not self.stop_pending
-            self.rx_busy = False
-            if self.sr1 & self.RXNE:
-                self.rx_shift = byte
-                self.sr1 |= self.BTF
-            else:
-                self.dr = byte
-                self.sr1 |= self.RXNE
-            if ack:
-                self.rx_busy = True            # the device sends the next byte
-            elif self.cr1 & (1 << 9) or self.stop_pending:
-                self._stop()
+    @routed.setter
+    def routed(self, fn: Callable[[], bool]) -> None:
+        self._routed = fn
+        self.refresh()
 
-    def _stop(self) -> None:
-        if self.dev is not None:
-            self.dev.stop()
-        self.dev = None
-        self.msl = self.tra = 0
-        self.stop_pending = False
-        self.cr1 &= ~(1 << 9)                  # STOP: cleared by hardware once generated
-        self.rx_busy = False
+    def refresh(self) -> None:
+        """The clock enable and the pins' routing, as the models have them now."""
+        rcc = getattr(getattr(self.cpu, "bus", None), "rcc", None)
+        self.i.clocked = 1 if rcc is None or rcc.enabled(*self.clock) else 0
+        self.i.routed = 1 if self._routed() else 0
 
-    def _start(self) -> None:
-        if self.bus.sda_held:
-            return                              # the bus is busy: the START waits
-        self.cr1 &= ~(1 << 8)                   # START: cleared when generated
-        if self.dev is not None:
-            self.dev.stop()                     # a repeated START ends the device's transfer
-            self.dev = None
-        self.msl = 1
-        self.sr1 |= self.SB
-        self.rx_busy = False
-        self.rx_shift = None
+    def collect(self) -> None:
+        """(Nothing leaves I2C1 but through its registers.)"""
 
-    def _address(self, byte: int) -> None:
-        self.sr1 &= ~self.SB
-        dev = self.bus.device(byte >> 1) if self.routed() else None
-        if dev is None:
-            self.sr1 |= self.AF                 # nobody acknowledged
-            return
-        self.dev = dev
-        self.tra = 0 if byte & 1 else 1
-        dev.start(write=not (byte & 1))
-        self.sr1 |= self.ADDR
+    _REFUSED = {1: "this I2C register is not modelled",
+                2: "I2C: SMBus, PEC, general call and clock-stretching options are not modelled",
+                3: "I2C interrupts and DMA are not modelled"}
 
-    # -- registers
     def read(self, off: int) -> int:
-        if off == 0x00:
-            return self.cr1
-        if off == 0x04:
-            return self.cr2
-        if off == 0x08:
-            return self.oar1
-        if off == 0x0C:
-            return self.oar2
-        if off == 0x10:
-            v = self.dr
-            if self.sr1 & self.RXNE:
-                self.sr1 &= ~self.RXNE
-                if self.rx_shift is not None:   # the byte behind moves up
-                    self.dr, self.rx_shift = self.rx_shift, None
-                    self.sr1 = (self.sr1 & ~self.BTF) | self.RXNE
-                    if self.rx_busy is False and self.cr1 & (1 << 10) and not self.stop_pending and self.dev:
-                        self.rx_busy = True
-                    elif self.cr1 & (1 << 9):
-                        self._stop()
-            # (the next byte is still on the bus: it completes when the core next reads
-            # SR1 or SR2, so an ACK cleared or a STOP set before that applies to it)
-            return v
-        if off == 0x14:
-            self._progress()
-            self._sr1_read = self.sr1
-            return self.sr1
-        if off == 0x18:
-            self._progress()
-            v = self.msl | (1 << 1 if self._busy() else 0) | (self.tra << 2)
-            if self._sr1_read & self.ADDR:      # SR1 then SR2: ADDR cleared
-                self.sr1 &= ~self.ADDR
-                if self.tra:
-                    self.sr1 |= self.TXE
-                else:
-                    self.rx_busy = True         # the first byte comes
-            self._sr1_read = 0
-            return v
-        if off == 0x1C:
-            return self.ccr
-        if off == 0x20:
-            return self.trise
-        if off == 0x24:
-            return self.fltr
-        raise Unmodelled(off, "this I2C register is not modelled")
+        value = self.ffi.new("uint32_t *")
+        if not self.lib.hil_i2c_read(self.i, off, value):
+            raise Unmodelled(off, self._REFUSED[self.i.refused])
+        return value[0]
 
     def write(self, off: int, value: int, mask: int) -> None:
-        if off == 0x00:
-            cr1 = _merge(self.cr1, value, mask, 0xBFFB)
-            if cr1 & (1 << 15):                 # SWRST: every register back to reset
-                self.reset()
-                self.cr1 = 1 << 15
-                return
-            if cr1 & 0x00FA:
-                raise Unmodelled(off, "I2C: SMBus, PEC, general call and clock-stretching options are not modelled")
-            self.cr1 = cr1
-            if not cr1 & 1:
-                self.sr1 = 0
-                self.msl = 0
-                return
-            if cr1 & (1 << 8):
-                self._start()
-            if cr1 & (1 << 9):
-                if self.tra or self.dev is None:
-                    self._stop()                # transmitter: after the byte in flight (none: now)
-                else:
-                    self.stop_pending = True    # receiver: after the byte being received
-        elif off == 0x04:
-            self.cr2 = _merge(self.cr2, value, mask, 0x1F3F)
-            if self.cr2 & 0x0F00:
-                raise Unmodelled(off, "I2C interrupts and DMA are not modelled")
-        elif off == 0x08:
-            self.oar1 = _merge(self.oar1, value, mask)
-        elif off == 0x0C:
-            self.oar2 = _merge(self.oar2, value, mask)
-        elif off == 0x10:
-            byte = value & 0xFF
-            if self.sr1 & self.SB and self._sr1_read & self.SB:
-                self._address(byte)
-            elif self.msl and self.tra and self.dev is not None:
-                self.sr1 &= ~self.BTF
-                if not self.dev.write(byte):
-                    self.sr1 |= self.AF
-                self.sr1 |= self.TXE | self.BTF     # sent, and the data register empty
-            self._sr1_read = 0
-        elif off == 0x14:
-            self.sr1 &= value | ~(mask & 0xDF00)     # the error flags are rc_w0
-        elif off == 0x1C:
-            self.ccr = _merge(self.ccr, value, mask, 0xCFFF)
-        elif off == 0x20:
-            self.trise = _merge(self.trise, value, mask, 0x3F)
-        elif off == 0x24:
-            self.fltr = _merge(self.fltr, value, mask, 0x1F)
-        else:
-            raise Unmodelled(off, "this I2C register is not modelled")
+        if not self.lib.hil_i2c_write(self.i, off, value, mask):
+            raise Unmodelled(off, self._REFUSED[self.i.refused])
 
     def scl_hz(self) -> float:
         """The SCL frequency CCR and the APB1 clock give (27.6.8), for the record."""
-        ccr = self.ccr & 0xFFF
+        ccr = self.i.ccr & 0xFFF
         if not ccr:
             return 0.0
-        fast, duty = self.ccr >> 15 & 1, self.ccr >> 14 & 1
+        fast, duty = self.i.ccr >> 15 & 1, self.i.ccr >> 14 & 1
         pclk = self.cpu.bus.rcc.pclk_hz(1)
         return pclk / (ccr * (25 if duty else 3)) if fast else pclk / (2 * ccr)
 

@@ -277,14 +277,18 @@ uint32_t board_link_rx_dropped(void)
     return link.overruns;
 }
 
-/* SysTick or a USART interrupt wakes the core. With interrupts masked, one that came
- * since the caller looked (a byte, the tick) is seen here, or still wakes WFI as it is
- * pending, and is handled once they are unmasked: no sleep with work waiting. */
+/* Asleep until a byte from the host or the tick. With interrupts masked, one that came
+ * since the caller looked is seen here, or still wakes WFI as it is pending, and is
+ * handled once they are unmasked: no sleep with work waiting. Any interrupt wakes the
+ * core, most often the link's transmitter asking for its next byte: that one is handled
+ * (unmasked for it, the ISB making the unmasking visible, B5.2.1) and the core sleeps
+ * again here, without a pass of the main loop that would find nothing to do. */
 void board_idle(void)
 {
     __asm__ volatile("cpsid i" ::: "memory");
-    if (uart_rx_empty(&link) && ticks_pending == 0u) {    /* (UWB bytes wait for the tick) */
+    while (uart_rx_empty(&link) && ticks_pending == 0u) {  /* (UWB bytes wait for the tick) */
         __asm__ volatile("wfi" ::: "memory");
+        __asm__ volatile("cpsie i\n\tisb\n\tcpsid i" ::: "memory");
     }
     __asm__ volatile("cpsie i" ::: "memory");
 }
