@@ -125,17 +125,22 @@ def pack(name: str, values: dict) -> bytes:
     missing = [f.name for f in m.fields if f.name not in values]
     if missing:
         raise KeyError(f"{name}: missing fields {', '.join(missing)}")
-    fixed, text = [], b""
+    fixed, text, floats, at = [], b"", [], []
     for f in m.fields:
         v = values[f.name]
         if f.text_max is not None:
             text = (v.encode() if isinstance(v, str) else bytes(v))[: f.text_max]
         elif f.type == "f32":
-            fixed.append(_f32_bits(v))
+            at.append(len(fixed))
+            floats.append(v)
+            fixed.append(0)
         elif f.scale is not None:
             fixed.append(_q16(v, f.scale))
         else:
             fixed.append(int(v))
+    if floats:                                # their bit patterns, all in one conversion
+        for i, bits in zip(at, np.asarray(floats, np.float32).view(np.uint32).tolist()):
+            fixed[i] = bits
     return struct.pack(m.fixed_format, *fixed) + text
 
 
@@ -145,7 +150,7 @@ def unpack(m: MessageDef, payload: bytes) -> dict:
         raise FrameError("length", f"{m.name}: payload of {len(payload)} bytes, expected "
                          f"{n if m.size == n else f'{n}..{m.size}'}")
     raw = struct.unpack(m.fixed_format, payload[:n])
-    out, i = {}, 0
+    out, i, floats = {}, 0, []
     for f in m.fields:
         if f.text_max is not None:
             out[f.name] = payload[n:].decode("utf-8", errors="replace")
@@ -153,11 +158,16 @@ def unpack(m: MessageDef, payload: bytes) -> dict:
         v = raw[i]
         i += 1
         if f.type == "f32":
-            out[f.name] = np.array(v, np.uint32).view(np.float32)[()]
+            floats.append((f.name, v))
+            out[f.name] = None                 # (keeps the fields' order)
         elif f.scale is not None:
             out[f.name] = v * f.scale
         else:
             out[f.name] = v
+    if floats:                                # float32 scalars of the bit patterns, in one conversion
+        values = np.array([v for _, v in floats], np.uint32).view(np.float32)
+        for (name, _), value in zip(floats, values):
+            out[name] = value
     return out
 
 

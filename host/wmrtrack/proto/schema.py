@@ -40,11 +40,11 @@ class MessageDef:
     def fixed_format(self) -> str:
         return "<" + "".join(WIRE[f.type] for f in self.fields if f.text_max is None)
 
-    @property
+    @cached_property
     def size(self) -> int:
         """Payload bytes (the maximum when the message ends in text)."""
         return struct.calcsize(self.fixed_format) + sum(f.text_max or 0 for f in self.fields)
 
-    @property
+    @cached_property
     def fixed_size(self) -> int:
         return struct.calcsize(self.fixed_format)
