@@ -152,6 +152,34 @@ def test_the_gyro_burst_is_read_natively_without_a_register_access_reaching_pyth
     assert (machine.cpu.c.host_accesses - accesses) / periods < 20
 
 
+def test_a_byte_sent_wakes_the_core_but_not_the_main_loop(firmware_image, monkeypatch):
+    """board_idle sleeps until a byte from the host or the tick (firmware/boards/board.h):
+    the host link's transmit interrupt, one a byte, wakes the core and is handled, and the
+    core sleeps again without a pass of the main loop. In a run with a STEP_DIGEST every
+    period: dozens of USART1 interrupts a period, and the main loop only for the tick and
+    the host's bytes (9 a period, against 40 interrupts, measured), where it ran at least
+    once per interrupt before."""
+    from unicorn import UC_HOOK_CODE
+
+    from wmrtrack.hil import cpu as cpu_module
+    from wmrtrack.hil.session import run_hil
+    counts = {"usart1_irq_handler": [], "wmr_app_run_once": []}
+    made = cpu_module.Cpu.__init__
+
+    def counting(self, image, bus):
+        made(self, image, bus)
+        for name, at in counts.items():
+            a = image.symbols[name] & ~1
+            self.uc.hook_add(UC_HOOK_CODE, lambda uc, address, size, u, at=at: at.append(1), begin=a, end=a)
+    monkeypatch.setattr(cpu_module.Cpu, "__init__", counting)
+    r = run_hil(_scenario("field", 1), firmware_image)
+    assert r.ok
+    periods = r.simulated / 0.01
+    interrupts, loops = (len(counts[n]) / periods for n in ("usart1_irq_handler", "wmr_app_run_once"))
+    assert interrupts > 20, interrupts
+    assert loops * 3 < interrupts, (loops, interrupts)
+
+
 def test_an_error_inside_a_register_model_is_raised_out_of_the_run_not_lost_in_the_callback(firmware_image):
     """The MMIO callbacks are native (host/csrc/hil_cpu.c) and call the models through cffi:
     a model's own exception is kept, the core stopped before its next instruction, and the
