@@ -29,6 +29,17 @@ def dds():
     return DomainParticipant(DOMAIN)
 
 
+def _reader_qos():
+    """The publishers' QoS (ROS 2's default: reliable, keep last 10) on the subscriber's
+    side but a deep history of its own: DDS delivers into it on its own threads, so how
+    often the test's loop takes the samples does not decide what it gets (with 10, a test
+    process slowed by a loaded machine lost samples: 54 of 100 in one CI run)."""
+    from cyclonedds.qos import Policy, Qos
+    from cyclonedds.util import duration
+    return Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.Durability.Volatile,
+               Policy.History.KeepLast(10000))
+
+
 def test_sim_publishes_ros2_topics_whose_samples_are_the_run_file_in_the_mcap_files_cdr(dds, tmp_path):
     from cyclonedds.sub import DataReader
     from cyclonedds.topic import Topic
@@ -38,7 +49,7 @@ def test_sim_publishes_ros2_topics_whose_samples_are_the_run_file_in_the_mcap_fi
     from wmrtrack.live_ros2 import _idl, ros2_qos, step_type
     T = _idl()
     template = {c: np.asarray([v]) for c, v in blank_row().items()}
-    readers = {name: DataReader(dds, Topic(dds, name, typ, qos=ros2_qos()), qos=ros2_qos())
+    readers = {name: DataReader(dds, Topic(dds, name, typ, qos=ros2_qos()), qos=_reader_qos())
                for name, typ in (("rt/odom", T["Odometry_"]), ("rt/tf", T["TFMessage_"]), ("rt/cmd_vel", T["Twist_"]),
                                  ("rt/wmrtrack/step", step_type(template)))}
     out = tmp_path / "run.npz"
@@ -106,13 +117,15 @@ def test_run_publishes_a_boards_step_results_as_the_estimate(dds, tmp_path):
     from wmrtrack.boards.capture import message_columns, read_capture
     from wmrtrack.live_ros2 import _idl, ros2_qos
     T = _idl()
-    reader = DataReader(dds, Topic(dds, "rt/odom", T["Odometry_"], qos=ros2_qos()), qos=ros2_qos())
+    reader = DataReader(dds, Topic(dds, "rt/odom", T["Odometry_"], qos=ros2_qos()), qos=_reader_qos())
     cap = tmp_path / "run.cap"
     env = dict(os.environ, CYCLONEDDS_URI=LOOPBACK, ROS_DOMAIN_ID=str(DOMAIN))
     got = []
     with virtual_board() as (port, _):
+        # 3 s of results: what a late match loses (DDS discovery, slower on a loaded
+        # machine) is a small part of them, the rest arrives whole into the deep history
         run = subprocess.Popen([str(WMRTRACK), "run", "--port", f"socket://127.0.0.1:{port}", "--scenario", "paper",
-                                "--duration", "1", "--input", "frames", "--capture", str(cap), "--ros2"], env=env,
+                                "--duration", "3", "--input", "frames", "--capture", str(cap), "--ros2"], env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             deadline = time.monotonic() + 60

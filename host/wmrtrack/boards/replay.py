@@ -27,7 +27,7 @@ import numpy as np
 from ..core import CoreController, load
 from ..proto import codec
 from ..proto.messages import MESSAGES
-from .capture import Capture, CaptureError, messages
+from .capture import Capture, CaptureError, decoded
 
 
 @dataclass
@@ -61,8 +61,10 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
     STEP_RESULT by step (what the board's digests or results were compared with)."""
     core = load()
     ffi, lib = core.ffi, core.lib
-    msgs = [m for _, m in messages(cap)]       # SENSOR_FRAMEs from the host, the rest from the board
-    params = [m for _, m in messages(cap, "PARAMS", "board")]
+    # every frame decoded once: SENSOR_FRAMEs from the models or the host, the rest from the board
+    frames = [(o, m) for _, o, m in decoded(cap) if isinstance(m, codec.Message)]
+    msgs = [m for _, m in frames]
+    params = [m for o, m in frames if m.name == "PARAMS" and o == "board"]
     if not params:
         raise CaptureError("the capture holds no PARAMS frame: the configuration is unknown")
     pm = ffi.new("wmr_msg_params_t *")
@@ -75,8 +77,8 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
         return CoreController(None, None, core=core, cfg_c=cfg_c)
 
     # a whole STEP_RESULT (sent, or fetched for a digest that differed) before a digest
-    results = {m.values["k"]: m for _, m in messages(cap, "STEP_DIGEST", "board")}
-    results.update({m.values["k"]: m for _, m in messages(cap, "STEP_RESULT", "board")})
+    results = {m.values["k"]: m for o, m in frames if m.name == "STEP_DIGEST" and o == "board"}
+    results.update({m.values["k"]: m for o, m in frames if m.name == "STEP_RESULT" and o == "board"})
     compared = [f.name for f in MESSAGES["STEP_RESULT"].fields if f.name not in ("cycles", "cycles_total")]
     sf = ffi.new("wmr_msg_sensor_frame_t *")
     rm = ffi.new("wmr_msg_step_result_t *")
