@@ -180,6 +180,30 @@ def test_a_byte_sent_wakes_the_core_but_not_the_main_loop(firmware_image, monkey
     assert loops * 3 < interrupts, (loops, interrupts)
 
 
+def test_ctrl_c_stops_a_hil_run_at_once_though_its_handler_is_installed_once_per_session(firmware_image,
+                                                                                        tmp_path):
+    """`wmrtrack hil` defers Ctrl-C to the machine's run loop for the whole session (one
+    handler, not one per slice of the run: Cpu.ctrl_c_deferred): SIGINT in the middle of
+    a run still ends the command within a moment, with 130."""
+    import signal
+    import time
+    cap = tmp_path / "run.cap"
+    p = subprocess.Popen([WMRTRACK, "hil", "--scenario", "field", "--image", firmware_image, "--quiet",
+                          "--capture", cap], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60                 # running: its capture growing
+        while (not cap.exists() or cap.stat().st_size < 100_000) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert p.poll() is None, p.communicate()
+        sent = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=30)
+        assert p.returncode == 130, p.communicate()
+        assert time.monotonic() - sent < 2.0
+    finally:
+        p.kill()
+
+
 def test_an_error_inside_a_register_model_is_raised_out_of_the_run_not_lost_in_the_callback(firmware_image):
     """The MMIO callbacks are native (host/csrc/hil_cpu.c) and call the models through cffi:
     a model's own exception is kept, the core stopped before its next instruction, and the

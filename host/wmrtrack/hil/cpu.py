@@ -23,6 +23,7 @@ and BFAR), as the Cortex-M4 escalates a BusFault whose handler is not enabled.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import ctypes
 import hashlib
 import heapq
@@ -535,23 +536,35 @@ class Cpu:
                 n.collect()
 
     def _run_interruptible(self, until: int) -> None:
-        if threading.current_thread() is not threading.main_thread() \
-                or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        with self.ctrl_c_deferred():
             self._run(until)
+            if self._interrupted:
+                self._interrupted.clear()
+                raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def ctrl_c_deferred(self):
+        """Ctrl-C deferred to the run loop (see :meth:`run`) for the whole block: a session
+        that runs the machine in thousands of slices installs the handler once (Python's
+        signal.signal costs about 20 us a call, more than a slice's own Python). Outside
+        the main thread, or with a SIGINT handler of the caller's own, nothing changes."""
+        if self._interrupted is not None or threading.current_thread() is not threading.main_thread() \
+                or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            yield
             return
-        interrupted = []
+        interrupted: list = []
 
         def defer(signum, frame):
             interrupted.append(signum)
             self.c.stop_next = 1                     # out of the emulator at the next instruction
         previous = signal.signal(signal.SIGINT, defer)
+        self._interrupted = interrupted
         try:
-            self._interrupted = interrupted
-            self._run(until)
+            yield
         finally:
             signal.signal(signal.SIGINT, previous)
             self._interrupted = None
-        if interrupted:
+        if interrupted:                              # a Ctrl-C that no run took after it: now
             raise KeyboardInterrupt
 
     _interrupted: list | None = None

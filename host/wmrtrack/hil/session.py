@@ -280,43 +280,44 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
                 observer=live.message if live is not None else None)
     fault = fault_step = None
     try:
-        h = link.hello(attempts=3, wait=0.5, boot_wait=0.5)
-        if h is None:
-            raise BoardError("the image sent no HELLO on the HIL")
-        check_protocol(h)
-        calibration = _calibration(link)
-        if h.values["missing"]:
-            raise BoardError(f"the image reports missing peripherals on the HIL: "
-                             f"{bits_named('peripheral', h.values['missing'])}")
-        set_streams(link, "sensors", results, 2 if live is not None else 0, 20, 500)
-        configure(link, sc)
-        read_params(link)
-        _start(link, robot, f.gyro_calib_samples)
-        end = robot.started_at + sc.steps
-        next_beat = machine.cpu.now
-        digests: dict[int, codec.Message] = {}
-        while robot.ticks <= end:
-            if machine.cpu.now >= next_beat:
-                link.send("HEARTBEAT", **codec.values("HEARTBEAT", uptime_ms=int(machine.cpu.seconds() * 1000)))
-                next_beat = machine.cpu.now + int(0.1 * CORE_HZ)
-            machine.cpu.run(machine.cpu.now + int(0.01 * CORE_HZ))
-            for m in link.drain():
-                if m.name in ("STEP_DIGEST", "STEP_RESULT"):
-                    digests[m.values["k"]] = m
-                    if progress is not None and m.values["k"] >= robot.started_at:
-                        progress(1)
-                    if on_step is not None and m.name == "STEP_RESULT":
-                        row = _live_row(sc, robot, m)
-                        if row is not None:
-                            on_step(row["t"], row)
-                elif m.name == "FAULT":
-                    fault = ENUM_NAMES["fault"].get(m.values["code"], str(m.values["code"]))
-                    fault_step = m.values["step"]
-            if fault:
-                machine.cpu.run(machine.cpu.now + int(0.02 * CORE_HZ))     # the outputs after it, on record
-                break
-        link.command("SET_MODE", mode=MODE_STOP)
-        outputs_at_zero(link)
+        with machine.cpu.ctrl_c_deferred():     # (Ctrl-C still stops the run at once)
+            h = link.hello(attempts=3, wait=0.5, boot_wait=0.5)
+            if h is None:
+                raise BoardError("the image sent no HELLO on the HIL")
+            check_protocol(h)
+            calibration = _calibration(link)
+            if h.values["missing"]:
+                raise BoardError(f"the image reports missing peripherals on the HIL: "
+                                 f"{bits_named('peripheral', h.values['missing'])}")
+            set_streams(link, "sensors", results, 2 if live is not None else 0, 20, 500)
+            configure(link, sc)
+            read_params(link)
+            _start(link, robot, f.gyro_calib_samples)
+            end = robot.started_at + sc.steps
+            next_beat = machine.cpu.now
+            digests: dict[int, codec.Message] = {}
+            while robot.ticks <= end:
+                if machine.cpu.now >= next_beat:
+                    link.send("HEARTBEAT", **codec.values("HEARTBEAT", uptime_ms=int(machine.cpu.seconds() * 1000)))
+                    next_beat = machine.cpu.now + int(0.1 * CORE_HZ)
+                machine.cpu.run(machine.cpu.now + int(0.01 * CORE_HZ))
+                for m in link.drain():
+                    if m.name in ("STEP_DIGEST", "STEP_RESULT"):
+                        digests[m.values["k"]] = m
+                        if progress is not None and m.values["k"] >= robot.started_at:
+                            progress(1)
+                        if on_step is not None and m.name == "STEP_RESULT":
+                            row = _live_row(sc, robot, m)
+                            if row is not None:
+                                on_step(row["t"], row)
+                    elif m.name == "FAULT":
+                        fault = ENUM_NAMES["fault"].get(m.values["code"], str(m.values["code"]))
+                        fault_step = m.values["step"]
+                if fault:
+                    machine.cpu.run(machine.cpu.now + int(0.02 * CORE_HZ))     # the outputs after it, on record
+                    break
+            link.command("SET_MODE", mode=MODE_STOP)
+            outputs_at_zero(link)
     except MachineStop:
         raise
     except LinkError as exc:

@@ -109,6 +109,7 @@ class CPlant:
         self._act, self._dist, self._keep = c_models(self._ffi, self._lib, actuator, tuple(disturbances), n)
         self._ndist = len(tuple(disturbances))
         self.substeps = substeps
+        self._rows = np.zeros((4, n))         # a period's command (tauL, tauR, dutyL, dutyR) or velocity
 
     def scale_mass(self, factor: float) -> None:
         """As Plant.scale_mass: the m and J rows of the parameters."""
@@ -121,13 +122,15 @@ class CPlant:
         ffi = self._ffi
         s = np.ascontiguousarray(self.state, float).copy()
         n = s.shape[1]
+        if self._rows.shape[1] != n:
+            self._rows = np.zeros((4, n))
+        rows = self._rows                     # (filled row by row: a value broadcast to the N robots)
         if velocity is not None:
-            vel = np.ascontiguousarray(np.stack([np.broadcast_to(np.asarray(v, float), (n,)) for v in velocity]))
-            cmd_ptr, vel_ptr = ffi.NULL, ffi.from_buffer("double[]", vel)
+            rows[0], rows[1] = velocity
+            cmd_ptr, vel_ptr = ffi.NULL, ffi.from_buffer("double[]", rows[:2])
         else:
-            cmd = np.ascontiguousarray(np.stack([np.broadcast_to(np.asarray(command[f], float), (n,))
-                                                 for f in ("tauL", "tauR", "dutyL", "dutyR")]))
-            cmd_ptr, vel_ptr = ffi.from_buffer("double[]", cmd), ffi.NULL
+            rows[0], rows[1], rows[2], rows[3] = command["tauL"], command["tauR"], command["dutyL"], command["dutyR"]
+            cmd_ptr, vel_ptr = ffi.from_buffer("double[]", rows), ffi.NULL
         self._lib.wmr_sim_advance(n, ffi.from_buffer("double[]", s), ffi.from_buffer("double[]", self._params),
                                   cmd_ptr, vel_ptr, int(k), float(Ts), self.substeps, self._act, self._dist,
                                   self._ndist)
