@@ -26,9 +26,12 @@ from cffi import FFI
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "host" / "csrc"
-# separate roundings (no fused multiply-add); the strict warnings apply to the sources
-# alone (tests compile them with these), not to cffi's generated wrapper
-FLAGS = ["-O2", "-ffp-contract=off"]
+# separate roundings (no fused multiply-add); the sources' functions hidden from the
+# dynamic linker (only the module's init is exported), so that their calls to one
+# another are direct, not through the PLT (the HIL's hook runs once an instruction);
+# the strict warnings apply to the sources alone (tests compile them with these), not
+# to cffi's generated wrapper
+FLAGS = ["-O2", "-ffp-contract=off", "-fvisibility=hidden"]
 STRICT_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wconversion", "-Werror"]
 
 

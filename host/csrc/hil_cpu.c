@@ -462,3 +462,5 @@ int hil_interrupt_state(hil_cpu_t *c, void *uc, uint32_t address)
      * are stale between its own exceptions (an interrupt was taken inside a block) */
     return (int)((primask & 1u) | (in_it_block(c, address) ? 2u : 0u));
 }
+
+const hil_callbacks_t hil_callbacks = {hil_code_hook, hil_intr_hook, hil_mmio_read, hil_mmio_write};

@@ -242,6 +242,17 @@ typedef struct {
 void hil_code_hook(void *uc, uint64_t address, uint32_t size, void *cpu);
 void hil_intr_hook(void *uc, uint32_t intno, void *cpu);
 
+/* The callbacks' own addresses, for unicorn: cffi's lib.hil_code_hook taken as a pointer
+ * is a wrapper that calls the function, an extra call and a PLT jump on each of the
+ * hook's calls (one an instruction: measured, 5 % of a HIL run). */
+typedef struct {
+    void (*code_hook)(void *uc, uint64_t address, uint32_t size, void *cpu);
+    void (*intr_hook)(void *uc, uint32_t intno, void *cpu);
+    uint64_t (*mmio_read)(void *uc, uint64_t offset, unsigned size, void *window);
+    void (*mmio_write)(void *uc, uint64_t offset, unsigned size, uint64_t value, void *window);
+} hil_callbacks_t;
+extern const hil_callbacks_t hil_callbacks;
+
 /* An MMIO window (uc_mmio_map): accesses reach the host's register models through
  * hil_host_mmio_read / _write (cffi extern "Python+C" functions, declared by the build
  * in bindings/build_host.py) with the absolute address. Unicorn's own Python binding

@@ -310,8 +310,9 @@ class Cpu:
         self.c = c = ffi.new("hil_cpu_t *")
         c.native_at = NEVER
         self.natives: list = []                     # the models with a native part (the USARTs)
-        read_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_read)))
-        write_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", lib.hil_mmio_write)))
+        callbacks = lib.hil_callbacks             # the functions' own addresses (hil_cpu.h)
+        read_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", callbacks.mmio_read)))
+        write_cb = ctypes.c_void_p(int(ffi.cast("uintptr_t", callbacks.mmio_write)))
         for i, (base, size) in enumerate(MMIO_WINDOWS):
             w = self._windows[i]
             w.machine, w.base, w.cpu = self.number, base, c
@@ -358,7 +359,7 @@ class Cpu:
         c.deadline = 1 << 62
         self._hooks = []
         user = ctypes.c_void_p(int(ffi.cast("uintptr_t", c)))
-        for kind, callback in ((UC_HOOK_CODE, lib.hil_code_hook), (UC_HOOK_INTR, lib.hil_intr_hook)):
+        for kind, callback in ((UC_HOOK_CODE, callbacks.code_hook), (UC_HOOK_INTR, callbacks.intr_hook)):
             hh = uc_hook_h()
             err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), kind, ctypes.c_void_p(int(ffi.cast("uintptr_t", callback))),
                                     user, ctypes.c_uint64(1), ctypes.c_uint64(0))
