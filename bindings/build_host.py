@@ -75,7 +75,8 @@ class Extension:
 
 PLANT = Extension("wmrtrack._plant", SRC / "wmr_plant.h", (SRC / "wmr_plant.c",), "wmr_plant_build_hash",
                   "#define WMR_SIM_MAX_SUBSTEPS ...", ("m",))
-HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c", SRC / "hil_scs.c", SRC / "hil_usart.c", SRC / "hil_i2c.c"),
+HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c", SRC / "hil_scs.c", SRC / "hil_usart.c", SRC / "hil_i2c.c",
+                                                   SRC / "hil_dma.c"),
                 "hil_cpu_build_hash",
                 'extern "Python+C" {\n'
                 "    uint64_t hil_host_mmio_read(uint32_t machine, uint32_t address, uint32_t size);\n"

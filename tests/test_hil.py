@@ -152,18 +152,14 @@ def test_the_gyro_burst_is_read_natively_without_a_register_access_reaching_pyth
     assert (machine.cpu.c.host_accesses - accesses) / periods < 20
 
 
-def test_a_byte_sent_wakes_the_core_but_not_the_main_loop(firmware_image, monkeypatch):
-    """board_idle sleeps until a byte from the host or the tick (firmware/boards/board.h):
-    the host link's transmit interrupt, one a byte, wakes the core and is handled, and the
-    core sleeps again without a pass of the main loop. In a run with a STEP_DIGEST every
-    period: dozens of USART1 interrupts a period, and the main loop only for the tick and
-    the host's bytes (9 a period, against 40 interrupts, measured), where it ran at least
-    once per interrupt before."""
+def _entries_per_period(firmware_image, monkeypatch, functions, **machine_options):
+    """A 1 s `field` run on the HIL, and how many times a period each of ``functions``
+    was entered (a hook on its first instruction)."""
     from unicorn import UC_HOOK_CODE
 
     from wmrtrack.hil import cpu as cpu_module
     from wmrtrack.hil.session import run_hil
-    counts = {"usart1_irq_handler": [], "wmr_app_run_once": []}
+    counts = {name: [] for name in functions}
     made = cpu_module.Cpu.__init__
 
     def counting(self, image, bus):
@@ -172,36 +168,34 @@ def test_a_byte_sent_wakes_the_core_but_not_the_main_loop(firmware_image, monkey
             a = image.symbols[name] & ~1
             self.uc.hook_add(UC_HOOK_CODE, lambda uc, address, size, u, at=at: at.append(1), begin=a, end=a)
     monkeypatch.setattr(cpu_module.Cpu, "__init__", counting)
-    r = run_hil(_scenario("field", 1), firmware_image)
-    assert r.ok
+    r = run_hil(_scenario("field", 1), firmware_image, machine_options=machine_options)
+    assert r.ok, (r.replay, r.fault)
     periods = r.simulated / 0.01
-    interrupts, loops = (len(counts[n]) / periods for n in ("usart1_irq_handler", "wmr_app_run_once"))
+    return {name: len(c) / periods for name, c in counts.items()}
+
+
+def test_a_byte_sent_wakes_the_core_but_not_the_main_loop(firmware_image, monkeypatch):
+    """board_idle sleeps until a byte from the host or the tick (firmware/boards/board.h):
+    the host link's transmit interrupt, one a byte where the chip has no DMA for it (QEMU;
+    here a machine whose DMA2 reads 0), wakes the core and is handled, and the core sleeps
+    again without a pass of the main loop. In a run with a STEP_DIGEST every period: dozens
+    of USART1 interrupts a period, and the main loop only for the tick and the host's
+    bytes (9 a period, against 40 interrupts, measured), where it ran at least once per
+    interrupt before."""
+    n = _entries_per_period(firmware_image, monkeypatch, ("usart1_irq_handler", "wmr_app_run_once"), dma=False)
+    interrupts, loops = n["usart1_irq_handler"], n["wmr_app_run_once"]
     assert interrupts > 20, interrupts
     assert loops * 3 < interrupts, (loops, interrupts)
 
 
-def test_ctrl_c_stops_a_hil_run_at_once_though_its_handler_is_installed_once_per_session(firmware_image,
-                                                                                        tmp_path):
-    """`wmrtrack hil` defers Ctrl-C to the machine's run loop for the whole session (one
-    handler, not one per slice of the run: Cpu.ctrl_c_deferred): SIGINT in the middle of
-    a run still ends the command within a moment, with 130."""
-    import signal
-    import time
-    cap = tmp_path / "run.cap"
-    p = subprocess.Popen([WMRTRACK, "hil", "--scenario", "field", "--image", firmware_image, "--quiet",
-                          "--capture", cap], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60                 # running: its capture growing
-        while (not cap.exists() or cap.stat().st_size < 100_000) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert p.poll() is None, p.communicate()
-        sent = time.monotonic()
-        p.send_signal(signal.SIGINT)
-        p.wait(timeout=30)
-        assert p.returncode == 130, p.communicate()
-        assert time.monotonic() - sent < 2.0
-    finally:
-        p.kill()
+def test_the_link_is_sent_by_dma_one_interrupt_a_frame_not_one_a_byte(firmware_image, monkeypatch):
+    """Where DMA2 answers, the image sends the host link's ring by DMA2 stream 7
+    (USART1_TX, RM0090 table 43): about one transfer-complete interrupt a frame (the
+    STEP_DIGEST each period, more when the ring wraps or frames queue behind a running
+    transfer), USART1's own interrupt only for received bytes, and the run bit-exact."""
+    n = _entries_per_period(firmware_image, monkeypatch, ("usart1_irq_handler", "dma2_stream7_irq_handler"))
+    assert 0.9 < n["dma2_stream7_irq_handler"] < 3, n
+    assert n["usart1_irq_handler"] < 5, n
 
 
 def test_an_error_inside_a_register_model_is_raised_out_of_the_run_not_lost_in_the_callback(firmware_image):

@@ -18,7 +18,7 @@ import pytest
 from wmrtrack.hil.cpu import CORE_HZ, NEVER, Bus, Events, Unmodelled, load_native
 from wmrtrack.hil.devices import Ak8975, Encoder, Mpu9150
 from wmrtrack.hil.scs import Nvic, SysTick
-from wmrtrack.hil.stm32f4 import Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
+from wmrtrack.hil.stm32f4 import Dma, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
 
 FULL = 0xFFFFFFFF
 
@@ -314,6 +314,119 @@ def test_pwm_mode_1_duty_preload_and_the_main_output_enable():
     assert t.duty(0, bench.now) == 1.0
     w(t, 0x44, 0)                                  # MOE cleared: the output is off at once
     assert t.duty(0, bench.now) == 0
+
+
+# ---- DMA2 (RM0090 10) --------------------------------------------------------------------------------------
+
+SRAM = 0x2000_0000
+S7 = 0x10 + 0x18 * 7                               # stream 7's registers: CR, NDTR, PAR, M0AR, M1AR, FCR
+USART1_DR = 0x4001_1004
+
+
+def _dma_to_usart1(bench):
+    """DMA2 and USART1 at 115200 baud (TE, UE, CR3 DMAT), and 64 bytes of RAM for the
+    streams to read."""
+    bench.ram = bytearray(64)
+    bench._ram_c = load_native().ffi.from_buffer(bench.ram)
+    bench.c.ram[0], bench.c.ram_base[0], bench.c.ram_size[0] = bench._ram_c, SRAM, len(bench.ram)
+    rcc = rcc_at_168mhz(bench)
+    bench.bus.rcc = rcc
+    u = Usart(bench, rcc, 1, 0x4001_1000, 2, (0x44, 4), 37, 115200)
+    w(rcc, 0x30, rcc.read(0x30) | 1 << 22)         # DMA2EN
+    dma = Dma(bench)
+    sent = []
+    u.tx_sink = sent.append
+    w(u, 0x08, 729)                                # 84 MHz / 729: 115226 baud
+    w(u, 0x0C, 1 << 13 | 1 << 3)                   # UE, TE
+    w(u, 0x14, 1 << 7)                             # CR3 DMAT: TXE requests the stream
+    return dma, u, sent
+
+
+def _stream7_m2p(dma, n, cr_extra=0, address=SRAM):
+    w(dma, S7 + 0x04, n)                           # NDTR
+    w(dma, S7 + 0x08, USART1_DR)                   # PAR
+    w(dma, S7 + 0x0C, address)                     # M0AR
+    # channel 4 (USART1_TX, table 43), memory to peripheral, memory increment, TCIE
+    w(dma, S7, 4 << 25 | 1 << 10 | 1 << 6 | 1 << 4 | cr_extra)
+
+
+def test_dma_reset_values_are_the_manuals():
+    bench = Bench()
+    dma, _, _ = _dma_to_usart1(bench)
+    assert dma.read(0x00) == dma.read(0x04) == 0    # 10.5.1, 10.5.2: LISR, HISR
+    for stream in range(8):
+        base = 0x10 + 0x18 * stream
+        assert dma.read(base) == 0 and dma.read(base + 0x04) == 0      # SxCR, SxNDTR
+        assert dma.read(base + 0x14) == 0x21       # 10.5.10: SxFCR resets to 0x0000 0021
+
+
+def test_dma_sends_memory_to_the_usart_each_time_txe_asks_and_ends_with_tcif_and_en_cleared():
+    """10.3.6 (memory to peripheral, direct mode: an item per request), 10.5.5 (EN
+    cleared by the hardware at the end of the transfer), 10.5.6 (NDTR counts down), and
+    30.3.13 (the USART's TXE requests the stream while DMAT is set)."""
+    bench = Bench()
+    dma, u, sent = _dma_to_usart1(bench)
+    bench.ram[0:4] = b"wxyz"
+    w(dma, S7 + 0x00, 0)
+    _stream7_m2p(dma, 4, cr_extra=1 << 3)          # HTIE as well
+    w(dma, S7, dma.read(S7) | 1)                   # EN: TXE asks at once, twice (shift and data register)
+    assert dma.read(S7 + 0x04) == 2                # two items moved, two to go
+    assert dma.read(0x04) & 1 << 26                # HTIF7: half of the transfer
+    assert 70 in bench.scs.nvic.levels             # HTIE: stream 7's interrupt
+    w(dma, 0x0C, 1 << 26)                          # HIFCR CHTIF7
+    assert not dma.read(0x04) & 1 << 26 and 70 not in bench.scs.nvic.levels
+    for _ in range(4):
+        bench.advance(u.byte_cycles())
+    assert b"".join(sent) == b"wxyz"
+    assert dma.read(S7 + 0x04) == 0 and not dma.read(S7) & 1     # done: EN cleared by the hardware
+    assert dma.read(0x04) & 1 << 27 and 70 in bench.scs.nvic.levels   # TCIF7, TCIE
+    w(dma, 0x0C, 1 << 27)                          # HIFCR CTCIF7
+    assert dma.read(0x04) == 0 and 70 not in bench.scs.nvic.levels
+    assert u.read(0x00) & u.SR_TC                  # the last byte out of the shift register
+
+
+def test_dma_stream_registers_are_read_only_while_enabled_and_ndtr_zero_serves_nothing():
+    """10.5.6: NDTR written only while the stream is disabled ("if the value of this
+    register is zero, no transaction can be served even if the stream is enabled");
+    10.5.5: the configuration is not to be changed while EN reads 1."""
+    bench = Bench()
+    dma, u, sent = _dma_to_usart1(bench)
+    w(dma, S7 + 0x00, 0)
+    _stream7_m2p(dma, 0)
+    w(dma, S7, dma.read(S7) | 1)
+    bench.advance(10 * u.byte_cycles())
+    assert sent == [] and dma.read(S7) & 1         # enabled, serving nothing
+    w(dma, S7 + 0x04, 3)                           # ignored while enabled
+    w(dma, S7 + 0x0C, SRAM + 8)
+    assert dma.read(S7 + 0x04) == 0 and dma.read(S7 + 0x0C) == SRAM
+    w(dma, S7, dma.read(S7) & ~1)                  # EN cleared by software: now writable
+    w(dma, S7 + 0x04, 3)
+    assert dma.read(S7 + 0x04) == 3
+
+
+def test_dma_reading_outside_memory_is_a_transfer_error():
+    """10.3.14: a bus error on a transfer sets TEIF and clears EN."""
+    bench = Bench()
+    dma, u, sent = _dma_to_usart1(bench)
+    w(dma, S7 + 0x00, 0)
+    _stream7_m2p(dma, 2, cr_extra=1 << 2, address=0x6000_0000)     # TEIE; nothing there
+    w(dma, S7, dma.read(S7) | 1)
+    assert dma.read(0x04) & 1 << 25 and not dma.read(S7) & 1      # TEIF7, EN cleared
+    assert 70 in bench.scs.nvic.levels and sent == []
+
+
+@pytest.mark.parametrize("change, why", [
+    (lambda dma: w(dma, S7, 4 << 25 | 1 << 10 | 1 << 6 | 1 << 8 | 1), "normal mode"),          # CIRC
+    (lambda dma: w(dma, S7, 4 << 25 | 1 << 10 | 1 << 6 | 1 << 11 | 1), "bytes"),               # PSIZE 16 bits
+    (lambda dma: w(dma, S7, 3 << 25 | 1 << 10 | 1 << 6 | 1), "channel 4"),                     # another request
+    (lambda dma: w(dma, 0x10 + 0x18 * 6, 4 << 25 | 1 << 10 | 1 << 6 | 1), "stream 6"),         # another stream
+])
+def test_a_dma_configuration_not_modelled_is_refused_by_name_when_enabled(change, why):
+    bench = Bench()
+    dma, _, _ = _dma_to_usart1(bench)
+    w(dma, S7 + 0x08, USART1_DR)
+    with pytest.raises(Unmodelled, match=why):
+        change(dma)
 
 
 # ---- I2C and the MPU-9150 (RM0090 27.3.3, RM-MPU-9150A) ------------------------------------------------

@@ -179,6 +179,37 @@ typedef struct {
     hil_i2c_bus_t *bus;
 } hil_i2c_t;
 
+/* DMA2 (hil_dma.c), after RM0090 10: its streams' registers and interrupt flags, and the
+ * transfers a modelled request serves: memory to USART1's data register on stream 7,
+ * channel 4 (Table 43), a byte each time the USART's TXE asks (CR3 DMAT), in direct mode.
+ * Any other configuration is refused when its stream is enabled (`refused`). */
+enum { HIL_DMA_STREAMS = 8 };
+
+typedef struct {
+    uint32_t cr, ndtr, par, m0ar, m1ar, fcr;
+    uint32_t moved;         /* items moved since the stream was enabled */
+    uint32_t total;         /* NDTR when it was enabled */
+} hil_dma_stream_t;
+
+enum {
+    HIL_DMA_REFUSED_NONE = 0,
+    HIL_DMA_REFUSED_REGISTER = 1,   /* no such register modelled */
+    HIL_DMA_REFUSED_REQUEST = 2,    /* a stream and channel whose peripheral is not modelled */
+    HIL_DMA_REFUSED_MODE = 3        /* a direction, size, increment, FIFO, burst, circular or
+                                       double-buffer mode not modelled */
+};
+
+typedef struct {
+    uint32_t base;
+    uint32_t isr[2];        /* LISR (streams 0-3), HISR (4-7) */
+    hil_dma_stream_t s[8];
+    uint32_t irq[8];        /* each stream's NVIC line */
+    uint32_t clocked;       /* RCC's enable bit (AHB1ENR DMA2EN) */
+    uint32_t refused;       /* HIL_DMA_REFUSED_* of the last access left undone */
+    uint32_t refused_stream;
+    uint32_t transfer_errors;
+} hil_dma_t;
+
 enum {
     HIL_STOP_NONE = 0,      /* nothing asked for a stop (unicorn's own return) */
     HIL_STOP_DEADLINE = 1,  /* the next instruction would pass the deadline */
@@ -236,6 +267,7 @@ typedef struct {
     uint32_t nusarts;
     hil_usart_t usart[2];
     hil_i2c_t *i2c;         /* I2C1, native (NULL: the host's model alone) */
+    hil_dma_t *dma;         /* DMA2, native (NULL: none) */
 } hil_cpu_t;
 
 /* The hooks, registered by the host with uc_hook_add and `cpu` as their user data. */
@@ -325,6 +357,15 @@ int hil_ak_write(hil_ak_t *ak, uint8_t byte);
 uint8_t hil_ak_read(hil_ak_t *ak);
 void hil_ak_stop(hil_ak_t *ak);
 
+/* ---- DMA2 (hil_dma.c) ---- */
+void hil_dma_reset(hil_cpu_t *cpu, hil_dma_t *dma);
+/* A register (offset from the base, word-aligned): 1 when done, 0 when refused. */
+int hil_dma_read(hil_cpu_t *cpu, hil_dma_t *dma, uint32_t offset, uint32_t *value);
+int hil_dma_write(hil_cpu_t *cpu, hil_dma_t *dma, uint32_t offset, uint32_t value, uint32_t mask);
+/* The next byte for USART `u`'s transmitter from the stream serving its TX request
+ * (its DMAT set and TXE asking): 1 and the byte, or 0 when none is due. */
+int hil_dma_tx_byte(hil_cpu_t *cpu, const hil_usart_t *u, uint8_t *byte);
+
 /* ---- the USARTs and the native events (hil_usart.c) ---- */
 void hil_usart_reset(hil_cpu_t *cpu, hil_usart_t *u);
 double hil_usart_baud(const hil_usart_t *u);
@@ -339,6 +380,8 @@ int hil_usart_write(hil_cpu_t *cpu, hil_usart_t *u, uint32_t offset, uint32_t va
 /* Bytes from the far end, arriving a byte time apart from now: how many the ring took. */
 uint32_t hil_usart_receive(hil_cpu_t *cpu, hil_usart_t *u, const uint8_t *data, uint32_t n);
 uint32_t hil_usart_rx_waiting(const hil_usart_t *u);
+/* A DMA request may be served now (a stream was enabled): the USARTs' TXE looked at. */
+void hil_usart_dma_look(hil_cpu_t *cpu);
 /* The next native event recomputed (after the host changed a USART's timing). */
 void hil_native_reschedule(hil_cpu_t *cpu);
 /* Every native event due at cpu->cycles, in time order. */

@@ -112,6 +112,42 @@ static void start_shift(hil_cpu_t *c, hil_usart_t *u, uint32_t byte, uint64_t no
     schedule(c, &u->tx_at, now + hil_usart_byte_cycles(u));
 }
 
+#define CR3_DMAT (1u << 7)
+
+/* A byte for the transmitter: straight into the shift register when it is free (TXE
+ * stays set), else into the data register (TXE clears). */
+static void load(hil_cpu_t *c, hil_usart_t *u, uint32_t byte)
+{
+    if (u->shifting < 0) {
+        u->sr &= ~SR_TC;
+        start_shift(c, u, byte & 0xFFu, c->cycles);
+    } else if (u->tdr < 0) {
+        u->tdr = (int32_t)(byte & 0xFFu);
+        u->sr &= ~SR_TXE;
+    }
+    /* (a write while TXE is clear overwrites nothing on the chip: the byte is lost) */
+}
+
+/* DMA for transmission (30.3.13): while TXE asks and CR3's DMAT is set, the stream
+ * serving the request writes the data register. */
+static void dma_serve(hil_cpu_t *c, hil_usart_t *u)
+{
+    uint8_t byte;
+    while ((u->cr3 & CR3_DMAT) && (u->sr & SR_TXE) && (u->cr1 & CR1_UE) && (u->cr1 & CR1_TE)
+           && hil_dma_tx_byte(c, u, &byte)) {
+        load(c, u, byte);
+    }
+}
+
+void hil_usart_dma_look(hil_cpu_t *c)
+{
+    uint32_t i;
+    for (i = 0u; i < c->nusarts; ++i) {
+        dma_serve(c, &c->usart[i]);
+        update_irq(c, &c->usart[i]);
+    }
+}
+
 static void shifted(hil_cpu_t *c, hil_usart_t *u, uint64_t now)
 {
     uint32_t byte = (uint32_t)u->shifting;
@@ -136,6 +172,7 @@ static void shifted(hil_cpu_t *c, hil_usart_t *u, uint64_t now)
         u->tdr = -1;
         u->sr |= SR_TXE;
         start_shift(c, u, next, now);
+        dma_serve(c, u);
     } else {
         u->sr |= SR_TC;
     }
@@ -269,14 +306,8 @@ int hil_usart_write(hil_cpu_t *c, hil_usart_t *u, uint32_t offset, uint32_t valu
         }
         u->sr_read_with = 0u;
         if ((u->cr1 & CR1_UE) && (u->cr1 & CR1_TE)) {
-            if (u->shifting < 0) {
-                u->sr &= ~SR_TC;
-                start_shift(c, u, byte & 0xFFu, c->cycles);   /* straight into the shift register: TXE stays set */
-            } else if (u->tdr < 0) {
-                u->tdr = (int32_t)(byte & 0xFFu);
-                u->sr &= ~SR_TXE;
-            }
-            /* (a write while TXE is clear overwrites nothing on the chip: the byte is lost) */
+            load(c, u, byte);
+            dma_serve(c, u);
         }
         update_irq(c, u);
         return 1;

@@ -30,7 +30,7 @@ from pathlib import Path
 from ..core import REPO
 from .cpu import CORE_HZ, FLASH_BASE, Bus, Cpu, Image
 from .devices import Ak8975, Encoder, Mpu9150, UwbModule
-from .stm32f4 import FlashInterface, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
+from .stm32f4 import Absent, Dma, FlashInterface, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
 
 IRQ_USART1, IRQ_USART2 = 37, 38            # RM0090 table 61
 BOARDS = REPO / "firmware" / "boards"
@@ -124,11 +124,13 @@ class Machine:
     words (``boot_seed``); None, the default, a seed from the OS's generator, as a chip's
     RNG is unpredictable: a machine powered on twice never has one session twice, so a
     session recorded on one does not replay on the next (issue 30). A seed given makes
-    the words repeat, for a test that needs them to."""
+    the words repeat, for a test that needs them to. ``dma`` False: a chip whose DMA2
+    reads 0 and ignores writes, as QEMU's (the image's transmitter then works by
+    interrupts)."""
 
     def __init__(self, image: Path | Image, cpr: float = 1320.0, anchors=((0.0, 0.0), (4.82, 0.0), (0.0, 3.52)),
                  seed: int | None = None, wiring: Wiring | None = None, hse_starts: bool = True, pll_locks: bool = True,
-                 key: bytes | None = None):
+                 key: bytes | None = None, dma: bool = True):
         self.image = image if isinstance(image, Image) else Image.load(Path(image))
         self.wiring = wiring = board_wiring() if wiring is None else wiring
         self.bus = Bus()
@@ -149,6 +151,7 @@ class Machine:
         self.tim4 = self.bus.add(Timer(cpu, self.rcc, 4, 0x4000_0800, 1, (0x40, 2)))
         self.link = self.bus.add(Usart(cpu, self.rcc, 1, 0x4001_1000, 2, (0x44, 4), IRQ_USART1, wiring.link_baud))
         self.uwb_uart = self.bus.add(Usart(cpu, self.rcc, 2, 0x4000_4400, 1, (0x40, 17), IRQ_USART2, wiring.uwb_baud))
+        self.dma = self.bus.add(Dma(cpu) if dma else Absent("DMA2", 0x4002_6400))
         self.i2c_bus = I2cBus()
         self.i2c = self.bus.add(I2c(cpu, self.i2c_bus))
         self.mpu = Mpu9150()

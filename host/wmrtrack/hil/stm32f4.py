@@ -636,13 +636,81 @@ class Usart(Peripheral):
             u.cr2 = cr2
         elif off == 0x14:
             cr3 = _merge(u.cr3, value, mask)
-            if cr3 & 0xC0:
-                raise Unmodelled(off, f"{self.name}: DMA is not modelled")
+            if cr3 & 0x40:
+                raise Unmodelled(off, f"{self.name}: DMA for reception (DMAR) is not modelled")
             u.cr3 = cr3
+            self.lib.hil_usart_dma_look(self.cpu.c)     # DMAT: a TXE asking is served now
         elif off == 0x18:
             u.gtpr = _merge(u.gtpr, value, mask)
         else:
             raise Unmodelled(off, f"this {self.name} register is not modelled")
+
+
+# ---- DMA ------------------------------------------------------------------------------------------------
+
+class Absent(Peripheral):
+    """A block that reads 0 and ignores writes, as an emulator's unimplemented device
+    (QEMU's DMA2): for the image's own detection of what the chip has."""
+
+    def __init__(self, name: str, base: int):
+        self.name, self.base = name, base
+
+    def read(self, offset: int) -> int:
+        return 0
+
+    def write(self, offset: int, value: int, mask: int) -> None:
+        pass
+
+
+class Dma(Peripheral):
+    """DMA2 (RM0090 10): the streams' registers, the interrupt flags (LISR/HISR, cleared
+    through LIFCR/HIFCR) and each stream's interrupt; the transfers of the request the
+    image uses, memory to USART1's data register on stream 7, channel 4, a byte each
+    time the USART's TXE asks (its CR3 DMAT set), with HTIF, TCIF and EN cleared at the
+    end. Native (host/csrc/hil_dma.c), as the USART it feeds; this is its face, which
+    raises what the native part refuses: a stream enabled in a configuration or for a
+    request that is not modelled."""
+
+    def __init__(self, cpu, base: int = 0x4002_6400, clock_bit=(0x30, 22)):
+        native = load_native()
+        self.lib, self.ffi = native.lib, native.ffi
+        self.cpu = cpu
+        self.name, self.base, self.clock = "DMA2", base, clock_bit
+        self.d = self.ffi.new("hil_dma_t *")
+        self.d.base = base
+        cpu.c.dma = self.d
+        cpu.natives.append(self)
+        self.reset()
+
+    def reset(self) -> None:
+        self.lib.hil_dma_reset(self.cpu.c, self.d)
+        self.refresh()
+
+    def refresh(self) -> None:
+        """The clock enable, as RCC has it now."""
+        rcc = getattr(getattr(self.cpu, "bus", None), "rcc", None)
+        self.d.clocked = 1 if rcc is None or rcc.enabled(*self.clock) else 0
+
+    def collect(self) -> None:
+        """(What a stream moves goes to its peripheral natively.)"""
+
+    def _refused(self, off: int) -> Unmodelled:
+        why = {1: "this DMA register is not modelled",
+               2: f"stream {self.d.refused_stream}: only stream 7, channel 4 to USART1's data register "
+                  f"(USART1_TX) is modelled",
+               3: f"stream {self.d.refused_stream}: only memory to peripheral, bytes, the memory address "
+                  f"incremented, direct mode, single transfers, normal mode is modelled"}[self.d.refused]
+        return Unmodelled(off, why)
+
+    def read(self, off: int) -> int:
+        value = self.ffi.new("uint32_t *")
+        if not self.lib.hil_dma_read(self.cpu.c, self.d, off, value):
+            raise self._refused(off)
+        return value[0]
+
+    def write(self, off: int, value: int, mask: int) -> None:
+        if not self.lib.hil_dma_write(self.cpu.c, self.d, off, value & 0xFFFFFFFF, mask):
+            raise self._refused(off)
 
 
 # ---- I2C -------------------------------------------------------------------------------------------------

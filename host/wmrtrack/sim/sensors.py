@@ -72,6 +72,13 @@ def validate_sensor_sim(s: SensorSim) -> list[str]:
 STREAMS = ("enc_dropout", "gyro_noise", "imu_dropout", "mag_noise", "uwb_noise", "uwb_dropout")
 
 
+def _round_i16(v: np.ndarray) -> np.ndarray:
+    """To the nearest integer (ties to even) within the int16 range, as floats; a NaN
+    stays one. (np.clip(np.round(v), ...) gives the same values: the ufuncs directly
+    skip their Python wrappers, called a few times a period.)"""
+    return np.minimum(np.maximum(np.rint(v), -32768.0), 32767.0)
+
+
 def _i16_bytes_be(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = v.astype(np.int64) & 0xFFFF
     return (u >> 8).astype(np.uint8), (u & 0xFF).astype(np.uint8)
@@ -114,13 +121,13 @@ class RawSensors:
         frame["enc_fresh"] = (~self._drop("enc_dropout", s.enc_dropout)).astype(np.uint8)
         dps = np.degrees(omega) + s.gyro_bias_dps + self._normal("gyro_noise", s.gyro_noise_dps)[0]
         self.gyro_dps = dps          # the physical rate sampled (the HIL's MPU-9150 quantises it itself)
-        raw = np.clip(np.round(dps * self.lsb), -32768, 32767)
+        raw = _round_i16(dps * self.lsb)
         frame["gyro_zout_h"], frame["gyro_zout_l"] = _i16_bytes_be(raw)
         frame["imu_fresh"] = (~self._drop("imu_dropout", s.imu_dropout)).astype(np.uint8)
         field_angle = f.mag_north - theta
         noise = self._normal("mag_noise", s.mag_noise_lsb, 2)
-        mx = np.clip(np.round(s.mag_field_lsb * np.cos(field_angle) + noise[0]), -32768, 32767)
-        my = np.clip(np.round(s.mag_field_lsb * np.sin(field_angle) + noise[1]), -32768, 32767)
+        mx = _round_i16(s.mag_field_lsb * np.cos(field_angle) + noise[0])
+        my = _round_i16(s.mag_field_lsb * np.sin(field_angle) + noise[1])
         self.mag_lsb = (mx, my)      # the field sampled (the HIL's AK8975 measures it)
         frame["mag_xh"], frame["mag_xl"] = _i16_bytes_be(mx)
         frame["mag_yh"], frame["mag_yl"] = _i16_bytes_be(my)

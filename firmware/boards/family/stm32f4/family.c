@@ -60,6 +60,7 @@ static int cycles_from_tim2;                /* no DWT cycle counter (QEMU): TIM2
 void systick_handler(void);
 void usart1_irq_handler(void);
 void usart2_irq_handler(void);
+void dma2_stream7_irq_handler(void);
 
 void systick_handler(void)
 {
@@ -75,6 +76,11 @@ void usart1_irq_handler(void)
 void usart2_irq_handler(void)
 {
     uart_irq(&uwb);
+}
+
+void dma2_stream7_irq_handler(void)
+{
+    uart_dma_irq(&link);
 }
 
 /* ---- board.h ------------------------------------------------------------------------------- */
@@ -122,6 +128,10 @@ void board_init(void)
     gpio_mode(BOARD_UWB_TX, GPIO_MODE_AF, GPIO_AF_USART1_USART2);
     gpio_mode(BOARD_UWB_RX, GPIO_MODE_AF, GPIO_AF_USART1_USART2);
     uart_init(&link, USART1_BASE, IRQ_USART1, &link_tx, clock.core_hz / 2u, BOARD_LINK_BAUD);    /* APB2 */
+    /* the link's transmitter by DMA: USART1_TX is DMA2 stream 7, channel 4 (RM0090
+     * table 43); where DMA2 does not answer (QEMU) by the TXE interrupt */
+    RCC_AHB1ENR |= RCC_AHB1ENR_DMA2EN;
+    (void)uart_dma_tx(&link, DMA2_BASE, 7u, 4u, IRQ_DMA2_STREAM7);
     uart_init(&uwb, USART2_BASE, IRQ_USART2, (uart_ring_t *)0, clock.core_hz / 4u, BOARD_UWB_BAUD); /* APB1 */
     i2c_recover_and_init(BOARD_I2C_SCL, BOARD_I2C_SDA, clock.core_hz / 4u);
     imu_init();

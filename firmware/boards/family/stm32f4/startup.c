@@ -33,6 +33,7 @@ void pend_sv_handler(void) WEAK_ALIAS;
 void systick_handler(void) WEAK_ALIAS;
 void usart1_irq_handler(void) WEAK_ALIAS;
 void usart2_irq_handler(void) WEAK_ALIAS;
+void dma2_stream7_irq_handler(void) WEAK_ALIAS;
 
 __attribute__((section(".isr_vector"), used))
 const vector_table_t vector_table = {
@@ -49,7 +50,7 @@ const vector_table_t vector_table = {
     .reserved2 = 0,
     .pend_sv = pend_sv_handler,
     .systick = systick_handler,
-    .irq = {   /* position: handler (37 USART1, 38 USART2) */
+    .irq = {   /* position: handler (37 USART1, 38 USART2, 70 DMA2 stream 7) */
         default_handler, default_handler, default_handler, default_handler,  /* 0.. */
         default_handler, default_handler, default_handler, default_handler,  /* 4.. */
         default_handler, default_handler, default_handler, default_handler,  /* 8.. */
@@ -67,7 +68,7 @@ const vector_table_t vector_table = {
         default_handler, default_handler, default_handler, default_handler,  /* 56.. */
         default_handler, default_handler, default_handler, default_handler,  /* 60.. */
         default_handler, default_handler, default_handler, default_handler,  /* 64.. */
-        default_handler, default_handler, default_handler, default_handler,  /* 68.. */
+        default_handler, default_handler, dma2_stream7_irq_handler, default_handler,  /* 68.. */
         default_handler, default_handler, default_handler, default_handler,  /* 72.. */
         default_handler, default_handler, default_handler, default_handler,  /* 76.. */
         default_handler, default_handler,  /* 80.. */

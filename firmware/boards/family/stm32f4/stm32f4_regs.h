@@ -28,6 +28,7 @@
 #define GPIOE_BASE       (AHB1_BASE + 0x1000u)
 #define RCC_BASE         (AHB1_BASE + 0x3800u)
 #define FLASH_R_BASE     (AHB1_BASE + 0x3C00u)
+#define DMA2_BASE        (AHB1_BASE + 0x6400u)
 
 STATIC_ASSERT(TIM2_BASE == 0x40000000u, "RM0090 table 1: TIM2");
 STATIC_ASSERT(TIM3_BASE == 0x40000400u, "RM0090 table 1: TIM3");
@@ -179,6 +180,9 @@ STATIC_ASSERT(TIM_BDTR_OFFSET == 0x44u, "RM0090 17.4.18: TIM1_BDTR");
 #define USART_BRR_OFFSET 0x08u
 #define USART_CR1_OFFSET 0x0Cu
 STATIC_ASSERT(USART_DR_OFFSET == 0x04u && USART_BRR_OFFSET == 0x08u && USART_CR1_OFFSET == 0x0Cu, "RM0090 30.6");
+#define USART_CR3_OFFSET 0x14u
+#define USART_CR3(u)     MMIO32((u) + USART_CR3_OFFSET)
+#define USART_CR3_DMAT   (1u << 7)
 #define USART_SR(u)      MMIO32((u) + USART_SR_OFFSET)
 #define USART_DR(u)      MMIO32((u) + USART_DR_OFFSET)
 #define USART_BRR(u)     MMIO32((u) + USART_BRR_OFFSET)
@@ -254,7 +258,24 @@ STATIC_ASSERT(USART_DR_OFFSET == 0x04u && USART_BRR_OFFSET == 0x08u && USART_CR1
 #define DWT_CTRL_CYCCNTENA (1u << 0)
 
 /* IRQ numbers (RM0090 table 61) */
+/* DMA2 (RM0090 10.5): the interrupt flags, and per stream s its registers at 0x10 + 0x18 s */
+#define DMA_ISR(d, s)         MMIO32((d) + ((s) < 4u ? 0x00u : 0x04u))     /* LISR, HISR */
+#define DMA_IFCR(d, s)        MMIO32((d) + ((s) < 4u ? 0x08u : 0x0Cu))     /* LIFCR, HIFCR */
+#define DMA_SCR(d, s)         MMIO32((d) + 0x10u + 0x18u * (s))
+#define DMA_SNDTR(d, s)       MMIO32((d) + 0x14u + 0x18u * (s))
+#define DMA_SPAR(d, s)        MMIO32((d) + 0x18u + 0x18u * (s))
+#define DMA_SM0AR(d, s)       MMIO32((d) + 0x1Cu + 0x18u * (s))
+#define DMA_SCR_EN            (1u << 0)
+#define DMA_SCR_TEIE          (1u << 2)
+#define DMA_SCR_TCIE          (1u << 4)
+#define DMA_SCR_DIR_M2P       (1u << 6)
+#define DMA_SCR_MINC          (1u << 10)
+#define DMA_SCR_CHSEL(n)      ((uint32_t)(n) << 25)
+#define RCC_AHB1ENR_DMA2EN    (1u << 22)
+STATIC_ASSERT(DMA2_BASE == 0x40026400u, "RM0090 table 1: DMA2");
+
 #define IRQ_USART1 37u
+#define IRQ_DMA2_STREAM7 70u
 #define IRQ_USART2 38u
 STATIC_ASSERT(IRQ_USART1 == 37u && IRQ_USART2 == 38u, "RM0090 table 61: USART1 at 37, USART2 at 38");
 

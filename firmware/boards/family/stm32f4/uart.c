@@ -6,8 +6,11 @@
  * no byte while DR holds one), so the emulator loses nothing. Not by clearing RXNEIE:
  * QEMU 7.2 keeps the line raised until DR is read.
  *
- * Transmit: on a real USART TXE clears after a byte or two and the TXE interrupt sends
- * the rest from the ring; on QEMU, whose DR write sends at once and keeps TXE set, the
+ * Transmit: by DMA where the chip has it (RM0090 30.3.13: the stream writes DR each
+ * time TXE asks), a transfer of the ring's bytes up to its end at a time, the next one
+ * started from the stream's transfer-complete interrupt. Without (QEMU 7.2 models no
+ * DMA): on a real USART TXE clears after a byte or two and the TXE interrupt sends the
+ * rest from the ring; on QEMU, whose DR write sends at once and keeps TXE set, the
  * sending loop sends all of it (QEMU 7.2 raises no TXE interrupt). */
 #include "uart.h"
 
@@ -93,6 +96,60 @@ static void tx_arm(uart_t *u)
     }
 }
 
+/* A stream's five flags (FEIF, DMEIF, TEIF, HTIF, TCIF) in LISR/HISR: at these bits
+ * from its first, streams 0-3 in LISR and 4-7 in HISR (RM0090 10.5.1) */
+static const uint8_t dma_flag_shift[4] = {0u, 6u, 16u, 22u};
+#define DMA_FLAGS 0x3Du
+#define DMA_TEIF 0x08u
+
+int uart_dma_tx(uart_t *u, uint32_t dma, uint32_t stream, uint32_t channel, uint32_t irq)
+{
+    uint32_t dr = u->base + USART_DR_OFFSET;
+    DMA_SCR(dma, stream) = 0u;
+    DMA_SPAR(dma, stream) = dr;
+    if (u->tx == (uart_ring_t *)0 || DMA_SPAR(dma, stream) != dr) {
+        return 0;                            /* nothing there keeps what it is given */
+    }
+    u->dma = dma;
+    u->dma_stream = stream;
+    u->dma_cr = DMA_SCR_CHSEL(channel) | DMA_SCR_MINC | DMA_SCR_DIR_M2P | DMA_SCR_TCIE | DMA_SCR_TEIE;
+    u->dma_len = 0u;
+    USART_CR3(u->base) |= USART_CR3_DMAT;
+    nvic_enable(irq);
+    return 1;
+}
+
+/* The ring's bytes from its tail up to its head or its end, to the stream, when it is
+ * idle. Called from the stream's handler, or with interrupts masked. */
+static void dma_start(uart_t *u)
+{
+    uart_ring_t *r = u->tx;
+    uint32_t tail = r->tail, head = r->head;
+    uint32_t n = head >= tail ? head - tail : UART_RING - tail;
+    uint32_t s = u->dma_stream;
+    if (u->dma_len != 0u || n == 0u) {
+        return;
+    }
+    DMA_IFCR(u->dma, s) = (uint32_t)DMA_FLAGS << dma_flag_shift[s % 4u];
+    DMA_SM0AR(u->dma, s) = (uint32_t)(uintptr_t)&r->data[tail];
+    DMA_SNDTR(u->dma, s) = n;
+    u->dma_len = n;
+    DMA_SCR(u->dma, s) = u->dma_cr | DMA_SCR_EN;
+}
+
+void uart_dma_irq(uart_t *u)
+{
+    uint32_t s = u->dma_stream;
+    uint32_t flags = (DMA_ISR(u->dma, s) >> dma_flag_shift[s % 4u]) & DMA_FLAGS;
+    DMA_IFCR(u->dma, s) = flags << dma_flag_shift[s % 4u];
+    if (flags & DMA_TEIF) {
+        u->dma_errors += 1u;                 /* its bytes are given up, as a line's lost bytes */
+    }
+    u->tx->tail = (u->tx->tail + u->dma_len) % UART_RING;
+    u->dma_len = 0u;
+    dma_start(u);
+}
+
 void uart_irq(uart_t *u)
 {
     rx_take(u);
@@ -123,6 +180,15 @@ size_t uart_write(uart_t *u, const uint8_t *buf, size_t n)
     size_t i = 0u;
     if (u->tx == NULL || n > ring_free(u->tx)) {
         return 0u;
+    }
+    if (u->dma != 0u) {
+        for (; i < n; ++i) {
+            (void)ring_put(u->tx, buf[i]);
+        }
+        __asm__ volatile("cpsid i" ::: "memory");
+        dma_start(u);
+        __asm__ volatile("cpsie i" ::: "memory");
+        return n;
     }
     /* Nothing queued and the TXE interrupt off: the handler sends nothing, the data
      * register is this loop's alone and takes the bytes directly while TXE is set, with
