@@ -35,6 +35,11 @@ static hil_i2c_t *i2c_at(hil_cpu_t *c, uint32_t address)
     return (c->i2c != NULL && address - c->i2c->base < 0x400u) ? c->i2c : NULL;
 }
 
+static hil_dma_t *dma_at(hil_cpu_t *c, uint32_t address)
+{
+    return (c->dma != NULL && address - c->dma->base < 0x400u) ? c->dma : NULL;
+}
+
 /* A byte or halfword access is to the aligned word (the host's rule too: hil/cpu.py). */
 static uint32_t part_of(uint32_t word, uint32_t address, unsigned size)
 {
@@ -47,6 +52,7 @@ uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
     uint32_t address = w->base + (uint32_t)offset, value;
     hil_usart_t *u;
     hil_i2c_t *i2c;
+    hil_dma_t *dma;
     (void)uc;
     /* the counters the main loop reads each time it wakes, and the USARTs, without the host */
     if (address >= 0xE0000000u) {
@@ -67,6 +73,13 @@ uint64_t hil_mmio_read(void *uc, uint64_t offset, unsigned size, void *window)
         if (hil_i2c_read(i2c, (address - i2c->base) & ~3u, &value)) {
             return part_of(value, address, size);
         }
+    } else if ((dma = dma_at(w->cpu, address)) != NULL) {
+        if (!dma->clocked) {
+            return 0u;
+        }
+        if (hil_dma_read(w->cpu, dma, (address - dma->base) & ~3u, &value)) {
+            return part_of(value, address, size);
+        }
     }
     w->cpu->host_accesses += 1u;
     return hil_host_mmio_read(w->machine, address, size);
@@ -78,6 +91,7 @@ void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, vo
     uint32_t address = w->base + (uint32_t)offset;
     hil_usart_t *u = address < 0xE0000000u ? usart_at(w->cpu, address) : NULL;
     hil_i2c_t *i2c = address < 0xE0000000u ? i2c_at(w->cpu, address) : NULL;
+    hil_dma_t *dma = address < 0xE0000000u ? dma_at(w->cpu, address) : NULL;
     /* a byte or halfword store: its lanes of the aligned word */
     uint32_t shift = size >= 4u ? 0u : 8u * (address & 3u);
     uint32_t mask = size >= 4u ? 0xFFFFFFFFu : ((1u << (8u * size)) - 1u) << shift;
@@ -89,6 +103,9 @@ void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, vo
         return;
     }
     if (i2c != NULL && (!i2c->clocked || hil_i2c_write(i2c, (address - i2c->base) & ~3u, lanes, mask))) {
+        return;
+    }
+    if (dma != NULL && (!dma->clocked || hil_dma_write(w->cpu, dma, (address - dma->base) & ~3u, lanes, mask))) {
         return;
     }
     w->cpu->host_accesses += 1u;

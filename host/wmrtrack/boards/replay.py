@@ -85,6 +85,7 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
     inp = ffi.new("wmr_input_t *")
     out = ffi.new("wmr_output_t *")
     buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
+    digest = ffi.new("uint32_t[2]")
     steps = by_digest = 0
     rows: dict = {}
     config_of = _configurations(msgs)
@@ -100,7 +101,7 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
         want = results.pop(m.values["k"], None)
         if want is None:
             continue
-        p = codec.pack("SENSOR_FRAME", m.values)
+        p = m.payload or codec.pack("SENSOR_FRAME", m.values)      # (as it was on the wire)
         lib.wmr_msg_sensor_frame_unpack(sf, p, len(p))
         lib.wmr_msg_sensor_frame_to_c(sf, inp)
         mode, captured_mode = ctrl.ctx[0].mode, want.values["mode"]
@@ -123,7 +124,10 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
             rows[m.values["k"]] = codec.unpack(MESSAGES["STEP_RESULT"], payload)
         if want.name == "STEP_DIGEST":
             by_digest += 1
-            mine = codec.digest64(payload[codec.DIGEST_START:])
+            # the host's C core digests its own result, as the image does (the same
+            # function, held to codec.digest64 by tests/test_proto.py)
+            lib.wmr_digest64(buf + codec.DIGEST_START, n - codec.DIGEST_START, digest)
+            mine = digest[1] << 32 | digest[0]
             theirs = want.values["digest_hi"] << 32 | want.values["digest_lo"]
             if mine != theirs:
                 return ReplayResult(steps, len(compared),

@@ -537,11 +537,17 @@ class Cpu:
                 n.collect()
 
     def _run_interruptible(self, until: int) -> None:
-        with self.ctrl_c_deferred():
-            self._run(until)
-            if self._interrupted:
-                self._interrupted.clear()
-                raise KeyboardInterrupt
+        if self._interrupted is None:                # not inside a session's ctrl_c_deferred
+            with self.ctrl_c_deferred():
+                self._run_deferred(until)
+            return
+        self._run_deferred(until)
+
+    def _run_deferred(self, until: int) -> None:
+        self._run(until)
+        if self._interrupted:
+            self._interrupted.clear()
+            raise KeyboardInterrupt
 
     @contextlib.contextmanager
     def ctrl_c_deferred(self):

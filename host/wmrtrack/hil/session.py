@@ -154,13 +154,13 @@ class Robot:
             self.states.append(self.plant.state[:, 0].copy())
             c = m.cpu.c
             self.marks.append((int(c.instructions), int(c.est_cycles)))
-        sim = self.sensors.frame(self.ticks, self.plant.state)
+        measured = self.sensors.measure(self.ticks, self.plant.state)
         m.enc_L.angle, m.enc_R.angle = float(self.plant.state[5, 0]), float(self.plant.state[6, 0])
         m.mpu.sample(gyro_dps=(0.0, 0.0, float(self.sensors.gyro_dps[0])))
         m.mag.field_lsb = (float(self.sensors.mag_lsb[0][0]), float(self.sensors.mag_lsb[1][0]), 0.0)
         self._open = self._inputs(now)
-        if sim["uwb_fresh"][0]:
-            ranges = tuple(int(sim[f"uwb_range_mm{i}"][0]) for i in range(3))
+        if measured["uwb_fresh"][0]:
+            ranges = tuple(int(r[0]) for r in measured["uwb_range_mm"])
             m.uwb.fix(ranges)
             # a report whose bytes all arrive within the period (7 ms of 10) is the next one's fix
             whole = not (m.uwb.silent or m.uwb.garbage) and m.uwb.anchors_heard >= 3
@@ -173,7 +173,7 @@ class Robot:
         documented rule for a frozen encoder (driven above a quarter of full duty, count
         unchanged)."""
         m = self.machine
-        frame = {f: 0 for f in RAW_FIELDS}
+        frame = dict.fromkeys(RAW_FIELDS, 0)
         counts = (m.tim3.cnt(now) & 0xFFFF, m.tim4.cnt(now) & 0xFFFF)
         frame["enc_L"], frame["enc_R"] = counts
         driven = m.tim1.arr // ENC_DRIVEN_FRACTION
@@ -267,8 +267,10 @@ def run_hil(sc: Scenario, image: Path, capture: Path | None = None, key: bytes |
     recorder = CaptureWriter.for_link(capture, "hil", scenario=sc.name, image=str(image))
     port = HilPort(machine, recorder=recorder)
 
+    blank_frame = codec.values("SENSOR_FRAME")
+
     def on_frame(k, frame):
-        values = codec.values("SENSOR_FRAME")
+        values = dict(blank_frame)
         values["k"], values["kind"] = k, 1
         for name, v in frame.items():
             values["raw_" + name] = v

@@ -88,6 +88,7 @@ class Message:
     seq: int
     values: dict = field(default_factory=dict)
     signature: Signature | None = None
+    payload: bytes = b""             # the payload as it was on the wire (decode), for a C decoder
 
     @property
     def id(self) -> int:
@@ -257,7 +258,8 @@ def decode(frame: bytes) -> Message:
     signature = None
     if sig:
         signature = Signature(raw[end], int.from_bytes(raw[end + 1:end + 7], "little"), bytes(raw[end + 7:end + 7 + TAG]))
-    return Message(m.name, seq, unpack(m, raw[HEADER.size:end]), signature)
+    payload = bytes(raw[HEADER.size:end])
+    return Message(m.name, seq, unpack(m, payload), signature, payload)
 
 
 class Overrun(bytes):

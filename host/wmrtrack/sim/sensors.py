@@ -111,41 +111,58 @@ class RawSensors:
             return np.zeros(self.n, bool)
         return np.array([g.random() < p for g in self.rng[stream]])
 
-    def frame(self, k: int, state: np.ndarray) -> dict[str, np.ndarray]:
+    def measure(self, k: int, state: np.ndarray) -> dict:
+        """Period ``k``'s measurements, the random draws included, before they are
+        encoded as a frame's bytes (:meth:`frame`; the HIL's device models take them
+        here): the encoders' and the IMU's freshness, the gyro's int16 reading (its
+        sampled rate in deg/s kept in ``gyro_dps``), the magnetometer's (``mag_lsb``),
+        the UWB ranges delivered now ("uwb_range_mm": three int32 rows) and to which
+        robots ("uwb_fresh")."""
         s, f = self.sim, self.f
-        x, y, theta, _, omega, phiL, phiR = state[:7]
-        frame: dict[str, np.ndarray] = {}
-        counts_per_rad = f.cpr / (2.0 * np.pi)
-        frame["enc_L"] = (np.floor(f.enc_sign_L * phiL * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
-        frame["enc_R"] = (np.floor(f.enc_sign_R * phiR * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
-        frame["enc_fresh"] = (~self._drop("enc_dropout", s.enc_dropout)).astype(np.uint8)
+        x, y, theta, _, omega = state[:5]
+        m: dict = {"enc_fresh": (~self._drop("enc_dropout", s.enc_dropout)).astype(np.uint8)}
         dps = np.degrees(omega) + s.gyro_bias_dps + self._normal("gyro_noise", s.gyro_noise_dps)[0]
         self.gyro_dps = dps          # the physical rate sampled (the HIL's MPU-9150 quantises it itself)
-        raw = _round_i16(dps * self.lsb)
-        frame["gyro_zout_h"], frame["gyro_zout_l"] = _i16_bytes_be(raw)
-        frame["imu_fresh"] = (~self._drop("imu_dropout", s.imu_dropout)).astype(np.uint8)
+        m["gyro"] = _round_i16(dps * self.lsb)
+        m["imu_fresh"] = (~self._drop("imu_dropout", s.imu_dropout)).astype(np.uint8)
         field_angle = f.mag_north - theta
         noise = self._normal("mag_noise", s.mag_noise_lsb, 2)
         mx = _round_i16(s.mag_field_lsb * np.cos(field_angle) + noise[0])
         my = _round_i16(s.mag_field_lsb * np.sin(field_angle) + noise[1])
         self.mag_lsb = (mx, my)      # the field sampled (the HIL's AK8975 measures it)
-        frame["mag_xh"], frame["mag_xl"] = _i16_bytes_be(mx)
-        frame["mag_yh"], frame["mag_yl"] = _i16_bytes_be(my)
-        frame["mag_fresh"] = np.ones(self.n, np.uint8)
         # UWB: sample now, deliver later
         if k % self.uwb_period == 0 and not self.uwb_off:
             d = np.hypot(x[None, :] - self.anchors[:, 0:1], y[None, :] - self.anchors[:, 1:2])
             mm = np.round(d * 1000.0 + self._normal("uwb_noise", s.uwb_noise_mm, 3))
             self.pending.append((k + self.uwb_delay, mm.astype(np.int64), ~self._drop("uwb_dropout", s.uwb_dropout)))
-        frame["uwb_fresh"] = np.zeros(self.n, np.uint8)
-        for i in range(3):
-            frame[f"uwb_range_mm{i}"] = np.zeros(self.n, np.int32)
-        frame["uwb_age_ms"] = np.full(self.n, self.uwb_age_ms, np.uint16)
+        fresh = np.zeros(self.n, np.uint8)
+        ranges = [np.zeros(self.n, np.int32) for _ in range(3)]
         while self.pending and self.pending[0][0] <= k:
             _, mm, ok = self.pending.pop(0)
-            for i in range(3):
-                frame[f"uwb_range_mm{i}"] = np.where(ok, mm[i], frame[f"uwb_range_mm{i}"]).astype(np.int32)
-            frame["uwb_fresh"] = np.where(ok, 1, frame["uwb_fresh"]).astype(np.uint8)
+            ranges = [np.where(ok, mm[i], ranges[i]).astype(np.int32) for i in range(3)]
+            fresh = np.where(ok, 1, fresh).astype(np.uint8)
+        m["uwb_fresh"], m["uwb_range_mm"] = fresh, ranges
+        return m
+
+    def frame(self, k: int, state: np.ndarray) -> dict[str, np.ndarray]:
+        m = self.measure(k, state)
+        f = self.f
+        phiL, phiR = state[5:7]
+        frame: dict[str, np.ndarray] = {}
+        counts_per_rad = f.cpr / (2.0 * np.pi)
+        frame["enc_L"] = (np.floor(f.enc_sign_L * phiL * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
+        frame["enc_R"] = (np.floor(f.enc_sign_R * phiR * counts_per_rad).astype(np.int64) & 0xFFFF).astype(np.uint16)
+        frame["enc_fresh"] = m["enc_fresh"]
+        frame["gyro_zout_h"], frame["gyro_zout_l"] = _i16_bytes_be(m["gyro"])
+        frame["imu_fresh"] = m["imu_fresh"]
+        mx, my = self.mag_lsb
+        frame["mag_xh"], frame["mag_xl"] = _i16_bytes_be(mx)
+        frame["mag_yh"], frame["mag_yl"] = _i16_bytes_be(my)
+        frame["mag_fresh"] = np.ones(self.n, np.uint8)
+        frame["uwb_fresh"] = m["uwb_fresh"]
+        for i in range(3):
+            frame[f"uwb_range_mm{i}"] = m["uwb_range_mm"][i]
+        frame["uwb_age_ms"] = np.full(self.n, self.uwb_age_ms, np.uint16)
         assert set(frame) == set(RAW_FIELDS)
         return frame
 
