@@ -392,6 +392,31 @@ def test_digest64_of_the_empty_input_is_fnv64s_offset_basis_and_one_word_is_work
     assert codec.digest64(b"\x01\x02\x03") == codec.digest64(b"\x01\x02\x03\x00")    # zero-padded tail
 
 
+FIXED = sorted(n for n, m in MESSAGES.items() if m.size == m.fixed_size)
+
+
+@settings(max_examples=60)
+@given(st.sampled_from(FIXED), st.data())
+def test_many_payloads_as_columns_are_each_payloads_fields(name, data):
+    """unpack_columns (the replay's columns) gives, field by field, what unpack gives
+    each payload: the same values, float32 fields bit for bit (NaNs of any payload
+    included), whatever bytes the payloads hold."""
+    m = MESSAGES[name]
+    payloads = data.draw(st.lists(st.binary(min_size=m.size, max_size=m.size), max_size=5))
+    cols = codec.unpack_columns(m, payloads)
+    for i, p in enumerate(payloads):
+        one = codec.unpack(m, p)
+        for f in m.fields:
+            got, want = cols[f.name][i], one[f.name]
+            if f.type == "f32":
+                assert got.dtype == np.float32 and got.view(np.uint32) == want.view(np.uint32), f.name
+            else:
+                assert got == want, f.name
+    with pytest.raises(codec.FrameError) as refused:
+        codec.unpack_columns(m, [bytes(m.size + 1)])
+    assert refused.value.kind == "length"
+
+
 @given(st.binary(max_size=300), st.integers(0, 3))
 def test_c_digest64_equals_the_python_one(data, offset):
     """Every length (whole words and the padded tail) and alignment."""

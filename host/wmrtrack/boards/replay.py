@@ -37,7 +37,11 @@ class ReplayResult:
     first_mismatch: str | None
     unmatched_results: int
     by_digest: int = 0              # steps compared by their STEP_DIGEST
-    rows: dict = field(default_factory=dict)   # keep=True: k -> the replayed STEP_RESULT's values
+    results: dict = field(default_factory=dict)   # keep=True: k -> the replayed STEP_RESULT's payload
+
+    def columns(self, ks) -> dict[str, np.ndarray]:
+        """The replayed STEP_RESULTs of steps ``ks`` (kept: keep=True) as a column per field."""
+        return codec.unpack_columns(MESSAGES["STEP_RESULT"], [self.results[k] for k in ks])
 
     @property
     def ok(self) -> bool:
@@ -58,7 +62,8 @@ def _bits(v) -> int:
 
 def replay(cap: Capture, keep: bool = False) -> ReplayResult:
     """Replay ``cap`` (module docstring); with ``keep``, the result holds every replayed
-    STEP_RESULT by step (what the board's digests or results were compared with)."""
+    STEP_RESULT's payload by step (what the board's digests or results were compared
+    with: ReplayResult.columns)."""
     core = load()
     ffi, lib = core.ffi, core.lib
     # every frame decoded once: SENSOR_FRAMEs from the models or the host, the rest from the board
@@ -87,7 +92,7 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
     buf = ffi.new("uint8_t[]", int(lib.WMR_PROTO_MAX_PAYLOAD))
     digest = ffi.new("uint32_t[2]")
     steps = by_digest = 0
-    rows: dict = {}
+    kept: dict = {}
     config_of = _configurations(msgs)
     ctrl, in_force = None, None
     for m in msgs:
@@ -121,7 +126,7 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
         payload = bytes(ffi.buffer(buf, n))
         steps += 1
         if keep:
-            rows[m.values["k"]] = codec.unpack(MESSAGES["STEP_RESULT"], payload)
+            kept[m.values["k"]] = payload
         if want.name == "STEP_DIGEST":
             by_digest += 1
             # the host's C core digests its own result, as the image does (the same
@@ -133,7 +138,7 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
                 return ReplayResult(steps, len(compared),
                                     f"first mismatch at step k={m.values['k']}: captured STEP_DIGEST "
                                     f"0x{theirs:016x} != replayed 0x{mine:016x} (the capture has no whole "
-                                    f"STEP_RESULT of this step to name the field)", len(results), by_digest, rows)
+                                    f"STEP_RESULT of this step to name the field)", len(results), by_digest, kept)
             continue
         got = codec.unpack(MESSAGES["STEP_RESULT"], payload)
         for f in compared:
@@ -141,8 +146,8 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
                 return ReplayResult(steps, len(compared),
                                     f"first mismatch at step k={m.values['k']}, field {f}: captured "
                                     f"{_show(want.values[f])} != replayed {_show(got[f])}", len(results),
-                                    by_digest, rows)
-    return ReplayResult(steps, len(compared), None, len(results), by_digest, rows)
+                                    by_digest, kept)
+    return ReplayResult(steps, len(compared), None, len(results), by_digest, kept)
 
 
 def _configurations(msgs) -> dict:

@@ -381,15 +381,15 @@ def _live_row(sc: Scenario, robot: Robot, m) -> dict | None:
 def _columns(sc: Scenario, robot: Robot, result) -> dict[str, np.ndarray]:
     """The run file: step j = the image's period started_at + j; the plant's state at its
     tick and the outputs the replay computed (which the image's digest vouches for)."""
-    rows = result.rows
     k0 = robot.started_at
-    ks = [k for k in range(k0, k0 + sc.steps) if k in rows and k - k0 < len(robot.states)]
+    ks = [k for k in range(k0, k0 + sc.steps) if k in result.results and k - k0 < len(robot.states)]
     n = len(ks)
     cols: dict[str, np.ndarray] = {"k": np.arange(n, dtype=np.int64), "t": np.arange(n) * sc.controller.Ts}
     for i, f in enumerate(STATE_FIELDS):
         cols[f] = np.array([robot.states[k - k0][i] for k in ks], float)
+    replayed = result.columns(ks)
     for f in FLOAT_FIELDS:
-        cols[f] = np.array([rows[k][f] for k in ks], np.float32)
+        cols[f] = replayed[f].astype(np.float32)
     for f, t in INT_FIELDS.items():
-        cols[f] = np.array([rows[k][f] for k in ks], t)
+        cols[f] = replayed[f].astype(t)
     return cols

@@ -18,7 +18,7 @@ import numpy as np
 from cobs import cobs
 
 from .messages import MAX_PAYLOAD, MESSAGES, PROTO_VERSION
-from .schema import MessageDef
+from .schema import WIRE, MessageDef
 
 HEADER = struct.Struct("<BBHH")       # version, msg_id, seq, payload length
 BY_ID = {m.id: m for m in MESSAGES.values()}
@@ -169,6 +169,31 @@ def unpack(m: MessageDef, payload: bytes) -> dict:
         values = np.array([v for _, v in floats], np.uint32).view(np.float32)
         for (name, _), value in zip(floats, values):
             out[name] = value
+    return out
+
+
+def unpack_columns(m: MessageDef, payloads) -> dict[str, np.ndarray]:
+    """Many payloads of fixed-size message ``m`` at once, as a column per field, by
+    :func:`unpack`'s rules: float32 fields their bit patterns as np.float32, fixed
+    point raw * scale (float64), integers of their wire type."""
+    if m.size != m.fixed_size:
+        raise ValueError(f"{m.name} ends in text: its payloads have no fixed size")
+    for p in payloads:
+        if len(p) != m.size:
+            raise FrameError("length", f"{m.name}: payload of {len(p)} bytes, expected {m.size}")
+    if not m.fields:
+        return {}
+    wire = np.dtype([(f.name, "<" + WIRE[f.type]) for f in m.fields])
+    raw = np.frombuffer(b"".join(payloads), wire)
+    out = {}
+    for f in m.fields:
+        column = np.ascontiguousarray(raw[f.name])
+        if f.type == "f32":
+            out[f.name] = column.view(np.float32)
+        elif f.scale is not None:
+            out[f.name] = column * f.scale
+        else:
+            out[f.name] = column
     return out
 
 
