@@ -106,6 +106,7 @@ void hil_mmio_write(void *uc, uint64_t offset, unsigned size, uint64_t value, vo
         return;
     }
     if (dma != NULL && (!dma->clocked || hil_dma_write(w->cpu, dma, (address - dma->base) & ~3u, lanes, mask))) {
+        hil_usart_dma_look(w->cpu);           /* a stream just enabled serves a TXE asking */
         return;
     }
     w->cpu->host_accesses += 1u;

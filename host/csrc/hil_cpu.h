@@ -359,7 +359,9 @@ void hil_ak_stop(hil_ak_t *ak);
 
 /* ---- DMA2 (hil_dma.c) ---- */
 void hil_dma_reset(hil_cpu_t *cpu, hil_dma_t *dma);
-/* A register (offset from the base, word-aligned): 1 when done, 0 when refused. */
+/* A register (offset from the base, word-aligned): 1 when done, 0 when refused. After a
+ * write the caller lets the USARTs look (hil_usart_dma_look): a stream just enabled
+ * serves a TXE already asking. */
 int hil_dma_read(hil_cpu_t *cpu, hil_dma_t *dma, uint32_t offset, uint32_t *value);
 int hil_dma_write(hil_cpu_t *cpu, hil_dma_t *dma, uint32_t offset, uint32_t value, uint32_t mask);
 /* The next byte for USART `u`'s transmitter from the stream serving its TX request

@@ -188,9 +188,6 @@ int hil_dma_write(hil_cpu_t *c, hil_dma_t *d, uint32_t offset, uint32_t value, u
         }
         s->cr = cr;
         update_irq(c, d, i);
-        if (cr & CR_EN) {
-            hil_usart_dma_look(c);             /* a TXE already asking is served now */
-        }
         return 1;
     }
     case 0x04u: s->ndtr = merge(s->ndtr, value, mask, 0xFFFFu); return 1;

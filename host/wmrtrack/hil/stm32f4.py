@@ -711,6 +711,7 @@ class Dma(Peripheral):
     def write(self, off: int, value: int, mask: int) -> None:
         if not self.lib.hil_dma_write(self.cpu.c, self.d, off, value & 0xFFFFFFFF, mask):
             raise self._refused(off)
+        self.lib.hil_usart_dma_look(self.cpu.c)        # a stream just enabled serves a TXE asking
 
 
 # ---- I2C -------------------------------------------------------------------------------------------------
