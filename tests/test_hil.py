@@ -304,7 +304,7 @@ def test_the_hil_refuses_what_it_cannot_run_in_one_line(args, why):
 
 
 def test_an_access_no_model_covers_stops_the_machine_naming_address_instruction_and_function(firmware_image):
-    from wmrtrack.hil.cpu import MachineStop
+    from wmrtrack.hil.bus import MachineStop
     sc = _scenario("field", 1)
 
     def no_watchdog(machine, robot):
@@ -579,7 +579,7 @@ def test_a_crystal_that_does_not_start_runs_the_pll_from_the_hsi_and_hello_says_
 
 
 def test_a_pll_that_never_locks_is_a_core_clock_the_hil_does_not_run_and_it_says_so(firmware_image):
-    from wmrtrack.hil.cpu import MachineStop
+    from wmrtrack.hil.bus import MachineStop
     sc = _scenario("field", 1)
     from wmrtrack.hil.session import Robot, machine_for
     machine = machine_for(sc, firmware_image, pll_locks=False)

@@ -148,7 +148,9 @@ def _image(tmp_path: Path, source: str) -> Path:
 
 
 def _run(elf: Path, cycles: int = 2000):
-    from wmrtrack.hil.cpu import Bus, Cpu, Image
+    from wmrtrack.hil.bus import Bus
+    from wmrtrack.hil.cpu import Cpu
+    from wmrtrack.hil.image import Image
     cpu = Cpu(Image.load(elf), Bus())
     starts = []
     execute = cpu._execute
@@ -193,7 +195,7 @@ def test_the_counters_read_natively_are_the_registers_the_manual_describes():
     the native path (hil_scs_read, what the core's loads get) agree with the model's
     registers, driven as B3.3 and C1.8.7 describe."""
     from test_hil_models import FULL, Bench
-    from wmrtrack.hil.cpu import load_native
+    from wmrtrack.hil.bus import load_native
     from wmrtrack.hil.scs import SysTick
     lib, ffi = load_native().lib, load_native().ffi
     bench = Bench()

@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from wmrtrack.hil.cpu import CORE_HZ, NEVER, Bus, Events, Unmodelled, load_native
+from wmrtrack.hil.bus import CORE_HZ, NEVER, Bus, Events, Unmodelled, load_native
 from wmrtrack.hil.devices import Ak8975, Encoder, Mpu9150
 from wmrtrack.hil.scs import Nvic, SysTick
 from wmrtrack.hil.stm32f4 import Dma, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart

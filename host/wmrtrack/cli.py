@@ -909,7 +909,8 @@ def main(argv: list[str] | None = None) -> int:
     from .core import CoreBuildError
     from .boards.capture import CaptureError
     from .proto.keys import KeyError_
-    from .hil.cpu import HilBuildError, ImageError, MachineStop
+    from .hil.bus import HilBuildError, MachineStop
+    from .hil.image import ImageError
     from .hil.machine import BoardPinsError
     from .hil.session import HilError
     try:

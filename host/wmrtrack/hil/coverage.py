@@ -22,6 +22,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .image import Image
+
 COVERAGE_ENV = "WMRTRACK_HIL_COVERAGE"
 FLASH_BASE = 0x0800_0000
 
@@ -201,7 +203,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--min", type=float, help="fail (exit 1) below this share of the board and family lines, %%")
     ap.add_argument("--repo", default=str(Path(__file__).resolve().parents[3]))
     args = ap.parse_args(argv)
-    from .cpu import Image
     marks = marks_file(Path(args.marks), Image.load(Path(args.elf)).digest)
     if not marks.exists():
         print(f"error: {marks} does not exist: run the HIL tests on {args.elf} with ${COVERAGE_ENV}={args.marks} "

@@ -22,232 +22,22 @@ and BFAR), as the Cortex-M4 escalates a BusFault whose handler is not enabled.
 
 from __future__ import annotations
 
-import bisect
 import contextlib
 import ctypes
-import hashlib
-import heapq
-import itertools
 import signal
 import struct
-import sys
 import threading
 import weakref
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
-
-CORE_HZ = 168_000_000
-NEVER = (1 << 64) - 1                  # a native event that never comes (UINT64_MAX)
-FLASH_BASE, FLASH_SIZE = 0x0800_0000, 1 << 20
-SRAM_BASE, SRAM_SIZE = 0x2000_0000, 128 << 10
-CCM_BASE, CCM_SIZE = 0x1000_0000, 64 << 10
-#: the MMIO windows (page-aligned, as unicorn maps them): APB1, APB2, AHB1, AHB2 (RNG), PPB
-MMIO_WINDOWS = ((0x4000_0000, 0x8000), (0x4001_0000, 0x8000), (0x4002_0000, 0x6_0000),
-                (0x5006_0000, 0x1000), (0xE000_0000, 0x10_0000))
-
-# exception numbers (ARMv7-M B1.5.2)
-RESET, NMI, HARDFAULT, MEMMANAGE, BUSFAULT, USAGEFAULT, SVCALL, PENDSV, SYSTICK = 1, 2, 3, 4, 5, 6, 11, 14, 15
-IRQ0 = 16
-# unicorn's (QEMU's) exception numbers as the interrupt hook gets them
-EXCP_UDEF, EXCP_SWI, EXCP_PREFETCH_ABORT, EXCP_DATA_ABORT, EXCP_BKPT = 1, 2, 3, 4, 7
-# HardFault status (ARMv7-M B3.2.16) and the configurable fault status (B3.2.15)
-HFSR_FORCED = 1 << 30
-CFSR_PRECISERR, CFSR_BFARVALID = 1 << 9, 1 << 15
-CFSR_UNDEFINSTR, CFSR_NOCP = 1 << 16, 1 << 19
-
-
-class MachineStop(RuntimeError):
-    """The machine met something it does not model (an unmodelled register, an
-    exception the core cannot take): it stops, never guesses."""
-
-
-class ImageError(ValueError):
-    """A file that is not an STM32F407 image (not an ELF, not ARM, nothing in its flash)."""
-
-
-class HilBuildError(RuntimeError):
-    """The native part (wmrtrack._hil) is missing or stale."""
-
-
-def load_native():
-    """wmrtrack._hil, checked against its sources in the repository, with the register
-    models' entry points (its extern "Python+C" functions) defined."""
-    from ..native import load_extension
-    native = load_extension("hil", "the virtual HIL's native part", HilBuildError)
-    if not getattr(native, "_mmio_defined", False):
-        _define_mmio_entries(native.ffi)
-        native._mmio_defined = True
-    return native
-
-
-# The machines alive, by the number their MMIO windows carry (hil_window_t.machine).
-_machines: dict[int, "weakref.ref[Cpu]"] = {}
-_machine_numbers = itertools.count(1)
-
-
-def _define_mmio_entries(ffi) -> None:
-    """hil_mmio_read / _write (host/csrc/hil_cpu.c) land here, with the absolute address.
-    Whatever a model raises is kept and re-raised out of the run (Cpu._execute), never
-    from inside the emulator."""
-
-    @ffi.def_extern()
-    def hil_host_mmio_read(machine, address, size):
-        cpu = _machines[machine]()
-        try:
-            return cpu._mmio_read(address, size)
-        except BaseException as exc:              # noqa: B902 (kept and raised by _execute)
-            cpu._callback_failed(exc)
-            return 0
-
-    @ffi.def_extern()
-    def hil_host_mmio_write(machine, address, size, value):
-        cpu = _machines[machine]()
-        try:
-            cpu._mmio_write(address, size, value)
-        except BaseException as exc:              # noqa: B902
-            cpu._callback_failed(exc)
-
-
-# ---- the image --------------------------------------------------------------------------------
-
-@dataclass
-class Image:
-    """An ELF's loadable bytes and its function symbols."""
-
-    path: Path
-    segments: list[tuple[int, bytes]]
-    functions: list[tuple[int, int, str]]          # (address, size, name), sorted
-    symbols: dict[str, int]
-
-    @classmethod
-    def load(cls, path: Path) -> "Image":
-        from elftools.common.exceptions import ELFError
-        from elftools.elf.elffile import ELFFile
-        try:
-            with open(path, "rb") as fh:
-                elf = ELFFile(fh)
-                if elf["e_machine"] != "EM_ARM" or elf.elfclass != 32:
-                    raise ImageError(f"{path}: not a 32-bit ARM ELF ({elf['e_machine']}, ELF{elf.elfclass})")
-                segments = [(seg["p_paddr"], seg.data()) for seg in elf.iter_segments()
-                            if seg["p_type"] == "PT_LOAD" and seg["p_filesz"]]
-                symtab = elf.get_section_by_name(".symtab")
-                syms = list(symtab.iter_symbols()) if symtab is not None else []
-        except (ELFError, struct.error) as exc:
-            raise ImageError(f"{path}: not an ELF file ({exc})") from None
-        functions = sorted((s["st_value"] & ~1, s["st_size"], s.name) for s in syms
-                           if s["st_info"]["type"] == "STT_FUNC" and s.name)
-        symbols = {s.name: s["st_value"] for s in syms if s.name}
-        if not any(FLASH_BASE <= a < FLASH_BASE + FLASH_SIZE for a, _ in segments):
-            raise ImageError(f"{path}: no segment in the STM32F407's flash (0x08000000): not an image for this board")
-        return cls(Path(path), segments, functions, symbols)
-
-    @property
-    def digest(self) -> str:
-        """sha256 of the loadable bytes and their addresses: which image this is."""
-        h = hashlib.sha256()
-        for address, data in self.segments:
-            h.update(address.to_bytes(4, "little") + len(data).to_bytes(4, "little") + data)
-        return h.hexdigest()
-
-    def function_at(self, pc: int) -> str:
-        """"name+0xoff" of the function holding pc, or "?"."""
-        i = bisect.bisect_right(self.functions, (pc, 1 << 40, "")) - 1
-        if i >= 0:
-            addr, size, name = self.functions[i]
-            if addr <= pc < addr + max(size, 2):
-                return f"{name}+{pc - addr:#x}"
-        return "?"
-
-
-# ---- events ---------------------------------------------------------------------------------
-
-class Events:
-    """Callbacks at given times (core cycles): a heap, cancellable by handle."""
-
-    def __init__(self):
-        self._heap: list[tuple[int, int, Callable[[int], None]]] = []
-        self._seq = itertools.count()
-        self._cancelled: set[int] = set()
-
-    def at(self, when: int, fn: Callable[[int], None]) -> int:
-        seq = next(self._seq)
-        heapq.heappush(self._heap, (int(when), seq, fn))
-        return seq
-
-    def cancel(self, handle: int | None) -> None:
-        if handle is not None:
-            self._cancelled.add(handle)
-
-    def next_time(self) -> int:
-        while self._heap and self._heap[0][1] in self._cancelled:
-            self._cancelled.discard(heapq.heappop(self._heap)[1])
-        return self._heap[0][0] if self._heap else 1 << 62
-
-    def fire_due(self, now: int) -> None:
-        while self.next_time() <= now:
-            _, _, fn = heapq.heappop(self._heap)
-            fn(now)
-
-    def clear(self) -> None:
-        self._heap.clear()
-        self._cancelled.clear()
-
-
-# ---- the MMIO bus ------------------------------------------------------------------------------
-
-class Peripheral:
-    """A register block: ``read(offset)`` of the 32-bit register at the aligned offset,
-    ``write(offset, value, mask)`` with the bytes the access wrote set in ``mask`` (a
-    byte or halfword store: the value is already shifted into place). A block whose
-    RCC enable bit is clear reads 0 and ignores writes (RM0090 7.3.10: its clock is
-    stopped); ``clock`` names that bit (None: always clocked)."""
-
-    name = "?"
-    base = 0
-    size = 0x400
-    clock: tuple[str, int] | None = None
-
-    def read(self, offset: int) -> int:
-        raise Unmodelled(offset)
-
-    def write(self, offset: int, value: int, mask: int) -> None:
-        raise Unmodelled(offset)
-
-    def reset(self) -> None:
-        """Back to the reset values (a system or watchdog reset)."""
-
-    def configures(self, offset: int) -> bool:
-        """A write here changes what a native peripheral takes from this block (the clock
-        tree, a pin's function): the machine refreshes them after it."""
-        return False
-
-
-class Unmodelled(Exception):
-    """Raised by a model for a register it does not cover."""
-
-    def __init__(self, offset: int, why: str = "no model of this register"):
-        super().__init__(offset, why)
-        self.offset, self.why = offset, why
-
-
-class Bus:
-    """Dispatches the MMIO windows' accesses to the register blocks by address."""
-
-    def __init__(self):
-        self.blocks: dict[int, Peripheral] = {}          # 1 KB block base -> model
-        self.rcc = None                                  # set by the RCC model: clock gating
-
-    def add(self, p: Peripheral) -> Peripheral:
-        for b in range(p.base, p.base + p.size, 0x400):
-            if b in self.blocks:
-                raise ValueError(f"{p.name} overlaps {self.blocks[b].name} at {b:#x}")
-            self.blocks[b] = p
-        return p
-
-    def clocked(self, p: Peripheral) -> bool:
-        return p.clock is None or self.rcc is None or self.rcc.enabled(*p.clock)
+from .bus import (CCM_BASE, CCM_SIZE, CFSR_BFARVALID, CFSR_NOCP, CFSR_PRECISERR, CFSR_UNDEFINSTR, CORE_HZ,
+                  EXCP_DATA_ABORT, EXCP_PREFETCH_ABORT, EXCP_SWI, EXCP_UDEF, FLASH_BASE, FLASH_SIZE, HARDFAULT,
+                  MMIO_WINDOWS, NEVER, NMI, SRAM_BASE, SRAM_SIZE, SVCALL, Bus, Events, MachineStop, Unmodelled,
+                  _machine_numbers, _machines, load_native)
+from . import timing
+from .coverage import collect
+from .image import Image
+from .scs import SystemControl
 
 
 def _outside(regions) -> list[tuple[int, int]]:
@@ -350,11 +140,9 @@ class Cpu:
         self._ram_c = [ffi.from_buffer(buf) for buf in self.ram.values()]
         for i, (base, buf) in enumerate(self.ram.items()):
             c.ram[i], c.ram_base[i], c.ram_size[i] = self._ram_c[i], base, len(buf)
-        from . import timing
         self.cost = timing.cost_table(self.flash, FLASH_BASE, image.functions)
         self._cost = ffi.from_buffer(self.cost)
         c.cost, c.est_refill, c.est_exception = self._cost, timing.BRANCH_REFILL, timing.EXCEPTION_LATENCY
-        from .coverage import collect
         collect(self.executed, image.digest)
         c.deadline = 1 << 62
         self._hooks = []
@@ -386,7 +174,6 @@ class Cpu:
         self._bus_fault: tuple[int, str] | None = None
         self.reset_request: int | None = None      # RCC_CSR flags of a reset asked for (SYSRESETREQ, IWDG)
         self.on_reset: list[Callable[[], None]] = []
-        from .scs import SystemControl
         self.scs = SystemControl(self)
         self.power_on()
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import struct
 
-from .cpu import load_native
+from .bus import load_native
 
 def _i16(v: float) -> int:
     return max(-32768, min(32767, int(round(v))))

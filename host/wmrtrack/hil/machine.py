@@ -28,7 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core import REPO
-from .cpu import CORE_HZ, FLASH_BASE, Bus, Cpu, Image
+from .bus import CORE_HZ, FLASH_BASE, Bus
+from .cpu import Cpu
+from .image import Image
 from .devices import Ak8975, Encoder, Mpu9150, UwbModule
 from .stm32f4 import Absent, Dma, FlashInterface, Gpio, I2c, I2cBus, Iwdg, Rcc, Rng, Timer, Usart
 

@@ -17,7 +17,8 @@ leaving the emulator. The registers' writes and the SCB are here.
 
 from __future__ import annotations
 
-from .cpu import CORE_HZ, HFSR_FORCED, IRQ0, NMI, PENDSV, SVCALL, SYSTICK, Peripheral, Unmodelled, load_native
+from .bus import (CORE_HZ, FLASH_BASE, FLASH_SIZE, HFSR_FORCED, IRQ0, NMI, PENDSV, SVCALL, SYSTICK, Peripheral,
+                  Unmodelled, load_native)
 
 IRQ_LINES = 82                              # STM32F407 (RM0090 table 61)
 PRIORITY_BITS = 4                           # implemented priority bits (7:4)
@@ -336,7 +337,6 @@ class SystemControl:
         disables the FPU, a hook over the code finds the first one (a coprocessor 10/11
         instruction) and makes it a NOCP UsageFault (escalated to HardFault)."""
         from unicorn import UC_HOOK_CODE
-        from .cpu import FLASH_BASE, FLASH_SIZE
         uc = self.cpu.uc
         if self.fpu_enabled and self._vfp_gate is not None:
             uc.hook_del(self._vfp_gate)

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from ..scenario import Scenario
-from .cpu import CORE_HZ, MachineStop
+from .bus import CORE_HZ, MachineStop
 from .session import Robot, check_scenario, machine_for
 
 

@@ -51,7 +51,7 @@ from ..sim.cplant import make_plant
 from ..sim.events import EventClock
 from ..sim.plant import STATE_FIELDS
 from ..sim.sensors import RawSensors
-from .cpu import CORE_HZ, MachineStop
+from .bus import CORE_HZ, MachineStop
 from .machine import Machine
 from .port import HilPort
 

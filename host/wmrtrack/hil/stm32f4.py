@@ -20,10 +20,9 @@ not in the HIL's cycle counts.
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Callable
 
-from .cpu import CORE_HZ, Peripheral, Unmodelled, load_native
+from .bus import CORE_HZ, Peripheral, Unmodelled, load_native
 
 
 def _merge(old: int, value: int, mask: int, writable: int = 0xFFFFFFFF) -> int:
