@@ -192,7 +192,8 @@ def _board_errors():
 
 
 def _cmd_hello(args) -> int:
-    from .boards.operate import hello, hello_lines, open_link, state_line
+    from .boards.describe import hello_lines, state_line
+    from .boards.operate import hello, open_link
     with open_link(args.port, args.baud, _key(args), link_id=args.link_id) as link:
         h = hello(link)
         beat = link.recv(1.0, match=lambda m: m.name == "HEARTBEAT")     # the state now

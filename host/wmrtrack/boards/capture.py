@@ -26,14 +26,17 @@ import json
 import logging
 import struct
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..analysis.runio import COLUMNS, FAULT_NAMES, MODE_NAMES
 from ..proto import codec
 from ..proto.link import FRAME, MODELS, OVERRUN, SENT, TAIL
-from ..proto.messages import MESSAGES
+from ..proto.messages import ENUMS, MESSAGES, PROTO_VERSION
+from .describe import hello_lines
 
 MAGIC = b"WMRCAP01"
 RECORD = struct.Struct("<QIB")
@@ -49,7 +52,6 @@ class CaptureWriter:
     @classmethod
     def for_link(cls, path: Path, port: str, **meta) -> "CaptureWriter":
         """A writer for a Link's two directions, its metadata saying where and when."""
-        from ..proto.messages import PROTO_VERSION
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         return cls(Path(path), {"port": port, **meta, "protocol": PROTO_VERSION, "start_ns": time.time_ns(),
                                 "records": "kind 0 from the board, 3 sent by this host"})
@@ -182,7 +184,6 @@ def export_columns(cap: Capture) -> dict[str, np.ndarray]:
     """STEP_RESULT frames as run-file columns. The plant's true state is not on the link:
     x, y, theta, v, omega hold the measured state the firmware used (meas_*); t is k Ts
     when a PARAMS frame gave Ts, else host time since the first result."""
-    from ..analysis.runio import COLUMNS, FAULT_NAMES, MODE_NAMES
     params = [m for _, m in messages(cap, "PARAMS", "board")]
     results = messages(cap, "STEP_RESULT", "board")
     if not results:
@@ -217,9 +218,7 @@ def info_lines(cap: Capture, path: str = "") -> list[str]:
     """A capture's summary, as mavlogdump and ulog_info give one: its span, the frames
     of each type from each side, what failed to decode and what the sequence numbers
     say was lost, and the board's HELLO and PARAMS."""
-    from collections import Counter
 
-    from ..proto.messages import ENUMS
     items = decoded(cap)
     counts: dict[str, Counter] = {"board": Counter(), "host": Counter()}
     errors: Counter = Counter()
@@ -249,7 +248,6 @@ def info_lines(cap: Capture, path: str = "") -> list[str]:
     L.append(f"  undecodable frames: {bad}; over-long pieces {overruns}; unterminated tail {tails}")
     hellos = messages(cap, "HELLO", "board")
     if hellos:
-        from .operate import hello_lines
         L.append("  HELLO (the board's last):")
         L += ["    " + line for line in hello_lines(hellos[-1][1])]
     else:
@@ -294,7 +292,6 @@ def frame_columns(times: list[float], origins: list[str], frames: list) -> dict[
     """Frames of one type (codec.Message) as columns in physical units: t, origin,
     frame_seq, then the fields (enumerations by label; floats as float32, integers as
     int64). A capture's export and the live Foxglove channels share it."""
-    from ..proto.messages import ENUMS
     name = frames[0].name
     cols: dict[str, list] = {"t": list(times), "origin": list(origins), "frame_seq": [m.seq for m in frames]}
     for f in MESSAGES[name].fields:
@@ -323,7 +320,7 @@ def export_mcap(cap: Capture, path: Path) -> dict[str, int]:
     firmware used), /reference, /cmd_vel, /tf, and as the run file's /wmrtrack/step
     (``export_columns``: what `metrics`, `plot` and `compare` read), stamped as recorded.
     Returns the frames per topic."""
-    from ..analysis.mcap_log import McapLog, pose_topics, type_name
+    from ..analysis.mcap_log import McapLog, pose_topics, type_name   # (the MCAP writer only for an export)
     if not cap.records:
         raise CaptureError("the capture holds no records")
     t0 = min(t for t, _, _ in cap.records)

@@ -20,12 +20,17 @@ from pathlib import Path
 import numpy as np
 
 from ..config import REFERENCE_KEYS
+from ..core import load, make_config
+from ..harness.closed_loop import run as closed_loop
 from ..params import CHOICES, PARAMS
 from ..proto import codec
-from ..proto.link import Link, LinkError, bits_named
+from ..proto.link import Link, LinkError
 from ..proto.messages import ENUM_MEMBERS, ENUMS, PROTO_VERSION, SCHEMA_HASH
-from ..version import __version__, firmware_text
+from ..scenario import with_duration
+from ..version import firmware_text
 from .capture import CaptureWriter
+from .cframes import values_from_c
+from .pil import BoardController
 
 MODE_STOP, MODE_START, MODE_RESET = 0, 1, 2
 INPUT = ENUM_MEMBERS["input"]
@@ -70,47 +75,6 @@ def check_protocol(h: codec.Message) -> None:
     if v["proto_version"] != PROTO_VERSION or v["schema_hash"] != SCHEMA_HASH:
         raise BoardError(f"the board speaks protocol {v['proto_version']} (schema {v['schema_hash']:08x}), this "
                          f"host {PROTO_VERSION} ({SCHEMA_HASH:08x}): flash the image built from this checkout")
-
-
-def hello_lines(h: codec.Message) -> list[str]:
-    v = h.values
-    cause = ENUMS["reset_cause"].get(v["reset_cause"] & 0x7F, str(v["reset_cause"] & 0x7F))
-    if v["reset_cause"] & 0x80:
-        cause += " (running on a fallback clock)"
-    same = v["proto_version"] == PROTO_VERSION and v["schema_hash"] == SCHEMA_HASH
-    fault = "none since boot"
-    if v["fault_exception"]:
-        e = v["fault_exception"]
-        what = {2: "NMI", 3: "HardFault"}.get(e, f"IRQ {e - 16}" if e >= 16 else f"exception {e}")
-        fault = f"{what} at pc={v['fault_pc']:08x} before the last reset"
-    return [
-        f"board            {v['board']}",
-        f"firmware         version {firmware_text(v['fw_version'])}, protocol {v['proto_version']}, schema {v['schema_hash']:08x}"
-        f" ({'same as this host' if same else f'this host: protocol {PROTO_VERSION}, schema {SCHEMA_HASH:08x}'}"
-        f"{'' if firmware_text(v['fw_version']) == __version__ else f'; this host is wmrtrack {__version__}'})",
-        f"period           {v['period_us']} us ({1e6 / v['period_us']:.0f} Hz)" if v["period_us"] else "period           ?",
-        f"PWM              auto-reload {v['pwm_arr']} (compare 0..{v['pwm_arr'] + 1})",
-        f"link             {v['baud']} baud" if v["baud"] else "link             no UART (a socket)",
-        f"reset cause      {cause}",
-        f"capabilities     {bits_named('capability', v['capabilities'], ', ')}",
-        f"streams          input {ENUMS['input'].get(v['input'], v['input'])}, after each step "
-        f"{ENUMS['step_results'].get(v['step_results'], v['step_results'])}, TELEMETRY every {v['telemetry_every']} periods, HEARTBEAT every "
-        f"{v['heartbeat_every']}, link timeout {v['link_timeout_ms']} ms",
-        f"missing          {bits_named('peripheral', v['missing'], ', ')}",
-        f"last fault       {fault}",
-        f"session          {v['session']:08x}",
-    ]
-
-
-def state_line(beat: codec.Message | None) -> str:
-    """The state a HEARTBEAT reports: mode, fault, PWM, uptime, the link counters."""
-    if beat is None:
-        return "state            unknown (no HEARTBEAT within 1 s)"
-    v = beat.values
-    fault = f" ({ENUMS['fault'].get(v['fault'], v['fault'])})" if v["fault"] else ""
-    return (f"state            {ENUMS['mode'].get(v['mode'], v['mode'])}{fault}, PWM {v['pwm_L']} / {v['pwm_R']}, "
-            f"up {v['uptime_ms'] / 1000:.1f} s, overruns {v['overruns']}, rx lost {v['rx_dropped']}, "
-            f"refused {v['rx_refused']}, signature refused {v['auth_refused']}")
 
 
 def read_params(link: Link) -> codec.Message:
@@ -179,8 +143,6 @@ def params_toml(p: dict, h: codec.Message | None = None, source: str = "") -> st
 
 def configure(link: Link, sc) -> None:
     """SET_PARAMS and SET_TRAJECTORY from the scenario; LinkError naming the parameter."""
-    from ..core import load, make_config
-    from .cframes import values_from_c
     cfg = make_config(load(), sc.controller, sc.reference)
     link.command("SET_PARAMS", **values_from_c("SET_PARAMS", cfg))
     link.command("SET_TRAJECTORY", **values_from_c("SET_TRAJECTORY", cfg))
@@ -274,9 +236,6 @@ def run(link: Link, sc, duration: float, input: str = "sensors", show=None, link
     "frames": the host's simulated plant sends each SENSOR_FRAME and the board answers
     with a STEP_RESULT (hardware- or processor-in-the-loop). Raises BoardFaulted after
     the stop when the board faulted."""
-    from .pil import BoardController
-    from ..scenario import with_duration
-    from ..harness.closed_loop import run as closed_loop
     show = show or (lambda st: None)
     status = Status(time.monotonic())
     h = hello(link)

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..analysis.compare import first_mismatch
 from ..children import child_options
-from ..core import REPO, load
+from ..core import REPO, load, make_config
 from ..golden.controller import ALL_FIELDS, INT_FIELDS
 from ..harness.closed_loop import run
 from ..harness.lockstep import ControllerPair
@@ -39,6 +39,7 @@ from ..proto.keys import KEYSTORE_ADDRESS, key_image
 from ..proto.link import Link, LinkError
 from ..proto.messages import ENUM_MEMBERS
 from ..scenario import Scenario
+from .capture import CaptureWriter
 from .cframes import values_from_c
 from .profiling import QEMU_LOG_ITEMS, Profile, Symbols, profile_trace
 
@@ -219,7 +220,6 @@ class BoardController:
                           heartbeat_every=10, link_timeout_ms=link_timeout_ms)
 
     def configure(self, sc: Scenario) -> None:
-        from ..core import make_config
         cfg = make_config(load(), sc.controller, sc.reference)
         self.link.command("SET_PARAMS", **values_from_c("SET_PARAMS", cfg))
         self.link.command("SET_TRAJECTORY", **values_from_c("SET_TRAJECTORY", cfg))
@@ -403,7 +403,6 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
     CSV and kept in the result (profiling.py); ``results`` "digest" (a STEP_DIGEST per
     step, the whole STEP_RESULT fetched where it differs from SIL's) or "full" (a
     STEP_RESULT per step)."""
-    from .capture import CaptureWriter
     qemu = None
     t0 = time.monotonic()
     recorder = CaptureWriter.for_link(capture, url or "qemu", scenario=sc.name) if capture is not None else None
