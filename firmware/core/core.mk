@@ -19,7 +19,7 @@ CORE_ARM_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 # adds its own files (firmware/boards/BOARD/board.mk). The Makefile and
 # bindings/build_wmr.py both read these lists, so they stay plain words.
 CORE_SOURCES  := firmware/core/wmr.c firmware/core/wmr_config.c firmware/core/wmr_params.c \
-                 firmware/core/wmr_math.c firmware/core/wmr_frontend.c
+                 firmware/core/wmr_rules.c firmware/core/wmr_math.c firmware/core/wmr_frontend.c
 PROTO_SOURCES := firmware/proto/wmr_wire.c firmware/proto/wmr_link.c firmware/proto/wmr_msgs.c \
                  firmware/proto/wmr_blake2s.c firmware/proto/wmr_auth.c
 APP_SOURCES   := firmware/app/wmr_app.c firmware/app/uwb_dwm.c

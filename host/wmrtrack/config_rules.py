@@ -1,5 +1,5 @@
 """The configuration rules params.toml names but its language cannot say, each the
-Python twin of firmware/core/wmr_config.c's wmr_rule_<name>. ``c`` is the dtype the
+Python twin of firmware/core/wmr_rules.c's wmr_rule_<name>. ``c`` is the dtype the
 rules are evaluated in (float32: the C core's arithmetic); each returns whether the rule
 holds. Unlike the C core, which stops at the first broken rule, config.py lists every
 broken one, so each guards against what earlier rules already refused."""
