@@ -16,7 +16,7 @@ from wmrtrack.config import EKF_HISTORY, ConfigError, FrontEnd, validate_control
 from wmrtrack.core import CoreController, first_broken, load
 from wmrtrack.golden.frontend import RAW_FIELDS, SF_UWB_OUTLIER, SF_UWB_USED
 from wmrtrack.golden.frontend import FrontEnd as GoldenFrontEnd
-from wmrtrack.golden.numerics import numerics
+from wmrtrack.numerics import numerics
 
 START = (3.0, 2.0)
 COUNTS = 5                                    # per wheel and period (0.151 m/s)

@@ -16,7 +16,7 @@ from wmrtrack.golden.controller import Controller, Fault
 from wmrtrack.golden.frontend import (CONVERGING, HEADING, LOCATE, SF_EST_RESTART, SF_EST_STARTING, SF_UWB_OUTLIER,
                                       SF_UWB_USED, TRACKING)
 from wmrtrack.golden.frontend import FrontEnd as GoldenFrontEnd
-from wmrtrack.golden.numerics import numerics
+from wmrtrack.numerics import numerics
 from wmrtrack.harness.closed_loop import calibration_steps, run
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.events import Lift, UwbOff

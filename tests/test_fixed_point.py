@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from wmrtrack import numerics as nm
 from wmrtrack.config import GYRO_LSB_PER_DPS, FrontEnd
 from wmrtrack.golden import frontend as fe_mod
-from wmrtrack.golden import numerics as nm
 from wmrtrack.golden.frontend import FrontEnd as FrontEndModel
 from wmrtrack.golden.frontend import be16, gyro_rate, pwm_compare, pwm_outputs, wheel_speed, wrap16
-from wmrtrack.golden.numerics import F32_MODE
+from wmrtrack.numerics import F32_MODE
 
 F = np.float32
 NUM = F32_MODE

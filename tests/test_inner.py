@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from wmrtrack.config import ChannelGains
 from wmrtrack.golden.inner import (ChannelLaw, ChannelState, channel_consts, channel_law, channel_update, eso_gain,
                                    fal)
-from wmrtrack.golden.numerics import F32_MODE, F64_MODE
+from wmrtrack.numerics import F32_MODE, F64_MODE
 
 MODES = [F64_MODE, F32_MODE]
 GAINS = ChannelGains(R=10, alpha1=12, alpha2=150, eps=0.1, b0=3.5, k1=4, k2=50, k3=12, rho=0.5, sigma=0.01)

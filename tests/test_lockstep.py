@@ -451,7 +451,7 @@ def test_per_step_check_catches_an_inaccurate_float32_function(monkeypatch):
     of 1e-5 stays at 0.18 of the bound, hidden by one rounding of dhat itself)."""
     from dataclasses import replace as dc_replace
 
-    from wmrtrack.golden import numerics as nm
+    from wmrtrack import numerics as nm
     f32 = nm.MODES["f32"]
     monkeypatch.setitem(nm.MODES, "f32", dc_replace(f32, atan=lambda x: (f32.atan(x) * F(1 + 1e-4)).astype(F)))
     r = lockstep_scenario(with_duration(load_scenario("paper"), 2.0), per_step=True)

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from wmrtrack.golden import numerics as nm
+from wmrtrack import numerics as nm
 
 F = np.float32
 

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from wmrtrack.golden.numerics import F32_MODE, F64_MODE
+from wmrtrack.numerics import F32_MODE, F64_MODE
 from wmrtrack.golden.outer import outer_gains, outer_loop
 
 pos = st.floats(-50, 50)

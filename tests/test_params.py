@@ -119,7 +119,7 @@ def test_a_kinds_speeds_are_those_its_reference_follows(kind):
     from dataclasses import replace
 
     from wmrtrack.config import REFERENCE_KEYS
-    from wmrtrack.golden.numerics import numerics
+    from wmrtrack.numerics import numerics
     from wmrtrack.golden.reference import Reference
     base = ReferenceConfig(kind, v=0.3, omega=0.2, omega0=0.4, period=3.0, side=0.5, turn_rate=1.0)
     steps = np.arange(400)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from wmrtrack.config import ConfigError, ReferenceConfig
-from wmrtrack.golden.numerics import F32_MODE, F64_MODE
+from wmrtrack.numerics import F32_MODE, F64_MODE
 from wmrtrack.golden.reference import Reference
 
 J0_FIRST_ZERO = 2.404825557695773  # first zero of the Bessel function J0

@@ -146,7 +146,7 @@ from wmrtrack.config import Safety, broken_rules  # noqa: E402
 from wmrtrack.params import RANGES  # noqa: E402
 from wmrtrack.core import CoreController  # noqa: E402
 from wmrtrack.golden.frontend import RAW_FIELDS  # noqa: E402
-from wmrtrack.golden.numerics import numerics, whole_steps  # noqa: E402
+from wmrtrack.numerics import numerics, whole_steps  # noqa: E402
 
 #: the robot standing at (3, 2) with the default anchors (0,0), (8,0), (0,8): ranges, mm
 STANDING_RANGES = (3606, 5385, 6708)

@@ -1,5 +1,5 @@
 /* wmr_math: see wmr_math.h. Each function mirrors its namesake in
- * host/wmrtrack/golden/numerics.py operation for operation. */
+ * host/wmrtrack/numerics.py operation for operation. */
 #include "wmr_math.h"
 
 #include "wmr.h"    /* wmr_whole_steps is public: the application counts its periods with it */

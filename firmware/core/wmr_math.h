@@ -1,5 +1,5 @@
 /* wmr_math: the project's own float32 math, bit-identical to the float32 golden model
- * (host/wmrtrack/golden/numerics.py, which documents the methods and their measured
+ * (host/wmrtrack/numerics.py, which documents the methods and their measured
  * maximum errors). Made only of + - * /, sqrt (one correctly rounded instruction on
  * Cortex-M4F and x86-64, with -fno-math-errno) and exact integer/bit operations:
  * no libm, no double. Every expression is written in the golden model's order.

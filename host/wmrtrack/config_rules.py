@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .golden.numerics import numerics, whole_steps
+from .numerics import numerics, whole_steps
 
 #: periods of odometry displacement the EKF keeps to place a delayed fix (C: WMR_EKF_HISTORY)
 EKF_HISTORY = 32

@@ -3,7 +3,7 @@
 `make check-gen`).
 
 - ``firmware/core/wmr_constants.h`` from the float32 constants of the golden model:
-  every module-level float32 constant of ``wmrtrack.golden.numerics`` whose name is in
+  every module-level float32 constant of ``wmrtrack.numerics`` whose name is in
   capitals becomes ``#define WMR_<NAME>`` as an exact hexadecimal float literal, so the
   C core uses the very bits the golden model uses (a decimal literal could round
   differently).

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..golden import numerics as nm
+from .. import numerics as nm
 
 F = np.float32
 

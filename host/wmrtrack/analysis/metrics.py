@@ -18,7 +18,7 @@ import numpy as np
 
 from ..golden.controller import Mode
 from ..golden.frontend import SF_EST_RESTART, SF_EST_STARTING
-from ..golden.numerics import wrap_f64
+from ..numerics import wrap_f64
 from .runio import FAULT_NAMES, MODE_NAMES
 
 ERRORS = ("xe", "ye", "thetae")

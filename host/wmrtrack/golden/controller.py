@@ -49,7 +49,7 @@ from ..config import ControllerConfig, ReferenceConfig, validate_controller, val
 from .frontend import SF_EST_STARTING, FrontEnd, pwm_outputs
 from .inner import (ChannelState, channel_consts, channel_law, channel_update, eso_gain, ideal_law,
                     initial_state, integral_update, pi_law)
-from .numerics import THETA_DOMAIN, Numerics, numerics
+from ..numerics import THETA_DOMAIN, Numerics, numerics
 from .outer import held_outer, outer_gains, outer_loop
 from .reference import Reference
 

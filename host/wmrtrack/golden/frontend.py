@@ -91,8 +91,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import EKF_HISTORY, ControllerConfig
-from . import numerics as nm
-from .numerics import Numerics, whole_steps
+from .. import numerics as nm
+from ..numerics import Numerics, whole_steps
 
 RAW_FIELDS = ("enc_L", "enc_R", "enc_fresh", "gyro_zout_h", "gyro_zout_l", "imu_fresh",
               "mag_xl", "mag_xh", "mag_yl", "mag_yh", "mag_fresh",

@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..config import ChannelGains
-from .numerics import Numerics
+from ..numerics import Numerics
 
 
 class ChannelConsts(NamedTuple):

@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .numerics import Numerics
+from ..numerics import Numerics
 
 
 class OuterGains(NamedTuple):

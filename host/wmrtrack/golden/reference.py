@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import ReferenceConfig
-from .numerics import STRAIGHT_LIMIT, Numerics, whole_steps
+from ..numerics import STRAIGHT_LIMIT, Numerics, whole_steps
 
 
 class Reference:

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import GYRO_LSB_PER_DPS, ControllerConfig
 from ..golden.frontend import RAW_FIELDS
-from ..golden.numerics import wrap_f64
+from ..numerics import wrap_f64
 
 
 @dataclass(frozen=True)
