@@ -1,8 +1,10 @@
 /* board.h: the contract between the portable application (firmware/app) and one board.
  *
- * A board is a folder firmware/boards/<name>/ implementing every function below; the
- * application calls nothing else of the hardware. Implementations: stm32f407 (the
- * paper's controller, register level), host (tests and the virtual board). Every call
+ * A board is a folder firmware/boards/<name>/: its board.mk and its pins and clock
+ * choices, on the drivers of its family (firmware/boards/family/<family>/), which
+ * together implement every function below; the application calls nothing else of the
+ * hardware. Implementations: stm32f407 on the stm32f4 family (the paper's robot,
+ * register level), host (in memory: tests, the fuzzer, the virtual board). Every call
  * returns promptly: no function waits on hardware without a bound.
  */
 #ifndef BOARD_H
