@@ -210,7 +210,7 @@ fuzz: fuzz-build $(STAMP)
 
 # ---- the firmware image of BOARD -------------------------------------------------------------
 FW_DIR     := $(BUILD)/firmware
-FW_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) $(APP_SOURCES) $(FAMILY_SOURCES) $(BOARD_SOURCES)
+FW_SOURCES := $(CORE_SOURCES) $(PROTO_SOURCES) $(APP_SOURCES) $(APP_MAIN) $(FAMILY_SOURCES) $(BOARD_SOURCES)
 FW_HEADERS := $(foreach d,$(CORE_INCLUDES) $(APP_INCLUDES) $(FAMILY_INCLUDES) $(BOARD_INCLUDES),$(wildcard $(d)/*.h))
 FW_OBJECTS := $(patsubst %.c,$(FW_DIR)/obj/%.o,$(FW_SOURCES))
 FW_CFLAGS  := $(CORE_ARITH_FLAGS) $(CORE_WARN_FLAGS) $(FAMILY_CFLAGS) -ffunction-sections -fdata-sections \

@@ -1,7 +1,7 @@
 """cffi build of the C core (API mode, out of line) as the extension ``wmrtrack._wmr``.
 
 Sources are found relative to this file, never the working directory. The extension
-embeds a hash of every file it is built from; ``wmrtrack.core`` compares it with the
+embeds a hash of every file it is built from; ``wmrtrack.sil`` compares it with the
 sources at import and refuses a stale build. ``make_builder`` also builds variants of
 the core from another source folder or with other flags (the lockstep self-test).
 
@@ -55,11 +55,11 @@ def _headers(core_dir: Path) -> list[Path]:
     return sorted((h for d in dirs for h in d.glob("*.h")), key=lambda h: (h.parent.name, h.name))
 
 
-def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = ()) -> str:
+def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = (), extra_sources: tuple[Path, ...] = ()) -> str:
     """Hash of what the extension is built from: its sources and headers, the cdef, the make
     files that list them, this script."""
     h = hashlib.sha256()
-    for p in ([core_dir / n for n in CORE_SOURCES] + list(PORTABLE_SOURCES) + _headers(core_dir)
+    for p in ([core_dir / n for n in CORE_SOURCES] + list(extra_sources) + list(PORTABLE_SOURCES) + _headers(core_dir)
               + [CDEF, *MAKE_FILES, Path(__file__).resolve()]):
         h.update(p.name.encode())
         h.update(p.read_bytes())
@@ -68,8 +68,10 @@ def source_hash(core_dir: Path = CORE, extra_flags: tuple[str, ...] = ()) -> str
 
 
 def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
-                 extra_flags: tuple[str, ...] = (), relative_to: Path | None = None) -> FFI:
-    """The FFI builder of the core in ``core_dir``; source paths relative to
+                 extra_flags: tuple[str, ...] = (), relative_to: Path | None = None,
+                 extra_sources: tuple[Path, ...] = ()) -> FFI:
+    """The FFI builder of the core in ``core_dir``, with ``extra_sources`` compiled beside
+    it (a velocity law under test: WMR_EXTRA_LAW); source paths relative to
     ``relative_to`` when given (setuptools refuses absolute ones)."""
     def path(p: Path) -> str:
         return os.path.relpath(p, relative_to) if relative_to is not None else str(p)
@@ -82,9 +84,9 @@ def make_builder(module: str = "wmrtrack._wmr", core_dir: Path = CORE,
         module,
         '#include "wmr.h"\n#include "wmr_link.h"\n#include "wmr_wire.h"\n#include "wmr_blake2s.h"\n#include "wmr_auth.h"\n'
         '#include "wmr_app.h"\n#include "board.h"\n#include "board_host.h"\n'
-        f'static const char build_hash[] = "{source_hash(core_dir, extra_flags)}";\n'
+        f'static const char build_hash[] = "{source_hash(core_dir, extra_flags, extra_sources)}";\n'
         "const char *wmr_bindings_build_hash(void) { return build_hash; }\n",
-        sources=[path(core_dir / n) for n in CORE_SOURCES] + [path(p) for p in PORTABLE_SOURCES],
+        sources=[path(core_dir / n) for n in CORE_SOURCES] + [path(p) for p in extra_sources + PORTABLE_SOURCES],
         include_dirs=[path(core_dir if d == CORE else d) for d in INCLUDE_DIRS],
         extra_compile_args=ARITHMETIC_FLAGS + list(extra_flags),
     )

@@ -134,7 +134,8 @@ typedef struct {
 typedef enum {
     WMR_LOOP_DCL = 0,
     WMR_LOOP_PI = 1,
-    WMR_LOOP_IDEAL = 2
+    WMR_LOOP_IDEAL = 2,
+    WMR_LOOP_SHIPPED = 3
 } wmr_velocity_loop_t;
 typedef enum {
     WMR_SAT_WHEEL = 0,
@@ -299,6 +300,17 @@ typedef struct {
     float td_b;
     float fal_den;
 } wmr_channel_derived_t;
+typedef struct wmr_velocity_law wmr_velocity_law_t;
+typedef struct {
+    const wmr_velocity_law_t *law;
+    wmr_gains_t g;
+    wmr_channel_derived_t d;
+    wmr_channel_state_t st;
+} wmr_channel_t;
+typedef enum {
+    WMR_CH_V = 0,
+    WMR_CH_OMEGA = 1
+} wmr_channel_index_t;
 typedef enum {
     WMR_EST_LOCATE = 0,
     WMR_EST_HEADING = 1,
@@ -326,7 +338,7 @@ typedef struct {
 } wmr_frontend_t;
 typedef struct {
     wmr_config_t cfg;
-    wmr_channel_derived_t dv, dw;
+    wmr_channel_t ch[2];
     float ky_ktheta;
     float max_pos_sq;
     int unlimited;
@@ -340,7 +352,6 @@ typedef struct {
     uint32_t half_turn_bits;
     float half_turn_sin, half_turn_cos;
     int half_turn_known;
-    wmr_channel_state_t sv, sw;
     wmr_frontend_t fe;
 } wmr_ctx_t;
 void wmr_config_default(wmr_config_t *cfg);

@@ -6,9 +6,9 @@ import struct
 import numpy as np
 import pytest
 
-from wmrtrack.core import load
+from wmrtrack.sil import load
 from wmrtrack.golden.controller import Fault, Mode
-from wmrtrack.boards.hostboard import HostBoard
+from wmrtrack.boards.host_app import HostApp
 from wmrtrack.proto import codec
 from wmrtrack.boards.cframes import default_config, values_from_c
 from wmrtrack.config import SAFETY_LIMITS, TIMEOUT_LIMITS
@@ -41,7 +41,7 @@ ROBOT_RANGES = [3606, 5385, 6708]      # the robot at (3, 2) with the default an
 
 
 def test_boot_is_idle_with_outputs_at_rest_and_says_hello():
-    b = HostBoard()
+    b = HostApp()
     b.lib.host_set_reset_cause(1)
     b.lib.host_set_fault_record(3, 0x08001234, 0x08004321)
     b.boot()
@@ -57,7 +57,7 @@ def test_boot_is_idle_with_outputs_at_rest_and_says_hello():
 
 @pytest.mark.parametrize("exception, what", [(3, "hardfault"), (2, "nmi"), (16 + 6, "irq 6"), (11, "exception 11")])
 def test_a_fault_record_is_reported_once_naming_its_exception(exception, what):
-    b = HostBoard()
+    b = HostApp()
     b.lib.host_set_fault_record(exception, 0x0800ABCD, 0x08004321)
     b.boot()
     (log,) = [m for m in b.output() if m.name == "LOG"]
@@ -69,7 +69,7 @@ def test_a_fault_record_is_reported_once_naming_its_exception(exception, what):
 
 
 def test_commands_are_acknowledged_or_refused_naming_the_parameter():
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     b.send("SET_PARAMS", 1, **params(v_alpha2=1.0))
     b.drain()
@@ -99,7 +99,7 @@ def test_the_board_owns_its_period_and_pwm_scale(change, param):
     is refused by name, so Ts = 1e-38 cannot make the link timeout 2^30 periods long and
     ARR 65535 cannot turn a duty of 0.128 into full drive past tau_max. HELLO says what
     the board runs; its own values are accepted."""
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     (hello,) = b.output()
     assert hello.values["period_us"] == 10_000 and hello.values["pwm_arr"] == 8399
     b.send("SET_PARAMS", 1, **params(**change))
@@ -124,7 +124,7 @@ def test_no_set_params_switches_a_failsafe_off(name, how):
     top = {**SAFETY_LIMITS, **TIMEOUT_LIMITS}[name.partition(".")[2]][0]
     value = {"twice the bound": 2.0 * top, "inf": float("inf"), "nan": float("nan"), "zero": 0.0}[how]
     field = PARAMS[name].c.replace(".", "_")
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     ffi = load().ffi
     before = bytes(ffi.buffer(ffi.addressof(b.app.cfg)))
@@ -157,7 +157,7 @@ def test_the_board_refuses_every_value_beyond_its_range_and_keeps_its_configurat
     EKF's ranges are tried with the EKF on (they are its rules)."""
     msg, f = field_of(name)
     field = f.name
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     ekf = {"frontend_estimator": 1, "frontend_odometry": 1}
     b.send("SET_PARAMS", 1, **params(**ekf))
@@ -180,7 +180,7 @@ def test_the_board_refuses_every_value_beyond_its_range_and_keeps_its_configurat
 
 
 def test_the_board_refuses_a_bool_that_is_neither_0_nor_1():
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     for seq, value in enumerate((2, 255), start=1):
         b.send("SET_PARAMS", seq, **params(frontend_odometry=value))
@@ -196,7 +196,7 @@ def test_the_board_refuses_a_bool_that_is_neither_0_nor_1():
 def running_on_sensors(**app):
     """A board reading its own sensors (gyro calibrated in 5 samples), in RUN, with the
     host sending heartbeats."""
-    b = HostBoard(telemetry_every=0, heartbeat_every=0, **app).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0, **app).boot()
     b.send("SET_PARAMS", 1, **params(frontend_gyro_calib_samples=5, frontend_x0=3.0, frontend_y0=2.0,
                                      tau_max=5.0))
     b.drain()
@@ -284,7 +284,7 @@ def test_a_driven_wheel_whose_encoder_stops_counting_faults_stale_encoder():
 def test_a_wheel_at_rest_may_keep_its_count():
     """Below a quarter of full duty an unchanged count is a wheel at rest, not a dead
     encoder: in IDLE (outputs 0) the counts never change and the samples stay fresh."""
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     for _ in range(50):
         b.tick()
         assert getattr(b.app, "in").raw.enc_fresh == 1
@@ -301,7 +301,7 @@ def test_lost_uwb_faults_after_its_timeout():
 
 
 def frames_board():
-    b = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=0).boot()
     b.send("SET_PARAMS", 0, **params(tau_max=5.0))     # finite torque: the duty is non-zero
     b.send("SET_MODE", 1, mode=1)
     b.drain()
@@ -348,7 +348,7 @@ def test_a_step_digest_is_the_digest_of_the_step_result_a_full_board_sends():
         full.send("SENSOR_FRAME", 10 + k, **frame)
         full.poll()
         results += [m for m in full.output() if m.name == "STEP_RESULT"]
-    dig = HostBoard(frames_drive=1, step_results=2, telemetry_every=0, heartbeat_every=0).boot()
+    dig = HostApp(frames_drive=1, step_results=2, telemetry_every=0, heartbeat_every=0).boot()
     (hello,) = [m for m in dig.output() if m.name == "HELLO"]
     assert hello.values["step_results"] == 2 and hello.values["capabilities"] & 32
     dig.send("GET_STEP_RESULT", 1)
@@ -388,7 +388,7 @@ def test_frames_mode_link_loss_zeroes_outputs_without_a_step():
 
 
 def test_overrun_is_counted_reported_and_starves_the_watchdog():
-    b = HostBoard(telemetry_every=0, heartbeat_every=1).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=1).boot()
     b.tick(3)
     kicks = b.lib.host_watchdog_kicks()
     b.lib.host_set_slow_step(1)
@@ -399,7 +399,7 @@ def test_overrun_is_counted_reported_and_starves_the_watchdog():
 
 
 def test_telemetry_and_heartbeat_rates_and_the_step_cost():
-    b = HostBoard(telemetry_every=2, heartbeat_every=20).boot()
+    b = HostApp(telemetry_every=2, heartbeat_every=20).boot()
     b.output()
     b.lib.host_set_cycles(12345)
     b.tick(40)
@@ -444,7 +444,7 @@ def test_heartbeats_without_sensor_frames_fault_as_stale_input():
 
 
 def test_heartbeat_reports_the_mode_and_the_pwm_the_motors_get():
-    b = HostBoard(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=5).boot()
+    b = HostApp(frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=5).boot()
     b.send("SET_PARAMS", 0, **params(tau_max=5.0))
     b.send("SET_MODE", 1, mode=1)
     b.drain()
@@ -465,7 +465,7 @@ def test_heartbeat_reports_the_mode_and_the_pwm_the_motors_get():
 
 def test_heartbeat_counts_the_frames_the_decoder_refused():
     """Corrupted frames are refused, counted (HEARTBEAT rx_refused) and are no liveness."""
-    b = HostBoard(telemetry_every=0, heartbeat_every=5).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=5).boot()
     good = codec.encode("HELLO", codec.values("HELLO"), 3)
     bad = bytearray(good)
     bad[3] ^= 0x01                                   # a flipped bit: CRC
@@ -510,7 +510,7 @@ def test_set_streams_out_of_bounds_is_refused_by_field_and_changes_nothing(chang
     """No stream setting switches the link-loss failsafe off or stretches it past 2 s:
     0 ms, one under the 10 ms period, 2001 ms and 65535 ms are refused, each naming the
     field (its index in SET_STREAMS), and the board keeps what it had."""
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     before = (b.app.acfg.frames_drive, b.app.acfg.heartbeat_every, b.app.link_timeout_steps)
     b.send("SET_STREAMS", 1, **{**STREAMS, **change})
@@ -524,7 +524,7 @@ def test_set_streams_in_idle_only_and_the_longest_timeout_still_faults():
     """Frames mode with the longest link timeout the image allows (2 s = 200 periods):
     acknowledged in IDLE and reported by HELLO; refused while running; and a silent host
     still faults link_lost, with the outputs at zero, 200 periods later."""
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     b.send("SET_STREAMS", 1, **{**STREAMS, "input": 1, "step_results": 1, "link_timeout_ms": 2000})
     b.send("HELLO", 2, **codec.values("HELLO"))
@@ -548,7 +548,7 @@ def test_set_streams_in_idle_only_and_the_longest_timeout_still_faults():
 
 
 def test_set_streams_needs_a_signature_when_the_board_has_a_key():
-    b = HostBoard(bytes(range(32)), telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(bytes(range(32)), telemetry_every=0, heartbeat_every=0).boot()
     b.output()
     b.send("SET_STREAMS", 1, **{**STREAMS, "input": 1})
     b.poll()
@@ -563,7 +563,7 @@ def test_a_start_on_the_boards_sensors_needs_imu_encoders_and_pwm(missing, frame
     """Without the IMU (4), the encoders (8) or the PWM timer (16) a start with the
     board's sensors is refused, naming them in the NACK's detail; a missing clock control,
     cycle counter or RNG does not stop it, and frames mode needs none of them."""
-    b = HostBoard(frames_drive=frames, telemetry_every=0, heartbeat_every=0)
+    b = HostApp(frames_drive=frames, telemetry_every=0, heartbeat_every=0)
     b.lib.host_set_missing(missing)
     b.boot()
     b.output()

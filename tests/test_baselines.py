@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from wmrtrack.analysis.agreement import closed_loop_agreement
-from wmrtrack.config import CONTROLLERS, ConfigError, with_controller
+from wmrtrack.config import ConfigError
+from wmrtrack.presets import CONTROLLERS, with_controller
 from wmrtrack.golden.controller import Controller, Mode
 from wmrtrack.report.calc import actuator_variants, peaking_ratios, robot_frame_offsets, run_all
 from wmrtrack.scenario import load_scenario, with_duration
@@ -58,7 +59,7 @@ def test_a_boundary_layer_that_must_chatter_is_refused_by_name(ch, phi, ok):
     phi_omega = 0.2 is exactly 2 (refused), phi_v must exceed 12/110 = 0.109; in float32
     and float64, the C core naming the same parameter."""
     from wmrtrack.config import broken_rules
-    from wmrtrack.core import load, make_config
+    from wmrtrack.sil import load, make_config
     sc = load_scenario("paper")
     cfg = replace(sc.controller, **{ch: replace(getattr(sc.controller, ch), phi=phi)})
     for dt in (np.float32, np.float64):

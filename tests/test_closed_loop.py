@@ -154,7 +154,7 @@ def test_every_controller_the_loop_drives_has_the_declared_interface():
     from wmrtrack.boards.cframes import EmittingController
     from wmrtrack.boards.operate import _LiveBoard
     from wmrtrack.boards.pil import BoardController, _Trio
-    from wmrtrack.core import CoreController
+    from wmrtrack.sil import CoreController
     from wmrtrack.golden.controller import Controller
     from wmrtrack.harness.controllers import StepController
     from wmrtrack.harness.lockstep import ControllerPair

@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmrtrack.config import (SAFETY_LIMITS, TIMEOUT_LIMITS, ConfigError, PlantParams, validate_controller,
-                             validate_plant)
+from wmrtrack.config import SAFETY_LIMITS, TIMEOUT_LIMITS, ConfigError, validate_controller
+from wmrtrack.sim.plant import PlantParams, validate_plant
 from wmrtrack.golden.controller import Controller
 from wmrtrack.scenario import ScenarioError, list_scenarios, load_scenario
 
@@ -173,7 +173,7 @@ def test_every_shipped_scenario_loads():
 def test_no_failsafe_can_be_switched_off_by_a_huge_bound(paper, where, name, value):
     """Every timeout and divergence bound has an upper bound with its reason (design §9);
     the C core refuses the same value naming the same parameter."""
-    from wmrtrack.core import first_broken, load
+    from wmrtrack.sil import first_broken, load
     cfg = paper.controller
     cfg = replace(cfg, **{where: replace(getattr(cfg, where), **{name: value})})
     with pytest.raises(ConfigError, match=rf"{where}\.{name} = .* violates 0 < {where}\.{name} <= "):

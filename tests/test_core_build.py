@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from conftest import require_tool
-from wmrtrack import core
+from wmrtrack import sil
 from wmrtrack.harness.lockstep import lockstep_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -115,8 +115,8 @@ def test_generated_files_are_fresh():
 
 
 def test_missing_extension_says_how_to_build_it():
-    with pytest.raises(core.CoreBuildError, match="make setup"):
-        core.load("wmrtrack._wmr_not_built")
+    with pytest.raises(sil.CoreBuildError, match="make setup"):
+        sil.load("wmrtrack._wmr_not_built")
 
 
 def build_variant(tmp_path, name, extra_flags=(), patch=None):
@@ -129,16 +129,16 @@ def build_variant(tmp_path, name, extra_flags=(), patch=None):
         assert text.count(old) == 1, f"patch target not unique in {path}: {old}"
         (src / path).write_text(text.replace(old, new))
     ffi = build_wmr.make_builder(name, src, tuple(extra_flags))
-    return core.load_file(Path(ffi.compile(tmpdir=str(tmp_path / "build"))))
+    return sil.load_file(Path(ffi.compile(tmpdir=str(tmp_path / "build"))))
 
 
 @pytest.mark.slow
 def test_stale_extension_is_refused(tmp_path):
     variant = build_variant(tmp_path, "_wmr_stale", patch=("wmr.c", "#include <float.h>", "#include <float.h>\n/* edited */"))
     mod = type("M", (), {"ffi": variant.ffi, "lib": variant.lib, "__file__": "variant"})
-    with pytest.raises(core.CoreBuildError, match="stale"):
-        core.check_fresh(mod)
-    core.check_fresh(type("M", (), {"ffi": core.load().ffi, "lib": core.load().lib, "__file__": "built"}))
+    with pytest.raises(sil.CoreBuildError, match="stale"):
+        sil.check_fresh(mod)
+    sil.check_fresh(type("M", (), {"ffi": sil.load().ffi, "lib": sil.load().lib, "__file__": "built"}))
 
 
 def cpu_has_fma():
@@ -173,11 +173,13 @@ def test_lockstep_reports_a_realistic_mistake(tmp_path, paper, name, flags, patc
 # One-operation changes of the C core that a port could make unnoticed. Each must fail
 # `wmrtrack lockstep`, and the verdict names the check that caught it.
 ONE_OPERATION_CHANGES = {
-    "ESO sum reordered": ("wmr.c", "Ts * (st->dhat - g->alpha1 * l->e1 + g->b0 * u_applied)",
+    "ESO sum reordered": ("wmr_law_ismc.c", "Ts * (st->dhat - g->alpha1 * l->e1 + g->b0 * u_applied)",
                           "Ts * (st->dhat + g->b0 * u_applied - g->alpha1 * l->e1)"),
-    "2/pi of g(t) one ulp up": ("wmr.c", "WMR_TWO_OVER_PI_F * wmr_atanf(eps * t)", "0x1.45f308p-1f * wmr_atanf(eps * t)"),
-    "fused multiply-add in the TD": ("wmr.c", "n.z2 = st->z2 + Ts * (-d->td_a * (st->z1 - yK) - d->td_b * st->z2);",
-                                     "n.z2 = __builtin_fmaf(Ts, -d->td_a * (st->z1 - yK) - d->td_b * st->z2, st->z2);"),
+    "2/pi of g(t) one ulp up": ("wmr_laws.c", "WMR_TWO_OVER_PI_F * wmr_atanf(eps * time->t)",
+                                "0x1.45f308p-1f * wmr_atanf(eps * time->t)"),
+    "fused multiply-add in the TD": ("wmr_law_ismc.c",
+                                     "n.z2 = st->z2 + Ts * (-ch->d.td_a * (st->z1 - yK) - ch->d.td_b * st->z2);",
+                                     "n.z2 = __builtin_fmaf(Ts, -ch->d.td_a * (st->z1 - yK) - ch->d.td_b * st->z2, st->z2);"),
 }
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from wmrtrack.config import EKF_HISTORY, ConfigError, FrontEnd, validate_controller
-from wmrtrack.core import CoreController, first_broken, load
+from wmrtrack.sil import CoreController, first_broken, load
 from wmrtrack.golden.frontend import RAW_FIELDS, SF_UWB_OUTLIER, SF_UWB_USED
 from wmrtrack.golden.frontend import FrontEnd as GoldenFrontEnd
 from wmrtrack.numerics import numerics

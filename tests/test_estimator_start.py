@@ -134,7 +134,7 @@ def test_the_first_fix_gives_the_position_and_run_waits_for_it(paper):
     that passes the checks, which places the estimate exactly (the fix plus the
     displacement since it was measured, along the heading it has: right here); then
     HEADING."""
-    from wmrtrack.core import CoreController
+    from wmrtrack.sil import CoreController
     f = ekf(ekf_start="uwb", x0=-50.0, y0=40.0, theta0=0.0)
     cfg = replace(paper.controller, frontend=f)
     golden, core = Controller(cfg, paper.reference, "f32"), CoreController(cfg, paper.reference, 1)

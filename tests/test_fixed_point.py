@@ -175,7 +175,7 @@ def test_a_corrupted_range_is_judged_as_exact_arithmetic_judges_it(frontend, x, 
 
 
 def test_flag_bits_are_the_c_cores():
-    from wmrtrack.core import load
+    from wmrtrack.sil import load
     lib = load().lib
     for name, value in fe_mod.SENSOR_FLAGS.items():
         assert getattr(lib, "WMR_SF_" + name.upper()) == value, name

@@ -135,8 +135,10 @@ def test_a_board_s_frames_are_served_by_type_with_the_pose_of_its_step_results(t
     port = _free_port()
     cap = tmp_path / "run.cap"
     with virtual_board() as (board_port, _):
+        # 3 s (300 steps): the client's subscription, late by up to a second or two on a
+        # loaded machine, still sees more than 50 of them
         _, info, channels, got = _served(["run", "--port", f"socket://127.0.0.1:{board_port}", "--scenario", "paper",
-                                          "--duration", "1", "--input", "frames", "--capture", str(cap)], port)
+                                          "--duration", "3", "--input", "frames", "--capture", str(cap)], port)
     results = [(t, _decode(c, p)) for c, t, p in got if c["topic"] == "/board/step_result"]
     sr = message_columns(read_capture(cap), "STEP_RESULT")
     board = sr["origin"] == "board"

@@ -8,8 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from wmrtrack.config import ChannelGains
-from wmrtrack.golden.inner import (ChannelLaw, ChannelState, channel_consts, channel_law, channel_update, eso_gain,
-                                   fal)
+from wmrtrack.golden.inner import ChannelLaw, ChannelState, Ismc, LawTime, eso_gain
 from wmrtrack.numerics import F32_MODE, F64_MODE
 
 MODES = [F64_MODE, F32_MODE]
@@ -17,14 +16,15 @@ GAINS = ChannelGains(R=10, alpha1=12, alpha2=150, eps=0.1, b0=3.5, k1=4, k2=50, 
 
 
 def td_run(num, R, Ts, yK, steps):
-    """Drive only the TD part of channel_update with a constant or ramp desired value."""
-    k = channel_consts(num, ChannelGains(**{**GAINS.__dict__, "R": R}))
+    """Drive only the TD part of the ISMC's update with a constant or ramp desired value."""
+    ismc = Ismc(num, ChannelGains(**{**GAINS.__dict__, "R": R}))
     zero = num.arr([0.0])
     st_ = ChannelState(zero, zero, zero, zero, zero)
     law = ChannelLaw(zero, zero, zero, zero, zero)
+    time = LawTime(num.c(Ts), zero, False)
     z1, z2 = [], []
     for i in range(steps):
-        st_ = channel_update(num, k, num.c(Ts), st_, law, num.arr([yK(i)]), zero, zero, np.array([True]))
+        st_ = ismc.update(time, st_, law, num.arr([yK(i)]), zero, np.array([True]))
         z1.append(float(st_.z1[0]))
         z2.append(float(st_.z2[0]))
     return np.array(z1), np.array(z2)
@@ -59,11 +59,11 @@ def test_td_tracks_a_ramp_with_the_hand_derived_lag():
 @pytest.mark.parametrize("num", MODES, ids=lambda m: m.name)
 @pytest.mark.parametrize("rho", [0.5, 0.25, 0.8])
 def test_fal_is_continuous_at_plus_minus_sigma(num, rho):
-    k = channel_consts(num, ChannelGains(**{**GAINS.__dict__, "rho": rho}))
+    k = Ismc(num, ChannelGains(**{**GAINS.__dict__, "rho": rho}))
     sigma = k.sigma
     inside = num.arr([sigma, -sigma])
     outside = np.nextafter(inside, np.sign(inside) * np.inf).astype(num.dtype)
-    f_in, f_out = fal(num, inside, k), fal(num, outside, k)
+    f_in, f_out = k.fal(inside), k.fal(outside)
     # both sides give sigma^rho; the jump is at most the approximation error of pow
     # plus one step of the argument (relative 1e-5 covers float32's pow, 1.6e-6)
     assert np.allclose(f_in, f_out, rtol=1e-5, atol=0)
@@ -73,9 +73,9 @@ def test_fal_is_continuous_at_plus_minus_sigma(num, rho):
 @pytest.mark.parametrize("num", MODES, ids=lambda m: m.name)
 @given(kappa=st.floats(-1e6, 1e6, allow_subnormal=False))
 def test_fal_is_odd_and_bounded_by_its_branches(num, kappa):
-    k = channel_consts(num, GAINS)
+    k = Ismc(num, GAINS)
     x = num.arr([kappa, -kappa])
-    f = fal(num, x, k)
+    f = k.fal(x)
     assert f[0] == -f[1]
     assert np.sign(f[0]) == np.sign(x[0])
     a = abs(float(x[0]))
@@ -122,11 +122,11 @@ HAND_U = (0.1 + 0.4 + 4 * math.sqrt(0.15) + 50 * 0.23 + 12) / 3.5
 
 
 def hand_step(num, y=0.2, yK=0.35, t=2.0, hold=False):
-    k = channel_consts(num, GAINS)
+    ismc = Ismc(num, GAINS)
     st_ = ChannelState(*(num.arr([HAND_STATE[f]]) for f in ("z1", "z2", "yhat", "dhat", "I")))
-    law = channel_law(num, k, st_, num.arr([yK]), num.arr([y]))
-    g = eso_gain(num, num.arr([t]), k.eps)
-    new = channel_update(num, k, num.c(0.01), st_, law, num.arr([yK]), g, law.u_cmd, np.array([hold]))
+    law = ismc.law(st_, num.arr([yK]), num.arr([y]))
+    new = ismc.update(LawTime(num.c(0.01), num.arr([t]), False), st_, law, num.arr([yK]), law.u_cmd,
+                      np.array([hold]))
     return law, new
 
 

@@ -127,7 +127,7 @@ def test_the_view_draws_what_the_stream_carries(listener, tmp_path):
     time series only their last window, and a datagram of another source is left out."""
     import matplotlib
     matplotlib.use("Agg")
-    from wmrtrack.live_view import LiveView
+    from wmrtrack.live.view import LiveView
 
     p = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "2", "--model", "c",
                         "--live", listener.url, "--out", str(tmp_path / "r.npz"), "--quiet"],
@@ -155,7 +155,7 @@ def test_the_view_draws_what_the_stream_carries(listener, tmp_path):
 def test_the_view_of_a_board_draws_its_measured_pose():
     import matplotlib
     matplotlib.use("Agg")
-    from wmrtrack.live_view import LiveView
+    from wmrtrack.live.view import LiveView
 
     view = LiveView()
     for k in range(3):
@@ -192,7 +192,7 @@ def test_a_snapshot_of_the_live_view_from_a_real_stream(tmp_path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.image
-    from wmrtrack.live_view import LiveView
+    from wmrtrack.live.view import LiveView
 
     img = matplotlib.image.imread(png)
     assert img.shape[:2] == (750, 1100)

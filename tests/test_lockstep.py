@@ -15,9 +15,10 @@ from conftest import WMRTRACK
 from wmrtrack.analysis.agreement import StepAgreement, closed_loop_agreement
 from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.runio import read_run
-from wmrtrack.config import (CONTROLLERS, EKF_LIMITS, SATURATIONS, VELOCITY_LOOPS, ChannelGains, ConfigError, ControllerConfig,
-                             ReferenceConfig, Safety, broken_rules, with_controller)
-from wmrtrack.core import CoreController, first_broken, load, outputs_as_columns
+from wmrtrack.config import (EKF_LIMITS, SATURATIONS, VELOCITY_LOOPS, ChannelGains, ConfigError, ControllerConfig,
+                             ReferenceConfig, Safety, broken_rules)
+from wmrtrack.presets import CONTROLLERS, with_controller
+from wmrtrack.sil import CoreController, first_broken, load, outputs_as_columns
 from wmrtrack.golden.controller import MEASURED_FIELDS, OUTPUT_FIELDS, Controller, Fault, Mode
 from wmrtrack.harness.lockstep import check_scenario, lockstep_frames, lockstep_scenario
 from wmrtrack.scenario import load_scenario, scenario_dir, with_duration
@@ -141,7 +142,7 @@ def test_c_default_config_is_the_paper_preset(paper):
     assert (c.max_position_error, c.max_v_error, c.max_omega_error) == (5.0, 10.0, 20.0)
     # every member, bit for bit, against the typed configuration (a member the C default
     # forgets is stack garbage on the board: the fuzzer found emf_duty and saturation so)
-    from wmrtrack.core import _np_dtype, make_config
+    from wmrtrack.sil import _np_dtype, make_config
     dt = _np_dtype(core.ffi, "wmr_config_t")
     ours = np.frombuffer(core.ffi.buffer(c), dt)
     typed = np.frombuffer(core.ffi.buffer(make_config(core, cfg, ref)), dt)

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmrtrack.config import PlantParams
+from wmrtrack.sim.plant import PlantParams
 from wmrtrack.scenario import list_scenarios, load_scenario
 from wmrtrack.sim.actuators import DcMotor
 from wmrtrack.sim.disturbances import OmniRollers, UnevenGround

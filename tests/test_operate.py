@@ -19,7 +19,7 @@ import wmrtrack
 
 from conftest import WMRTRACK, require_tool
 from wmrtrack.analysis.runio import read_run
-from wmrtrack.core import load, make_config
+from wmrtrack.sil import load, make_config
 from wmrtrack.boards.capture import read_capture
 from wmrtrack.boards.cframes import values_from_c
 from wmrtrack.proto.messages import MESSAGES
@@ -234,10 +234,10 @@ def test_export_gives_every_type_in_physical_units(tmp_path):
     boot before): TELEMETRY's fixed-point fields come out in metres and radians equal to
     the board's float32 values to their scale, LOG's text and FAULT's reason as text,
     enumerations by name; STEP_RESULT floats with their float32 bits."""
-    from wmrtrack.boards.hostboard import HostBoard
+    from wmrtrack.boards.host_app import HostApp
     from wmrtrack.proto import codec
     from wmrtrack.boards.capture import CaptureWriter, message_columns
-    b = HostBoard(step_results=1)
+    b = HostApp(step_results=1)
     b.lib.host_set_fault_record(3, 0x0800_1234, 0x0800_0101)
     b.boot()
     b.tick(30)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wmrtrack import core
+from wmrtrack import sil
 from wmrtrack.config import ChannelGains, ControllerConfig, FrontEnd, Pwm, ReferenceConfig, Safety, broken_rules
 from wmrtrack.params import CHOICES, DEFAULT, NAMES, PARAMS, RANGES, Range, controller_rules, reference_rules
 from wmrtrack.proto.messages import MESSAGES
@@ -32,7 +32,7 @@ def default_config() -> tuple[ControllerConfig, ReferenceConfig]:
 
 
 def test_the_c_core_names_every_parameter_as_the_table():
-    lib, ffi = core.load().lib, core.load().ffi
+    lib, ffi = sil.load().lib, sil.load().ffi
     assert lib.WMR_P_COUNT == len(PARAMS) + 1
     for i in range(lib.WMR_P_COUNT):
         assert ffi.string(lib.wmr_param_name(i)).decode() == NAMES[i], i
@@ -42,13 +42,13 @@ def test_the_c_core_names_every_parameter_as_the_table():
 def test_the_c_default_is_the_table_default_filled_by_python():
     """wmr_config_default (the C back-end's literals) and params.fill_config of the
     table's Python defaults (the Python back-end's) give the same bytes."""
-    c = core.load()
+    c = sil.load()
     want = c.ffi.new("wmr_config_t *")
     c.lib.wmr_config_default(want)
     cfg, ref = default_config()
-    got = core.make_config(c, cfg, ref)
+    got = sil.make_config(c, cfg, ref)
     assert bytes(c.ffi.buffer(got)) == bytes(c.ffi.buffer(want))
-    assert not broken_rules(cfg, ref, np.float32) and core.first_broken(c, cfg, ref) == ""
+    assert not broken_rules(cfg, ref, np.float32) and sil.first_broken(c, cfg, ref) == ""
 
 
 def test_every_parameter_has_a_rule_and_a_wire_field():
@@ -81,7 +81,7 @@ def test_a_name_that_is_no_choice_is_refused_by_both():
         else:
             c2, r2 = ControllerConfig(**{**cfg.__dict__, key: "spiral"}), ref
         assert broken_rules(c2, r2, np.float32)[0][0] == name
-        assert core.first_broken(core.load(), c2, r2) == name
+        assert sil.first_broken(sil.load(), c2, r2) == name
 
 
 @pytest.mark.parametrize("src, says", [
@@ -151,7 +151,7 @@ def ekf_default():
     cfg, ref = default_config()
     cfg, ref = with_value(cfg, ref, "frontend.estimator", "ekf")
     cfg, ref = with_value(cfg, ref, "frontend.odometry", True)
-    assert not broken_rules(cfg, ref, np.float32) and core.first_broken(core.load(), cfg, ref) == ""
+    assert not broken_rules(cfg, ref, np.float32) and sil.first_broken(sil.load(), cfg, ref) == ""
     return cfg, ref
 
 
@@ -185,13 +185,13 @@ def test_a_value_beyond_its_range_is_refused_by_both_naming_it(name):
     (where closed) pass its own rule in float32, as the C core evaluates it."""
     cfg0, ref0 = ekf_default()
     r = RANGES[name]
-    lib = core.load()
+    lib = sil.load()
     for value in beyond(name, r):
         cfg, ref = with_value(cfg0, ref0, name, value)
         for dtype in (np.float32, np.float64):
             broken = broken_rules(cfg, ref, dtype)
             assert broken and broken[0][0] == name, (value, dtype, broken[:1])
-        assert core.first_broken(lib, cfg, ref) == name, value
+        assert sil.first_broken(lib, cfg, ref) == name, value
     for end, is_open in ((r.lo, r.lo_open), (r.hi, r.hi_open)):
         if is_open:
             continue
@@ -208,8 +208,8 @@ def test_a_bool_is_zero_or_one_in_both(value):
     """frontend.odometry (a C uint32_t) accepted 2 and 255 and a board echoed 255."""
     cfg, ref = with_value(*default_config(), "frontend.odometry", value)
     assert broken_rules(cfg, ref, np.float32)[0][0] == "frontend.odometry"
-    lib = core.load()
-    cc = core.make_config(lib, *default_config())
+    lib = sil.load()
+    cc = sil.make_config(lib, *default_config())
     cc.frontend.odometry = value                      # what a SET_PARAMS frame can carry
     bad = lib.ffi.new("wmr_param_t *")
     assert lib.lib.wmr_validate(cc, bad) == lib.lib.WMR_E_PARAM

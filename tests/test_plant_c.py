@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmrtrack.config import PlantParams
+from wmrtrack.sim.plant import PlantParams
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.actuators import DcMotor, IdealTorque
 from wmrtrack.harness.closed_loop import run

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from conftest import WMRTRACK
-from wmrtrack.config import CONTROLLERS
+from wmrtrack.presets import CONTROLLERS
 from wmrtrack.report.calc import MONTE_CARLO, SCENARIOS, SENSITIVITY
 
 FIGURES = ("fig06_td.png", "fig07_eso.png", "fig08_velocity.png", "fig09_torques.png", "fig10_trajectories.png",

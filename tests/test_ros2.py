@@ -46,7 +46,7 @@ def test_sim_publishes_ros2_topics_whose_samples_are_the_run_file_in_the_mcap_fi
 
     from wmrtrack.analysis.mcap_log import _odometry
     from wmrtrack.analysis.runio import blank_row
-    from wmrtrack.live_ros2 import _idl, ros2_qos, step_type
+    from wmrtrack.live.ros2 import _idl, ros2_qos, step_type
     T = _idl()
     template = {c: np.asarray([v]) for c, v in blank_row().items()}
     readers = {name: DataReader(dds, Topic(dds, name, typ, qos=ros2_qos()), qos=_reader_qos())
@@ -115,7 +115,7 @@ def test_run_publishes_a_boards_step_results_as_the_estimate(dds, tmp_path):
 
     from conftest import virtual_board
     from wmrtrack.boards.capture import message_columns, read_capture
-    from wmrtrack.live_ros2 import _idl, ros2_qos
+    from wmrtrack.live.ros2 import _idl, ros2_qos
     T = _idl()
     reader = DataReader(dds, Topic(dds, "rt/odom", T["Odometry_"], qos=ros2_qos()), qos=_reader_qos())
     cap = tmp_path / "run.cap"

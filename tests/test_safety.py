@@ -144,7 +144,7 @@ from hypothesis import strategies as st  # noqa: E402
 from accepted import accepted_configs, within  # noqa: E402
 from wmrtrack.config import Safety, broken_rules  # noqa: E402
 from wmrtrack.params import RANGES  # noqa: E402
-from wmrtrack.core import CoreController  # noqa: E402
+from wmrtrack.sil import CoreController  # noqa: E402
 from wmrtrack.golden.frontend import RAW_FIELDS  # noqa: E402
 from wmrtrack.numerics import numerics, whole_steps  # noqa: E402
 

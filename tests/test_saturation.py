@@ -11,8 +11,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmrtrack.config import ConfigError, validate_controller, with_controller
-from wmrtrack.core import CoreController, first_broken, load
+from wmrtrack.config import ConfigError, validate_controller
+from wmrtrack.presets import with_controller
+from wmrtrack.sil import CoreController, first_broken, load
 from wmrtrack.golden.controller import Controller
 from wmrtrack.harness.lockstep import lockstep_scenario
 from wmrtrack.scenario import load_scenario, with_duration

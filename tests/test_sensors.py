@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from wmrtrack.analysis.metrics import run_metrics
 from wmrtrack.analysis.runio import with_mode_names
 from wmrtrack.config import FrontEnd
-from wmrtrack.core import CoreController
+from wmrtrack.sil import CoreController
 from wmrtrack.golden.controller import Controller, Fault, Mode
 from wmrtrack.golden.frontend import (RAW_FIELDS, SF_GYRO_CALIBRATING, SF_GYRO_SATURATED, SF_UWB_BAD_RANGE,
                                       SF_UWB_TOO_OLD, SF_UWB_USED)

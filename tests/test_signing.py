@@ -15,9 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import WMRTRACK, virtual_board
-from wmrtrack.core import load
+from wmrtrack.sil import load
 from wmrtrack.golden.controller import Fault, Mode
-from wmrtrack.boards.hostboard import HostBoard
+from wmrtrack.boards.host_app import HostApp
 from wmrtrack.boards.pil import BoardController, pil
 from wmrtrack.proto.link import Link, LinkError
 from wmrtrack.proto import codec
@@ -107,7 +107,7 @@ def test_the_c_and_python_signers_write_the_same_frame(name, seq, link_id, count
 # ---- a board with a key --------------------------------------------------------------------
 
 def keyed_board(**app):
-    b = HostBoard(KEY, **{"telemetry_every": 0, "heartbeat_every": 0, **app}).boot()
+    b = HostApp(KEY, **{"telemetry_every": 0, "heartbeat_every": 0, **app}).boot()
     hello = [m for m in b.output() if m.name == "HELLO"][0]
     assert hello.values["capabilities"] & ENUM_MEMBERS["capability"]["signing"]
     assert hello.values["session"] == SESSION
@@ -135,7 +135,7 @@ def test_a_board_whose_session_may_repeat_refuses_signed_mode_and_still_says_hel
     """No RNG and no launcher nonce (board_random32 answers 0): with a key, every command
     that moves the robot is refused "no fresh session", signed or not, and HELLO is
     still answered so that the host can tell why."""
-    b = HostBoard(KEY, telemetry_every=0, heartbeat_every=0)
+    b = HostApp(KEY, telemetry_every=0, heartbeat_every=0)
     b.lib.host_set_random_stale(SESSION)
     b.boot()
     signer = codec.Signer(KEY, session=SESSION)
@@ -257,7 +257,7 @@ def test_a_keyed_board_signs_everything_it_sends_and_a_keyless_one_nothing():
     hashlib's BLAKE2s gives for the bytes docs/firmware.md names; HELLO says so
     (capability signed_frames). A board without a key sends no signature and says nothing."""
     import hashlib
-    b = HostBoard(KEY, telemetry_every=1, heartbeat_every=1).boot()
+    b = HostApp(KEY, telemetry_every=1, heartbeat_every=1).boot()
     signer = codec.Signer(KEY, session=SESSION)
     b.send("SET_MODE", 1, signer, mode=0)                   # an ACK
     b.send("SET_MODE", 2, mode=1)                           # a NACK: unsigned
@@ -275,7 +275,7 @@ def test_a_keyed_board_signs_everything_it_sends_and_a_keyless_one_nothing():
         assert sig[7:] == want.digest(), names[i - 1]
     hello = codec.decode(codec.cobs.encode(raws[0]))
     assert hello.values["capabilities"] & ENUM_MEMBERS["capability"]["signed_frames"]
-    plain = HostBoard(telemetry_every=1, heartbeat_every=1).boot()
+    plain = HostApp(telemetry_every=1, heartbeat_every=1).boot()
     plain.tick(2)
     raws = board_frames(plain)
     assert raws and not any(r[1] & 0x80 for r in raws)
@@ -291,7 +291,7 @@ def test_the_boards_own_frame_sent_back_to_it_is_refused():
     would otherwise keep the link alive, as a signed HEARTBEAT from the owner does) is
     refused and counted, and a command signed with the key on link 255 is NACKed
     board_link."""
-    b = HostBoard(KEY, telemetry_every=0, heartbeat_every=1).boot()
+    b = HostApp(KEY, telemetry_every=0, heartbeat_every=1).boot()
     b.tick(2)
     beat = [r for r in board_frames(b) if r[1] & 0x7F == codec.MESSAGES["HEARTBEAT"].id][-1]
     before = b.app.auth_refused
@@ -356,11 +356,11 @@ def test_the_link_takes_only_the_boards_own_frames():
     taken without this link's fresh challenge in it, counted unchecked, and the link
     asks the board again. None reaches the inbox, the session stays, and the owner's
     commands are still answered."""
-    old = HostBoard(KEY, telemetry_every=0, heartbeat_every=1)
+    old = HostApp(KEY, telemetry_every=0, heartbeat_every=1)
     lib.host_set_random(0x0BAD5E55)              # an earlier boot, in another session
     old.boot()
     old_hello = codec.cobs.encode(board_frames(old)[0]) + b"\x00"
-    b = HostBoard(KEY, telemetry_every=0, heartbeat_every=1).boot()
+    b = HostApp(KEY, telemetry_every=0, heartbeat_every=1).boot()
     port = BoardPort(b)
     link = Link("board", port=port, timeout=0.01, ack_timeout=0.5, key=KEY)
     assert link.hello(boot_wait=0.1).values["session"] == SESSION
@@ -485,7 +485,7 @@ def test_heartbeat_reports_the_refused_frames():
 
 
 def test_without_a_key_signing_is_off():
-    b = HostBoard(telemetry_every=0, heartbeat_every=0).boot()
+    b = HostApp(telemetry_every=0, heartbeat_every=0).boot()
     hello = [m for m in b.output() if m.name == "HELLO"][0]
     assert not hello.values["capabilities"] & ENUM_MEMBERS["capability"]["signing"]
     b.send("SET_MODE", 1, mode=1)

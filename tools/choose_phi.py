@@ -1,4 +1,4 @@
-"""Choose dcl-bl's boundary layers (config.DCL_BL_PHI) from a sweep: `make choose-phi`.
+"""Choose dcl-bl's boundary layers (presets.DCL_BL_PHI) from a sweep: `make choose-phi`.
 
 For each (phi_v, phi_omega) of a grid that the discrete rule admits
 ((k2 + k1/sigma^(1-rho) + k3/phi) Ts < 2, config.py), RUNS seeded runs of `field` and
@@ -28,7 +28,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from wmrtrack.config import DCL_BL_PHI, ConfigError, validate_controller, with_controller
+from wmrtrack.config import ConfigError, validate_controller
+from wmrtrack.presets import DCL_BL_PHI, with_controller
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.harness.sweep import draw_runs, parse_vary, run_chunk
 
@@ -89,7 +90,7 @@ def main(argv=None) -> int:
     chosen, err, tv = min((r for r in calm if r[1] <= WITHIN * best), key=lambda r: r[0])
     print(f"chosen: phi = {chosen}, late error {1e3 * err:.1f} mm, duty TV {tv / dcl_tv:.2f} x dcl's (the thinnest "
           f"layer within {100 * (WITHIN - 1):.0f} % of the least error, {1e3 * best:.1f} mm, of the {len(calm)} points "
-          f"within {TV_SHARE:.2f} of dcl's duty variation); config.DCL_BL_PHI = {DCL_BL_PHI}"
+          f"within {TV_SHARE:.2f} of dcl's duty variation); presets.DCL_BL_PHI = {DCL_BL_PHI}"
           + ("" if tuple(chosen) == tuple(DCL_BL_PHI) else ": differs"))
     return 0
 

@@ -18,10 +18,15 @@ CORE_ARM_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 # protocol (wire encodings, framing, messages, signing) and the application. A board
 # adds its own files (firmware/boards/BOARD/board.mk). The Makefile and
 # bindings/build_wmr.py both read these lists, so they stay plain words.
-CORE_SOURCES  := firmware/core/wmr.c firmware/core/wmr_config.c firmware/core/wmr_params.c \
-                 firmware/core/wmr_rules.c firmware/core/wmr_math.c firmware/core/wmr_frontend.c
+CORE_SOURCES  := firmware/core/wmr.c firmware/core/wmr_laws.c firmware/core/wmr_law_ismc.c \
+                 firmware/core/wmr_law_pi.c firmware/core/wmr_law_ideal.c firmware/core/wmr_config.c \
+                 firmware/core/wmr_params.c firmware/core/wmr_rules.c firmware/core/wmr_math.c \
+                 firmware/core/wmr_frontend.c
 PROTO_SOURCES := firmware/proto/wmr_wire.c firmware/proto/wmr_link.c firmware/proto/wmr_msgs.c \
                  firmware/proto/wmr_blake2s.c firmware/proto/wmr_auth.c
 APP_SOURCES   := firmware/app/wmr_app.c firmware/app/uwb_dwm.c
+# The image's entry (board_init, the instrument's calibration, the application's loop):
+# on every board with a main, not the host board, whose caller drives the application.
+APP_MAIN      := firmware/app/main.c
 CORE_INCLUDES := firmware/core firmware/proto
 APP_INCLUDES  := firmware/app firmware/boards

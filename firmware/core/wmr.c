@@ -1,24 +1,26 @@
 /* wmr: the controller step. Each block mirrors host/wmrtrack/golden/ (controller.py,
- * outer.py, inner.py, reference.py) expression for expression, in the same order, so
- * that the float32 golden model and this code agree bit for bit. See wmr.h. */
+ * outer.py, reference.py; the velocity laws of inner.py are wmr_law_*.c) expression for
+ * expression, in the same order, so that the float32 golden model and this code agree
+ * bit for bit. See wmr.h. */
 #include "wmr.h"
 
 #include <float.h>
 
 #include "wmr_constants.h"
 #include "wmr_frontend.h"
+#include "wmr_laws.h"
 #include "wmr_math.h"
 
 /* ---- initialisation and modes -------------------------------------------------------- */
 
-static wmr_channel_derived_t derive(const wmr_gains_t *g)
+/* A channel instance: the configuration's law and gains, the law's constants. */
+static void channel_init(wmr_channel_t *ch, const wmr_config_t *cfg, const wmr_gains_t *g)
 {
-    wmr_channel_derived_t d;
-    float two_R = 2.0f * g->R;
-    d.td_a = two_R * g->R;
-    d.td_b = two_R;
-    d.fal_den = wmr_powf(g->sigma, 1.0f - g->rho);
-    return d;
+    static const wmr_channel_derived_t none = {0.0f, 0.0f, 0.0f};
+    ch->law = wmr_velocity_law(cfg->velocity_loop);
+    ch->g = *g;
+    ch->d = none;
+    ch->law->init(ch);
 }
 
 static void reset_reference(wmr_ctx_t *ctx)
@@ -28,8 +30,6 @@ static void reset_reference(wmr_ctx_t *ctx)
     ctx->thetar = wmr_wrapf(ctx->cfg.ref.theta0);
     ctx->half_turn_known = 0;
 }
-
-static const wmr_channel_state_t zero_state = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
 
 wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad)
 {
@@ -43,8 +43,8 @@ wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad)
         return st;
     }
     ctx->cfg = *cfg;
-    ctx->dv = derive(&cfg->v);
-    ctx->dw = derive(&cfg->omega);
+    channel_init(&ctx->ch[WMR_CH_V], cfg, &cfg->v);
+    channel_init(&ctx->ch[WMR_CH_OMEGA], cfg, &cfg->omega);
     ctx->ky_ktheta = cfg->ky * cfg->ktheta;
     ctx->max_pos_sq = cfg->max_position_error * cfg->max_position_error;
     ctx->unlimited = cfg->tau_max > FLT_MAX;
@@ -72,8 +72,8 @@ void wmr_reset(wmr_ctx_t *ctx)
     ctx->fault = WMR_FAULT_NONE;
     ctx->fresh = 0;
     ctx->k_run = 0u;
-    ctx->sv = zero_state;
-    ctx->sw = zero_state;
+    ctx->ch[WMR_CH_V].st = wmr_law_zero_state();
+    ctx->ch[WMR_CH_OMEGA].st = wmr_law_zero_state();
     reset_reference(ctx);
     wmr_frontend_reset(&ctx->fe, &ctx->cfg);
 }
@@ -169,104 +169,7 @@ static void ref_advance(wmr_ctx_t *ctx, float vr, float wr)
     ctx->thetar = wmr_wrap_nearf(ctx->thetar + delta);
 }
 
-/* ---- inner loop (golden/inner.py) ---------------------------------------------------- */
-
-typedef struct {
-    float e, s, e1, fal_e, u_cmd;
-} law_t;
-
-static float fal(float kappa, const wmr_gains_t *g, const wmr_channel_derived_t *d)
-{
-    float a = wmr_absf(kappa);
-    float linear = kappa / d->fal_den;
-    float power = wmr_powf(a, g->rho) * wmr_signf(kappa);
-    return (a <= g->sigma) ? linear : power;
-}
-
-/* sign(s), or sat(s / phi) inside a boundary layer phi > 0 (NaN stays NaN) */
-static float switching(const wmr_gains_t *g, float s)
-{
-    float q;
-    if (g->phi == 0.0f) {
-        return wmr_signf(s);
-    }
-    q = s / g->phi;
-    return (q > 1.0f) ? 1.0f : ((q < -1.0f) ? -1.0f : q);
-}
-
-static law_t channel_law(const wmr_gains_t *g, const wmr_channel_derived_t *d,
-                         const wmr_channel_state_t *st, float yK, float y)
-{
-    law_t l;
-    l.e = yK - y;
-    l.s = l.e + g->k1 * st->I;
-    l.e1 = st->yhat - y;
-    l.fal_e = fal(l.e, g, d);
-    l.u_cmd = (st->z2 - st->dhat + g->k1 * l.fal_e + g->k2 * l.s + g->k3 * switching(g, l.s)) / g->b0;
-    return l;
-}
-
-/* I += Ts fal_e, held while it would deepen a wheel's saturation (every law) */
-static float integrate(float I, float Ts, float fal_e, int hold)
-{
-    return hold ? I : I + Ts * fal_e;
-}
-
-static wmr_channel_state_t channel_update(const wmr_gains_t *g, const wmr_channel_derived_t *d, float Ts,
-                                          const wmr_channel_state_t *st, const law_t *l, float yK,
-                                          float gt, float u_applied, int hold_integral)
-{
-    wmr_channel_state_t n;
-    n.z1 = st->z1 + Ts * st->z2;
-    n.z2 = st->z2 + Ts * (-d->td_a * (st->z1 - yK) - d->td_b * st->z2);
-    n.yhat = st->yhat + Ts * (st->dhat - g->alpha1 * l->e1 + g->b0 * u_applied);
-    n.dhat = st->dhat + Ts * (-g->alpha2 * gt * wmr_sqrtf(wmr_absf(l->e1)) * wmr_signf(l->e1));
-    n.I = integrate(st->I, Ts, l->fal_e, hold_integral);
-    return n;
-}
-
-/* The PI baseline: u = (kp e + ki I) / b0; s reports e, e1 is 0, fal_e carries e (it
- * drives the integral and its anti-windup exactly as fal(e) does for the ISMC). */
-static law_t pi_law(const wmr_gains_t *g, const wmr_channel_state_t *st, float yK, float y)
-{
-    law_t l;
-    l.e = yK - y;
-    l.s = l.e;
-    l.e1 = 0.0f;
-    l.fal_e = l.e;
-    l.u_cmd = (g->kp * l.e + g->ki * st->I) / g->b0;
-    return l;
-}
-
-/* No velocity loop (the robot's drives track vK, omegaK): the error, and no command. */
-static law_t ideal_law(float yK, float y)
-{
-    law_t l;
-    l.e = yK - y;
-    l.s = 0.0f;
-    l.e1 = 0.0f;
-    l.fal_e = 0.0f;
-    l.u_cmd = 0.0f;
-    return l;
-}
-
-static law_t velocity_law(const wmr_ctx_t *ctx, const wmr_gains_t *g, const wmr_channel_derived_t *d,
-                          const wmr_channel_state_t *st, float yK, float y)
-{
-    switch (ctx->cfg.velocity_loop) {
-    case WMR_LOOP_PI:
-        return pi_law(g, st, yK, y);
-    case WMR_LOOP_IDEAL:
-        return ideal_law(yK, y);
-    default:
-        return channel_law(g, d, st, yK, y);
-    }
-}
-
-static float eso_gain(const wmr_ctx_t *ctx, float t, float eps)
-{
-    return ctx->cfg.eso_gain_constant ? 1.0f : WMR_TWO_OVER_PI_F * wmr_atanf(eps * t);
-}
+/* ---- what the step records ------------------------------------------------------------ */
 
 /* The finite checks folded into sums of probes: x * 0 is +-0 for a finite x and NaN for
  * an infinite or NaN one, and a sum of zeros stays zero, so a sum of probes compares
@@ -290,7 +193,7 @@ static float output_probe(const wmr_output_t *o)
            + w->e * 0.0f + w->e1 * 0.0f + w->u * 0.0f;
 }
 
-static void channel_out(wmr_channel_out_t *o, const wmr_channel_state_t *st, const law_t *l, float u)
+static void channel_out(wmr_channel_out_t *o, const wmr_channel_state_t *st, const wmr_law_out_t *l, float u)
 {
     o->z1 = st->z1;
     o->z2 = st->z2;
@@ -387,21 +290,11 @@ static outer_t outer_loop(const wmr_ctx_t *ctx, const wmr_measured_t *m, float t
     return o;
 }
 
-/* 4. The states a step starts from: those held, or on the first step in RUN the TD at
- * the command and the ESO at the measurement (the baselines use neither: all 0). */
-static void states_used(const wmr_ctx_t *ctx, int fresh, const outer_t *o, const wmr_measured_t *m,
-                        wmr_channel_state_t *st_v, wmr_channel_state_t *st_w)
+/* 4. The states a step starts from: those held, or on the first step in RUN the law's
+ * start (the ISMC's TD at the command and ESO at the measurement; the baselines' 0). */
+static wmr_channel_state_t state_used(const wmr_channel_t *ch, int fresh, float yK, float y)
 {
-    if (fresh && ctx->cfg.velocity_loop != (uint32_t)WMR_LOOP_DCL) {
-        *st_v = zero_state;
-        *st_w = zero_state;
-    } else if (fresh) {
-        st_v->z1 = o->vK; st_v->z2 = 0.0f; st_v->yhat = m->v; st_v->dhat = 0.0f; st_v->I = 0.0f;
-        st_w->z1 = o->omegaK; st_w->z2 = 0.0f; st_w->yhat = m->omega; st_w->dhat = 0.0f; st_w->I = 0.0f;
-    } else {
-        *st_v = ctx->sv;
-        *st_w = ctx->sw;
-    }
+    return fresh ? ch->law->start(ch, yK, y) : ch->st;
 }
 
 /* 6. What the wheels get: H^-1 of the channel commands, the back-EMF feedforward, the
@@ -446,56 +339,55 @@ static wheels_t wheel_inputs(const wmr_ctx_t *ctx, float u_v_cmd, float u_w_cmd,
     return w;
 }
 
-/* 7. The states after the step: TD, ESO and integral (the ISMC), the integral alone (PI)
- * or none (ideal); the integral held while its push would deepen a wheel's saturation. */
+/* 7. The states after the step, each channel's law's update (the ISMC's TD, ESO and
+ * integral; the PI's integral; nothing for ideal), the integral held while its push
+ * would deepen a wheel's saturation: v pushes both wheels alike, omega them apart. */
 static void state_updates(const wmr_ctx_t *ctx, float t, const outer_t *o, const wheels_t *w,
-                          const law_t *lv, const law_t *lw, const wmr_channel_state_t *st_v,
+                          const wmr_law_out_t *law_v, const wmr_law_out_t *law_w, const wmr_channel_state_t *st_v,
                           const wmr_channel_state_t *st_w, wmr_channel_state_t *new_v, wmr_channel_state_t *new_w)
 {
-    const wmr_config_t *cfg = &ctx->cfg;
-    float push_v = wmr_signf(lv->fal_e);
-    float push_w = wmr_signf(lw->fal_e);
+    const wmr_channel_t *cv = &ctx->ch[WMR_CH_V];
+    const wmr_channel_t *cw = &ctx->ch[WMR_CH_OMEGA];
+    wmr_law_time_t time;
+    float push_v = wmr_signf(law_v->fal_e);
+    float push_w = wmr_signf(law_w->fal_e);
     int hold_v = (push_v * w->satL > 0.0f) || (push_v * w->satR > 0.0f);
     int hold_w = (-push_w * w->satL > 0.0f) || (push_w * w->satR > 0.0f);
-    if (cfg->velocity_loop == (uint32_t)WMR_LOOP_DCL) {
-        /* one atan when both channels have the same eps (the paper's): the same bits */
-        float g_v = eso_gain(ctx, t, cfg->v.eps);
-        float g_w = wmr_to_bits(cfg->omega.eps) == wmr_to_bits(cfg->v.eps) ? g_v : eso_gain(ctx, t, cfg->omega.eps);
-        *new_v = channel_update(&cfg->v, &ctx->dv, cfg->Ts, st_v, lv, o->vK, g_v, w->u_v, hold_v);
-        *new_w = channel_update(&cfg->omega, &ctx->dw, cfg->Ts, st_w, lw, o->omegaK, g_w, w->u_w, hold_w);
-    } else {
-        /* PI: only the integral of e moves; ideal: nothing does (fal_e is 0) */
-        *new_v = *st_v;
-        *new_w = *st_w;
-        new_v->I = integrate(st_v->I, cfg->Ts, lv->fal_e, hold_v);
-        new_w->I = integrate(st_w->I, cfg->Ts, lw->fal_e, hold_w);
-    }
+    time.Ts = ctx->cfg.Ts;
+    time.t = t;
+    time.eso_gain_constant = ctx->cfg.eso_gain_constant;
+    time.g_known = 0;
+    time.g_eps_bits = 0u;
+    time.g = 0.0f;
+    *new_v = cv->law->update(cv, &time, st_v, law_v, o->vK, w->u_v, hold_v);
+    *new_w = cw->law->update(cw, &time, st_w, law_w, o->omegaK, w->u_w, hold_w);
 }
 
 /* The fields the step computed, before the fault check reads them (the reference at
  * t_k, the outer loop's, the wheels', and each channel's states used and law). */
 static void computed_outputs(const wmr_ctx_t *ctx, const outer_t *o, const wheels_t *w,
                              const wmr_channel_state_t *st_v, const wmr_channel_state_t *st_w,
-                             const law_t *lv, const law_t *lw, wmr_output_t *out)
+                             const wmr_law_out_t *law_v, const wmr_law_out_t *law_w, wmr_output_t *out)
 {
     out->xr = ctx->xr; out->yr = ctx->yr; out->thetar = ctx->thetar;
     out->xe = o->xe; out->ye = o->ye; out->thetae = o->thetae;
     out->ex = o->ex; out->ey = o->ey; out->vK = o->vK; out->omegaK = o->omegaK;
     out->tauL = w->tauL; out->tauR = w->tauR; out->dutyL = w->dutyL; out->dutyR = w->dutyR;
-    channel_out(&out->v, st_v, lv, w->u_v);
-    channel_out(&out->w, st_w, lw, w->u_w);
+    channel_out(&out->v, st_v, law_v, w->u_v);
+    channel_out(&out->w, st_w, law_w, w->u_w);
 }
 
 /* 8. The step's fault, by priority: bad input, then a stale sensor (encoder, IMU, UWB,
  * magnetometer), then a value not finite, then a divergence; none outside RUN. */
 static int32_t step_fault(const wmr_ctx_t *ctx, int active, int bad_input, const wmr_stale_t *stale,
-                          const wmr_output_t *out, const outer_t *o, const law_t *lv, const law_t *lw,
-                          const wmr_channel_state_t *new_v, const wmr_channel_state_t *new_w)
+                          const wmr_output_t *out, const outer_t *o, const wmr_law_out_t *law_v,
+                          const wmr_law_out_t *law_w, const wmr_channel_state_t *new_v,
+                          const wmr_channel_state_t *new_w)
 {
     const wmr_config_t *cfg = &ctx->cfg;
     int finite = output_probe(out) + state_probe(new_v) + state_probe(new_w) == 0.0f;
-    int diverged = (o->xe * o->xe + o->ye * o->ye > ctx->max_pos_sq) || (wmr_absf(lv->e) > cfg->max_v_error)
-                   || (wmr_absf(lw->e) > cfg->max_omega_error);
+    int diverged = (o->xe * o->xe + o->ye * o->ye > ctx->max_pos_sq) || (wmr_absf(law_v->e) > cfg->max_v_error)
+                   || (wmr_absf(law_w->e) > cfg->max_omega_error);
     int32_t fault_now = !finite ? WMR_FAULT_NONFINITE : (diverged ? WMR_FAULT_DIVERGENCE : WMR_FAULT_NONE);
     if (stale->mag) { fault_now = WMR_FAULT_STALE_MAG; }
     if (stale->uwb) { fault_now = WMR_FAULT_STALE_UWB; }
@@ -537,7 +429,9 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     const wmr_config_t *cfg = &ctx->cfg;
     int active = ctx->mode == WMR_MODE_RUN;
     int fresh = active && ctx->fresh;
-    wmr_channel_state_t held_v = ctx->sv, held_w = ctx->sw, st_v, st_w, new_v, new_w;
+    wmr_channel_t *cv = &ctx->ch[WMR_CH_V];
+    wmr_channel_t *cw = &ctx->ch[WMR_CH_OMEGA];
+    wmr_channel_state_t held_v = cv->st, held_w = cw->st, st_v, st_w, new_v, new_w;
     wmr_stale_t stale = {0, 0, 0, 0};
     wmr_measured_t m;
     wmr_status_t status;
@@ -546,7 +440,7 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     int32_t fault_now;
     float theta_m, t, vr, wr;
     outer_t o;
-    law_t lv, lw;
+    wmr_law_out_t law_v, law_w;
     wheels_t w;
 
     if (fresh) {
@@ -568,20 +462,21 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
         o.vK = vr;
         o.omegaK = wr;
     }
-    states_used(ctx, fresh, &o, &m, &st_v, &st_w);
+    st_v = state_used(cv, fresh, o.vK, m.v);
+    st_w = state_used(cw, fresh, o.omegaK, m.omega);
     /* 5. channel laws; 6. the wheels' inputs; 7. state updates */
-    lv = velocity_law(ctx, &cfg->v, &ctx->dv, &st_v, o.vK, m.v);
-    lw = velocity_law(ctx, &cfg->omega, &ctx->dw, &st_w, o.omegaK, m.omega);
-    w = wheel_inputs(ctx, lv.u_cmd, lw.u_cmd, m.v, m.omega);
-    state_updates(ctx, t, &o, &w, &lv, &lw, &st_v, &st_w, &new_v, &new_w);
-    computed_outputs(ctx, &o, &w, &st_v, &st_w, &lv, &lw, out);
+    law_v = cv->law->law(cv, &st_v, o.vK, m.v);
+    law_w = cw->law->law(cw, &st_w, o.omegaK, m.omega);
+    w = wheel_inputs(ctx, law_v.u_cmd, law_w.u_cmd, m.v, m.omega);
+    state_updates(ctx, t, &o, &w, &law_v, &law_w, &st_v, &st_w, &new_v, &new_w);
+    computed_outputs(ctx, &o, &w, &st_v, &st_w, &law_v, &law_w, out);
     /* 8. faults */
-    fault_now = step_fault(ctx, active, bad_input, &stale, out, &o, &lv, &lw, &new_v, &new_w);
+    fault_now = step_fault(ctx, active, bad_input, &stale, out, &o, &law_v, &law_w, &new_v, &new_w);
     commit = active && fault_now == WMR_FAULT_NONE;
     /* commit: new states where the step succeeded, else the states held before it */
     if (commit) {
-        ctx->sv = new_v;
-        ctx->sw = new_w;
+        cv->st = new_v;
+        cw->st = new_w;
         ref_advance(ctx, vr, wr);
     }
     if (active) {

@@ -30,6 +30,10 @@ extern "C" {
 #define WMR_VERSION 1
 #endif
 
+/* WMR_EXTRA_LAW: the name of one more velocity law (a wmr_velocity_law_t, wmr_laws.h,
+ * in a source compiled with the core), taken at velocity_loop = WMR_LOOP_SHIPPED: a law
+ * tried before it joins the table (tests/test_velocity_laws.py). The firmware has none. */
+
 /* ---- status, modes, faults ------------------------------------------------------ */
 
 typedef enum {
@@ -85,12 +89,22 @@ typedef struct {
     float phi;      /* ISMC switching term: 0 k3 sign(s) (the paper), > 0 k3 sat(s / phi) */
 } wmr_gains_t;
 
-/* Which velocity loops run inside the outer loop (design §10's controllers). */
+/* Which velocity law runs in each channel inside the outer loop (design §10's
+ * controllers): the index of its entry in the table of laws (wmr_laws.c). */
 typedef enum {
     WMR_LOOP_DCL = 0,      /* TD + ESO + ISMC per channel: the paper */
     WMR_LOOP_PI = 1,       /* PI per channel with conditional integration: the classic fallback */
-    WMR_LOOP_IDEAL = 2     /* none: torques 0, vK and omegaK are the output (velocity-driven drives) */
+    WMR_LOOP_IDEAL = 2,    /* none: torques 0, vK and omegaK are the output (velocity-driven drives) */
+    WMR_LOOP_SHIPPED = 3   /* how many laws the table has (a new one goes before this); an
+                            * extra law (WMR_EXTRA_LAW) takes this index */
 } wmr_velocity_loop_t;
+
+/* velocity_loop is below this (its rule, params.toml) */
+#ifdef WMR_EXTRA_LAW
+#define WMR_VELOCITY_LAW_COUNT ((uint32_t)WMR_LOOP_SHIPPED + 1u)
+#else
+#define WMR_VELOCITY_LAW_COUNT ((uint32_t)WMR_LOOP_SHIPPED)
+#endif
 
 /* How a torque command beyond tau_max is brought within it. */
 typedef enum {
@@ -286,18 +300,37 @@ typedef struct {
 
 /* ---- state -------------------------------------------------------------------------- */
 
+/* The states of one channel's velocity law (each law uses those it needs, the others
+ * stay 0): the TD's z1, z2, the ESO's yhat, dhat, the integral I. */
 typedef struct {
     float z1, z2, yhat, dhat, I;
 } wmr_channel_state_t;
 
-/* Constants derived once from the configuration, in float32. */
+/* Constants a law derives once from its gains, in float32. */
 typedef struct {
     float td_a;      /* 2 R^2, as (2 R) R */
     float td_b;      /* 2 R */
     float fal_den;   /* sigma^(1 - rho) */
 } wmr_channel_derived_t;
 
-/* The EKF's phases from its start (estimator ekf; golden/frontend.py has the rules). */
+typedef struct wmr_velocity_law wmr_velocity_law_t;   /* wmr_laws.h */
+
+/* One velocity channel, an instance as CMSIS-DSP keeps a filter's: its law, its gains
+ * (cfg.v or cfg.omega), the constants derived from them, the states the next step uses. */
+typedef struct {
+    const wmr_velocity_law_t *law;
+    wmr_gains_t g;
+    wmr_channel_derived_t d;
+    wmr_channel_state_t st;
+} wmr_channel_t;
+
+/* ch[] of wmr_ctx_t */
+typedef enum {
+    WMR_CH_V = 0,          /* linear velocity v: u = tauL + tauR */
+    WMR_CH_OMEGA = 1       /* angular velocity omega: u = tauR - tauL */
+} wmr_channel_index_t;
+
+/* The EKF's phases from its start (estimator ekf; docs/sensors.md, "The front-end step by step", has the rules). */
 typedef enum {
     WMR_EST_LOCATE = 0,         /* no position yet: the next fix that passes the checks gives it */
     WMR_EST_HEADING = 1,        /* position known, heading not: odometry against UWB displacement */
@@ -334,7 +367,7 @@ typedef struct {
 /* All state of one robot's controller; owned by the caller, filled by wmr_init. */
 typedef struct {
     wmr_config_t cfg;
-    wmr_channel_derived_t dv, dw;
+    wmr_channel_t ch[2];       /* WMR_CH_V, WMR_CH_OMEGA */
     float ky_ktheta;           /* ky * ktheta */
     float max_pos_sq;          /* max_position_error^2 */
     int unlimited;             /* tau_max is +inf */
@@ -351,7 +384,6 @@ typedef struct {
     uint32_t half_turn_bits;
     float half_turn_sin, half_turn_cos;
     int half_turn_known;
-    wmr_channel_state_t sv, sw;
     wmr_frontend_t fe;
 } wmr_ctx_t;
 
@@ -406,7 +438,7 @@ void wmr_force_fault(wmr_ctx_t *ctx, wmr_fault_t code);
  *     TD and ESO states stay 0; ideal: every state stays 0);
  *  8. faults (bad_input > stale_encoder > stale_imu > stale_uwb > stale_mag > nonfinite
  *     > divergence): FAULT latched, duty and torque 0 in this step, states not updated.
- * A raw frame first goes through the sensor front-end (golden/frontend.py documents its
+ * A raw frame first goes through the sensor front-end (docs/sensors.md documents its
  * order: encoders, gyro, prediction, magnetometer, UWB fix, staleness) whose pose
  * estimate and encoder velocities are the measured state; the final duties map to
  * compare values round(|d'| (arr + 1)), d' = deadband + (1 - deadband)|d| for d != 0.

@@ -1,4 +1,4 @@
-/* wmr_frontend: see wmr_frontend.h; golden/frontend.py documents the order of work. */
+/* wmr_frontend: see wmr_frontend.h; docs/sensors.md ("The front-end step by step") gives the order of work. */
 #include "wmr_frontend.h"
 
 #include "wmr_constants.h"

@@ -127,7 +127,7 @@ static wmr_param_t first_broken_controller(const wmr_config_t *c)
     /* one_of(eso_gain) */
     if (!(c->eso_gain_constant <= 1u)) { return WMR_P_ESO_GAIN; }
     /* one_of(velocity_loop) */
-    if (!(c->velocity_loop <= (uint32_t)WMR_LOOP_IDEAL)) { return WMR_P_VELOCITY_LOOP; }
+    if (!(c->velocity_loop < WMR_VELOCITY_LAW_COUNT)) { return WMR_P_VELOCITY_LOOP; }
     /* one_of(saturation) */
     if (!(c->saturation <= (uint32_t)WMR_SAT_DIRECTION)) { return WMR_P_SATURATION; }
     /* 0 <= emf_duty <= 1 */

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from .core import CoreController
+from .sil import CoreController
 from .golden.controller import Controller
 from .scenario import load_scenario
 from .harness.closed_loop import measure_exact, run

@@ -1,4 +1,4 @@
-"""Typed parameters of the controller and the plant, and the rules they must obey.
+"""Typed parameters of the controller, the rules they must obey and the limits they imply.
 
 Every value is in SI units (design §2). ``validate_controller`` applies the rules of
 design §6 and of the discrete step (§7) in the arithmetic of a numeric mode, so the
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import operator
-from dataclasses import dataclass, fields, replace
+from dataclasses import fields
 
 import numpy as np
 
@@ -24,11 +24,10 @@ from .params import (CHOICES, RANGES, REFERENCE_KEYS, ChannelGains, ControllerCo
                      ReferenceConfig, Safety, controller_rules, reference_rules)
 
 
-__all__ = ["CONTROLLERS", "DCL_BL_PHI", "EKF_HISTORY", "EKF_LIMITS", "ESTIMATORS", "GYRO_LSB_PER_DPS",
-           "REFERENCE_KEYS", "SAFETY_LIMITS", "SATURATIONS", "TIMEOUT_LIMITS", "VELOCITY_LOOPS", "ChannelGains",
-           "ConfigError", "ControllerConfig", "FrontEnd", "PlantParams", "Pwm", "ReferenceConfig", "Safety",
-           "broken_rules", "check_rules", "validate_controller", "validate_plant", "validate_reference",
-           "with_controller"]
+__all__ = ["EKF_HISTORY", "EKF_LIMITS", "ESTIMATORS", "GYRO_LSB_PER_DPS", "REFERENCE_KEYS", "SAFETY_LIMITS",
+           "SATURATIONS", "TIMEOUT_LIMITS", "VELOCITY_LOOPS", "ChannelGains", "ConfigError", "ControllerConfig",
+           "FrontEnd", "Pwm", "ReferenceConfig", "Safety", "broken_rules", "check_rules", "validate_controller",
+           "validate_reference"]
 
 
 class ConfigError(ValueError):
@@ -39,57 +38,8 @@ class ConfigError(ValueError):
 GYRO_LSB_PER_DPS = {250: 131.0, 500: 65.5, 1000: 32.8, 2000: 16.4}
 
 
-@dataclass(frozen=True)
-class PlantParams:
-    """Physical parameters of the robot (design §3)."""
-
-    m: float = 4.5       # kg
-    d: float = 0.2       # m, mass centre ahead of the wheel axle
-    r: float = 0.0635    # m, wheel radius
-    b: float = 0.166     # m, half the wheel track
-    J: float = 0.25      # kg m^2
-    caster_offset: float = 0.25  # m, the omni caster ahead of the axle (its rolling distance drives the rollers)
-
-    @property
-    def b0_v(self) -> float:
-        """Plant input gain of the v channel: 1/(m r)."""
-        return 1.0 / (self.m * self.r)
-
-    @property
-    def b0_omega(self) -> float:
-        """Plant input gain of the omega channel: b/((J - m d^2) r)."""
-        return self.b / ((self.J - self.m * self.d ** 2) * self.r)
-
-
 #: the velocity loops the controller offers (C: wmr_velocity_loop_t, in this order)
 VELOCITY_LOOPS = CHOICES["velocity_loop"]
-
-#: dcl-bl's boundary layers (v in m/s, omega in rad/s), chosen by tools/choose_phi.py
-#: (`make choose-phi`; README, "Controllers")
-DCL_BL_PHI = (0.3, 0.25)
-
-#: the controllers compared (design §10): name -> (velocity_loop, eso_gain, the ISMC's
-#: boundary layers (phi_v, phi_omega), None where the loop has no ISMC)
-CONTROLLERS = {
-    "dcl": ("dcl", "time-varying", (0.0, 0.0)),      # the paper: g(t) = (2/pi) atan(eps t), k3 sign(s)
-    "dcl-const-eso": ("dcl", "constant", (0.0, 0.0)),  # Remark 3's comparison: g = 1
-    "dcl-bl": ("dcl", "time-varying", DCL_BL_PHI),   # the paper's with k3 sat(s / phi): no chattering
-    "kin-pi": ("pi", "time-varying", None),          # same outer loop, PI velocity loops, no TD/ESO
-    "kin-only": ("ideal", "time-varying", None),     # the outer loop alone; the plant follows vK, omegaK
-}
-
-
-def with_controller(cfg: ControllerConfig, name: str) -> ControllerConfig:
-    """``cfg`` switched to one of the CONTROLLERS (gains unchanged but the boundary
-    layers, which are part of what names an ISMC variant)."""
-    if name not in CONTROLLERS:
-        raise ConfigError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
-    loop, gain, phi = CONTROLLERS[name]
-    cfg = replace(cfg, velocity_loop=loop, eso_gain=gain)
-    if phi is not None:
-        cfg = replace(cfg, v=replace(cfg.v, phi=phi[0]), omega=replace(cfg.omega, phi=phi[1]))
-    return cfg
-
 
 #: Upper bounds of the failsafes (design §9: no accepted configuration can switch one off):
 #: (largest value, why), from params.toml's rules
@@ -114,21 +64,6 @@ def validate_controller(cfg: ControllerConfig, dtype=np.float64) -> None:
     broken = [msg for _, msg in broken_rules(cfg, None, dtype)]
     if broken:
         raise ConfigError("invalid controller parameters:\n  " + "\n  ".join(broken))
-
-
-def validate_plant(p: PlantParams) -> None:
-    """Raise ConfigError listing every physically impossible plant parameter."""
-    broken = []
-    for f in fields(p):
-        val = getattr(p, f.name)
-        least, rule = (0.0, ">= 0") if f.name in ("d", "caster_offset") else (None, "> 0")
-        ok = math.isfinite(val) and (val >= 0.0 if least is not None else val > 0.0)
-        if not ok:
-            broken.append(f"plant.{f.name} = {val!r} violates {f.name} {rule} and finite")
-    if not broken and p.J - p.m * p.d ** 2 <= 0:
-        broken.append(f"plant.J = {p.J!r} violates J - m d^2 > 0 (= {p.J - p.m * p.d ** 2:g})")
-    if broken:
-        raise ConfigError("invalid plant parameters:\n  " + "\n  ".join(broken))
 
 
 def broken_rules(cfg: ControllerConfig, ref: ReferenceConfig | None = None, dtype=np.float64) -> list[tuple[str, str]]:

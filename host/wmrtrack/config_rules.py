@@ -1,6 +1,6 @@
 """The configuration rules params.toml names but its language cannot say, each the
-Python twin of firmware/core/wmr_rules.c's wmr_rule_<name>. ``c`` is the dtype the
-rules are evaluated in (float32: the C core's arithmetic); each returns whether the rule
+Python twin of firmware/core/wmr_rules.c's wmr_rule_<name>. ``dtype`` is the type
+the rules are evaluated in (float32: the C core's arithmetic); each returns whether the rule
 holds. Unlike the C core, which stops at the first broken rule, config.py lists every
 broken one, so each guards against what earlier rules already refused."""
 
@@ -14,39 +14,39 @@ from .numerics import numerics, whole_steps
 EKF_HISTORY = 32
 
 
-def _num(c):
-    return numerics("f32" if c == np.float32 else "f64")
+def _num(dtype):
+    return numerics("f32" if dtype == np.float32 else "f64")
 
 
-def _positive(c, x) -> bool:
-    return bool(c(x) > c(0)) and bool(np.isfinite(c(x)))
+def _positive(dtype, x) -> bool:
+    return bool(dtype(x) > dtype(0)) and bool(np.isfinite(dtype(x)))
 
 
-def boundary_layer(cfg, c, ch: str) -> bool:
+def boundary_layer(cfg, dtype, ch: str) -> bool:
     """(k2 + k1 / sigma^(1 - rho) + k3 / phi) Ts < 2: in the layer the error feeds back
     through k2 s, k1 fal(e) (slope 1/sigma^(1-rho) inside |e| <= sigma) and k3 s / phi,
     and forward Euler of de/dt = -G e is stable only for G Ts < 2."""
     g = getattr(cfg, ch)
-    if not (bool(c(0) < c(g.rho) < c(1)) and _positive(c, g.sigma)):
+    if not (bool(dtype(0) < dtype(g.rho) < dtype(1)) and _positive(dtype, g.sigma)):
         return True                     # refused by rho's or sigma's own rule
-    fal_den = _num(c).pow(np.array([c(g.sigma)], c), c(1) - c(g.rho))[0]
-    gt = (c(g.k2) + c(g.k1) / fal_den + c(g.k3) / c(g.phi)) * c(cfg.Ts)   # a tiny phi: inf, refused
-    return bool(gt < c(2))
+    fal_den = _num(dtype).pow(np.array([dtype(g.sigma)], dtype), dtype(1) - dtype(g.rho))[0]
+    gt = (dtype(g.k2) + dtype(g.k1) / fal_den + dtype(g.k3) / dtype(g.phi)) * dtype(cfg.Ts)   # a tiny phi: inf, refused
+    return bool(gt < dtype(2))
 
 
-def anchors_span(cfg, c) -> bool:
+def anchors_span(cfg, dtype) -> bool:
     """Three anchors within +-1000 m (the positions' range) whose doubled triangle area
     |det| is at least 0.01 m^2."""
     anchors = cfg.frontend.anchors
     if len(anchors) != 3:
         return False
-    a = [(c(x), c(y)) for x, y in anchors]
-    if not all(c(-1000) <= x <= c(1000) and c(-1000) <= y <= c(1000) for x, y in a):
+    a = [(dtype(x), dtype(y)) for x, y in anchors]
+    if not all(dtype(-1000) <= x <= dtype(1000) and dtype(-1000) <= y <= dtype(1000) for x, y in a):
         return False
     det = (a[1][0] - a[0][0]) * (a[2][1] - a[0][1]) - (a[1][1] - a[0][1]) * (a[2][0] - a[0][0])
-    return bool(np.abs(det) >= c(0.01))
+    return bool(np.abs(det) >= dtype(0.01))
 
 
-def ekf_history(cfg, c) -> bool:
+def ekf_history(cfg, dtype) -> bool:
     """The oldest fix accepted, uwb_max_age ago, within the EKF's EKF_HISTORY - 1 periods."""
-    return whole_steps(_num(c), c(cfg.frontend.uwb_max_age) / c(cfg.Ts)) <= EKF_HISTORY - 1
+    return whole_steps(_num(dtype), dtype(cfg.frontend.uwb_max_age) / dtype(cfg.Ts)) <= EKF_HISTORY - 1

@@ -598,24 +598,24 @@ class ControllerConfig:
     pwm: Pwm = field(default_factory=Pwm)
 
 
-def controller_rules(cfg, c):
+def controller_rules(cfg, dtype):
     """(parameter, value, holds, rule) of every controller rule, in the C core's order,
-    evaluated in dtype c."""
-    yield 'Ts', cfg.Ts, bool(c(0.0001) <= c(cfg.Ts) <= c(0.1)), \
+    evaluated in dtype (float32: the C core's arithmetic)."""
+    yield 'Ts', cfg.Ts, bool(dtype(0.0001) <= dtype(cfg.Ts) <= dtype(0.1)), \
         "1e-4 <= Ts <= 0.1 (s: long enough for a step, short enough that a 50 ms timeout still counts; a board's own period must also match (SET_PARAMS))"
-    yield 'kx', cfg.kx, bool(c(0.001) <= c(cfg.kx) <= c(100)), \
+    yield 'kx', cfg.kx, bool(dtype(0.001) <= dtype(cfg.kx) <= dtype(100)), \
         "0.001 <= kx <= 100 (1/s: positive for eq. 13's Lyapunov argument; at 100 a 0.2 m error already asks 20 m/s, the speed-error bound's limit; below 1e-3 it corrects nothing within a run)"
-    yield 'ky', cfg.ky, bool(c(0.001) <= c(cfg.ky) <= c(1000)), \
+    yield 'ky', cfg.ky, bool(dtype(0.001) <= dtype(cfg.ky) <= dtype(1000)), \
         "0.001 <= ky <= 1000 (1/m^2: positive for eq. 13's Lyapunov argument; at 1000 a 0.1 m lateral error at 0.4 m/s already asks 40 rad/s, near the turn-rate-error bound; below 1e-3 it corrects nothing within a run)"
-    yield 'ktheta', cfg.ktheta, bool(c(0.001) <= c(cfg.ktheta) <= c(1000)), \
+    yield 'ktheta', cfg.ktheta, bool(dtype(0.001) <= dtype(cfg.ktheta) <= dtype(1000)), \
         "0.001 <= ktheta <= 1000 (m^2/s: positive for eq. 13's Lyapunov argument; ky ktheta is the heading error's rate (1/s); the range of ky)"
-    yield 'tau_max', cfg.tau_max, (bool(c(0.001) <= c(cfg.tau_max) <= c(1000)) or (bool(c(cfg.tau_max) > c(1000)) and (not bool(np.isfinite(c(cfg.tau_max)))))), \
+    yield 'tau_max', cfg.tau_max, (bool(dtype(0.001) <= dtype(cfg.tau_max) <= dtype(1000)) or (bool(dtype(cfg.tau_max) > dtype(1000)) and (not bool(np.isfinite(dtype(cfg.tau_max)))))), \
         "0.001 <= tau_max <= 1000 or (tau_max > 1000 and not finite(tau_max)) (N m at full duty: from a pager motor's stall torque (1e-3) to a large hub motor's (the paper's robot: 3.348); inf: no saturation, the ideal torque of the paper's simulation. A duty is tau / tau_max: 1e-40 made every torque full duty)"
-    yield 'safety.max_position_error', cfg.safety.max_position_error, bool(c(0) < c(cfg.safety.max_position_error) <= c(100)), \
+    yield 'safety.max_position_error', cfg.safety.max_position_error, bool(dtype(0) < dtype(cfg.safety.max_position_error) <= dtype(100)), \
         '0 < safety.max_position_error <= 100 (beyond any area UWB anchors cover; no accepted configuration switches a failsafe off)'
-    yield 'safety.max_v_error', cfg.safety.max_v_error, bool(c(0) < c(cfg.safety.max_v_error) <= c(20)), \
+    yield 'safety.max_v_error', cfg.safety.max_v_error, bool(dtype(0) < dtype(cfg.safety.max_v_error) <= dtype(20)), \
         '0 < safety.max_v_error <= 20 (twice the fastest wheeled robot this controller is for)'
-    yield 'safety.max_omega_error', cfg.safety.max_omega_error, bool(c(0) < c(cfg.safety.max_omega_error) <= c(50)), \
+    yield 'safety.max_omega_error', cfg.safety.max_omega_error, bool(dtype(0) < dtype(cfg.safety.max_omega_error) <= dtype(50)), \
         '0 < safety.max_omega_error <= 50 (about 8 turns per second)'
     yield 'eso_gain', cfg.eso_gain, cfg.eso_gain in CHOICES['eso_gain'], \
         'eso_gain is one of time-varying, constant (time-varying (eq. 20) or constant (Remark 3))'
@@ -623,79 +623,79 @@ def controller_rules(cfg, c):
         'velocity_loop is one of dcl, pi, ideal (the loops the core has)'
     yield 'saturation', cfg.saturation, cfg.saturation in CHOICES['saturation'], \
         'saturation is one of wheel, direction (the limiters the core has)'
-    yield 'emf_duty', cfg.emf_duty, bool(c(0) <= c(cfg.emf_duty) <= c(1)), \
+    yield 'emf_duty', cfg.emf_duty, bool(dtype(0) <= dtype(cfg.emf_duty) <= dtype(1)), \
         '0 <= emf_duty <= 1 (duty per rad/s of wheel speed; 0: no back-EMF feedforward)'
-    yield 'v.R', cfg.v.R, bool(c(0.001) <= c(cfg.v.R) <= c(10000.0)), \
+    yield 'v.R', cfg.v.R, bool(dtype(0.001) <= dtype(cfg.v.R) <= dtype(10000.0)), \
         '0.001 <= v.R <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'v.alpha1', cfg.v.alpha1, bool(c(0.001) <= c(cfg.v.alpha1) <= c(10000.0)), \
+    yield 'v.alpha1', cfg.v.alpha1, bool(dtype(0.001) <= dtype(cfg.v.alpha1) <= dtype(10000.0)), \
         '0.001 <= v.alpha1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'v.alpha2', cfg.v.alpha2, bool(c(1e-06) <= c(cfg.v.alpha2) <= c(100000000.0)), \
+    yield 'v.alpha2', cfg.v.alpha2, bool(dtype(1e-06) <= dtype(cfg.v.alpha2) <= dtype(100000000.0)), \
         "1e-6 <= v.alpha2 <= 1e8 (1/s^2: the square of the rates' range (1e-3 to 1e4 1/s))"
-    yield 'v.eps', cfg.v.eps, bool(c(0.001) <= c(cfg.v.eps) <= c(10000.0)), \
+    yield 'v.eps', cfg.v.eps, bool(dtype(0.001) <= dtype(cfg.v.eps) <= dtype(10000.0)), \
         '0.001 <= v.eps <= 1e4 (1/s: g(t) = (2/pi) atan(eps t) rises over 1/eps seconds: from 17 minutes to the shortest period)'
-    yield 'v.b0', cfg.v.b0, bool(c(0.001) <= c(cfg.v.b0) <= c(100000.0)), \
+    yield 'v.b0', cfg.v.b0, bool(dtype(0.001) <= dtype(cfg.v.b0) <= dtype(100000.0)), \
         "0.001 <= v.b0 <= 1e5 (the plant's input gain, 1/(m r) for v and b/((J - m d^2) r) for omega: from a tonne on 1 m wheels (1e-3) to 100 g on 1 cm wheels (1e3 for v, about 5e4 for omega); the law divides by it, and 1e-40 made every command full duty)"
-    yield 'v.k1', cfg.v.k1, bool(c(0.001) <= c(cfg.v.k1) <= c(10000.0)), \
+    yield 'v.k1', cfg.v.k1, bool(dtype(0.001) <= dtype(cfg.v.k1) <= dtype(10000.0)), \
         '0.001 <= v.k1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'v.k2', cfg.v.k2, bool(c(0.001) <= c(cfg.v.k2) <= c(10000.0)), \
+    yield 'v.k2', cfg.v.k2, bool(dtype(0.001) <= dtype(cfg.v.k2) <= dtype(10000.0)), \
         '0.001 <= v.k2 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'v.k3', cfg.v.k3, bool(c(0.001) <= c(cfg.v.k3) <= c(10000.0)), \
+    yield 'v.k3', cfg.v.k3, bool(dtype(0.001) <= dtype(cfg.v.k3) <= dtype(10000.0)), \
         '0.001 <= v.k3 <= 1e4 (the switching gain, m/s^2 (rad/s^2 for omega): the largest disturbance it rejects; positive (Table 1), up to a thousand g)'
-    yield 'v.sigma', cfg.v.sigma, bool(c(1e-06) <= c(cfg.v.sigma) <= c(10)), \
+    yield 'v.sigma', cfg.v.sigma, bool(dtype(1e-06) <= dtype(cfg.v.sigma) <= dtype(10)), \
         "1e-6 <= v.sigma <= 10 (fal's linear zone (m/s, rad/s for omega): fal divides by sigma^(1 - rho), at most 1e6; beyond 10 the zone holds every error a run should see)"
-    yield 'v.rho', cfg.v.rho, bool(c(0.01) <= c(cfg.v.rho) <= c(0.99)), \
+    yield 'v.rho', cfg.v.rho, bool(dtype(0.01) <= dtype(cfg.v.rho) <= dtype(0.99)), \
         "0.01 <= v.rho <= 0.99 (fal's exponent, strictly between a sign (0) and linear (1); ADRC's are 0.25 to 0.75)"
-    yield 'v.alpha2', cfg.v.alpha2, bool(c(cfg.v.alpha2) > c(0.75) * c(cfg.v.alpha1) * c(cfg.v.alpha1)), \
-        f'v.alpha2 > 0.75 * v.alpha1 * v.alpha1 (0.75 * v.alpha1 * v.alpha1 = {float(c(0.75) * c(cfg.v.alpha1) * c(cfg.v.alpha1)):g}; Theorem 3)'
-    yield 'v.R', cfg.v.R, bool(c(cfg.v.R) * c(cfg.Ts) < c(1)), \
-        f'v.R * Ts < 1 (v.R * Ts = {float(c(cfg.v.R) * c(cfg.Ts)):g}; forward-Euler stability of the TD)'
-    yield 'v.alpha1', cfg.v.alpha1, bool(c(cfg.v.alpha1) * c(cfg.Ts) < c(2)), \
-        f"v.alpha1 * Ts < 2 (v.alpha1 * Ts = {float(c(cfg.v.alpha1) * c(cfg.Ts)):g}; forward-Euler stability of the ESO's linear term)"
-    yield 'v.kp', cfg.v.kp, bool(c(0.001) <= c(cfg.v.kp) <= c(10000.0)), \
+    yield 'v.alpha2', cfg.v.alpha2, bool(dtype(cfg.v.alpha2) > dtype(0.75) * dtype(cfg.v.alpha1) * dtype(cfg.v.alpha1)), \
+        f'v.alpha2 > 0.75 * v.alpha1 * v.alpha1 (0.75 * v.alpha1 * v.alpha1 = {float(dtype(0.75) * dtype(cfg.v.alpha1) * dtype(cfg.v.alpha1)):g}; Theorem 3)'
+    yield 'v.R', cfg.v.R, bool(dtype(cfg.v.R) * dtype(cfg.Ts) < dtype(1)), \
+        f'v.R * Ts < 1 (v.R * Ts = {float(dtype(cfg.v.R) * dtype(cfg.Ts)):g}; forward-Euler stability of the TD)'
+    yield 'v.alpha1', cfg.v.alpha1, bool(dtype(cfg.v.alpha1) * dtype(cfg.Ts) < dtype(2)), \
+        f"v.alpha1 * Ts < 2 (v.alpha1 * Ts = {float(dtype(cfg.v.alpha1) * dtype(cfg.Ts)):g}; forward-Euler stability of the ESO's linear term)"
+    yield 'v.kp', cfg.v.kp, bool(dtype(0.001) <= dtype(cfg.v.kp) <= dtype(10000.0)), \
         "0.001 <= v.kp <= 1e4 (the PI baseline's proportional gain; 1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)"
-    yield 'v.ki', cfg.v.ki, bool(c(0) <= c(cfg.v.ki) <= c(100000000.0)), \
+    yield 'v.ki', cfg.v.ki, bool(dtype(0) <= dtype(cfg.v.ki) <= dtype(100000000.0)), \
         "0 <= v.ki <= 1e8 (1/s^2: the PI baseline's integral gain, the square of the rates' top; 0: a P loop)"
-    yield 'v.phi', cfg.v.phi, bool(c(0) <= c(cfg.v.phi) <= c(100)), \
+    yield 'v.phi', cfg.v.phi, bool(dtype(0) <= dtype(cfg.v.phi) <= dtype(100)), \
         "0 <= v.phi <= 100 (the ISMC's boundary layer (m/s, rad/s for omega); 0: the paper's k3 sign(s); at 100 it already holds every error the divergence bounds accept (20 m/s, 50 rad/s))"
-    yield 'v.phi', cfg.v.phi, (not bool(c(cfg.v.phi) > c(0))) or _custom.boundary_layer(cfg, c, 'v'), \
+    yield 'v.phi', cfg.v.phi, (not bool(dtype(cfg.v.phi) > dtype(0))) or _custom.boundary_layer(cfg, dtype, 'v'), \
         'boundary_layer() when v.phi > 0 ((k2 + k1/sigma^(1-rho) + k3/phi)*Ts < 2: in the layer the error feeds back through k2 s, k1 fal(e) and k3 s/phi, and forward Euler of de/dt = -G e is stable only for G Ts < 2)'
-    yield 'omega.R', cfg.omega.R, bool(c(0.001) <= c(cfg.omega.R) <= c(10000.0)), \
+    yield 'omega.R', cfg.omega.R, bool(dtype(0.001) <= dtype(cfg.omega.R) <= dtype(10000.0)), \
         '0.001 <= omega.R <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'omega.alpha1', cfg.omega.alpha1, bool(c(0.001) <= c(cfg.omega.alpha1) <= c(10000.0)), \
+    yield 'omega.alpha1', cfg.omega.alpha1, bool(dtype(0.001) <= dtype(cfg.omega.alpha1) <= dtype(10000.0)), \
         '0.001 <= omega.alpha1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'omega.alpha2', cfg.omega.alpha2, bool(c(1e-06) <= c(cfg.omega.alpha2) <= c(100000000.0)), \
+    yield 'omega.alpha2', cfg.omega.alpha2, bool(dtype(1e-06) <= dtype(cfg.omega.alpha2) <= dtype(100000000.0)), \
         "1e-6 <= omega.alpha2 <= 1e8 (1/s^2: the square of the rates' range (1e-3 to 1e4 1/s))"
-    yield 'omega.eps', cfg.omega.eps, bool(c(0.001) <= c(cfg.omega.eps) <= c(10000.0)), \
+    yield 'omega.eps', cfg.omega.eps, bool(dtype(0.001) <= dtype(cfg.omega.eps) <= dtype(10000.0)), \
         '0.001 <= omega.eps <= 1e4 (1/s: g(t) = (2/pi) atan(eps t) rises over 1/eps seconds: from 17 minutes to the shortest period)'
-    yield 'omega.b0', cfg.omega.b0, bool(c(0.001) <= c(cfg.omega.b0) <= c(100000.0)), \
+    yield 'omega.b0', cfg.omega.b0, bool(dtype(0.001) <= dtype(cfg.omega.b0) <= dtype(100000.0)), \
         "0.001 <= omega.b0 <= 1e5 (the plant's input gain, 1/(m r) for v and b/((J - m d^2) r) for omega: from a tonne on 1 m wheels (1e-3) to 100 g on 1 cm wheels (1e3 for v, about 5e4 for omega); the law divides by it, and 1e-40 made every command full duty)"
-    yield 'omega.k1', cfg.omega.k1, bool(c(0.001) <= c(cfg.omega.k1) <= c(10000.0)), \
+    yield 'omega.k1', cfg.omega.k1, bool(dtype(0.001) <= dtype(cfg.omega.k1) <= dtype(10000.0)), \
         '0.001 <= omega.k1 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'omega.k2', cfg.omega.k2, bool(c(0.001) <= c(cfg.omega.k2) <= c(10000.0)), \
+    yield 'omega.k2', cfg.omega.k2, bool(dtype(0.001) <= dtype(cfg.omega.k2) <= dtype(10000.0)), \
         '0.001 <= omega.k2 <= 1e4 (1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)'
-    yield 'omega.k3', cfg.omega.k3, bool(c(0.001) <= c(cfg.omega.k3) <= c(10000.0)), \
+    yield 'omega.k3', cfg.omega.k3, bool(dtype(0.001) <= dtype(cfg.omega.k3) <= dtype(10000.0)), \
         '0.001 <= omega.k3 <= 1e4 (the switching gain, m/s^2 (rad/s^2 for omega): the largest disturbance it rejects; positive (Table 1), up to a thousand g)'
-    yield 'omega.sigma', cfg.omega.sigma, bool(c(1e-06) <= c(cfg.omega.sigma) <= c(10)), \
+    yield 'omega.sigma', cfg.omega.sigma, bool(dtype(1e-06) <= dtype(cfg.omega.sigma) <= dtype(10)), \
         "1e-6 <= omega.sigma <= 10 (fal's linear zone (m/s, rad/s for omega): fal divides by sigma^(1 - rho), at most 1e6; beyond 10 the zone holds every error a run should see)"
-    yield 'omega.rho', cfg.omega.rho, bool(c(0.01) <= c(cfg.omega.rho) <= c(0.99)), \
+    yield 'omega.rho', cfg.omega.rho, bool(dtype(0.01) <= dtype(cfg.omega.rho) <= dtype(0.99)), \
         "0.01 <= omega.rho <= 0.99 (fal's exponent, strictly between a sign (0) and linear (1); ADRC's are 0.25 to 0.75)"
-    yield 'omega.alpha2', cfg.omega.alpha2, bool(c(cfg.omega.alpha2) > c(0.75) * c(cfg.omega.alpha1) * c(cfg.omega.alpha1)), \
-        f'omega.alpha2 > 0.75 * omega.alpha1 * omega.alpha1 (0.75 * omega.alpha1 * omega.alpha1 = {float(c(0.75) * c(cfg.omega.alpha1) * c(cfg.omega.alpha1)):g}; Theorem 3)'
-    yield 'omega.R', cfg.omega.R, bool(c(cfg.omega.R) * c(cfg.Ts) < c(1)), \
-        f'omega.R * Ts < 1 (omega.R * Ts = {float(c(cfg.omega.R) * c(cfg.Ts)):g}; forward-Euler stability of the TD)'
-    yield 'omega.alpha1', cfg.omega.alpha1, bool(c(cfg.omega.alpha1) * c(cfg.Ts) < c(2)), \
-        f"omega.alpha1 * Ts < 2 (omega.alpha1 * Ts = {float(c(cfg.omega.alpha1) * c(cfg.Ts)):g}; forward-Euler stability of the ESO's linear term)"
-    yield 'omega.kp', cfg.omega.kp, bool(c(0.001) <= c(cfg.omega.kp) <= c(10000.0)), \
+    yield 'omega.alpha2', cfg.omega.alpha2, bool(dtype(cfg.omega.alpha2) > dtype(0.75) * dtype(cfg.omega.alpha1) * dtype(cfg.omega.alpha1)), \
+        f'omega.alpha2 > 0.75 * omega.alpha1 * omega.alpha1 (0.75 * omega.alpha1 * omega.alpha1 = {float(dtype(0.75) * dtype(cfg.omega.alpha1) * dtype(cfg.omega.alpha1)):g}; Theorem 3)'
+    yield 'omega.R', cfg.omega.R, bool(dtype(cfg.omega.R) * dtype(cfg.Ts) < dtype(1)), \
+        f'omega.R * Ts < 1 (omega.R * Ts = {float(dtype(cfg.omega.R) * dtype(cfg.Ts)):g}; forward-Euler stability of the TD)'
+    yield 'omega.alpha1', cfg.omega.alpha1, bool(dtype(cfg.omega.alpha1) * dtype(cfg.Ts) < dtype(2)), \
+        f"omega.alpha1 * Ts < 2 (omega.alpha1 * Ts = {float(dtype(cfg.omega.alpha1) * dtype(cfg.Ts)):g}; forward-Euler stability of the ESO's linear term)"
+    yield 'omega.kp', cfg.omega.kp, bool(dtype(0.001) <= dtype(cfg.omega.kp) <= dtype(10000.0)), \
         "0.001 <= omega.kp <= 1e4 (the PI baseline's proportional gain; 1/s: positive (Table 1); 1e4 is 1/Ts at the shortest period accepted (1e-4 s), the fastest pole a sampled loop can place; below 1e-3 the term takes 17 minutes to act, longer than a run)"
-    yield 'omega.ki', cfg.omega.ki, bool(c(0) <= c(cfg.omega.ki) <= c(100000000.0)), \
+    yield 'omega.ki', cfg.omega.ki, bool(dtype(0) <= dtype(cfg.omega.ki) <= dtype(100000000.0)), \
         "0 <= omega.ki <= 1e8 (1/s^2: the PI baseline's integral gain, the square of the rates' top; 0: a P loop)"
-    yield 'omega.phi', cfg.omega.phi, bool(c(0) <= c(cfg.omega.phi) <= c(100)), \
+    yield 'omega.phi', cfg.omega.phi, bool(dtype(0) <= dtype(cfg.omega.phi) <= dtype(100)), \
         "0 <= omega.phi <= 100 (the ISMC's boundary layer (m/s, rad/s for omega); 0: the paper's k3 sign(s); at 100 it already holds every error the divergence bounds accept (20 m/s, 50 rad/s))"
-    yield 'omega.phi', cfg.omega.phi, (not bool(c(cfg.omega.phi) > c(0))) or _custom.boundary_layer(cfg, c, 'omega'), \
+    yield 'omega.phi', cfg.omega.phi, (not bool(dtype(cfg.omega.phi) > dtype(0))) or _custom.boundary_layer(cfg, dtype, 'omega'), \
         'boundary_layer() when omega.phi > 0 ((k2 + k1/sigma^(1-rho) + k3/phi)*Ts < 2: in the layer the error feeds back through k2 s, k1 fal(e) and k3 s/phi, and forward Euler of de/dt = -G e is stable only for G Ts < 2)'
-    yield 'frontend.wheel_radius', cfg.frontend.wheel_radius, bool(c(0.005) <= c(cfg.frontend.wheel_radius) <= c(1)), \
+    yield 'frontend.wheel_radius', cfg.frontend.wheel_radius, bool(dtype(0.005) <= dtype(cfg.frontend.wheel_radius) <= dtype(1)), \
         '0.005 <= frontend.wheel_radius <= 1 (m: from a 1 cm wheel to a 2 m one; odometry scales by it)'
-    yield 'frontend.half_track', cfg.frontend.half_track, bool(c(0.01) <= c(cfg.frontend.half_track) <= c(2)), \
+    yield 'frontend.half_track', cfg.frontend.half_track, bool(dtype(0.01) <= dtype(cfg.frontend.half_track) <= dtype(2)), \
         '0.01 <= frontend.half_track <= 2 (m: from a 2 cm track to a 4 m one; odometry divides by it)'
     yield 'frontend.cpr', cfg.frontend.cpr, (isinstance(cfg.frontend.cpr, int) and bool(1 <= cfg.frontend.cpr <= 65535)), \
         'integer(frontend.cpr) and 1 <= frontend.cpr <= 65535 (a u16 on the wire)'
@@ -703,31 +703,31 @@ def controller_rules(cfg, c):
         'frontend.enc_sign_L in {-1, 1} (a direction)'
     yield 'frontend.enc_sign_R', cfg.frontend.enc_sign_R, cfg.frontend.enc_sign_R in (-1, 1), \
         'frontend.enc_sign_R in {-1, 1} (a direction)'
-    yield 'frontend.enc_timeout', cfg.frontend.enc_timeout, bool(c(0) < c(cfg.frontend.enc_timeout) <= c(1)), \
+    yield 'frontend.enc_timeout', cfg.frontend.enc_timeout, bool(dtype(0) < dtype(cfg.frontend.enc_timeout) <= dtype(1)), \
         '0 < frontend.enc_timeout <= 1 (s: a robot at 1 m/s may drive at most 1 m on stale wheel speeds)'
-    yield 'frontend.imu_timeout', cfg.frontend.imu_timeout, bool(c(0) < c(cfg.frontend.imu_timeout) <= c(1)), \
+    yield 'frontend.imu_timeout', cfg.frontend.imu_timeout, bool(dtype(0) < dtype(cfg.frontend.imu_timeout) <= dtype(1)), \
         '0 < frontend.imu_timeout <= 1 (s: the heading integrates the gyro, a second of dead reckoning at most)'
-    yield 'frontend.mag_timeout', cfg.frontend.mag_timeout, bool(c(0) < c(cfg.frontend.mag_timeout) <= c(5)), \
+    yield 'frontend.mag_timeout', cfg.frontend.mag_timeout, bool(dtype(0) < dtype(cfg.frontend.mag_timeout) <= dtype(5)), \
         '0 < frontend.mag_timeout <= 5 (s: the heading correction is slow; five seconds without it)'
-    yield 'frontend.uwb_timeout', cfg.frontend.uwb_timeout, bool(c(0) < c(cfg.frontend.uwb_timeout) <= c(5)), \
+    yield 'frontend.uwb_timeout', cfg.frontend.uwb_timeout, bool(dtype(0) < dtype(cfg.frontend.uwb_timeout) <= dtype(5)), \
         '0 < frontend.uwb_timeout <= 5 (s: five seconds of position without a fix)'
-    yield 'frontend.uwb_max_age', cfg.frontend.uwb_max_age, bool(c(0) < c(cfg.frontend.uwb_max_age) <= c(5)), \
+    yield 'frontend.uwb_max_age', cfg.frontend.uwb_max_age, bool(dtype(0) < dtype(cfg.frontend.uwb_max_age) <= dtype(5)), \
         '0 < frontend.uwb_max_age <= 5 (s: a fix older than five seconds is no position)'
     yield 'frontend.gyro_full_scale', cfg.frontend.gyro_full_scale, cfg.frontend.gyro_full_scale in (250, 500, 1000, 2000), \
         "frontend.gyro_full_scale in {250, 500, 1000, 2000} (deg/s, the MPU-9150's ranges)"
     yield 'frontend.gyro_calib_samples', cfg.frontend.gyro_calib_samples, (isinstance(cfg.frontend.gyro_calib_samples, int) and bool(1 <= cfg.frontend.gyro_calib_samples <= 4096)), \
         'integer(frontend.gyro_calib_samples) and 1 <= frontend.gyro_calib_samples <= 4096 (a u16 on the wire; 4096 samples are seconds of standstill)'
-    yield 'frontend.mag_gain', cfg.frontend.mag_gain, bool(c(0) <= c(cfg.frontend.mag_gain) <= c(1)), \
+    yield 'frontend.mag_gain', cfg.frontend.mag_gain, bool(dtype(0) <= dtype(cfg.frontend.mag_gain) <= dtype(1)), \
         '0 <= frontend.mag_gain <= 1 (a complementary gain; 0: off)'
-    yield 'frontend.mag_north', cfg.frontend.mag_north, bool(c(-6.2832) <= c(cfg.frontend.mag_north) <= c(6.2832)), \
+    yield 'frontend.mag_north', cfg.frontend.mag_north, bool(dtype(-6.2832) <= dtype(cfg.frontend.mag_north) <= dtype(6.2832)), \
         '-6.2832 <= frontend.mag_north <= 6.2832 (rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off))'
-    yield 'frontend.anchors', cfg.frontend.anchors, _custom.anchors_span(cfg, c), \
+    yield 'frontend.anchors', cfg.frontend.anchors, _custom.anchors_span(cfg, dtype), \
         "anchors_span() (three anchors within +-1000 m (the positions' range), not collinear (|det| >= 0.01 m^2): trilateration needs a triangle)"
-    yield 'frontend.uwb_margin', cfg.frontend.uwb_margin, bool(c(0.001) <= c(cfg.frontend.uwb_margin) <= c(100)), \
+    yield 'frontend.uwb_margin', cfg.frontend.uwb_margin, bool(dtype(0.001) <= dtype(cfg.frontend.uwb_margin) <= dtype(100)), \
         "0.001 <= frontend.uwb_margin <= 100 (m: the range checks' slack, from a millimetre (below any UWB's resolution) to the largest area the position bound allows)"
-    yield 'frontend.uwb_consistency', cfg.frontend.uwb_consistency, bool(c(0.001) <= c(cfg.frontend.uwb_consistency) <= c(100)), \
+    yield 'frontend.uwb_consistency', cfg.frontend.uwb_consistency, bool(dtype(0.001) <= dtype(cfg.frontend.uwb_consistency) <= dtype(100)), \
         '0.001 <= frontend.uwb_consistency <= 100 (m: a residual bound, from a millimetre to the largest area the position bound allows)'
-    yield 'frontend.uwb_gain', cfg.frontend.uwb_gain, bool(c(0) < c(cfg.frontend.uwb_gain) <= c(1)), \
+    yield 'frontend.uwb_gain', cfg.frontend.uwb_gain, bool(dtype(0) < dtype(cfg.frontend.uwb_gain) <= dtype(1)), \
         '0 < frontend.uwb_gain <= 1 (a complementary gain; 1: raw UWB (the paper))'
     yield 'frontend.estimator', cfg.frontend.estimator, cfg.frontend.estimator in CHOICES['frontend.estimator'], \
         'frontend.estimator is one of complementary, ekf (the estimators the core has)'
@@ -735,70 +735,70 @@ def controller_rules(cfg, c):
         'boolean(frontend.odometry) (a bool is 0 or 1: a board stores and echoes what it accepts, and 255 is neither)'
     yield 'frontend.odometry', cfg.frontend.odometry, (not bool(cfg.frontend.estimator == 'ekf')) or bool(cfg.frontend.odometry), \
         "frontend.odometry when frontend.estimator == 'ekf' (the EKF predicts with it)"
-    yield 'frontend.ekf_uwb_sd', cfg.frontend.ekf_uwb_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_uwb_sd) <= c(100)), \
+    yield 'frontend.ekf_uwb_sd', cfg.frontend.ekf_uwb_sd, bool(dtype(1e-06) <= dtype(cfg.frontend.ekf_uwb_sd) <= dtype(100)), \
         '1e-6 <= frontend.ekf_uwb_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
-    yield 'frontend.ekf_speed_sd', cfg.frontend.ekf_speed_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_speed_sd) <= c(100)), \
+    yield 'frontend.ekf_speed_sd', cfg.frontend.ekf_speed_sd, bool(dtype(1e-06) <= dtype(cfg.frontend.ekf_speed_sd) <= dtype(100)), \
         '1e-6 <= frontend.ekf_speed_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
-    yield 'frontend.ekf_gyro_sd', cfg.frontend.ekf_gyro_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_gyro_sd) <= c(100)), \
+    yield 'frontend.ekf_gyro_sd', cfg.frontend.ekf_gyro_sd, bool(dtype(1e-06) <= dtype(cfg.frontend.ekf_gyro_sd) <= dtype(100)), \
         '1e-6 <= frontend.ekf_gyro_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
-    yield 'frontend.ekf_bias_walk', cfg.frontend.ekf_bias_walk, bool(c(1e-06) <= c(cfg.frontend.ekf_bias_walk) <= c(100)), \
+    yield 'frontend.ekf_bias_walk', cfg.frontend.ekf_bias_walk, bool(dtype(1e-06) <= dtype(cfg.frontend.ekf_bias_walk) <= dtype(100)), \
         '1e-6 <= frontend.ekf_bias_walk <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
-    yield 'frontend.ekf_gate', cfg.frontend.ekf_gate, bool(c(0.01) <= c(cfg.frontend.ekf_gate) <= c(1000000.0)), \
+    yield 'frontend.ekf_gate', cfg.frontend.ekf_gate, bool(dtype(0.01) <= dtype(cfg.frontend.ekf_gate) <= dtype(1000000.0)), \
         '0.01 <= frontend.ekf_gate <= 1e6 (a squared distance (two degrees of freedom): below 0.01 it refuses 99.5 % of good fixes; 1e6 accepts every fix a sensor could give)'
-    yield 'frontend.ekf_pos0_sd', cfg.frontend.ekf_pos0_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_pos0_sd) <= c(100)), \
+    yield 'frontend.ekf_pos0_sd', cfg.frontend.ekf_pos0_sd, bool(dtype(1e-06) <= dtype(cfg.frontend.ekf_pos0_sd) <= dtype(100)), \
         '1e-6 <= frontend.ekf_pos0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
-    yield 'frontend.ekf_theta0_sd', cfg.frontend.ekf_theta0_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_theta0_sd) <= c(100)), \
+    yield 'frontend.ekf_theta0_sd', cfg.frontend.ekf_theta0_sd, bool(dtype(1e-06) <= dtype(cfg.frontend.ekf_theta0_sd) <= dtype(100)), \
         '1e-6 <= frontend.ekf_theta0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
-    yield 'frontend.ekf_bias0_sd', cfg.frontend.ekf_bias0_sd, bool(c(1e-06) <= c(cfg.frontend.ekf_bias0_sd) <= c(100)), \
+    yield 'frontend.ekf_bias0_sd', cfg.frontend.ekf_bias0_sd, bool(dtype(1e-06) <= dtype(cfg.frontend.ekf_bias0_sd) <= dtype(100)), \
         '1e-6 <= frontend.ekf_bias0_sd <= 100 (far beyond any sensor it is for; its square stays well inside float32, from a normal 1e-12 at the bottom to 1e4 at the top)'
     yield 'frontend.ekf_start', cfg.frontend.ekf_start, cfg.frontend.ekf_start in CHOICES['frontend.ekf_start'], \
         'frontend.ekf_start is one of prior, uwb (the starts the EKF has)'
-    yield 'frontend.ekf_heading_baseline', cfg.frontend.ekf_heading_baseline, bool(c(0.01) <= c(cfg.frontend.ekf_heading_baseline) <= c(100)), \
+    yield 'frontend.ekf_heading_baseline', cfg.frontend.ekf_heading_baseline, bool(dtype(0.01) <= dtype(cfg.frontend.ekf_heading_baseline) <= dtype(100)), \
         "0.01 <= frontend.ekf_heading_baseline <= 100 (m: below a centimetre the UWB's noise is the whole displacement; 100 m is beyond any field the anchors cover)"
-    yield 'frontend.ekf_ready_theta_sd', cfg.frontend.ekf_ready_theta_sd, bool(c(0.0001) <= c(cfg.frontend.ekf_ready_theta_sd) <= c(3.1416)), \
+    yield 'frontend.ekf_ready_theta_sd', cfg.frontend.ekf_ready_theta_sd, bool(dtype(0.0001) <= dtype(cfg.frontend.ekf_ready_theta_sd) <= dtype(3.1416)), \
         '1e-4 <= frontend.ekf_ready_theta_sd <= 3.1416 (rad: from a tenth of a milliradian (a filter that would never converge) to half a turn (converged at once))'
-    yield 'frontend.ekf_mag_sd', cfg.frontend.ekf_mag_sd, bool(c(0.0001) <= c(cfg.frontend.ekf_mag_sd) <= c(3.1416)), \
+    yield 'frontend.ekf_mag_sd', cfg.frontend.ekf_mag_sd, bool(dtype(0.0001) <= dtype(cfg.frontend.ekf_mag_sd) <= dtype(3.1416)), \
         '1e-4 <= frontend.ekf_mag_sd <= 3.1416 (rad: from a tenth of a milliradian (no compass is better) to half a turn (no compass at all))'
     yield 'frontend.ekf_reinit_after', cfg.frontend.ekf_reinit_after, (isinstance(cfg.frontend.ekf_reinit_after, int) and bool(cfg.frontend.ekf_reinit_after <= 1000)), \
         'integer(frontend.ekf_reinit_after) and frontend.ekf_reinit_after <= 1000 (a u16 on the wire; 0 never starts again, 1000 fixes are minutes of refusals)'
-    yield 'frontend.uwb_max_age', cfg.frontend.uwb_max_age, (not bool(cfg.frontend.estimator == 'ekf')) or _custom.ekf_history(cfg, c), \
+    yield 'frontend.uwb_max_age', cfg.frontend.uwb_max_age, (not bool(cfg.frontend.estimator == 'ekf')) or _custom.ekf_history(cfg, dtype), \
         "ekf_history() when frontend.estimator == 'ekf' (uwb_max_age <= (WMR_EKF_HISTORY - 1) Ts: the EKF places a delayed fix in its history of displacements)"
-    yield 'frontend.x0', cfg.frontend.x0, bool(c(-1000) <= c(cfg.frontend.x0) <= c(1000)), \
+    yield 'frontend.x0', cfg.frontend.x0, bool(dtype(-1000) <= dtype(cfg.frontend.x0) <= dtype(1000)), \
         '-1000 <= frontend.x0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
-    yield 'frontend.y0', cfg.frontend.y0, bool(c(-1000) <= c(cfg.frontend.y0) <= c(1000)), \
+    yield 'frontend.y0', cfg.frontend.y0, bool(dtype(-1000) <= dtype(cfg.frontend.y0) <= dtype(1000)), \
         '-1000 <= frontend.y0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
-    yield 'frontend.theta0', cfg.frontend.theta0, bool(c(-6.2832) <= c(cfg.frontend.theta0) <= c(6.2832)), \
+    yield 'frontend.theta0', cfg.frontend.theta0, bool(dtype(-6.2832) <= dtype(cfg.frontend.theta0) <= dtype(6.2832)), \
         '-6.2832 <= frontend.theta0 <= 6.2832 (rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off))'
     yield 'pwm.arr', cfg.pwm.arr, (isinstance(cfg.pwm.arr, int) and bool(1 <= cfg.pwm.arr <= 65535)), \
         "integer(pwm.arr) and 1 <= pwm.arr <= 65535 (the timer's auto-reload register is 16 bits)"
-    yield 'pwm.deadband', cfg.pwm.deadband, bool(c(0) <= c(cfg.pwm.deadband) < c(1)), \
+    yield 'pwm.deadband', cfg.pwm.deadband, bool(dtype(0) <= dtype(cfg.pwm.deadband) < dtype(1)), \
         '0 <= pwm.deadband < 1 (a fraction of full scale)'
 
 
-def reference_rules(ref, c):
+def reference_rules(ref, dtype):
     """(parameter, value, holds, rule) of every reference rule, in the C core's order,
-    evaluated in dtype c."""
+    evaluated in dtype (float32: the C core's arithmetic)."""
     yield 'reference.kind', ref.kind, ref.kind in CHOICES['reference.kind'], \
         'reference.kind is one of circle, line, figure8, square (the references the core has)'
-    yield 'reference.x0', ref.x0, bool(c(-1000) <= c(ref.x0) <= c(1000)), \
+    yield 'reference.x0', ref.x0, bool(dtype(-1000) <= dtype(ref.x0) <= dtype(1000)), \
         '-1000 <= reference.x0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
-    yield 'reference.y0', ref.y0, bool(c(-1000) <= c(ref.y0) <= c(1000)), \
+    yield 'reference.y0', ref.y0, bool(dtype(-1000) <= dtype(ref.y0) <= dtype(1000)), \
         '-1000 <= reference.y0 <= 1000 (m: float32 still resolves a tenth of a millimetre at 1000 m (its ulp there is 6e-5 m); beyond the largest area the position bound allows (100 m) with room)'
-    yield 'reference.theta0', ref.theta0, bool(c(-6.2832) <= c(ref.theta0) <= c(6.2832)), \
+    yield 'reference.theta0', ref.theta0, bool(dtype(-6.2832) <= dtype(ref.theta0) <= dtype(6.2832)), \
         '-6.2832 <= reference.theta0 <= 6.2832 (rad: an angle within one turn either way; beyond it the wrap loses the turn (and at 3e38 no integer holds the turns to take off))'
-    yield 'reference.v', ref.v, bool(c(-10) <= c(ref.v) <= c(10)), \
+    yield 'reference.v', ref.v, bool(dtype(-10) <= dtype(ref.v) <= dtype(10)), \
         '-10 <= reference.v <= 10 (m/s: the fastest wheeled robot this controller is for, either way (the speed-error bound is twice it))'
-    yield 'reference.omega', ref.omega, bool(c(-25) <= c(ref.omega) <= c(25)), \
+    yield 'reference.omega', ref.omega, bool(dtype(-25) <= dtype(ref.omega) <= dtype(25)), \
         '-25 <= reference.omega <= 25 (rad/s: four turns a second either way, half the turn-rate-error bound)'
-    yield 'reference.omega0', ref.omega0, bool(c(-25) <= c(ref.omega0) <= c(25)), \
+    yield 'reference.omega0', ref.omega0, bool(dtype(-25) <= dtype(ref.omega0) <= dtype(25)), \
         '-25 <= reference.omega0 <= 25 (rad/s: four turns a second either way, half the turn-rate-error bound)'
-    yield 'reference.period', ref.period, bool(c(1) <= c(ref.period) <= c(86400)), \
+    yield 'reference.period', ref.period, bool(dtype(1) <= dtype(ref.period) <= dtype(86400)), \
         '1 <= reference.period <= 86400 (s: a figure-eight a robot can drive takes a second at least, and one longer than a day is no figure a run shows; with Ts <= 0.1 it keeps t / period below 2^31, whose integer part the phase takes (a period of 1e-30 overflowed it: undefined behaviour the application fuzzer found))'
-    yield 'reference.side', ref.side, bool(c(0.01) <= c(ref.side) <= c(1000)), \
+    yield 'reference.side', ref.side, bool(dtype(0.01) <= dtype(ref.side) <= dtype(1000)), \
         "0.01 <= reference.side <= 1000 (m: from a centimetre to the positions' range)"
-    yield 'reference.turn_rate', ref.turn_rate, bool(c(0.01) <= c(ref.turn_rate) <= c(25)), \
+    yield 'reference.turn_rate', ref.turn_rate, bool(dtype(0.01) <= dtype(ref.turn_rate) <= dtype(25)), \
         "0.01 <= reference.turn_rate <= 25 (rad/s: the corners' durations divide by it; up to the reference's turn rates)"
-    yield 'reference.v', ref.v, (not bool(ref.kind == 'square')) or bool(c(ref.v) > c(0)), \
+    yield 'reference.v', ref.v, (not bool(ref.kind == 'square')) or bool(dtype(ref.v) > dtype(0)), \
         "reference.v > 0 when reference.kind == 'square' (the sides' durations divide by it)"
 
 

@@ -19,8 +19,9 @@ from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
 from importlib import resources
 from pathlib import Path
 
-from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, FrontEnd, PlantParams, Pwm,
-                     ReferenceConfig, Safety, check_rules, validate_controller, validate_plant, validate_reference)
+from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, FrontEnd, Pwm, ReferenceConfig,
+                     Safety, check_rules, validate_controller, validate_reference)
+from .sim.plant import PlantParams, validate_plant
 from .sim.sensors import SensorSim, validate_sensor_sim
 from .sim.actuators import ACTUATORS
 from .sim.disturbances import DISTURBANCES

@@ -386,6 +386,8 @@ def c_expr(node, ch: str | None, t: str = "f") -> str | None:
             return f"c->{args[0][1].c} <= 1u"
         if name == "one_of":
             p = args[0][1]
+            if p.c_count:
+                return f"c->{p.c} < {p.c_count}"
             return f"c->{p.c} <= {_c_choice(p, p.choices[-1])}"
         return f"wmr_rule_{name}(c, &c->{ch})" if ch else f"wmr_rule_{name}(c)"
     raise ValueError(f"no C for {node!r}")

@@ -49,18 +49,18 @@ def _is_float(p) -> bool:
 
 
 def py_expr(node, ch: str | None, t: str = "f") -> str:
-    """Python of a rule expression over ``cfg`` (or ``ref``) in dtype ``c``: every float
-    converted to c before the arithmetic, in the order written, as the C core computes."""
+    """Python of a rule expression over ``cfg`` (or ``ref``) in ``dtype``: every float
+    converted to dtype before the arithmetic, in the order written, as the C core computes."""
     kind = node[0]
     if kind == "num":
-        return f"c({node[1]!r})" if t == "f" else repr(int(node[1]))
+        return f"dtype({node[1]!r})" if t == "f" else repr(int(node[1]))
     if kind == "str":
         return repr(node[1])
     if kind == "param":
         p = node[1]
         if p.type == "bool":
             return f"bool({_py_path(p)})"
-        return f"c({_py_path(p)})" if _is_float(p) else _py_path(p)
+        return f"dtype({_py_path(p)})" if _is_float(p) else _py_path(p)
     if kind == "bin":
         t = number_kind(node) or t
         return f"{py_expr(node[2], ch, t)} {node[1]} {py_expr(node[3], ch, t)}"
@@ -86,7 +86,7 @@ def py_expr(node, ch: str | None, t: str = "f") -> str:
         if name == "one_of":
             p = args[0][1]
             return f"{_py_path(p)} in CHOICES[{p.name!r}]"
-        return f"_custom.{name}(cfg, c, {ch!r})" if ch else f"_custom.{name}(cfg, c)"
+        return f"_custom.{name}(cfg, dtype, {ch!r})" if ch else f"_custom.{name}(cfg, dtype)"
     raise ValueError(f"no Python for {node!r}")
 
 
@@ -235,9 +235,9 @@ def render_params_py() -> str:
           "NOT_A_CHOICE = 255", "", ""]
     L += _dataclasses(params)
     for group, arg in (("controller", "cfg"), ("reference", "ref")):
-        L += [f"def {group}_rules({arg}, c):",
+        L += [f"def {group}_rules({arg}, dtype):",
               f'    """(parameter, value, holds, rule) of every {group} rule, in the C core\'s order,',
-              '    evaluated in dtype c."""']
+              '    evaluated in dtype (float32: the C core\'s arithmetic)."""']
         for r in (r for r in rules if r.param.group == group):
             holds = py_expr(r.holds, r.channel)
             if r.when is not None:

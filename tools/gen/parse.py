@@ -53,6 +53,7 @@ class Param:
     required: bool = False   # the Python dataclass has no default: a scenario names it
     py_default: object = None  # the Python dataclass's default where it is not `default`
     kinds: tuple = ()        # a reference speed: the kinds it applies to
+    c_count: str = ""        # an enum whose C values the core counts itself: one_of(x) is x < c_count
 
     @property
     def group(self) -> str:
@@ -133,7 +134,7 @@ def load_params() -> tuple[list[Param], list[Rule]]:
         assert not (row.get("required") and "py_default" in row), f"params.toml {name}: required or py_default"
         params.append(Param(pick(row["id"]), name, f"{ch}.{row['c']}" if ch else row["c"], typ, wire,
                             row["unit"], default, row["doc"], choices, c_values, bool(row.get("required")),
-                            py_default, tuple(row.get("kinds", ()))))
+                            py_default, tuple(row.get("kinds", ())), row.get("c_count", "")))
     ids = sorted(p.id for p in params)
     assert ids == list(range(1, len(params) + 1)), "params.toml: ids must be 1..N, each once"
     assert len({p.name for p in params}) == len(params), "params.toml: a name twice"

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import GYRO_LSB_PER_DPS
+from ..golden.inner import N_ROUND, U
 
 from .metrics import run_metrics
 from .runio import with_mode_names
@@ -103,13 +104,12 @@ def closed_loop_agreement(ref: dict[str, np.ndarray], other: dict[str, np.ndarra
 
 # ---- per step: MIL-f64 from the same inputs and state as SIL ---------------------------
 
-#: float32 unit roundoff: one rounding of a result of magnitude |a| errs by at most U |a|
-U = 2.0 ** -24
-#: roundings allowed per magnitude term. Each scale S below is a sum of the magnitudes
-#: of the terms one field's float32 computation adds up (every constant, product and sum
-#: rounds once, relative U); the longest chain a term passes through in one step has 8
-#: roundings, and the project's sin, cos, atan and wrap are within 4 ulp (test_numerics).
-N_ROUND = 16
+#: U, float32's unit roundoff: one rounding of a result of magnitude |a| errs by at most
+#: U |a|. N_ROUND, the roundings allowed per magnitude term: each scale below is a sum of
+#: the magnitudes of the terms one field's float32 computation adds up (every constant,
+#: product and sum rounds once, relative U); the longest chain a term passes through in
+#: one step has 8 roundings, and the project's sin, cos, atan and wrap are within 4 ulp
+#: (test_numerics). The velocity laws use the same two (golden/inner.py).
 #: angles compared on the circle: wrap(a - b) (thetae = +pi_f and -pi_f + 1 ulp agree)
 ANGLE_FIELDS = ("thetar", "thetae", "meas_theta", "thetar_state_after")
 #: fields that must agree exactly: integers, flags, and what copies an integer
@@ -118,36 +118,20 @@ EXACT_FIELDS = ("mode", "fault", "sensor_flags", "dirL", "dirR", "fe_calib_sum_a
                 "fe_age_imu_after", "fe_age_mag_after", "fe_age_uwb_after", "mode_after", "fault_after")
 
 
-def _gains(cfg):
-    out = {}
-    for ch, g in (("v", cfg.v), ("omega", cfg.omega)):
-        out[ch] = dict(R=g.R, alpha1=g.alpha1, alpha2=g.alpha2, b0=g.b0, k1=g.k1, k2=g.k2, k3=g.k3, kp=g.kp,
-                       ki=g.ki, sigma=g.sigma, rho=g.rho, L=1.0 / g.sigma ** (1.0 - g.rho), phi=g.phi)
-    return out
-
-
-def _law_magnitude(loop: str, k: dict, e: np.ndarray) -> tuple[np.ndarray, float]:
-    """(|fal(e)|, steepest slope) of what the integral adds up: fal(e) in the ISMC, e in
-    the PI loop. |fal(e)| = min(|e| / sigma^(1-rho), |e|^rho) covers both of fal's zones."""
-    if loop == "dcl":
-        return np.minimum(e * k["L"], e ** k["rho"]), k["L"]
-    return e, 1.0
-
-
 def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """(bounds, thresholds) of one step from MIL-f64's values ``out`` (outputs, states used)
     and ``after`` (states left), ``fresh`` where the step entered RUN (its states used
-    are then the initial ones, z1 = yK and yhat = y, computed in the step): ``bounds[f]`` is the largest |f64 - f32| float32 rounding
-    can make of field f in this step, ``thresholds[name]`` is True where a discontinuity's
+    are then the initial ones, z1 = yK and yhat = y, computed in the step):
+    ``bounds[f]`` is the largest |f64 - f32| float32 rounding can make of field f in
+    this step, ``thresholds[name]`` is True where a discontinuity's
     argument lies within its own rounding bound of the threshold (so f32 and f64 may take
     different sides, and the jump is added to the bounds of what follows it).
 
-    The propagation is first order: a term computed from inputs with error scale E
-    carries E times its slope (fal's steepest slope is 1/sigma^(1-rho), the outer loop's
+    The propagation is first order: a term computed from inputs with error scale s
+    carries s times its slope (fal's steepest slope is 1/sigma^(1-rho), the outer loop's
     cos, sin and 1/sqrt(1+ex^2+ey^2) have slopes <= 1)."""
-    cfg, ref = ctrl64.cfg, ctrl64.ref
+    cfg, ref, laws = ctrl64.cfg, ctrl64.ref, ctrl64.laws
     a = {f: np.abs(np.asarray(v, float)) for f, v in out.items()}
-    g = _gains(cfg)
     fe = cfg.frontend
     two_pi = 2.0 * np.pi
     # the largest reference velocities of the generator (square: as adjusted to whole steps)
@@ -155,15 +139,15 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
     wr = {"circle": abs(float(ref.omega)), "line": 0.0, "figure8": abs(float(ref.omega0)),
           "square": abs(float(getattr(ref, "turn_rate", 0.0)))}[ref.kind]
     Ts = cfg.Ts
-    S: dict[str, np.ndarray] = {}
+    scale: dict[str, np.ndarray] = {}
 
     # 1. measured state: exact float32 inputs, or the front-end's computation (design §8)
     if raw_frame is None:
-        E = {f: np.zeros_like(a["xe"]) for f in ("x", "y", "theta", "v", "omega")}
+        meas_scale = {f: np.zeros_like(a["xe"]) for f in ("x", "y", "theta", "v", "omega")}
     else:
         vb = a["meas_v"] + fe.half_track * a["meas_omega"]           # |wheel speed| r
-        E = {"v": 6.0 * vb, "omega": 6.0 * vb / fe.half_track}
-        E["theta"] = np.full_like(vb, 16.0 * np.pi * (2.0 if fe.mag_gain > 0 else 1.0))
+        meas_scale = {"v": 6.0 * vb, "omega": 6.0 * vb / fe.half_track}
+        meas_scale["theta"] = np.full_like(vb, 16.0 * np.pi * (2.0 if fe.mag_gain > 0 else 1.0))
         r = [np.abs(np.asarray(raw_frame[f"uwb_range_mm{i}"], float)) * 1e-3 for i in range(3)]
         ax = [(float(x), float(y)) for x, y in fe.anchors]
         kb = [ax[i][0] ** 2 + ax[i][1] ** 2 - ax[0][0] ** 2 - ax[0][1] ** 2 for i in (1, 2)]
@@ -174,115 +158,103 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
         fix = {"x": 4.0 * (abs(a22) * rhs[0] + abs(a12) * rhs[1]) / det,
                "y": 4.0 * (abs(a21) * rhs[0] + abs(a11) * rhs[1]) / det}
         for p in ("x", "y"):
-            S["uwb_" + p] = a["uwb_" + p] + fix[p]
-            E[p] = 2.0 * a["meas_" + p] + 4.0 * Ts * a["meas_v"] + fe.uwb_gain * (fix[p] + a["uwb_" + p])
-            S["meas_" + p] = E[p]
-        S["meas_theta"] = E["theta"]
-        S["meas_v"], S["meas_omega"] = E["v"], E["omega"]
-        S["gyro_rate"] = 4.0 * a["gyro_rate"] + 4.0 * np.abs(np.asarray(after["fe_bias_after"], float)) * (
+            scale["uwb_" + p] = a["uwb_" + p] + fix[p]
+            meas_scale[p] = 2.0 * a["meas_" + p] + 4.0 * Ts * a["meas_v"] + fe.uwb_gain * (fix[p] + a["uwb_" + p])
+            scale["meas_" + p] = meas_scale[p]
+        scale["meas_theta"] = meas_scale["theta"]
+        scale["meas_v"], scale["meas_omega"] = meas_scale["v"], meas_scale["omega"]
+        scale["gyro_rate"] = 4.0 * a["gyro_rate"] + 4.0 * np.abs(np.asarray(after["fe_bias_after"], float)) * (
             np.pi / 180.0 / GYRO_LSB_PER_DPS[fe.gyro_full_scale])
-        S["fe_bias_after"] = 2.0 * np.abs(np.asarray(after["fe_bias_after"], float))
+        scale["fe_bias_after"] = 2.0 * np.abs(np.asarray(after["fe_bias_after"], float))
 
     # 2.-3. reference and outer loop
-    S["xr"], S["yr"], S["thetar"] = np.zeros_like(a["xr"]), np.zeros_like(a["xr"]), np.zeros_like(a["xr"])
-    S["xe"] = a["xr"] + a["meas_x"] + E["x"]
-    S["ye"] = a["yr"] + a["meas_y"] + E["y"]
-    S["thetae"] = a["thetar"] + a["meas_theta"] + two_pi + E["theta"]
-    rot = (a["xe"] + a["ye"]) * (2.0 + E["theta"])
-    S["ex"] = S["xe"] + S["ye"] + rot
-    S["ey"] = S["xe"] + S["ye"] + rot
-    S["vK"] = vr * (1.0 + S["thetae"]) + cfg.kx * (a["ex"] + S["ex"])
-    S["omegaK"] = 8.0 * wr + cfg.ky * vr * (S["ex"] + S["ey"] + 4.0) + cfg.ky * cfg.ktheta * (1.0 + S["thetae"])
-    S["xr_state_after"] = a["xr"] + 4.0 * vr * Ts
-    S["yr_state_after"] = a["yr"] + 4.0 * vr * Ts
-    S["thetar_state_after"] = a["thetar"] + two_pi
+    scale["xr"], scale["yr"], scale["thetar"] = np.zeros_like(a["xr"]), np.zeros_like(a["xr"]), np.zeros_like(a["xr"])
+    scale["xe"] = a["xr"] + a["meas_x"] + meas_scale["x"]
+    scale["ye"] = a["yr"] + a["meas_y"] + meas_scale["y"]
+    scale["thetae"] = a["thetar"] + a["meas_theta"] + two_pi + meas_scale["theta"]
+    rot = (a["xe"] + a["ye"]) * (2.0 + meas_scale["theta"])
+    scale["ex"] = scale["xe"] + scale["ye"] + rot
+    scale["ey"] = scale["xe"] + scale["ye"] + rot
+    scale["vK"] = vr * (1.0 + scale["thetae"]) + cfg.kx * (a["ex"] + scale["ex"])
+    scale["omegaK"] = (8.0 * wr + cfg.ky * vr * (scale["ex"] + scale["ey"] + 4.0)
+                       + cfg.ky * cfg.ktheta * (1.0 + scale["thetae"]))
+    scale["xr_state_after"] = a["xr"] + 4.0 * vr * Ts
+    scale["yr_state_after"] = a["yr"] + 4.0 * vr * Ts
+    scale["thetar_state_after"] = a["thetar"] + two_pi
 
     # 5.-7. channels
     th: dict[str, np.ndarray] = {}
     yK = {"v": "vK", "omega": "omegaK"}
     jump_u = {}
     for ch, p in (("v", "v_"), ("omega", "w_")):
-        k = g[ch]
         y = a["meas_" + ch]
-        S[p + "e"] = S[yK[ch]] + a[yK[ch]] + y + E[ch]
-        S[p + "s"] = S[p + "e"] + k["k1"] * a[p + "I"] + a[p + "s"]
-        S[p + "e1"] = a[p + "yhat"] + y + E[ch]
-        fal_e, _ = _law_magnitude("dcl", k, a[p + "e"])
-        fal_err = k["L"] * S[p + "e"] + 4.0 * fal_e
+        scale[p + "e"] = scale[yK[ch]] + a[yK[ch]] + y + meas_scale[ch]
+        scale[p + "s"] = scale[p + "e"] + getattr(cfg, ch).k1 * a[p + "I"] + a[p + "s"]
+        scale[p + "e1"] = a[p + "yhat"] + y + meas_scale[ch]
         for f in ("z2", "dhat", "I"):
-            S[p + f] = np.zeros_like(a[p + f])
-        S[p + "z1"] = np.where(fresh, S[yK[ch]], 0.0)
-        S[p + "yhat"] = np.where(fresh, E[ch], 0.0)
-        if cfg.velocity_loop == "dcl" and k["phi"] > 0:
-            # sat(s / phi) is continuous, k3 / phi its steepest slope: no jump
-            S[p + "u_cmd"] = (a[p + "z2"] + a[p + "dhat"] + k["k1"] * fal_err + k["k2"] * S[p + "s"] + k["k3"]
-                              + k["k3"] / k["phi"] * S[p + "s"]) / k["b0"]
-            jump_u[ch] = np.zeros_like(y)
-        elif cfg.velocity_loop == "dcl":
-            S[p + "u_cmd"] = (a[p + "z2"] + a[p + "dhat"] + k["k1"] * fal_err + k["k2"] * S[p + "s"] + k["k3"]) / k["b0"]
-            th["sign(s_" + ch + ")"] = a[p + "s"] <= N_ROUND * U * S[p + "s"]
-            jump_u[ch] = np.where(th["sign(s_" + ch + ")"], 2.0 * k["k3"] / k["b0"], 0.0)
-        elif cfg.velocity_loop == "pi":
-            S[p + "u_cmd"] = (k["kp"] * S[p + "e"] + k["ki"] * a[p + "I"]) / k["b0"]
-            jump_u[ch] = np.zeros_like(y)
-        else:
-            S[p + "u_cmd"] = np.zeros_like(y)
-            jump_u[ch] = np.zeros_like(y)
-    tau_s = 0.5 * (S["v_u_cmd"] + S["w_u_cmd"]) + a["tauL"] + a["tauR"]
+            scale[p + f] = np.zeros_like(a[p + f])
+        scale[p + "z1"] = np.where(fresh, scale[yK[ch]], 0.0)
+        scale[p + "yhat"] = np.where(fresh, meas_scale[ch], 0.0)
+        # the law's own rounding: its command's scale, its jump, its thresholds
+        scale[p + "u_cmd"], jump_u[ch], law_th = laws[ch].command_rounding(a, scale, p, ch)
+        th.update(law_th)
+    tau_s = 0.5 * (scale["v_u_cmd"] + scale["w_u_cmd"]) + a["tauL"] + a["tauR"]
     tau_j = 0.5 * (jump_u["v"] + jump_u["omega"])
     finite_tau = np.isfinite(cfg.tau_max)
     # the back-EMF feedforward's duty and its error scale (emf_duty (|v| + b |omega|) / r)
     emf = cfg.emf_duty / fe.wheel_radius
     ff = {"L": emf * (np.asarray(out["meas_v"], float) - fe.half_track * np.asarray(out["meas_omega"], float)),
           "R": emf * (np.asarray(out["meas_v"], float) + fe.half_track * np.asarray(out["meas_omega"], float))}
-    ff_s = 2.0 * emf * (a["meas_v"] + E["v"] + fe.half_track * (a["meas_omega"] + E["omega"]))
+    ff_s = 2.0 * emf * (a["meas_v"] + meas_scale["v"] + fe.half_track * (a["meas_omega"] + meas_scale["omega"]))
     for w in ("L", "R"):
-        S["tau" + w] = tau_s * (2.0 if finite_tau else 1.0) + (2.0 * ff_s * cfg.tau_max if finite_tau else 0.0)
+        scale["tau" + w] = tau_s * (2.0 if finite_tau else 1.0) + (2.0 * ff_s * cfg.tau_max if finite_tau else 0.0)
         # direction-keeping saturation divides by the larger duty, which carries its own error
         scaled = 2.0 if cfg.saturation == "direction" else 1.0
-        S["duty" + w] = (scaled * (tau_s / cfg.tau_max + ff_s) + 2.0 * a["duty" + w]) if finite_tau \
+        scale["duty" + w] = (scaled * (tau_s / cfg.tau_max + ff_s) + 2.0 * a["duty" + w]) if finite_tau \
             else np.zeros_like(tau_s)
     if finite_tau:
         # the commanded duty before the clamp, recomputed in float64 from the step's values
-        u_cmd = {ch: _u_command(cfg, ch, p, out) for ch, p in (("v", "v_"), ("omega", "w_"))}
+        u_cmd = {ch: laws[ch].command64({f: np.asarray(out[p + f], float) for f in ("z2", "dhat", "I", "e", "s")})
+                 for ch, p in (("v", "v_"), ("omega", "w_"))}
         raw_duty = {"L": 0.5 * (u_cmd["v"] - u_cmd["omega"]) / cfg.tau_max + ff["L"],
                     "R": 0.5 * (u_cmd["v"] + u_cmd["omega"]) / cfg.tau_max + ff["R"]}
         for w in ("L", "R"):
             th["saturation " + w] = (np.abs(np.abs(raw_duty[w]) - 1.0)
-                                     <= N_ROUND * U * S["duty" + w] + tau_j / cfg.tau_max)
+                                     <= N_ROUND * U * scale["duty" + w] + tau_j / cfg.tau_max)
         saturated = (np.abs(raw_duty["L"]) > 1.0) | (np.abs(raw_duty["R"]) > 1.0)
     for ch, p in (("v", "v_"), ("omega", "w_")):
-        S[p + "u"] = 2.0 * (S["tauL"] + S["tauR"])
-        k = g[ch]
-        S[p + "z1_after"] = a[p + "z1"] + S[p + "z1"] + Ts * a[p + "z2"]
-        S[p + "z2_after"] = a[p + "z2"] + Ts * (2 * k["R"] ** 2 * (a[p + "z1"] + S[p + "z1"] + a[yK[ch]] + S[yK[ch]])
-                                                  + 2 * k["R"] * a[p + "z2"])
-        S[p + "yhat_after"] = a[p + "yhat"] + S[p + "yhat"] + Ts * (a[p + "dhat"] + k["alpha1"] * S[p + "e1"]
-                                                                     + k["b0"] * S[p + "u"])
-        S[p + "dhat_after"] = a[p + "dhat"] + Ts * k["alpha2"] * 4.0 * a[p + "e1"] ** 0.5
-        fal_e, slope = _law_magnitude(cfg.velocity_loop, k, a[p + "e"])
-        S[p + "I_after"] = a[p + "I"] + Ts * (slope * S[p + "e"] + 2.0 * fal_e)
+        scale[p + "u"] = 2.0 * (scale["tauL"] + scale["tauR"])
+        k = getattr(cfg, ch)
+        scale[p + "z1_after"] = a[p + "z1"] + scale[p + "z1"] + Ts * a[p + "z2"]
+        scale[p + "z2_after"] = a[p + "z2"] + Ts * (2 * k.R ** 2 * (a[p + "z1"] + scale[p + "z1"] + a[yK[ch]]
+                                                                    + scale[yK[ch]])
+                                                      + 2 * k.R * a[p + "z2"])
+        scale[p + "yhat_after"] = a[p + "yhat"] + scale[p + "yhat"] + Ts * (a[p + "dhat"] + k.alpha1 * scale[p + "e1"]
+                                                                     + k.b0 * scale[p + "u"])
+        scale[p + "dhat_after"] = a[p + "dhat"] + Ts * k.alpha2 * 4.0 * a[p + "e1"] ** 0.5
+        fal_e, slope = laws[ch].integrand(a[p + "e"])
+        scale[p + "I_after"] = a[p + "I"] + Ts * (slope * scale[p + "e"] + 2.0 * fal_e)
 
-    bounds = {f: N_ROUND * U * s for f, s in S.items()}
+    bounds = {f: N_ROUND * U * s for f, s in scale.items()}
     # the jumps of the discontinuities whose sides may differ
     for w in ("L", "R"):
         bounds["tau" + w] = bounds["tau" + w] + tau_j
         if finite_tau:
             bounds["duty" + w] = bounds["duty" + w] + tau_j / cfg.tau_max
     for ch, p in (("v", "v_"), ("omega", "w_")):
-        k = g[ch]
+        k = getattr(cfg, ch)
         bounds[p + "u"] = bounds[p + "u"] + 2.0 * tau_j
-        bounds[p + "yhat_after"] = bounds[p + "yhat_after"] + Ts * k["b0"] * 2.0 * tau_j
+        bounds[p + "yhat_after"] = bounds[p + "yhat_after"] + Ts * k.b0 * 2.0 * tau_j
         # sqrt|e1| sign(e1) is continuous but not Lipschitz at 0: an error d of e1 moves it
         # by at most min(sqrt(d), d / (2 sqrt|e1|))
-        d_e1 = N_ROUND * U * S[p + "e1"]
+        d_e1 = N_ROUND * U * scale[p + "e1"]
         root = 2.0 * np.sqrt(a[p + "e1"])
         moved = np.minimum(np.sqrt(d_e1), d_e1 / np.where(root > 0.0, root, 1.0))
         moved = np.where(root > 0.0, moved, np.sqrt(d_e1))
-        bounds[p + "dhat_after"] = bounds[p + "dhat_after"] + Ts * k["alpha2"] * moved
+        bounds[p + "dhat_after"] = bounds[p + "dhat_after"] + Ts * k.alpha2 * moved
         if finite_tau:
             # the integral's hold decides on sign(fal(e)) and on each wheel's saturation
-            fal_e, slope = _law_magnitude(cfg.velocity_loop, k, a[p + "e"])
+            fal_e, slope = laws[ch].integrand(a[p + "e"])
             sign_near = saturated & (a[p + "e"] <= bounds[p + "e"])
             sat_near = th["saturation L"] | th["saturation R"]
             bounds[p + "I_after"] = bounds[p + "I_after"] + np.where(sat_near | sign_near,
@@ -291,23 +263,6 @@ def step_bounds(ctrl64, raw_frame, out: dict, after: dict, fresh=False) -> tuple
     for w in ("L", "R"):
         bounds["pwm" + w] = np.floor(bounds.get("duty" + w, 0.0) * (cfg.pwm.arr + 1)) + 1.0
     return bounds, th
-
-
-def _fal(e: np.ndarray, rho: float, sigma: float) -> np.ndarray:
-    return np.where(np.abs(e) <= sigma, e / sigma ** (1.0 - rho), np.abs(e) ** rho * np.sign(e))
-
-
-def _u_command(cfg, ch: str, p: str, out: dict) -> np.ndarray:
-    """A channel's commanded input u (design §6) in float64 from the step's outputs."""
-    g = getattr(cfg, ch)
-    val = {f: np.asarray(out[p + f], float) for f in ("z2", "dhat", "I", "e", "s")}
-    if cfg.velocity_loop == "dcl":
-        switch = np.clip(val["s"] / g.phi, -1.0, 1.0) if g.phi > 0 else np.sign(val["s"])
-        return (val["z2"] - val["dhat"] + g.k1 * _fal(val["e"], g.rho, g.sigma) + g.k2 * val["s"]
-                + g.k3 * switch) / g.b0
-    if cfg.velocity_loop == "pi":
-        return (g.kp * val["e"] + g.ki * val["I"]) / g.b0
-    return np.zeros_like(val["e"])
 
 
 def _angle_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Callable
 
 
 
-from ..core import CoreController, CoreLib, load
+from ..sil import CoreController, CoreLib, load
 from ..scenario import Scenario
 from ..version import firmware_code
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import REFERENCE_KEYS
-from ..core import load, make_config
+from ..sil import load, make_config
 from ..harness.closed_loop import run as closed_loop
 from ..params import CHOICES, PARAMS
 from ..proto import codec

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..analysis.compare import first_mismatch
 from ..children import child_options
-from ..core import REPO, load, make_config
+from ..sil import REPO, load, make_config
 from ..golden.controller import ALL_FIELDS, INT_FIELDS
 from ..harness.closed_loop import run
 from ..harness.lockstep import ControllerPair

@@ -35,7 +35,7 @@ import numpy as np
 
 #: QEMU's log items for a profile
 QEMU_LOG_ITEMS = "in_asm,exec,nochain,int"
-#: the image's loop of known length and its length (firmware/boards/family/stm32f4/main.c)
+#: the image's loop of known length and its length (firmware/app/main.c)
 CALIBRATION_FUNCTION, CALIBRATION_INSTRUCTIONS = "time_known_loop", 200_000
 #: the core's step, whose calls are counted one by one
 STEP_FUNCTION = "wmr_step"

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import CoreController, load
+from ..sil import CoreController, load
 from ..proto import codec
 from ..proto.messages import MESSAGES
 from .capture import Capture, CaptureError, decoded

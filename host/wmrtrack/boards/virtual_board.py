@@ -24,7 +24,7 @@ from urllib.parse import urlparse
 from ..golden.controller import Mode
 from ..proto import codec
 from ..proto.messages import ENUM_MEMBERS
-from .hostboard import HostBoard
+from .host_app import HostApp
 
 PERIPHERAL = ENUM_MEMBERS["peripheral"]
 
@@ -185,7 +185,7 @@ def _session(conn, srv: socket.socket | None, key: bytes | None = None, drop_sil
     ``drop_silent``, stays silent past the link timeout; returns why the session ended.
     Bytes the board cannot take yet stay here (back-pressure), so nothing a client
     sends is dropped, a command behind a flood included."""
-    board = HostBoard(key, frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=10)
+    board = HostApp(key, frames_drive=1, step_results=1, telemetry_every=0, heartbeat_every=10)
     board.lib.host_set_random(secrets.randbits(32))      # this boot's session, from the OS's generator
     # nothing feeds its IMU and encoders: a start with the board's sensors is refused
     board.lib.host_set_missing(PERIPHERAL["imu"] | PERIPHERAL["encoders"])

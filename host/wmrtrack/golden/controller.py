@@ -1,41 +1,11 @@
-"""The golden model of the double closed-loop controller: the step of design §7, modes, faults.
+"""The golden model of the double closed-loop controller: the step of design §7 in its
+blocks (``Controller._step``, block for block as firmware/core/wmr.c's ``wmr_step``),
+modes and faults (design §9).
 
 One :class:`Controller` holds N robots (arrays of shape (N,)); a scalar run is N = 1
 and a batch is the very same arithmetic on longer arrays, so batch results are
-bit-identical to N scalar runs.
-
-``step(k, meas)`` does, in this order (design §7):
-
-1. measured x, y, theta, v, omega (theta wrapped); a non-finite value, or
-   |theta| > THETA_DOMAIN, is ``bad_input``;
-2. reference at t = (k - k_run) Ts, k_run being the step that entered RUN;
-3. outer loop -> vK, omegaK; while the estimate is starting (sensor flag est_starting,
-   golden/frontend.py) it holds the reference: vK = vr, omegaK = omegar (the errors as
-   ever: the divergence bound still applies);
-4. on the first step in RUN: z1 = yK, z2 = 0, yhat = y, dhat = 0, I = 0;
-5. channel laws with the states of step k (velocity_loop dcl, pi or ideal; inner.py);
-6. H: tauL = (u_v - u_omega)/2, tauR = (u_v + u_omega)/2; duty = tau / tau_max
-   plus, with emf_duty > 0, the back-EMF's duty emf_duty (v -+ b omega) / r at the
-   measured speeds (with saturation "direction", both divided by the larger |duty|
-   where it exceeds 1, keeping v : omega) saturated to [-1, 1]; applied torque
-   (duty - feedforward) * tau_max (the command itself when
-   tau_max = inf); applied channel inputs recomputed from the applied torques;
-7. forward-Euler updates with step-k values; the ISMC integral is held when a wheel
-   is saturated and fal(e) would push it further;
-8. faults: ``bad_input`` > ``stale_encoder`` > ``stale_imu`` > ``stale_uwb`` >
-   ``stale_mag`` (raw frames, golden/frontend.py) > ``nonfinite`` (any computed value
-   or new state) > ``divergence`` (|(xe, ye)|, |e_v| or |e_omega| beyond the Safety
-   bounds). A fault
-   latches FAULT and zeroes duty and torque in the detecting step; the states are
-   not updated. Computed fields of a ``bad_input`` or ``nonfinite`` step are recorded
-   as 0 (their NaN bit patterns would be platform-specific); a ``divergence`` step
-   records the finite values that tripped it.
-
-In IDLE and FAULT every output and computed field is 0 and the states are held.
-Recorded states (``v_z1`` ...) are those step k used, i.e. before its update. The
-SENSOR_FIELDS are always recorded: the measured state the loops saw (from the frame, or
-the front-end's estimate), the gyro rate, the last UWB fix, the sensor flags, and the
-PWM compare value and direction bit of each wheel's final duty.
+bit-identical to N scalar runs. The step's order, its faults by priority and what it
+records in each mode: docs/design.md, "The step in this code".
 """
 
 from __future__ import annotations
@@ -47,8 +17,7 @@ import numpy as np
 
 from ..config import ControllerConfig, ReferenceConfig, validate_controller, validate_reference
 from .frontend import SF_EST_STARTING, FrontEnd, pwm_outputs
-from .inner import (ChannelState, channel_consts, channel_law, channel_update, eso_gain, ideal_law,
-                    initial_state, integral_update, pi_law)
+from .inner import VELOCITY_LAWS, ChannelState, LawTime, VelocityLaw
 from ..numerics import THETA_DOMAIN, Numerics, numerics
 from .outer import held_outer, outer_gains, outer_loop
 from .reference import Reference
@@ -137,14 +106,15 @@ class Controller:
         c = num.c
         self.Ts = c(cfg.Ts)
         self.outer = outer_gains(num, cfg.kx, cfg.ky, cfg.ktheta)
-        self.ch = {"v": channel_consts(num, cfg.v), "omega": channel_consts(num, cfg.omega)}
+        law = VELOCITY_LAWS[cfg.velocity_loop]
+        #: each channel's velocity law (C: ctx->ch[WMR_CH_V], ctx->ch[WMR_CH_OMEGA])
+        self.laws: dict[str, VelocityLaw] = {"v": law(num, cfg.v), "omega": law(num, cfg.omega)}
         self.tau_max = c(cfg.tau_max)
         self.unlimited = bool(np.isinf(self.tau_max))
         with np.errstate(over="ignore"):   # a bound beyond sqrt(FLT_MAX) squares to inf, as in C
             self.max_pos_sq = c(cfg.safety.max_position_error) * c(cfg.safety.max_position_error)
         self.max_e = {"v": c(cfg.safety.max_v_error), "omega": c(cfg.safety.max_omega_error)}
         self.constant_eso_gain = cfg.eso_gain == "constant"
-        self.loop = cfg.velocity_loop
         self.saturation = cfg.saturation
         self.emf_duty = c(cfg.emf_duty)
         self.emf_v = self.emf_duty / c(cfg.frontend.wheel_radius)
@@ -163,7 +133,7 @@ class Controller:
         self.fault = np.full(self.n, Fault.NONE, np.int8)
         self.fresh = np.zeros(self.n, bool)
         self.k_run = np.zeros(self.n, np.int64)
-        self.state = {ch: ChannelState(zero, zero, zero, zero, zero) for ch in self.ch}
+        self.state = {ch: ChannelState(zero, zero, zero, zero, zero) for ch in self.laws}
         self.ref.reset()
         self.frontend.reset()
 
@@ -236,7 +206,7 @@ class Controller:
         fault_now = self._step_fault(active, bad_input, sensors["stale"], out, o, law, new)
         commit = active & (fault_now == Fault.NONE)
         # commit: new states where the step succeeded, else the states held before it
-        for ch in self.ch:
+        for ch in self.laws:
             self.state[ch] = ChannelState(*(np.where(commit, a, b) for a, b in zip(new[ch], held[ch])))
         self.ref.advance(vr, omegar, commit)
         self.fresh &= ~active
@@ -262,23 +232,18 @@ class Controller:
         return {f: num.arr(meas[f]) for f in MEASURED_FIELDS}, sensors
 
     def _states_used(self, fresh, yK, y) -> dict[str, ChannelState]:
-        """4. The states a step starts from: those held, or on the first step in RUN the TD
-        at the command and the ESO at the measurement (the baselines use neither: all 0)."""
+        """4. The states a step starts from: those held, or on the first step in RUN the
+        law's start (the ISMC's TD at the command and ESO at the measurement; the
+        baselines' 0)."""
         st = {}
-        for ch in self.ch:
-            init = initial_state(self.num, yK[ch], y[ch]) if self.loop == "dcl" else \
-                ChannelState(*([np.zeros(self.n, self.num.dtype)] * 5))
+        for ch, law in self.laws.items():
+            init = law.start(yK[ch], y[ch])
             st[ch] = ChannelState(*(np.where(fresh, a, b) for a, b in zip(init, self.state[ch])))
         return st
 
     def _laws(self, st, yK, y) -> dict:
-        """5. Each channel's law: the ISMC (dcl), the PI baseline, or none (ideal)."""
-        num = self.num
-        if self.loop == "dcl":
-            return {ch: channel_law(num, self.ch[ch], st[ch], yK[ch], y[ch]) for ch in self.ch}
-        if self.loop == "pi":
-            return {ch: pi_law(num, self.ch[ch], st[ch], yK[ch], y[ch]) for ch in self.ch}
-        return {ch: ideal_law(num, st[ch], yK[ch], y[ch]) for ch in self.ch}
+        """5. Each channel's velocity law with the states of step k."""
+        return {ch: law.law(st[ch], yK[ch], y[ch]) for ch, law in self.laws.items()}
 
     def _wheel_inputs(self, u_v_cmd, u_w_cmd, v, omega) -> Wheels:
         """6. What the wheels get: H^-1 of the channel commands, the back-EMF feedforward,
@@ -311,24 +276,17 @@ class Controller:
                       tau["L"] + tau["R"], tau["R"] - tau["L"])
 
     def _state_updates(self, t, yK, w: Wheels, law, st) -> dict[str, ChannelState]:
-        """7. The states after the step: TD, ESO and integral (dcl), the integral alone (PI)
-        or none (ideal); the integral held while its push would deepen a wheel's saturation."""
+        """7. The states after the step, each channel's law's update (the ISMC's TD, ESO
+        and integral; the PI's integral; nothing for ideal), the integral held while its
+        push would deepen a wheel's saturation: v pushes both wheels alike, omega them apart."""
         num, zero = self.num, self.num.c(0.0)
         push_v = num.sign(law["v"].fal_e)
         push_w = num.sign(law["omega"].fal_e)
         hold = {"v": (push_v * w.satL > zero) | (push_v * w.satR > zero),
                 "omega": (-push_w * w.satL > zero) | (push_w * w.satR > zero)}
         u_applied = {"v": w.u_v, "omega": w.u_w}
-        new = {}
-        for ch, k_ch in self.ch.items():
-            if self.loop == "dcl":
-                g = np.ones_like(t) if self.constant_eso_gain else eso_gain(num, t, k_ch.eps)
-                new[ch] = channel_update(num, k_ch, self.Ts, st[ch], law[ch], yK[ch], g, u_applied[ch], hold[ch])
-            elif self.loop == "pi":
-                new[ch] = integral_update(k_ch, self.Ts, st[ch], law[ch], hold[ch])
-            else:
-                new[ch] = st[ch]
-        return new
+        time = LawTime(self.Ts, t, self.constant_eso_gain)
+        return {ch: vl.update(time, st[ch], law[ch], yK[ch], u_applied[ch], hold[ch]) for ch, vl in self.laws.items()}
 
     def _computed_outputs(self, o, w: Wheels, st, law) -> dict[str, np.ndarray]:
         """The fields the step computed, before the fault check reads them (the reference

@@ -25,7 +25,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..config import PlantParams
+from ..sim.plant import PlantParams
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
 from ..scenario import InitialState, Scenario
 from ..sim.cplant import make_plant
@@ -64,7 +64,7 @@ def make_controller(sc: Scenario, model: str, n: int) -> StepController:
     if model not in MODELS:
         raise ValueError(f"unknown controller model {model!r}; expected one of {', '.join(MODELS)}")
     if model == "c":
-        from ..core import CoreController
+        from ..sil import CoreController
         return CoreController(sc.controller, sc.reference, n)
     return Controller(sc.controller, sc.reference, model, n)
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..analysis.agreement import Check, StepAgreement, closed_loop_agreement, closed_loop_applies
 from ..analysis.compare import Mismatch, first_mismatch
-from ..core import STATE_FIELDS, CoreController, CoreLib
+from ..sil import STATE_FIELDS, CoreController, CoreLib
 from ..golden.controller import ALL_FIELDS, Controller, Fault, Mode
 from ..golden.frontend import P_ENTRIES
 from ..progress import QUIET, Progress

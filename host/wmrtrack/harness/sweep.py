@@ -38,7 +38,9 @@ from ..analysis.metrics import batch_metrics
 from ..analysis.runio import atomic_write
 from ..analysis.statistics import median_ci, paired_difference
 from ..children import WorkerPool
-from ..config import CONTROLLERS, ConfigError, ControllerConfig, PlantParams, validate_plant, with_controller
+from ..config import ConfigError, ControllerConfig
+from ..sim.plant import PlantParams, validate_plant
+from ..presets import CONTROLLERS, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, Scenario
 from ..sim.cplant import PLANT_BACKENDS

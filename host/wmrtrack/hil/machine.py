@@ -27,7 +27,7 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..core import REPO
+from ..sil import REPO
 from .bus import CORE_HZ, FLASH_BASE, Bus
 from .cpu import Cpu
 from .image import Image

@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 from ..analysis.runio import atomic_write, write_run
-from ..config import CONTROLLERS
+from ..presets import CONTROLLERS
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, ScenarioError, load_scenario, with_duration
 from . import render

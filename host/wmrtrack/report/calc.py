@@ -14,7 +14,7 @@ import numpy as np
 from ..analysis.metrics import robot_frame_errors, run_metrics
 from ..analysis.runio import with_mode_names
 from ..children import WorkerPool
-from ..config import CONTROLLERS, with_controller
+from ..presets import CONTROLLERS, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import Scenario, load_scenario, with_duration
 

@@ -9,11 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.metrics import moving_mean, robot_frame_errors, true_errors
-from ..config import CONTROLLERS
+from ..presets import CONTROLLERS
 from .calc import felt_disturbance
 
-STYLE = {"dcl": ("C0", "-"), "dcl-const-eso": ("C2", "--"), "dcl-bl": ("C1", "-."), "kin-pi": ("C3", "-"),
-         "kin-only": ("C7", ":")}
 
 
 def _pyplot():
@@ -159,8 +157,8 @@ def _fig10_trajectories(plt, runs, save) -> None:
     run_mask = f0.cols["mode"] == "RUN"
     ax.plot(f0.cols["xr"][run_mask], f0.cols["yr"][run_mask], "k--", lw=1.2, label="reference")
     for c in ctrls:
-        col, ls = STYLE[c]
-        ax.plot(runs[("field", c)].cols["x"], runs[("field", c)].cols["y"], color=col, ls=ls, lw=1.1, label=c)
+        col, ls = CONTROLLERS[c].color, CONTROLLERS[c].linestyle
+        ax.plot(runs[("field", c)].cols["x"], runs[("field", c)].cols["y"], color=col, ls=ls, lw=1.1, label=CONTROLLERS[c].label)
     _plane(ax, "Fig. 10: trajectories on field (true pose)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     # the offsets are millimetres on a 2 m circle: an inset 10 x zoomed on the late lap
@@ -171,7 +169,7 @@ def _fig10_trajectories(plt, runs, save) -> None:
     ins = ax.inset_axes([0.3, 0.3, 0.4, 0.4])
     ins.plot(f0.cols["xr"][late], f0.cols["yr"][late], "k--", lw=1.2)
     for c in ctrls:
-        col, ls = STYLE[c]
+        col, ls = CONTROLLERS[c].color, CONTROLLERS[c].linestyle
         rr = runs[("field", c)].cols
         sel = (rr["mode"] == "RUN") & (rr["t"] > float(rr["t"][-1]) - 4.0)
         ins.plot(rr["x"][sel], rr["y"][sel], color=col, ls=ls, lw=1.1)
@@ -194,8 +192,8 @@ def _fig11_13_errors(plt, runs, save) -> None:
         fig, ax = plt.subplots(figsize=(8, 3.4))
         for c in ctrls:
             r = runs[("field", c)]
-            col, ls = STYLE[c]
-            ax.plot(r.cols["t"], true_errors(r.cols)[err], color=col, ls=ls, lw=0.9, label=c)
+            col, ls = CONTROLLERS[c].color, CONTROLLERS[c].linestyle
+            ax.plot(r.cols["t"], true_errors(r.cols)[err], color=col, ls=ls, lw=0.9, label=CONTROLLERS[c].label)
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"{label} error [{unit}]")
         ax.grid(True, alpha=0.3)
@@ -212,10 +210,10 @@ def _fig16_robot_frame(plt, runs, save) -> None:
     fig, axs = plt.subplots(2, 1, figsize=(9, 5.8), sharex=True)
     for c in ctrls:
         r = runs[("field", c)]
-        col, ls = STYLE[c]
+        col, ls = CONTROLLERS[c].color, CONTROLLERS[c].linestyle
         along, lateral = robot_frame_errors(r.cols)
         for ax, e in zip(axs, (along, lateral)):
-            ax.plot(r.cols["t"], 1e3 * moving_mean(e, round(0.5 / Ts)), color=col, ls=ls, lw=1.1, label=c)
+            ax.plot(r.cols["t"], 1e3 * moving_mean(e, round(0.5 / Ts)), color=col, ls=ls, lw=1.1, label=CONTROLLERS[c].label)
     for ax, what in zip(axs, ("along-track error ex [mm]\n(> 0: behind)", "lateral error ey [mm]\n(> 0: to the left)")):
         ax.set_ylabel(what)
         ax.axhline(0.0, color="k", lw=0.6)
@@ -273,7 +271,7 @@ def monte_carlo_figure(results, out: Path) -> tuple[str, str]:
         box = ax.boxplot(data, patch_artist=True, showfliers=True)
         ax.set_xticks(range(1, len(ctrls) + 1), ctrls)
         for patch, c in zip(box["boxes"], ctrls):
-            patch.set_facecolor(STYLE[c][0])
+            patch.set_facecolor(CONTROLLERS[c].color)
             patch.set_alpha(0.5)
         ax.set_title(f"{name}: {len(res.draws)} seeds")
         if ax is np.atleast_1d(axes)[0]:

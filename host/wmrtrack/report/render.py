@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from ..config import CONTROLLERS
+from ..presets import CONTROLLERS
 from .calc import (DIRECTED_FF, DISTURBANCE_FAMILY, FIELD_MARGIN, MONTE_CARLO, PAPER_TABLE2, RAW, SENSITIVITY,
                    TYPICAL_METRICS, WIN_FRACTION, OffsetAnalysis, best_on_field, disturbance_verdicts, field_ratios,
                    monte_carlo_verdicts, offset_medians, peaking_medians, peaking_ratios, regimes_won)
@@ -25,12 +25,10 @@ def header_lines(runs, model: str, duration: float | None) -> list[str]:
             "tables below): " + "; ".join(f"`{s}` ({sc.description})" for s, sc in scenarios_run.items())
             + f"; the Monte Carlo's {', '.join(f'`{s}`' for s in MONTE_CARLO[0])}; and the disturbance "
             f"family's {', '.join(f'`{s}`' for s in DISTURBANCE_FAMILY[0])}.",
-            "", "Controllers (design §10): `dcl` the paper's double loop; `dcl-const-eso` the same with "
-            "g ≡ 1 (Remark 3); `kin-pi` the same outer loop with PI velocity loops "
-            f"(kp = {pi.v.kp:g} /s, ki = {pi.v.ki:g} /s² for v, {pi.omega.kp:g} and {pi.omega.ki:g} for ω; "
-            "conditional integration); `dcl-bl` the paper's with k3·sat(s/φ) for k3·sign(s) "
-            f"(φ = {CONTROLLERS['dcl-bl'][2][0]:g} m/s, {CONTROLLERS['dcl-bl'][2][1]:g} rad/s); `kin-only` "
-            "the outer loop alone with ideal velocity tracking (the plant's v, ω are set to vK, ωK).", ""]
+            "", "Controllers (design §10): " + "; ".join(f"`{n}` {p.description}" for n, p in CONTROLLERS.items())
+            + f". The PI loops' gains: kp = {pi.v.kp:g} /s, ki = {pi.v.ki:g} /s² for v, {pi.omega.kp:g} and "
+            f"{pi.omega.ki:g} for ω; dcl-bl's boundary layers φ = {CONTROLLERS['dcl-bl'].phi[0]:g} m/s and "
+            f"{CONTROLLERS['dcl-bl'].phi[1]:g} rad/s.", ""]
 
 
 def table2_lines(runs, late: float) -> list[str]:

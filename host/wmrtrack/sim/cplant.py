@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..config import PlantParams
+from .plant import PlantParams
 from ..native import load_extension
 from .actuators import DcMotor, IdealTorque
 from .disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround

@@ -22,12 +22,51 @@ kinematics remain.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 from typing import Sequence
 
 import numpy as np
 
-from ..config import PlantParams, validate_plant
+from ..config import ConfigError
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Physical parameters of the robot (design §3)."""
+
+    m: float = 4.5       # kg
+    d: float = 0.2       # m, mass centre ahead of the wheel axle
+    r: float = 0.0635    # m, wheel radius
+    b: float = 0.166     # m, half the wheel track
+    J: float = 0.25      # kg m^2
+    caster_offset: float = 0.25  # m, the omni caster ahead of the axle (its rolling distance drives the rollers)
+
+    @property
+    def b0_v(self) -> float:
+        """Plant input gain of the v channel: 1/(m r)."""
+        return 1.0 / (self.m * self.r)
+
+    @property
+    def b0_omega(self) -> float:
+        """Plant input gain of the omega channel: b/((J - m d^2) r)."""
+        return self.b / ((self.J - self.m * self.d ** 2) * self.r)
+
+
+def validate_plant(p: PlantParams) -> None:
+    """Raise ConfigError listing every physically impossible plant parameter."""
+    broken = []
+    for f in fields(p):
+        val = getattr(p, f.name)
+        least, rule = (0.0, ">= 0") if f.name in ("d", "caster_offset") else (None, "> 0")
+        ok = math.isfinite(val) and (val >= 0.0 if least is not None else val > 0.0)
+        if not ok:
+            broken.append(f"plant.{f.name} = {val!r} violates {f.name} {rule} and finite")
+    if not broken and p.J - p.m * p.d ** 2 <= 0:
+        broken.append(f"plant.J = {p.J!r} violates J - m d^2 > 0 (= {p.J - p.m * p.d ** 2:g})")
+    if broken:
+        raise ConfigError("invalid plant parameters:\n  " + "\n  ".join(broken))
+
 
 STATE_FIELDS = ("x", "y", "theta", "v", "omega")
 WHEEL_ROWS = 3   # phiL, phiR, s_caster after the STATE_FIELDS

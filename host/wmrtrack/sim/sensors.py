@@ -2,7 +2,7 @@
 
 ``kind = "exact"`` gives the measured-state frame (the true state rounded to float32,
 theta wrapped), as the paper's simulation. ``kind = "raw"`` gives the frames the
-firmware reads (golden/frontend.py documents their fields):
+firmware reads (docs/sensors.md, "The front-end step by step", documents their fields):
 
 - encoders: floor(sign * phi * CPR / 2 pi) mod 2^16 of each wheel angle (quantisation
   and wrap-around), read every period unless dropped;

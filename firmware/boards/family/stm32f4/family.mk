@@ -6,7 +6,7 @@
 # the board's board_pins.h. A board of the family is a folder with its board_pins.h and
 # a board.mk that includes this one (TinyUSB's hw/bsp family/board split).
 FAMILY_DIR      := firmware/boards/family/stm32f4
-FAMILY_SOURCES  := $(addprefix $(FAMILY_DIR)/,startup.c fault.c keystore.c main.c family.c clock.c gpio.c \
+FAMILY_SOURCES  := $(addprefix $(FAMILY_DIR)/,startup.c fault.c keystore.c family.c clock.c gpio.c \
                      timers.c uart.c i2c.c mpu9150.c)
 FAMILY_INCLUDES := $(FAMILY_DIR)
 FAMILY_LDSCRIPT := $(FAMILY_DIR)/stm32f407.ld

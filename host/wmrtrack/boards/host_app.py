@@ -5,11 +5,11 @@ link output, watchdog)."""
 
 from __future__ import annotations
 
-from ..core import load
+from ..sil import load
 from ..proto import codec
 
 
-class HostBoard:
+class HostApp:
     def __init__(self, key: bytes | None = None, **app_config):
         self.core = load()
         self.ffi, self.lib = self.core.ffi, self.core.lib
@@ -24,7 +24,7 @@ class HostBoard:
         self.splitter = codec.Splitter()
         self.received: list[codec.Message] = []
 
-    def boot(self) -> "HostBoard":
+    def boot(self) -> "HostApp":
         self.lib.board_init()
         self.lib.wmr_app_init(self.app, self.acfg)
         return self

@@ -105,6 +105,8 @@ def _np_dtype(ffi, ctype) -> np.dtype:
             return (fmt(ft.item), (ft.length,))
         if ft.kind == "primitive" and ft.cname in prim:
             return prim[ft.cname]
+        if ft.kind == "pointer":          # a channel's law: an address, as an integer
+            return np.uintp
         raise TypeError(f"{t.cname}: no numpy equivalent for {ft.cname}")
     prim.update({"uint8_t": np.uint8, "uint16_t": np.uint16})
     for name, field in t.fields:
@@ -201,9 +203,9 @@ class CoreController:
         """The controller state after the last step, named as lockstep compares it."""
         c = self._ctx_np
         out = {}
-        for p, ch in (("v_", "sv"), ("w_", "sw")):
+        for p, i in (("v_", self.core.lib.WMR_CH_V), ("w_", self.core.lib.WMR_CH_OMEGA)):
             for f in ("z1", "z2", "yhat", "dhat", "I"):
-                out[p + f] = c[ch][f].copy()
+                out[p + f] = c["ch"][:, i]["st"][f].copy()
         out.update(xr_state=c["xr"].copy(), yr_state=c["yr"].copy(), thetar_state=c["thetar"].copy(),
                    mode=c["mode"].astype(np.int8), fault=c["fault"].astype(np.int8))
         fe = c["fe"]

@@ -1,4 +1,4 @@
-"""The receiving end of the live view (live.py): a window of four panels drawn from the
+"""The receiving end of the live view (udp.py): a window of four panels drawn from the
 UDP JSON stream, for a machine without PlotJuggler or Foxglove, and the way the
 README's screenshot is taken.
 
@@ -20,8 +20,8 @@ import socket
 import sys
 import time
 
-from .config import ConfigError
-from .live import parse_udp
+from ..config import ConfigError
+from .udp import parse_udp
 
 # The columns each source gives a panel: its name in the source, its label, its scale.
 # A source without a column leaves that line out (TELEMETRY has no disturbance estimate).

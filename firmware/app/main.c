@@ -1,4 +1,6 @@
-/* The firmware's entry: bring up the board, boot the application, run its loop.
+/* The firmware's entry on a board with a main (not the host board, whose caller drives
+ * the application): bring up the board, boot the application, run its loop. Above the
+ * application and the board both, as TinyUSB's examples sit above its bsp.
  *
  * At boot it calibrates its instrument: a loop of exactly CALIB_INSTRUCTIONS
  * instructions (subs + bne, CALIB_INSTRUCTIONS / 2 times) timed with board_cycles, sent
@@ -13,7 +15,8 @@
 
 static wmr_app_t app;
 
-/* Not inlined: `wmrtrack pil --profile` checks its trace against this function's count. */
+/* Not inlined: `wmrtrack pil --profile` checks its trace against this function's count.
+ * Thumb-2 (every Cortex-M target): the loop's two instructions, exactly. */
 __attribute__((noinline)) static uint32_t time_known_loop(void)
 {
     uint32_t n = CALIB_INSTRUCTIONS / 2u;

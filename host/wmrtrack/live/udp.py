@@ -27,7 +27,7 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from .config import ConfigError
+from ..config import ConfigError
 
 
 def parse_udp(url: str) -> tuple[str, int]:

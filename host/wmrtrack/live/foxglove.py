@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from .config import ConfigError
+from ..config import ConfigError
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -64,7 +64,7 @@ class _Channels:
             self.sent += 1
 
     def table(self, topic: str, type_name: str, cols: dict, ns) -> None:
-        from .analysis.mcap_log import Table
+        from ..analysis.mcap_log import Table
         t = Table(cols)
         self.messages(topic, type_name, t.msgdef, t.encode(cols, ns), ns)
 
@@ -108,12 +108,12 @@ class FoxgloveStream:
     def announce_run(self) -> None:
         """Advertise a run's channels before its first step (a client subscribes to what it
         sees advertised): the channels made from a row of the run file's types, nothing sent."""
-        from .analysis.runio import blank_row
+        from ..analysis.runio import blank_row
         self._pose_channels(blank_row(), 0, announce=True)
 
     def _pose_channels(self, cols: dict, t_ns: int, truth: bool = True, announce: bool = False) -> None:
-        from .analysis.mcap_log import pose_topics
-        from .analysis.runio import COLUMNS
+        from ..analysis.mcap_log import pose_topics
+        from ..analysis.runio import COLUMNS
         ns = np.array([t_ns], np.int64)
         one = {c: np.asarray([cols[c]]) for c in cols}
         target = _Advertiser(self._out) if announce else self._out
@@ -132,7 +132,7 @@ class FoxgloveStream:
 
     def message(self, m) -> None:
         """One decoded frame (a codec.Message) from a board."""
-        from .analysis.mcap_log import type_name
+        from ..analysis.mcap_log import type_name
         from .boards.capture import frame_columns
         now = time.time_ns()
         cols = frame_columns([0.0], ["board"], [m])
@@ -140,7 +140,7 @@ class FoxgloveStream:
         self._out.table(f"/board/{m.name.lower()}", type_name(m.name),
                         {k: a for k, a in cols.items() if k not in ("t", "origin")}, ns)
         if m.name == "STEP_RESULT" and self.board_poses:
-            from .analysis.mcap_log import pose_topics
+            from ..analysis.mcap_log import pose_topics
             pose_topics(self._out, cols, ns, truth=False)
         self.sent += 1
 
@@ -164,5 +164,5 @@ class _Advertiser:
         self._out.messages(topic, type_name, msgdef, [], [])
 
     def table(self, topic, type_name, cols, ns) -> None:
-        from .analysis.mcap_log import Table
+        from ..analysis.mcap_log import Table
         self._out.messages(topic, type_name, Table(cols).msgdef, [], [])

@@ -31,7 +31,7 @@ from types import new_class
 
 import numpy as np
 
-from .config import ConfigError
+from ..config import ConfigError
 
 _types: dict = {}
 
@@ -50,7 +50,7 @@ def step_type(cols: dict):
     from cyclonedds.idl import IdlStruct
     from cyclonedds.idl import types as t
 
-    from .analysis.mcap_log import Table
+    from ..analysis.mcap_log import Table
     key = "Step_"
     if key not in _types:
         from . import ros2_idl
@@ -119,7 +119,7 @@ class Ros2Stream:
 
     def announce_run(self) -> None:
         """The run's writers made before its first step, so subscribers can match them."""
-        from .analysis.runio import COLUMNS, blank_row
+        from ..analysis.runio import COLUMNS, blank_row
         row = blank_row()
         for topic, typ in (("rt/odom", self.types["Odometry_"]), ("rt/tf", self.types["TFMessage_"]),
                            ("rt/cmd_vel", self.types["Twist_"])):
@@ -156,8 +156,8 @@ class Ros2Stream:
 
     def step(self, t: float, values: dict) -> None:
         """One simulated step at run time ``t`` (the run file's columns, mode and fault by name)."""
-        from .analysis.mcap_log import Table
-        from .analysis.runio import COLUMNS
+        from ..analysis.mcap_log import Table
+        from ..analysis.runio import COLUMNS
         ns = self.epoch_ns + int(round(t * 1e9))
         self._pose(ns, *(values[c] for c in ("x", "y", "theta", "v", "omega", "vK", "omegaK")))
         cols = {c: np.asarray([values[c]]) for c in COLUMNS}

@@ -1,0 +1,42 @@
+/* The PI baseline (kin-pi; golden/inner.py's Pi): u = (kp e + ki I) / b0 with I the
+ * integral of e, held as the ISMC's is; s reports e, e1 is 0, fal_e carries e. The TD
+ * and ESO states stay 0. */
+#include "wmr_laws.h"
+
+static void pi_init(wmr_channel_t *ch)
+{
+    (void)ch;
+}
+
+static wmr_channel_state_t pi_start(const wmr_channel_t *ch, float yK, float y)
+{
+    (void)ch;
+    (void)yK;
+    (void)y;
+    return wmr_law_zero_state();
+}
+
+static wmr_law_out_t pi_law(const wmr_channel_t *ch, const wmr_channel_state_t *st, float yK, float y)
+{
+    const wmr_gains_t *g = &ch->g;
+    wmr_law_out_t l;
+    l.e = yK - y;
+    l.s = l.e;
+    l.e1 = 0.0f;
+    l.fal_e = l.e;
+    l.u_cmd = (g->kp * l.e + g->ki * st->I) / g->b0;
+    return l;
+}
+
+static wmr_channel_state_t pi_update(const wmr_channel_t *ch, wmr_law_time_t *time, const wmr_channel_state_t *st,
+                                     const wmr_law_out_t *l, float yK, float u_applied, int hold)
+{
+    wmr_channel_state_t n = *st;
+    (void)ch;
+    (void)yK;
+    (void)u_applied;
+    n.I = wmr_law_integrate(st->I, time->Ts, l->fal_e, hold);
+    return n;
+}
+
+const wmr_velocity_law_t wmr_law_pi = {pi_init, pi_start, pi_law, pi_update};
