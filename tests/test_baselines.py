@@ -153,12 +153,14 @@ def test_baselines_in_float64_and_float32_agree(name):
 def comparison():
     """field-raw and field-uwb100 (full length) with dcl, kin-pi, kin-only, field (the
     EKF) with dcl, dcl-bl, kin-pi, and the report's motor variants of field-uwb100 with
-    dcl and kin-pi, over the cores."""
+    dcl and kin-pi, over the cores. On the C core: these tests are about the controllers,
+    not the golden model, and the C core is the float32 golden model bit for bit
+    (test_lockstep; tools/fingerprint.py on every shipped scenario and controller)."""
     variants = actuator_variants()
     jobs = [(s, c) for s in ("field-raw", "field-uwb100") for c in ("dcl", "kin-pi", "kin-only")]
     jobs += [("field", c) for c in ("dcl", "dcl-bl", "kin-pi")]
     jobs += [(v, c) for v in variants for c in ("dcl", "kin-pi")]
-    return run_all(None, "f32", jobs, variants=variants)
+    return run_all(None, "c", jobs, variants=variants)
 
 
 def late_position(r):
@@ -246,7 +248,7 @@ def test_time_varying_gain_lowers_eso_peaking():
     """Remark 3 holds here: max |dhat| in the first second with g = 1 over that with
     g(t). Measured: paper v 2.75, omega 3.36; field-raw v 4.78, omega 1.84."""
     jobs = [(s, c) for s in ("paper", "field-raw") for c in ("dcl", "dcl-const-eso")]
-    ratios = peaking_ratios(run_all(1.5, "f32", jobs))
+    ratios = peaking_ratios(run_all(1.5, "c", jobs))
     assert ratios[("paper", "v")] > 2.0 and ratios[("paper", "w")] > 2.5, ratios
     assert ratios[("field-raw", "v")] > 3.0 and ratios[("field-raw", "w")] > 1.4, ratios
 

@@ -47,3 +47,13 @@ def test_the_readme_reference_names_every_command():
     block = (ROOT / "README.md").read_text().split("## The command", 1)[1]
     missing = [c for c in sub.choices if not re.search(rf"wmrtrack [a-z|]*\b{re.escape(c)}\b", block)]
     assert not missing, f"commands missing from README's reference: {missing}"
+
+
+def test_the_controllers_table_is_the_presets():
+    """docs/measurements.md lists every controller preset, in order, with the description
+    the CLI's help and the report read from presets.CONTROLLERS, and no other."""
+    from wmrtrack.presets import CONTROLLERS
+    text = (ROOT / "docs" / "measurements.md").read_text()
+    table = text.split("| name | what it runs", 1)[1].split("\n\n", 1)[0].splitlines()[2:]
+    rows = [(cells[1].strip().strip("`"), cells[2].strip()) for cells in (r.split("|") for r in table)]
+    assert rows == [(name, p.description) for name, p in CONTROLLERS.items()]

@@ -1,48 +1,8 @@
-"""The two numeric modes of the golden model, and the project's own float32 math.
-
-The controller is written once, against a :class:`Numerics` object that supplies
-constants, elementwise functions and the dtype. Values are always numpy arrays of
-shape ``(N,)`` (N robots; a scalar run is N = 1), so ``+ - * /`` on them are single
-IEEE-754 operations of the mode's precision, applied left to right exactly as the
-expression is written. The C core spells the same expressions in the same order.
-
-``F64`` is the reference reading of the paper: numpy's libm ``sin``, ``cos``,
-``arctan``, ``arctan2`` and ``power`` in double precision.
-
-``F32`` performs every operation in IEEE single precision. Its transcendental
-functions are made only of ``+ - * /``, ``sqrt`` (correctly rounded on every target)
-and exact integer/bit operations, so the Cortex-M4F firmware can reproduce them bit
-for bit without libm:
-
-==========  =====================================================================
-function    method
-==========  =====================================================================
-sin, cos    Cody-Waite reduction by pi/2 (three-part constant, n*C1 exact for
-            |n| < 2**16), then Taylor polynomials to degree 9 (sin) and 10 (cos)
-            on |r| <= pi/4: truncation < 2e-9, below float32 rounding.
-atan        |x| > 1 -> pi/2 - atan(1/x); two half-angle steps
-            atan(t) = 2 atan(t / (1 + sqrt(1 + t*t))) bring |t| <= tan(pi/16);
-            Taylor to degree 9 there: truncation < 2e-9.
-atan2       octant logic around atan on [0, 1]; result in (-pi_f, pi_f],
-            atan2(+-0, x < 0) = +pi_f, atan2(0, 0) = 0.
-pow(x, p)   x >= 0, 0 < p <= 1: sqrt(x) when p == 0.5 (the paper's value, exact);
-            otherwise exp2(p * log2(x)) with log2 from the exponent bits plus an
-            atanh series on [sqrt(1/2), sqrt(2)), exp2 from round-to-integer plus a
-            Taylor polynomial of e**(f ln 2), |f| <= 1/2.
-wrap        angle to (-pi_f, pi_f]: Cody-Waite reduction by 2 pi with the nearest
-            number of turns, re-reduced with one turn more or less when the
-            result fell outside; ``wrap_near`` for |a| <= 2 pi_f (differences
-            and small steps of wrapped angles) picks the turn by comparison.
-==========  =====================================================================
-
-The measured maximum errors are in ``tests/test_numerics.py`` (which asserts them on a
-dense grid against float64) and in the README. ``pi_f`` is float32(pi) =
-3.14159274..., slightly above pi: "(-pi, pi]" means (-pi_f, pi_f] in float32.
-
-Domain: the reductions are exact for |x| < 2**16 * pi/2 (sin/cos) and
-|x| < 2**16 * 2 pi (wrap); the controller only passes wrapped angles and refuses
-measured angles beyond ``THETA_DOMAIN``. Outside the domain the functions return a
-finite but inaccurate value (no undefined float->int conversion is ever made).
+"""The two numeric modes of the golden model (F64, the paper's reading with numpy's libm;
+F32, IEEE single precision in the C core's operation order), and the project's own
+float32 sin, cos, atan, atan2, pow and wrap, made of + - * /, sqrt and exact integer
+operations so that the Cortex-M4F reproduces them bit for bit. docs/numerics.md ("The
+golden model's float32 functions") has their methods, domains and errors.
 """
 
 from __future__ import annotations

@@ -25,12 +25,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..sim.plant import PlantParams
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
 from ..scenario import InitialState, Scenario
 from ..sim.cplant import make_plant
 from ..sim.events import EventClock
-from ..sim.plant import STATE_FIELDS
+from ..sim.plant import STATE_FIELDS, PlantParams
 from ..sim.sensors import RawSensors, measure_exact
 from .controllers import StepController
 

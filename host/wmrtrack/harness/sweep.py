@@ -39,11 +39,11 @@ from ..analysis.runio import atomic_write
 from ..analysis.statistics import median_ci, paired_difference
 from ..children import WorkerPool
 from ..config import ConfigError, ControllerConfig
-from ..sim.plant import PlantParams, validate_plant
 from ..presets import CONTROLLERS, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, Scenario
 from ..sim.cplant import PLANT_BACKENDS
+from ..sim.plant import PlantParams, validate_plant
 
 PLANT_PARAMS = ("m", "d", "r", "b", "J", "caster_offset")
 #: the metrics a sweep summarises (median and p95 over runs), in table order

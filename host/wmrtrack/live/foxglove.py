@@ -133,7 +133,7 @@ class FoxgloveStream:
     def message(self, m) -> None:
         """One decoded frame (a codec.Message) from a board."""
         from ..analysis.mcap_log import type_name
-        from .boards.capture import frame_columns
+        from ..boards.capture import frame_columns
         now = time.time_ns()
         cols = frame_columns([0.0], ["board"], [m])
         ns = np.array([now], np.int64)

@@ -17,11 +17,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .plant import PlantParams
 from ..native import load_extension
 from .actuators import DcMotor, IdealTorque
 from .disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround
-from .plant import WHEEL_ROWS, PlantArrays
+from .plant import WHEEL_ROWS, PlantArrays, PlantParams
 
 PLANT_BACKENDS = ("numpy", "c")
 #: bumps farther than this many widths along x or y are skipped by the C plant
