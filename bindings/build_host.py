@@ -1,6 +1,8 @@
 """cffi builds of the host-only C extensions (out of line), one builder each:
 
-- ``wmrtrack._plant``, the simulator's float64 plant (host/csrc/wmr_plant.c, with libm);
+- ``wmrtrack._plant``, the simulator's float64 plant (host/csrc/wmr_plant.c, with libm),
+  and the closed loop of exact-state robots on it (wmr_loop.c), which calls the C
+  core's wmr_step through the address the host passes in (the core is ``wmrtrack._wmr``);
 - ``wmrtrack._hil``, the virtual HIL's native CPU part (host/csrc/hil_cpu.c: the
   instruction clock, coverage marks, exception entry and return, the MMIO callbacks;
   hil_scs.c: the NVIC, SysTick's and DWT's counters; hil_usart.c: the USARTs),
@@ -42,13 +44,15 @@ class Extension:
     dataclass cannot find its module.)"""
 
     def __init__(self, module: str, header: Path, sources: tuple[Path, ...], hash_function: str,
-                 extra_cdef: str = "", libraries: tuple[str, ...] = ()):
+                 extra_cdef: str = "", libraries: tuple[str, ...] = (), include_dirs: tuple[Path, ...] = (),
+                 hashed: tuple[Path, ...] = ()):
         self.module, self.header, self.sources = module, header, sources
         self.hash_function, self.extra_cdef, self.libraries = hash_function, extra_cdef, libraries
+        self.include_dirs, self.hashed = include_dirs, hashed      # other headers the sources include
 
     def source_hash(self) -> str:
         h = hashlib.sha256()
-        for p in (self.header, *self.sources, Path(__file__).resolve()):
+        for p in (self.header, *self.sources, *self.hashed, Path(__file__).resolve()):
             h.update(p.name.encode())
             h.update(p.read_bytes())
         return h.hexdigest()
@@ -68,13 +72,18 @@ class Extension:
                        f'#include "{self.header.name}"\n'
                        f'static const char build_hash[] = "{self.source_hash()}";\n'
                        f"const char *{self.hash_function}(void) {{ return build_hash; }}\n",
-                       sources=[path(p) for p in self.sources], include_dirs=[path(self.header.parent)],
+                       sources=[path(p) for p in self.sources],
+                       include_dirs=[path(self.header.parent)] + [path(d) for d in self.include_dirs],
                        extra_compile_args=FLAGS, libraries=list(self.libraries))
         return ffi
 
 
-PLANT = Extension("wmrtrack._plant", SRC / "wmr_plant.h", (SRC / "wmr_plant.c",), "wmr_plant_build_hash",
-                  "#define WMR_SIM_MAX_SUBSTEPS ...", ("m",))
+CORE = ROOT / "firmware" / "core"
+# the plant, and the closed loop of exact-state robots on it with the C core's step
+# (wmr_loop.c: the core's structs from its headers, which the build hash covers too)
+PLANT = Extension("wmrtrack._plant", SRC / "wmr_plant.h", (SRC / "wmr_plant.c", SRC / "wmr_loop.c"),
+                  "wmr_plant_build_hash", "#define WMR_SIM_MAX_SUBSTEPS ...", ("m",),
+                  include_dirs=(CORE,), hashed=(CORE / "wmr.h", CORE / "wmr_params.h"))
 HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c", SRC / "hil_scs.c", SRC / "hil_usart.c", SRC / "hil_i2c.c",
                                                    SRC / "hil_dma.c"),
                 "hil_cpu_build_hash",

@@ -140,6 +140,74 @@ def test_the_c_plant_compiles_warning_free_with_strict_flags(tmp_path):
         sys.path.pop(0)
     for name, ext in build_host.EXTENSIONS.items():        # the plant, and the HIL's native part
         for source in ext.sources:                          # every source of each
-            p = subprocess.run(["gcc", *build_host.STRICT_FLAGS, *build_host.FLAGS, "-c", str(source),
+            includes = [f"-I{d}" for d in ext.include_dirs]
+            p = subprocess.run(["gcc", *build_host.STRICT_FLAGS, *build_host.FLAGS, *includes, "-c", str(source),
                                 "-o", str(tmp_path / f"{name}-{source.stem}.o")], capture_output=True, text=True)
             assert p.returncode == 0, f"{name} {source.name}: {p.stderr}"
+
+
+# ---- the closed loop of exact-state robots in C (host/csrc/wmr_loop.c) -------------------
+
+def _per_step(k, cols):
+    """An on_step that does nothing: it keeps closed_loop.run on its Python loop."""
+
+
+def _first_difference(a: dict, b: dict) -> str | None:
+    """The first step whose bits differ and the first column that differs there, or None."""
+    first = None
+    for name in a:
+        x, y = np.ascontiguousarray(a[name]), np.ascontiguousarray(b[name])
+        if x.dtype != y.dtype or x.shape != y.shape:
+            return f"column {name}: {x.dtype}{x.shape} against {y.dtype}{y.shape}"
+        rows = (x.reshape(len(x), -1).view(np.uint8) != y.reshape(len(y), -1).view(np.uint8)).any(axis=1)
+        if rows.any() and (first is None or int(np.flatnonzero(rows)[0]) < first[0]):
+            first = (int(np.flatnonzero(rows)[0]), name)
+    return None if first is None else f"step {first[0]}, column {first[1]}"
+
+
+EVENTS_SCENARIO = "paper with a lift, a push and a payload"
+
+
+def _exact_scenario(name):
+    from wmrtrack.sim.events import Lift, Payload, Push
+    if name == EVENTS_SCENARIO:
+        sc = load_scenario("paper")
+        return replace(sc, events=(Lift(t=5.0, dx=0.05, dtheta=0.1), Push(t=5.0, dv=0.2), Payload(t=12.34)))
+    return load_scenario(name)
+
+
+@pytest.mark.parametrize("controller", ["dcl", "kin-pi", "kin-only"])
+@pytest.mark.parametrize("name", ["paper", "figure8", "square", "line-bumps", "paper-table1", EVENTS_SCENARIO,
+                                  "field", "paper-sensors", "field-push"])
+def test_the_c_core_on_the_c_plant_runs_as_the_python_loop_to_the_bit(name, controller):
+    """Every column of a run, C core on the C plant, against the Python loop that names
+    each step's outputs as it goes (what a live view gets): with exact measurements the
+    loop in C (one call from event to event; the events' scenario has two events in one
+    period and one inside a run's period, t = 12.34 s), with raw sensors the loop that
+    keeps the core's records and names them at the end; bit for bit."""
+    from wmrtrack.presets import with_controller
+    sc = _exact_scenario(name)
+    sc = with_duration(replace(sc, controller=with_controller(sc.controller, controller)), min(sc.duration, 20.0))
+    in_c = run(sc, "c", plant_backend="c").columns
+    in_python = run(sc, "c", plant_backend="c", on_step=_per_step).columns
+    assert set(in_c) == set(in_python)
+    assert _first_difference(in_python, in_c) is None, _first_difference(in_python, in_c)
+
+
+def test_the_loop_in_c_runs_several_robots_and_a_stale_build_is_refused():
+    """N robots with their own plants in one call, each as it runs alone; struct sizes
+    other than the build's are refused by name, nothing run."""
+    sc = with_duration(load_scenario("paper"), 3.0)
+    plants = [replace(sc.plant, m=m) for m in (4.0, 4.5, 5.2)]
+    together = run(sc, "c", plants=plants, plant_backend="c")
+    for i, p in enumerate(plants):
+        alone = run(sc, "c", plants=[p], plant_backend="c")
+        assert _first_difference(alone.robot(0), together.robot(i)) is None, i
+    from wmrtrack.sil import CoreController
+    plant = make_plant("c", [sc.plant], np.zeros((5, 1)), sc.actuator, sc.disturbances, sc.substeps)
+    ctrl = CoreController(sc.controller, sc.reference, 1)
+    ctrl.out_dtype = np.dtype([("pad", np.uint8, ctrl.out_dtype.itemsize + 4)])
+    before = plant.state.copy()
+    with pytest.raises(PlantBackendError, match="other C core structs"):
+        plant.run_exact(ctrl, 0, 10, 0, sc.controller.Ts, False)
+    assert np.array_equal(plant.state, before)

@@ -12,6 +12,7 @@
 #define WMR_PLANT_H
 
 #include <stddef.h>
+#include <stdint.h>
 
 /* RK4 steps per period at most (a scenario's substeps rule says the same) */
 #define WMR_SIM_MAX_SUBSTEPS 1000
@@ -46,5 +47,21 @@ typedef struct {
 void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
                      const double *velocity, long k, double Ts, int substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
+
+/* The closed loop of exact-state robots, `steps` periods in one call (wmr_loop.c):
+ * harness/closed_loop.py's loop for the C core on this plant, period by period the same
+ * work. Per period k: the plant's x, y, theta, v, omega at t_k into record (steps, 5, n);
+ * each robot's measured-state frame (sim/sensors.py's measure_exact: float32, theta
+ * wrapped in float64 first) with step index k_ctrl + k through the core's wmr_step
+ * (step_fn, its address in the core's extension; ctx n contiguous wmr_ctx_t, out
+ * (steps, n) wmr_output_t); then the plant advanced as wmr_sim_advance with period index
+ * k_plant + k, holding the applied torques and duties, or (ideal, the kin-only baseline)
+ * vK and omegaK where the robot is in RUN and 0 elsewhere; scratch holds 6 n doubles (a
+ * period's command and velocity rows). The struct sizes the caller passes must be this
+ * build's: -1 (nothing done) otherwise, 0 when done. */
+int wmr_sim_run_exact(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
+                      double Ts, int substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
+                      size_t ndist, int ideal, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
+                      size_t out_size, size_t in_size, double *record, double *scratch);
 
 #endif

@@ -6,6 +6,8 @@ a timed test). All on the paper scenario's recorded measurements:
 - SIL: the C core through ``wmr_run`` (many steps in one cffi call), through one cffi
   call of ``wmr_step`` per step, and through ``wmr_step_many`` over N robots;
 - the plant alone: one period of N robots, numpy against the C plant (sim/cplant.py);
+- whole runs of `sim --model c`: paper and field at full duration, the C core on the
+  numpy plant and on the C plant (paper's then in C whole);
 - Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics) over the
   machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
   paper scenario shortened to 1 s, chunks of at most 1000 robots; the C core's rows on
@@ -91,6 +93,18 @@ def _plant(sc, backend: str, n: int, steps: int) -> float:
     return _timed(lambda: [plant.advance(k, sc.controller.Ts, command) for k in range(steps)])
 
 
+def whole_runs() -> list[tuple]:
+    """(scenario, plant, simulated s, wall s) of whole runs as `sim --model c` makes them:
+    the C core on the numpy plant (the reference) and on the C plant (paper's exact
+    measurements then go in C whole: host/csrc/wmr_loop.c)."""
+    rows = []
+    for name in ("paper", "field"):
+        sc = load_scenario(name)
+        for plant in ("numpy", "c"):
+            rows.append((name, plant, sc.duration, _timed(lambda: run(sc, "c", plant_backend=plant))))
+    return rows
+
+
 def monte_carlo(sizes=(1, 100, 10_000), models=(("f32", "numpy"), ("c", "numpy"), ("c", "c")),
                 duration: float = 1.0) -> list[tuple]:
     """(model, plant, N, robot-steps, seconds) of whole sweeps on a process pool of all cores."""
@@ -143,6 +157,8 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
         ("SIL C core, one cffi call per step", 1, steps, _sil_per_call(sc, scalar)),
         ("SIL C core, wmr_step_many, batch", batch, batch_steps, _sil_many(sc, many)),
         ("SIL C core, closed loop (with plant)", 1, steps, _closed_loop(sc, "c", 1, steps)),
+        ("SIL C core, closed loop in C (C plant)", 1, steps,
+         _timed(lambda: run(sc, "c", plant_backend="c", steps=steps))),
     ]
     for name in ("paper", "field"):
         plant_sc = load_scenario(name)
@@ -154,6 +170,10 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     for name, n, k, seconds in rows:
         rate = n * k / seconds
         print(f"{name:40s} {n:6d} {rate:14.0f} {1e9 / rate:14.0f}")
+    print("\nwhole runs, C core (as `sim --model c`; the run alone, start-up excluded):")
+    print(f"{'scenario, plant':40s} {'simulated s':>11s} {'wall s':>9s} {'x real time':>12s}")
+    for name, plant, simulated, wall in whole_runs():
+        print(f"{name + ', ' + plant + ' plant':40s} {simulated:11.1f} {wall:9.3f} {simulated / wall:12.0f}")
     from .analysis.accuracy import format_ulp_table, ulp_table
     print("\nfloat32 functions of the golden model and the C core, maximum error:")
     print(format_ulp_table(ulp_table()))

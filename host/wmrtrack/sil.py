@@ -179,6 +179,11 @@ class CoreController:
 
     def step(self, k: int, frame: dict[str, np.ndarray], kind: str = "measured") -> dict[str, np.ndarray]:
         """One step of every robot (one C call for all of them); frames as the golden model's."""
+        return outputs_as_columns(self.step_records(k, frame, kind))
+
+    def step_records(self, k: int, frame: dict[str, np.ndarray], kind: str = "measured") -> np.ndarray:
+        """As ``step``, the outputs as the n wmr_output_t records themselves (a buffer the
+        next step overwrites): a run keeps them and names their columns once, at its end."""
         self._in_np["k"] = k
         if kind == "raw":
             self._in_np["kind"] = self.core.lib.WMR_FRAME_RAW
@@ -191,7 +196,7 @@ class CoreController:
         else:
             raise ValueError(f"unknown frame kind {kind!r}")
         self.core.lib.wmr_step_many(self.ctx, self.n, self._in, self._out)
-        return outputs_as_columns(self._out_np)
+        return self._out_np
 
     def pose_covariance(self) -> dict[str, np.ndarray]:
         """The estimator's covariance of the pose after the last step (frontend.POSE_COVARIANCE)."""

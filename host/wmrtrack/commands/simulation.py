@@ -28,6 +28,9 @@ def register(sub) -> None:
                    + controllers_help().replace("%", "%%"))
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="controller: golden model in f64 or f32 (MIL), or the C core (SIL); default f32")
+    p.add_argument("--plant", choices=("c", "numpy"), help="the float64 plant: in C (default with --model c, "
+                   "whose exact-state runs then go in C whole) or numpy, the reference (default with the golden "
+                   "model); one period of the two agrees to rounding, a whole run within 1e-9 m")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--out", help="write the run to FILE.csv, FILE.npz or FILE.mcap (Foxglove, ros2 bag: the pose "
                    "as nav_msgs/Odometry, the command as geometry_msgs/Twist, every column on /wmrtrack/step)")
@@ -64,12 +67,14 @@ def _cmd_sim(args) -> int:
     if args.out:
         check_output_path(Path(args.out))
     base = with_duration(load_scenario(args.scenario), args.duration)
+    plant = args.plant or ("c" if args.model == "c" else "numpy")
     live = live_streams(args, pace=True, wait_for_client=True)
     metrics = {}
     for name in controllers:
         sc = replace(base, controller=with_controller(base.controller, name))
         with Progress(args.quiet or args.json).stage(f"sim {sc.name} {name}", sc.steps, "step") as bar:
-            rec = run(sc, args.model, progress=bar.update, on_step=live_step(live) if live else None)
+            rec = run(sc, args.model, plant_backend=plant, progress=bar.update,
+                      on_step=live_step(live) if live else None)
         cols = with_mode_names(rec.robot(0))
         if args.out:
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -80,13 +85,13 @@ def _cmd_sim(args) -> int:
         print(live.report("steps"), file=sys.stderr)
     if args.json:
         if len(controllers) == 1:
-            print(json.dumps({"scenario": base.name, "controller": controllers[0], "model": args.model,
+            print(json.dumps({"scenario": base.name, "controller": controllers[0], "model": args.model, "plant": plant,
                               "out": args.out, "metrics": metrics[controllers[0]]}, indent=2))
         else:
-            print(json.dumps({"scenario": base.name, "controllers": controllers, "model": args.model,
+            print(json.dumps({"scenario": base.name, "controllers": controllers, "model": args.model, "plant": plant,
                               "metrics": metrics}, indent=2))
     elif not args.quiet:
-        print(f"scenario {base.name} ({base.source}), controller {', '.join(controllers)}, model {args.model}")
+        print(f"scenario {base.name} ({base.source}), controller {', '.join(controllers)}, model {args.model}, plant {plant}")
         if len(controllers) == 1:
             print(format_table({f"{base.name}/{args.model}": metrics[controllers[0]]}))
         else:

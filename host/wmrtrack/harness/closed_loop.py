@@ -27,7 +27,8 @@ import numpy as np
 
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
 from ..scenario import InitialState, Scenario
-from ..sim.cplant import make_plant
+from ..sil import CoreController, outputs_as_columns
+from ..sim.cplant import CPlant, make_plant
 from ..sim.events import EventClock
 from ..sim.plant import STATE_FIELDS, PlantParams
 from ..sim.sensors import RawSensors, measure_exact
@@ -63,7 +64,6 @@ def make_controller(sc: Scenario, model: str, n: int) -> StepController:
     if model not in MODELS:
         raise ValueError(f"unknown controller model {model!r}; expected one of {', '.join(MODELS)}")
     if model == "c":
-        from ..sil import CoreController
         return CoreController(sc.controller, sc.reference, n)
     return Controller(sc.controller, sc.reference, model, n)
 
@@ -124,14 +124,24 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     if not np.all(started):
         raise RuntimeError(f"robots {np.flatnonzero(~np.asarray(started)).tolist()} did not enter RUN")
     events = EventClock(sc.events, Ts)
+    if isinstance(plant, CPlant) and isinstance(ctrl, CoreController) and raw is None and on_step is None:
+        _run_in_c(plant, ctrl, events, cols, steps, k0, Ts, ideal, covariance, progress)
+        return Record(cols, sc.name, model)
+    # the C core's outputs kept as its records and named as columns once, at the end (a
+    # live view reads the columns as they fill: it gets them step by step)
+    records = np.empty((steps, n), ctrl.out_dtype) if isinstance(ctrl, CoreController) and on_step is None else None
     for k in range(steps):
         events.due(k, plant, raw)
         for i, f in enumerate(STATE_FIELDS):
             cols[f][k] = plant.state[i]
         frame = raw.frame(k0 + k, plant.state) if raw is not None else measure_exact(plant.state)
-        out = ctrl.step(k0 + k, frame, kind)
-        for f, a in out.items():
-            cols[f][k] = a
+        if records is not None:
+            records[k] = ctrl.step_records(k0 + k, frame, kind)
+            out = records[k]
+        else:
+            out = ctrl.step(k0 + k, frame, kind)
+            for f, a in out.items():
+                cols[f][k] = a
         if covariance is not None:
             for c, a in covariance().items():
                 cols[c][k] = a
@@ -146,4 +156,30 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
             progress(1)
         if on_step is not None:
             on_step(k, cols)
+    if records is not None:
+        for f, a in outputs_as_columns(records.reshape(-1)).items():
+            cols[f][:] = a.reshape(steps, n)
     return Record(cols, sc.name, model)
+
+
+def _run_in_c(plant: CPlant, ctrl: CoreController, events: EventClock, cols, steps: int, k0: int, Ts: float,
+              ideal: bool, covariance, progress) -> None:
+    """The loop above for the C core on the C plant with exact measurements, in C: one
+    call from each event to the next (an event acts on the plant between calls). Every
+    column is the Python loop's to the bit (tests/test_plant_c.py)."""
+    k = 0
+    while k < steps:
+        events.due(k, plant, None)
+        end = min(steps, events.at[0][0]) if events.at and events.at[0][0] > k else steps
+        record, out = plant.run_exact(ctrl, k, end - k, k0 + k, Ts, ideal)
+        for i, f in enumerate(STATE_FIELDS):
+            cols[f][k:end] = record[:, i, :]
+        for f, a in outputs_as_columns(out.reshape(-1)).items():
+            cols[f][k:end] = a.reshape(end - k, -1)
+        if progress is not None:
+            progress(end - k)
+        k = end
+    if covariance is not None:
+        # measured frames never reach the estimator: its covariance stays as it started
+        for c, a in covariance().items():
+            cols[c][:] = a

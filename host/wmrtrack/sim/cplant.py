@@ -20,7 +20,7 @@ import numpy as np
 from ..native import load_extension
 from .actuators import DcMotor, IdealTorque
 from .disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround
-from .plant import WHEEL_ROWS, PlantArrays, PlantParams
+from .plant import WHEEL_ROWS, Plant, PlantArrays, PlantParams
 
 PLANT_BACKENDS = ("numpy", "c")
 #: bumps farther than this many widths along x or y are skipped by the C plant
@@ -135,10 +135,34 @@ class CPlant:
                                   self._ndist)
         self.state = s
 
+    def run_exact(self, ctrl, k: int, steps: int, k_ctrl: int, Ts: float, ideal: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Periods k .. k + steps - 1 of the closed loop with exact measurements and the C
+        core's controllers ``ctrl`` (a sil.CoreController of this plant's robots) in one C
+        call, each period what harness/closed_loop.py's loop does: returns the plant's x, y,
+        theta, v, omega at each t_k, (steps, 5, n), and the core's wmr_output_t records,
+        (steps, n); the state and the controllers are left at the end."""
+        ffi, core = self._ffi, ctrl.core
+        n = self.state.shape[1]
+        self.state = np.ascontiguousarray(self.state, float)
+        record = np.empty((steps, 5, n))
+        out = np.zeros((steps, n), ctrl.out_dtype)
+        scratch = np.zeros(6 * n)
+        step_fn = int(core.ffi.cast("uintptr_t", core.ffi.addressof(core.lib, "wmr_step")))
+        ctx = ffi.cast("void *", int(core.ffi.cast("uintptr_t", ctrl.ctx)))
+        status = self._lib.wmr_sim_run_exact(
+            n, steps, int(k), int(k_ctrl), ffi.from_buffer("double[]", self.state),
+            ffi.from_buffer("double[]", self._params), float(Ts), self.substeps, self._act, self._dist, self._ndist,
+            int(ideal), step_fn, ctx, ctrl.ctx_dtype.itemsize, ffi.from_buffer(out, require_writable=True),
+            out.dtype.itemsize, ctrl.in_dtype.itemsize, ffi.from_buffer("double[]", record),
+            ffi.from_buffer("double[]", scratch))
+        if status != 0:
+            raise PlantBackendError("the C plant's loop was built against other C core structs (wmr_ctx_t, "
+                                    "wmr_input_t, wmr_output_t sizes differ); run `make setup`")
+        return record, out
+
 
 def make_plant(backend: str, params, initial, actuator, disturbances, substeps: int = 10):
     """The plant of ``backend`` (numpy: the reference; c: the same in C)."""
-    from .plant import Plant
     if backend == "numpy":
         return Plant(params, initial, actuator, disturbances, substeps)
     if backend == "c":
