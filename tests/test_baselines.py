@@ -153,9 +153,10 @@ def test_baselines_in_float64_and_float32_agree(name):
 def comparison():
     """field-raw and field-uwb100 (full length) with dcl, kin-pi, kin-only, field (the
     EKF) with dcl, dcl-bl, kin-pi, and the report's motor variants of field-uwb100 with
-    dcl and kin-pi, over the cores. On the C core: these tests are about the controllers,
-    not the golden model, and the C core is the float32 golden model bit for bit
-    (test_lockstep; tools/fingerprint.py on every shipped scenario and controller)."""
+    dcl and kin-pi, over the cores. As the report runs them, on the C core and the C plant:
+    these tests are about the controllers, not the golden model; the C core is the float32
+    golden model bit for bit (test_lockstep; tools/fingerprint.py on every shipped scenario
+    and controller) and the C plant the numpy plant's to 1e-9 m over a run (test_plant_c)."""
     variants = actuator_variants()
     jobs = [(s, c) for s in ("field-raw", "field-uwb100") for c in ("dcl", "kin-pi", "kin-only")]
     jobs += [("field", c) for c in ("dcl", "dcl-bl", "kin-pi")]

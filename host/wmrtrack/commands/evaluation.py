@@ -72,7 +72,9 @@ def register(sub) -> None:
     p = sub.add_parser("report", help="Markdown report with the paper's figures and Table 2, every controller")
     p.add_argument("--out", default="out/report", help="directory to write (default out/report)")
     p.add_argument("--duration", type=float, help="shorten every run to this many seconds")
-    p.add_argument("--model", default="f32", choices=("f64", "f32", "c"), help="controller model; default f32")
+    p.add_argument("--model", default="c", choices=("f64", "f32", "c"), help="controller model of the runs: "
+                   "default c, the C core on the C plant (the float32 golden model bit for bit, tested by lockstep); "
+                   "f32 or f64 the golden model on the numpy plant")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(fn=_cmd_report)
 

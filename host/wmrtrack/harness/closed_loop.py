@@ -124,12 +124,15 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     if not np.all(started):
         raise RuntimeError(f"robots {np.flatnonzero(~np.asarray(started)).tolist()} did not enter RUN")
     events = EventClock(sc.events, Ts)
-    if isinstance(plant, CPlant) and isinstance(ctrl, CoreController) and raw is None and on_step is None:
+    # the C core this run made itself (a controller passed in keeps its own step: a board's
+    # frames are sent from it) runs without Python per step where it can
+    own_core = controller is None and isinstance(ctrl, CoreController)
+    if own_core and isinstance(plant, CPlant) and raw is None and on_step is None:
         _run_in_c(plant, ctrl, events, cols, steps, k0, Ts, ideal, covariance, progress)
         return Record(cols, sc.name, model)
     # the C core's outputs kept as its records and named as columns once, at the end (a
     # live view reads the columns as they fill: it gets them step by step)
-    records = np.empty((steps, n), ctrl.out_dtype) if isinstance(ctrl, CoreController) and on_step is None else None
+    records = np.empty((steps, n), ctrl.out_dtype) if own_core and on_step is None else None
     for k in range(steps):
         events.due(k, plant, raw)
         for i, f in enumerate(STATE_FIELDS):

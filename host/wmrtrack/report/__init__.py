@@ -48,7 +48,7 @@ from .calc import (DISTURBANCE_FAMILY, SCENARIOS, SENSITIVITY, actuator_variants
 from .figures import monte_carlo_figure, write_figures
 
 
-def write_report(out: Path, duration: float | None = None, model: str = "f32", progress: Progress = QUIET) -> Path:
+def write_report(out: Path, duration: float | None = None, model: str = "c", progress: Progress = QUIET) -> Path:
     """Run everything and write ``out/report.md`` with its figures and runs."""
     t0 = time.perf_counter()
     out = Path(out)

@@ -14,6 +14,7 @@ import numpy as np
 from ..analysis.metrics import robot_frame_errors, run_metrics
 from ..analysis.runio import with_mode_names
 from ..children import WorkerPool
+from ..harness.closed_loop import run
 from ..presets import CONTROLLERS, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import Scenario, load_scenario, with_duration
@@ -74,10 +75,10 @@ class ReportRun:
 
 
 def _one_run(sc: Scenario, controller: str, model: str) -> ReportRun:
-    from ..harness.closed_loop import run
-
+    """One run: the C core on the C plant (model c, as `sim --model c`), the golden model
+    on the numpy plant (f32, f64)."""
     sc = replace(sc, controller=with_controller(sc.controller, controller))
-    cols = with_mode_names(run(sc, model).robot(0))
+    cols = with_mode_names(run(sc, model, plant_backend="c" if model == "c" else "numpy").robot(0))
     return ReportRun(sc, controller, cols, run_metrics(cols, transient=min(20.0, sc.duration / 2)))
 
 
