@@ -28,7 +28,8 @@ def sensors_sc():
 
 @pytest.fixture(scope="module")
 def sensor_runs(sensors_sc):
-    return {name: run(load_scenario(name), "f32").robot(0) for name in ("paper-sensors", "paper-sensors-fused")}
+    # on the C core (the float32 golden model bit for bit): these runs are about the sensors
+    return {name: run(load_scenario(name), "c").robot(0) for name in ("paper-sensors", "paper-sensors-fused")}
 
 
 @pytest.mark.slow
