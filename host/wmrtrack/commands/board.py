@@ -281,7 +281,8 @@ def _cmd_pil(args) -> int:
     if args.profile and args.port:
         print("error: --profile needs QEMU's execution trace: leave out --port", file=sys.stderr)
         return 2
-    result = pil(sc, url=args.port, elf=Path(args.image) if args.image else None, key=signing_key(args), capture=Path(args.capture) if args.capture else None,
+    result = pil(sc, url=args.port, elf=Path(args.image) if args.image else None, key=signing_key(args),
+                 capture=Path(args.capture) if args.capture else None,
                  profile=Path(args.profile) if args.profile else None,
                  results="full" if args.full_results else "digest")
     for line in result.lines():

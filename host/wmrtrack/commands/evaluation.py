@@ -25,7 +25,8 @@ from ..scenario import load_scenario, with_duration
 
 def register(sub) -> None:
     """The group's subcommands, in the order `wmrtrack --help` lists them."""
-    p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit; MIL-f64 vs SIL per step, and in closed loop where it contracts")
+    p = sub.add_parser("lockstep", help="MIL-f32 vs SIL bit for bit; MIL-f64 vs SIL per step, and in closed loop "
+                       "where it contracts")
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -91,7 +91,8 @@ def _cmd_sim(args) -> int:
             print(json.dumps({"scenario": base.name, "controllers": controllers, "model": args.model, "plant": plant,
                               "metrics": metrics}, indent=2))
     elif not args.quiet:
-        print(f"scenario {base.name} ({base.source}), controller {', '.join(controllers)}, model {args.model}, plant {plant}")
+        print(f"scenario {base.name} ({base.source}), controller {', '.join(controllers)}, model {args.model}, "
+              f"plant {plant}")
         if len(controllers) == 1:
             print(format_table({f"{base.name}/{args.model}": metrics[controllers[0]]}))
         else:
