@@ -27,19 +27,6 @@ TOY_C = r"""
 /* A proportional velocity law: u = kp e / b0, no state. */
 #include "wmr_laws.h"
 
-static void p_init(wmr_channel_t *ch)
-{
-    (void)ch;
-}
-
-static wmr_channel_state_t p_start(const wmr_channel_t *ch, float yK, float y)
-{
-    (void)ch;
-    (void)yK;
-    (void)y;
-    return wmr_law_zero_state();
-}
-
 static wmr_law_out_t p_law(const wmr_channel_t *ch, const wmr_channel_state_t *st, float yK, float y)
 {
     wmr_law_out_t l;
@@ -64,7 +51,8 @@ static wmr_channel_state_t p_update(const wmr_channel_t *ch, wmr_law_time_t *tim
     return *st;
 }
 
-const wmr_velocity_law_t wmr_law_p_only = {p_init, p_start, p_law, p_update};
+/* no constants, every state 0 at the start: the shared init and start */
+const wmr_velocity_law_t wmr_law_p_only = {wmr_law_init_none, wmr_law_start_zero, p_law, p_update};
 """
 
 

@@ -2,19 +2,6 @@
  * omegaK themselves. The error is reported, nothing is commanded, no state moves. */
 #include "wmr_laws.h"
 
-static void ideal_init(wmr_channel_t *ch)
-{
-    (void)ch;
-}
-
-static wmr_channel_state_t ideal_start(const wmr_channel_t *ch, float yK, float y)
-{
-    (void)ch;
-    (void)yK;
-    (void)y;
-    return wmr_law_zero_state();
-}
-
 static wmr_law_out_t ideal_law(const wmr_channel_t *ch, const wmr_channel_state_t *st, float yK, float y)
 {
     wmr_law_out_t l;
@@ -40,4 +27,4 @@ static wmr_channel_state_t ideal_update(const wmr_channel_t *ch, wmr_law_time_t 
     return *st;
 }
 
-const wmr_velocity_law_t wmr_law_ideal = {ideal_init, ideal_start, ideal_law, ideal_update};
+const wmr_velocity_law_t wmr_law_ideal = {wmr_law_init_none, wmr_law_start_zero, ideal_law, ideal_update};

@@ -3,19 +3,6 @@
  * and ESO states stay 0. */
 #include "wmr_laws.h"
 
-static void pi_init(wmr_channel_t *ch)
-{
-    (void)ch;
-}
-
-static wmr_channel_state_t pi_start(const wmr_channel_t *ch, float yK, float y)
-{
-    (void)ch;
-    (void)yK;
-    (void)y;
-    return wmr_law_zero_state();
-}
-
 static wmr_law_out_t pi_law(const wmr_channel_t *ch, const wmr_channel_state_t *st, float yK, float y)
 {
     const wmr_gains_t *g = &ch->g;
@@ -39,4 +26,4 @@ static wmr_channel_state_t pi_update(const wmr_channel_t *ch, wmr_law_time_t *ti
     return n;
 }
 
-const wmr_velocity_law_t wmr_law_pi = {pi_init, pi_start, pi_law, pi_update};
+const wmr_velocity_law_t wmr_law_pi = {wmr_law_init_none, wmr_law_start_zero, pi_law, pi_update};

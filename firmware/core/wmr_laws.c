@@ -42,6 +42,19 @@ wmr_channel_state_t wmr_law_zero_state(void)
     return z;
 }
 
+void wmr_law_init_none(wmr_channel_t *ch)
+{
+    (void)ch;
+}
+
+wmr_channel_state_t wmr_law_start_zero(const wmr_channel_t *ch, float yK, float y)
+{
+    (void)ch;
+    (void)yK;
+    (void)y;
+    return wmr_law_zero_state();
+}
+
 float wmr_law_eso_gain(wmr_law_time_t *time, float eps)
 {
     if (time->eso_gain_constant) {

@@ -52,6 +52,11 @@ const wmr_velocity_law_t *wmr_velocity_law(uint32_t velocity_loop);
  * states; g(t) = (2/pi) atan(eps t), or 1 with eso_gain constant. */
 float wmr_law_integrate(float I, float Ts, float fal_e, int hold);
 wmr_channel_state_t wmr_law_zero_state(void);
+
+/* The init and start of a law without constants or a start of its own (PI, none): nothing
+ * derived, every state 0 on the first step in RUN. */
+void wmr_law_init_none(wmr_channel_t *ch);
+wmr_channel_state_t wmr_law_start_zero(const wmr_channel_t *ch, float yK, float y);
 float wmr_law_eso_gain(wmr_law_time_t *time, float eps);
 
 #endif /* WMR_LAWS_H */
