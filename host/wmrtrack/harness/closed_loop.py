@@ -172,8 +172,9 @@ def _run_in_c(plant: CPlant, ctrl: CoreController, events: EventClock, cols, ste
     column is the Python loop's to the bit (tests/test_plant_c.py)."""
     k = 0
     while k < steps:
-        events.due(k, plant, None)
-        end = min(steps, events.at[0][0]) if events.at and events.at[0][0] > k else steps
+        events.due(k, plant, None)          # every event of period k and before: the next is later
+        upcoming = events.next_due()
+        end = steps if upcoming is None else min(steps, upcoming)
         record, out = plant.run_exact(ctrl, k, end - k, k0 + k, Ts, ideal)
         for i, f in enumerate(STATE_FIELDS):
             cols[f][k:end] = record[:, i, :]

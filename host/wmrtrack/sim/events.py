@@ -118,6 +118,10 @@ class EventClock:
             fired.append(event)
         return fired
 
+    def next_due(self) -> int | None:
+        """The run period of the next event not yet applied, or None."""
+        return self.at[0][0] if self.at else None
+
 
 def disturbed_at(sc) -> float | None:
     """The time (s of RUN) of the scenario's first disturbance that happens at a time:
