@@ -12,7 +12,7 @@ from wmrtrack.sim.plant import PlantParams
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.actuators import DcMotor, IdealTorque
 from wmrtrack.harness.closed_loop import run
-from wmrtrack.sim.cplant import CPlant, PlantBackendError, make_plant
+from wmrtrack.sim.cplant import GROUND_OMITTED, CPlant, PlantBackendError, ground_cutoff, make_plant
 from wmrtrack.sim.disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround
 from wmrtrack.sim.plant import Plant
 
@@ -25,6 +25,9 @@ MODELS = {
     "dc motor with slip, rollers": (DcMotor(slip_max=0.3), (OmniRollers(),)),
     "dc motor, rollers, ground": (DcMotor(), (OmniRollers(), UnevenGround(seed=3))),
     "ideal, ground per robot": (IdealTorque(), (UnevenGround(bumps=200, area=3.0).per_robot(range(16)),)),
+    # tall narrow bumps packed close: a wider cutoff (ground_cutoff), many bumps inside it
+    "ideal, tall narrow bumps": (IdealTorque(), (UnevenGround(bumps=400, area=2.0, h_min=0.1, h_max=0.3,
+                                                              width=0.04),)),
     # the stick's window opens inside period 7 (t = 0.07 ... 0.08): stages on both sides of it
     "dc motor, ramp, caster stick": (DcMotor(), (Ramp(grade_deg=5.0, direction=0.7),
                                                  CasterStick(t=0.0753, duration=0.01))),
@@ -62,6 +65,26 @@ def test_one_period_agrees_with_the_numpy_plant(name):
             plants.append(p.state)
         worst = max(worst, agreement(*plants))
     assert worst <= TOLERANCE, f"{name}: {worst:.3g}"
+
+
+@pytest.mark.parametrize("ground", [UnevenGround(), UnevenGround(bumps=400, area=2.0, h_min=0.1, h_max=0.3, width=0.04),
+                                    UnevenGround(bumps=5, width=1.0, h_max=0.5)], ids=["field", "tall narrow", "wide"])
+def test_the_bumps_the_c_plant_skips_add_less_than_its_bound(ground):
+    """Every term of the numpy sum from bumps beyond ground_cutoff, at wheels drawn over
+    the field and just off it, in any heading: together at most GROUND_OMITTED in the
+    slope and in the curvature (the bound is sum-free: it holds for every wheel)."""
+    rng = np.random.default_rng(5)
+    px, py = rng.uniform(-0.5, ground.area + 0.5, (2, 4000))
+    theta = rng.uniform(-np.pi, np.pi, 4000)
+    c, h, w2 = ground._c, ground._h, ground.width ** 2
+    dx, dy = px[:, None] - c[:, 0], py[:, None] - c[:, 1]
+    far = dx * dx + dy * dy > ground_cutoff(ground) ** 2
+    e = h * np.exp(-(dx * dx + dy * dy) / (2 * w2))
+    u = dx * np.cos(theta)[:, None] + dy * np.sin(theta)[:, None]
+    slope = np.sum(np.where(far, np.abs(e * u / w2), 0.0), axis=1)
+    curv = np.sum(np.where(far, np.abs(e * (u * u / w2 - 1.0) / w2), 0.0), axis=1)
+    assert far.any(), "every bump is within the cutoff: the check checks nothing"
+    assert slope.max() <= GROUND_OMITTED and curv.max() <= GROUND_OMITTED, (slope.max(), curv.max())
 
 
 def test_a_payload_scales_both_plants_alike():

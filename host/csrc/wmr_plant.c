@@ -45,29 +45,52 @@ static void actuator(const wmr_sim_actuator_t *a, const double *s, const double 
     *tauR = tau[1];
 }
 
-/* UnevenGround.slope_curvature for one wheel at (px, py), heading (cth, sth). */
+/* The first of n ascending values at or above x (n if none is). */
+static size_t first_at_or_above(const double *sorted, size_t n, double x)
+{
+    size_t lo = 0u, hi = n;
+    while (lo < hi) {
+        size_t mid = lo + (hi - lo) / 2u;
+        if (sorted[mid] < x) {
+            lo = mid + 1u;
+        } else {
+            hi = mid;
+        }
+    }
+    return lo;
+}
+
+/* UnevenGround.slope_curvature for one wheel at (px, py), heading (cth, sth), over the
+ * bumps within the cutoff radius only: a field's bumps come sorted by cx, so those of
+ * the strip |dx| <= cutoff are found by bisection, and of them those with
+ * dx^2 + dy^2 <= cutoff^2 are summed (cplant.ground_cutoff bounds what the others add). */
 static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double px, double py, double cth,
                             double sth, double *slope, double *curv)
 {
     size_t off = g->per_robot ? robot * g->bumps : 0u;
+    const double *cx = g->cx + off, *cy = g->cy + off, *h = g->h + off;
     double w2 = g->width * g->width;
-    double two_w2 = 2.0 * w2;
-    double sl = 0.0, cu = 0.0;
+    double inv_w2 = 1.0 / w2;               /* multiplications in the sum: it is not numpy's to the bit anyway */
+    double inv_two_w2 = 0.5 / w2;
+    double r2_max = g->cutoff * g->cutoff;
+    double x_end = px + g->cutoff;
+    double eu = 0.0, cu = 0.0;              /* sums of e u and of e (u^2 / w^2 - 1) */
     size_t i;
-    for (i = 0; i < g->bumps; ++i) {
-        double dx = px - g->cx[off + i];
-        double dy = py - g->cy[off + i];
+    for (i = first_at_or_above(cx, g->bumps, px - g->cutoff); i < g->bumps && cx[i] <= x_end; ++i) {
+        double dx = px - cx[i];
+        double dy = py - cy[i];
+        double r2 = dx * dx + dy * dy;
         double e, u;
-        if (fabs(dx) > g->cutoff || fabs(dy) > g->cutoff) {
-            continue;      /* exp(-(cutoff / width)^2 / 2): nothing a float64 sum keeps */
+        if (r2 > r2_max) {
+            continue;
         }
-        e = g->h[off + i] * exp(-(dx * dx + dy * dy) / two_w2);
+        e = h[i] * exp(-r2 * inv_two_w2);
         u = dx * cth + dy * sth;
-        sl += -e * u / w2;
-        cu += e * (u * u / w2 - 1.0) / w2;
+        eu += e * u;
+        cu += e * (u * u * inv_w2 - 1.0);
     }
-    *slope = sl;
-    *curv = cu;
+    *slope = -eu * inv_w2;
+    *curv = cu * inv_w2;
 }
 
 /* A stage's values shared by every term: cos and sin of the heading, and sin t + cos t

@@ -30,13 +30,14 @@ typedef struct {
     int kind;                   /* WMR_SIM_DIST_* */
     double scale;               /* PaperTauD */
     double rollers, r_caster, amp_v, amp_omega, phase;                 /* OmniRollers */
-    /* UnevenGround: bump centres cx, cy and signed heights h, `bumps` per field; one
-     * field for all robots (per_robot 0) or robot i's at offset i * bumps */
+    /* UnevenGround: bump centres cx, cy and signed heights h, `bumps` per field, each
+     * field's sorted by cx; one field for all robots (per_robot 0) or robot i's at
+     * offset i * bumps */
     size_t bumps;
     int per_robot;
     const double *cx, *cy, *h;
     double width, impulse, k_omega;
-    double cutoff;              /* bumps farther than this along x or y are skipped, m */
+    double cutoff;              /* bumps farther than this from the wheel are skipped, m */
     double grade_deg, direction;                                       /* Ramp */
     double t_on, duration;      /* CasterStick (with amp_v, amp_omega) */
 } wmr_sim_disturbance_t;

@@ -5,14 +5,15 @@ batch of robots in one call per period, for Monte Carlo sweeps (``--plant c``).
 Each actuator and disturbance model of the scenario is described to C by
 :func:`c_models`; a model without a C implementation is refused by name (run it with
 the numpy plant). One period agrees with the numpy plant to rounding: libm's and
-numpy's sin, cos and exp may differ in the last bit, numpy sums the bumps of the
-uneven ground pairwise and C in order, and C skips bumps more than 12 widths away
-along x or y (their terms are below exp(-72) of a bump's height). tests/test_plant_c.py
-pins one period at 1e-12 relative.
+numpy's sin, cos and exp may differ in the last bit, and numpy sums every bump of the
+uneven ground pairwise where C sums in order of x only the bumps within
+:func:`ground_cutoff` of the wheel (what the others add together is below
+GROUND_OMITTED). tests/test_plant_c.py pins one period at 1e-12 relative.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -23,8 +24,21 @@ from .disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGroun
 from .plant import WHEEL_ROWS, Plant, PlantArrays, PlantParams
 
 PLANT_BACKENDS = ("numpy", "c")
-#: bumps farther than this many widths along x or y are skipped by the C plant
-GROUND_CUTOFF_WIDTHS = 12.0
+#: the most all the bumps the C plant skips may add to a wheel's slope (1) or curvature (1/m)
+GROUND_OMITTED = 1e-13
+
+
+def ground_cutoff(model: UnevenGround) -> float:
+    """The radius (m) beyond which the C plant skips a bump: the smallest k widths
+    (in quarter widths) at which ``bumps`` of the tallest bumps, all k widths away, add
+    at most GROUND_OMITTED. At a distance r = k w a bump adds at most h_max k e^(-k^2/2)
+    / w to the slope (|u| <= r) and h_max (k^2 + 1) e^(-k^2/2) / w^2 to the curvature,
+    and both fall with r beyond k = 1, so no bump farther away adds more."""
+    w, h = float(model.width), float(model.h_max)
+    k = 1.0
+    while model.bumps * h * max(k / w, (k * k + 1.0) / (w * w)) * math.exp(-k * k / 2.0) > GROUND_OMITTED:
+        k += 0.25
+    return k * w
 
 
 class PlantBackendError(ValueError):
@@ -74,12 +88,14 @@ def c_models(ffi, lib, actuator, disturbances, n: int):
             per_robot = h.ndim == 2
             if per_robot and h.shape[0] != n:
                 raise PlantBackendError(f"an uneven ground of {h.shape[0]} fields for {n} robots")
-            cx, cy, hh = (np.ascontiguousarray(a, float).reshape(-1) for a in (c[..., 0], c[..., 1], h))
+            order = np.argsort(c[..., 0], axis=-1, kind="stable")     # each field by x, for the C plant's bisection
+            cx, cy, hh = (np.ascontiguousarray(np.take_along_axis(a, order, axis=-1), float).reshape(-1)
+                          for a in (c[..., 0], c[..., 1], h))
             keep += [cx, cy, hh]
             d.cx, d.cy, d.h = (ffi.from_buffer("double[]", a) for a in (cx, cy, hh))
             d.bumps, d.per_robot = h.shape[-1], int(per_robot)
             d.width, d.impulse, d.k_omega = float(model.width), float(model.impulse), float(model.k_omega)
-            d.cutoff = GROUND_CUTOFF_WIDTHS * float(model.width)
+            d.cutoff = ground_cutoff(model)
         else:
             raise PlantBackendError(f"the C plant has no disturbance model {type(model).__name__}: "
                                     f"use --plant numpy")
