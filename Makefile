@@ -34,7 +34,7 @@ HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
 .PHONY: all demo test test-fast test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
-.PHONY: hil-coverage hil-long attacks mcap-check node-toolchain
+.PHONY: hil-coverage hil-long attacks mcap-check node-toolchain convergence
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -122,6 +122,12 @@ screenshot: $(STAMP)
 	mkdir -p docs/img
 	$(WMR) view udp://127.0.0.1:9871 --snapshot docs/img/live-view.png --count 1990 --timeout 120 & \
 	  sleep 3; $(WMR) sim --scenario field --duration 20 --model c --live udp://127.0.0.1:9871 --quiet; wait
+
+# The plant's integrator: the RK4 substeps each scenario needs for 1e-6 m over a whole
+# run, and the integrator's error over a Monte Carlo's robots (docs/measurements.md,
+# "The plant's integrator"; about 2 minutes).
+convergence: $(STAMP)
+	$(PY) -m wmrtrack.analysis.convergence
 
 bench: $(STAMP) arm-toolchain arm-libc
 	$(WMR) bench

@@ -129,7 +129,7 @@ def board_stream(sc: Scenario, steps: int | None = None, emit: Callable[[bytes],
 
     ctrl = EmittingController(sc, sink)
     ctrl.hello()
-    run(sc, "c", steps=steps, controller=ctrl)
+    run(sc, "c", steps=steps, controller=ctrl, plant_backend="c")
     return b"".join(chunks)
 
 

@@ -1,0 +1,50 @@
+"""The plant's integrator (analysis/convergence.py): the RK4 substeps each shipped
+scenario needs for a whole run within 1e-6 m of a reference with ten times as many,
+the plant replaying the scenario's own closed-loop commands; docs/measurements.md's
+table is this study's output."""
+
+from pathlib import Path
+
+import pytest
+
+from wmrtrack.analysis.convergence import TOLERANCE_M, format_table, study
+from wmrtrack.scenario import list_scenarios
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "measurements.md"
+#: the one scenario no candidate brings within the tolerance (docs/measurements.md says why)
+FIRST_ORDER = "field-stick"
+
+
+@pytest.fixture(scope="module")
+def studies():
+    return [study(sc) for sc in list_scenarios()]
+
+
+@pytest.mark.slow
+def test_the_table_of_the_docs_is_the_study(studies):
+    assert format_table(studies) in DOC.read_text(), \
+        "docs/measurements.md's substeps table is stale: paste `make convergence`'s first table"
+
+
+@pytest.mark.slow
+def test_every_scenario_but_the_stick_integrates_within_the_tolerance(studies):
+    for s in studies:
+        if s.scenario == FIRST_ORDER:
+            continue
+        assert s.errors[s.configured] <= TOLERANCE_M, f"{s.scenario}: {s.errors[s.configured]:.2e} m"
+        fewest = s.fewest
+        assert fewest is not None and fewest <= s.configured
+        # the fewest is the fewest: one substep less is beyond the tolerance
+        below = [n for n in s.errors if n < fewest]
+        assert all(s.errors[n] > TOLERANCE_M for n in below), s
+
+
+@pytest.mark.slow
+def test_the_caster_stick_converges_at_first_order(studies):
+    """The stick's pulse switches on and off between RK4 stages: its error halves when the
+    substeps double (5 -> 10), where a smooth run's falls 16-fold."""
+    s = next(s for s in studies if s.scenario == FIRST_ORDER)
+    assert s.fewest is None
+    assert 0.4 <= s.errors[10] / s.errors[5] <= 0.6, s.errors
+    smooth = next(s for s in studies if s.scenario == "field")
+    assert smooth.errors[10] / smooth.errors[5] < 0.1, smooth.errors
