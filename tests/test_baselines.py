@@ -257,8 +257,9 @@ def test_time_varying_gain_lowers_eso_peaking():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["field", "field-raw", "figure8", "square", "line-bumps", "field-uwb100"])
 def test_every_evaluation_scenario_runs_with_every_controller(name):
-    """A short run of each controller stays in RUN with finite outputs."""
+    """A short run of each controller stays in RUN with finite outputs (on the C core, the
+    float32 golden model bit for bit, and the C plant: the test is about the scenarios)."""
     for c in CONTROLLERS:
-        rec = run(controller_scenario(name, c, 1.5), "f32").robot(0)
+        rec = run(controller_scenario(name, c, 1.5), "c", plant_backend="c").robot(0)
         assert np.all(rec["mode"][-100:] == Mode.RUN), (name, c, rec["fault"][-1])
         assert np.all(np.isfinite(rec["x"])) and np.all(np.isfinite(rec["tauL"])), (name, c)

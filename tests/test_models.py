@@ -93,7 +93,8 @@ def test_evaluation_scenarios_load_and_hold_the_robot_on_track(name):
     from wmrtrack.analysis.runio import with_mode_names
     from wmrtrack.harness.closed_loop import run
     sc = load_scenario(name)
-    m = run_metrics(with_mode_names(run(sc, "f32", steps=min(sc.steps, 1500)).robot(0)))
+    # the C core (the float32 golden model bit for bit) on the C plant: the test is about the scenarios
+    m = run_metrics(with_mode_names(run(sc, "c", steps=min(sc.steps, 1500), plant_backend="c").robot(0)))
     assert m["final_mode"] == "RUN", m["fault"]
     assert m["true_xe_std"] < 0.3 and m["true_ye_std"] < 0.3
 

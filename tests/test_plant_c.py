@@ -121,8 +121,9 @@ def test_held_velocity_agrees_and_keeps_the_velocity():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "field"])
 def test_whole_closed_loop_runs_follow_the_numpy_plant(name):
-    """40 s with the C core: measured here, paper bit for bit, field within 5e-19 m
-    (the bumps summed in another order); held to 1e-9 m and 1e-9 rad."""
+    """40 s with the C core: measured here, paper bit for bit, field within 5.3e-15 m
+    and 4.4e-15 rad (the bumps near the wheel, summed in another order); held to 1e-9 m
+    and 1e-9 rad."""
     sc = load_scenario(name)
     a, b = run(sc, "c", plant_backend="numpy"), run(sc, "c", plant_backend="c")
     for f in ("x", "y", "theta"):
