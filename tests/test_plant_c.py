@@ -205,10 +205,9 @@ def _exact_scenario(name):
                                   "field", "paper-sensors", "field-push"])
 def test_the_c_core_on_the_c_plant_runs_as_the_python_loop_to_the_bit(name, controller):
     """Every column of a run, C core on the C plant, against the Python loop that names
-    each step's outputs as it goes (what a live view gets): with exact measurements the
-    loop in C (one call from event to event; the events' scenario has two events in one
-    period and one inside a run's period, t = 12.34 s), with raw sensors the loop that
-    keeps the core's records and names them at the end; bit for bit."""
+    each step's outputs as it goes (what a live view gets): the loop in C, one call from
+    event to event (the events' scenario has two events in one period and one inside a
+    run's period, t = 12.34 s), with exact measurements or raw sensor frames; bit for bit."""
     from wmrtrack.presets import with_controller
     sc = _exact_scenario(name)
     sc = with_duration(replace(sc, controller=with_controller(sc.controller, controller)), min(sc.duration, 20.0))
@@ -216,6 +215,26 @@ def test_the_c_core_on_the_c_plant_runs_as_the_python_loop_to_the_bit(name, cont
     in_python = run(sc, "c", plant_backend="c", on_step=_per_step).columns
     assert set(in_c) == set(in_python)
     assert _first_difference(in_python, in_c) is None, _first_difference(in_python, in_c)
+
+
+def test_raw_sensors_in_c_draw_as_the_python_sensors_with_every_stream_on():
+    """Raw frames made in C from the draws RawSensors.predraw takes beforehand: with noise
+    on the gyro, the magnetometer and the UWB ranges, encoder and UWB dropouts, a UWB
+    latency (ranges on their way across calls), an uwb-off event and a push splitting the
+    run into three calls, three robots with their own seeds and plants; every column,
+    the EKF's covariance included, equals the Python loop's bit for bit. (An IMU dropout
+    is not among them: a sample lost in the standstill leaves the gyro uncalibrated, and
+    the run refuses to start.)"""
+    from wmrtrack.sim.events import Push, UwbOff
+    sc = with_duration(load_scenario("field"), 8.0)
+    sensors = replace(sc.sensors, enc_dropout=0.02, uwb_dropout=0.3, mag_noise_lsb=3.0, uwb_latency=0.05,
+                      gyro_noise_dps=0.2, uwb_noise_mm=20.0)
+    sc = replace(sc, sensors=sensors, events=(Push(t=2.005, dv=0.1), UwbOff(t=6.0)))
+    plants = [sc.plant, replace(sc.plant, m=sc.plant.m * 1.1), replace(sc.plant, r=sc.plant.r * 0.97)]
+    in_c = run(sc, "c", plants=plants, seeds=[3, 4, 5], plant_backend="c").columns
+    in_python = run(sc, "c", plants=plants, seeds=[3, 4, 5], plant_backend="c", on_step=_per_step).columns
+    assert _first_difference(in_python, in_c) is None, _first_difference(in_python, in_c)
+    assert np.any(in_c["cov_xx"][1:] != in_c["cov_xx"][:-1]), "the covariance moves: the EKF ran"
 
 
 def test_the_loop_in_c_runs_several_robots_and_a_stale_build_is_refused():

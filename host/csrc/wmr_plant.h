@@ -65,4 +65,39 @@ int wmr_sim_run_exact(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, dou
                       size_t ndist, int ideal, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
                       size_t out_size, size_t in_size, double *record, double *scratch);
 
+/* The raw sensors of sim/sensors.py for the loop below: what RawSensors.frame computes
+ * from the plant's state, operation for operation, with the chunk's random draws made
+ * beforehand by RawSensors.predraw (the same streams, consumed in the same order).
+ * Per-period arrays are (steps, n), (steps, 2, n) for the magnetometer's noise; NULL
+ * where the stream is off (a noise of 0: the value plus 0.0; a dropout of 0: fresh).
+ * The UWB samples of the chunk are (samples, 3, n) and (samples, n), in time order.
+ * The queue of ranges on their way (sampled, not yet due) is carried across calls in
+ * queue_* (capacity queue_max entries; RawSensors.pending at either end). */
+typedef struct {
+    double enc_sign_L, enc_sign_R, counts_per_rad;
+    double gyro_bias_dps, gyro_lsb;
+    double mag_north, mag_field_lsb;
+    double anchor_x[3], anchor_y[3];
+    long uwb_period, uwb_delay;
+    uint16_t uwb_age_ms;
+    int uwb_on;                     /* 0 after an uwb-off event: nothing more is sampled */
+    const double *gyro_noise, *mag_noise, *uwb_noise;
+    const uint8_t *enc_drop, *imu_drop, *uwb_drop;
+    size_t queue_max, queue_len;    /* the queue: entries [0, queue_len), oldest first */
+    int64_t *queue_due;             /* (queue_max,) the period each entry is delivered at */
+    int64_t *queue_mm;              /* (queue_max, 3, n) */
+    uint8_t *queue_ok;              /* (queue_max, n): 1 where the report was not lost */
+} wmr_sim_sensors_t;
+
+/* wmr_sim_run_exact's loop with raw sensor frames: period k's frame is the sensors'
+ * at sensor period k_ctrl + k (RawSensors.frame(k_ctrl + k, state)); after each step
+ * the estimator's P (10 floats a robot) into cov (steps, n, 10); scratch holds 9 n
+ * doubles. -1 when a struct size differs (nothing done) or the UWB queue is full (the
+ * periods before it done), 0 when done. */
+int wmr_sim_run_raw(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
+                    double Ts, int substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
+                    size_t ndist, int ideal, wmr_sim_sensors_t *sensors, uintptr_t step_fn, void *ctx,
+                    size_t ctx_size, void *out, size_t out_size, size_t in_size, double *record, float *cov,
+                    double *scratch);
+
 #endif

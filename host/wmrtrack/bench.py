@@ -106,12 +106,13 @@ def whole_runs() -> list[tuple]:
 
 
 def monte_carlo(sizes=(1, 100, 10_000), models=(("f32", "numpy"), ("c", "numpy"), ("c", "c")),
-                duration: float = 1.0) -> list[tuple]:
-    """(model, plant, N, robot-steps, seconds) of whole sweeps on a process pool of all cores."""
+                duration: float = 1.0, scenario: str = "paper") -> list[tuple]:
+    """(model, plant, N, robot-steps, seconds) of whole sweeps on a process pool of all
+    cores (the sweep's own clock: from the first chunk submitted to the last result)."""
     from .scenario import with_duration
     from .harness.sweep import make_executor, parse_vary, sweep
 
-    sc = with_duration(load_scenario("paper"), duration)
+    sc = with_duration(load_scenario(scenario), duration)
     cores = os.cpu_count() or 1
     rows = []
     with make_executor("processes", cores) as ex:
@@ -178,11 +179,14 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     print("\nfloat32 functions of the golden model and the C core, maximum error:")
     print(format_ulp_table(ulp_table()))
     cores = os.cpu_count() or 1
-    print(f"\nMonte Carlo (wmrtrack sweep, dcl, paper shortened to 1 s, {cores} worker processes):")
-    print(f"{'model':40s} {'N':>6s} {'robot-steps/s':>14s} {'seconds':>14s}")
-    for model, plant, n, rs, seconds in monte_carlo():
-        label = ("MIL f32, batch golden model" if model == "f32" else "SIL C core, wmr_step_many") + f", {plant} plant"
-        print(f"{label:40s} {n:6d} {rs / seconds:14.0f} {seconds:14.2f}")
+    print(f"\nMonte Carlo (wmrtrack sweep, dcl, m=±20%,J=±20%,seed, the scenario shortened to 1 s, {cores} worker "
+          f"processes; field's robot-steps count its gyro calibration's):")
+    print(f"{'scenario, model':40s} {'N':>6s} {'robot-steps/s':>14s} {'seconds':>14s}")
+    for scenario, kw in (("paper", {}), ("field", {"sizes": (100, 10_000), "models": (("c", "c"),)})):
+        for model, plant, n, rs, seconds in monte_carlo(scenario=scenario, **kw):
+            label = f"{scenario}, " + ("MIL f32, batch golden model" if model == "f32" else "SIL C core") \
+                + f", {plant} plant"
+            print(f"{label:40s} {n:6d} {rs / seconds:14.0f} {seconds:14.2f}")
     h = hil()
     print(f"\nvirtual HIL (the image in sensors mode, field, {h['machine_s']:.1f} s of the machine, "
           f"{'bit-exact' if h['ok'] else 'NOT bit-exact'}):")

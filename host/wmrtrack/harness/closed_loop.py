@@ -26,6 +26,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
+from ..golden.frontend import P_ENTRIES, POSE_COVARIANCE
 from ..scenario import InitialState, Scenario
 from ..sil import CoreController, outputs_as_columns
 from ..sim.cplant import CPlant, make_plant
@@ -127,8 +128,8 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     # the C core this run made itself (a controller passed in keeps its own step: a board's
     # frames are sent from it) runs without Python per step where it can
     own_core = controller is None and isinstance(ctrl, CoreController)
-    if own_core and isinstance(plant, CPlant) and raw is None and on_step is None:
-        _run_in_c(plant, ctrl, events, cols, steps, k0, Ts, ideal, covariance, progress)
+    if own_core and isinstance(plant, CPlant) and on_step is None:
+        _run_in_c(plant, ctrl, raw, events, cols, steps, k0, Ts, ideal, covariance, progress)
         return Record(cols, sc.name, model)
     # the C core's outputs kept as its records and named as columns once, at the end (a
     # live view reads the columns as they fill: it gets them step by step)
@@ -165,17 +166,24 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     return Record(cols, sc.name, model)
 
 
-def _run_in_c(plant: CPlant, ctrl: CoreController, events: EventClock, cols, steps: int, k0: int, Ts: float,
-              ideal: bool, covariance, progress) -> None:
-    """The loop above for the C core on the C plant with exact measurements, in C: one
-    call from each event to the next (an event acts on the plant between calls). Every
-    column is the Python loop's to the bit (tests/test_plant_c.py)."""
+def _run_in_c(plant: CPlant, ctrl: CoreController, raw: RawSensors | None, events: EventClock, cols, steps: int,
+              k0: int, Ts: float, ideal: bool, covariance, progress) -> None:
+    """The loop above for the C core on the C plant, in C: one call from each event to
+    the next (an event acts on the plant and the sensors between calls), the raw
+    sensors' random draws of a call made before it. Every column is the Python loop's
+    to the bit (tests/test_plant_c.py)."""
     k = 0
     while k < steps:
-        events.due(k, plant, None)          # every event of period k and before: the next is later
+        events.due(k, plant, raw)           # every event of period k and before: the next is later
         upcoming = events.next_due()
         end = steps if upcoming is None else min(steps, upcoming)
-        record, out = plant.run_exact(ctrl, k, end - k, k0 + k, Ts, ideal)
+        if raw is None:
+            record, out = plant.run_exact(ctrl, k, end - k, k0 + k, Ts, ideal)
+        else:
+            record, out, P = plant.run_raw(ctrl, raw, k, end - k, k0 + k, Ts, ideal)
+            if covariance is not None:
+                for c, e in POSE_COVARIANCE.items():
+                    cols[c][k:end] = P[:, :, P_ENTRIES.index(e)]
         for i, f in enumerate(STATE_FIELDS):
             cols[f][k:end] = record[:, i, :]
         for f, a in outputs_as_columns(out.reshape(-1)).items():
@@ -183,7 +191,7 @@ def _run_in_c(plant: CPlant, ctrl: CoreController, events: EventClock, cols, ste
         if progress is not None:
             progress(end - k)
         k = end
-    if covariance is not None:
+    if covariance is not None and raw is None:
         # measured frames never reach the estimator: its covariance stays as it started
         for c, a in covariance().items():
             cols[c][:] = a

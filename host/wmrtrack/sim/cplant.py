@@ -177,6 +177,65 @@ class CPlant:
         return record, out
 
 
+    def run_raw(self, ctrl, sensors, k: int, steps: int, k_ctrl: int, Ts: float,
+                ideal: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As run_exact with raw sensor frames from ``sensors`` (a sim.sensors.RawSensors
+        of these robots, at sensor period k_ctrl): its random draws for the periods are
+        taken first (RawSensors.predraw) and its queue of UWB ranges on their way goes in
+        and comes back. Also returns the estimator's P after each step, (steps, n, 10)."""
+        ffi, core = self._ffi, ctrl.core
+        n = self.state.shape[1]
+        self.state = np.ascontiguousarray(self.state, float)
+        record = np.empty((steps, 5, n))
+        out = np.zeros((steps, n), ctrl.out_dtype)
+        cov = np.zeros((steps, n, 10), np.float32)
+        scratch = np.zeros(9 * n)
+        draws = sensors.predraw(k_ctrl, steps)
+        se = ffi.new("wmr_sim_sensors_t *")
+        f = sensors.f
+        se.enc_sign_L, se.enc_sign_R = float(f.enc_sign_L), float(f.enc_sign_R)
+        se.counts_per_rad = f.cpr / (2.0 * np.pi)               # as RawSensors.frame computes it
+        se.gyro_bias_dps, se.gyro_lsb = float(sensors.sim.gyro_bias_dps), float(sensors.lsb)
+        se.mag_north, se.mag_field_lsb = float(f.mag_north), float(sensors.sim.mag_field_lsb)
+        for a in range(3):
+            se.anchor_x[a], se.anchor_y[a] = float(sensors.anchors[a, 0]), float(sensors.anchors[a, 1])
+        se.uwb_period, se.uwb_delay, se.uwb_age_ms = sensors.uwb_period, sensors.uwb_delay, sensors.uwb_age_ms
+        se.uwb_on = int(not sensors.uwb_off)
+        keep = []
+        for name, ctype in (("gyro_noise", "double[]"), ("mag_noise", "double[]"), ("uwb_noise", "double[]"),
+                            ("enc_drop", "uint8_t[]"), ("imu_drop", "uint8_t[]"), ("uwb_drop", "uint8_t[]")):
+            a = draws[name]
+            if a is not None:
+                keep.append(a)
+            setattr(se, name, ffi.NULL if a is None else ffi.from_buffer(ctype, a))
+        # the queue: what is on its way, and room for every sample of the chunk
+        pending = sensors.pending
+        qmax = len(pending) + sensors.uwb_samples(k_ctrl, steps)
+        due = np.zeros(max(qmax, 1), np.int64)
+        mm = np.zeros((max(qmax, 1), 3, n), np.int64)
+        ok = np.zeros((max(qmax, 1), n), np.uint8)
+        for e, (d, m, o) in enumerate(pending):
+            due[e], mm[e], ok[e] = d, m, o
+        se.queue_max, se.queue_len = qmax, len(pending)
+        se.queue_due = ffi.cast("int64_t *", ffi.from_buffer(due))
+        se.queue_mm = ffi.cast("int64_t *", ffi.from_buffer(mm))
+        se.queue_ok = ffi.from_buffer("uint8_t[]", ok)
+        step_fn = int(core.ffi.cast("uintptr_t", core.ffi.addressof(core.lib, "wmr_step")))
+        ctx = ffi.cast("void *", int(core.ffi.cast("uintptr_t", ctrl.ctx)))
+        status = self._lib.wmr_sim_run_raw(
+            n, steps, int(k), int(k_ctrl), ffi.from_buffer("double[]", self.state),
+            ffi.from_buffer("double[]", self._params), float(Ts), self.substeps, self._act, self._dist, self._ndist,
+            int(ideal), se, step_fn, ctx, ctrl.ctx_dtype.itemsize, ffi.from_buffer(out, require_writable=True),
+            out.dtype.itemsize, ctrl.in_dtype.itemsize, ffi.from_buffer("double[]", record),
+            ffi.from_buffer("float[]", cov), ffi.from_buffer("double[]", scratch))
+        if status != 0:
+            raise PlantBackendError("the C plant's loop was built against other C core structs (wmr_ctx_t, "
+                                    "wmr_input_t, wmr_output_t sizes differ) or its UWB queue overflowed; "
+                                    "run `make setup`")
+        sensors.pending = [(int(due[e]), mm[e].copy(), ok[e].astype(bool)) for e in range(se.queue_len)]
+        return record, out, cov
+
+
 def make_plant(backend: str, params, initial, actuator, disturbances, substeps: int = 10):
     """The plant of ``backend`` (numpy: the reference; c: the same in C)."""
     if backend == "numpy":

@@ -111,6 +111,43 @@ class RawSensors:
             return np.zeros(self.n, bool)
         return np.array([g.random() < p for g in self.rng[stream]])
 
+    def _normals(self, stream: str, scale: float, rows: int, count: int) -> np.ndarray | None:
+        """``count`` draws of ``_normal(stream, scale, rows)`` at once, (count, rows, N): a
+        robot's generator gives the same values drawn together as one call at a time."""
+        if scale == 0:
+            return None
+        return np.stack([g.normal(0.0, scale, rows * count).reshape(count, rows) for g in self.rng[stream]], axis=2)
+
+    def _drops(self, stream: str, p: float, count: int) -> np.ndarray | None:
+        """``count`` draws of ``_drop(stream, p)`` at once, (count, N) as uint8."""
+        if p == 0:
+            return None
+        return np.stack([g.random(count) < p for g in self.rng[stream]], axis=1).astype(np.uint8)
+
+    def uwb_samples(self, k: int, steps: int) -> int:
+        """How many UWB samples periods k .. k + steps - 1 take."""
+        if self.uwb_off or steps <= 0:
+            return 0
+        first = -(-k // self.uwb_period) * self.uwb_period
+        return 0 if first >= k + steps else (k + steps - 1 - first) // self.uwb_period + 1
+
+    def predraw(self, k: int, steps: int) -> dict[str, np.ndarray | None]:
+        """Every random draw ``measure`` would make in periods k .. k + steps - 1, taken
+        now from the same streams in the same order (the C loop's frames use them:
+        host/csrc/wmr_loop.c); None for a stream that is off. The streams are then where
+        those periods' ``measure`` calls would have left them."""
+        s = self.sim
+        samples = self.uwb_samples(k, steps)
+        mag = self._normals("mag_noise", s.mag_noise_lsb, 2, steps)
+        uwb = self._normals("uwb_noise", s.uwb_noise_mm, 3, samples) if samples else None
+        return {"enc_drop": self._drops("enc_dropout", s.enc_dropout, steps),
+                "gyro_noise": None if (g := self._normals("gyro_noise", s.gyro_noise_dps, 1, steps)) is None
+                else np.ascontiguousarray(g[:, 0, :]),
+                "imu_drop": self._drops("imu_dropout", s.imu_dropout, steps),
+                "mag_noise": None if mag is None else np.ascontiguousarray(mag),
+                "uwb_noise": None if uwb is None else np.ascontiguousarray(uwb),
+                "uwb_drop": self._drops("uwb_dropout", s.uwb_dropout, samples) if samples else None}
+
     def measure(self, k: int, state: np.ndarray) -> dict:
         """Period ``k``'s measurements, the random draws included, before they are
         encoded as a frame's bytes (:meth:`frame`; the HIL's device models take them
