@@ -459,26 +459,3 @@ def test_per_step_check_catches_an_inaccurate_float32_function(monkeypatch):
     assert not r.per_step.ok
     assert "dhat_after" in r.per_step.failure, r.per_step.failure
 
-
-@pytest.mark.parametrize("perturbed", [False, True], ids=["same", "MIL perturbed"])
-def test_a_deferred_pair_gives_the_verdict_of_one_stepped_alongside(monkeypatch, perturbed):
-    """`pil` defers MIL-f32 to after the run (ControllerPair(deferred=True)): on field-raw's
-    standstill, start and run, the deferred pair's verdict, first mismatch included, is
-    the one the pair stepping MIL-f32 beside SIL gives; MIL-f32 has not stepped before
-    ``result``."""
-    from wmrtrack import numerics as nm
-    from wmrtrack.harness.lockstep import ControllerPair
-    if perturbed:    # a MIL-f32 whose atan (the ESO gain's) is 1e-4 off: SIL differs from it
-        from dataclasses import replace as dc_replace
-        f32 = nm.MODES["f32"]
-        monkeypatch.setitem(nm.MODES, "f32", dc_replace(f32, atan=lambda x: (f32.atan(x) * F(1 + 1e-4)).astype(F)))
-    sc = with_duration(load_scenario("field-raw"), 1.0)
-    verdicts = []
-    for deferred in (False, True):
-        pair = ControllerPair(sc.controller, sc.reference, None, deferred=deferred)
-        run(sc, "c", controller=pair, plant_backend="c")
-        assert len(pair.rows["mil"]) == (0 if deferred else len(pair.rows["sil"]))
-        r = pair.result()
-        verdicts.append((r.steps, str(r), r.run_steps, r.last_fault))
-    assert verdicts[0] == verdicts[1]
-    assert ("bit-exact" in verdicts[0][1]) != perturbed, verdicts[0][1]

@@ -288,14 +288,13 @@ def sil_digest(k: int, sil: dict[str, np.ndarray]) -> int:
 
 
 class _Trio:
-    """MIL-f32 and SIL (the lockstep pair) and the board, on the same frames: SIL steps
-    with the board, MIL-f32 after the run on the frames recorded (the pair deferred: it
-    would bound the loop at the golden model's pace). With a digesting board a step whose digest equals SIL's is recorded as SIL's bits
+    """MIL-f32 and SIL (the lockstep pair) and the board, stepping on the same frames.
+    With a digesting board a step whose digest equals SIL's is recorded as SIL's bits
     (which the digest says they are); the first that differs is fetched whole, and so
     is every step after it."""
 
     def __init__(self, sc: Scenario, board: BoardController):
-        self.pair = ControllerPair(sc.controller, sc.reference, None, deferred=True)
+        self.pair = ControllerPair(sc.controller, sc.reference, None)
         self.board = board
         self.rows = {"sil": [], "pil": []}
         self.digested = self.fetched = 0
@@ -308,8 +307,8 @@ class _Trio:
         return a
 
     def step(self, k, frame, kind="measured"):
-        # SIL steps while the board does (its round trip is mostly the emulated UART's
-        # latency): the frame goes out first
+        # the host's two models step while the board does (its round trip is mostly the
+        # emulated UART's latency): the frame goes out first
         self.board.send_frame(k, frame, kind)
         sil = {f: np.array(v, copy=True) for f, v in self.pair.step(k, frame, kind).items() if f in ALL_FIELDS}
         if self.board.results == "full":
@@ -343,14 +342,13 @@ class PilResult:
     lockstep: object
     cycles: list[int] = field(default_factory=list)
     cycles_total: list[int] = field(default_factory=list)
-    seconds: float = 0.0            # the run with the board in the loop, from the start of the command
+    seconds: float = 0.0
     simulated: float = 0.0
     calibration: tuple[int, int] | None = None
     profile: Profile | None = None
     results: str = "full"
     digested: int = 0               # steps PIL == SIL by their digests (results "digest")
     fetched: int = 0                # steps whose whole STEP_RESULT was fetched
-    check_seconds: float = 0.0      # MIL-f32 stepped after the run, on the run's frames
 
     @property
     def ok(self) -> bool:
@@ -370,8 +368,7 @@ class PilResult:
         out += cost_lines(self.calibration, self.cycles, self.cycles_total, "frame in, step, result out")
         if self.seconds:
             out.append(f"real-time factor {self.simulated / self.seconds:.2f} ({self.simulated:.1f} s simulated in "
-                       f"{self.seconds:.1f} s, the board in the loop); MIL-f32 checked after it on the run's "
-                       f"frames in {self.check_seconds:.1f} s")
+                       f"{self.seconds:.1f} s)")
         if self.profile is not None:
             out.extend(self.profile.lines())
         return out
@@ -427,12 +424,9 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
             link.command("GET_PARAMS")          # the configuration in force, for a capture's replay
             trio = _Trio(sc, board)
             rec = run(sc, "c", steps=steps, controller=trio, plant_backend="c")
-        seconds = time.monotonic() - t0
-        lockstep = trio.pair.result()
-        result = PilResult(len(trio.rows["pil"]), len(ALL_FIELDS), trio.mismatch(), lockstep, board.cycles,
-                           board.cycles_total, seconds, rec.steps * sc.controller.Ts, board.calibration,
-                           check_seconds=time.monotonic() - t0 - seconds, results=results,
-                           digested=trio.digested, fetched=trio.fetched)
+        result = PilResult(len(trio.rows["pil"]), len(ALL_FIELDS), trio.mismatch(), trio.pair.result(), board.cycles, board.cycles_total,
+                           time.monotonic() - t0, rec.steps * sc.controller.Ts, board.calibration,
+                           results=results, digested=trio.digested, fetched=trio.fetched)
         if profile is not None and qemu is not None:
             qemu.stop()                        # the log complete
             result.profile = profile_trace(trace, Symbols.from_elf(elf or FIRMWARE_ELF))

@@ -71,54 +71,33 @@ def golden_state(ctrl: Controller) -> dict[str, np.ndarray]:
 
 
 class ControllerPair:
-    """MIL-f32 and SIL for one robot, stepping on the same inputs and recording both.
+    """MIL-f32 and SIL for one robot, stepping on the same inputs and recording both."""
 
-    ``deferred``: SIL steps as the caller asks (its outputs drive the loop) and MIL-f32
-    (and MIL-f64) step later, in ``result``, on the same inputs in the same order: the
-    comparison is the same, off the caller's critical path (`pil`: the golden model's
-    6 ms a step would bound the board's loop)."""
-
-    def __init__(self, cfg, ref, core: CoreLib | None, per_step: bool = False, deferred: bool = False):
+    def __init__(self, cfg, ref, core: CoreLib | None, per_step: bool = False):
         self.mil = Controller(cfg, ref, "f32", 1)
         self.sil = CoreController(cfg, ref, 1, core)
         self.rows = {"mil": [], "sil": []}
         self.f64 = Controller(cfg, ref, "f64", 1) if per_step else None
         self.per_step = StepAgreement(self.f64) if per_step else None
-        self.log: list[tuple] | None = [] if deferred else None    # what MIL-f32 has yet to do
 
     def start(self):
+        a = self.mil.start()
         b = self.sil.start()
-        if self.log is not None:
-            self.log.append(("start", np.array(b, copy=True)))
-        else:
-            self._mil_start(b)
-        return b
+        assert np.array_equal(a, b), f"MIL started {a}, SIL started {b}"
+        return a
 
     def reset(self):
+        self.mil.reset()
         self.sil.reset()
-        if self.log is not None:
-            self.log.append(("reset",))
-        else:
-            self.mil.reset()
 
     def step(self, k, frame, kind="measured"):
-        b = self.sil.step(k, frame, kind)
-        self.rows["sil"].append(_row(b, self.sil.state()))
-        if self.log is not None:
-            self.log.append(("step", k, {f: np.array(v, copy=True) for f, v in frame.items()}, kind))
-        else:
-            self._mil_step(k, frame, kind)
-        return b
-
-    def _mil_start(self, sil_started):
-        a = self.mil.start()
-        assert np.array_equal(a, sil_started), f"MIL started {a}, SIL started {sil_started}"
-
-    def _mil_step(self, k, frame, kind):
         if self.f64 is not None:
             self.f64.copy_state_from(self.mil)
             fresh = (self.f64.fresh & (self.f64.mode == Mode.RUN)).copy()
-        self.rows["mil"].append(_row(self.mil.step(k, frame, kind), golden_state(self.mil)))
+        a = self.mil.step(k, frame, kind)
+        b = self.sil.step(k, frame, kind)
+        for name, out, st in (("mil", a, golden_state(self.mil)), ("sil", b, self.sil.state())):
+            self.rows[name].append(_row(out, st))
         if self.f64 is not None:
             row64 = _row(self.f64.step(k, frame, kind), golden_state(self.f64))
             out64 = {f: row64[f] for f in ALL_FIELDS}
@@ -127,20 +106,9 @@ class ControllerPair:
                               {f: v for f, v in row64.items() if f.endswith("_after")},
                               {f: row32[f] for f in ALL_FIELDS},
                               {f: v for f, v in row32.items() if f.endswith("_after")}, fresh)
-
-    def catch_up(self) -> None:
-        """A deferred pair's MIL-f32 steps through what SIL did (nothing otherwise)."""
-        log, self.log = self.log, ([] if self.log is not None else None)
-        for op in log or ():
-            if op[0] == "start":
-                self._mil_start(op[1])
-            elif op[0] == "reset":
-                self.mil.reset()
-            else:
-                self._mil_step(*op[1:])
+        return b
 
     def result(self) -> LockstepResult:
-        self.catch_up()
         n = len(self.rows["mil"])
         cols = {name: {f: np.stack([r[f] for r in rows]) for f in COMPARED} for name, rows in self.rows.items()}
         mil = cols["mil"]
