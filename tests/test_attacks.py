@@ -633,6 +633,7 @@ def check(t: Table):
     assert t.notes and t.unsigned_own == 0, t.notes
 
 
+@pytest.mark.slow    # about 13 s: every attack of the table, each against a fresh board
 def test_every_attack_on_the_virtual_board_is_refused(tmp_path, capsys):
     t = attack_virtual_board(write_key_file(tmp_path / "k.key", KEY))
     report(t, capsys)

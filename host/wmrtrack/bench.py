@@ -7,11 +7,12 @@ a timed test). All on the paper scenario's recorded measurements:
   call of ``wmr_step`` per step, and through ``wmr_step_many`` over N robots;
 - the plant alone: one period of N robots, numpy against the C plant (sim/cplant.py);
 - whole runs of `sim --model c`: paper and field at full duration, the C core on the
-  numpy plant and on the C plant (paper's then in C whole);
+  numpy plant and on the C plant (then in C whole);
 - Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics) over the
   machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
   paper scenario shortened to 1 s, chunks of at most 1000 robots; the C core's rows on
-  the numpy plant and on the C plant, in the same run;
+  the numpy plant and on the C plant, in the same run; then field shortened to 1 s (its
+  gyro calibration's 100 periods and 100 in RUN), N = 100 and 10 000, on the C plant;
 - the virtual HIL: the image `make firmware` builds in sensors mode on `field` (10 s of
   the machine), its real-time factor against the wall clock, with the process's CPU
   time beside it (a wall clock far above the CPU time says the machine was busy), and
@@ -95,8 +96,9 @@ def _plant(sc, backend: str, n: int, steps: int) -> float:
 
 def whole_runs() -> list[tuple]:
     """(scenario, plant, simulated s, wall s) of whole runs as `sim --model c` makes them:
-    the C core on the numpy plant (the reference) and on the C plant (paper's exact
-    measurements then go in C whole: host/csrc/wmr_loop.c)."""
+    the C core on the numpy plant (the reference) and on the C plant (the loop then goes
+    in C whole, paper's exact measurements and field's raw sensors alike:
+    host/csrc/wmr_loop.c)."""
     rows = []
     for name in ("paper", "field"):
         sc = load_scenario(name)
