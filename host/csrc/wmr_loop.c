@@ -165,7 +165,7 @@ static int run_loop(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, doubl
         long ks = (long)k_ctrl + (long)k;     /* the sensors' period */
         for (f = 0; f < 5; ++f) {
             for (i = 0; i < n; ++i) {
-                record[(k * 5 + f) * n + i] = rows[f * n + i];
+                record[(f * steps + k) * n + i] = rows[f * n + i];
             }
         }
         if (se != NULL && uwb_period(se, n, ks, rows, &taken, ranges, fresh) != 0) {

@@ -51,7 +51,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
 
 /* The closed loop of exact-state robots, `steps` periods in one call (wmr_loop.c):
  * harness/closed_loop.py's loop for the C core on this plant, period by period the same
- * work. Per period k: the plant's x, y, theta, v, omega at t_k into record (steps, 5, n);
+ * work. Per period k: the plant's x, y, theta, v, omega at t_k into record (5, steps, n);
  * each robot's measured-state frame (sim/sensors.py's measure_exact: float32, theta
  * wrapped in float64 first) with step index k_ctrl + k through the core's wmr_step
  * (step_fn, its address in the core's extension; ctx n contiguous wmr_ctx_t, out

@@ -172,10 +172,11 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
     put("duty_tv", [float(v) / (steps * Ts) if steps else 0.0
                     for v in np.sum(np.abs(np.diff(duty, axis=2)).reshape(n, -1), axis=1)])
     first = running & (t <= 1.0)[:, None]
+    seen = first.any(axis=0)
     for ch in ("v", "w"):
         d = np.abs(np.asarray(cols[f"{ch}_dhat"], float))
         peak = np.max(np.where(first, d, -1.0), axis=0) if steps else np.full(n, -1.0)
-        put(f"eso_peak_{ch}", [float(v) if f.any() else None for v, f in zip(peak, first.T)])
+        put(f"eso_peak_{ch}", [float(v) if f else None for v, f in zip(peak, seen)])
     faulted = mode == int(Mode.FAULT)
     any_fault = faulted.any(axis=0)
     first_fault = np.argmax(faulted, axis=0)

@@ -184,10 +184,13 @@ def _run_in_c(plant: CPlant, ctrl: CoreController, raw: RawSensors | None, event
             if covariance is not None:
                 for c, e in POSE_COVARIANCE.items():
                     cols[c][k:end] = P[:, :, P_ENTRIES.index(e)]
-        for i, f in enumerate(STATE_FIELDS):
-            cols[f][k:end] = record[:, i, :]
-        for f, a in outputs_as_columns(out.reshape(-1)).items():
-            cols[f][k:end] = a.reshape(end - k, -1)
+        chunk = dict(zip(STATE_FIELDS, record))
+        chunk.update((f, a.reshape(end - k, -1)) for f, a in outputs_as_columns(out.reshape(-1)).items())
+        for f, a in chunk.items():
+            if k == 0 and end == steps:
+                cols[f] = a                  # one call made the whole run: its arrays are the columns
+            else:
+                cols[f][k:end] = a
         if progress is not None:
             progress(end - k)
         k = end

@@ -155,12 +155,12 @@ class CPlant:
         """Periods k .. k + steps - 1 of the closed loop with exact measurements and the C
         core's controllers ``ctrl`` (a sil.CoreController of this plant's robots) in one C
         call, each period what harness/closed_loop.py's loop does: returns the plant's x, y,
-        theta, v, omega at each t_k, (steps, 5, n), and the core's wmr_output_t records,
+        theta, v, omega at each t_k, (5, steps, n), and the core's wmr_output_t records,
         (steps, n); the state and the controllers are left at the end."""
         ffi, core = self._ffi, ctrl.core
         n = self.state.shape[1]
         self.state = np.ascontiguousarray(self.state, float)
-        record = np.empty((steps, 5, n))
+        record = np.empty((5, steps, n))
         out = np.zeros((steps, n), ctrl.out_dtype)
         scratch = np.zeros(6 * n)
         step_fn = int(core.ffi.cast("uintptr_t", core.ffi.addressof(core.lib, "wmr_step")))
@@ -186,7 +186,7 @@ class CPlant:
         ffi, core = self._ffi, ctrl.core
         n = self.state.shape[1]
         self.state = np.ascontiguousarray(self.state, float)
-        record = np.empty((steps, 5, n))
+        record = np.empty((5, steps, n))
         out = np.zeros((steps, n), ctrl.out_dtype)
         cov = np.zeros((steps, n, 10), np.float32)
         scratch = np.zeros(9 * n)
