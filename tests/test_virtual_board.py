@@ -82,7 +82,7 @@ def test_a_stop_behind_a_flood_of_5000_frames_is_acknowledged_and_the_pwm_is_zer
 def test_a_second_client_is_refused_with_a_message(board_server):
     port, srv = board_server
     first = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0)
-    assert first.recv(5.0, match=lambda m: m.name == "HELLO") is not None
+    assert first.hello(attempts=5, boot_wait=0.5) is not None    # asked for: pyserial may drop the boot one
     with socket.create_connection(("127.0.0.1", port), timeout=5) as second:
         data = b""
         while not data.endswith(b"\x00"):
@@ -156,7 +156,7 @@ def test_a_stranger_cannot_hold_the_connection_of_a_keyed_board_and_the_owner_ge
         assert dropped_after is not None, "the stranger still holds the connection"
         assert IDLE_SILENCE_S - 0.1 < dropped_after < IDLE_SILENCE_S + 2.0, dropped_after
         owner = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0, key=key)
-        assert owner.recv(5.0, match=lambda m: m.name == "HELLO") is not None
+        assert owner.hello(attempts=5, boot_wait=0.5) is not None
         assert owner.command("SET_MODE", mode=0).name == "ACK"
         owner.close()
 
@@ -166,7 +166,7 @@ def test_a_refused_client_is_told_busy_not_a_socket_error(board_server):
     LOG), not pyserial's "read failed: socket disconnected"."""
     port, srv = board_server
     first = Link(f"socket://127.0.0.1:{port}", timeout=0.01, ack_timeout=2.0)
-    assert first.recv(5.0, match=lambda m: m.name == "HELLO") is not None
+    assert first.hello(attempts=5, boot_wait=0.5) is not None    # asked for: pyserial may drop the boot one
     p = subprocess.run([str(WMRTRACK), "hello", "--port", f"socket://127.0.0.1:{port}"], capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 1, p.stdout + p.stderr
