@@ -105,9 +105,12 @@ attacks: $(STAMP) arm-toolchain arm-libc qemu-toolchain firmware
 	$(PY) tests/test_attacks.py
 
 # The inner loop: the `fast` tier (tests/conftest.py), every test neither `slow` nor
-# needing a tool beyond gcc (`arm`, `qemu`, `fuzz`). `make test` runs every tier.
-test-fast: $(STAMP) check-gen
-	$(PY) -m pytest -m fast -q
+# needing a tool beyond gcc (`arm`, `qemu`, `fuzz`), on a worker per core (pytest-xdist;
+# each file's tests in one worker, in their order, with their module's fixtures; the
+# MCAP reader installed first, so that no two workers install it at once). `make test`
+# runs every tier, in one process.
+test-fast: $(STAMP) check-gen mcap-check
+	$(PY) -m pytest -m fast -q -n auto --dist loadfile
 
 # The property tests (hypothesis) with a random seed and 20 times the examples; `make
 # test` replays the same derandomized ones every run. A failure prints the seed and a
