@@ -10,14 +10,13 @@ largest distance between its (x, y) and the reference's over the whole run.
 
 Comparing closed-loop runs instead would measure the controller's sensitivity, not the
 integrator's error. With raw sensors, an encoder count or a UWB fix that flips one
-period earlier sends the loop onto a neighbouring trajectory. On `field`, 10 against 100
-substeps in closed loop differ by up to 7 mm over 40 s, while the replay puts the
-integrator's own error nine orders of magnitude lower.
+period earlier sends the loop onto a neighbouring trajectory. On `field-ramp`, 10 against
+100 substeps in closed loop differ by up to 7.1 mm over 40 s, while the replay puts the
+integrator's own error at 8.7e-7 m.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,10 +105,6 @@ def study(sc: Scenario, candidates=CANDIDATES) -> Study:
 def distance(xy: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """Each robot's largest (x, y) distance to the reference over the run, (N,)."""
     return np.hypot(xy[:, 0] - ref[:, 0], xy[:, 1] - ref[:, 1]).max(axis=0)
-
-
-def with_substeps(sc: Scenario, substeps: int) -> Scenario:
-    return dataclasses.replace(sc, substeps=substeps)
 
 
 def format_table(studies: list[Study]) -> str:
