@@ -183,12 +183,12 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     cores = os.cpu_count() or 1
     print(f"\nMonte Carlo (wmrtrack sweep, dcl, m=±20%,J=±20%,seed, the scenario shortened to 1 s, {cores} worker "
           f"processes; field's robot-steps count its gyro calibration's):")
-    print(f"{'scenario, model':40s} {'N':>6s} {'robot-steps/s':>14s} {'seconds':>14s}")
+    print(f"{'scenario, model':48s} {'N':>6s} {'robot-steps/s':>14s} {'seconds':>14s}")
     for scenario, kw in (("paper", {}), ("field", {"sizes": (100, 10_000), "models": (("c", "c"),)})):
         for model, plant, n, rs, seconds in monte_carlo(scenario=scenario, **kw):
             label = f"{scenario}, " + ("MIL f32, batch golden model" if model == "f32" else "SIL C core") \
                 + f", {plant} plant"
-            print(f"{label:40s} {n:6d} {rs / seconds:14.0f} {seconds:14.2f}")
+            print(f"{label:48s} {n:6d} {rs / seconds:14.0f} {seconds:14.2f}")
     h = hil()
     print(f"\nvirtual HIL (the image in sensors mode, field, {h['machine_s']:.1f} s of the machine, "
           f"{'bit-exact' if h['ok'] else 'NOT bit-exact'}):")
