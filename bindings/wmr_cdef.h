@@ -359,6 +359,7 @@ wmr_status_t wmr_validate(const wmr_config_t *cfg, wmr_param_t *bad);
 wmr_status_t wmr_init(wmr_ctx_t *ctx, const wmr_config_t *cfg, wmr_param_t *bad);
 void wmr_reset(wmr_ctx_t *ctx);
 wmr_status_t wmr_start(wmr_ctx_t *ctx);
+int wmr_ready(const wmr_ctx_t *ctx);
 void wmr_stop(wmr_ctx_t *ctx);
 void wmr_force_fault(wmr_ctx_t *ctx, wmr_fault_t code);
 wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out);

@@ -10,8 +10,8 @@ from wmrtrack.analysis.compare import first_mismatch
 from wmrtrack.analysis.metrics import run_metrics
 from wmrtrack.analysis.runio import COLUMNS, with_mode_names
 from wmrtrack.golden.controller import FLOAT_FIELDS, Fault, Mode
-from wmrtrack.scenario import InitialState, load_scenario
-from wmrtrack.harness.closed_loop import run
+from wmrtrack.scenario import InitialState, load_scenario, with_duration
+from wmrtrack.harness.closed_loop import calibration_steps, run
 
 RECORD_FIELDS = [c for c in COLUMNS if c not in ("k", "t")]
 
@@ -161,3 +161,31 @@ def test_every_controller_the_loop_drives_has_the_declared_interface():
     for cls in (Controller, CoreController, EmittingController, BoardController, _LiveBoard, ControllerPair, _Trio):
         assert issubclass(cls, StepController), cls.__name__
     assert not issubclass(object, StepController)        # the check can fail
+
+
+def _imu_dropout(name: str, p: float, duration: float):
+    sc = with_duration(load_scenario(name), duration)
+    return replace(sc, sensors=replace(sc.sensors, imu_dropout=p))
+
+
+def test_a_standstill_lasts_until_every_robot_is_calibrated():
+    """IMU samples lost in the standstill (imu_dropout 5 %): the robots' gyro calibration
+    needs more frames than gyro_calib_samples, and the run's standstill goes on until
+    every robot is ready (it ended after exactly that many frames, and the run refused
+    to start). MIL-f32 and SIL agree bit for bit through it, ready flags included; every
+    robot of three enters RUN."""
+    from wmrtrack.harness.lockstep import lockstep_scenario
+    sc = _imu_dropout("field-raw", 0.05, 2.0)
+    r = lockstep_scenario(sc)
+    assert r.ok, str(r)
+    assert r.steps > calibration_steps(sc) + sc.steps, r.steps       # the standstill was longer
+    rec = run(sc, "c", plants=[sc.plant] * 3, seeds=[1, 2, 3], plant_backend="c")
+    assert np.all(rec.columns["mode"][-1] == Mode.RUN)
+
+
+def test_a_robot_never_ready_is_refused_by_name_after_the_longest_standstill():
+    """An IMU that loses nearly every sample never calibrates: after STANDSTILL_LIMIT
+    calibrations' worth of frames the run names the robots that did not start."""
+    sc = _imu_dropout("field-raw", 0.995, 1.0)
+    with pytest.raises(RuntimeError, match=r"robots \[0\] did not enter RUN"):
+        run(sc, "c", plant_backend="c")

@@ -219,16 +219,14 @@ def test_the_c_core_on_the_c_plant_runs_as_the_python_loop_to_the_bit(name, cont
 
 def test_raw_sensors_in_c_draw_as_the_python_sensors_with_every_stream_on():
     """Raw frames made in C from the draws RawSensors.predraw takes beforehand: with noise
-    on the gyro, the magnetometer and the UWB ranges, encoder and UWB dropouts, a UWB
+    on the gyro, the magnetometer and the UWB ranges, encoder, IMU and UWB dropouts, a UWB
     latency (ranges on their way across calls), an uwb-off event and a push splitting the
     run into three calls, three robots with their own seeds and plants; every column,
-    the EKF's covariance included, equals the Python loop's bit for bit. (An IMU dropout
-    is not among them: a sample lost in the standstill leaves the gyro uncalibrated, and
-    the run refuses to start.)"""
+    the EKF's covariance included, equals the Python loop's bit for bit."""
     from wmrtrack.sim.events import Push, UwbOff
     sc = with_duration(load_scenario("field"), 8.0)
-    sensors = replace(sc.sensors, enc_dropout=0.02, uwb_dropout=0.3, mag_noise_lsb=3.0, uwb_latency=0.05,
-                      gyro_noise_dps=0.2, uwb_noise_mm=20.0)
+    sensors = replace(sc.sensors, enc_dropout=0.02, imu_dropout=0.02, uwb_dropout=0.3, mag_noise_lsb=3.0,
+                      uwb_latency=0.05, gyro_noise_dps=0.2, uwb_noise_mm=20.0)
     sc = replace(sc, sensors=sensors, events=(Push(t=2.005, dv=0.1), UwbOff(t=6.0)))
     plants = [sc.plant, replace(sc.plant, m=sc.plant.m * 1.1), replace(sc.plant, r=sc.plant.r * 0.97)]
     in_c = run(sc, "c", plants=plants, seeds=[3, 4, 5], plant_backend="c").columns

@@ -78,9 +78,14 @@ void wmr_reset(wmr_ctx_t *ctx)
     wmr_frontend_reset(&ctx->fe, &ctx->cfg);
 }
 
+int wmr_ready(const wmr_ctx_t *ctx)
+{
+    return !(ctx->fe.used && (!ctx->fe.calibrated || ctx->fe.phase == (uint32_t)WMR_EST_LOCATE));
+}
+
 wmr_status_t wmr_start(wmr_ctx_t *ctx)
 {
-    if (ctx->fe.used && (!ctx->fe.calibrated || ctx->fe.phase == (uint32_t)WMR_EST_LOCATE)) {
+    if (!wmr_ready(ctx)) {
         return WMR_E_NOT_READY;
     }
     if (ctx->mode == WMR_MODE_IDLE) {

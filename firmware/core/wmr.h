@@ -409,6 +409,10 @@ void wmr_reset(wmr_ctx_t *ctx);
  * not yet calibrated, or the EKF starting from UWB has had no fix yet. */
 wmr_status_t wmr_start(wmr_ctx_t *ctx);
 
+/* 1 when wmr_start would not refuse with WMR_E_NOT_READY (the front-end has what a start
+ * needs), else 0: the host's simulator keeps a standstill going until it is. */
+int wmr_ready(const wmr_ctx_t *ctx);
+
 /* RUN -> IDLE. */
 void wmr_stop(wmr_ctx_t *ctx);
 

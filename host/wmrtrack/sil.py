@@ -174,6 +174,10 @@ class CoreController:
             self.core.lib.wmr_start(self.ctx + int(i))
         return mask & ~before & (self._ctx_np["mode"] == self.core.lib.WMR_MODE_RUN)
 
+    def ready(self) -> np.ndarray:
+        """The robots a start would not refuse as not ready (wmr_ready)."""
+        return np.array([bool(self.core.lib.wmr_ready(self.ctx + i)) for i in range(self.n)])
+
     def stop(self, mask=None) -> None:
         self._each(self.core.lib.wmr_stop, mask)
 

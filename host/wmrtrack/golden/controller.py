@@ -137,6 +137,10 @@ class Controller:
         self.ref.reset()
         self.frontend.reset()
 
+    def ready(self) -> np.ndarray:
+        """The robots a start would not refuse as not ready (the C core's wmr_ready)."""
+        return self.frontend.ready().copy()
+
     def start(self, mask=None) -> np.ndarray:
         """IDLE -> RUN (a FAULT stays latched until reset); the next step initialises.
         A robot fed raw frames starts only once its gyro bias is calibrated. Returns the

@@ -9,7 +9,9 @@ With the scenario's ``[sensors] kind = "exact"`` the frame is the measured state
 (theta wrapped in float64, then rounded to float32); with ``"raw"`` it is the raw
 sensor frame of design §8 (sim/sensors.py), preceded by a standstill phase in IDLE while
 the firmware calibrates its gyro bias (the plant held still, frames k = 0 ... C - 1,
-C = gyro_calib_samples; the run's steps are then controller frames C + k). Either way
+C = gyro_calib_samples, and on until every robot is ready to start, at most
+STANDSTILL_LIMIT C frames in all; the run's steps are then controller frames C + k for
+the standstill's length C). Either way
 every controller model sees identical inputs. The scenario's events (sim/events.py) act
 on the plant and the sensors before period k is measured. The kin-only baseline (``velocity_loop =
 "ideal"``) commands no torque; the plant's velocities are set to vK, omegaK instead.
@@ -37,6 +39,9 @@ from .controllers import StepController
 
 #: controller models: the golden model in float64 or float32 (MIL), the C core (SIL)
 MODELS = ("f64", "f32", "c")
+#: the longest standstill, in calibration lengths, before a run gives up on a robot
+#: that is not ready to start
+STANDSTILL_LIMIT = 10
 
 
 @dataclass
@@ -70,7 +75,8 @@ def make_controller(sc: Scenario, model: str, n: int) -> StepController:
 
 
 def calibration_steps(sc: Scenario) -> int:
-    """Frames of the standstill phase before RUN (0 for measured-state scenarios)."""
+    """Frames of the standstill phase before RUN (0 for measured-state scenarios), at
+    least: ``run`` goes on while a robot is not ready to start."""
     return sc.controller.frontend.gyro_calib_samples if sc.sensors.kind == "raw" else 0
 
 
@@ -118,9 +124,16 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     if covariance is not None:
         for c in covariance():
             cols[c] = np.empty((steps, n), float)
+    # standstill, the plant held and the robots IDLE: the calibration's frames, then, for
+    # a controller that can say (not a board over its link), more until every robot is
+    # ready to start (a gyro sample lost to imu_dropout, a UWB fix the EKF waits for)
     k0 = calibration_steps(sc)
-    for j in range(k0):                       # standstill: the plant is held, IDLE
+    ready = getattr(ctrl, "ready", None)
+    j = 0
+    while j < k0 or (raw is not None and ready is not None and j < STANDSTILL_LIMIT * k0 and not np.all(ready())):
         ctrl.step(j, raw.frame(j, plant.state), kind)
+        j += 1
+    k0 = j
     started = ctrl.start()
     if not np.all(started):
         raise RuntimeError(f"robots {np.flatnonzero(~np.asarray(started)).tolist()} did not enter RUN")

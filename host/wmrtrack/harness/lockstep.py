@@ -86,6 +86,11 @@ class ControllerPair:
         assert np.array_equal(a, b), f"MIL started {a}, SIL started {b}"
         return a
 
+    def ready(self):
+        a, b = self.mil.ready(), self.sil.ready()
+        assert np.array_equal(a, b), f"MIL ready {a}, SIL ready {b}"
+        return a
+
     def reset(self):
         self.mil.reset()
         self.sil.reset()
