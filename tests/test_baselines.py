@@ -12,7 +12,7 @@ import pytest
 from wmrtrack.analysis.agreement import closed_loop_agreement
 from wmrtrack.config import ConfigError
 from wmrtrack.presets import CONTROLLERS, with_controller
-from wmrtrack.golden.controller import Controller, Mode
+from wmrtrack.golden.controller import Controller, Fault, Mode
 from wmrtrack.report.calc import actuator_variants, peaking_ratios, robot_frame_offsets, run_all
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.harness.closed_loop import run
@@ -263,3 +263,22 @@ def test_every_evaluation_scenario_runs_with_every_controller(name):
         rec = run(controller_scenario(name, c, 1.5), "c", plant_backend="c").robot(0)
         assert np.all(rec["mode"][-100:] == Mode.RUN), (name, c, rec["fault"][-1])
         assert np.all(np.isfinite(rec["x"])) and np.all(np.isfinite(rec["tauL"])), (name, c)
+
+
+@pytest.mark.parametrize("jc, dcl_faults", [(0.027, False), (0.0265, True)])
+def test_the_double_loop_tolerates_the_angular_b0_off_by_2_59_not_2_64(jc, dcl_faults):
+    """Measured 2026-12-24 (issue 34's sweeps: every robot of 1 000 drawn at m, J +-20 %
+    with J - m d^2 below 0.0265 ended in a divergence fault, none at 0.0268 or above):
+    b0_omega is computed from the nominal plant (J - m d^2 = 0.07), so a robot whose
+    J - m d^2 is 0.027 has an angular input gain 2.59 times b0's, and dcl (and dcl-bl)
+    run the paper's 40 s through it; at 0.0265 (2.64 times) they fault by divergence, the
+    outputs zeroed. kin-pi runs through both. A per-robot threshold of this code, not a
+    statistic: deterministic, pinned here so that a change of it is seen."""
+    sc = load_scenario("paper")
+    plant = replace(sc.plant, J=sc.plant.m * sc.plant.d ** 2 + jc)
+    for c, faults in (("dcl", dcl_faults), ("dcl-bl", dcl_faults), ("kin-pi", False)):
+        rec = run(replace(sc, controller=with_controller(sc.controller, c)), "c", plants=[plant],
+                  plant_backend="c").robot(0)
+        assert (rec["mode"][-1] == Mode.FAULT) == faults, (c, jc, rec["fault"][-1])
+        if faults:
+            assert rec["fault"][-1] == Fault.DIVERGENCE and rec["tauL"][-1] == 0 and rec["dutyL"][-1] == 0, c
