@@ -265,20 +265,23 @@ def test_every_evaluation_scenario_runs_with_every_controller(name):
         assert np.all(np.isfinite(rec["x"])) and np.all(np.isfinite(rec["tauL"])), (name, c)
 
 
-@pytest.mark.parametrize("jc, dcl_faults", [(0.027, False), (0.0265, True)])
-def test_the_double_loop_tolerates_the_angular_b0_off_by_2_59_not_2_64(jc, dcl_faults):
-    """Measured 2026-12-24 (issue 34's sweeps: every robot of 1 000 drawn at m, J +-20 %
-    with J - m d^2 below 0.0265 ended in a divergence fault, none at 0.0268 or above):
-    b0_omega is computed from the nominal plant (J - m d^2 = 0.07), so a robot whose
-    J - m d^2 is 0.027 has an angular input gain 2.59 times b0's, and dcl (and dcl-bl)
-    run the paper's 40 s through it; at 0.0265 (2.64 times) they fault by divergence, the
-    outputs zeroed. kin-pi runs through both. A per-robot threshold of this code, not a
-    statistic: deterministic, pinned here so that a change of it is seen."""
+@pytest.mark.parametrize("controller, runs_at, faults_at", [("dcl", 0.027, 0.0265), ("dcl-bl", 0.027, 0.0265),
+                                                            ("kin-pi", 0.007, 0.0068)])
+def test_how_small_a_j_minus_m_d2_each_controller_runs_through(controller, runs_at, faults_at):
+    """Measured 2026-12-24 (issue 34's sweeps: of 1 000 robots drawn at m, J +-20 %, dcl
+    faulted on every one with J - m d^2 below 0.0265 and none at 0.0268 or above, kin-pi
+    below 0.00645 and not at 0.00671). The controllers are tuned for the nominal plant
+    (J - m d^2 = 0.07; dcl's b0_omega computed from it), so a robot with less has a larger
+    angular input gain than they assume. On the nominal robot with only J changed, the
+    paper's 40 s: dcl and dcl-bl run through 0.027 (2.59 times the gain) and fault by
+    divergence at 0.0265 (2.64 times), the outputs zeroed; kin-pi runs through 0.007 (10.0
+    times) and faults at 0.0068 (10.3). Per-robot thresholds of this code, deterministic,
+    pinned so that a change of them is seen; not statistics."""
     sc = load_scenario("paper")
-    plant = replace(sc.plant, J=sc.plant.m * sc.plant.d ** 2 + jc)
-    for c, faults in (("dcl", dcl_faults), ("dcl-bl", dcl_faults), ("kin-pi", False)):
-        rec = run(replace(sc, controller=with_controller(sc.controller, c)), "c", plants=[plant],
-                  plant_backend="c").robot(0)
-        assert (rec["mode"][-1] == Mode.FAULT) == faults, (c, jc, rec["fault"][-1])
+    sc = replace(sc, controller=with_controller(sc.controller, controller))
+    for jc, faults in ((runs_at, False), (faults_at, True)):
+        plant = replace(sc.plant, J=sc.plant.m * sc.plant.d ** 2 + jc)
+        rec = run(sc, "c", plants=[plant], plant_backend="c").robot(0)
+        assert (rec["mode"][-1] == Mode.FAULT) == faults, (jc, rec["fault"][-1])
         if faults:
-            assert rec["fault"][-1] == Fault.DIVERGENCE and rec["tauL"][-1] == 0 and rec["dutyL"][-1] == 0, c
+            assert rec["fault"][-1] == Fault.DIVERGENCE and rec["tauL"][-1] == 0 and rec["dutyL"][-1] == 0, jc
