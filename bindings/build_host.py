@@ -1,8 +1,8 @@
 """cffi builds of the host-only C extensions (out of line), one builder each:
 
 - ``wmrtrack._plant``, the simulator's float64 plant (host/csrc/wmr_plant.c, with libm),
-  and the closed loop of exact-state robots on it (wmr_loop.c), which calls the C
-  core's wmr_step through the address the host passes in (the core is ``wmrtrack._wmr``);
+  and the closed loop on it, exact measurements or raw sensors (wmr_loop.c), which calls
+  the C core's wmr_step through the address the host passes in (the core is ``wmrtrack._wmr``);
 - ``wmrtrack._hil``, the virtual HIL's native CPU part (host/csrc/hil_cpu.c: the
   instruction clock, coverage marks, exception entry and return, the MMIO callbacks;
   hil_scs.c: the NVIC, SysTick's and DWT's counters; hil_usart.c: the USARTs),
@@ -79,7 +79,7 @@ class Extension:
 
 
 CORE = ROOT / "firmware" / "core"
-# the plant, and the closed loop of exact-state robots on it with the C core's step
+# the plant, and the closed loop on it with the C core's step
 # (wmr_loop.c: the core's structs from its headers, which the build hash covers too)
 PLANT = Extension("wmrtrack._plant", SRC / "wmr_plant.h", (SRC / "wmr_plant.c", SRC / "wmr_loop.c"),
                   "wmr_plant_build_hash", "#define WMR_SIM_MAX_SUBSTEPS ...", ("m",),

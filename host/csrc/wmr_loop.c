@@ -1,7 +1,7 @@
-/* wmr_loop: the closed loop of exact-state robots in C (wmr_plant.h). Host only. Each
- * operation is the Python loop's (harness/closed_loop.py), so a run is the same to the
- * bit: tests/test_plant_c.py holds every column of it against that loop on the same
- * plant. */
+/* wmr_loop: the closed loop in C (wmr_plant.h), with exact measurements or with the raw
+ * sensors of sim/sensors.py. Host only. Each operation is the Python loop's
+ * (harness/closed_loop.py, sim/sensors.py), so a run is the same to the bit:
+ * tests/test_plant_c.py holds every column of it against that loop on the same plant. */
 #include "wmr_plant.h"
 
 #include <math.h>

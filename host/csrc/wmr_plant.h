@@ -49,7 +49,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
                      const double *velocity, long k, double Ts, int substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
 
-/* The closed loop of exact-state robots, `steps` periods in one call (wmr_loop.c):
+/* The closed loop with exact measurements, `steps` periods in one call (wmr_loop.c):
  * harness/closed_loop.py's loop for the C core on this plant, period by period the same
  * work. Per period k: the plant's x, y, theta, v, omega at t_k into record (5, steps, n);
  * each robot's measured-state frame (sim/sensors.py's measure_exact: float32, theta

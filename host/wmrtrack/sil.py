@@ -19,7 +19,7 @@ import numpy as np
 
 from .config import ConfigError, ControllerConfig, ReferenceConfig
 from .golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, INT_FIELDS, MEASURED_FIELDS
-from .golden.frontend import P_ENTRIES, RAW_FIELDS
+from .golden.frontend import P_ENTRIES, POSE_COVARIANCE, RAW_FIELDS
 from .params import fill_config
 
 BUILD_HINT = "run `make setup` (or `pip install -e .` at the repository root) to build it"
@@ -204,9 +204,7 @@ class CoreController:
 
     def pose_covariance(self) -> dict[str, np.ndarray]:
         """The estimator's covariance of the pose after the last step (frontend.POSE_COVARIANCE)."""
-        from .golden.frontend import POSE_COVARIANCE
-        P = self._ctx_np["fe"]["P"]
-        return {c: P[:, P_ENTRIES.index(e)].astype(np.float64) for c, e in POSE_COVARIANCE.items()}
+        return pose_covariance_columns(self._ctx_np["fe"]["P"])
 
     def state(self) -> dict[str, np.ndarray]:
         """The controller state after the last step, named as lockstep compares it."""
@@ -251,6 +249,12 @@ class CoreController:
         for f in MEASURED_FIELDS:
             frames["measured"][f] = meas[f]
         return frames
+
+
+def pose_covariance_columns(P: np.ndarray) -> dict[str, np.ndarray]:
+    """The pose's covariance columns (frontend.POSE_COVARIANCE) of the C core's P, the
+    10 entries of P_ENTRIES along the last axis (a ctx's, (N, 10); a run's, (steps, N, 10))."""
+    return {c: P[..., P_ENTRIES.index(e)].astype(np.float64) for c, e in POSE_COVARIANCE.items()}
 
 
 def outputs_as_columns(out: np.ndarray) -> dict[str, np.ndarray]:

@@ -29,7 +29,7 @@ def register(sub) -> None:
     p.add_argument("--model", default="f32", choices=("f64", "f32", "c"),
                    help="controller: golden model in f64 or f32 (MIL), or the C core (SIL); default f32")
     p.add_argument("--plant", choices=("c", "numpy"), help="the float64 plant: in C (default with --model c, "
-                   "whose exact-state runs then go in C whole) or numpy, the reference (default with the golden "
+                   "whose runs then go in C whole) or numpy, the reference (default with the golden "
                    "model); one period of the two agrees to rounding, a whole run within 1e-9 m")
     p.add_argument("--duration", type=float, help="override the scenario's duration, s")
     p.add_argument("--out", help="write the run to FILE.csv, FILE.npz or FILE.mcap (Foxglove, ros2 bag: the pose "

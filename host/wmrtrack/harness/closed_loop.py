@@ -28,9 +28,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..golden.controller import FLOAT_FIELDS, INT_FIELDS, Controller, Mode
-from ..golden.frontend import P_ENTRIES, POSE_COVARIANCE
 from ..scenario import InitialState, Scenario
-from ..sil import CoreController, outputs_as_columns
+from ..sil import CoreController, outputs_as_columns, pose_covariance_columns
 from ..sim.cplant import CPlant, make_plant
 from ..sim.events import EventClock
 from ..sim.plant import STATE_FIELDS, PlantParams
@@ -195,8 +194,8 @@ def _run_in_c(plant: CPlant, ctrl: CoreController, raw: RawSensors | None, event
         else:
             record, out, P = plant.run_raw(ctrl, raw, k, end - k, k0 + k, Ts, ideal)
             if covariance is not None:
-                for c, e in POSE_COVARIANCE.items():
-                    cols[c][k:end] = P[:, :, P_ENTRIES.index(e)]
+                for c, a in pose_covariance_columns(P).items():
+                    cols[c][k:end] = a
         chunk = dict(zip(STATE_FIELDS, record))
         chunk.update((f, a.reshape(end - k, -1)) for f, a in outputs_as_columns(out.reshape(-1)).items())
         for f, a in chunk.items():

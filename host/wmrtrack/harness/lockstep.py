@@ -132,8 +132,9 @@ def _row(out: dict, state: dict) -> dict[str, np.ndarray]:
 def lockstep_scenario(sc: Scenario, steps: int | None = None, core: CoreLib | None = None,
                       per_step: bool = False, progress: Callable[[int], None] | None = None) -> LockstepResult:
     """Closed loop through one plant (harness.closed_loop.run, raw sensor frames included;
-    the C plant, which gives the frames only), driven by the C core's outputs. The standstill calibration phase of a raw-sensor
-    scenario is compared too. ``per_step``: MIL-f64 checked each step as well."""
+    the C plant, which gives the frames only), driven by the C core's outputs. The
+    standstill calibration phase of a raw-sensor scenario is compared too. ``per_step``:
+    MIL-f64 checked each step as well."""
     pair = ControllerPair(sc.controller, sc.reference, core, per_step)
     run(sc, "c", steps=steps, controller=pair, progress=progress, plant_backend="c")
     return pair.result()

@@ -157,25 +157,8 @@ class CPlant:
         call, each period what harness/closed_loop.py's loop does: returns the plant's x, y,
         theta, v, omega at each t_k, (5, steps, n), and the core's wmr_output_t records,
         (steps, n); the state and the controllers are left at the end."""
-        ffi, core = self._ffi, ctrl.core
-        n = self.state.shape[1]
-        self.state = np.ascontiguousarray(self.state, float)
-        record = np.empty((5, steps, n))
-        out = np.zeros((steps, n), ctrl.out_dtype)
-        scratch = np.zeros(6 * n)
-        step_fn = int(core.ffi.cast("uintptr_t", core.ffi.addressof(core.lib, "wmr_step")))
-        ctx = ffi.cast("void *", int(core.ffi.cast("uintptr_t", ctrl.ctx)))
-        status = self._lib.wmr_sim_run_exact(
-            n, steps, int(k), int(k_ctrl), ffi.from_buffer("double[]", self.state),
-            ffi.from_buffer("double[]", self._params), float(Ts), self.substeps, self._act, self._dist, self._ndist,
-            int(ideal), step_fn, ctx, ctrl.ctx_dtype.itemsize, ffi.from_buffer(out, require_writable=True),
-            out.dtype.itemsize, ctrl.in_dtype.itemsize, ffi.from_buffer("double[]", record),
-            ffi.from_buffer("double[]", scratch))
-        if status != 0:
-            raise PlantBackendError("the C plant's loop was built against other C core structs (wmr_ctx_t, "
-                                    "wmr_input_t, wmr_output_t sizes differ); run `make setup`")
+        record, out, _ = self._run_loop(ctrl, k, steps, k_ctrl, Ts, ideal, None)
         return record, out
-
 
     def run_raw(self, ctrl, sensors, k: int, steps: int, k_ctrl: int, Ts: float,
                 ideal: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -183,13 +166,46 @@ class CPlant:
         of these robots, at sensor period k_ctrl): its random draws for the periods are
         taken first (RawSensors.predraw) and its queue of UWB ranges on their way goes in
         and comes back. Also returns the estimator's P after each step, (steps, n, 10)."""
+        return self._run_loop(ctrl, k, steps, k_ctrl, Ts, ideal, sensors)
+
+    def _run_loop(self, ctrl, k: int, steps: int, k_ctrl: int, Ts: float, ideal: bool, sensors):
+        """The one C loop of both (host/csrc/wmr_loop.c): exact frames when ``sensors`` is
+        None (the covariance then None too), raw ones from it otherwise."""
         ffi, core = self._ffi, ctrl.core
         n = self.state.shape[1]
         self.state = np.ascontiguousarray(self.state, float)
         record = np.empty((5, steps, n))
         out = np.zeros((steps, n), ctrl.out_dtype)
-        cov = np.zeros((steps, n, 10), np.float32)
-        scratch = np.zeros(9 * n)
+        step_fn = int(core.ffi.cast("uintptr_t", core.ffi.addressof(core.lib, "wmr_step")))
+        ctx = ffi.cast("void *", int(core.ffi.cast("uintptr_t", ctrl.ctx)))
+        common = (n, steps, int(k), int(k_ctrl), ffi.from_buffer("double[]", self.state),
+                  ffi.from_buffer("double[]", self._params), float(Ts), self.substeps, self._act, self._dist,
+                  self._ndist, int(ideal))
+        sizes = (step_fn, ctx, ctrl.ctx_dtype.itemsize, ffi.from_buffer(out, require_writable=True),
+                 out.dtype.itemsize, ctrl.in_dtype.itemsize, ffi.from_buffer("double[]", record))
+        if sensors is None:
+            cov = None
+            status = self._lib.wmr_sim_run_exact(*common, *sizes, ffi.from_buffer("double[]", np.zeros(6 * n)))
+        else:
+            cov = np.zeros((steps, n, 10), np.float32)
+            se, queue, draws = self._sensors(sensors, k_ctrl, steps, n)   # the arrays se points into
+            status = self._lib.wmr_sim_run_raw(*common, se, *sizes, ffi.from_buffer("float[]", cov),
+                                               ffi.from_buffer("double[]", np.zeros(9 * n)))
+        if status != 0:
+            raise PlantBackendError("the C plant's loop was built against other C core structs (wmr_ctx_t, "
+                                    "wmr_input_t, wmr_output_t sizes differ) or its UWB queue overflowed; "
+                                    "run `make setup`")
+        if sensors is not None:
+            due, mm, ok = queue
+            sensors.pending = [(int(due[e]), mm[e].copy(), ok[e].astype(bool)) for e in range(se.queue_len)]
+        return record, out, cov
+
+    def _sensors(self, sensors, k_ctrl: int, steps: int, n: int):
+        """The wmr_sim_sensors_t of ``sensors`` for periods k_ctrl .. k_ctrl + steps - 1,
+        the queue's arrays (due, mm, ok: what is on its way already in them, and room for
+        every sample of the chunk) and the chunk's draws. The struct only points into the
+        arrays: the caller keeps them until the C call is done."""
+        ffi = self._ffi
         draws = sensors.predraw(k_ctrl, steps)
         se = ffi.new("wmr_sim_sensors_t *")
         f = sensors.f
@@ -201,14 +217,9 @@ class CPlant:
             se.anchor_x[a], se.anchor_y[a] = float(sensors.anchors[a, 0]), float(sensors.anchors[a, 1])
         se.uwb_period, se.uwb_delay, se.uwb_age_ms = sensors.uwb_period, sensors.uwb_delay, sensors.uwb_age_ms
         se.uwb_on = int(not sensors.uwb_off)
-        keep = []
         for name, ctype in (("gyro_noise", "double[]"), ("mag_noise", "double[]"), ("uwb_noise", "double[]"),
                             ("enc_drop", "uint8_t[]"), ("imu_drop", "uint8_t[]"), ("uwb_drop", "uint8_t[]")):
-            a = draws[name]
-            if a is not None:
-                keep.append(a)
-            setattr(se, name, ffi.NULL if a is None else ffi.from_buffer(ctype, a))
-        # the queue: what is on its way, and room for every sample of the chunk
+            setattr(se, name, ffi.NULL if draws[name] is None else ffi.from_buffer(ctype, draws[name]))
         pending = sensors.pending
         qmax = len(pending) + sensors.uwb_samples(k_ctrl, steps)
         due = np.zeros(max(qmax, 1), np.int64)
@@ -220,20 +231,7 @@ class CPlant:
         se.queue_due = ffi.cast("int64_t *", ffi.from_buffer(due))
         se.queue_mm = ffi.cast("int64_t *", ffi.from_buffer(mm))
         se.queue_ok = ffi.from_buffer("uint8_t[]", ok)
-        step_fn = int(core.ffi.cast("uintptr_t", core.ffi.addressof(core.lib, "wmr_step")))
-        ctx = ffi.cast("void *", int(core.ffi.cast("uintptr_t", ctrl.ctx)))
-        status = self._lib.wmr_sim_run_raw(
-            n, steps, int(k), int(k_ctrl), ffi.from_buffer("double[]", self.state),
-            ffi.from_buffer("double[]", self._params), float(Ts), self.substeps, self._act, self._dist, self._ndist,
-            int(ideal), se, step_fn, ctx, ctrl.ctx_dtype.itemsize, ffi.from_buffer(out, require_writable=True),
-            out.dtype.itemsize, ctrl.in_dtype.itemsize, ffi.from_buffer("double[]", record),
-            ffi.from_buffer("float[]", cov), ffi.from_buffer("double[]", scratch))
-        if status != 0:
-            raise PlantBackendError("the C plant's loop was built against other C core structs (wmr_ctx_t, "
-                                    "wmr_input_t, wmr_output_t sizes differ) or its UWB queue overflowed; "
-                                    "run `make setup`")
-        sensors.pending = [(int(due[e]), mm[e].copy(), ok[e].astype(bool)) for e in range(se.queue_len)]
-        return record, out, cov
+        return se, (due, mm, ok), draws
 
 
 def make_plant(backend: str, params, initial, actuator, disturbances, substeps: int = 10):

@@ -138,14 +138,12 @@ class RawSensors:
         those periods' ``measure`` calls would have left them."""
         s = self.sim
         samples = self.uwb_samples(k, steps)
-        mag = self._normals("mag_noise", s.mag_noise_lsb, 2, steps)
-        uwb = self._normals("uwb_noise", s.uwb_noise_mm, 3, samples) if samples else None
+        gyro = self._normals("gyro_noise", s.gyro_noise_dps, 1, steps)
         return {"enc_drop": self._drops("enc_dropout", s.enc_dropout, steps),
-                "gyro_noise": None if (g := self._normals("gyro_noise", s.gyro_noise_dps, 1, steps)) is None
-                else np.ascontiguousarray(g[:, 0, :]),
+                "gyro_noise": None if gyro is None else gyro[:, 0, :].copy(),      # (steps, N)
                 "imu_drop": self._drops("imu_dropout", s.imu_dropout, steps),
-                "mag_noise": None if mag is None else np.ascontiguousarray(mag),
-                "uwb_noise": None if uwb is None else np.ascontiguousarray(uwb),
+                "mag_noise": self._normals("mag_noise", s.mag_noise_lsb, 2, steps),
+                "uwb_noise": self._normals("uwb_noise", s.uwb_noise_mm, 3, samples) if samples else None,
                 "uwb_drop": self._drops("uwb_dropout", s.uwb_dropout, samples) if samples else None}
 
     def measure(self, k: int, state: np.ndarray) -> dict:
