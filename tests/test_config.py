@@ -108,6 +108,8 @@ def write(tmp_path, text, name="s.toml"):
     ('[scenario]\nextends = "paper"\n[controller.v]\nRR = 1.0\n', "[controller.v] key 'RR' is unknown"),
     ('[scenario]\nextends = "paper"\n[controller]\nTs = "fast"\n', "[controller] key 'Ts' must be a number, got str 'fast'"),
     ('[scenario]\nextends = "paper"\n[plant]\nsubsteps = 2.5\n', "[plant] key 'substeps' must be an integer"),
+    ('[scenario]\nextends = "paper"\n[plant]\nsubsteps = 0\n', "[plant] key 'substeps' = 0 violates 1 <= substeps <= 100000"),
+    ('[scenario]\nextends = "paper"\n[plant]\nsubsteps = 100001\n', "[plant] key 'substeps' = 100001 violates 1 <= substeps <= 100000"),
     ('[scenario]\nextends = "paper"\n[reference]\nkind = "spiral"\n', "[reference] key 'kind' = 'spiral' is not one of"),
     ('[scenario]\nextends = "paper"\n[reference]\nkind = "line"\nv = 0.5\nomega = 0.2\n',
      "[reference] key 'omega' is unknown for kind 'line'"),

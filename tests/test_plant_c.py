@@ -12,9 +12,9 @@ from wmrtrack.sim.plant import PlantParams
 from wmrtrack.scenario import load_scenario, with_duration
 from wmrtrack.sim.actuators import DcMotor, IdealTorque
 from wmrtrack.harness.closed_loop import run
-from wmrtrack.sim.cplant import GROUND_OMITTED, CPlant, PlantBackendError, ground_cutoff, make_plant
+from wmrtrack.sim.cplant import GROUND_OMITTED, PLANT_BACKENDS, CPlant, PlantBackendError, ground_cutoff, make_plant
 from wmrtrack.sim.disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround
-from wmrtrack.sim.plant import Plant
+from wmrtrack.sim.plant import MAX_SUBSTEPS, Plant, PlantArrays, robot_substeps
 
 #: one period's agreement, relative to max(1, |value|) per state component
 TOLERANCE = 1e-12
@@ -118,6 +118,80 @@ def test_held_velocity_agrees_and_keeps_the_velocity():
     assert np.array_equal(states[1][3], velocity[0]) and np.array_equal(states[1][4], velocity[1])
 
 
+def with_rate(p: PlantParams, q: float) -> PlantParams:
+    """p with J - m d^2 divided by q: its omega channel answers torque q times as fast."""
+    return replace(p, J=p.m * p.d ** 2 + (p.J - p.m * p.d ** 2) / q)
+
+
+def test_a_robot_q_times_as_fast_takes_the_power_of_two_nearest_q():
+    """robot_substeps as its docstring states it: the reference's substeps times 2^j, the
+    least j >= 0 with 2^j sqrt 2 >= q; q from either channel; at most MAX_SUBSTEPS."""
+    ref = PlantParams()
+    cases = [(ref, 1), (with_rate(ref, 0.3), 1), (with_rate(ref, 1.41), 1), (with_rate(ref, 1.42), 2),
+             (with_rate(ref, 2.82), 2), (with_rate(ref, 2.83), 4), (with_rate(ref, 20.0), 16),
+             (with_rate(ref, 22.6), 16), (with_rate(ref, 22.7), 32),          # 16 sqrt 2 = 22.63
+             (replace(ref, m=ref.m / 3.0, J=ref.J / 3.0), 4),   # v and omega both 3 times as fast
+             (replace(ref, r=ref.r / 1.5), 2)]                  # both channels 1.5 times
+    got = robot_substeps(3, PlantArrays.of([p for p, _ in cases]), ref)
+    assert got.tolist() == [3 * f for _, f in cases]
+    assert robot_substeps(3, PlantArrays.of([p for p, _ in cases]), None).tolist() == [3] * len(cases)
+    capped = robot_substeps(MAX_SUBSTEPS // 2 + 1, PlantArrays.of([with_rate(ref, 1000.0)]), ref)
+    assert capped.tolist() == [MAX_SUBSTEPS // 2 + 1]
+
+
+@pytest.mark.parametrize("name", ["ideal, paper", "dc motor, rollers, ground", "ideal, ground per robot"])
+def test_robots_of_different_substeps_agree_with_the_numpy_plant(name):
+    """A batch whose robots take 2 to hundreds of substeps (beyond the 64 a block of the C
+    plant's substep times holds), and a payload that moves them: each period agrees, each robot
+    as if alone, and the counts are the rule's on both plants."""
+    actuator, dist = MODELS[name]
+    rng = np.random.default_rng(3)
+    params, init, wheels, command = random_case(16, rng)
+    ref = params[0]
+    params = [with_rate(p, q) for p, q in zip(params, np.geomspace(0.5, 180.0, 16))]
+    plants = [make(params, init, actuator, dist, substeps=2, reference=ref) for make in (Plant, CPlant)]
+    assert np.array_equal(plants[0].robot_substeps, plants[1].robot_substeps)
+    counts = plants[0].robot_substeps
+    assert counts.min() == 2 and counts.max() > 64 and len(set(counts.tolist())) >= 6, counts
+    for p in plants:
+        p.state[5:] = wheels
+    for k in (0, 7):
+        for p in plants:
+            p.advance(k, 0.01, command)
+        assert agreement(plants[0].state, plants[1].state) <= TOLERANCE, k
+    for p in plants:
+        p.scale_mass(4.0)
+    assert np.array_equal(plants[0].robot_substeps, plants[1].robot_substeps)
+    assert plants[0].robot_substeps.max() == counts.max() // 4       # J - m d^2 four times as large
+    for p in plants:
+        p.advance(8, 0.01, command)
+    assert agreement(plants[0].state, plants[1].state) <= TOLERANCE
+    i = 13
+    alone = Plant([params[i]], init[:, i:i + 1], actuator, dist if name != "ideal, ground per robot" else
+                  (dist[0].robots(np.array([i])),), substeps=2, reference=ref)
+    alone.state[5:] = wheels[:, i:i + 1]
+    for k in (0, 7):
+        alone.advance(k, 0.01, {f: a[i:i + 1] for f, a in command.items()})
+    alone.scale_mass(4.0)
+    alone.advance(8, 0.01, {f: a[i:i + 1] for f, a in command.items()})
+    assert np.array_equal(alone.state[:, 0], plants[0].state[:, i])
+
+
+def test_held_velocity_with_different_substeps_keeps_the_velocity():
+    rng = np.random.default_rng(8)
+    params, init, _, _ = random_case(6, rng)
+    params = [with_rate(p, q) for p, q in zip(params, (1.0, 3.0, 90.0, 200.0, 0.5, 6.0))]
+    velocity = (rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6))
+    velocity[0][0] = -0.0
+    states = []
+    for make in (Plant, CPlant):
+        p = make(params, init, IdealTorque(), (PaperTauD(),), substeps=1, reference=params[0])
+        p.advance(3, 0.02, None, velocity)
+        states.append(p.state)
+    assert agreement(*states) <= TOLERANCE
+    assert np.array_equal(states[1][3], states[0][3]) and np.array_equal(states[1][4], velocity[1])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "field"])
 def test_whole_closed_loop_runs_follow_the_numpy_plant(name):
@@ -149,8 +223,9 @@ def test_models_without_a_c_implementation_are_refused_by_name():
         make_plant("c", [PlantParams()], np.zeros(5), IdealTorque(), (Gusts(),))
     with pytest.raises(PlantBackendError, match="unknown plant 'fortran'"):
         make_plant("fortran", [PlantParams()], np.zeros(5), IdealTorque(), ())
-    with pytest.raises(PlantBackendError, match="at most 1000"):
-        make_plant("c", [PlantParams()], np.zeros(5), IdealTorque(), (), substeps=1001)
+    for backend in PLANT_BACKENDS:
+        with pytest.raises(ValueError, match="violates 1 <= substeps <= 100000"):
+            make_plant(backend, [PlantParams()], np.zeros(5), IdealTorque(), (), substeps=100_001)
 
 
 def test_the_c_plant_compiles_warning_free_with_strict_flags(tmp_path):

@@ -142,7 +142,7 @@ static int uwb_period(wmr_sim_sensors_t *se, size_t n, long k, const double *row
 
 /* The loop of both entries: exact measurements (se NULL) or raw sensor frames. */
 static int run_loop(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
-                    double Ts, int substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
+                    double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
                     size_t ndist, int ideal, wmr_sim_sensors_t *se, uintptr_t step_fn, void *ctx, size_t ctx_size,
                     void *out, size_t out_size, size_t in_size, double *record, float *cov, double *scratch)
 {
@@ -204,7 +204,7 @@ static int run_loop(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, doubl
 }
 
 int wmr_sim_run_exact(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
-                      double Ts, int substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
+                      double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
                       size_t ndist, int ideal, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
                       size_t out_size, size_t in_size, double *record, double *scratch)
 {
@@ -213,7 +213,7 @@ int wmr_sim_run_exact(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, dou
 }
 
 int wmr_sim_run_raw(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
-                    double Ts, int substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
+                    double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
                     size_t ndist, int ideal, wmr_sim_sensors_t *sensors, uintptr_t step_fn, void *ctx,
                     size_t ctx_size, void *out, size_t out_size, size_t in_size, double *record, float *cov,
                     double *scratch)

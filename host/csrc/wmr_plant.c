@@ -179,78 +179,122 @@ static robot_t robot_params(const double *params, size_t n, size_t i)
     return p;
 }
 
-/* One classical RK4 substep of length h on robot i's state s (in place); sc holds
- * sin t + cos t at the substep's start, middle and end. */
+/* A substep's stage times (its start, middle and end) and sin t + cos t at each: the
+ * same for every robot integrated with that many substeps in the period. */
+typedef struct {
+    double t[3], sin_cos[3];
+} substep_times_t;
+
+/* One classical RK4 substep of length h at the times st on robot i's state s (in place). */
 static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist, size_t i,
-                        const double sc[3], const double ts[3], double h, double *s, const double *c,
-                        const robot_t *p)
+                        const substep_times_t *st, double h, double *s, const double *c, const robot_t *p)
 {
     double k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
     int q;
-    derivative(act, dist, ndist, i, sc[0], ts[0], s, c, p, k1);
+    derivative(act, dist, ndist, i, st->sin_cos[0], st->t[0], s, c, p, k1);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k1[q];
     }
-    derivative(act, dist, ndist, i, sc[1], ts[1], tmp, c, p, k2);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], tmp, c, p, k2);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k2[q];
     }
-    derivative(act, dist, ndist, i, sc[1], ts[1], tmp, c, p, k3);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], tmp, c, p, k3);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + h * k3[q];
     }
-    derivative(act, dist, ndist, i, sc[2], ts[2], tmp, c, p, k4);
+    derivative(act, dist, ndist, i, st->sin_cos[2], st->t[2], tmp, c, p, k4);
     for (q = 0; q < ROWS; ++q) {
         s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
     }
 }
 
-void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
-                     const double *velocity, long k, double Ts, int substeps,
-                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+/* The times of substeps j0 .. j0 + count - 1 of period k in `substeps`. */
+static void substep_times(long k, double Ts, int substeps, int j0, int count, substep_times_t *st)
 {
     double h = Ts / (double)substeps;
-    double sc[WMR_SIM_MAX_SUBSTEPS][3];     /* sin t + cos t at each stage's time */
-    double tt[WMR_SIM_MAX_SUBSTEPS][3];     /* each stage's time */
-    size_t i;
-    int jj;
-    if (substeps < 1 || substeps > WMR_SIM_MAX_SUBSTEPS) {
-        return;                             /* refused by the caller (cplant.py) */
-    }
-    for (jj = 0; jj < substeps; ++jj) {
-        double t = ((double)k + (double)jj / (double)substeps) * Ts;
-        double ts[3];
-        int q;
-        ts[0] = t;
-        ts[1] = t + h / 2.0;
-        ts[2] = t + h;
+    int jj, q;
+    for (jj = 0; jj < count; ++jj) {
+        double t = ((double)k + (double)(j0 + jj) / (double)substeps) * Ts;
+        st[jj].t[0] = t;
+        st[jj].t[1] = t + h / 2.0;
+        st[jj].t[2] = t + h;
         for (q = 0; q < 3; ++q) {
-            sc[jj][q] = sin(ts[q]) + cos(ts[q]);
-            tt[jj][q] = ts[q];
+            st[jj].sin_cos[q] = sin(st[jj].t[q]) + cos(st[jj].t[q]);
         }
     }
-    for (i = 0; i < n; ++i) {
-        robot_t p = robot_params(params, n, i);
-        double s[ROWS], cmd[4];
-        const double *c = cmd;
-        int j, q;
-        for (q = 0; q < ROWS; ++q) {
-            s[q] = state[(size_t)q * n + i];
-        }
-        if (velocity != NULL) {
+}
+
+/* Robot i through `count` substeps of length h at the times st: the period's first
+ * substeps when first (the velocity, if held, is set then). */
+static void integrate_robot(size_t n, size_t i, double *state, const double *params, const double *command,
+                            const double *velocity, int first, double h, int count, const substep_times_t *st,
+                            const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+{
+    robot_t p = robot_params(params, n, i);
+    double s[ROWS], cmd[4];
+    const double *c = cmd;
+    int j, q;
+    for (q = 0; q < ROWS; ++q) {
+        s[q] = state[(size_t)q * n + i];
+    }
+    if (velocity != NULL) {
+        if (first) {
             s[3] = velocity[i];
             s[4] = velocity[n + i];
-            c = NULL;
-        } else {
-            for (q = 0; q < 4; ++q) {
-                cmd[q] = command[(size_t)q * n + i];
+        }
+        c = NULL;
+    } else {
+        for (q = 0; q < 4; ++q) {
+            cmd[q] = command[(size_t)q * n + i];
+        }
+    }
+    for (j = 0; j < count; ++j) {
+        rk4_substep(act, dist, ndist, i, &st[j], h, s, c, &p);
+    }
+    for (q = 0; q < ROWS; ++q) {
+        state[(size_t)q * n + i] = s[q];
+    }
+}
+
+/* substep times are made for this many substeps at a time (the stack holds no more) */
+#define TIMES_BLOCK 64
+
+void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
+                     const double *velocity, long k, double Ts, const int *substeps,
+                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+{
+    substep_times_t st[TIMES_BLOCK];
+    int level = 0;                          /* the substeps of the robots done so far, ascending */
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        if (substeps[i] < 1 || substeps[i] > WMR_SIM_MAX_SUBSTEPS) {
+            return;                         /* refused by the caller (cplant.py) */
+        }
+    }
+    /* robots by their substeps, the fewest first: each count's substep times are made
+     * once a period, shared by its robots (a batch has a few counts: sim/plant.py) */
+    for (;;) {
+        int next = WMR_SIM_MAX_SUBSTEPS + 1, j0;
+        double h;
+        for (i = 0; i < n; ++i) {
+            if (substeps[i] > level && substeps[i] < next) {
+                next = substeps[i];
             }
         }
-        for (j = 0; j < substeps; ++j) {
-            rk4_substep(act, dist, ndist, i, sc[j], tt[j], h, s, c, &p);
+        if (next > WMR_SIM_MAX_SUBSTEPS) {
+            return;
         }
-        for (q = 0; q < ROWS; ++q) {
-            state[(size_t)q * n + i] = s[q];
+        level = next;
+        h = Ts / (double)level;
+        for (j0 = 0; j0 < level; j0 += TIMES_BLOCK) {
+            int count = level - j0 < TIMES_BLOCK ? level - j0 : TIMES_BLOCK;
+            substep_times(k, Ts, level, j0, count, st);
+            for (i = 0; i < n; ++i) {
+                if (substeps[i] == level) {
+                    integrate_robot(n, i, state, params, command, velocity, j0 == 0, h, count, st, act, dist, ndist);
+                }
+            }
         }
     }
 }

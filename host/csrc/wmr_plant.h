@@ -14,8 +14,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
-/* RK4 steps per period at most (a scenario's substeps rule says the same) */
-#define WMR_SIM_MAX_SUBSTEPS 1000
+/* RK4 steps per period at most, a robot's (sim/plant.py's robot_substeps stays within it) */
+#define WMR_SIM_MAX_SUBSTEPS 100000
 
 enum { WMR_SIM_ACT_IDEAL = 0, WMR_SIM_ACT_DC_MOTOR = 1 };
 enum { WMR_SIM_DIST_PAPER = 0, WMR_SIM_DIST_OMNI = 1, WMR_SIM_DIST_GROUND = 2, WMR_SIM_DIST_RAMP = 3,
@@ -42,11 +42,11 @@ typedef struct {
     double t_on, duration;      /* CasterStick (with amp_v, amp_omega) */
 } wmr_sim_disturbance_t;
 
-/* Integrate every robot from t_k = k Ts to t_(k+1) in `substeps` RK4 steps (1 ..
- * WMR_SIM_MAX_SUBSTEPS; otherwise nothing is done), the command (or the velocity,
- * when not NULL) held. */
+/* Integrate every robot from t_k = k Ts to t_(k+1), robot i in substeps[i] RK4 steps
+ * (each 1 .. WMR_SIM_MAX_SUBSTEPS; otherwise nothing is done), the command (or the
+ * velocity, when not NULL) held. */
 void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
-                     const double *velocity, long k, double Ts, int substeps,
+                     const double *velocity, long k, double Ts, const int *substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
 
 /* The closed loop with exact measurements, `steps` periods in one call (wmr_loop.c):
@@ -61,7 +61,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
  * period's command and velocity rows). The struct sizes the caller passes must be this
  * build's: -1 (nothing done) otherwise, 0 when done. */
 int wmr_sim_run_exact(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
-                      double Ts, int substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
+                      double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
                       size_t ndist, int ideal, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
                       size_t out_size, size_t in_size, double *record, double *scratch);
 
@@ -95,7 +95,7 @@ typedef struct {
  * doubles. -1 when a struct size differs (nothing done) or the UWB queue is full (the
  * periods before it done), 0 when done. */
 int wmr_sim_run_raw(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
-                    double Ts, int substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
+                    double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
                     size_t ndist, int ideal, wmr_sim_sensors_t *sensors, uintptr_t step_fn, void *ctx,
                     size_t ctx_size, void *out, size_t out_size, size_t in_size, double *record, float *cov,
                     double *scratch);

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from .config import (REFERENCE_KEYS, ChannelGains, ConfigError, ControllerConfig, FrontEnd, Pwm, ReferenceConfig,
                      Safety, check_rules, validate_controller, validate_reference)
-from .sim.plant import PlantParams, validate_plant
+from .sim.plant import MAX_SUBSTEPS, PlantParams, validate_plant
 from .sim.sensors import SensorSim, validate_sensor_sim
 from .sim.actuators import ACTUATORS
 from .sim.disturbances import DISTURBANCES
@@ -240,8 +240,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     substeps = pr.take("substeps", int, 10)
     plant = pr.dataclass(PlantParams)
     pr.done()
-    if substeps < 1:
-        raise pr.error("substeps", f"= {substeps} violates substeps >= 1")
+    if not 1 <= substeps <= MAX_SUBSTEPS:
+        raise pr.error("substeps", f"= {substeps} violates 1 <= substeps <= {MAX_SUBSTEPS}")
     ir = _Reader(path, "plant.initial", initial_tbl)
     initial = ir.dataclass(InitialState)
     ir.done()

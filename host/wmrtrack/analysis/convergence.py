@@ -63,7 +63,7 @@ def replay(sc: Scenario, applied: Applied, substeps: int, plants=None) -> np.nda
     at ``substeps``: x and y at every t_k, (steps, 2, N)."""
     plants = [sc.plant] if plants is None else list(plants)
     init = np.array([[getattr(sc.initial, f)] * len(plants) for f in STATE_FIELDS], float)
-    plant = CPlant(plants, init, sc.actuator, sc.disturbances, substeps)
+    plant = CPlant(plants, init, sc.actuator, sc.disturbances, substeps, sc.plant)
     events = EventClock(sc.events, sc.controller.Ts)
     xy = np.empty((applied.steps, 2, len(plants)))
     for k in range(applied.steps):

@@ -101,7 +101,7 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     steps = sc.steps if steps is None else steps
     Ts = sc.controller.Ts
     init = np.array([[getattr(s, f) for s in initials] for f in STATE_FIELDS], float)
-    plant = make_plant(plant_backend, plants, init, sc.actuator, sc.disturbances, sc.substeps)
+    plant = make_plant(plant_backend, plants, init, sc.actuator, sc.disturbances, sc.substeps, sc.plant)
     ctrl = controller if controller is not None else make_controller(sc, model, n)
     dtype = np.float64 if model == "f64" and controller is None else np.float32
     raw = RawSensors(sc.sensors, sc.controller, seeds, Ts) if sc.sensors.kind == "raw" else None

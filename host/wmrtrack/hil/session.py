@@ -96,7 +96,7 @@ class Robot:
         self.Ts = sc.controller.Ts
         f = sc.controller.frontend
         init = np.array([[getattr(sc.initial, s)] for s in STATE_FIELDS], float)
-        self.plant = make_plant("c", [sc.plant], init, sc.actuator, sc.disturbances, sc.substeps)
+        self.plant = make_plant("c", [sc.plant], init, sc.actuator, sc.disturbances, sc.substeps, sc.plant)
         # a report goes out one period before `sim` delivers its fix (module docstring)
         sensors = replace(sc.sensors, uwb_latency=max(0.0, sc.sensors.uwb_latency - self.Ts))
         self.sensors = RawSensors(sensors, sc.controller, [seed], self.Ts)

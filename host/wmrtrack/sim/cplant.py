@@ -21,7 +21,7 @@ import numpy as np
 from ..native import load_extension
 from .actuators import DcMotor, IdealTorque
 from .disturbances import CasterStick, OmniRollers, PaperTauD, Ramp, UnevenGround
-from .plant import WHEEL_ROWS, Plant, PlantArrays, PlantParams
+from .plant import MAX_SUBSTEPS, WHEEL_ROWS, Plant, PlantArrays, PlantParams, robot_substeps
 
 PLANT_BACKENDS = ("numpy", "c")
 #: the most all the bumps the C plant skips may add to a wheel's slope (1) or curvature (1/m)
@@ -107,14 +107,14 @@ class CPlant:
     the C plant."""
 
     def __init__(self, params: Sequence[PlantParams], initial: np.ndarray, actuator, disturbances,
-                 substeps: int = 10):
-        if substeps < 1:
-            raise ValueError(f"substeps = {substeps} violates substeps >= 1")
+                 substeps: int = 10, reference: PlantParams | None = None):
+        if not 1 <= substeps <= MAX_SUBSTEPS:
+            raise ValueError(f"substeps = {substeps} violates 1 <= substeps <= {MAX_SUBSTEPS}")
         mod = load()
         self._ffi, self._lib = mod.ffi, mod.lib
-        if substeps > self._lib.WMR_SIM_MAX_SUBSTEPS:
-            raise PlantBackendError(f"substeps = {substeps}: the C plant integrates at most "
-                                    f"{self._lib.WMR_SIM_MAX_SUBSTEPS} per period; use --plant numpy")
+        if self._lib.WMR_SIM_MAX_SUBSTEPS != MAX_SUBSTEPS:
+            raise PlantBackendError(f"the C plant integrates at most {self._lib.WMR_SIM_MAX_SUBSTEPS} substeps, "
+                                    f"sim/plant.py {MAX_SUBSTEPS}: run `make setup`")
         self.p = PlantArrays.of(params)
         n = len(params)
         init = np.array(initial, float).reshape(5, n)
@@ -124,13 +124,20 @@ class CPlant:
         self._act, self._dist, self._keep = c_models(self._ffi, self._lib, actuator, tuple(disturbances), n)
         self._ndist = len(tuple(disturbances))
         self.substeps = substeps
+        self.reference = reference
+        self._set_substeps()
         self._rows = np.zeros((4, n))         # a period's command (tauL, tauR, dutyL, dutyR) or velocity
+
+    def _set_substeps(self) -> None:
+        """Each robot's substeps from its parameters, as Plant's (sim/plant.py)."""
+        self.robot_substeps = np.ascontiguousarray(robot_substeps(self.substeps, self.p, self.reference), np.intc)
 
     def scale_mass(self, factor: float) -> None:
         """As Plant.scale_mass: the m and J rows of the parameters."""
         self.p = PlantArrays(self.p.m * factor, self.p.d, self.p.r, self.p.b, self.p.J * factor, self.p.caster_offset)
         self._params[0] = self.p.m
         self._params[4] = self.p.J
+        self._set_substeps()
 
     def advance(self, k: int, Ts: float, command, velocity=None) -> None:
         """As Plant.advance: from t_k to t_(k+1), the command (or the velocity) held."""
@@ -147,9 +154,13 @@ class CPlant:
             rows[0], rows[1], rows[2], rows[3] = command["tauL"], command["tauR"], command["dutyL"], command["dutyR"]
             cmd_ptr, vel_ptr = ffi.from_buffer("double[]", rows), ffi.NULL
         self._lib.wmr_sim_advance(n, ffi.from_buffer("double[]", s), ffi.from_buffer("double[]", self._params),
-                                  cmd_ptr, vel_ptr, int(k), float(Ts), self.substeps, self._act, self._dist,
+                                  cmd_ptr, vel_ptr, int(k), float(Ts), self._counts(), self._act, self._dist,
                                   self._ndist)
         self.state = s
+
+    def _counts(self):
+        """The robots' substeps as the C functions take them (int *)."""
+        return self._ffi.from_buffer("int[]", self.robot_substeps)
 
     def run_exact(self, ctrl, k: int, steps: int, k_ctrl: int, Ts: float, ideal: bool) -> tuple[np.ndarray, np.ndarray]:
         """Periods k .. k + steps - 1 of the closed loop with exact measurements and the C
@@ -179,7 +190,7 @@ class CPlant:
         step_fn = int(core.ffi.cast("uintptr_t", core.ffi.addressof(core.lib, "wmr_step")))
         ctx = ffi.cast("void *", int(core.ffi.cast("uintptr_t", ctrl.ctx)))
         common = (n, steps, int(k), int(k_ctrl), ffi.from_buffer("double[]", self.state),
-                  ffi.from_buffer("double[]", self._params), float(Ts), self.substeps, self._act, self._dist,
+                  ffi.from_buffer("double[]", self._params), float(Ts), self._counts(), self._act, self._dist,
                   self._ndist, int(ideal))
         sizes = (step_fn, ctx, ctrl.ctx_dtype.itemsize, ffi.from_buffer(out, require_writable=True),
                  out.dtype.itemsize, ctrl.in_dtype.itemsize, ffi.from_buffer("double[]", record))
@@ -234,10 +245,12 @@ class CPlant:
         return se, (due, mm, ok), draws
 
 
-def make_plant(backend: str, params, initial, actuator, disturbances, substeps: int = 10):
-    """The plant of ``backend`` (numpy: the reference; c: the same in C)."""
+def make_plant(backend: str, params, initial, actuator, disturbances, substeps: int = 10,
+               reference: PlantParams | None = None):
+    """The plant of ``backend`` (numpy: the reference; c: the same in C), ``substeps``
+    the reference robot's (sim/plant.py's robot_substeps)."""
     if backend == "numpy":
-        return Plant(params, initial, actuator, disturbances, substeps)
+        return Plant(params, initial, actuator, disturbances, substeps, reference)
     if backend == "c":
-        return CPlant(params, initial, actuator, disturbances, substeps)
+        return CPlant(params, initial, actuator, disturbances, substeps, reference)
     raise PlantBackendError(f"unknown plant {backend!r}; expected one of {', '.join(PLANT_BACKENDS)}")

@@ -116,9 +116,18 @@ class UnevenGround:
         """The same model with robot i on the field of ``seeds[i]`` (each robot's field
         is the one a single-robot run with that seed sees)."""
         fields = [self._field(int(s)) for s in seeds]
+        return self._on(np.stack([c for c, _ in fields]), np.stack([h for _, h in fields]))
+
+    def robots(self, idx) -> "UnevenGround":
+        """The model for the robots ``idx`` of a batch (sim/plant.py, robots grouped by
+        substeps): their own fields when each robot has one, else this one."""
+        return self if self._c.ndim == 2 else self._on(self._c[idx], self._h[idx])
+
+    def _on(self, c: np.ndarray, h: np.ndarray) -> "UnevenGround":
+        """This model's parameters with the bumps c (centres) and h (heights)."""
         out = UnevenGround(**{f: getattr(self, f) for f in self.__dataclass_fields__})
-        object.__setattr__(out, "_c", np.stack([c for c, _ in fields]))
-        object.__setattr__(out, "_h", np.stack([h for _, h in fields]))
+        object.__setattr__(out, "_c", c)
+        object.__setattr__(out, "_h", h)
         return out
 
     def height(self, px, py):

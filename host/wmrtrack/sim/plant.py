@@ -13,7 +13,9 @@ drives the omni-wheel roller disturbance)
 
 integrated by classical RK4 with ``substeps`` steps per control period; the
 controller's command is held over the period (zero-order hold) and the actuator and
-disturbance models are evaluated at every stage. ``theta`` is continuous (not
+disturbance models are evaluated at every stage. A batch's robots may take different
+substeps: ``robot_substeps`` gives a robot that responds faster than the scenario's
+own proportionally more (docs/measurements.md, "The plant's integrator"). ``theta`` is continuous (not
 wrapped). Physical parameters may differ per robot (arrays of shape (N,)). With ideal
 velocity tracking (the kin-only baseline) the commanded v, omega replace the plant's
 at t_k and are held: the dynamics, actuator and disturbances drop out and only the
@@ -68,6 +70,43 @@ def validate_plant(p: PlantParams) -> None:
         raise ConfigError("invalid plant parameters:\n  " + "\n  ".join(broken))
 
 
+#: RK4 substeps per period at most, a robot's (the C plant's WMR_SIM_MAX_SUBSTEPS)
+MAX_SUBSTEPS = 100_000
+
+
+def input_gains(p: "PlantArrays") -> tuple[np.ndarray, np.ndarray]:
+    """The robots' input gains: 1/(m r) of the v channel, b/((J - m d^2) r) of omega."""
+    return 1.0 / (p.m * p.r), p.b / ((p.J - p.m * p.d ** 2) * p.r)
+
+
+def robot_substeps(substeps: int, p: "PlantArrays", reference: PlantParams | None) -> np.ndarray:
+    """Each robot's RK4 substeps, (N,) int. ``substeps`` are the reference robot's (the
+    scenario's own); a robot whose velocity channels answer the same torque q times as
+    fast as the reference's (q the larger ratio of its input gains 1/(m r) and
+    b/((J - m d^2) r) to the reference's b0_v and b0_omega) takes substeps * 2^j, the
+    power of two nearest q (the least j >= 0 with 2^j sqrt 2 >= q), at most
+    MAX_SUBSTEPS: its step times its rate stays within sqrt 2 of the reference's.
+
+    Why: RK4's error grows with the step times the robot's rates, and the angular rate
+    grows as J - m d^2 shrinks, which a Monte Carlo's draws of m and J do (to 1/25 of the
+    nominal robot's at +-20 %, and further for a few). The step that keeps the nominal
+    robot within 1e-6 m over a run leaves such a robot 1e-3 m out (docs/measurements.md,
+    "The plant's integrator"). Powers of two keep a batch to a few counts, each count's
+    substep times made once a period. ``reference`` None: every robot takes ``substeps``."""
+    counts = np.full(len(p.m), substeps, dtype=np.int64)
+    if reference is None:
+        return counts
+    gain_v, gain_omega = input_gains(p)
+    q = np.maximum(gain_v / reference.b0_v, gain_omega / reference.b0_omega)
+    factor = np.full(len(p.m), math.sqrt(2.0))      # 2^j sqrt 2
+    while True:
+        more = (factor < q) & (2 * counts <= MAX_SUBSTEPS)
+        if not more.any():
+            return counts
+        counts[more] *= 2
+        factor[more] *= 2.0
+
+
 STATE_FIELDS = ("x", "y", "theta", "v", "omega")
 WHEEL_ROWS = 3   # phiL, phiR, s_caster after the STATE_FIELDS
 
@@ -93,36 +132,53 @@ class PlantArrays:
 
 class Plant:
     def __init__(self, params: Sequence[PlantParams], initial: np.ndarray, actuator, disturbances,
-                 substeps: int = 10):
-        if substeps < 1:
-            raise ValueError(f"substeps = {substeps} violates substeps >= 1")
+                 substeps: int = 10, reference: PlantParams | None = None):
+        if not 1 <= substeps <= MAX_SUBSTEPS:
+            raise ValueError(f"substeps = {substeps} violates 1 <= substeps <= {MAX_SUBSTEPS}")
         self.p = PlantArrays.of(params)
         init = np.array(initial, float).reshape(5, len(params))
         self.state = np.vstack([init, np.zeros((WHEEL_ROWS, len(params)))])
         self.actuator = actuator
         self.disturbances = tuple(disturbances)
         self.substeps = substeps
+        self.reference = reference
+        self._set_gains()
+
+    def _set_gains(self) -> None:
+        """The input gains of the parameters, each robot's substeps from them, and the
+        robots grouped by substeps (None when all take the same)."""
         p = self.p
-        self.gain_v = 1.0 / (p.m * p.r)
-        self.gain_omega = p.b / ((p.J - p.m * p.d ** 2) * p.r)
+        self.gain_v, self.gain_omega = input_gains(p)
+        self.robot_substeps = robot_substeps(self.substeps, p, self.reference)
+        counts = np.unique(self.robot_substeps)
+        self._count = int(counts[0]) if len(counts) == 1 else self.substeps     # when all take the same
+        self._groups = None if len(counts) <= 1 else [
+            (int(c), idx, PlantArrays(*(getattr(p, f.name)[idx] for f in fields(p))), self.gain_v[idx],
+             self.gain_omega[idx], tuple(_robots(d, idx) for d in self.disturbances))
+            for c in counts for idx in [np.flatnonzero(self.robot_substeps == c)]]
 
     def scale_mass(self, factor: float) -> None:
         """A payload: m and J times ``factor`` from now on (a load spread as the body is)."""
         p = self.p
         self.p = PlantArrays(p.m * factor, p.d, p.r, p.b, p.J * factor, p.caster_offset)
-        self.gain_v = 1.0 / (self.p.m * self.p.r)
-        self.gain_omega = self.p.b / ((self.p.J - self.p.m * self.p.d ** 2) * self.p.r)
+        self._set_gains()
 
     def derivative(self, t: float, s: np.ndarray, command) -> np.ndarray:
-        """State derivative; ``command`` None holds v and omega (ideal velocity tracking)."""
+        """State derivative of every robot; ``command`` None holds v and omega (ideal
+        velocity tracking)."""
+        return self._derivative(t, s, command, self.p, self.gain_v, self.gain_omega, self.disturbances)
+
+    def _derivative(self, t: float, s: np.ndarray, command, p: PlantArrays, gain_v, gain_omega,
+                    disturbances) -> np.ndarray:
+        """The derivative of the robots whose parameters, gains and models these are."""
         if command is None:
             dv = dw = np.zeros_like(s[3])
         else:
-            tauL, tauR = self.actuator(t, s, command, self.p)
-            dv = (tauL + tauR) * self.gain_v
-            dw = (tauR - tauL) * self.gain_omega
-            for dist in self.disturbances:
-                a, b = dist(t, s, self.p)
+            tauL, tauR = self.actuator(t, s, command, p)
+            dv = (tauL + tauR) * gain_v
+            dw = (tauR - tauL) * gain_omega
+            for dist in disturbances:
+                a, b = dist(t, s, p)
                 dv = dv + a
                 dw = dw + b
         theta, v, omega = s[2], s[3], s[4]
@@ -132,25 +188,46 @@ class Plant:
         out[2] = omega
         out[3] = dv
         out[4] = dw
-        out[5] = (v - self.p.b * omega) / self.p.r
-        out[6] = (v + self.p.b * omega) / self.p.r
-        out[7] = np.hypot(v, omega * self.p.caster_offset)
+        out[5] = (v - p.b * omega) / p.r
+        out[6] = (v + p.b * omega) / p.r
+        out[7] = np.hypot(v, omega * p.caster_offset)
         return out
 
     def advance(self, k: int, Ts: float, command, velocity=None) -> None:
         """Integrate from t_k = k Ts to t_{k+1} with the command held. ``velocity``
         (v, omega arrays) instead sets the plant's velocities and holds them."""
-        h = Ts / self.substeps
         s = self.state
         if velocity is not None:
             s = s.copy()
             s[3], s[4] = velocity
             command = None
-        for j in range(self.substeps):
-            t = (k + j / self.substeps) * Ts
-            k1 = self.derivative(t, s, command)
-            k2 = self.derivative(t + h / 2, s + (h / 2) * k1, command)
-            k3 = self.derivative(t + h / 2, s + (h / 2) * k2, command)
-            k4 = self.derivative(t + h, s + h * k3, command)
+        if self._groups is None:
+            self.state = self._rk4(k, Ts, self._count, s, command, self.p, self.gain_v, self.gain_omega,
+                                   self.disturbances)
+            return
+        out = np.empty_like(s)
+        for count, idx, p, gain_v, gain_omega, disturbances in self._groups:
+            cmd = None if command is None else {f: a[idx] if np.ndim(a) else a for f, a in command.items()}
+            out[:, idx] = self._rk4(k, Ts, count, s[:, idx], cmd, p, gain_v, gain_omega, disturbances)
+        self.state = out
+
+    def _rk4(self, k: int, Ts: float, substeps: int, s: np.ndarray, command, *robots) -> np.ndarray:
+        """The period of RK4 at ``substeps`` of the robots ``robots`` describes (their
+        parameters, gains and models, as _derivative takes them) from state s."""
+        h = Ts / substeps
+        for j in range(substeps):
+            t = (k + j / substeps) * Ts
+            k1 = self._derivative(t, s, command, *robots)
+            k2 = self._derivative(t + h / 2, s + (h / 2) * k1, command, *robots)
+            k3 = self._derivative(t + h / 2, s + (h / 2) * k2, command, *robots)
+            k4 = self._derivative(t + h, s + h * k3, command, *robots)
             s = s + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.state = s
+        return s
+
+
+def _robots(model, idx: np.ndarray):
+    """A disturbance model for the robots ``idx`` of its batch: a model with per-robot
+    data (a Monte Carlo's own ground fields) restricts itself by ``robots(idx)``; any
+    other is the same for every robot."""
+    restrict = getattr(model, "robots", None)
+    return restrict(idx) if restrict is not None else model
