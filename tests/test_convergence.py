@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from wmrtrack.analysis.convergence import TOLERANCE_M, format_table, study
-from wmrtrack.scenario import list_scenarios
+from wmrtrack.analysis.convergence import TOLERANCE_M, format_sweeps, format_table, study, sweep_errors
+from wmrtrack.scenario import list_scenarios, load_scenario
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "measurements.md"
 #: the one scenario no candidate brings within the tolerance (docs/measurements.md says why)
@@ -48,3 +48,18 @@ def test_the_caster_stick_converges_at_first_order(studies):
     assert 0.4 <= s.errors[10] / s.errors[5] <= 0.6, s.errors
     smooth = next(s for s in studies if s.scenario == "field")
     assert smooth.errors[10] / smooth.errors[5] < 0.1, smooth.errors
+
+
+@pytest.mark.slow
+def test_each_robots_own_substeps_bring_a_paper_sweep_within_the_tolerance():
+    """The 300 robots a `paper` sweep draws (seed 0), each at its own substeps (the
+    scenario's 2 times the power of two nearest its rate ratio: sim/plant.py's
+    robot_substeps): every robot within 1e-6 m of its reference. All at the scenario's 2,
+    11 % of them are beyond it (the worst 1.9e-3 m). docs/measurements.md's rows are these."""
+    sc = load_scenario("paper")
+    own, same = sweep_errors(sc), sweep_errors(sc, per_robot=False)
+    assert own.beyond == 0.0 and own.worst <= TOLERANCE_M, own
+    assert same.beyond > 0.05, same
+    doc = DOC.read_text()
+    for row in format_sweeps([own, same]).splitlines()[2:]:
+        assert row in doc, f"docs/measurements.md's sweep table is stale: paste `make convergence`'s row {row}"

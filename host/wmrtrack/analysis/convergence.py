@@ -58,12 +58,14 @@ def applied_commands(sc: Scenario, plants=None) -> Applied:
     return Applied({f: r[f].astype(float) for f in ("tauL", "tauR", "dutyL", "dutyR")}, None, steps)
 
 
-def replay(sc: Scenario, applied: Applied, substeps: int, plants=None) -> np.ndarray:
+def replay(sc: Scenario, applied: Applied, substeps: int, plants=None, per_robot: bool = True) -> np.ndarray:
     """The plant alone (its robot, or one of each of ``plants``) driven by ``applied``
-    at ``substeps``: x and y at every t_k, (steps, 2, N)."""
+    at ``substeps``, the scenario's robot's (each robot's own from them, as every run
+    takes them: sim/plant.py robot_substeps; ``per_robot`` False: every robot at
+    ``substeps``): x and y at every t_k, (steps, 2, N)."""
     plants = [sc.plant] if plants is None else list(plants)
     init = np.array([[getattr(sc.initial, f)] * len(plants) for f in STATE_FIELDS], float)
-    plant = CPlant(plants, init, sc.actuator, sc.disturbances, substeps, sc.plant)
+    plant = CPlant(plants, init, sc.actuator, sc.disturbances, substeps, sc.plant if per_robot else None)
     events = EventClock(sc.events, sc.controller.Ts)
     xy = np.empty((applied.steps, 2, len(plants)))
     for k in range(applied.steps):
@@ -125,37 +127,53 @@ class SweepErrors:
     vary: str
     runs: int
     substeps: int
+    per_robot: bool                 # each robot's substeps from its rates (False: all at `substeps`)
     median: float
     p90: float
     worst: float
     beyond: float                   # the share of robots beyond TOLERANCE_M (NaN counts as beyond)
+    mean_substeps: float            # over the robots
 
 
-def sweep_errors(sc: Scenario, vary: str = "m=±20%,J=±20%", runs: int = 300, seed: int = 0) -> SweepErrors:
-    """The study's error at the scenario's own substeps for the robots a sweep draws
-    (harness/sweep.py's draws, same seed): each robot's closed-loop commands replayed
-    against the reference, all robots in one batch."""
+def sweep_errors(sc: Scenario, vary: str = "m=±20%,J=±20%", runs: int = 300, seed: int = 0,
+                 per_robot: bool = True) -> SweepErrors:
+    """The study's error for the robots a sweep draws (harness/sweep.py's draws, same
+    seed), at the substeps a run gives each (``per_robot``, as every run does) or at the
+    scenario's for all: each robot's closed-loop commands replayed against the
+    reference of REFERENCE_FACTOR times its substeps, all robots in one batch."""
     from ..harness.sweep import draw_runs, parse_vary
+    from ..sim.plant import PlantArrays, robot_substeps
     plants = [d.plant for d in draw_runs(sc, parse_vary(vary), runs, seed)]
     applied = applied_commands(sc, plants)
-    e = distance(replay(sc, applied, sc.substeps, plants),
-                 replay(sc, applied, REFERENCE_FACTOR * sc.substeps, plants))
+    e = distance(replay(sc, applied, sc.substeps, plants, per_robot),
+                 replay(sc, applied, REFERENCE_FACTOR * sc.substeps, plants, per_robot))
     e = np.where(np.isfinite(e), e, np.inf)
-    return SweepErrors(sc.name, vary, runs, sc.substeps, float(np.median(e)), float(np.quantile(e, 0.9)),
-                       float(e.max()), float(np.mean(e > TOLERANCE_M)))
+    counts = robot_substeps(sc.substeps, PlantArrays.of(plants), sc.plant if per_robot else None)
+    return SweepErrors(sc.name, vary, runs, sc.substeps, per_robot, float(np.median(e)), float(np.quantile(e, 0.9)),
+                       float(e.max()), float(np.mean(e > TOLERANCE_M)), float(counts.mean()))
+
+
+def format_sweeps(sweeps: list[SweepErrors]) -> str:
+    """The Markdown table of docs/measurements.md's sweeps."""
+    rows = ["| sweep | robots | substeps | mean substeps | median | 90 % | worst | beyond 1e-6 m |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for s in sweeps:
+        how = "each robot's" if s.per_robot else "all robots"
+        rows.append(f"| {s.scenario}, {s.vary} | {s.runs} | {s.substeps}, {how} | {s.mean_substeps:.1f} "
+                    f"| {s.median:.1e} | {s.p90:.1e} | {s.worst:.1e} | {100 * s.beyond:.1f} % |")
+    return "\n".join(rows)
 
 
 def main() -> int:
     """`make convergence`: the study of every shipped scenario, then the sweeps of paper
-    and field, as docs/measurements.md shows them."""
+    and field at each robot's substeps and, for comparison, at the scenario's for all,
+    as docs/measurements.md shows them."""
     import sys
     from ..scenario import list_scenarios, load_scenario
     print(format_table([study(sc) for sc in list_scenarios()]), flush=True)
-    print("\n| sweep | robots | substeps | median | 90 % | worst | beyond 1e-6 m |\n|---|---:|---:|---:|---:|---:|---:|")
-    for name in sys.argv[1:] or ("paper", "field"):
-        s = sweep_errors(load_scenario(name))
-        print(f"| {s.scenario}, {s.vary} | {s.runs} | {s.substeps} | {s.median:.1e} | {s.p90:.1e} | {s.worst:.1e} "
-              f"| {100 * s.beyond:.1f} % |", flush=True)
+    print()
+    print(format_sweeps([sweep_errors(load_scenario(name), per_robot=per_robot)
+                         for name in sys.argv[1:] or ("paper", "field") for per_robot in (True, False)]), flush=True)
     return 0
 
 

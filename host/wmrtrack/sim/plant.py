@@ -81,7 +81,7 @@ def input_gains(p: "PlantArrays") -> tuple[np.ndarray, np.ndarray]:
 
 def robot_substeps(substeps: int, p: "PlantArrays", reference: PlantParams | None) -> np.ndarray:
     """Each robot's RK4 substeps, (N,) int. ``substeps`` are the reference robot's (the
-    scenario's own); a robot whose velocity channels answer the same torque q times as
+    scenario's own). A robot whose velocity channels answer the same torque q times as
     fast as the reference's (q the larger ratio of its input gains 1/(m r) and
     b/((J - m d^2) r) to the reference's b0_v and b0_omega) takes substeps * 2^j, the
     power of two nearest q (the least j >= 0 with 2^j sqrt 2 >= q), at most
