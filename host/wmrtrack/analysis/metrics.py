@@ -24,22 +24,31 @@ from .runio import FAULT_NAMES, MODE_NAMES
 ERRORS = ("xe", "ye", "thetae")
 
 
-def _stats(a: np.ndarray, mask: np.ndarray) -> tuple[list, list]:
-    """Per robot (columns of a and mask, shape (steps, N)): the RMS and the standard
-    deviation over the rows in ``mask``, None for an empty window. Reduced along each
-    robot's own contiguous row (after a transpose), so a robot's figures do not depend
-    on the batch it is in."""
-    a, w = np.ascontiguousarray(a.T), np.ascontiguousarray(mask.T)
-    count = w.sum(axis=1)
-    safe = np.maximum(count, 1)
-    kept = np.where(w, a, 0.0)
-    rms = np.sqrt(np.sum(kept * kept, axis=1) / safe)
-    mean = np.sum(kept, axis=1) / safe
-    dev = np.where(w, a - mean[:, None], 0.0)
-    std = np.sqrt(np.sum(dev * dev, axis=1) / safe)
-    empty = count == 0
-    return ([None if e else float(v) for e, v in zip(empty, rms)],
-            [None if e else float(v) for e, v in zip(empty, std)])
+def _stats(a: np.ndarray, windows: tuple[np.ndarray, ...]) -> list[tuple[list, list]]:
+    """Per robot (columns of a, shape (steps, N)): the RMS and the standard deviation over
+    the rows of each window (a mask as ``_windows`` gives it), None for an empty window.
+    Reduced along each robot's own contiguous row (after a transpose), so a robot's
+    figures do not depend on the batch it is in."""
+    a = np.ascontiguousarray(a.T)
+    out = []
+    for w in windows:
+        count = w.sum(axis=1)
+        safe = np.maximum(count, 1)
+        kept = np.where(w, a, 0.0)
+        rms = np.sqrt(np.sum(kept * kept, axis=1) / safe)
+        mean = np.sum(kept, axis=1) / safe
+        dev = np.where(w, a - mean[:, None], 0.0)
+        std = np.sqrt(np.sum(dev * dev, axis=1) / safe)
+        empty = count == 0
+        out.append(([None if e else float(v) for e, v in zip(empty, rms)],
+                    [None if e else float(v) for e, v in zip(empty, std)]))
+    return out
+
+
+def _windows(*masks: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Masks of shape (steps, N) as _stats takes them: transposed, contiguous (once for
+    every array reduced over them)."""
+    return tuple(np.ascontiguousarray(m.T) for m in masks)
 
 
 def true_errors(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -118,27 +127,28 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
             d[key] = v
 
     late = running & (t > transient)[:, None]
+    windows = _windows(running, late)
     for e in ERRORS:
-        a = np.asarray(cols[e], float)
-        rms, std = _stats(a, running)
+        (rms, std), (rms_late, std_late) = _stats(np.asarray(cols[e], float), windows)
         put(f"{e}_rms", rms)
         put(f"{e}_std", std)
-        rms, std = _stats(a, late)
-        put(f"{e}_rms_late", rms)
-        put(f"{e}_std_late", std)
+        put(f"{e}_rms_late", rms_late)
+        put(f"{e}_std_late", std_late)
     # against the true plant state (the controller's errors use its measurements)
     true = true_errors(cols)
     for e in ERRORS:
-        put(f"true_{e}_std", _stats(true[e], running)[1])
-        put(f"true_{e}_std_late", _stats(true[e], late)[1])
+        (_, std), (_, std_late) = _stats(true[e], windows)
+        put(f"true_{e}_std", std)
+        put(f"true_{e}_std_late", std_late)
     # the late position error as one number, sqrt(sx^2 + sy^2) of the true errors
     put("true_pos_std_late", [None if d["true_xe_std_late"] is None else
                               math.hypot(d["true_xe_std_late"], d["true_ye_std_late"]) for d in m])
     # the late true error in the robot's frame, mean: along the track (> 0 behind the
     # reference) and lateral (> 0 the reference to the left): the offsets the report reads
     th = np.asarray(cols["theta"], float)
-    along = np.cos(th) * true["xe"] + np.sin(th) * true["ye"]
-    lateral = -np.sin(th) * true["xe"] + np.cos(th) * true["ye"]
+    cth, sth = np.cos(th), np.sin(th)
+    along = cth * true["xe"] + sth * true["ye"]
+    lateral = -sth * true["xe"] + cth * true["ye"]
     for name, a in (("along_late_mean", along), ("lateral_late_mean", lateral)):
         count = late.sum(axis=0)
         put(name, [None if c == 0 else float(v) for c, v in zip(count, np.where(late, a, 0.0).sum(axis=0)
@@ -151,8 +161,8 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
         est_pos = np.hypot(np.asarray(cols["meas_x"], float) - np.asarray(cols["x"], float),
                            np.asarray(cols["meas_y"], float) - np.asarray(cols["y"], float))
         est_theta = wrap_f64(np.asarray(cols["meas_theta"], float) - np.asarray(cols["theta"], float))
-        put("est_pos_rms_late", _stats(est_pos, late)[0])
-        put("est_theta_rms_late", _stats(est_theta, late)[0])
+        put("est_pos_rms_late", _stats(est_pos, windows[1:])[0][0])
+        put("est_theta_rms_late", _stats(est_theta, windows[1:])[0][0])
     else:
         put("est_pos_rms_late", [None] * n)
         put("est_theta_rms_late", [None] * n)
@@ -165,7 +175,7 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
     tau = np.stack([np.asarray(cols["tauL"], float).T, np.asarray(cols["tauR"], float).T], axis=1)  # (N, 2, steps)
     duty = np.stack([np.asarray(cols["dutyL"], float).T, np.asarray(cols["dutyR"], float).T], axis=1)
     steps = tau.shape[2]
-    put("peak_tau", [float(v) for v in np.max(np.abs(tau), axis=(1, 2))] if steps else [0.0] * n)
+    put("peak_tau", [float(v) for v in np.max(np.abs(tau).reshape(n, -1), axis=1)] if steps else [0.0] * n)
     put("effort", [float(v) * Ts for v in np.sum((tau * tau).reshape(n, -1), axis=1)])
     put("tau_tv", [float(v) for v in np.sum(np.abs(np.diff(tau, axis=2)).reshape(n, -1), axis=1)])
     # per second of the run (steps x Ts), so runs of any length compare: one unit, 1/s, everywhere
