@@ -27,9 +27,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-async def _client(url: str, until_closed: bool = True, timeout: float = 60.0):
-    """Connect (retrying while the server starts), subscribe to every channel advertised,
-    collect (channel, log time, payload) until the server closes the connection."""
+async def _client(url: str, until_closed: bool = True, timeout: float = 60.0, gap: float = 0.0):
+    """Connect (retrying while the server starts), subscribe to every channel advertised
+    (all of an advertisement in one message, or with ``gap`` one message a channel, gap
+    seconds apart, as a slow client would), collect (channel, log time, payload) until
+    the server closes the connection."""
     for _ in range(200):
         try:
             ws = await websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None)
@@ -56,9 +58,11 @@ async def _client(url: str, until_closed: bool = True, timeout: float = 60.0):
                             for c in new:
                                 channels[c["id"]] = c
                                 subs[len(subs) + 1] = c["id"]
-                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": sid, "channelId": cid} for sid, cid in subs.items() if cid in
-                                {c["id"] for c in new}]}))
+                            wanted = [{"id": sid, "channelId": cid} for sid, cid in subs.items()
+                                      if cid in {c["id"] for c in new}]
+                            for part in ([w] for w in wanted) if gap else [wanted]:
+                                await ws.send(json.dumps({"op": "subscribe", "subscriptions": part}))
+                                await asyncio.sleep(gap)
                     else:
                         opcode, sid, t = struct.unpack_from("<BIQ", frame)
                         assert opcode == 1
@@ -68,13 +72,13 @@ async def _client(url: str, until_closed: bool = True, timeout: float = 60.0):
     return info, channels, got
 
 
-def _served(argv: list[str], port: int, timeout: float = 60.0):
+def _served(argv: list[str], port: int, timeout: float = 60.0, gap: float = 0.0):
     """`wmrtrack ARGV` serving Foxglove at ``port``, with this file's client attached until
     it ends: (its stderr, serverInfo, the channels advertised, the messages received)."""
     proc = subprocess.Popen([str(WMRTRACK), *argv, "--foxglove", f"127.0.0.1:{port}"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        info, channels, got = asyncio.run(_client(f"ws://127.0.0.1:{port}"))
+        info, channels, got = asyncio.run(_client(f"ws://127.0.0.1:{port}", gap=gap))
         _, stderr = proc.communicate(timeout=timeout)
     finally:
         proc.kill()
@@ -88,6 +92,19 @@ def _decode(channel: dict, payload: bytes):
     class Schema:
         id, name, encoding, data = 1, channel["schemaName"], channel["schemaEncoding"], channel["schema"].encode()
     return DecoderFactory().decoder_for("cdr", Schema)(payload)
+
+
+def test_a_client_subscribing_channel_by_channel_misses_no_step():
+    """A client that subscribes to one channel at a time, 0.1 s apart: the run starts once
+    its subscriptions have settled, so every topic gets every step (a run that started at
+    the first subscription lost the first steps of the channels subscribed after it)."""
+    port = _free_port()
+    stderr, _, channels, got = _served(["sim", "--scenario", "paper", "--duration", "0.5", "--model", "c",
+                                        "--quiet"], port, gap=0.1)
+    counts: dict[str, int] = {}
+    for c, _, _ in got:
+        counts[c["topic"]] = counts.get(c["topic"], 0) + 1
+    assert len(channels) >= 5 and counts == {c["topic"]: 50 for c in channels.values()}, counts
 
 
 def test_sim_serves_the_mcap_channels_to_a_foxglove_client_and_its_messages_are_the_run_file(tmp_path):

@@ -13,7 +13,7 @@ live and the other way round:
 
 Open it in Foxglove with "Open connection", Foxglove WebSocket, ``ws://HOST:PORT``
 (docs/foxglove-layout.json: a layout of the path, the errors, the duties and the
-estimates). `sim` and `hil` wait for a client to subscribe before they run, then `sim`
+estimates). `sim` and `hil` wait for a client to subscribe (and its subscriptions to settle) before they run, then `sim`
 keeps the pace of real time and `hil` runs as fast as the machine does; a board at its
 own pace. Stamps
 are the host's clock: a simulated step at the run's start plus its t.
@@ -79,10 +79,12 @@ class FoxgloveStream:
         host, port = parse_address(address)
         self.url = f"ws://{host}:{port}"
         self._subscribed = threading.Event()
+        self._last_subscribe = 0.0           # time.monotonic() of the latest subscription
         stream = self
 
         class Listener:
             def on_subscribe(self, client, channel) -> None:
+                stream._last_subscribe = time.monotonic()
                 stream._subscribed.set()
 
         self._context = foxglove.Context()
@@ -101,9 +103,19 @@ class FoxgloveStream:
     #: a board's STEP_RESULTs also as the pose topics (off where the steps serve them: `hil`)
     board_poses = True
 
+    #: after a client's first subscription, the run starts once no other has come for this
+    #: long, s: a client subscribes to its panels' channels one by one (each a message the
+    #: server handles in turn), and a channel subscribed after the first step misses it
+    SETTLE_S = 0.25
+
     def wait_for_subscriber(self, timeout: float | None = None) -> bool:
-        """Until a client subscribes to a channel (the simulation then starts)."""
-        return self._subscribed.wait(timeout)
+        """Until a client has subscribed and its subscriptions have settled (SETTLE_S; the
+        simulation then starts)."""
+        if not self._subscribed.wait(timeout):
+            return False
+        while (quiet := time.monotonic() - self._last_subscribe) < self.SETTLE_S:
+            time.sleep(self.SETTLE_S - quiet)
+        return True
 
     def announce_run(self) -> None:
         """Advertise a run's channels before its first step (a client subscribes to what it
