@@ -13,10 +13,10 @@ live and the other way round:
 
 Open it in Foxglove with "Open connection", Foxglove WebSocket, ``ws://HOST:PORT``
 (docs/foxglove-layout.json: a layout of the path, the errors, the duties and the
-estimates). `sim` and `hil` wait for a client to subscribe (and its subscriptions to settle) before they run, then `sim`
-keeps the pace of real time and `hil` runs as fast as the machine does; a board at its
-own pace. Stamps
-are the host's clock: a simulated step at the run's start plus its t.
+estimates). `sim` and `hil` wait for a client to subscribe, and for its subscriptions
+to settle, before they run; then `sim` keeps the pace of real time and `hil` runs as
+fast as the machine does; a board at its own pace. Stamps are the host's clock: a
+simulated step at the run's start plus its t.
 """
 
 from __future__ import annotations
