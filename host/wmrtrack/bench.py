@@ -2,14 +2,16 @@
 a timed test). All on the paper scenario's recorded measurements:
 
 - MIL: the golden model's step (controller only) and the closed loop with the
-  float64 RK4 plant (10 substeps), scalar (N = 1) and a batch of N robots;
+  float64 RK4 plant (the scenario's substeps: paper's 2), scalar (N = 1) and a batch of
+  N robots;
 - SIL: the C core through ``wmr_run`` (many steps in one cffi call), through one cffi
   call of ``wmr_step`` per step, and through ``wmr_step_many`` over N robots;
-- the plant alone: one period of N robots, numpy against the C plant (sim/cplant.py);
+- the plant alone: one period of N robots, numpy against the C plant (sim/cplant.py),
+  at each scenario's substeps (paper 2, field 10: the label says);
 - whole runs of `sim --model c`: paper and field at full duration, the C core on the
   numpy plant and on the C plant (then in C whole);
-- Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics) over the
-  machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
+- Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics; each drawn
+  robot at its own substeps, sim/plant.py's robot_substeps) over the machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
   paper scenario shortened to 1 s, chunks of at most 1000 robots; the C core's rows on
   the numpy plant and on the C plant, in the same run; then field shortened to 1 s (its
   gyro calibration's 100 periods and 100 in RUN), N = 100 and 10 000, on the C plant;
@@ -166,8 +168,8 @@ def main(steps: int = 2000, batch: int = 1000) -> int:
     for name in ("paper", "field"):
         plant_sc = load_scenario(name)
         for backend in ("numpy", "c"):
-            rows.append((f"plant only, {name}, {backend}", batch, batch_steps, _plant(plant_sc, backend, batch,
-                                                                                     batch_steps)))
+            rows.append((f"plant only, {name} ({plant_sc.substeps} substeps), {backend}", batch, batch_steps,
+                         _plant(plant_sc, backend, batch, batch_steps)))
     print(f"wmrtrack bench: paper scenario, {steps} scalar steps, {batch_steps} steps of {batch} robots")
     print(f"{'measurement':40s} {'N':>6s} {'robot-steps/s':>14s} {'ns/robot-step':>14s}")
     for name, n, k, seconds in rows:
