@@ -11,8 +11,6 @@ from wmrtrack.analysis.convergence import TOLERANCE_M, format_sweeps, format_tab
 from wmrtrack.scenario import list_scenarios, load_scenario
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "measurements.md"
-#: the one scenario no candidate brings within the tolerance (docs/measurements.md says why)
-FIRST_ORDER = "field-stick"
 
 
 @pytest.fixture(scope="module")
@@ -27,10 +25,8 @@ def test_the_table_of_the_docs_is_the_study(studies):
 
 
 @pytest.mark.slow
-def test_every_scenario_but_the_stick_integrates_within_the_tolerance(studies):
+def test_every_scenario_integrates_within_the_tolerance(studies):
     for s in studies:
-        if s.scenario == FIRST_ORDER:
-            continue
         assert s.errors[s.configured] <= TOLERANCE_M, f"{s.scenario}: {s.errors[s.configured]:.2e} m"
         fewest = s.fewest
         assert fewest is not None and fewest <= s.configured
@@ -40,14 +36,14 @@ def test_every_scenario_but_the_stick_integrates_within_the_tolerance(studies):
 
 
 @pytest.mark.slow
-def test_the_caster_stick_converges_at_first_order(studies):
-    """The stick's pulse switches on and off between RK4 stages: its error halves when the
-    substeps double (5 -> 10), where a smooth run's falls 16-fold."""
-    s = next(s for s in studies if s.scenario == FIRST_ORDER)
-    assert s.fewest is None
-    assert 0.4 <= s.errors[10] / s.errors[5] <= 0.6, s.errors
-    smooth = next(s for s in studies if s.scenario == "field")
-    assert smooth.errors[10] / smooth.errors[5] < 0.1, smooth.errors
+def test_the_caster_stick_converges_at_fourth_order(studies):
+    """The stick's pulse switches inside a period; the plant cuts the period there and
+    holds the pulse over each piece, so its run converges as a smooth one does: the error
+    falls more than 10-fold when the substeps double (5 -> 10; at first order, with the
+    edges between two stages of a substep, it halved)."""
+    for name in ("field-stick", "field"):
+        s = next(s for s in studies if s.scenario == name)
+        assert s.errors[10] / s.errors[5] < 0.1, (name, s.errors)
 
 
 @pytest.mark.slow

@@ -193,6 +193,25 @@ def test_held_velocity_with_different_substeps_keeps_the_velocity():
     assert np.array_equal(states[1][3], states[0][3]) and np.array_equal(states[1][4], velocity[1])
 
 
+@pytest.mark.parametrize("make", [Plant, CPlant], ids=["numpy", "c"])
+def test_a_stick_pulse_inside_periods_adds_its_impulse_whatever_the_substeps(make):
+    """Only the stick, no torque: v gains amp_v x duration over the pulse, to rounding, at
+    1 substep as at 10, with its edges inside periods (0.0753 and 0.1253 s at Ts = 0.01)
+    and at a period's boundary (0.2 s and 0.25 s); theta turns by amp_omega x duration^2 / 2
+    plus amp_omega x duration times what is left of the run."""
+    for stick in (CasterStick(t=0.0753, duration=0.05, amp_v=-1.0, amp_omega=3.0),
+                  CasterStick(t=0.2, duration=0.05, amp_v=-1.0, amp_omega=3.0)):
+        for substeps in (1, 10):
+            p = make([PlantParams()], np.zeros((5, 1)), IdealTorque(), (stick,), substeps=substeps)
+            zero = {f: np.zeros(1) for f in ("tauL", "tauR", "dutyL", "dutyR")}
+            for k in range(40):
+                p.advance(k, 0.01, zero)
+            left = 0.4 - (stick.t + stick.duration)
+            assert p.state[3, 0] == pytest.approx(-1.0 * 0.05, abs=1e-15), (stick.t, substeps)
+            assert p.state[4, 0] == pytest.approx(3.0 * 0.05, abs=1e-15)
+            assert p.state[2, 0] == pytest.approx(3.0 * 0.05 ** 2 / 2 + 3.0 * 0.05 * left, abs=1e-14)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "field"])
 def test_whole_closed_loop_runs_follow_the_numpy_plant(name):
@@ -224,6 +243,8 @@ def test_models_without_a_c_implementation_are_refused_by_name():
         make_plant("c", [PlantParams()], np.zeros(5), IdealTorque(), (Gusts(),))
     with pytest.raises(PlantBackendError, match="unknown plant 'fortran'"):
         make_plant("fortran", [PlantParams()], np.zeros(5), IdealTorque(), ())
+    with pytest.raises(PlantBackendError, match="17 disturbance models: the C plant takes at most 16"):
+        make_plant("c", [PlantParams()], np.zeros(5), IdealTorque(), (PaperTauD(),) * 17)
     for backend in PLANT_BACKENDS:
         with pytest.raises(ValueError, match="violates 1 <= substeps <= 100000"):
             make_plant(backend, [PlantParams()], np.zeros(5), IdealTorque(), (), substeps=100_001)

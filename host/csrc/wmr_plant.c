@@ -93,10 +93,11 @@ static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double
     *curv = cu * inv_w2;
 }
 
-/* A stage's values shared by every term: cos and sin of the heading, and sin t + cos t
- * (the same for every robot: computed once per call, see wmr_sim_advance). */
+/* A stage's values shared by every term: cos and sin of the heading, sin t + cos t
+ * (the same for every robot: computed once per call, see wmr_sim_advance), t, and the
+ * time a switching model (the caster's stick) is evaluated at: its piece's midpoint. */
 typedef struct {
-    double cth, sth, sin_cos_t, t;
+    double cth, sth, sin_cos_t, t, hold;
 } stage_t;
 
 static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const stage_t *g, const double *s,
@@ -116,7 +117,7 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
         *a = g_sin * cos(rel);
         *b = -(p->m * g_sin * p->d) * sin(rel) / (p->J - p->m * (p->d * p->d));
     } else if (dd->kind == WMR_SIM_DIST_STICK) {
-        int on = dd->t_on <= g->t && g->t < dd->t_on + dd->duration;
+        int on = dd->t_on <= g->hold && g->hold < dd->t_on + dd->duration;
         *a = on ? dd->amp_v : 0.0;
         *b = on ? dd->amp_omega : 0.0;
     } else {
@@ -131,7 +132,7 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
 
 /* Plant.derivative; cmd NULL holds v and omega. */
 static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
-                       size_t robot, double sin_cos_t, double t, const double *s, const double *cmd,
+                       size_t robot, double sin_cos_t, double t, double hold, const double *s, const double *cmd,
                        const robot_t *p, double *out)
 {
     double dv = 0.0, dw = 0.0;
@@ -141,6 +142,7 @@ static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_
     g.sth = sin(s[2]);
     g.sin_cos_t = sin_cos_t;
     g.t = t;
+    g.hold = hold;
     if (cmd != NULL) {
         double tauL, tauR;
         actuator(act, s, cmd, p, &tauL, &tauR);
@@ -179,10 +181,11 @@ static robot_t robot_params(const double *params, size_t n, size_t i)
     return p;
 }
 
-/* A substep's stage times (its start, middle and end) and sin t + cos t at each: the
- * same for every robot integrated with that many substeps in the period. */
+/* A substep's stage times (its start, middle and end), sin t + cos t at each, and the
+ * time its piece of the period holds a switching model at: the same for every robot
+ * integrated with that many substeps in the period. */
 typedef struct {
-    double t[3], sin_cos[3];
+    double t[3], sin_cos[3], hold;
 } substep_times_t;
 
 /* One classical RK4 substep of length h at the times st on robot i's state s (in place). */
@@ -191,34 +194,45 @@ static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance
 {
     double k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
     int q;
-    derivative(act, dist, ndist, i, st->sin_cos[0], st->t[0], s, c, p, k1);
+    derivative(act, dist, ndist, i, st->sin_cos[0], st->t[0], st->hold, s, c, p, k1);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k1[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], tmp, c, p, k2);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], st->hold, tmp, c, p, k2);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k2[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], tmp, c, p, k3);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], st->hold, tmp, c, p, k3);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + h * k3[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[2], st->t[2], tmp, c, p, k4);
+    derivative(act, dist, ndist, i, st->sin_cos[2], st->t[2], st->hold, tmp, c, p, k4);
     for (q = 0; q < ROWS; ++q) {
         s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
     }
 }
 
-/* The times of substeps j0 .. j0 + count - 1 of period k in `substeps`. */
-static void substep_times(long k, double Ts, int substeps, int j0, int count, substep_times_t *st)
+/* A piece of a period: the whole period k (whole 1: the times as numpy's plant makes
+ * them, (k + j / substeps) Ts) or [a, b] between switch times (a + j h). */
+typedef struct {
+    int whole;
+    long k;
+    double Ts, a, b;
+} piece_t;
+
+/* The times of substeps j0 .. j0 + count - 1 of the piece in `substeps`. */
+static void substep_times(const piece_t *pc, int substeps, int j0, int count, substep_times_t *st)
 {
-    double h = Ts / (double)substeps;
+    double h = pc->whole ? pc->Ts / (double)substeps : (pc->b - pc->a) / (double)substeps;
+    double hold = pc->whole ? ((double)pc->k + 0.5) * pc->Ts : (pc->a + pc->b) / 2.0;
     int jj, q;
     for (jj = 0; jj < count; ++jj) {
-        double t = ((double)k + (double)(j0 + jj) / (double)substeps) * Ts;
+        double t = pc->whole ? ((double)pc->k + (double)(j0 + jj) / (double)substeps) * pc->Ts
+                             : pc->a + (double)(j0 + jj) * h;
         st[jj].t[0] = t;
         st[jj].t[1] = t + h / 2.0;
         st[jj].t[2] = t + h;
+        st[jj].hold = hold;
         for (q = 0; q < 3; ++q) {
             st[jj].sin_cos[q] = sin(st[jj].t[q]) + cos(st[jj].t[q]);
         }
@@ -259,21 +273,52 @@ static void integrate_robot(size_t n, size_t i, double *state, const double *par
 
 /* substep times are made for this many substeps at a time (the stack holds no more) */
 #define TIMES_BLOCK 64
+/* switch times of a period at most: the on and off of each caster stick */
+#define MAX_SWITCHES (2 * WMR_SIM_MAX_DISTURBANCES)
 
-void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
-                     const double *velocity, long k, double Ts, const int *substeps,
-                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+/* The switch times strictly inside (start, end), ascending, each once, into t; their count. */
+static size_t switches_inside(const wmr_sim_disturbance_t *dist, size_t ndist, double start, double end, double *t)
+{
+    size_t j, n = 0u, a, b;
+    for (j = 0; j < ndist && j < WMR_SIM_MAX_DISTURBANCES; ++j) {
+        double edge[2];
+        int e;
+        if (dist[j].kind != WMR_SIM_DIST_STICK) {
+            continue;
+        }
+        edge[0] = dist[j].t_on;
+        edge[1] = dist[j].t_on + dist[j].duration;
+        for (e = 0; e < 2; ++e) {
+            if (start < edge[e] && edge[e] < end) {
+                t[n++] = edge[e];
+            }
+        }
+    }
+    for (a = 1u; a < n; ++a) {              /* insertion sort, then duplicates dropped */
+        double x = t[a];
+        for (b = a; b > 0u && t[b - 1u] > x; --b) {
+            t[b] = t[b - 1u];
+        }
+        t[b] = x;
+    }
+    for (a = 0u, b = 0u; a < n; ++a) {
+        if (b == 0u || t[a] != t[b - 1u]) {
+            t[b++] = t[a];
+        }
+    }
+    return b;
+}
+
+/* Every robot at its substeps through one piece of the period; first: the period's first. */
+static void advance_piece(size_t n, double *state, const double *params, const double *command,
+                          const double *velocity, int first, const piece_t *pc, const int *substeps,
+                          const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
 {
     substep_times_t st[TIMES_BLOCK];
     int level = 0;                          /* the substeps of the robots done so far, ascending */
     size_t i;
-    for (i = 0; i < n; ++i) {
-        if (substeps[i] < 1 || substeps[i] > WMR_SIM_MAX_SUBSTEPS) {
-            return;                         /* refused by the caller (cplant.py) */
-        }
-    }
     /* robots by their substeps, the fewest first: each count's substep times are made
-     * once a period, shared by its robots (a batch has a few counts: sim/plant.py) */
+     * once a piece, shared by its robots (a batch has a few counts: sim/plant.py) */
     for (;;) {
         int next = WMR_SIM_MAX_SUBSTEPS + 1, j0;
         double h;
@@ -286,15 +331,48 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
             return;
         }
         level = next;
-        h = Ts / (double)level;
+        h = pc->whole ? pc->Ts / (double)level : (pc->b - pc->a) / (double)level;
         for (j0 = 0; j0 < level; j0 += TIMES_BLOCK) {
             int count = level - j0 < TIMES_BLOCK ? level - j0 : TIMES_BLOCK;
-            substep_times(k, Ts, level, j0, count, st);
+            substep_times(pc, level, j0, count, st);
             for (i = 0; i < n; ++i) {
                 if (substeps[i] == level) {
-                    integrate_robot(n, i, state, params, command, velocity, j0 == 0, h, count, st, act, dist, ndist);
+                    integrate_robot(n, i, state, params, command, velocity, first && j0 == 0, h, count, st, act,
+                                    dist, ndist);
                 }
             }
         }
+    }
+}
+
+void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
+                     const double *velocity, long k, double Ts, const int *substeps,
+                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+{
+    double inside[MAX_SWITCHES];
+    double start = (double)k * Ts, end = (double)(k + 1) * Ts;
+    size_t i, m, count;
+    piece_t pc;
+    for (i = 0; i < n; ++i) {
+        if (substeps[i] < 1 || substeps[i] > WMR_SIM_MAX_SUBSTEPS) {
+            return;                         /* refused by the caller (cplant.py) */
+        }
+    }
+    pc.k = k;
+    pc.Ts = Ts;
+    count = switches_inside(dist, ndist, start, end, inside);
+    if (count == 0u) {
+        pc.whole = 1;
+        pc.a = start;
+        pc.b = end;
+        advance_piece(n, state, params, command, velocity, 1, &pc, substeps, act, dist, ndist);
+        return;
+    }
+    /* cut at the switches (sim/plant.py _pieces): each piece at each robot's substeps */
+    pc.whole = 0;
+    for (m = 0; m <= count; ++m) {
+        pc.a = m == 0u ? start : inside[m - 1u];
+        pc.b = m == count ? end : inside[m];
+        advance_piece(n, state, params, command, velocity, m == 0u, &pc, substeps, act, dist, ndist);
     }
 }

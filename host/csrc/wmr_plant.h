@@ -16,6 +16,8 @@
 
 /* RK4 steps per period at most, a robot's (sim/plant.py's robot_substeps stays within it) */
 #define WMR_SIM_MAX_SUBSTEPS 100000
+/* disturbance models of a plant at most (cplant.py refuses more) */
+#define WMR_SIM_MAX_DISTURBANCES 16
 
 enum { WMR_SIM_ACT_IDEAL = 0, WMR_SIM_ACT_DC_MOTOR = 1 };
 enum { WMR_SIM_DIST_PAPER = 0, WMR_SIM_DIST_OMNI = 1, WMR_SIM_DIST_GROUND = 2, WMR_SIM_DIST_RAMP = 3,
@@ -44,7 +46,9 @@ typedef struct {
 
 /* Integrate every robot from t_k = k Ts to t_(k+1), robot i in substeps[i] RK4 steps
  * (each 1 .. WMR_SIM_MAX_SUBSTEPS; otherwise nothing is done), the command (or the
- * velocity, when not NULL) held. */
+ * velocity, when not NULL) held; a period with a caster stick's switch inside it in
+ * pieces cut there, each piece in substeps[i] steps, the stick held at its midpoint's
+ * value (sim/plant.py, Plant._pieces). */
 void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
                      const double *velocity, long k, double Ts, const int *substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);

@@ -121,6 +121,9 @@ class CPlant:
         self.state = np.ascontiguousarray(np.vstack([init, np.zeros((WHEEL_ROWS, n))]))
         self._params = np.ascontiguousarray(np.stack([self.p.m, self.p.d, self.p.r, self.p.b, self.p.J,
                                                       self.p.caster_offset]))
+        if len(tuple(disturbances)) > self._lib.WMR_SIM_MAX_DISTURBANCES:
+            raise PlantBackendError(f"{len(tuple(disturbances))} disturbance models: the C plant takes at most "
+                                    f"{self._lib.WMR_SIM_MAX_DISTURBANCES}; use --plant numpy")
         self._act, self._dist, self._keep = c_models(self._ffi, self._lib, actuator, tuple(disturbances), n)
         self._ndist = len(tuple(disturbances))
         self.substeps = substeps

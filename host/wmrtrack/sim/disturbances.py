@@ -203,6 +203,13 @@ class CasterStick:
     def __post_init__(self):
         check_rules(self, self.RULES)
 
+    def switch_times(self) -> tuple[float, float]:
+        """When the pulse switches on and off. The plant splits a period at a switch inside
+        it and calls the model at each piece's midpoint for all the piece's stages, so RK4
+        integrates a constant on each piece, exactly (an edge between two stages of one
+        substep made its error first order: docs/measurements.md)."""
+        return self.t, self.t + self.duration
+
     def __call__(self, t: float, state, plant) -> tuple[np.ndarray, np.ndarray]:
         on = self.t <= t < self.t + self.duration
         return (self.amp_v if on else 0.0), (self.amp_omega if on else 0.0)

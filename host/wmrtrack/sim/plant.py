@@ -169,8 +169,10 @@ class Plant:
         return self._derivative(t, s, command, self.p, self.gain_v, self.gain_omega, self.disturbances)
 
     def _derivative(self, t: float, s: np.ndarray, command, p: PlantArrays, gain_v, gain_omega,
-                    disturbances) -> np.ndarray:
-        """The derivative of the robots whose parameters, gains and models these are."""
+                    disturbances, hold: float | None = None) -> np.ndarray:
+        """The derivative of the robots whose parameters, gains and models these are; a
+        model that switches in time (switch_times) is called at ``hold`` (its value held
+        over the piece of the period: _pieces), every other at t."""
         if command is None:
             dv = dw = np.zeros_like(s[3])
         else:
@@ -178,7 +180,7 @@ class Plant:
             dv = (tauL + tauR) * gain_v
             dw = (tauR - tauL) * gain_omega
             for dist in disturbances:
-                a, b = dist(t, s, p)
+                a, b = dist(hold if hold is not None and hasattr(dist, "switch_times") else t, s, p)
                 dv = dv + a
                 dw = dw + b
         theta, v, omega = s[2], s[3], s[4]
@@ -211,16 +213,38 @@ class Plant:
             out[:, idx] = self._rk4(k, Ts, count, s[:, idx], cmd, p, gain_v, gain_omega, disturbances)
         self.state = out
 
+    def _pieces(self, k: int, Ts: float) -> list[tuple[float, float]] | None:
+        """Period k cut at the switch times strictly inside it (a disturbance's
+        switch_times), as (start, end) pieces; None when none is inside."""
+        start, end = k * Ts, (k + 1) * Ts
+        inside = sorted({t for d in self.disturbances if hasattr(d, "switch_times")
+                         for t in d.switch_times() if start < t < end})
+        if not inside:
+            return None
+        bounds = [start, *inside, end]
+        return list(zip(bounds[:-1], bounds[1:]))
+
     def _rk4(self, k: int, Ts: float, substeps: int, s: np.ndarray, command, *robots) -> np.ndarray:
         """The period of RK4 at ``substeps`` of the robots ``robots`` describes (their
-        parameters, gains and models, as _derivative takes them) from state s."""
-        h = Ts / substeps
-        for j in range(substeps):
-            t = (k + j / substeps) * Ts
-            k1 = self._derivative(t, s, command, *robots)
-            k2 = self._derivative(t + h / 2, s + (h / 2) * k1, command, *robots)
-            k3 = self._derivative(t + h / 2, s + (h / 2) * k2, command, *robots)
-            k4 = self._derivative(t + h, s + h * k3, command, *robots)
+        parameters, gains and models, as _derivative takes them) from state s; a period
+        with a switch inside, each of its pieces at ``substeps``."""
+        pieces = self._pieces(k, Ts)
+        if pieces is None:
+            h, hold = Ts / substeps, (k + 0.5) * Ts
+            times = [(k + j / substeps) * Ts for j in range(substeps)]
+            return self._substeps(s, command, h, times, hold, robots)
+        for a, b in pieces:
+            h = (b - a) / substeps
+            s = self._substeps(s, command, h, [a + j * h for j in range(substeps)], (a + b) / 2, robots)
+        return s
+
+    def _substeps(self, s: np.ndarray, command, h: float, times, hold: float, robots) -> np.ndarray:
+        """RK4 substeps of length h from each of ``times``."""
+        for t in times:
+            k1 = self._derivative(t, s, command, *robots, hold)
+            k2 = self._derivative(t + h / 2, s + (h / 2) * k1, command, *robots, hold)
+            k3 = self._derivative(t + h / 2, s + (h / 2) * k2, command, *robots, hold)
+            k4 = self._derivative(t + h, s + h * k3, command, *robots, hold)
             s = s + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
         return s
 
