@@ -207,15 +207,20 @@ $(FUZZ_DIR)/fuzz_app: $(FUZZ_APP_SOURCES) $(PORTABLE_HEADERS) firmware/app/fuzz/
 	$(FUZZ_CC) $(FUZZ_CFLAGS) $(addprefix -I,$(CORE_INCLUDES) $(APP_INCLUDES) $(HOST_BOARD_INCLUDES)) \
 	    firmware/app/fuzz/fuzz_app.c $(FUZZ_APP_SOURCES) -o $@
 
+# The two targets run side by side, one core each (FUZZ_SECONDS of wall time for both);
+# their logs are printed when both are done, the decoder's first, and either's failure
+# fails the target.
 fuzz: fuzz-build $(STAMP)
 	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus
+	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus-app app
 	$(FUZZ_DIR)/fuzz_decoder -max_total_time=$(FUZZ_SECONDS) -max_len=4096 -timeout=5 -print_final_stats=1 \
 	    -seed=$(FUZZ_SEED) -artifact_prefix=$(FUZZ_DIR)/ \
-	    $(FUZZ_DIR)/corpus
-	$(PY) tools/fuzz_corpus.py $(FUZZ_DIR)/corpus-app app
+	    $(FUZZ_DIR)/corpus > $(FUZZ_DIR)/decoder.log 2>&1 & decoder=$$!; \
 	$(FUZZ_DIR)/fuzz_app -max_total_time=$(FUZZ_SECONDS) -max_len=8192 -timeout=10 -print_final_stats=1 \
 	    -seed=$(FUZZ_SEED) -artifact_prefix=$(FUZZ_DIR)/ \
-	    $(FUZZ_DIR)/corpus-app
+	    $(FUZZ_DIR)/corpus-app > $(FUZZ_DIR)/app.log 2>&1; app=$$?; \
+	wait $$decoder; decoder=$$?; cat $(FUZZ_DIR)/decoder.log $(FUZZ_DIR)/app.log; \
+	test $$decoder -eq 0 && test $$app -eq 0
 
 # ---- the firmware image of BOARD -------------------------------------------------------------
 FW_DIR     := $(BUILD)/firmware

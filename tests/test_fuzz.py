@@ -1,7 +1,8 @@
 """Coverage-guided fuzzing (libFuzzer, ASan, UBSan) of the C protocol decoder and of the
-whole application on the host board, bounded: 30 s per target under CI, 10 s locally;
-`make fuzz` runs each for 10 minutes. And the application fuzzer shown able to fail: on
-an application whose stop leaves the PWM on, it finds that within seconds."""
+whole application on the host board, bounded: 30 s per target under CI, 10 s locally,
+the two side by side; `make fuzz` runs each for 10 minutes. And the application fuzzer
+shown able to fail: on an application whose stop leaves the PWM on, it finds that
+within seconds."""
 
 import re
 import subprocess
