@@ -155,6 +155,24 @@ def test_c_default_config_is_the_paper_preset(paper):
     assert differing(ours, typed) == []
 
 
+def test_the_records_as_columns_are_numpys_own_field_reads():
+    """outputs_as_columns reads wmr_output_t as words transposed a block at a time: on
+    records of random bytes (more than one block, and none), every column has the bits
+    numpy's own structured access gives the field (the nested channels' too)."""
+    from wmrtrack.golden.controller import CHANNEL_FIELDS, FLOAT_FIELDS, INT_FIELDS
+    sc = load_scenario("paper")
+    dtype = CoreController(sc.controller, sc.reference, 1).out_dtype
+    for n in (0, 1, 9000):
+        raw = np.random.default_rng(n).integers(0, 256, dtype.itemsize * n, dtype=np.uint8)
+        out = np.frombuffer(raw.tobytes(), dtype).copy()
+        cols = outputs_as_columns(out)
+        for f in FLOAT_FIELDS:
+            ref = out[f[0]][f[2:]] if f[:2] in ("v_", "w_") and f[2:] in CHANNEL_FIELDS else out[f]
+            assert cols[f].dtype == ref.dtype and cols[f].tobytes() == ref.tobytes(), (n, f)
+        for f, t in INT_FIELDS.items():
+            assert cols[f].dtype == t and np.array_equal(cols[f], out[f].astype(t)), (n, f)
+
+
 def test_c_enums_are_the_golden_models():
     lib = load().lib
     assert [lib.WMR_MODE_IDLE, lib.WMR_MODE_RUN, lib.WMR_MODE_FAULT] == [Mode.IDLE, Mode.RUN, Mode.FAULT]

@@ -257,15 +257,41 @@ def pose_covariance_columns(P: np.ndarray) -> dict[str, np.ndarray]:
     return {c: P[..., P_ENTRIES.index(e)].astype(np.float64) for c, e in POSE_COVARIANCE.items()}
 
 
+def _field_word(dtype: np.dtype, name: str) -> tuple[int, np.dtype]:
+    """The word index in a wmr_output_t record of output ``name`` (v_z1: the v channel's
+    z1), and its type."""
+    if name[:2] in ("v_", "w_") and name[2:] in CHANNEL_FIELDS:
+        inner, base = dtype.fields[name[0]]
+        t, off = inner.fields[name[2:]][:2]
+        off += base
+    else:
+        t, off = dtype.fields[name][:2]
+    if t.itemsize != 4 or off % 4:
+        raise TypeError(f"wmr_output_t's {name} is not a 4-byte word ({t} at byte {off})")
+    return off // 4, t
+
+
+#: records transposed at a time by outputs_as_columns
+_BLOCK = 4096
+
+
 def outputs_as_columns(out: np.ndarray) -> dict[str, np.ndarray]:
-    """wmr_output_t records as the golden model's output names (v_z1, w_dhat, ...)."""
+    """wmr_output_t records (a contiguous 1-D array) as the golden model's output names
+    (v_z1, w_dhat, ...). Every field of the struct is a 4-byte word, so the records are
+    transposed once as words, and each column is its word's row seen as the field's
+    type (the same bits), converted where the golden model's type differs: one pass over
+    the records instead of one a field."""
+    records = np.ascontiguousarray(out).view(np.uint32).reshape(len(out), out.dtype.itemsize // 4)
+    # transposed a block of records at a time: a block's words stay in the cache (one
+    # np.transpose of the whole is ten times slower here)
+    words = np.concatenate([records[i:i + _BLOCK].T for i in range(0, len(out), _BLOCK)], axis=1) if len(out) \
+        else records.T.copy()
     cols = {}
     for f in FLOAT_FIELDS:
-        if f[:2] in ("v_", "w_") and f[2:] in CHANNEL_FIELDS:
-            cols[f] = out[f[0]][f[2:]].copy()
-        else:
-            cols[f] = out[f].copy()
-    for f, t in INT_FIELDS.items():
-        cols[f] = out[f].astype(t)
+        w, t = _field_word(out.dtype, f)
+        cols[f] = words[w].view(t)
+    for f, target in INT_FIELDS.items():
+        w, t = _field_word(out.dtype, f)
+        cols[f] = words[w].view(t).astype(target)
     return cols
 
