@@ -40,8 +40,8 @@ def _stats(a: np.ndarray, windows: tuple[np.ndarray, ...]) -> list[tuple[list, l
         dev = np.where(w, a - mean[:, None], 0.0)
         std = np.sqrt(np.sum(dev * dev, axis=1) / safe)
         empty = count == 0
-        out.append(([None if e else float(v) for e, v in zip(empty, rms)],
-                    [None if e else float(v) for e, v in zip(empty, std)]))
+        out.append(([None if e else v for e, v in zip(empty.tolist(), rms.tolist())],
+                    [None if e else v for e, v in zip(empty.tolist(), std.tolist())]))
     return out
 
 
@@ -175,9 +175,9 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
     tau = np.stack([np.asarray(cols["tauL"], float).T, np.asarray(cols["tauR"], float).T], axis=1)  # (N, 2, steps)
     duty = np.stack([np.asarray(cols["dutyL"], float).T, np.asarray(cols["dutyR"], float).T], axis=1)
     steps = tau.shape[2]
-    put("peak_tau", [float(v) for v in np.max(np.abs(tau).reshape(n, -1), axis=1)] if steps else [0.0] * n)
+    put("peak_tau", np.max(np.abs(tau).reshape(n, -1), axis=1).tolist() if steps else [0.0] * n)
     put("effort", [float(v) * Ts for v in np.sum((tau * tau).reshape(n, -1), axis=1)])
-    put("tau_tv", [float(v) for v in np.sum(np.abs(np.diff(tau, axis=2)).reshape(n, -1), axis=1)])
+    put("tau_tv", np.sum(np.abs(np.diff(tau, axis=2)).reshape(n, -1), axis=1).tolist())
     # per second of the run (steps x Ts), so runs of any length compare: one unit, 1/s, everywhere
     put("duty_tv", [float(v) / (steps * Ts) if steps else 0.0
                     for v in np.sum(np.abs(np.diff(duty, axis=2)).reshape(n, -1), axis=1)])
