@@ -139,6 +139,34 @@ def test_summary_table_and_files(field_short, tmp_path):
     assert doc["metrics"]["dcl"] == res.metrics["dcl"]
 
 
+def test_each_run_records_the_substeps_its_plant_is_integrated_with(tmp_path):
+    """The CSV and JSON say each run's RK4 substeps: `paper`'s 2 times the power of two
+    nearest q, q the larger ratio of the run's input gains 1/(m r) and b/((J - m d^2) r)
+    to the scenario robot's (computed here from the drawn parameters the file holds)."""
+    import csv
+    import math
+    sc = with_duration(load_scenario("paper"), 0.05)
+    res = sweep(sc, 200, parse_vary("m=±20%,J=±20%"), controllers=("dcl",), model="c", chunk=200, seed=3)
+    res.write(tmp_path / "s.csv")
+    res.write(tmp_path / "s.json")
+    rows = list(csv.DictReader((tmp_path / "s.csv").open()))
+    p0 = sc.plant
+
+    def expected(r):
+        m, d, radius, b, J = (float(r[k]) for k in ("m", "d", "r", "b", "J"))
+        q = max((p0.m * p0.r) / (m * radius),
+                (b / ((J - m * d * d) * radius)) / (p0.b / ((p0.J - p0.m * p0.d ** 2) * p0.r)))
+        j = 0
+        while 2 ** j * math.sqrt(2) < q:
+            j += 1
+        return 2 * 2 ** j
+    got = [int(r["substeps"]) for r in rows]
+    assert got == [expected(r) for r in rows]
+    assert min(got) == 2 and max(got) >= 32, sorted(got)[-5:]
+    doc = json.loads((tmp_path / "s.json").read_text())
+    assert [d["substeps"] for d in doc["draws"]] == got
+
+
 def test_cli_sweep(tmp_path):
     out = tmp_path / "sweep.json"
     p = subprocess.run([str(WMRTRACK), "sweep", "--scenario", "paper", "--runs", "4", "--duration", "0.5",

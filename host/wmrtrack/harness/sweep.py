@@ -43,7 +43,7 @@ from ..presets import CONTROLLERS, with_controller
 from ..progress import QUIET, Progress
 from ..scenario import MAX_STEPS, Scenario
 from ..sim.cplant import PLANT_BACKENDS
-from ..sim.plant import PlantParams, validate_plant
+from ..sim.plant import PlantArrays, PlantParams, robot_substeps, validate_plant
 
 PLANT_PARAMS = ("m", "d", "r", "b", "J", "caster_offset")
 #: the metrics a sweep summarises (median and p95 over runs), in table order
@@ -104,12 +104,15 @@ def parse_vary(text: str) -> tuple[Variation, ...]:
 
 @dataclass(frozen=True)
 class RunDraw:
-    """What run ``index`` draws: its plant, its sensor seed and its disturbance seed."""
+    """What run ``index`` draws: its plant, its sensor seed and its disturbance seed, and
+    the RK4 substeps its plant starts with (sim/plant.py's robot_substeps; a payload event
+    changes them)."""
 
     index: int
     plant: PlantParams
     sensor_seed: int
     disturbance_seed: int | None    # None: the seeded disturbances keep the scenario's seeds
+    substeps: int = 0
 
 
 #: draws of one run before its spreads are declared impossible
@@ -151,7 +154,8 @@ def draw_runs(sc: Scenario, vary: Sequence[Variation], runs: int, seed: int) -> 
             raise ConfigError(f"--vary: run {i} drew no possible plant in {MAX_ATTEMPTS} tries "
                               f"(last: {why}); narrow the spread")
         out.append(RunDraw(i, plant, sensor_seed, dist_seed))
-    return out
+    counts = robot_substeps(sc.substeps, PlantArrays.of([d.plant for d in out]), sc.plant) if out else []
+    return [replace(d, substeps=int(c)) for d, c in zip(out, counts)]
 
 
 def rejected_fraction(sc: Scenario, vary: Sequence[Variation], samples: int = 2000, seed: int = 0) -> float:
@@ -306,8 +310,8 @@ class SweepResult:
         return "\n".join(lines)
 
     def write(self, path: Path, baseline: str | None = "kin-pi") -> None:
-        """All runs as CSV (``.csv``: one row per run and controller, its drawn plant and
-        seeds, then every metric) or everything as JSON (``.json``, summary and the
+        """All runs as CSV (``.csv``: one row per run and controller, its drawn plant,
+        seeds and substeps, then every metric) or everything as JSON (``.json``, summary and the
         statistics against ``baseline`` included)."""
         check_sweep_output(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -319,7 +323,8 @@ class SweepResult:
                    "vary": [str(v) for v in self.vary], "runs": len(self.draws),
                    "summary": self.summary(), "statistics": self.statistics(baseline),
                    "draws": [{"index": d.index, **{p: getattr(d.plant, p) for p in PLANT_PARAMS},
-                              "sensor_seed": d.sensor_seed, "disturbance_seed": d.disturbance_seed}
+                              "sensor_seed": d.sensor_seed, "disturbance_seed": d.disturbance_seed,
+                              "substeps": d.substeps}
                              for d in self.draws],
                    "metrics": self.metrics}
             path.write_text(json.dumps(doc, indent=1) + "\n")
@@ -330,18 +335,18 @@ class SweepResult:
             return
         with path.open("w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["controller", "run", *PLANT_PARAMS, "sensor_seed", "disturbance_seed", *names])
+            w.writerow(["controller", "run", *PLANT_PARAMS, "sensor_seed", "disturbance_seed", "substeps", *names])
             for ctrl, runs in self.metrics.items():
                 for d, r in zip(self.draws, runs):
                     w.writerow([ctrl, d.index, *(repr(getattr(d.plant, p)) for p in PLANT_PARAMS),
                                 d.sensor_seed, "" if d.disturbance_seed is None else d.disturbance_seed,
-                                *("" if r.get(n) is None else (repr(r[n]) if isinstance(r[n], float) else r[n])
+                                d.substeps, *("" if r.get(n) is None else (repr(r[n]) if isinstance(r[n], float) else r[n])
                                   for n in names)])
 
 
     def _write_mcap(self, path: Path, names: list[str]) -> None:
         """A topic per controller, /sweep/<controller>, of wmrtrack_msgs/msg/SweepRun: the
-        run's index, drawn plant and seeds, then its metrics (a missing one NaN, or ""
+        run's index, drawn plant, seeds and substeps, then its metrics (a missing one NaN, or ""
         for a name), one message per run at t = run index seconds."""
         from ..analysis.mcap_log import McapLog
 
@@ -367,6 +372,7 @@ class SweepResult:
                 cols["sensor_seed"] = np.array([d.sensor_seed for d in self.draws], np.int64)
                 cols["disturbance_seed"] = np.array([-1 if d.disturbance_seed is None else d.disturbance_seed
                                                      for d in self.draws], np.int64)
+                cols["substeps"] = np.array([d.substeps for d in self.draws], np.int64)
                 cols.update({n: column(n, [r.get(n) for r in runs]) for n in names})
                 log.table(f"/sweep/{ctrl}", "wmrtrack_msgs/msg/SweepRun", cols, ns)
 
