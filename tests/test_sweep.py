@@ -179,6 +179,10 @@ def test_cli_sweep(tmp_path):
     assert "paired: controller - kin-pi on the same runs" in p.stdout and "duty total variation per s [1/s]:" in p.stdout
     doc = json.loads(out.read_text())
     assert doc["runs"] == 4
+    counts = [d["substeps"] for d in doc["draws"]]
+    said = (f"the runs' {min(counts)} to {max(counts)}, {sum(counts) / 4:.1f} on average" if min(counts) < max(counts)
+            else "every run's the same")
+    assert f"RK4 substeps a period: 2 for the scenario's robot, {said}" in p.stdout
     tv = doc["statistics"]["dcl"]["duty_tv"]
     diffs = [a["duty_tv"] - b["duty_tv"] for a, b in zip(doc["metrics"]["dcl"], doc["metrics"]["kin-pi"])]
     assert tv["paired"]["baseline"] == "kin-pi" and tv["paired"]["median"] == pytest.approx(float(np.median(diffs)))
