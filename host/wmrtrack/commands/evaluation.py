@@ -149,7 +149,7 @@ def _cmd_sweep(args) -> int:
     print(res.statistics_table(args.baseline))
     print(f"{res.robot_steps} robot-steps in {res.seconds:.1f} s ({res.robot_steps / res.seconds:.0f} robot-steps/s)")
     counts = [d.substeps for d in res.draws]
-    spread = (f"every run's the same" if min(counts) == max(counts) else
+    spread = ("every run's the same" if min(counts) == max(counts) else
               f"the runs' {min(counts)} to {max(counts)}, {sum(counts) / len(counts):.1f} on average (a robot "
               "answering torque faster takes more: docs/measurements.md, \"The plant's integrator\")")
     print(f"RK4 substeps a period: {sc.substeps} for the scenario's robot, {spread}")
