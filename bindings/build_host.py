@@ -82,7 +82,8 @@ CORE = ROOT / "firmware" / "core"
 # the plant, and the closed loop on it with the C core's step
 # (wmr_loop.c: the core's structs from its headers, which the build hash covers too)
 PLANT = Extension("wmrtrack._plant", SRC / "wmr_plant.h", (SRC / "wmr_plant.c", SRC / "wmr_loop.c"),
-                  "wmr_plant_build_hash", "#define WMR_SIM_MAX_SUBSTEPS ...\n#define WMR_SIM_MAX_DISTURBANCES ...", ("m",),
+                  "wmr_plant_build_hash",
+                  "#define WMR_SIM_MAX_SUBSTEPS ...\n#define WMR_SIM_MAX_DISTURBANCES ...", ("m",),
                   include_dirs=(CORE,), hashed=(CORE / "wmr.h", CORE / "wmr_params.h"))
 HIL = Extension("wmrtrack._hil", SRC / "hil_cpu.h", (SRC / "hil_cpu.c", SRC / "hil_scs.c", SRC / "hil_usart.c", SRC / "hil_i2c.c",
                                                    SRC / "hil_dma.c"),

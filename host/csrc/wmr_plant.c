@@ -94,10 +94,10 @@ static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double
 }
 
 /* A stage's values shared by every term: cos and sin of the heading, sin t + cos t
- * (the same for every robot: computed once per call, see wmr_sim_advance), t, and the
- * time a switching model (the caster's stick) is evaluated at: its piece's midpoint. */
+ * (the same for every robot: computed once a period, see substep_times), and the time a
+ * switching model (the caster's stick) is evaluated at: its piece's midpoint. */
 typedef struct {
-    double cth, sth, sin_cos_t, t, hold;
+    double cth, sth, sin_cos_t, hold;
 } stage_t;
 
 static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const stage_t *g, const double *s,
@@ -132,7 +132,7 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
 
 /* Plant.derivative; cmd NULL holds v and omega. */
 static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
-                       size_t robot, double sin_cos_t, double t, double hold, const double *s, const double *cmd,
+                       size_t robot, double sin_cos_t, double hold, const double *s, const double *cmd,
                        const robot_t *p, double *out)
 {
     double dv = 0.0, dw = 0.0;
@@ -141,7 +141,6 @@ static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_
     g.cth = cos(s[2]);
     g.sth = sin(s[2]);
     g.sin_cos_t = sin_cos_t;
-    g.t = t;
     g.hold = hold;
     if (cmd != NULL) {
         double tauL, tauR;
@@ -181,11 +180,11 @@ static robot_t robot_params(const double *params, size_t n, size_t i)
     return p;
 }
 
-/* A substep's stage times (its start, middle and end), sin t + cos t at each, and the
- * time its piece of the period holds a switching model at: the same for every robot
+/* sin t + cos t at a substep's stage times (its start, middle and end), and the time
+ * its piece of the period holds a switching model at: the same for every robot
  * integrated with that many substeps in the period. */
 typedef struct {
-    double t[3], sin_cos[3], hold;
+    double sin_cos[3], hold;
 } substep_times_t;
 
 /* One classical RK4 substep of length h at the times st on robot i's state s (in place). */
@@ -194,19 +193,19 @@ static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance
 {
     double k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
     int q;
-    derivative(act, dist, ndist, i, st->sin_cos[0], st->t[0], st->hold, s, c, p, k1);
+    derivative(act, dist, ndist, i, st->sin_cos[0], st->hold, s, c, p, k1);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k1[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], st->hold, tmp, c, p, k2);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, k2);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k2[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->t[1], st->hold, tmp, c, p, k3);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, k3);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + h * k3[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[2], st->t[2], st->hold, tmp, c, p, k4);
+    derivative(act, dist, ndist, i, st->sin_cos[2], st->hold, tmp, c, p, k4);
     for (q = 0; q < ROWS; ++q) {
         s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
     }
@@ -220,21 +219,28 @@ typedef struct {
     double Ts, a, b;
 } piece_t;
 
+/* The length of each of the piece's `substeps` substeps. */
+static double substep_length(const piece_t *pc, int substeps)
+{
+    return pc->whole ? pc->Ts / (double)substeps : (pc->b - pc->a) / (double)substeps;
+}
+
 /* The times of substeps j0 .. j0 + count - 1 of the piece in `substeps`. */
 static void substep_times(const piece_t *pc, int substeps, int j0, int count, substep_times_t *st)
 {
-    double h = pc->whole ? pc->Ts / (double)substeps : (pc->b - pc->a) / (double)substeps;
+    double h = substep_length(pc, substeps);
     double hold = pc->whole ? ((double)pc->k + 0.5) * pc->Ts : (pc->a + pc->b) / 2.0;
     int jj, q;
     for (jj = 0; jj < count; ++jj) {
         double t = pc->whole ? ((double)pc->k + (double)(j0 + jj) / (double)substeps) * pc->Ts
                              : pc->a + (double)(j0 + jj) * h;
-        st[jj].t[0] = t;
-        st[jj].t[1] = t + h / 2.0;
-        st[jj].t[2] = t + h;
+        double stage[3];
+        stage[0] = t;
+        stage[1] = t + h / 2.0;
+        stage[2] = t + h;
         st[jj].hold = hold;
         for (q = 0; q < 3; ++q) {
-            st[jj].sin_cos[q] = sin(st[jj].t[q]) + cos(st[jj].t[q]);
+            st[jj].sin_cos[q] = sin(stage[q]) + cos(stage[q]);
         }
     }
 }
@@ -331,7 +337,7 @@ static void advance_piece(size_t n, double *state, const double *params, const d
             return;
         }
         level = next;
-        h = pc->whole ? pc->Ts / (double)level : (pc->b - pc->a) / (double)level;
+        h = substep_length(pc, level);
         for (j0 = 0; j0 < level; j0 += TIMES_BLOCK) {
             int count = level - j0 < TIMES_BLOCK ? level - j0 : TIMES_BLOCK;
             substep_times(pc, level, j0, count, st);

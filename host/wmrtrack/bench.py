@@ -11,8 +11,9 @@ a timed test). All on the paper scenario's recorded measurements:
 - whole runs of `sim --model c`: paper and field at full duration, the C core on the
   numpy plant and on the C plant (then in C whole);
 - Monte Carlo: ``wmrtrack sweep`` end to end (draws, closed loops, metrics; each drawn
-  robot at its own substeps, sim/plant.py's robot_substeps) over the machine's cores, batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the
-  paper scenario shortened to 1 s, chunks of at most 1000 robots; the C core's rows on
+  robot at its own substeps, sim/plant.py's robot_substeps) over the machine's cores,
+  batch MIL-f32 and the C batch call, N = 1, 100, 10 000 runs of the paper scenario
+  shortened to 1 s, chunks of at most 1000 robots; the C core's rows on
   the numpy plant and on the C plant, in the same run; then field shortened to 1 s (its
   gyro calibration's 100 periods and 100 in RUN), N = 100 and 10 000, on the C plant;
 - the virtual HIL: the image `make firmware` builds in sensors mode on `field` (10 s of

@@ -311,8 +311,8 @@ class SweepResult:
 
     def write(self, path: Path, baseline: str | None = "kin-pi") -> None:
         """All runs as CSV (``.csv``: one row per run and controller, its drawn plant,
-        seeds and substeps, then every metric) or everything as JSON (``.json``, summary and the
-        statistics against ``baseline`` included)."""
+        seeds and substeps, then every metric) or everything as JSON (``.json``, summary
+        and the statistics against ``baseline`` included)."""
         check_sweep_output(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write(path, lambda tmp: self._write(tmp, path.suffix, baseline))
@@ -340,14 +340,14 @@ class SweepResult:
                 for d, r in zip(self.draws, runs):
                     w.writerow([ctrl, d.index, *(repr(getattr(d.plant, p)) for p in PLANT_PARAMS),
                                 d.sensor_seed, "" if d.disturbance_seed is None else d.disturbance_seed,
-                                d.substeps, *("" if r.get(n) is None else (repr(r[n]) if isinstance(r[n], float) else r[n])
-                                  for n in names)])
+                                d.substeps, *("" if r.get(n) is None else
+                                              (repr(r[n]) if isinstance(r[n], float) else r[n]) for n in names)])
 
 
     def _write_mcap(self, path: Path, names: list[str]) -> None:
         """A topic per controller, /sweep/<controller>, of wmrtrack_msgs/msg/SweepRun: the
-        run's index, drawn plant, seeds and substeps, then its metrics (a missing one NaN, or ""
-        for a name), one message per run at t = run index seconds."""
+        run's index, drawn plant, seeds and substeps, then its metrics (a missing one NaN,
+        or "" for a name), one message per run at t = run index seconds."""
         from ..analysis.mcap_log import McapLog
 
         # one type per metric over every controller's runs: every topic has the same definition

@@ -15,8 +15,8 @@ integrated by classical RK4 with ``substeps`` steps per control period; the
 controller's command is held over the period (zero-order hold) and the actuator and
 disturbance models are evaluated at every stage. A batch's robots may take different
 substeps: ``robot_substeps`` gives a robot that responds faster than the scenario's
-own proportionally more (docs/measurements.md, "The plant's integrator"). ``theta`` is continuous (not
-wrapped). Physical parameters may differ per robot (arrays of shape (N,)). With ideal
+own proportionally more (docs/measurements.md, "The plant's integrator"). ``theta`` is
+continuous (not wrapped). Physical parameters may differ per robot (arrays of shape (N,)). With ideal
 velocity tracking (the kin-only baseline) the commanded v, omega replace the plant's
 at t_k and are held: the dynamics, actuator and disturbances drop out and only the
 kinematics remain.
@@ -47,12 +47,12 @@ class PlantParams:
     @property
     def b0_v(self) -> float:
         """Plant input gain of the v channel: 1/(m r)."""
-        return 1.0 / (self.m * self.r)
+        return input_gains(self)[0]
 
     @property
     def b0_omega(self) -> float:
         """Plant input gain of the omega channel: b/((J - m d^2) r)."""
-        return self.b / ((self.J - self.m * self.d ** 2) * self.r)
+        return input_gains(self)[1]
 
 
 def validate_plant(p: PlantParams) -> None:
@@ -74,8 +74,9 @@ def validate_plant(p: PlantParams) -> None:
 MAX_SUBSTEPS = 100_000
 
 
-def input_gains(p: "PlantArrays") -> tuple[np.ndarray, np.ndarray]:
-    """The robots' input gains: 1/(m r) of the v channel, b/((J - m d^2) r) of omega."""
+def input_gains(p):
+    """The input gains of a robot's parameters (PlantParams: floats) or of a batch's
+    (PlantArrays: arrays): 1/(m r) of the v channel, b/((J - m d^2) r) of omega."""
     return 1.0 / (p.m * p.r), p.b / ((p.J - p.m * p.d ** 2) * p.r)
 
 
@@ -96,8 +97,8 @@ def robot_substeps(substeps: int, p: "PlantArrays", reference: PlantParams | Non
     counts = np.full(len(p.m), substeps, dtype=np.int64)
     if reference is None:
         return counts
-    gain_v, gain_omega = input_gains(p)
-    q = np.maximum(gain_v / reference.b0_v, gain_omega / reference.b0_omega)
+    (gain_v, gain_omega), (ref_v, ref_omega) = input_gains(p), input_gains(reference)
+    q = np.maximum(gain_v / ref_v, gain_omega / ref_omega)
     factor = np.full(len(p.m), math.sqrt(2.0))      # 2^j sqrt 2
     while True:
         more = (factor < q) & (2 * counts <= MAX_SUBSTEPS)
@@ -203,14 +204,15 @@ class Plant:
             s = s.copy()
             s[3], s[4] = velocity
             command = None
+        pieces = self._pieces(k, Ts)
         if self._groups is None:
-            self.state = self._rk4(k, Ts, self._count, s, command, self.p, self.gain_v, self.gain_omega,
+            self.state = self._rk4(k, Ts, pieces, self._count, s, command, self.p, self.gain_v, self.gain_omega,
                                    self.disturbances)
             return
         out = np.empty_like(s)
         for count, idx, p, gain_v, gain_omega, disturbances in self._groups:
             cmd = None if command is None else {f: a[idx] if np.ndim(a) else a for f, a in command.items()}
-            out[:, idx] = self._rk4(k, Ts, count, s[:, idx], cmd, p, gain_v, gain_omega, disturbances)
+            out[:, idx] = self._rk4(k, Ts, pieces, count, s[:, idx], cmd, p, gain_v, gain_omega, disturbances)
         self.state = out
 
     def _pieces(self, k: int, Ts: float) -> list[tuple[float, float]] | None:
@@ -224,11 +226,10 @@ class Plant:
         bounds = [start, *inside, end]
         return list(zip(bounds[:-1], bounds[1:]))
 
-    def _rk4(self, k: int, Ts: float, substeps: int, s: np.ndarray, command, *robots) -> np.ndarray:
-        """The period of RK4 at ``substeps`` of the robots ``robots`` describes (their
+    def _rk4(self, k: int, Ts: float, pieces, substeps: int, s: np.ndarray, command, *robots) -> np.ndarray:
+        """Period k of RK4 at ``substeps`` of the robots ``robots`` describes (their
         parameters, gains and models, as _derivative takes them) from state s; a period
-        with a switch inside, each of its pieces at ``substeps``."""
-        pieces = self._pieces(k, Ts)
+        with a switch inside (``pieces``: _pieces), each of its pieces at ``substeps``."""
         if pieces is None:
             h, hold = Ts / substeps, (k + 0.5) * Ts
             times = [(k + j / substeps) * Ts for j in range(substeps)]
