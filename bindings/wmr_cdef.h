@@ -379,6 +379,7 @@ typedef enum {
     WMR_MSG_ACK = 8,
     WMR_MSG_NACK = 9,
     WMR_MSG_SENSOR_FRAME = 10,
+    WMR_MSG_MEASURED_FRAME = 18,
     WMR_MSG_STEP_RESULT = 11,
     WMR_MSG_STEP_DIGEST = 16,
     WMR_MSG_GET_STEP_RESULT = 17,
@@ -688,6 +689,18 @@ size_t wmr_msg_sensor_frame_pack(const wmr_msg_sensor_frame_t *m, uint8_t *buf);
 int wmr_msg_sensor_frame_unpack(wmr_msg_sensor_frame_t *m, const uint8_t *buf, size_t len);
 void wmr_msg_sensor_frame_from_c(wmr_msg_sensor_frame_t *m, const wmr_input_t *s);
 void wmr_msg_sensor_frame_to_c(const wmr_msg_sensor_frame_t *m, wmr_input_t *s);
+typedef struct {
+    uint32_t k;
+    float x;
+    float y;
+    float theta;
+    float v;
+    float omega;
+} wmr_msg_measured_frame_t;
+size_t wmr_msg_measured_frame_pack(const wmr_msg_measured_frame_t *m, uint8_t *buf);
+int wmr_msg_measured_frame_unpack(wmr_msg_measured_frame_t *m, const uint8_t *buf, size_t len);
+void wmr_msg_measured_frame_from_c(wmr_msg_measured_frame_t *m, const wmr_input_t *s);
+void wmr_msg_measured_frame_to_c(const wmr_msg_measured_frame_t *m, wmr_input_t *s);
 typedef struct {
     uint32_t k;
     uint32_t cycles;

@@ -9,7 +9,7 @@ import pytest
 from wmrtrack.sil import load
 from wmrtrack.golden.controller import Fault, Mode
 from wmrtrack.boards.host_app import HostApp
-from wmrtrack.proto import codec
+from wmrtrack.proto import budget, codec
 from wmrtrack.boards.cframes import default_config, values_from_c
 from wmrtrack.config import SAFETY_LIMITS, TIMEOUT_LIMITS
 from wmrtrack.params import PARAMS, RANGES
@@ -373,6 +373,41 @@ def test_a_step_digest_is_the_digest_of_the_step_result_a_full_board_sends():
     assert whole.name == "STEP_RESULT" and ack.values["seq"] == 99
     assert {f: v for f, v in whole.values.items() if not f.startswith("cycles")} == \
            {f: v for f, v in sr.values.items() if not f.startswith("cycles")}
+
+
+def test_a_measured_frame_steps_as_the_sensor_frame_of_kind_measured():
+    """MEASURED_FRAME is SENSOR_FRAME of kind 0 with its raw fields zero, in fewer bytes: the
+    same frames sent either way give the same STEP_RESULTs bit for bit (cycles aside). One
+    poll of each board also carries a raw SENSOR_FRAME before its last frame: it is counted
+    as skipped on both, and the MEASURED_FRAME after it steps a measured state (kind and
+    raw fields its own, not the raw frame's). In sensors mode a MEASURED_FRAME steps
+    nothing, as a SENSOR_FRAME does not."""
+    frames = [measured_frame(k, x=2.41 + 0.01 * k, theta=0.02 * k, v=0.01 * k) for k in range(20)]
+    raw = {**measured_frame(7), "kind": 1, "raw_enc_L": 1234, "raw_enc_fresh": 1, "raw_uwb_fresh": 1,
+           "raw_uwb_range_mm0": 3606, "raw_uwb_range_mm1": 5385, "raw_uwb_range_mm2": 6708}
+    assert budget.frame_bytes("MEASURED_FRAME") < budget.frame_bytes("SENSOR_FRAME")
+    results, skipped = {}, {}
+    for way in ("SENSOR_FRAME", "MEASURED_FRAME"):
+        b = frames_board()
+        out = []
+        for k, frame in enumerate(frames):
+            if k == 7:
+                b.send("SENSOR_FRAME", 100, **raw)
+            if way == "SENSOR_FRAME":
+                b.send(way, 10 + k, **frame)
+            else:
+                b.send(way, 10 + k, k=frame["k"], **{f: frame["measured_" + f] for f in ("x", "y", "theta", "v", "omega")})
+            b.poll()
+            out += [m for m in b.output() if m.name == "STEP_RESULT"]
+        results[way] = [codec.pack("STEP_RESULT", {**m.values, "cycles": 0, "cycles_total": 0}) for m in out]
+        skipped[way] = b.app.frames_skipped
+    assert len(results["SENSOR_FRAME"]) == len(frames)
+    assert results["MEASURED_FRAME"] == results["SENSOR_FRAME"]
+    assert skipped == {"SENSOR_FRAME": 1, "MEASURED_FRAME": 1}
+    s = HostApp(frames_drive=0, step_results=1, telemetry_every=0, heartbeat_every=0).boot()
+    s.send("MEASURED_FRAME", 1, k=0, x=2.41, y=1.76, theta=0.0, v=0.0, omega=0.0)
+    s.poll()
+    assert "STEP_RESULT" not in names(s.output())
 
 
 def test_frames_mode_link_loss_zeroes_outputs_without_a_step():

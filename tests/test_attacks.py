@@ -307,7 +307,8 @@ class Table:
 
 # ---- the attacks -----------------------------------------------------------------------
 
-WANTS = {"GET_PARAMS": "PARAMS", "GET_STEP_RESULT": "STEP_RESULT", "SENSOR_FRAME": "STEP_DIGEST"}
+WANTS = {"GET_PARAMS": "PARAMS", "GET_STEP_RESULT": "STEP_RESULT", "SENSOR_FRAME": "STEP_DIGEST",
+         "MEASURED_FRAME": "STEP_DIGEST"}
 
 
 def probe(b: Board, name: str, data: bytes, seq: int, settle: float) -> tuple[str, str]:
@@ -343,11 +344,12 @@ def signing_probes(b: Board, t: Table, settle: float):
     STEP_DIGEST after each step, a HEARTBEAT every period)."""
     cmds = [("SET_MODE", {"mode": 1}), ("SET_MODE", {"mode": 0}), ("SET_MODE", {"mode": 2}),
             ("SET_PARAMS", b.params), ("SET_TRAJECTORY", b.trajectory), ("SET_STREAMS", b.streams),
-            ("SENSOR_FRAME", sensor_values(1)), ("GET_PARAMS", {}), ("GET_STEP_RESULT", {})]
+            ("SENSOR_FRAME", sensor_values(1)), ("GET_PARAMS", {}), ("GET_STEP_RESULT", {}),
+            ("MEASURED_FRAME", {"k": 1, "x": 2.41, "y": 1.76})]
     for name, values in cmds:
         seq = b.next_seq()
         t.add("unsigned", f"{name} {values.get('mode', '')}".strip(), *probe(b, name, wire(name, raw_frame(name, values, seq)), seq, settle))
-    for name, values in cmds[:1] + cmds[3:4] + cmds[6:8]:
+    for name, values in cmds[:1] + cmds[3:4] + cmds[6:8] + cmds[9:]:
         seq = b.next_seq()
         t.add("other key", name, *probe(b, name, wire(name, raw_frame(name, values, seq, b.sig(OTHER))), seq, settle))
     # replays of what the owner sent and the board accepted

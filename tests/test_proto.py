@@ -258,10 +258,11 @@ def test_the_link_budget_fits_hil_at_100_hz_on_the_boards_baud_rate(capsys):
 
     from wmrtrack.proto import budget
     root = Path(__file__).resolve().parent.parent
-    radio, hil, hil_digests = list(budget.USES)
+    radio, hil, hil_digests, pil_measured = list(budget.USES)
     assert budget.load(radio, 115200) <= 0.5
     assert budget.load(hil, 115200) > 1.0
     assert budget.load(hil_digests, 115200) < 1.0          # with STEP_DIGESTs HIL fits 115200
+    assert budget.load(pil_measured, 115200) < budget.load(hil_digests, 115200)
     board = (root / "firmware/boards/stm32f407/board_pins.h").read_text()
     baud = int(re.search(r"#define BOARD_LINK_BAUD\s+(\d+)u", board).group(1))
     assert budget.load(hil, baud) <= 0.5, (baud, budget.load(hil, baud))

@@ -4,8 +4,9 @@
 decoder: real frames of the C encoder (one per file, and a few streams of many), from
 the board stream of a short `paper-sensors` run.
 app: programs for firmware/app/fuzz/fuzz_app.c (its header documents the encoding):
-configure a finite torque, start, drive with SENSOR_FRAMEs or the board's own sensors
-and ticks, stop, reset; so that the fuzzer starts from a robot with its motors on. And
+configure a finite torque, start, drive with SENSOR_FRAMEs and MEASURED_FRAMEs or the
+board's own sensors and ticks, stop, reset; so that the fuzzer starts from a robot with
+its motors on. And
 one such run per end of every float parameter's range (params.RANGES): the fuzzer's
 mutations of a float's bytes almost never land inside a range, so it starts from the
 edges of the accepted space rather than hoping to reach them."""
@@ -48,7 +49,8 @@ def field_edits(name: str, field: str, value: float) -> list[tuple[int, int]]:
 def app_programs() -> dict[str, bytes]:
     finite = frame_op("SET_PARAMS", field_edits("SET_PARAMS", "tau_max", 5.0))
     frames_run = bytes([0x01 | 0x02 | 0x10]) + finite + POLL + frame_op("SET_MODE", mode=1) + POLL
-    frames_run += (frame_op("SENSOR_FRAME") + POLL + TICK) * 20 + frame_op("SET_MODE", mode=0) + POLL
+    frames_run += (frame_op("SENSOR_FRAME") + POLL + TICK) * 10 + (frame_op("MEASURED_FRAME") + POLL + TICK) * 10
+    frames_run += frame_op("SET_MODE", mode=0) + POLL
     frames_run += frame_op("SET_MODE", mode=2) + TICK * 60
     sensors = bytes([0x04 | 0x20]) + finite + POLL + TICK * 10 + frame_op("SET_MODE", mode=1) + POLL
     sensors += (bytes([7, 1, 0, 1, 0, 0, 0, 1, 0]) + TICK) * 30 + frame_op("GET_PARAMS") + frame_op("HELLO") + TICK

@@ -388,7 +388,7 @@ static int admit(wmr_app_t *app, const wmr_link_frame_t *f)
         return 1;
     }
     app->auth_refused += 1u;
-    if (!open_to_anyone && f->msg_id != WMR_MSG_SENSOR_FRAME) {
+    if (!open_to_anyone && f->msg_id != WMR_MSG_SENSOR_FRAME && f->msg_id != WMR_MSG_MEASURED_FRAME) {
         send_nack(app, f->seq, f->msg_id, WMR_NACK_REASON_UNAUTHENTICATED, (uint16_t)s);
     }
     return 0;
@@ -431,19 +431,31 @@ static void set_mode(wmr_app_t *app, const wmr_link_frame_t *f)
     send_ack(app, f->seq, f->msg_id);
 }
 
-/* SENSOR_FRAME (frames mode only): a poll steps only its newest frame (latest wins, the
- * others counted), after every command it carried, so no flood keeps a command waiting
- * behind it. Unpacked here (65 bytes) rather than the whole frame copied (its payload
- * buffer is the largest message's). */
-static void take_sensor_frame(wmr_app_t *app, const wmr_link_frame_t *f)
+/* SENSOR_FRAME or MEASURED_FRAME (frames mode only): a poll steps only its newest frame
+ * (latest wins, the others counted), after every command it carried, so no flood keeps a
+ * command waiting behind it. Unpacked here into the step's input rather than the whole
+ * frame copied (its payload buffer is the largest message's). A MEASURED_FRAME is the
+ * SENSOR_FRAME of kind measured whose raw fields are zero, in fewer bytes. */
+static void take_frame(wmr_app_t *app, const wmr_link_frame_t *f)
 {
+    static const wmr_input_t zero = {0u, WMR_FRAME_MEASURED, {0.0f, 0.0f, 0.0f, 0.0f, 0.0f},
+                                     {0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0, 0, 0}};
     if (!app->acfg.frames_drive) {
         return;
     }
     if (app->frame_pending) {
         app->frames_skipped += 1u;
     }
-    (void)wmr_msg_sensor_frame_unpack(&app->pending, f->payload, f->len);     /* see handle() */
+    if (f->msg_id == WMR_MSG_MEASURED_FRAME) {
+        wmr_msg_measured_frame_t m;
+        (void)wmr_msg_measured_frame_unpack(&m, f->payload, f->len);     /* see handle() */
+        app->pending = zero;
+        wmr_msg_measured_frame_to_c(&m, &app->pending);
+    } else {
+        wmr_msg_sensor_frame_t m;
+        (void)wmr_msg_sensor_frame_unpack(&m, f->payload, f->len);
+        wmr_msg_sensor_frame_to_c(&m, &app->pending);
+    }
     app->frame_pending = 1u;
     app->frame_age = 0u;
 }
@@ -503,7 +515,8 @@ static void handle(wmr_app_t *app, const wmr_link_frame_t *f)
         break;
     }
     case WMR_MSG_SENSOR_FRAME:
-        take_sensor_frame(app, f);
+    case WMR_MSG_MEASURED_FRAME:
+        take_frame(app, f);
         break;
     default:            /* HEARTBEAT and replies: liveness only */
         break;
@@ -539,7 +552,7 @@ static size_t poll_link(wmr_app_t *app)
     if (app->frame_pending) {
         app->frame_pending = 0u;
         app->period_start = t0;        /* frames mode: the period is this poll, receiving included */
-        wmr_msg_sensor_frame_to_c(&app->pending, &app->in);
+        app->in = app->pending;
         step(app);
     }
     return n;

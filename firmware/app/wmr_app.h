@@ -4,7 +4,7 @@
  *   boot -> IDLE; HELLO (with the reset cause) and the last HardFault record, if any
  *   every control period (board tick, or each SENSOR_FRAME in frames mode):
  *     1. input: raw sensor frame read from the board (encoders, gyro, UWB reports), or
- *        the SENSOR_FRAME received from the host (PIL, virtual board)
+ *        the SENSOR_FRAME or MEASURED_FRAME received from the host (PIL, virtual board)
  *     2. failsafe: RUN with the host link silent beyond link_timeout -> FAULT link_lost
  *     3. wmr_step; PWM compare values and direction bits to the board (0 unless RUN)
  *     4. STEP_RESULT (when enabled), TELEMETRY and HEARTBEAT at their rates, FAULT once
@@ -56,7 +56,7 @@ typedef struct {
     uint32_t pwm_L, pwm_R;      /* the compare values applied now (what the motors get) */
     int32_t dir_L, dir_R;       /* and the direction bits */
     uint16_t enc_last_L, enc_last_R;   /* sensors mode: the counts read last period */
-    wmr_msg_sensor_frame_t pending;   /* frames mode: the newest SENSOR_FRAME of this poll */
+    wmr_input_t pending;        /* frames mode: the newest SENSOR_FRAME or MEASURED_FRAME of this poll */
     uint32_t frame_pending;     /* 1: pending holds a frame to step */
     uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
     uint32_t rx_refused;        /* frames the decoder refused (COBS, length, CRC, ...) */
@@ -88,7 +88,7 @@ void wmr_app_config_default(wmr_app_config_t *acfg);
 void wmr_app_init(wmr_app_t *app, const wmr_app_config_t *acfg);
 
 /* Handle what arrived on the link (at most a bounded number of bytes per call). In
- * frames mode each SENSOR_FRAME runs one period. */
+ * frames mode each SENSOR_FRAME or MEASURED_FRAME runs one period. */
 void wmr_app_poll(wmr_app_t *app);
 
 /* One control period with the board's sensors (sensors mode; main calls it per tick). */

@@ -1096,6 +1096,51 @@ void wmr_msg_sensor_frame_to_c(const wmr_msg_sensor_frame_t *m, wmr_input_t *s)
     s->raw.uwb_range_mm2 = m->raw_uwb_range_mm2;
 }
 
+size_t wmr_msg_measured_frame_pack(const wmr_msg_measured_frame_t *m, uint8_t *buf)
+{
+    uint8_t *p = buf;
+    put_u32(&p, m->k);
+    put_u32(&p, wmr_f32_bits(m->x));
+    put_u32(&p, wmr_f32_bits(m->y));
+    put_u32(&p, wmr_f32_bits(m->theta));
+    put_u32(&p, wmr_f32_bits(m->v));
+    put_u32(&p, wmr_f32_bits(m->omega));
+    return (size_t)(p - buf);
+}
+
+int wmr_msg_measured_frame_unpack(wmr_msg_measured_frame_t *m, const uint8_t *buf, size_t len)
+{
+    const uint8_t *p = buf;
+    if (len != 24u) { return -1; }
+    m->k = get_u32(&p);
+    m->x = wmr_f32_from_bits(get_u32(&p));
+    m->y = wmr_f32_from_bits(get_u32(&p));
+    m->theta = wmr_f32_from_bits(get_u32(&p));
+    m->v = wmr_f32_from_bits(get_u32(&p));
+    m->omega = wmr_f32_from_bits(get_u32(&p));
+    return 0;
+}
+
+void wmr_msg_measured_frame_from_c(wmr_msg_measured_frame_t *m, const wmr_input_t *s)
+{
+    m->k = (uint32_t)s->k;
+    m->x = (float)s->measured.x;
+    m->y = (float)s->measured.y;
+    m->theta = (float)s->measured.theta;
+    m->v = (float)s->measured.v;
+    m->omega = (float)s->measured.omega;
+}
+
+void wmr_msg_measured_frame_to_c(const wmr_msg_measured_frame_t *m, wmr_input_t *s)
+{
+    s->k = m->k;
+    s->measured.x = m->x;
+    s->measured.y = m->y;
+    s->measured.theta = m->theta;
+    s->measured.v = m->v;
+    s->measured.omega = m->omega;
+}
+
 size_t wmr_msg_step_result_pack(const wmr_msg_step_result_t *m, uint8_t *buf)
 {
     uint8_t *p = buf;
@@ -1501,6 +1546,7 @@ uint32_t wmr_msg_seed(uint8_t id)
     case 8u: return 0x1F4937B4u; /* ACK */
     case 9u: return 0x0724F931u; /* NACK */
     case 10u: return 0xFAF96737u; /* SENSOR_FRAME */
+    case 18u: return 0x69676E8Du; /* MEASURED_FRAME */
     case 11u: return 0xC7B752E9u; /* STEP_RESULT */
     case 16u: return 0x52771A3Fu; /* STEP_DIGEST */
     case 17u: return 0x348D020Fu; /* GET_STEP_RESULT */
@@ -1513,7 +1559,7 @@ uint32_t wmr_msg_seed(uint8_t id)
 
 int wmr_msg_known(uint8_t id)
 {
-    return id == 1u || id == 2u || id == 3u || id == 15u || id == 4u || id == 5u || id == 6u || id == 7u || id == 8u || id == 9u || id == 10u || id == 11u || id == 16u || id == 17u || id == 12u || id == 13u || id == 14u;
+    return id == 1u || id == 2u || id == 3u || id == 15u || id == 4u || id == 5u || id == 6u || id == 7u || id == 8u || id == 9u || id == 10u || id == 18u || id == 11u || id == 16u || id == 17u || id == 12u || id == 13u || id == 14u;
 }
 
 int wmr_msg_length_ok(uint8_t id, size_t len)
@@ -1530,6 +1576,7 @@ int wmr_msg_length_ok(uint8_t id, size_t len)
     case 8u: return len == 3u;
     case 9u: return len == 6u;
     case 10u: return len == 53u;
+    case 18u: return len == 24u;
     case 11u: return len == 186u;
     case 16u: return len == 22u;
     case 17u: return len == 0u;
@@ -1568,6 +1615,8 @@ int wmr_msg_roundtrip_ok(uint8_t id, const uint8_t *payload, size_t len)
         n = wmr_msg_nack_pack(&m, out); break; }
     case 10u: { wmr_msg_sensor_frame_t m; if (wmr_msg_sensor_frame_unpack(&m, payload, len) != 0) { return 0; }
         n = wmr_msg_sensor_frame_pack(&m, out); break; }
+    case 18u: { wmr_msg_measured_frame_t m; if (wmr_msg_measured_frame_unpack(&m, payload, len) != 0) { return 0; }
+        n = wmr_msg_measured_frame_pack(&m, out); break; }
     case 11u: { wmr_msg_step_result_t m; if (wmr_msg_step_result_unpack(&m, payload, len) != 0) { return 0; }
         n = wmr_msg_step_result_pack(&m, out); break; }
     case 16u: { wmr_msg_step_digest_t m; if (wmr_msg_step_digest_unpack(&m, payload, len) != 0) { return 0; }
@@ -1601,6 +1650,7 @@ const char *wmr_msg_name(uint8_t id)
     case 8u: return "ACK";
     case 9u: return "NACK";
     case 10u: return "SENSOR_FRAME";
+    case 18u: return "MEASURED_FRAME";
     case 11u: return "STEP_RESULT";
     case 16u: return "STEP_DIGEST";
     case 17u: return "GET_STEP_RESULT";

@@ -10,7 +10,7 @@
 
 #define WMR_PROTO_VERSION 5
 #define WMR_PROTO_MAX_PAYLOAD 400
-#define WMR_SCHEMA_HASH 0x75CF4E73u
+#define WMR_SCHEMA_HASH 0xEEECD67Au
 
 /* mode (messages.toml [enum.mode]) */
 typedef char wmr_schema_mode_idle[(WMR_MODE_IDLE == 0) ? 1 : -1];
@@ -103,6 +103,7 @@ typedef enum {
     WMR_MSG_ACK = 8,
     WMR_MSG_NACK = 9,
     WMR_MSG_SENSOR_FRAME = 10,
+    WMR_MSG_MEASURED_FRAME = 18,
     WMR_MSG_STEP_RESULT = 11,
     WMR_MSG_STEP_DIGEST = 16,
     WMR_MSG_GET_STEP_RESULT = 17,
@@ -434,6 +435,20 @@ size_t wmr_msg_sensor_frame_pack(const wmr_msg_sensor_frame_t *m, uint8_t *buf);
 int wmr_msg_sensor_frame_unpack(wmr_msg_sensor_frame_t *m, const uint8_t *buf, size_t len);
 void wmr_msg_sensor_frame_from_c(wmr_msg_sensor_frame_t *m, const wmr_input_t *s);
 void wmr_msg_sensor_frame_to_c(const wmr_msg_sensor_frame_t *m, wmr_input_t *s);
+
+/* MEASURED_FRAME (stream): one step's measured state for PIL/HIL: a SENSOR_FRAME of kind 0 (measured) with its raw fields zero, in fewer bytes */
+typedef struct {
+    uint32_t k;
+    float x;
+    float y;
+    float theta;
+    float v;
+    float omega;
+} wmr_msg_measured_frame_t;
+size_t wmr_msg_measured_frame_pack(const wmr_msg_measured_frame_t *m, uint8_t *buf);
+int wmr_msg_measured_frame_unpack(wmr_msg_measured_frame_t *m, const uint8_t *buf, size_t len);
+void wmr_msg_measured_frame_from_c(wmr_msg_measured_frame_t *m, const wmr_input_t *s);
+void wmr_msg_measured_frame_to_c(const wmr_msg_measured_frame_t *m, wmr_input_t *s);
 
 /* STEP_RESULT (stream): everything one step computed, floats as their float32 bits (lockstep, replay) */
 typedef struct {

@@ -59,10 +59,25 @@ def die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def child_options() -> dict:
-    """subprocess.Popen's keyword arguments for a child that dies with this process."""
+def child_options(cpu: int | None = None) -> dict:
+    """subprocess.Popen's keyword arguments for a child that dies with this process; with
+    ``cpu``, one whose threads all run on that CPU (its affinity, set before the exec, is
+    inherited by every thread it starts)."""
     parent = os.getpid()
-    return {"preexec_fn": lambda: die_with_parent(parent)}
+
+    def prepare():
+        die_with_parent(parent)
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+    return {"preexec_fn": prepare}
+
+
+def one_cpu() -> int | None:
+    """The CPU to keep a chatty multi-threaded child on (QEMU: its main loop and its vCPU
+    hand each received byte to each other), away from the CPU the scheduler will keep this
+    process on, or None where this process may run on one CPU only (nothing to choose)."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return cpus[-1] if len(cpus) >= 2 else None
 
 
 class WorkerPool(ProcessPoolExecutor):

@@ -1,8 +1,8 @@
 """Processor-in-the-loop: the firmware image on an emulated Cortex-M4 (QEMU netduinoplus2)
 or any board speaking the protocol, in closed loop with the host's plant.
 
-Every period the host sends the plant's SENSOR_FRAME and waits for the board's
-answer; the same frame goes through the C core on the host (SIL) and the float32
+Every period the host sends the plant's MEASURED_FRAME (or SENSOR_FRAME, for raw
+sensors) and waits for the board's answer; the same frame goes through the C core on the host (SIL) and the float32
 golden model (MIL), and all three are compared bit for bit. The board answers with a
 STEP_DIGEST (by default: a sixth of the bytes) or the whole STEP_RESULT: a digest is
 compared with the digest of SIL's result, and where the two differ the host asks for
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..analysis.compare import first_mismatch
-from ..children import child_options
+from ..analysis.compare import first_mismatch, rows_as_columns
+from ..children import child_options, one_cpu
 from ..sil import REPO, load, make_config
 from ..golden.controller import ALL_FIELDS, INT_FIELDS
 from ..harness.closed_loop import run
@@ -126,8 +126,14 @@ class Qemu:
                       "data-len=4"]
         argv = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none", "-icount", "shift=0",
                 "-kernel", str(elf), "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on", *debug]
-        logging.getLogger("wmrtrack.qemu").info("starting %s", " ".join(argv))
-        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **child_options())
+        # QEMU's USART takes a received byte per turn of its main loop, and each byte goes
+        # from the main loop's thread to the vCPU's and back: on one CPU the two hand over
+        # without waking an idle core, which halved a SENSOR_FRAME's round trip here
+        # (docs/firmware.md)
+        self.cpu = one_cpu()
+        logging.getLogger("wmrtrack.qemu").info("starting %s (on CPU %s)", " ".join(argv), self.cpu)
+        self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                     **child_options(cpu=self.cpu))
         self.url = f"socket://127.0.0.1:{self.port}"
 
     def wait_listening(self, timeout: float = 10.0) -> None:
@@ -238,12 +244,16 @@ class BoardController:
         return self.result(k)
 
     def send_frame(self, k: int, frame: dict, kind: str = "measured") -> None:
-        """Step k's SENSOR_FRAME to the board (its STEP_RESULT: ``result(k)``)."""
-        values = codec.values("SENSOR_FRAME")
-        values["k"], values["kind"] = k, (1 if kind == "raw" else 0)
-        for f, a in frame.items():
-            values[("raw_" if kind == "raw" else "measured_") + f] = np.asarray(a).reshape(-1)[0]
-        self.link.send("SENSOR_FRAME", **values)
+        """Step k's input to the board (its STEP_RESULT: ``result(k)``): a measured state
+        as a MEASURED_FRAME (36 bytes on the wire), raw sensor values as a SENSOR_FRAME
+        (65)."""
+        if kind == "raw":
+            values = codec.values("SENSOR_FRAME", k=k, kind=1)
+            for f, a in frame.items():
+                values["raw_" + f] = np.asarray(a).reshape(-1)[0]
+            self.link.send("SENSOR_FRAME", **values)
+        else:
+            self.link.send("MEASURED_FRAME", k=k, **{f: np.asarray(a).reshape(-1)[0] for f, a in frame.items()})
 
     def result(self, k: int) -> dict[str, np.ndarray]:
         """The board's STEP_RESULT of step k, as the controller models' outputs."""
@@ -330,7 +340,7 @@ class _Trio:
         """The first (step, field) where the board's result differs from SIL's, or None."""
         if not self.rows["pil"]:
             return None
-        cols = {name: {f: np.stack([r[f] for r in rows]) for f in ALL_FIELDS} for name, rows in self.rows.items()}
+        cols = {name: rows_as_columns(rows, ALL_FIELDS) for name, rows in self.rows.items()}
         return first_mismatch(cols["sil"], cols["pil"], ALL_FIELDS)
 
 

@@ -1,4 +1,4 @@
-"""Replay: captured SENSOR_FRAMEs through the host C core, compared with the captured
+"""Replay: captured SENSOR_FRAMEs and MEASURED_FRAMEs through the host C core, compared with the captured
 STEP_RESULTs bit for bit (ArduPilot's check_replay, on our protocol), or with the
 captured STEP_DIGESTs where the board sent those (`wmrtrack pil`'s default): the digest
 of the replayed STEP_RESULT against the board's, and a whole STEP_RESULT the host
@@ -28,6 +28,10 @@ from ..sil import CoreController, load
 from ..proto import codec
 from ..proto.messages import MESSAGES
 from .capture import Capture, CaptureError, decoded
+
+#: the messages that carry a step's input (a MEASURED_FRAME is a SENSOR_FRAME of kind
+#: measured whose raw fields are zero)
+FRAMES = ("SENSOR_FRAME", "MEASURED_FRAME")
 
 
 @dataclass
@@ -86,6 +90,7 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
     results.update({m.values["k"]: m for o, m in frames if m.name == "STEP_RESULT" and o == "board"})
     compared = [f.name for f in MESSAGES["STEP_RESULT"].fields if f.name not in ("cycles", "cycles_total")]
     sf = ffi.new("wmr_msg_sensor_frame_t *")
+    mf = ffi.new("wmr_msg_measured_frame_t *")
     rm = ffi.new("wmr_msg_step_result_t *")
     inp = ffi.new("wmr_input_t *")
     out = ffi.new("wmr_output_t *")
@@ -96,7 +101,7 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
     config_of = _configurations(msgs)
     ctrl, in_force = None, None
     for m in msgs:
-        if m.name != "SENSOR_FRAME":
+        if m.name not in FRAMES:
             continue
         epoch = config_of.get(m.values["k"])
         if epoch is None:
@@ -106,9 +111,14 @@ def replay(cap: Capture, keep: bool = False) -> ReplayResult:
         want = results.pop(m.values["k"], None)
         if want is None:
             continue
-        p = m.payload or codec.pack("SENSOR_FRAME", m.values)      # (as it was on the wire)
-        lib.wmr_msg_sensor_frame_unpack(sf, p, len(p))
-        lib.wmr_msg_sensor_frame_to_c(sf, inp)
+        p = m.payload or codec.pack(m.name, m.values)      # (as it was on the wire)
+        if m.name == "MEASURED_FRAME":          # the board's input: a measured kind, raw fields zero
+            lib.wmr_msg_measured_frame_unpack(mf, p, len(p))
+            ffi.memmove(inp, bytes(ffi.sizeof("wmr_input_t")), ffi.sizeof("wmr_input_t"))
+            lib.wmr_msg_measured_frame_to_c(mf, inp)
+        else:
+            lib.wmr_msg_sensor_frame_unpack(sf, p, len(p))
+            lib.wmr_msg_sensor_frame_to_c(sf, inp)
         mode, captured_mode = ctrl.ctx[0].mode, want.values["mode"]
         if mode == lib.WMR_MODE_FAULT and captured_mode != lib.WMR_MODE_FAULT:
             lib.wmr_reset(ctrl.ctx)

@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from ..analysis.agreement import Check, StepAgreement, closed_loop_agreement, closed_loop_applies
-from ..analysis.compare import Mismatch, first_mismatch
+from ..analysis.compare import Mismatch, first_mismatch, rows_as_columns
 from ..sil import STATE_FIELDS, CoreController, CoreLib
 from ..golden.controller import ALL_FIELDS, Controller, Fault, Mode
 from ..golden.frontend import P_ENTRIES
@@ -115,7 +115,7 @@ class ControllerPair:
 
     def result(self) -> LockstepResult:
         n = len(self.rows["mil"])
-        cols = {name: {f: np.stack([r[f] for r in rows]) for f in COMPARED} for name, rows in self.rows.items()}
+        cols = {name: rows_as_columns(rows, COMPARED) for name, rows in self.rows.items()}
         mil = cols["mil"]
         return LockstepResult(n, len(COMPARED), first_mismatch(mil, cols["sil"], COMPARED),
                               run_steps=int(np.count_nonzero(mil["mode"] == Mode.RUN)),

@@ -26,6 +26,10 @@ USES = {
         "board to host": [("STEP_DIGEST", 100, True), ("HEARTBEAT", 10, True)],
         "host to board": [("SENSOR_FRAME", 100, True), ("HEARTBEAT", 5, True)],
     },
+    "PIL of a measured state at 100 Hz (MEASURED_FRAME in, STEP_DIGEST out)": {
+        "board to host": [("STEP_DIGEST", 100, True), ("HEARTBEAT", 10, True)],
+        "host to board": [("MEASURED_FRAME", 100, True), ("HEARTBEAT", 5, True)],
+    },
 }
 
 

@@ -7,7 +7,7 @@ from .schema import FieldDef, MessageDef
 
 PROTO_VERSION = 5
 MAX_PAYLOAD = 400
-SCHEMA_HASH = 0x75CF4E73
+SCHEMA_HASH = 0xEEECD67A
 
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
@@ -347,6 +347,18 @@ MESSAGES = {
             FieldDef('raw_uwb_range_mm0', 'i32', map='raw.uwb_range_mm0', scale=None, unit=''),
             FieldDef('raw_uwb_range_mm1', 'i32', map='raw.uwb_range_mm1', scale=None, unit=''),
             FieldDef('raw_uwb_range_mm2', 'i32', map='raw.uwb_range_mm2', scale=None, unit=''),
+        ),
+    ),
+    "MEASURED_FRAME": MessageDef(
+        name="MEASURED_FRAME", id=18, klass="stream", seed=0x69676E8D,
+        doc="one step's measured state for PIL/HIL: a SENSOR_FRAME of kind 0 (measured) with its raw fields zero, in fewer bytes",
+        fields=(
+            FieldDef('k', 'u32', map='k', scale=None, unit=''),
+            FieldDef('x', 'f32', map='measured.x', scale=None, unit=''),
+            FieldDef('y', 'f32', map='measured.y', scale=None, unit=''),
+            FieldDef('theta', 'f32', map='measured.theta', scale=None, unit=''),
+            FieldDef('v', 'f32', map='measured.v', scale=None, unit=''),
+            FieldDef('omega', 'f32', map='measured.omega', scale=None, unit=''),
         ),
     ),
     "STEP_RESULT": MessageDef(
