@@ -2,6 +2,7 @@
 against SIL and MIL-f32 over whole scenarios; its faults; its instruction counts; and
 the host virtual board over TCP."""
 
+import os
 import subprocess
 import threading
 import time
@@ -109,6 +110,33 @@ def test_the_instruction_counter_is_calibrated_against_a_loop_of_known_length(im
     finally:
         link.close()
         q.stop()
+
+
+def test_qemu_runs_every_thread_on_one_cpu_of_those_this_process_may_use(image, monkeypatch):
+    """QEMU's main loop and vCPU hand each received byte to each other: on one CPU they do
+    without waking an idle core (docs/firmware.md). Every thread QEMU started (read from
+    /proc, as the kernel holds them) is on that one CPU, the last this process may use;
+    where the process may use one CPU only there is nothing to choose and QEMU inherits it."""
+    from pathlib import Path
+
+    import wmrtrack.children as children
+    allowed = sorted(os.sched_getaffinity(0))
+    q = Qemu(image)
+    link = q.connect()
+    try:
+        BoardController(link, timeout=5.0).hello()
+        tasks = list(Path(f"/proc/{q.proc.pid}/task").iterdir())
+        assert len(tasks) >= 2                               # the main loop and the vCPU at least
+        cpus = {t.name: os.sched_getaffinity(int(t.name)) for t in tasks}
+        want = {allowed[-1]} if len(allowed) >= 2 else set(allowed)
+        assert all(c == want for c in cpus.values()), (cpus, allowed)
+    finally:
+        link.close()
+        q.stop()
+    monkeypatch.setattr(children.os, "sched_getaffinity", lambda pid: {3})
+    assert children.one_cpu() is None
+    monkeypatch.setattr(children.os, "sched_getaffinity", lambda pid: {0, 5, 2})
+    assert children.one_cpu() == 5
 
 
 @pytest.fixture
