@@ -87,6 +87,37 @@ def test_the_bumps_the_c_plant_skips_add_less_than_its_bound(ground):
     assert slope.max() <= GROUND_OMITTED and curv.max() <= GROUND_OMITTED, (slope.max(), curv.max())
 
 
+@pytest.mark.parametrize("ground", [UnevenGround(seed=3).per_robot(range(12)),
+                                    UnevenGround(bumps=400, area=2.0, h_min=0.1, h_max=0.3, width=0.04),
+                                    UnevenGround(bumps=3000, area=8.0)], ids=["field per robot", "tall narrow", "dense"])
+def test_near_bump_lists_sum_what_a_scan_of_the_field_sums(ground, monkeypatch):
+    """The C plant's lists of the bumps near each wheel (cplant.NEAR_MARGIN) against the
+    scan of the field at every evaluation (NEAR_MARGIN 0): the same bits, period after
+    period, for robots that drive through the field on torques, robots held at speeds
+    that leave their list behind inside a period (the list made again), and a field too
+    dense for a list (more than its 64 bumps near a wheel: the scan)."""
+    import wmrtrack.sim.cplant as cplant
+    rng = np.random.default_rng(21)
+    params, init, wheels, command = random_case(12, rng)
+    init[0:2] = rng.uniform(0, ground.area, (2, 12))
+    fast = (np.concatenate([rng.uniform(-30, 30, 6), np.zeros(6)]), rng.uniform(-3, 3, 12))
+    moved = 0.0
+    for how in ("command", "velocity"):
+        runs = []
+        for margin in (cplant.NEAR_MARGIN, 0.0):
+            monkeypatch.setattr(cplant, "NEAR_MARGIN", margin)
+            p = CPlant(params, init, DcMotor(), (OmniRollers(), ground), substeps=10)
+            p.state[5:] = wheels
+            states = []
+            for k in range(30):
+                p.advance(k, 0.01, command, fast if how == "velocity" else None)
+                states.append(p.state.copy())
+            runs.append(np.stack(states))
+        assert np.array_equal(runs[0].view(np.uint64), runs[1].view(np.uint64)), how
+        moved = max(moved, float(np.max(np.hypot(*(runs[0][1:, :2] - runs[0][:-1, :2]).transpose(1, 0, 2)))))
+    assert moved > cplant.NEAR_MARGIN * ground_cutoff(ground)       # some wheel outran its list in a period
+
+
 def test_a_payload_scales_both_plants_alike():
     """Plant.scale_mass (the payload event) on both: the next period agrees, and differs
     from the unloaded one."""

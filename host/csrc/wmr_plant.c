@@ -60,37 +60,110 @@ static size_t first_at_or_above(const double *sorted, size_t n, double x)
     return lo;
 }
 
+/* The bumps near one wheel: those of the field within cutoff + near_margin of a centre
+ * (x0, y0), by index, in the field's order; state NEAR_SCAN where more than NEAR_MAX are
+ * (a dense field: the wheel scans the strip instead). */
+#define NEAR_MAX 64
+enum { NEAR_EMPTY = 0, NEAR_LIST = 1, NEAR_SCAN = 2 };
+typedef struct {
+    int state;
+    double x0, y0;
+    size_t count;
+    uint32_t idx[NEAR_MAX];
+} near_t;
+
+/* List the bumps near (px, py) into nb. The radius is widened by a millionth, so that
+ * rounding cannot leave out a bump a wheel within the margin must sum. */
+static void list_near(const wmr_sim_disturbance_t *g, const double *cx, const double *cy, double px, double py,
+                      near_t *nb)
+{
+    double reach = (g->cutoff + g->near_margin) * (1.0 + 1e-6);
+    size_t i;
+    nb->x0 = px;
+    nb->y0 = py;
+    nb->count = 0u;
+    nb->state = NEAR_LIST;
+    for (i = first_at_or_above(cx, g->bumps, px - reach); i < g->bumps && cx[i] <= px + reach; ++i) {
+        double dx = px - cx[i], dy = py - cy[i];
+        if (dx * dx + dy * dy > reach * reach) {
+            continue;
+        }
+        if (nb->count == NEAR_MAX) {
+            nb->state = NEAR_SCAN;
+            return;
+        }
+        nb->idx[nb->count++] = (uint32_t)i;
+    }
+}
+
+/* A wheel's sums over the bumps: where it is, what it sums over, and the two sums. */
+typedef struct {
+    const double *cx, *cy, *h;
+    double px, py, cth, sth;
+    double x_start, x_end, r2_max;          /* the strip |dx| <= cutoff and the disk r <= cutoff */
+    double inv_w2, inv_two_w2;              /* multiplications in the sum: it is not numpy's to the bit anyway */
+    double eu, cu;                          /* sums of e u and of e (u^2 / w^2 - 1) */
+} wheel_sum_t;
+
+/* Bump i's terms added to the sums where it is inside the strip and the disk (the
+ * scan's tests, in its order). */
+static void add_bump(wheel_sum_t *w, size_t i)
+{
+    double dx = w->px - w->cx[i];
+    double dy = w->py - w->cy[i];
+    double r2 = dx * dx + dy * dy;
+    double e, u;
+    if (w->cx[i] < w->x_start || w->cx[i] > w->x_end || r2 > w->r2_max) {
+        return;
+    }
+    e = w->h[i] * exp(-r2 * w->inv_two_w2);
+    u = dx * w->cth + dy * w->sth;
+    w->eu += e * u;
+    w->cu += e * (u * u * w->inv_w2 - 1.0);
+}
+
 /* UnevenGround.slope_curvature for one wheel at (px, py), heading (cth, sth), over the
  * bumps within the cutoff radius only: a field's bumps come sorted by cx, so those of
  * the strip |dx| <= cutoff are found by bisection, and of them those with
- * dx^2 + dy^2 <= cutoff^2 are summed (cplant.ground_cutoff bounds what the others add). */
+ * dx^2 + dy^2 <= cutoff^2 are summed (cplant.ground_cutoff bounds what the others add).
+ * With a near_margin, from the wheel's list of near bumps nb instead, made again where
+ * the wheel has moved beyond the margin from where it was made: any bump within the
+ * cutoff of the wheel is within cutoff + margin of the list's centre. */
 static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double px, double py, double cth,
-                            double sth, double *slope, double *curv)
+                            double sth, near_t *nb, double *slope, double *curv)
 {
     size_t off = g->per_robot ? robot * g->bumps : 0u;
-    const double *cx = g->cx + off, *cy = g->cy + off, *h = g->h + off;
-    double w2 = g->width * g->width;
-    double inv_w2 = 1.0 / w2;               /* multiplications in the sum: it is not numpy's to the bit anyway */
-    double inv_two_w2 = 0.5 / w2;
-    double r2_max = g->cutoff * g->cutoff;
-    double x_end = px + g->cutoff;
-    double eu = 0.0, cu = 0.0;              /* sums of e u and of e (u^2 / w^2 - 1) */
+    wheel_sum_t w;
     size_t i;
-    for (i = first_at_or_above(cx, g->bumps, px - g->cutoff); i < g->bumps && cx[i] <= x_end; ++i) {
-        double dx = px - cx[i];
-        double dy = py - cy[i];
-        double r2 = dx * dx + dy * dy;
-        double e, u;
-        if (r2 > r2_max) {
-            continue;
-        }
-        e = h[i] * exp(-r2 * inv_two_w2);
-        u = dx * cth + dy * sth;
-        eu += e * u;
-        cu += e * (u * u * inv_w2 - 1.0);
+    w.cx = g->cx + off;
+    w.cy = g->cy + off;
+    w.h = g->h + off;
+    w.px = px;
+    w.py = py;
+    w.cth = cth;
+    w.sth = sth;
+    w.x_start = px - g->cutoff;
+    w.x_end = px + g->cutoff;
+    w.r2_max = g->cutoff * g->cutoff;
+    w.inv_w2 = 1.0 / (g->width * g->width);
+    w.inv_two_w2 = 0.5 / (g->width * g->width);
+    w.eu = 0.0;
+    w.cu = 0.0;
+    if (g->near_margin > 0.0 && (nb->state == NEAR_EMPTY || (px - nb->x0) * (px - nb->x0) + (py - nb->y0) *
+                                 (py - nb->y0) > g->near_margin * g->near_margin)) {
+        list_near(g, w.cx, w.cy, px, py, nb);
     }
-    *slope = -eu * inv_w2;
-    *curv = cu * inv_w2;
+    if (g->near_margin > 0.0 && nb->state == NEAR_LIST) {
+        for (i = 0u; i < nb->count; ++i) {
+            add_bump(&w, nb->idx[i]);
+        }
+    } else {
+        for (i = first_at_or_above(w.cx, g->bumps, w.x_start); i < g->bumps && w.cx[i] <= w.x_end; ++i) {
+            add_bump(&w, i);
+        }
+    }
+    *slope = -w.eu * w.inv_w2;
+    *curv = w.cu * w.inv_w2;
 }
 
 /* A stage's values shared by every term: cos and sin of the heading, sin t + cos t
@@ -101,7 +174,7 @@ typedef struct {
 } stage_t;
 
 static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const stage_t *g, const double *s,
-                        const robot_t *p, double *a, double *b)
+                        const robot_t *p, near_t *near, double *a, double *b)
 {
     if (dd->kind == WMR_SIM_DIST_PAPER) {
         double w = dd->scale * g->sin_cos_t;
@@ -123,8 +196,8 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
     } else {
         double cth = g->cth, sth = g->sth;
         double sl, cl, sr, cr;
-        slope_curvature(dd, robot, s[0] - p->b * sth, s[1] + p->b * cth, cth, sth, &sl, &cl);
-        slope_curvature(dd, robot, s[0] + p->b * sth, s[1] - p->b * cth, cth, sth, &sr, &cr);
+        slope_curvature(dd, robot, s[0] - p->b * sth, s[1] + p->b * cth, cth, sth, &near[0], &sl, &cl);
+        slope_curvature(dd, robot, s[0] + p->b * sth, s[1] - p->b * cth, cth, sth, &near[1], &sr, &cr);
         *a = -9.81 * 0.5 * (sl + sr) - dd->impulse * s[3] * s[3] * 0.5 * (cl + cr);
         *b = -dd->k_omega * (sr - sl);
     }
@@ -133,7 +206,7 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
 /* Plant.derivative; cmd NULL holds v and omega. */
 static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
                        size_t robot, double sin_cos_t, double hold, const double *s, const double *cmd,
-                       const robot_t *p, double *out)
+                       const robot_t *p, near_t *near, double *out)
 {
     double dv = 0.0, dw = 0.0;
     stage_t g;
@@ -149,7 +222,7 @@ static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_
         dw = (tauR - tauL) * p->gain_omega;
         for (j = 0; j < ndist; ++j) {
             double a, b;
-            disturbance(&dist[j], robot, &g, s, p, &a, &b);
+            disturbance(&dist[j], robot, &g, s, p, &near[2u * j], &a, &b);
             dv = dv + a;
             dw = dw + b;
         }
@@ -189,23 +262,24 @@ typedef struct {
 
 /* One classical RK4 substep of length h at the times st on robot i's state s (in place). */
 static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist, size_t i,
-                        const substep_times_t *st, double h, double *s, const double *c, const robot_t *p)
+                        const substep_times_t *st, double h, double *s, const double *c, const robot_t *p,
+                        near_t *near)
 {
     double k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
     int q;
-    derivative(act, dist, ndist, i, st->sin_cos[0], st->hold, s, c, p, k1);
+    derivative(act, dist, ndist, i, st->sin_cos[0], st->hold, s, c, p, near, k1);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k1[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, k2);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, near, k2);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + (h / 2.0) * k2[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, k3);
+    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, near, k3);
     for (q = 0; q < ROWS; ++q) {
         tmp[q] = s[q] + h * k3[q];
     }
-    derivative(act, dist, ndist, i, st->sin_cos[2], st->hold, tmp, c, p, k4);
+    derivative(act, dist, ndist, i, st->sin_cos[2], st->hold, tmp, c, p, near, k4);
     for (q = 0; q < ROWS; ++q) {
         s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
     }
@@ -252,6 +326,7 @@ static void integrate_robot(size_t n, size_t i, double *state, const double *par
                             const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
 {
     robot_t p = robot_params(params, n, i);
+    near_t near[2 * WMR_SIM_MAX_DISTURBANCES];     /* each ground model's two wheels' near bumps */
     double s[ROWS], cmd[4];
     const double *c = cmd;
     int j, q;
@@ -269,8 +344,11 @@ static void integrate_robot(size_t n, size_t i, double *state, const double *par
             cmd[q] = command[(size_t)q * n + i];
         }
     }
+    for (q = 0; q < 2 * WMR_SIM_MAX_DISTURBANCES; ++q) {
+        near[q].state = NEAR_EMPTY;
+    }
     for (j = 0; j < count; ++j) {
-        rk4_substep(act, dist, ndist, i, &st[j], h, s, c, &p);
+        rk4_substep(act, dist, ndist, i, &st[j], h, s, c, &p, near);
     }
     for (q = 0; q < ROWS; ++q) {
         state[(size_t)q * n + i] = s[q];

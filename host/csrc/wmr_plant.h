@@ -40,6 +40,11 @@ typedef struct {
     const double *cx, *cy, *h;
     double width, impulse, k_omega;
     double cutoff;              /* bumps farther than this from the wheel are skipped, m */
+    /* the bumps near a wheel are listed once for the wheel's moves within this radius (a
+     * robot's substeps in a period): those within cutoff + near_margin; each evaluation
+     * then sums the list's bumps within the cutoff, the same bumps in the same order as a
+     * scan of the field gives, so the same bits. 0: the field scanned at every evaluation. m */
+    double near_margin;
     double grade_deg, direction;                                       /* Ramp */
     double t_on, duration;      /* CasterStick (with amp_v, amp_omega) */
 } wmr_sim_disturbance_t;

@@ -26,6 +26,11 @@ from .plant import MAX_SUBSTEPS, WHEEL_ROWS, Plant, PlantArrays, PlantParams, ro
 PLANT_BACKENDS = ("numpy", "c")
 #: the most all the bumps the C plant skips may add to a wheel's slope (1) or curvature (1/m)
 GROUND_OMITTED = 1e-13
+#: the radius, in cutoffs, a wheel moves within on its list of near bumps (wmr_plant.h,
+#: near_margin): a wheel moves 4 mm a period at 0.4 m/s, so a `field` wheel (cutoff 1.35
+#: m, margin 0.17 m) lists its bumps again about every 40 periods, and the list holds
+#: (1 + 1/8)^2 = 1.27 times the disk's bumps; the sums are the same bits as a scan's
+NEAR_MARGIN = 1.0 / 8.0
 
 
 def ground_cutoff(model: UnevenGround) -> float:
@@ -96,6 +101,7 @@ def c_models(ffi, lib, actuator, disturbances, n: int):
             d.bumps, d.per_robot = h.shape[-1], int(per_robot)
             d.width, d.impulse, d.k_omega = float(model.width), float(model.impulse), float(model.k_omega)
             d.cutoff = ground_cutoff(model)
+            d.near_margin = NEAR_MARGIN * d.cutoff
         else:
             raise PlantBackendError(f"the C plant has no disturbance model {type(model).__name__}: "
                                     f"use --plant numpy")
