@@ -81,7 +81,7 @@ def driving(qemu_image, tmp_path):
     assert (out["pwmL"][0], out["pwmR"][0]) == (FULL, FULL) and out["mode"][0] == Mode.RUN
     b.link.recv(0.3, match=lambda m: False)      # (the writes of the last step reach the log)
     yield q, b, symbols(qemu_image)
-    link.close()
+    link.close(linger=False)
     q.stop()
 
 

@@ -134,6 +134,35 @@ def test_no_answer_is_an_error_not_a_hang(pty_pair):
         assert (exc.value.reason, exc.value.detail) == (None, None)
 
 
+@pytest.mark.parametrize("linger", [True, False])
+def test_a_socket_link_closes_with_or_without_pyserials_pause(linger):
+    """close() as pyserial does it, with its 0.3 s pause for a quick reconnect; with
+    linger=False (a QEMU stopped next) at once: the socket closed all the same, as the
+    server sees (end of file), and the port closed."""
+    import socket
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    link = Link(f"socket://127.0.0.1:{server.getsockname()[1]}")
+    peer, _ = server.accept()
+    link.send("HEARTBEAT", **codec.values("HEARTBEAT"))
+    t = time.monotonic()
+    link.close(linger=linger)
+    took = time.monotonic() - t
+    peer.settimeout(2.0)
+    got = b""
+    while True:
+        chunk = peer.recv(4096)
+        if not chunk:
+            break                                  # end of file: the link's socket is closed
+        got += chunk
+    peer.close()
+    server.close()
+    assert codec.decode(got.split(b"\0")[0]).name == "HEARTBEAT"
+    assert not link.port.is_open
+    assert (took >= 0.3) if linger else (took < 0.2), took
+
+
 def test_streams_are_sent_once_and_gaps_counted():
     with Link("loop://") as link:
         for seq in (0, 1, 2, 5, 6):            # a peer whose frames 3 and 4 were lost

@@ -75,7 +75,7 @@ def _run_against_a_board_configured_off(image, results):
         run(sc, "c", controller=trio)
         return trio
     finally:
-        link.close()
+        link.close(linger=False)
         q.stop()
 
 
@@ -108,7 +108,7 @@ def test_the_instruction_counter_is_calibrated_against_a_loop_of_known_length(im
         assert n == 200_000
         assert n <= counts <= n + 16, f"{n} instructions read {counts} counts"
     finally:
-        link.close()
+        link.close(linger=False)
         q.stop()
 
 
@@ -131,7 +131,7 @@ def test_qemu_runs_every_thread_on_one_cpu_of_those_this_process_may_use(image, 
         want = {allowed[-1]} if len(allowed) >= 2 else set(allowed)
         assert all(c == want for c in cpus.values()), (cpus, allowed)
     finally:
-        link.close()
+        link.close(linger=False)
         q.stop()
     monkeypatch.setattr(children.os, "sched_getaffinity", lambda pid: {3})
     assert children.one_cpu() is None
@@ -148,7 +148,7 @@ def board(image):
     b.streams()
     b.configure(load_scenario("paper"))
     yield b, link
-    link.close()
+    link.close(linger=False)
     q.stop()
 
 

@@ -426,7 +426,7 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
             link = qemu.connect(key=key, recorder=recorder)
         else:
             link = Link(url, timeout=0.01, ack_timeout=2.0, key=key, recorder=recorder)
-        with link:
+        try:
             board = BoardController(link, results=results)
             board.hello()
             board.streams()
@@ -434,6 +434,8 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
             link.command("GET_PARAMS")          # the configuration in force, for a capture's replay
             trio = _Trio(sc, board)
             rec = run(sc, "c", steps=steps, controller=trio, plant_backend="c")
+        finally:
+            link.close(linger=qemu is None)     # QEMU is stopped next: no reconnect to wait for
         result = PilResult(len(trio.rows["pil"]), len(ALL_FIELDS), trio.mismatch(), trio.pair.result(), board.cycles, board.cycles_total,
                            time.monotonic() - t0, rec.steps * sc.controller.Ts, board.calibration,
                            results=results, digested=trio.digested, fetched=trio.fetched)

@@ -28,6 +28,7 @@ import fcntl
 import io
 import logging
 import secrets
+import socket
 import struct
 import termios
 import time
@@ -35,6 +36,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import serial
+from serial.urlhandler import protocol_socket
 
 from . import codec
 from ..params import NAMES as PARAM_NAMES
@@ -165,10 +167,24 @@ class Link:
         self.seq = 0
         self.peer_seq: int | None = None
 
-    def close(self) -> None:
+    def close(self, linger: bool = True) -> None:
+        """Close the port. pyserial's socket:// port pauses 0.3 s after closing its socket,
+        "in case of quick reconnects" to the same server; ``linger=False`` skips that
+        pause, for a link whose server is stopped next (the QEMU a command started)."""
         if self.recorder is not None and self.splitter.pending:
             self.recorder.write(time.time_ns(), bytes(self.splitter.pending), TAIL)
             self.splitter.pending.clear()
+        sock = getattr(self.port, "_socket", None)
+        if not linger and isinstance(self.port, protocol_socket.Serial) and sock is not None:
+            # what pyserial's close does before its pause (serial/urlhandler/protocol_socket.py)
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            sock.close()
+            self.port._socket = None
+            self.port.is_open = False
+            return
         self.port.close()
 
     def __enter__(self):
