@@ -143,7 +143,7 @@ static int uwb_period(wmr_sim_sensors_t *se, size_t n, long k, const double *row
 /* The loop of both entries: exact measurements (se NULL) or raw sensor frames. */
 static int run_loop(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
                     double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
-                    size_t ndist, int ideal, wmr_sim_sensors_t *se, uintptr_t step_fn, void *ctx, size_t ctx_size,
+                    size_t ndist, int drive, wmr_sim_sensors_t *se, uintptr_t step_fn, void *ctx, size_t ctx_size,
                     void *out, size_t out_size, size_t in_size, double *record, float *cov, double *scratch)
 {
     step_fn_t step = (step_fn_t)step_fn;
@@ -151,7 +151,7 @@ static int run_loop(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, doubl
     wmr_output_t *outputs = (wmr_output_t *)out;
     double *rows = state;                      /* (8, n): the first five are what is measured */
     double *command = scratch;                 /* (4, n): tauL, tauR, dutyL, dutyR */
-    double *velocity = scratch + 4 * n;        /* (2, n): v, omega (ideal) */
+    double *velocity = scratch + 4 * n;        /* (2, n): v, omega (WMR_SIM_DRIVE_VELOCITY) */
     /* raw frames: a period's delivered ranges (n x 3 int32) and their freshness (n
      * bytes), in the rest of the scratch (9 n doubles in all for a raw run) */
     int32_t *ranges = (int32_t *)(void *)(scratch + 6 * n);
@@ -197,30 +197,33 @@ static int run_loop(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, doubl
             velocity[0 * n + i] = (o[i].mode == WMR_MODE_RUN) ? (double)o[i].vK : 0.0;
             velocity[1 * n + i] = (o[i].mode == WMR_MODE_RUN) ? (double)o[i].omegaK : 0.0;
         }
-        wmr_sim_advance(n, state, params, ideal ? NULL : command, ideal ? velocity : NULL, k_plant + (long)k, Ts,
-                        substeps, act, dist, ndist);
+        if (drive != WMR_SIM_DRIVE_HELD) {
+            int by_velocity = drive == WMR_SIM_DRIVE_VELOCITY;
+            wmr_sim_advance(n, state, params, by_velocity ? NULL : command, by_velocity ? velocity : NULL,
+                            k_plant + (long)k, Ts, substeps, act, dist, ndist);
+        }
     }
     return 0;
 }
 
 int wmr_sim_run_exact(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
                       double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
-                      size_t ndist, int ideal, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
+                      size_t ndist, int drive, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
                       size_t out_size, size_t in_size, double *record, double *scratch)
 {
-    return run_loop(n, steps, k_plant, k_ctrl, state, params, Ts, substeps, act, dist, ndist, ideal, NULL, step_fn,
+    return run_loop(n, steps, k_plant, k_ctrl, state, params, Ts, substeps, act, dist, ndist, drive, NULL, step_fn,
                     ctx, ctx_size, out, out_size, in_size, record, NULL, scratch);
 }
 
 int wmr_sim_run_raw(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
                     double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
-                    size_t ndist, int ideal, wmr_sim_sensors_t *sensors, uintptr_t step_fn, void *ctx,
+                    size_t ndist, int drive, wmr_sim_sensors_t *sensors, uintptr_t step_fn, void *ctx,
                     size_t ctx_size, void *out, size_t out_size, size_t in_size, double *record, float *cov,
                     double *scratch)
 {
     if (sizeof(((wmr_ctx_t *)0)->fe.P) != 10u * sizeof(float)) {
         return -1;
     }
-    return run_loop(n, steps, k_plant, k_ctrl, state, params, Ts, substeps, act, dist, ndist, ideal, sensors, step_fn,
+    return run_loop(n, steps, k_plant, k_ctrl, state, params, Ts, substeps, act, dist, ndist, drive, sensors, step_fn,
                     ctx, ctx_size, out, out_size, in_size, record, cov, scratch);
 }

@@ -107,7 +107,7 @@ typedef struct {
 
 /* Bump i's terms added to the sums where it is inside the strip and the disk (the
  * scan's tests, in its order). */
-static void add_bump(wheel_sum_t *w, size_t i)
+static inline void add_bump(wheel_sum_t *w, size_t i)
 {
     double dx = w->px - w->cx[i];
     double dy = w->py - w->cy[i];
@@ -181,9 +181,12 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
         *a = -(g->cth + g->sth) * w / p->m;
         *b = -w / (p->J - p->m * (p->d * p->d));
     } else if (dd->kind == WMR_SIM_DIST_OMNI) {
+        /* sin(angle + phase) by the sum of angles: one sincos for numpy's two sins (the
+         * same to rounding, not to the bit) */
         double angle = dd->rollers * s[7] / dd->r_caster;
-        *a = dd->amp_v * sin(angle);
-        *b = dd->amp_omega * sin(angle + dd->phase);
+        double sa = sin(angle), ca = cos(angle);
+        *a = dd->amp_v * sa;
+        *b = dd->amp_omega * (sa * dd->cos_phase + ca * dd->sin_phase);
     } else if (dd->kind == WMR_SIM_DIST_RAMP) {
         double g_sin = 9.81 * sin(dd->grade_deg * (PI_DOUBLE / 180.0));   /* math.radians: x * (pi / 180) */
         double rel = s[2] - dd->direction;

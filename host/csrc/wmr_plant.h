@@ -32,6 +32,7 @@ typedef struct {
     int kind;                   /* WMR_SIM_DIST_* */
     double scale;               /* PaperTauD */
     double rollers, r_caster, amp_v, amp_omega, phase;                 /* OmniRollers */
+    double cos_phase, sin_phase;    /* cos and sin of phase: sin(angle + phase) from sin and cos of angle */
     /* UnevenGround: bump centres cx, cy and signed heights h, `bumps` per field, each
      * field's sorted by cx; one field for all robots (per_robot 0) or robot i's at
      * offset i * bumps */
@@ -58,6 +59,12 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
                      const double *velocity, long k, double Ts, const int *substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
 
+/* How the loops below move the plant after each step: by the applied torques and
+ * duties; by vK and omegaK where the robot is in RUN and 0 elsewhere (the kin-only
+ * baseline); or not at all (held: the standstill of a raw-sensor run's gyro calibration,
+ * harness/closed_loop.py). */
+enum { WMR_SIM_DRIVE_TORQUE = 0, WMR_SIM_DRIVE_VELOCITY = 1, WMR_SIM_DRIVE_HELD = 2 };
+
 /* The closed loop with exact measurements, `steps` periods in one call (wmr_loop.c):
  * harness/closed_loop.py's loop for the C core on this plant, period by period the same
  * work. Per period k: the plant's x, y, theta, v, omega at t_k into record (5, steps, n);
@@ -65,13 +72,12 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
  * wrapped in float64 first) with step index k_ctrl + k through the core's wmr_step
  * (step_fn, its address in the core's extension; ctx n contiguous wmr_ctx_t, out
  * (steps, n) wmr_output_t); then the plant advanced as wmr_sim_advance with period index
- * k_plant + k, holding the applied torques and duties, or (ideal, the kin-only baseline)
- * vK and omegaK where the robot is in RUN and 0 elsewhere; scratch holds 6 n doubles (a
- * period's command and velocity rows). The struct sizes the caller passes must be this
+ * k_plant + k as `drive` (WMR_SIM_DRIVE_*) says; scratch holds 6 n doubles (a period's
+ * command and velocity rows). The struct sizes the caller passes must be this
  * build's: -1 (nothing done) otherwise, 0 when done. */
 int wmr_sim_run_exact(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
                       double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
-                      size_t ndist, int ideal, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
+                      size_t ndist, int drive, uintptr_t step_fn, void *ctx, size_t ctx_size, void *out,
                       size_t out_size, size_t in_size, double *record, double *scratch);
 
 /* The raw sensors of sim/sensors.py for the loop below: what RawSensors.frame computes
@@ -105,7 +111,7 @@ typedef struct {
  * periods before it done), 0 when done. */
 int wmr_sim_run_raw(size_t n, size_t steps, long k_plant, uint32_t k_ctrl, double *state, const double *params,
                     double Ts, const int *substeps, const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist,
-                    size_t ndist, int ideal, wmr_sim_sensors_t *sensors, uintptr_t step_fn, void *ctx,
+                    size_t ndist, int drive, wmr_sim_sensors_t *sensors, uintptr_t step_fn, void *ctx,
                     size_t ctx_size, void *out, size_t out_size, size_t in_size, double *record, float *cov,
                     double *scratch);
 

@@ -129,6 +129,13 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     k0 = calibration_steps(sc)
     ready = getattr(ctrl, "ready", None)
     j = 0
+    # the C core this run made itself (a controller passed in keeps its own step: a board's
+    # frames are sent from it) runs without Python per step where it can
+    own_core = controller is None and isinstance(ctrl, CoreController)
+    in_c = own_core and isinstance(plant, CPlant) and on_step is None
+    if in_c and raw is not None and k0 > 0:
+        plant.stand_raw(ctrl, raw, k0, Ts)       # the calibration's frames, as the loop below takes them
+        j = k0
     while j < k0 or (raw is not None and ready is not None and j < STANDSTILL_LIMIT * k0 and not np.all(ready())):
         ctrl.step(j, raw.frame(j, plant.state), kind)
         j += 1
@@ -137,10 +144,7 @@ def run(sc: Scenario, model: str = "f32", plants: Sequence[PlantParams] | None =
     if not np.all(started):
         raise RuntimeError(f"robots {np.flatnonzero(~np.asarray(started)).tolist()} did not enter RUN")
     events = EventClock(sc.events, Ts)
-    # the C core this run made itself (a controller passed in keeps its own step: a board's
-    # frames are sent from it) runs without Python per step where it can
-    own_core = controller is None and isinstance(ctrl, CoreController)
-    if own_core and isinstance(plant, CPlant) and on_step is None:
+    if in_c:
         _run_in_c(plant, ctrl, raw, events, cols, steps, k0, Ts, ideal, covariance, progress)
         return Record(cols, sc.name, model)
     # the C core's outputs kept as its records and named as columns once, at the end (a

@@ -81,6 +81,7 @@ def c_models(ffi, lib, actuator, disturbances, n: int):
             d.kind = lib.WMR_SIM_DIST_OMNI
             for f in ("rollers", "r_caster", "amp_v", "amp_omega", "phase"):
                 setattr(d, f, float(getattr(model, f)))
+            d.cos_phase, d.sin_phase = math.cos(model.phase), math.sin(model.phase)
         elif isinstance(model, Ramp):
             d.kind, d.grade_deg, d.direction = lib.WMR_SIM_DIST_RAMP, float(model.grade_deg), float(model.direction)
         elif isinstance(model, CasterStick):
@@ -177,7 +178,7 @@ class CPlant:
         call, each period what harness/closed_loop.py's loop does: returns the plant's x, y,
         theta, v, omega at each t_k, (5, steps, n), and the core's wmr_output_t records,
         (steps, n); the state and the controllers are left at the end."""
-        record, out, _ = self._run_loop(ctrl, k, steps, k_ctrl, Ts, ideal, None)
+        record, out, _ = self._run_loop(ctrl, k, steps, k_ctrl, Ts, self._drive(ideal), None)
         return record, out
 
     def run_raw(self, ctrl, sensors, k: int, steps: int, k_ctrl: int, Ts: float,
@@ -186,11 +187,21 @@ class CPlant:
         of these robots, at sensor period k_ctrl): its random draws for the periods are
         taken first (RawSensors.predraw) and its queue of UWB ranges on their way goes in
         and comes back. Also returns the estimator's P after each step, (steps, n, 10)."""
-        return self._run_loop(ctrl, k, steps, k_ctrl, Ts, ideal, sensors)
+        return self._run_loop(ctrl, k, steps, k_ctrl, Ts, self._drive(ideal), sensors)
 
-    def _run_loop(self, ctrl, k: int, steps: int, k_ctrl: int, Ts: float, ideal: bool, sensors):
-        """The one C loop of both (host/csrc/wmr_loop.c): exact frames when ``sensors`` is
-        None (the covariance then None too), raw ones from it otherwise."""
+    def stand_raw(self, ctrl, sensors, steps: int, Ts: float) -> np.ndarray:
+        """The standstill of a raw-sensor run (harness/closed_loop.py): sensor periods 0 ..
+        steps - 1 through the C core's controllers with the plant held where it is, in one
+        C call, as run_raw takes its frames; returns the core's wmr_output_t records."""
+        return self._run_loop(ctrl, 0, steps, 0, Ts, self._lib.WMR_SIM_DRIVE_HELD, sensors)[1]
+
+    def _drive(self, ideal: bool) -> int:
+        return self._lib.WMR_SIM_DRIVE_VELOCITY if ideal else self._lib.WMR_SIM_DRIVE_TORQUE
+
+    def _run_loop(self, ctrl, k: int, steps: int, k_ctrl: int, Ts: float, drive: int, sensors):
+        """The one C loop of all three (host/csrc/wmr_loop.c): exact frames when ``sensors``
+        is None (the covariance then None too), raw ones from it otherwise; the plant moved
+        as ``drive`` (WMR_SIM_DRIVE_*) says."""
         ffi, core = self._ffi, ctrl.core
         n = self.state.shape[1]
         self.state = np.ascontiguousarray(self.state, float)
@@ -200,7 +211,7 @@ class CPlant:
         ctx = ffi.cast("void *", int(core.ffi.cast("uintptr_t", ctrl.ctx)))
         common = (n, steps, int(k), int(k_ctrl), ffi.from_buffer("double[]", self.state),
                   ffi.from_buffer("double[]", self._params), float(Ts), self._counts(), self._act, self._dist,
-                  self._ndist, int(ideal))
+                  self._ndist, int(drive))
         sizes = (step_fn, ctx, ctrl.ctx_dtype.itemsize, ffi.from_buffer(out, require_writable=True),
                  out.dtype.itemsize, ctrl.in_dtype.itemsize, ffi.from_buffer("double[]", record))
         if sensors is None:
