@@ -118,6 +118,35 @@ def test_near_bump_lists_sum_what_a_scan_of_the_field_sums(ground, monkeypatch):
     assert moved > cplant.NEAR_MARGIN * ground_cutoff(ground)       # some wheel outran its list in a period
 
 
+def test_the_grounds_exp_is_within_an_ulp_of_libms():
+    """wmr_plant.c's exp of the bumps against math.exp (glibc's, within half an ulp or
+    so): at most 1 ulp over x in [-708, 0] drawn uniformly, near 0, and at the edges of
+    the table's intervals; exp(0) = 1 exactly, 0 below -708 (libm's is below 3.3e-308
+    there), NaN stays NaN. Its table is 2^(j/32) correctly rounded, recomputed here to 40
+    digits with decimal (not read from the C)."""
+    import math
+    import re
+    from decimal import Decimal, getcontext
+    from pathlib import Path
+
+    from wmrtrack.sim.cplant import load
+    lib = load().lib
+    getcontext().prec = 40
+    source = (Path(__file__).resolve().parent.parent / "host/csrc/wmr_plant.c").read_text()
+    table = re.search(r"two_to_j32\[32\] = \{[^\n]*\n(.*?)\};", source, re.S).group(1)
+    got = [float.fromhex(t) for t in re.findall(r"0x[0-9a-f.]+p[+-]\d+", table)]
+    assert got == [float(Decimal(2) ** (Decimal(j) / 32)) for j in range(32)]
+    rng = np.random.default_rng(17)
+    step = math.log(2) / 32
+    edges = np.array([j * step for j in range(-200, 1)]) + rng.uniform(-1e-12, 1e-12, 201)
+    xs = np.concatenate([-rng.uniform(0, 708, 60000), -rng.uniform(0, 1e-3, 5000), -(10.0 ** rng.uniform(-300, 0, 2000)),
+                         np.minimum(edges, 0.0), [-0.0, -708.0, -707.99999]])
+    worst = max(abs(lib.wmr_sim_ground_exp(float(x)) - math.exp(x)) / math.ulp(math.exp(x)) for x in xs)
+    assert worst <= 1.0, worst
+    assert lib.wmr_sim_ground_exp(0.0) == 1.0 and lib.wmr_sim_ground_exp(-708.5) == 0.0
+    assert math.exp(-708.5) < 3.3e-308 and math.isnan(lib.wmr_sim_ground_exp(float("nan")))
+
+
 def test_a_payload_scales_both_plants_alike():
     """Plant.scale_mass (the payload event) on both: the next period agrees, and differs
     from the unloaded one."""

@@ -3,6 +3,7 @@
 #include "wmr_plant.h"
 
 #include <math.h>
+#include <string.h>
 
 #define ROWS 8
 #define PI_DOUBLE 3.14159265358979323846   /* Py_MATH_PI (M_PI is not C99) */
@@ -58,6 +59,58 @@ static size_t first_at_or_above(const double *sorted, size_t n, double x)
         }
     }
     return lo;
+}
+
+/* exp(x) of the ground's Gaussians (x <= 0), table-driven (Tang's method): x = (32 m +
+ * j) ln2/32 + r with |r| <= ln2/64, so exp(x) = 2^m 2^(j/32) exp(r), exp(r) by its Taylor
+ * polynomial of degree 6 (the next term is below 2^-57 of it), m added to the result's
+ * exponent bits. Within an ulp of libm's exp (test_plant_c.py) in three quarters of its
+ * time, where libm's exp was a quarter of a `field` sweep's (docs/measurements.md); the
+ * ground's sum is not numpy's to the bit anyway (its order, its cutoff). Below -708 it is
+ * 0, against libm's at most 3.3e-308: nothing a bump adds (and 2^m stays a normal
+ * double above it: m >= -1022 there with j >= 18). */
+static const double two_to_j32[32] = {      /* 2^(j/32), correctly rounded (the test recomputes them) */
+    0x1.0000000000000p+0, 0x1.059b0d3158574p+0, 0x1.0b5586cf9890fp+0, 0x1.11301d0125b51p+0,
+    0x1.172b83c7d517bp+0, 0x1.1d4873168b9aap+0, 0x1.2387a6e756238p+0, 0x1.29e9df51fdee1p+0,
+    0x1.306fe0a31b715p+0, 0x1.371a7373aa9cbp+0, 0x1.3dea64c123422p+0, 0x1.44e086061892dp+0,
+    0x1.4bfdad5362a27p+0, 0x1.5342b569d4f82p+0, 0x1.5ab07dd485429p+0, 0x1.6247eb03a5585p+0,
+    0x1.6a09e667f3bcdp+0, 0x1.71f75e8ec5f74p+0, 0x1.7a11473eb0187p+0, 0x1.82589994cce13p+0,
+    0x1.8ace5422aa0dbp+0, 0x1.93737b0cdc5e5p+0, 0x1.9c49182a3f090p+0, 0x1.a5503b23e255dp+0,
+    0x1.ae89f995ad3adp+0, 0x1.b7f76f2fb5e47p+0, 0x1.c199bdd85529cp+0, 0x1.cb720dcef9069p+0,
+    0x1.d5818dcfba487p+0, 0x1.dfc97337b9b5fp+0, 0x1.ea4afa2a490dap+0, 0x1.f50765b6e4540p+0
+};
+
+static inline double ground_exp(double x)
+{
+    const double inv_step = 0x1.71547652b82fep+5;       /* 32 / ln 2 */
+    const double step_hi = 0x1.62e42ff000000p-6;        /* ln 2 / 32 to 32 bits: kd step_hi is exact */
+    const double step_lo = -0x1.718432a1b0e26p-40;      /* ln 2 / 32 - step_hi */
+    const double shift = 0x1.8p52;                      /* adding it rounds to an integer, k */
+    double shifted, kd, r, r2, q, t, out;
+    uint64_t bits;
+    int32_t k, j;
+    if (!(x >= -708.0)) {
+        return x < -708.0 ? 0.0 : x;                    /* NaN stays NaN */
+    }
+    shifted = x * inv_step + shift;
+    memcpy(&bits, &shifted, sizeof bits);
+    k = (int32_t)(uint32_t)(bits & 0xFFFFFFFFu);        /* the low bits of the shifted sum: k, two's complement */
+    kd = shifted - shift;
+    r = (x - kd * step_hi) - kd * step_lo;
+    r2 = r * r;                                         /* exp(r) - 1 in Estrin's order: a shorter chain */
+    q = (r + r2 * (1.0 / 2.0 + r * (1.0 / 6.0))) + (r2 * r2) * ((1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0));
+    j = k & 31;
+    t = two_to_j32[j];
+    out = t + t * q;                                    /* 2^(j/32) exp(r), in [2^-1/64, 2^(63/64)] */
+    memcpy(&bits, &out, sizeof bits);
+    bits += (uint64_t)(int64_t)((k - j) / 32) << 52;    /* times 2^m: m added to the exponent */
+    memcpy(&out, &bits, sizeof out);
+    return out;
+}
+
+double wmr_sim_ground_exp(double x)
+{
+    return ground_exp(x);
 }
 
 /* The bumps near one wheel: those of the field within cutoff + near_margin of a centre
@@ -116,7 +169,7 @@ static inline void add_bump(wheel_sum_t *w, size_t i)
     if (w->cx[i] < w->x_start || w->cx[i] > w->x_end || r2 > w->r2_max) {
         return;
     }
-    e = w->h[i] * exp(-r2 * w->inv_two_w2);
+    e = w->h[i] * ground_exp(-r2 * w->inv_two_w2);
     u = dx * w->cth + dy * w->sth;
     w->eu += e * u;
     w->cu += e * (u * u * w->inv_w2 - 1.0);

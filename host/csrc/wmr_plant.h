@@ -59,6 +59,10 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
                      const double *velocity, long k, double Ts, const int *substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
 
+/* The exp the uneven ground's bumps use (x <= 0; within 2 ulps of libm's, 0 below -708):
+ * exposed for its test. */
+double wmr_sim_ground_exp(double x);
+
 /* How the loops below move the plant after each step: by the applied torques and
  * duties; by vK and omegaK where the robot is in RUN and 0 elsewhere (the kin-only
  * baseline); or not at all (held: the standstill of a raw-sensor run's gyro calibration,
