@@ -954,7 +954,7 @@ typedef struct {
     uint32_t pwm_L, pwm_R;
     int32_t dir_L, dir_R;
     uint16_t enc_last_L, enc_last_R;
-    wmr_msg_sensor_frame_t pending;
+    wmr_input_t pending;
     uint32_t frame_pending;
     uint32_t frames_skipped;
     uint32_t rx_refused;

@@ -102,19 +102,22 @@ def test_both_boards_implement_the_whole_contract(image):
 
 @pytest.mark.slow
 @pytest.mark.arm
-def test_a_compiler_flag_change_rebuilds_the_image_it_touched():
+def test_a_compiler_flag_change_rebuilds_the_image_it_touched(tmp_path):
     """The objects depend on their flags (build/*.flags): building the image with
     -ffp-contract=fast must really recompile (its core now holds vfma), and building it
     again with the project's flags must give the contraction-free image back; otherwise
-    `wmrtrack pil` could report bit-exact on an image built from other flags."""
+    `wmrtrack pil` could report bit-exact on an image built from other flags. (In a build
+    folder of its own: the image in build/ is the one the other tests run on QEMU, in
+    parallel with this one, and a contracted image there made them report mismatches.)"""
     require_tool("arm-none-eabi-objdump")
     sys.path.insert(0, str(ROOT / "bindings"))
     import build_wmr
     fma = re.compile(r"\bv(fma|fms|fnma|fnms)\.f32\b")
-    obj = ROOT / "build" / "firmware" / "obj" / "firmware" / "core" / "wmr.o"
+    obj = tmp_path / "firmware" / "obj" / "firmware" / "core" / "wmr.o"
 
     def build(*args):
-        p = subprocess.run(["make", "-s", "-C", str(ROOT), "firmware", *args], capture_output=True, text=True)
+        p = subprocess.run(["make", "-s", "-C", str(ROOT), f"BUILD={tmp_path}", "firmware", *args],
+                           capture_output=True, text=True)
         assert p.returncode == 0, p.stdout + p.stderr
         text = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True,
                               check=True).stdout
