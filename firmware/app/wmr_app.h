@@ -58,7 +58,7 @@ typedef struct {
     uint16_t enc_last_L, enc_last_R;   /* sensors mode: the counts read last period */
     wmr_input_t pending;        /* frames mode: the newest SENSOR_FRAME or MEASURED_FRAME of this poll */
     uint32_t frame_pending;     /* 1: pending holds a frame to step */
-    uint32_t frames_skipped;    /* SENSOR_FRAMEs superseded by a newer one in the same poll */
+    uint32_t frames_skipped;    /* frames superseded by a newer one in the same poll */
     uint32_t rx_refused;        /* frames the decoder refused (COBS, length, CRC, ...) */
     wmr_auth_t auth;            /* signing: on when the board has a key */
     wmr_link_frame_t tx_frame;  /* the frame being signed and sent (off the stack) */

@@ -148,7 +148,7 @@ typedef struct {
     uint32_t pwm_L; /* compare value applied to the left wheel now (firmware), 0 from the host */
     uint32_t pwm_R; /* compare value applied to the right wheel now */
     uint8_t dir; /* direction bits applied now: bit 0 left reverse, bit 1 right reverse */
-    uint16_t frames_skipped; /* SENSOR_FRAMEs superseded by a newer one before they were stepped (a flood) */
+    uint16_t frames_skipped; /* SENSOR_FRAMEs and MEASURED_FRAMEs superseded by a newer one before they were stepped (a flood) */
     uint16_t rx_dropped; /* overruns of the board's receiver, each one or more bytes lost (its buffer full behind a flood); a UART flags an overrun once, however many bytes it loses */
     uint16_t rx_refused; /* frames the board's decoder refused: COBS, length, CRC, version, unknown id, overflow */
     uint16_t auth_refused; /* frames refused for their signature: unsigned, wrong tag, replayed counter */

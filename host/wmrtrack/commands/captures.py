@@ -120,5 +120,5 @@ def _cmd_replay(args) -> int:
     result = replay(cap)
     print(str(result))
     if result.unmatched_results:
-        print(f"note: {result.unmatched_results} STEP_RESULTs or STEP_DIGESTs had no SENSOR_FRAME to replay")
+        print(f"note: {result.unmatched_results} STEP_RESULTs or STEP_DIGESTs had no SENSOR_FRAME or MEASURED_FRAME to replay")
     return 0 if result.ok else 1

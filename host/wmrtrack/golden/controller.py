@@ -39,7 +39,7 @@ class Fault(IntEnum):
     STALE_UWB = 6      # no accepted UWB fix within frontend.uwb_timeout
     STALE_MAG = 7      # no fresh magnetometer sample within frontend.mag_timeout (mag_gain > 0)
     LINK_LOST = 8      # the firmware's host link was silent while RUN (firmware/app only)
-    STALE_INPUT = 9    # frames mode: no SENSOR_FRAME within the link timeout while RUN (firmware/app only)
+    STALE_INPUT = 9    # frames mode: no SENSOR_FRAME or MEASURED_FRAME within the link timeout while RUN (firmware/app only)
 
     @property
     def label(self) -> str:

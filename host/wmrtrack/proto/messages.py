@@ -12,7 +12,7 @@ SCHEMA_HASH = 0xEEECD67A
 #: the schema's enumerations: name -> {value: label}
 ENUMS = {
     'mode': {0: 'IDLE', 1: 'RUN', 2: 'FAULT'},
-    'fault': {0: 'none', 1: 'bad input', 2: 'non-finite value', 3: 'divergence', 4: 'stale encoder', 5: 'stale IMU', 6: 'stale UWB', 7: 'stale magnetometer', 8: 'link lost', 9: 'no SENSOR_FRAME'},
+    'fault': {0: 'none', 1: 'bad input', 2: 'non-finite value', 3: 'divergence', 4: 'stale encoder', 5: 'stale IMU', 6: 'stale UWB', 7: 'stale magnetometer', 8: 'link lost', 9: 'no input frame'},
     'nack_reason': {1: 'invalid parameter', 2: 'wrong mode', 3: 'not ready', 4: 'malformed', 5: 'unsupported', 6: 'fault latched: reset first', 7: 'not authenticated (signing is on)', 8: 'invalid field'},
     'auth': {0: 'ok', 1: 'unsigned', 2: 'wrong tag (key or bytes)', 3: 'counter not fresh (replay)', 4: 'no fresh session on this board (no RNG, no launcher nonce): signed mode refused', 5: 'counter too far ahead of the last on this link (a host clock fast?): refused, the last kept', 6: 'no room for another link id this session', 7: "link id 255 is the board's own (a frame of the board sent back to it)"},
     'reset_cause': {0: 'power-on', 1: 'watchdog', 2: 'software', 3: 'reset pin', 4: 'brown-out', 5: 'window watchdog', 6: 'low-power', 255: 'unknown'},
