@@ -60,7 +60,7 @@ typedef enum {
     WMR_FAULT_STALE_UWB = 6,     /* no accepted UWB fix within uwb_timeout */
     WMR_FAULT_STALE_MAG = 7,     /* no fresh magnetometer sample within mag_timeout */
     WMR_FAULT_LINK_LOST = 8,     /* the host link was silent beyond its timeout while RUN (app) */
-    WMR_FAULT_STALE_INPUT = 9    /* frames mode: no SENSOR_FRAME or MEASURED_FRAME within the link timeout while RUN (app) */
+    WMR_FAULT_STALE_INPUT = 9    /* frames mode: no input frame within the link timeout while RUN (app) */
 } wmr_fault_t;
 
 /* wmr_param_t, the parameter a refused configuration names: generated from

@@ -1,8 +1,8 @@
-"""Replay: captured SENSOR_FRAMEs and MEASURED_FRAMEs through the host C core, compared with the captured
-STEP_RESULTs bit for bit (ArduPilot's check_replay, on our protocol), or with the
-captured STEP_DIGESTs where the board sent those (`wmrtrack pil`'s default): the digest
-of the replayed STEP_RESULT against the board's, and a whole STEP_RESULT the host
-fetched for a step preferred to its digest.
+"""Replay: captured SENSOR_FRAMEs and MEASURED_FRAMEs through the host C core, compared
+with the captured STEP_RESULTs bit for bit (ArduPilot's check_replay, on our protocol),
+or with the captured STEP_DIGESTs where the board sent those (`wmrtrack pil`'s default):
+the digest of the replayed STEP_RESULT against the board's, and a whole STEP_RESULT the
+host fetched for a step preferred to its digest.
 
 The configuration is the capture's PARAMS frame in force at each SENSOR_FRAME (a
 capture asks for it at the start, `run` again after configuring; a PARAMS that differs

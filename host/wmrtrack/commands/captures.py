@@ -47,9 +47,10 @@ def register(sub) -> None:
     p.add_argument("--format", choices=("csv", "npz", "mcap"), help=argparse.SUPPRESS)
     p.set_defaults(fn=_cmd_export)
 
-    p = sub.add_parser("replay", help="captured SENSOR_FRAMEs through the C core, bit for bit against STEP_RESULTs")
-    p.add_argument("capture", help="capture file holding the board's PARAMS, SENSOR_FRAMEs and STEP_RESULTs "
-                   "or STEP_DIGESTs")
+    p = sub.add_parser("replay", help="captured SENSOR_FRAMEs and MEASURED_FRAMEs through the C core, bit for bit "
+                                      "against STEP_RESULTs")
+    p.add_argument("capture", help="capture file holding the board's PARAMS, the frames sent (SENSOR_FRAMEs or "
+                   "MEASURED_FRAMEs) and STEP_RESULTs or STEP_DIGESTs")
     p.set_defaults(fn=_cmd_replay)
 
 
