@@ -297,9 +297,14 @@ static outer_t outer_loop(const wmr_ctx_t *ctx, const wmr_measured_t *m, float t
 
 /* 4. The states a step starts from: those held, or on the first step in RUN the law's
  * start (the ISMC's TD at the command and ESO at the measurement; the baselines' 0). */
-static wmr_channel_state_t state_used(const wmr_channel_t *ch, int fresh, float yK, float y)
+static const wmr_channel_state_t *state_used(const wmr_channel_t *ch, int fresh, float yK, float y,
+                                             wmr_channel_state_t *start)
 {
-    return fresh ? ch->law->start(ch, yK, y) : ch->st;
+    if (!fresh) {
+        return &ch->st;           /* read in place: ch->st changes only at the step's commit */
+    }
+    *start = ch->law->start(ch, yK, y);
+    return start;
 }
 
 /* 6. What the wheels get: H^-1 of the channel commands, the back-EMF feedforward, the
@@ -436,7 +441,8 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
     int fresh = active && ctx->fresh;
     wmr_channel_t *cv = &ctx->ch[WMR_CH_V];
     wmr_channel_t *cw = &ctx->ch[WMR_CH_OMEGA];
-    wmr_channel_state_t held_v = cv->st, held_w = cw->st, st_v, st_w, new_v, new_w;
+    wmr_channel_state_t start_v, start_w, new_v, new_w;
+    const wmr_channel_state_t *st_v, *st_w;
     wmr_stale_t stale = {0, 0, 0, 0};
     wmr_measured_t m;
     wmr_status_t status;
@@ -467,14 +473,14 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
         o.vK = vr;
         o.omegaK = wr;
     }
-    st_v = state_used(cv, fresh, o.vK, m.v);
-    st_w = state_used(cw, fresh, o.omegaK, m.omega);
+    st_v = state_used(cv, fresh, o.vK, m.v, &start_v);
+    st_w = state_used(cw, fresh, o.omegaK, m.omega, &start_w);
     /* 5. channel laws; 6. the wheels' inputs; 7. state updates */
-    law_v = cv->law->law(cv, &st_v, o.vK, m.v);
-    law_w = cw->law->law(cw, &st_w, o.omegaK, m.omega);
+    law_v = cv->law->law(cv, st_v, o.vK, m.v);
+    law_w = cw->law->law(cw, st_w, o.omegaK, m.omega);
     w = wheel_inputs(ctx, law_v.u_cmd, law_w.u_cmd, m.v, m.omega);
-    state_updates(ctx, t, &o, &w, &law_v, &law_w, &st_v, &st_w, &new_v, &new_w);
-    computed_outputs(ctx, &o, &w, &st_v, &st_w, &law_v, &law_w, out);
+    state_updates(ctx, t, &o, &w, &law_v, &law_w, st_v, st_w, &new_v, &new_w);
+    computed_outputs(ctx, &o, &w, st_v, st_w, &law_v, &law_w, out);
     /* 8. faults */
     fault_now = step_fault(ctx, active, bad_input, &stale, out, &o, &law_v, &law_w, &new_v, &new_w);
     commit = active && fault_now == WMR_FAULT_NONE;
@@ -491,7 +497,8 @@ wmr_status_t wmr_step(wmr_ctx_t *ctx, const wmr_input_t *in, wmr_output_t *out)
         ctx->mode = WMR_MODE_FAULT;
         ctx->fault = fault_now;
     }
-    shown_outputs(ctx, commit, commit || fault_now == WMR_FAULT_DIVERGENCE, &held_v, &held_w, &m, out);
+    /* a step whose outputs are not shown did not commit: the states held are still in place */
+    shown_outputs(ctx, commit, commit || fault_now == WMR_FAULT_DIVERGENCE, &cv->st, &cw->st, &m, out);
     return status;
 }
 
