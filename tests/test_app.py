@@ -320,14 +320,24 @@ def measured_frame(k, **kw):
     return v
 
 
+def send_measured(b, seq, frame, message):
+    """A measured_frame sent as it is (SENSOR_FRAME) or as its MEASURED_FRAME."""
+    if message == "SENSOR_FRAME":
+        b.send("SENSOR_FRAME", seq, **frame)
+    else:
+        b.send("MEASURED_FRAME", seq, k=frame["k"],
+               **{f: frame["measured_" + f] for f in ("x", "y", "theta", "v", "omega")})
+
+
+@pytest.mark.parametrize("message", ["SENSOR_FRAME", "MEASURED_FRAME"])
 @pytest.mark.parametrize("bad, fault", [({"x": float("nan")}, Fault.BAD_INPUT), ({"x": -4.0}, Fault.DIVERGENCE)])
-def test_bad_frames_fault_in_the_step_that_sees_them(bad, fault):
+def test_bad_frames_fault_in_the_step_that_sees_them(bad, fault, message):
     b = frames_board()
     for k in range(5):
-        b.send("SENSOR_FRAME", 10 + k, **measured_frame(k))
+        send_measured(b, 10 + k, measured_frame(k), message)
         b.poll()
     assert b.pwm()[0] != 0
-    b.send("SENSOR_FRAME", 20, **measured_frame(5, **bad))
+    send_measured(b, 20, measured_frame(5, **bad), message)
     b.poll()
     assert b.pwm() == (0, 0, 0, 0)
     results = [m for m in b.output() if m.name == "STEP_RESULT"]
@@ -393,10 +403,7 @@ def test_a_measured_frame_steps_as_the_sensor_frame_of_kind_measured():
         for k, frame in enumerate(frames):
             if k == 7:
                 b.send("SENSOR_FRAME", 100, **raw)
-            if way == "SENSOR_FRAME":
-                b.send(way, 10 + k, **frame)
-            else:
-                b.send(way, 10 + k, k=frame["k"], **{f: frame["measured_" + f] for f in ("x", "y", "theta", "v", "omega")})
+            send_measured(b, 10 + k, frame, way)
             b.poll()
             out += [m for m in b.output() if m.name == "STEP_RESULT"]
         results[way] = [codec.pack("STEP_RESULT", {**m.values, "cycles": 0, "cycles_total": 0}) for m in out]

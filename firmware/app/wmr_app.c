@@ -438,8 +438,7 @@ static void set_mode(wmr_app_t *app, const wmr_link_frame_t *f)
  * SENSOR_FRAME of kind measured whose raw fields are zero, in fewer bytes. */
 static void take_frame(wmr_app_t *app, const wmr_link_frame_t *f)
 {
-    static const wmr_input_t zero = {0u, WMR_FRAME_MEASURED, {0.0f, 0.0f, 0.0f, 0.0f, 0.0f},
-                                     {0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0, 0, 0}};
+    static const wmr_input_t zero;      /* every field 0, whatever wmr_input_t holds */
     if (!app->acfg.frames_drive) {
         return;
     }
@@ -450,6 +449,7 @@ static void take_frame(wmr_app_t *app, const wmr_link_frame_t *f)
         wmr_msg_measured_frame_t m;
         (void)wmr_msg_measured_frame_unpack(&m, f->payload, f->len);     /* see handle() */
         app->pending = zero;
+        app->pending.kind = (uint32_t)WMR_FRAME_MEASURED;
         wmr_msg_measured_frame_to_c(&m, &app->pending);
     } else {
         wmr_msg_sensor_frame_t m;

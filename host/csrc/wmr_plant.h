@@ -59,7 +59,7 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
                      const double *velocity, long k, double Ts, const int *substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
 
-/* The exp the uneven ground's bumps use (x <= 0; within 2 ulps of libm's, 0 below -708):
+/* The exp the uneven ground's bumps use (x <= 0; within an ulp of libm's, 0 below -708):
  * exposed for its test. */
 double wmr_sim_ground_exp(double x);
 

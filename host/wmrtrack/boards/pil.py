@@ -2,15 +2,15 @@
 or any board speaking the protocol, in closed loop with the host's plant.
 
 Every period the host sends the plant's MEASURED_FRAME (or SENSOR_FRAME, for raw
-sensors) and waits for the board's answer; the same frame goes through the C core on the host (SIL) and the float32
-golden model (MIL), and all three are compared bit for bit. The board answers with a
-STEP_DIGEST (by default: a sixth of the bytes) or the whole STEP_RESULT: a digest is
-compared with the digest of SIL's result, and where the two differ the host asks for
-the board's whole STEP_RESULT (GET_STEP_RESULT), so a mismatch is reported by its first
-step and field either way, and from there on every step is fetched whole (the plant
-driven by the board's own outputs). QEMU runs with
+sensors) and waits for the board's answer; the same frame goes through the C core on
+the host (SIL) and the float32 golden model (MIL), and all three are compared bit for
+bit. The board answers with a STEP_DIGEST (by default: a sixth of the bytes) or the
+whole STEP_RESULT: a digest is compared with the digest of SIL's result, and where the
+two differ the host asks for the board's whole STEP_RESULT (GET_STEP_RESULT), so a
+mismatch is reported by its first step and field either way, and from there on every
+step is fetched whole (the plant driven by the board's own outputs). QEMU runs with
 ``-icount shift=0`` (one instruction = 1 ns of virtual time), its USART1 on a loopback
-TCP port, and is always stopped at the end.
+TCP port, on one CPU, and is always stopped at the end.
 """
 
 from __future__ import annotations

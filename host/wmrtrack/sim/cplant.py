@@ -30,7 +30,7 @@ GROUND_OMITTED = 1e-13
 #: near_margin): a wheel moves 4 mm a period at 0.4 m/s, so a `field` wheel (cutoff 1.35
 #: m, margin 2.1 cm) lists its bumps again about every 5 periods (some 350 evaluations),
 #: and its list holds 4.9 bumps on average over a run against the disk's 4.7 (6.3 at an
-#: eighth of the cutoff, 4 % slower sweeps); the sums are the same bits as a scan's
+#: eighth of the cutoff, 6 % slower sweeps); the sums are the same bits as a scan's
 NEAR_MARGIN = 1.0 / 64.0
 
 
