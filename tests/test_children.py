@@ -124,3 +124,40 @@ def test_pil_stopped_mid_run_ends_its_qemu(qemu_image, sig):
     finally:
         if pil.poll() is None:
             pil.kill()
+
+
+
+def _where_a_block_lives(nbytes: int) -> tuple[int, int]:
+    """In a worker: glibc's own account (mallinfo2(3)) of an allocation of ``nbytes``:
+    the bytes in blocks mapped on their own while it is held, and the bytes free in the
+    heap once it is freed."""
+    import ctypes
+
+    import numpy as np
+
+    class Mallinfo2(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                         "fsmblks", "uordblks", "fordblks", "keepcost")]
+    libc = ctypes.CDLL(None)
+    libc.mallinfo2.restype = Mallinfo2
+    block = np.ones(nbytes // 8)
+    mapped = libc.mallinfo2().hblkhd
+    del block
+    return mapped, libc.mallinfo2().fordblks
+
+
+def test_a_pools_workers_keep_the_memory_they_free():
+    """A WorkerPool's worker takes a 48 MB block (a chunk's records are tens of MB) from
+    its heap, and keeps it there when it is freed, for the next chunk; a plain process
+    pool's worker, with glibc's defaults, maps such a block on its own and hands it back
+    to the kernel when it is freed (the instrument sees what it is meant to)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from wmrtrack.children import WorkerPool
+    nbytes = 48 << 20
+    with WorkerPool(max_workers=1) as ex:
+        mapped, free_after = ex.submit(_where_a_block_lives, nbytes).result()
+    assert mapped < nbytes and free_after >= nbytes, (mapped, free_after)
+    with ProcessPoolExecutor(max_workers=1) as ex:
+        mapped, free_after = ex.submit(_where_a_block_lives, nbytes).result()
+    assert mapped >= nbytes and free_after < nbytes, (mapped, free_after)

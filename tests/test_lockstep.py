@@ -180,13 +180,16 @@ def test_c_enums_are_the_golden_models():
         [Fault.NONE, Fault.BAD_INPUT, Fault.NONFINITE, Fault.DIVERGENCE]
 
 
-def test_sim_model_c_writes_the_same_csv_as_f32(tmp_path):
+@pytest.mark.parametrize("plant", ["numpy", "c"])
+def test_sim_model_c_writes_the_same_csv_as_f32(tmp_path, plant):
+    """On the same plant (the two plants agree to rounding, not to the bit: the C
+    plant's sin and cos are its own)."""
     a, b = tmp_path / "f32.csv", tmp_path / "c.csv"
     for model, path in (("f32", a), ("c", b)):
         p = subprocess.run([str(WMRTRACK), "sim", "--scenario", "paper", "--duration", "3", "--model", model,
-                            "--out", str(path), "--json"], capture_output=True, text=True)
+                            "--plant", plant, "--out", str(path), "--json"], capture_output=True, text=True)
         assert p.returncode == 0, p.stderr
-        assert json.loads(p.stdout)["model"] == model
+        assert json.loads(p.stdout)["model"] == model and json.loads(p.stdout)["plant"] == plant
     assert a.read_text() == b.read_text()
     assert len(read_run(b)["k"]) == 300
 

@@ -147,6 +147,79 @@ def test_the_grounds_exp_is_within_an_ulp_of_libms():
     assert math.exp(-708.5) < 3.3e-308 and math.isnan(lib.wmr_sim_ground_exp(float("nan")))
 
 
+def _pi(digits: int = 50):
+    """pi to ``digits`` digits by Machin's formula, 16 atan(1/5) - 4 atan(1/239), in decimal."""
+    from decimal import Decimal, getcontext
+    getcontext().prec = digits + 10
+
+    def atan_inv(n):
+        x, total, k, sign = Decimal(1) / n, Decimal(0), 1, 1
+        power = x
+        while power / k > Decimal(10) ** -(digits + 5):
+            total += sign * power / k
+            power, k, sign = power * x * x, k + 2, -sign
+        return total
+    return 16 * atan_inv(5) - 4 * atan_inv(239)
+
+
+def test_the_plants_sin_cos_and_hypot_are_within_an_ulp_of_libms():
+    """wmr_plant.c's sincos (every angle of the plant) and hypot (the caster's speed)
+    against math.sin, math.cos and math.hypot (glibc's): at most 1 ulp over headings
+    drawn uniformly within its range (|x| <= 8e5) and within [-10, 10], near the
+    multiples of pi/4 (where the reduction cancels and the quadrant changes), tiny
+    angles, and libm's own beyond its range (infinities and NaN included); hypot over
+    magnitudes from 1e-300 to 1e300, with zeros, infinities and NaN. Its split of pi/2 is
+    recomputed here from pi in decimal (not read from the C), and its first two parts
+    hold at most 33 bits (so k P1 and k P2 are exact for |k| < 2^19)."""
+    import math
+    import re
+    from fractions import Fraction
+    from pathlib import Path
+
+    from wmrtrack.sim.cplant import load
+    module = load()
+    lib, ffi = module.lib, module.ffi
+    source = (Path(__file__).resolve().parent.parent / "host/csrc/wmr_plant.c").read_text()
+    consts = dict(re.findall(r"\b(P[123]|two_over_pi) = (0x[0-9a-f.]+p[+-]\d+)", source))
+    half_pi = Fraction(_pi()) / 2
+    p1, p2, p3 = (float.fromhex(consts[k]) for k in ("P1", "P2", "P3"))
+    assert float.fromhex(consts["two_over_pi"]) == float(1 / half_pi)
+    assert float(half_pi - Fraction(p1) - Fraction(p2)) == p3
+    for part in (p1, p2):
+        mantissa = Fraction(part) / Fraction(2) ** math.frexp(part)[1]
+        assert (mantissa * 2 ** 33).denominator == 1, part        # 33 significant bits or fewer
+    assert abs(half_pi - Fraction(p1)) < Fraction(2) ** -33 and abs(half_pi - Fraction(p1) - Fraction(p2)) < Fraction(2) ** -66
+
+    rng = np.random.default_rng(23)
+    near = [k * math.pi / 4 + d for k in range(-4000, 4001) for d in (0.0, 1e-15, -1e-15, 1e-9, -1e-9)]
+    xs = np.concatenate([rng.uniform(-8e5, 8e5, 40000), rng.uniform(-10, 10, 40000), near,
+                         10.0 ** rng.uniform(-320, -5, 4000), -(10.0 ** rng.uniform(-320, -5, 4000)),
+                         [0.0, -0.0, 2.0 ** -27, -(2.0 ** -27), 8e5, -8e5, 8.0000001e5, 1e22, -1e300]])
+    s, c = ffi.new("double *"), ffi.new("double *")
+    worst = 0.0
+    for x in xs.tolist():
+        lib.wmr_sim_sincos(x, s, c)
+        for got, want in ((s[0], math.sin(x)), (c[0], math.cos(x))):
+            worst = max(worst, abs(got - want) / math.ulp(want))
+    assert worst <= 1.0, worst
+    lib.wmr_sim_sincos(-0.0, s, c)
+    assert math.copysign(1.0, s[0]) == -1.0 and c[0] == 1.0
+    for x in (math.inf, -math.inf, math.nan):
+        lib.wmr_sim_sincos(x, s, c)
+        assert math.isnan(s[0]) and math.isnan(c[0])
+
+    a = rng.normal(0, 1, 100000) * 10.0 ** rng.uniform(-300, 300, 100000)
+    b = rng.normal(0, 1, 100000) * 10.0 ** rng.uniform(-300, 300, 100000)
+    b[:20000] = a[:20000] * 10.0 ** rng.uniform(-5, 5, 20000)              # magnitudes alike
+    worst = max(abs(lib.wmr_sim_hypot(x, y) - math.hypot(x, y)) / math.ulp(math.hypot(x, y))
+                for x, y in zip(a.tolist(), b.tolist()))
+    assert worst <= 1.0, worst
+    for x, y in ((0.0, 0.0), (-0.0, 3.0), (5e-324, 0.0), (3.0, 4.0), (math.inf, math.nan), (math.nan, -math.inf),
+                 (math.nan, 1.0), (0.0, math.nan), (1e308, 1e308), (5e-324, 5e-324)):
+        got, want = lib.wmr_sim_hypot(x, y), math.hypot(x, y)
+        assert got == want or (math.isnan(got) and math.isnan(want)), (x, y, got, want)
+
+
 def test_a_payload_scales_both_plants_alike():
     """Plant.scale_mass (the payload event) on both: the next period agrees, and differs
     from the unloaded one."""
@@ -275,9 +348,10 @@ def test_a_stick_pulse_inside_periods_adds_its_impulse_whatever_the_substeps(mak
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "field"])
 def test_whole_closed_loop_runs_follow_the_numpy_plant(name):
-    """40 s with the C core: measured here, paper bit for bit, field within 5.3e-15 m
-    and 4.4e-15 rad (the bumps near the wheel, summed in another order); held to 1e-9 m
-    and 1e-9 rad."""
+    """40 s with the C core: measured here, paper within 8.0e-15 m and 2.7e-15 rad (the C
+    plant's own sin, cos and hypot, within an ulp of libm's), field within 9.8e-15 m and
+    4.4e-15 rad (those and the bumps near the wheel, summed in another order); held to
+    1e-9 m and 1e-9 rad."""
     sc = load_scenario(name)
     a, b = run(sc, "c", plant_backend="numpy"), run(sc, "c", plant_backend="c")
     for f in ("x", "y", "theta"):

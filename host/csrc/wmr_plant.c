@@ -113,6 +113,96 @@ double wmr_sim_ground_exp(double x)
     return ground_exp(x);
 }
 
+/* sin and cos of one angle, the plant's own (every sin and cos of the plant: the
+ * heading's at each RK4 stage, the rollers', the ramp's, the stage times'), where
+ * libm's sincos was a quarter of a `paper` sweep's time (docs/measurements.md).
+ * Within an ulp of libm's (test_plant_c.py); the plant is then numpy's to rounding, not
+ * to the bit (test_plant_c.py holds it to 1e-12 a period).
+ *
+ * x = k pi/2 + r, |r| <= pi/4, k the nearest integer to x 2/pi (|x| <= 8e5: |k| < 2^19).
+ * pi/2 is split into P1 and P2 of 33 bits each and P3 of 53, so k P1 and k P2 are
+ * exact, x - k P1 is exact (Sterbenz), and r is carried as rh + rl (a two-sum), its
+ * error k 2^-120 or so. sin r and cos r by their Taylor polynomials (through r^17 and
+ * r^16: the next terms are below 2^-62 and 2^-58 of the result), the tail rl by the
+ * first-order terms, the 1 - r^2/2 of cos with its rounding error added back. Beyond
+ * 8e5, infinities and NaN: libm's; below 2^-27, sin x = x and cos x = 1 (libm's, as
+ * rounded). */
+static void plant_sincos(double x, double *sin_x, double *cos_x)
+{
+    const double two_over_pi = 0x1.45f306dc9c883p-1;
+    const double P1 = 0x1.921fb544p+0, P2 = 0x1.0b4611a6p-34, P3 = 0x1.3198a2e037073p-69;
+    const double shift = 0x1.8p52;                      /* adding it rounds to an integer */
+    const double S1 = -1.0 / 6.0, S2 = 1.0 / 120.0, S3 = -1.0 / 5040.0, S4 = 1.0 / 362880.0;
+    const double S5 = -1.0 / 39916800.0, S6 = 1.0 / 6227020800.0, S7 = -1.0 / 1307674368000.0;
+    const double S8 = 1.0 / 355687428096000.0;
+    const double C2 = 1.0 / 24.0, C3 = -1.0 / 720.0, C4 = 1.0 / 40320.0, C5 = -1.0 / 3628800.0;
+    const double C6 = 1.0 / 479001600.0, C7 = -1.0 / 87178291200.0, C8 = 1.0 / 20922789888000.0;
+    double shifted, kd, a, b, hi, a1, b1, lo, rh, rl, z, z2, z4, ps, pc, hz, w, s, c;
+    uint64_t bits;
+    double ax = fabs(x);
+    if (!(ax <= 8.0e5)) {
+        *sin_x = sin(x);
+        *cos_x = cos(x);
+        return;
+    }
+    if (ax < 0x1p-27) {
+        *sin_x = x;
+        *cos_x = 1.0;
+        return;
+    }
+    shifted = x * two_over_pi + shift;
+    memcpy(&bits, &shifted, sizeof bits);
+    kd = shifted - shift;
+    a = x - kd * P1;                                    /* exact */
+    b = -(kd * P2);                                     /* exact */
+    hi = a + b;                                         /* two-sum: hi + lo = a + b exactly */
+    a1 = hi - b;
+    b1 = hi - a1;
+    lo = ((a - a1) + (b - b1)) - kd * P3;
+    rh = hi + lo;
+    rl = (hi - rh) + lo;
+    z = rh * rh;
+    z2 = z * z;
+    z4 = z2 * z2;                                       /* the polynomials in Estrin's order */
+    ps = ((S1 + z * S2) + z2 * (S3 + z * S4)) + z4 * ((S5 + z * S6) + z2 * (S7 + z * S8));
+    pc = ((C2 + z * C3) + z2 * (C4 + z * C5)) + z4 * ((C6 + z * C7) + z2 * C8);
+    hz = 0.5 * z;
+    s = rh + ((rh * z) * ps + (rl - hz * rl));
+    w = 1.0 - hz;
+    c = w + (((1.0 - w) - hz) + (z2 * pc - rh * rl));
+    switch ((unsigned)(bits & 3u)) {                    /* the quadrant: k mod 4 */
+    case 0u: *sin_x = s; *cos_x = c; break;
+    case 1u: *sin_x = c; *cos_x = -s; break;
+    case 2u: *sin_x = -s; *cos_x = -c; break;
+    default: *sin_x = -c; *cos_x = s; break;
+    }
+}
+
+void wmr_sim_sincos(double x, double *sin_x, double *cos_x)
+{
+    plant_sincos(x, sin_x, cos_x);
+}
+
+/* hypot(a, b) as sqrt(a^2 + b^2) where neither square can overflow or lose bits
+ * (2^-480 <= |a|, |b| <= 2^480), the other where one of them is 0: within an ulp of
+ * libm's (test_plant_c.py), where libm's was 4 % of a `paper` sweep. libm's elsewhere. */
+static double plant_hypot(double a, double b)
+{
+    double fa = fabs(a), fb = fabs(b), big = fa > fb ? fa : fb, small = fa > fb ? fb : fa;
+    if (big <= 0x1p480 && small >= 0x1p-480) {
+        return sqrt(a * a + b * b);
+    }
+    if (small == 0.0) {
+        return big;                                     /* |a| or |b|, as hypot's (NaN, infinity included) */
+    }
+    return hypot(a, b);
+}
+
+double wmr_sim_hypot(double a, double b)
+{
+    return plant_hypot(a, b);
+}
+
 /* The bumps near one wheel: those of the field within cutoff + near_margin of a centre
  * (x0, y0), by index, in the field's order; state NEAR_SCAN where more than NEAR_MAX are
  * (a dense field: the wheel scans the strip instead). */
@@ -237,14 +327,18 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
         /* sin(angle + phase) by the sum of angles: one sincos for numpy's two sins (the
          * same to rounding, not to the bit) */
         double angle = dd->rollers * s[7] / dd->r_caster;
-        double sa = sin(angle), ca = cos(angle);
+        double sa, ca;
+        plant_sincos(angle, &sa, &ca);
         *a = dd->amp_v * sa;
         *b = dd->amp_omega * (sa * dd->cos_phase + ca * dd->sin_phase);
     } else if (dd->kind == WMR_SIM_DIST_RAMP) {
-        double g_sin = 9.81 * sin(dd->grade_deg * (PI_DOUBLE / 180.0));   /* math.radians: x * (pi / 180) */
-        double rel = s[2] - dd->direction;
-        *a = g_sin * cos(rel);
-        *b = -(p->m * g_sin * p->d) * sin(rel) / (p->J - p->m * (p->d * p->d));
+        double sin_grade, cos_grade, g_sin;
+        plant_sincos(dd->grade_deg * (PI_DOUBLE / 180.0), &sin_grade, &cos_grade);   /* math.radians: x (pi / 180) */
+        g_sin = 9.81 * sin_grade;
+        double rel = s[2] - dd->direction, sin_rel, cos_rel;
+        plant_sincos(rel, &sin_rel, &cos_rel);
+        *a = g_sin * cos_rel;
+        *b = -(p->m * g_sin * p->d) * sin_rel / (p->J - p->m * (p->d * p->d));
     } else if (dd->kind == WMR_SIM_DIST_STICK) {
         int on = dd->t_on <= g->hold && g->hold < dd->t_on + dd->duration;
         *a = on ? dd->amp_v : 0.0;
@@ -267,8 +361,7 @@ static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_
     double dv = 0.0, dw = 0.0;
     stage_t g;
     size_t j;
-    g.cth = cos(s[2]);
-    g.sth = sin(s[2]);
+    plant_sincos(s[2], &g.sth, &g.cth);
     g.sin_cos_t = sin_cos_t;
     g.hold = hold;
     if (cmd != NULL) {
@@ -290,7 +383,7 @@ static void derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_
     out[4] = dw;
     out[5] = (s[3] - p->b * s[4]) / p->r;
     out[6] = (s[3] + p->b * s[4]) / p->r;
-    out[7] = hypot(s[3], s[4] * p->caster_offset);
+    out[7] = plant_hypot(s[3], s[4] * p->caster_offset);
 }
 
 /* Robot i's parameters from the parameter rows (m, d, r, b, J, caster offset) and the
@@ -316,28 +409,56 @@ typedef struct {
     double sin_cos[3], hold;
 } substep_times_t;
 
-/* One classical RK4 substep of length h at the times st on robot i's state s (in place). */
-static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist, size_t i,
-                        const substep_times_t *st, double h, double *s, const double *c, const robot_t *p,
-                        near_t *near)
+/* Robots integrated side by side: their RK4 chains are independent, so the processor
+ * overlaps one robot's derivative with the next's (each robot's operations are the same,
+ * in the same order, as alone: the same bits). */
+#define LANES 4
+
+/* A lane's robot: its index, parameters, state, command and near-bump lists (each
+ * ground model's two wheels). */
+typedef struct {
+    size_t i;
+    robot_t p;
+    double s[ROWS], cmd[4];
+    near_t near[2 * WMR_SIM_MAX_DISTURBANCES];
+} lane_t;
+
+/* One classical RK4 substep of length h at the times st on each lane's state (in
+ * place); c_null: the velocity is held (no command). */
+static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
+                        const substep_times_t *st, double h, int c_null, lane_t *lane, int lanes)
 {
-    double k1[ROWS], k2[ROWS], k3[ROWS], k4[ROWS], tmp[ROWS];
-    int q;
-    derivative(act, dist, ndist, i, st->sin_cos[0], st->hold, s, c, p, near, k1);
-    for (q = 0; q < ROWS; ++q) {
-        tmp[q] = s[q] + (h / 2.0) * k1[q];
+    double k1[LANES][ROWS], k2[LANES][ROWS], k3[LANES][ROWS], k4[LANES][ROWS], tmp[LANES][ROWS];
+    int q, l;
+#define DERIVATIVE(sin_cos, x, out) \
+    derivative(act, dist, ndist, lane[l].i, st->sin_cos, st->hold, (x), c_null ? NULL : lane[l].cmd, &lane[l].p, \
+               lane[l].near, (out))
+    for (l = 0; l < lanes; ++l) {
+        DERIVATIVE(sin_cos[0], lane[l].s, k1[l]);
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, near, k2);
-    for (q = 0; q < ROWS; ++q) {
-        tmp[q] = s[q] + (h / 2.0) * k2[q];
+    for (l = 0; l < lanes; ++l) {
+        for (q = 0; q < ROWS; ++q) {
+            tmp[l][q] = lane[l].s[q] + (h / 2.0) * k1[l][q];
+        }
+        DERIVATIVE(sin_cos[1], tmp[l], k2[l]);
     }
-    derivative(act, dist, ndist, i, st->sin_cos[1], st->hold, tmp, c, p, near, k3);
-    for (q = 0; q < ROWS; ++q) {
-        tmp[q] = s[q] + h * k3[q];
+    for (l = 0; l < lanes; ++l) {
+        for (q = 0; q < ROWS; ++q) {
+            tmp[l][q] = lane[l].s[q] + (h / 2.0) * k2[l][q];
+        }
+        DERIVATIVE(sin_cos[1], tmp[l], k3[l]);
     }
-    derivative(act, dist, ndist, i, st->sin_cos[2], st->hold, tmp, c, p, near, k4);
-    for (q = 0; q < ROWS; ++q) {
-        s[q] = s[q] + (h / 6.0) * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
+    for (l = 0; l < lanes; ++l) {
+        for (q = 0; q < ROWS; ++q) {
+            tmp[l][q] = lane[l].s[q] + h * k3[l][q];
+        }
+        DERIVATIVE(sin_cos[2], tmp[l], k4[l]);
+    }
+#undef DERIVATIVE
+    for (l = 0; l < lanes; ++l) {
+        for (q = 0; q < ROWS; ++q) {
+            lane[l].s[q] = lane[l].s[q] + (h / 6.0) * (k1[l][q] + 2.0 * k2[l][q] + 2.0 * k3[l][q] + k4[l][q]);
+        }
     }
 }
 
@@ -370,44 +491,50 @@ static void substep_times(const piece_t *pc, int substeps, int j0, int count, su
         stage[2] = t + h;
         st[jj].hold = hold;
         for (q = 0; q < 3; ++q) {
-            st[jj].sin_cos[q] = sin(stage[q]) + cos(stage[q]);
+            double sin_t, cos_t;
+            plant_sincos(stage[q], &sin_t, &cos_t);
+            st[jj].sin_cos[q] = sin_t + cos_t;
         }
     }
 }
 
-/* Robot i through `count` substeps of length h at the times st: the period's first
- * substeps when first (the velocity, if held, is set then). */
-static void integrate_robot(size_t n, size_t i, double *state, const double *params, const double *command,
-                            const double *velocity, int first, double h, int count, const substep_times_t *st,
-                            const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+/* The robots idx[0 .. lanes - 1] through `count` substeps of length h at the times st:
+ * the period's first substeps when first (the velocity, if held, is set then). */
+static void integrate_robots(size_t n, const size_t *idx, int lanes, double *state, const double *params,
+                             const double *command, const double *velocity, int first, double h, int count,
+                             const substep_times_t *st, const wmr_sim_actuator_t *act,
+                             const wmr_sim_disturbance_t *dist, size_t ndist)
 {
-    robot_t p = robot_params(params, n, i);
-    near_t near[2 * WMR_SIM_MAX_DISTURBANCES];     /* each ground model's two wheels' near bumps */
-    double s[ROWS], cmd[4];
-    const double *c = cmd;
-    int j, q;
-    for (q = 0; q < ROWS; ++q) {
-        s[q] = state[(size_t)q * n + i];
-    }
-    if (velocity != NULL) {
-        if (first) {
-            s[3] = velocity[i];
-            s[4] = velocity[n + i];
+    lane_t lane[LANES];
+    int j, q, l;
+    for (l = 0; l < lanes; ++l) {
+        size_t i = idx[l];
+        lane[l].i = i;
+        lane[l].p = robot_params(params, n, i);
+        for (q = 0; q < ROWS; ++q) {
+            lane[l].s[q] = state[(size_t)q * n + i];
         }
-        c = NULL;
-    } else {
-        for (q = 0; q < 4; ++q) {
-            cmd[q] = command[(size_t)q * n + i];
+        if (velocity != NULL) {
+            if (first) {
+                lane[l].s[3] = velocity[i];
+                lane[l].s[4] = velocity[n + i];
+            }
+        } else {
+            for (q = 0; q < 4; ++q) {
+                lane[l].cmd[q] = command[(size_t)q * n + i];
+            }
         }
-    }
-    for (q = 0; q < 2 * WMR_SIM_MAX_DISTURBANCES; ++q) {
-        near[q].state = NEAR_EMPTY;
+        for (q = 0; q < 2 * WMR_SIM_MAX_DISTURBANCES; ++q) {
+            lane[l].near[q].state = NEAR_EMPTY;
+        }
     }
     for (j = 0; j < count; ++j) {
-        rk4_substep(act, dist, ndist, i, &st[j], h, s, c, &p, near);
+        rk4_substep(act, dist, ndist, &st[j], h, velocity != NULL, lane, lanes);
     }
-    for (q = 0; q < ROWS; ++q) {
-        state[(size_t)q * n + i] = s[q];
+    for (l = 0; l < lanes; ++l) {
+        for (q = 0; q < ROWS; ++q) {
+            state[(size_t)q * n + idx[l]] = lane[l].s[q];
+        }
     }
 }
 
@@ -475,10 +602,16 @@ static void advance_piece(size_t n, double *state, const double *params, const d
         for (j0 = 0; j0 < level; j0 += TIMES_BLOCK) {
             int count = level - j0 < TIMES_BLOCK ? level - j0 : TIMES_BLOCK;
             substep_times(pc, level, j0, count, st);
+            size_t idx[LANES];
+            int lanes = 0;
             for (i = 0; i < n; ++i) {
                 if (substeps[i] == level) {
-                    integrate_robot(n, i, state, params, command, velocity, first && j0 == 0, h, count, st, act,
-                                    dist, ndist);
+                    idx[lanes++] = i;
+                }
+                if (lanes == LANES || (lanes > 0 && i + 1u == n)) {
+                    integrate_robots(n, idx, lanes, state, params, command, velocity, first && j0 == 0, h, count,
+                                     st, act, dist, ndist);
+                    lanes = 0;
                 }
             }
         }

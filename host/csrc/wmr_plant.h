@@ -63,6 +63,11 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
  * exposed for its test. */
 double wmr_sim_ground_exp(double x);
 
+/* The sin and cos of every angle of the plant (within an ulp of libm's) and the hypot of
+ * the caster's speed (within an ulp of libm's): exposed for their tests. */
+void wmr_sim_sincos(double x, double *sin_x, double *cos_x);
+double wmr_sim_hypot(double a, double b);
+
 /* How the loops below move the plant after each step: by the applied torques and
  * duties; by vK and omegaK where the robot is in RUN and 0 elsewhere (the kin-only
  * baseline); or not at all (held: the standstill of a raw-sensor run's gyro calibration,

@@ -7,8 +7,9 @@ worker pools (`sweep`, `report`).
 - A child started with :func:`die_with_parent` gets SIGTERM when wmrtrack dies however
   it dies, SIGKILL included (Linux's PR_SET_PDEATHSIG, prctl(2)), and exits at once if
   wmrtrack was already gone when it started.
-- :class:`WorkerPool` is a ProcessPoolExecutor whose workers are started so, and
-  terminated, not waited for, when the pool is left by an exception.
+- :class:`WorkerPool` is a ProcessPoolExecutor whose workers are started so, keep the
+  memory they free for their next task, and are terminated, not waited for, when the
+  pool is left by an exception.
 """
 
 from __future__ import annotations
@@ -80,13 +81,40 @@ def one_cpu() -> int | None:
     return cpus[-1] if len(cpus) >= 2 else None
 
 
+#: glibc's mallopt(3) parameters, <malloc.h>
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+#: freed memory a worker keeps for its next chunk at most
+KEPT_FREE_BYTES = 256 << 20
+
+
+def keep_freed_memory(limit: int = KEPT_FREE_BYTES) -> bool:
+    """Keep blocks up to ``limit`` bytes in this process's heap when they are freed, not
+    mapped afresh for each allocation and handed back to the kernel (glibc's mallopt).
+    A worker allocates a chunk's records, tens of MB, chunk after chunk; by default each
+    is a new mapping whose pages fault in zeroed, 5 % of a `paper` chunk's time. False
+    where this is not glibc (nothing changed)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        return bool(libc.mallopt(M_MMAP_THRESHOLD, limit)) and bool(libc.mallopt(M_TRIM_THRESHOLD, limit))
+    except (OSError, AttributeError):         # another C library: no mallopt
+        return False
+
+
+def _start_worker(parent: int) -> None:
+    die_with_parent(parent)
+    keep_freed_memory()
+
+
 class WorkerPool(ProcessPoolExecutor):
     """A process pool whose workers die with this process and are terminated when the
     pool is left by an exception (Ctrl-C, SIGTERM, an error): a worker busy with a
-    minute-long run is not waited for."""
+    minute-long run is not waited for. Its workers keep the memory they free
+    (keep_freed_memory)."""
 
     def __init__(self, max_workers: int | None = None):
-        super().__init__(max_workers=max_workers, initializer=die_with_parent, initargs=(os.getpid(),))
+        super().__init__(max_workers=max_workers, initializer=_start_worker, initargs=(os.getpid(),))
 
     def terminate(self) -> None:
         """Cancel what has not started, and end the workers now."""

@@ -429,11 +429,16 @@ def sweep(sc: Scenario, runs: int, vary: Sequence[Variation], controllers: Seque
     executor = executor if executor is not None else SerialExecutor()
     draws = draw_runs(sc, vary, runs, seed)
     pieces = [draws[i:i + chunk] for i in range(0, runs, chunk)]
+    # the heaviest chunks first (their robots' RK4 substeps: a stiff robot can take a
+    # thousand times the nominal's), so that the pool's last chunks are light ones and
+    # no worker finishes a heavy chunk alone at the end (a sweep's results do not depend
+    # on the order: every run is its own)
+    order = sorted(range(len(pieces)), key=lambda j: -sum(d.substeps for d in pieces[j]))
     t0 = time.perf_counter()
     pending = {}
     for c in controllers:
-        for j, piece in enumerate(pieces):
-            pending[(c, j)] = executor.submit(run_chunk, sc, c, model, piece, plant, transient)
+        for j in order:
+            pending[(c, j)] = executor.submit(run_chunk, sc, c, model, pieces[j], plant, transient)
     results = {}
     with progress.stage(f"sweep {sc.name}", len(pending), "chunk") as bar:
         while pending:

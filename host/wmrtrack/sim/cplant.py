@@ -4,8 +4,9 @@ batch of robots in one call per period, for Monte Carlo sweeps (``--plant c``).
 
 Each actuator and disturbance model of the scenario is described to C by
 :func:`c_models`; a model without a C implementation is refused by name (run it with
-the numpy plant). One period agrees with the numpy plant to rounding: libm's and
-numpy's sin, cos and exp may differ in the last bit, and numpy sums every bump of the
+the numpy plant). One period agrees with the numpy plant to rounding: the C plant's
+sin, cos, hypot and the bumps' exp are its own, each within an ulp of libm's (libm's
+sincos was a quarter of a `paper` sweep's time), and numpy sums every bump of the
 uneven ground pairwise where C sums in order of x only the bumps within
 :func:`ground_cutoff` of the wheel (what the others add together is below
 GROUND_OMITTED). tests/test_plant_c.py pins one period at 1e-12 relative.
