@@ -39,10 +39,15 @@ def _stats(a: np.ndarray, windows: tuple[np.ndarray, ...]) -> list[tuple[list, l
         mean = np.sum(kept, axis=1) / safe
         dev = np.where(w, a - mean[:, None], 0.0)
         std = np.sqrt(np.sum(dev * dev, axis=1) / safe)
-        empty = count == 0
-        out.append(([None if e else v for e, v in zip(empty.tolist(), rms.tolist())],
-                    [None if e else v for e, v in zip(empty.tolist(), std.tolist())]))
+        out.append((_none_where(rms.tolist(), count == 0), _none_where(std.tolist(), count == 0)))
     return out
+
+
+def _none_where(values: list, empty: np.ndarray) -> list:
+    """values with None where ``empty`` (robots whose window holds no row)."""
+    for j in np.flatnonzero(empty).tolist():
+        values[j] = None
+    return values
 
 
 def _windows(*masks: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -120,11 +125,10 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
     running = mode == int(Mode.RUN)
     t = np.asarray(cols["t"], float)
     Ts = float(t[1] - t[0]) if len(t) > 1 else float("nan")
-    m: list[dict[str, object]] = [{} for _ in range(n)]
+    columns: dict[str, list] = {}             # metric -> one value per robot, made into a dict per robot last
 
     def put(key, values):
-        for d, v in zip(m, values):
-            d[key] = v
+        columns[key] = list(values)
 
     late = running & (t > transient)[:, None]
     windows = _windows(running, late)
@@ -141,8 +145,8 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
         put(f"true_{e}_std", std)
         put(f"true_{e}_std_late", std_late)
     # the late position error as one number, sqrt(sx^2 + sy^2) of the true errors
-    put("true_pos_std_late", [None if d["true_xe_std_late"] is None else
-                              math.hypot(d["true_xe_std_late"], d["true_ye_std_late"]) for d in m])
+    put("true_pos_std_late", [None if sx is None else math.hypot(sx, sy)
+                              for sx, sy in zip(columns["true_xe_std_late"], columns["true_ye_std_late"])])
     # the late true error in the robot's frame, mean: along the track (> 0 behind the
     # reference) and lateral (> 0 the reference to the left): the offsets the report reads
     th = np.asarray(cols["theta"], float)
@@ -188,14 +192,13 @@ def batch_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
         peak = np.max(np.where(first, d, -1.0), axis=0) if steps else np.full(n, -1.0)
         put(f"eso_peak_{ch}", [float(v) if f else None for v, f in zip(peak, seen)])
     faulted = mode == int(Mode.FAULT)
-    any_fault = faulted.any(axis=0)
-    first_fault = np.argmax(faulted, axis=0)
-    for i, d in enumerate(m):
-        d["final_mode"] = MODE_NAMES[int(mode[-1, i])]
-        d["fault"] = FAULT_NAMES[int(cols["fault"][-1, i])]
-        d["fault_time"] = float(t[first_fault[i]]) if any_fault[i] else None
-        d["steps"] = int(len(t))
-    return m
+    put("final_mode", [MODE_NAMES[v] for v in mode[-1].tolist()])
+    put("fault", [FAULT_NAMES[v] for v in np.asarray(cols["fault"])[-1].tolist()])
+    put("fault_time", [float(t[i]) if f else None
+                       for f, i in zip(faulted.any(axis=0).tolist(), np.argmax(faulted, axis=0).tolist())])
+    put("steps", [int(len(t))] * n)
+    keys = list(columns)
+    return [dict(zip(keys, row)) for row in zip(*columns.values())] if n else []
 
 
 def run_metrics(cols: dict[str, np.ndarray], transient: float = 20.0,
