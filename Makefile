@@ -73,14 +73,17 @@ demo: $(STAMP)
 	$(WMR) hil --scenario field --duration 5 --quiet --out $(OUT)/demo/field-hil.csv
 	$(WMR) report --out $(OUT)/report
 
-# The whole suite. With CI=true a test that needs a missing tool fails instead of skipping.
-# The virtual HIL's tests leave the engine's marks of every instruction they ran in
-# HIL_COVERAGE; the line coverage of the board's sources they reach is checked after.
+# The whole suite, on a worker per core (pytest-xdist; each file's tests in one worker, in
+# their order, with their module's fixtures). With CI=true a test that needs a missing
+# tool fails instead of skipping. The virtual HIL's tests leave the engine's marks of
+# every instruction they ran in HIL_COVERAGE (each process adds its own under a lock);
+# the line coverage of the board's sources they reach is checked after. The image is
+# built first, so that no two workers build it at once.
 HIL_COVERAGE := $(BUILD)/hil-coverage.bin
 HIL_COVERAGE_MIN := 95
-test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain mcap-check
+test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain mcap-check firmware
 	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE).*
-	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest
+	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest -n auto --dist loadfile
 	$(PY) -m wmrtrack.hil.coverage $(FW_ELF) $(HIL_COVERAGE) --min $(HIL_COVERAGE_MIN) > $(BUILD)/hil-coverage.txt \
 	    || { cat $(BUILD)/hil-coverage.txt; exit 1; }
 	@grep "board and family" $(BUILD)/hil-coverage.txt
@@ -108,7 +111,7 @@ attacks: $(STAMP) arm-toolchain arm-libc qemu-toolchain firmware
 # needing a tool beyond gcc (`arm`, `qemu`, `fuzz`), on a worker per core (pytest-xdist;
 # each file's tests in one worker, in their order, with their module's fixtures; the
 # MCAP reader installed first, so that no two workers install it at once). `make test`
-# runs every tier, in one process.
+# runs every tier the same way.
 test-fast: $(STAMP) check-gen mcap-check
 	$(PY) -m pytest -m fast -q -n auto --dist loadfile
 

@@ -86,7 +86,7 @@ static inline double ground_exp(double x)
     const double step_hi = 0x1.62e42ff000000p-6;        /* ln 2 / 32 to 32 bits: kd step_hi is exact */
     const double step_lo = -0x1.718432a1b0e26p-40;      /* ln 2 / 32 - step_hi */
     const double shift = 0x1.8p52;                      /* adding it rounds to an integer, k */
-    double shifted, kd, r, r2, q, t, out;
+    double shifted, kd, r, r2, q, t, scale;
     uint64_t bits;
     int32_t k, j;
     if (!(x >= -708.0)) {
@@ -101,11 +101,9 @@ static inline double ground_exp(double x)
     q = (r + r2 * (1.0 / 2.0 + r * (1.0 / 6.0))) + (r2 * r2) * ((1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0));
     j = k & 31;
     t = two_to_j32[j];
-    out = t + t * q;                                    /* 2^(j/32) exp(r), in [2^-1/64, 2^(63/64)] */
-    memcpy(&bits, &out, sizeof bits);
-    bits += (uint64_t)(int64_t)((k - j) / 32) << 52;    /* times 2^m: m added to the exponent */
-    memcpy(&out, &bits, sizeof out);
-    return out;
+    bits = (uint64_t)(int64_t)((k - j) / 32 + 1023) << 52;   /* 2^m, made from k beside the polynomial */
+    memcpy(&scale, &bits, sizeof scale);
+    return (t + t * q) * scale;                         /* 2^(j/32) exp(r) in [2^-1/64, 2^(63/64)], times 2^m: exact */
 }
 
 double wmr_sim_ground_exp(double x)
@@ -288,8 +286,8 @@ static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double
     w.x_start = px - g->cutoff;
     w.x_end = px + g->cutoff;
     w.r2_max = g->cutoff * g->cutoff;
-    w.inv_w2 = 1.0 / (g->width * g->width);
-    w.inv_two_w2 = 0.5 / (g->width * g->width);
+    w.inv_w2 = g->inv_w2;
+    w.inv_two_w2 = g->inv_two_w2;
     w.eu = 0.0;
     w.cu = 0.0;
     if (g->near_margin > 0.0 && (nb->state == NEAR_EMPTY || (px - nb->x0) * (px - nb->x0) + (py - nb->y0) *
@@ -620,16 +618,25 @@ static void advance_piece(size_t n, double *state, const double *params, const d
 
 void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
                      const double *velocity, long k, double Ts, const int *substeps,
-                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
+                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *models, size_t ndist)
 {
+    wmr_sim_disturbance_t dist[WMR_SIM_MAX_DISTURBANCES];
     double inside[MAX_SWITCHES];
     double start = (double)k * Ts, end = (double)(k + 1) * Ts;
     size_t i, m, count;
     piece_t pc;
+    if (ndist > WMR_SIM_MAX_DISTURBANCES) {
+        return;                             /* refused by the caller (cplant.py) */
+    }
     for (i = 0; i < n; ++i) {
         if (substeps[i] < 1 || substeps[i] > WMR_SIM_MAX_SUBSTEPS) {
             return;                         /* refused by the caller (cplant.py) */
         }
+    }
+    for (i = 0; i < ndist; ++i) {           /* the models with what each evaluation of the ground reads derived */
+        dist[i] = models[i];
+        dist[i].inv_w2 = 1.0 / (models[i].width * models[i].width);
+        dist[i].inv_two_w2 = 0.5 / (models[i].width * models[i].width);
     }
     pc.k = k;
     pc.Ts = Ts;
