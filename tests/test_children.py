@@ -127,37 +127,58 @@ def test_pil_stopped_mid_run_ends_its_qemu(qemu_image, sig):
 
 
 
-def _where_a_block_lives(nbytes: int) -> tuple[int, int]:
-    """In a worker: glibc's own account (mallinfo2(3)) of an allocation of ``nbytes``:
-    the bytes in blocks mapped on their own while it is held, and the bytes free in the
-    heap once it is freed."""
-    import ctypes
 
-    import numpy as np
+#: run in a fresh interpreter, so that the workers fork from a small heap, not pytest's
+_WHERE_BLOCKS_LIVE = """
+import ctypes, json
+from concurrent.futures import ProcessPoolExecutor
 
-    class Mallinfo2(ctypes.Structure):
-        _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
-                                                         "fsmblks", "uordblks", "fordblks", "keepcost")]
+import numpy as np
+
+from wmrtrack.children import WorkerPool
+
+
+class Mallinfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                     "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+
+def where_a_block_lives(nbytes):
     libc = ctypes.CDLL(None)
     libc.mallinfo2.restype = Mallinfo2
+    before = libc.mallinfo2()
     block = np.ones(nbytes // 8)
-    mapped = libc.mallinfo2().hblkhd
+    mapped = libc.mallinfo2().hblkhd - before.hblkhd
     del block
-    return mapped, libc.mallinfo2().fordblks
+    return mapped, libc.mallinfo2().fordblks - before.fordblks
 
 
-def test_a_pools_workers_keep_the_memory_they_free():
+if __name__ == "__main__":
+    out = {}
+    for name, pool in (("kept", WorkerPool), ("plain", ProcessPoolExecutor)):
+        with pool(max_workers=1) as ex:
+            out[name] = ex.submit(where_a_block_lives, 48 << 20).result()
+    print(json.dumps(out))
+"""
+
+
+def test_a_pools_workers_keep_the_memory_they_free(tmp_path):
     """A WorkerPool's worker takes a 48 MB block (a chunk's records are tens of MB) from
     its heap, and keeps it there when it is freed, for the next chunk; a plain process
     pool's worker, with glibc's defaults, maps such a block on its own and hands it back
-    to the kernel when it is freed (the instrument sees what it is meant to)."""
-    from concurrent.futures import ProcessPoolExecutor
-
-    from wmrtrack.children import WorkerPool
+    to the kernel when it is freed (the instrument sees what it is meant to). glibc's own
+    account (mallinfo2(3)): the bytes mapped on their own while the block is held, and the
+    bytes free in the heap once it is freed, each against before it (the heap's own
+    bookkeeping moves either by kilobytes)."""
+    import json
+    import sys
+    script = tmp_path / "where.py"
+    script.write_text(_WHERE_BLOCKS_LIVE)
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout)
     nbytes = 48 << 20
-    with WorkerPool(max_workers=1) as ex:
-        mapped, free_after = ex.submit(_where_a_block_lives, nbytes).result()
-    assert mapped < nbytes and free_after >= nbytes, (mapped, free_after)
-    with ProcessPoolExecutor(max_workers=1) as ex:
-        mapped, free_after = ex.submit(_where_a_block_lives, nbytes).result()
-    assert mapped >= nbytes and free_after < nbytes, (mapped, free_after)
+    mapped, freed = got["kept"]
+    assert mapped < nbytes // 2 and freed > nbytes // 2, got
+    mapped, freed = got["plain"]
+    assert mapped >= nbytes and freed < nbytes // 2, got

@@ -10,6 +10,7 @@
 
 typedef struct {
     double m, d, r, b, J, caster_offset;
+    double inertia_c;               /* J - m d^2, the inertia about the mass centre */
     double gain_v, gain_omega;
 } robot_t;
 
@@ -320,7 +321,7 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
     if (dd->kind == WMR_SIM_DIST_PAPER) {
         double w = dd->scale * g->sin_cos_t;
         *a = -(g->cth + g->sth) * w / p->m;
-        *b = -w / (p->J - p->m * (p->d * p->d));
+        *b = -w / p->inertia_c;
     } else if (dd->kind == WMR_SIM_DIST_OMNI) {
         /* sin(angle + phase) by the sum of angles: one sincos for numpy's two sins (the
          * same to rounding, not to the bit) */
@@ -336,7 +337,7 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
         double rel = s[2] - dd->direction, sin_rel, cos_rel;
         plant_sincos(rel, &sin_rel, &cos_rel);
         *a = g_sin * cos_rel;
-        *b = -(p->m * g_sin * p->d) * sin_rel / (p->J - p->m * (p->d * p->d));
+        *b = -(p->m * g_sin * p->d) * sin_rel / p->inertia_c;
     } else if (dd->kind == WMR_SIM_DIST_STICK) {
         int on = dd->t_on <= g->hold && g->hold < dd->t_on + dd->duration;
         *a = on ? dd->amp_v : 0.0;
@@ -396,7 +397,8 @@ static robot_t robot_params(const double *params, size_t n, size_t i)
     p.J = params[4 * n + i];
     p.caster_offset = params[5 * n + i];
     p.gain_v = 1.0 / (p.m * p.r);
-    p.gain_omega = p.b / ((p.J - p.m * (p.d * p.d)) * p.r);
+    p.inertia_c = p.J - p.m * (p.d * p.d);
+    p.gain_omega = p.b / (p.inertia_c * p.r);
     return p;
 }
 
