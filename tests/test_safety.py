@@ -152,7 +152,7 @@ from wmrtrack.numerics import numerics, whole_steps  # noqa: E402
 STANDING_RANGES = (3606, 5385, 6708)
 
 
-def raw_frame(dead=""):
+def raw_values(dead=""):
     """One period of raw sensors of a robot standing still at (3, 2), with one sensor dead."""
     v = {f: 0 for f in RAW_FIELDS}
     v["enc_fresh"] = 0 if dead == "encoder" else 1
@@ -161,7 +161,18 @@ def raw_frame(dead=""):
     v["mag_fresh"] = 0 if dead == "magnetometer" else 1
     for i, mm in enumerate(STANDING_RANGES):
         v[f"uwb_range_mm{i}"] = mm
-    return {f: np.array([x]) for f, x in v.items()}
+    return v
+
+
+def raw_frames(c, k, dead=""):
+    """raw_values as the wmr_input_t frames of periods k (CoreController.run_frames: the
+    periods in one C call)."""
+    frames = np.zeros(len(k), c.in_dtype)
+    frames["k"] = k
+    frames["kind"] = c.core.lib.WMR_FRAME_RAW
+    for f, x in raw_values(dead).items():
+        frames["raw"][f] = x
+    return frames
 
 
 @settings(max_examples=60)
@@ -183,22 +194,21 @@ def test_a_dead_sensor_zeroes_the_outputs_within_its_timeout_for_every_accepted_
         cfg = replace(cfg, frontend=replace(cfg.frontend, mag_gain=data.draw(within("frontend.mag_gain", lo=1e-6))))
     assert not broken_rules(cfg, ref, np.float32)
     c = CoreController(cfg, ref)
-    for k in range(cfg.frontend.gyro_calib_samples):
-        c.step(k, raw_frame(), "raw")
-    assert c.start()[0]
     k0 = cfg.frontend.gyro_calib_samples
+    c.run_frames(raw_frames(c, np.arange(k0)))
+    assert c.start()[0]
     name = {"imu": "imu_timeout", "uwb": "uwb_timeout", "encoder": "enc_timeout", "magnetometer": "mag_timeout"}[dead]
     limit = whole_steps(numerics("f32"), np.float32(getattr(cfg.frontend, name)) / np.float32(cfg.Ts)) + 1
     code = {"imu": Fault.STALE_IMU, "uwb": Fault.STALE_UWB, "encoder": Fault.STALE_ENCODER,
             "magnetometer": Fault.STALE_MAG}[dead]
-    out = c.step(k0, raw_frame(), "raw")
-    for i in range(1, limit + 1):
-        if out["mode"][0] == Mode.FAULT:
-            break
-        out = c.step(k0 + i, raw_frame(dead), "raw")
-    assert out["mode"][0] == Mode.FAULT, (i, limit)
-    event("its own stale code" if out["fault"][0] == code else f"earlier: {Fault(out['fault'][0]).name}")
-    assert out["dutyL"][0] == 0 and out["dutyR"][0] == 0 and out["pwmL"][0] == 0 and out["pwmR"][0] == 0
+    # one period with every sensor, then `limit` with the dead one, in one C call each
+    out = np.concatenate([c.run_frames(raw_frames(c, np.array([k0]))),
+                          c.run_frames(raw_frames(c, k0 + np.arange(1, limit + 1), dead))])
+    faulted = np.flatnonzero(out["mode"] == Mode.FAULT)
+    assert len(faulted), limit
+    out = out[faulted[0]]
+    event("its own stale code" if out["fault"] == code else f"earlier: {Fault(out['fault']).name}")
+    assert out["dutyL"] == 0 and out["dutyR"] == 0 and out["pwmL"] == 0 and out["pwmR"] == 0
 
 
 @settings(max_examples=60)
