@@ -34,7 +34,7 @@ HOST_CC      ?= gcc
 ARM_CC       := arm-none-eabi-gcc
 
 .PHONY: all demo test test-fast test-deep screenshot bench choose-phi setup gen check-gen core-check core-host core-arm arm-toolchain clean FORCE
-.PHONY: hil-coverage hil-long attacks mcap-check node-toolchain convergence
+.PHONY: hil-coverage hil-long attacks mcap-check node-toolchain convergence bytecode
 
 # An object depends on the flags it was compiled with: $(BUILD)/NAME.flags holds the
 # command line of a build and is rewritten only when that changes (an edit of core.mk
@@ -57,9 +57,16 @@ $(STAMP): pyproject.toml setup.py tools/bootstrap.sh bindings/build_wmr.py bindi
 	bash tools/bootstrap.sh $(PYTHON) $(VENV)
 	touch $@
 
+# Every module of the package compiled to bytecode (host/wmrtrack/__pycache__; only what
+# changed since): where PYTHONDONTWRITEBYTECODE is set, as on this machine, Python keeps
+# no bytecode of its own, and every `wmrtrack` process (the suite starts hundreds) would
+# compile every module again: `wmrtrack --help` took 0.5 s to start, against 0.2 s.
+bytecode: $(STAMP)
+	@$(PY) -m compileall -q host/wmrtrack
+
 # The paper scenario in both numeric modes and the C core, metrics side by side, an MCAP
 # file, plots written.
-demo: $(STAMP)
+demo: $(STAMP) bytecode
 	mkdir -p $(OUT)/demo
 	$(WMR) sim --scenario paper --model f64 --out $(OUT)/demo/paper-f64.csv --quiet
 	$(WMR) sim --scenario paper --model f32 --out $(OUT)/demo/paper-f32.csv --quiet
@@ -81,7 +88,7 @@ demo: $(STAMP)
 # built first, so that no two workers build it at once.
 HIL_COVERAGE := $(BUILD)/hil-coverage.bin
 HIL_COVERAGE_MIN := 95
-test: $(STAMP) check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain mcap-check firmware
+test: $(STAMP) bytecode check-gen arm-toolchain arm-libc fuzz-toolchain qemu-toolchain mcap-check firmware
 	@mkdir -p $(BUILD) && rm -f $(HIL_COVERAGE).*
 	WMRTRACK_HIL_COVERAGE=$(abspath $(HIL_COVERAGE)) $(PY) -m pytest -n auto --dist loadfile
 	$(PY) -m wmrtrack.hil.coverage $(FW_ELF) $(HIL_COVERAGE) --min $(HIL_COVERAGE_MIN) > $(BUILD)/hil-coverage.txt \
@@ -112,7 +119,7 @@ attacks: $(STAMP) arm-toolchain arm-libc qemu-toolchain firmware
 # each file's tests in one worker, in their order, with their module's fixtures; the
 # MCAP reader installed first, so that no two workers install it at once). `make test`
 # runs every tier the same way.
-test-fast: $(STAMP) check-gen mcap-check
+test-fast: $(STAMP) bytecode check-gen mcap-check
 	$(PY) -m pytest -m fast -q -n auto --dist loadfile
 
 # The property tests (hypothesis) with a random seed and 20 times the examples; `make
@@ -135,7 +142,7 @@ screenshot: $(STAMP)
 convergence: $(STAMP)
 	$(PY) -m wmrtrack.analysis.convergence
 
-bench: $(STAMP) arm-toolchain arm-libc
+bench: $(STAMP) bytecode arm-toolchain arm-libc
 	$(WMR) bench
 
 # dcl-bl's boundary layers from a sweep over a grid (tools/choose_phi.py; a few minutes)
