@@ -1,5 +1,7 @@
 /* wmr_plant: see wmr_plant.h. Every expression follows sim/plant.py, sim/actuators.py
- * and sim/disturbances.py in the order numpy evaluates it. */
+ * and sim/disturbances.py in the order numpy evaluates it; its sin, cos, hypot and the
+ * bumps' exp are its own (each within an ulp of libm's, below), and its robots are
+ * integrated four side by side (LANES). */
 #include "wmr_plant.h"
 
 #include <math.h>
