@@ -66,12 +66,12 @@ static size_t first_at_or_above(const double *sorted, size_t n, double x)
 
 /* exp(x) of the ground's Gaussians (x <= 0), table-driven (Tang's method): x = (32 m +
  * j) ln2/32 + r with |r| <= ln2/64, so exp(x) = 2^m 2^(j/32) exp(r), exp(r) by its Taylor
- * polynomial of degree 6 (the next term is below 2^-57 of it), m added to the result's
- * exponent bits. Within an ulp of libm's exp (test_plant_c.py) in three quarters of its
- * time, where libm's exp was a quarter of a `field` sweep's (docs/measurements.md); the
- * ground's sum is not numpy's to the bit anyway (its order, its cutoff). Below -708 it is
- * 0, against libm's at most 3.3e-308: nothing a bump adds (and 2^m stays a normal
- * double above it: m >= -1022 there with j >= 18). */
+ * polynomial of degree 6 (the next term is below 2^-57 of it), times 2^m (exact: the
+ * result is a normal double). Within an ulp of libm's exp (test_plant_c.py) in three
+ * quarters of its time, where libm's exp was a quarter of a `field` sweep's
+ * (docs/measurements.md); the ground's sum is not numpy's to the bit anyway (its order,
+ * its cutoff). Below -708 it is 0, against libm's at most 3.3e-308: nothing a bump adds
+ * (and 2^m stays a normal double above it: m >= -1022 there with j >= 18). */
 static const double two_to_j32[32] = {      /* 2^(j/32), correctly rounded (the test recomputes them) */
     0x1.0000000000000p+0, 0x1.059b0d3158574p+0, 0x1.0b5586cf9890fp+0, 0x1.11301d0125b51p+0,
     0x1.172b83c7d517bp+0, 0x1.1d4873168b9aap+0, 0x1.2387a6e756238p+0, 0x1.29e9df51fdee1p+0,
@@ -123,11 +123,11 @@ double wmr_sim_ground_exp(double x)
  * x = k pi/2 + r, |r| <= pi/4, k the nearest integer to x 2/pi (|x| <= 8e5: |k| < 2^19).
  * pi/2 is split into P1 and P2 of 33 bits each and P3 of 53, so k P1 and k P2 are
  * exact, x - k P1 is exact (Sterbenz), and r is carried as rh + rl (a two-sum), its
- * error k 2^-120 or so. sin r and cos r by their Taylor polynomials (through r^17 and
- * r^16: the next terms are below 2^-62 and 2^-58 of the result), the tail rl by the
- * first-order terms, the 1 - r^2/2 of cos with its rounding error added back. Beyond
- * 8e5, infinities and NaN: libm's; below 2^-27, sin x = x and cos x = 1 (libm's, as
- * rounded). */
+ * error about k 2^-121 (P3's rounding and k P3's). sin r and cos r by their Taylor
+ * polynomials (through r^17 and r^16: the next terms are below 2^-62 and 2^-58 of the
+ * result), the tail rl by the first-order terms, the 1 - r^2/2 of cos with its rounding
+ * error added back. Beyond 8e5, infinities and NaN: libm's; below 2^-27, sin x = x
+ * and cos x = 1 (libm's, as rounded). */
 static void plant_sincos(double x, double *sin_x, double *cos_x)
 {
     const double two_over_pi = 0x1.45f306dc9c883p-1;
