@@ -167,6 +167,30 @@ def test_each_run_records_the_substeps_its_plant_is_integrated_with(tmp_path):
     assert [d["substeps"] for d in doc["draws"]] == got
 
 
+def test_the_heaviest_chunks_go_first_and_the_results_keep_the_runs_order():
+    """The sweep hands its chunks to the executor by their robots' RK4 substeps summed,
+    the most first (so that no worker is left with a heavy chunk alone at the end), and
+    its results are the runs' in their own order all the same (each run's plant matches
+    its draw)."""
+    class Recording(SerialExecutor):
+        def __init__(self):
+            self.order = []
+
+        def submit(self, fn, /, *args, **kwargs):
+            self.order.append([d.index for d in args[3]])
+            return super().submit(fn, *args, **kwargs)
+
+    sc = with_duration(load_scenario("paper"), 0.05)
+    ex = Recording()
+    res = sweep(sc, 120, parse_vary("m=±20%,J=±20%"), controllers=("dcl",), model="c", chunk=10, seed=3, executor=ex)
+    cost = [sum(res.draws[i].substeps for i in chunk) for chunk in ex.order]
+    assert cost == sorted(cost, reverse=True) and cost[0] > cost[-1], cost
+    assert sorted(i for chunk in ex.order for i in chunk) == list(range(120))
+    assert ex.order != sorted(ex.order)                      # not the runs' order: the test sees a reordering
+    alone = sweep(sc, 120, parse_vary("m=±20%,J=±20%"), controllers=("dcl",), model="c", chunk=120, seed=3)
+    assert res.metrics == alone.metrics
+
+
 def test_cli_sweep(tmp_path):
     out = tmp_path / "sweep.json"
     p = subprocess.run([str(WMRTRACK), "sweep", "--scenario", "paper", "--runs", "4", "--duration", "0.5",
