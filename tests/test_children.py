@@ -126,8 +126,6 @@ def test_pil_stopped_mid_run_ends_its_qemu(qemu_image, sig):
             pil.kill()
 
 
-
-
 #: run in a fresh interpreter, so that the workers fork from a small heap, not pytest's
 _WHERE_BLOCKS_LIVE = """
 import ctypes, json

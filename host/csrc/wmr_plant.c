@@ -8,7 +8,6 @@
 #include <string.h>
 
 #define ROWS 8
-#define PI_DOUBLE 3.14159265358979323846   /* Py_MATH_PI (M_PI is not C99) */
 
 typedef struct {
     double m, d, r, b, J, caster_offset;
@@ -333,13 +332,10 @@ static void disturbance(const wmr_sim_disturbance_t *dd, size_t robot, const sta
         *a = dd->amp_v * sa;
         *b = dd->amp_omega * (sa * dd->cos_phase + ca * dd->sin_phase);
     } else if (dd->kind == WMR_SIM_DIST_RAMP) {
-        double sin_grade, cos_grade, g_sin;
-        plant_sincos(dd->grade_deg * (PI_DOUBLE / 180.0), &sin_grade, &cos_grade);   /* math.radians: x (pi / 180) */
-        g_sin = 9.81 * sin_grade;
         double rel = s[2] - dd->direction, sin_rel, cos_rel;
         plant_sincos(rel, &sin_rel, &cos_rel);
-        *a = g_sin * cos_rel;
-        *b = -(p->m * g_sin * p->d) * sin_rel / p->inertia_c;
+        *a = dd->g_sin * cos_rel;
+        *b = -(p->m * dd->g_sin * p->d) * sin_rel / p->inertia_c;
     } else if (dd->kind == WMR_SIM_DIST_STICK) {
         int on = dd->t_on <= g->hold && g->hold < dd->t_on + dd->duration;
         *a = on ? dd->amp_v : 0.0;
@@ -425,38 +421,42 @@ typedef struct {
     near_t near[2 * WMR_SIM_MAX_DISTURBANCES];
 } lane_t;
 
+/* A lane's derivative at state x, stage time term sin_cos_t; held: the velocity is
+ * held (no command). */
+static void lane_derivative(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
+                            lane_t *lane, double sin_cos_t, double hold, int held, const double *x, double *out)
+{
+    derivative(act, dist, ndist, lane->i, sin_cos_t, hold, x, held ? NULL : lane->cmd, &lane->p, lane->near, out);
+}
+
 /* One classical RK4 substep of length h at the times st on each lane's state (in
- * place); c_null: the velocity is held (no command). */
+ * place); held: the velocity is held (no command). */
 static void rk4_substep(const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist,
-                        const substep_times_t *st, double h, int c_null, lane_t *lane, int lanes)
+                        const substep_times_t *st, double h, int held, lane_t *lane, int lanes)
 {
     double k1[LANES][ROWS], k2[LANES][ROWS], k3[LANES][ROWS], k4[LANES][ROWS], tmp[LANES][ROWS];
     int q, l;
-#define DERIVATIVE(sin_cos, x, out) \
-    derivative(act, dist, ndist, lane[l].i, st->sin_cos, st->hold, (x), c_null ? NULL : lane[l].cmd, &lane[l].p, \
-               lane[l].near, (out))
     for (l = 0; l < lanes; ++l) {
-        DERIVATIVE(sin_cos[0], lane[l].s, k1[l]);
+        lane_derivative(act, dist, ndist, &lane[l], st->sin_cos[0], st->hold, held, lane[l].s, k1[l]);
     }
     for (l = 0; l < lanes; ++l) {
         for (q = 0; q < ROWS; ++q) {
             tmp[l][q] = lane[l].s[q] + (h / 2.0) * k1[l][q];
         }
-        DERIVATIVE(sin_cos[1], tmp[l], k2[l]);
+        lane_derivative(act, dist, ndist, &lane[l], st->sin_cos[1], st->hold, held, tmp[l], k2[l]);
     }
     for (l = 0; l < lanes; ++l) {
         for (q = 0; q < ROWS; ++q) {
             tmp[l][q] = lane[l].s[q] + (h / 2.0) * k2[l][q];
         }
-        DERIVATIVE(sin_cos[1], tmp[l], k3[l]);
+        lane_derivative(act, dist, ndist, &lane[l], st->sin_cos[1], st->hold, held, tmp[l], k3[l]);
     }
     for (l = 0; l < lanes; ++l) {
         for (q = 0; q < ROWS; ++q) {
             tmp[l][q] = lane[l].s[q] + h * k3[l][q];
         }
-        DERIVATIVE(sin_cos[2], tmp[l], k4[l]);
+        lane_derivative(act, dist, ndist, &lane[l], st->sin_cos[2], st->hold, held, tmp[l], k4[l]);
     }
-#undef DERIVATIVE
     for (l = 0; l < lanes; ++l) {
         for (q = 0; q < ROWS; ++q) {
             lane[l].s[q] = lane[l].s[q] + (h / 6.0) * (k1[l][q] + 2.0 * k2[l][q] + 2.0 * k3[l][q] + k4[l][q]);
@@ -603,9 +603,9 @@ static void advance_piece(size_t n, double *state, const double *params, const d
         h = substep_length(pc, level);
         for (j0 = 0; j0 < level; j0 += TIMES_BLOCK) {
             int count = level - j0 < TIMES_BLOCK ? level - j0 : TIMES_BLOCK;
-            substep_times(pc, level, j0, count, st);
-            size_t idx[LANES];
+            size_t idx[LANES];              /* the next robots at this count, integrated together */
             int lanes = 0;
+            substep_times(pc, level, j0, count, st);
             for (i = 0; i < n; ++i) {
                 if (substeps[i] == level) {
                     idx[lanes++] = i;
@@ -622,9 +622,8 @@ static void advance_piece(size_t n, double *state, const double *params, const d
 
 void wmr_sim_advance(size_t n, double *state, const double *params, const double *command,
                      const double *velocity, long k, double Ts, const int *substeps,
-                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *models, size_t ndist)
+                     const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist)
 {
-    wmr_sim_disturbance_t dist[WMR_SIM_MAX_DISTURBANCES];
     double inside[MAX_SWITCHES];
     double start = (double)k * Ts, end = (double)(k + 1) * Ts;
     size_t i, m, count;
@@ -636,11 +635,6 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
         if (substeps[i] < 1 || substeps[i] > WMR_SIM_MAX_SUBSTEPS) {
             return;                         /* refused by the caller (cplant.py) */
         }
-    }
-    for (i = 0; i < ndist; ++i) {           /* the models with what each evaluation of the ground reads derived */
-        dist[i] = models[i];
-        dist[i].inv_w2 = 1.0 / (models[i].width * models[i].width);
-        dist[i].inv_two_w2 = 0.5 / (models[i].width * models[i].width);
     }
     pc.k = k;
     pc.Ts = Ts;

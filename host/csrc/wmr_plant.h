@@ -46,11 +46,10 @@ typedef struct {
      * then sums the list's bumps within the cutoff, the same bumps in the same order as a
      * scan of the field gives, so the same bits. 0: the field scanned at every evaluation. m */
     double near_margin;
-    /* 1 / width^2 and 0.5 / width^2: derived from width by wmr_sim_advance, on its own
-     * copy of the models, once a period instead of at every evaluation (what a caller
-     * puts here is not read) */
+    /* 1 / width^2 and 0.5 / width^2, derived from width once (cplant.c_models), not at
+     * every evaluation */
     double inv_w2, inv_two_w2;
-    double grade_deg, direction;                                       /* Ramp */
+    double g_sin, direction;    /* Ramp: 9.81 sin(grade), derived once as the model does (cplant.c_models) */
     double t_on, duration;      /* CasterStick (with amp_v, amp_omega) */
 } wmr_sim_disturbance_t;
 

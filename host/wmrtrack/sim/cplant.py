@@ -85,7 +85,8 @@ def c_models(ffi, lib, actuator, disturbances, n: int):
                 setattr(d, f, float(getattr(model, f)))
             d.cos_phase, d.sin_phase = math.cos(model.phase), math.sin(model.phase)
         elif isinstance(model, Ramp):
-            d.kind, d.grade_deg, d.direction = lib.WMR_SIM_DIST_RAMP, float(model.grade_deg), float(model.direction)
+            d.kind, d.direction = lib.WMR_SIM_DIST_RAMP, float(model.direction)
+            d.g_sin = 9.81 * math.sin(math.radians(model.grade_deg))         # Ramp.__call__'s, once
         elif isinstance(model, CasterStick):
             d.kind = lib.WMR_SIM_DIST_STICK
             d.t_on, d.duration, d.amp_v, d.amp_omega = (float(model.t), float(model.duration), float(model.amp_v),
@@ -103,6 +104,7 @@ def c_models(ffi, lib, actuator, disturbances, n: int):
             d.cx, d.cy, d.h = (ffi.from_buffer("double[]", a) for a in (cx, cy, hh))
             d.bumps, d.per_robot = h.shape[-1], int(per_robot)
             d.width, d.impulse, d.k_omega = float(model.width), float(model.impulse), float(model.k_omega)
+            d.inv_w2, d.inv_two_w2 = 1.0 / (d.width * d.width), 0.5 / (d.width * d.width)
             d.cutoff = ground_cutoff(model)
             d.near_margin = NEAR_MARGIN * d.cutoff
         else:
