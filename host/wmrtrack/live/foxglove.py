@@ -156,7 +156,14 @@ class FoxgloveStream:
             pose_topics(self._out, cols, ns, truth=False)
         self.sent += 1
 
+    #: before stopping, the server is left this long to send what its clients' queues still
+    #: hold, s: the SDK sends from threads of its own, has no flush, and stop() drops the
+    #: rest (the run's last step was lost in 4 of 12 runs on a loaded machine without it)
+    DRAIN_S = 0.5
+
     def close(self) -> None:
+        if self.sent and self._subscribed.is_set():
+            time.sleep(self.DRAIN_S)
         self.server.stop()
 
     def __enter__(self) -> "FoxgloveStream":
