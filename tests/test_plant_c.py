@@ -122,15 +122,25 @@ def test_the_grounds_exp_is_within_an_ulp_of_libms():
     """wmr_plant.c's exp of the bumps against math.exp (glibc's, within half an ulp or
     so): at most 1 ulp over x in [-708, 0] drawn uniformly, near 0, and at the edges of
     the table's intervals; exp(0) = 1 exactly, 0 below -708 (libm's is below 3.3e-308
-    there), NaN stays NaN. Its table is 2^(j/32) correctly rounded, recomputed here to 40
-    digits with decimal (not read from the C)."""
+    there), down to -inf; NaN stays NaN. It works two values at a time: each one's
+    result is the same bits whatever its neighbour (each alone, and beside every kind of
+    other). Its table is 2^(j/32) correctly rounded, recomputed here to 40 digits with
+    decimal (not read from the C)."""
     import math
     import re
     from decimal import Decimal, getcontext
     from pathlib import Path
 
     from wmrtrack.sim.cplant import load
-    lib = load().lib
+    ext = load()
+
+    def ground_exp(x):
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        y = np.empty_like(x)
+        ext.lib.wmr_sim_ground_exp(x.size, ext.ffi.from_buffer("double[]", x),
+                                   ext.ffi.from_buffer("double[]", y, require_writable=True))
+        return y
+
     getcontext().prec = 40
     source = (Path(__file__).resolve().parent.parent / "host/csrc/wmr_plant.c").read_text()
     table = re.search(r"two_to_j32\[32\] = \{[^\n]*\n(.*?)\};", source, re.S).group(1)
@@ -141,10 +151,21 @@ def test_the_grounds_exp_is_within_an_ulp_of_libms():
     edges = np.array([j * step for j in range(-200, 1)]) + rng.uniform(-1e-12, 1e-12, 201)
     xs = np.concatenate([-rng.uniform(0, 708, 60000), -rng.uniform(0, 1e-3, 5000), -(10.0 ** rng.uniform(-300, 0, 2000)),
                          np.minimum(edges, 0.0), [-0.0, -708.0, -707.99999]])
-    worst = max(abs(lib.wmr_sim_ground_exp(float(x)) - math.exp(x)) / math.ulp(math.exp(x)) for x in xs)
+    ys = ground_exp(xs)
+    worst = max(abs(y - math.exp(x)) / math.ulp(math.exp(x)) for x, y in zip(xs.tolist(), ys.tolist()))
     assert worst <= 1.0, worst
-    assert lib.wmr_sim_ground_exp(0.0) == 1.0 and lib.wmr_sim_ground_exp(-708.5) == 0.0
-    assert math.exp(-708.5) < 3.3e-308 and math.isnan(lib.wmr_sim_ground_exp(float("nan")))
+    special = np.array([0.0, -708.5, -1e300, -np.inf, np.nan])
+    assert ground_exp(special)[:4].tolist() == [1.0, 0.0, 0.0, 0.0] and math.isnan(ground_exp(special)[4])
+    assert math.exp(-708.5) < 3.3e-308
+    # lanes: every value alone (an odd count: its lane's neighbour is itself) and beside
+    # each kind of value, the ordinary, the special, the far below -708
+    some = np.concatenate([xs[::997], special])
+    alone = np.array([ground_exp(x[None])[0] for x in some])
+    for other in (-1.0, 0.0, -800.0, -np.inf, np.nan):
+        paired = ground_exp(np.stack([some, np.full_like(some, other)], axis=1).ravel())[0::2]
+        assert np.array_equal(paired.view(np.uint64), alone.view(np.uint64)), other
+        paired = ground_exp(np.stack([np.full_like(some, other), some], axis=1).ravel())[1::2]
+        assert np.array_equal(paired.view(np.uint64), alone.view(np.uint64)), other
 
 
 def _pi(digits: int = 50):

@@ -63,14 +63,19 @@ static size_t first_at_or_above(const double *sorted, size_t n, double x)
     return lo;
 }
 
-/* exp(x) of the ground's Gaussians (x <= 0), table-driven (Tang's method): x = (32 m +
- * j) ln2/32 + r with |r| <= ln2/64, so exp(x) = 2^m 2^(j/32) exp(r), exp(r) by its Taylor
- * polynomial of degree 6 (the next term is below 2^-57 of it), times 2^m (exact: the
- * result is a normal double). Within an ulp of libm's exp (test_plant_c.py) in three
- * quarters of its time, where libm's exp was a quarter of a `field` sweep's
- * (docs/measurements.md); the ground's sum is not numpy's to the bit anyway (its order,
- * its cutoff). Below -708 it is 0, against libm's at most 3.3e-308: nothing a bump adds
- * (and 2^m stays a normal double above it: m >= -1022 there with j >= 18). */
+/* exp(x) of the ground's Gaussians (x <= 0), two at a time: GNU C's vectors of two
+ * doubles (GCC's and Clang's; SSE2 on x86-64, lowered to what another target has), each
+ * lane IEEE double on its own, so a lane's result does not depend on the other's (a
+ * `field` chunk 6 % faster than one bump at a time: docs/measurements.md).
+ *
+ * Table-driven (Tang's method): x = (32 m + j) ln2/32 + r with |r| <= ln2/64, so exp(x)
+ * = 2^m 2^(j/32) exp(r), exp(r) by its Taylor polynomial of degree 6 (the next term is
+ * below 2^-57 of it), times 2^m (exact: the result is a normal double). Within an ulp
+ * of libm's exp (test_plant_c.py); one at a time it took three quarters of libm's time,
+ * where libm's exp was a quarter of a `field` sweep's (docs/measurements.md). The
+ * ground's sum is not numpy's to the bit anyway (its order, its cutoff). Below -708 it
+ * is 0, against libm's at most 3.3e-308: nothing a bump adds (and 2^m stays a normal
+ * double above it: m >= -1022 there with j >= 18). */
 static const double two_to_j32[32] = {      /* 2^(j/32), correctly rounded (the test recomputes them) */
     0x1.0000000000000p+0, 0x1.059b0d3158574p+0, 0x1.0b5586cf9890fp+0, 0x1.11301d0125b51p+0,
     0x1.172b83c7d517bp+0, 0x1.1d4873168b9aap+0, 0x1.2387a6e756238p+0, 0x1.29e9df51fdee1p+0,
@@ -82,35 +87,44 @@ static const double two_to_j32[32] = {      /* 2^(j/32), correctly rounded (the 
     0x1.d5818dcfba487p+0, 0x1.dfc97337b9b5fp+0, 0x1.ea4afa2a490dap+0, 0x1.f50765b6e4540p+0
 };
 
-static inline double ground_exp(double x)
+typedef double v2d __attribute__((vector_size(16)));
+typedef int64_t v2i __attribute__((vector_size(16)));      /* a lane's comparison: all ones or 0 */
+typedef uint64_t v2u __attribute__((vector_size(16)));
+
+static inline v2d ground_exp2(v2d x)
 {
     const double inv_step = 0x1.71547652b82fep+5;       /* 32 / ln 2 */
     const double step_hi = 0x1.62e42ff000000p-6;        /* ln 2 / 32 to 32 bits: kd step_hi is exact */
     const double step_lo = -0x1.718432a1b0e26p-40;      /* ln 2 / 32 - step_hi */
     const double shift = 0x1.8p52;                      /* adding it rounds to an integer, k */
-    double shifted, kd, r, r2, q, t, scale;
-    uint64_t bits;
-    int32_t k, j;
-    if (!(x >= -708.0)) {
-        return x < -708.0 ? 0.0 : x;                    /* NaN stays NaN */
-    }
-    shifted = x * inv_step + shift;
-    memcpy(&bits, &shifted, sizeof bits);
-    k = (int32_t)(uint32_t)(bits & 0xFFFFFFFFu);        /* the low bits of the shifted sum: k, two's complement */
-    kd = shifted - shift;
-    r = (x - kd * step_hi) - kd * step_lo;
-    r2 = r * r;                                         /* exp(r) - 1 in Estrin's order: a shorter chain */
-    q = (r + r2 * (1.0 / 2.0 + r * (1.0 / 6.0))) + (r2 * r2) * ((1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0));
-    j = k & 31;
-    t = two_to_j32[j];
-    bits = (uint64_t)(int64_t)((k - j) / 32 + 1023) << 52;   /* 2^m, made from k beside the polynomial */
-    memcpy(&scale, &bits, sizeof scale);
-    return (t + t * q) * scale;                         /* 2^(j/32) exp(r) in [2^-1/64, 2^(63/64)], times 2^m: exact */
+    v2d shifted = x * inv_step + shift;
+    v2d kd = shifted - shift;
+    v2d r = (x - kd * step_hi) - kd * step_lo;
+    v2d r2 = r * r;                                     /* exp(r) - 1 in Estrin's order: a shorter chain */
+    v2d q = (r + r2 * (1.0 / 2.0 + r * (1.0 / 6.0))) + (r2 * r2) * ((1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0));
+    v2u k, j, scale_bits;
+    v2d t, y;
+    memcpy(&k, &shifted, sizeof k);
+    k = k - 0x4338000000000000u;                        /* shifted's bits are shift's plus k: k, two's complement */
+    j = k & 31u;
+    t = (v2d){two_to_j32[j[0]], two_to_j32[j[1]]};
+    scale_bits = ((k - j) << 47) + ((uint64_t)1023 << 52);     /* 2^m: (m + 1023) << 52, as k - j = 32 m */
+    memcpy(&y, &scale_bits, sizeof y);
+    y = (t + t * q) * y;                                /* 2^(j/32) exp(r) in [2^-1/64, 2^(63/64)], times 2^m: exact */
+    return (v2d)((v2i)y & ~(x < -708.0));               /* 0 below -708 (a NaN stays NaN: its comparison is false) */
 }
 
-double wmr_sim_ground_exp(double x)
+void wmr_sim_ground_exp(size_t n, const double *x, double *y)
 {
-    return ground_exp(x);
+    size_t i;
+    for (i = 0u; i < n; i += 2u) {
+        v2d pair = {x[i], x[i + 1u < n ? i + 1u : i]};
+        pair = ground_exp2(pair);
+        y[i] = pair[0];
+        if (i + 1u < n) {
+            y[i + 1u] = pair[1];
+        }
+    }
 }
 
 /* sin and cos of one angle, the plant's own (every sin and cos of the plant: the
@@ -248,21 +262,25 @@ typedef struct {
     double eu, cu;                          /* sums of e u and of e (u^2 / w^2 - 1) */
 } wheel_sum_t;
 
-/* Bump i's terms added to the sums where it is inside the strip and the disk (the
- * scan's tests, in its order). */
-static inline void add_bump(wheel_sum_t *w, size_t i)
+/* Bumps a and b's terms (b's only where both) added to the sums where each is inside
+ * the strip and the disk, a's then b's: the two bumps' terms side by side, each lane
+ * the same operations, then added one bump at a time in the field's order, a bump
+ * outside adding +0 (a sum that starts at +0 is never -0, so that changes no bit: the
+ * same sums as one bump at a time). */
+static inline void add_bumps(wheel_sum_t *w, size_t a, size_t b, int both)
 {
-    double dx = w->px - w->cx[i];
-    double dy = w->py - w->cy[i];
-    double r2 = dx * dx + dy * dy;
-    double e, u;
-    if (w->cx[i] < w->x_start || w->cx[i] > w->x_end || r2 > w->r2_max) {
-        return;
-    }
-    e = w->h[i] * ground_exp(-r2 * w->inv_two_w2);
-    u = dx * w->cth + dy * w->sth;
-    w->eu += e * u;
-    w->cu += e * (u * u * w->inv_w2 - 1.0);
+    v2d cx = {w->cx[a], w->cx[b]}, cy = {w->cy[a], w->cy[b]}, h = {w->h[a], w->h[b]};
+    v2d dx = w->px - cx, dy = w->py - cy;
+    v2d r2 = dx * dx + dy * dy;
+    v2i inside = ~((cx < w->x_start) | (cx > w->x_end) | (r2 > w->r2_max)) & (v2i){-1, both ? -1 : 0};
+    v2d e = h * ground_exp2(-r2 * w->inv_two_w2);
+    v2d u = dx * w->cth + dy * w->sth;
+    v2d eu = (v2d)((v2i)(e * u) & inside);
+    v2d cu = (v2d)((v2i)(e * (u * u * w->inv_w2 - 1.0)) & inside);
+    w->eu += eu[0];
+    w->cu += cu[0];
+    w->eu += eu[1];
+    w->cu += cu[1];
 }
 
 /* UnevenGround.slope_curvature for one wheel at (px, py), heading (cth, sth), over the
@@ -297,12 +315,14 @@ static void slope_curvature(const wmr_sim_disturbance_t *g, size_t robot, double
         list_near(g, w.cx, w.cy, px, py, nb);
     }
     if (g->near_margin > 0.0 && nb->state == NEAR_LIST) {
-        for (i = 0u; i < nb->count; ++i) {
-            add_bump(&w, nb->idx[i]);
+        for (i = 0u; i < nb->count; i += 2u) {
+            int both = i + 1u < nb->count;
+            add_bumps(&w, nb->idx[i], nb->idx[both ? i + 1u : i], both);
         }
     } else {
-        for (i = first_at_or_above(w.cx, g->bumps, w.x_start); i < g->bumps && w.cx[i] <= w.x_end; ++i) {
-            add_bump(&w, i);
+        for (i = first_at_or_above(w.cx, g->bumps, w.x_start); i < g->bumps && w.cx[i] <= w.x_end; i += 2u) {
+            int both = i + 1u < g->bumps && w.cx[i + 1u] <= w.x_end;
+            add_bumps(&w, i, both ? i + 1u : i, both);
         }
     }
     *slope = -w.eu * w.inv_w2;

@@ -62,9 +62,9 @@ void wmr_sim_advance(size_t n, double *state, const double *params, const double
                      const double *velocity, long k, double Ts, const int *substeps,
                      const wmr_sim_actuator_t *act, const wmr_sim_disturbance_t *dist, size_t ndist);
 
-/* The exp the uneven ground's bumps use (x <= 0; within an ulp of libm's, 0 below -708):
- * exposed for its test. */
-double wmr_sim_ground_exp(double x);
+/* y[i] = the exp the uneven ground's bumps use of x[i] (x <= 0; within an ulp of libm's,
+ * 0 below -708), computed two at a time as the plant does: exposed for its test. */
+void wmr_sim_ground_exp(size_t n, const double *x, double *y);
 
 /* The sin and cos of every angle of the plant (within an ulp of libm's) and the hypot of
  * the caster's speed (within an ulp of libm's): exposed for their tests. */
