@@ -31,10 +31,13 @@ static inline uint32_t wmr_to_bits(float f)
     return b.u;
 }
 
-/* |x| with the sign bit cleared (so |-0| = +0, as numpy's abs). */
+/* |x| with the sign bit cleared (so |-0| = +0, as numpy's abs): one instruction
+ * (vabs.f32, which clears the sign bit whatever x holds, NaN included; andps on
+ * x86-64), where the integer mask took three (the value moved to a core register and
+ * back); __builtin_ so that -ffreestanding keeps it a builtin. */
 static inline float wmr_absf(float x)
 {
-    return wmr_from_bits(wmr_to_bits(x) & 0x7FFFFFFFu);
+    return __builtin_fabsf(x);
 }
 
 /* sign(x): 1, -1, or 0 for 0 and NaN (as (x > 0) - (x < 0)). */
