@@ -3,10 +3,12 @@ against SIL and MIL-f32 over whole scenarios; its faults; its instruction counts
 the host virtual board over TCP."""
 
 import os
+import re
 import subprocess
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -117,8 +119,6 @@ def test_qemu_runs_every_thread_on_one_cpu_of_those_this_process_may_use(image, 
     without waking an idle core (docs/firmware.md). Every thread QEMU started (read from
     /proc, as the kernel holds them) is on that one CPU, the last this process may use;
     where the process may use one CPU only there is nothing to choose and QEMU inherits it."""
-    from pathlib import Path
-
     import wmrtrack.children as children
     allowed = sorted(os.sched_getaffinity(0))
     q = Qemu(image)
@@ -335,3 +335,24 @@ def test_the_profile_counts_the_known_loop_and_agrees_with_the_firmware_count(im
     by_name = {r.split(",")[0]: r.split(",") for r in rows[1:]}
     assert abs(sum(float(v[1]) for v in by_name.values()) - per_period) < 1
     assert float(by_name["wmr_step"][2]) == pytest.approx(np.mean(p.step_calls[1:]), rel=0.02)
+    # per source line: the window's instructions, function by function, are the functions'
+    # own (the line table splits them, it adds and loses none); wmr_step's come from
+    # itself and from functions the compiler inlined into it, each defined in the source
+    # file its lines are in
+    from collections import Counter
+    from wmrtrack.boards.profiling import lines_csv
+    per_fn = Counter()
+    for fn, _, _, _, c in p.source:
+        per_fn[fn] += c
+    assert per_fn == +p.window
+    lines = lines_csv(tmp_path / "profile.csv").read_text().splitlines()
+    assert lines[0] == "function,source_function,file,line,per_period"
+    step_rows = [r.split(",") for r in lines[1:] if r.startswith("wmr_step,")]
+    assert abs(sum(float(r[4]) for r in step_rows) - float(by_name["wmr_step"][1])) < 0.5
+    sources = {r[1] for r in step_rows}
+    assert "wmr_step" in sources and len(sources) > 5, sources     # wmr.c's static functions, inlined
+    repo = Path(__file__).resolve().parent.parent
+    for fn, src, file, line, c in p.source:
+        if fn == "wmr_step":
+            text = next(repo.glob(f"firmware/**/{file}")).read_text()
+            assert re.search(rf"\b{src}\(", text) and 0 < line <= text.count("\n") + 1, (src, file, line)

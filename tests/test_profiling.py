@@ -1,5 +1,6 @@
 """The trace parser of `pil --profile` on a hand-written QEMU log: whole TBs, a TB
-rewound at an I/O access, a TB stopped before it ran, calls, returns and an interrupt."""
+rewound at an I/O access, a TB stopped before it ran, calls, returns and an interrupt;
+the window's counts per function and per instruction address."""
 
 from wmrtrack.boards.profiling import Symbols, profile_trace
 
@@ -43,3 +44,8 @@ def test_counts_follow_the_log(tmp_path):
     assert p.periods == 1
     assert p.window == {"wmr_step": 4 + 2 + 1, "isr": 2, "main": 2}
     assert p.inclusive["wmr_step"] == 4 + 2 + 2 + 1
+    # each address of the window: the rewound TB's 0x20c onwards taken back, 0x20c run
+    # again alone; the stopped TB is after the last call's entry (outside the window)
+    assert p.window_addresses == {0x200: 1, 0x202: 1, 0x204: 1, 0x206: 1, 0x300: 1, 0x302: 1,
+                                  0x208: 1, 0x20A: 1, 0x20C: 1, 0x106: 1, 0x108: 1}
+    assert sum(p.window_addresses.values()) == sum(p.window.values())

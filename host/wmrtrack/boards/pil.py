@@ -41,7 +41,7 @@ from ..proto.messages import ENUM_MEMBERS
 from ..scenario import Scenario
 from .capture import CaptureWriter
 from .cframes import values_from_c
-from .profiling import QEMU_LOG_ITEMS, Profile, Symbols, profile_trace
+from .profiling import QEMU_LOG_ITEMS, Profile, Symbols, profile_trace, source_lines
 
 #: the STM32F407 image `make firmware` builds: the one users flash, run on QEMU as it is
 FIRMWARE_ELF = REPO / "build" / "firmware" / "wmrtrack.elf"
@@ -441,7 +441,9 @@ def pil(sc: Scenario, steps: int | None = None, url: str | None = None, elf: Pat
                            results=results, digested=trio.digested, fetched=trio.fetched)
         if profile is not None and qemu is not None:
             qemu.stop()                        # the log complete
-            result.profile = profile_trace(trace, Symbols.from_elf(elf or FIRMWARE_ELF))
+            symbols = Symbols.from_elf(elf or FIRMWARE_ELF)
+            result.profile = profile_trace(trace, symbols)
+            source_lines(result.profile, symbols, elf or FIRMWARE_ELF)
             result.profile.firmware_step_counts = list(board.cycles)
             result.profile.write_csv(profile)
             tracedir.cleanup()

@@ -20,6 +20,11 @@ a function already on the stack is a return to it. The instrument is checked aga
 the image's own boot-time loop of known length (`time_known_loop`: 200 000
 instructions), and the inclusive count of ``wmr_step`` against the firmware's own
 counter (TIM2 counts one per instruction on QEMU) in every STEP_RESULT.
+
+A function's own instructions are those of its body, and of every function the
+compiler inlined into it. ``source_lines`` splits them by source line and by the
+function each line belongs to (the ELF's line table, read with addr2line): where
+wmr_step's own instructions go among the static functions of wmr.c inlined into it.
 """
 
 from __future__ import annotations
@@ -98,6 +103,10 @@ class Profile:
     rewinds: int = 0
     stopped: int = 0
     firmware_step_counts: list[int] = field(default_factory=list)
+    #: each instruction address's executions in the window (the same window as ``window``)
+    window_addresses: Counter = field(default_factory=Counter)
+    #: (function, source function, file, line, executions in the window), from source_lines
+    source: list[tuple[str, str, str, int, int]] = field(default_factory=list)
 
     @property
     def calibration(self) -> int:
@@ -129,11 +138,21 @@ class Profile:
             for name, c in self.per_period(self.window)[:top]:
                 inc = self.inclusive.get(name, 0) / self.periods
                 out.append(f"{name:32s} {c:12.1f} {100 * c / per:6.1f}% {inc:12.1f}")
+        own = Counter()
+        for fn, src, _, _, c in self.source:
+            if fn == STEP_FUNCTION:
+                own[src] += c
+        if own and self.periods:
+            out.append(f"{STEP_FUNCTION}'s own instructions by the source function they come from "
+                       f"(inlined; the ELF's line table):")
+            for src, c in own.most_common(top):
+                out.append(f"  {src:30s} {c / self.periods:12.1f}")
         return out
 
     def write_csv(self, path: Path) -> None:
         """Every function: self and inclusive instructions per period, and over the whole
-        trace (boot included)."""
+        trace (boot included); beside it (lines_csv), each source line's instructions per
+        period in the window, by the function they run in (source_lines)."""
         n = max(self.periods, 1)
         names = sorted(set(self.self_counts) | set(self.window), key=lambda k: -self.window.get(k, 0))
         with open(path, "w") as f:
@@ -141,6 +160,41 @@ class Profile:
             for name in names:
                 f.write(f"{name},{self.window.get(name, 0) / n:.3f},{self.inclusive.get(name, 0) / n:.3f},"
                         f"{self.self_counts.get(name, 0)}\n")
+        if self.source:
+            with open(lines_csv(path), "w") as f:
+                f.write("function,source_function,file,line,per_period\n")
+                for fn, src, file, line, c in sorted(self.source, key=lambda r: -r[4]):
+                    f.write(f"{fn},{src},{file},{line},{c / n:.3f}\n")
+
+
+def lines_csv(path: Path) -> Path:
+    """Where write_csv puts the source lines' counts beside the functions' CSV."""
+    return path.with_name(path.stem + ".lines.csv")
+
+
+def source_lines(profile: Profile, symbols: Symbols, elf: Path,
+                 addr2line: str = "arm-none-eabi-addr2line") -> None:
+    """Fill ``profile.source``: the window's instructions by (function of the ELF, the
+    source function the line table names for the address, which is the inlined one
+    where the compiler inlined, file, line)."""
+    addresses = sorted(profile.window_addresses)
+    if not addresses:
+        return
+    try:
+        out = subprocess.run([addr2line, "-f", "-e", str(elf)], input="\n".join(f"{a:#x}" for a in addresses),
+                             capture_output=True, text=True, check=True).stdout.splitlines()
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise ProfileError(f"cannot read the line table of {elf} with {addr2line}: {exc}") from None
+    if len(out) != 2 * len(addresses):
+        raise ProfileError(f"{addr2line} gave {len(out)} lines for {len(addresses)} addresses of {elf}")
+    rows = Counter()
+    for i, a in enumerate(addresses):
+        src, where = out[2 * i], out[2 * i + 1]
+        file, _, line = where.rpartition(":")
+        line = line.split()[0] if line else "0"         # "123 (discriminator 2)"
+        rows[(symbols.name(symbols.index(a)), src, Path(file).name, int(line) if line.isdigit() else 0)] += \
+            profile.window_addresses[a]
+    profile.source = [(*k, c) for k, c in rows.items()]
 
 
 def profile_trace(log: Path, symbols: Symbols) -> Profile:
@@ -152,8 +206,11 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
     step_fn = symbols.names.index(STEP_FUNCTION) if STEP_FUNCTION in symbols.names else -2
     stack: list[tuple[int, int]] = []      # (function, total instructions when it was entered)
     last: tuple[list[int], int] | None = None   # the previous TB's addresses and what it was counted
-    first_mark = last_mark = None          # (self, inclusive) counts at the first and last step entry
+    first_mark = last_mark = None          # (self, inclusive, runs, adjusted) at the first and last step entry
     incl = Counter()
+    runs = Counter()                       # each TB's executions, by (first address, length): its code
+    adjusted = Counter()                   # addresses taken back (rewound or stopped)
+    code_at: dict[tuple[int, int], list[int]] = {}     # a TB's addresses by its first and its length
 
     def account(addresses: list[int], sign: int) -> None:
         for i, c in Counter(symbols.index(a) for a in addresses).items():
@@ -181,6 +238,7 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                 host, pc = int(m.group(1), 16), int(m.group(2), 16)
                 if pending is not None and pending and pending[0] == pc:
                     blocks[host] = pending
+                    code_at[(pending[0], len(pending))] = pending
                 pending = None
                 addresses = blocks.get(host)
                 if addresses is None:
@@ -193,7 +251,7 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                     if called:
                         stack.append((fn, prof.total))
                     if called and fn == step_fn:
-                        mark = (Counter(prof.self_counts), Counter(incl))
+                        mark = (Counter(prof.self_counts), Counter(incl), Counter(runs), Counter(adjusted))
                         if first_mark is None:
                             first_mark = mark
                         else:
@@ -211,6 +269,7 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                             if f == step_fn:
                                 prof.step_calls.append(prof.total - t0)
                 account(addresses, +1)
+                runs[(addresses[0], len(addresses))] += 1
                 last = (addresses, len(addresses))
                 continue
             m = _REWOUND.match(line)
@@ -219,16 +278,24 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                 x = int(m.group(1), 16)
                 if x in addresses:
                     account(addresses[addresses.index(x):], -1)   # X onwards did not run
+                    adjusted.update(addresses[addresses.index(x):])
                     prof.rewinds += 1
                 last = None
                 continue
             m = _STOPPED.match(line)
             if m and last is not None:
                 account(last[0], -1)
+                adjusted.update(last[0])
                 prof.stopped += 1
                 last = None
     if prof.periods:
-        (s0, i0), (s1, i1) = first_mark, last_mark
+        (s0, i0, r0, a0), (s1, i1, r1, a1) = first_mark, last_mark
         prof.window = Counter({k: v - s0.get(k, 0) for k, v in s1.items() if v != s0.get(k, 0)})
         prof.inclusive = Counter({k: v - i0.get(k, 0) for k, v in i1.items() if v != i0.get(k, 0)})
+        for (first, length), n in r1.items():
+            if n != r0.get((first, length), 0):
+                code = code_at[(first, length)]
+                prof.window_addresses.update({a: n - r0.get((first, length), 0) for a in code})
+        prof.window_addresses.subtract(a1 - a0)
+        prof.window_addresses = +prof.window_addresses    # drop what nets to 0
     return prof

@@ -115,8 +115,9 @@ def register(sub) -> None:
     p.add_argument("--key", help="signing key file (wmrtrack keygen): sign every frame; QEMU gets it as provisioned")
     p.add_argument("--capture", help="record both directions to this capture file (`wmrtrack replay` re-runs it)")
     p.add_argument("--profile", metavar="CSV", help="instructions per function of the step and the period from "
-                   "QEMU's execution trace, printed and written to CSV (QEMU only; a trace costs about 10x the time: "
-                   "keep --duration short)")
+                   "QEMU's execution trace, printed and written to CSV, and per source line (the step's own by the "
+                   "function inlined there) to CSV's .lines.csv beside it (QEMU only; a trace costs about 10x the "
+                   "time: keep --duration short)")
     p.add_argument("--full-results", action="store_true", help="the board sends every step's whole STEP_RESULT "
                    "(198 B) instead of a STEP_DIGEST (34 B) of it; either way a mismatch is reported by step and field")
     p.set_defaults(fn=_cmd_pil)
