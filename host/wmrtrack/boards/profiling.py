@@ -206,15 +206,17 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
     step_fn = symbols.names.index(STEP_FUNCTION) if STEP_FUNCTION in symbols.names else -2
     stack: list[tuple[int, int]] = []      # (function, total instructions when it was entered)
     last: tuple[list[int], int] | None = None   # the previous TB's addresses and what it was counted
-    first_mark = last_mark = None          # (self, inclusive, runs, adjusted) at the first and last step entry
+    first_mark = last_mark = None          # (self, inclusive, per address) at the first and last step entry
     incl = Counter()
-    runs = Counter()                       # each TB's executions, by (first address, length): its code
-    adjusted = Counter()                   # addresses taken back (rewound or stopped)
-    code_at: dict[tuple[int, int], list[int]] = {}     # a TB's addresses by its first and its length
+    executed = Counter()                   # each instruction address's executions
 
     def account(addresses: list[int], sign: int) -> None:
         for i, c in Counter(symbols.index(a) for a in addresses).items():
             prof.self_counts[symbols.name(i)] += sign * c
+        if sign > 0:
+            executed.update(addresses)
+        else:
+            executed.subtract(addresses)
         n = sign * len(addresses)
         prof.total += n
         for i in {f for f, _ in stack}:
@@ -238,7 +240,6 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                 host, pc = int(m.group(1), 16), int(m.group(2), 16)
                 if pending is not None and pending and pending[0] == pc:
                     blocks[host] = pending
-                    code_at[(pending[0], len(pending))] = pending
                 pending = None
                 addresses = blocks.get(host)
                 if addresses is None:
@@ -251,7 +252,7 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                     if called:
                         stack.append((fn, prof.total))
                     if called and fn == step_fn:
-                        mark = (Counter(prof.self_counts), Counter(incl), Counter(runs), Counter(adjusted))
+                        mark = (Counter(prof.self_counts), Counter(incl), Counter(executed))
                         if first_mark is None:
                             first_mark = mark
                         else:
@@ -269,7 +270,6 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                             if f == step_fn:
                                 prof.step_calls.append(prof.total - t0)
                 account(addresses, +1)
-                runs[(addresses[0], len(addresses))] += 1
                 last = (addresses, len(addresses))
                 continue
             m = _REWOUND.match(line)
@@ -278,24 +278,17 @@ def profile_trace(log: Path, symbols: Symbols) -> Profile:
                 x = int(m.group(1), 16)
                 if x in addresses:
                     account(addresses[addresses.index(x):], -1)   # X onwards did not run
-                    adjusted.update(addresses[addresses.index(x):])
                     prof.rewinds += 1
                 last = None
                 continue
             m = _STOPPED.match(line)
             if m and last is not None:
                 account(last[0], -1)
-                adjusted.update(last[0])
                 prof.stopped += 1
                 last = None
     if prof.periods:
-        (s0, i0, r0, a0), (s1, i1, r1, a1) = first_mark, last_mark
+        (s0, i0, a0), (s1, i1, a1) = first_mark, last_mark
         prof.window = Counter({k: v - s0.get(k, 0) for k, v in s1.items() if v != s0.get(k, 0)})
         prof.inclusive = Counter({k: v - i0.get(k, 0) for k, v in i1.items() if v != i0.get(k, 0)})
-        for (first, length), n in r1.items():
-            if n != r0.get((first, length), 0):
-                code = code_at[(first, length)]
-                prof.window_addresses.update({a: n - r0.get((first, length), 0) for a in code})
-        prof.window_addresses.subtract(a1 - a0)
-        prof.window_addresses = +prof.window_addresses    # drop what nets to 0
+        prof.window_addresses = Counter({k: v - a0.get(k, 0) for k, v in a1.items() if v != a0.get(k, 0)})
     return prof
